@@ -1,0 +1,79 @@
+"""Options and output helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from vocalgrid.datasets import load_rig
+from vocalgrid.toolkit.geometry import RIG_PRESETS, Rig
+
+
+def add_rig_options(parser: argparse.ArgumentParser) -> None:
+    """``--rig RIG | --camera CAM --laser LASER`` (+ ``--image-size``), as every rig-taking command has."""
+    group = parser.add_argument_group(
+        "rig", "either --rig, or --camera together with --laser (HLE JSON, MATLAB .mat or our rig JSON)"
+    )
+    group.add_argument(
+        "--rig",
+        metavar="RIG",
+        help=f"our rig JSON file, or an embedded preset: {', '.join(sorted(RIG_PRESETS))}",
+    )
+    group.add_argument("--camera", metavar="CAM", help="camera calibration (e.g. HLE camera_calibration.json)")
+    group.add_argument("--laser", metavar="LASER", help="laser calibration (e.g. HLE laser_calibration.json)")
+    group.add_argument(
+        "--image-size",
+        metavar="WxH",
+        type=parse_size,
+        help="image size for camera files that store none (HLE, MATLAB); default 256x512",
+    )
+
+
+def rig_from_args(args: argparse.Namespace) -> tuple[Rig, str]:
+    """Load the rig the options name; returns it with a short description of where it came from."""
+    if args.rig is not None and (args.camera is not None or args.laser is not None):
+        raise ValueError("give either --rig, or --camera and --laser, not both")
+    if args.rig is None and (args.camera is None or args.laser is None):
+        raise ValueError("a rig is needed: --rig RIG (file or preset such as 'hle'), or --camera CAM --laser LASER")
+    if args.rig is not None:
+        source = f"preset '{args.rig}'" if args.rig in RIG_PRESETS else args.rig
+        return load_rig(args.rig, image_size_px=args.image_size), source
+    return load_rig(camera=args.camera, laser=args.laser, image_size_px=args.image_size), f"{args.camera} + {args.laser}"
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """Parse ``WxH`` (e.g. ``256x512``)."""
+    try:
+        width, height = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH such as 256x512, got {text!r}") from None
+    if width <= 0 or height <= 0:
+        raise argparse.ArgumentTypeError(f"image size must be positive, got {text!r}")
+    return width, height
+
+
+def jsonable(value: Any) -> Any:
+    """Convert numpy values to JSON types; NaN and infinity become ``null``."""
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (np.bool_,)):
+        return bool(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def print_json(value: Any) -> None:
+    json.dump(jsonable(value), sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write("\n")

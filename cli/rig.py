@@ -1,0 +1,159 @@
+"""``vocalgrid rig show | project | convert``: inspect and convert camera + laser calibrations."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vocalgrid.datasets import provenance, write_hle_pair, write_rig_json
+from vocalgrid.toolkit.geometry import ParametricLaserProjector, Plane, Rig
+from vocalgrid.toolkit.visualization import draw_grid_overlay
+
+from ._common import add_rig_options, print_json, rig_from_args
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    parser = commands.add_parser("rig", help="inspect, project and convert rig calibrations", description=__doc__)
+    sub = parser.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
+
+    show = sub.add_parser(
+        "show",
+        help="summarise a rig: field of view, grid, α, baseline, where the grid lands",
+        description="Summarise a rig: camera field of view, grid, beam spacing α, baseline, and where the grid "
+        "lands on fronto-parallel planes (dots inside the frame, spacing). --json adds every beam.",
+    )
+    add_rig_options(show)
+    show.add_argument("--depth-mm", type=float, nargs="+", default=[50.0, 80.0], metavar="Z", help="plane depths to report (default 50 80)")
+    show.add_argument("--json", action="store_true", help="machine-readable output, including every beam in flat order n = x·Y + y")
+    show.add_argument("--plot", type=Path, metavar="PNG", help="also draw the epipolar segments and dots at the depths into PNG")
+    show.set_defaults(run=run_show)
+
+    project = sub.add_parser(
+        "project",
+        help="pixel position of every beam's hit on the plane z = Z",
+        description="Distorted pixel position of every beam's hit on the camera-frame plane z = Z (mm).",
+    )
+    add_rig_options(project)
+    project.add_argument("--depth-mm", type=float, required=True, metavar="Z", help="camera depth of the plane (mm)")
+    project.add_argument("--json", action="store_true", help="machine-readable output")
+    project.set_defaults(run=run_project)
+
+    convert = sub.add_parser(
+        "convert",
+        help="convert between our rig JSON and the HLE camera/laser JSON pair",
+        description="Convert a rig (any readable form) to our rig JSON (--to rig --out RIG.json) or to the HLE "
+        "pair (--to hle --out DIR, writing DIR/camera_calibration.json and DIR/laser_calibration.json).",
+    )
+    add_rig_options(convert)
+    convert.add_argument("--to", choices=("rig", "hle"), required=True, help="output layout")
+    convert.add_argument("--out", type=Path, required=True, help="output file (rig) or folder (hle)")
+    convert.set_defaults(run=run_convert)
+
+
+def beam_records(rig: Rig) -> list[dict[str, object]]:
+    origins, directions = rig.beams()
+    xy = rig.projector.grid_xy()
+    return [
+        {"n": n, "x": int(xy[n, 0]), "y": int(xy[n, 1]), "origin_mm": origins[n].tolist(), "direction": directions[n].tolist()}
+        for n in range(rig.projector.n_beams)
+    ]
+
+
+def run_show(args: argparse.Namespace) -> int:
+    rig, source = rig_from_args(args)
+    summary = rig.describe()
+    footprints = [rig.footprint(depth) for depth in args.depth_mm]
+    if args.plot:
+        _write_png(args.plot, draw_grid_overlay(rig, depths_mm=tuple(args.depth_mm)))
+    if args.json:
+        print_json(
+            {
+                "source": source,
+                **summary,
+                "footprints": [vars(f) for f in footprints],
+                "beams": beam_records(rig),
+            }
+        )
+        return 0
+    cam = rig.camera
+    fov_h, fov_v = summary["fov_deg"]  # type: ignore[misc]
+    k1, k2, p1, p2, k3 = cam.distortion
+    lines = [
+        f"rig from {source}",
+        f"camera      {cam.width_px} × {cam.height_px} px, fx {cam.fx_px:.2f} px, fy {cam.fy_px:.2f} px, "
+        f"principal point ({cam.cx_px:.2f}, {cam.cy_px:.2f}) px",
+        f"            field of view {fov_h:.1f}° × {fov_v:.1f}° (H × V); distortion k1 {k1:.4g}, k2 {k2:.4g}, "
+        f"p1 {p1:.4g}, p2 {p2:.4g}, k3 {k3:.4g}",
+    ]
+    nx, ny = rig.grid_shape
+    if isinstance(rig.projector, ParametricLaserProjector):
+        p = rig.projector
+        centring = "x − X/2 (HLE)" if p.centring == "hle" else "x − (X−1)/2 (symmetric)"
+        origin = ", ".join(f"{v:.3f}" for v in p.origin_mm)
+        lines += [
+            f"laser       {nx} × {ny} beams, parametric, α = {math.degrees(p.beam_spacing_rad):.4f}° between beams, "
+            f"centring {centring}{', mirrored' if p.mirrored else ''}",
+            f"            origin ({origin}) mm, baseline {summary['baseline_mm']:.2f} mm, central axis "
+            f"{summary['central_axis_off_optical_axis_deg']:.1f}° off the optical axis",
+        ]
+    else:
+        lines.append(f"laser       {nx} × {ny} beams, free beam lines, mean origin {summary['baseline_mm']:.2f} mm from the camera")
+    lines.append("")
+    lines.append(f"{'depth':>8}  {'dots inside':>12}  {'u range px':>13}  {'v range px':>13}  {'spacing px (x, y)':>17}  {'spacing mm':>10}")
+    for f in footprints:
+        u0, u1 = f.u_range_px
+        v0, v1 = f.v_range_px
+        lines.append(
+            f"{f.depth_mm:>5.1f} mm  {f.n_inside:>5d} of {rig.projector.n_beams:<4d}  {u0:>6.0f}–{u1:<6.0f}  "
+            f"{v0:>6.0f}–{v1:<6.0f}  {f.spacing_x_px:>8.2f}, {f.spacing_y_px:<7.2f}  {f.spacing_mm:>10.3f}"
+        )
+    if args.plot:
+        lines += ["", f"wrote {args.plot}"]
+    print("\n".join(lines))
+    return 0
+
+
+def run_project(args: argparse.Namespace) -> int:
+    rig, source = rig_from_args(args)
+    if not (math.isfinite(args.depth_mm) and args.depth_mm > 0):
+        raise ValueError(f"--depth-mm must be a positive depth, got {args.depth_mm}")
+    hits = rig.beam_hits(Plane.at_depth(args.depth_mm))
+    xy = rig.projector.grid_xy()
+    records = [
+        {"n": n, "x": int(xy[n, 0]), "y": int(xy[n, 1]), "uv_px": hits.uv_px[n].tolist(), "inside": bool(hits.inside[n])}
+        for n in range(rig.projector.n_beams)
+    ]
+    if args.json:
+        print_json({"source": source, "depth_mm": args.depth_mm, "grid_shape": list(rig.grid_shape), "beams": records})
+        return 0
+    print(f"rig from {source}; plane z = {args.depth_mm:g} mm; {int(hits.inside.sum())} of {len(records)} dots inside the image")
+    print(f"{'x':>3} {'y':>3} {'u px':>9} {'v px':>9}  inside")
+    for r in records:
+        u, v = r["uv_px"]  # type: ignore[misc]
+        print(f"{r['x']:>3} {r['y']:>3} {u:>9.3f} {v:>9.3f}  {'yes' if r['inside'] else 'no'}")
+    return 0
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    rig, source = rig_from_args(args)
+    record = provenance(extra={"converted_from": source})
+    if args.to == "rig":
+        write_rig_json(rig, args.out, provenance_record=record)
+        print(f"wrote {args.out}")
+    else:
+        if args.out.exists() and not args.out.is_dir():
+            raise ValueError(f"--out must be a folder for --to hle, but {args.out} is a file")
+        camera_path, laser_path = args.out / "camera_calibration.json", args.out / "laser_calibration.json"
+        write_hle_pair(rig, camera_path, laser_path)
+        print(f"wrote {camera_path}\nwrote {laser_path}")
+    return 0
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+        raise ValueError(f"could not write the picture {path} (is the suffix .png?)")

@@ -1,0 +1,34 @@
+"""Geometry core: camera, laser projection unit, rig, planes, epipolar segments and triangulation.
+
+Conventions (camera frame, pixel centres, units, beam indexing) are in ``docs/conventions.md``.
+"""
+
+from .camera import Camera, distort_normalized, max_valid_radius, undistort_normalized
+from .presets import RIG_PRESETS, hle_camera, hle_projector, hle_rig, rig_preset
+from .projector import CENTRINGS, BeamLineLaserProjector, LaserProjector, ParametricLaserProjector
+from .rig import BeamPlaneHits, EpipolarSegments, GridFootprint, Plane, Rig
+from .triangulation import Triangulation, closest_points_between_lines, triangulate
+
+__all__ = [
+    "Camera",
+    "distort_normalized",
+    "undistort_normalized",
+    "max_valid_radius",
+    "LaserProjector",
+    "ParametricLaserProjector",
+    "BeamLineLaserProjector",
+    "CENTRINGS",
+    "Rig",
+    "Plane",
+    "BeamPlaneHits",
+    "EpipolarSegments",
+    "GridFootprint",
+    "Triangulation",
+    "triangulate",
+    "closest_points_between_lines",
+    "hle_camera",
+    "hle_projector",
+    "hle_rig",
+    "rig_preset",
+    "RIG_PRESETS",
+]

@@ -1,0 +1,45 @@
+"""Small input checks shared by the geometry objects; errors name the parameter and the value."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Largest accepted deviation of RᵀR from the identity for a rotation matrix.
+ROTATION_TOLERANCE = 1e-6
+
+
+def as_float_array(value: object, shape: tuple[int | None, ...], name: str) -> np.ndarray:
+    """Convert ``value`` to a float64 array of ``shape`` (``None`` = any length) or raise ``ValueError``."""
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be numeric with shape {_shape_text(shape)}, got {_short(value)}") from error
+    if array.ndim != len(shape) or any(want is not None and got != want for got, want in zip(array.shape, shape)):
+        raise ValueError(f"{name} must have shape {_shape_text(shape)}, got shape {array.shape}")
+    return array
+
+
+def require_finite(array: np.ndarray, name: str) -> None:
+    """Raise ``ValueError`` if ``array`` holds NaN or infinity."""
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {_short(array.tolist())}")
+
+
+def require_rotation(matrix: np.ndarray, name: str) -> None:
+    """Raise ``ValueError`` unless ``matrix`` is a proper rotation (orthonormal, det +1)."""
+    require_finite(matrix, name)
+    error = float(np.abs(matrix.T @ matrix - np.eye(3)).max())
+    if error > ROTATION_TOLERANCE:
+        raise ValueError(f"{name} is not orthonormal (max |RᵀR − I| = {error:.3g} > {ROTATION_TOLERANCE:g})")
+    det = float(np.linalg.det(matrix))
+    if det < 0:
+        raise ValueError(f"{name} has determinant {det:.6f}: a reflection, not a rotation")
+
+
+def _shape_text(shape: tuple[int | None, ...]) -> str:
+    return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def _short(value: object, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -1,0 +1,97 @@
+"""Overlays drawn with OpenCV onto frames (or a blank canvas), returned as RGB uint8 arrays."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from vocalgrid.toolkit.geometry import Plane, Rig
+
+__all__ = ["draw_grid_overlay"]
+
+
+def _beam_colours(grid_shape: tuple[int, int]) -> np.ndarray:
+    """(N, 3) RGB colours: hue follows the x index, brightness the y index, so neighbours are told apart."""
+    nx, ny = grid_shape
+    x, y = np.divmod(np.arange(nx * ny), ny)
+    hsv = np.stack(
+        [(x * 170 // max(nx - 1, 1)).astype(np.uint8), np.full(x.shape, 230, np.uint8), (150 + 105 * y // max(ny - 1, 1)).astype(np.uint8)],
+        axis=-1,
+    )
+    return cv2.cvtColor(hsv[None], cv2.COLOR_HSV2RGB)[0].astype(int)
+
+
+def draw_grid_overlay(
+    rig: Rig,
+    *,
+    frame: np.ndarray | None = None,
+    depths_mm: tuple[float, ...] = (50.0, 80.0),
+    depth_range_mm: tuple[float, float] = (40.0, 90.0),
+    scale: int = 2,
+    legend: bool = True,
+) -> np.ndarray:
+    """Draw every beam's epipolar segment and its dots at ``depths_mm`` over ``frame``.
+
+    Parameters
+    ----------
+    rig : Rig
+        The camera and LPU.
+    frame : (H, W) or (H, W, 3) uint8 array, optional
+        Background; a dark canvas of the camera's size if omitted.
+    depths_mm : tuple of float
+        Camera depths (z, mm) at which to mark the dots (filled for the first, rings for the others).
+    depth_range_mm : (float, float)
+        Camera-depth range of the epipolar segments.
+    scale : int
+        Integer magnification of the output (the standard frame is only 256 px wide).
+    legend : bool
+        Write a three-line key in the top-left corner.
+
+    Returns
+    -------
+    (H·scale, W·scale, 3) uint8 array
+        RGB image; the (0, 0) grid corner beam is marked with a white square.
+    """
+    height, width = rig.camera.image_shape
+    if frame is None:
+        canvas = np.full((height, width, 3), 24, np.uint8)
+    else:
+        frame = np.asarray(frame)
+        if frame.shape[:2] != (height, width):
+            raise ValueError(f"frame must have shape {(height, width)} (H, W) for this camera, got {frame.shape}")
+        canvas = frame if frame.ndim == 3 else np.repeat(frame[..., None], 3, axis=-1)
+        canvas = canvas.astype(np.uint8)
+    image = cv2.resize(canvas, (width * scale, height * scale), interpolation=cv2.INTER_NEAREST)
+    colours = _beam_colours(rig.grid_shape)
+
+    def to_image(uv: np.ndarray) -> np.ndarray:
+        return np.round((uv + 0.5) * scale - 0.5).astype(int)
+
+    segments = rig.epipolar_segments(depth_range_mm, samples=12)
+    for n, curve in enumerate(segments.uv_px):
+        curve = curve[np.all(np.isfinite(curve), axis=-1)]
+        if len(curve) >= 2:
+            colour = tuple(int(c * 0.55) for c in colours[n])
+            cv2.polylines(image, [to_image(curve)], False, colour, 1, cv2.LINE_AA)
+    for k, depth in enumerate(depths_mm):
+        hits = rig.beam_hits(Plane.at_depth(depth))
+        for n in np.flatnonzero(hits.inside):
+            centre = tuple(int(v) for v in to_image(hits.uv_px[n]))
+            colour = tuple(int(c) for c in colours[n])
+            if k == 0:
+                cv2.circle(image, centre, max(scale, 2), colour, -1, cv2.LINE_AA)
+            else:
+                cv2.circle(image, centre, max(scale + 1, 3), colour, 1, cv2.LINE_AA)
+        if hits.inside[0]:
+            u, v = to_image(hits.uv_px[0])
+            cv2.rectangle(image, (u - 4, v - 4), (u + 4, v + 4), (255, 255, 255), 1)
+    if legend:
+        depths = ", ".join(f"{d:g}" for d in depths_mm[1:])
+        text = [
+            f"lines: beams over z = {depth_range_mm[0]:g}-{depth_range_mm[1]:g} mm",
+            f"dots: z = {depths_mm[0]:g} mm" + (f"; rings: z = {depths} mm" if depths else ""),
+            "square: beam (0, 0); hue: x index",
+        ]
+        for row, line in enumerate(text):
+            cv2.putText(image, line, (6, 16 + 16 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (220, 220, 220), 1, cv2.LINE_AA)
+    return image
