@@ -1,6 +1,7 @@
 """vocalgrid.datasets: every file format (rig JSON, HLE JSON, MATLAB, sequences), with validating readers."""
 
 from ._files import FileFormatError, atomic_path, atomic_write, provenance, read_json_object
+from .sequence import LABEL_CODES, FrameTruth, Sequence, SequenceFile, SequenceWriter, read_sequence, validate_sequence, write_sequence
 from .rig_files import (
     load_rig,
     read_camera,
@@ -32,4 +33,12 @@ __all__ = [
     "rig_to_dict",
     "rig_from_dict",
     "write_hle_pair",
+    "LABEL_CODES",
+    "FrameTruth",
+    "Sequence",
+    "SequenceFile",
+    "SequenceWriter",
+    "read_sequence",
+    "write_sequence",
+    "validate_sequence",
 ]

@@ -1,0 +1,458 @@
+"""Sequence HDF5 files: one video with its rig and (for simulated videos) complete ground truth.
+
+Layout (``docs/format.md`` has the table)::
+
+    /                      attrs: format, format_version, provenance (JSON), spec (JSON, optional)
+    frames                 (F, H, W) uint8, one chunk per frame, gzip; attrs: fps
+    rig                    attrs: json (our rig JSON document)
+    gt/beam_uv_px          (F, X, Y, 2) float64, distorted pixel of each beam's dot; NaN where not visible
+    gt/beam_xyz_mm         (F, X, Y, 3) float64, first surface hit, camera frame; NaN on a miss
+    gt/beam_visible        (F, X, Y) bool: hit, not occluded, inside image and field of view
+    gt/depth_mm            (F, H, W) float32 z-depth; NaN on background
+    gt/labels              (F, H, W) uint8; attrs: one per code name (LABEL_CODES)
+    gt/surface/<name>/vertices  (F, V, 3) float32 mm, camera frame; <name>/faces (T, 3) int32
+    gt/glottal_area_px     (F,) float64;  gt/glottal_area_mm2  (F,) float64
+
+Files are written through a temporary name and renamed when complete, so an interrupted run leaves no file
+under the final name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vocalgrid.toolkit.geometry import Rig
+
+from ._files import FileFormatError, parse_format_version, provenance
+from .rig_files import rig_from_dict, rig_to_dict
+
+__all__ = [
+    "SEQUENCE_FORMAT",
+    "SEQUENCE_FORMAT_VERSION",
+    "LABEL_CODES",
+    "FrameTruth",
+    "Sequence",
+    "SequenceWriter",
+    "SequenceFile",
+    "write_sequence",
+    "read_sequence",
+    "validate_sequence",
+]
+
+SEQUENCE_FORMAT = "vocalgrid.sequence"
+SEQUENCE_FORMAT_VERSION = "1.0.0"
+
+#: Label codes of ``gt/labels`` (stable: new codes may be added, existing ones never change).
+LABEL_CODES: dict[str, int] = {"background": 0, "glottis": 1, "left_fold": 2, "right_fold": 3, "tissue": 4}
+
+_GZIP_LEVEL = 4
+
+
+@dataclass
+class FrameTruth:
+    """Ground truth of one frame (shapes for an X × Y grid and an H × W image)."""
+
+    beam_uv_px: np.ndarray  # (X, Y, 2)
+    beam_xyz_mm: np.ndarray  # (X, Y, 3)
+    beam_visible: np.ndarray  # (X, Y) bool
+    depth_mm: np.ndarray  # (H, W) float
+    labels: np.ndarray  # (H, W) uint8
+    surfaces_mm: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (V, 3)
+    glottal_area_px: float = float("nan")
+    glottal_area_mm2: float = float("nan")
+
+
+@dataclass
+class Sequence:
+    """A whole sequence in memory. ``gt`` holds arrays named as in the file without the ``gt/`` prefix
+    (``beam_uv_px``, ..., ``surface/left/vertices``, ``surface/left/faces``); empty for real videos."""
+
+    frames: np.ndarray
+    fps: float
+    rig: Rig
+    gt: dict[str, np.ndarray] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+    spec: dict[str, Any] | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frames.shape[0])
+
+
+def _h5py():
+    try:
+        import h5py
+    except ImportError as error:  # pragma: no cover - a declared dependency
+        raise ImportError("reading or writing sequence files needs h5py: pip install h5py") from error
+    return h5py
+
+
+class SequenceWriter:
+    """Write a sequence frame by frame into a temporary file, renamed to ``path`` on :meth:`close`.
+
+    Parameters
+    ----------
+    path : path
+        Final file name (``.h5``).
+    rig : Rig
+        The rig of the recording (stored as our rig JSON).
+    n_frames : int
+        Number of frames F (datasets are pre-allocated).
+    fps : float
+        Frame rate (Hz).
+    with_truth : bool
+        Allocate the ``gt/`` datasets; then every frame needs a :class:`FrameTruth`.
+    surface_faces : mapping of name to (T, 3) int array
+        Faces of the true surfaces (vertices come per frame), e.g. ``{"left": ..., "right": ...}``.
+    provenance_record, spec : dict, optional
+        Stored as JSON attributes.
+
+    Use as a context manager; leaving it by an exception removes the temporary file and writes nothing.
+    """
+
+    def __init__(
+        self,
+        path: os.PathLike[str] | str,
+        *,
+        rig: Rig,
+        n_frames: int,
+        fps: float,
+        with_truth: bool = False,
+        surface_faces: Mapping[str, np.ndarray] | None = None,
+        provenance_record: dict[str, Any] | None = None,
+        spec: dict[str, Any] | None = None,
+    ) -> None:
+        h5py = _h5py()
+        if n_frames < 1:
+            raise ValueError(f"n_frames must be at least 1, got {n_frames}")
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be positive, got {fps}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
+        self._written = np.zeros(n_frames, bool)
+        self._with_truth = with_truth
+        self._finished = False
+        self._file = h5py.File(self._tmp, "w")
+        height, width = rig.camera.image_shape
+        nx, ny = rig.grid_shape
+        f = self._file
+        f.attrs["format"] = SEQUENCE_FORMAT
+        f.attrs["format_version"] = SEQUENCE_FORMAT_VERSION
+        f.attrs["provenance"] = json.dumps(provenance_record if provenance_record is not None else provenance())
+        if spec is not None:
+            f.attrs["spec"] = json.dumps(spec)
+        f.create_group("rig").attrs["json"] = json.dumps(rig_to_dict(rig, provenance_record={}))
+        frames = f.create_dataset(
+            "frames", (n_frames, height, width), np.uint8, chunks=(1, height, width), compression="gzip",
+            compression_opts=_GZIP_LEVEL,
+        )
+        frames.attrs["fps"] = float(fps)
+        self._surface_names: tuple[str, ...] = ()
+        if with_truth:
+            per_frame = dict(chunks=True, compression="gzip", compression_opts=_GZIP_LEVEL)
+            gt = f.create_group("gt")
+            gt.create_dataset("beam_uv_px", (n_frames, nx, ny, 2), np.float64, fillvalue=np.nan, **per_frame)
+            gt.create_dataset("beam_xyz_mm", (n_frames, nx, ny, 3), np.float64, fillvalue=np.nan, **per_frame)
+            gt.create_dataset("beam_visible", (n_frames, nx, ny), bool, **per_frame)
+            gt.create_dataset("depth_mm", (n_frames, height, width), np.float32, fillvalue=np.nan,
+                              chunks=(1, height, width), compression="gzip", compression_opts=_GZIP_LEVEL)
+            labels = gt.create_dataset("labels", (n_frames, height, width), np.uint8,
+                                       chunks=(1, height, width), compression="gzip", compression_opts=_GZIP_LEVEL)
+            for name, code in LABEL_CODES.items():
+                labels.attrs[name] = code
+            gt.create_dataset("glottal_area_px", (n_frames,), np.float64, fillvalue=np.nan)
+            gt.create_dataset("glottal_area_mm2", (n_frames,), np.float64, fillvalue=np.nan)
+            for name, faces in (surface_faces or {}).items():
+                faces = np.asarray(faces, dtype=np.int32)
+                group = gt.create_group(f"surface/{name}")
+                group.create_dataset("faces", data=faces)
+                n_vertices = int(faces.max()) + 1 if faces.size else 0
+                group.create_dataset("vertices", (n_frames, n_vertices, 3), np.float32, fillvalue=np.nan,
+                                     chunks=(1, n_vertices, 3), compression="gzip", compression_opts=_GZIP_LEVEL)
+            self._surface_names = tuple(surface_faces or {})
+
+    def write_frame(self, index: int, frame: np.ndarray, truth: FrameTruth | None = None) -> None:
+        """Store frame ``index`` (H, W) uint8 and, for a ground-truth file, its :class:`FrameTruth`."""
+        frames = self._file["frames"]
+        if not 0 <= index < frames.shape[0]:
+            raise ValueError(f"frame index {index} outside 0..{frames.shape[0] - 1}")
+        frame = np.asarray(frame)
+        if frame.shape != frames.shape[1:] or frame.dtype != np.uint8:
+            raise ValueError(f"frame must be uint8 with shape {frames.shape[1:]}, got {frame.dtype} {frame.shape}")
+        if self._with_truth != (truth is not None):
+            raise ValueError("this file holds ground truth: give a FrameTruth" if self._with_truth else "this file holds no ground truth")
+        frames[index] = frame
+        if truth is not None:
+            gt = self._file["gt"]
+            for name in ("beam_uv_px", "beam_xyz_mm", "beam_visible", "depth_mm", "labels"):
+                value = np.asarray(getattr(truth, name))
+                if value.shape != gt[name].shape[1:]:
+                    raise ValueError(f"FrameTruth.{name} must have shape {gt[name].shape[1:]}, got {value.shape}")
+                gt[name][index] = value
+            gt["glottal_area_px"][index] = truth.glottal_area_px
+            gt["glottal_area_mm2"][index] = truth.glottal_area_mm2
+            if set(truth.surfaces_mm) != set(self._surface_names):
+                raise ValueError(f"FrameTruth.surfaces_mm must hold {sorted(self._surface_names)}, got {sorted(truth.surfaces_mm)}")
+            for name, vertices in truth.surfaces_mm.items():
+                gt[f"surface/{name}/vertices"][index] = vertices
+        self._written[index] = True
+
+    def close(self) -> Path:
+        """Finish: every frame must have been written; the file then appears under its final name."""
+        if self._finished:
+            return self.path
+        missing = np.flatnonzero(~self._written)
+        if missing.size:
+            self.abort()
+            raise ValueError(f"{self.path}: frames {missing[:5].tolist()}{'...' if missing.size > 5 else ''} were never written")
+        self._file.close()
+        os.replace(self._tmp, self.path)
+        self._finished = True
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the temporary file; nothing appears under the final name."""
+        self._finished = True
+        try:
+            self._file.close()
+        finally:
+            self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> SequenceWriter:
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if kind is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def write_sequence(path: os.PathLike[str] | str, sequence: Sequence) -> Path:
+    """Write a whole in-memory :class:`Sequence` (atomically)."""
+    gt = sequence.gt
+    faces = {name.split("/")[1]: gt[name] for name in gt if name.startswith("surface/") and name.endswith("/faces")}
+    with SequenceWriter(
+        path, rig=sequence.rig, n_frames=sequence.n_frames, fps=sequence.fps, with_truth=bool(gt),
+        surface_faces=faces, provenance_record=sequence.provenance or None, spec=sequence.spec,
+    ) as writer:
+        for i in range(sequence.n_frames):
+            truth = None
+            if gt:
+                truth = FrameTruth(
+                    beam_uv_px=gt["beam_uv_px"][i], beam_xyz_mm=gt["beam_xyz_mm"][i], beam_visible=gt["beam_visible"][i],
+                    depth_mm=gt["depth_mm"][i], labels=gt["labels"][i],
+                    surfaces_mm={name: gt[f"surface/{name}/vertices"][i] for name in faces},
+                    glottal_area_px=float(gt["glottal_area_px"][i]), glottal_area_mm2=float(gt["glottal_area_mm2"][i]),
+                )
+            writer.write_frame(i, sequence.frames[i], truth)
+    return Path(path)
+
+
+# ------------------------------------------------------------------------------------------- reading
+
+
+class SequenceFile:
+    """An open, validated sequence file; frames and truth are read on demand.
+
+    >>> with SequenceFile("clip.h5") as seq:          # doctest: +SKIP
+    ...     first = seq.frame(0); uv = seq.truth("beam_uv_px")[0]
+    """
+
+    def __init__(self, path: os.PathLike[str] | str) -> None:
+        h5py = _h5py()
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileFormatError(self.path, None, "no such file")
+        try:
+            self._file = h5py.File(self.path, "r")
+        except OSError as error:
+            raise FileFormatError(self.path, None, f"not a readable HDF5 file (truncated or corrupt?): {error}") from None
+        try:
+            self._check_header()
+        except BaseException:
+            self._file.close()
+            raise
+
+    def _error(self, field_name: str | None, message: str) -> FileFormatError:
+        return FileFormatError(self.path, field_name, message)
+
+    def _check_header(self) -> None:
+        f = self._file
+        fmt = f.attrs.get("format")
+        if isinstance(fmt, bytes):
+            fmt = fmt.decode()
+        if fmt != SEQUENCE_FORMAT:
+            raise self._error("format", f"expected {SEQUENCE_FORMAT!r}, got {fmt!r}")
+        version = f.attrs.get("format_version")
+        parse_format_version(self.path, version.decode() if isinstance(version, bytes) else version, supported_major=1)
+        if "frames" not in f:
+            raise self._error("frames", "missing")
+        frames = f["frames"]
+        if frames.ndim != 3 or frames.dtype != np.uint8:
+            raise self._error("frames", f"must be (F, H, W) uint8, got {frames.dtype} {frames.shape}")
+        fps = frames.attrs.get("fps")
+        if fps is None or not np.isfinite(fps) or fps <= 0:
+            raise self._error("frames.attrs.fps", f"must be a positive frame rate, got {fps!r}")
+        if "rig" not in f or "json" not in f["rig"].attrs:
+            raise self._error("rig", "missing (the rig JSON attribute rig.attrs['json'])")
+        try:
+            rig_document = json.loads(f["rig"].attrs["json"])
+        except (TypeError, ValueError) as error:
+            raise self._error("rig", f"not JSON ({error})") from None
+        try:
+            self.rig = rig_from_dict(rig_document, self.path)
+        except FileFormatError as error:
+            raise self._error(f"rig.{error.field}" if error.field else "rig", error.reason) from None
+        if self.rig.camera.image_shape != frames.shape[1:]:
+            raise self._error("frames", f"frame size {frames.shape[1:]} (H, W) differs from the rig's camera {self.rig.camera.image_shape}")
+        self.fps = float(fps)
+        self.n_frames = int(frames.shape[0])
+        self.provenance = self._json_attr("provenance") or {}
+        self.spec = self._json_attr("spec")
+        if "gt" in f:
+            self._check_truth_shapes()
+
+    def _json_attr(self, name: str) -> Any:
+        if name not in self._file.attrs:
+            return None
+        try:
+            return json.loads(self._file.attrs[name])
+        except (TypeError, ValueError):
+            raise self._error(name, "not JSON") from None
+
+    def _check_truth_shapes(self) -> None:
+        gt = self._file["gt"]
+        F, (H, W), (X, Y) = self.n_frames, self.rig.camera.image_shape, self.rig.grid_shape
+        expected = {
+            "beam_uv_px": ((F, X, Y, 2), "f"),
+            "beam_xyz_mm": ((F, X, Y, 3), "f"),
+            "beam_visible": ((F, X, Y), "b"),
+            "depth_mm": ((F, H, W), "f"),
+            "labels": ((F, H, W), "u"),
+            "glottal_area_px": ((F,), "f"),
+            "glottal_area_mm2": ((F,), "f"),
+        }
+        for name, (shape, kind) in expected.items():
+            if name not in gt:
+                raise self._error(f"gt/{name}", "missing")
+            if gt[name].shape != shape or gt[name].dtype.kind != kind:
+                raise self._error(f"gt/{name}", f"must have shape {shape} and kind {kind!r}, got {gt[name].shape} {gt[name].dtype}")
+        for name in self.surface_names():
+            group = gt[f"surface/{name}"]
+            if "faces" not in group or "vertices" not in group:
+                raise self._error(f"gt/surface/{name}", "needs 'faces' and 'vertices'")
+            faces, vertices = group["faces"], group["vertices"]
+            if faces.ndim != 2 or faces.shape[1] != 3 or vertices.ndim != 3 or vertices.shape[0] != F or vertices.shape[2] != 3:
+                raise self._error(f"gt/surface/{name}", f"faces must be (T, 3) and vertices (F, V, 3), got {faces.shape}, {vertices.shape}")
+
+    # -------------------------------------------------------------- access
+
+    @property
+    def has_truth(self) -> bool:
+        return "gt" in self._file
+
+    def surface_names(self) -> list[str]:
+        gt = self._file.get("gt")
+        return sorted(gt["surface"]) if gt is not None and "surface" in gt else []
+
+    def frame(self, index: int) -> np.ndarray:
+        """Frame ``index`` as (H, W) uint8."""
+        return self._read("frames", index)
+
+    def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Frames ``start:stop`` as (F', H, W) uint8."""
+        return self._read("frames", slice(start, stop))
+
+    def iter_frames(self) -> Iterator[np.ndarray]:
+        for i in range(self.n_frames):
+            yield self.frame(i)
+
+    def truth(self, name: str, index: int | slice = slice(None)) -> np.ndarray:
+        """Ground-truth array ``gt/<name>`` (e.g. ``"beam_uv_px"``, ``"surface/left/vertices"``)."""
+        if not self.has_truth:
+            raise self._error("gt", "this sequence holds no ground truth (a real recording?)")
+        if name not in self._file["gt"]:
+            raise self._error(f"gt/{name}", "missing")
+        return self._read(f"gt/{name}", index)
+
+    def _read(self, name: str, index: int | slice) -> np.ndarray:
+        try:
+            return np.asarray(self._file[name][index])
+        except (OSError, RuntimeError) as error:  # a truncated or damaged chunk
+            raise self._error(name, f"cannot be read (damaged file?): {error}") from None
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> SequenceFile:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_sequence(path: os.PathLike[str] | str) -> Sequence:
+    """Read a whole sequence file into memory (validated)."""
+    with SequenceFile(path) as seq:
+        gt: dict[str, np.ndarray] = {}
+        if seq.has_truth:
+            for name in ("beam_uv_px", "beam_xyz_mm", "beam_visible", "depth_mm", "labels", "glottal_area_px", "glottal_area_mm2"):
+                gt[name] = seq.truth(name)
+            for name in seq.surface_names():
+                gt[f"surface/{name}/vertices"] = seq.truth(f"surface/{name}/vertices")
+                gt[f"surface/{name}/faces"] = seq.truth(f"surface/{name}/faces")
+        return Sequence(frames=seq.frames(), fps=seq.fps, rig=seq.rig, gt=gt, provenance=seq.provenance, spec=seq.spec)
+
+
+def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
+    """All problems found in a sequence file (empty list = valid): schema, shapes, NaN rules, versions.
+
+    NaN rules: a visible beam has a finite pixel and 3-D hit, and its pixel is inside the image; a beam that
+    is not visible has a NaN pixel; every surface vertex is finite; labels use known codes.
+    """
+    try:
+        seq = SequenceFile(path)
+    except FileFormatError as error:
+        return [str(error)]
+    problems: list[str] = []
+    with seq:
+        try:
+            frames_ok = seq.frames()  # reads every chunk: damage shows here
+            del frames_ok
+            if seq.has_truth:
+                visible = seq.truth("beam_visible")
+                uv = seq.truth("beam_uv_px")
+                xyz = seq.truth("beam_xyz_mm")
+                finite_uv = np.all(np.isfinite(uv), axis=-1)
+                if np.any(visible & ~finite_uv):
+                    problems.append(f"{seq.path}: gt/beam_uv_px: {int(np.sum(visible & ~finite_uv))} visible beams have no pixel")
+                if np.any(visible & ~np.all(np.isfinite(xyz), axis=-1)):
+                    problems.append(f"{seq.path}: gt/beam_xyz_mm: visible beams without a 3-D hit")
+                if np.any(~visible & finite_uv):
+                    problems.append(f"{seq.path}: gt/beam_uv_px: {int(np.sum(~visible & finite_uv))} beams that are not visible have a pixel (must be NaN)")
+                inside = seq.rig.camera.contains(uv)
+                if np.any(visible & ~inside):
+                    problems.append(f"{seq.path}: gt/beam_uv_px: visible beams outside the image")
+                labels = seq.truth("labels")
+                unknown = np.setdiff1d(np.unique(labels), list(LABEL_CODES.values()))
+                if unknown.size:
+                    problems.append(f"{seq.path}: gt/labels: unknown codes {unknown.tolist()}")
+                for name in seq.surface_names():
+                    vertices = seq.truth(f"surface/{name}/vertices")
+                    faces = seq.truth(f"surface/{name}/faces")
+                    if not np.all(np.isfinite(vertices)):
+                        problems.append(f"{seq.path}: gt/surface/{name}/vertices: NaN vertices (frames never written?)")
+                    if faces.size and (faces.min() < 0 or faces.max() >= vertices.shape[1]):
+                        problems.append(f"{seq.path}: gt/surface/{name}/faces: indices outside the vertex array")
+        except FileFormatError as error:
+            problems.append(str(error))
+    return problems
