@@ -1,0 +1,497 @@
+"""Larynx anatomy for the simulator: extruded M5 vocal folds and the tissue around them, as triangle meshes.
+
+Pure numpy (no renderer); the renderer gives each :class:`Mesh` a material and a label code by its
+``kind``.
+
+Larynx frame
+------------
+Right-handed, mm, the anatomical LPS axes:
+
+- ``x`` lateral, **+x towards the patient's left**: the left fold lies at ``x > 0``, the right fold at
+  ``x < 0``; the glottal midline is the plane ``x = 0``.
+- ``y`` anterior–posterior, **+y posterior**: the anterior commissure is at ``y = 0``, the posterior
+  (arytenoid) end of the folds at ``y = length_mm``.
+- ``z`` vertical, **+z superior** (towards the camera above the larynx); the superior surface of the folds
+  at rest lies at ``z = 0``, the trachea below at ``z < 0``.
+
+A fold's profile point ``(x_p, z_p)`` (see :mod:`vocalgrid.toolkit.vocalfold.m5`: ``x_p`` lateral
+distance from the medial tip, ``z_p`` height) at A–P position ``y`` sits at
+``(side·(g(y) + x_p), y, z_p)`` with ``side = +1`` for the left and ``−1`` for the right fold and
+``g(y)`` the prephonatory half-gap, linear from ``anterior_half_gap_mm`` to ``posterior_half_gap_mm``.
+The right fold is the exact mirror image (x → −x) of the left one.
+
+Meshes
+------
+- ``left_fold`` / ``right_fold`` (:class:`FoldMesh`): the extruded profile, closed by two end caps; a
+  watertight triangle mesh with outward normals. Vertex ``j·P + i`` (``j`` the A–P row, ``i`` the
+  profile sample) sits at profile arclength ``profile_s_mm[·]`` and A–P coordinate ``ap_y_mm[·]``; the
+  last two vertices are the centres of the anterior and posterior caps (``profile_s_mm`` NaN).
+- ``larynx_wall`` (kind ``"tissue"``): a sheet around the glottis that starts tucked under the folds'
+  superior surfaces and rises over the ventricular folds to the laryngeal wall, so that a camera above
+  sees tissue everywhere except through the glottis. Normals face the lumen (up).
+- ``trachea`` (kind ``"trachea"``): an elliptic tube closed at the bottom, below the glottis; normals face
+  the lumen (inwards, and up at the bottom cap).
+
+The tissue shapes are plausible, not measured: they exist so that the rendered view is a larynx and not
+folds floating in a void.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from vocalgrid.toolkit.vocalfold import M5Profile
+
+__all__ = ["MESH_KINDS", "FoldMesh", "Larynx", "LarynxParams", "Mesh", "MeshKind", "build_larynx"]
+
+MeshKind = Literal["left_fold", "right_fold", "tissue", "trachea"]
+#: The accepted values of :attr:`Mesh.kind`.
+MESH_KINDS: tuple[str, ...] = ("left_fold", "right_fold", "tissue", "trachea")
+
+#: Fewest rows (outward steps) of the larynx wall mesh; see :func:`_wall_cross_section`.
+_WALL_SAMPLES = 48
+
+
+def _frozen(array: np.ndarray, dtype: type) -> np.ndarray:
+    array = np.ascontiguousarray(array, dtype=dtype)
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A named triangle mesh in the larynx frame.
+
+    Parameters
+    ----------
+    name : str
+        Unique name in the scene (``"left_fold"``, ``"right_fold"``, ``"larynx_wall"``, ``"trachea"``).
+    kind : {"left_fold", "right_fold", "tissue", "trachea"}
+        What the mesh is, for materials and label codes.
+    vertices_mm : ndarray of shape (V, 3)
+        Vertex positions, larynx frame, mm (float64).
+    faces : ndarray of shape (F, 3)
+        Vertex indices (int32) of each triangle, counter-clockwise seen from the side the normal points to.
+    """
+
+    name: str
+    kind: MeshKind
+    vertices_mm: np.ndarray
+    faces: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.kind not in MESH_KINDS:
+            raise ValueError(f"Mesh.kind must be one of {MESH_KINDS}, got {self.kind!r}")
+        vertices = np.asarray(self.vertices_mm, dtype=float)
+        if vertices.ndim != 2 or vertices.shape[1] != 3 or not np.all(np.isfinite(vertices)):
+            raise ValueError(f"Mesh.vertices_mm must be a finite (V, 3) array, got shape {vertices.shape}")
+        faces = np.asarray(self.faces)
+        if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer):
+            raise ValueError(f"Mesh.faces must be an integer (F, 3) array, got {faces.dtype} {faces.shape}")
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise ValueError(
+                f"Mesh.faces must index the {len(vertices)} vertices, got range [{faces.min()}, {faces.max()}]"
+            )
+        object.__setattr__(self, "vertices_mm", _frozen(vertices, np.float64))
+        object.__setattr__(self, "faces", _frozen(faces, np.int32))
+
+    def face_normals(self, vertices_mm: np.ndarray | None = None) -> np.ndarray:
+        """Unit face normals, shape (F, 3), of this mesh or of the same faces on ``vertices_mm`` (V, 3)."""
+        v = self.vertices_mm if vertices_mm is None else np.asarray(vertices_mm, dtype=float)
+        a, b, c = (v[self.faces[:, k]] for k in range(3))
+        normal = np.cross(b - a, c - a)
+        return normal / np.linalg.norm(normal, axis=1, keepdims=True)
+
+    def face_areas_mm2(self, vertices_mm: np.ndarray | None = None) -> np.ndarray:
+        """Triangle areas (mm²), shape (F,), of this mesh or of the same faces on ``vertices_mm``."""
+        v = self.vertices_mm if vertices_mm is None else np.asarray(vertices_mm, dtype=float)
+        a, b, c = (v[self.faces[:, k]] for k in range(3))
+        return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class FoldMesh(Mesh):
+    """A vocal-fold mesh that knows where each vertex sits on the M5 profile, so motion can move it.
+
+    Parameters
+    ----------
+    profile : M5Profile
+        The cross-section that was extruded.
+    profile_s_mm : ndarray of shape (V,)
+        Profile arclength of each vertex (mm); NaN for the two cap centres.
+    ap_y_mm : ndarray of shape (V,)
+        A–P coordinate of each vertex (mm), ``0 … length_mm``.
+    ring_shape : tuple of int
+        ``(n_ap, n_profile)``: the first ``n_ap·n_profile`` vertices form rows of constant ``y``
+        (``vertices_mm[:n_ap*n_profile].reshape(n_ap, n_profile, 3)``).
+    length_mm : float
+        A–P length of the fold (mm).
+    """
+
+    profile: M5Profile
+    profile_s_mm: np.ndarray
+    ap_y_mm: np.ndarray
+    ring_shape: tuple[int, int]
+    length_mm: float
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.kind not in ("left_fold", "right_fold"):
+            raise ValueError(f"FoldMesh.kind must be 'left_fold' or 'right_fold', got {self.kind!r}")
+        count = len(self.vertices_mm)
+        for name in ("profile_s_mm", "ap_y_mm"):
+            values = np.asarray(getattr(self, name), dtype=float)
+            if values.shape != (count,):
+                raise ValueError(f"FoldMesh.{name} must have shape ({count},), got {values.shape}")
+            object.__setattr__(self, name, _frozen(values, np.float64))
+        n_ap, n_profile = self.ring_shape
+        if n_ap * n_profile > count:
+            raise ValueError(f"FoldMesh.ring_shape {self.ring_shape} needs more than the {count} vertices")
+
+    @property
+    def side(self) -> int:
+        """``+1`` for the left fold (at x > 0), ``−1`` for the right fold (x < 0)."""
+        return 1 if self.kind == "left_fold" else -1
+
+    @property
+    def ring_count(self) -> int:
+        """Number of vertices on the extruded surface (all but the cap centres)."""
+        return self.ring_shape[0] * self.ring_shape[1]
+
+    @property
+    def ap_rows_mm(self) -> np.ndarray:
+        """A–P coordinate of each row of the extruded surface, shape (n_ap,), mm."""
+        return self.ap_y_mm[: self.ring_count : self.ring_shape[1]]
+
+
+@dataclass(frozen=True)
+class LarynxParams:
+    """Geometry and resolution of the simulated larynx (mm).
+
+    Parameters
+    ----------
+    profile : M5Profile
+        Fold cross-section (both folds).
+    length_mm : float
+        A–P length of the folds, > 0.
+    anterior_half_gap_mm, posterior_half_gap_mm : float
+        Prephonatory half-gap (medial tip to midline) at ``y = 0`` and at ``y = length_mm``, ≥ 0; linear in
+        between (a posterior opening when the posterior value is larger, as in Titze's ξ0).
+    max_chord_mm : float
+        Largest profile step of the fold meshes (arcs and lines), > 0.
+    ap_spacing_mm : float
+        Largest A–P step of the fold meshes, > 0.
+    ventricular_inset_mm : float
+        How far (from the folds' lateral walls, medially) the larynx wall reaches under the folds' superior
+        surfaces; it emerges through them about a third of the way in and so covers that lateral band.
+    commissure_inset_mm : float
+        How far the larynx wall reaches past the folds' anterior and posterior ends (covering the glottis
+        there).
+    tuck_depth_mm : float
+        Depth below ``z = 0`` of the larynx wall's inner edge, hidden under the folds' superior surfaces.
+    ventricular_height_mm : float
+        Height of the ventricular-fold crest above the superior fold surface.
+    wall_height_mm, wall_reach_mm : float
+        Height of the larynx wall's outer rim, and its horizontal distance from the inner edge.
+    trachea_length_mm : float
+        Length of the trachea tube below the folds.
+    tissue_spacing_mm : float
+        Largest step of the tissue and trachea meshes, > 0.
+    """
+
+    profile: M5Profile = field(default_factory=M5Profile)
+    length_mm: float = 15.0
+    anterior_half_gap_mm: float = 0.05
+    posterior_half_gap_mm: float = 0.3
+    max_chord_mm: float = 0.05
+    ap_spacing_mm: float = 0.2
+    ventricular_inset_mm: float = 3.0
+    commissure_inset_mm: float = 0.3
+    tuck_depth_mm: float = 0.3
+    ventricular_height_mm: float = 2.0
+    wall_height_mm: float = 8.0
+    wall_reach_mm: float = 10.0
+    trachea_length_mm: float = 30.0
+    tissue_spacing_mm: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.profile, M5Profile):
+            raise ValueError(f"LarynxParams.profile must be an M5Profile, got {type(self.profile).__name__}")
+        positive = (
+            "length_mm",
+            "max_chord_mm",
+            "ap_spacing_mm",
+            "ventricular_inset_mm",
+            "commissure_inset_mm",
+            "tuck_depth_mm",
+            "ventricular_height_mm",
+            "wall_height_mm",
+            "wall_reach_mm",
+            "trachea_length_mm",
+            "tissue_spacing_mm",
+        )
+        for name in positive + ("anterior_half_gap_mm", "posterior_half_gap_mm"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+                raise ValueError(f"LarynxParams.{name} must be a finite number, got {value!r}")
+            minimum_ok = value > 0 if name in positive else value >= 0
+            if not minimum_ok:
+                raise ValueError(
+                    f"LarynxParams.{name} must be {'> 0' if name in positive else '≥ 0'}, got {value!r}"
+                )
+        superior_medial_x = self.profile.landmarks().superior_medial.xz_mm[0]
+        if self.ventricular_inset_mm >= self.profile.depth_mm - superior_medial_x:
+            raise ValueError(
+                f"LarynxParams.ventricular_inset_mm must be < the flat superior surface's width "
+                f"{self.profile.depth_mm - superior_medial_x:.4g} mm, got {self.ventricular_inset_mm!r}"
+            )
+        if 2 * self.commissure_inset_mm >= self.length_mm:
+            raise ValueError(
+                f"LarynxParams.commissure_inset_mm must be < length_mm / 2, got {self.commissure_inset_mm!r}"
+            )
+        if self.wall_reach_mm <= self.ventricular_inset_mm + 1.0:
+            raise ValueError(
+                f"LarynxParams.wall_reach_mm must exceed ventricular_inset_mm + 1 mm, got {self.wall_reach_mm!r}"
+            )
+
+    def half_gap_mm(self, y_mm: np.ndarray | float) -> np.ndarray:
+        """Prephonatory half-gap ``g(y)`` (mm) at A–P position ``y_mm`` (any shape), linear along A–P."""
+        fraction = np.asarray(y_mm, dtype=float) / self.length_mm
+        return self.anterior_half_gap_mm + (self.posterior_half_gap_mm - self.anterior_half_gap_mm) * fraction
+
+
+@dataclass(frozen=True, eq=False)
+class Larynx:
+    """The simulated larynx at rest: both folds, the larynx wall and the trachea (larynx frame, mm)."""
+
+    params: LarynxParams
+    left_fold: FoldMesh
+    right_fold: FoldMesh
+    tissue: Mesh
+    trachea: Mesh
+
+    @property
+    def meshes(self) -> tuple[Mesh, ...]:
+        """All meshes: left fold, right fold, larynx wall, trachea."""
+        return (self.left_fold, self.right_fold, self.tissue, self.trachea)
+
+    def fold(self, kind: str) -> FoldMesh:
+        """The fold of ``kind`` (``"left_fold"`` or ``"right_fold"``)."""
+        if kind == "left_fold":
+            return self.left_fold
+        if kind == "right_fold":
+            return self.right_fold
+        raise ValueError(f"kind must be 'left_fold' or 'right_fold', got {kind!r}")
+
+
+def build_larynx(params: LarynxParams | None = None) -> Larynx:
+    """Build the larynx meshes at rest.
+
+    Parameters
+    ----------
+    params : LarynxParams, optional
+        Geometry and resolution; the defaults when omitted.
+
+    Returns
+    -------
+    Larynx
+        Left and right fold (:class:`FoldMesh`), larynx wall (kind ``"tissue"``) and trachea, in the
+        larynx frame (see the module docstring).
+
+    Examples
+    --------
+    >>> larynx = build_larynx(LarynxParams(length_mm=15.0, ap_spacing_mm=0.25))
+    >>> larynx.left_fold.vertices_mm.shape[1]
+    3
+    """
+    params = LarynxParams() if params is None else params
+    return Larynx(
+        params=params,
+        left_fold=_extrude_fold(params, side=1),
+        right_fold=_extrude_fold(params, side=-1),
+        tissue=_larynx_wall(params),
+        trachea=_trachea(params),
+    )
+
+
+# --- folds ---------------------------------------------------------------------------------------------
+
+
+def _grid_faces(n_rows: int, n_cols: int, *, wrap_cols: bool) -> np.ndarray:
+    """Two triangles per cell of a row-major vertex grid: ``(r,c), (r+1,c), (r,c+1)`` and its partner.
+
+    With ``(r, c)`` at ``p + r·b + c·a`` the triangles' normals point along ``b × a``.
+    """
+    cols = n_cols if wrap_cols else n_cols - 1
+    r, c = np.meshgrid(np.arange(n_rows - 1), np.arange(cols), indexing="ij")
+    c_next = (c + 1) % n_cols
+    v00, v01 = r * n_cols + c, r * n_cols + c_next
+    v10, v11 = (r + 1) * n_cols + c, (r + 1) * n_cols + c_next
+    first = np.stack([v00, v10, v01], axis=-1).reshape(-1, 3)
+    second = np.stack([v01, v10, v11], axis=-1).reshape(-1, 3)
+    return np.concatenate([first, second])
+
+
+def _polygon_centroid(xz: np.ndarray) -> np.ndarray:
+    """Area centroid of a closed polygon, shape (2,)."""
+    x, z = xz[:, 0], xz[:, 1]
+    x1, z1 = np.roll(x, -1), np.roll(z, -1)
+    cross = x * z1 - x1 * z
+    area = 0.5 * cross.sum()
+    return np.array([((x + x1) * cross).sum(), ((z + z1) * cross).sum()]) / (6.0 * area)
+
+
+def _extrude_fold(params: LarynxParams, side: int) -> FoldMesh:
+    """Extrude the profile along y into a closed fold mesh on ``side`` (+1 left, −1 right)."""
+    s_mm = params.profile.sample_s_mm(params.max_chord_mm)
+    xz = params.profile.point_at(s_mm)
+    n_profile = len(s_mm)
+    n_ap = max(2, math.ceil(params.length_mm / params.ap_spacing_mm - 1e-9) + 1)
+    y_mm = np.linspace(0.0, params.length_mm, n_ap)
+    gap = params.half_gap_mm(y_mm)
+
+    ring = np.empty((n_ap, n_profile, 3))
+    ring[..., 0] = side * (gap[:, None] + xz[None, :, 0])
+    ring[..., 1] = y_mm[:, None]
+    ring[..., 2] = xz[None, :, 1]
+    centre = _polygon_centroid(xz)
+    caps = np.array(
+        [
+            [side * (gap[0] + centre[0]), 0.0, centre[1]],
+            [side * (gap[-1] + centre[0]), params.length_mm, centre[1]],
+        ]
+    )
+    vertices = np.concatenate([ring.reshape(-1, 3), caps])
+
+    # The profile runs counter-clockwise in (lateral, up); with rows along +y, b × a is outward for side +1.
+    faces = [_grid_faces(n_ap, n_profile, wrap_cols=True)]
+    i = np.arange(n_profile)
+    i_next = (i + 1) % n_profile
+    anterior, posterior = n_ap * n_profile, n_ap * n_profile + 1
+    last_row = (n_ap - 1) * n_profile
+    faces.append(np.stack([np.full(n_profile, anterior), i, i_next], axis=-1))  # normal −y
+    faces.append(np.stack([np.full(n_profile, posterior), last_row + i_next, last_row + i], axis=-1))  # +y
+    faces = np.concatenate(faces)
+    if side < 0:  # mirroring flips the orientation
+        faces = faces[:, [0, 2, 1]]
+
+    return FoldMesh(
+        name="left_fold" if side > 0 else "right_fold",
+        kind="left_fold" if side > 0 else "right_fold",
+        vertices_mm=vertices,
+        faces=faces,
+        profile=params.profile,
+        profile_s_mm=np.concatenate([np.tile(s_mm, n_ap), [np.nan, np.nan]]),
+        ap_y_mm=np.concatenate([np.repeat(y_mm, n_profile), [0.0, params.length_mm]]),
+        ring_shape=(n_ap, n_profile),
+        length_mm=float(params.length_mm),
+    )
+
+
+# --- larynx wall ---------------------------------------------------------------------------------------
+
+
+def _rounded_rectangle(half_x: float, y_range: tuple[float, float], radius: float, spacing: float):
+    """Counter-clockwise (seen from +z) rounded rectangle: points (N, 2) and outward unit normals (N, 2).
+
+    The shape spans ``|x| ≤ half_x`` and ``y_range``; its corners are quarter circles of ``radius``.
+    Samples are equally spaced in arclength, at most ``spacing`` apart, from the low-y end of the +x side.
+    """
+    centre_y = (y_range[0] + y_range[1]) / 2
+    inner = np.array([half_x - radius, (y_range[1] - y_range[0]) / 2 - radius])
+    # Corner centres counter-clockwise from (+x, +y); side k runs from corner k−1 to corner k with normal
+    # at angle k·π/2, then corner k turns through a quarter circle.
+    centres = inner * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]])
+    side_lengths = 2 * inner[[1, 0, 1, 0]]
+    lengths = np.ravel([[side, math.pi / 2 * radius] for side in side_lengths])
+    starts = np.concatenate([[0.0], np.cumsum(lengths)])
+    count = max(8, math.ceil(starts[-1] / spacing))
+    u = starts[-1] * np.arange(count) / count
+    piece = np.clip(np.searchsorted(starts, u, side="right") - 1, 0, len(lengths) - 1)
+    local = u - starts[piece]
+    k = piece // 2
+    on_corner = piece % 2 == 1
+    angle = k * math.pi / 2 + np.where(on_corner, local / radius, 0.0)
+    normals = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    along = np.stack([-normals[:, 1], normals[:, 0]], axis=-1)  # counter-clockwise direction of a side
+    side_start = centres[(k - 1) % 4] + radius * normals
+    points = np.where(
+        on_corner[:, None],
+        centres[k] + radius * normals,
+        side_start + np.where(on_corner, 0.0, local)[:, None] * along,
+    )
+    points[:, 1] += centre_y
+    return points, normals
+
+
+def _wall_cross_section(params: LarynxParams) -> tuple[np.ndarray, np.ndarray]:
+    """Outward distance ``d`` (mm) from the wall's inner edge and height ``z`` (mm), each shape (R,).
+
+    Knots: the tucked inner edge, emergence through the superior fold surface, the ventricular-fold crest
+    1 mm past the folds' lateral wall, a shallow dip, and the outer rim; joined by a monotone cubic (C1).
+    """
+    inset = params.ventricular_inset_mm
+    d_knots = np.array([0.0, inset / 3, inset + 1.0, inset + 2.5, params.wall_reach_mm])
+    if d_knots[3] >= d_knots[4]:
+        d_knots[3] = 0.5 * (d_knots[2] + d_knots[4])
+    h = params.ventricular_height_mm
+    z_knots = np.array([-params.tuck_depth_mm, 0.0, h, 0.8 * h, params.wall_height_mm])
+    count = max(_WALL_SAMPLES, math.ceil(params.wall_reach_mm / params.tissue_spacing_mm) + 1)
+    d = np.linspace(0.0, params.wall_reach_mm, count)
+    return d, PchipInterpolator(d_knots, z_knots)(d)
+
+
+def _larynx_wall(params: LarynxParams) -> Mesh:
+    """The tissue sheet around the glottis; a height field over the rounded ring outside its inner edge."""
+    depth = params.profile.depth_mm
+    inner_half_x = (
+        min(params.anterior_half_gap_mm, params.posterior_half_gap_mm) + depth - params.ventricular_inset_mm
+    )
+    y_range = (params.commissure_inset_mm, params.length_mm - params.commissure_inset_mm)
+    radius = min(2.0, inner_half_x, (y_range[1] - y_range[0]) / 2)
+    edge, normal = _rounded_rectangle(inner_half_x, y_range, radius, params.tissue_spacing_mm)
+    d, z = _wall_cross_section(params)
+    # Rows: one per outward distance; columns: around the edge.
+    xy = edge[None, :, :] + d[:, None, None] * normal[None, :, :]
+    vertices = np.concatenate([xy, np.broadcast_to(z[:, None, None], xy.shape[:2] + (1,))], axis=-1)
+    # Rows step outward (b ≈ normal), columns counter-clockwise (a): b × a points up (+z).
+    faces = _grid_faces(len(d), len(edge), wrap_cols=True)
+    return Mesh(name="larynx_wall", kind="tissue", vertices_mm=vertices.reshape(-1, 3), faces=faces)
+
+
+def _trachea(params: LarynxParams) -> Mesh:
+    """An elliptic tube below the folds, closed at the bottom, normals towards the lumen."""
+    profile = params.profile
+    bottom_of_folds = profile.landmarks().inferior_lateral.xz_mm[1]
+    top = bottom_of_folds + 1.0  # starts inside the folds' lower corners: no seam to see through
+    half_x = min(params.anterior_half_gap_mm, params.posterior_half_gap_mm) + profile.depth_mm
+    half_y = params.length_mm / 2 + 1.0
+    spacing = params.tissue_spacing_mm
+    # Ramanujan's perimeter of the ellipse sets the number of samples around.
+    h = ((half_x - half_y) / (half_x + half_y)) ** 2
+    perimeter = math.pi * (half_x + half_y) * (1 + 3 * h / (10 + math.sqrt(4 - 3 * h)))
+    n_around = max(16, math.ceil(perimeter / spacing))
+    angle = 2 * math.pi * np.arange(n_around) / n_around
+    ellipse = np.stack([half_x * np.cos(angle), params.length_mm / 2 + half_y * np.sin(angle)], axis=-1)
+    n_rows = max(2, math.ceil(params.trachea_length_mm / (4 * spacing)) + 1)
+    z = np.linspace(top, top - params.trachea_length_mm, n_rows)
+    tube = np.concatenate(
+        [
+            np.broadcast_to(ellipse, (n_rows, n_around, 2)),
+            np.broadcast_to(z[:, None, None], (n_rows, n_around, 1)),
+        ],
+        axis=-1,
+    )
+    # Rows step down (b = −z), columns counter-clockwise (a): a × b points inwards, so swap the winding.
+    faces = _grid_faces(n_rows, n_around, wrap_cols=True)[:, [0, 2, 1]]
+    centre_index = n_rows * n_around
+    last = (n_rows - 1) * n_around
+    k = np.arange(n_around)
+    cap = np.stack([np.full(n_around, centre_index), last + k, last + (k + 1) % n_around], axis=-1)  # up
+    vertices = np.concatenate([tube.reshape(-1, 3), [[0.0, params.length_mm / 2, z[-1]]]])
+    return Mesh(name="trachea", kind="trachea", vertices_mm=vertices, faces=np.concatenate([faces, cap]))
