@@ -8,6 +8,7 @@ Layout (``docs/format.md`` has the table)::
     gt/beam_uv_px          (F, X, Y, 2) float64, distorted pixel of each beam's dot; NaN where not visible
     gt/beam_xyz_mm         (F, X, Y, 3) float64, first surface hit, camera frame; NaN on a miss
     gt/beam_visible        (F, X, Y) bool: hit, not occluded, inside image and field of view
+    gt/beam_label          (F, X, Y) uint8 label code of the surface each beam hits (0 = miss); optional
     gt/depth_mm            (F, H, W) float32 z-depth; NaN on background
     gt/labels              (F, H, W) uint8; attrs: one per code name (LABEL_CODES)
     gt/surface/<name>/vertices  (F, V, 3) float32 mm, camera frame; <name>/faces (T, 3) int32
@@ -65,6 +66,7 @@ class FrameTruth:
     depth_mm: np.ndarray  # (H, W) float
     labels: np.ndarray  # (H, W) uint8
     surfaces_mm: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (V, 3)
+    beam_label: np.ndarray | None = None  # (X, Y) uint8 label code of the surface hit, 0 on a miss
     glottal_area_px: float = float("nan")
     glottal_area_mm2: float = float("nan")
 
@@ -162,6 +164,7 @@ class SequenceWriter:
             gt.create_dataset("beam_uv_px", (n_frames, nx, ny, 2), np.float64, fillvalue=np.nan, **per_frame)
             gt.create_dataset("beam_xyz_mm", (n_frames, nx, ny, 3), np.float64, fillvalue=np.nan, **per_frame)
             gt.create_dataset("beam_visible", (n_frames, nx, ny), bool, **per_frame)
+            gt.create_dataset("beam_label", (n_frames, nx, ny), np.uint8, **per_frame)
             gt.create_dataset("depth_mm", (n_frames, height, width), np.float32, fillvalue=np.nan,
                               chunks=(1, height, width), compression="gzip", compression_opts=_GZIP_LEVEL)
             labels = gt.create_dataset("labels", (n_frames, height, width), np.uint8,
@@ -197,6 +200,8 @@ class SequenceWriter:
                 if value.shape != gt[name].shape[1:]:
                     raise ValueError(f"FrameTruth.{name} must have shape {gt[name].shape[1:]}, got {value.shape}")
                 gt[name][index] = value
+            if truth.beam_label is not None:
+                gt["beam_label"][index] = truth.beam_label
             gt["glottal_area_px"][index] = truth.glottal_area_px
             gt["glottal_area_mm2"][index] = truth.glottal_area_mm2
             if set(truth.surfaces_mm) != set(self._surface_names):
@@ -204,6 +209,10 @@ class SequenceWriter:
             for name, vertices in truth.surfaces_mm.items():
                 gt[f"surface/{name}/vertices"][index] = vertices
         self._written[index] = True
+
+    def set_provenance(self, record: dict[str, Any]) -> None:
+        """Replace the provenance record (e.g. to add what was only known after the first frame)."""
+        self._file.attrs["provenance"] = json.dumps(record)
 
     def close(self) -> Path:
         """Finish: every frame must have been written; the file then appears under its final name."""
@@ -250,6 +259,7 @@ def write_sequence(path: os.PathLike[str] | str, sequence: Sequence) -> Path:
                 truth = FrameTruth(
                     beam_uv_px=gt["beam_uv_px"][i], beam_xyz_mm=gt["beam_xyz_mm"][i], beam_visible=gt["beam_visible"][i],
                     depth_mm=gt["depth_mm"][i], labels=gt["labels"][i],
+                    beam_label=gt["beam_label"][i] if "beam_label" in gt else None,
                     surfaces_mm={name: gt[f"surface/{name}/vertices"][i] for name in faces},
                     glottal_area_px=float(gt["glottal_area_px"][i]), glottal_area_mm2=float(gt["glottal_area_mm2"][i]),
                 )
@@ -360,6 +370,10 @@ class SequenceFile:
     def has_truth(self) -> bool:
         return "gt" in self._file
 
+    def has(self, name: str) -> bool:
+        """Whether the ground truth holds ``gt/<name>`` (optional fields such as ``beam_label``)."""
+        return self.has_truth and name in self._file["gt"]
+
     def surface_names(self) -> list[str]:
         gt = self._file.get("gt")
         return sorted(gt["surface"]) if gt is not None and "surface" in gt else []
@@ -407,6 +421,8 @@ def read_sequence(path: os.PathLike[str] | str) -> Sequence:
         if seq.has_truth:
             for name in ("beam_uv_px", "beam_xyz_mm", "beam_visible", "depth_mm", "labels", "glottal_area_px", "glottal_area_mm2"):
                 gt[name] = seq.truth(name)
+            if seq.has("beam_label"):
+                gt["beam_label"] = seq.truth("beam_label")
             for name in seq.surface_names():
                 gt[f"surface/{name}/vertices"] = seq.truth(f"surface/{name}/vertices")
                 gt[f"surface/{name}/faces"] = seq.truth(f"surface/{name}/faces")

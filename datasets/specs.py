@@ -143,13 +143,14 @@ def expand_sweep(spec: SpecFile) -> list[tuple[dict[str, Any], dict[str, dict[st
     return expanded
 
 
-def build_dataclass(cls: type[T], table: Any, *, path: Path, where: str) -> T:
+def build_dataclass(cls: type[T], table: Any, *, path: Path, where: str, base: T | None = None) -> T:
     """Build the frozen dataclass ``cls`` from a TOML table, strictly.
 
     Every key must be a field (or ``<stem>_deg`` for a field ``<stem>_rad``, converted to radians); values are
     checked against the field's type (float, int, bool, str, Literal, tuple, nested dataclass, ``X | None``);
-    missing keys take the field's default. The dataclass's own ``__post_init__`` validation then runs, and any
-    ``ValueError`` it raises becomes a :class:`FileFormatError` naming the section.
+    missing keys take the field's default, or the value in ``base`` when one is given (a preset). The
+    dataclass's own ``__post_init__`` validation then runs, and any ``ValueError`` it raises becomes a
+    :class:`FileFormatError` naming the section.
     """
     if not isinstance(table, dict):
         raise FileFormatError(path, where, f"must be a table, got {table!r}")
@@ -170,7 +171,7 @@ def build_dataclass(cls: type[T], table: Any, *, path: Path, where: str) -> T:
             raise FileFormatError(path, f"{where}.{key}", f"given twice (as {name} and in degrees)")
         values[name] = _coerce(hints[name], value, path=path, where=f"{where}.{key}")
     try:
-        return cls(**values)
+        return dataclasses.replace(base, **values) if base is not None else cls(**values)
     except (ValueError, TypeError) as error:
         raise FileFormatError(path, where, str(error)) from None
 

@@ -183,7 +183,10 @@ class LarynxParams:
         Prephonatory half-gap (medial tip to midline) at ``y = 0`` and at ``y = length_mm``, ≥ 0; linear in
         between (a posterior opening when the posterior value is larger, as in Titze's ξ0).
     max_chord_mm : float
-        Largest profile step of the fold meshes (arcs and lines), > 0.
+        Largest profile step of the fold meshes on arcs, > 0.
+    line_chord_mm : float
+        Largest profile step of the fold meshes on straight segments, > 0 (lines are exact with few
+        vertices; this only bounds how smoothly the motion can bend them).
     ap_spacing_mm : float
         Largest A–P step of the fold meshes, > 0.
     ventricular_inset_mm : float
@@ -209,6 +212,7 @@ class LarynxParams:
     anterior_half_gap_mm: float = 0.05
     posterior_half_gap_mm: float = 0.3
     max_chord_mm: float = 0.05
+    line_chord_mm: float = 0.2
     ap_spacing_mm: float = 0.2
     ventricular_inset_mm: float = 3.0
     commissure_inset_mm: float = 0.3
@@ -225,6 +229,7 @@ class LarynxParams:
         positive = (
             "length_mm",
             "max_chord_mm",
+            "line_chord_mm",
             "ap_spacing_mm",
             "ventricular_inset_mm",
             "commissure_inset_mm",
@@ -348,7 +353,7 @@ def _polygon_centroid(xz: np.ndarray) -> np.ndarray:
 
 def _extrude_fold(params: LarynxParams, side: int) -> FoldMesh:
     """Extrude the profile along y into a closed fold mesh on ``side`` (+1 left, −1 right)."""
-    s_mm = params.profile.sample_s_mm(params.max_chord_mm)
+    s_mm = params.profile.sample_s_mm(params.max_chord_mm, line_chord_mm=params.line_chord_mm)
     xz = params.profile.point_at(s_mm)
     n_profile = len(s_mm)
     n_ap = max(2, math.ceil(params.length_mm / params.ap_spacing_mm - 1e-9) + 1)

@@ -37,6 +37,7 @@ def small_sequence(n_frames=3, seed=0):
         "beam_uv_px": uv,
         "beam_xyz_mm": xyz,
         "beam_visible": visible,
+        "beam_label": np.where(visible, 2, 0).astype(np.uint8),
         "depth_mm": rng.uniform(40, 80, (n_frames, h, w)).astype(np.float32),
         "labels": rng.integers(0, 5, (n_frames, h, w)).astype(np.uint8),
         "glottal_area_px": rng.uniform(0, 100, n_frames),

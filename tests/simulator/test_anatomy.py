@@ -127,7 +127,13 @@ def test_fold_resolution(larynx):
     fold = larynx.left_fold
     rows = fold.vertices_mm[: fold.ring_count].reshape(*fold.ring_shape, 3)
     along_profile = np.linalg.norm(np.diff(rows, axis=1, append=rows[:, :1]), axis=2)
-    assert along_profile.max() <= params.max_chord_mm + 1e-12
+    s_mm = fold.profile_s_mm[: fold.ring_shape[1]]
+    s_mid = 0.5 * (s_mm + np.append(s_mm[1:], fold.profile.length_mm))
+    starts = np.array(fold.profile.segment_start_s_mm)
+    on_arc = np.array([type(fold.profile.segments[k]).__name__ == "ArcSegment" for k in np.searchsorted(starts, s_mid, side="right") - 1])
+    assert on_arc.sum() > 20 and (~on_arc).sum() > 20
+    assert along_profile[:, on_arc].max() <= params.max_chord_mm + 1e-12  # ≤ 0.05 mm on arcs
+    assert along_profile[:, ~on_arc].max() <= params.line_chord_mm + 1e-12
     assert np.diff(fold.ap_rows_mm).max() <= params.ap_spacing_mm + 1e-12
     np.testing.assert_allclose(fold.ap_rows_mm[[0, -1]], [0.0, params.length_mm])
 

@@ -388,16 +388,20 @@ class M5Profile:
         tangent = self.tangent_at(s_mm)
         return np.stack([tangent[..., 1], -tangent[..., 0]], axis=-1)
 
-    def sample_s_mm(self, max_chord_mm: float = 0.05) -> np.ndarray:
+    def sample_s_mm(self, max_chord_mm: float = 0.05, *, line_chord_mm: float | None = None) -> np.ndarray:
         """Arclengths of a dense closed sampling of the contour.
 
         Every segment join and the medial tip are samples; between them the samples are equally spaced
-        in arclength, at most ``max_chord_mm`` apart (so chords are ≤ ``max_chord_mm`` on arcs and lines).
+        in arclength, at most ``max_chord_mm`` apart on arcs and ``line_chord_mm`` apart on straight lines
+        (so chords are ≤ ``max_chord_mm`` on arcs).
 
         Parameters
         ----------
         max_chord_mm : float
-            Largest arclength step (mm), > 0.
+            Largest arclength step on arcs (mm), > 0; also on lines when ``line_chord_mm`` is not given.
+        line_chord_mm : float, optional
+            Largest step on straight segments (mm), > 0. Lines need no dense sampling to be exact, only
+            enough for a deformation to bend them smoothly.
 
         Returns
         -------
@@ -405,15 +409,21 @@ class M5Profile:
             Increasing arclengths in ``[0, length_mm)``; the closing chord runs from the last sample back
             to ``s = 0``.
         """
-        if not (isinstance(max_chord_mm, (int, float)) and math.isfinite(max_chord_mm) and max_chord_mm > 0):
-            raise ValueError(f"max_chord_mm must be a finite number > 0, got {max_chord_mm!r}")
+        for name, value in (("max_chord_mm", max_chord_mm), ("line_chord_mm", line_chord_mm)):
+            if value is None and name == "line_chord_mm":
+                continue
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        line_step = max_chord_mm if line_chord_mm is None else line_chord_mm
         breaks = np.sort(np.append(self._starts, self._tip_s_mm))
         keep = np.concatenate([[True], np.diff(breaks) > _MIN_PIECE_MM])
         breaks = breaks[keep]
         breaks[-1] = self.length_mm
         pieces = []
         for start, stop in itertools.pairwise(breaks):
-            count = max(1, math.ceil((stop - start) / max_chord_mm - 1e-9))
+            segment = self.segments[int(np.searchsorted(self._starts, 0.5 * (start + stop), side="right")) - 1]
+            step = max_chord_mm if isinstance(segment, ArcSegment) else line_step
+            count = max(1, math.ceil((stop - start) / step - 1e-9))
             pieces.append(start + (stop - start) * np.arange(count) / count)
         return np.concatenate(pieces)
 
