@@ -22,8 +22,28 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser("bench", help="measure the speed and memory of a stage", description=__doc__)
     parser.add_argument("stage", choices=sorted(STAGES), help="what to measure")
     parser.add_argument("--repeats", type=int, default=5, help="timed repeats; the best is reported (default 5)")
+    parser.add_argument("--frames", type=int, default=40, help="frames to render for 'simulate' (default 40)")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.set_defaults(run=run_bench)
+
+
+def bench_simulate(args: argparse.Namespace) -> dict[str, float]:
+    """One invivo-hle sequence (18×18, 4 spp, all ground truth): frames/s and ms per frame per stage."""
+    import tempfile
+    from pathlib import Path
+
+    from vocalgrid.simulator.generate import STAGES as SIM_STAGES, simulate_sequence
+    from vocalgrid.simulator.spec import load_benchmark
+
+    sequence = load_benchmark("invivo-hle", frames=args.frames).sequences[0]
+    with tempfile.TemporaryDirectory() as folder:
+        result = simulate_sequence(sequence.spec, seed=sequence.seed, out_path=Path(folder) / "bench.h5")
+        file_mb = (Path(folder) / "bench.h5").stat().st_size / 1e6
+    figures = {"frames": float(result.n_frames), "spp": float(sequence.spec.video.spp), "frames_per_s": result.frames_per_s}
+    figures.update({f"{stage}_ms_per_frame": 1e3 * result.seconds[stage] / result.n_frames for stage in SIM_STAGES})
+    figures["setup_s"] = result.seconds["setup"]
+    figures["file_mb_per_frame"] = file_mb / result.n_frames
+    return figures
 
 
 def _best_seconds(work: Callable[[], object], repeats: int) -> float:
@@ -36,8 +56,9 @@ def _best_seconds(work: Callable[[], object], repeats: int) -> float:
     return best
 
 
-def bench_geometry(repeats: int) -> dict[str, float]:
+def bench_geometry(args: argparse.Namespace) -> dict[str, float]:
     """Projection, exact unprojection of a whole frame, and triangulation of the HLE grid."""
+    repeats = args.repeats
     rig = hle_rig()
     camera = rig.camera
     u, v = np.meshgrid(np.arange(camera.width_px, dtype=float), np.arange(camera.height_px, dtype=float))
@@ -62,19 +83,21 @@ def bench_geometry(repeats: int) -> dict[str, float]:
     }
 
 
-STAGES: dict[str, Callable[[int], dict[str, float]]] = {"geometry": bench_geometry}
+STAGES: dict[str, Callable[[argparse.Namespace], dict[str, float]]] = {"geometry": bench_geometry, "simulate": bench_simulate}
 
 
 def run_bench(args: argparse.Namespace) -> int:
     if args.repeats < 1:
         raise ValueError(f"--repeats must be at least 1, got {args.repeats}")
-    figures = STAGES[args.stage](args.repeats)
+    if args.frames < 1:
+        raise ValueError(f"--frames must be at least 1, got {args.frames}")
+    figures = STAGES[args.stage](args)
     figures["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     report = {"stage": args.stage, "machine": f"{platform.machine()} {platform.processor() or ''}".strip(), "figures": figures}
     if args.json:
         print_json(report)
     else:
-        print(f"vocalgrid bench {args.stage} (best of {args.repeats})")
+        print(f"vocalgrid bench {args.stage}")
         for key, value in figures.items():
             print(f"  {key:<28} {value:>14,.1f}")
     return 0

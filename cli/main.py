@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from vocalgrid.datasets import FileFormatError
 
-from . import bench, demo, rig
+from . import bench, demo, export, rig, simulate
 
 __all__ = ["main", "build_parser"]
 
@@ -31,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details to stderr")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     rig.add_parser(commands)
+    simulate.add_parser(commands)
+    export.add_parser(commands)
     demo.add_parser(commands)
     bench.add_parser(commands)
     return parser

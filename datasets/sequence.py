@@ -53,7 +53,7 @@ SEQUENCE_FORMAT_VERSION = "1.0.0"
 #: Label codes of ``gt/labels`` (stable: new codes may be added, existing ones never change).
 LABEL_CODES: dict[str, int] = {"background": 0, "glottis": 1, "left_fold": 2, "right_fold": 3, "tissue": 4}
 
-_GZIP_LEVEL = 4
+_GZIP_LEVEL = 2
 
 
 @dataclass
@@ -159,27 +159,28 @@ class SequenceWriter:
         frames.attrs["fps"] = float(fps)
         self._surface_names: tuple[str, ...] = ()
         if with_truth:
-            per_frame = dict(chunks=True, compression="gzip", compression_opts=_GZIP_LEVEL)
             gt = f.create_group("gt")
-            gt.create_dataset("beam_uv_px", (n_frames, nx, ny, 2), np.float64, fillvalue=np.nan, **per_frame)
-            gt.create_dataset("beam_xyz_mm", (n_frames, nx, ny, 3), np.float64, fillvalue=np.nan, **per_frame)
-            gt.create_dataset("beam_visible", (n_frames, nx, ny), bool, **per_frame)
-            gt.create_dataset("beam_label", (n_frames, nx, ny), np.uint8, **per_frame)
-            gt.create_dataset("depth_mm", (n_frames, height, width), np.float32, fillvalue=np.nan,
-                              chunks=(1, height, width), compression="gzip", compression_opts=_GZIP_LEVEL)
-            labels = gt.create_dataset("labels", (n_frames, height, width), np.uint8,
-                                       chunks=(1, height, width), compression="gzip", compression_opts=_GZIP_LEVEL)
+
+            def per_frame(name: str, shape: tuple[int, ...], dtype: Any, **options: Any) -> Any:
+                # one chunk per frame: frames are written one at a time, never re-compressed
+                return gt.create_dataset(name, (n_frames, *shape), dtype, chunks=(1, *shape), compression="gzip",
+                                         compression_opts=_GZIP_LEVEL, shuffle=np.dtype(dtype).itemsize > 1, **options)
+
+            per_frame("beam_uv_px", (nx, ny, 2), np.float64, fillvalue=np.nan)
+            per_frame("beam_xyz_mm", (nx, ny, 3), np.float64, fillvalue=np.nan)
+            per_frame("beam_visible", (nx, ny), bool)
+            per_frame("beam_label", (nx, ny), np.uint8)
+            per_frame("depth_mm", (height, width), np.float32, fillvalue=np.nan)
+            labels = per_frame("labels", (height, width), np.uint8)
             for name, code in LABEL_CODES.items():
                 labels.attrs[name] = code
             gt.create_dataset("glottal_area_px", (n_frames,), np.float64, fillvalue=np.nan)
             gt.create_dataset("glottal_area_mm2", (n_frames,), np.float64, fillvalue=np.nan)
             for name, faces in (surface_faces or {}).items():
                 faces = np.asarray(faces, dtype=np.int32)
-                group = gt.create_group(f"surface/{name}")
-                group.create_dataset("faces", data=faces)
+                gt.create_dataset(f"surface/{name}/faces", data=faces)
                 n_vertices = int(faces.max()) + 1 if faces.size else 0
-                group.create_dataset("vertices", (n_frames, n_vertices, 3), np.float32, fillvalue=np.nan,
-                                     chunks=(1, n_vertices, 3), compression="gzip", compression_opts=_GZIP_LEVEL)
+                per_frame(f"surface/{name}/vertices", (n_vertices, 3), np.float32, fillvalue=np.nan)
             self._surface_names = tuple(surface_faces or {})
 
     def write_frame(self, index: int, frame: np.ndarray, truth: FrameTruth | None = None) -> None:

@@ -213,7 +213,7 @@ class LarynxParams:
     posterior_half_gap_mm: float = 0.3
     max_chord_mm: float = 0.05
     line_chord_mm: float = 0.2
-    ap_spacing_mm: float = 0.2
+    ap_spacing_mm: float = 0.3
     ventricular_inset_mm: float = 3.0
     commissure_inset_mm: float = 0.3
     tuck_depth_mm: float = 0.3
@@ -221,7 +221,7 @@ class LarynxParams:
     wall_height_mm: float = 8.0
     wall_reach_mm: float = 10.0
     trachea_length_mm: float = 30.0
-    tissue_spacing_mm: float = 0.25
+    tissue_spacing_mm: float = 0.4
 
     def __post_init__(self) -> None:
         if not isinstance(self.profile, M5Profile):

@@ -1,0 +1,236 @@
+"""What to simulate: the typed form of a benchmark spec (one :class:`SimulationSpec` per sequence).
+
+A spec file (``vocalgrid/datasets/benchmarks/*.toml``, read strictly by :mod:`vocalgrid.datasets.specs`)
+has one table per section below; keys are the fields of that section's dataclass (``*_deg`` keys fill
+``*_rad`` fields). The sections ``appearance``, ``sensor`` and ``look`` accept ``preset = "tissue"`` /
+``"silicone"`` (``"in_vivo"`` for sensor and look), and the other keys then override the preset.
+
+====================  ========================================================================
+section               dataclass
+====================  ========================================================================
+``video``             :class:`VideoParams` (frames, fps, samples per pixel)
+``rig``               :class:`RigParams` (a preset or rig file, with optional LPU overrides)
+``larynx``            :class:`~vocalgrid.simulator.anatomy.LarynxParams` (``[larynx.profile]``: M5)
+``motion``            :class:`~vocalgrid.simulator.motion.MotionParams` (``[motion.left]``, ``[motion.right]``)
+``camera``            :class:`~vocalgrid.simulator.pose.CameraPose`
+``camera_motion``     :class:`~vocalgrid.simulator.pose.CameraMotion`
+``appearance``        :class:`~vocalgrid.simulator.scene.AppearanceParams`
+``laser``             :class:`~vocalgrid.simulator.scene.LaserParams`
+``sensor``            :class:`~vocalgrid.simulator.postprocess.SensorParams`
+``look``              :class:`~vocalgrid.simulator.postprocess.LaserLookParams`
+====================  ========================================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from vocalgrid.datasets import FileFormatError, load_rig
+from vocalgrid.datasets.specs import build_dataclass, expand_sweep, find_spec, read_spec_file
+from vocalgrid.toolkit.geometry import ParametricLaserProjector, Rig
+
+from .anatomy import LarynxParams
+from .motion import MotionParams
+from .pose import CameraMotion, CameraPose
+from .postprocess import LaserLookParams, SensorParams
+from .scene import APPEARANCE_PRESETS, AppearanceParams, LaserParams
+
+__all__ = ["VideoParams", "RigParams", "SimulationSpec", "SequenceSpec", "BenchmarkSpec", "load_benchmark", "spec_to_dict"]
+
+
+@dataclass(frozen=True)
+class VideoParams:
+    """Length and sampling of the video.
+
+    Parameters
+    ----------
+    frames : int
+        Number of frames (≥ 1).
+    fps : float
+        Frame rate (Hz); the high-speed camera records 4000 fps.
+    spp : int
+        Samples per pixel of each render pass (4 is the budgeted default).
+    """
+
+    frames: int = 100
+    fps: float = 4000.0
+    spp: int = 4
+
+    def __post_init__(self) -> None:
+        if self.frames < 1:
+            raise ValueError(f"VideoParams.frames must be at least 1, got {self.frames!r}")
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"VideoParams.fps must be positive, got {self.fps!r}")
+        if not 1 <= self.spp <= 1024:
+            raise ValueError(f"VideoParams.spp must lie in 1..1024, got {self.spp!r}")
+
+
+@dataclass(frozen=True)
+class RigParams:
+    """The rig: an embedded preset or a rig file, optionally with a different LPU grid.
+
+    Parameters
+    ----------
+    preset : str
+        Name of an embedded rig (``"hle"``) or a path to a rig JSON file.
+    grid_shape : (int, int), optional
+        Replace the LPU grid dimensions (X, Y), e.g. (31, 31).
+    beam_spacing_rad : float, optional
+        Replace α (``beam_spacing_deg`` in degrees).
+    centring : {"hle", "symmetric"}, optional
+        Replace the index centring.
+    """
+
+    preset: str = "hle"
+    grid_shape: tuple[int, int] | None = None
+    beam_spacing_rad: float | None = None
+    centring: Literal["hle", "symmetric"] | None = None
+
+    def build(self) -> Rig:
+        """The rig, with the overrides applied to its (parametric) LPU."""
+        rig = load_rig(self.preset)
+        overrides = {
+            key: value
+            for key, value in (("grid_shape", self.grid_shape), ("beam_spacing_rad", self.beam_spacing_rad), ("centring", self.centring))
+            if value is not None
+        }
+        if not overrides:
+            return rig
+        if not isinstance(rig.projector, ParametricLaserProjector):
+            raise ValueError("rig overrides (grid_shape, beam_spacing_rad, centring) need a parametric LPU")
+        return Rig(camera=rig.camera, projector=dataclasses.replace(rig.projector, **overrides))
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    """Everything that defines one simulated sequence (with a seed)."""
+
+    video: VideoParams = field(default_factory=VideoParams)
+    rig: RigParams = field(default_factory=RigParams)
+    larynx: LarynxParams = field(default_factory=LarynxParams)
+    motion: MotionParams = field(default_factory=MotionParams)
+    camera: CameraPose = field(default_factory=CameraPose)
+    camera_motion: CameraMotion = field(default_factory=CameraMotion)
+    appearance: AppearanceParams = field(default_factory=AppearanceParams)
+    laser: LaserParams = field(default_factory=LaserParams)
+    sensor: SensorParams = field(default_factory=SensorParams)
+    look: LaserLookParams = field(default_factory=LaserLookParams)
+
+    def __post_init__(self) -> None:
+        if abs(self.motion.fps - self.video.fps) > 1e-9:
+            raise ValueError(f"motion.fps ({self.motion.fps}) must equal video.fps ({self.video.fps})")
+
+
+@dataclass(frozen=True)
+class SequenceSpec:
+    """One sequence of a benchmark: its name, index, the swept values, the spec and its seed."""
+
+    name: str
+    index: int
+    swept: dict[str, Any]
+    spec: SimulationSpec
+    seed: int
+
+
+@dataclass(frozen=True)
+class BenchmarkSpec:
+    """A benchmark: a named, versioned list of sequences."""
+
+    name: str
+    description: str
+    path: Path
+    seed: int
+    sequences: tuple[SequenceSpec, ...]
+
+
+#: Presets per section (``preset = "..."`` in the section's table).
+_PRESETS: dict[str, dict[str, Any]] = {
+    "appearance": dict(APPEARANCE_PRESETS),
+    "sensor": {"in_vivo": SensorParams.in_vivo(), "tissue": SensorParams.in_vivo(), "silicone": SensorParams.silicone()},
+    "look": {"in_vivo": LaserLookParams.in_vivo(), "tissue": LaserLookParams.in_vivo(), "silicone": LaserLookParams.silicone()},
+}
+
+def _build_spec(sections: dict[str, dict[str, Any]], path: Path) -> SimulationSpec:
+    types = typing.get_type_hints(SimulationSpec)
+    values: dict[str, Any] = {}
+    for name, table in sections.items():
+        if name not in types:
+            raise FileFormatError(path, name, f"unknown section; sections: {', '.join(types)}")
+        table = dict(table)
+        base = None
+        if "preset" in table and name in _PRESETS:
+            preset = table.pop("preset")
+            if preset not in _PRESETS[name]:
+                raise FileFormatError(path, f"{name}.preset", f"must be one of {sorted(_PRESETS[name])}, got {preset!r}")
+            base = _PRESETS[name][preset]
+        values[name] = build_dataclass(types[name], table, path=path, where=name, base=base)
+    if "video" in values and "motion" not in values:
+        values["motion"] = dataclasses.replace(MotionParams(), fps=values["video"].fps)
+    elif "video" in values and "fps" not in sections.get("motion", {}):
+        values["motion"] = dataclasses.replace(values["motion"], fps=values["video"].fps)
+    try:
+        return SimulationSpec(**values)
+    except ValueError as error:
+        raise FileFormatError(path, None, str(error)) from None
+
+
+def _sequence_seed(base_seed: int, index: int) -> int:
+    """A 63-bit seed for sequence ``index``, independent across indices (SeedSequence spawning)."""
+    return int(np.random.SeedSequence([base_seed, index]).generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def _short_value(value: Any) -> str:
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return str(value).replace(" ", "").replace("/", "_")
+
+
+def load_benchmark(
+    name_or_path: str | os.PathLike[str], *, frames: int | None = None, seed: int | None = None
+) -> BenchmarkSpec:
+    """Read a benchmark spec (shipped name or TOML path) into typed sequences.
+
+    Parameters
+    ----------
+    name_or_path : str or path
+        ``"table1-silicone"``, ``"invivo-hle"``, ... or a TOML file.
+    frames : int, optional
+        Override every sequence's frame count (quick looks, tests).
+    seed : int, optional
+        Override the spec's base seed.
+    """
+    path = find_spec(name_or_path)
+    spec_file = read_spec_file(path)
+    base_seed = spec_file.seed if seed is None else int(seed)
+    sequences = []
+    for index, (swept, sections) in enumerate(expand_sweep(spec_file)):
+        if frames is not None:
+            sections.setdefault("video", {})["frames"] = int(frames)
+        spec = _build_spec(sections, path)
+        suffix = "_".join(f"{key.split('.')[-1]}{_short_value(value)}" for key, value in swept.items())
+        name = f"{spec_file.name}-{index:03d}" + (f"-{suffix}" if suffix else "")
+        sequences.append(SequenceSpec(name=name, index=index, swept=swept, spec=spec, seed=_sequence_seed(base_seed, index)))
+    return BenchmarkSpec(
+        name=spec_file.name, description=spec_file.description, path=path, seed=base_seed, sequences=tuple(sequences)
+    )
+
+
+def spec_to_dict(spec: Any) -> Any:
+    """A JSON-ready dict of a (nested) spec dataclass, for provenance."""
+    if dataclasses.is_dataclass(spec):
+        return {f.name: spec_to_dict(getattr(spec, f.name)) for f in dataclasses.fields(spec) if f.init}
+    if isinstance(spec, (tuple, list)):
+        return [spec_to_dict(v) for v in spec]
+    if isinstance(spec, np.ndarray):
+        return spec.tolist()
+    if isinstance(spec, Path):
+        return str(spec)
+    return spec
