@@ -42,6 +42,7 @@ def bench_simulate(args: argparse.Namespace) -> dict[str, float]:
     figures = {"frames": float(result.n_frames), "spp": float(sequence.spec.video.spp), "frames_per_s": result.frames_per_s}
     figures.update({f"{stage}_ms_per_frame": 1e3 * result.seconds[stage] / result.n_frames for stage in SIM_STAGES})
     figures["setup_s"] = result.seconds["setup"]
+    figures["frames_per_s_including_setup"] = result.n_frames / result.seconds["total"]
     figures["file_mb_per_frame"] = file_mb / result.n_frames
     return figures
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from vocalgrid.datasets import FileFormatError
 
-from . import bench, demo, export, rig, simulate
+from . import bench, dataset, demo, export, rig, simulate
 
 __all__ = ["main", "build_parser"]
 
@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     rig.add_parser(commands)
     simulate.add_parser(commands)
     export.add_parser(commands)
+    dataset.add_parser(commands)
     demo.add_parser(commands)
     bench.add_parser(commands)
     return parser

@@ -4,7 +4,7 @@ The HLE layout is a video (``.avi``) or a folder of frames (``NNNNN.png``) plus 
 ``2DPoints`` (F × X × Y × 2, (x, y) px, NaN where a dot is not seen), ``3DPoints`` (F × N × 3, mm, camera
 frame, N = X·Y in flat order, NaN where missing), ``GlottalSegmentation`` (per frame a polygon of (x, y)
 points, ragged), ``GlottalMidline`` (F × 2 × 2, the two (x, y) endpoints) and ``Offset`` ([0, 0]: our grid
-indices are the true beam indices). JSON has no NaN; like the HLE files we write the ``NaN`` literal that
+indices are the true beam indices); we add ``RecordedFrameRateHz``, which HLE readers ignore. JSON has no NaN; like the HLE files we write the ``NaN`` literal that
 Python's ``json`` module reads.
 """
 
@@ -22,6 +22,9 @@ from ._files import atomic_path, atomic_write
 from .sequence import LABEL_CODES, SequenceFile
 
 __all__ = ["glottis_outline_and_midline", "hle_labels_document", "export_hle"]
+
+#: Frame rate written into exported AVI files (players cannot show 4000 fps; AVI cannot even store it).
+_AVI_PLAYBACK_FPS = 30.0
 
 
 def glottis_outline_and_midline(glottis: np.ndarray) -> tuple[list[list[float]], list[list[float]]]:
@@ -62,6 +65,7 @@ def hle_labels_document(seq: SequenceFile) -> dict[str, Any]:
         "GlottalSegmentation": outlines,
         "GlottalMidline": midlines,
         "Offset": [0, 0],
+        "RecordedFrameRateHz": seq.fps,
     }
 
 
@@ -95,7 +99,9 @@ def export_hle(
             written.append(folder)
         elif video == "avi":
             def write_avi(tmp: Path) -> None:
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"FFV1"), seq.fps, (width, height), isColor=False)
+                # AVI cannot time-stamp 4000 fps (FFmpeg drops frames), so the file plays at a viewing rate;
+                # the recorded rate is in the JSON (RecordedFrameRateHz).
+                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"FFV1"), _AVI_PLAYBACK_FPS, (width, height), isColor=False)
                 if not writer.isOpened():
                     raise ValueError(f"OpenCV cannot write an FFV1 AVI to {tmp}")
                 try:
@@ -103,6 +109,9 @@ def export_hle(
                         writer.write(frame)
                 finally:
                     writer.release()
+                readable = _count_frames(tmp)
+                if readable != seq.n_frames:
+                    raise ValueError(f"{tmp}: the AVI holds {readable} readable frames instead of {seq.n_frames}")
 
             avi = out / f"{name}.avi"
             atomic_path(avi, write_avi)
@@ -110,6 +119,17 @@ def export_hle(
         else:
             raise ValueError(f"video must be 'png' or 'avi', got {video!r}")
     return written
+
+
+def _count_frames(path: Path) -> int:
+    capture = cv2.VideoCapture(str(path))
+    count = 0
+    try:
+        while capture.read()[0]:
+            count += 1
+    finally:
+        capture.release()
+    return count
 
 
 def _imwrite(path: Path, frame: np.ndarray) -> None:

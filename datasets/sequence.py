@@ -53,7 +53,7 @@ SEQUENCE_FORMAT_VERSION = "1.0.0"
 #: Label codes of ``gt/labels`` (stable: new codes may be added, existing ones never change).
 LABEL_CODES: dict[str, int] = {"background": 0, "glottis": 1, "left_fold": 2, "right_fold": 3, "tissue": 4}
 
-_GZIP_LEVEL = 2
+_GZIP_LEVEL = 1
 
 
 @dataclass

@@ -22,9 +22,10 @@ power.
 How it renders
 --------------
 The emitter is a delta-position source at the LPU origin. For a shading point it finds the nearest beam
-analytically (angles in the LPU frame → grid index, rounded; points outside the grid or behind the LPU
-get nothing), and sums the Gaussian profiles of that beam and its neighbours in a ``(2k+1)²`` block
-(``neighbourhood = k``), so the cost does not depend on the grid size. The integrator's shadow ray towards
+analytically (angles in the LPU frame → a continuous grid index; points outside the grid or behind the LPU
+get nothing), and sums the Gaussian profiles of the ``2k × 2k`` beams around it (the ``k`` nearest on
+either side per axis, ``neighbourhood = k``; ``k = 0``: the nearest beam only), so the cost does not
+depend on the grid size. The integrator's shadow ray towards
 the origin makes only the first surface hit of a beam lit; camera rays handle occlusion; ``bsdf.eval``
 adds the cosine and the BRDF. Everything is Dr.Jit arithmetic, traced into the LLVM (or CUDA) kernel.
 
@@ -183,7 +184,7 @@ def _define_emitter_class(mi: Any, dr: Any) -> type:
         (``"hle"`` | ``"symmetric"``), ``mirrored`` (bool), ``to_world`` (the LPU pose: LPU frame →
         camera frame, mm, rigid), ``beam_fwhm_mm`` (float, mm), ``beam_divergence_rad`` (float, rad,
         half angle of the 1/e² radius), ``power`` (float, every beam's power), ``neighbourhood`` (int,
-        beams summed in a ``(2k+1)²`` block round the nearest one) and the usual ``sampling_weight``.
+        beams summed in a ``2k × 2k`` block around the point) and the usual ``sampling_weight``.
         """
 
         def __init__(self, props: Any) -> None:
@@ -269,7 +270,7 @@ def _define_emitter_class(mi: Any, dr: Any) -> type:
 
         @property
         def neighbourhood(self) -> int:
-            """``k``: the beams of the ``(2k+1)²`` block round the nearest beam are summed."""
+            """``k``: the ``2k × 2k`` beams around a point are summed (``k = 0``: the nearest beam only)."""
             return self._neighbourhood
 
         @property
@@ -339,17 +340,21 @@ def _define_emitter_class(mi: Any, dr: Any) -> type:
             cx, cy = self._centre_index
             n_x, n_y = self._grid_shape
             front = active & (qz > 0.0)
-            # tan(i·α) = σ·q/q_z  ⇒  index = atan2(σ·q, q_z)/α + centre; rounded, the nearest beam
-            nearest_x = dr.round(dr.atan2(sign * qx, qz) / alpha + cx)
-            nearest_y = dr.round(dr.atan2(sign * qy, qz) / alpha + cy)
+            # tan(i·α) = σ·q/q_z  ⇒  index = atan2(σ·q, q_z)/α + centre (continuous)
+            index_x = dr.atan2(sign * qx, qz) / alpha + cx
+            index_y = dr.atan2(sign * qy, qz) / alpha + cy
             sigma0_sq = dr.square(self._sigma_mm)
             use_divergence = self._beam_divergence_rad > 0.0
             irradiance = mi.Float(0.0)
             k = self._neighbourhood
-            for dx in range(-k, k + 1):
-                for dy in range(-k, k + 1):
-                    gx = nearest_x + dx
-                    gy = nearest_y + dy
+            if k == 0:  # the nearest beam only
+                base_x, base_y, offsets = dr.round(index_x), dr.round(index_y), range(1)
+            else:  # the k nearest beams on either side, per axis: a 2k × 2k block
+                base_x, base_y, offsets = dr.floor(index_x), dr.floor(index_y), range(1 - k, k + 1)
+            for dx in offsets:
+                for dy in offsets:
+                    gx = base_x + dx
+                    gy = base_y + dy
                     valid = front & (gx >= 0.0) & (gx <= n_x - 1.0) & (gy >= 0.0) & (gy <= n_y - 1.0)
                     tx = sign * dr.tan((gx - cx) * alpha)
                     ty = sign * dr.tan((gy - cy) * alpha)
@@ -486,9 +491,10 @@ def laser_emitter_dict(
     power : float
         Radiant power of every beam (linear, arbitrary units; ≥ 0).
     neighbourhood : int
-        ``k ≥ 0``: sum the beams of the ``(2k+1)²`` grid block round the nearest beam. 0 evaluates the
-        nearest beam only (its Gaussian is cut at the midlines between beams); 1 (default) is exact while
-        the beams are narrower than about half their spacing.
+        ``k ≥ 0``: sum the ``2k × 2k`` beams around the point (the ``k`` nearest on either side per axis).
+        0 evaluates the nearest beam only (its Gaussian is cut at the midlines between beams); 1 (default,
+        the 2 × 2 nearest) is exact to ≈ 1e-5 of the peak while the beams are narrower than about half
+        their spacing (the next beam is then ≥ 1 spacing ≥ 5 σ away).
     sampling_weight : float
         Mitsuba's emitter sampling weight (0 = off in passes that sample emitters).
 
@@ -544,7 +550,7 @@ def build_laser_emitter(
     beam_divergence_rad : float
         Half-angle divergence of the 1/e² radius (rad); 0 = collimated.
     neighbourhood : int
-        Beams summed round the nearest one, a ``(2k+1)²`` block; see :func:`laser_emitter_dict`.
+        Beams summed around the point, a ``2k × 2k`` block; see :func:`laser_emitter_dict`.
     sampling_weight : float
         Mitsuba's emitter sampling weight.
 

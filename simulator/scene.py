@@ -60,7 +60,7 @@ class AppearanceParams:
 
     fold_reflectance: float = 0.55
     fold_roughness: float = 0.15
-    tissue_reflectance: float = 0.42
+    tissue_reflectance: float = 0.5
     tissue_roughness: float = 0.25
     trachea_reflectance: float = 0.05
     specular_ior: float = 1.38

@@ -109,11 +109,20 @@ def test_convert_refuses_an_hle_export_it_cannot_write_exactly(capsys, tmp_path)
     assert status == 2 and "beam lines" in err and not (tmp_path / "hle" / "laser_calibration.json").exists()
 
 
+@pytest.mark.slow
 def test_demo_writes_its_files(capsys, tmp_path):
-    status, out, _ = run(capsys, "demo", "--out", str(tmp_path / "demo"))
-    assert status == 0 and "wrote:" in out
-    for name in ("rig.json", "camera_calibration.json", "laser_calibration.json", "grid_overlay.png"):
+    status, out, _ = run(capsys, "demo", "--out", str(tmp_path / "demo"), "--frames", "3")
+    assert status == 0 and "wrote:" in out and "file validated: ok" in out
+    for name in ("rig.json", "camera_calibration.json", "laser_calibration.json", "grid_overlay.png", "simulated_frames.png"):
         assert (tmp_path / "demo" / name).stat().st_size > 0
+    assert len(list((tmp_path / "demo").glob("invivo-hle-*.h5"))) == 1
+    assert len(list((tmp_path / "demo" / "hle-export").glob("*.avi"))) == 1
+
+
+def test_bench_geometry_json(capsys):
+    status, out, _ = run(capsys, "bench", "geometry", "--repeats", "1", "--json")
+    figures = json.loads(out)["figures"]
+    assert status == 0 and figures["triangulate_pairs_per_s"] > 0 and figures["peak_rss_mb"] > 0
 
 
 def test_console_script_help():

@@ -7,7 +7,7 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Plane, Rig
 
-__all__ = ["draw_grid_overlay"]
+__all__ = ["draw_grid_overlay", "draw_dots_overlay", "label_colours"]
 
 
 def _beam_colours(grid_shape: tuple[int, int]) -> np.ndarray:
@@ -94,4 +94,67 @@ def draw_grid_overlay(
         ]
         for row, line in enumerate(text):
             cv2.putText(image, line, (6, 16 + 16 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (220, 220, 220), 1, cv2.LINE_AA)
+    return image
+
+
+#: RGB colour of each label code in overlays (background, glottis, left fold, right fold, tissue).
+_LABEL_COLOURS = np.array([[0, 0, 0], [40, 90, 255], [255, 170, 40], [60, 220, 120], [170, 80, 170]], np.uint8)
+
+
+def label_colours(labels: np.ndarray) -> np.ndarray:
+    """RGB picture (H, W, 3) of a label map with codes 0–4; unknown codes are white."""
+    labels = np.asarray(labels)
+    palette = np.vstack([_LABEL_COLOURS, np.full((256 - len(_LABEL_COLOURS), 3), 255, np.uint8)])
+    return palette[labels.astype(np.uint8)]
+
+
+def draw_dots_overlay(
+    frame: np.ndarray,
+    uv_px: np.ndarray,
+    *,
+    grid_shape: tuple[int, int],
+    labels: np.ndarray | None = None,
+    scale: int = 2,
+    label_alpha: float = 0.35,
+) -> np.ndarray:
+    """A frame with laser-dot positions drawn on it, coloured by grid index, optionally over a label map.
+
+    Parameters
+    ----------
+    frame : (H, W) uint8 array
+        The video frame.
+    uv_px : (X, Y, 2) or (N, 2) float array
+        Dot position of each beam (flat order ``n = x·Y + y``); NaN rows are not drawn.
+    grid_shape : (int, int)
+        ``(X, Y)``, for the colours (hue follows x, brightness y, as in :func:`draw_grid_overlay`).
+    labels : (H, W) int array, optional
+        Label codes blended over the frame.
+    scale : int
+        Integer magnification.
+    label_alpha : float
+        Opacity of the label colours.
+
+    Returns
+    -------
+    (H·scale, W·scale, 3) uint8 RGB array
+    """
+    frame = np.asarray(frame)
+    if frame.ndim != 2:
+        raise ValueError(f"frame must be a (H, W) grey image, got shape {frame.shape}")
+    rgb = np.repeat(frame[..., None], 3, axis=-1).astype(np.float32)
+    if labels is not None:
+        if labels.shape != frame.shape:
+            raise ValueError(f"labels must have the frame's shape {frame.shape}, got {labels.shape}")
+        tint = label_colours(labels).astype(np.float32)
+        mask = (np.asarray(labels) > 0)[..., None]
+        rgb = np.where(mask, (1 - label_alpha) * rgb + label_alpha * tint, rgb)
+    height, width = frame.shape
+    image = cv2.resize(np.clip(rgb, 0, 255).astype(np.uint8), (width * scale, height * scale), interpolation=cv2.INTER_NEAREST)
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    if len(uv) != grid_shape[0] * grid_shape[1]:
+        raise ValueError(f"uv_px must hold {grid_shape[0] * grid_shape[1]} beams for grid {grid_shape}, got {len(uv)}")
+    colours = _beam_colours(grid_shape)
+    for n in np.flatnonzero(np.all(np.isfinite(uv), axis=-1)):
+        centre = tuple(int(v) for v in np.round((uv[n] + 0.5) * scale - 0.5))
+        cv2.circle(image, centre, max(scale + 1, 3), tuple(int(c) for c in colours[n]), 1, cv2.LINE_AA)
     return image

@@ -1,0 +1,90 @@
+"""``vocalgrid dataset validate | preview``: check sequence files, and look at them."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    parser = commands.add_parser("dataset", help="validate or preview sequence files", description=__doc__)
+    sub = parser.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
+    validate = sub.add_parser(
+        "validate",
+        help="check sequence files (schema, shapes, NaN rules, format version); exit 1 on any problem",
+        description="Check a sequence file or every .h5 in a folder: schema, shapes, NaN rules, format version. "
+        "Lists every problem; the exit status is 1 if any file has one.",
+    )
+    validate.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="sequence .h5 files or folders")
+    validate.set_defaults(run=run_validate)
+    preview = sub.add_parser(
+        "preview",
+        help="draw frames with their ground-truth dots and labels into a PNG",
+        description="Draw chosen frames of a sequence side by side: the frame, and the frame with the ground-truth "
+        "dot positions (coloured by grid index) over the label map.",
+    )
+    preview.add_argument("sequence", type=Path, metavar="SEQUENCE.h5")
+    preview.add_argument("--frames", type=int, nargs="+", default=[0], metavar="F", help="frame indices (default 0)")
+    preview.add_argument("--scale", type=int, default=2, help="integer magnification (default 2)")
+    preview.add_argument("--out", type=Path, required=True, metavar="PNG", help="output picture (.png, or .jpg for a smaller file)")
+    preview.set_defaults(run=run_preview)
+
+
+def run_validate(args: argparse.Namespace) -> int:
+    from vocalgrid.datasets import validate_sequence
+
+    files: list[Path] = []
+    for path in args.paths:
+        if path.is_dir():
+            found = sorted(path.glob("*.h5"))
+            if not found:
+                print(f"{path}: no .h5 files")
+                files.append(path)  # reported below as a problem
+            files.extend(found)
+        else:
+            files.append(path)
+    bad = 0
+    for path in files:
+        problems = validate_sequence(path) if path.suffix == ".h5" or path.is_file() else [f"{path}: not a sequence file"]
+        if path.is_dir():
+            problems = [f"{path}: no sequence files in this folder"]
+        if problems:
+            bad += 1
+            for problem in problems:
+                print(f"PROBLEM  {problem}")
+        else:
+            print(f"ok       {path}")
+    print(f"{len(files) - bad} of {len(files)} file(s) valid")
+    return 1 if bad else 0
+
+
+def run_preview(args: argparse.Namespace) -> int:
+    import cv2
+
+    if not 1 <= args.scale <= 8:
+        raise ValueError(f"--scale must lie in 1..8, got {args.scale}")
+    from vocalgrid.datasets import SequenceFile
+    from vocalgrid.toolkit.visualization import draw_dots_overlay
+
+    tiles = []
+    with SequenceFile(args.sequence) as seq:
+        for f in args.frames:
+            if not 0 <= f < seq.n_frames:
+                raise ValueError(f"--frames: {f} is outside 0..{seq.n_frames - 1}")
+            frame = seq.frame(f)
+            plain = cv2.resize(np.repeat(frame[..., None], 3, -1), None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_NEAREST)
+            if seq.has_truth:
+                overlay = draw_dots_overlay(
+                    frame, seq.truth("beam_uv_px", f), grid_shape=seq.rig.grid_shape, labels=seq.truth("labels", f), scale=args.scale
+                )
+                tiles.append(np.hstack([plain, overlay]))
+            else:
+                tiles.append(plain)
+    picture = np.hstack(tiles) if len(tiles) > 1 else tiles[0]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(args.out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)):
+        raise ValueError(f"could not write {args.out}")
+    print(f"wrote {args.out}")
+    return 0
