@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from vocalgrid.datasets import FileFormatError
 
-from . import bench, dataset, demo, export, rig, simulate
+from . import bench, dataset, demo, evaluate, export, rig, simulate
 
 __all__ = ["main", "build_parser"]
 
@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_parser(commands)
     export.add_parser(commands)
     dataset.add_parser(commands)
+    evaluate.add_parser(commands)
     demo.add_parser(commands)
     bench.add_parser(commands)
     return parser
