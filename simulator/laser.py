@@ -45,6 +45,7 @@ Light tracing (``ptracer``) is not supported: use ``direct`` (the laser pass, se
 Examples
 --------
 >>> import numpy as np
+
 >>> from vocalgrid.simulator.camera import RayCamera
 >>> from vocalgrid.simulator.runtime import import_mitsuba
 >>> from vocalgrid.toolkit.geometry import hle_rig
@@ -67,7 +68,7 @@ import threading
 from typing import Any
 
 import numpy as np
-
+from vocalgrid.toolkit._checks import check_int, check_number
 from vocalgrid.toolkit.geometry import CENTRINGS, LaserProjector, ParametricLaserProjector
 
 from .camera import RayCamera
@@ -101,22 +102,6 @@ _LOCK = threading.Lock()
 
 
 # ------------------------------------------------------------------------------------------ validation
-
-
-def _positive_int(value: Any, name: str, *, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer ≥ {minimum}, got {value!r}")
-    return int(value)
-
-
-def _finite_float(value: Any, name: str, *, positive: bool = False, non_negative: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or (positive and value <= 0) or (non_negative and value < 0):
-        condition = "positive" if positive else "non-negative" if non_negative else "finite"
-        raise ValueError(f"{name} must be {condition} and finite, got {value!r}")
-    return value
 
 
 def _require_parametric(projector: Any) -> ParametricLaserProjector:
@@ -191,8 +176,8 @@ def _define_emitter_class(mi: Any, dr: Any) -> type:
             mi.Emitter.__init__(self, props)
             self.m_flags = mi.EmitterFlags.DeltaPosition
             grid = (
-                _positive_int(props.get("grid_x", 0), "grid_x"),
-                _positive_int(props.get("grid_y", 0), "grid_y"),
+                check_int("grid_x", props.get("grid_x", 0), low=1),
+                check_int("grid_y", props.get("grid_y", 0), low=1),
             )
             to_world = np.array(props.get("to_world", mi.ScalarTransform4f()).matrix, dtype=float)
             if np.max(np.abs(to_world[3] - (0.0, 0.0, 0.0, 1.0))) > 1e-9:
@@ -201,18 +186,14 @@ def _define_emitter_class(mi: Any, dr: Any) -> type:
                 grid_shape=grid,
                 origin_mm=to_world[:3, 3],
                 R_cam_from_lpu=to_world[:3, :3],
-                beam_spacing_rad=_finite_float(props.get("beam_spacing_rad", 0.0), "beam_spacing_rad"),
+                beam_spacing_rad=check_number("beam_spacing_rad", props.get("beam_spacing_rad", 0.0)),
                 centring=str(props.get("centring", "hle")),
                 mirrored=bool(props.get("mirrored", True)),
             )
-            fwhm = _finite_float(
-                props.get("beam_fwhm_mm", DEFAULT_BEAM_FWHM_MM), "beam_fwhm_mm", positive=True
-            )
-            divergence = _finite_float(
-                props.get("beam_divergence_rad", 0.0), "beam_divergence_rad", non_negative=True
-            )
-            neighbourhood = _positive_int(props.get("neighbourhood", 1), "neighbourhood", minimum=0)
-            power = _finite_float(props.get("power", 1.0), "power", non_negative=True)
+            fwhm = check_number("beam_fwhm_mm", props.get("beam_fwhm_mm", DEFAULT_BEAM_FWHM_MM), low=0.0, low_open=True)
+            divergence = check_number("beam_divergence_rad", props.get("beam_divergence_rad", 0.0), low=0.0)
+            neighbourhood = check_int("neighbourhood", props.get("neighbourhood", 1), low=0)
+            power = check_number("power", props.get("power", 1.0), low=0.0)
             self._grid_shape = grid
             self._neighbourhood = neighbourhood
             self._beam_fwhm_mm = fwhm
@@ -515,11 +496,11 @@ def laser_emitter_dict(
         "centring": str(projector.centring),
         "mirrored": bool(projector.mirrored),
         "to_world": _pose_transform(mi, projector.origin_mm, projector.R_cam_from_lpu),
-        "beam_fwhm_mm": _finite_float(beam_fwhm_mm, "beam_fwhm_mm", positive=True),
-        "beam_divergence_rad": _finite_float(beam_divergence_rad, "beam_divergence_rad", non_negative=True),
-        "power": _finite_float(power, "power", non_negative=True),
-        "neighbourhood": _positive_int(neighbourhood, "neighbourhood", minimum=0),
-        "sampling_weight": _finite_float(sampling_weight, "sampling_weight", non_negative=True),
+        "beam_fwhm_mm": check_number("beam_fwhm_mm", beam_fwhm_mm, low=0.0, low_open=True),
+        "beam_divergence_rad": check_number("beam_divergence_rad", beam_divergence_rad, low=0.0),
+        "power": check_number("power", power, low=0.0),
+        "neighbourhood": check_int("neighbourhood", neighbourhood, low=0),
+        "sampling_weight": check_number("sampling_weight", sampling_weight, low=0.0),
     }
 
 

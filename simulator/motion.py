@@ -41,6 +41,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from vocalgrid.toolkit._checks import check_number
 
 from .anatomy import FoldMesh, Larynx
 
@@ -50,24 +51,6 @@ __all__ = ["FoldDisplacement", "FoldDrive", "FoldMotion", "FoldState", "Kinemati
 _CLIP_SIGMA = 3.0
 #: Frames processed at once by the glottal-width helpers (bounds their memory).
 _CHUNK_FRAMES = 64
-
-
-def _check_number(
-    owner: str,
-    name: str,
-    value: object,
-    *,
-    low: float | None = None,
-    high: float | None = None,
-    low_open: bool = False,
-) -> None:
-    """Raise ``ValueError`` unless ``value`` is a finite number in the given range (``low`` open if asked)."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
-    if low is not None and (value <= low if low_open else value < low):
-        raise ValueError(f"{owner}.{name} must be {'>' if low_open else '≥'} {low:g}, got {value!r}")
-    if high is not None and value > high:
-        raise ValueError(f"{owner}.{name} must be ≤ {high:g}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -92,10 +75,10 @@ class FoldMotion:
     phase_lag_rad: float = 0.0
 
     def __post_init__(self) -> None:
-        _check_number("FoldMotion", "f0_hz", self.f0_hz, low=0.0, low_open=True)
-        _check_number("FoldMotion", "lateral_amplitude_mm", self.lateral_amplitude_mm, low=0.0)
-        _check_number("FoldMotion", "vertical_amplitude_mm", self.vertical_amplitude_mm, low=0.0)
-        _check_number("FoldMotion", "phase_lag_rad", self.phase_lag_rad)
+        check_number("FoldMotion.f0_hz", self.f0_hz, low=0.0, low_open=True)
+        check_number("FoldMotion.lateral_amplitude_mm", self.lateral_amplitude_mm, low=0.0)
+        check_number("FoldMotion.vertical_amplitude_mm", self.vertical_amplitude_mm, low=0.0)
+        check_number("FoldMotion.phase_lag_rad", self.phase_lag_rad)
 
 
 @dataclass(frozen=True)
@@ -144,17 +127,15 @@ class MotionParams:
                 raise ValueError(
                     f"MotionParams.{name} must be a FoldMotion, got {type(getattr(self, name)).__name__}"
                 )
-        _check_number(
-            "MotionParams", "mucosal_phase_lag_rad", self.mucosal_phase_lag_rad, low=0.0, high=2 * math.pi
-        )
-        _check_number("MotionParams", "vertical_phase_lag_rad", self.vertical_phase_lag_rad)
-        _check_number("MotionParams", "superior_taper_mm", self.superior_taper_mm, low=0.0, low_open=True)
-        _check_number("MotionParams", "inferior_taper_mm", self.inferior_taper_mm, low=0.0, low_open=True)
-        _check_number("MotionParams", "jitter_fraction", self.jitter_fraction, low=0.0, high=0.2)
-        _check_number("MotionParams", "shimmer_fraction", self.shimmer_fraction, low=0.0, high=0.3)
-        _check_number("MotionParams", "onset_s", self.onset_s, low=0.0)
-        _check_number("MotionParams", "contact_margin_mm", self.contact_margin_mm, low=0.0)
-        _check_number("MotionParams", "fps", self.fps, low=0.0, low_open=True)
+        check_number("MotionParams.mucosal_phase_lag_rad", self.mucosal_phase_lag_rad, low=0.0, high=2 * math.pi)
+        check_number("MotionParams.vertical_phase_lag_rad", self.vertical_phase_lag_rad)
+        check_number("MotionParams.superior_taper_mm", self.superior_taper_mm, low=0.0, low_open=True)
+        check_number("MotionParams.inferior_taper_mm", self.inferior_taper_mm, low=0.0, low_open=True)
+        check_number("MotionParams.jitter_fraction", self.jitter_fraction, low=0.0, high=0.2)
+        check_number("MotionParams.shimmer_fraction", self.shimmer_fraction, low=0.0, high=0.3)
+        check_number("MotionParams.onset_s", self.onset_s, low=0.0)
+        check_number("MotionParams.contact_margin_mm", self.contact_margin_mm, low=0.0)
+        check_number("MotionParams.fps", self.fps, low=0.0, low_open=True)
         for name in ("left", "right"):
             if getattr(self, name).f0_hz >= self.fps / 2:
                 raise ValueError(

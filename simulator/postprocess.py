@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from vocalgrid.toolkit._checks import check_int, check_number
 
 __all__ = [
     "FieldOfView",
@@ -76,28 +77,6 @@ _MIN_GRAIN_PX = 1.05
 # --------------------------------------------------------------------------------------------------
 # validation helpers
 # --------------------------------------------------------------------------------------------------
-
-
-def _check_number(owner: str, name: str, value: object, *, low: float | None = None,
-                  high: float | None = None, low_open: bool = False,
-                  allow_inf: bool = False) -> None:  # fmt: skip
-    """Raise ``ValueError`` unless ``value`` is a (finite) real number in the given range."""
-    if not isinstance(value, (int, float, np.integer, np.floating)) or isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
-    if math.isnan(value) or (math.isinf(value) and not allow_inf):
-        raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
-    if low is not None and (value <= low if low_open else value < low):
-        raise ValueError(f"{owner}.{name} must be {'>' if low_open else '≥'} {low:g}, got {value!r}")
-    if high is not None and value > high:
-        raise ValueError(f"{owner}.{name} must be ≤ {high:g}, got {value!r}")
-
-
-def _check_int(owner: str, name: str, value: object, *, low: int, high: int | None = None) -> None:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{owner}.{name} must be an integer, got {value!r}")
-    if value < low or (high is not None and value > high):
-        bounds = f"in [{low}, {high}]" if high is not None else f"≥ {low}"
-        raise ValueError(f"{owner}.{name} must be {bounds}, got {value!r}")
 
 
 def _check_shape(shape: object, name: str = "shape") -> tuple[int, int]:
@@ -184,10 +163,10 @@ class FieldOfView:
                 )
             object.__setattr__(self, "centre_uv_px", centre)
         if self.radius_px is not None:
-            _check_number(owner, "radius_px", self.radius_px, low=0.0, low_open=True)
-        _check_number(owner, "radius_fraction", self.radius_fraction, low=0.0, low_open=True)
-        _check_number(owner, "edge_width_px", self.edge_width_px, low=0.0)
-        _check_number(owner, "vignetting", self.vignetting, low=0.0)
+            check_number(f"{owner}.radius_px", self.radius_px, low=0.0, low_open=True)
+        check_number(f"{owner}.radius_fraction", self.radius_fraction, low=0.0, low_open=True)
+        check_number(f"{owner}.edge_width_px", self.edge_width_px, low=0.0)
+        check_number(f"{owner}.vignetting", self.vignetting, low=0.0)
         if self.vignetting >= 1.0:
             raise ValueError(f"{owner}.vignetting must be < 1, got {self.vignetting!r}")
         if not isinstance(self.blank_outside, (bool, np.bool_)):
@@ -267,21 +246,21 @@ class SensorParams:
     def __post_init__(self) -> None:
         owner = "SensorParams"
         if self.auto_exposure_target is not None:
-            _check_number(owner, "auto_exposure_target", self.auto_exposure_target, low=0.0, low_open=True)
-        _check_number(owner, "exposure_e_per_unit", self.exposure_e_per_unit, low=0.0, low_open=True)
-        _check_number(owner, "gain_dn_per_e", self.gain_dn_per_e, low=0.0, low_open=True)
-        _check_number(owner, "full_well_e", self.full_well_e, low=0.0, low_open=True)
-        _check_number(owner, "read_noise_e", self.read_noise_e, low=0.0)
-        _check_number(owner, "black_level_dn", self.black_level_dn, low=0.0)
+            check_number(f"{owner}.auto_exposure_target", self.auto_exposure_target, low=0.0, low_open=True)
+        check_number(f"{owner}.exposure_e_per_unit", self.exposure_e_per_unit, low=0.0, low_open=True)
+        check_number(f"{owner}.gain_dn_per_e", self.gain_dn_per_e, low=0.0, low_open=True)
+        check_number(f"{owner}.full_well_e", self.full_well_e, low=0.0, low_open=True)
+        check_number(f"{owner}.read_noise_e", self.read_noise_e, low=0.0)
+        check_number(f"{owner}.black_level_dn", self.black_level_dn, low=0.0)
         if not isinstance(self.shot_noise, (bool, np.bool_)):
             raise ValueError(f"{owner}.shot_noise must be a bool, got {self.shot_noise!r}")
-        _check_number(owner, "poisson_exact_below_e", self.poisson_exact_below_e, low=0.0, allow_inf=True)
-        _check_int(owner, "bit_depth", self.bit_depth, low=1, high=16)
+        check_number(f"{owner}.poisson_exact_below_e", self.poisson_exact_below_e, low=0.0, allow_inf=True)
+        check_int(f"{owner}.bit_depth", self.bit_depth, low=1, high=16)
         if self.black_level_dn > self.max_dn:
             raise ValueError(
                 f"{owner}.black_level_dn must be ≤ {self.max_dn} (bit_depth), got {self.black_level_dn!r}"
             )
-        _check_number(owner, "blooming_radius_px", self.blooming_radius_px, low=0.0)
+        check_number(f"{owner}.blooming_radius_px", self.blooming_radius_px, low=0.0)
         if self.field_of_view is not None and not isinstance(self.field_of_view, FieldOfView):
             raise ValueError(
                 f"{owner}.field_of_view must be a FieldOfView or None, got {self.field_of_view!r}"
@@ -342,11 +321,11 @@ class LaserLookParams:
 
     def __post_init__(self) -> None:
         owner = "LaserLookParams"
-        _check_number(owner, "speckle_contrast", self.speckle_contrast, low=0.0, high=1.0)
-        _check_number(owner, "speckle_grain_px", self.speckle_grain_px, low=_MIN_GRAIN_PX, high=1e4)
-        _check_number(owner, "halo_strength", self.halo_strength, low=0.0, high=1.0)
-        _check_number(owner, "halo_radius_px", self.halo_radius_px, low=0.0, low_open=True, high=1e4)
-        _check_number(owner, "laser_gain", self.laser_gain, low=0.0)
+        check_number(f"{owner}.speckle_contrast", self.speckle_contrast, low=0.0, high=1.0)
+        check_number(f"{owner}.speckle_grain_px", self.speckle_grain_px, low=_MIN_GRAIN_PX, high=1e4)
+        check_number(f"{owner}.halo_strength", self.halo_strength, low=0.0, high=1.0)
+        check_number(f"{owner}.halo_radius_px", self.halo_radius_px, low=0.0, low_open=True, high=1e4)
+        check_number(f"{owner}.laser_gain", self.laser_gain, low=0.0)
 
     @classmethod
     def in_vivo(cls) -> LaserLookParams:
@@ -386,7 +365,7 @@ def speckle_field(shape: tuple[int, int], *, grain_px: float, rng: np.random.Gen
         ``(H, W)`` float32, ≥ 0, mean 1 (contrast ≈ 1, exponentially distributed).
     """
     height, width = _check_shape(shape)
-    _check_number("speckle_field", "grain_px", grain_px, low=_MIN_GRAIN_PX, high=1e4)
+    check_number("speckle_field.grain_px", grain_px, low=_MIN_GRAIN_PX, high=1e4)
     rng = _as_generator(rng)
     rho = _AIRY_SQUARED_HALF_X / (math.pi * grain_px)
     fy = np.fft.fftfreq(height)[:, None]
@@ -430,8 +409,8 @@ class SpeckleBank:
     def __init__(self, shape: tuple[int, int], *, grain_px: float = 1.2, rng: np.random.Generator | int,
                  n_fields: int = 8) -> None:  # fmt: skip
         self._shape = _check_shape(shape)
-        _check_number("SpeckleBank", "grain_px", grain_px, low=_MIN_GRAIN_PX, high=1e4)
-        _check_int("SpeckleBank", "n_fields", n_fields, low=1)
+        check_number("SpeckleBank.grain_px", grain_px, low=_MIN_GRAIN_PX, high=1e4)
+        check_int("SpeckleBank.n_fields", n_fields, low=1)
         self._grain_px = float(grain_px)
         rng = _as_generator(rng)
         fields_ = np.stack([speckle_field(self._shape, grain_px=grain_px, rng=rng) for _ in range(n_fields)])
@@ -509,7 +488,7 @@ def apply_speckle(laser: np.ndarray, speckle: np.ndarray, *, contrast: float) ->
     speckle = _as_image(speckle, "speckle")
     if speckle.shape != laser.shape:
         raise ValueError(f"speckle has shape {speckle.shape}, the laser image {laser.shape}")
-    _check_number("apply_speckle", "contrast", contrast, low=0.0, high=1.0)
+    check_number("apply_speckle.contrast", contrast, low=0.0, high=1.0)
     c = np.float32(contrast)
     multiplier = speckle * c
     multiplier += np.float32(1.0) - c
@@ -544,8 +523,8 @@ def apply_halo(
         ``(H, W)`` float32.
     """
     laser = _as_image(laser, "laser")
-    _check_number("apply_halo", "strength", strength, low=0.0, high=1.0)
-    _check_number("apply_halo", "radius_px", radius_px, low=0.0, low_open=True, high=1e4)
+    check_number("apply_halo.strength", strength, low=0.0, high=1.0)
+    check_number("apply_halo.radius_px", radius_px, low=0.0, low_open=True, high=1e4)
     direct = laser if direct is None else _as_image(direct, "direct")
     if direct.shape != laser.shape:
         raise ValueError(f"direct has shape {direct.shape}, the laser image {laser.shape}")
@@ -746,8 +725,8 @@ def apply_blooming(electrons: np.ndarray, *, full_well_e: float, radius_px: floa
         ``(H, W)`` float32 electrons.
     """
     electrons = _as_image(electrons, "electrons")
-    _check_number("apply_blooming", "full_well_e", full_well_e, low=0.0, low_open=True)
-    _check_number("apply_blooming", "radius_px", radius_px, low=0.0, high=1e4)
+    check_number("apply_blooming.full_well_e", full_well_e, low=0.0, low_open=True)
+    check_number("apply_blooming.radius_px", radius_px, low=0.0, high=1e4)
     well = np.float32(full_well_e)
     if radius_px == 0 or not (electrons > well).any():
         return electrons.copy()
@@ -823,7 +802,7 @@ def quantize(dn: np.ndarray, *, bit_depth: int = 8) -> np.ndarray:
         ``(H, W)`` ``uint8`` for ``bit_depth ≤ 8``, else ``uint16``; saturated pixels read
         ``2**bit_depth − 1``.
     """
-    _check_int("quantize", "bit_depth", bit_depth, low=1, high=16)
+    check_int("quantize.bit_depth", bit_depth, low=1, high=16)
     dn = _as_image(dn, "dn")
     top = np.float32((1 << int(bit_depth)) - 1)
     values = np.clip(dn, np.float32(0.0), top)

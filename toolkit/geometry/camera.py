@@ -20,7 +20,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ._validation import as_float_array, require_finite
+from .._checks import as_float_array, check_int, check_number, require_finite
 
 __all__ = ["Camera", "distort_normalized", "undistort_normalized", "max_valid_radius"]
 
@@ -156,20 +156,10 @@ class Camera:
 
     def __post_init__(self) -> None:
         for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise ValueError(f"Camera.{name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"Camera.{name} must be finite, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        for name in ("fx_px", "fy_px"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"Camera.{name} must be positive, got {getattr(self, name)!r}")
+            positive = {"low": 0.0, "low_open": True} if name in ("fx_px", "fy_px") else {}
+            object.__setattr__(self, name, check_number(f"Camera.{name}", getattr(self, name), **positive))
         for name in ("width_px", "height_px"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value <= 0:
-                raise ValueError(f"Camera.{name} must be a positive integer, got {value!r}")
-            object.__setattr__(self, name, int(value))
+            object.__setattr__(self, name, check_int(f"Camera.{name}", getattr(self, name), low=1))
         coeffs = as_float_array(self.distortion, (5,), "Camera.distortion")
         require_finite(coeffs, "Camera.distortion")
         object.__setattr__(self, "distortion", tuple(float(c) for c in coeffs))

@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._validation import as_float_array, require_finite, require_rotation
+from .._checks import as_float_array, check_number, require_finite, require_rotation
 
 __all__ = ["Centring", "LaserProjector", "ParametricLaserProjector", "BeamLineLaserProjector", "CENTRINGS"]
 
@@ -121,12 +121,8 @@ class ParametricLaserProjector(LaserProjector):
         require_finite(origin, f"{owner}.origin_mm")
         rotation = as_float_array(self.R_cam_from_lpu, (3, 3), f"{owner}.R_cam_from_lpu")
         require_rotation(rotation, f"{owner}.R_cam_from_lpu")
-        alpha = self.beam_spacing_rad
-        if isinstance(alpha, bool) or not isinstance(alpha, (int, float, np.floating, np.integer)):
-            raise ValueError(f"{owner}.beam_spacing_rad must be a number, got {alpha!r}")
-        if not (math.isfinite(alpha) and alpha > 0):
-            raise ValueError(f"{owner}.beam_spacing_rad must be positive and finite, got {alpha!r}")
-        half_fan = max(self.grid_shape) * float(alpha)
+        alpha = check_number(f"{owner}.beam_spacing_rad", self.beam_spacing_rad, low=0.0, low_open=True)
+        half_fan = max(self.grid_shape) * alpha
         if half_fan >= math.pi / 2:
             raise ValueError(f"{owner}.beam_spacing_rad = {alpha!r} makes the fan wider than 180°")
         if self.centring not in CENTRINGS:

@@ -1,6 +1,11 @@
-"""Small input checks shared by the geometry objects; errors name the parameter and the value."""
+"""Small input checks shared by the toolkit's and the simulator's validated objects.
+
+Every check raises ``ValueError`` whose message names the parameter (``"Owner.field"``) and the value.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -43,3 +48,35 @@ def _shape_text(shape: tuple[int | None, ...]) -> str:
 def _short(value: object, limit: int = 80) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def check_number(
+    name: str,
+    value: object,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    allow_inf: bool = False,
+) -> float:
+    """Return ``value`` as a float, or raise ``ValueError`` unless it is a real number (finite unless
+    ``allow_inf``) with ``low ≤ value`` (``low < value`` if ``low_open``) and ``value ≤ high``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if math.isnan(value) or (math.isinf(value) and not allow_inf):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if low is not None and (value <= low if low_open else value < low):
+        raise ValueError(f"{name} must be {'>' if low_open else '≥'} {low:g}, got {value!r}")
+    if high is not None and value > high:
+        raise ValueError(f"{name} must be ≤ {high:g}, got {value!r}")
+    return float(value)
+
+
+def check_int(name: str, value: object, *, low: int | None = None, high: int | None = None) -> int:
+    """Return ``value`` as an int, or raise ``ValueError`` unless it is an integer in ``[low, high]``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if (low is not None and value < low) or (high is not None and value > high):
+        bounds = f"in [{low}, {high}]" if low is not None and high is not None else f"≥ {low}" if low is not None else f"≤ {high}"
+        raise ValueError(f"{name} must be {bounds}, got {value!r}")
+    return int(value)
