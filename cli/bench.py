@@ -84,7 +84,54 @@ def bench_geometry(args: argparse.Namespace) -> dict[str, float]:
     }
 
 
-STAGES: dict[str, Callable[[argparse.Namespace], dict[str, float]]] = {"geometry": bench_geometry, "simulate": bench_simulate}
+def bench_label(args: argparse.Namespace) -> dict[str, float]:
+    """A synthetic 1000-frame HLE-rig video (numpy-rendered, oscillating surface, opening glottis, drift):
+    initial correspondence (``ours``) ms, tracking + triangulation frames/s, the whole pipeline frames/s."""
+    import tempfile
+    from pathlib import Path
+
+    from vocalgrid.datasets.labels import write_labels
+    from vocalgrid.datasets.synthetic_video import synthetic_laser_video
+    from vocalgrid.toolkit.detection import detect_dots
+    from vocalgrid.toolkit.labelling import label_frame
+    from vocalgrid.toolkit.segmentation import segment_glottis
+    from vocalgrid.toolkit.tracking import RayTable, label_video, track_labels
+
+    n_frames = 1000
+    rig = hle_rig()
+    video = synthetic_laser_video(rig, n_frames, rng=0)
+    start = time.perf_counter()
+    result = label_video(video.frames, rig)
+    with tempfile.TemporaryDirectory() as folder:
+        write_labels(Path(folder) / "labels.h5", rig=rig, tracks=result.tracks, segmentation=result.segmentation, method="ours")
+    whole_s = time.perf_counter() - start
+    first = result.tracks.start_frame
+    dots = result.dots
+    correspondence_s = _best_seconds(lambda: label_frame(dots[first].uv_px, rig, method="ours"), args.repeats)
+    table = RayTable(rig.camera)
+    beam_index = result.start_beam_index
+    tracking_s = _best_seconds(lambda: track_labels(dots, rig, start_frame=first, beam_index=beam_index, table=table), args.repeats)
+    segmentation = result.segmentation
+    detect_s = _best_seconds(lambda: [detect_dots(video.frames[f], exclude_mask=segmentation.masks[f], spacing_px=result.spacing_px) for f in range(50)], 1) / 50
+    segment_s = _best_seconds(lambda: segment_glottis(video.frames[:200], spacing_px=result.spacing_px), 1) / 200
+    truth = video.beam_uv_px.reshape(n_frames, -1, 2)
+    got = result.tracks.uv_px.reshape(n_frames, -1, 2)
+    labelled = np.isfinite(got[..., 0])
+    visible = np.isfinite(truth[..., 0])
+    return {
+        "frames": float(n_frames),
+        "dots_per_frame": float(np.mean([len(d) for d in dots])),
+        "initial_correspondence_ms": 1e3 * correspondence_s,
+        "tracking_triangulation_frames_per_s": n_frames / tracking_s,
+        "detection_ms_per_frame": 1e3 * detect_s,
+        "segmentation_ms_per_frame": 1e3 * segment_s,
+        "label_pipeline_frames_per_s": n_frames / whole_s,
+        "coverage_of_visible_dots": float((labelled & visible).sum() / max(visible.sum(), 1)),
+        "wrong_beam_labels": float(np.sum(labelled & (np.linalg.norm(got - truth, axis=-1) > 1.0) | (labelled & ~visible))),
+    }
+
+
+STAGES: dict[str, Callable[[argparse.Namespace], dict[str, float]]] = {"geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label}
 
 
 def run_bench(args: argparse.Namespace) -> int:

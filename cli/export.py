@@ -1,4 +1,4 @@
-"""``vocalgrid export hle SEQUENCE.h5 --out DIR``: write a sequence in the public HLE dataset's layout."""
+"""``vocalgrid export hle | bagls``: write sequences in the layouts of the HLE dataset and of BAGLS."""
 
 from __future__ import annotations
 
@@ -19,6 +19,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     hle.add_argument("--out", type=Path, required=True, help="output folder")
     hle.add_argument("--video", choices=("png", "avi"), default="png", help="frames as a PNG folder (default) or an AVI")
     hle.set_defaults(run=run_export_hle)
+    bagls = sub.add_parser(
+        "bagls",
+        help="frames + glottis masks in the BAGLS layout (N.png, N_seg.png, N.meta) for training segmenters",
+        description="Write every --every-th frame of the sequences as DIR/N.png (frame), DIR/N_seg.png (glottis "
+        "mask, 0/255) and DIR/N.meta (JSON), numbering frames from --start.",
+    )
+    bagls.add_argument("sequences", nargs="+", type=Path, metavar="SEQUENCE.h5", help="simulated sequence file(s)")
+    bagls.add_argument("--out", type=Path, required=True, help="output folder")
+    bagls.add_argument("--every", type=int, default=1, metavar="K", help="export every K-th frame (default 1)")
+    bagls.add_argument("--start", type=int, default=0, metavar="N", help="first file number (default 0)")
+    bagls.set_defaults(run=run_export_bagls)
 
 
 def run_export_hle(args: argparse.Namespace) -> int:
@@ -27,4 +38,12 @@ def run_export_hle(args: argparse.Namespace) -> int:
     for sequence in args.sequences:
         for path in export_hle(sequence, args.out, video=args.video):
             print(f"wrote {path}")
+    return 0
+
+
+def run_export_bagls(args: argparse.Namespace) -> int:
+    from vocalgrid.datasets.bagls import export_bagls
+
+    count = export_bagls(args.sequences, args.out, every=args.every, start_index=args.start)
+    print(f"wrote {count} frames ({args.start}.png … {args.start + count - 1}.png with _seg.png and .meta) to {args.out}")
     return 0

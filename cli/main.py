@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from vocalgrid.datasets import FileFormatError
 
-from . import bench, dataset, demo, evaluate, export, rig, simulate
+from . import bench, calibrate, dataset, demo, evaluate, export, label, rig, simulate
 
 __all__ = ["main", "build_parser"]
 
@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     rig.add_parser(commands)
     simulate.add_parser(commands)
+    calibrate.add_parser(commands)
+    label.add_parser(commands)
     export.add_parser(commands)
     dataset.add_parser(commands)
     evaluate.add_parser(commands)

@@ -96,3 +96,18 @@ def test_dataset_validate_and_preview(capsys, simulated, tmp_path):
     assert picture.shape == (256, 4 * 192, 3) and picture.std() > 5
     status, _, err = run(capsys, "dataset", "preview", out / "cli-000.h5", "--frames", "9", "--out", tmp_path / "q.png")
     assert status == 2 and "outside" in err
+
+
+def test_export_bagls(capsys, simulated, tmp_path):
+    _, out = simulated
+    sequence = out / "cli-000.h5"
+    data = read_sequence(sequence)
+    status, text, _ = run(capsys, "export", "bagls", sequence, sequence, "--out", tmp_path, "--every", "2", "--start", "10")
+    assert status == 0 and "wrote 4 frames" in text
+    assert sorted(p.name for p in tmp_path.glob("*.png") if "_seg" not in p.name) == ["10.png", "11.png", "12.png", "13.png"]
+    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "11.png"), cv2.IMREAD_GRAYSCALE), data.frames[2])
+    mask = cv2.imread(str(tmp_path / "11_seg.png"), cv2.IMREAD_GRAYSCALE)
+    np.testing.assert_array_equal(mask == 255, data.gt["labels"][2] == 1)
+    assert set(np.unique(mask)) <= {0, 255}
+    meta = json.loads((tmp_path / "11.meta").read_text())
+    assert meta["Frame index"] == 2 and meta["Image width"] == 96 and meta["Image height"] == 128

@@ -1,0 +1,92 @@
+"""``vocalgrid evaluate labelling``: the seed paper's Table 1 (L1 grid error of MS, GA, RHC and ours)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from vocalgrid.datasets import atomic_write, provenance
+from vocalgrid.datasets.evaluation import (
+    LABELLING_INPUTS,
+    benchmark_files,
+    detection_available,
+    evaluate_labelling,
+    plot_labelling,
+)
+from vocalgrid.toolkit.labelling import METHODS
+
+from ._common import jsonable
+
+
+def add_parser(subcommands: argparse._SubParsersAction) -> None:
+    parser = subcommands.add_parser(
+        "labelling",
+        help="L1 grid error and coverage of the labellers (the paper's Table 1)",
+        description=(
+            "Label the most-closed frame of every sequence of a benchmark with each method and score it "
+            "with the L1 grid error (20 random ROIs per video) and coverage. Writes Markdown, CSV, a plot "
+            "and the per-video runs (JSON) to --out, and prints the tables."
+        ),
+    )
+    parser.add_argument("--benchmark", required=True, metavar="NAME", help="benchmark name, e.g. table1-silicone or invivo-hle")
+    parser.add_argument("--data", type=Path, metavar="DIR", help="folder of the benchmark's .h5 files (default data/NAME)")
+    parser.add_argument("--out", type=Path, metavar="DIR", help="output folder (default results/labelling/NAME)")
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS), help="labellers (default all)")
+    parser.add_argument(
+        "--input", nargs="+", dest="inputs", choices=LABELLING_INPUTS, metavar="INPUT",
+        help="dot sources: gt-noisy (GT + noise, drops, spurious), detected (toolkit.detection); default both when detection exists",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    parser.add_argument("--noise-px", type=float, default=0.3, help="gt-noisy: Gaussian noise per coordinate, px (default 0.3)")
+    parser.add_argument("--drop-fraction", type=float, default=0.05, help="gt-noisy: share of dots dropped (default 0.05)")
+    parser.add_argument("--spurious-fraction", type=float, default=0.03, help="gt-noisy: spurious dots added, share of visible dots (default 0.03)")
+    parser.add_argument("--rois", type=int, default=20, help="regions of interest per video (default 20)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON instead of tables")
+    parser.set_defaults(run=run_labelling)
+
+
+def run_labelling(args: argparse.Namespace) -> int:
+    data = args.data or Path("data") / args.benchmark
+    out = args.out or Path("results") / "labelling" / args.benchmark
+    inputs = args.inputs or (list(LABELLING_INPUTS) if detection_available() else ["gt-noisy"])
+    files = benchmark_files(data, args.benchmark)
+    print(f"evaluate labelling: {len(files)} sequences from {data}, methods {' '.join(args.methods)}, inputs {' '.join(inputs)}", file=sys.stderr)
+
+    def progress(done: int, total: int, name: str) -> None:
+        print(f"  [{done}/{total}] {name}", file=sys.stderr)
+
+    evaluation = evaluate_labelling(
+        files, benchmark=args.benchmark, methods=args.methods, inputs=inputs, seed=args.seed, noise_px=args.noise_px,
+        drop_fraction=args.drop_fraction, spurious_fraction=args.spurious_fraction, n_rois=args.rois, progress=progress,
+    )
+    written = []
+    for input_name in evaluation.inputs():
+        stem = out / f"labelling-{input_name}"
+        with atomic_write(stem.with_suffix(".md")) as handle:
+            handle.write(evaluation.markdown(input_name) + "\n")
+        with atomic_write(stem.with_suffix(".csv")) as handle:
+            handle.write(evaluation.csv(input_name))
+        written += [stem.with_suffix(".md"), stem.with_suffix(".csv"), plot_labelling(evaluation, input_name, stem.with_suffix(".png"))]
+    runs_path = out / "labelling-runs.json"
+    with atomic_write(runs_path) as handle:
+        json.dump(jsonable({"provenance": provenance(seed=args.seed, extra={"settings": evaluation.settings, "data": str(data)}),
+                            "runs": evaluation.runs_as_dicts()}), handle, indent=1, allow_nan=False)
+    written.append(runs_path)
+    if args.json:
+        summary = {
+            input_name: {
+                method: {metric: evaluation.cell(input_name, method, None, metric)[:2]
+                         for metric in ("l1_roi", "l1_mean", "coverage", "coverage_of_detected", "time_ms")}
+                for method in evaluation.methods()
+            }
+            for input_name in evaluation.inputs()
+        }
+        json.dump(jsonable({"benchmark": args.benchmark, "summary": summary, "written": [str(p) for p in written]}), sys.stdout, indent=2, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        for input_name in evaluation.inputs():
+            print(evaluation.markdown(input_name))
+        print("written: " + ", ".join(str(p) for p in written))
+    return 0

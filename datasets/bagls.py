@@ -1,0 +1,71 @@
+"""Export frames and glottis masks in the file layout of BAGLS (Gómez et al., "BAGLS, a multihospital
+Benchmark for Automatic Glottis Segmentation", Sci. Data 7, 186, 2020), so glottis segmenters can be
+trained on simulated data.
+
+Per frame ``N`` (a running index over all exported frames): ``N.png`` the frame (8-bit grey), ``N_seg.png``
+the glottis mask (0 background, 255 glottis) and ``N.meta`` a JSON object describing the frame. BAGLS'
+own metadata names the recording (camera, light source, subject); ours names the simulated sequence,
+its frame, seed and rig, and marks the data as synthetic.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ._files import atomic_path, atomic_write
+from .sequence import LABEL_CODES, SequenceFile
+
+__all__ = ["export_bagls"]
+
+
+def export_bagls(
+    sequence_paths: list[os.PathLike[str] | str],
+    out_dir: os.PathLike[str] | str,
+    *,
+    every: int = 1,
+    start_index: int = 0,
+) -> int:
+    """Write every ``every``-th frame of the sequences as ``N.png``, ``N_seg.png``, ``N.meta``.
+
+    Returns the number of frames written; ``N`` starts at ``start_index`` (to append to an existing export).
+    """
+    if every < 1:
+        raise ValueError(f"every must be at least 1, got {every}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    index = start_index
+    for sequence_path in sequence_paths:
+        with SequenceFile(sequence_path) as seq:
+            if not seq.has_truth:
+                raise ValueError(f"{sequence_path}: holds no ground-truth labels, so there is no glottis mask to export")
+            height, width = seq.rig.camera.image_shape
+            for f in range(0, seq.n_frames, every):
+                frame = seq.frame(f)
+                mask = np.where(seq.truth("labels", f) == LABEL_CODES["glottis"], 255, 0).astype(np.uint8)
+                atomic_path(out / f"{index}.png", lambda tmp, image=frame: _imwrite(tmp, image))
+                atomic_path(out / f"{index}_seg.png", lambda tmp, image=mask: _imwrite(tmp, image))
+                meta = {
+                    "Image height": height,
+                    "Image width": width,
+                    "Frame rate": seq.fps,
+                    "Video ID": Path(sequence_path).stem,
+                    "Frame index": f,
+                    "Glottal area px": float(np.count_nonzero(mask)),
+                    "Source": "vocalgrid simulator (synthetic)",
+                    "Seed": seq.provenance.get("seed"),
+                    "Grid": list(seq.rig.grid_shape),
+                }
+                with atomic_write(out / f"{index}.meta") as handle:
+                    json.dump(meta, handle, indent=1)
+                index += 1
+    return index - start_index
+
+
+def _imwrite(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise ValueError(f"OpenCV could not write {path}")

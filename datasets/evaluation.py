@@ -1,0 +1,335 @@
+"""Runners that apply toolkit modules to a benchmark's sequence files and score them.
+
+Labelling (issue 4): :func:`evaluate_labelling` labels the most-closed frame of every sequence (smallest
+``gt/glottal_area_px``) with each method and scores it with the seed paper's L1 grid error
+(:mod:`vocalgrid.toolkit.evaluation.labelling`). The dots come from one or both *inputs*:
+
+- ``"gt-noisy"``: the ground-truth dot positions with Gaussian noise, dropped and spurious dots (a detector
+  stand-in with known statistics, :func:`~vocalgrid.toolkit.evaluation.labelling.simulate_detections`);
+- ``"detected"``: :func:`vocalgrid.toolkit.detection.detect_dots` run on the rendered frame.
+
+Every method sees the same dots and the same regions of interest per sequence. Results are grouped into the
+columns of the paper's Table 1 by the swept viewing angle.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vocalgrid.toolkit.evaluation.labelling import score_labelling, simulate_detections
+from vocalgrid.toolkit.labelling import METHODS, label_frame
+
+from ._files import atomic_write
+from .sequence import SequenceFile
+
+__all__ = [
+    "LABELLING_INPUTS",
+    "LabellingRun",
+    "LabellingEvaluation",
+    "benchmark_files",
+    "evaluate_labelling",
+    "plot_labelling",
+    "detection_available",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Where the dots to label come from.
+LABELLING_INPUTS: tuple[str, ...] = ("gt-noisy", "detected")
+
+#: The methods' names in tables (the paper's row labels).
+METHOD_TITLES = {"ms": "MS", "ga": "GA", "rhc": "RHC", "ours": "ours"}
+
+
+@dataclass(frozen=True)
+class LabellingRun:
+    """One (sequence, input, method) result. ``column`` is the Table-1 column (viewing angle, degrees)."""
+
+    sequence: str
+    column: str
+    input: str
+    method: str
+    frame: int
+    l1_mean: float
+    l1_roi: tuple[float, ...]
+    coverage: float
+    coverage_of_detected: float
+    exact_rate: float
+    n_visible: int
+    n_dots: int
+    n_detected: int
+    n_labelled: int
+    n_false_labels: int
+    time_ms: float
+
+
+@dataclass(frozen=True)
+class LabellingEvaluation:
+    """All runs of one benchmark, with Table-1 style summaries."""
+
+    benchmark: str
+    runs: tuple[LabellingRun, ...]
+    settings: dict = field(default_factory=dict)
+
+    def columns(self) -> list[str]:
+        """The table's angle columns, numerically sorted where they are numbers."""
+        names = {run.column for run in self.runs}
+
+        def key(name: str) -> tuple[int, float, str]:
+            try:
+                return (0, float(name), name)
+            except ValueError:
+                return (1, 0.0, name)
+
+        return sorted(names, key=key)
+
+    def methods(self) -> list[str]:
+        present = {run.method for run in self.runs}
+        return [m for m in METHODS if m in present]
+
+    def inputs(self) -> list[str]:
+        present = {run.input for run in self.runs}
+        return [i for i in LABELLING_INPUTS if i in present]
+
+    def cell(self, input_name: str, method: str, column: str | None, metric: str = "l1_roi") -> tuple[float, float, int]:
+        """``(mean, std, n)`` of a metric over the runs of one table cell (``column=None`` = all columns).
+
+        ``l1_roi`` pools the regions of interest of all videos in the cell (the paper's mean ± std); other
+        metrics (``l1_mean``, ``coverage``, ``coverage_of_detected``, ``exact_rate``, ``time_ms``) pool the
+        per-video values. NaN values (empty ROIs, no labels) are left out of the mean and counted out of n.
+        """
+        runs = [r for r in self.runs if r.input == input_name and r.method == method and (column is None or r.column == column)]
+        if metric == "l1_roi":
+            values = np.array([v for r in runs for v in r.l1_roi], dtype=float)
+        else:
+            values = np.array([getattr(r, metric) for r in runs], dtype=float)
+        values = values[np.isfinite(values)]
+        if not values.size:
+            return math.nan, math.nan, 0
+        return float(values.mean()), float(values.std()), int(values.size)
+
+    def table_rows(self, input_name: str, metric: str = "l1_roi") -> tuple[list[str], list[list[str]]]:
+        """Header and rows of one Table-1 style table (strings, ``mean ± std``)."""
+        columns = self.columns()
+        header = ["method"] + [_column_title(c) for c in columns] + ["average"]
+        rows = []
+        percent = metric.startswith("coverage") or metric == "exact_rate"
+        for method in self.methods():
+            row = [METHOD_TITLES.get(method, method)]
+            for column in [*columns, None]:
+                mean, std, n = self.cell(input_name, method, column, metric)
+                if n == 0:
+                    row.append("–")
+                elif percent:
+                    row.append(f"{100 * mean:.1f} %")
+                elif metric == "time_ms":
+                    row.append(f"{mean:.1f}")
+                else:
+                    row.append(f"{mean:.2f} ± {std:.2f}")
+            rows.append(row)
+        return header, rows
+
+    def markdown(self, input_name: str) -> str:
+        """The L1 table (paper layout) followed by coverage, exact-label rate and time tables, as Markdown."""
+        parts = [f"## {self.benchmark}: labelling, input `{input_name}`", ""]
+        for metric, title in (
+            ("l1_roi", "L1 grid error (mean ± std over 20 ROIs per video)"),
+            ("l1_mean", "L1 grid error over all labelled dots (mean ± std over videos)"),
+            ("coverage", "coverage: visible GT dots that received a label"),
+            ("coverage_of_detected", "coverage of the detected dots (visible GT dots with a detection)"),
+            ("exact_rate", "exact labels (L1 = 0) among labelled dots"),
+            ("time_ms", "labelling time per frame (ms)"),
+        ):
+            header, rows = self.table_rows(input_name, metric)
+            parts += [f"### {title}", "", _markdown_table(header, rows), ""]
+        return "\n".join(parts)
+
+    def csv(self, input_name: str) -> str:
+        """Long-format CSV of every table cell: input, metric, method, column, mean, std, n."""
+        buffer = io.StringIO()
+        writer = csv.writer(buffer)
+        writer.writerow(["benchmark", "input", "metric", "method", "column", "mean", "std", "n"])
+        for metric in ("l1_roi", "l1_mean", "coverage", "coverage_of_detected", "exact_rate", "time_ms"):
+            for method in self.methods():
+                for column in [*self.columns(), None]:
+                    mean, std, n = self.cell(input_name, method, column, metric)
+                    writer.writerow([self.benchmark, input_name, metric, method, "average" if column is None else column, f"{mean:.6g}", f"{std:.6g}", n])
+        return buffer.getvalue()
+
+    def runs_as_dicts(self) -> list[dict]:
+        return [asdict(run) for run in self.runs]
+
+
+def _column_title(column: str) -> str:
+    try:
+        return f"{float(column):+g}°"
+    except ValueError:
+        return column
+
+
+def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def benchmark_files(data_dir: os.PathLike[str] | str, benchmark: str) -> list[Path]:
+    """The benchmark's sequence files in ``data_dir`` (``<benchmark>-*.h5``), sorted by name."""
+    folder = Path(data_dir)
+    if not folder.is_dir():
+        raise ValueError(f"--data {folder}: no such folder")
+    files = sorted(folder.glob(f"{benchmark}-*.h5"))
+    if not files:
+        raise ValueError(f"--data {folder}: holds no sequence files named {benchmark}-*.h5 (simulate them first)")
+    return files
+
+
+def _column_of(seq: SequenceFile) -> str:
+    swept = (seq.provenance or {}).get("swept") or {}
+    if "camera.viewing_angle_deg" in swept:
+        return f"{float(swept['camera.viewing_angle_deg']):g}"
+    camera = (seq.spec or {}).get("camera") or {}
+    if "viewing_angle_rad" in camera:
+        return f"{round(math.degrees(float(camera['viewing_angle_rad'])), 6):g}"
+    return "all"
+
+
+def _detected_dots(frame: np.ndarray) -> np.ndarray:
+    from vocalgrid.toolkit.detection import detect_dots  # part A's detector (optional input)
+
+    return np.asarray(detect_dots(frame).uv_px, dtype=float).reshape(-1, 2)
+
+
+def detection_available() -> bool:
+    """Whether :mod:`vocalgrid.toolkit.detection` provides ``detect_dots``."""
+    try:
+        from vocalgrid.toolkit.detection import detect_dots  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def evaluate_labelling(
+    paths: Sequence[os.PathLike[str] | str],
+    *,
+    benchmark: str = "",
+    methods: Iterable[str] = METHODS,
+    inputs: Iterable[str] = LABELLING_INPUTS,
+    seed: int = 0,
+    noise_px: float = 0.3,
+    drop_fraction: float = 0.05,
+    spurious_fraction: float = 0.03,
+    n_rois: int = 20,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> LabellingEvaluation:
+    """Label the most-closed frame of each sequence with every method and score it.
+
+    Parameters
+    ----------
+    paths : sequence of paths
+        Sequence ``.h5`` files with ground truth.
+    methods : iterable of str
+        Labellers (:data:`vocalgrid.toolkit.labelling.METHODS`).
+    inputs : iterable of str
+        Dot sources (:data:`LABELLING_INPUTS`).
+    seed : int
+        Base seed; sequence ``i`` derives its noise, ROI and method generators from ``(seed, i)``.
+    noise_px, drop_fraction, spurious_fraction : float
+        The ``gt-noisy`` input's perturbation.
+    n_rois : int
+        Regions of interest per video.
+    progress : callable, optional
+        Called as ``progress(done, total, sequence_name)`` after each sequence.
+    """
+    methods = list(methods)
+    inputs = list(inputs)
+    for method in methods:
+        if method not in METHODS:
+            raise ValueError(f"methods: unknown method {method!r} (choose from {', '.join(METHODS)})")
+    for name in inputs:
+        if name not in LABELLING_INPUTS:
+            raise ValueError(f"inputs: unknown input {name!r} (choose from {', '.join(LABELLING_INPUTS)})")
+    if "detected" in inputs and not detection_available():
+        raise ValueError("input 'detected' needs vocalgrid.toolkit.detection.detect_dots, which is not available")
+    runs: list[LabellingRun] = []
+    for index, path in enumerate(paths):
+        with SequenceFile(path) as seq:
+            if not seq.has_truth:
+                raise ValueError(f"{path}: holds no ground truth to score against")
+            frame_index = int(np.argmin(seq.truth("glottal_area_px")))
+            truth = seq.truth("beam_uv_px", frame_index)
+            frame = seq.frame(frame_index) if "detected" in inputs else None
+            rig = seq.rig
+            column = _column_of(seq)
+            name = Path(path).stem
+        streams = np.random.SeedSequence([seed, index]).spawn(3)
+        noise_rng = np.random.default_rng(streams[0])
+        for input_name in inputs:
+            if input_name == "gt-noisy":
+                dots = simulate_detections(
+                    truth, rng=noise_rng, noise_px=noise_px, drop_fraction=drop_fraction, spurious_fraction=spurious_fraction
+                )
+            else:
+                dots = _detected_dots(frame)
+            for method in methods:
+                method_rng = np.random.default_rng(streams[1])
+                start = time.perf_counter()
+                result = label_frame(dots, rig, method=method, rng=method_rng)
+                elapsed_ms = 1000.0 * (time.perf_counter() - start)
+                score = score_labelling(dots, result.beam_index, truth, n_rois=n_rois, rng=np.random.default_rng(streams[2]))
+                runs.append(LabellingRun(
+                    sequence=name, column=column, input=input_name, method=method, frame=frame_index,
+                    l1_mean=score.l1_mean, l1_roi=tuple(float(v) for v in score.l1_roi), coverage=score.coverage,
+                    coverage_of_detected=score.n_labelled / score.n_detected if score.n_detected else math.nan,
+                    exact_rate=score.exact_rate, n_visible=score.n_visible, n_dots=len(dots),
+                    n_detected=score.n_detected, n_labelled=score.n_labelled, n_false_labels=score.n_false_labels,
+                    time_ms=elapsed_ms,
+                ))
+                logger.info("%s %s %s: L1 %.3f, coverage %.3f", name, input_name, method, score.l1_mean, score.coverage)
+        if progress is not None:
+            progress(index + 1, len(paths), name)
+    settings = dict(seed=seed, noise_px=noise_px, drop_fraction=drop_fraction, spurious_fraction=spurious_fraction, n_rois=n_rois)
+    return LabellingEvaluation(benchmark=benchmark, runs=tuple(runs), settings=settings)
+
+
+def plot_labelling(evaluation: LabellingEvaluation, input_name: str, path: os.PathLike[str] | str) -> Path:
+    """Bar chart of the ROI L1 (mean ± std) per method and viewing angle, written atomically as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    columns = evaluation.columns()
+    methods = evaluation.methods()
+    figure, axis = plt.subplots(figsize=(1.2 + 0.9 * (len(columns) + 1), 3.2), dpi=120)
+    width = 0.8 / max(len(methods), 1)
+    positions = np.arange(len(columns) + 1)
+    for k, method in enumerate(methods):
+        cells = [evaluation.cell(input_name, method, c) for c in [*columns, None]]
+        means = [c[0] for c in cells]
+        stds = [c[1] for c in cells]
+        axis.bar(positions + (k - (len(methods) - 1) / 2) * width, means, width, yerr=stds, capsize=2,
+                 label=METHOD_TITLES.get(method, method))
+    axis.set_xticks(positions, [_column_title(c) for c in columns] + ["average"])
+    axis.set_ylabel("L1 grid error")
+    axis.set_title(f"{evaluation.benchmark}: labelling ({input_name})", fontsize=9)
+    axis.legend(fontsize=7, ncol=len(methods))
+    axis.set_ylim(bottom=0)
+    figure.tight_layout()
+    target = Path(path)
+    try:
+        with atomic_write(target, "wb") as handle:
+            figure.savefig(handle, format="png")
+    finally:
+        plt.close(figure)
+    return target

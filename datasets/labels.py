@@ -1,0 +1,197 @@
+"""Labels files: the labelled, triangulated dots and the glottis segmentation of a video.
+
+Two layouts:
+
+- **Our HDF5** (``vocalgrid.labels``, version 1.0.0): the names of the sequence format's ground truth
+  without the ``gt/`` prefix, so tools read truth and estimates alike::
+
+      /                    attrs: format, format_version, provenance (JSON), method, start_frame, fps (optional)
+      rig                  attrs: json (our rig JSON document)
+      beam_uv_px           (F, X, Y, 2) float64 px; NaN where unlabelled
+      beam_xyz_mm          (F, X, Y, 3) float64 mm, camera frame; NaN where not triangulated
+      beam_visible         (F, X, Y) bool: labelled and accepted by the triangulation limits
+      beam_residual_px     (F, X, Y) float64 reprojection error (NaN where no label)
+      beam_gap_mm          (F, X, Y) float64 ray–beam gap (NaN where no label)
+      labels               (F, H, W) uint8 label codes (glottis = 1, everything else 0 = background)
+      glottal_area_px      (F,) float64
+      glottal_midline_px   (F, 2, 2) float64 [[x_top, y_top], [x_bottom, y_bottom]]; NaN when closed
+      roi_mask             (H, W) bool, where the glottis was searched
+
+- **The HLE JSON layout** (``2DPoints``, ``3DPoints``, ``GlottalSegmentation``, ``GlottalMidline``,
+  ``Offset`` = [0, 0]), as :mod:`vocalgrid.datasets.hle_export` writes it for ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.segmentation import GlottisSegmentation
+from vocalgrid.toolkit.tracking import Tracks
+
+from ._files import FileFormatError, atomic_path, atomic_write, parse_format_version, provenance
+from .hle_export import glottis_outline_and_midline
+from .rig_files import rig_from_dict, rig_to_dict
+from .sequence import LABEL_CODES
+
+__all__ = ["LABELS_FORMAT", "LABELS_FORMAT_VERSION", "Labels", "write_labels", "read_labels", "hle_document", "write_hle_labels"]
+
+LABELS_FORMAT = "vocalgrid.labels"
+LABELS_FORMAT_VERSION = "1.0.0"
+
+
+@dataclass(frozen=True)
+class Labels:
+    """A labels file in memory (see the module docstring for shapes and units)."""
+
+    rig: Rig
+    tracks: Tracks
+    segmentation: GlottisSegmentation
+    method: str
+    fps: float | None
+    provenance: dict[str, Any]
+
+
+def write_labels(
+    path: os.PathLike[str] | str,
+    *,
+    rig: Rig,
+    tracks: Tracks,
+    segmentation: GlottisSegmentation,
+    method: str,
+    fps: float | None = None,
+    provenance_record: dict[str, Any] | None = None,
+) -> Path:
+    """Write our HDF5 labels file atomically; returns its path.
+
+    Raises
+    ------
+    ValueError
+        When tracks, segmentation and rig disagree in frame count, grid or image size.
+    """
+    import h5py
+
+    path = Path(path)
+    n_frames = tracks.n_frames
+    if segmentation.n_frames != n_frames:
+        raise ValueError(f"tracks have {n_frames} frames but the segmentation {segmentation.n_frames}")
+    if tracks.grid_shape != rig.grid_shape:
+        raise ValueError(f"tracks are for a {tracks.grid_shape} grid but the rig has {rig.grid_shape}")
+    if segmentation.masks.shape[1:] != rig.camera.image_shape:
+        raise ValueError(f"segmentation masks are {segmentation.masks.shape[1:]} but the rig's image is {rig.camera.image_shape}")
+
+    def write(tmp: Path) -> None:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = LABELS_FORMAT
+            f.attrs["format_version"] = LABELS_FORMAT_VERSION
+            f.attrs["provenance"] = json.dumps(provenance_record if provenance_record is not None else provenance())
+            f.attrs["method"] = method
+            f.attrs["start_frame"] = tracks.start_frame
+            if fps is not None:
+                f.attrs["fps"] = float(fps)
+            f.create_group("rig").attrs["json"] = json.dumps(rig_to_dict(rig, provenance_record={}))
+            options = {"compression": "gzip", "compression_opts": 1}
+            f.create_dataset("beam_uv_px", data=tracks.uv_px, **options)
+            f.create_dataset("beam_xyz_mm", data=tracks.xyz_mm, **options)
+            f.create_dataset("beam_visible", data=tracks.valid, **options)
+            f.create_dataset("beam_residual_px", data=tracks.residual_px, **options)
+            f.create_dataset("beam_gap_mm", data=tracks.gap_mm, **options)
+            labels = f.create_dataset(
+                "labels", data=segmentation.masks.astype(np.uint8) * np.uint8(LABEL_CODES["glottis"]),
+                chunks=(1, *segmentation.masks.shape[1:]), **options,
+            )
+            for name in ("background", "glottis"):
+                labels.attrs[name] = LABEL_CODES[name]
+            f.create_dataset("glottal_area_px", data=segmentation.area_px)
+            f.create_dataset("glottal_midline_px", data=segmentation.midline_px)
+            f.create_dataset("roi_mask", data=segmentation.roi_mask)
+            f.attrs["glottis_threshold"] = segmentation.threshold
+            f.attrs["closed_frame"] = segmentation.closed_frame
+
+    atomic_path(path, write)
+    return path
+
+
+def read_labels(path: os.PathLike[str] | str) -> Labels:
+    """Read and validate a labels file written by :func:`write_labels`.
+
+    Raises
+    ------
+    FileFormatError
+        Naming the file and field for a missing, foreign, newer-major or inconsistent file.
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(path, None, "no such file")
+    try:
+        handle = h5py.File(path, "r")
+    except OSError as error:
+        raise FileFormatError(path, None, f"not a readable HDF5 file: {error}") from None
+    with handle as f:
+        fmt = f.attrs.get("format")
+        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        if fmt != LABELS_FORMAT:
+            raise FileFormatError(path, "format", f"expected {LABELS_FORMAT!r}, got {fmt!r}")
+        version = f.attrs.get("format_version")
+        parse_format_version(path, version.decode() if isinstance(version, bytes) else version, supported_major=1)
+        if "rig" not in f or "json" not in f["rig"].attrs:
+            raise FileFormatError(path, "rig", "missing")
+        rig = rig_from_dict(json.loads(f["rig"].attrs["json"]), path)
+        required = ("beam_uv_px", "beam_xyz_mm", "beam_visible", "beam_residual_px", "beam_gap_mm", "labels", "glottal_area_px", "glottal_midline_px", "roi_mask")
+        for name in required:
+            if name not in f:
+                raise FileFormatError(path, name, "missing")
+        data = {name: np.asarray(f[name]) for name in required}
+        try:
+            tracks = Tracks(
+                uv_px=data["beam_uv_px"], xyz_mm=data["beam_xyz_mm"], valid=data["beam_visible"],
+                residual_px=data["beam_residual_px"], gap_mm=data["beam_gap_mm"], start_frame=int(f.attrs.get("start_frame", 0)),
+            )
+            masks = data["labels"] == LABEL_CODES["glottis"]
+            segmentation = GlottisSegmentation(
+                masks=masks, roi_mask=data["roi_mask"], area_px=data["glottal_area_px"], midline_px=data["glottal_midline_px"],
+                closed_frame=int(f.attrs.get("closed_frame", 0)), threshold=float(f.attrs.get("glottis_threshold", np.nan)),
+            )
+        except ValueError as error:
+            raise FileFormatError(path, None, f"inconsistent shapes: {error}") from None
+        if tracks.grid_shape != rig.grid_shape or masks.shape[1:] != rig.camera.image_shape or masks.shape[0] != tracks.n_frames:
+            raise FileFormatError(path, "beam_uv_px", f"shapes {tracks.uv_px.shape} / {masks.shape} disagree with the rig (grid {rig.grid_shape}, image {rig.camera.image_shape})")
+        method = f.attrs.get("method", "")
+        method = method.decode() if isinstance(method, bytes) else str(method)
+        fps = float(f.attrs["fps"]) if "fps" in f.attrs else None
+        record = json.loads(f.attrs["provenance"]) if "provenance" in f.attrs else {}
+    return Labels(rig=rig, tracks=tracks, segmentation=segmentation, method=method, fps=fps, provenance=record)
+
+
+def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> dict[str, Any]:
+    """The HLE JSON document of estimated labels (same keys as the HLE dataset and :mod:`.hle_export`)."""
+    if segmentation.n_frames != tracks.n_frames:
+        raise ValueError(f"tracks have {tracks.n_frames} frames but the segmentation {segmentation.n_frames}")
+    outlines = [glottis_outline_and_midline(mask)[0] for mask in segmentation.masks]
+    document: dict[str, Any] = {
+        "2DPoints": tracks.uv_px.tolist(),
+        "3DPoints": tracks.xyz_mm.reshape(tracks.n_frames, -1, 3).tolist(),
+        "GlottalSegmentation": outlines,
+        "GlottalMidline": segmentation.midline_px.tolist(),
+        "Offset": [0, 0],
+    }
+    if fps is not None:
+        document["RecordedFrameRateHz"] = float(fps)
+    return document
+
+
+def write_hle_labels(path: os.PathLike[str] | str, tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> Path:
+    """Write the HLE JSON layout atomically (NaN written as the ``NaN`` literal, like the HLE files)."""
+    path = Path(path)
+    document = hle_document(tracks, segmentation, fps=fps)
+    with atomic_write(path) as handle:
+        json.dump(document, handle)
+    return path

@@ -1,0 +1,74 @@
+"""``vocalgrid calibrate`` and ``vocalgrid evaluate calibration`` on small synthetic inputs."""
+
+import json
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from vocalgrid.cli.main import main
+from vocalgrid.datasets import read_camera
+from vocalgrid.toolkit.calibration import BoardSpec
+
+BOARD = BoardSpec(kind="charuco", squares=(6, 8), square_mm=4.0, marker_mm=3.0)
+BOARD_FLAGS = ["--board", "charuco", "--squares", "6x8", "--square-mm", "4", "--marker-mm", "3"]
+
+
+def _pinhole_views(folder, n=8):
+    """Board images warped into a 256 × 512 pinhole camera (fx = fy = 600, centre 128, 256)."""
+    K = np.array([[600.0, 0, 128.0], [0, 600.0, 256.0], [0, 0, 1]])
+    scale = 20.0
+    texture = np.pad(BOARD.render(scale), 60, constant_values=255)
+    rng = np.random.default_rng(0)
+    paths = []
+    for k in range(n):
+        R = Rotation.from_euler("xyz", [*rng.uniform(-25, 25, 2), rng.uniform(-10, 10)], degrees=True).as_matrix()
+        t = np.array([-12.0, -16.0, rng.uniform(55, 75)]) + np.append(rng.uniform(-3, 3, 2), 0)
+        # texture pixel (c, r) ↔ board point ((c + 0.5)/scale − 3, (r + 0.5)/scale − 3) mm
+        board_from_texture = np.array([[1 / scale, 0, 0.5 / scale - 3.0], [0, 1 / scale, 0.5 / scale - 3.0], [0, 0, 1]])
+        H = K @ np.column_stack([R[:, 0], R[:, 1], t]) @ board_from_texture
+        image = cv2.warpPerspective(texture, H, (256, 512), flags=cv2.INTER_AREA, borderValue=200)
+        path = folder / f"img-{k}.png"
+        cv2.imwrite(str(path), cv2.GaussianBlur(image, (0, 0), 0.7))
+        paths.append(path)
+    return paths
+
+
+def test_calibrate_camera_writes_a_camera_file(tmp_path, capsys):
+    paths = _pinhole_views(tmp_path)
+    out = tmp_path / "camera.json"
+    assert main(["calibrate", "camera", *map(str, paths), *BOARD_FLAGS, "--out", str(out), "--fix-k3", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["rms_px"] < 0.3 and summary["views_kept"] == 8
+    camera = read_camera(out)
+    assert abs(camera.fx_px - 600) < 3 and abs(camera.cx_px - 128) < 3 and abs(camera.cy_px - 256) < 3
+    assert camera.image_size_px == (256, 512)
+    assert (tmp_path / "camera-report" / "report.md").exists() and (tmp_path / "camera-report" / "camera.png").exists()
+
+
+def test_calibrate_laser_reports_too_few_views(tmp_path, capsys):
+    views = tmp_path / "views"
+    views.mkdir()
+    cv2.imwrite(str(views / "a_board.png"), np.zeros((512, 256), np.uint8))
+    cv2.imwrite(str(views / "a_laser.png"), np.zeros((512, 256), np.uint8))
+    code = main(["calibrate", "laser", str(views), "--rig", "hle", *BOARD_FLAGS, "--grid", "18x18", "--out", str(tmp_path / "rig.json")])
+    assert code == 2
+    assert "at least 3 views, got 1" in capsys.readouterr().err
+
+
+def test_calibrate_laser_names_a_view_without_a_board(tmp_path, capsys):
+    views = tmp_path / "views"
+    views.mkdir()
+    for name in ("a", "b", "c"):
+        cv2.imwrite(str(views / f"{name}.png"), np.full((512, 256), 90, np.uint8))
+    code = main(["calibrate", "laser", str(views), "--rig", "hle", *BOARD_FLAGS, "--grid", "18x18", "--out", str(tmp_path / "rig.json")])
+    assert code == 2
+    assert "a: ChArUco board not found" in capsys.readouterr().err
+
+
+def test_evaluate_calibration_of_the_truth_is_perfect(capsys):
+    assert main(["evaluate", "calibration", "--estimated", "hle", "--truth", "hle", "--json"]) == 0
+    errors = json.loads(capsys.readouterr().out)
+    assert errors["origin_mm"] == 0 and errors["triangulation_rms_mm"] < 1e-9 and errors["n_beams_triangulated"] > 200
+    assert main(["evaluate", "calibration", "--estimated", "hle", "--truth", "hle"]) == 0
+    assert "beam direction error median" in capsys.readouterr().out

@@ -1,0 +1,109 @@
+"""``vocalgrid label``: the three video kinds in, both output kinds out, clear errors for bad input."""
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from vocalgrid.cli.main import main
+from vocalgrid.datasets import SequenceWriter, write_rig_json
+from vocalgrid.datasets.labels import read_labels
+from vocalgrid.datasets.synthetic_video import synthetic_laser_video
+from vocalgrid.datasets.video import read_video
+from vocalgrid.toolkit.geometry import ParametricLaserProjector, Rig, hle_rig
+
+N_FRAMES = 12
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    rig = hle_rig()
+    video = synthetic_laser_video(rig, N_FRAMES, rng=7)
+    folder = tmp_path_factory.mktemp("videos")
+    sequence = folder / "clip.h5"
+    with SequenceWriter(sequence, rig=rig, n_frames=N_FRAMES, fps=video.fps) as writer:
+        for f, frame in enumerate(video.frames):
+            writer.write_frame(f, frame)
+    avi = folder / "clip.avi"
+    writer = cv2.VideoWriter(str(avi), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (256, 512), isColor=False)
+    for frame in video.frames:
+        writer.write(frame)
+    writer.release()
+    png = folder / "png"
+    png.mkdir()
+    for f, frame in enumerate(video.frames):
+        cv2.imwrite(str(png / f"{f:05d}.png"), frame)
+    rig_path = folder / "rig.json"
+    write_rig_json(rig, rig_path)
+    return {"rig": rig, "video": video, "h5": sequence, "avi": avi, "png": png, "rig_path": rig_path, "folder": folder}
+
+
+def test_reads_all_three_video_kinds(clip):
+    for kind in ("h5", "avi", "png"):
+        frames = read_video(clip[kind])
+        assert frames.shape == (N_FRAMES, 512, 256) and frames.dtype == np.uint8
+        assert np.array_equal(frames, clip["video"].frames), kind  # all three are lossless
+
+
+@pytest.mark.parametrize("kind, out", [("h5", "labels.h5"), ("avi", "labels.json"), ("png", "labels.h5")])
+def test_labels_every_kind_into_both_layouts(clip, tmp_path, capsys, kind, out):
+    rig_options = [] if kind == "h5" else ["--rig", str(clip["rig_path"])]
+    path = tmp_path / out
+    assert main(["label", str(clip[kind]), *rig_options, "--out", str(path)]) == 0
+    printed = capsys.readouterr().out
+    assert "dots labelled per frame" in printed and "mean reprojection error" in printed
+    truth = clip["video"].beam_uv_px
+    if out.endswith(".json"):
+        document = json.loads(path.read_text())
+        assert set(document) >= {"2DPoints", "3DPoints", "GlottalSegmentation", "GlottalMidline", "Offset"}
+        assert document["Offset"] == [0, 0]
+        uv = np.array(document["2DPoints"], dtype=float)
+        assert np.array(document["3DPoints"], dtype=float).shape == (N_FRAMES, 324, 3)
+    else:
+        labels = read_labels(path)
+        uv = labels.tracks.uv_px
+        assert labels.segmentation.masks.shape == (N_FRAMES, 512, 256)
+        assert labels.rig.grid_shape == (18, 18)
+    assert uv.shape == (N_FRAMES, 18, 18, 2)
+    labelled = np.isfinite(uv[..., 0])
+    visible = np.isfinite(truth[..., 0])
+    assert labelled.sum() >= 0.9 * visible.sum()
+    assert np.nanmax(np.linalg.norm(uv - truth, axis=-1)[labelled]) < 1.0  # every label is the right beam
+
+
+def test_bad_input_gets_a_clear_error(clip, tmp_path, capsys):
+    broken = tmp_path / "broken.avi"
+    broken.write_bytes(b"not a video at all")
+    assert main(["label", str(broken), "--rig", "hle", "--out", str(tmp_path / "a.json")]) == 2
+    assert "broken.avi" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for f in range(3):
+        cv2.imwrite(str(empty / f"{f}.png"), np.zeros((512, 256), np.uint8))
+    assert main(["label", str(empty), "--rig", "hle", "--out", str(tmp_path / "b.json")]) == 2
+    assert "empty frames" in capsys.readouterr().err
+    # a rig whose grid differs from the one the sequence was recorded with
+    hle = hle_rig()
+    projector = hle.projector
+    other = Rig(camera=hle.camera, projector=ParametricLaserProjector(
+        grid_shape=(31, 31), origin_mm=projector.origin_mm, R_cam_from_lpu=projector.R_cam_from_lpu,
+        beam_spacing_rad=projector.beam_spacing_rad / 2, centring="symmetric", mirrored=projector.mirrored))
+    other_path = tmp_path / "other.json"
+    write_rig_json(other, other_path)
+    assert main(["label", str(clip["h5"]), "--rig", str(other_path), "--out", str(tmp_path / "c.json")]) == 2
+    assert "rig/grid mismatch" in capsys.readouterr().err
+    # a camera of another size than the frames
+    from vocalgrid.toolkit.geometry import Camera
+
+    cam = hle.camera
+    small = Rig(camera=Camera(fx_px=cam.fx_px, fy_px=cam.fy_px, cx_px=cam.cx_px - 10, cy_px=cam.cy_px - 10, width_px=200,
+                              height_px=400, distortion=cam.distortion), projector=hle.projector)
+    small_path = tmp_path / "small.json"
+    write_rig_json(small, small_path)
+    assert main(["label", str(clip["png"]), "--rig", str(small_path), "--out", str(tmp_path / "d.json")]) == 2
+    assert "mismatch" in capsys.readouterr().err
+    assert main(["label", str(tmp_path / "missing.avi"), "--rig", "hle", "--out", str(tmp_path / "e.json")]) == 2
+    assert "missing.avi" in capsys.readouterr().err
+    assert main(["label", str(clip["h5"]), "--out", str(tmp_path / "f.txt")]) == 2

@@ -1,0 +1,113 @@
+"""Camera intrinsics: round trip through projected boards, rejection of bad views, clear errors."""
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from vocalgrid.toolkit.calibration import (
+    BoardDetection,
+    BoardNotFound,
+    BoardSpec,
+    CalibrationError,
+    calibrate_camera,
+    coverage_map,
+    detect_board,
+)
+from vocalgrid.toolkit.geometry import hle_camera
+
+BOARD = BoardSpec(kind="charuco", squares=(8, 12), square_mm=3.0, marker_mm=2.25)
+
+
+def _views(camera, n=14, rng=0, noise_px=0.0):
+    rng = np.random.default_rng(rng)
+    corners = BOARD.corner_xyz_mm()
+    w, h = BOARD.size_mm
+    views = []
+    while len(views) < n:
+        R = Rotation.from_euler("xyz", rng.uniform(-30, 30, 3), degrees=True).as_matrix()
+        target = rng.uniform((0, 0), (camera.width_px, camera.height_px))
+        ray = camera.unproject(target)
+        centre = ray * rng.uniform(38, 60) / ray[2]
+        t = centre - R @ np.array([w / 2, h / 2, 0.0])
+        uv = camera.project(corners @ R.T + t)
+        inside = camera.contains(uv)
+        if inside.sum() < 12:
+            continue
+        uv = uv[inside] + noise_px * rng.standard_normal((int(inside.sum()), 2))
+        views.append(BoardDetection(uv_px=uv, xyz_board_mm=corners[inside], ids=np.nonzero(inside)[0]))
+    return views
+
+
+def test_round_trip_recovers_K_and_distortion():
+    camera = hle_camera()
+    result = calibrate_camera(_views(camera), camera.image_size_px)
+    got = result.camera
+    assert result.rms_px < 1e-3
+    np.testing.assert_allclose([got.fx_px, got.fy_px, got.cx_px, got.cy_px], [camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px], atol=1e-3)
+    np.testing.assert_allclose(got.distortion, camera.distortion, atol=1e-3)
+    assert result.kept.all() and np.all(result.std_intrinsics[:4] >= 0)
+    assert result.coverage.sum() == sum(v.n_corners for v in _views(camera))
+
+
+def test_noise_is_within_the_predicted_spread():
+    camera = hle_camera()
+    result = calibrate_camera(_views(camera, n=20, rng=1, noise_px=0.1), camera.image_size_px)
+    got = result.camera
+    err = np.array([got.fx_px - camera.fx_px, got.fy_px - camera.fy_px, got.cx_px - camera.cx_px, got.cy_px - camera.cy_px])
+    assert 0.12 < result.rms_px < 0.15  # 0.1 px per coordinate: √2 · 0.1 over both
+    assert np.all(np.abs(err) < 4 * result.std_intrinsics[:4])
+
+
+def test_a_bad_view_is_rejected():
+    camera = hle_camera()
+    views = _views(camera, n=12, rng=2, noise_px=0.05)
+    bad = views[3]
+    views[3] = BoardDetection(uv_px=bad.uv_px + np.random.default_rng(0).normal(0, 3.0, bad.uv_px.shape), xyz_board_mm=bad.xyz_board_mm, ids=bad.ids)
+    result = calibrate_camera(views, camera.image_size_px, names=[f"v{i}" for i in range(12)])
+    assert not result.kept[3] and result.kept.sum() == 11
+    assert result.summary()["rejected"] == ["v3"]
+    assert result.rms_px < 0.1
+
+
+def test_too_few_views_is_a_clear_error():
+    camera = hle_camera()
+    views = _views(camera, n=2) + [None]
+    with pytest.raises(CalibrationError, match=r"at least 3 views.*no board in: c"):
+        calibrate_camera(views, camera.image_size_px, names=["a", "b", "c"])
+
+
+def test_board_not_found_names_the_image():
+    with pytest.raises(BoardNotFound, match="empty.png"):
+        detect_board(np.full((512, 256), 128, np.uint8), BOARD, name="empty.png")
+    with pytest.raises(BoardNotFound, match="flat.png: checkerboard"):
+        detect_board(np.full((512, 256), 128, np.uint8), BoardSpec(kind="checkerboard", squares=(8, 6), square_mm=2.0), name="flat.png")
+
+
+def test_rendered_board_images_are_detected_exactly():
+    # a fronto-parallel pinhole view of the printed pattern: detections must match the board geometry
+    for board in (BOARD, BoardSpec(kind="checkerboard", squares=(7, 5), square_mm=2.0)):
+        scale = 20.0
+        image = cv2.GaussianBlur(np.pad(board.render(scale), 40, constant_values=255), (0, 0), 1.0)  # optics blur
+        detection = detect_board(image, board)
+        expected = detection.xyz_board_mm[:, :2] * scale - 0.5 + 40
+        if board.kind == "charuco":
+            err = np.linalg.norm(detection.uv_px - expected, axis=1)
+        else:  # a symmetric checkerboard's corner order may start at another corner: compare as point sets
+            err = np.linalg.norm(detection.uv_px[:, None] - expected[None], axis=-1).min(axis=1)
+        assert detection.n_corners == board.n_corners
+        assert err.max() < 0.05
+
+
+def test_board_spec_validation():
+    with pytest.raises(ValueError, match="marker_mm"):
+        BoardSpec(kind="charuco", squares=(8, 6), square_mm=2.0, marker_mm=2.5)
+    with pytest.raises(ValueError, match="dictionary"):
+        BoardSpec(kind="charuco", squares=(8, 6), square_mm=2.0, dictionary="DICT_NOPE")
+    with pytest.raises(ValueError, match="needs 60"):
+        BoardSpec(kind="charuco", squares=(10, 12), square_mm=2.0, dictionary="DICT_4X4_50")
+
+
+def test_coverage_map_counts_cells():
+    counts = coverage_map([np.array([[0.0, 0.0], [255.0, 511.0], [20.0, 0.0]])], (256, 512), cell_px=16)
+    assert counts.shape == (32, 16) and counts[0, 0] == 1 and counts[0, 1] == 1 and counts[31, 15] == 1

@@ -1,0 +1,80 @@
+"""Dot detection on synthetic frames: sub-pixel accuracy, masks, highlight rejection, spacing estimate."""
+
+import numpy as np
+import pytest
+
+from vocalgrid.toolkit.detection import Dots, detect_dots, estimate_dot_spacing_px
+
+
+def grid_frame(spacing=10.0, sigma=1.5, shape=(120, 100), offset=(0.3, 0.6), noise=1.0, seed=0):
+    rng = np.random.default_rng(seed)
+    rows, cols = np.mgrid[0 : shape[0], 0 : shape[1]]
+    us = np.arange(15, shape[1] - 10, spacing) + offset[0]
+    vs = np.arange(15, shape[0] - 10, spacing) + offset[1]
+    centres = np.array([(u + 0.37 * (j % 3), v - 0.21 * (i % 4)) for i, u in enumerate(us) for j, v in enumerate(vs)])
+    image = np.full(shape, 40.0)
+    for u, v in centres:
+        image += 180 * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * sigma**2))
+    image += rng.normal(0, noise, shape)
+    return np.clip(image, 0, 255).astype(np.uint8), centres
+
+
+def nearest_errors(found, truth):
+    d = np.linalg.norm(found[:, None] - truth[None], axis=-1)
+    return d.min(axis=1), d.min(axis=0)
+
+
+def test_finds_every_dot_to_subpixel_precision():
+    frame, truth = grid_frame()
+    dots = detect_dots(frame, spacing_px=10.0)
+    assert isinstance(dots, Dots)
+    to_truth, to_found = nearest_errors(dots.uv_px, truth)
+    assert len(dots) == len(truth)
+    assert to_found.max() < 0.15  # uint8 quantisation and noise only
+    assert np.all(dots.score > 4) and np.all(dots.peak > 100)
+
+
+def test_spacing_is_estimated_from_the_frame():
+    frame, truth = grid_frame(spacing=9.0)
+    assert estimate_dot_spacing_px(frame) == pytest.approx(9.0, abs=0.6)
+    dots = detect_dots(frame)  # spacing estimated
+    assert len(dots) == len(truth)
+    assert np.isnan(estimate_dot_spacing_px(np.full((64, 64), 30, np.uint8)))
+    assert len(detect_dots(np.full((64, 64), 30, np.uint8))) == 0
+
+
+def test_masks_remove_dots():
+    frame, truth = grid_frame()
+    exclude = np.zeros(frame.shape, bool)
+    exclude[:, :50] = True
+    dots = detect_dots(frame, spacing_px=10.0, exclude_mask=exclude)
+    assert len(dots) == int(np.sum(truth[:, 0] >= 50))
+    roi = ~exclude
+    assert len(detect_dots(frame, spacing_px=10.0, roi_mask=roi)) == len(dots)
+    with pytest.raises(ValueError, match="exclude_mask"):
+        detect_dots(frame, spacing_px=10.0, exclude_mask=np.zeros((3, 3), bool))
+
+
+def test_large_specular_highlight_is_rejected():
+    frame, truth = grid_frame(noise=0.5)
+    rows, cols = np.mgrid[0 : frame.shape[0], 0 : frame.shape[1]]
+    blob = 250 * np.exp(-((cols - 50.0) ** 2 + (rows - 60.0) ** 2) / (2 * 6.0**2))  # far larger than a dot
+    frame = np.clip(frame.astype(float) + blob, 0, 255).astype(np.uint8)
+    dots = detect_dots(frame, spacing_px=10.0)
+    assert np.min(np.linalg.norm(dots.uv_px - [50.0, 60.0], axis=1)) > 3.0
+    # an elongated highlight (a bright line along a fold edge) is rejected too
+    line = np.zeros(frame.shape)
+    line[20:100, 80:82] = 200  # between two columns of dots
+    lined = np.clip(grid_frame(noise=0.5)[0].astype(float) + line, 0, 255).astype(np.uint8)
+    found = detect_dots(lined, spacing_px=10.0).uv_px
+    assert np.sum(np.abs(found[:, 0] - 80.5) < 2.0) <= 1  # of 8 maxima along the line
+    assert np.sum(np.linalg.norm(found[:, None] - truth[None], axis=-1).min(axis=1) < 0.5) >= len(truth) - 16
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match="frame"):
+        detect_dots(np.zeros((4, 4, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        detect_dots(np.full((16, 16), np.nan))
+    with pytest.raises(ValueError, match="spacing_px"):
+        detect_dots(np.zeros((16, 16)), spacing_px=1.0)

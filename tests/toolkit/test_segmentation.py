@@ -1,0 +1,54 @@
+"""Glottis segmentation of a synthetic laser-grid video."""
+
+import numpy as np
+import pytest
+
+from vocalgrid.datasets.synthetic_video import synthetic_laser_video
+from vocalgrid.toolkit.evaluation.segmentation import score_segmentation
+from vocalgrid.toolkit.geometry import hle_rig
+from vocalgrid.toolkit.segmentation import dark_threshold, glottal_midline, segment_glottis
+
+
+@pytest.fixture(scope="module")
+def video():
+    return synthetic_laser_video(hle_rig(), 30, glottis_width_px=14.0, rng=3)
+
+
+def test_segments_the_opening_glottis(video):
+    seg = segment_glottis(video.frames)
+    score = score_segmentation(seg.masks, video.glottis)
+    assert score.iou > 0.8
+    truth_area = video.glottis.sum(axis=(1, 2))
+    assert truth_area[seg.closed_frame] == truth_area.min()
+    assert np.corrcoef(seg.area_px, truth_area)[0, 1] > 0.98
+    open_frame = int(np.argmax(truth_area))
+    top, bottom = seg.midline_px[open_frame]
+    columns = np.nonzero(video.glottis[open_frame])[1]
+    assert abs(top[0] - columns.mean()) < 1.5 and abs(bottom[0] - columns.mean()) < 1.5
+    assert np.all(np.isnan(seg.midline_px[truth_area == 0]))
+    assert seg.roi_mask[video.glottis.any(axis=0)].all()
+
+
+def test_midline_of_a_slanted_slit():
+    mask = np.zeros((50, 40), bool)
+    for row in range(10, 41):
+        col = int(round(5 + 0.5 * row))
+        mask[row, col - 1 : col + 2] = True
+    line = glottal_midline(mask)
+    assert line[0, 1] == 10 and line[1, 1] == 40
+    assert line[0, 0] == pytest.approx(10.0, abs=0.3) and line[1, 0] == pytest.approx(25.0, abs=0.3)
+    assert np.all(np.isnan(glottal_midline(np.zeros((5, 5), bool))))
+
+
+def test_a_video_that_never_opens_has_no_glottis():
+    video = synthetic_laser_video(hle_rig(), 8, glottis_width_px=0.0, rng=1)
+    seg = segment_glottis(video.frames)
+    assert seg.area_px.sum() == 0
+    assert dark_threshold(np.full(100, 50.0)) == 0.0
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match="frames"):
+        segment_glottis(np.zeros((10, 10)))
+    with pytest.raises(ValueError, match="roi_mask"):
+        segment_glottis(np.zeros((2, 20, 20), np.uint8), roi_mask=np.ones((3, 3), bool), spacing_px=5.0)

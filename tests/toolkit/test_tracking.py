@@ -1,0 +1,95 @@
+"""Tracking through a closing/opening cycle, and the fast triangulation against the exact one."""
+
+import numpy as np
+import pytest
+
+from vocalgrid.toolkit.geometry import Plane, hle_rig
+from vocalgrid.toolkit.tracking import RayTable, track_labels, triangulate_tracks
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return hle_rig()
+
+
+def moving_dots(rig, n_frames=120, seed=0):
+    """True dot pixels (F, N, 2) of a plane oscillating ±0.6 mm at 200 Hz and drifting, with a glottis that
+    hides the central columns of dots for 9 frames of every 20-frame cycle; plus noisy detections."""
+    rng = np.random.default_rng(seed)
+    origins, directions = rig.beams()
+    frames = np.arange(n_frames)
+    depth = 50.0 + 0.6 * np.sin(2 * np.pi * frames / 20.0) + 0.004 * frames
+    t = (depth[:, None] - origins[None, :, 2]) / directions[None, :, 2]
+    uv = rig.camera.project(origins[None] + t[..., None] * directions[None])
+    visible = rig.camera.contains(uv, margin_px=1.0)
+    centre = np.nanmedian(uv[0, visible[0], 0])
+    closing = (frames % 20) >= 11
+    hidden = closing[:, None] & (np.abs(uv[..., 0] - centre) < 12.0)
+    visible &= ~hidden
+    detections = []
+    truth = []
+    for f in range(n_frames):
+        beams = np.flatnonzero(visible[f])
+        order = rng.permutation(len(beams))
+        beams = beams[order]
+        detections.append(uv[f, beams] + rng.normal(0, 0.05, (len(beams), 2)))
+        truth.append(beams)
+    return uv, visible, hidden, detections, truth
+
+
+def test_labels_survive_a_closing_opening_cycle(rig):
+    uv, visible, hidden, detections, truth = moving_dots(rig)
+    start = 5
+    tracks = track_labels(detections, rig, start_frame=start, beam_index=truth[start])
+    nx, ny = rig.grid_shape
+    labelled = tracks.valid.reshape(len(detections), nx * ny)
+    got = tracks.uv_px.reshape(len(detections), nx * ny, 2)
+    # every label is the right beam: the tracked pixel is that beam's true pixel
+    error = np.linalg.norm(got - uv, axis=-1)[labelled]
+    assert error.max() < 0.5
+    # every visible beam that was labelled at the start is labelled in every frame, including frames after
+    # it had vanished into the glottis
+    expected = visible & visible[start][None]
+    assert np.array_equal(labelled & expected, expected)
+    reappeared = hidden[:-1] & ~hidden[1:] & visible[1:]
+    assert reappeared.sum() > 50 and labelled[1:][reappeared].all()
+    assert tracks.start_frame == start and np.nanmax(tracks.residual_px) < 0.5
+    assert np.all(np.isnan(tracks.xyz_mm[~tracks.valid]))
+
+
+def test_wrong_labels_are_rejected_by_triangulation(rig):
+    uv, visible, hidden, detections, truth = moving_dots(rig, n_frames=10)
+    wrong = truth[0].copy()
+    wrong[:] = np.roll(wrong, 1)  # every dot gets another beam
+    tracks = track_labels(detections, rig, start_frame=0, beam_index=wrong)
+    assert tracks.valid[0].sum() < 0.05 * len(wrong)
+
+
+def test_fast_triangulation_matches_the_exact_one(rig):
+    hits = rig.beam_hits(Plane.at_depth(55.0))
+    beams = np.flatnonzero(hits.inside)
+    rng = np.random.default_rng(1)
+    uv = hits.uv_px[beams] + rng.normal(0, 0.7, (len(beams), 2))
+    exact = rig.triangulate(uv, beams)
+    xyz, gap, residual, ok = triangulate_tracks(rig, np.zeros(len(beams), int), beams, uv[:, 0], uv[:, 1])
+    assert np.allclose(xyz, exact.xyz_mm, atol=1e-4)
+    assert np.allclose(gap, exact.gap_mm, atol=1e-5)
+    assert np.allclose(residual, exact.residual_px, atol=1e-4)
+    assert np.array_equal(ok, exact.valid)
+    table = RayTable(rig.camera)
+    u, v = np.meshgrid(np.linspace(-0.5, 255.5, 37), np.linspace(-0.5, 511.5, 53))
+    pixels = np.stack([u.ravel(), v.ravel()], axis=-1)
+    rays = rig.camera.unproject(pixels)
+    assert np.allclose(table.normalized(pixels), rays[:, :2] / rays[:, 2:], atol=2e-6)  # ≈ 1e-3 px
+
+
+def test_bad_input_is_refused(rig):
+    uv, visible, hidden, detections, truth = moving_dots(rig, n_frames=4)
+    with pytest.raises(ValueError, match="start_frame"):
+        track_labels(detections, rig, start_frame=9, beam_index=truth[0])
+    with pytest.raises(ValueError, match="beam_index"):
+        track_labels(detections, rig, start_frame=0, beam_index=truth[0][:-1])
+    with pytest.raises(ValueError, match="beam_index"):
+        track_labels(detections, rig, start_frame=0, beam_index=truth[0] + 10_000)
+    with pytest.raises(ValueError, match="inside"):
+        track_labels([d + 1000 for d in detections], rig, start_frame=0, beam_index=truth[0])

@@ -1,0 +1,44 @@
+"""Calibration: camera intrinsics from board views, and the camera–LPU geometry from board views with the
+laser grid on (parametric model and free per-beam lines).
+
+Typical use::
+
+    cam = calibrate_camera_from_images(images, board).camera
+    result = calibrate_lpu(views, cam, board, grid_shape=(18, 18))
+    result.rig                # Rig with the parametric LPU
+    result.rig_beam_lines     # Rig with one free line per beam
+
+Conventions (frames, pixels, beam indexing) are in ``docs/conventions.md``.
+"""
+
+from .boards import BOARD_KINDS, BoardDetection, BoardNotFound, BoardSpec, detect_board
+from .dots import DotDetection, detect_laser_dots
+from .grid import AXES, LatticeIndices, index_lattice
+from .intrinsics import INTRINSIC_NAMES, CalibrationError, CameraCalibration, calibrate_camera, calibrate_camera_from_images, coverage_map
+from .lpu import (
+    BeamLines,
+    IndexHint,
+    LaserCalibration,
+    LaserView,
+    ParametricFit,
+    ViewObservation,
+    align_views,
+    board_pose,
+    calibrate_lpu,
+    calibrate_lpu_from_observations,
+    common_origin,
+    fit_beam_lines,
+    fit_parametric,
+    observe_points,
+    observe_view,
+)
+
+__all__ = [
+    "BOARD_KINDS", "BoardSpec", "BoardDetection", "BoardNotFound", "detect_board",
+    "DotDetection", "detect_laser_dots",
+    "AXES", "LatticeIndices", "index_lattice",
+    "INTRINSIC_NAMES", "CalibrationError", "CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map",
+    "LaserView", "IndexHint", "ViewObservation", "BeamLines", "ParametricFit", "LaserCalibration",
+    "observe_view", "observe_points", "board_pose", "align_views", "fit_beam_lines", "common_origin", "fit_parametric",
+    "calibrate_lpu", "calibrate_lpu_from_observations",
+]

@@ -1,0 +1,243 @@
+"""Camera intrinsics from views of a planar board (``cv2.calibrateCameraExtended``).
+
+Per-view reprojection errors, iterative rejection of bad views, parameter standard deviations and a
+coverage picture of where in the image corners were seen. Pixels follow ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vocalgrid.toolkit.geometry import Camera
+
+from .boards import BoardDetection, BoardNotFound, BoardSpec, detect_board
+
+__all__ = ["CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map", "CalibrationError"]
+
+log = logging.getLogger(__name__)
+
+#: Names of the intrinsic parameters, in the order of :attr:`CameraCalibration.std_intrinsics`.
+INTRINSIC_NAMES = ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3")
+
+
+class CalibrationError(ValueError):
+    """A calibration could not be computed from the given views (too few, degenerate, not found)."""
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """Result of :func:`calibrate_camera`.
+
+    Attributes
+    ----------
+    camera : Camera
+        The calibrated camera.
+    rms_px : float
+        Reprojection RMS over all corners of the kept views (px).
+    view_names : tuple of str
+        Names of all views given (kept and rejected), in input order.
+    view_rms_px : (V,) float array
+        Reprojection RMS per view (px), NaN for views without a board; rejected views keep the value they
+        had in the calibration that rejected them.
+    kept : (V,) bool array
+        Which views the final calibration used.
+    std_intrinsics : (9,) float array
+        Standard deviations of ``fx, fy, cx, cy`` (px) and ``k1, k2, p1, p2, k3`` (see :data:`INTRINSIC_NAMES`).
+    n_corners : (V,) int array
+        Corners detected per view.
+    coverage : (rows, cols) int array
+        Corners of the kept views per image cell (see :func:`coverage_map`).
+    rvecs, tvecs : (V, 3) float arrays
+        Board pose per view (``R_cam_from_board`` as a Rodrigues vector, ``t_cam_from_board_mm``); NaN
+        for views not kept.
+    """
+
+    camera: Camera
+    rms_px: float
+    view_names: tuple[str, ...]
+    view_rms_px: np.ndarray
+    kept: np.ndarray
+    std_intrinsics: np.ndarray
+    n_corners: np.ndarray
+    coverage: np.ndarray
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+
+    def summary(self) -> dict[str, object]:
+        """A JSON-friendly summary (numbers only)."""
+        cam = self.camera
+        return {
+            "fx_px": cam.fx_px, "fy_px": cam.fy_px, "cx_px": cam.cx_px, "cy_px": cam.cy_px,
+            "distortion": list(cam.distortion),
+            "image_size_px": list(cam.image_size_px),
+            "rms_px": self.rms_px,
+            "std": dict(zip(INTRINSIC_NAMES, self.std_intrinsics.tolist())),
+            "views": len(self.view_names),
+            "views_kept": int(self.kept.sum()),
+            "rejected": [n for n, k in zip(self.view_names, self.kept) if not k],
+            "coverage_fraction": float(np.mean(self.coverage > 0)),
+        }
+
+
+def coverage_map(uv_px: Sequence[np.ndarray], image_size_px: tuple[int, int], *, cell_px: int = 16) -> np.ndarray:
+    """Count corners per image cell.
+
+    Parameters
+    ----------
+    uv_px : sequence of (M_i, 2) arrays
+        Corner positions per view (px).
+    image_size_px : (W, H)
+    cell_px : int
+        Cell side (px).
+
+    Returns
+    -------
+    (ceil(H / cell_px), ceil(W / cell_px)) int array
+        ``counts[row, col]``; zero cells are parts of the image the calibration has not seen.
+    """
+    width, height = image_size_px
+    rows, cols = -(-height // cell_px), -(-width // cell_px)
+    counts = np.zeros((rows, cols), dtype=np.int64)
+    for uv in uv_px:
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        c = np.clip(np.floor((uv[:, 0] + 0.5) / cell_px).astype(int), 0, cols - 1)
+        r = np.clip(np.floor((uv[:, 1] + 0.5) / cell_px).astype(int), 0, rows - 1)
+        np.add.at(counts, (r, c), 1)
+    return counts
+
+
+def _run_opencv(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int) -> tuple:
+    objects = [d.xyz_board_mm.astype(np.float32).reshape(-1, 1, 3) for d in detections]
+    images = [d.uv_px.astype(np.float32).reshape(-1, 1, 2) for d in detections]
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    return cv2.calibrateCameraExtended(objects, images, tuple(int(v) for v in image_size_px), None, None, flags=flags, criteria=criteria)
+
+
+def calibrate_camera(
+    detections: Sequence[BoardDetection | None],
+    image_size_px: tuple[int, int],
+    *,
+    names: Sequence[str] | None = None,
+    min_views: int = 3,
+    reject_factor: float = 3.0,
+    reject_floor_px: float = 0.5,
+    fix_k3: bool = False,
+    flags: int = 0,
+) -> CameraCalibration:
+    """Calibrate K and the 5-coefficient distortion from board detections.
+
+    Views whose RMS exceeds ``max(reject_factor · median view RMS, reject_floor_px)`` are dropped and the
+    calibration is repeated until none is dropped (at least ``min_views`` always remain).
+
+    Parameters
+    ----------
+    detections : sequence of BoardDetection or None
+        One per view; ``None`` for views where no board was found (reported, not used).
+    image_size_px : (W, H)
+    names : sequence of str, optional
+        View names for reports and errors (default ``view-000``, ...).
+    min_views : int
+        Fewest usable views (≥ 3).
+    reject_factor, reject_floor_px : float
+        Rejection rule for bad views (see above).
+    fix_k3 : bool
+        Keep ``k3 = 0`` (advisable with few or narrow views).
+    flags : int
+        Extra ``cv2.CALIB_*`` flags.
+
+    Raises
+    ------
+    CalibrationError
+        With fewer than ``min_views`` usable views (the message lists the views without a board).
+    """
+    if names is None:
+        names = [f"view-{i:03d}" for i in range(len(detections))]
+    names = [str(n) for n in names]
+    if len(names) != len(detections):
+        raise ValueError(f"names has {len(names)} entries for {len(detections)} detections")
+    min_views = max(3, int(min_views))
+    usable = [i for i, d in enumerate(detections) if d is not None and d.n_corners >= 6]
+    if len(usable) < min_views:
+        missing = [names[i] for i in range(len(detections)) if i not in usable]
+        raise CalibrationError(
+            f"camera calibration needs at least {min_views} views with a board, got {len(usable)} "
+            f"of {len(detections)}" + (f" (no board in: {', '.join(missing)})" if missing else "")
+        )
+    if fix_k3:
+        flags |= cv2.CALIB_FIX_K3
+    n_views = len(detections)
+    view_rms = np.full(n_views, np.nan)
+    kept_idx = list(usable)
+    while True:
+        result = _run_opencv([detections[i] for i in kept_idx], image_size_px, flags)
+        rms, K, D, rvecs, tvecs, std_in, _std_ex, per_view = result
+        per_view = np.asarray(per_view, dtype=float).ravel()
+        view_rms[kept_idx] = per_view
+        limit = max(reject_factor * float(np.median(per_view)), reject_floor_px)
+        bad = [i for i, e in zip(kept_idx, per_view) if e > limit]
+        if not bad or len(kept_idx) - len(bad) < min_views:
+            break
+        log.info("rejecting %d views with RMS > %.3g px: %s", len(bad), limit, ", ".join(names[i] for i in bad))
+        kept_idx = [i for i in kept_idx if i not in bad]
+    kept = np.zeros(n_views, dtype=bool)
+    kept[kept_idx] = True
+    rv = np.full((n_views, 3), np.nan)
+    tv = np.full((n_views, 3), np.nan)
+    for i, r, t in zip(kept_idx, rvecs, tvecs):
+        rv[i] = np.ravel(r)
+        tv[i] = np.ravel(t)
+    D = np.ravel(D)
+    distortion = np.zeros(5)
+    distortion[: min(5, D.size)] = D[:5]
+    camera = Camera.from_matrix(np.asarray(K, dtype=float), distortion, image_size_px=tuple(image_size_px))
+    n_corners = np.array([0 if d is None else d.n_corners for d in detections], dtype=np.int64)
+    std = np.ravel(std_in)[:9].astype(float)
+    return CameraCalibration(
+        camera=camera,
+        rms_px=float(rms),
+        view_names=tuple(names),
+        view_rms_px=view_rms,
+        kept=kept,
+        std_intrinsics=np.concatenate([std, np.full(9 - std.size, np.nan)]),
+        n_corners=n_corners,
+        coverage=coverage_map([detections[i].uv_px for i in kept_idx], image_size_px),
+        rvecs=rv,
+        tvecs=tv,
+    )
+
+
+def calibrate_camera_from_images(
+    images: Sequence[np.ndarray],
+    board: BoardSpec,
+    *,
+    names: Sequence[str] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    **options: object,
+) -> CameraCalibration:
+    """Detect the board in every image, then :func:`calibrate_camera`.
+
+    Views without a board are reported in the result (``n_corners == 0``) and logged; all images must have
+    the same size. ``options`` go to :func:`calibrate_camera`.
+    """
+    if not images:
+        raise CalibrationError("camera calibration needs images, got none")
+    if names is None:
+        names = [f"view-{i:03d}" for i in range(len(images))]
+    shape = np.asarray(images[0]).shape[:2]
+    detections: list[BoardDetection | None] = []
+    for i, (image, name) in enumerate(zip(images, names)):
+        if np.asarray(image).shape[:2] != shape:
+            raise ValueError(f"{name}: image size {np.asarray(image).shape[:2]} differs from the first image's {shape}")
+        try:
+            detections.append(detect_board(image, board, name=name))
+        except BoardNotFound as error:
+            log.warning("%s", error)
+            detections.append(None)
+        if progress is not None:
+            progress(i + 1, len(images))
+    return calibrate_camera(detections, (int(shape[1]), int(shape[0])), names=names, **options)  # type: ignore[arg-type]

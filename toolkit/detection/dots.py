@@ -1,0 +1,422 @@
+"""Sub-pixel laser-dot detection without learned weights.
+
+A laser dot is a small bright blob whose size is tied to the grid: neighbouring dots are ``spacing_px``
+apart, so every scale below is a fraction of the spacing (passed in from the rig, e.g.
+``rig.footprint(z).spacing_x_px``, or estimated from the frame's autocorrelation). The detector
+
+1. band-passes the frame with a difference of Gaussians (dot scale minus grid scale), which removes the
+   tissue shading and keeps blobs of about one dot's size;
+2. keeps the local maxima of the band-passed image within a window of about a third of the spacing;
+3. keeps the maxima that stand out from the frame's noise (a robust estimate of the band-passed noise
+   level) and from the population of weak maxima (Otsu's threshold on the log response);
+4. refines each centre to sub-pixel precision by an iterated intensity centroid of the background-
+   subtracted, lightly smoothed frame, and measures the blob's second moments;
+5. rejects blobs that are much larger or more elongated than a dot (specular highlights, bright fold
+   edges) and maxima inside ``exclude_mask`` (e.g. the glottis) or outside ``roi_mask``.
+
+Pixels follow ``docs/conventions.md``: ``uv_px = (column, row)``, (0, 0) the centre of the top-left pixel.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["Dots", "detect_dots", "detect_dots_video", "estimate_dot_spacing_px"]
+
+logger = logging.getLogger(__name__)
+
+#: Robust standard deviation from the median absolute deviation of Gaussian noise.
+_MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class Dots:
+    """Laser dots detected in one frame.
+
+    Attributes
+    ----------
+    uv_px : (M, 2) float64 array
+        Sub-pixel dot centres ``(u, v) = (column, row)`` in distorted pixel coordinates.
+    peak : (M,) float64 array
+        Smoothed intensity at the dot's maximum (the frame's units, e.g. 0–255 grey levels).
+    score : (M,) float64 array
+        Detection strength: band-passed response divided by the frame's band-passed noise level (a
+        signal-to-noise ratio; larger is surer).
+    """
+
+    uv_px: np.ndarray
+    peak: np.ndarray
+    score: np.ndarray
+
+    def __post_init__(self) -> None:
+        uv = np.asarray(self.uv_px, dtype=np.float64).reshape(-1, 2) if np.size(self.uv_px) == 0 else np.asarray(self.uv_px, dtype=np.float64)
+        if uv.ndim != 2 or uv.shape[1] != 2:
+            raise ValueError(f"Dots.uv_px must have shape (M, 2), got {uv.shape}")
+        peak = np.asarray(self.peak, dtype=np.float64).reshape(-1)
+        score = np.asarray(self.score, dtype=np.float64).reshape(-1)
+        if not (len(peak) == len(score) == len(uv)):
+            raise ValueError(f"Dots fields must have the same length, got uv_px {len(uv)}, peak {len(peak)}, score {len(score)}")
+        object.__setattr__(self, "uv_px", uv)
+        object.__setattr__(self, "peak", peak)
+        object.__setattr__(self, "score", score)
+
+    def __len__(self) -> int:
+        return len(self.uv_px)
+
+    def subset(self, keep: np.ndarray) -> Dots:
+        """The dots selected by a boolean mask or index array."""
+        return Dots(uv_px=self.uv_px[keep], peak=self.peak[keep], score=self.score[keep])
+
+    @classmethod
+    def empty(cls) -> Dots:
+        return cls(uv_px=np.zeros((0, 2)), peak=np.zeros(0), score=np.zeros(0))
+
+
+def _as_frame(frame: np.ndarray) -> np.ndarray:
+    image = np.asarray(frame)
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        raise ValueError(f"frame must be a monochrome (H, W) image, got shape {image.shape}; convert colour frames to grey first")
+    if image.ndim != 2 or min(image.shape) < 3:
+        raise ValueError(f"frame must have shape (H, W) with H, W >= 3, got {image.shape}")
+    if not np.issubdtype(image.dtype, np.number) or image.dtype == np.bool_:
+        raise ValueError(f"frame must hold numbers, got dtype {image.dtype}")
+    image = image.astype(np.float32)
+    if not np.all(np.isfinite(image)):
+        raise ValueError("frame must be finite (no NaN or infinity)")
+    return image
+
+
+def _as_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str) -> np.ndarray | None:
+    if mask is None:
+        return None
+    array = np.asarray(mask)
+    if array.shape != shape:
+        raise ValueError(f"{name} must have the frame's shape {shape}, got {array.shape}")
+    return array.astype(bool)
+
+
+def estimate_dot_spacing_px(frame: np.ndarray, *, roi_mask: np.ndarray | None = None) -> float:
+    """Typical distance between neighbouring laser dots (px), from the frame's autocorrelation.
+
+    The frame (minus a coarse background) is correlated with itself; a regular dot grid gives a ring of
+    peaks around the centre, the nearest of which sit one grid step away. The distance of the strongest
+    off-centre peak is returned.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        A monochrome frame.
+    roi_mask : (H, W) bool array, optional
+        Only these pixels are used (others are set to the background).
+
+    Returns
+    -------
+    float
+        Spacing in px; NaN when the frame shows no periodic pattern (e.g. an empty frame).
+    """
+    image = _as_frame(frame)
+    roi = _as_mask(roi_mask, image.shape, "roi_mask")
+    height, width = image.shape
+    coarse = cv2.GaussianBlur(image, (0, 0), max(height, width) / 32.0)
+    detail = image - coarse
+    if roi is not None:
+        detail[~roi] = 0.0
+    detail -= detail.mean()
+    if not np.any(detail):
+        return math.nan
+    spectrum = np.fft.rfft2(detail, s=(2 * height, 2 * width))
+    auto = np.fft.irfft2(np.abs(spectrum) ** 2, s=(2 * height, 2 * width))
+    auto = np.fft.fftshift(auto)
+    centre = np.array([height, width])
+    auto /= auto[centre[0], centre[1]]
+    # restrict to shifts of up to a quarter of the frame, outside the central lobe
+    reach = max(4, min(height, width) // 4)
+    window = auto[centre[0] - reach : centre[0] + reach + 1, centre[1] - reach : centre[1] + reach + 1]
+    rows, cols = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    radius = np.hypot(rows, cols)
+    radial = np.bincount(radius.astype(int).ravel(), window.ravel()) / np.bincount(radius.astype(int).ravel())
+    below = np.flatnonzero(np.diff(radial) > 0)  # the central lobe ends where the profile first rises again
+    if below.size == 0:
+        return math.nan
+    lobe = below[0]
+    peaks = (window == cv2.dilate(window.astype(np.float32), np.ones((3, 3), np.uint8))) & (radius > lobe) & (radius <= reach)
+    if not np.any(peaks):
+        return math.nan
+    values = np.where(peaks, window, -np.inf)
+    strongest = values.max()
+    if not np.isfinite(strongest) or strongest <= 0.05:
+        return math.nan
+    # the nearest of the strong peaks (within 80 % of the strongest) is one grid step
+    strong = peaks & (window >= 0.8 * strongest)
+    return float(radius[strong].min())
+
+
+def _odd(value: float) -> int:
+    size = max(3, int(round(value)))
+    return size if size % 2 else size + 1
+
+
+def detect_dots(
+    frame: np.ndarray,
+    *,
+    roi_mask: np.ndarray | None = None,
+    exclude_mask: np.ndarray | None = None,
+    spacing_px: float | None = None,
+    dot_sigma_px: float | None = None,
+    min_snr: float = 4.0,
+    adaptive_threshold: bool = True,
+    max_ring_ratio: float = 0.5,
+    max_elongation: float = 2.0,
+    centroid_iterations: int = 3,
+) -> Dots:
+    """Detect laser dots and their sub-pixel centres in one frame.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        Monochrome frame (any numeric type; e.g. uint8 grey levels), ``frame[row, col]``.
+    roi_mask : (H, W) bool array, optional
+        Keep only dots whose maximum lies inside this region (e.g. the vocal-fold region).
+    exclude_mask : (H, W) bool array, optional
+        Reject dots whose maximum lies inside this region (e.g. the glottis of this frame).
+    spacing_px : float, optional
+        Expected distance between neighbouring dots (px), e.g. ``rig.footprint(z).spacing_x_px``; estimated
+        from the frame (:func:`estimate_dot_spacing_px`) when omitted.
+    dot_sigma_px : float, optional
+        Gaussian scale of one dot (px); default ``0.15 · spacing_px``.
+    min_snr : float
+        Least band-passed response, in units of the frame's robust band-passed noise level.
+    adaptive_threshold : bool
+        Also require the response to exceed Otsu's threshold between weak and strong maxima (on the log
+        response), which separates the dot population from texture and speckle maxima.
+    max_ring_ratio : float
+        Reject blobs whose mean background-subtracted intensity on a ring of radius ``0.4 · spacing_px``
+        exceeds this fraction of their centre's (a dot has faded there; a specular highlight has not).
+    max_elongation : float
+        Reject maxima whose principal curvatures (Hessian of the smoothed frame) differ by more than this
+        squared: bright lines such as highlights along a fold edge curve down across, hardly along.
+    centroid_iterations : int
+        Iterations of the re-centred intensity centroid (≥ 1).
+
+    Returns
+    -------
+    Dots
+        Dot centres ``uv_px`` (M, 2), ``peak`` and ``score`` (M,), sorted by row then column of the maximum.
+
+    Raises
+    ------
+    ValueError
+        If the frame is not a finite 2-D array, a mask has the wrong shape or an option is out of range.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rows, cols = np.mgrid[0:64, 0:64]
+    >>> frame = 255 * np.exp(-((cols - 20.3) ** 2 + (rows - 30.6) ** 2) / (2 * 1.5**2))
+    >>> dots = detect_dots(frame, spacing_px=10.0)
+    >>> np.round(dots.uv_px, 2)
+    array([[20.3, 30.6]])
+    """
+    image = _as_frame(frame)
+    roi = _as_mask(roi_mask, image.shape, "roi_mask")
+    exclude = _as_mask(exclude_mask, image.shape, "exclude_mask")
+    if spacing_px is None:
+        spacing_px = estimate_dot_spacing_px(image, roi_mask=roi)
+        if not math.isfinite(spacing_px):
+            logger.info("no periodic dot pattern found in the frame; no dots")
+            return Dots.empty()
+    spacing_px = float(spacing_px)
+    if not (math.isfinite(spacing_px) and spacing_px >= 3.0):
+        raise ValueError(f"spacing_px must be a finite number >= 3 px, got {spacing_px!r}")
+    sigma = 0.15 * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
+    if not (math.isfinite(sigma) and 0.3 <= sigma <= spacing_px):
+        raise ValueError(f"dot_sigma_px must lie in [0.3, spacing_px], got {dot_sigma_px!r}")
+    if min_snr <= 0 or not 0 < max_ring_ratio <= 1 or max_elongation < 1 or centroid_iterations < 1:
+        raise ValueError(
+            "need min_snr > 0, 0 < max_ring_ratio <= 1, max_elongation >= 1 and centroid_iterations >= 1, got "
+            f"{min_snr!r}, {max_ring_ratio!r}, {max_elongation!r}, {centroid_iterations!r}"
+        )
+    height, width = image.shape
+    smooth = cv2.GaussianBlur(image, (0, 0), sigma)
+    background = cv2.GaussianBlur(image, (0, 0), 0.5 * spacing_px)
+    response = smooth - background
+    # noise of the band-passed image: from the pixel-to-pixel residual, scaled by the filter's noise gain
+    residual = image - cv2.GaussianBlur(image, (0, 0), 0.7)
+    sample = residual[roi] if roi is not None and roi.any() else residual
+    sample = sample.ravel()[:: max(1, sample.size // 20000)]  # a subsample suffices for a robust scale
+    noise_pixel = _MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))
+    gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)  # std of Gaussian-smoothed unit white noise
+    noise = max(noise_pixel * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
+
+    window = _odd(0.66 * spacing_px)  # radius ≈ a third of the spacing
+    dilated = cv2.dilate(response, np.ones((window, window), np.uint8))
+    maxima = (response >= dilated) & (response > min_snr * noise)
+    if roi is not None:
+        maxima &= roi
+    if exclude is not None:
+        maxima &= ~exclude
+    rows, cols = np.nonzero(maxima)
+    if rows.size == 0:
+        return Dots.empty()
+    strength = response[rows, cols]
+    # plateaus (saturated dots) give several equal maxima: keep one per plateau, the first in scan order
+    keep = _suppress_close(rows, cols, strength, radius=0.5 * window)
+    rows, cols, strength = rows[keep], cols[keep], strength[keep]
+    if adaptive_threshold and rows.size >= 8:
+        threshold = _otsu(np.log(strength))
+        if threshold is not None:
+            strong = np.log(strength) >= threshold
+            # only trust Otsu when it separates two clearly different populations
+            if strong.any() and (~strong).any():
+                ratio = np.median(strength[strong]) / np.median(strength[~strong])
+                if ratio > 2.0:
+                    rows, cols, strength = rows[strong], cols[strong], strength[strong]
+
+    # iterated centroid on the background-subtracted, lightly smoothed frame
+    radius = max(1, int(round(0.3 * spacing_px)))
+    light = cv2.GaussianBlur(image, (0, 0), max(0.5, 0.5 * sigma)) - background
+    du, dv = np.meshgrid(np.arange(-radius, radius + 1), np.arange(-radius, radius + 1))
+    disc = (du**2 + dv**2) <= (radius + 0.5) ** 2
+    du, dv = du[disc].astype(float), dv[disc].astype(float)
+    centre_u, centre_v = cols.astype(float), rows.astype(float)
+    padded = np.pad(light, radius + 1, mode="edge")
+    for _ in range(centroid_iterations):
+        iu = np.clip(np.round(centre_u).astype(int), 0, width - 1)
+        iv = np.clip(np.round(centre_v).astype(int), 0, height - 1)
+        pu = iu[:, None] + du[None, :].astype(int) + radius + 1
+        pv = iv[:, None] + dv[None, :].astype(int) + radius + 1
+        weights = padded[pv, pu]
+        weights = np.maximum(weights - np.maximum(weights.min(axis=1, keepdims=True), 0.0), 0.0)
+        total = weights.sum(axis=1)
+        ok = total > 0
+        offset_u = np.where(ok, (weights * du).sum(axis=1) / np.where(ok, total, 1.0), 0.0)
+        offset_v = np.where(ok, (weights * dv).sum(axis=1) / np.where(ok, total, 1.0), 0.0)
+        new_u, new_v = iu + offset_u, iv + offset_v
+        # a centroid may not wander off its maximum by more than the window
+        moved = np.hypot(new_u - cols, new_v - rows) <= radius
+        centre_u, centre_v = np.where(moved, new_u, centre_u), np.where(moved, new_v, centre_v)
+    # elongation from the Hessian of the smoothed frame at the maximum: a dot curves down in every
+    # direction, a bright line (a highlight along a fold edge) hardly along itself
+    step = max(1, int(round(sigma)))
+    r0, c0 = rows, cols
+    rm, rp = np.clip(r0 - step, 0, height - 1), np.clip(r0 + step, 0, height - 1)
+    cm, cp = np.clip(c0 - step, 0, width - 1), np.clip(c0 + step, 0, width - 1)
+    centre = smooth[r0, c0]
+    d_uu = smooth[r0, cp] + smooth[r0, cm] - 2 * centre
+    d_vv = smooth[rp, c0] + smooth[rm, c0] - 2 * centre
+    d_uv = 0.25 * (smooth[rp, cp] + smooth[rm, cm] - smooth[rp, cm] - smooth[rm, cp])
+    half_trace = 0.5 * (d_uu + d_vv)
+    spread = np.sqrt(0.25 * (d_uu - d_vv) ** 2 + d_uv**2)
+    strongest_curvature = half_trace - spread  # most negative eigenvalue
+    weakest_curvature = half_trace + spread
+    shape_ok = (total > 0) & (strongest_curvature < 0) & (-weakest_curvature * max_elongation**2 >= -strongest_curvature)
+    # size: a laser dot has faded to the background a little under half a spacing from its centre; a
+    # specular highlight (or a glare patch) is still bright there
+    ring_radius = 0.4 * spacing_px
+    angles = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    ring_u = np.clip(np.round(centre_u[:, None] + ring_radius * np.cos(angles)).astype(int), 0, width - 1)
+    ring_v = np.clip(np.round(centre_v[:, None] + ring_radius * np.sin(angles)).astype(int), 0, height - 1)
+    centre_value = light[rows, cols]
+    ring_value = light[ring_v, ring_u].mean(axis=1)
+    shape_ok &= ring_value <= max_ring_ratio * np.maximum(centre_value, 1e-12)
+    uv = np.stack([centre_u, centre_v], axis=-1)[shape_ok]
+    peak = smooth[rows, cols][shape_ok].astype(np.float64)
+    score = (strength / noise)[shape_ok].astype(np.float64)
+    inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
+    return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside])
+
+
+def _suppress_close(rows: np.ndarray, cols: np.ndarray, strength: np.ndarray, *, radius: float) -> np.ndarray:
+    """Indices of maxima kept after dropping any maximum within ``radius`` of a stronger (or equal, earlier) one."""
+    if rows.size < 2:
+        return np.arange(rows.size)
+    from scipy.spatial import cKDTree
+
+    points = np.stack([cols, rows], axis=-1).astype(float)
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    if pairs.size == 0:
+        return np.arange(rows.size)
+    a, b = pairs[:, 0], pairs[:, 1]
+    # the weaker of each pair loses; ties go to the earlier index (scan order)
+    loser = np.where((strength[a] > strength[b]) | ((strength[a] == strength[b]) & (a < b)), b, a)
+    keep = np.ones(rows.size, bool)
+    keep[loser] = False
+    return np.flatnonzero(keep)
+
+
+def _otsu(values: np.ndarray, bins: int = 128) -> float | None:
+    """Otsu's threshold of a 1-D sample (None for a constant sample)."""
+    low, high = float(values.min()), float(values.max())
+    if not high > low:
+        return None
+    counts, edges = np.histogram(values, bins=bins, range=(low, high))
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    weight0 = np.cumsum(counts)
+    weight1 = weight0[-1] - weight0
+    sum0 = np.cumsum(counts * centres)
+    mean0 = sum0 / np.maximum(weight0, 1)
+    mean1 = (sum0[-1] - sum0) / np.maximum(weight1, 1)
+    between = weight0 * weight1 * (mean0 - mean1) ** 2
+    return float(edges[int(np.argmax(between)) + 1])
+
+
+def detect_dots_video(
+    frames: np.ndarray | Sequence[np.ndarray],
+    *,
+    roi_mask: np.ndarray | None = None,
+    exclude_masks: np.ndarray | None = None,
+    spacing_px: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    **options: object,
+) -> list[Dots]:
+    """:func:`detect_dots` on every frame of a video.
+
+    Parameters
+    ----------
+    frames : (F, H, W) array or sequence of (H, W) arrays
+        The video.
+    roi_mask : (H, W) bool array, optional
+        Region of interest shared by all frames.
+    exclude_masks : (F, H, W) bool array, optional
+        Per-frame regions to reject (e.g. the glottis masks of a :class:`GlottisSegmentation`).
+    spacing_px : float, optional
+        Dot spacing; estimated once from the brightest-response frame among a few when omitted, so all frames
+        use the same scale.
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each frame.
+    **options
+        Passed to :func:`detect_dots`.
+
+    Returns
+    -------
+    list of Dots
+        One entry per frame.
+    """
+    n_frames = len(frames)
+    if exclude_masks is not None and len(exclude_masks) != n_frames:
+        raise ValueError(f"exclude_masks must hold one mask per frame ({n_frames}), got {len(exclude_masks)}")
+    if spacing_px is None and n_frames:
+        picks = np.unique(np.linspace(0, n_frames - 1, min(n_frames, 5)).astype(int))
+        estimates = [estimate_dot_spacing_px(frames[i], roi_mask=roi_mask) for i in picks]
+        finite = [e for e in estimates if math.isfinite(e)]
+        if not finite:
+            logger.info("no periodic dot pattern found in the video; no dots")
+            return [Dots.empty() for _ in range(n_frames)]
+        spacing_px = float(np.median(finite))
+    result = []
+    for f in range(n_frames):
+        result.append(
+            detect_dots(
+                frames[f], roi_mask=roi_mask, exclude_mask=None if exclude_masks is None else exclude_masks[f],
+                spacing_px=spacing_px, **options,  # type: ignore[arg-type]
+            )
+        )
+        if progress is not None:
+            progress(f + 1, n_frames)
+    return result

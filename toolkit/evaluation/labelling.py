@@ -1,0 +1,250 @@
+"""Scores of grid labels against ground truth: the seed paper's L1 grid error and coverage.
+
+Predicted dots are matched one-to-one to ground-truth dots by pixel distance (``gt/beam_uv_px`` of the
+frame). For every matched dot that received a label, its **L1 grid error** is ``|x̂ − x| + |ŷ − y|``
+between the estimated and the true grid index. **Coverage** is the share of *visible* ground-truth dots
+whose matched prediction received a label, so undetected and unlabelled dots lower coverage instead of
+disappearing. Labelled predictions without a ground-truth dot (spurious detections) are counted as
+``n_false_labels``.
+
+**Regions of interest** (the paper's protocol): ``n_rois`` squares placed at random inside the laser
+pattern, each centred on a randomly chosen visible ground-truth dot, with side ``roi_size`` × the median
+ground-truth neighbour spacing (default 5 spacings, about 5 × 5 = 25 dots). A ROI's L1 is the mean L1 of
+the labelled, matched dots whose true position lies inside it; ROIs with no such dot are left out of the L1
+and counted in ``n_empty_rois``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+__all__ = ["DotMatch", "LabellingScore", "match_dots", "grid_l1", "score_labelling", "median_spacing_px"]
+
+
+@dataclass(frozen=True)
+class DotMatch:
+    """Predicted dot → ground-truth beam matching.
+
+    ``true_beam`` (M,) int64: flat index of the ground-truth beam each predicted dot was matched to (-1 =
+    no ground-truth dot within ``max_distance_px``); ``distance_px`` (M,) the match distance (NaN if none).
+    """
+
+    true_beam: np.ndarray
+    distance_px: np.ndarray
+
+
+@dataclass(frozen=True)
+class LabellingScore:
+    """Scores of one labelled frame.
+
+    Attributes
+    ----------
+    l1_mean : float
+        Mean L1 over all labelled dots that match a ground-truth dot (NaN when none).
+    l1_roi : (R,) float array
+        Mean L1 per region of interest (NaN for ROIs without a labelled dot).
+    coverage : float
+        Visible ground-truth dots whose matched prediction is labelled / visible ground-truth dots.
+    exact_rate : float
+        Share of labelled, matched dots with L1 = 0.
+    n_visible, n_detected, n_labelled, n_false_labels, n_empty_rois : int
+        Visible GT dots, predictions matched to one, labelled among those, labelled predictions without a
+        GT dot, ROIs without any labelled dot.
+    roi_half_size_px : float
+        Half the side of the ROI squares (px).
+    """
+
+    l1_mean: float
+    l1_roi: np.ndarray
+    coverage: float
+    exact_rate: float
+    n_visible: int
+    n_detected: int
+    n_labelled: int
+    n_false_labels: int
+    n_empty_rois: int
+    roi_half_size_px: float
+
+    @property
+    def l1_roi_mean(self) -> float:
+        """Mean of the non-empty ROIs' L1 (NaN when all are empty)."""
+        values = self.l1_roi[np.isfinite(self.l1_roi)]
+        return float(values.mean()) if values.size else math.nan
+
+
+def _flat_truth(gt_beam_uv_px: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+    truth = np.asarray(gt_beam_uv_px, dtype=float)
+    if truth.ndim != 3 or truth.shape[2] != 2:
+        raise ValueError(f"gt_beam_uv_px must have shape (X, Y, 2), got {truth.shape}")
+    return truth.reshape(-1, 2), (truth.shape[0], truth.shape[1])
+
+
+def median_spacing_px(gt_beam_uv_px: np.ndarray) -> float:
+    """Median image distance between grid-neighbouring visible ground-truth dots (px)."""
+    truth = np.asarray(gt_beam_uv_px, dtype=float)
+    steps = np.concatenate([
+        np.linalg.norm(np.diff(truth, axis=0), axis=-1).ravel(),
+        np.linalg.norm(np.diff(truth, axis=1), axis=-1).ravel(),
+    ])
+    steps = steps[np.isfinite(steps)]
+    if not steps.size:
+        raise ValueError("gt_beam_uv_px has no two visible neighbouring dots")
+    return float(np.median(steps))
+
+
+def match_dots(uv_px: np.ndarray, gt_beam_uv_px: np.ndarray, *, max_distance_px: float | None = None) -> DotMatch:
+    """Match predicted dots (M, 2) one-to-one to visible ground-truth dots (X, Y, 2; NaN = not visible).
+
+    The matching minimises the total distance (Hungarian) among pairs closer than ``max_distance_px``
+    (default: 0.4 × the median ground-truth spacing, so a dot is never matched to a neighbour's truth).
+    """
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    truth, _ = _flat_truth(gt_beam_uv_px)
+    visible = np.flatnonzero(np.all(np.isfinite(truth), axis=1))
+    true_beam = np.full(len(uv), -1, dtype=np.int64)
+    distance_px = np.full(len(uv), np.nan)
+    if max_distance_px is None:
+        max_distance_px = 0.4 * median_spacing_px(gt_beam_uv_px)
+    if max_distance_px <= 0:
+        raise ValueError(f"max_distance_px must be positive, got {max_distance_px!r}")
+    if not len(uv) or not visible.size:
+        return DotMatch(true_beam=true_beam, distance_px=distance_px)
+    pairs = cKDTree(uv).sparse_distance_matrix(cKDTree(truth[visible]), max_distance_px, output_type="ndarray")
+    if pairs.size:
+        pred_ids, pred_pos = np.unique(pairs["i"], return_inverse=True)
+        gt_ids, gt_pos = np.unique(pairs["j"], return_inverse=True)
+        cost = np.full((len(pred_ids), len(gt_ids)), 1e9)
+        cost[pred_pos, gt_pos] = pairs["v"]
+        rows, cols = linear_sum_assignment(cost)
+        real = cost[rows, cols] < 1e9
+        true_beam[pred_ids[rows[real]]] = visible[gt_ids[cols[real]]]
+        distance_px[pred_ids[rows[real]]] = cost[rows[real], cols[real]]
+    return DotMatch(true_beam=true_beam, distance_px=distance_px)
+
+
+def grid_l1(beam_index: np.ndarray, true_beam: np.ndarray, grid_shape: tuple[int, int]) -> np.ndarray:
+    """(M,) L1 grid error ``|x̂ − x| + |ŷ − y|`` of flat labels; NaN where either is -1."""
+    est = np.asarray(beam_index, dtype=np.int64)
+    true = np.asarray(true_beam, dtype=np.int64)
+    if est.shape != true.shape:
+        raise ValueError(f"beam_index and true_beam must have the same shape, got {est.shape} and {true.shape}")
+    ny = int(grid_shape[1])
+    ex, ey = np.divmod(est, ny)
+    tx, ty = np.divmod(true, ny)
+    l1 = (np.abs(ex - tx) + np.abs(ey - ty)).astype(float)
+    l1[(est < 0) | (true < 0)] = np.nan
+    return l1
+
+
+def score_labelling(
+    uv_px: np.ndarray,
+    beam_index: np.ndarray,
+    gt_beam_uv_px: np.ndarray,
+    *,
+    n_rois: int = 20,
+    roi_size: float = 5.0,
+    rng: np.random.Generator | int | None = None,
+    max_distance_px: float | None = None,
+) -> LabellingScore:
+    """Score the labels ``beam_index`` (M,) of dots ``uv_px`` (M, 2) against one frame's ``gt/beam_uv_px``.
+
+    Parameters
+    ----------
+    n_rois : int
+        Regions of interest to place (the paper uses 20 per video).
+    roi_size : float
+        ROI side in ground-truth grid spacings.
+    rng : numpy Generator, int or None
+        Placement of the ROIs.
+    max_distance_px : float, optional
+        Match radius (see :func:`match_dots`).
+    """
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    labels = np.asarray(beam_index, dtype=np.int64)
+    if labels.shape != (len(uv),):
+        raise ValueError(f"beam_index must have shape ({len(uv)},), got {labels.shape}")
+    if n_rois < 0 or roi_size <= 0:
+        raise ValueError(f"n_rois must be ≥ 0 and roi_size > 0, got {n_rois!r}, {roi_size!r}")
+    truth, grid_shape = _flat_truth(gt_beam_uv_px)
+    n_beams = grid_shape[0] * grid_shape[1]
+    if labels.size and labels.max() >= n_beams:
+        raise ValueError(f"beam_index must be < {n_beams} for a {grid_shape} grid, got {labels.max()}")
+    generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    match = match_dots(uv, gt_beam_uv_px, max_distance_px=max_distance_px)
+    visible = np.all(np.isfinite(truth), axis=1)
+    l1 = grid_l1(labels, match.true_beam, grid_shape)
+    matched_labelled = np.isfinite(l1)
+    spacing = median_spacing_px(gt_beam_uv_px)
+    half = 0.5 * roi_size * spacing
+    l1_roi = np.full(n_rois, np.nan)
+    visible_ids = np.flatnonzero(visible)
+    if n_rois and visible_ids.size:
+        centres = truth[generator.choice(visible_ids, size=n_rois, replace=True)]
+        true_uv = truth[np.where(match.true_beam >= 0, match.true_beam, 0)]
+        for r, centre in enumerate(centres):
+            inside = matched_labelled & np.all(np.abs(true_uv - centre) <= half, axis=1)
+            if inside.any():
+                l1_roi[r] = float(l1[inside].mean())
+    n_visible = int(visible.sum())
+    n_labelled = int(matched_labelled.sum())
+    return LabellingScore(
+        l1_mean=float(l1[matched_labelled].mean()) if n_labelled else math.nan,
+        l1_roi=l1_roi,
+        coverage=n_labelled / n_visible if n_visible else math.nan,
+        exact_rate=float(np.mean(l1[matched_labelled] == 0)) if n_labelled else math.nan,
+        n_visible=n_visible,
+        n_detected=int((match.true_beam >= 0).sum()),
+        n_labelled=n_labelled,
+        n_false_labels=int(np.sum((labels >= 0) & (match.true_beam < 0))),
+        n_empty_rois=int(np.sum(~np.isfinite(l1_roi))),
+        roi_half_size_px=half,
+    )
+
+
+def simulate_detections(
+    gt_beam_uv_px: np.ndarray,
+    *,
+    rng: np.random.Generator | int | None = None,
+    noise_px: float = 0.3,
+    drop_fraction: float = 0.05,
+    spurious_fraction: float = 0.03,
+) -> np.ndarray:
+    """A detector stand-in: visible ground-truth dots with Gaussian noise, some dropped, some spurious added.
+
+    Parameters
+    ----------
+    gt_beam_uv_px : (X, Y, 2) float array
+        Ground-truth dot positions (NaN = not visible).
+    noise_px : float
+        Standard deviation of the isotropic Gaussian added to each coordinate (px).
+    drop_fraction : float
+        Share of visible dots removed at random.
+    spurious_fraction : float
+        Spurious dots added, as a share of the visible dots, uniformly inside the bounding box of the
+        visible pattern.
+
+    Returns
+    -------
+    (M, 2) float array
+        Shuffled dot positions (px).
+    """
+    if noise_px < 0 or not 0 <= drop_fraction <= 1 or spurious_fraction < 0:
+        raise ValueError(
+            f"need noise_px ≥ 0, 0 ≤ drop_fraction ≤ 1, spurious_fraction ≥ 0; got {noise_px!r}, "
+            f"{drop_fraction!r}, {spurious_fraction!r}"
+        )
+    generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    truth, _ = _flat_truth(gt_beam_uv_px)
+    visible = truth[np.all(np.isfinite(truth), axis=1)]
+    keep = generator.random(len(visible)) >= drop_fraction
+    dots = visible[keep] + generator.normal(0.0, noise_px, size=(int(keep.sum()), 2))
+    n_spurious = int(round(spurious_fraction * len(visible)))
+    if n_spurious and len(visible):
+        low, high = visible.min(axis=0), visible.max(axis=0)
+        dots = np.concatenate([dots, generator.uniform(low, high, size=(n_spurious, 2))])
+    return dots[generator.permutation(len(dots))]

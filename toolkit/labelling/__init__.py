@@ -1,0 +1,113 @@
+"""Grid correspondence: which laser beam made which dot.
+
+:func:`label_frame` labels the dots of one frame with any of four methods:
+
+- ``"ms"``: the seed paper's epipolar mask sweep (:mod:`.ms`);
+- ``"ga"``: mask sweep → global alignment by grid search (:mod:`.ga`);
+- ``"rhc"``: mask sweep → global alignment → RANSAC hill climbing of the global offset (:mod:`.rhc`), the
+  seed paper's full pipeline;
+- ``"ours"``: lattice growth, robust global offset and one-to-one epipolar re-assignment (:mod:`.ours`).
+
+The baselines reimplement Henningson et al. (MICCAI 2022) with their constants, without the reference code's
+bugs (each module lists what was fixed).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..geometry import Rig
+from ._common import Correspondence, EpipolarGeometry, as_dots, as_generator, check_depth_range, finish
+from .ga import label_ga
+from .ms import label_ms
+from .ours import label_ours
+from .rhc import label_rhc
+
+__all__ = ["Correspondence", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM"]
+
+#: The labellers :func:`label_frame` offers, baselines first.
+METHODS: tuple[str, ...] = ("ms", "ga", "rhc", "ours")
+
+#: The reference code's triangulation filter (computed there but discarded): gap between ray and beam ≤ 5 mm.
+BASELINE_MAX_GAP_MM = 5.0
+
+_OPTIONS = {
+    "ms": {"sweep_range_mm", "step_mm", "radius_px"},
+    "ga": {"sweep_range_mm", "step_mm", "radius_px", "epsilon_px", "n_seeds"},
+    "rhc": {"sweep_range_mm", "step_mm", "radius_px", "epsilon_px", "n_seeds", "iterations", "samples",
+            "random_start_probability", "random_start_range"},
+    "ours": {"candidate_gate", "growth_gate", "along_gate", "window", "max_iterations", "top_offsets", "min_component"},
+}
+
+
+def label_frame(
+    uv_px: np.ndarray,
+    rig: Rig,
+    *,
+    method: str = "ours",
+    rng: np.random.Generator | int | None = None,
+    depth_range_mm: tuple[float, float] | None = None,
+    **options: Any,
+) -> Correspondence:
+    """Label the laser dots of one frame with the beams of ``rig``.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Detected dot centres (distorted pixels, column/row), finite.
+    rig : Rig
+        Calibrated camera + LPU.
+    method : {"ours", "rhc", "ga", "ms"}
+        The labeller; each baseline is the paper's pipeline up to that stage (ms → ga → rhc).
+    rng : numpy Generator, int or None
+        Randomness of GA's seeds and RHC's samples (``ours`` and ``ms`` are deterministic).
+    depth_range_mm : (near, far), optional
+        Camera-depth (z, mm) range of the surface. ``ours`` estimates its working depth from the dots when
+        it is absent; the baselines then use the paper's 40–80 mm sweep along each beam.
+    **options
+        Method-specific settings (see :func:`~.ms.label_ms`, :func:`~.ga.label_ga`,
+        :func:`~.rhc.label_rhc`, :func:`~.ours.label_ours`); unknown names raise ``ValueError``.
+
+    Returns
+    -------
+    Correspondence
+        ``beam_index`` (M,) (flat ``n = x·Y + y``, -1 = unlabelled) and the triangulated ``xyz_mm`` (M, 3).
+
+    Examples
+    --------
+    >>> from vocalgrid.toolkit.geometry import Plane, hle_rig
+    >>> rig = hle_rig()
+    >>> hits = rig.beam_hits(Plane.at_depth(50.0))
+    >>> truth = np.flatnonzero(hits.inside)
+    >>> result = label_frame(hits.uv_px[truth], rig)
+    >>> bool(np.all(result.beam_index == truth))
+    True
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if not isinstance(rig, Rig):
+        raise ValueError(f"rig must be a Rig, got {type(rig).__name__}")
+    unknown = set(options) - _OPTIONS[method]
+    if unknown:
+        raise ValueError(f"unknown option(s) for method {method!r}: {', '.join(sorted(unknown))}")
+    uv = as_dots(uv_px)
+    depth_range = check_depth_range(depth_range_mm)
+    generator = as_generator(rng)
+    geometry = EpipolarGeometry(rig)
+    if len(uv) == 0:
+        return finish(rig, uv, np.empty(0, dtype=np.int64), method)
+    if method == "ours":
+        labels, hypotheses = label_ours(uv, rig, depth_range_mm=depth_range, geometry=geometry, **options)
+        return finish(rig, uv, labels, method, n_hypotheses=hypotheses)
+    ms_options = {k: options[k] for k in ("sweep_range_mm", "step_mm", "radius_px") if k in options}
+    labels = label_ms(uv, rig, depth_range_mm=depth_range, geometry=geometry, **ms_options)
+    hypotheses = 1
+    if method in ("ga", "rhc"):
+        ga_options = {k: options[k] for k in ("epsilon_px", "n_seeds") if k in options}
+        labels, hypotheses = label_ga(uv, rig, labels, rng=generator, geometry=geometry, **ga_options)
+    if method == "rhc":
+        rhc_options = {k: options[k] for k in _OPTIONS["rhc"] - _OPTIONS["ga"] if k in options}
+        labels, hypotheses = label_rhc(uv, rig, labels, rng=generator, geometry=geometry, **rhc_options)
+    return finish(rig, uv, labels, method, max_gap_mm=BASELINE_MAX_GAP_MM, n_hypotheses=hypotheses)

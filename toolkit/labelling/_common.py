@@ -1,0 +1,294 @@
+"""Shared pieces of the labellers: the result type, input checks and the epipolar geometry of a rig.
+
+Everything here works for any :class:`~vocalgrid.toolkit.geometry.Rig` (parametric or per-beam-line LPU, any
+grid size); no constant of a particular rig or simulator is assumed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..geometry import Plane, Rig
+from ..geometry.triangulation import closest_points_between_lines
+
+__all__ = ["Correspondence", "EpipolarGeometry", "as_dots", "as_generator", "finish"]
+
+
+@dataclass(frozen=True)
+class Correspondence:
+    """Beam labels of the laser dots of one frame.
+
+    Attributes
+    ----------
+    beam_index : (M,) int64 array
+        Flat beam index ``n = x·Y + y`` of each input dot; ``-1`` = unlabelled.
+    xyz_mm : (M, 3) float array
+        Triangulated point of each labelled dot (on the beam line, camera frame, mm); NaN when unlabelled.
+    residual_px : (M,) float array
+        Reprojection error of the triangulated point (px, distorted image); NaN when unlabelled.
+    method : str
+        The labeller that produced it (``"ours"``, ``"rhc"``, ``"ga"``, ``"ms"``).
+    grid_shape : tuple of int
+        ``(X, Y)`` of the laser grid.
+    n_hypotheses : int
+        How many global hypotheses (seeds, offsets) the labeller scored (a diagnostic).
+    """
+
+    beam_index: np.ndarray
+    xyz_mm: np.ndarray
+    residual_px: np.ndarray
+    method: str
+    grid_shape: tuple[int, int]
+    n_hypotheses: int = 0
+
+    def __post_init__(self) -> None:
+        index = np.asarray(self.beam_index)
+        if index.ndim != 1 or not np.issubdtype(index.dtype, np.integer):
+            raise ValueError(f"Correspondence.beam_index must be a 1-D integer array, got {index.dtype} {index.shape}")
+        m = len(index)
+        if np.shape(self.xyz_mm) != (m, 3):
+            raise ValueError(f"Correspondence.xyz_mm must have shape ({m}, 3), got {np.shape(self.xyz_mm)}")
+        if np.shape(self.residual_px) != (m,):
+            raise ValueError(f"Correspondence.residual_px must have shape ({m},), got {np.shape(self.residual_px)}")
+        n_beams = self.grid_shape[0] * self.grid_shape[1]
+        if m and (index.min() < -1 or index.max() >= n_beams):
+            raise ValueError(f"Correspondence.beam_index must lie in [-1, {n_beams}), got {index.min()}..{index.max()}")
+        labelled = index[index >= 0]
+        if len(np.unique(labelled)) != len(labelled):
+            raise ValueError("Correspondence.beam_index must label each beam at most once")
+
+    @property
+    def labelled(self) -> np.ndarray:
+        """(M,) bool: the dot received a label."""
+        return self.beam_index >= 0
+
+    @property
+    def n_labelled(self) -> int:
+        return int(self.labelled.sum())
+
+    @property
+    def grid_xy(self) -> np.ndarray:
+        """(M, 2) int64 grid indices ``(x, y)`` of each dot; ``(-1, -1)`` when unlabelled."""
+        xy = np.stack(np.divmod(self.beam_index, self.grid_shape[1]), axis=-1).astype(np.int64)
+        xy[~self.labelled] = -1
+        return xy
+
+
+def as_dots(uv_px: object) -> np.ndarray:
+    """Validate dot positions: a finite (M, 2) float array (M may be 0)."""
+    try:
+        uv = np.asarray(uv_px, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"uv_px must be a numeric (M, 2) array: {error}") from None
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise ValueError(f"uv_px must have shape (M, 2), got {uv.shape}")
+    if not np.all(np.isfinite(uv)):
+        raise ValueError("uv_px must be finite (drop undetected dots instead of passing NaN)")
+    return uv
+
+
+def as_generator(rng: np.random.Generator | int | None) -> np.random.Generator:
+    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+
+
+def check_depth_range(depth_range_mm: object) -> tuple[float, float] | None:
+    if depth_range_mm is None:
+        return None
+    try:
+        near, far = (float(v) for v in depth_range_mm)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise ValueError(f"depth_range_mm must be (near, far) in mm, got {depth_range_mm!r}") from None
+    if not (math.isfinite(near) and math.isfinite(far) and 0 < near < far):
+        raise ValueError(f"depth_range_mm must satisfy 0 < near < far, got {depth_range_mm!r}")
+    return near, far
+
+
+@dataclass(frozen=True, eq=False)
+class EpipolarGeometry:
+    """Per-rig quantities the labellers share (computed once per call).
+
+    Each beam line and the camera centre span an *epipolar plane*; a dot can only come from beams whose
+    plane contains (nearly) its viewing ray. The perpendicular distance of a dot to a beam's projected line
+    is measured in the undistorted image and converted to pixels with the mean focal length.
+    """
+
+    rig: Rig
+    origins_mm: np.ndarray = field(init=False)
+    directions: np.ndarray = field(init=False)
+    plane_normals: np.ndarray = field(init=False)  # (N, 3) o × d, scaled so that ‖(n_x, n_y)‖ = 1
+    grid_xy: np.ndarray = field(init=False)  # (N, 2) int
+    focal_px: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        origins, directions = self.rig.beams()
+        normals = np.cross(origins, directions)
+        scale = np.linalg.norm(normals[:, :2], axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            normals = normals / np.where(scale > 1e-12, scale, np.nan)[:, None]
+        camera = self.rig.camera
+        object.__setattr__(self, "origins_mm", origins)
+        object.__setattr__(self, "directions", directions)
+        object.__setattr__(self, "plane_normals", normals)
+        object.__setattr__(self, "grid_xy", self.rig.projector.grid_xy())
+        object.__setattr__(self, "focal_px", 0.5 * (camera.fx_px + camera.fy_px))
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        return self.rig.grid_shape
+
+    @cached_property
+    def _scaled_normals_t(self) -> np.ndarray:
+        """(3, N) plane normals times the focal length, contiguous for the matrix product."""
+        return np.ascontiguousarray((self.plane_normals * self.focal_px).T)
+
+    def rays(self, uv_px: np.ndarray) -> np.ndarray:
+        """(M, 3) unit viewing rays of distorted pixels."""
+        return self.rig.camera.unproject(uv_px)
+
+    def residual_matrix_px(self, rays: np.ndarray) -> np.ndarray:
+        """(M, N) distance (undistorted px) from each dot to each beam's projected line."""
+        normalised = rays / rays[:, 2:3]
+        with np.errstate(invalid="ignore"):
+            residual = normalised @ self._scaled_normals_t
+            return np.abs(residual, out=residual)
+
+    def beam_depth_mm(self, rays: np.ndarray, dots: np.ndarray, beams: np.ndarray) -> np.ndarray:
+        """Camera depth (z, mm) of the beam point closest to each (dot, beam) ray pair; NaN behind either."""
+        s_cam, s_beam, _, on_beam = closest_points_between_lines(
+            np.zeros((len(dots), 3)), rays[dots], self.origins_mm[beams], self.directions[beams]
+        )
+        z = on_beam[:, 2]
+        with np.errstate(invalid="ignore"):
+            return np.where((s_cam > 0) & (s_beam > 0) & (z > 0), z, np.nan)
+
+    def beam_uv_at_depth(self, depth_mm: np.ndarray, beams: np.ndarray | None = None) -> np.ndarray:
+        """(K, 2) distorted pixel of beams (all when ``beams`` is None) at camera depths ``depth_mm`` (K,)."""
+        origins = self.origins_mm if beams is None else self.origins_mm[beams]
+        directions = self.directions if beams is None else self.directions[beams]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (np.asarray(depth_mm, dtype=float) - origins[:, 2]) / directions[:, 2]
+            s = np.where(s > 0, s, np.nan)
+        return self.rig.camera.project(origins + s[:, None] * directions)
+
+    def epipolar_direction(self, depth_mm: np.ndarray, beams: np.ndarray, step_mm: float = 0.5) -> np.ndarray:
+        """(K, 2) unit image direction in which beam ``beams`` moves as depth grows, at ``depth_mm``."""
+        near = self.beam_uv_at_depth(np.asarray(depth_mm) - step_mm, beams)
+        far = self.beam_uv_at_depth(np.asarray(depth_mm) + step_mm, beams)
+        delta = far - near
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return delta / np.linalg.norm(delta, axis=1, keepdims=True)
+
+    def grid_steps_px(self, depth_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Predicted dot positions on the plane ``z = depth_mm`` and their image step per grid index.
+
+        Returns ``uv_px`` (N, 2) and the image displacement for ``x + 1`` and ``y + 1`` (N, 2 each, central
+        differences in grid space; NaN where a beam misses the plane or the image model).
+        """
+        nx, ny = self.grid_shape
+        hits = self.rig.beam_hits(Plane.at_depth(depth_mm))
+        uv = np.where(hits.in_front[:, None], hits.uv_px, np.nan).reshape(nx, ny, 2)
+        step_x = _grid_gradient(uv, 0).reshape(-1, 2)
+        step_y = _grid_gradient(uv, 1).reshape(-1, 2)
+        return uv.reshape(-1, 2), step_x, step_y
+
+    def nominal_spacing_px(self, depth_mm: float) -> float:
+        """Median image distance between grid neighbours on the plane ``z = depth_mm``."""
+        _, step_x, step_y = self.grid_steps_px(depth_mm)
+        lengths = np.concatenate([np.linalg.norm(step_x, axis=1), np.linalg.norm(step_y, axis=1)])
+        lengths = lengths[np.isfinite(lengths)]
+        if not lengths.size:
+            raise ValueError(f"the rig's grid does not project into the camera at depth {depth_mm} mm")
+        return float(np.median(lengths))
+
+    def candidate_pairs(self, rays: np.ndarray, max_residual_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """All (dot, beam) pairs within ``max_residual_px`` of the beam's line and in front of camera and LPU.
+
+        Returns ``dots, beams`` (K,) int, ``residual_px`` (K,) and ``depth_mm`` (K,).
+        """
+        residual = self.residual_matrix_px(rays)
+        with np.errstate(invalid="ignore"):
+            dots, beams = np.nonzero(residual < max_residual_px)
+        depth = self.beam_depth_mm(rays, dots, beams)
+        keep = np.isfinite(depth)
+        return dots[keep], beams[keep], residual[dots[keep], beams[keep]], depth[keep]
+
+    def typical_depth_mm(self, rays: np.ndarray) -> float:
+        """A data-derived working depth: the median depth of the dots' candidate pairs (NaN if none).
+
+        Used only to predict image step vectors and spacing, which depend weakly on depth.
+        """
+        # A generous gate: the angle between neighbouring beams, in pixels, halved.
+        spread = self._beam_spread_px()
+        _, _, _, depth = self.candidate_pairs(rays, 0.5 * spread)
+        return float(np.median(depth)) if depth.size else math.nan
+
+    def _beam_spread_px(self) -> float:
+        """Median angle between grid-neighbouring beam directions, times the focal length (px)."""
+        nx, ny = self.grid_shape
+        d = self.directions.reshape(nx, ny, 3)
+        angles = []
+        if nx > 1:
+            angles.append(np.arccos(np.clip(np.sum(d[1:] * d[:-1], axis=-1), -1, 1)).ravel())
+        if ny > 1:
+            angles.append(np.arccos(np.clip(np.sum(d[:, 1:] * d[:, :-1], axis=-1), -1, 1)).ravel())
+        if not angles:
+            raise ValueError("a 1×1 laser grid has no neighbouring beams to label against")
+        return float(np.median(np.concatenate(angles))) * self.focal_px
+
+
+def _grid_gradient(uv: np.ndarray, axis: int) -> np.ndarray:
+    """Central (one-sided at the ends) differences of an (X, Y, 2) array along grid ``axis``."""
+    n = uv.shape[axis]
+    if n < 2:
+        return np.full_like(uv, np.nan)
+    return np.gradient(uv, axis=axis)
+
+
+def finish(
+    rig: Rig,
+    uv_px: np.ndarray,
+    beam_index: np.ndarray,
+    method: str,
+    *,
+    max_gap_mm: float | None = None,
+    max_residual_px: float | None = None,
+    n_hypotheses: int = 0,
+) -> Correspondence:
+    """Triangulate the labelled dots and build the :class:`Correspondence`.
+
+    Labels whose triangulation is invalid (behind the camera or LPU, or beyond the optional gap /
+    reprojection limits) are removed: the filter is applied, not only computed.
+    """
+    index = np.asarray(beam_index, dtype=np.int64).copy()
+    m = len(uv_px)
+    xyz = np.full((m, 3), np.nan)
+    residual = np.full(m, np.nan)
+    labelled = np.flatnonzero(index >= 0)
+    if labelled.size:
+        result = rig.triangulate(
+            uv_px[labelled], index[labelled], max_gap_mm=max_gap_mm, max_residual_px=max_residual_px
+        )
+        good = result.valid
+        index[labelled[~good]] = -1
+        xyz[labelled[good]] = result.xyz_mm[good]
+        residual[labelled[good]] = result.residual_px[good]
+    return Correspondence(
+        beam_index=index, xyz_mm=xyz, residual_px=residual, method=method, grid_shape=rig.grid_shape,
+        n_hypotheses=n_hypotheses,
+    )
+
+
+def nearest_free(tree: cKDTree, point: np.ndarray, free: np.ndarray, radius: float, k: int = 6) -> int:
+    """Index of the nearest dot to ``point`` within ``radius`` that is still ``free``; -1 if none."""
+    distances, indices = tree.query(point, k=min(k, tree.n), distance_upper_bound=radius)
+    for distance, index in zip(np.atleast_1d(distances), np.atleast_1d(indices)):
+        if not np.isfinite(distance):
+            break
+        if free[index]:
+            return int(index)
+    return -1

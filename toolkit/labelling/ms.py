@@ -1,0 +1,99 @@
+"""MS: the seed paper's epipolar mask sweep (Henningson et al. 2022; digest §5.1), as a baseline.
+
+Each beam sweeps a line segment over a depth range; dots within ``radius_px`` of the segment are the beam's
+*mask*. Beams are visited in the paper's order (x outer, y from Y−1 down to 0) and greedily take the free
+dot of their mask that lies nearest along the beam, which is then removed.
+
+Differences to the reference code (bugs fixed, not design changes): beam ``y = 0`` is swept like every other
+beam (the reference skipped it), the sweep uses the rig's distorted projection instead of undistorting the
+frame, and "nearest along the beam" replaces "largest image row", which is the same rule for the HLE rig
+but also holds for rigs mounted differently.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..geometry import Rig
+from ._common import EpipolarGeometry
+
+__all__ = ["label_ms", "SWEEP_RANGE_MM", "SWEEP_STEP_MM", "MASK_RADIUS_PX"]
+
+#: The paper's sweep: 40…80 mm along each beam, in 0.5 mm steps, discs of radius 2 px.
+SWEEP_RANGE_MM = (40.0, 80.0)
+SWEEP_STEP_MM = 0.5
+MASK_RADIUS_PX = 2.0
+
+
+def label_ms(
+    uv_px: np.ndarray,
+    rig: Rig,
+    *,
+    depth_range_mm: tuple[float, float] | None = None,
+    sweep_range_mm: tuple[float, float] = SWEEP_RANGE_MM,
+    step_mm: float = SWEEP_STEP_MM,
+    radius_px: float = MASK_RADIUS_PX,
+    geometry: EpipolarGeometry | None = None,
+) -> np.ndarray:
+    """Greedy mask-sweep labels of the dots ``uv_px`` (M, 2) px.
+
+    Parameters
+    ----------
+    depth_range_mm : (near, far), optional
+        Camera-depth (z) range to sweep; when given it replaces ``sweep_range_mm``.
+    sweep_range_mm : (near, far)
+        Range along each beam (mm from the LPU origin), the paper's 40–80 mm by default.
+    step_mm, radius_px : float
+        Sweep step along the beam and mask disc radius.
+
+    Returns
+    -------
+    (M,) int64 array
+        Flat beam index per dot, -1 where no beam took it.
+    """
+    if step_mm <= 0 or radius_px <= 0:
+        raise ValueError(f"step_mm and radius_px must be positive, got {step_mm!r}, {radius_px!r}")
+    geometry = geometry or EpipolarGeometry(rig)
+    origins, directions = geometry.origins_mm, geometry.directions
+    n_beams = len(origins)
+    labels = np.full(len(uv_px), -1, dtype=np.int64)
+    if len(uv_px) == 0:
+        return labels
+    if depth_range_mm is not None:
+        # camera depth z → distance along each beam
+        near = (depth_range_mm[0] - origins[:, 2]) / directions[:, 2]
+        far = (depth_range_mm[1] - origins[:, 2]) / directions[:, 2]
+    else:
+        near = np.full(n_beams, float(sweep_range_mm[0]))
+        far = np.full(n_beams, float(sweep_range_mm[1]))
+    n_samples = int(np.floor(np.max(far - near) / step_mm)) + 1
+    steps = np.arange(n_samples) * step_mm
+    along = near[:, None] + steps[None, :]  # (N, S)
+    inside = along <= far[:, None] + 1e-9
+    samples_uv = geometry.rig.camera.project(origins[:, None, :] + along[..., None] * directions[:, None, :])
+    ok = inside & np.all(np.isfinite(samples_uv), axis=-1)
+    beam_of_sample, step_of_sample = np.nonzero(ok)
+    if beam_of_sample.size == 0:
+        return labels
+    pairs = cKDTree(samples_uv[ok]).sparse_distance_matrix(cKDTree(uv_px), radius_px, output_type="ndarray")
+    if pairs.size == 0:
+        return labels
+    beam = beam_of_sample[pairs["i"]]
+    step = step_of_sample[pairs["i"]]
+    dot = pairs["j"]
+    # per beam, its mask dots ordered nearest-first along the beam
+    order = np.lexsort((pairs["v"], step, beam))
+    beam, dot = beam[order], dot[order]
+    starts = np.searchsorted(beam, np.arange(n_beams + 1))
+    nx, ny = geometry.grid_shape
+    taken = np.zeros(len(uv_px), dtype=bool)
+    for x in range(nx):
+        for y in range(ny - 1, -1, -1):
+            n = x * ny + y
+            for candidate in dot[starts[n]:starts[n + 1]]:
+                if not taken[candidate]:
+                    taken[candidate] = True
+                    labels[candidate] = n
+                    break
+    return labels

@@ -1,0 +1,356 @@
+"""Our labeller: lattice growth, an outlier-robust global offset per component, then epipolar re-assignment.
+
+1. **Candidates.** Every (dot, beam) pair whose dot lies within ``candidate_gate`` grid spacings of the
+   beam's epipolar line (and in front of camera and LPU) is a candidate, with its triangulated depth.
+2. **Lattice growth.** A breadth-first wavefront gives each dot integer *lattice coordinates* relative to a
+   seed: from a dot, the next one along each grid direction is predicted with the rig's image step vectors
+   (refined by the steps observed on the way, so perspective, tilt and lens distortion are followed) and
+   accepted within ``growth_gate`` spacings; a missing dot is bridged by a double step. Dots not reached
+   seed further components.
+3. **Global offset per component**, scored over *all* its dots by a truncated quadratic of the epipolar
+   residual: a dot whose shifted label leaves the grid or misses its beam costs the truncation value, it
+   does not veto the offset (the paper's RHC rejects any offset that moves a label out of the grid).
+4. **Re-assignment.** The depths of the labelled dots, smoothed over grid neighbours (leave-one-out median
+   in a ``(2·window + 1)²`` window), predict where every beam's dot should be. Dots and beams are matched
+   one-to-one (Hungarian on each connected block of the gated pairs) with a cost that is tight across the
+   epipolar line and loose along it. This repairs locally wrong rows, extends the labels to dots the growth
+   missed and rejects spurious dots. It repeats until the labels stop changing; the across-line tolerance
+   adapts to the measured residuals.
+
+Nothing depends on a particular rig: spacings, step vectors and working depth come from the rig and the dots.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from ..geometry import Rig
+from ._common import EpipolarGeometry
+
+__all__ = ["label_ours"]
+
+logger = logging.getLogger(__name__)
+
+_DIRECTION_AXIS = np.array([0, 0, 1, 1])  # the four lattice steps: grid axis and sign
+_DIRECTION_SIGN = np.array([1, -1, 1, -1])
+
+
+def label_ours(
+    uv_px: np.ndarray,
+    rig: Rig,
+    *,
+    depth_range_mm: tuple[float, float] | None = None,
+    candidate_gate: float = 0.3,
+    growth_gate: float = 0.35,
+    along_gate: float = 0.6,
+    window: int = 2,
+    max_iterations: int = 10,
+    top_offsets: int = 12,
+    min_component: int = 4,
+    geometry: EpipolarGeometry | None = None,
+) -> tuple[np.ndarray, int]:
+    """Label the dots ``uv_px`` (M, 2) px with beams of ``rig``.
+
+    Parameters
+    ----------
+    depth_range_mm : (near, far), optional
+        Camera depths (z, mm) the surface may have; candidates outside are dropped. Default: no limit (the
+        working depth is estimated from the dots).
+    candidate_gate : float
+        Largest distance of a dot from a beam's epipolar line for a candidate pair, in grid spacings.
+    growth_gate : float
+        Acceptance radius of a lattice step, in grid spacings.
+    along_gate : float
+        Largest deviation along the epipolar line from a beam's predicted position, in grid spacings.
+    window : int
+        Half-width (grid steps) of the neighbourhood whose depths predict a beam's position.
+    max_iterations : int
+        Re-assignment rounds at most.
+    top_offsets : int
+        Offsets per component (the most voted) that get the full robust score.
+    min_component : int
+        Smallest lattice component that gets its own global offset.
+
+    Returns
+    -------
+    beam_index : (M,) int64
+        Flat beam index per dot, -1 = unlabelled.
+    n_hypotheses : int
+        Offsets scored.
+    """
+    geometry = geometry or EpipolarGeometry(rig)
+    m = len(uv_px)
+    labels = np.full(m, -1, dtype=np.int64)
+    if m == 0:
+        return labels, 0
+    nx, ny = geometry.grid_shape
+    rays = geometry.rays(uv_px)
+    usable = np.all(np.isfinite(rays), axis=1)
+    # one residual matrix for everything: a broad gate first (half the angle between neighbouring beams)
+    broad_px = 0.5 * geometry._beam_spread_px()
+    dots, beams, residual, depth = geometry.candidate_pairs(rays, broad_px)
+    if depth_range_mm is not None:
+        depth_ref = 0.5 * (depth_range_mm[0] + depth_range_mm[1])
+    elif depth.size:
+        depth_ref = float(np.median(depth))
+    else:
+        logger.debug("no dot lies near any beam's epipolar line; nothing labelled")
+        return labels, 0
+    _, step_x, step_y = geometry.grid_steps_px(depth_ref)
+    spacing = geometry.nominal_spacing_px(depth_ref)
+    gate_px = candidate_gate * spacing
+    if gate_px > broad_px:
+        dots, beams, residual, depth = geometry.candidate_pairs(rays, gate_px)
+    keep = residual < gate_px
+    if depth_range_mm is not None:
+        keep &= (depth >= depth_range_mm[0]) & (depth <= depth_range_mm[1])
+    dots, beams, residual, depth = dots[keep], beams[keep], residual[keep], depth[keep]
+    if dots.size == 0:
+        return labels, 0
+
+    # ---- 2. lattice growth
+    lattice, component = _grow_lattice(uv_px, geometry, depth_ref, step_x, step_y, growth_gate * spacing)
+
+    # ---- 3. a robust global offset per component
+    n_hypotheses = 0
+    grid_xy = geometry.grid_xy
+    for c in range(component.max() + 1):
+        members = np.flatnonzero(component == c)
+        if members.size < min_component:
+            continue
+        in_c = component[dots] == c
+        if not in_c.any():  # e.g. a cluster of spurious dots far from every epipolar line
+            continue
+        offsets = grid_xy[beams[in_c]] - lattice[dots[in_c]]
+        weights = np.clip(1.0 - (residual[in_c] / gate_px) ** 2, 0.0, None)
+        low = offsets.min(axis=0)
+        width = int(offsets[:, 1].max() - low[1]) + 1
+        code = (offsets[:, 0] - low[0]) * width + (offsets[:, 1] - low[1])
+        votes = np.bincount(code, weights=weights)
+        top = np.argsort(-votes)[: min(top_offsets, int(np.count_nonzero(votes)))]
+        ranked = np.stack([top // width + low[0], top % width + low[1]], axis=1)
+        costs = []
+        for offset in ranked:
+            r = _residual_for(geometry, rays, members, lattice[members] + offset, gate_px)
+            costs.append(float(np.sum(np.minimum(r, gate_px) ** 2)))
+        n_hypotheses += len(ranked)
+        offset = ranked[int(np.argmin(costs))]
+        xy = lattice[members] + offset
+        r = _residual_for(geometry, rays, members, xy, gate_px)
+        good = r < gate_px
+        labels[members[good]] = xy[good, 0] * ny + xy[good, 1]
+    labels = _unique_labels(labels, _residual_of_labels(geometry, rays, labels))
+
+    # ---- 4. re-assignment from smoothed depths
+    tolerance = gate_px
+    tree = cKDTree(uv_px)
+    for iteration in range(max_iterations):
+        new_labels, perp = _reassign(
+            geometry, uv_px, rays, labels, tree, window, tolerance, along_gate * spacing
+        )
+        assigned = new_labels >= 0
+        if assigned.sum() >= 10:
+            sigma = float(np.median(perp[assigned])) / 0.6745
+            tolerance = float(np.clip(4.0 * sigma, 0.1 * spacing, gate_px))
+        changed = int(np.sum(new_labels != labels))
+        labels = new_labels
+        logger.debug("re-assignment %d: %d labelled, %d changed, tolerance %.2f px", iteration, assigned.sum(), changed, tolerance)
+        if changed == 0:
+            break
+    labels[~usable] = -1
+    return labels, n_hypotheses
+
+
+def _grow_lattice(
+    uv_px: np.ndarray,
+    geometry: EpipolarGeometry,
+    depth_ref: float,
+    step_x: np.ndarray,
+    step_y: np.ndarray,
+    gate_px: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integer lattice coordinates (M, 2) and component ids (M,) (-1 = isolated) by wavefront growth."""
+    m = len(uv_px)
+    predicted_uv, _, _ = geometry.grid_steps_px(depth_ref)
+    finite = np.all(np.isfinite(predicted_uv), axis=1) & np.all(np.isfinite(step_x), axis=1) & np.all(np.isfinite(step_y), axis=1)
+    ref_tree = cKDTree(predicted_uv[finite])
+    _, nearest = ref_tree.query(uv_px)
+    steps = np.empty((m, 2, 2))
+    steps[:, 0] = step_x[finite][nearest]
+    steps[:, 1] = step_y[finite][nearest]
+    k = min(13, m)
+    tree = cKDTree(uv_px)
+    _, knn = tree.query(uv_px, k=k)
+    knn = knn.reshape(m, k)
+    lattice = np.zeros((m, 2), dtype=np.int64)
+    component = np.full(m, -1, dtype=np.int64)
+    centre = np.median(uv_px, axis=0)
+    order = np.argsort(np.linalg.norm(uv_px - centre, axis=1))
+    n_components = 0
+    for seed in order:
+        if component[seed] >= 0:
+            continue
+        component[seed] = n_components
+        frontier = np.array([seed])
+        size = 1
+        while frontier.size:
+            grown = []
+            pending = np.ones((len(frontier), 4), dtype=bool)
+            for multiple in (1, 2):
+                parent_pos, direction = np.nonzero(pending)
+                if not parent_pos.size:
+                    break
+                parents = frontier[parent_pos]
+                axis = _DIRECTION_AXIS[direction]
+                sign = _DIRECTION_SIGN[direction]
+                vector = (sign * multiple)[:, None] * steps[parents, axis]  # (P, 2)
+                neighbours = knn[parents]  # (P, k)
+                distance = np.linalg.norm(uv_px[neighbours] - (uv_px[parents] + vector)[:, None, :], axis=2)
+                distance[component[neighbours] >= 0] = np.inf
+                best = np.argmin(distance, axis=1)
+                found = distance[np.arange(len(parents)), best] < gate_px * multiple ** 0.5
+                children = neighbours[found, best[found]]
+                children, first = np.unique(children, return_index=True)
+                chosen = np.flatnonzero(found)[first]
+                pending[parent_pos[chosen], direction[chosen]] = False
+                if not children.size:
+                    continue
+                parents, axis, sign = parents[chosen], axis[chosen], sign[chosen]
+                component[children] = n_components
+                lattice[children] = lattice[parents]
+                lattice[children, axis] += sign * multiple
+                steps[children] = steps[parents]
+                steps[children, axis] = sign[:, None] * (uv_px[children] - uv_px[parents]) / multiple
+                grown.append(children)
+            frontier = np.concatenate(grown) if grown else np.array([], dtype=np.int64)
+            size += frontier.size
+        if size == 1:
+            component[seed] = -1
+        else:
+            n_components += 1
+    return lattice, component
+
+
+def _residual_for(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
+    """Epipolar residual (px) of dots for grid positions ``xy`` (K, 2); ``fill`` outside the grid."""
+    nx, ny = geometry.grid_shape
+    inside = np.all((xy >= 0) & (xy < (nx, ny)), axis=1)
+    result = np.full(len(dots), float(fill))
+    flat = xy[inside, 0] * ny + xy[inside, 1]
+    normalised = rays[dots[inside]] / rays[dots[inside], 2:3]
+    r = np.abs(np.sum(normalised * geometry.plane_normals[flat], axis=1)) * geometry.focal_px
+    result[inside] = np.where(np.isfinite(r), r, fill)
+    return result
+
+
+def _residual_of_labels(geometry: EpipolarGeometry, rays: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    dots = np.flatnonzero(labels >= 0)
+    xy = geometry.grid_xy[labels[dots]]
+    result = np.full(len(labels), np.inf)
+    result[dots] = _residual_for(geometry, rays, dots, xy, np.inf)
+    return result
+
+
+def _unique_labels(labels: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """Keep, for each beam claimed by several dots, only the dot of lowest ``cost``."""
+    labels = labels.copy()
+    dots = np.flatnonzero(labels >= 0)
+    order = dots[np.lexsort((cost[dots], labels[dots]))]
+    _, first = np.unique(labels[order], return_index=True)
+    keep = np.zeros(len(labels), dtype=bool)
+    keep[order[first]] = True
+    labels[~keep] = -1
+    return labels
+
+
+def _smoothed_depth(depth_grid: np.ndarray, window: int) -> np.ndarray:
+    """Leave-one-out median of finite depths in a (2w+1)² grid window (X, Y); NaN with < 2 neighbours."""
+    nx, ny = depth_grid.shape
+    padded = np.pad(depth_grid, window, constant_values=np.nan)
+    size = 2 * window + 1
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (size, size)).reshape(nx, ny, size * size)
+    centre = (size * size) // 2
+    windows = np.delete(windows, centre, axis=2)
+    support = np.sum(np.isfinite(windows), axis=2)
+    ordered = np.sort(windows, axis=2)  # NaN sort last
+    low = np.take_along_axis(ordered, np.maximum((support - 1) // 2, 0)[..., None], axis=2)[..., 0]
+    high = np.take_along_axis(ordered, np.minimum(support // 2, size * size - 2)[..., None], axis=2)[..., 0]
+    smoothed = 0.5 * (low + high)
+    smoothed[support < 2] = np.nan
+    return smoothed
+
+
+def _reassign(
+    geometry: EpipolarGeometry,
+    uv_px: np.ndarray,
+    rays: np.ndarray,
+    labels: np.ndarray,
+    tree: cKDTree,
+    window: int,
+    perp_gate_px: float,
+    along_gate_px: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One round of prediction + one-to-one assignment. Returns new labels and each dot's perpendicular
+    distance to its assigned beam's epipolar line (NaN when unassigned)."""
+    nx, ny = geometry.grid_shape
+    m = len(uv_px)
+    labelled = np.flatnonzero(labels >= 0)
+    depth_grid = np.full(nx * ny, np.nan)
+    if labelled.size:
+        depth_grid[labels[labelled]] = geometry.beam_depth_mm(rays, labelled, labels[labelled])
+    predicted_depth = _smoothed_depth(depth_grid.reshape(nx, ny), window).ravel()
+    beams = np.flatnonzero(np.isfinite(predicted_depth))
+    new_labels = np.full(m, -1, dtype=np.int64)
+    perp = np.full(m, np.nan)
+    if not beams.size:
+        return new_labels, perp
+    predicted = geometry.beam_uv_at_depth(predicted_depth[beams], beams)
+    tangent = geometry.epipolar_direction(predicted_depth[beams], beams)
+    ok = np.all(np.isfinite(predicted), axis=1) & np.all(np.isfinite(tangent), axis=1)
+    beams, predicted, tangent = beams[ok], predicted[ok], tangent[ok]
+    k = min(6, m)
+    distance, neighbour = tree.query(predicted, k=k, distance_upper_bound=along_gate_px + perp_gate_px)
+    distance, neighbour = distance.reshape(len(beams), k), neighbour.reshape(len(beams), k)
+    rows, cols = np.nonzero(np.isfinite(distance))
+    if not rows.size:
+        return new_labels, perp
+    pair_beam = rows  # index into `beams`
+    pair_dot = neighbour[rows, cols]
+    delta = uv_px[pair_dot] - predicted[pair_beam]
+    along = np.abs(np.sum(delta * tangent[pair_beam], axis=1))
+    across = np.abs(delta[:, 0] * tangent[pair_beam, 1] - delta[:, 1] * tangent[pair_beam, 0])
+    gated = (across < perp_gate_px) & (along < along_gate_px)
+    pair_beam, pair_dot, along, across = pair_beam[gated], pair_dot[gated], along[gated], across[gated]
+    if not pair_beam.size:
+        return new_labels, perp
+    cost = (across / perp_gate_px) ** 2 + (along / along_gate_px) ** 2
+    # one-to-one: Hungarian on each connected block of the bipartite gated graph
+    n_b = len(beams)
+    graph = coo_matrix((np.ones(len(cost)), (pair_beam, n_b + pair_dot)), shape=(n_b + m, n_b + m))
+    _, block = connected_components(graph, directed=False)
+    pair_block = block[pair_beam]
+    order = np.argsort(pair_block, kind="stable")
+    pair_beam, pair_dot, cost, across, pair_block = (a[order] for a in (pair_beam, pair_dot, cost, across, pair_block))
+    bounds = np.flatnonzero(np.diff(pair_block)) + 1
+    for start, stop in zip(np.r_[0, bounds], np.r_[bounds, len(pair_block)]):
+        if stop - start == 1:
+            new_labels[pair_dot[start]] = beams[pair_beam[start]]
+            perp[pair_dot[start]] = across[start]
+            continue
+        block_beams, beam_pos = np.unique(pair_beam[start:stop], return_inverse=True)
+        block_dots, dot_pos = np.unique(pair_dot[start:stop], return_inverse=True)
+        matrix = np.full((len(block_beams), len(block_dots)), 1e6)
+        matrix[beam_pos, dot_pos] = cost[start:stop]
+        matrix_across = np.zeros_like(matrix)
+        matrix_across[beam_pos, dot_pos] = across[start:stop]
+        r, c = linear_sum_assignment(matrix)
+        real = matrix[r, c] < 1e6
+        new_labels[block_dots[c[real]]] = beams[block_beams[r[real]]]
+        perp[block_dots[c[real]]] = matrix_across[r[real], c[real]]
+    return new_labels, perp

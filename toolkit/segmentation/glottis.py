@@ -1,0 +1,343 @@
+"""Glottis segmentation in the spirit of Koç et al.: temporal variation finds the region where the glottis
+opens and closes; a dark threshold inside it gives the glottis in every frame.
+
+The laser dots would dominate a plain temporal-variation map (their speckle changes every frame), so every
+frame is first *opened* (grey-scale erosion then dilation) with a disc about one dot spacing wide: bright
+features smaller than the disc (the dots) disappear, dark ones (the glottis, however narrow) keep their
+shape. On the opened video:
+
+1. **Region of interest.** The mean absolute frame-to-frame change, box-blurred over about two dot
+   spacings, is thresholded (Otsu); the connected region holding the strongest change is the vibrating
+   glottis, and its bounding box, widened by a margin, is the ROI.
+2. **Dark threshold.** Pixels that are ever glottis sit near the sensor's black level in their darkest
+   frame, tissue does not: Otsu's threshold on the log of the ROI's per-pixel temporal minimum isolates
+   the dark population, and the threshold is its median plus three robust standard deviations (one
+   threshold for the whole video, so the glottal area waveform is consistent across frames).
+3. **Per-frame masks**: ROI pixels of the 3 × 3 median-filtered frame darker than the threshold, without
+   components smaller than ``min_area_px``.
+
+Unlike the reference implementation (digest §6) this does not take the second-largest component, does not
+confuse intensity with row in an illumination model, and uses every frame, not the first 50.
+
+Pixels follow ``docs/conventions.md``: masks are ``mask[row, col]``; points are ``(x, y) = (u, v) =
+(column, row)`` px.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["GlottisSegmentation", "segment_glottis", "glottis_roi", "glottal_midline", "dark_threshold"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GlottisSegmentation:
+    """Glottis segmentation of a video of F frames of H × W pixels.
+
+    Attributes
+    ----------
+    masks : (F, H, W) bool array
+        Glottis pixels per frame.
+    roi_mask : (H, W) bool array
+        Region searched for the glottis (where the folds vibrate).
+    area_px : (F,) float64 array
+        Glottal area waveform: glottis pixels per frame.
+    midline_px : (F, 2, 2) float64 array
+        Per frame the two endpoints ``[[x_top, y_top], [x_bottom, y_bottom]]`` (px, (column, row)) of the
+        least-squares line ``x = m·y + c`` through the glottis pixels, at their smallest and largest row;
+        NaN where the glottis is closed (fewer than two rows of glottis pixels).
+    closed_frame : int
+        Index of the frame with the smallest glottal area (the first of equals).
+    threshold : float
+        Grey level below which ROI pixels count as glottis (in the frames' units).
+    """
+
+    masks: np.ndarray
+    roi_mask: np.ndarray
+    area_px: np.ndarray
+    midline_px: np.ndarray
+    closed_frame: int
+    threshold: float
+
+    def __post_init__(self) -> None:
+        masks = np.asarray(self.masks, dtype=bool)
+        if masks.ndim != 3:
+            raise ValueError(f"GlottisSegmentation.masks must have shape (F, H, W), got {masks.shape}")
+        n_frames, height, width = masks.shape
+        roi = np.asarray(self.roi_mask, dtype=bool)
+        if roi.shape != (height, width):
+            raise ValueError(f"GlottisSegmentation.roi_mask must have shape {(height, width)}, got {roi.shape}")
+        area = np.asarray(self.area_px, dtype=np.float64)
+        midline = np.asarray(self.midline_px, dtype=np.float64)
+        if area.shape != (n_frames,) or midline.shape != (n_frames, 2, 2):
+            raise ValueError(f"area_px must be ({n_frames},) and midline_px ({n_frames}, 2, 2), got {area.shape}, {midline.shape}")
+        if not 0 <= int(self.closed_frame) < max(n_frames, 1):
+            raise ValueError(f"closed_frame must index a frame, got {self.closed_frame}")
+        for name, value in (("masks", masks), ("roi_mask", roi), ("area_px", area), ("midline_px", midline)):
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "closed_frame", int(self.closed_frame))
+        object.__setattr__(self, "threshold", float(self.threshold))
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.masks.shape[0])
+
+
+def _as_video(frames: np.ndarray) -> np.ndarray:
+    video = np.asarray(frames)
+    if video.ndim != 3 or video.shape[0] < 1 or min(video.shape[1:]) < 8:
+        raise ValueError(f"frames must have shape (F, H, W) with F >= 1 and H, W >= 8, got {video.shape}")
+    if not np.issubdtype(video.dtype, np.number) or video.dtype == np.bool_:
+        raise ValueError(f"frames must hold numbers, got dtype {video.dtype}")
+    if video.dtype != np.uint8:
+        if not np.all(np.isfinite(video)):
+            raise ValueError("frames must be finite (no NaN or infinity)")
+    return video
+
+
+def _odd(value: float) -> int:
+    size = max(3, int(round(value)))
+    return size if size % 2 else size + 1
+
+
+def _otsu(values: np.ndarray, bins: int = 256) -> float:
+    low, high = float(values.min()), float(values.max())
+    if not high > low:
+        return high
+    counts, edges = np.histogram(values, bins=bins, range=(low, high))
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    weight0 = np.cumsum(counts).astype(float)
+    weight1 = weight0[-1] - weight0
+    sum0 = np.cumsum(counts * centres)
+    mean0 = sum0 / np.maximum(weight0, 1)
+    mean1 = (sum0[-1] - sum0) / np.maximum(weight1, 1)
+    between = weight0 * weight1 * (mean0 - mean1) ** 2
+    return float(edges[int(np.argmax(between)) + 1])
+
+
+def _two_class_gmm_threshold(values: np.ndarray, *, iterations: int = 50) -> float | None:
+    """Decision boundary of a two-component 1-D Gaussian mixture fitted by EM (initialised by Otsu's split):
+    the value between the two means where both weighted densities are equal. None without two classes."""
+    x = np.asarray(values, dtype=np.float64).ravel()
+    split = _otsu(x)
+    low, high = x[x < split], x[x >= split]
+    if low.size < 2 or high.size < 2:
+        return None
+    weight = np.array([low.size, high.size], float) / x.size
+    mean = np.array([low.mean(), high.mean()])
+    var = np.maximum(np.array([low.var(), high.var()]), 0.25)
+    for _ in range(iterations):
+        log_density = -0.5 * (x[:, None] - mean) ** 2 / var - 0.5 * np.log(2 * np.pi * var) + np.log(weight)
+        log_density -= log_density.max(axis=1, keepdims=True)
+        resp = np.exp(log_density)
+        resp /= resp.sum(axis=1, keepdims=True)
+        total = resp.sum(axis=0)
+        if np.any(total < 1e-9 * x.size):
+            return None
+        weight = total / x.size
+        mean = (resp * x[:, None]).sum(axis=0) / total
+        var = np.maximum((resp * (x[:, None] - mean) ** 2).sum(axis=0) / total, 0.25)
+    order = np.argsort(mean)
+    mean, var, weight = mean[order], var[order], weight[order]
+    grid = np.linspace(mean[0], mean[1], 2048)
+    log_a = -0.5 * (grid - mean[0]) ** 2 / var[0] - 0.5 * np.log(var[0]) + np.log(weight[0])
+    log_b = -0.5 * (grid - mean[1]) ** 2 / var[1] - 0.5 * np.log(var[1]) + np.log(weight[1])
+    crossing = np.flatnonzero(log_b >= log_a)
+    return float(grid[crossing[0]]) if crossing.size else None
+
+
+def _prepare(video: np.ndarray, spacing_px: float, progress: Callable[[int, int], None] | None) -> tuple[np.ndarray, np.ndarray]:
+    """One pass over the video: the mean absolute frame-to-frame change of the opened frames (H, W), and the
+    3 × 3 median-filtered frames (F, H, W) (salt noise removed, edges kept)."""
+    size = _odd(spacing_px)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    n_frames = len(video)
+    variation = np.zeros(video.shape[1:], np.float32)
+    filtered = np.empty(video.shape, np.uint8 if video.dtype == np.uint8 else np.float32)
+    previous = None
+    for f, frame in enumerate(video):
+        image = frame if frame.dtype in (np.uint8, np.float32) else frame.astype(np.float32)
+        opened = cv2.morphologyEx(image, cv2.MORPH_OPEN, kernel).astype(np.float32)
+        if previous is not None:
+            variation += np.abs(opened - previous)
+        previous = opened
+        filtered[f] = cv2.medianBlur(image, 3)
+        if progress is not None:
+            progress(f + 1, n_frames)
+    if n_frames > 1:
+        variation /= n_frames - 1
+    return variation, filtered
+
+
+def glottis_roi(variation: np.ndarray, *, spacing_px: float, margin_fraction: float = 0.25) -> np.ndarray:
+    """Region of interest around the vibrating glottis, from the temporal variation of dot-free frames.
+
+    Parameters
+    ----------
+    variation : (H, W) float array
+        Mean absolute frame-to-frame change of the frames after a grey-scale opening that removes the
+        laser dots (all zero for a single frame).
+    spacing_px : float
+        Dot spacing (px); the variation map is box-blurred over twice this.
+    margin_fraction : float
+        The bounding box of the strongest-varying region is widened by this fraction of its size on each
+        side (plus one spacing).
+
+    Returns
+    -------
+    (H, W) bool array
+        The ROI (all True when the video does not vary).
+    """
+    variation = np.asarray(variation, dtype=np.float32)
+    height, width = variation.shape
+    box = _odd(2.0 * spacing_px)
+    variation = cv2.blur(variation, (box, box))
+    if not variation.max() > variation.min():
+        return np.ones((height, width), bool)
+    threshold = _otsu(variation.ravel())
+    binary = (variation >= threshold).astype(np.uint8)
+    _, components = cv2.connectedComponents(binary, connectivity=4)
+    strongest = np.unravel_index(int(np.argmax(variation)), variation.shape)
+    rows, cols = np.nonzero(components == components[strongest])
+    top, bottom, left, right = rows.min(), rows.max(), cols.min(), cols.max()
+    grow_v = margin_fraction * (bottom - top + 1) + spacing_px
+    grow_u = margin_fraction * (right - left + 1) + spacing_px
+    roi = np.zeros((height, width), bool)
+    roi[max(0, int(top - grow_v)) : min(height, int(bottom + grow_v) + 1), max(0, int(left - grow_u)) : min(width, int(right + grow_u) + 1)] = True
+    return roi
+
+
+def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0) -> float:
+    """Grey level separating the glottis (sensor black level) from tissue, from ROI pixels' darkest values.
+
+    Otsu's threshold on ``log(1 + value)`` isolates the dark population (log compresses the several bright
+    tissue modes); the threshold is that population's median plus ``noise_sigmas`` robust standard
+    deviations (at least one grey level). Returns 0 (nothing is glottis) when there is no dark population
+    clearly below the tissue, e.g. a glottis that never opens.
+    """
+    values = np.asarray(darkest, dtype=np.float64).ravel()
+    values = values[np.isfinite(values)]
+    if values.size < 2:
+        return 0.0
+    shift = min(0.0, float(values.min()))
+    logs = np.log1p(values - shift)
+    split = float(np.expm1(_otsu(logs))) + shift
+    dark, bright = values[values < split], values[values >= split]
+    if dark.size == 0 or bright.size == 0:
+        return 0.0
+    centre = float(np.median(dark))
+    spread = 1.4826 * float(np.median(np.abs(dark - centre)))
+    threshold = centre + noise_sigmas * max(spread, 1.0)
+    if not threshold < 0.5 * float(np.median(bright)):
+        return 0.0
+    return threshold
+
+
+def glottal_midline(mask: np.ndarray) -> np.ndarray:
+    """Least-squares midline ``x = m·y + c`` of a glottis mask, between its smallest and largest row.
+
+    Parameters
+    ----------
+    mask : (H, W) bool array
+        Glottis pixels of one frame.
+
+    Returns
+    -------
+    (2, 2) float array
+        ``[[x_top, y_top], [x_bottom, y_bottom]]`` px; NaN when the mask spans fewer than two rows.
+    """
+    rows, cols = np.nonzero(np.asarray(mask, dtype=bool))
+    if rows.size < 2 or rows.min() == rows.max():
+        return np.full((2, 2), np.nan)
+    y = rows.astype(float)
+    x = cols.astype(float)
+    y_mean, x_mean = y.mean(), x.mean()
+    slope = float(((y - y_mean) * (x - x_mean)).sum() / ((y - y_mean) ** 2).sum())
+    top, bottom = float(rows.min()), float(rows.max())
+    return np.array([[x_mean + slope * (top - y_mean), top], [x_mean + slope * (bottom - y_mean), bottom]])
+
+
+def segment_glottis(
+    frames: np.ndarray,
+    *,
+    spacing_px: float | None = None,
+    threshold: float | None = None,
+    min_area_px: int = 4,
+    roi_mask: np.ndarray | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> GlottisSegmentation:
+    """Segment the glottis in every frame of a laser-grid video.
+
+    Parameters
+    ----------
+    frames : (F, H, W) array
+        The monochrome video (e.g. uint8), ``frames[f, row, col]``.
+    spacing_px : float, optional
+        Laser-dot spacing (px), e.g. ``rig.footprint(z).spacing_x_px``; sets the opening that removes the
+        dots. Estimated from the middle frame when omitted (3 px when no dot pattern is found).
+    threshold : float, optional
+        Grey level below which ROI pixels are glottis; :func:`dark_threshold` of the ROI's per-pixel
+        temporal minimum when omitted.
+    min_area_px : int
+        Connected components smaller than this are dropped from each frame's mask.
+    roi_mask : (H, W) bool array, optional
+        Use this region of interest instead of the temporal-variation one.
+    progress : callable, optional
+        ``progress(done, total)`` over the frames.
+
+    Returns
+    -------
+    GlottisSegmentation
+
+    Raises
+    ------
+    ValueError
+        For a malformed video, a mask of the wrong shape or options out of range.
+    """
+    video = _as_video(frames)
+    n_frames, height, width = video.shape
+    if min_area_px < 1:
+        raise ValueError(f"min_area_px must be at least 1, got {min_area_px!r}")
+    if spacing_px is None:
+        from vocalgrid.toolkit.detection import estimate_dot_spacing_px
+
+        spacing_px = estimate_dot_spacing_px(video[n_frames // 2])
+        if not math.isfinite(spacing_px):
+            spacing_px = 3.0
+    spacing_px = float(spacing_px)
+    if not (math.isfinite(spacing_px) and spacing_px > 0):
+        raise ValueError(f"spacing_px must be positive, got {spacing_px!r}")
+    variation, filtered = _prepare(video, spacing_px, progress)
+    if roi_mask is None:
+        roi = glottis_roi(variation, spacing_px=spacing_px)
+    else:
+        roi = np.asarray(roi_mask, dtype=bool)
+        if roi.shape != (height, width):
+            raise ValueError(f"roi_mask must have shape {(height, width)}, got {roi.shape}")
+    if threshold is None:
+        threshold = dark_threshold(filtered.min(axis=0)[roi])
+        if threshold == 0.0:
+            logger.info("no dark glottis population found in the region of interest; the glottis is closed throughout")
+    threshold = float(threshold)
+    masks = (filtered < threshold) & roi[None]
+    if min_area_px > 1:
+        for f in range(n_frames):
+            if not masks[f].any():
+                continue
+            count, components, stats, _ = cv2.connectedComponentsWithStats(masks[f].astype(np.uint8), connectivity=8)
+            small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_area_px)
+            small = small[small > 0]
+            if small.size:
+                masks[f] &= ~np.isin(components, small)
+    area = masks.sum(axis=(1, 2)).astype(np.float64)
+    midline = np.stack([glottal_midline(m) for m in masks]) if n_frames else np.zeros((0, 2, 2))
+    closed = int(np.argmin(area))
+    return GlottisSegmentation(masks=masks, roi_mask=roi, area_px=area, midline_px=midline, closed_frame=closed, threshold=threshold)
