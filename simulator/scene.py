@@ -184,6 +184,11 @@ class LarynxScene:
         mi = import_mitsuba()
         self.rig = rig
         self.mesh_names = [m.name for m in meshes]
+        # current vertices (camera frame) and faces of the trachea, whose outer side must be told apart
+        tracheas = [m for m in meshes if m.kind == "trachea"]
+        if len(tracheas) > 1:
+            raise ValueError(f"LarynxScene takes at most one trachea mesh, got {len(tracheas)}")
+        self._trachea = {m.name: (np.asarray(m.vertices_mm, float), np.asarray(m.faces)) for m in tracheas}
         shapes = {mesh.name: self._mitsuba_mesh(mi, mesh, appearance) for mesh in meshes}
         light_origin = np.asarray(appearance.light_offset_mm, dtype=float)
         scene_dict: dict[str, Any] = {
@@ -256,12 +261,15 @@ class LarynxScene:
         mi = import_mitsuba()
         for name, vertices in vertices_mm.items():
             self.params[f"{name}.vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, dtype=np.float32).ravel())
+            if name in self._trachea:
+                self._trachea[name] = (np.asarray(vertices, float), self._trachea[name][1])
         self.params.update()
 
-    def _intersect(self, origins: np.ndarray | None, directions: np.ndarray | None, ray: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    def _intersect(self, origins: np.ndarray | None, directions: np.ndarray, ray: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """Distance along each ray to the first hit (inf on a miss) and the hit's label code.
 
-        Give numpy ``origins`` and ``directions`` (M, 3), or a ready Mitsuba ``ray``.
+        Give numpy ``origins`` and unit ``directions`` (M, 3), or a ready Mitsuba ``ray`` with its numpy
+        ``directions``.
         """
         mi = import_mitsuba()
         dr = import_drjit()
@@ -274,6 +282,16 @@ class LarynxScene:
         t = np.where(valid, np.asarray(si.t, dtype=np.float64), np.inf)
         ids = np.asarray(dr.reinterpret_array(mi.UInt32, si.shape), dtype=np.int64)
         labels = np.where(valid, self._labels_by_id[np.clip(ids, 0, len(self._labels_by_id) - 1)], 0).astype(np.uint8)
+        trachea = labels == MESH_LABELS["trachea"]
+        if trachea.any() and self._trachea:
+            # The trachea counts as glottis only seen from inside (through the glottis); its outer side, seen
+            # past the larynx wall at oblique views, is other tissue. Its normals face the lumen.
+            prims = np.asarray(si.prim_index, dtype=np.int64)[trachea]
+            vertices, faces = next(iter(self._trachea.values()))
+            corners = vertices[faces[prims]]
+            normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+            outside = np.einsum("ij,ij->i", normals, np.asarray(directions, float)[trachea]) > 0
+            labels[np.flatnonzero(trachea)[outside]] = MESH_LABELS["tissue"]
         return t, labels
 
     def beam_truth(self) -> BeamTruth:
@@ -306,7 +324,7 @@ class LarynxScene:
         """z-depth and label code at every pixel centre (exact distorted camera rays)."""
         rays = self.pixel_rays
         directions = rays.directions_cam.reshape(-1, 3)
-        distance, labels = self._intersect(None, None, ray=rays.mitsuba_rays()[0])
+        distance, labels = self._intersect(None, directions, ray=rays.mitsuba_rays()[0])
         distance[~rays.valid.ravel()] = np.inf
         labels[~rays.valid.ravel()] = 0
         depth = np.where(np.isfinite(distance), distance * directions[:, 2], np.nan)

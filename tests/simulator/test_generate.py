@@ -200,3 +200,19 @@ def test_shipped_specs_load_with_their_sequence_counts():
     assert all(s.spec.video.frames == 7 for s in invivo.sequences)
     assert len({s.seed for s in invivo.sequences}) == len(invivo.sequences)
     assert dataclasses.replace(invivo.sequences[0].spec.appearance) == invivo.sequences[0].spec.appearance
+
+
+@pytest.mark.parametrize("winding, label", [([0, 1, 2, 3], 1), ([3, 2, 1, 0], 4)])
+def test_trachea_is_glottis_only_seen_from_inside(winding, label):
+    """Its normals face the lumen: a trachea wall facing the camera is seen through the glottis (label 1);
+    seen from behind (its outer side, past the larynx wall at oblique views) it is other tissue (4)."""
+    from conftest import cropped_hle_rig
+
+    rig = cropped_hle_rig()
+    corners = np.array([[-40, -40, 60], [-40, 40, 60], [40, 40, 60], [40, -40, 60]], float)[winding]
+    wall = Mesh(name="trachea", kind="trachea", vertices_mm=corners, faces=np.array([[0, 1, 2], [0, 2, 3]], np.int32))
+    scene = LarynxScene(rig, [wall], appearance=AppearanceParams(), laser=LaserParams(), beam_powers=np.ones(324), spp=1)
+    pixels = scene.pixel_truth()
+    assert np.all(pixels.labels == label)
+    np.testing.assert_allclose(pixels.depth_mm, 60.0, atol=1e-3)
+    assert np.all(scene.beam_truth().label == label)

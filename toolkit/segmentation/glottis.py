@@ -215,13 +215,15 @@ def glottis_roi(variation: np.ndarray, *, spacing_px: float, margin_fraction: fl
     return roi
 
 
-def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0) -> float:
-    """Grey level separating the glottis (sensor black level) from tissue, from ROI pixels' darkest values.
+def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0, tissue_level: float | None = None) -> float:
+    """Grey level separating the glottis (sensor black level) from tissue, from pixels' darkest values.
 
     Otsu's threshold on ``log(1 + value)`` isolates the dark population (log compresses the several bright
     tissue modes); the threshold is that population's median plus ``noise_sigmas`` robust standard
-    deviations (at least one grey level). Returns 0 (nothing is glottis) when there is no dark population
-    clearly below the tissue, e.g. a glottis that never opens.
+    deviations (at least one grey level). ``tissue_level`` (e.g. the median darkest value of the whole
+    region of interest) is the reference the dark population must lie well below; when given, a sample that
+    is dark throughout (only glottis pixels) counts as one dark population. Returns 0 (nothing is glottis)
+    when there is no dark population clearly below the tissue, e.g. a glottis that never opens.
     """
     values = np.asarray(darkest, dtype=np.float64).ravel()
     values = values[np.isfinite(values)]
@@ -231,12 +233,17 @@ def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0) -> float:
     logs = np.log1p(values - shift)
     split = float(np.expm1(_otsu(logs))) + shift
     dark, bright = values[values < split], values[values >= split]
-    if dark.size == 0 or bright.size == 0:
+    reference = float(np.median(bright)) if bright.size else -np.inf
+    if tissue_level is not None:
+        if dark.size == 0 or not float(np.median(bright)) > 2.0 * max(float(np.median(dark)), 1.0):
+            dark = values  # no second population in the sample: all of it is the dark one
+        reference = float(tissue_level)
+    if dark.size == 0 or not np.isfinite(reference):
         return 0.0
     centre = float(np.median(dark))
     spread = 1.4826 * float(np.median(np.abs(dark - centre)))
     threshold = centre + noise_sigmas * max(spread, 1.0)
-    if not threshold < 0.5 * float(np.median(bright)):
+    if not threshold < 0.5 * reference:
         return 0.0
     return threshold
 
@@ -323,7 +330,14 @@ def segment_glottis(
         if roi.shape != (height, width):
             raise ValueError(f"roi_mask must have shape {(height, width)}, got {roi.shape}")
     if threshold is None:
-        threshold = dark_threshold(filtered.min(axis=0)[roi])
+        # Estimate the glottis grey level where the video varies most: pixels that open and close. Static
+        # dark tissue inside the region of interest would otherwise pull the threshold up (silicone rigs).
+        varying = roi & (variation >= _otsu(variation[roi])) if roi.any() else roi
+        darkest = filtered.min(axis=0)
+        if varying.sum() >= 50:
+            threshold = dark_threshold(darkest[varying], tissue_level=float(np.median(darkest[roi])))
+        else:
+            threshold = dark_threshold(darkest[roi])
         if threshold == 0.0:
             logger.info("no dark glottis population found in the region of interest; the glottis is closed throughout")
     threshold = float(threshold)
