@@ -111,3 +111,15 @@ def test_export_bagls(capsys, simulated, tmp_path):
     assert set(np.unique(mask)) <= {0, 255}
     meta = json.loads((tmp_path / "11.meta").read_text())
     assert meta["Frame index"] == 2 and meta["Image width"] == 96 and meta["Image height"] == 128
+
+
+def test_evaluate_detection(capsys, simulated):
+    _, out = simulated
+    status, text, _ = run(capsys, "evaluate", "detection", out, "--json")
+    assert status == 0
+    result = json.loads(text)
+    row = result["sequences"][0]
+    assert row["frames"] == 3 and 0.5 < row["recall_2px"] <= 1.0 and 0.5 < row["precision_2px"] <= 1.0
+    assert row["error_px"] < 1.0
+    status, _, err = run(capsys, "evaluate", "detection", out / "nothing-here")
+    assert status == 2
