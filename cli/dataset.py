@@ -1,4 +1,4 @@
-"""``vocalgrid dataset validate | preview``: check sequence files, and look at them."""
+"""``vocalgrid dataset validate | preview | convert-hle``: check sequence files, look at them, convert the HLE dataset."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    parser = commands.add_parser("dataset", help="validate or preview sequence files", description=__doc__)
+    parser = commands.add_parser("dataset", help="validate, preview or convert sequence files", description=__doc__)
     sub = parser.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
     validate = sub.add_parser(
         "validate",
@@ -30,6 +30,23 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     preview.add_argument("--scale", type=int, default=2, help="integer magnification (default 2)")
     preview.add_argument("--out", type=Path, required=True, metavar="PNG", help="output picture (.png, or .jpg for a smaller file)")
     preview.set_defaults(run=run_preview)
+    convert = sub.add_parser(
+        "convert-hle",
+        help="convert an HLE dataset (XX/XX.avi + XX/XX.json) into sequence .h5 files with its manual labels",
+        description="Read the subjects of an HLE dataset folder (XX/XX.avi + XX/XX.json, shared camera_calibration.json "
+        "and laser_calibration.json) and write OUT/XX.h5 per subject: frames and rig as every sequence file, the manual "
+        "labels (2DPoints with Offset applied, rasterised GlottalSegmentation, GlottalMidline, 3DPoints) under manual/.",
+    )
+    convert.add_argument("hle_dir", type=Path, metavar="HLE_DIR", help="the HLE dataset folder")
+    convert.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder for XX.h5")
+    convert.add_argument("--subjects", nargs="+", metavar="XX", help="subjects to convert (default all)")
+    convert.add_argument("--camera", type=Path, metavar="CAM", help="camera calibration (default HLE_DIR/camera_calibration.json)")
+    convert.add_argument("--laser", type=Path, metavar="LASER", help="laser calibration (default HLE_DIR/laser_calibration.json)")
+    convert.add_argument("--fps", type=float, default=4000.0, help="recording rate in Hz (AVI files store none; default 4000)")
+    convert.add_argument("--point-order", choices=("xy", "yx"), default="xy", help="coordinate order of 2DPoints: xy = (column, row) (default xy)")
+    convert.add_argument("--drop-out-of-grid", action="store_true",
+                         help="drop labelled dots whose Offset index lies outside the grid (default: refuse the file)")
+    convert.set_defaults(run=run_convert_hle)
 
 
 def run_validate(args: argparse.Namespace) -> int:
@@ -88,3 +105,28 @@ def run_preview(args: argparse.Namespace) -> int:
         raise ValueError(f"could not write {args.out}")
     print(f"wrote {args.out}")
     return 0
+
+
+def run_convert_hle(args: argparse.Namespace) -> int:
+    from vocalgrid.datasets import validate_sequence
+    from vocalgrid.datasets.hle_dataset import convert_hle, open_hle_dataset
+
+    if not (np.isfinite(args.fps) and args.fps > 0):
+        raise ValueError(f"--fps must be a positive frame rate, got {args.fps}")
+    dataset = open_hle_dataset(args.hle_dir, camera=args.camera, laser=args.laser)
+    chosen = [s.name for s in dataset.select(args.subjects)]
+    print(f"convert-hle {dataset.root}: subjects {' '.join(chosen)}; calibration {dataset.camera_path} + {dataset.laser_path.name}")
+
+    def progress(done: int, total: int, name: str) -> None:
+        print(f"  [{done}/{total}] {name}")
+
+    written = convert_hle(dataset, args.out, subjects=chosen, point_order=args.point_order,
+                          out_of_grid="drop" if args.drop_out_of_grid else "error", fps=args.fps, progress=progress)
+    bad = 0
+    for path in written:
+        problems = validate_sequence(path)
+        bad += bool(problems)
+        for problem in problems:
+            print(f"PROBLEM  {problem}")
+    print(f"wrote {len(written)} file(s) to {args.out}" + (f"; {bad} with problems" if bad else ""))
+    return 1 if bad else 0

@@ -1,4 +1,5 @@
-"""``vocalgrid evaluate labelling``: the seed paper's Table 1 (L1 grid error of MS, GA, RHC and ours)."""
+"""``vocalgrid evaluate labelling``: the seed paper's Table 1 (L1 grid error of MS, GA, RHC and ours), on a
+simulated benchmark (``--benchmark``) or against the manual labels of an HLE dataset (``--hle``)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,11 @@ from pathlib import Path
 
 from vocalgrid.datasets import atomic_write, provenance
 from vocalgrid.datasets.evaluation import (
+    HLE_LABELLING_INPUTS,
     LABELLING_INPUTS,
     benchmark_files,
     detection_available,
+    evaluate_hle_labelling,
     evaluate_labelling,
     plot_labelling,
 )
@@ -27,16 +30,26 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
         description=(
             "Label the most-closed frame of every sequence of a benchmark with each method and score it "
             "with the L1 grid error (20 random ROIs per video) and coverage. Writes Markdown, CSV, a plot "
-            "and the per-video runs (JSON) to --out, and prints the tables."
+            "and the per-video runs (JSON) to --out, and prints the tables. With --hle HLE_DIR instead of "
+            "--benchmark, the truth is the HLE manual labels (2DPoints with Offset added to the grid indices), the "
+            "labelled frame each subject's most-closed annotated frame, and the tables have one column per subject."
         ),
     )
-    parser.add_argument("--benchmark", required=True, metavar="NAME", help="benchmark name, e.g. table1-silicone or invivo-hle")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--benchmark", metavar="NAME", help="benchmark name, e.g. table1-silicone or invivo-hle")
+    source.add_argument("--hle", type=Path, metavar="HLE_DIR", help="an HLE dataset folder (XX/XX.avi + XX/XX.json, shared calibration)")
+    parser.add_argument("--subjects", nargs="+", metavar="XX", help="--hle: subjects to score (default all)")
+    parser.add_argument("--camera", type=Path, metavar="CAM", help="--hle: camera calibration (default HLE_DIR/camera_calibration.json)")
+    parser.add_argument("--laser", type=Path, metavar="LASER", help="--hle: laser calibration (default HLE_DIR/laser_calibration.json)")
+    parser.add_argument("--point-order", choices=("xy", "yx"), default="xy",
+                        help="--hle: coordinate order of 2DPoints, xy = (column, row) (default xy)")
     parser.add_argument("--data", type=Path, metavar="DIR", help="folder of the benchmark's .h5 files (default data/NAME)")
     parser.add_argument("--out", type=Path, metavar="DIR", help="output folder (default results/labelling/NAME)")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS), help="labellers (default all)")
     parser.add_argument(
-        "--input", nargs="+", dest="inputs", choices=LABELLING_INPUTS, metavar="INPUT",
-        help="dot sources: gt-noisy (GT + noise, drops, spurious), detected (toolkit.detection); default both when detection exists",
+        "--input", nargs="+", dest="inputs", choices=tuple(dict.fromkeys((*LABELLING_INPUTS, *HLE_LABELLING_INPUTS))), metavar="INPUT",
+        help="dot sources: gt-noisy (GT + noise, drops, spurious), detected (toolkit.detection); default both when detection "
+        "exists. With --hle: manual (the manual dots, unperturbed), detected; default manual",
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument("--noise-px", type=float, default=0.3, help="gt-noisy: Gaussian noise per coordinate, px (default 0.3)")
@@ -47,20 +60,48 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run_labelling)
 
 
+def _check_options(args: argparse.Namespace) -> None:
+    if args.hle is None:
+        stray = [flag for flag, value in (("--subjects", args.subjects), ("--camera", args.camera), ("--laser", args.laser)) if value]
+        if stray:
+            raise ValueError(f"{', '.join(stray)} only apply with --hle")
+        wrong = [i for i in args.inputs or () if i not in LABELLING_INPUTS]
+        allowed = LABELLING_INPUTS
+    else:
+        if args.data is not None:
+            raise ValueError("--data applies to --benchmark; with --hle the data is HLE_DIR")
+        wrong = [i for i in args.inputs or () if i not in HLE_LABELLING_INPUTS]
+        allowed = HLE_LABELLING_INPUTS
+    if wrong:
+        raise ValueError(f"--input: {', '.join(wrong)} not available here (choose from {', '.join(allowed)})")
+
+
 def run_labelling(args: argparse.Namespace) -> int:
-    data = args.data or Path("data") / args.benchmark
-    out = args.out or Path("results") / "labelling" / args.benchmark
-    inputs = args.inputs or (list(LABELLING_INPUTS) if detection_available() else ["gt-noisy"])
-    files = benchmark_files(data, args.benchmark)
-    print(f"evaluate labelling: {len(files)} sequences from {data}, methods {' '.join(args.methods)}, inputs {' '.join(inputs)}", file=sys.stderr)
+    _check_options(args)
 
     def progress(done: int, total: int, name: str) -> None:
         print(f"  [{done}/{total}] {name}", file=sys.stderr)
 
-    evaluation = evaluate_labelling(
-        files, benchmark=args.benchmark, methods=args.methods, inputs=inputs, seed=args.seed, noise_px=args.noise_px,
-        drop_fraction=args.drop_fraction, spurious_fraction=args.spurious_fraction, n_rois=args.rois, progress=progress,
-    )
+    if args.hle is not None:
+        data = args.hle
+        out = args.out or Path("results") / "labelling" / f"hle-{args.hle.resolve().name}"
+        inputs = args.inputs or ["manual"]
+        print(f"evaluate labelling: HLE dataset {data}, subjects {' '.join(args.subjects) if args.subjects else 'all'}, "
+              f"methods {' '.join(args.methods)}, inputs {' '.join(inputs)}", file=sys.stderr)
+        evaluation = evaluate_hle_labelling(
+            data, subjects=args.subjects, camera=args.camera, laser=args.laser, methods=args.methods, inputs=inputs,
+            seed=args.seed, n_rois=args.rois, point_order=args.point_order, progress=progress,
+        )
+    else:
+        data = args.data or Path("data") / args.benchmark
+        out = args.out or Path("results") / "labelling" / args.benchmark
+        inputs = args.inputs or (list(LABELLING_INPUTS) if detection_available() else ["gt-noisy"])
+        files = benchmark_files(data, args.benchmark)
+        print(f"evaluate labelling: {len(files)} sequences from {data}, methods {' '.join(args.methods)}, inputs {' '.join(inputs)}", file=sys.stderr)
+        evaluation = evaluate_labelling(
+            files, benchmark=args.benchmark, methods=args.methods, inputs=inputs, seed=args.seed, noise_px=args.noise_px,
+            drop_fraction=args.drop_fraction, spurious_fraction=args.spurious_fraction, n_rois=args.rois, progress=progress,
+        )
     written = []
     for input_name in evaluation.inputs():
         stem = out / f"labelling-{input_name}"
@@ -83,7 +124,18 @@ def run_labelling(args: argparse.Namespace) -> int:
             }
             for input_name in evaluation.inputs()
         }
-        json.dump(jsonable({"benchmark": args.benchmark, "summary": summary, "written": [str(p) for p in written]}), sys.stdout, indent=2, allow_nan=False)
+        extra = {}
+        if args.hle is not None:
+            extra["per_subject"] = {
+                input_name: {
+                    method: {subject: {metric: evaluation.cell(input_name, method, subject, metric)[0]
+                                       for metric in ("l1_roi", "l1_mean", "coverage", "exact_rate")}
+                             for subject in evaluation.columns()}
+                    for method in evaluation.methods()
+                }
+                for input_name in evaluation.inputs()
+            }
+        json.dump(jsonable({"benchmark": evaluation.benchmark, "summary": summary, **extra, "written": [str(p) for p in written]}), sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")
     else:
         for input_name in evaluation.inputs():

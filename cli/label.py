@@ -1,7 +1,9 @@
 """``vocalgrid label VIDEO --out OUT``: label every laser dot of a video with its beam and triangulate it.
 
 VIDEO is a sequence ``.h5`` (its rig is used unless one is given), an ``.avi`` / ``.mp4``, or a folder of PNG
-frames (sorted by name). OUT is ``.json`` (the HLE layout: 2DPoints, 3DPoints, GlottalSegmentation,
+frames (sorted by name). Without --rig / --camera --laser, a sequence's stored rig is used; for other videos the HLE
+calibration pair (camera_calibration.json + laser_calibration.json) is looked up in the video's folder and the two
+folders above it, so ``vocalgrid label HLE_DIR/CF/CF.avi`` runs on the HLE dataset layout as it is. OUT is ``.json`` (the HLE layout: 2DPoints, 3DPoints, GlottalSegmentation,
 GlottalMidline, Offset) or ``.h5`` (our labels layout: beam_uv_px, beam_xyz_mm, beam_visible, labels, ...).
 """
 
@@ -54,7 +56,20 @@ def run_label(args: argparse.Namespace) -> int:
     elif video.rig is not None:
         rig, rig_source = video.rig, f"stored in {args.video}"
     else:
-        raise ValueError(f"{args.video} stores no rig: give --rig RIG or --camera CAM --laser LASER")
+        from vocalgrid.datasets.hle_dataset import (
+            HLE_CAMERA_FILE,
+            HLE_LASER_FILE,
+            find_hle_calibration,
+            hle_rig,
+        )
+
+        found = find_hle_calibration(args.video)
+        if found is None:
+            raise ValueError(
+                f"{args.video} stores no rig and no {HLE_CAMERA_FILE} + {HLE_LASER_FILE} lies in its folder or the two above: "
+                "give --rig RIG or --camera CAM --laser LASER"
+            )
+        rig, rig_source = hle_rig(*found, video.frames.shape[1:]), f"{found[0]} + {found[1].name} (found beside the video)"
     n_frames = len(video.frames)
     if not args.json:
         print(f"vocalgrid label {args.video}: {n_frames} frames, rig {rig_source} (grid {rig.grid_shape[0]}x{rig.grid_shape[1]}), method {args.method}", file=sys.stderr)

@@ -34,10 +34,12 @@ from .sequence import SequenceFile
 
 __all__ = [
     "LABELLING_INPUTS",
+    "HLE_LABELLING_INPUTS",
     "LabellingRun",
     "LabellingEvaluation",
     "benchmark_files",
     "evaluate_labelling",
+    "evaluate_hle_labelling",
     "plot_labelling",
     "detection_available",
 ]
@@ -46,6 +48,10 @@ logger = logging.getLogger(__name__)
 
 #: Where the dots to label come from.
 LABELLING_INPUTS: tuple[str, ...] = ("gt-noisy", "detected")
+
+#: Dot sources when scoring against HLE manual labels: the manual dots themselves (labelling alone) or
+#: the detector's dots on the video frame (detection + labelling).
+HLE_LABELLING_INPUTS: tuple[str, ...] = ("manual", "detected")
 
 #: The methods' names in tables (the paper's row labels).
 METHOD_TITLES = {"ms": "MS", "ga": "GA", "rhc": "RHC", "ours": "ours"}
@@ -99,7 +105,8 @@ class LabellingEvaluation:
 
     def inputs(self) -> list[str]:
         present = {run.input for run in self.runs}
-        return [i for i in LABELLING_INPUTS if i in present]
+        known = ("gt-noisy", "manual", "detected", *LABELLING_INPUTS, *HLE_LABELLING_INPUTS)
+        return [i for i in dict.fromkeys(known) if i in present] + sorted(present - set(known))
 
     def cell(self, input_name: str, method: str, column: str | None, metric: str = "l1_roi") -> tuple[float, float, int]:
         """``(mean, std, n)`` of a metric over the runs of one table cell (``column=None`` = all columns).
@@ -219,6 +226,38 @@ def detection_available() -> bool:
     return True
 
 
+def _label_and_score(
+    name: str,
+    column: str,
+    frame_index: int,
+    truth: np.ndarray,
+    rig,
+    dots_by_input: dict[str, np.ndarray],
+    methods: list[str],
+    streams: list[np.random.SeedSequence],
+    n_rois: int,
+) -> list[LabellingRun]:
+    """Label one frame's dots with every method and score them against ``truth`` (X, Y, 2)."""
+    runs = []
+    for input_name, dots in dots_by_input.items():
+        for method in methods:
+            method_rng = np.random.default_rng(streams[1])
+            start = time.perf_counter()
+            result = label_frame(dots, rig, method=method, rng=method_rng)
+            elapsed_ms = 1000.0 * (time.perf_counter() - start)
+            score = score_labelling(dots, result.beam_index, truth, n_rois=n_rois, rng=np.random.default_rng(streams[2]))
+            runs.append(LabellingRun(
+                sequence=name, column=column, input=input_name, method=method, frame=frame_index,
+                l1_mean=score.l1_mean, l1_roi=tuple(float(v) for v in score.l1_roi), coverage=score.coverage,
+                coverage_of_detected=score.n_labelled / score.n_detected if score.n_detected else math.nan,
+                exact_rate=score.exact_rate, n_visible=score.n_visible, n_dots=len(dots),
+                n_detected=score.n_detected, n_labelled=score.n_labelled, n_false_labels=score.n_false_labels,
+                time_ms=elapsed_ms,
+            ))
+            logger.info("%s %s %s: L1 %.3f, coverage %.3f", name, input_name, method, score.l1_mean, score.coverage)
+    return runs
+
+
 def evaluate_labelling(
     paths: Sequence[os.PathLike[str] | str],
     *,
@@ -274,32 +313,106 @@ def evaluate_labelling(
             name = Path(path).stem
         streams = np.random.SeedSequence([seed, index]).spawn(3)
         noise_rng = np.random.default_rng(streams[0])
+        dots_by_input = {}
         for input_name in inputs:
             if input_name == "gt-noisy":
-                dots = simulate_detections(
+                dots_by_input[input_name] = simulate_detections(
                     truth, rng=noise_rng, noise_px=noise_px, drop_fraction=drop_fraction, spurious_fraction=spurious_fraction
                 )
             else:
-                dots = _detected_dots(frame)
-            for method in methods:
-                method_rng = np.random.default_rng(streams[1])
-                start = time.perf_counter()
-                result = label_frame(dots, rig, method=method, rng=method_rng)
-                elapsed_ms = 1000.0 * (time.perf_counter() - start)
-                score = score_labelling(dots, result.beam_index, truth, n_rois=n_rois, rng=np.random.default_rng(streams[2]))
-                runs.append(LabellingRun(
-                    sequence=name, column=column, input=input_name, method=method, frame=frame_index,
-                    l1_mean=score.l1_mean, l1_roi=tuple(float(v) for v in score.l1_roi), coverage=score.coverage,
-                    coverage_of_detected=score.n_labelled / score.n_detected if score.n_detected else math.nan,
-                    exact_rate=score.exact_rate, n_visible=score.n_visible, n_dots=len(dots),
-                    n_detected=score.n_detected, n_labelled=score.n_labelled, n_false_labels=score.n_false_labels,
-                    time_ms=elapsed_ms,
-                ))
-                logger.info("%s %s %s: L1 %.3f, coverage %.3f", name, input_name, method, score.l1_mean, score.coverage)
+                dots_by_input[input_name] = _detected_dots(frame)
+        runs += _label_and_score(name, column, frame_index, truth, rig, dots_by_input, methods, streams, n_rois)
         if progress is not None:
             progress(index + 1, len(paths), name)
     settings = dict(seed=seed, noise_px=noise_px, drop_fraction=drop_fraction, spurious_fraction=spurious_fraction, n_rois=n_rois)
     return LabellingEvaluation(benchmark=benchmark, runs=tuple(runs), settings=settings)
+
+
+def evaluate_hle_labelling(
+    dataset_dir: os.PathLike[str] | str,
+    *,
+    subjects: Sequence[str] | None = None,
+    camera: os.PathLike[str] | str | None = None,
+    laser: os.PathLike[str] | str | None = None,
+    methods: Iterable[str] = METHODS,
+    inputs: Iterable[str] = ("manual",),
+    seed: int = 0,
+    n_rois: int = 20,
+    point_order: str = "xy",
+    progress: Callable[[int, int, str], None] | None = None,
+) -> LabellingEvaluation:
+    """Score the labellers against the manual labels of an HLE dataset (``2DPoints`` with ``Offset``).
+
+    For every subject, the frame to label is the most-closed one among the frames with manual dots (smallest
+    rasterised ``GlottalSegmentation``), as in :func:`evaluate_labelling`; the manual dots, in our beam
+    indexing, are the truth. The table column of a run is its subject, so every table reads per subject.
+
+    Parameters
+    ----------
+    dataset_dir : path
+        The HLE folder (:func:`vocalgrid.datasets.hle_dataset.open_hle_dataset`).
+    subjects : sequence of str, optional
+        Subjects to score (default all, sorted by name).
+    camera, laser : path, optional
+        Calibration files other than the dataset's shared pair.
+    methods : iterable of str
+        Labellers (:data:`vocalgrid.toolkit.labelling.METHODS`).
+    inputs : iterable of str
+        Dot sources (:data:`HLE_LABELLING_INPUTS`): ``"manual"`` labels the manual dot positions (shuffled,
+        unperturbed), ``"detected"`` the detector's dots on the frame.
+    seed : int
+        Base seed; subject ``i`` derives its ROI and method generators from ``(seed, i)``.
+    n_rois : int
+        Regions of interest per subject.
+    point_order : {"xy", "yx"}
+        Coordinate order of the files' ``2DPoints``.
+    progress : callable, optional
+        ``progress(done, total, subject)`` after each subject.
+
+    Raises
+    ------
+    FileFormatError
+        For a malformed dataset or labels file.
+    ValueError
+        For unknown methods, inputs or subjects, or a subject without any manual dot.
+    """
+    from .hle_dataset import open_hle_dataset, read_hle_subject
+
+    methods = list(methods)
+    inputs = list(dict.fromkeys(inputs))
+    for method in methods:
+        if method not in METHODS:
+            raise ValueError(f"methods: unknown method {method!r} (choose from {', '.join(METHODS)})")
+    for name in inputs:
+        if name not in HLE_LABELLING_INPUTS:
+            raise ValueError(f"inputs: unknown input {name!r} for HLE data (choose from {', '.join(HLE_LABELLING_INPUTS)})")
+    if "detected" in inputs and not detection_available():
+        raise ValueError("input 'detected' needs vocalgrid.toolkit.detection.detect_dots, which is not available")
+    dataset = open_hle_dataset(dataset_dir, camera=camera, laser=laser)
+    chosen = dataset.select(subjects)
+    runs: list[LabellingRun] = []
+    for index, subject in enumerate(chosen):
+        recording = read_hle_subject(dataset, subject.name, point_order=point_order)  # type: ignore[arg-type]
+        labelled = recording.labels.beam_visible.reshape(recording.labels.n_frames, -1).any(axis=1)
+        if not labelled.any():
+            raise ValueError(f"{subject.labels_path}: no frame has a manual dot (2DPoints are all NaN)")
+        area = np.where(labelled, recording.labels.glottal_area_px, np.inf)
+        frame_index = int(np.argmin(area))
+        truth = recording.labels.beam_uv_px[frame_index]
+        streams = np.random.SeedSequence([seed, index]).spawn(3)
+        dots_by_input = {}
+        for input_name in inputs:
+            if input_name == "manual":
+                visible = truth[np.all(np.isfinite(truth), axis=-1)]
+                dots_by_input[input_name] = visible[np.random.default_rng(streams[0]).permutation(len(visible))]
+            else:
+                dots_by_input[input_name] = _detected_dots(recording.frames[frame_index])
+        runs += _label_and_score(subject.name, subject.name, frame_index, truth, recording.rig, dots_by_input, methods, streams, n_rois)
+        if progress is not None:
+            progress(index + 1, len(chosen), subject.name)
+    settings = {"seed": seed, "n_rois": n_rois, "point_order": point_order, "dataset": str(dataset.root),
+                "camera": str(dataset.camera_path), "laser": str(dataset.laser_path)}
+    return LabellingEvaluation(benchmark=f"hle:{dataset.root.name}", runs=tuple(runs), settings=settings)
 
 
 def plot_labelling(evaluation: LabellingEvaluation, input_name: str, path: os.PathLike[str] | str) -> Path:
