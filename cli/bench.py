@@ -131,7 +131,25 @@ def bench_label(args: argparse.Namespace) -> dict[str, float]:
     }
 
 
-STAGES: dict[str, Callable[[argparse.Namespace], dict[str, float]]] = {"geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label}
+def bench_reconstruct(args: argparse.Namespace) -> dict[str, float]:
+    """BM5 fit of both folds (alignment, templates, control points) on 400 synthetic frames of ~290 dots."""
+    from vocalgrid.toolkit.reconstruction import fit_sequence
+    from vocalgrid.toolkit.reconstruction.synthetic import synthetic_folds
+
+    camera = hle_rig().camera
+    data = synthetic_folds(camera, n_frames=400, samples=(12, 12), rng=0)
+    work = lambda: fit_sequence(data.points_xyz_mm, camera, fps=4000.0, midline_uv_px=data.midline_uv_px)  # noqa: E731
+    seconds = _best_seconds(work, args.repeats)
+    n_frames = len(data.points_xyz_mm)
+    return {
+        "frames": float(n_frames),
+        "dots_per_frame": float(np.isfinite(data.points_xyz_mm[..., 0]).sum() / n_frames),
+        "fit_frames_per_s": n_frames / seconds,
+        "fit_ms_per_frame": 1e3 * seconds / n_frames,
+    }
+
+
+STAGES: dict[str, Callable[[argparse.Namespace], dict[str, float]]] = {"geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "reconstruct": bench_reconstruct}
 
 
 def run_bench(args: argparse.Namespace) -> int:

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from vocalgrid.datasets import FileFormatError
 
-from . import bench, calibrate, dataset, demo, evaluate, export, label, rig, simulate
+from . import bench, calibrate, dataset, demo, evaluate, export, label, reconstruct, rig, simulate
 
 __all__ = ["main", "build_parser"]
 
@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     label.add_parser(commands)
     export.add_parser(commands)
     dataset.add_parser(commands)
+    reconstruct.add_parser(commands)
     evaluate.add_parser(commands)
     demo.add_parser(commands)
     bench.add_parser(commands)

@@ -1,0 +1,98 @@
+"""``vocalgrid reconstruct VIDEO_OR_LABELS --out DIR``: dense BM5 fold surfaces and measurements.
+
+For our sequence files the rig and the frame rate come from the file; ``--labels gt`` uses a simulated
+sequence's true dots, ``--labels FILE.json`` an HLE-layout labels file (``2DPoints`` + ``Offset``). The
+labeller itself is not available yet. Writes ``surfaces.h5``, ``measurements.csv``, ``summary.json``,
+renders (``render_NNNNN.png``, ``cycle.gif``), ``measurements.png`` and optionally per-frame meshes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+
+from vocalgrid.toolkit.reconstruction import FitOptions
+
+from ._common import add_rig_options, print_json, rig_from_args
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    parser = commands.add_parser("reconstruct", help="fit BM5 fold surfaces to the triangulated dots; measure them", description=__doc__)
+    parser.add_argument("source", metavar="VIDEO_OR_LABELS", help="sequence .h5 (rig from the file) or HLE labels .json (needs --rig)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--labels", metavar="gt|FILE.json", help="dot labels: 'gt' (true dots of a simulated sequence) or an HLE-layout JSON")
+    add_rig_options(parser)
+    parser.add_argument("--net", metavar="NVxNU", default="8x16", help="control-net size per fold, A-P x profile (default 8x16)")
+    parser.add_argument("--smoothness", type=float, default=FitOptions.smoothness, help=f"deformation smoothness weight (default {FitOptions.smoothness})")
+    parser.add_argument("--temporal-weight", type=float, default=FitOptions.temporal_weight, help=f"coupling to neighbouring frames (default {FitOptions.temporal_weight})")
+    parser.add_argument("--edge-weight", type=float, default=FitOptions.edge_weight, help=f"weight of the glottal-outline edge constraints, 0 = off (default {FitOptions.edge_weight})")
+    parser.add_argument("--min-points", type=int, default=FitOptions.min_points, help=f"fewest dots per fold for a fitted frame (default {FitOptions.min_points})")
+    parser.add_argument("--render", type=int, nargs="*", metavar="FRAME", help="frames to render as PNG (default: three spread over the video)")
+    parser.add_argument("--meshes", choices=("obj", "ply"), help="also write one mesh file per fitted frame")
+    parser.add_argument("--no-pictures", action="store_true", help="skip renders and plots")
+    parser.add_argument("--json", action="store_true", help="machine-readable summary")
+    parser.set_defaults(run=run_reconstruct)
+
+
+def _net(text: str) -> tuple[int, int]:
+    try:
+        n_v, n_u = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--net must look like 8x16 (A-P x profile), got {text!r}") from None
+    return n_v, n_u
+
+
+def run_reconstruct(args: argparse.Namespace) -> int:
+    from vocalgrid.datasets.surfaces import reconstruct
+
+    rig = None
+    if args.rig is not None or args.camera is not None or args.laser is not None:
+        rig, _ = rig_from_args(args)
+    n_v, n_u = _net(args.net)
+    options = FitOptions(
+        n_u=n_u, n_v=n_v, smoothness=args.smoothness, temporal_weight=args.temporal_weight, min_points=args.min_points, edge_weight=args.edge_weight
+    )
+    if not args.json:
+        print(f"vocalgrid reconstruct {args.source} -> {args.out}  (labels: {args.labels}, net {n_v}x{n_u}, smoothness {options.smoothness})", file=sys.stderr)
+    start = time.perf_counter()
+    result = reconstruct(
+        args.source,
+        args.out,
+        labels=args.labels,
+        rig=rig,
+        options=options,
+        render_frames=args.render,
+        meshes=args.meshes,
+        pictures=not args.no_pictures,
+        command_line=shlex.join(sys.argv),
+    )
+    rec = result.reconstruction
+    report = {
+        "frames": rec.n_frames,
+        "fitted": int(rec.fitted.sum()),
+        "unfitted_frames": [int(f) for f in (~rec.fitted).nonzero()[0]],
+        "fit_seconds": result.fit_seconds,
+        "fit_frames_per_s": rec.n_frames / result.fit_seconds if result.fit_seconds > 0 else None,
+        "total_seconds": time.perf_counter() - start,
+        "measurements": {k: v for k, v in result.measurements.summary.items() if "ap50" in k or "minus" in k or k == "f0_hz"},
+        "written": [str(p) for p in result.paths if p.parent.name != "meshes"],
+    }
+    if args.json:
+        print_json(report)
+        return 0
+    print(f"fitted {report['fitted']} / {report['frames']} frames in {result.fit_seconds:.2f} s ({report['fit_frames_per_s']:.0f} frames/s)")
+    if report["unfitted_frames"]:
+        print(f"not fitted (marked, kept in place): {report['unfitted_frames'][:20]}{' ...' if len(report['unfitted_frames']) > 20 else ''}")
+    summary = result.measurements.summary
+    for fold in ("left", "right"):
+        print(
+            f"  {fold:5s}  vertical amplitude {summary.get(f'{fold}_ap50_vertical_amplitude_mm', float('nan')):.3f} mm, "
+            f"lateral amplitude {summary.get(f'{fold}_ap50_lateral_amplitude_mm', float('nan')):.3f} mm, "
+            f"peak velocity {summary.get(f'{fold}_ap50_peak_vertical_velocity_mm_per_s', float('nan')):.0f} mm/s"
+        )
+    print(f"  F0 {summary.get('f0_hz', float('nan')):.1f} Hz, left-right lateral phase {summary.get('left_minus_right_lateral_phase_rad', float('nan')):.3f} rad")
+    n_meshes = sum(1 for p in result.paths if p.parent.name == "meshes")
+    print("wrote " + ", ".join(report["written"]) + (f" and {n_meshes} meshes in {args.out}/meshes" if n_meshes else ""))
+    return 0

@@ -1,0 +1,197 @@
+"""Score a reconstruction (``surfaces.h5``) against a simulated sequence's true surfaces.
+
+Compared region (stated in every report): per frame and fold, the true surface's vertices that the camera
+sees (depth test against ``gt/depth_mm`` and on or next to the fold's pixels in ``gt/labels``; see
+:func:`vocalgrid.toolkit.evaluation.reconstruction.visible_vertices`) **and** that lie within
+``support_factor`` × the median dot spacing of that fold's true laser dots in that frame (the region the
+laser grid samples); the fitted surface's vertices within the same distance of those dots. Distances go
+to the *whole* other surface. Frames that are not fitted are counted, not scored.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+from vocalgrid.toolkit.evaluation.reconstruction import (
+    SurfaceErrors,
+    measurement_errors,
+    supported,
+    surface_errors,
+    triangulation_errors_by_depth,
+    visible_vertices,
+)
+from vocalgrid.toolkit.reconstruction import PointsOfInterest, measure
+
+from ._files import FileFormatError
+from .sequence import LABEL_CODES, SequenceFile
+from .surfaces import FOLDS, read_surfaces
+
+__all__ = ["REGION_NOTE", "evaluate_reconstruction"]
+
+REGION_NOTE = (
+    "compared: true vertices seen by the camera (depth test vs gt/depth_mm, on the fold's label) within "
+    "support_factor x median dot spacing of that fold's true dots, and fitted vertices within the same "
+    "distance of those dots; distances are point-to-surface to the whole other mesh. Chamfer = mean(pred->gt) "
+    "+ mean(gt->pred), unsquared point-to-surface."
+)
+
+
+def _median_dot_spacing_mm(dots: np.ndarray) -> float:
+    if len(dots) < 2:
+        return float("nan")
+    distance, _ = cKDTree(dots).query(dots, k=2)
+    return float(np.median(distance[:, 1]))
+
+
+def evaluate_reconstruction(
+    pred: os.PathLike[str] | str,
+    gt: os.PathLike[str] | str,
+    *,
+    frame_step: int = 1,
+    support_factor: float = 1.0,
+    depth_tolerance_mm: float = 0.25,
+) -> dict[str, Any]:
+    """Surface, triangulation and measurement errors of a reconstruction (mm).
+
+    Parameters
+    ----------
+    pred : path
+        A reconstruction folder (with ``surfaces.h5`` and ``summary.json``) or the ``surfaces.h5`` itself.
+    gt : path
+        The simulated sequence it was made from.
+    frame_step : int
+        Score every ``frame_step``-th frame's surfaces (measurements always use every frame).
+    support_factor : float
+        Compared region's radius around the dots, in median dot spacings.
+    depth_tolerance_mm : float
+        Slack of the visibility depth test.
+
+    Returns
+    -------
+    dict
+        ``surface`` (per fold and ``both``: mean, median, P95, Hausdorff, Chamfer and the one-sided terms),
+        ``triangulation_by_depth``, ``measurements`` (pred, truth, abs error), frame counts, the region note.
+    """
+    if frame_step < 1:
+        raise ValueError(f"frame_step must be ≥ 1, got {frame_step}")
+    surfaces = read_surfaces(pred)
+    pred_dir = surfaces.path.parent
+    with SequenceFile(gt) as seq:
+        if not seq.has_truth or not seq.surface_names():
+            raise FileFormatError(gt, "gt/surface", "missing: not a simulated sequence with true surfaces")
+        if seq.n_frames != surfaces.n_frames:
+            raise FileFormatError(surfaces.path, "frame_index", f"has {surfaces.n_frames} frames, the sequence {seq.n_frames}")
+        camera = seq.rig.camera
+        beam_xyz = seq.truth("beam_xyz_mm")
+        visible = seq.truth("beam_visible")
+        beam_label = seq.truth("beam_label") if seq.has("beam_label") else None
+        gt_vertices = {n: seq.truth(f"surface/{n}/vertices") for n in FOLDS}
+        gt_faces = {n: seq.truth(f"surface/{n}/faces") for n in FOLDS}
+        area_truth = seq.truth("glottal_area_mm2")
+        n_frames = seq.n_frames
+        per_fold: dict[str, list[SurfaceErrors]] = {n: [] for n in FOLDS}
+        for f in range(0, n_frames, frame_step):
+            depth = seq.truth("depth_mm", f)
+            labels = seq.truth("labels", f)
+            dots_all = beam_xyz[f][visible[f]]
+            spacing = _median_dot_spacing_mm(dots_all)
+            for name in FOLDS:
+                if not surfaces.fold_fitted[name][f] or not np.isfinite(spacing):
+                    continue
+                code = LABEL_CODES[f"{name}_fold"]
+                if beam_label is not None:
+                    dots = beam_xyz[f][visible[f] & (beam_label[f] == code)]
+                else:
+                    dots = dots_all
+                radius = support_factor * spacing
+                pv = surfaces.vertices_mm[name][f].astype(float)
+                gv = gt_vertices[name][f].astype(float)
+                pred_mask = supported(pv, dots, radius)
+                gt_mask = supported(gv, dots, radius) & visible_vertices(
+                    gv, camera.project, depth, tolerance_mm=depth_tolerance_mm, labels=labels, label_code=code
+                )
+                per_fold[name].append(surface_errors(pv, surfaces.faces[name], gv, gt_faces[name], pred_mask=pred_mask, gt_mask=gt_mask))
+    surface_report = {}
+    pooled = []
+    for name in FOLDS:
+        errors = SurfaceErrors(
+            np.concatenate([e.pred_to_gt_mm for e in per_fold[name]]) if per_fold[name] else np.zeros(0),
+            np.concatenate([e.gt_to_pred_mm for e in per_fold[name]]) if per_fold[name] else np.zeros(0),
+        )
+        pooled.append(errors)
+        surface_report[name] = errors.summary() | {"frames_scored": len(per_fold[name])}
+    both = SurfaceErrors(np.concatenate([e.pred_to_gt_mm for e in pooled]), np.concatenate([e.gt_to_pred_mm for e in pooled]))
+    surface_report["both"] = both.summary()
+
+    truth_xyz = np.where(visible[..., None], beam_xyz, np.nan)
+    pred_xyz = np.where(np.isfinite(truth_xyz), surfaces.beam_xyz_mm, np.nan)
+    triangulation = triangulation_errors_by_depth(pred_xyz, truth_xyz)
+    detected = np.all(np.isfinite(surfaces.beam_xyz_mm), axis=-1)
+
+    measurement_report = _measurement_report(surfaces, gt_vertices, area_truth, pred_dir)
+    return {
+        "pred": str(surfaces.path),
+        "gt": str(gt),
+        "n_frames": n_frames,
+        "n_fitted": int(surfaces.fitted.sum()),
+        "frame_step": frame_step,
+        "support_factor": support_factor,
+        "region": REGION_NOTE,
+        "surface": surface_report,
+        "triangulation_by_depth": triangulation,
+        "dots": {"true_visible": int(visible.sum()), "predicted": int(detected.sum()), "predicted_and_visible": int((detected & visible).sum())},
+        "measurements": measurement_report,
+    }
+
+
+def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth: np.ndarray, pred_dir: Path) -> dict[str, Any]:
+    """Measurements of the fit and of the true surfaces, in the fit's vocal-fold frame at the same points."""
+    summary_path = pred_dir / "summary.json"
+    if not summary_path.is_file():
+        return {"note": f"{summary_path} missing: no measurement comparison"}
+    summary = json.loads(summary_path.read_text())
+    poi_dict = {k: v for k, v in summary["points_of_interest"].items() if k != "names"}
+    poi = PointsOfInterest(**{k: tuple(v) if isinstance(v, list) else v for k, v in poi_dict.items()})
+    R, origin = surfaces.R_cam_from_vf, surfaces.origin_mm
+    ok = np.all(np.isfinite(R.reshape(len(R), -1)), axis=1)
+
+    def to_vf(vertices: np.ndarray) -> np.ndarray:
+        out = np.einsum("fji,fnj->fni", np.where(ok[:, None, None], R, np.eye(3)), vertices.astype(float) - np.where(ok[:, None], origin, 0.0)[:, None, :])
+        out[~ok] = np.nan
+        return out
+
+    pred_vf = {n: surfaces.vertices_vf_mm(n) for n in FOLDS}
+    truth_vf = {n: to_vf(gt_vertices[n]) for n in FOLDS}
+    for n in FOLDS:  # compare on the same frames
+        truth_vf[n][~surfaces.fold_fitted[n]] = np.nan
+    predicted = measure(pred_vf, poi, surfaces.fps)
+    truth = measure(truth_vf, poi, surfaces.fps)
+    keys = [k for k in predicted.summary if k.endswith(("_amplitude_mm", "_phase_rad", "_velocity_mm_per_s")) or k == "f0_hz"]
+    errors = measurement_errors({k: predicted.summary[k] for k in keys}, truth.summary)
+    area_pred = predicted.series["glottal_area_mm2"]
+    area_same = truth.series["glottal_area_mm2"]
+    both = np.isfinite(area_pred) & np.isfinite(area_same)
+    series_errors = {}
+    for key in predicted.series:
+        a, b = predicted.series[key], truth.series[key]
+        m = np.isfinite(a) & np.isfinite(b)
+        if m.any() and key.endswith(("_displacement_mm", "area_mm2")):
+            series_errors[key] = float(np.mean(np.abs(a[m] - b[m])))
+    return {
+        "definition": "same geometric measurement on the true mesh, in the fit's vocal-fold frame, same points of interest",
+        "points_of_interest": summary["points_of_interest"],
+        "pred": {k: predicted.summary[k] for k in keys},
+        "truth": {k: truth.summary[k] for k in keys},
+        "abs_error": errors,
+        "series_mean_abs_error": series_errors,
+        "glottal_area_vs_gt_file_mm2": {
+            "note": "gt/glottal_area_mm2 covers the whole fold length; ours the A-P range the grid sees",
+            "mean_abs_error": float(np.mean(np.abs(area_pred[both] - area_truth[both]))) if both.any() else float("nan"),
+            "mean_abs_error_same_definition": float(np.mean(np.abs(area_pred[both] - area_same[both]))) if both.any() else float("nan"),
+        },
+    }

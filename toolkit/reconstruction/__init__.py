@@ -1,0 +1,54 @@
+"""Dense vocal-fold surfaces from triangulated laser dots: the BM5 model, its fit and measurements.
+
+- :mod:`~vocalgrid.toolkit.reconstruction.bm5` — the M5 profile as a cubic tensor-product B-spline surface.
+- :mod:`~vocalgrid.toolkit.reconstruction.alignment` — the vocal-fold frame (glottal plane and midline).
+- :mod:`~vocalgrid.toolkit.reconstruction.fitting` — control-point fits of both folds over a sequence.
+- :mod:`~vocalgrid.toolkit.reconstruction.measurements` — displacements, amplitudes, phases, glottal area.
+"""
+
+from .alignment import FoldFrames, align_sequence, glottal_midline_px, midlines_from_masks
+from .bm5 import BM5Model, grid_faces
+from .fitting import (
+    SIDES,
+    FitOptions,
+    FoldFit,
+    SurfaceReconstruction,
+    build_template,
+    fit_fold,
+    fit_sequence,
+    glottal_edges,
+)
+from .measurements import (
+    Measurements,
+    PointsOfInterest,
+    default_points_of_interest,
+    fold_measurements,
+    fundamental,
+    glottal_area_mm2,
+    measure,
+)
+
+__all__ = [
+    "SIDES",
+    "BM5Model",
+    "FitOptions",
+    "FoldFit",
+    "FoldFrames",
+    "Measurements",
+    "PointsOfInterest",
+    "SurfaceReconstruction",
+    "align_sequence",
+    "build_template",
+    "default_points_of_interest",
+    "fit_fold",
+    "fit_sequence",
+    "fold_measurements",
+    "fundamental",
+    "glottal_area_mm2",
+    "glottal_edges",
+    "glottal_midline_px",
+    "grid_faces",
+    "measure",
+    "midlines_from_masks",
+]
+

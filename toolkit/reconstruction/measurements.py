@@ -1,0 +1,292 @@
+"""Metric measurements of the vibrating folds from their surfaces (vocal-fold frame, mm, s).
+
+Every measurement is geometric, computed from vertices alone, so the same function measures a fitted BM5
+and a true dense mesh (that is how the evaluation compares them):
+
+- at each **point of interest** (an A–P position ``y`` along the midline) and fold, from the vertices in a
+  slab ``|y − y_k| ≤ slab_mm``:
+
+  - ``vertical_mm`` — height of the fold's top (max ``z``): the superior surface near the medial margin;
+  - ``lateral_mm`` — distance from the midline of its medial-most point (min ``side·x``) above the
+    inferior-margin height (the medial surface, not the inferior surface below it);
+  - ``superior_margin_mm`` / ``inferior_margin_mm`` — distance from the midline of the medial surface at
+    fixed heights below the fold's rest top (the upper and lower ends of the M5 medial surface by default:
+    ``R_ψ`` and ``T`` below it); the inferior margin is rarely seen from above, so it is mostly the
+    model's extrapolation;
+  - displacements are these minus their median over the fitted frames; ``velocity_mm_per_s`` is the time
+    derivative of ``vertical_mm``.
+- ``glottal_area_mm2`` — the gap between the folds' medial edges integrated along A–P over the given range
+  (on the glottal plane).
+- Summary per fold: amplitudes (half the peak-to-peak range over the fitted frames), peak vertical velocity, the fundamental
+  frequency (from the glottal area) and the phase of the fundamental of each signal; phase differences
+  left − right and superior − inferior margin (rad, wrapped to (−π, π]).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .fitting import SurfaceReconstruction
+
+__all__ = [
+    "Measurements",
+    "PointsOfInterest",
+    "default_points_of_interest",
+    "fold_measurements",
+    "fundamental",
+    "glottal_area_mm2",
+    "measure",
+]
+
+
+@dataclass(frozen=True)
+class PointsOfInterest:
+    """Where to measure (vocal-fold frame, mm).
+
+    Parameters
+    ----------
+    ap_y_mm : tuple of float
+        A–P positions of the points of interest along the midline.
+    area_range_mm : tuple of float
+        ``(y0, y1)`` over which the glottal area is integrated.
+    superior_depth_mm, inferior_depth_mm : float
+        Heights below the rest top at which the superior / inferior margins are measured.
+    slab_mm : float
+        Half-width of the A–P slab of vertices taken for a section.
+    band_mm : float
+        Half-height of the height band for the margins.
+    """
+
+    ap_y_mm: tuple[float, ...]
+    area_range_mm: tuple[float, float]
+    superior_depth_mm: float = 1.0
+    inferior_depth_mm: float = 3.0
+    slab_mm: float = 0.4
+    band_mm: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not self.ap_y_mm or not all(math.isfinite(y) for y in self.ap_y_mm):
+            raise ValueError(f"PointsOfInterest.ap_y_mm must be finite positions, got {self.ap_y_mm!r}")
+        y0, y1 = self.area_range_mm
+        if not (math.isfinite(y0) and math.isfinite(y1) and y1 > y0):
+            raise ValueError(f"PointsOfInterest.area_range_mm must be (y0, y1) with y1 > y0, got {self.area_range_mm!r}")
+        for name in ("slab_mm", "band_mm", "superior_depth_mm", "inferior_depth_mm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PointsOfInterest.{name} must be > 0, got {getattr(self, name)!r}")
+
+    @property
+    def names(self) -> list[str]:
+        """Labels of the points of interest: ``ap25`` etc. by their position in the area range (percent)."""
+        y0, y1 = self.area_range_mm
+        return [f"ap{round(100 * (y - y0) / (y1 - y0)):02d}" for y in self.ap_y_mm]
+
+
+def _nanmedian_columns(values: np.ndarray) -> np.ndarray:
+    """Median over axis 0 ignoring NaN; NaN for all-NaN columns (without numpy's warning)."""
+    out = np.full(values.shape[1:], np.nan)
+    finite = np.isfinite(values).any(axis=0)
+    if finite.any():
+        out[finite] = np.nanmedian(values[:, finite], axis=0)
+    return out
+
+
+def _masked_extreme(values: np.ndarray, mask: np.ndarray, kind: str) -> np.ndarray:
+    fill = -np.inf if kind == "max" else np.inf
+    data = np.where(mask, values, fill)
+    out = data.max(axis=-1) if kind == "max" else data.min(axis=-1)
+    out[~np.isfinite(out)] = np.nan
+    return out
+
+
+def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInterest) -> dict[str, np.ndarray]:
+    """Section measurements of one fold at each point of interest.
+
+    Parameters
+    ----------
+    vertices_vf_mm : ndarray of shape (F, V, 3)
+        The fold's surface per frame, vocal-fold frame (mm); NaN frames stay NaN.
+    side : {+1, −1}
+        The fold's side (``+1``: ``x > 0``).
+    points : PointsOfInterest
+
+    Returns
+    -------
+    dict of str to ndarray of shape (F, P)
+        ``vertical_mm``, ``lateral_mm``, ``superior_margin_mm``, ``inferior_margin_mm`` (absolute
+        positions; see the module docstring).
+    """
+    v = np.asarray(vertices_vf_mm, dtype=float)
+    lateral = side * v[..., 0]
+    y = v[..., 1]
+    z = v[..., 2]
+    ap = np.asarray(points.ap_y_mm, dtype=float)
+    with np.errstate(invalid="ignore"):
+        slab = np.abs(y[:, None, :] - ap[None, :, None]) <= points.slab_mm  # (F, P, V)
+    top = _masked_extreme(z[:, None, :], slab, "max")
+    rest_top = _nanmedian_columns(top)
+    with np.errstate(invalid="ignore"):
+        upper = slab & (z[:, None, :] >= (rest_top - points.inferior_depth_mm - points.band_mm)[None, :, None])
+    medial = _masked_extreme(lateral[:, None, :], upper, "min")
+    out = {"vertical_mm": top, "lateral_mm": medial}
+    for name, depth in (("superior_margin_mm", points.superior_depth_mm), ("inferior_margin_mm", points.inferior_depth_mm)):
+        with np.errstate(invalid="ignore"):
+            band = slab & (np.abs(z[:, None, :] - (rest_top - depth)[None, :, None]) <= points.band_mm)
+        out[name] = _masked_extreme(lateral[:, None, :], band, "min")
+    return out
+
+
+def glottal_area_mm2(
+    left_vf_mm: np.ndarray,
+    right_vf_mm: np.ndarray,
+    area_range_mm: tuple[float, float],
+    *,
+    samples: int = 48,
+    slab_mm: float = 0.2,
+    inferior_depth_mm: float = 3.0,
+) -> np.ndarray:
+    """Glottal area (mm², on the glottal plane) between the folds' medial edges over an A–P range, shape (F,).
+
+    The gap at ``samples`` A–P positions is ``max(0, ℓ_left + ℓ_right)`` with ``ℓ`` the medial-most lateral
+    distance of each fold in a slab of ``±slab_mm``; the area is its trapezoidal integral.
+    """
+    y0, y1 = area_range_mm
+    ys = np.linspace(y0, y1, samples)
+    poi = PointsOfInterest(ap_y_mm=tuple(ys), area_range_mm=area_range_mm, slab_mm=slab_mm, inferior_depth_mm=inferior_depth_mm)
+    left = fold_measurements(left_vf_mm, +1, poi)["lateral_mm"]
+    right = fold_measurements(right_vf_mm, -1, poi)["lateral_mm"]
+    gap = np.clip(left + right, 0.0, None)
+    # A–P positions where neither fold has vertices are left out of the integral; a NaN frame stays NaN.
+    frame_nan = ~np.any(np.isfinite(gap), axis=1)
+    gap = np.nan_to_num(gap, nan=0.0)
+    area = np.sum(0.5 * (gap[:, 1:] + gap[:, :-1]) * np.diff(ys), axis=1)
+    area[frame_nan] = np.nan
+    return area
+
+
+def fundamental(signal: np.ndarray, fps: float, *, f0_hz: float | None = None) -> tuple[float, float, float]:
+    """Frequency (Hz), amplitude and phase (rad) of a signal's fundamental, NaN samples ignored.
+
+    ``f0_hz`` given: only the least-squares sinusoid at that frequency; otherwise the strongest periodogram
+    peak above two cycles per record first. Phase convention: ``signal ≈ A·cos(2π·f0·t + phase)``.
+    """
+    x = np.asarray(signal, dtype=float)
+    t = np.arange(len(x)) / fps
+    ok = np.isfinite(x)
+    if ok.sum() < 8:
+        return float("nan"), float("nan"), float("nan")
+    t, x = t[ok], x[ok]
+    if f0_hz is None:
+        duration = t[-1] - t[0]
+        if duration <= 0:
+            return float("nan"), float("nan"), float("nan")
+        coarse = np.linspace(2.0 / duration, fps / 2, 2000)
+        f0_hz = float(coarse[np.argmax(_sinusoid_energy(x, t, coarse))])
+        step = coarse[1] - coarse[0]
+        for _ in range(3):  # zoom in on the least-squares sinusoid's best frequency
+            fine = np.linspace(f0_hz - 2 * step, f0_hz + 2 * step, 41)
+            f0_hz = float(fine[np.argmax(_sinusoid_energy(x, t, fine))])
+            step = fine[1] - fine[0]
+    design = np.stack([np.ones_like(t), np.cos(2 * np.pi * f0_hz * t), np.sin(2 * np.pi * f0_hz * t)], axis=1)
+    (_, a, b), *_ = np.linalg.lstsq(design, x, rcond=None)
+    return f0_hz, float(np.hypot(a, b)), float(np.arctan2(-b, a))
+
+
+def _sinusoid_energy(x: np.ndarray, t: np.ndarray, frequencies_hz: np.ndarray) -> np.ndarray:
+    """Explained energy of the least-squares fit ``c + a·cos + b·sin`` at each frequency (exact for short records)."""
+    phase = 2 * np.pi * frequencies_hz[:, None] * t[None, :]
+    design = np.stack([np.ones_like(phase), np.cos(phase), np.sin(phase)], axis=-1)  # (K, T, 3)
+    normal = np.einsum("kti,ktj->kij", design, design) + 1e-12 * np.eye(3)
+    rhs = np.einsum("kti,t->ki", design, x)
+    coefficients = np.linalg.solve(normal, rhs[..., None])[..., 0]
+    return np.einsum("ki,ki->k", coefficients, rhs)
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+@dataclass(frozen=True, eq=False)
+class Measurements:
+    """Measurement series (one value per video frame) and their summary.
+
+    Attributes
+    ----------
+    series : dict of str to ndarray of shape (F,)
+        ``<fold>_<poi>_<quantity>`` (e.g. ``left_ap50_vertical_displacement_mm``) and ``glottal_area_mm2``;
+        NaN where a fold is not fitted.
+    summary : dict of str to float
+        Amplitudes (mm), peak velocities (mm/s), ``f0_hz``, phases and phase differences (rad).
+    """
+
+    series: dict[str, np.ndarray] = field(default_factory=dict)
+    summary: dict[str, float] = field(default_factory=dict)
+
+
+def measure(folds_vf_mm: dict[str, np.ndarray], points: PointsOfInterest, fps: float) -> Measurements:
+    """All measurements of a sequence.
+
+    Parameters
+    ----------
+    folds_vf_mm : dict of str to ndarray of shape (F, V, 3)
+        ``"left"`` (side +1) and ``"right"`` (side −1) surfaces, vocal-fold frame (mm), NaN where missing.
+    points : PointsOfInterest
+    fps : float
+        Frame rate (Hz).
+
+    Returns
+    -------
+    Measurements
+    """
+    sides = {"left": +1, "right": -1}
+    series: dict[str, np.ndarray] = {}
+    summary: dict[str, float] = {}
+    area = glottal_area_mm2(folds_vf_mm["left"], folds_vf_mm["right"], points.area_range_mm, inferior_depth_mm=points.inferior_depth_mm)
+    series["glottal_area_mm2"] = area
+    f0, _, _ = fundamental(area, fps)
+    summary["f0_hz"] = f0
+    mid = points.names[len(points.names) // 2]
+    phases: dict[str, float] = {}
+    for fold, vertices in folds_vf_mm.items():
+        values = fold_measurements(vertices, sides[fold], points)
+        for k, poi in enumerate(points.names):
+            for quantity, absolute in values.items():
+                column = absolute[:, k]
+                base = quantity.removesuffix("_mm")
+                displacement = column - np.nanmedian(column) if np.isfinite(column).any() else column
+                series[f"{fold}_{poi}_{base}_mm"] = column
+                series[f"{fold}_{poi}_{base}_displacement_mm"] = displacement
+                finite = displacement[np.isfinite(displacement)]
+                amplitude = 0.5 * float(finite.max() - finite.min()) if finite.size else float("nan")
+                summary[f"{fold}_{poi}_{base}_amplitude_mm"] = amplitude
+                _, _, phase = fundamental(column, fps, f0_hz=f0) if np.isfinite(f0) else (0, 0, float("nan"))
+                phases[f"{fold}_{poi}_{base}"] = phase
+                summary[f"{fold}_{poi}_{base}_phase_rad"] = phase
+            velocity = np.gradient(values["vertical_mm"][:, k]) * fps if len(values["vertical_mm"]) > 1 else np.full(len(values["vertical_mm"]), np.nan)
+            series[f"{fold}_{poi}_vertical_velocity_mm_per_s"] = velocity
+            summary[f"{fold}_{poi}_peak_vertical_velocity_mm_per_s"] = float(np.nanmax(np.abs(velocity))) if np.isfinite(velocity).any() else float("nan")
+        summary[f"{fold}_superior_minus_inferior_phase_rad"] = _wrap(phases[f"{fold}_{mid}_superior_margin"] - phases[f"{fold}_{mid}_inferior_margin"])
+    summary["left_minus_right_lateral_phase_rad"] = _wrap(phases[f"left_{mid}_lateral"] - phases[f"right_{mid}_lateral"])
+    summary["left_minus_right_vertical_phase_rad"] = _wrap(phases[f"left_{mid}_vertical"] - phases[f"right_{mid}_vertical"])
+    return Measurements(series=series, summary=summary)
+
+
+def default_points_of_interest(reconstruction: SurfaceReconstruction) -> PointsOfInterest:
+    """Points of interest at 25 / 50 / 75 % of the A–P range both folds cover, with the template's margins."""
+    ranges = [fit.model.ap_range_mm for fit in reconstruction.folds.values()]
+    y0 = max(r[0] for r in ranges)
+    y1 = min(r[1] for r in ranges)
+    if y1 <= y0:
+        y0, y1 = min(r[0] for r in ranges), max(r[1] for r in ranges)
+    profile = next(iter(reconstruction.folds.values())).model.profile
+    marks = profile.landmarks()
+    return PointsOfInterest(
+        ap_y_mm=tuple(float(y) for y in y0 + (y1 - y0) * np.array([0.25, 0.5, 0.75])),
+        area_range_mm=(float(y0), float(y1)),
+        superior_depth_mm=float(-marks.exit_tangent.xz_mm[1]),
+        inferior_depth_mm=float(-marks.entrance_tangent.xz_mm[1]),
+    )
