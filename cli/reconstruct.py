@@ -1,8 +1,10 @@
 """``vocalgrid reconstruct VIDEO_OR_LABELS --out DIR``: dense BM5 fold surfaces and measurements.
 
-For our sequence files the rig and the frame rate come from the file; ``--labels gt`` uses a simulated
-sequence's true dots, ``--labels FILE.json`` an HLE-layout labels file (``2DPoints`` + ``Offset``). The
-labeller itself is not available yet. Writes ``surfaces.h5``, ``measurements.csv``, ``summary.json``,
+For our sequence files the rig and the frame rate come from the file. Without ``--labels`` our labeller
+runs on the video (detection, glottis segmentation, correspondence, tracking); ``--labels gt`` uses a
+simulated sequence's true dots, ``--labels FILE`` a labels file (``vocalgrid label`` output, or the HLE JSON
+layout with ``2DPoints`` + ``Offset``). VIDEO_OR_LABELS may also be an ``.avi`` / ``.mp4`` / PNG folder or a
+labels file itself (then give ``--rig`` where the file holds no calibration). Writes ``surfaces.h5``, ``measurements.csv``, ``summary.json``,
 renders (``render_NNNNN.png``, ``cycle.gif``), ``measurements.png`` and optionally per-frame meshes.
 """
 
@@ -20,9 +22,9 @@ from ._common import add_rig_options, print_json, rig_from_args
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser("reconstruct", help="fit BM5 fold surfaces to the triangulated dots; measure them", description=__doc__)
-    parser.add_argument("source", metavar="VIDEO_OR_LABELS", help="sequence .h5 (rig from the file) or HLE labels .json (needs --rig)")
+    parser.add_argument("source", metavar="VIDEO_OR_LABELS", help="sequence .h5 (rig from the file), video, our labels .h5, or HLE labels .json (needs --rig)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--labels", metavar="gt|FILE.json", help="dot labels: 'gt' (true dots of a simulated sequence) or an HLE-layout JSON")
+    parser.add_argument("--labels", metavar="gt|FILE", help="dot labels: 'gt' (true dots of a simulated sequence) or a labels file (.h5 / HLE .json); default: run our labeller")
     add_rig_options(parser)
     parser.add_argument("--net", metavar="NVxNU", default="8x16", help="control-net size per fold, A-P x profile (default 8x16)")
     parser.add_argument("--smoothness", type=float, default=FitOptions.smoothness, help=f"deformation smoothness weight (default {FitOptions.smoothness})")
@@ -55,7 +57,7 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         n_u=n_u, n_v=n_v, smoothness=args.smoothness, temporal_weight=args.temporal_weight, min_points=args.min_points, edge_weight=args.edge_weight
     )
     if not args.json:
-        print(f"vocalgrid reconstruct {args.source} -> {args.out}  (labels: {args.labels}, net {n_v}x{n_u}, smoothness {options.smoothness})", file=sys.stderr)
+        print(f"vocalgrid reconstruct {args.source} -> {args.out}  (labels: {args.labels or 'our labeller'}, net {n_v}x{n_u}, smoothness {options.smoothness})", file=sys.stderr)
     start = time.perf_counter()
     result = reconstruct(
         args.source,

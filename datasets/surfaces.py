@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.tracking import label_video
 from vocalgrid.toolkit.reconstruction import (
     FitOptions,
     Measurements,
@@ -51,14 +52,16 @@ from vocalgrid.toolkit.reconstruction import (
 )
 
 from ._files import FileFormatError, atomic_path, atomic_write, parse_format_version, provenance
+from .hle_dataset import read_manual_labels
+from .labels import LABELS_FORMAT, read_labels
 from .sequence import LABEL_CODES, SequenceFile
+from .video import open_video
 
 __all__ = [
     "SURFACES_FORMAT",
     "ReconstructResult",
     "SurfacesFile",
-    "read_hle_glottis",
-    "read_hle_labels",
+    "load_inputs",
     "read_surfaces",
     "reconstruct",
     "triangulate_labels",
@@ -81,90 +84,6 @@ def _h5py():
 
 
 # ------------------------------------------------------------------------------------------ labels in
-
-
-def _read_labels_json(path: os.PathLike[str] | str) -> dict[str, Any]:
-    """An HLE labels document; unlike calibration files these hold the ``NaN`` literal for unseen dots."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(path, None, "no such file")
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, ValueError) as error:
-        raise FileFormatError(path, None, f"not valid JSON ({error})") from None
-    if not isinstance(document, dict):
-        raise FileFormatError(path, None, "must hold a JSON object")
-    return document
-
-
-def read_hle_labels(path: os.PathLike[str] | str, grid_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:
-    """Dot positions from an HLE-layout labels JSON.
-
-    Parameters
-    ----------
-    path : path
-        JSON with ``2DPoints`` (F × X' × Y' × 2 or F × N' × 2 in flat order, (x, y) px, NaN = not seen) and
-        optionally ``Offset`` ([dx, dy], added to the stored grid indices to give the beam indices) and
-        ``GlottalMidline`` (F × 2 × 2).
-    grid_shape : (X, Y)
-        The rig's grid.
-
-    Returns
-    -------
-    beam_uv_px : ndarray of shape (F, X, Y, 2)
-        NaN where a beam has no dot.
-    midline_uv_px : ndarray of shape (F, 2, 2) or None
-    """
-    document = _read_labels_json(path)
-    if "2DPoints" not in document:
-        raise FileFormatError(path, "2DPoints", "missing")
-    try:
-        points = np.array(document["2DPoints"], dtype=float)
-    except (TypeError, ValueError):
-        raise FileFormatError(path, "2DPoints", "must be a regular F × X × Y × 2 (or F × N × 2) array") from None
-    nx, ny = grid_shape
-    offset = np.array(document.get("Offset", [0, 0]), dtype=float)
-    if offset.shape != (2,) or not np.all(offset == np.round(offset)):
-        raise FileFormatError(path, "Offset", f"must be two integers, got {document.get('Offset')!r}")
-    if points.ndim == 3 and points.shape[2] == 2:
-        n_stored = points.shape[1]
-        sx = nx if n_stored == nx * ny else None
-        if sx is None:
-            raise FileFormatError(path, "2DPoints", f"flat layout with {n_stored} dots per frame does not match the {nx}×{ny} grid")
-        points = points.reshape(points.shape[0], nx, ny, 2)
-    if points.ndim != 4 or points.shape[3] != 2:
-        raise FileFormatError(path, "2DPoints", f"must be F × X × Y × 2, got shape {points.shape}")
-    out = np.full((points.shape[0], nx, ny, 2), np.nan)
-    dx, dy = int(offset[0]), int(offset[1])
-    xs, ys = np.arange(points.shape[1]) + dx, np.arange(points.shape[2]) + dy
-    keep_x, keep_y = (xs >= 0) & (xs < nx), (ys >= 0) & (ys < ny)
-    out[:, xs[keep_x][:, None], ys[keep_y][None, :]] = points[:, keep_x][:, :, keep_y]
-    midline = None
-    if "GlottalMidline" in document:
-        try:
-            midline = np.array(document["GlottalMidline"], dtype=float).reshape(points.shape[0], 2, 2)
-        except (TypeError, ValueError):
-            raise FileFormatError(path, "GlottalMidline", "must be F × 2 × 2") from None
-    return out, midline
-
-
-def read_hle_glottis(path: os.PathLike[str] | str, image_shape: tuple[int, int]) -> np.ndarray | None:
-    """Glottis masks (F, H, W) rasterised from an HLE labels JSON's ``GlottalSegmentation`` polygons (px); None if absent."""
-    import cv2
-
-    document = _read_labels_json(path)
-    polygons = document.get("GlottalSegmentation")
-    if polygons is None:
-        return None
-    masks = np.zeros((len(polygons),) + tuple(image_shape), np.uint8)
-    for f, polygon in enumerate(polygons):
-        try:
-            points = np.array(polygon, dtype=float).reshape(-1, 2)
-        except (TypeError, ValueError):
-            raise FileFormatError(path, f"GlottalSegmentation[{f}]", "must be a list of (x, y) points") from None
-        if len(points) >= 3 and np.all(np.isfinite(points)):
-            cv2.fillPoly(masks[f], [np.round(points).astype(np.int32)], 1)
-    return masks.astype(bool)
 
 
 def triangulate_labels(rig: Rig, beam_uv_px: np.ndarray, *, max_gap_mm: float | None = None) -> np.ndarray:
@@ -375,48 +294,85 @@ class ReconstructResult:
     fit_seconds: float
 
 
-def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig | None) -> dict[str, Any]:
-    """Rig, fps, dot labels and glottis midline input of a reconstruction.
+#: Frame rate assumed for videos and labels files that do not state one (the high-speed camera's).
+_DEFAULT_FPS = 4000.0
 
-    ``source`` is a sequence file (rig and fps from the file) or an HLE labels JSON (then ``rig`` is
-    required). ``labels``: ``"gt"`` (the sequence's true dots ``gt/beam_uv_px``), a path to an HLE-layout
-    labels JSON, or None (run the labeller: not available yet). The glottal midline comes from the labels
-    file's ``GlottalMidline`` if present, else from the sequence's glottis mask (``gt/labels == glottis``;
-    until the segmentation module exists).
+
+def _labels_file_kind(path: Path) -> str:
+    """``"json"`` (HLE layout), ``"labels"`` (our labels HDF5), ``"sequence"`` or ``"video"``."""
+    if path.suffix.lower() == ".json":
+        return "json"
+    if path.suffix.lower() in (".h5", ".hdf5") and path.is_file():
+        import h5py
+
+        try:
+            with h5py.File(path, "r") as handle:
+                fmt = handle.attrs.get("format")
+        except OSError as error:
+            raise FileFormatError(path, None, f"not a readable HDF5 file: {error}") from None
+        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        return "labels" if fmt == LABELS_FORMAT else "sequence"
+    return "video"
+
+
+def _labels_from(path: Path, rig: Rig, n_frames: int | None) -> dict[str, Any]:
+    """Dots, glottis masks and midlines of a labels file (HLE JSON or our labels HDF5), in ``rig``'s grid."""
+    if _labels_file_kind(path) == "json":
+        manual = read_manual_labels(path, grid_shape=rig.grid_shape, image_shape=rig.camera.image_shape, n_frames=n_frames)
+        return {"beam_uv_px": manual.beam_uv_px, "midline_uv_px": manual.glottal_midline_px, "glottis_mask": manual.glottis_masks}
+    stored = read_labels(path)
+    if stored.rig.grid_shape != rig.grid_shape:
+        raise FileFormatError(path, "rig", f"labels are for a {stored.rig.grid_shape} grid, the rig has {rig.grid_shape}")
+    if n_frames is not None and stored.tracks.uv_px.shape[0] != n_frames:
+        raise FileFormatError(path, "beam_uv_px", f"has {stored.tracks.uv_px.shape[0]} frames, the video {n_frames}")
+    return {"beam_uv_px": stored.tracks.uv_px, "midline_uv_px": stored.segmentation.midline_px, "glottis_mask": stored.segmentation.masks}
+
+
+def _run_labeller(frames: np.ndarray, rig: Rig) -> dict[str, Any]:
+    result = label_video(frames, rig)
+    return {"beam_uv_px": result.tracks.uv_px, "midline_uv_px": result.segmentation.midline_px, "glottis_mask": result.segmentation.masks}
+
+
+def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig | None) -> dict[str, Any]:
+    """Rig, fps, dot labels and glottis input of a reconstruction.
+
+    ``source`` is a sequence file (rig and fps from the file), a labels file (our HDF5, which holds its rig,
+    or an HLE JSON, which needs ``rig``), or a video (``.avi`` / ``.mp4`` / PNG folder; needs ``rig``).
+    ``labels``: ``"gt"`` (a simulated sequence's true dots), a labels file (HLE JSON or our HDF5), or None:
+    run our labeller (:func:`vocalgrid.toolkit.tracking.label_video`) on the video. The glottal midline and
+    masks come with the labels (the labeller's segmentation, the file's ``GlottalMidline`` /
+    ``GlottalSegmentation``); with ``"gt"`` from the sequence's ``gt/labels``.
     """
     source = Path(source)
-    out: dict[str, Any] = {"midline_uv_px": None, "glottis_mask": None}
-    if source.suffix.lower() == ".json":
+    kind = _labels_file_kind(source)
+    if kind in ("json", "labels"):
+        if labels is not None:
+            raise ValueError(f"{source} is itself a labels file: do not also give --labels")
+        if kind == "labels":
+            stored = read_labels(source)
+            return {"rig": rig or stored.rig, "fps": stored.fps or _DEFAULT_FPS, **_labels_from(source, rig or stored.rig, None)}
         if rig is None:
             raise ValueError("an HLE labels JSON carries no calibration: give --rig (or --camera and --laser)")
-        uv, midline = read_hle_labels(source, rig.grid_shape)
-        document = _read_labels_json(source)
-        masks = read_hle_glottis(source, rig.camera.image_shape)
-        out.update(rig=rig, fps=float(document.get("RecordedFrameRateHz", 4000.0)), beam_uv_px=uv, midline_uv_px=midline, glottis_mask=masks)
-        if midline is None and masks is None:
-            raise FileFormatError(source, "GlottalMidline", "missing (and no GlottalSegmentation): the fold frame needs the glottal midline")
-        return out
-    with SequenceFile(source) as seq:
-        out["rig"] = rig or seq.rig
-        out["fps"] = seq.fps
-        if labels is None:
-            raise ValueError(
-                "the labeller (vocalgrid.toolkit.labelling / tracking) is not available yet: "
-                "give --labels gt (simulated sequences) or --labels LABELS.json (HLE layout)"
-            )
+        return {"rig": rig, "fps": _DEFAULT_FPS, **_labels_from(source, rig, None)}
+    if kind == "video":
+        if rig is None:
+            raise ValueError(f"{source} holds no calibration: give --rig (or --camera and --laser)")
         if labels == "gt":
-            out["beam_uv_px"] = seq.truth("beam_uv_px")
+            raise ValueError("--labels gt needs a simulated sequence file (.h5) with ground truth")
+        video = open_video(source)
+        found = _run_labeller(video.frames, rig) if labels is None else _labels_from(Path(labels), rig, len(video.frames))
+        return {"rig": rig, "fps": video.fps or _DEFAULT_FPS, **found}
+    with SequenceFile(source) as seq:
+        rig_used = rig or seq.rig
+        out: dict[str, Any] = {"rig": rig_used, "fps": seq.fps}
+        if labels == "gt":
+            if not seq.has_truth:
+                raise FileFormatError(source, "gt", "missing: --labels gt needs a simulated sequence with ground truth")
+            out.update(beam_uv_px=seq.truth("beam_uv_px"), midline_uv_px=None, glottis_mask=seq.truth("labels") == LABEL_CODES["glottis"])
+        elif labels is None:
+            out.update(_run_labeller(seq.frames(), rig_used))
         else:
-            uv, midline = read_hle_labels(labels, out["rig"].grid_shape)
-            if len(uv) != seq.n_frames:
-                raise FileFormatError(labels, "2DPoints", f"has {len(uv)} frames, the video {seq.n_frames}")
-            out["beam_uv_px"] = uv
-            out["midline_uv_px"] = midline
-            out["glottis_mask"] = read_hle_glottis(labels, out["rig"].camera.image_shape)
-        if out["midline_uv_px"] is None and out["glottis_mask"] is None:
-            if not seq.has("labels"):
-                raise FileFormatError(source, "gt/labels", "missing: no glottis segmentation to take the midline from")
-            out["glottis_mask"] = seq.truth("labels") == LABEL_CODES["glottis"]
+            out.update(_labels_from(Path(labels), rig_used, seq.n_frames))
     return out
 
 
@@ -424,7 +380,7 @@ def reconstruct(
     source: os.PathLike[str] | str,
     out_dir: os.PathLike[str] | str,
     *,
-    labels: str | None = "gt",
+    labels: str | None = None,
     rig: Rig | None = None,
     options: FitOptions | None = None,
     render_frames: list[int] | None = None,

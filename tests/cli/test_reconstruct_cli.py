@@ -24,6 +24,7 @@ def _labels_file(path, n_frames=8, empty_frame=3):
         "2DPoints": np.where(np.isnan(points), None, points).tolist(),
         "Offset": [0, 0],
         "GlottalMidline": [centre.tolist()] * n_frames,
+        "GlottalSegmentation": [[]] * n_frames,
         "RecordedFrameRateHz": 4000.0,
     }
     path.write_text(json.dumps(document))
@@ -48,7 +49,7 @@ def test_reconstruct_labels_json_keeps_every_frame(tmp_path, capsys):
     assert len(rows) == 9
 
 
-def test_reconstruct_without_labels_says_the_labeller_is_missing(tmp_path, capsys):
+def test_reconstruct_without_labels_runs_the_labeller_and_refuses_empty_frames(tmp_path, capsys):
     from vocalgrid.datasets import SequenceWriter
 
     path = tmp_path / "clip.h5"
@@ -56,7 +57,7 @@ def test_reconstruct_without_labels_says_the_labeller_is_missing(tmp_path, capsy
     with SequenceWriter(path, rig=rig, n_frames=1, fps=4000.0) as writer:
         writer.write_frame(0, np.zeros(rig.camera.image_shape, np.uint8))
     assert main(["reconstruct", str(path), "--out", str(tmp_path / "o")]) == 2
-    assert "not available yet" in capsys.readouterr().err
+    assert "empty frames" in capsys.readouterr().err
 
 
 def test_json_labels_need_a_rig(tmp_path, capsys):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from vocalgrid.datasets import FileFormatError
 from vocalgrid.datasets.surfaces import (
-    read_hle_labels,
+    load_inputs,
     read_surfaces,
     write_measurements_csv,
     write_meshes,
@@ -70,20 +70,33 @@ def test_meshes_are_named_by_frame_number(tmp_path, reconstruction):
     assert ply.read_text().startswith("ply\n")
 
 
-def test_hle_labels_with_offset(tmp_path):
+def test_reconstruction_inputs_from_an_hle_labels_file(tmp_path):
+    """An HLE JSON as the source: dots in our beam indexing (Offset added), midline and glottis from it."""
+    from vocalgrid.toolkit.geometry import ParametricLaserProjector, Rig
+
+    hle = hle_rig()
+    rig = Rig(camera=hle.camera, projector=ParametricLaserProjector(
+        grid_shape=(5, 6), origin_mm=hle.projector.origin_mm, R_cam_from_lpu=hle.projector.R_cam_from_lpu, beam_spacing_rad=0.02))
     points = np.full((2, 3, 4, 2), np.nan)
     points[0, 1, 2] = [10.0, 20.0]
-    document = {"2DPoints": np.where(np.isnan(points), None, points).tolist(), "Offset": [2, 1], "GlottalMidline": [[[1, 2], [3, 4]]] * 2}
+    document = {
+        "2DPoints": np.where(np.isnan(points), None, points).tolist(), "Offset": [2, 1],
+        "GlottalMidline": [[[100, 200], [101, 300]]] * 2, "GlottalSegmentation": [[[100, 200], [104, 250], [101, 300]]] * 2,
+    }
     path = tmp_path / "labels.json"
     path.write_text(json.dumps(document))
-    uv, midline = read_hle_labels(path, (5, 6))
+    inputs = load_inputs(path, labels=None, rig=rig)
+    uv = inputs["beam_uv_px"]
     assert uv.shape == (2, 5, 6, 2)
     np.testing.assert_array_equal(uv[0, 3, 3], [10.0, 20.0])
     assert np.isfinite(uv).sum() == 2
-    assert midline.shape == (2, 2, 2)
+    assert inputs["midline_uv_px"].shape == (2, 2, 2) and inputs["glottis_mask"].shape == (2, 512, 256)
+    assert inputs["glottis_mask"][0].any()
+    with pytest.raises(ValueError, match="calibration"):
+        load_inputs(path, labels=None, rig=None)
     path.write_text(json.dumps({"Offset": [0, 0]}))
     with pytest.raises(FileFormatError, match="2DPoints"):
-        read_hle_labels(path, (5, 6))
+        load_inputs(path, labels=None, rig=rig)
 
 
 @pytest.mark.slow

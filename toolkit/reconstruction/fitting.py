@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_limits
 from vocalgrid.toolkit.geometry import Camera
 from vocalgrid.toolkit.vocalfold import M5Profile
 
@@ -645,7 +646,10 @@ def fit_sequence(
 
     folds: dict[str, FoldFit] = {}
     if options.threads > 1:  # the folds are independent; numpy releases the GIL in the heavy parts
-        with ThreadPoolExecutor(max_workers=min(options.threads, len(SIDES)), thread_name_prefix="vocalgrid-fit") as pool:
+        # one BLAS thread per fold thread: BLAS's own threads on top would oversubscribe the cores
+        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(
+            max_workers=min(options.threads, len(SIDES)), thread_name_prefix="vocalgrid-fit"
+        ) as pool:
             futures = {name: pool.submit(one_fold, name, side) for name, side in SIDES.items()}
             for name, future in futures.items():
                 folds[name] = future.result()
