@@ -62,6 +62,13 @@ def provenance(*, seed: int | None = None, spec: Any = None, extra: dict[str, An
     return record
 
 
+def _default_file_mode() -> int:
+    """The mode a plain ``open(..., "w")`` would give a new file (0o666 minus the umask)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 @contextmanager
 def atomic_write(path: os.PathLike[str] | str, mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path``; on success rename it over ``path``, on error remove it.
@@ -80,6 +87,7 @@ def atomic_write(path: os.PathLike[str] | str, mode: str = "w") -> Iterator[IO[A
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(handle.name, _default_file_mode())  # temporary files are private (0600); the result is not
         os.replace(handle.name, target)
     except BaseException:
         Path(handle.name).unlink(missing_ok=True)
@@ -97,6 +105,7 @@ def atomic_path(path: os.PathLike[str] | str, write: Callable[[Path], None]) -> 
     os.close(fd)
     try:
         write(Path(tmp))
+        os.chmod(tmp, _default_file_mode())
         os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -111,12 +111,16 @@ def test_convert_refuses_an_hle_export_it_cannot_write_exactly(capsys, tmp_path)
 
 @pytest.mark.slow
 def test_demo_writes_its_files(capsys, tmp_path):
-    status, out, _ = run(capsys, "demo", "--out", str(tmp_path / "demo"), "--frames", "3")
-    assert status == 0 and "wrote:" in out and "file validated: ok" in out
-    for name in ("rig.json", "camera_calibration.json", "laser_calibration.json", "grid_overlay.png", "simulated_frames.png"):
-        assert (tmp_path / "demo" / name).stat().st_size > 0
-    assert len(list((tmp_path / "demo").glob("invivo-hle-*.h5"))) == 1
-    assert len(list((tmp_path / "demo" / "hle-export").glob("*.avi"))) == 1
+    status, out, _ = run(capsys, "demo", "--out", str(tmp_path / "demo"), "--frames", "24")
+    assert status == 0 and "report:" in out and "surface error mean" in out
+    demo = tmp_path / "demo"
+    for name in ("rig.json", "camera_calibration.json", "grid_overlay.png", "simulated_frames.png", "labelled_frames.png",
+                 "labelled_cycle.gif", "labels.h5", "reconstruction/surfaces.h5", "reconstruction/measurements.png"):
+        assert (demo / name).stat().st_size > 0, name
+    page = (demo / "report.html").read_text()
+    assert page.count("<img src=\"data:image/") >= 6 and "L1 grid error" in page and "surface error" in page
+    image = cv2.imread(str(demo / "labelled_frames.png"))
+    assert image.shape == (1024, 1024, 3) and image.std() > 10
 
 
 def test_bench_geometry_json(capsys):
