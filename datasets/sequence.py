@@ -48,7 +48,7 @@ __all__ = [
 ]
 
 SEQUENCE_FORMAT = "vocalgrid.sequence"
-SEQUENCE_FORMAT_VERSION = "1.0.0"
+SEQUENCE_FORMAT_VERSION = "1.1.0"
 
 #: Label codes of ``gt/labels`` (stable: new codes may be added, existing ones never change).
 LABEL_CODES: dict[str, int] = {"background": 0, "glottis": 1, "left_fold": 2, "right_fold": 3, "tissue": 4}
