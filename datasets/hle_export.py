@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
+from vocalgrid.toolkit.segmentation import glottal_midline
 
 from ._files import atomic_path, atomic_write
 from .sequence import LABEL_CODES, SequenceFile
@@ -35,17 +36,11 @@ def glottis_outline_and_midline(glottis: np.ndarray) -> tuple[list[list[float]],
     """
     mask = np.asarray(glottis, dtype=np.uint8)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    nan_line = [[float("nan")] * 2, [float("nan")] * 2]
     if not contours:
-        return [], nan_line
+        return [], np.full((2, 2), np.nan).tolist()
     largest = max(contours, key=cv2.contourArea)
     outline = largest[:, 0, :].astype(float).tolist()
-    rows, cols = np.nonzero(mask)
-    if len(rows) < 2 or rows.min() == rows.max():
-        return outline, nan_line
-    slope, intercept = np.polyfit(rows.astype(float), cols.astype(float), 1)
-    top, bottom = float(rows.min()), float(rows.max())
-    return outline, [[slope * top + intercept, top], [slope * bottom + intercept, bottom]]
+    return outline, glottal_midline(mask).tolist()
 
 
 def hle_labels_document(seq: SequenceFile) -> dict[str, Any]:

@@ -22,6 +22,8 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 from vocalgrid.toolkit.geometry import Camera
 
+from ..segmentation import glottal_midline
+
 __all__ = ["FoldFrames", "align_sequence", "glottal_midline_px", "midlines_from_masks"]
 
 #: Fraction of points kept (closest to the plane) in the second, trimmed plane fit.
@@ -81,15 +83,7 @@ def glottal_midline_px(mask: np.ndarray, *, min_pixels: int = 20) -> tuple[np.nd
         Number of glottis pixels (a confidence weight).
     """
     mask = np.asarray(mask, dtype=bool)
-    if mask.ndim != 2:
-        raise ValueError(f"mask must be a 2-D (H, W) array, got shape {mask.shape}")
-    rows, cols = np.nonzero(mask)
-    nan = np.full((2, 2), np.nan)
-    if len(rows) < max(min_pixels, 2) or rows.min() == rows.max():
-        return nan, len(rows)
-    slope, intercept = np.polyfit(rows.astype(float), cols.astype(float), 1)
-    top, bottom = float(rows.min()), float(rows.max())
-    return np.array([[slope * top + intercept, top], [slope * bottom + intercept, bottom]]), len(rows)
+    return glottal_midline(mask, min_pixels=min_pixels), int(np.count_nonzero(mask))
 
 
 def midlines_from_masks(masks: np.ndarray, *, min_pixels: int = 20) -> tuple[np.ndarray, np.ndarray]:

@@ -248,21 +248,26 @@ def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0, tissue_lev
     return threshold
 
 
-def glottal_midline(mask: np.ndarray) -> np.ndarray:
+def glottal_midline(mask: np.ndarray, *, min_pixels: int = 2) -> np.ndarray:
     """Least-squares midline ``x = m·y + c`` of a glottis mask, between its smallest and largest row.
 
     Parameters
     ----------
     mask : (H, W) bool array
         Glottis pixels of one frame.
+    min_pixels : int
+        Fewer glottis pixels than this (or a single row) give no midline.
 
     Returns
     -------
     (2, 2) float array
-        ``[[x_top, y_top], [x_bottom, y_bottom]]`` px; NaN when the mask spans fewer than two rows.
+        ``[[x_top, y_top], [x_bottom, y_bottom]]`` px; NaN without a midline.
     """
-    rows, cols = np.nonzero(np.asarray(mask, dtype=bool))
-    if rows.size < 2 or rows.min() == rows.max():
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be a 2-D (H, W) array, got shape {mask.shape}")
+    rows, cols = np.nonzero(mask)
+    if rows.size < max(min_pixels, 2) or rows.min() == rows.max():
         return np.full((2, 2), np.nan)
     y = rows.astype(float)
     x = cols.astype(float)
