@@ -40,7 +40,6 @@ from typing import Any
 
 import numpy as np
 from vocalgrid.toolkit.geometry import Rig
-from vocalgrid.toolkit.tracking import label_video
 from vocalgrid.toolkit.reconstruction import (
     FitOptions,
     Measurements,
@@ -50,10 +49,12 @@ from vocalgrid.toolkit.reconstruction import (
     fit_sequence,
     measure,
 )
+from vocalgrid.toolkit.tracking import label_video
 
 from ._files import FileFormatError, atomic_path, atomic_write, parse_format_version, provenance
-from .hle_dataset import read_manual_labels
+from .hle_dataset import HLE_CAMERA_FILE, HLE_LASER_FILE, find_hle_calibration, hle_rig, read_manual_labels
 from .labels import LABELS_FORMAT, read_labels
+from .rig_files import DEFAULT_IMAGE_SIZE_PX
 from .sequence import LABEL_CODES, SequenceFile
 from .video import open_video
 
@@ -333,11 +334,23 @@ def _run_labeller(frames: np.ndarray, rig: Rig) -> dict[str, Any]:
     return {"beam_uv_px": result.tracks.uv_px, "midline_uv_px": result.segmentation.midline_px, "glottis_mask": result.segmentation.masks}
 
 
+def _calibration_beside(source: Path, image_shape: tuple[int, int]) -> Rig:
+    """The HLE calibration pair next to ``source`` (the HLE dataset layout), or a clear error."""
+    found = find_hle_calibration(source)
+    if found is None:
+        raise ValueError(
+            f"{source} carries no calibration and no {HLE_CAMERA_FILE} + {HLE_LASER_FILE} lies in its folder or "
+            "the two above: give --rig (or --camera and --laser)"
+        )
+    return hle_rig(*found, image_shape)
+
+
 def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig | None) -> dict[str, Any]:
     """Rig, fps, dot labels and glottis input of a reconstruction.
 
     ``source`` is a sequence file (rig and fps from the file), a labels file (our HDF5, which holds its rig,
-    or an HLE JSON, which needs ``rig``), or a video (``.avi`` / ``.mp4`` / PNG folder; needs ``rig``).
+    or an HLE JSON), or a video (``.avi`` / ``.mp4`` / PNG folder). Without ``rig``, files without a
+    calibration use the HLE pair found beside them (the HLE dataset layout).
     ``labels``: ``"gt"`` (a simulated sequence's true dots), a labels file (HLE JSON or our HDF5), or None:
     run our labeller (:func:`vocalgrid.toolkit.tracking.label_video`) on the video. The glottal midline and
     masks come with the labels (the labeller's segmentation, the file's ``GlottalMidline`` /
@@ -351,15 +364,13 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
         if kind == "labels":
             stored = read_labels(source)
             return {"rig": rig or stored.rig, "fps": stored.fps or _DEFAULT_FPS, **_labels_from(source, rig or stored.rig, None)}
-        if rig is None:
-            raise ValueError("an HLE labels JSON carries no calibration: give --rig (or --camera and --laser)")
+        rig = rig or _calibration_beside(source, (DEFAULT_IMAGE_SIZE_PX[1], DEFAULT_IMAGE_SIZE_PX[0]))
         return {"rig": rig, "fps": _DEFAULT_FPS, **_labels_from(source, rig, None)}
     if kind == "video":
-        if rig is None:
-            raise ValueError(f"{source} holds no calibration: give --rig (or --camera and --laser)")
         if labels == "gt":
             raise ValueError("--labels gt needs a simulated sequence file (.h5) with ground truth")
         video = open_video(source)
+        rig = rig or _calibration_beside(source, video.frames.shape[1:])
         found = _run_labeller(video.frames, rig) if labels is None else _labels_from(Path(labels), rig, len(video.frames))
         return {"rig": rig, "fps": video.fps or _DEFAULT_FPS, **found}
     with SequenceFile(source) as seq:

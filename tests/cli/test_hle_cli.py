@@ -42,6 +42,16 @@ def test_label_finds_the_shared_calibration(hle, tmp_path, capsys):
     assert np.nanmax(np.linalg.norm(uv - truth, axis=-1)[labelled]) < 1.0  # every label is its true beam
 
 
+def test_reconstruct_runs_directly_on_the_hle_layout(hle, tmp_path, capsys):
+    """No rig options: the shared calibration is found beside the video; the labeller provides the dots."""
+    root, _ = hle
+    out = tmp_path / "recon"
+    assert main(["reconstruct", str(root / "TT" / "TT.avi"), "--out", str(out), "--no-pictures", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["frames"] > 0 and report["fitted"] > 0
+    assert (out / "surfaces.h5").is_file() and (out / "measurements.csv").is_file()
+
+
 def test_label_without_any_calibration_says_what_to_give(hle, tmp_path, capsys):
     root, _ = hle
     lonely = tmp_path / "a" / "b" / "c"
