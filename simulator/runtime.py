@@ -85,20 +85,22 @@ _INSTALL_HINT = (
     f"shared library of version {MIN_LLVM_MAJOR} or newer before starting Python."
 )
 
+# Run in a throw-away interpreter (a bad library must not touch this process); it answers on stdout.
 _PROBE_SOURCE = """
 import ctypes, sys
+say = lambda *words: sys.stdout.write(" ".join(map(str, words)) + "\\n")
 try:
     lib = ctypes.CDLL(sys.argv[1])
 except OSError as error:
-    print("load-error", str(error).replace("\\n", " "))
+    say("load-error", str(error).replace("\\n", " "))
     raise SystemExit(0)
 get_version = getattr(lib, "LLVMGetVersion", None)
 if get_version is None:
-    print("no-LLVMGetVersion")
+    say("no-LLVMGetVersion")
 else:
     major, minor, patch = ctypes.c_uint(), ctypes.c_uint(), ctypes.c_uint()
     get_version(ctypes.byref(major), ctypes.byref(minor), ctypes.byref(patch))
-    print("version", major.value, minor.value, patch.value)
+    say("version", major.value, minor.value, patch.value)
 """
 _PROBE_TIMEOUT_S = 60.0
 
