@@ -113,11 +113,33 @@ class RayTable:
         k1, k2, p1, p2, k3 = self._k
         cam = self.camera
         with np.errstate(divide="ignore", invalid="ignore"):
-            a = x / z
-            b = y / z
-        r2 = a * a + b * b
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            inverse_z = 1.0 / z
+        a = x * inverse_z
+        b = y * inverse_z
+        aa = a * a
+        bb = b * b
+        r2 = aa + bb
+        radial = r2 * k3  # Horner: 1 + r2 (k1 + r2 (k2 + r2 k3)), in place
+        radial += k2
+        radial *= r2
+        radial += k1
+        radial *= r2
+        radial += 1.0
         ab = a * b
-        xd = a * radial + 2.0 * p1 * ab + p2 * (r2 + 2.0 * a * a)
-        yd = b * radial + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * ab
-        return cam.fx_px * xd + cam.cx_px, cam.fy_px * yd + cam.cy_px
+        # xd = a·radial + 2 p1 ab + p2 (r2 + 2 a²);  yd = b·radial + p1 (r2 + 2 b²) + 2 p2 ab
+        aa *= 2.0
+        aa += r2
+        bb *= 2.0
+        bb += r2
+        xd = a * radial
+        xd += aa * p2
+        yd = b * radial
+        yd += bb * p1
+        ab *= 2.0
+        xd += ab * p1
+        yd += ab * p2
+        xd *= cam.fx_px
+        xd += cam.cx_px
+        yd *= cam.fy_px
+        yd += cam.cy_px
+        return xd, yd

@@ -486,13 +486,21 @@ class _BeamConstants:
         pz += oz
         gx = s * x
         gx -= px
+        gx *= gx
         gy = s * y
         gy -= py
+        gy *= gy
+        gx += gy
         gz = s - pz
-        np.sqrt(gx * gx + gy * gy + gz * gz, out=gap_out)
+        gz *= gz
+        gx += gz
+        np.sqrt(gx, out=gap_out)
         pu, pv = table.project_xy(px, py, pz)
         pu -= u
+        pu *= pu
         pv -= v
-        np.sqrt(pu * pu + pv * pv, out=residual_out)
+        pv *= pv
+        pu += pv
+        np.sqrt(pu, out=residual_out)
         with np.errstate(invalid="ignore"):
             return (s > 0) & (t > 0) & (pz > 0) & np.isfinite(residual_out)
