@@ -77,31 +77,8 @@ class RayTable:
         index = v0 * self._stride
         index += u0
         below = index + self._stride
-        x, y = self._x, self._y
-        a, b = x[index], x[index + 1]
-        top = b - a
-        top *= fu
-        top += a
-        c, d = x[below], x[below + 1]
-        bottom = d - c
-        bottom *= fu
-        bottom += c
-        bottom -= top
-        bottom *= fv
-        out_x = bottom
-        out_x += top
-        a, b = y[index], y[index + 1]
-        top = b - a
-        top *= fu
-        top += a
-        c, d = y[below], y[below + 1]
-        bottom = d - c
-        bottom *= fu
-        bottom += c
-        bottom -= top
-        bottom *= fv
-        out_y = bottom
-        out_y += top
+        out_x = _bilinear(self._x, index, below, fu, fv)
+        out_y = _bilinear(self._y, index, below, fu, fv)
         if checked:
             out_x[~inside] = np.nan
             out_y[~inside] = np.nan
@@ -143,3 +120,20 @@ class RayTable:
         yd *= cam.fy_px
         yd += cam.cy_px
         return xd, yd
+
+
+def _bilinear(table: np.ndarray, index: np.ndarray, below: np.ndarray, fu: np.ndarray, fv: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation in a flattened table: corners ``index``, ``index + 1`` (top row) and ``below``,
+    ``below + 1`` (bottom row), fractions ``fu`` across and ``fv`` down (in place, few temporaries)."""
+    a, b = table[index], table[index + 1]
+    top = b - a
+    top *= fu
+    top += a
+    c, d = table[below], table[below + 1]
+    bottom = d - c
+    bottom *= fu
+    bottom += c
+    bottom -= top
+    bottom *= fv
+    bottom += top
+    return bottom
