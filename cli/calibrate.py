@@ -4,28 +4,17 @@ views, and simulated calibration recordings with known truth."""
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
-import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from vocalgrid.datasets import atomic_write, load_rig, provenance, read_camera, write_hle_pair, write_rig_json
-from vocalgrid.toolkit.calibration import (
-    AXES,
-    BOARD_KINDS,
-    BoardSpec,
-    CalibrationError,
-    IndexHint,
-    LaserView,
-    calibrate_camera_from_images,
-    calibrate_lpu,
-)
+from vocalgrid.datasets import load_rig, read_camera
+from vocalgrid.toolkit.calibration import AXES, BOARD_KINDS, BoardSpec, IndexHint
+from vocalgrid.workflows.calibrate import calibrate_camera_files, calibrate_laser_files, simulate_calibration_files
 
-from ._common import jsonable, print_json
+from ._common import print_json
 
 
 def _squares(text: str) -> tuple[int, int]:
@@ -116,206 +105,69 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 # ------------------------------------------------------------------------------------------------ camera
 
 
-def _read_gray(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise ValueError(f"{path}: not a readable image")
-    return image
-
-
-def _report_dir(args: argparse.Namespace) -> Path:
-    return args.report if args.report is not None else args.out.with_name(args.out.stem + "-report")
-
-
 def run_camera(args: argparse.Namespace) -> int:
     board = board_from_args(args)
     print(f"calibrate camera: {len(args.images)} images, {board.kind} {board.squares[0]}x{board.squares[1]} squares of {board.square_mm:g} mm", file=sys.stderr)
-    start = time.perf_counter()
-    images = [_read_gray(p) for p in args.images]
-    result = calibrate_camera_from_images(images, board, names=[p.name for p in args.images], fix_k3=args.fix_k3)
-    seconds = time.perf_counter() - start
-    cam = result.camera
-    document = {
-        "Intrinsic": cam.K.tolist(),
-        "DistortionCoefficients": list(cam.distortion),
-        "ImageSize": list(cam.image_size_px),
-    }
-    with atomic_write(args.out) as handle:
-        json.dump(document, handle, indent=2)
-    report = _report_dir(args)
-    summary = result.summary() | {"seconds": seconds, "out": str(args.out), "report": str(report / "report.md")}
-    _camera_report(report, result, summary)
+    run = calibrate_camera_files(args.images, board, out=args.out, report=args.report, fix_k3=args.fix_k3)
+    for warning in run.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    result, summary = run.result, run.summary
     if args.json:
         print_json(summary)
-    else:
-        print(f"fx {cam.fx_px:.3f} ± {result.std_intrinsics[0]:.3f}  fy {cam.fy_px:.3f} ± {result.std_intrinsics[1]:.3f}  "
-              f"cx {cam.cx_px:.3f} ± {result.std_intrinsics[2]:.3f}  cy {cam.cy_px:.3f} ± {result.std_intrinsics[3]:.3f} px")  # fmt: skip
-        print("distortion k1 k2 p1 p2 k3: " + " ".join(f"{v:.5f}" for v in cam.distortion))
-        print(f"reprojection RMS {result.rms_px:.3f} px over {int(result.kept.sum())} of {len(result.kept)} views"
-              + (f" (rejected: {', '.join(summary['rejected'])})" if summary["rejected"] else ""))  # fmt: skip
-        print(f"image coverage {summary['coverage_fraction']:.0%} of 16-px cells; {seconds:.2f} s")
-        print(f"wrote {args.out}, {report / 'report.md'}")
-    return 0
-
-
-def _camera_report(folder: Path, result, summary: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    folder.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
-    axes[0].imshow(result.coverage, cmap="viridis", extent=(-0.5, result.camera.width_px - 0.5, result.camera.height_px - 0.5, -0.5))
-    axes[0].set_title("corners per 16-px cell")
-    axes[1].bar(range(len(result.view_rms_px)), np.nan_to_num(result.view_rms_px), color=["C0" if k else "C3" for k in result.kept])
-    axes[1].set_title("reprojection RMS per view (px; red = rejected)")
-    fig.tight_layout()
-    fig.savefig(folder / "camera.png", dpi=100)
-    plt.close(fig)
-    lines = ["# Camera calibration", "", "| parameter | value | std |", "|---|---|---|"]
+        return 0
     cam = result.camera
-    values = [cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, *cam.distortion]
-    for name, value, std in zip(("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3"), values, result.std_intrinsics):
-        lines.append(f"| {name} | {value:.6g} | {std:.3g} |")
-    lines += ["", f"Reprojection RMS {result.rms_px:.4f} px; views kept {int(result.kept.sum())} of {len(result.kept)}.", "",
-              "| view | corners | RMS px | kept |", "|---|---|---|---|"]  # fmt: skip
-    for name, n, rms, kept in zip(result.view_names, result.n_corners, result.view_rms_px, result.kept):
-        lines.append(f"| {name} | {n} | {rms:.4f} | {'yes' if kept else 'no'} |")
-    lines += ["", "![coverage and per-view RMS](camera.png)", ""]
-    (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")
-    (folder / "summary.json").write_text(json.dumps(jsonable(summary), indent=2), encoding="utf-8")
+    print(f"fx {cam.fx_px:.3f} ± {result.std_intrinsics[0]:.3f}  fy {cam.fy_px:.3f} ± {result.std_intrinsics[1]:.3f}  "
+          f"cx {cam.cx_px:.3f} ± {result.std_intrinsics[2]:.3f}  cy {cam.cy_px:.3f} ± {result.std_intrinsics[3]:.3f} px")  # fmt: skip
+    print("distortion k1 k2 p1 p2 k3: " + " ".join(f"{v:.5f}" for v in cam.distortion))
+    print(f"reprojection RMS {result.rms_px:.3f} px over {int(result.kept.sum())} of {len(result.kept)} views"
+          + (f" (rejected: {', '.join(summary['rejected'])})" if summary["rejected"] else ""))  # fmt: skip
+    print(f"image coverage {summary['coverage_fraction']:.0%} of 16-px cells; {run.seconds:.2f} s")
+    print(f"wrote {run.out}, {run.report}")
+    return 0
 
 
 # ------------------------------------------------------------------------------------------------ laser
 
 
-def read_views(folder: Path) -> list[LaserView]:
-    """The views of a folder: ``NAME_board.png`` + ``NAME_laser.png`` pairs, or single ``NAME.png`` images."""
-    if not folder.is_dir():
-        raise ValueError(f"{folder}: not a folder of views")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".tif", ".tiff", ".bmp", ".jpg"))
-    views = []
-    for path in files:
-        stem = path.stem
-        if stem.endswith("_laser"):
-            if not path.with_name(stem[:-6] + "_board" + path.suffix).exists():
-                raise ValueError(f"{path}: laser image without its board image {stem[:-6]}_board{path.suffix}")
-            continue
-        if stem.endswith("_board"):
-            laser = path.with_name(stem[:-6] + "_laser" + path.suffix)
-            if not laser.exists():
-                raise ValueError(f"{path}: board image without its laser image {laser.name}")
-            views.append(LaserView(name=stem[:-6], board_image=_read_gray(path), laser_image=_read_gray(laser)))
-        else:
-            views.append(LaserView(name=stem, board_image=_read_gray(path)))
-    return views
-
-
 def run_laser(args: argparse.Namespace) -> int:
     board = board_from_args(args)
     camera = read_camera(args.camera) if args.camera is not None else load_rig(args.rig).camera
-    views = read_views(args.views)
-    print(f"calibrate laser: {len(views)} views in {args.views}, grid {args.grid[0]}x{args.grid[1]}, {board.kind} board", file=sys.stderr)
-    start = time.perf_counter()
-    result = calibrate_lpu(views, camera, board, args.grid, axes=args.axes, hint=args.hint, centring=args.centring)
-    seconds = time.perf_counter() - start
-    record = provenance(extra={"calibration": {"views": [v.name for v in result.views], "seconds": seconds}})
-    write_rig_json(result.rig, args.out, provenance_record=record)
-    lines_path = args.out.with_name(args.out.stem + "-beam-lines.json")
-    write_rig_json(result.rig_beam_lines, lines_path, provenance_record=record)
-    hle_error = None
-    if args.hle is not None:
-        try:
-            write_hle_pair(result.rig, args.hle / "camera_calibration.json", args.hle / "laser_calibration.json")
-        except ValueError as error:  # e.g. a symmetric centring: the rest is written, the run still fails
-            hle_error = f"HLE pair not written: {error}"
-    report = _report_dir(args)
-    summary = result.summary() | {"seconds": seconds, "out": str(args.out), "beam_lines": str(lines_path), "report": str(report / "report.md")}
-    _laser_report(report, result, summary)
+    print(f"calibrate laser: views in {args.views}, grid {args.grid[0]}x{args.grid[1]}, {board.kind} board", file=sys.stderr)
+    run = calibrate_laser_files(args.views, camera=camera, board=board, grid_shape=args.grid, out=args.out, axes=args.axes,
+                                hint=args.hint, centring=args.centring, hle=args.hle, report=args.report)  # fmt: skip
+    for warning in run.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    result, summary = run.result, run.summary
     if args.json:
         print_json(summary)
     else:
         p = result.parametric
-        print(f"views used {len(result.views)} of {len(views)}" + (f"; rejected: {result.rejected_views}" if result.rejected_views else ""))
+        print(f"views used {len(result.views)} of {run.n_views}" + (f"; rejected: {result.rejected_views}" if result.rejected_views else ""))
         print(f"origin {np.round(p.projector.origin_mm, 4).tolist()} mm ± {np.round(p.std_origin_mm, 4).tolist()}")
         print(f"alpha {math.degrees(p.projector.beam_spacing_rad):.5f}° ± {math.degrees(p.std_beam_spacing_rad):.5f}°, centring {p.projector.centring}, "
               f"central axis {np.round(p.projector.central_axis, 5).tolist()}")  # fmt: skip
         print(f"point-to-ray RMS {p.rms_mm:.4f} mm (per beam median {summary['beam_rms_mm_median']:.4f}, max {summary['beam_rms_mm_max']:.4f}); "
               f"origin spread of the free lines RMS {summary['origin_spread_mm_rms']:.3f} mm")  # fmt: skip
         rms = [v.reprojection_rms_px for v in result.views]
-        print(f"board reprojection RMS per view: median {np.median(rms):.3f}, max {np.max(rms):.3f} px; {seconds:.2f} s")
-        print(f"wrote {args.out}, {lines_path}" + (f", {args.hle}/" if args.hle and not hle_error else "") + f", {report / 'report.md'}")
-    if hle_error:
-        print(f"vocalgrid calibrate: error: {hle_error}", file=sys.stderr)
+        print(f"board reprojection RMS per view: median {np.median(rms):.3f}, max {np.max(rms):.3f} px; {run.seconds:.2f} s")
+        print(f"wrote {run.out}, {run.beam_lines}" + (f", {run.hle}/" if run.hle else "") + f", {run.report}")
+    if run.hle_error:
+        print(f"vocalgrid calibrate: error: {run.hle_error}", file=sys.stderr)
         return 2
     return 0
-
-
-def _laser_report(folder: Path, result, summary: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    folder.mkdir(parents=True, exist_ok=True)
-    nx, ny = result.rig.grid_shape
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.5))
-    image = axes[0].imshow(result.parametric.beam_rms_mm.reshape(nx, ny).T, origin="lower", cmap="magma")
-    axes[0].set_title("point-to-ray RMS per beam (mm)")
-    axes[0].set_xlabel("x")
-    axes[0].set_ylabel("y")
-    fig.colorbar(image, ax=axes[0])
-    cam = result.rig.camera
-    for view, index in zip(result.views, result.beam_index):
-        ok = index >= 0
-        axes[1].plot(view.dots_uv_px[ok, 0], view.dots_uv_px[ok, 1], ".", ms=1.5)
-    axes[1].set_xlim(-0.5, cam.width_px - 0.5)
-    axes[1].set_ylim(cam.height_px - 0.5, -0.5)
-    axes[1].set_aspect("equal")
-    axes[1].set_title("dots used, all views (px)")
-    axes[2].bar(range(len(result.views)), [v.reprojection_rms_px for v in result.views])
-    axes[2].set_title("board reprojection RMS per view (px)")
-    fig.tight_layout()
-    fig.savefig(folder / "laser.png", dpi=100)
-    plt.close(fig)
-    p = result.parametric
-    lines = [
-        "# Camera–LPU calibration", "",
-        f"- views used: {len(result.views)}; rejected: {result.rejected_views or 'none'}",
-        f"- origin: {np.round(p.projector.origin_mm, 5).tolist()} mm (std {np.round(p.std_origin_mm, 5).tolist()})",
-        f"- α: {p.projector.beam_spacing_rad:.8f} rad (std {p.std_beam_spacing_rad:.2e}); centring {p.projector.centring}; mirrored {p.projector.mirrored}",
-        f"- rotation std (rad, about camera x, y, z): {np.round(p.std_rotation_rad, 8).tolist()}",
-        f"- point-to-ray RMS {p.rms_mm:.5f} mm over {p.n_points} hits ({p.n_outliers} outliers dropped); per beam median "
-        f"{summary['beam_rms_mm_median']:.5f}, max {summary['beam_rms_mm_max']:.5f} mm",
-        f"- free lines: {summary['beams_fitted']} of {summary['beams']} beams fitted; origin spread RMS {summary['origin_spread_mm_rms']:.4f} mm, "
-        f"max {summary['origin_spread_mm_max']:.4f} mm", "",
-        "| view | depth mm | board RMS px | dots used | grid index of lattice (0,0) |", "|---|---|---|---|---|",
-    ]  # fmt: skip
-    for view, index, offset in zip(result.views, result.beam_index, result.offsets):
-        lines.append(f"| {view.name} | {view.depth_mm:.2f} | {view.reprojection_rms_px:.4f} | {int((index >= 0).sum())} | {offset} |")
-    lines += ["", "![beam residuals, dot coverage, per-view RMS](laser.png)", ""]
-    (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")
-    (folder / "summary.json").write_text(json.dumps(jsonable(summary), indent=2), encoding="utf-8")
 
 
 # ------------------------------------------------------------------------------------------------ simulate
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    from vocalgrid.simulator.calibration import load_calibration_spec, simulate_calibration
-
-    overrides = {k: v for k, v in (("laser_views", args.laser_views), ("camera_views", args.camera_views), ("seed", args.seed)) if v is not None}
-    spec = load_calibration_spec(args.spec, **overrides)
-    print(f"simulate calibration {spec.name}: {spec.camera_views} camera views, {spec.laser_views} laser views → {args.out}", file=sys.stderr)
-    start = time.perf_counter()
-    result = simulate_calibration(spec, args.out)
-    board = " ".join(spec.board_options())
-    sx, sy = load_rig(spec.rig).grid_shape
-    print(f"wrote {len(result.camera_images)} camera images, {len(result.laser_views)} laser views, {result.truth_rig}, {result.truth} "
-          f"in {time.perf_counter() - start:.1f} s")  # fmt: skip
+    print(f"simulate calibration {args.spec} → {args.out}", file=sys.stderr)
+    run = simulate_calibration_files(args.spec, args.out, laser_views=args.laser_views, camera_views=args.camera_views, seed=args.seed)
+    board = " ".join(run.board_options)
+    sx, sy = run.grid_shape
+    print(f"wrote {len(run.camera_images)} camera images, {len(run.laser_views)} laser views, {run.truth_rig}, {run.truth} in {run.seconds:.1f} s")
     print("next:")
     print(f"  vocalgrid calibrate camera {args.out}/camera/*.png {board} --out {args.out}/camera.json")
     print(f"  vocalgrid calibrate laser {args.out}/views --camera {args.out}/camera.json {board} --grid {sx}x{sy} --out {args.out}/rig.json")
-    print(f"  vocalgrid evaluate calibration --estimated {args.out}/rig.json --truth {result.truth_rig}")
+    print(f"  vocalgrid evaluate calibration --estimated {args.out}/rig.json --truth {run.truth_rig}")
     return 0
