@@ -10,7 +10,7 @@ import argparse
 import importlib
 
 #: The modules that add an ``evaluate`` subcommand (``cli/evaluate_<stage>.py``), in --help order.
-STAGE_MODULES: tuple[str, ...] = ("evaluate_detection", "evaluate_labelling", "evaluate_calibration", "evaluate_reconstruction")
+STAGE_MODULES: tuple[str, ...] = ("evaluate_detection", "evaluate_labelling", "evaluate_calibration", "evaluate_reconstruction", "evaluate_realism")
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:

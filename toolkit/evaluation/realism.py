@@ -1,0 +1,312 @@
+"""Realism statistics of laser-grid frames: how a frame's laser dots, grey levels, highlights and glottis
+look, measured the same way on real recordings and on simulated frames (arrays in, numbers out).
+
+The dot figures follow one recipe (the one the project's real-vs-simulated comparison was made with):
+
+- ``bg`` = 9 × 9 median filter of the frame, ``hp = frame − bg`` (the high-passed frame);
+- for each dot (real frames: detections; simulated frames: the true visible dots), rounded to the nearest
+  pixel: ``peak`` = max of ``hp`` in the 3 × 3 pixels around the centre; **contrast** = ``peak ÷ bg`` at the
+  centre (dots on an unlit background, ``bg ≤ 0``, are left out of it);
+- **noise** = 1.4826 × median absolute deviation of ``hp`` over the whole frame;
+  **peak ÷ noise** = median peak ÷ noise;
+- **σ** = √(second moment ÷ 2) of ``max(hp, 0)`` in the 5 × 5 window around the dot (the central second
+  moment about the window's intensity centroid, summed over both axes: 2σ² for a round Gaussian);
+- every figure is the median over the frame's dots.
+
+Also: the median nearest-neighbour distance between the dots, the grey-level histogram of the lit part
+of the frame (pixels with ``bg ≥ lit_level``), the density of specular highlights (connected blobs of
+pixels at least ``highlight_above_bg`` grey levels above the local background, per 10 000 lit pixels)
+and, when a glottis mask is given, the glottis's length ÷ width (axes of the moment ellipse of its largest
+connected part).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "DotStatistics",
+    "FrameRealism",
+    "GlottisShape",
+    "RealismSummary",
+    "dot_statistics",
+    "frame_realism",
+    "glottis_shape",
+    "grey_histogram",
+    "highlight_density",
+    "local_background",
+    "summarize_realism",
+    "STATISTICS",
+]
+
+_MAD_TO_SIGMA = 1.4826
+
+#: The scalar statistics of a :class:`FrameRealism`, in table order: (attribute, short label, unit).
+STATISTICS: tuple[tuple[str, str, str], ...] = (
+    ("contrast", "dot contrast (peak ÷ bg)", ""),
+    ("peak_over_noise", "peak ÷ noise", ""),
+    ("sigma_px", "dot σ", "px"),
+    ("peak_dn", "dot peak above bg", "DN"),
+    ("noise_dn", "noise (robust, high-passed)", "DN"),
+    ("spacing_px", "nearest-neighbour spacing", "px"),
+    ("mean_grey", "mean grey level", "DN"),
+    ("median_lit_grey", "median grey of lit pixels", "DN"),
+    ("highlights_per_10k", "highlights per 10 000 lit px", ""),
+    ("glottis_length_over_width", "glottis length ÷ width", ""),
+)
+
+
+def _as_frame(frame: np.ndarray) -> np.ndarray:
+    array = np.asarray(frame)
+    if array.ndim == 3 and array.shape[2] in (3, 4):  # colour (OpenCV BGR order): to grey
+        array = cv2.cvtColor(np.ascontiguousarray(array[..., :3]), cv2.COLOR_BGR2GRAY)
+    if array.ndim != 2 or array.size == 0:
+        raise ValueError(f"frame must be a 2-D image frame[row, col], got shape {array.shape}")
+    return array.astype(np.float32)
+
+
+def _as_uv(uv_px: np.ndarray) -> np.ndarray:
+    uv = np.asarray(uv_px, dtype=float)
+    if uv.size == 0:
+        return np.zeros((0, 2))
+    if uv.shape[-1] != 2:
+        raise ValueError(f"uv_px must have shape (..., 2), got {uv.shape}")
+    uv = uv.reshape(-1, 2)
+    return uv[np.all(np.isfinite(uv), axis=1)]
+
+
+def local_background(frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(bg, hp)``: the 9 × 9 median of the frame (edges replicated) and ``frame − bg``, float32."""
+    image = _as_frame(frame)
+    bg = ndimage.median_filter(image, size=9, mode="nearest")
+    return bg, image - bg
+
+
+@dataclass(frozen=True)
+class DotStatistics:
+    """Per-dot figures of one frame (arrays over the dots that lie far enough inside the frame).
+
+    Attributes
+    ----------
+    uv_px : (M, 2)
+        The dots measured.
+    peak_dn, background_dn, sigma_px : (M,)
+        Peak of ``hp`` near the dot, ``bg`` at its centre and its σ.
+    noise_dn : float
+        Robust noise of the high-passed frame.
+    """
+
+    uv_px: np.ndarray
+    peak_dn: np.ndarray
+    background_dn: np.ndarray
+    sigma_px: np.ndarray
+    noise_dn: float
+
+    @property
+    def contrast(self) -> np.ndarray:
+        """``peak ÷ bg`` of the dots on a lit background (``bg > 0``)."""
+        lit = self.background_dn > 0
+        return self.peak_dn[lit] / self.background_dn[lit]
+
+
+def dot_statistics(frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np.ndarray, np.ndarray] | None = None) -> DotStatistics:
+    """Peak, background and σ of every dot at ``uv_px`` (M, 2) in ``frame``, and the frame's noise.
+
+    Dots whose rounded centre lies within 2 px of the border are left out (the 5 × 5 window must fit).
+    ``background`` may pass a precomputed :func:`local_background`.
+    """
+    image = _as_frame(frame)
+    bg, hp = local_background(image) if background is None else background
+    noise = float(_MAD_TO_SIGMA * np.median(np.abs(hp - np.median(hp))))
+    uv = _as_uv(uv_px)
+    height, width = image.shape
+    cols = np.rint(uv[:, 0]).astype(int)
+    rows = np.rint(uv[:, 1]).astype(int)
+    keep = (cols >= 2) & (cols < width - 2) & (rows >= 2) & (rows < height - 2)
+    uv, cols, rows = uv[keep], cols[keep], rows[keep]
+    offsets = np.arange(-2, 3)
+    window_rows = rows[:, None, None] + offsets[None, :, None]
+    window_cols = cols[:, None, None] + offsets[None, None, :]
+    windows = hp[window_rows, window_cols]  # (M, 5, 5)
+    peak = windows[:, 1:4, 1:4].reshape(len(uv), -1).max(axis=1) if len(uv) else np.zeros(0)
+    weights = np.maximum(windows, 0.0).astype(np.float64)
+    total = weights.sum(axis=(1, 2))
+    dr, dc = np.meshgrid(offsets, offsets, indexing="ij")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_r = (weights * dr).sum(axis=(1, 2)) / total
+        mean_c = (weights * dc).sum(axis=(1, 2)) / total
+        second = (weights * ((dr - mean_r[:, None, None]) ** 2 + (dc - mean_c[:, None, None]) ** 2)).sum(axis=(1, 2)) / total
+    sigma = np.where(total > 0, np.sqrt(second / 2.0), np.nan)
+    return DotStatistics(
+        uv_px=uv,
+        peak_dn=peak.astype(np.float64),
+        background_dn=bg[rows, cols].astype(np.float64),
+        sigma_px=sigma,
+        noise_dn=noise,
+    )
+
+
+def grey_histogram(frame: np.ndarray, *, lit: np.ndarray | None = None, bins: int = 16, max_dn: float = 256.0) -> np.ndarray:
+    """Fraction of the (lit) pixels in each of ``bins`` equal grey-level bins over ``[0, max_dn)``; sums to 1."""
+    image = _as_frame(frame)
+    values = image[lit] if lit is not None else image.ravel()
+    counts, _ = np.histogram(values, bins=bins, range=(0.0, max_dn))
+    return counts / max(1, counts.sum())
+
+
+def highlight_density(hp: np.ndarray, lit: np.ndarray, *, above_bg_dn: float = 50.0) -> float:
+    """Specular highlights per 10 000 lit pixels: connected blobs (8-connected) of ``hp ≥ above_bg_dn``."""
+    bright = (np.asarray(hp) >= above_bg_dn) & lit
+    _, count = ndimage.label(bright, structure=np.ones((3, 3)))
+    n_lit = int(np.count_nonzero(lit))
+    return 1e4 * count / n_lit if n_lit else math.nan
+
+
+@dataclass(frozen=True)
+class GlottisShape:
+    """The glottis's extent: full axes of the moment ellipse of its largest connected part (px)."""
+
+    area_px: int
+    length_px: float
+    width_px: float
+
+    @property
+    def length_over_width(self) -> float:
+        return self.length_px / self.width_px if self.width_px > 0 else math.inf
+
+
+def glottis_shape(mask: np.ndarray, *, min_area_px: int = 20) -> GlottisShape | None:
+    """Length and width of the largest connected part of a glottis ``mask`` (None when it is too small)."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
+    labels, count = ndimage.label(mask)
+    if count == 0:
+        return None
+    sizes = np.bincount(labels.ravel())[1:]
+    largest = int(np.argmax(sizes)) + 1
+    if sizes[largest - 1] < min_area_px:
+        return None
+    rows, cols = np.nonzero(labels == largest)
+    cov = np.cov(np.stack([cols, rows]).astype(float)) + np.eye(2) / 12.0  # + a pixel's own spread
+    small, large = np.linalg.eigvalsh(cov)
+    return GlottisShape(area_px=int(len(rows)), length_px=4.0 * math.sqrt(large), width_px=4.0 * math.sqrt(max(small, 0.0)))
+
+
+@dataclass(frozen=True)
+class FrameRealism:
+    """The realism statistics of one frame (NaN where a figure is undefined, e.g. no dots, no glottis)."""
+
+    n_dots: int
+    contrast: float
+    peak_over_noise: float
+    sigma_px: float
+    peak_dn: float
+    noise_dn: float
+    spacing_px: float
+    mean_grey: float
+    median_lit_grey: float
+    highlights_per_10k: float
+    glottis_length_over_width: float
+    histogram: tuple[float, ...] = field(default=())
+
+    def as_dict(self) -> dict[str, float | int | list[float]]:
+        out: dict[str, float | int | list[float]] = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "histogram"}
+        out["histogram"] = list(self.histogram)
+        return out
+
+
+def _median(values: np.ndarray) -> float:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(np.median(values)) if values.size else math.nan
+
+
+def frame_realism(
+    frame: np.ndarray,
+    uv_px: np.ndarray,
+    *,
+    glottis_mask: np.ndarray | None = None,
+    lit_level_dn: float = 5.0,
+    highlight_above_bg_dn: float = 50.0,
+    bins: int = 16,
+) -> FrameRealism:
+    """All realism statistics of one frame with its dots at ``uv_px`` (M, 2) (see the module docstring).
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        Grey levels (0–255), or a colour image (converted to grey).
+    uv_px : (M, 2) array
+        Dot centres (u, v) = (column, row); NaN rows are ignored.
+    glottis_mask : (H, W) bool array, optional
+        Where the glottis is; its length ÷ width is reported when it is visible (≥ 20 px).
+    lit_level_dn : float
+        Pixels whose local background reaches this are *lit* (inside the endoscope's field, not black).
+    highlight_above_bg_dn : float
+        How far above the local background a pixel must be to count as a specular highlight.
+    bins : int
+        Bins of the grey-level histogram over 0–256.
+    """
+    image = _as_frame(frame)
+    bg, hp = local_background(image)
+    dots = dot_statistics(image, uv_px, background=(bg, hp))
+    lit = bg >= lit_level_dn
+    uv = _as_uv(uv_px)
+    if len(uv) >= 2:
+        distance, _ = cKDTree(uv).query(uv, k=2)
+        spacing = _median(distance[:, 1])
+    else:
+        spacing = math.nan
+    peak = _median(dots.peak_dn)
+    shape = glottis_shape(glottis_mask) if glottis_mask is not None else None
+    return FrameRealism(
+        n_dots=len(dots.peak_dn),
+        contrast=_median(dots.contrast),
+        peak_over_noise=peak / dots.noise_dn if dots.noise_dn > 0 else math.nan,
+        sigma_px=_median(dots.sigma_px),
+        peak_dn=peak,
+        noise_dn=dots.noise_dn,
+        spacing_px=spacing,
+        mean_grey=float(image.mean()),
+        median_lit_grey=_median(image[lit]),
+        highlights_per_10k=highlight_density(hp, lit, above_bg_dn=highlight_above_bg_dn),
+        glottis_length_over_width=shape.length_over_width if shape is not None else math.nan,
+        histogram=tuple(float(v) for v in grey_histogram(image, lit=lit, bins=bins)),
+    )
+
+
+@dataclass(frozen=True)
+class RealismSummary:
+    """Range (min, median, max) of each statistic over a set of frames, NaNs left out."""
+
+    n_frames: int
+    low: dict[str, float]
+    median: dict[str, float]
+    high: dict[str, float]
+
+    def inside(self, other: RealismSummary, name: str) -> bool | None:
+        """Whether this set's median of ``name`` lies within ``other``'s [low, high] (None if undefined)."""
+        value, low, high = self.median[name], other.low[name], other.high[name]
+        if not all(math.isfinite(v) for v in (value, low, high)):
+            return None
+        return bool(low <= value <= high)
+
+
+def summarize_realism(frames: Sequence[FrameRealism]) -> RealismSummary:
+    """Min, median and max of every scalar statistic over ``frames``."""
+    low, median, high = {}, {}, {}
+    for name, _, _ in STATISTICS:
+        values = np.array([getattr(f, name) for f in frames], dtype=float)
+        values = values[np.isfinite(values)]
+        low[name] = float(values.min()) if values.size else math.nan
+        median[name] = float(np.median(values)) if values.size else math.nan
+        high[name] = float(values.max()) if values.size else math.nan
+    return RealismSummary(n_frames=len(frames), low=low, median=median, high=high)
