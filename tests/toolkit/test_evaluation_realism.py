@@ -28,7 +28,10 @@ def test_contrast_peak_spacing_and_sigma_of_clean_dots():
     assert stats.contrast == pytest.approx(15.0 / 60.0, rel=0.01)  # bg: the median includes faint tails
     assert stats.peak_dn == pytest.approx(15.0, rel=0.01)
     assert stats.spacing_px == pytest.approx(9.0)
-    assert stats.sigma_px == pytest.approx(1.1, rel=0.06)  # the 5 × 5 window trims the tails a little
+    # the 5 × 5 window trims the tails: a sampled Gaussian of σ 1.1 has √(moment / 2) = 1.02 there
+    r, c = np.mgrid[-2:3, -2:3]
+    w = np.exp(-(r**2 + c**2) / (2 * 1.1**2))
+    assert stats.sigma_px == pytest.approx(math.sqrt((w * (r**2 + c**2)).sum() / w.sum() / 2), rel=0.01)
     assert stats.mean_grey == pytest.approx(frame.mean())
 
 
