@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 from typing import Any
 
-import numpy as np
-
 from vocalgrid.datasets import load_rig
+from vocalgrid.datasets._files import dumps_json, jsonable  # noqa: F401  (jsonable: for the subcommands)
 from vocalgrid.toolkit.geometry import RIG_PRESETS, Rig
 
 
@@ -57,23 +54,6 @@ def parse_size(text: str) -> tuple[int, int]:
     return width, height
 
 
-def jsonable(value: Any) -> Any:
-    """Convert numpy values to JSON types; NaN and infinity become ``null``."""
-    if isinstance(value, dict):
-        return {k: jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, (np.bool_,)):
-        return bool(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    return value
-
-
 def print_json(value: Any) -> None:
-    json.dump(jsonable(value), sys.stdout, indent=2, allow_nan=False)
-    sys.stdout.write("\n")
+    """Print ``value`` as strict JSON (the datasets' one NaN rule: NaN → null)."""
+    sys.stdout.write(dumps_json(value) + "\n")

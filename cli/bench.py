@@ -91,7 +91,7 @@ def bench_label(args: argparse.Namespace) -> dict[str, float]:
     from pathlib import Path
 
     from vocalgrid.datasets.labels import write_labels
-    from vocalgrid.datasets.synthetic_video import synthetic_laser_video
+    from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
     from vocalgrid.toolkit.detection import detect_dots
     from vocalgrid.toolkit.labelling import label_frame
     from vocalgrid.toolkit.segmentation import segment_glottis

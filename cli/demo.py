@@ -55,8 +55,8 @@ def _overlay(frame: np.ndarray, uv_px: np.ndarray, glottis: np.ndarray, grid_sha
 
 def run_demo(args: argparse.Namespace) -> int:
     from vocalgrid.datasets import read_sequence
-    from vocalgrid.datasets.pipeline import run_chain
-    from vocalgrid.datasets.report import Heading, Paragraph, Picture, Table, write_html_report
+    from vocalgrid.workflows.chain import run_chain
+    from vocalgrid.workflows.report import Heading, Paragraph, Picture, Table, write_html_report
     from vocalgrid.simulator.generate import simulate_sequence
     from vocalgrid.simulator.spec import load_benchmark
 

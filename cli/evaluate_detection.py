@@ -22,7 +22,7 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vocalgrid.datasets.detection_eval import evaluate_detection
+    from vocalgrid.workflows.evaluate_detection import evaluate_detection
 
     files = sorted(f for p in args.paths for f in ([*sorted(p.glob("*.h5"))] if p.is_dir() else [p]))
     if not files:

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from vocalgrid.datasets import atomic_write, provenance
-from vocalgrid.datasets.evaluation import (
+from vocalgrid.workflows.evaluate_labelling import (
     HLE_LABELLING_INPUTS,
     LABELLING_INPUTS,
     benchmark_files,

@@ -3,7 +3,7 @@
 Point-to-surface distances from the fitted to the true surface and back (mean, median, P95, Hausdorff),
 the Chamfer distance (sum of the two one-sided mean unsquared point-to-surface distances), per-dot
 triangulation error by depth, and the error of each measurement. The compared region is the part of the
-true surface the camera sees and the laser grid samples (see ``vocalgrid.datasets.reconstruction_eval``).
+true surface the camera sees and the laser grid samples (see ``vocalgrid.workflows.evaluate_reconstruction``).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
-    from vocalgrid.datasets.reconstruction_eval import evaluate_reconstruction
+    from vocalgrid.workflows.evaluate_reconstruction import evaluate_reconstruction
 
     report = evaluate_reconstruction(args.pred, args.gt, frame_step=args.frame_step, support_factor=args.support_factor)
     if args.json:

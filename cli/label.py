@@ -60,7 +60,7 @@ def run_label(args: argparse.Namespace) -> int:
             HLE_CAMERA_FILE,
             HLE_LASER_FILE,
             find_hle_calibration,
-            hle_rig,
+            read_hle_rig,
         )
 
         found = find_hle_calibration(args.video)
@@ -69,7 +69,7 @@ def run_label(args: argparse.Namespace) -> int:
                 f"{args.video} stores no rig and no {HLE_CAMERA_FILE} + {HLE_LASER_FILE} lies in its folder or the two above: "
                 "give --rig RIG or --camera CAM --laser LASER"
             )
-        rig, rig_source = hle_rig(*found, video.frames.shape[1:]), f"{found[0]} + {found[1].name} (found beside the video)"
+        rig, rig_source = read_hle_rig(*found, video.frames.shape[1:]), f"{found[0]} + {found[1].name} (found beside the video)"
     n_frames = len(video.frames)
     if not args.json:
         print(f"vocalgrid label {args.video}: {n_frames} frames, rig {rig_source} (grid {rig.grid_shape[0]}x{rig.grid_shape[1]}), method {args.method}", file=sys.stderr)

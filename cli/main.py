@@ -12,6 +12,7 @@ import sys
 from collections.abc import Sequence
 
 from vocalgrid.datasets import FileFormatError
+from vocalgrid.datasets.hle_dataset import RigNotFoundError
 
 from . import bench, calibrate, dataset, demo, evaluate, export, label, reconstruct, rig, simulate
 
@@ -50,6 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.run(args) or 0)
+    except RigNotFoundError as error:
+        print(f"vocalgrid {args.command}: error: {error}: give --rig RIG (file or preset), or --camera CAM --laser LASER", file=sys.stderr)
+        return 2
     except (FileFormatError, ValueError) as error:
         print(f"vocalgrid {args.command}: error: {error}", file=sys.stderr)
         return 2

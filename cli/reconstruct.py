@@ -47,7 +47,7 @@ def _net(text: str) -> tuple[int, int]:
 
 
 def run_reconstruct(args: argparse.Namespace) -> int:
-    from vocalgrid.datasets.surfaces import reconstruct
+    from vocalgrid.workflows.reconstruct import reconstruct
 
     rig = None
     if args.rig is not None or args.camera is not None or args.laser is not None:

@@ -1,7 +1,6 @@
 """vocalgrid.datasets: every file format (rig JSON, HLE JSON, MATLAB, sequences), with validating readers."""
 
 from ._files import FileFormatError, atomic_path, atomic_write, provenance, read_json_object
-from .sequence import LABEL_CODES, FrameTruth, Sequence, SequenceFile, SequenceWriter, read_sequence, validate_sequence, write_sequence
 from .rig_files import (
     load_rig,
     read_camera,
@@ -14,6 +13,16 @@ from .rig_files import (
     rig_to_dict,
     write_hle_pair,
     write_rig_json,
+)
+from .sequence import (
+    LABEL_CODES,
+    FrameTruth,
+    Sequence,
+    SequenceFile,
+    SequenceWriter,
+    read_sequence,
+    validate_sequence,
+    write_sequence,
 )
 
 __all__ = [

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import shlex
 import sys
@@ -143,21 +144,38 @@ def read_json_object(path: os.PathLike[str] | str) -> dict[str, Any]:
     return data
 
 
-def write_json(path: os.PathLike[str] | str, data: dict[str, Any]) -> None:
-    """Write ``data`` as indented JSON, atomically (NaN is not allowed)."""
-    with atomic_write(path) as handle:
-        json.dump(data, handle, indent=2, allow_nan=False, default=_json_default)
-        handle.write("\n")
-
-
-def _json_default(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """``value`` in plain JSON types: numpy scalars and arrays become numbers and lists, paths strings, and
+    NaN / infinity ``null`` (the one NaN rule of every JSON file we write, except the HLE layout's)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
+        return jsonable(value.tolist())
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
     if isinstance(value, Path):
         return str(value)
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+    return value
+
+
+def dumps_json(data: Any, *, indent: int | None = 2) -> str:
+    """Strict JSON text of ``data`` (see :func:`jsonable`; anything else that JSON cannot hold is an error)."""
+    return json.dumps(jsonable(data), indent=indent, allow_nan=False)
+
+
+def write_json(path: os.PathLike[str] | str, data: Any, *, indent: int | None = 2) -> Path:
+    """Write ``data`` as strict JSON (NaN → ``null``, see :func:`jsonable`), atomically; returns the path."""
+    text = dumps_json(data, indent=indent)
+    with atomic_write(path) as handle:
+        handle.write(text)
+        handle.write("\n")
+    return Path(path)
 
 
 def parse_format_version(path: Path, value: Any, *, supported_major: int) -> tuple[int, int, int]:

@@ -47,9 +47,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.segmentation.outline import glottis_outline, rasterise_polygon
 
 from ._files import FileFormatError, atomic_path, provenance, read_json_object
 from .rig_files import load_rig
@@ -66,9 +66,10 @@ __all__ = [
     "ManualLabels",
     "convert_hle",
     "find_hle_calibration",
-    "hle_rig",
+    "read_hle_rig",
+    "rig_beside",
+    "RigNotFoundError",
     "open_hle_dataset",
-    "rasterise_polygon",
     "read_hle_subject",
     "read_manual_group",
     "read_manual_labels",
@@ -184,7 +185,7 @@ def find_hle_calibration(path: os.PathLike[str] | str, *, levels: int = 3) -> tu
     return None
 
 
-def hle_rig(camera: os.PathLike[str] | str, laser: os.PathLike[str] | str, image_shape: tuple[int, int]) -> Rig:
+def read_hle_rig(camera: os.PathLike[str] | str, laser: os.PathLike[str] | str, image_shape: tuple[int, int]) -> Rig:
     """The rig of an HLE calibration pair for frames of ``image_shape`` (H, W).
 
     The HLE camera file stores no image size, so the frames give it. A camera file that does state one
@@ -198,6 +199,28 @@ def hle_rig(camera: os.PathLike[str] | str, laser: os.PathLike[str] | str, image
             raise FileFormatError(camera, "ImageSize", f"{document['ImageSize']} (W, H) differs from the video's frames ({width} × {height})")
         return rig
     return load_rig(camera=camera, laser=laser, image_size_px=(width, height))
+
+
+class RigNotFoundError(ValueError):
+    """A recording carries no calibration and none lies beside it: the caller must name a rig."""
+
+
+def rig_beside(source: os.PathLike[str] | str, image_shape: tuple[int, int]) -> tuple[Rig, str]:
+    """The rig of the HLE calibration pair next to ``source`` (the HLE dataset layout, see
+    :func:`find_hle_calibration`) and a description of where it was found.
+
+    Raises
+    ------
+    RigNotFoundError
+        If no pair lies in the source's folder or the two above it.
+    """
+    found = find_hle_calibration(source)
+    if found is None:
+        raise RigNotFoundError(
+            f"{source} carries no calibration and no {HLE_CAMERA_FILE} + {HLE_LASER_FILE} lies in its folder or the "
+            "two above: a rig must be given"
+        )
+    return read_hle_rig(*found, image_shape), f"{found[0]} + {found[1].name} (found beside {Path(source).name})"
 
 
 # ------------------------------------------------------------------------------------------ labels
@@ -267,22 +290,6 @@ def _float_array(path: Path, key: str, value: Any, what: str) -> np.ndarray:
     except (TypeError, ValueError):
         raise FileFormatError(path, key, f"must be {what} of numbers (ragged or non-numeric entries)") from None
     return array
-
-
-def rasterise_polygon(outline_px: np.ndarray, image_shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) bool mask of the pixels whose centres lie inside or on a polygon given as (V, 2) (x, y) px.
-
-    Fewer than three vertices give the pixels on the points / segment (an empty outline an empty mask).
-    """
-    mask = np.zeros(image_shape, np.uint8)
-    outline = np.asarray(outline_px, dtype=float).reshape(-1, 2)
-    if not len(outline):
-        return mask.astype(bool)
-    shift = 8
-    points = np.round(outline * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)
-    cv2.fillPoly(mask, [points], 1, lineType=cv2.LINE_8, shift=shift)
-    cv2.polylines(mask, [points], True, 1, lineType=cv2.LINE_8, shift=shift)
-    return mask.astype(bool)
 
 
 def read_manual_labels(
@@ -487,7 +494,7 @@ def read_hle_subject(
     subject = dataset.subject(name)
     document = _read_labels_json(subject.labels_path)  # a broken labels file fails before the video is decoded
     frames = open_video(subject.video_path, progress=progress).frames
-    rig = hle_rig(dataset.camera_path, dataset.laser_path, frames.shape[1:])
+    rig = read_hle_rig(dataset.camera_path, dataset.laser_path, frames.shape[1:])
     labels = _labels_from_document(subject.labels_path, document, rig.grid_shape, frames.shape[1:], len(frames), point_order, out_of_grid)
     recorded = document.get("RecordedFrameRateHz")
     valid_rate = isinstance(recorded, (int, float)) and not isinstance(recorded, bool) and np.isfinite(recorded) and recorded > 0
@@ -569,9 +576,7 @@ def read_manual_group(path: os.PathLike[str] | str) -> ManualLabels:
             raise FileFormatError(path, f"{MANUAL_GROUP}/beam_xyz_mm", f"must have shape {(n, nx, ny, 3)}, got {xyz.shape}")
         offset = tuple(int(v) for v in np.asarray(group.attrs.get("offset", [0, 0])).ravel()[:2])
     masks = data["labels"] == LABEL_CODES["glottis"]
-    from .hle_export import glottis_outline_and_midline
-
-    outlines = tuple(np.asarray(glottis_outline_and_midline(m)[0], dtype=float).reshape(-1, 2) for m in masks)
+    outlines = tuple(glottis_outline(m) for m in masks)
     return ManualLabels(beam_uv_px=data["beam_uv_px"], beam_xyz_mm=xyz, glottis_masks=masks, glottal_outlines=outlines,
                         glottal_midline_px=data["glottal_midline_px"], offset=offset)  # type: ignore[arg-type]
 

@@ -17,51 +17,64 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from vocalgrid.toolkit.segmentation import glottal_midline
+from vocalgrid.toolkit.segmentation.outline import glottis_outline_and_midline
 
 from ._files import atomic_path, atomic_write
 from .sequence import LABEL_CODES, SequenceFile
 
-__all__ = ["glottis_outline_and_midline", "hle_labels_document", "export_hle"]
+__all__ = ["hle_labels_document", "sequence_hle_document", "write_hle_json", "export_hle"]
 
 #: Frame rate written into exported AVI files (players cannot show 4000 fps; AVI cannot even store it).
 _AVI_PLAYBACK_FPS = 30.0
 
 
-def glottis_outline_and_midline(glottis: np.ndarray) -> tuple[list[list[float]], list[list[float]]]:
-    """Outline polygon of the largest glottis region and its least-squares midline, in (x, y) px.
+def hle_labels_document(
+    beam_uv_px: np.ndarray,
+    beam_xyz_mm: np.ndarray,
+    glottis_masks: np.ndarray,
+    *,
+    fps: float | None = None,
+    midline_px: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The HLE JSON document of per-frame dots and glottis masks: the one place that builds that layout.
 
-    The midline is the line ``x = m·y + c`` fitted to the glottis pixels, between the region's lowest and
-    highest rows (the HLE / Vocal3D definition). Empty lists / NaN endpoints for a closed glottis.
+    ``beam_uv_px`` (F, X, Y, 2) and ``beam_xyz_mm`` (F, X, Y, 3) carry NaN for beams without a dot;
+    ``glottis_masks`` (F, H, W) bool. The outline is the largest glottis region's polygon; the midline is
+    ``midline_px`` (F, 2, 2) when given (a labeller's own), else fitted to each mask.
     """
-    mask = np.asarray(glottis, dtype=np.uint8)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    if not contours:
-        return [], np.full((2, 2), np.nan).tolist()
-    largest = max(contours, key=cv2.contourArea)
-    outline = largest[:, 0, :].astype(float).tolist()
-    return outline, glottal_midline(mask).tolist()
-
-
-def hle_labels_document(seq: SequenceFile) -> dict[str, Any]:
-    """The HLE JSON document of a ground-truth sequence (2-D / 3-D dots, glottis outline and midline)."""
-    uv = seq.truth("beam_uv_px")
-    xyz = seq.truth("beam_xyz_mm").copy()
-    visible = seq.truth("beam_visible")
-    xyz[~visible] = np.nan
+    n_frames = len(beam_uv_px)
     outlines, midlines = [], []
-    for f in range(seq.n_frames):
-        outline, midline = glottis_outline_and_midline(seq.truth("labels", f) == LABEL_CODES["glottis"])
-        outlines.append(outline)
-        midlines.append(midline)
-    return {
-        "2DPoints": uv.tolist(),
-        "3DPoints": xyz.reshape(seq.n_frames, -1, 3).tolist(),
+    for f in range(n_frames):
+        outline, midline = glottis_outline_and_midline(glottis_masks[f])
+        outlines.append(outline.tolist())
+        midlines.append(midline.tolist())
+    document: dict[str, Any] = {
+        "2DPoints": np.asarray(beam_uv_px, dtype=float).tolist(),
+        "3DPoints": np.asarray(beam_xyz_mm, dtype=float).reshape(n_frames, -1, 3).tolist(),
         "GlottalSegmentation": outlines,
-        "GlottalMidline": midlines,
+        "GlottalMidline": midlines if midline_px is None else np.asarray(midline_px, dtype=float).tolist(),
         "Offset": [0, 0],
-        "RecordedFrameRateHz": seq.fps,
     }
+    if fps is not None:
+        document["RecordedFrameRateHz"] = float(fps)
+    return document
+
+
+def sequence_hle_document(seq: SequenceFile) -> dict[str, Any]:
+    """The HLE JSON document of a ground-truth sequence (true visible dots, true glottis)."""
+    xyz = seq.truth("beam_xyz_mm").copy()
+    xyz[~seq.truth("beam_visible")] = np.nan
+    glottis = np.stack([seq.truth("labels", f) == LABEL_CODES["glottis"] for f in range(seq.n_frames)])
+    return hle_labels_document(seq.truth("beam_uv_px"), xyz, glottis, fps=seq.fps)
+
+
+def write_hle_json(path: os.PathLike[str] | str, document: dict[str, Any]) -> Path:
+    """Write an HLE JSON document atomically. NaN is written as the bare ``NaN`` literal, as the HLE dataset's
+    own files do (the one documented exception to strict JSON, see docs/format.md)."""
+    path = Path(path)
+    with atomic_write(path) as handle:
+        json.dump(document, handle, allow_nan=True)
+    return path
 
 
 def export_hle(
@@ -79,11 +92,7 @@ def export_hle(
     name = Path(sequence_path).stem
     written: list[Path] = []
     with SequenceFile(sequence_path) as seq:
-        document = hle_labels_document(seq)
-        json_path = out / f"{name}.json"
-        with atomic_write(json_path) as handle:
-            json.dump(document, handle)
-        written.append(json_path)
+        written.append(write_hle_json(out / f"{name}.json", sequence_hle_document(seq)))
         height, width = seq.rig.camera.image_shape
         if video == "png":
             folder = out / name

@@ -30,13 +30,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
 from vocalgrid.toolkit.tracking import Tracks
 
-from ._files import FileFormatError, atomic_path, atomic_write, parse_format_version, provenance
-from .hle_export import glottis_outline_and_midline
+from ._files import FileFormatError, atomic_path, parse_format_version, provenance
+from .hle_export import hle_labels_document, write_hle_json
 from .rig_files import rig_from_dict, rig_to_dict
 from .sequence import LABEL_CODES
 
@@ -172,26 +171,12 @@ def read_labels(path: os.PathLike[str] | str) -> Labels:
 
 
 def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> dict[str, Any]:
-    """The HLE JSON document of estimated labels (same keys as the HLE dataset and :mod:`.hle_export`)."""
+    """The HLE JSON document of estimated labels (the layout of :func:`.hle_export.hle_labels_document`)."""
     if segmentation.n_frames != tracks.n_frames:
         raise ValueError(f"tracks have {tracks.n_frames} frames but the segmentation {segmentation.n_frames}")
-    outlines = [glottis_outline_and_midline(mask)[0] for mask in segmentation.masks]
-    document: dict[str, Any] = {
-        "2DPoints": tracks.uv_px.tolist(),
-        "3DPoints": tracks.xyz_mm.reshape(tracks.n_frames, -1, 3).tolist(),
-        "GlottalSegmentation": outlines,
-        "GlottalMidline": segmentation.midline_px.tolist(),
-        "Offset": [0, 0],
-    }
-    if fps is not None:
-        document["RecordedFrameRateHz"] = float(fps)
-    return document
+    return hle_labels_document(tracks.uv_px, tracks.xyz_mm, segmentation.masks, fps=fps, midline_px=segmentation.midline_px)
 
 
 def write_hle_labels(path: os.PathLike[str] | str, tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> Path:
     """Write the HLE JSON layout atomically (NaN written as the ``NaN`` literal, like the HLE files)."""
-    path = Path(path)
-    document = hle_document(tracks, segmentation, fps=fps)
-    with atomic_write(path) as handle:
-        json.dump(document, handle)
-    return path
+    return write_hle_json(path, hle_document(tracks, segmentation, fps=fps))

@@ -11,15 +11,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from vocalgrid.toolkit.geometry import (
     CENTRINGS,
+    RIG_PRESETS,
     BeamLineLaserProjector,
     Camera,
     LaserProjector,
     ParametricLaserProjector,
     Rig,
-    RIG_PRESETS,
     rig_preset,
 )
 
@@ -535,7 +534,7 @@ def load_rig(
         data = read_json_object(path)
         if "format" not in data:
             hle_keys = {"Intrinsic", "Rotation"} & data.keys()
-            hint = " (it looks like an HLE file: use --camera CAMERA.json --laser LASER.json)" if hle_keys else ""
+            hint = " (it looks like an HLE file: load it as a camera file and a laser file)" if hle_keys else ""
             raise FileFormatError(path, "format", f"missing: not a vocalgrid rig file{hint}")
         loaded = rig_from_dict(data, path)
         if image_size_px is not None:

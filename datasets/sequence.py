@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from vocalgrid.toolkit.geometry import Rig
 
 from ._files import FileFormatError, parse_format_version, provenance

@@ -10,7 +10,7 @@ import pytest
 from vocalgrid.cli.main import main
 from vocalgrid.datasets import SequenceWriter, write_rig_json
 from vocalgrid.datasets.labels import read_labels
-from vocalgrid.datasets.synthetic_video import synthetic_laser_video
+from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.datasets.video import read_video
 from vocalgrid.toolkit.geometry import ParametricLaserProjector, Rig, hle_rig
 

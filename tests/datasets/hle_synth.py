@@ -19,7 +19,7 @@ import numpy as np
 from vocalgrid.datasets import Sequence, write_hle_pair
 from vocalgrid.datasets.hle_export import export_hle
 from vocalgrid.datasets.sequence import LABEL_CODES, write_sequence
-from vocalgrid.datasets.synthetic_video import synthetic_laser_video
+from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.geometry import hle_rig
 
 

@@ -15,15 +15,15 @@ from vocalgrid.datasets import FileFormatError, SequenceFile, validate_sequence,
 from vocalgrid.datasets.hle_dataset import (
     convert_hle,
     find_hle_calibration,
-    hle_rig,
     open_hle_dataset,
-    rasterise_polygon,
     read_hle_subject,
     read_manual_group,
+    read_hle_rig,
     read_manual_labels,
 )
-from vocalgrid.datasets.synthetic_video import synthetic_laser_video
+from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.geometry import hle_rig as preset_hle_rig
+from vocalgrid.toolkit.segmentation.outline import rasterise_polygon
 
 N_FRAMES = 5
 SUBJECTS = {
@@ -150,9 +150,9 @@ def test_calibration_is_found_beside_or_above_a_video(hle, tmp_path):
     assert find_hle_calibration(tmp_path / "video.avi") is None
     # a camera file that states an image size must agree with the frames
     write_hle_pair(preset_hle_rig(), tmp_path / "cam.json", tmp_path / "laser.json")
-    assert hle_rig(tmp_path / "cam.json", tmp_path / "laser.json", (512, 256)).camera.image_shape == (512, 256)
+    assert read_hle_rig(tmp_path / "cam.json", tmp_path / "laser.json", (512, 256)).camera.image_shape == (512, 256)
     with pytest.raises(FileFormatError, match="'ImageSize'.*differs"):
-        hle_rig(tmp_path / "cam.json", tmp_path / "laser.json", (480, 240))
+        read_hle_rig(tmp_path / "cam.json", tmp_path / "laser.json", (480, 240))
 
 
 # ------------------------------------------------------------------------------------------ corrupt files

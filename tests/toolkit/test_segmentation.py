@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vocalgrid.datasets.synthetic_video import synthetic_laser_video
+from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.evaluation.segmentation import score_segmentation
 from vocalgrid.toolkit.geometry import hle_rig
 from vocalgrid.toolkit.segmentation import dark_threshold, glottal_midline, segment_glottis

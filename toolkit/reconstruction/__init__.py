@@ -4,6 +4,7 @@
 - :mod:`~vocalgrid.toolkit.reconstruction.alignment` — the vocal-fold frame (glottal plane and midline).
 - :mod:`~vocalgrid.toolkit.reconstruction.fitting` — control-point fits of both folds over a sequence.
 - :mod:`~vocalgrid.toolkit.reconstruction.measurements` — displacements, amplitudes, phases, glottal area.
+- :mod:`~vocalgrid.toolkit.reconstruction.pipeline` — labelled dots → points → surfaces → measurements.
 """
 
 from .alignment import FoldFrames, align_sequence, glottal_midline_px, midlines_from_masks
@@ -27,6 +28,7 @@ from .measurements import (
     glottal_area_mm2,
     measure,
 )
+from .pipeline import Reconstruction, reconstruct_labels, triangulate_labels
 
 __all__ = [
     "SIDES",
@@ -36,6 +38,7 @@ __all__ = [
     "FoldFrames",
     "Measurements",
     "PointsOfInterest",
+    "Reconstruction",
     "SurfaceReconstruction",
     "align_sequence",
     "build_template",
@@ -50,5 +53,7 @@ __all__ = [
     "grid_faces",
     "measure",
     "midlines_from_masks",
+    "reconstruct_labels",
+    "triangulate_labels",
 ]
 

@@ -11,9 +11,8 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from vocalgrid.datasets._files import atomic_path
 from vocalgrid.toolkit.reconstruction import Measurements, SurfaceReconstruction
-
-from ._files import atomic_path
 
 __all__ = ["RENDER_SIZE_PX", "plot_measurements", "render_surfaces", "write_pictures"]
 

@@ -11,18 +11,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
+from vocalgrid.datasets.labels import write_labels
+from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
 from vocalgrid.toolkit.evaluation.detection import score_detections_video
-from vocalgrid.toolkit.evaluation.labelling import score_labelling
+from vocalgrid.toolkit.evaluation.labelling import labelling_scores
 from vocalgrid.toolkit.evaluation.segmentation import score_segmentation
 from vocalgrid.toolkit.tracking import LabelledVideo, label_video
 
-from .labels import write_labels
-from .reconstruction_eval import evaluate_reconstruction
-from .sequence import LABEL_CODES, SequenceFile
-from .surfaces import ReconstructResult, reconstruct
+from .evaluate_reconstruction import evaluate_reconstruction
+from .reconstruct import ReconstructResult, reconstruct
 
-__all__ = ["ChainResult", "run_chain", "labelling_scores"]
+__all__ = ["ChainResult", "run_chain"]
 
 
 @dataclass
@@ -34,39 +33,6 @@ class ChainResult:
     scores: dict[str, Any]
     seconds: dict[str, float] = field(default_factory=dict)
     paths: dict[str, Path] = field(default_factory=dict)
-
-
-def labelling_scores(labelled: LabelledVideo, gt_beam_uv_px: np.ndarray, *, rng: int = 0) -> dict[str, float]:
-    """L1 grid error and coverage of the tracked labels over all frames, plus the labelled frame's ROI L1.
-
-    Every frame's labelled dots are matched to the true dots by position (as in the paper's L1 metric);
-    ``l1_mean`` averages over all matched labelled dots of all frames, ``coverage`` is the share of visible
-    true dots that got a label, ``wrong_label_rate`` the share of labelled dots with L1 > 0.
-    """
-    tracks = labelled.tracks
-    n_frames = len(gt_beam_uv_px)
-    total_l1 = labelled_matched = visible = exact = 0.0
-    for f in range(n_frames):
-        uv = tracks.uv_px[f].reshape(-1, 2)
-        labelled_beams = np.flatnonzero(np.all(np.isfinite(uv), axis=-1))
-        score = score_labelling(uv[labelled_beams], labelled_beams, gt_beam_uv_px[f], n_rois=0, rng=rng)
-        visible += score.n_visible
-        if score.n_labelled:
-            labelled_matched += score.n_labelled
-            total_l1 += score.l1_mean * score.n_labelled
-            exact += score.exact_rate * score.n_labelled
-    start = tracks.start_frame
-    first = score_labelling(
-        labelled.dots[start].uv_px, labelled.start_beam_index, gt_beam_uv_px[start], n_rois=20, rng=rng
-    )
-    return {
-        "l1_mean": total_l1 / labelled_matched if labelled_matched else float("nan"),
-        "coverage": labelled_matched / visible if visible else float("nan"),
-        "wrong_label_rate": 1.0 - exact / labelled_matched if labelled_matched else float("nan"),
-        "labelled_frame": float(start),
-        "labelled_frame_l1_roi": first.l1_roi_mean,
-        "labelled_frame_coverage": first.coverage,
-    }
 
 
 def run_chain(

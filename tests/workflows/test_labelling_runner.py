@@ -8,7 +8,7 @@ import pytest
 
 from vocalgrid.cli.main import main
 from vocalgrid.datasets import Sequence
-from vocalgrid.datasets.evaluation import benchmark_files, evaluate_labelling
+from vocalgrid.workflows.evaluate_labelling import benchmark_files, evaluate_labelling
 from vocalgrid.datasets.sequence import write_sequence
 from vocalgrid.toolkit.geometry import Plane, hle_rig
 

@@ -17,6 +17,9 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
+from vocalgrid.datasets._files import FileFormatError
+from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
+from vocalgrid.datasets.surfaces import read_surfaces
 from vocalgrid.toolkit.evaluation.reconstruction import (
     SurfaceErrors,
     measurement_errors,
@@ -25,11 +28,7 @@ from vocalgrid.toolkit.evaluation.reconstruction import (
     triangulation_errors_by_depth,
     visible_vertices,
 )
-from vocalgrid.toolkit.reconstruction import PointsOfInterest, measure
-
-from ._files import FileFormatError
-from .sequence import LABEL_CODES, SequenceFile
-from .surfaces import FOLDS, read_surfaces
+from vocalgrid.toolkit.reconstruction import SIDES, PointsOfInterest, measure
 
 __all__ = ["REGION_NOTE", "evaluate_reconstruction"]
 
@@ -90,17 +89,17 @@ def evaluate_reconstruction(
         beam_xyz = seq.truth("beam_xyz_mm")
         visible = seq.truth("beam_visible")
         beam_label = seq.truth("beam_label") if seq.has("beam_label") else None
-        gt_vertices = {n: seq.truth(f"surface/{n}/vertices") for n in FOLDS}
-        gt_faces = {n: seq.truth(f"surface/{n}/faces") for n in FOLDS}
+        gt_vertices = {n: seq.truth(f"surface/{n}/vertices") for n in SIDES}
+        gt_faces = {n: seq.truth(f"surface/{n}/faces") for n in SIDES}
         area_truth = seq.truth("glottal_area_mm2")
         n_frames = seq.n_frames
-        per_fold: dict[str, list[SurfaceErrors]] = {n: [] for n in FOLDS}
+        per_fold: dict[str, list[SurfaceErrors]] = {n: [] for n in SIDES}
         for f in range(0, n_frames, frame_step):
             depth = seq.truth("depth_mm", f)
             labels = seq.truth("labels", f)
             dots_all = beam_xyz[f][visible[f]]
             spacing = _median_dot_spacing_mm(dots_all)
-            for name in FOLDS:
+            for name in SIDES:
                 if not surfaces.fold_fitted[name][f] or not np.isfinite(spacing):
                     continue
                 code = LABEL_CODES[f"{name}_fold"]
@@ -118,7 +117,7 @@ def evaluate_reconstruction(
                 per_fold[name].append(surface_errors(pv, surfaces.faces[name], gv, gt_faces[name], pred_mask=pred_mask, gt_mask=gt_mask))
     surface_report = {}
     pooled = []
-    for name in FOLDS:
+    for name in SIDES:
         errors = SurfaceErrors(
             np.concatenate([e.pred_to_gt_mm for e in per_fold[name]]) if per_fold[name] else np.zeros(0),
             np.concatenate([e.gt_to_pred_mm for e in per_fold[name]]) if per_fold[name] else np.zeros(0),
@@ -165,9 +164,9 @@ def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth
         out[~ok] = np.nan
         return out
 
-    pred_vf = {n: surfaces.vertices_vf_mm(n) for n in FOLDS}
-    truth_vf = {n: to_vf(gt_vertices[n]) for n in FOLDS}
-    for n in FOLDS:  # compare on the same frames
+    pred_vf = {n: surfaces.vertices_vf_mm(n) for n in SIDES}
+    truth_vf = {n: to_vf(gt_vertices[n]) for n in SIDES}
+    for n in SIDES:  # compare on the same frames
         truth_vf[n][~surfaces.fold_fitted[n]] = np.nan
     predicted = measure(pred_vf, poi, surfaces.fps)
     truth = measure(truth_vf, poi, surfaces.fps)

@@ -9,13 +9,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
+from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
 from vocalgrid.toolkit.detection import detect_dots, estimate_dot_spacing_px
 from vocalgrid.toolkit.evaluation.detection import DetectionScore, score_detections_video
 from vocalgrid.toolkit.evaluation.segmentation import SegmentationScore, score_segmentation
 from vocalgrid.toolkit.segmentation import segment_glottis
-
-from .sequence import LABEL_CODES, SequenceFile
 
 __all__ = ["DetectionRun", "evaluate_detection"]
 

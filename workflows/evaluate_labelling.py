@@ -25,12 +25,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-
+from vocalgrid.datasets._files import atomic_write
+from vocalgrid.datasets.sequence import SequenceFile
 from vocalgrid.toolkit.evaluation.labelling import score_labelling, simulate_detections
 from vocalgrid.toolkit.labelling import METHODS, label_frame
-
-from ._files import atomic_write
-from .sequence import SequenceFile
 
 __all__ = [
     "LABELLING_INPUTS",
@@ -376,7 +374,7 @@ def evaluate_hle_labelling(
     ValueError
         For unknown methods, inputs or subjects, or a subject without any manual dot.
     """
-    from .hle_dataset import open_hle_dataset, read_hle_subject
+    from vocalgrid.datasets.hle_dataset import open_hle_dataset, read_hle_subject
 
     methods = list(methods)
     inputs = list(dict.fromkeys(inputs))

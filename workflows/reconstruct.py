@@ -1,0 +1,211 @@
+"""Reconstruct a recording from files: find its rig and labels (or run the labeller), fit the BM5 surfaces,
+and write ``surfaces.h5``, ``measurements.csv``, ``summary.json``, meshes and pictures (``vocalgrid
+reconstruct``). The array-level chain is :func:`vocalgrid.toolkit.reconstruction.reconstruct_labels`."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from vocalgrid.datasets._files import FileFormatError, provenance, write_json
+from vocalgrid.datasets.hle_dataset import read_manual_labels, rig_beside
+from vocalgrid.datasets.labels import LABELS_FORMAT, read_labels
+from vocalgrid.datasets.rig_files import DEFAULT_IMAGE_SIZE_PX
+from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
+from vocalgrid.datasets.surfaces import write_measurements_csv, write_meshes, write_surfaces
+from vocalgrid.datasets.video import open_video
+from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.reconstruction import FitOptions, Reconstruction, reconstruct_labels
+from vocalgrid.toolkit.tracking import label_video
+
+__all__ = ["DEFAULT_FPS", "ReconstructResult", "load_inputs", "reconstruct"]
+
+logger = logging.getLogger(__name__)
+
+#: Frame rate assumed for videos and labels files that do not state one (the high-speed camera's).
+DEFAULT_FPS = 4000.0
+
+
+@dataclass(frozen=True, eq=False)
+class ReconstructResult:
+    """What :func:`reconstruct` did: the reconstruction (surfaces, measurements, points) and the files written."""
+
+    result: Reconstruction
+    paths: list[Path]
+
+    @property
+    def reconstruction(self):
+        return self.result.surfaces
+
+    @property
+    def measurements(self):
+        return self.result.measurements
+
+    @property
+    def points_of_interest(self):
+        return self.result.points_of_interest
+
+    @property
+    def beam_xyz_mm(self) -> np.ndarray:
+        return self.result.beam_xyz_mm
+
+    @property
+    def fit_seconds(self) -> float:
+        return self.result.fit_seconds
+
+
+def _labels_file_kind(path: Path) -> str:
+    """``"json"`` (HLE layout), ``"labels"`` (our labels HDF5), ``"sequence"`` or ``"video"``."""
+    if path.suffix.lower() == ".json":
+        return "json"
+    if path.suffix.lower() in (".h5", ".hdf5") and path.is_file():
+        import h5py
+
+        try:
+            with h5py.File(path, "r") as handle:
+                fmt = handle.attrs.get("format")
+        except OSError as error:
+            raise FileFormatError(path, None, f"not a readable HDF5 file: {error}") from None
+        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        return "labels" if fmt == LABELS_FORMAT else "sequence"
+    return "video"
+
+
+def _labels_from(path: Path, rig: Rig, n_frames: int | None) -> dict[str, Any]:
+    """Dots, glottis masks and midlines of a labels file (HLE JSON or our labels HDF5), in ``rig``'s grid."""
+    if _labels_file_kind(path) == "json":
+        manual = read_manual_labels(path, grid_shape=rig.grid_shape, image_shape=rig.camera.image_shape, n_frames=n_frames)
+        return {"beam_uv_px": manual.beam_uv_px, "midline_uv_px": manual.glottal_midline_px, "glottis_mask": manual.glottis_masks}
+    stored = read_labels(path)
+    if stored.rig.grid_shape != rig.grid_shape:
+        raise FileFormatError(path, "rig", f"labels are for a {stored.rig.grid_shape} grid, the rig has {rig.grid_shape}")
+    if n_frames is not None and stored.tracks.uv_px.shape[0] != n_frames:
+        raise FileFormatError(path, "beam_uv_px", f"has {stored.tracks.uv_px.shape[0]} frames, the video {n_frames}")
+    return {"beam_uv_px": stored.tracks.uv_px, "midline_uv_px": stored.segmentation.midline_px, "glottis_mask": stored.segmentation.masks}
+
+
+def _run_labeller(frames: np.ndarray, rig: Rig) -> dict[str, Any]:
+    result = label_video(frames, rig)
+    return {"beam_uv_px": result.tracks.uv_px, "midline_uv_px": result.segmentation.midline_px, "glottis_mask": result.segmentation.masks}
+
+
+def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig | None) -> dict[str, Any]:
+    """Rig, fps, dot labels and glottis input of a reconstruction.
+
+    ``source`` is a sequence file (rig and fps from the file), a labels file (our HDF5, which holds its rig,
+    or an HLE JSON), or a video (``.avi`` / ``.mp4`` / PNG folder). Without ``rig``, files without a
+    calibration use the HLE pair found beside them (the HLE dataset layout).
+    ``labels``: ``"gt"`` (a simulated sequence's true dots), a labels file (HLE JSON or our HDF5), or None:
+    run our labeller (:func:`vocalgrid.toolkit.tracking.label_video`) on the video. The glottal midline and
+    masks come with the labels (the labeller's segmentation, the file's ``GlottalMidline`` /
+    ``GlottalSegmentation``); with ``"gt"`` from the sequence's ``gt/labels``.
+    """
+    source = Path(source)
+    kind = _labels_file_kind(source)
+    if kind in ("json", "labels"):
+        if labels is not None:
+            raise ValueError(f"{source} is itself a labels file: do not also give separate labels")
+        if kind == "labels":
+            stored = read_labels(source)
+            return {"rig": rig or stored.rig, "fps": stored.fps or DEFAULT_FPS, **_labels_from(source, rig or stored.rig, None)}
+        rig = rig or rig_beside(source, (DEFAULT_IMAGE_SIZE_PX[1], DEFAULT_IMAGE_SIZE_PX[0]))[0]
+        return {"rig": rig, "fps": DEFAULT_FPS, **_labels_from(source, rig, None)}
+    if kind == "video":
+        if labels == "gt":
+            raise ValueError("labels 'gt' need a simulated sequence file (.h5) with ground truth")
+        video = open_video(source)
+        rig = rig or rig_beside(source, video.frames.shape[1:])[0]
+        found = _run_labeller(video.frames, rig) if labels is None else _labels_from(Path(labels), rig, len(video.frames))
+        return {"rig": rig, "fps": video.fps or DEFAULT_FPS, **found}
+    with SequenceFile(source) as seq:
+        rig_used = rig or seq.rig
+        out: dict[str, Any] = {"rig": rig_used, "fps": seq.fps}
+        if labels == "gt":
+            if not seq.has_truth:
+                raise FileFormatError(source, "gt", "missing: labels 'gt' need a simulated sequence with ground truth")
+            out.update(beam_uv_px=seq.truth("beam_uv_px"), midline_uv_px=None, glottis_mask=seq.truth("labels") == LABEL_CODES["glottis"])
+        elif labels is None:
+            out.update(_run_labeller(seq.frames(), rig_used))
+        else:
+            out.update(_labels_from(Path(labels), rig_used, seq.n_frames))
+    return out
+
+
+def reconstruct(
+    source: os.PathLike[str] | str,
+    out_dir: os.PathLike[str] | str,
+    *,
+    labels: str | None = None,
+    rig: Rig | None = None,
+    options: FitOptions | None = None,
+    render_frames: list[int] | None = None,
+    meshes: str | None = None,
+    pictures: bool = True,
+    progress: Callable[[str, float], None] | None = None,
+    command_line: str | None = None,
+) -> ReconstructResult:
+    """Reconstruct a recording and write ``surfaces.h5``, ``measurements.csv``, ``summary.json``, meshes, pictures.
+
+    Parameters
+    ----------
+    source : path
+        Sequence ``.h5``, labels file (our ``.h5`` or HLE ``.json``) or video.
+    out_dir : path
+        Output folder (created).
+    labels : {"gt"} or path or None
+        See :func:`load_inputs`.
+    rig : Rig, optional
+        Overrides the source's rig (needed where none is stored or found beside it).
+    options : FitOptions, optional
+    render_frames : list of int, optional
+        Frames rendered as PNG (default: three frames spread over the sequence).
+    meshes : {"obj", "ply", "stl", "glb"} or None
+        Also write one mesh file per fitted frame.
+    pictures : bool
+        Write the renders and plots.
+    progress : callable, optional
+        ``progress(stage, fraction)``.
+    """
+    options = options or FitOptions()
+    inputs = load_inputs(source, labels=labels, rig=rig)
+    rig_used: Rig = inputs["rig"]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    result = reconstruct_labels(
+        inputs["beam_uv_px"], rig_used, fps=inputs["fps"], midline_uv_px=inputs["midline_uv_px"],
+        glottis_mask=inputs["glottis_mask"], options=options, progress=progress,
+    )
+    surfaces, measurements, poi = result.surfaces, result.measurements, result.points_of_interest
+    extra = {"source": str(source), "labels": str(labels)}
+    record = provenance(extra={**extra, "command_line": command_line} if command_line else extra)
+    paths = [write_surfaces(out / "surfaces.h5", surfaces, beam_xyz_mm=result.beam_xyz_mm, fps=inputs["fps"], options=options, record=record)]
+    paths.append(write_measurements_csv(out / "measurements.csv", measurements, fps=inputs["fps"], fitted=surfaces.fitted))
+    summary = {
+        "format": "vocalgrid.reconstruction_summary",
+        "format_version": "1.0.0",
+        "n_frames": surfaces.n_frames,
+        "n_fitted": int(surfaces.fitted.sum()),
+        "unfitted_frames": np.flatnonzero(~surfaces.fitted).tolist(),
+        "fit_seconds": result.fit_seconds,
+        "points_of_interest": {"names": poi.names, **dataclasses.asdict(poi)},
+        "measurements": measurements.summary,
+        "provenance": record,
+    }
+    paths.append(write_json(out / "summary.json", summary))
+    if render_frames is None:
+        fitted_frames = np.flatnonzero(surfaces.fitted)
+        picks = np.linspace(0, len(fitted_frames) - 1, min(3, len(fitted_frames))).astype(int)
+        render_frames = [int(f) for f in fitted_frames[picks]] if len(fitted_frames) else []
+    if meshes:
+        paths.extend(write_meshes(out / "meshes", surfaces, list(range(surfaces.n_frames)), kind=meshes))
+    if pictures:
+        from .surface_pictures import write_pictures
+
+        paths.extend(write_pictures(out, surfaces, measurements, render_frames=render_frames, fps=inputs["fps"]))
+    return ReconstructResult(result, paths)
