@@ -1,5 +1,6 @@
-"""Read a video for labelling: our sequence ``.h5``, an ``.avi`` / ``.mp4`` (any container OpenCV reads), or a
-folder of PNG frames (sorted by name). Frames come back as monochrome ``(F, H, W)`` uint8 arrays."""
+"""Read a video for labelling: our sequence ``.h5``, an ``.avi`` / ``.mp4`` (any container OpenCV reads), a
+folder of PNG frames (sorted by name) or a single image file (``.png``, ``.jpg``, ``.tif``, ``.bmp``: a
+one-frame video). Frames come back as monochrome ``(F, H, W)`` uint8 arrays."""
 
 from __future__ import annotations
 
@@ -11,17 +12,19 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
 from vocalgrid.toolkit.geometry import Rig
 
 from ._files import FileFormatError
 
-__all__ = ["Video", "open_video", "read_video", "VIDEO_SUFFIXES"]
+__all__ = ["Video", "open_video", "read_video", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES"]
 
 logger = logging.getLogger(__name__)
 
 #: Container suffixes read through OpenCV.
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov")
+
+#: Single-image suffixes read as a one-frame video.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,7 @@ class Video:
     rig : Rig or None
         The rig stored with the video (sequence files), else None.
     source : str
-        What was read (``"sequence"``, ``"video"`` or ``"png"``).
+        What was read (``"sequence"``, ``"video"``, ``"png"`` (a folder) or ``"image"`` (one image file)).
     """
 
     frames: np.ndarray
@@ -82,6 +85,18 @@ def _read_png_folder(folder: Path, progress: Callable[[int, int], None] | None) 
     return np.stack(frames)
 
 
+def _read_image(path: Path, progress: Callable[[int, int], None] | None) -> np.ndarray:
+    if not path.is_file():
+        raise FileFormatError(path, None, "no such file")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise FileFormatError(path, None, "not a readable image")
+    frame = _to_grey_uint8(image, path)
+    if progress is not None:
+        progress(1, 1)
+    return frame[None]
+
+
 def _read_container(path: Path, progress: Callable[[int, int], None] | None) -> np.ndarray:
     if not path.is_file():
         raise FileFormatError(path, None, "no such file")
@@ -111,7 +126,8 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
     Parameters
     ----------
     path : path
-        A sequence file (``.h5``), a video container (:data:`VIDEO_SUFFIXES`) or a folder of ``.png`` frames.
+        A sequence file (``.h5``), a video container (:data:`VIDEO_SUFFIXES`), a folder of ``.png`` frames or
+        one image file (:data:`IMAGE_SUFFIXES`, a one-frame video).
     progress : callable, optional
         ``progress(done, total)`` while reading frames.
 
@@ -140,11 +156,17 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
             return Video(frames=frames, fps=seq.fps, rig=seq.rig, source="sequence")
     if suffix in VIDEO_SUFFIXES:
         return Video(frames=_read_container(path, progress), fps=None, rig=None, source="video")
+    if suffix in IMAGE_SUFFIXES:
+        return Video(frames=_read_image(path, progress), fps=None, rig=None, source="image")
     if not path.exists():
         raise FileFormatError(path, None, "no such file or folder")
-    raise FileFormatError(path, None, f"unknown video kind {suffix!r}: give a sequence .h5, one of {', '.join(VIDEO_SUFFIXES)}, or a folder of .png frames")
+    raise FileFormatError(
+        path, None,
+        f"unknown video kind {suffix!r}: give a sequence .h5, one of {', '.join(VIDEO_SUFFIXES)}, a folder of .png frames "
+        f"or one image ({', '.join(IMAGE_SUFFIXES)})",
+    )
 
 
 def read_video(path: os.PathLike[str] | str) -> np.ndarray:
-    """The frames of a video (``.h5``, ``.avi``/``.mp4``, or a PNG folder) as ``(F, H, W)`` uint8."""
+    """The frames of a video (``.h5``, ``.avi``/``.mp4``, a PNG folder or one image) as ``(F, H, W)`` uint8."""
     return open_video(path).frames

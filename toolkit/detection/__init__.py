@@ -1,5 +1,10 @@
-"""Laser-dot detection: sub-pixel centres of the laser dots in a frame (arrays in, :class:`Dots` out)."""
+"""Laser-dot detection: sub-pixel centres of the laser dots in a frame (arrays in, :class:`Dots` out).
 
-from .dots import Dots, detect_dots, detect_dots_video, estimate_dot_spacing_px
+:func:`estimate_dot_spacing_px` is the one estimator of the grid's image period (rig-constrained when a rig
+is given); detection, tracking and the evaluation runners all call it.
+"""
 
-__all__ = ["Dots", "detect_dots", "detect_dots_video", "estimate_dot_spacing_px"]
+from .dots import Dots, detect_dots, detect_dots_video, dot_snr_map
+from .spacing import DEFAULT_DEPTH_RANGE_MM, estimate_dot_spacing_px, rig_spacing_range_px
+
+__all__ = ["Dots", "detect_dots", "detect_dots_video", "dot_snr_map", "estimate_dot_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM"]

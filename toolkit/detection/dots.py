@@ -27,7 +27,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["Dots", "detect_dots", "detect_dots_video", "estimate_dot_spacing_px"]
+from .spacing import estimate_dot_spacing_px
+
+__all__ = ["Dots", "detect_dots", "detect_dots_video", "estimate_dot_spacing_px", "dot_snr_map"]
 
 logger = logging.getLogger(__name__)
 
@@ -101,62 +103,6 @@ def _as_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str) -> np.n
     return array.astype(bool)
 
 
-def estimate_dot_spacing_px(frame: np.ndarray, *, roi_mask: np.ndarray | None = None) -> float:
-    """Typical distance between neighbouring laser dots (px), from the frame's autocorrelation.
-
-    The frame (minus a coarse background) is correlated with itself; a regular dot grid gives a ring of
-    peaks around the centre, the nearest of which sit one grid step away. The distance of the strongest
-    off-centre peak is returned.
-
-    Parameters
-    ----------
-    frame : (H, W) array
-        A monochrome frame.
-    roi_mask : (H, W) bool array, optional
-        Only these pixels are used (others are set to the background).
-
-    Returns
-    -------
-    float
-        Spacing in px; NaN when the frame shows no periodic pattern (e.g. an empty frame).
-    """
-    image = _as_frame(frame)
-    roi = _as_mask(roi_mask, image.shape, "roi_mask")
-    height, width = image.shape
-    coarse = cv2.GaussianBlur(image, (0, 0), max(height, width) / 32.0)
-    detail = image - coarse
-    if roi is not None:
-        detail[~roi] = 0.0
-    detail -= detail.mean()
-    if not np.any(detail):
-        return math.nan
-    spectrum = np.fft.rfft2(detail, s=(2 * height, 2 * width))
-    auto = np.fft.irfft2(np.abs(spectrum) ** 2, s=(2 * height, 2 * width))
-    auto = np.fft.fftshift(auto)
-    centre = np.array([height, width])
-    auto /= auto[centre[0], centre[1]]
-    # restrict to shifts of up to a quarter of the frame, outside the central lobe
-    reach = max(4, min(height, width) // 4)
-    window = auto[centre[0] - reach : centre[0] + reach + 1, centre[1] - reach : centre[1] + reach + 1]
-    rows, cols = np.mgrid[-reach : reach + 1, -reach : reach + 1]
-    radius = np.hypot(rows, cols)
-    radial = np.bincount(radius.astype(int).ravel(), window.ravel()) / np.bincount(radius.astype(int).ravel())
-    below = np.flatnonzero(np.diff(radial) > 0)  # the central lobe ends where the profile first rises again
-    if below.size == 0:
-        return math.nan
-    lobe = below[0]
-    peaks = (window == cv2.dilate(window.astype(np.float32), np.ones((3, 3), np.uint8))) & (radius > lobe) & (radius <= reach)
-    if not np.any(peaks):
-        return math.nan
-    values = np.where(peaks, window, -np.inf)
-    strongest = values.max()
-    if not np.isfinite(strongest) or strongest <= 0.05:
-        return math.nan
-    # the nearest of the strong peaks (within 80 % of the strongest) is one grid step
-    strong = peaks & (window >= 0.8 * strongest)
-    return float(radius[strong].min())
-
-
 def _odd(value: float) -> int:
     size = max(3, int(round(value)))
     return size if size % 2 else size + 1
@@ -174,6 +120,7 @@ def detect_dots(
     max_ring_ratio: float = 0.5,
     max_elongation: float = 2.0,
     centroid_iterations: int = 3,
+    max_brightness_ratio: float = 6.0,
 ) -> Dots:
     """Detect laser dots and their sub-pixel centres in one frame.
 
@@ -191,7 +138,8 @@ def detect_dots(
     dot_sigma_px : float, optional
         Gaussian scale of one dot (px); default ``0.15 · spacing_px``.
     min_snr : float
-        Least band-passed response, in units of the frame's robust band-passed noise level.
+        Least band-passed response, in units of the local robust band-passed noise level (estimated over a
+        few spacings, so textured bright mucosa needs a stronger dot than a smooth dark region).
     adaptive_threshold : bool
         Also require the response to exceed Otsu's threshold between weak and strong maxima (on the log
         response), which separates the dot population from texture and speckle maxima.
@@ -203,6 +151,9 @@ def detect_dots(
         squared: bright lines such as highlights along a fold edge curve down across, hardly along.
     centroid_iterations : int
         Iterations of the re-centred intensity centroid (≥ 1).
+    max_brightness_ratio : float
+        Reject maxima whose band-passed response exceeds this multiple of the median dot's (specular
+        highlights); saturated maxima are rejected too when the typical dot is well below saturation.
 
     Returns
     -------
@@ -253,10 +204,16 @@ def detect_dots(
     noise_pixel = _MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))
     gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)  # std of Gaussian-smoothed unit white noise
     noise = max(noise_pixel * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
+    # the noise varies over a real frame (bright wet mucosa vs dark periphery): a local robust scale from
+    # the mean absolute residual over a few spacings (√(π/2) turns it into a standard deviation), never
+    # below half the frame's
+    span = _odd(4.0 * spacing_px)
+    local_pixel = cv2.blur(np.abs(residual), (span, span)) * math.sqrt(math.pi / 2.0)
+    local_noise = np.maximum(local_pixel * gain, 0.5 * noise)
 
     window = _odd(0.66 * spacing_px)  # radius ≈ a third of the spacing
     dilated = cv2.dilate(response, np.ones((window, window), np.uint8))
-    maxima = (response >= dilated) & (response > min_snr * noise)
+    maxima = (response >= dilated) & (response > min_snr * local_noise)
     if roi is not None:
         maxima &= roi
     if exclude is not None:
@@ -325,11 +282,50 @@ def detect_dots(
     centre_value = light[rows, cols]
     ring_value = light[ring_v, ring_u].mean(axis=1)
     shape_ok &= ring_value <= max_ring_ratio * np.maximum(centre_value, 1e-12)
+    # specular highlights: saturated blobs where the dots themselves are not, and maxima far brighter
+    # than the dot population (wet mucosa reflects the light source, not the laser)
+    raw_peak = cv2.dilate(image, np.ones((3, 3), np.uint8))[rows, cols]
+    saturation = _saturation_level(np.asarray(frame).dtype)
+    if saturation is not None and shape_ok.sum() >= 8:
+        if np.median(raw_peak[shape_ok]) < 0.6 * saturation:
+            shape_ok &= raw_peak < saturation - 1.5
+    if shape_ok.sum() >= 20:
+        typical = float(np.median(strength[shape_ok]))
+        shape_ok &= strength <= max_brightness_ratio * typical
     uv = np.stack([centre_u, centre_v], axis=-1)[shape_ok]
     peak = smooth[rows, cols][shape_ok].astype(np.float64)
-    score = (strength / noise)[shape_ok].astype(np.float64)
+    score = (strength / local_noise[rows, cols])[shape_ok].astype(np.float64)
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
     return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside])
+
+
+def _saturation_level(dtype: np.dtype) -> float | None:
+    if dtype == np.uint8:
+        return 255.0
+    if dtype == np.uint16:
+        return 65535.0
+    return None
+
+
+def dot_snr_map(frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The detector's band-passed response in units of the local noise, and the smooth background.
+
+    ``snr`` (H, W): what :func:`detect_dots` thresholds (a dot of this frame scores about its ``score``
+    there); ``background`` (H, W): the frame blurred at half a spacing (the tissue brightness a dot sits
+    on). Used to ask whether a dot *would* have been seen at a place where none was found.
+    """
+    image = _as_frame(frame)
+    spacing_px = float(spacing_px)
+    sigma = 0.15 * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
+    smooth = cv2.GaussianBlur(image, (0, 0), sigma)
+    background = cv2.GaussianBlur(image, (0, 0), 0.5 * spacing_px)
+    residual = image - cv2.GaussianBlur(image, (0, 0), 0.7)
+    sample = residual.ravel()[:: max(1, residual.size // 20000)]
+    gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)
+    noise = max(_MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample)))) * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
+    span = _odd(4.0 * spacing_px)
+    local = np.maximum(cv2.blur(np.abs(residual), (span, span)) * math.sqrt(math.pi / 2.0) * gain, 0.5 * noise)
+    return (smooth - background) / local, background
 
 
 def _suppress_close(rows: np.ndarray, cols: np.ndarray, strength: np.ndarray, *, radius: float) -> np.ndarray:

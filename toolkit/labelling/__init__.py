@@ -22,10 +22,10 @@ from ..geometry import Rig
 from ._common import Correspondence, EpipolarGeometry, as_dots, as_generator, check_depth_range, finish
 from .ga import label_ga
 from .ms import label_ms
-from .ours import label_ours
+from .ours import OffsetChoice, label_ours
 from .rhc import label_rhc
 
-__all__ = ["Correspondence", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM"]
+__all__ = ["Correspondence", "OffsetChoice", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM"]
 
 #: The labellers :func:`label_frame` offers, baselines first.
 METHODS: tuple[str, ...] = ("ms", "ga", "rhc", "ours")
@@ -38,7 +38,7 @@ _OPTIONS = {
     "ga": {"sweep_range_mm", "step_mm", "radius_px", "epsilon_px", "n_seeds"},
     "rhc": {"sweep_range_mm", "step_mm", "radius_px", "epsilon_px", "n_seeds", "iterations", "samples",
             "random_start_probability", "random_start_range"},
-    "ours": {"candidate_gate", "growth_gate", "along_gate", "window", "max_iterations", "top_offsets", "min_component"},
+    "ours": {"candidate_gate", "growth_gate", "along_gate", "window", "max_iterations", "top_offsets", "min_component", "min_confidence"},
 }
 
 
@@ -49,6 +49,7 @@ def label_frame(
     method: str = "ours",
     rng: np.random.Generator | int | None = None,
     depth_range_mm: tuple[float, float] | None = None,
+    frame: np.ndarray | None = None,
     **options: Any,
 ) -> Correspondence:
     """Label the laser dots of one frame with the beams of ``rig``.
@@ -66,6 +67,9 @@ def label_frame(
     depth_range_mm : (near, far), optional
         Camera-depth (z, mm) range of the surface. ``ours`` estimates its working depth from the dots when
         it is absent; the baselines then use the paper's 40–80 mm sweep along each beam.
+    frame : (H, W) array, optional
+        The frame the dots were detected in. ``ours`` then also uses the grid's visible edges (where the
+        lattice stops inside lit tissue) to choose the global offset; the baselines ignore it.
     **options
         Method-specific settings (see :func:`~.ms.label_ms`, :func:`~.ga.label_ga`,
         :func:`~.rhc.label_rhc`, :func:`~.ours.label_ours`); unknown names raise ``ValueError``.
@@ -99,8 +103,13 @@ def label_frame(
     if len(uv) == 0:
         return finish(rig, uv, np.empty(0, dtype=np.int64), method)
     if method == "ours":
-        labels, hypotheses = label_ours(uv, rig, depth_range_mm=depth_range, geometry=geometry, **options)
-        return finish(rig, uv, labels, method, n_hypotheses=hypotheses)
+        labels, hypotheses, choice = label_ours(uv, rig, depth_range_mm=depth_range, geometry=geometry, frame=frame, **options)
+        if choice is None:
+            return finish(rig, uv, labels, method, n_hypotheses=hypotheses)
+        return finish(
+            rig, uv, labels, method, n_hypotheses=hypotheses, offset=choice.offset, offset_margin=choice.margin,
+            offset_confidence=choice.confidence, ambiguous=choice.confidence < options.get("min_confidence", 0.5),
+        )
     ms_options = {k: options[k] for k in ("sweep_range_mm", "step_mm", "radius_px") if k in options}
     labels = label_ms(uv, rig, depth_range_mm=depth_range, geometry=geometry, **ms_options)
     hypotheses = 1

@@ -37,6 +37,14 @@ class Correspondence:
         ``(X, Y)`` of the laser grid.
     n_hypotheses : int
         How many global hypotheses (seeds, offsets) the labeller scored (a diagnostic).
+    offset : (int, int) or None
+        The global grid offset ``ours`` chose for the frame's largest lattice patch (None for the baselines).
+    offset_margin : float
+        Runner-up offset's cost minus the winner's, in dot equivalents (NaN when not scored).
+    offset_confidence : float
+        The winner's share of the offsets' likelihoods (1 = unambiguous, 0.5 = a tie; NaN when not scored).
+    ambiguous : bool
+        The labeller found no clear global offset and left the frame unlabelled instead of guessing.
     """
 
     beam_index: np.ndarray
@@ -45,6 +53,10 @@ class Correspondence:
     method: str
     grid_shape: tuple[int, int]
     n_hypotheses: int = 0
+    offset: tuple[int, int] | None = None
+    offset_margin: float = math.nan
+    offset_confidence: float = math.nan
+    ambiguous: bool = False
 
     def __post_init__(self) -> None:
         index = np.asarray(self.beam_index)
@@ -258,6 +270,10 @@ def finish(
     max_gap_mm: float | None = None,
     max_residual_px: float | None = None,
     n_hypotheses: int = 0,
+    offset: tuple[int, int] | None = None,
+    offset_margin: float = math.nan,
+    offset_confidence: float = math.nan,
+    ambiguous: bool = False,
 ) -> Correspondence:
     """Triangulate the labelled dots and build the :class:`Correspondence`.
 
@@ -279,7 +295,8 @@ def finish(
         residual[labelled[good]] = result.residual_px[good]
     return Correspondence(
         beam_index=index, xyz_mm=xyz, residual_px=residual, method=method, grid_shape=rig.grid_shape,
-        n_hypotheses=n_hypotheses,
+        n_hypotheses=n_hypotheses, offset=offset, offset_margin=offset_margin,
+        offset_confidence=offset_confidence, ambiguous=ambiguous,
     )
 
 

@@ -23,6 +23,7 @@ Nothing depends on a particular rig: spacings, step vectors and working depth co
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -33,7 +34,7 @@ from scipy.spatial import cKDTree
 from ..geometry import Rig
 from ._common import EpipolarGeometry
 
-__all__ = ["label_ours"]
+__all__ = ["label_ours", "OffsetChoice"]
 
 logger = logging.getLogger(__name__)
 
@@ -53,8 +54,10 @@ def label_ours(
     max_iterations: int = 10,
     top_offsets: int = 12,
     min_component: int = 4,
+    min_confidence: float = 0.5,
+    frame: np.ndarray | None = None,
     geometry: EpipolarGeometry | None = None,
-) -> tuple[np.ndarray, int]:
+) -> tuple[np.ndarray, int, OffsetChoice | None]:
     """Label the dots ``uv_px`` (M, 2) px with beams of ``rig``.
 
     Parameters
@@ -76,6 +79,13 @@ def label_ours(
         Offsets per component (the most voted) that get the full robust score.
     min_component : int
         Smallest lattice component that gets its own global offset.
+    min_confidence : float
+        Least confidence (:class:`OffsetChoice`) of the largest component's global offset; below it the
+        frame is left unlabelled and the choice reports the ambiguity. Smaller components below it are
+        left to the re-assignment (they are labelled only where their neighbours' depths predict them).
+    frame : (H, W) array, optional
+        The frame the dots came from. With it the grid's own edges count: where the lattice ends inside
+        lit tissue that would show a dot, an offset that puts beams beyond that edge is penalised.
 
     Returns
     -------
@@ -83,12 +93,15 @@ def label_ours(
         Flat beam index per dot, -1 = unlabelled.
     n_hypotheses : int
         Offsets scored.
+    choice : OffsetChoice or None
+        The largest component's global offset with its margin and confidence (None when nothing could be
+        scored).
     """
     geometry = geometry or EpipolarGeometry(rig)
     m = len(uv_px)
     labels = np.full(m, -1, dtype=np.int64)
     if m == 0:
-        return labels, 0
+        return labels, 0, None
     nx, ny = geometry.grid_shape
     rays = geometry.rays(uv_px)
     usable = np.all(np.isfinite(rays), axis=1)
@@ -101,7 +114,7 @@ def label_ours(
         depth_ref = float(np.median(depth))
     else:
         logger.debug("no dot lies near any beam's epipolar line; nothing labelled")
-        return labels, 0
+        return labels, 0, None
     _, step_x, step_y = geometry.grid_steps_px(depth_ref)
     spacing = geometry.nominal_spacing_px(depth_ref)
     gate_px = candidate_gate * spacing
@@ -112,15 +125,18 @@ def label_ours(
         keep &= (depth >= depth_range_mm[0]) & (depth <= depth_range_mm[1])
     dots, beams, residual, depth = dots[keep], beams[keep], residual[keep], depth[keep]
     if dots.size == 0:
-        return labels, 0
+        return labels, 0, None
 
     # ---- 2. lattice growth
-    lattice, component = _grow_lattice(uv_px, geometry, depth_ref, step_x, step_y, growth_gate * spacing)
+    lattice, component, knn_steps = _grow_lattice(uv_px, geometry, depth_ref, step_x, step_y, growth_gate * spacing)
 
-    # ---- 3. a robust global offset per component
+    # ---- 3. a robust global offset per component, largest first; the largest sets the frame's confidence
     n_hypotheses = 0
     grid_xy = geometry.grid_xy
-    for c in range(component.max() + 1):
+    evidence = _EmptinessEvidence.from_frame(frame, uv_px, spacing) if frame is not None else None
+    sizes = np.bincount(component[component >= 0]) if (component >= 0).any() else np.zeros(0, dtype=int)
+    choice: OffsetChoice | None = None
+    for c in np.argsort(-sizes, kind="stable"):
         members = np.flatnonzero(component == c)
         if members.size < min_component:
             continue
@@ -128,20 +144,17 @@ def label_ours(
         if not in_c.any():  # e.g. a cluster of spurious dots far from every epipolar line
             continue
         offsets = grid_xy[beams[in_c]] - lattice[dots[in_c]]
-        weights = np.clip(1.0 - (residual[in_c] / gate_px) ** 2, 0.0, None)
-        low = offsets.min(axis=0)
-        width = int(offsets[:, 1].max() - low[1]) + 1
-        code = (offsets[:, 0] - low[0]) * width + (offsets[:, 1] - low[1])
-        votes = np.bincount(code, weights=weights)
-        top = np.argsort(-votes)[: min(top_offsets, int(np.count_nonzero(votes)))]
-        ranked = np.stack([top // width + low[0], top % width + low[1]], axis=1)
-        costs = []
-        for offset in ranked:
-            r = _residual_for(geometry, rays, members, lattice[members] + offset, gate_px)
-            costs.append(float(np.sum(np.minimum(r, gate_px) ** 2)))
-        n_hypotheses += len(ranked)
-        offset = ranked[int(np.argmin(costs))]
-        xy = lattice[members] + offset
+        empties = evidence.beyond_edges(members, lattice, uv_px, knn_steps) if evidence is not None else np.zeros((0, 2), np.int64)
+        scored = _score_offsets(geometry, rays, members, lattice[members], offsets, gate_px, empties)
+        n_hypotheses += scored.n_hypotheses
+        if choice is None:
+            choice = scored
+            if scored.confidence < min_confidence:
+                logger.info("global grid offset ambiguous (confidence %.2f, margin %.2f dots): nothing labelled", scored.confidence, scored.margin)
+                return labels, n_hypotheses, scored
+        elif scored.confidence < min_confidence:
+            continue  # a small patch whose offset is not clear: left to the re-assignment below
+        xy = lattice[members] + np.asarray(scored.offset)
         r = _residual_for(geometry, rays, members, xy, gate_px)
         good = r < gate_px
         labels[members[good]] = xy[good, 0] * ny + xy[good, 1]
@@ -164,7 +177,7 @@ def label_ours(
         if changed == 0:
             break
     labels[~usable] = -1
-    return labels, n_hypotheses
+    return labels, n_hypotheses, choice
 
 
 def _grow_lattice(
@@ -234,7 +247,7 @@ def _grow_lattice(
             component[seed] = -1
         else:
             n_components += 1
-    return lattice, component
+    return lattice, component, steps
 
 
 def _residual_for(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
@@ -354,3 +367,141 @@ def _reassign(
         new_labels[block_dots[c[real]]] = beams[block_beams[r[real]]]
         perp[block_dots[c[real]]] = matrix_across[r[real], c[real]]
     return new_labels, perp
+
+
+@dataclass(frozen=True)
+class OffsetChoice:
+    """The global grid offset of a lattice component and how sure it is.
+
+    Attributes
+    ----------
+    offset : (int, int)
+        Added to the lattice coordinates to give grid indices ``(x, y)``.
+    margin : float
+        Cost of the runner-up offset minus the winner's, in *dot equivalents* (one dot that misses its beam
+        entirely, or two empty places where the offset predicts a dot, cost 1).
+    confidence : float
+        ``1 / Σ_o exp(−Δ_o)`` over all scored offsets (Δ in dot equivalents): the winner's share if each dot
+        equivalent of extra cost makes an offset e times less likely. 1 = unambiguous, 0.5 = a tie of two.
+    n_hypotheses : int
+        Offsets scored.
+    runner_up : (int, int)
+        The second-best offset.
+    """
+
+    offset: tuple[int, int]
+    margin: float
+    confidence: float
+    n_hypotheses: int
+    runner_up: tuple[int, int] = (0, 0)
+
+
+def _score_offsets(
+    geometry: EpipolarGeometry,
+    rays: np.ndarray,
+    members: np.ndarray,
+    lattice: np.ndarray,
+    voted: np.ndarray,
+    gate_px: float,
+    empties: np.ndarray,
+) -> OffsetChoice:
+    """Score every offset that puts at least a third of the component inside the grid (plus the voted ones).
+
+    Cost per offset: Σ min(r, gate)² over the component's dots (r the epipolar residual of the shifted
+    label; a label off the grid costs gate²), plus gate²/2 for every place just beyond the lattice's edge
+    that shows no dot although a dot would be visible there, when the offset puts a beam at that place.
+    """
+    nx, ny = geometry.grid_shape
+    low = -lattice.min(axis=0)
+    high = np.array([nx - 1, ny - 1]) - lattice.max(axis=0)
+    span_lo = np.minimum(low, high) - (np.array([nx, ny]) // 2)
+    span_hi = np.maximum(low, high) + (np.array([nx, ny]) // 2)
+    ox, oy = np.meshgrid(np.arange(span_lo[0], span_hi[0] + 1), np.arange(span_lo[1], span_hi[1] + 1), indexing="ij")
+    offsets = np.unique(np.concatenate([np.stack([ox.ravel(), oy.ravel()], axis=1), voted.reshape(-1, 2)]), axis=0)
+    xy = lattice[None, :, :] + offsets[:, None, :]  # (O, K, 2)
+    inside = np.all((xy >= 0) & (xy < (nx, ny)), axis=2)
+    enough = inside.mean(axis=1) >= 1.0 / 3.0
+    if not enough.any():
+        enough = inside.mean(axis=1) >= inside.mean(axis=1).max()
+    offsets, xy, inside = offsets[enough], xy[enough], inside[enough]
+    flat = np.where(inside, xy[..., 0] * ny + xy[..., 1], 0)
+    normalised = rays[members] / rays[members, 2:3]
+    r = np.abs(np.einsum("kc,okc->ok", normalised, geometry.plane_normals[flat])) * geometry.focal_px
+    r = np.where(inside & np.isfinite(r), np.minimum(r, gate_px), gate_px)
+    cost = np.sum(r**2, axis=1) / gate_px**2
+    if len(empties):
+        beyond = empties[None, :, :] + offsets[:, None, :]
+        predicted = np.all((beyond >= 0) & (beyond < (nx, ny)), axis=2)
+        cost = cost + 0.5 * predicted.sum(axis=1)
+    order = np.argsort(cost, kind="stable")
+    best = int(order[0])
+    delta = cost - cost[best]
+    confidence = float(1.0 / np.sum(np.exp(-delta)))
+    if len(order) > 1:
+        second = int(order[1])
+        margin, runner_up = float(delta[second]), (int(offsets[second, 0]), int(offsets[second, 1]))
+    else:
+        margin, runner_up = float("inf"), (int(offsets[best, 0]), int(offsets[best, 1]))
+    return OffsetChoice(
+        offset=(int(offsets[best, 0]), int(offsets[best, 1])), margin=margin, confidence=confidence,
+        n_hypotheses=len(offsets), runner_up=runner_up,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _EmptinessEvidence:
+    """Where a dot would have been seen: the frame's dot SNR map and the tissue brightness.
+
+    A place counts as *empty* when the dots' typical contrast on the tissue there would give at least twice
+    the detector's threshold, yet the response there stays under half of it and no detected dot is near.
+    """
+
+    snr: np.ndarray
+    expected_snr: np.ndarray
+    tree: cKDTree
+    spacing: float
+
+    @classmethod
+    def from_frame(cls, frame: np.ndarray, uv_px: np.ndarray, spacing: float) -> _EmptinessEvidence:
+        from vocalgrid.toolkit.detection import dot_snr_map
+
+        snr, background = dot_snr_map(frame, spacing)
+        height, width = snr.shape
+        iu = np.clip(np.round(uv_px[:, 0]).astype(int), 0, width - 1)
+        iv = np.clip(np.round(uv_px[:, 1]).astype(int), 0, height - 1)
+        # a dot's SNR per unit of background brightness, typical over the detected dots
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = snr[iv, iu] / np.maximum(background[iv, iu], 1e-6)
+        ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
+        typical = float(np.median(ratio)) if ratio.size else 0.0
+        return cls(snr=snr, expected_snr=typical * background, tree=cKDTree(uv_px), spacing=float(spacing))
+
+    def empty_at(self, points: np.ndarray, threshold: float = 4.0) -> np.ndarray:
+        height, width = self.snr.shape
+        u, v = points[:, 0], points[:, 1]
+        inside = (u >= 2) & (u <= width - 3) & (v >= 2) & (v <= height - 3)
+        iu = np.clip(np.round(u).astype(int), 1, width - 2)
+        iv = np.clip(np.round(v).astype(int), 1, height - 2)
+        local = np.max([self.snr[iv + dv, iu + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=0)
+        distance, _ = self.tree.query(points, k=1)
+        visible = self.expected_snr[iv, iu] >= 2.0 * threshold
+        return inside & visible & (local < 0.5 * threshold) & (distance > 0.4 * self.spacing)
+
+    def beyond_edges(self, members: np.ndarray, lattice: np.ndarray, uv_px: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """Lattice coordinates (E, 2) just beyond the component's edges where the next two places are empty."""
+        coords = {tuple(c) for c in lattice[members]}
+        found = []
+        for axis in (0, 1):
+            for sign in (1, -1):
+                step = np.zeros(2, dtype=np.int64)
+                step[axis] = sign
+                edge = np.array([tuple(lattice[i] + step) not in coords for i in members])
+                if not edge.any():
+                    continue
+                dots = members[edge]
+                vector = sign * steps[dots, axis]
+                first = self.empty_at(uv_px[dots] + vector)
+                second = self.empty_at(uv_px[dots] + 2.0 * vector)
+                empty = first & second
+                found.append(lattice[dots[empty]] + step)
+        return np.concatenate(found) if found else np.zeros((0, 2), dtype=np.int64)

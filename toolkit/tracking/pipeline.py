@@ -25,6 +25,24 @@ logger = logging.getLogger(__name__)
 #: A labelled frame whose labeller accepts fewer than this share of its dots does not fit the rig.
 _MIN_LABELLED_SHARE = 0.2
 
+#: A glottis mask that would remove more than this share of a frame's detections is not trusted: the
+#: glottis is dark and shows (almost) no dots, so a mask over many dots is a segmentation failure.
+_MAX_GLOTTIS_SHARE_OF_DOTS = 0.25
+
+
+def _outside_glottis(dots: Dots, mask: np.ndarray) -> Dots:
+    """The dots outside the glottis mask, unless the mask covers an implausible share of them."""
+    if not len(dots) or not mask.any():
+        return dots
+    height, width = mask.shape
+    iu = np.clip(np.round(dots.uv_px[:, 0]).astype(int), 0, width - 1)
+    iv = np.clip(np.round(dots.uv_px[:, 1]).astype(int), 0, height - 1)
+    inside = mask[iv, iu]
+    if inside.mean() > _MAX_GLOTTIS_SHARE_OF_DOTS:
+        logger.info("glottis mask covers %.0f %% of the dots: not used to reject dots", 100 * inside.mean())
+        return dots
+    return dots.subset(~inside)
+
 
 @dataclass(frozen=True)
 class LabelledVideo:
@@ -44,6 +62,12 @@ class LabelledVideo:
         Dot spacing used by segmentation and detection (px).
     seconds : dict
         Wall-clock time of each stage (``segmentation``, ``detection``, ``correspondence``, ``tracking``).
+    start_xyz_mm : (M, 3) float array or None
+        The labeller's triangulated point per detection of ``tracks.start_frame`` (NaN = unlabelled).
+    offset_confidence : float
+        Confidence of the labeller's global grid offset (1 = unambiguous, 0.5 = a tie; NaN for the baselines).
+    offset_margin : float
+        Runner-up offset's cost minus the winner's, in dot equivalents (NaN for the baselines).
     """
 
     tracks: Tracks
@@ -52,6 +76,9 @@ class LabelledVideo:
     start_beam_index: np.ndarray
     spacing_px: float
     seconds: dict[str, float] = field(default_factory=dict)
+    start_xyz_mm: np.ndarray | None = None
+    offset_confidence: float = math.nan
+    offset_margin: float = math.nan
 
 
 def label_video(
@@ -79,7 +106,9 @@ def label_video(
     depth_range_mm : (near, far), optional
         Working-depth range passed to the labeller.
     spacing_px : float, optional
-        Dot spacing; estimated from the frames when omitted.
+        Dot spacing; estimated from up to five frames when omitted
+        (:func:`vocalgrid.toolkit.detection.estimate_dot_spacing_px`, limited to the spacings the rig's grid
+        has over the working depths).
     progress : callable, optional
         ``progress(stage, done, total)`` with stage ``"segmentation"``, ``"detection"`` or ``"tracking"``.
 
@@ -108,7 +137,7 @@ def label_video(
     seconds: dict[str, float] = {}
     if spacing_px is None:
         picks = np.unique(np.linspace(0, len(video) - 1, min(len(video), 5)).astype(int))
-        estimates = [estimate_dot_spacing_px(video[i]) for i in picks]
+        estimates = [estimate_dot_spacing_px(video[i], rig=rig, depth_range_mm=depth_range_mm) for i in picks]
         finite = [e for e in estimates if math.isfinite(e)]
         if not finite:
             raise ValueError("empty frames: no laser-dot pattern found in the video")
@@ -120,7 +149,8 @@ def label_video(
     dots = []
     detect_progress = report("detection")
     for f, frame in enumerate(video):
-        dots.append(detect_dots(frame, exclude_mask=segmentation.masks[f], spacing_px=spacing_px))
+        found = detect_dots(frame, spacing_px=spacing_px)
+        dots.append(_outside_glottis(found, segmentation.masks[f]))
         if detect_progress is not None:
             detect_progress(f + 1, len(video))
     seconds["detection"] = time.perf_counter() - start
@@ -131,8 +161,17 @@ def label_video(
     if counts[first] < 4:
         first = int(np.argmax(counts))
     start = time.perf_counter()
-    correspondence = label_frame(dots[first].uv_px, rig, method=method, rng=rng, depth_range_mm=depth_range_mm)
+    correspondence = label_frame(
+        dots[first].uv_px, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
+        frame=video[first] if method == "ours" else None,
+    )
     seconds["correspondence"] = time.perf_counter() - start
+    if correspondence.ambiguous:
+        raise ValueError(
+            f"ambiguous grid offset: the labeller found no clear global offset for frame {first} (confidence "
+            f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
+            "rather than guess; a longer video or a tighter working-depth range may decide it"
+        )
     beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
     share = float(np.mean(beam_index >= 0)) if beam_index.size else 0.0
     if share < _MIN_LABELLED_SHARE:
@@ -144,4 +183,8 @@ def label_video(
     tracks = track_labels(dots, rig, start_frame=first, beam_index=beam_index, table=RayTable(rig.camera), progress=report("tracking"))
     seconds["tracking"] = time.perf_counter() - start
     logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
-    return LabelledVideo(tracks=tracks, segmentation=segmentation, dots=dots, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds)
+    return LabelledVideo(
+        tracks=tracks, segmentation=segmentation, dots=dots, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds,
+        start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
+        offset_margin=correspondence.offset_margin,
+    )

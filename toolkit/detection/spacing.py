@@ -1,0 +1,191 @@
+"""The laser grid's period in the image: one estimator for detection, tracking and evaluation.
+
+:func:`estimate_dot_spacing_px` finds the distance between neighbouring laser dots from the frame's power
+spectrum. A regular dot grid puts four sharp peaks (two perpendicular reciprocal lattice vectors and their
+negatives) at radius ``1 / spacing``; tissue shading, vessels, fold edges and specular highlights spread
+their power over all directions of a radius (or along one line through the origin). So the spectrum is
+*whitened* by its median over each ring, and the strongest peak that has a partner of similar strength a
+quarter turn away (the second lattice axis) is taken. Bright highlights are clipped before the transform,
+so they cannot dominate it.
+
+With a rig the search is limited to the spacings its grid can have over the working depth range
+(``rig.footprint(z)``), which makes the estimate safe on frames where the grid covers a small part; without a
+rig any period from 4 px up to a quarter of the frame is searched.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from vocalgrid.toolkit.geometry import Rig
+
+__all__ = ["estimate_dot_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM"]
+
+_MAD_TO_SIGMA = 1.4826
+
+#: Camera depths (mm) over which a rig's grid spacing is considered when none is given: from a close
+#: endoscope (20 mm) to a far one (150 mm); wide on purpose, the frame picks the spacing inside it.
+DEFAULT_DEPTH_RANGE_MM = (20.0, 150.0)
+
+
+def rig_spacing_range_px(rig: Rig, depth_range_mm: tuple[float, float] | None = None) -> tuple[float, float]:
+    """Smallest and largest neighbour spacing (px) of the rig's grid over ``depth_range_mm``.
+
+    From :meth:`Rig.footprint` at a few depths across the range (the spacing changes monotonically with
+    depth for a rig whose LPU sits near the camera); NaN-free or ``ValueError`` if the grid never lands
+    in the image.
+    """
+    near, far = DEFAULT_DEPTH_RANGE_MM if depth_range_mm is None else (float(depth_range_mm[0]), float(depth_range_mm[1]))
+    values = []
+    for z in np.geomspace(near, far, 7):
+        footprint = rig.footprint(float(z))
+        values += [v for v in (footprint.spacing_x_px, footprint.spacing_y_px) if math.isfinite(v) and v > 0]
+    if not values:
+        raise ValueError(f"the rig's grid does not land in the camera between {near} and {far} mm")
+    return float(min(values)), float(max(values))
+
+
+def _as_image(frame: np.ndarray) -> np.ndarray:
+    image = np.asarray(frame)
+    if image.ndim != 2 or min(image.shape) < 8:
+        raise ValueError(f"frame must have shape (H, W) with H, W >= 8, got {image.shape}")
+    image = image.astype(np.float32)
+    if not np.all(np.isfinite(image)):
+        raise ValueError("frame must be finite (no NaN or infinity)")
+    return image
+
+
+def estimate_dot_spacing_px(
+    frame: np.ndarray,
+    *,
+    roi_mask: np.ndarray | None = None,
+    rig: Rig | None = None,
+    depth_range_mm: tuple[float, float] | None = None,
+    spacing_range_px: tuple[float, float] | None = None,
+) -> float:
+    """Distance between neighbouring laser dots (px) from the whitened power spectrum of the frame.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        A monochrome frame (any numeric type).
+    roi_mask : (H, W) bool array, optional
+        Only these pixels are used.
+    rig : Rig, optional
+        Limits the search to the spacings this rig's grid has over ``depth_range_mm`` (±15 % for tilted
+        tissue and calibration error).
+    depth_range_mm : (near, far), optional
+        Working depth range for ``rig`` (default :data:`DEFAULT_DEPTH_RANGE_MM`).
+    spacing_range_px : (low, high), optional
+        Explicit search range (px); overrides the rig's.
+
+    Returns
+    -------
+    float
+        The spacing in px; NaN when the frame shows no periodic two-axis pattern (e.g. a uniform frame).
+    """
+    image = _as_image(frame)
+    height, width = image.shape
+    if spacing_range_px is not None:
+        low, high = float(spacing_range_px[0]), float(spacing_range_px[1])
+    elif rig is not None:
+        low, high = rig_spacing_range_px(rig, depth_range_mm)
+        low, high = 0.85 * low, 1.15 * high
+    else:
+        low, high = 4.0, max(6.0, min(height, width) / 4.0)
+    if not (math.isfinite(low) and math.isfinite(high) and 2.0 <= low < high):
+        raise ValueError(f"the spacing search range must satisfy 2 <= low < high, got ({low}, {high})")
+    coarse = cv2.GaussianBlur(image, (0, 0), max(2.0, 1.5 * high))
+    detail = image - coarse
+    roi = None
+    if roi_mask is not None:
+        roi = np.asarray(roi_mask, dtype=bool)
+        if roi.shape != image.shape:
+            raise ValueError(f"roi_mask must have the frame's shape {image.shape}, got {roi.shape}")
+        detail[~roi] = 0.0
+    sample = detail[roi] if roi is not None and roi.any() else detail
+    sample = sample.ravel()[:: max(1, sample.size // 50000)]
+    noise = _MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))
+    if not noise > 0:
+        noise = float(np.std(sample))
+    if not noise > 0:
+        return math.nan
+    # specular highlights: clip far beyond the dots' amplitude so they cannot own the spectrum
+    np.clip(detail, -12.0 * noise, 12.0 * noise, out=detail)
+    detail -= detail.mean() if roi is None else 0.0
+    size = 1 << int(math.ceil(math.log2(max(height, width, 4 * high))))
+    window = np.outer(np.hanning(height), np.hanning(width)).astype(np.float32)
+    spectrum = np.abs(np.fft.fft2(detail * window, s=(size, size))) ** 2
+    spectrum = np.fft.fftshift(spectrum)
+    centre = size // 2
+    ky, kx = np.mgrid[-centre : size - centre, -centre : size - centre]
+    radius = np.hypot(kx, ky)
+    bins = np.round(radius).astype(int)
+    r_low, r_high = size / high, size / low
+    ring = (bins >= max(2, int(math.floor(r_low)) - 1)) & (bins <= int(math.ceil(r_high)) + 1)
+    if not ring.any():
+        return math.nan
+    # the median power of each ring (the broadband part), for whitening
+    ring_bins = bins[ring]
+    order = np.argsort(ring_bins, kind="stable")
+    sorted_bins, sorted_power = ring_bins[order], spectrum[ring][order]
+    starts = np.flatnonzero(np.r_[True, np.diff(sorted_bins) > 0])
+    stops = np.r_[starts[1:], len(sorted_bins)]
+    medians = np.zeros(bins.max() + 2)
+    for a, b in zip(starts, stops):
+        medians[sorted_bins[a]] = np.percentile(sorted_power[a:b], 25.0)
+    whitened = np.zeros_like(spectrum)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        whitened[ring] = spectrum[ring] / np.maximum(medians[bins[ring]], 1e-30)
+    whitened = cv2.blur(whitened.astype(np.float32), (3, 3)).astype(np.float64)
+    search = ring & (radius >= r_low) & (radius <= r_high) & (ky >= 0)
+    peaks = search & (whitened >= cv2.dilate(whitened.astype(np.float32), np.ones((5, 5), np.uint8)))
+    rows, cols = np.nonzero(peaks)
+    if rows.size == 0:
+        return math.nan
+    strength = whitened[rows, cols]
+    best_score, best_radius, best_vector = 0.0, math.nan, (0, 0)
+    for index in np.argsort(-strength)[:12]:
+        r, c = rows[index], cols[index]
+        vy, vx = r - centre, c - centre
+        # the other lattice axis, a quarter turn away (the grid is square up to perspective)
+        py, px = centre + vx, centre - vy
+        if not (2 <= py < size - 2 and 2 <= px < size - 2):
+            continue
+        partner_patch = whitened[py - 2 : py + 3, px - 2 : px + 3]
+        j = np.unravel_index(int(np.argmax(partner_patch)), partner_patch.shape)
+        partner = float(partner_patch[j])
+        score = min(float(strength[index]), partner)
+        if score > best_score:
+            pr, pc = py - 2 + j[0], px - 2 + j[1]
+            best_score = score
+            best_vector = (vy, vx)
+            best_radius = 0.5 * (_refined_radius(whitened, r, c, centre) + _refined_radius(whitened, pr, pc, centre))
+    if best_score < 3.0 or not math.isfinite(best_radius) or best_radius <= 0:
+        return math.nan
+    # the winner may be a diagonal harmonic (a + b); the fundamentals a, b then sit at (v ± R90·v) / 2
+    vy, vx = best_vector
+    for fy, fx in (((vy + vx) / 2.0, (vx - vy) / 2.0), ((vy - vx) / 2.0, (vx + vy) / 2.0)):
+        fr, fc = int(round(centre + fy)), int(round(centre + fx))
+        if math.hypot(fy, fx) * 1.0 < size / (4.0 * high) or not (1 <= fr < size - 1 and 1 <= fc < size - 1):
+            continue
+        if whitened[fr - 1 : fr + 2, fc - 1 : fc + 2].max() >= max(3.0, 0.25 * best_score):
+            return float(size / (best_radius / math.sqrt(2.0)))
+    return float(size / best_radius)
+
+
+def _refined_radius(whitened: np.ndarray, row: int, col: int, centre: int) -> float:
+    """Power-weighted centroid radius of a spectral peak (3 × 3 neighbourhood)."""
+    patch = whitened[row - 1 : row + 2, col - 1 : col + 2]
+    dy, dx = np.mgrid[-1:2, -1:2]
+    weights = np.maximum(patch - np.median(patch), 0.0)
+    if weights.sum() <= 0:
+        return float(math.hypot(row - centre, col - centre))
+    y = row - centre + float((weights * dy).sum() / weights.sum())
+    x = col - centre + float((weights * dx).sum() / weights.sum())
+    return float(math.hypot(x, y))

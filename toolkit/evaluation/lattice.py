@@ -1,0 +1,96 @@
+"""Self-consistency of grid labels where no ground truth exists (real recordings).
+
+Two label-free measures of a labelled frame:
+
+- **lattice consistency**: of the labelled dots, the share whose nearest labelled neighbour in the image
+  carries a grid index one step away (``|Δx| + |Δy| == 1``). A correct labelling of a regular grid scores
+  close to 1; a wrong local row or a spurious dot labelled into the grid lowers it.
+- **depth smoothness**: of those nearest-neighbour one-step pairs, the share whose triangulated depths
+  differ by less than ``max_step_mm``. Neighbouring beams hit neighbouring tissue, so a correct labelling
+  gives small steps; a label one row off triangulates millimetres away.
+
+Both take arrays only (pixels ``uv_px`` (M, 2), integer ``beam_xy`` (M, 2) with ``-1`` = unlabelled, depths
+``depth_mm`` (M,)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["LatticeScore", "nearest_neighbour_steps", "lattice_consistency", "depth_smoothness", "score_lattice"]
+
+
+def _labelled(uv_px: np.ndarray, beam_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    xy = np.asarray(beam_xy).reshape(-1, 2)
+    if len(uv) != len(xy):
+        raise ValueError(f"uv_px and beam_xy must have the same length, got {len(uv)} and {len(xy)}")
+    keep = np.flatnonzero(np.all(xy >= 0, axis=1) & np.all(np.isfinite(uv), axis=1))
+    return uv[keep], xy[keep].astype(np.int64), keep
+
+
+def nearest_neighbour_steps(uv_px: np.ndarray, beam_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each labelled dot, its nearest labelled neighbour in the image and their grid-index step.
+
+    Returns ``dots`` (K,) indices of the labelled dots (into the inputs), ``neighbours`` (K,) the index of
+    each one's nearest labelled neighbour, and ``step`` (K,) ``|Δx| + |Δy|`` between their grid indices.
+    Fewer than two labelled dots give empty arrays.
+    """
+    uv, xy, keep = _labelled(uv_px, beam_xy)
+    if len(uv) < 2:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
+    _, nearest = cKDTree(uv).query(uv, k=2)
+    other = nearest[:, 1]
+    step = np.abs(xy - xy[other]).sum(axis=1)
+    return keep, keep[other], step
+
+
+def lattice_consistency(uv_px: np.ndarray, beam_xy: np.ndarray) -> float:
+    """Share of labelled dots whose nearest labelled neighbour is one grid step away (NaN with < 2 labels)."""
+    _, _, step = nearest_neighbour_steps(uv_px, beam_xy)
+    return float(np.mean(step == 1)) if step.size else math.nan
+
+
+def depth_smoothness(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarray, *, max_step_mm: float = 1.5) -> float:
+    """Of the nearest-neighbour pairs one grid step apart, the share whose depths differ by < ``max_step_mm``.
+
+    Pairs with a non-finite depth count as not smooth. NaN when there is no one-step pair.
+    """
+    depth = np.asarray(depth_mm, dtype=float).reshape(-1)
+    if len(depth) != len(np.asarray(uv_px).reshape(-1, 2)):
+        raise ValueError("depth_mm must have one value per dot")
+    dots, neighbours, step = nearest_neighbour_steps(uv_px, beam_xy)
+    one = step == 1
+    if not one.any():
+        return math.nan
+    with np.errstate(invalid="ignore"):
+        close = np.abs(depth[dots[one]] - depth[neighbours[one]]) < max_step_mm
+    return float(np.mean(close))
+
+
+@dataclass(frozen=True)
+class LatticeScore:
+    """Label-free figures of one labelled frame (see the module docstring)."""
+
+    n_labelled: int
+    consistency: float
+    smoothness: float
+    median_depth_mm: float
+
+
+def score_lattice(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarray, *, max_step_mm: float = 1.5) -> LatticeScore:
+    """All three figures at once: labelled count, lattice consistency, depth smoothness and median depth."""
+    _, _, keep = _labelled(uv_px, beam_xy)
+    depth = np.asarray(depth_mm, dtype=float).reshape(-1)
+    finite = depth[keep][np.isfinite(depth[keep])]
+    return LatticeScore(
+        n_labelled=int(len(keep)),
+        consistency=lattice_consistency(uv_px, beam_xy),
+        smoothness=depth_smoothness(uv_px, beam_xy, depth, max_step_mm=max_step_mm),
+        median_depth_mm=float(np.median(finite)) if finite.size else math.nan,
+    )
