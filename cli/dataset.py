@@ -50,60 +50,23 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def run_validate(args: argparse.Namespace) -> int:
-    from vocalgrid.datasets import validate_sequence
+    from vocalgrid.workflows.dataset import validate_paths
 
-    files: list[Path] = []
-    for path in args.paths:
-        if path.is_dir():
-            found = sorted(path.glob("*.h5"))
-            if not found:
-                print(f"{path}: no .h5 files")
-                files.append(path)  # reported below as a problem
-            files.extend(found)
-        else:
-            files.append(path)
-    bad = 0
-    for path in files:
-        problems = validate_sequence(path) if path.suffix == ".h5" or path.is_file() else [f"{path}: not a sequence file"]
-        if path.is_dir():
-            problems = [f"{path}: no sequence files in this folder"]
-        if problems:
-            bad += 1
-            for problem in problems:
-                print(f"PROBLEM  {problem}")
-        else:
+    results = validate_paths(args.paths)
+    for path, problems in results:
+        for problem in problems:
+            print(f"PROBLEM  {problem}")
+        if not problems:
             print(f"ok       {path}")
-    print(f"{len(files) - bad} of {len(files)} file(s) valid")
+    bad = sum(1 for _, problems in results if problems)
+    print(f"{len(results) - bad} of {len(results)} file(s) valid")
     return 1 if bad else 0
 
 
 def run_preview(args: argparse.Namespace) -> int:
-    import cv2
+    from vocalgrid.workflows.dataset import preview_sequence
 
-    if not 1 <= args.scale <= 8:
-        raise ValueError(f"--scale must lie in 1..8, got {args.scale}")
-    from vocalgrid.datasets import SequenceFile
-    from vocalgrid.toolkit.visualization import draw_dots_overlay
-
-    tiles = []
-    with SequenceFile(args.sequence) as seq:
-        for f in args.frames:
-            if not 0 <= f < seq.n_frames:
-                raise ValueError(f"--frames: {f} is outside 0..{seq.n_frames - 1}")
-            frame = seq.frame(f)
-            plain = cv2.resize(np.repeat(frame[..., None], 3, -1), None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_NEAREST)
-            if seq.has_truth:
-                overlay = draw_dots_overlay(
-                    frame, seq.truth("beam_uv_px", f), grid_shape=seq.rig.grid_shape, labels=seq.truth("labels", f), scale=args.scale
-                )
-                tiles.append(np.hstack([plain, overlay]))
-            else:
-                tiles.append(plain)
-    picture = np.hstack(tiles) if len(tiles) > 1 else tiles[0]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(args.out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)):
-        raise ValueError(f"could not write {args.out}")
-    print(f"wrote {args.out}")
+    print(f"wrote {preview_sequence(args.sequence, args.frames, args.out, scale=args.scale)}")
     return 0
 
 

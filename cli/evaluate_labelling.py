@@ -4,11 +4,11 @@ simulated benchmark (``--benchmark``) or against the manual labels of an HLE dat
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from vocalgrid.datasets import atomic_write, provenance
+from vocalgrid.datasets import provenance
+from vocalgrid.toolkit.labelling import METHODS
 from vocalgrid.workflows.evaluate_labelling import (
     HLE_LABELLING_INPUTS,
     LABELLING_INPUTS,
@@ -16,11 +16,11 @@ from vocalgrid.workflows.evaluate_labelling import (
     detection_available,
     evaluate_hle_labelling,
     evaluate_labelling,
-    plot_labelling,
+    labelling_summary,
+    write_labelling_results,
 )
-from vocalgrid.toolkit.labelling import METHODS
 
-from ._common import jsonable
+from ._common import print_json
 
 
 def add_parser(subcommands: argparse._SubParsersAction) -> None:
@@ -102,41 +102,10 @@ def run_labelling(args: argparse.Namespace) -> int:
             files, benchmark=args.benchmark, methods=args.methods, inputs=inputs, seed=args.seed, noise_px=args.noise_px,
             drop_fraction=args.drop_fraction, spurious_fraction=args.spurious_fraction, n_rois=args.rois, progress=progress,
         )
-    written = []
-    for input_name in evaluation.inputs():
-        stem = out / f"labelling-{input_name}"
-        with atomic_write(stem.with_suffix(".md")) as handle:
-            handle.write(evaluation.markdown(input_name) + "\n")
-        with atomic_write(stem.with_suffix(".csv")) as handle:
-            handle.write(evaluation.csv(input_name))
-        written += [stem.with_suffix(".md"), stem.with_suffix(".csv"), plot_labelling(evaluation, input_name, stem.with_suffix(".png"))]
-    runs_path = out / "labelling-runs.json"
-    with atomic_write(runs_path) as handle:
-        json.dump(jsonable({"provenance": provenance(seed=args.seed, extra={"settings": evaluation.settings, "data": str(data)}),
-                            "runs": evaluation.runs_as_dicts()}), handle, indent=1, allow_nan=False)
-    written.append(runs_path)
+    record = provenance(seed=args.seed, extra={"settings": evaluation.settings, "data": str(data)})
+    written = write_labelling_results(evaluation, out, record=record)
     if args.json:
-        summary = {
-            input_name: {
-                method: {metric: evaluation.cell(input_name, method, None, metric)[:2]
-                         for metric in ("l1_roi", "l1_mean", "coverage", "coverage_of_detected", "time_ms")}
-                for method in evaluation.methods()
-            }
-            for input_name in evaluation.inputs()
-        }
-        extra = {}
-        if args.hle is not None:
-            extra["per_subject"] = {
-                input_name: {
-                    method: {subject: {metric: evaluation.cell(input_name, method, subject, metric)[0]
-                                       for metric in ("l1_roi", "l1_mean", "coverage", "exact_rate")}
-                             for subject in evaluation.columns()}
-                    for method in evaluation.methods()
-                }
-                for input_name in evaluation.inputs()
-            }
-        json.dump(jsonable({"benchmark": evaluation.benchmark, "summary": summary, **extra, "written": [str(p) for p in written]}), sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        print_json({**labelling_summary(evaluation, per_subject=args.hle is not None), "written": [str(p) for p in written]})
     else:
         for input_name in evaluation.inputs():
             print(evaluation.markdown(input_name))

@@ -6,12 +6,10 @@ import argparse
 import math
 from pathlib import Path
 
-import cv2
-import numpy as np
-
 from vocalgrid.datasets import provenance, write_hle_pair, write_rig_json
 from vocalgrid.toolkit.geometry import ParametricLaserProjector, Plane, Rig
 from vocalgrid.toolkit.visualization import draw_grid_overlay
+from vocalgrid.workflows.pictures import write_png
 
 from ._common import add_rig_options, print_json, rig_from_args
 
@@ -68,7 +66,7 @@ def run_show(args: argparse.Namespace) -> int:
     summary = rig.describe()
     footprints = [rig.footprint(depth) for depth in args.depth_mm]
     if args.plot:
-        _write_png(args.plot, draw_grid_overlay(rig, depths_mm=tuple(args.depth_mm)))
+        write_png(args.plot, draw_grid_overlay(rig, depths_mm=tuple(args.depth_mm)))
     if args.json:
         print_json(
             {
@@ -153,7 +151,3 @@ def run_convert(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_png(path: Path, rgb: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-        raise ValueError(f"could not write the picture {path} (is the suffix .png?)")

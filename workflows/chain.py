@@ -21,7 +21,10 @@ from vocalgrid.toolkit.tracking import LabelledVideo, label_video
 from .evaluate_reconstruction import evaluate_reconstruction
 from .reconstruct import ReconstructResult, reconstruct
 
-__all__ = ["ChainResult", "run_chain"]
+__all__ = ["CHAIN_STAGES", "ChainResult", "run_chain"]
+
+#: The steps of :func:`run_chain`, in order (what its ``progress`` reports).
+CHAIN_STAGES = ("label", "score labels", "reconstruct", "score surfaces")
 
 
 @dataclass

@@ -23,9 +23,10 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from vocalgrid.datasets._files import atomic_write
+from vocalgrid.datasets._files import atomic_write, write_json
 from vocalgrid.datasets.sequence import SequenceFile
 from vocalgrid.toolkit.evaluation.labelling import score_labelling, simulate_detections
 from vocalgrid.toolkit.labelling import METHODS, label_frame
@@ -444,3 +445,44 @@ def plot_labelling(evaluation: LabellingEvaluation, input_name: str, path: os.Pa
     finally:
         plt.close(figure)
     return target
+
+
+def write_labelling_results(evaluation: LabellingEvaluation, out_dir: os.PathLike[str] | str, *, record: dict[str, Any]) -> list[Path]:
+    """Write per input ``labelling-<input>.md`` / ``.csv`` / ``.png`` and ``labelling-runs.json`` (``record``: provenance)."""
+    out = Path(out_dir)
+    written: list[Path] = []
+    for input_name in evaluation.inputs():
+        stem = out / f"labelling-{input_name}"
+        with atomic_write(stem.with_suffix(".md")) as handle:
+            handle.write(evaluation.markdown(input_name) + "\n")
+        with atomic_write(stem.with_suffix(".csv")) as handle:
+            handle.write(evaluation.csv(input_name))
+        written += [stem.with_suffix(".md"), stem.with_suffix(".csv"), plot_labelling(evaluation, input_name, stem.with_suffix(".png"))]
+    written.append(write_json(out / "labelling-runs.json", {"provenance": record, "runs": evaluation.runs_as_dicts()}, indent=1))
+    return written
+
+
+def labelling_summary(evaluation: LabellingEvaluation, *, per_subject: bool = False) -> dict[str, Any]:
+    """Mean (and spread) of each metric per input and method; with ``per_subject`` also every column's values."""
+    summary: dict[str, Any] = {
+        "benchmark": evaluation.benchmark,
+        "summary": {
+            input_name: {
+                method: {metric: evaluation.cell(input_name, method, None, metric)[:2]
+                         for metric in ("l1_roi", "l1_mean", "coverage", "coverage_of_detected", "time_ms")}
+                for method in evaluation.methods()
+            }
+            for input_name in evaluation.inputs()
+        },
+    }
+    if per_subject:
+        summary["per_subject"] = {
+            input_name: {
+                method: {subject: {metric: evaluation.cell(input_name, method, subject, metric)[0]
+                                   for metric in ("l1_roi", "l1_mean", "coverage", "exact_rate")}
+                         for subject in evaluation.columns()}
+                for method in evaluation.methods()
+            }
+            for input_name in evaluation.inputs()
+        }
+    return summary

@@ -14,6 +14,8 @@ import numpy as np
 from vocalgrid.datasets._files import atomic_path
 from vocalgrid.toolkit.reconstruction import Measurements, SurfaceReconstruction
 
+from .pictures import write_gif, write_png
+
 __all__ = ["RENDER_SIZE_PX", "plot_measurements", "render_surfaces", "write_pictures"]
 
 logger = logging.getLogger(__name__)
@@ -89,16 +91,6 @@ def render_surfaces(meshes: list[tuple[str, np.ndarray, np.ndarray]], *, size: t
     return image.astype(np.uint8)
 
 
-def _write_png(path: Path, image: np.ndarray) -> None:
-    import cv2
-
-    def write(tmp: Path) -> None:
-        if not cv2.imwrite(str(tmp), cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
-            raise ValueError(f"OpenCV could not write {tmp}")
-
-    atomic_path(path, write)
-
-
 def _frame_meshes(reconstruction: SurfaceReconstruction, vertices: dict[str, np.ndarray], f: int):
     return [(name, vertices[name][f], reconstruction.folds[name].model.faces) for name in vertices]
 
@@ -152,7 +144,6 @@ def write_pictures(
     max_cycle_frames: int = 48,
 ) -> list[Path]:
     """``render_NNNNN.png`` per frame in ``render_frames`` (fitted ones), ``cycle.gif`` and ``measurements.png``."""
-    from PIL import Image
 
     out_dir = Path(out_dir)
     written: list[Path] = []
@@ -164,7 +155,7 @@ def write_pictures(
             logger.warning("frame %d is not fitted; no render", f)
             continue
         path = out_dir / f"render_{f:05d}.png"
-        _write_png(path, render_surfaces(_frame_meshes(reconstruction, vertices, f), size=size))
+        write_png(path, render_surfaces(_frame_meshes(reconstruction, vertices, f), size=size))
         written.append(path)
     fitted = np.flatnonzero(reconstruction.fitted)
     if len(fitted):
@@ -172,10 +163,7 @@ def write_pictures(
         period = int(round(fps / f0)) if np.isfinite(f0) and f0 > 0 else max_cycle_frames
         count = max(2, min(period, max_cycle_frames, len(fitted)))
         chosen = fitted[:count]
-        images = [Image.fromarray(render_surfaces(_frame_meshes(reconstruction, vertices, int(f)), size=size)) for f in chosen]
-        gif = out_dir / "cycle.gif"
-        duration_ms = max(20, round(1000 / 25))
-        atomic_path(gif, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=duration_ms, loop=0))
-        written.append(gif)
+        images = [render_surfaces(_frame_meshes(reconstruction, vertices, int(f)), size=size) for f in chosen]
+        written.append(write_gif(out_dir / "cycle.gif", images, duration_ms=40))
     written.append(plot_measurements(out_dir / "measurements.png", measurements, fps=fps, fitted=reconstruction.fitted))
     return written

@@ -59,7 +59,7 @@ def test_label_without_any_calibration_says_what_to_give(hle, tmp_path, capsys):
     shutil.copy(root / "TT" / "TT.avi", lonely / "TT.avi")
     assert main(["label", str(lonely / "TT.avi"), "--out", str(tmp_path / "x.json")]) == 2
     err = capsys.readouterr().err
-    assert "stores no rig and no camera_calibration.json + laser_calibration.json" in err and "--rig" in err
+    assert "carries no calibration and no camera_calibration.json + laser_calibration.json" in err and "--rig" in err
 
 
 def test_evaluate_labelling_against_manual_labels(hle, tmp_path, capsys):

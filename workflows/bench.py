@@ -1,0 +1,158 @@
+"""Speed and memory benchmarks of each stage (``vocalgrid bench STAGE``): figures, not tests.
+
+Each stage is timed as the best of several repeats (these machines are noisy); :func:`run_bench` adds the
+process's peak RSS.
+"""
+
+from __future__ import annotations
+
+import platform
+import resource
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from vocalgrid.toolkit.geometry import Plane, hle_rig
+
+__all__ = ["STAGES", "run_bench"]
+
+
+def bench_simulate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
+    """One invivo-hle sequence (18×18, 4 spp, all ground truth): frames/s and ms per frame per stage."""
+    import tempfile
+    from pathlib import Path
+
+    from vocalgrid.simulator.generate import STAGES as SIM_STAGES
+    from vocalgrid.simulator.generate import simulate_sequence
+    from vocalgrid.simulator.spec import load_benchmark
+
+    sequence = load_benchmark("invivo-hle", frames=frames).sequences[0]
+    with tempfile.TemporaryDirectory() as folder:
+        result = simulate_sequence(sequence.spec, seed=sequence.seed, out_path=Path(folder) / "bench.h5")
+        file_mb = (Path(folder) / "bench.h5").stat().st_size / 1e6
+    figures = {"frames": float(result.n_frames), "spp": float(sequence.spec.video.spp), "frames_per_s": result.frames_per_s}
+    figures.update({f"{stage}_ms_per_frame": 1e3 * result.seconds[stage] / result.n_frames for stage in SIM_STAGES})
+    figures["setup_s"] = result.seconds["setup"]
+    figures["frames_per_s_including_setup"] = result.n_frames / result.seconds["total"]
+    figures["file_mb_per_frame"] = file_mb / result.n_frames
+    return figures
+
+
+def _best_seconds(work: Callable[[], object], repeats: int) -> float:
+    work()  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        work()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def bench_geometry(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
+    """Projection, exact unprojection of a whole frame, and triangulation of the HLE grid."""
+    rig = hle_rig()
+    camera = rig.camera
+    u, v = np.meshgrid(np.arange(camera.width_px, dtype=float), np.arange(camera.height_px, dtype=float))
+    pixels = np.stack([u.ravel(), v.ravel()], axis=-1)
+    rays = camera.unproject(pixels)
+    points = rays * 60.0
+    hits = rig.beam_hits(Plane.at_depth(60.0))
+    seen = np.flatnonzero(hits.inside)
+    frames = 1000
+    uv_many = np.tile(hits.uv_px[seen], (frames, 1))
+    beams_many = np.tile(seen, frames)
+    unproject_s = _best_seconds(lambda: camera.unproject(pixels), repeats)
+    project_s = _best_seconds(lambda: camera.project(points), repeats)
+    triangulate_s = _best_seconds(lambda: rig.triangulate(uv_many, beams_many), repeats)
+    return {
+        "unproject_frame_ms": 1e3 * unproject_s,
+        "unproject_pixels_per_s": len(pixels) / unproject_s,
+        "project_points_per_s": len(points) / project_s,
+        "triangulate_pairs_per_s": len(uv_many) / triangulate_s,
+        "triangulate_frames_per_s": frames / triangulate_s,
+        "dots_per_frame": float(len(seen)),
+    }
+
+
+def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
+    """A synthetic 1000-frame HLE-rig video (numpy-rendered, oscillating surface, opening glottis, drift):
+    initial correspondence (``ours``) ms, tracking + triangulation frames/s, the whole pipeline frames/s."""
+    import tempfile
+    from pathlib import Path
+
+    from vocalgrid.datasets.labels import write_labels
+    from vocalgrid.toolkit.detection import detect_dots
+    from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    from vocalgrid.toolkit.labelling import label_frame
+    from vocalgrid.toolkit.segmentation import segment_glottis
+    from vocalgrid.toolkit.tracking import RayTable, label_video, track_labels
+
+    n_frames = 1000
+    rig = hle_rig()
+    video = synthetic_laser_video(rig, n_frames, rng=0)
+    start = time.perf_counter()
+    result = label_video(video.frames, rig)
+    with tempfile.TemporaryDirectory() as folder:
+        write_labels(Path(folder) / "labels.h5", rig=rig, tracks=result.tracks, segmentation=result.segmentation, method="ours")
+    whole_s = time.perf_counter() - start
+    first = result.tracks.start_frame
+    dots = result.dots
+    correspondence_s = _best_seconds(lambda: label_frame(dots[first].uv_px, rig, method="ours"), repeats)
+    table = RayTable(rig.camera)
+    beam_index = result.start_beam_index
+    tracking_s = _best_seconds(lambda: track_labels(dots, rig, start_frame=first, beam_index=beam_index, table=table), repeats)
+    segmentation = result.segmentation
+    detect_s = _best_seconds(lambda: [detect_dots(video.frames[f], exclude_mask=segmentation.masks[f], spacing_px=result.spacing_px) for f in range(50)], 1) / 50
+    segment_s = _best_seconds(lambda: segment_glottis(video.frames[:200], spacing_px=result.spacing_px), 1) / 200
+    truth = video.beam_uv_px.reshape(n_frames, -1, 2)
+    got = result.tracks.uv_px.reshape(n_frames, -1, 2)
+    labelled = np.isfinite(got[..., 0])
+    visible = np.isfinite(truth[..., 0])
+    return {
+        "frames": float(n_frames),
+        "dots_per_frame": float(np.mean([len(d) for d in dots])),
+        "initial_correspondence_ms": 1e3 * correspondence_s,
+        "tracking_triangulation_frames_per_s": n_frames / tracking_s,
+        "detection_ms_per_frame": 1e3 * detect_s,
+        "segmentation_ms_per_frame": 1e3 * segment_s,
+        "label_pipeline_frames_per_s": n_frames / whole_s,
+        "coverage_of_visible_dots": float((labelled & visible).sum() / max(visible.sum(), 1)),
+        "wrong_beam_labels": float(np.sum(labelled & (np.linalg.norm(got - truth, axis=-1) > 1.0) | (labelled & ~visible))),
+    }
+
+
+def bench_reconstruct(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
+    """BM5 fit of both folds (alignment, templates, control points) on 400 synthetic frames of ~290 dots."""
+    from vocalgrid.toolkit.reconstruction import fit_sequence
+    from vocalgrid.toolkit.reconstruction.synthetic import synthetic_folds
+
+    camera = hle_rig().camera
+    data = synthetic_folds(camera, n_frames=400, samples=(12, 12), rng=0)
+    work = lambda: fit_sequence(data.points_xyz_mm, camera, fps=4000.0, midline_uv_px=data.midline_uv_px)  # noqa: E731
+    seconds = _best_seconds(work, repeats)
+    n_frames = len(data.points_xyz_mm)
+    return {
+        "frames": float(n_frames),
+        "dots_per_frame": float(np.isfinite(data.points_xyz_mm[..., 0]).sum() / n_frames),
+        "fit_frames_per_s": n_frames / seconds,
+        "fit_ms_per_frame": 1e3 * seconds / n_frames,
+    }
+
+
+STAGES: dict[str, Callable[..., dict[str, float]]] = {"geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "reconstruct": bench_reconstruct}
+
+
+
+
+def run_bench(stage: str, *, repeats: int = 5, frames: int = 40) -> dict[str, Any]:
+    """Measure ``stage`` (one of :data:`STAGES`); returns ``{"stage", "machine", "figures"}`` with ``peak_rss_mb``."""
+    if stage not in STAGES:
+        raise ValueError(f"unknown bench stage {stage!r} (choose from {', '.join(sorted(STAGES))})")
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
+    if frames < 1:
+        raise ValueError(f"frames must be at least 1, got {frames}")
+    figures = STAGES[stage](repeats=repeats, frames=frames)
+    figures["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {"stage": stage, "machine": f"{platform.machine()} {platform.processor() or ''}".strip(), "figures": figures}
