@@ -1,0 +1,99 @@
+"""Detection and labelling on two real HLE frames (tests/data/hle, MIT, see SOURCE.md).
+
+The issue-11 targets (≥ 150 labelled dots, lattice consistency ≥ 0.95, depth smoothness ≥ 0.95, median depth
+25–110 mm) are pinned as expected failures until the labeller reaches them; everything else must hold now.
+"""
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from vocalgrid.datasets import load_rig
+from vocalgrid.datasets.video import open_video
+from vocalgrid.toolkit.detection import detect_dots, estimate_dot_spacing_px
+from vocalgrid.toolkit.evaluation.lattice import depth_smoothness, lattice_consistency, score_lattice
+from vocalgrid.toolkit.tracking import label_video
+from vocalgrid.workflows.label import label_file
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "hle"
+NAMES = ("CF", "DD")
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return load_rig("hle")
+
+
+def frame(name):
+    return cv2.imread(str(DATA / f"{name}_gray_inpainted.png"), cv2.IMREAD_GRAYSCALE)
+
+
+def manual(name):
+    return np.array(json.loads((DATA / f"{name}_labels.json").read_text())["green_marker_centroids_xy"])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_spacing_is_the_real_lattice_period(rig, name):
+    image = frame(name)
+    # the real dots are 8–10 px apart; the old autocorrelation answered 36–62 px
+    assert 8.0 < estimate_dot_spacing_px(image, rig=rig) < 10.5
+    assert 8.0 < estimate_dot_spacing_px(image) < 10.5
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_detection_finds_the_faint_dots_and_no_saturated_highlight(rig, name):
+    image = frame(name)
+    spacing = estimate_dot_spacing_px(image, rig=rig)
+    dots = detect_dots(image, spacing_px=spacing)
+    assert 150 <= len(dots) <= 320
+    iu, iv = np.round(dots.uv_px).astype(int).T
+    peaks = cv2.dilate(image, np.ones((3, 3), np.uint8))[iv, iu]
+    assert np.all(peaks < 254)  # specular highlights (saturated) are rejected
+
+
+def test_single_image_and_one_frame_folder_are_videos(tmp_path):
+    video = open_video(DATA / "CF_gray_inpainted.png")
+    assert video.frames.shape == (1, 512, 256) and video.source == "image"
+    folder = tmp_path / "one"
+    folder.mkdir()
+    (folder / "DD.png").write_bytes((DATA / "DD_gray_inpainted.png").read_bytes())
+    assert open_video(folder).frames.shape == (1, 512, 256)
+
+
+def test_label_file_runs_on_one_real_image_and_records_the_offset_confidence(rig, tmp_path):
+    summary = label_file(DATA / "CF_gray_inpainted.png", tmp_path / "cf.h5", rig=rig, rig_source="preset hle")
+    assert (tmp_path / "cf.h5").is_file()
+    assert summary.frames == 1 and summary.dots_labelled_per_frame_mean > 0
+    assert 0.0 <= summary.offset_confidence <= 1.0 and summary.offset_margin >= 0.0
+    assert 25.0 <= summary.median_depth_mm <= 110.0
+
+
+def test_lattice_measures_on_a_perfect_and_a_broken_grid():
+    gx, gy = np.meshgrid(np.arange(6), np.arange(5), indexing="ij")
+    xy = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    uv = np.stack([-9.5 * xy[:, 0] + 100.0, -9.5 * xy[:, 1] + 200.0], axis=1)
+    depth = 60.0 + 0.1 * xy[:, 0]
+    assert lattice_consistency(uv, xy) == 1.0 and depth_smoothness(uv, xy, depth) == 1.0
+    broken = xy.copy()
+    broken[xy[:, 0] == 5, 1] += 2  # one column two rows off
+    assert lattice_consistency(uv, broken) < 1.0
+    jumpy = depth.copy()
+    jumpy[xy[:, 0] == 5] += 10.0
+    assert depth_smoothness(uv, xy, jumpy) < 1.0
+    score = score_lattice(uv, np.where(np.arange(len(xy))[:, None] < 3, -1, xy), depth)
+    assert score.n_labelled == len(xy) - 3
+
+
+@pytest.mark.xfail(reason="issue 11: the labeller does not reach the real-frame targets yet", strict=False)
+@pytest.mark.parametrize("name", NAMES)
+def test_real_frame_targets(rig, name):
+    result = label_video(frame(name)[None], rig)
+    dots = result.dots[result.tracks.start_frame]
+    xy = np.where(result.start_beam_index[:, None] >= 0, np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1), -1)
+    score = score_lattice(dots.uv_px, xy, result.start_xyz_mm[:, 2])
+    assert score.n_labelled >= 150
+    assert score.consistency >= 0.95 and score.smoothness >= 0.95
+    assert 25.0 <= score.median_depth_mm <= 110.0
