@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from vocalgrid.datasets import FileFormatError
 from vocalgrid.datasets.hle_dataset import RigNotFoundError
 
-from . import bench, calibrate, dataset, demo, evaluate, export, label, reconstruct, rig, simulate
+from . import bench, calibrate, dataset, demo, evaluate, export, label, reconstruct, rig, segment, simulate
 
 __all__ = ["main", "build_parser"]
 
@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_parser(commands)
     calibrate.add_parser(commands)
     label.add_parser(commands)
+    segment.add_parser(commands)
     export.add_parser(commands)
     dataset.add_parser(commands)
     reconstruct.add_parser(commands)

@@ -1,4 +1,16 @@
-"""Glottis segmentation in the spirit of Koç et al.: temporal variation finds the region where the glottis
+"""Glottis segmentation of a video: one entry point, :func:`segment_glottis`, with three methods.
+
+- ``mode="frame"``: every frame alone (:mod:`.frame`: dark elongated gap between the folds, shape priors,
+  per-image adaptive boundary); for single frames and BAGLS-like images, laser dots or not.
+- ``mode="video"``: frames together (:mod:`.video`): the single-frame detections vote for the glottis'
+  place, and one threshold against each pixel's tissue level serves the whole video (OpenHSV-like
+  high-speed clips without laser).
+- ``mode="laser"``: the laser-grid method below (temporal variation of dot-free frames and one dark
+  threshold), which the labelling pipeline has used on simulated laser videos from the start.
+- ``mode="auto"`` (default): ``frame`` for a single frame; ``laser`` when ``spacing_px``, ``threshold`` or
+  ``roi_mask`` is given (the laser callers give the dot spacing); otherwise ``video``.
+
+The laser method, in the spirit of Koç et al.: temporal variation finds the region where the glottis
 opens and closes; a dark threshold inside it gives the glottis in every frame.
 
 The laser dots would dominate a plain temporal-variation map (their speckle changes every frame), so every
@@ -33,7 +45,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["GlottisSegmentation", "segment_glottis", "glottis_roi", "glottal_midline", "dark_threshold"]
+__all__ = ["GlottisSegmentation", "segment_glottis", "glottis_roi", "glottal_midline", "dark_threshold", "SEGMENTATION_MODES"]
+
+#: Values of ``segment_glottis(mode=...)``.
+SEGMENTATION_MODES = ("auto", "frame", "video", "laser")
 
 logger = logging.getLogger(__name__)
 
@@ -57,7 +72,11 @@ class GlottisSegmentation:
     closed_frame : int
         Index of the frame with the smallest glottal area (the first of equals).
     threshold : float
-        Grey level below which ROI pixels count as glottis (in the frames' units).
+        ``laser`` mode: grey level below which ROI pixels count as glottis (in the frames' units);
+        ``video`` mode: the threshold on the relative darkness ``(tissue − I) / tissue``; ``frame`` mode:
+        the median of the found frames' boundary grey levels (0–255 scale). NaN when none applies.
+    mode : str
+        The method that made it: ``"laser"``, ``"frame"`` or ``"video"``.
     """
 
     masks: np.ndarray
@@ -66,6 +85,7 @@ class GlottisSegmentation:
     midline_px: np.ndarray
     closed_frame: int
     threshold: float
+    mode: str = "laser"
 
     def __post_init__(self) -> None:
         masks = np.asarray(self.masks, dtype=bool)
@@ -85,6 +105,8 @@ class GlottisSegmentation:
             object.__setattr__(self, name, value)
         object.__setattr__(self, "closed_frame", int(self.closed_frame))
         object.__setattr__(self, "threshold", float(self.threshold))
+        if self.mode not in SEGMENTATION_MODES[1:]:
+            raise ValueError(f"GlottisSegmentation.mode must be one of {SEGMENTATION_MODES[1:]}, got {self.mode!r}")
 
     @property
     def n_frames(self) -> int:
@@ -277,21 +299,32 @@ def glottal_midline(mask: np.ndarray, *, min_pixels: int = 2) -> np.ndarray:
     return np.array([[x_mean + slope * (top - y_mean), top], [x_mean + slope * (bottom - y_mean), bottom]])
 
 
+def _from_masks(masks: np.ndarray, roi: np.ndarray, threshold: float, mode: str) -> GlottisSegmentation:
+    area = masks.sum(axis=(1, 2)).astype(np.float64)
+    midline = np.stack([glottal_midline(m) for m in masks])
+    return GlottisSegmentation(masks=masks, roi_mask=roi, area_px=area, midline_px=midline, closed_frame=int(np.argmin(area)), threshold=threshold, mode=mode)
+
+
 def segment_glottis(
     frames: np.ndarray,
     *,
+    mode: str = "auto",
     spacing_px: float | None = None,
     threshold: float | None = None,
     min_area_px: int = 4,
     roi_mask: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> GlottisSegmentation:
-    """Segment the glottis in every frame of a laser-grid video.
+    """Segment the glottis in every frame of a video (or a single frame as ``(1, H, W)``).
 
     Parameters
     ----------
-    frames : (F, H, W) array
-        The monochrome video (e.g. uint8), ``frames[f, row, col]``.
+    frames : (F, H, W) or, for ``frame`` / ``video`` mode, (F, H, W, 3) array
+        The video, ``frames[f, row, col]`` grey (e.g. uint8) or ``frames[f, row, col, :]`` RGB.
+    mode : {"auto", "frame", "video", "laser"}
+        Method (module docstring); ``auto`` picks ``frame`` for one frame, ``laser`` when ``spacing_px``,
+        ``threshold`` or ``roi_mask`` is given, else ``video``. ``spacing_px``, ``threshold``,
+        ``min_area_px`` and ``roi_mask`` are the laser method's; ``roi_mask`` also limits ``frame`` mode.
     spacing_px : float, optional
         Laser-dot spacing (px), e.g. ``rig.footprint(z).spacing_x_px``; sets the opening that removes the
         dots. Estimated from the middle frame when omitted (3 px when no dot pattern is found).
@@ -314,6 +347,33 @@ def segment_glottis(
     ValueError
         For a malformed video, a mask of the wrong shape or options out of range.
     """
+    if mode not in SEGMENTATION_MODES:
+        raise ValueError(f"mode must be one of {', '.join(SEGMENTATION_MODES)}, got {mode!r}")
+    if mode == "auto":
+        shape = np.shape(frames)
+        if len(shape) >= 3 and shape[0] == 1:
+            mode = "frame"
+        elif spacing_px is not None or threshold is not None or roi_mask is not None:
+            mode = "laser"
+        else:
+            mode = "video"
+    if mode in ("frame", "video"):
+        from .frame import segment_glottis_frame
+        from .video import segment_glottis_video, video_to_grey
+
+        grey = video_to_grey(frames)
+        if mode == "video":
+            masks, roi, relative = segment_glottis_video(grey, progress=progress)
+            return _from_masks(masks, roi, relative, "video")
+        results = []
+        for f, image in enumerate(grey):
+            results.append(segment_glottis_frame(image, roi_mask=roi_mask))
+            if progress is not None:
+                progress(f + 1, len(grey))
+        masks = np.stack([r.mask for r in results])
+        found = [r.threshold for r in results if r.found]
+        roi = np.any([r.field_of_view for r in results], axis=0) if roi_mask is None else np.asarray(roi_mask, bool)
+        return _from_masks(masks, roi, float(np.median(found)) if found else math.nan, "frame")
     video = _as_video(frames)
     n_frames, height, width = video.shape
     if min_area_px < 1:
