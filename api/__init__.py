@@ -1,9 +1,209 @@
 """vocalgrid: calibration, labelling, reconstruction and ground-truth simulation for laser-grid
-structured-light laryngoscopy. (Public API under construction.)"""
+structured-light laryngoscopy.
 
+The public Python API, in the order of the chain (``docs/python.md`` walks through it)::
+
+    import vocalgrid as vg
+
+    rig = vg.load_rig("hle")                                   # or vg.load_rig(camera=..., laser=...)
+    seq = vg.simulate("invivo-hle", frames=24)                 # a simulated video with its ground truth
+    labels = vg.label_video(seq.frames, seq.rig)               # dots → beams → tracks → 3-D points
+    recon = vg.reconstruct(labels, seq.rig, fps=seq.fps)       # BM5 fold surfaces + measurements
+    recon.measurements.summary["left_ap50_vertical_amplitude_mm"]
+
+Arrays go in and frozen dataclasses come out; only the functions whose names say so (``read_*``,
+``write_*``, ``open_video``, ``*_file``) touch files. Everything is imported on first use, so
+``import vocalgrid`` is quick and loads neither Mitsuba nor h5py.
+
+Layers (each imports only those to its right): ``vocalgrid.cli`` → ``vocalgrid.workflows`` (file-level
+runners, reports) → ``vocalgrid.simulator`` (Mitsuba) → ``vocalgrid.datasets`` (file formats) →
+``vocalgrid.toolkit`` (algorithms on arrays).
+"""
+
+from __future__ import annotations
+
+import importlib
 from importlib import metadata as _metadata
+from typing import TYPE_CHECKING, Any
 
 try:
     __version__ = _metadata.version("vocalgrid")
-except _metadata.PackageNotFoundError:  # pragma: no cover - running from a source tree without install
+except _metadata.PackageNotFoundError:  # pragma: no cover - a source tree that was never installed
     __version__ = "0.0.0+unknown"
+
+#: Public name → (module, attribute) it is imported from on first use.
+_LAZY: dict[str, tuple[str, str]] = {
+    # rigs and geometry
+    "Rig": ("vocalgrid.toolkit.geometry", "Rig"),
+    "Camera": ("vocalgrid.toolkit.geometry", "Camera"),
+    "Plane": ("vocalgrid.toolkit.geometry", "Plane"),
+    "RIG_PRESETS": ("vocalgrid.toolkit.geometry", "RIG_PRESETS"),
+    "write_rig": ("vocalgrid.datasets.rig_files", "write_rig_json"),
+    # calibration
+    "BoardSpec": ("vocalgrid.toolkit.calibration", "BoardSpec"),
+    "LaserView": ("vocalgrid.toolkit.calibration", "LaserView"),
+    "read_views": ("vocalgrid.workflows.calibrate", "read_views"),
+    "read_image": ("vocalgrid.workflows.calibrate", "read_gray"),
+    # labelling
+    "detect_dots": ("vocalgrid.toolkit.detection", "detect_dots"),
+    "segment_glottis": ("vocalgrid.toolkit.segmentation", "segment_glottis"),
+    "label_frame": ("vocalgrid.toolkit.labelling", "label_frame"),
+    "label_video": ("vocalgrid.toolkit.tracking", "label_video"),
+    "LabelledVideo": ("vocalgrid.toolkit.tracking", "LabelledVideo"),
+    # reconstruction
+    "FitOptions": ("vocalgrid.toolkit.reconstruction", "FitOptions"),
+    "Reconstruction": ("vocalgrid.toolkit.reconstruction", "Reconstruction"),
+    # files
+    "open_video": ("vocalgrid.datasets.video", "open_video"),
+    "read_sequence": ("vocalgrid.datasets.sequence", "read_sequence"),
+    "read_labels": ("vocalgrid.datasets.labels", "read_labels"),
+    "write_labels": ("vocalgrid.datasets.labels", "write_labels"),
+    "read_surfaces": ("vocalgrid.datasets.surfaces", "read_surfaces"),
+    "FileFormatError": ("vocalgrid.datasets", "FileFormatError"),
+    # file-level runners (what the commands run)
+    "label_file": ("vocalgrid.workflows.label", "label_file"),
+    "reconstruct_file": ("vocalgrid.workflows.reconstruct", "reconstruct"),
+    # scores against ground truth
+    "score_labelling": ("vocalgrid.toolkit.evaluation.labelling", "score_labelling"),
+    "labelling_scores": ("vocalgrid.toolkit.evaluation.labelling", "labelling_scores"),
+    "score_segmentation": ("vocalgrid.toolkit.evaluation.segmentation", "score_segmentation"),
+}
+
+__all__ = sorted(
+    [*_LAZY, "__version__", "load_rig", "simulate", "simulate_calibration", "calibrate_camera", "calibrate_lpu", "reconstruct", "measure"]
+)
+
+if TYPE_CHECKING:  # pragma: no cover - for editors and type checkers only
+    from vocalgrid.datasets.sequence import Sequence
+    from vocalgrid.toolkit.calibration import BoardSpec, CameraCalibration, LaserCalibration, LaserView
+    from vocalgrid.toolkit.geometry import Camera, Rig
+    from vocalgrid.toolkit.reconstruction import FitOptions, Measurements, Reconstruction, SurfaceReconstruction
+    from vocalgrid.toolkit.tracking import LabelledVideo
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module, attribute = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module 'vocalgrid' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), attribute)
+    globals()[name] = value  # later look-ups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+def load_rig(
+    rig: str | Any | None = None,
+    *,
+    camera: str | Any | None = None,
+    laser: str | Any | None = None,
+    image_size_px: tuple[int, int] | None = None,
+) -> Rig:
+    """A camera + LPU rig: a preset name (``"hle"``), our rig JSON, or a camera file plus a laser file
+    (the HLE JSON pair, MATLAB ``cam`` / ``lsr`` structs). ``image_size_px`` (W, H) is for camera files that
+    store no image size (default 256 × 512)."""
+    from vocalgrid.datasets.rig_files import load_rig as _load_rig
+
+    return _load_rig(rig, camera=camera, laser=laser, image_size_px=image_size_px)
+
+
+def simulate(
+    spec: str | Any = "invivo-hle",
+    *,
+    index: int = 0,
+    frames: int | None = None,
+    seed: int | None = None,
+    out_path: str | Any | None = None,
+    progress: Any = None,
+) -> Sequence:
+    """Render sequence ``index`` of a benchmark spec (a shipped name such as ``"invivo-hle"`` or a TOML path)
+    with Mitsuba on the CPU and return it in memory: ``frames``, ``rig``, ``fps`` and the ground truth ``gt``.
+
+    ``frames`` / ``seed`` override the spec's; ``out_path`` also keeps the sequence file (``.h5``), which is
+    otherwise written to a temporary folder and removed. ``progress(done, total)`` is called per frame.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from vocalgrid.datasets.sequence import read_sequence
+    from vocalgrid.simulator.generate import simulate_sequence
+    from vocalgrid.simulator.spec import load_benchmark
+
+    benchmark = load_benchmark(spec, frames=frames, seed=seed)
+    if not 0 <= index < len(benchmark.sequences):
+        raise ValueError(f"spec {benchmark.name!r} has {len(benchmark.sequences)} sequences; index {index} is outside 0..{len(benchmark.sequences) - 1}")
+    sequence = benchmark.sequences[index]
+    if out_path is not None:
+        simulate_sequence(sequence.spec, seed=sequence.seed, out_path=out_path, name=sequence.name, progress=progress)
+        return read_sequence(out_path)
+    with tempfile.TemporaryDirectory(prefix="vocalgrid-") as folder:
+        path = Path(folder) / f"{sequence.name}.h5"
+        simulate_sequence(sequence.spec, seed=sequence.seed, out_path=path, name=sequence.name, progress=progress)
+        return read_sequence(path)
+
+
+def simulate_calibration(out_dir: str | Any, *, preset: str = "calib-hle", progress: Any = None, **overrides: Any) -> Any:
+    """Render a calibration recording with known truth into ``out_dir``: ``camera/cam-NNN.png`` (board views
+    for the intrinsics), ``views/view-NNN_board.png`` + ``_laser.png`` (laser views) and ``rig-truth.json``.
+
+    ``overrides`` replace fields of the preset (e.g. ``camera_views=12, laser_views=8``); the returned
+    :class:`~vocalgrid.simulator.calibration.CalibrationSimResult` names the files. The ``calib-hle``
+    board is a ChArUco board of 8 × 12 squares of 3 mm with 2.25 mm ``DICT_4X4_50`` markers.
+    """
+    import dataclasses
+
+    from vocalgrid.simulator.calibration import calibration_preset
+    from vocalgrid.simulator.calibration import simulate_calibration as _simulate
+
+    spec = dataclasses.replace(calibration_preset(preset), **overrides)
+    return _simulate(spec, out_dir, progress=progress)
+
+
+def calibrate_camera(images: Any, board: BoardSpec, **options: Any) -> CameraCalibration:
+    """Camera intrinsics and distortion from grey board images (a list of (H, W) uint8 arrays).
+
+    Returns the :class:`~vocalgrid.toolkit.calibration.CameraCalibration` (``.camera``, per-view errors,
+    standard deviations); ``options`` go to :func:`vocalgrid.toolkit.calibration.calibrate_camera_from_images`.
+    """
+    from vocalgrid.toolkit.calibration import calibrate_camera_from_images
+
+    return calibrate_camera_from_images(list(images), board, **options)
+
+
+def calibrate_lpu(views: Any, camera: Camera, board: BoardSpec, grid: tuple[int, int], **options: Any) -> LaserCalibration:
+    """The camera–LPU geometry from board views with the laser grid on (:class:`LaserView`: board image +
+    laser image), for a ``grid`` of (X, Y) beams. Returns the
+    :class:`~vocalgrid.toolkit.calibration.LaserCalibration` (``.rig`` parametric, ``.rig_beam_lines``
+    free per-beam lines); ``options`` go to :func:`vocalgrid.toolkit.calibration.calibrate_lpu`."""
+    from vocalgrid.toolkit.calibration import calibrate_lpu as _calibrate_lpu
+
+    return _calibrate_lpu(list(views), camera, board, tuple(grid), **options)
+
+
+def reconstruct(labels: LabelledVideo | Any, rig: Rig, *, fps: float, options: FitOptions | None = None) -> Reconstruction:
+    """BM5 surfaces of both folds in every frame, and their measurements, from labelled dots.
+
+    ``labels`` is what :func:`label_video` returned (its glottis segmentation guides the fit) or an
+    (F, X, Y, 2) array of each beam's dot per frame (NaN = none). ``fps`` is the frame rate (Hz).
+    """
+    from vocalgrid.toolkit.reconstruction import reconstruct_labels
+
+    tracks = getattr(labels, "tracks", None)
+    if tracks is None:
+        return reconstruct_labels(labels, rig, fps=fps, options=options)
+    segmentation = labels.segmentation
+    return reconstruct_labels(tracks.uv_px, rig, fps=fps, midline_uv_px=segmentation.midline_px,
+                              glottis_mask=segmentation.masks, options=options)
+
+
+def measure(surfaces: Reconstruction | SurfaceReconstruction, *, fps: float) -> Measurements:
+    """Displacements, amplitudes, phases, velocities and glottal area of fitted surfaces, at 25 / 50 / 75 %
+    of the A–P range (a :class:`Reconstruction` or its ``surfaces``)."""
+    from vocalgrid.toolkit.reconstruction import SIDES, default_points_of_interest
+    from vocalgrid.toolkit.reconstruction import measure as _measure
+
+    fits = getattr(surfaces, "surfaces", surfaces)
+    return _measure({n: fits.vertices_vf_mm(n) for n in SIDES}, default_points_of_interest(fits), fps)

@@ -1,9 +1,12 @@
-"""The layers point one way: toolkit imports without Mitsuba, Dr.Jit or h5py, and never imports the others."""
+"""The layers point one way — cli → workflows → simulator → datasets → toolkit — toolkit imports without
+Mitsuba, Dr.Jit or h5py, ``import vocalgrid`` loads none of them, and only the simulator uses Mitsuba."""
 
 import ast
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,19 +38,52 @@ def imported_modules(folder: Path):
                 yield path, node.module
 
 
-def test_dependencies_point_one_way():
-    forbidden = {
-        "toolkit": ("vocalgrid.datasets", "vocalgrid.simulator", "vocalgrid.cli", "mitsuba", "drjit", "h5py"),
-        "datasets": ("vocalgrid.simulator", "vocalgrid.cli", "mitsuba", "drjit"),
-        "simulator": ("vocalgrid.cli",),
-    }
-    offences = [
+#: The layers from the bottom up; each may import only the ones before it.
+LAYERS = ("toolkit", "datasets", "simulator", "workflows", "cli")
+RENDERER = ("mitsuba", "drjit")
+PICTURES = ("matplotlib", "pyvista")
+
+
+def _offences(folder: str, banned: tuple[str, ...]) -> list[str]:
+    return [
         f"{path.relative_to(ROOT)} imports {module}"
-        for folder, banned in forbidden.items()
         for path, module in imported_modules(ROOT / folder)
         if any(module == b or module.startswith(b + ".") for b in banned)
     ]
-    assert not offences, offences
+
+
+@pytest.mark.parametrize("layer", LAYERS)
+def test_dependencies_point_one_way(layer):
+    above = tuple(f"vocalgrid.{name}" for name in LAYERS[LAYERS.index(layer) + 1:])
+    banned = above + (() if layer == "simulator" else RENDERER)
+    if layer == "toolkit":
+        banned += ("h5py",)
+    if layer in ("toolkit", "datasets"):
+        banned += PICTURES  # pictures and reports are the workflows' (and the simulator's previews')
+    assert not _offences(layer, banned)
+
+
+def test_the_public_package_imports_lazily():
+    code = """
+import sys
+import vocalgrid as vg
+assert vg.__version__ and "load_rig" in dir(vg)
+heavy = sorted(m for m in sys.modules if m.split(".")[0] in ("mitsuba", "drjit", "h5py", "matplotlib", "pyvista", "cv2"))
+loaded = sorted(m for m in sys.modules if m.startswith("vocalgrid."))
+print(heavy, loaded)
+assert not heavy and not loaded, (heavy, loaded)
+rig = vg.load_rig("hle")
+assert rig.grid_shape == (18, 18) and "h5py" not in sys.modules
+"""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT.parent)
+    assert result.returncode == 0, result.stderr + result.stdout
+
+
+def test_every_public_name_resolves():
+    import vocalgrid as vg
+
+    for name in vg.__all__:
+        assert getattr(vg, name) is not None, name
 
 
 def test_every_package_folder_is_listed_in_pyproject():
