@@ -15,7 +15,8 @@ def video():
 
 
 def test_segments_the_opening_glottis(video):
-    seg = segment_glottis(video.frames)
+    seg = segment_glottis(video.frames, mode="laser")
+    assert seg.mode == "laser"
     score = score_segmentation(seg.masks, video.glottis)
     assert score.iou > 0.8
     truth_area = video.glottis.sum(axis=(1, 2))
@@ -27,6 +28,17 @@ def test_segments_the_opening_glottis(video):
     assert abs(top[0] - columns.mean()) < 1.5 and abs(bottom[0] - columns.mean()) < 1.5
     assert np.all(np.isnan(seg.midline_px[truth_area == 0]))
     assert seg.roi_mask[video.glottis.any(axis=0)].all()
+
+
+def test_laser_callers_keep_the_laser_method_and_the_other_modes_cope_with_dots(video):
+    laser = segment_glottis(video.frames, spacing_px=9.0)
+    assert laser.mode == "laser"
+    assert np.array_equal(laser.masks, segment_glottis(video.frames, mode="laser", spacing_px=9.0).masks)
+    assert score_segmentation(segment_glottis(video.frames, mode="video").masks, video.glottis).iou > 0.7
+    open_frame = int(np.argmax(video.glottis.sum(axis=(1, 2))))
+    single = segment_glottis(video.frames[open_frame : open_frame + 1], spacing_px=9.0)
+    assert single.mode == "frame"
+    assert score_segmentation(single.masks, video.glottis[open_frame : open_frame + 1]).iou > 0.7
 
 
 def test_midline_of_a_slanted_slit():
@@ -42,8 +54,9 @@ def test_midline_of_a_slanted_slit():
 
 def test_a_video_that_never_opens_has_no_glottis():
     video = synthetic_laser_video(hle_rig(), 8, glottis_width_px=0.0, rng=1)
-    seg = segment_glottis(video.frames)
+    seg = segment_glottis(video.frames, mode="laser")
     assert seg.area_px.sum() == 0
+    assert segment_glottis(video.frames, mode="video").area_px.sum() == 0
     assert dark_threshold(np.full(100, 50.0)) == 0.0
 
 

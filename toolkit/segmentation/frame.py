@@ -12,7 +12,7 @@ the method relies on what the gap looks like:
    narrow dark structures and so estimates the fold level around every pixel; ``rel = (fold − I) / fold`` is
    0 on tissue and near 1 in the black trachea seen through an open glottis, independent of exposure.
 5. **Candidates and shape prior.** Connected regions of ``rel > candidate_level`` whose 90th-percentile
-   ``rel`` reaches ``seed_level`` are scored by ``darkness³ · √area · elongation`` (elongation capped at 8)
+   ``rel`` reaches ``seed_level`` and that are at least twice as long as wide are scored by ``darkness³ · √area · elongation`` (elongation capped at 8)
    times Gaussian priors on the distance from the field-of-view centre and on the angle of the long axis to
    the expected direction (vertical in the usual portrait frames). The best one is the glottis; smaller
    candidates lying on its long axis (the folds touching between two openings) join it.
@@ -128,7 +128,7 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return grey
 
 
-def field_of_view(grey: np.ndarray, *, erode_px: int = 9) -> np.ndarray:
+def field_of_view(grey: np.ndarray, *, erode_px: int = 15) -> np.ndarray:
     """The endoscope's bright field: the largest bright region (above a quarter of the 90th-percentile level,
     at least 8 grey levels), as its convex hull, eroded by ``erode_px`` (the image border counts as outside).
     All True for a uniform or black image."""
@@ -178,6 +178,7 @@ def segment_glottis_frame(
     seed_level: float = 0.5,
     boundary_fraction: float = 0.3,
     min_area_px: int = 15,
+    min_elongation: float = 2.0,
     expected_angle_deg: float = 0.0,
     angle_sigma_deg: float = 40.0,
     centre_sigma: float = 0.6,
@@ -197,6 +198,9 @@ def segment_glottis_frame(
         Mask boundary between the gap's dark level (0) and the fold level around it (1).
     min_area_px : int
         Candidates smaller than this are ignored.
+    min_elongation : float
+        Candidates whose long axis is shorter than this many times their short axis (round dark blobs:
+        shadows, a sinus) are ignored; the glottis is a slit even when barely open.
     expected_angle_deg, angle_sigma_deg : float
         Expected direction of the glottis' long axis (degrees from the image's vertical, positive towards
         +x at the bottom) and the width of that prior. ``angle_sigma_deg = inf`` switches it off.
@@ -257,6 +261,8 @@ def segment_glottis_frame(
         if darkness < seed_level:
             continue
         mx, my, axis, major, minor = _axis(rows, cols)
+        if major < min_elongation * minor:
+            continue
         angle = math.degrees(math.acos(min(1.0, abs(float(axis @ expected_axis)))))
         distance = math.hypot(mx - centre_x, my - centre_y) / max(radius, 1.0)
         score = darkness**3 * math.sqrt(area) * min(major / minor, 8.0)
