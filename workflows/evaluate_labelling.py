@@ -1,6 +1,6 @@
 """Runners that apply toolkit modules to a benchmark's sequence files and score them.
 
-Labelling (issue 4): :func:`evaluate_labelling` labels the most-closed frame of every sequence (smallest
+Labelling: :func:`evaluate_labelling` labels the most-closed frame of every sequence (smallest
 ``gt/glottal_area_px``) with each method and scores it with the seed paper's L1 grid error
 (:mod:`vocalgrid.toolkit.evaluation.labelling`). The dots come from one or both *inputs*:
 
@@ -211,7 +211,7 @@ def _column_of(seq: SequenceFile) -> str:
 
 
 def _detected_dots(frame: np.ndarray) -> np.ndarray:
-    from vocalgrid.toolkit.detection import detect_dots  # part A's detector (optional input)
+    from vocalgrid.toolkit.detection import detect_dots  # the dot detector (optional input)
 
     return np.asarray(detect_dots(frame).uv_px, dtype=float).reshape(-1, 2)
 

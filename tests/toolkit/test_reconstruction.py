@@ -13,8 +13,8 @@ from vocalgrid.toolkit.reconstruction import (
     fit_sequence,
     fundamental,
     glottal_area_mm2,
-    glottal_midline_px,
     measure,
+    midlines_from_masks,
 )
 from vocalgrid.toolkit.reconstruction.bspline import (
     SpanPolynomials,
@@ -145,11 +145,11 @@ def test_midline_of_a_tilted_mask():
     for row in range(20, 81):
         col = int(round(30 + 0.1 * (row - 50)))
         mask[row, col - 1 : col + 2] = True
-    ends, count = glottal_midline_px(mask)
+    (ends,), (count,) = midlines_from_masks(mask[None])
     assert count == mask.sum()
     np.testing.assert_allclose(ends[:, 1], [20, 80])
     np.testing.assert_allclose(ends[:, 0], [27, 33], atol=0.1)
-    closed, _ = glottal_midline_px(np.zeros((10, 10), bool))
+    (closed,), _ = midlines_from_masks(np.zeros((1, 10, 10), bool))
     assert np.isnan(closed).all()
 
 

@@ -7,7 +7,7 @@
 - :mod:`~vocalgrid.toolkit.reconstruction.pipeline` — labelled dots → points → surfaces → measurements.
 """
 
-from .alignment import FoldFrames, align_sequence, glottal_midline_px, midlines_from_masks
+from .alignment import FoldFrames, align_sequence, midlines_from_masks
 from .bm5 import BM5Model, grid_faces
 from .fitting import (
     SIDES,
@@ -49,7 +49,6 @@ __all__ = [
     "fundamental",
     "glottal_area_mm2",
     "glottal_edges",
-    "glottal_midline_px",
     "grid_faces",
     "measure",
     "midlines_from_masks",

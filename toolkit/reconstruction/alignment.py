@@ -2,7 +2,7 @@
 
 Vocal-fold frame (per video frame ``f``; mm, right-handed): ``z`` is the normal of the glottal plane,
 pointing towards the camera (superior); ``y`` is the glottal midline projected onto the plane, pointing
-from the midline's first end point to its second (with :func:`glottal_midline_px` that is from the image top
+from the midline's first end point to its second (with :func:`midlines_from_masks` that is from the image top
 to the image bottom: posterior in the usual laryngoscopic view); ``x = y × z``. The origin lies on the
 midline, on the plane, level with the points' centroid along the midline. ``xyz_cam = R_cam_from_vf ·
 xyz_vf + origin_mm``.
@@ -24,7 +24,7 @@ from vocalgrid.toolkit.geometry import Camera
 
 from ..segmentation import glottal_midline
 
-__all__ = ["FoldFrames", "align_sequence", "glottal_midline_px", "midlines_from_masks"]
+__all__ = ["FoldFrames", "align_sequence", "midlines_from_masks"]
 
 #: Fraction of points kept (closest to the plane) in the second, trimmed plane fit.
 _PLANE_TRIM_FRACTION = 0.8
@@ -65,34 +65,15 @@ class FoldFrames:
         return out.reshape(shape)
 
 
-def glottal_midline_px(mask: np.ndarray, *, min_pixels: int = 20) -> tuple[np.ndarray, int]:
-    """Least-squares midline ``u = m·v + c`` of a glottis mask, between its top and bottom rows.
-
-    Parameters
-    ----------
-    mask : ndarray of bool, shape (H, W)
-        Glottis pixels.
-    min_pixels : int
-        Fewer glottis pixels (or a single row) give no midline.
-
-    Returns
-    -------
-    endpoints_uv_px : ndarray of shape (2, 2)
-        ``[(u, v) at the top row, (u, v) at the bottom row]`` (px); NaN without a midline.
-    n_pixels : int
-        Number of glottis pixels (a confidence weight).
-    """
-    mask = np.asarray(mask, dtype=bool)
-    return glottal_midline(mask, min_pixels=min_pixels), int(np.count_nonzero(mask))
-
-
 def midlines_from_masks(masks: np.ndarray, *, min_pixels: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`glottal_midline_px` of every frame of ``masks`` ``(F, H, W)``; returns ``(F, 2, 2)`` and ``(F,)`` pixel counts."""
+    """The glottal midline (:func:`vocalgrid.toolkit.segmentation.glottal_midline`) of every frame of ``masks``
+    ``(F, H, W)``, and each frame's glottis pixel count (a confidence weight): ``(F, 2, 2)`` and ``(F,)``.
+    Frames with fewer than ``min_pixels`` glottis pixels have no midline (NaN)."""
     masks = np.asarray(masks, dtype=bool)
     if masks.ndim != 3:
         raise ValueError(f"masks must be an (F, H, W) array, got shape {masks.shape}")
-    results = [glottal_midline_px(m, min_pixels=min_pixels) for m in masks]
-    return np.array([r[0] for r in results]).reshape(-1, 2, 2), np.array([r[1] for r in results], dtype=float)
+    midlines = np.array([glottal_midline(m, min_pixels=min_pixels) for m in masks]).reshape(-1, 2, 2)
+    return midlines, masks.sum(axis=(1, 2)).astype(float)
 
 
 def _plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
