@@ -15,6 +15,7 @@ import shlex
 import sys
 import time
 
+from vocalgrid.datasets.surfaces import MESH_KINDS
 from vocalgrid.toolkit.reconstruction import FitOptions
 
 from ._common import add_rig_options, print_json, rig_from_args
@@ -32,7 +33,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("--edge-weight", type=float, default=FitOptions.edge_weight, help=f"weight of the glottal-outline edge constraints, 0 = off (default {FitOptions.edge_weight})")
     parser.add_argument("--min-points", type=int, default=FitOptions.min_points, help=f"fewest dots per fold for a fitted frame (default {FitOptions.min_points})")
     parser.add_argument("--render", type=int, nargs="*", metavar="FRAME", help="frames to render as PNG (default: three spread over the video)")
-    parser.add_argument("--meshes", choices=("obj", "ply"), help="also write one mesh file per fitted frame")
+    parser.add_argument("--meshes", choices=MESH_KINDS, help="also write one mesh file per fitted frame (through trimesh)")
     parser.add_argument("--no-pictures", action="store_true", help="skip renders and plots")
     parser.add_argument("--json", action="store_true", help="machine-readable summary")
     parser.set_defaults(run=run_reconstruct)
