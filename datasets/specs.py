@@ -17,6 +17,14 @@ so the documentation of every key is the dataclass's docstring and there is noth
     "camera.viewing_angle_deg" = [-15, -10, -5, 0, 5, 10, 15]
     "camera.distance_mm" = [50, 65, 80]
 
+    [randomize]                      # optional domain randomisation: `sequences` draws per combination
+    sequences = 12
+    "camera.distance_mm" = [45.0, 65.0]           # [low, high]: uniform (integers: inclusive integer draw)
+    "appearance.preset" = { choice = ["a", "b"] } # one of the values, equally likely
+
+Randomised values are drawn per sequence from its own ``SeedSequence([seed, index, …])`` stream, so each
+sequence of a spec is reproducible on its own.
+
 Unknown keys, wrong types and bad values are :class:`FileFormatError` naming the file and the key.
 Shipped specs live in ``vocalgrid/datasets/benchmarks/*.toml``; :func:`find_spec` resolves a name or a path.
 """
@@ -46,6 +54,8 @@ __all__ = [
     "read_spec_file",
     "build_dataclass",
     "expand_sweep",
+    "draw_randomized",
+    "set_section_value",
 ]
 
 SPEC_FORMAT = "vocalgrid.benchmark"
@@ -64,6 +74,8 @@ class SpecFile:
     seed: int
     sections: dict[str, dict[str, Any]]
     sweep: dict[str, list[Any]]
+    randomize: dict[str, Any] = dataclasses.field(default_factory=dict)
+    randomize_count: int = 1
 
 
 def list_specs() -> list[str]:
@@ -115,12 +127,58 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
             raise FileFormatError(path, f"sweep.{key}", "must be a non-empty list of values")
         if key.count(".") < 1:
             raise FileFormatError(path, f"sweep.{key}", "must name 'section.key'")
+    randomize = data.pop("randomize", {})
+    if not isinstance(randomize, dict):
+        raise FileFormatError(path, "randomize", "must be a table of 'section.key' = [low, high] or {choice = [...]}")
+    randomize = dict(randomize)
+    count = randomize.pop("sequences", 1)
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise FileFormatError(path, "randomize.sequences", f"must be a positive integer, got {count!r}")
+    for key, rule in randomize.items():
+        where = f"randomize.{key}"
+        if key.count(".") < 1:
+            raise FileFormatError(path, where, "must name 'section.key'")
+        if isinstance(rule, dict):
+            if set(rule) != {"choice"} or not isinstance(rule["choice"], list) or not rule["choice"]:
+                raise FileFormatError(path, where, "a table must be {choice = [values...]}")
+        elif not (isinstance(rule, list) and len(rule) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rule)):
+            raise FileFormatError(path, where, f"must be [low, high] (numbers) or {{choice = [...]}}, got {rule!r}")
+        elif not rule[0] <= rule[1]:
+            raise FileFormatError(path, where, f"low must not exceed high, got {rule!r}")
     sections: dict[str, dict[str, Any]] = {}
     for key, value in data.items():
         if not isinstance(value, dict):
             raise FileFormatError(path, key, f"unknown top-level key (sections are tables); got {value!r}")
         sections[key] = value
-    return SpecFile(path=path, name=name, description=description, seed=seed, sections=sections, sweep=sweep)
+    return SpecFile(path=path, name=name, description=description, seed=seed, sections=sections, sweep=sweep,
+                    randomize=randomize, randomize_count=count)  # fmt: skip
+
+
+def set_section_value(sections: dict[str, Any], key: str, value: Any, *, path: Path, where: str) -> None:
+    """Set ``"section.sub.key"`` in a nested table (in place), creating sub-tables as needed."""
+    *section_path, leaf = key.split(".")
+    table = sections
+    for part in section_path:
+        table = table.setdefault(part, {})
+        if not isinstance(table, dict):
+            raise FileFormatError(path, where, f"'{part}' is not a section")
+    table[leaf] = value
+
+
+def draw_randomized(spec: SpecFile, seed_words: list[int]) -> dict[str, Any]:
+    """One draw of every ``[randomize]`` rule, from ``np.random.SeedSequence(seed_words)`` (in file order)."""
+    import numpy as np
+
+    rng = np.random.default_rng(np.random.SeedSequence(seed_words))
+    values: dict[str, Any] = {}
+    for key, rule in spec.randomize.items():
+        if isinstance(rule, dict):
+            values[key] = rule["choice"][int(rng.integers(0, len(rule["choice"])))]
+        elif all(isinstance(v, int) for v in rule):
+            values[key] = int(rng.integers(rule[0], rule[1] + 1))
+        else:
+            values[key] = float(rng.uniform(float(rule[0]), float(rule[1])))
+    return values
 
 
 def expand_sweep(spec: SpecFile) -> list[tuple[dict[str, Any], dict[str, dict[str, Any]]]]:
@@ -132,13 +190,7 @@ def expand_sweep(spec: SpecFile) -> list[tuple[dict[str, Any], dict[str, dict[st
         sections = {name: dict(table) for name, table in spec.sections.items()}
         swept = dict(zip(keys, values))
         for key, value in swept.items():
-            *section_path, leaf = key.split(".")
-            table = sections
-            for part in section_path:
-                table = table.setdefault(part, {})
-                if not isinstance(table, dict):
-                    raise FileFormatError(spec.path, f"sweep.{key}", f"'{part}' is not a section")
-            table[leaf] = value
+            set_section_value(sections, key, value, path=spec.path, where=f"sweep.{key}")
         expanded.append((swept, sections))
     return expanded
 

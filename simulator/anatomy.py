@@ -83,6 +83,11 @@ class Mesh:
     kind: MeshKind
     vertices_mm: np.ndarray
     faces: np.ndarray
+    #: Optional (V, 2) texture coordinates in mm (the rest position's larynx-frame x, y): the albedo and
+    #: relief textures stick to the tissue through them. None = untextured.
+    texcoords_mm: np.ndarray | None = field(default=None, kw_only=True)
+    #: Shade with interpolated vertex normals (smooth surfaces) instead of face normals.
+    smooth_normals: bool = field(default=False, kw_only=True)
 
     def __post_init__(self) -> None:
         if self.kind not in MESH_KINDS:
@@ -99,6 +104,11 @@ class Mesh:
             )
         object.__setattr__(self, "vertices_mm", _frozen(vertices, np.float64))
         object.__setattr__(self, "faces", _frozen(faces, np.int32))
+        if self.texcoords_mm is not None:
+            uv = np.asarray(self.texcoords_mm, dtype=float)
+            if uv.shape != (len(vertices), 2) or not np.all(np.isfinite(uv)):
+                raise ValueError(f"Mesh.texcoords_mm must be a finite ({len(vertices)}, 2) array, got shape {uv.shape}")
+            object.__setattr__(self, "texcoords_mm", _frozen(uv, np.float64))
 
     def face_normals(self, vertices_mm: np.ndarray | None = None) -> np.ndarray:
         """Unit face normals, shape (F, 3), of this mesh or of the same faces on ``vertices_mm`` (V, 3)."""
@@ -138,6 +148,10 @@ class FoldMesh(Mesh):
     ap_y_mm: np.ndarray
     ring_shape: tuple[int, int]
     length_mm: float
+    #: For folds without the extruded row structure (user meshes): the A–P row of each vertex (−1 = none)
+    #: and the rows' A–P positions; ``ring_shape`` is then ``(n_rows, 0)``.
+    row_index: np.ndarray | None = field(default=None, kw_only=True)
+    row_y_mm: np.ndarray | None = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -166,6 +180,8 @@ class FoldMesh(Mesh):
     @property
     def ap_rows_mm(self) -> np.ndarray:
         """A–P coordinate of each row of the extruded surface, shape (n_ap,), mm."""
+        if self.row_y_mm is not None:
+            return np.asarray(self.row_y_mm)
         return self.ap_y_mm[: self.ring_count : self.ring_shape[1]]
 
 
@@ -205,6 +221,40 @@ class LarynxParams:
         Length of the trachea tube below the folds.
     tissue_spacing_mm : float
         Largest step of the tissue and trachea meshes, > 0.
+    tissue_mesh : str, optional
+        A user mesh file (OBJ, PLY, STL, GLB, ... read with trimesh) of the tissue around the folds, in the
+        larynx frame, in place of the built-in wall (see :mod:`vocalgrid.simulator.usermesh`).
+    fold_mesh : str, optional
+        A user mesh file of the **left** fold at rest (watertight), in place of the extruded M5 fold; the
+        right fold is its mirror image. Its vertices are moved by the kinematic model at the M5 profile
+        position nearest to them.
+    mesh_units : {"mm", "cm", "m"}
+        Units of the user mesh files.
+    model : {"blocks", "anatomical"}
+        ``"blocks"`` (the default, and what the original specs render): folds of constant cross-section
+        with flat ends inside a rounded larynx wall. ``"anatomical"``: the folds' M5 cross-section thins
+        towards both ends (``end_thickness_fraction``), the tissue covers their ends so that the visible
+        folds form a spindle that converges at the anterior commissure and at the vocal processes, and
+        the surrounding tissue is one smooth surface with the ventricular folds, the epiglottis in front,
+        the arytenoids behind and the aryepiglottic folds between them (see :func:`anatomical_tissue_height_mm`).
+        ``ventricular_inset_mm`` and ``wall_*`` keep their meaning only for the blocks; the anatomical
+        model uses ``wall_reach_mm`` as the tissue's extent beyond the folds and ``wall_height_mm`` as
+        the height the surrounding walls rise to.
+    end_thickness_fraction : float
+        Anatomical model: thickness of the folds' cross-section at their ends relative to mid-length, in (0, 1].
+    visible_width_mm : float
+        Anatomical model: how far lateral of the medial tip the fold's superior surface is seen at
+        mid-length (the ventricular fold covers the rest); the seen width falls to 0 at both ends.
+    cover_ramp_mm : float
+        Anatomical model: width over which the tissue rises from under the folds onto the ventricular fold.
+    epiglottis_height_mm, epiglottis_distance_mm, epiglottis_radius_mm : float
+        Anatomical model: the epiglottis, a curved ridge of this height whose crest passes this far in
+        front of the anterior commissure, curving back with this radius.
+    arytenoid_height_mm, arytenoid_spacing_mm, arytenoid_distance_mm : float
+        Anatomical model: the two arytenoid mounds behind the folds (height, distance between them, how
+        far behind the folds' posterior end).
+    aryepiglottic_height_mm : float
+        Anatomical model: height of the aryepiglottic folds, ridges from each arytenoid to the epiglottis.
     """
 
     profile: M5Profile = field(default_factory=M5Profile)
@@ -222,8 +272,37 @@ class LarynxParams:
     wall_reach_mm: float = 10.0
     trachea_length_mm: float = 30.0
     tissue_spacing_mm: float = 0.4
+    tissue_mesh: str | None = None
+    fold_mesh: str | None = None
+    mesh_units: Literal["mm", "cm", "m"] = "mm"
+    model: Literal["blocks", "anatomical"] = "blocks"
+    end_thickness_fraction: float = 0.6
+    visible_width_mm: float = 2.0
+    cover_ramp_mm: float = 1.0
+    epiglottis_height_mm: float = 7.0
+    epiglottis_distance_mm: float = 6.0
+    epiglottis_radius_mm: float = 9.0
+    arytenoid_height_mm: float = 5.0
+    arytenoid_spacing_mm: float = 7.0
+    arytenoid_distance_mm: float = 2.5
+    aryepiglottic_height_mm: float = 4.5
 
     def __post_init__(self) -> None:
+        if self.mesh_units not in ("mm", "cm", "m"):
+            raise ValueError(f"LarynxParams.mesh_units must be 'mm', 'cm' or 'm', got {self.mesh_units!r}")
+        if self.model not in ("blocks", "anatomical"):
+            raise ValueError(f"LarynxParams.model must be 'blocks' or 'anatomical', got {self.model!r}")
+        for name in ("visible_width_mm", "cover_ramp_mm", "epiglottis_radius_mm", "arytenoid_spacing_mm"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"LarynxParams.{name} must be > 0, got {value!r}")
+        for name in ("epiglottis_height_mm", "epiglottis_distance_mm", "arytenoid_height_mm", "arytenoid_distance_mm",
+                     "aryepiglottic_height_mm"):  # fmt: skip
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"LarynxParams.{name} must be ≥ 0, got {value!r}")
+        if not 0 < self.end_thickness_fraction <= 1:
+            raise ValueError(f"LarynxParams.end_thickness_fraction must lie in (0, 1], got {self.end_thickness_fraction!r}")
         if not isinstance(self.profile, M5Profile):
             raise ValueError(f"LarynxParams.profile must be an M5Profile, got {type(self.profile).__name__}")
         positive = (
@@ -315,13 +394,16 @@ def build_larynx(params: LarynxParams | None = None) -> Larynx:
     3
     """
     params = LarynxParams() if params is None else params
-    return Larynx(
-        params=params,
-        left_fold=_extrude_fold(params, side=1),
-        right_fold=_extrude_fold(params, side=-1),
-        tissue=_larynx_wall(params),
-        trachea=_trachea(params),
-    )
+    if params.fold_mesh is not None or params.tissue_mesh is not None:
+        from .usermesh import user_fold_pair, user_tissue
+
+        folds = user_fold_pair(params) if params.fold_mesh is not None else (_extrude_fold(params, 1), _extrude_fold(params, -1))
+        tissue = user_tissue(params) if params.tissue_mesh is not None else None
+    else:
+        folds, tissue = (_extrude_fold(params, side=1), _extrude_fold(params, side=-1)), None
+    if tissue is None:
+        tissue = _anatomical_tissue(params) if params.model == "anatomical" else _larynx_wall(params)
+    return Larynx(params=params, left_fold=folds[0], right_fold=folds[1], tissue=tissue, trachea=_trachea(params))
 
 
 # --- folds ---------------------------------------------------------------------------------------------
@@ -360,15 +442,16 @@ def _extrude_fold(params: LarynxParams, side: int) -> FoldMesh:
     y_mm = np.linspace(0.0, params.length_mm, n_ap)
     gap = params.half_gap_mm(y_mm)
 
+    thickness = fold_thickness_scale(params, y_mm)
     ring = np.empty((n_ap, n_profile, 3))
     ring[..., 0] = side * (gap[:, None] + xz[None, :, 0])
     ring[..., 1] = y_mm[:, None]
-    ring[..., 2] = xz[None, :, 1]
+    ring[..., 2] = xz[None, :, 1] * thickness[:, None]
     centre = _polygon_centroid(xz)
     caps = np.array(
         [
-            [side * (gap[0] + centre[0]), 0.0, centre[1]],
-            [side * (gap[-1] + centre[0]), params.length_mm, centre[1]],
+            [side * (gap[0] + centre[0]), 0.0, centre[1] * thickness[0]],
+            [side * (gap[-1] + centre[0]), params.length_mm, centre[1] * thickness[-1]],
         ]
     )
     vertices = np.concatenate([ring.reshape(-1, 3), caps])
@@ -395,6 +478,7 @@ def _extrude_fold(params: LarynxParams, side: int) -> FoldMesh:
         ap_y_mm=np.concatenate([np.repeat(y_mm, n_profile), [0.0, params.length_mm]]),
         ring_shape=(n_ap, n_profile),
         length_mm=float(params.length_mm),
+        texcoords_mm=vertices[:, :2],
     )
 
 
@@ -466,7 +550,8 @@ def _larynx_wall(params: LarynxParams) -> Mesh:
     vertices = np.concatenate([xy, np.broadcast_to(z[:, None, None], xy.shape[:2] + (1,))], axis=-1)
     # Rows step outward (b ≈ normal), columns counter-clockwise (a): b × a points up (+z).
     faces = _grid_faces(len(d), len(edge), wrap_cols=True)
-    return Mesh(name="larynx_wall", kind="tissue", vertices_mm=vertices.reshape(-1, 3), faces=faces)
+    vertices = vertices.reshape(-1, 3)
+    return Mesh(name="larynx_wall", kind="tissue", vertices_mm=vertices, faces=faces, texcoords_mm=vertices[:, :2])
 
 
 def _trachea(params: LarynxParams) -> Mesh:
@@ -500,3 +585,128 @@ def _trachea(params: LarynxParams) -> Mesh:
     cap = np.stack([np.full(n_around, centre_index), last + k, last + (k + 1) % n_around], axis=-1)  # up
     vertices = np.concatenate([tube.reshape(-1, 3), [[0.0, params.length_mm / 2, z[-1]]]])
     return Mesh(name="trachea", kind="trachea", vertices_mm=vertices, faces=np.concatenate([faces, cap]))
+
+
+# --- anatomical model ----------------------------------------------------------------------------------
+
+
+def fold_thickness_scale(params: LarynxParams, y_mm: np.ndarray) -> np.ndarray:
+    """Vertical scale of the folds' cross-section at A–P position ``y_mm``: 1 for the blocks; for the
+    anatomical model ``f + (1 − f)·√sin(πy/L)`` (``f`` = ``end_thickness_fraction``), thinner at the ends."""
+    y = np.asarray(y_mm, dtype=float)
+    if params.model != "anatomical":
+        return np.ones_like(y)
+    f = params.end_thickness_fraction
+    return f + (1.0 - f) * np.sqrt(np.sin(np.pi * np.clip(y / params.length_mm, 0.0, 1.0)))
+
+
+def _smoothstep(t: np.ndarray) -> np.ndarray:
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def _glottis_span_mm(params: LarynxParams) -> tuple[float, float]:
+    """A–P range ``(y0, y1)`` of the anatomical model's seen glottis: the tissue covers the folds' ends."""
+    inset = max(params.commissure_inset_mm, params.cover_ramp_mm)
+    return inset, params.length_mm - inset
+
+
+def anatomical_tissue_height_mm(params: LarynxParams, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
+    """Height ``z`` (mm, larynx frame) of the anatomical model's tissue surface over ``(x, y)``.
+
+    Built from smooth pieces (C1 everywhere):
+
+    - under the seen part of the folds the surface lies ``tuck_depth_mm`` below their superior surface;
+      the seen part is a spindle ``|x| − g(y) < visible_width · sin(π(y − y0)/(y1 − y0))^0.75`` between
+      ``y0, y1`` (the ends covered); outside it the surface rises over ``cover_ramp_mm`` (smoothstep)
+      onto the ventricular folds (``ventricular_height_mm``), which so overhang the folds' lateral part
+      and close over their ends (the anterior commissure and the vocal processes);
+    - the surrounding walls rise to ``wall_height_mm`` outside an ellipse ≈ 4 mm beyond the folds;
+    - the epiglottis: a ridge (Gaussian across, σ 2.5 mm) along a circle of ``epiglottis_radius_mm`` whose
+      most anterior point lies ``epiglottis_distance_mm`` in front of the commissure, its anterior half;
+    - the arytenoids: Gaussian mounds (σ 2.6 mm) ``arytenoid_distance_mm`` behind the folds, and the
+      aryepiglottic folds: ridges (σ 1.8 mm) from each arytenoid to the epiglottis's lateral ends.
+
+    The features add to the walls as a soft maximum and vanish where the folds are seen.
+    """
+    x = np.asarray(x_mm, dtype=float)
+    y = np.asarray(y_mm, dtype=float)
+    length = params.length_mm
+    y0, y1 = _glottis_span_mm(params)
+    gap = params.half_gap_mm(np.clip(y, 0.0, length))
+    lens = np.sin(np.pi * np.clip((y - y0) / (y1 - y0), 0.0, 1.0)) ** 0.75
+    seen = params.visible_width_mm * lens
+    ramp = params.cover_ramp_mm
+    outside = np.maximum.reduce([(np.abs(x) - gap - seen) / ramp, (y0 - y) / ramp, (y - y1) / ramp])
+    cover = _smoothstep(outside)
+    tuck = params.tuck_depth_mm
+    height = -tuck + (tuck + params.ventricular_height_mm) * cover
+
+    depth = params.profile.depth_mm
+    half_x, half_y = depth + 4.0, 0.5 * length + 4.0
+    rho = np.hypot(x / half_x, (y - 0.5 * length) / half_y)
+    walls = params.wall_height_mm * _smoothstep((rho - 1.0) / 1.5)
+
+    features = []
+    r_e = params.epiglottis_radius_mm
+    centre_y = -params.epiglottis_distance_mm + r_e
+    rim = np.hypot(x, y - centre_y) - r_e
+    features.append(params.epiglottis_height_mm * np.exp(-0.5 * (rim / 2.5) ** 2) * _smoothstep((centre_y - y) / 4.0))
+    ary_x, ary_y = 0.5 * params.arytenoid_spacing_mm, length + params.arytenoid_distance_mm
+    for side in (-1.0, 1.0):
+        features.append(params.arytenoid_height_mm * np.exp(-0.5 * ((x - side * ary_x) ** 2 + (y - ary_y) ** 2) / 2.6**2))
+        # the aryepiglottic fold: distance to the segment arytenoid → lateral end of the epiglottis
+        a = np.array([side * ary_x, ary_y])
+        b = np.array([side * 0.92 * r_e, centre_y])
+        ab = b - a
+        t = np.clip(((x - a[0]) * ab[0] + (y - a[1]) * ab[1]) / float(ab @ ab), 0.0, 1.0)
+        distance = np.hypot(x - a[0] - t * ab[0], y - a[1] - t * ab[1])
+        features.append(params.aryepiglottic_height_mm * np.exp(-0.5 * (distance / 1.8) ** 2))
+    feature = np.maximum.reduce(features) * cover
+    # soft maximum of the walls and the features (smooth where they meet)
+    k = 1.5
+    raised = k * np.logaddexp(walls / k, feature / k) - k * math.log(2.0) * np.exp(-np.abs(walls - feature) / k)
+    return height + np.maximum(raised, 0.0)
+
+
+def _axis(low: float, high: float, levels: list[tuple[float, float]], coarse: float) -> np.ndarray:
+    """Samples over ``[low, high]``: spacing ``s`` inside each ``(half_width, s)`` band around the centre
+    of the levels list (finest first, all centred on 0 unless given as absolute ranges)."""
+    points = [np.linspace(low, high, max(2, math.ceil((high - low) / coarse) + 1))]
+    for (a, b), step in levels:
+        a, b = max(a, low), min(b, high)
+        if b > a:
+            points.append(np.linspace(a, b, max(2, math.ceil((b - a) / step) + 1)))
+    values = np.unique(np.round(np.concatenate(points), 6))
+    keep = np.concatenate([[True], np.diff(values) > 0.35 * min(step for _, step in levels)])
+    return values[keep]
+
+
+def _anatomical_tissue(params: LarynxParams) -> Mesh:
+    """The anatomical model's tissue: a height field (:func:`anatomical_tissue_height_mm`) over a grid,
+    finer near the glottis, with the glottal slit cut out (it is seen through into the trachea)."""
+    depth, length, reach, s = params.profile.depth_mm, params.length_mm, params.wall_reach_mm, params.tissue_spacing_mm
+    half_x = depth + reach
+    x = _axis(-half_x, half_x, [((-3.0, 3.0), 0.5 * s), ((-depth - 7.0, depth + 7.0), s)], 2.5 * s)
+    y = _axis(-reach, length + reach, [((-params.epiglottis_distance_mm - 5.0, length + params.arytenoid_distance_mm + 5.0), s)], 2.5 * s)
+    # the slit needs the fine spacing along y too where it is narrow (near the ends)
+    y = np.unique(np.concatenate([y, np.linspace(0.0, length, max(2, math.ceil(length / (0.5 * s)) + 1))]))
+    yy, xx = np.meshgrid(y, x, indexing="ij")
+    zz = anatomical_tissue_height_mm(params, xx, yy)
+    vertices = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3)
+    # rows along +y (b), columns along +x (a): b × a = −z, so flip the winding to face up (+z)
+    faces = _grid_faces(len(y), len(x), wrap_cols=False)[:, [0, 2, 1]]
+    y0, y1 = _glottis_span_mm(params)
+    vx, vy = vertices[:, 0], vertices[:, 1]
+    # the slit: over the glottis where the tissue lies tucked under the seen folds (never where it rises
+    # over them, so no cliff shows); wide enough at mid-length for the folds' lateral excursion
+    margin = 0.3 + 2.5 * np.sin(np.pi * np.clip((vy - y0) / (y1 - y0), 0.0, 1.0))
+    tucked = zz.reshape(-1) < -params.tuck_depth_mm + 0.02 * (params.tuck_depth_mm + params.ventricular_height_mm)
+    in_slit = (np.abs(vx) < params.half_gap_mm(np.clip(vy, 0.0, length)) + margin) & (vy > y0) & (vy < y1) & tucked
+    faces = faces[~in_slit[faces].all(axis=1)]
+    used = np.unique(faces)
+    remap = np.full(len(vertices), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    vertices = vertices[used]
+    return Mesh(name="larynx_wall", kind="tissue", vertices_mm=vertices, faces=remap[faces], texcoords_mm=vertices[:, :2],
+                smooth_normals=True)  # fmt: skip

@@ -73,7 +73,7 @@ def ground_truth_larynx_params(params: LarynxParams) -> LarynxParams:
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
-    names = ("motion", "laser", "shake", "speckle", "noise", "render")
+    names = ("motion", "laser", "shake", "speckle", "noise", "render", "texture")  # append only: keeps the others
     children = np.random.SeedSequence(seed).spawn(len(names))
     return {name: np.random.default_rng(child) for name, child in zip(names, children)}
 
@@ -133,6 +133,7 @@ def simulate_sequence(
         laser=spec.laser,
         beam_powers=powers,
         spp=spec.video.spp,
+        texture_rng=streams["texture"],
     )
     fov = spec.sensor.field_of_view
     fov_pixels = field_of_view_mask(shape, fov) if fov is not None else np.ones(shape, bool)
@@ -146,6 +147,7 @@ def simulate_sequence(
     record = provenance(seed=seed, extra={"sequence": name, "renderer": spec_to_dict(runtime_info()), **(extra_provenance or {})})
     nx, ny = rig.grid_shape
     exposure: float | None = None
+    previous_uv: np.ndarray | None = None  # the true dots of the previous frame (motion blur)
     background = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vocalgrid-writer")
     pending: Future[None] = background.submit(lambda: None)
     with SequenceWriter(
@@ -191,7 +193,12 @@ def simulate_sequence(
             tissue *= exposure
             laser *= exposure
 
-            frame = compose_frame(tissue, laser, sensor=spec.sensor, look=spec.look, rng=streams["noise"], speckle_bank=speckle_bank)
+            dot_motion = None
+            if spec.sensor.exposure_fraction > 0 and previous_uv is not None:
+                dot_motion = (uv, uv - previous_uv)  # NaN where a dot is not seen in both frames: left sharp
+            previous_uv = uv
+            frame = compose_frame(tissue, laser, sensor=spec.sensor, look=spec.look, rng=streams["noise"], speckle_bank=speckle_bank,
+                                  dot_motion=dot_motion)  # fmt: skip
             tock = time.perf_counter()
             seconds["post"] += tock - tick
 
@@ -288,7 +295,7 @@ def simulate_benchmark(
 
         with Client(scheduler) as client:
             futures = [
-                client.submit(_job, sequence, str(path), 0, extra | {"swept": sequence.swept}, pure=False, key=f"simulate-{sequence.name}")
+                client.submit(_job, sequence, str(path), 0, extra | _sequence_extra(sequence), pure=False, key=f"simulate-{sequence.name}")
                 for sequence, path in todo
             ]
             for future in _as_completed_dask(futures):
@@ -298,13 +305,13 @@ def simulate_benchmark(
             finish(
                 simulate_sequence(
                     sequence.spec, seed=sequence.seed, out_path=path, name=sequence.name, progress=on_frame,
-                    extra_provenance=extra | {"swept": sequence.swept},
+                    extra_provenance=extra | _sequence_extra(sequence),
                 )
             )
     else:
         threads = threads_per_worker(workers)
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(_job, sequence, str(path), threads, extra | {"swept": sequence.swept}) for sequence, path in todo]
+            futures = [pool.submit(_job, sequence, str(path), threads, extra | _sequence_extra(sequence)) for sequence, path in todo]
             try:
                 for future in as_completed(futures):
                     finish(future.result())
@@ -313,6 +320,11 @@ def simulate_benchmark(
                     future.cancel()
                 raise
     return results
+
+
+def _sequence_extra(sequence: SequenceSpec) -> dict[str, Any]:
+    """Provenance of one sequence of a benchmark: the swept and (if any) the randomised values."""
+    return {"swept": sequence.swept, **({"randomized": sequence.randomized} if sequence.randomized else {})}
 
 
 def _as_completed_dask(futures: list[Any]) -> Iterable[Any]:

@@ -450,6 +450,15 @@ class KinematicModel:
         for start in range(0, len(flat), _CHUNK_FRAMES):
             chunk = flat[start : start + _CHUNK_FRAMES]
             for fold in (left, right):
+                if fold.row_index is not None:  # an unstructured (user) fold: the nearest point per row
+                    rows = np.asarray(fold.row_index)
+                    on_row = rows >= 0
+                    shift = self._component_mm(fold, chunk, "lateral")[:, on_row]
+                    distance, _ = self._clamp(fold.side * fold.vertices_mm[on_row, 0] + shift)
+                    per_row = np.full((len(chunk), fold.ring_shape[0]), np.inf)
+                    np.minimum.at(per_row, (slice(None), rows[on_row]), distance)
+                    width[start : start + len(chunk)] += np.where(np.isfinite(per_row), per_row, 0.0)
+                    continue
                 shift = self._component_mm(fold, chunk, "lateral")[:, : fold.ring_count]
                 distance, _ = self._clamp(fold.side * fold.vertices_mm[: fold.ring_count, 0] + shift)
                 width[start : start + len(chunk)] += distance.reshape(len(chunk), *fold.ring_shape).min(

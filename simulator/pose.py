@@ -77,19 +77,25 @@ class CameraPose:
         Tilt about the lateral axis (looking more from the anterior or posterior side), |·| < 60°.
     roll_rad : float
         Rotation of the image about the optical axis.
-    aim : {"grid", "image"}
+    aim : {"grid", "image", "between"}
         Put the glottis centre (superior surface, middle of the A–P length) on the laser grid's central
-        beam (``"grid"``: the dots land on the folds) or on the optical axis (``"image"``).
+        beam (``"grid"``: the dots land on the folds), on the optical axis (``"image"``: the middle of
+        the endoscope's round field), or ``"between"``: ``aim_fraction`` of the way from the optical axis
+        to the central beam (at the same depth), as a clinician frames the glottis near the middle with
+        the grid over it.
     aim_shift_mm : (float, float)
         Extra shift of the aim point in the camera's x and y (mm).
+    aim_fraction : float
+        For ``aim = "between"``: 0 = the optical axis, 1 = the grid's central beam.
     """
 
     distance_mm: float = 65.0
     viewing_angle_rad: float = 0.0
     elevation_rad: float = 0.0
     roll_rad: float = 0.0
-    aim: Literal["grid", "image"] = "grid"
+    aim: Literal["grid", "image", "between"] = "grid"
     aim_shift_mm: tuple[float, float] = (0.0, 0.0)
+    aim_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.distance_mm) and self.distance_mm > 0):
@@ -97,8 +103,10 @@ class CameraPose:
         for name in ("viewing_angle_rad", "elevation_rad"):
             if not abs(getattr(self, name)) < math.radians(60):
                 raise ValueError(f"CameraPose.{name} must lie within ±60°, got {getattr(self, name)!r}")
-        if self.aim not in ("grid", "image"):
-            raise ValueError(f"CameraPose.aim must be 'grid' or 'image', got {self.aim!r}")
+        if self.aim not in ("grid", "image", "between"):
+            raise ValueError(f"CameraPose.aim must be 'grid', 'image' or 'between', got {self.aim!r}")
+        if not (math.isfinite(self.aim_fraction) and -1.0 <= self.aim_fraction <= 2.0):
+            raise ValueError(f"CameraPose.aim_fraction must lie in [-1, 2], got {self.aim_fraction!r}")
 
 
 @dataclass(frozen=True)
@@ -136,6 +144,10 @@ class CameraMotion:
 def aim_point_mm(rig: Rig, pose: CameraPose) -> np.ndarray:
     """Camera-frame point where the glottis centre is placed."""
     depth = pose.distance_mm
+    if pose.aim == "between":
+        on_axis = np.array([0.0, 0.0, depth])
+        on_grid = aim_point_mm(rig, CameraPose(distance_mm=depth, aim="grid"))
+        return on_axis + pose.aim_fraction * (on_grid - on_axis) + np.array([pose.aim_shift_mm[0], pose.aim_shift_mm[1], 0.0])
     if pose.aim == "grid":
         projector = rig.projector
         if isinstance(projector, ParametricLaserProjector):

@@ -63,6 +63,7 @@ __all__ = [
     "apply_blooming",
     "sensor_noise",
     "quantize",
+    "apply_dot_streaks",
     "compose_frame",
 ]
 
@@ -229,6 +230,13 @@ class SensorParams:
         Automatic exposure, as endoscopy cameras have: the simulator scales both render passes of a
         sequence by one factor so that the median tissue-pass radiance of the vocal folds in the first frame
         equals this (linear units, > 0), then keeps it locked. None = use the rendered radiance as it is.
+    defocus_sigma_px : float
+        Slight defocus of the endoscope optics: a Gaussian blur of this standard deviation (px, ≥ 0) of the
+        whole image before it reaches the sensor (0 = sharp).
+    exposure_fraction : float
+        Exposure time as a fraction of the frame period, in [0, 1]: the laser dots are smeared along
+        their image motion during the exposure (:func:`apply_dot_streaks`; the simulator takes the motion
+        from the true dot positions of the previous frame). 0 = no motion blur.
     """
 
     exposure_e_per_unit: float = 5000.0
@@ -242,9 +250,13 @@ class SensorParams:
     blooming_radius_px: float = 0.0
     field_of_view: FieldOfView | None = FieldOfView()
     auto_exposure_target: float | None = 0.3
+    defocus_sigma_px: float = 0.0
+    exposure_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         owner = "SensorParams"
+        check_number(f"{owner}.defocus_sigma_px", self.defocus_sigma_px, low=0.0, high=50.0)
+        check_number(f"{owner}.exposure_fraction", self.exposure_fraction, low=0.0, high=1.0)
         if self.auto_exposure_target is not None:
             check_number(f"{owner}.auto_exposure_target", self.auto_exposure_target, low=0.0, low_open=True)
         check_number(f"{owner}.exposure_e_per_unit", self.exposure_e_per_unit, low=0.0, low_open=True)
@@ -813,6 +825,84 @@ def quantize(dn: np.ndarray, *, bit_depth: int = 8) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------------
+# motion blur of the dots
+# --------------------------------------------------------------------------------------------------
+
+
+def _line_kernel(delta_px: np.ndarray) -> np.ndarray:
+    """Normalised, point-symmetric kernel of a straight streak from ``−delta/2`` to ``+delta/2`` (px)."""
+    length = float(np.hypot(*delta_px))
+    half = int(math.ceil(0.5 * length)) + 1
+    size = 2 * half + 1
+    kernel = np.zeros((size, size), np.float32)
+    count = max(3, int(math.ceil(2.0 * length)) + 1)
+    for t in np.linspace(-0.5, 0.5, count):
+        u, v = half + t * delta_px[0], half + t * delta_px[1]
+        c0, r0 = int(math.floor(u)), int(math.floor(v))
+        fu, fv = u - c0, v - r0
+        kernel[r0, c0] += (1 - fu) * (1 - fv)
+        kernel[r0, c0 + 1] += fu * (1 - fv)
+        kernel[r0 + 1, c0] += (1 - fu) * fv
+        kernel[r0 + 1, c0 + 1] += fu * fv
+    kernel = 0.5 * (kernel + kernel[::-1, ::-1])  # exactly point-symmetric: the streak keeps the centroid
+    return kernel / kernel.sum()
+
+
+def apply_dot_streaks(laser: np.ndarray, uv_px: np.ndarray, delta_px: np.ndarray, *, min_px: float = 0.25,
+                      max_px: float = 4.0, radius_px: int = 5) -> np.ndarray:  # fmt: skip
+    """Smear each laser dot along its image motion during the exposure (a point-symmetric streak).
+
+    The laser image is split among the dots (each pixel goes to the nearest dot centre, a Voronoi
+    partition); the part of dot ``k`` within ``radius_px`` (+ its streak) of its centre is convolved with
+    a straight line from ``−delta/2`` to ``+delta/2`` around it. Linear, power-conserving and symmetric,
+    so each dot keeps its intensity centroid; dots moving less than ``min_px`` or more than ``max_px``
+    (a beam jumping to another surface) are left as they are.
+
+    Parameters
+    ----------
+    laser : (H, W) array
+        Linear laser image.
+    uv_px : (M, 2) array
+        Dot centres (u, v); NaN rows are ignored.
+    delta_px : (M, 2) array
+        Each dot's image motion during the exposure (px).
+    """
+    laser = _as_image(laser, "laser")
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    delta = np.asarray(delta_px, dtype=float).reshape(-1, 2)
+    if uv.shape != delta.shape:
+        raise ValueError(f"uv_px {uv.shape} and delta_px {delta.shape} must have the same shape")
+    out = laser.copy()
+    height, width = laser.shape
+    finite = np.all(np.isfinite(uv), axis=1) & np.all(np.isfinite(delta), axis=1)
+    cols = np.rint(np.where(finite, uv[:, 0], -1)).astype(int)
+    rows = np.rint(np.where(finite, uv[:, 1], -1)).astype(int)
+    inside = finite & (cols >= 0) & (cols < width) & (rows >= 0) & (rows < height)
+    length = np.hypot(delta[:, 0], delta[:, 1])
+    moving = inside & (length >= min_px) & (length <= max_px)
+    if not moving.any():
+        return out
+    # Voronoi partition: label every pixel with the nearest dot centre (cv2 labels zero pixels in scan order)
+    seeds = np.ones((height, width), np.uint8)
+    seeds[rows[inside], cols[inside]] = 0
+    _, labels = cv2.distanceTransformWithLabels(seeds, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    order = np.flatnonzero(seeds.ravel() == 0)  # scan order of the seed pixels → label 1, 2, ...
+    owner_of_pixel = np.full(height * width, -1, np.int64)
+    flat = rows * width + cols
+    owner_of_pixel[flat[inside]] = np.flatnonzero(inside)  # (duplicates: the last dot on a pixel wins)
+    label_owner = owner_of_pixel[order]
+    for k in np.flatnonzero(moving):
+        reach = radius_px + int(math.ceil(0.5 * length[k])) + 1
+        r0, r1 = max(0, rows[k] - reach), min(height, rows[k] + reach + 1)
+        c0, c1 = max(0, cols[k] - reach), min(width, cols[k] + reach + 1)
+        mine = label_owner[labels[r0:r1, c0:c1] - 1] == k
+        patch = np.where(mine, laser[r0:r1, c0:c1], np.float32(0.0))
+        smeared = cv2.filter2D(patch, -1, _line_kernel(delta[k]), borderType=cv2.BORDER_CONSTANT)
+        out[r0:r1, c0:c1] += smeared - patch
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
 # the whole chain
 # --------------------------------------------------------------------------------------------------
 
@@ -825,6 +915,7 @@ def compose_frame(
     look: LaserLookParams,
     rng: np.random.Generator | int,
     speckle_bank: SpeckleBank | None = None,
+    dot_motion: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Turn the rendered tissue and laser passes into the recorded camera frame.
 
@@ -849,6 +940,11 @@ def compose_frame(
     speckle_bank : SpeckleBank, optional
         Precomputed fields of this shape and ``look.speckle_grain_px``; without one a new field is made
         from ``rng`` (≈7 ms more per frame).
+    dot_motion : (uv_px, delta_px), optional
+        The dots' centres and image motion per frame period, (M, 2) each; with
+        ``sensor.exposure_fraction > 0`` the laser dots are smeared by ``exposure_fraction · delta``
+        (:func:`apply_dot_streaks`) before speckle and halo. ``sensor.defocus_sigma_px > 0`` blurs the
+        whole image after them.
 
     Returns
     -------
@@ -878,6 +974,9 @@ def compose_frame(
 
     if look.laser_gain != 1.0:
         laser = laser * np.float32(look.laser_gain)
+    if dot_motion is not None and sensor.exposure_fraction > 0:
+        uv, delta = dot_motion
+        laser = apply_dot_streaks(laser, uv, sensor.exposure_fraction * np.asarray(delta, dtype=float))
     direct = laser
     if look.speckle_contrast > 0:
         if speckle_bank is None:
@@ -899,6 +998,8 @@ def compose_frame(
     else:
         laser_look = direct if direct is not laser else laser.copy()
     laser_look += tissue
+    if sensor.defocus_sigma_px > 0:
+        laser_look = cv2.GaussianBlur(laser_look, (0, 0), sigmaX=float(sensor.defocus_sigma_px), borderType=cv2.BORDER_REPLICATE)
 
     electrons = expose(laser_look, sensor=sensor)
     if sensor.blooming_radius_px > 0:

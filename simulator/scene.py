@@ -56,6 +56,21 @@ class AppearanceParams:
     indirect_bounces : int
         Inter-reflections traced in the tissue pass (0 = direct light only, the fast default; 1 adds the
         glow of the folds on each other and into the glottis at ≈ 35 % more render time).
+    specular_reflectance : float
+        Strength of the moist coating's specular reflection (the roughplastic's specular reflectance, ≥ 0).
+    mottling_contrast : float
+        Albedo texture (:mod:`vocalgrid.simulator.texture`, seeded per sequence): log-std of the smooth
+        mottling of the folds' and the tissue's albedo, ≥ 0 (0 = uniform albedo).
+    vessel_contrast : float
+        Albedo texture: how much darker (fraction, 0–1) blood vessels make the tissue; 0 = no vessels.
+        The folds get half of it (few, fine vessels along the fold).
+    vessels_per_cm2 : float
+        Albedo texture: number of vessel trees per cm² of tissue (the folds get a quarter of it).
+    relief_mm : float
+        Height scale of the fine relief bump map that breaks the wet surface's reflection into small
+        sharp highlights (0 = smooth surfaces).
+    relief_grain_mm : float
+        Grain of the relief (mm), > 0.
     """
 
     fold_reflectance: float = 0.55
@@ -68,8 +83,26 @@ class AppearanceParams:
     light_offset_mm: tuple[float, float, float] = (2.5, 0.0, 0.0)
     light_cutoff_rad: float = math.radians(40.0)
     indirect_bounces: int = 0
+    specular_reflectance: float = 1.0
+    mottling_contrast: float = 0.0
+    vessel_contrast: float = 0.0
+    vessels_per_cm2: float = 6.0
+    relief_mm: float = 0.0
+    relief_grain_mm: float = 0.15
+
+    @property
+    def textured(self) -> bool:
+        """Whether any surface texture (albedo or relief) is on."""
+        return self.mottling_contrast > 0 or self.vessel_contrast > 0 or self.relief_mm > 0
 
     def __post_init__(self) -> None:
+        for name in ("specular_reflectance", "mottling_contrast", "vessels_per_cm2", "relief_mm"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"AppearanceParams.{name} must be ≥ 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.vessel_contrast <= 1.0:
+            raise ValueError(f"AppearanceParams.vessel_contrast must lie in [0, 1], got {self.vessel_contrast!r}")
+        if not (math.isfinite(self.relief_grain_mm) and self.relief_grain_mm > 0):
+            raise ValueError(f"AppearanceParams.relief_grain_mm must be > 0, got {self.relief_grain_mm!r}")
         if not 0 <= self.indirect_bounces <= 8:
             raise ValueError(f"AppearanceParams.indirect_bounces must lie in 0..8, got {self.indirect_bounces!r}")
         for name in ("fold_reflectance", "tissue_reflectance", "trachea_reflectance"):
@@ -153,6 +186,45 @@ class PixelTruth:
     labels: np.ndarray  # (H, W) uint8
 
 
+@dataclass(frozen=True)
+class _KindTexture:
+    frame: Any  # texture.TextureFrame
+    albedo: np.ndarray | None
+    relief: np.ndarray | None
+    relief_scale: float
+
+
+def _build_textures(meshes: Any, appearance: AppearanceParams, rng: np.random.Generator | None) -> dict[str, _KindTexture]:
+    """One albedo (and relief) texture for the folds (shared by both) and one for the tissue."""
+    from .texture import TextureFrame, albedo_texture, relief_texture
+
+    if rng is None:
+        raise ValueError("a textured appearance needs a texture_rng (the sequence's texture stream)")
+    out: dict[str, _KindTexture] = {}
+    for group, kinds, size in (("folds", ("left_fold", "right_fold"), 512), ("tissue", ("tissue",), 1024)):
+        coords = [m.texcoords_mm for m in meshes if m.kind in kinds and m.texcoords_mm is not None]
+        if not coords:
+            continue
+        xy = np.concatenate(coords)
+        low, high = xy.min(axis=0), xy.max(axis=0)
+        frame = TextureFrame(centre_mm=tuple(0.5 * (low + high)), half_extent_mm=float(0.5 * (high - low).max()) + 0.5, size_px=size)
+        fold = group == "folds"
+        albedo = None
+        if appearance.mottling_contrast > 0 or appearance.vessel_contrast > 0:
+            albedo = albedo_texture(
+                rng, frame, base=appearance.fold_reflectance if fold else appearance.tissue_reflectance,
+                mottling_contrast=appearance.mottling_contrast * (0.6 if fold else 1.0),
+                vessel_contrast=appearance.vessel_contrast * (0.5 if fold else 1.0),
+                vessels_per_cm2=appearance.vessels_per_cm2 * (0.25 if fold else 1.0), along_y=fold,
+            )  # fmt: skip
+        relief = relief_texture(rng, frame, grain_mm=appearance.relief_grain_mm) if appearance.relief_mm > 0 else None
+        # the bump map's heights are in texture units: 1 unit of uv spans 2·half_extent mm
+        scale = appearance.relief_mm / (2.0 * frame.half_extent_mm)
+        for kind in kinds:
+            out[kind] = _KindTexture(frame=frame, albedo=albedo, relief=relief, relief_scale=scale)
+    return out
+
+
 class LarynxScene:
     """A Mitsuba scene of the larynx meshes seen by the rig's camera, lit by an endoscope light and the LPU.
 
@@ -180,6 +252,7 @@ class LarynxScene:
         laser: LaserParams,
         beam_powers: np.ndarray,
         spp: int = 4,
+        texture_rng: np.random.Generator | None = None,
     ) -> None:
         mi = import_mitsuba()
         self.rig = rig
@@ -189,7 +262,8 @@ class LarynxScene:
         if len(tracheas) > 1:
             raise ValueError(f"LarynxScene takes at most one trachea mesh, got {len(tracheas)}")
         self._trachea = {m.name: (np.asarray(m.vertices_mm, float), np.asarray(m.faces)) for m in tracheas}
-        shapes = {mesh.name: self._mitsuba_mesh(mi, mesh, appearance) for mesh in meshes}
+        textures = _build_textures(meshes, appearance, texture_rng) if appearance.textured else {}
+        shapes = {mesh.name: self._mitsuba_mesh(mi, mesh, appearance, textures.get(mesh.kind)) for mesh in meshes}
         light_origin = np.asarray(appearance.light_offset_mm, dtype=float)
         scene_dict: dict[str, Any] = {
             "type": "scene",
@@ -224,21 +298,39 @@ class LarynxScene:
     # ------------------------------------------------------------------ construction
 
     @staticmethod
-    def _mitsuba_mesh(mi: Any, mesh: Mesh, appearance: AppearanceParams) -> Any:
-        if mesh.kind in ("left_fold", "right_fold"):
-            bsdf = {"type": "roughplastic", "diffuse_reflectance": {"type": "uniform", "value": appearance.fold_reflectance},
-                    "alpha": appearance.fold_roughness, "int_ior": appearance.specular_ior}
-        elif mesh.kind == "tissue":
-            bsdf = {"type": "roughplastic", "diffuse_reflectance": {"type": "uniform", "value": appearance.tissue_reflectance},
-                    "alpha": appearance.tissue_roughness, "int_ior": appearance.specular_ior}
+    def _mitsuba_mesh(mi: Any, mesh: Mesh, appearance: AppearanceParams, texture: _KindTexture | None = None) -> Any:
+        textured = texture is not None and mesh.texcoords_mm is not None
+
+        def albedo(value: float) -> dict[str, Any]:
+            if textured and texture.albedo is not None:
+                return {"type": "bitmap", "bitmap": mi.Bitmap(texture.albedo[..., None]), "raw": True, "filter_type": "bilinear", "wrap_mode": "clamp"}
+            return {"type": "uniform", "value": value}
+
+        if mesh.kind in ("left_fold", "right_fold", "tissue"):
+            fold = mesh.kind != "tissue"
+            bsdf: dict[str, Any] = {
+                "type": "roughplastic",
+                "diffuse_reflectance": albedo(appearance.fold_reflectance if fold else appearance.tissue_reflectance),
+                "alpha": appearance.fold_roughness if fold else appearance.tissue_roughness,
+                "int_ior": appearance.specular_ior,
+            }
+            if appearance.specular_reflectance != 1.0:
+                bsdf["specular_reflectance"] = {"type": "uniform", "value": appearance.specular_reflectance}
+            if textured and texture.relief is not None:
+                bsdf = {"type": "bumpmap", "bsdf": bsdf, "scale": texture.relief_scale,
+                        "arbitrary": {"type": "bitmap", "bitmap": mi.Bitmap(texture.relief[..., None]), "raw": True, "wrap_mode": "clamp"}}  # fmt: skip
         else:
             bsdf = {"type": "diffuse", "reflectance": {"type": "uniform", "value": appearance.trachea_reflectance}}
         props = mi.Properties()
         props["bsdf"] = mi.load_dict(bsdf)
-        shape = mi.Mesh(mesh.name, len(mesh.vertices_mm), len(mesh.faces), props=props, has_vertex_normals=False)
+        shape = mi.Mesh(mesh.name, len(mesh.vertices_mm), len(mesh.faces), props=props, has_vertex_normals=bool(mesh.smooth_normals),
+                        has_vertex_texcoords=textured)  # fmt: skip
         params = mi.traverse(shape)
         params["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.vertices_mm, dtype=np.float32).ravel())
         params["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, dtype=np.uint32).ravel())
+        if textured:
+            uv = texture.frame.uv(mesh.texcoords_mm)
+            params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(uv, dtype=np.float32).ravel())
         params.update()
         return shape
 

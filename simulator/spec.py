@@ -23,6 +23,7 @@ section               dataclass
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -34,7 +35,7 @@ from typing import Any, Literal
 import numpy as np
 
 from vocalgrid.datasets import FileFormatError, load_rig
-from vocalgrid.datasets.specs import build_dataclass, expand_sweep, find_spec, read_spec_file
+from vocalgrid.datasets.specs import build_dataclass, draw_randomized, expand_sweep, find_spec, read_spec_file, set_section_value
 from vocalgrid.toolkit.geometry import ParametricLaserProjector, Rig
 
 from .anatomy import LarynxParams
@@ -138,6 +139,7 @@ class SequenceSpec:
     swept: dict[str, Any]
     spec: SimulationSpec
     seed: int
+    randomized: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -182,6 +184,10 @@ def _build_spec(sections: dict[str, dict[str, Any]], path: Path) -> SimulationSp
         raise FileFormatError(path, None, str(error)) from None
 
 
+#: Extra seed word of the ``[randomize]`` draws (keeps them independent of the sequence's own seed).
+_RANDOMIZE_STREAM = 0x72616E64
+
+
 def _sequence_seed(base_seed: int, index: int) -> int:
     """A 63-bit seed for sequence ``index``, independent across indices (SeedSequence spawning)."""
     return int(np.random.SeedSequence([base_seed, index]).generate_state(1, np.uint64)[0] >> np.uint64(1))
@@ -211,13 +217,22 @@ def load_benchmark(
     spec_file = read_spec_file(path)
     base_seed = spec_file.seed if seed is None else int(seed)
     sequences = []
-    for index, (swept, sections) in enumerate(expand_sweep(spec_file)):
+    combinations = [
+        (swept, sections, draw) for swept, sections in expand_sweep(spec_file) for draw in range(spec_file.randomize_count)
+    ]
+    for index, (swept, sections, _) in enumerate(combinations):
+        sections = copy.deepcopy(sections)
+        randomized = draw_randomized(spec_file, [base_seed, index, _RANDOMIZE_STREAM]) if spec_file.randomize else {}
+        for key, value in randomized.items():
+            set_section_value(sections, key, value, path=path, where=f"randomize.{key}")
         if frames is not None:
             sections.setdefault("video", {})["frames"] = int(frames)
         spec = _build_spec(sections, path)
         suffix = "_".join(f"{key.split('.')[-1]}{_short_value(value)}" for key, value in swept.items())
         name = f"{spec_file.name}-{index:03d}" + (f"-{suffix}" if suffix else "")
-        sequences.append(SequenceSpec(name=name, index=index, swept=swept, spec=spec, seed=_sequence_seed(base_seed, index)))
+        sequences.append(
+            SequenceSpec(name=name, index=index, swept=swept, spec=spec, seed=_sequence_seed(base_seed, index), randomized=randomized)
+        )
     return BenchmarkSpec(
         name=spec_file.name, description=spec_file.description, path=path, seed=base_seed, sequences=tuple(sequences)
     )

@@ -5,7 +5,8 @@ Real frames are images (PNG, JPEG, ...; colour is turned grey); their dots are f
 ``detect_dots(frame, spacing_px=6.5)``. A glottis mask beside a frame (``<stem>_glottis_mask.png``, the
 same with a ``_gray_inpainted`` suffix removed, or BAGLS's ``<stem>_seg.png``) gives its length ÷ width.
 Simulated sequences use their true visible dots and their true glottis labels, on a few evenly spaced
-frames each.
+frames each (the figures are medians over them; the glottis's length ÷ width and the frame shown are
+those of the most open of them).
 """
 
 from __future__ import annotations
@@ -142,7 +143,7 @@ def _sim_item(path: Path, frames_per_sequence: int) -> RealismItem:
             raise ValueError(f"{path}: a simulated sequence with ground truth is needed (gt/beam_uv_px)")
         n = seq.n_frames
         picks = sorted({int(round(k)) for k in np.linspace(0, n - 1, max(1, min(frames_per_sequence, n)))})
-        stats, pictures = [], []
+        stats, pictures, areas = [], [], []
         for index in picks:
             frame = seq.frame(index)
             uv = seq.truth("beam_uv_px", index)
@@ -151,7 +152,13 @@ def _sim_item(path: Path, frames_per_sequence: int) -> RealismItem:
             glottis = seq.truth("labels", index) == LABEL_CODES["glottis"]
             stats.append(frame_realism(frame, uv, glottis_mask=glottis))
             pictures.append(frame)
-    return RealismItem(kind="sim", path=path, frames=tuple(stats), summary=summarize_realism(stats), picture=pictures[0])
+            areas.append(int(np.count_nonzero(glottis)))
+    summary = summarize_realism(stats)
+    # the glottis's shape is that of the most open measured frame (a real frame shows one moment)
+    widest = int(np.argmax(areas))
+    for table in (summary.low, summary.median, summary.high):
+        table["glottis_length_over_width"] = stats[widest].glottis_length_over_width
+    return RealismItem(kind="sim", path=path, frames=tuple(stats), summary=summary, picture=pictures[widest])
 
 
 def evaluate_realism(
