@@ -258,6 +258,7 @@ def detect_dots(
         # a centroid may not wander off its maximum by more than the window
         moved = np.hypot(new_u - cols, new_v - rows) <= radius
         centre_u, centre_v = np.where(moved, new_u, centre_u), np.where(moved, new_v, centre_v)
+    centre_u, centre_v = _gaussian_centroid(image - background, centre_u, centre_v, cols, rows, sigma_px=0.7 * sigma, radius=radius)
     # elongation from the Hessian of the smoothed frame at the maximum: a dot curves down in every
     # direction, a bright line (a highlight along a fold edge) hardly along itself
     step = max(1, int(round(sigma)))
@@ -290,13 +291,46 @@ def detect_dots(
         if np.median(raw_peak[shape_ok]) < 0.6 * saturation:
             shape_ok &= raw_peak < saturation - 1.5
     if shape_ok.sum() >= 20:
-        typical = float(np.median(strength[shape_ok]))
+        # the typical *dot*: the upper half of the maxima (faint texture maxima would pull a plain median
+        # down and turn bright real dots into "highlights")
+        typical = float(np.percentile(strength[shape_ok], 75))
         shape_ok &= strength <= max_brightness_ratio * typical
     uv = np.stack([centre_u, centre_v], axis=-1)[shape_ok]
     peak = smooth[rows, cols][shape_ok].astype(np.float64)
     score = (strength / local_noise[rows, cols])[shape_ok].astype(np.float64)
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
     return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside])
+
+
+def _gaussian_centroid(
+    light: np.ndarray, u: np.ndarray, v: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, sigma_px: float, radius: int,
+    iterations: int = 4,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Final sub-pixel centre: the centroid weighted by a Gaussian of ``sigma_px`` around the current centre.
+
+    On the unsmoothed, background-subtracted frame, above the window's median (the local background left
+    by the broad background filter). The Gaussian weight keeps texture and the neighbouring dots' tails
+    out of the estimate, which halves the scatter of faint real dots against the plain disc centroid; a
+    centre may not move more than ``radius`` from its maximum.
+    """
+    height, width = light.shape
+    offsets = np.arange(-radius, radius + 1)
+    du, dv = (a.ravel() for a in np.meshgrid(offsets, offsets))
+    padded = np.pad(light, radius + 1, mode="edge")
+    for _ in range(iterations):
+        iu = np.clip(np.round(u).astype(int), 0, width - 1)
+        iv = np.clip(np.round(v).astype(int), 0, height - 1)
+        values = padded[iv[:, None] + dv + radius + 1, iu[:, None] + du + radius + 1]
+        values = np.maximum(values - np.median(values, axis=1, keepdims=True), 0.0)
+        pu, pv = iu[:, None] + du, iv[:, None] + dv
+        weights = values * np.exp(-((pu - u[:, None]) ** 2 + (pv - v[:, None]) ** 2) / (2.0 * sigma_px**2))
+        total = weights.sum(axis=1)
+        ok = total > 0
+        new_u = np.where(ok, (weights * pu).sum(axis=1) / np.where(ok, total, 1.0), u)
+        new_v = np.where(ok, (weights * pv).sum(axis=1) / np.where(ok, total, 1.0), v)
+        moved = ok & (np.hypot(new_u - cols, new_v - rows) <= radius)
+        u, v = np.where(moved, new_u, u), np.where(moved, new_v, v)
+    return u, v
 
 
 def _saturation_level(dtype: np.dtype) -> float | None:

@@ -33,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry import Rig
 from ._common import EpipolarGeometry
+from .lattice import LatticePatches, build_lattice
 
 __all__ = ["label_ours", "OffsetChoice"]
 
@@ -128,15 +129,27 @@ def label_ours(
         return labels, 0, None
 
     # ---- 2. lattice growth
-    lattice, component, knn_steps = _grow_lattice(uv_px, geometry, depth_ref, step_x, step_y, growth_gate * spacing)
+    patches = _image_lattice(uv_px, geometry, depth_ref, step_x, step_y, growth_gate)
+    lattice, component, knn_steps = patches.coords, patches.patch, patches.steps
 
     # ---- 3. a robust global offset per component, largest first; the largest sets the frame's confidence
     n_hypotheses = 0
     grid_xy = geometry.grid_xy
     evidence = _EmptinessEvidence.from_frame(frame, uv_px, spacing) if frame is not None else None
     sizes = np.bincount(component[component >= 0]) if (component >= 0).any() else np.zeros(0, dtype=int)
+    order = np.argsort(-sizes, kind="stable")
+    if sizes.size and _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) > _MISFIT_SHARE * spacing:
+        # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose
+        # calibration is not exact): trust the image lattice, not a re-assignment against the lines
+        labels, n_hypotheses, choice = _label_patches(
+            geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component
+        )
+        labels[~usable] = -1
+        if choice is not None and choice.confidence < min_confidence:
+            return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
+        return labels, n_hypotheses, choice
     choice: OffsetChoice | None = None
-    for c in np.argsort(-sizes, kind="stable"):
+    for c in order:
         members = np.flatnonzero(component == c)
         if members.size < min_component:
             continue
@@ -178,6 +191,22 @@ def label_ours(
             break
     labels[~usable] = -1
     return labels, n_hypotheses, choice
+
+
+def _image_lattice(
+    uv_px: np.ndarray, geometry: EpipolarGeometry, depth_ref: float, step_x: np.ndarray, step_y: np.ndarray, tolerance: float
+) -> LatticePatches:
+    """The image's own lattice (:func:`.lattice.build_lattice`), started from the rig's steps at ``depth_ref``
+    and gated tightly across each dot's epipolar line (the direction of its nearest beam there)."""
+    predicted_uv, _, _ = geometry.grid_steps_px(depth_ref)
+    finite = np.flatnonzero(np.all(np.isfinite(predicted_uv), axis=1) & np.all(np.isfinite(step_x), axis=1) & np.all(np.isfinite(step_y), axis=1))
+    _, nearest = cKDTree(predicted_uv[finite]).query(uv_px)
+    beams = finite[nearest]
+    # the rig's steps near the dots' centre start the basis; the dots refine it
+    centre = finite[cKDTree(predicted_uv[finite]).query(np.median(uv_px, axis=0))[1]]
+    along = geometry.epipolar_direction(np.full(len(beams), depth_ref), beams)
+    along = np.where(np.all(np.isfinite(along), axis=1)[:, None], along, np.nan)
+    return build_lattice(uv_px, step_x[centre], step_y[centre], tolerance=tolerance, along=None if np.isnan(along).any() else along)
 
 
 def _grow_lattice(
@@ -505,3 +534,131 @@ class _EmptinessEvidence:
                 empty = first & second
                 found.append(lattice[dots[empty]] + step)
         return np.concatenate(found) if found else np.zeros((0, 2), dtype=np.int64)
+
+
+#: Above this share of the spacing, the median epipolar miss of the best-voted offsets of the largest patch
+#: says the calibration does not fit the frame to sub-pixel precision (simulated frames: ≈ 0.01).
+_MISFIT_SHARE = 0.05
+
+
+def _signed_residual(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed epipolar residual (px) of ``dots`` for grid positions ``xy`` (..., K, 2); NaN off the grid."""
+    nx, ny = geometry.grid_shape
+    inside = np.all((xy >= 0) & (xy < (nx, ny)), axis=-1)
+    flat = np.where(inside, xy[..., 0] * ny + xy[..., 1], 0)
+    normalised = rays[dots] / rays[dots, 2:3]
+    r = np.einsum("kc,...kc->...k", normalised, geometry.plane_normals[flat]) * geometry.focal_px
+    return np.where(inside & np.isfinite(r), r, np.nan), inside
+
+
+def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate_px) -> float:
+    """Median |epipolar residual| (px) of the largest patch under its best of the most-voted offsets."""
+    in_c = component[dots] == c
+    members = np.flatnonzero(component == c)
+    if not in_c.any() or members.size < 4:
+        return 0.0
+    votes = geometry.grid_xy[beams[in_c]] - lattice[dots[in_c]]
+    offsets, counts = np.unique(votes, axis=0, return_counts=True)
+    top = offsets[np.argsort(-counts, kind="stable")[:5]]
+    r, _ = _signed_residual(geometry, rays, members, lattice[members][None] + top[:, None])
+    with np.errstate(invalid="ignore"):
+        miss = np.where(np.isfinite(r), np.abs(r), gate_px)
+    return float(np.min(np.median(miss, axis=1)))
+
+
+def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component):
+    """Labels from the image lattice when the calibration fits the frame only to a pixel or two.
+
+    The largest patch chooses its offset together with one image-space correction of the calibration (a
+    constant shift across the epipolar lines, at most a quarter spacing): its cost counts each dot's
+    corrected residual (truncated at the gate), each dot the offset puts off the grid, and the empty lit
+    places beyond the patch's edges where the offset puts a beam. Every further patch, largest first, uses
+    that correction and also pays for beams already taken and for depth jumps against the labelled dots
+    next to it, so patches are linked where one offset explains both. A patch whose offset is not clear
+    stays unlabelled. Within a labelled patch every dot keeps its lattice label unless its corrected
+    residual exceeds the gate.
+    """
+    nx, ny = geometry.grid_shape
+    m = len(uv_px)
+    labels = np.full(m, -1, dtype=np.int64)
+    used = np.zeros(nx * ny, dtype=bool)
+    depth = np.full(m, np.nan)
+    shift: float | None = None
+    choice: OffsetChoice | None = None
+    n_hypotheses = 0
+    max_shift = 0.25 * spacing
+    for c in order:
+        members = patches.members(int(c))
+        if members.size < min_component:
+            continue
+        coords = patches.coords[members]
+        low = -coords.min(axis=0) - np.array([nx, ny]) // 3
+        high = np.array([nx - 1, ny - 1]) - coords.max(axis=0) + np.array([nx, ny]) // 3
+        ox, oy = np.meshgrid(np.arange(low[0], high[0] + 1), np.arange(low[1], high[1] + 1), indexing="ij")
+        offsets = np.stack([ox.ravel(), oy.ravel()], axis=1)
+        xy = coords[None] + offsets[:, None]
+        r, inside = _signed_residual(geometry, rays, members, xy)
+        enough = inside.mean(axis=1) >= 0.5
+        if not enough.any():
+            continue
+        offsets, xy, r, inside = offsets[enough], xy[enough], r[enough], inside[enough]
+        if shift is None:
+            with np.errstate(invalid="ignore"):
+                correction = np.clip(np.nanmedian(r, axis=1), -max_shift, max_shift)
+        else:
+            correction = np.full(len(offsets), shift)
+        miss = np.abs(r - correction[:, None])
+        cost = np.where(inside & np.isfinite(miss), np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum(axis=1)
+        flat = np.where(inside, xy[..., 0] * ny + xy[..., 1], 0)
+        cost += (inside & used[flat]).sum(axis=1)
+        if evidence is not None:
+            empties = evidence.beyond_edges(members, patches.coords, uv_px, patches.steps)
+            if len(empties):
+                beyond = empties[None] + offsets[:, None]
+                cost += 0.5 * np.all((beyond >= 0) & (beyond < (nx, ny)), axis=2).sum(axis=1)
+        if shift is not None and np.isfinite(depth).any():
+            cost += _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing)
+        n_hypotheses += len(offsets)
+        ranking = np.argsort(cost, kind="stable")
+        best = int(ranking[0])
+        delta = cost - cost[best]
+        confidence = float(1.0 / np.sum(np.exp(-delta)))
+        second = int(ranking[1]) if len(ranking) > 1 else best
+        scored = OffsetChoice(
+            offset=(int(offsets[best, 0]), int(offsets[best, 1])), margin=float(delta[second]) if second != best else float("inf"),
+            confidence=confidence, n_hypotheses=len(offsets), runner_up=(int(offsets[second, 0]), int(offsets[second, 1])),
+        )
+        if choice is None:
+            choice, shift = scored, float(correction[best])
+            logger.debug("lattice labelling: offset %s, calibration shift %.2f px, confidence %.2f", scored.offset, shift, confidence)
+        elif confidence < 0.5:
+            continue
+        good = inside[best] & (miss[best] < gate_px) & ~used[flat[best]]
+        chosen = members[good]
+        labels[chosen] = flat[best][good]
+        used[flat[best][good]] = True
+        depth[chosen] = geometry.beam_depth_mm(rays, chosen, labels[chosen])
+    return labels, n_hypotheses, choice
+
+
+def _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing, jump_mm: float = 3.0) -> np.ndarray:
+    """Per offset: half a dot for each member whose depth differs by more than ``jump_mm`` from the nearest
+    labelled dot within two spacings (linearly less for smaller differences)."""
+    nx, ny = geometry.grid_shape
+    known = np.flatnonzero(np.isfinite(depth))
+    distance, nearest = cKDTree(uv_px[known]).query(uv_px[members], k=1, distance_upper_bound=2.0 * spacing)
+    close = np.isfinite(distance)
+    if not close.any():
+        return np.zeros(len(xy))
+    near_depth = depth[known[nearest[close]]]
+    sub = members[close]
+    cost = np.zeros(len(xy))
+    for o in range(len(xy)):
+        ok = inside[o, close]
+        if not ok.any():
+            continue
+        flat = xy[o, close][ok, 0] * ny + xy[o, close][ok, 1]
+        z = geometry.beam_depth_mm(rays, sub[ok], flat)
+        jump = np.where(np.isfinite(z), np.abs(z - near_depth[ok]), jump_mm)
+        cost[o] = 0.5 * np.minimum(jump / jump_mm, 1.0).sum()
+    return cost
