@@ -144,9 +144,16 @@ class CalibrationSimSpec:
 
 
 #: Shipped calibration recordings: ``calib-hle`` is the HLE rig, 20 laser views from 40 to 90 mm with tilts
-#: up to ±30°, 20 intrinsics views, in-vivo sensor noise and dot look (speckle, halo), no endoscope mask.
+#: up to ±30°, 40 intrinsics views, in-vivo sensor noise and dot look (speckle, halo), no endoscope mask.
+#: ``calib-hle-small`` is a harder case: a small ChArUco board (5 × 8 squares of 3 mm, 15 × 24 mm, with a
+#: 0.5 mm white border: dots beyond it fall off the board), intrinsics views at 40–65 mm, laser views at
+#: 45–85 mm in which grid columns x = 0–2 never enter the image.
 CALIBRATION_PRESETS: dict[str, CalibrationSimSpec] = {
     "calib-hle": CalibrationSimSpec(name="calib-hle"),
+    "calib-hle-small": CalibrationSimSpec(
+        name="calib-hle-small", squares=(5, 8), square_mm=3.0, marker_mm=2.25, margin_mm=0.5, laser_depth_mm=(45.0, 85.0),
+        camera_depth_mm=(40.0, 65.0), seed=2024,
+    ),
 }
 
 

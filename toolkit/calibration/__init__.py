@@ -18,6 +18,7 @@ from .intrinsics import INTRINSIC_NAMES, CalibrationError, CameraCalibration, ca
 from .lpu import (
     BeamLines,
     IndexHint,
+    IndexResolution,
     LaserCalibration,
     LaserView,
     ParametricFit,
@@ -38,7 +39,7 @@ __all__ = [
     "DotDetection", "detect_laser_dots",
     "AXES", "LatticeIndices", "index_lattice",
     "INTRINSIC_NAMES", "CalibrationError", "CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map",
-    "LaserView", "IndexHint", "ViewObservation", "BeamLines", "ParametricFit", "LaserCalibration",
+    "LaserView", "IndexHint", "IndexResolution", "ViewObservation", "BeamLines", "ParametricFit", "LaserCalibration",
     "observe_view", "observe_points", "board_pose", "align_views", "fit_beam_lines", "common_origin", "fit_parametric",
     "calibrate_lpu", "calibrate_lpu_from_observations",
 ]

@@ -160,7 +160,40 @@ def index_lattice(
             basis[q] = basis[p]
             basis[q, axis] = sign * (xy[q] - xy[p])
             queue.append(int(q))
-    return _refine(xy, ij, ij[:, 0] != unassigned, tree, step, tolerance)
+    lattice = _refine(xy, ij, ij[:, 0] != unassigned, tree, step, tolerance)
+    return _prune(xy, lattice)
+
+
+def _prune(xy: np.ndarray, lattice: LatticeIndices) -> LatticeIndices:
+    """Drop lattice members with fewer than two assigned 4-neighbours, repeatedly: a real grid has no such
+    dots except where detections are missing, while stray detections (texture left over from the print,
+    dots cut by the board's edge) that a homography prediction happened to adopt beyond the grid's end are
+    mostly isolated. The homography is refitted without re-adopting."""
+    ij, assigned = lattice.ij.copy(), lattice.assigned.copy()
+    unassigned = np.iinfo(np.int32).min
+    H = lattice.homography
+    for _ in range(20):
+        keys = {(int(a), int(b)) for a, b in ij[assigned]}
+        count = np.array([sum((int(a) + da, int(b) + db) in keys for da, db in ((1, 0), (-1, 0), (0, 1), (0, -1))) for a, b in ij], dtype=int)
+        probe = LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=lattice.step)
+        residual = np.full(len(xy), np.inf)
+        residual[assigned] = np.linalg.norm(probe.predict(ij[assigned]) - xy[assigned], axis=-1) / _local_step(probe, ij[assigned])
+        # a dot of the grid fits the plane's homography to a few hundredths of a step; a stray one anywhere
+        # within the adoption tolerance
+        off = assigned & (residual > max(0.12, 4.0 * float(np.median(residual[assigned]))))
+        lonely = assigned & ((count < 2) | off)
+        if not lonely.any() or assigned.sum() - lonely.sum() < 6:
+            break
+        assigned &= ~lonely
+        ij[lonely] = unassigned
+        H = _fit_homography(ij[assigned], xy[assigned])
+    if np.array_equal(assigned, lattice.assigned):
+        return lattice
+    H = _fit_homography(ij[assigned], xy[assigned])
+    pruned = LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=lattice.step)
+    residual = np.full(len(xy), np.nan)
+    residual[assigned] = np.linalg.norm(pruned.predict(ij[assigned]) - xy[assigned], axis=-1) / _local_step(pruned, ij[assigned])
+    return LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=residual, step=lattice.step)
 
 
 def _fit_homography(ij: np.ndarray, xy: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ turned by 180°, see ``docs/conventions.md``): the result is mirrored, as the HL
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Sequence
@@ -23,7 +24,7 @@ from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from vocalgrid.toolkit.geometry import BeamLineLaserProjector, Camera, ParametricLaserProjector, Plane, Rig
+from vocalgrid.toolkit.geometry import BeamLineLaserProjector, Camera, LaserProjector, ParametricLaserProjector, Plane, Rig
 
 from .boards import BoardNotFound, BoardSpec, detect_board
 from .dots import detect_laser_dots
@@ -37,6 +38,7 @@ __all__ = [
     "BeamLines",
     "ParametricFit",
     "LaserCalibration",
+    "IndexResolution",
     "observe_view",
     "observe_points",
     "calibrate_lpu_from_observations",
@@ -101,6 +103,12 @@ class ViewObservation:
         Each dot's camera ray intersected with the board plane.
     spacing_mm : float
         Median distance between neighbouring hits on the plane.
+    corners_uv_px, corners_xyz_board_mm : (C, 2), (C, 3) arrays, optional
+        The board corners the pose came from (kept for the joint refinement).
+    board_extent_mm : (4,) array, optional
+        ``(x_min, y_min, x_max, y_max)`` of the board frame where the board surely is (the detected corners'
+        bounding box grown by one corner spacing: the outer squares); a missing dot counts as evidence of
+        the pattern's end only there.
     """
 
     name: str
@@ -112,6 +120,9 @@ class ViewObservation:
     lattice: LatticeIndices
     hits_xyz_mm: np.ndarray
     spacing_mm: float
+    corners_uv_px: np.ndarray | None = None
+    corners_xyz_board_mm: np.ndarray | None = None
+    board_extent_mm: np.ndarray | None = None
 
     @property
     def plane(self) -> Plane:
@@ -203,6 +214,8 @@ class LaserCalibration:
         Views not used, with the reason.
     offsets : tuple of (int, int)
         Grid index of each used view's lattice origin.
+    index : IndexResolution
+        How the absolute grid index was fixed (sources, margin).
     """
 
     rig: Rig
@@ -215,6 +228,7 @@ class LaserCalibration:
     beam_index: tuple[np.ndarray, ...]
     rejected_views: dict[str, str] = field(default_factory=dict)
     offsets: tuple[tuple[int, int], ...] = ()
+    index: IndexResolution | None = None
 
     def summary(self) -> dict[str, object]:
         p = self.parametric.projector
@@ -242,20 +256,37 @@ class LaserCalibration:
             "view_reprojection_rms_px": {v.name: v.reprojection_rms_px for v in self.views},
             "dots_per_view": {v.name: int((b >= 0).sum()) for v, b in zip(self.views, self.beam_index)},
             "cost_by_centring_mm": dict(self.parametric.cost_by_centring),
+            "grid_index": self.index.as_dict() if self.index is not None else None,
         }
 
 
 # ----------------------------------------------------------------------------------------------- per view
 
 
-def board_pose(uv_px: np.ndarray, xyz_board_mm: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray, float]:
-    """Pose of a planar board from its corners: ``(R_cam_from_board, t_cam_from_board_mm, rms_px)``."""
+def board_pose(uv_px: np.ndarray, xyz_board_mm: np.ndarray, camera: Camera, *, name: str = "view") -> tuple[np.ndarray, np.ndarray, float]:
+    """Pose of a planar board from its corners: ``(R_cam_from_board, t_cam_from_board_mm, rms_px)``.
+
+    Raises ``CalibrationError`` naming ``name`` when the corners cannot fix a pose (fewer than 4, or all on
+    one line)."""
     obj = np.asarray(xyz_board_mm, dtype=np.float64).reshape(-1, 1, 3)
     img = np.asarray(uv_px, dtype=np.float64).reshape(-1, 1, 2)
     K, D = camera.K, camera.distortion_coefficients
-    ok, rvec, tvec = cv2.solvePnP(obj, img, K, D, flags=cv2.SOLVEPNP_IPPE if len(obj) >= 4 else cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        raise CalibrationError("solvePnP failed")
+    flat = obj.reshape(-1, 3)[:, :2]
+    spread = np.linalg.svd(flat - flat.mean(axis=0), compute_uv=False) if len(flat) >= 3 else np.zeros(2)
+    if len(obj) < 4 or spread[-1] < 1e-6 * max(spread[0], 1e-12):
+        raise CalibrationError(f"{name}: board pose needs ≥ 4 corners not all on one line, got {len(obj)}")
+    n_solutions, rvecs, tvecs, errors = cv2.solvePnPGeneric(obj, img, K, D, flags=cv2.SOLVEPNP_IPPE)
+    if n_solutions == 0:
+        raise CalibrationError(f"{name}: board pose not found (solvePnP failed with {len(obj)} corners)")
+    errors = np.asarray(errors, dtype=float).ravel()
+    order = np.argsort(errors)
+    rvec, tvec = rvecs[int(order[0])], tvecs[int(order[0])]
+    if n_solutions > 1 and errors[order[1]] < 1.5 * errors[order[0]] + 0.05:
+        # a small or nearly fronto-parallel board seen from afar: two poses (mirrored tilts) fit the corners
+        # about as well; a wrong plane would mislabel the dots, so the view is not used
+        raise CalibrationError(
+            f"{name}: board pose ambiguous ({len(obj)} corners fit two tilts with {errors[order[0]]:.2f} and {errors[order[1]]:.2f} px)"
+        )
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, D, rvec, tvec, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-12))
     projected, _ = cv2.projectPoints(obj, rvec, tvec, K, D)
     rms = float(np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - img.reshape(-1, 2)) ** 2, axis=1))))
@@ -270,8 +301,12 @@ def observe_view(
     *,
     axes: tuple[str, str] = ("-u", "-v"),
     min_dots: int = 12,
+    min_relative_peak: float = 0.3,
 ) -> ViewObservation:
     """Board pose, laser dots, their lattice indices and 3-D hits of one view.
+
+    ``min_relative_peak``: dots dimmer than this fraction of the median dot are ignored (remnants of the
+    printed pattern that would otherwise extend the lattice beyond the grid's end).
 
     Raises
     ------
@@ -292,7 +327,9 @@ def observe_view(
     background = None
     if view.laser_image is not None:
         background = board_image if board_image.ndim == 2 else cv2.cvtColor(board_image[..., :3].astype(np.uint8), cv2.COLOR_BGR2GRAY)
-    dots = detect_laser_dots(laser_image, background=background)
+    # texture left over from the print (markers) is dimmer than the dots; dots on the black print keep ≥ 0.2–0.4
+    # of the median peak on the rendered and real boards we tried
+    dots = detect_laser_dots(laser_image, background=background, min_relative_peak=min_relative_peak)
     return observe_points(view.name, detection.uv_px, detection.xyz_board_mm, dots.uv_px, camera, axes=axes, min_dots=min_dots)
 
 
@@ -307,7 +344,7 @@ def observe_points(
     min_dots: int = 12,
 ) -> ViewObservation:
     """:func:`observe_view` from already detected board corners (M, 2) / (M, 3) and dots (D, 2) (px, mm)."""
-    R, t, rms = board_pose(corners_uv_px, corners_xyz_board_mm, camera)
+    R, t, rms = board_pose(corners_uv_px, corners_xyz_board_mm, camera, name=name)
     dots_uv_px = np.asarray(dots_uv_px, dtype=float).reshape(-1, 2)
     if len(dots_uv_px) < min_dots:
         raise CalibrationError(f"{name}: laser grid not found ({len(dots_uv_px)} dots, need ≥ {min_dots})")
@@ -328,10 +365,17 @@ def observe_points(
     hits[~finite] = np.nan
     ok = lattice.assigned & finite
     distance, _ = cKDTree(hits[ok]).query(hits[ok], k=2)
+    corners_xyz = np.asarray(corners_xyz_board_mm, dtype=float).reshape(-1, 3)
+    extent = None
+    if len(corners_xyz) >= 2:
+        gap, _ = cKDTree(corners_xyz[:, :2]).query(corners_xyz[:, :2], k=2)
+        step = float(np.median(gap[:, 1]))
+        extent = np.concatenate([corners_xyz[:, :2].min(axis=0) - step, corners_xyz[:, :2].max(axis=0) + step])
     return ViewObservation(
         name=name, R_cam_from_board=R, t_cam_from_board_mm=t, reprojection_rms_px=rms,
         n_board_corners=len(corners_uv_px), dots_uv_px=dots_uv_px, lattice=lattice, hits_xyz_mm=hits,
         spacing_mm=float(np.median(distance[:, 1])),
+        corners_uv_px=np.asarray(corners_uv_px, dtype=float).reshape(-1, 2), corners_xyz_board_mm=corners_xyz, board_extent_mm=extent,
     )
 
 
@@ -511,50 +555,222 @@ def _edge_evidence(obs: ViewObservation, offset: np.ndarray, camera: Camera, axi
     beyond = row.copy()
     beyond[:, axis] += end
     xy = obs.lattice.predict(beyond - offset)
-    uv = camera.project(np.concatenate([xy, np.ones((len(xy), 1))], axis=1))
+    rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    uv = camera.project(rays)
     margin = 0.5 * obs.lattice.step * camera.fx_px
     inside = camera.contains(uv, margin_px=margin)
+    if obs.board_extent_mm is not None:
+        # where the board is not, a missing dot says nothing about the pattern
+        normal = obs.R_cam_from_board[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (obs.t_cam_from_board_mm @ normal) / (rays @ normal)
+        local = (rays * s[:, None] - obs.t_cam_from_board_mm) @ obs.R_cam_from_board
+        x0, y0, x1, y1 = obs.board_extent_mm
+        inside &= (local[:, 0] >= x0) & (local[:, 0] <= x1) & (local[:, 1] >= y0) & (local[:, 1] <= y1)
     return bool(inside.sum() >= max(3, 0.5 * len(row)))
 
 
+#: A nominal rig decides an axis when the second-best offset's beams are off by this many beam spacings
+#: more than the best one's (median angle to the nominal beams).
+NOMINAL_MARGIN_BEAMS = 0.3
+#: The centring convention decides when the second-best offset's point-to-ray RMS exceeds the best one's
+#: by this fraction.
+CENTRING_MARGIN = 0.03
+
+
+@dataclass(frozen=True)
+class IndexResolution:
+    """How the absolute grid index was fixed.
+
+    Attributes
+    ----------
+    shift : (int, int)
+        Beam index (x, y) of common label (0, 0).
+    sources : (str, str)
+        Per axis: ``"hint"``, ``"extent"`` (every beam seen), ``"edge"`` (a view shows an end of the
+        pattern), ``"nominal"`` (beams nearest a nominal rig's) or ``"centring"`` (the parametric model's
+        centring convention fits best).
+    margin : float or None
+        For ``"nominal"``: how much farther (in beam spacings, median angle) the second-best offset's beams
+        are from the nominal ones than the best offset's; for ``"centring"``: the second-best offset's
+        point-to-ray RMS over the best one's, minus 1.
+    candidates : tuple of ((int, int), float)
+        Every offset tried with its score (nominal: median angle in degrees; centring: RMS in mm).
+    detail : str
+        One sentence for reports.
+    """
+
+    shift: tuple[int, int]
+    sources: tuple[str, str]
+    margin: float | None = None
+    candidates: tuple[tuple[tuple[int, int], float], ...] = ()
+    detail: str = ""
+
+    def as_dict(self) -> dict[str, object]:
+        return {"shift": list(self.shift), "sources": {"x": self.sources[0], "y": self.sources[1]}, "margin": self.margin,
+                "candidates": [{"shift": list(s), "score": v} for s, v in self.candidates], "detail": self.detail}  # fmt: skip
+
+
+def _labelled_hits(observations: Sequence[ViewObservation], offsets: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    labels, hits = [], []
+    for o, k in zip(observations, offsets):
+        ij, xyz = _view_data(o)
+        labels.append(ij + k)
+        hits.append(xyz)
+    return np.concatenate(labels), np.concatenate(hits)
+
+
+def _score_nominal(labels: np.ndarray, hits: np.ndarray, candidates: list[np.ndarray], nominal: LaserProjector) -> list[float]:
+    keys, _, directions = _lines_from([(_encode(labels), hits)])
+    label_ij = _decode(keys)
+    _, nominal_dirs = nominal.beams()
+    nx, ny = nominal.grid_shape
+    scores = []
+    for s in candidates:
+        xy = label_ij + s
+        inside = (xy[:, 0] >= 0) & (xy[:, 0] < nx) & (xy[:, 1] >= 0) & (xy[:, 1] < ny)
+        d = nominal_dirs[xy[inside, 0] * ny + xy[inside, 1]]
+        angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(directions[inside], d), axis=1), np.sum(directions[inside] * d, axis=1)))
+        scores.append(float(np.median(angle)) if angle.size else math.inf)
+    return scores
+
+
+def _score_centring(labels: np.ndarray, hits: np.ndarray, candidates: list[np.ndarray], grid_shape: tuple[int, int], centring: str) -> list[float]:
+    nx, ny = grid_shape
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(labels), size=min(len(labels), 3000), replace=False) if len(labels) > 3000 else np.arange(len(labels))
+    scores = []
+    for s in candidates:
+        xy = labels + s
+        index = np.where((xy[:, 0] >= 0) & (xy[:, 0] < nx) & (xy[:, 1] >= 0) & (xy[:, 1] < ny), xy[:, 0] * ny + xy[:, 1], -1)
+        lines = fit_beam_lines([index], [hits], nx * ny)
+        try:
+            origin, _ = common_origin(lines.points_mm, lines.directions)
+            fit = fit_parametric(index[pick], hits[pick], grid_shape, lines=lines, origin_mm=origin, centring=centring)
+            scores.append(min(fit.cost_by_centring.values()))
+        except CalibrationError:
+            scores.append(math.inf)
+    return scores
+
+
 def _absolute_offset(
-    observations: Sequence[ViewObservation], offsets: Sequence[np.ndarray], camera: Camera, grid_shape: tuple[int, int], hint: IndexHint | None
-) -> np.ndarray:
-    """The beam index (x, y) of common label (0, 0)."""
+    observations: Sequence[ViewObservation],
+    offsets: Sequence[np.ndarray],
+    camera: Camera,
+    grid_shape: tuple[int, int],
+    hint: IndexHint | None,
+    *,
+    nominal: LaserProjector | None = None,
+    centring: str = "auto",
+) -> IndexResolution:
+    """The beam index (x, y) of common label (0, 0), and how it was found.
+
+    Per axis, in this order: a hint; every beam seen; a view that shows an end of the pattern (the next
+    lattice row lies on the board, inside the image, and holds no dot). Axes still open are resolved together:
+    by the nominal rig if one is given (the offset whose fitted beam lines are nearest the nominal beams), else
+    by the parametric model's centring convention (the offset whose point-to-ray RMS is lowest). The decision
+    is refused only when the best and second-best offsets are too close to tell apart.
+    """
     if hint is not None:
         for obs, k in zip(observations, offsets):
             if obs.name == hint.view:
                 ok = obs.lattice.assigned
                 d = np.linalg.norm(obs.dots_uv_px[ok] - np.asarray(hint.uv_px, float), axis=1)
                 label = obs.lattice.ij[ok][int(np.argmin(d))] + k
-                return np.asarray(hint.beam_xy, np.int64) - label
+                shift = np.asarray(hint.beam_xy, np.int64) - label
+                return IndexResolution(shift=(int(shift[0]), int(shift[1])), sources=("hint", "hint"), detail=f"from the index hint in {hint.view}")
         raise ValueError(f"IndexHint.view {hint.view!r} is not among the views used: {', '.join(o.name for o in observations)}")
-    labels = np.concatenate([o.lattice.ij[o.lattice.assigned] + k for o, k in zip(observations, offsets)])
-    lo, hi = labels.min(axis=0), labels.max(axis=0)
+    if nominal is not None and tuple(nominal.grid_shape) != tuple(grid_shape):
+        raise CalibrationError(f"the nominal rig's grid is {nominal.grid_shape[0]}×{nominal.grid_shape[1]}, the calibration's {grid_shape[0]}×{grid_shape[1]}")
+    labels_all = np.concatenate([o.lattice.ij[o.lattice.assigned] + k for o, k in zip(observations, offsets)])
+    # a few stray detections adopted into a lattice beyond the grid's end must not widen the pattern: rows and
+    # columns with fewer than 5 % of the fullest one's dots do not count (their dots get no beam)
+    lo, hi = np.zeros(2, np.int64), np.zeros(2, np.int64)
+    for axis in (0, 1):
+        values, counts = np.unique(labels_all[:, axis], return_counts=True)
+        kept = values[counts >= max(3, 0.05 * counts.max())]
+        lo[axis], hi[axis] = kept.min(), kept.max()
     shift = np.zeros(2, np.int64)
+    sources = ["", ""]
+    open_axes: list[int] = []
+    seen = []
     for axis, name in ((0, "x"), (1, "y")):
         extent = int(hi[axis] - lo[axis] + 1)
         size = grid_shape[axis]
+        seen.append(f"{extent} of {size} beams along {name}")
         if extent > size:
             raise CalibrationError(
-                f"the dots span {extent} beams along {name}, more than the grid's {size}: wrong --grid, or views mislabelled"
+                f"the dots span {extent} beams along {name}, more than the grid's {size}: wrong grid size, or views mislabelled"
             )
         low_edge = any(_edge_evidence(o, k, camera, axis, -1, int(lo[axis])) for o, k in zip(observations, offsets))
         high_edge = any(_edge_evidence(o, k, camera, axis, +1, int(hi[axis])) for o, k in zip(observations, offsets))
-        if extent == size or (low_edge and not high_edge):
-            shift[axis] = -lo[axis]
+        if extent == size:
+            shift[axis], sources[axis] = -lo[axis], "extent"
+        elif low_edge and not high_edge:
+            shift[axis], sources[axis] = -lo[axis], "edge"
         elif high_edge and not low_edge:
-            shift[axis] = size - 1 - hi[axis]
+            shift[axis], sources[axis] = size - 1 - hi[axis], "edge"
         elif low_edge and high_edge:
             raise CalibrationError(
-                f"the pattern's both ends along {name} are seen, {extent} beams apart, but the grid has {size}: wrong --grid?"
+                f"the pattern's both ends along {name} are seen, {extent} beams apart, but the grid has {size}: wrong grid size?"
             )
         else:
-            raise CalibrationError(
-                f"no view shows an end of the dot pattern along {name} (seen: {extent} of {size} beams), so the absolute "
-                "grid index is ambiguous; give an index hint (a dot's pixel in one view and its beam)"
-            )
-    return shift
+            open_axes.append(axis)
+    if not open_axes:
+        return IndexResolution(shift=(int(shift[0]), int(shift[1])), sources=(sources[0], sources[1]),
+                               detail="; ".join(f"{n}: {s}" for n, s in zip("xy", sources)))  # fmt: skip
+    ranges = []
+    for axis in (0, 1):
+        if axis in open_axes:
+            ranges.append(range(int(-lo[axis]), int(grid_shape[axis] - 1 - hi[axis]) + 1))
+        else:
+            ranges.append(range(int(shift[axis]), int(shift[axis]) + 1))
+    candidates = [np.array([a, b], np.int64) for a in ranges[0] for b in ranges[1]]
+    labels, hits = _labelled_hits(observations, offsets)
+    names = " and ".join("xy"[a] for a in open_axes)
+    if nominal is not None:
+        scores = _score_nominal(labels, hits, candidates, nominal)
+        unit = math.degrees(nominal.beam_spacing_rad) if isinstance(nominal, ParametricLaserProjector) else _median_spacing_deg(nominal)
+        source = "nominal"
+    else:
+        scores = _score_centring(labels, hits, candidates, (int(grid_shape[0]), int(grid_shape[1])), centring)
+        source = "centring"
+    order = np.argsort(scores)
+    best = candidates[int(order[0])]
+    table = tuple(((int(c[0]), int(c[1])), float(v)) for c, v in zip(candidates, scores))
+    if len(candidates) == 1:
+        margin = math.inf
+    elif source == "nominal":
+        margin = (scores[int(order[1])] - scores[int(order[0])]) / unit
+    else:
+        margin = scores[int(order[1])] / max(scores[int(order[0])], 1e-12) - 1.0
+    threshold = NOMINAL_MARGIN_BEAMS if source == "nominal" else CENTRING_MARGIN
+    second = candidates[int(order[1])] if len(candidates) > 1 else best
+    if source == "nominal":
+        detail = (f"{names} from the nominal rig: offset {tuple(int(v) for v in best)} puts the beams {scores[int(order[0])]:.3f}° (median) from the "
+                  f"nominal ones, the next best {tuple(int(v) for v in second)} {scores[int(order[1])] if len(candidates) > 1 else math.nan:.3f}°; "
+                  f"margin {margin:.2f} beam spacings (needs ≥ {threshold:g})")  # fmt: skip
+    else:
+        detail = (f"{names} from the centring convention: offset {tuple(int(v) for v in best)} fits the parametric model with point-to-ray RMS "
+                  f"{scores[int(order[0])]:.4f} mm, the next best {tuple(int(v) for v in second)} "
+                  f"{scores[int(order[1])] if len(candidates) > 1 else math.nan:.4f} mm; margin {100 * margin:.1f} % (needs ≥ {100 * threshold:g} %)")  # fmt: skip
+    if not margin >= threshold:
+        raise CalibrationError(
+            f"no view shows an end of the dot pattern along {names} (seen: {', '.join(seen[a] for a in open_axes)}), and the "
+            f"{'nominal rig' if source == 'nominal' else 'centring convention'} cannot tell the offsets apart ({detail}); give an "
+            "index hint (a dot's pixel in one view and its beam)" + ("" if nominal is not None else " or a nominal rig")
+        )
+    for axis in open_axes:
+        sources[axis] = source
+    return IndexResolution(shift=(int(best[0]), int(best[1])), sources=(sources[0], sources[1]), margin=float(margin), candidates=table, detail=detail)
+
+
+def _median_spacing_deg(projector: LaserProjector) -> float:
+    nx, ny = projector.grid_shape
+    _, d = projector.beams()
+    d = d.reshape(nx, ny, 3)
+    cos = np.sum(d[1:] * d[:-1], axis=-1)
+    return float(np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))))
 
 
 # ----------------------------------------------------------------------------------------------- fitting
@@ -763,6 +979,7 @@ def calibrate_lpu(
     *,
     axes: tuple[str, str] = ("-u", "-v"),
     hint: IndexHint | None = None,
+    nominal: LaserProjector | None = None,
     centring: str = "auto",
     min_views: int = 3,
     progress: Callable[[str, int, int], None] | None = None,
@@ -781,7 +998,11 @@ def calibrate_lpu(
         Image directions that +x and +y beam indices point towards (see
         :func:`~vocalgrid.toolkit.calibration.grid.index_lattice`); default: +x left, +y up (HLE).
     hint : IndexHint, optional
-        Fixes the absolute grid index; by default it comes from the pattern's edges.
+        Fixes the absolute grid index; by default it comes from the pattern's edges, else from ``nominal``,
+        else from the centring convention (see :class:`IndexResolution`).
+    nominal : LaserProjector, optional
+        A nominal LPU (e.g. the ``hle`` preset's) for the absolute index when no view shows an end of the
+        pattern: the offset whose beams are nearest the nominal ones.
     centring : {"auto", "hle", "symmetric"}
     min_views : int
         Fewest usable views (≥ 3).
@@ -799,11 +1020,24 @@ def calibrate_lpu(
     if len(views) < min_views:
         raise CalibrationError(f"LPU calibration needs at least {min_views} views, got {len(views)}")
     observations = []
+    failed: dict[str, str] = {}
     for k, view in enumerate(views):
-        observations.append(observe_view(view, camera, board, axes=axes))
+        try:
+            observations.append(observe_view(view, camera, board, axes=axes))
+        except (BoardNotFound, CalibrationError) as error:  # a view without a usable board or grid is left out
+            failed[view.name] = str(error)
+            log.warning("%s", error)
         if progress is not None:
             progress("views", k + 1, len(views))
-    return calibrate_lpu_from_observations(observations, camera, grid_shape, hint=hint, centring=centring, min_views=min_views)
+    if len(observations) < min_views:
+        raise CalibrationError(
+            f"LPU calibration needs at least {min_views} views with a board and a laser grid, got {len(observations)} of {len(views)}: "
+            + "; ".join(failed.values())
+        )
+    result = calibrate_lpu_from_observations(observations, camera, grid_shape, hint=hint, nominal=nominal, centring=centring, min_views=min_views)
+    if failed:
+        result = dataclasses.replace(result, rejected_views={**failed, **result.rejected_views})
+    return result
 
 
 def calibrate_lpu_from_observations(
@@ -812,6 +1046,7 @@ def calibrate_lpu_from_observations(
     grid_shape: tuple[int, int],
     *,
     hint: IndexHint | None = None,
+    nominal: LaserProjector | None = None,
     centring: str = "auto",
     min_views: int = 3,
 ) -> LaserCalibration:
@@ -828,7 +1063,8 @@ def calibrate_lpu_from_observations(
         )
     obs_used = [observations[i] for i in used]
     off_used = [offsets[i] for i in used]
-    shift = _absolute_offset(obs_used, off_used, camera, (nx, ny), hint)
+    index_resolution = _absolute_offset(obs_used, off_used, camera, (nx, ny), hint, nominal=nominal, centring=centring)
+    shift = np.asarray(index_resolution.shift, np.int64)
     beam_index, hits = [], []
     for obs, k in zip(obs_used, off_used):
         xy = obs.lattice.ij + k + shift
@@ -852,5 +1088,5 @@ def calibrate_lpu_from_observations(
         rig_beam_lines=Rig(camera=camera, projector=beam_lines),
         parametric=parametric, lines=lines, origin_mm=origin, origin_spread_mm=spread,
         views=tuple(obs_used), beam_index=tuple(beam_index), rejected_views=rejected,
-        offsets=tuple((int(a), int(b)) for a, b in (k + shift for k in off_used)),
+        offsets=tuple((int(a), int(b)) for a, b in (k + shift for k in off_used)), index=index_resolution,
     )

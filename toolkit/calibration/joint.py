@@ -1,0 +1,487 @@
+"""Joint refinement of the whole rig: one least-squares problem over the camera intrinsics and distortion,
+every board pose (the intrinsics views and the board images of the laser views), the parametric LPU
+(origin, rotation, α) and the laser-dot observations.
+
+Residuals are image-space: a board corner's reprojection, and a dot's reprojection through its beam and the
+board plane of its view (``uv = project(o + s·d)`` with the beam line meeting the plane). Each group is
+divided by its own robust noise level (estimated from the residuals and re-estimated after every round), a
+Huber loss keeps single bad detections from pulling the solution, and observations farther than
+``outlier_sigma`` noise levels are dropped between rounds. The Jacobian is sparse (a corner depends on the
+intrinsics and its view's pose only; a dot also on the 7 LPU parameters) and is handed to
+:func:`scipy.optimize.least_squares` as a sparsity pattern; the covariance of all parameters is
+``(JᵀJ)⁻¹`` scaled by the reduced χ² at the solution.
+
+Frames and units follow ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import LinearOperator
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from vocalgrid.toolkit.geometry import BeamLineLaserProjector, Camera, ParametricLaserProjector, Rig
+
+from .intrinsics import INTRINSIC_NAMES, CalibrationError
+
+__all__ = ["BoardView", "DotView", "JointCalibration", "refine_jointly", "project_opencv", "LPU_NAMES"]
+
+log = logging.getLogger(__name__)
+
+#: Names of the LPU parameters, in the order of :attr:`JointCalibration.lpu_covariance`: origin (mm),
+#: small rotation about the camera axes (rad), α (rad).
+LPU_NAMES = ("origin_x_mm", "origin_y_mm", "origin_z_mm", "rot_x_rad", "rot_y_rad", "rot_z_rad", "beam_spacing_rad")
+
+
+@dataclass(frozen=True)
+class BoardView:
+    """Board corners seen in one image, with a starting pose.
+
+    Attributes
+    ----------
+    name : str
+    uv_px : (M, 2) array
+    xyz_board_mm : (M, 3) array
+    R_cam_from_board : (3, 3) array
+    t_cam_from_board_mm : (3,) array
+    """
+
+    name: str
+    uv_px: np.ndarray
+    xyz_board_mm: np.ndarray
+    R_cam_from_board: np.ndarray
+    t_cam_from_board_mm: np.ndarray
+
+
+@dataclass(frozen=True)
+class DotView:
+    """The labelled laser dots of one laser view (its board is ``board``).
+
+    Attributes
+    ----------
+    board : BoardView
+    dots_uv_px : (D, 2) array
+    beam_index : (D,) int array
+        Flat beam index per dot; ``-1`` for dots without a beam (ignored).
+    """
+
+    board: BoardView
+    dots_uv_px: np.ndarray
+    beam_index: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointCalibration:
+    """Result of :func:`refine_jointly`.
+
+    Attributes
+    ----------
+    rig : Rig
+        Refined camera with the refined parametric LPU.
+    camera : Camera
+    projector : ParametricLaserProjector
+    std_intrinsics : (9,) array
+        Standard deviations in the order of :data:`~vocalgrid.toolkit.calibration.INTRINSIC_NAMES` (k3: 0
+        when fixed).
+    std_lpu : (7,) array
+        Standard deviations in the order of :data:`LPU_NAMES`.
+    frame_covariance : (16, 16) array
+        Joint covariance of the 9 intrinsics and the 7 LPU parameters (what triangulation depends on).
+    sigma_corner_px, sigma_dot_px : float
+        Robust noise level of the corner and dot residuals (per coordinate, px).
+    corner_rms_px, dot_rms_px : float
+        Reprojection RMS (per point, both coordinates) of the inliers.
+    n_corners, n_dots : int
+        Inliers used.
+    n_corner_outliers, n_dot_outliers : int
+    board_views : tuple of BoardView
+        Every board view with its refined pose (intrinsics views first, then the laser views' boards).
+    view_rms_px : dict
+        Per board view: corner reprojection RMS (px) of its inliers.
+    dot_view_rms_px : dict
+        Per laser view: dot reprojection RMS (px) of its inliers.
+    iterations : int
+        Function evaluations of the last round.
+    """
+
+    rig: Rig
+    camera: Camera
+    projector: ParametricLaserProjector
+    std_intrinsics: np.ndarray
+    std_lpu: np.ndarray
+    frame_covariance: np.ndarray
+    sigma_corner_px: float
+    sigma_dot_px: float
+    corner_rms_px: float
+    dot_rms_px: float
+    n_corners: int
+    n_dots: int
+    n_corner_outliers: int
+    n_dot_outliers: int
+    board_views: tuple[BoardView, ...]
+    view_rms_px: dict[str, float]
+    dot_view_rms_px: dict[str, float]
+    iterations: int
+
+    def summary(self) -> dict[str, object]:
+        cam, p = self.camera, self.projector
+        return {
+            "fx_px": cam.fx_px, "fy_px": cam.fy_px, "cx_px": cam.cx_px, "cy_px": cam.cy_px, "distortion": list(cam.distortion),
+            "std": dict(zip(INTRINSIC_NAMES, self.std_intrinsics.tolist())),
+            "origin_mm": p.origin_mm.tolist(), "beam_spacing_rad": p.beam_spacing_rad, "central_axis": p.central_axis.tolist(),
+            "std_lpu": dict(zip(LPU_NAMES, self.std_lpu.tolist())),
+            "sigma_corner_px": self.sigma_corner_px, "sigma_dot_px": self.sigma_dot_px,
+            "corner_rms_px": self.corner_rms_px, "dot_rms_px": self.dot_rms_px,
+            "corners": self.n_corners, "dots": self.n_dots,
+            "corner_outliers": self.n_corner_outliers, "dot_outliers": self.n_dot_outliers,
+            "board_views": len(self.board_views),
+        }  # fmt: skip
+
+
+def project_opencv(xyz_mm: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+    """Pixels of camera-frame points with ``intrinsics = (fx, fy, cx, cy, k1, k2, p1, p2, k3)`` (the OpenCV
+    model of :meth:`Camera.project`, without its validity checks)."""
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = intrinsics
+    x = xyz_mm[:, 0] / xyz_mm[:, 2]
+    y = xyz_mm[:, 1] / xyz_mm[:, 2]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
+
+
+def _camera_vector(camera: Camera) -> np.ndarray:
+    return np.array([camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, *camera.distortion], dtype=float)
+
+
+class _Problem:
+    """Parameter layout and residuals: [intrinsics (9, k3 maybe held), poses (6 per board view), LPU (7)]."""
+
+    def __init__(self, camera: Camera, boards: Sequence[BoardView], dot_views: Sequence[tuple[int, DotView]],
+                 projector: ParametricLaserProjector, fix_k3: bool, fix_distortion: bool) -> None:  # fmt: skip
+        self.camera = camera
+        self.boards = list(boards)
+        self.projector = projector
+        self.free_intrinsics = [i for i in range(9) if not ((fix_k3 and i == 8) or (fix_distortion and i >= 4))]
+        self.intrinsics0 = _camera_vector(camera)
+        self.n_intr = len(self.free_intrinsics)
+        self.n_views = len(self.boards)
+        self.pose0 = self.n_intr
+        self.lpu0 = self.pose0 + 6 * self.n_views
+        self.n_params = self.lpu0 + 7
+        # corners, flattened
+        self.c_view = np.concatenate([np.full(len(b.uv_px), v) for v, b in enumerate(self.boards)])
+        self.c_xyz = np.concatenate([b.xyz_board_mm for b in self.boards])
+        self.c_uv = np.concatenate([b.uv_px for b in self.boards])
+        # dots, flattened
+        views, beams, uvs = [], [], []
+        for v, dv in dot_views:
+            ok = np.asarray(dv.beam_index) >= 0
+            views.append(np.full(int(ok.sum()), v))
+            beams.append(np.asarray(dv.beam_index)[ok])
+            uvs.append(np.asarray(dv.dots_uv_px, dtype=float)[ok])
+        self.d_view = np.concatenate(views) if views else np.zeros(0, np.int64)
+        self.d_beam = np.concatenate(beams) if beams else np.zeros(0, np.int64)
+        self.d_uv = np.concatenate(uvs) if uvs else np.zeros((0, 2))
+        self.R0 = projector.R_cam_from_lpu.copy()
+        probe = ParametricLaserProjector(grid_shape=projector.grid_shape, origin_mm=np.zeros(3), R_cam_from_lpu=np.eye(3),
+                                         beam_spacing_rad=projector.beam_spacing_rad, centring=projector.centring)  # fmt: skip
+        self.i_x, self.i_y = probe.centred_indices()
+        self.sign = -1.0 if projector.mirrored else 1.0
+        self.c_keep = np.ones(len(self.c_uv), bool)
+        self.d_keep = np.ones(len(self.d_uv), bool)
+        self.sigma_c = 1.0
+        self.sigma_d = 1.0
+        self.dot_weight = 1.0
+
+    # ---------------------------------------------------------------- packing
+
+    def x0(self) -> np.ndarray:
+        x = np.zeros(self.n_params)
+        x[: self.n_intr] = self.intrinsics0[self.free_intrinsics]
+        for v, b in enumerate(self.boards):
+            x[self.pose0 + 6 * v : self.pose0 + 6 * v + 3] = Rotation.from_matrix(b.R_cam_from_board).as_rotvec()
+            x[self.pose0 + 6 * v + 3 : self.pose0 + 6 * v + 6] = b.t_cam_from_board_mm
+        x[self.lpu0 : self.lpu0 + 3] = self.projector.origin_mm
+        x[self.lpu0 + 6] = math.log(self.projector.beam_spacing_rad)
+        return x
+
+    def intrinsics(self, x: np.ndarray) -> np.ndarray:
+        full = self.intrinsics0.copy()
+        full[self.free_intrinsics] = x[: self.n_intr]
+        return full
+
+    def poses(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        block = x[self.pose0 : self.lpu0].reshape(-1, 6)
+        return Rotation.from_rotvec(block[:, :3]).as_matrix(), block[:, 3:]
+
+    def lpu(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        p = x[self.lpu0 :]
+        R = Rotation.from_rotvec(p[3:6]).as_matrix() @ self.R0  # small rotation about the camera axes
+        alpha = math.exp(p[6])
+        return p[:3], R, alpha
+
+    def directions(self, R: np.ndarray, alpha: float) -> np.ndarray:
+        m = np.stack([self.sign * np.tan(self.i_x * alpha), self.sign * np.tan(self.i_y * alpha), np.ones_like(self.i_x)], axis=-1)
+        d = m @ R.T
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    # ---------------------------------------------------------------- residuals
+
+    def predictions(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        intr = self.intrinsics(x)
+        Rs, ts = self.poses(x)
+        xyz = np.einsum("nij,nj->ni", Rs[self.c_view], self.c_xyz) + ts[self.c_view]
+        corner_uv = project_opencv(xyz, intr)
+        origin, R, alpha = self.lpu(x)
+        d = self.directions(R, alpha)[self.d_beam]
+        normal = Rs[self.d_view, :, 2]
+        point = ts[self.d_view]
+        s = np.sum(normal * (point - origin), axis=1) / np.sum(normal * d, axis=1)
+        hits = origin + s[:, None] * d
+        dot_uv = project_opencv(hits, intr)
+        return corner_uv, dot_uv
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        corner_uv, dot_uv = self.predictions(x)
+        rc = ((corner_uv - self.c_uv)[self.c_keep] / self.sigma_c).ravel()
+        rd = ((dot_uv - self.d_uv)[self.d_keep] * (self.dot_weight / self.sigma_d)).ravel()
+        return np.concatenate([rc, rd])
+
+    def jacobian(self, x: np.ndarray) -> sparse.csr_matrix:
+        """Forward-difference Jacobian over the sparsity pattern: one evaluation per global parameter, and
+        one per pose coordinate for all views at once (their rows do not overlap)."""
+        r0 = self.residuals(x)
+        pattern = self.sparsity().tocsc()
+        data = np.zeros(pattern.nnz)
+        steps = 1e-7 * np.maximum(np.abs(x), 1e-2)
+        steps[self.pose0 : self.lpu0] = np.tile([1e-7, 1e-7, 1e-7, 1e-6, 1e-6, 1e-6], self.n_views)
+        groups = [[c] for c in range(self.n_intr)] + [[c] for c in range(self.lpu0, self.n_params)]
+        groups += [list(range(self.pose0 + k, self.lpu0, 6)) for k in range(6)]
+        for group in groups:
+            xp = x.copy()
+            xp[group] += steps[group]
+            dr = self.residuals(xp) - r0
+            for c in group:
+                lo, hi = pattern.indptr[c], pattern.indptr[c + 1]
+                data[lo:hi] = dr[pattern.indices[lo:hi]] / steps[c]
+        return sparse.csc_matrix((data, pattern.indices, pattern.indptr), shape=pattern.shape).tocsr()
+
+    def sparsity(self) -> sparse.csr_matrix:
+        rows, cols = [], []
+        n_c = int(self.c_keep.sum())
+        views_c = self.c_view[self.c_keep]
+        r = np.arange(2 * n_c)
+        for block, views, offset, with_lpu in ((r, views_c, 0, False),
+                                               (np.arange(2 * int(self.d_keep.sum())), self.d_view[self.d_keep], 2 * n_c, True)):  # fmt: skip
+            if not len(block):
+                continue
+            point = block // 2
+            for c in range(self.n_intr):
+                rows.append(block + offset)
+                cols.append(np.full(len(block), c))
+            for k in range(6):
+                rows.append(block + offset)
+                cols.append(self.pose0 + 6 * views[point] + k)
+            if with_lpu:
+                for k in range(7):
+                    rows.append(block + offset)
+                    cols.append(np.full(len(block), self.lpu0 + k))
+        rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
+        n_rows = 2 * n_c + 2 * int(self.d_keep.sum())
+        return sparse.csr_matrix((np.ones(len(rows_a), np.int8), (rows_a, cols_a)), shape=(n_rows, self.n_params))
+
+
+def _solve(problem: _Problem, x0: np.ndarray, huber_sigma: float):
+    """``least_squares`` (trust region, Huber loss) in preconditioned coordinates ``x = x0 + T·z``, where
+    ``T = L⁻ᵀ`` and ``L Lᵀ = JᵀJ`` at ``x0``: the Jacobian in ``z`` is the sparse ``J`` times ``T``, handed over as
+    a linear operator, so the trust-region subproblems (LSMR) see a well-conditioned problem. Without the
+    preconditioner the focal length, the distortion and the board depths are correlated so strongly that
+    LSMR's inexact steps stall."""
+    J0 = problem.jacobian(x0)
+    JTJ = (J0.T @ J0).toarray()
+    scale = np.sqrt(np.clip(np.diag(JTJ), 1e-300, None))
+    normed = JTJ / np.outer(scale, scale) + 1e-12 * np.eye(len(x0))
+    L = np.linalg.cholesky(normed)
+    T = np.linalg.solve(L.T, np.eye(len(x0))) / scale[:, None]  # x = x0 + T z
+    TT = T.T.copy()
+
+    def fun(z: np.ndarray) -> np.ndarray:
+        return problem.residuals(x0 + T @ z)
+
+    def jac(z: np.ndarray) -> LinearOperator:
+        Jx = problem.jacobian(x0 + T @ z)
+        JxT = Jx.T.tocsr()
+        return LinearOperator(
+            (Jx.shape[0], len(x0)), matvec=lambda v: Jx @ (T @ np.ravel(v)), rmatvec=lambda u: TT @ (JxT @ np.ravel(u)),
+            matmat=lambda V: Jx @ (T @ V), rmatmat=lambda U: TT @ (JxT @ U), dtype=float,
+        )
+
+    solution = least_squares(fun, np.zeros(len(x0)), jac=jac, method="trf", loss="huber", f_scale=huber_sigma,
+                             xtol=1e-12, ftol=1e-12, gtol=1e-10, max_nfev=60, tr_solver="lsmr")  # fmt: skip
+    solution.x = x0 + T @ solution.x
+    solution.jac = problem.jacobian(solution.x)
+    return solution
+
+
+def _robust_sigma(residual_xy: np.ndarray) -> float:
+    if residual_xy.size == 0:
+        return 1.0
+    r = residual_xy.ravel()
+    return max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 1e-4)
+
+
+def refine_jointly(
+    camera: Camera,
+    projector: ParametricLaserProjector,
+    board_views: Sequence[BoardView],
+    dot_views: Sequence[DotView],
+    *,
+    fix_k3: bool = False,
+    fix_distortion: bool = False,
+    huber_sigma: float = 2.5,
+    outlier_sigma: float = 5.0,
+    rounds: int = 3,
+    dot_weight: float = 1.0,
+    laser_boards: bool = True,
+) -> JointCalibration:
+    """Refine camera, board poses and the parametric LPU together (see the module docstring).
+
+    Parameters
+    ----------
+    camera, projector
+        Starting values (e.g. from :func:`calibrate_camera` and :func:`calibrate_lpu`).
+    board_views : sequence of BoardView
+        Views used for the corners only (the intrinsics views).
+    dot_views : sequence of DotView
+        The laser views: their boards' corners and their labelled dots.
+    fix_k3, fix_distortion : bool
+        Hold k3 (or all five distortion coefficients) at their starting values.
+    huber_sigma : float
+        Residuals beyond this many noise levels are down-weighted (Huber).
+    outlier_sigma : float
+        Points (corner or dot) whose residual exceeds this many noise levels are dropped between rounds.
+    rounds : int
+        Solve → re-estimate noise → drop outliers, this many times.
+
+    Raises
+    ------
+    CalibrationError
+        Without board views or dots.
+    """
+    if not dot_views:
+        raise CalibrationError("the joint refinement needs laser views with labelled dots")
+    if not laser_boards:  # diagnostics: the laser views' corners do not count
+        dot_views = [DotView(BoardView(dv.board.name, dv.board.uv_px[:0], dv.board.xyz_board_mm[:0], dv.board.R_cam_from_board,
+                                       dv.board.t_cam_from_board_mm), dv.dots_uv_px, dv.beam_index) for dv in dot_views]  # fmt: skip
+    boards = list(board_views) + [dv.board for dv in dot_views]
+    first_laser = len(board_views)
+    problem = _Problem(camera, boards, [(first_laser + k, dv) for k, dv in enumerate(dot_views)], projector, fix_k3, fix_distortion)
+    problem.dot_weight = float(dot_weight)
+    if len(problem.d_uv) < 20:
+        raise CalibrationError(f"the joint refinement needs labelled dots, got {len(problem.d_uv)}")
+    x = problem.x0()
+    corner_uv, dot_uv = problem.predictions(x)
+    problem.sigma_c = _robust_sigma(corner_uv - problem.c_uv)
+    problem.sigma_d = _robust_sigma(dot_uv - problem.d_uv)
+    solution = None
+    for k in range(max(1, int(rounds))):
+        last = k == max(1, int(rounds)) - 1
+        solution = _solve(problem, x, huber_sigma)
+        x = solution.x
+        log.info("joint least squares: cost %.6g, nfev %d, status %d (%s)", solution.cost, solution.nfev, solution.status, solution.message)
+        corner_uv, dot_uv = problem.predictions(x)
+        ec = np.linalg.norm(corner_uv - problem.c_uv, axis=1)
+        ed = np.linalg.norm(dot_uv - problem.d_uv, axis=1)
+        sigma_c = _robust_sigma((corner_uv - problem.c_uv)[problem.c_keep])
+        sigma_d = _robust_sigma((dot_uv - problem.d_uv)[problem.d_keep])
+        if last:
+            break
+        problem.sigma_c, problem.sigma_d = sigma_c, sigma_d
+        # a 2-D Gaussian's distance exceeds t·σ with probability exp(−t²/2)
+        problem.c_keep = ec <= outlier_sigma * problem.sigma_c
+        problem.d_keep = ed <= outlier_sigma * problem.sigma_d
+        log.info("joint round %d: σ corner %.3f px, σ dot %.3f px, outliers %d corners, %d dots", k + 1, problem.sigma_c,
+                 problem.sigma_d, int((~problem.c_keep).sum()), int((~problem.d_keep).sum()))  # fmt: skip
+    assert solution is not None
+    # covariance at the solution, with the final noise levels and plain (non-robust) weights
+    J = solution.jac
+    J = J.tocsr() if sparse.issparse(J) else sparse.csr_matrix(J)
+    r = problem.residuals(x)
+    dof = max(1, J.shape[0] - J.shape[1])
+    chi2 = float(r @ r) / dof
+    JTJ = (J.T @ J).toarray()
+    scale = np.sqrt(np.clip(np.diag(JTJ), 1e-300, None))
+    try:
+        cov = np.linalg.inv(JTJ / np.outer(scale, scale)) / np.outer(scale, scale) * chi2
+    except np.linalg.LinAlgError:
+        cov = np.full(JTJ.shape, np.nan)
+    intr = problem.intrinsics(x)
+    cam = Camera(fx_px=intr[0], fy_px=intr[1], cx_px=intr[2], cy_px=intr[3], width_px=camera.width_px, height_px=camera.height_px,
+                 distortion=tuple(intr[4:]))  # fmt: skip
+    origin, R, alpha = problem.lpu(x)
+    lpu = ParametricLaserProjector(grid_shape=projector.grid_shape, origin_mm=origin, R_cam_from_lpu=R, beam_spacing_rad=alpha,
+                                   centring=projector.centring, mirrored=projector.mirrored)  # fmt: skip
+    # covariance blocks: intrinsics (9, fixed ones zero) and LPU (α in rad, not log α)
+    index = np.full(9, -1)
+    index[problem.free_intrinsics] = np.arange(problem.n_intr)
+    frame_index = [int(i) for i in index] + list(range(problem.lpu0, problem.lpu0 + 7))
+    frame = np.zeros((16, 16))
+    for a, ia in enumerate(frame_index):
+        for b, ib in enumerate(frame_index):
+            if ia >= 0 and ib >= 0:
+                frame[a, b] = cov[ia, ib]
+    frame[15, :] *= alpha
+    frame[:, 15] *= alpha
+    std = np.sqrt(np.clip(np.diag(frame), 0, None))
+    Rs, ts = problem.poses(x)
+    refined = tuple(BoardView(b.name, b.uv_px, b.xyz_board_mm, Rs[v], ts[v]) for v, b in enumerate(boards))
+    view_rms = {}
+    for v, b in enumerate(boards):
+        sel = (problem.c_view == v) & problem.c_keep
+        view_rms[b.name] = float(np.sqrt(np.mean(ec[sel] ** 2))) if sel.any() else math.nan
+    dot_rms = {}
+    for k, dv in enumerate(dot_views):
+        sel = (problem.d_view == first_laser + k) & problem.d_keep
+        dot_rms[dv.board.name] = float(np.sqrt(np.mean(ed[sel] ** 2))) if sel.any() else math.nan
+    return JointCalibration(
+        rig=Rig(camera=cam, projector=lpu), camera=cam, projector=lpu, std_intrinsics=std[:9], std_lpu=std[9:], frame_covariance=frame,
+        sigma_corner_px=sigma_c, sigma_dot_px=sigma_d,
+        corner_rms_px=float(np.sqrt(np.mean(ec[problem.c_keep] ** 2))), dot_rms_px=float(np.sqrt(np.mean(ed[problem.d_keep] ** 2))),
+        n_corners=int(problem.c_keep.sum()), n_dots=int(problem.d_keep.sum()),
+        n_corner_outliers=int((~problem.c_keep).sum()), n_dot_outliers=int((~problem.d_keep).sum()),
+        board_views=refined, view_rms_px=view_rms, dot_view_rms_px=dot_rms, iterations=int(solution.nfev),
+    )  # fmt: skip
+
+
+def beam_lines_from(joint: JointCalibration, dot_views: Sequence[DotView]) -> BeamLineLaserProjector:
+    """Free per-beam lines through the dots' hits on the refined board planes, seen by the refined camera
+    (beams seen too little keep the refined parametric line)."""
+    from .lpu import fit_beam_lines
+
+    cam = joint.camera
+    planes = {b.name: b for b in joint.board_views}
+    index, hits = [], []
+    for dv in dot_views:
+        b = planes[dv.board.name]
+        rays = cam.unproject(np.asarray(dv.dots_uv_px, dtype=float))
+        normal = b.R_cam_from_board[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (b.t_cam_from_board_mm @ normal) / (rays @ normal)
+        hits.append(rays * s[:, None])
+        index.append(np.asarray(dv.beam_index))
+    n = joint.projector.n_beams
+    lines = fit_beam_lines(index, hits, n)
+    p_origins, p_dirs = joint.projector.beams()
+    fitted = lines.fitted
+    origins = np.where(fitted[:, None], lines.points_mm, p_origins)
+    dirs = np.where(fitted[:, None], lines.directions, p_dirs)
+    return BeamLineLaserProjector(grid_shape=joint.projector.grid_shape, origins_mm=origins, directions=dirs)
