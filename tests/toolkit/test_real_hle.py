@@ -87,7 +87,7 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: the labeller does not reach the real-frame targets yet", strict=False)
+@pytest.mark.xfail(reason="issue 11: not reached yet (CF: 92 labelled, smoothness 0.88; DD: global offset left ambiguous)", strict=False)
 @pytest.mark.parametrize("name", NAMES)
 def test_real_frame_targets(rig, name):
     result = label_video(frame(name)[None], rig)
