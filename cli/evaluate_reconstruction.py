@@ -4,6 +4,8 @@ Point-to-surface distances from the fitted to the true surface and back (mean, m
 the Chamfer distance (sum of the two one-sided mean unsquared point-to-surface distances), per-dot
 triangulation error by depth, and the error of each measurement. The compared region is the part of the
 true surface the camera sees and the laser grid samples (see ``vocalgrid.workflows.evaluate_reconstruction``).
+Beside it, the visible-surface error: every fold pixel the camera sees, its true depth back-projected, its
+distance to the fitted fold, with the medial-edge band next to the glottis reported separately.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
     parser.add_argument("--gt", required=True, metavar="SEQUENCE.h5", help="the simulated sequence with true surfaces")
     parser.add_argument("--frame-step", type=int, default=1, help="score every N-th frame's surfaces (default 1)")
     parser.add_argument("--support-factor", type=float, default=1.0, help="compared region: within this many dot spacings of a dot (default 1)")
+    parser.add_argument("--band-px", type=float, default=3.0, help="visible surface: width of the medial-edge band next to the glottis (default 3 px)")
     parser.add_argument("--json", action="store_true", help="the full report as JSON")
     parser.set_defaults(run=run_evaluate)
 
@@ -26,7 +29,7 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
 def run_evaluate(args: argparse.Namespace) -> int:
     from vocalgrid.workflows.evaluate_reconstruction import evaluate_reconstruction
 
-    report = evaluate_reconstruction(args.pred, args.gt, frame_step=args.frame_step, support_factor=args.support_factor)
+    report = evaluate_reconstruction(args.pred, args.gt, frame_step=args.frame_step, support_factor=args.support_factor, band_px=args.band_px)
     if args.json:
         print_json(report)
         return 0
@@ -38,6 +41,16 @@ def run_evaluate(args: argparse.Namespace) -> int:
         print(
             f"  {fold:5s} mean {s['mean_mm']:.4f}  median {s['median_mm']:.4f}  P95 {s['p95_mm']:.4f}  Hausdorff {s['hausdorff_mm']:.3f}  "
             f"Chamfer {s['chamfer_mm']:.4f} (pred->gt {s['pred_to_gt_mean_mm']:.4f} + gt->pred {s['gt_to_pred_mean_mm']:.4f}) mm"
+        )
+    print(f"  {report['visible_region']}")
+    seen = report["visible_surface"]
+    for fold in ("left", "right", "both"):
+        s = seen[fold]
+        band, far = s["medial_band"], s["far_from_dots"]
+        print(
+            f"  visible {fold:5s} mean {s['mean_mm']:.4f}  median {s['median_mm']:.4f}  P95 {s['p95_mm']:.4f}  max {s['max_mm']:.3f} mm"
+            f" ({s['n']} px); medial band ({seen['band_px']:g} px) mean {band['mean_mm']:.4f} P95 {band['p95_mm']:.4f};"
+            f" > {seen['far_px']:g} px from dots {100 * far['fraction']:.1f} %: mean {far['mean_mm']:.4f} P95 {far['p95_mm']:.4f}"
         )
     print("  triangulation error by true depth (mm):")
     for row in report["triangulation_by_depth"]:

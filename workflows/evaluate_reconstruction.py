@@ -6,6 +6,13 @@ sees (depth test against ``gt/depth_mm`` and on or next to the fold's pixels in 
 ``support_factor`` × the median dot spacing of that fold's true laser dots in that frame (the region the
 laser grid samples); the fitted surface's vertices within the same distance of those dots. Distances go
 to the *whole* other surface. Frames that are not fitted are counted, not scored.
+
+Visible surface (``visible_surface`` in the report, beside it): every pixel the camera sees of each fold
+(``gt/labels``), its true depth (``gt/depth_mm``) back-projected to a 3-D point, and that point's distance to
+the whole fitted mesh of the fold; per fold and frame, pooled per fold and over both folds, with the
+medial-edge band (pixels within ``band_px`` of the glottis, or of the other fold where the glottis is closed)
+and the pixels farther than ``far_px`` from every true dot reported separately. This is what a user sees of
+the reconstruction, measured or not.
 """
 
 from __future__ import annotations
@@ -22,10 +29,12 @@ from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
 from vocalgrid.datasets.surfaces import read_surfaces
 from vocalgrid.toolkit.evaluation.reconstruction import (
     SurfaceErrors,
+    VisibleSurfaceErrors,
     measurement_errors,
     supported,
     surface_errors,
     triangulation_errors_by_depth,
+    visible_surface_errors,
     visible_vertices,
 )
 from vocalgrid.toolkit.reconstruction import SIDES, PointsOfInterest, measure
@@ -37,6 +46,11 @@ REGION_NOTE = (
     "support_factor x median dot spacing of that fold's true dots, and fitted vertices within the same "
     "distance of those dots; distances are point-to-surface to the whole other mesh. Chamfer = mean(pred->gt) "
     "+ mean(gt->pred), unsquared point-to-surface."
+)
+VISIBLE_NOTE = (
+    "visible surface: every fold pixel of gt/labels, its gt/depth_mm back-projected, distance to the whole "
+    "fitted mesh of that fold; medial band = pixels within band_px of the glottis (of the other fold where "
+    "closed); far = pixels more than far_px from every true dot."
 )
 
 
@@ -54,6 +68,8 @@ def evaluate_reconstruction(
     frame_step: int = 1,
     support_factor: float = 1.0,
     depth_tolerance_mm: float = 0.25,
+    band_px: float = 3.0,
+    far_px: float = 10.0,
 ) -> dict[str, Any]:
     """Surface, triangulation and measurement errors of a reconstruction (mm).
 
@@ -69,11 +85,17 @@ def evaluate_reconstruction(
         Compared region's radius around the dots, in median dot spacings.
     depth_tolerance_mm : float
         Slack of the visibility depth test.
+    band_px : float
+        Width of the medial-edge band of the visible-surface measure (px from the glottis).
+    far_px : float
+        Visible fold pixels farther than this from every true dot are also reported on their own.
 
     Returns
     -------
     dict
         ``surface`` (per fold and ``both``: mean, median, P95, Hausdorff, Chamfer and the one-sided terms),
+        ``visible_surface`` (per fold and ``both``: mean, median, P95, max, ``medial_band``, ``far_from_dots``;
+        ``per_frame``: the same per frame and fold),
         ``triangulation_by_depth``, ``measurements`` (pred, truth, abs error), frame counts, the region note.
     """
     if frame_step < 1:
@@ -94,12 +116,28 @@ def evaluate_reconstruction(
         area_truth = seq.truth("glottal_area_mm2")
         n_frames = seq.n_frames
         per_fold: dict[str, list[SurfaceErrors]] = {n: [] for n in SIDES}
+        seen_fold: dict[str, list[VisibleSurfaceErrors]] = {n: [] for n in SIDES}
+        seen_frames: list[dict[str, Any]] = []
+        beam_uv = seq.truth("beam_uv_px")
         for f in range(0, n_frames, frame_step):
             depth = seq.truth("depth_mm", f)
             labels = seq.truth("labels", f)
             dots_all = beam_xyz[f][visible[f]]
             spacing = _median_dot_spacing_mm(dots_all)
+            dots_uv = beam_uv[f][visible[f]]
+            row: dict[str, Any] = {"frame": f}
             for name in SIDES:
+                if surfaces.fold_fitted[name][f]:
+                    other = next(n for n in SIDES if n != name)
+                    seen = visible_surface_errors(
+                        surfaces.vertices_mm[name][f].astype(float), surfaces.faces[name], depth, labels,
+                        LABEL_CODES[f"{name}_fold"], camera.unproject, glottis_code=LABEL_CODES["glottis"],
+                        other_code=LABEL_CODES[f"{other}_fold"], dots_uv_px=dots_uv, band_px=band_px, far_px=far_px,
+                    )
+                    seen_fold[name].append(seen)
+                    summary = seen.summary()
+                    row[name] = {"mean_mm": summary["mean_mm"], "p95_mm": summary["p95_mm"], "n": summary["n"],
+                                 "medial_band_mean_mm": summary["medial_band"]["mean_mm"]}
                 if not surfaces.fold_fitted[name][f] or not np.isfinite(spacing):
                     continue
                 code = LABEL_CODES[f"{name}_fold"]
@@ -115,6 +153,7 @@ def evaluate_reconstruction(
                     gv, camera.project, depth, tolerance_mm=depth_tolerance_mm, labels=labels, label_code=code
                 )
                 per_fold[name].append(surface_errors(pv, surfaces.faces[name], gv, gt_faces[name], pred_mask=pred_mask, gt_mask=gt_mask))
+            seen_frames.append(row)
     surface_report = {}
     pooled = []
     for name in SIDES:
@@ -126,6 +165,11 @@ def evaluate_reconstruction(
         surface_report[name] = errors.summary() | {"frames_scored": len(per_fold[name])}
     both = SurfaceErrors(np.concatenate([e.pred_to_gt_mm for e in pooled]), np.concatenate([e.gt_to_pred_mm for e in pooled]))
     surface_report["both"] = both.summary()
+    visible_report: dict[str, Any] = {name: VisibleSurfaceErrors.pool(seen_fold[name]).summary() | {"frames_scored": len(seen_fold[name])} for name in SIDES}
+    visible_report["both"] = VisibleSurfaceErrors.pool([e for name in SIDES for e in seen_fold[name]]).summary()
+    visible_report["per_frame"] = seen_frames
+    visible_report["band_px"] = band_px
+    visible_report["far_px"] = far_px
 
     truth_xyz = np.where(visible[..., None], beam_xyz, np.nan)
     pred_xyz = np.where(np.isfinite(truth_xyz), surfaces.beam_xyz_mm, np.nan)
@@ -142,6 +186,8 @@ def evaluate_reconstruction(
         "support_factor": support_factor,
         "region": REGION_NOTE,
         "surface": surface_report,
+        "visible_region": VISIBLE_NOTE,
+        "visible_surface": visible_report,
         "triangulation_by_depth": triangulation,
         "dots": {"true_visible": int(visible.sum()), "predicted": int(detected.sum()), "predicted_and_visible": int((detected & visible).sum())},
         "measurements": measurement_report,

@@ -104,7 +104,8 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
     ``labels``: ``"gt"`` (a simulated sequence's true dots), a labels file (HLE JSON or our HDF5), or None:
     run our labeller (:func:`vocalgrid.toolkit.tracking.label_video`) on the video. The glottal midline and
     masks come with the labels (the labeller's segmentation, the file's ``GlottalMidline`` /
-    ``GlottalSegmentation``); with ``"gt"`` from the sequence's ``gt/labels``.
+    ``GlottalSegmentation``); with ``"gt"`` from the sequence's ``gt/labels``. Sequence files and videos
+    also give their ``frames`` (the folds' visible outline is found in them); labels files alone do not.
     """
     source = Path(source)
     kind = _labels_file_kind(source)
@@ -122,16 +123,16 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
         video = open_video(source)
         rig = rig or rig_beside(source, video.frames.shape[1:])[0]
         found = _run_labeller(video.frames, rig) if labels is None else _labels_from(Path(labels), rig, len(video.frames))
-        return {"rig": rig, "fps": video.fps or DEFAULT_FPS, **found}
+        return {"rig": rig, "fps": video.fps or DEFAULT_FPS, "frames": video.frames, **found}
     with SequenceFile(source) as seq:
         rig_used = rig or seq.rig
-        out: dict[str, Any] = {"rig": rig_used, "fps": seq.fps}
+        out: dict[str, Any] = {"rig": rig_used, "fps": seq.fps, "frames": seq.frames()}
         if labels == "gt":
             if not seq.has_truth:
                 raise FileFormatError(source, "gt", "missing: labels 'gt' need a simulated sequence with ground truth")
             out.update(beam_uv_px=seq.truth("beam_uv_px"), midline_uv_px=None, glottis_mask=seq.truth("labels") == LABEL_CODES["glottis"])
         elif labels is None:
-            out.update(_run_labeller(seq.frames(), rig_used))
+            out.update(_run_labeller(out["frames"], rig_used))
         else:
             out.update(_labels_from(Path(labels), rig_used, seq.n_frames))
     return out
@@ -179,7 +180,7 @@ def reconstruct(
     out.mkdir(parents=True, exist_ok=True)
     result = reconstruct_labels(
         inputs["beam_uv_px"], rig_used, fps=inputs["fps"], midline_uv_px=inputs["midline_uv_px"],
-        glottis_mask=inputs["glottis_mask"], options=options, progress=progress,
+        glottis_mask=inputs["glottis_mask"], frames=inputs.get("frames"), options=options, progress=progress,
     )
     surfaces, measurements, poi = result.surfaces, result.measurements, result.points_of_interest
     extra = {"source": str(source), "labels": str(labels)}

@@ -6,6 +6,9 @@
   true depth map) and :func:`supported` — which points lie within a radius of the measured dots.
 - :func:`surface_errors` — both one-sided distances (mean, median, P95, max), the symmetric Hausdorff
   distance and the Chamfer distance (variant below).
+- :func:`visible_fold_points` and :func:`visible_surface_errors` — the whole surface the camera sees: every
+  fold pixel's true depth back-projected, its distance to the fitted mesh, the medial-edge band (pixels near
+  the glottis) and the pixels far from every dot reported separately.
 - :func:`triangulation_errors_by_depth` — per-dot 3-D error binned by depth.
 - :func:`measurement_errors` — absolute differences of matching measurements.
 
@@ -18,17 +21,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import distance_transform_edt, maximum_filter
 from scipy.spatial import cKDTree
 
 __all__ = [
     "SurfaceErrors",
+    "VisibleSurfaceErrors",
     "measurement_errors",
     "point_to_mesh_distance",
     "point_triangle_distance",
     "supported",
     "surface_errors",
     "triangulation_errors_by_depth",
+    "visible_fold_points",
+    "visible_surface_errors",
     "visible_vertices",
 ]
 
@@ -337,3 +343,129 @@ def measurement_errors(pred: dict[str, float], truth: dict[str, float]) -> dict[
             difference = (difference + np.pi) % (2 * np.pi) - np.pi
         out[key] = abs(difference)
     return out
+
+
+def visible_fold_points(depth_mm: np.ndarray, labels: np.ndarray, label_code: int, unproject) -> tuple[np.ndarray, np.ndarray]:
+    """The 3-D points of every pixel of one fold the camera sees: its true z-depth along the pixel's ray.
+
+    Parameters
+    ----------
+    depth_mm : ndarray of shape (H, W)
+        True z-depth per pixel (NaN on background).
+    labels : ndarray of shape (H, W)
+        True label per pixel.
+    label_code : int
+        The fold's label.
+    unproject : callable
+        ``unproject(uv_px (N, 2)) -> unit rays (N, 3)`` (e.g. ``Camera.unproject``).
+
+    Returns
+    -------
+    points_mm : ndarray of shape (N, 3)
+        Camera frame.
+    pixels_rc : ndarray of int, shape (N, 2)
+        Their (row, column).
+    """
+    depth = np.asarray(depth_mm, dtype=float)
+    rows, cols = np.nonzero((np.asarray(labels) == label_code) & np.isfinite(depth))
+    if not len(rows):
+        return np.zeros((0, 3)), np.zeros((0, 2), int)
+    rays = unproject(np.stack([cols, rows], axis=-1).astype(float))
+    points = rays * (depth[rows, cols] / rays[:, 2])[:, None]
+    good = np.all(np.isfinite(points), axis=1)
+    return points[good], np.stack([rows, cols], axis=-1)[good]
+
+
+@dataclass(frozen=True)
+class VisibleSurfaceErrors:
+    """Distances (mm) of the visible fold pixels' true 3-D points to the fitted surface, one fold and frame.
+
+    Attributes
+    ----------
+    distance_mm : ndarray of shape (N,)
+        Per visible fold pixel, the distance of its true point to the fitted mesh of that fold.
+    medial_band : ndarray of bool, shape (N,)
+        The pixel lies within ``band_px`` of a glottis pixel (or, where the glottis is closed, of the other
+        fold's pixels): the medial edge.
+    far_from_dots : ndarray of bool, shape (N,)
+        The pixel lies more than ``far_px`` from every visible true dot.
+    """
+
+    distance_mm: np.ndarray
+    medial_band: np.ndarray
+    far_from_dots: np.ndarray
+
+    @staticmethod
+    def pool(items: list["VisibleSurfaceErrors"]) -> "VisibleSurfaceErrors":
+        if not items:
+            return VisibleSurfaceErrors(np.zeros(0), np.zeros(0, bool), np.zeros(0, bool))
+        return VisibleSurfaceErrors(
+            np.concatenate([e.distance_mm for e in items]),
+            np.concatenate([e.medial_band for e in items]),
+            np.concatenate([e.far_from_dots for e in items]),
+        )
+
+    def summary(self) -> dict[str, float]:
+        """Mean, median, P95, max over all pixels, over the medial band and over the pixels far from dots."""
+
+        def stats(values: np.ndarray) -> dict[str, float]:
+            if not values.size:
+                return {"n": 0, "mean_mm": float("nan"), "median_mm": float("nan"), "p95_mm": float("nan"), "max_mm": float("nan")}
+            return {
+                "n": int(values.size),
+                "mean_mm": float(np.mean(values)),
+                "median_mm": float(np.median(values)),
+                "p95_mm": float(np.percentile(values, 95)),
+                "max_mm": float(np.max(values)),
+            }
+
+        n = max(self.distance_mm.size, 1)
+        return stats(self.distance_mm) | {
+            "medial_band": stats(self.distance_mm[self.medial_band]),
+            "far_from_dots": stats(self.distance_mm[self.far_from_dots]) | {"fraction": float(self.far_from_dots.sum() / n)},
+        }
+
+
+def visible_surface_errors(
+    pred_vertices_mm: np.ndarray,
+    pred_faces: np.ndarray,
+    depth_mm: np.ndarray,
+    labels: np.ndarray,
+    label_code: int,
+    unproject,
+    *,
+    glottis_code: int,
+    other_code: int | None = None,
+    dots_uv_px: np.ndarray | None = None,
+    band_px: float = 3.0,
+    far_px: float = 10.0,
+) -> VisibleSurfaceErrors:
+    """Error of a fitted fold over every pixel of it the camera sees (one frame).
+
+    Each fold pixel's true point (:func:`visible_fold_points`) is compared with the *whole* fitted mesh of
+    that fold (point-to-surface). The medial-edge band is the pixels within ``band_px`` of a ``glottis_code``
+    pixel, or, in frames without glottis pixels, of an ``other_code`` (other fold) pixel; ``far_from_dots``
+    marks pixels farther than ``far_px`` from every dot of ``dots_uv_px`` ((M, 2) column, row; NaN rows
+    ignored).
+    """
+    labels = np.asarray(labels)
+    points, rc = visible_fold_points(depth_mm, labels, label_code, unproject)
+    distance = point_to_mesh_distance(points, pred_vertices_mm, pred_faces)
+    edge = labels == glottis_code
+    if not edge.any() and other_code is not None:
+        edge = labels == other_code
+    if edge.any():
+        band = distance_transform_edt(~edge)[rc[:, 0], rc[:, 1]] <= band_px
+    else:
+        band = np.zeros(len(rc), bool)
+    far = np.zeros(len(rc), bool)
+    if dots_uv_px is not None:
+        dots = np.asarray(dots_uv_px, dtype=float).reshape(-1, 2)
+        dots = dots[np.all(np.isfinite(dots), axis=1)]
+        if len(dots):
+            d, _ = cKDTree(dots).query(rc[:, ::-1].astype(float))
+            far = d > far_px
+        else:
+            far[:] = True
+    ok = np.isfinite(distance)
+    return VisibleSurfaceErrors(distance[ok], band[ok], far[ok])

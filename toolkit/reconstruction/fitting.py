@@ -29,6 +29,7 @@ points, so the balance depends on the dot density per control point, not on the 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -59,6 +60,9 @@ _V_SLACK = 0.02
 #: How far (in dot spacings) the template reaches laterally past the data (its unseen lateral wall lies
 #: beyond the outermost dots).
 _LATERAL_PAD_SPACINGS = 0.5
+
+#: Percentile (and 100 − it) of the outline points that bounds the surface's A–P range and lateral extent.
+_OUTLINE_PERCENTILE = 1.0
 
 #: Profile samples searched for a fold's medial-most point (glottal-edge constraints).
 _MEDIAL_SAMPLES = 24
@@ -102,6 +106,9 @@ class FitOptions:
     edge_weight : float
         Weight of each glottal-edge constraint (one per A–P bin of the glottis outline, see
         :func:`glottal_edges`) on the lateral position of the fold's medial edge; 0 = ignore the outline.
+    edge_silhouette : bool
+        The glottal edge constrains the fold's silhouette (its medial-most point as seen along the edge
+        pixel's viewing ray lies on that ray); False: the outline is taken on the glottal plane ``z = 0``.
     """
 
     n_u: int = 16
@@ -120,6 +127,7 @@ class FitOptions:
     frame_window_s: float = 0.01
     threads: int = 2
     edge_weight: float = 0.3
+    edge_silhouette: bool = True
 
     def __post_init__(self) -> None:
         for name in ("smoothness", "template_weight", "temporal_weight", "edge_weight"):
@@ -213,7 +221,14 @@ def _median_spacing_mm(points_vf: np.ndarray) -> float:
     return float(np.median(spacings)) if spacings else 0.5
 
 
-def build_template(points_vf_mm: np.ndarray, side: int, options: FitOptions, *, spacing_mm: float) -> BM5Model | None:
+def build_template(
+    points_vf_mm: np.ndarray,
+    side: int,
+    options: FitOptions,
+    *,
+    spacing_mm: float,
+    outline_rays_vf: tuple[np.ndarray, np.ndarray] | None = None,
+) -> BM5Model | None:
     """The BM5 template of the fold ``side`` from its points of the whole sequence (vocal-fold frame).
 
     Parameters
@@ -224,6 +239,11 @@ def build_template(points_vf_mm: np.ndarray, side: int, options: FitOptions, *, 
     options : FitOptions
     spacing_mm : float
         Typical dot spacing (mm), pads the A–P range by half of it.
+    outline_rays_vf : tuple of ndarray of shape (P, 3), optional
+        Camera centres and viewing rays (vocal-fold frame) of the folds' visible outline pixels over the
+        sequence (:func:`.outline.fold_regions`). Where given, the surface reaches at least as far along A–P
+        and laterally as this fold's outline, placed on the plane of its superior surface: the fold is
+        seen there, so the surface must cover it.
 
     Returns
     -------
@@ -259,10 +279,22 @@ def build_template(points_vf_mm: np.ndarray, side: int, options: FitOptions, *, 
     y = pts[:, 1]
     y0, y1 = np.percentile(y, [0.5, 99.5])
     pad = 0.5 * spacing_mm
+    y0, y1 = y0 - pad, y1 + pad
+    if outline_rays_vf is not None and len(outline_rays_vf[0]):
+        centre, ray = outline_rays_vf
+        with np.errstate(invalid="ignore", divide="ignore"):
+            hit = centre + ((height - centre[:, 2]) / ray[:, 2])[:, None] * ray
+        hit = hit[np.all(np.isfinite(hit), axis=1) & (side * hit[:, 0] > offset)]
+        if len(hit) >= 20:
+            o0, o1 = np.percentile(hit[:, 1], [_OUTLINE_PERCENTILE, 100 - _OUTLINE_PERCENTILE])
+            y0, y1 = min(y0, float(o0)), max(y1, float(o1))
+            seen_extent = float(np.percentile(side * hit[:, 0], 100 - _OUTLINE_PERCENTILE)) - offset
+            if seen_extent > extent:
+                profile = dataclasses.replace(profile, depth_mm=max(seen_extent, least_depth))
     return BM5Model(
         profile,
         side=side,
-        ap_range_mm=(float(y0 - pad), float(y1 + pad)),
+        ap_range_mm=(float(y0), float(y1)),
         medial_offset_mm=offset,
         superior_height_mm=height,
         n_u=options.n_u,
@@ -368,7 +400,8 @@ def glottal_edges(
     camera: Camera,
     *,
     bin_mm: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    with_slopes: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Lateral positions of both folds' medial edges from the glottis outline, per A–P bin and frame.
 
     Each outline pixel centre of the glottis is back-projected onto the frame's glottal plane (``z = 0`` of the
@@ -381,6 +414,9 @@ def glottal_edges(
         Bin centres (A–P, vocal-fold frame).
     left_x_mm, right_x_mm : ndarray of shape (F, B)
         Edge ``x`` of each fold (NaN where the bin has no glottis pixel).
+    left_slope, right_slope : ndarray of shape (F, B)
+        Only with ``with_slopes``: ``dx/dz`` of the viewing ray through that edge pixel (vocal-fold frame).
+        The ray is the line ``x = x_edge + slope·z``: the fold's silhouette, wherever its height, lies on it.
     """
     masks = np.asarray(glottis_mask, dtype=bool)
     if masks.ndim != 3 or masks.shape[0] != frames.n_frames:
@@ -395,7 +431,7 @@ def glottal_edges(
     frame, rows, cols = np.nonzero(masks)
     if len(frame) == 0:
         empty = np.full((n_frames, 0), np.nan)
-        return np.zeros(0), empty, empty.copy()
+        return (np.zeros(0), empty, empty.copy()) + ((empty.copy(), empty.copy()) if with_slopes else ())
     rays = camera.unproject(np.stack([cols, rows], axis=-1).astype(float))
     R = frames.R_cam_from_vf[frame]  # (P, 3, 3)
     origin = frames.origin_mm[frame]
@@ -403,12 +439,15 @@ def glottal_edges(
     scale = np.einsum("pk,pk->p", origin, normal) / np.einsum("pk,pk->p", rays, normal)
     xyz_vf = np.einsum("pk,pkj->pj", rays * scale[:, None] - origin, R)
     half_pixel = 0.5 * scale * rays[:, 2] / camera.fx_px  # half a pixel at the hit depth (mm)
+    ray_vf = np.einsum("pk,pkj->pj", rays, R)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = ray_vf[:, 0] / ray_vf[:, 2]
     x, y = xyz_vf[:, 0], xyz_vf[:, 1]
-    good = np.isfinite(x) & np.isfinite(y)
-    frame, x, y, half_pixel = frame[good], x[good], y[good], half_pixel[good]
+    good = np.isfinite(x) & np.isfinite(y) & np.isfinite(slope)
+    frame, x, y, half_pixel, slope = frame[good], x[good], y[good], half_pixel[good], slope[good]
     if len(frame) == 0:
         empty = np.full((n_frames, 0), np.nan)
-        return np.zeros(0), empty, empty.copy()
+        return (np.zeros(0), empty, empty.copy()) + ((empty.copy(), empty.copy()) if with_slopes else ())
     edges_y = np.arange(np.floor(y.min() / bin_mm), np.ceil(y.max() / bin_mm) + 1) * bin_mm
     n_bins = max(len(edges_y) - 1, 1)
     index = frame * n_bins + np.clip(np.searchsorted(edges_y, y, side="right") - 1, 0, n_bins - 1)
@@ -420,18 +459,46 @@ def glottal_edges(
     right = np.where(np.isfinite(lo), lo, np.nan).reshape(n_frames, n_bins)
     if len(edges_y) < 2:
         edges_y = np.array([edges_y[0], edges_y[0] + bin_mm])
-    return 0.5 * (edges_y[:-1] + edges_y[1:]), left, right
+    centres = 0.5 * (edges_y[:-1] + edges_y[1:])
+    if not with_slopes:
+        return centres, left, right
+    # The slope of the ray of each bin's extreme pixel (the one that set the edge).
+    order = np.lexsort((x, index))
+    sorted_index = index[order]
+    first = np.searchsorted(sorted_index, np.arange(n_frames * n_bins), side="left")
+    last = np.searchsorted(sorted_index, np.arange(n_frames * n_bins), side="right") - 1
+    has = last >= first
+    slope_left = np.full(n_frames * n_bins, np.nan)
+    slope_right = np.full(n_frames * n_bins, np.nan)
+    slope_left[has] = slope[order[last[has]]]
+    slope_right[has] = slope[order[first[has]]]
+    return centres, left, right, slope_left.reshape(n_frames, n_bins), slope_right.reshape(n_frames, n_bins)
 
 
-def _medial_u(model: BM5Model, nets: np.ndarray, edge_basis_v: np.ndarray, u_grid: np.ndarray, grid_basis_u: np.ndarray) -> np.ndarray:
+def _medial_u(
+    model: BM5Model,
+    nets: np.ndarray,
+    edge_basis_v: np.ndarray,
+    u_grid: np.ndarray,
+    grid_basis_u: np.ndarray,
+    slope: np.ndarray | None = None,
+) -> np.ndarray:
     """Per (frame, edge) the profile parameter (of ``u_grid``) of the surface's medial-most point, (F, K).
 
     ``edge_basis_v`` (F, K, n_v) is the A–P basis at the edges, ``grid_basis_u`` (S, n_u) the profile basis at
-    ``u_grid``.
+    ``u_grid``. With ``slope`` (F, K) the point is the medial-most as seen along each edge's viewing ray
+    (smallest ``side·(x − slope·z)``: the silhouette), else the smallest ``side·x``.
     """
-    rows = np.matmul(edge_basis_v, nets[..., 0])  # (F, K, n_u): x of the control columns at each edge's v
-    x = rows @ grid_basis_u.T  # (F, K, S)
+    x = np.matmul(edge_basis_v, nets[..., 0]) @ grid_basis_u.T  # (F, K, S)
+    if slope is not None:
+        x = x - slope[..., None] * (np.matmul(edge_basis_v, nets[..., 2]) @ grid_basis_u.T)
     return u_grid[np.argmin(model.side * x, axis=-1)]
+
+
+def _edge_height(nets: np.ndarray, basis_u: np.ndarray, basis_v: np.ndarray) -> np.ndarray:
+    """``z`` (F, K) of the surfaces (F, n_v, n_u, 3) at the edges' dense bases (F, K, 2, n_u), (F, K, 2, n_v)."""
+    rows = np.matmul(basis_v[..., 0, :], nets[..., 2])  # (F, K, n_u)
+    return np.einsum("fku,fku->fk", rows, basis_u[..., 0, :])
 
 
 def fit_fold(
@@ -444,6 +511,7 @@ def fit_fold(
     update_parameters: bool = True,
     edge_y_mm: np.ndarray | None = None,
     edge_x_mm: np.ndarray | None = None,
+    edge_slope: np.ndarray | None = None,
 ) -> FoldFit:
     """Fit one fold's control nets to its points in every frame (see the module docstring).
 
@@ -466,6 +534,11 @@ def fit_fold(
         Glottal-edge constraints (from :func:`glottal_edges`): the fold's medial-most point (between its
         superior margin and its inferior margin) at A–P position ``edge_y_mm[b]`` has ``x = edge_x_mm[f, b]``
         (NaN = no constraint), weighted by ``options.edge_weight``.
+    edge_slope : ndarray of shape (F, B), optional
+        ``dx/dz`` of each edge pixel's viewing ray (from :func:`glottal_edges` ``with_slopes``). With it the
+        constraint is the silhouette's: the fold's point that reaches farthest medially *as seen along the
+        ray* (smallest ``side·(x − slope·z)``) lies on the ray, ``x = edge_x + slope·z`` at its current
+        height; without it the medial-most point has ``x = edge_x`` (the outline taken on ``z = 0``).
 
     Returns
     -------
@@ -512,6 +585,7 @@ def fit_fold(
         medial_u_grid = np.linspace(model.landmark_u["superior_medial"], model.landmark_u["entrance_tangent"], _MEDIAL_SAMPLES)
         medial_basis_u = basis_matrix(medial_u_grid, model.knots_u)
         edge_basis_v = np.ascontiguousarray(eb_v[..., 0, :])
+        slope = None if edge_slope is None else np.nan_to_num(np.asarray(edge_slope, dtype=float))
     for round_index in range(options.iterations):
         basis_u, basis_v = model.dense_bases(u, v)
         target = points - _template_surface(template, basis_u, basis_v)
@@ -528,13 +602,17 @@ def fit_fold(
             rhs = rhs + options.temporal_weight * coupled
         if use_edges:
             # The edge constrains x only: the x system gets its own rows.
-            edge_u = _medial_u(model, nets, edge_basis_v, medial_u_grid, medial_basis_u)
+            edge_u = _medial_u(model, nets, edge_basis_v, medial_u_grid, medial_basis_u, slope)
             eb_u, _ = model.dense_bases(edge_u, edge_v)
             erows = (eb_v[..., 0, :, None] * eb_u[..., 0, :][..., None, free_u]).reshape(edge_u.shape + (n_free,))
             template_x = _template_surface(template, eb_u, eb_v)[..., 0]
+            goal = edge_target
+            if slope is not None:  # the silhouette point's current height fixes where on the ray it must be
+                height = _edge_height(nets, eb_u, eb_v)
+                goal = edge_target + slope * height
             ew = options.edge_weight * edge_present
             matrix_x = matrix + np.einsum("fki,fkj->fij", erows * ew[..., None], erows, optimize=True)
-            rhs_x = rhs[..., 0] + np.einsum("fki,fk->fi", erows * ew[..., None], np.nan_to_num(edge_target - template_x))
+            rhs_x = rhs[..., 0] + np.einsum("fki,fk->fi", erows * ew[..., None], np.nan_to_num(goal - template_x))
             solved = np.linalg.solve(matrix, rhs[..., 1:])
             solved_x = np.linalg.solve(matrix_x, rhs_x[..., None])
             displacement = np.concatenate([solved_x, solved], axis=-1)
@@ -567,6 +645,24 @@ def fit_fold(
     return FoldFit(model=model, control_net_vf_mm=nets, fitted=fitted, n_points=n_used, rms_residual_mm=rms)
 
 
+def _outline_rays(fold_mask: np.ndarray, frames: FoldFrames, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centres and viewing rays, vocal-fold frame, of the outline pixels of ``fold_mask`` (F, H, W)."""
+    masks = np.asarray(fold_mask, dtype=bool)
+    if masks.ndim != 3 or masks.shape[0] != frames.n_frames:
+        raise ValueError(f"fold_mask must have shape ({frames.n_frames}, H, W), got {masks.shape}")
+    kernel = np.ones((3, 3), np.uint8)
+    outline = np.zeros_like(masks)
+    for f in np.flatnonzero(masks.any(axis=(1, 2)) & frames.valid):
+        outline[f] = masks[f] & ~cv2.erode(masks[f].view(np.uint8), kernel).astype(bool)
+    frame, rows, cols = np.nonzero(outline)
+    if not len(frame):
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    rays = camera.unproject(np.stack([cols, rows], axis=-1).astype(float))
+    R = frames.R_cam_from_vf[frame]
+    centre = np.einsum("pk,pkj->pj", -frames.origin_mm[frame], R)
+    return centre, np.einsum("pk,pkj->pj", rays, R)
+
+
 def fit_sequence(
     points_xyz_mm: np.ndarray,
     camera: Camera,
@@ -575,6 +671,7 @@ def fit_sequence(
     midline_uv_px: np.ndarray | None = None,
     glottis_mask: np.ndarray | None = None,
     midline_weight: np.ndarray | None = None,
+    fold_mask: np.ndarray | None = None,
     options: FitOptions | None = None,
     progress: Callable[[str, float], None] | None = None,
 ) -> SurfaceReconstruction:
@@ -594,6 +691,9 @@ def fit_sequence(
         Glottis segmentation, used when ``midline_uv_px`` is not given (its least-squares midline).
     midline_weight : ndarray of shape (F,), optional
         Confidence per frame of ``midline_uv_px`` (default: the glottis pixel count with masks, else 1).
+    fold_mask : ndarray of bool, shape (F, H, W), optional
+        Where the camera sees fold tissue (:func:`.outline.fold_regions`); its outline sizes each fold's
+        surface (A–P ends, lateral border) so that the surface covers all of the fold that is seen.
     options : FitOptions, optional
     progress : callable, optional
         ``progress(stage, fraction)`` after each stage (``"align"``, ``"left"``, ``"right"``).
@@ -628,11 +728,12 @@ def fit_sequence(
 
     edges = None
     if glottis_mask is not None and options.edge_weight > 0:
-        edges = glottal_edges(glottis_mask, frames, camera, bin_mm=0.5 * spacing)
+        edges = glottal_edges(glottis_mask, frames, camera, bin_mm=0.5 * spacing, with_slopes=True)
+    outline = None if fold_mask is None else _outline_rays(fold_mask, frames, camera)
 
     def one_fold(name: str, side: int) -> FoldFit:
         mine = np.where((side * points_vf[..., 0] > 0)[..., None], points_vf, np.nan)
-        model = build_template(mine, side, options, spacing_mm=spacing)
+        model = build_template(mine, side, options, spacing_mm=spacing, outline_rays_vf=outline)
         if model is None:
             logger.warning("fold %s: fewer than %d points in the whole sequence; not fitted", name, options.min_points)
             model = BM5Model(options.profile or M5Profile(), side=side, ap_range_mm=(0.0, 1.0), n_u=options.n_u,
@@ -641,8 +742,9 @@ def fit_sequence(
             return FoldFit(model, nan_nets, np.zeros(n_frames, bool), np.zeros(n_frames, int), np.full(n_frames, np.nan))
         if edges is None:
             return fit_fold(model, mine, frames.valid, options)
-        bin_y, left_x, right_x = edges
-        return fit_fold(model, mine, frames.valid, options, edge_y_mm=bin_y, edge_x_mm=left_x if side > 0 else right_x)
+        bin_y, left_x, right_x, left_slope, right_slope = edges
+        slope = (left_slope if side > 0 else right_slope) if options.edge_silhouette else None
+        return fit_fold(model, mine, frames.valid, options, edge_y_mm=bin_y, edge_x_mm=left_x if side > 0 else right_x, edge_slope=slope)
 
     folds: dict[str, FoldFit] = {}
     if options.threads > 1:  # the folds are independent; numpy releases the GIL in the heavy parts

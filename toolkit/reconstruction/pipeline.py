@@ -14,6 +14,7 @@ from vocalgrid.toolkit.geometry import Rig
 
 from .fitting import SIDES, FitOptions, SurfaceReconstruction, fit_sequence
 from .measurements import Measurements, PointsOfInterest, default_points_of_interest, measure
+from .outline import fold_regions
 
 __all__ = ["Reconstruction", "reconstruct_labels", "triangulate_labels"]
 
@@ -67,6 +68,7 @@ def reconstruct_labels(
     fps: float,
     midline_uv_px: np.ndarray | None = None,
     glottis_mask: np.ndarray | None = None,
+    frames: np.ndarray | None = None,
     options: FitOptions | None = None,
     progress: Callable[[str, float], None] | None = None,
 ) -> Reconstruction:
@@ -84,6 +86,9 @@ def reconstruct_labels(
         Glottal midline end points per frame (px), e.g. ``GlottisSegmentation.midline_px``.
     glottis_mask : (F, H, W) bool array, optional
         Glottis masks (used for the midline when ``midline_uv_px`` is not given, and for the edge constraint).
+    frames : (F, H, W) or (F, H, W, 3) array, optional
+        The video: the folds' visible outline (:func:`.outline.fold_regions`) sizes the surfaces so that
+        they cover all of each fold the camera sees.
     options : FitOptions, optional
     progress : callable, optional
         ``progress(stage, fraction)`` of the fit.
@@ -93,6 +98,12 @@ def reconstruct_labels(
         raise ValueError(f"beam_uv_px must have shape (F, {rig.grid_shape[0]}, {rig.grid_shape[1]}, 2) for this rig, got {uv.shape}")
     xyz = triangulate_labels(rig, uv)
     n_frames = len(xyz)
+    fold_mask = None
+    if frames is not None:
+        if len(frames) != n_frames:
+            raise ValueError(f"frames has {len(frames)} frames, beam_uv_px {n_frames}")
+        seen_uv = np.where(np.all(np.isfinite(xyz), axis=-1)[..., None], uv, np.nan)
+        fold_mask = fold_regions(frames, seen_uv.reshape(n_frames, -1, 2))
     start = time.perf_counter()
     surfaces = fit_sequence(
         xyz.reshape(n_frames, -1, 3),
@@ -100,6 +111,7 @@ def reconstruct_labels(
         fps=fps,
         midline_uv_px=midline_uv_px,
         glottis_mask=glottis_mask,
+        fold_mask=fold_mask,
         options=options or FitOptions(),
         progress=progress,
     )
