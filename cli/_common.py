@@ -8,7 +8,8 @@ from typing import Any
 
 from vocalgrid.datasets import load_rig
 from vocalgrid.datasets._files import dumps_json, jsonable  # noqa: F401  (jsonable: for the subcommands)
-from vocalgrid.toolkit.geometry import RIG_PRESETS, Rig
+from vocalgrid.datasets.rig_files import describe_rig_argument
+from vocalgrid.toolkit.geometry import IMAGE_SIDE_RANGE_PX, RIG_PRESETS, Rig
 
 
 def add_rig_options(parser: argparse.ArgumentParser) -> None:
@@ -19,7 +20,11 @@ def add_rig_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--rig",
         metavar="RIG",
-        help=f"our rig JSON file, or an embedded preset: {', '.join(sorted(RIG_PRESETS))}",
+        help=(
+            f"our rig JSON file (or a .mat with cam + lsr), or an embedded preset: {', '.join(sorted(RIG_PRESETS))}. "
+            "preset:NAME is always the preset; a value with a '/' or a suffix (./hle, rig.json) is always a file; "
+            "a bare preset name that is also a file or folder here is refused as ambiguous"
+        ),
     )
     group.add_argument("--camera", metavar="CAM", help="camera calibration (e.g. HLE camera_calibration.json)")
     group.add_argument("--laser", metavar="LASER", help="laser calibration (e.g. HLE laser_calibration.json)")
@@ -38,8 +43,8 @@ def rig_from_args(args: argparse.Namespace) -> tuple[Rig, str]:
     if args.rig is None and (args.camera is None or args.laser is None):
         raise ValueError("a rig is needed: --rig RIG (file or preset such as 'hle'), or --camera CAM --laser LASER")
     if args.rig is not None:
-        source = f"preset '{args.rig}'" if args.rig in RIG_PRESETS else args.rig
-        return load_rig(args.rig, image_size_px=args.image_size), source
+        rig = load_rig(args.rig, image_size_px=args.image_size)
+        return rig, describe_rig_argument(args.rig)
     return load_rig(camera=args.camera, laser=args.laser, image_size_px=args.image_size), f"{args.camera} + {args.laser}"
 
 
@@ -51,6 +56,9 @@ def parse_size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"expected WxH such as 256x512, got {text!r}") from None
     if width <= 0 or height <= 0:
         raise argparse.ArgumentTypeError(f"image size must be positive, got {text!r}")
+    low, high = IMAGE_SIDE_RANGE_PX
+    if width > high or height > high:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is outside the sane range {low} … {high} px per side")
     return width, height
 
 

@@ -74,10 +74,13 @@ def run_convert_hle(args: argparse.Namespace) -> int:
     from vocalgrid.datasets import validate_sequence
     from vocalgrid.datasets.hle_dataset import convert_hle, open_hle_dataset
 
+    from vocalgrid.datasets._files import check_output_folder
+
     if not (np.isfinite(args.fps) and args.fps > 0):
         raise ValueError(f"--fps must be a positive frame rate, got {args.fps}")
     dataset = open_hle_dataset(args.hle_dir, camera=args.camera, laser=args.laser)
     chosen = [s.name for s in dataset.select(args.subjects)]
+    check_output_folder(args.out)  # before any video is read
     print(f"convert-hle {dataset.root}: subjects {' '.join(chosen)}; calibration {dataset.camera_path} + {dataset.laser_path.name}")
 
     def progress(done: int, total: int, name: str) -> None:

@@ -33,8 +33,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def run_export_hle(args: argparse.Namespace) -> int:
+    from vocalgrid.datasets._files import check_output_folder
     from vocalgrid.datasets.hle_export import export_hle
 
+    check_output_folder(args.out)  # before the first sequence is read
     for sequence in args.sequences:
         for path in export_hle(sequence, args.out, video=args.video):
             print(f"wrote {path}")
@@ -42,7 +44,14 @@ def run_export_hle(args: argparse.Namespace) -> int:
 
 
 def run_export_bagls(args: argparse.Namespace) -> int:
+    from vocalgrid.datasets._files import check_output_folder
     from vocalgrid.datasets.bagls import export_bagls
+
+    if args.every < 1:
+        raise ValueError(f"--every must be at least 1, got {args.every}")
+    if args.start < 0:
+        raise ValueError(f"--start must be 0 or more, got {args.start}")
+    check_output_folder(args.out)
 
     count = export_bagls(args.sequences, args.out, every=args.every, start_index=args.start)
     print(f"wrote {count} frames ({args.start}.png … {args.start + count - 1}.png with _seg.png and .meta) to {args.out}")

@@ -1,7 +1,9 @@
 """The ``vocalgrid`` command: parse arguments, call library functions, print summaries.
 
-Libraries never print or exit; this module does both. Errors caused by the user's input (a bad file, a bad
-flag value) are printed as one line and exit with status 2; anything else is a bug and shows a traceback.
+Libraries never print or exit; this module does both. Every failure is one line on stderr, naming the file or
+option: errors caused by the user's input (a bad file, a bad flag value, an output path that cannot be
+written) exit with status 2, runtime failures (disk full, an I/O error, a bug) with status 1. ``--debug``
+re-raises instead, for the traceback.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from vocalgrid.datasets import FileFormatError
+from vocalgrid.datasets._files import describe_os_error
 from vocalgrid.datasets.hle_dataset import RigNotFoundError
 
 from . import bench, calibrate, dataset, demo, evaluate, export, label, reconstruct, rig, segment, simulate
@@ -30,6 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'vocalgrid COMMAND --help' for the options of a command. Try: vocalgrid rig show --rig hle",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details to stderr")
+    parser.add_argument(
+        "--debug", action="store_true",
+        help="show the Python traceback of a failure instead of the one-line message (also accepted after the command)",
+    )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     rig.add_parser(commands)
     simulate.add_parser(commands)
@@ -45,25 +52,58 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: OSErrors that come from the path the user gave (exit 2); any other OSError is a runtime failure (exit 1).
+_BAD_PATH_ERRORS = (PermissionError, NotADirectoryError, IsADirectoryError, FileExistsError, FileNotFoundError)
+
+
+def _split_debug(argv: Sequence[str]) -> tuple[list[str], bool]:
+    """``--debug`` anywhere before a ``--`` (so ``vocalgrid label ... --debug`` works too)."""
+    argv = list(argv)
+    head = argv[: argv.index("--")] if "--" in argv else argv
+    debug = "--debug" in head
+    if debug:
+        position = head.index("--debug")
+        argv = argv[:position] + argv[position + 1:]
+    return argv, debug
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
+    argv, debug = _split_debug(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.debug = debug or args.debug
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    command = f"vocalgrid {args.command}"
+
+    def fail(message: str, status: int) -> int:
+        print(f"{command}: error: {message}", file=sys.stderr)
+        return status
+
     try:
         return int(args.run(args) or 0)
-    except RigNotFoundError as error:
-        print(f"vocalgrid {args.command}: error: {error}: give --rig RIG (file or preset), or --camera CAM --laser LASER", file=sys.stderr)
-        return 2
-    except (FileFormatError, ValueError) as error:
-        print(f"vocalgrid {args.command}: error: {error}", file=sys.stderr)
-        return 2
     except BrokenPipeError:  # output piped into e.g. `head`
         sys.stderr.close()
         return 0
     except KeyboardInterrupt:
         print("vocalgrid: interrupted", file=sys.stderr)
         return 130
+    except Exception as error:
+        if args.debug:
+            raise
+        if isinstance(error, RigNotFoundError):
+            return fail(f"{error}: give --rig RIG (file or preset), or --camera CAM --laser LASER", 2)
+        if isinstance(error, (FileFormatError, ValueError)):
+            return fail(str(error), 2)
+        if isinstance(error, _BAD_PATH_ERRORS):
+            return fail(describe_os_error(error), 2)
+        if isinstance(error, OSError):
+            return fail(describe_os_error(error), 1)
+        if isinstance(error, MemoryError):
+            return fail("out of memory: use fewer or smaller frames (or a machine with more memory)", 1)
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        return fail(f"internal error ({type(error).__name__}{': ' + reason if reason else ''}); "
+                    f"rerun with --debug for the traceback and please report it", 1)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -7,9 +7,10 @@ import math
 from pathlib import Path
 
 from vocalgrid.datasets import provenance, write_hle_pair, write_rig_json
+from vocalgrid.datasets._files import check_output_file, check_output_folder
 from vocalgrid.toolkit.geometry import ParametricLaserProjector, Plane, Rig
 from vocalgrid.toolkit.visualization import draw_grid_overlay
-from vocalgrid.workflows.pictures import write_png
+from vocalgrid.workflows.pictures import check_picture_path, write_png
 
 from ._common import add_rig_options, print_json, rig_from_args
 
@@ -63,6 +64,10 @@ def beam_records(rig: Rig) -> list[dict[str, object]]:
 
 def run_show(args: argparse.Namespace) -> int:
     rig, source = rig_from_args(args)
+    if args.plot:
+        check_picture_path(args.plot)
+    if not all(math.isfinite(depth) and depth > 0 for depth in args.depth_mm):
+        raise ValueError(f"--depth-mm must be positive depths, got {' '.join(f'{d:g}' for d in args.depth_mm)}")
     summary = rig.describe()
     footprints = [rig.footprint(depth) for depth in args.depth_mm]
     if args.plot:
@@ -140,11 +145,11 @@ def run_convert(args: argparse.Namespace) -> int:
     rig, source = rig_from_args(args)
     record = provenance(extra={"converted_from": source})
     if args.to == "rig":
+        check_output_file(args.out)
         write_rig_json(rig, args.out, provenance_record=record)
         print(f"wrote {args.out}")
     else:
-        if args.out.exists() and not args.out.is_dir():
-            raise ValueError(f"--out must be a folder for --to hle, but {args.out} is a file")
+        check_output_folder(args.out)  # an existing file is refused and left as it is
         camera_path, laser_path = args.out / "camera_calibration.json", args.out / "laser_calibration.json"
         write_hle_pair(rig, camera_path, laser_path)
         print(f"wrote {camera_path}\nwrote {laser_path}")

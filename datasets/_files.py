@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import json
 import math
 import os
+import re
 import shlex
+import shutil
+import socket
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from importlib import metadata
@@ -17,7 +22,24 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["FileFormatError", "atomic_write", "read_json_object", "provenance", "vocalgrid_version", "parse_format_version"]
+__all__ = [
+    "FileFormatError",
+    "OutputPathError",
+    "StagedFile",
+    "check_output_file",
+    "check_output_folder",
+    "remove_stale_temporaries",
+    "describe_os_error",
+    "damaged_file_error",
+    "text_attr",
+    "number_attr",
+    "atomic_write",
+    "atomic_path",
+    "read_json_object",
+    "provenance",
+    "vocalgrid_version",
+    "parse_format_version",
+]
 
 
 class FileFormatError(ValueError):
@@ -63,54 +85,262 @@ def provenance(*, seed: int | None = None, spec: Any = None, extra: dict[str, An
     return record
 
 
-def _default_file_mode() -> int:
-    """The mode a plain ``open(..., "w")`` would give a new file (0o666 minus the umask)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
+class OutputPathError(ValueError):
+    """An output path that cannot be written (a folder where a file is wanted, a file where a folder is
+    wanted, a path under a file, a folder that is not writable); raised before anything is written.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The path that was asked for.
+    """
+
+    def __init__(self, path: os.PathLike[str] | str, message: str) -> None:
+        self.path = Path(path)
+        self.reason = message
+        super().__init__(f"{self.path}: {message}")
+
+
+#: Prefix of the hidden staging folders that atomic writes use beside their target.
+TEMP_PREFIX = ".vocalgrid-tmp-"
+#: A staging folder untouched this long is stale whoever made it (seconds).
+STALE_AFTER_S = 24 * 3600.0
+#: Temporaries of older vocalgrid versions (``.NAME.<random>.part[.ext]``) untouched this long are removed (seconds).
+LEGACY_STALE_AFTER_S = 3600.0
+_LEGACY_TEMPORARY = re.compile(r"\..+\.part(\.[A-Za-z0-9]+)?")
+
+
+def _blocking_file(path: Path) -> Path | None:
+    """The first existing ancestor of ``path`` (or ``path`` itself) that is not a folder, if any."""
+    for ancestor in [*reversed(path.parents), path]:
+        if ancestor.exists() and not ancestor.is_dir():
+            return ancestor
+        if not ancestor.exists():
+            return None
+    return None
+
+
+def _make_folder(folder: Path, what: Path) -> None:
+    blocker = _blocking_file(folder)
+    if blocker is not None:
+        raise OutputPathError(what, f"{blocker} is a file, not a folder: choose an output path that does not lie under a file")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except PermissionError:
+        raise OutputPathError(what, f"cannot create the folder {folder} (permission denied): choose a folder you can write to") from None
+    except OSError as error:
+        raise OutputPathError(what, f"cannot create the folder {folder} ({error.strerror}): choose another output path") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputPathError(what, f"the folder {folder} is not writable (permission denied): choose a folder you can write to")
+
+
+def check_output_file(path: os.PathLike[str] | str) -> Path:
+    """Check, before any work, that ``path`` can be written as a file; creates its folder. Returns the path.
+
+    Raises :class:`OutputPathError` for an existing folder under that name, a path under a file, or a folder
+    that cannot be created or written. An existing file is fine (it is replaced atomically on success).
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise OutputPathError(target, "is a folder: give a file name (e.g. inside it)")
+    _make_folder(target.parent, target)
+    return target
+
+
+def check_output_folder(path: os.PathLike[str] | str) -> Path:
+    """Check, before any work, that ``path`` is or can become a writable folder; creates it. Returns it.
+
+    Raises :class:`OutputPathError` for an existing file under that name (left untouched), a path under a
+    file, or a folder that cannot be created or written.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise OutputPathError(folder, "is a file, not a folder: give a folder name (the file is left as it is)")
+    _make_folder(folder, folder)
+    return folder
+
+
+def _host_tag() -> str:
+    return "".join(c for c in socket.gethostname() if c.isalnum())[:24] or "host"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True  # someone else's process (or an odd number): assume alive
+    return True
+
+
+def _newest_mtime(folder: Path) -> float:
+    newest = folder.stat().st_mtime
+    for entry in folder.iterdir():
+        try:
+            newest = max(newest, entry.stat().st_mtime)
+        except OSError:
+            pass
+    return newest
+
+
+def _is_stale(folder: Path, now: float) -> bool:
+    """A staging folder is stale when its writer (same host) is no longer running, or it is a day old."""
+    host, _, rest = folder.name[len(TEMP_PREFIX):].partition("-")
+    pid_text = rest.partition("-")[0]
+    if host == _host_tag() and pid_text.isdigit() and not _pid_alive(int(pid_text)) and int(pid_text) != os.getpid():
+        return True
+    try:
+        return now - _newest_mtime(folder) > STALE_AFTER_S
+    except OSError:
+        return False
+
+
+def remove_stale_temporaries(folder: os.PathLike[str] | str) -> list[Path]:
+    """Remove the staging folders (``.vocalgrid-tmp-*``) that killed writers left in ``folder``; returns them.
+
+    Folders of running writers are kept. Never raises: cleaning up is a courtesy, not part of a write.
+    """
+    removed: list[Path] = []
+    now = time.time()
+    try:
+        entries = [p for p in Path(folder).iterdir() if p.name.startswith(".")]
+    except OSError:
+        return removed
+    for entry in entries:
+        try:
+            if entry.name.startswith(TEMP_PREFIX) and entry.is_dir():
+                if _is_stale(entry, now):
+                    shutil.rmtree(entry, ignore_errors=True)
+                    if not entry.exists():
+                        removed.append(entry)
+            elif _LEGACY_TEMPORARY.fullmatch(entry.name) and entry.is_file() and now - entry.stat().st_mtime > LEGACY_STALE_AFTER_S:
+                entry.unlink()
+                removed.append(entry)
+        except OSError:
+            continue
+    return removed
+
+
+class StagedFile:
+    """A temporary file for ``target``: ``folder/.vocalgrid-tmp-<host>-<pid>-<random>/<target name>``.
+
+    The temporary keeps the target's own name (writers that pick the format from the suffix work), yet no
+    glob of the folder (``*.h5``, ``*.png``) sees it, because it lies in a hidden sub-folder. :meth:`commit`
+    renames it over the target (atomic: same folder, same file system) and removes the staging folder;
+    :meth:`discard` removes everything. Stale staging folders of killed writers are removed on creation.
+    """
+
+    def __init__(self, target: os.PathLike[str] | str) -> None:
+        self.target = check_output_file(target)
+        remove_stale_temporaries(self.target.parent)
+        try:
+            self.folder = Path(tempfile.mkdtemp(dir=self.target.parent, prefix=f"{TEMP_PREFIX}{_host_tag()}-{os.getpid()}-"))
+        except OSError as error:
+            raise OutputPathError(self.target, f"cannot write in {self.target.parent} ({error.strerror})") from None
+        self.path = self.folder / self.target.name
+
+    def commit(self) -> Path:
+        """Move the finished temporary over the target and remove the staging folder."""
+        if not self.path.is_file():
+            self.discard()
+            raise OutputPathError(self.target, "the writer produced no file (nothing was written)")
+        try:
+            os.replace(self.path, self.target)
+        except BaseException:
+            self.discard()
+            raise
+        shutil.rmtree(self.folder, ignore_errors=True)
+        return self.target
+
+    def discard(self) -> None:
+        """Remove the temporary and its staging folder; the target is untouched."""
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 @contextmanager
 def atomic_write(path: os.PathLike[str] | str, mode: str = "w") -> Iterator[IO[Any]]:
-    """Open a temporary file beside ``path``; on success rename it over ``path``, on error remove it.
+    """Open a temporary file for ``path`` (see :class:`StagedFile`); on success rename it over ``path``, on
+    error remove it.
 
-    A reader never sees a half-written file under the final name, and a failed write leaves any existing
-    file untouched.
+    A reader never sees a half-written file under the final name, a failed write leaves any existing file
+    untouched, and no temporary ever carries a data suffix in the target's folder. A path that cannot be
+    written is refused up front with an :class:`OutputPathError`.
     """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    handle = tempfile.NamedTemporaryFile(
-        mode=mode, dir=target.parent, prefix=f".{target.name}.", suffix=".part", delete=False,
-        **({"encoding": "utf-8"} if "b" not in mode else {}),
-    )
+    staged = StagedFile(path)
     try:
-        with handle:
+        with open(staged.path, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as handle:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        os.chmod(handle.name, _default_file_mode())  # temporary files are private (0600); the result is not
-        os.replace(handle.name, target)
     except BaseException:
-        Path(handle.name).unlink(missing_ok=True)
+        staged.discard()
         raise
+    staged.commit()
 
 
 def atomic_path(path: os.PathLike[str] | str, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp_path)`` for a temporary path beside ``path``, then rename it into place.
+    """Call ``write(tmp_path)`` for a temporary path with the target's name and suffix (see
+    :class:`StagedFile`), then rename it into place; on error remove it.
 
-    For writers that want a file name rather than a handle (h5py, cv2).
+    For writers that want a file name rather than a handle (h5py, cv2, trimesh).
     """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".part" + target.suffix)
-    os.close(fd)
+    staged = StagedFile(path)
     try:
-        write(Path(tmp))
-        os.chmod(tmp, _default_file_mode())
-        os.replace(tmp, target)
+        write(staged.path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        staged.discard()
         raise
+    staged.commit()
+
+
+def describe_os_error(error: OSError) -> str:
+    """One line for an ``OSError`` that names the path and says what to do."""
+    where = error.filename if error.filename is not None else None
+    reason = error.strerror or str(error)
+    hints = {
+        PermissionError: "permission denied: choose a path you can write to (or read)",
+        NotADirectoryError: "a part of this path is a file, not a folder",
+        IsADirectoryError: "is a folder, not a file: give a file name",
+        FileExistsError: "already exists: choose another name or remove it",
+        FileNotFoundError: "no such file or folder",
+    }
+    for kind, hint in hints.items():
+        if isinstance(error, kind):
+            reason = hint
+            break
+    if getattr(error, "errno", None) == errno.ENOSPC:
+        reason = "no space left on the device: free some space or choose another folder"
+    return f"{where}: {reason}" if where else reason
+
+
+def damaged_file_error(path: os.PathLike[str] | str, error: BaseException, field: str | None = None) -> FileFormatError:
+    """The :class:`FileFormatError` for a file whose bytes the HDF5 library cannot read (damaged metadata or
+    data, e.g. "bad global heap collection signature"): names the file, what failed and what to do."""
+    detail = str(error).strip() or type(error).__name__
+    return FileFormatError(path, field, f"cannot be read: the file is damaged or truncated ({detail}); re-create it or restore a copy")
+
+
+def text_attr(value: Any) -> Any:
+    """An HDF5 string attribute as ``str`` (h5py returns ``bytes`` for fixed-length strings); other values as they are."""
+    if isinstance(value, (bytes, np.bytes_)):
+        try:
+            return bytes(value).decode("utf-8")
+        except UnicodeDecodeError:
+            return value
+    if isinstance(value, np.str_):
+        return str(value)
+    return value
+
+
+def number_attr(value: Any) -> float | None:
+    """A scalar numeric HDF5 attribute as ``float``; ``None`` if it is not one number (a string, an array, ...)."""
+    if isinstance(value, (bool, np.bool_)):
+        return None
+    array = np.asarray(value) if value is not None else None
+    if array is None or array.dtype.kind not in "iuf" or array.size != 1:
+        return None
+    return float(array.reshape(()))
 
 
 def _reject_constant(name: str) -> float:

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._files import atomic_path, atomic_write
+from ._files import atomic_path, atomic_write, check_output_folder
 from .sequence import LABEL_CODES, SequenceFile
 
 __all__ = ["export_bagls"]
@@ -36,8 +36,7 @@ def export_bagls(
     """
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_folder(out_dir)  # an existing file there is refused and left as it is
     index = start_index
     for sequence_path in sequence_paths:
         with SequenceFile(sequence_path) as seq:

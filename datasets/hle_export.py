@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from vocalgrid.toolkit.segmentation.outline import glottis_outline_and_midline
 
-from ._files import atomic_path, atomic_write
+from ._files import atomic_path, atomic_write, check_output_folder
 from .sequence import LABEL_CODES, SequenceFile
 
 __all__ = ["hle_labels_document", "sequence_hle_document", "write_hle_json", "export_hle"]
@@ -87,21 +87,24 @@ def export_hle(
 
     AVI frames are FFV1-coded (lossless; read by OpenCV, FFmpeg and common players).
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if video not in ("png", "avi"):
+        raise ValueError(f"video must be 'png' or 'avi', got {video!r}")
+    out = check_output_folder(out_dir)  # an existing file there is refused and left as it is
     name = Path(sequence_path).stem
     written: list[Path] = []
     with SequenceFile(sequence_path) as seq:
-        written.append(write_hle_json(out / f"{name}.json", sequence_hle_document(seq)))
+        if not seq.has_truth:
+            raise ValueError(f"{sequence_path}: holds no ground truth, so there are no HLE labels to export")
+        document = sequence_hle_document(seq)
+        folder = check_output_folder(out / name) if video == "png" else None
+        written.append(write_hle_json(out / f"{name}.json", document))
         height, width = seq.rig.camera.image_shape
-        if video == "png":
-            folder = out / name
-            folder.mkdir(exist_ok=True)
+        if folder is not None:
             for f, frame in enumerate(seq.iter_frames()):
                 path = folder / f"{f:05d}.png"
                 atomic_path(path, lambda tmp, frame=frame: _imwrite(tmp, frame))
             written.append(folder)
-        elif video == "avi":
+        else:
             def write_avi(tmp: Path) -> None:
                 # AVI cannot time-stamp 4000 fps (FFmpeg drops frames), so the file plays at a viewing rate;
                 # the recorded rate is in the JSON (RecordedFrameRateHz).
@@ -120,8 +123,6 @@ def export_hle(
             avi = out / f"{name}.avi"
             atomic_path(avi, write_avi)
             written.append(avi)
-        else:
-            raise ValueError(f"video must be 'png' or 'avi', got {video!r}")
     return written
 
 

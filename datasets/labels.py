@@ -34,7 +34,7 @@ from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
 from vocalgrid.toolkit.tracking import Tracks
 
-from ._files import FileFormatError, atomic_path, parse_format_version, provenance
+from ._files import FileFormatError, atomic_path, damaged_file_error, number_attr, parse_format_version, provenance, text_attr
 from .hle_export import hle_labels_document, write_hle_json
 from .rig_files import rig_from_dict, rig_to_dict
 from .sequence import LABEL_CODES
@@ -135,38 +135,81 @@ def read_labels(path: os.PathLike[str] | str) -> Labels:
     except OSError as error:
         raise FileFormatError(path, None, f"not a readable HDF5 file: {error}") from None
     with handle as f:
-        fmt = f.attrs.get("format")
-        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-        if fmt != LABELS_FORMAT:
-            raise FileFormatError(path, "format", f"expected {LABELS_FORMAT!r}, got {fmt!r}")
-        version = f.attrs.get("format_version")
-        parse_format_version(path, version.decode() if isinstance(version, bytes) else version, supported_major=1)
-        if "rig" not in f or "json" not in f["rig"].attrs:
-            raise FileFormatError(path, "rig", "missing")
-        rig = rig_from_dict(json.loads(f["rig"].attrs["json"]), path)
-        required = ("beam_uv_px", "beam_xyz_mm", "beam_visible", "beam_residual_px", "beam_gap_mm", "labels", "glottal_area_px", "glottal_midline_px", "roi_mask")
-        for name in required:
-            if name not in f:
-                raise FileFormatError(path, name, "missing")
-        data = {name: np.asarray(f[name]) for name in required}
         try:
-            tracks = Tracks(
-                uv_px=data["beam_uv_px"], xyz_mm=data["beam_xyz_mm"], valid=data["beam_visible"],
-                residual_px=data["beam_residual_px"], gap_mm=data["beam_gap_mm"], start_frame=int(f.attrs.get("start_frame", 0)),
-            )
-            masks = data["labels"] == LABEL_CODES["glottis"]
-            segmentation = GlottisSegmentation(
-                masks=masks, roi_mask=data["roi_mask"], area_px=data["glottal_area_px"], midline_px=data["glottal_midline_px"],
-                closed_frame=int(f.attrs.get("closed_frame", 0)), threshold=float(f.attrs.get("glottis_threshold", np.nan)),
-            )
-        except ValueError as error:
-            raise FileFormatError(path, None, f"inconsistent shapes: {error}") from None
-        if tracks.grid_shape != rig.grid_shape or masks.shape[1:] != rig.camera.image_shape or masks.shape[0] != tracks.n_frames:
-            raise FileFormatError(path, "beam_uv_px", f"shapes {tracks.uv_px.shape} / {masks.shape} disagree with the rig (grid {rig.grid_shape}, image {rig.camera.image_shape})")
-        method = f.attrs.get("method", "")
-        method = method.decode() if isinstance(method, bytes) else str(method)
-        fps = float(f.attrs["fps"]) if "fps" in f.attrs else None
-        record = json.loads(f.attrs["provenance"]) if "provenance" in f.attrs else {}
+            return _read_labels(path, f)
+        except FileFormatError:
+            raise
+        except (OSError, RuntimeError, KeyError) as error:  # damaged metadata, e.g. a bad global heap
+            raise damaged_file_error(path, error) from None
+        except (TypeError, ValueError, AttributeError) as error:  # an object of an unexpected kind
+            raise FileFormatError(path, None, f"unexpected content ({error}); is it a vocalgrid labels file?") from None
+
+
+def _json_attr(path: Path, f: Any, name: str) -> Any:
+    try:
+        return json.loads(text_attr(f.attrs[name]))
+    except (TypeError, ValueError, RecursionError) as error:
+        raise FileFormatError(path, name, f"not JSON ({error})") from None
+
+
+def _int_attr(path: Path, f: Any, name: str, default: int) -> int:
+    if name not in f.attrs:
+        return default
+    value = number_attr(f.attrs[name])
+    if value is None or not np.isfinite(value) or value != round(value) or value < 0:
+        raise FileFormatError(path, name, f"must be a non-negative integer, got {text_attr(f.attrs[name])!r}")
+    return int(value)
+
+
+def _read_labels(path: Path, f: Any) -> Labels:
+    import h5py
+
+    fmt = text_attr(f.attrs.get("format"))
+    if not isinstance(fmt, str) or fmt != LABELS_FORMAT:
+        raise FileFormatError(path, "format", f"expected {LABELS_FORMAT!r}, got {fmt!r}")
+    parse_format_version(path, text_attr(f.attrs.get("format_version")), supported_major=1)
+    if "rig" not in f or "json" not in f["rig"].attrs:
+        raise FileFormatError(path, "rig", "missing")
+    try:
+        rig_document = json.loads(text_attr(f["rig"].attrs["json"]))
+    except (TypeError, ValueError, RecursionError) as error:
+        raise FileFormatError(path, "rig", f"not JSON ({error})") from None
+    try:
+        rig = rig_from_dict(rig_document, path)
+    except FileFormatError as error:
+        raise FileFormatError(path, f"rig.{error.field}" if error.field else "rig", error.reason) from None
+    required = ("beam_uv_px", "beam_xyz_mm", "beam_visible", "beam_residual_px", "beam_gap_mm", "labels", "glottal_area_px", "glottal_midline_px", "roi_mask")
+    for name in required:
+        if name not in f:
+            raise FileFormatError(path, name, "missing")
+        if not isinstance(f[name], h5py.Dataset):
+            raise FileFormatError(path, name, "must be a dataset, got a group")
+    data = {name: np.asarray(f[name]) for name in required}
+    try:
+        tracks = Tracks(
+            uv_px=data["beam_uv_px"], xyz_mm=data["beam_xyz_mm"], valid=data["beam_visible"],
+            residual_px=data["beam_residual_px"], gap_mm=data["beam_gap_mm"], start_frame=_int_attr(path, f, "start_frame", 0),
+        )
+        masks = data["labels"] == LABEL_CODES["glottis"]
+        threshold = number_attr(f.attrs.get("glottis_threshold", np.nan))
+        segmentation = GlottisSegmentation(
+            masks=masks, roi_mask=data["roi_mask"], area_px=data["glottal_area_px"], midline_px=data["glottal_midline_px"],
+            closed_frame=_int_attr(path, f, "closed_frame", 0), threshold=float("nan") if threshold is None else threshold,
+        )
+    except FileFormatError:
+        raise
+    except ValueError as error:
+        raise FileFormatError(path, None, f"inconsistent shapes: {error}") from None
+    if tracks.grid_shape != rig.grid_shape or masks.shape[1:] != rig.camera.image_shape or masks.shape[0] != tracks.n_frames:
+        raise FileFormatError(path, "beam_uv_px", f"shapes {tracks.uv_px.shape} / {masks.shape} disagree with the rig (grid {rig.grid_shape}, image {rig.camera.image_shape})")
+    method = text_attr(f.attrs.get("method", ""))
+    method = method if isinstance(method, str) else str(method)
+    fps = None
+    if "fps" in f.attrs:
+        fps = number_attr(f.attrs["fps"])
+        if fps is None or not np.isfinite(fps) or fps <= 0:
+            raise FileFormatError(path, "fps", f"must be a positive frame rate (a number in Hz), got {text_attr(f.attrs['fps'])!r}")
+    record = _json_attr(path, f, "provenance") if "provenance" in f.attrs else {}
     return Labels(rig=rig, tracks=tracks, segmentation=segmentation, method=method, fps=fps, provenance=record)
 
 

@@ -13,14 +13,17 @@ from typing import Any
 import numpy as np
 from vocalgrid.toolkit.geometry import (
     CENTRINGS,
+    DISTORTION_LIMITS,
     RIG_PRESETS,
     BeamLineLaserProjector,
     Camera,
     LaserProjector,
     ParametricLaserProjector,
     Rig,
+    camera_range_problems,
     rig_preset,
 )
+from vocalgrid.toolkit.geometry.projector import GRID_SIDE_RANGE
 
 from ._files import FileFormatError, parse_format_version, provenance, read_json_object, write_json
 
@@ -39,6 +42,9 @@ __all__ = [
     "read_camera",
     "read_projector",
     "load_rig",
+    "PRESET_PREFIX",
+    "resolve_rig_argument",
+    "describe_rig_argument",
 ]
 
 RIG_FORMAT = "vocalgrid.rig"
@@ -154,10 +160,40 @@ def _check_rotation(fields: _Fields, key: str, rotation: np.ndarray) -> None:
         raise fields.error(key, "is not a rotation matrix: determinant −1 (a reflection)")
 
 
-def _camera_from(fields: _Fields, *, K: np.ndarray, distortion: np.ndarray, image_size_px: tuple[int, int], key: str) -> Camera:
+def _camera_from(
+    fields: _Fields,
+    *,
+    K: np.ndarray,
+    distortion: np.ndarray,
+    image_size_px: tuple[int, int],
+    key: str,
+    distortion_key: str,
+    size_key: str | None,
+) -> Camera:
+    """Build the camera, refusing values outside the sane ranges (``camera_range_problems``) by field name.
+
+    ``size_key`` names where the image size came from (``None``: the caller's ``image_size_px`` / default).
+    """
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise fields.error(key, f"focal lengths must be positive, got fx = {K[0, 0]:g}, fy = {K[1, 1]:g}")
+    problems = camera_range_problems(
+        fx_px=K[0, 0], fy_px=K[1, 1], cx_px=K[0, 2], cy_px=K[1, 2],
+        width_px=image_size_px[0], height_px=image_size_px[1], distortion=distortion,
+    )  # fmt: skip
+    for name, message in problems:
+        if name in ("width_px", "height_px"):
+            if size_key is None:
+                raise ValueError(f"image size {image_size_px[0]}x{image_size_px[1]}: {message} (see --image-size)")
+            raise fields.error(size_key, message)
+        raise fields.error(distortion_key if name in DISTORTION_LIMITS else key, message)
     return fields.build(key, Camera.from_matrix, K=K, distortion=distortion, image_size_px=image_size_px)
+
+
+def _grid(fields: _Fields, key: str, grid: tuple[int, ...]) -> tuple[int, int]:
+    low, high = GRID_SIDE_RANGE
+    if any(side > high for side in grid):
+        raise fields.error(key, f"{grid[0]} × {grid[1]} beams is outside the sane range {low} … {high} beams per side")
+    return grid[0], grid[1]
 
 
 # ------------------------------------------------------------------------------------------- our rig JSON
@@ -224,13 +260,15 @@ def rig_from_dict(data: dict[str, Any], path: os.PathLike[str] | str = "<rig>") 
         distortion=camera_fields.array("distortion", (5,)),
         image_size_px=(size[0], size[1]),
         key="K",
+        distortion_key="distortion",
+        size_key="image_size_px",
     )
     return Rig(camera=camera, projector=_projector_from_rig_json(fields.sub("projector")))
 
 
 def _projector_from_rig_json(fields: _Fields) -> LaserProjector:
     model = fields.string("model", ("parametric", "beam_lines"))
-    grid = fields.integers("grid_shape", 2)
+    grid = _grid(fields, "grid_shape", fields.integers("grid_shape", 2))
     if model == "parametric":
         rotation = fields.array("R_cam_from_lpu", (3, 3))
         _check_rotation(fields, "R_cam_from_lpu", rotation)
@@ -282,8 +320,12 @@ def read_hle_camera(path: os.PathLike[str] | str, *, image_size_px: tuple[int, i
 
 
 def _hle_camera_from(fields: _Fields, image_size_px: tuple[int, int] | None) -> Camera:
+    size_key = None
     if image_size_px is None:
-        image_size_px = fields.integers("ImageSize", 2) if fields.has("ImageSize") else DEFAULT_IMAGE_SIZE_PX
+        if fields.has("ImageSize"):
+            image_size_px, size_key = fields.integers("ImageSize", 2), "ImageSize"
+        else:
+            image_size_px = DEFAULT_IMAGE_SIZE_PX
     distortion = fields.array("DistortionCoefficients", (None,))
     if distortion.size not in (4, 5, 8, 12, 14):
         raise fields.error("DistortionCoefficients", f"must hold 4 or 5 OpenCV coefficients, got {distortion.size}")
@@ -293,7 +335,8 @@ def _hle_camera_from(fields: _Fields, image_size_px: tuple[int, int] | None) -> 
         distortion = distortion[:5]
     distortion = np.concatenate([distortion, np.zeros(5 - distortion.size)])
     return _camera_from(
-        fields, K=fields.array("Intrinsic", (3, 3)), distortion=distortion, image_size_px=tuple(image_size_px), key="Intrinsic"
+        fields, K=fields.array("Intrinsic", (3, 3)), distortion=distortion, image_size_px=tuple(image_size_px), key="Intrinsic",
+        distortion_key="DistortionCoefficients", size_key=size_key,
     )
 
 
@@ -321,7 +364,7 @@ def _hle_laser_from(
         dims_array = fields.array(dims_key, (None,)).ravel()
         if dims_array.size != 2 or np.any(dims_array != np.round(dims_array)) or np.any(dims_array < 1):
             raise fields.error(dims_key, f"must be two positive integers [X, Y], got {dims_array.tolist()}")
-        dims = (int(dims_array[0]), int(dims_array[1]))
+        dims = _grid(fields, dims_key, (int(dims_array[0]), int(dims_array[1])))
     else:
         dims = default_dims
     return fields.build(
@@ -500,6 +543,58 @@ def read_projector(path: os.PathLike[str] | str) -> LaserProjector:
     )
 
 
+#: ``preset:NAME`` always names the embedded preset NAME, whatever lies in the current folder.
+PRESET_PREFIX = "preset:"
+
+
+def resolve_rig_argument(value: os.PathLike[str] | str) -> tuple[str, str | Path]:
+    """What a rig argument names: ``("preset", name)`` or ``("file", path)``, by one explicit rule.
+
+    - ``preset:NAME`` is always the embedded preset NAME (an unknown name is an error);
+    - a path object, or text with a path separator or a suffix (``./hle``, ``rigs/a``, ``rig.json``), is a path;
+    - a bare known preset name (``hle``) is the preset, unless a file or folder of that name exists in the
+      current folder: then the value is ambiguous and refused, saying how to choose (``preset:hle`` or ``./hle``);
+    - any other bare name is a path (a file without a suffix), refused if there is no such file.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``preset:`` name, an ambiguous bare name, or a bare name that is neither.
+    """
+    known = ", ".join(sorted(RIG_PRESETS))
+    if not isinstance(value, str):
+        return "file", Path(value)
+    if value.startswith(PRESET_PREFIX):
+        name = value[len(PRESET_PREFIX):]
+        if name not in RIG_PRESETS:
+            raise ValueError(f"unknown rig preset {name!r} in {value!r}; presets: {known}")
+        return "preset", name
+    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
+    path = Path(value)
+    if any(sep in value for sep in separators) or path.suffix:
+        return "file", path
+    if value in RIG_PRESETS:
+        if path.exists():
+            kind = "folder" if path.is_dir() else "file"
+            raise ValueError(
+                f"{value!r} is both the rig preset and a {kind} in the current folder; "
+                f"write {PRESET_PREFIX}{value} for the preset or ./{value} for the {kind}"
+            )
+        return "preset", value
+    if not path.exists():
+        raise ValueError(
+            f"{value!r} is neither a file nor a rig preset (presets: {known}; a file name has a suffix such as .json, "
+            f"or a path such as ./{value})"
+        )
+    return "file", path
+
+
+def describe_rig_argument(value: os.PathLike[str] | str) -> str:
+    """``"preset 'hle'"`` or the path, for messages such as ``rig from …`` (same rule as :func:`resolve_rig_argument`)."""
+    kind, what = resolve_rig_argument(value)
+    return f"preset '{what}'" if kind == "preset" else str(what)
+
+
 def load_rig(
     rig: os.PathLike[str] | str | None = None,
     *,
@@ -512,7 +607,8 @@ def load_rig(
     Parameters
     ----------
     rig : path or str, optional
-        Our rig JSON, or the name of an embedded preset (e.g. ``"hle"``).
+        Our rig JSON (or a ``.mat`` file with both structs), or an embedded preset (``"hle"``,
+        ``"preset:hle"``); :func:`resolve_rig_argument` states the rule that tells the two apart.
     camera, laser : path, optional
         An HLE camera / laser JSON pair, MATLAB files with ``cam`` / ``lsr`` structs, or mixes thereof.
     image_size_px : (W, H), optional
@@ -521,11 +617,14 @@ def load_rig(
     if rig is not None:
         if camera is not None or laser is not None:
             raise ValueError("give either a rig, or a camera file and a laser file, not both")
-        if isinstance(rig, str) and rig in RIG_PRESETS and not Path(rig).exists():
-            return rig_preset(rig)
-        path = Path(rig)
-        if not path.exists() and not path.suffix:
-            raise ValueError(f"{rig!r} is neither a file nor a rig preset (presets: {', '.join(sorted(RIG_PRESETS))})")
+        kind, what = resolve_rig_argument(rig)
+        if kind == "preset":
+            if image_size_px is not None:
+                raise ValueError("image_size_px applies to camera files without an image size; a preset has its own")
+            return rig_preset(str(what))
+        path = Path(what)
+        if path.is_dir():
+            raise FileFormatError(path, None, "is a folder, not a rig file")
         if _kind(path) == "mat":
             structs = read_matlab_calibration(path)
             if not {"cam", "lsr"} <= structs.keys():

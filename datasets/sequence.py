@@ -14,8 +14,9 @@ Layout (``docs/format.md`` has the table)::
     gt/surface/<name>/vertices  (F, V, 3) float32 mm, camera frame; <name>/faces (T, 3) int32
     gt/glottal_area_px     (F,) float64;  gt/glottal_area_mm2  (F,) float64
 
-Files are written through a temporary name and renamed when complete, so an interrupted run leaves no file
-under the final name.
+Files are written into a hidden staging folder beside the target (``.vocalgrid-tmp-*``, see
+``_files.StagedFile``) and renamed when complete, so an interrupted run leaves no file under the final name
+and nothing that a ``*.h5`` glob would pick up; the next write into the folder removes what a killed run left.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 from vocalgrid.toolkit.geometry import Rig
 
-from ._files import FileFormatError, parse_format_version, provenance
+from ._files import FileFormatError, StagedFile, damaged_file_error, number_attr, parse_format_version, provenance, text_attr
 from .rig_files import rig_from_dict, rig_to_dict
 
 __all__ = [
@@ -136,12 +137,31 @@ class SequenceWriter:
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
+        self._staged = StagedFile(self.path)  # refuses a path that cannot be written, before any work
+        self._tmp = self._staged.path
         self._written = np.zeros(n_frames, bool)
         self._with_truth = with_truth
         self._finished = False
-        self._file = h5py.File(self._tmp, "w")
+        try:
+            self._file = h5py.File(self._tmp, "w")
+            self._create_layout(rig, n_frames, fps, with_truth, surface_faces, provenance_record, spec)
+        except BaseException:
+            self._finished = True
+            if getattr(self, "_file", None) is not None:
+                self._file.close()
+            self._staged.discard()
+            raise
+
+    def _create_layout(
+        self,
+        rig: Rig,
+        n_frames: int,
+        fps: float,
+        with_truth: bool,
+        surface_faces: Mapping[str, np.ndarray] | None,
+        provenance_record: dict[str, Any] | None,
+        spec: dict[str, Any] | None,
+    ) -> None:
         height, width = rig.camera.image_shape
         nx, ny = rig.grid_shape
         f = self._file
@@ -223,9 +243,8 @@ class SequenceWriter:
             self.abort()
             raise ValueError(f"{self.path}: frames {missing[:5].tolist()}{'...' if missing.size > 5 else ''} were never written")
         self._file.close()
-        os.replace(self._tmp, self.path)
         self._finished = True
-        return self.path
+        return self._staged.commit()
 
     def abort(self) -> None:
         """Drop the temporary file; nothing appears under the final name."""
@@ -233,7 +252,7 @@ class SequenceWriter:
         try:
             self._file.close()
         finally:
-            self._tmp.unlink(missing_ok=True)
+            self._staged.discard()
 
     def __enter__(self) -> SequenceWriter:
         return self
@@ -270,6 +289,11 @@ def write_sequence(path: os.PathLike[str] | str, sequence: Sequence) -> Path:
 # ------------------------------------------------------------------------------------------- reading
 
 
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class SequenceFile:
     """An open, validated sequence file; frames and truth are read on demand.
 
@@ -288,6 +312,15 @@ class SequenceFile:
             raise FileFormatError(self.path, None, f"not a readable HDF5 file (truncated or corrupt?): {error}") from None
         try:
             self._check_header()
+        except FileFormatError:
+            self._file.close()
+            raise
+        except (OSError, RuntimeError, KeyError) as error:  # damaged metadata, e.g. a bad global heap
+            self._file.close()
+            raise damaged_file_error(self.path, error) from None
+        except (TypeError, ValueError, AttributeError) as error:  # an object of an unexpected kind that a check missed
+            self._file.close()
+            raise FileFormatError(self.path, None, f"unexpected content ({error}); is it a vocalgrid sequence file?") from None
         except BaseException:
             self._file.close()
             raise
@@ -297,26 +330,26 @@ class SequenceFile:
 
     def _check_header(self) -> None:
         f = self._file
-        fmt = f.attrs.get("format")
-        if isinstance(fmt, bytes):
-            fmt = fmt.decode()
-        if fmt != SEQUENCE_FORMAT:
-            raise self._error("format", f"expected {SEQUENCE_FORMAT!r}, got {fmt!r}")
-        version = f.attrs.get("format_version")
-        parse_format_version(self.path, version.decode() if isinstance(version, bytes) else version, supported_major=1)
+        fmt = text_attr(f.attrs.get("format"))
+        if not isinstance(fmt, str) or fmt != SEQUENCE_FORMAT:
+            raise self._error("format", f"expected {SEQUENCE_FORMAT!r}, got {_short(fmt)}")
+        parse_format_version(self.path, text_attr(f.attrs.get("format_version")), supported_major=1)
         if "frames" not in f:
             raise self._error("frames", "missing")
         frames = f["frames"]
+        if not isinstance(frames, _h5py().Dataset):
+            raise self._error("frames", "must be a dataset (F, H, W) uint8, got a group")
         if frames.ndim != 3 or frames.dtype != np.uint8:
             raise self._error("frames", f"must be (F, H, W) uint8, got {frames.dtype} {frames.shape}")
-        fps = frames.attrs.get("fps")
+        raw_fps = frames.attrs.get("fps")
+        fps = number_attr(raw_fps)
         if fps is None or not np.isfinite(fps) or fps <= 0:
-            raise self._error("frames.attrs.fps", f"must be a positive frame rate, got {fps!r}")
+            raise self._error("frames.attrs.fps", f"must be a positive frame rate (a number in Hz), got {_short(text_attr(raw_fps))}")
         if "rig" not in f or "json" not in f["rig"].attrs:
             raise self._error("rig", "missing (the rig JSON attribute rig.attrs['json'])")
         try:
-            rig_document = json.loads(f["rig"].attrs["json"])
-        except (TypeError, ValueError) as error:
+            rig_document = json.loads(text_attr(f["rig"].attrs["json"]))
+        except (TypeError, ValueError, RecursionError) as error:
             raise self._error("rig", f"not JSON ({error})") from None
         try:
             self.rig = rig_from_dict(rig_document, self.path)
@@ -335,8 +368,8 @@ class SequenceFile:
         if name not in self._file.attrs:
             return None
         try:
-            return json.loads(self._file.attrs[name])
-        except (TypeError, ValueError):
+            return json.loads(text_attr(self._file.attrs[name]))
+        except (TypeError, ValueError, RecursionError):
             raise self._error(name, "not JSON") from None
 
     def _check_truth_shapes(self) -> None:
@@ -368,15 +401,24 @@ class SequenceFile:
 
     @property
     def has_truth(self) -> bool:
-        return "gt" in self._file
+        try:
+            return "gt" in self._file
+        except (OSError, RuntimeError, KeyError) as error:
+            raise damaged_file_error(self.path, error, "gt") from None
 
     def has(self, name: str) -> bool:
         """Whether the ground truth holds ``gt/<name>`` (optional fields such as ``beam_label``)."""
-        return self.has_truth and name in self._file["gt"]
+        try:
+            return self.has_truth and name in self._file["gt"]
+        except (OSError, RuntimeError, KeyError) as error:
+            raise damaged_file_error(self.path, error, f"gt/{name}") from None
 
     def surface_names(self) -> list[str]:
-        gt = self._file.get("gt")
-        return sorted(gt["surface"]) if gt is not None and "surface" in gt else []
+        try:
+            gt = self._file.get("gt")
+            return sorted(gt["surface"]) if gt is not None and "surface" in gt else []
+        except (OSError, RuntimeError, KeyError) as error:
+            raise damaged_file_error(self.path, error, "gt/surface") from None
 
     def frame(self, index: int) -> np.ndarray:
         """Frame ``index`` as (H, W) uint8."""
@@ -394,15 +436,15 @@ class SequenceFile:
         """Ground-truth array ``gt/<name>`` (e.g. ``"beam_uv_px"``, ``"surface/left/vertices"``)."""
         if not self.has_truth:
             raise self._error("gt", "this sequence holds no ground truth (a real recording?)")
-        if name not in self._file["gt"]:
+        if not self.has(name):
             raise self._error(f"gt/{name}", "missing")
         return self._read(f"gt/{name}", index)
 
     def _read(self, name: str, index: int | slice) -> np.ndarray:
         try:
             return np.asarray(self._file[name][index])
-        except (OSError, RuntimeError) as error:  # a truncated or damaged chunk
-            raise self._error(name, f"cannot be read (damaged file?): {error}") from None
+        except (OSError, RuntimeError, KeyError) as error:  # a truncated or damaged chunk
+            raise damaged_file_error(self.path, error, name) from None
 
     def close(self) -> None:
         self._file.close()
@@ -471,4 +513,8 @@ def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
                         problems.append(f"{seq.path}: gt/surface/{name}/faces: indices outside the vertex array")
         except FileFormatError as error:
             problems.append(str(error))
+        except (OSError, RuntimeError, KeyError) as error:  # damage the accessors did not catch
+            problems.append(str(damaged_file_error(seq.path, error)))
+        except (TypeError, ValueError, AttributeError) as error:
+            problems.append(f"{seq.path}: unexpected content ({error})")
     return problems

@@ -6,26 +6,40 @@ import os
 from pathlib import Path
 
 import numpy as np
-from vocalgrid.datasets._files import atomic_path
+from vocalgrid.datasets._files import OutputPathError, atomic_path, check_output_file
 
-__all__ = ["write_gif", "write_png"]
+__all__ = ["check_picture_path", "write_gif", "write_png"]
+
+
+def check_picture_path(path: os.PathLike[str] | str) -> Path:
+    """Check, before any drawing, that ``path`` names a picture OpenCV can write (``.png``, ``.jpg``, ...) in a
+    writable place; creates its folder. Raises :class:`OutputPathError` (a ``ValueError``) naming the path."""
+    import cv2
+
+    path = Path(path)
+    if not path.suffix:
+        raise OutputPathError(path, "a picture needs a suffix that names its format, such as .png or .jpg")
+    if not cv2.haveImageWriter(str(path)):
+        raise OutputPathError(path, f"cannot write pictures of the kind {path.suffix!r}: use .png or .jpg")
+    return check_output_file(path)
 
 
 def write_png(path: os.PathLike[str] | str, rgb: np.ndarray) -> Path:
     """Write an (H, W, 3) uint8 RGB (or (H, W) grey) array as an image file; the suffix picks the format."""
     import cv2
 
-    path = Path(path)
-    if not path.suffix:
-        raise ValueError(f"picture {path} needs a suffix such as .png")
+    path = check_picture_path(path)
     image = np.asarray(rgb)
     bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
 
     def write(tmp: Path) -> None:
-        if not cv2.imwrite(str(tmp), bgr):
-            raise ValueError(f"could not write the picture {path} (is the suffix .png?)")
+        try:
+            written = cv2.imwrite(str(tmp), bgr)
+        except cv2.error as error:
+            raise OutputPathError(path, f"OpenCV could not write the picture ({str(error).strip().splitlines()[-1]})") from None
+        if not written:
+            raise OutputPathError(path, "OpenCV could not write the picture (is the suffix .png or .jpg?)")
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     atomic_path(path, write)
     return path
 

@@ -3,7 +3,16 @@
 Conventions (camera frame, pixel centres, units, beam indexing) are in ``docs/conventions.md``.
 """
 
-from .camera import Camera, distort_normalized, max_valid_radius, undistort_normalized
+from .camera import (
+    DISTORTION_LIMITS,
+    FOCAL_RANGE_PX,
+    IMAGE_SIDE_RANGE_PX,
+    Camera,
+    camera_range_problems,
+    distort_normalized,
+    max_valid_radius,
+    undistort_normalized,
+)
 from .presets import RIG_PRESETS, hle_camera, hle_projector, hle_rig, rig_preset
 from .projector import CENTRINGS, BeamLineLaserProjector, LaserProjector, ParametricLaserProjector
 from .rig import BeamPlaneHits, EpipolarSegments, GridFootprint, Plane, Rig
@@ -11,6 +20,10 @@ from .triangulation import Triangulation, closest_points_between_lines, triangul
 
 __all__ = [
     "Camera",
+    "camera_range_problems",
+    "IMAGE_SIDE_RANGE_PX",
+    "FOCAL_RANGE_PX",
+    "DISTORTION_LIMITS",
     "distort_normalized",
     "undistort_normalized",
     "max_valid_radius",

@@ -22,7 +22,28 @@ import numpy as np
 
 from .._checks import as_float_array, check_int, check_number, require_finite
 
-__all__ = ["Camera", "distort_normalized", "undistort_normalized", "max_valid_radius"]
+__all__ = [
+    "Camera",
+    "distort_normalized",
+    "undistort_normalized",
+    "max_valid_radius",
+    "IMAGE_SIDE_RANGE_PX",
+    "FOCAL_RANGE_PX",
+    "PRINCIPAL_POINT_REACH",
+    "DISTORTION_LIMITS",
+    "camera_range_problems",
+]
+
+# Sane ranges: values outside them are finite but no real camera has them (a broken file, a typo, a wrong
+# unit); they are refused where a camera is made, with the name of the value and the range.
+#: Image width and height (px): 1 … 16384 (a 16k × 16k frame is already 256 MB of uint8).
+IMAGE_SIDE_RANGE_PX = (1, 16384)
+#: Focal lengths fx, fy (px): 1 … 10⁶ (10⁶ px is a field of view of about 1° across 16384 px).
+FOCAL_RANGE_PX = (1.0, 1e6)
+#: The principal point may lie at most this many image widths (heights) outside the image.
+PRINCIPAL_POINT_REACH = 10.0
+#: Largest magnitude of each OpenCV distortion coefficient (k1, k2, p1, p2, k3).
+DISTORTION_LIMITS = {"k1": 100.0, "k2": 1e4, "p1": 1.0, "p2": 1.0, "k3": 1e6}
 
 #: Most Newton iterations used to invert the distortion polynomial (convergence is quadratic: 4–6 suffice).
 _NEWTON_ITERATIONS = 20
@@ -130,6 +151,35 @@ def undistort_normalized(xy_distorted: np.ndarray, distortion: np.ndarray) -> np
     return xy
 
 
+def camera_range_problems(
+    *, fx_px: float, fy_px: float, cx_px: float, cy_px: float, width_px: int, height_px: int, distortion: object
+) -> list[tuple[str, str]]:
+    """``(value name, message)`` for every camera value outside its sane range (empty: all sane).
+
+    Names are ``width_px``, ``height_px``, ``fx_px``, ``fy_px``, ``cx_px``, ``cy_px`` and ``k1`` … ``k3``;
+    the message states the value and the range, e.g. ``"fx_px = 1e+308 px is outside the sane range 1 … 1e+06 px"``.
+    """
+    problems: list[tuple[str, str]] = []
+    low, high = IMAGE_SIDE_RANGE_PX
+    for name, value in (("width_px", width_px), ("height_px", height_px)):
+        if not low <= value <= high:
+            problems.append((name, f"{name} = {value} px is outside the sane range {low} … {high} px"))
+    low_f, high_f = FOCAL_RANGE_PX
+    for name, value in (("fx_px", fx_px), ("fy_px", fy_px)):
+        if not low_f <= value <= high_f:
+            problems.append((name, f"{name} = {value:g} px is outside the sane range {low_f:g} … {high_f:g} px"))
+    for name, value, side in (("cx_px", cx_px, width_px), ("cy_px", cy_px, height_px)):
+        low_c, high_c = -PRINCIPAL_POINT_REACH * side, (1 + PRINCIPAL_POINT_REACH) * side
+        if not low_c <= value <= high_c:
+            problems.append((name, f"{name} = {value:g} px is outside the sane range {low_c:g} … {high_c:g} px "
+                                   f"(at most {PRINCIPAL_POINT_REACH:g} image sizes outside the image)"))
+    coefficients = np.ravel(np.asarray(distortion, dtype=float))
+    for (name, limit), value in zip(DISTORTION_LIMITS.items(), coefficients):
+        if not abs(value) <= limit:
+            problems.append((name, f"distortion {name} = {value:g} is outside the sane range −{limit:g} … {limit:g}"))
+    return problems
+
+
 @dataclass(frozen=True)
 class Camera:
     """A calibrated camera: intrinsics (zero skew), OpenCV distortion and image size.
@@ -163,6 +213,12 @@ class Camera:
         coeffs = as_float_array(self.distortion, (5,), "Camera.distortion")
         require_finite(coeffs, "Camera.distortion")
         object.__setattr__(self, "distortion", tuple(float(c) for c in coeffs))
+        problems = camera_range_problems(
+            fx_px=self.fx_px, fy_px=self.fy_px, cx_px=self.cx_px, cy_px=self.cy_px,
+            width_px=self.width_px, height_px=self.height_px, distortion=coeffs,
+        )  # fmt: skip
+        if problems:
+            raise ValueError("Camera." + problems[0][1])
 
     # ---------------------------------------------------------------- construction and views
 

@@ -33,6 +33,18 @@ CENTRINGS: dict[str, object] = {"hle": lambda n: n / 2.0, "symmetric": lambda n:
 _UNIT_TOLERANCE = 1e-6
 
 
+#: Sane range of each grid dimension X, Y (beams): 1 … 1000 (a 10⁶-beam grid; real LPUs have 18 × 18 or 31 × 31).
+GRID_SIDE_RANGE = (1, 1000)
+#: Largest distance of a beam origin from the camera centre (mm) that a rig may have: 10 m.
+ORIGIN_REACH_MM = 1e4
+
+
+def _check_origins(origins: np.ndarray, name: str) -> None:
+    reach = float(np.max(np.linalg.norm(np.atleast_2d(origins), axis=-1))) if origins.size else 0.0
+    if reach > ORIGIN_REACH_MM:
+        raise ValueError(f"{name} lies {reach:g} mm from the camera, outside the sane range 0 … {ORIGIN_REACH_MM:g} mm")
+
+
 def _check_grid_shape(grid_shape: object, owner: str) -> tuple[int, int]:
     try:
         nx, ny = (int(v) for v in grid_shape)  # type: ignore[union-attr]
@@ -41,6 +53,9 @@ def _check_grid_shape(grid_shape: object, owner: str) -> tuple[int, int]:
         raise ValueError(f"{owner}.grid_shape must be two positive integers (X, Y), got {grid_shape!r}") from error
     if not exact or nx < 1 or ny < 1:
         raise ValueError(f"{owner}.grid_shape must be two positive integers (X, Y), got {grid_shape!r}")
+    low, high = GRID_SIDE_RANGE
+    if nx > high or ny > high:
+        raise ValueError(f"{owner}.grid_shape {nx} × {ny} is outside the sane range {low} … {high} beams per side")
     return nx, ny
 
 
@@ -119,6 +134,7 @@ class ParametricLaserProjector(LaserProjector):
         object.__setattr__(self, "grid_shape", _check_grid_shape(self.grid_shape, owner))
         origin = as_float_array(self.origin_mm, (3,), f"{owner}.origin_mm")
         require_finite(origin, f"{owner}.origin_mm")
+        _check_origins(origin, f"{owner}.origin_mm")
         rotation = as_float_array(self.R_cam_from_lpu, (3, 3), f"{owner}.R_cam_from_lpu")
         require_rotation(rotation, f"{owner}.R_cam_from_lpu")
         alpha = check_number(f"{owner}.beam_spacing_rad", self.beam_spacing_rad, low=0.0, low_open=True)
@@ -185,6 +201,7 @@ class BeamLineLaserProjector(LaserProjector):
         directions = as_float_array(self.directions, (n, 3), f"{owner}.directions")
         require_finite(origins, f"{owner}.origins_mm")
         require_finite(directions, f"{owner}.directions")
+        _check_origins(origins, f"{owner}.origins_mm")
         norms = np.linalg.norm(directions, axis=-1)
         worst = int(np.argmax(np.abs(norms - 1.0)))
         if abs(norms[worst] - 1.0) > _UNIT_TOLERANCE:
