@@ -42,7 +42,7 @@ def run_label(args: argparse.Namespace) -> int:
     given = args.rig is not None or args.camera is not None or args.laser is not None
     rig, rig_source = rig_from_args(args) if given else (None, None)
     if not args.json:
-        print(f"vocalgrid label {args.video}: rig {rig_source or 'from the input'}, method {args.method}", file=sys.stderr)
+        print(f"vocalgrid label {args.video}: method {args.method}", file=sys.stderr)
     bars: dict[str, tqdm] = {}
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -60,6 +60,7 @@ def run_label(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary.as_dict())
         return 0
+    print(f"rig: {summary.rig_source}", file=sys.stderr)
     print(f"labelled frame {summary.labelled_frame} ({summary.method}); dots labelled per frame: mean {summary.dots_labelled_per_frame_mean:.1f}, "
           f"min {summary.dots_labelled_per_frame_min}, max {summary.dots_labelled_per_frame_max} "
           f"(of {summary.dots_detected_per_frame_mean:.1f} detected)")

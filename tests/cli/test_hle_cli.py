@@ -34,7 +34,7 @@ def test_label_finds_the_shared_calibration(hle, tmp_path, capsys):
     out = tmp_path / "TT.json"
     assert main(["label", str(root / "TT" / "TT.avi"), "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "camera_calibration.json + laser_calibration.json (found beside the video)" in err
+    assert "camera_calibration.json + laser_calibration.json (found beside TT.avi)" in err
     uv = np.array(json.loads(out.read_text())["2DPoints"], dtype=float)
     truth = truths["TT"]
     labelled = np.isfinite(uv[..., 0])
