@@ -84,6 +84,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     laser.add_argument("--axes", type=_axes, default=("-u", "-v"), metavar="DX,DY",
                        help="image directions of +x and +y beam indices (default -u,-v: +x left, +y up, as HLE)")  # fmt: skip
     laser.add_argument("--hint", type=_hint, metavar="VIEW:U,V:X,Y", help="fix the absolute index: the dot nearest (U, V) in VIEW is beam (X, Y)")
+    laser.add_argument("--nominal", metavar="RIG", help="nominal rig (file or preset, e.g. hle): when no view shows an end of the dot pattern, "
+                       "the grid offset whose beams are nearest the nominal ones is taken (the report gives the margin)")  # fmt: skip
+    laser.add_argument("--camera-views", nargs="+", type=Path, metavar="IMAGE", help="the intrinsics views (images or folders) for the joint "
+                       "refinement of camera, board poses and LPU (without them the distortion is held)")  # fmt: skip
+    laser.add_argument("--no-joint", action="store_true", help="skip the joint refinement (camera kept as given)")
+    laser.add_argument("--fix-k3", action="store_true", help="keep k3 in the joint refinement")
     laser.add_argument("--centring", choices=("auto", "hle", "symmetric"), default="auto")
     laser.add_argument("--out", type=Path, required=True, metavar="RIG.json", help="our rig JSON (parametric LPU); the free per-beam lines go to RIG-beam-lines.json")
     laser.add_argument("--hle", type=Path, metavar="DIR", help="also write the HLE pair (camera_calibration.json, laser_calibration.json)")
@@ -133,8 +139,10 @@ def run_laser(args: argparse.Namespace) -> int:
     board = board_from_args(args)
     camera = read_camera(args.camera) if args.camera is not None else load_rig(args.rig).camera
     print(f"calibrate laser: views in {args.views}, grid {args.grid[0]}x{args.grid[1]}, {board.kind} board", file=sys.stderr)
+    nominal = load_rig(args.nominal).projector if args.nominal is not None else None
     run = calibrate_laser_files(args.views, camera=camera, board=board, grid_shape=args.grid, out=args.out, axes=args.axes,
-                                hint=args.hint, centring=args.centring, hle=args.hle, report=args.report)  # fmt: skip
+                                hint=args.hint, nominal=nominal, centring=args.centring, camera_views=args.camera_views,
+                                joint=not args.no_joint, fix_k3=args.fix_k3, hle=args.hle, report=args.report)  # fmt: skip
     for warning in run.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     result, summary = run.result, run.summary
@@ -150,6 +158,19 @@ def run_laser(args: argparse.Namespace) -> int:
               f"origin spread of the free lines RMS {summary['origin_spread_mm_rms']:.3f} mm")  # fmt: skip
         rms = [v.reprojection_rms_px for v in result.views]
         print(f"board reprojection RMS per view: median {np.median(rms):.3f}, max {np.max(rms):.3f} px; {run.seconds:.2f} s")
+        if result.index is not None:
+            print(f"grid index: {result.index.detail}")
+        if run.joint is not None:
+            j, s = run.joint, run.joint.std_intrinsics
+            q = j.projector
+            print(f"joint refinement: fx {j.camera.fx_px:.3f} ± {s[0]:.3f}  fy {j.camera.fy_px:.3f} ± {s[1]:.3f}  cx {j.camera.cx_px:.3f} ± {s[2]:.3f}  "
+                  f"cy {j.camera.cy_px:.3f} ± {s[3]:.3f} px; origin {np.round(q.origin_mm, 4).tolist()} mm; α {math.degrees(q.beam_spacing_rad):.5f}°; "
+                  f"σ corner {j.sigma_corner_px:.3f} px, σ dot {j.sigma_dot_px:.3f} px")  # fmt: skip
+        if run.uncertainty is not None:
+            u = run.uncertainty
+            print(f"uncertainty (1 σ): beam direction median {np.nanmedian(u.beam_direction_std_deg):.4f}°, origin {u.beam_origin_std_mm:.4f} mm; "
+                  "expected triangulation error " + ", ".join(f"{z:.0f} mm: {a:.3f} (rigid {r:.3f})" for z, a, r in
+                                                              zip(u.depths_mm, u.triangulation_mm, u.triangulation_rigid_mm)) + " mm")  # fmt: skip
         print(f"wrote {run.out}, {run.beam_lines}" + (f", {run.hle}/" if run.hle else "") + f", {run.report}")
     if run.hle_error:
         print(f"vocalgrid calibrate: error: {run.hle_error}", file=sys.stderr)

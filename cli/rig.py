@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from vocalgrid.datasets import provenance, write_hle_pair, write_rig_json
+from vocalgrid.datasets import provenance, read_json_object, write_hle_pair, write_rig_json
 from vocalgrid.datasets._files import check_output_file, check_output_folder
 from vocalgrid.toolkit.geometry import ParametricLaserProjector, Plane, Rig
 from vocalgrid.toolkit.visualization import draw_grid_overlay
@@ -62,8 +62,20 @@ def beam_records(rig: Rig) -> list[dict[str, object]]:
     ]
 
 
+def _uncertainty(args: argparse.Namespace) -> dict | None:
+    """The additive ``uncertainty`` block of our rig JSON (written by ``vocalgrid calibrate laser``), if any."""
+    if args.rig is None or not str(args.rig).lower().endswith(".json") or not Path(args.rig).is_file():
+        return None
+    try:
+        block = read_json_object(args.rig).get("uncertainty")
+    except ValueError:
+        return None
+    return block if isinstance(block, dict) else None
+
+
 def run_show(args: argparse.Namespace) -> int:
     rig, source = rig_from_args(args)
+    uncertainty = _uncertainty(args)
     if args.plot:
         check_picture_path(args.plot)
     if not all(math.isfinite(depth) and depth > 0 for depth in args.depth_mm):
@@ -79,6 +91,7 @@ def run_show(args: argparse.Namespace) -> int:
                 **summary,
                 "footprints": [vars(f) for f in footprints],
                 "beams": beam_records(rig),
+                **({"uncertainty": uncertainty} if uncertainty is not None else {}),
             }
         )
         return 0
@@ -114,6 +127,15 @@ def run_show(args: argparse.Namespace) -> int:
             f"{f.depth_mm:>5.1f} mm  {f.n_inside:>5d} of {rig.projector.n_beams:<4d}  {u0:>6.0f}–{u1:<6.0f}  "
             f"{v0:>6.0f}–{v1:<6.0f}  {f.spacing_x_px:>8.2f}, {f.spacing_y_px:<7.2f}  {f.spacing_mm:>10.3f}"
         )
+    if uncertainty is not None:
+        u = uncertainty
+        lines += ["", f"uncertainty (1 σ, from the calibration): fx ± {u.get('std_fx_px', float('nan')):.3f}, fy ± {u.get('std_fy_px', float('nan')):.3f}, "
+                  f"cx ± {u.get('std_cx_px', float('nan')):.3f}, cy ± {u.get('std_cy_px', float('nan')):.3f} px; beam direction median "
+                  f"{u.get('beam_direction_std_deg_median', float('nan')):.4f}°, max {u.get('beam_direction_std_deg_max', float('nan')):.4f}°; "
+                  f"origin {u.get('beam_origin_std_mm', float('nan')):.4f} mm",
+                  f"{'depth':>8}  {'expected triangulation RMS':>27}  {'after a rigid fit':>17}"]  # fmt: skip
+        for z, a, r in zip(u.get("depths_mm", []), u.get("expected_triangulation_rms_mm", []), u.get("expected_triangulation_rms_after_rigid_fit_mm", [])):
+            lines.append(f"{z:>5.1f} mm  {a:>24.4f} mm  {r:>14.4f} mm")
     if args.plot:
         lines += ["", f"wrote {args.plot}"]
     print("\n".join(lines))

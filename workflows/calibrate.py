@@ -18,18 +18,29 @@ from typing import Any
 
 import cv2
 import numpy as np
-
-from vocalgrid.datasets import atomic_write, load_rig, provenance, write_hle_pair, write_rig_json
+from vocalgrid.datasets import atomic_write, load_rig, provenance, rig_to_dict, write_hle_pair
 from vocalgrid.toolkit.calibration import (
+    BoardNotFound,
     BoardSpec,
+    BoardView,
+    CalibrationError,
     CameraCalibration,
+    DotView,
     IndexHint,
+    JointCalibration,
     LaserCalibration,
     LaserView,
+    RigUncertainty,
+    board_pose,
     calibrate_camera_from_images,
     calibrate_lpu,
+    conditioning_warnings,
+    detect_board,
+    refine_jointly,
+    rig_uncertainty,
 )
-from vocalgrid.toolkit.geometry import Camera
+from vocalgrid.toolkit.calibration.joint import beam_lines_from
+from vocalgrid.toolkit.geometry import Camera, LaserProjector, Rig
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -41,6 +52,8 @@ __all__ = [
     "SimulationRun",
     "calibrate_camera_files",
     "calibrate_laser_files",
+    "image_files",
+    "rig_document",
     "simulate_calibration_files",
     "camera_report",
     "laser_report",
@@ -143,7 +156,7 @@ def calibrate_camera_files(
     folder = Path(report) if report is not None else default_report_dir(out)
     summary = result.summary() | {"seconds": seconds, "out": str(out), "report": str(folder / "report.md")}
     camera_report(folder, result, summary)
-    return CameraRun(result=result, summary=summary, out=out, report=folder / "report.md", seconds=seconds)
+    return CameraRun(result=result, summary=summary, out=out, report=folder / "report.md", seconds=seconds, warnings=result.warnings)
 
 
 def camera_report(folder: str | Path, result: CameraCalibration, summary: dict[str, Any]) -> None:
@@ -172,6 +185,8 @@ def camera_report(folder: str | Path, result: CameraCalibration, summary: dict[s
               "| view | corners | RMS px | kept |", "|---|---|---|---|"]  # fmt: skip
     for name, n, rms, kept in zip(result.view_names, result.n_corners, result.view_rms_px, result.kept):
         lines.append(f"| {name} | {n} | {rms:.4f} | {'yes' if kept else 'no'} |")
+    if result.warnings:
+        lines += ["", "## Warnings", ""] + [f"- {w}" for w in result.warnings]
     lines += ["", "![coverage and per-view RMS](camera.png)", ""]
     (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")
     (folder / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
@@ -195,6 +210,55 @@ class LaserRun:
     hle: Path | None = None
     hle_error: str | None = None
     warnings: tuple[str, ...] = ()
+    joint: JointCalibration | None = None
+    uncertainty: RigUncertainty | None = None
+
+
+def image_files(paths: Sequence[str | Path]) -> list[Path]:
+    """Files and folders (their images, sorted) as a list of image files."""
+    files: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        elif p.exists():
+            files.append(p)
+        else:
+            raise ValueError(f"{p}: no such image or folder")
+    return files
+
+
+def _intrinsics_board_views(paths: Sequence[str | Path], board: BoardSpec, camera: Camera) -> tuple[list[BoardView], list[str]]:
+    views, skipped = [], []
+    for path in image_files(paths):
+        image = read_gray(path)
+        if image.shape != camera.image_shape:
+            raise ValueError(f"{path}: image shape {image.shape} differs from the camera's {camera.image_shape}")
+        try:
+            detection = detect_board(image, board, name=path.name)
+            R, t, _ = board_pose(detection.uv_px, detection.xyz_board_mm, camera, name=path.name)
+        except (BoardNotFound, CalibrationError) as error:
+            skipped.append(str(error))
+            continue
+        views.append(BoardView(path.name, detection.uv_px, detection.xyz_board_mm, R, t))
+    return views, skipped
+
+
+def rig_document(rig: Rig, *, provenance_record: dict[str, Any], uncertainty: RigUncertainty | None = None,
+                 calibration: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+    """Our rig JSON document, with the optional additive ``uncertainty`` block (see :class:`RigUncertainty`)
+    and a ``calibration`` summary (readers that do not know these keys ignore them)."""
+    document = rig_to_dict(rig, provenance_record=provenance_record)
+    if uncertainty is not None:
+        document["uncertainty"] = _jsonable(uncertainty.as_dict())
+    if calibration is not None:
+        document["calibration"] = _jsonable(calibration)
+    return document
+
+
+def _write_json(path: Path, document: dict[str, Any]) -> None:
+    with atomic_write(path) as handle:
+        json.dump(document, handle, indent=2, allow_nan=False)
+        handle.write("\n")
 
 
 def calibrate_laser_files(
@@ -206,36 +270,78 @@ def calibrate_laser_files(
     out: str | Path,
     axes: tuple[str, str] = ("-u", "-v"),
     hint: IndexHint | None = None,
+    nominal: LaserProjector | None = None,
     centring: str = "auto",
+    camera_views: Sequence[str | Path] | None = None,
+    joint: bool = True,
+    fix_k3: bool = False,
     hle: str | Path | None = None,
     report: str | Path | None = None,
 ) -> LaserRun:
-    """Calibrate the LPU from a folder of laser views (:func:`read_views`); write our rig JSON (parametric),
-    ``OUT-beam-lines.json`` (free lines), optionally the HLE pair into ``hle``, and a report folder."""
+    """Calibrate the LPU from a folder of laser views (:func:`read_views`); write our rig JSON (parametric,
+    with an ``uncertainty`` block), ``OUT-beam-lines.json`` (free lines), optionally the HLE pair into ``hle``,
+    and a report folder.
+
+    With ``joint`` (default) the camera, every board pose and the LPU are then refined together
+    (:func:`~vocalgrid.toolkit.calibration.refine_jointly`) over the laser views' boards and dots and the
+    intrinsics views ``camera_views`` (image files or folders; without them the distortion is held at the
+    given camera's and only fx, fy, cx, cy move). ``nominal`` resolves the absolute grid index when no view
+    shows an end of the pattern.
+    """
     out = Path(out)
     views = read_views(views_dir)
     start = time.perf_counter()
-    result = calibrate_lpu(views, camera, board, grid_shape, axes=axes, hint=hint, centring=centring)
+    result = calibrate_lpu(views, camera, board, grid_shape, axes=axes, hint=hint, nominal=nominal, centring=centring)
+    warnings: list[str] = []
+    joint_result = None
+    rig, rig_lines = result.rig, result.rig_beam_lines
+    board_rvecs = []
+    corners = []
+    if joint:
+        board_views, skipped = _intrinsics_board_views(camera_views or (), board, camera)
+        warnings += [f"intrinsics view left out: {s}" for s in skipped]
+        dot_views = [DotView(BoardView(v.name, v.corners_uv_px, v.corners_xyz_board_mm, v.R_cam_from_board, v.t_cam_from_board_mm), v.dots_uv_px, b)
+                     for v, b in zip(result.views, result.beam_index)]  # fmt: skip
+        joint_result = refine_jointly(camera, result.rig.projector, board_views, dot_views, fix_k3=fix_k3, fix_distortion=not board_views)
+        rig = joint_result.rig
+        rig_lines = Rig(camera=joint_result.camera, projector=beam_lines_from(joint_result, dot_views))
+        if not board_views:
+            warnings.append("no intrinsics views were given: the distortion stays the camera file's and fx, fy, cx, cy were refined from "
+                            "the laser views' boards alone; give the intrinsics views for the joint refinement")  # fmt: skip
+        board_rvecs = [np.ravel(cv2.Rodrigues(b.R_cam_from_board)[0]) for b in joint_result.board_views]
+        corners = [b.uv_px for b in joint_result.board_views]
+        warnings += list(conditioning_warnings(joint_result.camera, joint_result.std_intrinsics, np.array(board_rvecs), corners))
+    depths = [v.depth_mm for v in result.views]
+    working = np.linspace(min(depths), max(depths), 5)
+    uncertainty = rig_uncertainty(rig, joint_result.frame_covariance, working) if joint_result is not None else None
     seconds = time.perf_counter() - start
     record = provenance(extra={"calibration": {"views": [v.name for v in result.views], "seconds": seconds}})
-    write_rig_json(result.rig, out, provenance_record=record)
+    folder = Path(report) if report is not None else default_report_dir(out)
     lines_path = out.with_name(out.stem + "-beam-lines.json")
-    write_rig_json(result.rig_beam_lines, lines_path, provenance_record=record)
+    summary = result.summary() | {"seconds": seconds, "out": str(out), "beam_lines": str(lines_path), "report": str(folder / "report.md"),
+                                  "warnings": warnings}  # fmt: skip
+    if joint_result is not None:
+        summary["joint"] = joint_result.summary()
+    if uncertainty is not None:
+        summary["uncertainty"] = uncertainty.as_dict()
+    calibration_block = {"index": summary.get("grid_index"), "joint": summary.get("joint"), "warnings": warnings}
+    _write_json(out, rig_document(rig, provenance_record=record, uncertainty=uncertainty, calibration=calibration_block))
+    _write_json(lines_path, rig_document(rig_lines, provenance_record=record, calibration=calibration_block))
     hle_error = None
     hle_dir = Path(hle) if hle is not None else None
     if hle_dir is not None:
         try:
-            write_hle_pair(result.rig, hle_dir / "camera_calibration.json", hle_dir / "laser_calibration.json")
+            write_hle_pair(rig, hle_dir / "camera_calibration.json", hle_dir / "laser_calibration.json")
         except ValueError as error:  # e.g. a symmetric centring: the rest is written
             hle_error = f"HLE pair not written: {error}"
-    folder = Path(report) if report is not None else default_report_dir(out)
-    summary = result.summary() | {"seconds": seconds, "out": str(out), "beam_lines": str(lines_path), "report": str(folder / "report.md")}
-    laser_report(folder, result, summary)
+    laser_report(folder, result, summary, joint=joint_result, uncertainty=uncertainty, warnings=warnings)
     return LaserRun(result=result, summary=summary, n_views=len(views), out=out, beam_lines=lines_path, report=folder / "report.md",
-                    seconds=seconds, hle=hle_dir if hle_error is None else None, hle_error=hle_error)  # fmt: skip
+                    seconds=seconds, hle=hle_dir if hle_error is None else None, hle_error=hle_error, warnings=tuple(warnings),
+                    joint=joint_result, uncertainty=uncertainty)  # fmt: skip
 
 
-def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str, Any]) -> None:
+def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str, Any], *, joint: JointCalibration | None = None,
+                 uncertainty: RigUncertainty | None = None, warnings: Sequence[str] = ()) -> None:  # fmt: skip
     """Write ``report.md``, ``laser.png`` (beam residuals, dot coverage, per-view RMS) and ``summary.json``."""
     import matplotlib
 
@@ -279,6 +385,28 @@ def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str
     ]  # fmt: skip
     for view, index, offset in zip(result.views, result.beam_index, result.offsets):
         lines.append(f"| {view.name} | {view.depth_mm:.2f} | {view.reprojection_rms_px:.4f} | {int((index >= 0).sum())} | {offset} |")
+    if result.index is not None:
+        lines += ["", "## Grid index", "", f"- {result.index.detail}"]
+    if joint is not None:
+        c, s = joint.camera, joint.std_intrinsics
+        q = joint.projector
+        lines += ["", "## Joint refinement (camera, every board pose, LPU, dots)", "",
+                  f"- {len(joint.board_views)} board views, {joint.n_corners} corners ({joint.n_corner_outliers} outliers), {joint.n_dots} dots "
+                  f"({joint.n_dot_outliers} outliers); noise σ corner {joint.sigma_corner_px:.3f} px, σ dot {joint.sigma_dot_px:.3f} px",
+                  f"- fx {c.fx_px:.3f} ± {s[0]:.3f}, fy {c.fy_px:.3f} ± {s[1]:.3f}, cx {c.cx_px:.3f} ± {s[2]:.3f}, cy {c.cy_px:.3f} ± {s[3]:.3f} px",
+                  f"- distortion {np.round(c.distortion, 5).tolist()} ± {np.round(s[4:], 5).tolist()}",
+                  f"- origin {np.round(q.origin_mm, 4).tolist()} mm ± {np.round(joint.std_lpu[:3], 4).tolist()}; α {q.beam_spacing_rad:.7f} ± {joint.std_lpu[6]:.1e} rad"]  # fmt: skip
+    if uncertainty is not None:
+        u = uncertainty
+        lines += ["", "## Uncertainty (1 σ, from the joint covariance)", "",
+                  f"- frame: fx ± {u.std_fx_px:.3f}, fy ± {u.std_fy_px:.3f}, cx ± {u.std_cx_px:.3f}, cy ± {u.std_cy_px:.3f} px",
+                  f"- beam direction std: median {np.nanmedian(u.beam_direction_std_deg):.4f}°, max {np.nanmax(u.beam_direction_std_deg):.4f}°; "
+                  f"origin std {u.beam_origin_std_mm:.4f} mm", "",
+                  "| depth mm | dots | expected triangulation RMS mm | after a rigid fit mm |", "|---|---|---|---|"]  # fmt: skip
+        for z, n, a, r in zip(u.depths_mm, u.n_beams, u.triangulation_mm, u.triangulation_rigid_mm):
+            lines.append(f"| {z:.1f} | {n} | {a:.4f} | {r:.4f} |")
+    if warnings:
+        lines += ["", "## Warnings", ""] + [f"- {w}" for w in warnings]
     lines += ["", "![beam residuals, dot coverage, per-view RMS](laser.png)", ""]
     (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")
     (folder / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")

@@ -72,3 +72,21 @@ def test_evaluate_calibration_of_the_truth_is_perfect(capsys):
     assert errors["origin_mm"] == 0 and errors["triangulation_rms_mm"] < 1e-9 and errors["n_beams_triangulated"] > 200
     assert main(["evaluate", "calibration", "--estimated", "hle", "--truth", "hle"]) == 0
     assert "beam direction error median" in capsys.readouterr().out
+
+
+def test_calibrate_camera_prints_the_conditioning_warning(tmp_path, capsys):
+    from pathlib import Path
+
+    images = sorted((Path(__file__).parents[1] / "data" / "opencv" / "charuco").glob("*.jpg"))
+    out = tmp_path / "camera.json"
+    flags = ["--board", "charuco", "--squares", "5x7", "--square-mm", "40", "--marker-mm", "20", "--dictionary", "DICT_6X6_250"]
+    assert main(["calibrate", "camera", *map(str, images), *flags, "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "warning: the views do not fix the focal length" in captured.err
+    assert "do not fix the focal length" in (tmp_path / "camera-report" / "report.md").read_text()
+
+
+def test_evaluate_calibration_reports_the_rigid_fit(capsys):
+    assert main(["evaluate", "calibration", "--estimated", "hle", "--truth", "hle", "--held-out-tilt-deg", "20", "--json"]) == 0
+    errors = json.loads(capsys.readouterr().out)
+    assert errors["triangulation_rigid_rms_mm"] < 1e-9 and errors["held_out_tilt_deg"] == 20

@@ -49,3 +49,9 @@ def test_rendered_view_is_detected_where_the_geometry_says(tmp_path):
     assert np.mean(distance < 1.5) > 0.97 and np.median(distance) < 0.6
     obs = observe_view(LaserView("view-000", board_image, laser_image), rig.camera, board)
     assert obs.reprojection_rms_px < 0.4 and abs(obs.depth_mm - 60.0) < 3.0
+
+
+def test_small_board_preset():
+    spec = calibration_preset("calib-hle-small")
+    assert spec.squares == (5, 8) and spec.margin_mm < 1 and spec.laser_depth_mm == (45.0, 85.0) and spec.camera_depth_mm == (40.0, 65.0)
+    assert "--squares" in spec.board_options() and "5x8" in spec.board_options()

@@ -14,7 +14,9 @@ Conventions (frames, pixels, beam indexing) are in ``docs/conventions.md``.
 from .boards import BOARD_KINDS, BoardDetection, BoardNotFound, BoardSpec, detect_board
 from .dots import DotDetection, detect_laser_dots
 from .grid import AXES, LatticeIndices, index_lattice
-from .intrinsics import INTRINSIC_NAMES, CalibrationError, CameraCalibration, calibrate_camera, calibrate_camera_from_images, coverage_map
+from .intrinsics import INTRINSIC_NAMES, CalibrationError, CameraCalibration, calibrate_camera, calibrate_camera_from_images, conditioning_warnings, coverage_map
+from .joint import BoardView, DotView, JointCalibration, refine_jointly
+from .uncertainty import RigUncertainty, rig_uncertainty
 from .lpu import (
     BeamLines,
     IndexHint,
@@ -38,7 +40,8 @@ __all__ = [
     "BOARD_KINDS", "BoardSpec", "BoardDetection", "BoardNotFound", "detect_board",
     "DotDetection", "detect_laser_dots",
     "AXES", "LatticeIndices", "index_lattice",
-    "INTRINSIC_NAMES", "CalibrationError", "CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map",
+    "INTRINSIC_NAMES", "CalibrationError", "CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map", "conditioning_warnings",
+    "BoardView", "DotView", "JointCalibration", "refine_jointly", "RigUncertainty", "rig_uncertainty",
     "LaserView", "IndexHint", "IndexResolution", "ViewObservation", "BeamLines", "ParametricFit", "LaserCalibration",
     "observe_view", "observe_points", "board_pose", "align_views", "fit_beam_lines", "common_origin", "fit_parametric",
     "calibrate_lpu", "calibrate_lpu_from_observations",

@@ -6,7 +6,8 @@ down), z = 0 on the printed surface, z into the board (right-handed). Lengths in
 ``uv_px`` in OpenCV pixel centres (``docs/conventions.md``).
 
 Only the OpenCV ≥ 4.7 ChArUco API is used (``cv2.aruco.CharucoBoard``, ``CharucoDetector.detectBoard``,
-``CharucoBoard.matchImagePoints``); checkerboards use ``cv2.findChessboardCornersSB``.
+``CharucoBoard.matchImagePoints``); checkerboards use ``cv2.findChessboardCornersSB``, falling back to ``cv2.findChessboardCorners``, both refined
+with ``cv2.cornerSubPix``.
 """
 
 from __future__ import annotations
@@ -152,11 +153,15 @@ class BoardDetection:
         The same corners in the board frame (mm, z = 0).
     ids : (M,) int array
         Corner ids (row-major from the board's top-left inner corner).
+    method : str
+        Which detector found them: ``"charuco"``, ``"sector"`` (``findChessboardCornersSB``) or ``"classic"``
+        (``findChessboardCorners``, the fallback); both checkerboard paths end with ``cornerSubPix``.
     """
 
     uv_px: np.ndarray
     xyz_board_mm: np.ndarray
     ids: np.ndarray
+    method: str = "charuco"
 
     @property
     def n_corners(self) -> int:
@@ -219,8 +224,21 @@ def detect_board(image: np.ndarray, board: BoardSpec, *, min_corners: int = 6, n
         return BoardDetection(uv_px=uv, xyz_board_mm=xyz, ids=ids)
     pattern = (board.squares[0] - 1, board.squares[1] - 1)
     found, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+    method = "sector"
     if not found or corners is None:
-        raise BoardNotFound(f"{name}: checkerboard with {pattern[0]}×{pattern[1]} inner corners not found")
-    uv = np.asarray(corners, dtype=float).reshape(-1, 2)
+        # the sector-based detector gives up on some strongly tilted or blurred views that the classic
+        # (quad-based) detector finds: try it before dropping the view
+        found, corners = cv2.findChessboardCorners(gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        method = "classic"
+    if not found or corners is None:
+        raise BoardNotFound(f"{name}: checkerboard with {pattern[0]}×{pattern[1]} inner corners not found (sector-based and classic detectors)")
+    uv = np.asarray(corners, dtype=np.float32).reshape(-1, 1, 2)
+    # refine with a window of a quarter of the smallest corner spacing seen in this image: a fixed large window
+    # (OpenCV's samples use 23 × 23 px) reaches the neighbouring corners in tilted views and moves them by pixels
+    gap = np.linalg.norm(uv[:, None, 0] - uv[None, :, 0], axis=-1)
+    np.fill_diagonal(gap, np.inf)
+    half = int(np.clip(round(0.25 * float(np.min(gap))), 2, 10))
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
+    uv = cv2.cornerSubPix(gray, uv, (half, half), (-1, -1), criteria).reshape(-1, 2).astype(float)
     ids = np.arange(len(uv))
-    return BoardDetection(uv_px=uv, xyz_board_mm=board.corner_xyz_mm(), ids=ids)
+    return BoardDetection(uv_px=uv, xyz_board_mm=board.corner_xyz_mm(), ids=ids, method=method)

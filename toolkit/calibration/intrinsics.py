@@ -17,7 +17,16 @@ from vocalgrid.toolkit.geometry import Camera
 
 from .boards import BoardDetection, BoardNotFound, BoardSpec, detect_board
 
-__all__ = ["CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map", "CalibrationError"]
+__all__ = ["CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map", "CalibrationError", "conditioning_warnings"]
+
+#: Warn when a focal length's standard deviation exceeds this fraction of it.
+MAX_FOCAL_STD_FRACTION = 0.005
+#: Warn when the principal point's standard deviation exceeds this (px).
+MAX_PRINCIPAL_POINT_STD_PX = 2.0
+#: Fewest views, and fewest views tilted by more than :data:`MIN_TILT_DEG`, before a warning.
+MIN_GOOD_VIEWS = 8
+MIN_TILTED_VIEWS = 4
+MIN_TILT_DEG = 15.0
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +64,10 @@ class CameraCalibration:
     rvecs, tvecs : (V, 3) float arrays
         Board pose per view (``R_cam_from_board`` as a Rodrigues vector, ``t_cam_from_board_mm``); NaN
         for views not kept.
+    warnings : tuple of str
+        What the views cannot fix and which views to add (:func:`conditioning_warnings`).
+    detections : tuple of BoardDetection or None
+        The detections used (one per view), for a later joint refinement.
     """
 
     camera: Camera
@@ -67,6 +80,8 @@ class CameraCalibration:
     coverage: np.ndarray
     rvecs: np.ndarray
     tvecs: np.ndarray
+    warnings: tuple[str, ...] = ()
+    detections: tuple[BoardDetection | None, ...] = ()
 
     def summary(self) -> dict[str, object]:
         """A JSON-friendly summary (numbers only)."""
@@ -81,7 +96,73 @@ class CameraCalibration:
             "views_kept": int(self.kept.sum()),
             "rejected": [n for n, k in zip(self.view_names, self.kept) if not k],
             "coverage_fraction": float(np.mean(self.coverage > 0)),
+            "detectors": sorted({d.method for d in self.detections if d is not None}),
+            "warnings": list(self.warnings),
         }
+
+
+def conditioning_warnings(
+    camera: Camera,
+    std_intrinsics: np.ndarray,
+    rvecs: np.ndarray,
+    uv_px: Sequence[np.ndarray],
+) -> tuple[str, ...]:
+    """What a set of board views cannot fix, and which views to add.
+
+    Parameters
+    ----------
+    camera : Camera
+        The calibrated camera.
+    std_intrinsics : (9,) array
+        Standard deviations of fx, fy, cx, cy, k1 … k3.
+    rvecs : (V, 3) array
+        Board rotations of the views used (Rodrigues).
+    uv_px : sequence of (M, 2) arrays
+        Corners of the views used.
+
+    Returns
+    -------
+    tuple of str
+        One sentence per problem (empty when the views are fine): focal-length std above
+        :data:`MAX_FOCAL_STD_FRACTION` of f, principal-point std above :data:`MAX_PRINCIPAL_POINT_STD_PX`, fewer
+        than :data:`MIN_GOOD_VIEWS` views or :data:`MIN_TILTED_VIEWS` views tilted by ≥ :data:`MIN_TILT_DEG`°,
+        image regions (thirds of the image) without corners.
+    """
+    out: list[str] = []
+    std = np.asarray(std_intrinsics, dtype=float)
+    rv = np.asarray(rvecs, dtype=float).reshape(-1, 3)
+    n = len(rv)
+    tilts = np.degrees(np.arccos(np.clip(np.abs([cv2.Rodrigues(r)[0][2, 2] for r in rv]), 0, 1))) if n else np.zeros(0)
+    n_tilted = int(np.sum(tilts >= MIN_TILT_DEG))
+    width, height = camera.image_size_px
+    names = (("top", "middle", "bottom"), ("left", "centre", "right"))
+    seen = np.zeros((3, 3), bool)
+    for uv in uv_px:
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        c = np.clip(((uv[:, 0] + 0.5) * 3 // width).astype(int), 0, 2)
+        r = np.clip(((uv[:, 1] + 0.5) * 3 // height).astype(int), 0, 2)
+        seen[r, c] = True
+    empty = [f"{names[0][r]}-{names[1][c]}" if (r, c) != (1, 1) else "centre" for r in range(3) for c in range(3) if not seen[r, c]]
+    advice = []
+    if n < MIN_GOOD_VIEWS:
+        advice.append(f"at least {MIN_GOOD_VIEWS} views (got {n})")
+    if n_tilted < MIN_TILTED_VIEWS:
+        advice.append(f"views with the board tilted by 20–40° about different axes (only {n_tilted} of {n} tilted by ≥ {MIN_TILT_DEG:g}°)")
+    if empty:
+        advice.append("views that put the board's corners into the image's " + ", ".join(empty) + " region" + ("s" if len(empty) > 1 else ""))
+    add = ("; add " + "; ".join(advice)) if advice else "; add views at other distances, tilts and image positions"
+    for name, value, s in (("fx", camera.fx_px, std[0]), ("fy", camera.fy_px, std[1])):
+        if not np.isfinite(s) or s > MAX_FOCAL_STD_FRACTION * value:
+            out.append(f"the views do not fix the focal length: {name} = {value:.1f} ± {s:.1f} px ({100 * s / value:.1f} %, more than "
+                       f"{100 * MAX_FOCAL_STD_FRACTION:g} %){add}")  # fmt: skip
+            break
+    for name, value, s in (("cx", camera.cx_px, std[2]), ("cy", camera.cy_px, std[3])):
+        if not np.isfinite(s) or s > MAX_PRINCIPAL_POINT_STD_PX:
+            out.append(f"the views do not fix the principal point: {name} = {value:.1f} ± {s:.1f} px (more than {MAX_PRINCIPAL_POINT_STD_PX:g} px){add}")
+            break
+    if not out and advice:
+        out.append("the calibration is fixed by few or similar views; " + add[2:])
+    return tuple(out)
 
 
 def coverage_map(uv_px: Sequence[np.ndarray], image_size_px: tuple[int, int], *, cell_px: int = 16) -> np.ndarray:
@@ -208,6 +289,9 @@ def calibrate_camera(
         coverage=coverage_map([detections[i].uv_px for i in kept_idx], image_size_px),
         rvecs=rv,
         tvecs=tv,
+        warnings=conditioning_warnings(camera, np.concatenate([std, np.full(9 - std.size, np.nan)]), rv[kept_idx],
+                                       [detections[i].uv_px for i in kept_idx]),  # fmt: skip
+        detections=tuple(detections),
     )
 
 

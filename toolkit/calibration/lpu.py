@@ -281,7 +281,7 @@ def board_pose(uv_px: np.ndarray, xyz_board_mm: np.ndarray, camera: Camera, *, n
     errors = np.asarray(errors, dtype=float).ravel()
     order = np.argsort(errors)
     rvec, tvec = rvecs[int(order[0])], tvecs[int(order[0])]
-    if n_solutions > 1 and errors[order[1]] < 1.5 * errors[order[0]] + 0.05:
+    if n_solutions > 1 and errors[order[1]] < 1.2 * errors[order[0]]:
         # a small or nearly fronto-parallel board seen from afar: two poses (mirrored tilts) fit the corners
         # about as well; a wrong plane would mislabel the dots, so the view is not used
         raise CalibrationError(

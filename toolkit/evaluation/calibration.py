@@ -14,7 +14,7 @@ import numpy as np
 from vocalgrid.toolkit.geometry import Camera, ParametricLaserProjector, Plane, Rig
 from vocalgrid.toolkit.geometry.triangulation import closest_points_between_lines
 
-__all__ = ["CalibrationErrors", "calibration_errors", "distortion_difference_px", "lines_common_point"]
+__all__ = ["CalibrationErrors", "calibration_errors", "distortion_difference_px", "lines_common_point", "rigid_fit_rms"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,11 @@ class CalibrationErrors:
     triangulation_max_mm : float
     held_out_depth_mm : float
     n_beams_triangulated : int
+    triangulation_rigid_rms_mm : float
+        RMS after the best rigid motion (rotation + translation) of the triangulated points onto the true ones:
+        what is left when a frame that is turned or shifted as a whole is forgiven (shape error).
+    held_out_tilt_deg : float
+        Tilt of the held-out plane about the camera x axis.
     """
 
     fx_px: float
@@ -54,6 +59,8 @@ class CalibrationErrors:
     triangulation_max_mm: float
     held_out_depth_mm: float
     n_beams_triangulated: int
+    triangulation_rigid_rms_mm: float = math.nan
+    held_out_tilt_deg: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -84,7 +91,21 @@ def lines_common_point(origins_mm: np.ndarray, directions: np.ndarray) -> np.nda
     return np.linalg.solve(projector.sum(axis=0), np.einsum("nij,nj->i", projector, origins_mm))
 
 
-def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float = 65.0) -> CalibrationErrors:
+def rigid_fit_rms(points: np.ndarray, reference: np.ndarray) -> float:
+    """RMS distance between ``reference`` and ``points`` after the best rigid motion of ``points`` (Kabsch)."""
+    ok = np.all(np.isfinite(points), axis=1) & np.all(np.isfinite(reference), axis=1)
+    p, q = points[ok], reference[ok]
+    if len(p) < 3:
+        return math.nan
+    pc, qc = p - p.mean(axis=0), q - q.mean(axis=0)
+    u, _, vt = np.linalg.svd(pc.T @ qc)
+    sign = np.sign(np.linalg.det(vt.T @ u.T))
+    R = vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
+    moved = pc @ R.T
+    return float(np.sqrt(np.mean(np.sum((moved - qc) ** 2, axis=1))))
+
+
+def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float = 65.0, held_out_tilt_deg: float = 0.0) -> CalibrationErrors:
     """Compare an estimated rig with the truth.
 
     Parameters
@@ -92,7 +113,9 @@ def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float =
     estimated, truth : Rig
         Same image size and grid shape.
     held_out_depth_mm : float
-        Depth of the fronto-parallel plane on which the true dots are triangulated with the estimated rig.
+        Depth (on the optical axis) of the plane on which the true dots are triangulated with the estimated rig.
+    held_out_tilt_deg : float
+        Tilt of that plane about the camera x axis (0: fronto-parallel).
 
     Raises
     ------
@@ -115,7 +138,9 @@ def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float =
         if isinstance(ep, ParametricLaserProjector) and isinstance(tp, ParametricLaserProjector)
         else math.nan
     )
-    hits = truth.beam_hits(Plane.at_depth(held_out_depth_mm))
+    tilt = math.radians(held_out_tilt_deg)
+    plane = Plane(point_mm=np.array([0.0, 0.0, held_out_depth_mm]), normal=np.array([0.0, -math.sin(tilt), math.cos(tilt)]))
+    hits = truth.beam_hits(plane)
     seen = hits.inside
     n = int(seen.sum())
     if n:
@@ -123,14 +148,16 @@ def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float =
         _, _, _, xyz = closest_points_between_lines(np.zeros_like(rays), rays, eo[seen], ed[seen])
         err = np.linalg.norm(xyz - hits.xyz_mm[seen], axis=1)
         tri_rms, tri_max = float(np.sqrt(np.nanmean(err**2))), float(np.nanmax(err))
+        tri_rigid = rigid_fit_rms(xyz, hits.xyz_mm[seen])
     else:
-        tri_rms = tri_max = math.nan
+        tri_rms = tri_max = tri_rigid = math.nan
     return CalibrationErrors(
         fx_px=ce.fx_px - ct.fx_px, fy_px=ce.fy_px - ct.fy_px, cx_px=ce.cx_px - ct.cx_px, cy_px=ce.cy_px - ct.cy_px,
         distortion_px=distortion_difference_px(ce, ct),
         beam_angle_deg_median=float(np.median(angle)), beam_angle_deg_max=float(np.max(angle)),
         origin_mm=float(np.linalg.norm(e_origin - t_origin)), beam_spacing_rad=float(alpha),
         triangulation_rms_mm=tri_rms, triangulation_max_mm=tri_max,
-        held_out_depth_mm=float(held_out_depth_mm), n_beams_triangulated=n,
+        held_out_depth_mm=float(held_out_depth_mm), n_beams_triangulated=n, triangulation_rigid_rms_mm=tri_rigid,
+        held_out_tilt_deg=float(held_out_tilt_deg),
     )
 
