@@ -72,9 +72,8 @@ def run_preview(args: argparse.Namespace) -> int:
 
 def run_convert_hle(args: argparse.Namespace) -> int:
     from vocalgrid.datasets import validate_sequence
-    from vocalgrid.datasets.hle_dataset import convert_hle, open_hle_dataset
-
     from vocalgrid.datasets._files import check_output_folder
+    from vocalgrid.datasets.hle_dataset import convert_hle, open_hle_dataset
 
     if not (np.isfinite(args.fps) and args.fps > 0):
         raise ValueError(f"--fps must be a positive frame rate, got {args.fps}")

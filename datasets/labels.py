@@ -34,7 +34,15 @@ from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
 from vocalgrid.toolkit.tracking import Tracks
 
-from ._files import FileFormatError, atomic_path, damaged_file_error, number_attr, parse_format_version, provenance, text_attr
+from ._files import (
+    FileFormatError,
+    atomic_path,
+    damaged_file_error,
+    number_attr,
+    parse_format_version,
+    provenance,
+    text_attr,
+)
 from .hle_export import hle_labels_document, write_hle_json
 from .rig_files import rig_from_dict, rig_to_dict
 from .sequence import LABEL_CODES

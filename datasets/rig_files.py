@@ -25,7 +25,14 @@ from vocalgrid.toolkit.geometry import (
 )
 from vocalgrid.toolkit.geometry.projector import GRID_SIDE_RANGE
 
-from ._files import FileFormatError, parse_format_version, provenance, read_json_object, write_json
+from ._files import (
+    FileFormatError,
+    damaged_file_error,
+    parse_format_version,
+    provenance,
+    read_json_object,
+    write_json,
+)
 
 __all__ = [
     "RIG_FORMAT",
@@ -444,7 +451,11 @@ def _read_mat_v5(path: Path) -> dict[str, Any] | None:
     except NotImplementedError:  # v7.3 (HDF5) files
         return None
     except Exception as error:  # scipy raises many types for garbage input
-        if path.read_bytes()[:8] == b"\x89HDF\r\n\x1a\n" or b"MATLAB 7.3" in path.read_bytes()[:128]:
+        try:
+            head = path.read_bytes()[:128]
+        except OSError as read_error:
+            raise FileFormatError(path, None, f"cannot be read ({read_error.strerror})") from None
+        if head[:8] == b"\x89HDF\r\n\x1a\n" or b"MATLAB 7.3" in head:
             return None
         raise FileFormatError(path, None, f"not a MATLAB .mat file ({type(error).__name__}: {error})") from None
     structs: dict[str, Any] = {name: None for name in raw if not name.startswith("__")}
@@ -468,15 +479,18 @@ def _read_mat_v73(path: Path) -> dict[str, Any]:
         raise FileFormatError(path, None, f"not a MATLAB .mat file ({error})") from None
     structs: dict[str, Any] = {}
     with handle:
-        for name in handle:
-            if name.startswith("#"):
-                continue
-            group = handle[name]
-            if name in ("cam", "lsr") and isinstance(group, h5py.Group):
-                # MATLAB writes column-major arrays, so h5py sees them transposed.
-                structs[name] = {key: np.array(group[key]).T for key in group if isinstance(group[key], h5py.Dataset)}
-            else:
-                structs[name] = None
+        try:
+            for name in handle:
+                if name.startswith("#"):
+                    continue
+                group = handle[name]
+                if name in ("cam", "lsr") and isinstance(group, h5py.Group):
+                    # MATLAB writes column-major arrays, so h5py sees them transposed.
+                    structs[name] = {key: np.array(group[key]).T for key in group if isinstance(group[key], h5py.Dataset)}
+                else:
+                    structs[name] = None
+        except (OSError, RuntimeError, KeyError) as error:  # damaged metadata or data
+            raise damaged_file_error(path, error) from None
     return structs
 
 

@@ -31,7 +31,15 @@ from typing import Any
 import numpy as np
 from vocalgrid.toolkit.geometry import Rig
 
-from ._files import FileFormatError, StagedFile, damaged_file_error, number_attr, parse_format_version, provenance, text_attr
+from ._files import (
+    FileFormatError,
+    StagedFile,
+    damaged_file_error,
+    number_attr,
+    parse_format_version,
+    provenance,
+    text_attr,
+)
 from .rig_files import rig_from_dict, rig_to_dict
 
 __all__ = [
@@ -54,6 +62,9 @@ SEQUENCE_FORMAT_VERSION = "1.1.0"
 LABEL_CODES: dict[str, int] = {"background": 0, "glottis": 1, "left_fold": 2, "right_fold": 3, "tissue": 4}
 
 _GZIP_LEVEL = 1
+
+#: Sane range of a sequence's frame count: 10⁶ frames is 250 s at 4000 fps (131 GB of 256 × 512 frames).
+MAX_FRAMES = 1_000_000
 
 
 @dataclass
@@ -132,8 +143,8 @@ class SequenceWriter:
         spec: dict[str, Any] | None = None,
     ) -> None:
         h5py = _h5py()
-        if n_frames < 1:
-            raise ValueError(f"n_frames must be at least 1, got {n_frames}")
+        if not 1 <= n_frames <= MAX_FRAMES:
+            raise ValueError(f"n_frames = {n_frames} is outside the sane range 1 … {MAX_FRAMES} frames of a sequence file")
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
         self.path = Path(path)

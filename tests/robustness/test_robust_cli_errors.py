@@ -8,7 +8,6 @@ import sys
 
 import pytest
 from conftest import damage_global_heap, make_sequence, one_line_error
-
 from vocalgrid.cli import rig as rig_cli
 from vocalgrid.datasets import FileFormatError
 
@@ -18,7 +17,7 @@ def test_an_unforeseen_exception_is_one_line_exit_1_and_debug_shows_it(cli, monk
         raise TypeError("unsupported operand")
 
     monkeypatch.setattr(rig_cli, "run_show", broken)
-    status, out, err = cli("rig", "show", "--rig", "hle")
+    status, _out, err = cli("rig", "show", "--rig", "hle")
     assert status == 1
     one_line_error(err, "internal error", "TypeError", "unsupported operand", "--debug")
     with pytest.raises(TypeError):
@@ -41,7 +40,7 @@ def test_the_installed_command_prints_no_traceback(tmp_path):
     make_sequence(path)
     damage_global_heap(path)
     result = subprocess.run([sys.executable, "-m", "vocalgrid.cli", "dataset", "preview", str(path), "--out", str(tmp_path / "p.png")],
-                            capture_output=True, text=True, timeout=120)
+                            capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 2
     one_line_error(result.stderr, str(path), "damaged")
 

@@ -11,8 +11,14 @@ import h5py
 import numpy as np
 import pytest
 from conftest import damage_global_heap, make_sequence, one_line_error, write_rig
-
-from vocalgrid.datasets import FileFormatError, SequenceFile, load_rig, read_sequence, validate_sequence, write_hle_pair
+from vocalgrid.datasets import (
+    FileFormatError,
+    SequenceFile,
+    load_rig,
+    read_sequence,
+    validate_sequence,
+    write_hle_pair,
+)
 from vocalgrid.datasets.labels import read_labels, write_labels
 from vocalgrid.toolkit.geometry import Camera, ParametricLaserProjector, hle_rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
@@ -85,11 +91,11 @@ def test_dataset_validate_goes_on_after_a_damaged_file(tmp_path, cli):
 
 def test_commands_that_read_a_damaged_sequence_print_one_line_and_exit_2(tmp_path, cli):
     path = damage_global_heap(make_sequence(tmp_path / "clip.h5", truth=True))
-    status, out, err = cli("dataset", "preview", path, "--out", tmp_path / "p.png")
+    status, _, err = cli("dataset", "preview", path, "--out", tmp_path / "p.png")
     assert status == 2
     one_line_error(err, str(path), "damaged")
     assert not (tmp_path / "p.png").exists()
-    status, out, err = cli("export", "hle", path, "--out", tmp_path / "hle-out")
+    status, _out, err = cli("export", "hle", path, "--out", tmp_path / "hle-out")
     assert status == 2
     one_line_error(err, str(path), "damaged")
 
@@ -194,3 +200,11 @@ def test_the_toolkit_objects_refuse_absurd_sizes_themselves():
     with pytest.raises(ValueError, match="grid_shape"):
         ParametricLaserProjector(grid_shape=(5000, 5000), origin_mm=p.origin_mm, R_cam_from_lpu=p.R_cam_from_lpu,
                                  beam_spacing_rad=1e-4, centring="hle", mirrored=True)
+
+
+def test_a_sequence_of_an_absurd_frame_count_is_refused_before_anything_is_written(tmp_path):
+    from vocalgrid.datasets import SequenceWriter
+
+    with pytest.raises(ValueError, match="n_frames = 100000000 is outside the sane range 1 … 1000000"):
+        SequenceWriter(tmp_path / "clip.h5", rig=hle_rig(), n_frames=100_000_000, fps=4000.0)
+    assert list(tmp_path.iterdir()) == []

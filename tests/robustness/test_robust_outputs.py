@@ -13,15 +13,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import make_sequence, one_line_error
-
-from vocalgrid.datasets import SequenceWriter, atomic_path, atomic_write
-from vocalgrid.datasets import _files
-from vocalgrid.datasets._files import OutputPathError, TEMP_PREFIX, check_output_file, check_output_folder, remove_stale_temporaries
+from test_robust_inputs import _labels
+from vocalgrid.datasets import SequenceWriter, _files, atomic_path, atomic_write
+from vocalgrid.datasets._files import (
+    TEMP_PREFIX,
+    OutputPathError,
+    check_output_file,
+    check_output_folder,
+    remove_stale_temporaries,
+)
 from vocalgrid.datasets.labels import write_labels
 from vocalgrid.toolkit.geometry import hle_rig
 from vocalgrid.workflows.pictures import write_png
-
-from test_robust_inputs import _labels
 
 # ----------------------------------------------------------------------------------- 3: --out that cannot be written
 
@@ -47,7 +50,7 @@ def test_rig_convert_out_that_is_a_folder_or_under_a_file(tmp_path, cli, a_file)
 
 
 def test_rig_convert_to_hle_refuses_an_existing_file_and_leaves_it(cli, a_file):
-    status, out, err = cli("rig", "convert", "--rig", "hle", "--to", "hle", "--out", a_file)
+    status, _out, err = cli("rig", "convert", "--rig", "hle", "--to", "hle", "--out", a_file)
     assert status == 2
     one_line_error(err, str(a_file), "is a file, not a folder")
     assert a_file.read_text() == "keep me"
@@ -79,11 +82,11 @@ def test_out_in_a_read_only_folder_is_refused_before_any_work(tmp_path, cli, mon
     folder = tmp_path / "read-only"
     _read_only(folder, monkeypatch)
     try:
-        status, out, err = cli("rig", "convert", "--rig", "hle", "--to", "rig", "--out", folder / "rig.json")
+        status, _, err = cli("rig", "convert", "--rig", "hle", "--to", "rig", "--out", folder / "rig.json")
         assert status == 2
         one_line_error(err, str(folder), "not writable")
         sequence = make_sequence(tmp_path / "clip.h5", truth=True)
-        status, out, err = cli("export", "bagls", sequence, "--out", folder)
+        status, _out, err = cli("export", "bagls", sequence, "--out", folder)
         assert status == 2
         one_line_error(err, str(folder), "not writable")
         with pytest.raises(OutputPathError, match="not writable"):
@@ -118,7 +121,7 @@ def test_os_errors_during_a_write_are_one_line_with_the_path(tmp_path, cli, monk
         raise OSError(errno.ENOSPC, "No space left on device", str(out))
 
     monkeypatch.setattr(_files.os, "fsync", full)
-    status, stdout, err = cli("rig", "convert", "--rig", "hle", "--to", "rig", "--out", out)
+    status, _, err = cli("rig", "convert", "--rig", "hle", "--to", "rig", "--out", out)
     assert status == 1
     one_line_error(err, str(out), "no space left")
     assert out.read_text() == "old" and not list(tmp_path.glob(f"{TEMP_PREFIX}*"))
@@ -127,7 +130,7 @@ def test_os_errors_during_a_write_are_one_line_with_the_path(tmp_path, cli, monk
         raise PermissionError(errno.EACCES, "Permission denied", str(out))
 
     monkeypatch.setattr(_files.os, "fsync", denied)
-    status, stdout, err = cli("rig", "convert", "--rig", "hle", "--to", "rig", "--out", out)
+    status, _stdout, err = cli("rig", "convert", "--rig", "hle", "--to", "rig", "--out", out)
     assert status == 2
     one_line_error(err, str(out), "permission denied")
     assert out.read_text() == "old"
@@ -156,7 +159,7 @@ def test_dataset_preview_out_without_a_picture_suffix(tmp_path, cli, name):
 
 
 def test_rig_show_plot_without_a_suffix(tmp_path, cli):
-    status, stdout, err = cli("rig", "show", "--rig", "hle", "--plot", tmp_path / "grid")
+    status, _stdout, err = cli("rig", "show", "--rig", "hle", "--plot", tmp_path / "grid")
     assert status == 2
     one_line_error(err, str(tmp_path / "grid"), "suffix")
     with pytest.raises(OutputPathError, match="suffix"):
@@ -185,22 +188,24 @@ def test_temporaries_keep_the_suffix_but_no_glob_of_the_folder_sees_them(tmp_pat
 def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     target = tmp_path / "x.json"
     target.write_text("old")
+    with pytest.raises(RuntimeError), atomic_write(target) as handle:
+        handle.write("half")
+        raise RuntimeError("writer died")
+    def dies_half_way(tmp: Path) -> None:
+        tmp.write_text("half")
+        raise RuntimeError("died")
+
     with pytest.raises(RuntimeError):
-        with atomic_write(target) as handle:
-            handle.write("half")
-            raise RuntimeError("writer died")
-    with pytest.raises(RuntimeError):
-        atomic_path(target, lambda tmp: (tmp.write_text("half"), (_ for _ in ()).throw(RuntimeError("died"))))
+        atomic_path(target, dies_half_way)
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
     with pytest.raises(OutputPathError, match="produced no file"):
         atomic_path(target, lambda tmp: None)
     assert target.read_text() == "old"
     rig = hle_rig()
-    with pytest.raises(ValueError):
-        with SequenceWriter(tmp_path / "clip.h5", rig=rig, n_frames=2, fps=4000.0) as writer:
-            writer.write_frame(0, np.zeros(rig.camera.image_shape, np.uint8))
-            raise ValueError("stop")
+    with pytest.raises(ValueError), SequenceWriter(tmp_path / "clip.h5", rig=rig, n_frames=2, fps=4000.0) as writer:
+        writer.write_frame(0, np.zeros(rig.camera.image_shape, np.uint8))
+        raise ValueError("stop")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
 
 
@@ -225,7 +230,7 @@ def test_a_killed_writers_temporary_is_removed_by_the_next_write_and_never_valid
     legacy.write_bytes(b"half")
     old = time.time() - 2 * _files.LEGACY_STALE_AFTER_S
     os.utime(legacy, (old, old))
-    status, out, err = cli("dataset", "validate", tmp_path)
+    status, out, _err = cli("dataset", "validate", tmp_path)
     assert status == 0, out
     assert out.splitlines() == [f"ok       {tmp_path / 'good.h5'}", "1 of 1 file(s) valid"]
     make_sequence(tmp_path / "next.h5")  # any later write into the folder cleans up
@@ -250,7 +255,7 @@ def test_a_sequence_being_written_is_invisible_to_validate(tmp_path, cli):
     rig = hle_rig()
     writer = SequenceWriter(tmp_path / "clip.h5", rig=rig, n_frames=1, fps=4000.0)
     try:
-        status, out, err = cli("dataset", "validate", tmp_path)
+        status, out, _err = cli("dataset", "validate", tmp_path)
         assert status == 1 and "no sequence files in this folder" in out
         writer.write_frame(0, np.zeros(rig.camera.image_shape, np.uint8))
     finally:

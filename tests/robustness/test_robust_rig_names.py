@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import pytest
 from conftest import one_line_error, write_rig
-
 from vocalgrid.datasets import FileFormatError, load_rig
 from vocalgrid.datasets.rig_files import resolve_rig_argument
 from vocalgrid.toolkit.geometry import hle_rig
@@ -56,7 +55,7 @@ def test_export_hle_out_hle_then_rig_hle(here, cli):
 
 def test_a_file_path_is_read_and_described_as_that_file(here, cli):
     path = write_rig(here / "my.rig.json")
-    status, out, err = cli("rig", "show", "--rig", "my.rig.json")
+    status, out, _err = cli("rig", "show", "--rig", "my.rig.json")
     assert status == 0 and out.startswith("rig from my.rig.json")
     assert load_rig("./my.rig.json").grid_shape == hle_rig().grid_shape
     (here / "myrig").write_text(path.read_text())  # a bare name that is no preset: a file without a suffix
