@@ -87,7 +87,10 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: not reached yet (CF: 92 labelled, smoothness 0.88; DD: global offset left ambiguous)", strict=False)
+@pytest.mark.xfail(reason="issue 11: not reached yet (CF: 92 labelled, smoothness 0.88; DD: global offset left ambiguous). "
+                   "The rig as given puts no in-grid offset of a clean 67-dot CF patch on its epipolar lines (constant "
+                   "miss of about 18 px), and a bounded image similarity fitted per patch runs into its bounds and fits "
+                   "many offsets equally, so it does not identify the offset", strict=False)
 @pytest.mark.parametrize("name", NAMES)
 def test_real_frame_targets(rig, name):
     result = label_video(frame(name)[None], rig)
