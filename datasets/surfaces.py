@@ -1,7 +1,7 @@
 """Reconstruction files: ``surfaces.h5``, per-frame meshes (OBJ / PLY / STL / GLB through trimesh) and the
 measurement CSV. The runner that writes them is :mod:`vocalgrid.workflows.reconstruct`.
 
-``surfaces.h5`` (``vocalgrid.surfaces``, version 1.0.0), one entry per video frame (none dropped):
+``surfaces.h5`` (``vocalgrid.surfaces``, version 1.1.0), one entry per video frame (none dropped):
 
 =============================== ====================== ==================================================
 name                            shape, type            meaning
@@ -17,12 +17,18 @@ name                            shape, type            meaning
 ``<fold>/control_net_vf_mm``    (F, n_v, n_u, 3)       control net, vocal-fold frame
 ``<fold>/fitted``, ``n_points`` (F,)                   per-fold flag, points used
 ``<fold>/rms_residual_mm``      (F,)                   RMS point-to-surface residual of the fit
+``<fold>/dot_distance_mm``      (F, V) float32         per vertex: distance to the nearest of the fold's
+                                                       triangulated dots (mm); NaN where not fitted (1.1)
+``<fold>/seen``                 (F, V) bool            per vertex: the camera sees it (unoccluded, in the
+                                                       image, on the folds' visible region) (1.1)
 ``points/beam_xyz_mm``          (F, X, Y, 3) float64   the triangulated dots that were fitted (NaN = none)
 =============================== ====================== ==================================================
 
 ``<fold>`` is ``left`` (x > 0 in the vocal-fold frame) or ``right``. Each fold group's attributes hold
 the knot vectors, the net and mesh sizes, the A–P range and the template profile. Root attributes:
-``format``, ``format_version``, ``fps``, ``provenance`` (JSON) and ``options`` (JSON).
+``format``, ``format_version``, ``fps``, ``provenance`` (JSON), ``options`` (JSON) and, from 1.1,
+``dot_spacing_mm`` (median dot spacing: within about one of it from a dot a vertex is measured). Version
+1.1.0 only adds the confidence datasets; readers of 1.0 files get None for them.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from vocalgrid.toolkit.reconstruction import SIDES, FitOptions, Measurements, SurfaceReconstruction
+from vocalgrid.toolkit.reconstruction import SIDES, FitOptions, Measurements, SurfaceReconstruction, VertexConfidence
 
 from ._files import FileFormatError, atomic_path, atomic_write, parse_format_version, provenance
 
@@ -51,7 +57,7 @@ __all__ = [
 ]
 
 SURFACES_FORMAT = "vocalgrid.surfaces"
-SURFACES_VERSION = "1.0.0"
+SURFACES_VERSION = "1.1.0"
 #: Mesh file kinds :func:`write_meshes` writes (through trimesh).
 MESH_KINDS = ("obj", "ply", "stl", "glb")
 
@@ -73,8 +79,11 @@ def write_surfaces(
     fps: float,
     options: FitOptions,
     record: dict[str, Any] | None = None,
+    confidence: VertexConfidence | None = None,
 ) -> Path:
-    """Write ``surfaces.h5`` (layout in the module docstring) atomically; returns the path."""
+    """Write ``surfaces.h5`` (layout in the module docstring) atomically; returns the path.
+
+    Without ``confidence`` the per-vertex confidence datasets are left out (as in a 1.0 file)."""
     h5py = _h5py()
     frames = reconstruction.frames
 
@@ -85,6 +94,8 @@ def write_surfaces(
             f.attrs["fps"] = float(fps)
             f.attrs["provenance"] = json.dumps(record or provenance(), default=str)
             f.attrs["options"] = json.dumps(_options_dict(options))
+            if confidence is not None:
+                f.attrs["dot_spacing_mm"] = float(confidence.dot_spacing_mm)
             f["frame_index"] = np.arange(reconstruction.n_frames, dtype=np.int64)
             f["fitted"] = reconstruction.fitted
             f["frame/R_cam_from_vf"] = frames.R_cam_from_vf
@@ -101,6 +112,10 @@ def write_surfaces(
                 g["fitted"] = fit.fitted
                 g["n_points"] = fit.n_points
                 g["rms_residual_mm"] = fit.rms_residual_mm
+                if confidence is not None:
+                    shape = (1,) + vertices.shape[1:2]
+                    g.create_dataset("dot_distance_mm", data=confidence.dot_distance_mm[name].astype(np.float32), chunks=shape, compression="gzip", compression_opts=4)
+                    g.create_dataset("seen", data=confidence.seen[name], chunks=shape, compression="gzip", compression_opts=4)
                 model = fit.model
                 g.attrs["side"] = model.side
                 g.attrs["knots_u"] = model.knots_u
@@ -127,7 +142,9 @@ def _options_dict(options: FitOptions) -> dict[str, Any]:
 
 @dataclass(frozen=True, eq=False)
 class SurfacesFile:
-    """The contents of a ``surfaces.h5`` (arrays as described in the module docstring)."""
+    """The contents of a ``surfaces.h5`` (arrays as described in the module docstring).
+
+    ``dot_distance_mm`` and ``seen`` (per fold, (F, V)) are None for 1.0 files, which have no confidence."""
 
     path: Path
     fps: float
@@ -141,6 +158,9 @@ class SurfacesFile:
     ap_range_mm: dict[str, tuple[float, float]]
     profile: dict[str, dict[str, float]]
     beam_xyz_mm: np.ndarray
+    dot_distance_mm: dict[str, np.ndarray] | None = None
+    seen: dict[str, np.ndarray] | None = None
+    dot_spacing_mm: float = float("nan")
 
     @property
     def n_frames(self) -> int:
@@ -188,7 +208,24 @@ def read_surfaces(path: os.PathLike[str] | str) -> SurfacesFile:
             ap_range_mm={n: tuple(float(v) for v in f[n].attrs["ap_range_mm"]) for n in SIDES},
             profile={n: json.loads(f[n].attrs["profile"]) for n in SIDES},
             beam_xyz_mm=np.asarray(f["points/beam_xyz_mm"]),
+            dot_distance_mm=_confidence(f, path, "dot_distance_mm", n_frames),
+            seen=_confidence(f, path, "seen", n_frames),
+            dot_spacing_mm=float(f.attrs.get("dot_spacing_mm", float("nan"))),
         )
+
+
+def _confidence(f, path: Path, name: str, n_frames: int) -> dict[str, np.ndarray] | None:
+    """A per-vertex confidence dataset of both folds, or None when the file has none (1.0)."""
+    if not all(f"{n}/{name}" in f for n in SIDES):
+        return None
+    out = {}
+    for n in SIDES:
+        data = np.asarray(f[f"{n}/{name}"])
+        expected = f[f"{n}/vertices"].shape[:2]
+        if data.shape != expected:
+            raise FileFormatError(path, f"{n}/{name}", f"has shape {data.shape}, the vertices {expected}")
+        out[n] = data
+    return out
 
 
 def write_meshes(folder: os.PathLike[str] | str, reconstruction: SurfaceReconstruction, frames: list[int], *, kind: str = "obj") -> list[Path]:

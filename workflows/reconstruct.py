@@ -185,7 +185,7 @@ def reconstruct(
     surfaces, measurements, poi = result.surfaces, result.measurements, result.points_of_interest
     extra = {"source": str(source), "labels": str(labels)}
     record = provenance(extra={**extra, "command_line": command_line} if command_line else extra)
-    paths = [write_surfaces(out / "surfaces.h5", surfaces, beam_xyz_mm=result.beam_xyz_mm, fps=inputs["fps"], options=options, record=record)]
+    paths = [write_surfaces(out / "surfaces.h5", surfaces, beam_xyz_mm=result.beam_xyz_mm, fps=inputs["fps"], options=options, record=record, confidence=result.confidence)]
     paths.append(write_measurements_csv(out / "measurements.csv", measurements, fps=inputs["fps"], fitted=surfaces.fitted))
     summary = {
         "format": "vocalgrid.reconstruction_summary",
@@ -208,5 +208,5 @@ def reconstruct(
     if pictures:
         from .surface_pictures import write_pictures
 
-        paths.extend(write_pictures(out, surfaces, measurements, render_frames=render_frames, fps=inputs["fps"]))
+        paths.extend(write_pictures(out, surfaces, measurements, render_frames=render_frames, fps=inputs["fps"], confidence=result.confidence))
     return ReconstructResult(result, paths)

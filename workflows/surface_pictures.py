@@ -1,6 +1,10 @@
 """Pictures of a reconstruction: off-screen renders of the fold surfaces (PNG per frame, GIF of a cycle) with
 pyvista, and plots of the measurements with matplotlib (Agg).
 
+With a per-vertex confidence the renders say what is measured: full colour where the camera sees the surface
+within one dot spacing of a triangulated dot, paler where it is seen but farther from every dot (carried by
+the glottal contour, the outline and the shape model), palest where the camera does not see it at all.
+
 If VTK cannot render off-screen (no OpenGL context on a headless machine), the renders fall back to
 matplotlib's 3-D axes and a warning is logged; the files and their sizes are the same.
 """
@@ -16,16 +20,33 @@ from vocalgrid.toolkit.reconstruction import Measurements, SurfaceReconstruction
 
 from .pictures import write_gif, write_png
 
-__all__ = ["RENDER_SIZE_PX", "plot_measurements", "render_surfaces", "write_pictures"]
+__all__ = ["FADE_LEVELS", "RENDER_SIZE_PX", "fade_strength", "plot_measurements", "render_surfaces", "vertex_colours", "write_pictures"]
 
 logger = logging.getLogger(__name__)
 
 #: (width, height) of the surface renders, px.
 RENDER_SIZE_PX = (640, 480)
 _COLOURS = {"left": (0.85, 0.45, 0.40), "right": (0.40, 0.55, 0.85)}
+#: What the fold colour is faded towards, and how much colour is kept: measured, seen only, not seen.
+_FADE_TO = np.array([0.93, 0.93, 0.93])
+FADE_LEVELS = {"measured": 1.0, "seen": 0.5, "unseen": 0.15}
 
 
-def _render_pyvista(meshes: list[tuple[str, np.ndarray, np.ndarray]], size: tuple[int, int]) -> np.ndarray:
+def vertex_colours(name: str, n_vertices: int, strength: np.ndarray | None = None) -> np.ndarray:
+    """(V, 3) RGB in [0, 1]: the fold's colour, faded towards light grey where ``strength`` (V,) is below 1."""
+    base = np.asarray(_COLOURS.get(name, (0.7, 0.7, 0.7)), dtype=float)
+    keep = np.ones(n_vertices) if strength is None else np.clip(np.asarray(strength, dtype=float), 0.0, 1.0)
+    return keep[:, None] * base + (1.0 - keep[:, None]) * _FADE_TO
+
+
+def fade_strength(confidence, name: str, f: int) -> np.ndarray:
+    """Per-vertex colour strength of fold ``name`` in frame ``f`` from a :class:`VertexConfidence` (see ``FADE_LEVELS``)."""
+    seen = confidence.seen[name][f]
+    measured = confidence.measured(name)[f]
+    return np.where(measured, FADE_LEVELS["measured"], np.where(seen, FADE_LEVELS["seen"], FADE_LEVELS["unseen"]))
+
+
+def _render_pyvista(meshes: list[tuple], size: tuple[int, int]) -> np.ndarray:
     import pyvista as pv
 
     pv.OFF_SCREEN = True
@@ -33,10 +54,12 @@ def _render_pyvista(meshes: list[tuple[str, np.ndarray, np.ndarray]], size: tupl
     try:
         plotter.set_background("white")
         centre = []
-        for name, vertices, faces in meshes:
+        for name, vertices, faces, *strength in meshes:
             cells = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64).ravel()
             mesh = pv.PolyData(vertices.astype(float), cells)
-            plotter.add_mesh(mesh, color=_COLOURS.get(name, (0.7, 0.7, 0.7)), smooth_shading=True, specular=0.3)
+            colours = vertex_colours(name, len(vertices), strength[0] if strength else None)
+            mesh.point_data["colour"] = (255 * colours).astype(np.uint8)
+            plotter.add_mesh(mesh, scalars="colour", rgb=True, smooth_shading=True, specular=0.3)
             centre.append(vertices.mean(axis=0))
         focus = np.mean(centre, axis=0)
         # The camera's own view: from the camera centre (origin) towards the folds, image "up" = −y.
@@ -51,7 +74,7 @@ def _render_pyvista(meshes: list[tuple[str, np.ndarray, np.ndarray]], size: tupl
     return np.asarray(image)[..., :3]
 
 
-def _render_matplotlib(meshes: list[tuple[str, np.ndarray, np.ndarray]], size: tuple[int, int]) -> np.ndarray:
+def _render_matplotlib(meshes: list[tuple], size: tuple[int, int]) -> np.ndarray:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -62,8 +85,13 @@ def _render_matplotlib(meshes: list[tuple[str, np.ndarray, np.ndarray]], size: t
     figure = Figure(figsize=(size[0] / dpi, size[1] / dpi), dpi=dpi)
     canvas = FigureCanvasAgg(figure)
     axes = figure.add_subplot(projection="3d")
-    for name, vertices, faces in meshes:
-        axes.plot_trisurf(vertices[:, 0], -vertices[:, 1], -vertices[:, 2], triangles=faces, color=_COLOURS.get(name), linewidth=0)
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    for name, vertices, faces, *strength in meshes:
+        shown = vertices * np.array([1.0, -1.0, -1.0])
+        colours = vertex_colours(name, len(vertices), strength[0] if strength else None)[faces].mean(axis=1)
+        axes.add_collection3d(Poly3DCollection(shown[faces], facecolors=colours, linewidths=0))
+        axes.auto_scale_xyz(shown[:, 0], shown[:, 1], shown[:, 2])
     axes.set_xlabel("x (mm)")
     axes.set_ylabel("−y (mm)")
     axes.set_zlabel("−z (mm)")
@@ -71,8 +99,10 @@ def _render_matplotlib(meshes: list[tuple[str, np.ndarray, np.ndarray]], size: t
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def render_surfaces(meshes: list[tuple[str, np.ndarray, np.ndarray]], *, size: tuple[int, int] = RENDER_SIZE_PX) -> np.ndarray:
-    """Render fold meshes ``[(name, vertices_mm (V, 3) camera frame, faces (T, 3))]`` as seen by the camera.
+def render_surfaces(meshes: list[tuple], *, size: tuple[int, int] = RENDER_SIZE_PX) -> np.ndarray:
+    """Render fold meshes ``[(name, vertices_mm (V, 3) camera frame, faces (T, 3)[, strength (V,)])]`` as seen by the camera.
+
+    ``strength`` (optional, 0–1 per vertex) fades the fold's colour towards light grey (see :func:`fade_strength`).
 
     Returns
     -------
@@ -91,8 +121,10 @@ def render_surfaces(meshes: list[tuple[str, np.ndarray, np.ndarray]], *, size: t
     return image.astype(np.uint8)
 
 
-def _frame_meshes(reconstruction: SurfaceReconstruction, vertices: dict[str, np.ndarray], f: int):
-    return [(name, vertices[name][f], reconstruction.folds[name].model.faces) for name in vertices]
+def _frame_meshes(reconstruction: SurfaceReconstruction, vertices: dict[str, np.ndarray], f: int, confidence=None):
+    if confidence is None:
+        return [(name, vertices[name][f], reconstruction.folds[name].model.faces) for name in vertices]
+    return [(name, vertices[name][f], reconstruction.folds[name].model.faces, fade_strength(confidence, name, f)) for name in vertices]
 
 
 def plot_measurements(path: Path, measurements: Measurements, *, fps: float, fitted: np.ndarray) -> Path:
@@ -142,8 +174,12 @@ def write_pictures(
     fps: float,
     size: tuple[int, int] = RENDER_SIZE_PX,
     max_cycle_frames: int = 48,
+    confidence=None,
 ) -> list[Path]:
-    """``render_NNNNN.png`` per frame in ``render_frames`` (fitted ones), ``cycle.gif`` and ``measurements.png``."""
+    """``render_NNNNN.png`` per frame in ``render_frames`` (fitted ones), ``cycle.gif`` and ``measurements.png``.
+
+    With ``confidence`` (a :class:`vocalgrid.toolkit.reconstruction.VertexConfidence`) the renders are
+    faded where the surface is extrapolated (see the module docstring)."""
 
     out_dir = Path(out_dir)
     written: list[Path] = []
@@ -155,7 +191,7 @@ def write_pictures(
             logger.warning("frame %d is not fitted; no render", f)
             continue
         path = out_dir / f"render_{f:05d}.png"
-        write_png(path, render_surfaces(_frame_meshes(reconstruction, vertices, f), size=size))
+        write_png(path, render_surfaces(_frame_meshes(reconstruction, vertices, f, confidence), size=size))
         written.append(path)
     fitted = np.flatnonzero(reconstruction.fitted)
     if len(fitted):
@@ -163,7 +199,7 @@ def write_pictures(
         period = int(round(fps / f0)) if np.isfinite(f0) and f0 > 0 else max_cycle_frames
         count = max(2, min(period, max_cycle_frames, len(fitted)))
         chosen = fitted[:count]
-        images = [render_surfaces(_frame_meshes(reconstruction, vertices, int(f)), size=size) for f in chosen]
+        images = [render_surfaces(_frame_meshes(reconstruction, vertices, int(f), confidence), size=size) for f in chosen]
         written.append(write_gif(out_dir / "cycle.gif", images, duration_ms=40))
     written.append(plot_measurements(out_dir / "measurements.png", measurements, fps=fps, fitted=reconstruction.fitted))
     return written

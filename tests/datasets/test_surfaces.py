@@ -87,3 +87,21 @@ def test_meshes_read_back_with_both_folds_in_every_format(tmp_path, reconstructi
 def test_unknown_mesh_kind_is_refused(tmp_path, reconstruction):
     with pytest.raises(ValueError, match="mesh kind"):
         write_meshes(tmp_path, reconstruction[0], [5], kind="fbx")
+
+
+def test_confidence_layer_round_trips_and_old_files_have_none(tmp_path, reconstruction):
+    from vocalgrid.toolkit.reconstruction import vertex_confidence
+
+    rec, points, _ = reconstruction
+    camera = hle_rig().camera
+    confidence = vertex_confidence(rec, points, camera)
+    write_surfaces(tmp_path / "new.h5", rec, beam_xyz_mm=points.reshape(16, -1, 1, 3), fps=4000.0, options=FitOptions(), confidence=confidence)
+    back = read_surfaces(tmp_path / "new.h5")
+    for name in ("left", "right"):
+        assert back.seen[name].dtype == bool and back.seen[name].shape == (16, rec.folds[name].model.n_vertices)
+        np.testing.assert_allclose(back.dot_distance_mm[name], confidence.dot_distance_mm[name], atol=1e-5)
+        assert np.isnan(back.dot_distance_mm[name][4]).all() and not back.seen[name][4].any()
+    assert back.dot_spacing_mm == pytest.approx(confidence.dot_spacing_mm)
+    write_surfaces(tmp_path / "old.h5", rec, beam_xyz_mm=points.reshape(16, -1, 1, 3), fps=4000.0, options=FitOptions())
+    old = read_surfaces(tmp_path / "old.h5")
+    assert old.seen is None and old.dot_distance_mm is None

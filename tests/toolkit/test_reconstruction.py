@@ -202,3 +202,83 @@ def test_glottal_edges_from_a_known_opening(camera):
     np.testing.assert_allclose(left_x[0, inner], 0.4, atol=2 * half_pixel)
     np.testing.assert_allclose(right_x[0, inner], -0.4, atol=2 * half_pixel)
     assert np.isnan(left_x[0, np.abs(bin_y) > 3.5]).all()
+
+
+def test_glottal_edge_slopes_are_the_viewing_rays(camera):
+    """Each edge's line x = x_edge + slope·z passes through the camera centre (it is the edge pixel's ray)."""
+    from vocalgrid.toolkit.reconstruction import FoldFrames, glottal_edges
+
+    R = Rotation.from_euler("y", 8.0, degrees=True).as_matrix() @ np.diag([1.0, -1.0, -1.0])  # oblique view
+    origin = np.array([0.0, 0.0, 50.0])
+    frames = FoldFrames(R_cam_from_vf=R[None], origin_mm=origin[None], valid=np.array([True]))
+    rows, cols = np.mgrid[0 : camera.height_px, 0 : camera.width_px]
+    rays = camera.unproject(np.stack([cols.ravel(), rows.ravel()], axis=-1).astype(float))
+    normal = R[:, 2]
+    xyz_vf = (rays * ((origin @ normal) / (rays @ normal))[:, None] - origin) @ R
+    mask = ((np.abs(xyz_vf[:, 0]) <= 0.4) & (np.abs(xyz_vf[:, 1]) <= 3.0)).reshape(1, camera.height_px, camera.width_px)
+    bin_y, left_x, right_x, left_slope, right_slope = glottal_edges(mask, frames, camera, bin_mm=0.5, with_slopes=True)
+    centre_vf = (-origin) @ R  # the camera centre in the vocal-fold frame
+    inner = np.abs(bin_y) < 2.5
+    for x, slope in ((left_x, left_slope), (right_x, right_slope)):
+        assert np.isfinite(slope[0, inner]).all() and np.abs(slope[0, inner]).max() > 0.05  # oblique: not vertical
+        np.testing.assert_allclose(x[0, inner] + slope[0, inner] * centre_vf[2], centre_vf[0], atol=0.3)
+
+
+def test_fold_regions_find_the_bright_fold_between_dots():
+    import cv2
+    from vocalgrid.toolkit.reconstruction import fold_regions
+
+    image = np.full((120, 100), 45, np.uint8)
+    image[20:100, 15:85] = 110  # the fold plateau
+    image[20:100, 49:51] = 10  # a glottis slit
+    dots = np.array([[c, r] for r in range(30, 95, 8) for c in range(22, 80, 8) if not 46 <= c <= 53], float)
+    for c, r in dots:
+        cv2.circle(image, (int(c), int(r)), 2, 255, -1)
+    video = np.stack([image, np.full_like(image, 45)])  # the second frame has no contrast
+    regions = fold_regions(video, np.stack([dots, dots]))
+    truth = np.zeros_like(image, bool)
+    truth[20:100, 15:85] = True
+    truth[20:100, 49:51] = False
+    assert (regions[0] & truth).sum() / (regions[0] | truth).sum() > 0.9
+    assert not regions[1].any()
+
+
+def test_outline_reaches_beyond_the_dots(camera):
+    """A template sized with the fold outline covers the outline's A–P range and lateral extent."""
+    from vocalgrid.toolkit.reconstruction import build_template
+
+    rng = np.random.default_rng(1)
+    x, y = np.meshgrid(np.linspace(0.5, 4.0, 8), np.linspace(-4.0, 4.0, 12))
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=-1)[None] + rng.normal(0, 0.01, (1, x.size, 3))
+    plain = build_template(points, +1, FitOptions(), spacing_mm=0.7)
+    # outline rays from a camera 50 mm above, through the border of a larger fold (|y| ≤ 7, x ≤ 6)
+    border_y = np.linspace(-7, 7, 80)
+    border = np.concatenate([np.stack([np.full(80, 6.0), border_y], -1), np.stack([np.linspace(0.5, 6, 40), np.full(40, 7.0)], -1),
+                             np.stack([np.linspace(0.5, 6, 40), np.full(40, -7.0)], -1)])
+    targets = np.concatenate([border, np.zeros((len(border), 1))], axis=-1)
+    centre = np.tile([0.0, 0.0, 50.0], (len(targets), 1))
+    rays = targets - centre
+    sized = build_template(points, +1, FitOptions(), spacing_mm=0.7, outline_rays_vf=(centre, rays / np.linalg.norm(rays, axis=1, keepdims=True)))
+    assert plain.ap_range_mm[0] > -5.0 and plain.ap_range_mm[1] < 5.0
+    assert sized.ap_range_mm[0] < -6.8 and sized.ap_range_mm[1] > 6.8
+    assert sized.medial_offset_mm + sized.profile.depth_mm > 5.9 > plain.medial_offset_mm + plain.profile.depth_mm
+
+
+def test_vertex_confidence_marks_the_dots_and_what_the_camera_sees(camera):
+    from vocalgrid.toolkit.reconstruction import vertex_confidence
+
+    data = synthetic_folds(camera, n_frames=4, rng=3)
+    rec = fit_sequence(data.points_xyz_mm, camera, fps=4000.0, midline_uv_px=data.midline_uv_px)
+    confidence = vertex_confidence(rec, data.points_xyz_mm, camera)
+    for name, fit in rec.folds.items():
+        seen, distance = confidence.seen[name], confidence.dot_distance_mm[name]
+        assert seen.shape == distance.shape == (4, fit.model.n_vertices)
+        vf = rec.vertices_vf_mm(name)
+        top = vf[..., 2] > vf[..., 2].max() - 0.05  # the flat superior surface faces the camera
+        inferior = vf[..., 2] < vf[..., 2].min() + 0.5  # the underside never does
+        assert seen[top].mean() > 0.9 and not seen[inferior].any()
+        assert np.nanmin(distance) < 0.1 and confidence.measured(name).any()
+    # a visible region that excludes everything leaves nothing seen
+    nothing = np.zeros((4,) + camera.image_shape, bool)
+    nothing[:, 0, 0] = True
+    assert not any(vertex_confidence(rec, data.points_xyz_mm, camera, fold_mask=nothing).seen[n].any() for n in rec.folds)

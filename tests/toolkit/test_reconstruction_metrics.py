@@ -78,3 +78,27 @@ def test_measurement_errors_wrap_phases():
     assert errors["a_mm"] == pytest.approx(0.25)
     assert errors["p_rad"] == pytest.approx(2 * np.pi - 6.2)
     assert "only_pred" not in errors
+
+
+def test_visible_surface_errors_of_a_plane_offset_by_a_known_distance():
+    from vocalgrid.toolkit.evaluation.reconstruction import visible_surface_errors
+
+    camera = hle_rig().camera
+    height, width = camera.image_shape
+    rows, cols = np.mgrid[0:height, 0:width]
+    rays = camera.unproject(np.stack([cols.ravel(), rows.ravel()], axis=-1).astype(float))
+    xyz = rays * (50.0 / rays[:, 2:3])
+    fold = ((np.abs(xyz[:, 0]) < 2.0) & (np.abs(xyz[:, 1]) < 3.0)).reshape(height, width)
+    gap = ((np.abs(xyz[:, 0] - 2.1) < 0.1) & (np.abs(xyz[:, 1]) < 3.0)).reshape(height, width)
+    labels = np.where(fold, 2, np.where(gap, 1, 0))
+    depth = np.where(fold, 50.0, np.nan)
+    vertices, faces = _sheet(n=40, z=50.2)
+    dots = camera.project(np.array([[0.0, 0.0, 50.0], [0.5, 0.5, 50.0]]))
+    errors = visible_surface_errors(vertices, faces, depth, labels, 2, camera.unproject, glottis_code=1, dots_uv_px=dots)
+    assert errors.distance_mm.size == fold.sum()
+    np.testing.assert_allclose(errors.distance_mm, 0.2, atol=1e-9)
+    summary = errors.summary()
+    assert summary["mean_mm"] == pytest.approx(0.2) and summary["medial_band"]["n"] > 0
+    # the band is the strip next to the gap; far pixels are most of the plane
+    assert errors.medial_band.sum() < 0.2 * fold.sum()
+    assert 0.5 < summary["far_from_dots"]["fraction"] < 1.0

@@ -121,12 +121,12 @@ class FitOptions:
     template_weight: float = 0.01
     temporal_weight: float = 0.05
     iterations: int = 3
-    huber_mm: float = 0.1
+    huber_mm: float = 0.3
     outlier_distance_mm: float = 1.5
     min_points: int = 12
     frame_window_s: float = 0.01
     threads: int = 2
-    edge_weight: float = 0.3
+    edge_weight: float = 1.0
     edge_silhouette: bool = True
 
     def __post_init__(self) -> None:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from vocalgrid.toolkit.geometry import Rig
 
+from .confidence import VertexConfidence, vertex_confidence
 from .fitting import SIDES, FitOptions, SurfaceReconstruction, fit_sequence
 from .measurements import Measurements, PointsOfInterest, default_points_of_interest, measure
 from .outline import fold_regions
@@ -52,6 +53,10 @@ class Reconstruction:
         The triangulated dots that were fitted (NaN = none).
     fit_seconds : float
         Wall-clock time of the surface fit.
+    confidence : VertexConfidence or None
+        Per vertex: distance to the nearest dot, seen by the camera.
+    fold_mask : (F, H, W) bool array or None
+        The folds' visible region found in the video (None without frames).
     """
 
     surfaces: SurfaceReconstruction
@@ -59,6 +64,8 @@ class Reconstruction:
     points_of_interest: PointsOfInterest
     beam_xyz_mm: np.ndarray
     fit_seconds: float
+    confidence: VertexConfidence | None = None
+    fold_mask: np.ndarray | None = None
 
 
 def reconstruct_labels(
@@ -118,4 +125,5 @@ def reconstruct_labels(
     fit_seconds = time.perf_counter() - start
     poi = default_points_of_interest(surfaces)
     measurements = measure({n: surfaces.vertices_vf_mm(n) for n in SIDES}, poi, fps)
-    return Reconstruction(surfaces, measurements, poi, xyz, fit_seconds)
+    confidence = vertex_confidence(surfaces, xyz.reshape(n_frames, -1, 3), rig.camera, fold_mask=fold_mask)
+    return Reconstruction(surfaces, measurements, poi, xyz, fit_seconds, confidence, fold_mask)

@@ -1,0 +1,135 @@
+"""What of a fitted surface is measured: per vertex, the distance to the nearest triangulated dot and whether
+the camera sees it.
+
+- ``dot_distance_mm`` (F, V): distance (mm) from each vertex to the nearest of its fold's triangulated dots in
+  that frame (the points the fit used: those on the fold's side of the midline). Within about one dot
+  spacing the surface is measured by the laser grid; beyond, it is carried by the glottal contour, the
+  visible outline, smoothness and the M5 shape.
+- ``seen`` (F, V): the vertex faces the camera unoccluded by either fitted fold (depth test against a depth
+  buffer of both meshes), projects into the image and, where the folds' visible outline is known, onto it.
+  What is not seen (the inferior and lateral walls, the parts under the larynx wall) is the model's
+  extrapolation, never evidence.
+
+NaN / False where a fold is not fitted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.ndimage import minimum_filter
+from scipy.spatial import cKDTree
+from vocalgrid.toolkit.geometry import Camera
+
+from .fitting import SIDES, SurfaceReconstruction
+
+__all__ = ["VertexConfidence", "vertex_confidence"]
+
+#: Slack (mm) of the depth test: a vertex no deeper than the front surface plus this is seen.
+_DEPTH_SLACK_MM = 0.2
+#: The visible outline is grown by this many pixels before the test (its border is uncertain).
+_OUTLINE_GROW_PX = 2
+
+
+@dataclass(frozen=True, eq=False)
+class VertexConfidence:
+    """Per-vertex confidence of both folds (see the module docstring).
+
+    Attributes
+    ----------
+    dot_distance_mm : dict of str to ndarray of shape (F, V)
+    seen : dict of str to ndarray of bool, shape (F, V)
+    dot_spacing_mm : float
+        Median distance between neighbouring dots of the sequence (mm): the scale of ``dot_distance_mm``.
+    """
+
+    dot_distance_mm: dict[str, np.ndarray]
+    seen: dict[str, np.ndarray]
+    dot_spacing_mm: float
+
+    def measured(self, name: str) -> np.ndarray:
+        """(F, V) bool: seen and within one dot spacing of a dot."""
+        with np.errstate(invalid="ignore"):
+            return self.seen[name] & (self.dot_distance_mm[name] <= self.dot_spacing_mm)
+
+
+def _dot_spacing_mm(points: np.ndarray) -> float:
+    spacings = []
+    for f in np.linspace(0, len(points) - 1, min(5, len(points))).astype(int):
+        finite = points[f][np.all(np.isfinite(points[f]), axis=1)]
+        if len(finite) >= 2:
+            distance, _ = cKDTree(finite).query(finite, k=2)
+            spacings.append(np.median(distance[:, 1]))
+    return float(np.median(spacings)) if spacings else float("nan")
+
+
+def vertex_confidence(
+    reconstruction: SurfaceReconstruction,
+    points_xyz_mm: np.ndarray,
+    camera: Camera,
+    *,
+    fold_mask: np.ndarray | None = None,
+) -> VertexConfidence:
+    """Distance to the nearest dot and camera visibility of every vertex of both fitted folds.
+
+    Parameters
+    ----------
+    reconstruction : SurfaceReconstruction
+    points_xyz_mm : ndarray of shape (F, N, 3)
+        The triangulated dots that were fitted, camera frame (NaN = none).
+    camera : Camera
+    fold_mask : ndarray of bool, shape (F, H, W), optional
+        The folds' visible region (:func:`.outline.fold_regions`); a frame that is all False does not restrict.
+    """
+    points = np.asarray(points_xyz_mm, dtype=float)
+    n_frames = reconstruction.n_frames
+    if points.shape[0] != n_frames or points.shape[-1] != 3:
+        raise ValueError(f"points_xyz_mm must have shape ({n_frames}, N, 3), got {points.shape}")
+    points = points.reshape(n_frames, -1, 3)
+    frames = reconstruction.frames
+    safe_R = np.where(frames.valid[:, None, None], frames.R_cam_from_vf, np.eye(3))
+    safe_origin = np.where(frames.valid[:, None], frames.origin_mm, 0.0)
+    points_vf = np.einsum("fji,fnj->fni", safe_R, points - safe_origin[:, None, :])
+    lateral = points_vf[..., 0]
+    vertices = {name: reconstruction.vertices_mm(name) for name in SIDES}
+    faces = {name: reconstruction.folds[name].model.faces for name in SIDES}
+    distance = {name: np.full(vertices[name].shape[:2], np.nan, np.float32) for name in SIDES}
+    seen = {name: np.zeros(vertices[name].shape[:2], bool) for name in SIDES}
+    height, width = camera.image_shape
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * _OUTLINE_GROW_PX + 1,) * 2)
+    for f in range(n_frames):
+        fitted = [name for name in SIDES if reconstruction.folds[name].fitted[f]]
+        if not fitted:
+            continue
+        finite = np.all(np.isfinite(points[f]), axis=1)
+        for name in fitted:
+            mine = points[f][finite & (SIDES[name] * lateral[f] > 0)]
+            if len(mine):
+                distance[name][f], _ = cKDTree(mine).query(vertices[name][f])
+        # Depth buffer of both fitted folds: vertices and triangle centres splatted, then a 3 × 3 minimum.
+        samples = np.concatenate([np.concatenate([vertices[n][f], vertices[n][f][faces[n]].mean(axis=1)]) for n in fitted])
+        uv = camera.project(samples)
+        col, row = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+        inside = np.isfinite(col) & np.isfinite(row) & (col >= 0) & (col < width) & (row >= 0) & (row < height) & (samples[:, 2] > 0)
+        buffer = np.full((height, width), np.inf)
+        np.minimum.at(buffer, (row[inside].astype(int), col[inside].astype(int)), samples[inside, 2])
+        buffer = minimum_filter(buffer, size=3)
+        region = None
+        if fold_mask is not None and fold_mask[f].any():
+            region = cv2.dilate(fold_mask[f].astype(np.uint8), grow).astype(bool)
+        for name in fitted:
+            v = vertices[name][f]
+            count = len(v)
+            vc, vr, vin = col[:count], row[:count], inside[:count]
+            skip = count + len(faces[name])  # this fold's vertices and triangle centres
+            col, row, inside = col[skip:], row[skip:], inside[skip:]
+            ok = vin.copy()
+            r, c = vr[vin].astype(int), vc[vin].astype(int)
+            test = v[vin, 2] <= buffer[r, c] + _DEPTH_SLACK_MM
+            if region is not None:
+                test &= region[r, c]
+            ok[vin] = test
+            seen[name][f] = ok
+    return VertexConfidence(dot_distance_mm=distance, seen=seen, dot_spacing_mm=_dot_spacing_mm(points))
