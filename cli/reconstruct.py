@@ -44,6 +44,8 @@ def _net(text: str) -> tuple[int, int]:
         n_v, n_u = (int(part) for part in text.lower().split("x"))
     except ValueError:
         raise ValueError(f"--net must look like 8x16 (A-P x profile), got {text!r}") from None
+    if not (4 <= n_v <= 64 and 4 <= n_u <= 64):
+        raise ValueError(f"--net {text}: each size must lie in 4 … 64 control points (cubic B-splines; default 8x16)")
     return n_v, n_u
 
 
@@ -82,9 +84,13 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         "measurements": {k: v for k, v in result.measurements.summary.items() if "ap50" in k or "minus" in k or k == "f0_hz"},
         "written": [str(p) for p in result.paths if p.parent.name != "meshes"],
     }
+    status = 0 if report["fitted"] else 1
+    if not report["fitted"]:
+        print(f"vocalgrid reconstruct: error: no frame of {args.source} could be fitted (fewer than --min-points "
+              f"{options.min_points} dots per fold in every frame); the files written mark every frame unfitted", file=sys.stderr)
     if args.json:
         print_json(report)
-        return 0
+        return status
     print(f"fitted {report['fitted']} / {report['frames']} frames in {result.fit_seconds:.2f} s ({report['fit_frames_per_s']:.0f} frames/s)")
     if report["unfitted_frames"]:
         print(f"not fitted (marked, kept in place): {report['unfitted_frames'][:20]}{' ...' if len(report['unfitted_frames']) > 20 else ''}")
@@ -98,4 +104,4 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     print(f"  F0 {summary.get('f0_hz', float('nan')):.1f} Hz, left-right lateral phase {summary.get('left_minus_right_lateral_phase_rad', float('nan')):.3f} rad")
     n_meshes = sum(1 for p in result.paths if p.parent.name == "meshes")
     print("wrote " + ", ".join(report["written"]) + (f" and {n_meshes} meshes in {args.out}/meshes" if n_meshes else ""))
-    return 0
+    return status

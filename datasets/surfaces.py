@@ -42,9 +42,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from vocalgrid.toolkit.reconstruction import SIDES, FitOptions, Measurements, SurfaceReconstruction, VertexConfidence
+from vocalgrid.toolkit.reconstruction import (
+    SIDES,
+    FitOptions,
+    Measurements,
+    SurfaceReconstruction,
+    VertexConfidence,
+)
 
-from ._files import FileFormatError, atomic_path, atomic_write, parse_format_version, provenance
+from ._files import (
+    FileFormatError,
+    atomic_path,
+    atomic_write,
+    damaged_file_error,
+    number_attr,
+    parse_format_version,
+    provenance,
+    text_attr,
+)
 
 __all__ = [
     "MESH_KINDS",
@@ -183,35 +198,55 @@ def read_surfaces(path: os.PathLike[str] | str) -> SurfacesFile:
         f = h5py.File(path, "r")
     except OSError as error:
         raise FileFormatError(path, None, f"not a readable HDF5 file: {error}") from None
-    with f:
-        fmt = f.attrs.get("format")
-        if fmt != SURFACES_FORMAT:
-            raise FileFormatError(path, "format", f"expected {SURFACES_FORMAT!r}, got {fmt!r}")
-        parse_format_version(path, f.attrs.get("format_version"), supported_major=1)
-        for name in ("frame_index", "fitted", "frame/R_cam_from_vf", "frame/origin_mm", "points/beam_xyz_mm") + tuple(f"{n}/vertices" for n in SIDES):
-            if name not in f:
-                raise FileFormatError(path, name, "missing")
-        n_frames = len(f["frame_index"])
-        for name in SIDES:
-            if f[f"{name}/vertices"].shape[0] != n_frames:
-                raise FileFormatError(path, f"{name}/vertices", f"has {f[f'{name}/vertices'].shape[0]} frames, frame_index {n_frames}")
-        return SurfacesFile(
-            path=path,
-            fps=float(f.attrs["fps"]),
-            frame_index=np.asarray(f["frame_index"]),
-            fitted=np.asarray(f["fitted"]),
-            R_cam_from_vf=np.asarray(f["frame/R_cam_from_vf"]),
-            origin_mm=np.asarray(f["frame/origin_mm"]),
-            vertices_mm={n: np.asarray(f[f"{n}/vertices"]) for n in SIDES},
-            faces={n: np.asarray(f[f"{n}/faces"]) for n in SIDES},
-            fold_fitted={n: np.asarray(f[f"{n}/fitted"]) for n in SIDES},
-            ap_range_mm={n: tuple(float(v) for v in f[n].attrs["ap_range_mm"]) for n in SIDES},
-            profile={n: json.loads(f[n].attrs["profile"]) for n in SIDES},
-            beam_xyz_mm=np.asarray(f["points/beam_xyz_mm"]),
-            dot_distance_mm=_confidence(f, path, "dot_distance_mm", n_frames),
-            seen=_confidence(f, path, "seen", n_frames),
-            dot_spacing_mm=float(f.attrs.get("dot_spacing_mm", float("nan"))),
-        )
+    try:
+        with f:
+            return _read_surfaces(f, path)
+    except FileFormatError:
+        raise
+    except (OSError, RuntimeError, KeyError) as error:
+        raise damaged_file_error(path, error) from None
+    except (TypeError, ValueError, AttributeError) as error:
+        raise FileFormatError(path, None, f"unexpected content ({error})") from None
+
+
+def _read_surfaces(f, path: Path) -> SurfacesFile:
+    fmt = text_attr(f.attrs.get("format"))
+    if fmt != SURFACES_FORMAT:
+        raise FileFormatError(path, "format", f"expected {SURFACES_FORMAT!r}, got {fmt!r}")
+    parse_format_version(path, text_attr(f.attrs.get("format_version")), supported_major=1)
+    fps = number_attr(f.attrs.get("fps"))
+    if fps is None or not (np.isfinite(fps) and fps > 0):
+        raise FileFormatError(path, "fps", f"must be one positive frame rate (Hz), got {f.attrs.get('fps')!r}")
+    for name in ("frame_index", "fitted", "frame/R_cam_from_vf", "frame/origin_mm", "points/beam_xyz_mm") + tuple(f"{n}/vertices" for n in SIDES):
+        if name not in f:
+            raise FileFormatError(path, name, "missing")
+    n_frames = len(f["frame_index"])
+    for name in SIDES:
+        if f[f"{name}/vertices"].shape[0] != n_frames:
+            raise FileFormatError(path, f"{name}/vertices", f"has {f[f'{name}/vertices'].shape[0]} frames, frame_index {n_frames}")
+    profile = {}
+    for n in SIDES:
+        try:
+            profile[n] = json.loads(text_attr(f[n].attrs["profile"]))
+        except (KeyError, TypeError, json.JSONDecodeError) as error:
+            raise FileFormatError(path, f"{n}.attrs.profile", f"not a JSON profile ({error})") from None
+    return SurfacesFile(
+        path=path,
+        fps=float(fps),
+        frame_index=np.asarray(f["frame_index"]),
+        fitted=np.asarray(f["fitted"]),
+        R_cam_from_vf=np.asarray(f["frame/R_cam_from_vf"]),
+        origin_mm=np.asarray(f["frame/origin_mm"]),
+        vertices_mm={n: np.asarray(f[f"{n}/vertices"]) for n in SIDES},
+        faces={n: np.asarray(f[f"{n}/faces"]) for n in SIDES},
+        fold_fitted={n: np.asarray(f[f"{n}/fitted"]) for n in SIDES},
+        ap_range_mm={n: tuple(float(v) for v in f[n].attrs["ap_range_mm"]) for n in SIDES},
+        profile=profile,
+        beam_xyz_mm=np.asarray(f["points/beam_xyz_mm"]),
+        dot_distance_mm=_confidence(f, path, "dot_distance_mm", n_frames),
+        seen=_confidence(f, path, "seen", n_frames),
+        dot_spacing_mm=float(f.attrs.get("dot_spacing_mm", float("nan"))),
+    )
 
 
 def _confidence(f, path: Path, name: str, n_frames: int) -> dict[str, np.ndarray] | None:

@@ -13,18 +13,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from vocalgrid.datasets._files import FileFormatError, provenance, write_json
+from vocalgrid.datasets._files import (
+    FileFormatError,
+    check_output_folder,
+    damaged_file_error,
+    provenance,
+    write_json,
+)
 from vocalgrid.datasets.hle_dataset import read_manual_labels, rig_beside
 from vocalgrid.datasets.labels import LABELS_FORMAT, read_labels
 from vocalgrid.datasets.rig_files import DEFAULT_IMAGE_SIZE_PX
 from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
-from vocalgrid.datasets.surfaces import write_measurements_csv, write_meshes, write_surfaces
+from vocalgrid.datasets.surfaces import MESH_KINDS, write_measurements_csv, write_meshes, write_surfaces
 from vocalgrid.datasets.video import open_video
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.reconstruction import FitOptions, Reconstruction, reconstruct_labels
 from vocalgrid.toolkit.tracking import label_video
 
-__all__ = ["DEFAULT_FPS", "ReconstructResult", "load_inputs", "reconstruct"]
+__all__ = ["DEFAULT_FPS", "OUTPUT_PATTERNS", "ReconstructResult", "load_inputs", "reconstruct", "remove_previous_outputs"]
 
 logger = logging.getLogger(__name__)
 
@@ -72,6 +78,8 @@ def _labels_file_kind(path: Path) -> str:
                 fmt = handle.attrs.get("format")
         except OSError as error:
             raise FileFormatError(path, None, f"not a readable HDF5 file: {error}") from None
+        except (RuntimeError, KeyError) as error:
+            raise damaged_file_error(path, error) from None
         fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
         return "labels" if fmt == LABELS_FORMAT else "sequence"
     return "video"
@@ -138,6 +146,20 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
     return out
 
 
+#: What :func:`reconstruct` writes into its folder (a new run first removes these, so no stale render, GIF
+#: or mesh of an earlier run is left beside the new results; nothing else in the folder is touched).
+OUTPUT_PATTERNS = ("surfaces.h5", "measurements.csv", "summary.json", "measurements.png", "cycle.gif", "render_*.png",
+                   *(f"meshes/[0-9]*.{kind}" for kind in MESH_KINDS))
+
+
+def remove_previous_outputs(folder: Path) -> list[Path]:
+    """Remove the files an earlier :func:`reconstruct` run wrote into ``folder`` (:data:`OUTPUT_PATTERNS`)."""
+    removed = [path for pattern in OUTPUT_PATTERNS for path in folder.glob(pattern) if path.is_file()]
+    for path in removed:
+        path.unlink()
+    return removed
+
+
 def reconstruct(
     source: os.PathLike[str] | str,
     out_dir: os.PathLike[str] | str,
@@ -174,10 +196,16 @@ def reconstruct(
         ``progress(stage, fraction)``.
     """
     options = options or FitOptions()
+    if meshes is not None and meshes not in MESH_KINDS:
+        raise ValueError(f"mesh kind must be one of {', '.join(MESH_KINDS)}, got {meshes!r}")
+    out = check_output_folder(out_dir)
     inputs = load_inputs(source, labels=labels, rig=rig)
     rig_used: Rig = inputs["rig"]
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    n_frames = len(inputs["beam_uv_px"])
+    bad = [f for f in render_frames or () if not 0 <= f < n_frames]
+    if bad:
+        raise ValueError(f"frames to render {bad} lie outside the recording's frames 0 … {n_frames - 1}")
+    remove_previous_outputs(out)
     result = reconstruct_labels(
         inputs["beam_uv_px"], rig_used, fps=inputs["fps"], midline_uv_px=inputs["midline_uv_px"],
         glottis_mask=inputs["glottis_mask"], frames=inputs.get("frames"), options=options, progress=progress,
