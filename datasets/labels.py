@@ -36,6 +36,7 @@ from vocalgrid.toolkit.tracking import Tracks
 
 from ._files import (
     FileFormatError,
+    StagedFile,
     atomic_path,
     damaged_file_error,
     number_attr,
@@ -47,7 +48,7 @@ from .hle_export import hle_labels_document, write_hle_json
 from .rig_files import rig_from_dict, rig_to_dict
 from .sequence import LABEL_CODES
 
-__all__ = ["LABELS_FORMAT", "LABELS_FORMAT_VERSION", "Labels", "write_labels", "read_labels", "hle_document", "write_hle_labels"]
+__all__ = ["LABELS_FORMAT", "LABELS_FORMAT_VERSION", "Labels", "LabelsWriter", "write_labels", "read_labels", "hle_document", "write_hle_labels"]
 
 LABELS_FORMAT = "vocalgrid.labels"
 LABELS_FORMAT_VERSION = "1.0.0"
@@ -123,6 +124,115 @@ def write_labels(
 
     atomic_path(path, write)
     return path
+
+
+class LabelsWriter:
+    """Write our HDF5 labels file chunk by chunk (bounded memory for any length), atomically.
+
+    The datasets are allocated for ``n_frames`` at creation; :meth:`segmentation` and :meth:`tracks` fill
+    frame ranges in any order (the :class:`vocalgrid.toolkit.tracking.LabelSink` interface), and
+    :meth:`close` writes the video-wide fields and renames the file into place. The layout is that of
+    :func:`write_labels` (module docstring). Leaving the context by an exception leaves no file.
+    """
+
+    _CHUNK_FRAMES = 64
+
+    def __init__(self, path: os.PathLike[str] | str, *, rig: Rig, n_frames: int, method: str, fps: float | None = None,
+                 provenance_record: dict[str, Any] | None = None) -> None:
+        import h5py
+
+        if n_frames < 1:
+            raise ValueError(f"n_frames must be at least 1, got {n_frames}")
+        self.path = Path(path)
+        self._staged = StagedFile(self.path)  # refuses a path that cannot be written, before any work
+        self._done = False
+        self.rig = rig
+        self.n_frames = int(n_frames)
+        height, width = rig.camera.image_shape
+        nx, ny = rig.grid_shape
+        try:
+            # a chunk cache of a few chunks per dataset (tracks arrive in blocks that need not align with them; a
+            # larger cache would keep every chunk of a long file)
+            self._file = h5py.File(self._staged.path, "w", rdcc_nbytes=4 * 2**20, rdcc_nslots=1009)
+            f = self._file
+            f.attrs["format"] = LABELS_FORMAT
+            f.attrs["format_version"] = LABELS_FORMAT_VERSION
+            f.attrs["provenance"] = json.dumps(provenance_record if provenance_record is not None else provenance())
+            f.attrs["method"] = method
+            if fps is not None:
+                f.attrs["fps"] = float(fps)
+            f.create_group("rig").attrs["json"] = json.dumps(rig_to_dict(rig, provenance_record={}))
+            options = {"compression": "gzip", "compression_opts": 1}
+            block = min(self._CHUNK_FRAMES, self.n_frames)
+            for name, tail, dtype, fill in (
+                ("beam_uv_px", (2,), np.float64, np.nan), ("beam_xyz_mm", (3,), np.float64, np.nan),
+                ("beam_visible", (), bool, False), ("beam_residual_px", (), np.float64, np.nan), ("beam_gap_mm", (), np.float64, np.nan),
+            ):
+                f.create_dataset(name, (self.n_frames, nx, ny, *tail), dtype, chunks=(block, nx, ny, *tail), fillvalue=fill, **options)
+            labels = f.create_dataset("labels", (self.n_frames, height, width), np.uint8, chunks=(1, height, width), **options)
+            for name in ("background", "glottis"):
+                labels.attrs[name] = LABEL_CODES[name]
+            f.create_dataset("glottal_area_px", (self.n_frames,), np.float64, fillvalue=np.nan)
+            f.create_dataset("glottal_midline_px", (self.n_frames, 2, 2), np.float64, fillvalue=np.nan)
+        except BaseException:
+            self.abort()
+            raise
+
+    def segmentation(self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray) -> None:
+        """Glottis masks (n, H, W) bool, area (n,) and midline (n, 2, 2) of frames ``start … start + n − 1``."""
+        end = start + len(masks)
+        f = self._file
+        f["labels"][start:end] = np.asarray(masks, dtype=np.uint8) * np.uint8(LABEL_CODES["glottis"])
+        f["glottal_area_px"][start:end] = area_px
+        f["glottal_midline_px"][start:end] = midline_px
+
+    def tracks(self, start: int, tracks: Tracks) -> None:
+        """Tracks of frames ``start … start + tracks.n_frames − 1``."""
+        if tracks.grid_shape != self.rig.grid_shape:
+            raise ValueError(f"tracks are for a {tracks.grid_shape} grid but the rig has {self.rig.grid_shape}")
+        end = start + tracks.n_frames
+        f = self._file
+        f["beam_uv_px"][start:end] = tracks.uv_px
+        f["beam_xyz_mm"][start:end] = tracks.xyz_mm
+        f["beam_visible"][start:end] = tracks.valid
+        f["beam_residual_px"][start:end] = tracks.residual_px
+        f["beam_gap_mm"][start:end] = tracks.gap_mm
+
+    def close(self, *, start_frame: int, roi_mask: np.ndarray, threshold: float, closed_frame: int) -> Path:
+        """Write the video-wide fields and move the file into place; returns its path."""
+        if self._done:
+            return self.path
+        try:
+            f = self._file
+            roi = np.asarray(roi_mask, dtype=bool)
+            if roi.shape != self.rig.camera.image_shape:
+                raise ValueError(f"roi_mask is {roi.shape} but the rig's image is {self.rig.camera.image_shape}")
+            f.attrs["start_frame"] = int(start_frame)
+            f.create_dataset("roi_mask", data=roi)
+            f.attrs["glottis_threshold"] = float(threshold)
+            f.attrs["closed_frame"] = int(closed_frame)
+            f.close()
+        except BaseException:
+            self.abort()
+            raise
+        self._done = True
+        return self._staged.commit()
+
+    def abort(self) -> None:
+        """Drop the temporary file; nothing appears under the final name."""
+        self._done = True
+        try:
+            if getattr(self, "_file", None) is not None:
+                self._file.close()
+        finally:
+            self._staged.discard()
+
+    def __enter__(self) -> LabelsWriter:
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if kind is not None or not self._done:
+            self.abort()
 
 
 def read_labels(path: os.PathLike[str] | str) -> Labels:

@@ -1,14 +1,20 @@
 """Read a video for labelling: our sequence ``.h5``, an ``.avi`` / ``.mp4`` (any container OpenCV reads), a
 folder of PNG frames (sorted by name) or a single image file (``.png``, ``.jpg``, ``.tif``, ``.bmp``: a
-one-frame video). Frames come back as monochrome ``(F, H, W)`` uint8 arrays."""
+one-frame video). Frames come back as monochrome ``(F, H, W)`` uint8 arrays.
+
+``open_video(path)`` reads the whole video into memory; ``open_video(path, lazy=True)`` returns a
+:class:`FrameSource` in ``Video.frames`` instead: ``len()``, ``shape``, indexing (``frames[i]``,
+``frames[a:b]``) and :meth:`FrameSource.iter_chunks` read frames on demand, so a long recording is never
+held whole (``np.asarray(source)`` still gives the whole array where a caller wants it)."""
 
 from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 import cv2
 import numpy as np
@@ -16,7 +22,7 @@ from vocalgrid.toolkit.geometry import Rig
 
 from ._files import FileFormatError
 
-__all__ = ["Video", "open_video", "read_video", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES"]
+__all__ = ["Video", "FrameSource", "open_video", "read_video", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES"]
 
 logger = logging.getLogger(__name__)
 
@@ -33,8 +39,9 @@ class Video:
 
     Attributes
     ----------
-    frames : (F, H, W) uint8 array
-        Monochrome frames, ``frames[f, row, col]``.
+    frames : (F, H, W) uint8 array, or FrameSource
+        Monochrome frames, ``frames[f, row, col]`` (a lazy :class:`FrameSource` from ``open_video(...,
+        lazy=True)``).
     fps : float or None
         Recorded frame rate (Hz) where the file states it (sequence files); None otherwise (AVI/MP4 rates are
         playback rates, not the recording's).
@@ -44,7 +51,7 @@ class Video:
         What was read (``"sequence"``, ``"video"``, ``"png"`` (a folder) or ``"image"`` (one image file)).
     """
 
-    frames: np.ndarray
+    frames: np.ndarray | FrameSource
     fps: float | None
     rig: Rig | None
     source: str
@@ -120,8 +127,173 @@ def _read_container(path: Path, progress: Callable[[int, int], None] | None) -> 
     return np.stack(frames)
 
 
-def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], None] | None = None) -> Video:
-    """Read a whole video into memory.
+class FrameSource:
+    """Frames of a video file read on demand: an array-like ``(F, H, W)`` uint8 video.
+
+    ``len(source)``, ``source.shape``, ``source[i]`` (H, W), ``source[a:b]`` / ``source[[i, j]]``
+    (n, H, W), :meth:`iter_chunks` and ``np.asarray(source)`` (everything, into memory). Sequence files
+    are read through HDF5 (per-frame chunks), containers through OpenCV (sequentially: a read behind the
+    current position re-opens the file; the frame count is found by one decoding pass at opening, since
+    container headers are not trusted), PNG folders one file per frame.
+    """
+
+    dtype = np.dtype(np.uint8)
+    ndim = 3
+
+    def __init__(self, path: Path, n_frames: int, frame_shape: tuple[int, int], read: Callable[[int, int], np.ndarray],
+                 close: Callable[[], None] | None = None) -> None:
+        self.path = path
+        self._n = int(n_frames)
+        self._frame_shape = (int(frame_shape[0]), int(frame_shape[1]))
+        self._read = read
+        self._close = close
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self._n, *self._frame_shape)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, index: object) -> np.ndarray:
+        if isinstance(index, (int, np.integer)):
+            i = int(index)
+            if i < 0:
+                i += self._n
+            if not 0 <= i < self._n:
+                raise IndexError(f"frame {index} outside a video of {self._n} frames")
+            return self._read(i, i + 1)[0]
+        if isinstance(index, slice):
+            start, stop, step = index.indices(self._n)
+            if step == 1:
+                return self._read(start, max(start, stop)) if stop > start else np.zeros((0, *self._frame_shape), np.uint8)
+            return np.stack([self[i] for i in range(start, stop, step)]) if len(range(start, stop, step)) else np.zeros((0, *self._frame_shape), np.uint8)
+        picks = np.asarray(index)
+        if picks.dtype == bool:
+            picks = np.flatnonzero(picks)
+        return np.stack([self[int(i)] for i in picks.ravel()]) if picks.size else np.zeros((0, *self._frame_shape), np.uint8)
+
+    def iter_chunks(self, chunk_frames: int = 256) -> Iterator[tuple[int, np.ndarray]]:
+        """``(start, frames[start : start + chunk_frames])`` over the whole video, in order."""
+        if chunk_frames < 1:
+            raise ValueError(f"chunk_frames must be at least 1, got {chunk_frames}")
+        for start in range(0, self._n, chunk_frames):
+            yield start, self._read(start, min(start + chunk_frames, self._n))
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        for _, chunk in self.iter_chunks(64):
+            yield from chunk
+
+    def __array__(self, dtype: object = None, copy: object = None) -> np.ndarray:
+        whole = self._read(0, self._n)
+        return whole if dtype is None else whole.astype(dtype)
+
+    def close(self) -> None:
+        if self._close is not None:
+            self._close()
+            self._close = None
+
+    def __enter__(self) -> FrameSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _lazy_sequence(path: Path) -> tuple[FrameSource, float, Rig]:
+    from .sequence import SequenceFile
+
+    seq = SequenceFile(path)
+    if seq.n_frames == 0:
+        seq.close()
+        raise FileFormatError(path, "frames", "the sequence holds no frames")
+    return FrameSource(path, seq.n_frames, seq.rig.camera.image_shape, lambda a, b: seq.frames(a, b), seq.close), seq.fps, seq.rig
+
+
+def _lazy_png_folder(folder: Path) -> FrameSource:
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() == ".png" and p.is_file())
+    if not files:
+        raise FileFormatError(folder, None, "the folder holds no .png frames")
+
+    def load(path: Path) -> np.ndarray:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise FileFormatError(path, None, "not a readable PNG image")
+        return _to_grey_uint8(image, path)
+
+    first = load(files[0])
+
+    def read(a: int, b: int) -> np.ndarray:
+        out = np.empty((b - a, *first.shape), np.uint8)
+        for k, path in enumerate(files[a:b]):
+            image = load(path)
+            if image.shape != first.shape:
+                raise FileFormatError(path, None, f"frame size {image.shape} differs from the first frame's {first.shape} ({files[0].name})")
+            out[k] = image
+        return out
+
+    return FrameSource(folder, len(files), first.shape, read)
+
+
+class _ContainerReader:
+    """Sequential OpenCV reading with a position, re-opened for reads behind it."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._capture: cv2.VideoCapture | None = None
+        self._position = 0
+        count, shape = 0, None
+        capture = self._open()
+        try:
+            ok, image = capture.read()
+            while ok:
+                if shape is None:
+                    shape = _to_grey_uint8(image, path).shape
+                count += 1
+                ok = capture.grab()
+        finally:
+            capture.release()
+        if count == 0 or shape is None:
+            raise FileFormatError(path, None, "no readable frames (empty, truncated or an unsupported codec)")
+        self.n_frames, self.frame_shape = count, shape
+
+    def _open(self) -> cv2.VideoCapture:
+        capture = cv2.VideoCapture(str(self.path))
+        if not capture.isOpened():
+            raise FileFormatError(self.path, None, "OpenCV cannot open this video (unknown codec or not a video)")
+        return capture
+
+    def read(self, a: int, b: int) -> np.ndarray:
+        if self._capture is None or a < self._position:
+            self.close()
+            self._capture, self._position = self._open(), 0
+        while self._position < a:
+            if not self._capture.grab():
+                raise FileFormatError(self.path, None, f"frame {self._position} cannot be read (truncated video?)")
+            self._position += 1
+        out = np.empty((b - a, *self.frame_shape), np.uint8)
+        for k in range(b - a):
+            ok, image = self._capture.read()
+            if not ok:
+                raise FileFormatError(self.path, None, f"frame {a + k} cannot be read (truncated video?)")
+            out[k] = _to_grey_uint8(image, self.path)
+            self._position += 1
+        return out
+
+    def close(self) -> None:
+        if self._capture is not None:
+            self._capture.release()
+            self._capture = None
+
+
+def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], None] | None = None, lazy: bool = False) -> Video:
+    """Read a whole video into memory, or (``lazy=True``) open it for reading frames on demand.
 
     Parameters
     ----------
@@ -129,7 +301,9 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
         A sequence file (``.h5``), a video container (:data:`VIDEO_SUFFIXES`), a folder of ``.png`` frames or
         one image file (:data:`IMAGE_SUFFIXES`, a one-frame video).
     progress : callable, optional
-        ``progress(done, total)`` while reading frames.
+        ``progress(done, total)`` while reading frames (not used when ``lazy``).
+    lazy : bool
+        Return a :class:`FrameSource` as ``Video.frames`` (bounded memory, any length) instead of an array.
 
     Returns
     -------
@@ -141,6 +315,8 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
         For a missing, unreadable or empty video, frames of different sizes, or an unknown kind of file.
     """
     path = Path(path)
+    if lazy:
+        return _open_lazy(path)
     if path.is_dir():
         return Video(frames=_read_png_folder(path, progress), fps=None, rig=None, source="png")
     suffix = path.suffix.lower()
@@ -158,6 +334,28 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
         return Video(frames=_read_container(path, progress), fps=None, rig=None, source="video")
     if suffix in IMAGE_SUFFIXES:
         return Video(frames=_read_image(path, progress), fps=None, rig=None, source="image")
+    _unknown_kind(path, suffix)
+
+
+def _open_lazy(path: Path) -> Video:
+    if path.is_dir():
+        return Video(frames=_lazy_png_folder(path), fps=None, rig=None, source="png")
+    suffix = path.suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        source, fps, rig = _lazy_sequence(path)
+        return Video(frames=source, fps=fps, rig=rig, source="sequence")
+    if suffix in VIDEO_SUFFIXES:
+        if not path.is_file():
+            raise FileFormatError(path, None, "no such file")
+        reader = _ContainerReader(path)
+        return Video(frames=FrameSource(path, reader.n_frames, reader.frame_shape, reader.read, reader.close), fps=None, rig=None, source="video")
+    if suffix in IMAGE_SUFFIXES:
+        frame = _read_image(path, None)
+        return Video(frames=FrameSource(path, 1, frame.shape[1:], lambda a, b: frame[a:b].copy()), fps=None, rig=None, source="image")
+    _unknown_kind(path, suffix)
+
+
+def _unknown_kind(path: Path, suffix: str) -> NoReturn:
     if not path.exists():
         raise FileFormatError(path, None, "no such file or folder")
     raise FileFormatError(

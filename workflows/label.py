@@ -4,6 +4,12 @@
 anything :func:`vocalgrid.datasets.video.open_video` reads: a sequence ``.h5`` (its stored rig is used unless
 one is given), an ``.avi`` / ``.mp4``, a folder of PNG frames, or one image file (a one-frame video). The
 output is ``.json`` (the HLE layout) or ``.h5`` (our labels layout).
+
+The video is read lazily and labelled in chunks (:func:`vocalgrid.toolkit.tracking.label_video_stream`);
+an ``.h5`` output is written chunk by chunk, so memory stays bounded whatever the length (≈ 4 KB per frame
+of dot positions besides a fixed ≈ 100–200 MB). The HLE ``.json`` layout is one JSON document of every
+frame's points and glottis outline, built in memory (≈ 0.15 MB per frame: masks and tracks); use ``.h5``
+for long recordings.
 """
 
 from __future__ import annotations
@@ -117,48 +123,71 @@ def label_file(
         When no rig is given, the video stores none and no HLE calibration lies beside it.
     """
     from vocalgrid.datasets import provenance
-    from vocalgrid.datasets.labels import write_hle_labels, write_labels
+    from vocalgrid.datasets._files import check_output_file
+    from vocalgrid.datasets.labels import LabelsWriter, write_hle_labels
     from vocalgrid.datasets.video import open_video
-    from vocalgrid.toolkit.tracking import label_video
+    from vocalgrid.toolkit.tracking import label_video, label_video_stream
 
     input_path, out_path = Path(input_path), Path(out_path)
     suffix = out_path.suffix.lower()
     if suffix not in OUTPUT_SUFFIXES:
         raise ValueError(f"the output must end in .json (HLE layout) or .h5 (our layout), got {out_path}")
+    check_output_file(out_path)  # a bad --out is refused before any work
     started = time.perf_counter()
-    reading = None if progress is None else (lambda done, total: progress("reading", done, total))
-    video = open_video(input_path, progress=reading)
-    rig, rig_source = resolve_rig(input_path, video.rig, video.frames.shape[1:], rig, rig_source)
-    result = label_video(video.frames, rig, method=method, rng=seed, progress=progress)
-    tracks, segmentation = result.tracks, result.segmentation
-    record = provenance(seed=seed, extra={"method": method, "video": str(input_path)})
-    if suffix == ".json":
-        write_hle_labels(out_path, tracks, segmentation, fps=video.fps)
-    else:
-        write_labels(out_path, rig=rig, tracks=tracks, segmentation=segmentation, method=method, fps=video.fps, provenance_record=record)
-    per_frame = tracks.labelled_per_frame()
-    detected = np.array([len(d) for d in result.dots])
+    video = open_video(input_path, lazy=True)
+    try:
+        frames = video.frames
+        n_frames = len(frames)
+        rig, rig_source = resolve_rig(input_path, video.rig, frames.shape[1:], rig, rig_source)
+        if progress is not None:
+            progress("reading", n_frames, n_frames)
+        if suffix == ".json":
+            labelled = label_video(frames, rig, method=method, rng=seed, progress=progress)
+            tracks, segmentation = labelled.tracks, labelled.segmentation
+            write_started = time.perf_counter()
+            write_hle_labels(out_path, tracks, segmentation, fps=video.fps)
+            seconds = {**labelled.seconds, "writing": time.perf_counter() - write_started}
+            per_frame = tracks.labelled_per_frame()
+            detected = np.array([len(d) for d in labelled.dots])
+            start_frame, mean_residual = tracks.start_frame, tracks.mean_residual_px()
+            area_max, spacing = segmentation.area_px.max(), labelled.spacing_px
+            start_xyz, confidence, margin = labelled.start_xyz_mm, labelled.offset_confidence, labelled.offset_margin
+        else:
+            record = provenance(seed=seed, extra={"method": method, "video": str(input_path)})
+            with LabelsWriter(out_path, rig=rig, n_frames=n_frames, method=method, fps=video.fps, provenance_record=record) as writer:
+                result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress)
+                write_started = time.perf_counter()
+                writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame)
+                seconds = dict(result.seconds)
+                seconds["writing"] += time.perf_counter() - write_started
+            per_frame, detected = result.labelled_per_frame, result.dots_per_frame
+            start_frame, mean_residual = result.start_frame, result.mean_residual_px()
+            area_max, spacing = result.area_px.max(), result.spacing_px
+            start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
+    finally:
+        if hasattr(video.frames, "close"):
+            video.frames.close()
     elapsed = time.perf_counter() - started
-    depth = result.start_xyz_mm[:, 2] if result.start_xyz_mm is not None else np.zeros(0)
+    depth = start_xyz[:, 2] if start_xyz is not None else np.zeros(0)
     depth = depth[np.isfinite(depth)]
     return LabelSummary(
         video=str(input_path),
         out=str(out_path),
-        frames=len(video.frames),
+        frames=n_frames,
         method=method,
         rig_source=rig_source or "given",
-        labelled_frame=int(tracks.start_frame),
+        labelled_frame=int(start_frame),
         dots_detected_per_frame_mean=float(detected.mean()),
         dots_labelled_per_frame_mean=float(per_frame.mean()),
         dots_labelled_per_frame_min=int(per_frame.min()),
         dots_labelled_per_frame_max=int(per_frame.max()),
         labelled_share_of_detections=float(per_frame.sum() / max(detected.sum(), 1)),
-        mean_reprojection_error_px=float(tracks.mean_residual_px()),
-        glottal_area_px_max=float(segmentation.area_px.max()),
-        spacing_px=float(result.spacing_px),
-        offset_confidence=float(result.offset_confidence),
-        offset_margin=float(result.offset_margin),
+        mean_reprojection_error_px=float(mean_residual),
+        glottal_area_px_max=float(area_max),
+        spacing_px=float(spacing),
+        offset_confidence=float(confidence),
+        offset_margin=float(margin),
         median_depth_mm=float(np.median(depth)) if depth.size else math.nan,
-        seconds={**result.seconds, "total": elapsed},
-        frames_per_s=len(video.frames) / elapsed,
+        seconds={**seconds, "total": elapsed},
+        frames_per_s=n_frames / elapsed,
     )

@@ -2,9 +2,8 @@
 
 import numpy as np
 import pytest
-
-from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.evaluation.segmentation import score_segmentation
+from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.geometry import hle_rig
 from vocalgrid.toolkit.segmentation import dark_threshold, glottal_midline, segment_glottis
 
@@ -65,3 +64,21 @@ def test_bad_input_is_refused():
         segment_glottis(np.zeros((10, 10)))
     with pytest.raises(ValueError, match="roi_mask"):
         segment_glottis(np.zeros((2, 20, 20), np.uint8), roi_mask=np.ones((3, 3), bool), spacing_px=5.0)
+
+
+def test_laser_statistics_in_chunks_equal_the_whole_video(video):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, laser_glottis_masks
+
+    whole = segment_glottis(video.frames, spacing_px=9.0)
+    with ThreadPoolExecutor(2) as pool:
+        for step in (1, 7, 30):
+            statistics = LaserGlottisStatistics(video.frames.shape[1:], 9.0)
+            for a in range(0, len(video.frames), step):
+                statistics.update(video.frames[a : a + step], executor=pool)
+            roi, threshold = statistics.finish()
+            assert np.array_equal(roi, whole.roi_mask) and threshold == whole.threshold
+            masks, area, midline = laser_glottis_masks(video.frames[3:11], roi, threshold, executor=pool)
+            assert np.array_equal(masks, whole.masks[3:11]) and np.array_equal(area, whole.area_px[3:11])
+            assert np.array_equal(midline, whole.midline_px[3:11], equal_nan=True)

@@ -93,3 +93,31 @@ def test_bad_input_is_refused(rig):
         track_labels(detections, rig, start_frame=0, beam_index=truth[0] + 10_000)
     with pytest.raises(ValueError, match="inside"):
         track_labels([d + 1000 for d in detections], rig, start_frame=0, beam_index=truth[0])
+
+
+@pytest.mark.parametrize("start", [0, 57, 119])
+def test_streamed_tracking_equals_the_whole_video_at_once(rig, start):
+    from vocalgrid.toolkit.tracking import track_labels_streamed
+
+    uv, visible, hidden, detections, truth = moving_dots(rig, seed=2)
+    beam_index = truth[start].astype(np.int64)
+    table = RayTable(rig.camera)
+    whole = track_labels(detections, rig, start_frame=start, beam_index=beam_index, table=table)
+    counts = np.array([len(d) for d in detections])
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    all_uv, all_frame = np.concatenate(detections), np.repeat(np.arange(len(detections)), counts)
+    got = {name: np.full(getattr(whole, name).shape, -1.0) for name in ("uv_px", "xyz_mm", "valid", "residual_px", "gap_mm")}
+    seen = np.zeros(len(detections), int)
+
+    def sink(a, block):
+        assert block.start_frame == start
+        seen[a : a + block.n_frames] += 1
+        for name in got:
+            got[name][a : a + block.n_frames] = getattr(block, name)
+
+    track_labels_streamed(lambda a, b: (all_uv[offsets[a] : offsets[b]], all_frame[offsets[a] : offsets[b]]), len(detections), rig,
+                          start_frame=start, beam_index=beam_index, sink=sink, table=table, block_frames=16)
+    assert np.all(seen == 1)
+    again = track_labels(detections, rig, start_frame=start, beam_index=beam_index, table=table, block_frames=16)
+    for name in got:
+        assert np.array_equal(got[name].astype(getattr(again, name).dtype), getattr(again, name), equal_nan=True), name

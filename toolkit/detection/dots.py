@@ -88,8 +88,9 @@ def _as_frame(frame: np.ndarray) -> np.ndarray:
         raise ValueError(f"frame must have shape (H, W) with H, W >= 3, got {image.shape}")
     if not np.issubdtype(image.dtype, np.number) or image.dtype == np.bool_:
         raise ValueError(f"frame must hold numbers, got dtype {image.dtype}")
+    exact = np.issubdtype(image.dtype, np.integer)  # integer frames are finite: skip the full-frame check
     image = image.astype(np.float32)
-    if not np.all(np.isfinite(image)):
+    if not exact and not np.all(np.isfinite(image)):
         raise ValueError("frame must be finite (no NaN or infinity)")
     return image
 
@@ -208,23 +209,27 @@ def detect_dots(
     # the mean absolute residual over a few spacings (√(π/2) turns it into a standard deviation), never
     # below half the frame's
     span = _odd(4.0 * spacing_px)
-    local_pixel = cv2.blur(np.abs(residual), (span, span)) * math.sqrt(math.pi / 2.0)
-    local_noise = np.maximum(local_pixel * gain, 0.5 * noise)
+    local_pixel = cv2.blur(np.abs(residual), (span, span))
 
     window = _odd(0.66 * spacing_px)  # radius ≈ a third of the spacing
     dilated = cv2.dilate(response, np.ones((window, window), np.uint8))
-    maxima = (response >= dilated) & (response > min_snr * local_noise)
+    # local maxima above the least possible threshold (half the frame's noise) first; the local noise is
+    # then needed at those few pixels only (the same float32 arithmetic as over the whole frame)
+    candidates = (response >= dilated) & (response > np.float32(min_snr * 0.5 * noise) * np.float32(1 - 1e-6))
     if roi is not None:
-        maxima &= roi
+        candidates &= roi
     if exclude is not None:
-        maxima &= ~exclude
-    rows, cols = np.nonzero(maxima)
+        candidates &= ~exclude
+    rows, cols = np.nonzero(candidates)
+    local_noise = np.maximum(local_pixel[rows, cols] * math.sqrt(math.pi / 2.0) * gain, 0.5 * noise)
+    strength = response[rows, cols]
+    strong_enough = strength > min_snr * local_noise
+    rows, cols, strength, local_noise = rows[strong_enough], cols[strong_enough], strength[strong_enough], local_noise[strong_enough]
     if rows.size == 0:
         return Dots.empty()
-    strength = response[rows, cols]
     # plateaus (saturated dots) give several equal maxima: keep one per plateau, the first in scan order
     keep = _suppress_close(rows, cols, strength, radius=0.5 * window)
-    rows, cols, strength = rows[keep], cols[keep], strength[keep]
+    rows, cols, strength, local_noise = rows[keep], cols[keep], strength[keep], local_noise[keep]
     if adaptive_threshold and rows.size >= 8:
         threshold = _otsu(np.log(strength))
         if threshold is not None:
@@ -233,7 +238,7 @@ def detect_dots(
             if strong.any() and (~strong).any():
                 ratio = np.median(strength[strong]) / np.median(strength[~strong])
                 if ratio > 2.0:
-                    rows, cols, strength = rows[strong], cols[strong], strength[strong]
+                    rows, cols, strength, local_noise = rows[strong], cols[strong], strength[strong], local_noise[strong]
 
     # iterated centroid on the background-subtracted, lightly smoothed frame
     radius = max(1, int(round(0.3 * spacing_px)))
@@ -242,7 +247,7 @@ def detect_dots(
     disc = (du**2 + dv**2) <= (radius + 0.5) ** 2
     du, dv = du[disc].astype(float), dv[disc].astype(float)
     centre_u, centre_v = cols.astype(float), rows.astype(float)
-    padded = np.pad(light, radius + 1, mode="edge")
+    padded = cv2.copyMakeBorder(light, radius + 1, radius + 1, radius + 1, radius + 1, cv2.BORDER_REPLICATE)
     for _ in range(centroid_iterations):
         iu = np.clip(np.round(centre_u).astype(int), 0, width - 1)
         iv = np.clip(np.round(centre_v).astype(int), 0, height - 1)
@@ -258,7 +263,7 @@ def detect_dots(
         # a centroid may not wander off its maximum by more than the window
         moved = np.hypot(new_u - cols, new_v - rows) <= radius
         centre_u, centre_v = np.where(moved, new_u, centre_u), np.where(moved, new_v, centre_v)
-    centre_u, centre_v = _gaussian_centroid(image - background, centre_u, centre_v, cols, rows, sigma_px=0.7 * sigma, radius=radius)
+    centre_u, centre_v = _gaussian_centroid(image, background, centre_u, centre_v, cols, rows, sigma_px=0.7 * sigma, radius=radius)
     # elongation from the Hessian of the smoothed frame at the maximum: a dot curves down in every
     # direction, a bright line (a highlight along a fold edge) hardly along itself
     step = max(1, int(round(sigma)))
@@ -285,7 +290,7 @@ def detect_dots(
     shape_ok &= ring_value <= max_ring_ratio * np.maximum(centre_value, 1e-12)
     # specular highlights: saturated blobs where the dots themselves are not, and maxima far brighter
     # than the dot population (wet mucosa reflects the light source, not the laser)
-    raw_peak = cv2.dilate(image, np.ones((3, 3), np.uint8))[rows, cols]
+    raw_peak = _max_3x3(image, rows, cols)
     saturation = _saturation_level(np.asarray(frame).dtype)
     if saturation is not None and shape_ok.sum() >= 8:
         if np.median(raw_peak[shape_ok]) < 0.6 * saturation:
@@ -297,14 +302,27 @@ def detect_dots(
         shape_ok &= strength <= max_brightness_ratio * typical
     uv = np.stack([centre_u, centre_v], axis=-1)[shape_ok]
     peak = smooth[rows, cols][shape_ok].astype(np.float64)
-    score = (strength / local_noise[rows, cols])[shape_ok].astype(np.float64)
+    score = (strength / local_noise)[shape_ok].astype(np.float64)
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
     return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside])
 
 
+def _max_3x3(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """The 3 × 3 grey-scale dilation of ``image`` at the given pixels only (in-image neighbours, as
+    ``cv2.dilate``'s default border)."""
+    height, width = image.shape
+    best = image[rows, cols]
+    for dr in (-1, 0, 1):
+        r = np.clip(rows + dr, 0, height - 1)
+        for dc in (-1, 0, 1):
+            if dr or dc:
+                best = np.maximum(best, image[r, np.clip(cols + dc, 0, width - 1)])
+    return best
+
+
 def _gaussian_centroid(
-    light: np.ndarray, u: np.ndarray, v: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, sigma_px: float, radius: int,
-    iterations: int = 4,
+    image: np.ndarray, background: np.ndarray, u: np.ndarray, v: np.ndarray, cols: np.ndarray, rows: np.ndarray, *,
+    sigma_px: float, radius: int, iterations: int = 4,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Final sub-pixel centre: the centroid weighted by a Gaussian of ``sigma_px`` around the current centre.
 
@@ -313,15 +331,19 @@ def _gaussian_centroid(
     out of the estimate, which halves the scatter of faint real dots against the plain disc centroid; a
     centre may not move more than ``radius`` from its maximum.
     """
-    height, width = light.shape
+    height, width = image.shape
     offsets = np.arange(-radius, radius + 1)
     du, dv = (a.ravel() for a in np.meshgrid(offsets, offsets))
-    padded = np.pad(light, radius + 1, mode="edge")
+    middle = du.size // 2  # an odd window: the median is one order statistic
+    flat_image, flat_background = image.ravel(), background.ravel()
     for _ in range(iterations):
         iu = np.clip(np.round(u).astype(int), 0, width - 1)
         iv = np.clip(np.round(v).astype(int), 0, height - 1)
-        values = padded[iv[:, None] + dv + radius + 1, iu[:, None] + du + radius + 1]
-        values = np.maximum(values - np.median(values, axis=1, keepdims=True), 0.0)
+        # the window of image − background with edge replication, gathered at the dots only
+        where = np.clip(iv[:, None] + dv, 0, height - 1) * width + np.clip(iu[:, None] + du, 0, width - 1)
+        values = flat_image[where] - flat_background[where]
+        median = np.partition(values, middle, axis=1)[:, middle : middle + 1]
+        values = np.maximum(values - median, 0.0)
         pu, pv = iu[:, None] + du, iv[:, None] + dv
         weights = values * np.exp(-((pu - u[:, None]) ** 2 + (pv - v[:, None]) ** 2) / (2.0 * sigma_px**2))
         total = weights.sum(axis=1)

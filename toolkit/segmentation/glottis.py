@@ -40,12 +40,16 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-__all__ = ["GlottisSegmentation", "segment_glottis", "glottis_roi", "glottal_midline", "dark_threshold", "SEGMENTATION_MODES"]
+__all__ = [
+    "GlottisSegmentation", "segment_glottis", "glottis_roi", "glottal_midline", "dark_threshold", "SEGMENTATION_MODES",
+    "LaserGlottisStatistics", "laser_glottis_masks",
+]
 
 #: Values of ``segment_glottis(mode=...)``.
 SEGMENTATION_MODES = ("auto", "frame", "video", "laser")
@@ -176,27 +180,124 @@ def _two_class_gmm_threshold(values: np.ndarray, *, iterations: int = 50) -> flo
     return float(grid[crossing[0]]) if crossing.size else None
 
 
-def _prepare(video: np.ndarray, spacing_px: float, progress: Callable[[int, int], None] | None) -> tuple[np.ndarray, np.ndarray]:
-    """One pass over the video: the mean absolute frame-to-frame change of the opened frames (H, W), and the
-    3 × 3 median-filtered frames (F, H, W) (salt noise removed, edges kept)."""
+def _opening_kernel(spacing_px: float) -> np.ndarray:
     size = _odd(spacing_px)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
-    n_frames = len(video)
-    variation = np.zeros(video.shape[1:], np.float32)
-    filtered = np.empty(video.shape, np.uint8 if video.dtype == np.uint8 else np.float32)
-    previous = None
-    for f, frame in enumerate(video):
-        image = frame if frame.dtype in (np.uint8, np.float32) else frame.astype(np.float32)
-        opened = cv2.morphologyEx(image, cv2.MORPH_OPEN, kernel).astype(np.float32)
-        if previous is not None:
-            variation += np.abs(opened - previous)
-        previous = opened
-        filtered[f] = cv2.medianBlur(image, 3)
-        if progress is not None:
-            progress(f + 1, n_frames)
-    if n_frames > 1:
-        variation /= n_frames - 1
-    return variation, filtered
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+
+
+def _working(frame: np.ndarray) -> np.ndarray:
+    return frame if frame.dtype in (np.uint8, np.float32) else frame.astype(np.float32)
+
+
+def _map(executor: Executor | None, work: Callable[[int], object], n: int) -> list:
+    return [work(i) for i in range(n)] if executor is None or n < 2 else list(executor.map(work, range(n)))
+
+
+class LaserGlottisStatistics:
+    """Pass 1 of the laser method, chunk by chunk: the video-wide statistics its masks need.
+
+    Feed the frames in order (:meth:`update`, any chunk sizes); :meth:`finish` gives the region of interest
+    and the dark threshold. Only three (H, W) images and the last opened frame are kept, so any length
+    fits in bounded memory, and the result equals that of the whole video at once (the frame-to-frame
+    change is summed in frame order; the temporal minimum does not depend on the order).
+
+    Parameters
+    ----------
+    frame_shape : (H, W)
+        Frame size.
+    spacing_px : float
+        Dot spacing (px): the opening that removes the dots.
+    """
+
+    def __init__(self, frame_shape: tuple[int, int], spacing_px: float) -> None:
+        self.spacing_px = float(spacing_px)
+        self._kernel = _opening_kernel(self.spacing_px)
+        self._variation = np.zeros(frame_shape, np.float32)
+        self._darkest: np.ndarray | None = None
+        self._previous: np.ndarray | None = None
+        self.n_frames = 0
+        self.any_contrast = False
+
+    def update(self, chunk: np.ndarray, *, executor: Executor | None = None) -> None:
+        """Add the frames ``chunk`` (n, H, W) (the next ones of the video); ``executor`` runs the per-frame
+        filters in parallel (OpenCV releases the GIL)."""
+        chunk = _as_video(chunk)
+        kernel = self._kernel
+
+        def work(f: int) -> tuple[np.ndarray, np.ndarray]:
+            image = _working(chunk[f])
+            return cv2.morphologyEx(image, cv2.MORPH_OPEN, kernel), cv2.medianBlur(image, 3)
+
+        for opened, filtered in _map(executor, work, len(chunk)):
+            opened = opened.astype(np.float32)
+            if self._previous is not None:
+                self._variation += np.abs(opened - self._previous)
+            self._previous = opened
+            if self._darkest is None:
+                self._darkest = filtered.copy()
+            else:
+                np.minimum(self._darkest, filtered, out=self._darkest)
+        self.any_contrast = self.any_contrast or bool(np.any(chunk.max(axis=(1, 2)) > chunk.min(axis=(1, 2))))
+        self.n_frames += len(chunk)
+
+    @property
+    def variation(self) -> np.ndarray:
+        """Mean absolute frame-to-frame change of the opened frames (H, W)."""
+        return self._variation / (self.n_frames - 1) if self.n_frames > 1 else self._variation.copy()
+
+    def finish(self, *, roi_mask: np.ndarray | None = None, threshold: float | None = None) -> tuple[np.ndarray, float]:
+        """Region of interest (H, W) bool and the dark threshold (``roi_mask`` / ``threshold`` override)."""
+        if self.n_frames == 0 or self._darkest is None:
+            raise ValueError("no frames were given")
+        variation = self.variation
+        height, width = variation.shape
+        if roi_mask is None:
+            roi = glottis_roi(variation, spacing_px=self.spacing_px)
+        else:
+            roi = np.asarray(roi_mask, dtype=bool)
+            if roi.shape != (height, width):
+                raise ValueError(f"roi_mask must have shape {(height, width)}, got {roi.shape}")
+        if threshold is None:
+            # Estimate the glottis grey level where the video varies most: pixels that open and close. Static
+            # dark tissue inside the region of interest would otherwise pull the threshold up (silicone rigs).
+            varying = roi & (variation >= _otsu(variation[roi])) if roi.any() else roi
+            darkest = self._darkest
+            if varying.sum() >= 50:
+                threshold = dark_threshold(darkest[varying], tissue_level=float(np.median(darkest[roi])))
+            else:
+                threshold = dark_threshold(darkest[roi])
+            if threshold == 0.0:
+                logger.info("no dark glottis population found in the region of interest; the glottis is closed throughout")
+        return roi, float(threshold)
+
+
+def laser_glottis_mask(frame: np.ndarray, roi: np.ndarray, threshold: float, *, min_area_px: int = 4) -> np.ndarray:
+    """Pass 2 of the laser method for one frame: ROI pixels of the 3 × 3 median-filtered frame darker than
+    ``threshold``, without connected components smaller than ``min_area_px`` (H, W) bool."""
+    mask = (cv2.medianBlur(_working(frame), 3) < threshold) & roi
+    if min_area_px > 1 and mask.any():
+        count, components, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_area_px)
+        small = small[small > 0]
+        if small.size:
+            mask &= ~np.isin(components, small)
+    return mask
+
+
+def laser_glottis_masks(
+    chunk: np.ndarray, roi: np.ndarray, threshold: float, *, min_area_px: int = 4, executor: Executor | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pass 2 of the laser method for a chunk of frames (n, H, W): masks (n, H, W) bool, area (n,) and
+    midline (n, 2, 2); frames are independent, so chunks may come in any order."""
+    chunk = _as_video(chunk)
+
+    def work(f: int) -> np.ndarray:
+        return laser_glottis_mask(chunk[f], roi, threshold, min_area_px=min_area_px)
+
+    masks = np.stack(_map(executor, work, len(chunk)))
+    area = masks.sum(axis=(1, 2)).astype(np.float64)
+    midline = np.stack([glottal_midline(m) for m in masks])
+    return masks, area, midline
 
 
 def glottis_roi(variation: np.ndarray, *, spacing_px: float, margin_fraction: float = 0.25) -> np.ndarray:
@@ -387,36 +488,13 @@ def segment_glottis(
     spacing_px = float(spacing_px)
     if not (math.isfinite(spacing_px) and spacing_px > 0):
         raise ValueError(f"spacing_px must be positive, got {spacing_px!r}")
-    variation, filtered = _prepare(video, spacing_px, progress)
-    if roi_mask is None:
-        roi = glottis_roi(variation, spacing_px=spacing_px)
-    else:
-        roi = np.asarray(roi_mask, dtype=bool)
-        if roi.shape != (height, width):
-            raise ValueError(f"roi_mask must have shape {(height, width)}, got {roi.shape}")
-    if threshold is None:
-        # Estimate the glottis grey level where the video varies most: pixels that open and close. Static
-        # dark tissue inside the region of interest would otherwise pull the threshold up (silicone rigs).
-        varying = roi & (variation >= _otsu(variation[roi])) if roi.any() else roi
-        darkest = filtered.min(axis=0)
-        if varying.sum() >= 50:
-            threshold = dark_threshold(darkest[varying], tissue_level=float(np.median(darkest[roi])))
-        else:
-            threshold = dark_threshold(darkest[roi])
-        if threshold == 0.0:
-            logger.info("no dark glottis population found in the region of interest; the glottis is closed throughout")
-    threshold = float(threshold)
-    masks = (filtered < threshold) & roi[None]
-    if min_area_px > 1:
-        for f in range(n_frames):
-            if not masks[f].any():
-                continue
-            count, components, stats, _ = cv2.connectedComponentsWithStats(masks[f].astype(np.uint8), connectivity=8)
-            small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_area_px)
-            small = small[small > 0]
-            if small.size:
-                masks[f] &= ~np.isin(components, small)
-    area = masks.sum(axis=(1, 2)).astype(np.float64)
-    midline = np.stack([glottal_midline(m) for m in masks]) if n_frames else np.zeros((0, 2, 2))
+    statistics = LaserGlottisStatistics((height, width), spacing_px)
+    step = 64
+    for a in range(0, n_frames, step):
+        statistics.update(video[a : a + step])
+        if progress is not None:
+            progress(min(a + step, n_frames), n_frames)
+    roi, threshold = statistics.finish(roi_mask=roi_mask, threshold=threshold)
+    masks, area, midline = laser_glottis_masks(video, roi, threshold, min_area_px=min_area_px)
     closed = int(np.argmin(area))
     return GlottisSegmentation(masks=masks, roi_mask=roi, area_px=area, midline_px=midline, closed_frame=closed, threshold=threshold)

@@ -1,24 +1,37 @@
 """The whole labelling pipeline of a video: glottis segmentation → dot detection → labels of the most-closed
-frame → tracking and triangulation of every frame."""
+frame → tracking and triangulation of every frame.
+
+:func:`label_video_stream` runs it over a video of any length in bounded memory: frames are read a chunk at
+a time from anything with ``len()`` and slicing (a numpy array, or the lazy
+:class:`vocalgrid.datasets.video.FrameSource`), in two passes (pass 1: the segmentation's video-wide
+statistics; pass 2: glottis masks and dots, handed to a sink chunk by chunk), and the tracks go to the sink
+block by block. What stays in memory grows only by the dot positions (16 bytes per dot, ≈ 4 KB per frame of
+a 241-dot grid) and a few numbers per frame. Per-frame filters run on a thread pool (OpenCV and numpy
+release the GIL). :func:`label_video` is the same pipeline with everything collected in memory.
+"""
 
 from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
 from vocalgrid.toolkit.detection import Dots, detect_dots, estimate_dot_spacing_px
 from vocalgrid.toolkit.geometry import Rig
-from vocalgrid.toolkit.segmentation import GlottisSegmentation, segment_glottis
+from vocalgrid.toolkit.segmentation import GlottisSegmentation
+from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, glottal_midline, laser_glottis_mask
 
 from .rays import RayTable
-from .tracker import Tracks, track_labels
+from .tracker import Tracks, track_labels_streamed
 
-__all__ = ["LabelledVideo", "label_video"]
+__all__ = ["LabelledVideo", "label_video", "label_video_stream", "LabelSink", "StreamedLabels", "default_workers"]
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +94,316 @@ class LabelledVideo:
     offset_margin: float = math.nan
 
 
+def default_workers() -> int:
+    """Threads for the per-frame work: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class LabelSink(Protocol):
+    """Where :func:`label_video_stream` puts its results as they are known."""
+
+    def segmentation(self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray) -> None:
+        """Glottis masks (n, H, W), area (n,) and midline (n, 2, 2) of frames ``start … start + n − 1`` (in order)."""
+
+    def tracks(self, start: int, tracks: Tracks) -> None:
+        """Tracks of frames ``start … start + tracks.n_frames − 1`` (blocks forward from the labelled frame,
+        then backward; every frame once)."""
+
+
+@dataclass(frozen=True)
+class StreamedLabels:
+    """What :func:`label_video_stream` returns besides what went to the sink.
+
+    ``roi_mask``, ``threshold``, ``mode``, ``area_px`` (F,), ``midline_px`` (F, 2, 2), ``closed_frame``: the
+    glottis segmentation without its masks (``mode`` "frame" for a one-frame video, else "laser"); ``dots_per_frame`` (F,) detections per frame, ``labelled_per_frame``
+    (F,) accepted labels, ``residual_px_sum`` the sum of their reprojection errors; ``start_uv_px``: the
+    labelled frame's detections; ``dots``: every frame's :class:`Dots` when asked for (``keep_dots``), else
+    None. The other fields are those of :class:`LabelledVideo`.
+    """
+
+    n_frames: int
+    start_frame: int
+    closed_frame: int
+    roi_mask: np.ndarray
+    threshold: float
+    mode: str
+    area_px: np.ndarray
+    midline_px: np.ndarray
+    dots_per_frame: np.ndarray
+    labelled_per_frame: np.ndarray
+    residual_px_sum: float
+    start_uv_px: np.ndarray
+    start_beam_index: np.ndarray
+    spacing_px: float
+    seconds: dict[str, float]
+    start_xyz_mm: np.ndarray | None
+    offset_confidence: float
+    offset_margin: float
+    dots: list[Dots] | None = None
+
+    def mean_residual_px(self) -> float:
+        total = int(self.labelled_per_frame.sum())
+        return self.residual_px_sum / total if total else math.nan
+
+
+class _DotStore:
+    """Dot positions of every frame, appended chunk by chunk; ``block(a, b)`` gives frames a … b − 1."""
+
+    def __init__(self) -> None:
+        self._starts: list[int] = []
+        self._uv: list[np.ndarray] = []
+        self._offsets: list[np.ndarray] = []
+
+    def append(self, start: int, uv_per_frame: list[np.ndarray]) -> None:
+        counts = np.array([len(uv) for uv in uv_per_frame], np.intp)
+        self._starts.append(start)
+        self._offsets.append(np.concatenate([[0], np.cumsum(counts)]))
+        self._uv.append(np.concatenate(uv_per_frame) if counts.sum() else np.zeros((0, 2)))
+
+    def block(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        uvs, frames = [], []
+        k = int(np.searchsorted(self._starts, a, side="right")) - 1
+        while k < len(self._starts) and a < b:
+            start, offsets = self._starts[k], self._offsets[k]
+            stop = min(b, start + len(offsets) - 1)
+            lo, hi = offsets[a - start], offsets[stop - start]
+            uvs.append(self._uv[k][lo:hi])
+            frames.append(np.repeat(np.arange(a, stop), np.diff(offsets[a - start : stop - start + 1])))
+            a, k = stop, k + 1
+        if not uvs:
+            return np.zeros((0, 2)), np.zeros(0, np.intp)
+        return (uvs[0], frames[0]) if len(uvs) == 1 else (np.concatenate(uvs), np.concatenate(frames))
+
+
+def _chunk(frames: Any, a: int, b: int, rig: Rig) -> np.ndarray:
+    chunk = np.asarray(frames[a:b])
+    if chunk.ndim != 3 or chunk.shape[1:] != rig.camera.image_shape:
+        raise ValueError(
+            f"rig/video mismatch: frames are {chunk.shape[-1]}x{chunk.shape[-2]} (WxH) but the rig's camera is "
+            f"{rig.camera.width_px}x{rig.camera.height_px}"
+        )
+    return chunk
+
+
+def label_video_stream(
+    frames: Any,
+    rig: Rig,
+    sink: LabelSink,
+    *,
+    method: str = "ours",
+    rng: np.random.Generator | int | None = None,
+    depth_range_mm: tuple[float, float] | None = None,
+    spacing_px: float | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    chunk_frames: int = 128,
+    workers: int | None = None,
+    keep_dots: bool = False,
+) -> StreamedLabels:
+    """Label every laser dot of a video of any length, handing masks and tracks to ``sink`` as they come.
+
+    Parameters
+    ----------
+    frames : (F, H, W) uint8 array-like
+        Anything with ``len()`` and slicing ``frames[a:b]`` → (n, H, W) array: a numpy array, an HDF5
+        dataset, a :class:`vocalgrid.datasets.video.FrameSource`. Read twice, chunk by chunk, plus up to
+        five single frames for the spacing estimate.
+    sink : LabelSink
+        Receives the glottis masks (pass 2, in frame order) and the tracks (block by block).
+    chunk_frames : int
+        Frames read and processed at a time (memory ≈ 2 × chunk_frames × H × W bytes plus per-thread
+        filter images).
+    workers : int, optional
+        Threads for the per-frame filters (default: the usable cores; 1 = none).
+    keep_dots : bool
+        Also return every frame's :class:`Dots` (memory grows with the video).
+
+    Other parameters and the errors are those of :func:`label_video`; the results equal its results.
+    """
+    from vocalgrid.toolkit.labelling import label_frame
+
+    n_frames = len(frames)
+    if n_frames < 1 or len(np.shape(frames)) != 3:
+        raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(frames)}")
+    if tuple(np.shape(frames)[1:]) != rig.camera.image_shape:
+        shape = np.shape(frames)
+        raise ValueError(
+            f"rig/video mismatch: frames are {shape[2]}x{shape[1]} (WxH) but the rig's camera is "
+            f"{rig.camera.width_px}x{rig.camera.height_px}"
+        )
+    if chunk_frames < 1:
+        raise ValueError(f"chunk_frames must be at least 1, got {chunk_frames}")
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+
+    def report(stage: str) -> Callable[[int, int], None] | None:
+        return None if progress is None else (lambda done, total: progress(stage, done, total))
+
+    spans = [(a, min(a + chunk_frames, n_frames)) for a in range(0, n_frames, chunk_frames)]
+    seconds: dict[str, float] = {"reading": 0.0, "writing": 0.0}
+
+    def read(a: int, b: int) -> np.ndarray:
+        start = time.perf_counter()
+        chunk = _chunk(frames, a, b, rig)
+        seconds["reading"] += time.perf_counter() - start
+        return chunk
+
+    def uniform_throughout() -> bool:
+        return not any(np.any(c.max(axis=(1, 2)) > c.min(axis=(1, 2))) for c in (read(a, b) for a, b in spans))
+
+    if spacing_px is None:
+        picks = np.unique(np.linspace(0, n_frames - 1, min(n_frames, 5)).astype(int))
+        estimates = [estimate_dot_spacing_px(np.asarray(frames[int(i)]), rig=rig, depth_range_mm=depth_range_mm) for i in picks]
+        finite = [e for e in estimates if math.isfinite(e)]
+        if not finite:
+            if uniform_throughout():
+                raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
+            raise ValueError("empty frames: no laser-dot pattern found in the video")
+        spacing_px = float(np.median(finite))
+    spacing_px = float(spacing_px)
+
+    executor: Executor | None = ThreadPoolExecutor(workers, thread_name_prefix="vocalgrid-label") if workers > 1 else None
+    try:
+        # pass 1: the segmentation's video-wide statistics
+        start = time.perf_counter()
+        statistics = LaserGlottisStatistics(rig.camera.image_shape, spacing_px)
+        seg_progress = report("segmentation")
+        for a, b in spans:
+            statistics.update(read(a, b), executor=executor)
+            if seg_progress is not None:
+                seg_progress(b, n_frames)
+        if not statistics.any_contrast:
+            raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
+        roi, threshold = statistics.finish()
+        mode, single = "laser", None
+        if n_frames == 1:
+            # one frame has no temporal statistics: the single-frame method (as segment_glottis' "auto")
+            from vocalgrid.toolkit.segmentation import segment_glottis
+
+            single = segment_glottis(read(0, 1), spacing_px=spacing_px)
+            roi, threshold, mode = single.roi_mask, single.threshold, single.mode
+        seconds["segmentation"] = time.perf_counter() - start
+        # pass 2: glottis masks and dots of every frame
+        start = time.perf_counter()
+        area = np.empty(n_frames)
+        midline = np.empty((n_frames, 2, 2))
+        counts = np.empty(n_frames, np.intp)
+        store = _DotStore()
+        kept: list[Dots] | None = [] if keep_dots else None
+        closed = {"area": math.inf, "frame": None, "index": -1}
+        richest = {"count": -1, "frame": None, "index": -1}
+        detect_progress = report("detection")
+        for a, b in spans:
+            chunk = read(a, b)
+
+            def work(f: int, chunk: np.ndarray = chunk) -> tuple[np.ndarray, Dots, np.ndarray]:
+                mask = single.masks[0] if single is not None else laser_glottis_mask(chunk[f], roi, threshold)
+                found = _outside_glottis(detect_dots(chunk[f], spacing_px=spacing_px), mask)
+                return mask, found, glottal_midline(mask)
+
+            results = [work(f) for f in range(len(chunk))] if executor is None else list(executor.map(work, range(len(chunk))))
+            masks = np.stack([r[0] for r in results])
+            chunk_area = masks.sum(axis=(1, 2)).astype(np.float64)
+            area[a:b] = chunk_area
+            midline[a:b] = [r[2] for r in results]
+            counts[a:b] = [len(r[1]) for r in results]
+            store.append(a, [r[1].uv_px for r in results])
+            if kept is not None:
+                kept.extend(r[1] for r in results)
+            low = int(np.argmin(chunk_area))
+            if chunk_area[low] < closed["area"]:  # the first frame of the smallest area
+                closed.update(area=float(chunk_area[low]), frame=chunk[low].copy(), index=a + low)
+            most = int(np.argmax(counts[a:b]))
+            if counts[a + most] > richest["count"]:
+                richest.update(count=int(counts[a + most]), frame=chunk[most].copy(), index=a + most)
+            written = time.perf_counter()
+            sink.segmentation(a, masks, chunk_area, midline[a:b])
+            seconds["writing"] += time.perf_counter() - written
+            if detect_progress is not None:
+                detect_progress(b, n_frames)
+        seconds["detection"] = time.perf_counter() - start
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    closed_frame = int(closed["index"])
+    first, first_frame = closed_frame, closed["frame"]
+    if counts.max() < 4:
+        raise ValueError("empty frames: fewer than 4 laser dots were found in every frame")
+    if counts[first] < 4:
+        first, first_frame = int(richest["index"]), richest["frame"]
+    start_uv, _ = store.block(first, first + 1)
+    start = time.perf_counter()
+    correspondence = label_frame(
+        start_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
+        frame=first_frame if method == "ours" else None,
+    )
+    seconds["correspondence"] = time.perf_counter() - start
+    if correspondence.ambiguous:
+        raise ValueError(
+            f"ambiguous grid offset: the labeller found no clear global offset for frame {first} (confidence "
+            f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
+            "rather than guess; a longer video or a tighter working-depth range may decide it"
+        )
+    beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
+    share = float(np.mean(beam_index >= 0)) if beam_index.size else 0.0
+    if share < _MIN_LABELLED_SHARE:
+        raise ValueError(
+            f"rig/grid mismatch: the labeller placed only {share:.0%} of the {len(beam_index)} dots of frame "
+            f"{first} on the rig's {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
+        )
+    labelled = np.zeros(n_frames, np.intp)
+    residual = [0.0]
+    writing = [0.0]
+
+    def take(a: int, block: Tracks) -> None:
+        labelled[a : a + block.n_frames] = block.labelled_per_frame()
+        residual[0] += float(block.residual_px[block.valid].sum())
+        written = time.perf_counter()
+        sink.tracks(a, block)
+        writing[0] += time.perf_counter() - written
+
+    start = time.perf_counter()
+    track_labels_streamed(store.block, n_frames, rig, start_frame=first, beam_index=beam_index, sink=take,
+                          table=RayTable(rig.camera), progress=report("tracking"))
+    seconds["tracking"] = time.perf_counter() - start - writing[0]
+    seconds["writing"] += writing[0]
+    logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
+    return StreamedLabels(
+        n_frames=n_frames, start_frame=first, closed_frame=closed_frame, roi_mask=roi, threshold=threshold, mode=mode, area_px=area,
+        midline_px=midline, dots_per_frame=counts, labelled_per_frame=labelled, residual_px_sum=residual[0],
+        start_uv_px=start_uv, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds,
+        start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
+        offset_margin=correspondence.offset_margin, dots=kept,
+    )
+
+
+class _MemorySink:
+    """Collects everything :func:`label_video_stream` hands out, for :func:`label_video`."""
+
+    def __init__(self, n_frames: int, rig: Rig) -> None:
+        nx, ny = rig.grid_shape
+        self.masks = np.zeros((n_frames, *rig.camera.image_shape), bool)
+        self.uv = np.full((n_frames, nx, ny, 2), np.nan)
+        self.xyz = np.full((n_frames, nx, ny, 3), np.nan)
+        self.valid = np.zeros((n_frames, nx, ny), bool)
+        self.residual = np.full((n_frames, nx, ny), np.nan)
+        self.gap = np.full((n_frames, nx, ny), np.nan)
+
+    def segmentation(self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray) -> None:
+        self.masks[start : start + len(masks)] = masks
+
+    def tracks(self, start: int, tracks: Tracks) -> None:
+        end = start + tracks.n_frames
+        self.uv[start:end] = tracks.uv_px
+        self.xyz[start:end] = tracks.xyz_mm
+        self.valid[start:end] = tracks.valid
+        self.residual[start:end] = tracks.residual_px
+        self.gap[start:end] = tracks.gap_mm
+
+
 def label_video(
     frames: np.ndarray,
     rig: Rig,
@@ -90,6 +413,7 @@ def label_video(
     depth_range_mm: tuple[float, float] | None = None,
     spacing_px: float | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    workers: int | None = None,
 ) -> LabelledVideo:
     """Label every laser dot of a video with its beam and triangulate it.
 
@@ -111,6 +435,11 @@ def label_video(
         has over the working depths).
     progress : callable, optional
         ``progress(stage, done, total)`` with stage ``"segmentation"``, ``"detection"`` or ``"tracking"``.
+    workers : int, optional
+        Threads for the per-frame filters (default: the usable cores).
+
+    Everything is held in memory (≈ 0.15 MB per frame besides the video); :func:`label_video_stream` is
+    the same pipeline for videos of any length.
 
     Raises
     ------
@@ -118,73 +447,18 @@ def label_video(
         If the frame size differs from the rig's camera, the video shows no laser dots (empty frames), or
         the labeller accepts too few dots of the labelled frame (the rig does not fit the video).
     """
-    from vocalgrid.toolkit.labelling import label_frame
-
-    video = np.asarray(frames)
-    if video.ndim != 3 or video.shape[0] < 1:
-        raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {video.shape}")
-    if video.shape[1:] != rig.camera.image_shape:
-        raise ValueError(
-            f"rig/video mismatch: frames are {video.shape[2]}x{video.shape[1]} (WxH) but the rig's camera is "
-            f"{rig.camera.width_px}x{rig.camera.height_px}"
-        )
-    if not np.any(video.max(axis=(1, 2)) > video.min(axis=(1, 2))):
-        raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
-
-    def report(stage: str) -> Callable[[int, int], None] | None:
-        return None if progress is None else (lambda done, total: progress(stage, done, total))
-
-    seconds: dict[str, float] = {}
-    if spacing_px is None:
-        picks = np.unique(np.linspace(0, len(video) - 1, min(len(video), 5)).astype(int))
-        estimates = [estimate_dot_spacing_px(video[i], rig=rig, depth_range_mm=depth_range_mm) for i in picks]
-        finite = [e for e in estimates if math.isfinite(e)]
-        if not finite:
-            raise ValueError("empty frames: no laser-dot pattern found in the video")
-        spacing_px = float(np.median(finite))
-    start = time.perf_counter()
-    segmentation = segment_glottis(video, spacing_px=spacing_px, progress=report("segmentation"))
-    seconds["segmentation"] = time.perf_counter() - start
-    start = time.perf_counter()
-    dots = []
-    detect_progress = report("detection")
-    for f, frame in enumerate(video):
-        found = detect_dots(frame, spacing_px=spacing_px)
-        dots.append(_outside_glottis(found, segmentation.masks[f]))
-        if detect_progress is not None:
-            detect_progress(f + 1, len(video))
-    seconds["detection"] = time.perf_counter() - start
-    first = segmentation.closed_frame
-    counts = np.array([len(d) for d in dots])
-    if counts.max() < 4:
-        raise ValueError("empty frames: fewer than 4 laser dots were found in every frame")
-    if counts[first] < 4:
-        first = int(np.argmax(counts))
-    start = time.perf_counter()
-    correspondence = label_frame(
-        dots[first].uv_px, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
-        frame=video[first] if method == "ours" else None,
-    )
-    seconds["correspondence"] = time.perf_counter() - start
-    if correspondence.ambiguous:
-        raise ValueError(
-            f"ambiguous grid offset: the labeller found no clear global offset for frame {first} (confidence "
-            f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
-            "rather than guess; a longer video or a tighter working-depth range may decide it"
-        )
-    beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
-    share = float(np.mean(beam_index >= 0)) if beam_index.size else 0.0
-    if share < _MIN_LABELLED_SHARE:
-        raise ValueError(
-            f"rig/grid mismatch: the labeller placed only {share:.0%} of the {len(beam_index)} dots of frame "
-            f"{first} on the rig's {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
-        )
-    start = time.perf_counter()
-    tracks = track_labels(dots, rig, start_frame=first, beam_index=beam_index, table=RayTable(rig.camera), progress=report("tracking"))
-    seconds["tracking"] = time.perf_counter() - start
-    logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
+    video = frames if hasattr(frames, "__getitem__") and hasattr(frames, "__len__") and not isinstance(frames, (list, tuple)) else np.asarray(frames)
+    if len(np.shape(video)) != 3 or np.shape(video)[0] < 1:
+        raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(video)}")
+    sink = _MemorySink(len(video), rig)
+    result = label_video_stream(video, rig, sink, method=method, rng=rng, depth_range_mm=depth_range_mm, spacing_px=spacing_px,
+                                progress=progress, workers=workers, keep_dots=True)
+    tracks = Tracks(uv_px=sink.uv, xyz_mm=sink.xyz, valid=sink.valid, residual_px=sink.residual, gap_mm=sink.gap, start_frame=result.start_frame)
+    segmentation = GlottisSegmentation(masks=sink.masks, roi_mask=result.roi_mask, area_px=result.area_px, midline_px=result.midline_px,
+                                       closed_frame=result.closed_frame, threshold=result.threshold, mode=result.mode)
+    seconds = {k: v for k, v in result.seconds.items() if k in ("segmentation", "detection", "correspondence", "tracking")}
     return LabelledVideo(
-        tracks=tracks, segmentation=segmentation, dots=dots, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds,
-        start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
-        offset_margin=correspondence.offset_margin,
+        tracks=tracks, segmentation=segmentation, dots=result.dots or [], start_beam_index=result.start_beam_index,
+        spacing_px=result.spacing_px, seconds=seconds, start_xyz_mm=result.start_xyz_mm,
+        offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
     )

@@ -33,7 +33,7 @@ from vocalgrid.toolkit.geometry import Rig
 
 from .rays import RayTable
 
-__all__ = ["Tracks", "track_labels", "triangulate_tracks"]
+__all__ = ["Tracks", "track_labels", "track_labels_streamed", "triangulate_tracks"]
 
 logger = logging.getLogger(__name__)
 
@@ -260,16 +260,115 @@ def track_labels(
     """
     uv_list = _as_uv_list(detections)
     n_frames = len(uv_list)
-    nx, ny = rig.grid_shape
-    n_beams = nx * ny
     if not 0 <= int(start_frame) < n_frames:
         raise ValueError(f"start_frame must lie in [0, {n_frames}), got {start_frame!r}")
     start_frame = int(start_frame)
+    width, height = rig.camera.image_size_px
+    counts = np.array([len(uv) for uv in uv_list], dtype=np.intp)
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    all_uv = np.concatenate(uv_list) if offsets[-1] else np.zeros((0, 2))
+    all_frame = np.repeat(np.arange(n_frames), counts)
+    _check_detections(all_uv, width, height)
+    table = table if table is not None else RayTable(rig.camera)
+    label = np.full(len(all_uv), -1, np.int64)
+    state = _start_state(rig, uv_list[start_frame], start_frame, beam_index, max_step_px, block_frames, max_residual_px, max_gap_mm, fill_missing, table)
+    label[offsets[start_frame] + state.labelled] = state.labels0[state.labelled]
+
+    def block_uv(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        return all_uv[offsets[a] : offsets[b]], all_frame[offsets[a] : offsets[b]]
+
+    def store(a: int, b: int, uv: np.ndarray, frames: np.ndarray, beams: np.ndarray) -> None:
+        label[offsets[a] : offsets[b]] = beams
+
+    _propagate(state, rig, n_frames, start_frame, block_frames, block_uv, store, progress)
+    return _assemble(rig, table, all_uv, all_frame, label, n_frames, start_frame, max_residual_px, max_gap_mm)
+
+
+def track_labels_streamed(
+    block_uv: Callable[[int, int], np.ndarray],
+    n_frames: int,
+    rig: Rig,
+    *,
+    start_frame: int,
+    beam_index: np.ndarray,
+    sink: Callable[[int, Tracks], None],
+    max_step_px: float | None = None,
+    block_frames: int = 32,
+    max_residual_px: float = 2.0,
+    max_gap_mm: float | None = None,
+    fill_missing: bool = True,
+    table: RayTable | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> None:
+    """:func:`track_labels` for a video of any length: detections are asked for one block at a time and
+    the tracks of each block are handed to ``sink`` as soon as they are known (bounded memory).
+
+    Parameters
+    ----------
+    block_uv : callable
+        ``block_uv(a, b)`` → ``(uv, frame)``: the detections of frames ``a … b − 1`` as (M, 2) pixel
+        positions in frame order, and the (M,) frame index of each (in ``[a, b)``).
+    n_frames : int
+        Frames of the video.
+    sink : callable
+        ``sink(a, tracks)``: :class:`Tracks` of frames ``a … a + tracks.n_frames − 1`` (their
+        ``start_frame`` is the video's). Blocks come forward from the labelled frame to the end, then
+        backward from it to the start, each frame exactly once.
+
+    The other parameters are those of :func:`track_labels`; the tracks are identical to its result.
+    """
+    n_frames = int(n_frames)
+    if not 0 <= int(start_frame) < n_frames:
+        raise ValueError(f"start_frame must lie in [0, {n_frames}), got {start_frame!r}")
+    start_frame = int(start_frame)
+    width, height = rig.camera.image_size_px
+    table = table if table is not None else RayTable(rig.camera)
+    start_uv, _ = block_uv(start_frame, start_frame + 1)
+    start_uv = np.asarray(start_uv, dtype=np.float64).reshape(-1, 2)
+    _check_detections(start_uv, width, height)
+    state = _start_state(rig, start_uv, start_frame, beam_index, max_step_px, block_frames, max_residual_px, max_gap_mm, fill_missing, table)
+    label0 = np.full(len(start_uv), -1, np.int64)
+    label0[state.labelled] = state.labels0[state.labelled]
+    sink(start_frame, _assemble(rig, table, start_uv, np.zeros(len(start_uv), np.intp), label0, 1, start_frame, max_residual_px, max_gap_mm))
+
+    def checked_uv(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        uv, frames = block_uv(a, b)
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        _check_detections(uv, width, height)
+        return uv, np.asarray(frames, dtype=np.intp)
+
+    def emit(a: int, b: int, uv: np.ndarray, frames: np.ndarray, beams: np.ndarray) -> None:
+        sink(a, _assemble(rig, table, uv, frames - a, beams, b - a, start_frame, max_residual_px, max_gap_mm))
+
+    _propagate(state, rig, n_frames, start_frame, block_frames, checked_uv, emit, progress)
+
+
+def _check_detections(uv: np.ndarray, width: int, height: int) -> None:
+    if len(uv) and not (
+        np.isfinite(uv).all() and uv[:, 0].min() >= -1.0 and uv[:, 0].max() < width
+        and uv[:, 1].min() >= -1.0 and uv[:, 1].max() < height
+    ):
+        raise ValueError(f"detections must be finite pixel positions inside the {width}x{height} image")
+
+
+@dataclass
+class _StartState:
+    labels0: np.ndarray  # (M_start,) beam per detection of the start frame
+    labelled: np.ndarray  # indices of the start frame's detections that keep their label
+    ref: np.ndarray  # (N, 2) reference position per beam
+    max_step_px: float
+
+
+def _start_state(rig: Rig, start_uv: np.ndarray, start_frame: int, beam_index: np.ndarray, max_step_px: float | None,
+                 block_frames: int, max_residual_px: float, max_gap_mm: float | None, fill_missing: bool, table: RayTable) -> _StartState:
+    """Validate the options and the labelled frame's labels; the reference positions tracking starts from."""
+    nx, ny = rig.grid_shape
+    n_beams = nx * ny
     labels0 = np.asarray(beam_index)
-    if labels0.ndim != 1 or len(labels0) != len(uv_list[start_frame]) or (labels0.size and not np.issubdtype(labels0.dtype, np.integer)):
+    if labels0.ndim != 1 or len(labels0) != len(start_uv) or (labels0.size and not np.issubdtype(labels0.dtype, np.integer)):
         raise ValueError(
             f"beam_index must be a 1-D integer array with one entry per detection of frame {start_frame} "
-            f"({len(uv_list[start_frame])}), got shape {labels0.shape} dtype {labels0.dtype}"
+            f"({len(start_uv)}), got shape {labels0.shape} dtype {labels0.dtype}"
         )
     if labels0.size and (labels0.max() >= n_beams or labels0.min() < -1):
         raise ValueError(f"beam_index must lie in [-1, {n_beams}) for a {nx}×{ny} grid, got {labels0.min()}..{labels0.max()}")
@@ -277,27 +376,12 @@ def track_labels(
         raise ValueError(f"block_frames must be at least 1, got {block_frames!r}")
     if not max_residual_px > 0 or (max_gap_mm is not None and not max_gap_mm > 0):
         raise ValueError(f"max_residual_px and max_gap_mm must be positive, got {max_residual_px!r}, {max_gap_mm!r}")
-    table = table if table is not None else RayTable(rig.camera)
-    width, height = rig.camera.image_size_px
-
-    counts = np.array([len(uv) for uv in uv_list], dtype=np.intp)
-    offsets = np.concatenate([[0], np.cumsum(counts)])
-    all_uv = np.concatenate(uv_list) if offsets[-1] else np.zeros((0, 2))
-    all_frame = np.repeat(np.arange(n_frames), counts)
-    if len(all_uv) and not (
-        np.isfinite(all_uv).all() and all_uv[:, 0].min() >= -1.0 and all_uv[:, 0].max() < width
-        and all_uv[:, 1].min() >= -1.0 and all_uv[:, 1].max() < height
-    ):
-        raise ValueError(f"detections must be finite pixel positions inside the {width}x{height} image")
-    label = np.full(len(all_uv), -1, np.int64)
-
     # reference positions from the labelled frame (first of duplicate labels wins)
     ref = np.full((n_beams, 2), np.nan)
     labelled = np.flatnonzero(labels0 >= 0)
     _, first = np.unique(labels0[labelled], return_index=True)
     labelled = labelled[first]
-    ref[labels0[labelled]] = uv_list[start_frame][labelled]
-    label[offsets[start_frame] + labelled] = labels0[labelled]
+    ref[labels0[labelled]] = start_uv[labelled]
     if max_step_px is None:
         max_step_px = _default_step(ref)
     max_step_px = float(max_step_px)
@@ -308,19 +392,29 @@ def track_labels(
         fill = np.all(np.isfinite(predicted), axis=1)
         ref[fill] = predicted[fill]
         logger.debug("predicted %d beams unlabelled in frame %d from their neighbours", int(fill.sum()), start_frame)
+    return _StartState(labels0=labels0.astype(np.int64, copy=False), labelled=labelled, ref=ref, max_step_px=max_step_px)
 
-    painter = _Painter(width, height, max_step_px, n_beams)
+
+def _propagate(state: _StartState, rig: Rig, n_frames: int, start_frame: int, block_frames: int,
+               block_uv: Callable[[int, int], tuple[np.ndarray, np.ndarray]],
+               store: Callable[[int, int, np.ndarray, np.ndarray, np.ndarray], None],
+               progress: Callable[[int, int], None] | None) -> None:
+    """Label the blocks forward from the start frame, then backward; ``store(a, b, uv, frames, beams)`` gets
+    each block's detections and their beams (−1 = none)."""
+    nx, ny = rig.grid_shape
+    n_beams = nx * ny
+    width, height = rig.camera.image_size_px
+    painter = _Painter(width, height, state.max_step_px, n_beams)
     blocks = [(a, min(a + block_frames, n_frames)) for a in range(start_frame + 1, n_frames, block_frames)]
     back = [(max(b - block_frames, 0), b) for b in range(start_frame, 0, -block_frames)]
     total = len(blocks) + len(back)
     done = 0
     for direction, spans in ((1, blocks), (-1, back)):
-        reference = ref.copy()
+        reference = state.ref.copy()
         for a, b in spans:
-            lo, hi = offsets[a], offsets[b]
-            if hi > lo:
-                uv = all_uv[lo:hi]
-                frames = all_frame[lo:hi]
+            uv, frames = block_uv(a, b)
+            beams_out = np.full(len(uv), -1, np.int64)
+            if len(uv):
                 beams = painter.lookup(reference, uv)
                 hit = np.flatnonzero(beams >= 0)
                 if hit.size:
@@ -334,18 +428,17 @@ def track_labels(
                     np.minimum.at(best, slot, distance)
                     keep = distance <= best[slot]
                     hit, hb = hit[keep], hb[keep]
-                    label[lo + hit] = hb
+                    beams_out[hit] = hb
                     # each beam's latest position in processing order becomes its reference
                     order = frames[hit] * direction
                     latest = np.full(n_beams, np.iinfo(np.int64).min)
                     np.maximum.at(latest, hb, order)
                     newest = order == latest[hb]
                     reference[hb[newest]] = uv[hit[newest]]
+            store(a, b, uv, frames, beams_out)
             done += 1
             if progress is not None:
                 progress(done, total)
-
-    return _assemble(rig, table, all_uv, all_frame, label, n_frames, start_frame, max_residual_px, max_gap_mm)
 
 
 def _default_step(ref: np.ndarray) -> float:
