@@ -51,7 +51,7 @@ import numpy as np
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation.outline import glottis_outline, rasterise_polygon
 
-from ._files import FileFormatError, atomic_path, provenance, read_json_object
+from ._files import FileFormatError, atomic_path, damaged_file_error, provenance, read_json_object
 from .rig_files import load_rig
 from .sequence import LABEL_CODES, SequenceFile, SequenceWriter
 
@@ -559,26 +559,50 @@ def read_manual_group(path: os.PathLike[str] | str) -> ManualLabels:
     path = Path(path)
     with SequenceFile(path) as seq:
         n, (height, width), (nx, ny) = seq.n_frames, seq.rig.camera.image_shape, seq.rig.grid_shape
-    with h5py.File(path, "r") as f:
-        if MANUAL_GROUP not in f:
-            raise FileFormatError(path, MANUAL_GROUP, "missing: this sequence holds no manual labels")
-        group = f[MANUAL_GROUP]
-        expected = {"beam_uv_px": (n, nx, ny, 2), "labels": (n, height, width), "glottal_midline_px": (n, 2, 2)}
-        data = {}
-        for name, shape in expected.items():
-            if name not in group:
-                raise FileFormatError(path, f"{MANUAL_GROUP}/{name}", "missing")
-            data[name] = np.asarray(group[name])
-            if data[name].shape != shape:
-                raise FileFormatError(path, f"{MANUAL_GROUP}/{name}", f"must have shape {shape}, got {data[name].shape}")
-        xyz = np.asarray(group["beam_xyz_mm"]) if "beam_xyz_mm" in group else None
-        if xyz is not None and xyz.shape != (n, nx, ny, 3):
-            raise FileFormatError(path, f"{MANUAL_GROUP}/beam_xyz_mm", f"must have shape {(n, nx, ny, 3)}, got {xyz.shape}")
-        offset = tuple(int(v) for v in np.asarray(group.attrs.get("offset", [0, 0])).ravel()[:2])
+    try:
+        handle = h5py.File(path, "r")
+    except OSError as error:
+        raise damaged_file_error(path, error) from None
+    with handle as f:
+        try:
+            data, xyz, offset = _read_manual(path, f, n=n, height=height, width=width, nx=nx, ny=ny)
+        except FileFormatError:
+            raise
+        except (OSError, RuntimeError, KeyError) as error:  # damaged metadata or data, e.g. a bad global heap
+            raise damaged_file_error(path, error, MANUAL_GROUP) from None
+        except (TypeError, ValueError, AttributeError) as error:  # an object of an unexpected kind
+            raise FileFormatError(path, MANUAL_GROUP, f"unexpected content ({error}); was it written by write_manual_sequence?") from None
     masks = data["labels"] == LABEL_CODES["glottis"]
     outlines = tuple(glottis_outline(m) for m in masks)
     return ManualLabels(beam_uv_px=data["beam_uv_px"], beam_xyz_mm=xyz, glottis_masks=masks, glottal_outlines=outlines,
                         glottal_midline_px=data["glottal_midline_px"], offset=offset)  # type: ignore[arg-type]
+
+
+def _read_manual(path: Path, f: Any, *, n: int, height: int, width: int, nx: int, ny: int) -> tuple[dict[str, np.ndarray], np.ndarray | None, tuple[int, ...]]:
+    """The arrays of ``manual/`` in the open file ``f``, checked against the video's shapes."""
+    import h5py
+
+    if MANUAL_GROUP not in f:
+        raise FileFormatError(path, MANUAL_GROUP, "missing: this sequence holds no manual labels")
+    group = f[MANUAL_GROUP]
+    if not isinstance(group, h5py.Group):
+        raise FileFormatError(path, MANUAL_GROUP, "must be a group, got a dataset")
+    expected = {"beam_uv_px": (n, nx, ny, 2), "labels": (n, height, width), "glottal_midline_px": (n, 2, 2)}
+    data = {}
+    for name, shape in expected.items():
+        if name not in group:
+            raise FileFormatError(path, f"{MANUAL_GROUP}/{name}", "missing")
+        data[name] = np.asarray(group[name])
+        if data[name].shape != shape:
+            raise FileFormatError(path, f"{MANUAL_GROUP}/{name}", f"must have shape {shape}, got {data[name].shape}")
+    xyz = np.asarray(group["beam_xyz_mm"]) if "beam_xyz_mm" in group else None
+    if xyz is not None and xyz.shape != (n, nx, ny, 3):
+        raise FileFormatError(path, f"{MANUAL_GROUP}/beam_xyz_mm", f"must have shape {(n, nx, ny, 3)}, got {xyz.shape}")
+    raw_offset = np.asarray(group.attrs.get("offset", [0, 0])).ravel()
+    if raw_offset.size < 2 or raw_offset.dtype.kind not in "iuf" or not np.all(np.isfinite(raw_offset[:2])):
+        raise FileFormatError(path, f"{MANUAL_GROUP}.attrs.offset", f"must be two integers, got {raw_offset.tolist()!r}")
+    offset = tuple(int(v) for v in raw_offset[:2])
+    return data, xyz, offset
 
 
 def convert_hle(
