@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from vocalgrid.datasets import load_rig, read_camera
+from vocalgrid.datasets._files import check_output_folder
 from vocalgrid.toolkit.calibration import AXES, BOARD_KINDS, BoardSpec, IndexHint
 from vocalgrid.workflows.calibrate import calibrate_camera_files, calibrate_laser_files, simulate_calibration_files
 
@@ -100,7 +101,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     simulate = sub.add_parser("simulate", help="render a simulated calibration recording with known truth",
                               description="Render board views (intrinsics) and laser views of a calibration preset or TOML file, "
                               "with the true rig, into OUT (camera/, views/, rig-truth.json, truth.json).")  # fmt: skip
-    simulate.add_argument("spec", metavar="PRESET_OR_TOML", help="calibration preset (calib-hle) or a TOML file of CalibrationSimSpec fields")
+    simulate.add_argument("spec", metavar="PRESET_OR_TOML", help="calibration preset (calib-hle; preset:calib-hle is always the preset) or a TOML file "
+                          "of CalibrationSimSpec fields (a path with a suffix or separator, e.g. ./calib.toml)")
     simulate.add_argument("--out", type=Path, required=True, metavar="DIR")
     simulate.add_argument("--laser-views", type=int, metavar="N", help="override the number of laser views")
     simulate.add_argument("--camera-views", type=int, metavar="N", help="override the number of intrinsics views")
@@ -182,6 +184,11 @@ def run_laser(args: argparse.Namespace) -> int:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
+    from vocalgrid.simulator.calibration import load_calibration_spec
+
+    overrides = {k: v for k, v in (("laser_views", args.laser_views), ("camera_views", args.camera_views), ("seed", args.seed)) if v is not None}
+    load_calibration_spec(args.spec, **overrides)  # the spec and the overrides, checked before anything is written
+    check_output_folder(args.out)  # a file, a path under a file, a folder that cannot be written: refused now
     print(f"simulate calibration {args.spec} → {args.out}", file=sys.stderr)
     run = simulate_calibration_files(args.spec, args.out, laser_views=args.laser_views, camera_views=args.camera_views, seed=args.seed)
     board = " ".join(run.board_options)

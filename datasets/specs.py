@@ -26,7 +26,8 @@ Randomised values are drawn per sequence from its own ``SeedSequence([seed, inde
 sequence of a spec is reproducible on its own.
 
 Unknown keys, wrong types and bad values are :class:`FileFormatError` naming the file and the key.
-Shipped specs live in ``vocalgrid/datasets/benchmarks/*.toml``; :func:`find_spec` resolves a name or a path.
+Shipped specs live in ``vocalgrid/datasets/benchmarks/*.toml``; :func:`find_spec` resolves a name or a path
+(``spec:NAME`` is always the shipped spec; a value with a separator or a suffix is always a path).
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ __all__ = [
     "SPEC_FORMAT",
     "SPEC_FORMAT_VERSION",
     "SpecFile",
+    "SPEC_PREFIX",
     "find_spec",
     "list_specs",
     "read_spec_file",
@@ -84,17 +86,68 @@ def list_specs() -> list[str]:
     return sorted(entry.name[: -len(".toml")] for entry in folder.iterdir() if entry.name.endswith(".toml"))
 
 
+#: Prefix that always names a shipped spec, whatever lies in the current folder (``spec:invivo-hle``).
+SPEC_PREFIX = "spec:"
+
+
+def _has_path_form(value: str) -> bool:
+    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
+    return any(sep in value for sep in separators) or bool(Path(value).suffix)
+
+
+def _spec_path(path: Path) -> Path:
+    if path.is_dir():
+        raise FileFormatError(path, None, "is a folder, not a spec file (give a .toml file)")
+    if not path.is_file():
+        raise FileFormatError(path, None, "no such file")
+    return path
+
+
 def find_spec(name_or_path: str | os.PathLike[str]) -> Path:
-    """The file of a shipped spec name (``"invivo-hle"``) or an existing path to a TOML file."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
-            raise FileFormatError(path, None, "no such file")
-        return path
-    shipped = resources.files("vocalgrid.datasets") / "benchmarks" / f"{name_or_path}.toml"
-    if not shipped.is_file():
-        raise ValueError(f"unknown benchmark spec {str(name_or_path)!r}; shipped specs: {', '.join(list_specs())}")
-    return Path(str(shipped))
+    """The file of a shipped spec or of a spec path, by one explicit rule.
+
+    - ``spec:NAME`` is always the shipped spec NAME (an unknown name is an error listing the shipped ones);
+    - a path object, or text with a path separator or a suffix (``./invivo-hle``, ``specs/a``, ``a.toml``),
+      is a path;
+    - a bare shipped name (``invivo-hle``) is the shipped spec, unless a file or folder of that name exists
+      in the current folder: then it is ambiguous and refused, saying how to choose;
+    - any other bare name is a path if it exists, else an unknown spec.
+
+    Raises
+    ------
+    ValueError
+        For an unknown spec name or an ambiguous bare name.
+    FileFormatError
+        For a path that does not exist or is a folder.
+    """
+    shipped = list_specs()
+    if not isinstance(name_or_path, str):
+        return _spec_path(Path(name_or_path))
+    value = name_or_path
+    unknown = f"shipped specs: {', '.join(shipped)}"
+    if value.startswith(SPEC_PREFIX):
+        name = value[len(SPEC_PREFIX):]
+        if name not in shipped:
+            raise ValueError(f"unknown benchmark spec {name!r} in {value!r}; {unknown}")
+        return _shipped_spec(name)
+    path = Path(value)
+    if _has_path_form(value):
+        return _spec_path(path)
+    if value in shipped:
+        if path.exists():
+            kind = "folder" if path.is_dir() else "file"
+            raise ValueError(
+                f"{value!r} is both a shipped spec and a {kind} here; write {SPEC_PREFIX}{value} for the shipped spec "
+                f"or ./{value} for the {kind}"
+            )
+        return _shipped_spec(value)
+    if path.exists():
+        return _spec_path(path)
+    raise ValueError(f"unknown benchmark spec {value!r}; {unknown} (a spec file is named by a path such as ./{value} or {value}.toml)")
+
+
+def _shipped_spec(name: str) -> Path:
+    return Path(str(resources.files("vocalgrid.datasets") / "benchmarks" / f"{name}.toml"))
 
 
 def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
@@ -104,8 +157,12 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise FileFormatError(path, None, "no such file") from None
+    except IsADirectoryError:
+        raise FileFormatError(path, None, "is a folder, not a spec file (give a .toml file)") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise FileFormatError(path, None, f"not TOML ({error})") from None
+    except OSError as error:
+        raise FileFormatError(path, None, f"cannot be read ({error.strerror or error})") from None
     fmt = data.pop("format", None)
     if fmt != SPEC_FORMAT:
         raise FileFormatError(path, "format", f"expected {SPEC_FORMAT!r}, got {fmt!r}")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,8 +28,9 @@ from typing import Any
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
-
-from vocalgrid.datasets import atomic_path, atomic_write, load_rig, provenance, write_rig_json
+from vocalgrid.datasets import atomic_path, atomic_write, provenance, write_rig_json
+from vocalgrid.datasets._files import check_output_folder
+from vocalgrid.datasets.rig_files import PRESET_PREFIX
 from vocalgrid.datasets.specs import build_dataclass
 from vocalgrid.toolkit.calibration import BoardSpec
 from vocalgrid.toolkit.geometry import Plane, Rig
@@ -38,11 +40,15 @@ from .laser import build_laser_emitter, laser_integrator
 from .postprocess import LaserLookParams, SensorParams, compose_frame
 from .runtime import import_mitsuba
 from .scene import AppearanceParams, LaserParams
+from .spec import SPP_RANGE, load_spec_rig, render_size_problems, spec_rig_argument
 
-__all__ = ["CalibrationSimSpec", "CALIBRATION_PRESETS", "calibration_preset", "load_calibration_spec", "BoardScene",
+__all__ = ["CalibrationSimSpec", "CALIBRATION_PRESETS", "calibration_preset", "load_calibration_spec",
+           "resolve_calibration_spec_argument", "BoardScene",
            "view_poses", "simulate_calibration", "CalibrationSimResult"]
 
 _LIGHT_UNIT = 6.2e3
+#: Most views of one kind in a simulated calibration recording (real recordings have tens).
+MAX_VIEWS = 10_000
 
 
 @dataclass(frozen=True)
@@ -53,7 +59,8 @@ class CalibrationSimSpec:
     ----------
     name : str
     rig : str
-        Rig preset or rig JSON path (the truth).
+        Rig preset or rig JSON path (the truth); a bare name is always a preset, a file is named by a path
+        with a suffix or a separator (see :func:`~vocalgrid.simulator.spec.spec_rig_argument`).
     board_kind, squares, square_mm, marker_mm, dictionary
         The board (see :class:`~vocalgrid.toolkit.calibration.BoardSpec`).
     margin_mm : float
@@ -116,9 +123,13 @@ class CalibrationSimSpec:
 
     def __post_init__(self) -> None:
         self.board()  # validates the board fields
+        spec_rig_argument(self.rig)  # a bare rig name must be a preset (no file is read here)
         for name in ("laser_views", "camera_views"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"CalibrationSimSpec.{name} must be ≥ 0, got {getattr(self, name)!r}")
+            if not 0 <= getattr(self, name) <= MAX_VIEWS:
+                raise ValueError(f"CalibrationSimSpec.{name} = {getattr(self, name)!r} is outside the sane range 0 … {MAX_VIEWS}")
+        low, high = SPP_RANGE
+        if not low <= self.spp <= high:
+            raise ValueError(f"CalibrationSimSpec.spp = {self.spp!r} is outside the sane range {low} … {high}")
         for name in ("laser_depth_mm", "camera_depth_mm"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
@@ -158,32 +169,86 @@ CALIBRATION_PRESETS: dict[str, CalibrationSimSpec] = {
 
 
 def calibration_preset(name: str) -> CalibrationSimSpec:
+    """The shipped calibration preset ``name`` (``"calib-hle"`` or ``"preset:calib-hle"``)."""
+    bare = name.removeprefix(PRESET_PREFIX)
     try:
-        return CALIBRATION_PRESETS[name]
+        return CALIBRATION_PRESETS[bare]
     except KeyError:
-        raise ValueError(f"unknown calibration preset {name!r}; presets: {', '.join(sorted(CALIBRATION_PRESETS))}") from None
+        raise ValueError(f"unknown calibration preset {bare!r}; presets: {', '.join(sorted(CALIBRATION_PRESETS))}") from None
 
 
-def load_calibration_spec(name_or_path: str, **overrides: Any) -> CalibrationSimSpec:
+def resolve_calibration_spec_argument(value: str | os.PathLike[str]) -> tuple[str, str | Path]:
+    """What a calibration spec argument names: ``("preset", name)`` or ``("file", path)``, by the rule of rigs
+    and benchmark specs.
+
+    - ``preset:NAME`` is always the shipped preset (an unknown name is an error listing the presets);
+    - a path object, or text with a path separator or a suffix (``./calib-hle``, ``calib.toml``), is a path;
+    - a bare preset name (``calib-hle``) is the preset, unless a file or folder of that name exists in the
+      current folder: then it is ambiguous and refused, saying how to choose;
+    - any other bare name is a path, refused if there is no such file.
+    """
+    presets = ", ".join(sorted(CALIBRATION_PRESETS))
+    if not isinstance(value, str):
+        return "file", Path(value)
+    if value.startswith(PRESET_PREFIX):
+        name = value[len(PRESET_PREFIX):]
+        if name not in CALIBRATION_PRESETS:
+            raise ValueError(f"unknown calibration preset {name!r} in {value!r}; presets: {presets}")
+        return "preset", name
+    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
+    path = Path(value)
+    if any(sep in value for sep in separators) or path.suffix:
+        return "file", path
+    if value in CALIBRATION_PRESETS:
+        if path.exists():
+            kind = "folder" if path.is_dir() else "file"
+            raise ValueError(
+                f"{value!r} is both a calibration preset and a {kind} here; write {PRESET_PREFIX}{value} for the preset "
+                f"or ./{value} for the {kind}"
+            )
+        return "preset", value
+    if not path.exists():
+        raise ValueError(f"{value!r} is neither a calibration preset ({presets}) nor a file (a spec file is named by a path "
+                         f"such as ./{value} or {value}.toml)")
+    return "file", path
+
+
+def load_calibration_spec(name_or_path: str | os.PathLike[str], **overrides: Any) -> CalibrationSimSpec:
     """A preset by name, or a TOML file whose keys are :class:`CalibrationSimSpec` fields (strict; a ``base``
-    key names the preset it starts from, default ``calib-hle``); ``overrides`` replace fields."""
-    path = Path(name_or_path)
-    if name_or_path in CALIBRATION_PRESETS and not path.exists():
-        spec = CALIBRATION_PRESETS[name_or_path]
+    key names the preset it starts from, default ``calib-hle``); ``overrides`` replace fields.
+
+    Which of the two a value names follows :func:`resolve_calibration_spec_argument`."""
+    import tomllib
+
+    from vocalgrid.datasets import FileFormatError
+
+    kind, what = resolve_calibration_spec_argument(name_or_path)
+    if kind == "preset":
+        spec = CALIBRATION_PRESETS[str(what)]
     else:
-        import tomllib
-
-        from vocalgrid.datasets import FileFormatError
-
+        path = Path(what)
         try:
             table = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise ValueError(f"{name_or_path!r} is neither a calibration preset ({', '.join(CALIBRATION_PRESETS)}) nor a file") from None
-        except tomllib.TOMLDecodeError as error:
+            raise FileFormatError(path, None, "no such file") from None
+        except IsADirectoryError:
+            raise FileFormatError(path, None, "is a folder, not a calibration spec file (give a .toml file)") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
             raise FileFormatError(path, None, f"not TOML ({error})") from None
-        base = calibration_preset(table.pop("base", "calib-hle"))
+        except OSError as error:
+            raise FileFormatError(path, None, f"cannot be read ({error.strerror or error})") from None
+        base_name = table.pop("base", "calib-hle")
+        if not isinstance(base_name, str):
+            raise FileFormatError(path, "base", f"must be a preset name ({', '.join(sorted(CALIBRATION_PRESETS))}), got {base_name!r}")
+        try:
+            base = calibration_preset(base_name)
+        except ValueError as error:
+            raise FileFormatError(path, "base", str(error)) from None
         spec = build_dataclass(CalibrationSimSpec, table, path=path, where="", base=base)
-    return dataclasses.replace(spec, **overrides) if overrides else spec
+    try:
+        return dataclasses.replace(spec, **overrides) if overrides else spec
+    except ValueError as error:
+        raise ValueError(f"calibration spec {spec.name}: {error}") from None
 
 
 # ------------------------------------------------------------------------------------------------ poses
@@ -339,8 +404,11 @@ def simulate_calibration(
 
     All randomness comes from ``spec.seed`` (poses, beam powers, render seeds, noise): same spec, same bytes.
     """
-    out = Path(out_dir)
-    rig = load_rig(spec.rig)
+    rig = load_spec_rig(spec.rig)
+    problems = render_size_problems(max(1, spec.laser_views * (2 if spec.paired else 1) + spec.camera_views), rig.camera.image_shape)
+    if problems:
+        raise ValueError(f"calibration spec {spec.name}: {problems[0]}")
+    out = check_output_folder(out_dir)  # refuses a file, a path under a file, a folder that cannot be written
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(4)]
     pose_rng, power_rng, render_rng, noise_rng = streams
     poses = view_poses(spec, rig, pose_rng)

@@ -13,7 +13,10 @@ stream, so the same spec and seed give identical bytes.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import logging
+import math
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -24,8 +27,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from vocalgrid.datasets import FrameTruth, SequenceWriter, provenance
+from vocalgrid.datasets import (
+    FileFormatError,
+    FrameTruth,
+    SequenceFile,
+    SequenceWriter,
+    provenance,
+    rig_to_dict,
+)
+from vocalgrid.datasets._files import (
+    check_output_folder,
+    jsonable,
+    remove_stale_temporaries,
+    vocalgrid_version,
+)
+from vocalgrid.datasets.sequence import SEQUENCE_FORMAT_VERSION
+from vocalgrid.toolkit.geometry import Rig
 
 from .anatomy import Larynx, LarynxParams, build_larynx
 from .motion import KinematicModel
@@ -33,14 +50,91 @@ from .pose import cam_from_larynx, pose_track
 from .postprocess import SpeckleBank, compose_frame, field_of_view_mask, inside_field_of_view
 from .runtime import runtime_info, set_thread_count, threads_per_worker
 from .scene import LarynxScene
-from .spec import BenchmarkSpec, SequenceSpec, SimulationSpec, spec_to_dict
+from .spec import BenchmarkSpec, SequenceSpec, SimulationSpec, render_size_problems, spec_to_dict
 
-__all__ = ["SequenceResult", "simulate_sequence", "simulate_benchmark", "ground_truth_larynx_params", "STAGES"]
+__all__ = [
+    "SequenceResult",
+    "simulate_sequence",
+    "simulate_benchmark",
+    "ground_truth_larynx_params",
+    "STAGES",
+    "sequence_fingerprint",
+    "fingerprint_differences",
+    "ResumeConflictError",
+    "SchedulerUnreachableError",
+    "DEFAULT_SCHEDULER_TIMEOUT_S",
+]
 
 logger = logging.getLogger(__name__)
 
 #: Timed stages of a frame, in order.
 STAGES = ("geometry", "ground_truth", "tissue_pass", "laser_pass", "post", "write")
+
+#: Seconds to wait for a Dask scheduler to answer before giving up (``--scheduler-timeout``).
+DEFAULT_SCHEDULER_TIMEOUT_S = 10.0
+
+#: Key of the fingerprint in a simulated file's provenance record.
+FINGERPRINT_KEY = "fingerprint"
+
+
+class ResumeConflictError(ValueError):
+    """A file in the output folder that a rerun would keep, but that was made from other settings (or cannot
+    be checked); names the file and what differs. ``overwrite=True`` (``--overwrite``) redoes such files."""
+
+
+class SchedulerUnreachableError(ConnectionError):
+    """The Dask scheduler did not answer within the connect timeout."""
+
+
+def _digest(value: Any) -> str:
+    text = json.dumps(jsonable(value), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def sequence_fingerprint(spec: SimulationSpec, *, seed: int, rig: Rig | None = None) -> dict[str, Any]:
+    """What a simulated file was made from, for checking a resumed run: a SHA-256 over the resolved spec,
+    the rig it loads, the seed, the frame count, the sequence-format version and the vocalgrid version,
+    with each part kept beside it (so a mismatch can say what differs)."""
+    rig = spec.rig.build() if rig is None else rig
+    resolved = spec_to_dict(spec)
+    resolved["video"] = {k: v for k, v in resolved["video"].items() if k != "frames"}  # frames is its own part
+    parts: dict[str, Any] = {
+        "frames": int(spec.video.frames),
+        "seed": int(seed),
+        "spec_sha256": _digest(resolved),
+        "rig_sha256": _digest(rig_to_dict(rig, provenance_record={})),
+        "sequence_format_version": SEQUENCE_FORMAT_VERSION,
+        "vocalgrid_version": vocalgrid_version(),
+    }
+    return {"sha256": _digest(parts), **parts}
+
+
+_PART_NAMES = {
+    "frames": "frames",
+    "seed": "seed",
+    "spec_sha256": "spec",
+    "rig_sha256": "rig",
+    "sequence_format_version": "sequence format",
+    "vocalgrid_version": "vocalgrid version",
+}
+
+
+def fingerprint_differences(stored: dict[str, Any], wanted: dict[str, Any]) -> list[str]:
+    """What differs between two fingerprints, in words (``["frames 3 → 4", "seed"]``); empty when they match."""
+    if stored.get("sha256") == wanted.get("sha256"):
+        return []
+    differences = []
+    for key, name in _PART_NAMES.items():
+        old, new = stored.get(key), wanted.get(key)
+        if old == new:
+            continue
+        if key in ("frames", "sequence_format_version", "vocalgrid_version"):
+            differences.append(f"{name} {old} → {new}")
+        elif key == "seed":
+            differences.append("seed (another --seed or spec seed)")
+        else:
+            differences.append(f"{name} (edited or another {name})")
+    return differences or ["fingerprint"]
 
 
 @dataclass
@@ -115,6 +209,10 @@ def simulate_sequence(
     n_frames = spec.video.frames
     camera = rig.camera
     shape = camera.image_shape
+    problems = render_size_problems(n_frames, shape)
+    if problems:
+        raise ValueError(f"sequence {name}: {problems[0]}")
+    fingerprint = sequence_fingerprint(spec, seed=seed, rig=rig)
 
     larynx = build_larynx(spec.larynx)
     truth_larynx = build_larynx(ground_truth_larynx_params(spec.larynx))
@@ -144,7 +242,8 @@ def simulate_sequence(
     truth_folds = {"left": truth_larynx.left_fold, "right": truth_larynx.right_fold}
     seconds["setup"] = time.perf_counter() - start
 
-    record = provenance(seed=seed, extra={"sequence": name, "renderer": spec_to_dict(runtime_info()), **(extra_provenance or {})})
+    record = provenance(seed=seed, extra={"sequence": name, "renderer": spec_to_dict(runtime_info()), **(extra_provenance or {}),
+                                          FINGERPRINT_KEY: fingerprint})  # fmt: skip
     nx, ny = rig.grid_shape
     exposure: float | None = None
     previous_uv: np.ndarray | None = None  # the true dots of the previous frame (motion blur)
@@ -253,73 +352,149 @@ def simulate_benchmark(
     *,
     workers: int = 1,
     scheduler: str | None = None,
+    scheduler_timeout_s: float = DEFAULT_SCHEDULER_TIMEOUT_S,
     only: Iterable[str] | None = None,
+    overwrite: bool = False,
     on_done: Callable[[SequenceResult], None] | None = None,
     on_frame: Callable[[int, int], None] | None = None,
 ) -> list[SequenceResult]:
     """Simulate every sequence of ``benchmark`` into ``out_dir/<sequence name>.h5``.
 
-    Finished files are skipped (a rerun resumes). ``workers == 1`` without a scheduler renders in this
-    process (``on_frame`` then reports frames); ``workers > 1`` uses a process pool with
-    ``cores // workers`` Dr.Jit threads each; ``scheduler`` (a Dask address such as ``tcp://host:8786``)
-    submits the same pure tasks to a Dask distributed cluster instead.
+    A rerun resumes: a file that exists is skipped if its fingerprint (:func:`sequence_fingerprint`, stored
+    in its provenance) matches this run's; a file made from other settings (frames, seed, an edited spec,
+    another rig or vocalgrid version), one without a fingerprint, or one that cannot be read is refused with
+    a :class:`ResumeConflictError` before anything is rendered, unless ``overwrite`` is true: then it is
+    rendered again (the old file is replaced only when the new one is complete).
+
+    ``workers == 1`` without a scheduler renders in this process (``on_frame`` then reports frames);
+    ``workers > 1`` uses a process pool with ``cores // workers`` Dr.Jit threads each; ``scheduler`` (a Dask
+    address such as ``tcp://host:8786``) submits the same pure tasks to a Dask distributed cluster instead,
+    giving up with a :class:`SchedulerUnreachableError` when it does not answer within ``scheduler_timeout_s``.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    if not (math.isfinite(scheduler_timeout_s) and scheduler_timeout_s > 0):
+        raise ValueError(f"the scheduler timeout must be a positive number of seconds, got {scheduler_timeout_s!r}")
     wanted = set(only) if only is not None else None
-    todo, results = [], []
-    for sequence in benchmark.sequences:
-        if wanted is not None and sequence.name not in wanted and str(sequence.index) not in wanted:
-            continue
-        path = out / f"{sequence.name}.h5"
-        if path.exists():
-            result = SequenceResult(path=path, n_frames=sequence.spec.video.frames, skipped=True)
-            results.append(result)
-            if on_done:
-                on_done(result)
-            continue
-        for stale in out.glob(f".{path.name}.*.part"):  # left by a killed run
-            stale.unlink(missing_ok=True)
-        todo.append((sequence, path))
-    if wanted is not None and not todo and not results:
+    selected = [s for s in benchmark.sequences if wanted is None or s.name in wanted or str(s.index) in wanted]
+    if wanted is not None and not selected:
         raise ValueError(f"no sequence of {benchmark.name} matches {sorted(wanted)}")
-    extra = {"benchmark": benchmark.name, "benchmark_spec": str(benchmark.path.name)}
+    fingerprints = {}
+    for sequence in selected:  # every sequence's rig and size, before anything is written
+        try:
+            rig = sequence.spec.rig.build()
+        except FileFormatError:
+            raise
+        except ValueError as error:
+            raise FileFormatError(benchmark.path, "rig", str(error)) from None
+        problems = render_size_problems(sequence.spec.video.frames, rig.camera.image_shape)
+        if problems:
+            raise ValueError(f"{benchmark.path.name}: sequence {sequence.name}: {problems[0]}")
+        fingerprints[sequence.name] = sequence_fingerprint(sequence.spec, seed=sequence.seed, rig=rig)
+    out = check_output_folder(out_dir)
+    remove_stale_temporaries(out)  # what killed runs left
+    todo, skipped, conflicts = [], [], []
+    for sequence in selected:
+        path = out / f"{sequence.name}.h5"
+        if not path.exists():
+            todo.append((sequence, path))
+            continue
+        problem = _resume_problem(path, fingerprints[sequence.name])
+        if problem is None:
+            skipped.append(SequenceResult(path=path, n_frames=sequence.spec.video.frames, skipped=True))
+        elif overwrite:
+            logger.info("%s: %s; rendering it again (--overwrite)", path, problem)
+            todo.append((sequence, path))
+        else:
+            conflicts.append((path, problem))
+    if conflicts:
+        path, problem = conflicts[0]
+        more = f" (and {len(conflicts) - 1} more file(s) in {out})" if len(conflicts) > 1 else ""
+        raise ResumeConflictError(
+            f"{path}: {problem}{more}; nothing was rendered: rerun with --overwrite to redo it (the old file is "
+            f"replaced only once the new one is complete), or choose another --out"
+        )
+    results: list[SequenceResult] = []
 
     def finish(result: SequenceResult) -> None:
         results.append(result)
         if on_done:
             on_done(result)
 
-    if scheduler is not None:
-        from distributed import Client  # optional: only needed for clusters
-
-        with Client(scheduler) as client:
+    extra = {"benchmark": benchmark.name, "benchmark_spec": str(benchmark.path.name)}
+    # reach the cluster before reporting anything, so that an unreachable scheduler is the only message
+    client = _connect_scheduler(scheduler, scheduler_timeout_s) if scheduler is not None and todo else None
+    try:
+        for result in skipped:
+            finish(result)
+        if client is not None:
             futures = [
                 client.submit(_job, sequence, str(path), 0, extra | _sequence_extra(sequence), pure=False, key=f"simulate-{sequence.name}")
                 for sequence, path in todo
             ]
             for future in _as_completed_dask(futures):
                 finish(future.result())
-    elif workers <= 1:
-        for sequence, path in todo:
-            finish(
-                simulate_sequence(
-                    sequence.spec, seed=sequence.seed, out_path=path, name=sequence.name, progress=on_frame,
-                    extra_provenance=extra | _sequence_extra(sequence),
+        elif scheduler is not None:
+            pass  # everything exists and matches: no need to reach the cluster
+        elif workers <= 1:
+            for sequence, path in todo:
+                finish(
+                    simulate_sequence(
+                        sequence.spec, seed=sequence.seed, out_path=path, name=sequence.name, progress=on_frame,
+                        extra_provenance=extra | _sequence_extra(sequence),
+                    )
                 )
-            )
-    else:
-        threads = threads_per_worker(workers)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(_job, sequence, str(path), threads, extra | _sequence_extra(sequence)) for sequence, path in todo]
-            try:
-                for future in as_completed(futures):
-                    finish(future.result())
-            except BaseException:
-                for future in futures:
-                    future.cancel()
-                raise
+        elif todo:
+            threads = threads_per_worker(workers)
+            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn")) as pool:
+                futures = [pool.submit(_job, sequence, str(path), threads, extra | _sequence_extra(sequence)) for sequence, path in todo]
+                try:
+                    for future in as_completed(futures):
+                        finish(future.result())
+                except BaseException:
+                    for future in futures:
+                        future.cancel()
+                    raise
+    finally:
+        if client is not None:
+            client.close()
     return results
+
+
+def _resume_problem(path: Path, wanted: dict[str, Any]) -> str | None:
+    """Why the existing ``path`` cannot be kept as this run's result (``None``: it can)."""
+    try:
+        with SequenceFile(path) as existing:
+            stored = existing.provenance.get(FINGERPRINT_KEY) if isinstance(existing.provenance, dict) else None
+    except FileFormatError as error:
+        return f"exists but cannot be checked ({error.reason})"
+    except OSError as error:
+        return f"exists but cannot be read ({error.strerror or error})"
+    if not isinstance(stored, dict):
+        return "exists without a resume fingerprint (made by an older vocalgrid or another tool), so it cannot be checked against this run"
+    differences = fingerprint_differences(stored, wanted)
+    if differences:
+        return f"exists but was made with other settings: {', '.join(differences)}"
+    return None
+
+
+def _connect_scheduler(address: str, timeout_s: float) -> Any:
+    """A Dask ``Client`` of the scheduler at ``address``, or a one-line error within ``timeout_s`` seconds."""
+    try:
+        from distributed import Client  # optional: only needed for clusters
+    except ImportError:
+        raise ValueError("--scheduler needs the 'distributed' package (pip install distributed), or run without it") from None
+    hint = "start the scheduler (dask scheduler) and its workers, check the address and port, or run without --scheduler"
+    try:
+        return Client(address, timeout=timeout_s)
+    except ValueError as error:  # no port, unknown scheme, ...
+        raise ValueError(f"--scheduler {address!r} is not a Dask address ({error}); give one such as tcp://host:8786") from None
+    except (OSError, TimeoutError) as error:
+        raise SchedulerUnreachableError(f"cannot reach the Dask scheduler at {address} within {timeout_s:g} s: {hint} "
+                                        f"(or allow longer with --scheduler-timeout)") from error
+    except Exception as error:
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise SchedulerUnreachableError(f"no Dask scheduler answered at {address} ({type(error).__name__}: {reason}): {hint}") from error
 
 
 def _sequence_extra(sequence: SequenceSpec) -> dict[str, Any]:

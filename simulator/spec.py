@@ -35,8 +35,10 @@ from typing import Any, Literal
 import numpy as np
 
 from vocalgrid.datasets import FileFormatError, load_rig
+from vocalgrid.datasets.rig_files import PRESET_PREFIX
+from vocalgrid.datasets.sequence import MAX_FRAMES
 from vocalgrid.datasets.specs import build_dataclass, draw_randomized, expand_sweep, find_spec, read_spec_file, set_section_value
-from vocalgrid.toolkit.geometry import ParametricLaserProjector, Rig
+from vocalgrid.toolkit.geometry import RIG_PRESETS, ParametricLaserProjector, Rig
 
 from .anatomy import LarynxParams
 from .motion import MotionParams
@@ -44,7 +46,80 @@ from .pose import CameraMotion, CameraPose
 from .postprocess import LaserLookParams, SensorParams
 from .scene import APPEARANCE_PRESETS, AppearanceParams, LaserParams
 
-__all__ = ["VideoParams", "RigParams", "SimulationSpec", "SequenceSpec", "BenchmarkSpec", "load_benchmark", "spec_to_dict"]
+__all__ = [
+    "VideoParams",
+    "RigParams",
+    "SimulationSpec",
+    "SequenceSpec",
+    "BenchmarkSpec",
+    "load_benchmark",
+    "spec_to_dict",
+    "spec_rig_argument",
+    "load_spec_rig",
+    "SPP_RANGE",
+    "RENDER_SIDE_RANGE_PX",
+    "MAX_RENDER_VOLUME_PX",
+    "render_size_problems",
+]
+
+#: Sane range of the samples per pixel of one render pass.
+SPP_RANGE = (1, 1024)
+#: Sane range of each side of a rendered image (px): beyond it a frame takes minutes and gigabytes.
+RENDER_SIDE_RANGE_PX = (8, 4096)
+#: Most pixels of one simulated video (frames × height × width): the volume of the longest sequence file
+#: (``MAX_FRAMES``) of 256 × 512 frames, about 131 GB of uint8 frames.
+MAX_RENDER_VOLUME_PX = MAX_FRAMES * 256 * 512
+
+
+def spec_rig_argument(name: str | os.PathLike[str]) -> str | os.PathLike[str]:
+    """The :func:`~vocalgrid.datasets.load_rig` argument for a rig named in a spec (``[rig] preset = ...``,
+    ``CalibrationSimSpec.rig``).
+
+    In a spec a bare name is always an embedded preset (so a file or folder of that name in the current
+    folder, e.g. ``hle/`` after ``vocalgrid export hle --out hle``, does not matter); a value with a path
+    separator or a suffix (``rigs/a.json``, ``./my-rig``), or a path object, is a rig file; ``preset:NAME``
+    stays as it is.
+
+    Raises
+    ------
+    ValueError
+        For a bare name that is no embedded preset (naming the presets and how to give a file).
+    """
+    if not isinstance(name, str):
+        return name
+    if name.startswith(PRESET_PREFIX):
+        return name
+    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
+    if any(sep in name for sep in separators) or Path(name).suffix:
+        return name
+    if name not in RIG_PRESETS:
+        raise ValueError(
+            f"unknown rig preset {name!r} (presets: {', '.join(sorted(RIG_PRESETS))}); in a spec a rig file is "
+            f"named by a path with a suffix or a folder, e.g. ./{name}.json or ./{name}"
+        )
+    return PRESET_PREFIX + name
+
+
+def load_spec_rig(name: str | os.PathLike[str]) -> Rig:
+    """Load the rig that a spec names (the rule of :func:`spec_rig_argument`)."""
+    return load_rig(spec_rig_argument(name))
+
+
+def render_size_problems(frames: int, image_shape: tuple[int, int]) -> list[str]:
+    """Why a video of ``frames`` frames of ``image_shape`` (H, W) pixels is too large to render (empty: fine)."""
+    problems = []
+    height, width = (int(v) for v in image_shape)
+    low, high = RENDER_SIDE_RANGE_PX
+    for name, value in (("width", width), ("height", height)):
+        if not low <= value <= high:
+            problems.append(f"image {name} {value} px is outside the sane range {low} … {high} px of a rendered frame")
+    volume = int(frames) * height * width
+    if not problems and volume > MAX_RENDER_VOLUME_PX:
+        problems.append(
+            f"{frames} frames of {width} × {height} px are {volume:.3g} pixels, more than the sane {MAX_RENDER_VOLUME_PX:.3g} "
+            f"of one video ({MAX_FRAMES} frames of 256 × 512): use fewer frames or a smaller image"
+        )
+    return problems
 
 
 @dataclass(frozen=True)
@@ -66,12 +141,13 @@ class VideoParams:
     spp: int = 4
 
     def __post_init__(self) -> None:
-        if self.frames < 1:
-            raise ValueError(f"VideoParams.frames must be at least 1, got {self.frames!r}")
-        if not (math.isfinite(self.fps) and self.fps > 0):
-            raise ValueError(f"VideoParams.fps must be positive, got {self.fps!r}")
-        if not 1 <= self.spp <= 1024:
-            raise ValueError(f"VideoParams.spp must lie in 1..1024, got {self.spp!r}")
+        if not 1 <= self.frames <= MAX_FRAMES:
+            raise ValueError(f"VideoParams.frames = {self.frames!r} is outside the sane range 1 … {MAX_FRAMES}")
+        if not (math.isfinite(self.fps) and 0 < self.fps <= 1e7):
+            raise ValueError(f"VideoParams.fps must be a positive frame rate up to 1e7 Hz, got {self.fps!r}")
+        low, high = SPP_RANGE
+        if not low <= self.spp <= high:
+            raise ValueError(f"VideoParams.spp = {self.spp!r} is outside the sane range {low} … {high}")
 
 
 @dataclass(frozen=True)
@@ -81,7 +157,8 @@ class RigParams:
     Parameters
     ----------
     preset : str
-        Name of an embedded rig (``"hle"``) or a path to a rig JSON file.
+        Name of an embedded rig (``"hle"``, ``"preset:hle"``) or a path to a rig JSON file (with a suffix or
+        a separator: ``rigs/a.json``, ``./my-rig``); a bare name is always a preset (see :func:`spec_rig_argument`).
     grid_shape : (int, int), optional
         Replace the LPU grid dimensions (X, Y), e.g. (31, 31).
     beam_spacing_rad : float, optional
@@ -97,7 +174,7 @@ class RigParams:
 
     def build(self) -> Rig:
         """The rig, with the overrides applied to its (parametric) LPU."""
-        rig = load_rig(self.preset)
+        rig = load_spec_rig(self.preset)
         overrides = {
             key: value
             for key, value in (("grid_shape", self.grid_shape), ("beam_spacing_rad", self.beam_spacing_rad), ("centring", self.centring))

@@ -18,7 +18,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from vocalgrid.datasets import atomic_write, load_rig, provenance, rig_to_dict, write_hle_pair
+from vocalgrid.datasets import atomic_write, provenance, rig_to_dict, write_hle_pair
 from vocalgrid.toolkit.calibration import (
     BoardNotFound,
     BoardSpec,
@@ -442,13 +442,14 @@ def simulate_calibration_files(
     """Render a calibration preset or TOML spec (with overrides) into ``out`` (see
     :func:`vocalgrid.simulator.calibration.simulate_calibration`)."""
     from vocalgrid.simulator.calibration import load_calibration_spec, simulate_calibration
+    from vocalgrid.simulator.spec import load_spec_rig
 
     overrides = {k: v for k, v in (("laser_views", laser_views), ("camera_views", camera_views), ("seed", seed)) if v is not None}
-    resolved = load_calibration_spec(str(spec), **overrides)
+    resolved = load_calibration_spec(spec, **overrides)  # a Path stays a path (str() would drop a leading ./)
     start = time.perf_counter()
     result = simulate_calibration(resolved, out, progress=progress)
     return SimulationRun(
         spec=resolved, camera_images=result.camera_images, laser_views=result.laser_views, truth_rig=result.truth_rig,
-        truth=result.truth, board_options=tuple(resolved.board_options()), grid_shape=load_rig(resolved.rig).grid_shape,
+        truth=result.truth, board_options=tuple(resolved.board_options()), grid_shape=load_spec_rig(resolved.rig).grid_shape,
         seconds=time.perf_counter() - start, out=Path(out),
     )  # fmt: skip

@@ -2,6 +2,8 @@
 the benchmark runner (skip, resume, process pool, Dask)."""
 
 import dataclasses
+import os
+import time
 
 import numpy as np
 import pytest
@@ -152,10 +154,17 @@ def test_benchmark_runner_skips_finished_files_and_cleans_stale_parts(tiny_spec_
     spec = tiny_spec_factory(frames=1, extra='[sweep]\n"camera.distance_mm" = [48.0, 52.0]\n', name="pair")
     benchmark = load_benchmark(spec)
     assert [s.name for s in benchmark.sequences] == ["pair-000-distance_mm48", "pair-001-distance_mm52"]
-    (tmp_path / ".pair-000-distance_mm48.h5.999.part").write_bytes(b"half")
+    legacy = tmp_path / ".pair-000-distance_mm48.h5.999.part"  # a temporary of an older vocalgrid, long stale
+    legacy.write_bytes(b"half")
+    os.utime(legacy, (time.time() - 2 * 3600, time.time() - 2 * 3600))
+    staged = tmp_path / ".vocalgrid-tmp-host-999999999-abc"  # a killed writer's staging folder, a day old
+    staged.mkdir()
+    (staged / "pair-000-distance_mm48.h5").write_bytes(b"half")
+    os.utime(staged / "pair-000-distance_mm48.h5", (time.time() - 2 * 86400,) * 2)
+    os.utime(staged, (time.time() - 2 * 86400,) * 2)
     done = simulate_benchmark(benchmark, tmp_path)
     assert [r.skipped for r in done] == [False, False]
-    assert not list(tmp_path.glob("*.part"))
+    assert not legacy.exists() and not staged.exists()
     again = simulate_benchmark(benchmark, tmp_path)
     assert [r.skipped for r in again] == [True, True]
     first, second = (read_sequence(r.path) for r in done)
