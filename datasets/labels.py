@@ -38,6 +38,7 @@ from ._files import (
     FileFormatError,
     StagedFile,
     atomic_path,
+    atomic_write,
     damaged_file_error,
     number_attr,
     parse_format_version,
@@ -48,7 +49,8 @@ from .hle_export import hle_labels_document, write_hle_json
 from .rig_files import rig_from_dict, rig_to_dict
 from .sequence import LABEL_CODES
 
-__all__ = ["LABELS_FORMAT", "LABELS_FORMAT_VERSION", "Labels", "LabelsWriter", "write_labels", "read_labels", "hle_document", "write_hle_labels"]
+__all__ = ["LABELS_FORMAT", "LABELS_FORMAT_VERSION", "Labels", "LabelsWriter", "write_labels", "read_labels", "hle_document", "write_hle_labels",
+           "write_hle_labels_from_file"]
 
 LABELS_FORMAT = "vocalgrid.labels"
 LABELS_FORMAT_VERSION = "1.0.0"
@@ -341,3 +343,41 @@ def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: floa
 def write_hle_labels(path: os.PathLike[str] | str, tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> Path:
     """Write the HLE JSON layout atomically (NaN written as the ``NaN`` literal, like the HLE files)."""
     return write_hle_json(path, hle_document(tracks, segmentation, fps=fps))
+
+
+def write_hle_labels_from_file(path: os.PathLike[str] | str, labels_path: os.PathLike[str] | str, *, fps: float | None = None,
+                               chunk_frames: int = 256) -> Path:
+    """Write the HLE JSON layout of a labels file (ours, ``.h5``) a chunk of frames at a time, atomically.
+
+    The same text as :func:`write_hle_labels` of the file's tracks and segmentation (``json.dump``'s
+    formatting, NaN as the ``NaN`` literal), but memory stays bounded whatever the length: each key's
+    per-frame lists are encoded and written chunk by chunk.
+    """
+    import h5py
+
+    from vocalgrid.toolkit.segmentation.outline import glottis_outline_and_midline
+
+    with h5py.File(labels_path, "r") as f, atomic_write(path) as handle:
+        n_frames = int(f["beam_uv_px"].shape[0])
+        glottis = np.uint8(LABEL_CODES["glottis"])
+
+        def frames_of(encode: Any) -> None:
+            for a in range(0, n_frames, chunk_frames):
+                b = min(a + chunk_frames, n_frames)
+                pieces = encode(a, b)
+                handle.write(("" if a == 0 else ", ") + ", ".join(json.dumps(item, allow_nan=True) for item in pieces))
+
+        def key(name: str, encode: Any, first: bool = False) -> None:
+            handle.write(("{" if first else ", ") + json.dumps(name) + ": [")
+            frames_of(encode)
+            handle.write("]")
+
+        key("2DPoints", lambda a, b: np.asarray(f["beam_uv_px"][a:b], dtype=float).tolist(), first=True)
+        key("3DPoints", lambda a, b: np.asarray(f["beam_xyz_mm"][a:b], dtype=float).reshape(b - a, -1, 3).tolist())
+        key("GlottalSegmentation", lambda a, b: [glottis_outline_and_midline(m == glottis)[0].tolist() for m in f["labels"][a:b]])
+        key("GlottalMidline", lambda a, b: np.asarray(f["glottal_midline_px"][a:b], dtype=float).tolist())
+        handle.write(', "Offset": [0, 0]')
+        if fps is not None:
+            handle.write(f', "RecordedFrameRateHz": {json.dumps(float(fps))}')
+        handle.write("}")
+    return Path(path)

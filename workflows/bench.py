@@ -77,25 +77,36 @@ def bench_geometry(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
 
 def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     """A synthetic 1000-frame HLE-rig video (numpy-rendered, oscillating surface, opening glottis, drift):
-    initial correspondence (``ours``) ms, tracking + triangulation frames/s, the whole pipeline frames/s."""
+    initial correspondence (``ours``) ms, tracking + triangulation frames/s (one core), detection and
+    segmentation ms per frame (one core), and the whole ``vocalgrid label`` path (:func:`label_file` on a
+    sequence file: reading, both passes on the thread pool, tracking, writing) in frames/s with its stage
+    breakdown (``label_pipeline_<stage>_ms_per_frame``: wall time per frame of each stage)."""
     import tempfile
     from pathlib import Path
 
-    from vocalgrid.datasets.labels import write_labels
     from vocalgrid.toolkit.detection import detect_dots
     from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
     from vocalgrid.toolkit.labelling import label_frame
     from vocalgrid.toolkit.segmentation import segment_glottis
     from vocalgrid.toolkit.tracking import RayTable, label_video, track_labels
 
+    from vocalgrid.datasets import SequenceWriter
+    from vocalgrid.workflows.label import label_file
+
     n_frames = 1000
     rig = hle_rig()
     video = synthetic_laser_video(rig, n_frames, rng=0)
-    start = time.perf_counter()
-    result = label_video(video.frames, rig)
     with tempfile.TemporaryDirectory() as folder:
-        write_labels(Path(folder) / "labels.h5", rig=rig, tracks=result.tracks, segmentation=result.segmentation, method="ours")
-    whole_s = time.perf_counter() - start
+        # the whole `vocalgrid label` path: lazy reading of a sequence file, two passes on the thread pool,
+        # tracking, the labels file written chunk by chunk
+        sequence = Path(folder) / "video.h5"
+        with SequenceWriter(sequence, rig=rig, n_frames=n_frames, fps=video.fps) as writer:
+            for f, frame in enumerate(video.frames):
+                writer.write_frame(f, frame)
+        start = time.perf_counter()
+        summary = label_file(sequence, Path(folder) / "labels.h5")
+        whole_s = time.perf_counter() - start
+    result = label_video(video.frames, rig)
     first = result.tracks.start_frame
     dots = result.dots
     correspondence_s = _best_seconds(lambda: label_frame(dots[first].uv_px, rig, method="ours"), repeats)
@@ -117,6 +128,7 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
         "detection_ms_per_frame": 1e3 * detect_s,
         "segmentation_ms_per_frame": 1e3 * segment_s,
         "label_pipeline_frames_per_s": n_frames / whole_s,
+        **{f"label_pipeline_{stage}_ms_per_frame": 1e3 * seconds / n_frames for stage, seconds in summary.seconds.items()},
         "coverage_of_visible_dots": float((labelled & visible).sum() / max(visible.sum(), 1)),
         "wrong_beam_labels": float(np.sum(labelled & (np.linalg.norm(got - truth, axis=-1) > 1.0) | (labelled & ~visible))),
     }

@@ -6,16 +6,19 @@ one is given), an ``.avi`` / ``.mp4``, a folder of PNG frames, or one image file
 output is ``.json`` (the HLE layout) or ``.h5`` (our labels layout).
 
 The video is read lazily and labelled in chunks (:func:`vocalgrid.toolkit.tracking.label_video_stream`);
-an ``.h5`` output is written chunk by chunk, so memory stays bounded whatever the length (≈ 4 KB per frame
-of dot positions besides a fixed ≈ 100–200 MB). The HLE ``.json`` layout is one JSON document of every
-frame's points and glottis outline, built in memory (≈ 0.15 MB per frame: masks and tracks); use ``.h5``
-for long recordings.
+the ``.h5`` output is written chunk by chunk, so memory stays bounded whatever the length (the dot
+positions, 16 bytes per dot ≈ 4 KB per frame, are the only part that grows). A ``.json`` output goes
+through a temporary labels file and is then encoded a chunk of frames at a time
+(:func:`vocalgrid.datasets.labels.write_hle_labels_from_file`); the JSON text itself is large (≈ 40 kB per
+frame for 18 × 18 beams).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -124,9 +127,9 @@ def label_file(
     """
     from vocalgrid.datasets import provenance
     from vocalgrid.datasets._files import check_output_file
-    from vocalgrid.datasets.labels import LabelsWriter, write_hle_labels
+    from vocalgrid.datasets.labels import LabelsWriter, write_hle_labels_from_file
     from vocalgrid.datasets.video import open_video
-    from vocalgrid.toolkit.tracking import label_video, label_video_stream
+    from vocalgrid.toolkit.tracking import label_video_stream
 
     input_path, out_path = Path(input_path), Path(out_path)
     suffix = out_path.suffix.lower()
@@ -141,29 +144,26 @@ def label_file(
         rig, rig_source = resolve_rig(input_path, video.rig, frames.shape[1:], rig, rig_source)
         if progress is not None:
             progress("reading", n_frames, n_frames)
-        if suffix == ".json":
-            labelled = label_video(frames, rig, method=method, rng=seed, progress=progress)
-            tracks, segmentation = labelled.tracks, labelled.segmentation
+        record = provenance(seed=seed, extra={"method": method, "video": str(input_path)})
+        with contextlib.ExitStack() as stack:
+            if suffix == ".json":
+                # the labels go to a temporary labels file first; the JSON is then written from it chunk by chunk
+                folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="vocalgrid-label-")))
+                labels_path = folder / "labels.h5"
+            else:
+                labels_path = out_path
+            writer = stack.enter_context(LabelsWriter(labels_path, rig=rig, n_frames=n_frames, method=method, fps=video.fps, provenance_record=record))
+            result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress)
             write_started = time.perf_counter()
-            write_hle_labels(out_path, tracks, segmentation, fps=video.fps)
-            seconds = {**labelled.seconds, "writing": time.perf_counter() - write_started}
-            per_frame = tracks.labelled_per_frame()
-            detected = np.array([len(d) for d in labelled.dots])
-            start_frame, mean_residual = tracks.start_frame, tracks.mean_residual_px()
-            area_max, spacing = segmentation.area_px.max(), labelled.spacing_px
-            start_xyz, confidence, margin = labelled.start_xyz_mm, labelled.offset_confidence, labelled.offset_margin
-        else:
-            record = provenance(seed=seed, extra={"method": method, "video": str(input_path)})
-            with LabelsWriter(out_path, rig=rig, n_frames=n_frames, method=method, fps=video.fps, provenance_record=record) as writer:
-                result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress)
-                write_started = time.perf_counter()
-                writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame)
-                seconds = dict(result.seconds)
-                seconds["writing"] += time.perf_counter() - write_started
-            per_frame, detected = result.labelled_per_frame, result.dots_per_frame
-            start_frame, mean_residual = result.start_frame, result.mean_residual_px()
-            area_max, spacing = result.area_px.max(), result.spacing_px
-            start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
+            writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame)
+            if suffix == ".json":
+                write_hle_labels_from_file(out_path, labels_path, fps=video.fps)
+            seconds = dict(result.seconds)
+            seconds["writing"] += time.perf_counter() - write_started
+        per_frame, detected = result.labelled_per_frame, result.dots_per_frame
+        start_frame, mean_residual = result.start_frame, result.mean_residual_px()
+        area_max, spacing = result.area_px.max(), result.spacing_px
+        start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
     finally:
         if hasattr(video.frames, "close"):
             video.frames.close()
