@@ -34,7 +34,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("spec", nargs="?", metavar="SPEC_OR_PRESET", help=f"benchmark spec: {', '.join(list_specs())} or a .toml file")
+    parser.add_argument("spec", nargs="?", metavar="SPEC_OR_PRESET", help=f"benchmark spec: {', '.join(list_specs())} (spec:NAME is always the shipped one) "
+                        "or a .toml file (a path with a suffix or separator, e.g. ./my-spec.toml)")
     parser.add_argument("--out", type=Path, help="output folder (one .h5 per sequence)")
     parser.add_argument("--frames", type=int, metavar="N", help="override the number of frames per sequence")
     parser.add_argument("--seed", type=int, metavar="S", help="override the spec's base seed")
