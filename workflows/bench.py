@@ -134,6 +134,41 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     }
 
 
+def bench_label_memory(*, repeats: int = 1, frames: int = 40) -> dict[str, float]:
+    """Peak RSS and frames/s of ``vocalgrid label`` itself on a ``frames``-frame synthetic HLE sequence file.
+
+    The video (``synthetic_laser_video`` without drift, rendered 400 frames at a time: whole vibration
+    periods, so seamless) is written chunk-wise with ``SequenceWriter``, so this process stays small; the
+    command runs in a subprocess, whose peak RSS (``RUSAGE_CHILDREN``) is the figure.
+    """
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from vocalgrid.datasets import SequenceWriter
+    from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+
+    rig = hle_rig()
+    with tempfile.TemporaryDirectory() as folder:
+        video = Path(folder) / "long.h5"
+        with SequenceWriter(video, rig=rig, n_frames=frames, fps=4000.0) as writer:
+            for a in range(0, frames, 400):
+                chunk = synthetic_laser_video(rig, min(400, frames - a), drift_mm_per_s=0.0, rng=a)
+                for k, frame in enumerate(chunk.frames):
+                    writer.write_frame(a + k, frame)
+        command = [sys.executable, "-m", "vocalgrid.cli", "label", str(video), "--out", str(Path(folder) / "labels.h5"), "--json"]
+        start = time.perf_counter()
+        run = subprocess.run(command, capture_output=True, text=True, check=True)
+        wall = time.perf_counter() - start
+    summary = json.loads(run.stdout)
+    figures = {"frames": float(frames), "label_peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0,
+               "label_frames_per_s": float(summary["frames_per_s"]), "label_wall_s_with_start_up": wall}
+    figures.update({f"label_{stage}_ms_per_frame": 1e3 * seconds / frames for stage, seconds in summary["seconds"].items()})
+    return figures
+
+
 def bench_reconstruct(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     """BM5 fit of both folds (alignment, templates, control points) on 400 synthetic frames of ~290 dots."""
     from vocalgrid.toolkit.reconstruction import fit_sequence
@@ -152,7 +187,10 @@ def bench_reconstruct(*, repeats: int = 5, frames: int = 40) -> dict[str, float]
     }
 
 
-STAGES: dict[str, Callable[..., dict[str, float]]] = {"geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "reconstruct": bench_reconstruct}
+STAGES: dict[str, Callable[..., dict[str, float]]] = {
+    "geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "label-memory": bench_label_memory,
+    "reconstruct": bench_reconstruct,
+}
 
 
 
