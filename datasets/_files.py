@@ -14,7 +14,7 @@ import socket
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
@@ -424,3 +424,41 @@ def parse_format_version(path: Path, value: Any, *, supported_major: int) -> tup
             "upgrade vocalgrid or convert the file",
         )
     return major, minor, patch
+
+
+def resolve_name_or_path(
+    value: os.PathLike[str] | str, names: Collection[str], *, prefix: str, label: str, unknown: str
+) -> tuple[str, str | Path]:
+    """What a "shipped name or a path" argument (a rig preset, a benchmark spec, a calibration preset) names,
+    by the one rule all of them follow:
+
+    - ``PREFIX:NAME`` (e.g. ``preset:hle``, ``spec:invivo-hle``) is always the shipped NAME (an unknown name is
+      an error listing the shipped ones);
+    - a path object, or text with a path separator or a suffix (``./hle``, ``rig.json``), is a path;
+    - a bare shipped name is the shipped one, unless a file or folder of that name exists in the current
+      folder: then it is ambiguous and refused, saying how to choose;
+    - any other bare name is a path if it exists.
+
+    Returns ``("name", NAME)``, ``("path", path)`` or ``("missing", path)`` (a bare name that is neither: the
+    caller says what a path looks like). ``label`` names a shipped one in messages ("the rig preset", "a
+    shipped spec"), ``unknown`` the kind in "unknown … 'x'" ("rig preset", "benchmark spec").
+    """
+    listing = ", ".join(sorted(names))
+    if not isinstance(value, str):
+        return "path", Path(value)
+    if value.startswith(prefix):
+        name = value[len(prefix):]
+        if name not in names:
+            raise ValueError(f"unknown {unknown} {name!r} in {value!r}; shipped {unknown.split()[-1]}s: {listing}")
+        return "name", name
+    path = Path(value)
+    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
+    if any(sep in value for sep in separators) or path.suffix:
+        return "path", path
+    if value in names:
+        if path.exists():
+            kind = "folder" if path.is_dir() else "file"
+            raise ValueError(f"{value!r} is both {label} and a {kind} here; write {prefix}{value} for the {label.split(' ', 1)[1]} "
+                             f"or ./{value} for the {kind}")
+        return "name", value
+    return ("path" if path.exists() else "missing"), path

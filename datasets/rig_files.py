@@ -31,6 +31,7 @@ from ._files import (
     parse_format_version,
     provenance,
     read_json_object,
+    resolve_name_or_path,
     write_json,
 )
 
@@ -575,32 +576,13 @@ def resolve_rig_argument(value: os.PathLike[str] | str) -> tuple[str, str | Path
     ValueError
         For an unknown ``preset:`` name, an ambiguous bare name, or a bare name that is neither.
     """
-    known = ", ".join(sorted(RIG_PRESETS))
-    if not isinstance(value, str):
-        return "file", Path(value)
-    if value.startswith(PRESET_PREFIX):
-        name = value[len(PRESET_PREFIX):]
-        if name not in RIG_PRESETS:
-            raise ValueError(f"unknown rig preset {name!r} in {value!r}; presets: {known}")
-        return "preset", name
-    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
-    path = Path(value)
-    if any(sep in value for sep in separators) or path.suffix:
-        return "file", path
-    if value in RIG_PRESETS:
-        if path.exists():
-            kind = "folder" if path.is_dir() else "file"
-            raise ValueError(
-                f"{value!r} is both the rig preset and a {kind} in the current folder; "
-                f"write {PRESET_PREFIX}{value} for the preset or ./{value} for the {kind}"
-            )
-        return "preset", value
-    if not path.exists():
+    kind, what = resolve_name_or_path(value, RIG_PRESETS, prefix=PRESET_PREFIX, label="the rig preset", unknown="rig preset")
+    if kind == "missing":
         raise ValueError(
-            f"{value!r} is neither a file nor a rig preset (presets: {known}; a file name has a suffix such as .json, "
-            f"or a path such as ./{value})"
+            f"{value!r} is neither a file nor a rig preset (presets: {', '.join(sorted(RIG_PRESETS))}; a file name has a "
+            f"suffix such as .json, or a path such as ./{value})"
         )
-    return "file", path
+    return ("preset", what) if kind == "name" else ("file", what)
 
 
 def describe_rig_argument(value: os.PathLike[str] | str) -> str:

@@ -44,7 +44,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
-from ._files import FileFormatError, parse_format_version
+from ._files import FileFormatError, parse_format_version, resolve_name_or_path
 
 __all__ = [
     "SPEC_FORMAT",
@@ -90,11 +90,6 @@ def list_specs() -> list[str]:
 SPEC_PREFIX = "spec:"
 
 
-def _has_path_form(value: str) -> bool:
-    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
-    return any(sep in value for sep in separators) or bool(Path(value).suffix)
-
-
 def _spec_path(path: Path) -> Path:
     if path.is_dir():
         raise FileFormatError(path, None, "is a folder, not a spec file (give a .toml file)")
@@ -121,29 +116,13 @@ def find_spec(name_or_path: str | os.PathLike[str]) -> Path:
         For a path that does not exist or is a folder.
     """
     shipped = list_specs()
-    if not isinstance(name_or_path, str):
-        return _spec_path(Path(name_or_path))
-    value = name_or_path
-    unknown = f"shipped specs: {', '.join(shipped)}"
-    if value.startswith(SPEC_PREFIX):
-        name = value[len(SPEC_PREFIX):]
-        if name not in shipped:
-            raise ValueError(f"unknown benchmark spec {name!r} in {value!r}; {unknown}")
-        return _shipped_spec(name)
-    path = Path(value)
-    if _has_path_form(value):
-        return _spec_path(path)
-    if value in shipped:
-        if path.exists():
-            kind = "folder" if path.is_dir() else "file"
-            raise ValueError(
-                f"{value!r} is both a shipped spec and a {kind} here; write {SPEC_PREFIX}{value} for the shipped spec "
-                f"or ./{value} for the {kind}"
-            )
-        return _shipped_spec(value)
-    if path.exists():
-        return _spec_path(path)
-    raise ValueError(f"unknown benchmark spec {value!r}; {unknown} (a spec file is named by a path such as ./{value} or {value}.toml)")
+    kind, what = resolve_name_or_path(name_or_path, shipped, prefix=SPEC_PREFIX, label="a shipped spec", unknown="benchmark spec")
+    if kind == "name":
+        return _shipped_spec(what)
+    if kind == "path":
+        return _spec_path(what)
+    raise ValueError(f"unknown benchmark spec {str(name_or_path)!r}; shipped specs: {', '.join(shipped)} (a spec file is named by "
+                     f"a path such as ./{name_or_path} or {name_or_path}.toml)")
 
 
 def _shipped_spec(name: str) -> Path:

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 from vocalgrid.datasets import atomic_path, atomic_write, provenance, write_rig_json
-from vocalgrid.datasets._files import check_output_folder
+from vocalgrid.datasets._files import check_output_folder, resolve_name_or_path
 from vocalgrid.datasets.rig_files import PRESET_PREFIX
 from vocalgrid.datasets.specs import build_dataclass
 from vocalgrid.toolkit.calibration import BoardSpec
@@ -187,30 +187,11 @@ def resolve_calibration_spec_argument(value: str | os.PathLike[str]) -> tuple[st
       current folder: then it is ambiguous and refused, saying how to choose;
     - any other bare name is a path, refused if there is no such file.
     """
-    presets = ", ".join(sorted(CALIBRATION_PRESETS))
-    if not isinstance(value, str):
-        return "file", Path(value)
-    if value.startswith(PRESET_PREFIX):
-        name = value[len(PRESET_PREFIX):]
-        if name not in CALIBRATION_PRESETS:
-            raise ValueError(f"unknown calibration preset {name!r} in {value!r}; presets: {presets}")
-        return "preset", name
-    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
-    path = Path(value)
-    if any(sep in value for sep in separators) or path.suffix:
-        return "file", path
-    if value in CALIBRATION_PRESETS:
-        if path.exists():
-            kind = "folder" if path.is_dir() else "file"
-            raise ValueError(
-                f"{value!r} is both a calibration preset and a {kind} here; write {PRESET_PREFIX}{value} for the preset "
-                f"or ./{value} for the {kind}"
-            )
-        return "preset", value
-    if not path.exists():
-        raise ValueError(f"{value!r} is neither a calibration preset ({presets}) nor a file (a spec file is named by a path "
-                         f"such as ./{value} or {value}.toml)")
-    return "file", path
+    kind, what = resolve_name_or_path(value, CALIBRATION_PRESETS, prefix=PRESET_PREFIX, label="a calibration preset", unknown="calibration preset")
+    if kind == "missing":
+        raise ValueError(f"{value!r} is neither a calibration preset ({', '.join(sorted(CALIBRATION_PRESETS))}) nor a file (a spec "
+                         f"file is named by a path such as ./{value} or {value}.toml)")
+    return ("preset", what) if kind == "name" else ("file", what)
 
 
 def load_calibration_spec(name_or_path: str | os.PathLike[str], **overrides: Any) -> CalibrationSimSpec:

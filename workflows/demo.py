@@ -72,12 +72,12 @@ def run_demo(
         if progress is not None:
             progress(stage, done, total)
 
-    rig = load_rig("hle")
+    rig = load_rig("preset:hle")
     write_rig_json(rig, out / "rig.json")
     write_hle_pair(rig, out / "camera_calibration.json", out / "laser_calibration.json")
     write_png(out / "grid_overlay.png", draw_grid_overlay(rig, depths_mm=(50.0, 80.0)))
 
-    sequence = load_benchmark("invivo-hle", frames=frames).sequences[0]
+    sequence = load_benchmark("spec:invivo-hle", frames=frames).sequences[0]
     video_path = out / f"{sequence.name}.h5"
     tick = time.perf_counter()
     simulated = simulate_sequence(sequence.spec, seed=sequence.seed, out_path=video_path, name=sequence.name,

@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import damage_global_heap, make_sequence, one_line_error
+from robust_helpers import damage_global_heap, make_sequence, one_line_error
 from vocalgrid.cli import rig as rig_cli
 from vocalgrid.datasets import FileFormatError
 

@@ -10,7 +10,7 @@ import warnings
 import h5py
 import numpy as np
 import pytest
-from conftest import damage_global_heap, make_sequence, one_line_error, write_rig
+from robust_helpers import damage_global_heap, make_sequence, one_line_error, write_rig
 from vocalgrid.datasets import (
     FileFormatError,
     SequenceFile,

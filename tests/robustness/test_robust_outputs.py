@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import make_sequence, one_line_error
+from robust_helpers import make_sequence, one_line_error
 from test_robust_inputs import _labels
 from vocalgrid.datasets import SequenceWriter, _files, atomic_path, atomic_write
 from vocalgrid.datasets._files import (

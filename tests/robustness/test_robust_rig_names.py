@@ -4,7 +4,7 @@ suffix is a path, a bare preset name is the preset unless a file or folder of th
 from __future__ import annotations
 
 import pytest
-from conftest import one_line_error, write_rig
+from robust_helpers import one_line_error, write_rig
 from vocalgrid.datasets import FileFormatError, load_rig
 from vocalgrid.datasets.rig_files import resolve_rig_argument
 from vocalgrid.toolkit.geometry import hle_rig

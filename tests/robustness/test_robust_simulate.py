@@ -13,7 +13,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import damage_global_heap, make_sequence, one_line_error
+from robust_helpers import damage_global_heap, make_sequence, one_line_error
 from vocalgrid.datasets import FileFormatError, Sequence, SequenceFile, _files, write_rig_json, write_sequence
 from vocalgrid.datasets.hle_dataset import MANUAL_GROUP, read_manual_group
 from vocalgrid.datasets.sequence import MAX_FRAMES

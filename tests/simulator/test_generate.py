@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import numpy_ray_hits_triangles
+from sim_helpers import numpy_ray_hits_triangles
 from vocalgrid.datasets import SequenceFile, read_sequence, validate_sequence
 from vocalgrid.simulator.anatomy import Mesh, build_larynx
 from vocalgrid.simulator.generate import simulate_benchmark, simulate_sequence
@@ -116,7 +116,7 @@ def test_rendered_dot_centroids_match_the_ground_truth(tiny_spec_factory, tmp_pa
 
 def test_occluded_beams_are_not_visible(tmp_path):
     """A plate between the camera and a lit plane hides some dots; the beams themselves pass beside it."""
-    from conftest import cropped_hle_rig
+    from sim_helpers import cropped_hle_rig
 
     rig = cropped_hle_rig()
 
@@ -215,7 +215,7 @@ def test_shipped_specs_load_with_their_sequence_counts():
 def test_trachea_is_glottis_only_seen_from_inside(winding, label):
     """Its normals face the lumen: a trachea wall facing the camera is seen through the glottis (label 1);
     seen from behind (its outer side, past the larynx wall at oblique views) it is other tissue (4)."""
-    from conftest import cropped_hle_rig
+    from sim_helpers import cropped_hle_rig
 
     rig = cropped_hle_rig()
     corners = np.array([[-40, -40, 60], [-40, 40, 60], [40, 40, 60], [40, -40, 60]], float)[winding]
