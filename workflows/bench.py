@@ -27,7 +27,7 @@ def bench_simulate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     from vocalgrid.simulator.generate import simulate_sequence
     from vocalgrid.simulator.spec import load_benchmark
 
-    sequence = load_benchmark("invivo-hle", frames=frames).sequences[0]
+    sequence = load_benchmark("spec:invivo-hle", frames=frames).sequences[0]
     with tempfile.TemporaryDirectory() as folder:
         result = simulate_sequence(sequence.spec, seed=sequence.seed, out_path=Path(folder) / "bench.h5")
         file_mb = (Path(folder) / "bench.h5").stat().st_size / 1e6
