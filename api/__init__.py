@@ -75,7 +75,7 @@ __all__ = sorted(
 
 if TYPE_CHECKING:  # pragma: no cover - for editors and type checkers only
     from vocalgrid.datasets.sequence import Sequence
-    from vocalgrid.toolkit.calibration import BoardSpec, CameraCalibration, LaserCalibration, LaserView
+    from vocalgrid.toolkit.calibration import BoardSpec, CameraCalibration, LaserCalibration
     from vocalgrid.toolkit.geometry import Camera, Rig
     from vocalgrid.toolkit.reconstruction import FitOptions, Measurements, Reconstruction, SurfaceReconstruction
     from vocalgrid.toolkit.tracking import LabelledVideo

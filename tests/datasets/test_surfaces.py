@@ -1,7 +1,6 @@
 """surfaces.h5, measurement CSV, meshes, HLE labels and pictures of a reconstruction of synthetic folds."""
 
 import csv
-import json
 
 import numpy as np
 import pytest
@@ -14,19 +13,7 @@ from vocalgrid.datasets.surfaces import (
     write_surfaces,
 )
 from vocalgrid.toolkit.geometry import hle_rig
-from vocalgrid.toolkit.reconstruction import FitOptions, default_points_of_interest, fit_sequence, measure
-from vocalgrid.toolkit.reconstruction.synthetic import synthetic_folds
-
-
-@pytest.fixture(scope="module")
-def reconstruction():
-    camera = hle_rig().camera
-    data = synthetic_folds(camera, n_frames=16, rng=7)
-    points = data.points_xyz_mm.copy()
-    points[4] = np.nan  # a frame without dots: kept in place, marked
-    rec = fit_sequence(points, camera, fps=4000.0, midline_uv_px=data.midline_uv_px)
-    folds = {n: rec.vertices_vf_mm(n) for n in rec.folds}
-    return rec, points, measure(folds, default_points_of_interest(rec), 4000.0)
+from vocalgrid.toolkit.reconstruction import FitOptions
 
 
 def test_surfaces_file_round_trip_keeps_every_frame(tmp_path, reconstruction):

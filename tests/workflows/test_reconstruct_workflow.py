@@ -6,20 +6,7 @@ import numpy as np
 import pytest
 from vocalgrid.datasets import FileFormatError
 from vocalgrid.toolkit.geometry import hle_rig
-from vocalgrid.toolkit.reconstruction import default_points_of_interest, fit_sequence, measure
-from vocalgrid.toolkit.reconstruction.synthetic import synthetic_folds
 from vocalgrid.workflows.reconstruct import load_inputs
-
-
-@pytest.fixture(scope="module")
-def reconstruction():
-    camera = hle_rig().camera
-    data = synthetic_folds(camera, n_frames=16, rng=7)
-    points = data.points_xyz_mm.copy()
-    points[4] = np.nan  # a frame without dots: kept in place, marked
-    rec = fit_sequence(points, camera, fps=4000.0, midline_uv_px=data.midline_uv_px)
-    folds = {n: rec.vertices_vf_mm(n) for n in rec.folds}
-    return rec, points, measure(folds, default_points_of_interest(rec), 4000.0)
 
 
 def test_reconstruction_inputs_from_an_hle_labels_file(tmp_path):
