@@ -17,7 +17,6 @@ Output folder layout (:func:`simulate_calibration`)::
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from collections.abc import Callable
@@ -28,8 +27,8 @@ from typing import Any
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
-from vocalgrid.datasets import atomic_path, atomic_write, provenance, write_rig_json
-from vocalgrid.datasets._files import check_output_folder, resolve_name_or_path
+from vocalgrid.datasets import atomic_path, provenance, write_rig_json
+from vocalgrid.datasets._files import check_output_folder, resolve_name_or_path, write_json
 from vocalgrid.datasets.rig_files import PRESET_PREFIX
 from vocalgrid.datasets.specs import build_dataclass
 from vocalgrid.toolkit.calibration import BoardSpec
@@ -452,26 +451,13 @@ def simulate_calibration(
     document = {
         "format": "vocalgrid.calibration-truth",
         "format_version": "1.0.0",
-        "spec": _jsonable(dataclasses.asdict(spec)),
+        "spec": dataclasses.asdict(spec),
         "board_options": spec.board_options(),
         "grid_shape": list(rig.grid_shape),
         "views": truth_views,
         "provenance": provenance(seed=spec.seed),
     }
-    with atomic_write(truth_path) as handle:
-        json.dump(_jsonable(document), handle, indent=1, allow_nan=False)
+    write_json(truth_path, document, indent=1)
     return CalibrationSimResult(out_dir=out, camera_images=tuple(camera_paths), laser_views=tuple(view_paths), truth_rig=truth_rig, truth=truth_path)
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    return value

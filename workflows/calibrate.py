@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 from vocalgrid.datasets import atomic_write, provenance, rig_to_dict, write_hle_pair
+from vocalgrid.datasets._files import jsonable, write_json
 from vocalgrid.toolkit.calibration import (
     BoardNotFound,
     BoardSpec,
@@ -61,24 +62,6 @@ __all__ = [
 
 #: Image files a folder of views may hold.
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg")
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if np.isfinite(value) else None
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 def read_gray(path: str | Path) -> np.ndarray:
@@ -189,7 +172,7 @@ def camera_report(folder: str | Path, result: CameraCalibration, summary: dict[s
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in result.warnings]
     lines += ["", "![coverage and per-view RMS](camera.png)", ""]
     (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")
-    (folder / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
+    write_json(folder / "summary.json", summary)
 
 
 # ------------------------------------------------------------------------------------------------ laser
@@ -249,9 +232,9 @@ def rig_document(rig: Rig, *, provenance_record: dict[str, Any], uncertainty: Ri
     and a ``calibration`` summary (readers that do not know these keys ignore them)."""
     document = rig_to_dict(rig, provenance_record=provenance_record)
     if uncertainty is not None:
-        document["uncertainty"] = _jsonable(uncertainty.as_dict())
+        document["uncertainty"] = jsonable(uncertainty.as_dict())
     if calibration is not None:
-        document["calibration"] = _jsonable(calibration)
+        document["calibration"] = jsonable(calibration)
     return document
 
 
@@ -409,7 +392,7 @@ def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in warnings]
     lines += ["", "![beam residuals, dot coverage, per-view RMS](laser.png)", ""]
     (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")
-    (folder / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
+    write_json(folder / "summary.json", summary)
 
 
 # ------------------------------------------------------------------------------------------------ simulate
