@@ -10,14 +10,13 @@ its frame, seed and rig, and marks the data as synthetic.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ._files import atomic_path, atomic_write, check_output_folder
+from ._files import atomic_path, check_output_folder, write_json
 from .sequence import LABEL_CODES, SequenceFile
 
 __all__ = ["export_bagls"]
@@ -59,8 +58,7 @@ def export_bagls(
                     "Seed": seq.provenance.get("seed"),
                     "Grid": list(seq.rig.grid_shape),
                 }
-                with atomic_write(out / f"{index}.meta") as handle:
-                    json.dump(meta, handle, indent=1)
+                write_json(out / f"{index}.meta", meta, indent=1)
                 index += 1
     return index - start_index
 

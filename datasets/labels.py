@@ -40,6 +40,7 @@ from ._files import (
     atomic_path,
     atomic_write,
     damaged_file_error,
+    dumps_json,
     number_attr,
     parse_format_version,
     provenance,
@@ -100,12 +101,12 @@ def write_labels(
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = LABELS_FORMAT
             f.attrs["format_version"] = LABELS_FORMAT_VERSION
-            f.attrs["provenance"] = json.dumps(provenance_record if provenance_record is not None else provenance())
+            f.attrs["provenance"] = dumps_json(provenance_record if provenance_record is not None else provenance(), indent=None)
             f.attrs["method"] = method
             f.attrs["start_frame"] = tracks.start_frame
             if fps is not None:
                 f.attrs["fps"] = float(fps)
-            f.create_group("rig").attrs["json"] = json.dumps(rig_to_dict(rig, provenance_record={}))
+            f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
             options = {"compression": "gzip", "compression_opts": 1}
             f.create_dataset("beam_uv_px", data=tracks.uv_px, **options)
             f.create_dataset("beam_xyz_mm", data=tracks.xyz_mm, **options)
@@ -159,11 +160,11 @@ class LabelsWriter:
             f = self._file
             f.attrs["format"] = LABELS_FORMAT
             f.attrs["format_version"] = LABELS_FORMAT_VERSION
-            f.attrs["provenance"] = json.dumps(provenance_record if provenance_record is not None else provenance())
+            f.attrs["provenance"] = dumps_json(provenance_record if provenance_record is not None else provenance(), indent=None)
             f.attrs["method"] = method
             if fps is not None:
                 f.attrs["fps"] = float(fps)
-            f.create_group("rig").attrs["json"] = json.dumps(rig_to_dict(rig, provenance_record={}))
+            f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
             options = {"compression": "gzip", "compression_opts": 1}
             block = min(self._CHUNK_FRAMES, self.n_frames)
             for name, tail, dtype, fill in (
@@ -354,7 +355,6 @@ def write_hle_labels_from_file(path: os.PathLike[str] | str, labels_path: os.Pat
     per-frame lists are encoded and written chunk by chunk.
     """
     import h5py
-
     from vocalgrid.toolkit.segmentation.outline import glottis_outline_and_midline
 
     with h5py.File(labels_path, "r") as f, atomic_write(path) as handle:

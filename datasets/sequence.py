@@ -35,6 +35,7 @@ from ._files import (
     FileFormatError,
     StagedFile,
     damaged_file_error,
+    dumps_json,
     number_attr,
     parse_format_version,
     provenance,
@@ -178,10 +179,10 @@ class SequenceWriter:
         f = self._file
         f.attrs["format"] = SEQUENCE_FORMAT
         f.attrs["format_version"] = SEQUENCE_FORMAT_VERSION
-        f.attrs["provenance"] = json.dumps(provenance_record if provenance_record is not None else provenance())
+        f.attrs["provenance"] = dumps_json(provenance_record if provenance_record is not None else provenance(), indent=None)
         if spec is not None:
-            f.attrs["spec"] = json.dumps(spec)
-        f.create_group("rig").attrs["json"] = json.dumps(rig_to_dict(rig, provenance_record={}))
+            f.attrs["spec"] = dumps_json(spec, indent=None)
+        f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
         frames = f.create_dataset(
             "frames", (n_frames, height, width), np.uint8, chunks=(1, height, width), compression="gzip",
             compression_opts=_GZIP_LEVEL,
@@ -243,7 +244,7 @@ class SequenceWriter:
 
     def set_provenance(self, record: dict[str, Any]) -> None:
         """Replace the provenance record (e.g. to add what was only known after the first frame)."""
-        self._file.attrs["provenance"] = json.dumps(record)
+        self._file.attrs["provenance"] = dumps_json(record, indent=None)
 
     def close(self) -> Path:
         """Finish: every frame must have been written; the file then appears under its final name."""

@@ -55,6 +55,7 @@ from ._files import (
     atomic_path,
     atomic_write,
     damaged_file_error,
+    dumps_json,
     number_attr,
     parse_format_version,
     provenance,
@@ -107,8 +108,8 @@ def write_surfaces(
             f.attrs["format"] = SURFACES_FORMAT
             f.attrs["format_version"] = SURFACES_VERSION
             f.attrs["fps"] = float(fps)
-            f.attrs["provenance"] = json.dumps(record or provenance(), default=str)
-            f.attrs["options"] = json.dumps(_options_dict(options))
+            f.attrs["provenance"] = dumps_json(record or provenance(), indent=None)
+            f.attrs["options"] = dumps_json(_options_dict(options), indent=None)
             if confidence is not None:
                 f.attrs["dot_spacing_mm"] = float(confidence.dot_spacing_mm)
             f["frame_index"] = np.arange(reconstruction.n_frames, dtype=np.int64)
@@ -138,7 +139,7 @@ def write_surfaces(
                 g.attrs["net_shape"] = (model.n_v, model.n_u)
                 g.attrs["mesh_shape"] = (model.eval_v, model.eval_u)
                 g.attrs["ap_range_mm"] = model.ap_range_mm
-                g.attrs["profile"] = json.dumps(_profile_dict(model.profile))
+                g.attrs["profile"] = dumps_json(_profile_dict(model.profile), indent=None)
             f.create_dataset("points/beam_xyz_mm", data=np.asarray(beam_xyz_mm, dtype=float), compression="gzip", compression_opts=4)
 
     atomic_path(path, write)

@@ -134,8 +134,7 @@ def calibrate_camera_files(
     seconds = time.perf_counter() - start
     cam = result.camera
     document = {"Intrinsic": cam.K.tolist(), "DistortionCoefficients": list(cam.distortion), "ImageSize": list(cam.image_size_px)}
-    with atomic_write(out) as handle:
-        json.dump(document, handle, indent=2)
+    write_json(out, document)
     folder = Path(report) if report is not None else default_report_dir(out)
     summary = result.summary() | {"seconds": seconds, "out": str(out), "report": str(folder / "report.md")}
     camera_report(folder, result, summary)
