@@ -215,12 +215,19 @@ def detect_dots(
     dilated = cv2.dilate(response, np.ones((window, window), np.uint8))
     # local maxima above the least possible threshold (half the frame's noise) first; the local noise is
     # then needed at those few pixels only (the same float32 arithmetic as over the whole frame)
-    candidates = (response >= dilated) & (response > np.float32(min_snr * 0.5 * noise) * np.float32(1 - 1e-6))
+    # (OpenCV's compare / and / findNonZero: the same exact float32 comparisons as numpy's, in scan order,
+    # without holding the GIL)
+    threshold = float(np.float32(min_snr * 0.5 * noise) * np.float32(1 - 1e-6))
+    candidates = cv2.compare(response, dilated, cv2.CMP_GE)
+    cv2.bitwise_and(candidates, cv2.compare(response, threshold, cv2.CMP_GT), dst=candidates)
     if roi is not None:
-        candidates &= roi
+        cv2.bitwise_and(candidates, roi.view(np.uint8), dst=candidates)
     if exclude is not None:
-        candidates &= ~exclude
-    rows, cols = np.nonzero(candidates)
+        cv2.bitwise_and(candidates, cv2.compare(exclude.view(np.uint8), 0, cv2.CMP_EQ), dst=candidates)
+    found = cv2.findNonZero(candidates)
+    if found is None:
+        return Dots.empty()
+    cols, rows = found[:, 0, 0].astype(np.intp), found[:, 0, 1].astype(np.intp)
     local_noise = np.maximum(local_pixel[rows, cols] * math.sqrt(math.pi / 2.0) * gain, 0.5 * noise)
     strength = response[rows, cols]
     strong_enough = strength > min_snr * local_noise
@@ -248,21 +255,33 @@ def detect_dots(
     du, dv = du[disc].astype(float), dv[disc].astype(float)
     centre_u, centre_v = cols.astype(float), rows.astype(float)
     padded = cv2.copyMakeBorder(light, radius + 1, radius + 1, radius + 1, radius + 1, cv2.BORDER_REPLICATE)
+    du_int, dv_int = du.astype(int), dv.astype(int)
+    total = np.zeros(rows.size, np.float32)
+    # a centroid's next step depends only on its rounded centre: a dot whose rounded centre did not change
+    # has converged (its later iterations repeat the last one exactly), so only the others are iterated
+    active = np.arange(rows.size)
+    iu, iv = cols, rows
     for _ in range(centroid_iterations):
-        iu = np.clip(np.round(centre_u).astype(int), 0, width - 1)
-        iv = np.clip(np.round(centre_v).astype(int), 0, height - 1)
-        pu = iu[:, None] + du[None, :].astype(int) + radius + 1
-        pv = iv[:, None] + dv[None, :].astype(int) + radius + 1
+        pu = iu[:, None] + du_int + radius + 1
+        pv = iv[:, None] + dv_int + radius + 1
         weights = padded[pv, pu]
         weights = np.maximum(weights - np.maximum(weights.min(axis=1, keepdims=True), 0.0), 0.0)
-        total = weights.sum(axis=1)
-        ok = total > 0
-        offset_u = np.where(ok, (weights * du).sum(axis=1) / np.where(ok, total, 1.0), 0.0)
-        offset_v = np.where(ok, (weights * dv).sum(axis=1) / np.where(ok, total, 1.0), 0.0)
+        part = weights.sum(axis=1)
+        total[active] = part
+        ok = part > 0
+        offset_u = np.where(ok, (weights * du).sum(axis=1) / np.where(ok, part, 1.0), 0.0)
+        offset_v = np.where(ok, (weights * dv).sum(axis=1) / np.where(ok, part, 1.0), 0.0)
         new_u, new_v = iu + offset_u, iv + offset_v
         # a centroid may not wander off its maximum by more than the window
-        moved = np.hypot(new_u - cols, new_v - rows) <= radius
-        centre_u, centre_v = np.where(moved, new_u, centre_u), np.where(moved, new_v, centre_v)
+        moved = np.hypot(new_u - cols[active], new_v - rows[active]) <= radius
+        centre_u[active] = np.where(moved, new_u, centre_u[active])
+        centre_v[active] = np.where(moved, new_v, centre_v[active])
+        next_u = np.clip(np.round(centre_u[active]).astype(int), 0, width - 1)
+        next_v = np.clip(np.round(centre_v[active]).astype(int), 0, height - 1)
+        changed = (next_u != iu) | (next_v != iv)
+        if not changed.any():
+            break
+        active, iu, iv = active[changed], next_u[changed], next_v[changed]
     centre_u, centre_v = _gaussian_centroid(image, background, centre_u, centre_v, cols, rows, sigma_px=0.7 * sigma, radius=radius)
     # elongation from the Hessian of the smoothed frame at the maximum: a dot curves down in every
     # direction, a bright line (a highlight along a fold edge) hardly along itself
@@ -333,21 +352,40 @@ def _gaussian_centroid(
     """
     height, width = image.shape
     offsets = np.arange(-radius, radius + 1)
+    size = offsets.size
     du, dv = (a.ravel() for a in np.meshgrid(offsets, offsets))
     middle = du.size // 2  # an odd window: the median is one order statistic
     flat_image, flat_background = image.ravel(), background.ravel()
+    two_sigma_sq = 2.0 * sigma_px**2
+    count = u.size
+    iu = np.zeros(count, int)
+    iv = np.zeros(count, int)
+    values = np.zeros((count, du.size), image.dtype)
+    stale = np.ones(count, bool)
     for _ in range(iterations):
-        iu = np.clip(np.round(u).astype(int), 0, width - 1)
-        iv = np.clip(np.round(v).astype(int), 0, height - 1)
-        # the window of image − background with edge replication, gathered at the dots only
-        where = np.clip(iv[:, None] + dv, 0, height - 1) * width + np.clip(iu[:, None] + du, 0, width - 1)
-        values = flat_image[where] - flat_background[where]
-        median = np.partition(values, middle, axis=1)[:, middle : middle + 1]
-        values = np.maximum(values - median, 0.0)
-        pu, pv = iu[:, None] + du, iv[:, None] + dv
-        weights = values * np.exp(-((pu - u[:, None]) ** 2 + (pv - v[:, None]) ** 2) / (2.0 * sigma_px**2))
+        next_u = np.clip(np.round(u).astype(int), 0, width - 1)
+        next_v = np.clip(np.round(v).astype(int), 0, height - 1)
+        # the window above its median depends only on the rounded centre: gathered again (with edge
+        # replication, at the dots only) for the dots whose rounded centre moved
+        stale |= (next_u != iu) | (next_v != iv)
+        iu, iv = next_u, next_v
+        if stale.any():
+            redo = np.flatnonzero(stale)
+            where = np.clip(iv[redo, None] + dv, 0, height - 1) * width + np.clip(iu[redo, None] + du, 0, width - 1)
+            window = flat_image[where] - flat_background[where]
+            median = np.partition(window, middle, axis=1)[:, middle : middle + 1]
+            values[redo] = np.maximum(window - median, 0.0)
+            stale[:] = False
+        # the Gaussian weight: the same squared distances as over the whole window, from one row and one
+        # column of offsets per dot
+        column_u = iu[:, None] + offsets  # pixel columns of the window
+        row_v = iv[:, None] + offsets
+        distance_sq = ((row_v - v[:, None]) ** 2)[:, :, None] + ((column_u - u[:, None]) ** 2)[:, None, :]
+        weights = values * np.exp(-distance_sq.reshape(count, size * size) / two_sigma_sq)
         total = weights.sum(axis=1)
         ok = total > 0
+        pu = np.broadcast_to(column_u[:, None, :], (count, size, size)).reshape(count, size * size)
+        pv = np.broadcast_to(row_v[:, :, None], (count, size, size)).reshape(count, size * size)
         new_u = np.where(ok, (weights * pu).sum(axis=1) / np.where(ok, total, 1.0), u)
         new_v = np.where(ok, (weights * pv).sum(axis=1) / np.where(ok, total, 1.0), v)
         moved = ok & (np.hypot(new_u - cols, new_v - rows) <= radius)
