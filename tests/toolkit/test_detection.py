@@ -78,3 +78,53 @@ def test_bad_input_is_refused():
         detect_dots(np.full((16, 16), np.nan))
     with pytest.raises(ValueError, match="spacing_px"):
         detect_dots(np.zeros((16, 16)), spacing_px=1.0)
+
+
+def _plain_gaussian_centroid(image, background, u, v, cols, rows, *, sigma_px, radius, iterations=4):
+    """The final centroid written out dot by dot with the full 2-D Gaussian weight (the reference the
+    separable, cached implementation must reproduce)."""
+    height, width = image.shape
+    u, v = np.array(u, float), np.array(v, float)
+    for k in range(len(u)):
+        for _ in range(iterations):
+            cu = min(max(int(np.round(u[k])), 0), width - 1)
+            cv = min(max(int(np.round(v[k])), 0), height - 1)
+            pv, pu = np.mgrid[cv - radius : cv + radius + 1, cu - radius : cu + radius + 1]
+            window = (image[np.clip(pv, 0, height - 1), np.clip(pu, 0, width - 1)]
+                      - background[np.clip(pv, 0, height - 1), np.clip(pu, 0, width - 1)])
+            window = np.maximum(window - np.median(window), 0.0).astype(np.float64)  # float32, as the frame
+            weight = window * np.exp(-((pu - u[k]) ** 2 + (pv - v[k]) ** 2) / (2.0 * sigma_px**2))
+            if weight.sum() <= 0:
+                break
+            nu, nv = (weight * pu).sum() / weight.sum(), (weight * pv).sum() / weight.sum()
+            if np.hypot(nu - cols[k], nv - rows[k]) <= radius:
+                u[k], v[k] = nu, nv
+    return u, v
+
+
+@pytest.mark.parametrize("source", ["simulated", "CF", "DD"])
+def test_gaussian_centroid_equals_the_plain_2d_weighting(source):
+    import cv2
+    from pathlib import Path
+
+    from vocalgrid.toolkit.detection.dots import _gaussian_centroid
+
+    if source == "simulated":
+        frame, _ = grid_frame(noise=4.0)
+        spacing = 10.0
+    else:
+        path = Path(__file__).resolve().parents[1] / "data" / "hle" / f"{source}_gray_inpainted.png"
+        frame = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        spacing = estimate_dot_spacing_px(frame)
+    image = frame.astype(np.float32)
+    background = cv2.GaussianBlur(image, (0, 0), 0.5 * spacing)
+    dots = detect_dots(frame, spacing_px=spacing)
+    rows, cols = np.round(dots.uv_px[:, 1]).astype(int), np.round(dots.uv_px[:, 0]).astype(int)
+    # start a little off the dots so that windows move between iterations
+    u0, v0 = dots.uv_px[:, 0] + 0.6, dots.uv_px[:, 1] - 0.55
+    radius, sigma = max(1, int(round(0.3 * spacing))), 0.7 * 0.15 * spacing
+    got = _gaussian_centroid(image, background, u0, v0, cols, rows, sigma_px=sigma, radius=radius)
+    want = _plain_gaussian_centroid(image, background, u0, v0, cols, rows, sigma_px=sigma, radius=radius)
+    assert len(dots) > 50
+    np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-9)

@@ -36,6 +36,8 @@ logger = logging.getLogger(__name__)
 #: Robust standard deviation from the median absolute deviation of Gaussian noise.
 _MAD_TO_SIGMA = 1.4826
 
+_SQUARE_3x3 = np.ones((3, 3), np.uint8)
+
 
 @dataclass(frozen=True)
 class Dots:
@@ -102,6 +104,11 @@ def _as_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str) -> np.n
     if array.shape != shape:
         raise ValueError(f"{name} must have the frame's shape {shape}, got {array.shape}")
     return array.astype(bool)
+
+
+def _clip_index(index: np.ndarray, size: int) -> np.ndarray:
+    """Integer indices limited to ``0 … size − 1`` (as ``np.clip``, without its Python-level overhead)."""
+    return np.minimum(np.maximum(index, 0), size - 1)
 
 
 def _odd(value: float) -> int:
@@ -276,8 +283,8 @@ def detect_dots(
         moved = np.hypot(new_u - cols[active], new_v - rows[active]) <= radius
         centre_u[active] = np.where(moved, new_u, centre_u[active])
         centre_v[active] = np.where(moved, new_v, centre_v[active])
-        next_u = np.clip(np.round(centre_u[active]).astype(int), 0, width - 1)
-        next_v = np.clip(np.round(centre_v[active]).astype(int), 0, height - 1)
+        next_u = _clip_index(np.round(centre_u[active]).astype(int), width)
+        next_v = _clip_index(np.round(centre_v[active]).astype(int), height)
         changed = (next_u != iu) | (next_v != iv)
         if not changed.any():
             break
@@ -287,8 +294,8 @@ def detect_dots(
     # direction, a bright line (a highlight along a fold edge) hardly along itself
     step = max(1, int(round(sigma)))
     r0, c0 = rows, cols
-    rm, rp = np.clip(r0 - step, 0, height - 1), np.clip(r0 + step, 0, height - 1)
-    cm, cp = np.clip(c0 - step, 0, width - 1), np.clip(c0 + step, 0, width - 1)
+    rm, rp = _clip_index(r0 - step, height), _clip_index(r0 + step, height)
+    cm, cp = _clip_index(c0 - step, width), _clip_index(c0 + step, width)
     centre = smooth[r0, c0]
     d_uu = smooth[r0, cp] + smooth[r0, cm] - 2 * centre
     d_vv = smooth[rp, c0] + smooth[rm, c0] - 2 * centre
@@ -302,14 +309,14 @@ def detect_dots(
     # specular highlight (or a glare patch) is still bright there
     ring_radius = 0.4 * spacing_px
     angles = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
-    ring_u = np.clip(np.round(centre_u[:, None] + ring_radius * np.cos(angles)).astype(int), 0, width - 1)
-    ring_v = np.clip(np.round(centre_v[:, None] + ring_radius * np.sin(angles)).astype(int), 0, height - 1)
+    ring_u = _clip_index(np.round(centre_u[:, None] + ring_radius * np.cos(angles)).astype(int), width)
+    ring_v = _clip_index(np.round(centre_v[:, None] + ring_radius * np.sin(angles)).astype(int), height)
     centre_value = light[rows, cols]
     ring_value = light[ring_v, ring_u].mean(axis=1)
     shape_ok &= ring_value <= max_ring_ratio * np.maximum(centre_value, 1e-12)
     # specular highlights: saturated blobs where the dots themselves are not, and maxima far brighter
     # than the dot population (wet mucosa reflects the light source, not the laser)
-    raw_peak = _max_3x3(image, rows, cols)
+    raw_peak = cv2.dilate(image, _SQUARE_3x3)[rows, cols]  # the 3 × 3 maximum (in-image neighbours)
     saturation = _saturation_level(np.asarray(frame).dtype)
     if saturation is not None and shape_ok.sum() >= 8:
         if np.median(raw_peak[shape_ok]) < 0.6 * saturation:
@@ -324,19 +331,6 @@ def detect_dots(
     score = (strength / local_noise)[shape_ok].astype(np.float64)
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
     return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside])
-
-
-def _max_3x3(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """The 3 × 3 grey-scale dilation of ``image`` at the given pixels only (in-image neighbours, as
-    ``cv2.dilate``'s default border)."""
-    height, width = image.shape
-    best = image[rows, cols]
-    for dr in (-1, 0, 1):
-        r = np.clip(rows + dr, 0, height - 1)
-        for dc in (-1, 0, 1):
-            if dr or dc:
-                best = np.maximum(best, image[r, np.clip(cols + dc, 0, width - 1)])
-    return best
 
 
 def _gaussian_centroid(
@@ -360,34 +354,35 @@ def _gaussian_centroid(
     count = u.size
     iu = np.zeros(count, int)
     iv = np.zeros(count, int)
-    values = np.zeros((count, du.size), image.dtype)
+    values = np.zeros((count, size, size))  # window above its median, rows × columns (float64)
     stale = np.ones(count, bool)
     for _ in range(iterations):
-        next_u = np.clip(np.round(u).astype(int), 0, width - 1)
-        next_v = np.clip(np.round(v).astype(int), 0, height - 1)
+        next_u = _clip_index(np.round(u).astype(int), width)
+        next_v = _clip_index(np.round(v).astype(int), height)
         # the window above its median depends only on the rounded centre: gathered again (with edge
         # replication, at the dots only) for the dots whose rounded centre moved
         stale |= (next_u != iu) | (next_v != iv)
         iu, iv = next_u, next_v
         if stale.any():
             redo = np.flatnonzero(stale)
-            where = np.clip(iv[redo, None] + dv, 0, height - 1) * width + np.clip(iu[redo, None] + du, 0, width - 1)
+            where = _clip_index(iv[redo, None] + dv, height) * width + _clip_index(iu[redo, None] + du, width)
             window = flat_image[where] - flat_background[where]
             median = np.partition(window, middle, axis=1)[:, middle : middle + 1]
-            values[redo] = np.maximum(window - median, 0.0)
+            values[redo] = np.maximum(window - median, 0.0).reshape(-1, size, size)
             stale[:] = False
-        # the Gaussian weight: the same squared distances as over the whole window, from one row and one
-        # column of offsets per dot
-        column_u = iu[:, None] + offsets  # pixel columns of the window
-        row_v = iv[:, None] + offsets
-        distance_sq = ((row_v - v[:, None]) ** 2)[:, :, None] + ((column_u - u[:, None]) ** 2)[:, None, :]
-        weights = values * np.exp(-distance_sq.reshape(count, size * size) / two_sigma_sq)
-        total = weights.sum(axis=1)
+        # the Gaussian weight is separable: exp(−Δu²/2σ²) · exp(−Δv²/2σ²) per column and row of the window,
+        # so the weighted sums are two small matrix products per dot (equal to the full 2-D weighting to
+        # rounding, ~1e-15 px)
+        column_u = (iu[:, None] + offsets).astype(float)  # pixel columns of the window
+        row_v = (iv[:, None] + offsets).astype(float)
+        weight_u = np.exp(-((column_u - u[:, None]) ** 2) / two_sigma_sq)
+        weight_v = np.exp(-((row_v - v[:, None]) ** 2) / two_sigma_sq)
+        along_u = np.matmul(weight_v[:, None, :], values)[:, 0, :] * weight_u  # (n, columns)
+        along_v = np.matmul(values, weight_u[:, :, None])[:, :, 0] * weight_v  # (n, rows)
+        total = along_u.sum(axis=1)
         ok = total > 0
-        pu = np.broadcast_to(column_u[:, None, :], (count, size, size)).reshape(count, size * size)
-        pv = np.broadcast_to(row_v[:, :, None], (count, size, size)).reshape(count, size * size)
-        new_u = np.where(ok, (weights * pu).sum(axis=1) / np.where(ok, total, 1.0), u)
-        new_v = np.where(ok, (weights * pv).sum(axis=1) / np.where(ok, total, 1.0), v)
+        new_u = np.where(ok, (along_u * column_u).sum(axis=1) / np.where(ok, total, 1.0), u)
+        new_v = np.where(ok, (along_v * row_v).sum(axis=1) / np.where(ok, total, 1.0), v)
         moved = ok & (np.hypot(new_u - cols, new_v - rows) <= radius)
         u, v = np.where(moved, new_u, u), np.where(moved, new_v, v)
     return u, v

@@ -251,6 +251,16 @@ def label_video_stream(
         seconds["reading"] += time.perf_counter() - start
         return chunk
 
+    def chunks(reader: Executor) -> Any:
+        """``(a, b, chunk)`` of every span, the next chunk read on ``reader`` while the caller works on this
+        one (one read in flight at a time, so a sequential reader stays sequential)."""
+        pending = reader.submit(read, *spans[0])
+        for k, (a, b) in enumerate(spans):
+            chunk = pending.result()
+            if k + 1 < len(spans):
+                pending = reader.submit(read, *spans[k + 1])
+            yield a, b, chunk
+
     def uniform_throughout() -> bool:
         return not any(np.any(c.max(axis=(1, 2)) > c.min(axis=(1, 2))) for c in (read(a, b) for a, b in spans))
 
@@ -266,13 +276,24 @@ def label_video_stream(
     spacing_px = float(spacing_px)
 
     executor: Executor | None = ThreadPoolExecutor(workers, thread_name_prefix="vocalgrid-label") if workers > 1 else None
+    # reading the next chunk and writing the last one overlap the filters of this one (the GIL-free OpenCV
+    # work of the pool); results and the sink's call order are unchanged
+    reader = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-read")
+    writer = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-write")
+    written_chunk: Any = None
+
+    def write(a: int, masks: np.ndarray, chunk_area: np.ndarray, chunk_midline: np.ndarray) -> None:
+        started = time.perf_counter()
+        sink.segmentation(a, masks, chunk_area, chunk_midline)
+        seconds["writing"] += time.perf_counter() - started
+
     try:
         # pass 1: the segmentation's video-wide statistics
         start = time.perf_counter()
         statistics = LaserGlottisStatistics(rig.camera.image_shape, spacing_px)
         seg_progress = report("segmentation")
-        for a, b in spans:
-            statistics.update(read(a, b), executor=executor)
+        for a, b, chunk in chunks(reader):
+            statistics.update(chunk, executor=executor)
             if seg_progress is not None:
                 seg_progress(b, n_frames)
         if not statistics.any_contrast:
@@ -296,8 +317,7 @@ def label_video_stream(
         closed = {"area": math.inf, "frame": None, "index": -1}
         richest = {"count": -1, "frame": None, "index": -1}
         detect_progress = report("detection")
-        for a, b in spans:
-            chunk = read(a, b)
+        for a, b, chunk in chunks(reader):
 
             def work(f: int, chunk: np.ndarray = chunk) -> tuple[np.ndarray, Dots, np.ndarray]:
                 mask = single.masks[0] if single is not None else laser_glottis_mask(chunk[f], roi, threshold)
@@ -319,13 +339,17 @@ def label_video_stream(
             most = int(np.argmax(counts[a:b]))
             if counts[a + most] > richest["count"]:
                 richest.update(count=int(counts[a + most]), frame=chunk[most].copy(), index=a + most)
-            written = time.perf_counter()
-            sink.segmentation(a, masks, chunk_area, midline[a:b])
-            seconds["writing"] += time.perf_counter() - written
+            if written_chunk is not None:
+                written_chunk.result()  # one chunk of masks in flight at a time (bounded memory, sink order)
+            written_chunk = writer.submit(write, a, masks, chunk_area, midline[a:b].copy())
             if detect_progress is not None:
                 detect_progress(b, n_frames)
+        if written_chunk is not None:
+            written_chunk.result()
         seconds["detection"] = time.perf_counter() - start
     finally:
+        reader.shutdown(cancel_futures=True)
+        writer.shutdown()
         if executor is not None:
             executor.shutdown()
     closed_frame = int(closed["index"])
