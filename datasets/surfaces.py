@@ -96,10 +96,14 @@ def write_surfaces(
     options: FitOptions,
     record: dict[str, Any] | None = None,
     confidence: VertexConfidence | None = None,
+    chunk_frames: int = 64,
 ) -> Path:
     """Write ``surfaces.h5`` (layout in the module docstring) atomically; returns the path.
 
-    Without ``confidence`` the per-vertex confidence datasets are left out (as in a 1.0 file)."""
+    Without ``confidence`` the per-vertex confidence datasets are left out (as in a 1.0 file). The vertices
+    (and the confidence of a :class:`~vocalgrid.toolkit.reconstruction.StreamedConfidence`, which has a
+    ``block(a, b)``) are evaluated and written ``chunk_frames`` frames at a time: memory stays bounded by a
+    block, never the whole sequence's meshes."""
     h5py = _h5py()
     frames = reconstruction.frames
 
@@ -117,22 +121,23 @@ def write_surfaces(
             f["frame/R_cam_from_vf"] = frames.R_cam_from_vf
             f["frame/origin_mm"] = frames.origin_mm
             f["frame/valid"] = frames.valid
+            n_frames = reconstruction.n_frames
             for name in SIDES:
                 fit = reconstruction.folds[name]
                 g = f.create_group(name)
-                vertices = reconstruction.vertices_mm(name).astype(np.float32)
-                g.create_dataset("vertices", data=vertices, chunks=(1,) + vertices.shape[1:], compression="gzip", compression_opts=4)
-                g["faces"] = fit.model.faces.astype(np.int32)
-                g["control_net_mm"] = reconstruction.control_net_mm(name)
+                model = fit.model
+                n_vertices = model.eval_u * model.eval_v
+                g.create_dataset("vertices", (n_frames, n_vertices, 3), np.float32, chunks=(1, n_vertices, 3), compression="gzip", compression_opts=4)
+                g["faces"] = model.faces.astype(np.int32)
+                g.create_dataset("control_net_mm", fit.control_net_vf_mm.shape, np.float64)
                 g["control_net_vf_mm"] = fit.control_net_vf_mm
                 g["fitted"] = fit.fitted
                 g["n_points"] = fit.n_points
                 g["rms_residual_mm"] = fit.rms_residual_mm
                 if confidence is not None:
-                    shape = (1,) + vertices.shape[1:2]
-                    g.create_dataset("dot_distance_mm", data=confidence.dot_distance_mm[name].astype(np.float32), chunks=shape, compression="gzip", compression_opts=4)
-                    g.create_dataset("seen", data=confidence.seen[name], chunks=shape, compression="gzip", compression_opts=4)
-                model = fit.model
+                    shape = (1, n_vertices)
+                    g.create_dataset("dot_distance_mm", (n_frames, n_vertices), np.float32, chunks=shape, compression="gzip", compression_opts=4)
+                    g.create_dataset("seen", (n_frames, n_vertices), bool, chunks=shape, compression="gzip", compression_opts=4)
                 g.attrs["side"] = model.side
                 g.attrs["knots_u"] = model.knots_u
                 g.attrs["knots_v"] = model.knots_v
@@ -140,6 +145,19 @@ def write_surfaces(
                 g.attrs["mesh_shape"] = (model.eval_v, model.eval_u)
                 g.attrs["ap_range_mm"] = model.ap_range_mm
                 g.attrs["profile"] = dumps_json(_profile_dict(model.profile), indent=None)
+            for a in range(0, n_frames, chunk_frames):
+                b = min(a + chunk_frames, n_frames)
+                if confidence is not None and hasattr(confidence, "block"):
+                    distance, seen = confidence.block(a, b)
+                elif confidence is not None:
+                    distance = {name: confidence.dot_distance_mm[name][a:b] for name in SIDES}
+                    seen = {name: confidence.seen[name][a:b] for name in SIDES}
+                for name in SIDES:
+                    f[f"{name}/vertices"][a:b] = reconstruction.vertices_mm(name, a, b).astype(np.float32)
+                    f[f"{name}/control_net_mm"][a:b] = reconstruction.control_net_mm(name, a, b)
+                    if confidence is not None:
+                        f[f"{name}/dot_distance_mm"][a:b] = np.asarray(distance[name], dtype=np.float32)
+                        f[f"{name}/seen"][a:b] = seen[name]
             f.create_dataset("points/beam_xyz_mm", data=np.asarray(beam_xyz_mm, dtype=float), compression="gzip", compression_opts=4)
 
     atomic_path(path, write)
@@ -277,13 +295,13 @@ def write_meshes(folder: os.PathLike[str] | str, reconstruction: SurfaceReconstr
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
-    vertices = {n: reconstruction.vertices_mm(n) for n in SIDES}
     faces = {n: reconstruction.folds[n].model.faces for n in SIDES}
     for f in frames:
         if not reconstruction.fitted[f]:
             continue
-        v = np.concatenate([vertices["left"][f], vertices["right"][f]])
-        t = np.concatenate([faces["left"], faces["right"] + len(vertices["left"][f])])
+        vertices = {n: reconstruction.vertices_mm(n, f, f + 1) for n in SIDES}  # one frame at a time
+        v = np.concatenate([vertices["left"][0], vertices["right"][0]])
+        t = np.concatenate([faces["left"], faces["right"] + len(vertices["left"][0])])
         mesh = trimesh.Trimesh(vertices=v, faces=t, process=False)
         path = folder / f"{f:05d}.{kind}"
         atomic_path(path, lambda tmp, mesh=mesh: mesh.export(tmp, file_type=kind))

@@ -187,9 +187,54 @@ def bench_reconstruct(*, repeats: int = 5, frames: int = 40) -> dict[str, float]
     }
 
 
+def bench_reconstruct_memory(*, repeats: int = 1, frames: int = 40) -> dict[str, float]:
+    """Peak RSS and wall time of ``vocalgrid reconstruct`` itself (our labeller, then the fit, surfaces.h5,
+    measurements and pictures) on a ``frames``-frame synthetic HLE sequence file.
+
+    The video is made as for ``label-memory`` (``synthetic_laser_video`` without drift, 400 frames at a
+    time, written chunk-wise with ``SequenceWriter``); the command runs in a subprocess, whose peak RSS
+    (``RUSAGE_CHILDREN``) is the figure.
+    """
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from vocalgrid.datasets import SequenceWriter
+    from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+
+    rig = hle_rig()
+    with tempfile.TemporaryDirectory() as folder:
+        video = Path(folder) / "long.h5"
+        with SequenceWriter(video, rig=rig, n_frames=frames, fps=4000.0) as writer:
+            for a in range(0, frames, 400):
+                chunk = synthetic_laser_video(rig, min(400, frames - a), drift_mm_per_s=0.0, rng=a)
+                for k, frame in enumerate(chunk.frames):
+                    writer.write_frame(a + k, frame)
+            del chunk
+        out = Path(folder) / "rec"
+        command = [sys.executable, "-m", "vocalgrid.cli", "reconstruct", str(video), "--out", str(out), "--json"]
+        start = time.perf_counter()
+        run = subprocess.run(command, capture_output=True, text=True, check=True)
+        wall = time.perf_counter() - start
+        summary = json.loads((out / "summary.json").read_text())
+        surfaces_mb = (out / "surfaces.h5").stat().st_size / 1e6
+    del run
+    return {
+        "frames": float(frames),
+        "reconstruct_peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0,
+        "reconstruct_wall_s_with_start_up": wall,
+        "reconstruct_frames_per_s_with_start_up": frames / wall,
+        "fit_seconds": float(summary["fit_seconds"]),
+        "fitted_frames": float(summary["n_fitted"]),
+        "surfaces_mb": surfaces_mb,
+    }
+
+
 STAGES: dict[str, Callable[..., dict[str, float]]] = {
     "geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "label-memory": bench_label_memory,
-    "reconstruct": bench_reconstruct,
+    "reconstruct": bench_reconstruct, "reconstruct-memory": bench_reconstruct_memory,
 }
 
 

@@ -4,9 +4,11 @@ reconstruct``). The array-level chain is :func:`vocalgrid.toolkit.reconstruction
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import os
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +29,7 @@ from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
 from vocalgrid.datasets.surfaces import MESH_KINDS, write_measurements_csv, write_meshes, write_surfaces
 from vocalgrid.datasets.video import open_video
 from vocalgrid.toolkit.geometry import Rig
-from vocalgrid.toolkit.reconstruction import FitOptions, Reconstruction, reconstruct_labels
+from vocalgrid.toolkit.reconstruction import FitOptions, Reconstruction, StreamedConfidence, reconstruct_labels
 from vocalgrid.toolkit.tracking import label_video
 
 __all__ = ["DEFAULT_FPS", "OUTPUT_PATTERNS", "ReconstructResult", "load_inputs", "reconstruct", "remove_previous_outputs"]
@@ -101,6 +103,96 @@ def _labels_from(path: Path, rig: Rig, n_frames: int | None) -> dict[str, Any]:
 def _run_labeller(frames: np.ndarray, rig: Rig) -> dict[str, Any]:
     result = label_video(frames, rig)
     return {"beam_uv_px": result.tracks.uv_px, "midline_uv_px": result.segmentation.midline_px, "glottis_mask": result.segmentation.masks}
+
+
+class _LazyMasks:
+    """Glottis masks ``(F, H, W)`` bool read on demand from a uint8 label dataset (``m[a:b]``, ``len``, ``shape``)."""
+
+    def __init__(self, read: Callable[[slice], np.ndarray], shape: tuple[int, int, int], code: int) -> None:
+        self._read, self.shape, self._code = read, tuple(int(n) for n in shape), int(code)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, index):
+        if isinstance(index, (int, np.integer)):
+            return self[int(index) : int(index) + 1][0]
+        return np.asarray(self._read(index)) == self._code
+
+
+def _lazy_labels_file(path: Path, rig: Rig | None, n_frames: int | None, stack: contextlib.ExitStack) -> dict[str, Any]:
+    """Dots, midlines (in memory: small) and glottis masks (read on demand) of our labels HDF5, kept open on ``stack``."""
+    import h5py
+
+    stored = read_labels_header(path)
+    rig = rig or stored["rig"]
+    if stored["rig"].grid_shape != rig.grid_shape:
+        raise FileFormatError(path, "rig", f"labels are for a {stored['rig'].grid_shape} grid, the rig has {rig.grid_shape}")
+    handle = stack.enter_context(h5py.File(path, "r"))
+    uv = np.asarray(handle["beam_uv_px"], dtype=float)
+    if n_frames is not None and uv.shape[0] != n_frames:
+        raise FileFormatError(path, "beam_uv_px", f"has {uv.shape[0]} frames, the video {n_frames}")
+    dataset = handle["labels"]
+    masks = _LazyMasks(lambda index: dataset[index], dataset.shape, LABEL_CODES["glottis"])
+    return {"rig": rig, "fps": stored["fps"], "beam_uv_px": uv, "midline_uv_px": np.asarray(handle["glottal_midline_px"], dtype=float), "glottis_mask": masks}
+
+
+def read_labels_header(path: Path) -> dict[str, Any]:
+    """Rig and fps of our labels file, and that it holds the datasets a reconstruction reads."""
+    import json
+
+    import h5py
+    from vocalgrid.datasets.rig_files import rig_from_dict
+
+    try:
+        with h5py.File(path, "r") as f:
+            rig = rig_from_dict(json.loads(f["rig"].attrs["json"]), path)
+            fps = float(f.attrs["fps"]) if "fps" in f.attrs else None
+            for name in ("beam_uv_px", "labels", "glottal_midline_px"):
+                if name not in f:
+                    raise FileFormatError(path, name, "missing")
+    except (OSError, KeyError, ValueError, TypeError) as error:
+        if isinstance(error, FileFormatError):
+            raise
+        raise FileFormatError(path, None, f"not a readable labels file: {error}") from None
+    return {"rig": rig, "fps": fps or DEFAULT_FPS}
+
+
+def _lazy_inputs(source: Path, *, labels: str | None, rig: Rig | None, stack: contextlib.ExitStack) -> dict[str, Any] | None:
+    """:func:`load_inputs` with the video and the glottis masks read on demand (None: a case it does not cover,
+    the HLE JSON labels, which are read whole)."""
+    kind = _labels_file_kind(source)
+    if kind == "json" or (labels is not None and labels != "gt" and Path(labels).suffix.lower() == ".json"):
+        return None
+    if kind == "labels":
+        if labels is not None:
+            raise ValueError(f"{source} is itself a labels file: do not also give separate labels")
+        return _lazy_labels_file(source, rig, None, stack)
+    if kind == "video" and labels == "gt":
+        raise ValueError("labels 'gt' need a simulated sequence file (.h5) with ground truth")
+    video = open_video(source, lazy=True)
+    frames = video.frames
+    stack.callback(frames.close)
+    if kind == "sequence":
+        seq = stack.enter_context(SequenceFile(source))
+        rig_used, fps = rig or seq.rig, seq.fps
+    else:
+        rig_used, fps = rig or rig_beside(source, frames.shape[1:])[0], video.fps or DEFAULT_FPS
+    if labels == "gt":
+        if not seq.has_truth:
+            raise FileFormatError(source, "gt", "missing: labels 'gt' need a simulated sequence with ground truth")
+        masks = _LazyMasks(lambda index: seq.truth("labels", index), (seq.n_frames, *frames.shape[1:]), LABEL_CODES["glottis"])
+        found = {"beam_uv_px": seq.truth("beam_uv_px"), "midline_uv_px": None, "glottis_mask": masks}
+    elif labels is None:  # our labeller, streamed into a temporary labels file, then read from it on demand
+        from .label import label_file
+
+        folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="vocalgrid-reconstruct-")))
+        label_file(source, folder / "labels.h5", rig=rig_used)
+        found = _lazy_labels_file(folder / "labels.h5", rig_used, len(frames), stack)
+    else:
+        found = _lazy_labels_file(Path(labels), rig_used, len(frames), stack)
+    found.update(rig=rig_used, fps=fps, frames=frames)
+    return found
 
 
 def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig | None) -> dict[str, Any]:
@@ -199,7 +291,14 @@ def reconstruct(
     if meshes is not None and meshes not in MESH_KINDS:
         raise ValueError(f"mesh kind must be one of {', '.join(MESH_KINDS)}, got {meshes!r}")
     out = check_output_folder(out_dir)
-    inputs = load_inputs(source, labels=labels, rig=rig)
+    with contextlib.ExitStack() as stack:
+        inputs = _lazy_inputs(Path(source), labels=labels, rig=rig, stack=stack) or load_inputs(source, labels=labels, rig=rig)
+        return _reconstruct(source, out, inputs, labels=labels, options=options, render_frames=render_frames, meshes=meshes,
+                            pictures=pictures, progress=progress, command_line=command_line)
+
+
+def _reconstruct(source, out: Path, inputs: dict[str, Any], *, labels, options: FitOptions, render_frames, meshes, pictures, progress,
+                 command_line) -> ReconstructResult:
     rig_used: Rig = inputs["rig"]
     n_frames = len(inputs["beam_uv_px"])
     bad = [f for f in render_frames or () if not 0 <= f < n_frames]
@@ -208,8 +307,10 @@ def reconstruct(
     remove_previous_outputs(out)
     result = reconstruct_labels(
         inputs["beam_uv_px"], rig_used, fps=inputs["fps"], midline_uv_px=inputs["midline_uv_px"],
-        glottis_mask=inputs["glottis_mask"], frames=inputs.get("frames"), options=options, progress=progress,
+        glottis_mask=inputs["glottis_mask"], frames=inputs.get("frames"), options=options, progress=progress, with_confidence=False,
     )
+    # the per-vertex confidence (F × V per fold) is computed a block at a time as surfaces.h5 is written
+    result = dataclasses.replace(result, confidence=StreamedConfidence(result.surfaces, result.beam_xyz_mm, rig_used.camera, fold_mask=result.fold_mask))
     surfaces, measurements, poi = result.surfaces, result.measurements, result.points_of_interest
     extra = {"source": str(source), "labels": str(labels)}
     record = provenance(extra={**extra, "command_line": command_line} if command_line else extra)

@@ -121,6 +121,16 @@ def render_surfaces(meshes: list[tuple], *, size: tuple[int, int] = RENDER_SIZE_
     return image.astype(np.uint8)
 
 
+class _FrameVertices:
+    """``view[f]``: fold ``name``'s vertices (V, 3) of frame ``f``, camera frame, from its control net."""
+
+    def __init__(self, reconstruction: SurfaceReconstruction, name: str) -> None:
+        self._rec, self._name = reconstruction, name
+
+    def __getitem__(self, f: int) -> np.ndarray:
+        return self._rec.vertices_mm(self._name, int(f), int(f) + 1)[0]
+
+
 def _frame_meshes(reconstruction: SurfaceReconstruction, vertices: dict[str, np.ndarray], f: int, confidence=None):
     if confidence is None:
         return [(name, vertices[name][f], reconstruction.folds[name].model.faces) for name in vertices]
@@ -183,7 +193,7 @@ def write_pictures(
 
     out_dir = Path(out_dir)
     written: list[Path] = []
-    vertices = {name: reconstruction.vertices_mm(name) for name in reconstruction.folds}
+    vertices = {name: _FrameVertices(reconstruction, name) for name in reconstruction.folds}  # evaluated per rendered frame
     for f in render_frames:
         if not (0 <= f < reconstruction.n_frames):
             raise ValueError(f"render frame {f} is outside the video's 0 … {reconstruction.n_frames - 1}")

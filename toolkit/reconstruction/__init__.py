@@ -11,7 +11,7 @@
 
 from .alignment import FoldFrames, align_sequence, midlines_from_masks
 from .bm5 import BM5Model, grid_faces
-from .confidence import VertexConfidence, vertex_confidence
+from .confidence import StreamedConfidence, VertexConfidence, vertex_confidence
 from .fitting import (
     SIDES,
     FitOptions,
@@ -61,5 +61,6 @@ __all__ = [
     "reconstruct_labels",
     "triangulate_labels",
     "vertex_confidence",
+    "StreamedConfidence",
 ]
 

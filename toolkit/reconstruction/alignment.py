@@ -52,6 +52,10 @@ class FoldFrames:
     def n_frames(self) -> int:
         return len(self.valid)
 
+    def part(self, start: int, stop: int) -> FoldFrames:
+        """The frames ``start … stop − 1``."""
+        return FoldFrames(self.R_cam_from_vf[start:stop], self.origin_mm[start:stop], self.valid[start:stop])
+
     def to_vf(self, xyz_cam_mm: np.ndarray) -> np.ndarray:
         """Camera-frame points ``(F, N, 3)`` → vocal-fold frame ``(F, N, 3)`` (mm)."""
         return np.einsum("fji,fnj->fni", self.R_cam_from_vf, np.asarray(xyz_cam_mm) - self.origin_mm[:, None, :])

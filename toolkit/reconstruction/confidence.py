@@ -25,7 +25,7 @@ from vocalgrid.toolkit.geometry import Camera
 
 from .fitting import SIDES, SurfaceReconstruction
 
-__all__ = ["VertexConfidence", "vertex_confidence"]
+__all__ = ["StreamedConfidence", "VertexConfidence", "confidence_block", "dot_spacing_mm", "vertex_confidence"]
 
 #: Slack (mm) of the depth test: a vertex no deeper than the front surface plus this is seen.
 _DEPTH_SLACK_MM = 0.2
@@ -55,7 +55,8 @@ class VertexConfidence:
             return self.seen[name] & (self.dot_distance_mm[name] <= self.dot_spacing_mm)
 
 
-def _dot_spacing_mm(points: np.ndarray) -> float:
+def dot_spacing_mm(points: np.ndarray) -> float:
+    """Median distance (mm) between neighbouring dots of ``points`` (F, N, 3), over five frames spread over them."""
     spacings = []
     for f in np.linspace(0, len(points) - 1, min(5, len(points))).astype(int):
         finite = points[f][np.all(np.isfinite(points[f]), axis=1)]
@@ -71,6 +72,7 @@ def vertex_confidence(
     camera: Camera,
     *,
     fold_mask: np.ndarray | None = None,
+    chunk_frames: int = 64,
 ) -> VertexConfidence:
     """Distance to the nearest dot and camera visibility of every vertex of both fitted folds.
 
@@ -82,25 +84,53 @@ def vertex_confidence(
     camera : Camera
     fold_mask : ndarray of bool, shape (F, H, W), optional
         The folds' visible region (:func:`.outline.fold_regions`); a frame that is all False does not restrict.
+        Any array-like that slices will do.
+    chunk_frames : int
+        Vertices evaluated this many frames at a time (:func:`confidence_block`).
     """
     points = np.asarray(points_xyz_mm, dtype=float)
     n_frames = reconstruction.n_frames
     if points.shape[0] != n_frames or points.shape[-1] != 3:
         raise ValueError(f"points_xyz_mm must have shape ({n_frames}, N, 3), got {points.shape}")
     points = points.reshape(n_frames, -1, 3)
-    frames = reconstruction.frames
+    n_vertices = {name: reconstruction.folds[name].model.eval_u * reconstruction.folds[name].model.eval_v for name in SIDES}
+    distance = {name: np.full((n_frames, n_vertices[name]), np.nan, np.float32) for name in SIDES}
+    seen = {name: np.zeros((n_frames, n_vertices[name]), bool) for name in SIDES}
+    for a in range(0, n_frames, chunk_frames):
+        b = min(a + chunk_frames, n_frames)
+        part = confidence_block(reconstruction, points[a:b], camera, a, None if fold_mask is None else fold_mask[a:b])
+        for name in SIDES:
+            distance[name][a:b] = part[1][name]
+            seen[name][a:b] = part[2][name]
+    return VertexConfidence(dot_distance_mm=distance, seen=seen, dot_spacing_mm=dot_spacing_mm(points))
+
+
+def confidence_block(
+    reconstruction: SurfaceReconstruction,
+    points_xyz_mm: np.ndarray,
+    camera: Camera,
+    start: int,
+    fold_mask: np.ndarray | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """:func:`vertex_confidence` of the frames ``start … start + n − 1`` with their dots ``(n, N, 3)`` and
+    fold masks ``(n, H, W)``: ``(vertices_mm, dot_distance_mm, seen)`` per fold, (n, V, 3), (n, V), (n, V)."""
+    points = np.asarray(points_xyz_mm, dtype=float)
+    n = points.shape[0]
+    points = points.reshape(n, -1, 3)
+    stop = start + n
+    frames = reconstruction.frames.part(start, stop)
     safe_R = np.where(frames.valid[:, None, None], frames.R_cam_from_vf, np.eye(3))
     safe_origin = np.where(frames.valid[:, None], frames.origin_mm, 0.0)
     points_vf = np.einsum("fji,fnj->fni", safe_R, points - safe_origin[:, None, :])
     lateral = points_vf[..., 0]
-    vertices = {name: reconstruction.vertices_mm(name) for name in SIDES}
+    vertices = {name: reconstruction.vertices_mm(name, start, stop) for name in SIDES}
     faces = {name: reconstruction.folds[name].model.faces for name in SIDES}
     distance = {name: np.full(vertices[name].shape[:2], np.nan, np.float32) for name in SIDES}
     seen = {name: np.zeros(vertices[name].shape[:2], bool) for name in SIDES}
     height, width = camera.image_shape
     grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * _OUTLINE_GROW_PX + 1,) * 2)
-    for f in range(n_frames):
-        fitted = [name for name in SIDES if reconstruction.folds[name].fitted[f]]
+    for f in range(n):
+        fitted = [name for name in SIDES if reconstruction.folds[name].fitted[start + f]]
         if not fitted:
             continue
         finite = np.all(np.isfinite(points[f]), axis=1)
@@ -132,4 +162,50 @@ def vertex_confidence(
                 test &= region[r, c]
             ok[vin] = test
             seen[name][f] = ok
-    return VertexConfidence(dot_distance_mm=distance, seen=seen, dot_spacing_mm=_dot_spacing_mm(points))
+    return vertices, distance, seen
+
+
+class _FrameView:
+    """``view[f]`` → one frame's (V,) values of one fold, computed on demand."""
+
+    def __init__(self, get, name: str) -> None:
+        self._get, self._name = get, name
+
+    def __getitem__(self, f: int) -> np.ndarray:
+        return self._get(int(f))[self._name]
+
+
+class StreamedConfidence:
+    """:class:`VertexConfidence` computed a block of frames at a time instead of kept for every frame.
+
+    :meth:`block` gives ``(dot_distance_mm, seen)`` per fold for frames ``a … b − 1`` (what a chunk-wise
+    writer needs); ``seen[name][f]``, ``dot_distance_mm[name][f]`` and ``measured(name)[f]`` work frame by
+    frame (the last frame is cached), as the renders use them."""
+
+    def __init__(self, reconstruction: SurfaceReconstruction, points_xyz_mm: np.ndarray, camera: Camera, *, fold_mask=None) -> None:
+        self._rec = reconstruction
+        self._points = np.asarray(points_xyz_mm).reshape(reconstruction.n_frames, -1, 3)
+        self._camera = camera
+        self._mask = fold_mask
+        self.dot_spacing_mm = dot_spacing_mm(self._points)
+        self._cached: tuple[int, dict, dict] | None = None
+        self.seen = {name: _FrameView(lambda f: self._frame(f)[1], name) for name in SIDES}
+        self.dot_distance_mm = {name: _FrameView(lambda f: self._frame(f)[0], name) for name in SIDES}
+
+    def block(self, a: int, b: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        _, distance, seen = confidence_block(self._rec, self._points[a:b], self._camera, a, None if self._mask is None else self._mask[a:b])
+        return distance, seen
+
+    def _frame(self, f: int) -> tuple[dict, dict]:
+        if self._cached is None or self._cached[0] != f:
+            distance, seen = self.block(f, f + 1)
+            self._cached = (f, {n: d[0] for n, d in distance.items()}, {n: v[0] for n, v in seen.items()})
+        return self._cached[1], self._cached[2]
+
+    def measured(self, name: str) -> _FrameView:
+        def get(f: int) -> dict[str, np.ndarray]:
+            distance, seen = self._frame(f)
+            with np.errstate(invalid="ignore"):
+                return {name: seen[name] & (distance[name] <= self.dot_spacing_mm)}
+
+        return _FrameView(get, name)

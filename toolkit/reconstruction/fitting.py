@@ -29,6 +29,7 @@ points, so the balance depends on the dot density per control point, not on the 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
@@ -193,18 +194,23 @@ class SurfaceReconstruction:
         """(F,) bool: both folds fitted."""
         return np.logical_and.reduce([fit.fitted for fit in self.folds.values()])
 
-    def vertices_vf_mm(self, name: str) -> np.ndarray:
-        """Mesh vertices of fold ``name``, vocal-fold frame, shape (F, V, 3) (mm); NaN where not fitted."""
+    def vertices_vf_mm(self, name: str, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Mesh vertices of fold ``name``, vocal-fold frame, shape (F, V, 3) (mm); NaN where not fitted.
+
+        ``start``, ``stop``: only the frames ``start … stop − 1`` (evaluated from their control nets)."""
         fit = self.folds[name]
-        return fit.model.evaluate(fit.control_net_vf_mm)
+        return fit.model.evaluate(fit.control_net_vf_mm[start:stop])
 
-    def vertices_mm(self, name: str) -> np.ndarray:
-        """Mesh vertices of fold ``name``, camera frame, shape (F, V, 3) (mm); NaN where not fitted."""
-        return self.frames.to_cam(self.vertices_vf_mm(name))
+    def vertices_mm(self, name: str, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Mesh vertices of fold ``name``, camera frame, shape (F, V, 3) (mm); NaN where not fitted (``start``,
+        ``stop`` as in :meth:`vertices_vf_mm`)."""
+        stop = self.n_frames if stop is None else stop
+        return self.frames.part(start, stop).to_cam(self.vertices_vf_mm(name, start, stop))
 
-    def control_net_mm(self, name: str) -> np.ndarray:
+    def control_net_mm(self, name: str, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Control nets of fold ``name``, camera frame, shape (F, n_v, n_u, 3) (mm); NaN where not fitted."""
-        return self.frames.to_cam(self.folds[name].control_net_vf_mm)
+        stop = self.n_frames if stop is None else stop
+        return self.frames.part(start, stop).to_cam(self.folds[name].control_net_vf_mm[start:stop])
 
 
 # ------------------------------------------------------------------------------------------ template
@@ -254,9 +260,38 @@ def build_template(
     pts = points_vf_mm[finite]
     if len(pts) < options.min_points:
         return None
-    lateral = side * pts[:, 0]
     lateral_all = np.where(finite, side * points_vf_mm[..., 0], np.inf)
     per_frame_min = lateral_all.min(axis=1)[finite.sum(axis=1) >= 3]
+    hits = None
+    if outline_rays_vf is not None and len(outline_rays_vf[0]):
+        centre, ray = outline_rays_vf
+        hits = lambda height, offset: _outline_hits(centre, ray, height, side, offset)  # noqa: E731
+    return _template_from(pts, per_frame_min, side, options, spacing_mm=spacing_mm, outline_hits=hits)
+
+
+def _outline_hits(centre: np.ndarray, ray: np.ndarray, height: float, side: int, offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """A–P position and lateral distance of the outline rays' hits on the plane ``z = height`` beyond ``offset``."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        hit = centre + ((height - centre[:, 2]) / ray[:, 2])[:, None] * ray
+    hit = hit[np.all(np.isfinite(hit), axis=1) & (side * hit[:, 0] > offset)]
+    return hit[:, 1], side * hit[:, 0]
+
+
+def _template_from(
+    pts: np.ndarray,
+    per_frame_min: np.ndarray,
+    side: int,
+    options: FitOptions,
+    *,
+    spacing_mm: float,
+    outline_hits: Callable[[float, float], tuple[np.ndarray, np.ndarray]] | None = None,
+) -> BM5Model | None:
+    """:func:`build_template` from its summaries of the sequence: the fold's finite points (P, 3), each frame's
+    (with ≥ 3 points) smallest lateral distance, and ``outline_hits(height, offset)`` → (A–P, lateral) of the
+    outline's hits (see :func:`_outline_hits`), gathered however the caller keeps the outline."""
+    if len(pts) < options.min_points:
+        return None
+    lateral = side * pts[:, 0]
     offset = max(0.0, float(np.median(per_frame_min)))
     height = float(np.median(pts[:, 2]))
     base = options.profile or M5Profile()
@@ -280,15 +315,12 @@ def build_template(
     y0, y1 = np.percentile(y, [0.5, 99.5])
     pad = 0.5 * spacing_mm
     y0, y1 = y0 - pad, y1 + pad
-    if outline_rays_vf is not None and len(outline_rays_vf[0]):
-        centre, ray = outline_rays_vf
-        with np.errstate(invalid="ignore", divide="ignore"):
-            hit = centre + ((height - centre[:, 2]) / ray[:, 2])[:, None] * ray
-        hit = hit[np.all(np.isfinite(hit), axis=1) & (side * hit[:, 0] > offset)]
-        if len(hit) >= 20:
-            o0, o1 = np.percentile(hit[:, 1], [_OUTLINE_PERCENTILE, 100 - _OUTLINE_PERCENTILE])
+    if outline_hits is not None:
+        hit_y, hit_lateral = outline_hits(height, offset)
+        if len(hit_y) >= 20:
+            o0, o1 = np.percentile(hit_y, [_OUTLINE_PERCENTILE, 100 - _OUTLINE_PERCENTILE])
             y0, y1 = min(y0, float(o0)), max(y1, float(o1))
-            seen_extent = float(np.percentile(side * hit[:, 0], 100 - _OUTLINE_PERCENTILE)) - offset
+            seen_extent = float(np.percentile(hit_lateral, 100 - _OUTLINE_PERCENTILE)) - offset
             if seen_extent > extent:
                 profile = dataclasses.replace(profile, depth_mm=max(seen_extent, least_depth))
     return BM5Model(
@@ -395,18 +427,22 @@ def _gauss_newton_step(points, surface, d_u, d_v, u, v):
 
 
 def glottal_edges(
-    glottis_mask: np.ndarray,
+    glottis_mask,
     frames: FoldFrames,
     camera: Camera,
     *,
     bin_mm: float,
     with_slopes: bool = False,
+    chunk_frames: int = 256,
 ) -> tuple[np.ndarray, ...]:
     """Lateral positions of both folds' medial edges from the glottis outline, per A–P bin and frame.
 
     Each outline pixel centre of the glottis is back-projected onto the frame's glottal plane (``z = 0`` of the
     vocal-fold frame); in every A–P bin of width ``bin_mm`` that holds glottis pixels, the left fold's
     edge is at the largest ``x`` (plus half a pixel's footprint) and the right fold's at the smallest.
+    ``glottis_mask`` (F, H, W) may be any array-like that slices (``mask[a:b]``: an HDF5 dataset, a lazy
+    reader); it is read ``chunk_frames`` frames at a time. The bins lie on the grid of multiples of
+    ``bin_mm``, so each chunk's bins are found alone and placed on the sequence's grid.
 
     Returns
     -------
@@ -418,23 +454,55 @@ def glottal_edges(
         Only with ``with_slopes``: ``dx/dz`` of the viewing ray through that edge pixel (vocal-fold frame).
         The ray is the line ``x = x_edge + slope·z``: the fold's silhouette, wherever its height, lies on it.
     """
-    masks = np.asarray(glottis_mask, dtype=bool)
-    if masks.ndim != 3 or masks.shape[0] != frames.n_frames:
-        raise ValueError(f"glottis_mask must have shape ({frames.n_frames}, H, W), got {masks.shape}")
-    kernel = np.ones((3, 3), np.uint8)
-    outline = np.zeros_like(masks)
-    for f in np.flatnonzero(masks.any(axis=(1, 2))):  # the outline is enough
-        outline[f] = masks[f] & ~cv2.erode(masks[f].view(np.uint8), kernel).astype(bool)
-    masks = outline
-    masks &= frames.valid[:, None, None]
-    n_frames = masks.shape[0]
-    frame, rows, cols = np.nonzero(masks)
-    if len(frame) == 0:
+    n_frames = frames.n_frames
+    shape = getattr(glottis_mask, "shape", None)
+    if shape is None or len(shape) != 3 or shape[0] != n_frames:
+        shape = np.shape(glottis_mask)
+    if len(shape) != 3 or shape[0] != n_frames:
+        raise ValueError(f"glottis_mask must have shape ({n_frames}, H, W), got {tuple(shape)}")
+    blocks = []
+    for a in range(0, n_frames, max(1, int(chunk_frames))):
+        b = min(a + max(1, int(chunk_frames)), n_frames)
+        found = _edge_bins(np.asarray(glottis_mask[a:b], dtype=bool), frames, a, camera, bin_mm)
+        if found is not None:
+            blocks.append((a, b) + found)
+    if not blocks:
         empty = np.full((n_frames, 0), np.nan)
         return (np.zeros(0), empty, empty.copy()) + ((empty.copy(), empty.copy()) if with_slopes else ())
+    k_first = min(block[2] for block in blocks)
+    k_last = max(block[3] for block in blocks)  # the grid index of the last bin edge
+    edges_y = np.arange(k_first, k_last + 1) * bin_mm
+    n_bins = max(len(edges_y) - 1, 1)
+    out = [np.full((n_frames, n_bins), np.nan) for _ in range(4)]
+    for a, b, k0, _, values in blocks:
+        shift = int(k0 - k_first)
+        for target, value in zip(out, values):
+            target[a:b, shift : shift + value.shape[1]] = value
+    if len(edges_y) < 2:
+        edges_y = np.array([edges_y[0], edges_y[0] + bin_mm])
+    centres = 0.5 * (edges_y[:-1] + edges_y[1:])
+    left, right, slope_left, slope_right = out
+    if not with_slopes:
+        return centres, left, right
+    return centres, left, right, slope_left, slope_right
+
+
+def _edge_bins(masks: np.ndarray, frames: FoldFrames, start: int, camera: Camera, bin_mm: float):
+    """:func:`glottal_edges` of the frames ``start … start + len(masks) − 1``: None without outline pixels, else
+    the grid indices (of multiples of ``bin_mm``) of the first and last bin edge and the (n, B) left / right
+    edges and slopes of its bins."""
+    n_frames = masks.shape[0]
+    valid = frames.valid[start : start + n_frames]
+    kernel = np.ones((3, 3), np.uint8)
+    outline = np.zeros_like(masks)
+    for f in np.flatnonzero(masks.any(axis=(1, 2)) & valid):  # the outline is enough
+        outline[f] = masks[f] & ~cv2.erode(masks[f].view(np.uint8), kernel).astype(bool)
+    frame, rows, cols = np.nonzero(outline)
+    if len(frame) == 0:
+        return None
     rays = camera.unproject(np.stack([cols, rows], axis=-1).astype(float))
-    R = frames.R_cam_from_vf[frame]  # (P, 3, 3)
-    origin = frames.origin_mm[frame]
+    R = frames.R_cam_from_vf[start + frame]  # (P, 3, 3)
+    origin = frames.origin_mm[start + frame]
     normal = R[:, :, 2]
     scale = np.einsum("pk,pk->p", origin, normal) / np.einsum("pk,pk->p", rays, normal)
     xyz_vf = np.einsum("pk,pkj->pj", rays * scale[:, None] - origin, R)
@@ -446,9 +514,9 @@ def glottal_edges(
     good = np.isfinite(x) & np.isfinite(y) & np.isfinite(slope)
     frame, x, y, half_pixel, slope = frame[good], x[good], y[good], half_pixel[good], slope[good]
     if len(frame) == 0:
-        empty = np.full((n_frames, 0), np.nan)
-        return (np.zeros(0), empty, empty.copy()) + ((empty.copy(), empty.copy()) if with_slopes else ())
-    edges_y = np.arange(np.floor(y.min() / bin_mm), np.ceil(y.max() / bin_mm) + 1) * bin_mm
+        return None
+    k0, k1 = np.floor(y.min() / bin_mm), np.ceil(y.max() / bin_mm)
+    edges_y = np.arange(k0, k1 + 1) * bin_mm
     n_bins = max(len(edges_y) - 1, 1)
     index = frame * n_bins + np.clip(np.searchsorted(edges_y, y, side="right") - 1, 0, n_bins - 1)
     hi = np.full(n_frames * n_bins, -np.inf)
@@ -457,11 +525,6 @@ def glottal_edges(
     np.minimum.at(lo, index, x - half_pixel)
     left = np.where(np.isfinite(hi), hi, np.nan).reshape(n_frames, n_bins)
     right = np.where(np.isfinite(lo), lo, np.nan).reshape(n_frames, n_bins)
-    if len(edges_y) < 2:
-        edges_y = np.array([edges_y[0], edges_y[0] + bin_mm])
-    centres = 0.5 * (edges_y[:-1] + edges_y[1:])
-    if not with_slopes:
-        return centres, left, right
     # The slope of the ray of each bin's extreme pixel (the one that set the edge).
     order = np.lexsort((x, index))
     sorted_index = index[order]
@@ -472,7 +535,8 @@ def glottal_edges(
     slope_right = np.full(n_frames * n_bins, np.nan)
     slope_left[has] = slope[order[last[has]]]
     slope_right[has] = slope[order[first[has]]]
-    return centres, left, right, slope_left.reshape(n_frames, n_bins), slope_right.reshape(n_frames, n_bins)
+    values = (left, right, slope_left.reshape(n_frames, n_bins), slope_right.reshape(n_frames, n_bins))
+    return int(k0), int(k0) + n_bins, values
 
 
 def _medial_u(
@@ -645,22 +709,61 @@ def fit_fold(
     return FoldFit(model=model, control_net_vf_mm=nets, fitted=fitted, n_points=n_used, rms_residual_mm=rms)
 
 
+#: Frames fitted at a time by :func:`fit_sequence` (with a halo of neighbours, see :func:`_fit_in_blocks`).
+DEFAULT_CHUNK_FRAMES = 256
+
+
+def _halo_frames(options: FitOptions) -> int:
+    """Neighbours on each side a block of frames needs for a fit identical to the whole sequence's.
+
+    The temporal coupling is a Jacobi sweep: round ``r`` of frame ``f`` uses round ``r − 1`` of ``f ± 1``, so
+    after ``iterations`` rounds a frame depends on frames at most ``iterations − 1`` away (one more for safety).
+    """
+    return options.iterations + 1 if options.temporal_weight > 0 else 0
+
+
+def _outline_pixels(fold_mask, frames: FoldFrames, chunk_frames: int) -> np.ndarray:
+    """(P, 3) int32 ``(frame, row, col)`` of the outline pixels of ``fold_mask`` (F, H, W), read chunk-wise."""
+    shape = getattr(fold_mask, "shape", None) or np.shape(fold_mask)
+    if len(shape) != 3 or shape[0] != frames.n_frames:
+        raise ValueError(f"fold_mask must have shape ({frames.n_frames}, H, W), got {tuple(shape)}")
+    kernel = np.ones((3, 3), np.uint8)
+    found = []
+    for a in range(0, frames.n_frames, chunk_frames):
+        masks = np.asarray(fold_mask[a : a + chunk_frames], dtype=bool)
+        for k in np.flatnonzero(masks.any(axis=(1, 2)) & frames.valid[a : a + len(masks)]):
+            rows, cols = np.nonzero(masks[k] & ~cv2.erode(masks[k].view(np.uint8), kernel).astype(bool))
+            found.append(np.stack([np.full(len(rows), a + k), rows, cols], axis=1).astype(np.int32))
+    return np.concatenate(found) if found else np.zeros((0, 3), np.int32)
+
+
 def _outline_rays(fold_mask: np.ndarray, frames: FoldFrames, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     """Camera centres and viewing rays, vocal-fold frame, of the outline pixels of ``fold_mask`` (F, H, W)."""
-    masks = np.asarray(fold_mask, dtype=bool)
-    if masks.ndim != 3 or masks.shape[0] != frames.n_frames:
-        raise ValueError(f"fold_mask must have shape ({frames.n_frames}, H, W), got {masks.shape}")
-    kernel = np.ones((3, 3), np.uint8)
-    outline = np.zeros_like(masks)
-    for f in np.flatnonzero(masks.any(axis=(1, 2)) & frames.valid):
-        outline[f] = masks[f] & ~cv2.erode(masks[f].view(np.uint8), kernel).astype(bool)
-    frame, rows, cols = np.nonzero(outline)
-    if not len(frame):
+    return _pixel_rays(_outline_pixels(fold_mask, frames, DEFAULT_CHUNK_FRAMES), frames, camera)
+
+
+def _pixel_rays(pixels: np.ndarray, frames: FoldFrames, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centres and viewing rays, vocal-fold frame, of ``(frame, row, col)`` pixels (P, 3)."""
+    if not len(pixels):
         return np.zeros((0, 3)), np.zeros((0, 3))
+    frame, rows, cols = pixels[:, 0], pixels[:, 1], pixels[:, 2]
     rays = camera.unproject(np.stack([cols, rows], axis=-1).astype(float))
     R = frames.R_cam_from_vf[frame]
     centre = np.einsum("pk,pkj->pj", -frames.origin_mm[frame], R)
     return centre, np.einsum("pk,pkj->pj", rays, R)
+
+
+def _to_vf(points: np.ndarray, frames: FoldFrames, a: int, b: int) -> np.ndarray:
+    """Camera-frame points of frames ``a … b − 1`` in their vocal-fold frames (NaN where a frame is not valid)."""
+    valid = frames.valid[a:b]
+    safe = np.where(valid[:, None, None], points[a:b], np.nan)
+    R = np.where(valid[:, None, None], frames.R_cam_from_vf[a:b], np.eye(3))
+    origin = np.where(valid[:, None], frames.origin_mm[a:b], 0.0)
+    return np.einsum("fji,fnj->fni", R, safe - origin[:, None, :])
+
+
+def _side_points(points_vf: np.ndarray, side: int) -> np.ndarray:
+    return np.where((side * points_vf[..., 0] > 0)[..., None], points_vf, np.nan)
 
 
 def fit_sequence(
@@ -674,6 +777,7 @@ def fit_sequence(
     fold_mask: np.ndarray | None = None,
     options: FitOptions | None = None,
     progress: Callable[[str, float], None] | None = None,
+    chunk_frames: int | None = DEFAULT_CHUNK_FRAMES,
 ) -> SurfaceReconstruction:
     """Reconstruct both folds' BM5 surfaces in every frame of a sequence.
 
@@ -697,6 +801,11 @@ def fit_sequence(
     options : FitOptions, optional
     progress : callable, optional
         ``progress(stage, fraction)`` after each stage (``"align"``, ``"left"``, ``"right"``).
+    chunk_frames : int or None
+        Fit this many frames at a time, each block with ``iterations + 1`` neighbouring frames on either side
+        (the temporal coupling reaches ``iterations − 1`` frames), so the result equals the whole sequence's
+        fit (to rounding) while memory is bounded by the block; None: all frames at once.
+        ``glottis_mask`` and ``fold_mask`` may be any array-likes that slice (read a block at a time).
 
     Returns
     -------
@@ -709,57 +818,112 @@ def fit_sequence(
         raise ValueError(f"points_xyz_mm must have shape (F, N, 3), got {points.shape}")
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps!r}")
+    chunk = max(1, int(chunk_frames or len(points) or 1))
+    n_frames = len(points)
     if midline_uv_px is None:
         if glottis_mask is None:
             raise ValueError("give midline_uv_px or glottis_mask: the glottal midline defines the fold frame")
-        midline_uv_px, counts = midlines_from_masks(glottis_mask)
+        if len(glottis_mask) != n_frames:
+            raise ValueError(f"glottis_mask has {len(glottis_mask)} frames, points_xyz_mm {n_frames}")
+        parts = [midlines_from_masks(np.asarray(glottis_mask[a : a + chunk], dtype=bool)) for a in range(0, n_frames, chunk)]
+        midline_uv_px = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 2, 2))
         if midline_weight is None:
-            midline_weight = counts
+            midline_weight = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0)
     window = max(1, int(round(options.frame_window_s * fps)) | 1)
     frames = align_sequence(points, midline_uv_px, camera, window_frames=window, midline_weight=midline_weight)
     if progress:
         progress("align", 1.0)
-    safe = np.where(frames.valid[:, None, None], points, np.nan)
-    R = np.where(frames.valid[:, None, None], frames.R_cam_from_vf, np.eye(3))
-    origin = np.where(frames.valid[:, None], frames.origin_mm, 0.0)
-    points_vf = np.einsum("fji,fnj->fni", R, safe - origin[:, None, :])
-    spacing = _median_spacing_mm(points_vf)
-    n_frames = len(points)
+    picks = np.linspace(0, n_frames - 1, min(5, n_frames)).astype(int)
+    spacing = _median_spacing_mm(np.concatenate([_to_vf(points, frames, int(f), int(f) + 1) for f in picks])) if n_frames else 0.5
 
     edges = None
     if glottis_mask is not None and options.edge_weight > 0:
-        edges = glottal_edges(glottis_mask, frames, camera, bin_mm=0.5 * spacing, with_slopes=True)
-    outline = None if fold_mask is None else _outline_rays(fold_mask, frames, camera)
+        edges = glottal_edges(glottis_mask, frames, camera, bin_mm=0.5 * spacing, with_slopes=True, chunk_frames=chunk)
+    pixels = None if fold_mask is None else _outline_pixels(fold_mask, frames, chunk)
 
-    def one_fold(name: str, side: int) -> FoldFit:
-        mine = np.where((side * points_vf[..., 0] > 0)[..., None], points_vf, np.nan)
-        model = build_template(mine, side, options, spacing_mm=spacing, outline_rays_vf=outline)
-        if model is None:
+    # The templates need only summaries of the whole sequence: each fold's finite points and per-frame minima.
+    gathered: dict[str, tuple[list, list]] = {name: ([], []) for name in SIDES}
+    for a in range(0, n_frames, chunk):
+        points_vf = _to_vf(points, frames, a, min(a + chunk, n_frames))
+        for name, side in SIDES.items():
+            mine = _side_points(points_vf, side)
+            finite = np.all(np.isfinite(mine), axis=-1)
+            gathered[name][0].append(mine[finite])
+            lateral_all = np.where(finite, side * mine[..., 0], np.inf)
+            gathered[name][1].append(lateral_all.min(axis=1)[finite.sum(axis=1) >= 3])
+
+    def hits_of(side: int):
+        if pixels is None or not len(pixels):
+            return None
+
+        def hits(height: float, offset: float) -> tuple[np.ndarray, np.ndarray]:
+            found = [_outline_hits(*_pixel_rays(pixels[p : p + 2**20], frames, camera), height, side, offset) for p in range(0, len(pixels), 2**20)]
+            return np.concatenate([h[0] for h in found]), np.concatenate([h[1] for h in found])
+
+        return hits
+
+    models: dict[str, BM5Model | None] = {}
+    for name, side in SIDES.items():
+        pts, minima = gathered.pop(name)
+        pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+        minima = np.concatenate(minima) if minima else np.zeros(0)
+        models[name] = _template_from(pts, minima, side, options, spacing_mm=spacing, outline_hits=hits_of(side))
+        del pts, minima
+
+    folds: dict[str, FoldFit] = {}
+    for name, side in SIDES.items():
+        if models[name] is None:
             logger.warning("fold %s: fewer than %d points in the whole sequence; not fitted", name, options.min_points)
             model = BM5Model(options.profile or M5Profile(), side=side, ap_range_mm=(0.0, 1.0), n_u=options.n_u,
                              n_v=options.n_v, eval_u=options.eval_u, eval_v=options.eval_v, medial_density=options.medial_density)
             nan_nets = np.full((n_frames, model.n_v, model.n_u, 3), np.nan)
-            return FoldFit(model, nan_nets, np.zeros(n_frames, bool), np.zeros(n_frames, int), np.full(n_frames, np.nan))
+            folds[name] = FoldFit(model, nan_nets, np.zeros(n_frames, bool), np.zeros(n_frames, int), np.full(n_frames, np.nan))
+    todo = {name: side for name, side in SIDES.items() if name not in folds}
+    halo = _halo_frames(options)
+    nets = {name: np.full((n_frames, options.n_v, options.n_u, 3), np.nan) for name in todo}
+    fitted = {name: np.zeros(n_frames, bool) for name in todo}
+    used = {name: np.zeros(n_frames, int) for name in todo}
+    rms = {name: np.full(n_frames, np.nan) for name in todo}
+
+    def one_block(name: str, side: int, a0: int, b0: int, points_vf: np.ndarray) -> FoldFit:
+        model = models[name]
+        mine = _side_points(points_vf, side)
         if edges is None:
-            return fit_fold(model, mine, frames.valid, options)
+            return fit_fold(model, mine, frames.valid[a0:b0], options)
         bin_y, left_x, right_x, left_slope, right_slope = edges
         slope = (left_slope if side > 0 else right_slope) if options.edge_silhouette else None
-        return fit_fold(model, mine, frames.valid, options, edge_y_mm=bin_y, edge_x_mm=left_x if side > 0 else right_x, edge_slope=slope)
+        return fit_fold(model, mine, frames.valid[a0:b0], options, edge_y_mm=bin_y, edge_x_mm=(left_x if side > 0 else right_x)[a0:b0],
+                        edge_slope=None if slope is None else slope[a0:b0])
 
-    folds: dict[str, FoldFit] = {}
-    if options.threads > 1:  # the folds are independent; numpy releases the GIL in the heavy parts
-        # one BLAS thread per fold thread: BLAS's own threads on top would oversubscribe the cores
-        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(
-            max_workers=min(options.threads, len(SIDES)), thread_name_prefix="vocalgrid-fit"
-        ) as pool:
-            futures = {name: pool.submit(one_fold, name, side) for name, side in SIDES.items()}
-            for name, future in futures.items():
-                folds[name] = future.result()
-                if progress:
-                    progress(name, 1.0)
-    else:
-        for name, side in SIDES.items():
-            folds[name] = one_fold(name, side)
-            if progress:
-                progress(name, 1.0)
+    def store(name: str, fit: FoldFit, a: int, b: int, a0: int) -> None:
+        keep = slice(a - a0, b - a0)
+        nets[name][a:b] = fit.control_net_vf_mm[keep]
+        fitted[name][a:b] = fit.fitted[keep]
+        used[name][a:b] = fit.n_points[keep]
+        rms[name][a:b] = fit.rms_residual_mm[keep]
+
+    blocks = [(a, min(a + chunk, n_frames)) for a in range(0, n_frames, chunk)] if todo else []
+    threads = min(options.threads, len(todo))
+    # one BLAS thread per fold thread: BLAS's own threads on top would oversubscribe the cores
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if threads > 1:  # the folds are independent; numpy releases the GIL in the heavy parts
+            stack.enter_context(threadpool_limits(limits=1, user_api="blas"))
+            pool = stack.enter_context(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="vocalgrid-fit"))
+        for a, b in blocks:
+            a0, b0 = max(0, a - halo), min(n_frames, b + halo)
+            points_vf = _to_vf(points, frames, a0, b0)
+            if pool is not None:
+                futures = {name: pool.submit(one_block, name, side, a0, b0, points_vf) for name, side in todo.items()}
+                results = {name: future.result() for name, future in futures.items()}
+            else:
+                results = {name: one_block(name, side, a0, b0, points_vf) for name, side in todo.items()}
+            for name, fit in results.items():
+                store(name, fit, a, b, a0)
+    for name in todo:
+        folds[name] = FoldFit(models[name], nets[name], fitted[name], used[name], rms[name])
+    folds = {name: folds[name] for name in SIDES}
+    if progress:
+        for name in SIDES:
+            progress(name, 1.0)
     return SurfaceReconstruction(frames=frames, folds=folds)

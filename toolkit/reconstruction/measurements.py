@@ -25,6 +25,7 @@ and a true dense mesh (that is how the evaluation compares them):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -41,6 +42,8 @@ __all__ = [
     "fundamental",
     "glottal_area_mm2",
     "measure",
+    "measure_blocks",
+    "section_tops",
 ]
 
 
@@ -103,7 +106,7 @@ def _masked_extreme(values: np.ndarray, mask: np.ndarray, kind: str) -> np.ndarr
     return out
 
 
-def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInterest) -> dict[str, np.ndarray]:
+def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInterest, *, rest_top_mm: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Section measurements of one fold at each point of interest.
 
     Parameters
@@ -113,6 +116,9 @@ def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInt
     side : {+1, −1}
         The fold's side (``+1``: ``x > 0``).
     points : PointsOfInterest
+    rest_top_mm : ndarray of shape (P,), optional
+        The fold's rest top at each point (the median over frames of ``vertical_mm``), when ``vertices_vf_mm``
+        is only a part of the sequence (:func:`measure_blocks`); default: from these frames.
 
     Returns
     -------
@@ -128,7 +134,7 @@ def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInt
     with np.errstate(invalid="ignore"):
         slab = np.abs(y[:, None, :] - ap[None, :, None]) <= points.slab_mm  # (F, P, V)
     top = _masked_extreme(z[:, None, :], slab, "max")
-    rest_top = _nanmedian_columns(top)
+    rest_top = _nanmedian_columns(top) if rest_top_mm is None else np.asarray(rest_top_mm, dtype=float)
     with np.errstate(invalid="ignore"):
         upper = slab & (z[:, None, :] >= (rest_top - points.inferior_depth_mm - points.band_mm)[None, :, None])
     medial = _masked_extreme(lateral[:, None, :], upper, "min")
@@ -138,6 +144,30 @@ def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInt
             band = slab & (np.abs(z[:, None, :] - (rest_top - depth)[None, :, None]) <= points.band_mm)
         out[name] = _masked_extreme(lateral[:, None, :], band, "min")
     return out
+
+
+def section_tops(vertices_vf_mm: np.ndarray, points: PointsOfInterest) -> np.ndarray:
+    """``vertical_mm`` of :func:`fold_measurements` alone (F, P): the fold's top in each A–P slab."""
+    v = np.asarray(vertices_vf_mm, dtype=float)
+    ap = np.asarray(points.ap_y_mm, dtype=float)
+    with np.errstate(invalid="ignore"):
+        slab = np.abs(v[..., 1][:, None, :] - ap[None, :, None]) <= points.slab_mm
+    return _masked_extreme(v[..., 2][:, None, :], slab, "max")
+
+
+def _area_points(area_range_mm: tuple[float, float], samples: int, slab_mm: float, inferior_depth_mm: float) -> PointsOfInterest:
+    ys = np.linspace(area_range_mm[0], area_range_mm[1], samples)
+    return PointsOfInterest(ap_y_mm=tuple(ys), area_range_mm=area_range_mm, slab_mm=slab_mm, inferior_depth_mm=inferior_depth_mm)
+
+
+def _area_from_edges(left: np.ndarray, right: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    gap = np.clip(left + right, 0.0, None)
+    # A–P positions where neither fold has vertices are left out of the integral; a NaN frame stays NaN.
+    frame_nan = ~np.any(np.isfinite(gap), axis=1)
+    gap = np.nan_to_num(gap, nan=0.0)
+    area = np.sum(0.5 * (gap[:, 1:] + gap[:, :-1]) * np.diff(ys), axis=1)
+    area[frame_nan] = np.nan
+    return area
 
 
 def glottal_area_mm2(
@@ -154,18 +184,10 @@ def glottal_area_mm2(
     The gap at ``samples`` A–P positions is ``max(0, ℓ_left + ℓ_right)`` with ``ℓ`` the medial-most lateral
     distance of each fold in a slab of ``±slab_mm``; the area is its trapezoidal integral.
     """
-    y0, y1 = area_range_mm
-    ys = np.linspace(y0, y1, samples)
-    poi = PointsOfInterest(ap_y_mm=tuple(ys), area_range_mm=area_range_mm, slab_mm=slab_mm, inferior_depth_mm=inferior_depth_mm)
+    poi = _area_points(area_range_mm, samples, slab_mm, inferior_depth_mm)
     left = fold_measurements(left_vf_mm, +1, poi)["lateral_mm"]
     right = fold_measurements(right_vf_mm, -1, poi)["lateral_mm"]
-    gap = np.clip(left + right, 0.0, None)
-    # A–P positions where neither fold has vertices are left out of the integral; a NaN frame stays NaN.
-    frame_nan = ~np.any(np.isfinite(gap), axis=1)
-    gap = np.nan_to_num(gap, nan=0.0)
-    area = np.sum(0.5 * (gap[:, 1:] + gap[:, :-1]) * np.diff(ys), axis=1)
-    area[frame_nan] = np.nan
-    return area
+    return _area_from_edges(left, right, np.asarray(poi.ap_y_mm))
 
 
 def fundamental(signal: np.ndarray, fps: float, *, f0_hz: float | None = None) -> tuple[float, float, float]:
@@ -242,17 +264,64 @@ def measure(folds_vf_mm: dict[str, np.ndarray], points: PointsOfInterest, fps: f
     -------
     Measurements
     """
+    n_frames = len(folds_vf_mm["left"])
+    return measure_blocks(lambda a, b: {fold: v[a:b] for fold, v in folds_vf_mm.items()}, n_frames, points, fps, chunk_frames=max(n_frames, 1))
+
+
+def measure_blocks(
+    folds_vf_mm: Callable[[int, int], dict[str, np.ndarray]],
+    n_frames: int,
+    points: PointsOfInterest,
+    fps: float,
+    *,
+    chunk_frames: int = 32,
+) -> Measurements:
+    """:func:`measure` with the surfaces given a block of frames at a time: ``folds_vf_mm(a, b)`` → the
+    ``"left"`` / ``"right"`` vertices (b − a, V, 3) of frames ``a … b − 1`` (evaluated from the control nets).
+
+    Two passes: the folds' tops at every section (whose medians over the sequence are the rest tops the margins
+    are measured from), then the margins and the glottal area; each block's memory is
+    ``chunk_frames × sections × V``, never the whole sequence's vertices. Same results as :func:`measure`.
+    """
+    sides = {"left": +1, "right": -1}
+    area_poi = _area_points(points.area_range_mm, 48, 0.2, points.inferior_depth_mm)
+    blocks = [(a, min(a + chunk_frames, n_frames)) for a in range(0, n_frames, chunk_frames)]
+    tops: dict[str, list] = {fold: [] for fold in sides}
+    area_tops: dict[str, list] = {fold: [] for fold in sides}
+    for a, b in blocks:
+        part = folds_vf_mm(a, b)
+        for fold in sides:
+            tops[fold].append(section_tops(part[fold], points))
+            area_tops[fold].append(section_tops(part[fold], area_poi))
+    rest = {fold: _nanmedian_columns(np.concatenate(tops[fold]) if blocks else np.zeros((0, len(points.ap_y_mm)))) for fold in sides}
+    area_rest = {fold: _nanmedian_columns(np.concatenate(area_tops[fold]) if blocks else np.zeros((0, len(area_poi.ap_y_mm)))) for fold in sides}
+    values: dict[str, dict[str, list]] = {fold: {} for fold in sides}
+    edges: dict[str, list] = {fold: [] for fold in sides}
+    for a, b in blocks:
+        part = folds_vf_mm(a, b)
+        for fold, side in sides.items():
+            for quantity, value in fold_measurements(part[fold], side, points, rest_top_mm=rest[fold]).items():
+                values[fold].setdefault(quantity, []).append(value)
+            edges[fold].append(fold_measurements(part[fold], side, area_poi, rest_top_mm=area_rest[fold])["lateral_mm"])
+    joined = {fold: {q: np.concatenate(v) for q, v in values[fold].items()} for fold in sides}
+    if not blocks:
+        empty = np.zeros((0, len(points.ap_y_mm)))
+        joined = {fold: {q: empty for q in ("vertical_mm", "lateral_mm", "superior_margin_mm", "inferior_margin_mm")} for fold in sides}
+        edges = {fold: [np.zeros((0, len(area_poi.ap_y_mm)))] for fold in sides}
+    area = _area_from_edges(np.concatenate(edges["left"]), np.concatenate(edges["right"]), np.asarray(area_poi.ap_y_mm))
+    return _summarise(joined, area, points, fps)
+
+
+def _summarise(per_fold: dict[str, dict[str, np.ndarray]], area: np.ndarray, points: PointsOfInterest, fps: float) -> Measurements:
     sides = {"left": +1, "right": -1}
     series: dict[str, np.ndarray] = {}
     summary: dict[str, float] = {}
-    area = glottal_area_mm2(folds_vf_mm["left"], folds_vf_mm["right"], points.area_range_mm, inferior_depth_mm=points.inferior_depth_mm)
     series["glottal_area_mm2"] = area
     f0, _, _ = fundamental(area, fps)
     summary["f0_hz"] = f0
     mid = points.names[len(points.names) // 2]
     phases: dict[str, float] = {}
-    for fold, vertices in folds_vf_mm.items():
-        values = fold_measurements(vertices, sides[fold], points)
+    for fold, values in per_fold.items():
         for k, poi in enumerate(points.names):
             for quantity, absolute in values.items():
                 column = absolute[:, k]

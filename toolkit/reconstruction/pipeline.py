@@ -12,12 +12,55 @@ from dataclasses import dataclass
 import numpy as np
 from vocalgrid.toolkit.geometry import Rig
 
+import zlib
+
 from .confidence import VertexConfidence, vertex_confidence
-from .fitting import SIDES, FitOptions, SurfaceReconstruction, fit_sequence
-from .measurements import Measurements, PointsOfInterest, default_points_of_interest, measure
+from .fitting import DEFAULT_CHUNK_FRAMES, SIDES, FitOptions, SurfaceReconstruction, fit_sequence
+from .measurements import Measurements, PointsOfInterest, default_points_of_interest, measure_blocks
 from .outline import fold_regions
 
-__all__ = ["Reconstruction", "reconstruct_labels", "triangulate_labels"]
+__all__ = ["PackedMasks", "Reconstruction", "reconstruct_labels", "triangulate_labels"]
+
+#: Frames per block of the vertex measurements (their section masks are frames × sections × vertices).
+_MEASURE_CHUNK_FRAMES = 32
+
+
+class PackedMasks:
+    """Boolean masks ``(F, H, W)`` kept bit-packed and zlib-compressed per frame (a fold region is a few
+    blobs: a few hundred bytes a frame), read back like an array: ``len``, ``shape``, ``m[f]``, ``m[a:b]``,
+    ``np.asarray(m)``."""
+
+    dtype = np.dtype(bool)
+    ndim = 3
+
+    def __init__(self, n_frames: int, height: int, width: int) -> None:
+        self.shape = (int(n_frames), int(height), int(width))
+        self._empty = zlib.compress(np.packbits(np.zeros(height * width, bool)).tobytes())
+        self._frames = [self._empty] * int(n_frames)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def put(self, start: int, masks: np.ndarray) -> None:
+        for k, mask in enumerate(np.asarray(masks, dtype=bool)):
+            self._frames[start + k] = zlib.compress(np.packbits(mask.ravel()).tobytes(), 1)
+
+    def _one(self, f: int) -> np.ndarray:
+        height, width = self.shape[1:]
+        bits = np.frombuffer(zlib.decompress(self._frames[f]), np.uint8)
+        return np.unpackbits(bits, count=height * width).astype(bool).reshape(height, width)
+
+    def __getitem__(self, index):
+        if isinstance(index, (int, np.integer)):
+            return self._one(int(index) % self.shape[0])
+        if isinstance(index, slice):
+            picks = range(*index.indices(self.shape[0]))
+            return np.stack([self._one(f) for f in picks]) if len(picks) else np.zeros((0,) + self.shape[1:], bool)
+        raise TypeError(f"PackedMasks takes a frame or a slice, got {index!r}")
+
+    def __array__(self, dtype: object = None, copy: object = None) -> np.ndarray:
+        whole = self[:]
+        return whole if dtype is None else whole.astype(dtype)
 
 
 def triangulate_labels(rig: Rig, beam_uv_px: np.ndarray, *, max_gap_mm: float | None = None) -> np.ndarray:
@@ -55,8 +98,8 @@ class Reconstruction:
         Wall-clock time of the surface fit.
     confidence : VertexConfidence or None
         Per vertex: distance to the nearest dot, seen by the camera.
-    fold_mask : (F, H, W) bool array or None
-        The folds' visible region found in the video (None without frames).
+    fold_mask : PackedMasks or None
+        The folds' visible region found in the video, (F, H, W) bool array-like (None without frames).
     """
 
     surfaces: SurfaceReconstruction
@@ -65,7 +108,7 @@ class Reconstruction:
     beam_xyz_mm: np.ndarray
     fit_seconds: float
     confidence: VertexConfidence | None = None
-    fold_mask: np.ndarray | None = None
+    fold_mask: PackedMasks | None = None
 
 
 def reconstruct_labels(
@@ -78,6 +121,8 @@ def reconstruct_labels(
     frames: np.ndarray | None = None,
     options: FitOptions | None = None,
     progress: Callable[[str, float], None] | None = None,
+    chunk_frames: int | None = DEFAULT_CHUNK_FRAMES,
+    with_confidence: bool = True,
 ) -> Reconstruction:
     """Fit both folds to the labelled dots of a video and measure them.
 
@@ -99,18 +144,36 @@ def reconstruct_labels(
     options : FitOptions, optional
     progress : callable, optional
         ``progress(stage, fraction)`` of the fit.
+    chunk_frames : int or None
+        Work on this many frames at a time (triangulation, fold outline, the fit with its halo of neighbours,
+        measurements): memory is bounded by the block plus the compact per-frame state (dots, control nets),
+        with the same results as all frames at once (None) to rounding. ``glottis_mask`` and ``frames`` may
+        be lazy array-likes that slice (an HDF5 dataset, :class:`vocalgrid.datasets.video.FrameSource`).
+    with_confidence : bool
+        Compute the per-vertex confidence of every frame (F × V per fold, the one output as large as the
+        meshes); False leaves it to the caller (:func:`.confidence.confidence_block`, a block at a time).
     """
     uv = np.asarray(beam_uv_px, dtype=float)
     if uv.ndim != 4 or uv.shape[1:3] != rig.grid_shape or uv.shape[-1] != 2:
         raise ValueError(f"beam_uv_px must have shape (F, {rig.grid_shape[0]}, {rig.grid_shape[1]}, 2) for this rig, got {uv.shape}")
-    xyz = triangulate_labels(rig, uv)
-    n_frames = len(xyz)
+    n_frames = len(uv)
+    chunk = max(1, int(chunk_frames or n_frames or 1))
+    xyz = np.full(uv.shape[:3] + (3,), np.nan)
+    for a in range(0, n_frames, chunk):
+        xyz[a : a + chunk] = triangulate_labels(rig, uv[a : a + chunk])
     fold_mask = None
     if frames is not None:
         if len(frames) != n_frames:
             raise ValueError(f"frames has {len(frames)} frames, beam_uv_px {n_frames}")
-        seen_uv = np.where(np.all(np.isfinite(xyz), axis=-1)[..., None], uv, np.nan)
-        fold_mask = fold_regions(frames, seen_uv.reshape(n_frames, -1, 2))
+        height, width = rig.camera.image_shape
+        first = np.asarray(frames[0:1]) if n_frames else None
+        if first is not None and first.shape[1:3] != (height, width):
+            height, width = first.shape[1:3]
+        fold_mask = PackedMasks(n_frames, height, width)
+        for a in range(0, n_frames, chunk):
+            b = min(a + chunk, n_frames)
+            seen_uv = np.where(np.all(np.isfinite(xyz[a:b]), axis=-1)[..., None], uv[a:b], np.nan)
+            fold_mask.put(a, fold_regions(np.asarray(frames[a:b]), seen_uv.reshape(b - a, -1, 2)))
     start = time.perf_counter()
     surfaces = fit_sequence(
         xyz.reshape(n_frames, -1, 3),
@@ -121,9 +184,11 @@ def reconstruct_labels(
         fold_mask=fold_mask,
         options=options or FitOptions(),
         progress=progress,
+        chunk_frames=chunk,
     )
     fit_seconds = time.perf_counter() - start
     poi = default_points_of_interest(surfaces)
-    measurements = measure({n: surfaces.vertices_vf_mm(n) for n in SIDES}, poi, fps)
-    confidence = vertex_confidence(surfaces, xyz.reshape(n_frames, -1, 3), rig.camera, fold_mask=fold_mask)
+    measurements = measure_blocks(lambda a, b: {n: surfaces.vertices_vf_mm(n, a, b) for n in SIDES}, n_frames, poi, fps,
+                                  chunk_frames=min(chunk, _MEASURE_CHUNK_FRAMES))
+    confidence = vertex_confidence(surfaces, xyz.reshape(n_frames, -1, 3), rig.camera, fold_mask=fold_mask) if with_confidence else None
     return Reconstruction(surfaces, measurements, poi, xyz, fit_seconds, confidence, fold_mask)
