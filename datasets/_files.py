@@ -222,18 +222,27 @@ def remove_stale_temporaries(folder: os.PathLike[str] | str) -> list[Path]:
     return removed
 
 
+#: Folders this process has already cleaned of stale staging folders: a folder is swept once per process,
+#: not before every write (a video exported frame by frame writes thousands of files into one folder).
+_SWEPT: set[Path] = set()
+
+
 class StagedFile:
     """A temporary file for ``target``: ``folder/.vocalgrid-tmp-<host>-<pid>-<random>/<target name>``.
 
     The temporary keeps the target's own name (writers that pick the format from the suffix work), yet no
     glob of the folder (``*.h5``, ``*.png``) sees it, because it lies in a hidden sub-folder. :meth:`commit`
     renames it over the target (atomic: same folder, same file system) and removes the staging folder;
-    :meth:`discard` removes everything. Stale staging folders of killed writers are removed on creation.
+    :meth:`discard` removes everything. Stale staging folders of killed writers are removed by the first write
+    into a folder in each process.
     """
 
     def __init__(self, target: os.PathLike[str] | str) -> None:
         self.target = check_output_file(target)
-        remove_stale_temporaries(self.target.parent)
+        parent = self.target.parent.resolve()
+        if parent not in _SWEPT:
+            remove_stale_temporaries(parent)
+            _SWEPT.add(parent)
         try:
             self.folder = Path(tempfile.mkdtemp(dir=self.target.parent, prefix=f"{TEMP_PREFIX}{_host_tag()}-{os.getpid()}-"))
         except OSError as error:

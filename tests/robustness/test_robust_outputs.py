@@ -233,7 +233,8 @@ def test_a_killed_writers_temporary_is_removed_by_the_next_write_and_never_valid
     status, out, _err = cli("dataset", "validate", tmp_path)
     assert status == 0, out
     assert out.splitlines() == [f"ok       {tmp_path / 'good.h5'}", "1 of 1 file(s) valid"]
-    make_sequence(tmp_path / "next.h5")  # any later write into the folder cleans up
+    _files._SWEPT.clear()  # a later run (a new process): its first write into the folder cleans up
+    make_sequence(tmp_path / "next.h5")
     assert not dead.exists() and not legacy.exists()
     assert alive.is_dir()
 
@@ -261,3 +262,12 @@ def test_a_sequence_being_written_is_invisible_to_validate(tmp_path, cli):
     finally:
         writer.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.h5"]
+
+
+def test_a_folder_is_swept_once_per_process_not_before_every_write(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(_files, "remove_stale_temporaries", lambda folder: calls.append(folder) or [])
+    _files._SWEPT.discard(tmp_path.resolve())
+    for i in range(5):
+        _files.write_json(tmp_path / f"{i}.json", {"i": i})
+    assert calls == [tmp_path.resolve()]
