@@ -9,7 +9,9 @@ from __future__ import annotations
 import platform
 import resource
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -84,13 +86,12 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     import tempfile
     from pathlib import Path
 
+    from vocalgrid.datasets import SequenceWriter
     from vocalgrid.toolkit.detection import detect_dots
     from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
     from vocalgrid.toolkit.labelling import label_frame
     from vocalgrid.toolkit.segmentation import segment_glottis
     from vocalgrid.toolkit.tracking import RayTable, label_video, track_labels
-
-    from vocalgrid.datasets import SequenceWriter
     from vocalgrid.workflows.label import label_file
 
     n_frames = 1000
@@ -134,31 +135,41 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     }
 
 
-def bench_label_memory(*, repeats: int = 1, frames: int = 40) -> dict[str, float]:
-    """Peak RSS and frames/s of ``vocalgrid label`` itself on a ``frames``-frame synthetic HLE sequence file.
+@contextmanager
+def _long_video(frames: int) -> Iterator[tuple[Path, Path]]:
+    """A ``frames``-frame synthetic HLE sequence file in a temporary folder: ``(video, folder)``.
 
-    The video (``synthetic_laser_video`` without drift, rendered 400 frames at a time: whole vibration
-    periods, so seamless) is written chunk-wise with ``SequenceWriter``, so this process stays small; the
-    command runs in a subprocess, whose peak RSS (``RUSAGE_CHILDREN``) is the figure.
+    ``synthetic_laser_video`` without drift, rendered 400 frames at a time (whole vibration periods, so
+    seamless) and written chunk-wise with ``SequenceWriter``, so this process stays small; a command run on it
+    in a subprocess then has its own peak RSS (``RUSAGE_CHILDREN``).
     """
-    import json
-    import subprocess
-    import sys
     import tempfile
-    from pathlib import Path
 
     from vocalgrid.datasets import SequenceWriter
     from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 
     rig = hle_rig()
-    with tempfile.TemporaryDirectory() as folder:
-        video = Path(folder) / "long.h5"
+    with tempfile.TemporaryDirectory() as name:
+        folder = Path(name)
+        video = folder / "long.h5"
         with SequenceWriter(video, rig=rig, n_frames=frames, fps=4000.0) as writer:
             for a in range(0, frames, 400):
                 chunk = synthetic_laser_video(rig, min(400, frames - a), drift_mm_per_s=0.0, rng=a)
                 for k, frame in enumerate(chunk.frames):
                     writer.write_frame(a + k, frame)
-        command = [sys.executable, "-m", "vocalgrid.cli", "label", str(video), "--out", str(Path(folder) / "labels.h5"), "--json"]
+                del chunk
+        yield video, folder
+
+
+def bench_label_memory(*, repeats: int = 1, frames: int = 40) -> dict[str, float]:
+    """Peak RSS and frames/s of ``vocalgrid label`` itself (a subprocess) on a ``frames``-frame synthetic HLE
+    sequence file (:func:`_long_video`)."""
+    import json
+    import subprocess
+    import sys
+
+    with _long_video(frames) as (video, folder):
+        command = [sys.executable, "-m", "vocalgrid.cli", "label", str(video), "--out", str(folder / "labels.h5"), "--json"]
         start = time.perf_counter()
         run = subprocess.run(command, capture_output=True, text=True, check=True)
         wall = time.perf_counter() - start
@@ -188,32 +199,15 @@ def bench_reconstruct(*, repeats: int = 5, frames: int = 40) -> dict[str, float]
 
 
 def bench_reconstruct_memory(*, repeats: int = 1, frames: int = 40) -> dict[str, float]:
-    """Peak RSS and wall time of ``vocalgrid reconstruct`` itself (our labeller, then the fit, surfaces.h5,
-    measurements and pictures) on a ``frames``-frame synthetic HLE sequence file.
-
-    The video is made as for ``label-memory`` (``synthetic_laser_video`` without drift, 400 frames at a
-    time, written chunk-wise with ``SequenceWriter``); the command runs in a subprocess, whose peak RSS
-    (``RUSAGE_CHILDREN``) is the figure.
-    """
+    """Peak RSS and wall time of ``vocalgrid reconstruct`` itself (a subprocess: our labeller, then the fit,
+    surfaces.h5, measurements and pictures) on a ``frames``-frame synthetic HLE sequence file
+    (:func:`_long_video`)."""
     import json
     import subprocess
     import sys
-    import tempfile
-    from pathlib import Path
 
-    from vocalgrid.datasets import SequenceWriter
-    from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
-
-    rig = hle_rig()
-    with tempfile.TemporaryDirectory() as folder:
-        video = Path(folder) / "long.h5"
-        with SequenceWriter(video, rig=rig, n_frames=frames, fps=4000.0) as writer:
-            for a in range(0, frames, 400):
-                chunk = synthetic_laser_video(rig, min(400, frames - a), drift_mm_per_s=0.0, rng=a)
-                for k, frame in enumerate(chunk.frames):
-                    writer.write_frame(a + k, frame)
-            del chunk
-        out = Path(folder) / "rec"
+    with _long_video(frames) as (video, folder):
+        out = folder / "rec"
         command = [sys.executable, "-m", "vocalgrid.cli", "reconstruct", str(video), "--out", str(out), "--json"]
         start = time.perf_counter()
         run = subprocess.run(command, capture_output=True, text=True, check=True)
