@@ -9,11 +9,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 from vocalgrid.datasets import load_rig, read_camera
-from vocalgrid.datasets._files import check_output_folder
 from vocalgrid.toolkit.calibration import AXES, BOARD_KINDS, BoardSpec, IndexHint
-from vocalgrid.workflows.calibrate import calibrate_camera_files, calibrate_laser_files, simulate_calibration_files
+from vocalgrid.workflows.calibrate import (
+    calibrate_camera_files,
+    calibrate_laser_files,
+    simulate_calibration_files,
+)
 
 from ._common import print_json
 
@@ -184,18 +186,21 @@ def run_laser(args: argparse.Namespace) -> int:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    from vocalgrid.simulator.calibration import load_calibration_spec
+    said: list[bool] = []
 
-    overrides = {k: v for k, v in (("laser_views", args.laser_views), ("camera_views", args.camera_views), ("seed", args.seed)) if v is not None}
-    load_calibration_spec(args.spec, **overrides)  # the spec and the overrides, checked before anything is written
-    check_output_folder(args.out)  # a file, a path under a file, a folder that cannot be written: refused now
-    print(f"simulate calibration {args.spec} → {args.out}", file=sys.stderr)
-    run = simulate_calibration_files(args.spec, args.out, laser_views=args.laser_views, camera_views=args.camera_views, seed=args.seed)
+    def progress(done: int, total: int) -> None:  # the header once rendering has started (errors come first)
+        if not said:
+            said.append(True)
+            print(f"simulate calibration {args.spec} → {args.out}: {total} images", file=sys.stderr)
+
+    run = simulate_calibration_files(args.spec, args.out, laser_views=args.laser_views, camera_views=args.camera_views, seed=args.seed,
+                                     progress=progress)
     board = " ".join(run.board_options)
     sx, sy = run.grid_shape
-    print(f"wrote {len(run.camera_images)} camera images, {len(run.laser_views)} laser views, {run.truth_rig}, {run.truth} in {run.seconds:.1f} s")
+    files = run.files
+    print(f"wrote {len(files.camera_images)} camera images, {len(files.laser_views)} laser views, {files.truth_rig}, {files.truth} in {run.seconds:.1f} s")
     print("next:")
     print(f"  vocalgrid calibrate camera {args.out}/camera/*.png {board} --out {args.out}/camera.json")
     print(f"  vocalgrid calibrate laser {args.out}/views --camera {args.out}/camera.json {board} --grid {sx}x{sy} --out {args.out}/rig.json")
-    print(f"  vocalgrid evaluate calibration --estimated {args.out}/rig.json --truth {run.truth_rig}")
+    print(f"  vocalgrid evaluate calibration --estimated {args.out}/rig.json --truth {files.truth_rig}")
     return 0

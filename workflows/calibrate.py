@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -42,6 +42,9 @@ from vocalgrid.toolkit.calibration import (
 )
 from vocalgrid.toolkit.calibration.joint import beam_lines_from
 from vocalgrid.toolkit.geometry import Camera, LaserProjector, Rig
+
+if TYPE_CHECKING:
+    from vocalgrid.simulator.calibration import CalibrationSimResult
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -402,10 +405,7 @@ class SimulationRun:
     """What :func:`simulate_calibration_files` wrote, and the calibration commands' arguments that fit it."""
 
     spec: Any
-    camera_images: tuple[Path, ...]
-    laser_views: tuple[Path, ...]
-    truth_rig: Path
-    truth: Path
+    files: CalibrationSimResult
     board_options: tuple[str, ...]
     grid_shape: tuple[int, int]
     seconds: float
@@ -422,7 +422,8 @@ def simulate_calibration_files(
     progress: Callable[[int, int], None] | None = None,
 ) -> SimulationRun:
     """Render a calibration preset or TOML spec (with overrides) into ``out`` (see
-    :func:`vocalgrid.simulator.calibration.simulate_calibration`)."""
+    :func:`vocalgrid.simulator.calibration.simulate_calibration`). The spec, the overrides and ``out`` are
+    checked before anything is rendered or written; ``progress(done, total)`` follows each rendered view."""
     from vocalgrid.simulator.calibration import load_calibration_spec, simulate_calibration
     from vocalgrid.simulator.spec import load_spec_rig
 
@@ -431,7 +432,6 @@ def simulate_calibration_files(
     start = time.perf_counter()
     result = simulate_calibration(resolved, out, progress=progress)
     return SimulationRun(
-        spec=resolved, camera_images=result.camera_images, laser_views=result.laser_views, truth_rig=result.truth_rig,
-        truth=result.truth, board_options=tuple(resolved.board_options()), grid_shape=load_spec_rig(resolved.rig).grid_shape,
+        spec=resolved, files=result, board_options=tuple(resolved.board_options()), grid_shape=load_spec_rig(resolved.rig).grid_shape,
         seconds=time.perf_counter() - start, out=Path(out),
-    )  # fmt: skip
+    )
