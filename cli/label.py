@@ -66,6 +66,9 @@ def run_label(args: argparse.Namespace) -> int:
           f"(of {summary.dots_detected_per_frame_mean:.1f} detected)")
     print(f"global grid offset confidence {summary.offset_confidence:.2f} (margin {summary.offset_margin:.1f} dots); "
           f"median depth {summary.median_depth_mm:.1f} mm")
+    if summary.lpu_correction_deg > 0:
+        print(f"the dots miss the rig's epipolar lines: triangulated with the LPU turned by {summary.lpu_correction_deg:.2f}° "
+              "(fitted to the labels; the corrected rig is stored with them)")
     print(f"mean reprojection error {summary.mean_reprojection_error_px:.3f} px; {summary.frames} frames in "
           f"{summary.seconds['total']:.1f} s ({summary.frames_per_s:.0f} frames/s)")
     print(f"wrote {args.out}")

@@ -201,12 +201,21 @@ class LabelsWriter:
         f["beam_residual_px"][start:end] = tracks.residual_px
         f["beam_gap_mm"][start:end] = tracks.gap_mm
 
-    def close(self, *, start_frame: int, roi_mask: np.ndarray, threshold: float, closed_frame: int) -> Path:
-        """Write the video-wide fields and move the file into place; returns its path."""
+    def close(self, *, start_frame: int, roi_mask: np.ndarray, threshold: float, closed_frame: int,
+              corrected_rig: Rig | None = None, lpu_correction_rad: tuple[float, float, float] | None = None) -> Path:
+        """Write the video-wide fields and move the file into place; returns its path.
+
+        ``corrected_rig``: the rig the points were triangulated with when the labeller corrected the given
+        one (it replaces ``rig``; the correction, an LPU rotation vector in rad, goes to the attribute
+        ``lpu_correction_rad``).
+        """
         if self._done:
             return self.path
         try:
             f = self._file
+            if corrected_rig is not None:
+                f["rig"].attrs["json"] = dumps_json(rig_to_dict(corrected_rig, provenance_record={}), indent=None)
+                f.attrs["lpu_correction_rad"] = np.asarray(lpu_correction_rad if lpu_correction_rad is not None else (0.0, 0.0, 0.0), float)
             roi = np.asarray(roi_mask, dtype=bool)
             if roi.shape != self.rig.camera.image_shape:
                 raise ValueError(f"roi_mask is {roi.shape} but the rig's image is {self.rig.camera.image_shape}")

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.labelling import corrected_rig
 
 __all__ = ["LabelSummary", "label_file", "resolve_rig", "OUTPUT_SUFFIXES"]
 
@@ -55,6 +56,7 @@ class LabelSummary:
     spacing_px: float
     offset_confidence: float
     offset_margin: float
+    lpu_correction_deg: float
     median_depth_mm: float
     seconds: dict[str, float] = field(default_factory=dict)
     frames_per_s: float = math.nan
@@ -155,7 +157,9 @@ def label_file(
             writer = stack.enter_context(LabelsWriter(labels_path, rig=rig, n_frames=n_frames, method=method, fps=video.fps, provenance_record=record))
             result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress)
             write_started = time.perf_counter()
-            writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame)
+            correction = result.lpu_correction_rad
+            writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame,
+                         corrected_rig=corrected_rig(rig, correction) if any(correction) else None, lpu_correction_rad=correction)
             if suffix == ".json":
                 write_hle_labels_from_file(out_path, labels_path, fps=video.fps)
             seconds = dict(result.seconds)
@@ -164,6 +168,7 @@ def label_file(
         start_frame, mean_residual = result.start_frame, result.mean_residual_px()
         area_max, spacing = result.area_px.max(), result.spacing_px
         start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
+        correction_deg = math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))
     finally:
         if hasattr(video.frames, "close"):
             video.frames.close()
@@ -187,6 +192,7 @@ def label_file(
         spacing_px=float(spacing),
         offset_confidence=float(confidence),
         offset_margin=float(margin),
+        lpu_correction_deg=correction_deg,
         median_depth_mm=float(np.median(depth)) if depth.size else math.nan,
         seconds={**seconds, "total": elapsed},
         frames_per_s=n_frames / elapsed,

@@ -71,6 +71,31 @@ def test_label_file_runs_on_one_real_image_and_records_the_offset_confidence(rig
     assert 25.0 <= summary.median_depth_mm <= 110.0
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_a_real_frame_gets_a_calibration_correction_that_puts_its_dots_on_their_beams(rig, name):
+    # these frames miss the published calibration's epipolar lines by 1–2 spacings; the labeller measures that
+    # shift on the lattice it labels and triangulates with the corrected rig instead of dropping the dots
+    result = label_video(frame(name)[None], rig)
+    angle_deg = np.degrees(np.linalg.norm(result.lpu_correction_rad))
+    assert 0.2 < angle_deg < 5.0  # 1–2 spacings of ~0.75° each
+    labelled = result.start_beam_index >= 0
+    assert labelled.sum() >= 50
+    accepted = result.tracks.valid[result.tracks.start_frame].sum()
+    assert accepted >= 0.95 * labelled.sum()  # the tracker's reprojection gate keeps (nearly) every label
+    assert result.tracks.mean_residual_px() < 1.0
+
+
+def test_a_simulated_frame_needs_no_calibration_correction(rig):
+    from vocalgrid.toolkit.geometry import Plane
+    from vocalgrid.toolkit.labelling import label_frame
+
+    hits = rig.beam_hits(Plane.at_depth(55.0))
+    truth = np.flatnonzero(hits.inside)
+    result = label_frame(hits.uv_px[truth], rig)
+    assert result.lpu_correction_rad == (0.0, 0.0, 0.0)
+    assert np.array_equal(result.beam_index, truth)
+
+
 def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     gx, gy = np.meshgrid(np.arange(6), np.arange(5), indexing="ij")
     xy = np.stack([gx.ravel(), gy.ravel()], axis=1)
@@ -87,10 +112,10 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: not reached yet (CF: 92 labelled, smoothness 0.88; DD: global offset left ambiguous). "
-                   "The rig as given puts no in-grid offset of a clean 67-dot CF patch on its epipolar lines (constant "
-                   "miss of about 18 px), and a bounded image similarity fitted per patch runs into its bounds and fits "
-                   "many offsets equally, so it does not identify the offset", strict=False)
+@pytest.mark.xfail(reason="issue 11: not reached (CF: 100 labelled, smoothness 0.86: its tissue is seen obliquely at ~68 mm; "
+                   "DD: 53 labelled at offset confidence 0.52). The inpainted frames show only ~115-135 lattice dots "
+                   "(the labelled fold dots were removed with their crosses), and patches across depth steps are not "
+                   "yet linked to the labelled one", strict=False)
 @pytest.mark.parametrize("name", NAMES)
 def test_real_frame_targets(rig, name):
     result = label_video(frame(name)[None], rig)

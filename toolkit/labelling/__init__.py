@@ -19,13 +19,13 @@ from typing import Any
 import numpy as np
 
 from ..geometry import Rig
-from ._common import Correspondence, EpipolarGeometry, as_dots, as_generator, check_depth_range, finish
+from ._common import Correspondence, EpipolarGeometry, as_dots, as_generator, check_depth_range, corrected_rig, finish, fit_lpu_correction
 from .ga import label_ga
 from .ms import label_ms
 from .ours import OffsetChoice, label_ours
 from .rhc import label_rhc
 
-__all__ = ["Correspondence", "OffsetChoice", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM"]
+__all__ = ["Correspondence", "OffsetChoice", "corrected_rig", "fit_lpu_correction", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM"]
 
 #: The labellers :func:`label_frame` offers, baselines first.
 METHODS: tuple[str, ...] = ("ms", "ga", "rhc", "ours")
@@ -109,6 +109,7 @@ def label_frame(
         return finish(
             rig, uv, labels, method, n_hypotheses=hypotheses, offset=choice.offset, offset_margin=choice.margin,
             offset_confidence=choice.confidence, ambiguous=choice.confidence < options.get("min_confidence", 0.5),
+            correct_lpu=choice.calibration_correction_px != (0.0, 0.0),
         )
     ms_options = {k: options[k] for k in ("sweep_range_mm", "step_mm", "radius_px") if k in options}
     labels = label_ms(uv, rig, depth_range_mm=depth_range, geometry=geometry, **ms_options)

@@ -6,6 +6,7 @@ grid size); no constant of a particular rig or simulator is assumed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -14,9 +15,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import Plane, Rig
+from ..geometry.projector import BeamLineLaserProjector, ParametricLaserProjector
 from ..geometry.triangulation import closest_points_between_lines
 
-__all__ = ["Correspondence", "EpipolarGeometry", "as_dots", "as_generator", "finish"]
+__all__ = ["Correspondence", "EpipolarGeometry", "as_dots", "as_generator", "corrected_rig", "finish", "fit_lpu_correction"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,10 @@ class Correspondence:
         The winner's share of the offsets' likelihoods (1 = unambiguous, 0.5 = a tie; NaN when not scored).
     ambiguous : bool
         The labeller found no clear global offset and left the frame unlabelled instead of guessing.
+    lpu_correction_rad : (float, float, float)
+        The small LPU rotation (rotation vector, rad, camera frame) the labeller fitted because the frame
+        misfits the calibration (:func:`fit_lpu_correction`); ``xyz_mm`` and ``residual_px`` are then those of
+        :func:`corrected_rig`. Zeros when none was needed.
     """
 
     beam_index: np.ndarray
@@ -57,6 +63,7 @@ class Correspondence:
     offset_margin: float = math.nan
     offset_confidence: float = math.nan
     ambiguous: bool = False
+    lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         index = np.asarray(self.beam_index)
@@ -261,6 +268,72 @@ def _grid_gradient(uv: np.ndarray, axis: int) -> np.ndarray:
     return np.gradient(uv, axis=axis)
 
 
+def _rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: the rotation by ``‖rotvec‖`` rad about ``rotvec``."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-15:
+        return np.eye(3)
+    k = np.asarray(rotvec, float) / angle
+    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * cross + (1.0 - math.cos(angle)) * (cross @ cross)
+
+
+def corrected_rig(rig: Rig, rotation_rad: tuple[float, float, float]) -> Rig:
+    """``rig`` with its LPU turned about its own origin by the rotation vector ``rotation_rad`` (camera frame).
+
+    A real recording can miss the published calibration's epipolar lines by a pixel to a few spacings: the
+    LPU sits a little differently on the endoscope than when it was calibrated. Turning the beams by a
+    small angle puts them back through their dots. A zero vector returns ``rig`` itself.
+    """
+    rotvec = np.asarray(rotation_rad, dtype=float).reshape(3)
+    if not np.any(rotvec):
+        return rig
+    turn = _rotation_matrix(rotvec)
+    projector = rig.projector
+    if isinstance(projector, ParametricLaserProjector):
+        turned = dataclasses.replace(projector, R_cam_from_lpu=turn @ projector.R_cam_from_lpu)
+    else:
+        origins, directions = projector.beams()
+        centre = origins.mean(axis=0)
+        turned = BeamLineLaserProjector(grid_shape=projector.grid_shape, origins_mm=centre + (origins - centre) @ turn.T,
+                                        directions=directions @ turn.T)
+    return dataclasses.replace(rig, projector=turned)
+
+
+def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *, max_angle_rad: float = 0.1) -> tuple[float, float, float]:
+    """The small LPU rotation (rad, camera frame) that puts labelled dots on their beams' epipolar lines.
+
+    Robust least squares (soft-L1, 1 px scale) of the dots' signed epipolar residuals over the rotation
+    vector, from zero. The rotation about the camera–LPU baseline leaves every epipolar plane in place; a
+    weak pull towards zero fixes it. Returns zeros with fewer than 6 labelled dots or when the fit leaves
+    the ±``max_angle_rad`` box.
+    """
+    from scipy.optimize import least_squares
+
+    labelled = np.flatnonzero(np.asarray(beam_index) >= 0)
+    if labelled.size < 6:
+        return (0.0, 0.0, 0.0)
+    rays = rig.camera.unproject(uv_px[labelled])
+    keep = np.all(np.isfinite(rays), axis=1)
+    labelled, rays = labelled[keep], rays[keep]
+    if labelled.size < 6:
+        return (0.0, 0.0, 0.0)
+    normalised = rays / rays[:, 2:3]
+    beams = np.asarray(beam_index)[labelled]
+    focal = 0.5 * (rig.camera.fx_px + rig.camera.fy_px)
+
+    def residual(rotvec: np.ndarray) -> np.ndarray:
+        origins, directions = corrected_rig(rig, tuple(rotvec)).beams()
+        normals = np.cross(origins[beams], directions[beams])
+        normals /= np.linalg.norm(normals[:, :2], axis=1, keepdims=True)
+        return np.concatenate([focal * np.sum(normalised * normals, axis=1), 1e-3 * focal * rotvec])
+
+    solution = least_squares(residual, np.zeros(3), loss="soft_l1", f_scale=1.0, x_scale=1e-3)
+    if not solution.success or np.max(np.abs(solution.x)) > max_angle_rad:
+        return (0.0, 0.0, 0.0)
+    return tuple(float(v) for v in solution.x)  # type: ignore[return-value]
+
+
 def finish(
     rig: Rig,
     uv_px: np.ndarray,
@@ -274,12 +347,17 @@ def finish(
     offset_margin: float = math.nan,
     offset_confidence: float = math.nan,
     ambiguous: bool = False,
+    correct_lpu: bool = False,
 ) -> Correspondence:
     """Triangulate the labelled dots and build the :class:`Correspondence`.
 
     Labels whose triangulation is invalid (behind the camera or LPU, or beyond the optional gap /
-    reprojection limits) are removed: the filter is applied, not only computed.
+    reprojection limits) are removed: the filter is applied, not only computed. With ``correct_lpu`` a
+    small LPU rotation is first fitted to the labels (:func:`fit_lpu_correction`) and the points are
+    triangulated with :func:`corrected_rig`.
     """
+    correction = fit_lpu_correction(rig, uv_px, beam_index) if correct_lpu else (0.0, 0.0, 0.0)
+    rig = corrected_rig(rig, correction)
     index = np.asarray(beam_index, dtype=np.int64).copy()
     m = len(uv_px)
     xyz = np.full((m, 3), np.nan)
@@ -297,6 +375,7 @@ def finish(
         beam_index=index, xyz_mm=xyz, residual_px=residual, method=method, grid_shape=rig.grid_shape,
         n_hypotheses=n_hypotheses, offset=offset, offset_margin=offset_margin,
         offset_confidence=offset_confidence, ambiguous=ambiguous,
+        lpu_correction_rad=correction,
     )
 
 

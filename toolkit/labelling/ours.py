@@ -22,6 +22,7 @@ Nothing depends on a particular rig: spacings, step vectors and working depth co
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
@@ -416,6 +417,9 @@ class OffsetChoice:
         Offsets scored.
     runner_up : (int, int)
         The second-best offset.
+    calibration_correction_px : (float, float)
+        Image shift ``(du, dv)`` of the camera's principal point that puts the labelled dots on their beams'
+        epipolar lines, when the frame misfits the calibration (a real recording); ``(0, 0)`` otherwise.
     """
 
     offset: tuple[int, int]
@@ -423,6 +427,7 @@ class OffsetChoice:
     confidence: float
     n_hypotheses: int
     runner_up: tuple[int, int] = (0, 0)
+    calibration_correction_px: tuple[float, float] = (0.0, 0.0)
 
 
 def _score_offsets(
@@ -539,6 +544,10 @@ class _EmptinessEvidence:
 #: Above this share of the spacing, the median epipolar miss of the best-voted offsets of the largest patch
 #: says the calibration does not fit the frame to sub-pixel precision (simulated frames: ≈ 0.01).
 _MISFIT_SHARE = 0.05
+#: Largest image-space correction of the calibration across the epipolar lines, in spacings, and the cost
+#: (dot equivalents) of a correction of one spacing: real recordings miss the published lines by 1–2 spacings.
+_MAX_SHIFT = 2.5
+_SHIFT_PRIOR = 2.0
 
 
 def _signed_residual(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -586,7 +595,7 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
     shift: float | None = None
     choice: OffsetChoice | None = None
     n_hypotheses = 0
-    max_shift = 0.25 * spacing
+    max_shift = _MAX_SHIFT * spacing
     for c in order:
         members = patches.members(int(c))
         if members.size < min_component:
@@ -609,6 +618,9 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
             correction = np.full(len(offsets), shift)
         miss = np.abs(r - correction[:, None])
         cost = np.where(inside & np.isfinite(miss), np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum(axis=1)
+        if shift is None:
+            # the calibration is nearly right: a larger correction is less likely (one dot per spacing²/prior)
+            cost += _SHIFT_PRIOR * (correction / spacing) ** 2
         flat = np.where(inside, xy[..., 0] * ny + xy[..., 1], 0)
         cost += (inside & used[flat]).sum(axis=1)
         if evidence is not None:
@@ -629,9 +641,16 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
             confidence=confidence, n_hypotheses=len(offsets), runner_up=(int(offsets[second, 0]), int(offsets[second, 1])),
         )
         if choice is None:
-            choice, shift = scored, float(correction[best])
+            shift = float(correction[best])
+            normals = geometry.plane_normals[flat[best][inside[best]], :2]
+            direction = np.nanmean(normals, axis=0)
+            direction = direction / max(float(np.linalg.norm(direction)), 1e-12)
+            scored = dataclasses.replace(scored, calibration_correction_px=(float(shift * direction[0]), float(shift * direction[1])))
+            choice = scored
             logger.debug("lattice labelling: offset %s, calibration shift %.2f px, confidence %.2f", scored.offset, shift, confidence)
         elif confidence < 0.5:
+            logger.debug("lattice labelling: patch of %d dots left unlabelled (offset %s or %s, confidence %.2f)",
+                         members.size, scored.offset, scored.runner_up, confidence)
             continue
         good = inside[best] & (miss[best] < gate_px) & ~used[flat[best]]
         chosen = members[good]

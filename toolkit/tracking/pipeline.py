@@ -81,6 +81,9 @@ class LabelledVideo:
         Confidence of the labeller's global grid offset (1 = unambiguous, 0.5 = a tie; NaN for the baselines).
     offset_margin : float
         Runner-up offset's cost minus the winner's, in dot equivalents (NaN for the baselines).
+    lpu_correction_rad : (float, float, float)
+        The small LPU rotation (rotation vector, rad) the labeller fitted because the frame misfits its
+        calibration (a real recording); the tracks are triangulated with the rig so corrected. Zeros when none.
     """
 
     tracks: Tracks
@@ -92,6 +95,7 @@ class LabelledVideo:
     start_xyz_mm: np.ndarray | None = None
     offset_confidence: float = math.nan
     offset_margin: float = math.nan
+    lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def default_workers() -> int:
@@ -143,6 +147,7 @@ class StreamedLabels:
     offset_confidence: float
     offset_margin: float
     dots: list[Dots] | None = None
+    lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def mean_residual_px(self) -> float:
         total = int(self.labelled_per_frame.sum())
@@ -223,6 +228,7 @@ def label_video_stream(
     Other parameters and the errors are those of :func:`label_video`; the results equal its results.
     """
     from vocalgrid.toolkit.labelling import label_frame
+    from vocalgrid.toolkit.labelling import corrected_rig
 
     n_frames = len(frames)
     if n_frames < 1 or len(np.shape(frames)) != 3:
@@ -389,9 +395,11 @@ def label_video_stream(
         sink.tracks(a, block)
         writing[0] += time.perf_counter() - written
 
+    # a frame that misfits the calibration is tracked and triangulated with the labeller's correction
+    track_rig = corrected_rig(rig, correspondence.lpu_correction_rad)
     start = time.perf_counter()
-    track_labels_streamed(store.block, n_frames, rig, start_frame=first, beam_index=beam_index, sink=take,
-                          table=RayTable(rig.camera), progress=report("tracking"))
+    track_labels_streamed(store.block, n_frames, track_rig, start_frame=first, beam_index=beam_index, sink=take,
+                          table=RayTable(track_rig.camera), progress=report("tracking"))
     seconds["tracking"] = time.perf_counter() - start - writing[0]
     seconds["writing"] += writing[0]
     logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
@@ -401,6 +409,7 @@ def label_video_stream(
         start_uv_px=start_uv, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds,
         start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
         offset_margin=correspondence.offset_margin, dots=kept,
+        lpu_correction_rad=correspondence.lpu_correction_rad,
     )
 
 
@@ -485,4 +494,5 @@ def label_video(
         tracks=tracks, segmentation=segmentation, dots=result.dots or [], start_beam_index=result.start_beam_index,
         spacing_px=result.spacing_px, seconds=seconds, start_xyz_mm=result.start_xyz_mm,
         offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
+        lpu_correction_rad=result.lpu_correction_rad,
     )
