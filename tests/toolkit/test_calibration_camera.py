@@ -111,3 +111,48 @@ def test_board_spec_validation():
 def test_coverage_map_counts_cells():
     counts = coverage_map([np.array([[0.0, 0.0], [255.0, 511.0], [20.0, 0.0]])], (256, 512), cell_px=16)
     assert counts.shape == (32, 16) and counts[0, 0] == 1 and counts[0, 1] == 1 and counts[31, 15] == 1
+
+
+def _opencv_chessboard_views():
+    from pathlib import Path
+
+    paths = sorted((Path(__file__).parents[1] / "data" / "opencv" / "chessboard").glob("left*.jpg"))
+    assert len(paths) == 13
+    return [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths]
+
+
+def test_opencv_chessboard_samples_use_all_views_without_pulled_corners():
+    # OpenCV's 13 sample views (9 × 6 inner corners, 25 mm). OpenCV's own result (left_intrinsics.yml) is
+    # fx = 535.916 px at RMS 0.393 px, left02 alone 1.18 px: its 23 × 23 px cornerSubPix window reaches the
+    # neighbouring corners in the tilted views. Our corners: every view below 0.3 px, and fx where the
+    # corners re-located in a distortion- and perspective-free (fronto-parallel) resampling of each view
+    # converge from either starting point, 533.0 px (3 σ ≈ 1.2 px)
+    from vocalgrid.toolkit.calibration import calibrate_camera_from_images
+
+    board = BoardSpec(kind="checkerboard", squares=(10, 7), square_mm=25.0)
+    result = calibrate_camera_from_images(_opencv_chessboard_views(), board)
+    assert result.kept.all() and result.kept.size == 13
+    assert result.rms_px < 0.2 and np.nanmax(result.view_rms_px) < 0.3
+    assert abs(result.camera.fx_px - 533.0) < 3 * result.std_intrinsics[0] < 1.5
+    assert abs(result.camera.fy_px / result.camera.fx_px - 1) < 0.001
+
+
+def test_opencv_reference_is_reproduced_by_its_23px_window():
+    # the explanation of the 0.54 % difference to OpenCV's figure: the same classic detections refined with
+    # OpenCV's sample window (11 px half-size, 30 iterations) and FIX_ASPECT_RATIO give OpenCV's fx and its
+    # high RMS; our spacing-scaled window on the same detections gives fx ≈ 533 px at half the RMS
+    board = BoardSpec(kind="checkerboard", squares=(10, 7), square_mm=25.0)
+    objects, theirs, ours = [], [], []
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
+    for gray in _opencv_chessboard_views():
+        found, corners = cv2.findChessboardCorners(gray, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        assert found
+        theirs.append(cv2.cornerSubPix(gray, corners.copy(), (11, 11), (-1, -1), criteria))
+        ours.append(detect_board(gray, board).uv_px.astype(np.float32))
+        if np.linalg.norm(ours[-1][0] - corners[0, 0]) > np.linalg.norm(ours[-1][-1] - corners[0, 0]):
+            ours[-1] = ours[-1][::-1].copy()  # a symmetric board may be reported from its other end
+        objects.append(board.corner_xyz_mm().astype(np.float32))
+    fits = [cv2.calibrateCamera(objects, uv, (640, 480), np.eye(3), None, flags=cv2.CALIB_FIX_ASPECT_RATIO) for uv in (theirs, ours)]
+    (rms_theirs, K_theirs, *_), (rms_ours, K_ours, *_) = fits
+    assert abs(K_theirs[0, 0] - 535.916) < 1.0 and rms_theirs > 0.35
+    assert abs(K_ours[0, 0] - 533.0) < 1.0 and rms_ours < 0.2

@@ -26,6 +26,11 @@ BoardKind = Literal["charuco", "checkerboard"]
 BOARD_KINDS = ("charuco", "checkerboard")
 
 
+#: Half-window of the checkerboard corners' ``cornerSubPix``, as a fraction of the smallest corner spacing in the
+#: image (see :func:`detect_board`).
+CHECKERBOARD_WINDOW_FRACTION = 0.35
+
+
 class BoardNotFound(ValueError):
     """The board was not found in an image (the message names the image when the caller knows it)."""
 
@@ -233,11 +238,14 @@ def detect_board(image: np.ndarray, board: BoardSpec, *, min_corners: int = 6, n
     if not found or corners is None:
         raise BoardNotFound(f"{name}: checkerboard with {pattern[0]}×{pattern[1]} inner corners not found (sector-based and classic detectors)")
     uv = np.asarray(corners, dtype=np.float32).reshape(-1, 1, 2)
-    # refine with a window of a quarter of the smallest corner spacing seen in this image: a fixed large window
-    # (OpenCV's samples use 23 × 23 px) reaches the neighbouring corners in tilted views and moves them by pixels
+    # refine with a half-window of 0.35 of the smallest corner spacing seen in this image. Larger windows average out
+    # more noise (RMS corner error against the truth on simulated checkerboard views, ±30° / ±55° tilts: 0.087 /
+    # 0.104 px at 0.25, 0.073 / 0.097 px at 0.35, 0.069 / 0.092 px at 0.4) but reach the neighbouring corners in
+    # strongly tilted views: at 0.4 OpenCV's left02 sample view is pulled (its RMS 0.17 → 0.35 px), and a fixed
+    # 23 × 23 px window (OpenCV's samples) moves corners there by up to 6 px
     gap = np.linalg.norm(uv[:, None, 0] - uv[None, :, 0], axis=-1)
     np.fill_diagonal(gap, np.inf)
-    half = int(np.clip(round(0.25 * float(np.min(gap))), 2, 10))
+    half = int(np.clip(round(CHECKERBOARD_WINDOW_FRACTION * float(np.min(gap))), 2, 10))
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
     uv = cv2.cornerSubPix(gray, uv, (half, half), (-1, -1), criteria).reshape(-1, 2).astype(float)
     ids = np.arange(len(uv))
