@@ -71,18 +71,24 @@ def test_label_file_runs_on_one_real_image_and_records_the_offset_confidence(rig
     assert 25.0 <= summary.median_depth_mm <= 110.0
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_a_real_frame_gets_a_calibration_correction_that_puts_its_dots_on_their_beams(rig, name):
-    # these frames miss the published calibration's epipolar lines by 1–2 spacings; the labeller measures that
-    # shift on the lattice it labels and triangulates with the corrected rig instead of dropping the dots
-    result = label_video(frame(name)[None], rig)
-    angle_deg = np.degrees(np.linalg.norm(result.lpu_correction_rad))
-    assert 0.2 < angle_deg < 5.0  # 1–2 spacings of ~0.75° each
+def test_a_real_frame_gets_a_calibration_correction_that_puts_its_dots_on_their_beams(rig):
+    # CF misses the published calibration's epipolar lines by 1–2 spacings; the labeller fits the small LPU
+    # turn that explains its lattice and triangulates with the corrected rig instead of dropping the dots
+    result = label_video(frame("CF")[None], rig)
+    turn_deg = np.degrees(np.linalg.norm(result.lpu_correction_rad))
+    assert 0.5 < turn_deg < 4.0
     labelled = result.start_beam_index >= 0
-    assert labelled.sum() >= 50
-    accepted = result.tracks.valid[result.tracks.start_frame].sum()
-    assert accepted >= 0.95 * labelled.sum()  # the tracker's reprojection gate keeps (nearly) every label
+    assert labelled.sum() >= 90
+    assert result.tracks.valid[result.tracks.start_frame].sum() == labelled.sum()  # none lost to the 2 px gate
     assert result.tracks.mean_residual_px() < 1.0
+    assert 0.5 <= result.offset_confidence < 1.0
+
+
+def test_a_real_frame_whose_offset_trades_against_depth_is_refused(rig):
+    # DD shows no grid end along x: an offset one beam column over fits as well with the dots a few mm
+    # deeper, so the labeller says so instead of guessing
+    with pytest.raises(ValueError, match="ambiguous grid offset"):
+        label_video(frame("DD")[None], rig)
 
 
 def test_a_simulated_frame_needs_no_calibration_correction(rig):
@@ -112,10 +118,9 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: not reached (CF: 100 labelled, smoothness 0.86: its tissue is seen obliquely at ~68 mm; "
-                   "DD: 53 labelled at offset confidence 0.52). The inpainted frames show only ~115-135 lattice dots "
-                   "(the labelled fold dots were removed with their crosses), and patches across depth steps are not "
-                   "yet linked to the labelled one", strict=False)
+@pytest.mark.xfail(reason="issue 11: not reached (CF: 100 labelled, smoothness 0.80: its tissue is seen obliquely at ~68 mm; "
+                   "DD: refused, its x offset trades against depth). The inpainted frames show only ~115-135 lattice "
+                   "dots: the manually labelled fold dots were removed with their crosses", strict=False)
 @pytest.mark.parametrize("name", NAMES)
 def test_real_frame_targets(rig, name):
     result = label_video(frame(name)[None], rig)

@@ -268,6 +268,10 @@ def _grid_gradient(uv: np.ndarray, axis: int) -> np.ndarray:
     return np.gradient(uv, axis=axis)
 
 
+#: Reprojection limit (px) for labels triangulated with a fitted LPU correction (the tracker's default gate).
+CORRECTED_MAX_RESIDUAL_PX = 2.0
+
+
 def _rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues: the rotation by ``‖rotvec‖`` rad about ``rotvec``."""
     angle = float(np.linalg.norm(rotvec))
@@ -358,6 +362,9 @@ def finish(
     """
     correction = fit_lpu_correction(rig, uv_px, beam_index) if correct_lpu else (0.0, 0.0, 0.0)
     rig = corrected_rig(rig, correction)
+    if any(correction) and max_residual_px is None:
+        # a fitted correction explains the labels to a fraction of a pixel: one it leaves off is doubtful
+        max_residual_px = CORRECTED_MAX_RESIDUAL_PX
     index = np.asarray(beam_index, dtype=np.int64).copy()
     m = len(uv_px)
     xyz = np.full((m, 3), np.nan)

@@ -33,7 +33,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..geometry import Rig
-from ._common import EpipolarGeometry
+from ._common import EpipolarGeometry, corrected_rig, fit_lpu_correction
 from .lattice import LatticePatches, build_lattice
 
 __all__ = ["label_ours", "OffsetChoice"]
@@ -142,12 +142,18 @@ def label_ours(
     if sizes.size and _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) > _MISFIT_SHARE * spacing:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose
         # calibration is not exact): trust the image lattice, not a re-assignment against the lines
-        labels, n_hypotheses, choice = _label_patches(
+        labels, n_hypotheses, choice, corrected = _label_patches(
             geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component
         )
         labels[~usable] = -1
         if choice is not None and choice.confidence < min_confidence:
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
+        if corrected is not None and _EXTEND_CORRECTED:
+            # with the LPU turned to fit, the epipolar re-assignment extends the labels to dots the lattice
+            # missed (isolated dots, small patches next to labelled ones) as it does on well-calibrated frames
+            labels = _reassign_rounds(corrected, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations)
+            labels = _supported(labels, uv_px, geometry.grid_shape, spacing)
+            labels[~usable] = -1
         return labels, n_hypotheses, choice
     choice: OffsetChoice | None = None
     for c in order:
@@ -175,12 +181,41 @@ def label_ours(
     labels = _unique_labels(labels, _residual_of_labels(geometry, rays, labels))
 
     # ---- 4. re-assignment from smoothed depths
+    labels = _reassign_rounds(geometry, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations)
+    labels[~usable] = -1
+    return labels, n_hypotheses, choice
+
+
+def _supported(labels: np.ndarray, uv_px: np.ndarray, grid_shape: tuple[int, int], spacing: float, reach: float = 1.5) -> np.ndarray:
+    """Labels kept only where a grid neighbour (x ± 1 or y ± 1) is labelled too, within ``reach`` spacings
+    in the image; repeated until every kept label has such a neighbour. A lone label in a sparse, noisy
+    region has no lattice to support it."""
+    nx, ny = grid_shape
+    labels = labels.copy()
+    while True:
+        where = np.full(nx * ny, -1, dtype=np.int64)
+        labelled = np.flatnonzero(labels >= 0)
+        where[labels[labelled]] = labelled
+        x, y = np.divmod(labels[labelled], ny)
+        supported = np.zeros(labelled.size, dtype=bool)
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            xx, yy = x + dx, y + dy
+            inside = (xx >= 0) & (xx < nx) & (yy >= 0) & (yy < ny)
+            other = np.where(inside, where[np.where(inside, xx * ny + yy, 0)], -1)
+            near = np.linalg.norm(uv_px[np.maximum(other, 0)] - uv_px[labelled], axis=1) < reach * spacing
+            supported |= (other >= 0) & near
+        if supported.all():
+            return labels
+        labels[labelled[~supported]] = -1
+
+
+def _reassign_rounds(geometry, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations) -> np.ndarray:
+    """Rounds of :func:`_reassign` until the labels stop changing; the across-line tolerance adapts to the
+    measured residuals (4 σ, between a tenth of a spacing and ``gate_px``)."""
     tolerance = gate_px
     tree = cKDTree(uv_px)
     for iteration in range(max_iterations):
-        new_labels, perp = _reassign(
-            geometry, uv_px, rays, labels, tree, window, tolerance, along_gate * spacing
-        )
+        new_labels, perp = _reassign(geometry, uv_px, rays, labels, tree, window, tolerance, along_gate_px)
         assigned = new_labels >= 0
         if assigned.sum() >= 10:
             sigma = float(np.median(perp[assigned])) / 0.6745
@@ -190,8 +225,7 @@ def label_ours(
         logger.debug("re-assignment %d: %d labelled, %d changed, tolerance %.2f px", iteration, assigned.sum(), changed, tolerance)
         if changed == 0:
             break
-    labels[~usable] = -1
-    return labels, n_hypotheses, choice
+    return labels
 
 
 def _image_lattice(
@@ -417,9 +451,9 @@ class OffsetChoice:
         Offsets scored.
     runner_up : (int, int)
         The second-best offset.
-    calibration_correction_px : (float, float)
-        Image shift ``(du, dv)`` of the camera's principal point that puts the labelled dots on their beams'
-        epipolar lines, when the frame misfits the calibration (a real recording); ``(0, 0)`` otherwise.
+    lpu_correction_rad : (float, float, float)
+        The LPU rotation (rotation vector, rad) that puts the patch's dots on their beams' epipolar lines
+        under this offset, when the frame misfits the calibration (a real recording); zeros otherwise.
     """
 
     offset: tuple[int, int]
@@ -427,7 +461,7 @@ class OffsetChoice:
     confidence: float
     n_hypotheses: int
     runner_up: tuple[int, int] = (0, 0)
-    calibration_correction_px: tuple[float, float] = (0.0, 0.0)
+    lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def _score_offsets(
@@ -548,6 +582,15 @@ _MISFIT_SHARE = 0.05
 #: (dot equivalents) of a correction of one spacing: real recordings miss the published lines by 1–2 spacings.
 _MAX_SHIFT = 2.5
 _SHIFT_PRIOR = 2.0
+#: A depth jump against the labelled neighbours costs half a dot per ``jump_mm``, up to this many times that.
+_JUMP_SATURATION = 4.0
+_EXTEND_CORRECTED = True
+#: Least share of the largest patch an offset must keep on the grid to count as fitting the calibration.
+_INSIDE_SHARE = 0.97
+#: Offsets of the largest patch re-scored with a fitted LPU rotation, and the prior on that rotation: dots per
+#: squared angle between neighbouring beams (the HLE frames need turns of 2–4 beam angles).
+_ROTATION_CANDIDATES = 16
+_ROTATION_PRIOR = 0.25
 
 
 def _signed_residual(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -569,10 +612,15 @@ def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate
     votes = geometry.grid_xy[beams[in_c]] - lattice[dots[in_c]]
     offsets, counts = np.unique(votes, axis=0, return_counts=True)
     top = offsets[np.argsort(-counts, kind="stable")[:5]]
-    r, _ = _signed_residual(geometry, rays, members, lattice[members][None] + top[:, None])
+    r, inside = _signed_residual(geometry, rays, members, lattice[members][None] + top[:, None])
+    # an offset that puts part of the patch off the grid does not count as a fit: a slightly turned LPU
+    # can mimic a whole-grid shift, and then only the grid's extent tells the two apart
+    within = inside.mean(axis=1) >= _INSIDE_SHARE
+    if not within.any():
+        return float("inf")
     with np.errstate(invalid="ignore"):
         miss = np.where(np.isfinite(r), np.abs(r), gate_px)
-    return float(np.min(np.median(miss, axis=1)))
+    return float(np.min(np.median(miss[within], axis=1)))
 
 
 def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component):
@@ -596,6 +644,7 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
     choice: OffsetChoice | None = None
     n_hypotheses = 0
     max_shift = _MAX_SHIFT * spacing
+    first, corrected = True, False
     for c in order:
         members = patches.members(int(c))
         if members.size < min_component:
@@ -623,13 +672,21 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
             cost += _SHIFT_PRIOR * (correction / spacing) ** 2
         flat = np.where(inside, xy[..., 0] * ny + xy[..., 1], 0)
         cost += (inside & used[flat]).sum(axis=1)
+        empties = np.zeros((0, 2), dtype=np.int64)
+        cost_of_empties = np.zeros(len(offsets))
         if evidence is not None:
             empties = evidence.beyond_edges(members, patches.coords, uv_px, patches.steps)
             if len(empties):
                 beyond = empties[None] + offsets[:, None]
-                cost += 0.5 * np.all((beyond >= 0) & (beyond < (nx, ny)), axis=2).sum(axis=1)
+                cost_of_empties = 0.5 * np.all((beyond >= 0) & (beyond < (nx, ny)), axis=2).sum(axis=1)
+                cost += cost_of_empties
         if shift is not None and np.isfinite(depth).any():
             cost += _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing)
+        rotations: dict[int, tuple[float, float, float]] = {}
+        if shift is None:
+            # a constant shift only approximates a turned LPU (its misfit varies across a wide patch): the
+            # offsets that fit best get the LPU rotation that fits them, and are scored with it
+            cost, rotations = _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px)
         n_hypotheses += len(offsets)
         ranking = np.argsort(cost, kind="stable")
         best = int(ranking[0])
@@ -642,10 +699,8 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
         )
         if choice is None:
             shift = float(correction[best])
-            normals = geometry.plane_normals[flat[best][inside[best]], :2]
-            direction = np.nanmean(normals, axis=0)
-            direction = direction / max(float(np.linalg.norm(direction)), 1e-12)
-            scored = dataclasses.replace(scored, calibration_correction_px=(float(shift * direction[0]), float(shift * direction[1])))
+            rotation = rotations.get(best, (0.0, 0.0, 0.0))
+            scored = dataclasses.replace(scored, lpu_correction_rad=rotation)
             choice = scored
             logger.debug("lattice labelling: offset %s, calibration shift %.2f px, confidence %.2f", scored.offset, shift, confidence)
         elif confidence < 0.5:
@@ -653,11 +708,61 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
                          members.size, scored.offset, scored.runner_up, confidence)
             continue
         good = inside[best] & (miss[best] < gate_px) & ~used[flat[best]]
+        if first:
+            # the LPU turned to fit the first patch's labels: the other patches are then scored against the
+            # corrected lines with no further shift, and the first patch is re-gated against them
+            first = False
+            if any(rotation):
+                corrected = True
+                geometry = EpipolarGeometry(corrected_rig(geometry.rig, rotation))
+                shift = 0.0
+                r_best, _ = _signed_residual(geometry, rays, members, xy[best][None])
+                with np.errstate(invalid="ignore"):
+                    good = inside[best] & (np.abs(r_best[0]) < gate_px)
         chosen = members[good]
         labels[chosen] = flat[best][good]
         used[flat[best][good]] = True
         depth[chosen] = geometry.beam_depth_mm(rays, chosen, labels[chosen])
-    return labels, n_hypotheses, choice
+    return labels, n_hypotheses, choice, (geometry if corrected else None)
+
+
+def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px, top: int = _ROTATION_CANDIDATES):
+    """Re-score the ``top`` cheapest offsets of a patch with the LPU rotation fitted to each.
+
+    Each gets: its dots' residuals against the turned LPU (truncated quadratic in gates), one per dot off
+    the grid, its empty places beyond the patch's edges (``cost_of_empties``) and a prior on the turn
+    (``_ROTATION_PRIOR`` dots per squared angle between neighbouring beams). A turn by one beam spacing
+    can mimic a whole-grid shift by one beam, so only the grid's extent, its visible edges and the prior
+    tell such offsets apart, and the confidence says how well they do. Returns the new costs and the
+    rotation per re-scored offset index.
+    """
+    nx, ny = geometry.grid_shape
+    m = len(uv_px)
+    step_rad = geometry._beam_spread_px() / geometry.focal_px
+    cost = cost.copy()
+    rotations: dict[int, tuple[float, float, float]] = {}
+    candidates = np.argsort(cost, kind="stable")[:top]
+    refined = np.zeros(len(cost), dtype=bool)
+    for o in candidates:
+        trial = np.full(m, -1, dtype=np.int64)
+        ok = inside[o]
+        trial[members[ok]] = xy[o, ok, 0] * ny + xy[o, ok, 1]
+        rotation = fit_lpu_correction(geometry.rig, uv_px, trial)
+        turned = EpipolarGeometry(corrected_rig(geometry.rig, rotation)) if any(rotation) else geometry
+        r, _ = _signed_residual(turned, rays, members, xy[o][None])
+        miss = np.abs(r[0])
+        fit = np.where(ok & np.isfinite(miss), np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum()
+        angle = float(np.linalg.norm(rotation))
+        cost[o] = fit + cost_of_empties[o] + _ROTATION_PRIOR * (angle / step_rad) ** 2
+        rotations[int(o)] = rotation
+        refined[o] = True
+    # the offsets left out fit worst even with a constant shift: they are not in the running
+    cost[~refined] = np.inf
+    if logger.isEnabledFor(logging.DEBUG):
+        for o in np.argsort(cost, kind="stable")[:5]:
+            logger.debug("  offset %s: cost %.2f (turn %.2f beam angles, empties %.1f)", tuple(int(v) for v in offsets[o]), cost[o],
+                         float(np.linalg.norm(rotations[int(o)])) / step_rad, cost_of_empties[o])
+    return cost, rotations
 
 
 def _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing, jump_mm: float = 3.0) -> np.ndarray:
@@ -679,5 +784,5 @@ def _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, 
         flat = xy[o, close][ok, 0] * ny + xy[o, close][ok, 1]
         z = geometry.beam_depth_mm(rays, sub[ok], flat)
         jump = np.where(np.isfinite(z), np.abs(z - near_depth[ok]), jump_mm)
-        cost[o] = 0.5 * np.minimum(jump / jump_mm, 1.0).sum()
+        cost[o] = 0.5 * np.minimum(jump / jump_mm, _JUMP_SATURATION).sum()
     return cost

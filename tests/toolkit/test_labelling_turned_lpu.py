@@ -1,0 +1,69 @@
+"""Labelling a frame whose LPU sits slightly turned against its calibration (as on real recordings).
+
+A turn of the LPU by about one beam angle can mimic a whole-grid shift by one beam, so the labeller must
+fit the turn together with the offset and tell the two apart by the grid's extent and its visible edges.
+The frames are synthetic: faint dots (contrast ≈ 0.2, as on real tissue) of the turned rig on a lit plane.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from vocalgrid.datasets import load_rig
+from vocalgrid.toolkit.detection import detect_dots
+from vocalgrid.toolkit.geometry import Plane
+from vocalgrid.toolkit.labelling import corrected_rig, fit_lpu_correction, label_frame
+
+# (rotation vector in degrees, plane depth in mm): turns of 0.7–2.4° (1–3 beam angles) about varied axes
+CASES = [((0.35, -1.1, 0.6), 66.0), ((-1.5, 0.9, 1.4), 53.0), ((0.3, 0.5, -0.4), 44.0), ((1.2, 1.3, -1.6), 58.0)]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return load_rig("hle")
+
+
+def _frame(uv: np.ndarray, seed: int) -> np.ndarray:
+    rows, cols = np.mgrid[0:512, 0:256]
+    image = 40.0 + 10.0 * np.exp(-((cols - 128) ** 2 + (rows - 256) ** 2) / (2 * 150.0**2))
+    for u, v in uv:
+        r0, c0 = int(round(v)), int(round(u))
+        window = (slice(max(r0 - 4, 0), r0 + 5), slice(max(c0 - 4, 0), c0 + 5))
+        image[window] += 10.0 * np.exp(-((cols[window] - u) ** 2 + (rows[window] - v) ** 2) / (2 * 1.1**2))
+    image += np.random.default_rng(seed).normal(scale=1.2, size=image.shape)
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def test_the_turn_is_recovered_from_labelled_dots(rig):
+    turn = np.radians([0.6, -0.9, 0.4])
+    hits = corrected_rig(rig, tuple(turn)).beam_hits(Plane.at_depth(60.0))
+    beams = np.flatnonzero(hits.inside)
+    fitted = fit_lpu_correction(rig, hits.uv_px[beams], beams)
+    # the turn about the camera–LPU baseline leaves the epipolar planes in place; the rest is recovered
+    origin = rig.projector.origin_mm / np.linalg.norm(rig.projector.origin_mm)
+    error = np.asarray(fitted) - turn
+    error -= origin * (error @ origin)
+    assert np.degrees(np.linalg.norm(error)) < 0.02
+
+
+def test_a_turned_lpu_is_labelled_exactly_or_refused(rig):
+    refused = 0
+    for case, (turn_deg, depth) in enumerate(CASES):
+        true_rig = corrected_rig(rig, tuple(np.radians(turn_deg)))
+        hits = true_rig.beam_hits(Plane.at_depth(depth))
+        beams = np.flatnonzero(hits.inside)
+        image = _frame(hits.uv_px[beams], seed=case)
+        dots = detect_dots(image, spacing_px=9.4)
+        result = label_frame(dots.uv_px, rig, frame=image)
+        if result.ambiguous:  # an honest refusal: no label at all
+            assert result.n_labelled == 0
+            refused += 1
+            continue
+        distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
+        truth = np.where(distance < 1.5, beams[nearest], -1)
+        labelled = result.beam_index >= 0
+        assert labelled.sum() >= 0.9 * len(beams), case
+        assert np.mean(result.beam_index[labelled] == truth[labelled]) >= 0.99, case  # never a shifted grid
+        assert np.degrees(np.linalg.norm(result.lpu_correction_rad)) > 0.3, case
+        assert np.nanmean(result.residual_px[labelled]) < 0.5, case
+    assert refused <= 1  # 28 of 30 random turns of 0.5–2.5° were labelled in BENCHMARKS.md's run, 2 refused
