@@ -30,8 +30,21 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, required=True, metavar="OUT", help="output .json (HLE layout) or .h5 (our layout)")
     parser.add_argument("--method", choices=_METHODS, default="ours", help="labeller of the most-closed frame (default ours)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the GA / RHC labellers (default 0)")
+    parser.add_argument("--depth-range", type=_depth_range, default=None, metavar="NEAR,FAR",
+                        help="camera depths (mm) the tissue lies at, e.g. 30,60, when known: it can decide a grid offset "
+                             "that a single frame leaves ambiguous (default: estimated from the dots)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_label)
+
+
+def _depth_range(text: str) -> tuple[float, float]:
+    try:
+        near, far = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NEAR,FAR in mm (e.g. 30,60), got {text!r}") from None
+    if not (0.0 < near < far < 1e4):
+        raise argparse.ArgumentTypeError(f"expected 0 < NEAR < FAR (mm), got {text!r}")
+    return near, far
 
 
 def run_label(args: argparse.Namespace) -> int:
@@ -53,7 +66,8 @@ def run_label(args: argparse.Namespace) -> int:
         bar.update(done - bar.n)
 
     try:
-        summary = label_file(args.video, args.out, rig=rig, rig_source=rig_source, method=args.method, seed=args.seed, progress=progress)
+        summary = label_file(args.video, args.out, rig=rig, rig_source=rig_source, method=args.method, seed=args.seed, progress=progress,
+                             depth_range_mm=args.depth_range)
     finally:
         for bar in bars.values():
             bar.close()

@@ -98,6 +98,7 @@ def label_file(
     method: str = "ours",
     seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
+    depth_range_mm: tuple[float, float] | None = None,
 ) -> LabelSummary:
     """Label every laser dot of the video at ``input_path`` and write the labels to ``out_path``.
 
@@ -118,6 +119,9 @@ def label_file(
     progress : callable, optional
         ``progress(stage, done, total)`` (stages ``"reading"``, ``"segmentation"``, ``"detection"``,
         ``"tracking"``).
+    depth_range_mm : (near, far), optional
+        Camera depths (z, mm) the tissue lies at, when known; it narrows the labeller's search and can decide
+        a global grid offset that the frame alone leaves ambiguous.
 
     Raises
     ------
@@ -155,7 +159,7 @@ def label_file(
             else:
                 labels_path = out_path
             writer = stack.enter_context(LabelsWriter(labels_path, rig=rig, n_frames=n_frames, method=method, fps=video.fps, provenance_record=record))
-            result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress)
+            result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress, depth_range_mm=depth_range_mm)
             write_started = time.perf_counter()
             correction = result.lpu_correction_rad
             writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame,

@@ -107,3 +107,15 @@ def test_bad_input_gets_a_clear_error(clip, tmp_path, capsys):
     assert main(["label", str(tmp_path / "missing.avi"), "--rig", "hle", "--out", str(tmp_path / "e.json")]) == 2
     assert "missing.avi" in capsys.readouterr().err
     assert main(["label", str(clip["h5"]), "--out", str(tmp_path / "f.txt")]) == 2
+
+
+def test_depth_range_is_checked_and_used(clip, tmp_path, capsys):
+    for bad in ("60,30", "abc", "0,50"):
+        with pytest.raises(SystemExit) as stop:
+            main(["label", str(clip["h5"]), "--out", str(tmp_path / "x.h5"), "--depth-range", bad])
+        assert stop.value.code == 2
+        assert "NEAR" in capsys.readouterr().err
+    out = tmp_path / "ranged.h5"
+    assert main(["label", str(clip["h5"]), "--out", str(out), "--depth-range", "20,150", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert 20.0 <= summary["median_depth_mm"] <= 150.0 and summary["lpu_correction_deg"] == 0.0

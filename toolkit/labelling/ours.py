@@ -143,7 +143,7 @@ def label_ours(
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose
         # calibration is not exact): trust the image lattice, not a re-assignment against the lines
         labels, n_hypotheses, choice, corrected = _label_patches(
-            geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component
+            geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component, depth_range_mm
         )
         labels[~usable] = -1
         if choice is not None and choice.confidence < min_confidence:
@@ -623,7 +623,8 @@ def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate
     return float(np.min(np.median(miss[within], axis=1)))
 
 
-def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component):
+def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component,
+                   depth_range_mm=None):
     """Labels from the image lattice when the calibration fits the frame only to a pixel or two.
 
     The largest patch chooses its offset together with one image-space correction of the calibration (a
@@ -686,7 +687,8 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
         if shift is None:
             # a constant shift only approximates a turned LPU (its misfit varies across a wide patch): the
             # offsets that fit best get the LPU rotation that fits them, and are scored with it
-            cost, rotations = _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px)
+            cost, rotations = _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px,
+                                               depth_range_mm=depth_range_mm)
         n_hypotheses += len(offsets)
         ranking = np.argsort(cost, kind="stable")
         best = int(ranking[0])
@@ -726,12 +728,14 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
     return labels, n_hypotheses, choice, (geometry if corrected else None)
 
 
-def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px, top: int = _ROTATION_CANDIDATES):
+def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px, top: int = _ROTATION_CANDIDATES,
+                     depth_range_mm: tuple[float, float] | None = None):
     """Re-score the ``top`` cheapest offsets of a patch with the LPU rotation fitted to each.
 
     Each gets: its dots' residuals against the turned LPU (truncated quadratic in gates), one per dot off
     the grid, its empty places beyond the patch's edges (``cost_of_empties``) and a prior on the turn
-    (``_ROTATION_PRIOR`` dots per squared angle between neighbouring beams). A turn by one beam spacing
+    (``_ROTATION_PRIOR`` dots per squared angle between neighbouring beams); with ``depth_range_mm`` also one
+    per dot the offset puts outside that camera-depth range. A turn by one beam spacing
     can mimic a whole-grid shift by one beam, so only the grid's extent, its visible edges and the prior
     tell such offsets apart, and the confidence says how well they do. Returns the new costs and the
     rotation per re-scored offset index.
@@ -754,6 +758,10 @@ def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, 
         fit = np.where(ok & np.isfinite(miss), np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum()
         angle = float(np.linalg.norm(rotation))
         cost[o] = fit + cost_of_empties[o] + _ROTATION_PRIOR * (angle / step_rad) ** 2
+        if depth_range_mm is not None and ok.any():
+            z = turned.beam_depth_mm(rays, members[ok], trial[members[ok]])
+            with np.errstate(invalid="ignore"):
+                cost[o] += float(np.sum(~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))))
         rotations[int(o)] = rotation
         refined[o] = True
     # the offsets left out fit worst even with a constant shift: they are not in the running

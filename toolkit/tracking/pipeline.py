@@ -375,7 +375,7 @@ def label_video_stream(
         raise ValueError(
             f"ambiguous grid offset: the labeller found no clear global offset for frame {first} (confidence "
             f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
-            "rather than guess; a longer video or a tighter working-depth range may decide it"
+            "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them"
         )
     beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
     share = float(np.mean(beam_index >= 0)) if beam_index.size else 0.0
