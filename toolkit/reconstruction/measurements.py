@@ -218,14 +218,30 @@ def fundamental(signal: np.ndarray, fps: float, *, f0_hz: float | None = None) -
     return f0_hz, float(np.hypot(a, b)), float(np.arctan2(-b, a))
 
 
+#: Frequencies × samples of :func:`_sinusoid_energy`'s design matrices held at once (about 60 MB with the
+#: temporaries): a long record is scanned a block of frequencies at a time, so memory does not grow with
+#: its length (the 2000-frequency scan of a 16,000-frame record would otherwise hold ~1.8 GB).
+_ENERGY_BLOCK_ELEMENTS = 2**20
+
+
 def _sinusoid_energy(x: np.ndarray, t: np.ndarray, frequencies_hz: np.ndarray) -> np.ndarray:
-    """Explained energy of the least-squares fit ``c + a·cos + b·sin`` at each frequency (exact for short records)."""
-    phase = 2 * np.pi * frequencies_hz[:, None] * t[None, :]
-    design = np.stack([np.ones_like(phase), np.cos(phase), np.sin(phase)], axis=-1)  # (K, T, 3)
-    normal = np.einsum("kti,ktj->kij", design, design) + 1e-12 * np.eye(3)
-    rhs = np.einsum("kti,t->ki", design, x)
-    coefficients = np.linalg.solve(normal, rhs[..., None])[..., 0]
-    return np.einsum("ki,ki->k", coefficients, rhs)
+    """Explained energy of the least-squares fit ``c + a·cos + b·sin`` at each frequency (exact for short records).
+
+    Each frequency's energy depends on that frequency alone, so the frequencies are taken in blocks of at most
+    :data:`_ENERGY_BLOCK_ELEMENTS` ``// len(t)`` (the same arithmetic per frequency as all at once)."""
+    frequencies_hz = np.asarray(frequencies_hz, dtype=float)
+    step = max(1, _ENERGY_BLOCK_ELEMENTS // max(1, len(t)))
+    out = np.empty(len(frequencies_hz))
+    for k in range(0, len(frequencies_hz), step):
+        phase = 2 * np.pi * frequencies_hz[k : k + step, None] * t[None, :]
+        design = np.stack([np.ones_like(phase), np.cos(phase), np.sin(phase)], axis=-1)  # (K, T, 3)
+        del phase
+        normal = np.einsum("kti,ktj->kij", design, design) + 1e-12 * np.eye(3)
+        rhs = np.einsum("kti,t->ki", design, x)
+        del design
+        coefficients = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        out[k : k + step] = np.einsum("ki,ki->k", coefficients, rhs)
+    return out
 
 
 def _wrap(angle: float) -> float:
