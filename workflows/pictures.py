@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -44,10 +45,18 @@ def write_png(path: os.PathLike[str] | str, rgb: np.ndarray) -> Path:
     return path
 
 
-def write_gif(path: os.PathLike[str] | str, frames: list[np.ndarray], *, duration_ms: int = 80) -> Path:
-    """Write RGB frames as a looping animated GIF."""
+def write_gif(path: os.PathLike[str] | str, frames: Iterable[np.ndarray], *, duration_ms: int = 80) -> Path:
+    """Write RGB frames as a looping animated GIF.
+
+    ``frames`` may be any iterable, such as a generator that renders each frame when it is asked for: the
+    frames are then taken one at a time as the GIF is encoded, never all held as RGB pictures at once."""
     from PIL import Image  # Pillow comes with matplotlib
 
-    images = [Image.fromarray(frame) for frame in frames]
-    atomic_path(Path(path), lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=duration_ms, loop=0))
+    frames = iter(frames)
+    try:
+        first = Image.fromarray(next(frames))
+    except StopIteration:
+        raise ValueError(f"{path}: a GIF needs at least one frame") from None
+    rest = (Image.fromarray(frame) for frame in frames)
+    atomic_path(Path(path), lambda tmp: first.save(tmp, format="GIF", save_all=True, append_images=rest, duration=duration_ms, loop=0))
     return Path(path)

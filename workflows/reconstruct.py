@@ -30,6 +30,7 @@ from vocalgrid.datasets.surfaces import MESH_KINDS, write_measurements_csv, writ
 from vocalgrid.datasets.video import open_video
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.reconstruction import FitOptions, Reconstruction, StreamedConfidence, reconstruct_labels
+from vocalgrid.toolkit.reconstruction.pipeline import release_freed_memory
 from vocalgrid.toolkit.tracking import label_video
 
 __all__ = ["DEFAULT_FPS", "OUTPUT_PATTERNS", "ReconstructResult", "load_inputs", "reconstruct", "remove_previous_outputs"]
@@ -121,7 +122,7 @@ class _LazyMasks:
 
 
 def _lazy_labels_file(path: Path, rig: Rig | None, n_frames: int | None, stack: contextlib.ExitStack) -> dict[str, Any]:
-    """Dots, midlines (in memory: small) and glottis masks (read on demand) of our labels HDF5, kept open on ``stack``."""
+    """Dots and glottis masks (read on demand), midlines (in memory: small) of our labels HDF5, kept open on ``stack``."""
     import h5py
 
     stored = read_labels_header(path)
@@ -129,7 +130,7 @@ def _lazy_labels_file(path: Path, rig: Rig | None, n_frames: int | None, stack: 
     if stored["rig"].grid_shape != rig.grid_shape:
         raise FileFormatError(path, "rig", f"labels are for a {stored['rig'].grid_shape} grid, the rig has {rig.grid_shape}")
     handle = stack.enter_context(h5py.File(path, "r"))
-    uv = np.asarray(handle["beam_uv_px"], dtype=float)
+    uv = handle["beam_uv_px"]  # read a block at a time by the chain (never held whole)
     if n_frames is not None and uv.shape[0] != n_frames:
         raise FileFormatError(path, "beam_uv_px", f"has {uv.shape[0]} frames, the video {n_frames}")
     dataset = handle["labels"]
@@ -188,6 +189,7 @@ def _lazy_inputs(source: Path, *, labels: str | None, rig: Rig | None, stack: co
 
         folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="vocalgrid-reconstruct-")))
         label_file(source, folder / "labels.h5", rig=rig_used)
+        release_freed_memory()  # the labeller's buffers (many in its worker threads) are freed: give them back
         found = _lazy_labels_file(folder / "labels.h5", rig_used, len(frames), stack)
     else:
         found = _lazy_labels_file(Path(labels), rig_used, len(frames), stack)
@@ -336,6 +338,8 @@ def _reconstruct(source, out: Path, inputs: dict[str, Any], *, labels, options: 
         paths.extend(write_meshes(out / "meshes", surfaces, list(range(surfaces.n_frames)), kind=meshes))
     if pictures:
         from .surface_pictures import write_pictures
+
+        release_freed_memory()  # before the renderer's libraries and buffers come on top
 
         paths.extend(write_pictures(out, surfaces, measurements, render_frames=render_frames, fps=inputs["fps"], confidence=result.confidence))
     return ReconstructResult(result, paths)

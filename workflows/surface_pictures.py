@@ -209,7 +209,8 @@ def write_pictures(
         period = int(round(fps / f0)) if np.isfinite(f0) and f0 > 0 else max_cycle_frames
         count = max(2, min(period, max_cycle_frames, len(fitted)))
         chosen = fitted[:count]
-        images = [render_surfaces(_frame_meshes(reconstruction, vertices, int(f), confidence), size=size) for f in chosen]
+        # rendered one at a time as the GIF is encoded: never the whole cycle's pictures at once
+        images = (render_surfaces(_frame_meshes(reconstruction, vertices, int(f), confidence), size=size) for f in chosen)
         written.append(write_gif(out_dir / "cycle.gif", images, duration_ms=40))
     written.append(plot_measurements(out_dir / "measurements.png", measurements, fps=fps, fitted=reconstruction.fitted))
     return written

@@ -709,8 +709,10 @@ def fit_fold(
     return FoldFit(model=model, control_net_vf_mm=nets, fitted=fitted, n_points=n_used, rms_residual_mm=rms)
 
 
-#: Frames fitted at a time by :func:`fit_sequence` (with a halo of neighbours, see :func:`_fit_in_blocks`).
-DEFAULT_CHUNK_FRAMES = 256
+#: Frames fitted at a time by :func:`fit_sequence` (with a halo of neighbours, see :func:`_halo_frames`); also the
+#: block of :func:`.pipeline.reconstruct_labels`' other stages. Both folds' fits of a block (two threads) held
+#: about twice as much at 256 frames (traced peak 240 vs 130 MB on 600 synthetic frames), no faster.
+DEFAULT_CHUNK_FRAMES = 128
 
 
 def _halo_frames(options: FitOptions) -> int:

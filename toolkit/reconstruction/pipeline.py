@@ -5,6 +5,8 @@ This is the array-level chain behind ``vocalgrid reconstruct`` and ``vocalgrid.r
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,10 +21,11 @@ from .fitting import DEFAULT_CHUNK_FRAMES, SIDES, FitOptions, SurfaceReconstruct
 from .measurements import Measurements, PointsOfInterest, default_points_of_interest, measure_blocks
 from .outline import fold_regions
 
-__all__ = ["PackedMasks", "Reconstruction", "reconstruct_labels", "triangulate_labels"]
+__all__ = ["PackedMasks", "Reconstruction", "reconstruct_labels", "release_freed_memory", "triangulate_labels"]
 
-#: Frames per block of the vertex measurements (their section masks are frames × sections × vertices).
-_MEASURE_CHUNK_FRAMES = 32
+#: Frames per block of the vertex measurements (their section masks are frames × sections × vertices: ~17 MB
+#: a frame with the glottal area's 48 sections; the results do not depend on it, the speed hardly).
+_MEASURE_CHUNK_FRAMES = 8
 
 
 class PackedMasks:
@@ -61,6 +64,27 @@ class PackedMasks:
     def __array__(self, dtype: object = None, copy: object = None) -> np.ndarray:
         whole = self[:]
         return whole if dtype is None else whole.astype(dtype)
+
+
+@functools.cache
+def _malloc_trim():
+    """glibc's ``malloc_trim`` (None elsewhere)."""
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+def release_freed_memory() -> None:
+    """Hand the memory that earlier steps freed back to the system (glibc's ``malloc_trim``; a no-op elsewhere).
+
+    glibc keeps freed heap memory for reuse by the thread that freed it, notably in the arenas of the fit's
+    (and the labeller's) worker threads, which the next steps on the main thread do not reuse: without this a
+    long run's resident memory stays at each step's high-water mark and the next step's allocations come on
+    top. Costs milliseconds; called between the stages of :func:`reconstruct_labels` and of the workflow."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def triangulate_labels(rig: Rig, beam_uv_px: np.ndarray, *, max_gap_mm: float | None = None) -> np.ndarray:
@@ -129,7 +153,9 @@ def reconstruct_labels(
     Parameters
     ----------
     beam_uv_px : (F, X, Y, 2) float array
-        Each beam's dot per frame in distorted pixels; NaN where the beam has no dot.
+        Each beam's dot per frame in distorted pixels; NaN where the beam has no dot. May be a lazy
+        array-like with ``shape`` that slices (an HDF5 dataset): it is then read a block at a time and never
+        held whole (only the triangulated points are).
     rig : Rig
         Camera and LPU the labels belong to.
     fps : float
@@ -153,14 +179,20 @@ def reconstruct_labels(
         Compute the per-vertex confidence of every frame (F × V per fold, the one output as large as the
         meshes); False leaves it to the caller (:func:`.confidence.confidence_block`, a block at a time).
     """
-    uv = np.asarray(beam_uv_px, dtype=float)
-    if uv.ndim != 4 or uv.shape[1:3] != rig.grid_shape or uv.shape[-1] != 2:
-        raise ValueError(f"beam_uv_px must have shape (F, {rig.grid_shape[0]}, {rig.grid_shape[1]}, 2) for this rig, got {uv.shape}")
-    n_frames = len(uv)
+    lazy = hasattr(beam_uv_px, "shape") and hasattr(beam_uv_px, "__getitem__") and not isinstance(beam_uv_px, np.ndarray)
+    uv = beam_uv_px if lazy else np.asarray(beam_uv_px, dtype=float)
+    shape = tuple(int(n) for n in uv.shape)
+    if len(shape) != 4 or shape[1:3] != rig.grid_shape or shape[-1] != 2:
+        raise ValueError(f"beam_uv_px must have shape (F, {rig.grid_shape[0]}, {rig.grid_shape[1]}, 2) for this rig, got {shape}")
+    n_frames = shape[0]
     chunk = max(1, int(chunk_frames or n_frames or 1))
-    xyz = np.full(uv.shape[:3] + (3,), np.nan)
+
+    def uv_of(a: int, b: int) -> np.ndarray:
+        return np.asarray(uv[a:b], dtype=float)
+
+    xyz = np.full(shape[:3] + (3,), np.nan)
     for a in range(0, n_frames, chunk):
-        xyz[a : a + chunk] = triangulate_labels(rig, uv[a : a + chunk])
+        xyz[a : a + chunk] = triangulate_labels(rig, uv_of(a, a + chunk))
     fold_mask = None
     if frames is not None:
         if len(frames) != n_frames:
@@ -172,8 +204,9 @@ def reconstruct_labels(
         fold_mask = PackedMasks(n_frames, height, width)
         for a in range(0, n_frames, chunk):
             b = min(a + chunk, n_frames)
-            seen_uv = np.where(np.all(np.isfinite(xyz[a:b]), axis=-1)[..., None], uv[a:b], np.nan)
+            seen_uv = np.where(np.all(np.isfinite(xyz[a:b]), axis=-1)[..., None], uv_of(a, b), np.nan)
             fold_mask.put(a, fold_regions(np.asarray(frames[a:b]), seen_uv.reshape(b - a, -1, 2)))
+    release_freed_memory()  # the video and mask blocks read for the outline
     start = time.perf_counter()
     surfaces = fit_sequence(
         xyz.reshape(n_frames, -1, 3),
@@ -187,6 +220,7 @@ def reconstruct_labels(
         chunk_frames=chunk,
     )
     fit_seconds = time.perf_counter() - start
+    release_freed_memory()  # the fit's blocks, freed in its worker threads' arenas
     poi = default_points_of_interest(surfaces)
     measurements = measure_blocks(lambda a, b: {n: surfaces.vertices_vf_mm(n, a, b) for n in SIDES}, n_frames, poi, fps,
                                   chunk_frames=min(chunk, _MEASURE_CHUNK_FRAMES))
