@@ -1,6 +1,8 @@
 """``vocalgrid bench STAGE [--json]``: speed and memory figures of a stage (benchmarks, not tests).
 
 Each stage is timed as the best of several repeats (these machines are noisy) and reports peak RSS.
+``label-turned-lpu`` is an accuracy figure instead: ``--repeats`` seeds × ``--frames`` synthetic frames whose
+LPU is turned against the rig (``vocalgrid bench label-turned-lpu --repeats 3 --frames 10``).
 """
 
 from __future__ import annotations
@@ -16,8 +18,8 @@ from ._common import print_json
 def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser("bench", help="measure the speed and memory of a stage", description=__doc__)
     parser.add_argument("stage", choices=sorted(STAGES), help="what to measure")
-    parser.add_argument("--repeats", type=int, default=5, help="timed repeats; the best is reported (default 5)")
-    parser.add_argument("--frames", type=int, default=40, help="frames to render for 'simulate' (default 40)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed repeats; the best is reported (default 5; label-turned-lpu: seeds)")
+    parser.add_argument("--frames", type=int, default=40, help="frames to render for 'simulate' and the memory stages (default 40; label-turned-lpu: frames per seed)")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.set_defaults(run=run_bench)
 

@@ -226,9 +226,62 @@ def bench_reconstruct_memory(*, repeats: int = 1, frames: int = 40) -> dict[str,
     }
 
 
+def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, float]:
+    """Labelling single frames whose LPU is turned against the rig by 0.5–2.5° about a random axis (what
+    real recordings do to their published calibration): ``repeats`` × ``frames`` synthetic frames of faint
+    dots (:func:`~vocalgrid.toolkit.evaluation.synthetic_video.faint_dot_frame`) on a plane at 40–80 mm,
+    labelled with the unturned rig. Counts frames labelled exactly (≥ 99 % of labels right), refused as
+    ambiguous, and labelled wrongly (a shifted grid), and the turn the labeller fitted against the truth."""
+    from scipy.spatial import cKDTree
+
+    from vocalgrid.toolkit.detection import detect_dots
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.labelling import corrected_rig, label_frame
+
+    rig = hle_rig()
+    counts = {"exact": 0, "refused": 0, "wrong": 0}
+    turn_error_deg, labelled_share, seconds = [], [], []
+    for seed in range(repeats):
+        rng = np.random.default_rng(seed)
+        for trial in range(frames):
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            turn = np.radians(rng.uniform(0.5, 2.5)) * axis
+            depth = rng.uniform(40.0, 80.0)
+            hits = corrected_rig(rig, tuple(turn)).beam_hits(Plane.at_depth(depth))
+            beams = np.flatnonzero(hits.inside)
+            image = faint_dot_frame(hits.uv_px[beams], rig.camera.image_shape, rng=1000 * seed + trial)
+            dots = detect_dots(image, spacing_px=9.4)
+            start = time.perf_counter()
+            result = label_frame(dots.uv_px, rig, frame=image)
+            seconds.append(time.perf_counter() - start)
+            if result.ambiguous or result.n_labelled == 0:
+                counts["refused"] += 1
+                continue
+            distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
+            truth = np.where(distance < 1.5, beams[nearest], -1)
+            labelled = result.beam_index >= 0
+            right = float(np.mean(result.beam_index[labelled] == truth[labelled]))
+            counts["exact" if right >= 0.99 else "wrong"] += 1
+            labelled_share.append(labelled.sum() / len(beams))
+            if right >= 0.99:
+                # the turn about the camera–LPU baseline is not observable: compare the rest
+                baseline = rig.projector.beams()[0].mean(axis=0)
+                baseline /= np.linalg.norm(baseline)
+                error = np.asarray(result.lpu_correction_rad) - turn
+                turn_error_deg.append(float(np.degrees(np.linalg.norm(error - baseline * (error @ baseline)))))
+    return {
+        "frames": float(repeats * frames),
+        "exact": float(counts["exact"]), "refused_as_ambiguous": float(counts["refused"]), "wrong_shifted_grid": float(counts["wrong"]),
+        "labelled_share_of_visible_beams_median": float(np.median(labelled_share)) if labelled_share else float("nan"),
+        "turn_error_deg_median": float(np.median(turn_error_deg)) if turn_error_deg else float("nan"),
+        "correspondence_ms_median": 1e3 * float(np.median(seconds)),
+    }
+
+
 STAGES: dict[str, Callable[..., dict[str, float]]] = {
     "geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "label-memory": bench_label_memory,
-    "reconstruct": bench_reconstruct, "reconstruct-memory": bench_reconstruct_memory,
+    "reconstruct": bench_reconstruct, "reconstruct-memory": bench_reconstruct_memory, "label-turned-lpu": bench_label_turned_lpu,
 }
 
 

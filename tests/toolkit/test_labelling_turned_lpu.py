@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 
 from vocalgrid.datasets import load_rig
 from vocalgrid.toolkit.detection import detect_dots
+from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
 from vocalgrid.toolkit.geometry import Plane
 from vocalgrid.toolkit.labelling import corrected_rig, fit_lpu_correction, label_frame
 
@@ -21,17 +22,6 @@ CASES = [((0.35, -1.1, 0.6), 66.0), ((-1.5, 0.9, 1.4), 53.0), ((0.3, 0.5, -0.4),
 @pytest.fixture(scope="module")
 def rig():
     return load_rig("hle")
-
-
-def _frame(uv: np.ndarray, seed: int) -> np.ndarray:
-    rows, cols = np.mgrid[0:512, 0:256]
-    image = 40.0 + 10.0 * np.exp(-((cols - 128) ** 2 + (rows - 256) ** 2) / (2 * 150.0**2))
-    for u, v in uv:
-        r0, c0 = int(round(v)), int(round(u))
-        window = (slice(max(r0 - 4, 0), r0 + 5), slice(max(c0 - 4, 0), c0 + 5))
-        image[window] += 10.0 * np.exp(-((cols[window] - u) ** 2 + (rows[window] - v) ** 2) / (2 * 1.1**2))
-    image += np.random.default_rng(seed).normal(scale=1.2, size=image.shape)
-    return np.clip(image, 0, 255).astype(np.uint8)
 
 
 def test_the_turn_is_recovered_from_labelled_dots(rig):
@@ -52,7 +42,7 @@ def test_a_turned_lpu_is_labelled_exactly_or_refused(rig):
         true_rig = corrected_rig(rig, tuple(np.radians(turn_deg)))
         hits = true_rig.beam_hits(Plane.at_depth(depth))
         beams = np.flatnonzero(hits.inside)
-        image = _frame(hits.uv_px[beams], seed=case)
+        image = faint_dot_frame(hits.uv_px[beams], rng=case)
         dots = detect_dots(image, spacing_px=9.4)
         result = label_frame(dots.uv_px, rig, frame=image)
         if result.ambiguous:  # an honest refusal: no label at all
@@ -66,4 +56,4 @@ def test_a_turned_lpu_is_labelled_exactly_or_refused(rig):
         assert np.mean(result.beam_index[labelled] == truth[labelled]) >= 0.99, case  # never a shifted grid
         assert np.degrees(np.linalg.norm(result.lpu_correction_rad)) > 0.3, case
         assert np.nanmean(result.residual_px[labelled]) < 0.5, case
-    assert refused <= 1  # 28 of 30 random turns of 0.5–2.5° were labelled in BENCHMARKS.md's run, 2 refused
+    assert refused <= 1  # `vocalgrid bench label-turned-lpu`: 28 of 30 random turns of 0.5–2.5° exact, 2 refused

@@ -85,8 +85,8 @@ def test_a_real_frame_gets_a_calibration_correction_that_puts_its_dots_on_their_
 
 
 def test_a_real_frame_whose_offset_trades_against_depth_is_refused(rig):
-    # DD shows no grid end along x: an offset one beam column over fits as well with the dots a few mm
-    # deeper, so the labeller says so instead of guessing
+    # DD shows no grid end along x: an offset one beam column over fits as well with the LPU turned by one
+    # beam angle more or less, so the labeller says so instead of guessing
     with pytest.raises(ValueError, match="ambiguous grid offset"):
         label_video(frame("DD")[None], rig)
 
@@ -119,7 +119,7 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
 
 
 @pytest.mark.xfail(reason="issue 11: not reached (CF: 100 labelled, smoothness 0.80: its tissue is seen obliquely at ~68 mm; "
-                   "DD: refused, its x offset trades against depth). The inpainted frames show only ~115-135 lattice "
+                   "DD: refused, its x offset trades against a turn of the LPU by one beam angle). The inpainted frames show only ~115-135 lattice "
                    "dots: the manually labelled fold dots were removed with their crosses", strict=False)
 @pytest.mark.parametrize("name", NAMES)
 def test_real_frame_targets(rig, name):

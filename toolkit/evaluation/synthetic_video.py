@@ -7,13 +7,14 @@ Every dot lies exactly on its beam (projected through the rig's camera), so labe
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from vocalgrid.toolkit.geometry import Plane, Rig
 
-__all__ = ["SyntheticVideo", "synthetic_laser_video"]
+__all__ = ["SyntheticVideo", "synthetic_laser_video", "faint_dot_frame"]
 
 
 @dataclass(frozen=True)
@@ -106,3 +107,33 @@ def synthetic_laser_video(
         image += rng.normal(0.0, noise, image.shape).astype(np.float32)
         frames[f] = np.clip(image, 0, 255).astype(np.uint8)
     return SyntheticVideo(frames=frames, beam_uv_px=beam_uv.reshape(n_frames, nx, ny, 2), glottis=glottis, fps=float(fps))
+
+
+def faint_dot_frame(
+    uv_px: np.ndarray,
+    image_shape: tuple[int, int] = (512, 256),
+    *,
+    contrast: float = 0.2,
+    sigma_px: float = 1.1,
+    noise: float = 1.2,
+    rng: np.random.Generator | int | None = None,
+) -> np.ndarray:
+    """A uint8 frame of faint laser dots at ``uv_px`` (M, 2) on lit, smooth tissue, as on real recordings.
+
+    The tissue is a broad bright disc (grey 40–50) in the middle of the frame; each dot is a Gaussian of
+    ``sigma_px`` whose peak stands ``contrast`` above the tissue, plus white noise of ``noise`` grey levels
+    (peak ÷ noise ≈ 7–9, the real HLE frames' 7–12).
+    """
+    height, width = image_shape
+    rows, cols = np.mgrid[0:height, 0:width]
+    tissue = 40.0 + 10.0 * np.exp(-((cols - width / 2) ** 2 + (rows - height / 2) ** 2) / (2 * 150.0**2))
+    image = tissue.copy()
+    reach = int(math.ceil(4 * sigma_px))
+    for u, v in np.asarray(uv_px, dtype=float).reshape(-1, 2):
+        r0, c0 = int(round(v)), int(round(u))
+        window = (slice(max(r0 - reach, 0), max(r0 + reach + 1, 0)), slice(max(c0 - reach, 0), max(c0 + reach + 1, 0)))
+        peak = contrast * tissue[min(max(r0, 0), height - 1), min(max(c0, 0), width - 1)]
+        image[window] += peak * np.exp(-((cols[window] - u) ** 2 + (rows[window] - v) ** 2) / (2 * sigma_px**2))
+    image += np.random.default_rng(rng).normal(scale=noise, size=image.shape)
+    return np.clip(np.round(image), 0, 255).astype(np.uint8)
+

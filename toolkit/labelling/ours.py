@@ -728,6 +728,21 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
     return labels, n_hypotheses, choice, (geometry if corrected else None)
 
 
+def _affine_cost(uv: np.ndarray, xy: np.ndarray, inside: np.ndarray, rays: np.ndarray, members: np.ndarray,
+                 geometry: EpipolarGeometry, gate_px: float) -> np.ndarray:
+    """Per offset: the truncated residual cost after the best affine field ``a + b·u + c·v`` is taken off the
+    dots' signed epipolar residuals (least squares over the dots on the grid), plus one per dot off it."""
+    r, _ = _signed_residual(geometry, rays, members, xy)
+    design = np.stack([np.ones(len(uv)), (uv[:, 0] - uv[:, 0].mean()) / 100.0, (uv[:, 1] - uv[:, 1].mean()) / 100.0], axis=1)
+    usable = inside & np.isfinite(r)
+    weights = usable.astype(float)
+    normal = np.einsum("ok,ki,kj->oij", weights, design, design) + 1e-9 * np.eye(3)
+    rhs = np.einsum("ok,ki,ok->oi", weights, design, np.where(usable, r, 0.0))
+    params = np.linalg.solve(normal, rhs[..., None])[..., 0]
+    miss = np.abs(r - params @ design.T)
+    return np.where(usable, np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum(axis=1)
+
+
 def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px, top: int = _ROTATION_CANDIDATES,
                      depth_range_mm: tuple[float, float] | None = None):
     """Re-score the ``top`` cheapest offsets of a patch with the LPU rotation fitted to each.
@@ -745,7 +760,8 @@ def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, 
     step_rad = geometry._beam_spread_px() / geometry.focal_px
     cost = cost.copy()
     rotations: dict[int, tuple[float, float, float]] = {}
-    candidates = np.argsort(cost, kind="stable")[:top]
+    # pre-rank with an affine correction of the residual field (what a small turn gives, to first order)
+    candidates = np.argsort(np.minimum(cost, _affine_cost(uv_px[members], xy, inside, rays, members, geometry, gate_px)), kind="stable")[:top]
     refined = np.zeros(len(cost), dtype=bool)
     for o in candidates:
         trial = np.full(m, -1, dtype=np.int64)
