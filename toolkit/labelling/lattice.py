@@ -111,6 +111,7 @@ def build_lattice(
     along: np.ndarray | None = None,
     across_tolerance: float = 0.3,
     seedable: np.ndarray | None = None,
+    max_extent: tuple[int, int] | None = None,
 ) -> LatticePatches:
     """Patches of dots with relative lattice coordinates (see the module docstring).
 
@@ -136,6 +137,9 @@ def build_lattice(
     seedable : (M,) bool, optional
         Dots that may start a patch (default all). Weak detections can then join a patch only where the
         lattice predicts a dot, never start one.
+    max_extent : (X, Y), optional
+        The grid's size: a dot may not join a patch whose coordinates would then span more than X columns or
+        Y rows (a patch that does has linked across a depth step to the wrong row or column somewhere).
     """
     uv = np.asarray(uv_px, dtype=float)
     m = len(uv)
@@ -170,6 +174,7 @@ def build_lattice(
             continue
         label = n_patches
         occupied: dict[tuple[int, int], int] = {(0, 0): int(seed)}
+        low, high = np.zeros(2, np.int64), np.zeros(2, np.int64)
         patch[seed] = label
         coords[seed] = 0
         steps[seed] = basis
@@ -189,6 +194,8 @@ def build_lattice(
             key = (int(position[0]), int(position[1]))
             if key in occupied:
                 continue
+            if max_extent is not None and np.any(np.maximum(high, position) - np.minimum(low, position) >= max_extent):
+                continue
             # the patch's dots around j must agree with the position
             agree, disagree = 0, 0
             local = steps[i].copy()
@@ -206,6 +213,7 @@ def build_lattice(
             patch[j] = label
             coords[j] = position
             occupied[key] = int(j)
+            low, high = np.minimum(low, position), np.maximum(high, position)
             local[_AXIS[d]] = _SIGN[d] * (uv[j] - uv[i]) / multiple
             steps[j] = local
             _push(heap, uv, tree, steps, patch, int(j), gate, along, across_gate)

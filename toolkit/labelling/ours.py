@@ -241,7 +241,8 @@ def _image_lattice(
     centre = finite[cKDTree(predicted_uv[finite]).query(np.median(uv_px, axis=0))[1]]
     along = geometry.epipolar_direction(np.full(len(beams), depth_ref), beams)
     along = np.where(np.all(np.isfinite(along), axis=1)[:, None], along, np.nan)
-    return build_lattice(uv_px, step_x[centre], step_y[centre], tolerance=tolerance, along=None if np.isnan(along).any() else along)
+    return build_lattice(uv_px, step_x[centre], step_y[centre], tolerance=tolerance, along=None if np.isnan(along).any() else along,
+                         max_extent=geometry.grid_shape)
 
 
 def _grow_lattice(
