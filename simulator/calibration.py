@@ -157,11 +157,18 @@ class CalibrationSimSpec:
 #: up to ±30°, 40 intrinsics views, in-vivo sensor noise and dot look (speckle, halo), no endoscope mask.
 #: ``calib-hle-small`` is a harder case: a small ChArUco board (5 × 8 squares of 3 mm, 15 × 24 mm, with a
 #: 0.5 mm white border: dots beyond it fall off the board), intrinsics views at 40–65 mm, laser views at
-#: 45–85 mm in which grid columns x = 0–2 never enter the image.
+#: 45–85 mm in which grid columns x = 0–2 never enter the image. ``calib-hle-noend`` is ``calib-hle-small``
+#: with a narrower board (4 × 8 squares, 12 × 24 mm) and laser views at 55–75 mm: no laser view shows an end
+#: of the dot pattern along x (columns x = 0–3 never enter the image, and where column x = 17 is seen, the
+#: place of an 18th lies off the board), so the x index needs a nominal rig (``calibrate laser --nominal``).
 CALIBRATION_PRESETS: dict[str, CalibrationSimSpec] = {
     "calib-hle": CalibrationSimSpec(name="calib-hle"),
     "calib-hle-small": CalibrationSimSpec(
         name="calib-hle-small", squares=(5, 8), square_mm=3.0, marker_mm=2.25, margin_mm=0.5, laser_depth_mm=(45.0, 85.0),
+        camera_depth_mm=(40.0, 65.0), seed=2024,
+    ),
+    "calib-hle-noend": CalibrationSimSpec(
+        name="calib-hle-noend", squares=(4, 8), square_mm=3.0, marker_mm=2.25, margin_mm=0.5, laser_depth_mm=(55.0, 75.0),
         camera_depth_mm=(40.0, 65.0), seed=2024,
     ),
 }
