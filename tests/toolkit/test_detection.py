@@ -128,3 +128,29 @@ def test_gaussian_centroid_equals_the_plain_2d_weighting(source):
     assert len(dots) > 50
     np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-9)
     np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-9)
+
+
+def test_spacing_of_a_sparse_lattice_on_texture_is_not_mistaken_for_its_diagonal():
+    # 40 % of the HLE grid's dots, faint, on blurred texture (what rendered realistic frames look like): a
+    # weak bump of texture at a half-diagonal place used to turn the answer into √2 × the spacing
+    import cv2
+    from scipy.spatial import cKDTree
+
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.geometry import Plane, hle_rig
+
+    rig = hle_rig()
+    right, diagonal = 0, 0
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        hits = rig.beam_hits(Plane.at_depth(rng.uniform(45.0, 80.0)))
+        uv = hits.uv_px[hits.inside]
+        image = faint_dot_frame(uv[rng.random(len(uv)) < 0.4], rng=seed).astype(float)
+        texture = cv2.GaussianBlur(rng.normal(size=image.shape), (0, 0), 3.0)
+        image = np.clip(image + 6.0 * texture / texture.std(), 0, 255).astype(np.uint8)
+        distance, _ = cKDTree(uv).query(uv, k=2)
+        ratio = estimate_dot_spacing_px(image, rig=rig) / np.median(distance[:, 1])
+        right += abs(ratio - 1.0) < 0.15
+        diagonal += abs(ratio - np.sqrt(2.0)) < 0.1
+    assert diagonal == 0  # the old rule: 3 of 10 came out √2 too large
+    assert right >= 5  # measured 6 of 10 (the old rule 3); the others land near the search range's low end

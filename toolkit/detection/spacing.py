@@ -33,6 +33,10 @@ _MAD_TO_SIGMA = 1.4826
 DEFAULT_DEPTH_RANGE_MM = (20.0, 150.0)
 
 
+#: Least power (share of the winning peak's) at both fundamentals before the winner counts as a diagonal harmonic.
+_FUNDAMENTAL_SHARE = 0.5
+
+
 def rig_spacing_range_px(rig: Rig, depth_range_mm: tuple[float, float] | None = None) -> tuple[float, float]:
     """Smallest and largest neighbour spacing (px) of the rig's grid over ``depth_range_mm``.
 
@@ -168,14 +172,18 @@ def estimate_dot_spacing_px(
             best_radius = 0.5 * (_refined_radius(whitened, r, c, centre) + _refined_radius(whitened, pr, pc, centre))
     if best_score < 3.0 or not math.isfinite(best_radius) or best_radius <= 0:
         return math.nan
-    # the winner may be a diagonal harmonic (a + b); the fundamentals a, b then sit at (v ± R90·v) / 2
+    # the winner may be a diagonal harmonic (a + b); the fundamentals a, b then sit at (v ± R90·v) / 2, and
+    # both must be there, as strong as a lattice's fundamentals are (a textured frame puts some power
+    # everywhere: one weak bump at a half-diagonal place is not a lattice a √2 coarser)
     vy, vx = best_vector
+    fundamentals = []
     for fy, fx in (((vy + vx) / 2.0, (vx - vy) / 2.0), ((vy - vx) / 2.0, (vx + vy) / 2.0)):
         fr, fc = int(round(centre + fy)), int(round(centre + fx))
         if math.hypot(fy, fx) * 1.0 < size / (4.0 * high) or not (1 <= fr < size - 1 and 1 <= fc < size - 1):
-            continue
-        if whitened[fr - 1 : fr + 2, fc - 1 : fc + 2].max() >= max(3.0, 0.25 * best_score):
-            return float(size / (best_radius / math.sqrt(2.0)))
+            break
+        fundamentals.append(float(whitened[fr - 1 : fr + 2, fc - 1 : fc + 2].max()))
+    if len(fundamentals) == 2 and min(fundamentals) >= max(3.0, _FUNDAMENTAL_SHARE * best_score):
+        return float(size / (best_radius / math.sqrt(2.0)))
     return float(size / best_radius)
 
 
