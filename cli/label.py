@@ -33,8 +33,21 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("--depth-range", type=_depth_range, default=None, metavar="NEAR,FAR",
                         help="camera depths (mm) the tissue lies at, e.g. 30,60, when known: it can decide a grid offset "
                              "that a single frame leaves ambiguous (default: estimated from the dots)")
+    parser.add_argument("--min-confidence", type=_share, default=0.5, metavar="C",
+                        help="least confidence (0-1) of the global grid offset to label at all (default 0.5: an ambiguous "
+                             "frame stops the run); 0 always takes the best offset, and the labels file records its confidence")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_label)
+
+
+def _share(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return value
 
 
 def _depth_range(text: str) -> tuple[float, float]:
@@ -67,10 +80,18 @@ def run_label(args: argparse.Namespace) -> int:
 
     try:
         summary = label_file(args.video, args.out, rig=rig, rig_source=rig_source, method=args.method, seed=args.seed, progress=progress,
-                             depth_range_mm=args.depth_range)
+                             depth_range_mm=args.depth_range, min_confidence=args.min_confidence)
+    except ValueError as error:
+        if str(error).startswith("ambiguous grid offset"):
+            raise ValueError(f"{error} (--min-confidence 0 labels it with the best offset anyway and records its confidence)") from None
+        raise
     finally:
         for bar in bars.values():
             bar.close()
+    if summary.offset_confidence < 0.5:
+        print(f"warning: the global grid offset is ambiguous (confidence {summary.offset_confidence:.2f}): the labels are "
+              "consistent among themselves, but their absolute grid index (and so depth) may be off by a beam or more",
+              file=sys.stderr)
     if args.json:
         print_json(summary.as_dict())
         return 0

@@ -67,6 +67,9 @@ class Labels:
     method: str
     fps: float | None
     provenance: dict[str, Any]
+    offset_confidence: float = float("nan")
+    offset_margin: float = float("nan")
+    lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def write_labels(
@@ -202,8 +205,12 @@ class LabelsWriter:
         f["beam_gap_mm"][start:end] = tracks.gap_mm
 
     def close(self, *, start_frame: int, roi_mask: np.ndarray, threshold: float, closed_frame: int,
-              corrected_rig: Rig | None = None, lpu_correction_rad: tuple[float, float, float] | None = None) -> Path:
+              corrected_rig: Rig | None = None, lpu_correction_rad: tuple[float, float, float] | None = None,
+              offset_confidence: float | None = None, offset_margin: float | None = None) -> Path:
         """Write the video-wide fields and move the file into place; returns its path.
+
+        ``offset_confidence`` / ``offset_margin``: how sure the labeller was of the global grid offset (see
+        :class:`vocalgrid.toolkit.labelling.OffsetChoice`), stored as root attributes when given.
 
         ``corrected_rig``: the rig the points were triangulated with when the labeller corrected the given
         one (it replaces ``rig``; the correction, an LPU rotation vector in rad, goes to the attribute
@@ -220,6 +227,9 @@ class LabelsWriter:
             if roi.shape != self.rig.camera.image_shape:
                 raise ValueError(f"roi_mask is {roi.shape} but the rig's image is {self.rig.camera.image_shape}")
             f.attrs["start_frame"] = int(start_frame)
+            for name, value in (("offset_confidence", offset_confidence), ("offset_margin", offset_margin)):
+                if value is not None:
+                    f.attrs[name] = float(value)
             f.create_dataset("roi_mask", data=roi)
             f.attrs["glottis_threshold"] = float(threshold)
             f.attrs["closed_frame"] = int(closed_frame)
@@ -340,7 +350,19 @@ def _read_labels(path: Path, f: Any) -> Labels:
         if fps is None or not np.isfinite(fps) or fps <= 0:
             raise FileFormatError(path, "fps", f"must be a positive frame rate (a number in Hz), got {text_attr(f.attrs['fps'])!r}")
     record = _json_attr(path, f, "provenance") if "provenance" in f.attrs else {}
-    return Labels(rig=rig, tracks=tracks, segmentation=segmentation, method=method, fps=fps, provenance=record)
+    extra: dict[str, Any] = {}
+    for name in ("offset_confidence", "offset_margin"):
+        if name in f.attrs:
+            value = number_attr(f.attrs[name])
+            if value is None:
+                raise FileFormatError(path, name, f"must be a number, got {text_attr(f.attrs[name])!r}")
+            extra[name] = float(value)
+    if "lpu_correction_rad" in f.attrs:
+        turn = np.asarray(f.attrs["lpu_correction_rad"], dtype=float).reshape(-1)
+        if turn.shape != (3,) or not np.all(np.isfinite(turn)):
+            raise FileFormatError(path, "lpu_correction_rad", f"must be 3 finite numbers (a rotation vector), got {turn.tolist()!r}")
+        extra["lpu_correction_rad"] = tuple(float(v) for v in turn)
+    return Labels(rig=rig, tracks=tracks, segmentation=segmentation, method=method, fps=fps, provenance=record, **extra)
 
 
 def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> dict[str, Any]:

@@ -99,6 +99,7 @@ def label_file(
     seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
     depth_range_mm: tuple[float, float] | None = None,
+    min_confidence: float = 0.5,
 ) -> LabelSummary:
     """Label every laser dot of the video at ``input_path`` and write the labels to ``out_path``.
 
@@ -122,6 +123,10 @@ def label_file(
     depth_range_mm : (near, far), optional
         Camera depths (z, mm) the tissue lies at, when known; it narrows the labeller's search and can decide
         a global grid offset that the frame alone leaves ambiguous.
+    min_confidence : float
+        Least confidence of the global grid offset (0–1) to label at all; below it the run stops with an
+        "ambiguous grid offset" error. 0 labels every frame with the best offset (its confidence is stored
+        in the labels file and the summary either way).
 
     Raises
     ------
@@ -159,11 +164,13 @@ def label_file(
             else:
                 labels_path = out_path
             writer = stack.enter_context(LabelsWriter(labels_path, rig=rig, n_frames=n_frames, method=method, fps=video.fps, provenance_record=record))
-            result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress, depth_range_mm=depth_range_mm)
+            result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress, depth_range_mm=depth_range_mm,
+                                        min_confidence=min_confidence)
             write_started = time.perf_counter()
             correction = result.lpu_correction_rad
             writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame,
-                         corrected_rig=corrected_rig(rig, correction) if any(correction) else None, lpu_correction_rad=correction)
+                         corrected_rig=corrected_rig(rig, correction) if any(correction) else None, lpu_correction_rad=correction,
+                         offset_confidence=result.offset_confidence, offset_margin=result.offset_margin)
             if suffix == ".json":
                 write_hle_labels_from_file(out_path, labels_path, fps=video.fps)
             seconds = dict(result.seconds)

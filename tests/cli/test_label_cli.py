@@ -119,3 +119,20 @@ def test_depth_range_is_checked_and_used(clip, tmp_path, capsys):
     assert main(["label", str(clip["h5"]), "--out", str(out), "--depth-range", "20,150", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert 20.0 <= summary["median_depth_mm"] <= 150.0 and summary["lpu_correction_deg"] == 0.0
+
+
+def test_an_ambiguous_real_frame_is_refused_or_labelled_on_request(tmp_path, capsys):
+    frame = Path(__file__).resolve().parents[1] / "data" / "hle" / "DD_gray_inpainted.png"
+    out = tmp_path / "dd.h5"
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "ambiguous grid offset" in err and "--min-confidence 0" in err and not out.exists()
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--min-confidence", "0"]) == 0
+    assert "warning: the global grid offset is ambiguous" in capsys.readouterr().err
+    labels = read_labels(out)
+    assert 0.0 <= labels.offset_confidence < 0.5 and np.isfinite(labels.offset_margin)
+    assert np.linalg.norm(labels.lpu_correction_rad) > 0  # the turned rig is stored with its turn
+    assert labels.tracks.valid[labels.tracks.start_frame].sum() > 0
+    for bad in ("1.5", "-0.1", "x"):
+        with pytest.raises(SystemExit):
+            main(["label", str(frame), "--rig", "hle", "--out", str(out), "--min-confidence", bad])

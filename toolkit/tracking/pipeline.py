@@ -206,6 +206,7 @@ def label_video_stream(
     chunk_frames: int = 128,
     workers: int | None = None,
     keep_dots: bool = False,
+    min_confidence: float = 0.5,
 ) -> StreamedLabels:
     """Label every laser dot of a video of any length, handing masks and tracks to ``sink`` as they come.
 
@@ -224,6 +225,9 @@ def label_video_stream(
         Threads for the per-frame filters (default: the usable cores; 1 = none).
     keep_dots : bool
         Also return every frame's :class:`Dots` (memory grows with the video).
+    min_confidence : float
+        Least confidence (0–1) of the ``ours`` labeller's global grid offset; below it the video is refused as
+        ambiguous (0: always take the best offset).
 
     Other parameters and the errors are those of :func:`label_video`; the results equal its results.
     """
@@ -366,9 +370,12 @@ def label_video_stream(
         first, first_frame = int(richest["index"]), richest["frame"]
     start_uv, _ = store.block(first, first + 1)
     start = time.perf_counter()
+    if not 0.0 <= min_confidence <= 1.0:
+        raise ValueError(f"min_confidence must lie in [0, 1], got {min_confidence!r}")
+    options = {"min_confidence": float(min_confidence)} if method == "ours" else {}
     correspondence = label_frame(
         start_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
-        frame=first_frame if method == "ours" else None,
+        frame=first_frame if method == "ours" else None, **options,
     )
     seconds["correspondence"] = time.perf_counter() - start
     if correspondence.ambiguous:
