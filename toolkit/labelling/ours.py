@@ -148,7 +148,7 @@ def label_ours(
         labels[~usable] = -1
         if choice is not None and choice.confidence < min_confidence:
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
-        if corrected is not None and _EXTEND_CORRECTED:
+        if corrected is not None:
             # with the LPU turned to fit, the epipolar re-assignment extends the labels to dots the lattice
             # missed (isolated dots, small patches next to labelled ones) as it does on well-calibrated frames
             labels = _reassign_rounds(corrected, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations)
@@ -585,7 +585,6 @@ _MAX_SHIFT = 2.5
 _SHIFT_PRIOR = 2.0
 #: A depth jump against the labelled neighbours costs half a dot per ``jump_mm``, up to this many times that.
 _JUMP_SATURATION = 4.0
-_EXTEND_CORRECTED = True
 #: Least share of the largest patch an offset must keep on the grid to count as fitting the calibration.
 _INSIDE_SHARE = 0.97
 #: Offsets of the largest patch re-scored with a fitted LPU rotation, and the prior on that rotation: dots per
@@ -626,16 +625,22 @@ def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate
 
 def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component,
                    depth_range_mm=None):
-    """Labels from the image lattice when the calibration fits the frame only to a pixel or two.
+    """Labels from the image lattice when the calibration misses the frame's dots by a pixel or more.
 
-    The largest patch chooses its offset together with one image-space correction of the calibration (a
-    constant shift across the epipolar lines, at most a quarter spacing): its cost counts each dot's
-    corrected residual (truncated at the gate), each dot the offset puts off the grid, and the empty lit
-    places beyond the patch's edges where the offset puts a beam. Every further patch, largest first, uses
-    that correction and also pays for beams already taken and for depth jumps against the labelled dots
-    next to it, so patches are linked where one offset explains both. A patch whose offset is not clear
-    stays unlabelled. Within a labelled patch every dot keeps its lattice label unless its corrected
-    residual exceeds the gate.
+    The largest patch chooses its offset together with a correction of the calibration. Every offset gets a
+    constant shift across the epipolar lines first (up to ``_MAX_SHIFT`` spacings, with a prior against
+    large ones). The cheapest offsets, pre-ranked with an affine correction, are then re-scored with the LPU
+    turn fitted to them (:func:`_rotation_scores`). A cost counts each dot's corrected residual (truncated at
+    the gate), each dot the offset puts off the grid, and the empty lit places beyond the patch's edges where
+    the offset puts a beam.
+
+    The first patch is re-gated against the turned LPU. Every further patch, largest first, is scored
+    against the turned LPU and also pays for beams already taken and for depth jumps against the labelled
+    dots next to it, so patches are linked where one offset explains both. A patch whose offset is not clear
+    stays unlabelled.
+
+    Returns the labels, the offsets scored, the first patch's choice (with its turn) and the turned
+    :class:`EpipolarGeometry` (None when no turn was fitted).
     """
     nx, ny = geometry.grid_shape
     m = len(uv_px)
