@@ -169,7 +169,7 @@ def run_laser(args: argparse.Namespace) -> int:
             q = j.projector
             print(f"joint refinement: fx {j.camera.fx_px:.3f} ± {s[0]:.3f}  fy {j.camera.fy_px:.3f} ± {s[1]:.3f}  cx {j.camera.cx_px:.3f} ± {s[2]:.3f}  "
                   f"cy {j.camera.cy_px:.3f} ± {s[3]:.3f} px; origin {np.round(q.origin_mm, 4).tolist()} mm; α {math.degrees(q.beam_spacing_rad):.5f}°; "
-                  f"σ corner {j.sigma_corner_px:.3f} px, σ dot {j.sigma_dot_px:.3f} px")  # fmt: skip
+                  f"σ corner {j.sigma_corner_px:.3f} / {j.sigma_laser_corner_px:.3f} px (intrinsics / laser views), σ dot {j.sigma_dot_px:.3f} px")  # fmt: skip
         if run.uncertainty is not None:
             u = run.uncertainty
             print(f"uncertainty (1 σ): beam direction median {np.nanmedian(u.beam_direction_std_deg):.4f}°, origin {u.beam_origin_std_mm:.4f} mm; "

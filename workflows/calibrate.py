@@ -377,7 +377,7 @@ def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str
         q = joint.projector
         lines += ["", "## Joint refinement (camera, every board pose, LPU, dots)", "",
                   f"- {len(joint.board_views)} board views, {joint.n_corners} corners ({joint.n_corner_outliers} outliers), {joint.n_dots} dots "
-                  f"({joint.n_dot_outliers} outliers); noise σ corner {joint.sigma_corner_px:.3f} px, σ dot {joint.sigma_dot_px:.3f} px",
+                  f"({joint.n_dot_outliers} outliers); noise σ corner {joint.sigma_corner_px:.3f} px (intrinsics views) / {joint.sigma_laser_corner_px:.3f} px (laser views), σ dot {joint.sigma_dot_px:.3f} px",
                   f"- fx {c.fx_px:.3f} ± {s[0]:.3f}, fy {c.fy_px:.3f} ± {s[1]:.3f}, cx {c.cx_px:.3f} ± {s[2]:.3f}, cy {c.cy_px:.3f} ± {s[3]:.3f} px",
                   f"- distortion {np.round(c.distortion, 5).tolist()} ± {np.round(s[4:], 5).tolist()}",
                   f"- origin {np.round(q.origin_mm, 4).tolist()} mm ± {np.round(joint.std_lpu[:3], 4).tolist()}; α {q.beam_spacing_rad:.7f} ± {joint.std_lpu[6]:.1e} rad"]  # fmt: skip

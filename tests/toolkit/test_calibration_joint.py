@@ -136,6 +136,25 @@ def test_joint_covariance_predicts_the_error_and_the_rigid_part():
     assert np.all(u.beam_direction_std_deg > 0) and u.as_dict()["expected_triangulation_rms_mm"][0] == u.triangulation_mm[0]
 
 
+def test_joint_weights_each_corner_group_by_its_own_noise():
+    """The laser views' boards are farther and lit differently: on the rendered recordings their corners
+    scatter 1.5x as much as the intrinsics views' (0.10-0.11 vs 0.065-0.07 px against the truth). Each
+    group gets its own noise level; one level for both would weight the laser views' corners too much."""
+    rig = hle_rig()
+    camera_fit, lpu, boards, dots = _joint_inputs(rig, 0.05, seed=5)
+    rng = np.random.default_rng(7)
+    noisy = [DotView(dataclasses.replace(d.board, uv_px=d.board.uv_px + 0.2 * rng.standard_normal(d.board.uv_px.shape)), d.dots_uv_px, d.beam_index)
+             for d in dots]  # fmt: skip
+    joint = refine_jointly(camera_fit.camera, lpu.rig.projector, boards, noisy)
+    assert 0.04 < joint.sigma_corner_px < 0.065 and 0.17 < joint.sigma_laser_corner_px < 0.24
+    assert joint.summary()["sigma_laser_corner_px"] == joint.sigma_laser_corner_px
+    e = calibration_errors(joint.rig, rig)
+    s = joint.std_intrinsics
+    assert abs(e.fx_px) < 4 * s[0] and abs(e.cx_px) < 4 * s[2] and abs(e.cy_px) < 4 * s[3]
+    pooled = refine_jointly(camera_fit.camera, lpu.rig.projector, boards, noisy, corner_groups=False)
+    assert pooled.sigma_corner_px == pooled.sigma_laser_corner_px
+
+
 def test_rigid_fit_forgives_a_shifted_frame():
     rig = hle_rig()
     shifted = Rig(camera=dataclasses.replace(rig.camera, cx_px=rig.camera.cx_px + 1.0), projector=rig.projector)

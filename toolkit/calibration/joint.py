@@ -95,7 +95,11 @@ class JointCalibration:
     frame_covariance : (16, 16) array
         Joint covariance of the 9 intrinsics and the 7 LPU parameters (what triangulation depends on).
     sigma_corner_px, sigma_dot_px : float
-        Robust noise level of the corner and dot residuals (per coordinate, px).
+        Robust noise level of the corner residuals of the intrinsics views and of the dot residuals (per
+        coordinate, px).
+    sigma_laser_corner_px : float
+        Robust noise level of the corner residuals of the laser views' boards (each corner group is
+        weighted by its own level).
     corner_rms_px, dot_rms_px : float
         Reprojection RMS (per point, both coordinates) of the inliers.
     n_corners, n_dots : int
@@ -129,6 +133,7 @@ class JointCalibration:
     view_rms_px: dict[str, float]
     dot_view_rms_px: dict[str, float]
     iterations: int
+    sigma_laser_corner_px: float = math.nan
 
     def summary(self) -> dict[str, object]:
         cam, p = self.camera, self.projector
@@ -137,7 +142,7 @@ class JointCalibration:
             "std": dict(zip(INTRINSIC_NAMES, self.std_intrinsics.tolist())),
             "origin_mm": p.origin_mm.tolist(), "beam_spacing_rad": p.beam_spacing_rad, "central_axis": p.central_axis.tolist(),
             "std_lpu": dict(zip(LPU_NAMES, self.std_lpu.tolist())),
-            "sigma_corner_px": self.sigma_corner_px, "sigma_dot_px": self.sigma_dot_px,
+            "sigma_corner_px": self.sigma_corner_px, "sigma_laser_corner_px": self.sigma_laser_corner_px, "sigma_dot_px": self.sigma_dot_px,
             "corner_rms_px": self.corner_rms_px, "dot_rms_px": self.dot_rms_px,
             "corners": self.n_corners, "dots": self.n_dots,
             "corner_outliers": self.n_corner_outliers, "dot_outliers": self.n_dot_outliers,
@@ -181,6 +186,8 @@ class _Problem:
         self.c_view = np.concatenate([np.full(len(b.uv_px), v) for v, b in enumerate(self.boards)])
         self.c_xyz = np.concatenate([b.xyz_board_mm for b in self.boards])
         self.c_uv = np.concatenate([b.uv_px for b in self.boards])
+        laser_views = {v for v, _ in dot_views}
+        self.c_group = np.concatenate([np.full(len(b.uv_px), int(v in laser_views), np.int64) for v, b in enumerate(self.boards)])
         # dots, flattened
         views, beams, uvs = [], [], []
         for v, dv in dot_views:
@@ -198,7 +205,7 @@ class _Problem:
         self.sign = -1.0 if projector.mirrored else 1.0
         self.c_keep = np.ones(len(self.c_uv), bool)
         self.d_keep = np.ones(len(self.d_uv), bool)
-        self.sigma_c = 1.0
+        self.sigma_c = np.ones(2)  # per corner group: intrinsics views, laser views' boards
         self.sigma_d = 1.0
         self.dot_weight = 1.0
 
@@ -252,7 +259,7 @@ class _Problem:
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         corner_uv, dot_uv = self.predictions(x)
-        rc = ((corner_uv - self.c_uv)[self.c_keep] / self.sigma_c).ravel()
+        rc = ((corner_uv - self.c_uv) / self.sigma_c[self.c_group][:, None])[self.c_keep].ravel()
         rd = ((dot_uv - self.d_uv)[self.d_keep] * (self.dot_weight / self.sigma_d)).ravel()
         return np.concatenate([rc, rd])
 
@@ -339,6 +346,19 @@ def _robust_sigma(residual_xy: np.ndarray) -> float:
     return max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 1e-4)
 
 
+def _group_sigma(residual_xy: np.ndarray, group: np.ndarray, keep: np.ndarray, separate: bool) -> np.ndarray:
+    """Robust noise level of the corner residuals per group (0: intrinsics views, 1: laser views' boards),
+    or one level for both (``separate`` false, or a group too small to estimate its own)."""
+    both = _robust_sigma(residual_xy[keep])
+    out = np.full(2, both)
+    if separate:
+        for g in (0, 1):
+            sel = keep & (group == g)
+            if sel.sum() >= 20:
+                out[g] = _robust_sigma(residual_xy[sel])
+    return out
+
+
 def refine_jointly(
     camera: Camera,
     projector: ParametricLaserProjector,
@@ -352,6 +372,7 @@ def refine_jointly(
     rounds: int = 3,
     dot_weight: float = 1.0,
     laser_boards: bool = True,
+    corner_groups: bool = True,
 ) -> JointCalibration:
     """Refine camera, board poses and the parametric LPU together (see the module docstring).
 
@@ -390,7 +411,7 @@ def refine_jointly(
         raise CalibrationError(f"the joint refinement needs labelled dots, got {len(problem.d_uv)}")
     x = problem.x0()
     corner_uv, dot_uv = problem.predictions(x)
-    problem.sigma_c = _robust_sigma(corner_uv - problem.c_uv)
+    problem.sigma_c = _group_sigma(corner_uv - problem.c_uv, problem.c_group, np.ones(len(problem.c_uv), bool), corner_groups)
     problem.sigma_d = _robust_sigma(dot_uv - problem.d_uv)
     solution = None
     for k in range(max(1, int(rounds))):
@@ -401,15 +422,16 @@ def refine_jointly(
         corner_uv, dot_uv = problem.predictions(x)
         ec = np.linalg.norm(corner_uv - problem.c_uv, axis=1)
         ed = np.linalg.norm(dot_uv - problem.d_uv, axis=1)
-        sigma_c = _robust_sigma((corner_uv - problem.c_uv)[problem.c_keep])
+        sigma_c = _group_sigma(corner_uv - problem.c_uv, problem.c_group, problem.c_keep, corner_groups)
         sigma_d = _robust_sigma((dot_uv - problem.d_uv)[problem.d_keep])
         if last:
             break
         problem.sigma_c, problem.sigma_d = sigma_c, sigma_d
         # a 2-D Gaussian's distance exceeds t·σ with probability exp(−t²/2)
-        problem.c_keep = ec <= outlier_sigma * problem.sigma_c
+        problem.c_keep = ec <= outlier_sigma * problem.sigma_c[problem.c_group]
         problem.d_keep = ed <= outlier_sigma * problem.sigma_d
-        log.info("joint round %d: σ corner %.3f px, σ dot %.3f px, outliers %d corners, %d dots", k + 1, problem.sigma_c,
+        log.info("joint round %d: σ corner %.3f / %.3f px (intrinsics / laser views), σ dot %.3f px, outliers %d corners, %d dots", k + 1,
+                 problem.sigma_c[0], problem.sigma_c[1],
                  problem.sigma_d, int((~problem.c_keep).sum()), int((~problem.d_keep).sum()))  # fmt: skip
     assert solution is not None
     # covariance at the solution, with the final noise levels and plain (non-robust) weights
@@ -454,7 +476,7 @@ def refine_jointly(
         dot_rms[dv.board.name] = float(np.sqrt(np.mean(ed[sel] ** 2))) if sel.any() else math.nan
     return JointCalibration(
         rig=Rig(camera=cam, projector=lpu), camera=cam, projector=lpu, std_intrinsics=std[:9], std_lpu=std[9:], frame_covariance=frame,
-        sigma_corner_px=sigma_c, sigma_dot_px=sigma_d,
+        sigma_corner_px=float(sigma_c[0]), sigma_laser_corner_px=float(sigma_c[1]), sigma_dot_px=sigma_d,
         corner_rms_px=float(np.sqrt(np.mean(ec[problem.c_keep] ** 2))), dot_rms_px=float(np.sqrt(np.mean(ed[problem.d_keep] ** 2))),
         n_corners=int(problem.c_keep.sum()), n_dots=int(problem.d_keep.sum()),
         n_corner_outliers=int((~problem.c_keep).sum()), n_dot_outliers=int((~problem.d_keep).sum()),
