@@ -91,6 +91,28 @@ def test_a_real_frame_whose_offset_trades_against_depth_is_refused(rig):
         label_video(frame("DD")[None], rig)
 
 
+def test_cf_with_its_fold_dots_put_back_is_labelled_as_one_frame(rig):
+    # the dots under the manual crosses were inpainted away; put faint dots back at the crosses (contrast 0.25
+    # of the local background, sigma 1.1 px: the real dots' figures). The largest lattice patch alone then
+    # fits several offsets equally; labelling the whole frame with each and counting the dots each leaves
+    # beyond the grid decides it
+    image = frame("CF").astype(float)
+    background = cv2.medianBlur(frame("CF"), 9).astype(float)
+    rows, cols = np.mgrid[0 : image.shape[0], 0 : image.shape[1]]
+    for u, v in manual("CF"):
+        image += 0.25 * background[int(round(v)), int(round(u))] * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * 1.1**2))
+    restored = np.clip(np.round(image), 0, 255).astype(np.uint8)
+    result = label_video(restored[None], rig)
+    dots = result.dots[result.tracks.start_frame]
+    xy = np.where(result.start_beam_index[:, None] >= 0, np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1), -1)
+    score = score_lattice(dots.uv_px, xy, result.start_xyz_mm[:, 2])
+    assert score.n_labelled >= 100 and score.consistency >= 0.95
+    assert result.offset_confidence >= 0.5
+    # most of the put-back fold dots are among the labelled ones
+    near = np.min(np.linalg.norm(dots.uv_px[result.start_beam_index >= 0][None] - manual("CF")[:, None], axis=-1), axis=1)
+    assert np.mean(near < 1.5) >= 0.5
+
+
 def test_a_simulated_frame_needs_no_calibration_correction(rig):
     from vocalgrid.toolkit.geometry import Plane
     from vocalgrid.toolkit.labelling import label_frame
@@ -118,7 +140,7 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: not reached (CF: 100 labelled, smoothness 0.80: its tissue is seen obliquely at ~68 mm; "
+@pytest.mark.xfail(reason="issue 11: not reached (CF: 101 labelled, smoothness 0.80: its tissue is seen obliquely at ~68 mm; "
                    "DD: refused, its x offset trades against a turn of the LPU by one beam angle). The inpainted frames show only ~115-135 lattice "
                    "dots: the manually labelled fold dots were removed with their crosses", strict=False)
 @pytest.mark.parametrize("name", NAMES)

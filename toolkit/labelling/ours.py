@@ -33,6 +33,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..geometry import Rig
+from ..geometry.projector import ParametricLaserProjector
 from ._common import EpipolarGeometry, corrected_rig, fit_lpu_correction
 from .lattice import LatticePatches, build_lattice
 
@@ -142,18 +143,48 @@ def label_ours(
     if sizes.size and _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) > _MISFIT_SHARE * spacing:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose
         # calibration is not exact): trust the image lattice, not a re-assignment against the lines
-        labels, n_hypotheses, choice, corrected = _label_patches(
-            geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component, depth_range_mm
-        )
-        labels[~usable] = -1
-        if choice is not None and choice.confidence < min_confidence:
-            return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
-        if corrected is not None:
+        args = (geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component, depth_range_mm)
+        labels, n_hypotheses, choice, corrected, candidates = _label_patches(*args)
+        along_px = along_gate * spacing
+
+        def extend(labels: np.ndarray, corrected: EpipolarGeometry | None) -> np.ndarray:
             # with the LPU turned to fit, the epipolar re-assignment extends the labels to dots the lattice
             # missed (isolated dots, small patches next to labelled ones) as it does on well-calibrated frames
-            labels = _reassign_rounds(corrected, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations)
-            labels = _supported(labels, uv_px, geometry.grid_shape, spacing)
+            if corrected is not None:
+                labels = _reassign_rounds(corrected, uv_px, rays, labels, window, gate_px, along_px, spacing, max_iterations)
+                labels = _supported(labels, uv_px, geometry.grid_shape, spacing)
             labels[~usable] = -1
+            return labels
+
+        labels = extend(labels, corrected)
+        if choice is not None and candidates is not None:
+            # offsets the first patch cannot tell apart: label the whole frame with each and count the dots
+            # each leaves on beams beyond the grid (the grid's extent, seen through every patch)
+            offsets, costs, turns = candidates
+            ranked = [int(o) for o in np.argsort(costs, kind="stable")[:_TIE_CANDIDATES] if costs[o] - costs.min() < _TIE_COST and int(o) in turns]
+            if len(ranked) > 1:
+                totals, runs, beyond = {}, {}, {}
+                for o in ranked:
+                    labels_o, _, choice_o, corrected_o, _ = _label_patches(*args, forced=(tuple(offsets[o]), turns[o]))
+                    if choice_o is None:
+                        continue
+                    labels_o = extend(labels_o, corrected_o)
+                    outside = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, window, gate_px, along_px, spacing, max_iterations)
+                    totals[o], runs[o], beyond[o] = float(costs[o]) + outside, (labels_o, choice_o), outside
+                    logger.debug("  offset %s: %d dots beyond the grid, total %.2f", tuple(int(v) for v in offsets[o]), outside, totals[o])
+                if totals:
+                    # the offsets not labelled in full pay at least the fewest dots beyond the grid of those that were
+                    rest = np.delete(costs, list(totals)) + min(beyond.values())
+                    best = min(totals, key=totals.get)
+                    pool = np.concatenate([np.array(list(totals.values())), rest[np.isfinite(rest)]])
+                    confidence = float(1.0 / np.sum(np.exp(-(pool - totals[best]))))
+                    others = sorted(v for k, v in totals.items() if k != best)
+                    runner = min(totals, key=lambda k: totals[k] if k != best else np.inf) if len(totals) > 1 else best
+                    labels, chosen = runs[best]
+                    choice = dataclasses.replace(chosen, confidence=confidence, margin=(others[0] - totals[best]) if others else choice.margin,
+                                                 runner_up=tuple(int(v) for v in offsets[runner]), n_hypotheses=choice.n_hypotheses)
+        if choice is not None and choice.confidence < min_confidence:
+            return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
         return labels, n_hypotheses, choice
     choice: OffsetChoice | None = None
     for c in order:
@@ -591,6 +622,10 @@ _INSIDE_SHARE = 0.97
 #: squared angle between neighbouring beams (the HLE frames need turns of 2–4 beam angles).
 _ROTATION_CANDIDATES = 16
 _ROTATION_PRIOR = 0.25
+#: Offsets of the first patch within this many dot equivalents of the best are decided over the whole frame
+#: (at most this many): labelled in full, each pays for the dots it leaves on beams beyond the grid.
+_TIE_COST = 3.0
+_TIE_CANDIDATES = 6
 
 
 def _signed_residual(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -624,7 +659,7 @@ def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate
 
 
 def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component,
-                   depth_range_mm=None):
+                   depth_range_mm=None, forced=None):
     """Labels from the image lattice when the calibration misses the frame's dots by a pixel or more.
 
     The largest patch chooses its offset together with a correction of the calibration. Every offset gets a
@@ -639,8 +674,11 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
     dots next to it, so patches are linked where one offset explains both. A patch whose offset is not clear
     stays unlabelled.
 
-    Returns the labels, the offsets scored, the first patch's choice (with its turn) and the turned
-    :class:`EpipolarGeometry` (None when no turn was fitted).
+    ``forced`` = ``(offset, turn)`` makes the first patch take that offset and LPU turn (no search).
+
+    Returns the labels, the offsets scored, the first patch's choice (with its turn), the turned
+    :class:`EpipolarGeometry` (None when no turn was fitted) and the first patch's candidates
+    ``(offsets, costs, turns)`` (turns per re-scored offset index).
     """
     nx, ny = geometry.grid_shape
     m = len(uv_px)
@@ -652,6 +690,7 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
     n_hypotheses = 0
     max_shift = _MAX_SHIFT * spacing
     first, corrected = True, False
+    candidates = None
     for c in order:
         members = patches.members(int(c))
         if members.size < min_component:
@@ -690,11 +729,18 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
         if shift is not None and np.isfinite(depth).any():
             cost += _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing)
         rotations: dict[int, tuple[float, float, float]] = {}
-        if shift is None:
+        if shift is None and forced is not None:
+            match = np.flatnonzero(np.all(offsets == np.asarray(forced[0]), axis=1))
+            if not match.size:
+                return labels, n_hypotheses, None, None, None
+            cost = np.where(np.arange(len(cost)) == match[0], 0.0, np.inf)
+            rotations = {int(match[0]): tuple(forced[1])}
+        elif shift is None:
             # a constant shift only approximates a turned LPU (its misfit varies across a wide patch): the
             # offsets that fit best get the LPU rotation that fits them, and are scored with it
             cost, rotations = _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px,
                                                depth_range_mm=depth_range_mm)
+            candidates = (offsets.copy(), cost.copy(), dict(rotations))
         n_hypotheses += len(offsets)
         ranking = np.argsort(cost, kind="stable")
         best = int(ranking[0])
@@ -731,7 +777,34 @@ def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, ga
         labels[chosen] = flat[best][good]
         used[flat[best][good]] = True
         depth[chosen] = geometry.beam_depth_mm(rays, chosen, labels[chosen])
-    return labels, n_hypotheses, choice, (geometry if corrected else None)
+    return labels, n_hypotheses, choice, (geometry if corrected else None), candidates
+
+
+def _extended_geometry(geometry: EpipolarGeometry) -> EpipolarGeometry | None:
+    """The same LPU with one ring of beams more around its grid (indices shifted by one), or None for a
+    beam-line model (which has no beams beyond its grid)."""
+    projector = geometry.rig.projector
+    if not isinstance(projector, ParametricLaserProjector):
+        return None
+    nx, ny = projector.grid_shape
+    ring = dataclasses.replace(projector, grid_shape=(nx + 2, ny + 2))
+    return EpipolarGeometry(dataclasses.replace(geometry.rig, projector=ring))
+
+
+def _beyond_grid(geometry: EpipolarGeometry, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations) -> int:
+    """How many dots the re-assignment, run on a grid one beam larger all round, puts on the beams that do not
+    exist (next to a labelled real beam): dots that the offset leaves outside the grid."""
+    ring = _extended_geometry(geometry)
+    if ring is None:
+        return 0
+    nx, ny = geometry.grid_shape
+    labelled = labels >= 0
+    x, y = np.divmod(np.where(labelled, labels, 0), ny)
+    extended = np.where(labelled, (x + 1) * (ny + 2) + (y + 1), -1)
+    extended = _reassign_rounds(ring, uv_px, rays, extended, window, gate_px, along_gate_px, spacing, max_iterations)
+    extended = _supported(extended, uv_px, ring.grid_shape, spacing)
+    ex, ey = np.divmod(extended[extended >= 0], ny + 2)
+    return int(np.sum((ex == 0) | (ex == nx + 1) | (ey == 0) | (ey == ny + 1)))
 
 
 def _affine_cost(uv: np.ndarray, xy: np.ndarray, inside: np.ndarray, rays: np.ndarray, members: np.ndarray,
