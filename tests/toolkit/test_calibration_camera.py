@@ -70,6 +70,22 @@ def test_a_bad_view_is_rejected():
     assert result.rms_px < 0.1
 
 
+def test_a_view_whose_corners_lie_on_one_line_is_left_out_not_a_crash():
+    # a small board seen at the image edge can show a single row of ChArUco corners; OpenCV's initial
+    # homography fails on it (calib-hle-small --seed 11, cam-027: 6 corners in one row)
+    camera = hle_camera()
+    views = _views(camera, n=12, rng=4, noise_px=0.05)
+    row = views[5].xyz_board_mm[:, 1] == views[5].xyz_board_mm[0, 1]
+    assert row.sum() >= 2
+    line = views[5]
+    views[5] = BoardDetection(uv_px=np.repeat(line.uv_px[row], 3, axis=0)[:6] + 0.01 * np.arange(6)[:, None],
+                              xyz_board_mm=np.repeat(line.xyz_board_mm[row], 3, axis=0)[:6] + np.c_[0.3 * np.arange(6), np.zeros((6, 2))],
+                              ids=np.arange(6))
+    result = calibrate_camera(views, camera.image_size_px, names=[f"v{i}" for i in range(12)])
+    assert not result.kept[5] and result.kept.sum() == 11
+    assert result.rms_px < 0.1
+
+
 def test_too_few_views_is_a_clear_error():
     camera = hle_camera()
     views = _views(camera, n=2) + [None]

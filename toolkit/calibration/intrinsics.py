@@ -192,6 +192,21 @@ def coverage_map(uv_px: Sequence[np.ndarray], image_size_px: tuple[int, int], *,
     return counts
 
 
+#: Least ratio of the smaller to the larger spread of a view's board corners: corners on (nearly) one line
+#: fix no homography (OpenCV's initial estimate fails on them).
+_MIN_CORNER_SPREAD_RATIO = 0.05
+
+
+def _spans_the_board(detection: BoardDetection, name: str) -> bool:
+    """The view's corners span the board plane (not all on one row or column)."""
+    xy = np.asarray(detection.xyz_board_mm, dtype=float)[:, :2]
+    spread = np.linalg.svd(xy - xy.mean(axis=0), compute_uv=False)
+    if spread[0] <= 0 or spread[-1] < _MIN_CORNER_SPREAD_RATIO * spread[0]:
+        log.warning("%s: the %d board corners found lie on one line; the view is not used", name, detection.n_corners)
+        return False
+    return True
+
+
 def _run_opencv(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int) -> tuple:
     objects = [d.xyz_board_mm.astype(np.float32).reshape(-1, 1, 3) for d in detections]
     images = [d.uv_px.astype(np.float32).reshape(-1, 1, 2) for d in detections]
@@ -242,7 +257,7 @@ def calibrate_camera(
     if len(names) != len(detections):
         raise ValueError(f"names has {len(names)} entries for {len(detections)} detections")
     min_views = max(3, int(min_views))
-    usable = [i for i, d in enumerate(detections) if d is not None and d.n_corners >= 6]
+    usable = [i for i, d in enumerate(detections) if d is not None and d.n_corners >= 6 and _spans_the_board(d, names[i])]
     if len(usable) < min_views:
         missing = [names[i] for i in range(len(detections)) if i not in usable]
         raise CalibrationError(
@@ -255,7 +270,11 @@ def calibrate_camera(
     view_rms = np.full(n_views, np.nan)
     kept_idx = list(usable)
     while True:
-        result = _run_opencv([detections[i] for i in kept_idx], image_size_px, flags)
+        try:
+            result = _run_opencv([detections[i] for i in kept_idx], image_size_px, flags)
+        except cv2.error as error:
+            raise CalibrationError(f"OpenCV could not calibrate from the {len(kept_idx)} views with a board "
+                                   f"({str(error).strip().splitlines()[-1]}); check the board options and add views") from None
         rms, K, D, rvecs, tvecs, std_in, _std_ex, per_view = result
         per_view = np.asarray(per_view, dtype=float).ravel()
         view_rms[kept_idx] = per_view
