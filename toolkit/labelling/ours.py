@@ -141,48 +141,14 @@ def label_ours(
     sizes = np.bincount(component[component >= 0]) if (component >= 0).any() else np.zeros(0, dtype=int)
     order = np.argsort(-sizes, kind="stable")
     if sizes.size and _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) > _MISFIT_SHARE * spacing:
-        # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose
-        # calibration is not exact): trust the image lattice, not a re-assignment against the lines
+        # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
+        # a little turned against its calibration): label from the image lattice with a fitted LPU turn
         args = (geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component, depth_range_mm)
+        settings = (window, gate_px, along_gate * spacing, spacing, max_iterations)
         labels, n_hypotheses, choice, corrected, candidates = _label_patches(*args)
-        along_px = along_gate * spacing
-
-        def extend(labels: np.ndarray, corrected: EpipolarGeometry | None) -> np.ndarray:
-            # with the LPU turned to fit, the epipolar re-assignment extends the labels to dots the lattice
-            # missed (isolated dots, small patches next to labelled ones) as it does on well-calibrated frames
-            if corrected is not None:
-                labels = _reassign_rounds(corrected, uv_px, rays, labels, window, gate_px, along_px, spacing, max_iterations)
-                labels = _supported(labels, uv_px, geometry.grid_shape, spacing)
-            labels[~usable] = -1
-            return labels
-
-        labels = extend(labels, corrected)
+        labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
         if choice is not None and candidates is not None:
-            # offsets the first patch cannot tell apart: label the whole frame with each and count the dots
-            # each leaves on beams beyond the grid (the grid's extent, seen through every patch)
-            offsets, costs, turns = candidates
-            ranked = [int(o) for o in np.argsort(costs, kind="stable")[:_TIE_CANDIDATES] if costs[o] - costs.min() < _TIE_COST and int(o) in turns]
-            if len(ranked) > 1:
-                totals, runs, beyond = {}, {}, {}
-                for o in ranked:
-                    labels_o, _, choice_o, corrected_o, _ = _label_patches(*args, forced=(tuple(offsets[o]), turns[o]))
-                    if choice_o is None:
-                        continue
-                    labels_o = extend(labels_o, corrected_o)
-                    outside = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, window, gate_px, along_px, spacing, max_iterations)
-                    totals[o], runs[o], beyond[o] = float(costs[o]) + outside, (labels_o, choice_o), outside
-                    logger.debug("  offset %s: %d dots beyond the grid, total %.2f", tuple(int(v) for v in offsets[o]), outside, totals[o])
-                if totals:
-                    # the offsets not labelled in full pay at least the fewest dots beyond the grid of those that were
-                    rest = np.delete(costs, list(totals)) + min(beyond.values())
-                    best = min(totals, key=totals.get)
-                    pool = np.concatenate([np.array(list(totals.values())), rest[np.isfinite(rest)]])
-                    confidence = float(1.0 / np.sum(np.exp(-(pool - totals[best]))))
-                    others = sorted(v for k, v in totals.items() if k != best)
-                    runner = min(totals, key=lambda k: totals[k] if k != best else np.inf) if len(totals) > 1 else best
-                    labels, chosen = runs[best]
-                    choice = dataclasses.replace(chosen, confidence=confidence, margin=(others[0] - totals[best]) if others else choice.margin,
-                                                 runner_up=tuple(int(v) for v in offsets[runner]), n_hypotheses=choice.n_hypotheses)
+            labels, choice = _whole_frame_choice(args, settings, candidates, labels, choice, usable)
         if choice is not None and choice.confidence < min_confidence:
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
         return labels, n_hypotheses, choice
@@ -215,6 +181,61 @@ def label_ours(
     labels = _reassign_rounds(geometry, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations)
     labels[~usable] = -1
     return labels, n_hypotheses, choice
+
+
+def _extended(labels: np.ndarray, corrected: EpipolarGeometry | None, geometry: EpipolarGeometry, uv_px: np.ndarray, rays: np.ndarray,
+              usable: np.ndarray, settings: tuple) -> np.ndarray:
+    """With the LPU turned to fit, the epipolar re-assignment extends the labels to dots the lattice missed
+    (isolated dots, small patches next to labelled ones) as on well-calibrated frames; lone labels are then
+    dropped (:func:`_supported`)."""
+    window, gate_px, along_gate_px, spacing, max_iterations = settings
+    labels = labels.copy()
+    if corrected is not None:
+        labels = _reassign_rounds(corrected, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations)
+        labels = _supported(labels, uv_px, geometry.grid_shape, spacing)
+    labels[~usable] = -1
+    return labels
+
+
+def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels: np.ndarray, choice: OffsetChoice,
+                        usable: np.ndarray) -> tuple[np.ndarray, OffsetChoice]:
+    """Decide between the first patch's offsets that it cannot tell apart over the whole frame.
+
+    Each of the cheapest offsets (within ``_TIE_COST`` dot equivalents of the best, at most
+    ``_TIE_CANDIDATES``) labels every patch with its turn and is extended; it then pays for the dots the
+    re-assignment puts on beams one step beyond the grid (:func:`_beyond_grid`): the grid's extent seen
+    through every patch, not only the first. Returns the labels and the choice (with its new confidence)
+    of the cheapest in total; ``labels`` and ``choice`` unchanged when there is nothing to decide.
+    """
+    geometry, uv_px, rays = args[0], args[1], args[2]
+    offsets, costs, turns = candidates
+    ranked = [int(o) for o in np.argsort(costs, kind="stable")[:_TIE_CANDIDATES] if costs[o] - costs.min() < _TIE_COST and int(o) in turns]
+    if len(ranked) < 2:
+        return labels, choice
+    totals: dict[int, float] = {}
+    runs: dict[int, tuple[np.ndarray, OffsetChoice]] = {}
+    beyond: dict[int, int] = {}
+    for o in ranked:
+        labels_o, _, choice_o, corrected_o, _ = _label_patches(*args, forced=(tuple(offsets[o]), turns[o]))
+        if choice_o is None:
+            continue
+        labels_o = _extended(labels_o, corrected_o, geometry, uv_px, rays, usable, settings)
+        beyond[o] = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, *settings)
+        totals[o], runs[o] = float(costs[o]) + beyond[o], (labels_o, choice_o)
+        logger.debug("  offset %s: %d dots beyond the grid, total %.2f", tuple(int(v) for v in offsets[o]), beyond[o], totals[o])
+    if not totals:
+        return labels, choice
+    best = min(totals, key=totals.get)
+    # the offsets not labelled in full pay at least the fewest dots beyond the grid of those that were
+    rest = np.delete(costs, list(totals)) + min(beyond.values())
+    pool = np.concatenate([np.array(list(totals.values())), rest[np.isfinite(rest)]])
+    confidence = float(1.0 / np.sum(np.exp(-(pool - totals[best]))))
+    others = {k: v for k, v in totals.items() if k != best}
+    runner = min(others, key=others.get) if others else best
+    margin = others[runner] - totals[best] if others else choice.margin
+    best_labels, best_choice = runs[best]
+    return best_labels, dataclasses.replace(best_choice, confidence=confidence, margin=margin,
+                                            runner_up=tuple(int(v) for v in offsets[runner]), n_hypotheses=choice.n_hypotheses)
 
 
 def _supported(labels: np.ndarray, uv_px: np.ndarray, grid_shape: tuple[int, int], spacing: float, reach: float = 1.5) -> np.ndarray:
