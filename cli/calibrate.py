@@ -201,6 +201,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     print(f"wrote {len(files.camera_images)} camera images, {len(files.laser_views)} laser views, {files.truth_rig}, {files.truth} in {run.seconds:.1f} s")
     print("next:")
     print(f"  vocalgrid calibrate camera {args.out}/camera/*.png {board} --out {args.out}/camera.json")
-    print(f"  vocalgrid calibrate laser {args.out}/views --camera {args.out}/camera.json {board} --grid {sx}x{sy} --out {args.out}/rig.json")
+    print(f"  vocalgrid calibrate laser {args.out}/views --camera {args.out}/camera.json {board} --grid {sx}x{sy} "
+          f"--camera-views {args.out}/camera --out {args.out}/rig.json")
+    print("    (if no view shows an end of the dot pattern, add --nominal RIG: the LPU's design or an earlier calibration)")
     print(f"  vocalgrid evaluate calibration --estimated {args.out}/rig.json --truth {files.truth_rig}")
     return 0
