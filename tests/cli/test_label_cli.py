@@ -136,3 +136,19 @@ def test_an_ambiguous_real_frame_is_refused_or_labelled_on_request(tmp_path, cap
     for bad in ("1.5", "-0.1", "x"):
         with pytest.raises(SystemExit):
             main(["label", str(frame), "--rig", "hle", "--out", str(out), "--min-confidence", bad])
+
+
+def test_an_impossible_depth_range_is_a_clear_error_not_a_runaway(tmp_path, capsys):
+    frame = Path(__file__).resolve().parents[1] / "data" / "hle" / "CF_gray_inpainted.png"
+    out = tmp_path / "cf.h5"
+    # at 1-2 mm the rig's dots would be kilometres of pixels apart: refused before any spectrum is taken
+    # (it used to size an FFT for that spacing: 14 GB and minutes)
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--depth-range", "1,2"]) == 2
+    assert "too far for a 256x512 frame" in capsys.readouterr().err
+    # the range is a constraint: no label is triangulated outside it
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--depth-range", "200,9000"]) == 2
+    assert "at the given working depths 200–9000 mm" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--depth-range", "40,100"]) == 0
+    depth = read_labels(out).tracks.xyz_mm[..., 2]
+    assert np.all((depth[np.isfinite(depth)] >= 40.0) & (depth[np.isfinite(depth)] <= 100.0))

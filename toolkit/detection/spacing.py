@@ -100,6 +100,12 @@ def estimate_dot_spacing_px(
     elif rig is not None:
         low, high = rig_spacing_range_px(rig, depth_range_mm)
         low, high = 0.85 * low, 1.15 * high
+        reach = min(height, width) / 4.0  # a period needs a few repeats inside the frame to be measured
+        if low > reach:
+            near, far = DEFAULT_DEPTH_RANGE_MM if depth_range_mm is None else depth_range_mm
+            raise ValueError(f"over the working depths {near:g}–{far:g} mm the rig's dots would be at least {low / 0.85:.0f} px "
+                             f"apart, too far for a {width}x{height} frame to show a dot pattern; check the depth range")
+        high = min(high, reach)
     else:
         low, high = 4.0, max(6.0, min(height, width) / 4.0)
     if not (math.isfinite(low) and math.isfinite(high) and 2.0 <= low < high):

@@ -149,6 +149,13 @@ def label_ours(
         labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
         if choice is not None and candidates is not None:
             labels, choice = _whole_frame_choice(args, settings, candidates, labels, choice, usable)
+        if depth_range_mm is not None and choice is not None and (labels >= 0).any():
+            # the working depths are a constraint: a label the turned LPU triangulates outside them goes
+            turned = EpipolarGeometry(corrected_rig(geometry.rig, choice.lpu_correction_rad))
+            kept = np.flatnonzero(labels >= 0)
+            z = turned.beam_depth_mm(rays, kept, labels[kept])
+            with np.errstate(invalid="ignore"):
+                labels[kept[~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))]] = -1
         if choice is not None and choice.confidence < min_confidence:
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
         return labels, n_hypotheses, choice

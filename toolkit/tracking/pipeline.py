@@ -386,6 +386,11 @@ def label_video_stream(
         )
     beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
     share = float(np.mean(beam_index >= 0)) if beam_index.size else 0.0
+    if share < _MIN_LABELLED_SHARE and depth_range_mm is not None:
+        raise ValueError(
+            f"the labeller placed only {share:.0%} of the {len(beam_index)} dots of frame {first} on the rig's beams at the "
+            f"given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; is the depth range right (and the rig the video's)?"
+        )
     if share < _MIN_LABELLED_SHARE:
         raise ValueError(
             f"rig/grid mismatch: the labeller placed only {share:.0%} of the {len(beam_index)} dots of frame "
