@@ -92,6 +92,12 @@ def estimate_dot_spacing_px(
     -------
     float
         The spacing in px; NaN when the frame shows no periodic two-axis pattern (e.g. a uniform frame).
+
+    Raises
+    ------
+    ValueError
+        For a frame that is not a finite 2-D image, or a rig and depth range at which the dots would be too
+        far apart for the frame to show a pattern.
     """
     image = _as_image(frame)
     height, width = image.shape
