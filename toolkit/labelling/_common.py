@@ -13,6 +13,7 @@ from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from ..geometry import Plane, Rig
 from ..geometry.projector import BeamLineLaserProjector, ParametricLaserProjector
@@ -272,16 +273,6 @@ def _grid_gradient(uv: np.ndarray, axis: int) -> np.ndarray:
 CORRECTED_MAX_RESIDUAL_PX = 2.0
 
 
-def _rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues: the rotation by ``‖rotvec‖`` rad about ``rotvec``."""
-    angle = float(np.linalg.norm(rotvec))
-    if angle < 1e-15:
-        return np.eye(3)
-    k = np.asarray(rotvec, float) / angle
-    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * cross + (1.0 - math.cos(angle)) * (cross @ cross)
-
-
 def corrected_rig(rig: Rig, rotation_rad: tuple[float, float, float]) -> Rig:
     """``rig`` with its LPU turned about its own origin by the rotation vector ``rotation_rad`` (camera frame).
 
@@ -292,7 +283,7 @@ def corrected_rig(rig: Rig, rotation_rad: tuple[float, float, float]) -> Rig:
     rotvec = np.asarray(rotation_rad, dtype=float).reshape(3)
     if not np.any(rotvec):
         return rig
-    turn = _rotation_matrix(rotvec)
+    turn = Rotation.from_rotvec(rotvec).as_matrix()
     projector = rig.projector
     if isinstance(projector, ParametricLaserProjector):
         turned = dataclasses.replace(projector, R_cam_from_lpu=turn @ projector.R_cam_from_lpu)

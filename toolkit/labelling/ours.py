@@ -143,7 +143,7 @@ def label_ours(
     if sizes.size and _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) > _MISFIT_SHARE * spacing:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
         # a little turned against its calibration): label from the image lattice with a fitted LPU turn
-        args = (geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component, depth_range_mm)
+        args = (geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component, depth_range_mm)
         settings = (window, gate_px, along_gate * spacing, spacing, max_iterations)
         labels, n_hypotheses, choice, corrected, candidates = _label_patches(*args)
         labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
@@ -686,7 +686,7 @@ def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate
     return float(np.min(np.median(miss[within], axis=1)))
 
 
-def _label_patches(geometry, uv_px, rays, patches, order, sizes, dots, beams, gate_px, spacing, evidence, min_component,
+def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component,
                    depth_range_mm=None, forced=None):
     """Labels from the image lattice when the calibration misses the frame's dots by a pixel or more.
 

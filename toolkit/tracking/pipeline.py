@@ -231,8 +231,7 @@ def label_video_stream(
 
     Other parameters and the errors are those of :func:`label_video`; the results equal its results.
     """
-    from vocalgrid.toolkit.labelling import label_frame
-    from vocalgrid.toolkit.labelling import corrected_rig
+    from vocalgrid.toolkit.labelling import corrected_rig, label_frame
 
     n_frames = len(frames)
     if n_frames < 1 or len(np.shape(frames)) != 3:
@@ -386,16 +385,12 @@ def label_video_stream(
         )
     beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
     share = float(np.mean(beam_index >= 0)) if beam_index.size else 0.0
-    if share < _MIN_LABELLED_SHARE and depth_range_mm is not None:
-        raise ValueError(
-            f"the labeller placed only {share:.0%} of the {len(beam_index)} dots of frame {first} on the rig's beams at the "
-            f"given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; is the depth range right (and the rig the video's)?"
-        )
     if share < _MIN_LABELLED_SHARE:
-        raise ValueError(
-            f"rig/grid mismatch: the labeller placed only {share:.0%} of the {len(beam_index)} dots of frame "
-            f"{first} on the rig's {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
-        )
+        placed = f"the labeller placed only {share:.0%} of the {len(beam_index)} dots of frame {first} on the rig's"
+        if depth_range_mm is not None:
+            raise ValueError(f"{placed} beams at the given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; "
+                             "is the depth range right (and the rig the video's)?")
+        raise ValueError(f"rig/grid mismatch: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?")
     labelled = np.zeros(n_frames, np.intp)
     residual = [0.0]
     writing = [0.0]
