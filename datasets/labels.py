@@ -34,6 +34,7 @@ from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
 from vocalgrid.toolkit.tracking import Tracks
 
+from ._chunks import frame_chunk_shape, write_frame_chunks
 from ._files import (
     FileFormatError,
     StagedFile,
@@ -178,6 +179,9 @@ class LabelsWriter:
             labels = f.create_dataset("labels", (self.n_frames, height, width), np.uint8, chunks=(1, height, width), **options)
             for name in ("background", "glottis"):
                 labels.attrs[name] = LABEL_CODES[name]
+            # the masks' chunks are deflated on a thread pool and stored whole (see ._chunks) when h5py made
+            # the layout asked for; otherwise h5py writes them
+            self._labels_chunks = frame_chunk_shape(labels) == (height, width)
             f.create_dataset("glottal_area_px", (self.n_frames,), np.float64, fillvalue=np.nan)
             f.create_dataset("glottal_midline_px", (self.n_frames, 2, 2), np.float64, fillvalue=np.nan)
         except BaseException:
@@ -188,7 +192,12 @@ class LabelsWriter:
         """Glottis masks (n, H, W) bool, area (n,) and midline (n, 2, 2) of frames ``start … start + n − 1``."""
         end = start + len(masks)
         f = self._file
-        f["labels"][start:end] = np.asarray(masks, dtype=np.uint8) * np.uint8(LABEL_CODES["glottis"])
+        glottis = np.uint8(LABEL_CODES["glottis"])
+        shape = np.shape(masks)
+        if self._labels_chunks and len(shape) == 3 and shape[1:] == self.rig.camera.image_shape and 0 <= start < end <= self.n_frames:
+            write_frame_chunks(f["labels"], start, end - start, lambda k: np.asarray(masks[k], dtype=np.uint8) * glottis, level=1)
+        else:  # anything else as before (h5py's checks and errors)
+            f["labels"][start:end] = np.asarray(masks, dtype=np.uint8) * glottis
         f["glottal_area_px"][start:end] = area_px
         f["glottal_midline_px"][start:end] = midline_px
 

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from vocalgrid.toolkit.geometry import Rig
 
+from ._chunks import frame_chunk_shape, read_frame_chunks
 from ._files import (
     FileFormatError,
     StagedFile,
@@ -371,6 +372,7 @@ class SequenceFile:
             raise self._error("frames", f"frame size {frames.shape[1:]} (H, W) differs from the rig's camera {self.rig.camera.image_shape}")
         self.fps = float(fps)
         self.n_frames = int(frames.shape[0])
+        self._frame_chunks = frame_chunk_shape(frames)  # (H, W) when ._chunks can decode the frames itself
         self.provenance = self._json_attr("provenance") or {}
         self.spec = self._json_attr("spec")
         if "gt" in f:
@@ -454,9 +456,34 @@ class SequenceFile:
 
     def _read(self, name: str, index: int | slice) -> np.ndarray:
         try:
+            if name == "frames":
+                fast = self._read_frame_chunks(index)
+                if fast is not None:
+                    return fast
             return np.asarray(self._file[name][index])
         except (OSError, RuntimeError, KeyError) as error:  # a truncated or damaged chunk
             raise damaged_file_error(self.path, error, name) from None
+
+    def _read_frame_chunks(self, index: int | slice) -> np.ndarray | None:
+        """Whole frames decoded by :mod:`._chunks` (the deflate work on its thread pool, free of the GIL) when
+        ``frames`` has the layout the writer gives it and ``index`` is a frame or a non-empty range of them;
+        ``None`` (read with h5py) otherwise. Equal to h5py's read; frames stored any other way and damaged
+        chunks are read by h5py, so their fill values and errors are h5py's."""
+        shape = self._frame_chunks
+        if shape is None:
+            return None
+        ds, n = self._file["frames"], self.n_frames
+        if isinstance(index, slice):
+            try:
+                start, stop, step = index.indices(n)
+            except TypeError:
+                return None
+            if step != 1 or stop <= start:
+                return None
+            return read_frame_chunks(ds, start, stop, shape)
+        if isinstance(index, (int, np.integer)) and not isinstance(index, (bool, np.bool_)) and -n <= index < n:
+            return read_frame_chunks(ds, int(index) % n, int(index) % n + 1, shape)[0]
+        return None
 
     def close(self) -> None:
         self._file.close()
