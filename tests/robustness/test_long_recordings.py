@@ -8,13 +8,13 @@ import pytest
 from vocalgrid.datasets import SequenceWriter
 from vocalgrid.datasets.labels import read_labels
 from vocalgrid.datasets.video import FrameSource, open_video
-from vocalgrid.toolkit.detection import detect_dots
+from vocalgrid.toolkit.detection import detect_dots_video
 from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.geometry import hle_rig
 from vocalgrid.toolkit.labelling import label_frame
 from vocalgrid.toolkit.segmentation import segment_glottis
 from vocalgrid.toolkit.tracking import RayTable, label_video, label_video_stream, track_labels
-from vocalgrid.toolkit.tracking.pipeline import _outside_glottis
+from vocalgrid.toolkit.tracking.pipeline import DEFAULT_KEYFRAME_EVERY, _outside_glottis
 from vocalgrid.workflows.label import label_file
 
 N_FRAMES = 70
@@ -38,7 +38,8 @@ def reference(frames, rig):
     picks = np.unique(np.linspace(0, len(frames) - 1, min(len(frames), 5)).astype(int))
     spacing = float(np.median([estimate_dot_spacing_px(frames[i], rig=rig) for i in picks]))
     segmentation = segment_glottis(frames, spacing_px=spacing)
-    dots = [_outside_glottis(detect_dots(f, spacing_px=spacing), segmentation.masks[i]) for i, f in enumerate(frames)]
+    found = detect_dots_video(frames, spacing_px=spacing, keyframe_every=DEFAULT_KEYFRAME_EVERY)
+    dots = [_outside_glottis(d, segmentation.masks[i]) for i, d in enumerate(found)]
     first = segmentation.closed_frame
     beams = np.asarray(label_frame(dots[first].uv_px, rig, frame=frames[first]).beam_index, np.int64)
     tracks = track_labels(dots, rig, start_frame=first, beam_index=beams, table=RayTable(rig.camera))

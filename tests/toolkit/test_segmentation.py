@@ -82,3 +82,43 @@ def test_laser_statistics_in_chunks_equal_the_whole_video(video):
             masks, area, midline = laser_glottis_masks(video.frames[3:11], roi, threshold, executor=pool)
             assert np.array_equal(masks, whole.masks[3:11]) and np.array_equal(area, whole.area_px[3:11])
             assert np.array_equal(midline, whole.midline_px[3:11], equal_nan=True)
+
+
+def test_masks_filtered_in_the_roi_box_equal_the_whole_frame_masks():
+    from vocalgrid.toolkit.segmentation.glottis import laser_glottis_mask, roi_box
+
+    rng = np.random.default_rng(5)
+    rows, cols = np.mgrid[0:60, 0:50]
+    for trial in range(6):
+        frame = rng.integers(0, 255, (60, 50)).astype(np.uint8)
+        frame[rng.random((60, 50)) < 0.3] = 5  # dark specks and blobs, some at the box's edge
+        centre = rng.uniform(0, [50, 60])
+        roi = ((cols - centre[0]) / rng.uniform(3, 25)) ** 2 + ((rows - centre[1]) / rng.uniform(3, 30)) ** 2 <= 1
+        if trial == 5:
+            roi[:] = False
+        box = roi_box(roi)
+        for threshold in (20.0, 120.0):
+            whole = laser_glottis_mask(frame, roi, threshold)
+            assert np.array_equal(laser_glottis_mask(frame, roi, threshold, box=box), whole)
+            assert np.array_equal(glottal_midline(whole, box=box), glottal_midline(whole), equal_nan=True)
+
+
+def test_long_videos_take_their_statistics_from_runs_spread_over_them():
+    from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics
+    from vocalgrid.toolkit.tracking.pipeline import _STATISTICS_FRAMES, _STATISTICS_RUNS, _statistics_spans
+
+    assert _statistics_spans(300, 128) == [(0, 128), (128, 256), (256, 300)]
+    spans = _statistics_spans(16_000, 48)
+    assert sum(b - a for a, b in spans) == _STATISTICS_FRAMES and all(b - a <= 48 for a, b in spans)
+    starts = [a for k, (a, b) in enumerate(spans) if k == 0 or a != spans[k - 1][1]]
+    assert len(starts) == _STATISTICS_RUNS and starts[0] == 0 and spans[-1][1] == 16_000
+    assert all(end <= start for (_, end), (start, _) in zip(spans[:-1], spans[1:]))  # in order, never overlapping
+    # the frame-to-frame change is counted within runs only
+    frames = np.zeros((6, 20, 20), np.uint8)
+    frames[3:] = 200
+    statistics = LaserGlottisStatistics((20, 20), 5.0)
+    statistics.update(frames[:3])
+    statistics.update(frames[3:], follows=False)
+    assert statistics.n_frames == 6 and np.all(statistics.variation == 0)
+    statistics.update(frames[:1])  # follows the last frame: one more change, of 200
+    assert np.allclose(statistics.variation, 200 / 5)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 from dataclasses import dataclass
 
 import cv2
@@ -29,7 +30,7 @@ import numpy as np
 
 from .spacing import estimate_dot_spacing_px
 
-__all__ = ["Dots", "detect_dots", "detect_dots_video", "estimate_dot_spacing_px", "dot_snr_map"]
+__all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "with_dots_gone_since", "estimate_dot_spacing_px", "dot_snr_map"]
 
 logger = logging.getLogger(__name__)
 
@@ -104,6 +105,16 @@ def _as_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str) -> np.n
     if array.shape != shape:
         raise ValueError(f"{name} must have the frame's shape {shape}, got {array.shape}")
     return array.astype(bool)
+
+
+#: :func:`detect_dots`' defaults of the options :func:`_detect` takes.
+_DETECT_DEFAULTS: dict[str, Any] = {
+    "dot_sigma_px": None, "min_snr": 4.0, "adaptive_threshold": True, "max_ring_ratio": 0.5, "max_elongation": 2.0,
+    "centroid_iterations": 3, "max_brightness_ratio": 6.0,
+}
+
+#: What :func:`_detect` returns for a frame without dots.
+_NOTHING: tuple[Dots, np.ndarray, float] = (Dots.empty(), np.zeros(0), 0.0)
 
 
 def _clip_index(index: np.ndarray, size: int) -> np.ndarray:
@@ -182,6 +193,20 @@ def detect_dots(
     >>> np.round(dots.uv_px, 2)
     array([[20.3, 30.6]])
     """
+    return _detect(
+        frame, roi_mask=roi_mask, exclude_mask=exclude_mask, spacing_px=spacing_px, dot_sigma_px=dot_sigma_px, min_snr=min_snr,
+        adaptive_threshold=adaptive_threshold, max_ring_ratio=max_ring_ratio, max_elongation=max_elongation,
+        centroid_iterations=centroid_iterations, max_brightness_ratio=max_brightness_ratio,
+    )[0]
+
+
+def _detect(
+    frame: np.ndarray, *, roi_mask: np.ndarray | None, exclude_mask: np.ndarray | None, spacing_px: float | None,
+    dot_sigma_px: float | None, min_snr: float, adaptive_threshold: bool, max_ring_ratio: float, max_elongation: float,
+    centroid_iterations: int, max_brightness_ratio: float,
+) -> tuple[Dots, np.ndarray, float]:
+    """:func:`detect_dots`, also returning each dot's local noise level and the frame's strength floor (what
+    :func:`follow_dots` needs to go on judging the dots in the frames after)."""
     image = _as_frame(frame)
     roi = _as_mask(roi_mask, image.shape, "roi_mask")
     exclude = _as_mask(exclude_mask, image.shape, "exclude_mask")
@@ -189,7 +214,7 @@ def detect_dots(
         spacing_px = estimate_dot_spacing_px(image, roi_mask=roi)
         if not math.isfinite(spacing_px):
             logger.info("no periodic dot pattern found in the frame; no dots")
-            return Dots.empty()
+            return _NOTHING
     spacing_px = float(spacing_px)
     if not (math.isfinite(spacing_px) and spacing_px >= 3.0):
         raise ValueError(f"spacing_px must be a finite number >= 3 px, got {spacing_px!r}")
@@ -233,17 +258,18 @@ def detect_dots(
         cv2.bitwise_and(candidates, cv2.compare(exclude.view(np.uint8), 0, cv2.CMP_EQ), dst=candidates)
     found = cv2.findNonZero(candidates)
     if found is None:
-        return Dots.empty()
+        return _NOTHING
     cols, rows = found[:, 0, 0].astype(np.intp), found[:, 0, 1].astype(np.intp)
     local_noise = np.maximum(local_pixel[rows, cols] * math.sqrt(math.pi / 2.0) * gain, 0.5 * noise)
     strength = response[rows, cols]
     strong_enough = strength > min_snr * local_noise
     rows, cols, strength, local_noise = rows[strong_enough], cols[strong_enough], strength[strong_enough], local_noise[strong_enough]
     if rows.size == 0:
-        return Dots.empty()
+        return _NOTHING
     # plateaus (saturated dots) give several equal maxima: keep one per plateau, the first in scan order
     keep = _suppress_close(rows, cols, strength, radius=0.5 * window)
     rows, cols, strength, local_noise = rows[keep], cols[keep], strength[keep], local_noise[keep]
+    floor = 0.0  # the least strength a dot of this frame needs (Otsu's split, when it applies)
     if adaptive_threshold and rows.size >= 8:
         threshold = _otsu(np.log(strength))
         if threshold is not None:
@@ -253,6 +279,7 @@ def detect_dots(
                 ratio = np.median(strength[strong]) / np.median(strength[~strong])
                 if ratio > 2.0:
                     rows, cols, strength, local_noise = rows[strong], cols[strong], strength[strong], local_noise[strong]
+                    floor = float(math.exp(threshold))
 
     # iterated centroid on the background-subtracted, lightly smoothed frame
     radius = max(1, int(round(0.3 * spacing_px)))
@@ -330,7 +357,7 @@ def detect_dots(
     peak = smooth[rows, cols][shape_ok].astype(np.float64)
     score = (strength / local_noise)[shape_ok].astype(np.float64)
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
-    return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside])
+    return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside]), local_noise[shape_ok][inside].astype(np.float64), floor
 
 
 def _gaussian_centroid(
@@ -386,6 +413,175 @@ def _gaussian_centroid(
         moved = ok & (np.hypot(new_u - cols, new_v - rows) <= radius)
         u, v = np.where(moved, new_u, u), np.where(moved, new_v, v)
     return u, v
+
+
+@dataclass(frozen=True)
+class FollowedDots:
+    """The dots of a video frame, with what :func:`follow_dots` needs to find them again in the next frame.
+
+    Every dot of the last key frame stays an entry: ``uv_px`` (N, 2) where it was last seen, ``noise`` (N,)
+    the local noise level where it was found, ``seen`` (N,) whether it is visible in this frame, ``peak`` and
+    ``score`` (N,) as in :class:`Dots` (from the frame it was last seen in); ``floor``: the least band-passed
+    response a dot of this video needs (the key frame's split between dots and texture, 0 when none). A dot
+    that vanished (into the opening glottis, behind a fold) is looked for again where it was last seen.
+    """
+
+    uv_px: np.ndarray
+    noise: np.ndarray
+    seen: np.ndarray
+    peak: np.ndarray
+    score: np.ndarray
+    floor: float
+
+    @property
+    def dots(self) -> Dots:
+        """The dots seen in this frame."""
+        return Dots(uv_px=self.uv_px[self.seen], peak=self.peak[self.seen], score=self.score[self.seen])
+
+
+#: Over-relaxation of the follower's centroid steps: a Gaussian-weighted centroid of a Gaussian dot moves a
+#: fraction σ_w² / (σ_w² + σ_dot²) ≈ 1/3 of the way to the centre per step; doubling each step converges in
+#: two (to the fixed point of plain steps).
+_FOLLOW_RELAX = 2.0
+
+
+def _window_centroid(window: np.ndarray, cols: np.ndarray, rows: np.ndarray, u: np.ndarray, v: np.ndarray, offsets: np.ndarray, *,
+                     sigma_px: float, radius: int, iterations: int, relax: float) -> tuple[np.ndarray, np.ndarray]:
+    """The Gaussian-weighted centroid of :func:`_gaussian_centroid` in fixed windows (n, k, k) centred on
+    pixels ``(cols, rows)``, started at ``(u, v)``; a centre may not move more than ``radius`` from its
+    window's centre."""
+    two_sigma_sq = 2.0 * sigma_px**2
+    column_u = cols[:, None] + offsets  # (n, k) pixel columns / rows of each window
+    row_v = rows[:, None] + offsets
+    for _ in range(iterations):
+        weight_u = np.exp(-((column_u - u[:, None]) ** 2) / two_sigma_sq)
+        weight_v = np.exp(-((row_v - v[:, None]) ** 2) / two_sigma_sq)
+        along_u = np.einsum("nj,njk->nk", weight_v, window) * weight_u
+        along_v = np.einsum("njk,nk->nj", window, weight_u) * weight_v
+        total = along_u.sum(axis=1)
+        ok = total > 0
+        safe = np.where(ok, total, 1.0)
+        new_u = u + relax * (np.einsum("nk,nk->n", along_u, column_u) / safe - u)
+        new_v = v + relax * (np.einsum("nj,nj->n", along_v, row_v) / safe - v)
+        moved = ok & ((new_u - cols) ** 2 + (new_v - rows) ** 2 <= radius**2)
+        u, v = np.where(moved, new_u, u), np.where(moved, new_v, v)
+    return u, v
+
+
+def detect_dots_to_follow(frame: np.ndarray, *, spacing_px: float, earlier: FollowedDots | None = None, **options: Any) -> FollowedDots:
+    """A full :func:`detect_dots` of a key frame, in the form :func:`follow_dots` continues from.
+
+    ``earlier``: the key frame before (its :func:`detect_dots_to_follow`); its dots that this frame does not
+    show (more than half a spacing from every dot found here: gone into the open glottis, say) are kept as
+    unseen entries, looked for where they were, so a dot that comes back between two key frames is found.
+    ``options`` are :func:`detect_dots`' (not the masks).
+    """
+    dots, noise, floor = _detect(frame, roi_mask=None, exclude_mask=None, spacing_px=spacing_px, **{**_DETECT_DEFAULTS, **options})
+    key = FollowedDots(uv_px=dots.uv_px, noise=noise, seen=np.ones(len(dots), bool), peak=dots.peak, score=dots.score, floor=floor)
+    return key if earlier is None else with_dots_gone_since(key, earlier, spacing_px=spacing_px)
+
+
+def with_dots_gone_since(key: FollowedDots, earlier: FollowedDots, *, spacing_px: float) -> FollowedDots:
+    """``key`` (a key frame's :func:`detect_dots_to_follow`) with the dots seen in ``earlier`` (the key frame
+    before) that ``key`` does not show — more than half a spacing from each of its dots — added as unseen
+    entries, for :func:`follow_dots` to look for where they were."""
+    old = earlier.uv_px[earlier.seen]
+    if not len(old):
+        return key
+    if len(key.uv_px):
+        from scipy.spatial import cKDTree
+
+        distance, _ = cKDTree(key.uv_px).query(old, distance_upper_bound=0.5 * float(spacing_px))
+        gone = ~np.isfinite(distance)
+    else:
+        gone = np.ones(len(old), bool)
+    if not gone.any():
+        return key
+    pick = np.flatnonzero(earlier.seen)[gone]
+    return FollowedDots(
+        uv_px=np.concatenate([key.uv_px, earlier.uv_px[pick]]), noise=np.concatenate([key.noise, earlier.noise[pick]]),
+        seen=np.concatenate([key.seen, np.zeros(pick.size, bool)]), peak=np.concatenate([key.peak, earlier.peak[pick]]),
+        score=np.concatenate([key.score, earlier.score[pick]]), floor=key.floor,
+    )
+
+
+def follow_dots(frame: np.ndarray, previous: FollowedDots, *, spacing_px: float, dot_sigma_px: float | None = None,
+                min_snr: float = 4.0, iterations: int = 2) -> FollowedDots:
+    """The dots of ``previous`` found again in the next ``frame`` of a video, by a local search.
+
+    At 4000 frames/s a dot moves well under a pixel from one frame to the next, so each one is re-centred
+    where it was last seen: the same Gaussian-weighted centroid as :func:`detect_dots` (on the frame minus
+    its smooth background, above the window's median), started from there and kept within a third of a
+    spacing of it. A dot is seen while its band-passed response stays above ``min_snr`` times its noise
+    level and above the video's strength floor; one that is not keeps its last place and is looked for there
+    in the next frames (a dot that went into the opening glottis comes back where it left); of two dots that
+    run into each other the weaker is dropped. New dots are not searched for: a full detection of a later key
+    frame finds them. About a sixth of the work of a full detection.
+    """
+    image = _as_frame(frame)
+    spacing_px = float(spacing_px)
+    sigma = 0.15 * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
+    if not len(previous.uv_px):
+        return previous
+    height, width = image.shape
+    background = _coarse_background(image, 0.5 * spacing_px)
+    radius = max(1, int(round(0.3 * spacing_px)))
+    last_u, last_v = previous.uv_px[:, 0], previous.uv_px[:, 1]
+    cols = _clip_index(np.round(last_u).astype(int), width)
+    rows = _clip_index(np.round(last_v).astype(int), height)
+    # one window per dot around where it was, minus the background, above its median (as the key frame's
+    # centroid); the dot moves well under a pixel per frame, so the window is not moved with it
+    offsets = np.arange(-radius, radius + 1)
+    where = _clip_index(rows[:, None] + offsets, height)[:, :, None] * width + _clip_index(cols[:, None] + offsets, width)[:, None, :]
+    raw = image.ravel()[where]
+    window = raw - background.ravel()[where]
+    flat_window = window.reshape(len(window), -1)
+    middle = flat_window.shape[1] // 2
+    window = np.maximum(window - np.partition(flat_window, middle, axis=1)[:, middle, None, None], 0.0)
+    u, v = _window_centroid(window, cols, rows, last_u, last_v, offsets, sigma_px=0.7 * sigma, radius=radius,
+                            iterations=iterations, relax=_FOLLOW_RELAX)
+    # the band-passed response at the dot: the frame smoothed at the dot scale (a separable Gaussian over the
+    # window) minus the background
+    weight = np.exp(-(offsets.astype(float) ** 2) / (2.0 * sigma**2))
+    weight /= weight.sum()
+    smooth = (raw @ weight) @ weight
+    strength = smooth - background.ravel()[rows * width + cols]
+    inside = (u >= -0.5) & (u <= width - 0.5) & (v >= -0.5) & (v <= height - 0.5)
+    seen = (strength > min_snr * previous.noise) & (strength >= previous.floor) & inside
+    keep = np.ones(len(u), bool)
+    found = np.flatnonzero(seen)
+    # a dot that ran into a stronger one would be the same dot twice from now on: dropped (two entries on
+    # one dot converge to the same centre, so the test is needed only when two share a pixel)
+    pixel = _clip_index(np.round(v[found]).astype(int), height) * width + _clip_index(np.round(u[found]).astype(int), width)
+    if found.size > 1 and np.unique(pixel).size < found.size:
+        keep[found] = False
+        keep[found[_suppress_close(pixel // width, pixel % width, strength[found], radius=0.5 * _odd(0.66 * spacing_px))]] = True
+    uv = np.where(seen[:, None], np.stack([u, v], axis=-1), previous.uv_px)
+    peak = np.where(seen, smooth, previous.peak)
+    score = np.where(seen, strength / previous.noise, previous.score)
+    return FollowedDots(uv_px=uv[keep], noise=previous.noise[keep], seen=seen[keep], peak=peak[keep], score=score[keep], floor=previous.floor)
+
+
+def _coarse_background(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``image`` blurred by a Gaussian of ``sigma_px``, computed at a quarter of the resolution (an area
+    reduction, a blur with the reduction's own spread taken off, a bilinear enlargement): the detector's
+    smooth background for a tenth of the work. Within a few hundredths of a grey level of the full-resolution
+    blur for the detector's background scale (half a dot spacing, ≥ 3 px)."""
+    height, width = image.shape
+    factor = 4 if sigma_px >= 3.0 and min(height, width) >= 32 else 1
+    if factor == 1:
+        return cv2.GaussianBlur(image, (0, 0), sigma_px)
+    small_w, small_h = -(-width // factor), -(-height // factor)
+    padded = image
+    if (small_h * factor, small_w * factor) != (height, width):
+        padded = cv2.copyMakeBorder(image, 0, small_h * factor - height, 0, small_w * factor - width, cv2.BORDER_REPLICATE)
+    small = cv2.resize(padded, (small_w, small_h), interpolation=cv2.INTER_AREA)
+    # the area reduction is a box of `factor` pixels: variance factor²/12 of the wanted σ² is already there
+    residual = math.sqrt(max(sigma_px**2 - factor**2 / 12.0, 0.25)) / factor
+    small = cv2.GaussianBlur(small, (0, 0), residual)
+    # bilinear enlargement with half-pixel centres: reduced pixel k sits at full-resolution k·f + (f − 1)/2,
+    # the centre of the f pixels it averages
+    return cv2.resize(small, (small_w * factor, small_h * factor), interpolation=cv2.INTER_LINEAR)[:height, :width]
 
 
 def _saturation_level(dtype: np.dtype) -> float | None:
@@ -458,9 +654,11 @@ def detect_dots_video(
     exclude_masks: np.ndarray | None = None,
     spacing_px: float | None = None,
     progress: Callable[[int, int], None] | None = None,
+    keyframe_every: int = 1,
     **options: object,
 ) -> list[Dots]:
-    """:func:`detect_dots` on every frame of a video.
+    """:func:`detect_dots` on every frame of a video, or on every ``keyframe_every``-th with the dots followed
+    between (:func:`follow_dots`).
 
     Parameters
     ----------
@@ -475,8 +673,12 @@ def detect_dots_video(
         use the same scale.
     progress : callable, optional
         Called as ``progress(done, total)`` after each frame.
+    keyframe_every : int
+        1: a full detection of every frame. K > 1: of frames 0, K, 2K, …, the frames between following the
+        dots (as the labelling pipeline does; ``roi_mask`` and ``exclude_masks`` then select among the
+        followed dots, by their centres, instead of among the maxima).
     **options
-        Passed to :func:`detect_dots`.
+        Passed to :func:`detect_dots` (and, for ``dot_sigma_px`` / ``min_snr``, to :func:`follow_dots`).
 
     Returns
     -------
@@ -494,14 +696,38 @@ def detect_dots_video(
             logger.info("no periodic dot pattern found in the video; no dots")
             return [Dots.empty() for _ in range(n_frames)]
         spacing_px = float(np.median(finite))
+    if keyframe_every < 1:
+        raise ValueError(f"keyframe_every must be at least 1, got {keyframe_every}")
     result = []
+    followed: FollowedDots | None = None
+    key: FollowedDots | None = None
+    follow_options = {name: options[name] for name in ("dot_sigma_px", "min_snr") if name in options}
     for f in range(n_frames):
-        result.append(
-            detect_dots(
-                frames[f], roi_mask=roi_mask, exclude_mask=None if exclude_masks is None else exclude_masks[f],
-                spacing_px=spacing_px, **options,  # type: ignore[arg-type]
-            )
-        )
+        exclude = None if exclude_masks is None else exclude_masks[f]
+        if keyframe_every == 1:
+            dots = detect_dots(frames[f], roi_mask=roi_mask, exclude_mask=exclude, spacing_px=spacing_px, **options)  # type: ignore[arg-type]
+        else:
+            if f % keyframe_every == 0 or followed is None:
+                followed = key = detect_dots_to_follow(frames[f], spacing_px=spacing_px, earlier=key, **options)
+            else:
+                followed = follow_dots(frames[f], followed, spacing_px=spacing_px, **follow_options)  # type: ignore[arg-type]
+            dots = _inside_masks(followed.dots, roi_mask, exclude)
+        result.append(dots)
         if progress is not None:
             progress(f + 1, n_frames)
     return result
+
+
+def _inside_masks(dots: Dots, roi_mask: np.ndarray | None, exclude_mask: np.ndarray | None) -> Dots:
+    """The dots whose rounded centre lies inside ``roi_mask`` and outside ``exclude_mask`` (either optional)."""
+    if not len(dots) or (roi_mask is None and exclude_mask is None):
+        return dots
+    keep = np.ones(len(dots), bool)
+    for mask, wanted in ((roi_mask, True), (exclude_mask, False)):
+        if mask is not None:
+            mask = np.asarray(mask, bool)
+            height, width = mask.shape
+            iu = _clip_index(np.round(dots.uv_px[:, 0]).astype(int), width)
+            iv = _clip_index(np.round(dots.uv_px[:, 1]).astype(int), height)
+            keep &= mask[iv, iu] == wanted
+    return dots.subset(keep)

@@ -215,13 +215,17 @@ class LaserGlottisStatistics:
         self._variation = np.zeros(frame_shape, np.float32)
         self._darkest: np.ndarray | None = None
         self._previous: np.ndarray | None = None
+        self._differences = 0
         self.n_frames = 0
         self.any_contrast = False
 
-    def update(self, chunk: np.ndarray, *, executor: Executor | None = None) -> None:
+    def update(self, chunk: np.ndarray, *, executor: Executor | None = None, follows: bool = True) -> None:
         """Add the frames ``chunk`` (n, H, W) (the next ones of the video); ``executor`` runs the per-frame
-        filters in parallel (OpenCV releases the GIL)."""
+        filters in parallel (OpenCV releases the GIL). ``follows=False``: the chunk does not follow the last
+        one in the video (a sample of runs of frames), so no frame-to-frame change is counted across."""
         chunk = _as_video(chunk)
+        if not follows:
+            self._previous = None
         kernel = self._kernel
 
         def work(f: int) -> tuple[np.ndarray, np.ndarray]:
@@ -232,6 +236,7 @@ class LaserGlottisStatistics:
             opened = opened.astype(np.float32)
             if self._previous is not None:
                 self._variation += np.abs(opened - self._previous)
+                self._differences += 1
             self._previous = opened
             if self._darkest is None:
                 self._darkest = filtered.copy()
@@ -243,7 +248,7 @@ class LaserGlottisStatistics:
     @property
     def variation(self) -> np.ndarray:
         """Mean absolute frame-to-frame change of the opened frames (H, W)."""
-        return self._variation / (self.n_frames - 1) if self.n_frames > 1 else self._variation.copy()
+        return self._variation / self._differences if self._differences else self._variation.copy()
 
     def finish(self, *, roi_mask: np.ndarray | None = None, threshold: float | None = None) -> tuple[np.ndarray, float]:
         """Region of interest (H, W) bool and the dark threshold (``roi_mask`` / ``threshold`` override)."""
@@ -271,9 +276,26 @@ class LaserGlottisStatistics:
         return roi, float(threshold)
 
 
-def laser_glottis_mask(frame: np.ndarray, roi: np.ndarray, threshold: float, *, min_area_px: int = 4) -> np.ndarray:
+def roi_box(roi: np.ndarray) -> tuple[slice, slice]:
+    """The rows and columns :func:`laser_glottis_mask` needs to look at for this region of interest: its
+    bounding box widened by the median filter's one pixel (the whole frame for an empty region)."""
+    rows, cols = np.flatnonzero(roi.any(axis=1)), np.flatnonzero(roi.any(axis=0))
+    if not rows.size:
+        return slice(0, roi.shape[0]), slice(0, roi.shape[1])
+    return slice(max(rows[0] - 1, 0), rows[-1] + 2), slice(max(cols[0] - 1, 0), cols[-1] + 2)
+
+
+def laser_glottis_mask(frame: np.ndarray, roi: np.ndarray, threshold: float, *, min_area_px: int = 4,
+                       box: tuple[slice, slice] | None = None) -> np.ndarray:
     """Pass 2 of the laser method for one frame: ROI pixels of the 3 × 3 median-filtered frame darker than
-    ``threshold``, without connected components smaller than ``min_area_px`` (H, W) bool."""
+    ``threshold``, without connected components smaller than ``min_area_px`` (H, W) bool.
+
+    ``box``: :func:`roi_box` of ``roi``, to filter only that part of the frame (the same mask, for a
+    fraction of the work when the region is small)."""
+    if box is not None:
+        mask = np.zeros(np.shape(frame), bool)
+        mask[box] = laser_glottis_mask(np.asarray(frame)[box], roi[box], threshold, min_area_px=min_area_px)
+        return mask
     mask = (cv2.medianBlur(_working(frame), 3) < threshold) & roi
     if min_area_px > 1 and mask.any():
         count, components, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
@@ -291,12 +313,14 @@ def laser_glottis_masks(
     midline (n, 2, 2); frames are independent, so chunks may come in any order."""
     chunk = _as_video(chunk)
 
+    box = roi_box(roi)
+
     def work(f: int) -> np.ndarray:
-        return laser_glottis_mask(chunk[f], roi, threshold, min_area_px=min_area_px)
+        return laser_glottis_mask(chunk[f], roi, threshold, min_area_px=min_area_px, box=box)
 
     masks = np.stack(_map(executor, work, len(chunk)))
     area = masks.sum(axis=(1, 2)).astype(np.float64)
-    midline = np.stack([glottal_midline(m) for m in masks])
+    midline = np.stack([glottal_midline(m, box=box) for m in masks])
     return masks, area, midline
 
 
@@ -371,7 +395,7 @@ def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0, tissue_lev
     return threshold
 
 
-def glottal_midline(mask: np.ndarray, *, min_pixels: int = 2) -> np.ndarray:
+def glottal_midline(mask: np.ndarray, *, min_pixels: int = 2, box: tuple[slice, slice] | None = None) -> np.ndarray:
     """Least-squares midline ``x = m·y + c`` of a glottis mask, between its smallest and largest row.
 
     Parameters
@@ -380,6 +404,9 @@ def glottal_midline(mask: np.ndarray, *, min_pixels: int = 2) -> np.ndarray:
         Glottis pixels of one frame.
     min_pixels : int
         Fewer glottis pixels than this (or a single row) give no midline.
+    box : (slice, slice), optional
+        Rows and columns outside which the mask is known to be empty (e.g. :func:`roi_box`): only they are
+        searched (the same result).
 
     Returns
     -------
@@ -389,7 +416,11 @@ def glottal_midline(mask: np.ndarray, *, min_pixels: int = 2) -> np.ndarray:
     mask = np.asarray(mask, dtype=bool)
     if mask.ndim != 2:
         raise ValueError(f"mask must be a 2-D (H, W) array, got shape {mask.shape}")
-    rows, cols = np.nonzero(mask)
+    if box is not None:
+        rows, cols = np.nonzero(mask[box])
+        rows, cols = rows + (box[0].start or 0), cols + (box[1].start or 0)
+    else:
+        rows, cols = np.nonzero(mask)
     if rows.size < max(min_pixels, 2) or rows.min() == rows.max():
         return np.full((2, 2), np.nan)
     y = rows.astype(float)

@@ -23,10 +23,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from vocalgrid.toolkit.detection import Dots, detect_dots, estimate_dot_spacing_px
+from vocalgrid.toolkit.detection import Dots, FollowedDots, detect_dots_to_follow, estimate_dot_spacing_px, follow_dots, with_dots_gone_since
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
-from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, glottal_midline, laser_glottis_mask
+from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, glottal_midline, laser_glottis_mask, roi_box
 
 from .rays import RayTable
 from .tracker import Tracks, track_labels_streamed
@@ -34,6 +34,16 @@ from .tracker import Tracks, track_labels_streamed
 __all__ = ["LabelledVideo", "label_video", "label_video_stream", "LabelSink", "StreamedLabels", "default_workers"]
 
 logger = logging.getLogger(__name__)
+
+#: Frames from one full dot detection to the next in a video (the ones between follow the dots): at 4000
+#: frames/s, 4 ms.
+DEFAULT_KEYFRAME_EVERY = 16
+
+#: Pass 1 (the glottis statistics) reads every frame of a video of up to this many, else this many in
+#: ``_STATISTICS_RUNS`` runs of consecutive frames (64 frames = 16 ms at 4000 frames/s: one or more
+#: glottal cycles).
+_STATISTICS_FRAMES = 512
+_STATISTICS_RUNS = 8
 
 #: A labelled frame whose labeller accepts fewer than this share of its dots does not fit the rig.
 _MIN_LABELLED_SHARE = 0.2
@@ -183,6 +193,20 @@ class _DotStore:
         return (uvs[0], frames[0]) if len(uvs) == 1 else (np.concatenate(uvs), np.concatenate(frames))
 
 
+def _statistics_spans(n_frames: int, chunk_frames: int) -> list[tuple[int, int]]:
+    """The frames pass 1 reads, as spans of at most ``chunk_frames``: every frame of a video of up to
+    ``_STATISTICS_FRAMES``, else ``_STATISTICS_RUNS`` runs of consecutive frames spread evenly over it (the
+    region of interest and the dark threshold are video-wide statistics; a sample of whole glottal cycles
+    from all parts of the recording estimates them, for a fixed cost)."""
+    if n_frames <= _STATISTICS_FRAMES:
+        runs = [(0, n_frames)]
+    else:
+        length = _STATISTICS_FRAMES // _STATISTICS_RUNS
+        starts = np.linspace(0, n_frames - length, _STATISTICS_RUNS).round().astype(int)
+        runs = [(int(a), int(a) + length) for a in starts]
+    return [(c, min(c + chunk_frames, b)) for a, b in runs for c in range(a, b, chunk_frames)]
+
+
 def _chunk(frames: Any, a: int, b: int, rig: Rig) -> np.ndarray:
     chunk = np.asarray(frames[a:b])
     if chunk.ndim != 3 or chunk.shape[1:] != rig.camera.image_shape:
@@ -207,6 +231,7 @@ def label_video_stream(
     workers: int | None = None,
     keep_dots: bool = False,
     min_confidence: float = 0.5,
+    keyframe_every: int = DEFAULT_KEYFRAME_EVERY,
 ) -> StreamedLabels:
     """Label every laser dot of a video of any length, handing masks and tracks to ``sink`` as they come.
 
@@ -228,6 +253,10 @@ def label_video_stream(
     min_confidence : float
         Least confidence (0–1) of the ``ours`` labeller's global grid offset; below it the video is refused as
         ambiguous (0: always take the best offset).
+    keyframe_every : int
+        A full dot detection every this many frames (frames 0, K, 2K, …); the frames between follow the dots
+        from there (:func:`vocalgrid.toolkit.detection.follow_dots`, a sixth of the work). 1 = a full
+        detection of every frame. The results do not depend on ``chunk_frames`` or ``workers``.
 
     Other parameters and the errors are those of :func:`label_video`; the results equal its results.
     """
@@ -244,6 +273,8 @@ def label_video_stream(
         )
     if chunk_frames < 1:
         raise ValueError(f"chunk_frames must be at least 1, got {chunk_frames}")
+    if keyframe_every < 1:
+        raise ValueError(f"keyframe_every must be at least 1, got {keyframe_every}")
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
@@ -260,7 +291,7 @@ def label_video_stream(
         seconds["reading"] += time.perf_counter() - start
         return chunk
 
-    def chunks(reader: Executor) -> Any:
+    def chunks(reader: Executor, spans: list[tuple[int, int]] = spans) -> Any:
         """``(a, b, chunk)`` of every span, the next chunk read on ``reader`` while the caller works on this
         one (one read in flight at a time, so a sequential reader stays sequential)."""
         pending = reader.submit(read, *spans[0])
@@ -301,11 +332,14 @@ def label_video_stream(
         start = time.perf_counter()
         statistics = LaserGlottisStatistics(rig.camera.image_shape, spacing_px)
         seg_progress = report("segmentation")
-        for a, b, chunk in chunks(reader):
-            statistics.update(chunk, executor=executor)
+        sampled = _statistics_spans(n_frames, chunk_frames)
+        last = 0
+        for a, b, chunk in chunks(reader, sampled):
+            statistics.update(chunk, executor=executor, follows=a == last)
+            last = b
             if seg_progress is not None:
-                seg_progress(b, n_frames)
-        if not statistics.any_contrast:
+                seg_progress(sum(min(b, d) - c for c, d in sampled if c < b), sum(d - c for c, d in sampled))
+        if not statistics.any_contrast and (n_frames <= _STATISTICS_FRAMES or uniform_throughout()):
             raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
         roi, threshold = statistics.finish()
         mode, single = "laser", None
@@ -315,6 +349,7 @@ def label_video_stream(
 
             single = segment_glottis(read(0, 1), spacing_px=spacing_px)
             roi, threshold, mode = single.roi_mask, single.threshold, single.mode
+        box = roi_box(roi) if single is None else None  # where the masks can be non-empty
         seconds["segmentation"] = time.perf_counter() - start
         # pass 2: glottis masks and dots of every frame
         start = time.perf_counter()
@@ -326,14 +361,37 @@ def label_video_stream(
         closed = {"area": math.inf, "frame": None, "index": -1}
         richest = {"count": -1, "frame": None, "index": -1}
         detect_progress = report("detection")
+        carried: FollowedDots | None = None  # the followed dots at the end of the last chunk
+        last_key: FollowedDots | None = None  # the last key frame's detection so far
         for a, b, chunk in chunks(reader):
+            # key frames (a full detection each, in parallel), then the runs of frames from one key frame to
+            # the next (the first may continue the last chunk's run): sequential within a run, the runs in
+            # parallel
+            keys = list(range(a + (-a) % keyframe_every, b, keyframe_every))
 
-            def work(f: int, chunk: np.ndarray = chunk) -> tuple[np.ndarray, Dots, np.ndarray]:
-                mask = single.masks[0] if single is not None else laser_glottis_mask(chunk[f], roi, threshold)
-                found = _outside_glottis(detect_dots(chunk[f], spacing_px=spacing_px), mask)
-                return mask, found, glottal_midline(mask)
+            def detect(f: int, chunk: np.ndarray = chunk, a: int = a) -> FollowedDots:
+                return detect_dots_to_follow(chunk[f - a], spacing_px=spacing_px)
 
-            results = [work(f) for f in range(len(chunk))] if executor is None else list(executor.map(work, range(len(chunk))))
+            starts: dict[int, FollowedDots] = {}
+            for f, key in zip(keys, [detect(f) for f in keys] if executor is None else executor.map(detect, keys)):
+                starts[f] = key if last_key is None else with_dots_gone_since(key, last_key, spacing_px=spacing_px)
+                last_key = key
+            cuts = [a, *keys, b]
+            runs = [(c, d) for c, d in zip(cuts[:-1], cuts[1:]) if d > c]
+
+            def work(run: tuple[int, int], chunk: np.ndarray = chunk, a: int = a, carried: FollowedDots | None = carried,
+                     starts: dict[int, FollowedDots] = starts) -> list[Any]:
+                out, followed = [], carried
+                for f in range(*run):
+                    image = chunk[f - a]
+                    mask = single.masks[0] if single is not None else laser_glottis_mask(image, roi, threshold, box=box)
+                    followed = starts[f] if f in starts else follow_dots(image, followed, spacing_px=spacing_px)
+                    out.append((mask, _outside_glottis(followed.dots, mask), glottal_midline(mask, box=box), followed))
+                return out
+
+            per_run = [work(run) for run in runs] if executor is None else list(executor.map(work, runs))
+            results = [r for run_results in per_run for r in run_results]
+            carried = results[-1][3]
             masks = np.stack([r[0] for r in results])
             chunk_area = masks.sum(axis=(1, 2)).astype(np.float64)
             area[a:b] = chunk_area
