@@ -1,8 +1,9 @@
 """Whole-frame deflate chunks read and written beside h5py, with the (de)compression on a thread pool.
 
 h5py holds the GIL (and its own global lock) while HDF5's gzip filter inflates or deflates a chunk, so
-threads that read frames take turns instead of working side by side. CPython's ``zlib.decompress`` and
-``zlib.compress`` release the GIL; for a dataset whose layout we can decode ourselves, the raw chunks are
+threads that read frames take turns instead of working side by side. ISA-L's deflate (the ``isal``
+package; CPython's ``zlib`` without it) produces and reads the same zlib format, two to three times faster
+than zlib, and releases the GIL; for a dataset whose layout we can decode ourselves, the raw chunks are
 moved with ``read_direct_chunk`` / ``write_direct_chunk`` (short, under h5py's lock) and the (de)compression
 runs on a small module-wide pool.
 
@@ -27,7 +28,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["usable_cores", "chunk_pool", "frame_chunk_shape", "read_frame_chunks", "write_frame_chunks"]
+try:  # ISA-L's deflate: the zlib format, two to three times faster, and it releases the GIL too
+    from isal import isal_zlib as _codec
+
+    _MAX_LEVEL = 3  # ISA-L's levels are 0–3 (0 still compresses)
+except ImportError:  # pragma: no cover - isal is a dependency; the standard library's zlib serves without it
+    _codec = zlib  # type: ignore[assignment]
+    _MAX_LEVEL = 9
+
+__all__ = ["usable_cores", "chunk_pool", "frame_chunk_shape", "read_frame_chunks", "write_frame_chunks", "deflate_all"]
 
 _pool: ThreadPoolExecutor | None = None
 _pool_workers = 0
@@ -109,8 +118,8 @@ def read_frame_chunks(ds: Any, start: int, stop: int, shape: tuple[int, int]) ->
         failed = []
         for k, raw in items:
             try:
-                data = zlib.decompress(raw, bufsize=nbytes)
-            except zlib.error:
+                data = _codec.decompress(raw, bufsize=nbytes)
+            except (zlib.error, _codec.error):
                 failed.append(k)
                 continue
             if len(data) != nbytes:
@@ -160,7 +169,7 @@ def write_frame_chunks(ds: Any, start: int, n: int, frame: Callable[[int], np.nd
             data = np.ascontiguousarray(frame(k), dtype=np.uint8)
             if data.shape != (height, width):
                 raise ValueError(f"frame {start + k} must be ({height}, {width}), got {data.shape}")
-            chunks.append(zlib.compress(data, level))
+            chunks.append(_codec.compress(data, min(level, _MAX_LEVEL)))
         return chunks
 
     pool, workers = chunk_pool() if n > 1 else (None, 1)
@@ -179,3 +188,13 @@ def write_frame_chunks(ds: Any, start: int, n: int, frame: Callable[[int], np.nd
         for data in chunks:
             ds.id.write_direct_chunk((k, 0, 0), data, filter_mask=0)
             k += 1
+
+
+def deflate_all(buffers: list[np.ndarray], level: int) -> list[bytes]:
+    """Each array's bytes (C order) deflated at ``level`` in the zlib format (what HDF5's gzip filter stores),
+    on :func:`chunk_pool`, in order."""
+    level = min(level, _MAX_LEVEL)
+    pool, _ = chunk_pool() if len(buffers) > 1 else (None, 1)
+    if pool is None:
+        return [_codec.compress(np.ascontiguousarray(b), level) for b in buffers]
+    return list(pool.map(lambda b: _codec.compress(np.ascontiguousarray(b), level), buffers))

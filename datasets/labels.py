@@ -133,6 +133,76 @@ def write_labels(
     return path
 
 
+#: The per-beam track datasets: name, :class:`Tracks` field, per-beam shape, dtype, fill value.
+_TRACK_FIELDS = (
+    ("beam_uv_px", "uv_px", (2,), np.float64, np.nan), ("beam_xyz_mm", "xyz_mm", (3,), np.float64, np.nan),
+    ("beam_visible", "valid", (), np.bool_, False), ("beam_residual_px", "residual_px", (), np.float64, np.nan),
+    ("beam_gap_mm", "gap_mm", (), np.float64, np.nan),
+)
+
+
+class _TrackChunks:
+    """The track datasets' chunks (``block`` frames each) gathered in memory until every frame of a chunk has
+    arrived, then deflated together on the chunk pool and stored whole (``write_direct_chunk``): tracks come
+    in blocks that need not align with the chunks, forward and backward from the labelled frame, and
+    h5py's own partial writes deflate under its lock. A chunk written again after it was stored goes through
+    h5py; the chunks still incomplete at :meth:`finish` are stored with the fill values in the frames not
+    given (the same file either way)."""
+
+    def __init__(self, file: Any, n_frames: int, block: int, grid: tuple[int, int]) -> None:
+        self._file, self._n, self._block, self._grid = file, n_frames, block, grid
+        self._buffers: dict[int, dict[str, np.ndarray]] = {}
+        self._filled: dict[int, np.ndarray] = {}
+        self._stored: set[int] = set()
+        datasets = [file[name] for name, *_ in _TRACK_FIELDS]
+        # our own layout (made in LabelsWriter): the raw path applies only to exactly it
+        self._direct = all(ds.compression == "gzip" and not ds.shuffle and not ds.fletcher32 and ds.scaleoffset is None
+                           and ds.chunks == (block, *ds.shape[1:]) for ds in datasets)
+
+    def add(self, start: int, tracks: Tracks) -> None:
+        end = start + tracks.n_frames
+        if not self._direct or start < 0 or end > self._n:
+            self._write_with_h5py(start, end, tracks, 0)
+            return
+        for chunk in range(start // self._block, (end - 1) // self._block + 1):
+            a, b = max(start, chunk * self._block), min(end, (chunk + 1) * self._block)
+            if chunk in self._stored:  # already stored whole: h5py rewrites those frames in place
+                self._write_with_h5py(a, b, tracks, start)
+                continue
+            buffers = self._buffers.get(chunk)
+            if buffers is None:
+                buffers = {name: np.full((self._block, *self._grid, *tail), fill, dtype) for name, _, tail, dtype, fill in _TRACK_FIELDS}
+                self._buffers[chunk] = buffers
+                self._filled[chunk] = np.zeros(self._block, bool)
+            rows = slice(a - chunk * self._block, b - chunk * self._block)
+            for name, field, *_ in _TRACK_FIELDS:
+                buffers[name][rows] = getattr(tracks, field)[a - start : b - start]
+            self._filled[chunk][rows] = True
+            if self._filled[chunk][: min(self._block, self._n - chunk * self._block)].all():
+                self._store(chunk)
+
+    def _write_with_h5py(self, a: int, b: int, tracks: Tracks, start: int) -> None:
+        for name, field, *_ in _TRACK_FIELDS:
+            self._file[name][a:b] = getattr(tracks, field)[a - start : b - start]
+
+    def _store(self, chunk: int) -> None:
+        from ._chunks import deflate_all
+
+        buffers = self._buffers.pop(chunk)
+        del self._filled[chunk]
+        encoded = deflate_all([buffers[name] for name, *_ in _TRACK_FIELDS], level=1)
+        for (name, *_), data in zip(_TRACK_FIELDS, encoded):
+            ds = self._file[name]
+            ds.id.write_direct_chunk((chunk * self._block, *(0,) * (ds.ndim - 1)), data, filter_mask=0)
+        self._stored.add(chunk)
+
+    def finish(self) -> None:
+        """Store the chunks not complete yet: the frames never given keep the fill values, as in a chunk
+        h5py would have written in part."""
+        for chunk in sorted(self._buffers):
+            self._store(chunk)
+
+
 class LabelsWriter:
     """Write our HDF5 labels file chunk by chunk (bounded memory for any length), atomically.
 
@@ -171,11 +241,9 @@ class LabelsWriter:
             f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
             options = {"compression": "gzip", "compression_opts": 1}
             block = min(self._CHUNK_FRAMES, self.n_frames)
-            for name, tail, dtype, fill in (
-                ("beam_uv_px", (2,), np.float64, np.nan), ("beam_xyz_mm", (3,), np.float64, np.nan),
-                ("beam_visible", (), bool, False), ("beam_residual_px", (), np.float64, np.nan), ("beam_gap_mm", (), np.float64, np.nan),
-            ):
+            for name, _, tail, dtype, fill in _TRACK_FIELDS:
                 f.create_dataset(name, (self.n_frames, nx, ny, *tail), dtype, chunks=(block, nx, ny, *tail), fillvalue=fill, **options)
+            self._tracks = _TrackChunks(f, self.n_frames, block, (nx, ny))
             labels = f.create_dataset("labels", (self.n_frames, height, width), np.uint8, chunks=(1, height, width), **options)
             for name in ("background", "glottis"):
                 labels.attrs[name] = LABEL_CODES[name]
@@ -205,13 +273,7 @@ class LabelsWriter:
         """Tracks of frames ``start … start + tracks.n_frames − 1``."""
         if tracks.grid_shape != self.rig.grid_shape:
             raise ValueError(f"tracks are for a {tracks.grid_shape} grid but the rig has {self.rig.grid_shape}")
-        end = start + tracks.n_frames
-        f = self._file
-        f["beam_uv_px"][start:end] = tracks.uv_px
-        f["beam_xyz_mm"][start:end] = tracks.xyz_mm
-        f["beam_visible"][start:end] = tracks.valid
-        f["beam_residual_px"][start:end] = tracks.residual_px
-        f["beam_gap_mm"][start:end] = tracks.gap_mm
+        self._tracks.add(int(start), tracks)
 
     def close(self, *, start_frame: int, roi_mask: np.ndarray, threshold: float, closed_frame: int,
               corrected_rig: Rig | None = None, lpu_correction_rad: tuple[float, float, float] | None = None,
@@ -242,6 +304,7 @@ class LabelsWriter:
             f.create_dataset("roi_mask", data=roi)
             f.attrs["glottis_threshold"] = float(threshold)
             f.attrs["closed_frame"] = int(closed_frame)
+            self._tracks.finish()
             f.close()
         except BaseException:
             self.abort()

@@ -309,3 +309,51 @@ def test_labels_writer_refuses_what_it_refused_before(tmp_path):
         with pytest.raises((TypeError, ValueError)):  # past the end
             writer.segmentation(3, np.zeros((2, H, W), bool), np.zeros(2), np.zeros((2, 2, 2)))
         writer.abort()
+
+
+def _tracks(rng, n_frames, grid):
+    from vocalgrid.toolkit.tracking import Tracks
+
+    uv = rng.random((n_frames, *grid, 2)) * 200
+    hidden = rng.random((n_frames, *grid)) < 0.3
+    uv[hidden] = np.nan
+    xyz = rng.random((n_frames, *grid, 3)) * 60
+    xyz[hidden] = np.nan
+    return Tracks(uv_px=uv, xyz_mm=xyz, valid=~hidden, residual_px=rng.random((n_frames, *grid)), gap_mm=rng.random((n_frames, *grid)),
+                  start_frame=0)
+
+
+def _block(tracks, a, b):
+    from vocalgrid.toolkit.tracking import Tracks
+
+    return Tracks(uv_px=tracks.uv_px[a:b], xyz_mm=tracks.xyz_mm[a:b], valid=tracks.valid[a:b], residual_px=tracks.residual_px[a:b],
+                  gap_mm=tracks.gap_mm[a:b], start_frame=0)
+
+
+@pytest.mark.parametrize("n_frames", [150, 40])
+def test_tracks_gathered_into_whole_chunks_read_back_as_written(tmp_path, n_frames):
+    rig = hle_rig()
+    rng = np.random.default_rng(9)
+    truth = _tracks(rng, n_frames, rig.grid_shape)
+    # forward from a middle frame, then backward, in blocks that do not align with the 64-frame chunks;
+    # frames 0–2 are never given (fill values), frames 70–79 are given twice (the second time after their
+    # chunk was stored, when there is one)
+    start = min(77, n_frames // 2)
+    spans = [(a, min(a + 32, n_frames)) for a in range(start, n_frames, 32)]
+    spans += [(max(a - 32, 3), a) for a in range(start, 3, -32)]
+    with LabelsWriter(tmp_path / "labels.h5", rig=rig, n_frames=n_frames, method="ours") as writer:
+        for a, b in spans:
+            writer.tracks(a, _block(truth, a, b))
+        changed = _tracks(rng, n_frames, rig.grid_shape)
+        again = (min(70, n_frames - 10), min(80, n_frames))
+        writer.tracks(again[0], _block(changed, *again))
+        writer.close(start_frame=start, roi_mask=np.ones(rig.camera.image_shape, bool), threshold=1.0, closed_frame=start)
+    expected = {name: getattr(truth, name).copy() for name in ("uv_px", "xyz_mm", "valid", "residual_px", "gap_mm")}
+    for name, array in expected.items():
+        array[again[0] : again[1]] = getattr(changed, name)[again[0] : again[1]]
+        array[:3] = False if name == "valid" else np.nan
+    stored = read_labels(tmp_path / "labels.h5").tracks
+    for name, array in expected.items():
+        np.testing.assert_array_equal(getattr(stored, name), array, err_msg=name)
+    with h5py.File(tmp_path / "labels.h5", "r") as f:
+        assert f["beam_uv_px"].compression == "gzip" and f["beam_uv_px"].chunks[0] == min(64, n_frames)

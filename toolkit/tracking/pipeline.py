@@ -4,10 +4,13 @@ frame → tracking and triangulation of every frame.
 :func:`label_video_stream` runs it over a video of any length in bounded memory: frames are read a chunk at
 a time from anything with ``len()`` and slicing (a numpy array, or the lazy
 :class:`vocalgrid.datasets.video.FrameSource`), in two passes (pass 1: the segmentation's video-wide
-statistics; pass 2: glottis masks and dots, handed to a sink chunk by chunk), and the tracks go to the sink
+statistics, from every frame of a short video or from runs of frames spread over a long one; pass 2:
+glottis masks and dots, handed to a sink chunk by chunk), and the tracks go to the sink
 block by block. What stays in memory grows only by the dot positions (16 bytes per dot, ≈ 4 KB per frame of
-a 241-dot grid) and a few numbers per frame. Per-frame filters run on a thread pool (OpenCV and numpy
-release the GIL). :func:`label_video` is the same pipeline with everything collected in memory.
+a 241-dot grid) and a few numbers per frame. The dots are detected in full on every 16th frame (a key
+frame) and followed between by a local search (:func:`vocalgrid.toolkit.detection.follow_dots`, a sixth of
+the work; a dot moves well under a pixel per frame at 4000 frames/s). Key frames, and the runs of frames
+between them, run on a thread pool (OpenCV and numpy release the GIL). :func:`label_video` is the same pipeline with everything collected in memory.
 """
 
 from __future__ import annotations
@@ -512,6 +515,7 @@ def label_video(
     spacing_px: float | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     workers: int | None = None,
+    keyframe_every: int = DEFAULT_KEYFRAME_EVERY,
 ) -> LabelledVideo:
     """Label every laser dot of a video with its beam and triangulate it.
 
@@ -535,6 +539,8 @@ def label_video(
         ``progress(stage, done, total)`` with stage ``"segmentation"``, ``"detection"`` or ``"tracking"``.
     workers : int, optional
         Threads for the per-frame filters (default: the usable cores).
+    keyframe_every : int
+        A full dot detection every this many frames, the dots followed between (1: every frame detected).
 
     Everything is held in memory (≈ 0.15 MB per frame besides the video); :func:`label_video_stream` is
     the same pipeline for videos of any length.
@@ -550,7 +556,7 @@ def label_video(
         raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(video)}")
     sink = _MemorySink(len(video), rig)
     result = label_video_stream(video, rig, sink, method=method, rng=rng, depth_range_mm=depth_range_mm, spacing_px=spacing_px,
-                                progress=progress, workers=workers, keep_dots=True)
+                                progress=progress, workers=workers, keep_dots=True, keyframe_every=keyframe_every)
     tracks = Tracks(uv_px=sink.uv, xyz_mm=sink.xyz, valid=sink.valid, residual_px=sink.residual, gap_mm=sink.gap, start_frame=result.start_frame)
     segmentation = GlottisSegmentation(masks=sink.masks, roi_mask=result.roi_mask, area_px=result.area_px, midline_px=result.midline_px,
                                        closed_frame=result.closed_frame, threshold=result.threshold, mode=result.mode)
