@@ -88,7 +88,13 @@ def run_label(args: argparse.Namespace) -> int:
     finally:
         for bar in bars.values():
             bar.close()
-    if summary.offset_confidence < 0.5:
+    if summary.offset_confidence < 0.5 and summary.shape_confidence >= args.min_confidence and summary.equivalent_offsets:
+        others = ", ".join(f"({x}, {y})" for x, y in summary.equivalent_offsets)
+        print(f"warning: the grid index is uncertain (confidence {summary.offset_confidence:.2f}): offsets {others} fit about as "
+              f"well as the chosen one but give the same 3-D points (the LPU turned by a beam angle more or less; shape "
+              f"confidence {summary.shape_confidence:.2f}), so the points are sure and their beam indices may be off by as much",
+              file=sys.stderr)
+    elif summary.offset_confidence < 0.5:
         print(f"warning: the global grid offset is ambiguous (confidence {summary.offset_confidence:.2f}): the labels are "
               "consistent among themselves, but their absolute grid index (and so depth) may be off by a beam or more",
               file=sys.stderr)

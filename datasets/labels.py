@@ -71,6 +71,7 @@ class Labels:
     offset_confidence: float = float("nan")
     offset_margin: float = float("nan")
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    shape_confidence: float = float("nan")
 
 
 def write_labels(
@@ -277,7 +278,8 @@ class LabelsWriter:
 
     def close(self, *, start_frame: int, roi_mask: np.ndarray, threshold: float, closed_frame: int,
               corrected_rig: Rig | None = None, lpu_correction_rad: tuple[float, float, float] | None = None,
-              offset_confidence: float | None = None, offset_margin: float | None = None) -> Path:
+              offset_confidence: float | None = None, offset_margin: float | None = None,
+              shape_confidence: float | None = None) -> Path:
         """Write the video-wide fields and move the file into place; returns its path.
 
         ``offset_confidence`` / ``offset_margin``: how sure the labeller was of the global grid offset (see
@@ -298,7 +300,8 @@ class LabelsWriter:
             if roi.shape != self.rig.camera.image_shape:
                 raise ValueError(f"roi_mask is {roi.shape} but the rig's image is {self.rig.camera.image_shape}")
             f.attrs["start_frame"] = int(start_frame)
-            for name, value in (("offset_confidence", offset_confidence), ("offset_margin", offset_margin)):
+            for name, value in (("offset_confidence", offset_confidence), ("offset_margin", offset_margin),
+                                ("shape_confidence", shape_confidence)):
                 if value is not None:
                     f.attrs[name] = float(value)
             f.create_dataset("roi_mask", data=roi)
@@ -423,7 +426,7 @@ def _read_labels(path: Path, f: Any) -> Labels:
             raise FileFormatError(path, "fps", f"must be a positive frame rate (a number in Hz), got {text_attr(f.attrs['fps'])!r}")
     record = _json_attr(path, f, "provenance") if "provenance" in f.attrs else {}
     extra: dict[str, Any] = {}
-    for name in ("offset_confidence", "offset_margin"):
+    for name in ("offset_confidence", "offset_margin", "shape_confidence"):
         if name in f.attrs:
             value = number_attr(f.attrs[name])
             if value is None:

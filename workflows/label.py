@@ -56,6 +56,8 @@ class LabelSummary:
     spacing_px: float
     offset_confidence: float
     offset_margin: float
+    shape_confidence: float
+    equivalent_offsets: list[list[int]]
     lpu_correction_deg: float
     median_depth_mm: float
     seconds: dict[str, float] = field(default_factory=dict)
@@ -170,7 +172,8 @@ def label_file(
             correction = result.lpu_correction_rad
             writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame,
                          corrected_rig=corrected_rig(rig, correction) if any(correction) else None, lpu_correction_rad=correction,
-                         offset_confidence=result.offset_confidence, offset_margin=result.offset_margin)
+                         offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
+                         shape_confidence=result.shape_confidence)
             if suffix == ".json":
                 write_hle_labels_from_file(out_path, labels_path, fps=video.fps)
             seconds = dict(result.seconds)
@@ -179,6 +182,7 @@ def label_file(
         start_frame, mean_residual = result.start_frame, result.mean_residual_px()
         area_max, spacing = result.area_px.max(), result.spacing_px
         start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
+        shape_confidence, equivalent = result.shape_confidence, result.equivalent_offsets
         correction_deg = math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))
     finally:
         if hasattr(video.frames, "close"):
@@ -202,6 +206,8 @@ def label_file(
         glottal_area_px_max=float(area_max),
         spacing_px=float(spacing),
         offset_confidence=float(confidence),
+        shape_confidence=float(shape_confidence),
+        equivalent_offsets=[list(o) for o in equivalent],
         offset_margin=float(margin),
         lpu_correction_deg=correction_deg,
         median_depth_mm=float(np.median(depth)) if depth.size else math.nan,

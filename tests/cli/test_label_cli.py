@@ -121,18 +121,22 @@ def test_depth_range_is_checked_and_used(clip, tmp_path, capsys):
     assert 20.0 <= summary["median_depth_mm"] <= 150.0 and summary["lpu_correction_deg"] == 0.0
 
 
-def test_an_ambiguous_real_frame_is_refused_or_labelled_on_request(tmp_path, capsys):
+def test_a_real_frame_with_an_uncertain_index_is_labelled_with_a_warning_or_refused_on_request(tmp_path, capsys):
+    # DD: its x offsets trade against LPU turns and give the same 3-D points; labelled by default with the
+    # uncertainty said and stored, refused when a higher confidence is asked for
     frame = Path(__file__).resolve().parents[1] / "data" / "hle" / "DD_gray_inpainted.png"
     out = tmp_path / "dd.h5"
-    assert main(["label", str(frame), "--rig", "hle", "--out", str(out)]) == 2
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "ambiguous grid offset" in err and "--min-confidence 0" in err and not out.exists()
-    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--min-confidence", "0"]) == 0
-    assert "warning: the global grid offset is ambiguous" in capsys.readouterr().err
+    assert "warning: the grid index is uncertain" in err and "same 3-D points" in err
     labels = read_labels(out)
-    assert 0.0 <= labels.offset_confidence < 0.5 and np.isfinite(labels.offset_margin)
+    assert 0.0 <= labels.offset_confidence < 0.5 <= labels.shape_confidence <= 1.0 and np.isfinite(labels.offset_margin)
     assert np.linalg.norm(labels.lpu_correction_rad) > 0  # the turned rig is stored with its turn
     assert labels.tracks.valid[labels.tracks.start_frame].sum() > 0
+    out.unlink()
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--min-confidence", "0.95"]) == 2
+    err = capsys.readouterr().err
+    assert "ambiguous grid offset" in err and "--min-confidence 0" in err and not out.exists()
     for bad in ("1.5", "-0.1", "x"):
         with pytest.raises(SystemExit):
             main(["label", str(frame), "--rig", "hle", "--out", str(out), "--min-confidence", bad])

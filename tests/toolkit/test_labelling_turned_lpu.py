@@ -57,3 +57,20 @@ def test_a_turned_lpu_is_labelled_exactly_or_refused(rig):
         assert np.degrees(np.linalg.norm(result.lpu_correction_rad)) > 0.3, case
         assert np.nanmean(result.residual_px[labelled]) < 0.5, case
     assert refused <= 1  # `vocalgrid bench label-turned-lpu`: 28 of 30 random turns of 0.5–2.5° exact, 2 refused
+
+
+def test_offsets_that_give_the_same_points_decide_as_one():
+    import math
+
+    from vocalgrid.toolkit.geometry import hle_rig
+    from vocalgrid.toolkit.labelling.ours import OffsetChoice, _same_shape
+
+    rig = hle_rig()
+    depth = np.linspace(40.0, 70.0, 50)
+    # half a pixel of disparity at ~55 mm on the HLE rig is about a third of a millimetre
+    assert _same_shape(depth, depth + 0.05, rig) and not _same_shape(depth, depth + 1.6, rig)
+    assert not _same_shape(depth, np.where(np.arange(50) < 45, np.nan, depth), rig)  # too few dots in common
+    unsure_index = OffsetChoice(offset=(4, 15), margin=0.5, confidence=0.36, n_hypotheses=9, shape_confidence=0.68)
+    assert unsure_index.decisive_confidence == 0.68
+    plain = OffsetChoice(offset=(4, 15), margin=0.5, confidence=0.36, n_hypotheses=9)
+    assert math.isnan(plain.shape_confidence) and plain.decisive_confidence == 0.36

@@ -108,8 +108,9 @@ def label_frame(
             return finish(rig, uv, labels, method, n_hypotheses=hypotheses)
         return finish(
             rig, uv, labels, method, n_hypotheses=hypotheses, offset=choice.offset, offset_margin=choice.margin,
-            offset_confidence=choice.confidence, ambiguous=choice.confidence < options.get("min_confidence", 0.5),
-            correct_lpu=any(choice.lpu_correction_rad),
+            offset_confidence=choice.confidence, ambiguous=choice.decisive_confidence < options.get("min_confidence", 0.5),
+            correct_lpu=any(choice.lpu_correction_rad), shape_confidence=choice.shape_confidence,
+            equivalent_offsets=choice.equivalent_offsets,
         )
     ms_options = {k: options[k] for k in ("sweep_range_mm", "step_mm", "radius_px") if k in options}
     labels = label_ms(uv, rig, depth_range_mm=depth_range, geometry=geometry, **ms_options)

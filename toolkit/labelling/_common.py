@@ -48,6 +48,13 @@ class Correspondence:
         The winner's share of the offsets' likelihoods (1 = unambiguous, 0.5 = a tie; NaN when not scored).
     ambiguous : bool
         The labeller found no clear global offset and left the frame unlabelled instead of guessing.
+    shape_confidence : float
+        ``ours`` on a frame that misfits its calibration: the share of the offsets' likelihoods held by the
+        offsets that give the winner's 3-D points (a step of the grid index there trades against a turn
+        of the LPU by one beam angle; the surface is the same). The frame is labelled when this is clear
+        even if the index is not (NaN when not scored).
+    equivalent_offsets : tuple of (int, int)
+        Those other offsets (the grid index may be any of them; the points are the same).
     lpu_correction_rad : (float, float, float)
         The small LPU rotation (rotation vector, rad, camera frame) the labeller fitted because the frame
         misfits the calibration (:func:`fit_lpu_correction`); ``xyz_mm`` and ``residual_px`` are then those of
@@ -65,6 +72,8 @@ class Correspondence:
     offset_confidence: float = math.nan
     ambiguous: bool = False
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    shape_confidence: float = math.nan
+    equivalent_offsets: tuple[tuple[int, int], ...] = ()
 
     def __post_init__(self) -> None:
         index = np.asarray(self.beam_index)
@@ -343,6 +352,8 @@ def finish(
     offset_confidence: float = math.nan,
     ambiguous: bool = False,
     correct_lpu: bool = False,
+    shape_confidence: float = math.nan,
+    equivalent_offsets: tuple[tuple[int, int], ...] = (),
 ) -> Correspondence:
     """Triangulate the labelled dots and build the :class:`Correspondence`.
 
@@ -373,7 +384,7 @@ def finish(
         beam_index=index, xyz_mm=xyz, residual_px=residual, method=method, grid_shape=rig.grid_shape,
         n_hypotheses=n_hypotheses, offset=offset, offset_margin=offset_margin,
         offset_confidence=offset_confidence, ambiguous=ambiguous,
-        lpu_correction_rad=correction,
+        lpu_correction_rad=correction, shape_confidence=shape_confidence, equivalent_offsets=tuple(equivalent_offsets),
     )
 
 

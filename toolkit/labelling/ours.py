@@ -23,6 +23,7 @@ Nothing depends on a particular rig: spacings, step vectors and working depth co
 from __future__ import annotations
 
 import dataclasses
+import math
 import logging
 from dataclasses import dataclass
 
@@ -156,8 +157,11 @@ def label_ours(
             z = turned.beam_depth_mm(rays, kept, labels[kept])
             with np.errstate(invalid="ignore"):
                 labels[kept[~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))]] = -1
-        if choice is not None and choice.confidence < min_confidence:
+        if choice is not None and choice.decisive_confidence < min_confidence:
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
+        if choice is not None and choice.confidence < min_confidence:
+            logger.info("grid index uncertain (confidence %.2f; offsets %s give the same 3-D points): labelled with offset %s, "
+                        "shape confidence %.2f", choice.confidence, list(choice.equivalent_offsets), choice.offset, choice.shape_confidence)
         return labels, n_hypotheses, choice
     choice: OffsetChoice | None = None
     for c in order:
@@ -221,6 +225,7 @@ def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels:
         return labels, choice
     totals: dict[int, float] = {}
     runs: dict[int, tuple[np.ndarray, OffsetChoice]] = {}
+    depths: dict[int, np.ndarray] = {}
     beyond: dict[int, int] = {}
     for o in ranked:
         labels_o, _, choice_o, corrected_o, _ = _label_patches(*args, forced=(tuple(offsets[o]), turns[o]))
@@ -229,6 +234,9 @@ def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels:
         labels_o = _extended(labels_o, corrected_o, geometry, uv_px, rays, usable, settings)
         beyond[o] = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, *settings)
         totals[o], runs[o] = float(costs[o]) + beyond[o], (labels_o, choice_o)
+        depths[o] = np.full(len(labels_o), np.nan)
+        kept = np.flatnonzero(labels_o >= 0)
+        depths[o][kept] = (corrected_o or geometry).beam_depth_mm(rays, kept, labels_o[kept])
         logger.debug("  offset %s: %d dots beyond the grid, total %.2f", tuple(int(v) for v in offsets[o]), beyond[o], totals[o])
     if not totals:
         return labels, choice
@@ -240,9 +248,26 @@ def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels:
     others = {k: v for k, v in totals.items() if k != best}
     runner = min(others, key=others.get) if others else best
     margin = others[runner] - totals[best] if others else choice.margin
+    # the offsets that give the winner's surface: their likelihoods add up to the shape's confidence (the
+    # offsets not labelled in full count as different)
+    same = [o for o in totals if _same_shape(depths[best], depths[o], geometry.rig)]
+    shape_confidence = float(np.sum(np.exp(-(np.array([totals[o] for o in same]) - totals[best]))) * confidence)
     best_labels, best_choice = runs[best]
+    equivalent = tuple(sorted(tuple(int(v) for v in offsets[o]) for o in same if o != best))
     return best_labels, dataclasses.replace(best_choice, confidence=confidence, margin=margin,
-                                            runner_up=tuple(int(v) for v in offsets[runner]), n_hypotheses=choice.n_hypotheses)
+                                            runner_up=tuple(int(v) for v in offsets[runner]), n_hypotheses=choice.n_hypotheses,
+                                            shape_confidence=shape_confidence, equivalent_offsets=equivalent)
+
+
+def _same_shape(depth_a: np.ndarray, depth_b: np.ndarray, rig: Rig, *, min_common: int = 10) -> bool:
+    """Whether two labellings triangulate the dots they share to the same depths: the median difference is
+    under ``_SAME_SHAPE_PX`` pixels of disparity (depth per pixel ≈ z² / (f · baseline))."""
+    both = np.isfinite(depth_a) & np.isfinite(depth_b)
+    if both.sum() < min_common:
+        return False
+    z = float(np.median(depth_a[both]))
+    per_px = z**2 / (float(rig.camera.K[0, 0]) * max(rig.baseline_mm(), 1e-6))
+    return float(np.median(np.abs(depth_a[both] - depth_b[both]))) < _SAME_SHAPE_PX * per_px
 
 
 def _supported(labels: np.ndarray, uv_px: np.ndarray, grid_shape: tuple[int, int], spacing: float, reach: float = 1.5) -> np.ndarray:
@@ -522,6 +547,21 @@ class OffsetChoice:
     n_hypotheses: int
     runner_up: tuple[int, int] = (0, 0)
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    shape_confidence: float = math.nan
+    equivalent_offsets: tuple[tuple[int, int], ...] = ()
+
+    @property
+    def decisive_confidence(self) -> float:
+        """What decides whether to label: the confidence of the offset, or of the shape when the offsets it
+        cannot tell apart all give the same 3-D points (``shape_confidence``; a frame that misfits its
+        calibration, where a step of the grid index trades against a turn of the LPU by one beam angle)."""
+        return max(self.confidence, self.shape_confidence) if math.isfinite(self.shape_confidence) else self.confidence
+
+
+#: Offsets whose triangulated points differ from the winner's by less than this many pixels of disparity
+#: (median over the dots both label; about 0.1–0.3 mm for a step of the index traded against an LPU turn,
+#: 1.5–1.8 mm for a wrong offset, at 68 mm on the HLE rig) give the same surface.
+_SAME_SHAPE_PX = 0.5
 
 
 def _score_offsets(

@@ -97,6 +97,12 @@ class LabelledVideo:
     lpu_correction_rad : (float, float, float)
         The small LPU rotation (rotation vector, rad) the labeller fitted because the frame misfits its
         calibration (a real recording); the tracks are triangulated with the rig so corrected. Zeros when none.
+    shape_confidence : float
+        On such a frame, the confidence of the 3-D points when the grid index itself is uncertain (offsets
+        whose index steps trade against LPU turns give the same points; see
+        :class:`vocalgrid.toolkit.labelling.Correspondence`); NaN when not scored.
+    equivalent_offsets : tuple of (int, int)
+        The other offsets that give the same points (the grid index may be any of them).
     """
 
     tracks: Tracks
@@ -109,6 +115,8 @@ class LabelledVideo:
     offset_confidence: float = math.nan
     offset_margin: float = math.nan
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    shape_confidence: float = math.nan
+    equivalent_offsets: tuple[tuple[int, int], ...] = ()
 
 
 def default_workers() -> int:
@@ -161,6 +169,8 @@ class StreamedLabels:
     offset_margin: float
     dots: list[Dots] | None = None
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    shape_confidence: float = math.nan
+    equivalent_offsets: tuple[tuple[int, int], ...] = ()
 
     def mean_residual_px(self) -> float:
         total = int(self.labelled_per_frame.sum())
@@ -477,7 +487,8 @@ def label_video_stream(
         start_uv_px=start_uv, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds,
         start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
         offset_margin=correspondence.offset_margin, dots=kept,
-        lpu_correction_rad=correspondence.lpu_correction_rad,
+        lpu_correction_rad=correspondence.lpu_correction_rad, shape_confidence=correspondence.shape_confidence,
+        equivalent_offsets=correspondence.equivalent_offsets,
     )
 
 
@@ -565,5 +576,6 @@ def label_video(
         tracks=tracks, segmentation=segmentation, dots=result.dots or [], start_beam_index=result.start_beam_index,
         spacing_px=result.spacing_px, seconds=seconds, start_xyz_mm=result.start_xyz_mm,
         offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
-        lpu_correction_rad=result.lpu_correction_rad,
+        lpu_correction_rad=result.lpu_correction_rad, shape_confidence=result.shape_confidence,
+        equivalent_offsets=result.equivalent_offsets,
     )
