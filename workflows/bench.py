@@ -79,19 +79,20 @@ def bench_geometry(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
 
 def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     """A synthetic 1000-frame HLE-rig video (numpy-rendered, oscillating surface, opening glottis, drift):
-    initial correspondence (``ours``) ms, tracking + triangulation frames/s (one core), detection and
-    segmentation ms per frame (one core), and the whole ``vocalgrid label`` path (:func:`label_file` on a
+    initial correspondence (``ours``) ms, tracking + triangulation frames/s (one core), detection (full, and
+    followed from key frames as the pipeline does) and segmentation ms per frame (one core), and the whole ``vocalgrid label`` path (:func:`label_file` on a
     sequence file: reading, both passes on the thread pool, tracking, writing) in frames/s with its stage
     breakdown (``label_pipeline_<stage>_ms_per_frame``: wall time per frame of each stage)."""
     import tempfile
     from pathlib import Path
 
     from vocalgrid.datasets import SequenceWriter
-    from vocalgrid.toolkit.detection import detect_dots
+    from vocalgrid.toolkit.detection import detect_dots, detect_dots_video
     from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
     from vocalgrid.toolkit.labelling import label_frame
     from vocalgrid.toolkit.segmentation import segment_glottis
     from vocalgrid.toolkit.tracking import RayTable, label_video, track_labels
+    from vocalgrid.toolkit.tracking.pipeline import DEFAULT_KEYFRAME_EVERY
     from vocalgrid.workflows.label import label_file
 
     n_frames = 1000
@@ -116,6 +117,12 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     tracking_s = _best_seconds(lambda: track_labels(dots, rig, start_frame=first, beam_index=beam_index, table=table), repeats)
     segmentation = result.segmentation
     detect_s = _best_seconds(lambda: [detect_dots(video.frames[f], exclude_mask=segmentation.masks[f], spacing_px=result.spacing_px) for f in range(50)], 1) / 50
+    # the pipeline's video detection: a full detection every DEFAULT_KEYFRAME_EVERY frames, the dots followed between
+    followed_s = _best_seconds(lambda: detect_dots_video(video.frames[:64], spacing_px=result.spacing_px, keyframe_every=DEFAULT_KEYFRAME_EVERY), 1) / 64
+    # both against the true dot centres of the first 192 frames: share of visible dots found within 1.5 px, and
+    # the median distance of those found
+    found = {name: _dot_recall_and_error(detect_dots_video(video.frames[:192], spacing_px=result.spacing_px, keyframe_every=k),
+                                         video.beam_uv_px[:192]) for name, k in (("full", 1), ("followed", DEFAULT_KEYFRAME_EVERY))}
     segment_s = _best_seconds(lambda: segment_glottis(video.frames[:200], spacing_px=result.spacing_px), 1) / 200
     truth = video.beam_uv_px.reshape(n_frames, -1, 2)
     got = result.tracks.uv_px.reshape(n_frames, -1, 2)
@@ -127,12 +134,31 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
         "initial_correspondence_ms": 1e3 * correspondence_s,
         "tracking_triangulation_frames_per_s": n_frames / tracking_s,
         "detection_ms_per_frame": 1e3 * detect_s,
+        "detection_followed_ms_per_frame": 1e3 * followed_s,
+        **{f"detection_{name}_recall": recall for name, (recall, _) in found.items()},
+        **{f"detection_{name}_median_error_px": error for name, (_, error) in found.items()},
         "segmentation_ms_per_frame": 1e3 * segment_s,
         "label_pipeline_frames_per_s": n_frames / whole_s,
         **{f"label_pipeline_{stage}_ms_per_frame": 1e3 * seconds / n_frames for stage, seconds in summary.seconds.items()},
         "coverage_of_visible_dots": float((labelled & visible).sum() / max(visible.sum(), 1)),
         "wrong_beam_labels": float(np.sum(labelled & (np.linalg.norm(got - truth, axis=-1) > 1.0) | (labelled & ~visible))),
     }
+
+
+def _dot_recall_and_error(per_frame: list, beam_uv_px: np.ndarray) -> tuple[float, float]:
+    """Share of the visible true dots with a detection within 1.5 px, and the median distance of those."""
+    from scipy.spatial import cKDTree
+
+    found, distances = [], []
+    for dots, truth in zip(per_frame, beam_uv_px.reshape(len(per_frame), -1, 2)):
+        visible = truth[np.isfinite(truth[:, 0])]
+        if not len(visible):
+            continue
+        distance = cKDTree(dots.uv_px).query(visible, distance_upper_bound=1.5)[0] if len(dots) else np.full(len(visible), np.inf)
+        found.append(np.isfinite(distance))
+        distances.append(distance[np.isfinite(distance)])
+    hits = np.concatenate(found) if found else np.zeros(0, bool)
+    return float(hits.mean()) if hits.size else float("nan"), float(np.median(np.concatenate(distances))) if hits.any() else float("nan")
 
 
 @contextmanager

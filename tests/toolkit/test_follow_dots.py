@@ -111,3 +111,20 @@ def test_video_detection_from_key_frames_matches_full_detection_of_every_frame()
 def test_key_frame_interval_is_checked():
     with pytest.raises(ValueError, match="keyframe_every"):
         detect_dots_video(np.zeros((2, 20, 20), np.uint8), spacing_px=5.0, keyframe_every=0)
+
+
+def test_following_several_runs_at_once_gives_the_same_dots():
+    from vocalgrid.toolkit.detection import follow_dots_batch
+
+    a, _ = moving_dots(seed=1)
+    b, _ = moving_dots(step=(-0.3, 0.25), seed=2)
+    states = [detect_dots_to_follow(a[0], spacing_px=10.0), detect_dots_to_follow(b[0], spacing_px=10.0), FollowedDots(
+        uv_px=np.zeros((0, 2)), noise=np.zeros(0), seen=np.zeros(0, bool), peak=np.zeros(0), score=np.zeros(0), floor=0.0)]
+    for f in range(1, 5):
+        together = follow_dots_batch([a[f], b[f], a[f]], states, spacing_px=10.0)
+        alone = [follow_dots(frame, state, spacing_px=10.0) for frame, state in zip([a[f], b[f], a[f]], states)]
+        for x, y in zip(together, alone):
+            assert np.array_equal(x.uv_px, y.uv_px) and np.array_equal(x.seen, y.seen) and np.array_equal(x.score, y.score)
+        states = together
+    with pytest.raises(ValueError, match="one FollowedDots per frame"):
+        follow_dots_batch([a[1]], states, spacing_px=10.0)

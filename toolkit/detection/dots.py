@@ -30,7 +30,7 @@ import numpy as np
 
 from .spacing import estimate_dot_spacing_px
 
-__all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "with_dots_gone_since", "estimate_dot_spacing_px", "dot_snr_map"]
+__all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "estimate_dot_spacing_px", "dot_snr_map"]
 
 logger = logging.getLogger(__name__)
 
@@ -516,50 +516,82 @@ def follow_dots(frame: np.ndarray, previous: FollowedDots, *, spacing_px: float,
     level and above the video's strength floor; one that is not keeps its last place and is looked for there
     in the next frames (a dot that went into the opening glottis comes back where it left); of two dots that
     run into each other the weaker is dropped. New dots are not searched for: a full detection of a later key
-    frame finds them. About a sixth of the work of a full detection.
+    frame finds them. About a sixth of the work of a full detection (less in :func:`follow_dots_batch`).
     """
-    image = _as_frame(frame)
+    return follow_dots_batch([frame], [previous], spacing_px=spacing_px, dot_sigma_px=dot_sigma_px, min_snr=min_snr,
+                             iterations=iterations)[0]
+
+
+def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedDots], *, spacing_px: float,
+                      dot_sigma_px: float | None = None, min_snr: float = 4.0, iterations: int = 2) -> list[FollowedDots]:
+    """:func:`follow_dots` of several independent (frame, dots) pairs at once (e.g. the next frame of several
+    runs of a video): the same results, with the per-dot arithmetic done once for all of them."""
+    if len(frames) != len(previous):
+        raise ValueError(f"need one FollowedDots per frame, got {len(previous)} for {len(frames)} frames")
+    images = [_as_frame(frame) for frame in frames]
+    if len({image.shape for image in images}) > 1:
+        raise ValueError("the frames must have the same size")
     spacing_px = float(spacing_px)
     sigma = 0.15 * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
-    if not len(previous.uv_px):
-        return previous
-    height, width = image.shape
-    background = _coarse_background(image, 0.5 * spacing_px)
+    counts = np.array([len(p.uv_px) for p in previous])
+    if not counts.sum():
+        return list(previous)
+    height, width = images[0].shape
     radius = max(1, int(round(0.3 * spacing_px)))
-    last_u, last_v = previous.uv_px[:, 0], previous.uv_px[:, 1]
-    cols = _clip_index(np.round(last_u).astype(int), width)
-    rows = _clip_index(np.round(last_v).astype(int), height)
+    offsets = np.arange(-radius, radius + 1)
+    last = np.concatenate([p.uv_px for p in previous])
+    cols = _clip_index(np.round(last[:, 0]).astype(int), width)
+    rows = _clip_index(np.round(last[:, 1]).astype(int), height)
     # one window per dot around where it was, minus the background, above its median (as the key frame's
     # centroid); the dot moves well under a pixel per frame, so the window is not moved with it
-    offsets = np.arange(-radius, radius + 1)
     where = _clip_index(rows[:, None] + offsets, height)[:, :, None] * width + _clip_index(cols[:, None] + offsets, width)[:, None, :]
-    raw = image.ravel()[where]
-    window = raw - background.ravel()[where]
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    raw = np.empty(where.shape, np.float32)
+    behind = np.empty(where.shape, np.float32)
+    for k, image in enumerate(images):
+        if counts[k]:
+            part = slice(bounds[k], bounds[k + 1])
+            raw[part] = image.ravel()[where[part]]
+            behind[part] = _coarse_background(image, 0.5 * spacing_px).ravel()[where[part]]
+    window = raw - behind
     flat_window = window.reshape(len(window), -1)
     middle = flat_window.shape[1] // 2
     window = np.maximum(window - np.partition(flat_window, middle, axis=1)[:, middle, None, None], 0.0)
-    u, v = _window_centroid(window, cols, rows, last_u, last_v, offsets, sigma_px=0.7 * sigma, radius=radius,
+    u, v = _window_centroid(window, cols, rows, last[:, 0], last[:, 1], offsets, sigma_px=0.7 * sigma, radius=radius,
                             iterations=iterations, relax=_FOLLOW_RELAX)
     # the band-passed response at the dot: the frame smoothed at the dot scale (a separable Gaussian over the
-    # window) minus the background
+    # window) minus the background there
     weight = np.exp(-(offsets.astype(float) ** 2) / (2.0 * sigma**2))
     weight /= weight.sum()
     smooth = (raw @ weight) @ weight
-    strength = smooth - background.ravel()[rows * width + cols]
+    strength = smooth - behind[:, radius, radius]
+    noise = np.concatenate([p.noise for p in previous])
+    floor = np.repeat([p.floor for p in previous], counts)
     inside = (u >= -0.5) & (u <= width - 0.5) & (v >= -0.5) & (v <= height - 0.5)
-    seen = (strength > min_snr * previous.noise) & (strength >= previous.floor) & inside
-    keep = np.ones(len(u), bool)
-    found = np.flatnonzero(seen)
+    seen = (strength > min_snr * noise) & (strength >= floor) & inside
+    uv = np.where(seen[:, None], np.stack([u, v], axis=-1), last)
+    peak = np.where(seen, smooth, np.concatenate([p.peak for p in previous]))
+    score = np.where(seen, strength / noise, np.concatenate([p.score for p in previous]))
     # a dot that ran into a stronger one would be the same dot twice from now on: dropped (two entries on
-    # one dot converge to the same centre, so the test is needed only when two share a pixel)
-    pixel = _clip_index(np.round(v[found]).astype(int), height) * width + _clip_index(np.round(u[found]).astype(int), width)
-    if found.size > 1 and np.unique(pixel).size < found.size:
-        keep[found] = False
-        keep[found[_suppress_close(pixel // width, pixel % width, strength[found], radius=0.5 * _odd(0.66 * spacing_px))]] = True
-    uv = np.where(seen[:, None], np.stack([u, v], axis=-1), previous.uv_px)
-    peak = np.where(seen, smooth, previous.peak)
-    score = np.where(seen, strength / previous.noise, previous.score)
-    return FollowedDots(uv_px=uv[keep], noise=previous.noise[keep], seen=seen[keep], peak=peak[keep], score=score[keep], floor=previous.floor)
+    # one dot converge to the same centre, so the test is needed only when two share a pixel of a frame)
+    keep = np.ones(len(u), bool)
+    frame_of = np.repeat(np.arange(len(images)), counts)
+    pixel = _clip_index(np.round(v).astype(int), height) * width + _clip_index(np.round(u).astype(int), width)
+    key = (frame_of * (height * width) + pixel)[seen]
+    if np.unique(key).size < key.size:
+        for k in range(len(images)):
+            found = np.flatnonzero(seen & (frame_of == k))
+            if found.size > 1 and np.unique(pixel[found]).size < found.size:
+                keep[found] = False
+                keep[found[_suppress_close(pixel[found] // width, pixel[found] % width, strength[found],
+                                           radius=0.5 * _odd(0.66 * spacing_px))]] = True
+    out = []
+    for k, p in enumerate(previous):
+        part = slice(bounds[k], bounds[k + 1])
+        kept = keep[part]
+        out.append(FollowedDots(uv_px=uv[part][kept], noise=p.noise[kept], seen=seen[part][kept], peak=peak[part][kept],
+                                score=score[part][kept], floor=p.floor))
+    return out
 
 
 def _coarse_background(image: np.ndarray, sigma_px: float) -> np.ndarray:

@@ -26,7 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from vocalgrid.toolkit.detection import Dots, FollowedDots, detect_dots_to_follow, estimate_dot_spacing_px, follow_dots, with_dots_gone_since
+from vocalgrid.toolkit.detection import Dots, FollowedDots, detect_dots_to_follow, estimate_dot_spacing_px, follow_dots_batch, with_dots_gone_since
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
 from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, glottal_midline, laser_glottis_mask, roi_box
@@ -391,19 +391,34 @@ def label_video_stream(
                 last_key = key
             cuts = [a, *keys, b]
             runs = [(c, d) for c, d in zip(cuts[:-1], cuts[1:]) if d > c]
+            groups = [runs[k :: workers] for k in range(min(workers, len(runs)))]
 
-            def work(run: tuple[int, int], chunk: np.ndarray = chunk, a: int = a, carried: FollowedDots | None = carried,
-                     starts: dict[int, FollowedDots] = starts) -> list[Any]:
-                out, followed = [], carried
-                for f in range(*run):
-                    image = chunk[f - a]
-                    mask = single.masks[0] if single is not None else laser_glottis_mask(image, roi, threshold, box=box)
-                    followed = starts[f] if f in starts else follow_dots(image, followed, spacing_px=spacing_px)
-                    out.append((mask, _outside_glottis(followed.dots, mask), glottal_midline(mask, box=box), followed))
+            def work(group: list[tuple[int, int]], chunk: np.ndarray = chunk, a: int = a, carried: FollowedDots | None = carried,
+                     starts: dict[int, FollowedDots] = starts) -> dict[int, tuple[Any, ...]]:
+                # the runs of a group side by side, a frame of each at a time (one batched local search)
+                out: dict[int, tuple[Any, ...]] = {}
+                states: list[Any] = [None] * len(group)
+                for step in range(max(d - c for c, d in group)):
+                    active = [i for i, (c, d) in enumerate(group) if c + step < d]
+                    for i in active:
+                        if group[i][0] + step in starts:
+                            states[i] = starts[group[i][0] + step]
+                    follow = [i for i in active if group[i][0] + step not in starts]
+                    if follow:
+                        previous = [states[i] if step else carried for i in follow]
+                        images = [chunk[group[i][0] + step - a] for i in follow]
+                        for i, state in zip(follow, follow_dots_batch(images, previous, spacing_px=spacing_px)):
+                            states[i] = state
+                    for i in active:
+                        f = group[i][0] + step
+                        image = chunk[f - a]
+                        mask = single.masks[0] if single is not None else laser_glottis_mask(image, roi, threshold, box=box)
+                        out[f] = (mask, _outside_glottis(states[i].dots, mask), glottal_midline(mask, box=box), states[i])
                 return out
 
-            per_run = [work(run) for run in runs] if executor is None else list(executor.map(work, runs))
-            results = [r for run_results in per_run for r in run_results]
+            per_group = [work(group) for group in groups] if executor is None else list(executor.map(work, groups))
+            merged = {f: r for group_results in per_group for f, r in group_results.items()}
+            results = [merged[f] for f in range(a, b)]
             carried = results[-1][3]
             masks = np.stack([r[0] for r in results])
             chunk_area = masks.sum(axis=(1, 2)).astype(np.float64)
