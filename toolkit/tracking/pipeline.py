@@ -206,6 +206,32 @@ class _DotStore:
         return (uvs[0], frames[0]) if len(uvs) == 1 else (np.concatenate(uvs), np.concatenate(frames))
 
 
+def _follow_runs(group: list[tuple[int, int]], chunk: np.ndarray, a: int, carried: FollowedDots | None, starts: dict[int, FollowedDots],
+                 spacing_px: float, glottis: Callable[[np.ndarray], np.ndarray], box: tuple[slice, slice] | None) -> dict[int, tuple[Any, ...]]:
+    """Pass 2 for runs of frames ``(c, d)`` of a chunk that starts at frame ``a``: each run starts from its key
+    frame's dots (``starts[c]``) or, the chunk's first run, continues ``carried``; the runs are stepped side by
+    side, a frame of each at a time (one batched local search). Returns ``{frame: (glottis mask, dots outside
+    it, glottal midline, followed dots)}``."""
+    out: dict[int, tuple[Any, ...]] = {}
+    states: list[Any] = [None] * len(group)
+    for step in range(max(d - c for c, d in group)):
+        active = [i for i, (c, d) in enumerate(group) if c + step < d]
+        for i in active:
+            if group[i][0] + step in starts:
+                states[i] = starts[group[i][0] + step]
+        follow = [i for i in active if group[i][0] + step not in starts]
+        if follow:
+            previous = [states[i] if step else carried for i in follow]
+            images = [chunk[group[i][0] + step - a] for i in follow]
+            for i, state in zip(follow, follow_dots_batch(images, previous, spacing_px=spacing_px)):
+                states[i] = state
+        for i in active:
+            f = group[i][0] + step
+            mask = glottis(chunk[f - a])
+            out[f] = (mask, _outside_glottis(states[i].dots, mask), glottal_midline(mask, box=box), states[i])
+    return out
+
+
 def _statistics_spans(n_frames: int, chunk_frames: int) -> list[tuple[int, int]]:
     """The frames pass 1 reads, as spans of at most ``chunk_frames``: every frame of a video of up to
     ``_STATISTICS_FRAMES``, else ``_STATISTICS_RUNS`` runs of consecutive frames spread evenly over it (the
@@ -395,26 +421,10 @@ def label_video_stream(
 
             def work(group: list[tuple[int, int]], chunk: np.ndarray = chunk, a: int = a, carried: FollowedDots | None = carried,
                      starts: dict[int, FollowedDots] = starts) -> dict[int, tuple[Any, ...]]:
-                # the runs of a group side by side, a frame of each at a time (one batched local search)
-                out: dict[int, tuple[Any, ...]] = {}
-                states: list[Any] = [None] * len(group)
-                for step in range(max(d - c for c, d in group)):
-                    active = [i for i, (c, d) in enumerate(group) if c + step < d]
-                    for i in active:
-                        if group[i][0] + step in starts:
-                            states[i] = starts[group[i][0] + step]
-                    follow = [i for i in active if group[i][0] + step not in starts]
-                    if follow:
-                        previous = [states[i] if step else carried for i in follow]
-                        images = [chunk[group[i][0] + step - a] for i in follow]
-                        for i, state in zip(follow, follow_dots_batch(images, previous, spacing_px=spacing_px)):
-                            states[i] = state
-                    for i in active:
-                        f = group[i][0] + step
-                        image = chunk[f - a]
-                        mask = single.masks[0] if single is not None else laser_glottis_mask(image, roi, threshold, box=box)
-                        out[f] = (mask, _outside_glottis(states[i].dots, mask), glottal_midline(mask, box=box), states[i])
-                return out
+                def glottis(image: np.ndarray) -> np.ndarray:
+                    return single.masks[0] if single is not None else laser_glottis_mask(image, roi, threshold, box=box)
+
+                return _follow_runs(group, chunk, a, carried, starts, spacing_px, glottis, box)
 
             per_group = [work(group) for group in groups] if executor is None else list(executor.map(work, groups))
             merged = {f: r for group_results in per_group for f, r in group_results.items()}
