@@ -71,6 +71,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     add_board_options(camera)
     camera.add_argument("--out", type=Path, required=True, metavar="CAMERA.json")
     camera.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
+    camera.add_argument("--plain-corners", action="store_true", help="ChArUco: only the corners OpenCV's interpolation finds (by default the "
+                        "corners next to markers cut by the image edge are added from each view's board pose after a first calibration)")
     camera.add_argument("--report", type=Path, metavar="DIR", help="report folder (default: OUT's name + '-report')")
     camera.add_argument("--json", action="store_true", help="print the summary as JSON")
     camera.set_defaults(run=run_camera)
@@ -93,6 +95,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                        "refinement of camera, board poses and LPU (without them the distortion is held)")  # fmt: skip
     laser.add_argument("--no-joint", action="store_true", help="skip the joint refinement (camera kept as given)")
     laser.add_argument("--fix-k3", action="store_true", help="keep k3 in the joint refinement")
+    laser.add_argument("--plain-corners", action="store_true", help="ChArUco: only the corners OpenCV's interpolation finds (by default the "
+                       "corners next to markers cut by the image edge are added from each board's pose with the given camera)")
     laser.add_argument("--centring", choices=("auto", "hle", "symmetric"), default="auto")
     laser.add_argument("--out", type=Path, required=True, metavar="RIG.json", help="our rig JSON (parametric LPU); the free per-beam lines go to RIG-beam-lines.json")
     laser.add_argument("--hle", type=Path, metavar="DIR", help="also write the HLE pair (camera_calibration.json, laser_calibration.json)")
@@ -118,7 +122,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 def run_camera(args: argparse.Namespace) -> int:
     board = board_from_args(args)
     print(f"calibrate camera: {len(args.images)} images, {board.kind} {board.squares[0]}x{board.squares[1]} squares of {board.square_mm:g} mm", file=sys.stderr)
-    run = calibrate_camera_files(args.images, board, out=args.out, report=args.report, fix_k3=args.fix_k3)
+    run = calibrate_camera_files(args.images, board, out=args.out, report=args.report, fix_k3=args.fix_k3, complete_corners=not args.plain_corners)
     for warning in run.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     result, summary = run.result, run.summary
@@ -131,6 +135,8 @@ def run_camera(args: argparse.Namespace) -> int:
     print("distortion k1 k2 p1 p2 k3: " + " ".join(f"{v:.5f}" for v in cam.distortion))
     print(f"reprojection RMS {result.rms_px:.3f} px over {int(result.kept.sum())} of {len(result.kept)} views"
           + (f" (rejected: {', '.join(summary['rejected'])})" if summary["rejected"] else ""))  # fmt: skip
+    if summary["corners_added"] or summary["corners_edge_refined"]:
+        print(f"corners {summary['corners']}: {summary['corners_added']} added from the board poses, {summary['corners_edge_refined']} refined along the edges")
     print(f"image coverage {summary['coverage_fraction']:.0%} of 16-px cells; {run.seconds:.2f} s")
     print(f"wrote {run.out}, {run.report}")
     return 0
@@ -146,7 +152,8 @@ def run_laser(args: argparse.Namespace) -> int:
     nominal = load_rig(args.nominal).projector if args.nominal is not None else None
     run = calibrate_laser_files(args.views, camera=camera, board=board, grid_shape=args.grid, out=args.out, axes=args.axes,
                                 hint=args.hint, nominal=nominal, centring=args.centring, camera_views=args.camera_views,
-                                joint=not args.no_joint, fix_k3=args.fix_k3, hle=args.hle, report=args.report)  # fmt: skip
+                                joint=not args.no_joint, fix_k3=args.fix_k3, hle=args.hle, report=args.report,
+                                complete_corners=not args.plain_corners)  # fmt: skip
     for warning in run.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     result, summary = run.result, run.summary

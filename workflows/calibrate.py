@@ -126,14 +126,16 @@ def calibrate_camera_files(
     out: str | Path,
     report: str | Path | None = None,
     fix_k3: bool = False,
+    complete_corners: bool = True,
 ) -> CameraRun:
     """Calibrate the camera from board image files; write the camera file (HLE camera layout + ``ImageSize``)
-    and a report folder (``report.md``, ``camera.png``, ``summary.json``)."""
+    and a report folder (``report.md``, ``camera.png``, ``summary.json``). ``complete_corners``: see
+    :func:`~vocalgrid.toolkit.calibration.calibrate_camera_from_images`."""
     paths = [Path(p) for p in images]
     out = Path(out)
     start = time.perf_counter()
     grey = [read_gray(p) for p in paths]
-    result = calibrate_camera_from_images(grey, board, names=[p.name for p in paths], fix_k3=fix_k3)
+    result = calibrate_camera_from_images(grey, board, names=[p.name for p in paths], fix_k3=fix_k3, complete_corners=complete_corners)
     seconds = time.perf_counter() - start
     cam = result.camera
     document = {"Intrinsic": cam.K.tolist(), "DistortionCoefficients": list(cam.distortion), "ImageSize": list(cam.image_size_px)}
@@ -212,14 +214,15 @@ def image_files(paths: Sequence[str | Path]) -> list[Path]:
     return files
 
 
-def _intrinsics_board_views(paths: Sequence[str | Path], board: BoardSpec, camera: Camera) -> tuple[list[BoardView], list[str]]:
+def _intrinsics_board_views(paths: Sequence[str | Path], board: BoardSpec, camera: Camera, *,
+                            complete_corners: bool = True) -> tuple[list[BoardView], list[str]]:  # fmt: skip
     views, skipped = [], []
     for path in image_files(paths):
         image = read_gray(path)
         if image.shape != camera.image_shape:
             raise ValueError(f"{path}: image shape {image.shape} differs from the camera's {camera.image_shape}")
         try:
-            detection = detect_board(image, board, name=path.name)
+            detection = detect_board(image, board, name=path.name, camera=camera if complete_corners else None)
             R, t, _ = board_pose(detection.uv_px, detection.xyz_board_mm, camera, name=path.name)
         except (BoardNotFound, CalibrationError) as error:
             skipped.append(str(error))
@@ -262,6 +265,7 @@ def calibrate_laser_files(
     fix_k3: bool = False,
     hle: str | Path | None = None,
     report: str | Path | None = None,
+    complete_corners: bool = True,
 ) -> LaserRun:
     """Calibrate the LPU from a folder of laser views (:func:`read_views`); write our rig JSON (parametric,
     with an ``uncertainty`` block), ``OUT-beam-lines.json`` (free lines), optionally the HLE pair into ``hle``,
@@ -271,19 +275,21 @@ def calibrate_laser_files(
     (:func:`~vocalgrid.toolkit.calibration.refine_jointly`) over the laser views' boards and dots and the
     intrinsics views ``camera_views`` (image files or folders; without them the distortion is held at the
     given camera's and only fx, fy, cx, cy move). ``nominal`` resolves the absolute grid index when no view
-    shows an end of the pattern.
+    shows an end of the pattern. ``complete_corners``: ChArUco boards also get the corners next to markers cut by
+    the image edge, from each board's pose with ``camera`` (``detect_board(..., camera=...)``).
     """
     out = Path(out)
     views = read_views(views_dir)
     start = time.perf_counter()
-    result = calibrate_lpu(views, camera, board, grid_shape, axes=axes, hint=hint, nominal=nominal, centring=centring)
+    result = calibrate_lpu(views, camera, board, grid_shape, axes=axes, hint=hint, nominal=nominal, centring=centring,
+                           complete_corners=complete_corners)  # fmt: skip
     warnings: list[str] = []
     joint_result = None
     rig, rig_lines = result.rig, result.rig_beam_lines
     board_rvecs = []
     corners = []
     if joint:
-        board_views, skipped = _intrinsics_board_views(camera_views or (), board, camera)
+        board_views, skipped = _intrinsics_board_views(camera_views or (), board, camera, complete_corners=complete_corners)
         warnings += [f"intrinsics view left out: {s}" for s in skipped]
         dot_views = [DotView(BoardView(v.name, v.corners_uv_px, v.corners_xyz_board_mm, v.R_cam_from_board, v.t_cam_from_board_mm), v.dots_uv_px, b)
                      for v, b in zip(result.views, result.beam_index)]  # fmt: skip

@@ -172,3 +172,104 @@ def test_opencv_reference_is_reproduced_by_its_23px_window():
     (rms_theirs, K_theirs, *_), (rms_ours, K_ours, *_) = fits
     assert abs(K_theirs[0, 0] - 535.916) < 1.0 and rms_theirs > 0.35
     assert abs(K_ours[0, 0] - 533.0) < 1.0 and rms_ours < 0.2
+
+
+# ------------------------------------------------------------------ ChArUco corners from the board pose, along the edges
+
+SMALL = BoardSpec(kind="charuco", squares=(4, 8), square_mm=3.0, marker_mm=2.25)
+PINHOLE_K = np.array([[600.0, 0.0, 128.0], [0.0, 600.0, 256.0], [0.0, 0.0, 1.0]])
+
+
+def _sampled_view(board, R, t, *, size=(256, 512), noise_dn=0.0, rng=0, ppm=80.0):
+    """A pinhole view of the printed board: the pattern warped into a 4× finer image, averaged over each
+    pixel (as a sensor's pixels do), dark surroundings, optional Gaussian noise; and the true corners."""
+    from vocalgrid.toolkit.geometry import Camera
+
+    camera = Camera.from_matrix(PINHOLE_K, np.zeros(5), image_size_px=size)
+    texture = board.render(ppm).astype(np.float32) * 0.8 + 20.0
+    board_from_texture = np.array([[1 / ppm, 0, 0.5 / ppm], [0, 1 / ppm, 0.5 / ppm], [0, 0, 1]])
+    fine_from_image = np.array([[4.0, 0, 1.5], [0, 4.0, 1.5], [0, 0, 1]])
+    H = fine_from_image @ PINHOLE_K @ np.column_stack([R[:, 0], R[:, 1], t]) @ board_from_texture
+    fine = cv2.warpPerspective(texture, H, (4 * size[0], 4 * size[1]), flags=cv2.INTER_LINEAR, borderValue=5.0)
+    image = cv2.resize(fine, size, interpolation=cv2.INTER_AREA)
+    image = image + noise_dn * np.random.default_rng(rng).standard_normal(image.shape)
+    truth = camera.project(board.corner_xyz_mm() @ R.T + t)
+    return np.clip(image, 0, 255).astype(np.uint8), camera, truth
+
+
+def test_corners_next_to_markers_cut_by_the_image_edge_are_added_from_the_board_pose():
+    # the board's right column of squares runs past the image edge: its markers are cut, so OpenCV's
+    # interpolation drops the corners next to them although they are in the image
+    R = Rotation.from_euler("xyz", [8.0, -6.0, 3.0], degrees=True).as_matrix()
+    t = np.array([1.0, -12.0, 50.0])
+    image, camera, truth = _sampled_view(SMALL, R, t, noise_dn=1.0)
+    inside = np.all((truth >= 6) & (truth <= np.array(camera.image_size_px) - 7), axis=1)
+    plain = detect_board(image, SMALL)
+    full = detect_board(image, SMALL, camera=camera)
+    assert plain.n_corners < inside.sum()  # what this test is about
+    assert full.n_added == inside.sum() - plain.n_corners and set(full.ids) == set(np.flatnonzero(inside))
+    assert full.n_edge_refined == full.n_corners
+    np.testing.assert_allclose(full.xyz_board_mm, SMALL.corner_xyz_mm()[full.ids])
+    assert np.abs(full.uv_px - truth[full.ids]).max() < 0.05
+    # without the camera's help, or with it switched off, the detection is OpenCV's (+ cornerSubPix)
+    same = detect_board(image, SMALL, camera=camera, complete=False, edges=False)
+    np.testing.assert_array_equal(same.ids, plain.ids)
+    np.testing.assert_allclose(same.uv_px, plain.uv_px)
+
+
+def test_a_corner_is_not_added_where_the_board_is_covered():
+    R = Rotation.from_euler("xyz", [8.0, -6.0, 3.0], degrees=True).as_matrix()
+    t = np.array([1.0, -12.0, 50.0])
+    image, camera, truth = _sampled_view(SMALL, R, t, noise_dn=1.0)
+    full = detect_board(image, SMALL, camera=camera)
+    added = sorted(set(full.ids) - set(detect_board(image, SMALL).ids))
+    covered = image.copy()
+    u, v = truth[added[0]]
+    covered[int(v) - 6 : int(v) + 7, int(u) - 6 : int(u) + 7] = 120  # something in front of the corner
+    again = detect_board(covered, SMALL, camera=camera)
+    assert added[0] not in again.ids and set(again.ids) == set(full.ids) - {added[0]}
+
+
+def test_edges_locate_corners_better_than_corner_subpix():
+    # noisy pixel-averaged views at 45-60 mm, tilted: the edges that meet at each corner locate it several
+    # times better than cornerSubPix's window inside the white frame around the markers
+    rng = np.random.default_rng(3)
+    plain_err, edge_err = [], []
+    for k in range(6):
+        R = Rotation.from_euler("xyz", [*rng.uniform(-30, 30, 2), rng.uniform(-20, 20)], degrees=True).as_matrix()
+        centre = np.array([*rng.uniform(-2, 2, 2), rng.uniform(45, 60)])  # of the board, camera frame (mm)
+        t = centre - R @ np.array([6.0, 12.0, 0.0])
+        image, camera, truth = _sampled_view(SMALL, R, t, noise_dn=3.0, rng=k)
+        plain = detect_board(image, SMALL)
+        edges = detect_board(image, SMALL, camera=camera, complete=False)
+        assert edges.n_edge_refined == edges.n_corners == plain.n_corners
+        plain_err.append(plain.uv_px - truth[plain.ids])
+        edge_err.append(edges.uv_px - truth[edges.ids])
+    rms_plain = np.sqrt(np.mean(np.concatenate(plain_err) ** 2))
+    rms_edges = np.sqrt(np.mean(np.concatenate(edge_err) ** 2))
+    assert rms_edges < 0.5 * rms_plain and rms_edges < 0.03, (rms_plain, rms_edges)
+
+
+def test_camera_calibration_adds_the_corners_at_the_image_edge():
+    # small-board views at random places of the image, many cut by its edge: the second detection pass (with
+    # the first pass's camera) finds the corners OpenCV leaves out and the views it cannot use at all
+    from vocalgrid.toolkit.calibration import calibrate_camera_from_images
+
+    rng = np.random.default_rng(5)
+    images, truths = [], []
+    while len(images) < 14:
+        R = Rotation.from_euler("xyz", [*rng.uniform(-30, 30, 2), rng.uniform(-20, 20)], degrees=True).as_matrix()
+        centre = np.array([*rng.uniform(-0.2, 0.2, 1) * 50, *rng.uniform(-0.42, 0.42, 1) * 50, 0.0]) + [0, 0, rng.uniform(42, 60)]
+        image, camera, truth = _sampled_view(SMALL, R, centre - R @ np.array([6.0, 12.0, 0.0]), noise_dn=2.0, rng=len(images))
+        if np.sum(camera.contains(truth, margin_px=8.0)) >= 8:
+            images.append(image)
+            truths.append(truth)
+    plain = calibrate_camera_from_images(images, SMALL, complete_corners=False, fix_k3=True)
+    full = calibrate_camera_from_images(images, SMALL, fix_k3=True)
+    assert full.n_corners.sum() > 1.15 * plain.n_corners.sum() and full.kept.sum() >= plain.kept.sum()
+    assert full.rms_px < 0.5 * plain.rms_px
+    got = full.camera
+    err = np.array([got.fx_px - 600.0, got.fy_px - 600.0, got.cx_px - 128.0, got.cy_px - 256.0])
+    assert np.all(np.abs(err) < np.maximum(4 * full.std_intrinsics[:4], 0.05)) and np.all(full.std_intrinsics[:4] < 0.5 * plain.std_intrinsics[:4])
+    d = full.detections[int(np.argmax([0 if x is None else x.n_added for x in full.detections]))]
+    assert d.n_added > 0 and d.n_edge_refined > 0

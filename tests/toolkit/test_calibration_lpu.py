@@ -170,3 +170,21 @@ def test_wrong_grid_size_is_reported(noise_free):
     rig, observations, _, _ = noise_free
     with pytest.raises(CalibrationError, match="more than the grid's"):
         calibrate_lpu_from_observations(observations, rig.camera, (12, 12))
+
+
+def test_a_view_with_dots_in_the_next_row_shows_no_end_there(noise_free):
+    # _absolute_offset leaves out rows with fewer than 5 % of the fullest one's dots; the row it then takes as
+    # the pattern's last is not the end in a view that holds dots beyond it (calib-hle: column x = 1 was seen
+    # in one view only, 16 dots, and with the board's corners up to the image edge that view counted as
+    # showing the end at x = 2, against the other end: 'both ends seen ... wrong grid size?')
+    from vocalgrid.toolkit.calibration.lpu import _edge_evidence
+
+    rig, observations, _, _ = noise_free
+    for obs in observations:
+        labels = obs.lattice.ij[obs.lattice.assigned]
+        for axis in (0, 1):
+            for end in (-1, 1):
+                last = labels[:, axis].min() if end < 0 else labels[:, axis].max()
+                inner = last - end  # the row before this view's last one: dots lie beyond it
+                assert np.sum(labels[:, axis] == last) >= 3
+                assert not _edge_evidence(obs, np.zeros(2, np.int64), rig.camera, axis, end, int(inner))

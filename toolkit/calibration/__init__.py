@@ -11,7 +11,7 @@ Typical use::
 Conventions (frames, pixels, beam indexing) are in ``docs/conventions.md``.
 """
 
-from .boards import BOARD_KINDS, BoardDetection, BoardNotFound, BoardSpec, detect_board
+from .boards import BOARD_KINDS, BoardDetection, BoardNotFound, BoardSpec, complete_charuco_corners, detect_board, refine_corners_along_edges
 from .dots import DotDetection, detect_laser_dots
 from .grid import AXES, LatticeIndices, index_lattice
 from .intrinsics import INTRINSIC_NAMES, CalibrationError, CameraCalibration, calibrate_camera, calibrate_camera_from_images, conditioning_warnings, coverage_map
@@ -37,7 +37,7 @@ from .lpu import (
 )
 
 __all__ = [
-    "BOARD_KINDS", "BoardSpec", "BoardDetection", "BoardNotFound", "detect_board",
+    "BOARD_KINDS", "BoardSpec", "BoardDetection", "BoardNotFound", "detect_board", "complete_charuco_corners", "refine_corners_along_edges",
     "DotDetection", "detect_laser_dots",
     "AXES", "LatticeIndices", "index_lattice",
     "INTRINSIC_NAMES", "CalibrationError", "CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map", "conditioning_warnings",

@@ -5,21 +5,28 @@ that :meth:`BoardSpec.render` draws), x along the squares' rows (image right), y
 down), z = 0 on the printed surface, z into the board (right-handed). Lengths in mm. Detected corners are
 ``uv_px`` in OpenCV pixel centres (``docs/conventions.md``).
 
-Only the OpenCV ≥ 4.7 ChArUco API is used (``cv2.aruco.CharucoBoard``, ``CharucoDetector.detectBoard``,
-``CharucoBoard.matchImagePoints``); checkerboards use ``cv2.findChessboardCornersSB``, falling back to ``cv2.findChessboardCorners``, both refined
-with ``cv2.cornerSubPix``.
+Only the OpenCV ≥ 4.7 ChArUco API is used (``cv2.aruco.CharucoBoard``, ``CharucoDetector.detectBoard``);
+checkerboards use ``cv2.findChessboardCornersSB``, falling back to ``cv2.findChessboardCorners``, both refined
+with ``cv2.cornerSubPix``. Given a camera (a first calibration), a ChArUco view also gets the corners that
+OpenCV's interpolation leaves out (:func:`complete_charuco_corners`) and every corner is refined along the two
+board lines through it (:func:`refine_corners_along_edges`).
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import cv2
 import numpy as np
 
-__all__ = ["BoardSpec", "BoardDetection", "BoardNotFound", "detect_board", "BOARD_KINDS"]
+from vocalgrid.toolkit.geometry import Camera
+
+__all__ = ["BoardSpec", "BoardDetection", "BoardNotFound", "detect_board", "complete_charuco_corners", "refine_corners_along_edges",
+           "BOARD_KINDS"]
 
 BoardKind = Literal["charuco", "checkerboard"]
 #: The supported board kinds.
@@ -161,12 +168,20 @@ class BoardDetection:
     method : str
         Which detector found them: ``"charuco"``, ``"sector"`` (``findChessboardCornersSB``) or ``"classic"``
         (``findChessboardCorners``, the fallback); both checkerboard paths end with ``cornerSubPix``.
+    n_added : int
+        How many of the corners were added from the board pose (``detect_board(..., camera=...)``) rather than
+        found by OpenCV's ChArUco interpolation.
+    n_edge_refined : int
+        How many corners were refined along the board's edges (``detect_board(..., camera=...)``); the others
+        keep their ``cornerSubPix`` position.
     """
 
     uv_px: np.ndarray
     xyz_board_mm: np.ndarray
     ids: np.ndarray
     method: str = "charuco"
+    n_added: int = 0
+    n_edge_refined: int = 0
 
     @property
     def n_corners(self) -> int:
@@ -186,7 +201,39 @@ def _as_gray8(image: np.ndarray, name: str) -> np.ndarray:
     return np.ascontiguousarray(array)
 
 
-def detect_board(image: np.ndarray, board: BoardSpec, *, min_corners: int = 6, name: str = "image") -> BoardDetection:
+def _charuco_half_window(uv: np.ndarray) -> int:
+    """Half-window of the ChArUco corners' ``cornerSubPix``: 1/10 of the smallest corner spacing in the image.
+
+    OpenCV refines ChArUco corners with a window that reaches the markers (biased by up to ~0.3 px on ideal
+    images); 1/10 keeps the window inside the white frame around the markers (RMS error against the truth on
+    the rendered recordings, fractions 0.06 / 0.08 / 0.1 / 0.12 / 0.14: 0.090 / 0.083 / 0.077 / 0.079 / 0.093 px
+    on ``calib-hle-noend``)."""
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    if len(uv) < 2:
+        return 2
+    gap = np.linalg.norm(uv[:, None] - uv[None, :], axis=-1)
+    np.fill_diagonal(gap, np.inf)
+    return int(np.clip(round(0.1 * float(np.min(gap))), 2, 10))
+
+
+def _refine(gray: np.ndarray, uv: np.ndarray, half: int) -> np.ndarray:
+    uv = np.asarray(uv, dtype=np.float32).reshape(-1, 1, 2)
+    if len(uv) == 0:
+        return np.zeros((0, 2))
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
+    return cv2.cornerSubPix(gray, uv, (half, half), (-1, -1), criteria).reshape(-1, 2).astype(float)
+
+
+def detect_board(
+    image: np.ndarray,
+    board: BoardSpec,
+    *,
+    min_corners: int = 6,
+    name: str = "image",
+    camera: Camera | None = None,
+    complete: bool = True,
+    edges: bool = True,
+) -> BoardDetection:
     """Find the board's inner corners in a grey image.
 
     Parameters
@@ -198,6 +245,16 @@ def detect_board(image: np.ndarray, board: BoardSpec, *, min_corners: int = 6, n
         Fewest corners accepted (ChArUco views may be partial; a checkerboard is all or nothing).
     name : str
         What to call the image in error messages (e.g. its file name).
+    camera : Camera, optional
+        A calibration of the camera (it need not be final). With it, a ChArUco view also gets the corners
+        that OpenCV's interpolation leaves out, those next to markers cut by the image edge or not decoded:
+        each is predicted from the board pose fitted to the markers and corners found, refined like the
+        others and kept only where the refinement agrees with the prediction and the image shows the
+        board's checker pattern around it (see :func:`complete_charuco_corners`); then every corner is
+        refined from the two board lines through it (:func:`refine_corners_along_edges`). Checkerboards
+        ignore it.
+    complete, edges : bool
+        With ``camera``: whether to add the missing corners, and whether to refine along the edges.
 
     Returns
     -------
@@ -211,22 +268,27 @@ def detect_board(image: np.ndarray, board: BoardSpec, *, min_corners: int = 6, n
     gray = _as_gray8(image, name)
     if board.kind == "charuco":
         detector = cv2.aruco.CharucoDetector(board.opencv_board())
-        corners, ids, _, marker_ids = detector.detectBoard(gray)
+        corners, ids, marker_corners, marker_ids = detector.detectBoard(gray)
         n = 0 if ids is None else len(ids)
-        if n < min_corners:
-            markers = 0 if marker_ids is None else len(marker_ids)
+        markers = 0 if marker_ids is None else len(marker_ids)
+        if n < min_corners and camera is None:
             raise BoardNotFound(f"{name}: ChArUco board not found ({n} corners, {markers} markers; need ≥ {min_corners} corners)")
-        ids = np.asarray(ids, dtype=np.int64).ravel()
-        uv = np.asarray(corners, dtype=np.float32).reshape(-1, 1, 2)
-        # OpenCV refines ChArUco corners with a window that reaches the markers (biased by up to ~0.3 px on
-        # ideal images); refine again with a window of 1/10 of the corner spacing seen in this image
-        gap = np.linalg.norm(uv[:, None, 0] - uv[None, :, 0], axis=-1)
-        np.fill_diagonal(gap, np.inf)
-        half = int(np.clip(round(0.1 * float(np.min(gap))), 2, 10)) if len(uv) > 1 else 2
-        criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
-        uv = cv2.cornerSubPix(gray, uv, (half, half), (-1, -1), criteria).reshape(-1, 2).astype(float)
+        ids = np.zeros(0, np.int64) if ids is None else np.asarray(ids, dtype=np.int64).ravel()
+        uv = np.zeros((0, 2)) if n == 0 else np.asarray(corners, dtype=float).reshape(-1, 2)
+        half = _charuco_half_window(uv)
+        uv = _refine(gray, uv, half)
+        added = n_edges = 0
+        if camera is not None:
+            if complete:
+                uv, ids, added = complete_charuco_corners(gray, board, camera, uv, ids, marker_corners, marker_ids)
+            if len(ids) < min_corners:
+                raise BoardNotFound(f"{name}: ChArUco board not found ({len(ids)} corners with {n} from OpenCV's interpolation, "
+                                    f"{markers} markers; need ≥ {min_corners} corners)")  # fmt: skip
+            if edges:
+                uv, refined = refine_corners_along_edges(gray, board, camera, uv, ids)
+                n_edges = int(refined.sum())
         xyz = board.corner_xyz_mm()[ids]
-        return BoardDetection(uv_px=uv, xyz_board_mm=xyz, ids=ids)
+        return BoardDetection(uv_px=uv, xyz_board_mm=xyz, ids=ids, n_added=added, n_edge_refined=n_edges)
     pattern = (board.squares[0] - 1, board.squares[1] - 1)
     found, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
     method = "sector"
@@ -250,3 +312,367 @@ def detect_board(image: np.ndarray, board: BoardSpec, *, min_corners: int = 6, n
     uv = cv2.cornerSubPix(gray, uv, (half, half), (-1, -1), criteria).reshape(-1, 2).astype(float)
     ids = np.arange(len(uv))
     return BoardDetection(uv_px=uv, xyz_board_mm=board.corner_xyz_mm(), ids=ids, method=method)
+
+
+#: :func:`complete_charuco_corners`: largest distance (px) between a corner predicted from the board pose and
+#: where its refinement converges, for the corner to be kept.
+COMPLETION_MAX_SHIFT_PX = 0.5
+#: :func:`complete_charuco_corners`: least checker contrast around an added corner, as a fraction of the
+#: median contrast around the corners OpenCV found in the same image.
+COMPLETION_MIN_CONTRAST = 0.5
+#: Where the checker contrast is sampled: this fraction of a square from the corner along both board axes
+#: (inside the white frame around the markers, which starts 1/8 of a square from a square's edge).
+_CONTRAST_OFFSET = 0.07
+
+
+@functools.lru_cache(maxsize=16)
+def _white_squares(board: BoardSpec) -> np.ndarray:
+    """(squares y, squares x) bool: the ChArUco squares that hold a marker (the white ones); read-only."""
+    sx, sy = board.squares
+    white = np.zeros((sy, sx), bool)
+    for points in board.opencv_board().getObjPoints():
+        centre = np.asarray(points, dtype=float).reshape(-1, 3)[:, :2].mean(axis=0)
+        col, row = (int(v) for v in np.clip(centre // board.square_mm, 0, (sx - 1, sy - 1)))
+        white[row, col] = True
+    white.flags.writeable = False
+    return white
+
+
+def _pnp(obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Board pose (rvec, tvec) from planar points: refined (Levenberg–Marquardt, with the distortion) from
+    ``start``, else from the better of the two IPPE solutions; None without one.
+
+    The IPPE solutions come from the points undistorted by the camera's exact inverse
+    (:meth:`~vocalgrid.toolkit.geometry.Camera.unproject`): OpenCV's own ``undistortPoints`` stops after a few
+    iterations and misplaces points near the corners of a strongly distorted image (the HLE camera), where
+    its pose then fails."""
+    obj = np.asarray(obj, dtype=np.float64).reshape(-1, 1, 3)
+    img = np.asarray(img, dtype=np.float64).reshape(-1, 1, 2)
+    flat = obj.reshape(-1, 3)[:, :2]
+    if len(obj) < 4 or np.linalg.svd(flat - flat.mean(axis=0), compute_uv=False)[-1] < 1e-3 * _board_span(flat):
+        return None
+    K, D = camera.K, camera.distortion_coefficients
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-10)
+
+    def refine(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        r, t = cv2.solvePnPRefineLM(obj, img, K, D, np.array(rvec, dtype=np.float64).reshape(3, 1).copy(),
+                                    np.array(tvec, dtype=np.float64).reshape(3, 1).copy(), criteria)  # fmt: skip
+        uv, _ = cv2.projectPoints(obj, r, t, K, D)
+        error = float(np.sum((uv.reshape(-1, 2) - img.reshape(-1, 2)) ** 2))
+        # a pose that puts the board behind the camera, or its points where the distortion polynomial folds back
+        # (beyond the radius it is valid to), can fit the pixels too
+        if not np.all(np.isfinite(camera.project(obj.reshape(-1, 3) @ cv2.Rodrigues(r)[0].T + t.reshape(1, 3)))):
+            error = np.inf
+        return r, t, error if np.isfinite(error) and np.all(np.isfinite(r)) and np.all(np.isfinite(t)) else np.inf
+
+    try:
+        if start is not None:
+            candidates = [refine(*start)]
+        else:
+            candidates = []
+            rays = camera.unproject(img.reshape(-1, 2))
+            ok = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > 0)
+            if ok.sum() >= 4:
+                xy = (rays[ok, :2] / rays[ok, 2:3]).reshape(-1, 1, 2)
+                n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj[ok], xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
+                candidates = [refine(r, t) for r, t in zip(rvecs[:n], tvecs[:n])]
+            # where the camera cannot be inverted (a first calibration's distortion beyond the corners it saw),
+            # OpenCV's own undistortion; where no homography fits (all corners but one on a line), SQPnP
+            for method in (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
+                if candidates and min(c[2] for c in candidates) < 1.0 * len(obj):
+                    break
+                n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, D, flags=method)
+                candidates += [refine(r, t) for r, t in zip(rvecs[:n], tvecs[:n])]
+    except cv2.error:
+        return None
+    if not candidates:
+        return None
+    rvec, tvec, error = min(candidates, key=lambda c: c[2])
+    return (rvec, tvec) if np.isfinite(error) else None
+
+
+def _board_span(xy: np.ndarray) -> float:
+    """The larger side of the points' bounding box."""
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    return float(np.max(np.ptp(xy, axis=0))) if len(xy) else 0.0
+
+
+def _project(xyz: np.ndarray, pose: tuple[np.ndarray, np.ndarray], camera: Camera) -> np.ndarray:
+    if len(xyz) == 0:
+        return np.zeros((0, 2))
+    uv, _ = cv2.projectPoints(np.asarray(xyz, dtype=np.float64).reshape(-1, 1, 3), pose[0], pose[1], camera.K, camera.distortion_coefficients)
+    return uv.reshape(-1, 2)
+
+
+def _checker_contrast(gray: np.ndarray, board: BoardSpec, white: np.ndarray, ids: np.ndarray, pose: tuple[np.ndarray, np.ndarray],
+                      camera: Camera) -> np.ndarray:  # fmt: skip
+    """Mean grey of the two white squares minus that of the two black squares next to each corner, sampled
+    :data:`_CONTRAST_OFFSET` of a square from the corner (bilinear)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if len(ids) == 0:
+        return np.zeros(0)
+    per_row = board.squares[0] - 1
+    col, row = ids % per_row + 1, ids // per_row + 1
+    xyz = board.corner_xyz_mm()[ids]
+    a = _CONTRAST_OFFSET * board.square_mm
+    total = np.zeros(len(ids))
+    for dx, dy in ((-1, -1), (1, -1), (-1, 1), (1, 1)):
+        square_white = white[row + (dy - 1) // 2, col + (dx - 1) // 2]
+        uv = _project(xyz + np.array([dx * a, dy * a, 0.0]), pose, camera).astype(np.float32)
+        value = cv2.remap(gray, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        total += np.where(square_white, 0.5, -0.5) * value.ravel().astype(float)
+    return total
+
+
+def complete_charuco_corners(
+    image: np.ndarray,
+    board: BoardSpec,
+    camera: Camera,
+    uv_px: np.ndarray,
+    ids: np.ndarray,
+    marker_corners: Sequence[np.ndarray] | None,
+    marker_ids: np.ndarray | None,
+    *,
+    max_shift_px: float = COMPLETION_MAX_SHIFT_PX,
+    min_contrast: float = COMPLETION_MIN_CONTRAST,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Add the ChArUco corners that OpenCV's interpolation left out (it needs both markers next to a corner).
+
+    The board pose is fitted to the corners found and the decoded markers' corners (``camera`` gives K and the
+    distortion); every other inner corner that falls inside the image, far enough from its edge for the
+    refinement window, is refined (``cornerSubPix``, the window of the found corners) from where the pose puts
+    it. The pose is refitted with the corners kept and the prediction repeated once. A corner is kept when the
+    refinement converges within ``max_shift_px`` of the refitted pose's prediction and the image around it
+    shows the board's checker pattern, white and black squares where the board has them, with at least
+    ``min_contrast`` of the median contrast around the found corners.
+
+    Parameters
+    ----------
+    image : (H, W) uint8 array
+    board : BoardSpec
+        A ChArUco board.
+    camera : Camera
+    uv_px : (M, 2) array
+        Corners found (refined), px.
+    ids : (M,) int array
+        Their ids.
+    marker_corners, marker_ids
+        The markers OpenCV decoded (``CharucoDetector.detectBoard``'s third and fourth outputs).
+
+    Returns
+    -------
+    uv_px : (M', 2) array
+    ids : (M',) int array
+        Found and added corners, sorted by id.
+    n_added : int
+    """
+    gray = _as_gray8(image, "image")
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    ids = np.asarray(ids, dtype=np.int64).ravel()
+    xyz_all = board.corner_xyz_mm()
+    obj_m, img_m = np.zeros((0, 3)), np.zeros((0, 2))
+    if marker_ids is not None and len(marker_ids):
+        opencv_board = board.opencv_board()
+        where = {int(k): j for j, k in enumerate(np.asarray(opencv_board.getIds()).ravel())}
+        points = opencv_board.getObjPoints()
+        pairs = [(np.asarray(points[where[int(k)]], dtype=float).reshape(4, 3), np.asarray(c, dtype=float).reshape(4, 2))
+                 for k, c in zip(np.asarray(marker_ids).ravel(), marker_corners) if int(k) in where]  # fmt: skip
+        if pairs:
+            obj_m, img_m = np.vstack([o for o, _ in pairs]), np.vstack([c for _, c in pairs])
+    # the markers' corners (OpenCV's contour corners, ~0.3 px) only seed the pose, and with ≥ 6 corners kept they
+    # are left out of the refit; a pose needs corners and markers worth 6 corners (a marker counts as two)
+    enough = len(ids) + 2 * (len(obj_m) // 4) >= 6
+    pose = _pnp(np.vstack([xyz_all[ids], obj_m]), np.vstack([uv, img_m]), camera) if enough else None
+    if pose is None:
+        return uv, ids, 0
+    width, height = camera.image_size_px
+    half = _charuco_half_window(uv if len(uv) >= 2 else _project(xyz_all, pose, camera))
+    margin = half + 2
+    white = _white_squares(board)
+    reference = float(np.median(_checker_contrast(gray, board, white, ids, pose, camera))) if len(ids) >= 3 else 0.0
+    floor = max(min_contrast * reference, 10.0)
+    missing = np.setdiff1d(np.arange(len(xyz_all)), ids)
+    new_ids, new_uv = np.zeros(0, np.int64), np.zeros((0, 2))
+    for attempt in range(2):
+        predicted = _project(xyz_all[missing], pose, camera)
+        inside = np.all((predicted >= margin) & (predicted <= np.array([width - 1 - margin, height - 1 - margin])), axis=1)
+        candidates, start = missing[inside], predicted[inside]
+        refined = _refine(gray, start, half)
+        shift = np.linalg.norm(refined - start, axis=1)
+        contrast = _checker_contrast(gray, board, white, candidates, pose, camera)
+        # the first pose may rest on the markers' corners alone: a looser limit, tightened after the refit
+        limit = max_shift_px if attempt else max(2.0 * max_shift_px, 0.5 * half)
+        keep = (shift <= limit) & (contrast >= floor)
+        new_ids, new_uv = candidates[keep], refined[keep]
+        all_ids, all_uv = np.concatenate([ids, new_ids]), np.vstack([uv, new_uv])
+        seed_obj, seed_img = (xyz_all[all_ids], all_uv) if len(all_ids) >= 6 else (np.vstack([xyz_all[all_ids], obj_m]), np.vstack([all_uv, img_m]))
+        refit = _pnp(seed_obj, seed_img, camera, start=pose)
+        if refit is None:
+            return uv, ids, 0
+        pose = refit
+    order = np.argsort(np.concatenate([ids, new_ids]), kind="stable")
+    return np.vstack([uv, new_uv])[order], np.concatenate([ids, new_ids])[order], int(len(new_ids))
+
+
+#: :func:`refine_corners_along_edges`: the stretch of each of the four edges that meet at a corner that is
+#: sampled, in squares from the corner (clear of the corner's own junction and of the next corner's).
+EDGE_STRETCH = (0.12, 0.6)
+#: Profiles across the edges per board line through a corner (half on each side of the corner), and samples
+#: per profile.
+EDGE_PROFILES = 12
+PROFILE_SAMPLES = 9
+#: The profiles' half-length: ``clip(a · frame − b, lo, hi)`` px with the white frame's width in px.
+_REACH = (0.7, 0.5, 1.0, 3.0)
+#: A corner's refined position is dropped (the input kept) when it moves farther than this (px).
+EDGE_MAX_MOVE_PX = 1.0
+
+
+def refine_corners_along_edges(
+    image: np.ndarray,
+    board: BoardSpec,
+    camera: Camera,
+    uv_px: np.ndarray,
+    ids: np.ndarray,
+    *,
+    iterations: int = 2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Refine ChArUco corners from the two board lines through each of them.
+
+    ``cornerSubPix`` must keep its window inside the white frame around the markers (1/8 of a square), so it
+    sees a few pixels of each edge. The edges between the squares run straight on the board for a whole square
+    on both sides of a corner, and the white side of every such edge is the frame, free of marker bits for its
+    full length. So the board pose is fitted to the corners (``camera`` gives K and the distortion) and each
+    board line through a corner is followed, as the camera images it (curved by the distortion), over
+    :data:`EDGE_STRETCH` of a square on both sides of the corner: across it, :data:`EDGE_PROFILES` intensity
+    profiles measure where the edge lies (the area of the white side between the black and white levels of
+    the profile's ends, exact for an edge that the pixels average; the profile stays inside the white frame).
+    A straight line, offset and turn, fitted to these positions (one robust pass) moves the board line; the
+    corner is where the two moved lines cross. This repeats ``iterations`` times from the moved corners.
+
+    Where a line runs out of the image on one side of the corner, the profiles on the other side fix its
+    offset with the turn taken as predicted. A corner keeps its input position when one of its lines has
+    fewer than three usable profiles (low contrast, the image edge) on both sides, or when the refinement
+    moves it by more than :data:`EDGE_MAX_MOVE_PX`.
+
+    On the rendered recording ``calib-hle-noend`` (seed 13, 40 intrinsics views) the corners' RMS error against
+    the truth falls from 0.069 px (``cornerSubPix``) to 0.016 px, and stays at 0.014 / 0.022 px with a 0.7 /
+    1.2 px defocus blur, 0.011 px at 16 samples per pixel and 0.021 px after a 1/2.2 gamma (``cornerSubPix``
+    0.069 / 0.083 / 0.053 / 0.081 px): each corner rests on some 40 pixels of edge per line instead of a
+    7 × 7 window, and the sampling pattern of the pixels averages out along the edges.
+
+    Returns
+    -------
+    uv_px : (M, 2) array
+        The corners, refined where possible.
+    refined : (M,) bool array
+        Which corners were refined.
+    """
+    gray = _as_gray8(image, "image").astype(np.float32)
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    ids = np.asarray(ids, dtype=np.int64).ravel()
+    none = np.zeros(len(ids), bool)
+    if board.kind != "charuco" or len(ids) < 4:
+        return uv, none
+    xyz = board.corner_xyz_mm()[ids]
+    pose = _pnp(xyz, uv, camera)
+    if pose is None:
+        return uv, none
+    white = _white_squares(board)
+    square = board.square_mm
+    frame_mm = 0.5 * (board.square_mm - float(board.marker_mm))
+    per_row = board.squares[0] - 1
+    col, row = ids % per_row + 1, ids // per_row + 1
+    lo, hi = EDGE_STRETCH
+    half = EDGE_PROFILES // 2
+    t = np.concatenate([-np.linspace(hi, lo, half), np.linspace(lo, hi, half)])  # squares along the line
+    u = np.linspace(-1.0, 1.0, PROFILE_SAMPLES)
+    step = 0.02 * square
+    width, height = camera.image_size_px
+    m, n_t = len(ids), len(t)
+    offsets = np.zeros((m, 2))  # board-frame shift of each corner (mm)
+    usable = np.ones(m, bool)
+    for _ in range(max(1, int(iterations))):
+        for axis in (0, 1):  # the board line along axis; the edge position is measured along the other axis
+            other = 1 - axis
+            along = np.zeros(3)
+            along[axis] = square
+            across = np.zeros(3)
+            across[other] = step
+            base = xyz + np.c_[offsets, np.zeros(m)]
+            points = base[:, None, :] + t[None, :, None] * along
+            on_line = _project(points.reshape(-1, 3), pose, camera).reshape(m, n_t, 2)
+            nudged = _project((points + across).reshape(-1, 3), pose, camera).reshape(m, n_t, 2)
+            direction = nudged - on_line
+            px_per_step = np.linalg.norm(direction, axis=-1)
+            direction /= np.maximum(px_per_step, 1e-12)[..., None]
+            px_per_mm = px_per_step / step
+            # the profile's half-length: inside the white frame (less the pixel and the interpolation)
+            reach = np.clip(_REACH[0] * frame_mm * px_per_mm - _REACH[1], _REACH[2], _REACH[3])
+            s = reach[..., None] * u  # (m, t, k) px along +direction
+            x = on_line[..., 0, None] + s * direction[..., 0, None]
+            y = on_line[..., 1, None] + s * direction[..., 1, None]
+            values = cv2.remap(gray, x.reshape(-1, 1).astype(np.float32), y.reshape(-1, 1).astype(np.float32), cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE).reshape(x.shape)  # fmt: skip
+            # which side of the edge (+direction = +other axis) is a white square, per half of the line
+            if axis == 0:
+                plus_white = white[row[:, None] + np.zeros(n_t, np.int64), np.where(t < 0, col[:, None] - 1, col[:, None])]
+            else:
+                plus_white = white[np.where(t < 0, row[:, None] - 1, row[:, None]), col[:, None] + np.zeros(n_t, np.int64)]
+            low_end, high_end = values[..., :2].mean(axis=-1), values[..., -2:].mean(axis=-1)
+            dark = np.where(plus_white, low_end, high_end)
+            bright = np.where(plus_white, high_end, low_end)
+            contrast = bright - dark
+            inside = (x.min(-1) >= 0.5) & (x.max(-1) <= width - 1.5) & (y.min(-1) >= 0.5) & (y.max(-1) <= height - 1.5)
+            typical = float(np.median(contrast[inside])) if inside.any() else 0.0
+            ok = inside & (contrast >= max(0.35 * typical, 10.0))
+            fraction = np.clip((values - dark[..., None]) / np.maximum(contrast, 1e-6)[..., None], -0.2, 1.2)
+            ds = reach * (u[1] - u[0])
+            white_px = (fraction.sum(-1) - 0.5 * (fraction[..., 0] + fraction[..., -1])) * ds
+            edge_mm = np.where(plus_white, reach - white_px, white_px - reach) / px_per_mm
+            shift, good = _fit_lines(t, edge_mm, ok)
+            usable &= good
+            offsets[:, other] += np.where(good, shift, 0.0)
+    moved = _project(xyz + np.c_[offsets, np.zeros(m)], pose, camera)
+    refined = usable & (np.linalg.norm(moved - uv, axis=1) <= EDGE_MAX_MOVE_PX)
+    return np.where(refined[:, None], moved, uv), refined
+
+
+def _row_medians(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median of each row's ``mask``ed values (0 for a row without any)."""
+    ordered = np.sort(np.where(mask, values, np.inf), axis=1)
+    count = mask.sum(axis=1)
+    low = np.take_along_axis(ordered, np.maximum(count - 1, 0)[:, None] // 2, axis=1)[:, 0]
+    high = np.take_along_axis(ordered, np.minimum(count // 2, values.shape[1] - 1)[:, None], axis=1)[:, 0]
+    return np.where(count > 0, 0.5 * (low + high), 0.0)
+
+
+def _fit_lines(t: np.ndarray, edge: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of ``edge`` (positions along the line parameter ``t``, both signs), the offset at t = 0 of a
+    line fitted to the ``ok`` positions, after one pass that drops those off by more than 3 robust σ.
+
+    With at least three positions on each side of t = 0 the line's offset and turn are fitted; with positions
+    on one side only (the other runs out of the image), the turn is taken as predicted (the mean, which an
+    extrapolated turn would make about three times as noisy). Returns the offsets and whether each row had
+    three positions on at least one side."""
+    weights = ok.astype(float)
+    offset = np.zeros(len(edge))
+    both = np.zeros(len(edge), bool)
+    for attempt in range(2):
+        both = ((weights * (t < 0)).sum(1) >= 3) & ((weights * (t > 0)).sum(1) >= 3)
+        sw = weights.sum(1)
+        st = (weights * t).sum(1)
+        stt = (weights * t * t).sum(1)
+        se = (weights * edge).sum(1)
+        ste = (weights * t * edge).sum(1)
+        det = sw * stt - st * st
+        safe = both & (det > 1e-12)
+        mean = se / np.maximum(sw, 1e-12)
+        offset = np.where(safe, (stt * se - st * ste) / np.where(safe, det, 1.0), mean)
+        turn = np.where(safe, (sw * ste - st * se) / np.where(safe, det, 1.0), 0.0)
+        if attempt:
+            break
+        residual = np.abs(edge - offset[:, None] - turn[:, None] * t)
+        scale = 1.4826 * _row_medians(residual, weights > 0)
+        weights = weights * (residual <= np.maximum(3.0 * scale, 1e-4)[:, None])
+    good = ((weights * (t < 0)).sum(1) >= 3) | ((weights * (t > 0)).sum(1) >= 3)
+    return offset, good

@@ -6,8 +6,9 @@ coverage picture of where in the image corners were seen. Pixels follow ``docs/c
 
 from __future__ import annotations
 
+import contextlib
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -97,6 +98,9 @@ class CameraCalibration:
             "rejected": [n for n, k in zip(self.view_names, self.kept) if not k],
             "coverage_fraction": float(np.mean(self.coverage > 0)),
             "detectors": sorted({d.method for d in self.detections if d is not None}),
+            "corners": int(self.n_corners[self.kept].sum()),
+            "corners_added": int(sum(d.n_added for d, k in zip(self.detections, self.kept) if d is not None and k)),
+            "corners_edge_refined": int(sum(d.n_edge_refined for d, k in zip(self.detections, self.kept) if d is not None and k)),
             "warnings": list(self.warnings),
         }
 
@@ -207,11 +211,50 @@ def _spans_the_board(detection: BoardDetection, name: str) -> bool:
     return True
 
 
-def _run_opencv(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int) -> tuple:
+def _run_opencv(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int, initial: Camera | None = None) -> tuple:
     objects = [d.xyz_board_mm.astype(np.float32).reshape(-1, 1, 3) for d in detections]
     images = [d.uv_px.astype(np.float32).reshape(-1, 1, 2) for d in detections]
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
-    return cv2.calibrateCameraExtended(objects, images, tuple(int(v) for v in image_size_px), None, None, flags=flags, criteria=criteria)
+    K = D = None
+    if initial is not None:
+        # (OpenCV 4.14's calibrateCamera takes no first poses: it ignores CALIB_USE_EXTRINSIC_GUESS)
+        K, D = initial.K.copy(), np.asarray(initial.distortion_coefficients, dtype=np.float64).copy()
+        flags |= cv2.CALIB_USE_INTRINSIC_GUESS
+    return cv2.calibrateCameraExtended(objects, images, tuple(int(v) for v in image_size_px), K, D, flags=flags, criteria=criteria)
+
+
+@contextlib.contextmanager
+def _one_opencv_thread() -> Iterator[None]:
+    """OpenCV on one thread: its calibration sums in another order on several threads, and where a view's fit
+    is near the edge of a false minimum those last digits decide whether it is kept (rendered
+    ``calib-hle-noend``: 29, 30 or 31 views from run to run)."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _calibrate_best(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int, initial: Camera | None) -> tuple:
+    """OpenCV's calibration from its own start and, with ``initial``, from that camera: the lower RMS. With
+    strong distortion (the HLE camera: k1 ≈ −0.39, k2 ≈ 0.92) and corners near the image corners either start
+    can stop in a false minimum that misfits views by pixels, which the view rejection would then drop. On the
+    rendered ``calib-hle-noend`` each fails where the other does not: seed 11, 40 views, OpenCV's start 0.019 px
+    RMS, the first calibration's camera 4.7 px; seed 2024 with one view left out, 0.28 against 0.020 px."""
+    best, failure = None, None
+    for start in [None] + ([initial] if initial is not None else []):
+        try:
+            with _one_opencv_thread():
+                result = _run_opencv(detections, image_size_px, flags, start)
+        except cv2.error as error:
+            failure = failure or error
+            continue
+        if np.isfinite(result[0]) and (best is None or result[0] < best[0]):
+            best = result
+    if best is None:
+        raise failure if failure is not None else cv2.error("calibration failed")
+    return best
 
 
 def calibrate_camera(
@@ -224,6 +267,7 @@ def calibrate_camera(
     reject_floor_px: float = 0.5,
     fix_k3: bool = False,
     flags: int = 0,
+    initial: Camera | None = None,
 ) -> CameraCalibration:
     """Calibrate K and the 5-coefficient distortion from board detections.
 
@@ -245,6 +289,11 @@ def calibrate_camera(
         Keep ``k3 = 0`` (advisable with few or narrow views).
     flags : int
         Extra ``cv2.CALIB_*`` flags.
+    initial : Camera, optional
+        A second start for the optimisation besides OpenCV's own (``CALIB_USE_INTRINSIC_GUESS``; with
+        ``fix_k3`` its k3 is kept): the lower RMS wins (either can stop in a false minimum with strong
+        distortion). When views are rejected, the calibration is repeated once more with all of them, started
+        from the camera of the views kept, and taken if it keeps more views.
 
     Raises
     ------
@@ -267,23 +316,37 @@ def calibrate_camera(
     if fix_k3:
         flags |= cv2.CALIB_FIX_K3
     n_views = len(detections)
-    view_rms = np.full(n_views, np.nan)
-    kept_idx = list(usable)
-    while True:
-        try:
-            result = _run_opencv([detections[i] for i in kept_idx], image_size_px, flags)
-        except cv2.error as error:
-            raise CalibrationError(f"OpenCV could not calibrate from the {len(kept_idx)} views with a board "
-                                   f"({str(error).strip().splitlines()[-1]}); check the board options and add views") from None
-        rms, K, D, rvecs, tvecs, std_in, _std_ex, per_view = result
-        per_view = np.asarray(per_view, dtype=float).ravel()
-        view_rms[kept_idx] = per_view
-        limit = max(reject_factor * float(np.median(per_view)), reject_floor_px)
-        bad = [i for i, e in zip(kept_idx, per_view) if e > limit]
-        if not bad or len(kept_idx) - len(bad) < min_views:
-            break
-        log.info("rejecting %d views with RMS > %.3g px: %s", len(bad), limit, ", ".join(names[i] for i in bad))
-        kept_idx = [i for i in kept_idx if i not in bad]
+
+    def with_rejection(start: Camera | None) -> tuple[tuple, list[int], np.ndarray]:
+        view_rms = np.full(n_views, np.nan)
+        kept_idx = list(usable)
+        while True:
+            try:
+                result = _calibrate_best([detections[i] for i in kept_idx], image_size_px, flags, start)
+            except cv2.error as error:
+                raise CalibrationError(f"OpenCV could not calibrate from the {len(kept_idx)} views with a board "
+                                       f"({str(error).strip().splitlines()[-1]}); check the board options and add views") from None
+            per_view = np.asarray(result[-1], dtype=float).ravel()
+            view_rms[kept_idx] = per_view
+            limit = max(reject_factor * float(np.median(per_view)), reject_floor_px)
+            bad = [i for i, e in zip(kept_idx, per_view) if e > limit]
+            if not bad or len(kept_idx) - len(bad) < min_views:
+                return result, kept_idx, view_rms
+            log.info("rejecting %d views with RMS > %.3g px: %s", len(bad), limit, ", ".join(names[i] for i in bad))
+            kept_idx = [i for i in kept_idx if i not in bad]
+
+    result, kept_idx, view_rms = with_rejection(initial)
+    if len(kept_idx) < len(usable):
+        # a view can be misfitted because the optimisation stopped in a false minimum, not because its corners are
+        # wrong: start once more, all views back in, from the camera of the views kept
+        found = result[1], np.ravel(result[2])
+        distortion = np.zeros(5)
+        distortion[: min(5, found[1].size)] = found[1][:5]
+        again = with_rejection(Camera.from_matrix(np.asarray(found[0], dtype=float), distortion, image_size_px=tuple(image_size_px)))
+        if len(again[1]) > len(kept_idx):
+            log.info("%d rejected views fit when started from the camera of the others", len(again[1]) - len(kept_idx))
+            result, kept_idx, view_rms = again
+    rms, K, D, rvecs, tvecs, std_in, _std_ex, per_view = result
     kept = np.zeros(n_views, dtype=bool)
     kept[kept_idx] = True
     rv = np.full((n_views, 3), np.nan)
@@ -314,15 +377,43 @@ def calibrate_camera(
     )
 
 
+def _detect_all(images: Sequence[np.ndarray], board: BoardSpec, names: Sequence[str], camera: Camera | None,
+                progress: Callable[[int, int], None] | None) -> tuple[list[BoardDetection | None], list[str]]:  # fmt: skip
+    """Detections per image (None without a board) and the messages of the images without one."""
+    detections: list[BoardDetection | None] = []
+    missing: list[str] = []
+    for i, (image, name) in enumerate(zip(images, names)):
+        try:
+            detections.append(detect_board(image, board, name=name, camera=camera))
+        except BoardNotFound as error:
+            missing.append(str(error))
+            detections.append(None)
+        if progress is not None:
+            progress(i + 1, len(images))
+    return detections, missing
+
+
 def calibrate_camera_from_images(
     images: Sequence[np.ndarray],
     board: BoardSpec,
     *,
     names: Sequence[str] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    complete_corners: bool = True,
     **options: object,
 ) -> CameraCalibration:
     """Detect the board in every image, then :func:`calibrate_camera`.
+
+    With ``complete_corners`` (ChArUco boards), the board is detected again with the first calibration's camera
+    (``detect_board(..., camera=...)``): the corners next to markers cut by the image edge, which OpenCV's
+    interpolation leaves out, are added from each view's board pose, views with too few corners for the first
+    pass can join, and every corner is refined along the board's edges (see
+    :func:`~vocalgrid.toolkit.calibration.boards.detect_board`); then the camera is calibrated again from these
+    detections, started both from OpenCV's start and from the first camera (see :func:`calibrate_camera`). The
+    added corners lie near the image edges, where they fix the principal point and the distortion. On the
+    rendered ``calib-hle-noend`` (seed 2024) this uses 39 views with 638 corners instead of 29 with 410, with
+    an RMS corner error against the truth of 0.016 instead of 0.069 px, and the principal point comes within
+    0.05 px instead of 0.7 / 1.1 px (cx / cy).
 
     Views without a board are reported in the result (``n_corners == 0``) and logged; all images must have
     the same size. ``options`` go to :func:`calibrate_camera`.
@@ -331,16 +422,23 @@ def calibrate_camera_from_images(
         raise CalibrationError("camera calibration needs images, got none")
     if names is None:
         names = [f"view-{i:03d}" for i in range(len(images))]
+    names = [str(n) for n in names]
     shape = np.asarray(images[0]).shape[:2]
-    detections: list[BoardDetection | None] = []
-    for i, (image, name) in enumerate(zip(images, names)):
+    for image, name in zip(images, names):
         if np.asarray(image).shape[:2] != shape:
             raise ValueError(f"{name}: image size {np.asarray(image).shape[:2]} differs from the first image's {shape}")
+    size = (int(shape[1]), int(shape[0]))
+    complete = complete_corners and board.kind == "charuco"
+    detections, missing = _detect_all(images, board, names, None, None if complete else progress)
+    if complete:
         try:
-            detections.append(detect_board(image, board, name=name))
-        except BoardNotFound as error:
-            log.warning("%s", error)
-            detections.append(None)
-        if progress is not None:
-            progress(i + 1, len(images))
-    return calibrate_camera(detections, (int(shape[1]), int(shape[0])), names=names, **options)  # type: ignore[arg-type]
+            first = calibrate_camera(detections, size, names=names, **options)  # type: ignore[arg-type]
+        except CalibrationError:
+            for message in missing:
+                log.warning("%s", message)
+            raise
+        detections, missing = _detect_all(images, board, names, first.camera, progress)
+        options.setdefault("initial", first.camera)
+    for message in missing:
+        log.warning("%s", message)
+    return calibrate_camera(detections, size, names=names, **options)  # type: ignore[arg-type]

@@ -302,11 +302,14 @@ def observe_view(
     axes: tuple[str, str] = ("-u", "-v"),
     min_dots: int = 12,
     min_relative_peak: float = 0.3,
+    complete_corners: bool = True,
 ) -> ViewObservation:
     """Board pose, laser dots, their lattice indices and 3-D hits of one view.
 
     ``min_relative_peak``: dots dimmer than this fraction of the median dot are ignored (remnants of the
-    printed pattern that would otherwise extend the lattice beyond the grid's end).
+    printed pattern that would otherwise extend the lattice beyond the grid's end). ``complete_corners``: a
+    ChArUco board also gets the corners next to markers cut by the image edge, from the board pose
+    (``detect_board(..., camera=camera)``).
 
     Raises
     ------
@@ -318,7 +321,7 @@ def observe_view(
     board_image = np.asarray(view.board_image)
     if board_image.shape[:2] != camera.image_shape:
         raise ValueError(f"{view.name}: image shape {board_image.shape[:2]} differs from the camera's {camera.image_shape}")
-    detection = detect_board(board_image, board, name=view.name)
+    detection = detect_board(board_image, board, name=view.name, camera=camera if complete_corners else None)
     laser_image = board_image if view.laser_image is None else np.asarray(view.laser_image)
     if laser_image.shape[:2] != camera.image_shape:
         raise ValueError(f"{view.name}: laser image shape {laser_image.shape[:2]} differs from the camera's {camera.image_shape}")
@@ -550,7 +553,9 @@ def _edge_evidence(obs: ViewObservation, offset: np.ndarray, camera: Camera, axi
     ij = obs.lattice.ij[obs.lattice.assigned]
     labels = ij + offset
     row = labels[labels[:, axis] == label_end]
-    if len(row) < 3:
+    if len(row) < 3 or np.sum(labels[:, axis] == label_end + end) >= 3:
+        # a view that holds dots in the next row (one that the 5 % rule of _absolute_offset left out as too
+        # sparse over all views) shows no end there
         return False
     beyond = row.copy()
     beyond[:, axis] += end
@@ -983,6 +988,7 @@ def calibrate_lpu(
     centring: str = "auto",
     min_views: int = 3,
     progress: Callable[[str, int, int], None] | None = None,
+    complete_corners: bool = True,
 ) -> LaserCalibration:
     """Calibrate the LPU from board views with the laser grid on.
 
@@ -1008,6 +1014,9 @@ def calibrate_lpu(
         Fewest usable views (≥ 3).
     progress : callable, optional
         ``progress(stage, done, total)``.
+    complete_corners : bool
+        ChArUco boards: add the corners that OpenCV's interpolation leaves out from each board's pose (see
+        :func:`observe_view`).
 
     Raises
     ------
@@ -1023,7 +1032,7 @@ def calibrate_lpu(
     failed: dict[str, str] = {}
     for k, view in enumerate(views):
         try:
-            observations.append(observe_view(view, camera, board, axes=axes))
+            observations.append(observe_view(view, camera, board, axes=axes, complete_corners=complete_corners))
         except (BoardNotFound, CalibrationError) as error:  # a view without a usable board or grid is left out
             failed[view.name] = str(error)
             log.warning("%s", error)
