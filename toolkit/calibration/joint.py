@@ -332,8 +332,10 @@ def _solve(problem: _Problem, x0: np.ndarray, huber_sigma: float):
             matmat=lambda V: Jx @ (T @ V), rmatmat=lambda U: TT @ (JxT @ U), dtype=float,
         )
 
+    # tolerances 1e-10: with the edge-refined corners (σ ≈ 0.012 px) 1e-12 took 30-40 more evaluations per round for
+    # changes below 1e-4 px in cx, cy and 1e-5 mm in the triangulation (calib-hle, -small, -noend)
     solution = least_squares(fun, np.zeros(len(x0)), jac=jac, method="trf", loss="huber", f_scale=huber_sigma,
-                             xtol=1e-12, ftol=1e-12, gtol=1e-10, max_nfev=60, tr_solver="lsmr")  # fmt: skip
+                             xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=60, tr_solver="lsmr")  # fmt: skip
     solution.x = x0 + T @ solution.x
     solution.jac = problem.jacobian(solution.x)
     return solution
