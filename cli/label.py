@@ -36,8 +36,22 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("--min-confidence", type=_share, default=0.5, metavar="C",
                         help="least confidence (0-1) of the global grid offset to label at all (default 0.5: an ambiguous "
                              "frame stops the run); 0 always takes the best offset, and the labels file records its confidence")
+    parser.add_argument("--keyframe-every", type=_positive_int, default=None, metavar="K",
+                        help="a full dot detection every K frames, the dots followed between (default 16, 4 ms at 4000 "
+                             "frames/s; 1 = every frame detected in full: about 3x slower, a dot that appears between two "
+                             "key frames is found at once)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_label)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
 
 
 def _share(text: str) -> float:
@@ -80,7 +94,8 @@ def run_label(args: argparse.Namespace) -> int:
 
     try:
         summary = label_file(args.video, args.out, rig=rig, rig_source=rig_source, method=args.method, seed=args.seed, progress=progress,
-                             depth_range_mm=args.depth_range, min_confidence=args.min_confidence)
+                             depth_range_mm=args.depth_range, min_confidence=args.min_confidence,
+                             **({} if args.keyframe_every is None else {"keyframe_every": args.keyframe_every}))
     except ValueError as error:
         if str(error).startswith("ambiguous grid offset"):
             raise ValueError(f"{error} (--min-confidence 0 labels it with the best offset anyway and records its confidence)") from None

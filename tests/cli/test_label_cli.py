@@ -156,3 +156,13 @@ def test_an_impossible_depth_range_is_a_clear_error_not_a_runaway(tmp_path, caps
     assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--depth-range", "40,100"]) == 0
     depth = read_labels(out).tracks.xyz_mm[..., 2]
     assert np.all((depth[np.isfinite(depth)] >= 40.0) & (depth[np.isfinite(depth)] <= 100.0))
+
+
+def test_keyframe_interval_option(tmp_path, capsys):
+    frame = Path(__file__).resolve().parents[1] / "data" / "hle" / "CF_gray_inpainted.png"
+    out = tmp_path / "cf.h5"
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--keyframe-every", "1"]) == 0
+    assert read_labels(out).tracks.valid.sum() > 0
+    for bad in ("0", "-3", "2.5"):
+        with pytest.raises(SystemExit):
+            main(["label", str(frame), "--rig", "hle", "--out", str(out), "--keyframe-every", bad])

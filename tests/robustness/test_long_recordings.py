@@ -135,3 +135,15 @@ def test_streamed_json_is_the_in_memory_json(clip, tmp_path):
     label_file(path, tmp_path / "labels.h5")
     write_hle_labels_from_file(tmp_path / "chunked.json", tmp_path / "labels.h5", fps=video.fps, chunk_frames=16)
     assert (tmp_path / "chunked.json").read_bytes() == (tmp_path / "memory.json").read_bytes()
+
+
+def test_every_frame_detected_in_full_on_request(clip, tmp_path):
+    rig, video, path = clip
+    label_file(path, tmp_path / "full.h5", keyframe_every=1)
+    stored = read_labels(tmp_path / "full.h5")
+    memory = label_video(video.frames, rig, keyframe_every=1)
+    assert np.array_equal(stored.tracks.uv_px, memory.tracks.uv_px, equal_nan=True)
+    # every frame's dots are then the full detector's
+    f = N_FRAMES // 2 + 3
+    full = _outside_glottis(detect_dots_video(video.frames[f : f + 1], spacing_px=memory.spacing_px)[0], memory.segmentation.masks[f])
+    assert np.array_equal(memory.dots[f].uv_px, full.uv_px)
