@@ -282,8 +282,9 @@ class LabelsWriter:
               shape_confidence: float | None = None) -> Path:
         """Write the video-wide fields and move the file into place; returns its path.
 
-        ``offset_confidence`` / ``offset_margin``: how sure the labeller was of the global grid offset (see
-        :class:`vocalgrid.toolkit.labelling.OffsetChoice`), stored as root attributes when given.
+        ``offset_confidence`` / ``offset_margin`` / ``shape_confidence``: how sure the labeller was of the
+        global grid offset, and of the 3-D points when offsets that give the same points could not be told
+        apart (see :class:`vocalgrid.toolkit.labelling.Correspondence`), stored as root attributes when given.
 
         ``corrected_rig``: the rig the points were triangulated with when the labeller corrected the given
         one (it replaces ``rig``; the correction, an LPU rotation vector in rad, goes to the attribute

@@ -597,8 +597,9 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
 def _coarse_background(image: np.ndarray, sigma_px: float) -> np.ndarray:
     """``image`` blurred by a Gaussian of ``sigma_px``, computed at a quarter of the resolution (an area
     reduction, a blur with the reduction's own spread taken off, a bilinear enlargement): the detector's
-    smooth background for a tenth of the work. Within a few hundredths of a grey level of the full-resolution
-    blur for the detector's background scale (half a dot spacing, ≥ 3 px)."""
+    smooth background for a tenth of the work. Against the full-resolution blur at the detector's background
+    scale (half a dot spacing, ≥ 3 px) on a synthetic HLE frame: 0.03 grey levels median difference, up to
+    about 4 next to the brightest dots (where the frame changes fastest)."""
     height, width = image.shape
     factor = 4 if sigma_px >= 3.0 and min(height, width) >= 32 else 1
     if factor == 1:

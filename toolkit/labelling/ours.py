@@ -23,8 +23,8 @@ Nothing depends on a particular rig: spacings, step vectors and working depth co
 from __future__ import annotations
 
 import dataclasses
-import math
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -539,6 +539,11 @@ class OffsetChoice:
     lpu_correction_rad : (float, float, float)
         The LPU rotation (rotation vector, rad) that puts the patch's dots on their beams' epipolar lines
         under this offset, when the frame misfits the calibration (a real recording); zeros otherwise.
+    shape_confidence : float
+        On such a frame: the summed likelihood share of the offsets (this one included) whose labelling
+        triangulates the dots to the same depths (:data:`_SAME_SHAPE_PX`); NaN when not scored.
+    equivalent_offsets : tuple of (int, int)
+        Those other offsets.
     """
 
     offset: tuple[int, int]
@@ -559,8 +564,9 @@ class OffsetChoice:
 
 
 #: Offsets whose triangulated points differ from the winner's by less than this many pixels of disparity
-#: (median over the dots both label; about 0.1–0.3 mm for a step of the index traded against an LPU turn,
-#: 1.5–1.8 mm for a wrong offset, at 68 mm on the HLE rig) give the same surface.
+#: (median over the dots both label) give the same surface. On the two real HLE frames (at 40 and 68 mm,
+#: where half a pixel is about 0.2 and 0.55 mm): 0.02–0.3 mm for steps of the index traded against LPU turns,
+#: 1.5–1.8 mm for offsets that differ otherwise.
 _SAME_SHAPE_PX = 0.5
 
 
