@@ -305,9 +305,76 @@ def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, f
     }
 
 
+def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str, float]:
+    """The realistic version of ``label-turned-lpu``: ``repeats`` sequences of the ``invivo-real`` spec
+    (Mitsuba on the CPU, ``frames`` frames each) rendered with the HLE rig's LPU turned by 2° about a random
+    axis, frame 0 of each labelled with the unturned rig (:func:`~vocalgrid.toolkit.tracking.label_video`,
+    as ``vocalgrid label`` does a single image). Each labelled dot is matched to the nearest visible true
+    beam within 1.5 px. Counts the frames refused, labelled with a clear offset (confidence ≥ 0.5) and
+    labelled through the shape confidence alone; per labelled frame, the median 3-D error of its points
+    against the true beam hits (within 1 mm, 1–2 mm, more) and whether the grid index is exact."""
+    import dataclasses
+    import tempfile
+
+    from scipy.spatial import cKDTree
+
+    from vocalgrid.datasets.rig_files import write_rig_json
+    from vocalgrid.datasets.sequence import SequenceFile
+    from vocalgrid.simulator.generate import simulate_sequence
+    from vocalgrid.simulator.spec import load_benchmark
+    from vocalgrid.toolkit.labelling import corrected_rig
+    from vocalgrid.toolkit.tracking import label_video
+
+    rig = hle_rig()
+    rng = np.random.default_rng(0)
+    benchmark = load_benchmark("invivo-real", frames=frames)
+    counts = {"refused": 0, "by_offset": 0, "by_shape": 0, "within_1mm": 0, "1_to_2mm": 0, "beyond_2mm": 0, "exact_index": 0}
+    errors = []
+    with tempfile.TemporaryDirectory(prefix="vocalgrid-bench-") as folder:
+        for k in range(repeats):
+            axis = rng.normal(size=3)
+            turn = np.radians(2.0) * axis / np.linalg.norm(axis)
+            rig_path = Path(folder) / f"rig-{k}.json"
+            write_rig_json(corrected_rig(rig, tuple(turn)), rig_path)
+            sequence = benchmark.sequences[k % len(benchmark.sequences)]
+            spec = dataclasses.replace(sequence.spec, rig=dataclasses.replace(sequence.spec.rig, preset=str(rig_path)))
+            path = Path(folder) / f"turned-{k}.h5"
+            simulate_sequence(spec, seed=sequence.seed + 1000 * (k // len(benchmark.sequences)), out_path=path, name=f"turned-{k}")
+            with SequenceFile(path) as stored:
+                frame = stored.frames(0, 1)
+                true_uv = stored.truth("beam_uv_px")[0].reshape(-1, 2)
+                true_xyz = stored.truth("beam_xyz_mm")[0].reshape(-1, 3)
+                visible = stored.truth("beam_visible")[0].ravel() & np.isfinite(true_uv[:, 0])
+            try:
+                result = label_video(frame, rig)
+            except ValueError:  # refused: ambiguous, or too few dots on the rig's beams
+                counts["refused"] += 1
+                continue
+            path = "by_offset" if result.offset_confidence >= 0.5 else "by_shape"
+            counts[path] += 1
+            beams = np.flatnonzero(visible)
+            distance, nearest = cKDTree(true_uv[beams]).query(result.dots[0].uv_px, distance_upper_bound=1.5)
+            truth = np.where(np.isfinite(distance), beams[np.minimum(nearest, len(beams) - 1)], -1)
+            matched = (result.start_beam_index >= 0) & (truth >= 0)
+            error = float(np.median(np.linalg.norm(result.start_xyz_mm[matched] - true_xyz[truth[matched]], axis=1))) if matched.any() else np.inf
+            errors.append(error)
+            band = "within_1mm" if error <= 1.0 else "1_to_2mm" if error <= 2.0 else "beyond_2mm"
+            counts[band] += 1
+            counts[f"{path}_{band}"] = counts.get(f"{path}_{band}", 0) + 1
+            if not matched.any():
+                continue
+            counts["exact_index"] += int(np.mean(result.start_beam_index[matched] == truth[matched]) >= 0.99)
+    for path in ("by_offset", "by_shape"):
+        for band in ("within_1mm", "1_to_2mm", "beyond_2mm"):
+            counts.setdefault(f"{path}_{band}", 0)
+    return {"frames": float(repeats), **{key: float(value) for key, value in counts.items()},
+            "median_3d_error_mm": float(np.median(errors)) if errors else float("nan")}
+
+
 STAGES: dict[str, Callable[..., dict[str, float]]] = {
     "geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "label-memory": bench_label_memory,
     "reconstruct": bench_reconstruct, "reconstruct-memory": bench_reconstruct_memory, "label-turned-lpu": bench_label_turned_lpu,
+    "label-turned-renders": bench_label_turned_renders,
 }
 
 
