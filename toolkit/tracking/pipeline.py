@@ -81,7 +81,8 @@ class LabelledVideo:
     segmentation : GlottisSegmentation
         Glottis masks, area waveform, midline, most-closed frame.
     dots : list of Dots
-        Detections per frame.
+        The dots of each frame outside its glottis mask (detected in full on the key frames, followed in the
+        frames between).
     start_beam_index : (M,) int array
         The labeller's beam per detection of ``tracks.start_frame`` (−1 = unlabelled).
     spacing_px : float
