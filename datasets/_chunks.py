@@ -36,28 +36,22 @@ except ImportError:  # pragma: no cover - isal is a dependency; the standard lib
     _codec = zlib  # type: ignore[assignment]
     _MAX_LEVEL = 9
 
-__all__ = ["usable_cores", "chunk_pool", "frame_chunk_shape", "read_frame_chunks", "write_frame_chunks", "deflate_all"]
+__all__ = ["chunk_pool", "frame_chunk_shape", "read_frame_chunks", "write_frame_chunks", "deflate_all"]
 
 _pool: ThreadPoolExecutor | None = None
 _pool_workers = 0
 _pool_lock = threading.Lock()
 
 
-def usable_cores() -> int:
-    """The cores this process may run on (at least 1)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
 def chunk_pool() -> tuple[ThreadPoolExecutor | None, int]:
-    """The module-wide pool of (usable cores) threads for (de)compression and its thread count; ``(None, 1)``
+    """The module-wide pool of one thread per usable core for (de)compression and its thread count; ``(None, 1)``
     on one core (the work is then done inline)."""
     global _pool, _pool_workers
     if _pool is None:
         with _pool_lock:
-            workers = usable_cores()
+            from vocalgrid.toolkit.tracking.pipeline import default_workers
+
+            workers = default_workers()
             if _pool is None and workers > 1:
                 _pool_workers = workers
                 _pool = ThreadPoolExecutor(workers, thread_name_prefix="vocalgrid-zlib")

@@ -53,18 +53,23 @@ def h5py_read(path, index):
         return f["frames"][index]
 
 
+def count_calls(monkeypatch, module, name, key):
+    """``{key: n}``: how often ``module.name`` is called from now on (it still runs)."""
+    counted = {key: 0}
+    real = getattr(module, name)
+
+    def counting(*args, **kwargs):
+        counted[key] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, counting)
+    return counted
+
+
 @pytest.fixture
 def calls(monkeypatch):
     """How often SequenceFile took the chunk path."""
-    counted = {"read": 0}
-    real = sequence_module.read_frame_chunks
-
-    def counting(*args, **kwargs):
-        counted["read"] += 1
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(sequence_module, "read_frame_chunks", counting)
-    return counted
+    return count_calls(monkeypatch, sequence_module, "read_frame_chunks", "read")
 
 
 def test_frames_equal_h5py_reads(tmp_path, calls):
@@ -266,14 +271,7 @@ def write_masks(path, masks, spans):
 
 
 def test_labels_written_as_chunks_read_back_with_h5py_and_read_labels(tmp_path, monkeypatch):
-    counted = {"write": 0}
-    real = labels_module.write_frame_chunks
-
-    def counting(*args, **kwargs):
-        counted["write"] += 1
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(labels_module, "write_frame_chunks", counting)
+    counted = count_calls(monkeypatch, labels_module, "write_frame_chunks", "write")
     rng = np.random.default_rng(7)
     masks = rng.random((21, H, W)) < 0.3
     masks[4] = False

@@ -756,11 +756,17 @@ def _inside_masks(dots: Dots, roi_mask: np.ndarray | None, exclude_mask: np.ndar
     if not len(dots) or (roi_mask is None and exclude_mask is None):
         return dots
     keep = np.ones(len(dots), bool)
-    for mask, wanted in ((roi_mask, True), (exclude_mask, False)):
-        if mask is not None:
-            mask = np.asarray(mask, bool)
-            height, width = mask.shape
-            iu = _clip_index(np.round(dots.uv_px[:, 0]).astype(int), width)
-            iv = _clip_index(np.round(dots.uv_px[:, 1]).astype(int), height)
-            keep &= mask[iv, iu] == wanted
+    if roi_mask is not None:
+        keep &= dots_in_mask(dots, roi_mask)
+    if exclude_mask is not None:
+        keep &= ~dots_in_mask(dots, exclude_mask)
     return dots.subset(keep)
+
+
+def dots_in_mask(dots: Dots, mask: np.ndarray) -> np.ndarray:
+    """(M,) bool: whether each dot's rounded centre (clipped to the frame) lies in the (H, W) ``mask``."""
+    mask = np.asarray(mask, bool)
+    height, width = mask.shape
+    iu = _clip_index(np.round(dots.uv_px[:, 0]).astype(int), width)
+    iv = _clip_index(np.round(dots.uv_px[:, 1]).astype(int), height)
+    return mask[iv, iu]

@@ -27,6 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from vocalgrid.toolkit.detection import Dots, FollowedDots, detect_dots_to_follow, estimate_dot_spacing_px, follow_dots_batch, with_dots_gone_since
+from vocalgrid.toolkit.detection.dots import dots_in_mask
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
 from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, glottal_midline, laser_glottis_mask, roi_box
@@ -60,10 +61,7 @@ def _outside_glottis(dots: Dots, mask: np.ndarray) -> Dots:
     """The dots outside the glottis mask, unless the mask covers an implausible share of them."""
     if not len(dots) or not mask.any():
         return dots
-    height, width = mask.shape
-    iu = np.clip(np.round(dots.uv_px[:, 0]).astype(int), 0, width - 1)
-    iv = np.clip(np.round(dots.uv_px[:, 1]).astype(int), 0, height - 1)
-    inside = mask[iv, iu]
+    inside = dots_in_mask(dots, mask)
     if inside.mean() > _MAX_GLOTTIS_SHARE_OF_DOTS:
         logger.info("glottis mask covers %.0f %% of the dots: not used to reject dots", 100 * inside.mean())
         return dots
