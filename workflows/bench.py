@@ -6,6 +6,7 @@ process's peak RSS.
 
 from __future__ import annotations
 
+import math
 import platform
 import resource
 import time
@@ -81,8 +82,9 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     """A synthetic 1000-frame HLE-rig video (numpy-rendered, oscillating surface, opening glottis, drift):
     initial correspondence (``ours``) ms, tracking + triangulation frames/s (one core), detection (full, and
     followed from key frames as the pipeline does) and segmentation ms per frame (one core), and the whole ``vocalgrid label`` path (:func:`label_file` on a
-    sequence file: reading, both passes on the thread pool, tracking, writing) in frames/s with its stage
-    breakdown (``label_pipeline_<stage>_ms_per_frame``: wall time per frame of each stage)."""
+    sequence file: reading, both passes on the worker pool, tracking, writing; the best of up to three runs)
+    in frames/s with its stage breakdown (``label_pipeline_<stage>_ms_per_frame``: wall time per frame of each
+    stage)."""
     import tempfile
     from pathlib import Path
 
@@ -105,9 +107,15 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
         with SequenceWriter(sequence, rig=rig, n_frames=n_frames, fps=video.fps) as writer:
             for f, frame in enumerate(video.frames):
                 writer.write_frame(f, frame)
-        start = time.perf_counter()
-        summary = label_file(sequence, Path(folder) / "labels.h5")
-        whole_s = time.perf_counter() - start
+        whole_s, summary = math.inf, None
+        for repeat in range(min(max(repeats, 1), 3)):  # the best of up to three runs, as the other stages
+            out = Path(folder) / f"labels-{repeat}.h5"
+            start = time.perf_counter()
+            run = label_file(sequence, out)
+            seconds = time.perf_counter() - start
+            if seconds < whole_s:
+                whole_s, summary = seconds, run
+            out.unlink()
     result = label_video(video.frames, rig)
     first = result.tracks.start_frame
     dots = result.dots

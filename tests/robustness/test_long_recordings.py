@@ -147,3 +147,48 @@ def test_every_frame_detected_in_full_on_request(clip, tmp_path):
     f = N_FRAMES // 2 + 3
     full = _outside_glottis(detect_dots_video(video.frames[f : f + 1], spacing_px=memory.spacing_px)[0], memory.segmentation.masks[f])
     assert np.array_equal(memory.dots[f].uv_px, full.uv_px)
+
+
+def test_worker_processes_and_kept_pass_one_frames_change_nothing(clip, monkeypatch):
+    """Pass 2 in forked worker processes (chunks sent through shared memory) and pass 1's chunks kept for
+    pass 2 give exactly the threads' results, and the kept frames are not read again."""
+    import vocalgrid.toolkit.tracking.pipeline as pipeline
+
+    rig, video, path = clip
+    # pass 1 then samples 4 runs of 8 frames spread over the clip, which pass 2's chunks overlap in part
+    monkeypatch.setattr(pipeline, "_STATISTICS_FRAMES", 32)
+    monkeypatch.setattr(pipeline, "_STATISTICS_RUNS", 4)
+
+    class Counting:
+        """A lazy source that counts the frames read from it."""
+
+        def __init__(self, source):
+            self.source, self.read = source, 0
+            self.shape, self.dtype = source.shape, source.dtype
+
+        def __len__(self):
+            return len(self.source)
+
+        def __getitem__(self, index):
+            frames = self.source[index]
+            self.read += 1 if np.ndim(frames) == 2 else len(frames)
+            return frames
+
+    runs = {}
+    for name, options in {"threads": dict(workers=2, processes=False, chunk_frames=16),
+                          "processes": dict(workers=2, processes=True, chunk_frames=16),
+                          "one thread, one chunk": dict(workers=1, chunk_frames=N_FRAMES)}.items():
+        sink = pipeline._MemorySink(N_FRAMES, rig)
+        with open_video(path, lazy=True).frames as source:
+            counting = Counting(source)
+            result = label_video_stream(counting, rig, sink, **options)
+        runs[name] = (result, sink, counting.read)
+    memory = pipeline._MemorySink(N_FRAMES, rig)
+    in_memory = label_video_stream(video.frames, rig, memory, workers=2, processes=True, chunk_frames=16)
+    reference, reference_sink, _ = runs["one thread, one chunk"]
+    for result, sink in [(r, s) for r, s, _ in runs.values()] + [(in_memory, memory)]:
+        assert np.array_equal(sink.masks, reference_sink.masks) and np.array_equal(sink.uv, reference_sink.uv, equal_nan=True)
+        assert np.array_equal(result.dots_per_frame, reference.dots_per_frame) and result.start_frame == reference.start_frame
+        assert np.array_equal(result.midline_px, reference.midline_px, equal_nan=True)
+    # pass 1 read 32 frames, pass 2 the other 38; plus one frame for the frame type and five for the spacing
+    assert runs["processes"][2] == runs["threads"][2] == N_FRAMES + 1 + 5

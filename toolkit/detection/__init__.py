@@ -1,10 +1,11 @@
 """Laser-dot detection: sub-pixel centres of the laser dots in a frame (arrays in, :class:`Dots` out).
 
 :func:`estimate_dot_spacing_px` is the one estimator of the grid's image period (rig-constrained when a rig
-is given); detection, tracking and the evaluation runners all call it.
+is given); detection, tracking and the evaluation runners all call it (:func:`estimate_video_spacing_px`: the
+median over a few frames of a video).
 """
 
 from .dots import Dots, FollowedDots, detect_dots, detect_dots_to_follow, detect_dots_video, dot_snr_map, follow_dots, follow_dots_batch, with_dots_gone_since
-from .spacing import DEFAULT_DEPTH_RANGE_MM, estimate_dot_spacing_px, rig_spacing_range_px
+from .spacing import DEFAULT_DEPTH_RANGE_MM, estimate_dot_spacing_px, estimate_video_spacing_px, rig_spacing_range_px
 
-__all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "dot_snr_map", "estimate_dot_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM"]
+__all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "dot_snr_map", "estimate_dot_spacing_px", "estimate_video_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM"]

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree  # at import: a forked worker process then has it loaded
 
 from .spacing import estimate_dot_spacing_px
 
@@ -489,8 +490,6 @@ def with_dots_gone_since(key: FollowedDots, earlier: FollowedDots, *, spacing_px
     if not len(old):
         return key
     if len(key.uv_px):
-        from scipy.spatial import cKDTree
-
         distance, _ = cKDTree(key.uv_px).query(old, distance_upper_bound=0.5 * float(spacing_px))
         gone = ~np.isfinite(distance)
     else:
@@ -650,8 +649,6 @@ def _suppress_close(rows: np.ndarray, cols: np.ndarray, strength: np.ndarray, *,
     """Indices of maxima kept after dropping any maximum within ``radius`` of a stronger (or equal, earlier) one."""
     if rows.size < 2:
         return np.arange(rows.size)
-    from scipy.spatial import cKDTree
-
     points = np.stack([cols, rows], axis=-1).astype(float)
     pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
     if pairs.size == 0:

@@ -15,7 +15,10 @@ rig any period from 4 px up to a quarter of the frame is searched.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 import cv2
@@ -24,7 +27,7 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover
     from vocalgrid.toolkit.geometry import Rig
 
-__all__ = ["estimate_dot_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM"]
+__all__ = ["estimate_dot_spacing_px", "estimate_video_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM"]
 
 _MAD_TO_SIGMA = 1.4826
 
@@ -101,9 +104,45 @@ def estimate_dot_spacing_px(
     """
     image = _as_image(frame)
     height, width = image.shape
-    if spacing_range_px is not None:
-        low, high = float(spacing_range_px[0]), float(spacing_range_px[1])
-    elif rig is not None:
+    if spacing_range_px is None:
+        spacing_range_px = _search_range((height, width), rig, depth_range_mm)
+    return _estimate(image, roi_mask, float(spacing_range_px[0]), float(spacing_range_px[1]))
+
+
+def estimate_video_spacing_px(
+    frames: Sequence[np.ndarray],
+    *,
+    rig: Rig | None = None,
+    depth_range_mm: tuple[float, float] | None = None,
+    workers: int = 1,
+) -> float:
+    """The median of :func:`estimate_dot_spacing_px` over a few frames of one video (NaN when none shows a
+    dot pattern): the rig's search range is worked out once, and the frames run on ``workers`` threads (the
+    transforms and filters release the GIL)."""
+    images = [_as_image(frame) for frame in frames]
+    if not images:
+        raise ValueError("need at least one frame")
+    if len({image.shape for image in images}) > 1:
+        raise ValueError("the frames must have the same size")
+    low, high = _search_range(images[0].shape, rig, depth_range_mm)
+
+    def one(image: np.ndarray) -> float:
+        return _estimate(image, None, low, high)
+
+    if workers > 1 and len(images) > 1:
+        with ThreadPoolExecutor(min(workers, len(images)), thread_name_prefix="vocalgrid-spacing") as pool:
+            estimates = list(pool.map(one, images))
+    else:
+        estimates = [one(image) for image in images]
+    finite = [e for e in estimates if math.isfinite(e)]
+    return float(np.median(finite)) if finite else math.nan
+
+
+def _search_range(shape: tuple[int, int], rig: Rig | None, depth_range_mm: tuple[float, float] | None) -> tuple[float, float]:
+    """The spacings (px) to search: the rig's over the working depths (±15 %), up to a quarter of the frame;
+    without a rig 4 px to a quarter of the frame."""
+    height, width = shape
+    if rig is not None:
         low, high = rig_spacing_range_px(rig, depth_range_mm)
         low, high = 0.85 * low, 1.15 * high
         reach = min(height, width) / 4.0  # a period needs a few repeats inside the frame to be measured
@@ -111,12 +150,42 @@ def estimate_dot_spacing_px(
             near, far = DEFAULT_DEPTH_RANGE_MM if depth_range_mm is None else depth_range_mm
             raise ValueError(f"over the working depths {near:g}–{far:g} mm the rig's dots would be at least {low / 0.85:.0f} px "
                              f"apart, too far for a {width}x{height} frame to show a dot pattern; check the depth range")
-        high = min(high, reach)
-    else:
-        low, high = 4.0, max(6.0, min(height, width) / 4.0)
+        return low, min(high, reach)
+    return 4.0, max(6.0, min(height, width) / 4.0)
+
+
+@functools.lru_cache(maxsize=8)
+def _spectral_geometry(height: int, width: int, size: int) -> tuple[np.ndarray, ...]:
+    """The Hann window (H, W) and, over the shifted ``size`` × ``size`` spectrum, the rows' and columns'
+    frequencies, each bin's radius and its rounded ring (read-only: shared between calls)."""
+    window = np.outer(np.hanning(height), np.hanning(width)).astype(np.float32)
+    centre = size // 2
+    ky, kx = np.mgrid[-centre : size - centre, -centre : size - centre]
+    radius = np.hypot(kx, ky)
+    bins = np.round(radius).astype(int)
+    for array in (window, ky, kx, radius, bins):
+        array.flags.writeable = False
+    return window, ky, kx, radius, bins
+
+
+def _smooth_shading(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``image`` blurred by a Gaussian of ``sigma_px`` (the tissue shading under the dots), computed at a
+    reduced resolution when the blur is wide (it only has to take out what is far coarser than the lattice)."""
+    height, width = image.shape
+    factor = max(1, min(8, int(sigma_px // 4.0)))
+    if factor == 1 or min(height, width) < 8 * factor:
+        return cv2.GaussianBlur(image, (0, 0), sigma_px)
+    small = cv2.resize(image, (-(-width // factor), -(-height // factor)), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), math.sqrt(max(sigma_px**2 - factor**2 / 12.0, 1.0)) / factor)
+    return cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+def _estimate(image: np.ndarray, roi_mask: np.ndarray | None, low: float, high: float) -> float:
+    """:func:`estimate_dot_spacing_px` of a float32 frame over the search range ``low`` … ``high`` px."""
+    height, width = image.shape
     if not (math.isfinite(low) and math.isfinite(high) and 2.0 <= low < high):
         raise ValueError(f"the spacing search range must satisfy 2 <= low < high, got ({low}, {high})")
-    coarse = cv2.GaussianBlur(image, (0, 0), max(2.0, 1.5 * high))
+    coarse = _smooth_shading(image, max(2.0, 1.5 * high))
     detail = image - coarse
     roi = None
     if roi_mask is not None:
@@ -135,13 +204,12 @@ def estimate_dot_spacing_px(
     np.clip(detail, -12.0 * noise, 12.0 * noise, out=detail)
     detail -= detail.mean() if roi is None else 0.0
     size = 1 << int(math.ceil(math.log2(max(height, width, 4 * high))))
-    window = np.outer(np.hanning(height), np.hanning(width)).astype(np.float32)
-    spectrum = np.abs(np.fft.fft2(detail * window, s=(size, size))) ** 2
-    spectrum = np.fft.fftshift(spectrum)
+    window, ky, kx, radius, bins = _spectral_geometry(height, width, size)
+    padded = np.zeros((size, size), np.float32)
+    padded[:height, :width] = detail * window
+    transform = cv2.dft(padded, flags=cv2.DFT_COMPLEX_OUTPUT)  # float32, without holding the GIL
+    spectrum = np.fft.fftshift(cv2.magnitude(transform[..., 0], transform[..., 1]).astype(np.float64) ** 2)
     centre = size // 2
-    ky, kx = np.mgrid[-centre : size - centre, -centre : size - centre]
-    radius = np.hypot(kx, ky)
-    bins = np.round(radius).astype(int)
     r_low, r_high = size / high, size / low
     ring = (bins >= max(2, int(math.floor(r_low)) - 1)) & (bins <= int(math.ceil(r_high)) + 1)
     if not ring.any():

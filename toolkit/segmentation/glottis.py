@@ -189,6 +189,10 @@ def _working(frame: np.ndarray) -> np.ndarray:
     return frame if frame.dtype in (np.uint8, np.float32) else frame.astype(np.float32)
 
 
+#: Consecutive parts a chunk of frames is split into for :meth:`LaserGlottisStatistics.update` on a pool.
+_UPDATE_PIECES = 4
+
+
 def _map(executor: Executor | None, work: Callable[[int], object], n: int) -> list:
     return [work(i) for i in range(n)] if executor is None or n < 2 else list(executor.map(work, range(n)))
 
@@ -221,29 +225,52 @@ class LaserGlottisStatistics:
 
     def update(self, chunk: np.ndarray, *, executor: Executor | None = None, follows: bool = True) -> None:
         """Add the frames ``chunk`` (n, H, W) (the next ones of the video); ``executor`` runs the per-frame
-        filters in parallel (OpenCV releases the GIL). ``follows=False``: the chunk does not follow the last
-        one in the video (a sample of runs of frames), so no frame-to-frame change is counted across."""
+        filters in parallel. ``follows=False``: the chunk does not follow the last one in the video (a sample
+        of runs of frames), so no frame-to-frame change is counted across."""
         chunk = _as_video(chunk)
         if not follows:
             self._previous = None
-        kernel = self._kernel
-
-        def work(f: int) -> tuple[np.ndarray, np.ndarray]:
-            image = _working(chunk[f])
-            return cv2.morphologyEx(image, cv2.MORPH_OPEN, kernel), cv2.medianBlur(image, 3)
-
-        for opened, filtered in _map(executor, work, len(chunk)):
-            opened = opened.astype(np.float32)
+        n = len(chunk)
+        if n == 0:
+            return
+        # consecutive parts of the chunk, each summed on its own with OpenCV (which releases the GIL), then
+        # joined in frame order with the changes across the parts' borders; for 8-bit frames the opened
+        # frames are whole numbers, so the float32 sums are exact and equal the frame-by-frame ones
+        pieces = 1 if executor is None or n < 2 * _UPDATE_PIECES else _UPDATE_PIECES
+        bounds = np.linspace(0, n, pieces + 1).round().astype(int)
+        parts = _map(executor, lambda k: self._summarise(chunk[bounds[k] : bounds[k + 1]]), pieces)
+        for k, (first, last, variation, darkest, contrast) in enumerate(parts):
             if self._previous is not None:
-                self._variation += np.abs(opened - self._previous)
+                cv2.accumulate(cv2.absdiff(first, self._previous), self._variation)
                 self._differences += 1
-            self._previous = opened
-            if self._darkest is None:
-                self._darkest = filtered.copy()
+            self._variation += variation
+            self._differences += int(bounds[k + 1] - bounds[k]) - 1
+            self._previous = last
+            self._darkest = darkest if self._darkest is None else cv2.min(self._darkest, darkest)
+            self.any_contrast = self.any_contrast or contrast
+        self.n_frames += n
+
+    def _summarise(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Of consecutive frames: the first and last opened frame, the sum of the absolute changes between
+        consecutive opened frames (float32), the pixel-wise minimum of the median-filtered frames, and
+        whether any frame has contrast."""
+        variation = np.zeros(frames.shape[1:], np.float32)
+        first = previous = darkest = None
+        contrast = False
+        for frame in frames:
+            image = _working(frame)
+            opened = cv2.morphologyEx(image, cv2.MORPH_OPEN, self._kernel)
+            filtered = cv2.medianBlur(image, 3)
+            if previous is None:
+                first = opened
             else:
-                np.minimum(self._darkest, filtered, out=self._darkest)
-        self.any_contrast = self.any_contrast or bool(np.any(chunk.max(axis=(1, 2)) > chunk.min(axis=(1, 2))))
-        self.n_frames += len(chunk)
+                cv2.accumulate(cv2.absdiff(opened, previous), variation)
+            previous = opened
+            darkest = filtered if darkest is None else cv2.min(darkest, filtered)
+            if not contrast:
+                low, high, _, _ = cv2.minMaxLoc(image)
+                contrast = high > low
+        return first, previous, variation, darkest, contrast
 
     @property
     def variation(self) -> np.ndarray:

@@ -9,24 +9,35 @@ glottis masks and dots, handed to a sink chunk by chunk), and the tracks go to t
 block by block. What stays in memory grows only by the dot positions (16 bytes per dot, ≈ 4 KB per frame of
 a 241-dot grid) and a few numbers per frame. The dots are detected in full on every 16th frame (a key
 frame) and followed between by a local search (:func:`vocalgrid.toolkit.detection.follow_dots`, a sixth of
-the work; a dot moves well under a pixel per frame at 4000 frames/s). Key frames, and the runs of frames
-between them, run on a thread pool (OpenCV and numpy release the GIL). :func:`label_video` is the same pipeline with everything collected in memory.
+the work; a dot moves well under a pixel per frame at 4000 frames/s). Pass 2 runs a chunk per worker
+process (forked at the start; the chunks go through shared memory, the masks come back as bits), since
+its many small numpy operations hold the GIL; where there is no fork, or for a short video, the key
+frames and the runs of frames between them run on a thread pool instead. Pass 1's frames are kept for pass
+2 rather than read twice. The results are the same either way. :func:`label_video` is the same pipeline
+with everything collected in memory.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
+import mmap
+import multiprocessing
 import os
+import signal
+import sys
 import time
+import warnings
 from collections.abc import Callable
-from concurrent.futures import Executor, ThreadPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import cv2
 import numpy as np
 
-from vocalgrid.toolkit.detection import Dots, FollowedDots, detect_dots_to_follow, estimate_dot_spacing_px, follow_dots_batch, with_dots_gone_since
+from vocalgrid.toolkit.detection import Dots, FollowedDots, detect_dots_to_follow, estimate_video_spacing_px, follow_dots_batch, with_dots_gone_since
 from vocalgrid.toolkit.detection.dots import dots_in_mask
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
@@ -48,6 +59,9 @@ DEFAULT_KEYFRAME_EVERY = 16
 #: glottal cycles).
 _STATISTICS_FRAMES = 512
 _STATISTICS_RUNS = 8
+
+#: Pass 1's frames are kept for pass 2 (not read twice) while they take at most this many bytes.
+_KEPT_BYTES = 96 * 2**20
 
 #: A labelled frame whose labeller accepts fewer than this share of its dots does not fit the rig.
 _MIN_LABELLED_SHARE = 0.2
@@ -119,7 +133,7 @@ class LabelledVideo:
 
 
 def default_workers() -> int:
-    """Threads for the per-frame work: the cores this process may use."""
+    """Workers (processes or threads) for the per-frame work: the cores this process may use."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):  # pragma: no cover - not Linux
@@ -231,6 +245,129 @@ def _follow_runs(group: list[tuple[int, int]], chunk: np.ndarray, a: int, carrie
     return out
 
 
+@dataclass(frozen=True)
+class _ChunkDots:
+    """Pass 2's results for a chunk of frames: glottis masks (n, H, W) bool, glottal midlines (n, 2, 2), the
+    dots outside the glottis of each frame, the followed dots of the chunk's last frame (``last``, what the
+    next chunk continues; None from a worker process) and the last key frame's detection up to the chunk's
+    end (``last_key``)."""
+
+    masks: np.ndarray
+    midline: np.ndarray
+    dots: list[Dots]
+    last: FollowedDots | None
+    last_key: FollowedDots | None
+
+
+def _pass_two(chunk: np.ndarray, a: int, *, carried: FollowedDots | None, last_key: FollowedDots | None, keyframe_every: int,
+              spacing_px: float, glottis: Callable[[np.ndarray], np.ndarray], box: tuple[slice, slice] | None,
+              executor: Executor | None, workers: int) -> _ChunkDots:
+    """Glottis masks and dots of the frames ``a … a + len(chunk) − 1``: key frames (a full detection each, in
+    parallel on ``executor``), then the runs of frames from one key frame to the next (the first may continue
+    ``carried``, the last chunk's run): sequential within a run, the runs split into ``workers`` groups."""
+    b = a + len(chunk)
+    keys = list(range(a + (-a) % keyframe_every, b, keyframe_every))
+
+    def detect(f: int) -> FollowedDots:
+        return detect_dots_to_follow(chunk[f - a], spacing_px=spacing_px)
+
+    starts: dict[int, FollowedDots] = {}
+    for f, key in zip(keys, [detect(f) for f in keys] if executor is None else executor.map(detect, keys)):
+        starts[f] = key if last_key is None else with_dots_gone_since(key, last_key, spacing_px=spacing_px)
+        last_key = key
+    cuts = [a, *keys, b]
+    runs = [(c, d) for c, d in zip(cuts[:-1], cuts[1:]) if d > c]
+    groups = [runs[k::workers] for k in range(min(workers, len(runs)))]
+
+    def work(group: list[tuple[int, int]]) -> dict[int, tuple[Any, ...]]:
+        return _follow_runs(group, chunk, a, carried, starts, spacing_px, glottis, box)
+
+    per_group = [work(group) for group in groups] if executor is None else list(executor.map(work, groups))
+    merged = {f: r for group_results in per_group for f, r in group_results.items()}
+    results = [merged[f] for f in range(a, b)]
+    return _ChunkDots(masks=np.stack([r[0] for r in results]), midline=np.array([r[2] for r in results], float).reshape(-1, 2, 2),
+                      dots=[r[1] for r in results], last=results[-1][3], last_key=last_key)
+
+
+#: In a worker process: the chunk slots it shares with the parent (set when it starts).
+_SLOTS: np.ndarray | None = None
+
+
+def _start_worker(slots: np.ndarray) -> None:
+    """A worker process starts: it keeps the shared chunk slots and leaves Ctrl-C to the parent (which stops
+    the pool)."""
+    global _SLOTS
+    _SLOTS = slots
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _pass_two_in_worker(slot: int, n: int, a: int, key_before: np.ndarray | None, keyframe_every: int, spacing_px: float,
+                        roi: np.ndarray, threshold: float, box: tuple[slice, slice]) -> tuple[Any, ...]:
+    """:func:`_pass_two` of a chunk that starts on a key frame, in a worker process: the chunk's ``n``
+    frames are in shared slot ``slot``; ``key_before`` is the key frame before the chunk (detected again
+    here, for the dots gone since). The results travel back small (the masks as bits of the region of
+    interest's box; the dots as flat arrays)."""
+    assert _SLOTS is not None
+    chunk = _SLOTS[slot, :n]
+    last_key = None if key_before is None else detect_dots_to_follow(key_before, spacing_px=spacing_px)
+    done = _pass_two(chunk, a, carried=None, last_key=last_key, keyframe_every=keyframe_every, spacing_px=spacing_px,
+                     glottis=lambda image: laser_glottis_mask(image, roi, threshold, box=box), box=box, executor=None, workers=1)
+    inside = done.masks[:, box[0], box[1]]
+    counts = np.array([len(d) for d in done.dots], np.intp)
+    flat = [np.concatenate([getattr(d, name) for d in done.dots]) if counts.sum() else np.zeros((0, 2) if name == "uv_px" else 0)
+            for name in ("uv_px", "peak", "score")]
+    return np.packbits(inside, axis=-1), inside.shape, done.midline, counts, *flat
+
+
+def _unpack_worker_result(result: tuple[Any, ...], frame_shape: tuple[int, int], box: tuple[slice, slice]) -> _ChunkDots:
+    packed, shape, midline, counts, uv, peak, score = result
+    masks = np.zeros((shape[0], *frame_shape), bool)
+    masks[:, box[0], box[1]] = np.unpackbits(packed, axis=-1, count=shape[2]).astype(bool)
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    dots = [Dots(uv_px=uv[i:j], peak=peak[i:j], score=score[i:j]) for i, j in zip(bounds[:-1], bounds[1:])]
+    return _ChunkDots(masks=masks, midline=midline, dots=dots, last=None, last_key=None)
+
+
+class _WorkerPool:
+    """``workers`` forked worker processes for pass 2 and the shared memory they read the chunks from
+    (``slots`` (workers + 1, chunk_frames, H, W); a chunk goes into slot ``k % len(slots)``)."""
+
+    def __init__(self, workers: int, slots: np.ndarray) -> None:
+        self.slots = slots
+        self.executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=_start_worker,
+                                            initargs=(slots,))
+
+    def shutdown(self) -> None:
+        self.executor.shutdown(cancel_futures=True)
+
+
+def _worker_pool(workers: int, chunk_shape: tuple[int, int, int], dtype: np.dtype) -> _WorkerPool | None:
+    """The worker processes, forked now; None off Linux or in a daemonic process (the threads then do the
+    work). The children run only numpy and OpenCV on the chunks they are given: they touch no file and
+    none of the parent's locks, so forking a process with (idle) threads is safe here, and Python's warning
+    about it is not shown. The parent's objects are frozen for the fork, so the children's garbage
+    collector leaves them (and any open file among them) alone."""
+    if not sys.platform.startswith("linux") or multiprocessing.current_process().daemon:
+        return None  # fork is Linux's to rely on (not macOS's), and a daemonic process may not have children
+    count = workers + 1
+    shared = mmap.mmap(-1, max(1, count * int(np.prod(chunk_shape)) * np.dtype(dtype).itemsize))  # anonymous, shared with the children
+    slots = np.frombuffer(shared, dtype=dtype, count=count * int(np.prod(chunk_shape))).reshape(count, *chunk_shape)
+    pool = _WorkerPool(workers, slots)
+    # each child works on one chunk at a time with OpenCV single-threaded (its own thread pool would only
+    # crowd the cores the workers share; and a forked child must not resize the pool it inherits)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    gc.freeze()
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*fork\(\)")
+            pool.executor.submit(int)  # with fork, the first task starts every worker
+    finally:
+        gc.unfreeze()
+        cv2.setNumThreads(threads)
+    return pool
+
+
 def _statistics_spans(n_frames: int, chunk_frames: int) -> list[tuple[int, int]]:
     """The frames pass 1 reads, as spans of at most ``chunk_frames``: every frame of a video of up to
     ``_STATISTICS_FRAMES``, else ``_STATISTICS_RUNS`` runs of consecutive frames spread evenly over it (the
@@ -270,6 +407,7 @@ def label_video_stream(
     keep_dots: bool = False,
     min_confidence: float = 0.5,
     keyframe_every: int = DEFAULT_KEYFRAME_EVERY,
+    processes: bool | None = None,
 ) -> StreamedLabels:
     """Label every laser dot of a video of any length, handing masks and tracks to ``sink`` as they come.
 
@@ -282,10 +420,10 @@ def label_video_stream(
     sink : LabelSink
         Receives the glottis masks (pass 2, in frame order) and the tracks (block by block).
     chunk_frames : int
-        Frames read and processed at a time (memory ≈ 2 × chunk_frames × H × W bytes plus per-thread
-        filter images).
+        Frames read and processed at a time (memory ≈ (2 × workers + 3) × chunk_frames × H × W bytes, plus
+        per-worker filter images and pass 1's kept frames, at most 96 MB).
     workers : int, optional
-        Threads for the per-frame filters (default: the usable cores; 1 = none).
+        Worker processes (or threads) for the per-frame work (default: the usable cores; 1 = none).
     keep_dots : bool
         Also return every frame's :class:`Dots` (memory grows with the video).
     min_confidence : float
@@ -294,7 +432,12 @@ def label_video_stream(
     keyframe_every : int
         A full dot detection every this many frames (frames 0, K, 2K, …); the frames between follow the dots
         from there (:func:`vocalgrid.toolkit.detection.follow_dots`, a sixth of the work). 1 = a full
-        detection of every frame. The results do not depend on ``chunk_frames`` or ``workers``.
+        detection of every frame. The results do not depend on ``chunk_frames``, ``workers`` or ``processes``.
+    processes : bool, optional
+        Pass 2 (masks and dots) in ``workers`` forked worker processes, a chunk each, instead of on the
+        threads (numpy's many small operations hold the GIL, so threads share one core for them). Default:
+        when there are several workers and more than two chunks; needs ``chunk_frames`` to be a multiple of
+        ``keyframe_every``, Linux, and a process that may have children (else the threads are used).
 
     Other parameters and the errors are those of :func:`label_video`; the results equal its results.
     """
@@ -329,14 +472,40 @@ def label_video_stream(
         seconds["reading"] += time.perf_counter() - start
         return chunk
 
-    def chunks(reader: Executor, spans: list[tuple[int, int]] = spans) -> Any:
-        """``(a, b, chunk)`` of every span, the next chunk read on ``reader`` while the caller works on this
-        one (one read in flight at a time, so a sequential reader stays sequential)."""
-        pending = reader.submit(read, *spans[0])
+    # pass 1's chunks, kept for pass 2 so that they are not read (inflated) twice; not for frames already
+    # in memory, and only while they are small
+    pass_one: dict[tuple[int, int], np.ndarray] = {}
+    dtype = np.asarray(frames[0:1]).dtype
+    keep_pass_one = not isinstance(frames, np.ndarray) and \
+        min(n_frames, _STATISTICS_FRAMES) * math.prod(rig.camera.image_shape) * dtype.itemsize <= _KEPT_BYTES
+
+    def read_again(a: int, b: int) -> np.ndarray:
+        """Frames ``a … b − 1`` for pass 2: from pass 1's kept chunks where they cover them (each let go
+        once passed), the rest read."""
+        pieces = sorted(span for span in pass_one if span[0] < b and span[1] > a)
+        if not pieces:
+            return read(a, b)
+        out = np.empty((b - a, *pass_one[pieces[0]].shape[1:]), pass_one[pieces[0]].dtype)
+        position = a
+        for c, d in pieces:
+            if c > position:
+                out[position - a : c - a] = read(position, c)
+            position = min(d, b)
+            out[max(c, a) - a : position - a] = pass_one[(c, d)][max(c, a) - c : position - c]
+            if d <= b:
+                del pass_one[(c, d)]
+        if position < b:
+            out[position - a :] = read(position, b)
+        return out
+
+    def chunks(reader: Executor, spans: list[tuple[int, int]] = spans, fetch: Callable[[int, int], np.ndarray] = read) -> Any:
+        """``(a, b, chunk)`` of every span, the next chunk read (``fetch``) on ``reader`` while the caller
+        works on this one (one read in flight at a time, so a sequential reader stays sequential)."""
+        pending = reader.submit(fetch, *spans[0])
         for k, (a, b) in enumerate(spans):
             chunk = pending.result()
             if k + 1 < len(spans):
-                pending = reader.submit(read, *spans[k + 1])
+                pending = reader.submit(fetch, *spans[k + 1])
             yield a, b, chunk
 
     def uniform_throughout() -> bool:
@@ -344,15 +513,19 @@ def label_video_stream(
 
     if spacing_px is None:
         picks = np.unique(np.linspace(0, n_frames - 1, min(n_frames, 5)).astype(int))
-        estimates = [estimate_dot_spacing_px(np.asarray(frames[int(i)]), rig=rig, depth_range_mm=depth_range_mm) for i in picks]
-        finite = [e for e in estimates if math.isfinite(e)]
-        if not finite:
+        spacing_px = estimate_video_spacing_px([np.asarray(frames[int(i)]) for i in picks], rig=rig, depth_range_mm=depth_range_mm,
+                                               workers=workers)
+        if not math.isfinite(spacing_px):
             if uniform_throughout():
                 raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
             raise ValueError("empty frames: no laser-dot pattern found in the video")
-        spacing_px = float(np.median(finite))
     spacing_px = float(spacing_px)
 
+    # pass 2 in worker processes (forked first, before this run's threads exist) when it pays
+    use_processes = processes if processes is not None else len(spans) > 2
+    pool = None
+    if use_processes and workers > 1 and n_frames > 1 and chunk_frames % keyframe_every == 0:
+        pool = _worker_pool(workers, (min(chunk_frames, n_frames), *rig.camera.image_shape), dtype)
     executor: Executor | None = ThreadPoolExecutor(workers, thread_name_prefix="vocalgrid-label") if workers > 1 else None
     # reading the next chunk and writing the last one overlap the filters of this one (the GIL-free OpenCV
     # work of the pool); results and the sink's call order are unchanged
@@ -374,6 +547,8 @@ def label_video_stream(
         last = 0
         for a, b, chunk in chunks(reader, sampled):
             statistics.update(chunk, executor=executor, follows=a == last)
+            if keep_pass_one:
+                pass_one[(a, b)] = chunk
             last = b
             if seg_progress is not None:
                 seg_progress(sum(min(b, d) - c for c, d in sampled if c < b), sum(d - c for c, d in sampled))
@@ -401,42 +576,20 @@ def label_video_stream(
         detect_progress = report("detection")
         carried: FollowedDots | None = None  # the followed dots at the end of the last chunk
         last_key: FollowedDots | None = None  # the last key frame's detection so far
-        for a, b, chunk in chunks(reader):
-            # key frames (a full detection each, in parallel), then the runs of frames from one key frame to
-            # the next (the first may continue the last chunk's run): sequential within a run, the runs in
-            # parallel
-            keys = list(range(a + (-a) % keyframe_every, b, keyframe_every))
+        table: RayTable | None = None
 
-            def detect(f: int, chunk: np.ndarray = chunk, a: int = a) -> FollowedDots:
-                return detect_dots_to_follow(chunk[f - a], spacing_px=spacing_px)
+        def glottis(image: np.ndarray) -> np.ndarray:
+            return single.masks[0] if single is not None else laser_glottis_mask(image, roi, threshold, box=box)
 
-            starts: dict[int, FollowedDots] = {}
-            for f, key in zip(keys, [detect(f) for f in keys] if executor is None else executor.map(detect, keys)):
-                starts[f] = key if last_key is None else with_dots_gone_since(key, last_key, spacing_px=spacing_px)
-                last_key = key
-            cuts = [a, *keys, b]
-            runs = [(c, d) for c, d in zip(cuts[:-1], cuts[1:]) if d > c]
-            groups = [runs[k :: workers] for k in range(min(workers, len(runs)))]
-
-            def work(group: list[tuple[int, int]], chunk: np.ndarray = chunk, a: int = a, carried: FollowedDots | None = carried,
-                     starts: dict[int, FollowedDots] = starts) -> dict[int, tuple[Any, ...]]:
-                def glottis(image: np.ndarray) -> np.ndarray:
-                    return single.masks[0] if single is not None else laser_glottis_mask(image, roi, threshold, box=box)
-
-                return _follow_runs(group, chunk, a, carried, starts, spacing_px, glottis, box)
-
-            per_group = [work(group) for group in groups] if executor is None else list(executor.map(work, groups))
-            merged = {f: r for group_results in per_group for f, r in group_results.items()}
-            results = [merged[f] for f in range(a, b)]
-            carried = results[-1][3]
-            masks = np.stack([r[0] for r in results])
-            chunk_area = masks.sum(axis=(1, 2)).astype(np.float64)
+        def take(a: int, b: int, chunk: np.ndarray, done: _ChunkDots) -> None:
+            nonlocal written_chunk
+            chunk_area = done.masks.sum(axis=(1, 2)).astype(np.float64)
             area[a:b] = chunk_area
-            midline[a:b] = [r[2] for r in results]
-            counts[a:b] = [len(r[1]) for r in results]
-            store.append(a, [r[1].uv_px for r in results])
+            midline[a:b] = done.midline
+            counts[a:b] = [len(d) for d in done.dots]
+            store.append(a, [d.uv_px for d in done.dots])
             if kept is not None:
-                kept.extend(r[1] for r in results)
+                kept.extend(done.dots)
             low = int(np.argmin(chunk_area))
             if chunk_area[low] < closed["area"]:  # the first frame of the smallest area
                 closed.update(area=float(chunk_area[low]), frame=chunk[low].copy(), index=a + low)
@@ -445,13 +598,45 @@ def label_video_stream(
                 richest.update(count=int(counts[a + most]), frame=chunk[most].copy(), index=a + most)
             if written_chunk is not None:
                 written_chunk.result()  # one chunk of masks in flight at a time (bounded memory, sink order)
-            written_chunk = writer.submit(write, a, masks, chunk_area, midline[a:b].copy())
+            written_chunk = writer.submit(write, a, done.masks, chunk_area, midline[a:b].copy())
             if detect_progress is not None:
                 detect_progress(b, n_frames)
+
+        try:
+            if pool is not None:
+                # whole chunks in worker processes (every chunk starts on a key frame; the key frame before
+                # it goes along): up to one chunk per worker in flight, taken back in frame order
+                pending: list[tuple[int, int, np.ndarray, Any]] = []
+                before: np.ndarray | None = None
+                for k, (a, b, chunk) in enumerate(chunks(reader, fetch=read_again)):
+                    slot = k % len(pool.slots)  # its last chunk was taken back (at most `workers` are pending)
+                    pool.slots[slot, : b - a] = chunk
+                    pending.append((a, b, chunk, pool.executor.submit(_pass_two_in_worker, slot, b - a, a, before, keyframe_every,
+                                                                      spacing_px, roi, threshold, box)))
+                    before = chunk[(b - a - 1) // keyframe_every * keyframe_every].copy()
+                    while len(pending) > workers:
+                        if table is None:  # the camera's ray table (the LPU correction leaves the camera), meanwhile
+                            table = RayTable(rig.camera)
+                        pa, pb, pchunk, future = pending.pop(0)
+                        take(pa, pb, pchunk, _unpack_worker_result(future.result(), rig.camera.image_shape, box))
+                for pa, pb, pchunk, future in pending:
+                    take(pa, pb, pchunk, _unpack_worker_result(future.result(), rig.camera.image_shape, box))
+            else:
+                for a, b, chunk in chunks(reader, fetch=read_again):
+                    done = _pass_two(chunk, a, carried=carried, last_key=last_key, keyframe_every=keyframe_every, spacing_px=spacing_px,
+                                     glottis=glottis, box=box, executor=executor, workers=workers)
+                    carried, last_key = done.last, done.last_key
+                    take(a, b, chunk, done)
+        finally:
+            if pool is not None:
+                pool.shutdown()
+                pool = None
         if written_chunk is not None:
             written_chunk.result()
         seconds["detection"] = time.perf_counter() - start
     finally:
+        if pool is not None:
+            pool.shutdown()
         reader.shutdown(cancel_futures=True)
         writer.shutdown()
         if executor is not None:
@@ -501,7 +686,7 @@ def label_video_stream(
     track_rig = corrected_rig(rig, correspondence.lpu_correction_rad)
     start = time.perf_counter()
     track_labels_streamed(store.block, n_frames, track_rig, start_frame=first, beam_index=beam_index, sink=take,
-                          table=RayTable(track_rig.camera), progress=report("tracking"))
+                          table=table if table is not None else RayTable(track_rig.camera), progress=report("tracking"))
     seconds["tracking"] = time.perf_counter() - start - writing[0]
     seconds["writing"] += writing[0]
     logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
@@ -573,7 +758,7 @@ def label_video(
     progress : callable, optional
         ``progress(stage, done, total)`` with stage ``"segmentation"``, ``"detection"`` or ``"tracking"``.
     workers : int, optional
-        Threads for the per-frame filters (default: the usable cores).
+        Worker processes (or threads) for the per-frame work (default: the usable cores).
     keyframe_every : int
         A full dot detection every this many frames, the dots followed between (1: every frame detected).
 
