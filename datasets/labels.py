@@ -264,7 +264,11 @@ class LabelsWriter:
         glottis = np.uint8(LABEL_CODES["glottis"])
         shape = np.shape(masks)
         if self._labels_chunks and len(shape) == 3 and shape[1:] == self.rig.camera.image_shape and 0 <= start < end <= self.n_frames:
-            write_frame_chunks(f["labels"], start, end - start, lambda k: np.asarray(masks[k], dtype=np.uint8) * glottis, level=1)
+            def code(k: int) -> np.ndarray:  # 0 / the glottis code, as uint8 (a bool frame is viewed, not converted)
+                mask = np.asarray(masks[k])
+                return (mask.view(np.uint8) if mask.dtype == np.bool_ else mask.astype(np.uint8)) * glottis
+
+            write_frame_chunks(f["labels"], start, end - start, code, level=1)
         else:  # anything else as before (h5py's checks and errors)
             f["labels"][start:end] = np.asarray(masks, dtype=np.uint8) * glottis
         f["glottal_area_px"][start:end] = area_px

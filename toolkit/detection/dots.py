@@ -555,7 +555,8 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
     window = raw - behind
     flat_window = window.reshape(len(window), -1)
     middle = flat_window.shape[1] // 2
-    window = np.maximum(window - np.partition(flat_window, middle, axis=1)[:, middle, None, None], 0.0)
+    # float64 once here, not inside each of the centroid's products with its float64 weights (the same sums)
+    window = np.maximum(window - np.partition(flat_window, middle, axis=1)[:, middle, None, None], 0.0).astype(np.float64)
     u, v = _window_centroid(window, cols, rows, last[:, 0], last[:, 1], offsets, sigma_px=0.7 * sigma, radius=radius,
                             iterations=iterations, relax=_FOLLOW_RELAX)
     # the band-passed response at the dot: the frame smoothed at the dot scale (a separable Gaussian over the

@@ -322,7 +322,7 @@ def _pass_two_in_worker(slot: int, n: int, a: int, key_before: np.ndarray | None
 def _unpack_worker_result(result: tuple[Any, ...], frame_shape: tuple[int, int], box: tuple[slice, slice]) -> _ChunkDots:
     packed, shape, midline, counts, uv, peak, score = result
     masks = np.zeros((shape[0], *frame_shape), bool)
-    masks[:, box[0], box[1]] = np.unpackbits(packed, axis=-1, count=shape[2]).astype(bool)
+    masks[:, box[0], box[1]] = np.unpackbits(packed, axis=-1, count=shape[2]).view(bool)
     bounds = np.concatenate([[0], np.cumsum(counts)])
     dots = [Dots(uv_px=uv[i:j], peak=peak[i:j], score=score[i:j]) for i, j in zip(bounds[:-1], bounds[1:])]
     return _ChunkDots(masks=masks, midline=midline, dots=dots, last=None, last_key=None)
@@ -583,7 +583,7 @@ def label_video_stream(
 
         def take(a: int, b: int, chunk: np.ndarray, done: _ChunkDots) -> None:
             nonlocal written_chunk
-            chunk_area = done.masks.sum(axis=(1, 2)).astype(np.float64)
+            chunk_area = np.count_nonzero(done.masks, axis=(1, 2)).astype(np.float64)
             area[a:b] = chunk_area
             midline[a:b] = done.midline
             counts[a:b] = [len(d) for d in done.dots]
