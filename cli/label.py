@@ -40,6 +40,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                         help="a full dot detection every K frames, the dots followed between (default 16, 4 ms at 4000 "
                              "frames/s; 1 = every frame detected in full: about 3x slower, a dot that appears between two "
                              "key frames is found at once)")
+    parser.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                        help="worker processes for the frames (default: one per usable core; 1 = all in this process); "
+                             "the labels do not depend on it")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_label)
 
@@ -95,7 +98,7 @@ def run_label(args: argparse.Namespace) -> int:
     try:
         summary = label_file(args.video, args.out, rig=rig, rig_source=rig_source, method=args.method, seed=args.seed, progress=progress,
                              depth_range_mm=args.depth_range, min_confidence=args.min_confidence,
-                             **({} if args.keyframe_every is None else {"keyframe_every": args.keyframe_every}))
+                             keyframe_every=args.keyframe_every, workers=args.workers)
     except ValueError as error:
         if str(error).startswith("ambiguous grid offset"):
             raise ValueError(f"{error} (--min-confidence 0 labels it with the best offset anyway and records its confidence)") from None

@@ -103,6 +103,7 @@ def label_file(
     depth_range_mm: tuple[float, float] | None = None,
     min_confidence: float = 0.5,
     keyframe_every: int | None = None,
+    workers: int | None = None,
 ) -> LabelSummary:
     """Label every laser dot of the video at ``input_path`` and write the labels to ``out_path``.
 
@@ -133,6 +134,9 @@ def label_file(
     keyframe_every : int, optional
         A full dot detection every this many frames, the dots followed between (default
         :data:`vocalgrid.toolkit.tracking.pipeline.DEFAULT_KEYFRAME_EVERY`; 1 = every frame in full).
+    workers : int, optional
+        Worker processes for the frames (default: the usable cores; 1 = everything in this process). The
+        labels do not depend on it.
 
     Raises
     ------
@@ -172,7 +176,7 @@ def label_file(
             writer = stack.enter_context(LabelsWriter(labels_path, rig=rig, n_frames=n_frames, method=method, fps=video.fps, provenance_record=record))
             result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress, depth_range_mm=depth_range_mm,
                                         min_confidence=min_confidence,
-                                        **({} if keyframe_every is None else {"keyframe_every": int(keyframe_every)}))
+                                        workers=workers, **({} if keyframe_every is None else {"keyframe_every": int(keyframe_every)}))
             write_started = time.perf_counter()
             correction = result.lpu_correction_rad
             writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame,

@@ -192,3 +192,29 @@ def test_worker_processes_and_kept_pass_one_frames_change_nothing(clip, monkeypa
         assert np.array_equal(result.midline_px, reference.midline_px, equal_nan=True)
     # pass 1 read 32 frames, pass 2 the other 38; plus one frame for the frame type and five for the spacing
     assert runs["processes"][2] == runs["threads"][2] == N_FRAMES + 1 + 5
+
+
+def _worker_dies(*args):
+    import os
+
+    os._exit(3)  # as if the system had killed the worker process
+
+
+def test_a_killed_worker_process_is_a_clear_error(clip, monkeypatch):
+    import vocalgrid.toolkit.tracking.pipeline as pipeline
+
+    rig, video, path = clip
+    monkeypatch.setattr(pipeline, "_pass_two_in_worker", _worker_dies)
+    with pytest.raises(ChildProcessError, match="worker process of the labeller stopped.*--workers 1"):
+        label_video_stream(video.frames, rig, pipeline._MemorySink(N_FRAMES, rig), workers=2, processes=True, chunk_frames=16)
+
+
+def test_label_cli_workers_option(clip, tmp_path):
+    from vocalgrid.cli.main import main
+
+    rig, video, path = clip
+    assert main(["label", str(path), "--out", str(tmp_path / "one.h5"), "--workers", "1", "--json"]) == 0
+    assert np.array_equal(read_labels(tmp_path / "one.h5").tracks.uv_px, label_video(video.frames, rig).tracks.uv_px, equal_nan=True)
+    with pytest.raises(SystemExit) as refused:
+        main(["label", str(path), "--out", str(tmp_path / "none.h5"), "--workers", "0"])
+    assert refused.value.code == 2

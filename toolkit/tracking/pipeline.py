@@ -31,6 +31,7 @@ import time
 import warnings
 from collections.abc import Callable
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -627,6 +628,10 @@ def label_video_stream(
                                      glottis=glottis, box=box, executor=executor, workers=workers)
                     carried, last_key = done.last, done.last_key
                     take(a, b, chunk, done)
+        except BrokenProcessPool as error:
+            raise ChildProcessError("a worker process of the labeller stopped before its frames were done (killed, e.g. by "
+                                    "the system when memory ran out); rerun, or label in one process (workers=1, "
+                                    "vocalgrid label --workers 1)") from error
         finally:
             if pool is not None:
                 pool.shutdown()
