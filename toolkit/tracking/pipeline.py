@@ -473,12 +473,14 @@ def label_video_stream(
         seconds["reading"] += time.perf_counter() - start
         return chunk
 
-    # pass 1's chunks, kept for pass 2 so that they are not read (inflated) twice; not for frames already
-    # in memory, and only while they are small
+    # pass 1's chunks, kept for pass 2 so that they are not read (inflated) twice: not for frames already in
+    # memory, only while they are small, and only where they are a good part of the video (at least an
+    # eighth: on a long recording they would be held to the end for a few per cent of the reading)
     pass_one: dict[tuple[int, int], np.ndarray] = {}
     dtype = np.asarray(frames[0:1]).dtype
-    keep_pass_one = not isinstance(frames, np.ndarray) and \
-        min(n_frames, _STATISTICS_FRAMES) * math.prod(rig.camera.image_shape) * dtype.itemsize <= _KEPT_BYTES
+    sampled_frames = min(n_frames, _STATISTICS_FRAMES)
+    keep_pass_one = not isinstance(frames, np.ndarray) and 8 * sampled_frames >= n_frames and \
+        sampled_frames * math.prod(rig.camera.image_shape) * dtype.itemsize <= _KEPT_BYTES
 
     def read_again(a: int, b: int) -> np.ndarray:
         """Frames ``a … b − 1`` for pass 2: from pass 1's kept chunks where they cover them (each let go
