@@ -11,8 +11,8 @@ a 241-dot grid) and a few numbers per frame. The dots are detected in full on ev
 frame) and followed between by a local search (:func:`vocalgrid.toolkit.detection.follow_dots`, a sixth of
 the work; a dot moves well under a pixel per frame at 4000 frames/s). Pass 2 runs a chunk per worker
 process (forked at the start; the chunks go through shared memory, the masks come back as bits), since
-its many small numpy operations hold the GIL; where there is no fork, or for a short video, the key
-frames and the runs of frames between them run on a thread pool instead. Pass 1's frames are kept for pass
+its many small numpy operations hold the GIL; off Linux, or for a short video, the key frames and the
+runs of frames between them run on a thread pool instead. Pass 1's frames are kept for pass
 2 rather than read twice. The results are the same either way. :func:`label_video` is the same pipeline
 with everything collected in memory.
 """
