@@ -154,3 +154,22 @@ def test_spacing_of_a_sparse_lattice_on_texture_is_not_mistaken_for_its_diagonal
         diagonal += abs(ratio - np.sqrt(2.0)) < 0.1
     assert diagonal == 0  # the old rule: 3 of 10 came out √2 too large
     assert right >= 5  # measured 6 of 10 (the old rule 3); the others land near the search range's low end
+
+
+def test_video_spacing_is_the_median_of_the_frames_estimates():
+    from vocalgrid.toolkit.detection import estimate_video_spacing_px
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.geometry import Plane, hle_rig
+
+    rig = hle_rig()
+    frames = []
+    for depth in (50.0, 60.0, 70.0):
+        hits = rig.beam_hits(Plane.at_depth(depth))
+        frames.append(faint_dot_frame(hits.uv_px[hits.inside], rng=int(depth)))
+    each = [estimate_dot_spacing_px(frame, rig=rig) for frame in frames]
+    assert each[0] != each[2]  # the depths give different spacings
+    for workers in (1, 2):
+        assert estimate_video_spacing_px(frames, rig=rig, workers=workers) == float(np.median(each))
+    assert np.isnan(estimate_video_spacing_px([np.full((64, 64), 30, np.uint8)] * 2))
+    with pytest.raises(ValueError, match="same size"):
+        estimate_video_spacing_px([frames[0], frames[0][:100]])
