@@ -64,6 +64,9 @@ _STATISTICS_RUNS = 8
 #: Pass 1's frames are kept for pass 2 (not read twice) while they take at most this many bytes.
 _KEPT_BYTES = 96 * 2**20
 
+#: Blocks of tracks handed to the sink's thread and not yet written, at most.
+_TRACK_BLOCKS_IN_FLIGHT = 4
+
 #: A labelled frame whose labeller accepts fewer than this share of its dots does not fit the rig.
 _MIN_LABELLED_SHARE = 0.2
 
@@ -681,20 +684,34 @@ def label_video_stream(
     labelled = np.zeros(n_frames, np.intp)
     residual = [0.0]
     writing = [0.0]
+    # the blocks go to the sink on a thread of their own (in order; at most a few waiting), while the next
+    # ones are tracked
+    track_writer = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-write-tracks")
+    written: list[Any] = []
+
+    def write_tracks(a: int, block: Tracks) -> None:
+        started = time.perf_counter()
+        sink.tracks(a, block)
+        writing[0] += time.perf_counter() - started
 
     def take(a: int, block: Tracks) -> None:
         labelled[a : a + block.n_frames] = block.labelled_per_frame()
         residual[0] += float(block.residual_px[block.valid].sum())
-        written = time.perf_counter()
-        sink.tracks(a, block)
-        writing[0] += time.perf_counter() - written
+        while len(written) >= _TRACK_BLOCKS_IN_FLIGHT:
+            written.pop(0).result()
+        written.append(track_writer.submit(write_tracks, a, block))
 
     # a frame that misfits the calibration is tracked and triangulated with the labeller's correction
     track_rig = corrected_rig(rig, correspondence.lpu_correction_rad)
     start = time.perf_counter()
-    track_labels_streamed(store.block, n_frames, track_rig, start_frame=first, beam_index=beam_index, sink=take,
-                          table=table if table is not None else RayTable(track_rig.camera), progress=report("tracking"))
-    seconds["tracking"] = time.perf_counter() - start - writing[0]
+    try:
+        track_labels_streamed(store.block, n_frames, track_rig, start_frame=first, beam_index=beam_index, sink=take,
+                              table=table if table is not None else RayTable(track_rig.camera), progress=report("tracking"))
+        seconds["tracking"] = time.perf_counter() - start  # wall time (the writing overlaps it)
+        for future in written:
+            future.result()
+    finally:
+        track_writer.shutdown(cancel_futures=True)
     seconds["writing"] += writing[0]
     logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
     return StreamedLabels(
