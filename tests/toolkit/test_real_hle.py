@@ -156,7 +156,7 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: not reached (CF: 101 labelled, smoothness 0.80: its tissue is seen obliquely at ~68 mm; "
+@pytest.mark.xfail(reason="issue 11: not reached (CF: 102 labelled, smoothness 0.80: its tissue is seen obliquely at ~68 mm; "
                    "DD: 81 labelled, consistency 0.95, smoothness 0.96). The inpainted frames show only ~115-135 lattice "
                    "dots: the manually labelled fold dots were removed with their crosses", strict=False)
 @pytest.mark.parametrize("name", NAMES)
