@@ -218,3 +218,20 @@ def test_label_cli_workers_option(clip, tmp_path):
     with pytest.raises(SystemExit) as refused:
         main(["label", str(path), "--out", str(tmp_path / "none.h5"), "--workers", "0"])
     assert refused.value.code == 2
+
+
+def test_no_worker_processes_to_be_had_means_threads(clip, monkeypatch):
+    import os
+
+    import vocalgrid.toolkit.tracking.pipeline as pipeline
+
+    rig, video, path = clip
+    reference = label_video_stream(video.frames, rig, pipeline._MemorySink(N_FRAMES, rig), workers=1)
+
+    def no_fork():
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    sink = pipeline._MemorySink(N_FRAMES, rig)
+    result = label_video_stream(video.frames, rig, sink, workers=2, processes=True, chunk_frames=16)
+    assert np.array_equal(result.dots_per_frame, reference.dots_per_frame) and result.start_frame == reference.start_frame

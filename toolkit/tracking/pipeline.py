@@ -366,6 +366,10 @@ def _worker_pool(workers: int, chunk_shape: tuple[int, int, int], dtype: np.dtyp
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*fork\(\)")
             pool.executor.submit(int)  # with fork, the first task starts every worker
+    except OSError as error:  # no processes to be had (a process limit, a sandbox): the threads do the work
+        logger.info("no worker processes (%s); pass 2 runs on threads", error)
+        pool.shutdown()
+        return None
     finally:
         gc.unfreeze()
         cv2.setNumThreads(threads)
