@@ -203,7 +203,8 @@ class LaserGlottisStatistics:
     Feed the frames in order (:meth:`update`, any chunk sizes); :meth:`finish` gives the region of interest
     and the dark threshold. Only three (H, W) images and the last opened frame are kept, so any length
     fits in bounded memory, and the result equals that of the whole video at once (the frame-to-frame
-    change is summed in frame order; the temporal minimum does not depend on the order).
+    changes of 8-bit frames are whole numbers, summed exactly in any grouping; float frames' sums agree to
+    rounding; the temporal minimum does not depend on the order).
 
     Parameters
     ----------
