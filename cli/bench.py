@@ -36,4 +36,6 @@ def run_bench(args: argparse.Namespace) -> int:
         print(f"vocalgrid bench {args.stage}")
         for key, value in report["figures"].items():
             print(f"  {key:<28} {value:>14,.1f}")
+        before, after = report["reference_loop_s"]
+        print(f"  (this machine's reference loop: {before:.3f} s before, {after:.3f} s after; slower means a busy spell)")
     return 0

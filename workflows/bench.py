@@ -388,14 +388,36 @@ STAGES: dict[str, Callable[..., dict[str, float]]] = {
 
 
 
+def reference_loop_s() -> float:
+    """Seconds of a fixed loop of 5,000 small numpy operations (best of 3): how fast this machine is right
+    now, so figures taken in one of a shared machine's slow spells can be told from a slower program (about
+    0.1 s on the project's machine when it is not busy)."""
+    values = np.linspace(0.0, 1.0, 300 * 49).reshape(300, 49)
+
+    def loop() -> None:
+        for _ in range(5000):
+            (values * 2.0 + 1.0).sum(axis=1)
+
+    best = math.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        loop()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def run_bench(stage: str, *, repeats: int = 5, frames: int = 40) -> dict[str, Any]:
-    """Measure ``stage`` (one of :data:`STAGES`); returns ``{"stage", "machine", "figures"}`` with ``peak_rss_mb``."""
+    """Measure ``stage`` (one of :data:`STAGES`); returns ``{"stage", "machine", "reference_loop_s", "figures"}``
+    with ``peak_rss_mb`` among the figures; ``reference_loop_s`` is :func:`reference_loop_s` before and after
+    the stage."""
     if stage not in STAGES:
         raise ValueError(f"unknown bench stage {stage!r} (choose from {', '.join(sorted(STAGES))})")
     if repeats < 1:
         raise ValueError(f"repeats must be at least 1, got {repeats}")
     if frames < 1:
         raise ValueError(f"frames must be at least 1, got {frames}")
+    before = reference_loop_s()
     figures = STAGES[stage](repeats=repeats, frames=frames)
     figures["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {"stage": stage, "machine": f"{platform.machine()} {platform.processor() or ''}".strip(), "figures": figures}
+    return {"stage": stage, "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+            "reference_loop_s": [before, reference_loop_s()], "figures": figures}

@@ -125,8 +125,10 @@ def test_demo_writes_its_files(capsys, tmp_path):
 
 def test_bench_geometry_json(capsys):
     status, out, _ = run(capsys, "bench", "geometry", "--repeats", "1", "--json")
-    figures = json.loads(out)["figures"]
+    report = json.loads(out)
+    figures = report["figures"]
     assert status == 0 and figures["triangulate_pairs_per_s"] > 0 and figures["peak_rss_mb"] > 0
+    assert len(report["reference_loop_s"]) == 2 and min(report["reference_loop_s"]) > 0  # the machine's speed then
 
 
 def test_console_script_help():
