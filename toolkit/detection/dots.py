@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree  # at import: a forked worker process then has it loaded
 
-from .spacing import estimate_dot_spacing_px
+from .spacing import coarse_blur, estimate_dot_spacing_px, estimate_video_spacing_px
 
 __all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "estimate_dot_spacing_px", "dot_snr_map"]
 
@@ -595,26 +595,11 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
 
 
 def _coarse_background(image: np.ndarray, sigma_px: float) -> np.ndarray:
-    """``image`` blurred by a Gaussian of ``sigma_px``, computed at a quarter of the resolution (an area
-    reduction, a blur with the reduction's own spread taken off, a bilinear enlargement): the detector's
-    smooth background for a tenth of the work. Against the full-resolution blur at the detector's background
-    scale (half a dot spacing, ≥ 3 px) on a synthetic HLE frame: 0.03 grey levels median difference, up to
-    about 4 next to the brightest dots (where the frame changes fastest)."""
-    height, width = image.shape
-    factor = 4 if sigma_px >= 3.0 and min(height, width) >= 32 else 1
-    if factor == 1:
-        return cv2.GaussianBlur(image, (0, 0), sigma_px)
-    small_w, small_h = -(-width // factor), -(-height // factor)
-    padded = image
-    if (small_h * factor, small_w * factor) != (height, width):
-        padded = cv2.copyMakeBorder(image, 0, small_h * factor - height, 0, small_w * factor - width, cv2.BORDER_REPLICATE)
-    small = cv2.resize(padded, (small_w, small_h), interpolation=cv2.INTER_AREA)
-    # the area reduction is a box of `factor` pixels: variance factor²/12 of the wanted σ² is already there
-    residual = math.sqrt(max(sigma_px**2 - factor**2 / 12.0, 0.25)) / factor
-    small = cv2.GaussianBlur(small, (0, 0), residual)
-    # bilinear enlargement with half-pixel centres: reduced pixel k sits at full-resolution k·f + (f − 1)/2,
-    # the centre of the f pixels it averages
-    return cv2.resize(small, (small_w * factor, small_h * factor), interpolation=cv2.INTER_LINEAR)[:height, :width]
+    """``image`` blurred by a Gaussian of ``sigma_px`` at a quarter of the resolution (:func:`coarse_blur`):
+    the detector's smooth background for a tenth of the work. Against the full-resolution blur at the
+    detector's background scale (half a dot spacing, ≥ 3 px) on a synthetic HLE frame: 0.03 grey levels
+    median difference, up to about 4 next to the brightest dots (where the frame changes fastest)."""
+    return coarse_blur(image, sigma_px, 4 if sigma_px >= 3.0 and min(image.shape) >= 32 else 1)
 
 
 def _saturation_level(dtype: np.dtype) -> float | None:
@@ -720,13 +705,10 @@ def detect_dots_video(
     if exclude_masks is not None and len(exclude_masks) != n_frames:
         raise ValueError(f"exclude_masks must hold one mask per frame ({n_frames}), got {len(exclude_masks)}")
     if spacing_px is None and n_frames:
-        picks = np.unique(np.linspace(0, n_frames - 1, min(n_frames, 5)).astype(int))
-        estimates = [estimate_dot_spacing_px(frames[i], roi_mask=roi_mask) for i in picks]
-        finite = [e for e in estimates if math.isfinite(e)]
-        if not finite:
+        spacing_px = estimate_video_spacing_px(frames, roi_mask=roi_mask)
+        if not math.isfinite(spacing_px):
             logger.info("no periodic dot pattern found in the video; no dots")
             return [Dots.empty() for _ in range(n_frames)]
-        spacing_px = float(np.median(finite))
     if keyframe_every < 1:
         raise ValueError(f"keyframe_every must be at least 1, got {keyframe_every}")
     result = []

@@ -114,20 +114,25 @@ def estimate_video_spacing_px(
     *,
     rig: Rig | None = None,
     depth_range_mm: tuple[float, float] | None = None,
+    roi_mask: np.ndarray | None = None,
+    samples: int = 5,
     workers: int = 1,
 ) -> float:
-    """The median of :func:`estimate_dot_spacing_px` over a few frames of one video (NaN when none shows a
-    dot pattern): the rig's search range is worked out once, and the frames run on ``workers`` threads (the
-    transforms and filters release the GIL)."""
-    images = [_as_image(frame) for frame in frames]
-    if not images:
+    """The median of :func:`estimate_dot_spacing_px` over up to ``samples`` frames spread evenly over a
+    video (``frames``: an array or anything with ``len()`` and indexing; NaN when none shows a dot pattern).
+    The rig's search range is worked out once, and the frames run on ``workers`` threads (the transforms and
+    filters release the GIL)."""
+    n_frames = len(frames)
+    if n_frames < 1:
         raise ValueError("need at least one frame")
+    picks = np.unique(np.linspace(0, n_frames - 1, min(n_frames, samples)).astype(int))
+    images = [_as_image(frames[int(i)]) for i in picks]
     if len({image.shape for image in images}) > 1:
         raise ValueError("the frames must have the same size")
     low, high = _search_range(images[0].shape, rig, depth_range_mm)
 
     def one(image: np.ndarray) -> float:
-        return _estimate(image, None, low, high)
+        return _estimate(image, roi_mask, low, high)
 
     if workers > 1 and len(images) > 1:
         with ThreadPoolExecutor(min(workers, len(images)), thread_name_prefix="vocalgrid-spacing") as pool:
@@ -168,16 +173,25 @@ def _spectral_geometry(height: int, width: int, size: int) -> tuple[np.ndarray, 
     return window, ky, kx, radius, bins
 
 
-def _smooth_shading(image: np.ndarray, sigma_px: float) -> np.ndarray:
-    """``image`` blurred by a Gaussian of ``sigma_px`` (the tissue shading under the dots), computed at a
-    reduced resolution when the blur is wide (it only has to take out what is far coarser than the lattice)."""
+def coarse_blur(image: np.ndarray, sigma_px: float, factor: int) -> np.ndarray:
+    """``image`` (float32) blurred by a Gaussian of ``sigma_px``, computed at ``1 / factor`` of the resolution
+    (an area reduction, a blur with the reduction's own spread taken off, a bilinear enlargement with the
+    reduced pixels at the centres of the pixels they average); ``factor`` 1 is the plain blur. For smooth
+    backgrounds: the detector's (see :func:`vocalgrid.toolkit.detection.dots._coarse_background`) and the
+    shading under the lattice here."""
     height, width = image.shape
-    factor = max(1, min(8, int(sigma_px // 4.0)))
-    if factor == 1 or min(height, width) < 8 * factor:
+    if factor == 1:
         return cv2.GaussianBlur(image, (0, 0), sigma_px)
-    small = cv2.resize(image, (-(-width // factor), -(-height // factor)), interpolation=cv2.INTER_AREA)
-    small = cv2.GaussianBlur(small, (0, 0), math.sqrt(max(sigma_px**2 - factor**2 / 12.0, 1.0)) / factor)
-    return cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR)
+    small_w, small_h = -(-width // factor), -(-height // factor)
+    padded = image
+    if (small_h * factor, small_w * factor) != (height, width):
+        padded = cv2.copyMakeBorder(image, 0, small_h * factor - height, 0, small_w * factor - width, cv2.BORDER_REPLICATE)
+    small = cv2.resize(padded, (small_w, small_h), interpolation=cv2.INTER_AREA)
+    # the area reduction is a box of `factor` pixels: variance factor²/12 of the wanted σ² is already there
+    residual = math.sqrt(max(sigma_px**2 - factor**2 / 12.0, 0.25)) / factor
+    small = cv2.GaussianBlur(small, (0, 0), residual)
+    # reduced pixel k sits at full-resolution k·f + (f − 1)/2, the centre of the f pixels it averages
+    return cv2.resize(small, (small_w * factor, small_h * factor), interpolation=cv2.INTER_LINEAR)[:height, :width]
 
 
 def _estimate(image: np.ndarray, roi_mask: np.ndarray | None, low: float, high: float) -> float:
@@ -185,7 +199,9 @@ def _estimate(image: np.ndarray, roi_mask: np.ndarray | None, low: float, high: 
     height, width = image.shape
     if not (math.isfinite(low) and math.isfinite(high) and 2.0 <= low < high):
         raise ValueError(f"the spacing search range must satisfy 2 <= low < high, got ({low}, {high})")
-    coarse = _smooth_shading(image, max(2.0, 1.5 * high))
+    # the tissue shading: far coarser than the lattice, so blurred at up to an eighth of the resolution
+    shading_sigma = max(2.0, 1.5 * high)
+    coarse = coarse_blur(image, shading_sigma, 1 if min(height, width) < 64 else max(1, min(8, int(shading_sigma // 4.0))))
     detail = image - coarse
     roi = None
     if roi_mask is not None:

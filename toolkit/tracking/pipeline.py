@@ -522,9 +522,7 @@ def label_video_stream(
         return not any(np.any(c.max(axis=(1, 2)) > c.min(axis=(1, 2))) for c in (read(a, b) for a, b in spans))
 
     if spacing_px is None:
-        picks = np.unique(np.linspace(0, n_frames - 1, min(n_frames, 5)).astype(int))
-        spacing_px = estimate_video_spacing_px([np.asarray(frames[int(i)]) for i in picks], rig=rig, depth_range_mm=depth_range_mm,
-                                               workers=workers)
+        spacing_px = estimate_video_spacing_px(frames, rig=rig, depth_range_mm=depth_range_mm, workers=workers)
         if not math.isfinite(spacing_px):
             if uniform_throughout():
                 raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
