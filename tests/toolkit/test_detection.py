@@ -173,3 +173,59 @@ def test_video_spacing_is_the_median_of_the_frames_estimates():
     assert np.isnan(estimate_video_spacing_px([np.full((64, 64), 30, np.uint8)] * 2))
     with pytest.raises(ValueError, match="same size"):
         estimate_video_spacing_px([frames[0], frames[0][:100]])
+
+
+def _lattice_with_faint_part(seed=0):
+    """A lattice turned by 12° (spacing 10 px): bright dots in the upper part, faint ones (a fifth of the
+    brightness) in the lower part, and as many faint texture blobs off the lattice as faint dots."""
+    rng = np.random.default_rng(seed)
+    shape = (160, 140)
+    rows, cols = np.mgrid[0 : shape[0], 0 : shape[1]]
+    turn = np.radians(12.0)
+    a = 10.0 * np.array([np.cos(turn), np.sin(turn)])
+    b = 10.0 * np.array([-np.sin(turn), np.cos(turn)])
+    points = np.array([(70.3, 20.6) + i * a + j * b for i in range(-9, 10) for j in range(-2, 16)])
+    points = points[(points[:, 0] > 12) & (points[:, 0] < shape[1] - 12) & (points[:, 1] > 12) & (points[:, 1] < shape[0] - 12)]
+    faint = points[:, 1] > 80
+    blobs = []
+    while len(blobs) < faint.sum():
+        p = rng.uniform((12, 82), (shape[1] - 12, shape[0] - 12))
+        if np.min(np.linalg.norm(points - p, axis=1)) > 4.0 and all(np.linalg.norm(q - p) > 5.0 for q in blobs):
+            blobs.append(p)
+    blobs = np.array(blobs)
+    image = np.full(shape, 40.0)
+    for (u, v), amplitude in zip(np.vstack([points, blobs]), np.r_[np.where(faint, 30.0, 150.0), np.full(len(blobs), 30.0)]):
+        image += amplitude * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * 1.5**2))
+    image += rng.normal(0, 2.0, shape)
+    return np.clip(image, 0, 255).astype(np.uint8), points, faint, blobs, np.array([a, b])
+
+
+def test_lattice_basis_recovers_the_steps_of_a_turned_lattice():
+    from vocalgrid.toolkit.detection.dots import lattice_basis
+
+    _, points, _, _, steps = _lattice_with_faint_part()
+    basis = lattice_basis(points, 10.0)
+    for step in steps:  # each true step is one of the two found, up to sign
+        assert min(np.linalg.norm(basis - step, axis=1).min(), np.linalg.norm(basis + step, axis=1).min()) < 0.05
+    assert lattice_basis(points[:5], 10.0) is None
+
+
+def test_lattice_support_keeps_faint_dots_on_the_lattice_and_not_the_texture():
+    frame, points, faint, blobs, _ = _lattice_with_faint_part()
+    plain = detect_dots(frame, spacing_px=10.0, lattice_support=False)
+    grown = detect_dots(frame, spacing_px=10.0)  # lattice_support=True, the default
+    every = detect_dots(frame, spacing_px=10.0, adaptive_threshold=False)  # every maximum above the noise
+
+    def share_found(found, truth):
+        return float(np.mean(np.min(np.linalg.norm(truth[:, None] - found[None], axis=-1), axis=1) < 1.0))
+
+    # Otsu's split keeps the bright dots only; the faint dots share the weak population with the blobs
+    assert share_found(plain.uv_px, points[~faint]) == 1.0
+    assert share_found(plain.uv_px, points[faint]) < 0.2
+    # without the split, most faint dots come back, and half the blobs with them (some faint dots lose their
+    # maximum to a blob beside them)
+    assert share_found(every.uv_px, points[faint]) > 0.75 and share_found(every.uv_px, blobs) > 0.3
+    # the lattice of the bright dots brings back nearly all of those faint dots, and not the blobs
+    assert share_found(grown.uv_px, points[~faint]) == 1.0
+    assert share_found(grown.uv_px, points[faint]) >= 0.9 * share_found(every.uv_px, points[faint])
+    assert share_found(grown.uv_px, blobs) < 0.05

@@ -156,9 +156,10 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: not reached (CF: 102 labelled, smoothness 0.80: its tissue is seen obliquely at ~68 mm; "
-                   "DD: 81 labelled, consistency 0.95, smoothness 0.96). The inpainted frames show only ~115-135 lattice "
-                   "dots: the manually labelled fold dots were removed with their crosses", strict=False)
+@pytest.mark.xfail(reason="issue 11: not reached (CF: 111 labelled, smoothness 0.82: its tissue is seen obliquely at ~68 mm; "
+                   "DD: 94 labelled, consistency 0.96, smoothness 0.73: the tissue beside the right fold lies deeper). "
+                   "The inpainted frames show only ~115-150 lattice dots: the manually labelled fold dots were removed "
+                   "with their crosses", strict=False)
 @pytest.mark.parametrize("name", NAMES)
 def test_real_frame_targets(rig, name):
     result = label_video(frame(name)[None], rig)

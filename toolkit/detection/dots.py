@@ -8,7 +8,8 @@ apart, so every scale below is a fraction of the spacing (passed in from the rig
    tissue shading and keeps blobs of about one dot's size;
 2. keeps the local maxima of the band-passed image within a window of about a third of the spacing;
 3. keeps the maxima that stand out from the frame's noise (a robust estimate of the band-passed noise
-   level) and from the population of weak maxima (Otsu's threshold on the log response);
+   level) and from the population of weak maxima (Otsu's threshold on the log response), and the weak
+   maxima that sit on the lattice of those (faint real dots among texture);
 4. refines each centre to sub-pixel precision by an iterated intensity centroid of the background-
    subtracted, lightly smoothed frame, and measures the blob's second moments;
 5. rejects blobs that are much larger or more elongated than a dot (specular highlights, bright fold
@@ -111,7 +112,7 @@ def _as_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str) -> np.n
 #: :func:`detect_dots`' defaults of the options :func:`_detect` takes.
 _DETECT_DEFAULTS: dict[str, Any] = {
     "dot_sigma_px": None, "min_snr": 4.0, "adaptive_threshold": True, "max_ring_ratio": 0.5, "max_elongation": 2.0,
-    "centroid_iterations": 3, "max_brightness_ratio": 6.0,
+    "centroid_iterations": 3, "max_brightness_ratio": 6.0, "lattice_support": True,
 }
 
 #: What :func:`_detect` returns for a frame without dots.
@@ -141,6 +142,7 @@ def detect_dots(
     max_elongation: float = 2.0,
     centroid_iterations: int = 3,
     max_brightness_ratio: float = 6.0,
+    lattice_support: bool = True,
 ) -> Dots:
     """Detect laser dots and their sub-pixel centres in one frame.
 
@@ -174,6 +176,11 @@ def detect_dots(
     max_brightness_ratio : float
         Reject maxima whose band-passed response exceeds this multiple of the median dot's (specular
         highlights); saturated maxima are rejected too when the typical dot is well below saturation.
+    lattice_support : bool
+        Also keep the maxima below Otsu's threshold that sit on the lattice of the dots above it (two of
+        their four lattice neighbours are dots, grown from the strong dots): the faint dots of real frames,
+        which share the weak population with the texture. On realistic renders it finds over half as many
+        true dots again, at a higher precision (see ``BENCHMARKS.md``).
 
     Returns
     -------
@@ -197,14 +204,14 @@ def detect_dots(
     return _detect(
         frame, roi_mask=roi_mask, exclude_mask=exclude_mask, spacing_px=spacing_px, dot_sigma_px=dot_sigma_px, min_snr=min_snr,
         adaptive_threshold=adaptive_threshold, max_ring_ratio=max_ring_ratio, max_elongation=max_elongation,
-        centroid_iterations=centroid_iterations, max_brightness_ratio=max_brightness_ratio,
+        centroid_iterations=centroid_iterations, max_brightness_ratio=max_brightness_ratio, lattice_support=lattice_support,
     )[0]
 
 
 def _detect(
     frame: np.ndarray, *, roi_mask: np.ndarray | None, exclude_mask: np.ndarray | None, spacing_px: float | None,
     dot_sigma_px: float | None, min_snr: float, adaptive_threshold: bool, max_ring_ratio: float, max_elongation: float,
-    centroid_iterations: int, max_brightness_ratio: float,
+    centroid_iterations: int, max_brightness_ratio: float, lattice_support: bool = True,
 ) -> tuple[Dots, np.ndarray, float]:
     """:func:`detect_dots`, also returning each dot's local noise level and the frame's strength floor (what
     :func:`follow_dots` needs to go on judging the dots in the frames after)."""
@@ -271,6 +278,7 @@ def _detect(
     keep = _suppress_close(rows, cols, strength, radius=0.5 * window)
     rows, cols, strength, local_noise = rows[keep], cols[keep], strength[keep], local_noise[keep]
     floor = 0.0  # the least strength a dot of this frame needs (Otsu's split, when it applies)
+    weak = np.zeros(rows.size, bool)  # below Otsu's split: kept only where the strong dots' lattice has them
     if adaptive_threshold and rows.size >= 8:
         threshold = _otsu(np.log(strength))
         if threshold is not None:
@@ -279,8 +287,11 @@ def _detect(
             if strong.any() and (~strong).any():
                 ratio = np.median(strength[strong]) / np.median(strength[~strong])
                 if ratio > 2.0:
-                    rows, cols, strength, local_noise = rows[strong], cols[strong], strength[strong], local_noise[strong]
+                    weak = ~strong
                     floor = float(math.exp(threshold))
+                    if not lattice_support:
+                        rows, cols, strength, local_noise = rows[strong], cols[strong], strength[strong], local_noise[strong]
+                        weak = weak[strong]
 
     # iterated centroid on the background-subtracted, lightly smoothed frame
     radius = max(1, int(round(0.3 * spacing_px)))
@@ -346,19 +357,97 @@ def _detect(
     # than the dot population (wet mucosa reflects the light source, not the laser)
     raw_peak = cv2.dilate(image, _SQUARE_3x3)[rows, cols]  # the 3 × 3 maximum (in-image neighbours)
     saturation = _saturation_level(np.asarray(frame).dtype)
-    if saturation is not None and shape_ok.sum() >= 8:
-        if np.median(raw_peak[shape_ok]) < 0.6 * saturation:
+    population = shape_ok & ~weak  # the dot population's statistics come from the dots above Otsu's split
+    if saturation is not None and population.sum() >= 8:
+        if np.median(raw_peak[population]) < 0.6 * saturation:
             shape_ok &= raw_peak < saturation - 1.5
-    if shape_ok.sum() >= 20:
+    population &= shape_ok
+    if population.sum() >= 20:
         # the typical *dot*: the upper half of the maxima (faint texture maxima would pull a plain median
         # down and turn bright real dots into "highlights")
-        typical = float(np.percentile(strength[shape_ok], 75))
+        typical = float(np.percentile(strength[population], 75))
         shape_ok &= strength <= max_brightness_ratio * typical
+    if weak.any():
+        # faint real dots fall below Otsu's split with the texture; a weak maximum is a dot where it sits on
+        # the lattice of the strong ones (two of its four lattice neighbours accepted, grown from the strong)
+        supported = _lattice_supported(np.stack([centre_u, centre_v], axis=-1), shape_ok & ~weak, shape_ok & weak, spacing_px)
+        if supported.any():
+            floor = min(floor, _FOLLOW_FLOOR_MARGIN * float(strength[supported].min()))
+        shape_ok &= ~weak | supported
     uv = np.stack([centre_u, centre_v], axis=-1)[shape_ok]
     peak = smooth[rows, cols][shape_ok].astype(np.float64)
     score = (strength / local_noise)[shape_ok].astype(np.float64)
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
     return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside]), local_noise[shape_ok][inside].astype(np.float64), floor
+
+
+#: A weak dot accepted by the lattice is followed while its response stays above this share of the weakest such.
+_FOLLOW_FLOOR_MARGIN = 0.8
+
+
+def lattice_basis(uv_px: np.ndarray, spacing_px: float) -> np.ndarray | None:
+    """The image lattice's two step vectors (2, 2) from the dots' nearest-neighbour displacements.
+
+    The displacements to each dot's four nearest neighbours that are 0.7–1.3 spacings long are folded onto
+    half a turn; the most common direction is the first step, the most common at least 30° from it the
+    second (within 12° of each, the median displacement). None with fewer than 8 dots or no such pairs.
+    """
+    if len(uv_px) < 8:
+        return None
+    _, knn = cKDTree(uv_px).query(uv_px, k=5)
+    delta = (uv_px[knn[:, 1:]] - uv_px[:, None, :]).reshape(-1, 2)
+    length = np.hypot(delta[:, 0], delta[:, 1])
+    delta = delta[(length > 0.7 * spacing_px) & (length < 1.3 * spacing_px)]
+    if len(delta) < 8:
+        return None
+    angle = np.mod(np.arctan2(delta[:, 1], delta[:, 0]), np.pi)
+    bins = 36
+
+    def mode(values: np.ndarray) -> float:
+        counts, _ = np.histogram(values, bins=bins, range=(0.0, np.pi))
+        counts = counts + np.roll(counts, 1) + np.roll(counts, -1)  # half a turn wraps round
+        return (int(np.argmax(counts)) + 0.5) * np.pi / bins
+
+    def apart(a: np.ndarray, b: float) -> np.ndarray:
+        return np.abs(np.mod(a - b + 0.5 * np.pi, np.pi) - 0.5 * np.pi)
+
+    first = mode(angle)
+    far = apart(angle, first) > np.radians(30.0)
+    if far.sum() < 4:
+        return None
+    steps = []
+    for direction in (first, mode(angle[far])):
+        near = delta[apart(angle, direction) < np.radians(12.0)]
+        forward = near @ np.array([math.cos(direction), math.sin(direction)]) >= 0
+        steps.append(np.median(np.where(forward[:, None], near, -near), axis=0))
+    return np.array(steps)
+
+
+def _lattice_supported(uv_px: np.ndarray, strong: np.ndarray, weak: np.ndarray, spacing_px: float, *,
+                       tolerance: float = 0.3, need: int = 2) -> np.ndarray:
+    """Which ``weak`` dots sit on the lattice of the ``strong`` ones: a weak dot is accepted when ``need``
+    of its four lattice neighbours (± each step of :func:`lattice_basis`, within ``tolerance`` spacings)
+    are dots, strong or weak, and one of them is accepted; grown from the strong dots until no more are. A
+    texture maximum seldom has two maxima at exactly the lattice's steps; a faint dot among dots has four."""
+    accepted = strong.copy()
+    basis = lattice_basis(uv_px[strong], spacing_px)
+    pool = np.flatnonzero(strong | weak)
+    if basis is None or not weak.any():
+        return np.zeros(len(uv_px), bool)
+    tree = cKDTree(uv_px[pool])
+    neighbours = np.full((pool.size, 4), -1)
+    for j, step in enumerate((basis[0], -basis[0], basis[1], -basis[1])):
+        distance, index = tree.query(uv_px[pool] + step, distance_upper_bound=tolerance * spacing_px)
+        neighbours[:, j] = np.where(np.isfinite(distance), pool[np.minimum(index, pool.size - 1)], -1)
+    candidate = weak[pool]
+    regular = (neighbours >= 0).sum(axis=1) >= need  # on the lattice of its neighbours, strong or weak
+    while True:
+        linked = (accepted[np.maximum(neighbours, 0)] & (neighbours >= 0)).any(axis=1)
+        new = candidate & ~accepted[pool] & regular & linked
+        if not new.any():
+            break
+        accepted[pool[new]] = True
+    return accepted & weak
 
 
 def _gaussian_centroid(
