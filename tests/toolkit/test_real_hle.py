@@ -78,7 +78,7 @@ def test_a_real_frame_gets_a_calibration_correction_that_puts_its_dots_on_their_
     turn_deg = np.degrees(np.linalg.norm(result.lpu_correction_rad))
     assert 0.5 < turn_deg < 4.0
     labelled = result.start_beam_index >= 0
-    assert labelled.sum() >= 90
+    assert labelled.sum() >= 105
     assert result.tracks.valid[result.tracks.start_frame].sum() == labelled.sum()  # none lost to the 2 px gate
     assert result.tracks.mean_residual_px() < 1.0
     assert 0.5 <= result.offset_confidence < 1.0
@@ -94,7 +94,9 @@ def test_a_real_frame_whose_index_trades_against_an_lpu_turn_is_labelled_with_it
     dots = result.dots[result.tracks.start_frame]
     xy = np.where(result.start_beam_index[:, None] >= 0, np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1), -1)
     score = score_lattice(dots.uv_px, xy, result.start_xyz_mm[:, 2])
-    assert score.n_labelled >= 60 and score.consistency >= 0.9 and 25.0 <= score.median_depth_mm <= 110.0
+    assert score.n_labelled >= 100 and score.consistency >= 0.95 and 25.0 <= score.median_depth_mm <= 110.0
+    # the right fold and the tissue beside it lie at the depth of the rest (not a patch at twice the depth)
+    assert score.smoothness >= 0.95
     with pytest.raises(ValueError, match="ambiguous grid offset"):
         label_video_stream(frame("DD")[None], rig, _NoSink(), min_confidence=0.95)
 
@@ -156,10 +158,9 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: not reached (CF: 111 labelled, smoothness 0.82: its tissue is seen obliquely at ~68 mm; "
-                   "DD: 94 labelled, consistency 0.96, smoothness 0.73: the tissue beside the right fold lies deeper). "
-                   "The inpainted frames show only ~115-150 lattice dots: the manually labelled fold dots were removed "
-                   "with their crosses", strict=False)
+@pytest.mark.xfail(reason="issue 11: not reached (CF: 114 labelled, smoothness 0.82: its tissue is seen obliquely at ~68 mm; "
+                   "DD: 111 labelled, consistency 0.955, smoothness 0.98). The inpainted frames show only ~115-150 "
+                   "lattice dots: the manually labelled fold dots were removed with their crosses", strict=False)
 @pytest.mark.parametrize("name", NAMES)
 def test_real_frame_targets(rig, name):
     result = label_video(frame(name)[None], rig)

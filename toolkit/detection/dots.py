@@ -287,8 +287,8 @@ def _detect(
             if strong.any() and (~strong).any():
                 ratio = np.median(strength[strong]) / np.median(strength[~strong])
                 if ratio > 2.0:
-                    weak = ~strong
                     floor = float(math.exp(threshold))
+                    weak = ~strong
                     if not lattice_support:
                         rows, cols, strength, local_noise = rows[strong], cols[strong], strength[strong], local_noise[strong]
                         weak = weak[strong]
@@ -368,8 +368,8 @@ def _detect(
         typical = float(np.percentile(strength[population], 75))
         shape_ok &= strength <= max_brightness_ratio * typical
     if weak.any():
-        # faint real dots fall below Otsu's split with the texture; a weak maximum is a dot where it sits on
-        # the lattice of the strong ones (two of its four lattice neighbours accepted, grown from the strong)
+        # faint real dots fall below Otsu's split with the texture: a weak maximum is a dot where it sits on
+        # the lattice of the strong ones, and is followed in the frames after like them
         supported = _lattice_supported(np.stack([centre_u, centre_v], axis=-1), shape_ok & ~weak, shape_ok & weak, spacing_px)
         if supported.any():
             floor = min(floor, _FOLLOW_FLOOR_MARGIN * float(strength[supported].min()))
@@ -384,6 +384,9 @@ def _detect(
 #: A weak dot accepted by the lattice is followed while its response stays above this share of the weakest such.
 _FOLLOW_FLOOR_MARGIN = 0.8
 
+#: Dots whose neighbour displacements give the lattice's steps (spread over the frame by their scan order).
+_BASIS_SAMPLE = 80
+
 
 def lattice_basis(uv_px: np.ndarray, spacing_px: float) -> np.ndarray | None:
     """The image lattice's two step vectors (2, 2) from the dots' nearest-neighbour displacements.
@@ -394,8 +397,9 @@ def lattice_basis(uv_px: np.ndarray, spacing_px: float) -> np.ndarray | None:
     """
     if len(uv_px) < 8:
         return None
-    _, knn = cKDTree(uv_px).query(uv_px, k=5)
-    delta = (uv_px[knn[:, 1:]] - uv_px[:, None, :]).reshape(-1, 2)
+    sample = uv_px[:: max(1, len(uv_px) // _BASIS_SAMPLE)]  # a few hundred displacements fix two steps
+    _, knn = cKDTree(uv_px).query(sample, k=5)
+    delta = (uv_px[knn[:, 1:]] - sample[:, None, :]).reshape(-1, 2)
     length = np.hypot(delta[:, 0], delta[:, 1])
     delta = delta[(length > 0.7 * spacing_px) & (length < 1.3 * spacing_px)]
     if len(delta) < 8:
@@ -404,7 +408,7 @@ def lattice_basis(uv_px: np.ndarray, spacing_px: float) -> np.ndarray | None:
     bins = 36
 
     def mode(values: np.ndarray) -> float:
-        counts, _ = np.histogram(values, bins=bins, range=(0.0, np.pi))
+        counts = np.bincount(np.minimum((values * (bins / np.pi)).astype(np.intp), bins - 1), minlength=bins)
         counts = counts + np.roll(counts, 1) + np.roll(counts, -1)  # half a turn wraps round
         return (int(np.argmax(counts)) + 0.5) * np.pi / bins
 
@@ -429,24 +433,26 @@ def _lattice_supported(uv_px: np.ndarray, strong: np.ndarray, weak: np.ndarray, 
     of its four lattice neighbours (± each step of :func:`lattice_basis`, within ``tolerance`` spacings)
     are dots, strong or weak, and one of them is accepted; grown from the strong dots until no more are. A
     texture maximum seldom has two maxima at exactly the lattice's steps; a faint dot among dots has four."""
-    accepted = strong.copy()
-    basis = lattice_basis(uv_px[strong], spacing_px)
+    accepted = np.zeros(len(uv_px), bool)
+    candidates = np.flatnonzero(weak)
+    basis = lattice_basis(uv_px[strong], spacing_px) if candidates.size else None
+    if basis is None:
+        return accepted
+    accepted[strong] = True
     pool = np.flatnonzero(strong | weak)
-    if basis is None or not weak.any():
-        return np.zeros(len(uv_px), bool)
     tree = cKDTree(uv_px[pool])
-    neighbours = np.full((pool.size, 4), -1)
+    neighbours = np.full((candidates.size, 4), -1)
     for j, step in enumerate((basis[0], -basis[0], basis[1], -basis[1])):
-        distance, index = tree.query(uv_px[pool] + step, distance_upper_bound=tolerance * spacing_px)
+        distance, index = tree.query(uv_px[candidates] + step, distance_upper_bound=tolerance * spacing_px)
         neighbours[:, j] = np.where(np.isfinite(distance), pool[np.minimum(index, pool.size - 1)], -1)
-    candidate = weak[pool]
     regular = (neighbours >= 0).sum(axis=1) >= need  # on the lattice of its neighbours, strong or weak
-    while True:
+    candidates, neighbours = candidates[regular], neighbours[regular]
+    while candidates.size:
         linked = (accepted[np.maximum(neighbours, 0)] & (neighbours >= 0)).any(axis=1)
-        new = candidate & ~accepted[pool] & regular & linked
-        if not new.any():
+        if not linked.any():
             break
-        accepted[pool[new]] = True
+        accepted[candidates[linked]] = True
+        candidates, neighbours = candidates[~linked], neighbours[~linked]
     return accepted & weak
 
 

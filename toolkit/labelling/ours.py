@@ -690,6 +690,8 @@ _MAX_SHIFT = 2.5
 _SHIFT_PRIOR = 2.0
 #: A depth jump against the labelled neighbours costs half a dot per ``jump_mm``, up to this many times that.
 _JUMP_SATURATION = 4.0
+#: Spread (in ln depth) of the prior that a further patch lies at the depth of the frame's labelled dots.
+_PATCH_DEPTH_SPREAD = 0.2
 #: Least share of the largest patch an offset must keep on the grid to count as fitting the calibration.
 _INSIDE_SHARE = 0.97
 #: Offsets of the largest patch re-scored with a fitted LPU rotation, and the prior on that rotation: dots per
@@ -744,8 +746,9 @@ def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evid
     the offset puts a beam.
 
     The first patch is re-gated against the turned LPU. Every further patch, largest first, is scored
-    against the turned LPU and also pays for beams already taken and for depth jumps against the labelled
-    dots next to it, so patches are linked where one offset explains both. A patch whose offset is not clear
+    against the turned LPU and also pays for beams already taken, for depth jumps against the labelled
+    dots next to it (so patches are linked where one offset explains both) and for lying far deeper or
+    nearer than the labelled dots (:func:`_depth_prior_cost`). A patch whose offset is not clear
     stays unlabelled.
 
     ``forced`` = ``(offset, turn)`` makes the first patch take that offset and LPU turn (no search).
@@ -802,6 +805,7 @@ def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evid
                 cost += cost_of_empties
         if shift is not None and np.isfinite(depth).any():
             cost += _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing)
+            cost += _depth_prior_cost(geometry, rays, members, xy, inside, float(np.nanmedian(depth)))
         rotations: dict[int, tuple[float, float, float]] = {}
         if shift is None and forced is not None:
             match = np.flatnonzero(np.all(offsets == np.asarray(forced[0]), axis=1))
@@ -940,6 +944,26 @@ def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, 
             logger.debug("  offset %s: cost %.2f (turn %.2f beam angles, empties %.1f)", tuple(int(v) for v in offsets[o]), cost[o],
                          float(np.linalg.norm(rotations[int(o)])) / step_rad, cost_of_empties[o])
     return cost, rotations
+
+
+def _depth_prior_cost(geometry, rays, members, xy, inside, depth_mm: float) -> np.ndarray:
+    """Per offset: the prior against a patch far deeper or nearer than the frame's labelled dots (median
+    ``depth_mm``), ½ (ln(z / depth_mm) / ``_PATCH_DEPTH_SPREAD``)² dot equivalents for the patch's median
+    depth z: the surfaces of one laryngoscopic frame lie within a few tens of per cent of each other's
+    depth, while an offset one beam off along the epipolar lines moves a whole patch by a third or more."""
+    ny = geometry.grid_shape[1]
+    cost = np.zeros(len(xy))
+    if not (math.isfinite(depth_mm) and depth_mm > 0):
+        return cost
+    for o in range(len(xy)):
+        ok = inside[o]
+        if not ok.any():
+            continue
+        z = geometry.beam_depth_mm(rays, members[ok], xy[o, ok, 0] * ny + xy[o, ok, 1])
+        z = float(np.nanmedian(z)) if np.isfinite(z).any() else math.nan
+        if math.isfinite(z) and z > 0:
+            cost[o] = 0.5 * (math.log(z / depth_mm) / _PATCH_DEPTH_SPREAD) ** 2
+    return cost
 
 
 def _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing, jump_mm: float = 3.0) -> np.ndarray:
