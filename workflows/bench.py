@@ -320,7 +320,8 @@ def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str
     as ``vocalgrid label`` does a single image). Each labelled dot is matched to the nearest visible true
     beam within 1.5 px. Counts the frames refused, labelled with a clear offset (confidence ≥ 0.5) and
     labelled through the shape confidence alone; per labelled frame, the median 3-D error of its points
-    against the true beam hits (within 1 mm, 1–2 mm, more) and whether the grid index is exact."""
+    against the true beam hits (within 1 mm, 1–2 mm, more) and whether the grid index is exact; over all
+    frames, the visible dots, the dots labelled and those labelled within 1 mm of their true hit."""
     import dataclasses
     import tempfile
 
@@ -336,7 +337,8 @@ def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str
     rig = hle_rig()
     rng = np.random.default_rng(0)
     benchmark = load_benchmark("invivo-real", frames=frames)
-    counts = {"refused": 0, "by_offset": 0, "by_shape": 0, "within_1mm": 0, "1_to_2mm": 0, "beyond_2mm": 0, "exact_index": 0}
+    counts = {"refused": 0, "by_offset": 0, "by_shape": 0, "within_1mm": 0, "1_to_2mm": 0, "beyond_2mm": 0, "exact_index": 0,
+              "visible_dots": 0, "dots_labelled": 0, "dots_within_1mm": 0}
     errors = []
     with tempfile.TemporaryDirectory(prefix="vocalgrid-bench-") as folder:
         for k in range(repeats):
@@ -353,6 +355,7 @@ def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str
                 true_uv = stored.truth("beam_uv_px")[0].reshape(-1, 2)
                 true_xyz = stored.truth("beam_xyz_mm")[0].reshape(-1, 3)
                 visible = stored.truth("beam_visible")[0].ravel() & np.isfinite(true_uv[:, 0])
+            counts["visible_dots"] += int(visible.sum())
             try:
                 result = label_video(frame, rig)
             except ValueError:  # refused: ambiguous, or too few dots on the rig's beams
@@ -364,7 +367,10 @@ def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str
             distance, nearest = cKDTree(true_uv[beams]).query(result.dots[0].uv_px, distance_upper_bound=1.5)
             truth = np.where(np.isfinite(distance), beams[np.minimum(nearest, len(beams) - 1)], -1)
             matched = (result.start_beam_index >= 0) & (truth >= 0)
-            error = float(np.median(np.linalg.norm(result.start_xyz_mm[matched] - true_xyz[truth[matched]], axis=1))) if matched.any() else np.inf
+            dot_errors = np.linalg.norm(result.start_xyz_mm[matched] - true_xyz[truth[matched]], axis=1)
+            counts["dots_labelled"] += int((result.start_beam_index >= 0).sum())
+            counts["dots_within_1mm"] += int((dot_errors <= 1.0).sum())
+            error = float(np.median(dot_errors)) if matched.any() else np.inf
             errors.append(error)
             band = "within_1mm" if error <= 1.0 else "1_to_2mm" if error <= 2.0 else "beyond_2mm"
             counts[band] += 1
