@@ -229,3 +229,14 @@ def test_lattice_support_keeps_faint_dots_on_the_lattice_and_not_the_texture():
     assert share_found(grown.uv_px, points[~faint]) == 1.0
     assert share_found(grown.uv_px, points[faint]) >= 0.9 * share_found(every.uv_px, points[faint])
     assert share_found(grown.uv_px, blobs) < 0.05
+
+
+def test_faint_dots_the_lattice_kept_are_followed_into_the_next_frames():
+    from vocalgrid.toolkit.detection import detect_dots_video
+
+    frame, points, faint, _, _ = _lattice_with_faint_part()
+    key, followed = detect_dots_video(np.stack([frame, frame]), spacing_px=10.0, keyframe_every=2)
+    assert len(followed) == len(key)  # the same frame again: every dot of the key frame is still seen
+    distance = np.min(np.linalg.norm(followed.uv_px[:, None] - key.uv_px[None], axis=-1), axis=1)
+    # the follower's fixed-window centroid, not the detector's (a faint dot beside a blob moves most)
+    assert np.median(distance) < 0.05 and distance.max() < 1.0
