@@ -121,10 +121,16 @@ def test_depth_range_is_checked_and_used(clip, tmp_path, capsys):
     assert 20.0 <= summary["median_depth_mm"] <= 150.0 and summary["lpu_correction_deg"] == 0.0
 
 
-def test_a_real_frame_with_an_uncertain_index_is_labelled_with_a_warning_or_refused_on_request(tmp_path, capsys):
-    # DD: its x offsets trade against LPU turns and give the same 3-D points; labelled by default with the
-    # uncertainty said and stored, refused when a higher confidence is asked for
-    frame = Path(__file__).resolve().parents[1] / "data" / "hle" / "DD_gray_inpainted.png"
+def test_a_frame_with_an_uncertain_index_is_labelled_with_a_warning_or_refused_on_request(tmp_path, capsys):
+    # no x end of the grid in view (as the real frame DD): the x offsets trade against LPU turns and give the
+    # same 3-D points; labelled by default with the uncertainty said and stored, refused when a confidence
+    # above the shape's is asked for
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_frame_without_x_end
+    from vocalgrid.toolkit.geometry import hle_rig
+
+    image, _, _ = faint_frame_without_x_end(hle_rig(), tuple(np.radians([-1.9, 0.0, -0.1])), 44.0, rng=6)
+    frame = tmp_path / "no-x-end.png"
+    cv2.imwrite(str(frame), image)
     out = tmp_path / "dd.h5"
     assert main(["label", str(frame), "--rig", "hle", "--out", str(out)]) == 0
     err = capsys.readouterr().err
@@ -134,7 +140,8 @@ def test_a_real_frame_with_an_uncertain_index_is_labelled_with_a_warning_or_refu
     assert np.linalg.norm(labels.lpu_correction_rad) > 0  # the turned rig is stored with its turn
     assert labels.tracks.valid[labels.tracks.start_frame].sum() > 0
     out.unlink()
-    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--min-confidence", "0.95"]) == 2
+    stricter = f"{0.5 * (1.0 + labels.shape_confidence):.4f}"
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--min-confidence", stricter]) == 2
     err = capsys.readouterr().err
     assert "ambiguous grid offset" in err and "--min-confidence 0" in err and not out.exists()
     for bad in ("1.5", "-0.1", "x"):

@@ -93,3 +93,34 @@ def test_a_further_patch_pays_for_lying_far_from_the_frames_depth():
     expected = 0.5 * (np.log(0.5) / _PATCH_DEPTH_SPREAD) ** 2  # the frame's other dots twice as deep
     assert _depth_prior_cost(geometry, rays, members, xy, inside, 80.0)[0] == pytest.approx(expected, rel=1e-3)
     assert _depth_prior_cost(geometry, rays, members, xy, inside, float("nan"))[0] == 0.0
+
+
+class _NoSink:
+    def segmentation(self, *args):
+        pass
+
+    def tracks(self, *args):
+        pass
+
+
+def test_a_frame_that_shows_no_x_end_gets_sure_points_and_an_uncertain_index(rig):
+    # an x offset one column over fits as well with the LPU turned by one beam angle more or less, and gives
+    # the same 3-D points: the frame is labelled (the surface is sure), the index's uncertainty recorded,
+    # and a confidence above the shape's refuses it
+    from vocalgrid.toolkit.tracking import label_video, label_video_stream
+
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_frame_without_x_end
+
+    image, uv, xyz = faint_frame_without_x_end(rig, tuple(np.radians([-1.9, 0.0, -0.1])), 44.0, rng=6)
+    result = label_video(image[None], rig)
+    assert result.offset_confidence < 0.5 <= result.shape_confidence
+    assert result.equivalent_offsets and all(len(o) == 2 for o in result.equivalent_offsets)
+    dots = result.dots[result.tracks.start_frame].uv_px
+    labelled = result.start_beam_index >= 0
+    distance, nearest = cKDTree(uv).query(dots[labelled])
+    on_dot = distance < 1.5
+    assert on_dot.sum() >= 0.8 * len(uv)
+    error = np.linalg.norm(result.start_xyz_mm[labelled][on_dot] - xyz[nearest[on_dot]], axis=1)
+    assert np.median(error) < 0.5  # whichever of the equivalent offsets: the same points
+    with pytest.raises(ValueError, match="ambiguous grid offset"):
+        label_video_stream(image[None], rig, _NoSink(), min_confidence=0.5 * (1.0 + result.shape_confidence))

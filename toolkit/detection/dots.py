@@ -39,6 +39,21 @@ logger = logging.getLogger(__name__)
 #: Robust standard deviation from the median absolute deviation of Gaussian noise.
 _MAD_TO_SIGMA = 1.4826
 
+#: The band-pass's scales in dot spacings: a dot's Gaussian σ (real HLE dots: 1.05–1.15 px at 8.5–9.5 px
+#: spacing) and the background blur (about two dot σ). A background at half a spacing let the neighbouring
+#: dots and the tissue texture into the band; at a quarter, 16 realistic renders gave recall 0.52 → 0.72 and
+#: precision 0.67 → 0.78 (BENCHMARKS.md, session 6).
+DOT_SIGMA_SHARE = 0.12
+BACKGROUND_SHARE = 0.25
+#: The sub-pixel centroid's Gaussian weight, in spacings (0.7 of the dot σ the detector was first built for,
+#: 0.15 spacings): narrower weights converge more slowly and scatter more.
+_CENTROID_SIGMA_SHARE = 0.105
+
+
+def _centroid_sigma(spacing_px: float, dot_sigma_px: float | None) -> float:
+    """The centroid weight's σ (px): :data:`_CENTROID_SIGMA_SHARE` spacings, or 0.7 of a given dot σ."""
+    return _CENTROID_SIGMA_SHARE * spacing_px if dot_sigma_px is None else 0.7 * float(dot_sigma_px)
+
 _SQUARE_3x3 = np.ones((3, 3), np.uint8)
 
 
@@ -158,7 +173,7 @@ def detect_dots(
         Expected distance between neighbouring dots (px), e.g. ``rig.footprint(z).spacing_x_px``; estimated
         from the frame (:func:`estimate_dot_spacing_px`) when omitted.
     dot_sigma_px : float, optional
-        Gaussian scale of one dot (px); default ``0.15 · spacing_px``.
+        Gaussian scale of one dot (px); default ``0.12 · spacing_px`` (:data:`DOT_SIGMA_SHARE`).
     min_snr : float
         Least band-passed response, in units of the local robust band-passed noise level (estimated over a
         few spacings, so textured bright mucosa needs a stronger dot than a smooth dark region).
@@ -226,7 +241,7 @@ def _detect(
     spacing_px = float(spacing_px)
     if not (math.isfinite(spacing_px) and spacing_px >= 3.0):
         raise ValueError(f"spacing_px must be a finite number >= 3 px, got {spacing_px!r}")
-    sigma = 0.15 * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
+    sigma = DOT_SIGMA_SHARE * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
     if not (math.isfinite(sigma) and 0.3 <= sigma <= spacing_px):
         raise ValueError(f"dot_sigma_px must lie in [0.3, spacing_px], got {dot_sigma_px!r}")
     if min_snr <= 0 or not 0 < max_ring_ratio <= 1 or max_elongation < 1 or centroid_iterations < 1:
@@ -236,7 +251,7 @@ def _detect(
         )
     height, width = image.shape
     smooth = cv2.GaussianBlur(image, (0, 0), sigma)
-    background = cv2.GaussianBlur(image, (0, 0), 0.5 * spacing_px)
+    background = cv2.GaussianBlur(image, (0, 0), BACKGROUND_SHARE * spacing_px)
     response = smooth - background
     # noise of the band-passed image: from the pixel-to-pixel residual, scaled by the filter's noise gain
     residual = image - cv2.GaussianBlur(image, (0, 0), 0.7)
@@ -328,7 +343,7 @@ def _detect(
         if not changed.any():
             break
         active, iu, iv = active[changed], next_u[changed], next_v[changed]
-    centre_u, centre_v = _gaussian_centroid(image, background, centre_u, centre_v, cols, rows, sigma_px=0.7 * sigma, radius=radius)
+    centre_u, centre_v = _gaussian_centroid(image, background, centre_u, centre_v, cols, rows, sigma_px=_centroid_sigma(spacing_px, dot_sigma_px), radius=radius)
     # elongation from the Hessian of the smoothed frame at the maximum: a dot curves down in every
     # direction, a bright line (a highlight along a fold edge) hardly along itself
     step = max(1, int(round(sigma)))
@@ -626,7 +641,7 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
     if len({image.shape for image in images}) > 1:
         raise ValueError("the frames must have the same size")
     spacing_px = float(spacing_px)
-    sigma = 0.15 * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
+    sigma = DOT_SIGMA_SHARE * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
     counts = np.array([len(p.uv_px) for p in previous])
     if not counts.sum():
         return list(previous)
@@ -646,13 +661,13 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
         if counts[k]:
             part = slice(bounds[k], bounds[k + 1])
             raw[part] = image.ravel()[where[part]]
-            behind[part] = _coarse_background(image, 0.5 * spacing_px).ravel()[where[part]]
+            behind[part] = _coarse_background(image, BACKGROUND_SHARE * spacing_px).ravel()[where[part]]
     window = raw - behind
     flat_window = window.reshape(len(window), -1)
     middle = flat_window.shape[1] // 2
     # float64 once here, not inside each of the centroid's products with its float64 weights (the same sums)
     window = np.maximum(window - np.partition(flat_window, middle, axis=1)[:, middle, None, None], 0.0).astype(np.float64)
-    u, v = _window_centroid(window, cols, rows, last[:, 0], last[:, 1], offsets, sigma_px=0.7 * sigma, radius=radius,
+    u, v = _window_centroid(window, cols, rows, last[:, 0], last[:, 1], offsets, sigma_px=_centroid_sigma(spacing_px, dot_sigma_px), radius=radius,
                             iterations=iterations, relax=_FOLLOW_RELAX)
     # the band-passed response at the dot: the frame smoothed at the dot scale (a separable Gaussian over the
     # window) minus the background there
@@ -690,11 +705,10 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
 
 
 def _coarse_background(image: np.ndarray, sigma_px: float) -> np.ndarray:
-    """``image`` blurred by a Gaussian of ``sigma_px`` at a quarter of the resolution (:func:`coarse_blur`):
-    the detector's smooth background for a tenth of the work. Against the full-resolution blur at the
-    detector's background scale (half a dot spacing, ≥ 3 px) on a synthetic HLE frame: 0.03 grey levels
-    median difference, up to about 4 next to the brightest dots (where the frame changes fastest)."""
-    return coarse_blur(image, sigma_px, 4 if sigma_px >= 3.0 and min(image.shape) >= 32 else 1)
+    """``image`` blurred by a Gaussian of ``sigma_px`` at a reduced resolution (:func:`coarse_blur`; half
+    from σ 1.5 px, a quarter from 3 px): the detector's smooth background for a fraction of the work."""
+    factor = 4 if sigma_px >= 3.0 else 2 if sigma_px >= 1.5 else 1
+    return coarse_blur(image, sigma_px, factor if min(image.shape) >= 32 else 1)
 
 
 def _saturation_level(dtype: np.dtype) -> float | None:
@@ -709,14 +723,14 @@ def dot_snr_map(frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | N
     """The detector's band-passed response in units of the local noise, and the smooth background.
 
     ``snr`` (H, W): what :func:`detect_dots` thresholds (a dot of this frame scores about its ``score``
-    there); ``background`` (H, W): the frame blurred at half a spacing (the tissue brightness a dot sits
-    on). Used to ask whether a dot *would* have been seen at a place where none was found.
+    there); ``background`` (H, W): the frame blurred at the detector's background scale (a quarter of a
+    spacing: the tissue brightness a dot sits on). Used to ask whether a dot *would* have been seen at a place where none was found.
     """
     image = _as_frame(frame)
     spacing_px = float(spacing_px)
-    sigma = 0.15 * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
+    sigma = DOT_SIGMA_SHARE * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
     smooth = cv2.GaussianBlur(image, (0, 0), sigma)
-    background = cv2.GaussianBlur(image, (0, 0), 0.5 * spacing_px)
+    background = cv2.GaussianBlur(image, (0, 0), BACKGROUND_SHARE * spacing_px)
     residual = image - cv2.GaussianBlur(image, (0, 0), 0.7)
     sample = residual.ravel()[:: max(1, residual.size // 20000)]
     gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)

@@ -14,7 +14,7 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Plane, Rig
 
-__all__ = ["SyntheticVideo", "synthetic_laser_video", "faint_dot_frame"]
+__all__ = ["SyntheticVideo", "synthetic_laser_video", "faint_dot_frame", "faint_frame_without_x_end"]
 
 
 @dataclass(frozen=True)
@@ -117,16 +117,21 @@ def faint_dot_frame(
     sigma_px: float = 1.1,
     noise: float = 1.2,
     rng: np.random.Generator | int | None = None,
+    dark_left_of_u: float | None = None,
 ) -> np.ndarray:
     """A uint8 frame of faint laser dots at ``uv_px`` (M, 2) on lit, smooth tissue, as on real recordings.
 
     The tissue is a broad bright disc (grey 40–50) in the middle of the frame; each dot is a Gaussian of
     ``sigma_px`` whose peak stands ``contrast`` above the tissue, plus white noise of ``noise`` grey levels
-    (peak ÷ noise ≈ 7–9, the real HLE frames' 7–12).
+    (peak ÷ noise ≈ 7–9, the real HLE frames' 7–12). ``dark_left_of_u``: the tissue fades to a tenth of its
+    brightness left of this column (over a few pixels), as where the field of view ends; pass only dots right
+    of it. With the grid's other x end beyond the right border (the HLE rig), no x end of the grid is seen.
     """
     height, width = image_shape
     rows, cols = np.mgrid[0:height, 0:width]
     tissue = 40.0 + 10.0 * np.exp(-((cols - width / 2) ** 2 + (rows - height / 2) ** 2) / (2 * 150.0**2))
+    if dark_left_of_u is not None:
+        tissue *= 0.1 + 0.9 / (1.0 + np.exp(-(cols - float(dark_left_of_u)) / 2.0))
     image = tissue.copy()
     reach = int(math.ceil(4 * sigma_px))
     for u, v in np.asarray(uv_px, dtype=float).reshape(-1, 2):
@@ -137,3 +142,22 @@ def faint_dot_frame(
     image += np.random.default_rng(rng).normal(scale=noise, size=image.shape)
     return np.clip(np.round(image), 0, 255).astype(np.uint8)
 
+
+
+def faint_frame_without_x_end(
+    rig: Rig, turn_rad: tuple[float, float, float], depth_mm: float, *, rng: np.random.Generator | int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A :func:`faint_dot_frame` of ``rig`` with its LPU turned by ``turn_rad`` (rotation vector, camera frame)
+    on a plane at ``depth_mm``, whose tissue goes dark just inside the grid's left x end. For the HLE rig the
+    right x end lies beyond the image, so the frame shows no x end of the grid, as the real HLE frame DD.
+
+    Returns the frame and the true pixels (N, 2) and 3-D hits (N, 3) of the dots drawn.
+    """
+    from vocalgrid.toolkit.labelling import corrected_rig  # the turn a real LPU has against its calibration
+
+    hits = corrected_rig(rig, turn_rad).beam_hits(Plane.at_depth(depth_mm))
+    beams = np.flatnonzero(hits.inside)
+    uv, xyz = hits.uv_px[beams], hits.xyz_mm[beams]
+    edge = float(np.percentile(uv[:, 0], 2) + 20.0)
+    shown = uv[:, 0] > edge + 3.0
+    return faint_dot_frame(uv[shown], rng=rng, dark_left_of_u=edge), uv[shown], xyz[shown]
