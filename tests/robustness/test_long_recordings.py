@@ -39,7 +39,7 @@ def reference(frames, rig):
     spacing = float(np.median([estimate_dot_spacing_px(frames[i], rig=rig) for i in picks]))
     segmentation = segment_glottis(frames, spacing_px=spacing)
     found = detect_dots_video(frames, spacing_px=spacing, keyframe_every=DEFAULT_KEYFRAME_EVERY)
-    dots = [_outside_glottis(d, segmentation.masks[i]) for i, d in enumerate(found)]
+    dots = [_outside_glottis(d, segmentation.masks[i], spacing) for i, d in enumerate(found)]
     first = segmentation.closed_frame
     beams = np.asarray(label_frame(dots[first].uv_px, rig, frame=frames[first]).beam_index, np.int64)
     tracks = track_labels(dots, rig, start_frame=first, beam_index=beams, table=RayTable(rig.camera))
@@ -145,7 +145,8 @@ def test_every_frame_detected_in_full_on_request(clip, tmp_path):
     assert np.array_equal(stored.tracks.uv_px, memory.tracks.uv_px, equal_nan=True)
     # every frame's dots are then the full detector's
     f = N_FRAMES // 2 + 3
-    full = _outside_glottis(detect_dots_video(video.frames[f : f + 1], spacing_px=memory.spacing_px)[0], memory.segmentation.masks[f])
+    full = _outside_glottis(detect_dots_video(video.frames[f : f + 1], spacing_px=memory.spacing_px)[0], memory.segmentation.masks[f],
+                            memory.spacing_px)
     assert np.array_equal(memory.dots[f].uv_px, full.uv_px)
 
 

@@ -121,3 +121,16 @@ def test_streamed_tracking_equals_the_whole_video_at_once(rig, start):
     again = track_labels(detections, rig, start_frame=start, beam_index=beam_index, table=table, block_frames=16)
     for name in got:
         assert np.array_equal(got[name].astype(getattr(again, name).dtype), getattr(again, name), equal_nan=True), name
+
+
+def test_a_dot_half_under_the_glottis_edge_is_dropped_and_one_clear_of_it_kept():
+    from vocalgrid.toolkit.detection import Dots
+    from vocalgrid.toolkit.tracking.pipeline import _outside_glottis
+
+    mask = np.zeros((100, 100), bool)
+    mask[40:60, 45:55] = True  # the open glottis
+    # centres 1 px and 4 px left of the mask's edge (column 45), one inside, one far away
+    uv = np.array([[44.0, 50.0], [41.0, 50.0], [50.0, 50.0], [10.0, 10.0]])
+    dots = Dots(uv_px=uv, peak=np.ones(4), score=np.ones(4))
+    kept = _outside_glottis(dots, mask, spacing_px=9.4)  # a dot's footprint: two dot sigma, 2 px here
+    assert kept.uv_px.tolist() == [[41.0, 50.0], [10.0, 10.0]]

@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 
 from vocalgrid.toolkit.detection import Dots, FollowedDots, detect_dots_to_follow, estimate_video_spacing_px, follow_dots_batch, with_dots_gone_since
-from vocalgrid.toolkit.detection.dots import dots_in_mask
+from vocalgrid.toolkit.detection.dots import DOT_SIGMA_SHARE, dots_in_mask
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
 from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, glottal_midline, laser_glottis_mask, roi_box
@@ -75,15 +75,26 @@ _MIN_LABELLED_SHARE = 0.2
 _MAX_GLOTTIS_SHARE_OF_DOTS = 0.25
 
 
-def _outside_glottis(dots: Dots, mask: np.ndarray) -> Dots:
-    """The dots outside the glottis mask, unless the mask covers an implausible share of them."""
+def _outside_glottis(dots: Dots, mask: np.ndarray, spacing_px: float) -> Dots:
+    """The dots clear of the glottis mask, unless the mask covers an implausible share of them.
+
+    A dot is dropped when its footprint (two dot σ, :data:`~vocalgrid.toolkit.detection.dots.DOT_SIGMA_SHARE`
+    of the spacing) reaches into the mask: half under a fold edge at the widest opening, the detector still
+    finds its visible half, pulled towards the fold, while its beam already hits the tissue beyond.
+    """
     if not len(dots) or not mask.any():
         return dots
     inside = dots_in_mask(dots, mask)
     if inside.mean() > _MAX_GLOTTIS_SHARE_OF_DOTS:
         logger.info("glottis mask covers %.0f %% of the dots: not used to reject dots", 100 * inside.mean())
         return dots
-    return dots.subset(~inside)
+    radius = max(1, int(round(2.0 * DOT_SIGMA_SHARE * spacing_px)))
+    du, dv = np.meshgrid(np.arange(-radius, radius + 1), np.arange(-radius, radius + 1))
+    disc = du**2 + dv**2 <= radius**2
+    height, width = mask.shape
+    iu = np.clip(np.round(dots.uv_px[:, 0]).astype(np.intp)[:, None] + du[disc], 0, width - 1)
+    iv = np.clip(np.round(dots.uv_px[:, 1]).astype(np.intp)[:, None] + dv[disc], 0, height - 1)
+    return dots.subset(~mask[iv, iu].any(axis=1))
 
 
 @dataclass(frozen=True)
@@ -245,7 +256,7 @@ def _follow_runs(group: list[tuple[int, int]], chunk: np.ndarray, a: int, carrie
         for i in active:
             f = group[i][0] + step
             mask = glottis(chunk[f - a])
-            out[f] = (mask, _outside_glottis(states[i].dots, mask), glottal_midline(mask, box=box), states[i])
+            out[f] = (mask, _outside_glottis(states[i].dots, mask, spacing_px), glottal_midline(mask, box=box), states[i])
     return out
 
 
