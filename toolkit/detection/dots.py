@@ -4,8 +4,8 @@ A laser dot is a small bright blob whose size is tied to the grid: neighbouring 
 apart, so every scale below is a fraction of the spacing (passed in from the rig, e.g.
 ``rig.footprint(z).spacing_x_px``, or estimated from the frame's autocorrelation). The detector
 
-1. band-passes the frame with a difference of Gaussians (dot scale minus grid scale), which removes the
-   tissue shading and keeps blobs of about one dot's size;
+1. band-passes the frame with a difference of Gaussians (the dot's scale minus about twice it, a quarter
+   of the spacing), which removes the tissue shading and keeps blobs of about one dot's size;
 2. keeps the local maxima of the band-passed image within a window of about a third of the spacing;
 3. keeps the maxima that stand out from the frame's noise (a robust estimate of the band-passed noise
    level) and from the population of weak maxima (Otsu's threshold on the log response), and the weak
@@ -53,6 +53,7 @@ _CENTROID_SIGMA_SHARE = 0.105
 def _centroid_sigma(spacing_px: float, dot_sigma_px: float | None) -> float:
     """The centroid weight's σ (px): :data:`_CENTROID_SIGMA_SHARE` spacings, or 0.7 of a given dot σ."""
     return _CENTROID_SIGMA_SHARE * spacing_px if dot_sigma_px is None else 0.7 * float(dot_sigma_px)
+
 
 _SQUARE_3x3 = np.ones((3, 3), np.uint8)
 
