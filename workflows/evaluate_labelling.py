@@ -6,7 +6,8 @@ Labelling: :func:`evaluate_labelling` labels the most-closed frame of every sequ
 
 - ``"gt-noisy"``: the ground-truth dot positions with Gaussian noise, dropped and spurious dots (a detector
   stand-in with known statistics, :func:`~vocalgrid.toolkit.evaluation.labelling.simulate_detections`);
-- ``"detected"``: :func:`vocalgrid.toolkit.detection.detect_dots` run on the rendered frame.
+- ``"detected"``: :func:`vocalgrid.toolkit.detection.detect_dots` run on the rendered frame, at the dot
+  spacing estimated with the rig's footprint (as ``vocalgrid label`` does).
 
 Every method sees the same dots and the same regions of interest per sequence. Results are grouped into the
 columns of the paper's Table 1 by the swept viewing angle.
@@ -210,10 +211,14 @@ def _column_of(seq: SequenceFile) -> str:
     return "all"
 
 
-def _detected_dots(frame: np.ndarray) -> np.ndarray:
-    from vocalgrid.toolkit.detection import detect_dots  # the dot detector (optional input)
+def _detected_dots(frame: np.ndarray, rig) -> np.ndarray:
+    """The detector's dots, at the dot spacing estimated with the rig's footprint (as ``vocalgrid label``)."""
+    from vocalgrid.toolkit.detection import detect_dots, estimate_dot_spacing_px  # the dot detector (optional input)
 
-    return np.asarray(detect_dots(frame).uv_px, dtype=float).reshape(-1, 2)
+    spacing = estimate_dot_spacing_px(frame, rig=rig)
+    if not math.isfinite(spacing):
+        return np.zeros((0, 2))
+    return np.asarray(detect_dots(frame, spacing_px=spacing).uv_px, dtype=float).reshape(-1, 2)
 
 
 def detection_available() -> bool:
@@ -319,7 +324,7 @@ def evaluate_labelling(
                     truth, rng=noise_rng, noise_px=noise_px, drop_fraction=drop_fraction, spurious_fraction=spurious_fraction
                 )
             else:
-                dots_by_input[input_name] = _detected_dots(frame)
+                dots_by_input[input_name] = _detected_dots(frame, rig)
         runs += _label_and_score(name, column, frame_index, truth, rig, dots_by_input, methods, streams, n_rois)
         if progress is not None:
             progress(index + 1, len(paths), name)
@@ -405,7 +410,7 @@ def evaluate_hle_labelling(
                 visible = truth[np.all(np.isfinite(truth), axis=-1)]
                 dots_by_input[input_name] = visible[np.random.default_rng(streams[0]).permutation(len(visible))]
             else:
-                dots_by_input[input_name] = _detected_dots(recording.frames[frame_index])
+                dots_by_input[input_name] = _detected_dots(recording.frames[frame_index], recording.rig)
         runs += _label_and_score(subject.name, subject.name, frame_index, truth, recording.rig, dots_by_input, methods, streams, n_rois)
         if progress is not None:
             progress(index + 1, len(chosen), subject.name)
