@@ -79,7 +79,7 @@ def test_offsets_that_give_the_same_points_decide_as_one():
 def test_a_further_patch_pays_for_lying_far_from_the_frames_depth():
     from vocalgrid.toolkit.geometry import Plane, hle_rig
     from vocalgrid.toolkit.labelling._common import EpipolarGeometry
-    from vocalgrid.toolkit.labelling.ours import _PATCH_DEPTH_SPREAD, _depth_prior_cost
+    from vocalgrid.toolkit.labelling.ours import _PATCH_DEPTH_SPREAD, _depth_prior_cost, _patch_depths
 
     rig = hle_rig()
     hits = rig.beam_hits(Plane.at_depth(40.0))
@@ -89,10 +89,11 @@ def test_a_further_patch_pays_for_lying_far_from_the_frames_depth():
     members = np.arange(len(beams))
     xy = np.stack(np.divmod(beams, rig.grid_shape[1]), axis=1)[None]  # one offset: the true beams
     inside = np.ones((1, len(beams)), bool)
-    assert _depth_prior_cost(geometry, rays, members, xy, inside, 40.0)[0] == pytest.approx(0.0, abs=1e-6)
+    z = _patch_depths(geometry, rays, members, xy, inside)
+    assert _depth_prior_cost(z, 40.0)[0] == pytest.approx(0.0, abs=1e-6)
     expected = 0.5 * (np.log(0.5) / _PATCH_DEPTH_SPREAD) ** 2  # the frame's other dots twice as deep
-    assert _depth_prior_cost(geometry, rays, members, xy, inside, 80.0)[0] == pytest.approx(expected, rel=1e-3)
-    assert _depth_prior_cost(geometry, rays, members, xy, inside, float("nan"))[0] == 0.0
+    assert _depth_prior_cost(z, 80.0)[0] == pytest.approx(expected, rel=1e-3)
+    assert _depth_prior_cost(z, float("nan"))[0] == 0.0
 
 
 class _NoSink:

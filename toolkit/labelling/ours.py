@@ -804,8 +804,9 @@ def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evid
                 cost_of_empties = 0.5 * np.all((beyond >= 0) & (beyond < (nx, ny)), axis=2).sum(axis=1)
                 cost += cost_of_empties
         if shift is not None and np.isfinite(depth).any():
-            cost += _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing)
-            cost += _depth_prior_cost(geometry, rays, members, xy, inside, float(np.nanmedian(depth)))
+            z = _patch_depths(geometry, rays, members, xy, inside)
+            cost += _depth_jump_cost(z, uv_px, members, inside, depth, spacing)
+            cost += _depth_prior_cost(z, float(np.nanmedian(depth)))
         rotations: dict[int, tuple[float, float, float]] = {}
         if shift is None and forced is not None:
             match = np.flatnonzero(np.all(offsets == np.asarray(forced[0]), axis=1))
@@ -946,44 +947,43 @@ def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, 
     return cost, rotations
 
 
-def _depth_prior_cost(geometry, rays, members, xy, inside, depth_mm: float) -> np.ndarray:
+def _patch_depths(geometry: EpipolarGeometry, rays: np.ndarray, members: np.ndarray, xy: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """(O, N) camera depth (mm) of each of a patch's N ``members`` on its beam under each of O offsets (grid
+    coordinates ``xy`` (O, N, 2)); NaN where the beam is off the grid (``inside`` False) or behind."""
+    ny = geometry.grid_shape[1]
+    z = np.full(inside.shape, np.nan)
+    o, n = np.nonzero(inside)
+    if o.size:
+        z[o, n] = geometry.beam_depth_mm(rays, members[n], xy[o, n, 0] * ny + xy[o, n, 1])
+    return z
+
+
+def _depth_prior_cost(z: np.ndarray, depth_mm: float) -> np.ndarray:
     """Per offset: the prior against a patch far deeper or nearer than the frame's labelled dots (median
     ``depth_mm``), ½ (ln(z / depth_mm) / ``_PATCH_DEPTH_SPREAD``)² dot equivalents for the patch's median
-    depth z: the surfaces of one laryngoscopic frame lie within a few tens of per cent of each other's
-    depth, while an offset one beam off along the epipolar lines moves a whole patch by a third or more."""
-    ny = geometry.grid_shape[1]
-    cost = np.zeros(len(xy))
+    depth z (from :func:`_patch_depths`): the surfaces of one laryngoscopic frame lie within a few tens of
+    per cent of each other's depth, while an offset one beam off along the epipolar lines moves a whole
+    patch by a third or more."""
+    cost = np.zeros(len(z))
     if not (math.isfinite(depth_mm) and depth_mm > 0):
         return cost
-    for o in range(len(xy)):
-        ok = inside[o]
-        if not ok.any():
-            continue
-        z = geometry.beam_depth_mm(rays, members[ok], xy[o, ok, 0] * ny + xy[o, ok, 1])
-        z = float(np.nanmedian(z)) if np.isfinite(z).any() else math.nan
-        if math.isfinite(z) and z > 0:
-            cost[o] = 0.5 * (math.log(z / depth_mm) / _PATCH_DEPTH_SPREAD) ** 2
+    seen = np.isfinite(z).any(axis=1)
+    if seen.any():
+        median = np.nanmedian(z[seen], axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cost[seen] = np.where(median > 0, 0.5 * (np.log(median / depth_mm) / _PATCH_DEPTH_SPREAD) ** 2, 0.0)
     return cost
 
 
-def _depth_jump_cost(geometry, uv_px, rays, members, xy, inside, labels, depth, spacing, jump_mm: float = 3.0) -> np.ndarray:
-    """Per offset: half a dot for each member whose depth differs by more than ``jump_mm`` from the nearest
-    labelled dot within two spacings (linearly less for smaller differences)."""
-    nx, ny = geometry.grid_shape
+def _depth_jump_cost(z: np.ndarray, uv_px, members, inside, depth, spacing, jump_mm: float = 3.0) -> np.ndarray:
+    """Per offset: half a dot for each member whose depth (``z`` of :func:`_patch_depths`) differs by more
+    than ``jump_mm`` from the nearest labelled dot within two spacings (linearly less for smaller
+    differences; a member behind the camera or beam counts as one ``jump_mm``)."""
     known = np.flatnonzero(np.isfinite(depth))
     distance, nearest = cKDTree(uv_px[known]).query(uv_px[members], k=1, distance_upper_bound=2.0 * spacing)
     close = np.isfinite(distance)
     if not close.any():
-        return np.zeros(len(xy))
+        return np.zeros(len(z))
     near_depth = depth[known[nearest[close]]]
-    sub = members[close]
-    cost = np.zeros(len(xy))
-    for o in range(len(xy)):
-        ok = inside[o, close]
-        if not ok.any():
-            continue
-        flat = xy[o, close][ok, 0] * ny + xy[o, close][ok, 1]
-        z = geometry.beam_depth_mm(rays, sub[ok], flat)
-        jump = np.where(np.isfinite(z), np.abs(z - near_depth[ok]), jump_mm)
-        cost[o] = 0.5 * np.minimum(jump / jump_mm, _JUMP_SATURATION).sum()
-    return cost
+    jump = np.where(np.isfinite(z[:, close]), np.abs(z[:, close] - near_depth), jump_mm)
+    return 0.5 * np.where(inside[:, close], np.minimum(jump / jump_mm, _JUMP_SATURATION), 0.0).sum(axis=1)
