@@ -48,7 +48,10 @@ def evaluate_detection(
             video = seq.frames(0, n)
             true_uv = seq.truth("beam_uv_px", slice(0, n))
             glottis = seq.truth("labels", slice(0, n)) == LABEL_CODES["glottis"]
-        spacing = float(np.nanmedian([estimate_dot_spacing_px(video[i]) for i in sorted({0, n // 2, n - 1})]))
+        estimates = [estimate_dot_spacing_px(video[i]) for i in sorted({0, n // 2, n - 1})]
+        if not np.isfinite(estimates).any():
+            raise ValueError(f"{path}: no lattice of laser dots found in frames {sorted({0, n // 2, n - 1})}; nothing to score")
+        spacing = float(np.nanmedian(estimates))
         segmentation = segment_glottis(video, spacing_px=spacing)
         detections = [detect_dots(frame, exclude_mask=mask, spacing_px=spacing).uv_px for frame, mask in zip(video, segmentation.masks)]
         runs.append(

@@ -156,6 +156,24 @@ def test_spacing_of_a_sparse_lattice_on_texture_is_not_mistaken_for_its_diagonal
     assert right >= 5  # measured 6 of 10 (the old rule 3); the others land near the search range's low end
 
 
+@pytest.mark.parametrize("name", ["invivo-real-turned-3.png", "invivo-real-turned-10.png", "invivo-real-turned-22.png"])
+def test_spacing_without_a_rig_on_realistic_renders(name):
+    # textured, noisy renders (tests/data/renders/SOURCE.md) on which the spectrum alone gave 4.2, 39 and 6.5
+    # px: the lattice scan finds the band of the dots' lattice and the answer is the mean lattice step
+    import json
+    from pathlib import Path
+
+    import cv2
+
+    folder = Path(__file__).resolve().parents[1] / "data" / "renders"
+    truth = json.loads((folder / "truth.json").read_text())[name]
+    image = cv2.imread(str(folder / name), cv2.IMREAD_GRAYSCALE)
+    spacing = estimate_dot_spacing_px(image)
+    # the mean lattice step is a little longer than the nearest-neighbour distance (measured 1.02–1.06 ×)
+    assert 0.97 < spacing / truth["median_neighbour_distance_px"] < 1.1
+    assert abs(truth["spectrum_alone_px"] / truth["median_neighbour_distance_px"] - 1.0) > 0.2  # what it fixes
+
+
 def test_video_spacing_is_the_median_of_the_frames_estimates():
     from vocalgrid.toolkit.detection import estimate_video_spacing_px
     from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame

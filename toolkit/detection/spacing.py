@@ -9,8 +9,16 @@ quarter turn away (the second lattice axis) is taken. Bright highlights are clip
 so they cannot dominate it.
 
 With a rig the search is limited to the spacings its grid can have over the working depth range
-(``rig.footprint(z)``), which makes the estimate safe on frames where the grid covers a small part; without a
-rig any period from 4 px up to a quarter of the frame is searched.
+(``rig.footprint(z)``), which makes the estimate safe on frames where the grid covers a small part.
+
+Without a rig any period from 4 px up to a quarter of the frame is possible, and on realistic frames the
+spectrum alone is often wrong there: tissue texture, noise and highlights put peaks at 4 px or at several
+spacings. So the frame's dots decide first (:func:`_lattice_scale_scan`): dots are detected at a ladder of
+trial spacings, and at each the dots with three of their four lattice neighbours where the lattice's two
+steps put them are counted. A laser grid gives the most such dots over a band of trial spacings around its
+own. The spectrum is searched inside that band, and its answer is refined to the mean length of the two
+lattice steps of the dots detected at it (:func:`_lattice_refined`). Measured on 24 realistic renders
+(``BENCHMARKS.md``): right on all 24, where the spectrum alone was right on 8.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 if TYPE_CHECKING:  # pragma: no cover
     from vocalgrid.toolkit.geometry import Rig
@@ -105,6 +114,9 @@ def estimate_dot_spacing_px(
     image = _as_image(frame)
     height, width = image.shape
     if spacing_range_px is None:
+        if rig is None:
+            low, high = _search_range((height, width), None, None)
+            return _estimate_without_rig(image, _as_roi(roi_mask, image.shape), low, high)
         spacing_range_px = _search_range((height, width), rig, depth_range_mm)
     return _estimate(image, roi_mask, float(spacing_range_px[0]), float(spacing_range_px[1]))
 
@@ -130,9 +142,10 @@ def estimate_video_spacing_px(
     if len({image.shape for image in images}) > 1:
         raise ValueError("the frames must have the same size")
     low, high = _search_range(images[0].shape, rig, depth_range_mm)
+    roi = _as_roi(roi_mask, images[0].shape)
 
     def one(image: np.ndarray) -> float:
-        return _estimate(image, roi_mask, low, high)
+        return _estimate(image, roi, low, high) if rig is not None else _estimate_without_rig(image, roi, low, high)
 
     if workers > 1 and len(images) > 1:
         with ThreadPoolExecutor(min(workers, len(images)), thread_name_prefix="vocalgrid-spacing") as pool:
@@ -157,6 +170,86 @@ def _search_range(shape: tuple[int, int], rig: Rig | None, depth_range_mm: tuple
                              f"apart, too far for a {width}x{height} frame to show a dot pattern; check the depth range")
         return low, min(high, reach)
     return 4.0, max(6.0, min(height, width) / 4.0)
+
+
+def _as_roi(roi_mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
+    if roi_mask is None:
+        return None
+    roi = np.asarray(roi_mask, dtype=bool)
+    if roi.shape != shape:
+        raise ValueError(f"roi_mask must have the frame's shape {shape}, got {roi.shape}")
+    return roi
+
+
+#: Ratio between neighbouring trial spacings of the scan without a rig.
+_SCAN_RATIO = 1.15
+#: Trial spacings whose count of lattice dots reaches this share of the best count form the band searched.
+_SCAN_BAND_SHARE = 0.7
+#: Fewest lattice dots at the best trial spacing for the scan to decide (fewer: the spectrum alone).
+_SCAN_MIN_DOTS = 8
+#: Rounds of the lattice-step refinement at most, and the relative change that ends it.
+_REFINE_ROUNDS = 3
+_REFINE_TOLERANCE = 0.005
+
+
+def _lattice_dots(image: np.ndarray, roi: np.ndarray | None, spacing_px: float) -> tuple[int, float]:
+    """Dots detected at trial spacing ``spacing_px`` that have three of their four lattice neighbours (±
+    each step of their lattice, within a fifth of a spacing), and the mean length of the two steps (NaN
+    when the dots show no lattice with steps of 0.7–1.3 trial spacings)."""
+    from .dots import detect_dots, lattice_basis  # the detector estimates its spacing with this module
+
+    uv = detect_dots(image, spacing_px=spacing_px, roi_mask=roi, lattice_support=False).uv_px
+    basis = lattice_basis(uv, spacing_px)
+    if basis is None:
+        return 0, math.nan
+    lengths = np.hypot(basis[:, 0], basis[:, 1])
+    if lengths.min() < 0.7 * spacing_px or lengths.max() > 1.3 * spacing_px:
+        return 0, math.nan
+    tree = cKDTree(uv)
+    found = np.zeros(len(uv), np.intp)
+    for step in (basis[0], -basis[0], basis[1], -basis[1]):
+        distance, _ = tree.query(uv + step, distance_upper_bound=0.2 * spacing_px)
+        found += np.isfinite(distance)
+    return int(np.count_nonzero(found >= 3)), float(lengths.mean())
+
+
+def _lattice_scale_scan(image: np.ndarray, roi: np.ndarray | None, low: float, high: float) -> tuple[float, float] | None:
+    """The band of trial spacings (px) at which the frame's dots form a lattice (see the module notes), or
+    None when no trial spacing shows one."""
+    trials = np.exp(np.arange(math.log(low), math.log(high) + 1e-9, math.log(_SCAN_RATIO)))
+    counts = np.array([_lattice_dots(image, roi, float(s))[0] for s in trials])
+    if counts.max() < _SCAN_MIN_DOTS:
+        return None
+    band = trials[counts >= _SCAN_BAND_SHARE * counts.max()]
+    return float(band.min()), float(band.max())
+
+
+def _lattice_refined(image: np.ndarray, roi: np.ndarray | None, spacing_px: float) -> float:
+    """``spacing_px`` replaced by the mean step length of the lattice of the dots detected at it, until it
+    settles (a spectral estimate can sit 10–25 % off on textured frames; the steps of the dots cannot)."""
+    for _ in range(_REFINE_ROUNDS):
+        _, steps = _lattice_dots(image, roi, spacing_px)
+        if not math.isfinite(steps):
+            break
+        settled = abs(steps / spacing_px - 1.0) < _REFINE_TOLERANCE
+        spacing_px = steps
+        if settled:
+            break
+    return spacing_px
+
+
+def _estimate_without_rig(image: np.ndarray, roi: np.ndarray | None, low: float, high: float) -> float:
+    """:func:`estimate_dot_spacing_px` without a rig: the lattice scan's band, the spectrum inside it, the
+    lattice steps at the spectrum's answer (the spectrum alone when no trial spacing shows a lattice: random
+    texture can show one too, so the scan cannot tell that a frame holds no dots)."""
+    band = _lattice_scale_scan(image, roi, low, high)
+    if band is None:
+        return _estimate(image, roi, low, high)
+    near, far = max(low, band[0] / _SCAN_RATIO), min(high, band[1] * _SCAN_RATIO)
+    spacing = _estimate(image, roi, near, far) if near < far else math.nan
+    if not math.isfinite(spacing):
+        spacing = math.sqrt(band[0] * band[1])
+    return _lattice_refined(image, roi, spacing)
 
 
 @functools.lru_cache(maxsize=8)
