@@ -101,6 +101,14 @@ class Dots:
         return cls(uv_px=np.zeros((0, 2)), peak=np.zeros(0), score=np.zeros(0))
 
 
+def _quantisation_variance(frame: np.ndarray) -> float:
+    """The variance (grey levels²) that rounding to whole levels adds to every pixel of an integer frame,
+    1/12; 0 for a float frame. The median absolute residual of a dim integer frame collapses onto the few
+    levels it takes (the dark mucosa of a real recording varies by a level or two), so the noise levels are
+    never taken below it: the detector then finds the same dots in a frame and in a darker copy of it."""
+    return 1.0 / 12.0 if np.issubdtype(np.asarray(frame).dtype, np.integer) else 0.0
+
+
 def _as_frame(frame: np.ndarray) -> np.ndarray:
     image = np.asarray(frame)
     if image.ndim == 3 and image.shape[2] in (3, 4):
@@ -258,7 +266,8 @@ def _detect(
     residual = image - cv2.GaussianBlur(image, (0, 0), 0.7)
     sample = residual[roi] if roi is not None and roi.any() else residual
     sample = sample.ravel()[:: max(1, sample.size // 20000)]  # a subsample suffices for a robust scale
-    noise_pixel = _MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))
+    quantisation = _quantisation_variance(frame)
+    noise_pixel = math.sqrt((_MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))) ** 2 + quantisation)
     gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)  # std of Gaussian-smoothed unit white noise
     noise = max(noise_pixel * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
     # the noise varies over a real frame (bright wet mucosa vs dark periphery): a local robust scale from
@@ -284,7 +293,8 @@ def _detect(
     if found is None:
         return _NOTHING
     cols, rows = found[:, 0, 0].astype(np.intp), found[:, 0, 1].astype(np.intp)
-    local_noise = np.maximum(local_pixel[rows, cols] * math.sqrt(math.pi / 2.0) * gain, 0.5 * noise)
+    local_sd = np.sqrt((local_pixel[rows, cols] * math.sqrt(math.pi / 2.0)) ** 2 + quantisation)
+    local_noise = np.maximum(local_sd * gain, 0.5 * noise)
     strength = response[rows, cols]
     strong_enough = strength > min_snr * local_noise
     rows, cols, strength, local_noise = rows[strong_enough], cols[strong_enough], strength[strong_enough], local_noise[strong_enough]
@@ -735,9 +745,12 @@ def dot_snr_map(frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | N
     residual = image - cv2.GaussianBlur(image, (0, 0), 0.7)
     sample = residual.ravel()[:: max(1, residual.size // 20000)]
     gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)
-    noise = max(_MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample)))) * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
+    quantisation = _quantisation_variance(frame)
+    noise_pixel = math.sqrt((_MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))) ** 2 + quantisation)
+    noise = max(noise_pixel * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
     span = _odd(4.0 * spacing_px)
-    local = np.maximum(cv2.blur(np.abs(residual), (span, span)) * math.sqrt(math.pi / 2.0) * gain, 0.5 * noise)
+    local_sd = np.sqrt((cv2.blur(np.abs(residual), (span, span)) * math.sqrt(math.pi / 2.0)) ** 2 + quantisation)
+    local = np.maximum(local_sd * gain, 0.5 * noise)
     return (smooth - background) / local, background
 
 
