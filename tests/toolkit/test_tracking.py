@@ -1,6 +1,7 @@
 """Tracking through a closing/opening cycle, and the fast triangulation against the exact one."""
 
 import numpy as np
+from scipy.spatial import cKDTree
 import pytest
 
 from vocalgrid.toolkit.geometry import Plane, hle_rig
@@ -134,3 +135,30 @@ def test_a_dot_half_under_the_glottis_edge_is_dropped_and_one_clear_of_it_kept()
     dots = Dots(uv_px=uv, peak=np.ones(4), score=np.ones(4))
     kept = _outside_glottis(dots, mask, spacing_px=9.4)  # a dot's footprint: two dot sigma, 2 px here
     assert kept.uv_px.tolist() == [[41.0, 50.0], [10.0, 10.0]]
+
+
+def test_an_ambiguous_closed_frame_hands_the_labelling_to_another_frame_of_the_video(rig):
+    # frames 0-15 (frame 0: the first of the smallest glottal area) show a 3 × 3 patch of dots, which several
+    # offsets fit; key frame 16 shows the whole grid. The video is labelled from frame 16 and tracked back
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.tracking import label_video
+
+    hits = rig.beam_hits(Plane.at_depth(50.0))
+    xy = np.stack(np.divmod(np.arange(len(hits.uv_px)), rig.grid_shape[1]), axis=1)
+    patch = hits.inside & np.all(np.abs(xy - 9) < 2, axis=1)
+    small = faint_dot_frame(hits.uv_px[patch], contrast=0.6, rng=1)
+    with pytest.raises(ValueError, match="ambiguous grid offset"):
+        label_video(small[None], rig)
+    full = faint_dot_frame(hits.uv_px[hits.inside], contrast=0.6, rng=2)
+    result = label_video(np.stack([small] * 16 + [full]), rig)
+    assert result.tracks.start_frame == 16 and result.offset_confidence >= 0.5
+    truth = np.flatnonzero(hits.inside)
+    labelled = result.start_beam_index >= 0
+    assert labelled.sum() >= 0.95 * len(truth)
+    distance, nearest = cKDTree(hits.uv_px[truth]).query(result.dots[16].uv_px[labelled])
+    assert np.all(distance < 1.0) and np.array_equal(truth[nearest], result.start_beam_index[labelled])
+    # the patch's dots are tracked into frame 0 with their beams
+    assert result.tracks.labelled_per_frame()[0] >= 8
+    # when every frame is ambiguous the message says how many were tried
+    with pytest.raises(ValueError, match=r"ambiguous grid offset.*other frame\(s\) of the video"):
+        label_video(np.stack([small, faint_dot_frame(hits.uv_px[patch], contrast=0.6, rng=3)]), rig, keyframe_every=1)

@@ -411,6 +411,42 @@ def _chunk(frames: Any, a: int, b: int, rig: Rig) -> np.ndarray:
     return chunk
 
 
+#: Frames of a video tried for the labelling besides the most-closed and the richest one (the richest of
+#: each equal part), when those leave the grid offset ambiguous.
+_EXTRA_START_FRAMES = 4
+
+
+def _start_candidates(closed: int, richest: int, counts: np.ndarray, keyframe_every: int) -> list[int]:
+    """The frames to label, in order, until one is labelled: the most-closed frame (where the folds hide
+    the fewest dots), the frame with the most dots, then the key frame (a full detection; the frames
+    between only follow its dots) with the most dots of each of :data:`_EXTRA_START_FRAMES` equal parts of
+    the video; only frames with at least 4 dots."""
+    order = [closed, richest]
+    keys = np.arange(0, len(counts), keyframe_every)
+    for part in np.array_split(keys, min(_EXTRA_START_FRAMES, len(keys))):
+        if part.size:
+            order.append(int(part[np.argmax(counts[part])]))
+    seen: list[int] = []
+    for f in order:
+        if counts[f] >= 4 and f not in seen:
+            seen.append(f)
+    return seen
+
+
+def _start_failure(correspondence: Any, share: float, n_dots: int, frame: int, rig: Rig,
+                   depth_range_mm: tuple[float, float] | None) -> str:
+    """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises)."""
+    if correspondence.ambiguous:
+        return (f"ambiguous grid offset: the labeller found no clear global offset for frame {frame} (confidence "
+                f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
+                "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them")
+    placed = f"the labeller placed only {share:.0%} of the {n_dots} dots of frame {frame} on the rig's"
+    if depth_range_mm is not None:
+        return (f"{placed} beams at the given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; "
+                "is the depth range right (and the rig the video's)?")
+    return f"rig/grid mismatch: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
+
+
 def label_video_stream(
     frames: Any,
     rig: Rig,
@@ -665,35 +701,37 @@ def label_video_stream(
         if executor is not None:
             executor.shutdown()
     closed_frame = int(closed["index"])
-    first, first_frame = closed_frame, closed["frame"]
     if counts.max() < 4:
         raise ValueError("empty frames: fewer than 4 laser dots were found in every frame")
-    if counts[first] < 4:
-        first, first_frame = int(richest["index"]), richest["frame"]
-    start_uv, _ = store.block(first, first + 1)
-    start = time.perf_counter()
     if not 0.0 <= min_confidence <= 1.0:
         raise ValueError(f"min_confidence must lie in [0, 1], got {min_confidence!r}")
     options = {"min_confidence": float(min_confidence)} if method == "ours" else {}
-    correspondence = label_frame(
-        start_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
-        frame=first_frame if method == "ours" else None, **options,
-    )
-    seconds["correspondence"] = time.perf_counter() - start
-    if correspondence.ambiguous:
-        raise ValueError(
-            f"ambiguous grid offset: the labeller found no clear global offset for frame {first} (confidence "
-            f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
-            "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them"
+    kept_frames = {closed_frame: closed["frame"], int(richest["index"]): richest["frame"]}
+    start = time.perf_counter()
+    first = -1
+    failures: list[tuple[int, str]] = []
+    for candidate in _start_candidates(closed_frame, int(richest["index"]), counts, keyframe_every):
+        image = kept_frames[candidate] if candidate in kept_frames else read(candidate, candidate + 1)[0]
+        candidate_uv, _ = store.block(candidate, candidate + 1)
+        trial = label_frame(
+            candidate_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
+            frame=image if method == "ours" else None, **options,
         )
+        share = float(np.mean(trial.beam_index >= 0)) if trial.beam_index.size else 0.0
+        if not trial.ambiguous and share >= _MIN_LABELLED_SHARE:
+            first, correspondence, start_uv = candidate, trial, candidate_uv
+            break
+        failures.append((candidate, _start_failure(trial, share, candidate_uv.shape[0], candidate, rig, depth_range_mm)))
+    seconds["correspondence"] = time.perf_counter() - start
+    if first < 0:
+        # the most-closed frame's reason (the first tried), and how many other frames were tried
+        reason = failures[0][1]
+        if len(failures) > 1:
+            reason += f" (and {len(failures) - 1} other frame(s) of the video, frames {', '.join(str(f) for f, _ in failures[1:])}, failed too)"
+        raise ValueError(reason)
+    if failures:
+        logger.info("frame %d could not be labelled (%s); labelled frame %d instead", failures[0][0], failures[0][1], first)
     beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
-    share = float(np.mean(beam_index >= 0)) if beam_index.size else 0.0
-    if share < _MIN_LABELLED_SHARE:
-        placed = f"the labeller placed only {share:.0%} of the {len(beam_index)} dots of frame {first} on the rig's"
-        if depth_range_mm is not None:
-            raise ValueError(f"{placed} beams at the given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; "
-                             "is the depth range right (and the rig the video's)?")
-        raise ValueError(f"rig/grid mismatch: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?")
     labelled = np.zeros(n_frames, np.intp)
     residual = [0.0]
     writing = [0.0]
