@@ -162,3 +162,18 @@ def test_an_ambiguous_closed_frame_hands_the_labelling_to_another_frame_of_the_v
     # when every frame is ambiguous the message says how many were tried
     with pytest.raises(ValueError, match=r"ambiguous grid offset.*other frame\(s\) of the video"):
         label_video(np.stack([small, faint_dot_frame(hits.uv_px[patch], contrast=0.6, rng=3)]), rig, keyframe_every=1)
+
+
+def test_labels_that_miss_their_beams_do_not_count_as_a_labelled_frame(rig):
+    # the LPU turned by 9° about the optical axis, beyond the turn the labeller fits (5.7°): most of the labels
+    # it gives miss their beams by more than the tracker's 2 px, which used to leave a labels file with a
+    # few dozen dubious labels and no error
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.labelling import corrected_rig
+    from vocalgrid.toolkit.tracking import label_video
+
+    turned = corrected_rig(rig, (0.0, 0.0, float(np.radians(9.0))))
+    hits = turned.beam_hits(Plane.at_depth(50.0))
+    image = faint_dot_frame(hits.uv_px[hits.inside], contrast=0.5, rng=1)
+    with pytest.raises(ValueError, match=r"rig/grid mismatch: \d+ of the \d+ labels .* miss their beams by more than 2 px"):
+        label_video(image[None], rig)

@@ -19,13 +19,17 @@ from typing import Any
 import numpy as np
 
 from ..geometry import Rig
-from ._common import Correspondence, EpipolarGeometry, as_dots, as_generator, check_depth_range, corrected_rig, finish, fit_lpu_correction
+from ._common import (
+    MAX_LPU_CORRECTION_RAD, Correspondence, EpipolarGeometry, as_dots, as_generator, check_depth_range, corrected_rig, finish,
+    fit_lpu_correction,
+)
 from .ga import label_ga
 from .ms import label_ms
 from .ours import OffsetChoice, label_ours
 from .rhc import label_rhc
 
-__all__ = ["Correspondence", "OffsetChoice", "corrected_rig", "fit_lpu_correction", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM"]
+__all__ = ["Correspondence", "OffsetChoice", "corrected_rig", "fit_lpu_correction", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM",
+           "MAX_LPU_CORRECTION_RAD"]
 
 #: The labellers :func:`label_frame` offers, baselines first.
 METHODS: tuple[str, ...] = ("ms", "ga", "rhc", "ours")

@@ -19,7 +19,8 @@ from ..geometry import Plane, Rig
 from ..geometry.projector import BeamLineLaserProjector, ParametricLaserProjector
 from ..geometry.triangulation import closest_points_between_lines
 
-__all__ = ["Correspondence", "EpipolarGeometry", "as_dots", "as_generator", "corrected_rig", "finish", "fit_lpu_correction"]
+__all__ = ["Correspondence", "EpipolarGeometry", "MAX_LPU_CORRECTION_RAD", "as_dots", "as_generator", "corrected_rig", "finish",
+           "fit_lpu_correction"]
 
 
 @dataclass(frozen=True)
@@ -304,7 +305,12 @@ def corrected_rig(rig: Rig, rotation_rad: tuple[float, float, float]) -> Rig:
     return dataclasses.replace(rig, projector=turned)
 
 
-def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *, max_angle_rad: float = 0.1) -> tuple[float, float, float]:
+#: The largest LPU turn (rad) :func:`fit_lpu_correction` fits by default (5.7°; the HLE frames need 1.5–4.5°).
+MAX_LPU_CORRECTION_RAD = 0.1
+
+
+def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *,
+                       max_angle_rad: float = MAX_LPU_CORRECTION_RAD) -> tuple[float, float, float]:
     """The small LPU rotation (rad, camera frame) that puts labelled dots on their beams' epipolar lines.
 
     Robust least squares (soft-L1, 1 px scale) of the dots' signed epipolar residuals over the rotation

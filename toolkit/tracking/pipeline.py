@@ -69,6 +69,9 @@ _TRACK_BLOCKS_IN_FLIGHT = 4
 
 #: A labelled frame whose labeller accepts fewer than this share of its dots does not fit the rig.
 _MIN_LABELLED_SHARE = 0.2
+#: The tracker's reprojection gate (px): a start label that misses its beam by more is dropped there, so it
+#: does not count towards the share above.
+_TRACK_MAX_RESIDUAL_PX = 2.0
 
 #: A glottis mask that would remove more than this share of a frame's detections is not trusted: the
 #: glottis is dark and shows (almost) no dots, so a mask over many dots is a segmentation failure.
@@ -441,6 +444,14 @@ def _start_failure(correspondence: Any, share: float, n_dots: int, frame: int, r
                 f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
                 "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them")
     placed = f"the labeller placed only {share:.0%} of the {n_dots} dots of frame {frame} on the rig's"
+    from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD
+
+    given = int(np.count_nonzero(correspondence.beam_index >= 0))
+    misses = given - int(round(share * n_dots))
+    if misses > 0:  # labels given that miss their beams by more than the tracker accepts
+        placed = (f"{misses} of the {given} labels the labeller gave frame {frame} miss their beams by more than "
+                  f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU turned by up to "
+                  f"{math.degrees(MAX_LPU_CORRECTION_RAD):.1f}°), so only {share:.0%} of its {n_dots} dots lie on the rig's")
     if depth_range_mm is not None:
         return (f"{placed} beams at the given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; "
                 "is the depth range right (and the rig the video's)?")
@@ -717,7 +728,9 @@ def label_video_stream(
             candidate_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
             frame=image if method == "ours" else None, **options,
         )
-        share = float(np.mean(trial.beam_index >= 0)) if trial.beam_index.size else 0.0
+        with np.errstate(invalid="ignore"):
+            on_beams = (trial.beam_index >= 0) & (trial.residual_px <= _TRACK_MAX_RESIDUAL_PX)
+        share = float(np.mean(on_beams)) if on_beams.size else 0.0
         if not trial.ambiguous and share >= _MIN_LABELLED_SHARE:
             first, correspondence, start_uv = candidate, trial, candidate_uv
             break
@@ -757,6 +770,7 @@ def label_video_stream(
     start = time.perf_counter()
     try:
         track_labels_streamed(store.block, n_frames, track_rig, start_frame=first, beam_index=beam_index, sink=take,
+                              max_residual_px=_TRACK_MAX_RESIDUAL_PX,
                               table=table if table is not None else RayTable(track_rig.camera), progress=report("tracking"))
         seconds["tracking"] = time.perf_counter() - start  # wall time (the writing overlaps it)
         for future in written:
