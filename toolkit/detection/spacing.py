@@ -94,7 +94,8 @@ def estimate_dot_spacing_px(
         Only these pixels are used.
     rig : Rig, optional
         Limits the search to the spacings this rig's grid has over ``depth_range_mm`` (±15 % for tilted
-        tissue and calibration error).
+        tissue and calibration error). Without one, the frame's own dots first pick the band to search
+        and then refine the answer to their lattice's mean step (see the module notes; about 0.2 s).
     depth_range_mm : (near, far), optional
         Working depth range for ``rig`` (default :data:`DEFAULT_DEPTH_RANGE_MM`).
     spacing_range_px : (low, high), optional
@@ -224,12 +225,13 @@ def _lattice_scale_scan(image: np.ndarray, roi: np.ndarray | None, low: float, h
     return float(band.min()), float(band.max())
 
 
-def _lattice_refined(image: np.ndarray, roi: np.ndarray | None, spacing_px: float) -> float:
+def _lattice_refined(image: np.ndarray, roi: np.ndarray | None, spacing_px: float, low: float, high: float) -> float:
     """``spacing_px`` replaced by the mean step length of the lattice of the dots detected at it, until it
-    settles (a spectral estimate can sit 10–25 % off on textured frames; the steps of the dots cannot)."""
+    settles (a spectral estimate can sit 10–25 % off on textured frames; the steps of the dots cannot),
+    never outside the search range ``low`` … ``high``."""
     for _ in range(_REFINE_ROUNDS):
         _, steps = _lattice_dots(image, roi, spacing_px)
-        if not math.isfinite(steps):
+        if not (math.isfinite(steps) and low <= steps <= high):
             break
         settled = abs(steps / spacing_px - 1.0) < _REFINE_TOLERANCE
         spacing_px = steps
@@ -249,7 +251,7 @@ def _estimate_without_rig(image: np.ndarray, roi: np.ndarray | None, low: float,
     spacing = _estimate(image, roi, near, far) if near < far else math.nan
     if not math.isfinite(spacing):
         spacing = math.sqrt(band[0] * band[1])
-    return _lattice_refined(image, roi, spacing)
+    return _lattice_refined(image, roi, spacing, low, high)
 
 
 @functools.lru_cache(maxsize=8)
