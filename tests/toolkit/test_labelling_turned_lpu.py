@@ -125,3 +125,29 @@ def test_a_frame_that_shows_no_x_end_gets_sure_points_and_an_uncertain_index(rig
     assert np.median(error) < 0.5  # whichever of the equivalent offsets: the same points
     with pytest.raises(ValueError, match="ambiguous grid offset"):
         label_video_stream(image[None], rig, _NoSink(), min_confidence=0.5 * (1.0 + result.shape_confidence))
+
+
+def test_two_agreeing_second_opinions_overrule_a_labelling_that_flipped(rig, monkeypatch):
+    # a realistic render with the LPU turned by 2° (tests/data/renders/SOURCE.md), blurred by half a pixel:
+    # its labelling alone takes an offset that puts the surface about 10 mm off (confidence 0.53, shape 0.98);
+    # its dots detected again at 0.93 and 1.07 times the spacing both label it right, and win
+    from pathlib import Path
+
+    import cv2
+
+    from vocalgrid.toolkit.tracking import label_video, pipeline
+
+    folder = Path(__file__).resolve().parents[1] / "data" / "renders"
+    image = cv2.GaussianBlur(cv2.imread(str(folder / "invivo-real-turned-20.png"), cv2.IMREAD_GRAYSCALE), (0, 0), 0.5)
+    truth = np.load(folder / "invivo-real-turned-20-truth.npz")
+
+    def median_error(result):
+        labelled = np.flatnonzero(result.start_beam_index >= 0)
+        distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[result.tracks.start_frame].uv_px[labelled])
+        near = distance < 1.5
+        assert near.sum() >= 100
+        return float(np.median(np.linalg.norm(result.start_xyz_mm[labelled[near]] - truth["xyz_mm"][nearest[near]], axis=1)))
+
+    assert median_error(label_video(image[None], rig)) < 1.0
+    monkeypatch.setattr(pipeline, "_SECOND_OPINION_BELOW", 0.0)  # no second opinions: the flipped offset
+    assert median_error(label_video(image[None], rig)) > 5.0

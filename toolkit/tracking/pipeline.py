@@ -38,7 +38,9 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from vocalgrid.toolkit.detection import Dots, FollowedDots, detect_dots_to_follow, estimate_video_spacing_px, follow_dots_batch, with_dots_gone_since
+from vocalgrid.toolkit.detection import (
+    Dots, FollowedDots, detect_dots, detect_dots_to_follow, estimate_video_spacing_px, follow_dots_batch, with_dots_gone_since,
+)
 from vocalgrid.toolkit.detection.dots import DOT_SIGMA_SHARE, dots_in_mask
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
@@ -72,6 +74,18 @@ _MIN_LABELLED_SHARE = 0.2
 #: The tracker's reprojection gate (px): a start label that misses its beam by more is dropped there, so it
 #: does not count towards the share above.
 _TRACK_MAX_RESIDUAL_PX = 2.0
+
+
+def _on_beams_share(correspondence: Any) -> float:
+    """The share of a frame's dots labelled within the tracker's reprojection gate (what the tracks keep)."""
+    with np.errstate(invalid="ignore"):
+        on_beams = (correspondence.beam_index >= 0) & (correspondence.residual_px <= _TRACK_MAX_RESIDUAL_PX)
+    return float(np.mean(on_beams)) if on_beams.size else 0.0
+
+
+def _labels_frame(correspondence: Any) -> bool:
+    """Whether a frame's labelling can start the tracks: not ambiguous, and enough of its dots on beams."""
+    return not correspondence.ambiguous and _on_beams_share(correspondence) >= _MIN_LABELLED_SHARE
 
 #: A glottis mask that would remove more than this share of a frame's detections is not trusted: the
 #: glottis is dark and shows (almost) no dots, so a mask over many dots is a segmentation failure.
@@ -436,6 +450,93 @@ def _start_candidates(closed: int, richest: int, counts: np.ndarray, keyframe_ev
     return seen
 
 
+#: A start frame labelled by ``ours`` whose grid index is less sure than this (or refused) gets two second
+#: opinions: its dots detected again at these multiples of the video's spacing, each labelled.
+_SECOND_OPINION_BELOW = 0.9
+_SECOND_OPINION_SCALES = (0.93, 1.07)
+#: Two labellings describe the same surface when the depths of the dots they share differ by less than this
+#: (mm, median over at least ``_SAME_SURFACE_MIN_DOTS`` dots within 1 px of each other, labelled in both).
+_SAME_SURFACE_MM = 1.0
+_SAME_SURFACE_MIN_DOTS = 10
+
+
+def _same_surface(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
+    """Whether correspondences ``a`` (of dots ``uv_a``) and ``b`` (of ``uv_b``) put the shared dots at the same depths."""
+    from scipy.spatial import cKDTree
+
+    la, lb = np.flatnonzero(a.beam_index >= 0), np.flatnonzero(b.beam_index >= 0)
+    if min(la.size, lb.size) < _SAME_SURFACE_MIN_DOTS:
+        return False
+    distance, nearest = cKDTree(uv_b[lb]).query(uv_a[la], distance_upper_bound=1.0)
+    close = np.isfinite(distance)
+    if close.sum() < _SAME_SURFACE_MIN_DOTS:
+        return False
+    step = np.abs(a.xyz_mm[la[close], 2] - b.xyz_mm[lb[nearest[close]], 2])
+    return bool(np.nanmedian(step) < _SAME_SURFACE_MM)
+
+
+def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) -> Any:
+    """``source``'s labels put on the dots ``uv`` (each takes the label of the source dot within 1 px of it, the
+    nearest if two claim one), triangulated with ``source``'s LPU correction."""
+    import dataclasses
+
+    from scipy.spatial import cKDTree
+
+    from vocalgrid.toolkit.labelling import corrected_rig
+    from vocalgrid.toolkit.labelling._common import CORRECTED_MAX_RESIDUAL_PX
+
+    beam_index = np.full(len(uv), -1, np.int64)
+    labelled = np.flatnonzero(source.beam_index >= 0)
+    if labelled.size and len(uv):
+        distance, nearest = cKDTree(source_uv[labelled]).query(uv, distance_upper_bound=1.0)
+        order = np.argsort(distance, kind="stable")
+        taken: set[int] = set()
+        for i in order[np.isfinite(distance[order])]:
+            if int(nearest[i]) not in taken:
+                taken.add(int(nearest[i]))
+                beam_index[i] = source.beam_index[labelled[nearest[i]]]
+    xyz = np.full((len(uv), 3), np.nan)
+    residual = np.full(len(uv), np.nan)
+    kept = np.flatnonzero(beam_index >= 0)
+    if kept.size:
+        turned = corrected_rig(rig, source.lpu_correction_rad)
+        result = turned.triangulate(uv[kept], beam_index[kept],
+                                    max_residual_px=CORRECTED_MAX_RESIDUAL_PX if any(source.lpu_correction_rad) else None)
+        beam_index[kept[~result.valid]] = -1
+        xyz[kept[result.valid]] = result.xyz_mm[result.valid]
+        residual[kept[result.valid]] = result.residual_px[result.valid]
+    return dataclasses.replace(source, beam_index=beam_index, xyz_mm=xyz, residual_px=residual)
+
+
+def _with_second_opinions(uv: np.ndarray, first: Any, first_ok: bool, image: np.ndarray, mask: np.ndarray, spacing_px: float,
+                          rig: Rig, label: Callable[[np.ndarray], Any], labels_frame: Callable[[Any], bool]) -> Any:
+    """The start frame's labelling, overruled where two second opinions agree on another surface.
+
+    The frame's dots are detected again at :data:`_SECOND_OPINION_SCALES` times the spacing and labelled
+    (``label``). A labeller whose offset decision rests on a dot or two of cost can flip with the detection;
+    so when both second opinions label the frame (``labels_frame``), agree with each other and neither agrees
+    with ``first`` (or ``first`` did not label it: ``first_ok`` false), the more confident of them is carried
+    over to the frame's own dots (:func:`_carried_over`). Otherwise ``first`` stands.
+    """
+    opinions = []
+    for scale in _SECOND_OPINION_SCALES:
+        dots = _outside_glottis(detect_dots(image, spacing_px=scale * spacing_px), mask, spacing_px)
+        opinion = label(dots.uv_px)
+        if not labels_frame(opinion):
+            return first
+        opinions.append((dots.uv_px, opinion))
+    (uv_a, a), (uv_b, b) = opinions
+    if not _same_surface(uv_a, a, uv_b, b):
+        return first
+    if first_ok and (_same_surface(uv, first, uv_a, a) or _same_surface(uv, first, uv_b, b)):
+        return first
+    source_uv, source = max(opinions, key=lambda o: o[1].offset_confidence)
+    logger.info("the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of its dots "
+                "detected at %s times the spacing (confidence %.2f and %.2f)", first.offset_confidence,
+                " and ".join(f"{s:g}" for s in _SECOND_OPINION_SCALES), a.offset_confidence, b.offset_confidence)
+    return _carried_over(uv, source_uv, source, rig)
+
+
 def _start_failure(correspondence: Any, share: float, n_dots: int, frame: int, rig: Rig,
                    depth_range_mm: tuple[float, float] | None) -> str:
     """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises)."""
@@ -724,13 +825,15 @@ def label_video_stream(
     for candidate in _start_candidates(closed_frame, int(richest["index"]), counts, keyframe_every):
         image = kept_frames[candidate] if candidate in kept_frames else read(candidate, candidate + 1)[0]
         candidate_uv, _ = store.block(candidate, candidate + 1)
-        trial = label_frame(
-            candidate_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
-            frame=image if method == "ours" else None, **options,
-        )
-        with np.errstate(invalid="ignore"):
-            on_beams = (trial.beam_index >= 0) & (trial.residual_px <= _TRACK_MAX_RESIDUAL_PX)
-        share = float(np.mean(on_beams)) if on_beams.size else 0.0
+        def label(uv: np.ndarray, image: np.ndarray = image) -> Any:
+            return label_frame(uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
+                               frame=image if method == "ours" else None, **options)
+
+        trial = label(candidate_uv)
+        if method == "ours" and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW):
+            trial = _with_second_opinions(candidate_uv, trial, _labels_frame(trial), image, glottis(image), spacing_px, rig, label,
+                                          _labels_frame)
+        share = _on_beams_share(trial)
         if not trial.ambiguous and share >= _MIN_LABELLED_SHARE:
             first, correspondence, start_uv = candidate, trial, candidate_uv
             break
