@@ -508,27 +508,27 @@ def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) 
     return dataclasses.replace(source, beam_index=beam_index, xyz_mm=xyz, residual_px=residual)
 
 
-def _with_second_opinions(uv: np.ndarray, first: Any, first_ok: bool, image: np.ndarray, mask: np.ndarray, spacing_px: float,
-                          rig: Rig, label: Callable[[np.ndarray], Any], labels_frame: Callable[[Any], bool]) -> Any:
+def _with_second_opinions(uv: np.ndarray, first: Any, image: np.ndarray, mask: np.ndarray, spacing_px: float, rig: Rig,
+                          label: Callable[[np.ndarray], Any]) -> Any:
     """The start frame's labelling, overruled where two second opinions agree on another surface.
 
     The frame's dots are detected again at :data:`_SECOND_OPINION_SCALES` times the spacing and labelled
     (``label``). A labeller whose offset decision rests on a dot or two of cost can flip with the detection;
-    so when both second opinions label the frame (``labels_frame``), agree with each other and neither agrees
-    with ``first`` (or ``first`` did not label it: ``first_ok`` false), the more confident of them is carried
-    over to the frame's own dots (:func:`_carried_over`). Otherwise ``first`` stands.
+    so when both second opinions label the frame (:func:`_labels_frame`), agree with each other and neither
+    agrees with ``first`` (or ``first`` does not label it), the more confident of them is carried over to the
+    frame's own dots (:func:`_carried_over`). Otherwise ``first`` stands.
     """
     opinions = []
     for scale in _SECOND_OPINION_SCALES:
         dots = _outside_glottis(detect_dots(image, spacing_px=scale * spacing_px), mask, spacing_px)
         opinion = label(dots.uv_px)
-        if not labels_frame(opinion):
+        if not _labels_frame(opinion):
             return first
         opinions.append((dots.uv_px, opinion))
     (uv_a, a), (uv_b, b) = opinions
     if not _same_surface(uv_a, a, uv_b, b):
         return first
-    if first_ok and (_same_surface(uv, first, uv_a, a) or _same_surface(uv, first, uv_b, b)):
+    if _labels_frame(first) and (_same_surface(uv, first, uv_a, a) or _same_surface(uv, first, uv_b, b)):
         return first
     source_uv, source = max(opinions, key=lambda o: o[1].offset_confidence)
     logger.info("the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of its dots "
@@ -544,9 +544,9 @@ def _start_failure(correspondence: Any, share: float, n_dots: int, frame: int, r
         return (f"ambiguous grid offset: the labeller found no clear global offset for frame {frame} (confidence "
                 f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
                 "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them")
-    placed = f"the labeller placed only {share:.0%} of the {n_dots} dots of frame {frame} on the rig's"
     from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD
 
+    placed = f"the labeller placed only {share:.0%} of the {n_dots} dots of frame {frame} on the rig's"
     given = int(np.count_nonzero(correspondence.beam_index >= 0))
     misses = given - int(round(share * n_dots))
     if misses > 0:  # labels given that miss their beams by more than the tracker accepts
@@ -825,19 +825,18 @@ def label_video_stream(
     for candidate in _start_candidates(closed_frame, int(richest["index"]), counts, keyframe_every):
         image = kept_frames[candidate] if candidate in kept_frames else read(candidate, candidate + 1)[0]
         candidate_uv, _ = store.block(candidate, candidate + 1)
+
         def label(uv: np.ndarray, image: np.ndarray = image) -> Any:
             return label_frame(uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
                                frame=image if method == "ours" else None, **options)
 
         trial = label(candidate_uv)
         if method == "ours" and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW):
-            trial = _with_second_opinions(candidate_uv, trial, _labels_frame(trial), image, glottis(image), spacing_px, rig, label,
-                                          _labels_frame)
-        share = _on_beams_share(trial)
-        if not trial.ambiguous and share >= _MIN_LABELLED_SHARE:
+            trial = _with_second_opinions(candidate_uv, trial, image, glottis(image), spacing_px, rig, label)
+        if _labels_frame(trial):
             first, correspondence, start_uv = candidate, trial, candidate_uv
             break
-        failures.append((candidate, _start_failure(trial, share, candidate_uv.shape[0], candidate, rig, depth_range_mm)))
+        failures.append((candidate, _start_failure(trial, _on_beams_share(trial), candidate_uv.shape[0], candidate, rig, depth_range_mm)))
     seconds["correspondence"] = time.perf_counter() - start
     if first < 0:
         # the most-closed frame's reason (the first tried), and how many other frames were tried
