@@ -151,3 +151,44 @@ def test_two_agreeing_second_opinions_overrule_a_labelling_that_flipped(rig, mon
     assert median_error(label_video(image[None], rig)) < 1.0
     monkeypatch.setattr(pipeline, "_SECOND_OPINION_BELOW", 0.0)  # no second opinions: the flipped offset
     assert median_error(label_video(image[None], rig)) > 5.0
+
+
+def test_a_turn_that_a_shifted_grid_mimics_is_found_by_its_residual_field(rig, monkeypatch):
+    # render 26 (tests/data/renders): its LPU is turned by 2°, and its grid shifted by three columns fits the
+    # unturned calibration to a twentieth of a spacing; the residual left varies smoothly over the frame
+    # (affine R² 0.36; a calibrated render's ≤ 0.05), which sends it to the turned path
+    from pathlib import Path
+
+    import cv2
+
+    from vocalgrid.toolkit.labelling import ours
+    from vocalgrid.toolkit.tracking import label_video
+
+    folder = Path(__file__).resolve().parents[1] / "data" / "renders"
+    image = cv2.imread(str(folder / "invivo-real-turned-26.png"), cv2.IMREAD_GRAYSCALE)
+    truth = np.load(folder / "invivo-real-turned-26-truth.npz")
+
+    def labelled(result):
+        index = np.flatnonzero(result.start_beam_index >= 0)
+        distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[result.tracks.start_frame].uv_px[index])
+        near = distance < 1.5
+        assert near.sum() >= 100
+        error = np.linalg.norm(result.start_xyz_mm[index[near]] - truth["xyz_mm"][nearest[near]], axis=1)
+        return float(np.median(error)), result
+
+    error, result = labelled(label_video(image[None], rig))
+    assert error < 1.0 and any(result.lpu_correction_rad)
+    monkeypatch.setattr(ours, "_SYSTEMATIC_SHARE", np.inf)  # the median misfit alone: the calibrated path
+    error, result = labelled(label_video(image[None], rig))
+    assert error > 2.0 and not any(result.lpu_correction_rad)
+
+
+def test_the_affine_share_of_residuals_tells_a_field_from_noise():
+    from vocalgrid.toolkit.labelling.ours import _affine_share
+
+    rng = np.random.default_rng(0)
+    rays = np.column_stack([rng.uniform(-0.2, 0.2, (200, 2)), np.ones(200)])
+    noise = rng.normal(scale=0.4, size=200)
+    assert _affine_share(noise, rays) < 0.05
+    assert _affine_share(noise + 6.0 * rays[:, 0], rays) > 0.5
+    assert _affine_share(noise[:20], rays[:20]) == 0.0  # too few dots to say

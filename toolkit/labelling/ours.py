@@ -141,9 +141,11 @@ def label_ours(
     evidence = _EmptinessEvidence.from_frame(frame, uv_px, spacing) if frame is not None else None
     sizes = np.bincount(component[component >= 0]) if (component >= 0).any() else np.zeros(0, dtype=int)
     order = np.argsort(-sizes, kind="stable")
-    if sizes.size and _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) > _MISFIT_SHARE * spacing:
+    misfit, systematic = _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) if sizes.size else (0.0, 0.0)
+    if misfit > _MISFIT_SHARE * spacing or systematic > _SYSTEMATIC_SHARE:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
-        # a little turned against its calibration): label from the image lattice with a fitted LPU turn
+        # a little turned against its calibration), or by a residual that varies smoothly over the frame (a
+        # turn that a shifted grid mimics): label from the image lattice with a fitted LPU turn
         args = (geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component, depth_range_mm)
         settings = (window, gate_px, along_gate * spacing, spacing, max_iterations)
         labels, n_hypotheses, choice, corrected, candidates = _label_patches(*args)
@@ -684,6 +686,10 @@ class _EmptinessEvidence:
 #: Above this share of the spacing, the median epipolar miss of the best-voted offsets of the largest patch
 #: says the calibration does not fit the frame to sub-pixel precision (simulated frames: ≈ 0.01).
 _MISFIT_SHARE = 0.05
+#: ... or when an affine function of the image position explains more than this share of the residuals'
+#: variance (of at least this many dots): a turned LPU that a shifted grid mimics (:func:`_affine_share`).
+_SYSTEMATIC_SHARE = 0.2
+_SYSTEMATIC_MIN_DOTS = 30
 #: Largest image-space correction of the calibration across the epipolar lines, in spacings, and the cost
 #: (dot equivalents) of a correction of one spacing: real recordings miss the published lines by 1–2 spacings.
 _MAX_SHIFT = 2.5
@@ -714,24 +720,45 @@ def _signed_residual(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndar
     return np.where(inside & np.isfinite(r), r, np.nan), inside
 
 
-def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate_px) -> float:
-    """Median |epipolar residual| (px) of the largest patch under its best of the most-voted offsets."""
+def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate_px) -> tuple[float, float]:
+    """How the largest patch misses the calibration under its best of the most-voted offsets: the median
+    |epipolar residual| (px), and the share of its residuals' variance that an affine function of the image
+    position explains (:func:`_affine_share`)."""
     in_c = component[dots] == c
     members = np.flatnonzero(component == c)
     if not in_c.any() or members.size < 4:
-        return 0.0
+        return 0.0, 0.0
     votes = geometry.grid_xy[beams[in_c]] - lattice[dots[in_c]]
     offsets, counts = np.unique(votes, axis=0, return_counts=True)
     top = offsets[np.argsort(-counts, kind="stable")[:5]]
     r, inside = _signed_residual(geometry, rays, members, lattice[members][None] + top[:, None])
     # an offset that puts part of the patch off the grid does not count as a fit: a slightly turned LPU
     # can mimic a whole-grid shift, and then only the grid's extent tells the two apart
-    within = inside.mean(axis=1) >= _INSIDE_SHARE
-    if not within.any():
-        return float("inf")
+    within = np.flatnonzero(inside.mean(axis=1) >= _INSIDE_SHARE)
+    if not within.size:
+        return float("inf"), 0.0
     with np.errstate(invalid="ignore"):
-        miss = np.where(np.isfinite(r), np.abs(r), gate_px)
-    return float(np.min(np.median(miss[within], axis=1)))
+        miss = np.where(np.isfinite(r[within]), np.abs(r[within]), gate_px)
+    medians = np.median(miss, axis=1)
+    best = int(np.argmin(medians))
+    return float(medians[best]), _affine_share(r[within[best]], rays[members])
+
+
+def _affine_share(residual: np.ndarray, rays: np.ndarray) -> float:
+    """R² of an affine fit of the signed residuals (K,) to the image position of their dots (rays (K, 3)); 0 with
+    fewer than :data:`_SYSTEMATIC_MIN_DOTS` finite residuals. A well-calibrated frame's residuals are noise
+    (simulated: R² ≤ 0.05); an LPU turned by a few beam angles whose grid, shifted by as many beams, fits the
+    calibration to a twentieth of a spacing still leaves a residual that varies smoothly over the frame
+    (R² ≈ 0.35 on such a render)."""
+    finite = np.isfinite(residual)
+    if finite.sum() < _SYSTEMATIC_MIN_DOTS:
+        return 0.0
+    values = residual[finite]
+    position = rays[finite, :2] / rays[finite, 2:3]
+    design = np.column_stack([np.ones(len(values)), position])
+    coefficients, *_ = np.linalg.lstsq(design, values, rcond=None)
+    spread = float(np.var(values))
+    return float(1.0 - np.var(values - design @ coefficients) / spread) if spread > 0 else 0.0
 
 
 def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component,
