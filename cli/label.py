@@ -7,6 +7,11 @@ frames (sorted by name) or a single image file (``.png`` / ``.jpg``: a one-frame
 above it, so ``vocalgrid label HLE_DIR/CF/CF.avi`` runs on the HLE dataset layout as it is. OUT is ``.json``
 (the HLE layout: 2DPoints, 3DPoints, GlottalSegmentation, GlottalMidline, Offset) or ``.h5`` (our labels
 layout: beam_uv_px, beam_xyz_mm, beam_visible, labels, ...).
+
+One frame is labelled, the most-closed (the folds hide the fewest dots), and its labels are tracked through
+the video. Where its grid offset is unsure, its dots are detected again at slightly other scales and
+labelled as second opinions; where it stays ambiguous, other frames of the video are tried. A frame is
+refused with a message, not labelled by a guess, when nothing decides the offset or the rig does not fit.
 """
 
 from __future__ import annotations
