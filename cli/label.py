@@ -133,7 +133,8 @@ def run_label(args: argparse.Namespace) -> int:
     if summary.lpu_correction_deg > 0:
         print(f"the dots miss the rig's epipolar lines: triangulated with the LPU turned by {summary.lpu_correction_deg:.2f}° "
               "(fitted to the labels; the corrected rig is stored with them)")
-    print(f"mean reprojection error {summary.mean_reprojection_error_px:.3f} px; {summary.frames} frames in "
-          f"{summary.seconds['total']:.1f} s ({summary.frames_per_s:.0f} frames/s)")
+    rate = f", {summary.frames_per_s:.0f} frames/s" if summary.frames > 1 else ""
+    print(f"mean reprojection error {summary.mean_reprojection_error_px:.3f} px; {summary.frames} "
+          f"frame{'s' if summary.frames != 1 else ''} in {summary.seconds['total']:.1f} s{rate}")
     print(f"wrote {args.out}")
     return 0
