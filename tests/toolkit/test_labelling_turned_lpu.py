@@ -131,56 +131,30 @@ def test_two_agreeing_second_opinions_overrule_a_labelling_that_flipped(rig, mon
     # a realistic render with the LPU turned by 2° (tests/data/renders/SOURCE.md), blurred by half a pixel:
     # its labelling alone takes an offset that puts the surface about 10 mm off (confidence 0.53, shape 0.98);
     # its dots detected again at 0.93 and 1.07 times the spacing both label it right, and win
-    from pathlib import Path
-
     import cv2
 
     from vocalgrid.toolkit.tracking import label_video, pipeline
 
-    folder = Path(__file__).resolve().parents[1] / "data" / "renders"
-    image = cv2.GaussianBlur(cv2.imread(str(folder / "invivo-real-turned-20.png"), cv2.IMREAD_GRAYSCALE), (0, 0), 0.5)
-    truth = np.load(folder / "invivo-real-turned-20-truth.npz")
-
-    def median_error(result):
-        labelled = np.flatnonzero(result.start_beam_index >= 0)
-        distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[result.tracks.start_frame].uv_px[labelled])
-        near = distance < 1.5
-        assert near.sum() >= 100
-        return float(np.median(np.linalg.norm(result.start_xyz_mm[labelled[near]] - truth["xyz_mm"][nearest[near]], axis=1)))
-
-    assert median_error(label_video(image[None], rig)) < 1.0
+    image, truth = _render_with_truth("invivo-real-turned-20")
+    image = cv2.GaussianBlur(image, (0, 0), 0.5)
+    assert _median_error_mm(label_video(image[None], rig), truth) < 1.0
     monkeypatch.setattr(pipeline, "_SECOND_OPINION_BELOW", 0.0)  # no second opinions: the flipped offset
-    assert median_error(label_video(image[None], rig)) > 5.0
+    assert _median_error_mm(label_video(image[None], rig), truth) > 5.0
 
 
 def test_a_turn_that_a_shifted_grid_mimics_is_found_by_its_residual_field(rig, monkeypatch):
     # render 26 (tests/data/renders): its LPU is turned by 2°, and its grid shifted by three columns fits the
     # unturned calibration to a twentieth of a spacing; the residual left varies smoothly over the frame
     # (affine R² 0.36; a calibrated render's ≤ 0.05), which sends it to the turned path
-    from pathlib import Path
-
-    import cv2
-
     from vocalgrid.toolkit.labelling import ours
     from vocalgrid.toolkit.tracking import label_video
 
-    folder = Path(__file__).resolve().parents[1] / "data" / "renders"
-    image = cv2.imread(str(folder / "invivo-real-turned-26.png"), cv2.IMREAD_GRAYSCALE)
-    truth = np.load(folder / "invivo-real-turned-26-truth.npz")
-
-    def labelled(result):
-        index = np.flatnonzero(result.start_beam_index >= 0)
-        distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[result.tracks.start_frame].uv_px[index])
-        near = distance < 1.5
-        assert near.sum() >= 100
-        error = np.linalg.norm(result.start_xyz_mm[index[near]] - truth["xyz_mm"][nearest[near]], axis=1)
-        return float(np.median(error)), result
-
-    error, result = labelled(label_video(image[None], rig))
-    assert error < 1.0 and any(result.lpu_correction_rad)
+    image, truth = _render_with_truth("invivo-real-turned-26")
+    result = label_video(image[None], rig)
+    assert _median_error_mm(result, truth) < 1.0 and any(result.lpu_correction_rad)
     monkeypatch.setattr(ours, "_SYSTEMATIC_SHARE", np.inf)  # the median misfit alone: the calibrated path
-    error, result = labelled(label_video(image[None], rig))
-    assert error > 2.0 and not any(result.lpu_correction_rad)
+    result = label_video(image[None], rig)
+    assert _median_error_mm(result, truth) > 2.0 and not any(result.lpu_correction_rad)
 
 
 def test_the_affine_share_of_residuals_tells_a_field_from_noise():
@@ -192,3 +166,23 @@ def test_the_affine_share_of_residuals_tells_a_field_from_noise():
     assert _affine_share(noise, rays) < 0.05
     assert _affine_share(noise + 6.0 * rays[:, 0], rays) > 0.5
     assert _affine_share(noise[:20], rays[:20]) == 0.0  # too few dots to say
+
+
+def _render_with_truth(name):
+    """A committed render (tests/data/renders/SOURCE.md) and its visible beams' truth."""
+    from pathlib import Path
+
+    import cv2
+
+    folder = Path(__file__).resolve().parents[1] / "data" / "renders"
+    image = cv2.imread(str(folder / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
+    return image, np.load(folder / f"{name}-truth.npz")
+
+
+def _median_error_mm(result, truth):
+    """Median 3-D error (mm) of the start frame's labelled dots within 1.5 px of a true dot (at least 100)."""
+    labelled = np.flatnonzero(result.start_beam_index >= 0)
+    distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[result.tracks.start_frame].uv_px[labelled])
+    near = distance < 1.5
+    assert near.sum() >= 100
+    return float(np.median(np.linalg.norm(result.start_xyz_mm[labelled[near]] - truth["xyz_mm"][nearest[near]], axis=1)))

@@ -109,6 +109,20 @@ def _quantisation_variance(frame: np.ndarray) -> float:
     return 1.0 / 12.0 if np.issubdtype(np.asarray(frame).dtype, np.integer) else 0.0
 
 
+def _frame_noise(frame: np.ndarray, sample: np.ndarray) -> tuple[float, float]:
+    """The frame's pixel noise σ (grey levels) from a sample of its pixel-to-pixel residual (robust: the
+    median absolute deviation), and the quantisation variance (:func:`_quantisation_variance`) it includes."""
+    quantisation = _quantisation_variance(frame)
+    mad = float(np.median(np.abs(sample - np.median(sample))))
+    return math.sqrt((_MAD_TO_SIGMA * mad) ** 2 + quantisation), quantisation
+
+
+def _local_sd(mean_abs_residual: np.ndarray, quantisation: float) -> np.ndarray:
+    """The local pixel noise σ from the mean absolute residual around a place (√(π/2) turns it into a standard
+    deviation), never below the quantisation."""
+    return np.sqrt((mean_abs_residual * math.sqrt(math.pi / 2.0)) ** 2 + quantisation)
+
+
 def _as_frame(frame: np.ndarray) -> np.ndarray:
     image = np.asarray(frame)
     if image.ndim == 3 and image.shape[2] in (3, 4):
@@ -266,8 +280,7 @@ def _detect(
     residual = image - cv2.GaussianBlur(image, (0, 0), 0.7)
     sample = residual[roi] if roi is not None and roi.any() else residual
     sample = sample.ravel()[:: max(1, sample.size // 20000)]  # a subsample suffices for a robust scale
-    quantisation = _quantisation_variance(frame)
-    noise_pixel = math.sqrt((_MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))) ** 2 + quantisation)
+    noise_pixel, quantisation = _frame_noise(frame, sample)
     gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)  # std of Gaussian-smoothed unit white noise
     noise = max(noise_pixel * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
     # the noise varies over a real frame (bright wet mucosa vs dark periphery): a local robust scale from
@@ -293,8 +306,7 @@ def _detect(
     if found is None:
         return _NOTHING
     cols, rows = found[:, 0, 0].astype(np.intp), found[:, 0, 1].astype(np.intp)
-    local_sd = np.sqrt((local_pixel[rows, cols] * math.sqrt(math.pi / 2.0)) ** 2 + quantisation)
-    local_noise = np.maximum(local_sd * gain, 0.5 * noise)
+    local_noise = np.maximum(_local_sd(local_pixel[rows, cols], quantisation) * gain, 0.5 * noise)
     strength = response[rows, cols]
     strong_enough = strength > min_snr * local_noise
     rows, cols, strength, local_noise = rows[strong_enough], cols[strong_enough], strength[strong_enough], local_noise[strong_enough]
@@ -745,12 +757,10 @@ def dot_snr_map(frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | N
     residual = image - cv2.GaussianBlur(image, (0, 0), 0.7)
     sample = residual.ravel()[:: max(1, residual.size // 20000)]
     gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)
-    quantisation = _quantisation_variance(frame)
-    noise_pixel = math.sqrt((_MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))) ** 2 + quantisation)
+    noise_pixel, quantisation = _frame_noise(frame, sample)
     noise = max(noise_pixel * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
     span = _odd(4.0 * spacing_px)
-    local_sd = np.sqrt((cv2.blur(np.abs(residual), (span, span)) * math.sqrt(math.pi / 2.0)) ** 2 + quantisation)
-    local = np.maximum(local_sd * gain, 0.5 * noise)
+    local = np.maximum(_local_sd(cv2.blur(np.abs(residual), (span, span)), quantisation) * gain, 0.5 * noise)
     return (smooth - background) / local, background
 
 

@@ -76,10 +76,15 @@ _MIN_LABELLED_SHARE = 0.2
 _TRACK_MAX_RESIDUAL_PX = 2.0
 
 
-def _on_beams_share(correspondence: Any) -> float:
-    """The share of a frame's dots labelled within the tracker's reprojection gate (what the tracks keep)."""
+def _on_beams(correspondence: Any) -> np.ndarray:
+    """Which of a frame's dots are labelled within the tracker's reprojection gate (what the tracks keep)."""
     with np.errstate(invalid="ignore"):
-        on_beams = (correspondence.beam_index >= 0) & (correspondence.residual_px <= _TRACK_MAX_RESIDUAL_PX)
+        return (correspondence.beam_index >= 0) & (correspondence.residual_px <= _TRACK_MAX_RESIDUAL_PX)
+
+
+def _on_beams_share(correspondence: Any) -> float:
+    """The share of a frame's dots :func:`_on_beams`."""
+    on_beams = _on_beams(correspondence)
     return float(np.mean(on_beams)) if on_beams.size else 0.0
 
 
@@ -537,8 +542,7 @@ def _with_second_opinions(uv: np.ndarray, first: Any, image: np.ndarray, mask: n
     return _carried_over(uv, source_uv, source, rig)
 
 
-def _start_failure(correspondence: Any, share: float, n_dots: int, frame: int, rig: Rig,
-                   depth_range_mm: tuple[float, float] | None) -> str:
+def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tuple[float, float] | None) -> str:
     """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises)."""
     if correspondence.ambiguous:
         return (f"ambiguous grid offset: the labeller found no clear global offset for frame {frame} (confidence "
@@ -546,9 +550,11 @@ def _start_failure(correspondence: Any, share: float, n_dots: int, frame: int, r
                 "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them")
     from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD
 
+    n_dots = len(correspondence.beam_index)
+    share = _on_beams_share(correspondence)
     placed = f"the labeller placed only {share:.0%} of the {n_dots} dots of frame {frame} on the rig's"
     given = int(np.count_nonzero(correspondence.beam_index >= 0))
-    misses = given - int(round(share * n_dots))
+    misses = given - int(np.count_nonzero(_on_beams(correspondence)))
     if misses > 0:  # labels given that miss their beams by more than the tracker accepts
         placed = (f"{misses} of the {given} labels the labeller gave frame {frame} miss their beams by more than "
                   f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU turned by up to "
@@ -836,7 +842,7 @@ def label_video_stream(
         if _labels_frame(trial):
             first, correspondence, start_uv = candidate, trial, candidate_uv
             break
-        failures.append((candidate, _start_failure(trial, _on_beams_share(trial), candidate_uv.shape[0], candidate, rig, depth_range_mm)))
+        failures.append((candidate, _start_failure(trial, candidate, rig, depth_range_mm)))
     seconds["correspondence"] = time.perf_counter() - start
     if first < 0:
         # the most-closed frame's reason (the first tried), and how many other frames were tried
