@@ -186,3 +186,65 @@ def _median_error_mm(result, truth):
     near = distance < 1.5
     assert near.sum() >= 100
     return float(np.median(np.linalg.norm(result.start_xyz_mm[labelled[near]] - truth["xyz_mm"][nearest[near]], axis=1)))
+
+
+def _moved(rig, roll_deg, tilt_deg, principal_offset_px, baseline_change_mm=0.0):
+    """``rig`` as it moves in practice: the LPU rolled about its axis and tilted across it, the sensor read
+    out with another crop (principal point), the LPU shifted along the baseline."""
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    projector = rig.projector
+    axis = projector.R_cam_from_lpu[:, 2]
+    across = np.cross(axis, (1.0, 0.0, 0.0))
+    across /= np.linalg.norm(across)
+    turn = Rotation.from_rotvec(np.radians(tilt_deg) * across) * Rotation.from_rotvec(np.radians(roll_deg) * axis)
+    origin = projector.origin_mm
+    projector = dataclasses.replace(projector, R_cam_from_lpu=turn.as_matrix() @ projector.R_cam_from_lpu,
+                                    origin_mm=origin + baseline_change_mm * origin / np.linalg.norm(origin))
+    camera = dataclasses.replace(rig.camera, cx_px=rig.camera.cx_px + principal_offset_px[0], cy_px=rig.camera.cy_px + principal_offset_px[1])
+    return dataclasses.replace(rig, projector=projector, camera=camera)
+
+
+# (roll °, tilt °, principal point offset px, baseline change mm, plane depth mm): rolls beyond what a small
+# turn of the LPU fits; at the start of issue 23 the first four were labelled one or more beams off, confidently
+MOVED = [(6.0, 0.0, (0.0, 0.0), 0.0, 55.0), (-7.5, 0.7, (6.9, -7.0), 1.0, 79.0), (8.0, 1.3, (-16.0, 18.0), 0.8, 51.0),
+         (-8.7, -0.6, (20.0, 3.7), -0.5, 50.0), (9.9, 1.8, (15.5, 0.0), 0.1, 71.0)]
+
+
+@pytest.mark.parametrize("case", range(len(MOVED)))
+def test_a_rolled_lpu_is_labelled_exactly_with_the_roll_in_its_correction(rig, case):
+    roll, tilt, offset, baseline, depth = MOVED[case]
+    hits = _moved(rig, roll, tilt, offset, baseline).beam_hits(Plane.at_depth(depth))
+    beams = np.flatnonzero(hits.inside)
+    image = faint_dot_frame(hits.uv_px[beams], rng=case)
+    dots = detect_dots(image, spacing_px=9.4)
+    result = label_frame(dots.uv_px, rig, frame=image)
+    distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
+    truth = np.where(distance < 1.5, beams[nearest], -1)
+    labelled = result.beam_index >= 0
+    assert not result.ambiguous and labelled.sum() >= 0.9 * len(beams)
+    assert np.all(result.beam_index[labelled] == truth[labelled])
+    assert abs(np.degrees(np.linalg.norm(result.lpu_correction_rad)) - abs(roll)) < 2.0  # the roll, with the tilt it takes
+    assert np.nanmedian(result.residual_px[labelled]) < 0.5
+
+
+def test_the_lattice_roll_is_measured_from_one_frame_and_left_alone_when_small(rig):
+    from vocalgrid.toolkit.labelling import EpipolarGeometry
+    from vocalgrid.toolkit.labelling.ours import ROLL_FIRST_DEG, lattice_roll_rad
+    from vocalgrid.toolkit.labelling.lattice import build_lattice
+
+    geometry = EpipolarGeometry(rig)
+    for roll in (-9.0, -4.0, 3.0, 7.0, 0.5):
+        uv = _moved(rig, roll, 0.0, (0.0, 0.0)).beam_hits(Plane.at_depth(60.0))
+        uv = uv.uv_px[uv.inside]
+        _, step_x, step_y = geometry.grid_steps_px(60.0)
+        centre = np.nanargmin(np.linalg.norm(geometry.grid_steps_px(60.0)[0] - np.median(uv, axis=0), axis=1))
+        basis = build_lattice(uv, step_x[centre], step_y[centre]).basis
+        fitted = lattice_roll_rad(geometry, 60.0, uv, basis)
+        if abs(roll) < ROLL_FIRST_DEG:
+            assert fitted is None
+        else:
+            axis = rig.projector.R_cam_from_lpu[:, 2]
+            assert abs(np.degrees(fitted @ axis) - roll) < 0.2 and np.degrees(np.linalg.norm(np.cross(fitted, axis))) < 0.2  # about the mean beam

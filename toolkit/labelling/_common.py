@@ -310,16 +310,26 @@ MAX_LPU_CORRECTION_RAD = 0.1
 
 
 def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *,
-                       max_angle_rad: float = MAX_LPU_CORRECTION_RAD) -> tuple[float, float, float]:
+                       max_angle_rad: float = MAX_LPU_CORRECTION_RAD,
+                       start_rad: tuple[float, float, float] | None = None) -> tuple[float, float, float]:
     """The small LPU rotation (rad, camera frame) that puts labelled dots on their beams' epipolar lines.
 
     Robust least squares (soft-L1, 1 px scale) of the dots' signed epipolar residuals over the rotation
     vector, from zero. The rotation about the camera–LPU baseline leaves every epipolar plane in place; a
     weak pull towards zero fixes it. Returns zeros with fewer than 6 labelled dots or when the fit leaves
     the ±``max_angle_rad`` box.
+
+    With ``start_rad`` (a larger turn already found, e.g. the LPU's roll from the lattice's orientation) the
+    small rotation is fitted on top of it and the two are returned composed; ``start_rad`` itself where the
+    fit fails.
     """
     from scipy.optimize import least_squares
 
+    if start_rad is not None and any(start_rad):
+        from .ours import compose_rotations
+
+        extra = fit_lpu_correction(corrected_rig(rig, start_rad), uv_px, beam_index, max_angle_rad=max_angle_rad)
+        return compose_rotations(extra, start_rad) if any(extra) else tuple(float(v) for v in start_rad)  # type: ignore[return-value]
     labelled = np.flatnonzero(np.asarray(beam_index) >= 0)
     if labelled.size < 6:
         return (0.0, 0.0, 0.0)
@@ -360,15 +370,16 @@ def finish(
     correct_lpu: bool = False,
     shape_confidence: float = math.nan,
     equivalent_offsets: tuple[tuple[int, int], ...] = (),
+    lpu_start_rad: tuple[float, float, float] | None = None,
 ) -> Correspondence:
     """Triangulate the labelled dots and build the :class:`Correspondence`.
 
     Labels whose triangulation is invalid (behind the camera or LPU, or beyond the optional gap /
     reprojection limits) are removed: the filter is applied, not only computed. With ``correct_lpu`` a
     small LPU rotation is first fitted to the labels (:func:`fit_lpu_correction`) and the points are
-    triangulated with :func:`corrected_rig`.
+    triangulated with :func:`corrected_rig` (fitted on top of ``lpu_start_rad`` when given).
     """
-    correction = fit_lpu_correction(rig, uv_px, beam_index) if correct_lpu else (0.0, 0.0, 0.0)
+    correction = fit_lpu_correction(rig, uv_px, beam_index, start_rad=lpu_start_rad) if correct_lpu else (0.0, 0.0, 0.0)
     rig = corrected_rig(rig, correction)
     if any(correction) and max_residual_px is None:
         # a fitted correction explains the labels to a fraction of a pixel: one it leaves off is doubtful

@@ -61,6 +61,7 @@ def label_ours(
     min_confidence: float = 0.5,
     frame: np.ndarray | None = None,
     geometry: EpipolarGeometry | None = None,
+    fit_roll: bool = True,
 ) -> tuple[np.ndarray, int, OffsetChoice | None]:
     """Label the dots ``uv_px`` (M, 2) px with beams of ``rig``.
 
@@ -90,6 +91,10 @@ def label_ours(
     frame : (H, W) array, optional
         The frame the dots came from. With it the grid's own edges count: where the lattice ends inside
         lit tissue that would show a dot, an offset that puts beams beyond that edge is penalised.
+    fit_roll : bool
+        First turn the LPU about its own axis until the rig's predicted lattice has the orientation of the
+        image's lattice (:func:`lattice_roll_rad`), when they differ by more than ``ROLL_FIRST_DEG``: a rig
+        whose LPU rolled in its mount since calibration. The roll is part of the returned correction.
 
     Returns
     -------
@@ -134,6 +139,19 @@ def label_ours(
     # ---- 2. lattice growth
     patches = _image_lattice(uv_px, geometry, depth_ref, step_x, step_y, growth_gate)
     lattice, component, knn_steps = patches.coords, patches.patch, patches.steps
+    if fit_roll and patches.n_patches:
+        roll = lattice_roll_rad(geometry, depth_ref, uv_px[component == 0], patches.basis)
+        if roll is not None:
+            # the LPU rolled in its mount: label against the rolled rig, whose residual turn is small
+            logger.debug("lattice turned by %.2f° against the rig's: labelling with the LPU rolled by as much", math.degrees(np.linalg.norm(roll)))
+            rolled = corrected_rig(rig, tuple(roll))
+            labels, n_hypotheses, choice = label_ours(
+                uv_px, rolled, depth_range_mm=depth_range_mm, candidate_gate=candidate_gate, growth_gate=growth_gate,
+                along_gate=along_gate, window=window, max_iterations=max_iterations, top_offsets=top_offsets,
+                min_component=min_component, min_confidence=min_confidence, frame=frame, fit_roll=False)
+            if choice is not None:
+                choice = dataclasses.replace(choice, lpu_correction_rad=compose_rotations(choice.lpu_correction_rad, roll))
+            return labels, n_hypotheses, choice
 
     # ---- 3. a robust global offset per component, largest first; the largest sets the frame's confidence
     n_hypotheses = 0
@@ -194,6 +212,61 @@ def label_ours(
     labels = _reassign_rounds(geometry, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations)
     labels[~usable] = -1
     return labels, n_hypotheses, choice
+
+
+#: A lattice turned by more than this against the rig's predicted one is labelled against the rolled LPU.
+ROLL_FIRST_DEG = 1.5
+#: The largest LPU roll :func:`lattice_roll_rad` fits (what moves in practice: up to ±10°).
+MAX_ROLL_DEG = 12.0
+
+
+def compose_rotations(after: tuple[float, float, float] | np.ndarray, before: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
+    """The rotation vector of turning by ``before``, then by ``after`` (as :func:`corrected_rig` applies them:
+    ``corrected_rig(corrected_rig(rig, before), after) == corrected_rig(rig, compose_rotations(after, before))``)."""
+    from scipy.spatial.transform import Rotation
+
+    turn = Rotation.from_rotvec(np.asarray(after, float)) * Rotation.from_rotvec(np.asarray(before, float))
+    return tuple(float(v) for v in turn.as_rotvec())  # type: ignore[return-value]
+
+
+def _lattice_angle(geometry: EpipolarGeometry, depth_mm: float, centre_uv: np.ndarray, basis: np.ndarray) -> float:
+    """Signed image angle (rad) from the rig's predicted grid steps near ``centre_uv`` to the image lattice's."""
+    predicted, step_x, step_y = geometry.grid_steps_px(depth_mm)
+    finite = np.flatnonzero(np.all(np.isfinite(predicted), axis=1) & np.all(np.isfinite(step_x), axis=1) & np.all(np.isfinite(step_y), axis=1))
+    if not finite.size:
+        return math.nan
+    centre = finite[cKDTree(predicted[finite]).query(centre_uv)[1]]
+    angles = [math.atan2(a[0] * b[1] - a[1] * b[0], float(a @ b)) for a, b in ((step_x[centre], basis[0]), (step_y[centre], basis[1]))]
+    return float(np.mean(angles))
+
+
+def lattice_roll_rad(geometry: EpipolarGeometry, depth_mm: float, uv_px: np.ndarray, basis: np.ndarray) -> np.ndarray | None:
+    """The roll of the LPU about its own axis (rotation vector, rad, camera frame) that turns the rig's
+    predicted lattice onto the image lattice ``basis`` (the image steps of one grid index along x and y,
+    :class:`.lattice.LatticePatches`) at the dots ``uv_px``; None when they agree within ``ROLL_FIRST_DEG``
+    or the roll needed lies beyond ``MAX_ROLL_DEG``.
+
+    A single frame fixes the lattice's orientation whatever the depth and the grid index: the image angle
+    is measured, then the roll that gives it found from the image turn of a trial roll (the two differ by
+    the perspective of the LPU's axis against the camera's).
+    """
+    if len(uv_px) < 6 or not np.all(np.isfinite(basis)):
+        return None
+    centre = np.median(uv_px, axis=0)
+    measured = _lattice_angle(geometry, depth_mm, centre, basis)
+    if not math.isfinite(measured) or abs(measured) < math.radians(ROLL_FIRST_DEG):
+        return None
+    _, directions = geometry.rig.beams()
+    axis = np.nanmean(directions, axis=0)
+    axis /= np.linalg.norm(axis)
+    trial = EpipolarGeometry(corrected_rig(geometry.rig, tuple(measured * axis)))
+    gain = (measured - _lattice_angle(trial, depth_mm, centre, basis)) / measured
+    if not math.isfinite(gain) or not 0.3 < abs(gain) < 3.0:
+        return None
+    roll = measured / gain
+    if abs(roll) > math.radians(MAX_ROLL_DEG):
+        return None
+    return roll * axis
 
 
 def _extended(labels: np.ndarray, corrected: EpipolarGeometry | None, geometry: EpipolarGeometry, uv_px: np.ndarray, rays: np.ndarray,
