@@ -47,8 +47,6 @@ _LAZY: dict[str, tuple[str, str]] = {
     # labelling
     "detect_dots": ("vocalgrid.toolkit.detection", "detect_dots"),
     "segment_glottis": ("vocalgrid.toolkit.segmentation", "segment_glottis"),
-    "label_frame": ("vocalgrid.toolkit.labelling", "label_frame"),
-    "label_video": ("vocalgrid.toolkit.tracking", "label_video"),
     "LabelledVideo": ("vocalgrid.toolkit.tracking", "LabelledVideo"),
     # reconstruction
     "FitOptions": ("vocalgrid.toolkit.reconstruction", "FitOptions"),
@@ -70,7 +68,7 @@ _LAZY: dict[str, tuple[str, str]] = {
 }
 
 __all__ = sorted(
-    [*_LAZY, "__version__", "load_rig", "simulate", "simulate_calibration", "calibrate_camera", "calibrate_lpu", "reconstruct", "measure"]
+    [*_LAZY, "__version__", "load_rig", "label_frame", "label_video", "simulate", "simulate_calibration", "calibrate_camera", "calibrate_lpu", "reconstruct", "measure"]
 )
 
 if TYPE_CHECKING:  # pragma: no cover - for editors and type checkers only
@@ -108,6 +106,36 @@ def load_rig(
     from vocalgrid.datasets.rig_files import load_rig as _load_rig
 
     return _load_rig(rig, camera=camera, laser=laser, image_size_px=image_size_px)
+
+
+def _as_rig(rig: Rig | str | Any | None) -> Rig | None:
+    """``rig`` as a :class:`Rig`: a preset name (``"hle"``) or a rig file path is loaded as :func:`load_rig`
+    (and the commands' ``--rig``) loads it; anything else than a Rig, a str, a path or None is a TypeError."""
+    from vocalgrid.workflows.label import as_rig
+
+    return as_rig(rig)
+
+
+def label_frame(uv_px: Any, rig: Rig | str | Any, **options: Any) -> Any:
+    """The beam of each laser dot of one frame: :func:`vocalgrid.toolkit.labelling.label_frame` (its options).
+
+    ``rig`` is a :class:`Rig`, a preset name (``"hle"``) or a rig file path (loaded as :func:`load_rig` loads it).
+    """
+    from vocalgrid.toolkit.labelling import label_frame as _label_frame
+
+    return _label_frame(uv_px, _as_rig(rig), **options)
+
+
+def label_video(frames: Any, rig: Rig | str | Any, **options: Any) -> LabelledVideo:
+    """Every laser dot of a video labelled with its beam, tracked and triangulated:
+    :func:`vocalgrid.toolkit.tracking.label_video` (its options and errors).
+
+    ``frames`` is an (F, H, W) uint8 video; ``rig`` a :class:`Rig`, a preset name (``"hle"``) or a rig file
+    path (loaded as :func:`load_rig` loads it).
+    """
+    from vocalgrid.toolkit.tracking import label_video as _label_video
+
+    return _label_video(frames, _as_rig(rig), **options)
 
 
 def simulate(
@@ -183,20 +211,55 @@ def calibrate_lpu(views: Any, camera: Camera, board: BoardSpec, grid: tuple[int,
     return _calibrate_lpu(list(views), camera, board, tuple(grid), **options)
 
 
-def reconstruct(labels: LabelledVideo | Any, rig: Rig, *, fps: float, options: FitOptions | None = None) -> Reconstruction:
+def reconstruct(labels: LabelledVideo | Any, rig: Rig | None = None, *, fps: float, options: FitOptions | None = None,
+                rig_as_given: bool = False) -> Reconstruction:
     """BM5 surfaces of both folds in every frame, and their measurements, from labelled dots.
 
-    ``labels`` is what :func:`label_video` returned (its glottis segmentation guides the fit) or an
-    (F, X, Y, 2) array of each beam's dot per frame (NaN = none). ``fps`` is the frame rate (Hz).
+    ``labels`` is what :func:`label_video` returned (its glottis segmentation guides the fit), labels read
+    from a file (:func:`read_labels`) or an (F, X, Y, 2) array of each beam's dot per frame (NaN = none).
+    ``fps`` is the frame rate (Hz).
+
+    The dots are triangulated with the rig the labels were made with: ``rig`` turned by the LPU correction
+    the labeller fitted (``labels.lpu_correction_rad``) for :func:`label_video`'s result, the file's own rig
+    (the correction included; ``rig`` may be left out, and a warning is issued where it is not ``rig``) for
+    :func:`read_labels`'s. ``rig_as_given=True`` triangulates with ``rig`` as it is (for a file's labels
+    without ``rig``: the file's rig with the correction undone).
     """
     from vocalgrid.toolkit.reconstruction import reconstruct_labels
 
+    rig = _as_rig(rig)
     tracks = getattr(labels, "tracks", None)
     if tracks is None:
+        if rig is None:
+            raise ValueError("labels given as an array of dots need the rig they were made with")
         return reconstruct_labels(labels, rig, fps=fps, options=options)
+    rig = _labels_rig(labels, rig, rig_as_given)
     segmentation = labels.segmentation
     return reconstruct_labels(tracks.uv_px, rig, fps=fps, midline_uv_px=segmentation.midline_px,
                               glottis_mask=segmentation.masks, options=options)
+
+
+def _labels_rig(labels: Any, rig: Rig | None, rig_as_given: bool) -> Rig:
+    """The rig to triangulate ``labels`` with (see :func:`reconstruct`)."""
+    import warnings
+
+    from vocalgrid.toolkit.labelling import corrected_rig
+
+    correction = tuple(float(v) for v in getattr(labels, "lpu_correction_rad", (0.0, 0.0, 0.0)))
+    own = getattr(labels, "rig", None)  # a labels file's: the rig the points were triangulated with
+    if own is None and rig is None:
+        raise ValueError("labels without a rig of their own (label_video's result) need the rig they were made with")
+    if rig_as_given:
+        return rig if rig is not None else corrected_rig(own, tuple(-v for v in correction))
+    if own is None:
+        return corrected_rig(rig, correction)
+    if rig is not None:
+        from vocalgrid.workflows.reconstruct import same_rig
+
+        if not same_rig(rig, corrected_rig(own, tuple(-v for v in correction))):
+            warnings.warn("the labels were made with another rig than the one given: reconstructing with the labels' rig "
+                          "(rig_as_given=True: with the given one)", UserWarning, stacklevel=3)
+    return own
 
 
 def measure(surfaces: Reconstruction | SurfaceReconstruction, *, fps: float) -> Measurements:

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from vocalgrid.datasets import load_rig
 from vocalgrid.datasets._files import dumps_json, jsonable  # noqa: F401  (jsonable: for the subcommands)
-from vocalgrid.datasets.rig_files import describe_rig_argument
+from vocalgrid.datasets.rig_files import describe_rig_argument, resolve_rig_argument
 from vocalgrid.toolkit.geometry import IMAGE_SIDE_RANGE_PX, RIG_PRESETS, Rig
 
 
@@ -48,6 +49,26 @@ def rig_from_args(args: argparse.Namespace) -> tuple[Rig, str]:
     return load_rig(camera=args.camera, laser=args.laser, image_size_px=args.image_size), f"{args.camera} + {args.laser}"
 
 
+def rig_input_files(args: argparse.Namespace, options: tuple[str, ...] = ("rig", "camera", "laser")) -> list[tuple[str, Path]]:
+    """The files that rig options name (``--rig`` when it is not a preset, ``--camera``, ``--laser``), as
+    ``(what, path)`` inputs for :func:`vocalgrid.datasets._files.refuse_input_as_output`."""
+    found: list[tuple[str, Path]] = []
+    for option in options:
+        value = getattr(args, option, None)
+        if value is None:
+            continue
+        if option in ("rig", "nominal"):
+            try:
+                kind, what = resolve_rig_argument(value)
+            except ValueError:  # neither a file nor a preset: loading the rig says so
+                continue
+            if kind == "preset":
+                continue
+            value = what
+        found.append((f"the --{option} file", Path(value)))
+    return found
+
+
 def parse_size(text: str) -> tuple[int, int]:
     """Parse ``WxH`` (e.g. ``256x512``)."""
     try:
@@ -65,3 +86,23 @@ def parse_size(text: str) -> tuple[int, int]:
 def print_json(value: Any) -> None:
     """Print ``value`` as strict JSON (the datasets' one NaN rule: NaN → null)."""
     sys.stdout.write(dumps_json(value) + "\n")
+
+
+def add_fps_option(parser: argparse.ArgumentParser, what: str = "the results") -> None:
+    """``--fps HZ``: the recording's frame rate, for inputs that do not state it (or to override what they state)."""
+    from vocalgrid.datasets.frame_rate import DEFAULT_FPS
+
+    parser.add_argument("--fps", type=_fps, default=None, metavar="HZ",
+                        help=f"the recording's frame rate in Hz, which {what} depend on (velocities, frequencies, times). "
+                             "Default: the rate the input states (a sequence's, the RecordedFrameRateHz of an HLE labels "
+                             "JSON, a video container's above 120 fps); where none does, "
+                             f"{DEFAULT_FPS:g} is assumed and said. Given, it wins over the input's (with a note)")
+
+
+def _fps(text: str) -> float:
+    from vocalgrid.datasets.frame_rate import check_fps
+
+    try:
+        return check_fps(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive frame rate in Hz, e.g. 4000, got {text!r}") from None

@@ -10,14 +10,20 @@ from pathlib import Path
 
 import numpy as np
 from vocalgrid.datasets import load_rig, read_camera
+from vocalgrid.datasets._files import refuse_input_as_output
 from vocalgrid.toolkit.calibration import AXES, BOARD_KINDS, BoardSpec, IndexHint
 from vocalgrid.workflows.calibrate import (
+    IMAGE_SUFFIXES,
     calibrate_camera_files,
     calibrate_laser_files,
+    default_report_dir,
     simulate_calibration_files,
 )
 
-from ._common import print_json
+from ._common import print_json, rig_input_files
+
+#: What the report folder of ``calibrate camera`` / ``calibrate laser`` holds.
+_REPORT_FILES = {"camera": ("report.md", "camera.png", "summary.json"), "laser": ("report.md", "laser.png", "summary.json")}
 
 
 def _squares(text: str) -> tuple[int, int]:
@@ -116,10 +122,34 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     simulate.set_defaults(run=run_simulate)
 
 
+def _images_in(paths: list[Path], what: str) -> list[tuple[str, Path]]:
+    """``paths`` (image files and folders) and the images in those folders, as inputs for refuse_input_as_output."""
+    found = []
+    for path in paths:
+        if path.is_dir():
+            found.append((f"the folder of {what}s", path))
+            found += [(f"an {what}", p) for p in sorted(path.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES]
+        else:
+            found.append((f"an {what}", path))
+    return found
+
+
+def _refuse_inputs_as_outputs(args: argparse.Namespace, inputs: list[tuple[str, Path]], kind: str) -> None:
+    """Every output of ``calibrate camera`` / ``laser`` (--out, the beam-lines file, --hle, --report) against ``inputs``."""
+    refuse_input_as_output(args.out, inputs)
+    if kind == "laser":
+        refuse_input_as_output(args.out.with_name(args.out.stem + "-beam-lines.json"), inputs)
+        if args.hle is not None:
+            refuse_input_as_output(args.hle, inputs, option="--hle", writes=("camera_calibration.json", "laser_calibration.json"))
+    report = args.report if args.report is not None else default_report_dir(args.out)
+    refuse_input_as_output(report, inputs, option="--report" if args.report is not None else "--out", writes=_REPORT_FILES[kind])
+
+
 # ------------------------------------------------------------------------------------------------ camera
 
 
 def run_camera(args: argparse.Namespace) -> int:
+    _refuse_inputs_as_outputs(args, _images_in(args.images, "input image"), "camera")
     board = board_from_args(args)
     print(f"calibrate camera: {len(args.images)} images, {board.kind} {board.squares[0]}x{board.squares[1]} squares of {board.square_mm:g} mm", file=sys.stderr)
     run = calibrate_camera_files(args.images, board, out=args.out, report=args.report, fix_k3=args.fix_k3, complete_corners=not args.plain_corners)
@@ -146,6 +176,9 @@ def run_camera(args: argparse.Namespace) -> int:
 
 
 def run_laser(args: argparse.Namespace) -> int:
+    inputs = [*_images_in([args.views], "input laser view"), *_images_in(list(args.camera_views or ()), "input intrinsics view"),
+              *rig_input_files(args, ("camera", "rig", "nominal"))]
+    _refuse_inputs_as_outputs(args, inputs, "laser")
     board = board_from_args(args)
     camera = read_camera(args.camera) if args.camera is not None else load_rig(args.rig).camera
     print(f"calibrate laser: views in {args.views}, grid {args.grid[0]}x{args.grid[1]}, {board.kind} board", file=sys.stderr)

@@ -64,21 +64,28 @@ def run_validate(args: argparse.Namespace) -> int:
 
 
 def run_preview(args: argparse.Namespace) -> int:
+    from vocalgrid.datasets._files import refuse_input_as_output
     from vocalgrid.workflows.dataset import preview_sequence
 
+    refuse_input_as_output(args.out, [("the input sequence", args.sequence)])
     print(f"wrote {preview_sequence(args.sequence, args.frames, args.out, scale=args.scale)}")
     return 0
 
 
 def run_convert_hle(args: argparse.Namespace) -> int:
     from vocalgrid.datasets import validate_sequence
-    from vocalgrid.datasets._files import check_output_folder
+    import glob
+
+    from vocalgrid.datasets._files import check_output_folder, refuse_input_as_output
     from vocalgrid.datasets.hle_dataset import convert_hle, open_hle_dataset
 
     if not (np.isfinite(args.fps) and args.fps > 0):
         raise ValueError(f"--fps must be a positive frame rate, got {args.fps}")
     dataset = open_hle_dataset(args.hle_dir, camera=args.camera, laser=args.laser)
     chosen = [s.name for s in dataset.select(args.subjects)]
+    inputs = [("the HLE dataset folder", dataset.root), ("the camera calibration", dataset.camera_path), ("the laser calibration", dataset.laser_path),
+              *((f"an input of subject {s.name}", path) for s in dataset.select(chosen) for path in (s.video_path, s.labels_path))]
+    refuse_input_as_output(args.out, inputs, writes=[glob.escape(f"{name}.h5") for name in chosen])
     check_output_folder(args.out)  # before any video is read
     print(f"convert-hle {dataset.root}: subjects {' '.join(chosen)}; calibration {dataset.camera_path} + {dataset.laser_path.name}")
 

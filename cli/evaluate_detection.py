@@ -1,10 +1,14 @@
 """``vocalgrid evaluate detection``: glottis segmentation (IoU, Dice) and dot detection (P / R / F1 at 1 and
-2 px, localisation error) on simulated sequences, run as ``vocalgrid label`` runs them."""
+2 px, localisation error) on simulated sequences, run as ``vocalgrid label`` runs them.
+
+A sequence whose ground truth has no visible dot (``gt/beam_uv_px`` all NaN in the frames scored) has no
+detection score: its P, R and F1 are n/a (null in --json, with a note), and it is left out of their means."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -39,14 +43,29 @@ def run(args: argparse.Namespace) -> int:
         }
         for r in runs
     ]
-    mean = {key: float(np.nanmean([row[key] for row in rows])) for key in rows[0] if key not in ("sequence", "frames")}
+    detection_keys = [key for key in rows[0] if key.startswith(("precision_", "recall_", "f1_")) or key == "error_px"]
+    for r, row in zip(runs, rows):
+        if r.detection[2.0].n_true == 0:  # nothing to match: no score, not "P 0, R nan"
+            row.update({key: float("nan") for key in detection_keys})
+            row["note"] = (f"no true dots: gt/beam_uv_px shows no dot in the {r.n_frames} frame(s) scored, so P, R and F1 are "
+                           f"undefined ({r.detection[2.0].n_detected} detections, nothing to match them with); left out of the means")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a mean over no scored sequence is NaN (printed n/a)
+        mean = {key: float(np.nanmean([row[key] for row in rows])) for key in rows[0] if key not in ("sequence", "frames", "note")}
     if args.json:
         print_json({"sequences": rows, "mean": mean})
         return 0
     header = f"{'sequence':<48} {'P@1':>5} {'R@1':>5} {'F1@1':>5} {'P@2':>5} {'R@2':>5} {'F1@2':>5} {'err px':>6} {'IoU':>5} {'Dice':>5}"
     print(header)
     for row in [*rows, {"sequence": "mean", **mean}]:
-        print(f"{row['sequence'][:48]:<48} {row['precision_1px']:>5.3f} {row['recall_1px']:>5.3f} {row['f1_1px']:>5.3f} "
-              f"{row['precision_2px']:>5.3f} {row['recall_2px']:>5.3f} {row['f1_2px']:>5.3f} {row['error_px']:>6.2f} "
-              f"{row['iou']:>5.3f} {row['dice']:>5.3f}")
+        print(f"{row['sequence'][:48]:<48} {_cell(row['precision_1px'])} {_cell(row['recall_1px'])} {_cell(row['f1_1px'])} "
+              f"{_cell(row['precision_2px'])} {_cell(row['recall_2px'])} {_cell(row['f1_2px'])} {_cell(row['error_px'], 6, '.2f')} "
+              f"{_cell(row['iou'])} {_cell(row['dice'])}")
+    for row in rows:
+        if "note" in row:
+            print(f"{row['sequence']}: {row['note']}")
     return 0
+
+
+def _cell(value: float, width: int = 5, spec: str = ".3f") -> str:
+    return f"{value:>{width}{spec}}" if np.isfinite(value) else f"{'n/a':>{width}}"

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from vocalgrid.datasets import provenance
+from vocalgrid.datasets._files import refuse_input_as_output
 from vocalgrid.toolkit.labelling import METHODS
 from vocalgrid.workflows.evaluate_labelling import (
     HLE_LABELLING_INPUTS,
@@ -60,6 +61,10 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run_labelling)
 
 
+#: What --out receives (write_labelling_results).
+_WRITES = ("labelling-*.md", "labelling-*.csv", "labelling-*.png", "labelling-runs.json")
+
+
 def _check_options(args: argparse.Namespace) -> None:
     if args.hle is None:
         stray = [flag for flag, value in (("--subjects", args.subjects), ("--camera", args.camera), ("--laser", args.laser)) if value]
@@ -85,6 +90,8 @@ def run_labelling(args: argparse.Namespace) -> int:
     if args.hle is not None:
         data = args.hle
         out = args.out or Path("results") / "labelling" / f"hle-{args.hle.resolve().name}"
+        refuse_input_as_output(out, [("the HLE dataset folder", data), ("the --camera file", args.camera), ("the --laser file", args.laser)],
+                               writes=_WRITES)
         inputs = args.inputs or ["manual"]
         print(f"evaluate labelling: HLE dataset {data}, subjects {' '.join(args.subjects) if args.subjects else 'all'}, "
               f"methods {' '.join(args.methods)}, inputs {' '.join(inputs)}", file=sys.stderr)
@@ -97,6 +104,7 @@ def run_labelling(args: argparse.Namespace) -> int:
         out = args.out or Path("results") / "labelling" / args.benchmark
         inputs = args.inputs or (list(LABELLING_INPUTS) if detection_available() else ["gt-noisy"])
         files = benchmark_files(data, args.benchmark)
+        refuse_input_as_output(out, [("the --data folder", data), *(("an input sequence", path) for path in files)], writes=_WRITES)
         print(f"evaluate labelling: {len(files)} sequences from {data}, methods {' '.join(args.methods)}, inputs {' '.join(inputs)}", file=sys.stderr)
         evaluation = evaluate_labelling(
             files, benchmark=args.benchmark, methods=args.methods, inputs=inputs, seed=args.seed, noise_px=args.noise_px,

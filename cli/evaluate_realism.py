@@ -29,9 +29,16 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import cv2
-
+    from vocalgrid.datasets._files import atomic_path, check_output_file, refuse_input_as_output
+    from vocalgrid.datasets.images import write_image_file
     from vocalgrid.workflows.realism import evaluate_realism, realism_markdown, realism_picture
+
+    if args.picture is not None:
+        inputs = [("a real frame", path) for path in args.real] + [("a simulated sequence", path) for path in args.sim]
+        for folder in (path for path in [*args.real, *args.sim] if path.is_dir()):
+            inputs += [("an input file", path) for path in sorted(folder.iterdir()) if path.is_file()]
+        refuse_input_as_output(args.picture, inputs, option="--picture")
+        check_output_file(args.picture)
 
     with tqdm(unit="item", file=sys.stderr, desc="measuring", disable=args.json) as bar:
         def progress(done: int, total: int) -> None:
@@ -40,9 +47,13 @@ def run(args: argparse.Namespace) -> int:
 
         report = evaluate_realism(args.real, args.sim, frames_per_sequence=args.frames_per_sequence, progress=progress)
     if args.picture is not None:
-        args.picture.parent.mkdir(parents=True, exist_ok=True)
-        if not cv2.imwrite(str(args.picture), realism_picture(report)):
-            raise ValueError(f"could not write {args.picture}")
+        picture = realism_picture(report)
+
+        def write(tmp: Path) -> None:
+            if not write_image_file(tmp, picture):
+                raise ValueError(f"could not write {args.picture}")
+
+        atomic_path(args.picture, write)  # a link there is replaced, never written through
     if args.json:
         print_json(report.as_dict())
         return 0

@@ -6,11 +6,16 @@ triangulation error by depth, and the error of each measurement. The compared re
 true surface the camera sees and the laser grid samples (see ``vocalgrid.workflows.evaluate_reconstruction``).
 Beside it, the visible-surface error: every fold pixel the camera sees, its true depth back-projected, its
 distance to the fitted fold, with the medial-edge band next to the glottis reported separately.
+
+A reconstruction of another video than SEQUENCE.h5 is refused (by the fingerprint of its video's frames that
+``vocalgrid reconstruct`` keeps in the provenance of ``surfaces.h5``; an older file without one is scored
+with a warning).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ._common import print_json
 
@@ -30,6 +35,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from vocalgrid.workflows.evaluate_reconstruction import evaluate_reconstruction
 
     report = evaluate_reconstruction(args.pred, args.gt, frame_step=args.frame_step, support_factor=args.support_factor, band_px=args.band_px)
+    for warning in report["warnings"]:
+        print(f"warning: {warning}", file=sys.stderr)
     if args.json:
         print_json(report)
         return 0
@@ -38,6 +45,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     print(f"  {report['region']}")
     for fold in ("left", "right", "both"):
         s = report["surface"][fold]
+        if "note" in s:
+            print(f"  {fold:5s} {s['note']}")
+            continue
         print(
             f"  {fold:5s} mean {s['mean_mm']:.4f}  median {s['median_mm']:.4f}  P95 {s['p95_mm']:.4f}  Hausdorff {s['hausdorff_mm']:.3f}  "
             f"Chamfer {s['chamfer_mm']:.4f} (pred->gt {s['pred_to_gt_mean_mm']:.4f} + gt->pred {s['gt_to_pred_mean_mm']:.4f}) mm"
@@ -46,6 +56,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     seen = report["visible_surface"]
     for fold in ("left", "right", "both"):
         s = seen[fold]
+        if "note" in s:
+            print(f"  visible {fold:5s} {s['note']}")
+            continue
         band, far = s["medial_band"], s["far_from_dots"]
         print(
             f"  visible {fold:5s} mean {s['mean_mm']:.4f}  median {s['median_mm']:.4f}  P95 {s['p95_mm']:.4f}  max {s['max_mm']:.3f} mm"
@@ -63,4 +76,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     for key in ("left_minus_right_lateral_phase_rad", "f0_hz"):
         if key in errors:
             print(f"  {key} error {errors[key]:.4f}")
+    rate = report["frame_rate"]
+    print(f"  velocities and F0 at {rate['pred_fps']:g} fps (the reconstruction's), the truth's at {rate['gt_fps']:g} fps (the sequence's)")
+    if "note" in rate:
+        print(f"warning: {rate['note']}", file=sys.stderr)
     return 0

@@ -32,11 +32,21 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     bagls.set_defaults(run=run_export_bagls)
 
 
+def _sequences(args: argparse.Namespace) -> list[tuple[str, Path]]:
+    return [("an input sequence", path) for path in args.sequences]
+
+
 def run_export_hle(args: argparse.Namespace) -> int:
-    from vocalgrid.datasets._files import check_output_folder
+    import glob
+
+    from vocalgrid.datasets._files import check_output_folder, refuse_input_as_output, refuse_links_out_of
     from vocalgrid.datasets.hle_export import export_hle
 
+    stems = [glob.escape(path.stem) for path in args.sequences]
+    refuse_input_as_output(args.out, _sequences(args), writes=[f"{stem}{end}" for stem in stems for end in (".json", ".avi", "/[0-9]*.png")])
     check_output_folder(args.out)  # before the first sequence is read
+    if args.video == "png":
+        refuse_links_out_of(args.out, [path.stem for path in args.sequences])  # each sequence's frames folder
     for sequence in args.sequences:
         for path in export_hle(sequence, args.out, video=args.video):
             print(f"wrote {path}")
@@ -44,13 +54,14 @@ def run_export_hle(args: argparse.Namespace) -> int:
 
 
 def run_export_bagls(args: argparse.Namespace) -> int:
-    from vocalgrid.datasets._files import check_output_folder
+    from vocalgrid.datasets._files import check_output_folder, refuse_input_as_output
     from vocalgrid.datasets.bagls import export_bagls
 
     if args.every < 1:
         raise ValueError(f"--every must be at least 1, got {args.every}")
     if args.start < 0:
         raise ValueError(f"--start must be 0 or more, got {args.start}")
+    refuse_input_as_output(args.out, _sequences(args), writes=("*.png", "*.meta"))
     check_output_folder(args.out)
 
     count = export_bagls(args.sequences, args.out, every=args.every, start_index=args.start)

@@ -12,6 +12,12 @@ One frame is labelled, the most-closed (the folds hide the fewest dots), and its
 the video. Where its grid offset is unsure, its dots are detected again at slightly other scales and
 labelled as second opinions; where it stays ambiguous, other frames of the video are tried. A frame is
 refused with a message, not labelled by a guess, when nothing decides the offset or the rig does not fit.
+
+The recording's frame rate is stored with the labels (``vocalgrid reconstruct`` measures velocities and
+frequencies with it) and printed: the one the input states (a sequence's; the RecordedFrameRateHz of the HLE
+labels JSON beside a video or frame folder; a video container's rate above 120 fps, lower ones being
+playback rates), or --fps. Where nothing states it and --fps is not given, 4000 fps is assumed, said, and
+not stored.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ._common import add_rig_options, print_json, rig_from_args
+from ._common import add_fps_option, add_rig_options, print_json, rig_from_args, rig_input_files
 
 _METHODS = ("ours", "rhc", "ga", "ms")
 
@@ -48,8 +54,22 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("--workers", type=_positive_int, default=None, metavar="N",
                         help="worker processes for the frames (default: one per usable core; 1 = all in this process); "
                              "the labels do not depend on it")
+    add_fps_option(parser, "the labels' later measurements")
+    parser.add_argument("--anchor", type=_anchor, default=None, metavar="[FRAME:]U,V:X,Y",
+                        help="fix the grid index when you know it: the dot nearest pixel (U, V) is beam (X, Y) (as calibrate laser's "
+                             "--hint); with FRAME, in that frame, which is then the one labelled (default: the frame the labeller "
+                             "picks; the dots move by a few pixels at most). The LPU turn is fitted to it; --method ours only")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_label)
+
+
+def _anchor(text: str):  # -> Anchor (imported when needed: the command's start stays light)
+    from vocalgrid.toolkit.tracking import Anchor
+
+    try:
+        return Anchor.parse(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _positive_int(text: str) -> int:
@@ -83,10 +103,14 @@ def _depth_range(text: str) -> tuple[float, float]:
 
 
 def run_label(args: argparse.Namespace) -> int:
-    from vocalgrid.workflows.label import OUTPUT_SUFFIXES, label_file
+    from vocalgrid.datasets._files import refuse_input_as_output
+    from vocalgrid.workflows.label import OUTPUT_SUFFIXES, input_kind, label_file
 
+    refuse_input_as_output(args.out, [(input_kind(args.video), args.video), *rig_input_files(args)])
     if args.out.suffix.lower() not in OUTPUT_SUFFIXES:
         raise ValueError(f"--out must end in .json (HLE layout) or .h5 (our layout), got {args.out}")
+    if args.anchor is not None and args.method != "ours":
+        raise ValueError(f"--anchor works with --method ours (the baselines choose no grid offset to fix), not --method {args.method}")
     given = args.rig is not None or args.camera is not None or args.laser is not None
     rig, rig_source = rig_from_args(args) if given else (None, None)
     if not args.json:
@@ -103,7 +127,7 @@ def run_label(args: argparse.Namespace) -> int:
     try:
         summary = label_file(args.video, args.out, rig=rig, rig_source=rig_source, method=args.method, seed=args.seed, progress=progress,
                              depth_range_mm=args.depth_range, min_confidence=args.min_confidence,
-                             keyframe_every=args.keyframe_every, workers=args.workers)
+                             keyframe_every=args.keyframe_every, workers=args.workers, fps=args.fps, anchor=args.anchor)
     except ValueError as error:
         if str(error).startswith("ambiguous grid offset"):
             raise ValueError(f"{error} (--min-confidence 0 labels it with the best offset anyway and records its confidence)") from None
@@ -121,6 +145,8 @@ def run_label(args: argparse.Namespace) -> int:
         print(f"warning: the global grid offset is ambiguous (confidence {summary.offset_confidence:.2f}): the labels are "
               "consistent among themselves, but their absolute grid index (and so depth) may be off by a beam or more",
               file=sys.stderr)
+    if summary.fps_overridden:
+        print(summary.fps_overridden, file=sys.stderr)
     if args.json:
         print_json(summary.as_dict())
         return 0
@@ -128,13 +154,21 @@ def run_label(args: argparse.Namespace) -> int:
     print(f"labelled frame {summary.labelled_frame} ({summary.method}); dots labelled per frame: mean {summary.dots_labelled_per_frame_mean:.1f}, "
           f"min {summary.dots_labelled_per_frame_min}, max {summary.dots_labelled_per_frame_max} "
           f"(of {summary.dots_detected_per_frame_mean:.1f} detected)")
-    print(f"global grid offset confidence {summary.offset_confidence:.2f} (margin {summary.offset_margin:.1f} dots); "
-          f"median depth {summary.median_depth_mm:.1f} mm")
+    if summary.anchor:
+        print(f"grid index fixed by --anchor ({summary.anchor}); median depth {summary.median_depth_mm:.1f} mm")
+    else:
+        print(f"global grid offset confidence {summary.offset_confidence:.2f} (margin {summary.offset_margin:.1f} dots); "
+              f"median depth {summary.median_depth_mm:.1f} mm")
     if summary.lpu_correction_deg > 0:
         print(f"the dots miss the rig's epipolar lines: triangulated with the LPU turned by {summary.lpu_correction_deg:.2f}° "
-              "(fitted to the labels; the corrected rig is stored with them)")
+              f"(roll {summary.lpu_roll_deg:+.2f}°, tilt {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift, as a "
+              f"crop offset; median epipolar residual {summary.residual_before_px:.2f} px as given, {summary.residual_after_px:.2f} px "
+              "corrected; fitted to the labels, the corrected rig is stored with them: vocalgrid rig fit writes it for reuse)")
     rate = f", {summary.frames_per_s:.0f} frames/s" if summary.frames > 1 else ""
     print(f"mean reprojection error {summary.mean_reprojection_error_px:.3f} px; {summary.frames} "
           f"frame{'s' if summary.frames != 1 else ''} in {summary.seconds['total']:.1f} s{rate}")
+    recorded = summary.frames / summary.fps
+    print(f"frame rate {summary.fps:g} fps {'assumed ' if summary.fps_source == 'default' else ''}({summary.fps_note}): "
+          f"the recording lasts {recorded:.4g} s" + ("; the rate is not stored with the labels" if summary.fps_source == "default" else ""))
     print(f"wrote {args.out}")
     return 0

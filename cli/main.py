@@ -67,8 +67,21 @@ def _split_debug(argv: Sequence[str]) -> tuple[list[str], bool]:
     return argv, debug
 
 
+def _print_any_file_name() -> None:
+    """Let stdout print file names that are not text in its encoding (a folder made from other bytes, which
+    Python holds with surrogate escapes): as the bytes of the name (``surrogateescape``), instead of failing
+    with ``UnicodeEncodeError`` after the work is done. (stderr already escapes them: ``backslashreplace``.)"""
+    stream = sys.stdout
+    if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
+        try:
+            stream.reconfigure(errors="surrogateescape")
+        except (ValueError, OSError):  # pragma: no cover - a stream that cannot change
+            pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
+    _print_any_file_name()
     argv, debug = _split_debug(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)

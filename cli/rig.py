@@ -7,12 +7,12 @@ import math
 from pathlib import Path
 
 from vocalgrid.datasets import provenance, read_json_object, write_hle_pair, write_rig_json
-from vocalgrid.datasets._files import check_output_file, check_output_folder
+from vocalgrid.datasets._files import check_output_file, check_output_folder, refuse_input_as_output
 from vocalgrid.toolkit.geometry import ParametricLaserProjector, Plane, Rig
 from vocalgrid.toolkit.visualization import draw_grid_overlay
 from vocalgrid.workflows.pictures import check_picture_path, write_png
 
-from ._common import add_rig_options, print_json, rig_from_args
+from ._common import add_rig_options, print_json, rig_from_args, rig_input_files
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -52,6 +52,38 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     convert.add_argument("--out", type=Path, required=True, help="output file (rig) or folder (hle)")
     convert.set_defaults(run=run_convert)
 
+    fit = sub.add_parser(
+        "fit",
+        help="fit the rig to a recording whose rig moved since calibration (LPU roll, tilt, crop offset)",
+        description="Fit the rig to a recording: label it (as vocalgrid label does) and take the turn of the LPU its "
+        "dots need, then write the fitted rig as our rig JSON. Real rigs move between calibration and recording: "
+        "the LPU rolls and tilts in its mount, the sensor is read out with another crop; the lattice's orientation "
+        "in one frame gives the roll, the dots' epipolar residuals the rest. Prints the roll, the tilt (and the "
+        "image shift it amounts to, which a crop offset looks like) and the dots' median epipolar residual before "
+        "and after. Refused, saying the range searched, when no rig within it fits.",
+    )
+    fit.add_argument("recording", type=Path, metavar="RECORDING", help="sequence .h5, .avi/.mp4, a folder of .png frames, or one image")
+    add_rig_options(fit)
+    fit.add_argument("--out", type=Path, required=True, metavar="RIG.json", help="where to write the fitted rig (our rig JSON)")
+    fit.add_argument("--anchor", type=_anchor, default=None, metavar="[FRAME:]U,V:X,Y",
+                     help="the dot nearest pixel (U, V) is beam (X, Y), when the grid index is known (as vocalgrid label --anchor)")
+    fit.add_argument("--depth-range", type=_depth_range, default=None, metavar="NEAR,FAR", help="camera depths (mm) of the tissue, if known")
+    fit.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (default: the usable cores)")
+    fit.add_argument("--json", action="store_true", help="print the fit as JSON")
+    fit.set_defaults(run=run_fit)
+
+
+def _anchor(text: str):  # -> Anchor
+    from .label import _anchor as parse
+
+    return parse(text)
+
+
+def _depth_range(text: str) -> tuple[float, float]:
+    from .label import _depth_range as parse
+
+    return parse(text)
+
 
 def beam_records(rig: Rig) -> list[dict[str, object]]:
     origins, directions = rig.beams()
@@ -77,6 +109,7 @@ def run_show(args: argparse.Namespace) -> int:
     rig, source = rig_from_args(args)
     uncertainty = _uncertainty(args)
     if args.plot:
+        refuse_input_as_output(args.plot, rig_input_files(args), option="--plot")
         check_picture_path(args.plot)
     if not all(math.isfinite(depth) and depth > 0 for depth in args.depth_mm):
         raise ValueError(f"--depth-mm must be positive depths, got {' '.join(f'{d:g}' for d in args.depth_mm)}")
@@ -164,6 +197,7 @@ def run_project(args: argparse.Namespace) -> int:
 
 
 def run_convert(args: argparse.Namespace) -> int:
+    refuse_input_as_output(args.out, rig_input_files(args), writes=("camera_calibration.json", "laser_calibration.json") if args.to == "hle" else ())
     rig, source = rig_from_args(args)
     record = provenance(extra={"converted_from": source})
     if args.to == "rig":
@@ -178,3 +212,25 @@ def run_convert(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_fit(args: argparse.Namespace) -> int:
+    from vocalgrid.workflows.label import input_kind
+    from vocalgrid.workflows.rig_fit import fit_rig_file
+
+    if args.out.suffix.lower() != ".json":
+        raise ValueError(f"--out must be our rig JSON (a .json file), got {args.out}")
+    refuse_input_as_output(args.out, [(input_kind(args.recording), args.recording), *rig_input_files(args)])
+    check_output_file(args.out)
+    given = args.rig is not None or args.camera is not None or args.laser is not None
+    rig, source = rig_from_args(args) if given else (None, None)
+    fit, source = fit_rig_file(args.recording, rig, source, anchor=args.anchor, depth_range_mm=args.depth_range, workers=args.workers)
+    record = provenance(extra={"fitted_to": str(args.recording), "published_rig": source, "fit": fit.as_dict()})
+    write_rig_json(fit.rig, args.out, provenance_record=record)
+    if args.json:
+        print_json({"recording": str(args.recording), "published_rig": source, "out": str(args.out), **fit.as_dict()})
+        return 0
+    print(f"published rig: {source}")
+    print(f"fitted on frame {fit.frame}: {fit.dots} labelled dots (grid index confidence {fit.offset_confidence:.2f})")
+    print(f"LPU roll {fit.roll_deg:+.2f}°, tilt {fit.tilt_deg:.2f}° (moves the dots by {fit.shift_px:.1f} px, as a crop offset would)")
+    print(f"median epipolar residual {fit.residual_before_px:.2f} px with the published rig, {fit.residual_after_px:.2f} px fitted")
+    print(f"wrote {args.out}")
+    return 0

@@ -12,7 +12,9 @@ pixel's tissue level gives a consistent glottal area waveform (--mode frame segm
 --mode laser is the labelling pipeline's method for laser-grid videos).
 
 Writes DIR/<stem>_seg.png for images (BAGLS naming) and DIR/NNNNN_seg.png (5-digit frame number from 0)
-for a video: uint8 masks, 255 = glottis. --json prints a summary: per image its area (px) and whether a
+for a video: uint8 masks, 255 = glottis. DIR may be the input folder itself (the BAGLS layout, each mask
+beside its image): *_seg.png files are never read as images or frames, here or by label and reconstruct, so
+the folder stays a video of its own frames. --json prints a summary: per image its area (px) and whether a
 glottis was found; for a video the glottal area waveform (px per frame).
 
 Examples:
@@ -70,5 +72,6 @@ def run_segment(args: argparse.Namespace) -> int:
     if report.kind == "video":
         area = report.glottal_area_px
         print(f"glottal area {int(area.min())}–{int(area.max())} px (mean {area.mean():.0f}); most closed frame {int(area.argmin())}")
-    print(f"wrote {n} masks to {args.out}/")
+    beside = report.kind == "images" and any(Path(item.mask_path).parent.resolve() == Path(item.source).parent.resolve() for item in report.items)
+    print(f"wrote {n} masks to {args.out}/" + (" (beside the images, named *_seg.png: no command reads them as images or frames)" if beside else ""))
     return 0

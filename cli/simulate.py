@@ -19,7 +19,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from vocalgrid.datasets._files import check_output_folder
+from vocalgrid.datasets._files import check_output_folder, refuse_input_as_output
 from vocalgrid.datasets.sequence import MAX_FRAMES
 from vocalgrid.datasets.specs import list_specs
 
@@ -72,11 +72,20 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise ValueError("--scheduler-timeout applies to --scheduler ADDRESS only")
     benchmark = load_benchmark(args.spec, frames=args.frames, seed=args.seed)
     if args.list:
+        from vocalgrid.simulator.generate import sequence_rigs
+
         for sequence in benchmark.sequences:
-            print(f"{sequence.index:>3}  {sequence.name}  ({sequence.spec.video.frames} frames)")
+            moved = ""
+            if sequence.spec.moved_rig is not None:  # the change of its rig, drawn from its seed
+                change = sequence_rigs(sequence.spec, seed=sequence.seed)[2].describe()
+                du, dv = change["principal_offset_px"]
+                moved = (f"  moved rig: roll {change['roll_deg']:+.2f}°, tilt {change['tilt_deg']:+.2f}°, "
+                         f"crop offset ({du:+.1f}, {dv:+.1f}) px, baseline {change['baseline_change_mm']:+.2f} mm")
+            print(f"{sequence.index:>3}  {sequence.name}  ({sequence.spec.video.frames} frames){moved}")
         return 0
     if args.out is None:
         raise ValueError("--out DIR is required")
+    refuse_input_as_output(args.out, [("the benchmark spec", benchmark.path)])
     check_output_folder(args.out)  # a file, a path under a file, a folder that cannot be written: refused now
     selected = [s for s in benchmark.sequences if args.only is None or s.name in args.only or str(s.index) in args.only]
     frames_each = {s.name: s.spec.video.frames for s in selected}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import errno
+import fnmatch
 import json
 import math
 import os
@@ -14,7 +15,7 @@ import socket
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Collection, Iterator
+from collections.abc import Callable, Collection, Iterable, Iterator
 from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
@@ -28,6 +29,9 @@ __all__ = [
     "StagedFile",
     "check_output_file",
     "check_output_folder",
+    "refuse_input_as_output",
+    "refuse_links_out_of",
+    "StagedFolder",
     "remove_stale_temporaries",
     "describe_os_error",
     "damaged_file_error",
@@ -160,6 +164,90 @@ def check_output_folder(path: os.PathLike[str] | str) -> Path:
     return folder
 
 
+def _real(path: os.PathLike[str] | str) -> Path:
+    """``path`` absolute with every symbolic link followed (``..`` after a link goes up from its target)."""
+    return Path(os.path.realpath(os.path.abspath(path)))
+
+
+def _same(a: os.PathLike[str] | str, b: os.PathLike[str] | str) -> bool:
+    """Whether two paths name the same file or folder: :func:`os.path.samefile` where both exist (hard links
+    and case-insensitive file systems too), else the paths with their links followed."""
+    try:
+        if os.path.exists(a) and os.path.exists(b):
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return _real(a) == _real(b)
+
+
+def _within(path: Path, folder: Path) -> tuple[str, ...] | None:
+    """The parts of ``path`` below ``folder`` (both absolute), or None when it does not lie in it."""
+    try:
+        return path.relative_to(folder).parts
+    except ValueError:
+        return None
+
+
+def _matches(parts: tuple[str, ...], pattern: str) -> bool:
+    """A relative path (its parts) against a glob pattern, one path component against one pattern component."""
+    wanted = Path(pattern).parts
+    return len(parts) == len(wanted) and all(fnmatch.fnmatchcase(part, want) for part, want in zip(parts, wanted))
+
+
+def refuse_input_as_output(
+    out: os.PathLike[str] | str,
+    inputs: Iterable[tuple[str, os.PathLike[str] | str | None]],
+    *,
+    option: str = "--out",
+    writes: Iterable[str] = (),
+) -> None:
+    """Refuse, before anything is written, an output that would replace one of the command's inputs.
+
+    ``inputs`` are ``(what, path)`` pairs, e.g. ``("the input sequence", "in.h5")`` (a ``None`` path is
+    skipped). ``out`` is refused when it is one of them (compared with symbolic links followed, and with
+    :func:`os.path.samefile` where both exist: ``./io/../io/in.h5`` is ``io/in.h5``). For an output folder,
+    ``writes`` are the glob patterns (relative to it, e.g. ``"summary.json"``, ``"render_*.png"``,
+    ``"meshes/[0-9]*.obj"``) of the files the writer writes or replaces in it: an input that lies there is
+    refused too. ``option`` names the output option in the message.
+
+    Raises :class:`OutputPathError` naming the path and the input; nothing is touched.
+    """
+    patterns = list(writes)
+    out_forms = {Path(os.path.abspath(out)), _real(out)}
+    for what, given in inputs:
+        if given is None:
+            continue
+        given = Path(given)
+        if _same(out, given):
+            same = "" if os.path.normpath(out) == os.path.normpath(given) else f" ({given})"
+            raise OutputPathError(out, f"is {what}{same}: choose another {option} (nothing was written)")
+        if not patterns:
+            continue
+        for input_form in {Path(os.path.abspath(given)), _real(given)}:
+            for folder in out_forms:
+                parts = _within(input_form, folder)
+                if parts and any(_matches(parts, pattern) for pattern in patterns):
+                    raise OutputPathError(given, f"is {what}, and writing {option} {out} would replace it: choose another {option} "
+                                                 "(nothing was written)")
+
+
+def refuse_links_out_of(folder: os.PathLike[str] | str, entries: Iterable[str], *, option: str = "--out") -> None:
+    """Refuse the sub-entries of an output folder that a writer writes into or clears (``entries``, relative
+    paths such as ``"meshes"``) when a symbolic link takes them outside the folder: the files there are not
+    the writer's to replace or remove. A link that stays inside the folder is fine.
+
+    Raises :class:`OutputPathError` naming the entry and where it leads; nothing is touched.
+    """
+    folder = Path(folder)
+    root = _real(folder)
+    for name in entries:
+        entry = folder / name
+        lands = _real(entry)
+        if _within(lands, root) is None:
+            raise OutputPathError(entry, f"is a symbolic link to {lands}, outside {option} {folder}: vocalgrid writes and removes files "
+                                         f"in it, so it is refused; remove the link or choose another {option} (nothing was written)")
+
+
 def _host_tag() -> str:
     return "".join(c for c in socket.gethostname() if c.isalnum())[:24] or "host"
 
@@ -265,6 +353,46 @@ class StagedFile:
     def discard(self) -> None:
         """Remove the temporary and its staging folder; the target is untouched."""
         shutil.rmtree(self.folder, ignore_errors=True)
+
+
+class StagedFolder:
+    """A staging folder ``folder/.vocalgrid-tmp-<host>-<pid>-<random>/`` for a writer of several files.
+
+    The writer writes its files under :attr:`path` (sub-folders allowed); :meth:`commit` moves each of them
+    over its namesake in ``folder`` (one atomic rename per file) and removes the staging folder, and
+    :meth:`discard` removes everything. Until :meth:`commit`, the previous results in ``folder`` stay as they
+    were, whatever interrupts the writer; a killed writer's staging folder is removed as a stale temporary.
+    """
+
+    def __init__(self, folder: os.PathLike[str] | str) -> None:
+        self.target = check_output_folder(folder)
+        remove_stale_temporaries(self.target)
+        try:
+            self.path = Path(tempfile.mkdtemp(dir=self.target, prefix=f"{TEMP_PREFIX}{_host_tag()}-{os.getpid()}-"))
+        except OSError as error:
+            raise OutputPathError(self.target, f"cannot write in it ({error.strerror})") from None
+
+    def files(self) -> list[Path]:
+        """The staged files, relative to the staging folder (sorted)."""
+        return sorted(p.relative_to(self.path) for p in self.path.rglob("*") if p.is_file() and not p.is_symlink())
+
+    def commit(self) -> list[Path]:
+        """Move every staged file into ``folder`` (replacing its namesake) and remove the staging folder; returns
+        the final paths. A staged file whose name is already a folder there is an :class:`OutputPathError`."""
+        moved = []
+        for relative in self.files():
+            final = self.target / relative
+            if final.is_dir() and not final.is_symlink():
+                raise OutputPathError(final, "is a folder, where a file is to be written: remove it or choose another --out")
+            final.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(self.path / relative, final)
+            moved.append(final)
+        shutil.rmtree(self.path, ignore_errors=True)
+        return moved
+
+    def discard(self) -> None:
+        """Remove the staging folder and what it holds; ``folder`` is untouched."""
+        shutil.rmtree(self.path, ignore_errors=True)
 
 
 @contextmanager

@@ -13,10 +13,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ._files import atomic_path, check_output_folder, write_json
+from .images import write_image_file
 from .sequence import LABEL_CODES, SequenceFile
 
 __all__ = ["export_bagls"]
@@ -64,5 +64,5 @@ def export_bagls(
 
 
 def _imwrite(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
+    if not write_image_file(path, image):
         raise ValueError(f"OpenCV could not write {path}")

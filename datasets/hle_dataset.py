@@ -42,6 +42,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -423,6 +424,30 @@ def _labels_from_document(
     )
 
 
+#: Deepest nesting of an HLE labels file (2DPoints: frames × X × Y × 2 in the top-level object).
+_LABELS_DEPTH = 5
+
+_JSON_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]')
+
+
+def _too_deep_key(text: str) -> str | None:
+    """The top-level key whose value nests deepest in a JSON object's text (None when there is none), by
+    scanning its brackets: for a file too deep for ``json`` to parse, which field is at fault."""
+    depth, key, worst, deepest = 0, None, None, 0
+    for token in _JSON_TOKEN.finditer(text):
+        item = token.group()
+        if item[0] == '"':
+            if depth == 1:
+                key = item[1:-1]
+        elif item in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest, worst = depth, key
+        else:
+            depth -= 1
+    return worst
+
+
 def _read_labels_json(path: Path) -> dict[str, Any]:
     # HLE files write NaN as the bare ``NaN`` literal, which read_json_object (for calibrations) refuses.
     try:
@@ -435,6 +460,9 @@ def _read_labels_json(path: Path) -> dict[str, Any]:
         document = json.loads(text)
     except json.JSONDecodeError as error:
         raise FileFormatError(path, None, f"not valid JSON: {error.msg} at line {error.lineno}, column {error.colno}") from None
+    except RecursionError:
+        raise FileFormatError(path, _too_deep_key(text), f"nested deeper than Python can read (an HLE labels file nests lists "
+                                                         f"{_LABELS_DEPTH} deep at most)") from None
     if not isinstance(document, dict):
         raise FileFormatError(path, None, f"the top level must be a JSON object, got {type(document).__name__}")
     return document
@@ -476,7 +504,8 @@ def read_hle_subject(
     point_order, out_of_grid
         See :func:`read_manual_labels`.
     fps : float
-        The recording rate (Hz); the labels file's ``RecordedFrameRateHz`` wins where present.
+        The recording rate (Hz) where the labels file states none; its ``RecordedFrameRateHz`` wins where
+        present (a value there that is not a positive number is a ``FileFormatError``).
     progress : callable, optional
         ``progress(done, total)`` while reading frames.
 
@@ -496,9 +525,10 @@ def read_hle_subject(
     frames = open_video(subject.video_path, progress=progress).frames
     rig = read_hle_rig(dataset.camera_path, dataset.laser_path, frames.shape[1:])
     labels = _labels_from_document(subject.labels_path, document, rig.grid_shape, frames.shape[1:], len(frames), point_order, out_of_grid)
-    recorded = document.get("RecordedFrameRateHz")
-    valid_rate = isinstance(recorded, (int, float)) and not isinstance(recorded, bool) and np.isfinite(recorded) and recorded > 0
-    rate = float(recorded) if valid_rate else float(fps)
+    from .frame_rate import recorded_frame_rate
+
+    recorded = recorded_frame_rate(subject.labels_path, document)  # one there that is not a rate is an error, not the default
+    rate = recorded if recorded is not None else float(fps)
     return HLERecording(name=subject.name, frames=frames, rig=rig, fps=rate, labels=labels,
                         video_path=subject.video_path, labels_path=subject.labels_path)
 

@@ -19,7 +19,8 @@ import cv2
 import numpy as np
 from vocalgrid.toolkit.segmentation.outline import glottis_outline_and_midline
 
-from ._files import atomic_path, atomic_write, check_output_folder
+from ._files import atomic_path, atomic_write, check_output_folder, refuse_links_out_of
+from .images import OpenCVName, write_image_file
 from .sequence import LABEL_CODES, SequenceFile
 
 __all__ = ["hle_labels_document", "sequence_hle_document", "write_hle_json", "export_hle"]
@@ -91,6 +92,8 @@ def export_hle(
         raise ValueError(f"video must be 'png' or 'avi', got {video!r}")
     out = check_output_folder(out_dir)  # an existing file there is refused and left as it is
     name = Path(sequence_path).stem
+    if video == "png":
+        refuse_links_out_of(out, (name,))  # the frames go there: never through a link out of the folder
     written: list[Path] = []
     with SequenceFile(sequence_path) as seq:
         if not seq.has_truth:
@@ -108,14 +111,15 @@ def export_hle(
             def write_avi(tmp: Path) -> None:
                 # AVI cannot time-stamp 4000 fps (FFmpeg drops frames), so the file plays at a viewing rate;
                 # the recorded rate is in the JSON (RecordedFrameRateHz).
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"FFV1"), _AVI_PLAYBACK_FPS, (width, height), isColor=False)
-                if not writer.isOpened():
-                    raise ValueError(f"OpenCV cannot write an FFV1 AVI to {tmp}")
-                try:
-                    for frame in seq.iter_frames():
-                        writer.write(frame)
-                finally:
-                    writer.release()
+                with OpenCVName(tmp) as tmp_name:  # a name OpenCV can take (a link for one that is not UTF-8)
+                    writer = cv2.VideoWriter(tmp_name, cv2.VideoWriter_fourcc(*"FFV1"), _AVI_PLAYBACK_FPS, (width, height), isColor=False)
+                    if not writer.isOpened():
+                        raise ValueError(f"OpenCV cannot write an FFV1 AVI to {tmp}")
+                    try:
+                        for frame in seq.iter_frames():
+                            writer.write(frame)
+                    finally:
+                        writer.release()
                 readable = _count_frames(tmp)
                 if readable != seq.n_frames:
                     raise ValueError(f"{tmp}: the AVI holds {readable} readable frames instead of {seq.n_frames}")
@@ -127,16 +131,17 @@ def export_hle(
 
 
 def _count_frames(path: Path) -> int:
-    capture = cv2.VideoCapture(str(path))
-    count = 0
-    try:
-        while capture.read()[0]:
-            count += 1
-    finally:
-        capture.release()
+    with OpenCVName(path) as name:
+        capture = cv2.VideoCapture(name)
+        count = 0
+        try:
+            while capture.read()[0]:
+                count += 1
+        finally:
+            capture.release()
     return count
 
 
 def _imwrite(path: Path, frame: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), frame, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
+    if not write_image_file(path, frame, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
         raise ValueError(f"OpenCV could not write {path}")

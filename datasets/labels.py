@@ -2,11 +2,12 @@
 
 Two layouts:
 
-- **Our HDF5** (``vocalgrid.labels``, version 1.0.0): the names of the sequence format's ground truth
+- **Our HDF5** (``vocalgrid.labels``, version 1.1.0): the names of the sequence format's ground truth
   without the ``gt/`` prefix, so tools read truth and estimates alike::
 
-      /                    attrs: format, format_version, provenance (JSON), method, start_frame, fps (optional)
-      rig                  attrs: json (our rig JSON document)
+      /                    attrs: format, format_version, provenance (JSON), method, start_frame, fps (optional),
+                           frames_fingerprint (JSON, from 1.1), lpu_correction_rad (optional)
+      rig                  attrs: json (our rig JSON document): the rig the points were triangulated with
       beam_uv_px           (F, X, Y, 2) float64 px; NaN where unlabelled
       beam_xyz_mm          (F, X, Y, 3) float64 mm, camera frame; NaN where not triangulated
       beam_visible         (F, X, Y) bool: labelled and accepted by the triangulation limits
@@ -16,6 +17,12 @@ Two layouts:
       glottal_area_px      (F,) float64
       glottal_midline_px   (F, 2, 2) float64 [[x_top, y_top], [x_bottom, y_bottom]]; NaN when closed
       roi_mask             (H, W) bool, where the glottis was searched
+
+  ``frames_fingerprint`` identifies the video the labels were made from (frame count, size, type and a hash
+  of 16 sampled frames: :mod:`vocalgrid.datasets.fingerprint`); readers of the labels together with a video
+  check it. Files of 1.0 have none (they read as ``None``: cannot be checked). ``lpu_correction_rad`` is
+  the LPU turn (rotation vector, rad, camera frame) the labeller fitted to the labels; ``rig`` is then the
+  rig so corrected.
 
 - **The HLE JSON layout** (``2DPoints``, ``3DPoints``, ``GlottalSegmentation``, ``GlottalMidline``,
   ``Offset`` = [0, 0]), as :mod:`vocalgrid.datasets.hle_export` writes it for ground truth.
@@ -55,7 +62,7 @@ __all__ = ["LABELS_FORMAT", "LABELS_FORMAT_VERSION", "Labels", "LabelsWriter", "
            "write_hle_labels_from_file"]
 
 LABELS_FORMAT = "vocalgrid.labels"
-LABELS_FORMAT_VERSION = "1.0.0"
+LABELS_FORMAT_VERSION = "1.1.0"
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,8 @@ class Labels:
     offset_margin: float = float("nan")
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shape_confidence: float = float("nan")
+    #: The video's :func:`~vocalgrid.datasets.fingerprint.frames_fingerprint` (None: a 1.0 file, cannot be checked).
+    frames_fingerprint: dict[str, Any] | None = None
 
 
 def write_labels(
@@ -83,8 +92,17 @@ def write_labels(
     method: str,
     fps: float | None = None,
     provenance_record: dict[str, Any] | None = None,
+    frames_fingerprint: dict[str, Any] | None = None,
+    lpu_correction_rad: tuple[float, float, float] | None = None,
 ) -> Path:
     """Write our HDF5 labels file atomically; returns its path.
+
+    ``lpu_correction_rad``: the LPU turn the labeller fitted (:attr:`LabelledVideo.lpu_correction_rad
+    <vocalgrid.toolkit.tracking.LabelledVideo>`; the tracks were triangulated with ``rig`` so turned): the
+    file then stores the corrected rig and the turn, as :meth:`LabelsWriter.close` does.
+
+    ``frames_fingerprint``: the labelled video's :func:`~vocalgrid.datasets.fingerprint.frames_fingerprint`
+    (stored, so that the labels can be checked against a video they are used with).
 
     Raises
     ------
@@ -101,6 +119,11 @@ def write_labels(
         raise ValueError(f"tracks are for a {tracks.grid_shape} grid but the rig has {rig.grid_shape}")
     if segmentation.masks.shape[1:] != rig.camera.image_shape:
         raise ValueError(f"segmentation masks are {segmentation.masks.shape[1:]} but the rig's image is {rig.camera.image_shape}")
+    turned = lpu_correction_rad is not None and any(lpu_correction_rad)
+    if turned:
+        from vocalgrid.toolkit.labelling import corrected_rig
+
+        rig = corrected_rig(rig, tuple(lpu_correction_rad))
 
     def write(tmp: Path) -> None:
         with h5py.File(tmp, "w") as f:
@@ -111,6 +134,10 @@ def write_labels(
             f.attrs["start_frame"] = tracks.start_frame
             if fps is not None:
                 f.attrs["fps"] = float(fps)
+            if frames_fingerprint is not None:
+                f.attrs["frames_fingerprint"] = dumps_json(frames_fingerprint, indent=None)
+            if turned:
+                f.attrs["lpu_correction_rad"] = np.asarray(lpu_correction_rad, float)
             f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
             options = {"compression": "gzip", "compression_opts": 1}
             f.create_dataset("beam_uv_px", data=tracks.uv_px, **options)
@@ -216,7 +243,7 @@ class LabelsWriter:
     _CHUNK_FRAMES = 64
 
     def __init__(self, path: os.PathLike[str] | str, *, rig: Rig, n_frames: int, method: str, fps: float | None = None,
-                 provenance_record: dict[str, Any] | None = None) -> None:
+                 provenance_record: dict[str, Any] | None = None, frames_fingerprint: dict[str, Any] | None = None) -> None:
         import h5py
 
         if n_frames < 1:
@@ -239,6 +266,8 @@ class LabelsWriter:
             f.attrs["method"] = method
             if fps is not None:
                 f.attrs["fps"] = float(fps)
+            if frames_fingerprint is not None:
+                f.attrs["frames_fingerprint"] = dumps_json(frames_fingerprint, indent=None)
             f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
             options = {"compression": "gzip", "compression_opts": 1}
             block = min(self._CHUNK_FRAMES, self.n_frames)
@@ -442,7 +471,20 @@ def _read_labels(path: Path, f: Any) -> Labels:
         if turn.shape != (3,) or not np.all(np.isfinite(turn)):
             raise FileFormatError(path, "lpu_correction_rad", f"must be 3 finite numbers (a rotation vector), got {turn.tolist()!r}")
         extra["lpu_correction_rad"] = tuple(float(v) for v in turn)
+    extra["frames_fingerprint"] = read_frames_fingerprint(path, f)
     return Labels(rig=rig, tracks=tracks, segmentation=segmentation, method=method, fps=fps, provenance=record, **extra)
+
+
+def read_frames_fingerprint(path: Path, f: Any) -> dict[str, Any] | None:
+    """The ``frames_fingerprint`` attribute of an open labels file (None where it has none: a 1.0 file)."""
+    from .fingerprint import parse_fingerprint
+
+    if "frames_fingerprint" not in f.attrs:
+        return None
+    fingerprint = parse_fingerprint(_json_attr(path, f, "frames_fingerprint"))
+    if fingerprint is None:
+        raise FileFormatError(path, "frames_fingerprint", "not a video fingerprint (scheme, n_frames, frame_shape, sha256)")
+    return fingerprint
 
 
 def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> dict[str, Any]:

@@ -13,6 +13,8 @@ Layout (``docs/format.md`` has the table)::
     gt/labels              (F, H, W) uint8; attrs: one per code name (LABEL_CODES)
     gt/surface/<name>/vertices  (F, V, 3) float32 mm, camera frame; <name>/faces (T, 3) int32
     gt/glottal_area_px     (F,) float64;  gt/glottal_area_mm2  (F,) float64
+    gt/rig                 optional (1.2): attrs json (the TRUE rig, when the video was made through a rig that
+                           differs from the published ``rig``), perturbation (JSON, how it differs)
 
 Files are written into a hidden staging folder beside the target (``.vocalgrid-tmp-*``, see
 ``_files.StagedFile``) and renamed when complete, so an interrupted run leaves no file under the final name
@@ -29,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.geometry import Rig, RigPerturbation
 
 from ._chunks import frame_chunk_shape, read_frame_chunks
 from ._files import (
@@ -58,7 +60,7 @@ __all__ = [
 ]
 
 SEQUENCE_FORMAT = "vocalgrid.sequence"
-SEQUENCE_FORMAT_VERSION = "1.1.0"
+SEQUENCE_FORMAT_VERSION = "1.2.0"
 
 #: Label codes of ``gt/labels`` (stable: new codes may be added, existing ones never change).
 LABEL_CODES: dict[str, int] = {"background": 0, "glottis": 1, "left_fold": 2, "right_fold": 3, "tissue": 4}
@@ -87,7 +89,12 @@ class FrameTruth:
 @dataclass
 class Sequence:
     """A whole sequence in memory. ``gt`` holds arrays named as in the file without the ``gt/`` prefix
-    (``beam_uv_px``, ..., ``surface/left/vertices``, ``surface/left/faces``); empty for real videos."""
+    (``beam_uv_px``, ..., ``surface/left/vertices``, ``surface/left/faces``); empty for real videos.
+
+    ``rig`` is the published rig (what a user of the recording has); ``true_rig`` the rig the video was
+    really made through when it differs (a simulated moved rig, ``gt/rig``), with ``rig_perturbation`` the
+    change (:class:`~vocalgrid.toolkit.geometry.RigPerturbation`) when known; ``None``: ``rig`` is the truth.
+    """
 
     frames: np.ndarray
     fps: float
@@ -95,6 +102,8 @@ class Sequence:
     gt: dict[str, np.ndarray] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     spec: dict[str, Any] | None = None
+    true_rig: Rig | None = None
+    rig_perturbation: RigPerturbation | None = None
 
     @property
     def n_frames(self) -> int:
@@ -128,6 +137,12 @@ class SequenceWriter:
         Faces of the true surfaces (vertices come per frame), e.g. ``{"left": ..., "right": ...}``.
     provenance_record, spec : dict, optional
         Stored as JSON attributes.
+    true_rig : Rig, optional
+        The rig the video was really made through, when it differs from the published ``rig`` (a moved
+        rig); stored as ``gt/rig``, so only with ``with_truth``. Same grid and image size as ``rig``.
+    rig_perturbation : RigPerturbation, optional
+        How ``true_rig`` differs from ``rig`` (stored beside it); ``true_rig`` defaults to
+        ``rig_perturbation.apply(rig)``.
 
     Use as a context manager; leaving it by an exception removes the temporary file and writes nothing.
     """
@@ -143,12 +158,16 @@ class SequenceWriter:
         surface_faces: Mapping[str, np.ndarray] | None = None,
         provenance_record: dict[str, Any] | None = None,
         spec: dict[str, Any] | None = None,
+        true_rig: Rig | None = None,
+        rig_perturbation: RigPerturbation | None = None,
     ) -> None:
         h5py = _h5py()
         if not 1 <= n_frames <= MAX_FRAMES:
             raise ValueError(f"n_frames = {n_frames} is outside the sane range 1 … {MAX_FRAMES} frames of a sequence file")
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
+        self._true_rig = _check_true_rig(rig, true_rig, rig_perturbation, with_truth)
+        self._rig_perturbation = rig_perturbation
         self.path = Path(path)
         self._staged = StagedFile(self.path)  # refuses a path that cannot be written, before any work
         self._tmp = self._staged.path
@@ -214,6 +233,11 @@ class SequenceWriter:
                 n_vertices = int(faces.max()) + 1 if faces.size else 0
                 per_frame(f"surface/{name}/vertices", (n_vertices, 3), np.float32, fillvalue=np.nan)
             self._surface_names = tuple(surface_faces or {})
+            if self._true_rig is not None:
+                group = gt.create_group("rig")
+                group.attrs["json"] = dumps_json(rig_to_dict(self._true_rig, provenance_record={}), indent=None)
+                if self._rig_perturbation is not None:
+                    group.attrs["perturbation"] = dumps_json(self._rig_perturbation.to_dict(), indent=None)
 
     def write_frame(self, index: int, frame: np.ndarray, truth: FrameTruth | None = None) -> None:
         """Store frame ``index`` (H, W) uint8 and, for a ground-truth file, its :class:`FrameTruth`."""
@@ -284,6 +308,7 @@ def write_sequence(path: os.PathLike[str] | str, sequence: Sequence) -> Path:
     with SequenceWriter(
         path, rig=sequence.rig, n_frames=sequence.n_frames, fps=sequence.fps, with_truth=bool(gt),
         surface_faces=faces, provenance_record=sequence.provenance or None, spec=sequence.spec,
+        true_rig=sequence.true_rig, rig_perturbation=sequence.rig_perturbation,
     ) as writer:
         for i in range(sequence.n_frames):
             truth = None
@@ -309,6 +334,10 @@ def _short(value: Any, limit: int = 60) -> str:
 
 class SequenceFile:
     """An open, validated sequence file; frames and truth are read on demand.
+
+    Attributes read on open: ``rig`` (the published rig, what a user of the recording has), ``true_rig`` and
+    ``rig_perturbation`` (``gt/rig`` of a moved-rig video, see :class:`Sequence`; ``None`` without one),
+    ``fps``, ``n_frames``, ``provenance``, ``spec``.
 
     >>> with SequenceFile("clip.h5") as seq:          # doctest: +SKIP
     ...     first = seq.frame(0); uv = seq.truth("beam_uv_px")[0]
@@ -370,6 +399,7 @@ class SequenceFile:
             raise self._error(f"rig.{error.field}" if error.field else "rig", error.reason) from None
         if self.rig.camera.image_shape != frames.shape[1:]:
             raise self._error("frames", f"frame size {frames.shape[1:]} (H, W) differs from the rig's camera {self.rig.camera.image_shape}")
+        self.true_rig, self.rig_perturbation = self._read_true_rig()
         self.fps = float(fps)
         self.n_frames = int(frames.shape[0])
         self._frame_chunks = frame_chunk_shape(frames)  # (H, W) when ._chunks can decode the frames itself
@@ -377,6 +407,34 @@ class SequenceFile:
         self.spec = self._json_attr("spec")
         if "gt" in f:
             self._check_truth_shapes()
+
+    def _read_true_rig(self) -> tuple[Rig | None, RigPerturbation | None]:
+        """``gt/rig`` (format 1.2): the true rig and its perturbation, or ``(None, None)`` without one."""
+        gt = self._file.get("gt")
+        if gt is None or "rig" not in gt:
+            return None, None
+        group = gt["rig"]
+        if not isinstance(group, _h5py().Group) or "json" not in group.attrs:
+            raise self._error("gt/rig", "must be a group with the true rig's JSON in its attribute 'json'")
+        try:
+            document = json.loads(text_attr(group.attrs["json"]))
+        except (TypeError, ValueError, RecursionError) as error:
+            raise self._error("gt/rig", f"not JSON ({error})") from None
+        try:
+            true_rig = rig_from_dict(document, self.path)
+        except FileFormatError as error:
+            raise self._error(f"gt/rig.{error.field}" if error.field else "gt/rig", error.reason) from None
+        for what, mine, published in (("grid", true_rig.grid_shape, self.rig.grid_shape),
+                                      ("image size (H, W)", true_rig.camera.image_shape, self.rig.camera.image_shape)):
+            if mine != published:
+                raise self._error("gt/rig", f"its {what} {mine} differs from the rig's {published}")
+        perturbation = None
+        if "perturbation" in group.attrs:
+            try:
+                perturbation = RigPerturbation.from_dict(json.loads(text_attr(group.attrs["perturbation"])))
+            except (TypeError, ValueError, RecursionError) as error:
+                raise self._error("gt/rig.attrs.perturbation", f"not a rig perturbation ({error})") from None
+        return true_rig, perturbation
 
     def _json_attr(self, name: str) -> Any:
         if name not in self._file.attrs:
@@ -507,7 +565,8 @@ def read_sequence(path: os.PathLike[str] | str) -> Sequence:
             for name in seq.surface_names():
                 gt[f"surface/{name}/vertices"] = seq.truth(f"surface/{name}/vertices")
                 gt[f"surface/{name}/faces"] = seq.truth(f"surface/{name}/faces")
-        return Sequence(frames=seq.frames(), fps=seq.fps, rig=seq.rig, gt=gt, provenance=seq.provenance, spec=seq.spec)
+        return Sequence(frames=seq.frames(), fps=seq.fps, rig=seq.rig, gt=gt, provenance=seq.provenance, spec=seq.spec,
+                        true_rig=seq.true_rig, rig_perturbation=seq.rig_perturbation)
 
 
 def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
@@ -543,6 +602,7 @@ def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
                 unknown = np.setdiff1d(np.unique(labels), list(LABEL_CODES.values()))
                 if unknown.size:
                     problems.append(f"{seq.path}: gt/labels: unknown codes {unknown.tolist()}")
+                problems.extend(_true_rig_problems(seq))
                 for name in seq.surface_names():
                     vertices = seq.truth(f"surface/{name}/vertices")
                     faces = seq.truth(f"surface/{name}/faces")
@@ -557,3 +617,43 @@ def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
         except (TypeError, ValueError, AttributeError) as error:
             problems.append(f"{seq.path}: unexpected content ({error})")
     return problems
+
+
+def _check_true_rig(rig: Rig, true_rig: Rig | None, perturbation: RigPerturbation | None, with_truth: bool) -> Rig | None:
+    """The true rig a writer stores (``perturbation.apply(rig)`` by default), checked against ``rig``."""
+    if perturbation is not None and not isinstance(perturbation, RigPerturbation):
+        raise ValueError(f"rig_perturbation must be a RigPerturbation, got {type(perturbation).__name__}")
+    if true_rig is None and perturbation is not None:
+        true_rig = perturbation.apply(rig)
+    if true_rig is None:
+        return None
+    if not with_truth:
+        raise ValueError("a true rig is ground truth (gt/rig): write it into a file with truth (with_truth=True)")
+    if true_rig.grid_shape != rig.grid_shape or true_rig.camera.image_shape != rig.camera.image_shape:
+        raise ValueError(f"the true rig's grid {true_rig.grid_shape} and image {true_rig.camera.image_shape} must equal the "
+                         f"rig's {rig.grid_shape} and {rig.camera.image_shape}")
+    return true_rig
+
+
+#: How far (mm, and unit-vector components) a stored true rig may lie from its perturbation applied to the rig.
+_TRUE_RIG_TOLERANCE = 1e-6
+
+
+def _true_rig_problems(seq: SequenceFile) -> list[str]:
+    """Whether ``gt/rig`` is the published rig moved by its stored perturbation."""
+    if seq.true_rig is None or seq.rig_perturbation is None:
+        return []
+    try:
+        expected = seq.rig_perturbation.apply(seq.rig)
+    except ValueError as error:
+        return [f"{seq.path}: gt/rig: its perturbation cannot be applied to the rig ({error})"]
+    camera, stored = expected.camera, seq.true_rig.camera
+    intrinsics = [camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, *camera.distortion]
+    stored_intrinsics = [stored.fx_px, stored.fy_px, stored.cx_px, stored.cy_px, *stored.distortion]
+    (origins, directions), (true_origins, true_directions) = expected.beams(), seq.true_rig.beams()
+    if (not np.allclose(intrinsics, stored_intrinsics, rtol=0, atol=_TRUE_RIG_TOLERANCE)
+            or not np.allclose(origins, true_origins, rtol=0, atol=_TRUE_RIG_TOLERANCE)
+            or not np.allclose(directions, true_directions, rtol=0, atol=_TRUE_RIG_TOLERANCE)):
+        return [f"{seq.path}: gt/rig: the true rig is not the rig moved by gt/rig's perturbation "
+                f"({seq.rig_perturbation.describe()})"]
+    return []

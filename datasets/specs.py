@@ -61,7 +61,7 @@ __all__ = [
 ]
 
 SPEC_FORMAT = "vocalgrid.benchmark"
-SPEC_FORMAT_VERSION = "1.0.0"
+SPEC_FORMAT_VERSION = "1.1.0"
 
 T = TypeVar("T")
 
@@ -129,6 +129,19 @@ def _shipped_spec(name: str) -> Path:
     return Path(str(resources.files("vocalgrid.datasets") / "benchmarks" / f"{name}.toml"))
 
 
+def file_name_problem(name: str) -> str | None:
+    """Why ``name`` cannot start the name of a file written into an output folder (None: it can): a path
+    separator or a leading dot would put the file elsewhere (``../x``, ``/tmp/x``) or hide it."""
+    separators = {"/", "\\", os.sep} | ({os.altsep} if os.altsep else set())
+    if any(sep in name for sep in separators):
+        return "it holds a path separator"
+    if name.startswith("."):
+        return "it starts with '.'"
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        return "it holds a control character"
+    return None
+
+
 def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
     """Parse and check a spec file's header; the sections stay plain tables until :func:`build_dataclass`."""
     path = Path(path)
@@ -149,6 +162,9 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
     name = data.pop("name", None)
     if not isinstance(name, str) or not name:
         raise FileFormatError(path, "name", f"must be a non-empty string, got {name!r}")
+    problem = file_name_problem(name)
+    if problem:
+        raise FileFormatError(path, "name", f"names the sequence files (NAME-000.h5, ...), so it must be a plain file name: {problem}, got {name!r}")
     description = data.pop("description", "")
     if not isinstance(description, str):
         raise FileFormatError(path, "description", "must be a string")

@@ -1,5 +1,6 @@
 """Read a video for labelling: our sequence ``.h5``, an ``.avi`` / ``.mp4`` (any container OpenCV reads), a
-folder of PNG frames (sorted by name) or a single image file (``.png``, ``.jpg``, ``.tif``, ``.bmp``: a
+folder of PNG frames (sorted by name; masks named ``*_seg.png``, as ``vocalgrid segment`` writes them, are not
+frames and are skipped) or a single image file (``.png``, ``.jpg``, ``.tif``, ``.bmp``: a
 one-frame video). Frames come back as monochrome ``(F, H, W)`` uint8 arrays.
 
 ``open_video(path)`` reads the whole video into memory; ``open_video(path, lazy=True)`` returns a
@@ -18,9 +19,11 @@ from typing import NoReturn
 
 import cv2
 import numpy as np
-from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.geometry import Rig, frame_size_problem
 
 from ._files import FileFormatError
+from .frame_rate import stated_frame_rate
+from .images import OpenCVName, read_image_file
 
 __all__ = ["Video", "FrameSource", "open_video", "read_video", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES"]
 
@@ -31,6 +34,9 @@ VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov")
 
 #: Single-image suffixes read as a one-frame video.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+#: Stem suffix of glottis mask files (``vocalgrid segment``, the BAGLS naming): never read as frames.
+MASK_STEM_SUFFIX = "_seg"
 
 
 @dataclass(frozen=True)
@@ -43,18 +49,35 @@ class Video:
         Monochrome frames, ``frames[f, row, col]`` (a lazy :class:`FrameSource` from ``open_video(...,
         lazy=True)``).
     fps : float or None
-        Recorded frame rate (Hz) where the file states it (sequence files); None otherwise (AVI/MP4 rates are
-        playback rates, not the recording's).
+        Recorded frame rate (Hz) where the input states it (:mod:`vocalgrid.datasets.frame_rate`: a sequence's
+        ``frames.attrs.fps``, the ``RecordedFrameRateHz`` of an HLE labels JSON beside the video, a container
+        rate above the playback rates); None otherwise.
     rig : Rig or None
         The rig stored with the video (sequence files), else None.
     source : str
         What was read (``"sequence"``, ``"video"``, ``"png"`` (a folder) or ``"image"`` (one image file)).
+    fps_note : str or None
+        Where ``fps`` came from, or why the input states none (e.g. a container's playback rate).
     """
 
     frames: np.ndarray | FrameSource
     fps: float | None
     rig: Rig | None
     source: str
+    fps_note: str | None = None
+
+
+def _frame_files(folder: Path) -> list[Path]:
+    """The PNG frames of a folder, sorted by name: ``*_seg.png`` masks are not frames."""
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() == ".png" and not p.stem.endswith(MASK_STEM_SUFFIX) and p.is_file())
+    if not files:
+        raise FileFormatError(folder, None, f"the folder holds no .png frames (*{MASK_STEM_SUFFIX}.png masks are not frames)")
+    return files
+
+
+def _rate(path: Path, kind: str) -> dict[str, object]:
+    fps, note = stated_frame_rate(path, kind)
+    return {"fps": fps, "fps_note": note}
 
 
 def _to_grey_uint8(image: np.ndarray, path: Path) -> np.ndarray:
@@ -75,12 +98,10 @@ def _to_grey_uint8(image: np.ndarray, path: Path) -> np.ndarray:
 
 
 def _read_png_folder(folder: Path, progress: Callable[[int, int], None] | None) -> np.ndarray:
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() == ".png" and p.is_file())
-    if not files:
-        raise FileFormatError(folder, None, "the folder holds no .png frames")
+    files = _frame_files(folder)
     frames = []
     for i, path in enumerate(files):
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        image = read_image_file(path)
         if image is None:
             raise FileFormatError(path, None, "not a readable PNG image")
         image = _to_grey_uint8(image, path)
@@ -95,7 +116,7 @@ def _read_png_folder(folder: Path, progress: Callable[[int, int], None] | None) 
 def _read_image(path: Path, progress: Callable[[int, int], None] | None) -> np.ndarray:
     if not path.is_file():
         raise FileFormatError(path, None, "no such file")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    image = read_image_file(path)
     if image is None:
         raise FileFormatError(path, None, "not a readable image")
     frame = _to_grey_uint8(image, path)
@@ -107,9 +128,12 @@ def _read_image(path: Path, progress: Callable[[int, int], None] | None) -> np.n
 def _read_container(path: Path, progress: Callable[[int, int], None] | None) -> np.ndarray:
     if not path.is_file():
         raise FileFormatError(path, None, "no such file")
-    capture = cv2.VideoCapture(str(path))
+    name = OpenCVName(path)
+    capture = cv2.VideoCapture(name.name)
     if not capture.isOpened():
+        name.close()
         raise FileFormatError(path, None, "OpenCV cannot open this video (unknown codec or not a video)")
+    _check_container_frame_size(capture, path, name)
     total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or 0
     frames = []
     try:
@@ -122,9 +146,20 @@ def _read_container(path: Path, progress: Callable[[int, int], None] | None) -> 
                 progress(len(frames), max(total, len(frames)))
     finally:
         capture.release()
+        name.close()
     if not frames:
         raise FileFormatError(path, None, "no readable frames (empty, truncated or an unsupported codec)")
     return np.stack(frames)
+
+
+def _check_container_frame_size(capture: cv2.VideoCapture, path: Path, name: OpenCVName | None = None) -> None:
+    """Refuse a container whose frames are over the size limit (:func:`frame_size_problem`) before decoding one."""
+    problem = frame_size_problem(int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    if problem is not None:
+        capture.release()
+        if name is not None:
+            name.close()
+        raise FileFormatError(path, None, f"{problem}; refused before decoding it")
 
 
 class FrameSource:
@@ -213,16 +248,18 @@ def _lazy_sequence(path: Path) -> tuple[FrameSource, float, Rig]:
     if seq.n_frames == 0:
         seq.close()
         raise FileFormatError(path, "frames", "the sequence holds no frames")
+    problem = frame_size_problem(seq.rig.camera.width_px, seq.rig.camera.height_px)
+    if problem is not None:
+        seq.close()
+        raise FileFormatError(path, "frames", problem)
     return FrameSource(path, seq.n_frames, seq.rig.camera.image_shape, lambda a, b: seq.frames(a, b), seq.close), seq.fps, seq.rig
 
 
 def _lazy_png_folder(folder: Path) -> FrameSource:
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() == ".png" and p.is_file())
-    if not files:
-        raise FileFormatError(folder, None, "the folder holds no .png frames")
+    files = _frame_files(folder)
 
     def load(path: Path) -> np.ndarray:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        image = read_image_file(path)
         if image is None:
             raise FileFormatError(path, None, "not a readable PNG image")
         return _to_grey_uint8(image, path)
@@ -248,6 +285,7 @@ class _ContainerReader:
         self.path = path
         self._capture: cv2.VideoCapture | None = None
         self._position = 0
+        self._name = OpenCVName(path)  # a name OpenCV can take (a link for a name that is not UTF-8), kept while open
         count, shape = 0, None
         capture = self._open()
         try:
@@ -264,9 +302,10 @@ class _ContainerReader:
         self.n_frames, self.frame_shape = count, shape
 
     def _open(self) -> cv2.VideoCapture:
-        capture = cv2.VideoCapture(str(self.path))
+        capture = cv2.VideoCapture(self._name.name)
         if not capture.isOpened():
             raise FileFormatError(self.path, None, "OpenCV cannot open this video (unknown codec or not a video)")
+        _check_container_frame_size(capture, self.path)
         return capture
 
     def read(self, a: int, b: int) -> np.ndarray:
@@ -318,7 +357,7 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
     if lazy:
         return _open_lazy(path)
     if path.is_dir():
-        return Video(frames=_read_png_folder(path, progress), fps=None, rig=None, source="png")
+        return Video(frames=_read_png_folder(path, progress), rig=None, source="png", **_rate(path, "png"))
     suffix = path.suffix.lower()
     if suffix in (".h5", ".hdf5"):
         from .sequence import SequenceFile
@@ -326,32 +365,37 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
         with SequenceFile(path) as seq:
             if seq.n_frames == 0:
                 raise FileFormatError(path, "frames", "the sequence holds no frames")
+            problem = frame_size_problem(seq.rig.camera.width_px, seq.rig.camera.height_px)
+            if problem is not None:
+                raise FileFormatError(path, "frames", problem)
             frames = seq.frames()
             if progress is not None:
                 progress(seq.n_frames, seq.n_frames)
-            return Video(frames=frames, fps=seq.fps, rig=seq.rig, source="sequence")
+            return Video(frames=frames, fps=seq.fps, rig=seq.rig, source="sequence", fps_note=f"frames.attrs.fps of {path.name}")
     if suffix in VIDEO_SUFFIXES:
-        return Video(frames=_read_container(path, progress), fps=None, rig=None, source="video")
+        return Video(frames=_read_container(path, progress), rig=None, source="video", **_rate(path, "video"))
     if suffix in IMAGE_SUFFIXES:
-        return Video(frames=_read_image(path, progress), fps=None, rig=None, source="image")
+        return Video(frames=_read_image(path, progress), rig=None, source="image", **_rate(path, "image"))
     _unknown_kind(path, suffix)
 
 
 def _open_lazy(path: Path) -> Video:
     if path.is_dir():
-        return Video(frames=_lazy_png_folder(path), fps=None, rig=None, source="png")
+        return Video(frames=_lazy_png_folder(path), rig=None, source="png", **_rate(path, "png"))
     suffix = path.suffix.lower()
     if suffix in (".h5", ".hdf5"):
         source, fps, rig = _lazy_sequence(path)
-        return Video(frames=source, fps=fps, rig=rig, source="sequence")
+        return Video(frames=source, fps=fps, rig=rig, source="sequence", fps_note=f"frames.attrs.fps of {path.name}")
     if suffix in VIDEO_SUFFIXES:
         if not path.is_file():
             raise FileFormatError(path, None, "no such file")
         reader = _ContainerReader(path)
-        return Video(frames=FrameSource(path, reader.n_frames, reader.frame_shape, reader.read, reader.close), fps=None, rig=None, source="video")
+        return Video(frames=FrameSource(path, reader.n_frames, reader.frame_shape, reader.read, reader.close), rig=None, source="video",
+                     **_rate(path, "video"))
     if suffix in IMAGE_SUFFIXES:
         frame = _read_image(path, None)
-        return Video(frames=FrameSource(path, 1, frame.shape[1:], lambda a, b: frame[a:b].copy()), fps=None, rig=None, source="image")
+        return Video(frames=FrameSource(path, 1, frame.shape[1:], lambda a, b: frame[a:b].copy()), rig=None, source="image",
+                     **_rate(path, "image"))
     _unknown_kind(path, suffix)
 
 

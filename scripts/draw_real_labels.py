@@ -62,10 +62,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from vocalgrid.datasets import load_rig
+    from vocalgrid.datasets.images import read_image_file, write_image_file
     from vocalgrid.toolkit.evaluation.lattice import score_lattice
     from vocalgrid.toolkit.tracking import label_video
 
-    image = cv2.imread(str(args.frame), cv2.IMREAD_GRAYSCALE)
+    image = read_image_file(args.frame, cv2.IMREAD_GRAYSCALE)
     if image is None:
         print(f"cannot read {args.frame}", file=sys.stderr)
         return 2
@@ -87,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
               f"smoothness {score.smoothness:.3f}, median depth {score.median_depth_mm:.1f} mm, "
               f"offset confidence {result.offset_confidence:.2f}")
         picture = draw(image, dots, xy, scale=args.scale, text_every=args.text_every, crop=args.crop)
-    cv2.imwrite(str(args.out), picture)
+    write_image_file(args.out, picture)
     print(f"wrote {args.out}")
     return 0
 

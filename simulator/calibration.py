@@ -24,11 +24,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 from vocalgrid.datasets import atomic_path, provenance, write_rig_json
-from vocalgrid.datasets._files import check_output_folder, resolve_name_or_path, write_json
+from vocalgrid.datasets._files import check_output_folder, refuse_links_out_of, resolve_name_or_path, write_json
+from vocalgrid.datasets.images import write_image_file
 from vocalgrid.datasets.rig_files import PRESET_PREFIX
 from vocalgrid.datasets.specs import build_dataclass
 from vocalgrid.toolkit.calibration import BoardSpec
@@ -375,7 +375,7 @@ class CalibrationSimResult:
 
 def _write_png(path: Path, image: np.ndarray) -> None:
     def write(tmp: Path) -> None:
-        if not cv2.imwrite(str(tmp), image):
+        if not write_image_file(tmp, image):
             raise OSError(f"could not write {path}")
 
     atomic_path(path, write)
@@ -396,6 +396,7 @@ def simulate_calibration(
     if problems:
         raise ValueError(f"calibration spec {spec.name}: {problems[0]}")
     out = check_output_folder(out_dir)  # refuses a file, a path under a file, a folder that cannot be written
+    refuse_links_out_of(out, ("camera", "views"))  # the pictures go there: never through a link out of --out
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(4)]
     pose_rng, power_rng, render_rng, noise_rng = streams
     poses = view_poses(spec, rig, pose_rng)

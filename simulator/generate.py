@@ -42,13 +42,13 @@ from vocalgrid.datasets._files import (
     vocalgrid_version,
 )
 from vocalgrid.datasets.sequence import SEQUENCE_FORMAT_VERSION
-from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.geometry import Rig, RigPerturbation
 
 from .anatomy import Larynx, LarynxParams, build_larynx
 from .motion import KinematicModel
 from .pose import cam_from_larynx, pose_track
 from .postprocess import SpeckleBank, compose_frame, field_of_view_mask, inside_field_of_view
-from .runtime import runtime_info, set_thread_count, threads_per_worker
+from .runtime import ignore_interrupts, interrupts_held, runtime_info, set_thread_count, stop_workers, threads_per_worker
 from .scene import LarynxScene
 from .spec import BenchmarkSpec, SequenceSpec, SimulationSpec, render_size_problems, spec_to_dict
 
@@ -57,6 +57,7 @@ __all__ = [
     "simulate_sequence",
     "simulate_benchmark",
     "ground_truth_larynx_params",
+    "sequence_rigs",
     "STAGES",
     "sequence_fingerprint",
     "fingerprint_differences",
@@ -98,6 +99,8 @@ def sequence_fingerprint(spec: SimulationSpec, *, seed: int, rig: Rig | None = N
     rig = spec.rig.build() if rig is None else rig
     resolved = spec_to_dict(spec)
     resolved["video"] = {k: v for k, v in resolved["video"].items() if k != "frames"}  # frames is its own part
+    if resolved.get("moved_rig") is None:
+        resolved.pop("moved_rig", None)  # a spec without the optional section keeps the digest it had before it
     parts: dict[str, Any] = {
         "frames": int(spec.video.frames),
         "seed": int(seed),
@@ -167,9 +170,30 @@ def ground_truth_larynx_params(params: LarynxParams) -> LarynxParams:
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
-    names = ("motion", "laser", "shake", "speckle", "noise", "render", "texture")  # append only: keeps the others
+    names = ("motion", "laser", "shake", "speckle", "noise", "render", "texture", "rig")  # append only: keeps the others
     children = np.random.SeedSequence(seed).spawn(len(names))
     return {name: np.random.default_rng(child) for name, child in zip(names, children)}
+
+
+def sequence_rigs(spec: SimulationSpec, *, seed: int, published: Rig | None = None) -> tuple[Rig, Rig, RigPerturbation | None]:
+    """``(published, true, perturbation)``: the rig a sequence's file gives its user, the rig its video is
+    rendered through, and the change between them, drawn from the seed's own ``rig`` stream
+    (``spec.moved_rig``; without it the two rigs are one and the change is ``None``)."""
+    published = spec.rig.build() if published is None else published
+    if spec.moved_rig is None:
+        return published, published, None
+    perturbation = spec.moved_rig.draw(_streams(seed)["rig"])
+    return published, perturbation.apply(published), perturbation
+
+
+def _moved_field_of_view(sensor: Any, perturbation: RigPerturbation | None, shape: tuple[int, int]) -> Any:
+    """The sensor with its circular field of view moved by the crop offset (a crop shifts the whole image)."""
+    fov = sensor.field_of_view
+    if perturbation is None or fov is None or not any(perturbation.principal_offset_px):
+        return sensor
+    u0, v0, _ = fov.resolve(shape)
+    du, dv = perturbation.principal_offset_px
+    return dataclasses.replace(sensor, field_of_view=dataclasses.replace(fov, centre_uv_px=(u0 + du, v0 + dv)))
 
 
 def _glottis_centre(larynx: Larynx) -> np.ndarray:
@@ -205,14 +229,15 @@ def simulate_sequence(
     seconds = dict.fromkeys(STAGES, 0.0)
     start = time.perf_counter()
     streams = _streams(seed)
-    rig = spec.rig.build()
+    published, rig, perturbation = sequence_rigs(spec, seed=seed)  # the scene is rendered through the true rig
     n_frames = spec.video.frames
     camera = rig.camera
     shape = camera.image_shape
     problems = render_size_problems(n_frames, shape)
     if problems:
         raise ValueError(f"sequence {name}: {problems[0]}")
-    fingerprint = sequence_fingerprint(spec, seed=seed, rig=rig)
+    fingerprint = sequence_fingerprint(spec, seed=seed, rig=published)
+    sensor = _moved_field_of_view(spec.sensor, perturbation, shape)
 
     larynx = build_larynx(spec.larynx)
     truth_larynx = build_larynx(ground_truth_larynx_params(spec.larynx))
@@ -233,7 +258,7 @@ def simulate_sequence(
         spp=spec.video.spp,
         texture_rng=streams["texture"],
     )
-    fov = spec.sensor.field_of_view
+    fov = sensor.field_of_view
     fov_pixels = field_of_view_mask(shape, fov) if fov is not None else np.ones(shape, bool)
     speckle_bank = SpeckleBank(shape, grain_px=spec.look.speckle_grain_px, rng=streams["speckle"]) if spec.look.speckle_contrast > 0 else None
     areas_mm2 = model.glottal_area_mm2(larynx, t_s)
@@ -251,7 +276,9 @@ def simulate_sequence(
     pending: Future[None] = background.submit(lambda: None)
     with SequenceWriter(
         out_path,
-        rig=rig,
+        rig=published,
+        true_rig=rig if perturbation is not None else None,
+        rig_perturbation=perturbation,
         n_frames=n_frames,
         fps=spec.video.fps,
         with_truth=True,
@@ -296,7 +323,7 @@ def simulate_sequence(
             if spec.sensor.exposure_fraction > 0 and previous_uv is not None:
                 dot_motion = (uv, uv - previous_uv)  # NaN where a dot is not seen in both frames: left sharp
             previous_uv = uv
-            frame = compose_frame(tissue, laser, sensor=spec.sensor, look=spec.look, rng=streams["noise"], speckle_bank=speckle_bank,
+            frame = compose_frame(tissue, laser, sensor=sensor, look=spec.look, rng=streams["noise"], speckle_bank=speckle_bank,
                                   dot_motion=dot_motion)  # fmt: skip
             tock = time.perf_counter()
             seconds["post"] += tock - tick
@@ -387,6 +414,10 @@ def simulate_benchmark(
             raise
         except ValueError as error:
             raise FileFormatError(benchmark.path, "rig", str(error)) from None
+        try:
+            sequence_rigs(sequence.spec, seed=sequence.seed, published=rig)  # the moved rig, if any, is a rig
+        except ValueError as error:
+            raise FileFormatError(benchmark.path, "moved_rig", f"sequence {sequence.name}: {error}") from None
         problems = render_size_problems(sequence.spec.video.frames, rig.camera.image_shape)
         if problems:
             raise ValueError(f"{benchmark.path.name}: sequence {sequence.name}: {problems[0]}")
@@ -446,14 +477,20 @@ def simulate_benchmark(
                 )
         elif todo:
             threads = threads_per_worker(workers)
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn")) as pool:
-                futures = [pool.submit(_job, sequence, str(path), threads, extra | _sequence_extra(sequence)) for sequence, path in todo]
+            # Ctrl-C is the parent's alone: the workers ignore it (started with it held back, so none takes it
+            # while starting) and are ended here, so the one message is the command's "interrupted"
+            futures: list[Future] = []
+            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"), initializer=ignore_interrupts) as pool:
                 try:
+                    with interrupts_held():
+                        futures = [pool.submit(_job, sequence, str(path), threads, extra | _sequence_extra(sequence)) for sequence, path in todo]
                     for future in as_completed(futures):
                         finish(future.result())
-                except BaseException:
+                except BaseException as error:
                     for future in futures:
                         future.cancel()
+                    if isinstance(error, KeyboardInterrupt):
+                        stop_workers(pool)
                     raise
     finally:
         if client is not None:

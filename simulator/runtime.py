@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import signal
 import stat
 import struct
 import subprocess
@@ -41,7 +42,9 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from typing import Any
 
 __all__ = [
     "MIN_LLVM_MAJOR",
@@ -57,6 +60,9 @@ __all__ = [
     "import_drjit",
     "set_thread_count",
     "threads_per_worker",
+    "ignore_interrupts",
+    "interrupts_held",
+    "stop_workers",
     "runtime_info",
 ]
 
@@ -644,6 +650,44 @@ def set_thread_count(n_threads: int) -> None:
     if isinstance(n_threads, bool) or not isinstance(n_threads, int) or n_threads < 1:
         raise ValueError(f"n_threads must be a positive integer, got {n_threads!r}")
     import_drjit().set_thread_count(n_threads)
+
+
+def ignore_interrupts() -> None:
+    """The initializer of rendering worker processes: they ignore Ctrl-C (SIGINT).
+
+    A terminal sends SIGINT to the whole foreground process group, workers included; a worker that took it
+    would print its own ``KeyboardInterrupt`` traceback (when it came between two jobs, or while it started)
+    beside the command's one line. The parent alone handles it: prints ``vocalgrid: interrupted``, exits 130
+    and ends the workers (:func:`stop_workers`). Also lifts the block :func:`interrupts_held` started it with.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+@contextmanager
+def interrupts_held() -> Iterator[None]:
+    """Hold Ctrl-C back while worker processes are started (around ``pool.submit``, which starts them): SIGINT
+    is blocked in this thread, and a started process inherits the block, so no worker can be interrupted
+    before its :func:`ignore_interrupts` runs. A Ctrl-C meanwhile reaches this process once released. Does
+    nothing outside the main thread, or where signals cannot be blocked."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def stop_workers(pool: Any) -> None:
+    """End the worker processes of a ``ProcessPoolExecutor`` now (after Ctrl-C: they ignore it, and would
+    render their sequences to the end before the pool could shut down). Their unfinished files are staged
+    temporaries, removed by the next run (``remove_stale_temporaries``)."""
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        if process.is_alive():
+            process.terminate()
 
 
 def threads_per_worker(n_workers: int, *, n_cores: int | None = None) -> int:

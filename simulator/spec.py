@@ -10,6 +10,7 @@ section               dataclass
 ====================  ========================================================================
 ``video``             :class:`VideoParams` (frames, fps, samples per pixel)
 ``rig``               :class:`RigParams` (a preset or rig file, with optional LPU overrides)
+``moved_rig``         :class:`MovedRigParams`, optional: render through a moved rig (the file keeps both)
 ``larynx``            :class:`~vocalgrid.simulator.anatomy.LarynxParams` (``[larynx.profile]``: M5)
 ``motion``            :class:`~vocalgrid.simulator.motion.MotionParams` (``[motion.left]``, ``[motion.right]``)
 ``camera``            :class:`~vocalgrid.simulator.pose.CameraPose`
@@ -38,7 +39,7 @@ from vocalgrid.datasets import FileFormatError, load_rig
 from vocalgrid.datasets.rig_files import PRESET_PREFIX
 from vocalgrid.datasets.sequence import MAX_FRAMES
 from vocalgrid.datasets.specs import build_dataclass, draw_randomized, expand_sweep, find_spec, read_spec_file, set_section_value
-from vocalgrid.toolkit.geometry import RIG_PRESETS, ParametricLaserProjector, Rig
+from vocalgrid.toolkit.geometry import RIG_PRESETS, ParametricLaserProjector, Rig, RigPerturbation
 
 from .anatomy import LarynxParams
 from .motion import MotionParams
@@ -49,6 +50,8 @@ from .scene import APPEARANCE_PRESETS, AppearanceParams, LaserParams
 __all__ = [
     "VideoParams",
     "RigParams",
+    "MovedRigParams",
+    "MOVED_RIG_LIMITS",
     "SimulationSpec",
     "SequenceSpec",
     "BenchmarkSpec",
@@ -187,6 +190,63 @@ class RigParams:
         return Rig(camera=rig.camera, projector=dataclasses.replace(rig.projector, **overrides))
 
 
+#: Largest accepted range of each part of :class:`MovedRigParams` (beyond it a rig has not "moved", it is
+#: another rig): roll 45°, tilt 10°, principal point 200 px, baseline 10 mm.
+MOVED_RIG_LIMITS = {"roll_rad": math.radians(45.0), "tilt_rad": math.radians(10.0), "principal_point_px": 200.0, "baseline_mm": 10.0}
+
+
+@dataclass(frozen=True)
+class MovedRigParams:
+    """A moved rig: the video is rendered through a TRUE rig that differs from the published ``[rig]``.
+
+    Real rigs move between calibration and recording: the LPU rolls in its mount, the sensor is read out
+    with another crop. With this section each sequence draws its own change from its seed, renders the scene
+    through the moved (true) rig, and writes the published rig as the file's ``rig`` (what a user has) and
+    the true rig with the drawn change as ``gt/rig`` (:class:`~vocalgrid.toolkit.geometry.RigPerturbation`).
+
+    Every part is drawn uniformly within ± its range (independently): the roll about the LPU's central
+    axis, the tilt about an axis perpendicular to it (the axis's direction uniform in 0 … 180°), each
+    component of the principal-point (crop) offset, the change of the baseline's length. A zero range
+    draws zero.
+
+    Parameters
+    ----------
+    roll_rad : float
+        Range of the LPU roll (``roll_deg`` in degrees), ≥ 0.
+    tilt_rad : float
+        Range of the LPU tilt (``tilt_deg``), ≥ 0.
+    principal_point_px : float
+        Range of each of ``du``, ``dv`` added to the principal point (px), ≥ 0. The endoscope's circular
+        field of view (``[sensor.field_of_view]``) moves with it: a crop offset shifts the whole image.
+    baseline_mm : float
+        Range of the change of the camera–LPU distance along the baseline (mm), ≥ 0.
+    """
+
+    roll_rad: float = 0.0
+    tilt_rad: float = 0.0
+    principal_point_px: float = 0.0
+    baseline_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name, limit in MOVED_RIG_LIMITS.items():
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= limit):
+                shown = f"{math.degrees(value):g}°" if name.endswith("_rad") and math.isfinite(value) else f"{value!r}"
+                top = f"{math.degrees(limit):g}°" if name.endswith("_rad") else f"{limit:g}"
+                raise ValueError(f"MovedRigParams.{name} = {shown} is outside the sane range 0 … {top} (a ± range)")
+
+    def draw(self, rng: np.random.Generator) -> RigPerturbation:
+        """One change, drawn from ``rng`` (always six numbers in the same order, whatever the ranges)."""
+        roll, tilt, axis, du, dv, baseline = rng.uniform(-1.0, 1.0, 6)
+        return RigPerturbation(
+            roll_rad=float(roll * self.roll_rad),
+            tilt_rad=float(tilt * self.tilt_rad),
+            tilt_axis_rad=float(0.5 * math.pi * (axis + 1.0)) if self.tilt_rad else 0.0,
+            principal_offset_px=(float(du * self.principal_point_px), float(dv * self.principal_point_px)),
+            baseline_change_mm=float(baseline * self.baseline_mm),
+        )
+
+
 @dataclass(frozen=True)
 class SimulationSpec:
     """Everything that defines one simulated sequence (with a seed)."""
@@ -201,6 +261,7 @@ class SimulationSpec:
     laser: LaserParams = field(default_factory=LaserParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     look: LaserLookParams = field(default_factory=LaserLookParams)
+    moved_rig: MovedRigParams | None = None
 
     def __post_init__(self) -> None:
         if abs(self.motion.fps - self.video.fps) > 1e-9:
@@ -250,7 +311,10 @@ def _build_spec(sections: dict[str, dict[str, Any]], path: Path) -> SimulationSp
             if preset not in _PRESETS[name]:
                 raise FileFormatError(path, f"{name}.preset", f"must be one of {sorted(_PRESETS[name])}, got {preset!r}")
             base = _PRESETS[name][preset]
-        values[name] = build_dataclass(types[name], table, path=path, where=name, base=base)
+        kind = types[name]
+        if name == "moved_rig":  # an optional section: MovedRigParams | None
+            kind = MovedRigParams
+        values[name] = build_dataclass(kind, table, path=path, where=name, base=base)
     if "video" in values and "motion" not in values:
         values["motion"] = dataclasses.replace(MotionParams(), fps=values["video"].fps)
     elif "video" in values and "fps" not in sections.get("motion", {}):

@@ -18,8 +18,9 @@ from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
-from vocalgrid.datasets import atomic_write, provenance, rig_to_dict, write_hle_pair
-from vocalgrid.datasets._files import jsonable, write_json
+from vocalgrid.datasets import atomic_path, atomic_write, provenance, rig_to_dict, write_hle_pair
+from vocalgrid.datasets._files import jsonable, refuse_input_as_output, write_json
+from vocalgrid.datasets.images import read_image_file
 from vocalgrid.toolkit.calibration import (
     BoardNotFound,
     BoardSpec,
@@ -68,8 +69,9 @@ IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg")
 
 
 def read_gray(path: str | Path) -> np.ndarray:
-    """An image file as a (H, W) uint8 grey array; ``ValueError`` naming the file if it cannot be read."""
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    """An image file as a (H, W) uint8 grey array; ``ValueError`` naming the file if it cannot be read or is
+    over the frame size limit (:func:`vocalgrid.datasets.images.read_image_file`)."""
+    image = read_image_file(path, cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise ValueError(f"{path}: not a readable image")
     return image
@@ -161,7 +163,7 @@ def camera_report(folder: str | Path, result: CameraCalibration, summary: dict[s
     axes[1].bar(range(len(result.view_rms_px)), np.nan_to_num(result.view_rms_px), color=["C0" if k else "C3" for k in result.kept])
     axes[1].set_title("reprojection RMS per view (px; red = rejected)")
     fig.tight_layout()
-    fig.savefig(folder / "camera.png", dpi=100)
+    atomic_path(folder / "camera.png", lambda tmp: fig.savefig(tmp, dpi=100, format="png"))  # a link there is replaced, not written through
     plt.close(fig)
     lines = ["# Camera calibration", "", "| parameter | value | std |", "|---|---|---|"]
     cam = result.camera
@@ -175,7 +177,8 @@ def camera_report(folder: str | Path, result: CameraCalibration, summary: dict[s
     if result.warnings:
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in result.warnings]
     lines += ["", "![coverage and per-view RMS](camera.png)", ""]
-    (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")
+    with atomic_write(folder / "report.md") as handle:
+        handle.write("\n".join(lines))
     write_json(folder / "summary.json", summary)
 
 
@@ -359,7 +362,7 @@ def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str
     axes[2].bar(range(len(result.views)), [v.reprojection_rms_px for v in result.views])
     axes[2].set_title("board reprojection RMS per view (px)")
     fig.tight_layout()
-    fig.savefig(folder / "laser.png", dpi=100)
+    atomic_path(folder / "laser.png", lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
     plt.close(fig)
     p = result.parametric
     lines = [
@@ -399,7 +402,8 @@ def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str
     if warnings:
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in warnings]
     lines += ["", "![beam residuals, dot coverage, per-view RMS](laser.png)", ""]
-    (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")
+    with atomic_write(folder / "report.md") as handle:
+        handle.write("\n".join(lines))
     write_json(folder / "summary.json", summary)
 
 
@@ -430,11 +434,17 @@ def simulate_calibration_files(
     """Render a calibration preset or TOML spec (with overrides) into ``out`` (see
     :func:`vocalgrid.simulator.calibration.simulate_calibration`). The spec, the overrides and ``out`` are
     checked before anything is rendered or written; ``progress(done, total)`` follows each rendered view."""
-    from vocalgrid.simulator.calibration import load_calibration_spec, simulate_calibration
-    from vocalgrid.simulator.spec import load_spec_rig
+    from vocalgrid.datasets.rig_files import PRESET_PREFIX
+    from vocalgrid.simulator.calibration import load_calibration_spec, resolve_calibration_spec_argument, simulate_calibration
+    from vocalgrid.simulator.spec import load_spec_rig, spec_rig_argument
 
     overrides = {k: v for k, v in (("laser_views", laser_views), ("camera_views", camera_views), ("seed", seed)) if v is not None}
     resolved = load_calibration_spec(spec, **overrides)  # a Path stays a path (str() would drop a leading ./)
+    kind, spec_path = resolve_calibration_spec_argument(spec)
+    rig_path = spec_rig_argument(resolved.rig)
+    inputs = [("the calibration spec", spec_path if kind == "file" else None),
+              ("the spec's rig file", None if str(rig_path).startswith(PRESET_PREFIX) else rig_path)]
+    refuse_input_as_output(out, inputs, writes=("camera/*", "views/*", "rig-truth.json", "truth.json"))
     start = time.perf_counter()
     result = simulate_calibration(resolved, out, progress=progress)
     return SimulationRun(

@@ -20,10 +20,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 from vocalgrid.datasets import load_rig, read_sequence, write_hle_pair, write_rig_json
+from vocalgrid.datasets._files import check_output_folder, refuse_links_out_of
 from vocalgrid.toolkit.visualization import draw_dots_overlay, draw_grid_overlay
 
 from .chain import CHAIN_STAGES, ChainResult, run_chain
 from .pictures import write_gif, write_png
+from .reconstruct import OUTPUT_FOLDERS
 from .report import Heading, Paragraph, Picture, Table, write_html_report
 
 __all__ = ["DemoResult", "run_demo"]
@@ -64,8 +66,8 @@ def run_demo(
 
     if frames < 20:
         raise ValueError(f"the demo needs at least 20 frames (a vibration cycle at 180 Hz is 22 frames), got {frames}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_folder(out)
+    refuse_links_out_of(out, ("reconstruction",) + tuple(f"reconstruction/{name}" for name in OUTPUT_FOLDERS))  # never through a link out of --out
     seconds: dict[str, float] = {}
 
     def report(stage: str, done: int, total: int) -> None:

@@ -54,6 +54,40 @@ VISIBLE_NOTE = (
 )
 
 
+def check_video(surfaces_path: Path, gt: os.PathLike[str] | str) -> list[str]:
+    """Refuse a reconstruction of another video than the sequence ``gt`` (by the video fingerprint in the
+    provenance of its ``surfaces.h5``: :class:`~vocalgrid.datasets.fingerprint.VideoMismatchError`); a warning
+    (in the list returned) where it has none (an older file, or made from labels alone without one)."""
+    import h5py
+    from vocalgrid.datasets._files import text_attr
+    from vocalgrid.datasets.fingerprint import check_fingerprint, parse_fingerprint
+    from vocalgrid.datasets.video import open_video
+
+    with h5py.File(surfaces_path, "r") as f:
+        try:
+            record = json.loads(text_attr(f.attrs.get("provenance", "{}")))
+        except (TypeError, ValueError, RecursionError):
+            record = {}
+    stored = parse_fingerprint(record.get("video_fingerprint")) if isinstance(record, dict) else None
+    with open_video(gt, lazy=True).frames as frames:
+        warning = check_fingerprint(stored, frames, made=surfaces_path, video=gt, what="surfaces")
+    return [warning] if warning else []
+
+
+def _check_mesh(path: Path, group: str, vertices: np.ndarray, faces: np.ndarray, n_frames: int) -> None:
+    """``FileFormatError`` naming ``path`` and ``group/vertices`` or ``group/faces`` unless the vertices are
+    (F, V, 3) and the faces (T, 3) integer indices into them (0 … V − 1)."""
+    vertices, faces = np.asarray(vertices), np.asarray(faces)
+    if vertices.ndim != 3 or vertices.shape[0] != n_frames or vertices.shape[2] != 3:
+        raise FileFormatError(path, f"{group}/vertices", f"must be (F, V, 3) with F = {n_frames} frames, got shape {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or not (np.issubdtype(faces.dtype, np.integer) or faces.size == 0):
+        raise FileFormatError(path, f"{group}/faces", f"must be (T, 3) integer vertex indices, got {faces.dtype} of shape {faces.shape}")
+    n_vertices = vertices.shape[1]
+    if faces.size and (int(faces.min()) < 0 or int(faces.max()) >= n_vertices):
+        raise FileFormatError(path, f"{group}/faces", f"indexes vertices {int(faces.min())} … {int(faces.max())}, but the mesh has "
+                                                      f"{n_vertices} (indices 0 … {n_vertices - 1})")
+
+
 def _median_dot_spacing_mm(dots: np.ndarray) -> float:
     if len(dots) < 2:
         return float("nan")
@@ -103,6 +137,7 @@ def evaluate_reconstruction(
     surfaces = read_surfaces(pred)
     pred_dir = surfaces.path.parent
     with SequenceFile(gt) as seq:
+        warnings = check_video(surfaces.path, gt)  # first: a reconstruction of another video is refused as such
         if not seq.has_truth or not seq.surface_names():
             raise FileFormatError(gt, "gt/surface", "missing: not a simulated sequence with true surfaces")
         if seq.n_frames != surfaces.n_frames:
@@ -113,8 +148,12 @@ def evaluate_reconstruction(
         beam_label = seq.truth("beam_label") if seq.has("beam_label") else None
         gt_vertices = {n: seq.truth(f"surface/{n}/vertices") for n in SIDES}
         gt_faces = {n: seq.truth(f"surface/{n}/faces") for n in SIDES}
+        for n in SIDES:  # a mesh whose triangles index past its vertices is a file's fault, named as such
+            _check_mesh(Path(gt), f"gt/surface/{n}", gt_vertices[n], gt_faces[n], seq.n_frames)
+            _check_mesh(surfaces.path, n, surfaces.vertices_mm[n], surfaces.faces[n], surfaces.n_frames)
         area_truth = seq.truth("glottal_area_mm2")
         n_frames = seq.n_frames
+        gt_fps = seq.fps
         per_fold: dict[str, list[SurfaceErrors]] = {n: [] for n in SIDES}
         seen_fold: dict[str, list[VisibleSurfaceErrors]] = {n: [] for n in SIDES}
         seen_frames: list[dict[str, Any]] = []
@@ -156,6 +195,7 @@ def evaluate_reconstruction(
             seen_frames.append(row)
     surface_report = {}
     pooled = []
+    unscored: dict[str, str] = {}
     for name in SIDES:
         errors = SurfaceErrors(
             np.concatenate([e.pred_to_gt_mm for e in per_fold[name]]) if per_fold[name] else np.zeros(0),
@@ -163,10 +203,20 @@ def evaluate_reconstruction(
         )
         pooled.append(errors)
         surface_report[name] = errors.summary() | {"frames_scored": len(per_fold[name])}
+        why = _why_unscored(name, gt_vertices[name], surfaces.fold_fitted[name], errors.pred_to_gt_mm.size and errors.gt_to_pred_mm.size)
+        if why:
+            unscored[name] = surface_report[name]["note"] = why
     both = SurfaceErrors(np.concatenate([e.pred_to_gt_mm for e in pooled]), np.concatenate([e.gt_to_pred_mm for e in pooled]))
-    surface_report["both"] = both.summary()
+    # "both" pools both folds: with one of them unscored it would be the other alone under another name
+    surface_report["both"] = both.summary() if not unscored else _not_pooled(SurfaceErrors(np.zeros(0), np.zeros(0)).summary(), unscored)
     visible_report: dict[str, Any] = {name: VisibleSurfaceErrors.pool(seen_fold[name]).summary() | {"frames_scored": len(seen_fold[name])} for name in SIDES}
+    unseen = {name: (f"the {name} fold is fitted in no frame" if not len(seen_fold[name]) else f"no pixel of the {name} fold is scored")
+              for name in SIDES if not visible_report[name]["n"]}
+    for name, why in unseen.items():
+        visible_report[name]["note"] = why
     visible_report["both"] = VisibleSurfaceErrors.pool([e for name in SIDES for e in seen_fold[name]]).summary()
+    if unseen:
+        visible_report["both"] = _not_pooled(VisibleSurfaceErrors.pool([]).summary(), unseen)
     visible_report["per_frame"] = seen_frames
     visible_report["band_px"] = band_px
     visible_report["far_px"] = far_px
@@ -176,7 +226,12 @@ def evaluate_reconstruction(
     triangulation = triangulation_errors_by_depth(pred_xyz, truth_xyz)
     detected = np.all(np.isfinite(surfaces.beam_xyz_mm), axis=-1)
 
-    measurement_report = _measurement_report(surfaces, gt_vertices, area_truth, pred_dir)
+    measurement_report = _measurement_report(surfaces, gt_vertices, area_truth, pred_dir, gt_fps)
+    frame_rate = {"pred_fps": surfaces.fps, "gt_fps": gt_fps}
+    if not np.isclose(surfaces.fps, gt_fps, rtol=1e-9):
+        frame_rate["note"] = (f"the reconstruction was measured at {surfaces.fps:g} fps but {Path(gt).name} was recorded at "
+                              f"{gt_fps:g} fps: its velocities, F0 and times are off by the factor {surfaces.fps / gt_fps:.4g} "
+                              f"(the truth is measured at {gt_fps:g} fps)")
     return {
         "pred": str(surfaces.path),
         "gt": str(gt),
@@ -191,11 +246,31 @@ def evaluate_reconstruction(
         "triangulation_by_depth": triangulation,
         "dots": {"true_visible": int(visible.sum()), "predicted": int(detected.sum()), "predicted_and_visible": int((detected & visible).sum())},
         "measurements": measurement_report,
+        "frame_rate": frame_rate,
+        "warnings": warnings,
     }
 
 
-def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth: np.ndarray, pred_dir: Path) -> dict[str, Any]:
-    """Measurements of the fit and of the true surfaces, in the fit's vocal-fold frame at the same points."""
+def _why_unscored(name: str, truth: np.ndarray, fitted: np.ndarray, scored: bool) -> str | None:
+    """Why fold ``name`` has no surface score (None: it has one)."""
+    if scored:
+        return None
+    if not np.isfinite(truth).any():
+        return f"the truth's {name} fold is NaN in every frame (gt/surface/{name}/vertices): there is nothing to score it against"
+    if not np.any(fitted):
+        return f"the {name} fold is fitted in no frame"
+    return f"no vertex of the {name} fold lies in the compared region in any scored frame"
+
+
+def _not_pooled(empty: dict[str, Any], unscored: dict[str, str]) -> dict[str, Any]:
+    """The ``both`` entry where a fold has no score: undefined (NaN), with the reason, not the other fold's alone."""
+    return empty | {"note": "not scored: both folds are needed and " + "; ".join(unscored.values())}
+
+
+def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth: np.ndarray, pred_dir: Path,
+                        gt_fps: float | None = None) -> dict[str, Any]:
+    """Measurements of the fit (at its frame rate) and of the true surfaces (at the sequence's: ``gt_fps``), in
+    the fit's vocal-fold frame at the same points."""
     summary_path = pred_dir / "summary.json"
     if not summary_path.is_file():
         return {"note": f"{summary_path} missing: no measurement comparison"}
@@ -215,7 +290,7 @@ def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth
     for n in SIDES:  # compare on the same frames
         truth_vf[n][~surfaces.fold_fitted[n]] = np.nan
     predicted = measure(pred_vf, poi, surfaces.fps)
-    truth = measure(truth_vf, poi, surfaces.fps)
+    truth = measure(truth_vf, poi, surfaces.fps if gt_fps is None else gt_fps)
     keys = [k for k in predicted.summary if k.endswith(("_amplitude_mm", "_phase_rad", "_velocity_mm_per_s")) or k == "f0_hz"]
     errors = measurement_errors({k: predicted.summary[k] for k in keys}, truth.summary)
     area_pred = predicted.series["glottal_area_mm2"]

@@ -29,8 +29,9 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.labelling import corrected_rig
+from vocalgrid.toolkit.tracking import Anchor
 
-__all__ = ["LabelSummary", "label_file", "resolve_rig", "OUTPUT_SUFFIXES"]
+__all__ = ["LabelSummary", "as_rig", "label_file", "input_kind", "resolve_rig", "OUTPUT_SUFFIXES"]
 
 #: Output kinds: the HLE JSON layout and our labels HDF5 layout.
 OUTPUT_SUFFIXES = (".json", ".h5")
@@ -62,11 +63,65 @@ class LabelSummary:
     median_depth_mm: float
     seconds: dict[str, float] = field(default_factory=dict)
     frames_per_s: float = math.nan
+    #: the recording's frame rate (Hz), and where it came from (:class:`vocalgrid.datasets.frame_rate.FrameRate`)
+    fps: float = math.nan
+    fps_source: str = ""
+    fps_note: str = ""
+    #: the one-line note where the given fps overrides another rate the input states, else None
+    fps_overridden: str | None = None
+    #: the user's anchor that fixed the grid index ("" when the labeller chose it)
+    anchor: str = ""
+    #: the LPU correction in the words of what moves (:func:`vocalgrid.workflows.rig_fit.describe_correction`),
+    #: and the labelled frame's median epipolar residual with the rig as given and as corrected (px); NaN without one
+    lpu_roll_deg: float = math.nan
+    lpu_tilt_deg: float = math.nan
+    lpu_shift_px: float = math.nan
+    residual_before_px: float = math.nan
+    residual_after_px: float = math.nan
 
     def as_dict(self) -> dict[str, Any]:
         from dataclasses import asdict
 
         return asdict(self)
+
+
+def as_rig(rig: Rig | os.PathLike[str] | str | None) -> Rig | None:
+    """``rig`` as a :class:`Rig`: a Rig as it is, a preset name (``"hle"``) or a rig file path loaded as the
+    commands' ``--rig`` loads it (:func:`vocalgrid.datasets.load_rig`), None as None.
+
+    Raises
+    ------
+    TypeError
+        For anything else.
+    """
+    if rig is None or isinstance(rig, Rig):
+        return rig
+    if isinstance(rig, (str, os.PathLike)):
+        from vocalgrid.datasets import load_rig
+
+        return load_rig(rig)
+    raise TypeError(f"rig must be a Rig, a preset name (e.g. 'hle') or the path of a rig file, got {type(rig).__name__}")
+
+
+def _what_moved(rig: Rig, result: Any) -> dict[str, float]:
+    """The summary's account of the labeller's LPU correction: roll, tilt, the shift it amounts to, and the
+    labelled frame's median epipolar residual before and after it."""
+    from vocalgrid.toolkit.labelling import EpipolarGeometry
+    from vocalgrid.workflows.rig_fit import describe_correction
+
+    roll, tilt, shift = describe_correction(rig, result.lpu_correction_rad)
+    uv, beams = result.start_uv_px, result.start_beam_index
+    labelled = beams >= 0
+    before = EpipolarGeometry(rig).label_residual_px(uv, beams)[labelled]
+    after = EpipolarGeometry(corrected_rig(rig, result.lpu_correction_rad)).label_residual_px(uv, beams)[labelled]
+    return {"lpu_roll_deg": roll, "lpu_tilt_deg": tilt, "lpu_shift_px": shift,
+            "residual_before_px": float(np.nanmedian(before)) if before.size else math.nan,
+            "residual_after_px": float(np.nanmedian(after)) if after.size else math.nan}
+
+
+def input_kind(input_path: os.PathLike[str] | str) -> str:
+    """What ``vocalgrid label``'s input is called in messages: "the input sequence" (``.h5``) or "the input video"."""
+    return "the input sequence" if Path(input_path).suffix.lower() in (".h5", ".hdf5") else "the input video"
 
 
 def resolve_rig(input_path: Path, video_rig: Rig | None, image_shape: tuple[int, int], rig: Rig | None = None,
@@ -104,6 +159,8 @@ def label_file(
     min_confidence: float = 0.5,
     keyframe_every: int | None = None,
     workers: int | None = None,
+    fps: float | None = None,
+    anchor: Anchor | None = None,
 ) -> LabelSummary:
     """Label every laser dot of the video at ``input_path`` and write the labels to ``out_path``.
 
@@ -113,7 +170,7 @@ def label_file(
         Sequence ``.h5``, ``.avi`` / ``.mp4``, folder of PNG frames, or one image file.
     out_path : path
         ``.json`` (HLE layout) or ``.h5`` (our layout).
-    rig : Rig, optional
+    rig : Rig, preset name or rig file path, optional
         The camera + LPU; default: the video's stored rig, else the HLE calibration beside the video.
     rig_source : str, optional
         Where ``rig`` came from, for the summary.
@@ -137,6 +194,13 @@ def label_file(
     workers : int, optional
         Worker processes for the frames (default: the usable cores; 1 = everything in this process). The
         labels do not depend on it.
+    fps : float, optional
+        The recording's frame rate (Hz), stored with the labels; it wins over the rate the input states
+        (:mod:`vocalgrid.datasets.frame_rate`). Where neither says, 4000 is assumed (and said in the summary)
+        and nothing is stored, so the labels' readers assume it too.
+    anchor : Anchor, optional
+        The user's word on the grid index: the dot nearest a pixel (of a frame) is a given beam
+        (:class:`vocalgrid.toolkit.tracking.Anchor`); it fixes the index, confidence 1.
 
     Raises
     ------
@@ -147,25 +211,35 @@ def label_file(
         When no rig is given, the video stores none and no HLE calibration lies beside it.
     """
     from vocalgrid.datasets import provenance
-    from vocalgrid.datasets._files import check_output_file
+    from vocalgrid.datasets._files import check_output_file, refuse_input_as_output
+    from vocalgrid.datasets.fingerprint import frames_fingerprint
+    from vocalgrid.datasets.frame_rate import check_fps, resolve_frame_rate
     from vocalgrid.datasets.labels import LabelsWriter, write_hle_labels_from_file
     from vocalgrid.datasets.video import open_video
     from vocalgrid.toolkit.tracking import label_video_stream
 
     input_path, out_path = Path(input_path), Path(out_path)
+    if rig is not None and not isinstance(rig, Rig):
+        rig_source = rig_source or str(rig)
+        rig = as_rig(rig)
+    if fps is not None:
+        fps = check_fps(fps)  # a bad rate is refused before any work
     suffix = out_path.suffix.lower()
     if suffix not in OUTPUT_SUFFIXES:
         raise ValueError(f"the output must end in .json (HLE layout) or .h5 (our layout), got {out_path}")
+    refuse_input_as_output(out_path, [(input_kind(input_path), input_path)])  # labels written over the video would lose it
     check_output_file(out_path)  # a bad --out is refused before any work
     started = time.perf_counter()
     video = open_video(input_path, lazy=True)
     try:
+        frame_rate, overridden = resolve_frame_rate(video.fps, video.fps_note, fps)
         frames = video.frames
         n_frames = len(frames)
         rig, rig_source = resolve_rig(input_path, video.rig, frames.shape[1:], rig, rig_source)
         if progress is not None:
             progress("reading", n_frames, n_frames)
         record = provenance(seed=seed, extra={"method": method, "video": str(input_path)})
+        fingerprint = frames_fingerprint(frames)  # which video the labels belong to (16 frames read)
         with contextlib.ExitStack() as stack:
             if suffix == ".json":
                 # the labels go to a temporary labels file first; the JSON is then written from it chunk by chunk
@@ -173,9 +247,10 @@ def label_file(
                 labels_path = folder / "labels.h5"
             else:
                 labels_path = out_path
-            writer = stack.enter_context(LabelsWriter(labels_path, rig=rig, n_frames=n_frames, method=method, fps=video.fps, provenance_record=record))
+            writer = stack.enter_context(LabelsWriter(labels_path, rig=rig, n_frames=n_frames, method=method, fps=frame_rate.stated, provenance_record=record,
+                                                      frames_fingerprint=fingerprint))
             result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress, depth_range_mm=depth_range_mm,
-                                        min_confidence=min_confidence,
+                                        min_confidence=min_confidence, anchor=anchor,
                                         workers=workers, **({} if keyframe_every is None else {"keyframe_every": int(keyframe_every)}))
             write_started = time.perf_counter()
             correction = result.lpu_correction_rad
@@ -184,7 +259,7 @@ def label_file(
                          offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
                          shape_confidence=result.shape_confidence)
             if suffix == ".json":
-                write_hle_labels_from_file(out_path, labels_path, fps=video.fps)
+                write_hle_labels_from_file(out_path, labels_path, fps=frame_rate.stated)
             seconds = dict(result.seconds)
             seconds["writing"] += time.perf_counter() - write_started
         per_frame, detected = result.labelled_per_frame, result.dots_per_frame
@@ -193,6 +268,7 @@ def label_file(
         start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
         shape_confidence, equivalent = result.shape_confidence, result.equivalent_offsets
         correction_deg = math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))
+        moved = _what_moved(rig, result) if any(result.lpu_correction_rad) else {}
     finally:
         if hasattr(video.frames, "close"):
             video.frames.close()
@@ -222,4 +298,11 @@ def label_file(
         median_depth_mm=float(np.median(depth)) if depth.size else math.nan,
         seconds={**seconds, "total": elapsed},
         frames_per_s=n_frames / elapsed,
+        **moved,
+        anchor="" if anchor is None else (f"frame {anchor.frame}: " if anchor.frame is not None else "") +
+               f"the dot nearest ({anchor.uv_px[0]:g}, {anchor.uv_px[1]:g}) px is beam ({anchor.beam[0]}, {anchor.beam[1]})",
+        fps=frame_rate.fps,
+        fps_source=frame_rate.source,
+        fps_note=frame_rate.note,
+        fps_overridden=overridden,
     )

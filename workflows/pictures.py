@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from vocalgrid.datasets._files import OutputPathError, atomic_path, check_output_file
+from vocalgrid.datasets.images import can_write_image, write_image_file
 
 __all__ = ["check_picture_path", "write_gif", "write_png"]
 
@@ -15,12 +16,10 @@ __all__ = ["check_picture_path", "write_gif", "write_png"]
 def check_picture_path(path: os.PathLike[str] | str) -> Path:
     """Check, before any drawing, that ``path`` names a picture OpenCV can write (``.png``, ``.jpg``, ...) in a
     writable place; creates its folder. Raises :class:`OutputPathError` (a ``ValueError``) naming the path."""
-    import cv2
-
     path = Path(path)
     if not path.suffix:
         raise OutputPathError(path, "a picture needs a suffix that names its format, such as .png or .jpg")
-    if not cv2.haveImageWriter(str(path)):
+    if not can_write_image(path):  # (OpenCV asked by the path's name crashes on a name that is not UTF-8)
         raise OutputPathError(path, f"cannot write pictures of the kind {path.suffix!r}: use .png or .jpg")
     return check_output_file(path)
 
@@ -35,7 +34,7 @@ def write_png(path: os.PathLike[str] | str, rgb: np.ndarray) -> Path:
 
     def write(tmp: Path) -> None:
         try:
-            written = cv2.imwrite(str(tmp), bgr)
+            written = write_image_file(tmp, bgr)
         except cv2.error as error:
             raise OutputPathError(path, f"OpenCV could not write the picture ({str(error).strip().splitlines()[-1]})") from None
         if not written:

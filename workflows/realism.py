@@ -19,6 +19,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from vocalgrid.datasets.images import read_image_file
 from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
 from vocalgrid.toolkit.detection import detect_dots
 from vocalgrid.toolkit.evaluation.realism import (
@@ -113,14 +114,14 @@ def _glottis_mask_beside(path: Path, shape: tuple[int, int]) -> np.ndarray | Non
         for name in (f"{stem}_glottis_mask.png", f"{stem}_seg.png"):
             candidate = path.with_name(name)
             if candidate.is_file():
-                mask = cv2.imread(str(candidate), cv2.IMREAD_GRAYSCALE)
+                mask = read_image_file(candidate, cv2.IMREAD_GRAYSCALE)
                 if mask is not None and mask.shape == shape:
                     return mask > 127
     return None
 
 
 def _read_image(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    image = read_image_file(path)
     if image is None:
         raise ValueError(f"{path}: not an image OpenCV can read")
     if image.ndim == 3:

@@ -12,16 +12,18 @@ No argparse and no printing here: the command prints what :func:`segment_files` 
 
 from __future__ import annotations
 
+import glob
 import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from vocalgrid.datasets import FileFormatError
+from vocalgrid.datasets._files import atomic_path, refuse_input_as_output
+from vocalgrid.datasets.images import read_image_file, write_image_file
 from vocalgrid.datasets.video import VIDEO_SUFFIXES, open_video
 from vocalgrid.toolkit.segmentation import SEGMENTATION_MODES, segment_glottis, segment_glottis_frame
 
@@ -106,7 +108,7 @@ def read_image(path: os.PathLike[str] | str) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileFormatError(path, None, "no such file")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    image = read_image_file(path)  # a frame over the size limit is refused from its header
     if image is None:
         raise FileFormatError(path, None, "not a readable image")
     if image.dtype not in (np.uint8, np.uint16):
@@ -166,8 +168,11 @@ def find_inputs(inputs: Sequence[os.PathLike[str] | str]) -> tuple[str, list[Pat
 
 
 def _write_mask(path: Path, mask: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), np.where(mask, 255, 0).astype(np.uint8)):
-        raise FileFormatError(path, None, "cannot write the mask (is the folder writable?)")
+    def write(tmp: Path) -> None:
+        if not write_image_file(tmp, np.where(mask, 255, 0).astype(np.uint8)):
+            raise FileFormatError(path, None, "cannot write the mask (is the folder writable?)")
+
+    atomic_path(path, write)  # a link in the folder is replaced, never written through
 
 
 def segment_files(
@@ -205,6 +210,8 @@ def segment_files(
     started = time.perf_counter()
     kind, paths = find_inputs(inputs)
     out = Path(out_dir)
+    names = [glob.escape(f"{path.stem}{MASK_SUFFIX}.png") for path in paths] if kind == "images" else [f"[0-9]*{MASK_SUFFIX}.png"]
+    refuse_input_as_output(out, [(f"an input {'image' if kind == 'images' else 'video'}", path) for path in paths], writes=names)
     if out.exists() and not out.is_dir():
         raise FileFormatError(out, None, "--out must be a folder, and this is a file")
     items: list[SegmentedItem] = []

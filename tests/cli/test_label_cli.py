@@ -173,3 +173,35 @@ def test_keyframe_interval_option(tmp_path, capsys):
     for bad in ("0", "-3", "2.5"):
         with pytest.raises(SystemExit):
             main(["label", str(frame), "--rig", "hle", "--out", str(out), "--keyframe-every", bad])
+
+
+def test_an_anchor_fixes_the_index_of_a_rolled_rig(tmp_path, capsys):
+    # the LPU rolled by 6° in its mount: labelled right without help; the user's anchor fixes the index where
+    # they know better (here one column further), and a pixel between dots or a baseline method is refused
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.geometry import Plane, moved_rig
+
+    rig = hle_rig()
+    ny = rig.grid_shape[1]
+    moved = moved_rig(rig, roll_rad=np.radians(6.0), tilt_rad=np.radians(0.5), principal_offset_px=(10.0, -5.0))
+    hits = moved.beam_hits(Plane.at_depth(55.0))
+    frame = tmp_path / "rolled.png"
+    cv2.imwrite(str(frame), faint_dot_frame(hits.uv_px[hits.inside], rng=3))
+    u, v = hits.uv_px[9 * ny + 8]
+    out = tmp_path / "labels.h5"
+    for beam, expected in (("9,8", (9, 8)), ("10,8", (10, 8))):
+        assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--anchor", f"{u + 1:.1f},{v:.1f}:{beam}"]) == 0
+        captured = capsys.readouterr()
+        assert "grid index fixed by --anchor" in captured.out
+        labels = read_labels(out)
+        start = labels.tracks.start_frame
+        assert labels.tracks.valid[start].sum() > 150 and labels.offset_confidence == 1.0
+        assert np.linalg.norm(labels.tracks.uv_px[start][expected] - (u, v)) < 1.0
+    out.unlink()
+    for anchor, needle in ((f"{u + 4.7:.1f},{v:.1f}:9,8", "no dot lies near"), ("5:10,10:9,8", "frame 5 is not in the video")):
+        assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--anchor", anchor]) == 2
+        assert needle in capsys.readouterr().err and not out.exists()
+    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--anchor", "10,10:9,8", "--method", "ms"]) == 2
+    assert "--anchor works with --method ours" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["label", str(frame), "--rig", "hle", "--out", str(out), "--anchor", "10,10"])

@@ -134,3 +134,53 @@ def test_bench_geometry_json(capsys):
 def test_console_script_help():
     result = subprocess.run([sys.executable, "-m", "vocalgrid.cli", "rig", "show", "--help"], capture_output=True, text=True, check=True)
     assert "--rig" in result.stdout and "--camera" in result.stdout and "--json" in result.stdout
+
+
+def test_rig_fit_finds_what_moved_and_the_fitted_rig_labels_without_a_correction(tmp_path, capsys):
+    # a recording through a rig whose LPU rolled by 7° and whose sensor is read out 12 px off: rig fit measures
+    # the roll, writes a rig that puts the dots on their epipolar lines, and label with it needs no turn
+    from vocalgrid.datasets.labels import read_labels
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.geometry import moved_rig
+
+    rig = hle_rig()
+    moved = moved_rig(rig, roll_rad=np.radians(7.0), principal_offset_px=(12.0, 0.0))
+    hits = moved.beam_hits(Plane.at_depth(60.0))
+    frame = tmp_path / "moved.png"
+    cv2.imwrite(str(frame), faint_dot_frame(hits.uv_px[hits.inside], rng=2))
+    fitted = tmp_path / "fitted.json"
+    status, out, _ = run(capsys, "rig", "fit", str(frame), "--rig", "hle", "--out", str(fitted), "--json")
+    assert status == 0
+    fit = json.loads(out)
+    assert abs(fit["roll_deg"] - 7.0) < 1.0 and fit["residual_before_px"] > 1.0 > 5 * fit["residual_after_px"]
+    assert fit["dots"] > 150 and fit["offset_confidence"] > 0.9
+    assert json.loads(fitted.read_text())["provenance"]["fitted_to"] == str(frame)
+    labels = tmp_path / "labels.h5"
+    status, out, _ = run(capsys, "label", str(frame), "--rig", str(fitted), "--out", str(labels))
+    assert status == 0 and "turned" not in out
+    stored = read_labels(labels)
+    assert not np.any(stored.lpu_correction_rad)
+    start = stored.tracks.start_frame
+    true_uv = hits.uv_px.reshape(*rig.grid_shape, 2)
+    valid = stored.tracks.valid[start]
+    assert valid.sum() > 150 and np.nanmax(np.linalg.norm(stored.tracks.uv_px[start][valid] - true_uv[valid], axis=1)) < 1.0
+
+
+def test_rig_fit_refuses_what_it_cannot_fit_and_says_what_it_searched(tmp_path, capsys):
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.geometry import moved_rig
+
+    hits = moved_rig(hle_rig(), roll_rad=np.radians(25.0)).beam_hits(Plane.at_depth(60.0))
+    frame = tmp_path / "far.png"
+    cv2.imwrite(str(frame), faint_dot_frame(hits.uv_px[hits.inside], rng=2))
+    fitted = tmp_path / "fitted.json"
+    status, out, err = run(capsys, "rig", "fit", str(frame), "--rig", "hle", "--out", str(fitted))
+    assert status == 2 and not fitted.exists()
+    assert "no rig within the range searched" in err and "roll up to ±12°" in err
+    status, _, err = run(capsys, "rig", "fit", str(frame), "--rig", "hle", "--out", str(frame))
+    assert status == 2 and "--out must be our rig JSON" in err
+    published = tmp_path / "published.json"
+    write_rig_json(hle_rig(), published)
+    before = published.read_bytes()
+    status, _, err = run(capsys, "rig", "fit", str(frame), "--rig", str(published), "--out", str(published))
+    assert status == 2 and "is the --rig file" in err and published.read_bytes() == before

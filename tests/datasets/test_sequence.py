@@ -153,3 +153,73 @@ def test_validate_reports_nan_rule_violations(tmp_path):
     assert "visible beams have no pixel" in problems
     assert "not visible have a pixel" in problems
     assert "unknown codes [77]" in problems
+
+
+# ------------------------------------------------------------------ moved rigs (format 1.2: gt/rig)
+
+
+def moved_sequence():
+    from vocalgrid.toolkit.geometry import RigPerturbation
+
+    sequence = small_sequence()
+    change = RigPerturbation(roll_rad=0.05, tilt_rad=-0.02, tilt_axis_rad=0.4, principal_offset_px=(6.0, -4.0), baseline_change_mm=0.6)
+    sequence.rig_perturbation = change
+    sequence.true_rig = change.apply(sequence.rig)
+    return sequence
+
+
+def test_a_moved_rig_file_keeps_the_published_rig_the_true_rig_and_the_perturbation(tmp_path):
+    original = moved_sequence()
+    path = write_sequence(tmp_path / "moved.h5", original)
+    with h5py.File(path) as f:
+        assert f.attrs["format_version"] == "1.2.0" and "json" in f["gt/rig"].attrs and "perturbation" in f["gt/rig"].attrs
+    assert validate_sequence(path) == []
+    back = read_sequence(path)
+    assert back.rig_perturbation == original.rig_perturbation
+    np.testing.assert_array_equal(back.rig.beams()[0], original.rig.beams()[0])  # the user-facing rig: the published one
+    assert back.rig.camera == original.rig.camera
+    assert back.true_rig.camera == original.true_rig.camera and back.true_rig.camera.cx_px == original.rig.camera.cx_px + 6.0
+    for mine, theirs in zip(back.true_rig.beams(), original.true_rig.beams()):
+        np.testing.assert_array_equal(mine, theirs)
+    again = write_sequence(tmp_path / "again.h5", back)  # and through an in-memory round trip
+    assert read_sequence(again).rig_perturbation == original.rig_perturbation
+
+
+def test_files_without_a_true_rig_read_as_before(tmp_path):
+    path = write_sequence(tmp_path / "plain.h5", small_sequence())
+    with h5py.File(path, "a") as f:
+        f.attrs["format_version"] = "1.1.0"  # what the previous version wrote
+    with SequenceFile(path) as seq:
+        assert seq.true_rig is None and seq.rig_perturbation is None
+    assert validate_sequence(path) == []
+
+
+def test_validate_finds_a_true_rig_that_its_perturbation_does_not_explain(tmp_path):
+    sequence = moved_sequence()
+    sequence.true_rig = sequence.rig  # e.g. the two rigs swapped or the truth never moved
+    path = write_sequence(tmp_path / "wrong.h5", sequence)
+    assert any("gt/rig: the true rig is not the rig moved" in p for p in validate_sequence(path))
+
+
+def test_a_damaged_true_rig_names_the_field(tmp_path):
+    path = write_sequence(tmp_path / "moved.h5", moved_sequence())
+    with h5py.File(path, "a") as f:
+        f["gt/rig"].attrs["perturbation"] = '{"yaw_rad": 1}'
+    with pytest.raises(FileFormatError) as info:
+        SequenceFile(path)
+    assert info.value.field == "gt/rig.attrs.perturbation"
+    with h5py.File(path, "a") as f:
+        del f["gt/rig"].attrs["json"]
+    with pytest.raises(FileFormatError, match="true rig's JSON"):
+        SequenceFile(path)
+
+
+def test_a_true_rig_needs_truth_and_the_same_grid(tmp_path):
+    from vocalgrid.toolkit.geometry import RigPerturbation
+
+    with pytest.raises(ValueError, match="with_truth"):
+        SequenceWriter(tmp_path / "a.h5", rig=small_rig(), n_frames=1, fps=4000.0, rig_perturbation=RigPerturbation(roll_rad=0.1))
+    other = Rig(camera=Camera(fx_px=150.0, fy_px=150.0, cx_px=20.0, cy_px=15.0, width_px=41, height_px=30), projector=small_rig().projector)
+    with pytest.raises(ValueError, match="must equal"):
+        SequenceWriter(tmp_path / "b.h5", rig=small_rig(), n_frames=1, fps=4000.0, with_truth=True, true_rig=other)
+    assert not list(tmp_path.iterdir()) or all(p.name.startswith(".") for p in tmp_path.iterdir())

@@ -307,7 +307,7 @@ def test_a_rendered_file_records_its_fingerprint(rendered):
     with SequenceFile(path) as seq:
         stored = seq.provenance["fingerprint"]
     assert stored == sequence_fingerprint(sequence.spec, seed=sequence.seed)
-    assert stored["frames"] == 1 and stored["sequence_format_version"] == "1.1.0"
+    assert stored["frames"] == 1 and stored["sequence_format_version"] == "1.2.0"
 
 
 def test_the_same_run_again_skips(rendered, cli):

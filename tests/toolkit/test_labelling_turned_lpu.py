@@ -189,22 +189,11 @@ def _median_error_mm(result, truth):
 
 
 def _moved(rig, roll_deg, tilt_deg, principal_offset_px, baseline_change_mm=0.0):
-    """``rig`` as it moves in practice: the LPU rolled about its axis and tilted across it, the sensor read
-    out with another crop (principal point), the LPU shifted along the baseline."""
-    import dataclasses
+    """``rig`` as it moves in practice (:func:`~vocalgrid.toolkit.geometry.moved_rig`), angles in degrees."""
+    from vocalgrid.toolkit.geometry import moved_rig
 
-    from scipy.spatial.transform import Rotation
-
-    projector = rig.projector
-    axis = projector.R_cam_from_lpu[:, 2]
-    across = np.cross(axis, (1.0, 0.0, 0.0))
-    across /= np.linalg.norm(across)
-    turn = Rotation.from_rotvec(np.radians(tilt_deg) * across) * Rotation.from_rotvec(np.radians(roll_deg) * axis)
-    origin = projector.origin_mm
-    projector = dataclasses.replace(projector, R_cam_from_lpu=turn.as_matrix() @ projector.R_cam_from_lpu,
-                                    origin_mm=origin + baseline_change_mm * origin / np.linalg.norm(origin))
-    camera = dataclasses.replace(rig.camera, cx_px=rig.camera.cx_px + principal_offset_px[0], cy_px=rig.camera.cy_px + principal_offset_px[1])
-    return dataclasses.replace(rig, projector=projector, camera=camera)
+    return moved_rig(rig, roll_rad=np.radians(roll_deg), tilt_rad=np.radians(tilt_deg), principal_offset_px=principal_offset_px,
+                     baseline_change_mm=baseline_change_mm)
 
 
 # (roll °, tilt °, principal point offset px, baseline change mm, plane depth mm): rolls beyond what a small
@@ -248,3 +237,38 @@ def test_the_lattice_roll_is_measured_from_one_frame_and_left_alone_when_small(r
         else:
             axis = rig.projector.R_cam_from_lpu[:, 2]
             assert abs(np.degrees(fitted @ axis) - roll) < 0.2 and np.degrees(np.linalg.norm(np.cross(fitted, axis))) < 0.2  # about the mean beam
+
+
+def _rolled_frame(rig, roll_deg=6.0, rng=3):
+    hits = _moved(rig, roll_deg, 0.5, (10.0, -5.0)).beam_hits(Plane.at_depth(55.0))
+    beams = np.flatnonzero(hits.inside)
+    image = faint_dot_frame(hits.uv_px[beams], rng=rng)
+    dots = detect_dots(image, spacing_px=9.4)
+    distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
+    return image, dots.uv_px, np.where(distance < 1.5, beams[nearest], -1)
+
+
+def test_an_anchor_fixes_the_grid_index_and_the_turn_follows_it(rig):
+    image, uv, truth = _rolled_frame(rig)
+    ny = rig.grid_shape[1]
+    dot = int(np.flatnonzero(truth == 9 * ny + 8)[0])
+    click = tuple(uv[dot] + (1.5, -1.0))  # a click near the dot, not on its centre
+    for shift in (0, 1, -2):
+        result = label_frame(uv, rig, frame=image, anchor=(click, (9 + shift, 8)))
+        labelled = result.beam_index >= 0
+        assert result.beam_index[dot] == (9 + shift) * ny + 8 and result.offset_confidence == 1.0 and not result.ambiguous
+        assert labelled.sum() >= 0.8 * (truth >= 0).sum()
+        # every label follows the user's word: the whole grid shifted by as many columns
+        assert np.all(result.beam_index[labelled] // ny - truth[labelled] // ny == shift)
+        assert np.all(result.beam_index[labelled] % ny == truth[labelled] % ny)
+
+
+def test_an_anchor_that_points_at_no_dot_or_off_the_grid_is_refused(rig):
+    image, uv, truth = _rolled_frame(rig)
+    between = tuple(0.5 * (uv[0] + uv[np.argsort(np.linalg.norm(uv - uv[0], axis=1))[1]]))
+    with pytest.raises(ValueError, match="no dot lies near the anchor's pixel"):
+        label_frame(uv, rig, frame=image, anchor=(between, (9, 8)))
+    with pytest.raises(ValueError, match=r"not in the 18×18 grid"):
+        label_frame(uv, rig, frame=image, anchor=(tuple(uv[0]), (18, 3)))
+    with pytest.raises(ValueError, match="method 'ours'"):
+        label_frame(uv, rig, method="ms", anchor=(tuple(uv[0]), (3, 3)))

@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree  # at import: a forked worker process then has it loaded
 
-from .spacing import coarse_blur, estimate_dot_spacing_px, estimate_video_spacing_px
+from .spacing import check_frame_size, check_spacing_px, coarse_blur, estimate_dot_spacing_px, estimate_video_spacing_px
 
 __all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "estimate_dot_spacing_px", "dot_snr_map"]
 
@@ -48,6 +48,8 @@ BACKGROUND_SHARE = 0.25
 #: The sub-pixel centroid's Gaussian weight, in spacings (0.7 of the dot σ the detector was first built for,
 #: 0.15 spacings): narrower weights converge more slowly and scatter more.
 _CENTROID_SIGMA_SHARE = 0.105
+#: Most iterations of a centroid (``centroid_iterations``, ``iterations``): they converge in a handful.
+ITERATIONS_MAX = 100
 
 
 def _centroid_sigma(spacing_px: float, dot_sigma_px: float | None) -> float:
@@ -129,6 +131,7 @@ def _as_frame(frame: np.ndarray) -> np.ndarray:
         raise ValueError(f"frame must be a monochrome (H, W) image, got shape {image.shape}; convert colour frames to grey first")
     if image.ndim != 2 or min(image.shape) < 3:
         raise ValueError(f"frame must have shape (H, W) with H, W >= 3, got {image.shape}")
+    check_frame_size(image.shape)  # before the float copy and the filters
     if not np.issubdtype(image.dtype, np.number) or image.dtype == np.bool_:
         raise ValueError(f"frame must hold numbers, got dtype {image.dtype}")
     exact = np.issubdtype(image.dtype, np.integer)  # integer frames are finite: skip the full-frame check
@@ -155,6 +158,12 @@ _DETECT_DEFAULTS: dict[str, Any] = {
 
 #: What :func:`_detect` returns for a frame without dots.
 _NOTHING: tuple[Dots, np.ndarray, float] = (Dots.empty(), np.zeros(0), 0.0)
+
+
+def _check_iterations(value: object, name: str) -> None:
+    """``ValueError`` naming ``name`` unless ``value`` is an integer 1 … :data:`ITERATIONS_MAX`."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 1 <= value <= ITERATIONS_MAX:
+        raise ValueError(f"{name} must be an integer in the sane range 1 … {ITERATIONS_MAX}, got {value!r}")
 
 
 def _clip_index(index: np.ndarray, size: int) -> np.ndarray:
@@ -193,8 +202,9 @@ def detect_dots(
     exclude_mask : (H, W) bool array, optional
         Reject dots whose maximum lies inside this region (e.g. the glottis of this frame).
     spacing_px : float, optional
-        Expected distance between neighbouring dots (px), e.g. ``rig.footprint(z).spacing_x_px``; estimated
-        from the frame (:func:`estimate_dot_spacing_px`) when omitted.
+        Expected distance between neighbouring dots (px), e.g. ``rig.footprint(z).spacing_x_px``, in
+        :data:`~vocalgrid.toolkit.detection.spacing.DOT_SPACING_RANGE_PX` (3 … 512 px); estimated from the frame
+        (:func:`estimate_dot_spacing_px`) when omitted.
     dot_sigma_px : float, optional
         Gaussian scale of one dot (px); default ``0.12 · spacing_px`` (:data:`DOT_SIGMA_SHARE`).
     min_snr : float
@@ -210,7 +220,7 @@ def detect_dots(
         Reject maxima whose principal curvatures (Hessian of the smoothed frame) differ by more than this
         squared: bright lines such as highlights along a fold edge curve down across, hardly along.
     centroid_iterations : int
-        Iterations of the re-centred intensity centroid (≥ 1).
+        Iterations of the re-centred intensity centroid (1 … :data:`ITERATIONS_MAX`).
     max_brightness_ratio : float
         Reject maxima whose band-passed response exceeds this multiple of the median dot's (specular
         highlights); saturated maxima are rejected too when the typical dot is well below saturation.
@@ -228,7 +238,9 @@ def detect_dots(
     Raises
     ------
     ValueError
-        If the frame is not a finite 2-D array, a mask has the wrong shape or an option is out of range.
+        If the frame is not a finite 2-D array or is larger than
+        :data:`~vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX` (4096 × 4096 px), a mask has the wrong shape or an
+        option is out of range (refused before any work, naming the option and its range).
 
     Examples
     --------
@@ -253,6 +265,9 @@ def _detect(
 ) -> tuple[Dots, np.ndarray, float]:
     """:func:`detect_dots`, also returning each dot's local noise level and the frame's strength floor (what
     :func:`follow_dots` needs to go on judging the dots in the frames after)."""
+    if spacing_px is not None:
+        spacing_px = check_spacing_px(spacing_px)  # before any work on the frame
+    _check_iterations(centroid_iterations, "centroid_iterations")
     image = _as_frame(frame)
     roi = _as_mask(roi_mask, image.shape, "roi_mask")
     exclude = _as_mask(exclude_mask, image.shape, "exclude_mask")
@@ -261,9 +276,7 @@ def _detect(
         if not math.isfinite(spacing_px):
             logger.info("no periodic dot pattern found in the frame; no dots")
             return _NOTHING
-    spacing_px = float(spacing_px)
-    if not (math.isfinite(spacing_px) and spacing_px >= 3.0):
-        raise ValueError(f"spacing_px must be a finite number >= 3 px, got {spacing_px!r}")
+    spacing_px = check_spacing_px(spacing_px)
     sigma = DOT_SIGMA_SHARE * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
     if not (math.isfinite(sigma) and 0.3 <= sigma <= spacing_px):
         raise ValueError(f"dot_sigma_px must lie in [0.3, spacing_px], got {dot_sigma_px!r}")
@@ -660,10 +673,11 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
     runs of a video): the same results, with the per-dot arithmetic done once for all of them."""
     if len(frames) != len(previous):
         raise ValueError(f"need one FollowedDots per frame, got {len(previous)} for {len(frames)} frames")
+    spacing_px = check_spacing_px(spacing_px)
+    _check_iterations(iterations, "iterations")
     images = [_as_frame(frame) for frame in frames]
     if len({image.shape for image in images}) > 1:
         raise ValueError("the frames must have the same size")
-    spacing_px = float(spacing_px)
     sigma = DOT_SIGMA_SHARE * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
     counts = np.array([len(p.uv_px) for p in previous])
     if not counts.sum():
@@ -749,8 +763,8 @@ def dot_snr_map(frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | N
     there); ``background`` (H, W): the frame blurred at the detector's background scale (a quarter of a
     spacing: the tissue brightness a dot sits on). Used to ask whether a dot *would* have been seen at a place where none was found.
     """
+    spacing_px = check_spacing_px(spacing_px)
     image = _as_frame(frame)
-    spacing_px = float(spacing_px)
     sigma = DOT_SIGMA_SHARE * spacing_px if dot_sigma_px is None else float(dot_sigma_px)
     smooth = cv2.GaussianBlur(image, (0, 0), sigma)
     background = cv2.GaussianBlur(image, (0, 0), BACKGROUND_SHARE * spacing_px)
@@ -837,6 +851,8 @@ def detect_dots_video(
     n_frames = len(frames)
     if exclude_masks is not None and len(exclude_masks) != n_frames:
         raise ValueError(f"exclude_masks must hold one mask per frame ({n_frames}), got {len(exclude_masks)}")
+    if spacing_px is not None:
+        spacing_px = check_spacing_px(spacing_px)
     if spacing_px is None and n_frames:
         spacing_px = estimate_video_spacing_px(frames, roi_mask=roi_mask)
         if not math.isfinite(spacing_px):

@@ -32,17 +32,43 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
+from vocalgrid.toolkit.geometry.camera import frame_size_problem
 
 if TYPE_CHECKING:  # pragma: no cover
     from vocalgrid.toolkit.geometry import Rig
 
-__all__ = ["estimate_dot_spacing_px", "estimate_video_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM"]
+__all__ = ["estimate_dot_spacing_px", "estimate_video_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM", "DOT_SPACING_RANGE_PX"]
 
 _MAD_TO_SIGMA = 1.4826
 
 #: Camera depths (mm) over which a rig's grid spacing is considered when none is given: from a close
 #: endoscope (20 mm) to a far one (150 mm); wide on purpose, the frame picks the spacing inside it.
 DEFAULT_DEPTH_RANGE_MM = (20.0, 150.0)
+
+#: Sane distances between neighbouring laser dots (px), where one is given (``spacing_px``, the ends of
+#: ``spacing_range_px``): 3 … 512 px (the HLE rig's are 6–12 px in 256 × 512 frames). A value outside is refused
+#: before any work: the filters and windows grow with the spacing (10⁵ px would ask for a 27 GiB array).
+DOT_SPACING_RANGE_PX = (3.0, 512.0)
+
+
+def check_spacing_px(value: object, name: str = "spacing_px") -> float:
+    """``value`` as a float, or ``ValueError`` naming ``name`` unless it lies in :data:`DOT_SPACING_RANGE_PX`."""
+    low, high = DOT_SPACING_RANGE_PX
+    try:
+        spacing = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number of px in the sane range {low:g} … {high:g}, got {value!r}") from None
+    if not (math.isfinite(spacing) and low <= spacing <= high):
+        raise ValueError(f"{name} = {value!r} is outside the sane range {low:g} … {high:g} px (the distance between neighbouring laser dots)")
+    return spacing
+
+
+def check_frame_size(shape: tuple[int, ...], name: str = "frame") -> None:
+    """``ValueError`` for a frame (its ``(H, W)`` shape) over the size limit
+    (:func:`vocalgrid.toolkit.geometry.frame_size_problem`), before any work on it."""
+    problem = frame_size_problem(int(shape[1]), int(shape[0]))
+    if problem is not None:
+        raise ValueError(f"{name}: {problem}")
 
 
 #: Least power (share of the winning peak's) at both fundamentals before the winner counts as a diagonal harmonic.
@@ -70,6 +96,7 @@ def _as_image(frame: np.ndarray) -> np.ndarray:
     image = np.asarray(frame)
     if image.ndim != 2 or min(image.shape) < 8:
         raise ValueError(f"frame must have shape (H, W) with H, W >= 8, got {image.shape}")
+    check_frame_size(image.shape)
     image = image.astype(np.float32)
     if not np.all(np.isfinite(image)):
         raise ValueError("frame must be finite (no NaN or infinity)")
@@ -99,7 +126,7 @@ def estimate_dot_spacing_px(
     depth_range_mm : (near, far), optional
         Working depth range for ``rig`` (default :data:`DEFAULT_DEPTH_RANGE_MM`).
     spacing_range_px : (low, high), optional
-        Explicit search range (px); overrides the rig's.
+        Explicit search range (px), inside :data:`DOT_SPACING_RANGE_PX`; overrides the rig's.
 
     Returns
     -------
@@ -109,9 +136,15 @@ def estimate_dot_spacing_px(
     Raises
     ------
     ValueError
-        For a frame that is not a finite 2-D image, or a rig and depth range at which the dots would be too
-        far apart for the frame to show a pattern.
+        For a frame that is not a finite 2-D image or is over the size limit
+        (:data:`vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX`), a ``spacing_range_px`` outside
+        :data:`DOT_SPACING_RANGE_PX`, or a rig and depth range at which the dots would be too far apart for the
+        frame to show a pattern.
     """
+    if spacing_range_px is not None:
+        if len(spacing_range_px) != 2:
+            raise ValueError(f"spacing_range_px must be (low, high) px, got {spacing_range_px!r}")
+        spacing_range_px = (check_spacing_px(spacing_range_px[0], "spacing_range_px[0]"), check_spacing_px(spacing_range_px[1], "spacing_range_px[1]"))
     image = _as_image(frame)
     height, width = image.shape
     if spacing_range_px is None:

@@ -6,13 +6,16 @@ Conventions (camera frame, pixel centres, units, beam indexing) are in ``docs/co
 from .camera import (
     DISTORTION_LIMITS,
     FOCAL_RANGE_PX,
+    FRAME_PIXELS_MAX,
     IMAGE_SIDE_RANGE_PX,
     Camera,
     camera_range_problems,
     distort_normalized,
+    frame_size_problem,
     max_valid_radius,
     undistort_normalized,
 )
+from .moved import RigPerturbation, moved_rig
 from .presets import RIG_PRESETS, hle_camera, hle_projector, hle_rig, rig_preset
 from .projector import CENTRINGS, BeamLineLaserProjector, LaserProjector, ParametricLaserProjector
 from .rig import BeamPlaneHits, EpipolarSegments, GridFootprint, Plane, Rig
@@ -22,6 +25,8 @@ __all__ = [
     "Camera",
     "camera_range_problems",
     "IMAGE_SIDE_RANGE_PX",
+    "FRAME_PIXELS_MAX",
+    "frame_size_problem",
     "FOCAL_RANGE_PX",
     "DISTORTION_LIMITS",
     "distort_normalized",
@@ -44,4 +49,6 @@ __all__ = [
     "hle_rig",
     "rig_preset",
     "RIG_PRESETS",
+    "RigPerturbation",
+    "moved_rig",
 ]

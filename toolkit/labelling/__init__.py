@@ -54,6 +54,7 @@ def label_frame(
     rng: np.random.Generator | int | None = None,
     depth_range_mm: tuple[float, float] | None = None,
     frame: np.ndarray | None = None,
+    anchor: tuple[tuple[float, float], tuple[int, int]] | None = None,
     **options: Any,
 ) -> Correspondence:
     """Label the laser dots of one frame with the beams of ``rig``.
@@ -74,6 +75,11 @@ def label_frame(
     frame : (H, W) array, optional
         The frame the dots were detected in. ``ours`` then also uses the grid's visible edges (where the
         lattice stops inside lit tissue) to choose the global offset; the baselines ignore it.
+    anchor : ((u, v), (x, y)), optional
+        The user's word on the grid index (``ours`` only): the dot nearest pixel ``(u, v)`` is beam
+        ``(x, y)``. It fixes the offset of that dot's lattice patch (reported with confidence 1); where the
+        calibration does not fit it, the LPU turn is fitted to it. ``ValueError`` when no dot lies within
+        0.4 dot spacings of ``(u, v)`` or the dot is in no lattice patch.
     **options
         Method-specific settings (see :func:`~.ms.label_ms`, :func:`~.ga.label_ga`,
         :func:`~.rhc.label_rhc`, :func:`~.ours.label_ours`); unknown names raise ``ValueError``.
@@ -106,8 +112,11 @@ def label_frame(
     geometry = EpipolarGeometry(rig)
     if len(uv) == 0:
         return finish(rig, uv, np.empty(0, dtype=np.int64), method)
+    if anchor is not None and method != "ours":
+        raise ValueError(f"an anchor (the user's grid index) works with method 'ours', not {method!r}")
     if method == "ours":
-        labels, hypotheses, choice = label_ours(uv, rig, depth_range_mm=depth_range, geometry=geometry, frame=frame, **options)
+        anchored = (anchor_dot(uv, anchor[0]), _beam_xy(anchor[1])) if anchor is not None else None
+        labels, hypotheses, choice = label_ours(uv, rig, depth_range_mm=depth_range, geometry=geometry, frame=frame, anchor=anchored, **options)
         if choice is None:
             return finish(rig, uv, labels, method, n_hypotheses=hypotheses)
         return finish(
@@ -126,3 +135,27 @@ def label_frame(
         rhc_options = {k: options[k] for k in _OPTIONS["rhc"] - _OPTIONS["ga"] if k in options}
         labels, hypotheses = label_rhc(uv, rig, labels, rng=generator, geometry=geometry, **rhc_options)
     return finish(rig, uv, labels, method, max_gap_mm=BASELINE_MAX_GAP_MM, n_hypotheses=hypotheses)
+
+
+def anchor_dot(uv_px: np.ndarray, at_px: tuple[float, float]) -> int:
+    """Index of the dot nearest pixel ``at_px``; ``ValueError`` unless it lies within 0.4 of the distance from
+    that dot to its own nearest neighbour (a click about halfway to the next dot could mean either)."""
+    at = np.asarray(at_px, dtype=float).reshape(-1)
+    if at.shape != (2,) or not np.all(np.isfinite(at)):
+        raise ValueError(f"an anchor's pixel must be two finite numbers U,V, got {at_px!r}")
+    if len(uv_px) < 2:
+        raise ValueError("an anchor needs at least two dots in the frame")
+    distance = np.linalg.norm(uv_px - at, axis=1)
+    dot = int(np.argmin(distance))
+    neighbour = float(np.partition(np.linalg.norm(uv_px - uv_px[dot], axis=1), 1)[1])
+    if distance[dot] >= 0.4 * neighbour:
+        raise ValueError(f"no dot lies near the anchor's pixel ({at[0]:g}, {at[1]:g}): the nearest is at ({uv_px[dot, 0]:.1f}, "
+                         f"{uv_px[dot, 1]:.1f}), {distance[dot]:.1f} px away (dots here are {neighbour:.1f} px apart)")
+    return dot
+
+
+def _beam_xy(beam: tuple[int, int]) -> tuple[int, int]:
+    values = tuple(beam)
+    if len(values) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in values):
+        raise ValueError(f"an anchor's beam must be two whole numbers X,Y, got {beam!r}")
+    return int(values[0]), int(values[1])

@@ -180,6 +180,18 @@ class EpipolarGeometry:
         """(M, 3) unit viewing rays of distorted pixels."""
         return self.rig.camera.unproject(uv_px)
 
+    def label_residual_px(self, uv_px: np.ndarray, beam_index: np.ndarray) -> np.ndarray:
+        """(M,) distance (undistorted px) of each labelled dot from its beam's epipolar line; NaN unlabelled."""
+        index = np.asarray(beam_index, dtype=np.int64)
+        result = np.full(len(index), np.nan)
+        labelled = np.flatnonzero(index >= 0)
+        if labelled.size:
+            rays = self.rays(np.asarray(uv_px, float)[labelled])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                normalised = rays / rays[:, 2:3]
+                result[labelled] = np.abs(np.sum(normalised * self.plane_normals[index[labelled]], axis=1)) * self.focal_px
+        return result
+
     def residual_matrix_px(self, rays: np.ndarray) -> np.ndarray:
         """(M, N) distance (undistorted px) from each dot to each beam's projected line."""
         normalised = rays / rays[:, 2:3]

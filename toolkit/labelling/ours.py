@@ -62,6 +62,7 @@ def label_ours(
     frame: np.ndarray | None = None,
     geometry: EpipolarGeometry | None = None,
     fit_roll: bool = True,
+    anchor: tuple[int, tuple[int, int]] | None = None,
 ) -> tuple[np.ndarray, int, OffsetChoice | None]:
     """Label the dots ``uv_px`` (M, 2) px with beams of ``rig``.
 
@@ -95,6 +96,10 @@ def label_ours(
         First turn the LPU about its own axis until the rig's predicted lattice has the orientation of the
         image's lattice (:func:`lattice_roll_rad`), when they differ by more than ``ROLL_FIRST_DEG``: a rig
         whose LPU rolled in its mount since calibration. The roll is part of the returned correction.
+    anchor : (dot, (x, y)), optional
+        The user's word: dot ``dot`` (an index into ``uv_px``) is beam ``(x, y)``. It fixes the grid offset
+        of the dot's lattice patch (confidence 1); when the calibration does not fit that offset, the LPU
+        turn is fitted to it.
 
     Returns
     -------
@@ -148,7 +153,7 @@ def label_ours(
             labels, n_hypotheses, choice = label_ours(
                 uv_px, rolled, depth_range_mm=depth_range_mm, candidate_gate=candidate_gate, growth_gate=growth_gate,
                 along_gate=along_gate, window=window, max_iterations=max_iterations, top_offsets=top_offsets,
-                min_component=min_component, min_confidence=min_confidence, frame=frame, fit_roll=False)
+                min_component=min_component, min_confidence=min_confidence, frame=frame, fit_roll=False, anchor=anchor)
             if choice is not None:
                 choice = dataclasses.replace(choice, lpu_correction_rad=compose_rotations(choice.lpu_correction_rad, roll))
             return labels, n_hypotheses, choice
@@ -160,6 +165,12 @@ def label_ours(
     sizes = np.bincount(component[component >= 0]) if (component >= 0).any() else np.zeros(0, dtype=int)
     order = np.argsort(-sizes, kind="stable")
     misfit, systematic = _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) if sizes.size else (0.0, 0.0)
+    if anchor is not None:
+        return _anchored(anchor, dict(
+            uv_px=uv_px, rig=rig, depth_range_mm=depth_range_mm, candidate_gate=candidate_gate, growth_gate=growth_gate,
+            along_gate=along_gate, window=window, max_iterations=max_iterations, top_offsets=top_offsets, min_component=min_component,
+            frame=frame, geometry=geometry), (geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component, depth_range_mm),
+            (window, gate_px, along_gate * spacing, spacing, max_iterations), usable)
     if misfit > _MISFIT_SHARE * spacing or systematic > _SYSTEMATIC_SHARE:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
         # a little turned against its calibration), or by a residual that varies smoothly over the frame (a
@@ -267,6 +278,38 @@ def lattice_roll_rad(geometry: EpipolarGeometry, depth_mm: float, uv_px: np.ndar
     if abs(roll) > math.radians(MAX_ROLL_DEG):
         return None
     return roll * axis
+
+
+def _anchored(anchor: tuple[int, tuple[int, int]], options: dict, args: tuple, settings: tuple,
+              usable: np.ndarray) -> tuple[np.ndarray, int, OffsetChoice | None]:
+    """Labels whose grid offset the user fixed: dot ``anchor[0]`` is beam ``anchor[1]``.
+
+    The frame is labelled as without the anchor first; where that already puts the dot on that beam, the
+    labels stand. Otherwise the anchor's patch takes the offset the anchor says, with the LPU turn fitted to
+    it (as on a frame that misfits its calibration), and the other patches follow it. Either way the offset
+    is the user's, so its confidence is 1. Raises ``ValueError`` when the anchor's dot lies in no lattice
+    patch (the offset of an isolated dot says nothing about the others) or its beam is not in the grid.
+    """
+    dot, (x, y) = anchor
+    geometry, uv_px, rays, patches, order = args[:5]
+    nx, ny = geometry.grid_shape
+    if not (0 <= x < nx and 0 <= y < ny):
+        raise ValueError(f"the anchor's beam ({x}, {y}) is not in the {nx}×{ny} grid (beams 0…{nx - 1}, 0…{ny - 1})")
+    patch = int(patches.patch[dot])
+    if patch < 0 or patches.members(patch).size < args[8]:
+        raise ValueError(f"the anchor's dot at ({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}) px is in no lattice patch of at least {args[8]} dots: "
+                         "choose a dot inside the regular part of the grid")
+    labels, n_hypotheses, choice = label_ours(**options, min_confidence=0.0, fit_roll=False)
+    sure = dict(confidence=1.0, margin=math.inf, shape_confidence=math.nan, equivalent_offsets=())
+    if choice is not None and labels[dot] == x * ny + y:
+        return labels, n_hypotheses, dataclasses.replace(choice, **sure)
+    order = np.concatenate([[patch], [c for c in order if c != patch]])
+    wanted = np.array([x, y]) - patches.coords[dot]
+    labels, n, choice, corrected, _ = _label_patches(*args[:4], order, *args[5:], anchor_offset=tuple(int(v) for v in wanted))
+    if choice is None:
+        raise ValueError(f"the anchor puts too little of its patch on the grid (offset {tuple(int(v) for v in wanted)}): check its beam ({x}, {y})")
+    labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
+    return labels, n_hypotheses + n, dataclasses.replace(choice, **sure)
 
 
 def _extended(labels: np.ndarray, corrected: EpipolarGeometry | None, geometry: EpipolarGeometry, uv_px: np.ndarray, rays: np.ndarray,
@@ -835,7 +878,7 @@ def _affine_share(residual: np.ndarray, rays: np.ndarray) -> float:
 
 
 def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component,
-                   depth_range_mm=None, forced=None):
+                   depth_range_mm=None, forced=None, anchor_offset=None):
     """Labels from the image lattice when the calibration misses the frame's dots by a pixel or more.
 
     The largest patch chooses its offset together with a correction of the calibration. Every offset gets a
@@ -851,7 +894,8 @@ def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evid
     nearer than the labelled dots (:func:`_depth_prior_cost`). A patch whose offset is not clear
     stays unlabelled.
 
-    ``forced`` = ``(offset, turn)`` makes the first patch take that offset and LPU turn (no search).
+    ``forced`` = ``(offset, turn)`` makes the first patch take that offset and LPU turn (no search);
+    ``anchor_offset`` makes it take that offset with the turn fitted to it.
 
     Returns the labels, the offsets scored, the first patch's choice (with its turn), the turned
     :class:`EpipolarGeometry` (None when no turn was fitted) and the first patch's candidates
@@ -877,10 +921,14 @@ def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evid
         high = np.array([nx - 1, ny - 1]) - coords.max(axis=0) + np.array([nx, ny]) // 3
         ox, oy = np.meshgrid(np.arange(low[0], high[0] + 1), np.arange(low[1], high[1] + 1), indexing="ij")
         offsets = np.stack([ox.ravel(), oy.ravel()], axis=1)
+        if shift is None and anchor_offset is not None:
+            offsets = np.array([anchor_offset], dtype=np.int64)
         xy = coords[None] + offsets[:, None]
         r, inside = _signed_residual(geometry, rays, members, xy)
-        enough = inside.mean(axis=1) >= 0.5
+        enough = inside.mean(axis=1) >= (0.5 if anchor_offset is None or shift is not None else 0.2)
         if not enough.any():
+            if shift is None and anchor_offset is not None:
+                return labels, n_hypotheses, None, None, None
             continue
         offsets, xy, r, inside = offsets[enough], xy[enough], r[enough], inside[enough]
         if shift is None:

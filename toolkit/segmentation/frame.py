@@ -36,11 +36,34 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from vocalgrid.toolkit.geometry.camera import frame_size_problem
 
 __all__ = ["FrameSegmentation", "segment_glottis_frame", "to_grey", "field_of_view"]
 
 #: Opening that removes laser dots and small glints (px, disc diameter).
 SPECK_PX = 5
+#: Largest disc of the morphology (``closing_px``, ``margin_px``, the laser method's ``spacing_px``) in px: a
+#: larger one is refused before any work (its structuring element alone would grow with its square).
+DISC_PX_MAX = 1024.0
+
+
+def check_size_px(name: str, value: object, low: float, *, low_open: bool = False) -> float:
+    """``value`` as a float, or ``ValueError`` naming ``name`` and the sane range ``low`` … :data:`DISC_PX_MAX` px."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if ok:
+        number = float(value)  # type: ignore[arg-type]
+        ok = math.isfinite(number) and (number > low if low_open else number >= low) and number <= DISC_PX_MAX
+    if not ok:
+        raise ValueError(f"{name} = {value!r} is outside the sane range {'above ' if low_open else ''}{low:g} … {DISC_PX_MAX:g} px")
+    return number
+
+
+def check_frame_size(height: int, width: int, name: str) -> None:
+    """``ValueError`` for frames of ``height`` × ``width`` px over the frame size limit
+    (:func:`vocalgrid.toolkit.geometry.frame_size_problem`), before any work on them."""
+    problem = frame_size_problem(int(width), int(height))
+    if problem is not None:
+        raise ValueError(f"{name}: {problem}")
 
 
 @dataclass(frozen=True)
@@ -102,9 +125,12 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     Raises
     ------
     ValueError
-        For other shapes, non-numeric or non-finite values.
+        For other shapes, non-numeric or non-finite values, or an image over the frame size limit
+        (:data:`vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX`).
     """
     array = np.asarray(image)
+    if array.ndim in (2, 3):
+        check_frame_size(array.shape[0], array.shape[1], "image")  # before any conversion
     if array.ndim == 3 and array.shape[2] in (1, 3, 4):
         if array.shape[2] == 1:
             array = array[:, :, 0]
@@ -191,7 +217,8 @@ def segment_glottis_frame(
     image : (H, W) or (H, W, 3) array
         Grey or RGB frame (uint8, uint16 or float; see :func:`to_grey`). Laser dots may be present.
     closing_px : float
-        Diameter (px) of the closing that estimates the fold level; wider than the widest gap expected.
+        Diameter (px) of the closing that estimates the fold level; wider than the widest gap expected
+        (3 … :data:`DISC_PX_MAX` px).
     candidate_level, seed_level : float
         Relative darkness of candidate pixels, and the 90th percentile a candidate must reach (0–1).
     boundary_fraction : float
@@ -218,6 +245,7 @@ def segment_glottis_frame(
     ValueError
         For a malformed image, a mask of the wrong shape, or parameters out of range.
     """
+    closing_px = check_size_px("closing_px", closing_px, 3.0)
     grey = to_grey(image)
     height, width = grey.shape
     if not (closing_px >= 3 and 0 < candidate_level <= seed_level < 1 and 0 < boundary_fraction < 1 and min_area_px >= 1):

@@ -486,8 +486,9 @@ def segment_glottis(
         ``threshold`` or ``roi_mask`` is given, else ``video``. ``spacing_px``, ``threshold``,
         ``min_area_px`` and ``roi_mask`` are the laser method's; ``roi_mask`` also limits ``frame`` mode.
     spacing_px : float, optional
-        Laser-dot spacing (px), e.g. ``rig.footprint(z).spacing_x_px``; sets the opening that removes the
-        dots. Estimated from the middle frame when omitted (3 px when no dot pattern is found).
+        Laser-dot spacing (px, at most :data:`~vocalgrid.toolkit.segmentation.frame.DISC_PX_MAX`), e.g.
+        ``rig.footprint(z).spacing_x_px``; sets the opening that removes the dots. Estimated from the middle
+        frame when omitted (3 px when no dot pattern is found).
     threshold : float, optional
         Grey level below which ROI pixels are glottis; :func:`dark_threshold` of the ROI's per-pixel
         temporal minimum when omitted.
@@ -505,10 +506,19 @@ def segment_glottis(
     Raises
     ------
     ValueError
-        For a malformed video, a mask of the wrong shape or options out of range.
+        For a malformed video, frames over the size limit (:data:`vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX`),
+        a mask of the wrong shape or options out of range (refused before any work).
     """
     if mode not in SEGMENTATION_MODES:
         raise ValueError(f"mode must be one of {', '.join(SEGMENTATION_MODES)}, got {mode!r}")
+    from .frame import DISC_PX_MAX, check_frame_size
+
+    if len(np.shape(frames)) in (3, 4):
+        check_frame_size(np.shape(frames)[1], np.shape(frames)[2], "frames")  # before any work on them
+    if spacing_px is not None:
+        spacing_px = float(spacing_px)
+        if not (math.isfinite(spacing_px) and 0 < spacing_px <= DISC_PX_MAX):
+            raise ValueError(f"spacing_px = {spacing_px!r} is outside the sane range above 0 … {DISC_PX_MAX:g} px")
     if mode == "auto":
         shape = np.shape(frames)
         if len(shape) >= 3 and shape[0] == 1:

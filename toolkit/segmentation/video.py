@@ -26,7 +26,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
-from .frame import SPECK_PX, _disc, segment_glottis_frame, to_grey
+from .frame import SPECK_PX, _disc, check_size_px, segment_glottis_frame, to_grey
 
 __all__ = ["segment_glottis_video", "video_to_grey"]
 
@@ -55,7 +55,7 @@ def segment_glottis_video(
     frames : (F, H, W) or (F, H, W, 3) array
         Grey or RGB frames (see :func:`~vocalgrid.toolkit.segmentation.frame.to_grey`).
     margin_px : float
-        The region of interest is the voted glottis region dilated by this (px).
+        The region of interest is the voted glottis region dilated by this (px; 0 … :data:`~.frame.DISC_PX_MAX`).
     tissue_percentile : float
         Per-pixel temporal percentile taken as the tissue level (the folds closed over the pixel).
     min_area_px : int
@@ -72,6 +72,9 @@ def segment_glottis_video(
     relative_threshold : float
         The video's threshold on ``(tissue − I) / tissue`` (NaN when no frame showed a glottis).
     """
+    margin_px = check_size_px("margin_px", margin_px, 0.0)
+    if "closing_px" in frame_options:
+        check_size_px("closing_px", frame_options["closing_px"], 3.0)
     grey = video_to_grey(frames)
     n_frames, height, width = grey.shape
     speck = _disc(SPECK_PX)

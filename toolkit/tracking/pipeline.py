@@ -42,14 +42,14 @@ from vocalgrid.toolkit.detection import (
     Dots, FollowedDots, detect_dots, detect_dots_to_follow, estimate_video_spacing_px, follow_dots_batch, with_dots_gone_since,
 )
 from vocalgrid.toolkit.detection.dots import DOT_SIGMA_SHARE, dots_in_mask
-from vocalgrid.toolkit.geometry import Rig
+from vocalgrid.toolkit.geometry import Rig, frame_size_problem
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
 from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, glottal_midline, laser_glottis_mask, roi_box
 
 from .rays import RayTable
 from .tracker import Tracks, track_labels_streamed
 
-__all__ = ["LabelledVideo", "label_video", "label_video_stream", "LabelSink", "StreamedLabels", "default_workers"]
+__all__ = ["Anchor", "LabelledVideo", "label_video", "label_video_stream", "LabelSink", "StreamedLabels", "default_workers"]
 
 logger = logging.getLogger(__name__)
 
@@ -117,6 +117,32 @@ def _outside_glottis(dots: Dots, mask: np.ndarray, spacing_px: float) -> Dots:
     iu = np.clip(np.round(dots.uv_px[:, 0]).astype(np.intp)[:, None] + du[disc], 0, width - 1)
     iv = np.clip(np.round(dots.uv_px[:, 1]).astype(np.intp)[:, None] + dv[disc], 0, height - 1)
     return dots.subset(~mask[iv, iu].any(axis=1))
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """The user's word on the grid index: the dot nearest pixel ``uv_px`` is beam ``beam`` = (x, y), in
+    frame ``frame`` (None: in whichever frame is labelled; the dots move by a few pixels at most)."""
+
+    uv_px: tuple[float, float]
+    beam: tuple[int, int]
+    frame: int | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> Anchor:
+        """``[FRAME:]U,V:X,Y`` (as ``vocalgrid label --anchor`` takes it)."""
+        parts = text.split(":")
+        try:
+            if len(parts) not in (2, 3):
+                raise ValueError
+            frame = int(parts[0]) if len(parts) == 3 else None
+            u, v = (float(p) for p in parts[-2].split(","))
+            x, y = (int(p) for p in parts[-1].split(","))
+        except ValueError:
+            raise ValueError(f"expected [FRAME:]U,V:X,Y (e.g. 120.5,260:9,8: the dot nearest pixel (120.5, 260) is beam (9, 8)), got {text!r}") from None
+        if not (math.isfinite(u) and math.isfinite(v)) or (frame is not None and frame < 0):
+            raise ValueError(f"expected a finite pixel U,V and a frame >= 0, got {text!r}")
+        return cls(uv_px=(u, v), beam=(x, y), frame=frame)
 
 
 @dataclass(frozen=True)
@@ -542,13 +568,32 @@ def _with_second_opinions(uv: np.ndarray, first: Any, image: np.ndarray, mask: n
     return _carried_over(uv, source_uv, source, rig)
 
 
-def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tuple[float, float] | None) -> str:
-    """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises)."""
+def check_grey_levels(dtype: Any) -> None:
+    """Refuse frames of signed 8-bit grey levels: int8 holds −128…127, so a bright pixel (> 127) of an 8-bit video
+    stored as int8 reads as dark, and no rule tells a wrapped uint8 from an offset one."""
+    if np.dtype(dtype) == np.int8:
+        raise ValueError("frames are int8 (signed 8-bit): the grey levels must be unsigned, uint8 0…255; int8 cannot hold "
+                         "them (bright pixels above 127 wrap to negative values). Convert them first: frames.view(np.uint8) "
+                         "where the bytes are uint8 grey levels, or (frames.astype(np.int16) + 128).astype(np.uint8) where "
+                         "they are offset by −128")
+
+
+#: The baselines without a search of the global grid offset of their own (RHC adds the paper's search).
+_BASELINES_WITHOUT_OFFSET_SEARCH = ("ms", "ga")
+
+
+def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tuple[float, float] | None, method: str = "ours",
+                   rig_fits_share: float | None = None) -> str:
+    """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises).
+
+    ``rig_fits_share``: the share of the frame's dots that our labeller puts on the rig's beams, where it labels
+    the frame (None: not tried, or it does not): then the rig fits and a baseline's failure is its own."""
     if correspondence.ambiguous:
         return (f"ambiguous grid offset: the labeller found no clear global offset for frame {frame} (confidence "
                 f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
                 "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them")
     from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD
+    from vocalgrid.toolkit.labelling.ours import MAX_ROLL_DEG
 
     n_dots = len(correspondence.beam_index)
     share = _on_beams_share(correspondence)
@@ -557,11 +602,18 @@ def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tu
     misses = given - int(np.count_nonzero(_on_beams(correspondence)))
     if misses > 0:  # labels given that miss their beams by more than the tracker accepts
         placed = (f"{misses} of the {given} labels the labeller gave frame {frame} miss their beams by more than "
-                  f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU turned by up to "
-                  f"{math.degrees(MAX_LPU_CORRECTION_RAD):.1f}°), so only {share:.0%} of its {n_dots} dots lie on the rig's")
+                  f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU rolled by up to ±{MAX_ROLL_DEG:g}° "
+                  f"and turned by up to {math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° more), so only {share:.0%} of its {n_dots} dots lie on the rig's")
     if depth_range_mm is not None:
         return (f"{placed} beams at the given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; "
                 "is the depth range right (and the rig the video's)?")
+    if method in _BASELINES_WITHOUT_OFFSET_SEARCH and rig_fits_share is not None:
+        stage = "mask sweep" if method == "ms" else "grid search anchored at the mask sweep's labels"
+        return (f"the {method} labeller cannot label frame {frame}: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams, yet the "
+                f"rig fits the frame (our labeller puts {rig_fits_share:.0%} of its dots on the beams). {method.upper()} is the seed "
+                f"paper's {stage}, which takes its global grid offset from the paper's fixed 40–80 mm depth sweep without "
+                f"a search of its own, and that offset is wrong here. Give --depth-range NEAR,FAR (the tissue's camera depths, "
+                f"mm), or use --method rhc (the paper's offset search after GA) or ours")
     return f"rig/grid mismatch: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
 
 
@@ -581,6 +633,7 @@ def label_video_stream(
     min_confidence: float = 0.5,
     keyframe_every: int = DEFAULT_KEYFRAME_EVERY,
     processes: bool | None = None,
+    anchor: Anchor | None = None,
 ) -> StreamedLabels:
     """Label every laser dot of a video of any length, handing masks and tracks to ``sink`` as they come.
 
@@ -611,14 +664,24 @@ def label_video_stream(
         threads (numpy's many small operations hold the GIL, so threads share one core for them). Default:
         when there are several workers and more than two chunks; needs ``chunk_frames`` to be a multiple of
         ``keyframe_every``, Linux, and a process that may have children (else the threads are used).
+    anchor : Anchor, optional
+        The user's word on the grid index (``ours`` only): the dot nearest a pixel is a given beam. With its
+        frame, that frame is the one labelled (and the tracks start there); without, the pixel is looked up
+        in the frame the labeller would choose anyway. No second opinions overrule it.
 
     Other parameters and the errors are those of :func:`label_video`; the results equal its results.
     """
     from vocalgrid.toolkit.labelling import corrected_rig, label_frame
 
+    if not isinstance(rig, Rig):
+        raise TypeError(f"rig must be a Rig (vocalgrid.load_rig makes one of a preset name such as 'hle' or of a rig file), "
+                        f"got {type(rig).__name__}")
     n_frames = len(frames)
     if n_frames < 1 or len(np.shape(frames)) != 3:
         raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(frames)}")
+    problem = frame_size_problem(int(np.shape(frames)[2]), int(np.shape(frames)[1]))
+    if problem is not None:  # before a frame is read
+        raise ValueError(f"frames: {problem}")
     if tuple(np.shape(frames)[1:]) != rig.camera.image_shape:
         shape = np.shape(frames)
         raise ValueError(
@@ -627,6 +690,10 @@ def label_video_stream(
         )
     if chunk_frames < 1:
         raise ValueError(f"chunk_frames must be at least 1, got {chunk_frames}")
+    if anchor is not None and anchor.frame is not None and not 0 <= anchor.frame < n_frames:
+        raise ValueError(f"the anchor's frame {anchor.frame} is not in the video (frames 0…{n_frames - 1})")
+    if anchor is not None and method != "ours":
+        raise ValueError(f"an anchor (the user's grid index) works with method 'ours', not {method!r}")
     if keyframe_every < 1:
         raise ValueError(f"keyframe_every must be at least 1, got {keyframe_every}")
     workers = default_workers() if workers is None else int(workers)
@@ -650,6 +717,7 @@ def label_video_stream(
     # eighth: on a long recording they would be held to the end for a few per cent of the reading)
     pass_one: dict[tuple[int, int], np.ndarray] = {}
     dtype = np.asarray(frames[0:1]).dtype
+    check_grey_levels(dtype)  # before any work
     sampled_frames = min(n_frames, _STATISTICS_FRAMES)
     keep_pass_one = not isinstance(frames, np.ndarray) and 8 * sampled_frames >= n_frames and \
         sampled_frames * math.prod(rig.camera.image_shape) * dtype.itemsize <= _KEPT_BYTES
@@ -828,21 +896,29 @@ def label_video_stream(
     start = time.perf_counter()
     first = -1
     failures: list[tuple[int, str]] = []
-    for candidate in _start_candidates(closed_frame, int(richest["index"]), counts, keyframe_every):
+    tried = [anchor.frame] if anchor is not None and anchor.frame is not None else \
+        _start_candidates(closed_frame, int(richest["index"]), counts, keyframe_every)
+    for candidate in tried:
         image = kept_frames[candidate] if candidate in kept_frames else read(candidate, candidate + 1)[0]
         candidate_uv, _ = store.block(candidate, candidate + 1)
 
         def label(uv: np.ndarray, image: np.ndarray = image) -> Any:
             return label_frame(uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
-                               frame=image if method == "ours" else None, **options)
+                               frame=image if method == "ours" else None,
+                               anchor=(anchor.uv_px, anchor.beam) if anchor is not None else None, **options)
 
         trial = label(candidate_uv)
-        if method == "ours" and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW):
+        if anchor is None and method == "ours" and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW):
             trial = _with_second_opinions(candidate_uv, trial, image, glottis(image), spacing_px, rig, label)
         if _labels_frame(trial):
             first, correspondence, start_uv = candidate, trial, candidate_uv
             break
-        failures.append((candidate, _start_failure(trial, candidate, rig, depth_range_mm)))
+        fits = None
+        if method in _BASELINES_WITHOUT_OFFSET_SEARCH and depth_range_mm is None and not trial.ambiguous and not failures:
+            # is it the rig or the method? our labeller (offset search, working depth from the dots) on the same dots
+            ours = label_frame(candidate_uv, rig, method="ours", frame=image)
+            fits = _on_beams_share(ours) if _labels_frame(ours) else None
+        failures.append((candidate, _start_failure(trial, candidate, rig, depth_range_mm, method, fits)))
     seconds["correspondence"] = time.perf_counter() - start
     if first < 0:
         # the most-closed frame's reason (the first tried), and how many other frames were tried
@@ -933,6 +1009,7 @@ def label_video(
     progress: Callable[[str, int, int], None] | None = None,
     workers: int | None = None,
     keyframe_every: int = DEFAULT_KEYFRAME_EVERY,
+    anchor: Anchor | None = None,
 ) -> LabelledVideo:
     """Label every laser dot of a video with its beam and triangulate it.
 
@@ -958,6 +1035,8 @@ def label_video(
         Worker processes (or threads) for the per-frame work (default: the usable cores).
     keyframe_every : int
         A full dot detection every this many frames, the dots followed between (1: every frame detected).
+    anchor : Anchor, optional
+        The user's word on the grid index (see :func:`label_video_stream`).
 
     Everything is held in memory (≈ 0.15 MB per frame besides the video); :func:`label_video_stream` is
     the same pipeline for videos of any length.
@@ -973,7 +1052,7 @@ def label_video(
         raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(video)}")
     sink = _MemorySink(len(video), rig)
     result = label_video_stream(video, rig, sink, method=method, rng=rng, depth_range_mm=depth_range_mm, spacing_px=spacing_px,
-                                progress=progress, workers=workers, keep_dots=True, keyframe_every=keyframe_every)
+                                progress=progress, workers=workers, keep_dots=True, keyframe_every=keyframe_every, anchor=anchor)
     tracks = Tracks(uv_px=sink.uv, xyz_mm=sink.xyz, valid=sink.valid, residual_px=sink.residual, gap_mm=sink.gap, start_frame=result.start_frame)
     segmentation = GlottisSegmentation(masks=sink.masks, roi_mask=result.roi_mask, area_px=result.area_px, midline_px=result.midline_px,
                                        closed_frame=result.closed_frame, threshold=result.threshold, mode=result.mode)
