@@ -5,7 +5,10 @@ Each stage is timed as the best of several repeats (these machines are noisy) an
 LPU is turned against the rig (``vocalgrid bench label-turned-lpu --repeats 3 --frames 10``);
 ``label-turned-renders`` is its realistic counterpart: ``--repeats`` rendered ``invivo-real`` sequences of
 ``--frames`` frames whose LPU is turned by 2° (``vocalgrid bench label-turned-renders --repeats 16 --frames 2``;
-Mitsuba on the CPU, about 5 s per sequence).
+Mitsuba on the CPU, about 5 s per sequence); ``label-moved-renders`` labels ``--repeats`` rendered
+``invivo-moved`` videos (rigs moved as real ones do) with their published rig and reports the exact-index,
+refused and confidently-wrong shares and the index confidence's calibration
+(``vocalgrid bench label-moved-renders --repeats 240 --frames 4``: about 10 s per video).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from ._common import print_json
 def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser("bench", help="measure the speed and memory of a stage", description=__doc__)
     parser.add_argument("stage", choices=sorted(STAGES), help="what to measure")
-    parser.add_argument("--repeats", type=int, default=5, help="timed repeats; the best is reported (default 5; label-turned-lpu: seeds; label-turned-renders: sequences)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed repeats; the best is reported (default 5; label-turned-lpu: seeds; label-turned-renders, label-moved-renders: videos)")
     parser.add_argument("--frames", type=int, default=40, help="frames to render for 'simulate' and the memory stages (default 40; label-turned-lpu: frames per seed; "
                              "label-turned-renders: frames per sequence)")
     parser.add_argument("--json", action="store_true", help="machine-readable output")

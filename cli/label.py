@@ -10,8 +10,10 @@ layout: beam_uv_px, beam_xyz_mm, beam_visible, labels, ...).
 
 One frame is labelled, the most-closed (the folds hide the fewest dots), and its labels are tracked through
 the video. Where its grid offset is unsure, its dots are detected again at slightly other scales and
-labelled as second opinions; where it stays ambiguous, other frames of the video are tried. A frame is
-refused with a message, not labelled by a guess, when nothing decides the offset or the rig does not fit.
+labelled as second opinions; where it stays ambiguous, other frames of the video are tried. Where none
+decides it, the best offset is labelled and the output says "index uncertain", with the offsets weighed and
+what each would mean (median depth), its calibrated confidence stored; --min-confidence C refuses instead,
+and --anchor fixes the index. A rig that does not fit even moved (LPU roll, tilt, crop) is refused.
 
 The recording's frame rate is stored with the labels (``vocalgrid reconstruct`` measures velocities and
 frequencies with it) and printed: the one the input states (a sequence's; the RecordedFrameRateHz of the HLE
@@ -44,9 +46,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("--depth-range", type=_depth_range, default=None, metavar="NEAR,FAR",
                         help="camera depths (mm) the tissue lies at, e.g. 30,60, when known: it can decide a grid offset "
                              "that a single frame leaves ambiguous (default: estimated from the dots)")
-    parser.add_argument("--min-confidence", type=_share, default=0.5, metavar="C",
-                        help="least confidence (0-1) of the global grid offset to label at all (default 0.5: an ambiguous "
-                             "frame stops the run); 0 always takes the best offset, and the labels file records its confidence")
+    parser.add_argument("--min-confidence", type=_share, default=None, metavar="C",
+                        help="least confidence (0-1) of the global grid offset to label at all: below it the run stops "
+                             "(default: none; where no frame gives a sure offset the best one is taken, reported as 'index "
+                             "uncertain' with the offsets weighed, and its confidence recorded in the labels file)")
     parser.add_argument("--keyframe-every", type=_positive_int, default=None, metavar="K",
                         help="a full dot detection every K frames, the dots followed between (default 16, 4 ms at 4000 "
                              "frames/s; 1 = every frame detected in full: about 3x slower, a dot that appears between two "
@@ -135,16 +138,8 @@ def run_label(args: argparse.Namespace) -> int:
     finally:
         for bar in bars.values():
             bar.close()
-    if summary.offset_confidence < 0.5 and summary.shape_confidence >= args.min_confidence and summary.equivalent_offsets:
-        others = ", ".join(f"({x}, {y})" for x, y in summary.equivalent_offsets)
-        print(f"warning: the grid index is uncertain (confidence {summary.offset_confidence:.2f}): offsets {others} fit about as "
-              f"well as the chosen one but give the same 3-D points (the LPU turned by a beam angle more or less; shape "
-              f"confidence {summary.shape_confidence:.2f}), so the points are sure and their beam indices may be off by as much",
-              file=sys.stderr)
-    elif summary.offset_confidence < 0.5:
-        print(f"warning: the global grid offset is ambiguous (confidence {summary.offset_confidence:.2f}): the labels are "
-              "consistent among themselves, but their absolute grid index (and so depth) may be off by a beam or more",
-              file=sys.stderr)
+    for line in _index_warnings(summary, 0.5 if args.min_confidence is None else args.min_confidence):
+        print(line, file=sys.stderr)
     if summary.fps_overridden:
         print(summary.fps_overridden, file=sys.stderr)
     if args.json:
@@ -157,8 +152,8 @@ def run_label(args: argparse.Namespace) -> int:
     if summary.anchor:
         print(f"grid index fixed by --anchor ({summary.anchor}); median depth {summary.median_depth_mm:.1f} mm")
     else:
-        print(f"global grid offset confidence {summary.offset_confidence:.2f} (margin {summary.offset_margin:.1f} dots); "
-              f"median depth {summary.median_depth_mm:.1f} mm")
+        print(f"grid index confidence {summary.index_confidence:.2f} (calibrated; the labeller's offset confidence "
+              f"{summary.offset_confidence:.2f}, margin {summary.offset_margin:.1f} dots); median depth {summary.median_depth_mm:.1f} mm")
     if summary.lpu_correction_deg > 0:
         print(f"the dots miss the rig's epipolar lines: triangulated with the LPU turned by {summary.lpu_correction_deg:.2f}° "
               f"(roll {summary.lpu_roll_deg:+.2f}°, tilt {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift, as a "
@@ -172,3 +167,29 @@ def run_label(args: argparse.Namespace) -> int:
           f"the recording lasts {recorded:.4g} s" + ("; the rate is not stored with the labels" if summary.fps_source == "default" else ""))
     print(f"wrote {args.out}")
     return 0
+
+
+def _index_warnings(summary, min_confidence: float) -> list[str]:
+    """What to say when the grid index is not sure: below :data:`~vocalgrid.workflows.index_reliability.SURE`
+    calibrated confidence "index uncertain", with the offsets weighed and what each means in 3-D."""
+    from vocalgrid.workflows.index_reliability import SURE
+
+    if summary.anchor or not summary.index_confidence < SURE:
+        return []
+    lines = [f"warning: index uncertain: the grid index is right with confidence {summary.index_confidence:.2f} (calibrated on "
+             f"renders through moved rigs; below {SURE:g}), so the beam indices may be off by a column or row or more"]
+    if summary.equivalent_offsets and summary.shape_confidence >= min_confidence:
+        others = ", ".join(f"({x}, {y})" for x, y in summary.equivalent_offsets)
+        lines.append(f"  the grid index is uncertain but the shape is not: offsets {others} fit about as well as the chosen one and "
+                     f"give the same 3-D points (the LPU turned by a beam angle more or less; shape confidence "
+                     f"{summary.shape_confidence:.2f})")
+    elif summary.offset_confidence < 0.5:
+        lines.append("  the labels are consistent among themselves, but their absolute grid index (and so depth) may be off "
+                     "by a beam or more")
+    if summary.offset_candidates:
+        weighed = "; ".join(f"({dx:+d}, {dy:+d}) {share:.0%}, median depth {depth:.1f} mm"
+                            for dx, dy, share, depth in ((int(c[0]), int(c[1]), c[2], c[3]) for c in summary.offset_candidates)
+                            if share >= 0.01)
+        lines.append(f"  offsets weighed, as steps from the labels written (columns, rows): {weighed}; "
+                     "--anchor U,V:X,Y fixes the index where you know a dot's beam")
+    return lines

@@ -79,6 +79,9 @@ class Labels:
     offset_margin: float = float("nan")
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shape_confidence: float = float("nan")
+    #: The grid index's calibrated confidence (:mod:`vocalgrid.toolkit.labelling.confidence`; 1 when the
+    #: user's anchor fixed it; NaN in files written before it was stored).
+    index_confidence: float = float("nan")
     #: The video's :func:`~vocalgrid.datasets.fingerprint.frames_fingerprint` (None: a 1.0 file, cannot be checked).
     frames_fingerprint: dict[str, Any] | None = None
 
@@ -312,12 +315,13 @@ class LabelsWriter:
     def close(self, *, start_frame: int, roi_mask: np.ndarray, threshold: float, closed_frame: int,
               corrected_rig: Rig | None = None, lpu_correction_rad: tuple[float, float, float] | None = None,
               offset_confidence: float | None = None, offset_margin: float | None = None,
-              shape_confidence: float | None = None) -> Path:
+              shape_confidence: float | None = None, index_confidence: float | None = None) -> Path:
         """Write the video-wide fields and move the file into place; returns its path.
 
         ``offset_confidence`` / ``offset_margin`` / ``shape_confidence``: how sure the labeller was of the
         global grid offset, and of the 3-D points when offsets that give the same points could not be told
-        apart (see :class:`vocalgrid.toolkit.labelling.Correspondence`), stored as root attributes when given.
+        apart (see :class:`vocalgrid.toolkit.labelling.Correspondence`), stored as root attributes when given;
+        ``index_confidence`` the calibrated confidence of the grid index (:mod:`vocalgrid.toolkit.labelling.confidence`).
 
         ``corrected_rig``: the rig the points were triangulated with when the labeller corrected the given
         one (it replaces ``rig``; the correction, an LPU rotation vector in rad, goes to the attribute
@@ -335,7 +339,7 @@ class LabelsWriter:
                 raise ValueError(f"roi_mask is {roi.shape} but the rig's image is {self.rig.camera.image_shape}")
             f.attrs["start_frame"] = int(start_frame)
             for name, value in (("offset_confidence", offset_confidence), ("offset_margin", offset_margin),
-                                ("shape_confidence", shape_confidence)):
+                                ("shape_confidence", shape_confidence), ("index_confidence", index_confidence)):
                 if value is not None:
                     f.attrs[name] = float(value)
             f.create_dataset("roi_mask", data=roi)
@@ -460,7 +464,7 @@ def _read_labels(path: Path, f: Any) -> Labels:
             raise FileFormatError(path, "fps", f"must be a positive frame rate (a number in Hz), got {text_attr(f.attrs['fps'])!r}")
     record = _json_attr(path, f, "provenance") if "provenance" in f.attrs else {}
     extra: dict[str, Any] = {}
-    for name in ("offset_confidence", "offset_margin", "shape_confidence"):
+    for name in ("offset_confidence", "offset_margin", "shape_confidence", "index_confidence"):
         if name in f.attrs:
             value = number_attr(f.attrs[name])
             if value is None:

@@ -385,10 +385,36 @@ def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str
             "median_3d_error_mm": float(np.median(errors)) if errors else float("nan")}
 
 
+def bench_label_moved_renders(*, repeats: int = 48, frames: int = 4) -> dict[str, float]:
+    """Issue 23's benchmark: ``repeats`` videos of the ``invivo-moved`` spec (realistic frames rendered through
+    a rig that moved against the one the file gives: LPU roll ±10°, tilt ±2°, crop offset ±30 px, baseline
+    ±1 mm; Mitsuba on the CPU, ``frames`` frames each; past the spec's 48 videos further seeds of the same
+    sequences), each labelled with its published rig and scored against the truth
+    (:func:`vocalgrid.workflows.index_reliability.score_sequence`): exact index, refused and confidently
+    wrong shares, L1 and coverage of the labelled ones, and the index confidence's reliability diagram and
+    expected calibration error (:func:`~vocalgrid.workflows.index_reliability.summarise`)."""
+    import tempfile
+
+    from vocalgrid.simulator.generate import simulate_sequence
+    from vocalgrid.simulator.spec import load_benchmark
+    from vocalgrid.workflows.index_reliability import score_sequence, summarise
+
+    benchmark = load_benchmark("invivo-moved", frames=frames)
+    records = []
+    with tempfile.TemporaryDirectory(prefix="vocalgrid-bench-") as folder:
+        for k in range(repeats):
+            sequence = benchmark.sequences[k % len(benchmark.sequences)]
+            path = Path(folder) / f"moved-{k}.h5"
+            simulate_sequence(sequence.spec, seed=sequence.seed + 1000 * (k // len(benchmark.sequences)), out_path=path, name=f"moved-{k}")
+            records.append(score_sequence(path))
+            path.unlink()
+    return summarise(records)
+
+
 STAGES: dict[str, Callable[..., dict[str, float]]] = {
     "geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "label-memory": bench_label_memory,
     "reconstruct": bench_reconstruct, "reconstruct-memory": bench_reconstruct_memory, "label-turned-lpu": bench_label_turned_lpu,
-    "label-turned-renders": bench_label_turned_renders,
+    "label-turned-renders": bench_label_turned_renders, "label-moved-renders": bench_label_moved_renders,
 }
 
 

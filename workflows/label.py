@@ -29,6 +29,7 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.labelling import corrected_rig
+from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
 from vocalgrid.toolkit.tracking import Anchor
 
 __all__ = ["LabelSummary", "as_rig", "label_file", "input_kind", "resolve_rig", "OUTPUT_SUFFIXES"]
@@ -56,6 +57,9 @@ class LabelSummary:
     glottal_area_px_max: float
     spacing_px: float
     offset_confidence: float
+    #: the grid index's calibrated confidence: the share of exact indices among moved-rig renders labelled
+    #: with that raw offset confidence (:mod:`vocalgrid.toolkit.labelling.confidence`); 1 with an anchor
+    index_confidence: float
     offset_margin: float
     shape_confidence: float
     equivalent_offsets: list[list[int]]
@@ -71,6 +75,9 @@ class LabelSummary:
     fps_overridden: str | None = None
     #: the user's anchor that fixed the grid index ("" when the labeller chose it)
     anchor: str = ""
+    #: the offsets weighed for the labelled frame: [dx, dy, likelihood share, median depth mm], dx, dy the step
+    #: from the chosen offset (grid columns, rows), best first; empty when there was no contest
+    offset_candidates: list[list[float]] = field(default_factory=list)
     #: the LPU correction in the words of what moves (:func:`vocalgrid.workflows.rig_fit.describe_correction`),
     #: and the labelled frame's median epipolar residual with the rig as given and as corrected (px); NaN without one
     lpu_roll_deg: float = math.nan
@@ -156,7 +163,7 @@ def label_file(
     seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
     depth_range_mm: tuple[float, float] | None = None,
-    min_confidence: float = 0.5,
+    min_confidence: float | None = None,
     keyframe_every: int | None = None,
     workers: int | None = None,
     fps: float | None = None,
@@ -184,10 +191,10 @@ def label_file(
     depth_range_mm : (near, far), optional
         Camera depths (z, mm) the tissue lies at, when known; it narrows the labeller's search and can decide
         a global grid offset that the frame alone leaves ambiguous.
-    min_confidence : float
+    min_confidence : float, optional
         Least confidence of the global grid offset (0–1) to label at all; below it the run stops with an
-        "ambiguous grid offset" error. 0 labels every frame with the best offset (its confidence is stored
-        in the labels file and the summary either way).
+        "ambiguous grid offset" error. Default: the best offset is taken where no frame gives a sure one, and
+        its low confidence stored and reported (the summary's ``index_confidence``: "index uncertain").
     keyframe_every : int, optional
         A full dot detection every this many frames, the dots followed between (default
         :data:`vocalgrid.toolkit.tracking.pipeline.DEFAULT_KEYFRAME_EVERY`; 1 = every frame in full).
@@ -253,11 +260,12 @@ def label_file(
                                         min_confidence=min_confidence, anchor=anchor,
                                         workers=workers, **({} if keyframe_every is None else {"keyframe_every": int(keyframe_every)}))
             write_started = time.perf_counter()
+            index_confidence = 1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence)
             correction = result.lpu_correction_rad
             writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame,
                          corrected_rig=corrected_rig(rig, correction) if any(correction) else None, lpu_correction_rad=correction,
                          offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
-                         shape_confidence=result.shape_confidence)
+                         shape_confidence=result.shape_confidence, index_confidence=index_confidence)
             if suffix == ".json":
                 write_hle_labels_from_file(out_path, labels_path, fps=frame_rate.stated)
             seconds = dict(result.seconds)
@@ -267,6 +275,7 @@ def label_file(
         area_max, spacing = result.area_px.max(), result.spacing_px
         start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
         shape_confidence, equivalent = result.shape_confidence, result.equivalent_offsets
+        candidates = [list(c) for c in result.offset_candidates]
         correction_deg = math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))
         moved = _what_moved(rig, result) if any(result.lpu_correction_rad) else {}
     finally:
@@ -291,8 +300,10 @@ def label_file(
         glottal_area_px_max=float(area_max),
         spacing_px=float(spacing),
         offset_confidence=float(confidence),
+        index_confidence=float(index_confidence),
         shape_confidence=float(shape_confidence),
         equivalent_offsets=[list(o) for o in equivalent],
+        offset_candidates=candidates,
         offset_margin=float(margin),
         lpu_correction_deg=correction_deg,
         median_depth_mm=float(np.median(depth)) if depth.size else math.nan,

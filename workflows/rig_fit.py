@@ -64,8 +64,9 @@ class RigFit:
         Labelled dots of the frame it was fitted on.
     frame : int
         That frame.
-    offset_confidence : float
-        Confidence of the grid index the fit rests on (1 when an anchor fixed it).
+    index_confidence : float
+        Calibrated confidence of the grid index the fit rests on (:mod:`vocalgrid.toolkit.labelling.confidence`;
+        1 when an anchor fixed it).
     seconds : float
         Wall time of the fit.
     """
@@ -79,7 +80,7 @@ class RigFit:
     residual_after_px: float
     dots: int
     frame: int
-    offset_confidence: float
+    index_confidence: float
     seconds: float
 
     def as_dict(self) -> dict[str, Any]:
@@ -106,7 +107,7 @@ def fit_rig(
     *,
     depth_range_mm: tuple[float, float] | None = None,
     anchor: Anchor | None = None,
-    min_confidence: float = 0.5,
+    min_confidence: float | None = None,
     workers: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> RigFit:
@@ -116,6 +117,7 @@ def fit_rig(
     Raises ``ValueError`` when no rig within :data:`SEARCHED` fits (the message says so) or the video shows
     no laser pattern.
     """
+    from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
     from vocalgrid.toolkit.tracking import label_video_stream
 
     started = time.perf_counter()
@@ -137,7 +139,7 @@ def fit_rig(
                   residual_before_px=float(np.nanmedian(before[labelled])) if labelled.any() else math.nan,
                   residual_after_px=float(np.nanmedian(after[labelled])) if labelled.any() else math.nan,
                   dots=int(labelled.sum()), frame=int(result.start_frame),
-                  offset_confidence=1.0 if anchor is not None else float(result.offset_confidence),
+                  index_confidence=1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence),
                   seconds=time.perf_counter() - started)
 
 

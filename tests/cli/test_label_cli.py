@@ -134,9 +134,11 @@ def test_a_frame_with_an_uncertain_index_is_labelled_with_a_warning_or_refused_o
     out = tmp_path / "dd.h5"
     assert main(["label", str(frame), "--rig", "hle", "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "warning: the grid index is uncertain" in err and "same 3-D points" in err
+    assert "warning: index uncertain" in err and "the grid index is uncertain but the shape is not" in err and "same 3-D points" in err
+    assert "offsets weighed" in err and "median depth" in err and "--anchor" in err  # what each candidate would mean
     labels = read_labels(out)
     assert 0.0 <= labels.offset_confidence < 0.5 <= labels.shape_confidence <= 1.0 and np.isfinite(labels.offset_margin)
+    assert 0.0 <= labels.index_confidence < 0.9  # calibrated: stored beside the raw one
     assert np.linalg.norm(labels.lpu_correction_rad) > 0  # the turned rig is stored with its turn
     assert labels.tracks.valid[labels.tracks.start_frame].sum() > 0
     out.unlink()

@@ -7,6 +7,16 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Camera, Rig, hle_rig
 
+#: Spec lines that switch off the render's random looks and sensor noise (exact comparisons with the truth).
+QUIET = """
+[look]
+speckle_contrast = 0.0
+halo_strength = 0.0
+[sensor]
+shot_noise = false
+read_noise_e = 0.0
+"""
+
 CROP = (130, 200, 96, 128)  # col0, row0, width, height of the HLE frame, around the grid at 45-55 mm
 
 

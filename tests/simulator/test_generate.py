@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from sim_helpers import numpy_ray_hits_triangles
+from sim_helpers import QUIET, numpy_ray_hits_triangles
 from vocalgrid.datasets import SequenceFile, read_sequence, validate_sequence
 from vocalgrid.simulator.anatomy import Mesh, build_larynx
 from vocalgrid.simulator.generate import simulate_benchmark, simulate_sequence
@@ -18,15 +18,6 @@ from vocalgrid.simulator.scene import AppearanceParams, LarynxScene, LaserParams
 from vocalgrid.simulator.spec import load_benchmark
 
 pytestmark = pytest.mark.slow
-
-QUIET = """
-[look]
-speckle_contrast = 0.0
-halo_strength = 0.0
-[sensor]
-shot_noise = false
-read_noise_e = 0.0
-"""
 
 
 @pytest.fixture(scope="module")

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from sim_helpers import QUIET
 
 from sim_helpers import cropped_hle_rig
 from vocalgrid.datasets import FileFormatError, SequenceFile, validate_sequence
@@ -19,15 +20,6 @@ roll_deg = 10.0
 tilt_deg = 2.0
 principal_point_px = 6.0
 baseline_mm = 1.0
-"""
-
-QUIET = """
-[look]
-speckle_contrast = 0.0
-halo_strength = 0.0
-[sensor]
-shot_noise = false
-read_noise_e = 0.0
 """
 
 

@@ -141,14 +141,16 @@ def test_an_ambiguous_closed_frame_hands_the_labelling_to_another_frame_of_the_v
     # frames 0-15 (frame 0: the first of the smallest glottal area) show a 3 × 3 patch of dots, which several
     # offsets fit; key frame 16 shows the whole grid. The video is labelled from frame 16 and tracked back
     from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
-    from vocalgrid.toolkit.tracking import label_video
+    from vocalgrid.toolkit.tracking import label_video, label_video_stream
 
     hits = rig.beam_hits(Plane.at_depth(50.0))
     xy = np.stack(np.divmod(np.arange(len(hits.uv_px)), rig.grid_shape[1]), axis=1)
     patch = hits.inside & np.all(np.abs(xy - 9) < 2, axis=1)
     small = faint_dot_frame(hits.uv_px[patch], contrast=0.6, rng=1)
-    with pytest.raises(ValueError, match="ambiguous grid offset"):
-        label_video(small[None], rig)
+    guessed = label_video(small[None], rig)  # nothing decides: the best guess, with its low confidence
+    assert (guessed.start_beam_index >= 0).sum() >= 8 and guessed.offset_confidence < 0.5
+    with pytest.raises(ValueError, match="ambiguous grid offset"):  # unless a least confidence is asked for
+        label_video_stream(small[None], rig, _NoSink(), min_confidence=0.5)
     full = faint_dot_frame(hits.uv_px[hits.inside], contrast=0.6, rng=2)
     result = label_video(np.stack([small] * 16 + [full]), rig)
     assert result.tracks.start_frame == 16 and result.offset_confidence >= 0.5
@@ -161,7 +163,8 @@ def test_an_ambiguous_closed_frame_hands_the_labelling_to_another_frame_of_the_v
     assert result.tracks.labelled_per_frame()[0] >= 8
     # when every frame is ambiguous the message says how many were tried
     with pytest.raises(ValueError, match=r"ambiguous grid offset.*other frame\(s\) of the video"):
-        label_video(np.stack([small, faint_dot_frame(hits.uv_px[patch], contrast=0.6, rng=3)]), rig, keyframe_every=1)
+        label_video_stream(np.stack([small, faint_dot_frame(hits.uv_px[patch], contrast=0.6, rng=3)]), rig, _NoSink(),
+                           keyframe_every=1, min_confidence=0.5)
 
 
 def test_labels_that_miss_their_beams_do_not_count_as_a_labelled_frame(rig):
@@ -182,3 +185,13 @@ def test_labels_that_miss_their_beams_do_not_count_as_a_labelled_frame(rig):
     result = label_video(image[None], rig)
     assert (result.start_beam_index >= 0).sum() >= 0.95 * hits.inside.sum()
     assert abs(np.degrees(np.linalg.norm(result.lpu_correction_rad)) - 9.0) < 0.5
+
+
+class _NoSink:
+    """A label sink that keeps nothing."""
+
+    def segmentation(self, *args):
+        pass
+
+    def tracks(self, *args):
+        pass

@@ -123,7 +123,7 @@ def label_frame(
             rig, uv, labels, method, n_hypotheses=hypotheses, offset=choice.offset, offset_margin=choice.margin,
             offset_confidence=choice.confidence, ambiguous=choice.decisive_confidence < options.get("min_confidence", 0.5),
             correct_lpu=any(choice.lpu_correction_rad), lpu_start_rad=choice.lpu_correction_rad, shape_confidence=choice.shape_confidence,
-            equivalent_offsets=choice.equivalent_offsets,
+            equivalent_offsets=choice.equivalent_offsets, offset_candidates=choice.candidates,
         )
     ms_options = {k: options[k] for k in ("sweep_range_mm", "step_mm", "radius_px") if k in options}
     labels = label_ms(uv, rig, depth_range_mm=depth_range, geometry=geometry, **ms_options)

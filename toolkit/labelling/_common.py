@@ -56,6 +56,9 @@ class Correspondence:
         even if the index is not (NaN when not scored).
     equivalent_offsets : tuple of (int, int)
         Those other offsets (the grid index may be any of them; the points are the same).
+    offset_candidates : tuple of (dx, dy, share, median depth mm)
+        ``ours``, where offsets were decided over the whole frame: each, as its step from the chosen one, with
+        its likelihood share and the median depth its labels triangulate to (:class:`~.ours.OffsetChoice`).
     lpu_correction_rad : (float, float, float)
         The small LPU rotation (rotation vector, rad, camera frame) the labeller fitted because the frame
         misfits the calibration (:func:`fit_lpu_correction`); ``xyz_mm`` and ``residual_px`` are then those of
@@ -75,6 +78,7 @@ class Correspondence:
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shape_confidence: float = math.nan
     equivalent_offsets: tuple[tuple[int, int], ...] = ()
+    offset_candidates: tuple[tuple[int, int, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         index = np.asarray(self.beam_index)
@@ -382,6 +386,7 @@ def finish(
     correct_lpu: bool = False,
     shape_confidence: float = math.nan,
     equivalent_offsets: tuple[tuple[int, int], ...] = (),
+    offset_candidates: tuple[tuple[int, int, float, float], ...] = (),
     lpu_start_rad: tuple[float, float, float] | None = None,
 ) -> Correspondence:
     """Triangulate the labelled dots and build the :class:`Correspondence`.
@@ -414,6 +419,7 @@ def finish(
         n_hypotheses=n_hypotheses, offset=offset, offset_margin=offset_margin,
         offset_confidence=offset_confidence, ambiguous=ambiguous,
         lpu_correction_rad=correction, shape_confidence=shape_confidence, equivalent_offsets=tuple(equivalent_offsets),
+        offset_candidates=tuple(offset_candidates),
     )
 
 

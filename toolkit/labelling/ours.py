@@ -300,7 +300,7 @@ def _anchored(anchor: tuple[int, tuple[int, int]], options: dict, args: tuple, s
         raise ValueError(f"the anchor's dot at ({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}) px is in no lattice patch of at least {args[8]} dots: "
                          "choose a dot inside the regular part of the grid")
     labels, n_hypotheses, choice = label_ours(**options, min_confidence=0.0, fit_roll=False)
-    sure = dict(confidence=1.0, margin=math.inf, shape_confidence=math.nan, equivalent_offsets=())
+    sure = dict(confidence=1.0, margin=math.inf, shape_confidence=math.nan, equivalent_offsets=(), candidates=())
     if choice is not None and labels[dot] == x * ny + y:
         return labels, n_hypotheses, dataclasses.replace(choice, **sure)
     order = np.concatenate([[patch], [c for c in order if c != patch]])
@@ -372,9 +372,13 @@ def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels:
     shape_confidence = float(np.sum(np.exp(-(np.array([totals[o] for o in same]) - totals[best]))) * confidence)
     best_labels, best_choice = runs[best]
     equivalent = tuple(sorted(tuple(int(v) for v in offsets[o]) for o in same if o != best))
+    shares = {o: float(np.exp(-(totals[o] - totals[best]))) * confidence for o in totals}
+    candidates = tuple((int(offsets[o][0] - offsets[best][0]), int(offsets[o][1] - offsets[best][1]), shares[o],
+                        float(np.nanmedian(depths[o])) if np.isfinite(depths[o]).any() else math.nan)
+                       for o in sorted(totals, key=lambda o: -shares[o]))
     return best_labels, dataclasses.replace(best_choice, confidence=confidence, margin=margin,
                                             runner_up=tuple(int(v) for v in offsets[runner]), n_hypotheses=choice.n_hypotheses,
-                                            shape_confidence=shape_confidence, equivalent_offsets=equivalent)
+                                            shape_confidence=shape_confidence, equivalent_offsets=equivalent, candidates=candidates)
 
 
 def _same_shape(depth_a: np.ndarray, depth_b: np.ndarray, rig: Rig, *, min_common: int = 10) -> bool:
@@ -662,6 +666,10 @@ class OffsetChoice:
         triangulates the dots to the same depths (:data:`_SAME_SHAPE_PX`); NaN when not scored.
     equivalent_offsets : tuple of (int, int)
         Those other offsets.
+    candidates : tuple of (dx, dy, share, median depth mm)
+        On a frame whose offsets were decided over the whole frame: each offset that was labelled in full, as
+        its step from this one (grid columns, rows), its likelihood share and the median depth (mm) its
+        labels triangulate to; the best first. Empty otherwise.
     """
 
     offset: tuple[int, int]
@@ -672,6 +680,7 @@ class OffsetChoice:
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shape_confidence: float = math.nan
     equivalent_offsets: tuple[tuple[int, int], ...] = ()
+    candidates: tuple[tuple[int, int, float, float], ...] = ()
 
     @property
     def decisive_confidence(self) -> float:

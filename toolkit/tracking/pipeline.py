@@ -179,6 +179,9 @@ class LabelledVideo:
         :class:`vocalgrid.toolkit.labelling.Correspondence`); NaN when not scored.
     equivalent_offsets : tuple of (int, int)
         The other offsets that give the same points (the grid index may be any of them).
+    offset_candidates : tuple of (dx, dy, share, median depth mm)
+        The offsets weighed for the labelled frame, as steps from the chosen one, with their likelihood shares
+        and median depths (:class:`vocalgrid.toolkit.labelling.Correspondence`); empty when there was no contest.
     """
 
     tracks: Tracks
@@ -193,6 +196,7 @@ class LabelledVideo:
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shape_confidence: float = math.nan
     equivalent_offsets: tuple[tuple[int, int], ...] = ()
+    offset_candidates: tuple[tuple[int, int, float, float], ...] = ()
 
 
 def default_workers() -> int:
@@ -247,6 +251,7 @@ class StreamedLabels:
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shape_confidence: float = math.nan
     equivalent_offsets: tuple[tuple[int, int], ...] = ()
+    offset_candidates: tuple[tuple[int, int, float, float], ...] = ()
 
     def mean_residual_px(self) -> float:
         total = int(self.labelled_per_frame.sum())
@@ -582,6 +587,18 @@ def check_grey_levels(dtype: Any) -> None:
 _BASELINES_WITHOUT_OFFSET_SEARCH = ("ms", "ga")
 
 
+#: What the start-frame search asks of a frame's offset confidence when no least confidence is given.
+_SEARCH_CONFIDENCE = 0.5
+
+
+def _decisive(correspondence: Any) -> float:
+    """The confidence that decides whether a labelling stands: of the offset, or of the shape where the offsets
+    it cannot tell apart give the same points (:attr:`vocalgrid.toolkit.labelling.OffsetChoice.decisive_confidence`)."""
+    offset, shape = correspondence.offset_confidence, correspondence.shape_confidence
+    values = [v for v in (offset, shape) if math.isfinite(v)]
+    return max(values) if values else 0.0
+
+
 def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tuple[float, float] | None, method: str = "ours",
                    rig_fits_share: float | None = None) -> str:
     """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises).
@@ -630,7 +647,7 @@ def label_video_stream(
     chunk_frames: int = 128,
     workers: int | None = None,
     keep_dots: bool = False,
-    min_confidence: float = 0.5,
+    min_confidence: float | None = None,
     keyframe_every: int = DEFAULT_KEYFRAME_EVERY,
     processes: bool | None = None,
     anchor: Anchor | None = None,
@@ -652,9 +669,11 @@ def label_video_stream(
         Worker processes (or threads) for the per-frame work (default: the usable cores; 1 = none).
     keep_dots : bool
         Also return every frame's :class:`Dots` (memory grows with the video).
-    min_confidence : float
+    min_confidence : float, optional
         Least confidence (0–1) of the ``ours`` labeller's global grid offset; below it the video is refused as
-        ambiguous (0: always take the best offset).
+        ambiguous (0: always take the best offset). Default: the frames are searched for one whose offset is
+        sure (confidence ``_SEARCH_CONFIDENCE``); where none is, the best guess is labelled and its low
+        confidence returned (``offset_confidence``; the caller says "index uncertain").
     keyframe_every : int
         A full dot detection every this many frames (frames 0, K, 2K, …); the frames between follow the dots
         from there (:func:`vocalgrid.toolkit.detection.follow_dots`, a sixth of the work). 1 = a full
@@ -889,9 +908,12 @@ def label_video_stream(
     closed_frame = int(closed["index"])
     if counts.max() < 4:
         raise ValueError("empty frames: fewer than 4 laser dots were found in every frame")
-    if not 0.0 <= min_confidence <= 1.0:
+    if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
         raise ValueError(f"min_confidence must lie in [0, 1], got {min_confidence!r}")
-    options = {"min_confidence": float(min_confidence)} if method == "ours" else {}
+    # without a stated least confidence the frames are searched for a sure one, and the best guess is taken
+    # (its low confidence reported) when none is
+    options = {"min_confidence": _SEARCH_CONFIDENCE if min_confidence is None else float(min_confidence)} if method == "ours" else {}
+    unsure: list[tuple[float, int]] = []  # (decisive confidence, frame) of the frames refused as ambiguous
     kept_frames = {closed_frame: closed["frame"], int(richest["index"]): richest["frame"]}
     start = time.perf_counter()
     first = -1
@@ -913,12 +935,23 @@ def label_video_stream(
         if _labels_frame(trial):
             first, correspondence, start_uv = candidate, trial, candidate_uv
             break
+        if trial.ambiguous:
+            unsure.append((_decisive(trial), candidate))
         fits = None
         if method in _BASELINES_WITHOUT_OFFSET_SEARCH and depth_range_mm is None and not trial.ambiguous and not failures:
             # is it the rig or the method? our labeller (offset search, working depth from the dots) on the same dots
             ours = label_frame(candidate_uv, rig, method="ours", frame=image)
             fits = _on_beams_share(ours) if _labels_frame(ours) else None
         failures.append((candidate, _start_failure(trial, candidate, rig, depth_range_mm, method, fits)))
+    if first < 0 and min_confidence is None and method == "ours" and unsure:
+        # nothing sure anywhere: the best guess, labelled and reported with its (low) confidence
+        best = max(unsure)[1]
+        image = kept_frames[best] if best in kept_frames else read(best, best + 1)[0]
+        candidate_uv, _ = store.block(best, best + 1)
+        trial = label_frame(candidate_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm, frame=image, min_confidence=0.0)
+        if _labels_frame(trial):
+            first, correspondence, start_uv = best, trial, candidate_uv
+            logger.info("no frame gives a sure grid offset: labelled frame %d with its best one (confidence %.2f)", best, trial.offset_confidence)
     seconds["correspondence"] = time.perf_counter() - start
     if first < 0:
         # the most-closed frame's reason (the first tried), and how many other frames were tried
@@ -970,7 +1003,7 @@ def label_video_stream(
         start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
         offset_margin=correspondence.offset_margin, dots=kept,
         lpu_correction_rad=correspondence.lpu_correction_rad, shape_confidence=correspondence.shape_confidence,
-        equivalent_offsets=correspondence.equivalent_offsets,
+        equivalent_offsets=correspondence.equivalent_offsets, offset_candidates=correspondence.offset_candidates,
     )
 
 
@@ -1062,5 +1095,5 @@ def label_video(
         spacing_px=result.spacing_px, seconds=seconds, start_xyz_mm=result.start_xyz_mm,
         offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
         lpu_correction_rad=result.lpu_correction_rad, shape_confidence=result.shape_confidence,
-        equivalent_offsets=result.equivalent_offsets,
+        equivalent_offsets=result.equivalent_offsets, offset_candidates=result.offset_candidates,
     )

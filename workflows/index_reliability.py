@@ -1,0 +1,152 @@
+"""How often the labeller's grid index is right, and whether its confidence says so: moved-rig renders
+labelled with their published rig, scored against the truth.
+
+:func:`score_sequence` labels one sequence file (a simulated recording with truth, e.g. of the
+``invivo-moved`` spec, whose rig moved against the one it gives the user) as ``vocalgrid label`` does and
+records whether the grid index came out exact, how sure the labeller said it was, the grid error (L1) and
+the coverage. :func:`summarise` turns such records into the figures of issue 23: the share of videos with
+the exact index, refused, and confidently wrong; L1 and coverage of the labelled ones; the reliability
+diagram of the index confidence and its expected calibration error (ECE). :func:`fit_isotonic` fits the
+map from the labeller's raw confidence to the share of exact indices that
+:mod:`vocalgrid.toolkit.labelling.confidence` ships.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["score_sequence", "summarise", "reliability_bins", "expected_calibration_error", "fit_isotonic", "EXACT_SHARE", "SURE"]
+
+#: A video's index is exact when at least this share of its labelled dots carry their true beam.
+EXACT_SHARE = 0.99
+#: "Confidently wrong": an index that is not exact although its confidence is at least this.
+SURE = 0.9
+
+
+def score_sequence(path: os.PathLike[str] | str, *, workers: int | None = 1) -> dict[str, Any]:
+    """Label the sequence at ``path`` with its (published) rig and score the start frame's grid index and
+    every frame's coverage against the truth. Returns a JSON-ready record (``refused`` True with the reason
+    when the labeller refused)."""
+    from scipy.spatial import cKDTree
+
+    from vocalgrid.datasets.sequence import SequenceFile
+    from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
+    from vocalgrid.toolkit.tracking import label_video
+
+    with SequenceFile(path) as stored:
+        frames = stored.frames(0, stored.n_frames)
+        rig, change = stored.rig, stored.rig_perturbation
+        true_uv, visible = stored.truth("beam_uv_px"), stored.truth("beam_visible")
+    record: dict[str, Any] = {"file": str(path), "perturbation": change.to_dict() if change is not None else None}
+    try:
+        result = label_video(frames, rig, workers=workers)
+    except ValueError as error:
+        return {**record, "refused": True, "reason": str(error)}
+    start = result.tracks.start_frame
+    ny = rig.grid_shape[1]
+    uv = true_uv[start].reshape(-1, 2)
+    beams = np.flatnonzero(visible[start].ravel() & np.isfinite(uv[:, 0]))
+    distance, nearest = cKDTree(uv[beams]).query(result.dots[start].uv_px, distance_upper_bound=1.5)
+    truth = np.where(np.isfinite(distance), beams[np.minimum(nearest, len(beams) - 1)], -1)
+    matched = (result.start_beam_index >= 0) & (truth >= 0)
+    label, true = result.start_beam_index[matched], truth[matched]
+    l1 = np.abs(label // ny - true // ny) + np.abs(label % ny - true % ny)
+    exact_share = float(np.mean(label == true)) if matched.any() else 0.0
+    return {**record, "refused": False, "exact": exact_share >= EXACT_SHARE, "exact_share": exact_share,
+            "l1": float(l1.mean()) if matched.any() else math.nan,
+            "coverage": float((result.tracks.valid & visible).sum() / max(int(visible.sum()), 1)),
+            "raw_confidence": float(result.offset_confidence), "shape_confidence": float(result.shape_confidence),
+            "confidence": calibrated_index_confidence(result.offset_confidence),
+            "lpu_correction_deg": math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))}
+
+
+def reliability_bins(confidence: np.ndarray, correct: np.ndarray, n_bins: int = 10) -> list[dict[str, float]]:
+    """The reliability diagram: per confidence bin (equal width on [0, 1]) its count, mean confidence and
+    share correct (NaN for an empty bin)."""
+    confidence, correct = np.asarray(confidence, float), np.asarray(correct, bool)
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    which = np.clip(np.digitize(confidence, edges[1:-1]), 0, n_bins - 1)
+    bins = []
+    for b in range(n_bins):
+        inside = which == b
+        bins.append({"low": float(edges[b]), "high": float(edges[b + 1]), "count": float(inside.sum()),
+                     "mean_confidence": float(confidence[inside].mean()) if inside.any() else math.nan,
+                     "share_exact": float(correct[inside].mean()) if inside.any() else math.nan})
+    return bins
+
+
+def expected_calibration_error(confidence: np.ndarray, correct: np.ndarray, n_bins: int = 10) -> float:
+    """Σ_bins (n_b / n) · |share correct − mean confidence| over the bins of :func:`reliability_bins`."""
+    bins = [b for b in reliability_bins(confidence, correct, n_bins) if b["count"]]
+    total = sum(b["count"] for b in bins)
+    return float(sum(b["count"] / total * abs(b["share_exact"] - b["mean_confidence"]) for b in bins)) if total else math.nan
+
+
+def summarise(records: Iterable[dict[str, Any]], *, key: str = "confidence") -> dict[str, float]:
+    """Issue 23's figures over scored videos (:func:`score_sequence`); ``key`` picks the confidence scored
+    (``"confidence"``, the calibrated one, or ``"raw_confidence"``)."""
+    records = list(records)
+    labelled = [r for r in records if not r["refused"]]
+    n = len(records)
+    confidence = np.array([r[key] for r in labelled], float)
+    exact = np.array([r["exact"] for r in labelled], bool)
+    figures = {
+        "videos": float(n),
+        "exact_index_share": float(exact.sum() / n) if n else math.nan,
+        "refused_share": float((n - len(labelled)) / n) if n else math.nan,
+        "confidently_wrong_share": float(np.sum(~exact & (confidence >= SURE)) / n) if n else math.nan,
+        "l1_labelled_mean": float(np.nanmean([r["l1"] for r in labelled])) if labelled else math.nan,
+        "coverage_labelled_mean": float(np.mean([r["coverage"] for r in labelled])) if labelled else math.nan,
+        "expected_calibration_error": expected_calibration_error(confidence, exact) if labelled else math.nan,
+    }
+    for b, row in enumerate(reliability_bins(confidence, exact)):
+        figures[f"bin{b}_count"] = row["count"]
+        figures[f"bin{b}_mean_confidence"] = row["mean_confidence"]
+        figures[f"bin{b}_share_exact"] = row["share_exact"]
+    return figures
+
+
+def fit_isotonic(raw: np.ndarray, correct: np.ndarray, *, prior: float = 0.0, min_count: int = 1) -> list[tuple[float, float, int]]:
+    """The non-decreasing step function of ``raw`` confidence that fits ``correct`` best in least squares
+    (pool-adjacent-violators), as ``(raw_from, share_correct, count)`` steps sorted by ``raw_from``; the first
+    step starts at 0. A step of fewer than ``min_count`` videos joins the step before it (the first joins the
+    next). With ``prior`` > 0 each step's share is ``(right + prior) / (count + 2·prior)``, which keeps a step of
+    few videos off 0 and 1 (kept non-decreasing)."""
+    order = np.argsort(np.asarray(raw, float), kind="stable")
+    x, y = np.asarray(raw, float)[order], np.asarray(correct, float)[order]
+    blocks: list[list[float]] = []  # [sum, count, first x]
+    for xi, yi in zip(x, y):
+        blocks.append([yi, 1.0, xi])
+        while len(blocks) > 1 and blocks[-2][0] / blocks[-2][1] >= blocks[-1][0] / blocks[-1][1]:
+            total, count, _ = blocks.pop()
+            blocks[-1][0] += total
+            blocks[-1][1] += count
+    k = 0
+    while len(blocks) > 1 and k < len(blocks):
+        if blocks[k][1] < min_count:
+            into = k - 1 if k > 0 else 1
+            blocks[into][0] += blocks[k][0]
+            blocks[into][1] += blocks[k][1]
+            blocks[into][2] = min(blocks[into][2], blocks[k][2])
+            del blocks[k]
+            k = max(k - 1, 0)
+        else:
+            k += 1
+    steps, floor = [], 0.0
+    for k, (total, count, first) in enumerate(blocks):
+        floor = max(floor, (total + prior) / (count + 2.0 * prior))
+        steps.append((0.0 if k == 0 else float(first), float(floor), int(count)))
+    return steps
+
+
+def write_records(records: list[dict[str, Any]], path: os.PathLike[str] | str) -> Path:
+    """The records as JSON (for :func:`fit_isotonic` and the figures in BENCHMARKS.md)."""
+    from vocalgrid.datasets._files import write_json
+
+    return write_json(path, records)
