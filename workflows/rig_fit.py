@@ -22,7 +22,7 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD, EpipolarGeometry, corrected_rig
-from vocalgrid.toolkit.labelling.ours import MAX_ROLL_DEG
+from vocalgrid.toolkit.labelling.roll import MAX_ROLL_DEG
 from vocalgrid.toolkit.tracking import Anchor
 
 __all__ = ["RigFit", "describe_correction", "fit_rig", "SEARCHED"]

@@ -221,7 +221,7 @@ def test_a_rolled_lpu_is_labelled_exactly_with_the_roll_in_its_correction(rig, c
 
 def test_the_lattice_roll_is_measured_from_one_frame_and_left_alone_when_small(rig):
     from vocalgrid.toolkit.labelling import EpipolarGeometry
-    from vocalgrid.toolkit.labelling.ours import ROLL_FIRST_DEG, lattice_roll_rad
+    from vocalgrid.toolkit.labelling.roll import ROLL_FIRST_DEG, lattice_roll_rad
     from vocalgrid.toolkit.labelling.lattice import build_lattice
 
     geometry = EpipolarGeometry(rig)

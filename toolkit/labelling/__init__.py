@@ -10,6 +10,12 @@
 
 The baselines reimplement Henningson et al. (MICCAI 2022) with their constants, without the reference code's
 bugs (each module lists what was fixed).
+
+Where the grid offset (the absolute index) is chosen: for one frame in :func:`.ours.label_ours` (per lattice
+patch; with the LPU's roll measured first, :mod:`.roll`, and the turn a misfitting frame needs, or fixed by
+the user's anchor); for a video, the frame that decides it is picked in
+:func:`vocalgrid.toolkit.tracking.label_video_stream` and its labels carried to every other frame by the
+tracker, so all frames share one offset. Its calibrated confidence is :mod:`.confidence`'s.
 """
 
 from __future__ import annotations

@@ -342,7 +342,7 @@ def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *,
     from scipy.optimize import least_squares
 
     if start_rad is not None and any(start_rad):
-        from .ours import compose_rotations
+        from .roll import compose_rotations
 
         extra = fit_lpu_correction(corrected_rig(rig, start_rad), uv_px, beam_index, max_angle_rad=max_angle_rad)
         return compose_rotations(extra, start_rad) if any(extra) else tuple(float(v) for v in start_rad)  # type: ignore[return-value]

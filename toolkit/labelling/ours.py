@@ -1,15 +1,19 @@
-"""Our labeller: lattice growth, an outlier-robust global offset per component, then epipolar re-assignment.
+"""Our labeller: the image's own lattice, an outlier-robust global offset per patch, then epipolar re-assignment.
 
 1. **Candidates.** Every (dot, beam) pair whose dot lies within ``candidate_gate`` grid spacings of the
    beam's epipolar line (and in front of camera and LPU) is a candidate, with its triangulated depth.
-2. **Lattice growth.** A breadth-first wavefront gives each dot integer *lattice coordinates* relative to a
-   seed: from a dot, the next one along each grid direction is predicted with the rig's image step vectors
-   (refined by the steps observed on the way, so perspective, tilt and lens distortion are followed) and
-   accepted within ``growth_gate`` spacings; a missing dot is bridged by a double step. Dots not reached
-   seed further components.
-3. **Global offset per component**, scored over *all* its dots by a truncated quadratic of the epipolar
+2. **The image lattice** (:func:`.lattice.build_lattice`): patches of dots with integer *lattice
+   coordinates*, grown from the rig's image step vectors (refined by the dots, so perspective, tilt and
+   lens distortion are followed) and cut where a depth step would link a dot of another beam. When the
+   lattice is turned against the rig's by more than ``ROLL_FIRST_DEG`` (an LPU rolled in its mount), the
+   frame is labelled against the rig rolled by that much (:mod:`.roll`).
+3. **Global offset per patch**, scored over *all* its dots by a truncated quadratic of the epipolar
    residual: a dot whose shifted label leaves the grid or misses its beam costs the truncation value, it
-   does not veto the offset (the paper's RHC rejects any offset that moves a label out of the grid).
+   does not veto the offset (the paper's RHC rejects any offset that moves a label out of the grid). Where
+   the dots miss the calibration's epipolar lines (a real recording), the offsets are scored together with
+   the LPU turn each needs (:func:`_label_patches`), and those the first patch cannot tell apart are
+   decided over the whole frame (:func:`_whole_frame_choice`). The user's anchor fixes the offset instead
+   (:func:`_anchored`).
 4. **Re-assignment.** The depths of the labelled dots, smoothed over grid neighbours (leave-one-out median
    in a ``(2·window + 1)²`` window), predict where every beam's dot should be. Dots and beams are matched
    one-to-one (Hungarian on each connected block of the gated pairs) with a cost that is tight across the
@@ -19,7 +23,6 @@
 
 Nothing depends on a particular rig: spacings, step vectors and working depth come from the rig and the dots.
 """
-
 from __future__ import annotations
 
 import dataclasses
@@ -37,13 +40,12 @@ from ..geometry import Rig
 from ..geometry.projector import ParametricLaserProjector
 from ._common import EpipolarGeometry, corrected_rig, fit_lpu_correction
 from .lattice import LatticePatches, build_lattice
+from .roll import compose_rotations, lattice_roll_rad
 
 __all__ = ["label_ours", "OffsetChoice"]
 
 logger = logging.getLogger(__name__)
 
-_DIRECTION_AXIS = np.array([0, 0, 1, 1])  # the four lattice steps: grid axis and sign
-_DIRECTION_SIGN = np.array([1, -1, 1, -1])
 
 
 def label_ours(
@@ -94,7 +96,7 @@ def label_ours(
         lit tissue that would show a dot, an offset that puts beams beyond that edge is penalised.
     fit_roll : bool
         First turn the LPU about its own axis until the rig's predicted lattice has the orientation of the
-        image's lattice (:func:`lattice_roll_rad`), when they differ by more than ``ROLL_FIRST_DEG``: a rig
+        image's lattice (:func:`.roll.lattice_roll_rad`), when they differ by more than ``ROLL_FIRST_DEG``: a rig
         whose LPU rolled in its mount since calibration. The roll is part of the returned correction.
     anchor : (dot, (x, y)), optional
         The user's word: dot ``dot`` (an index into ``uv_px``) is beam ``(x, y)``. It fixes the grid offset
@@ -223,61 +225,6 @@ def label_ours(
     labels = _reassign_rounds(geometry, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations)
     labels[~usable] = -1
     return labels, n_hypotheses, choice
-
-
-#: A lattice turned by more than this against the rig's predicted one is labelled against the rolled LPU.
-ROLL_FIRST_DEG = 1.5
-#: The largest LPU roll :func:`lattice_roll_rad` fits (what moves in practice: up to ±10°).
-MAX_ROLL_DEG = 12.0
-
-
-def compose_rotations(after: tuple[float, float, float] | np.ndarray, before: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
-    """The rotation vector of turning by ``before``, then by ``after`` (as :func:`corrected_rig` applies them:
-    ``corrected_rig(corrected_rig(rig, before), after) == corrected_rig(rig, compose_rotations(after, before))``)."""
-    from scipy.spatial.transform import Rotation
-
-    turn = Rotation.from_rotvec(np.asarray(after, float)) * Rotation.from_rotvec(np.asarray(before, float))
-    return tuple(float(v) for v in turn.as_rotvec())  # type: ignore[return-value]
-
-
-def _lattice_angle(geometry: EpipolarGeometry, depth_mm: float, centre_uv: np.ndarray, basis: np.ndarray) -> float:
-    """Signed image angle (rad) from the rig's predicted grid steps near ``centre_uv`` to the image lattice's."""
-    predicted, step_x, step_y = geometry.grid_steps_px(depth_mm)
-    finite = np.flatnonzero(np.all(np.isfinite(predicted), axis=1) & np.all(np.isfinite(step_x), axis=1) & np.all(np.isfinite(step_y), axis=1))
-    if not finite.size:
-        return math.nan
-    centre = finite[cKDTree(predicted[finite]).query(centre_uv)[1]]
-    angles = [math.atan2(a[0] * b[1] - a[1] * b[0], float(a @ b)) for a, b in ((step_x[centre], basis[0]), (step_y[centre], basis[1]))]
-    return float(np.mean(angles))
-
-
-def lattice_roll_rad(geometry: EpipolarGeometry, depth_mm: float, uv_px: np.ndarray, basis: np.ndarray) -> np.ndarray | None:
-    """The roll of the LPU about its own axis (rotation vector, rad, camera frame) that turns the rig's
-    predicted lattice onto the image lattice ``basis`` (the image steps of one grid index along x and y,
-    :class:`.lattice.LatticePatches`) at the dots ``uv_px``; None when they agree within ``ROLL_FIRST_DEG``
-    or the roll needed lies beyond ``MAX_ROLL_DEG``.
-
-    A single frame fixes the lattice's orientation whatever the depth and the grid index: the image angle
-    is measured, then the roll that gives it found from the image turn of a trial roll (the two differ by
-    the perspective of the LPU's axis against the camera's).
-    """
-    if len(uv_px) < 6 or not np.all(np.isfinite(basis)):
-        return None
-    centre = np.median(uv_px, axis=0)
-    measured = _lattice_angle(geometry, depth_mm, centre, basis)
-    if not math.isfinite(measured) or abs(measured) < math.radians(ROLL_FIRST_DEG):
-        return None
-    _, directions = geometry.rig.beams()
-    axis = np.nanmean(directions, axis=0)
-    axis /= np.linalg.norm(axis)
-    trial = EpipolarGeometry(corrected_rig(geometry.rig, tuple(measured * axis)))
-    gain = (measured - _lattice_angle(trial, depth_mm, centre, basis)) / measured
-    if not math.isfinite(gain) or not 0.3 < abs(gain) < 3.0:
-        return None
-    roll = measured / gain
-    if abs(roll) > math.radians(MAX_ROLL_DEG):
-        return None
-    return roll * axis
 
 
 def _anchored(anchor: tuple[int, tuple[int, int]], options: dict, args: tuple, settings: tuple,
@@ -449,76 +396,6 @@ def _image_lattice(
     along = np.where(np.all(np.isfinite(along), axis=1)[:, None], along, np.nan)
     return build_lattice(uv_px, step_x[centre], step_y[centre], tolerance=tolerance, along=None if np.isnan(along).any() else along,
                          max_extent=geometry.grid_shape)
-
-
-def _grow_lattice(
-    uv_px: np.ndarray,
-    geometry: EpipolarGeometry,
-    depth_ref: float,
-    step_x: np.ndarray,
-    step_y: np.ndarray,
-    gate_px: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Integer lattice coordinates (M, 2) and component ids (M,) (-1 = isolated) by wavefront growth."""
-    m = len(uv_px)
-    predicted_uv, _, _ = geometry.grid_steps_px(depth_ref)
-    finite = np.all(np.isfinite(predicted_uv), axis=1) & np.all(np.isfinite(step_x), axis=1) & np.all(np.isfinite(step_y), axis=1)
-    ref_tree = cKDTree(predicted_uv[finite])
-    _, nearest = ref_tree.query(uv_px)
-    steps = np.empty((m, 2, 2))
-    steps[:, 0] = step_x[finite][nearest]
-    steps[:, 1] = step_y[finite][nearest]
-    k = min(13, m)
-    tree = cKDTree(uv_px)
-    _, knn = tree.query(uv_px, k=k)
-    knn = knn.reshape(m, k)
-    lattice = np.zeros((m, 2), dtype=np.int64)
-    component = np.full(m, -1, dtype=np.int64)
-    centre = np.median(uv_px, axis=0)
-    order = np.argsort(np.linalg.norm(uv_px - centre, axis=1))
-    n_components = 0
-    for seed in order:
-        if component[seed] >= 0:
-            continue
-        component[seed] = n_components
-        frontier = np.array([seed])
-        size = 1
-        while frontier.size:
-            grown = []
-            pending = np.ones((len(frontier), 4), dtype=bool)
-            for multiple in (1, 2):
-                parent_pos, direction = np.nonzero(pending)
-                if not parent_pos.size:
-                    break
-                parents = frontier[parent_pos]
-                axis = _DIRECTION_AXIS[direction]
-                sign = _DIRECTION_SIGN[direction]
-                vector = (sign * multiple)[:, None] * steps[parents, axis]  # (P, 2)
-                neighbours = knn[parents]  # (P, k)
-                distance = np.linalg.norm(uv_px[neighbours] - (uv_px[parents] + vector)[:, None, :], axis=2)
-                distance[component[neighbours] >= 0] = np.inf
-                best = np.argmin(distance, axis=1)
-                found = distance[np.arange(len(parents)), best] < gate_px * multiple ** 0.5
-                children = neighbours[found, best[found]]
-                children, first = np.unique(children, return_index=True)
-                chosen = np.flatnonzero(found)[first]
-                pending[parent_pos[chosen], direction[chosen]] = False
-                if not children.size:
-                    continue
-                parents, axis, sign = parents[chosen], axis[chosen], sign[chosen]
-                component[children] = n_components
-                lattice[children] = lattice[parents]
-                lattice[children, axis] += sign * multiple
-                steps[children] = steps[parents]
-                steps[children, axis] = sign[:, None] * (uv_px[children] - uv_px[parents]) / multiple
-                grown.append(children)
-            frontier = np.concatenate(grown) if grown else np.array([], dtype=np.int64)
-            size += frontier.size
-        if size == 1:
-            component[seed] = -1
-        else:
-            n_components += 1
-    return lattice, component, steps
 
 
 def _residual_for(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:

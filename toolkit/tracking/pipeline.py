@@ -610,7 +610,7 @@ def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tu
                 f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
                 "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them")
     from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD
-    from vocalgrid.toolkit.labelling.ours import MAX_ROLL_DEG
+    from vocalgrid.toolkit.labelling.roll import MAX_ROLL_DEG
 
     n_dots = len(correspondence.beam_index)
     share = _on_beams_share(correspondence)
