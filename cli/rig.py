@@ -1,4 +1,4 @@
-"""``vocalgrid rig show | project | convert``: inspect and convert camera + laser calibrations."""
+"""``vocalgrid rig show | project | convert | fit``: inspect and convert camera + laser calibrations, and fit one to a recording."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from ._common import add_rig_options, print_json, rig_from_args, rig_input_files
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    parser = commands.add_parser("rig", help="inspect, project and convert rig calibrations", description=__doc__)
+    parser = commands.add_parser("rig", help="inspect, project, convert rig calibrations and fit them to a recording", description=__doc__)
     sub = parser.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
 
     show = sub.add_parser(

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
-from vocalgrid.workflows.index_reliability import fit_isotonic, score_sequence, summarise, write_records
+from vocalgrid.workflows.index_reliability import fit_isotonic, fit_platt, score_sequence, summarise, write_records
 
 
 def main() -> int:
@@ -37,9 +37,12 @@ def main() -> int:
     records = [r for path in args.records for r in json.loads(open(path, encoding="utf-8").read())]
     if args.action == "fit":
         labelled = [r for r in records if not r["refused"]]
-        steps = fit_isotonic(np.array([r["raw_confidence"] for r in labelled]), np.array([r["exact"] for r in labelled]), prior=1.0, min_count=5)
-        print(f"# fitted on {len(labelled)} labelled of {len(records)} videos; videos per step: {[n for _, _, n in steps]}")
-        print("INDEX_CALIBRATION = (" + ", ".join(f"({a:.3f}, {b:.3f})" for a, b, _ in steps) + ")")
+        raw, exact = np.array([r["raw_confidence"] for r in labelled]), np.array([r["exact"] for r in labelled])
+        a, b = fit_platt(raw, exact)
+        print(f"# fitted on {len(labelled)} labelled of {len(records)} videos")
+        print(f"INDEX_CALIBRATION = ({a:.3f}, {b:.3f})")
+        steps = fit_isotonic(raw, exact, prior=1.0, min_count=5)
+        print("# for comparison, the isotonic steps (raw from, share exact): " + ", ".join(f"({s:.3f}, {v:.3f})" for s, v, _ in steps))
         return 0
     for r in records:  # the calibrated confidence by the table shipped now, whichever scored the records
         if not r["refused"]:

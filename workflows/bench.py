@@ -313,6 +313,60 @@ def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, f
     }
 
 
+def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, float]:
+    """Labelling single synthetic frames through rigs that moved as real ones do (issue 23: "frames made by
+    other means"): ``repeats`` × ``frames`` frames of faint dots
+    (:func:`~vocalgrid.toolkit.evaluation.synthetic_video.faint_dot_frame`) on a plane at 40–80 mm, through the
+    HLE rig moved (:func:`~vocalgrid.toolkit.geometry.moved_rig`) by an LPU roll of ±8°, a tilt of ±2° about a
+    random axis, a crop offset of ±20 px per axis and a baseline change of ±1 mm (uniform), labelled with the
+    published rig. Counts frames labelled exactly (≥ 99 % of labels right), refused, and wrong, the wrong ones
+    with an index confidence ≥ 0.9, and the fitted roll against the true one."""
+    from scipy.spatial import cKDTree
+
+    from vocalgrid.toolkit.detection import detect_dots
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.geometry import moved_rig
+    from vocalgrid.toolkit.labelling import label_frame
+    from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
+    from vocalgrid.workflows.rig_fit import describe_correction
+
+    rig = hle_rig()
+    counts = {"exact": 0, "refused": 0, "wrong": 0, "confidently_wrong": 0}
+    roll_error_deg, labelled_share, seconds = [], [], []
+    for seed in range(repeats):
+        rng = np.random.default_rng(10_000 + seed)
+        for trial in range(frames):
+            roll = rng.uniform(-8.0, 8.0)
+            moved = moved_rig(rig, roll_rad=np.radians(roll), tilt_rad=np.radians(rng.uniform(-2.0, 2.0)),
+                              tilt_axis_rad=rng.uniform(0.0, np.pi), principal_offset_px=tuple(rng.uniform(-20.0, 20.0, 2)),
+                              baseline_change_mm=rng.uniform(-1.0, 1.0))
+            hits = moved.beam_hits(Plane.at_depth(rng.uniform(40.0, 80.0)))
+            beams = np.flatnonzero(hits.inside)
+            image = faint_dot_frame(hits.uv_px[beams], rig.camera.image_shape, rng=1000 * seed + trial)
+            dots = detect_dots(image, spacing_px=9.4)
+            start = time.perf_counter()
+            result = label_frame(dots.uv_px, rig, frame=image)
+            seconds.append(time.perf_counter() - start)
+            if result.ambiguous or result.n_labelled == 0:
+                counts["refused"] += 1
+                continue
+            distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
+            truth = np.where(distance < 1.5, beams[nearest], -1)
+            labelled = result.beam_index >= 0
+            right = float(np.mean(result.beam_index[labelled] == truth[labelled]))
+            counts["exact" if right >= 0.99 else "wrong"] += 1
+            if right < 0.99 and calibrated_index_confidence(result.offset_confidence) >= 0.9:
+                counts["confidently_wrong"] += 1
+            labelled_share.append(labelled.sum() / len(beams))
+            roll_error_deg.append(abs(describe_correction(rig, result.lpu_correction_rad)[0] - roll))
+    return {
+        "frames": float(repeats * frames), **{key: float(value) for key, value in counts.items()},
+        "labelled_share_of_visible_beams_median": float(np.median(labelled_share)) if labelled_share else float("nan"),
+        "roll_error_deg_median": float(np.median(roll_error_deg)) if roll_error_deg else float("nan"),
+        "correspondence_ms_median": 1e3 * float(np.median(seconds)),
+    }
+
+
 def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str, float]:
     """The realistic version of ``label-turned-lpu``: ``repeats`` sequences of the ``invivo-real`` spec
     (Mitsuba on the CPU, ``frames`` frames each) rendered with the HLE rig's LPU turned by 2° about a random
@@ -414,7 +468,8 @@ def bench_label_moved_renders(*, repeats: int = 48, frames: int = 4) -> dict[str
 STAGES: dict[str, Callable[..., dict[str, float]]] = {
     "geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "label-memory": bench_label_memory,
     "reconstruct": bench_reconstruct, "reconstruct-memory": bench_reconstruct_memory, "label-turned-lpu": bench_label_turned_lpu,
-    "label-turned-renders": bench_label_turned_renders, "label-moved-renders": bench_label_moved_renders,
+    "label-turned-renders": bench_label_turned_renders, "label-moved-lpu": bench_label_moved_lpu,
+    "label-moved-renders": bench_label_moved_renders,
 }
 
 

@@ -6,9 +6,9 @@ labelled with their published rig, scored against the truth.
 records whether the grid index came out exact, how sure the labeller said it was, the grid error (L1) and
 the coverage. :func:`summarise` turns such records into the figures of issue 23: the share of videos with
 the exact index, refused, and confidently wrong; L1 and coverage of the labelled ones; the reliability
-diagram of the index confidence and its expected calibration error (ECE). :func:`fit_isotonic` fits the
+diagram of the index confidence and its expected calibration error (ECE). :func:`fit_platt` fits the
 map from the labeller's raw confidence to the share of exact indices that
-:mod:`vocalgrid.toolkit.labelling.confidence` ships.
+:mod:`vocalgrid.toolkit.labelling.confidence` ships (:func:`fit_isotonic`, a step function, for comparison).
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["score_sequence", "summarise", "reliability_bins", "expected_calibration_error", "fit_isotonic", "EXACT_SHARE", "SURE"]
+__all__ = ["score_sequence", "summarise", "reliability_bins", "expected_calibration_error", "fit_isotonic", "fit_platt", "EXACT_SHARE",
+           "SURE"]
 
 #: A video's index is exact when at least this share of its labelled dots carry their true beam.
 EXACT_SHARE = 0.99
@@ -143,6 +144,22 @@ def fit_isotonic(raw: np.ndarray, correct: np.ndarray, *, prior: float = 0.0, mi
         floor = max(floor, (total + prior) / (count + 2.0 * prior))
         steps.append((0.0 if k == 0 else float(first), float(floor), int(count)))
     return steps
+
+
+def fit_platt(raw: np.ndarray, correct: np.ndarray) -> tuple[float, float]:
+    """``(a, b)`` of the logistic ``p = σ(a · logit(raw) + b)`` that fits ``correct`` best (maximum likelihood;
+    :func:`vocalgrid.toolkit.labelling.confidence.calibrated_index_confidence` applies it)."""
+    from scipy.optimize import minimize
+
+    x = np.clip(np.asarray(raw, float), 1e-3, 1.0 - 1e-3)
+    z, y = np.log(x / (1.0 - x)), np.asarray(correct, float)
+
+    def loss(params: np.ndarray) -> float:
+        logit = params[0] * z + params[1]
+        return float(np.sum(np.logaddexp(0.0, logit) - y * logit))  # −log-likelihood
+
+    a, b = minimize(loss, np.array([1.0, 0.0]), method="Nelder-Mead").x
+    return float(a), float(b)
 
 
 def write_records(records: list[dict[str, Any]], path: os.PathLike[str] | str) -> Path:

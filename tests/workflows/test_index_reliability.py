@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vocalgrid.toolkit.labelling.confidence import INDEX_CALIBRATION, calibrated_index_confidence
-from vocalgrid.workflows.index_reliability import expected_calibration_error, fit_isotonic, reliability_bins, summarise
+from vocalgrid.workflows.index_reliability import expected_calibration_error, fit_isotonic, fit_platt, reliability_bins, summarise
 
 
 def test_the_isotonic_fit_is_non_decreasing_and_pools_violators():
@@ -38,12 +38,18 @@ def test_the_summary_counts_exact_refused_and_confidently_wrong():
     assert figures["l1_labelled_mean"] == 0.5 and figures["coverage_labelled_mean"] == pytest.approx(0.8)
 
 
-def test_the_shipped_calibration_is_a_non_decreasing_map_onto_zero_to_one():
-    starts = [s for s, _ in INDEX_CALIBRATION]
-    values = [v for _, v in INDEX_CALIBRATION]
-    assert starts == sorted(starts) and starts[0] == 0.0 and values == sorted(values)
-    assert all(0.0 <= v <= 1.0 for v in values) and len(INDEX_CALIBRATION) >= 3
+def test_the_logistic_fit_recovers_a_known_calibration():
+    rng = np.random.default_rng(1)
+    raw = rng.uniform(0.01, 0.99, 20000)
+    truth = (1.5, 0.4)
+    right = rng.uniform(0, 1, raw.size) < np.array([calibrated_index_confidence(r, truth) for r in raw])
+    a, b = fit_platt(raw, right)
+    assert abs(a - 1.5) < 0.1 and abs(b - 0.4) < 0.1
+
+
+def test_the_shipped_calibration_is_increasing_onto_zero_to_one():
     grid = np.linspace(0, 1, 101)
     mapped = [calibrated_index_confidence(x) for x in grid]
-    assert mapped == sorted(mapped)
+    assert all(b > a for a, b in zip(mapped, mapped[1:-1])) and 0.0 < mapped[0] < 0.05 and 0.95 < mapped[-1] < 1.0
+    assert INDEX_CALIBRATION[0] > 1.0  # on the renders the raw confidence lay too near 0.5 at both ends
     assert math.isnan(calibrated_index_confidence(math.nan))

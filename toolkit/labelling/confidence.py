@@ -3,33 +3,33 @@ the labeller gave that raw confidence.
 
 The labeller's raw confidence (:class:`~vocalgrid.toolkit.labelling.OffsetChoice`: the winning offset's
 likelihood share when each dot equivalent of extra cost makes an offset e times less likely) ranks well but
-does not say how often it is right: on renders through moved rigs an index with raw confidence 0.6 was
-right far more often than 60 % of the time, and one of 0.3 far less. :func:`calibrated_index_confidence` maps it
-through :data:`INDEX_CALIBRATION`, a non-decreasing step function fitted (isotonic regression,
-:func:`vocalgrid.workflows.index_reliability.fit_isotonic`) on renders of the ``invivo-moved`` spec whose
-truth is known; ``BENCHMARKS.md`` gives its reliability diagram on held-out renders and the command.
+does not say how often it is right: on renders through moved rigs an index of raw confidence 0.6 was right
+far more often than 60 % of the time, and one of 0.3 less. :func:`calibrated_index_confidence` maps it by a
+logistic fit on the raw confidence's logit (Platt scaling, :data:`INDEX_CALIBRATION`; two parameters, so it
+varies less between samples than a step function fitted to the same videos) made on renders of the
+``invivo-moved`` spec, whose truth is known. ``BENCHMARKS.md`` ("The index confidence") gives the
+reliability diagram on videos held out of the fit, and the command.
 """
 
 from __future__ import annotations
 
-import bisect
 import math
 
 __all__ = ["INDEX_CALIBRATION", "calibrated_index_confidence"]
 
-#: ``(raw confidence from, share of exact indices)`` steps, raw confidence ascending. Fitted on 144 videos of
-#: ``invivo-moved`` (4 frames each: the spec's 48 and seeds + 1000, + 2000 of the same sequences; 143 labelled,
-#: 17 / 13 / 6 / 10 / 16 / 81 videos per step), each share (right + 1) / (videos + 2):
-#: ``python scripts/index_reliability.py fit RECORDS.json`` (see BENCHMARKS.md, "The index confidence").
-INDEX_CALIBRATION: tuple[tuple[float, float], ...] = (
-    (0.0, 0.053), (0.295, 0.267), (0.434, 0.500), (0.543, 0.667), (0.619, 0.889), (0.722, 0.964),
-)
+#: ``(a, b)`` of ``p = σ(a · logit(raw) + b)``, fitted by maximum likelihood on 432 ``invivo-moved`` videos
+#: (4 frames each: the spec's 48 and seeds + 1000·k, k = 1 … 8, of the same sequences):
+#: ``python scripts/index_reliability.py fit RECORDS.json``. Fitted on either half alone and scored on the
+#: other, its expected calibration error was 0.080 and 0.063.
+INDEX_CALIBRATION: tuple[float, float] = (1.641, 0.088)
+#: The raw confidence is clipped to [ε, 1 − ε] before its logit is taken.
+_EPSILON = 1e-3
 
 
-def calibrated_index_confidence(raw: float) -> float:
+def calibrated_index_confidence(raw: float, calibration: tuple[float, float] = INDEX_CALIBRATION) -> float:
     """The calibrated confidence (0–1) of a grid index whose raw offset confidence is ``raw``; NaN stays NaN."""
     if not math.isfinite(raw):
         return math.nan
-    starts = [start for start, _ in INDEX_CALIBRATION]
-    step = max(bisect.bisect_right(starts, raw) - 1, 0)
-    return INDEX_CALIBRATION[step][1]
+    a, b = calibration
+    x = min(max(float(raw), _EPSILON), 1.0 - _EPSILON)
+    return 1.0 / (1.0 + math.exp(-(a * math.log(x / (1.0 - x)) + b)))
