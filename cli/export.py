@@ -29,6 +29,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     bagls.add_argument("--out", type=Path, required=True, help="output folder")
     bagls.add_argument("--every", type=int, default=1, metavar="K", help="export every K-th frame (default 1)")
     bagls.add_argument("--start", type=int, default=0, metavar="N", help="first file number (default 0)")
+    bagls.add_argument("--overwrite", action="store_true",
+                       help="replace the files of an earlier export that this one writes (default: refuse them; --start N "
+                            "numbers the new files after them instead)")
     bagls.set_defaults(run=run_export_bagls)
 
 
@@ -36,17 +39,29 @@ def _sequences(args: argparse.Namespace) -> list[tuple[str, Path]]:
     return [("an input sequence", path) for path in args.sequences]
 
 
+def _refuse_same_names(sequences: list[Path], what: str) -> None:
+    """Refuse, before anything is written, two inputs whose outputs have the same name (the first would be lost)."""
+    seen: dict[str, Path] = {}
+    for path in sequences:
+        if path.stem in seen:
+            raise ValueError(f"two inputs would write the same {what.format(stem=path.stem)}: {seen[path.stem]} and {path} "
+                             "(rename one, or export them into different --out folders; nothing was written)")
+        seen[path.stem] = path
+
+
 def run_export_hle(args: argparse.Namespace) -> int:
     import glob
 
-    from vocalgrid.datasets._files import check_output_folder, refuse_input_as_output, refuse_links_out_of
-    from vocalgrid.datasets.hle_export import export_hle
+    from vocalgrid.datasets._files import check_output_folder, refuse_input_as_output
+    from vocalgrid.datasets.hle_export import check_frames_folder, export_hle
 
+    _refuse_same_names(args.sequences, f"{{stem}}.json and {{stem}}{'/' if args.video == 'png' else '.avi'}")
     stems = [glob.escape(path.stem) for path in args.sequences]
     refuse_input_as_output(args.out, _sequences(args), writes=[f"{stem}{end}" for stem in stems for end in (".json", ".avi", "/[0-9]*.png")])
     check_output_folder(args.out)  # before the first sequence is read
     if args.video == "png":
-        refuse_links_out_of(args.out, [path.stem for path in args.sequences])  # each sequence's frames folder
+        for path in args.sequences:  # each sequence's frames folder, replaced as a whole: nothing else in it, no link out
+            check_frames_folder(args.out, path.stem)
     for sequence in args.sequences:
         for path in export_hle(sequence, args.out, video=args.video):
             print(f"wrote {path}")
@@ -64,6 +79,6 @@ def run_export_bagls(args: argparse.Namespace) -> int:
     refuse_input_as_output(args.out, _sequences(args), writes=("*.png", "*.meta"))
     check_output_folder(args.out)
 
-    count = export_bagls(args.sequences, args.out, every=args.every, start_index=args.start)
+    count = export_bagls(args.sequences, args.out, every=args.every, start_index=args.start, overwrite=args.overwrite)
     print(f"wrote {count} frames ({args.start}.png … {args.start + count - 1}.png with _seg.png and .meta) to {args.out}")
     return 0

@@ -107,9 +107,12 @@ def _depth_range(text: str) -> tuple[float, float]:
 
 def run_label(args: argparse.Namespace) -> int:
     from vocalgrid.datasets._files import refuse_input_as_output
+    from vocalgrid.datasets.hle_dataset import files_read_beside
     from vocalgrid.workflows.label import OUTPUT_SUFFIXES, input_kind, label_file
 
-    refuse_input_as_output(args.out, [(input_kind(args.video), args.video), *rig_input_files(args)])
+    given = args.rig is not None or args.camera is not None or args.laser is not None
+    refuse_input_as_output(args.out, [(input_kind(args.video), args.video), *rig_input_files(args),
+                                      *files_read_beside(args.video, rig_given=given)])  # (the sidecar JSON, the pair found)
     if args.out.suffix.lower() not in OUTPUT_SUFFIXES:
         raise ValueError(f"--out must end in .json (HLE layout) or .h5 (our layout), got {args.out}")
     if args.anchor is not None and args.method != "ours":

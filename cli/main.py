@@ -9,6 +9,7 @@ re-raises instead, for the traceback.
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import sys
 from collections.abc import Sequence
@@ -108,8 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return fail(f"{error}: give --rig RIG (file or preset), or --camera CAM --laser LASER", 2)
         if isinstance(error, (FileFormatError, ValueError)):
             return fail(str(error), 2)
-        if isinstance(error, _BAD_PATH_ERRORS):
-            return fail(describe_os_error(error), 2)
+        if isinstance(error, _BAD_PATH_ERRORS) or (isinstance(error, OSError) and error.errno == errno.EROFS):
+            return fail(describe_os_error(error), 2)  # (a read-only file system is a path the user chose, as a folder without write permission)
         if isinstance(error, OSError):
             return fail(describe_os_error(error), 1)
         if isinstance(error, MemoryError):

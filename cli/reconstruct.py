@@ -14,8 +14,9 @@ printed with the results and kept in ``summary.json``; where nothing states it, 
 The dots are triangulated with the rig the labels were made with: our labeller's and our labels files' rig,
 including the LPU correction the labeller fitted where the dots missed the calibration (``--rig-as-given``
 takes the rig as given instead). Which rig was used is printed and kept in ``summary.json`` and the files'
-provenance. A labels file made from another video than the one given is refused (it stores a fingerprint
-of its video's frames; an older file without one is used with a warning).
+provenance. A labels file made from another video than the one given is refused (``vocalgrid label`` stores a
+fingerprint of its video's frames in both its outputs, the HLE JSON too; an older file or an HLE JSON without
+one is used with a warning that it cannot be checked).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import argparse
 import shlex
 import sys
 import time
+from pathlib import Path
 
 from vocalgrid.datasets.surfaces import MESH_KINDS
 from vocalgrid.toolkit.reconstruction import FitOptions
@@ -64,13 +66,31 @@ def _net(text: str) -> tuple[int, int]:
     return n_v, n_u
 
 
+def _labels_said(args: argparse.Namespace) -> str:
+    """Where the dots come from, for the header line: --labels, the input itself when it is a labels file, or our labeller."""
+    from vocalgrid.workflows.reconstruct import _labels_file_kind
+
+    if args.labels:
+        return args.labels
+    try:
+        if _labels_file_kind(Path(args.source)) in ("json", "labels"):
+            return f"the labels file {args.source}"
+    except ValueError:  # unreadable: the reconstruction says so in its own words
+        pass
+    return "our labeller"
+
+
 def run_reconstruct(args: argparse.Namespace) -> int:
     from vocalgrid.datasets._files import refuse_input_as_output, refuse_links_out_of
-    from vocalgrid.workflows.reconstruct import OUTPUT_FOLDERS, OUTPUT_PATTERNS, reconstruct
+    from vocalgrid.datasets.hle_dataset import files_read_beside
+    from vocalgrid.workflows.reconstruct import OUTPUT_FOLDERS, OUTPUT_PATTERNS, check_output_targets, reconstruct
 
     labels_file = args.labels if args.labels not in (None, "gt") else None
-    refuse_input_as_output(args.out, [("the input", args.source), ("the labels file", labels_file), *rig_input_files(args)], writes=OUTPUT_PATTERNS)
+    given = args.rig is not None or args.camera is not None or args.laser is not None
+    refuse_input_as_output(args.out, [("the input", args.source), ("the labels file", labels_file), *rig_input_files(args),
+                                      *files_read_beside(args.source, rig_given=given)], writes=OUTPUT_PATTERNS)
     refuse_links_out_of(args.out, OUTPUT_FOLDERS)
+    check_output_targets(Path(args.out), meshes=args.meshes, pictures=not args.no_pictures, render_frames=args.render)
     rig, rig_source = None, None
     if args.rig is not None or args.camera is not None or args.laser is not None:
         rig, rig_source = rig_from_args(args)
@@ -79,7 +99,7 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         n_u=n_u, n_v=n_v, smoothness=args.smoothness, temporal_weight=args.temporal_weight, min_points=args.min_points, edge_weight=args.edge_weight
     )
     if not args.json:
-        print(f"vocalgrid reconstruct {args.source} -> {args.out}  (labels: {args.labels or 'our labeller'}, net {n_v}x{n_u}, smoothness {options.smoothness})", file=sys.stderr)
+        print(f"vocalgrid reconstruct {args.source} -> {args.out}  (labels: {_labels_said(args)}, net {n_v}x{n_u}, smoothness {options.smoothness})", file=sys.stderr)
     start = time.perf_counter()
     result = reconstruct(
         args.source,

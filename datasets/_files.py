@@ -133,9 +133,25 @@ def _make_folder(folder: Path, what: Path) -> None:
     except PermissionError:
         raise OutputPathError(what, f"cannot create the folder {folder} (permission denied): choose a folder you can write to") from None
     except OSError as error:
+        if error.errno == errno.EROFS:
+            raise OutputPathError(what, f"cannot create the folder {folder} ({_READ_ONLY})") from None
         raise OutputPathError(what, f"cannot create the folder {folder} ({error.strerror}): choose another output path") from None
     if not os.access(folder, os.W_OK | os.X_OK):
+        if _read_only(folder):
+            raise OutputPathError(what, f"the folder {folder} is not writable ({_READ_ONLY})")
         raise OutputPathError(what, f"the folder {folder} is not writable (permission denied): choose a folder you can write to")
+
+
+#: What to do about a read-only file system (as about a folder without write permission).
+_READ_ONLY = "read-only file system: choose a folder on a file system you can write to"
+
+
+def _read_only(folder: Path) -> bool:
+    """Whether ``folder`` lies on a file system mounted read-only."""
+    try:
+        return bool(os.statvfs(folder).f_flag & getattr(os, "ST_RDONLY", 1))
+    except (OSError, AttributeError):
+        return False
 
 
 def check_output_file(path: os.PathLike[str] | str) -> Path:
@@ -376,14 +392,27 @@ class StagedFolder:
         """The staged files, relative to the staging folder (sorted)."""
         return sorted(p.relative_to(self.path) for p in self.path.rglob("*") if p.is_file() and not p.is_symlink())
 
+    def check_targets(self) -> None:
+        """Refuse, before anything is moved, a staged file whose name in ``folder`` is a folder, or whose
+        sub-folder there is a file (:class:`OutputPathError`; ``folder`` is untouched)."""
+        for relative in self.files():
+            final = self.target / relative
+            for depth in range(1, len(relative.parts)):  # the sub-folders below folder
+                sub = self.target.joinpath(*relative.parts[:depth])
+                if (sub.exists() or sub.is_symlink()) and not sub.is_dir():
+                    raise OutputPathError(sub, "is a file, where a folder of results is to be written: remove it or choose another "
+                                               "--out (nothing was written)")
+            if final.is_dir() and not final.is_symlink():
+                raise OutputPathError(final, "is a folder, where a file is to be written: remove it or choose another --out (nothing was written)")
+
     def commit(self) -> list[Path]:
         """Move every staged file into ``folder`` (replacing its namesake) and remove the staging folder; returns
-        the final paths. A staged file whose name is already a folder there is an :class:`OutputPathError`."""
+        the final paths. Every target is checked first (:meth:`check_targets`): a staged file whose name is
+        already a folder there (or whose sub-folder is a file) is an :class:`OutputPathError`, and nothing is moved."""
+        self.check_targets()
         moved = []
         for relative in self.files():
             final = self.target / relative
-            if final.is_dir() and not final.is_symlink():
-                raise OutputPathError(final, "is a folder, where a file is to be written: remove it or choose another --out")
             final.parent.mkdir(parents=True, exist_ok=True)
             os.replace(self.path / relative, final)
             moved.append(final)
@@ -448,6 +477,8 @@ def describe_os_error(error: OSError) -> str:
             break
     if getattr(error, "errno", None) == errno.ENOSPC:
         reason = "no space left on the device: free some space or choose another folder"
+    if getattr(error, "errno", None) == errno.EROFS:
+        reason = _READ_ONLY
     return f"{where}: {reason}" if where else reason
 
 

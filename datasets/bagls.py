@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files import atomic_path, check_output_folder, write_json
+from ._files import OutputPathError, atomic_path, check_output_folder, write_json
 from .images import write_image_file
 from .sequence import LABEL_CODES, SequenceFile
 
@@ -28,14 +28,28 @@ def export_bagls(
     *,
     every: int = 1,
     start_index: int = 0,
+    overwrite: bool = False,
 ) -> int:
     """Write every ``every``-th frame of the sequences as ``N.png``, ``N_seg.png``, ``N.meta``.
 
     Returns the number of frames written; ``N`` starts at ``start_index`` (to append to an existing export).
+    Files of those names already in ``out_dir`` (an earlier export) are refused before anything is written
+    (:class:`OutputPathError`, saying how many and which) unless ``overwrite``.
     """
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
     out = check_output_folder(out_dir)  # an existing file there is refused and left as it is
+    if not overwrite:
+        total = 0
+        for sequence_path in sequence_paths:
+            with SequenceFile(sequence_path) as seq:
+                total += len(range(0, seq.n_frames, every))
+        names = [f"{n}{end}" for n in range(start_index, start_index + total) for end in (".png", "_seg.png", ".meta")]
+        there = [name for name in names if (out / name).exists() or (out / name).is_symlink()]
+        if there:
+            raise OutputPathError(out, f"holds {len(there)} of the {len(names)} files this export writes (e.g. {there[0]}, an earlier "
+                                       "export's?): rerun with --overwrite to replace them, --start N to number the new files after "
+                                       "them, or choose another --out (nothing was written)")
     index = start_index
     for sequence_path in sequence_paths:
         with SequenceFile(sequence_path) as seq:

@@ -24,11 +24,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FINGERPRINT_SCHEME", "SAMPLED_FRAMES", "VideoMismatchError", "check_fingerprint", "frames_fingerprint",
-           "parse_fingerprint"]
+__all__ = ["FINGERPRINT_SCHEME", "HLE_FINGERPRINT_KEY", "SAMPLED_FRAMES", "VideoMismatchError", "check_fingerprint",
+           "frames_fingerprint", "parse_fingerprint"]
 
 #: How :func:`frames_fingerprint` makes its hash (a reader compares only fingerprints of a scheme it knows).
 FINGERPRINT_SCHEME = "vocalgrid.frames-sha256/1"
+
+#: The top-level key of an HLE labels JSON written by ``vocalgrid label`` that holds the fingerprint (HLE
+#: readers ignore keys they do not know, as they ignore ``RecordedFrameRateHz``).
+HLE_FINGERPRINT_KEY = "vocalgrid_frames_fingerprint"
 
 #: Frames hashed (or every frame of a shorter video).
 SAMPLED_FRAMES = 16
@@ -93,7 +97,8 @@ def check_fingerprint(stored: dict[str, Any] | None, frames: Any, *, made: os.Pa
         When the fingerprints differ (frame count, size, type or the sampled frames' bytes), naming both files.
     """
     if stored is None:
-        return f"{made} holds no fingerprint of its video's frames (an older file): cannot check that it belongs to {video}"
+        return (f"{made} holds no fingerprint of its video's frames (an older file, or one vocalgrid label did not write): "
+                f"cannot check that it belongs to {video}")
     if stored.get("scheme") != FINGERPRINT_SCHEME:
         return f"{made}: video fingerprint of unknown scheme {stored.get('scheme')!r}: cannot check that it belongs to {video}"
     actual = frames_fingerprint(frames)

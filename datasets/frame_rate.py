@@ -42,6 +42,7 @@ __all__ = [
     "recorded_frame_rate",
     "resolve_frame_rate",
     "sidecar_frame_rate",
+    "sidecar_path",
     "stated_frame_rate",
 ]
 
@@ -108,8 +109,20 @@ def check_fps(value: Any, what: str = "fps") -> float:
     return number
 
 
+def _shown(value: Any) -> str:
+    """A short account of a value that is not a frame rate (never the whole of a long or deeply nested value)."""
+    if isinstance(value, dict):
+        return "a JSON object"
+    if isinstance(value, list):
+        return "a JSON list"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def recorded_frame_rate(path: os.PathLike[str] | str, document: dict[str, Any]) -> float | None:
-    """The ``RecordedFrameRateHz`` of an HLE labels JSON document (None when absent).
+    """The ``RecordedFrameRateHz`` of an HLE labels JSON document (None when absent): the top-level key only
+    (one nested deeper, e.g. under ``"Meta"``, is not the recording's rate); of duplicate keys, the last (as
+    :func:`json.loads` keeps it). :func:`json_frame_rate` reads the same from a file without parsing it whole.
 
     Raises
     ------
@@ -120,54 +133,171 @@ def recorded_frame_rate(path: os.PathLike[str] | str, document: dict[str, Any]) 
         return None
     value = document[RATE_KEY]
     if not _sane(value):
-        raise FileFormatError(path, RATE_KEY, f"must be a positive frame rate in Hz, got {value!r}")
+        raise FileFormatError(path, RATE_KEY, f"must be a positive frame rate in Hz, got {_shown(value)}")
     return float(value)
 
 
-_RATE_PATTERN = re.compile(rb'"' + RATE_KEY.encode() + rb'"\s*:\s*([^,}\]\s]+)')
+#: The last member of the top-level object, when it is ``RecordedFrameRateHz`` with a number (or literal) as
+#: value, as our writers put it: ``…, "RecordedFrameRateHz": 4000.0}`` at the very end of the file. In valid
+#: JSON a key whose quote follows ``{`` or ``,`` is no string's content, and the ``}`` that ends the file closes
+#: the top-level object, so this is its top-level key (and, of duplicates, the last, which json.loads keeps).
+_TAIL_PATTERN = re.compile(rb'[{,]\s*"' + RATE_KEY.encode() + rb'"\s*:\s*([-+.0-9A-Za-z]+)\s*}\s*\Z')
+_KEY = b'"' + RATE_KEY.encode() + b'"'
+_SPACE = re.compile(rb"[ \t\r\n]*")
+_TOKEN = re.compile(rb"[-+.0-9A-Za-z]+")
+#: A string value short enough to show in the message (as the document's reader shows it).
+_SHORT_STRING = re.compile(rb'"(?:[^"\\]|\\.){0,200}"')
+#: Bytes read at a time by the full scan (memory stays at about this, whatever the file's size).
+_BLOCK = 1 << 20
+#: The longest value token looked at (a longer one is no rate).
+_LOOKAHEAD = 4096
 
 
 def json_frame_rate(path: os.PathLike[str] | str) -> float | None:
     """The ``RecordedFrameRateHz`` an HLE labels JSON states (None: it states none); ``FileFormatError`` when
-    the key holds something else than a positive number."""
+    the key holds something else than a positive number.
+
+    The same answer as :func:`recorded_frame_rate` of the parsed document (the top-level key only, the last of
+    duplicates), read without parsing the file: our labeller's JSON outputs hold about 40 kB per frame, a long
+    recording's hundreds of MB, which a parse would hold in memory many times over. The file is read in
+    blocks of :data:`_BLOCK` bytes (its last 4 KB first: our writers put the key last)."""
     return _scan_recorded_rate(Path(path))
 
 
+def _number(path: Path, token: bytes) -> float | None:
+    """The rate a scalar token states (``null``: none, as :func:`recorded_frame_rate` of the document)."""
+    try:
+        value = json.loads(token)
+    except ValueError:
+        value = token.decode("ascii", "replace")
+    return recorded_frame_rate(path, {RATE_KEY: value})
+
+
 def _scan_recorded_rate(path: Path) -> float | None:
-    """``RecordedFrameRateHz`` of a (possibly very large) HLE labels JSON, found without parsing the whole file
-    (our writers put it last; the file is searched in blocks)."""
-    block = 1 << 20
-    overlap = 64
+    """``RecordedFrameRateHz`` at the top level of a (possibly very large) HLE labels JSON, without parsing it:
+    the nesting depth is followed through the file (brackets counted outside strings), and a member of the
+    top-level object of that name is taken, the last where there are several. A value that is not a number is
+    an error (a list or an object is said to be one, never parsed: it may nest deeper than Python reads)."""
     try:
         with open(path, "rb") as handle:
             size = handle.seek(0, os.SEEK_END)
             handle.seek(max(0, size - 4096))
-            found = _RATE_PATTERN.search(handle.read())
-            tail = b""
+            tail = _TAIL_PATTERN.search(handle.read())
+            if tail is not None:
+                return _number(path, tail.group(1))
             handle.seek(0)
-            while found is None:
-                data = handle.read(block)
-                if not data:
-                    break
-                found = _RATE_PATTERN.search(tail + data)
-                tail = data[-overlap:]
+            found = _scan_top_level(handle)
     except OSError as error:
         raise FileFormatError(path, None, f"cannot be read: {error}") from None
     if found is None:
         return None
-    try:
-        value = json.loads(found.group(1))
-    except ValueError:
-        value = found.group(1).decode("ascii", "replace")
-    return recorded_frame_rate(path, {RATE_KEY: value})
+    kind, token = found
+    if kind == "scalar":
+        return _number(path, token)
+    what = {b'"': "a JSON string", b"[": "a JSON list", b"{": "a JSON object"}[token]
+    raise FileFormatError(path, RATE_KEY, f"must be a positive frame rate in Hz, got {what}")
+
+
+def _scan_top_level(handle: Any) -> tuple[str, bytes] | None:
+    """The last value of a top-level ``RecordedFrameRateHz`` in the JSON read from ``handle``:
+    ``("scalar", token)`` (a number, a literal, a short string) or ``("container", opening character)``; None
+    where there is none. Reads :data:`_BLOCK` bytes at a time, keeping no more than a few KB between blocks."""
+    depth = 0
+    state = "outside"  # or "string" (in a string), "key" (after the rate's key), "colon" (after its colon)
+    found: tuple[str, bytes] | None = None
+    data = b""
+    at_end = False
+    while not at_end:
+        block = handle.read(_BLOCK)
+        at_end = not block
+        data += block
+        position, keep = 0, len(data)
+        while position < len(data):
+            if state == "string":  # the closing quote: one not escaped by an odd run of backslashes
+                close = data.find(b'"', position)
+                while close >= 0 and _escaped(data, close):
+                    close = data.find(b'"', close + 1)
+                if close < 0:
+                    keep = max(position, len(data) - 64)  # (a run of backslashes may go on in the next block)
+                    break
+                state, position = "outside", close + 1
+            elif state in ("key", "colon"):
+                position = _SPACE.match(data, position).end()
+                if position == len(data):
+                    break
+                if state == "key":
+                    if data[position] != 0x3A:  # not "key": value (a string value followed by something else)
+                        state = "outside"
+                        continue
+                    state, position = "colon", position + 1
+                    continue
+                first = data[position:position + 1]
+                if first in (b"[", b"{"):
+                    found, state = ("container", first), "outside"
+                    continue
+                if first == b'"':
+                    short = _SHORT_STRING.match(data, position)
+                    if short is None and not at_end and len(data) - position < 2 * 200 + 2:
+                        keep = position
+                        break
+                    found = ("scalar", short.group(0)) if short is not None else ("container", first)
+                    state, position = "string", position + 1
+                    continue
+                token = _TOKEN.match(data, position)
+                if token is None:  # a stray character: not JSON; no rate
+                    found, state = ("scalar", first), "outside"
+                    continue
+                if token.end() == len(data) and not at_end and token.end() - position < _LOOKAHEAD:
+                    keep = position
+                    break
+                found, state, position = ("scalar", token.group(0)[:_LOOKAHEAD]), "outside", token.end()
+            else:
+                quote = data.find(b'"', position)
+                end = len(data) if quote < 0 else quote
+                depth += _depth_change(data, position, end)
+                if quote < 0:
+                    break
+                if depth == 1 and not at_end and len(data) - quote < len(_KEY):
+                    keep = quote
+                    break
+                if depth == 1 and data.startswith(_KEY, quote):
+                    state, position = "key", quote + len(_KEY)
+                else:
+                    state, position = "string", quote + 1
+        data = data[keep:]
+    return found
+
+
+def _escaped(data: bytes, at: int) -> bool:
+    """Whether the quote at ``data[at]`` is escaped (an odd run of backslashes before it)."""
+    run = 0
+    while at - 1 - run >= 0 and data[at - 1 - run] == 0x5C:
+        run += 1
+    return run % 2 == 1
+
+
+def _depth_change(data: bytes, start: int, end: int) -> int:
+    """Brackets opened minus closed in ``data[start:end]`` (a stretch outside strings)."""
+    return (data.count(b"[", start, end) + data.count(b"{", start, end)
+            - data.count(b"]", start, end) - data.count(b"}", start, end))
+
+
+def sidecar_path(video: os.PathLike[str] | str) -> Path | None:
+    """The HLE labels JSON beside a video (``XX/XX.avi`` → ``XX/XX.json``) or a folder of frames (``XX/`` →
+    ``XX.json`` beside it), where there is one (its rate is read: it is an input of the command)."""
+    video = Path(video)
+    if video.suffix.lower() == ".json":
+        return None
+    candidate = video.parent / f"{video.name}.json" if video.is_dir() else video.with_suffix(".json")
+    return candidate if candidate.is_file() else None
 
 
 def sidecar_frame_rate(video: os.PathLike[str] | str) -> tuple[float, str] | None:
     """The recording rate stated by the HLE labels JSON beside a video (``XX/XX.avi`` → ``XX/XX.json``) or a
     folder of frames (``XX/`` → ``XX.json`` beside it), with where it was found; None without one."""
     video = Path(video)
-    candidate = video.parent / f"{video.name}.json" if video.is_dir() else video.with_suffix(".json")
-    if not candidate.is_file():
+    candidate = sidecar_path(video)
+    if candidate is None:
         return None
     rate = _scan_recorded_rate(candidate)
     return None if rate is None else (rate, f"{RATE_KEY} of {candidate.name} beside {video.name}")

@@ -66,6 +66,7 @@ __all__ = [
     "HLESubject",
     "ManualLabels",
     "convert_hle",
+    "files_read_beside",
     "find_hle_calibration",
     "read_hle_rig",
     "rig_beside",
@@ -224,6 +225,33 @@ def rig_beside(source: os.PathLike[str] | str, image_shape: tuple[int, int]) -> 
     return read_hle_rig(*found, image_shape), f"{found[0]} + {found[1].name} (found beside {Path(source).name})"
 
 
+def files_read_beside(source: os.PathLike[str] | str, *, rig_given: bool = False) -> list[tuple[str, Path]]:
+    """The files a command reads beside its input ``source`` without their being named, as ``(what, path)``
+    inputs for :func:`vocalgrid.datasets._files.refuse_input_as_output` (an output over one would lose it):
+
+    - beside a video or a folder of frames, the HLE labels JSON whose ``RecordedFrameRateHz`` gives the frame
+      rate (``XX/XX.avi`` → ``XX/XX.json``, ``XX/`` → ``XX.json``; :func:`vocalgrid.datasets.frame_rate.sidecar_path`);
+    - unless ``rig_given``, the HLE calibration pair found beside a video, frame folder, image or HLE labels
+      JSON (:func:`find_hle_calibration`): the rig. A sequence or labels ``.h5`` stores its own, and has neither.
+    """
+    from .frame_rate import sidecar_path
+    from .video import IMAGE_SUFFIXES
+
+    source = Path(source)
+    suffix = source.suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        return []
+    found: list[tuple[str, Path]] = []
+    sidecar = None if suffix in IMAGE_SUFFIXES or suffix == ".json" else sidecar_path(source)
+    if sidecar is not None:
+        found.append((f"the HLE labels file beside {source.name} (its frame rate is read from it)", sidecar))
+    pair = None if rig_given else find_hle_calibration(source)
+    if pair is not None:
+        found += [(f"the camera calibration found beside {source.name}", pair[0]),
+                  (f"the laser calibration found beside {source.name}", pair[1])]
+    return found
+
+
 # ------------------------------------------------------------------------------------------ labels
 
 
@@ -245,6 +273,9 @@ class ManualLabels:
         Midline endpoints ``[[x0, y0], [x1, y1]]``; NaN when closed.
     offset : (int, int)
         The file's ``Offset`` (dx, dy).
+    frames_fingerprint : dict or None
+        The fingerprint of the video the labels were made from, where the file holds one (``vocalgrid label``
+        writes it under :data:`~vocalgrid.datasets.fingerprint.HLE_FINGERPRINT_KEY`; HLE files hold none).
     """
 
     beam_uv_px: np.ndarray
@@ -253,6 +284,7 @@ class ManualLabels:
     glottal_outlines: tuple[np.ndarray, ...]
     glottal_midline_px: np.ndarray
     offset: tuple[int, int]
+    frames_fingerprint: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         uv = self.beam_uv_px
@@ -418,9 +450,16 @@ def _labels_from_document(
     midline = _float_array(path, "GlottalMidline", document["GlottalMidline"], "an F × 2 × 2 array")
     if midline.shape != (n, 2, 2):
         raise FileFormatError(path, "GlottalMidline", f"must be F × 2 × 2 = ({n}, 2, 2), got {midline.shape}")
+    from .fingerprint import HLE_FINGERPRINT_KEY, parse_fingerprint
+
+    fingerprint = None
+    if document.get(HLE_FINGERPRINT_KEY) is not None:
+        fingerprint = parse_fingerprint(document[HLE_FINGERPRINT_KEY])
+        if fingerprint is None:
+            raise FileFormatError(path, HLE_FINGERPRINT_KEY, "not a video fingerprint (scheme, n_frames, frame_shape, sha256)")
     return ManualLabels(
         beam_uv_px=beam_uv_px, beam_xyz_mm=beam_xyz_mm, glottis_masks=masks, glottal_outlines=tuple(outlines),
-        glottal_midline_px=midline, offset=(dx, dy),
+        glottal_midline_px=midline, offset=(dx, dy), frames_fingerprint=fingerprint,
     )
 
 
@@ -525,9 +564,11 @@ def read_hle_subject(
     frames = open_video(subject.video_path, progress=progress).frames
     rig = read_hle_rig(dataset.camera_path, dataset.laser_path, frames.shape[1:])
     labels = _labels_from_document(subject.labels_path, document, rig.grid_shape, frames.shape[1:], len(frames), point_order, out_of_grid)
-    from .frame_rate import recorded_frame_rate
+    from .frame_rate import json_frame_rate
 
-    recorded = recorded_frame_rate(subject.labels_path, document)  # one there that is not a rate is an error, not the default
+    # the one reader of the rate (label and reconstruct read it so too): the top-level key only, the last of
+    # duplicates; one there that is not a rate is an error, not the default
+    recorded = json_frame_rate(subject.labels_path)
     rate = recorded if recorded is not None else float(fps)
     return HLERecording(name=subject.name, frames=frames, rig=rig, fps=rate, labels=labels,
                         video_path=subject.video_path, labels_path=subject.labels_path)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -19,11 +20,11 @@ import cv2
 import numpy as np
 from vocalgrid.toolkit.segmentation.outline import glottis_outline_and_midline
 
-from ._files import atomic_path, atomic_write, check_output_folder, refuse_links_out_of
+from ._files import OutputPathError, StagedFolder, atomic_path, atomic_write, check_output_folder, refuse_links_out_of
 from .images import OpenCVName, write_image_file
 from .sequence import LABEL_CODES, SequenceFile
 
-__all__ = ["hle_labels_document", "sequence_hle_document", "write_hle_json", "export_hle"]
+__all__ = ["hle_labels_document", "sequence_hle_document", "write_hle_json", "export_hle", "check_frames_folder"]
 
 #: Frame rate written into exported AVI files (players cannot show 4000 fps; AVI cannot even store it).
 _AVI_PLAYBACK_FPS = 30.0
@@ -36,12 +37,14 @@ def hle_labels_document(
     *,
     fps: float | None = None,
     midline_px: np.ndarray | None = None,
+    frames_fingerprint: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The HLE JSON document of per-frame dots and glottis masks: the one place that builds that layout.
 
     ``beam_uv_px`` (F, X, Y, 2) and ``beam_xyz_mm`` (F, X, Y, 3) carry NaN for beams without a dot;
     ``glottis_masks`` (F, H, W) bool. The outline is the largest glottis region's polygon; the midline is
-    ``midline_px`` (F, 2, 2) when given (a labeller's own), else fitted to each mask.
+    ``midline_px`` (F, 2, 2) when given (a labeller's own), else fitted to each mask. ``frames_fingerprint``
+    (the video's) goes under ``vocalgrid_frames_fingerprint``, ``fps`` under ``RecordedFrameRateHz``, last.
     """
     n_frames = len(beam_uv_px)
     outlines, midlines = [], []
@@ -56,6 +59,10 @@ def hle_labels_document(
         "GlottalMidline": midlines if midline_px is None else np.asarray(midline_px, dtype=float).tolist(),
         "Offset": [0, 0],
     }
+    if frames_fingerprint is not None:
+        from .fingerprint import HLE_FINGERPRINT_KEY
+
+        document[HLE_FINGERPRINT_KEY] = frames_fingerprint
     if fps is not None:
         document["RecordedFrameRateHz"] = float(fps)
     return document
@@ -78,6 +85,42 @@ def write_hle_json(path: os.PathLike[str] | str, document: dict[str, Any]) -> Pa
     return path
 
 
+_FRAME_NAME = re.compile(r"[0-9]+\.png")
+
+
+def check_frames_folder(out_dir: os.PathLike[str] | str, name: str) -> None:
+    """Refuse, before any work, a frames folder ``out_dir/name`` that an export cannot replace as a whole: a
+    link out of ``out_dir``, a file, or a folder that holds anything but frames (``NNNNN.png``) of an earlier
+    export (those would be lost with it). :class:`OutputPathError`; nothing is touched."""
+    out = Path(out_dir)
+    refuse_links_out_of(out, (name,))  # the frames go there: never through a link out of the folder
+    folder = out / name
+    if (folder.exists() or folder.is_symlink()) and not folder.is_dir():
+        raise OutputPathError(folder, "is a file, where the folder of the frames is to be written: remove it or choose another --out "
+                                      "(nothing was written)")
+    if folder.is_dir():
+        others = sorted(entry.name for entry in folder.iterdir() if not (_FRAME_NAME.fullmatch(entry.name) and entry.is_file()))
+        if others:
+            raise OutputPathError(folder, f"holds {len(others)} entr{'y' if len(others) == 1 else 'ies'} that are not frames of an earlier "
+                                          f"export (e.g. {others[0]!r}), which replacing the frames folder would lose: move them or choose "
+                                          "another --out (nothing was written)")
+
+
+def _swap_folder(staged: Path, target: Path, scratch: Path) -> None:
+    """Put the folder ``staged`` in place of ``target`` (a folder or absent) as a whole: the old one is moved
+    into ``scratch`` (removed with it by the caller) and put back if the new one cannot take its place."""
+    previous = scratch / "previous"
+    had = target.exists() or target.is_symlink()
+    if had:
+        os.replace(target, previous)
+    try:
+        os.replace(staged, target)
+    except BaseException:
+        if had:
+            os.replace(previous, target)
+        raise
+
+
 def export_hle(
     sequence_path: os.PathLike[str] | str,
     out_dir: os.PathLike[str] | str,
@@ -86,28 +129,38 @@ def export_hle(
 ) -> list[Path]:
     """Write ``out_dir/<name>.json`` plus frames (``<name>/NNNNN.png`` or ``<name>.avi``); returns the paths.
 
-    AVI frames are FFV1-coded (lossless; read by OpenCV, FFmpeg and common players).
+    AVI frames are FFV1-coded (lossless; read by OpenCV, FFmpeg and common players). The PNG frames are written
+    into a staging folder that then takes the place of ``<name>/`` as a whole: an earlier export's frames are
+    never mixed with the new (a longer video's would be read as frames of this one); a ``<name>/`` that holds
+    anything else is refused (:func:`check_frames_folder`).
     """
     if video not in ("png", "avi"):
         raise ValueError(f"video must be 'png' or 'avi', got {video!r}")
     out = check_output_folder(out_dir)  # an existing file there is refused and left as it is
     name = Path(sequence_path).stem
     if video == "png":
-        refuse_links_out_of(out, (name,))  # the frames go there: never through a link out of the folder
+        check_frames_folder(out, name)
     written: list[Path] = []
     with SequenceFile(sequence_path) as seq:
         if not seq.has_truth:
             raise ValueError(f"{sequence_path}: holds no ground truth, so there are no HLE labels to export")
         document = sequence_hle_document(seq)
-        folder = check_output_folder(out / name) if video == "png" else None
-        written.append(write_hle_json(out / f"{name}.json", document))
         height, width = seq.rig.camera.image_shape
-        if folder is not None:
-            for f, frame in enumerate(seq.iter_frames()):
-                path = folder / f"{f:05d}.png"
-                atomic_path(path, lambda tmp, frame=frame: _imwrite(tmp, frame))
-            written.append(folder)
+        if video == "png":
+            staging = StagedFolder(out)
+            try:
+                frames = staging.path / name
+                frames.mkdir()
+                for f, frame in enumerate(seq.iter_frames()):
+                    _imwrite(frames / f"{f:05d}.png", frame)
+                check_frames_folder(out, name)  # (again: the frames took a while)
+                written.append(write_hle_json(out / f"{name}.json", document))
+                _swap_folder(frames, out / name, staging.path)
+            finally:
+                staging.discard()  # the staging folder, with the previous frames
+            written.append(out / name)
         else:
+            written.append(write_hle_json(out / f"{name}.json", document))
             def write_avi(tmp: Path) -> None:
                 # AVI cannot time-stamp 4000 fps (FFmpeg drops frames), so the file plays at a viewing rate;
                 # the recorded rate is in the JSON (RecordedFrameRateHz).

@@ -491,26 +491,35 @@ def read_frames_fingerprint(path: Path, f: Any) -> dict[str, Any] | None:
     return fingerprint
 
 
-def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> dict[str, Any]:
+def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None,
+                 frames_fingerprint: dict[str, Any] | None = None) -> dict[str, Any]:
     """The HLE JSON document of estimated labels (the layout of :func:`.hle_export.hle_labels_document`)."""
     if segmentation.n_frames != tracks.n_frames:
         raise ValueError(f"tracks have {tracks.n_frames} frames but the segmentation {segmentation.n_frames}")
-    return hle_labels_document(tracks.uv_px, tracks.xyz_mm, segmentation.masks, fps=fps, midline_px=segmentation.midline_px)
+    return hle_labels_document(tracks.uv_px, tracks.xyz_mm, segmentation.masks, fps=fps, midline_px=segmentation.midline_px,
+                               frames_fingerprint=frames_fingerprint)
 
 
-def write_hle_labels(path: os.PathLike[str] | str, tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None) -> Path:
-    """Write the HLE JSON layout atomically (NaN written as the ``NaN`` literal, like the HLE files)."""
-    return write_hle_json(path, hle_document(tracks, segmentation, fps=fps))
+def write_hle_labels(path: os.PathLike[str] | str, tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None,
+                     frames_fingerprint: dict[str, Any] | None = None) -> Path:
+    """Write the HLE JSON layout atomically (NaN written as the ``NaN`` literal, like the HLE files); with the
+    video's ``frames_fingerprint`` (:mod:`vocalgrid.datasets.fingerprint`) where given, as ``vocalgrid label`` writes it."""
+    return write_hle_json(path, hle_document(tracks, segmentation, fps=fps, frames_fingerprint=frames_fingerprint))
 
 
 def write_hle_labels_from_file(path: os.PathLike[str] | str, labels_path: os.PathLike[str] | str, *, fps: float | None = None,
-                               chunk_frames: int = 256) -> Path:
+                               chunk_frames: int = 256, frames_fingerprint: dict[str, Any] | None = None) -> Path:
     """Write the HLE JSON layout of a labels file (ours, ``.h5``) a chunk of frames at a time, atomically.
 
     The same text as :func:`write_hle_labels` of the file's tracks and segmentation (``json.dump``'s
     formatting, NaN as the ``NaN`` literal), but memory stays bounded whatever the length: each key's
-    per-frame lists are encoded and written chunk by chunk.
+    per-frame lists are encoded and written chunk by chunk. ``frames_fingerprint`` (the video's,
+    :mod:`vocalgrid.datasets.fingerprint`) is written under
+    :data:`~vocalgrid.datasets.fingerprint.HLE_FINGERPRINT_KEY`, which HLE readers ignore and ``vocalgrid
+    reconstruct`` checks; ``RecordedFrameRateHz`` stays the last key.
     """
+    from .fingerprint import HLE_FINGERPRINT_KEY
+
     import h5py
     from vocalgrid.toolkit.segmentation.outline import glottis_outline_and_midline
 
@@ -534,6 +543,8 @@ def write_hle_labels_from_file(path: os.PathLike[str] | str, labels_path: os.Pat
         key("GlottalSegmentation", lambda a, b: [glottis_outline_and_midline(m == glottis)[0].tolist() for m in f["labels"][a:b]])
         key("GlottalMidline", lambda a, b: np.asarray(f["glottal_midline_px"][a:b], dtype=float).tolist())
         handle.write(', "Offset": [0, 0]')
+        if frames_fingerprint is not None:
+            handle.write(f", {json.dumps(HLE_FINGERPRINT_KEY)}: {json.dumps(frames_fingerprint)}")
         if fps is not None:
             handle.write(f', "RecordedFrameRateHz": {json.dumps(float(fps))}')
         handle.write("}")

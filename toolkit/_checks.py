@@ -80,3 +80,14 @@ def check_int(name: str, value: object, *, low: int | None = None, high: int | N
         bounds = f"in [{low}, {high}]" if low is not None and high is not None else f"≥ {low}" if low is not None else f"≤ {high}"
         raise ValueError(f"{name} must be {bounds}, got {value!r}")
     return int(value)
+
+
+def check_grey_levels(dtype: object) -> None:
+    """Refuse frames of signed 8-bit grey levels (``ValueError``), wherever frames enter the toolkit (dot
+    detection, glottis segmentation, the labeller): int8 holds −128…127, so a bright pixel (> 127) of an 8-bit
+    video stored as int8 reads as dark, and no rule tells a wrapped uint8 from an offset one."""
+    if dtype is not None and np.dtype(dtype) == np.int8:
+        raise ValueError("frames are int8 (signed 8-bit): the grey levels must be unsigned, uint8 0…255; int8 cannot hold "
+                         "them (bright pixels above 127 wrap to negative values). Convert them first: frames.view(np.uint8) "
+                         "where the bytes are uint8 grey levels, or (frames.astype(np.int16) + 128).astype(np.uint8) where "
+                         "they are offset by −128")

@@ -234,7 +234,10 @@ def label_file(
     suffix = out_path.suffix.lower()
     if suffix not in OUTPUT_SUFFIXES:
         raise ValueError(f"the output must end in .json (HLE layout) or .h5 (our layout), got {out_path}")
-    refuse_input_as_output(out_path, [(input_kind(input_path), input_path)])  # labels written over the video would lose it
+    from vocalgrid.datasets.hle_dataset import files_read_beside
+
+    # labels written over the video, the HLE labels JSON its rate is read from or the calibration found beside it would lose it
+    refuse_input_as_output(out_path, [(input_kind(input_path), input_path), *files_read_beside(input_path, rig_given=rig is not None)])
     check_output_file(out_path)  # a bad --out is refused before any work
     started = time.perf_counter()
     video = open_video(input_path, lazy=True)
@@ -267,7 +270,7 @@ def label_file(
                          offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
                          shape_confidence=result.shape_confidence, index_confidence=index_confidence)
             if suffix == ".json":
-                write_hle_labels_from_file(out_path, labels_path, fps=frame_rate.stated)
+                write_hle_labels_from_file(out_path, labels_path, fps=frame_rate.stated, frames_fingerprint=fingerprint)
             seconds = dict(result.seconds)
             seconds["writing"] += time.perf_counter() - write_started
         per_frame, detected = result.labelled_per_frame, result.dots_per_frame

@@ -6,17 +6,19 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import fnmatch
 import logging
 import os
 import tempfile
 from collections.abc import Callable, Collection
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
 from vocalgrid.datasets._files import (
     FileFormatError,
+    OutputPathError,
     StagedFolder,
     check_output_folder,
     damaged_file_error,
@@ -26,7 +28,7 @@ from vocalgrid.datasets._files import (
     write_json,
 )
 from vocalgrid.datasets.fingerprint import check_fingerprint, frames_fingerprint
-from vocalgrid.datasets.hle_dataset import read_manual_labels, rig_beside
+from vocalgrid.datasets.hle_dataset import files_read_beside, read_manual_labels, rig_beside
 from vocalgrid.datasets.labels import LABELS_FORMAT, read_labels
 from vocalgrid.datasets.rig_files import DEFAULT_IMAGE_SIZE_PX, rig_to_dict
 from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
@@ -39,7 +41,8 @@ from vocalgrid.toolkit.reconstruction import FitOptions, Reconstruction, Streame
 from vocalgrid.toolkit.reconstruction.pipeline import release_freed_memory
 from vocalgrid.toolkit.tracking import label_video
 
-__all__ = ["DEFAULT_FPS", "OUTPUT_PATTERNS", "ReconstructResult", "load_inputs", "reconstruct", "remove_previous_outputs", "OUTPUT_FOLDERS"]
+__all__ = ["DEFAULT_FPS", "OUTPUT_PATTERNS", "OUTPUTS_MANIFEST", "ReconstructResult", "load_inputs", "read_previous_outputs", "reconstruct",
+           "remove_previous_outputs", "OUTPUT_FOLDERS", "check_output_targets"]
 
 logger = logging.getLogger(__name__)
 
@@ -156,7 +159,9 @@ def _labels_from(path: Path, rig: Rig | None, n_frames: int | None) -> dict[str,
     also: their rig, LPU correction and the video's fingerprint)."""
     if _labels_file_kind(path) == "json":
         manual = read_manual_labels(path, grid_shape=rig.grid_shape, image_shape=rig.camera.image_shape, n_frames=n_frames)
-        return {"beam_uv_px": manual.beam_uv_px, "midline_uv_px": manual.glottal_midline_px, "glottis_mask": manual.glottis_masks}
+        # (the fingerprint vocalgrid label stores in its JSON; None in HLE files: checked, or warned of, all the same)
+        return {"beam_uv_px": manual.beam_uv_px, "midline_uv_px": manual.glottal_midline_px, "glottis_mask": manual.glottis_masks,
+                "frames_fingerprint": manual.frames_fingerprint}
     stored = read_labels(path)
     rig = rig or stored.rig
     if stored.rig.grid_shape != rig.grid_shape:
@@ -382,7 +387,8 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
             return _settle_rig(found, base=None, base_source=None, labels_name=f"the labels in {source}", **settle)
         base, base_source = (None, None) if rig is not None else rig_beside(source, (DEFAULT_IMAGE_SIZE_PX[1], DEFAULT_IMAGE_SIZE_PX[0]))
         rig = rig or base
-        found = {"rig": rig, "fps": json_frame_rate(source) or DEFAULT_FPS, **_labels_from(source, rig, None), "video_fingerprint": None}
+        found = {"rig": rig, "fps": json_frame_rate(source) or DEFAULT_FPS, **_labels_from(source, rig, None)}
+        found["video_fingerprint"] = found.pop("frames_fingerprint")
         return _settle_rig(found, base=base, base_source=base_source, labels_name=f"the labels in {source}", **settle)
     ours = labels not in (None, "gt") and _labels_file_kind(Path(labels)) == "labels"
     labels_name = "this run's labels" if labels is None else "the true dots" if labels == "gt" else f"the labels in {labels}"
@@ -415,7 +421,7 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
 def _check_labels_video(found: dict[str, Any], labels: str | None, frames: Any, source: Path) -> None:
     """Refuse our labels file made from another video than ``source`` (a warning where it cannot be checked);
     set ``video_fingerprint``, that of the video reconstructed."""
-    if labels not in (None, "gt") and "frames_fingerprint" in found:  # ours (HLE JSON labels carry no fingerprint)
+    if labels not in (None, "gt") and "frames_fingerprint" in found:  # a labels file (an HLE JSON's may be None: a warning)
         warning = check_fingerprint(found["frames_fingerprint"], frames, made=labels, video=source)
         found["warnings"] = [warning] if warning else []
     found["video_fingerprint"] = found.pop("frames_fingerprint", None) or frames_fingerprint(frames)
@@ -423,22 +429,86 @@ def _check_labels_video(found: dict[str, Any], labels: str | None, frames: Any, 
 
 #: What :func:`reconstruct` writes into its folder (once a new run's files are all in place, those of an
 #: earlier run that it did not replace are removed, so no stale render, GIF or mesh is left beside the new
-#: results; nothing else in the folder is touched).
+#: results). Only files an earlier run listed in its :data:`OUTPUTS_MANIFEST` are removed: a user's file that
+#: matches these patterns (``render_for_paper.png``, ``meshes/2019_scan.ply``) is not one of them.
 OUTPUT_PATTERNS = ("surfaces.h5", "measurements.csv", "summary.json", "measurements.png", "cycle.gif", "render_*.png",
                    *(f"meshes/[0-9]*.{kind}" for kind in MESH_KINDS))
 #: The sub-folders :func:`reconstruct` writes into and clears (refused when a symbolic link leads them out of the folder).
 OUTPUT_FOLDERS = ("meshes",)
+#: The hidden file in which a run lists the files it wrote (relative paths, with their size and modification
+#: time): the next run into the folder removes those of them it does not replace, and nothing else.
+OUTPUTS_MANIFEST = ".vocalgrid-outputs.json"
 
 
-def remove_previous_outputs(folder: Path, *, keep: Collection[Path] = ()) -> list[Path]:
-    """Remove the files an earlier :func:`reconstruct` run wrote into ``folder`` (:data:`OUTPUT_PATTERNS`),
-    except those in ``keep`` (this run's). Never through a sub-folder that is a link leading out of ``folder``."""
+def _write_outputs_manifest(staging: Path, files: Collection[Path]) -> None:
+    """List ``files`` (relative to ``staging``, where they lie) in the manifest written there."""
+    listed = {}
+    for relative in files:
+        status = (staging / relative).stat()
+        listed[Path(relative).as_posix()] = {"size": status.st_size, "mtime_ns": status.st_mtime_ns}
+    write_json(staging / OUTPUTS_MANIFEST, {"format": "vocalgrid.reconstruction_outputs", "format_version": "1.0.0", "files": listed})
+
+
+def read_previous_outputs(folder: Path) -> dict[str, dict[str, Any]]:
+    """The files an earlier :func:`reconstruct` run into ``folder`` wrote (from its :data:`OUTPUTS_MANIFEST`):
+    relative path → ``{"size", "mtime_ns"}``. Empty where there is no manifest or it cannot be read (then
+    nothing is removed). Only paths that :data:`OUTPUT_PATTERNS` describe are taken."""
+    import json
+
+    path = Path(folder) / OUTPUTS_MANIFEST
+    try:
+        document = json.loads(path.read_text(encoding="utf-8")) if path.is_file() and not path.is_symlink() else {}
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        return {}
+    files = document.get("files") if isinstance(document, dict) else None
+    if not isinstance(files, dict):
+        return {}
+    listed = {}
+    for name, stamp in files.items():
+        parts = PurePosixPath(name).parts if isinstance(name, str) else ()
+        ours = any(len(parts) == len(PurePosixPath(pattern).parts)
+                   and all(fnmatch.fnmatchcase(part, want) for part, want in zip(parts, PurePosixPath(pattern).parts))
+                   for pattern in OUTPUT_PATTERNS)
+        if ours and isinstance(stamp, dict):
+            listed[name] = stamp
+    return listed
+
+
+def remove_previous_outputs(folder: Path, *, keep: Collection[Path] = (), previous: dict[str, dict[str, Any]] | None = None) -> list[Path]:
+    """Remove the files an earlier :func:`reconstruct` run wrote into ``folder``, except those in ``keep`` (this
+    run's): those ``previous`` lists (default: :func:`read_previous_outputs` of the folder), and of them only
+    the ones still as that run wrote them (same size and modification time: a file changed since is the user's
+    now). A file no run listed is never removed, whatever its name; nor is anything removed through a
+    sub-folder that is a link leading out of ``folder``."""
     refuse_links_out_of(folder, OUTPUT_FOLDERS)
+    previous = read_previous_outputs(folder) if previous is None else previous
     kept = {Path(p) for p in keep}
-    removed = [path for pattern in OUTPUT_PATTERNS for path in folder.glob(pattern) if path.is_file() and path not in kept]
-    for path in removed:
+    removed = []
+    for name, stamp in previous.items():
+        path = Path(folder).joinpath(*PurePosixPath(name).parts)
+        if path in kept or path.is_symlink() or not path.is_file():
+            continue
+        status = path.stat()
+        if status.st_size != stamp.get("size") or status.st_mtime_ns != stamp.get("mtime_ns"):
+            continue
         path.unlink()
+        removed.append(path)
     return removed
+
+
+def check_output_targets(out: Path, *, meshes: str | None, pictures: bool, render_frames: list[int] | None) -> None:
+    """Refuse, before any work, an output name in ``out`` that is a folder (or a ``meshes`` that is a file):
+    the files whose names are known before the fit (the renders of frames not given are checked again, with
+    every other file, before the first is moved into place: :meth:`StagedFolder.commit`)."""
+    names = ["surfaces.h5", "measurements.csv", "summary.json", OUTPUTS_MANIFEST]
+    if pictures:
+        names += ["measurements.png", "cycle.gif", *(f"render_{int(f):05d}.png" for f in render_frames or ())]
+    for name in names:
+        if (out / name).is_dir() and not (out / name).is_symlink():
+            raise OutputPathError(out / name, "is a folder, where a file is to be written: remove it or choose another --out (nothing was written)")
+    if meshes and ((out / "meshes").exists() or (out / "meshes").is_symlink()) and not (out / "meshes").is_dir():
+        raise OutputPathError(out / "meshes", "is a file, where the folder of meshes is to be written: remove it or choose another --out "
+                                              "(nothing was written)")
 
 
 def reconstruct(
@@ -506,9 +576,11 @@ def reconstruct(
 
         rig_source, rig = rig_source or str(rig), as_rig(rig)
     labels_file = labels if labels not in (None, "gt") else None
-    refuse_input_as_output(out_dir, [("the input", source), ("the labels file", labels_file)], writes=OUTPUT_PATTERNS)
+    refuse_input_as_output(out_dir, [("the input", source), ("the labels file", labels_file), *files_read_beside(source, rig_given=rig is not None)],
+                           writes=OUTPUT_PATTERNS)
     out = check_output_folder(out_dir)
     refuse_links_out_of(out, OUTPUT_FOLDERS)
+    check_output_targets(out, meshes=meshes, pictures=pictures, render_frames=render_frames)
     with contextlib.ExitStack() as stack:
         choice = {"rig_source": rig_source, "rig_as_given": rig_as_given}
         inputs = (_lazy_inputs(Path(source), labels=labels, rig=rig, stack=stack, **choice)
@@ -522,11 +594,13 @@ def reconstruct(
             done = _reconstruct(source, staged.path, inputs, labels=labels, options=options, render_frames=render_frames, meshes=meshes,
                                 pictures=pictures, progress=progress, command_line=command_line)
             refuse_links_out_of(out, OUTPUT_FOLDERS)  # (again: the fit took a while)
+            _write_outputs_manifest(staged.path, staged.files())
+            previous = read_previous_outputs(out)  # (read before this run's manifest replaces it)
             moved = staged.commit()
         except BaseException:
             staged.discard()
             raise
-        remove_previous_outputs(out, keep=moved)
+        remove_previous_outputs(out, keep=moved, previous=previous)
         return dataclasses.replace(done, paths=[out / path.relative_to(staged.path) for path in done.paths])
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from vocalgrid.datasets import FileFormatError
-from vocalgrid.datasets._files import atomic_path, refuse_input_as_output
+from vocalgrid.datasets._files import atomic_path, check_output_folder, refuse_input_as_output
 from vocalgrid.datasets.images import read_image_file, write_image_file
 from vocalgrid.datasets.video import VIDEO_SUFFIXES, open_video
 from vocalgrid.toolkit.segmentation import SEGMENTATION_MODES, segment_glottis, segment_glottis_frame
@@ -214,6 +214,7 @@ def segment_files(
     refuse_input_as_output(out, [(f"an input {'image' if kind == 'images' else 'video'}", path) for path in paths], writes=names)
     if out.exists() and not out.is_dir():
         raise FileFormatError(out, None, "--out must be a folder, and this is a file")
+    check_output_folder(out)  # a folder that cannot be made or written (permission, read-only file system) before any work
     items: list[SegmentedItem] = []
     if kind == "images":
         if mode in ("video", "laser"):

@@ -17,26 +17,27 @@ from vocalgrid.toolkit.geometry import hle_rig
 N_FRAMES = 2
 
 
-def make_sequence(path: Path, *, truth: bool = False) -> Path:
-    """A two-frame sequence with the HLE rig; with ``truth`` a complete (if empty: no beam visible) ``gt/``."""
+def make_sequence(path: Path, *, truth: bool = False, n_frames: int = N_FRAMES) -> Path:
+    """A two-frame (``n_frames``) sequence with the HLE rig; with ``truth`` a complete (if empty: no beam
+    visible) ``gt/``."""
     rig = hle_rig()
     height, width = rig.camera.image_shape
     nx, ny = rig.grid_shape
     rng = np.random.default_rng(0)
-    frames = rng.integers(0, 255, (N_FRAMES, height, width), dtype=np.uint8)
+    frames = rng.integers(0, 255, (n_frames, height, width), dtype=np.uint8)
     gt: dict[str, np.ndarray] = {}
     if truth:
-        labels = np.zeros((N_FRAMES, height, width), np.uint8)
+        labels = np.zeros((n_frames, height, width), np.uint8)
         labels[:, 200:300, 120:130] = 1  # a glottis strip, so the exports have a mask to write
         gt = {
-            "beam_uv_px": np.full((N_FRAMES, nx, ny, 2), np.nan),
-            "beam_xyz_mm": np.full((N_FRAMES, nx, ny, 3), np.nan),
-            "beam_visible": np.zeros((N_FRAMES, nx, ny), bool),
-            "beam_label": np.zeros((N_FRAMES, nx, ny), np.uint8),
-            "depth_mm": np.full((N_FRAMES, height, width), np.nan, np.float32),
+            "beam_uv_px": np.full((n_frames, nx, ny, 2), np.nan),
+            "beam_xyz_mm": np.full((n_frames, nx, ny, 3), np.nan),
+            "beam_visible": np.zeros((n_frames, nx, ny), bool),
+            "beam_label": np.zeros((n_frames, nx, ny), np.uint8),
+            "depth_mm": np.full((n_frames, height, width), np.nan, np.float32),
             "labels": labels,
-            "glottal_area_px": np.full(N_FRAMES, 1000.0),
-            "glottal_area_mm2": np.full(N_FRAMES, 2.0),
+            "glottal_area_px": np.full(n_frames, 1000.0),
+            "glottal_area_mm2": np.full(n_frames, 2.0),
         }
     write_sequence(path, Sequence(frames=frames, fps=4000.0, rig=rig, gt=gt))
     return path

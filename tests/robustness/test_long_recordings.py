@@ -125,15 +125,19 @@ def test_a_bad_out_is_refused_before_any_work(clip, tmp_path, monkeypatch):
 def test_streamed_json_is_the_in_memory_json(clip, tmp_path):
     from vocalgrid.datasets.labels import write_hle_labels
 
+    from vocalgrid.datasets.fingerprint import frames_fingerprint
+
     rig, video, path = clip
     label_file(path, tmp_path / "streamed.json")
     memory = label_video(video.frames, rig)
-    write_hle_labels(tmp_path / "memory.json", memory.tracks, memory.segmentation, fps=video.fps)
+    fingerprint = frames_fingerprint(video.frames)  # (label stores its video's in the JSON too)
+    write_hle_labels(tmp_path / "memory.json", memory.tracks, memory.segmentation, fps=video.fps, frames_fingerprint=fingerprint)
     assert (tmp_path / "streamed.json").read_bytes() == (tmp_path / "memory.json").read_bytes()
     from vocalgrid.datasets.labels import write_hle_labels_from_file
 
     label_file(path, tmp_path / "labels.h5")
-    write_hle_labels_from_file(tmp_path / "chunked.json", tmp_path / "labels.h5", fps=video.fps, chunk_frames=16)
+    write_hle_labels_from_file(tmp_path / "chunked.json", tmp_path / "labels.h5", fps=video.fps, chunk_frames=16,
+                               frames_fingerprint=fingerprint)
     assert (tmp_path / "chunked.json").read_bytes() == (tmp_path / "memory.json").read_bytes()
 
 

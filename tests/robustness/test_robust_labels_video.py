@@ -130,6 +130,37 @@ def test_an_older_labels_file_without_a_fingerprint_is_used_with_a_warning(turne
     assert len(lines) == 1 and lines[0].startswith("warning: ") and str(old) in lines[0] and "cannot check" in lines[0], err
 
 
+def test_an_hle_json_of_another_video_is_refused_and_one_without_a_fingerprint_warned_of(turned, cli, tmp_path):
+    """`reconstruct seq.h5 --labels LB.json`, LB.json the HLE-layout labels of another video, was taken in silence."""
+    from vocalgrid.datasets.fingerprint import HLE_FINGERPRINT_KEY
+
+    labels = tmp_path / "labels.json"
+    status, _, err = cli("label", turned["sequence"], "--out", labels, "--json", "--workers", 1)
+    assert status == 0, err
+    document = json.loads(labels.read_text())
+    with h5py.File(turned["sequence"]) as f:
+        assert document[HLE_FINGERPRINT_KEY] == frames_fingerprint(f["frames"])  # an extra key, which HLE readers ignore
+    assert list(document)[-1] == "RecordedFrameRateHz"  # (still last)
+    status, _, err = cli("reconstruct", turned["other"], "--labels", labels, "--out", tmp_path / "o", "--no-pictures", "--json")
+    assert status == 2
+    one_line_error(err, str(labels), str(turned["other"]), "does not belong", "frames differ")
+    assert not (tmp_path / "o" / "surfaces.h5").exists()
+    status, _, err = cli("reconstruct", turned["sequence"], "--labels", labels, "--out", tmp_path / "a", "--no-pictures", "--json")
+    assert status == 0 and err.strip() == "", err  # its own video: checked, nothing to say
+    hle = tmp_path / "hle.json"  # an HLE file: no fingerprint, so the pair cannot be checked, and that is said
+    del document[HLE_FINGERPRINT_KEY]
+    hle.write_text(json.dumps(document))
+    status, _, err = cli("reconstruct", turned["other"], "--labels", hle, "--out", tmp_path / "b", "--no-pictures", "--json")
+    assert status == 0, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("warning: ") and str(hle) in lines[0] and "cannot check" in lines[0], err
+    document[HLE_FINGERPRINT_KEY] = [1, 2]
+    hle.write_text(json.dumps(document))
+    status, _, err = cli("reconstruct", turned["sequence"], "--labels", hle, "--out", tmp_path / "c", "--no-pictures", "--json")
+    assert status == 2
+    one_line_error(err, str(hle), f"field '{HLE_FINGERPRINT_KEY}'", "not a video fingerprint")
+
+
 def test_a_damaged_fingerprint_names_the_field(turned, tmp_path):
     from vocalgrid.datasets import FileFormatError
 

@@ -390,3 +390,175 @@ def test_a_spec_name_that_would_leave_out_is_refused(tmp_path, cli, name):
     one_line_error(err, str(spec), "field 'name'", "plain file name", repr(name))
     assert snapshot(tmp_path) == before and not out.exists()
     assert not Path("/tmp/vocalgrid-escape-000.h5").exists()
+
+
+# ----------------------------------------------------------------------------------- files read beside the input (QA of issue 28)
+
+
+@pytest.fixture
+def hle_subject(tmp_path):
+    """An HLE-layout dataset: root/CF/CF.avi + CF.json (the labels its frame rate is read from), root's calibration pair."""
+    root = tmp_path / "hv"
+    write_hle_dataset(root, {"CF": {"frames": 2}})
+    return root
+
+
+@pytest.mark.parametrize("target", ["CF/CF.json", "camera_calibration.json", "laser_calibration.json"])
+def test_label_out_over_a_file_it_reads_beside_the_video_is_refused(hle_subject, cli, target):
+    """`label hv/CF/CF.avi --out hv/CF/CF.json` overwrote the HLE labels its frame rate came from, and --out
+    hv/camera_calibration.json the calibration it found (an explicit --camera was refused already)."""
+    before = snapshot(hle_subject)
+    status, stdout, err = cli("label", hle_subject / "CF" / "CF.avi", "--out", hle_subject / target, "--workers", 1)
+    assert status == 2 and stdout == ""
+    what = "is the HLE labels file beside CF.avi" if target.endswith("CF.json") else "calibration found beside CF.avi"
+    one_line_error(err, str(hle_subject / target), what, "choose another --out", "nothing was written")
+    assert snapshot(hle_subject) == before
+    with pytest.raises(OutputPathError, match="beside CF.avi"):  # the library call too
+        from vocalgrid.workflows.label import label_file
+
+        label_file(hle_subject / "CF" / "CF.avi", hle_subject / target)
+    assert snapshot(hle_subject) == before
+
+
+def test_label_with_a_given_rig_may_write_where_the_unused_calibration_lies(hle_subject, cli, tmp_path):
+    # (the pair beside the video is not read when a rig is given: only the sidecar is still an input)
+    from vocalgrid.datasets.hle_dataset import files_read_beside
+
+    video = hle_subject / "CF" / "CF.avi"
+    assert [path.name for _, path in files_read_beside(video, rig_given=True)] == ["CF.json"]
+    assert [path.name for _, path in files_read_beside(video)] == ["CF.json", "camera_calibration.json", "laser_calibration.json"]
+    assert files_read_beside(tmp_path / "x.h5") == []
+
+
+def test_reconstruct_out_over_the_labels_json_beside_its_video_is_refused(hle_subject, cli, tmp_path):
+    """A video whose HLE labels (read for the frame rate) bear the name of the summary reconstruct writes."""
+    folder = tmp_path / "v"
+    folder.mkdir()
+    (folder / "summary.avi").write_bytes((hle_subject / "CF" / "CF.avi").read_bytes())
+    (folder / "summary.json").write_bytes((hle_subject / "CF" / "CF.json").read_bytes())
+    before = snapshot(folder)
+    status, _, err = cli("reconstruct", folder / "summary.avi", "--rig", "hle", "--out", folder, "--no-pictures")
+    assert status == 2
+    one_line_error(err, str(folder / "summary.json"), "is the HLE labels file beside summary.avi", "would replace it")
+    assert snapshot(folder) == before
+
+
+# ----------------------------------------------------------------------------------- only an earlier run's outputs are removed
+
+
+def test_reconstruct_never_removes_a_users_files_that_match_its_names(tmp_path, cli):
+    """The cleanup globs (render_*.png, meshes/[0-9]*.ply) took the user's files, even on a first run."""
+    labels = _labels_json(tmp_path / "l.json")
+    out = tmp_path / "rec"
+    (out / "meshes").mkdir(parents=True)
+    users = {"render_final_for_paper.png": b"figure 3", "meshes/2019_patient_scan.ply": b"scan", "meshes/00042.obj": b"mine"}
+    for name, data in users.items():
+        (out / name).write_bytes(data)
+    status, _, err = cli("reconstruct", labels, "--rig", "hle", "--out", out, "--meshes", "ply", "--render", "1")
+    assert status == 0, err
+    assert all((out / name).read_bytes() == data for name, data in users.items())  # the first run: nothing removed
+    first = {name for name in snapshot(out) if name not in users}
+    assert {"render_00001.png", "cycle.gif", "meshes/00000.ply", reconstruct_workflow.OUTPUTS_MANIFEST} <= first
+    (out / "cycle.gif").write_bytes(b"edited since")  # changed by the user after the run: theirs now
+    status, _, err = cli("reconstruct", labels, "--rig", "hle", "--out", out, "--no-pictures")
+    assert status == 0, err
+    assert all((out / name).read_bytes() == data for name, data in users.items())
+    assert (out / "cycle.gif").read_bytes() == b"edited since"
+    assert not (out / "render_00001.png").exists() and not (out / "meshes" / "00000.ply").exists()  # the first run's own
+
+
+def test_a_manifest_names_nothing_outside_the_outputs(tmp_path):
+    out = tmp_path / "rec"
+    out.mkdir()
+    (tmp_path / "outside.h5").write_bytes(b"keep")
+    (out / "notes.txt").write_bytes(b"keep")
+    (out / "surfaces.h5").write_bytes(b"ours")
+    (out / "render_00001.png").write_bytes(b"named like ours, listed by no run")
+    stamp = lambda p: {"size": p.stat().st_size, "mtime_ns": p.stat().st_mtime_ns}  # noqa: E731
+    listed = {"../outside.h5": stamp(tmp_path / "outside.h5"), "notes.txt": stamp(out / "notes.txt"), "surfaces.h5": stamp(out / "surfaces.h5"),
+              str(tmp_path / "outside.h5"): stamp(tmp_path / "outside.h5")}
+    (out / reconstruct_workflow.OUTPUTS_MANIFEST).write_text(__import__("json").dumps({"files": listed}))
+    assert reconstruct_workflow.remove_previous_outputs(out) == [out / "surfaces.h5"]
+    assert (tmp_path / "outside.h5").read_bytes() == b"keep" and (out / "notes.txt").read_bytes() == b"keep"
+    (out / reconstruct_workflow.OUTPUTS_MANIFEST).write_text("[[[")  # unreadable: nothing removed
+    assert reconstruct_workflow.remove_previous_outputs(out) == []
+    assert (out / "render_00001.png").is_file()
+
+
+# ----------------------------------------------------------------------------------- every target checked before anything is written
+
+
+def test_reconstruct_with_a_folder_where_a_result_goes_writes_nothing(tmp_path, cli):
+    labels = _labels_json(tmp_path / "l.json")
+    out = tmp_path / "rec"
+    (out / "surfaces.h5").mkdir(parents=True)
+    status, _, err = cli("reconstruct", labels, "--rig", "hle", "--out", out)
+    assert status == 2
+    one_line_error(err, str(out / "surfaces.h5"), "is a folder", "nothing was written")
+    assert snapshot(out) == {} and sorted(p.name for p in out.iterdir()) == ["surfaces.h5"]
+    _no_staging(out)
+
+
+def test_staged_folder_checks_every_target_before_moving_the_first(tmp_path):
+    (tmp_path / "meshes").write_text("a file where the meshes folder goes")
+    (tmp_path / "render_00001.png").mkdir()
+    for blocked in ("meshes/00000.ply", "render_00001.png"):
+        staged = StagedFolder(tmp_path)
+        for name in ("a.txt", blocked, "z.txt"):
+            (staged.path / name).parent.mkdir(parents=True, exist_ok=True)
+            (staged.path / name).write_text("new")
+        with pytest.raises(OutputPathError, match="nothing was written"):
+            staged.commit()
+        staged.discard()
+        assert not (tmp_path / "a.txt").exists() and not (tmp_path / "z.txt").exists()
+    _no_staging(tmp_path)
+
+
+# ----------------------------------------------------------------------------------- exports: replaced whole, never mixed, never twice
+
+
+def test_export_hle_replaces_an_earlier_exports_frames_folder_as_a_whole(tmp_path, cli):
+    from vocalgrid.datasets.video import open_video
+
+    longer = make_sequence(tmp_path / "a" / "x.h5", truth=True, n_frames=5)
+    shorter = make_sequence(tmp_path / "b" / "x.h5", truth=True, n_frames=3)
+    out = tmp_path / "out"
+    assert cli("export", "hle", longer, "--out", out)[0] == 0
+    status, _, err = cli("export", "hle", shorter, "--out", out)
+    assert status == 0, err
+    assert sorted(p.name for p in (out / "x").iterdir()) == ["00000.png", "00001.png", "00002.png"]  # no stale 00003, 00004
+    assert len(open_video(out / "x").frames) == 3
+    _no_staging(out)
+    (out / "x" / "notes.txt").write_text("mine")  # not a frame: replacing the folder would lose it
+    before = snapshot(out)
+    status, _, err = cli("export", "hle", longer, "--out", out)
+    assert status == 2
+    one_line_error(err, str(out / "x"), "not frames of an earlier export", "'notes.txt'", "nothing was written")
+    assert snapshot(out) == before
+
+
+def test_export_hle_of_two_inputs_of_one_name_is_refused(tmp_path, cli):
+    a = make_sequence(tmp_path / "a" / "x.h5", truth=True)
+    b = make_sequence(tmp_path / "b" / "x.h5", truth=True)
+    for video in ("png", "avi"):
+        status, stdout, err = cli("export", "hle", a, b, "--out", tmp_path / "out", "--video", video)
+        assert status == 2 and stdout == ""
+        one_line_error(err, "two inputs would write the same x.json", str(a), str(b), "nothing was written")
+        assert not (tmp_path / "out").exists()
+
+
+def test_export_bagls_over_an_earlier_export_needs_overwrite(tmp_path, cli):
+    first = make_sequence(tmp_path / "a.h5", truth=True)
+    second = make_sequence(tmp_path / "b.h5", truth=True, n_frames=3)
+    out = tmp_path / "eb"
+    assert cli("export", "bagls", first, "--out", out)[0] == 0
+    before = snapshot(out)
+    status, _, err = cli("export", "bagls", second, "--out", out)
+    assert status == 2
+    one_line_error(err, str(out), "6 of the 9 files", "0.png", "--overwrite", "--start", "nothing was written")
+    assert snapshot(out) == before
+    assert cli("export", "bagls", second, "--out", out, "--start", 2)[0] == 0  # after them: nothing replaced
+    assert all(snapshot(out)[name] == data for name, data in before.items())
+    status, _, err = cli("export", "bagls", second, "--out", out, "--overwrite")
+    assert status == 0, err
+    assert sorted(snapshot(out)) == sorted(f"{n}{end}" for n in range(5) for end in (".png", "_seg.png", ".meta"))

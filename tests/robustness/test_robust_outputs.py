@@ -136,6 +136,41 @@ def test_os_errors_during_a_write_are_one_line_with_the_path(tmp_path, cli, monk
     assert out.read_text() == "old"
 
 
+def test_a_read_only_file_system_is_a_path_problem_with_advice(tmp_path, cli, monkeypatch):
+    """`segment … --out` on a read-only file system exited 1 with the bare "Read-only file system"."""
+    import cv2
+
+    image = tmp_path / "src" / "a.png"
+    image.parent.mkdir()
+    assert cv2.imwrite(str(image), np.full((32, 48), 128, np.uint8))
+    real_mkdir = Path.mkdir
+
+    def read_only_mkdir(self, *args, **kwargs):
+        if self.name == "masks":
+            raise OSError(errno.EROFS, "Read-only file system", str(self))
+        return real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", read_only_mkdir)
+    status, stdout, err = cli("segment", image, "--out", tmp_path / "masks")
+    assert status == 2 and stdout == ""
+    one_line_error(err, str(tmp_path / "masks"), "read-only file system", "choose a folder")
+    monkeypatch.setattr(Path, "mkdir", real_mkdir)
+    out = tmp_path / "rig.json"
+
+    def read_only(*args, **kwargs):  # a write that fails on the way (the folder's own check passed)
+        raise OSError(errno.EROFS, "Read-only file system", str(out))
+
+    monkeypatch.setattr(_files.os, "fsync", read_only)
+    status, _, err = cli("rig", "convert", "--rig", "hle", "--to", "rig", "--out", out)
+    assert status == 2
+    one_line_error(err, str(out), "read-only file system")
+    monkeypatch.undo()
+    monkeypatch.setattr(_files.os, "access", lambda *args, **kwargs: False)  # an existing folder there: not writable
+    monkeypatch.setattr(_files, "_read_only", lambda folder: True)
+    with pytest.raises(OutputPathError, match="not writable .read-only file system"):
+        check_output_folder(tmp_path / "src")
+
+
 def test_output_checks_accept_what_is_fine(tmp_path, a_file):
     assert check_output_file(a_file) == a_file  # an existing file is replaced atomically on success
     assert check_output_file(tmp_path / "new" / "deeper" / "x.h5").parent.is_dir()

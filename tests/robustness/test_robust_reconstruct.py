@@ -46,11 +46,17 @@ def test_a_rerun_removes_the_previous_runs_renders_and_meshes(tmp_path):
     labels = _labels_json(tmp_path / "l.json")
     out = tmp_path / "o"
     (out / "meshes").mkdir(parents=True)
-    for stale in ("render_00042.png", "cycle.gif", "meshes/00042.obj"):
-        (out / stale).write_bytes(b"old")
+    users = ("render_00042.png", "cycle.gif", "meshes/00042.obj")  # named like ours, but no run of ours wrote them
+    for name in users:
+        (out / name).write_bytes(b"mine")
     (out / "notes.txt").write_text("mine")
+    assert main(["reconstruct", str(labels), "--rig", "hle", "--out", str(out), "--meshes", "ply", "--render", "1", "--json"]) == 0
+    ours = {"render_00001.png", "measurements.png", *(str(p.relative_to(out)) for p in (out / "meshes").glob("*.ply"))}
+    assert len(ours) > 2 and all((out / name).is_file() for name in ours)
+    assert (out / "cycle.gif").read_bytes() != b"mine"  # replaced by this run's: now ours
     assert main(["reconstruct", str(labels), "--rig", "hle", "--out", str(out), "--no-pictures", "--json"]) == 0
-    assert not (out / "render_00042.png").exists() and not (out / "cycle.gif").exists() and not (out / "meshes" / "00042.obj").exists()
+    assert not any((out / name).exists() for name in ours | {"cycle.gif"})  # the earlier run's, not replaced: removed
+    assert (out / "render_00042.png").read_bytes() == b"mine" and (out / "meshes" / "00042.obj").read_bytes() == b"mine"
     assert (out / "notes.txt").read_text() == "mine"  # not ours: left alone
     assert (out / "surfaces.h5").is_file()
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import sys
+from pathlib import Path
 
 import cv2
 import h5py
@@ -18,6 +20,9 @@ from vocalgrid.datasets.labels import read_labels
 from vocalgrid.datasets.video import open_video
 from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.geometry import Plane, hle_rig
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "datasets"))
+from hle_synth import write_hle_dataset  # noqa: E402
 
 N_FRAMES = 6
 
@@ -136,6 +141,100 @@ def test_a_recorded_rate_that_is_not_a_number_is_refused_naming_the_field(tmp_pa
     status, _, err = cli("reconstruct", path, "--rig", "hle", "--out", tmp_path / "out", "--no-pictures", "--json")
     assert status == 2
     one_line_error(err, str(path), "field 'RecordedFrameRateHz'", "positive frame rate")
+
+
+def _with_members(path, head="", tail=""):
+    """Rewrite the JSON object at ``path`` with members ``head`` put first and ``tail`` last (raw JSON text)."""
+    document = json.loads(path.read_text())
+    document.pop("RecordedFrameRateHz", None)
+    text = json.dumps(document)
+    path.write_text("{" + head + text[1:-1] + tail + "}")
+    return path
+
+
+def test_a_recorded_rate_nested_too_deep_is_one_line_naming_the_field(tmp_path, cli, video):
+    """A RecordedFrameRateHz nested 100 000 lists deep gave 'internal error (RecursionError)'."""
+    deep = ', "RecordedFrameRateHz": ' + "[" * 100_000 + "]" * 100_000
+    path = _with_members(_hle_labels(tmp_path / "labels.json"), tail=deep)
+    status, _, err = cli("reconstruct", path, "--rig", "hle", "--out", tmp_path / "out", "--no-pictures", "--json")
+    assert status == 2
+    one_line_error(err, str(path), "field 'RecordedFrameRateHz'", "positive frame rate", "got a JSON list")
+    subject = tmp_path / "CF"  # the same file beside a video, read for the video's rate
+    subject.mkdir()
+    avi = _avi(subject / "CF.avi", video.frames, 30.0)
+    shutil.copy(path, subject / "CF.json")
+    status, _, err = cli("label", avi, "--rig", "hle", "--out", tmp_path / "labels.h5", "--workers", 1, "--json")
+    assert status == 2
+    one_line_error(err, str(subject / "CF.json"), "field 'RecordedFrameRateHz'", "got a JSON list")
+    assert not (tmp_path / "out" / "surfaces.h5").exists() and not (tmp_path / "labels.h5").exists()
+
+
+@pytest.fixture(scope="module")
+def hle_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("hle") / "hv"
+    write_hle_dataset(root, {"CF": {"frames": 4}})
+    return root
+
+
+#: HLE labels JSONs that state a rate in more than one place, and the rate they state (None: none).
+_RATES = {
+    "a nested one after the top-level one": ('"RecordedFrameRateHz": 2000, ', ', "Meta": {"RecordedFrameRateHz": 1000}', 2000.0),
+    "duplicate top-level keys: the last": ('"RecordedFrameRateHz": 2000, ', ', "RecordedFrameRateHz": 5000', 5000.0),
+    "a nested one only": ('"Meta": {"RecordedFrameRateHz": 1000}, ', ', "Extra": [{"RecordedFrameRateHz": 3000}]', None),
+    "one in a string only": ('"Note": "\\"RecordedFrameRateHz\\": 1000}", ', "", None),
+}
+
+
+@pytest.mark.parametrize("case", list(_RATES))
+def test_every_command_reads_the_top_level_rate_the_same(hle_dataset, tmp_path, cli, case):
+    """label and reconstruct scanned for the key anywhere (the last 4 KB first), convert-hle parsed the JSON: a
+    nested "Meta" rate after the top-level one gave 1000 fps in the first two and 2000 in convert-hle."""
+    root = tmp_path / "hv"
+    shutil.copytree(hle_dataset, root)
+    head, tail, stated = _RATES[case]
+    labels = _with_members(root / "CF" / "CF.json", head, tail)
+    assert json.loads(labels.read_text()).get("RecordedFrameRateHz") == stated  # what json, and HLE readers, read
+    want, source = (stated, "file") if stated is not None else (4000.0, "default")
+    status, out, err = cli("label", root / "CF" / "CF.avi", "--out", tmp_path / "l.h5", "--json", "--workers", 1)
+    assert status == 0, err
+    assert (json.loads(out)["fps"], json.loads(out)["fps_source"]) == (want, source)
+    status, out, err = cli("reconstruct", labels, "--out", tmp_path / "r", "--no-pictures", "--json")
+    assert status == 0, err
+    assert (json.loads(out)["fps"], json.loads(out)["fps_source"]) == (want, source)
+    status, _, err = cli("dataset", "convert-hle", root, "--out", tmp_path / "conv")
+    assert status == 0, err
+    with h5py.File(tmp_path / "conv" / "CF.h5") as f:
+        assert float(f["frames"].attrs["fps"]) == want
+
+
+@pytest.mark.parametrize("block", [1, 3, 7, 64, 1 << 20])
+def test_the_rate_read_without_parsing_is_the_parsed_documents_at_any_block_size(tmp_path, monkeypatch, block):
+    """json_frame_rate (a bounded scan: our labeller's JSONs reach hundreds of MB) against the parsed document's."""
+    from vocalgrid.datasets import FileFormatError, frame_rate
+
+    monkeypatch.setattr(frame_rate, "_BLOCK", block)
+    key = "RecordedFrameRateHz"
+    documents = [
+        {key: 2000, "2DPoints": [[[1, 2]]], "Meta": {key: 1000}}, {"a": [{key: 1}], key: 3000.5}, {"Meta": {key: 1}},
+        {"s": 'x\\"RecordedFrameRateHz": 7', "t": "[{", key: 250}, {key: None}, {key: "2000"}, {key: True}, {key: -5},
+        {key: [[1]]}, {key: {key: 5}}, {"b\\": {"c": [key, {key: 9}]}}, {},
+    ]
+    texts = [json.dumps(d, indent=indent) for d in documents for indent in (None, 1)]
+    texts += ['{"RecordedFrameRateHz": 2000, "RecordedFrameRateHz": 5000}', '{"RecordedFrameRateHz"  :\n  NaN}',
+              '{"x": [], "RecordedFrameRateHz": 1e400}']
+
+    def outcome(read):
+        try:
+            return read()
+        except FileFormatError as error:
+            assert error.field == key
+            return "error"
+
+    for k, text in enumerate(texts):
+        path = tmp_path / f"{k}.json"
+        path.write_text(text)
+        parsed = outcome(lambda: frame_rate.recorded_frame_rate(path, json.loads(text)))
+        assert outcome(lambda: frame_rate.json_frame_rate(path)) == parsed, text
 
 
 # ----------------------------------------------------------------------------------- our masks are not frames
@@ -287,3 +386,32 @@ def test_signed_8_bit_frames_are_refused(video):
 
     with pytest.raises(ValueError, match=r"frames are int8 \(signed 8-bit\).*uint8 0…255"):
         vg.label_video(video.frames.astype(np.int8), "hle")
+
+
+@pytest.mark.parametrize("entry", ["detect_dots", "segment_glottis", "segment_glottis of a list"])
+def test_signed_8_bit_frames_are_refused_wherever_frames_enter(video, entry):
+    """The refusal was label_video's only: detect_dots and segment_glottis ran on int8 frames, wrongly."""
+    import vocalgrid as vg
+
+    signed = video.frames.view(np.int8)
+    call = {"detect_dots": lambda: vg.detect_dots(signed[0]), "segment_glottis": lambda: vg.segment_glottis(signed),
+            "segment_glottis of a list": lambda: vg.segment_glottis(list(signed))}[entry]
+    with pytest.raises(ValueError, match=r"frames are int8 \(signed 8-bit\)"):
+        call()
+
+
+def test_label_video_without_a_rig_is_a_clear_type_error(video):
+    import vocalgrid as vg
+    from vocalgrid.toolkit.tracking import label_video
+
+    for call in (lambda: vg.label_video(video.frames, None), lambda: label_video(video.frames, None)):
+        with pytest.raises(TypeError, match="rig must be a Rig.*got NoneType"):  # was: AttributeError, 'grid_shape'
+            call()
+
+
+def test_the_reconstruct_header_names_the_labels_file_it_is_given(tmp_path, cli):
+    path = _hle_labels(tmp_path / "at2000.json", rate=2000)
+    status, _, err = cli("reconstruct", path, "--rig", "hle", "--out", tmp_path / "a", "--no-pictures")
+    assert status == 0, err
+    header = err.splitlines()[0]
+    assert f"(labels: the labels file {path}," in header and "our labeller" not in header

@@ -30,6 +30,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree  # at import: a forked worker process then has it loaded
 
+from vocalgrid.toolkit._checks import check_grey_levels
+
 from .spacing import check_frame_size, check_spacing_px, coarse_blur, estimate_dot_spacing_px, estimate_video_spacing_px
 
 __all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "estimate_dot_spacing_px", "dot_snr_map"]
@@ -134,6 +136,7 @@ def _as_frame(frame: np.ndarray) -> np.ndarray:
     check_frame_size(image.shape)  # before the float copy and the filters
     if not np.issubdtype(image.dtype, np.number) or image.dtype == np.bool_:
         raise ValueError(f"frame must hold numbers, got dtype {image.dtype}")
+    check_grey_levels(image.dtype)  # int8 grey levels wrap: a bright dot would read as dark
     exact = np.issubdtype(image.dtype, np.integer)  # integer frames are finite: skip the full-frame check
     image = image.astype(np.float32)
     if not exact and not np.all(np.isfinite(image)):

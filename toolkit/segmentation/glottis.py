@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from vocalgrid.toolkit._checks import check_grey_levels
 
 __all__ = [
     "GlottisSegmentation", "segment_glottis", "glottis_roi", "glottal_midline", "dark_threshold", "SEGMENTATION_MODES",
@@ -515,6 +516,7 @@ def segment_glottis(
 
     if len(np.shape(frames)) in (3, 4):
         check_frame_size(np.shape(frames)[1], np.shape(frames)[2], "frames")  # before any work on them
+    check_grey_levels(frames.dtype if hasattr(frames, "dtype") else np.asarray(frames).dtype)  # int8 grey levels wrap
     if spacing_px is not None:
         spacing_px = float(spacing_px)
         if not (math.isfinite(spacing_px) and 0 < spacing_px <= DISC_PX_MAX):

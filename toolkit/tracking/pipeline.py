@@ -41,6 +41,7 @@ import numpy as np
 from vocalgrid.toolkit.detection import (
     Dots, FollowedDots, detect_dots, detect_dots_to_follow, estimate_video_spacing_px, follow_dots_batch, with_dots_gone_since,
 )
+from vocalgrid.toolkit._checks import check_grey_levels  # (its home: detection and segmentation check frames too)
 from vocalgrid.toolkit.detection.dots import DOT_SIGMA_SHARE, dots_in_mask
 from vocalgrid.toolkit.geometry import Rig, frame_size_problem
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
@@ -573,14 +574,10 @@ def _with_second_opinions(uv: np.ndarray, first: Any, image: np.ndarray, mask: n
     return _carried_over(uv, source_uv, source, rig)
 
 
-def check_grey_levels(dtype: Any) -> None:
-    """Refuse frames of signed 8-bit grey levels: int8 holds −128…127, so a bright pixel (> 127) of an 8-bit video
-    stored as int8 reads as dark, and no rule tells a wrapped uint8 from an offset one."""
-    if np.dtype(dtype) == np.int8:
-        raise ValueError("frames are int8 (signed 8-bit): the grey levels must be unsigned, uint8 0…255; int8 cannot hold "
-                         "them (bright pixels above 127 wrap to negative values). Convert them first: frames.view(np.uint8) "
-                         "where the bytes are uint8 grey levels, or (frames.astype(np.int16) + 128).astype(np.uint8) where "
-                         "they are offset by −128")
+def _check_rig(rig: Any) -> None:
+    if not isinstance(rig, Rig):
+        raise TypeError(f"rig must be a Rig (vocalgrid.load_rig makes one of a preset name such as 'hle' or of a rig file), "
+                        f"got {type(rig).__name__}")
 
 
 #: The baselines without a search of the global grid offset of their own (RHC adds the paper's search).
@@ -692,9 +689,7 @@ def label_video_stream(
     """
     from vocalgrid.toolkit.labelling import corrected_rig, label_frame
 
-    if not isinstance(rig, Rig):
-        raise TypeError(f"rig must be a Rig (vocalgrid.load_rig makes one of a preset name such as 'hle' or of a rig file), "
-                        f"got {type(rig).__name__}")
+    _check_rig(rig)
     n_frames = len(frames)
     if n_frames < 1 or len(np.shape(frames)) != 3:
         raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(frames)}")
@@ -1083,6 +1078,7 @@ def label_video(
     video = frames if hasattr(frames, "__getitem__") and hasattr(frames, "__len__") and not isinstance(frames, (list, tuple)) else np.asarray(frames)
     if len(np.shape(video)) != 3 or np.shape(video)[0] < 1:
         raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(video)}")
+    _check_rig(rig)  # (before the sink, which reads its grid)
     sink = _MemorySink(len(video), rig)
     result = label_video_stream(video, rig, sink, method=method, rng=rng, depth_range_mm=depth_range_mm, spacing_px=spacing_px,
                                 progress=progress, workers=workers, keep_dots=True, keyframe_every=keyframe_every, anchor=anchor)
