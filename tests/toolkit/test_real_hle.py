@@ -14,7 +14,7 @@ import pytest
 from vocalgrid.datasets import load_rig
 from vocalgrid.datasets.video import open_video
 from vocalgrid.toolkit.detection import detect_dots, estimate_dot_spacing_px
-from vocalgrid.toolkit.evaluation.lattice import depth_smoothness, lattice_consistency, score_lattice
+from vocalgrid.toolkit.evaluation.lattice import depth_smoothness, lattice_consistency, regular_lattice_dots, score_lattice
 from vocalgrid.toolkit.tracking import label_video
 from vocalgrid.workflows.label import label_file
 
@@ -156,15 +156,50 @@ def test_lattice_measures_on_a_perfect_and_a_broken_grid():
     assert score.n_labelled == len(xy) - 3
 
 
-@pytest.mark.xfail(reason="issue 11: not reached (CF: 115 labelled, smoothness 0.83: its tissue is seen obliquely at ~66 mm, "
-                   "where 1.5 mm is 1.6 px along a beam; DD: 120 labelled, smoothness 0.88). The inpainted frames show "
-                   "only ~120-150 lattice dots: the manually labelled fold dots were removed with their crosses", strict=False)
+def _real_labels(rig, name):
+    result = label_video(frame(name)[None], rig)
+    dots = result.dots[result.tracks.start_frame].uv_px
+    labelled = result.start_beam_index >= 0
+    xy = np.where(labelled[:, None], np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1), -1)
+    return result, dots, labelled, xy
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_real_frame_targets(rig, name):
-    result = label_video(frame(name)[None], rig)
-    dots = result.dots[result.tracks.start_frame]
-    xy = np.where(result.start_beam_index[:, None] >= 0, np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1), -1)
-    score = score_lattice(dots.uv_px, xy, result.start_xyz_mm[:, 2])
-    assert score.n_labelled >= 150
-    assert score.consistency >= 0.95 and score.smoothness >= 0.95
-    assert 25.0 <= score.median_depth_mm <= 110.0
+    # the maintainers' targets (issue 23, settling issue 11): ≥ 95 % of the labelled dots one grid step from
+    # their nearest labelled neighbour, neighbouring depths within 4 % of the depth on ≥ 90 % of the one-step
+    # pairs (CF 0.956, DD 0.966 when set), a median depth of 25–110 mm
+    result, dots, _, xy = _real_labels(rig, name)
+    depth = result.start_xyz_mm[:, 2]
+    assert lattice_consistency(dots, xy) >= 0.95
+    assert depth_smoothness(dots, xy, depth, max_step_share=0.04) >= 0.90
+    assert 25.0 <= score_lattice(dots, xy, depth).median_depth_mm <= 110.0
+
+
+@pytest.mark.parametrize("name", [pytest.param("CF"), pytest.param("DD", marks=pytest.mark.xfail(
+    reason="issue 23: DD labels 96 of the 135 dots of its lattice's regular part (71 %); its unlabelled detections lie "
+           "beyond the grid's ends or in small patches whose offset the labeller leaves out as ambiguous (session 7)", strict=True))])
+def test_real_frame_labels_nine_tenths_of_the_lattice(rig, name):
+    # the count target: ≥ 90 % of the dots on the lattice's regular part (CF about 110 of them, DD 135)
+    result, dots, labelled, _ = _real_labels(rig, name)
+    regular = regular_lattice_dots(dots, result.spacing_px)
+    assert regular.sum() >= 100
+    assert (labelled & regular).sum() >= 0.9 * regular.sum()
+
+
+def test_relative_smoothness_and_the_regular_part_of_a_lattice():
+    # depths that step by 1.8 mm from beam to beam, from 60 mm on: not smooth at 1.5 mm, smooth at 4 % (2.4 mm and more)
+    from vocalgrid.toolkit.geometry import Plane, hle_rig
+
+    rig = hle_rig()
+    hits = rig.beam_hits(Plane.at_depth(60.0))
+    inside = np.flatnonzero(hits.inside)
+    uv = hits.uv_px[inside]
+    xy = np.stack(np.divmod(inside, rig.grid_shape[1]), 1)
+    depth = 60.0 + 1.8 * xy.sum(axis=1)
+    assert depth_smoothness(uv, xy, depth) == 0.0 and depth_smoothness(uv, xy, depth, max_step_share=0.04) == 1.0
+    spacing = float(np.median(np.linalg.norm(np.diff(uv[:2], axis=0), axis=1)))
+    regular = regular_lattice_dots(uv, spacing)
+    assert regular.all()  # every dot of a full grid has at least two lattice neighbours
+    lone = np.vstack([uv, uv.min(axis=0) - 5 * spacing])  # a spurious dot far off the lattice
+    assert not regular_lattice_dots(lone, spacing)[-1]

@@ -6,8 +6,13 @@ Two label-free measures of a labelled frame:
   carries a grid index one step away (``|Δx| + |Δy| == 1``). A correct labelling of a regular grid scores
   close to 1; a wrong local row or a spurious dot labelled into the grid lowers it.
 - **depth smoothness**: of those nearest-neighbour one-step pairs, the share whose triangulated depths
-  differ by less than ``max_step_mm``. Neighbouring beams hit neighbouring tissue, so a correct labelling
-  gives small steps; a label one row off triangulates millimetres away.
+  differ by less than ``max_step_mm``, or by less than ``max_step_share`` of their depth (the maintainers'
+  target for real frames, issue 23: 4 %, 1.5 mm at 38 mm and 2.6 mm at 65 mm, since the same disparity
+  error is more millimetres further away). Neighbouring beams hit neighbouring tissue, so a correct
+  labelling gives small steps; a label one row off triangulates millimetres away.
+- **the lattice's regular part** (:func:`regular_lattice_dots`): the detected dots with at least two of
+  their four lattice neighbours detected too, the dots a labelling should reach (the count target is a
+  share of them).
 
 Both take arrays only (pixels ``uv_px`` (M, 2), integer ``beam_xy`` (M, 2) with ``-1`` = unlabelled, depths
 ``depth_mm`` (M,)).
@@ -21,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["LatticeScore", "nearest_neighbour_steps", "lattice_consistency", "depth_smoothness", "score_lattice"]
+__all__ = ["LatticeScore", "nearest_neighbour_steps", "lattice_consistency", "depth_smoothness", "regular_lattice_dots", "score_lattice"]
 
 
 def _labelled(uv_px: np.ndarray, beam_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -56,8 +61,10 @@ def lattice_consistency(uv_px: np.ndarray, beam_xy: np.ndarray) -> float:
     return float(np.mean(step == 1)) if step.size else math.nan
 
 
-def depth_smoothness(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarray, *, max_step_mm: float = 1.5) -> float:
-    """Of the nearest-neighbour pairs one grid step apart, the share whose depths differ by < ``max_step_mm``.
+def depth_smoothness(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarray, *, max_step_mm: float = 1.5,
+                     max_step_share: float | None = None) -> float:
+    """Of the nearest-neighbour pairs one grid step apart, the share whose depths differ by < ``max_step_mm``
+    (with ``max_step_share``: by less than that share of the pair's mean depth instead).
 
     Pairs with a non-finite depth count as not smooth. NaN when there is no one-step pair.
     """
@@ -68,9 +75,29 @@ def depth_smoothness(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarra
     one = step == 1
     if not one.any():
         return math.nan
+    a, b = depth[dots[one]], depth[neighbours[one]]
+    limit = max_step_mm if max_step_share is None else max_step_share * 0.5 * (a + b)
     with np.errstate(invalid="ignore"):
-        close = np.abs(depth[dots[one]] - depth[neighbours[one]]) < max_step_mm
+        close = np.abs(a - b) < limit
     return float(np.mean(close))
+
+
+def regular_lattice_dots(uv_px: np.ndarray, spacing_px: float, *, min_neighbours: int = 2, tolerance: float = 0.3) -> np.ndarray:
+    """(M,) bool: the dots with at least ``min_neighbours`` of their four lattice neighbours (one step of the
+    image lattice, :func:`vocalgrid.toolkit.detection.dots.lattice_basis`, within ``tolerance`` spacings) among
+    the dots. All False when no lattice is found."""
+    from vocalgrid.toolkit.detection.dots import lattice_basis
+
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    basis = lattice_basis(uv, float(spacing_px)) if len(uv) else None
+    if basis is None:
+        return np.zeros(len(uv), dtype=bool)
+    tree = cKDTree(uv)
+    found = np.zeros(len(uv), dtype=np.int64)
+    for step in (basis[0], -basis[0], basis[1], -basis[1]):
+        distance, _ = tree.query(uv + step, distance_upper_bound=tolerance * float(spacing_px))
+        found += np.isfinite(distance)
+    return found >= min_neighbours
 
 
 @dataclass(frozen=True)
