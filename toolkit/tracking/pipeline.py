@@ -631,6 +631,104 @@ def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tu
     return f"rig/grid mismatch: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
 
 
+def _label_start_frame(
+    tried: list[int],
+    image_of: Callable[[int], np.ndarray],
+    dots_of: Callable[[int], np.ndarray],
+    glottis: Callable[[np.ndarray], np.ndarray],
+    rig: Rig,
+    *,
+    method: str,
+    rng: Any,
+    depth_range_mm: tuple[float, float] | None,
+    min_confidence: float | None,
+    anchor: Anchor | None,
+    spacing_px: float,
+) -> tuple[int, Any, np.ndarray]:
+    """The frame whose labelling starts the video's tracks: the first of ``tried`` that labels (with second
+    opinions where its offset is unsure), else, without a stated ``min_confidence``, the best guess among the
+    ambiguous ones. Returns ``(frame, correspondence, its dots)``; raises ``ValueError`` with the first frame's
+    reason (and how many others failed) when none can.
+
+    ``image_of(f)`` and ``dots_of(f)`` give frame ``f`` and its detected dots; ``glottis(image)`` its mask.
+    """
+    from vocalgrid.toolkit.labelling import label_frame
+
+    # without a stated least confidence the frames are searched for a sure one, and the best guess is taken
+    # (its low confidence reported) when none is
+    options = {"min_confidence": _SEARCH_CONFIDENCE if min_confidence is None else float(min_confidence)} if method == "ours" else {}
+    unsure: list[tuple[float, int]] = []  # (decisive confidence, frame) of the frames refused as ambiguous
+    failures: list[tuple[int, str]] = []
+    for candidate in tried:
+        image, candidate_uv = image_of(candidate), dots_of(candidate)
+
+        def label(uv: np.ndarray, image: np.ndarray = image) -> Any:
+            return label_frame(uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
+                               frame=image if method == "ours" else None,
+                               anchor=(anchor.uv_px, anchor.beam) if anchor is not None else None, **options)
+
+        trial = label(candidate_uv)
+        if anchor is None and method == "ours" and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW):
+            trial = _with_second_opinions(candidate_uv, trial, image, glottis(image), spacing_px, rig, label)
+        if _labels_frame(trial):
+            if failures:
+                logger.info("frame %d could not be labelled (%s); labelled frame %d instead", failures[0][0], failures[0][1], candidate)
+            return candidate, trial, candidate_uv
+        if trial.ambiguous:
+            unsure.append((_decisive(trial), candidate))
+        fits = None
+        if method in _BASELINES_WITHOUT_OFFSET_SEARCH and depth_range_mm is None and not trial.ambiguous and not failures:
+            # is it the rig or the method? our labeller (offset search, working depth from the dots) on the same dots
+            ours = label_frame(candidate_uv, rig, method="ours", frame=image)
+            fits = _on_beams_share(ours) if _labels_frame(ours) else None
+        failures.append((candidate, _start_failure(trial, candidate, rig, depth_range_mm, method, fits)))
+    if min_confidence is None and method == "ours" and unsure:
+        # nothing sure anywhere: the best guess, labelled and reported with its (low) confidence
+        best = max(unsure)[1]
+        candidate_uv = dots_of(best)
+        trial = label_frame(candidate_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm, frame=image_of(best), min_confidence=0.0)
+        if _labels_frame(trial):
+            logger.info("no frame gives a sure grid offset: labelled frame %d with its best one (confidence %.2f)", best, trial.offset_confidence)
+            return best, trial, candidate_uv
+    # the most-closed frame's reason (the first tried), and how many other frames were tried
+    reason = failures[0][1]
+    if len(failures) > 1:
+        reason += f" (and {len(failures) - 1} other frame(s) of the video, frames {', '.join(str(f) for f, _ in failures[1:])}, failed too)"
+    raise ValueError(reason)
+
+
+def _track_into(sink: LabelSink, block: Callable[[int, int], Any], n_frames: int, rig: Rig, start_frame: int, beam_index: np.ndarray,
+                table: RayTable, progress: Callable[[int, int], None] | None) -> tuple[np.ndarray, float, float]:
+    """Track the start frame's labels through the video (:func:`~.tracker.track_labels_streamed`), handing the
+    blocks to ``sink`` on a thread of their own (in order, at most a few waiting) while the next ones are
+    tracked. Returns the labelled dots per frame, the summed residual (px) and the seconds spent writing."""
+    labelled = np.zeros(n_frames, np.intp)
+    residual, writing = [0.0], [0.0]
+    track_writer = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-write-tracks")
+    written: list[Any] = []
+
+    def write_tracks(a: int, tracks: Tracks) -> None:
+        started = time.perf_counter()
+        sink.tracks(a, tracks)
+        writing[0] += time.perf_counter() - started
+
+    def take(a: int, tracks: Tracks) -> None:
+        labelled[a : a + tracks.n_frames] = tracks.labelled_per_frame()
+        residual[0] += float(tracks.residual_px[tracks.valid].sum())
+        while len(written) >= _TRACK_BLOCKS_IN_FLIGHT:
+            written.pop(0).result()
+        written.append(track_writer.submit(write_tracks, a, tracks))
+
+    try:
+        track_labels_streamed(block, n_frames, rig, start_frame=start_frame, beam_index=beam_index, sink=take,
+                              max_residual_px=_TRACK_MAX_RESIDUAL_PX, table=table, progress=progress)
+        for future in written:
+            future.result()
+    finally:
+        track_writer.shutdown(cancel_futures=True)
+    return labelled, residual[0], writing[0]
+
+
 def label_video_stream(
     frames: Any,
     rig: Rig,
@@ -687,7 +785,7 @@ def label_video_stream(
 
     Other parameters and the errors are those of :func:`label_video`; the results equal its results.
     """
-    from vocalgrid.toolkit.labelling import corrected_rig, label_frame
+    from vocalgrid.toolkit.labelling import corrected_rig
 
     _check_rig(rig)
     n_frames = len(frames)
@@ -905,95 +1003,30 @@ def label_video_stream(
         raise ValueError("empty frames: fewer than 4 laser dots were found in every frame")
     if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
         raise ValueError(f"min_confidence must lie in [0, 1], got {min_confidence!r}")
-    # without a stated least confidence the frames are searched for a sure one, and the best guess is taken
-    # (its low confidence reported) when none is
-    options = {"min_confidence": _SEARCH_CONFIDENCE if min_confidence is None else float(min_confidence)} if method == "ours" else {}
-    unsure: list[tuple[float, int]] = []  # (decisive confidence, frame) of the frames refused as ambiguous
     kept_frames = {closed_frame: closed["frame"], int(richest["index"]): richest["frame"]}
+
+    def image_of(f: int) -> np.ndarray:
+        return kept_frames[f] if f in kept_frames else read(f, f + 1)[0]
+
     start = time.perf_counter()
-    first = -1
-    failures: list[tuple[int, str]] = []
     tried = [anchor.frame] if anchor is not None and anchor.frame is not None else \
         _start_candidates(closed_frame, int(richest["index"]), counts, keyframe_every)
-    for candidate in tried:
-        image = kept_frames[candidate] if candidate in kept_frames else read(candidate, candidate + 1)[0]
-        candidate_uv, _ = store.block(candidate, candidate + 1)
-
-        def label(uv: np.ndarray, image: np.ndarray = image) -> Any:
-            return label_frame(uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
-                               frame=image if method == "ours" else None,
-                               anchor=(anchor.uv_px, anchor.beam) if anchor is not None else None, **options)
-
-        trial = label(candidate_uv)
-        if anchor is None and method == "ours" and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW):
-            trial = _with_second_opinions(candidate_uv, trial, image, glottis(image), spacing_px, rig, label)
-        if _labels_frame(trial):
-            first, correspondence, start_uv = candidate, trial, candidate_uv
-            break
-        if trial.ambiguous:
-            unsure.append((_decisive(trial), candidate))
-        fits = None
-        if method in _BASELINES_WITHOUT_OFFSET_SEARCH and depth_range_mm is None and not trial.ambiguous and not failures:
-            # is it the rig or the method? our labeller (offset search, working depth from the dots) on the same dots
-            ours = label_frame(candidate_uv, rig, method="ours", frame=image)
-            fits = _on_beams_share(ours) if _labels_frame(ours) else None
-        failures.append((candidate, _start_failure(trial, candidate, rig, depth_range_mm, method, fits)))
-    if first < 0 and min_confidence is None and method == "ours" and unsure:
-        # nothing sure anywhere: the best guess, labelled and reported with its (low) confidence
-        best = max(unsure)[1]
-        image = kept_frames[best] if best in kept_frames else read(best, best + 1)[0]
-        candidate_uv, _ = store.block(best, best + 1)
-        trial = label_frame(candidate_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm, frame=image, min_confidence=0.0)
-        if _labels_frame(trial):
-            first, correspondence, start_uv = best, trial, candidate_uv
-            logger.info("no frame gives a sure grid offset: labelled frame %d with its best one (confidence %.2f)", best, trial.offset_confidence)
+    first, correspondence, start_uv = _label_start_frame(
+        tried, image_of, lambda f: store.block(f, f + 1)[0], glottis, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
+        min_confidence=min_confidence, anchor=anchor, spacing_px=spacing_px)
     seconds["correspondence"] = time.perf_counter() - start
-    if first < 0:
-        # the most-closed frame's reason (the first tried), and how many other frames were tried
-        reason = failures[0][1]
-        if len(failures) > 1:
-            reason += f" (and {len(failures) - 1} other frame(s) of the video, frames {', '.join(str(f) for f, _ in failures[1:])}, failed too)"
-        raise ValueError(reason)
-    if failures:
-        logger.info("frame %d could not be labelled (%s); labelled frame %d instead", failures[0][0], failures[0][1], first)
     beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
-    labelled = np.zeros(n_frames, np.intp)
-    residual = [0.0]
-    writing = [0.0]
-    # the blocks go to the sink on a thread of their own (in order; at most a few waiting), while the next
-    # ones are tracked
-    track_writer = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-write-tracks")
-    written: list[Any] = []
-
-    def write_tracks(a: int, block: Tracks) -> None:
-        started = time.perf_counter()
-        sink.tracks(a, block)
-        writing[0] += time.perf_counter() - started
-
-    def take(a: int, block: Tracks) -> None:
-        labelled[a : a + block.n_frames] = block.labelled_per_frame()
-        residual[0] += float(block.residual_px[block.valid].sum())
-        while len(written) >= _TRACK_BLOCKS_IN_FLIGHT:
-            written.pop(0).result()
-        written.append(track_writer.submit(write_tracks, a, block))
-
     # a frame that misfits the calibration is tracked and triangulated with the labeller's correction
     track_rig = corrected_rig(rig, correspondence.lpu_correction_rad)
     start = time.perf_counter()
-    try:
-        track_labels_streamed(store.block, n_frames, track_rig, start_frame=first, beam_index=beam_index, sink=take,
-                              max_residual_px=_TRACK_MAX_RESIDUAL_PX,
-                              table=table if table is not None else RayTable(track_rig.camera), progress=report("tracking"))
-        seconds["tracking"] = time.perf_counter() - start  # wall time (the writing overlaps it)
-        for future in written:
-            future.result()
-    finally:
-        track_writer.shutdown(cancel_futures=True)
-    seconds["writing"] += writing[0]
+    labelled, residual, writing = _track_into(sink, store.block, n_frames, track_rig, first, beam_index,
+                                              table if table is not None else RayTable(track_rig.camera), report("tracking"))
+    seconds["tracking"] = time.perf_counter() - start  # wall time (the writing overlaps it)
+    seconds["writing"] += writing
     logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
     return StreamedLabels(
         n_frames=n_frames, start_frame=first, closed_frame=closed_frame, roi_mask=roi, threshold=threshold, mode=mode, area_px=area,
-        midline_px=midline, dots_per_frame=counts, labelled_per_frame=labelled, residual_px_sum=residual[0],
+        midline_px=midline, dots_per_frame=counts, labelled_per_frame=labelled, residual_px_sum=residual,
         start_uv_px=start_uv, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds,
         start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
         offset_margin=correspondence.offset_margin, dots=kept,
