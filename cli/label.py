@@ -136,7 +136,8 @@ def run_label(args: argparse.Namespace) -> int:
                              keyframe_every=args.keyframe_every, workers=args.workers, fps=args.fps, anchor=args.anchor)
     except ValueError as error:
         if str(error).startswith("ambiguous grid offset"):
-            raise ValueError(f"{error} (--min-confidence 0 labels it with the best offset anyway and records its confidence)") from None
+            raise ValueError(f"{error} (without --min-confidence, or with --min-confidence 0, the best offset is labelled, said to be "
+                             "uncertain and its confidence recorded; --anchor U,V:X,Y fixes the index)") from None
         raise
     finally:
         for bar in bars.values():
@@ -154,6 +155,8 @@ def run_label(args: argparse.Namespace) -> int:
           f"(of {summary.dots_detected_per_frame_mean:.1f} detected)")
     if summary.anchor:
         print(f"grid index fixed by --anchor ({summary.anchor}); median depth {summary.median_depth_mm:.1f} mm")
+    elif summary.method != "ours":
+        print(f"grid index: {summary.method}'s own (the baselines give no confidence); median depth {summary.median_depth_mm:.1f} mm")
     else:
         print(f"grid index confidence {summary.index_confidence:.2f} (calibrated; the labeller's offset confidence "
               f"{summary.offset_confidence:.2f}, margin {summary.offset_margin:.1f} dots); median depth {summary.median_depth_mm:.1f} mm")
