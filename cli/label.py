@@ -193,8 +193,8 @@ def _index_warnings(summary, min_confidence: float) -> list[str]:
         lines.append("  the labels are consistent among themselves, but their absolute grid index (and so depth) may be off "
                      "by a beam or more")
     if summary.offset_candidates:
-        weighed = "; ".join(f"({dx:+d}, {dy:+d}) {share:.0%}, median depth {depth:.1f} mm"
-                            for dx, dy, share, depth in ((int(c[0]), int(c[1]), c[2], c[3]) for c in summary.offset_candidates)
+        weighed = "; ".join(f"({dx:+d}, {dy:+d}) {share:.0%}, median depth {depth:.1f} mm" + (f", glottis {length:.1f} mm" if length == length else "")
+                            for dx, dy, share, depth, length in ((int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates)
                             if share >= 0.01)
         lines.append(f"  offsets weighed, as steps from the labels written (columns, rows): {weighed}; "
                      "--anchor U,V:X,Y fixes the index where you know a dot's beam")

@@ -75,8 +75,10 @@ class LabelSummary:
     fps_overridden: str | None = None
     #: the user's anchor that fixed the grid index ("" when the labeller chose it)
     anchor: str = ""
-    #: the offsets weighed for the labelled frame: [dx, dy, likelihood share, median depth mm], dx, dy the step
-    #: from the chosen offset (grid columns, rows), best first; empty when there was no contest
+    #: the offsets weighed for the labelled frame: [dx, dy, likelihood share, median depth mm, glottis length mm],
+    #: dx, dy the step from the chosen offset (grid columns, rows), best first; empty when there was no contest.
+    #: The glottis length is the midline of the most open frame seen at that depth (px · depth / focal length;
+    #: NaN where no midline was found)
     offset_candidates: list[list[float]] = field(default_factory=list)
     #: the LPU correction in the words of what moves (:func:`vocalgrid.workflows.rig_fit.describe_correction`),
     #: and the labelled frame's median epipolar residual with the rig as given and as corrected (px); NaN without one
@@ -124,6 +126,14 @@ def _what_moved(rig: Rig, result: Any) -> dict[str, float]:
     return {"lpu_roll_deg": roll, "lpu_tilt_deg": tilt, "lpu_shift_px": shift,
             "residual_before_px": float(np.nanmedian(before)) if before.size else math.nan,
             "residual_after_px": float(np.nanmedian(after)) if after.size else math.nan}
+
+
+def _glottis_length_px(area_px: np.ndarray, midline_px: np.ndarray) -> float:
+    """Length (px) of the glottal midline in the most open frame (NaN when none was found)."""
+    if not len(area_px) or not np.isfinite(area_px).any():
+        return math.nan
+    ends = np.asarray(midline_px[int(np.nanargmax(area_px))], float)
+    return float(np.linalg.norm(ends[1] - ends[0])) if np.all(np.isfinite(ends)) else math.nan
 
 
 def input_kind(input_path: os.PathLike[str] | str) -> str:
@@ -278,7 +288,9 @@ def label_file(
         area_max, spacing = result.area_px.max(), result.spacing_px
         start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
         shape_confidence, equivalent = result.shape_confidence, result.equivalent_offsets
-        candidates = [list(c) for c in result.offset_candidates]
+        glottis_px = _glottis_length_px(result.area_px, result.midline_px)
+        focal = 0.5 * (rig.camera.fx_px + rig.camera.fy_px)
+        candidates = [[*c, glottis_px * c[3] / focal] for c in result.offset_candidates]
         correction_deg = math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))
         moved = _what_moved(rig, result) if any(result.lpu_correction_rad) else {}
     finally:

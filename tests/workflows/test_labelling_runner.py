@@ -88,3 +88,13 @@ def test_cli_reports_a_missing_folder_in_one_line(tmp_path, capsys):
     status = main(["evaluate", "labelling", "--benchmark", "tiny", "--data", str(tmp_path / "none"), "--input", "gt-noisy"])
     assert status == 2
     assert "no such folder" in capsys.readouterr().err
+
+
+def test_the_glottis_length_is_the_most_open_frames_midline():
+    from vocalgrid.workflows.label import _glottis_length_px
+
+    area = np.array([10.0, 300.0, 120.0])
+    midline = np.array([[[0, 0], [0, 5]], [[100, 200], [100, 280]], [[0, 0], [0, 40]]], float)
+    assert _glottis_length_px(area, midline) == 80.0
+    midline[1, 0, 0] = np.nan  # no midline in the most open frame: no length, not another frame's
+    assert np.isnan(_glottis_length_px(area, midline))
