@@ -260,17 +260,38 @@ def bench_reconstruct_memory(*, repeats: int = 1, frames: int = 40) -> dict[str,
     }
 
 
+def _label_faint_frame(rig: Any, hits: Any, image_seed: int) -> tuple[Any, float, float, float]:
+    """A synthetic frame of faint dots (:func:`~vocalgrid.toolkit.evaluation.synthetic_video.faint_dot_frame`)
+    at the visible beam hits ``hits``, its dots detected and labelled with ``rig``. Returns the labelling
+    (None when refused), the share of its labels on their true beams, the labelled share of the visible
+    beams, and the labelling's seconds."""
+    from scipy.spatial import cKDTree
+
+    from vocalgrid.toolkit.detection import detect_dots
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+    from vocalgrid.toolkit.labelling import label_frame
+
+    beams = np.flatnonzero(hits.inside)
+    image = faint_dot_frame(hits.uv_px[beams], rig.camera.image_shape, rng=image_seed)
+    dots = detect_dots(image, spacing_px=9.4)
+    start = time.perf_counter()
+    result = label_frame(dots.uv_px, rig, frame=image)
+    seconds = time.perf_counter() - start
+    if result.ambiguous or result.n_labelled == 0:
+        return None, math.nan, math.nan, seconds
+    distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
+    truth = np.where(distance < 1.5, beams[nearest], -1)
+    labelled = result.beam_index >= 0
+    return result, float(np.mean(result.beam_index[labelled] == truth[labelled])), float(labelled.sum() / len(beams)), seconds
+
+
 def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, float]:
     """Labelling single frames whose LPU is turned against the rig by 0.5–2.5° about a random axis (what
     real recordings do to their published calibration): ``repeats`` × ``frames`` synthetic frames of faint
     dots (:func:`~vocalgrid.toolkit.evaluation.synthetic_video.faint_dot_frame`) on a plane at 40–80 mm,
     labelled with the unturned rig. Counts frames labelled exactly (≥ 99 % of labels right), refused as
     ambiguous, and labelled wrongly (a shifted grid), and the turn the labeller fitted against the truth."""
-    from scipy.spatial import cKDTree
-
-    from vocalgrid.toolkit.detection import detect_dots
-    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
-    from vocalgrid.toolkit.labelling import corrected_rig, label_frame
+    from vocalgrid.toolkit.labelling import corrected_rig
 
     rig = hle_rig()
     counts = {"exact": 0, "refused": 0, "wrong": 0}
@@ -283,21 +304,13 @@ def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, f
             turn = np.radians(rng.uniform(0.5, 2.5)) * axis
             depth = rng.uniform(40.0, 80.0)
             hits = corrected_rig(rig, tuple(turn)).beam_hits(Plane.at_depth(depth))
-            beams = np.flatnonzero(hits.inside)
-            image = faint_dot_frame(hits.uv_px[beams], rig.camera.image_shape, rng=1000 * seed + trial)
-            dots = detect_dots(image, spacing_px=9.4)
-            start = time.perf_counter()
-            result = label_frame(dots.uv_px, rig, frame=image)
-            seconds.append(time.perf_counter() - start)
-            if result.ambiguous or result.n_labelled == 0:
+            result, right, share, took = _label_faint_frame(rig, hits, 1000 * seed + trial)
+            seconds.append(took)
+            if result is None:
                 counts["refused"] += 1
                 continue
-            distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
-            truth = np.where(distance < 1.5, beams[nearest], -1)
-            labelled = result.beam_index >= 0
-            right = float(np.mean(result.beam_index[labelled] == truth[labelled]))
             counts["exact" if right >= 0.99 else "wrong"] += 1
-            labelled_share.append(labelled.sum() / len(beams))
+            labelled_share.append(share)
             if right >= 0.99:
                 # the turn about the camera–LPU baseline is not observable: compare the rest
                 baseline = rig.projector.beams()[0].mean(axis=0)
@@ -321,12 +334,7 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
     random axis, a crop offset of ±20 px per axis and a baseline change of ±1 mm (uniform), labelled with the
     published rig. Counts frames labelled exactly (≥ 99 % of labels right), refused, and wrong, the wrong ones
     with an index confidence ≥ 0.9, and the fitted roll against the true one."""
-    from scipy.spatial import cKDTree
-
-    from vocalgrid.toolkit.detection import detect_dots
-    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
     from vocalgrid.toolkit.geometry import moved_rig
-    from vocalgrid.toolkit.labelling import label_frame
     from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
     from vocalgrid.workflows.rig_fit import describe_correction
 
@@ -340,24 +348,15 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
             moved = moved_rig(rig, roll_rad=np.radians(roll), tilt_rad=np.radians(rng.uniform(-2.0, 2.0)),
                               tilt_axis_rad=rng.uniform(0.0, np.pi), principal_offset_px=tuple(rng.uniform(-20.0, 20.0, 2)),
                               baseline_change_mm=rng.uniform(-1.0, 1.0))
-            hits = moved.beam_hits(Plane.at_depth(rng.uniform(40.0, 80.0)))
-            beams = np.flatnonzero(hits.inside)
-            image = faint_dot_frame(hits.uv_px[beams], rig.camera.image_shape, rng=1000 * seed + trial)
-            dots = detect_dots(image, spacing_px=9.4)
-            start = time.perf_counter()
-            result = label_frame(dots.uv_px, rig, frame=image)
-            seconds.append(time.perf_counter() - start)
-            if result.ambiguous or result.n_labelled == 0:
+            result, right, share, took = _label_faint_frame(rig, moved.beam_hits(Plane.at_depth(rng.uniform(40.0, 80.0))), 1000 * seed + trial)
+            seconds.append(took)
+            if result is None:
                 counts["refused"] += 1
                 continue
-            distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
-            truth = np.where(distance < 1.5, beams[nearest], -1)
-            labelled = result.beam_index >= 0
-            right = float(np.mean(result.beam_index[labelled] == truth[labelled]))
             counts["exact" if right >= 0.99 else "wrong"] += 1
             if right < 0.99 and calibrated_index_confidence(result.offset_confidence) >= 0.9:
                 counts["confidently_wrong"] += 1
-            labelled_share.append(labelled.sum() / len(beams))
+            labelled_share.append(share)
             roll_error_deg.append(abs(describe_correction(rig, result.lpu_correction_rad)[0] - roll))
     return {
         "frames": float(repeats * frames), **{key: float(value) for key, value in counts.items()},
