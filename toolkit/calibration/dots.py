@@ -17,6 +17,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from vocalgrid.toolkit._numerics import odd_size
+
 __all__ = ["DotDetection", "detect_laser_dots", "subtract_background"]
 
 
@@ -40,11 +42,6 @@ class DotDetection:
     peak: np.ndarray
     spacing_px: float
     noise: float
-
-
-def _odd(value: float) -> int:
-    n = max(3, int(round(value)))
-    return n if n % 2 else n + 1
 
 
 def _candidates(response: np.ndarray, smooth_sigma: float, threshold: float, min_distance: int, mask: np.ndarray | None) -> np.ndarray:
@@ -239,7 +236,7 @@ def detect_laser_dots(
     first_size = max_dot_px if max_dot_px is not None else min(height, width) / 16.0
 
     def one_pass(tophat_px: float, spacing_px: float | None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (_odd(tophat_px),) * 2)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (odd_size(tophat_px),) * 2)
         response = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, kernel)
         values = response if mask is None else response[mask]
         median = float(np.median(values)) if values.size else 0.0

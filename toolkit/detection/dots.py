@@ -31,15 +31,13 @@ import numpy as np
 from scipy.spatial import cKDTree  # at import: a forked worker process then has it loaded
 
 from vocalgrid.toolkit._checks import check_grey_levels
+from vocalgrid.toolkit._numerics import MAD_TO_SIGMA, odd_size
 
 from .spacing import check_frame_size, check_spacing_px, coarse_blur, estimate_dot_spacing_px, estimate_video_spacing_px
 
 __all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "estimate_dot_spacing_px", "dot_snr_map"]
 
 logger = logging.getLogger(__name__)
-
-#: Robust standard deviation from the median absolute deviation of Gaussian noise.
-_MAD_TO_SIGMA = 1.4826
 
 #: The band-pass's scales in dot spacings: a dot's Gaussian σ (real HLE dots: 1.05–1.15 px at 8.5–9.5 px
 #: spacing) and the background blur (about two dot σ). A background at half a spacing let the neighbouring
@@ -118,7 +116,7 @@ def _frame_noise(frame: np.ndarray, sample: np.ndarray) -> tuple[float, float]:
     median absolute deviation), and the quantisation variance (:func:`_quantisation_variance`) it includes."""
     quantisation = _quantisation_variance(frame)
     mad = float(np.median(np.abs(sample - np.median(sample))))
-    return math.sqrt((_MAD_TO_SIGMA * mad) ** 2 + quantisation), quantisation
+    return math.sqrt((MAD_TO_SIGMA * mad) ** 2 + quantisation), quantisation
 
 
 def _local_sd(mean_abs_residual: np.ndarray, quantisation: float) -> np.ndarray:
@@ -172,11 +170,6 @@ def _check_iterations(value: object, name: str) -> None:
 def _clip_index(index: np.ndarray, size: int) -> np.ndarray:
     """Integer indices limited to ``0 … size − 1`` (as ``np.clip``, without its Python-level overhead)."""
     return np.minimum(np.maximum(index, 0), size - 1)
-
-
-def _odd(value: float) -> int:
-    size = max(3, int(round(value)))
-    return size if size % 2 else size + 1
 
 
 def detect_dots(
@@ -302,10 +295,10 @@ def _detect(
     # the noise varies over a real frame (bright wet mucosa vs dark periphery): a local robust scale from
     # the mean absolute residual over a few spacings (√(π/2) turns it into a standard deviation), never
     # below half the frame's
-    span = _odd(4.0 * spacing_px)
+    span = odd_size(4.0 * spacing_px)
     local_pixel = cv2.blur(np.abs(residual), (span, span))
 
-    window = _odd(0.66 * spacing_px)  # radius ≈ a third of the spacing
+    window = odd_size(0.66 * spacing_px)  # radius ≈ a third of the spacing
     dilated = cv2.dilate(response, np.ones((window, window), np.uint8))
     # local maxima above the least possible threshold (half the frame's noise) first; the local noise is
     # then needed at those few pixels only (the same float32 arithmetic as over the whole frame)
@@ -734,7 +727,7 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
             if found.size > 1 and np.unique(pixel[found]).size < found.size:
                 keep[found] = False
                 keep[found[_suppress_close(pixel[found] // width, pixel[found] % width, strength[found],
-                                           radius=0.5 * _odd(0.66 * spacing_px))]] = True
+                                           radius=0.5 * odd_size(0.66 * spacing_px))]] = True
     out = []
     for k, p in enumerate(previous):
         part = slice(bounds[k], bounds[k + 1])
@@ -776,7 +769,7 @@ def dot_snr_map(frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | N
     gain = 1.0 / (2.0 * math.sqrt(math.pi) * sigma)
     noise_pixel, quantisation = _frame_noise(frame, sample)
     noise = max(noise_pixel * gain, 1e-6 * max(float(np.abs(image).max()), 1.0))
-    span = _odd(4.0 * spacing_px)
+    span = odd_size(4.0 * spacing_px)
     local = np.maximum(_local_sd(cv2.blur(np.abs(residual), (span, span)), quantisation) * gain, 0.5 * noise)
     return (smooth - background) / local, background
 

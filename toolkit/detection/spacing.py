@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
+from vocalgrid.toolkit._numerics import MAD_TO_SIGMA
 from vocalgrid.toolkit.geometry.camera import frame_size_problem
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -39,7 +40,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["estimate_dot_spacing_px", "estimate_video_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM", "DOT_SPACING_RANGE_PX"]
 
-_MAD_TO_SIGMA = 1.4826
 
 #: Camera depths (mm) over which a rig's grid spacing is considered when none is given: from a close
 #: endoscope (20 mm) to a far one (150 mm); wide on purpose, the frame picks the spacing inside it.
@@ -339,7 +339,7 @@ def _estimate(image: np.ndarray, roi_mask: np.ndarray | None, low: float, high: 
         detail[~roi] = 0.0
     sample = detail[roi] if roi is not None and roi.any() else detail
     sample = sample.ravel()[:: max(1, sample.size // 50000)]
-    noise = _MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))
+    noise = MAD_TO_SIGMA * float(np.median(np.abs(sample - np.median(sample))))
     if not noise > 0:
         noise = float(np.std(sample))
     if not noise > 0:

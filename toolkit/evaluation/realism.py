@@ -31,6 +31,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from vocalgrid.toolkit._numerics import MAD_TO_SIGMA
+
 __all__ = [
     "DotStatistics",
     "FrameRealism",
@@ -46,7 +48,6 @@ __all__ = [
     "STATISTICS",
 ]
 
-_MAD_TO_SIGMA = 1.4826
 
 #: The scalar statistics of a :class:`FrameRealism`, in table order: (attribute, short label, unit).
 STATISTICS: tuple[tuple[str, str, str], ...] = (
@@ -124,7 +125,7 @@ def dot_statistics(frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np
     """
     image = _as_frame(frame)
     bg, hp = local_background(image) if background is None else background
-    noise = float(_MAD_TO_SIGMA * np.median(np.abs(hp - np.median(hp))))
+    noise = float(MAD_TO_SIGMA * np.median(np.abs(hp - np.median(hp))))
     uv = _as_uv(uv_px)
     height, width = image.shape
     cols = np.rint(uv[:, 0]).astype(int)

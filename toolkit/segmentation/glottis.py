@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from vocalgrid.toolkit._checks import check_grey_levels
+from vocalgrid.toolkit._numerics import odd_size
 
 __all__ = [
     "GlottisSegmentation", "segment_glottis", "glottis_roi", "glottal_midline", "dark_threshold", "SEGMENTATION_MODES",
@@ -130,11 +131,6 @@ def _as_video(frames: np.ndarray) -> np.ndarray:
     return video
 
 
-def _odd(value: float) -> int:
-    size = max(3, int(round(value)))
-    return size if size % 2 else size + 1
-
-
 def _otsu(values: np.ndarray, bins: int = 256) -> float:
     low, high = float(values.min()), float(values.max())
     if not high > low:
@@ -182,7 +178,7 @@ def _two_class_gmm_threshold(values: np.ndarray, *, iterations: int = 50) -> flo
 
 
 def _opening_kernel(spacing_px: float) -> np.ndarray:
-    size = _odd(spacing_px)
+    size = odd_size(spacing_px)
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
 
 
@@ -374,7 +370,7 @@ def glottis_roi(variation: np.ndarray, *, spacing_px: float, margin_fraction: fl
     """
     variation = np.asarray(variation, dtype=np.float32)
     height, width = variation.shape
-    box = _odd(2.0 * spacing_px)
+    box = odd_size(2.0 * spacing_px)
     variation = cv2.blur(variation, (box, box))
     if not variation.max() > variation.min():
         return np.ones((height, width), bool)
