@@ -5,8 +5,10 @@ Two layouts:
 - **Our HDF5** (``vocalgrid.labels``, version 1.1.0): the names of the sequence format's ground truth
   without the ``gt/`` prefix, so tools read truth and estimates alike::
 
-      /                    attrs: format, format_version, provenance (JSON), method, start_frame, fps (optional),
-                           frames_fingerprint (JSON, from 1.1), lpu_correction_rad (optional)
+      /                    attrs: format, format_version, provenance (JSON), method, start_frame, closed_frame,
+                           glottis_threshold, fps (optional), frames_fingerprint (JSON, from 1.1),
+                           lpu_correction_rad (optional), offset_confidence, offset_margin, shape_confidence,
+                           index_confidence (optional: how sure the grid index is, see below)
       rig                  attrs: json (our rig JSON document): the rig the points were triangulated with
       beam_uv_px           (F, X, Y, 2) float64 px; NaN where unlabelled
       beam_xyz_mm          (F, X, Y, 3) float64 mm, camera frame; NaN where not triangulated
@@ -22,7 +24,12 @@ Two layouts:
   of 16 sampled frames: :mod:`vocalgrid.datasets.fingerprint`); readers of the labels together with a video
   check it. Files of 1.0 have none (they read as ``None``: cannot be checked). ``lpu_correction_rad`` is
   the LPU turn (rotation vector, rad, camera frame) the labeller fitted to the labels; ``rig`` is then the
-  rig so corrected.
+  rig so corrected. ``start_frame`` is the frame labelled (the tracks start there), ``closed_frame`` the
+  most-closed one, ``glottis_threshold`` the segmentation's grey-level threshold. ``offset_confidence`` and
+  ``offset_margin`` are the labeller's raw confidence of the global grid offset and its margin (dot
+  equivalents), ``shape_confidence`` that of the 3-D points where offsets giving the same points could not
+  be told apart, ``index_confidence`` the grid index's calibrated confidence
+  (:mod:`vocalgrid.toolkit.labelling.confidence`; 1 when the user's anchor fixed it).
 
 - **The HLE JSON layout** (``2DPoints``, ``3DPoints``, ``GlottalSegmentation``, ``GlottalMidline``,
   ``Offset`` = [0, 0]), as :mod:`vocalgrid.datasets.hle_export` writes it for ground truth.
