@@ -230,7 +230,7 @@ def run_fit(args: argparse.Namespace) -> int:
         return 0
     print(f"published rig: {source}")
     print(f"fitted on frame {fit.frame}: {fit.dots} labelled dots (grid index confidence {fit.index_confidence:.2f})")
-    print(f"LPU roll {fit.roll_deg:+.2f}°, tilt {fit.tilt_deg:.2f}° (moves the dots by {fit.shift_px:.1f} px, as a crop offset would)")
+    print(f"LPU roll {fit.lpu_roll_deg:+.2f}°, tilt {fit.lpu_tilt_deg:.2f}° (moves the dots by {fit.lpu_shift_px:.1f} px, as a crop offset would)")
     print(f"median epipolar residual {fit.residual_before_px:.2f} px with the published rig, {fit.residual_after_px:.2f} px fitted")
     print(f"wrote {args.out}")
     return 0

@@ -477,13 +477,17 @@ def _read_labels(path: Path, f: Any) -> Labels:
             if value is None:
                 raise FileFormatError(path, name, f"must be a number, got {text_attr(f.attrs[name])!r}")
             extra[name] = float(value)
-    if "lpu_correction_rad" in f.attrs:
-        turn = np.asarray(f.attrs["lpu_correction_rad"], dtype=float).reshape(-1)
-        if turn.shape != (3,) or not np.all(np.isfinite(turn)):
-            raise FileFormatError(path, "lpu_correction_rad", f"must be 3 finite numbers (a rotation vector), got {turn.tolist()!r}")
-        extra["lpu_correction_rad"] = tuple(float(v) for v in turn)
+    extra["lpu_correction_rad"] = read_lpu_correction(path, f)
     extra["frames_fingerprint"] = read_frames_fingerprint(path, f)
     return Labels(rig=rig, tracks=tracks, segmentation=segmentation, method=method, fps=fps, provenance=record, **extra)
+
+
+def read_lpu_correction(path: Path, f: Any) -> tuple[float, float, float]:
+    """The ``lpu_correction_rad`` attribute of an open labels file (zeros where it has none: no correction)."""
+    turn = np.asarray(f.attrs.get("lpu_correction_rad", (0.0, 0.0, 0.0)), dtype=float).reshape(-1)
+    if turn.shape != (3,) or not np.all(np.isfinite(turn)):
+        raise FileFormatError(path, "lpu_correction_rad", f"must be 3 finite numbers (a rotation vector), got {turn.tolist()!r}")
+    return (float(turn[0]), float(turn[1]), float(turn[2]))
 
 
 def read_frames_fingerprint(path: Path, f: Any) -> dict[str, Any] | None:

@@ -80,8 +80,8 @@ class LabelSummary:
     #: The glottis length is the midline of the most open frame seen at that depth (px · depth / focal length;
     #: NaN where no midline was found)
     offset_candidates: list[list[float]] = field(default_factory=list)
-    #: the LPU correction in the words of what moves (:func:`vocalgrid.workflows.rig_fit.describe_correction`),
-    #: and the labelled frame's median epipolar residual with the rig as given and as corrected (px); NaN without one
+    #: the LPU correction in the words of what moves, and the labelled frame's median epipolar residual with the
+    #: rig as given and as corrected (px) (:func:`vocalgrid.workflows.rig_fit.what_moved`); NaN without one
     lpu_roll_deg: float = math.nan
     lpu_tilt_deg: float = math.nan
     lpu_shift_px: float = math.nan
@@ -110,22 +110,6 @@ def as_rig(rig: Rig | os.PathLike[str] | str | None) -> Rig | None:
 
         return load_rig(rig)
     raise TypeError(f"rig must be a Rig, a preset name (e.g. 'hle') or the path of a rig file, got {type(rig).__name__}")
-
-
-def _what_moved(rig: Rig, result: Any) -> dict[str, float]:
-    """The summary's account of the labeller's LPU correction: roll, tilt, the shift it amounts to, and the
-    labelled frame's median epipolar residual before and after it."""
-    from vocalgrid.toolkit.labelling import EpipolarGeometry
-    from vocalgrid.workflows.rig_fit import describe_correction
-
-    roll, tilt, shift = describe_correction(rig, result.lpu_correction_rad)
-    uv, beams = result.start_uv_px, result.start_beam_index
-    labelled = beams >= 0
-    before = EpipolarGeometry(rig).label_residual_px(uv, beams)[labelled]
-    after = EpipolarGeometry(corrected_rig(rig, result.lpu_correction_rad)).label_residual_px(uv, beams)[labelled]
-    return {"lpu_roll_deg": roll, "lpu_tilt_deg": tilt, "lpu_shift_px": shift,
-            "residual_before_px": float(np.nanmedian(before)) if before.size else math.nan,
-            "residual_after_px": float(np.nanmedian(after)) if after.size else math.nan}
 
 
 def _glottis_length_px(area_px: np.ndarray, midline_px: np.ndarray) -> float:
@@ -234,6 +218,7 @@ def label_file(
     from vocalgrid.datasets.labels import LabelsWriter, write_hle_labels_from_file
     from vocalgrid.datasets.video import open_video
     from vocalgrid.toolkit.tracking import label_video_stream
+    from vocalgrid.workflows.rig_fit import what_moved
 
     input_path, out_path = Path(input_path), Path(out_path)
     if rig is not None and not isinstance(rig, Rig):
@@ -292,7 +277,7 @@ def label_file(
         focal = 0.5 * (rig.camera.fx_px + rig.camera.fy_px)
         candidates = [[*c, glottis_px * c[3] / focal] for c in result.offset_candidates]
         correction_deg = math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))
-        moved = _what_moved(rig, result) if any(result.lpu_correction_rad) else {}
+        moved = what_moved(rig, result) if any(result.lpu_correction_rad) else {}
     finally:
         if hasattr(video.frames, "close"):
             video.frames.close()

@@ -270,7 +270,7 @@ def read_labels_header(path: Path) -> dict[str, Any]:
     import json
 
     import h5py
-    from vocalgrid.datasets.labels import read_frames_fingerprint
+    from vocalgrid.datasets.labels import read_frames_fingerprint, read_lpu_correction
     from vocalgrid.datasets.rig_files import rig_from_dict
 
     try:
@@ -280,15 +280,13 @@ def read_labels_header(path: Path) -> dict[str, Any]:
             for name in ("beam_uv_px", "labels", "glottal_midline_px"):
                 if name not in f:
                     raise FileFormatError(path, name, "missing")
-            turn = np.asarray(f.attrs.get("lpu_correction_rad", (0.0, 0.0, 0.0)), dtype=float).reshape(-1)
-            if turn.shape != (3,) or not np.all(np.isfinite(turn)):
-                raise FileFormatError(path, "lpu_correction_rad", f"must be 3 finite numbers (a rotation vector), got {turn.tolist()!r}")
+            turn = read_lpu_correction(path, f)
             fingerprint = read_frames_fingerprint(path, f)
     except (OSError, KeyError, ValueError, TypeError) as error:
         if isinstance(error, FileFormatError):
             raise
         raise FileFormatError(path, None, f"not a readable labels file: {error}") from None
-    return {"rig": rig, "fps": fps or DEFAULT_FPS, "fps_stated": fps, "lpu_correction_rad": tuple(float(v) for v in turn),
+    return {"rig": rig, "fps": fps or DEFAULT_FPS, "fps_stated": fps, "lpu_correction_rad": turn,
             "frames_fingerprint": fingerprint}
 
 

@@ -22,10 +22,10 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Rig
 from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD, EpipolarGeometry, corrected_rig
-from vocalgrid.toolkit.labelling.roll import MAX_ROLL_DEG
+from vocalgrid.toolkit.labelling.roll import MAX_ROLL_DEG, lpu_axis
 from vocalgrid.toolkit.tracking import Anchor
 
-__all__ = ["RigFit", "describe_correction", "fit_rig", "SEARCHED"]
+__all__ = ["RigFit", "describe_correction", "what_moved", "fit_rig", "SEARCHED"]
 
 #: What the fit searches, in words (for the messages that say it found nothing).
 SEARCHED = (f"an LPU roll up to ±{MAX_ROLL_DEG:g}° about its axis and a further turn up to ±{math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° "
@@ -37,12 +37,27 @@ def describe_correction(rig: Rig, rotation_rad: tuple[float, float, float] | np.
     shift_px)``. The roll is its part about the LPU's central axis (signed), the tilt the rest (its size);
     ``shift_px`` is how far the tilt moves the dots in the image (fx · tilt), the crop offset it stands for."""
     turn = np.asarray(rotation_rad, dtype=float).reshape(3)
-    _, directions = rig.beams()
-    axis = np.nanmean(directions, axis=0)
-    axis /= np.linalg.norm(axis)
+    axis = lpu_axis(rig)
     roll = float(turn @ axis)
     tilt = float(np.linalg.norm(turn - roll * axis))
     return math.degrees(roll), math.degrees(tilt), tilt * 0.5 * (rig.camera.fx_px + rig.camera.fy_px)
+
+
+def what_moved(rig: Rig, labelled: Any) -> dict[str, float]:
+    """A labelling's LPU correction in the words of what moves: ``lpu_roll_deg``, ``lpu_tilt_deg``, ``lpu_shift_px``
+    (:func:`describe_correction`), and the labelled frame's median epipolar residual with ``rig`` as given and
+    as corrected (``residual_before_px``, ``residual_after_px``; NaN without labels). ``labelled`` is a
+    :class:`~vocalgrid.toolkit.tracking.StreamedLabels` (or anything with its ``lpu_correction_rad``,
+    ``start_uv_px`` and ``start_beam_index``)."""
+    correction = labelled.lpu_correction_rad
+    roll, tilt, shift = describe_correction(rig, correction)
+    uv, beams = labelled.start_uv_px, labelled.start_beam_index
+    on = beams >= 0
+    before = EpipolarGeometry(rig).label_residual_px(uv, beams)[on]
+    after = EpipolarGeometry(corrected_rig(rig, correction)).label_residual_px(uv, beams)[on]
+    return {"lpu_roll_deg": roll, "lpu_tilt_deg": tilt, "lpu_shift_px": shift,
+            "residual_before_px": float(np.nanmedian(before)) if before.size else math.nan,
+            "residual_after_px": float(np.nanmedian(after)) if after.size else math.nan}
 
 
 @dataclass(frozen=True)
@@ -55,7 +70,7 @@ class RigFit:
         The fitted rig (the published one with its LPU turned by ``lpu_correction_rad``).
     lpu_correction_rad : (3,) float
         The turn (rotation vector, rad, camera frame) about the LPU origin.
-    roll_deg, tilt_deg, shift_px : float
+    lpu_roll_deg, lpu_tilt_deg, lpu_shift_px : float
         That turn in the words of what moves (:func:`describe_correction`).
     residual_before_px, residual_after_px : float
         Median distance of the labelled dots from their beams' epipolar lines, with the published rig and with
@@ -73,9 +88,9 @@ class RigFit:
 
     rig: Rig
     lpu_correction_rad: tuple[float, float, float]
-    roll_deg: float
-    tilt_deg: float
-    shift_px: float
+    lpu_roll_deg: float
+    lpu_tilt_deg: float
+    lpu_shift_px: float
     residual_before_px: float
     residual_after_px: float
     dots: int
@@ -129,16 +144,8 @@ def fit_rig(
             raise
         raise ValueError(f"no rig within the range searched ({SEARCHED}) fits this recording: {error}") from None
     correction = tuple(float(v) for v in result.lpu_correction_rad)
-    fitted = corrected_rig(rig, correction)
-    uv, beams = result.start_uv_px, result.start_beam_index
-    before = EpipolarGeometry(rig).label_residual_px(uv, beams)
-    after = EpipolarGeometry(fitted).label_residual_px(uv, beams)
-    roll, tilt, shift = describe_correction(rig, correction)
-    labelled = beams >= 0
-    return RigFit(rig=fitted, lpu_correction_rad=correction, roll_deg=roll, tilt_deg=tilt, shift_px=shift,  # type: ignore[arg-type]
-                  residual_before_px=float(np.nanmedian(before[labelled])) if labelled.any() else math.nan,
-                  residual_after_px=float(np.nanmedian(after[labelled])) if labelled.any() else math.nan,
-                  dots=int(labelled.sum()), frame=int(result.start_frame),
+    return RigFit(rig=corrected_rig(rig, correction), lpu_correction_rad=correction, **what_moved(rig, result),  # type: ignore[arg-type]
+                  dots=int((result.start_beam_index >= 0).sum()), frame=int(result.start_frame),
                   index_confidence=1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence),
                   seconds=time.perf_counter() - started)
 

@@ -152,7 +152,7 @@ def test_rig_fit_finds_what_moved_and_the_fitted_rig_labels_without_a_correction
     status, out, _ = run(capsys, "rig", "fit", str(frame), "--rig", "hle", "--out", str(fitted), "--json")
     assert status == 0
     fit = json.loads(out)
-    assert abs(fit["roll_deg"] - 7.0) < 1.0 and fit["residual_before_px"] > 1.0 > 5 * fit["residual_after_px"]
+    assert abs(fit["lpu_roll_deg"] - 7.0) < 1.0 and fit["residual_before_px"] > 1.0 > 5 * fit["residual_after_px"]
     assert fit["dots"] > 150 and fit["index_confidence"] > 0.9
     assert json.loads(fitted.read_text())["provenance"]["fitted_to"] == str(frame)
     labels = tmp_path / "labels.h5"

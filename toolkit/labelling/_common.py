@@ -80,6 +80,12 @@ class Correspondence:
     equivalent_offsets: tuple[tuple[int, int], ...] = ()
     offset_candidates: tuple[tuple[int, int, float, float], ...] = ()
 
+    @property
+    def decisive_confidence(self) -> float:
+        """What decides whether the labels stand: the offset's confidence, or the shape's where the offsets it
+        cannot tell apart give the same points (:func:`decisive_confidence`)."""
+        return decisive_confidence(self.offset_confidence, self.shape_confidence)
+
     def __post_init__(self) -> None:
         index = np.asarray(self.beam_index)
         if index.ndim != 1 or not np.issubdtype(index.dtype, np.integer):
@@ -368,6 +374,13 @@ def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *,
     if not solution.success or np.max(np.abs(solution.x)) > max_angle_rad:
         return (0.0, 0.0, 0.0)
     return tuple(float(v) for v in solution.x)  # type: ignore[return-value]
+
+
+def decisive_confidence(offset_confidence: float, shape_confidence: float) -> float:
+    """The confidence of the offset, or of the shape when the offsets it cannot tell apart all give the same
+    3-D points (``shape_confidence``, NaN when not scored; a frame that misfits its calibration, where a step
+    of the grid index trades against a turn of the LPU by one beam angle)."""
+    return max(offset_confidence, shape_confidence) if math.isfinite(shape_confidence) else offset_confidence
 
 
 def finish(

@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry import Rig
 from ..geometry.projector import ParametricLaserProjector
-from ._common import EpipolarGeometry, corrected_rig, fit_lpu_correction
+from ._common import EpipolarGeometry, corrected_rig, decisive_confidence, fit_lpu_correction
 from .lattice import LatticePatches, build_lattice
 from .roll import compose_rotations, lattice_roll_rad
 
@@ -238,13 +238,14 @@ def _anchored(anchor: tuple[int, tuple[int, int]], options: dict, args: tuple, s
     patch (the offset of an isolated dot says nothing about the others) or its beam is not in the grid.
     """
     dot, (x, y) = anchor
-    geometry, uv_px, rays, patches, order = args[:5]
+    geometry, uv_px, rays, patches, order, *_ = args
+    min_component = args[8]
     nx, ny = geometry.grid_shape
     if not (0 <= x < nx and 0 <= y < ny):
         raise ValueError(f"the anchor's beam ({x}, {y}) is not in the {nx}×{ny} grid (beams 0…{nx - 1}, 0…{ny - 1})")
     patch = int(patches.patch[dot])
-    if patch < 0 or patches.members(patch).size < args[8]:
-        raise ValueError(f"the anchor's dot at ({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}) px is in no lattice patch of at least {args[8]} dots: "
+    if patch < 0 or patches.members(patch).size < min_component:
+        raise ValueError(f"the anchor's dot at ({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}) px is in no lattice patch of at least {min_component} dots: "
                          "choose a dot inside the regular part of the grid")
     labels, n_hypotheses, choice = label_ours(**options, min_confidence=0.0, fit_roll=False)
     sure = dict(confidence=1.0, margin=math.inf, shape_confidence=math.nan, equivalent_offsets=(), candidates=())
@@ -561,10 +562,8 @@ class OffsetChoice:
 
     @property
     def decisive_confidence(self) -> float:
-        """What decides whether to label: the confidence of the offset, or of the shape when the offsets it
-        cannot tell apart all give the same 3-D points (``shape_confidence``; a frame that misfits its
-        calibration, where a step of the grid index trades against a turn of the LPU by one beam angle)."""
-        return max(self.confidence, self.shape_confidence) if math.isfinite(self.shape_confidence) else self.confidence
+        """What decides whether to label (:func:`._common.decisive_confidence`)."""
+        return decisive_confidence(self.confidence, self.shape_confidence)
 
 
 #: Offsets whose triangulated points differ from the winner's by less than this many pixels of disparity

@@ -13,9 +13,10 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..geometry import Rig
 from ._common import EpipolarGeometry, corrected_rig
 
-__all__ = ["ROLL_FIRST_DEG", "MAX_ROLL_DEG", "compose_rotations", "lattice_roll_rad"]
+__all__ = ["ROLL_FIRST_DEG", "MAX_ROLL_DEG", "compose_rotations", "lattice_roll_rad", "lpu_axis"]
 
 
 #: A lattice turned by more than this against the rig's predicted one is labelled against the rolled LPU.
@@ -44,6 +45,13 @@ def _lattice_angle(geometry: EpipolarGeometry, depth_mm: float, centre_uv: np.nd
     return float(np.mean(angles))
 
 
+def lpu_axis(rig: Rig) -> np.ndarray:
+    """The LPU's central axis (3,), camera frame: the normalised mean beam direction (what a roll turns about)."""
+    _, directions = rig.beams()
+    axis = np.nanmean(directions, axis=0)
+    return axis / np.linalg.norm(axis)
+
+
 def lattice_roll_rad(geometry: EpipolarGeometry, depth_mm: float, uv_px: np.ndarray, basis: np.ndarray) -> np.ndarray | None:
     """The roll of the LPU about its own axis (rotation vector, rad, camera frame) that turns the rig's
     predicted lattice onto the image lattice ``basis`` (the image steps of one grid index along x and y,
@@ -60,9 +68,7 @@ def lattice_roll_rad(geometry: EpipolarGeometry, depth_mm: float, uv_px: np.ndar
     measured = _lattice_angle(geometry, depth_mm, centre, basis)
     if not math.isfinite(measured) or abs(measured) < math.radians(ROLL_FIRST_DEG):
         return None
-    _, directions = geometry.rig.beams()
-    axis = np.nanmean(directions, axis=0)
-    axis /= np.linalg.norm(axis)
+    axis = lpu_axis(geometry.rig)
     trial = EpipolarGeometry(corrected_rig(geometry.rig, tuple(measured * axis)))
     gain = (measured - _lattice_angle(trial, depth_mm, centre, basis)) / measured
     if not math.isfinite(gain) or not 0.3 < abs(gain) < 3.0:

@@ -588,14 +588,6 @@ _BASELINES_WITHOUT_OFFSET_SEARCH = ("ms", "ga")
 _SEARCH_CONFIDENCE = 0.5
 
 
-def _decisive(correspondence: Any) -> float:
-    """The confidence that decides whether a labelling stands: of the offset, or of the shape where the offsets
-    it cannot tell apart give the same points (:attr:`vocalgrid.toolkit.labelling.OffsetChoice.decisive_confidence`)."""
-    offset, shape = correspondence.offset_confidence, correspondence.shape_confidence
-    values = [v for v in (offset, shape) if math.isfinite(v)]
-    return max(values) if values else 0.0
-
-
 def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tuple[float, float] | None, method: str = "ours",
                    rig_fits_share: float | None = None) -> str:
     """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises).
@@ -675,7 +667,7 @@ def _label_start_frame(
                 logger.info("frame %d could not be labelled (%s); labelled frame %d instead", failures[0][0], failures[0][1], candidate)
             return candidate, trial, candidate_uv
         if trial.ambiguous:
-            unsure.append((_decisive(trial), candidate))
+            unsure.append((trial.decisive_confidence, candidate))
         fits = None
         if method in _BASELINES_WITHOUT_OFFSET_SEARCH and depth_range_mm is None and not trial.ambiguous and not failures:
             # is it the rig or the method? our labeller (offset search, working depth from the dots) on the same dots
