@@ -141,8 +141,40 @@ def load_rig(
     image_size_px: tuple[int, int] | None = None,
 ) -> Rig:
     """A camera + LPU rig: a preset name (``"hle"``), our rig JSON, or a camera file plus a laser file
-    (the HLE JSON pair, MATLAB ``cam`` / ``lsr`` structs). ``image_size_px`` (W, H) is for camera files that
-    store no image size (default 256 × 512)."""
+    (the HLE JSON pair, MATLAB ``cam`` / ``lsr`` structs).
+
+    Parameters
+    ----------
+    rig : str, path or None
+        A preset name (:data:`RIG_PRESETS`, e.g. ``"hle"``) or the path of a rig JSON (:func:`write_rig`).
+        Leave it out when giving ``camera`` and ``laser``.
+    camera, laser : path, optional
+        A camera file and a laser (LPU) file, given together instead of ``rig``: the HLE JSON pair or MATLAB
+        ``cam`` / ``lsr`` structs.
+    image_size_px : (W, H), optional
+        Image size (px) for camera files that store none (default 256 × 512).
+
+    Returns
+    -------
+    Rig
+        The camera (intrinsics, distortion, image size) and the LPU (beam grid) in the camera frame (mm).
+
+    Raises
+    ------
+    ValueError
+        For a name that is neither a preset nor a file.
+    FileFormatError
+        (a ``ValueError``) for a missing or malformed file, naming the file and the field.
+
+    Examples
+    --------
+    >>> rig = vg.load_rig("hle")
+    >>> rig.grid_shape, rig.camera.image_shape  # (X, Y) beams; (H, W) px
+    ((18, 18), (512, 256))
+    >>> vg.write_rig(rig, "rig.json")
+    >>> round(vg.load_rig("rig.json").camera.fx_px, 3) == round(rig.camera.fx_px, 3)
+    True
+    """
     from vocalgrid.datasets.rig_files import load_rig as _load_rig
 
     return _load_rig(rig, camera=camera, laser=laser, image_size_px=image_size_px)
@@ -157,9 +189,35 @@ def _as_rig(rig: Rig | str | Any | None) -> Rig | None:
 
 
 def label_frame(uv_px: Any, rig: Rig | str | Any, **options: Any) -> Correspondence:
-    """The beam of each laser dot of one frame: :func:`vocalgrid.toolkit.labelling.label_frame` (its options).
+    """The beam of each laser dot of one frame: :func:`vocalgrid.toolkit.labelling.label_frame`.
 
-    ``rig`` is a :class:`Rig`, a preset name (``"hle"``) or a rig file path (loaded as :func:`load_rig` loads it).
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot centres of the frame (distorted image, px, column/row), e.g. :func:`detect_dots`' ``uv_px``.
+    rig : Rig, preset name or rig file path
+        The camera + LPU (a name or path is loaded as :func:`load_rig` loads it).
+    **options
+        Options of :func:`vocalgrid.toolkit.labelling.label_frame`: ``method`` (``"ours"``, ``"rhc"``,
+        ``"ga"``, ``"ms"``), ``rng``, ``depth_range_mm``, ``frame``, ``anchor``, and the method's own.
+
+    Returns
+    -------
+    Correspondence
+        ``beam_index`` (M,) of each dot (flat ``x·Y + y``, -1 = unlabelled), its triangulated ``xyz_mm``
+        (M, 3, camera frame, mm), ``residual_px`` and the global grid offset's ``offset_confidence``.
+
+    Examples
+    --------
+    The dots where the beams hit a plane 50 mm in front of the camera get their own beams back:
+
+    >>> from vocalgrid.toolkit.geometry import Plane
+    >>> rig = vg.load_rig("hle")
+    >>> hits = rig.beam_hits(Plane.at_depth(50.0))
+    >>> beams = np.flatnonzero(hits.inside)
+    >>> result = vg.label_frame(hits.uv_px[beams], rig)
+    >>> bool(np.all(result.beam_index == beams)), result.xyz_mm.shape == (len(beams), 3)
+    (True, True)
     """
     from vocalgrid.toolkit.labelling import label_frame as _label_frame
 
@@ -170,8 +228,35 @@ def label_video(frames: Any, rig: Rig | str | Any, **options: Any) -> LabelledVi
     """Every laser dot of a video labelled with its beam, tracked and triangulated:
     :func:`vocalgrid.toolkit.tracking.label_video` (its options and errors).
 
-    ``frames`` is an (F, H, W) uint8 video; ``rig`` a :class:`Rig`, a preset name (``"hle"``) or a rig file
-    path (loaded as :func:`load_rig` loads it).
+    Parameters
+    ----------
+    frames : (F, H, W) uint8 array
+        The video, ``frames[f, row, col]``.
+    rig : Rig, preset name or rig file path
+        The camera + LPU (a name or path is loaded as :func:`load_rig` loads it).
+    **options
+        Options of :func:`vocalgrid.toolkit.tracking.label_video`: ``method``, ``rng``, ``depth_range_mm``,
+        ``spacing_px``, ``progress``, ``workers``, ``keyframe_every``, ``anchor``.
+
+    Returns
+    -------
+    LabelledVideo
+        ``tracks`` (each beam's dot ``uv_px`` (F, X, Y, 2) px and point ``xyz_mm`` (F, X, Y, 3), camera frame,
+        mm; NaN where none), the glottis ``segmentation``, the ``dots`` of each frame and the confidence of
+        the grid index.
+
+    Examples
+    --------
+    A synthetic video (numpy-rendered dots on a vibrating plane, each dot's beam known):
+
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 6, rng=0)
+    >>> labels = vg.label_video(video.frames, rig)
+    >>> labels.tracks.xyz_mm.shape
+    (6, 18, 18, 3)
+    >>> vg.score_labelling_video(labels, video.beam_uv_px)["wrong_label_rate"]
+    0.0
     """
     from vocalgrid.toolkit.tracking import label_video as _label_video
 
@@ -190,8 +275,48 @@ def simulate(
     """Render sequence ``index`` of a benchmark spec (a shipped name such as ``"invivo-hle"`` or a TOML path)
     with Mitsuba on the CPU and return it in memory: ``frames``, ``rig``, ``fps`` and the ground truth ``gt``.
 
-    ``frames`` / ``seed`` override the spec's; ``out_path`` also keeps the sequence file (``.h5``), which is
-    otherwise written to a temporary folder and removed. ``progress(done, total)`` is called per frame.
+    Parameters
+    ----------
+    spec : str or path
+        A shipped benchmark spec (``"invivo-hle"``, ``"table1-silicone"``, ...) or a spec TOML file.
+    index : int
+        Which of the spec's sequences (its sweep and random draws) to render, from 0.
+    frames : int, optional
+        Frame count instead of the spec's (a short look).
+    seed : int, optional
+        Base seed instead of the spec's.
+    out_path : path, optional
+        Also keep the sequence file (``.h5``) here; otherwise it is written to a temporary folder and removed.
+    progress : callable, optional
+        ``progress(done, total)``, called per frame.
+
+    Returns
+    -------
+    Sequence
+        ``frames`` (F, H, W) uint8, ``fps`` (Hz), the ``rig`` and the ground truth ``gt`` (each beam's dot
+        ``beam_uv_px`` (F, X, Y, 2) px, ``beam_xyz_mm``, label maps, fold surfaces, glottal area).
+
+    Raises
+    ------
+    ValueError
+        For an ``index`` outside the spec's sequences.
+    RendererUnavailable
+        When Mitsuba cannot run here (the message says what to install).
+
+    Examples
+    --------
+    One frame of the in-vivo-like HLE spec (a few seconds on a CPU):
+
+    >>> seq = vg.simulate("invivo-hle", frames=1)  # doctest: +SKIP
+    >>> seq.frames.shape, seq.gt["beam_uv_px"].shape  # doctest: +SKIP
+    ((1, 512, 256), (1, 18, 18, 2))
+
+    The spec is read before anything is rendered, so a wrong ``index`` fails at once:
+
+    >>> vg.simulate("invivo-hle", index=99)
+    Traceback (most recent call last):
+    ...
+    ValueError: spec 'invivo-hle' has 4 sequences; index 99 is outside 0..3
     """
     import tempfile
     from pathlib import Path
@@ -214,12 +339,42 @@ def simulate(
 
 
 def simulate_calibration(out_dir: str | Any, *, preset: str = "calib-hle", progress: Any = None, **overrides: Any) -> CalibrationSimResult:
-    """Render a calibration recording with known truth into ``out_dir``: ``camera/cam-NNN.png`` (board views
-    for the intrinsics), ``views/view-NNN_board.png`` + ``_laser.png`` (laser views) and ``rig-truth.json``.
+    """Render a calibration recording with known truth into ``out_dir`` with Mitsuba: ``camera/cam-NNN.png``
+    (board views for the intrinsics), ``views/view-NNN_board.png`` + ``_laser.png`` (laser views) and
+    ``rig-truth.json``.
 
-    ``overrides`` replace fields of the preset (e.g. ``camera_views=12, laser_views=8``); the returned
-    :class:`~vocalgrid.simulator.calibration.CalibrationSimResult` names the files. The ``calib-hle``
-    board is a ChArUco board of 8 × 12 squares of 3 mm with 2.25 mm ``DICT_4X4_50`` markers.
+    The ``calib-hle`` board is a ChArUco board of 8 × 12 squares of 3 mm with 2.25 mm ``DICT_4X4_50``
+    markers.
+
+    Parameters
+    ----------
+    out_dir : path
+        Folder to write into (created).
+    preset : str
+        The calibration preset (``"calib-hle"``).
+    progress : callable, optional
+        ``progress(done, total)`` per rendered image.
+    **overrides
+        Fields of :class:`~vocalgrid.simulator.calibration.CalibrationSimSpec` that replace the preset's,
+        e.g. ``camera_views=12, laser_views=8, spp=1``.
+
+    Returns
+    -------
+    CalibrationSimResult
+        The paths written: ``camera_images``, ``laser_views``, ``truth_rig`` (``rig-truth.json``, read it
+        with :func:`load_rig`) and ``truth``.
+
+    Examples
+    --------
+    One board view for the intrinsics and no laser view, at one sample per pixel:
+
+    >>> result = vg.simulate_calibration("calib", camera_views=1, laser_views=0, spp=1)
+    >>> [path.name for path in result.camera_images]
+    ['cam-000.png']
+    >>> vg.read_grey_image(result.camera_images[0]).shape
+    (512, 256)
+    >>> vg.load_rig(result.truth_rig).grid_shape
+    (18, 18)
     """
     import dataclasses
 
@@ -231,10 +386,42 @@ def simulate_calibration(out_dir: str | Any, *, preset: str = "calib-hle", progr
 
 
 def calibrate_camera(images: Any, board: BoardSpec, **options: Any) -> CameraCalibration:
-    """Camera intrinsics and distortion from grey board images (a list of (H, W) uint8 arrays).
+    """Camera intrinsics and distortion from grey board images.
 
-    Returns the :class:`~vocalgrid.toolkit.calibration.CameraCalibration` (``.camera``, per-view errors,
-    standard deviations); ``options`` go to :func:`vocalgrid.toolkit.calibration.calibrate_camera_from_images`.
+    Parameters
+    ----------
+    images : sequence of (H, W) uint8 arrays
+        Board views, all of the same size (e.g. read with :func:`read_grey_image`).
+    board : BoardSpec
+        The calibration board (ChArUco or checkerboard; squares and their size in mm).
+    **options
+        Options of :func:`vocalgrid.toolkit.calibration.calibrate_camera_from_images`: ``names``,
+        ``progress``, ``complete_corners``, ``workers``, ``model`` (``"opencv5"``, ``"opencv8"``,
+        ``"fisheye"``, ``"auto"``), ``min_views``, ...
+
+    Returns
+    -------
+    CameraCalibration
+        ``camera`` (:class:`Camera`: focal lengths and principal point in px, distortion), the RMS
+        reprojection error ``rms_px`` and per view ``view_rms_px``, ``n_corners`` per view, and the
+        standard deviations of the intrinsics.
+
+    Raises
+    ------
+    CalibrationError
+        When too few views show the board (the message names the views).
+
+    Examples
+    --------
+    Four checkerboard views through a known wide-angle camera, rendered with OpenCV:
+
+    >>> from vocalgrid.toolkit.evaluation.synthetic_boards import ENDOSCOPE_BOARD, wide_angle_checkerboard_views
+    >>> views = wide_angle_checkerboard_views(4, image_size_px=(400, 300), rng=1)
+    >>> result = vg.calibrate_camera(views.images, ENDOSCOPE_BOARD, workers=1)
+    >>> result.n_corners.tolist()  # the 10 x 7 inner corners in every view
+    [70, 70, 70, 70]
+    >>> bool(abs(result.camera.fx_px - views.camera.fx_px) < 0.02 * views.camera.fx_px)
+    True
     """
     from vocalgrid.toolkit.calibration import calibrate_camera_from_images
 
@@ -242,28 +429,98 @@ def calibrate_camera(images: Any, board: BoardSpec, **options: Any) -> CameraCal
 
 
 def calibrate_lpu(views: Any, camera: Camera, board: BoardSpec, grid: tuple[int, int], **options: Any) -> LaserCalibration:
-    """The camera–LPU geometry from board views with the laser grid on (:class:`LaserView`: board image +
-    laser image), for a ``grid`` of (X, Y) beams. Returns the
-    :class:`~vocalgrid.toolkit.calibration.LaserCalibration` (``.rig`` parametric, ``.rig_beam_lines``
-    free per-beam lines); ``options`` go to :func:`vocalgrid.toolkit.calibration.calibrate_lpu`."""
+    """The camera–LPU geometry from board views with the laser grid on.
+
+    Parameters
+    ----------
+    views : sequence of LaserView
+        Board image + laser image of each pose (:func:`read_views` reads a folder of them); at least 3.
+    camera : Camera
+        The calibrated camera (e.g. :func:`calibrate_camera`'s ``camera``).
+    board : BoardSpec
+        The calibration board.
+    grid : (X, Y)
+        Beams of the LPU per axis.
+    **options
+        Options of :func:`vocalgrid.toolkit.calibration.calibrate_lpu`: ``axes``, ``hint``, ``nominal``,
+        ``centring``, ``min_views``, ``progress``, ``complete_corners``.
+
+    Returns
+    -------
+    LaserCalibration
+        ``rig`` (the camera with the fitted parametric LPU), ``rig_beam_lines`` (a free line per beam), the
+        per-view observations and the grid index found.
+
+    Raises
+    ------
+    CalibrationError
+        Too few views, or a view whose laser grid is not found (the message names the view).
+
+    Examples
+    --------
+    Three rendered laser views of the ``calib-hle`` board, calibrated with the true camera:
+
+    >>> from vocalgrid.toolkit.calibration import BoardSpec
+    >>> sim = vg.simulate_calibration("calib", camera_views=0, laser_views=3, spp=1)
+    >>> views = vg.read_views("calib/views")
+    >>> board = BoardSpec(kind="charuco", squares=(8, 12), square_mm=3.0, marker_mm=2.25)
+    >>> camera = vg.load_rig(sim.truth_rig).camera
+    >>> lpu = vg.calibrate_lpu(views, camera, board, (18, 18))
+    >>> lpu.rig.grid_shape
+    (18, 18)
+    """
     from vocalgrid.toolkit.calibration import calibrate_lpu as _calibrate_lpu
 
     return _calibrate_lpu(list(views), camera, board, tuple(grid), **options)
 
 
 def reconstruct(labels: LabelledVideo | Any, rig: Rig | None = None, *, fps: float, options: FitOptions | None = None,
-                rig_as_given: bool = False) -> Reconstruction:
+                rig_as_given: bool = False, midline_uv_px: Any = None, glottis_mask: Any = None) -> Reconstruction:
     """BM5 surfaces of both folds in every frame, and their measurements, from labelled dots.
-
-    ``labels`` is what :func:`label_video` returned (its glottis segmentation guides the fit), labels read
-    from a file (:func:`read_labels`) or an (F, X, Y, 2) array of each beam's dot per frame (NaN = none).
-    ``fps`` is the frame rate (Hz).
 
     The dots are triangulated with the rig the labels were made with: ``rig`` turned by the LPU correction
     the labeller fitted (``labels.lpu_correction_rad``) for :func:`label_video`'s result, the file's own rig
     (the correction included; ``rig`` may be left out, and a warning is issued where it is not ``rig``) for
-    :func:`read_labels`'s. ``rig_as_given=True`` triangulates with ``rig`` as it is (for a file's labels
-    without ``rig``: the file's rig with the correction undone).
+    :func:`read_labels`'s.
+
+    Parameters
+    ----------
+    labels : LabelledVideo, Labels or (F, X, Y, 2) float array
+        What :func:`label_video` returned (its glottis segmentation guides the fit), labels read from a file
+        (:func:`read_labels`), or each beam's dot per frame (px, NaN = none).
+    rig : Rig, preset name or rig file path, optional
+        The rig the labels were made with; needed for :func:`label_video`'s result and for an array.
+    fps : float
+        Frame rate (Hz).
+    options : FitOptions, optional
+        Settings of the surface fit.
+    rig_as_given : bool
+        Triangulate with ``rig`` as it is (for a file's labels without ``rig``: the file's rig with the
+        correction undone).
+    midline_uv_px : (F, 2, 2) float array, optional
+        For an array of dots: the glottal midline's two end points per frame (px). An array needs this or
+        ``glottis_mask``; the labeller's own segmentation is used otherwise.
+    glottis_mask : (F, H, W) bool array, optional
+        For an array of dots: the glottis pixels per frame (the midline comes from them when
+        ``midline_uv_px`` is not given).
+
+    Returns
+    -------
+    Reconstruction
+        ``surfaces`` (both folds' BM5 fits per frame, vocal-fold frame, mm), ``measurements``
+        (:class:`Measurements`), the triangulated ``beam_xyz_mm`` (F, X, Y, 3, camera frame, mm; NaN where
+        no dot) and the fit's ``confidence``.
+
+    Examples
+    --------
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 6, rng=0)
+    >>> recon = vg.reconstruct(vg.label_video(video.frames, rig), rig, fps=video.fps)
+    >>> recon.beam_xyz_mm.shape, sorted(recon.surfaces.folds), recon.surfaces.n_frames
+    ((6, 18, 18, 3), ['left', 'right'], 6)
+    >>> bool(0.0 < recon.measurements.summary["left_ap50_vertical_amplitude_mm"] < 2.0)
+    True
     """
     from vocalgrid.toolkit.reconstruction import reconstruct_labels
 
@@ -272,7 +529,11 @@ def reconstruct(labels: LabelledVideo | Any, rig: Rig | None = None, *, fps: flo
     if tracks is None:
         if rig is None:
             raise ValueError("labels given as an array of dots need the rig they were made with")
-        return reconstruct_labels(labels, rig, fps=fps, options=options)
+        if midline_uv_px is None and glottis_mask is None:
+            raise ValueError("labels given as an array of dots need the glottal midline (midline_uv_px) or the "
+                             "glottis masks (glottis_mask): the fit places the folds on either side of it")
+        return reconstruct_labels(labels, rig, fps=fps, midline_uv_px=midline_uv_px, glottis_mask=glottis_mask,
+                                  options=options)
     rig = _labels_rig(labels, rig, rig_as_given)
     segmentation = labels.segmentation
     return reconstruct_labels(tracks.uv_px, rig, fps=fps, midline_uv_px=segmentation.midline_px,
@@ -304,7 +565,35 @@ def _labels_rig(labels: Any, rig: Rig | None, rig_as_given: bool) -> Rig:
 
 def measure(surfaces: Reconstruction | SurfaceReconstruction, *, fps: float) -> Measurements:
     """Displacements, amplitudes, phases, velocities and glottal area of fitted surfaces, at 25 / 50 / 75 %
-    of the A–P range (a :class:`Reconstruction` or its ``surfaces``)."""
+    of the A–P range.
+
+    Parameters
+    ----------
+    surfaces : Reconstruction or SurfaceReconstruction
+        What :func:`reconstruct` returned, or its ``surfaces``.
+    fps : float
+        Frame rate (Hz), for the velocities, phases and the fundamental frequency.
+
+    Returns
+    -------
+    Measurements
+        ``series``: one (F,) array per ``<fold>_<poi>_<quantity>`` (e.g. ``left_ap50_vertical_mm``, mm, and
+        ``..._velocity_mm_per_s``) and ``glottal_area_mm2``; ``summary``: amplitudes (mm), peak velocities
+        (mm/s), ``f0_hz`` and phases (rad).
+
+    Examples
+    --------
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 6, rng=0)
+    >>> recon = vg.reconstruct(vg.label_video(video.frames, rig), rig, fps=video.fps)
+    >>> measurements = vg.measure(recon.surfaces, fps=video.fps)
+    >>> measurements.series["left_ap50_vertical_mm"].shape
+    (6,)
+    >>> key = "left_ap50_vertical_amplitude_mm"
+    >>> bool(np.isclose(measurements.summary[key], recon.measurements.summary[key]))
+    True
+    """
     from vocalgrid.toolkit.reconstruction import SIDES, default_points_of_interest
     from vocalgrid.toolkit.reconstruction import measure as _measure
 
@@ -317,16 +606,42 @@ def review(labels: str | Any, frames: str | Any | None = None, *, rig: Rig | str
     """Serve the review page (as ``vocalgrid review``) over a labels file and its video, without blocking:
     from a notebook or a script, while you go on working.
 
-    ``labels`` is a labels file (``.h5``) or an open :class:`~vocalgrid.workflows.review.ReviewSession`;
-    ``frames`` the video it was made from (default: the one the labels file records); ``rig`` triangulates
-    with another rig than the file's. The page is served on 127.0.0.1 (``port`` 0: any free one) at a
-    tokened address; it saves into ``save_dir`` (default: the labels file's folder). Returns the running
-    server: ``.url`` (open it, or ``open_browser=True``), ``.session``, ``.close()``; also a context manager::
+    The page is served on 127.0.0.1 at a tokened address, in a background thread. Needs the optional extra
+    ``pip install 'vocalgrid[review]'`` (ImportError otherwise).
 
-        with vg.review("labels.h5", "recording.h5") as page:
-            print(page.url)
+    Parameters
+    ----------
+    labels : path or ReviewSession
+        A labels file (``.h5``, :func:`label_file` or :func:`write_labels`) or an open
+        :class:`~vocalgrid.workflows.review.ReviewSession`.
+    frames : path, optional
+        The video the labels were made from (default: the one the labels file records).
+    rig : Rig, preset name or rig file path, optional
+        Triangulate with another rig than the file's.
+    port : int
+        Port on 127.0.0.1 (0: any free one).
+    save_dir : path, optional
+        Where the page saves corrected labels (default: the labels file's folder).
+    open_browser : bool
+        Also open the page in the default web browser.
 
-    Needs the optional extra ``pip install 'vocalgrid[review]'`` (ImportError otherwise).
+    Returns
+    -------
+    ReviewServer
+        The running server: ``.url`` (open it, or ``open_browser=True``), ``.session``, ``.close()``; also a
+        context manager that closes it.
+
+    Examples
+    --------
+    >>> from vocalgrid.datasets import write_sequence
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 4, rng=0)
+    >>> _ = write_sequence("video.h5", vg.Sequence(frames=video.frames, fps=video.fps, rig=rig))
+    >>> _ = vg.label_file("video.h5", "labels.h5", workers=1)
+    >>> with vg.review("labels.h5", "video.h5") as page:
+    ...     print(page.url.startswith("http://127.0.0.1:"))
+    True
     """
     from vocalgrid.web import open_review
 

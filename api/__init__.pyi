@@ -107,6 +107,8 @@ def reconstruct(
     fps: float,
     options: FitOptions | None = None,
     rig_as_given: bool = False,
+    midline_uv_px: np.ndarray | None = None,
+    glottis_mask: np.ndarray | None = None,
 ) -> Reconstruction: ...
 def measure(surfaces: Reconstruction | SurfaceReconstruction, *, fps: float) -> Measurements: ...
 def review(

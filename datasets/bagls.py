@@ -35,6 +35,35 @@ def export_bagls(
     Returns the number of frames written; ``N`` starts at ``start_index`` (to append to an existing export).
     Files of those names already in ``out_dir`` (an earlier export) are refused before anything is written
     (:class:`OutputPathError`, saying how many and which) unless ``overwrite``.
+
+    Each frame gives ``N.png`` (the grey frame, uint8), ``N_seg.png`` (glottis mask: 255 glottis, 0
+    elsewhere, H × W) and ``N.meta`` (JSON: image height and width in px, frame rate in Hz, video ID = the
+    sequence's file stem, frame index, glottal area in px, seed, grid shape).
+
+    Parameters
+    ----------
+    sequence_paths : list of str or os.PathLike
+        Sequence ``.h5`` files with ground truth, exported in this order.
+    out_dir : str or os.PathLike
+        The export folder; created if missing.
+    every : int
+        Keyword-only: frame step (≥ 1): frames 0, ``every``, 2·``every``, ... of each sequence.
+    start_index : int
+        Keyword-only: number ``N`` of the first file written.
+    overwrite : bool
+        Keyword-only: replace files of the same names instead of refusing them.
+
+    Returns
+    -------
+    int
+        The number of frames written.
+
+    Raises
+    ------
+    ValueError
+        ``every`` < 1, or a sequence holds no ground truth (files of earlier sequences stay written).
+    OutputPathError
+        ``out_dir`` is not a writable folder, or files of the names to write exist and not ``overwrite``.
     """
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")

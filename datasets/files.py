@@ -74,7 +74,13 @@ class FileFormatError(ValueError):
 
 
 def vocalgrid_version() -> str:
-    """The installed vocalgrid version (``"unknown"`` when running from an uninstalled tree)."""
+    """The installed vocalgrid version (``"unknown"`` when running from an uninstalled tree).
+
+    Returns
+    -------
+    str
+        The version of the installed ``vocalgrid`` distribution, e.g. ``"0.4.0"``, or ``"unknown"``.
+    """
     try:
         return metadata.version("vocalgrid")
     except metadata.PackageNotFoundError:
@@ -82,7 +88,23 @@ def vocalgrid_version() -> str:
 
 
 def provenance(*, seed: int | None = None, spec: Any = None, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """What made a file: vocalgrid version, command line, UTC time, and optionally the seed and resolved spec."""
+    """What made a file: vocalgrid version, command line, UTC time, and optionally the seed and resolved spec.
+
+    Parameters
+    ----------
+    seed : int, optional
+        Keyword-only: the seed that made the file, stored as ``"seed"`` (omitted when ``None``).
+    spec : any, optional
+        Keyword-only: the resolved spec (JSON-able), stored as ``"spec"`` (omitted when ``None``).
+    extra : dict, optional
+        Keyword-only: further entries, merged in last (they replace entries of the same name).
+
+    Returns
+    -------
+    dict
+        ``{"vocalgrid_version": str, "command_line": str, "created_utc": ISO 8601 str, ...}``; the command
+        line is the program's base name and its arguments, shell-quoted (empty when there is no ``sys.argv``).
+    """
     record: dict[str, Any] = {
         "vocalgrid_version": vocalgrid_version(),
         "command_line": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "",
@@ -167,6 +189,16 @@ def check_output_file(path: os.PathLike[str] | str) -> Path:
 
     Raises :class:`OutputPathError` for an existing folder under that name, a path under a file, or a folder
     that cannot be created or written. An existing file is fine (it is replaced atomically on success).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file that will be written.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path`` (not resolved).
     """
     target = Path(path)
     if target.is_dir():
@@ -180,6 +212,16 @@ def check_output_folder(path: os.PathLike[str] | str) -> Path:
 
     Raises :class:`OutputPathError` for an existing file under that name (left untouched), a path under a
     file, or a folder that cannot be created or written.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output folder.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path`` (not resolved); the folder exists afterwards.
     """
     folder = Path(path)
     if folder.exists() and not folder.is_dir():
@@ -235,6 +277,23 @@ def refuse_input_as_output(
     refused too. ``option`` names the output option in the message.
 
     Raises :class:`OutputPathError` naming the path and the input; nothing is touched.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        The output file or folder.
+    inputs : iterable of (str, path or None)
+        ``(what, path)`` of each input; ``what`` is the phrase used in the message.
+    option : str
+        Keyword-only: the command-line option of the output, for the message.
+    writes : iterable of str
+        Keyword-only: glob patterns, relative to ``out``, of the files written there (empty: ``out`` is only
+        compared with the inputs themselves).
+
+    Raises
+    ------
+    OutputPathError
+        ``out`` is one of the inputs, or an input matches one of ``writes`` inside ``out``.
     """
     patterns = list(writes)
     out_forms = {Path(os.path.abspath(out)), _real(out)}
@@ -261,6 +320,21 @@ def refuse_links_out_of(folder: os.PathLike[str] | str, entries: Iterable[str], 
     the writer's to replace or remove. A link that stays inside the folder is fine.
 
     Raises :class:`OutputPathError` naming the entry and where it leads; nothing is touched.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        The output folder.
+    entries : iterable of str
+        Paths relative to ``folder`` that the writer writes into or clears; entries that do not exist are
+        checked by where they would resolve.
+    option : str
+        Keyword-only: the command-line option of the output, for the message.
+
+    Raises
+    ------
+    OutputPathError
+        An entry resolves (links followed) outside ``folder``.
     """
     folder = Path(folder)
     root = _real(folder)
@@ -312,6 +386,18 @@ def remove_stale_temporaries(folder: os.PathLike[str] | str) -> list[Path]:
     """Remove the staging folders (``.vocalgrid-tmp-*``) that killed writers left in ``folder``; returns them.
 
     Folders of running writers are kept. Never raises: cleaning up is a courtesy, not part of a write.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        The folder to clean (not searched recursively).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The entries removed: staging folders whose writer on this host is no longer running or that are
+        untouched for :data:`STALE_AFTER_S` (a day), and old-style ``.NAME.part`` temporaries older than
+        :data:`LEGACY_STALE_AFTER_S` (an hour). Empty when ``folder`` cannot be listed.
     """
     removed: list[Path] = []
     now = time.time()
@@ -510,6 +596,23 @@ def atomic_write(path: os.PathLike[str] | str, mode: str = "w") -> Iterator[IO[A
     A reader never sees a half-written file under the final name, a failed write leaves any existing file
     untouched, and no temporary ever carries a data suffix in the target's folder. A path that cannot be
     written is refused up front with an :class:`OutputPathError`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target file.
+    mode : str
+        The ``open`` mode (``"w"``, ``"wb"``, ...); text modes write UTF-8.
+
+    Yields
+    ------
+    file object
+        The open temporary file; it is flushed and synced before the rename.
+
+    Raises
+    ------
+    OutputPathError
+        ``path`` cannot be written (see :func:`check_output_file`).
     """
     staged = StagedFile(path)
     try:
@@ -528,6 +631,19 @@ def atomic_path(path: os.PathLike[str] | str, write: Callable[[Path], None]) -> 
     :class:`StagedFile`), then rename it into place; on error remove it.
 
     For writers that want a file name rather than a handle (h5py, cv2, trimesh).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target file.
+    write : callable
+        ``write(tmp_path)`` writes the whole file at ``tmp_path`` (a ``Path`` with the target's name); what it
+        raises is passed on after the temporary is removed.
+
+    Raises
+    ------
+    OutputPathError
+        ``path`` cannot be written (see :func:`check_output_file`).
     """
     staged = StagedFile(path)
     try:
@@ -539,7 +655,20 @@ def atomic_path(path: os.PathLike[str] | str, write: Callable[[Path], None]) -> 
 
 
 def describe_os_error(error: OSError) -> str:
-    """One line for an ``OSError`` that names the path and says what to do."""
+    """One line for an ``OSError`` that names the path and says what to do.
+
+    Parameters
+    ----------
+    error : OSError
+        The error, ideally with its ``filename``.
+
+    Returns
+    -------
+    str
+        ``"PATH: reason"`` (just the reason when the error has no file name); the reason is a hint for the
+        common kinds (permission, not a folder, is a folder, exists, not found, no space, read-only file
+        system), else the error's own text.
+    """
     where = error.filename if error.filename is not None else None
     reason = error.strerror or str(error)
     hints = {
@@ -562,13 +691,40 @@ def describe_os_error(error: OSError) -> str:
 
 def damaged_file_error(path: os.PathLike[str] | str, error: BaseException, field: str | None = None) -> FileFormatError:
     """The :class:`FileFormatError` for a file whose bytes the HDF5 library cannot read (damaged metadata or
-    data, e.g. "bad global heap collection signature"): names the file, what failed and what to do."""
+    data, e.g. "bad global heap collection signature"): names the file, what failed and what to do.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    error : BaseException
+        What the HDF5 library raised; its text goes into the message.
+    field : str, optional
+        The dataset or attribute being read, where known.
+
+    Returns
+    -------
+    FileFormatError
+        The error to raise (it is returned, not raised).
+    """
     detail = str(error).strip() or type(error).__name__
     return FileFormatError(path, field, f"cannot be read: the file is damaged or truncated ({detail}); re-create it or restore a copy")
 
 
 def text_attr(value: Any) -> Any:
-    """An HDF5 string attribute as ``str`` (h5py returns ``bytes`` for fixed-length strings); other values as they are."""
+    """An HDF5 string attribute as ``str`` (h5py returns ``bytes`` for fixed-length strings); other values as they are.
+
+    Parameters
+    ----------
+    value : any
+        An attribute value as h5py returns it.
+
+    Returns
+    -------
+    any
+        ``str`` for UTF-8 ``bytes`` and numpy strings; bytes that are not UTF-8, and all other values,
+        unchanged.
+    """
     if isinstance(value, (bytes, np.bytes_)):
         try:
             return bytes(value).decode("utf-8")
@@ -580,7 +736,19 @@ def text_attr(value: Any) -> Any:
 
 
 def number_attr(value: Any) -> float | None:
-    """A scalar numeric HDF5 attribute as ``float``; ``None`` if it is not one number (a string, an array, ...)."""
+    """A scalar numeric HDF5 attribute as ``float``; ``None`` if it is not one number (a string, an array, ...).
+
+    Parameters
+    ----------
+    value : any
+        An attribute value as h5py returns it.
+
+    Returns
+    -------
+    float or None
+        The value of an integer or float scalar (or one-element array); ``None`` for a bool, a string, an
+        array of another size, or ``None``.
+    """
     if isinstance(value, (bool, np.bool_)):
         return None
     array = np.asarray(value) if value is not None else None
@@ -597,6 +765,22 @@ def read_json_object(path: os.PathLike[str] | str) -> dict[str, Any]:
     """Read a JSON file whose top level is an object; every failure is a :class:`FileFormatError`.
 
     ``NaN`` and ``Infinity`` (which Python's json would accept) are rejected: calibration values must be finite.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The JSON file (UTF-8).
+
+    Returns
+    -------
+    dict
+        The top-level object.
+
+    Raises
+    ------
+    FileFormatError
+        The file is missing, a folder, unreadable, not UTF-8, not JSON, holds ``NaN``/``Infinity``, or its top
+        level is not an object.
     """
     path = Path(path)
     try:
@@ -622,7 +806,20 @@ def read_json_object(path: os.PathLike[str] | str) -> dict[str, Any]:
 
 def jsonable(value: Any) -> Any:
     """``value`` in plain JSON types: numpy scalars and arrays become numbers and lists, paths strings, and
-    NaN / infinity ``null`` (the one NaN rule of every JSON file we write, except the HLE layout's)."""
+    NaN / infinity ``null`` (the one NaN rule of every JSON file we write, except the HLE layout's).
+
+    Parameters
+    ----------
+    value : any
+        Nested dicts, lists, tuples, numpy arrays and scalars, paths and plain values.
+
+    Returns
+    -------
+    any
+        A copy in JSON types: dict keys become ``str``, tuples and arrays lists, numpy bools and integers
+        Python ones, non-finite floats ``None``; other values are returned unchanged (so ``json`` may still
+        refuse them).
+    """
     if isinstance(value, dict):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -641,12 +838,45 @@ def jsonable(value: Any) -> Any:
 
 
 def dumps_json(data: Any, *, indent: int | None = 2) -> str:
-    """Strict JSON text of ``data`` (see :func:`jsonable`; anything else that JSON cannot hold is an error)."""
+    """Strict JSON text of ``data`` (see :func:`jsonable`; anything else that JSON cannot hold is an error).
+
+    Parameters
+    ----------
+    data : any
+        What to encode (converted with :func:`jsonable`).
+    indent : int or None
+        Keyword-only: indentation of ``json.dumps``; ``None``: one line.
+
+    Returns
+    -------
+    str
+        The JSON text, without a trailing newline.
+
+    Raises
+    ------
+    TypeError
+        ``data`` holds a value JSON cannot represent.
+    """
     return json.dumps(jsonable(data), indent=indent, allow_nan=False)
 
 
 def write_json(path: os.PathLike[str] | str, data: Any, *, indent: int | None = 2) -> Path:
-    """Write ``data`` as strict JSON (NaN → ``null``, see :func:`jsonable`), atomically; returns the path."""
+    """Write ``data`` as strict JSON (NaN → ``null``, see :func:`jsonable`), atomically; returns the path.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target file.
+    data : any
+        What to write (see :func:`dumps_json`).
+    indent : int or None
+        Keyword-only: indentation; ``None``: one line.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path``; the file ends with a newline.
+    """
     text = dumps_json(data, indent=indent)
     with atomic_write(path) as handle:
         handle.write(text)
@@ -655,7 +885,27 @@ def write_json(path: os.PathLike[str] | str, data: Any, *, indent: int | None = 
 
 
 def parse_format_version(path: Path, value: Any, *, supported_major: int) -> tuple[int, int, int]:
-    """Parse a semver ``format_version`` and reject an unknown major version with a clear error."""
+    """Parse a semver ``format_version`` and reject an unknown major version with a clear error.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file, for the error message.
+    value : any
+        The file's ``format_version`` value: ``"MAJOR[.MINOR[.PATCH]]"``, missing parts read as 0.
+    supported_major : int
+        Keyword-only: the major version this reader understands.
+
+    Returns
+    -------
+    (int, int, int)
+        ``(major, minor, patch)``.
+
+    Raises
+    ------
+    FileFormatError
+        ``value`` is not such a string, or its major version differs from ``supported_major``.
+    """
     if not isinstance(value, str):
         raise FileFormatError(path, "format_version", f"must be a string like '1.0.0', got {value!r}")
     parts = value.split(".")
@@ -688,6 +938,29 @@ def resolve_name_or_path(
     Returns ``("name", NAME)``, ``("path", path)`` or ``("missing", path)`` (a bare name that is neither: the
     caller says what a path looks like). ``label`` names a shipped one in messages ("the rig preset", "a
     shipped spec"), ``unknown`` the kind in "unknown … 'x'" ("rig preset", "benchmark spec").
+
+    Parameters
+    ----------
+    value : str or os.PathLike
+        The argument as given.
+    names : collection of str
+        The shipped names.
+    prefix : str
+        Keyword-only: the prefix that forces a shipped name, with its colon (``"preset:"``, ``"spec:"``).
+    label : str
+        Keyword-only: how a shipped one is called in messages, with its article (``"the rig preset"``).
+    unknown : str
+        Keyword-only: the kind, for "unknown …" messages (``"rig preset"``).
+
+    Returns
+    -------
+    (str, str or pathlib.Path)
+        ``("name", NAME)``, ``("path", Path)`` or ``("missing", Path)``.
+
+    Raises
+    ------
+    ValueError
+        An unknown name after ``prefix``, or a bare shipped name that is also a file or folder here.
     """
     listing = ", ".join(sorted(names))
     if not isinstance(value, str):

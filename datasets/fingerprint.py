@@ -51,7 +51,20 @@ def sampled_frames(n_frames: int, samples: int = SAMPLED_FRAMES) -> list[int]:
 
 def frames_fingerprint(frames: Any) -> dict[str, Any]:
     """The fingerprint of a video: ``frames`` is an (F, H, W[, C]) array or array-like that gives one frame per
-    integer index (a :class:`~vocalgrid.datasets.video.FrameSource`, an HDF5 dataset, a numpy array)."""
+    integer index (a :class:`~vocalgrid.datasets.video.FrameSource`, an HDF5 dataset, a numpy array).
+
+    Parameters
+    ----------
+    frames : (F, H, W) or (F, H, W, C) array-like
+        Supports ``len`` and integer indexing; only the sampled frames (:func:`sampled_frames`) are read, in
+        increasing order.
+
+    Returns
+    -------
+    dict
+        ``{"scheme", "n_frames", "frame_shape", "dtype", "sampled_frames", "sha256"}``: ``frame_shape`` is
+        ``[H, W]`` or ``[H, W, C]``, ``dtype`` the numpy name (``"uint8"``), ``sha256`` a 64-digit hex string.
+    """
     n_frames = len(frames)
     picks = sampled_frames(n_frames)
     digest = hashlib.sha256()
@@ -73,7 +86,19 @@ def frames_fingerprint(frames: Any) -> dict[str, Any]:
 
 def parse_fingerprint(value: Any) -> dict[str, Any] | None:
     """A stored fingerprint as read from JSON: the dict when it has the fields of :func:`frames_fingerprint`,
-    else None (a value a reader cannot use; the caller says where it came from)."""
+    else None (a value a reader cannot use; the caller says where it came from).
+
+    Parameters
+    ----------
+    value : any
+        The value stored under the fingerprint key.
+
+    Returns
+    -------
+    dict or None
+        ``value`` itself (not copied) when it is a dict with a string ``scheme`` and ``sha256``, an int
+        ``n_frames`` and a list ``frame_shape``; otherwise ``None``.
+    """
     if not isinstance(value, dict):
         return None
     if not isinstance(value.get("scheme"), str) or not isinstance(value.get("sha256"), str):
@@ -90,6 +115,24 @@ def check_fingerprint(stored: dict[str, Any] | None, frames: Any, *, made: os.Pa
 
     Returns None when they belong together, and a one-line warning when ``stored`` is None or of an unknown
     scheme (an older file: the pair cannot be checked).
+
+    Parameters
+    ----------
+    stored : dict or None
+        The fingerprint read from ``made`` (see :func:`parse_fingerprint`); ``None`` where it has none.
+    frames : (F, H, W) or (F, H, W, C) array-like
+        The video's frames (see :func:`frames_fingerprint`); not read when ``stored`` cannot be compared.
+    made : str or os.PathLike
+        Keyword-only: the file that holds ``stored``, for the messages.
+    video : str or os.PathLike
+        Keyword-only: the video file, for the messages.
+    what : str
+        Keyword-only: what ``made`` holds, plural (``"labels"``), for the error message.
+
+    Returns
+    -------
+    str or None
+        ``None`` when the fingerprints are equal; a one-line warning when the pair cannot be checked.
 
     Raises
     ------

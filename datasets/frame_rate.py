@@ -99,7 +99,21 @@ def _sane(value: Any) -> bool:
 
 
 def check_fps(value: Any, what: str = "fps") -> float:
-    """``value`` as a frame rate (Hz), or ``ValueError`` naming ``what`` unless it is one positive finite number."""
+    """``value`` as a frame rate (Hz), or ``ValueError`` naming ``what`` unless it is one positive finite number.
+
+    Parameters
+    ----------
+    value : any
+        The rate (Hz): anything ``float()`` converts (so a numeric string too), except a bool; it must be
+        finite, > 0 and at most 1e7 Hz.
+    what : str
+        Name of the value, used in the error message (``"--fps"``).
+
+    Returns
+    -------
+    float
+        The rate (Hz).
+    """
     try:
         number = float(value)
     except (TypeError, ValueError):
@@ -123,6 +137,18 @@ def recorded_frame_rate(path: os.PathLike[str] | str, document: dict[str, Any]) 
     """The ``RecordedFrameRateHz`` of an HLE labels JSON document (None when absent): the top-level key only
     (one nested deeper, e.g. under ``"Meta"``, is not the recording's rate); of duplicate keys, the last (as
     :func:`json.loads` keeps it). :func:`json_frame_rate` reads the same from a file without parsing it whole.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The JSON file ``document`` was read from, for the error message.
+    document : dict
+        The parsed top-level object.
+
+    Returns
+    -------
+    float or None
+        The recording rate (Hz); ``None`` when the key is absent or ``null``.
 
     Raises
     ------
@@ -160,7 +186,24 @@ def json_frame_rate(path: os.PathLike[str] | str) -> float | None:
     The same answer as :func:`recorded_frame_rate` of the parsed document (the top-level key only, the last of
     duplicates), read without parsing the file: our labeller's JSON outputs hold about 40 kB per frame, a long
     recording's hundreds of MB, which a parse would hold in memory many times over. The file is read in
-    blocks of :data:`_BLOCK` bytes (its last 4 KB first: our writers put the key last)."""
+    blocks of :data:`_BLOCK` bytes (its last 4 KB first: our writers put the key last).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The HLE labels JSON file.
+
+    Returns
+    -------
+    float or None
+        The recording rate (Hz); ``None`` when the top-level object has no such key or it is ``null``.
+
+    Raises
+    ------
+    FileFormatError
+        The key holds a string, a list, an object, or a number that is not a sane rate (see
+        :func:`check_fps`), or the file cannot be read.
+    """
     return _scan_recorded_rate(Path(path))
 
 
@@ -284,7 +327,18 @@ def _depth_change(data: bytes, start: int, end: int) -> int:
 
 def sidecar_path(video: os.PathLike[str] | str) -> Path | None:
     """The HLE labels JSON beside a video (``XX/XX.avi`` → ``XX/XX.json``) or a folder of frames (``XX/`` →
-    ``XX.json`` beside it), where there is one (its rate is read: it is an input of the command)."""
+    ``XX.json`` beside it), where there is one (its rate is read: it is an input of the command).
+
+    Parameters
+    ----------
+    video : str or os.PathLike
+        A video file or a folder of frames; a ``.json`` file has no sidecar.
+
+    Returns
+    -------
+    pathlib.Path or None
+        The existing ``.json`` file beside it, or ``None``.
+    """
     video = Path(video)
     if video.suffix.lower() == ".json":
         return None
@@ -294,7 +348,24 @@ def sidecar_path(video: os.PathLike[str] | str) -> Path | None:
 
 def sidecar_frame_rate(video: os.PathLike[str] | str) -> tuple[float, str] | None:
     """The recording rate stated by the HLE labels JSON beside a video (``XX/XX.avi`` → ``XX/XX.json``) or a
-    folder of frames (``XX/`` → ``XX.json`` beside it), with where it was found; None without one."""
+    folder of frames (``XX/`` → ``XX.json`` beside it), with where it was found; None without one.
+
+    Parameters
+    ----------
+    video : str or os.PathLike
+        A video file or a folder of frames (see :func:`sidecar_path`).
+
+    Returns
+    -------
+    (float, str) or None
+        ``(fps, note)``: the rate (Hz) and ``"RecordedFrameRateHz of XX.json beside XX.avi"``; ``None`` when
+        there is no sidecar or it states no rate.
+
+    Raises
+    ------
+    FileFormatError
+        The sidecar's key holds something else than a rate (see :func:`json_frame_rate`).
+    """
     video = Path(video)
     candidate = sidecar_path(video)
     if candidate is None:
@@ -305,7 +376,21 @@ def sidecar_frame_rate(video: os.PathLike[str] | str) -> tuple[float, str] | Non
 
 def container_frame_rate(path: os.PathLike[str] | str) -> tuple[float | None, str]:
     """The rate a video container states (``CAP_PROP_FPS``) when it is a plausible recording rate, and a note:
-    where it came from, or why it is not taken (none stated, or a playback rate)."""
+    where it came from, or why it is not taken (none stated, or a playback rate).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A video file OpenCV can open (AVI, MP4, ...).
+
+    Returns
+    -------
+    fps : float or None
+        The container's rate (Hz) when it is above :data:`PLAYBACK_FPS_MAX` and sane, else ``None`` (also for
+        a file OpenCV cannot open).
+    note : str
+        Where the rate came from, or why none was taken.
+    """
     import cv2
 
     from .images import OpenCVName
@@ -328,7 +413,29 @@ def container_frame_rate(path: os.PathLike[str] | str) -> tuple[float | None, st
 def stated_frame_rate(path: os.PathLike[str] | str, kind: str) -> tuple[float | None, str]:
     """What a video input states of its frame rate: ``(fps or None, note)``. ``kind`` is
     :class:`~vocalgrid.datasets.video.Video`'s ``source`` (``"video"``, ``"png"``, ``"image"``); sequence files
-    state theirs in ``frames.attrs.fps``."""
+    state theirs in ``frames.attrs.fps``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The video file, folder of PNG frames or image file.
+    kind : {"video", "png", "image"}
+        What ``path`` is. For ``"video"`` and ``"png"`` the sidecar JSON (:func:`sidecar_frame_rate`) comes
+        first, then for ``"video"`` the container's rate (:func:`container_frame_rate`); any other value is
+        treated as ``"image"``.
+
+    Returns
+    -------
+    fps : float or None
+        The stated rate (Hz), or ``None``.
+    note : str
+        Where it came from, or why nothing is stated.
+
+    Raises
+    ------
+    FileFormatError
+        A sidecar JSON states an unusable rate.
+    """
     path = Path(path)
     if kind in ("video", "png"):
         beside = sidecar_frame_rate(path)

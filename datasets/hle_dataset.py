@@ -151,6 +151,12 @@ def open_hle_dataset(
     camera, laser : path, optional
         Calibration files; default ``root/camera_calibration.json`` and ``root/laser_calibration.json``.
 
+    Returns
+    -------
+    HLEDataset
+        The root, the subjects sorted by folder name and the two calibration paths (checked to exist,
+        not read).
+
     Raises
     ------
     FileFormatError
@@ -173,6 +179,20 @@ def open_hle_dataset(
 def find_hle_calibration(path: os.PathLike[str] | str, *, levels: int = 3) -> tuple[Path, Path] | None:
     """The HLE calibration pair nearest to a video: ``camera_calibration.json`` + ``laser_calibration.json``
     in the video's folder or one of its ``levels - 1`` parent folders (both in the same folder); None if none.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A video, frame folder, image or labels file (a folder is searched from itself, a file from its
+        folder); resolved (links followed) first.
+    levels : int
+        Keyword-only: folders searched, the first one included (3: the folder and the two above it;
+        ≤ 0: none).
+
+    Returns
+    -------
+    (pathlib.Path, pathlib.Path) or None
+        ``(camera_calibration.json, laser_calibration.json)`` of the nearest folder holding both, or ``None``.
     """
     folder = Path(path).resolve()
     if not folder.is_dir():
@@ -192,6 +212,26 @@ def read_hle_rig(camera: os.PathLike[str] | str, laser: os.PathLike[str] | str, 
 
     The HLE camera file stores no image size, so the frames give it. A camera file that does state one
     (``ImageSize``, as our writer adds) must agree with the frames.
+
+    Parameters
+    ----------
+    camera : str or os.PathLike
+        The HLE ``camera_calibration.json``.
+    laser : str or os.PathLike
+        The HLE ``laser_calibration.json``.
+    image_shape : (int, int)
+        ``(H, W)`` px of the video's frames (rows, columns; note the order differs from ``ImageSize`` (W, H)).
+
+    Returns
+    -------
+    Rig
+        The camera with that image size and the LPU in the HLE conventions.
+
+    Raises
+    ------
+    FileFormatError
+        A calibration file that cannot be read or is invalid, or an ``ImageSize`` that differs from the
+        frames.
     """
     height, width = (int(v) for v in image_shape)
     document = read_json_object(camera)
@@ -210,6 +250,20 @@ class RigNotFoundError(ValueError):
 def rig_beside(source: os.PathLike[str] | str, image_shape: tuple[int, int]) -> tuple[Rig, str]:
     """The rig of the HLE calibration pair next to ``source`` (the HLE dataset layout, see
     :func:`find_hle_calibration`) and a description of where it was found.
+
+    Parameters
+    ----------
+    source : str or os.PathLike
+        The recording (video, frame folder, image or labels file).
+    image_shape : (int, int)
+        ``(H, W)`` px of its frames.
+
+    Returns
+    -------
+    rig : Rig
+        See :func:`read_hle_rig`.
+    where : str
+        ``"CAMERA_PATH + laser_calibration.json (found beside NAME)"``.
 
     Raises
     ------
@@ -233,6 +287,18 @@ def files_read_beside(source: os.PathLike[str] | str, *, rig_given: bool = False
       rate (``XX/XX.avi`` → ``XX/XX.json``, ``XX/`` → ``XX.json``; :func:`vocalgrid.datasets.frame_rate.sidecar_path`);
     - unless ``rig_given``, the HLE calibration pair found beside a video, frame folder, image or HLE labels
       JSON (:func:`find_hle_calibration`): the rig. A sequence or labels ``.h5`` stores its own, and has neither.
+
+    Parameters
+    ----------
+    source : str or os.PathLike
+        The command's input.
+    rig_given : bool
+        Keyword-only: the caller names a rig, so no calibration pair is looked for.
+
+    Returns
+    -------
+    list of (str, pathlib.Path)
+        ``(what, path)`` for each such file that exists (empty for ``.h5`` inputs).
     """
     from .frame_rate import sidecar_path
     from .video import IMAGE_SUFFIXES
@@ -548,10 +614,19 @@ def read_hle_subject(
     progress : callable, optional
         ``progress(done, total)`` while reading frames.
 
+    Returns
+    -------
+    HLERecording
+        The frames (F, H, W) uint8, the rig with the frames' image size, the rate (Hz) and the manual
+        labels in our beam indexing.
+
     Raises
     ------
     FileFormatError
         For an unreadable video or labels file, or labels whose frame count differs from the video's.
+    ValueError
+        ``fps`` is not positive and finite, ``point_order`` / ``out_of_grid`` is not a known value, or
+        ``name`` is not a subject of ``dataset``.
     """
     from .video import open_video
 
@@ -584,6 +659,21 @@ def write_manual_sequence(path: os.PathLike[str] | str, recording: HLERecording,
     if the file had 3DPoints), ``labels`` (F, H, W) uint8 (glottis = 1, else 0), ``glottal_area_px`` (F,),
     ``glottal_midline_px`` (F, 2, 2); attributes ``source``, ``offset``. Written atomically; the file stays
     a valid sequence (``validate_sequence``) without ground truth.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target ``.h5`` file.
+    recording : HLERecording
+        The subject (from :func:`read_hle_subject`).
+    provenance_record : dict, optional
+        Keyword-only: the provenance (JSON-able); default: :func:`~vocalgrid.datasets.files.provenance`
+        with the source, subject, video and labels paths.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path``.
     """
     import h5py
 
@@ -619,6 +709,17 @@ def write_manual_sequence(path: os.PathLike[str] | str, recording: HLERecording,
 
 def read_manual_group(path: os.PathLike[str] | str) -> ManualLabels:
     """The manual labels stored under ``manual/`` of a sequence file (as :func:`write_manual_sequence` wrote).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A sequence ``.h5`` with a ``manual/`` group.
+
+    Returns
+    -------
+    ManualLabels
+        The labels; the outlines are traced again from the stored masks (``(x, y)`` px, the largest region),
+        not the polygons of the original JSON, and ``frames_fingerprint`` is ``None``.
 
     Raises
     ------
@@ -690,6 +791,31 @@ def convert_hle(
 
     Every subject is read and validated before its file is written; a failing subject raises and leaves
     the files of the subjects before it. ``progress(done, total, name)`` after each subject.
+
+    Parameters
+    ----------
+    dataset : HLEDataset
+        From :func:`open_hle_dataset`.
+    out_dir : str or os.PathLike
+        The output folder (created if missing); an existing ``XX.h5`` is replaced.
+    subjects : sequence of str, optional
+        Keyword-only: subject names, converted in this order; default: all, sorted by name.
+    point_order, out_of_grid, fps
+        Keyword-only; see :func:`read_hle_subject`.
+    progress : callable, optional
+        Keyword-only: ``progress(done, total, name)``.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, in the order converted.
+
+    Raises
+    ------
+    ValueError
+        An unknown subject name, or an invalid option (see :func:`read_hle_subject`).
+    FileFormatError
+        A subject's video, labels or the calibration cannot be read or do not agree.
     """
     out = Path(out_dir)
     chosen = dataset.select(subjects)

@@ -45,6 +45,28 @@ def hle_labels_document(
     ``glottis_masks`` (F, H, W) bool. The outline is the largest glottis region's polygon; the midline is
     ``midline_px`` (F, 2, 2) when given (a labeller's own), else fitted to each mask. ``frames_fingerprint``
     (the video's) goes under ``vocalgrid_frames_fingerprint``, ``fps`` under ``RecordedFrameRateHz``, last.
+
+    Parameters
+    ----------
+    beam_uv_px : (F, X, Y, 2) float array
+        Dot of each beam per frame, ``(x, y)`` px (column, row); NaN where there is none.
+    beam_xyz_mm : (F, X, Y, 3) float array
+        Triangulated dot of each beam per frame, mm, camera frame; NaN where there is none.
+    glottis_masks : (F, H, W) bool array
+        Glottis mask of each frame, ``mask[row, col]``.
+    fps : float, optional
+        Keyword-only: the recording rate (Hz), stored as ``RecordedFrameRateHz``; omitted when ``None``.
+    midline_px : (F, 2, 2) float array, optional
+        Keyword-only: per frame ``[[x_top, y_top], [x_bottom, y_bottom]]`` px; default: fitted to each mask.
+    frames_fingerprint : dict, optional
+        Keyword-only: the video's :func:`~vocalgrid.datasets.fingerprint.frames_fingerprint`.
+
+    Returns
+    -------
+    dict
+        ``{"2DPoints": F × X × Y × 2, "3DPoints": F × X·Y × 3 (flat order n = x·Y + y), "GlottalSegmentation":
+        F outlines of V × 2 (x, y) px, "GlottalMidline": F × 2 × 2, "Offset": [0, 0], ...}`` as nested lists,
+        NaN kept as float NaN (write it with :func:`write_hle_json`).
     """
     n_frames = len(beam_uv_px)
     outlines, midlines = [], []
@@ -69,7 +91,19 @@ def hle_labels_document(
 
 
 def sequence_hle_document(seq: SequenceFile) -> dict[str, Any]:
-    """The HLE JSON document of a ground-truth sequence (true visible dots, true glottis)."""
+    """The HLE JSON document of a ground-truth sequence (true visible dots, true glottis).
+
+    Parameters
+    ----------
+    seq : SequenceFile
+        An open sequence with ground truth.
+
+    Returns
+    -------
+    dict
+        :func:`hle_labels_document` of the true dots (``gt/beam_uv_px``; ``gt/beam_xyz_mm`` NaN where the beam
+        is not visible), the true glottis (label code 1) and the sequence's fps.
+    """
     xyz = seq.truth("beam_xyz_mm").copy()
     xyz[~seq.truth("beam_visible")] = np.nan
     glottis = np.stack([seq.truth("labels", f) == LABEL_CODES["glottis"] for f in range(seq.n_frames)])
@@ -78,7 +112,20 @@ def sequence_hle_document(seq: SequenceFile) -> dict[str, Any]:
 
 def write_hle_json(path: os.PathLike[str] | str, document: dict[str, Any]) -> Path:
     """Write an HLE JSON document atomically. NaN is written as the bare ``NaN`` literal, as the HLE dataset's
-    own files do (the one documented exception to strict JSON, see docs/format.md)."""
+    own files do (the one documented exception to strict JSON, see docs/format.md).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target ``.json`` file.
+    document : dict
+        JSON types plus float NaN / infinity (see :func:`hle_labels_document`).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path``.
+    """
     path = Path(path)
     with atomic_write(path) as handle:
         json.dump(document, handle, allow_nan=True)
@@ -91,7 +138,21 @@ _FRAME_NAME = re.compile(r"[0-9]+\.png")
 def check_frames_folder(out_dir: os.PathLike[str] | str, name: str) -> None:
     """Refuse, before any work, a frames folder ``out_dir/name`` that an export cannot replace as a whole: a
     link out of ``out_dir``, a file, or a folder that holds anything but frames (``NNNNN.png``) of an earlier
-    export (those would be lost with it). :class:`OutputPathError`; nothing is touched."""
+    export (those would be lost with it). :class:`OutputPathError`; nothing is touched.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        The export folder.
+    name : str
+        The frames folder's name inside it (the sequence's stem).
+
+    Raises
+    ------
+    OutputPathError
+        ``out_dir/name`` is a link out of ``out_dir``, a file, or a folder holding entries other than
+        ``NNNNN.png`` files.
+    """
     out = Path(out_dir)
     refuse_links_out_of(out, (name,))  # the frames go there: never through a link out of the folder
     folder = out / name
@@ -133,6 +194,29 @@ def export_hle(
     into a staging folder that then takes the place of ``<name>/`` as a whole: an earlier export's frames are
     never mixed with the new (a longer video's would be read as frames of this one); a ``<name>/`` that holds
     anything else is refused (:func:`check_frames_folder`).
+
+    Parameters
+    ----------
+    sequence_path : str or os.PathLike
+        A sequence ``.h5`` file with ground truth; ``<name>`` is its stem.
+    out_dir : str or os.PathLike
+        The export folder; created if missing.
+    video : {"png", "avi"}
+        Keyword-only: frames as a folder of 8-bit PNGs ``<name>/00000.png`` ... or one grey FFV1 AVI
+        ``<name>.avi`` (it plays at a viewing rate; the recording rate is the JSON's ``RecordedFrameRateHz``).
+
+    Returns
+    -------
+    list of pathlib.Path
+        ``[out_dir/<name>.json, out_dir/<name>]`` for PNG frames,
+        ``[out_dir/<name>.json, out_dir/<name>.avi]`` for AVI.
+
+    Raises
+    ------
+    ValueError
+        ``video`` is neither, the sequence holds no ground truth, or the AVI cannot be written in full.
+    OutputPathError
+        The output folder or frames folder cannot be written (see :func:`check_frames_folder`).
     """
     if video not in ("png", "avi"):
         raise ValueError(f"video must be 'png' or 'avi', got {video!r}")

@@ -38,7 +38,18 @@ _JPEG_SEGMENTS = 1024
 
 
 def opencv_can_take(path: os.PathLike[str] | str) -> bool:
-    """Whether OpenCV can be given ``path`` by name: its text is valid UTF-8 (no surrogate-escaped bytes)."""
+    """Whether OpenCV can be given ``path`` by name: its text is valid UTF-8 (no surrogate-escaped bytes).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file name.
+
+    Returns
+    -------
+    bool
+        True when ``os.fspath(path)`` encodes as UTF-8.
+    """
     try:
         os.fspath(path).encode("utf-8")
     except UnicodeEncodeError:
@@ -48,7 +59,18 @@ def opencv_can_take(path: os.PathLike[str] | str) -> bool:
 
 def image_file_size(path: os.PathLike[str] | str) -> tuple[int, int] | None:
     """``(width, height)`` in px from the header of a PNG, JPEG, TIFF or BMP file (``None``: none of those, or
-    a header that does not say). Reads a few bytes; raises ``OSError`` where the file cannot be read."""
+    a header that does not say). Reads a few bytes; raises ``OSError`` where the file cannot be read.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The image file.
+
+    Returns
+    -------
+    (int, int) or None
+        ``(width_px, height_px)`` as the header states them (not checked against any limit).
+    """
     with open(path, "rb") as handle:
         return _header_size(handle)
 
@@ -57,11 +79,31 @@ def read_grey_image(path: os.PathLike[str] | str) -> np.ndarray:
     """An image file as a (H, W) uint8 grey array (a colour file converted by OpenCV): what calibration
     views and board images are read as (``vocalgrid.read_grey_image``).
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The image file (PNG, JPEG, TIFF, BMP, ...).
+
+    Returns
+    -------
+    (H, W) uint8 array
+        The grey levels, ``image[row, col]``.
+
     Raises
     ------
     FileFormatError
         (a ``ValueError``) naming the file, for a file that cannot be read or decoded, or whose header states a
         frame over the size limit (see :func:`read_image_file`).
+
+    Examples
+    --------
+    >>> import cv2
+    >>> colour = np.full((20, 30, 3), 90, np.uint8)  # a colour file of grey pixels
+    >>> colour[:, 15:] = 200
+    >>> _ = cv2.imwrite("board.png", colour)
+    >>> grey = vg.read_grey_image("board.png")
+    >>> grey.shape, grey.dtype.name, int(grey[0, 0]), int(grey[0, 29])
+    ((20, 30), 'uint8', 90, 200)
     """
     image = read_image_file(path, cv2.IMREAD_GRAYSCALE)
     if image is None:
@@ -72,6 +114,19 @@ def read_grey_image(path: os.PathLike[str] | str) -> np.ndarray:
 def read_image_file(path: os.PathLike[str] | str, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | None:
     """The image in ``path`` decoded by OpenCV with ``flags`` (as ``cv2.imread``, which it replaces: any file
     name works); ``None`` where the file is not a PNG, JPEG, TIFF or BMP image OpenCV decodes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The image file.
+    flags : int
+        ``cv2.IMREAD_*`` flags (default ``IMREAD_UNCHANGED``: the stored depth and channels).
+
+    Returns
+    -------
+    (H, W) or (H, W, C) array or None
+        The decoded image, ``image[row, col]``, channels in OpenCV's BGR(A) order, dtype as stored (uint8 or
+        uint16) unless ``flags`` converts it; ``None`` where it is not decoded.
 
     Raises
     ------
@@ -110,7 +165,18 @@ def read_image_file(path: os.PathLike[str] | str, flags: int = cv2.IMREAD_UNCHAN
 
 
 def can_write_image(path: os.PathLike[str] | str) -> bool:
-    """Whether OpenCV has an encoder for ``path``'s suffix (``.png``, ``.jpg``, ...; as ``cv2.haveImageWriter``)."""
+    """Whether OpenCV has an encoder for ``path``'s suffix (``.png``, ``.jpg``, ...; as ``cv2.haveImageWriter``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file name; only its suffix (ASCII, case as given) matters.
+
+    Returns
+    -------
+    bool
+        True when OpenCV can write that format.
+    """
     suffix = Path(path).suffix
     return suffix.isascii() and len(suffix) > 1 and cv2.haveImageWriter("image" + suffix)
 
@@ -119,7 +185,23 @@ def write_image_file(path: os.PathLike[str] | str, image: np.ndarray, params: li
     """Encode ``image`` by ``path``'s suffix and write the bytes (as ``cv2.imwrite``, which it replaces: any file
     name works). Returns False where OpenCV has no encoder for the suffix or cannot encode the image; raises
     ``OSError`` where the file cannot be written (and ``cv2.error`` where OpenCV refuses the array, as
-    ``cv2.imwrite`` does)."""
+    ``cv2.imwrite`` does).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target file; it is written in place (not atomically: see
+        :func:`~vocalgrid.datasets.files.atomic_path`).
+    image : (H, W) or (H, W, C) array
+        ``image[row, col]``, channels in OpenCV's BGR(A) order; uint8 (or uint16 where the format holds it).
+    params : sequence of int
+        ``cv2.IMWRITE_*`` pairs passed to ``cv2.imencode`` (e.g. ``[cv2.IMWRITE_PNG_COMPRESSION, 1]``).
+
+    Returns
+    -------
+    bool
+        True when the file was written.
+    """
     path = Path(path)
     if not can_write_image(path):
         return False
@@ -262,7 +344,13 @@ def _tiff_size(handle: IO[bytes], order: str, offset: int) -> tuple[int, int] | 
 
 def real_sample_frame() -> np.ndarray:
     """A real in-vivo frame of the HLE dataset shipped with the package ((512, 256) uint8; ``datasets/real/``,
-    MIT, see its ``SOURCE.md``): what the simulator's realistic frames imitate, for pictures beside them."""
+    MIT, see its ``SOURCE.md``): what the simulator's realistic frames imitate, for pictures beside them.
+
+    Returns
+    -------
+    (512, 256) uint8 array
+        The grey frame, ``frame[row, col]`` (512 rows high, 256 columns wide).
+    """
     from importlib import resources
 
     data = (resources.files("vocalgrid.datasets") / "real" / "hle-CF-gray.png").read_bytes()

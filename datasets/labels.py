@@ -108,17 +108,54 @@ def write_labels(
 ) -> Path:
     """Write our HDF5 labels file atomically; returns its path.
 
-    ``lpu_correction_rad``: the LPU turn the labeller fitted (:attr:`LabelledVideo.lpu_correction_rad
-    <vocalgrid.toolkit.tracking.LabelledVideo>`; the tracks were triangulated with ``rig`` so turned): the
-    file then stores the corrected rig and the turn, as :meth:`LabelsWriter.close` does.
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The labels file to write (``.h5``); replaced only once complete.
+    rig : Rig
+        The camera + LPU the tracks were triangulated with (before ``lpu_correction_rad``).
+    tracks : Tracks
+        Each beam's dot per frame (``uv_px`` (F, X, Y, 2) px, ``xyz_mm`` (F, X, Y, 3), camera frame, mm), e.g.
+        :attr:`LabelledVideo.tracks <vocalgrid.toolkit.tracking.LabelledVideo>`.
+    segmentation : GlottisSegmentation
+        The glottis masks (F, H, W), area and midline of the same frames.
+    method : str
+        The labeller that made the labels (``"ours"``, ``"rhc"``, ``"ga"``, ``"ms"``, ``"gt"``, ...).
+    fps : float, optional
+        The recording's frame rate (Hz); not stored when None (readers then assume 4000).
+    provenance_record : dict, optional
+        Provenance to store (JSON-able; default: :func:`~vocalgrid.datasets.files.provenance`).
+    frames_fingerprint : dict, optional
+        The labelled video's :func:`~vocalgrid.datasets.fingerprint.frames_fingerprint` (stored, so that the
+        labels can be checked against a video they are used with).
+    lpu_correction_rad : (float, float, float), optional
+        The LPU turn the labeller fitted (:attr:`LabelledVideo.lpu_correction_rad
+        <vocalgrid.toolkit.tracking.LabelledVideo>`; the tracks were triangulated with ``rig`` so turned): the
+        file then stores the corrected rig and the turn, as :meth:`LabelsWriter.close` does.
 
-    ``frames_fingerprint``: the labelled video's :func:`~vocalgrid.datasets.fingerprint.frames_fingerprint`
-    (stored, so that the labels can be checked against a video they are used with).
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
 
     Raises
     ------
     ValueError
         When tracks, segmentation and rig disagree in frame count, grid or image size.
+
+    Examples
+    --------
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 4, rng=0)  # numpy-rendered dots, each dot's beam known
+    >>> labelled = vg.label_video(video.frames, rig)
+    >>> path = vg.write_labels("labels.h5", rig=rig, tracks=labelled.tracks,
+    ...                        segmentation=labelled.segmentation, method="ours", fps=video.fps)
+    >>> path.name
+    'labels.h5'
+    >>> labels = vg.read_labels(path)
+    >>> labels.method, labels.fps, labels.tracks.valid.shape
+    ('ours', 4000.0, (4, 18, 18))
     """
     import h5py
 
@@ -373,10 +410,36 @@ class LabelsWriter(StagedWriter):
 def read_labels(path: os.PathLike[str] | str) -> Labels:
     """Read and validate a labels file written by :func:`write_labels`.
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Our HDF5 labels file (:func:`write_labels`, ``vocalgrid label ... --out labels.h5``).
+
+    Returns
+    -------
+    Labels
+        ``rig`` (with the labeller's LPU correction), ``tracks`` (``uv_px`` (F, X, Y, 2) px, ``xyz_mm``
+        (F, X, Y, 3), camera frame, mm; NaN where none), the glottis ``segmentation``, ``method``, ``fps``
+        (Hz or None), ``provenance`` and the grid index's confidences.
+
     Raises
     ------
     FileFormatError
         Naming the file and field for a missing, foreign, newer-major or inconsistent file.
+
+    Examples
+    --------
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 4, rng=0)  # numpy-rendered dots, each dot's beam known
+    >>> labelled = vg.label_video(video.frames, rig)
+    >>> path = vg.write_labels("labels.h5", rig=rig, tracks=labelled.tracks,
+    ...                        segmentation=labelled.segmentation, method="ours", fps=video.fps)
+    >>> labels = vg.read_labels("labels.h5")
+    >>> labels.tracks.uv_px.shape, labels.segmentation.masks.shape
+    ((4, 18, 18, 2), (4, 512, 256))
+    >>> bool(np.array_equal(labels.tracks.valid, labelled.tracks.valid))
+    True
     """
     import h5py
 
@@ -442,7 +505,23 @@ class LabelsHeader:
 
 def read_labels_header(path: Path, f: Any) -> LabelsHeader:
     """The header of an open labels file ``f`` (an ``h5py.File``): format, version, rig, every dataset there with the
-    shape the rig and the frame count give, and the root attributes. Raises :class:`FileFormatError` naming the field."""
+    shape the rig and the frame count give, and the root attributes. Raises :class:`FileFormatError` naming the field.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file's path, for the error messages.
+    f : h5py.File
+        The labels file, open for reading.
+
+    Returns
+    -------
+    LabelsHeader
+        The rig, the frame count F (≥ 1), ``fps`` (Hz; ``None`` where the file states none), the method, the
+        provenance, ``start_frame`` and ``closed_frame`` (0 where absent), the confidence numbers (NaN where
+        absent), ``lpu_correction_rad`` (a rotation vector, rad; zeros where absent) and the video fingerprint
+        (``None`` where absent).
+    """
     import h5py
 
     fmt = text_attr(f.attrs.get("format"))
@@ -540,7 +619,30 @@ def read_frames_fingerprint(path: Path, f: Any) -> dict[str, Any] | None:
 
 def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None,
                  frames_fingerprint: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The HLE JSON document of estimated labels (the layout of :func:`.hle_export.hle_labels_document`)."""
+    """The HLE JSON document of estimated labels (the layout of :func:`.hle_export.hle_labels_document`).
+
+    Parameters
+    ----------
+    tracks : Tracks
+        The labelled dots: ``uv_px`` (F, X, Y, 2) px and ``xyz_mm`` (F, X, Y, 3) mm, camera frame, NaN where a
+        beam has no dot.
+    segmentation : GlottisSegmentation
+        The glottis of the same F frames: ``masks`` (F, H, W) and ``midline_px`` (F, 2, 2).
+    fps : float, optional
+        Keyword-only: the recording rate (Hz), stored as ``RecordedFrameRateHz``; omitted when ``None``.
+    frames_fingerprint : dict, optional
+        Keyword-only: the video's fingerprint, stored under ``vocalgrid_frames_fingerprint``.
+
+    Returns
+    -------
+    dict
+        The document (see :func:`~vocalgrid.datasets.hle_export.hle_labels_document`).
+
+    Raises
+    ------
+    ValueError
+        ``tracks`` and ``segmentation`` have different frame counts.
+    """
     if segmentation.n_frames != tracks.n_frames:
         raise ValueError(f"tracks have {tracks.n_frames} frames but the segmentation {segmentation.n_frames}")
     return hle_labels_document(tracks.uv_px, tracks.xyz_mm, segmentation.masks, fps=fps, midline_px=segmentation.midline_px,
@@ -550,7 +652,26 @@ def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: floa
 def write_hle_labels(path: os.PathLike[str] | str, tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None,
                      frames_fingerprint: dict[str, Any] | None = None) -> Path:
     """Write the HLE JSON layout atomically (NaN written as the ``NaN`` literal, like the HLE files); with the
-    video's ``frames_fingerprint`` (:mod:`vocalgrid.datasets.fingerprint`) where given, as ``vocalgrid label`` writes it."""
+    video's ``frames_fingerprint`` (:mod:`vocalgrid.datasets.fingerprint`) where given, as ``vocalgrid label`` writes it.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target ``.json`` file.
+    tracks : Tracks
+        The labelled dots (see :func:`hle_document`).
+    segmentation : GlottisSegmentation
+        The glottis of the same frames.
+    fps : float, optional
+        Keyword-only: the recording rate (Hz), written as ``RecordedFrameRateHz``.
+    frames_fingerprint : dict, optional
+        Keyword-only: the video's fingerprint.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path``.
+    """
     return write_hle_json(path, hle_document(tracks, segmentation, fps=fps, frames_fingerprint=frames_fingerprint))
 
 
@@ -564,6 +685,26 @@ def write_hle_labels_from_file(path: os.PathLike[str] | str, labels_path: os.Pat
     :mod:`vocalgrid.datasets.fingerprint`) is written under
     :data:`~vocalgrid.datasets.fingerprint.HLE_FINGERPRINT_KEY`, which HLE readers ignore and ``vocalgrid
     reconstruct`` checks; ``RecordedFrameRateHz`` stays the last key.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target ``.json`` file.
+    labels_path : str or os.PathLike
+        Our labels ``.h5``; its datasets are read as they are (not checked as :func:`read_labels` checks
+        them).
+    fps : float, optional
+        Keyword-only: the recording rate (Hz), written as ``RecordedFrameRateHz``; the file's own ``fps``
+        attribute is not read, so pass it to keep it.
+    chunk_frames : int
+        Keyword-only: frames encoded at a time (≥ 1).
+    frames_fingerprint : dict, optional
+        Keyword-only: the video's fingerprint.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path``.
     """
     from .fingerprint import HLE_FINGERPRINT_KEY
 

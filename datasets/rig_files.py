@@ -217,7 +217,19 @@ def _grid(fields: _Fields, key: str, grid: tuple[int, ...]) -> tuple[int, int]:
 
 
 def camera_to_dict(camera: Camera) -> dict[str, Any]:
-    """The ``camera`` block of our rig JSON (``model`` is the distortion model, :data:`DISTORTION_MODELS`)."""
+    """The ``camera`` block of our rig JSON (``model`` is the distortion model, :data:`DISTORTION_MODELS`).
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera.
+
+    Returns
+    -------
+    dict
+        ``{"model": str, "K": 3 × 3 list (px), "distortion": list of the model's coefficients,
+        "image_size_px": [W, H]}``.
+    """
     return {
         "model": camera.distortion_model,
         "K": camera.K.tolist(),
@@ -245,14 +257,44 @@ def _camera_from_block(fields: _Fields) -> Camera:
 def write_camera_json(camera: Camera, path: os.PathLike[str] | str, *, provenance_record: dict[str, Any] | None = None,
                       extra: dict[str, Any] | None = None) -> None:  # fmt: skip
     """Write a camera alone (``format = "vocalgrid.camera"``: the rig JSON's ``camera`` block, units, provenance)
-    atomically; :func:`read_camera` and every ``--camera`` read it. ``extra`` keys are added at the top level."""
+    atomically; :func:`read_camera` and every ``--camera`` read it. ``extra`` keys are added at the top level.
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera (any distortion model).
+    path : str or os.PathLike
+        The target ``.json`` file.
+    provenance_record : dict, optional
+        Keyword-only: the provenance (JSON-able); default: :func:`~vocalgrid.datasets.files.provenance`.
+    extra : dict, optional
+        Keyword-only: further top-level keys; they would replace ``format``, ``format_version``, ``units``
+        or ``camera`` of the same name (never ``provenance``), so keep their names apart.
+    """
     write_json(path, {"format": CAMERA_FORMAT, "format_version": CAMERA_FORMAT_VERSION, "units": dict(_UNITS),
                       "camera": camera_to_dict(camera), **(extra or {}),
                       "provenance": provenance_record if provenance_record is not None else provenance()})  # fmt: skip
 
 
 def rig_to_dict(rig: Rig, *, provenance_record: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The rig as our rig-JSON document (a plain dict)."""
+    """The rig as our rig-JSON document (a plain dict).
+
+    Parameters
+    ----------
+    rig : Rig
+        The rig (a parametric or a beam-line projector).
+    provenance_record : dict, optional
+        Keyword-only: the provenance (JSON-able); default: :func:`~vocalgrid.datasets.files.provenance`.
+
+    Returns
+    -------
+    dict
+        ``{"format", "format_version", "units", "conventions", "camera", "projector", "provenance"}``; the
+        projector block holds ``grid_shape`` [X, Y] and either ``origin_mm`` (3,), ``R_cam_from_lpu``
+        (3 × 3), ``beam_spacing_rad``, ``centring``, ``mirrored`` (``"parametric"``) or ``origins_mm``
+        (X·Y × 3) and unit ``directions`` (X·Y × 3), flat order ``n = x·Y + y`` (``"beam_lines"``); lengths
+        in mm, camera frame.
+    """
     cam = rig.camera
     projector = rig.projector
     if isinstance(projector, ParametricLaserProjector):
@@ -301,7 +343,26 @@ def _document_fields(data: dict[str, Any], path: os.PathLike[str] | str, expecte
 
 
 def rig_from_dict(data: dict[str, Any], path: os.PathLike[str] | str = "<rig>") -> Rig:
-    """Validate a rig-JSON document and build the :class:`Rig`."""
+    """Validate a rig-JSON document and build the :class:`Rig`.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed document (``format = "vocalgrid.rig"``, major version 1).
+    path : str or os.PathLike
+        The file it came from, for the error messages.
+
+    Returns
+    -------
+    Rig
+        The validated rig.
+
+    Raises
+    ------
+    FileFormatError
+        Another format or major version, units other than mm / rad / px, or a missing, mistyped or
+        out-of-range field (not a rotation, non-unit directions, insane camera values, ...), named.
+    """
     fields = _document_fields(data, path, RIG_FORMAT)
     camera = _camera_from_block(fields.sub("camera"))
     return Rig(camera=camera, projector=_projector_from_rig_json(fields.sub("projector")))
@@ -338,12 +399,49 @@ def _projector_from_rig_json(fields: _Fields) -> LaserProjector:
 
 
 def read_rig_json(path: os.PathLike[str] | str) -> Rig:
-    """Read our rig JSON (``format = "vocalgrid.rig"``)."""
+    """Read our rig JSON (``format = "vocalgrid.rig"``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The rig ``.json`` file.
+
+    Returns
+    -------
+    Rig
+        The validated rig (see :func:`rig_from_dict`).
+
+    Raises
+    ------
+    FileFormatError
+        The file cannot be read as JSON, or the document is not a valid rig.
+    """
     return rig_from_dict(read_json_object(path), path)
 
 
 def write_rig_json(rig: Rig, path: os.PathLike[str] | str, *, provenance_record: dict[str, Any] | None = None) -> None:
-    """Write our rig JSON atomically, with provenance."""
+    """Write our rig JSON atomically, with provenance (``vocalgrid.write_rig``).
+
+    Parameters
+    ----------
+    rig : Rig
+        The camera + LPU to write.
+    path : str or os.PathLike
+        The JSON file (replaced only once complete); :func:`vocalgrid.load_rig` reads it back.
+    provenance_record : dict, optional
+        Provenance to store (JSON-able; default: :func:`~vocalgrid.datasets.files.provenance`).
+
+    Examples
+    --------
+    >>> import json
+    >>> rig = vg.load_rig("hle")
+    >>> vg.write_rig(rig, "rig.json")
+    >>> "provenance" in json.load(open("rig.json"))
+    True
+    >>> again = vg.load_rig("rig.json")
+    >>> again.grid_shape, bool(np.isclose(again.camera.fx_px, rig.camera.fx_px))
+    ((18, 18), True)
+    """
     write_json(path, rig_to_dict(rig, provenance_record=provenance_record))
 
 
@@ -355,6 +453,26 @@ def read_hle_camera(path: os.PathLike[str] | str, *, image_size_px: tuple[int, i
 
     The HLE file stores no image size: ``image_size_px`` (W, H), else an ``ImageSize`` key if present (which
     our writer adds), else 256 × 512.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``camera_calibration.json`` file.
+    image_size_px : (int, int), optional
+        Keyword-only: ``(width, height)`` px; when given, any ``ImageSize`` key is ignored.
+
+    Returns
+    -------
+    Camera
+        An ``opencv5`` camera. ``DistortionCoefficients`` may hold 4 (k3 = 0), 5, or 8 / 12 / 14 coefficients
+        whose extra ones are all zero.
+
+    Raises
+    ------
+    FileFormatError
+        A missing or invalid key, or camera values outside the sane ranges.
+    ValueError
+        The ``image_size_px`` given is outside the sane range.
     """
     fields = _Fields(Path(path), read_json_object(path))
     return _hle_camera_from(fields, image_size_px)
@@ -385,6 +503,23 @@ def read_hle_laser(path: os.PathLike[str] | str) -> ParametricLaserProjector:
     """Read an HLE ``laser_calibration.json`` (``Rotation``, ``Translation``, ``Alpha``, ``Dimensions``).
 
     The HLE model is centring ``x − X/2`` and a mirrored grid (see ``docs/conventions.md``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``laser_calibration.json`` file.
+
+    Returns
+    -------
+    ParametricLaserProjector
+        ``Dimensions`` [X, Y] beams, origin ``Translation`` (mm, camera frame), ``R_cam_from_lpu`` =
+        ``Rotation``, ``beam_spacing_rad`` = ``Alpha``, ``centring="hle"``, ``mirrored=True``.
+
+    Raises
+    ------
+    FileFormatError
+        A missing or invalid key (``Rotation`` not a rotation, ``Alpha`` ≤ 0, ``Dimensions`` not two positive
+        integers, ...).
     """
     fields = _Fields(Path(path), read_json_object(path))
     return _hle_laser_from(fields, rotation_key="Rotation", translation_key="Translation", alpha_key="Alpha", dims_key="Dimensions")
@@ -448,6 +583,15 @@ def write_hle_pair(rig: Rig, camera_path: os.PathLike[str] | str, laser_path: os
     The camera file gets an extra ``ImageSize`` [W, H] key (HLE readers ignore it; ours read it back). A rig
     the HLE layout cannot hold (free beam lines, the symmetric centring, a camera whose distortion model is not
     ``opencv5``) raises ``ValueError`` before anything is written.
+
+    Parameters
+    ----------
+    rig : Rig
+        The rig to write.
+    camera_path : str or os.PathLike
+        The target ``camera_calibration.json``.
+    laser_path : str or os.PathLike
+        The target ``laser_calibration.json``.
     """
     laser = hle_laser_parameters(rig.projector)  # raises before anything is written
     camera = hle_camera_parameters(rig.camera)
@@ -457,7 +601,19 @@ def write_hle_pair(rig: Rig, camera_path: os.PathLike[str] | str, laser_path: os
 
 def hle_camera_parameters(camera: Camera) -> dict[str, Any]:
     """The HLE ``camera_calibration.json`` content of a camera (plus ``ImageSize``), or ``ValueError`` if its
-    distortion model has no HLE form: the HLE camera file holds only OpenCV's 5-coefficient model."""
+    distortion model has no HLE form: the HLE camera file holds only OpenCV's 5-coefficient model.
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera.
+
+    Returns
+    -------
+    dict
+        ``{"Intrinsic": 3 × 3 list (px), "DistortionCoefficients": [k1, k2, p1, p2, k3],
+        "ImageSize": [W, H]}``.
+    """
     if camera.distortion_model != "opencv5":
         raise ValueError(
             f"the HLE camera file holds only OpenCV's 5-coefficient distortion model (k1, k2, p1, p2, k3); this camera has the "
@@ -478,7 +634,24 @@ def read_matlab_calibration(path: os.PathLike[str] | str) -> dict[str, Any]:
     """Read the MATLAB calibration structs ``cam`` (``A``, ``kc``) and/or ``lsr`` (``R``, ``t``, ``alpha``,
     ``lsrArrayDims``) from a ``.mat`` file (v5/v7 via SciPy, v7.3 via h5py).
 
-    Returns a dict with the keys ``"cam"`` and/or ``"lsr"``, each a dict of float arrays.
+    Returns a dict with the keys ``"cam"`` and/or ``"lsr"``, each a dict of the struct's fields as loaded.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.mat`` file.
+
+    Returns
+    -------
+    dict
+        ``{"cam": {...}, "lsr": {...}}`` (either may be absent): each struct's fields as loaded, field name →
+        value (a number or a numpy array as SciPy reads it; for v7.3 files numpy arrays, transposed back to
+        MATLAB's order). The values are not checked here: :func:`read_camera` and :func:`read_projector` do.
+
+    Raises
+    ------
+    FileFormatError
+        The file is missing, not a MATLAB file, ``cam`` / ``lsr`` is not a struct, or it holds neither.
     """
     path = Path(path)
     if not path.is_file():
@@ -575,7 +748,27 @@ def _kind(path: Path) -> str:
 
 
 def read_camera(path: os.PathLike[str] | str, *, image_size_px: tuple[int, int] | None = None) -> Camera:
-    """Read a camera from an HLE camera JSON, our rig JSON, or a MATLAB file with a ``cam`` struct."""
+    """Read a camera from an HLE camera JSON, our rig JSON, or a MATLAB file with a ``cam`` struct.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.mat`` file (by its suffix), else a JSON file: a ``vocalgrid.camera`` document, our rig JSON (any
+        other document with a ``format`` key is read as one), or an HLE camera JSON (no ``format`` key).
+    image_size_px : (int, int), optional
+        Keyword-only: ``(width, height)`` px for files that store no size (MATLAB, HLE); ignored for our
+        files, which store their own. Default for MATLAB: 256 × 512; for HLE see :func:`read_hle_camera`.
+
+    Returns
+    -------
+    Camera
+        The validated camera.
+
+    Raises
+    ------
+    FileFormatError
+        The file cannot be read, or a field is missing or invalid.
+    """
     path = Path(path)
     if _kind(path) == "mat":
         structs = read_matlab_calibration(path)
@@ -592,13 +785,48 @@ def read_camera(path: os.PathLike[str] | str, *, image_size_px: tuple[int, int] 
 
 
 def camera_from_dict(data: dict[str, Any], path: os.PathLike[str] | str = "<camera>") -> Camera:
-    """Validate a ``vocalgrid.camera`` document (:func:`write_camera_json`) and build the :class:`Camera`."""
+    """Validate a ``vocalgrid.camera`` document (:func:`write_camera_json`) and build the :class:`Camera`.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed document (``format = "vocalgrid.camera"``, major version 1).
+    path : str or os.PathLike
+        The file it came from, for the error messages.
+
+    Returns
+    -------
+    Camera
+        The validated camera (``model`` absent: ``opencv5``).
+
+    Raises
+    ------
+    FileFormatError
+        Another format or major version, wrong units, or a missing or invalid field.
+    """
     fields = _document_fields(data, path, CAMERA_FORMAT)
     return _camera_from_block(fields.sub("camera"))
 
 
 def read_projector(path: os.PathLike[str] | str) -> LaserProjector:
-    """Read an LPU from an HLE laser JSON, our rig JSON, or a MATLAB file with an ``lsr`` struct."""
+    """Read an LPU from an HLE laser JSON, our rig JSON, or a MATLAB file with an ``lsr`` struct.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.mat`` file with an ``lsr`` struct (``lsrArrayDims`` absent: 18 × 18 beams), else a JSON file: our
+        rig JSON (any document with a ``format`` key is read as one) or an HLE laser JSON.
+
+    Returns
+    -------
+    LaserProjector
+        The validated projector (HLE and MATLAB: a :class:`ParametricLaserProjector` in the HLE conventions).
+
+    Raises
+    ------
+    FileFormatError
+        The file cannot be read, or a field is missing or invalid.
+    """
     path = Path(path)
     if _kind(path) == "mat":
         structs = read_matlab_calibration(path)
@@ -626,6 +854,17 @@ def resolve_rig_argument(value: os.PathLike[str] | str) -> tuple[str, str | Path
       current folder: then the value is ambiguous and refused, saying how to choose (``preset:hle`` or ``./hle``);
     - any other bare name is a path (a file without a suffix), refused if there is no such file.
 
+    Parameters
+    ----------
+    value : str or os.PathLike
+        The ``--rig`` argument.
+
+    Returns
+    -------
+    (str, str or pathlib.Path)
+        ``("preset", name)`` or ``("file", Path)``; the file is not checked to exist when the value has a
+        separator or a suffix.
+
     Raises
     ------
     ValueError
@@ -641,7 +880,23 @@ def resolve_rig_argument(value: os.PathLike[str] | str) -> tuple[str, str | Path
 
 
 def describe_rig_argument(value: os.PathLike[str] | str) -> str:
-    """``"preset 'hle'"`` or the path, for messages such as ``rig from …`` (same rule as :func:`resolve_rig_argument`)."""
+    """``"preset 'hle'"`` or the path, for messages such as ``rig from …`` (same rule as :func:`resolve_rig_argument`).
+
+    Parameters
+    ----------
+    value : str or os.PathLike
+        The rig argument.
+
+    Returns
+    -------
+    str
+        ``"preset 'NAME'"`` or the path as text.
+
+    Raises
+    ------
+    ValueError
+        As :func:`resolve_rig_argument`.
+    """
     kind, what = resolve_rig_argument(value)
     return f"preset '{what}'" if kind == "preset" else str(what)
 
@@ -663,7 +918,21 @@ def load_rig(
     camera, laser : path, optional
         An HLE camera / laser JSON pair, MATLAB files with ``cam`` / ``lsr`` structs, or mixes thereof.
     image_size_px : (W, H), optional
-        Image size for camera files that do not store one (HLE, MATLAB); default 256 × 512.
+        Image size for camera files that do not store one (HLE, MATLAB); default 256 × 512. Refused with a
+        preset or a rig file (they hold their own).
+
+    Returns
+    -------
+    Rig
+        The validated rig.
+
+    Raises
+    ------
+    ValueError
+        Both ``rig`` and a camera or laser file, neither a rig nor both files, ``image_size_px`` with a
+        preset or a rig file, or a ``rig`` argument that names nothing (see :func:`resolve_rig_argument`).
+    FileFormatError
+        A file that cannot be read, is a folder, or holds a missing or invalid field.
     """
     if rig is not None:
         if camera is not None or laser is not None:

@@ -281,7 +281,23 @@ class SequenceWriter(StagedWriter):
 
 
 def write_sequence(path: os.PathLike[str] | str, sequence: Sequence) -> Path:
-    """Write a whole in-memory :class:`Sequence` (atomically)."""
+    """Write a whole in-memory :class:`Sequence` (atomically).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target ``.h5`` file.
+    sequence : Sequence
+        Frames (F, H, W) uint8, fps (Hz), rig and, when ``gt`` is not empty, every per-frame truth array
+        (``beam_uv_px`` (F, X, Y, 2) px, ``beam_xyz_mm`` (F, X, Y, 3) mm camera frame, ``beam_visible``,
+        ``depth_mm``, ``labels``, ``glottal_area_px``, ``glottal_area_mm2``, optionally ``beam_label`` and
+        ``surface/<name>/vertices`` with ``surface/<name>/faces``).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path``.
+    """
     gt = sequence.gt
     faces = {name.split("/")[1]: gt[name] for name in gt if name.startswith("surface/") and name.endswith("/faces")}
     with SequenceWriter(
@@ -533,7 +549,34 @@ class SequenceFile:
 
 
 def read_sequence(path: os.PathLike[str] | str) -> Sequence:
-    """Read a whole sequence file into memory (validated)."""
+    """Read a whole sequence file into memory (validated).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A sequence file (``.h5``: :func:`write_sequence`, :func:`vocalgrid.simulate`, ``vocalgrid simulate``).
+
+    Returns
+    -------
+    Sequence
+        ``frames`` (F, H, W) uint8, ``fps`` (Hz), ``rig``, the ground truth ``gt`` (name → array; empty for a
+        file without truth), ``provenance`` and the ``spec`` it was rendered from.
+
+    Raises
+    ------
+    FileFormatError
+        Naming the file and field for a missing, foreign or inconsistent file.
+
+    Examples
+    --------
+    >>> from vocalgrid.datasets import write_sequence
+    >>> rig = vg.load_rig("hle")
+    >>> frames = np.zeros((2, 512, 256), np.uint8)
+    >>> _ = write_sequence("video.h5", vg.Sequence(frames=frames, fps=4000.0, rig=rig))
+    >>> seq = vg.read_sequence("video.h5")
+    >>> seq.frames.shape, seq.fps, seq.rig.grid_shape, seq.gt
+    ((2, 512, 256), 4000.0, (18, 18), {})
+    """
     with SequenceFile(path) as seq:
         gt: dict[str, np.ndarray] = {}
         if seq.has_truth:
@@ -553,6 +596,19 @@ def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
 
     NaN rules: a visible beam has a finite pixel and 3-D hit, and its pixel is inside the image; a beam that
     is not visible has a NaN pixel; every surface vertex is finite; labels use known codes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The sequence ``.h5`` file.
+
+    Returns
+    -------
+    list of str
+        One message per problem, each starting with the file's path: a file that cannot be opened or read
+        (damaged chunks included: every frame is read), a broken NaN rule, unknown label codes, a ``gt/rig``
+        that is not the published rig moved by the stored perturbation, or surface faces indexing outside
+        their vertices. Never raises for a bad file.
     """
     try:
         seq = SequenceFile(path)

@@ -32,6 +32,7 @@ Shipped specs live in ``vocalgrid/datasets/benchmarks/*.toml``; :func:`find_spec
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import itertools
 import math
@@ -81,7 +82,13 @@ class SpecFile:
 
 
 def list_specs() -> list[str]:
-    """Names of the shipped benchmark specs."""
+    """Names of the shipped benchmark specs.
+
+    Returns
+    -------
+    list of str
+        The stems of ``vocalgrid/datasets/benchmarks/*.toml``, sorted (``"invivo-hle"``, ...).
+    """
     folder = resources.files("vocalgrid.datasets") / "benchmarks"
     return sorted(entry.name[: -len(".toml")] for entry in folder.iterdir() if entry.name.endswith(".toml"))
 
@@ -107,6 +114,16 @@ def find_spec(name_or_path: str | os.PathLike[str]) -> Path:
     - a bare shipped name (``invivo-hle``) is the shipped spec, unless a file or folder of that name exists
       in the current folder: then it is ambiguous and refused, saying how to choose;
     - any other bare name is a path if it exists, else an unknown spec.
+
+    Parameters
+    ----------
+    name_or_path : str or os.PathLike
+        ``spec:NAME``, a bare shipped name, or the path of a ``.toml`` spec file.
+
+    Returns
+    -------
+    pathlib.Path
+        The spec file (a shipped one lies inside the installed package).
 
     Raises
     ------
@@ -143,7 +160,26 @@ def file_name_problem(name: str) -> str | None:
 
 
 def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
-    """Parse and check a spec file's header; the sections stay plain tables until :func:`build_dataclass`."""
+    """Parse and check a spec file's header; the sections stay plain tables until :func:`build_dataclass`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.toml`` spec file (UTF-8).
+
+    Returns
+    -------
+    SpecFile
+        The header (``name``, ``description``, ``seed`` ≥ 0, default 0), the section tables as parsed, the
+        ``[sweep]`` table and the ``[randomize]`` rules (without their ``sequences`` count, which is
+        ``randomize_count``, default 1).
+
+    Raises
+    ------
+    FileFormatError
+        The file is missing, a folder, not UTF-8 TOML, has another ``format`` or an unsupported major
+        ``format_version``, or a header, sweep or randomize entry of the wrong type; the error names the key.
+    """
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -207,7 +243,26 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
 
 
 def set_section_value(sections: dict[str, Any], key: str, value: Any, *, path: Path, where: str) -> None:
-    """Set ``"section.sub.key"`` in a nested table (in place), creating sub-tables as needed."""
+    """Set ``"section.sub.key"`` in a nested table (in place), creating sub-tables as needed.
+
+    Parameters
+    ----------
+    sections : dict
+        Nested tables, changed in place.
+    key : str
+        Dotted key, ``"section.key"`` or deeper (``"section.sub.key"``).
+    value : any
+        The value to set.
+    path : pathlib.Path
+        Keyword-only: the spec file, for the error message.
+    where : str
+        Keyword-only: the spec key being applied (``"sweep.camera.distance_mm"``), for the error message.
+
+    Raises
+    ------
+    FileFormatError
+        A part of ``key`` before the last names a value that is not a table.
+    """
     *section_path, leaf = key.split(".")
     table = sections
     for part in section_path:
@@ -218,7 +273,22 @@ def set_section_value(sections: dict[str, Any], key: str, value: Any, *, path: P
 
 
 def draw_randomized(spec: SpecFile, seed_words: list[int]) -> dict[str, Any]:
-    """One draw of every ``[randomize]`` rule, from ``np.random.SeedSequence(seed_words)`` (in file order)."""
+    """One draw of every ``[randomize]`` rule, from ``np.random.SeedSequence(seed_words)`` (in file order).
+
+    Parameters
+    ----------
+    spec : SpecFile
+        The spec whose ``randomize`` rules are drawn.
+    seed_words : list of int
+        Entropy of the ``SeedSequence`` (the callers give ``[seed, index, ...]``, one stream per sequence).
+
+    Returns
+    -------
+    dict
+        ``{"section.key": value}`` per rule: one of the ``choice`` values (equally likely), an int drawn
+        uniformly from ``[low, high]`` inclusive when both bounds are ints, else a float drawn uniformly from
+        ``[low, high)``.
+    """
     import numpy as np
 
     rng = np.random.default_rng(np.random.SeedSequence(seed_words))
@@ -234,12 +304,25 @@ def draw_randomized(spec: SpecFile, seed_words: list[int]) -> dict[str, Any]:
 
 
 def expand_sweep(spec: SpecFile) -> list[tuple[dict[str, Any], dict[str, dict[str, Any]]]]:
-    """One ``(swept values, sections)`` pair per combination of the sweep (one pair when there is none)."""
+    """One ``(swept values, sections)`` pair per combination of the sweep (one pair when there is none).
+
+    Parameters
+    ----------
+    spec : SpecFile
+        The spec whose ``sweep`` is expanded.
+
+    Returns
+    -------
+    list of (dict, dict)
+        Per combination, in row-major order of the sweep keys (the last key varies fastest): the swept values
+        ``{"section.key": value}`` and a deep copy of ``spec.sections`` with them set (``spec`` itself is
+        left as it was, nested tables included).
+    """
     keys = list(spec.sweep)
     combinations = itertools.product(*(spec.sweep[k] for k in keys)) if keys else [()]
     expanded = []
     for values in combinations:
-        sections = {name: dict(table) for name, table in spec.sections.items()}
+        sections = copy.deepcopy(spec.sections)
         swept = dict(zip(keys, values))
         for key, value in swept.items():
             set_section_value(sections, key, value, path=spec.path, where=f"sweep.{key}")
@@ -255,6 +338,31 @@ def build_dataclass(cls: type[T], table: Any, *, path: Path, where: str, base: T
     missing keys take the field's default, or the value in ``base`` when one is given (a preset). The
     dataclass's own ``__post_init__`` validation then runs, and any ``ValueError`` it raises becomes a
     :class:`FileFormatError` naming the section.
+
+    Parameters
+    ----------
+    cls : type
+        The frozen dataclass to build.
+    table : dict
+        The TOML table (a section).
+    path : pathlib.Path
+        Keyword-only: the spec file, for the error messages.
+    where : str
+        Keyword-only: the table's dotted name in the file (``"camera"``), for the error messages.
+    base : instance of cls, optional
+        Keyword-only: the values that keys missing from ``table`` keep (``dataclasses.replace``); default: the
+        fields' defaults.
+
+    Returns
+    -------
+    instance of cls
+        The validated dataclass.
+
+    Raises
+    ------
+    FileFormatError
+        ``table`` is not a table, a key is unknown or given twice (as ``_rad`` and ``_deg``), a value has the
+        wrong type, or the dataclass refuses a value.
     """
     if not isinstance(table, dict):
         raise FileFormatError(path, where, f"must be a table, got {table!r}")

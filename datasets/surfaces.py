@@ -103,7 +103,34 @@ def write_surfaces(
     Without ``confidence`` the per-vertex confidence datasets are left out (as in a 1.0 file). The vertices
     (and the confidence of a :class:`~vocalgrid.toolkit.reconstruction.StreamedConfidence`, which has a
     ``block(a, b)``) are evaluated and written ``chunk_frames`` frames at a time: memory stays bounded by a
-    block, never the whole sequence's meshes."""
+    block, never the whole sequence's meshes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target ``surfaces.h5``.
+    reconstruction : SurfaceReconstruction
+        The fitted folds of F frames (vertices in mm, camera frame, evaluated here block by block).
+    beam_xyz_mm : (F, X, Y, 3) float array
+        Keyword-only: the triangulated dots that were fitted, mm, camera frame; NaN where there is none.
+    fps : float
+        Keyword-only: the recording rate (Hz), stored as the ``fps`` attribute.
+    options : FitOptions
+        Keyword-only: the fit options, stored as JSON in ``options``.
+    record : dict, optional
+        Keyword-only: the provenance record (JSON-able); default:
+        :func:`~vocalgrid.datasets.files.provenance`.
+    confidence : VertexConfidence or StreamedConfidence, optional
+        Keyword-only: per-vertex ``dot_distance_mm`` (F, V) and ``seen`` (F, V) per fold, and
+        ``dot_spacing_mm``; left out when ``None``.
+    chunk_frames : int
+        Keyword-only: frames evaluated and written at a time (≥ 1).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path``.
+    """
     h5py = _h5py()
     frames = reconstruction.frames
 
@@ -206,7 +233,38 @@ class SurfacesFile:
 
 
 def read_surfaces(path: os.PathLike[str] | str) -> SurfacesFile:
-    """Read and check a ``surfaces.h5`` (a folder is taken to hold ``surfaces.h5``)."""
+    """Read and check a ``surfaces.h5`` (a folder is taken to hold ``surfaces.h5``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``surfaces.h5`` that :func:`vocalgrid.reconstruct_file` (``vocalgrid reconstruct``) wrote, or its
+        folder.
+
+    Returns
+    -------
+    SurfacesFile
+        Per fold ``vertices_mm`` (F, V, 3, camera frame, mm) and ``faces``, the vocal-fold frames
+        (``R_cam_from_vf``, ``origin_mm``), ``fitted`` (F,) and ``beam_xyz_mm`` (F, X, Y, 3), ``fps`` (Hz).
+
+    Raises
+    ------
+    FileFormatError
+        Naming the file and field for a missing, foreign, newer-major or inconsistent file.
+
+    Examples
+    --------
+    >>> from vocalgrid.datasets import write_sequence
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 4, rng=0)  # numpy-rendered dots, each dot's beam known
+    >>> _ = write_sequence("video.h5", vg.Sequence(frames=video.frames, fps=video.fps, rig=rig))
+    >>> _ = vg.label_file("video.h5", "labels.h5", workers=1)
+    >>> _ = vg.reconstruct_file("labels.h5", "out", pictures=False)
+    >>> surfaces = vg.read_surfaces("out")
+    >>> surfaces.n_frames, sorted(surfaces.vertices_mm), surfaces.beam_xyz_mm.shape
+    (4, ['left', 'right'], (4, 18, 18, 3))
+    """
     h5py = _h5py()
     path = Path(path)
     if path.is_dir():
@@ -287,6 +345,30 @@ def write_meshes(folder: os.PathLike[str] | str, reconstruction: SurfaceReconstr
 
     ``kind`` is one of :data:`MESH_KINDS`. Frames that are not fitted are skipped (their number is simply
     absent), so a file name is always its video frame number.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        The output folder (created with its parents if missing).
+    reconstruction : SurfaceReconstruction
+        The fitted folds.
+    frames : list of int
+        Video frame numbers (0 … F − 1) to write.
+    kind : {"obj", "ply", "stl", "glb"}
+        Keyword-only: the mesh format, also the file suffix.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, in the order of ``frames``; each holds the left fold's vertices (mm, camera frame)
+        then the right's, with the right's triangles offset accordingly.
+
+    Raises
+    ------
+    ValueError
+        ``kind`` is not one of :data:`MESH_KINDS`.
+    ImportError
+        trimesh is not installed.
     """
     import trimesh
 
@@ -310,7 +392,25 @@ def write_meshes(folder: os.PathLike[str] | str, reconstruction: SurfaceReconstr
 
 
 def write_measurements_csv(path: os.PathLike[str] | str, measurements: Measurements, *, fps: float, fitted: np.ndarray) -> Path:
-    """One row per video frame: ``frame``, ``time_s``, ``fitted`` and every series (mm, mm², mm/s); NaN empty."""
+    """One row per video frame: ``frame``, ``time_s``, ``fitted`` and every series (mm, mm², mm/s); NaN empty.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target ``.csv`` file (written atomically).
+    measurements : Measurements
+        Its ``series`` maps each name to an (F,) float array (the unit is in the name: mm, mm², mm/s); one
+        column each, in the mapping's order, written with 6 decimals.
+    fps : float
+        Keyword-only: the recording rate (Hz): ``time_s = frame / fps``.
+    fitted : (F,) bool array
+        Keyword-only: whether each frame was fitted (written as 1 / 0); its length sets the number of rows.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` as a ``Path``.
+    """
     names = list(measurements.series)
     n_frames = len(fitted)
     with atomic_write(path) as handle:

@@ -347,11 +347,28 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
     Returns
     -------
     Video
+        ``frames`` (F, H, W) uint8 (or a :class:`FrameSource` when ``lazy``), ``fps`` (Hz, None where the
+        input states none), the stored ``rig`` (sequence files; else None) and the ``source`` kind read.
 
     Raises
     ------
     FileFormatError
         For a missing, unreadable or empty video, frames of different sizes, or an unknown kind of file.
+
+    Examples
+    --------
+    A folder of three PNG frames:
+
+    >>> import os
+    >>> import cv2
+    >>> os.makedirs("frames")
+    >>> for i in range(3):
+    ...     _ = cv2.imwrite(f"frames/frame-{i:03d}.png", np.full((32, 48), 10 * i, np.uint8))
+    >>> video = vg.open_video("frames")
+    >>> video.frames.shape, video.frames.dtype.name, video.source, video.rig is None
+    ((3, 32, 48), 'uint8', 'png', True)
+    >>> video.frames[:, 0, 0].tolist()
+    [0, 10, 20]
     """
     path = Path(path)
     if lazy:
@@ -410,5 +427,22 @@ def _unknown_kind(path: Path, suffix: str) -> NoReturn:
 
 
 def read_video(path: os.PathLike[str] | str) -> np.ndarray:
-    """The frames of a video (``.h5``, ``.avi``/``.mp4``, a PNG folder or one image) as ``(F, H, W)`` uint8."""
+    """The frames of a video (``.h5``, ``.avi``/``.mp4``, a PNG folder or one image) as ``(F, H, W)`` uint8.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A sequence ``.h5``, a video container (:data:`VIDEO_SUFFIXES`), a folder of PNG frames or one image
+        file (see :func:`open_video`).
+
+    Returns
+    -------
+    (F, H, W) uint8 array
+        Every frame, ``frames[f, row, col]``, read into memory (one frame, F = 1, for an image).
+
+    Raises
+    ------
+    FileFormatError
+        As :func:`open_video`.
+    """
     return open_video(path).frames

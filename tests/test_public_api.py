@@ -9,6 +9,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import vocalgrid as vg
@@ -137,3 +138,15 @@ def test_no_module_imports_a_private_module_of_another_package():
     found = private_imports()
     new = sorted(set(found) - set(KNOWN_PRIVATE_IMPORTS))
     assert not new, "; ".join(f"{a} imports {b} ({', '.join(found[a, b])})" for a, b in new)
+
+
+def test_reconstruct_takes_an_array_of_dots_with_the_glottis_it_needs():
+    from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+
+    rig = vg.load_rig("hle")
+    video = synthetic_laser_video(rig, 4, rng=0)
+    with pytest.raises(ValueError, match="midline"):
+        vg.reconstruct(video.beam_uv_px, rig, fps=video.fps)
+    recon = vg.reconstruct(video.beam_uv_px, rig, fps=video.fps, glottis_mask=video.glottis)
+    assert recon.surfaces.n_frames == 4
+    assert np.isfinite(recon.beam_xyz_mm).any()

@@ -28,8 +28,9 @@ def otsu_threshold(values: np.ndarray, *, bins: int = OTSU_BINS) -> float | None
     """Otsu's threshold of a 1-D sample (any shape, flattened): the histogram bin edge (``bins`` bins over
     ``[min, max]``) that maximises the between-class variance; values ``>=`` it are the upper class.
 
-    ``None`` for a sample with no two distinct values (empty or constant): there is no split, and each caller
-    says what that means for it.
+    ``None`` for a sample with no two distinct values (empty or constant, or spread over so few floating-point
+    steps that ``bins`` bins cannot be told apart): there is no split, and each caller says what that means
+    for it.
     """
     values = np.asarray(values).ravel()  # its own dtype: the histogram bins float32 samples as float32
     if values.size == 0:
@@ -37,6 +38,8 @@ def otsu_threshold(values: np.ndarray, *, bins: int = OTSU_BINS) -> float | None
     low, high = float(values.min()), float(values.max())
     if not high > low:
         return None
+    if values.dtype.kind == "f" and (high - low) / bins <= 4 * np.finfo(values.dtype).eps * max(abs(low), abs(high)):
+        return None  # the spread is rounding: the bins would be narrower than the dtype can tell apart
     counts, edges = np.histogram(values, bins=bins, range=(low, high))
     centres = 0.5 * (edges[:-1] + edges[1:])
     weight0 = np.cumsum(counts).astype(np.float64)

@@ -14,7 +14,27 @@ ROTATION_TOLERANCE = 1e-6
 
 
 def as_float_array(value: object, shape: tuple[int | None, ...], name: str) -> np.ndarray:
-    """Convert ``value`` to a float64 array of ``shape`` (``None`` = any length) or raise ``ValueError``."""
+    """Convert ``value`` to a float64 array of ``shape`` (``None`` = any length) or raise ``ValueError``.
+
+    Parameters
+    ----------
+    value : array_like
+        Anything ``numpy.array(value, dtype=float)`` accepts.
+    shape : tuple of int or None
+        Wanted shape; ``None`` in a place accepts any length along that axis (``(None, 3)``: N × 3).
+    name : str
+        Name of the parameter, used in the error message.
+
+    Returns
+    -------
+    float64 array of ``shape``
+        A new array (a copy, never ``value`` itself).
+
+    Raises
+    ------
+    ValueError
+        ``value`` is not numeric or has another number of dimensions or another length along a fixed axis.
+    """
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError) as error:
@@ -25,13 +45,40 @@ def as_float_array(value: object, shape: tuple[int | None, ...], name: str) -> n
 
 
 def require_finite(array: np.ndarray, name: str) -> None:
-    """Raise ``ValueError`` if ``array`` holds NaN or infinity."""
+    """Raise ``ValueError`` if ``array`` holds NaN or infinity.
+
+    Parameters
+    ----------
+    array : array
+        Any shape.
+    name : str
+        Name of the parameter, used in the error message.
+
+    Raises
+    ------
+    ValueError
+        Some element is NaN or ±infinity.
+    """
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite, got {_short(array.tolist())}")
 
 
 def require_rotation(matrix: np.ndarray, name: str) -> None:
-    """Raise ``ValueError`` unless ``matrix`` is a proper rotation (orthonormal, det +1)."""
+    """Raise ``ValueError`` unless ``matrix`` is a proper rotation (orthonormal, det +1).
+
+    Parameters
+    ----------
+    matrix : (3, 3) float array
+        The rotation matrix to check.
+    name : str
+        Name of the parameter, used in the error message.
+
+    Raises
+    ------
+    ValueError
+        ``matrix`` is not finite, max |RᵀR − I| exceeds ``ROTATION_TOLERANCE`` (1e-6), or its determinant is
+        negative (a reflection).
+    """
     require_finite(matrix, name)
     error = float(np.abs(matrix.T @ matrix - np.eye(3)).max())
     if error > ROTATION_TOLERANCE:
@@ -60,7 +107,33 @@ def check_number(
     allow_inf: bool = False,
 ) -> float:
     """Return ``value`` as a float, or raise ``ValueError`` unless it is a real number (finite unless
-    ``allow_inf``) with ``low ≤ value`` (``low < value`` if ``low_open``) and ``value ≤ high``."""
+    ``allow_inf``) with ``low ≤ value`` (``low < value`` if ``low_open``) and ``value ≤ high``.
+
+    Parameters
+    ----------
+    name : str
+        Name of the parameter, used in the error message.
+    value : int or float
+        The value to check; a bool, a string or any non-number is refused.
+    low : float, optional
+        Smallest accepted value (keyword-only); ``None``: no lower bound.
+    high : float, optional
+        Largest accepted value, inclusive (keyword-only); ``None``: no upper bound.
+    low_open : bool
+        Keyword-only: exclude ``low`` itself (``low < value``).
+    allow_inf : bool
+        Keyword-only: accept ±infinity (NaN is always refused).
+
+    Returns
+    -------
+    float
+        ``value`` as a Python float.
+
+    Raises
+    ------
+    ValueError
+        ``value`` is not a real number, is NaN, is infinite (unless ``allow_inf``) or lies outside the bounds.
+    """
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a number, got {value!r}")
     if math.isnan(value) or (math.isinf(value) and not allow_inf):
@@ -73,7 +146,27 @@ def check_number(
 
 
 def check_int(name: str, value: object, *, low: int | None = None, high: int | None = None) -> int:
-    """Return ``value`` as an int, or raise ``ValueError`` unless it is an integer in ``[low, high]``."""
+    """Return ``value`` as an int, or raise ``ValueError`` unless it is an integer in ``[low, high]``.
+
+    Parameters
+    ----------
+    name : str
+        Name of the parameter, used in the error message.
+    value : int
+        The value to check: a Python or numpy integer; a bool or a float (even 3.0) is refused.
+    low, high : int, optional
+        Keyword-only inclusive bounds; ``None``: unbounded on that side.
+
+    Returns
+    -------
+    int
+        ``value`` as a Python int.
+
+    Raises
+    ------
+    ValueError
+        ``value`` is not an integer or lies outside ``[low, high]``.
+    """
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise ValueError(f"{name} must be an integer, got {value!r}")
     if (low is not None and value < low) or (high is not None and value > high):
@@ -88,7 +181,28 @@ def as_generator(rng: object, name: str = "rng", *, allow_none: bool = True) -> 
     Anything else (a bool, a float, a string, ``None`` where refused) is a ``ValueError`` naming ``name``.
 
     The one copy of what the labellers, the labelling scores and the simulator's post-processing do with an
-    ``rng`` argument (style: the RNG is passed in, never global)."""
+    ``rng`` argument (style: the RNG is passed in, never global).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator, int, numpy.random.SeedSequence, numpy.random.BitGenerator or None
+        The generator, or a seed for a new one.
+    name : str
+        Name of the parameter, used in the error message.
+    allow_none : bool
+        Keyword-only: accept ``None`` (a generator seeded from the system's entropy); when False, ``None`` is
+        refused.
+
+    Returns
+    -------
+    numpy.random.Generator
+        ``rng`` itself when it is a Generator, otherwise a new one.
+
+    Raises
+    ------
+    ValueError
+        ``rng`` is of another type (or ``None`` where refused).
+    """
     if isinstance(rng, np.random.Generator):
         return rng
     if rng is None and allow_none:
@@ -103,7 +217,18 @@ def as_generator(rng: object, name: str = "rng", *, allow_none: bool = True) -> 
 def check_grey_levels(dtype: object) -> None:
     """Refuse frames of signed 8-bit grey levels (``ValueError``), wherever frames enter the toolkit (dot
     detection, glottis segmentation, the labeller): int8 holds −128…127, so a bright pixel (> 127) of an 8-bit
-    video stored as int8 reads as dark, and no rule tells a wrapped uint8 from an offset one."""
+    video stored as int8 reads as dark, and no rule tells a wrapped uint8 from an offset one.
+
+    Parameters
+    ----------
+    dtype : numpy dtype, type or None
+        The frames' dtype; ``None`` (unknown) is accepted.
+
+    Raises
+    ------
+    ValueError
+        ``dtype`` is int8.
+    """
     if dtype is not None and np.dtype(dtype) == np.int8:
         raise ValueError("frames are int8 (signed 8-bit): the grey levels must be unsigned, uint8 0…255; int8 cannot hold "
                          "them (bright pixels above 127 wrap to negative values). Convert them first: frames.view(np.uint8) "

@@ -73,7 +73,36 @@ read_gray = read_grey_image
 
 
 def read_views(folder: str | Path) -> list[LaserView]:
-    """The views of a folder: ``NAME_board.png`` + ``NAME_laser.png`` pairs, or single ``NAME.png`` images."""
+    """The views of a folder: ``NAME_board.png`` + ``NAME_laser.png`` pairs, or single ``NAME.png`` images.
+
+    Parameters
+    ----------
+    folder : path
+        The folder of views (e.g. ``views/`` of :func:`vocalgrid.simulate_calibration`).
+
+    Returns
+    -------
+    list of LaserView
+        One per view, in name order: ``name``, the grey (H, W) uint8 ``board_image`` and, for a pair, the
+        ``laser_image`` (None for a single image, which shows board and dots together).
+
+    Raises
+    ------
+    ValueError
+        When ``folder`` is not a folder.
+
+    Examples
+    --------
+    >>> import os
+    >>> import cv2
+    >>> os.makedirs("views")
+    >>> board, laser = np.full((48, 64), 200, np.uint8), np.zeros((48, 64), np.uint8)
+    >>> _ = cv2.imwrite("views/view-000_board.png", board), cv2.imwrite("views/view-000_laser.png", laser)
+    >>> _ = cv2.imwrite("views/view-001.png", board)
+    >>> views = vg.read_views("views")
+    >>> [(v.name, v.board_image.shape, v.laser_image is not None) for v in views]
+    [('view-000', (48, 64), True), ('view-001', (48, 64), False)]
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise ValueError(f"{folder}: not a folder of views")

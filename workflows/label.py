@@ -165,6 +165,13 @@ def label_file(
         The user's word on the grid index: the dot nearest a pixel (of a frame) is a given beam
         (:class:`vocalgrid.toolkit.tracking.Anchor`); it fixes the index, confidence 1.
 
+    Returns
+    -------
+    LabelSummary
+        What was done, in plain numbers: frames, dots detected and labelled per frame, the mean reprojection
+        error (px), the confidence of the grid index, the rig's source, the frame rate and the seconds per
+        stage (``dataclasses.asdict`` gives a JSON-ready dict).
+
     Raises
     ------
     ValueError
@@ -172,6 +179,21 @@ def label_file(
         (the labeller says so rather than guessing).
     RigNotFoundError
         When no rig is given, the video stores none and no HLE calibration lies beside it.
+
+    Examples
+    --------
+    A synthetic sequence file (it stores its rig), labelled into our ``.h5`` layout:
+
+    >>> from vocalgrid.datasets import write_sequence
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 4, rng=0)  # numpy-rendered dots, each dot's beam known
+    >>> _ = write_sequence("video.h5", vg.Sequence(frames=video.frames, fps=video.fps, rig=rig))
+    >>> summary = vg.label_file("video.h5", "labels.h5", workers=1)
+    >>> summary.frames, summary.out
+    (4, 'labels.h5')
+    >>> vg.read_labels("labels.h5").tracks.uv_px.shape
+    (4, 18, 18, 2)
     """
     from vocalgrid.datasets import provenance
     from vocalgrid.datasets.files import check_output_file, refuse_input_as_output

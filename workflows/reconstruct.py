@@ -517,6 +517,10 @@ def reconstruct(
 ) -> ReconstructResult:
     """Reconstruct a recording and write ``surfaces.h5``, ``measurements.csv``, ``summary.json``, meshes, pictures.
 
+    The rig used, in words, and the labeller's correction applied are in the result, in ``summary.json``
+    (``rig``) and in both files' provenance; so is the video's fingerprint (``video_fingerprint``), which
+    ``vocalgrid evaluate reconstruction`` checks against the sequence it is given.
+
     Parameters
     ----------
     source : path
@@ -550,9 +554,28 @@ def reconstruct(
         source states (:func:`frame_rate_of`). Where neither says, 4000 is assumed, and the result's
         ``frame_rate`` (and ``summary.json``) says so.
 
-    The rig used, in words, and the labeller's correction applied are in the result, in ``summary.json``
-    (``rig``) and in both files' provenance; so is the video's fingerprint (``video_fingerprint``), which
-    ``vocalgrid evaluate reconstruction`` checks against the sequence it is given.
+    Returns
+    -------
+    ReconstructResult
+        ``result`` (the :class:`~vocalgrid.toolkit.reconstruction.Reconstruction`: surfaces, measurements,
+        points), ``paths`` (the files written), the ``rig`` triangulated with and ``rig_source`` (in words),
+        the ``lpu_correction_rad`` included, the ``frame_rate`` used and ``warnings`` (one line each).
+
+    Examples
+    --------
+    A synthetic sequence, labelled into a file, reconstructed without pictures:
+
+    >>> from vocalgrid.datasets import write_sequence
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 4, rng=0)  # numpy-rendered dots, each dot's beam known
+    >>> _ = write_sequence("video.h5", vg.Sequence(frames=video.frames, fps=video.fps, rig=rig))
+    >>> _ = vg.label_file("video.h5", "labels.h5", workers=1)
+    >>> done = vg.reconstruct_file("labels.h5", "out", pictures=False)
+    >>> sorted(path.name for path in done.paths)
+    ['measurements.csv', 'summary.json', 'surfaces.h5']
+    >>> done.result.beam_xyz_mm.shape, done.frame_rate.fps
+    ((4, 18, 18, 3), 4000.0)
     """
     options = options or FitOptions()
     if meshes is not None and meshes not in MESH_KINDS:

@@ -106,6 +106,15 @@ def test_sweep_expands_row_major(tmp_path):
     assert built[4] == Outer(frames=2, inner=Inner(f0_hz=200.0))
 
 
+def test_sweep_of_a_nested_table_gives_each_combination_its_own_value(tmp_path):
+    path = write(tmp_path, '[video]\nframes = 3\n[video.inner]\nf0_hz = 50\n[sweep]\n"video.inner.f0_hz" = [100, 200]\n')
+    spec = read_spec_file(path)
+    expanded = expand_sweep(spec)
+    built = [build_dataclass(Outer, sections["video"], path=path, where="video") for _, sections in expanded]
+    assert [b.inner.f0_hz for b in built] == [100.0, 200.0]
+    assert spec.sections["video"]["inner"]["f0_hz"] == 50
+
+
 def test_shipped_specs_are_found_by_name():
     names = list_specs()
     for name in names:

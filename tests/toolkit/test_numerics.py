@@ -45,3 +45,9 @@ def test_as_generator_refuses_other_values_naming_the_parameter(bad):
 def test_as_generator_can_refuse_none():
     with pytest.raises(ValueError, match="rng must be a numpy.random.Generator or an integer seed, got None"):
         as_generator(None, allow_none=False)
+
+
+def test_otsu_has_no_split_of_a_float32_sample_a_few_rounding_steps_wide():
+    low = np.float32(1.0)
+    high = np.nextafter(np.nextafter(low, np.float32(2)), np.float32(2))
+    assert otsu_threshold(np.array([low] * 10 + [high] * 10, np.float32)) is None

@@ -99,7 +99,28 @@ def fit_beam_lines(
 
     A beam gets a line only with at least ``min_points`` hits spread along it over at least
     ``min_span_fraction`` of the largest spread of any beam (short, few-point lines are poorly determined);
-    the others stay NaN."""
+    the others stay NaN.
+
+    Parameters
+    ----------
+    beam_index : sequence of (P_i,) int arrays
+        Per view, the flat beam index ``n = x·Y + y`` of each dot (negative: not indexed, ignored).
+    hits_xyz_mm : sequence of (P_i, 3) float arrays
+        Per view, the 3-D hit of each dot (camera frame, mm); rows with a non-finite coordinate are ignored.
+    n_beams : int
+        Number of beams N (``X·Y``); the length of the results.
+    min_points : int
+        Fewest hits (at least 2) a beam needs to get a line.
+    min_span_fraction : float
+        Least spread of a beam's hits along its line, as a fraction of the largest spread of any beam.
+
+    Returns
+    -------
+    BeamLines
+        Per beam (flat order, N rows): the centroid of its hits (camera frame, mm), the unit direction
+        (oriented to camera +z, into the scene), the RMS point-to-line distance (mm), all NaN for beams
+        without a line, and the number of hits (one per view in which it was seen).
+    """
     index = np.concatenate([np.asarray(b) for b in beam_index])
     xyz = np.concatenate([np.asarray(h) for h in hits_xyz_mm])
     ok = (index >= 0) & np.all(np.isfinite(xyz), axis=1)
@@ -130,7 +151,27 @@ def fit_beam_lines(
 
 
 def common_origin(points_mm: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares common point of lines (``Σ(I − ddᵀ) o = Σ(I − ddᵀ) p``) and each line's distance from it."""
+    """Least-squares common point of lines (``Σ(I − ddᵀ) o = Σ(I − ddᵀ) p``) and each line's distance from it.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) float array
+        A point on each line (camera frame, mm), e.g. :attr:`BeamLines.points_mm`.
+    directions : (N, 3) float array
+        Unit direction of each line; rows with a non-finite entry (unfitted beams) are ignored.
+
+    Returns
+    -------
+    origin_mm : (3,) float array
+        The point minimising the summed squared distance to the lines (camera frame, mm).
+    distance_mm : (N,) float array
+        Distance of each line from that point (mm; NaN for the ignored lines).
+
+    Raises
+    ------
+    CalibrationError
+        When fewer than two lines are finite.
+    """
     ok = np.all(np.isfinite(directions), axis=1)
     if ok.sum() < 2:
         raise CalibrationError(f"a common origin needs at least 2 beam lines, got {int(ok.sum())}")
@@ -185,12 +226,15 @@ def fit_parametric(
     Parameters
     ----------
     beam_index : (P,) int array
-        Beam of each hit (flat order).
+        Beam of each hit (flat order ``n = x·Y + y``; negative: not indexed, ignored).
     hits_xyz_mm : (P, 3) array
-        The hits, camera frame.
+        The hits (camera frame, mm; rows with a non-finite coordinate are ignored). At least 10 are needed.
     grid_shape : (X, Y)
-    lines, origin_mm
-        Free lines and common origin (the starting point).
+        Grid dimensions (beams along x and y).
+    lines : BeamLines
+        Free lines per beam (:func:`fit_beam_lines`); their directions give the starting rotation and α.
+    origin_mm : (3,) array
+        Starting origin of the LPU (camera frame, mm), e.g. from :func:`common_origin`.
     centring : {"auto", "hle", "symmetric"}
         ``"auto"`` fits both and keeps ``"hle"`` unless ``"symmetric"`` has a point-to-ray RMS lower by more
         than 1 %: on real and simulated data the two are nearly indistinguishable (on ``calib-hle`` they
@@ -200,6 +244,18 @@ def fit_parametric(
         The convention of the result (both describe the same beams).
     outlier_sigma : float
         Hits farther than this many robust standard deviations from their ray are dropped, once.
+
+    Returns
+    -------
+    ParametricFit
+        The fitted :class:`ParametricLaserProjector` (origin and ``R_cam_from_lpu`` in the camera frame, mm;
+        α in rad) with its point-to-ray RMS (mm, overall and per beam), standard deviations from the
+        Jacobian, the RMS of each centring tried and the counts of hits used and dropped.
+
+    Raises
+    ------
+    CalibrationError
+        With fewer than 10 usable hits, or no two neighbouring fitted beams to start α from.
     """
     beam_index = np.asarray(beam_index, dtype=np.int64)
     xyz = np.asarray(hits_xyz_mm, dtype=float)

@@ -552,13 +552,22 @@ def complete_charuco_corners(
         Their ids.
     marker_corners, marker_ids
         The markers OpenCV decoded (``CharucoDetector.detectBoard``'s third and fourth outputs).
+    max_shift_px : float
+        Largest distance (px) between an added corner's refined position and the refitted pose's prediction
+        (:data:`COMPLETION_MAX_SHIFT_PX`; the first pass, whose pose may rest on the markers alone, allows
+        ``max(2 · max_shift_px, half the refinement window)``).
+    min_contrast : float
+        Least checker contrast around an added corner, as a fraction of the median contrast around the
+        corners found (:data:`COMPLETION_MIN_CONTRAST`), and never below 10 grey levels.
 
     Returns
     -------
     uv_px : (M', 2) array
+        Found and added corners (px), sorted by id.
     ids : (M',) int array
-        Found and added corners, sorted by id.
+        Their ids.
     n_added : int
+        Corners added (0, with the input unchanged, when no board pose can be fitted).
     """
     gray = _as_gray8(image, "image")
     uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
@@ -654,10 +663,27 @@ def refine_corners_along_edges(
     0.069 / 0.083 / 0.053 / 0.081 px): each corner rests on some 40 pixels of edge per line instead of a
     7 × 7 window, and the sampling pattern of the pixels averages out along the edges.
 
+    Parameters
+    ----------
+    image : (H, W) array
+        Grey image of the view (uint8, or any numeric type: scaled to 8 bits; a BGR image is converted).
+    board : BoardSpec
+        The board; only ChArUco boards are refined (a checkerboard's corners come back unchanged).
+    camera : Camera
+        A calibration of the camera (K and distortion; it need not be final) for the board pose and the
+        imaged board lines.
+    uv_px : (M, 2) float array
+        The detected corners (px, image frame, OpenCV pixel centres), e.g. from ``cornerSubPix``.
+    ids : (M,) int array
+        Their ChArUco corner ids (rows of :meth:`BoardSpec.corner_xyz_mm`). With fewer than four, or when
+        the board pose cannot be fitted, nothing is refined.
+    iterations : int
+        Rounds of line measurement, each from the corners moved by the previous one (at least 1).
+
     Returns
     -------
     uv_px : (M, 2) array
-        The corners, refined where possible.
+        The corners (px), refined where possible, the input position elsewhere.
     refined : (M,) bool array
         Which corners were refined.
     """

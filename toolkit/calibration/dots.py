@@ -68,7 +68,28 @@ def subtract_background(image: np.ndarray, background: np.ndarray, *, flatten: b
 
     With ``flatten`` the difference is also divided by the background (relative to its 90th percentile,
     floored at 5 % of it): the printed pattern's albedo multiplies each dot's light, and a dot that straddles
-    a square's edge would otherwise be pulled towards the white side."""
+    a square's edge would otherwise be pulled towards the white side.
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Grey laser image of the view (any numeric type, linear or 8-bit).
+    background : (H, W) array
+        The same view without the laser (the board image of the pair), same shape as ``image``.
+    flatten : bool
+        Also divide the difference by the background (relative to its 90th percentile, see above).
+
+    Returns
+    -------
+    (H, W) float32 array
+        The laser light with the board's pattern removed (grey levels of ``image``; may be negative). The
+        image unchanged (as float32) when the background has fewer than 16 bright pixels to fit ``a`` on.
+
+    Raises
+    ------
+    ValueError
+        When ``background`` and ``image`` differ in shape.
+    """
     img = np.asarray(image, dtype=np.float32)
     bg = np.asarray(background, dtype=np.float32)
     if bg.shape != img.shape:

@@ -120,12 +120,25 @@ def align_views(observations: Sequence[ViewObservation], *, progress: Callable[[
     view's plane, land on its dots; every other view is then matched against the lines of the aligned ones,
     and all offsets are re-checked against the lines of all views.
 
+    Parameters
+    ----------
+    observations : sequence of ViewObservation
+        At least three views, each with its dots' lattice indices (its own frame), their hits on the board
+        plane (camera frame, mm) and the board depth.
+    progress : callable ``(done, total)``, optional
+        Called after each further view (beyond the three that fix the labelling) is aligned.
+
     Returns
     -------
     offsets : list of (2,) int arrays or None
-        Per view; None for views that could not be aligned.
+        Per view, the ``(Δx, Δy)`` lattice index offset; None for views that could not be aligned.
     problems : dict
         View name → reason, for views that could not be aligned.
+
+    Raises
+    ------
+    CalibrationError
+        With fewer than three views, or when the two views that fix the labelling share too few beams.
     """
     n = len(observations)
     if n < 3:

@@ -53,7 +53,18 @@ AUTO_FOLDS = 5
 
 def intrinsic_names(model: str = "opencv5") -> tuple[str, ...]:
     """``fx_px, fy_px, cx_px, cy_px`` and the distortion coefficients of ``model`` (the order of
-    :attr:`CameraCalibration.std_intrinsics`)."""
+    :attr:`CameraCalibration.std_intrinsics`).
+
+    Parameters
+    ----------
+    model : {"opencv5", "opencv8", "fisheye"}
+        A distortion model of :class:`~vocalgrid.toolkit.geometry.Camera`.
+
+    Returns
+    -------
+    tuple of str
+        The 4 + n parameter names, e.g. 9 for ``opencv5`` (:data:`INTRINSIC_NAMES`).
+    """
     return ("fx_px", "fy_px", "cx_px", "cy_px", *DISTORTION_MODELS[model])
 
 
@@ -183,8 +194,9 @@ def conditioning_warnings(
     ----------
     camera : Camera
         The calibrated camera.
-    std_intrinsics : (9,) array
-        Standard deviations of fx, fy, cx, cy, k1 … k3.
+    std_intrinsics : (4 + n,) array
+        Standard deviations of fx, fy, cx, cy (px) and the n distortion coefficients of the camera's model
+        (9 values for ``opencv5``); only the first four are judged.
     rvecs : (V, 3) array
         Board rotations of the views used (Rodrigues).
     uv_px : sequence of (M, 2) arrays
@@ -438,8 +450,10 @@ def calibrate_camera(
     Parameters
     ----------
     detections : sequence of BoardDetection or None
-        One per view; ``None`` for views where no board was found (reported, not used).
+        One per view; ``None`` for views where no board was found (reported, not used). Views with fewer
+        than 6 corners, or whose corners lie on one line of the board, are not used either.
     image_size_px : (W, H)
+        Image width and height (px).
     names : sequence of str, optional
         View names for reports and errors (default ``view-000``, ...).
     min_views : int
@@ -468,10 +482,21 @@ def calibrate_camera(
     folds : int
         Folds of ``model="auto"`` (fewer where there are too few views: every training set keeps ``min_views``).
 
+    Returns
+    -------
+    CameraCalibration
+        The camera (K in px, distortion of the model fitted), the reprojection RMS (px) overall and per view,
+        which views were kept, the intrinsics' standard deviations, the board pose per view
+        (``R_cam_from_board`` as a Rodrigues vector, ``t_cam_from_board_mm``), the coverage map and the
+        conditioning warnings; with ``model="auto"`` also the :class:`ModelChoice`.
+
     Raises
     ------
     CalibrationError
-        With fewer than ``min_views`` usable views (the message lists the views without a board).
+        With fewer than ``min_views`` usable views (the message lists the views without a board), when OpenCV
+        fails, or when the fitted camera is outside the sane ranges.
+    ValueError
+        When ``names`` and ``detections`` differ in length, or ``model`` is unknown.
     """
     if names is None:
         names = [f"view-{i:03d}" for i in range(len(detections))]
@@ -619,10 +644,40 @@ def choose_camera_model(
     board pose fitted to it. The first model is taken unless a later one lowers the held-out RMS of the one
     chosen so far by ``margin`` (relative). ``options`` go to :func:`calibrate_camera`.
 
+    Parameters
+    ----------
+    detections : sequence of BoardDetection or None
+        One per view, as for :func:`calibrate_camera` (``None``: no board; views with fewer than 6 corners or
+        corners on one line are not used).
+    image_size_px : (W, H)
+        Image width and height (px).
+    names : sequence of str, optional
+        View names for reports (default ``view-000``, ...).
+    models : sequence of str
+        The candidate distortion models, simplest first (default :data:`AUTO_ORDER`).
+    folds : int
+        Folds of the held-out comparison (at least 2; fewer where a training set would keep fewer than
+        ``min_views`` views).
+    margin : float
+        Least relative drop of the held-out RMS for a later model to be taken (default 5 %).
+    initial : Camera, optional
+        A second start for each fold's calibration (see :func:`calibrate_camera`).
+    **options
+        Further options of :func:`calibrate_camera` (``min_views``, ``reject_factor``, ``reject_floor_px``,
+        ``fix_k3``, ``flags``).
+
+    Returns
+    -------
+    ModelChoice
+        The model taken, each candidate's held-out reprojection RMS (px; NaN where it could not be fitted,
+        inf where a held-out view's pose could not be), the folds used and the margin.
+
     Raises
     ------
     CalibrationError
         With too few usable views to leave one out (``min_views`` + 1).
+    ValueError
+        When ``models`` is empty or names an unknown model.
     """
     models = tuple(models)
     unknown = [m for m in models if m not in DISTORTION_MODELS]
@@ -736,6 +791,36 @@ def calibrate_camera_from_images(
     simplest taken unless a richer one lowers the held-out reprojection RMS by 5 %; the result's
     ``model_choice`` holds every score). With ``complete_corners`` and ``"auto"`` the first calibration chooses
     too, on the first detections, and the final one chooses again on the completed corners.
+
+    Parameters
+    ----------
+    images : sequence of (H, W) arrays
+        Grey board images (uint8 or any numeric type), all of the same size.
+    board : BoardSpec
+        The calibration board.
+    names : sequence of str, optional
+        View names for reports and errors (default ``view-000``, ...).
+    progress : callable ``(done, total)``, optional
+        Called after each image's detection (with ``complete_corners``, in the second detection pass only).
+    complete_corners : bool
+        ChArUco boards: detect again with the first calibration's camera, as described above.
+    workers : int, optional
+        Threads for the board detection (at least 1; default one per core the process may use).
+    **options
+        Options of :func:`calibrate_camera` (``min_views``, ``reject_factor``, ``reject_floor_px``,
+        ``fix_k3``, ``flags``, ``initial``, ``model``, ``auto_models``, ``folds``).
+
+    Returns
+    -------
+    CameraCalibration
+        As :func:`calibrate_camera`, for image size ``(W, H)`` of the images.
+
+    Raises
+    ------
+    CalibrationError
+        Without images, or as :func:`calibrate_camera` (too few views with a board, ...).
+    ValueError
+        When the images differ in size, or ``workers`` is below 1.
     """
     if not images:
         raise CalibrationError("camera calibration needs images, got none")

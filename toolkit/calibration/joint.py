@@ -157,7 +157,20 @@ class JointCalibration:
 
 def project_opencv(xyz_mm: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
     """Pixels of camera-frame points with ``intrinsics = (fx, fy, cx, cy, k1, k2, p1, p2, k3)`` (the OpenCV
-    model of :meth:`Camera.project`, without its validity checks)."""
+    model of :meth:`Camera.project`, without its validity checks).
+
+    Parameters
+    ----------
+    xyz_mm : (N, 3) float array
+        Points in the camera frame (mm); z should be positive (in front of the camera).
+    intrinsics : (9,) float array
+        ``fx, fy, cx, cy`` (px) and the ``opencv5`` distortion coefficients ``k1, k2, p1, p2, k3``.
+
+    Returns
+    -------
+    (N, 2) float array
+        ``uv_px`` of the points (px; OpenCV pixel centres).
+    """
     fx, fy, cx, cy, k1, k2, p1, p2, k3 = intrinsics
     x = xyz_mm[:, 0] / xyz_mm[:, 2]
     y = xyz_mm[:, 1] / xyz_mm[:, 2]
@@ -396,12 +409,16 @@ def refine_jointly(
 
     Parameters
     ----------
-    camera, projector
-        Starting values (e.g. from :func:`calibrate_camera` and :func:`calibrate_lpu`).
+    camera : Camera
+        Starting camera (e.g. from :func:`calibrate_camera`); its distortion model must be ``opencv5``.
+    projector : ParametricLaserProjector
+        Starting LPU (camera frame, mm; e.g. from :func:`calibrate_lpu`); its grid shape, centring and
+        mirroring are kept.
     board_views : sequence of BoardView
-        Views used for the corners only (the intrinsics views).
+        Views used for the corners only (the intrinsics views): corners (px) and board points (board frame,
+        mm) with a starting pose ``R_cam_from_board``, ``t_cam_from_board_mm``. May be empty.
     dot_views : sequence of DotView
-        The laser views: their boards' corners and their labelled dots.
+        The laser views: their boards' corners and their labelled dots (px, flat beam index).
     fix_k3, fix_distortion : bool
         Hold k3 (or all five distortion coefficients) at their starting values.
     huber_sigma : float
@@ -410,15 +427,30 @@ def refine_jointly(
         Points (corner or dot) whose residual exceeds this many noise levels are dropped between rounds.
     rounds : int
         Solve → re-estimate noise → drop outliers, this many times.
+    dot_weight : float
+        Extra factor on the dot residuals (after their division by the dots' noise level).
+    laser_boards : bool
+        Whether the corners of the laser views' boards count (a diagnostic: without them only the dots fix
+        those views' board poses).
+    corner_groups : bool
+        Estimate a separate noise level for the corners of the intrinsics views and of the laser views'
+        boards (each group with at least 20 corners), instead of one for all corners.
     free_intrinsics : sequence of str, optional
         Names (of :data:`~vocalgrid.toolkit.calibration.INTRINSIC_NAMES`) of the camera parameters to refine;
         the others keep the starting camera's values (overrides ``fix_k3`` and ``fix_distortion``; ``()``
         holds the camera as given). :func:`choose_free_intrinsics` picks them from held-out laser views.
 
+    Returns
+    -------
+    JointCalibration
+        The refined rig (camera, and parametric LPU in the camera frame, mm), every board view with its
+        refined pose, the standard deviations and the 16 × 16 covariance of the 9 intrinsics and 7 LPU
+        parameters, the robust noise levels (px) and the inliers' reprojection RMS (px) overall and per view.
+
     Raises
     ------
     CalibrationError
-        Without board views or dots.
+        Without laser views, or with fewer than 20 labelled dots.
     ValueError
         For a name in ``free_intrinsics`` that is not an intrinsic, or a camera whose distortion model is not
         ``opencv5`` (the only one the refinement models).
@@ -636,11 +668,40 @@ def choose_free_intrinsics(
     focal lengths, the principal point, both; the distortion is always kept) is judged on laser views it
     did not see: the views are split into ``folds`` interleaved folds; for each fold the joint problem is
     solved on the other views, the held-out boards' poses are taken from their corners with the fitted
-    camera, and the fitted beams are cut by those boards. A group is freed only if it lowers the held-out
-    score (corners and dots in units of their noise levels) by more than ``margin`` against the best smaller
-    set; otherwise the camera is kept as given. The two groups count alike in the score: a wrong camera shows
-    in the held-out corners (on rendered views, 2 px of principal point raised their RMS from 0.029 to 0.037
-    px, 1 % of focal length to 0.054 px) far more than in the dots. ``options`` go to :func:`refine_jointly`.
+    camera, and the fitted beams are cut by those boards. The candidates are tried in that order, and each
+    replaces the set chosen so far only if it lowers the held-out score (corners and dots in units of their
+    noise levels) by more than ``margin`` against it; when none does, the camera is kept as given. The two
+    groups count alike in the score: a wrong camera shows in the held-out corners (on rendered views, 2 px
+    of principal point raised their RMS from 0.029 to 0.037 px, 1 % of focal length to 0.054 px) far more
+    than in the dots. ``options`` go to :func:`refine_jointly`.
+
+    Parameters
+    ----------
+    camera : Camera
+        The given camera (``opencv5``), e.g. from a previous calibration; its distortion is never refined.
+    projector : ParametricLaserProjector
+        Starting LPU (camera frame, mm).
+    dot_views : sequence of DotView
+        At least three laser views: their boards' corners with starting poses, and their labelled dots.
+    folds : int
+        Interleaved folds of held-out laser views (at least 2, at most the number of views).
+    margin : float
+        Least relative drop of the held-out score for a candidate to replace the set chosen so far.
+    outlier_sigma : float
+        Outlier limit of :func:`refine_jointly` (noise levels); also caps each held-out point's squared
+        residual at ``outlier_sigma²`` noise levels in the score.
+    rounds : int
+        Rounds of the fit of all views (camera held) that sets the noise levels; each fold's fit runs one.
+    **options
+        Further options of :func:`refine_jointly` (``huber_sigma``, ``dot_weight``, ...; ``fix_distortion``
+        and ``free_intrinsics`` are ignored).
+
+    Returns
+    -------
+    CameraChoice
+        The chosen parameter names (pass them as ``free_intrinsics`` to :func:`refine_jointly`), the groups,
+        every candidate's held-out score and held-out RMS (px) of dots and corners, the folds, the margin
+        and a sentence for reports.
 
     Raises
     ------

@@ -99,7 +99,29 @@ def board_pose(uv_px: np.ndarray, xyz_board_mm: np.ndarray, camera: Camera, *, n
     """Pose of a planar board from its corners: ``(R_cam_from_board, t_cam_from_board_mm, rms_px)``.
 
     Raises ``CalibrationError`` naming ``name`` when the corners cannot fix a pose (fewer than 4, or all on
-    one line)."""
+    one line), when no pose is found, or when two mirrored tilts fit the corners almost equally well
+    (within 20 % of the reprojection error: the board plane would be ambiguous).
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        The detected corners (px, OpenCV pixel centres).
+    xyz_board_mm : (M, 3) float array
+        The same corners on the board (board frame, mm; z = 0).
+    camera : Camera
+        The calibrated camera (K and distortion).
+    name : str
+        What to call the view in error messages.
+
+    Returns
+    -------
+    R_cam_from_board : (3, 3) float array
+        Rotation from board to camera coordinates (its third column is the board normal, camera frame).
+    t_cam_from_board_mm : (3,) float array
+        Board origin in the camera frame (mm).
+    rms_px : float
+        Reprojection RMS of the corners with that pose (px).
+    """
     obj = np.asarray(xyz_board_mm, dtype=np.float64).reshape(-1, 1, 3)
     img = np.asarray(uv_px, dtype=np.float64).reshape(-1, 1, 2)
     K, D = camera.K, camera.distortion_coefficients
@@ -143,12 +165,43 @@ def observe_view(
     ChArUco board also gets the corners next to markers cut by the image edge, from the board pose
     (``detect_board(..., camera=camera)``).
 
+    Parameters
+    ----------
+    view : LaserView
+        The view's board image and, optionally, its separate laser image (then the board image is subtracted
+        from it as the background); images of the camera's size.
+    camera : Camera
+        The calibrated camera (intrinsics and distortion).
+    board : BoardSpec
+        The calibration board.
+    axes : (str, str)
+        Image directions that the lattice's +i and +j point closest to (see
+        :func:`~vocalgrid.toolkit.calibration.grid.index_lattice`); default ``("-u", "-v")``, the HLE
+        convention for +x, +y.
+    min_dots : int
+        Fewest dots, and fewest dots on the lattice, for the view to count.
+    min_relative_peak : float
+        Dots dimmer than this fraction of the median dot are ignored (see above).
+    complete_corners : bool
+        Add the ChArUco corners next to cut markers from the board pose (see above).
+
+    Returns
+    -------
+    ViewObservation
+        The board pose (``R_cam_from_board``, ``t_cam_from_board_mm``) and its corner RMS (px), the dots (px),
+        their lattice indices (the view's own frame) and their rays' hits on the board plane (camera frame,
+        mm; NaN where a dot cannot be unprojected), the median hit spacing (mm), the corners and the board's
+        extent (board frame, mm).
+
     Raises
     ------
     BoardNotFound
         No board in the board image (the message names the view).
     CalibrationError
-        No laser grid found (fewer than ``min_dots`` dots or no lattice; the message names the view).
+        No laser grid found (fewer than ``min_dots`` dots or no lattice; the message names the view), or the
+        corners fix no unambiguous board pose (:func:`board_pose`).
+    ValueError
+        When an image's shape differs from the camera's.
     """
     board_image = np.asarray(view.board_image)
     if board_image.shape[:2] != camera.image_shape:
@@ -178,7 +231,35 @@ def observe_points(
     axes: tuple[str, str] = ("-u", "-v"),
     min_dots: int = 12,
 ) -> ViewObservation:
-    """:func:`observe_view` from already detected board corners (M, 2) / (M, 3) and dots (D, 2) (px, mm)."""
+    """:func:`observe_view` from already detected board corners (M, 2) / (M, 3) and dots (D, 2) (px, mm).
+
+    Parameters
+    ----------
+    name : str
+        The view's name (for the result and error messages).
+    corners_uv_px : (M, 2) float array
+        The board corners in the image (px).
+    corners_xyz_board_mm : (M, 3) float array
+        The same corners on the board (board frame, mm).
+    dots_uv_px : (D, 2) float array
+        The laser dots in the image (px).
+    camera : Camera
+        The calibrated camera.
+    axes : (str, str)
+        Image directions of the lattice's +i and +j (see :func:`observe_view`).
+    min_dots : int
+        Fewest dots, and fewest dots on the lattice, for the view to count.
+
+    Returns
+    -------
+    ViewObservation
+        As :func:`observe_view`.
+
+    Raises
+    ------
+    CalibrationError
+        As :func:`observe_view` (no unambiguous board pose, too few dots, no lattice).
+    """
     R, t, rms = board_pose(corners_uv_px, corners_xyz_board_mm, camera, name=name)
     dots_uv_px = np.asarray(dots_uv_px, dtype=float).reshape(-1, 2)
     if len(dots_uv_px) < min_dots:

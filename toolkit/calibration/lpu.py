@@ -147,9 +147,12 @@ def calibrate_lpu(
     Parameters
     ----------
     views : sequence of LaserView
+        The board views with the laser grid on (at least ``min_views``): each a board image and, optionally,
+        a separate laser image of the same pose.
     camera : Camera
         The calibrated camera (intrinsics and distortion).
     board : BoardSpec
+        The calibration board.
     grid_shape : (X, Y)
         Beams of the LPU per axis.
     axes : (str, str)
@@ -162,20 +165,32 @@ def calibrate_lpu(
         A nominal LPU (e.g. the ``hle`` preset's) for the absolute index when no view shows an end of the
         pattern: the offset whose beams are nearest the nominal ones.
     centring : {"auto", "hle", "symmetric"}
+        Centring of the parametric model (see :func:`fit_parametric`): ``"auto"`` keeps ``"hle"`` unless
+        ``"symmetric"`` fits clearly better.
     min_views : int
         Fewest usable views (≥ 3).
     progress : callable, optional
-        ``progress(stage, done, total)``.
+        ``progress(stage, done, total)``, called with stage ``"views"`` after each view is observed.
     complete_corners : bool
         ChArUco boards: add the corners that OpenCV's interpolation leaves out from each board's pose (see
         :func:`observe_view`).
 
+    Returns
+    -------
+    LaserCalibration
+        The rig with the parametric LPU (origin and ``R_cam_from_lpu`` in the camera frame, mm; α in rad), the
+        rig with free per-beam lines, the fits and their statistics, the views used with each dot's flat
+        beam index, and the views left out with the reason.
+
     Raises
     ------
     CalibrationError
-        Too few views, or a view whose laser grid is not found (the message names the view).
-    BoardNotFound
-        A view without a board (the message names the view).
+        Fewer than ``min_views`` views given, or fewer than ``min_views`` left with a board and a laser grid
+        (the message names each view left out and why), or fewer than that aligned across views. A single
+        view without a board (``BoardNotFound``) or without a laser grid is left out and reported in
+        ``rejected_views``, not raised.
+    ValueError
+        A view whose image size differs from the camera's.
     """
     min_views = max(3, int(min_views))
     if len(views) < min_views:
@@ -211,7 +226,30 @@ def calibrate_lpu_from_observations(
     centring: str = "auto",
     min_views: int = 3,
 ) -> LaserCalibration:
-    """The multi-view part of :func:`calibrate_lpu`, from :func:`observe_view` / :func:`observe_points` results."""
+    """The multi-view part of :func:`calibrate_lpu`, from :func:`observe_view` / :func:`observe_points` results.
+
+    Parameters
+    ----------
+    observations : sequence of ViewObservation
+        The observed views (at least ``min_views``): board poses, dots, lattice indices and hits
+        (camera frame, mm).
+    camera : Camera
+        The calibrated camera the observations were made with.
+    grid_shape : (X, Y)
+        Beams of the LPU per axis.
+    hint, nominal, centring, min_views
+        As for :func:`calibrate_lpu`.
+
+    Returns
+    -------
+    LaserCalibration
+        As :func:`calibrate_lpu`; ``rejected_views`` holds the views that could not be aligned.
+
+    Raises
+    ------
+    CalibrationError
+        With fewer than ``min_views`` observations or aligned views, or when the beams cannot be fitted.
+    """
     min_views = max(3, int(min_views))
     if len(observations) < min_views:
         raise CalibrationError(f"LPU calibration needs at least {min_views} views with a laser grid, got {len(observations)}")

@@ -42,7 +42,18 @@ LPU_CAMERA_MODELS = ("opencv5", "opencv8")
 
 
 def require_lpu_camera(camera: Camera) -> None:
-    """Raise :class:`CalibrationError` unless the LPU calibration can use ``camera`` (:data:`LPU_CAMERA_MODELS`)."""
+    """Raise :class:`CalibrationError` unless the LPU calibration can use ``camera`` (:data:`LPU_CAMERA_MODELS`).
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera the laser views are to be observed with.
+
+    Raises
+    ------
+    CalibrationError
+        When its distortion model is not one of :data:`LPU_CAMERA_MODELS` (e.g. ``fisheye``).
+    """
     _require_lpu_model(camera.distortion_model)
 
 
@@ -110,7 +121,20 @@ class RigCalibration:
 
 
 def intrinsics_board_views(calibration: CameraCalibration) -> list[BoardView]:
-    """The views a camera calibration kept, with their corners and board poses, for :func:`refine_rig`."""
+    """The views a camera calibration kept, with their corners and board poses, for :func:`refine_rig`.
+
+    Parameters
+    ----------
+    calibration : CameraCalibration
+        A camera calibration (:func:`calibrate_camera`) that holds its detections.
+
+    Returns
+    -------
+    list of BoardView
+        One per kept view with a detection, in input order: its corners (px), their board-frame positions
+        (mm) and the calibration's board pose (``R_cam_from_board``, ``t_cam_from_board_mm``). Empty when the
+        calibration holds no detections.
+    """
     views = []
     for name, keep, detection, rvec, tvec in zip(calibration.view_names, calibration.kept, calibration.detections or (),
                                                  calibration.rvecs, calibration.tvecs):  # fmt: skip
@@ -137,10 +161,37 @@ def refine_rig(
     held-out laser views and keeps the given camera unless freeing a group lowers their error by a margin.
     ``joint=False`` keeps the sequential result (camera as given).
 
+    Parameters
+    ----------
+    laser : LaserCalibration
+        The sequential LPU calibration, with its views and each dot's flat beam index.
+    camera : Camera
+        The camera ``laser`` was made with. The joint refinement models only ``opencv5``; with another model
+        the sequential result is kept (as with ``joint=False``) and a warning says so.
+    board_views : sequence of BoardView
+        Intrinsics views (corners, board points and starting poses, e.g. :func:`intrinsics_board_views`);
+        empty: the laser views alone refine the rig.
+    joint : bool
+        Run the joint refinement (otherwise the sequential result is returned, without uncertainty).
+    camera_refinement : {"auto", "keep", "all"}
+        Without ``board_views``: which of fx, fy, cx, cy the laser views may move
+        (:data:`CAMERA_REFINEMENTS`). Ignored with ``board_views``.
+    fix_k3 : bool
+        Hold k3 at the camera's value (with ``board_views``; without them all distortion is held).
+
+    Returns
+    -------
+    RigCalibration
+        The refined rig (camera, parametric LPU in the camera frame, mm), the rig with free per-beam lines,
+        the joint refinement, the camera choice (``"auto"`` without intrinsics views), the uncertainty over
+        five depths across the laser views' range, and the warnings.
+
     Raises
     ------
     ValueError
         For an unknown ``camera_refinement``.
+    CalibrationError
+        When the joint refinement fails (see :func:`refine_jointly`, :func:`choose_free_intrinsics`).
     """
     if camera_refinement not in CAMERA_REFINEMENTS:
         raise ValueError(f"camera_refinement must be one of {', '.join(CAMERA_REFINEMENTS)}, got {camera_refinement!r}")
@@ -200,21 +251,66 @@ def calibrate_rig(
     progress: Callable[[int, int], None] | None = None,
     model: str = "opencv5",
 ) -> RigCalibration:
-    """Calibrate the whole rig: the camera from ``camera_images`` (grey (H, W) uint8 board images, the
-    intrinsics views; :func:`calibrate_camera_from_images`), the LPU from ``laser_views`` with that camera
-    (:func:`calibrate_lpu`; ``axes``, ``hint``, ``nominal``, ``centring`` as there), then both jointly
-    with every board pose (:func:`refine_rig`).
+    """Calibrate the whole rig: the camera from ``camera_images`` (the intrinsics views;
+    :func:`calibrate_camera_from_images`), the LPU from ``laser_views`` with that camera
+    (:func:`calibrate_lpu`), then both jointly with every board pose (:func:`refine_rig`).
 
-    ``progress(done, total)`` follows the intrinsics views' detection. ``model`` is the camera's distortion
-    model (:func:`calibrate_camera_from_images`): ``opencv5`` (default), ``opencv8``, or ``auto``, which here
-    chooses between those two (:data:`LPU_CAMERA_MODELS`: the LPU calibration cannot take a fisheye camera, which
-    is refused). The joint refinement models ``opencv5`` only: with ``opencv8`` the rig keeps the camera as
-    calibrated and the sequential LPU, with a warning.
+    Parameters
+    ----------
+    camera_images : sequence of (H, W) uint8 arrays
+        Grey board images for the intrinsics, all of the same size.
+    laser_views : sequence of LaserView
+        Board image + laser image of each pose (:func:`vocalgrid.read_views`); at least 3.
+    board : BoardSpec
+        The calibration board.
+    grid_shape : (X, Y)
+        Beams of the LPU per axis.
+    camera_names : sequence of str, optional
+        Names of the intrinsics views, for reports and errors.
+    axes, hint, nominal, centring
+        How the grid index is fixed, as in :func:`calibrate_lpu`.
+    fix_k3 : bool
+        Hold the camera's k3 distortion coefficient at 0.
+    complete_corners : bool
+        ChArUco boards: add the corners OpenCV's interpolation leaves out (:func:`calibrate_camera_from_images`).
+    joint : bool
+        Refine camera and LPU jointly over all board poses (False: the sequential result).
+    progress : callable, optional
+        ``progress(done, total)`` over the intrinsics views' detection.
+    model : {"opencv5", "opencv8", "auto"}
+        The camera's distortion model (:func:`calibrate_camera_from_images`); ``auto`` chooses between the two
+        (:data:`LPU_CAMERA_MODELS`: the LPU calibration cannot take a fisheye camera, which is refused). The
+        joint refinement models ``opencv5`` only: with ``opencv8`` the rig keeps the camera as calibrated and
+        the sequential LPU, with a warning.
+
+    Returns
+    -------
+    RigCalibration
+        ``rig`` (camera + parametric LPU), ``rig_beam_lines`` (one free line per beam), the sequential
+        ``laser`` calibration, the ``camera_calibration``, the ``joint`` refinement, the ``uncertainty`` over
+        the views' depth range and ``warnings``.
 
     Raises
     ------
     CalibrationError
         When the camera or the LPU cannot be calibrated (the message names the views).
+
+    Examples
+    --------
+    Three rendered laser views of the ``calib-hle`` board (Mitsuba; a few seconds), their board images also
+    serving as the intrinsics views:
+
+    >>> import vocalgrid as vg
+    >>> from vocalgrid.toolkit.calibration import BoardSpec
+    >>> sim = vg.simulate_calibration("calib", camera_views=0, laser_views=3, spp=1)
+    >>> views = vg.read_views("calib/views")
+    >>> board = BoardSpec(kind="charuco", squares=(8, 12), square_mm=3.0, marker_mm=2.25)
+    >>> result = vg.calibrate_rig([view.board_image for view in views], views, board, (18, 18))
+    >>> result.rig.grid_shape, result.rig.camera.image_shape
+    ((18, 18), (512, 256))
+    >>> truth = vg.load_rig(sim.truth_rig).camera
+    >>> bool(abs(result.rig.camera.fx_px - truth.fx_px) < 0.05 * truth.fx_px)
+    True
     """
     if not camera_images:
         raise CalibrationError("the rig calibration needs intrinsics views (board images), got none")

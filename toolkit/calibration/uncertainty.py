@@ -108,6 +108,25 @@ def rig_uncertainty(rig: Rig, frame_covariance: np.ndarray, depths_mm: Sequence[
     """Propagate the 16 × 16 covariance of (fx, fy, cx, cy, k1, k2, p1, p2, k3, origin (3), rotation about the
     camera axes (3), α) to beam directions, the origin and the triangulation error on planes at ``depths_mm``.
 
+    Parameters
+    ----------
+    rig : Rig
+        The calibrated rig: an ``opencv5`` camera and a parametric LPU (camera frame, mm).
+    frame_covariance : (16, 16) float array
+        Covariance of the 9 intrinsics (px, and unitless distortion coefficients) and the 7 LPU parameters
+        (origin in mm, small rotations about the camera axes in rad, α in rad), e.g.
+        :attr:`JointCalibration.frame_covariance`; symmetrised before use.
+    depths_mm : sequence of float
+        Depths (camera z, mm) of the fronto-parallel planes to give the triangulation error for. On each,
+        the dots are where the rig's beams hit it inside the image.
+
+    Returns
+    -------
+    RigUncertainty
+        1 σ of fx, fy, cx, cy (px) and of the LPU origin (mm, camera axes), each beam's direction (deg, flat
+        order), and per depth the expected RMS 3-D error of the triangulated dots (mm; NaN with fewer than
+        3 dots in the image), absolute and after the best rigid motion, with the number of dots.
+
     Raises
     ------
     ValueError

@@ -92,12 +92,23 @@ def detect_dots(
 
     Examples
     --------
+    One Gaussian dot, found at its sub-pixel centre (column, row):
+
     >>> import numpy as np
+    >>> import vocalgrid as vg
     >>> rows, cols = np.mgrid[0:64, 0:64]
     >>> frame = 255 * np.exp(-((cols - 20.3) ** 2 + (rows - 30.6) ** 2) / (2 * 1.5**2))
-    >>> dots = detect_dots(frame, spacing_px=10.0)
+    >>> dots = vg.detect_dots(frame, spacing_px=10.0)
     >>> np.round(dots.uv_px, 2)
     array([[20.3, 30.6]])
+
+    A 5 × 4 lattice of dots 12 px apart on a noisy background, the spacing estimated from the frame:
+
+    >>> centres = [(10.0 + 12 * i + 0.25, 8.0 + 12 * j + 0.5) for j in range(4) for i in range(5)]
+    >>> frame = 30 + np.random.default_rng(0).normal(0.0, 2.0, (64, 64))
+    >>> frame += sum(150 * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * 1.4**2)) for u, v in centres)
+    >>> len(vg.detect_dots(frame).uv_px)
+    20
     """
     if spacing_px is None:
         # the options and the frame are refused before the estimate's work, as with a given spacing

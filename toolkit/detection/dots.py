@@ -142,7 +142,34 @@ def detect_dots_at_spacing(frame: np.ndarray, *, spacing_px: float, roi_mask: np
     """The detector at a given dot spacing (px): :func:`vocalgrid.toolkit.detection.detect_dots` with
     ``spacing_px`` required, which never estimates it (the spacing estimator detects dots with this at its trial
     spacings). ``options`` are :func:`~vocalgrid.toolkit.detection.detect_dots`' (``dot_sigma_px``, ``min_snr``,
-    …, the same defaults); the masks as there."""
+    …, the same defaults); the masks as there.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        Monochrome frame (any numeric type, finite), ``frame[row, col]``.
+    spacing_px : float
+        Distance between neighbouring dots (px), in :data:`~vocalgrid.toolkit.detection.DOT_SPACING_RANGE_PX`.
+    roi_mask : (H, W) bool array, optional
+        Keep only dots whose maximum lies inside this region.
+    exclude_mask : (H, W) bool array, optional
+        Reject dots whose maximum lies inside this region.
+    **options
+        ``dot_sigma_px``, ``min_snr``, ``adaptive_threshold``, ``max_ring_ratio``, ``max_elongation``,
+        ``centroid_iterations``, ``max_brightness_ratio``, ``lattice_support``: see
+        :func:`~vocalgrid.toolkit.detection.detect_dots`.
+
+    Returns
+    -------
+    Dots
+        Dot centres ``uv_px`` (M, 2; px, distorted image coordinates), ``peak`` and ``score`` (M,).
+
+    Raises
+    ------
+    ValueError
+        For a frame, mask, spacing or option out of range (before any work), as
+        :func:`~vocalgrid.toolkit.detection.detect_dots`.
+    """
     return _detect(frame, roi_mask=roi_mask, exclude_mask=exclude_mask, spacing_px=spacing_px, **{**_DETECT_DEFAULTS, **options})[0]
 
 
@@ -431,6 +458,24 @@ def detect_dots_to_follow(frame: np.ndarray, *, spacing_px: float, earlier: Foll
     show (more than half a spacing from every dot found here: gone into the open glottis, say) are kept as
     unseen entries, looked for where they were, so a dot that comes back between two key frames is found.
     ``options`` are :func:`~vocalgrid.toolkit.detection.detect_dots`' (not the masks).
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        The key frame (monochrome, any numeric type).
+    spacing_px : float
+        Distance between neighbouring dots (px).
+    earlier : FollowedDots, optional
+        The previous key frame's result, whose vanished dots are carried on (see above).
+    **options
+        Detector options of :func:`~vocalgrid.toolkit.detection.detect_dots` (``dot_sigma_px``,
+        ``min_snr``, …).
+
+    Returns
+    -------
+    FollowedDots
+        The dots found (``seen`` True; centres ``uv_px`` in px), with their local noise levels and the frame's
+        strength floor, followed by the unseen entries carried on from ``earlier``.
     """
     dots, noise, floor = _detect(frame, roi_mask=None, exclude_mask=None, spacing_px=spacing_px, **{**_DETECT_DEFAULTS, **options})
     key = FollowedDots(uv_px=dots.uv_px, noise=noise, seen=np.ones(len(dots), bool), peak=dots.peak, score=dots.score, floor=floor)
@@ -440,7 +485,24 @@ def detect_dots_to_follow(frame: np.ndarray, *, spacing_px: float, earlier: Foll
 def with_dots_gone_since(key: FollowedDots, earlier: FollowedDots, *, spacing_px: float) -> FollowedDots:
     """``key`` (a key frame's :func:`detect_dots_to_follow`) with the dots seen in ``earlier`` (the key frame
     before) that ``key`` does not show — more than half a spacing from each of its dots — added as unseen
-    entries, for :func:`follow_dots` to look for where they were."""
+    entries, for :func:`follow_dots` to look for where they were.
+
+    Parameters
+    ----------
+    key : FollowedDots
+        The key frame's dots.
+    earlier : FollowedDots
+        The previous key frame's dots; only its seen ones are considered.
+    spacing_px : float
+        Distance between neighbouring dots (px); a dot of ``earlier`` within half of it of a dot of ``key``
+        counts as shown.
+
+    Returns
+    -------
+    FollowedDots
+        ``key``'s entries first, then those added (unseen, with the position, noise, peak and score they
+        had in ``earlier``); ``key``'s floor. ``key`` itself when nothing is added.
+    """
     old = earlier.uv_px[earlier.seen]
     if not len(old):
         return key
@@ -471,6 +533,33 @@ def follow_dots(frame: np.ndarray, previous: FollowedDots, *, spacing_px: float,
     in the next frames (a dot that went into the opening glottis comes back where it left); of two dots that
     run into each other the weaker is dropped. New dots are not searched for: a full detection of a later key
     frame finds them. About a sixth of the work of a full detection (less in :func:`follow_dots_batch`).
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        The next frame (monochrome, any numeric type), the size of the frames ``previous`` came from.
+    previous : FollowedDots
+        The dots of the frame before (:func:`detect_dots_to_follow` or an earlier :func:`follow_dots`).
+    spacing_px : float
+        Distance between neighbouring dots (px); sets the window (radius ≈ 0.3 spacings) and the scales.
+    dot_sigma_px : float, optional
+        Gaussian scale of one dot (px); default ``0.12 · spacing_px``, as in the detection.
+    min_snr : float
+        Least band-passed response, in units of each dot's noise level, for it to count as seen.
+    iterations : int
+        Steps of the (over-relaxed) centroid (1 … 100).
+
+    Returns
+    -------
+    FollowedDots
+        The same entries in the same order, less those dropped for running into a stronger dot: the new
+        centres (px) of the dots seen, the last place of the others, and ``seen``; noise levels and floor
+        carried on.
+
+    Raises
+    ------
+    ValueError
+        For a spacing or ``iterations`` out of range, or a frame that is not a finite monochrome 2-D array.
     """
     return follow_dots_batch([frame], [previous], spacing_px=spacing_px, dot_sigma_px=dot_sigma_px, min_snr=min_snr,
                              iterations=iterations)[0]
@@ -479,7 +568,28 @@ def follow_dots(frame: np.ndarray, previous: FollowedDots, *, spacing_px: float,
 def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedDots], *, spacing_px: float,
                       dot_sigma_px: float | None = None, min_snr: float = 4.0, iterations: int = 2) -> list[FollowedDots]:
     """:func:`follow_dots` of several independent (frame, dots) pairs at once (e.g. the next frame of several
-    runs of a video): the same results, with the per-dot arithmetic done once for all of them."""
+    runs of a video): the same results, with the per-dot arithmetic done once for all of them.
+
+    Parameters
+    ----------
+    frames : sequence of (H, W) arrays
+        The next frame of each pair, all of the same size.
+    previous : sequence of FollowedDots
+        The dots to follow into each frame, one per frame.
+    spacing_px, dot_sigma_px, min_snr, iterations
+        As for :func:`follow_dots`.
+
+    Returns
+    -------
+    list of FollowedDots
+        One per frame, as :func:`follow_dots` returns it.
+
+    Raises
+    ------
+    ValueError
+        When ``frames`` and ``previous`` differ in length, the frames differ in size, or as
+        :func:`follow_dots`.
+    """
     if len(frames) != len(previous):
         raise ValueError(f"need one FollowedDots per frame, got {len(previous)} for {len(frames)} frames")
     spacing_px = check_spacing_px(spacing_px)
@@ -571,6 +681,27 @@ def dot_snr_map(frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | N
     ``snr`` (H, W): what :func:`~vocalgrid.toolkit.detection.detect_dots` thresholds (a dot of this frame scores about its ``score``
     there); ``background`` (H, W): the frame blurred at the detector's background scale (a quarter of a
     spacing: the tissue brightness a dot sits on). Used to ask whether a dot *would* have been seen at a place where none was found.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        Monochrome frame (any numeric type, finite).
+    spacing_px : float
+        Distance between neighbouring dots (px), in :data:`~vocalgrid.toolkit.detection.DOT_SPACING_RANGE_PX`.
+    dot_sigma_px : float, optional
+        Gaussian scale of one dot (px); default ``0.12 · spacing_px``.
+
+    Returns
+    -------
+    snr : (H, W) float32 array
+        Band-passed response over the local band-passed noise level (unitless).
+    background : (H, W) float32 array
+        The frame blurred by a Gaussian of a quarter spacing (the frame's grey levels).
+
+    Raises
+    ------
+    ValueError
+        For a spacing out of range or a frame that is not a finite monochrome 2-D array.
     """
     spacing_px = check_spacing_px(spacing_px)
     image = as_frame(frame)
@@ -604,7 +735,20 @@ def _suppress_close(rows: np.ndarray, cols: np.ndarray, strength: np.ndarray, *,
 
 
 def dots_in_mask(dots: Dots, mask: np.ndarray) -> np.ndarray:
-    """(M,) bool: whether each dot's rounded centre (clipped to the frame) lies in the (H, W) ``mask``."""
+    """(M,) bool: whether each dot's rounded centre (clipped to the frame) lies in the (H, W) ``mask``.
+
+    Parameters
+    ----------
+    dots : Dots
+        M dots with centres ``uv_px`` (px, ``(column, row)``).
+    mask : (H, W) bool array
+        The region, in the frame's pixels.
+
+    Returns
+    -------
+    (M,) bool array
+        True for the dots whose nearest pixel (clipped to the mask's bounds) is in ``mask``.
+    """
     mask = np.asarray(mask, bool)
     height, width = mask.shape
     iu = _clip_index(np.round(dots.uv_px[:, 0]).astype(int), width)

@@ -27,6 +27,19 @@ def lattice_basis(uv_px: np.ndarray, spacing_px: float) -> np.ndarray | None:
     The displacements to each dot's four nearest neighbours that are 0.7–1.3 spacings long are folded onto
     half a turn; the most common direction is the first step, the most common at least 30° from it the
     second (within 12° of each, the median displacement). None with fewer than 8 dots or no such pairs.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot centres ``(u, v)`` (px, image coordinates).
+    spacing_px : float
+        Expected distance between neighbouring dots (px).
+
+    Returns
+    -------
+    (2, 2) float array or None
+        The two steps ``(du, dv)`` (px), one per row, each pointing into the half turn of angles
+        ``[0°, 180°)`` from +u towards +v; None where the dots show no lattice (see above).
     """
     if len(uv_px) < 8:
         return None
@@ -62,7 +75,22 @@ def lattice_basis(uv_px: np.ndarray, spacing_px: float) -> np.ndarray | None:
 
 def lattice_neighbour_counts(uv_px: np.ndarray, basis: np.ndarray, *, tolerance_px: float) -> np.ndarray:
     """(M,) int: how many of each dot's four lattice neighbours (± each step of ``basis``, within
-    ``tolerance_px``) are among the dots ``uv_px`` (M, 2)."""
+    ``tolerance_px``) are among the dots ``uv_px`` (M, 2).
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot centres ``(u, v)`` (px).
+    basis : (2, 2) float array
+        The lattice's two steps (px, one per row), e.g. from :func:`lattice_basis`.
+    tolerance_px : float
+        Greatest distance (px) of a dot from a predicted neighbour position for it to count.
+
+    Returns
+    -------
+    (M,) int array
+        Neighbours found per dot, 0 … 4.
+    """
     tree = cKDTree(uv_px)
     found = np.zeros(len(uv_px), np.intp)
     for step in (basis[0], -basis[0], basis[1], -basis[1]):
@@ -76,7 +104,27 @@ def lattice_supported(uv_px: np.ndarray, strong: np.ndarray, weak: np.ndarray, s
     """Which ``weak`` dots sit on the lattice of the ``strong`` ones: a weak dot is accepted when ``need``
     of its four lattice neighbours (± each step of :func:`lattice_basis`, within ``tolerance`` spacings)
     are dots, strong or weak, and one of them is accepted; grown from the strong dots until no more are. A
-    texture maximum seldom has two maxima at exactly the lattice's steps; a faint dot among dots has four."""
+    texture maximum seldom has two maxima at exactly the lattice's steps; a faint dot among dots has four.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Centres ``(u, v)`` of all maxima (px).
+    strong, weak : (M,) bool arrays
+        Which maxima are strong dots (their lattice is the reference) and which are weak candidates.
+    spacing_px : float
+        Expected distance between neighbouring dots (px), for :func:`lattice_basis`.
+    tolerance : float
+        Greatest distance of a neighbour from its predicted lattice position, in spacings.
+    need : int
+        Fewest of the four lattice neighbours (strong or weak dots) a weak dot needs.
+
+    Returns
+    -------
+    (M,) bool array
+        The weak dots accepted (always False for the strong ones, and for all where the strong dots show no
+        lattice).
+    """
     accepted = np.zeros(len(uv_px), bool)
     candidates = np.flatnonzero(weak)
     basis = lattice_basis(uv_px[strong], spacing_px) if candidates.size else None

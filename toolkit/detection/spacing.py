@@ -57,6 +57,24 @@ def rig_spacing_range_px(rig: Rig, depth_range_mm: tuple[float, float] | None = 
     From :meth:`Rig.footprint` at a few depths across the range (the spacing changes monotonically with
     depth for a rig whose LPU sits near the camera); NaN-free or ``ValueError`` if the grid never lands
     in the image.
+
+    Parameters
+    ----------
+    rig : Rig
+        The calibrated camera and LPU.
+    depth_range_mm : (near, far), optional
+        Camera depths (z, mm) to consider; default :data:`DEFAULT_DEPTH_RANGE_MM` (20 … 150 mm). Seven depths
+        spaced geometrically across it are sampled.
+
+    Returns
+    -------
+    low_px, high_px : float
+        The smallest and largest finite spacing along either grid axis (px) at the sampled depths.
+
+    Raises
+    ------
+    ValueError
+        When the grid lands in the image at none of the sampled depths.
     """
     near, far = DEFAULT_DEPTH_RANGE_MM if depth_range_mm is None else (float(depth_range_mm[0]), float(depth_range_mm[1]))
     values = []
@@ -144,7 +162,34 @@ def estimate_video_spacing_px(
     """The median of :func:`estimate_dot_spacing_px` over up to ``samples`` frames spread evenly over a
     video (``frames``: an array or anything with ``len()`` and indexing; NaN when none shows a dot pattern).
     The rig's search range is worked out once, and the frames run on ``workers`` threads (the transforms and
-    filters release the GIL)."""
+    filters release the GIL).
+
+    Parameters
+    ----------
+    frames : (F, H, W) array or sequence of (H, W) arrays
+        The video (monochrome, finite, all frames of the same size).
+    rig : Rig, optional
+        Limits the search to the spacings of the rig's grid over ``depth_range_mm`` (see
+        :func:`estimate_dot_spacing_px`).
+    depth_range_mm : (near, far), optional
+        Working depth range for ``rig`` (default :data:`DEFAULT_DEPTH_RANGE_MM`).
+    roi_mask : (H, W) bool array, optional
+        Only these pixels are used, in every sampled frame.
+    samples : int
+        Most frames sampled (evenly from the first to the last).
+    workers : int
+        Threads for the sampled frames (1: in turn).
+
+    Returns
+    -------
+    float
+        The median spacing (px) of the sampled frames that show a dot pattern; NaN when none does.
+
+    Raises
+    ------
+    ValueError
+        Without frames, for sampled frames of different sizes, or as :func:`estimate_dot_spacing_px`.
+    """
     n_frames = len(frames)
     if n_frames < 1:
         raise ValueError("need at least one frame")

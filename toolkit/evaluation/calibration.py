@@ -71,6 +71,20 @@ def distortion_difference_px(estimated: Camera, truth: Camera, *, step_px: float
 
     The displacement of a pixel is ``uv − K·undistort(K⁻¹·uv)`` (where the ideal pinhole would have put
     the point, each camera with its own K); compared on a grid of ``step_px`` over the true image.
+
+    Parameters
+    ----------
+    estimated, truth : Camera
+        The two cameras; the grid covers ``truth``'s image, from its edges at -0.5 px to ``W - 0.5`` /
+        ``H - 0.5`` px.
+    step_px : float
+        Grid spacing (px) in both image directions.
+
+    Returns
+    -------
+    float
+        Largest norm (px) of the difference of the two displacement fields over the grid points, ignoring
+        points where a camera's distortion cannot be inverted; NaN when it can be inverted nowhere.
     """
     us = np.arange(-0.5, truth.width_px - 0.5 + 1e-9, step_px)
     vs = np.arange(-0.5, truth.height_px - 0.5 + 1e-9, step_px)
@@ -86,13 +100,44 @@ def distortion_difference_px(estimated: Camera, truth: Camera, *, step_px: float
 
 
 def lines_common_point(origins_mm: np.ndarray, directions: np.ndarray) -> np.ndarray:
-    """Least-squares common point of lines (N, 3) / unit (N, 3)."""
+    """Least-squares common point of lines (N, 3) / unit (N, 3).
+
+    Parameters
+    ----------
+    origins_mm : (N, 3) float array
+        A point on each line (mm), any common frame (e.g. the camera frame).
+    directions : (N, 3) float array
+        Unit direction of each line (not normalised here).
+
+    Returns
+    -------
+    (3,) float array
+        The point (mm, same frame) with the smallest sum of squared perpendicular distances to the lines.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        When the point is not determined (fewer than two lines, or all lines parallel).
+    """
     projector = np.eye(3)[None] - directions[:, :, None] * directions[:, None, :]
     return np.linalg.solve(projector.sum(axis=0), np.einsum("nij,nj->i", projector, origins_mm))
 
 
 def rigid_fit_rms(points: np.ndarray, reference: np.ndarray) -> float:
-    """RMS distance between ``reference`` and ``points`` after the best rigid motion of ``points`` (Kabsch)."""
+    """RMS distance between ``reference`` and ``points`` after the best rigid motion of ``points`` (Kabsch).
+
+    Parameters
+    ----------
+    points, reference : (N, 3) float array
+        Corresponding 3-D points (e.g. triangulated and true, mm, same frame); rows where either holds a
+        non-finite value are left out.
+
+    Returns
+    -------
+    float
+        RMS of the remaining distances (units of the inputs, e.g. mm) after the rotation (proper, no
+        reflection) and translation that minimise it; NaN with fewer than three usable pairs.
+    """
     ok = np.all(np.isfinite(points), axis=1) & np.all(np.isfinite(reference), axis=1)
     p, q = points[ok], reference[ok]
     if len(p) < 3:
@@ -115,7 +160,13 @@ def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float =
     held_out_depth_mm : float
         Depth (on the optical axis) of the plane on which the true dots are triangulated with the estimated rig.
     held_out_tilt_deg : float
-        Tilt of that plane about the camera x axis (0: fronto-parallel).
+        Tilt of that plane about the camera x axis (degrees; 0: fronto-parallel).
+
+    Returns
+    -------
+    CalibrationErrors
+        Signed errors are estimated − true; the triangulation errors are NaN (and
+        ``n_beams_triangulated`` 0) when no true beam hits the held-out plane inside the image.
 
     Raises
     ------

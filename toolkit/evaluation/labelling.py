@@ -94,7 +94,23 @@ def _flat_truth(gt_beam_uv_px: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]
 
 
 def median_spacing_px(gt_beam_uv_px: np.ndarray) -> float:
-    """Median image distance between grid-neighbouring visible ground-truth dots (px)."""
+    """Median image distance between grid-neighbouring visible ground-truth dots (px).
+
+    Parameters
+    ----------
+    gt_beam_uv_px : (X, Y, 2) float array
+        Ground-truth image position ``(u, v)`` px of beam ``(x, y)``; NaN where the dot is not visible.
+
+    Returns
+    -------
+    float
+        Median distance (px) over all pairs of visible dots one grid step apart in x or in y.
+
+    Raises
+    ------
+    ValueError
+        When no two grid neighbours are both visible.
+    """
     truth = np.asarray(gt_beam_uv_px, dtype=float)
     steps = np.concatenate([
         np.linalg.norm(np.diff(truth, axis=0), axis=-1).ravel(),
@@ -111,6 +127,28 @@ def match_dots(uv_px: np.ndarray, gt_beam_uv_px: np.ndarray, *, max_distance_px:
 
     The matching minimises the total distance (Hungarian) among pairs closer than ``max_distance_px``
     (default: 0.4 × the median ground-truth spacing, so a dot is never matched to a neighbour's truth).
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Predicted dot positions ``(u, v)`` px (column, row).
+    gt_beam_uv_px : (X, Y, 2) float array
+        Ground-truth position ``(u, v)`` px of beam ``(x, y)`` in the same frame; NaN = not visible.
+    max_distance_px : float, optional
+        Largest distance (px) at which a prediction and a ground-truth dot may be paired (pairs at exactly
+        this distance included); positive. Default 0.4 × :func:`median_spacing_px`.
+
+    Returns
+    -------
+    DotMatch
+        Per prediction the flat index ``n = x·Y + y`` of its ground-truth beam (-1 if unmatched) and the
+        distance (px, NaN if unmatched).
+
+    Raises
+    ------
+    ValueError
+        For a malformed ``gt_beam_uv_px``, a ``max_distance_px`` ≤ 0, or (default radius) no two visible
+        neighbouring ground-truth dots.
     """
     uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
     truth, _ = _flat_truth(gt_beam_uv_px)
@@ -137,7 +175,27 @@ def match_dots(uv_px: np.ndarray, gt_beam_uv_px: np.ndarray, *, max_distance_px:
 
 
 def grid_l1(beam_index: np.ndarray, true_beam: np.ndarray, grid_shape: tuple[int, int]) -> np.ndarray:
-    """(M,) L1 grid error ``|x̂ − x| + |ŷ − y|`` of flat labels; NaN where either is -1."""
+    """(M,) L1 grid error ``|x̂ − x| + |ŷ − y|`` of flat labels; NaN where either is -1.
+
+    Parameters
+    ----------
+    beam_index : (M,) int array
+        Estimated flat beam index ``n = x·Y + y`` per dot (negative = unlabelled).
+    true_beam : (M,) int array
+        True flat beam index per dot (negative = no ground truth, e.g. :attr:`DotMatch.true_beam`).
+    grid_shape : (X, Y)
+        Grid size; only Y is used, to split flat indices into ``(x, y)``.
+
+    Returns
+    -------
+    (M,) float array
+        L1 error in grid steps (whole numbers); NaN where either index is negative.
+
+    Raises
+    ------
+    ValueError
+        When the two index arrays differ in shape.
+    """
     est = np.asarray(beam_index, dtype=np.int64)
     true = np.asarray(true_beam, dtype=np.int64)
     if est.shape != true.shape:
@@ -155,6 +213,25 @@ def sample_roi_centres(gt_beam_uv_px: np.ndarray, n_rois: int, *, rng: np.random
 
     The paper's protocol places its ROIs inside the laser pattern; centring each on a visible dot does that.
     Returns an empty (0, 2) array when ``n_rois`` is 0 or no dot is visible.
+
+    Parameters
+    ----------
+    gt_beam_uv_px : (X, Y, 2) float array
+        Ground-truth position ``(u, v)`` px of beam ``(x, y)``; NaN = not visible.
+    n_rois : int
+        Number of ROI centres to draw (≥ 0).
+    rng : numpy Generator, int or None
+        Random source (a seed or a Generator; None: fresh entropy).
+
+    Returns
+    -------
+    (R, 2) float array
+        ROI centres ``(u, v)`` px, R = ``n_rois`` (0 when no dot is visible).
+
+    Raises
+    ------
+    ValueError
+        For a malformed ``gt_beam_uv_px`` or a negative ``n_rois``.
     """
     truth, _ = _flat_truth(gt_beam_uv_px)
     visible_ids = np.flatnonzero(np.all(np.isfinite(truth), axis=1))
@@ -172,6 +249,27 @@ def roi_l1_values(l1: np.ndarray, true_uv_px: np.ndarray, centres_px: np.ndarray
     ``l1`` (M,) is each dot's L1 (NaN = unlabelled or unmatched, left out); ``true_uv_px`` (M, 2) the true
     position of each dot's beam; a ROI is the axis-aligned square of half side ``half_size_px`` around each
     of ``centres_px`` (R, 2), borders included. Returns R arrays (an empty array for an empty ROI).
+
+    Parameters
+    ----------
+    l1 : (M,) float array
+        L1 grid error per dot (:func:`grid_l1`); NaN = not scored.
+    true_uv_px : (M, 2) float array
+        True image position ``(u, v)`` px of each dot's beam (any value where ``l1`` is NaN).
+    centres_px : (R, 2) float array
+        ROI centres ``(u, v)`` px (e.g. :func:`sample_roi_centres`).
+    half_size_px : float
+        Half the side of the square ROIs (px).
+
+    Returns
+    -------
+    list of R (k,) float arrays
+        The finite L1 values of the dots inside each ROI, in dot order.
+
+    Raises
+    ------
+    ValueError
+        When ``true_uv_px`` does not have one row per ``l1`` value.
     """
     l1 = np.asarray(l1, dtype=float).reshape(-1)
     true_uv = np.asarray(true_uv_px, dtype=float).reshape(-1, 2)
@@ -198,6 +296,23 @@ def average_l1(per_video_rois: list[list[np.ndarray]] | list[np.ndarray], *, how
       the per-label arrays).
 
     Empty ROIs and videos without a labelled ROI are left out; ``(nan, nan)`` when nothing is left.
+
+    Parameters
+    ----------
+    per_video_rois : list of (list of (k,) float arrays) or list of (R,) float arrays
+        Per video, its ROIs' per-label L1 (grid steps), or its ROI means (NaN = empty ROI).
+    how : {"rois", "videos", "labels"}
+        What one sample is (see above; :data:`AVERAGINGS`).
+
+    Returns
+    -------
+    mean, std : float
+        Mean and population standard deviation (``ddof = 0``) of the samples (grid steps).
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``how``, or ``how="labels"`` given ROI means.
     """
     if how not in AVERAGINGS:
         raise ValueError(f"how must be one of {', '.join(AVERAGINGS)}, got {how!r}")
@@ -233,10 +348,22 @@ def score_labelling_frame(
     rng: np.random.Generator | int | None = None,
     max_distance_px: float | None = None,
 ) -> LabellingScore:
-    """Score the labels ``beam_index`` (M,) of dots ``uv_px`` (M, 2) against one frame's ``gt/beam_uv_px``.
+    """Score the labels ``beam_index`` (M,) of dots ``uv_px`` (M, 2) against one frame's ``gt/beam_uv_px``
+    (``vocalgrid.score_labelling_frame``).
+
+    The dots are matched to the true dots by position; a matched labelled dot's L1 is the grid distance
+    ``|Δx| + |Δy|`` (in beams) between its label and the true dot's beam.
 
     Parameters
     ----------
+    uv_px : (M, 2) float array
+        The labelled frame's dot centres (distorted image, px, column/row).
+    beam_index : (M,) int array
+        Each dot's label, flat ``x·Y + y`` (-1 = unlabelled), e.g. :attr:`Correspondence.beam_index
+        <vocalgrid.toolkit.labelling.Correspondence>`.
+    gt_beam_uv_px : (X, Y, 2) float array
+        Each beam's true dot in this frame (px; NaN where not visible), e.g. a frame of a sequence's
+        ``gt["beam_uv_px"]``.
     n_rois : int
         Regions of interest to place (the paper uses 20 per video).
     roi_size : float
@@ -245,6 +372,32 @@ def score_labelling_frame(
         Placement of the ROIs.
     max_distance_px : float, optional
         Match radius (see :func:`match_dots`).
+
+    Returns
+    -------
+    LabellingScore
+        ``l1_mean`` (beams), ``l1_roi`` per ROI, ``coverage`` (share of visible true dots labelled),
+        ``exact_rate`` and the counts ``n_visible``, ``n_detected``, ``n_labelled``, ``n_false_labels``.
+
+    Examples
+    --------
+    The dots where the HLE rig's beams hit a plane 50 mm away, labelled with their own beams, then with every
+    other label left out:
+
+    >>> import numpy as np
+    >>> import vocalgrid as vg
+    >>> from vocalgrid.toolkit.geometry import Plane
+    >>> rig = vg.load_rig("hle")
+    >>> hits = rig.beam_hits(Plane.at_depth(50.0))
+    >>> truth = np.where(hits.inside[:, None], hits.uv_px, np.nan).reshape(18, 18, 2)
+    >>> beams = np.flatnonzero(hits.inside)
+    >>> score = vg.score_labelling_frame(hits.uv_px[beams], beams, truth, rng=0)
+    >>> float(score.l1_mean), float(score.coverage), score.n_labelled == len(beams)
+    (0.0, 1.0, True)
+    >>> half = np.where(np.arange(len(beams)) % 2 == 0, beams, -1)
+    >>> score = vg.score_labelling_frame(hits.uv_px[beams], half, truth, rng=0)
+    >>> float(score.l1_mean), score.n_labelled == len(beams[::2]), round(float(score.coverage), 2)
+    (0.0, True, 0.5)
     """
     uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
     labels = np.asarray(beam_index, dtype=np.int64)
@@ -331,11 +484,37 @@ def simulate_detections(
 
 
 def score_labelling_video(labelled: LabelledVideo, gt_beam_uv_px: np.ndarray, *, rng: int = 0) -> dict[str, float]:
-    """L1 grid error and coverage of the tracked labels over all frames, plus the labelled frame's ROI L1.
+    """L1 grid error and coverage of the tracked labels over all frames, plus the labelled frame's ROI L1
+    (``vocalgrid.score_labelling_video``).
 
-    Every frame's labelled dots are matched to the true dots by position (as in the paper's L1 metric);
-    ``l1_mean`` averages over all matched labelled dots of all frames, ``coverage`` is the share of visible
-    true dots that got a label, ``wrong_label_rate`` the share of labelled dots with L1 > 0.
+    Every frame's labelled dots are matched to the true dots by position (as in the paper's L1 metric).
+
+    Parameters
+    ----------
+    labelled : LabelledVideo
+        What :func:`vocalgrid.label_video` returned for the video.
+    gt_beam_uv_px : (F, X, Y, 2) float array
+        Each beam's true dot per frame (px; NaN where not visible), e.g. a sequence's ``gt["beam_uv_px"]``.
+    rng : int
+        Seed of the ROI placement on the labelled frame (:func:`score_labelling_frame`).
+
+    Returns
+    -------
+    dict of str to float
+        ``l1_mean``: the mean L1 (beams) over all matched labelled dots of all frames; ``coverage``: the share
+        of visible true dots that got a label; ``wrong_label_rate``: the share of labelled dots with L1 > 0;
+        ``labelled_frame`` (its index), ``labelled_frame_l1_roi`` and ``labelled_frame_coverage``: the
+        frame the labeller labelled, scored as :func:`score_labelling_frame` does.
+
+    Examples
+    --------
+    >>> import vocalgrid as vg
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> rig = vg.load_rig("hle")
+    >>> video = synthetic_laser_video(rig, 4, rng=0)  # numpy-rendered dots, each dot's beam known
+    >>> scores = vg.score_labelling_video(vg.label_video(video.frames, rig), video.beam_uv_px)
+    >>> {name: round(scores[name], 3) for name in ("l1_mean", "coverage", "wrong_label_rate")}
+    {'l1_mean': 0.0, 'coverage': 1.0, 'wrong_label_rate': 0.0}
     """
     tracks = labelled.tracks
     n_frames = len(gt_beam_uv_px)

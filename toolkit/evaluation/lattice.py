@@ -44,6 +44,27 @@ def nearest_neighbour_steps(uv_px: np.ndarray, beam_xy: np.ndarray) -> tuple[np.
     Returns ``dots`` (K,) indices of the labelled dots (into the inputs), ``neighbours`` (K,) the index of
     each one's nearest labelled neighbour, and ``step`` (K,) ``|Δx| + |Δy|`` between their grid indices.
     Fewer than two labelled dots give empty arrays.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot positions ``(u, v)`` px (column, row); dots with a non-finite position are not labelled.
+    beam_xy : (M, 2) int array
+        Grid index ``(x, y)`` of each dot's beam; a negative entry = unlabelled.
+
+    Returns
+    -------
+    dots : (K,) int64 array
+        Indices (into the M inputs) of the K labelled dots.
+    neighbours : (K,) int64 array
+        Index (into the inputs) of each one's nearest labelled dot in the image (Euclidean, px).
+    step : (K,) int64 array
+        ``|Δx| + |Δy|`` between the two dots' grid indices (grid steps).
+
+    Raises
+    ------
+    ValueError
+        When ``uv_px`` and ``beam_xy`` differ in length.
     """
     uv, xy, keep = _labelled(uv_px, beam_xy)
     if len(uv) < 2:
@@ -56,7 +77,20 @@ def nearest_neighbour_steps(uv_px: np.ndarray, beam_xy: np.ndarray) -> tuple[np.
 
 
 def lattice_consistency(uv_px: np.ndarray, beam_xy: np.ndarray) -> float:
-    """Share of labelled dots whose nearest labelled neighbour is one grid step away (NaN with < 2 labels)."""
+    """Share of labelled dots whose nearest labelled neighbour is one grid step away (NaN with < 2 labels).
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot positions ``(u, v)`` px (column, row); dots with a non-finite position are not labelled.
+    beam_xy : (M, 2) int array
+        Grid index ``(x, y)`` of each dot's beam; a negative entry = unlabelled.
+
+    Returns
+    -------
+    float
+        The share (0–1) over the labelled dots of :func:`nearest_neighbour_steps`; NaN with fewer than two.
+    """
     _, _, step = nearest_neighbour_steps(uv_px, beam_xy)
     return float(np.mean(step == 1)) if step.size else math.nan
 
@@ -67,6 +101,30 @@ def depth_smoothness(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarra
     (with ``max_step_share``: by less than that share of the pair's mean depth instead).
 
     Pairs with a non-finite depth count as not smooth. NaN when there is no one-step pair.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot positions ``(u, v)`` px (column, row); dots with a non-finite position are not labelled.
+    beam_xy : (M, 2) int array
+        Grid index ``(x, y)`` of each dot's beam; a negative entry = unlabelled.
+    depth_mm : (M,) float array
+        Triangulated depth of each dot (mm, camera z); NaN where not triangulated.
+    max_step_mm : float
+        Largest depth difference (mm, exclusive) of a smooth pair, used when ``max_step_share`` is None.
+    max_step_share : float, optional
+        Largest depth difference as a share of the pair's mean depth (e.g. 0.04); replaces ``max_step_mm``.
+
+    Returns
+    -------
+    float
+        Share (0–1) of the one-step nearest-neighbour pairs (one per labelled dot, so a mutual pair counts
+        twice) whose depths are that close; NaN when there is none.
+
+    Raises
+    ------
+    ValueError
+        When ``depth_mm`` does not have one value per dot, or ``uv_px`` and ``beam_xy`` differ in length.
     """
     depth = np.asarray(depth_mm, dtype=float).reshape(-1)
     if len(depth) != len(np.asarray(uv_px).reshape(-1, 2)):
@@ -85,7 +143,24 @@ def depth_smoothness(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarra
 def regular_lattice_dots(uv_px: np.ndarray, spacing_px: float, *, min_neighbours: int = 2, tolerance: float = 0.3) -> np.ndarray:
     """(M,) bool: the dots with at least ``min_neighbours`` of their four lattice neighbours (one step of the
     image lattice, :func:`vocalgrid.toolkit.detection.lattice.lattice_basis`, within ``tolerance`` spacings) among
-    the dots. All False when no lattice is found."""
+    the dots. All False when no lattice is found.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Finite detected dot positions ``(u, v)`` px (column, row).
+    spacing_px : float
+        Approximate dot spacing (px): the lattice's steps are sought 0.7–1.3 spacings long.
+    min_neighbours : int
+        Lattice neighbours (of the four, ± each step) a dot needs to count as regular.
+    tolerance : float
+        Radius, in spacings, around the position one step away within which a neighbour must lie.
+
+    Returns
+    -------
+    (M,) bool array
+        True for the dots of the regular part; all False with fewer than 8 dots or no lattice found.
+    """
     from vocalgrid.toolkit.detection.lattice import lattice_basis
 
     uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
@@ -111,7 +186,32 @@ class LatticeScore:
 
 
 def score_lattice(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarray, *, max_step_mm: float = 1.5) -> LatticeScore:
-    """All three figures at once: labelled count, lattice consistency, depth smoothness and median depth."""
+    """All four figures at once: labelled count, lattice consistency, depth smoothness and median depth.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot positions ``(u, v)`` px (column, row); dots with a non-finite position are not labelled.
+    beam_xy : (M, 2) int array
+        Grid index ``(x, y)`` of each dot's beam; a negative entry = unlabelled.
+    depth_mm : (M,) float array
+        Triangulated depth of each dot (mm, camera z); NaN where not triangulated.
+    max_step_mm : float
+        Depth step (mm) of :func:`depth_smoothness` (the absolute limit; no share).
+
+    Returns
+    -------
+    LatticeScore
+        ``n_labelled`` (labelled dots with a finite position), ``consistency`` (:func:`lattice_consistency`),
+        ``smoothness`` (:func:`depth_smoothness`) and ``median_depth_mm`` (median finite depth of the
+        labelled dots, mm; NaN when none).
+
+    Raises
+    ------
+    ValueError
+        When ``uv_px`` and ``beam_xy`` differ in length or ``depth_mm`` has more values than dots (too few
+        values fail with an ``IndexError``).
+    """
     _, _, keep = _labelled(uv_px, beam_xy)
     depth = np.asarray(depth_mm, dtype=float).reshape(-1)
     finite = depth[keep][np.isfinite(depth[keep])]

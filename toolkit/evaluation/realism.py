@@ -88,7 +88,21 @@ def _as_uv(uv_px: np.ndarray) -> np.ndarray:
 
 
 def local_background(frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(bg, hp)``: the 9 × 9 median of the frame (edges replicated) and ``frame − bg``, float32."""
+    """``(bg, hp)``: the 9 × 9 median of the frame (edges replicated) and ``frame − bg``, float32.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        Grey levels ``frame[row, col]`` (DN, 0–255), or an (H, W, 3|4) colour image in OpenCV's BGR(A)
+        order (converted to grey).
+
+    Returns
+    -------
+    bg : (H, W) float32 array
+        Local background (DN): the 9 × 9 median.
+    hp : (H, W) float32 array
+        High-passed frame ``frame − bg`` (DN; positive on dots and highlights).
+    """
     image = _as_frame(frame)
     bg = ndimage.median_filter(image, size=9, mode="nearest")
     return bg, image - bg
@@ -126,6 +140,24 @@ def dot_statistics(frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np
 
     Dots whose rounded centre lies within 2 px of the border are left out (the 5 × 5 window must fit).
     ``background`` may pass a precomputed :func:`local_background`.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        Grey levels ``frame[row, col]`` (DN, 0–255), or an (H, W, 3|4) colour image in OpenCV's BGR(A)
+        order (converted to grey).
+    uv_px : (M, 2) float array
+        Dot centres ``(u, v) = (column, row)`` px; rows with a non-finite value are left out.
+    background : (bg, hp), optional
+        :func:`local_background` of this frame, two (H, W) float arrays (DN), to save computing it again.
+
+    Returns
+    -------
+    DotStatistics
+        Over the K ≤ M dots kept (finite, rounded centre at least 2 px inside the border): their positions
+        (K, 2) px, ``peak_dn`` (max of ``hp`` in the 3 × 3 pixels about the rounded centre, DN),
+        ``background_dn`` (``bg`` at the rounded centre, DN) and ``sigma_px`` (px; NaN where the 5 × 5
+        window holds no positive ``hp``), plus the whole frame's robust noise ``noise_dn`` (DN).
     """
     image = _as_frame(frame)
     bg, hp = local_background(image) if background is None else background
@@ -159,7 +191,27 @@ def dot_statistics(frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np
 
 
 def grey_histogram(frame: np.ndarray, *, lit: np.ndarray | None = None, bins: int = 16, max_dn: float = 256.0) -> np.ndarray:
-    """Fraction of the (lit) pixels in each of ``bins`` equal grey-level bins over ``[0, max_dn)``; sums to 1."""
+    """Fraction of the (lit) pixels in each of ``bins`` equal grey-level bins over ``[0, max_dn]``; sums to 1.
+
+    Pixels outside ``[0, max_dn]`` are not counted (nor in the total); the last bin includes ``max_dn``.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        Grey levels ``frame[row, col]`` (DN, 0–255), or an (H, W, 3|4) colour image in OpenCV's BGR(A)
+        order (converted to grey).
+    lit : (H, W) bool array, optional
+        The pixels to count (e.g. ``bg ≥ lit_level_dn``); all of them when omitted.
+    bins : int
+        Number of equal-width bins.
+    max_dn : float
+        Upper end of the grey-level range (DN).
+
+    Returns
+    -------
+    (bins,) float array
+        Share of the counted pixels per bin, from dark to bright; all zeros when no pixel is counted.
+    """
     image = _as_frame(frame)
     values = image[lit] if lit is not None else image.ravel()
     counts, _ = np.histogram(values, bins=bins, range=(0.0, max_dn))
@@ -167,7 +219,22 @@ def grey_histogram(frame: np.ndarray, *, lit: np.ndarray | None = None, bins: in
 
 
 def highlight_density(hp: np.ndarray, lit: np.ndarray, *, above_bg_dn: float = 50.0) -> float:
-    """Specular highlights per 10 000 lit pixels: connected blobs (8-connected) of ``hp ≥ above_bg_dn``."""
+    """Specular highlights per 10 000 lit pixels: connected blobs (8-connected) of ``hp ≥ above_bg_dn``.
+
+    Parameters
+    ----------
+    hp : (H, W) float array
+        High-passed frame ``frame − bg`` (DN, :func:`local_background`).
+    lit : (H, W) bool array
+        Lit pixels; blobs are made of lit pixels only, and the density is per lit pixel.
+    above_bg_dn : float
+        Height above the local background (DN) from which a pixel is part of a highlight.
+
+    Returns
+    -------
+    float
+        Number of blobs × 10 000 ÷ number of lit pixels; NaN when no pixel is lit.
+    """
     bright = (np.asarray(hp) >= above_bg_dn) & lit
     _, count = ndimage.label(bright, structure=np.ones((3, 3)))
     n_lit = int(np.count_nonzero(lit))
@@ -188,7 +255,27 @@ class GlottisShape:
 
 
 def glottis_shape(mask: np.ndarray, *, min_area_px: int = 20) -> GlottisShape | None:
-    """Length and width of the largest connected part of a glottis ``mask`` (None when it is too small)."""
+    """Length and width of the largest connected part of a glottis ``mask`` (None when it is too small).
+
+    Parameters
+    ----------
+    mask : (H, W) bool array
+        Glottis pixels ``mask[row, col]``.
+    min_area_px : int
+        Fewest pixels (px²) of the largest part for a shape to be given.
+
+    Returns
+    -------
+    GlottisShape or None
+        Of the largest 4-connected part: its area (px²) and the full major and minor axes (px) of its moment
+        ellipse, ``4·√λ`` of the pixel coordinates' covariance (plus 1/12 px² for each pixel's own extent);
+        None for an empty mask or a largest part smaller than ``min_area_px``.
+
+    Raises
+    ------
+    ValueError
+        When ``mask`` is not 2-D.
+    """
     mask = np.asarray(mask, dtype=bool)
     if mask.ndim != 2:
         raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
@@ -259,6 +346,15 @@ def frame_realism(
         How far above the local background a pixel must be to count as a specular highlight.
     bins : int
         Bins of the grey-level histogram over 0–256.
+
+    Returns
+    -------
+    FrameRealism
+        ``n_dots`` (dots measured by :func:`dot_statistics`), the medians over them of contrast, σ (px) and
+        peak (DN), the noise (DN), ``peak_over_noise``, ``spacing_px`` (median nearest-neighbour distance of
+        all finite ``uv_px``, px), ``mean_grey`` (whole frame, DN), ``median_lit_grey`` (DN),
+        ``highlights_per_10k``, ``glottis_length_over_width`` (NaN without a visible glottis) and the
+        lit pixels' ``histogram`` (``bins`` shares); NaN where a figure is undefined.
     """
     image = _as_frame(frame)
     bg, hp = local_background(image)
@@ -306,7 +402,19 @@ class RealismSummary:
 
 
 def summarize_realism(frames: Sequence[FrameRealism]) -> RealismSummary:
-    """Min, median and max of every scalar statistic over ``frames``."""
+    """Min, median and max of every scalar statistic over ``frames``.
+
+    Parameters
+    ----------
+    frames : sequence of FrameRealism
+        One per frame (e.g. :func:`frame_realism` of every frame of a set).
+
+    Returns
+    -------
+    RealismSummary
+        ``n_frames`` and, for every attribute named in :data:`STATISTICS`, its min, median and max over the
+        frames where it is finite (NaN when it is finite in none).
+    """
     low, median, high = {}, {}, {}
     for name, _, _ in STATISTICS:
         values = np.array([getattr(f, name) for f in frames], dtype=float)
@@ -359,6 +467,21 @@ def field_of_view_disc(frame: np.ndarray, *, lit_level_dn: float = 6.0, margin_p
     smoothed pixels above lit_level_dn)`` are lit; the largest 8-connected lit part is taken, filled to its
     convex hull (the disc is convex: a dark glottis or a dark fold inside it stays in), and eroded by
     ``margin_px`` (the disc's soft rim is not measured). Real and simulated frames go through the same steps.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        Grey levels ``frame[row, col]`` (DN, 0–255), or an (H, W, 3|4) colour image in OpenCV's BGR(A)
+        order (converted to grey).
+    lit_level_dn : float
+        Lowest smoothed grey level (DN) of a lit pixel.
+    margin_px : int
+        Radius (px) of the disc the hull is eroded with (the image border counts as outside); 0: none.
+
+    Returns
+    -------
+    (H, W) bool array
+        ``disc[row, col]``: True inside the field of view; all False when no pixel is lit.
     """
     image = _as_frame(frame)
     smooth = cv2.GaussianBlur(image, (0, 0), sigmaX=3.0, borderType=cv2.BORDER_REPLICATE)
@@ -451,6 +574,18 @@ def scene_statistics(
     ignore_mask : (H, W) bool array, optional
         Pixels that are not the recording (e.g. inpainted label overlays): left out of every figure (a
         glottis that lies under them is not measured).
+
+    Returns
+    -------
+    SceneStatistics
+        The figures, measured in the field of view less the pixels within 2 px of ``ignore_mask``; all NaN
+        but ``fov_fraction`` (the field of view before ``ignore_mask`` ÷ the frame's area) when fewer than
+        100 such pixels remain.
+
+    Raises
+    ------
+    ValueError
+        When a mask's shape differs from the frame's.
 
     Examples
     --------

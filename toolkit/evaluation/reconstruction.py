@@ -100,10 +100,13 @@ def point_to_mesh_distance(points_mm: np.ndarray, vertices_mm: np.ndarray, faces
     Parameters
     ----------
     points_mm : ndarray of shape (N, 3)
+        Query points (mm), in the mesh's frame (e.g. the camera frame).
     vertices_mm : ndarray of shape (V, 3)
+        Mesh vertices (mm).
     faces : ndarray of int, shape (T, 3)
+        Triangles as indices into ``vertices_mm``.
     candidates : int
-        Triangles tested per point.
+        Triangles tested per point (those with the nearest centroids; all of them when there are fewer).
 
     Returns
     -------
@@ -153,12 +156,16 @@ def visible_vertices(
     depth_mm : ndarray of shape (H, W)
         True z-depth per pixel (NaN on background).
     tolerance_mm : float
+        How far (mm, camera z) behind the 3 × 3 maximum depth a vertex may lie and still be seen.
     labels : ndarray of shape (H, W), optional
+        True label per pixel ``labels[row, col]``; used only together with ``label_code``.
     label_code : int, optional
+        The label a seen vertex must have within the 3 × 3 pixels around its projection.
 
     Returns
     -------
     ndarray of bool, shape (V,)
+        True for the vertices seen (projection rounded to the nearest pixel centre inside the image).
     """
     vertices = np.asarray(vertices_mm, dtype=float)
     height, width = depth_mm.shape
@@ -179,7 +186,23 @@ def visible_vertices(
 
 
 def supported(points_mm: np.ndarray, dots_mm: np.ndarray, radius_mm: float) -> np.ndarray:
-    """Whether each point lies within ``radius_mm`` of a measured dot; points (N, 3), dots (M, 3) → (N,) bool."""
+    """Whether each point lies within ``radius_mm`` of a measured dot; points (N, 3), dots (M, 3) → (N,) bool.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) float array
+        Points to test (mm, camera frame), e.g. visible true-surface vertices; a point with a NaN is never
+        supported.
+    dots_mm : (M, 3) float array
+        Triangulated dots (mm, same frame); rows with a non-finite value are left out.
+    radius_mm : float
+        Largest Euclidean distance (mm, inclusive) from a point to its nearest dot.
+
+    Returns
+    -------
+    (N,) bool array
+        True where a dot lies within ``radius_mm``; all False when there is no finite dot.
+    """
     points = np.asarray(points_mm, dtype=float).reshape(-1, 3)
     dots = np.asarray(dots_mm, dtype=float).reshape(-1, 3)
     dots = dots[np.all(np.isfinite(dots), axis=1)]
@@ -268,14 +291,17 @@ def surface_errors(
     Parameters
     ----------
     pred_vertices_mm, gt_vertices_mm : ndarray of shape (V, 3), (W, 3)
+        Vertices of the predicted and the true mesh (mm, one common frame, e.g. the camera frame).
     pred_faces, gt_faces : ndarray of int, shape (T, 3), (S, 3)
-    pred_mask, gt_mask : ndarray of bool, optional
+        Their triangles, as indices into the vertex arrays.
+    pred_mask, gt_mask : ndarray of bool, shape (V,), (W,), optional
         Vertices that are compared (the region both should cover); distances are always to the whole
-        other surface.
+        other surface. Default: all (predicted vertices with a non-finite coordinate are always left out).
 
     Returns
     -------
     SurfaceErrors
+        The finite one-sided distances (mm): predicted vertices → true mesh, true vertices → predicted mesh.
     """
     pred = np.asarray(pred_vertices_mm, dtype=float)
     gt = np.asarray(gt_vertices_mm, dtype=float)
@@ -332,7 +358,19 @@ def triangulation_errors_by_depth(
 
 
 def measurement_errors(pred: dict[str, float], truth: dict[str, float]) -> dict[str, float]:
-    """``|pred[k] − truth[k]|`` for every key both hold with finite values (phases wrapped to [0, π])."""
+    """``|pred[k] − truth[k]|`` for every key both hold with finite values (phases wrapped to [0, π]).
+
+    Parameters
+    ----------
+    pred, truth : dict of str to float
+        Named measurements (units in the names, e.g. ``amplitude_mm``); keys ending in ``_rad`` are phases
+        (radians), whose difference is wrapped to [−π, π) before the absolute value.
+
+    Returns
+    -------
+    dict of str to float
+        Per shared key with finite values in both, sorted by key, the absolute difference (the key's unit).
+    """
     out = {}
     for key in sorted(set(pred) & set(truth)):
         a, b = float(pred[key]), float(truth[key])
@@ -447,6 +485,37 @@ def visible_surface_errors(
     pixel, or, in frames without glottis pixels, of an ``other_code`` (other fold) pixel; ``far_from_dots``
     marks pixels farther than ``far_px`` from every dot of ``dots_uv_px`` ((M, 2) column, row; NaN rows
     ignored).
+
+    Parameters
+    ----------
+    pred_vertices_mm : (V, 3) float array
+        Vertices of the fitted mesh of this fold (mm, camera frame).
+    pred_faces : (T, 3) int array
+        Its triangles, as indices into ``pred_vertices_mm``.
+    depth_mm : (H, W) float array
+        True z-depth per pixel (mm, camera frame; NaN on background).
+    labels : (H, W) int array
+        True label per pixel ``labels[row, col]``.
+    label_code : int
+        Label of this fold's pixels.
+    unproject : callable
+        ``unproject(uv_px (N, 2)) -> unit rays (N, 3)`` in the camera frame (e.g. ``Camera.unproject``).
+    glottis_code : int
+        Label of the glottis pixels, which define the medial band.
+    other_code : int, optional
+        Label of the other fold, used for the band in frames without glottis pixels (closed glottis).
+    dots_uv_px : (M, 2) float array, optional
+        Visible dot positions ``(u, v) = (column, row)`` px; without them no pixel is far from dots, with
+        none finite every pixel is.
+    band_px : float
+        Width (px, Euclidean distance between pixel centres, inclusive) of the medial band.
+    far_px : float
+        Distance (px, exclusive) from the nearest dot beyond which a pixel is far from the dots.
+
+    Returns
+    -------
+    VisibleSurfaceErrors
+        One entry per visible fold pixel whose true point and distance to the mesh are finite.
     """
     labels = np.asarray(labels)
     points, rc = visible_fold_points(depth_mm, labels, label_code, unproject)

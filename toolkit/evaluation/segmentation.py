@@ -20,14 +20,48 @@ def _masks(predicted: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def mask_iou(predicted: np.ndarray, truth: np.ndarray) -> float:
-    """Intersection over union of two masks of the same shape (1.0 when both are empty)."""
+    """Intersection over union of two masks of the same shape (1.0 when both are empty).
+
+    Parameters
+    ----------
+    predicted, truth : (H, W) or (F, H, W) array
+        Masks ``mask[row, col]`` (or ``mask[f, row, col]``) of the same shape, at least 2-D; any non-zero
+        value counts as inside. A video's pixels are pooled.
+
+    Returns
+    -------
+    float
+        ``|P∩T| / |P∪T|`` in 0–1.
+
+    Raises
+    ------
+    ValueError
+        When the shapes differ or the masks are not at least 2-D.
+    """
     p, t = _masks(predicted, truth)
     union = np.count_nonzero(p | t)
     return 1.0 if union == 0 else np.count_nonzero(p & t) / union
 
 
 def mask_dice(predicted: np.ndarray, truth: np.ndarray) -> float:
-    """Dice coefficient ``2|P∩T| / (|P| + |T|)`` (1.0 when both are empty)."""
+    """Dice coefficient ``2|P∩T| / (|P| + |T|)`` (1.0 when both are empty).
+
+    Parameters
+    ----------
+    predicted, truth : (H, W) or (F, H, W) array
+        Masks ``mask[row, col]`` (or ``mask[f, row, col]``) of the same shape, at least 2-D; any non-zero
+        value counts as inside. A video's pixels are pooled.
+
+    Returns
+    -------
+    float
+        The coefficient in 0–1.
+
+    Raises
+    ------
+    ValueError
+        When the shapes differ or the masks are not at least 2-D.
+    """
     p, t = _masks(predicted, truth)
     total = np.count_nonzero(p) + np.count_nonzero(t)
     return 1.0 if total == 0 else 2.0 * np.count_nonzero(p & t) / total
@@ -77,6 +111,27 @@ def score_segmentation(predicted: np.ndarray, truth: np.ndarray) -> Segmentation
     Returns
     -------
     SegmentationScore
+        ``iou`` and ``dice`` pooled over all frames, their per-frame values ``frame_iou`` / ``frame_dice``
+        (F,) and means, and ``area_error_px`` (F,): predicted minus true area (px).
+
+    Raises
+    ------
+    ValueError
+        When the masks' shapes differ or are not 2-D / 3-D.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import vocalgrid as vg
+    >>> truth = np.zeros((2, 8, 8), bool)
+    >>> truth[:, 2:6, 3:5] = True  # 8 px per frame
+    >>> predicted = truth.copy()
+    >>> predicted[1, 2, 3] = False  # one pixel missed in frame 1
+    >>> score = vg.score_segmentation(predicted, truth)
+    >>> float(score.iou), score.frame_iou.tolist(), score.area_error_px.tolist()
+    (0.9375, [1.0, 0.875], [0.0, -1.0])
+    >>> float(vg.score_segmentation(truth, truth).dice)  # the truth scores perfectly
+    1.0
     """
     p, t = _masks(predicted, truth)
     if p.ndim == 2:

@@ -42,6 +42,24 @@ def endoscope_camera(image_size_px: tuple[int, int] = (1664, 1232), *, model: st
     k2 = 0.09, slight tangential terms. ``"opencv8"``: the same focal length with a rational barrel distortion
     of about the same strength. ``"fisheye"``: a ``cv2.fisheye`` lens with fx = fy = 0.45 · width, about 125°
     across (nearly equidistant, k1 … k4 = 0.03, −0.02, 0.004, −0.001), far wider than a polynomial fits.
+
+    Parameters
+    ----------
+    image_size_px : (W, H)
+        Image width and height (px).
+    model : {"opencv5", "opencv8", "fisheye"}
+        Distortion model and lens (see above).
+
+    Returns
+    -------
+    Camera
+        fx = fy as above, principal point ``(0.5·(W − 1) + 0.004·W, 0.5·(H − 1) − 0.005·H)`` px (OpenCV pixel
+        centres: about 7 px right of and 6 px above the centre at 1664 × 1232), no skew.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``model``.
     """
     if model not in _LENSES:
         raise ValueError(f"model must be one of {', '.join(_LENSES)}, got {model!r}")

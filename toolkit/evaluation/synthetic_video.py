@@ -61,6 +61,21 @@ def synthetic_laser_video(
         Gaussian dot scale and height (grey levels), and the standard deviation of the sensor noise.
     rng : Generator, int or None
         Randomness of the noise.
+
+    Returns
+    -------
+    SyntheticVideo
+        ``frames`` (F, H, W) uint8 of the camera's image shape; ``beam_uv_px`` (F, X, Y, 2) the true dot
+        positions ``(u, v)`` px in the rig's grid order, NaN for beams outside the image (2 px margin) or
+        hidden by the glottis; ``glottis`` (F, H, W) bool ``[f, row, col]``; ``fps`` (Hz).
+
+    Notes
+    -----
+    The plane is fronto-parallel (camera z = depth in every frame); its depth is ``depth_mm +
+    amplitude_mm · sin(2π f0 t) + drift_mm_per_s · t`` (mm, t in s). The slit opens while the sine is
+    positive, centred on the median column of the dots seen at ``depth_mm``, widest halfway between their
+    10th- and 90th-percentile rows and closed beyond those. Tissue brightens from 60 grey levels at the top
+    and bottom rows to 80 at mid-height; the glottis is 3 grey levels.
     """
     rng = np.random.default_rng(rng)
     height, width = rig.camera.image_shape
@@ -126,6 +141,28 @@ def faint_dot_frame(
     (peak ÷ noise ≈ 7–9, the real HLE frames' 7–12). ``dark_left_of_u``: the tissue fades to a tenth of its
     brightness left of this column (over a few pixels), as where the field of view ends; pass only dots right
     of it. With the grid's other x end beyond the right border (the HLE rig), no x end of the grid is seen.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot centres ``(u, v) = (column, row)`` px (dots outside the frame add nothing).
+    image_shape : (H, W)
+        Frame size (px).
+    contrast : float
+        Dot peak as a fraction of the tissue grey level at the dot (0.2: about 9 grey levels).
+    sigma_px : float
+        Standard deviation of each dot's Gaussian (px), drawn out to 4 σ.
+    noise : float
+        Standard deviation of the white Gaussian noise (grey levels).
+    rng : Generator, int or None
+        Randomness of the noise.
+    dark_left_of_u : float, optional
+        Column (px) left of which the tissue fades to a tenth (a logistic edge 2 px wide).
+
+    Returns
+    -------
+    (H, W) uint8 array
+        The frame ``image[row, col]``, rounded and clipped to 0–255.
     """
     height, width = image_shape
     rows, cols = np.mgrid[0:height, 0:width]
@@ -152,6 +189,28 @@ def faint_frame_without_x_end(
     right x end lies beyond the image, so the frame shows no x end of the grid, as the real HLE frame DD.
 
     Returns the frame and the true pixels (N, 2) and 3-D hits (N, 3) of the dots drawn.
+
+    Parameters
+    ----------
+    rig : Rig
+        Camera and LPU (e.g. the HLE rig, whose 256 × 512 px image the frame's size matches).
+    turn_rad : (3,) float
+        Rotation vector (rad, camera frame) by which the LPU is turned against ``rig``.
+    depth_mm : float
+        Depth (mm, camera z) of the fronto-parallel plane the beams hit.
+    rng : Generator, int or None
+        Randomness of the noise.
+
+    Returns
+    -------
+    frame : (512, 256) uint8 array
+        :func:`faint_dot_frame` of the drawn dots, at that function's default size (H, W) = (512, 256) px
+        whatever the rig's image size; dark left of 20 px right of the 2nd percentile of the dots' u.
+    uv_px : (N, 2) float array
+        True positions ``(u, v)`` px of the drawn dots: those of the turned rig's in-image hits lying more
+        than 3 px right of the dark edge.
+    xyz_mm : (N, 3) float array
+        Their 3-D points on the plane (mm, camera frame).
     """
     from vocalgrid.toolkit.labelling import corrected_rig  # the turn a real LPU has against its calibration
 

@@ -83,7 +83,18 @@ _INVERSE_TOLERANCE = 1e-10
 
 def frame_size_problem(width_px: int, height_px: int) -> str | None:
     """Why a frame of ``width_px`` × ``height_px`` is refused before any work (``None``: it is not): a side
-    outside :data:`IMAGE_SIDE_RANGE_PX` or more than :data:`FRAME_PIXELS_MAX` pixels."""
+    outside :data:`IMAGE_SIDE_RANGE_PX` or more than :data:`FRAME_PIXELS_MAX` pixels.
+
+    Parameters
+    ----------
+    width_px, height_px : int
+        Frame size (px).
+
+    Returns
+    -------
+    str or None
+        A sentence stating the size and the limit it breaks, or ``None`` for a sane size.
+    """
     low, high = IMAGE_SIDE_RANGE_PX
     if not (low <= width_px <= high and low <= height_px <= high):
         return f"a frame of {width_px} × {height_px} px has a side outside the sane range {low} … {high} px"
@@ -189,6 +200,26 @@ def max_valid_radius(distortion: np.ndarray, *, search_radius: float = 4.0, mode
 
     Beyond it the map folds back: points there would project onto the image a second time, and pixels would
     have two inverses. :class:`Camera` treats such points as not imaged.
+
+    Parameters
+    ----------
+    distortion : (5,), (8,) or (4,) float array
+        The model's coefficients in OpenCV's order (see :data:`DISTORTION_MODELS`).
+    search_radius : float
+        Keyword-only: largest normalised radius searched for the pinhole models (ignored for ``fisheye``).
+    model : {"opencv5", "opencv8", "fisheye"}, optional
+        Keyword-only; default: the pinhole model of that many coefficients (5 or 8).
+
+    Returns
+    -------
+    float
+        The radius (normalised image units, dimensionless: ``tan`` of the angle off the optical axis), on a
+        grid of 8000 steps over the searched range; ``inf`` where the map never folds.
+
+    Raises
+    ------
+    ValueError
+        ``model`` is unknown or does not match the number of coefficients.
     """
     c = np.asarray(distortion, dtype=float).ravel()
     model = _model_of(c, model)
@@ -288,6 +319,27 @@ def camera_range_problems(
     Names are ``width_px``, ``height_px``, ``fx_px``, ``fy_px``, ``cx_px``, ``cy_px`` and the coefficient names
     of ``distortion_model`` (:data:`DISTORTION_MODELS`, limits :data:`MODEL_DISTORTION_LIMITS`); the message
     states the value and the range, e.g. ``"fx_px = 1e+308 px is outside the sane range 1 … 1e+06 px"``.
+
+    Parameters
+    ----------
+    fx_px, fy_px : float
+        Focal lengths (px); sane range :data:`FOCAL_RANGE_PX`.
+    cx_px, cy_px : float
+        Principal point (px); sane within :data:`PRINCIPAL_POINT_REACH` image widths (heights) outside the
+        image.
+    width_px, height_px : int
+        Image size (px); sane range :data:`IMAGE_SIDE_RANGE_PX` per side.
+    distortion : sequence of float
+        The coefficients in OpenCV's order; each is checked against its limit, and coefficients beyond the
+        model's count are ignored.
+    distortion_model : str
+        Key of :data:`MODEL_DISTORTION_LIMITS`; an unknown name is checked with the ``opencv5`` limits.
+        All parameters are keyword-only; a NaN value is always reported as outside its range.
+
+    Returns
+    -------
+    list of (str, str)
+        ``(value name, message)`` pairs in the order above.
     """
     problems: list[tuple[str, str]] = []
     low, high = IMAGE_SIDE_RANGE_PX

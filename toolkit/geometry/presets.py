@@ -34,12 +34,26 @@ _HLE_IMAGE_SIZE_PX = (256, 512)
 
 
 def hle_camera() -> Camera:
-    """The HLE high-speed camera (256 × 512 px, strong barrel distortion)."""
+    """The HLE high-speed camera (256 × 512 px, strong barrel distortion).
+
+    Returns
+    -------
+    Camera
+        ``opencv5`` camera with fx ≈ 613.3 px, fy ≈ 614.1 px, principal point ≈ (160.3, 286.7) px and an
+        image of 256 × 512 px (width × height).
+    """
     return Camera.from_matrix(np.array(_HLE_INTRINSIC), np.array(_HLE_DISTORTION), image_size_px=_HLE_IMAGE_SIZE_PX)
 
 
 def hle_projector() -> ParametricLaserProjector:
-    """The HLE 18×18 LPU in the HLE conventions (centring ``x − X/2``, mirrored grid)."""
+    """The HLE 18×18 LPU in the HLE conventions (centring ``x − X/2``, mirrored grid).
+
+    Returns
+    -------
+    ParametricLaserProjector
+        18 × 18 beams spaced 0.01311 rad, origin ≈ (−8.31, 4.40, −7.47) mm in the camera frame,
+        ``centring="hle"``, ``mirrored=True``.
+    """
     return ParametricLaserProjector(
         grid_shape=_HLE_GRID,
         origin_mm=np.array(_HLE_TRANSLATION_MM),
@@ -51,7 +65,13 @@ def hle_projector() -> ParametricLaserProjector:
 
 
 def hle_rig() -> Rig:
-    """The HLE camera with its LPU."""
+    """The HLE camera with its LPU.
+
+    Returns
+    -------
+    Rig
+        :func:`hle_camera` with :func:`hle_projector` (a new object on each call).
+    """
     return Rig(camera=hle_camera(), projector=hle_projector())
 
 
@@ -60,7 +80,23 @@ RIG_PRESETS = {"hle": hle_rig}
 
 
 def rig_preset(name: str) -> Rig:
-    """Return the embedded rig called ``name`` (see :data:`RIG_PRESETS`)."""
+    """Return the embedded rig called ``name`` (see :data:`RIG_PRESETS`).
+
+    Parameters
+    ----------
+    name : str
+        Key of :data:`RIG_PRESETS` (``"hle"``).
+
+    Returns
+    -------
+    Rig
+        A new rig built by the preset's function.
+
+    Raises
+    ------
+    ValueError
+        ``name`` is not a known preset; the message lists the known ones.
+    """
     try:
         return RIG_PRESETS[name]()
     except KeyError:

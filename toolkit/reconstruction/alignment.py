@@ -72,7 +72,28 @@ class FoldFrames:
 def midlines_from_masks(masks: np.ndarray, *, min_pixels: int = 20) -> tuple[np.ndarray, np.ndarray]:
     """The glottal midline (:func:`vocalgrid.toolkit.segmentation.glottal_midline`) of every frame of ``masks``
     ``(F, H, W)``, and each frame's glottis pixel count (a confidence weight): ``(F, 2, 2)`` and ``(F,)``.
-    Frames with fewer than ``min_pixels`` glottis pixels have no midline (NaN)."""
+    Frames with fewer than ``min_pixels`` glottis pixels have no midline (NaN).
+
+    Parameters
+    ----------
+    masks : (F, H, W) bool array
+        Glottis mask of each frame.
+    min_pixels : int
+        Fewest glottis pixels a frame needs for a midline.
+
+    Returns
+    -------
+    midline_uv_px : (F, 2, 2) float array
+        Per frame ``[[u_top, v_top], [u_bottom, v_bottom]]`` (px, image coordinates; the top end has the
+        smaller row), NaN without a midline: the ``midline_uv_px`` of :func:`align_sequence`.
+    weight : (F,) float array
+        Glottis pixels per frame (its ``midline_weight``).
+
+    Raises
+    ------
+    ValueError
+        When ``masks`` is not 3-D.
+    """
     masks = np.asarray(masks, dtype=bool)
     if masks.ndim != 3:
         raise ValueError(f"masks must be an (F, H, W) array, got shape {masks.shape}")

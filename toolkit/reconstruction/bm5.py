@@ -47,11 +47,24 @@ _PARAMETER_CORRECTIONS = 3
 def grid_faces(n_v: int, n_u: int, *, side: int, wrap_u: bool = True) -> np.ndarray:
     """Triangles of an ``(n_v, n_u)`` vertex grid (vertex ``i_v·n_u + i_u``), outward for the BM5 of ``side``.
 
+    Parameters
+    ----------
+    n_v : int
+        Vertex rows (samples of ``v``, along the A–P direction).
+    n_u : int
+        Vertices per row (samples of ``u``, around the M5 profile).
+    side : {+1, −1}
+        The fold (``+1``: at ``x > 0`` of the vocal-fold frame); the other side's triangles wind the other
+        way, so both face outward.
+    wrap_u : bool
+        Close each row: connect its last vertex back to its first.
+
     Returns
     -------
     ndarray of int32, shape (T, 3)
-        Two triangles per grid quad; with ``wrap_u`` the last column connects back to the first (the
-        profile's seam at the superior-lateral corner).
+        Vertex indices, two triangles per grid quad (``T = 2 (n_v − 1) n_u`` with ``wrap_u``, else
+        ``2 (n_v − 1)(n_u − 1)``); with ``wrap_u`` the last column connects back to the first (the profile's
+        seam at the superior-lateral corner).
     """
     cols = n_u if wrap_u else n_u - 1
     iv, iu = np.meshgrid(np.arange(n_v - 1), np.arange(cols), indexing="ij")

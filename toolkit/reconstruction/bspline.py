@@ -102,7 +102,22 @@ def basis_compact(x: np.ndarray, knots: np.ndarray, degree: int = 3, *, derivati
 
 
 def basis_matrix(x: np.ndarray, knots: np.ndarray, degree: int = 3) -> np.ndarray:
-    """Dense basis matrix, shape ``(len(x), n_control)``: row ``i`` holds every basis function at ``x[i]``."""
+    """Dense basis matrix, shape ``(len(x), n_control)``: row ``i`` holds every basis function at ``x[i]``.
+
+    Parameters
+    ----------
+    x : ndarray of shape (...)
+        Parameters in ``[0, 1]`` (clipped to the knot range; flattened).
+    knots : ndarray of shape (n_control + degree + 1,)
+        Clamped knot vector.
+    degree : int
+        Spline degree.
+
+    Returns
+    -------
+    ndarray of shape (x.size, n_control)
+        Basis values (each row sums to 1; at most ``degree + 1`` non-zero entries per row).
+    """
     x = np.asarray(x, dtype=float).reshape(-1)
     n_control = len(knots) - degree - 1
     first, values = basis_compact(x, knots, degree)
@@ -113,9 +128,23 @@ def basis_matrix(x: np.ndarray, knots: np.ndarray, degree: int = 3) -> np.ndarra
 
 
 def greville_abscissae(knots: np.ndarray, degree: int = 3) -> np.ndarray:
-    """Greville abscissae (mean of ``degree`` consecutive interior knots), shape ``(n_control,)``.
+    """Greville abscissae (the mean of the ``degree`` knots ``knots[i + 1 … i + degree]`` for control point
+    ``i``), shape ``(n_control,)``.
 
     A linear function of the parameter is reproduced exactly by control values at these abscissae.
+
+    Parameters
+    ----------
+    knots : ndarray of shape (n_control + degree + 1,)
+        Knot vector (e.g. :func:`clamped_uniform_knots`).
+    degree : int
+        Spline degree.
+
+    Returns
+    -------
+    ndarray of shape (n_control,)
+        One parameter per control point, non-decreasing (0 and 1 at the ends of a clamped vector on
+        ``[0, 1]``).
     """
     knots = np.asarray(knots, dtype=float)
     n_control = len(knots) - degree - 1

@@ -56,7 +56,19 @@ class VertexConfidence:
 
 
 def dot_spacing_mm(points: np.ndarray) -> float:
-    """Median distance (mm) between neighbouring dots of ``points`` (F, N, 3), over five frames spread over them."""
+    """Median distance (mm) between neighbouring dots of ``points`` (F, N, 3), over five frames spread over them.
+
+    Parameters
+    ----------
+    points : ndarray of shape (F, N, 3)
+        Triangulated dots per frame (mm, any frame; NaN rows are missing dots).
+
+    Returns
+    -------
+    float
+        The median over the sampled frames of each frame's median nearest-neighbour distance (mm); NaN when
+        no sampled frame has two finite dots.
+    """
     spacings = []
     for f in np.linspace(0, len(points) - 1, min(5, len(points))).astype(int):
         finite = points[f][np.all(np.isfinite(points[f]), axis=1)]
@@ -79,14 +91,28 @@ def vertex_confidence(
     Parameters
     ----------
     reconstruction : SurfaceReconstruction
+        The fitted folds of F frames (:func:`~vocalgrid.toolkit.reconstruction.fit_sequence`).
     points_xyz_mm : ndarray of shape (F, N, 3)
-        The triangulated dots that were fitted, camera frame (NaN = none).
+        The triangulated dots that were fitted, camera frame (mm; NaN = none). Each fold's distances use the
+        dots on its side of the glottal midline (by the sign of ``x`` in the vocal-fold frame).
     camera : Camera
+        The camera that took the frames (projection and image size for the visibility test).
     fold_mask : ndarray of bool, shape (F, H, W), optional
         The folds' visible region (:func:`.outline.fold_regions`); a frame that is all False does not restrict.
         Any array-like that slices will do.
     chunk_frames : int
         Vertices evaluated this many frames at a time (:func:`confidence_block`).
+
+    Returns
+    -------
+    VertexConfidence
+        Per fold (``"left"``, ``"right"``): ``dot_distance_mm`` (F, V) float32 (mm; NaN where the fold is not
+        fitted or has no dots in the frame) and ``seen`` (F, V) bool, with the sequence's dot spacing (mm).
+
+    Raises
+    ------
+    ValueError
+        When ``points_xyz_mm`` does not hold one (N, 3) block per frame of ``reconstruction``.
     """
     points = np.asarray(points_xyz_mm, dtype=float)
     n_frames = reconstruction.n_frames
@@ -113,7 +139,31 @@ def confidence_block(
     fold_mask: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
     """:func:`vertex_confidence` of the frames ``start … start + n − 1`` with their dots ``(n, N, 3)`` and
-    fold masks ``(n, H, W)``: ``(vertices_mm, dot_distance_mm, seen)`` per fold, (n, V, 3), (n, V), (n, V)."""
+    fold masks ``(n, H, W)``: ``(vertices_mm, dot_distance_mm, seen)`` per fold, (n, V, 3), (n, V), (n, V).
+
+    Parameters
+    ----------
+    reconstruction : SurfaceReconstruction
+        The fitted folds of the whole sequence.
+    points_xyz_mm : ndarray of shape (n, N, 3)
+        The fitted dots of frames ``start … start + n − 1``, camera frame (mm; NaN = none).
+    camera : Camera
+        The camera that took the frames.
+    start : int
+        Index (in ``reconstruction``) of the block's first frame.
+    fold_mask : ndarray of bool, shape (n, H, W), optional
+        The folds' visible region in these frames (grown by 2 px before the test); an all-False frame does
+        not restrict.
+
+    Returns
+    -------
+    vertices_mm : dict of str to ndarray of shape (n, V, 3)
+        Per fold, the mesh vertices (camera frame, mm; NaN where not fitted).
+    dot_distance_mm : dict of str to float32 ndarray of shape (n, V)
+        Distance to the nearest dot of the fold's side (mm; NaN where not fitted or without such dots).
+    seen : dict of str to bool ndarray of shape (n, V)
+        Whether the vertex faces the camera unoccluded, in the image and in the grown fold mask.
+    """
     points = np.asarray(points_xyz_mm, dtype=float)
     n = points.shape[0]
     points = points.reshape(n, -1, 3)

@@ -439,20 +439,43 @@ def glottal_edges(
 
     Each outline pixel centre of the glottis is back-projected onto the frame's glottal plane (``z = 0`` of the
     vocal-fold frame); in every A–P bin of width ``bin_mm`` that holds glottis pixels, the left fold's
-    edge is at the largest ``x`` (plus half a pixel's footprint) and the right fold's at the smallest.
+    edge is at the largest ``x`` (plus half a pixel's footprint) and the right fold's at the smallest (minus
+    half a pixel's footprint).
     ``glottis_mask`` (F, H, W) may be any array-like that slices (``mask[a:b]``: an HDF5 dataset, a lazy
     reader); it is read ``chunk_frames`` frames at a time. The bins lie on the grid of multiples of
     ``bin_mm``, so each chunk's bins are found alone and placed on the sequence's grid.
 
+    Parameters
+    ----------
+    glottis_mask : array-like of bool, shape (F, H, W)
+        Glottis mask of each frame (image pixels).
+    frames : FoldFrames
+        The vocal-fold frame of each of the F frames
+        (:func:`~vocalgrid.toolkit.reconstruction.align_sequence`); frames without a valid one give no edges.
+    camera : Camera
+        The camera that took the frames (to back-project the outline pixels).
+    bin_mm : float
+        Width of the A–P bins along ``y`` of the vocal-fold frame (mm).
+    with_slopes : bool
+        Also return the slopes of the viewing rays through the edges.
+    chunk_frames : int
+        Frames of ``glottis_mask`` read at a time.
+
     Returns
     -------
     bin_y_mm : ndarray of shape (B,)
-        Bin centres (A–P, vocal-fold frame).
+        Bin centres (A–P ``y``, vocal-fold frame, mm), on the grid of multiples of ``bin_mm``; empty (with
+        (F, 0) edges) when no frame has glottis pixels.
     left_x_mm, right_x_mm : ndarray of shape (F, B)
-        Edge ``x`` of each fold (NaN where the bin has no glottis pixel).
+        Edge ``x`` of each fold (vocal-fold frame, mm; NaN where the bin has no glottis pixel).
     left_slope, right_slope : ndarray of shape (F, B)
         Only with ``with_slopes``: ``dx/dz`` of the viewing ray through that edge pixel (vocal-fold frame).
         The ray is the line ``x = x_edge + slope·z``: the fold's silhouette, wherever its height, lies on it.
+
+    Raises
+    ------
+    ValueError
+        When ``glottis_mask`` does not hold one (H, W) mask per frame of ``frames``.
     """
     n_frames = frames.n_frames
     shape = getattr(glottis_mask, "shape", None)

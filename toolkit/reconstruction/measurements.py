@@ -147,7 +147,21 @@ def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInt
 
 
 def section_tops(vertices_vf_mm: np.ndarray, points: PointsOfInterest) -> np.ndarray:
-    """``vertical_mm`` of :func:`fold_measurements` alone (F, P): the fold's top in each A–P slab."""
+    """``vertical_mm`` of :func:`fold_measurements` alone (F, P): the fold's top in each A–P slab.
+
+    Parameters
+    ----------
+    vertices_vf_mm : ndarray of shape (F, V, 3)
+        The fold's surface per frame, vocal-fold frame (mm); NaN frames stay NaN.
+    points : PointsOfInterest
+        The A–P positions ``ap_y_mm`` (P of them) and the slab half-width ``slab_mm``.
+
+    Returns
+    -------
+    ndarray of shape (F, P)
+        Largest ``z`` (mm, vocal-fold frame) of the vertices within ``±slab_mm`` of each position; NaN where
+        the slab holds none.
+    """
     v = np.asarray(vertices_vf_mm, dtype=float)
     ap = np.asarray(points.ap_y_mm, dtype=float)
     with np.errstate(invalid="ignore"):
@@ -183,6 +197,27 @@ def glottal_area_mm2(
 
     The gap at ``samples`` A–P positions is ``max(0, ℓ_left + ℓ_right)`` with ``ℓ`` the medial-most lateral
     distance of each fold in a slab of ``±slab_mm``; the area is its trapezoidal integral.
+
+    Parameters
+    ----------
+    left_vf_mm, right_vf_mm : ndarray of shape (F, V, 3)
+        Surfaces of the left (side +1, ``x > 0``) and right fold per frame, vocal-fold frame (mm); NaN where
+        missing.
+    area_range_mm : (y0, y1)
+        A–P range (``y``, mm) of the integral.
+    samples : int
+        A–P positions across the range (both ends included) at which the gap is measured.
+    slab_mm : float
+        Half-width (mm) of the A–P slab of vertices at each position.
+    inferior_depth_mm : float
+        The medial edge is taken only from vertices above this depth below the fold's rest top (the median
+        top over these frames), less 0.25 mm: the medial surface, not the inferior surface under it.
+
+    Returns
+    -------
+    ndarray of shape (F,)
+        Glottal area per frame (mm²); positions where neither fold has vertices are left out, and a frame
+        with no gap measured anywhere is NaN.
     """
     poi = _area_points(area_range_mm, samples, slab_mm, inferior_depth_mm)
     left = fold_measurements(left_vf_mm, +1, poi)["lateral_mm"]
@@ -195,6 +230,24 @@ def fundamental(signal: np.ndarray, fps: float, *, f0_hz: float | None = None) -
 
     ``f0_hz`` given: only the least-squares sinusoid at that frequency; otherwise the strongest periodogram
     peak above two cycles per record first. Phase convention: ``signal ≈ A·cos(2π·f0·t + phase)``.
+
+    Parameters
+    ----------
+    signal : ndarray of shape (F,)
+        One sample per frame (any unit; NaN samples are ignored). Fewer than 8 finite samples give NaN.
+    fps : float
+        Frame rate (Hz); sample ``i`` is at ``t = i / fps`` s.
+    f0_hz : float, optional
+        The frequency to fit (Hz); by default searched between two cycles per record and ``fps / 2``.
+
+    Returns
+    -------
+    f0_hz : float
+        The fundamental's frequency (Hz).
+    amplitude : float
+        ``A``, in the signal's unit.
+    phase : float
+        The phase at ``t = 0`` (rad, in [−π, π]).
     """
     x = np.asarray(signal, dtype=float)
     t = np.arange(len(x)) / fps
@@ -273,6 +326,7 @@ def measure(folds_vf_mm: dict[str, np.ndarray], points: PointsOfInterest, fps: f
     folds_vf_mm : dict of str to ndarray of shape (F, V, 3)
         ``"left"`` (side +1) and ``"right"`` (side −1) surfaces, vocal-fold frame (mm), NaN where missing.
     points : PointsOfInterest
+        Where to measure.
     fps : float
         Frame rate (Hz).
 
@@ -298,6 +352,25 @@ def measure_blocks(
     Two passes: the folds' tops at every section (whose medians over the sequence are the rest tops the margins
     are measured from), then the margins and the glottal area; each block's memory is
     ``chunk_frames × sections × V``, never the whole sequence's vertices. Same results as :func:`measure`.
+
+    Parameters
+    ----------
+    folds_vf_mm : callable ``(a, b) -> dict``
+        Gives the ``"left"`` and ``"right"`` vertices of frames ``a … b − 1`` (vocal-fold frame, mm, shape
+        (b − a, V, 3); NaN where missing); called twice per block.
+    n_frames : int
+        Frames F of the sequence.
+    points : PointsOfInterest
+        Where to measure.
+    fps : float
+        Frame rate (Hz).
+    chunk_frames : int
+        Frames per block.
+
+    Returns
+    -------
+    Measurements
+        As :func:`measure`: series of F values each and their summary.
     """
     sides = {"left": +1, "right": -1}
     area_poi = _area_points(points.area_range_mm, 48, 0.2, points.inferior_depth_mm)
@@ -360,7 +433,20 @@ def _summarise(per_fold: dict[str, dict[str, np.ndarray]], area: np.ndarray, poi
 
 
 def default_points_of_interest(reconstruction: SurfaceReconstruction) -> PointsOfInterest:
-    """Points of interest at 25 / 50 / 75 % of the A–P range both folds cover, with the template's margins."""
+    """Points of interest at 25 / 50 / 75 % of the A–P range both folds cover, with the template's margins.
+
+    Parameters
+    ----------
+    reconstruction : SurfaceReconstruction
+        The fitted folds; their BM5 templates give the A–P ranges and the M5 profile.
+
+    Returns
+    -------
+    PointsOfInterest
+        ``ap_y_mm`` at 25, 50 and 75 % of the folds' common A–P range (vocal-fold frame, mm; of their union
+        when they do not overlap), the glottal area over that range, and the superior / inferior margin
+        depths (mm below the rest top) at the M5 profile's exit and entrance tangent points.
+    """
     ranges = [fit.model.ap_range_mm for fit in reconstruction.folds.values()]
     y0 = max(r[0] for r in ranges)
     y1 = min(r[1] for r in ranges)

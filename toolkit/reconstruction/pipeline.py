@@ -91,6 +91,22 @@ def triangulate_labels(rig: Rig, beam_uv_px: np.ndarray, *, max_gap_mm: float | 
     """Triangulate labelled dots ``(F, X, Y, 2)`` (NaN = none) into ``(F, X, Y, 3)`` camera-frame points (mm).
 
     Invalid triangulations (behind the camera or LPU, or beyond ``max_gap_mm``) are NaN.
+
+    Parameters
+    ----------
+    rig : Rig
+        Camera and LPU of the labels, with an ``(X, Y)`` grid.
+    beam_uv_px : (F, X, Y, 2) float array
+        Each beam's dot per frame (px, distorted image coordinates); NaN where the beam has no dot. Beam
+        ``(x, y)`` is the rig's flat beam ``x·Y + y``.
+    max_gap_mm : float, optional
+        Largest distance (mm) between the camera ray and the beam line for a valid point; no limit by default.
+
+    Returns
+    -------
+    (F, X, Y, 3) float array
+        The point on each beam line closest to its dot's camera ray (camera frame, mm); NaN where there is no
+        dot or the triangulation is invalid.
     """
     uv = np.asarray(beam_uv_px, dtype=float)
     n_frames = uv.shape[0]
@@ -168,6 +184,8 @@ def reconstruct_labels(
         The video: the folds' visible outline (:func:`.outline.fold_regions`) sizes the surfaces so that
         they cover all of each fold the camera sees.
     options : FitOptions, optional
+        Options of the surface fit (:func:`~vocalgrid.toolkit.reconstruction.fit_sequence`); default
+        ``FitOptions()``.
     progress : callable, optional
         ``progress(stage, fraction)`` of the fit.
     chunk_frames : int or None
@@ -178,6 +196,20 @@ def reconstruct_labels(
     with_confidence : bool
         Compute the per-vertex confidence of every frame (F × V per fold, the one output as large as the
         meshes); False leaves it to the caller (:func:`.confidence.confidence_block`, a block at a time).
+
+    Returns
+    -------
+    Reconstruction
+        The BM5 surfaces of both folds per frame, their measurements at the default points of interest (25 /
+        50 / 75 % of the A–P range), the triangulated dots ``beam_xyz_mm`` (F, X, Y, 3) (camera frame, mm),
+        the fit's wall-clock time (s), the per-vertex confidence (None without ``with_confidence``) and the
+        fold mask found in ``frames`` (None without frames).
+
+    Raises
+    ------
+    ValueError
+        When ``beam_uv_px`` is not (F, X, Y, 2) for the rig's grid, or ``frames`` has another number of
+        frames; the fit's own input checks (:func:`~vocalgrid.toolkit.reconstruction.fit_sequence`) apply too.
     """
     lazy = hasattr(beam_uv_px, "shape") and hasattr(beam_uv_px, "__getitem__") and not isinstance(beam_uv_px, np.ndarray)
     uv = beam_uv_px if lazy else np.asarray(beam_uv_px, dtype=float)

@@ -23,6 +23,19 @@ def camera_from_vf_looking_down(distance_mm: float) -> tuple[np.ndarray, np.ndar
 
     The fold frame's ``z`` (superior) points at the camera (camera −z), its ``y`` along the image's down
     direction (camera +y), ``x = y × z`` to the image's left.
+
+    Parameters
+    ----------
+    distance_mm : float
+        Distance (mm) of the fold frame's origin from the camera, along the optical axis.
+
+    Returns
+    -------
+    R_cam_from_vf : (3, 3) float array
+        Rotation from vocal-fold to camera coordinates (columns: the fold frame's x, y, z axes in the camera
+        frame: camera −x, +y, −z).
+    origin_mm : (3,) float array
+        The fold frame's origin in the camera frame, ``(0, 0, distance_mm)`` (mm).
     """
     y = np.array([0.0, 1.0, 0.0])
     z = np.array([0.0, 0.0, -1.0])
@@ -74,6 +87,35 @@ def synthetic_folds(
 
     Points are drawn per frame at ``samples = (n_along_u, n_along_v)`` jittered parameters over the part a
     camera above sees (the superior surface and the upper medial surface).
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera the midline is projected with (the points are returned in its frame).
+    n_frames : int
+        Frames F of the sequence.
+    fps : float
+        Frame rate (Hz).
+    f0_hz : float
+        Vibration frequency (Hz).
+    lateral_amplitude_mm, vertical_amplitude_mm : float
+        Amplitudes (mm) of the medial control points' sinusoidal motion along ``x`` (away from the midline for
+        positive values) and ``z``; the vertical motion lags the lateral by 1 rad.
+    samples : (int, int)
+        Points per fold and frame along ``u`` and along ``v`` (jittered on a regular grid).
+    distance_mm : float
+        Distance of the fold frame from the camera (see :func:`camera_from_vf_looking_down`).
+    n_u, n_v : int
+        Control points of each BM5 around the profile and along A–P.
+    rng : numpy.random.Generator or int or None
+        Random generator (or seed) for the parameter jitter.
+
+    Returns
+    -------
+    SyntheticFolds
+        The true templates and per-frame control nets (vocal-fold frame, mm), the sampled points
+        (F, 2 · n_along_u · n_along_v, 3) (camera frame, mm; the left fold's first), the projected midline
+        end points (F, 2, 2) (px, the same every frame) and the fixed vocal-fold frame.
     """
     rng = np.random.default_rng(rng)
     profile = M5Profile(depth_mm=6.0)

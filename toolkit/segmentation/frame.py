@@ -122,6 +122,16 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     ``(H, W, 4)`` drops alpha; ``(H, W, 1)`` is grey. uint8 is kept, other integer types are scaled by their
     maximum (uint16: / 257), floats whose maximum is at most 1 are multiplied by 255.
 
+    Parameters
+    ----------
+    image : (H, W), (H, W, 1), (H, W, 3) or (H, W, 4) array
+        ``image[row, col]`` grey or ``image[row, col, :]`` RGB(A), any integer or float type; H, W ≥ 8.
+
+    Returns
+    -------
+    (H, W) float32 array
+        Grey levels ``grey[row, col]`` on a 0–255 scale (floats above 1 are kept as they are).
+
     Raises
     ------
     ValueError
@@ -156,8 +166,23 @@ def to_grey(image: np.ndarray) -> np.ndarray:
 
 def field_of_view(grey: np.ndarray, *, erode_px: int = 15) -> np.ndarray:
     """The endoscope's bright field: the largest bright region (above a quarter of the 90th-percentile level,
-    at least 8 grey levels), as its convex hull, eroded by ``erode_px`` (the image border counts as outside).
-    All True for a uniform or black image."""
+    at least 8 grey levels), as its convex hull, eroded with a disc ``erode_px`` wide (the image border
+    counts as outside). All True for an image with no bright pixel (e.g. black: nowhere above 8 grey levels
+    after a σ = 3 px Gaussian blur); a uniformly bright image gives the frame less its eroded rim.
+
+    Parameters
+    ----------
+    grey : (H, W) array
+        Grey levels ``grey[row, col]`` on a 0–255 scale (e.g. :func:`to_grey`).
+    erode_px : int
+        Diameter (px) of the disc the hull is eroded with (rounded to an odd size of at least 3), so about
+        ``erode_px / 2`` px are taken off its edge; 0 or less: no erosion.
+
+    Returns
+    -------
+    (H, W) bool array
+        ``fov[row, col]``: True inside the field of view.
+    """
     grey = np.asarray(grey, dtype=np.float32)
     blur = cv2.GaussianBlur(grey, (0, 0), 3)
     level = max(8.0, 0.25 * float(np.percentile(blur, 90)))

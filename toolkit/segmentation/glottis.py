@@ -323,7 +323,31 @@ def laser_glottis_masks(
     chunk: np.ndarray, roi: np.ndarray, threshold: float, *, min_area_px: int = 4, executor: Executor | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pass 2 of the laser method for a chunk of frames (n, H, W): masks (n, H, W) bool, area (n,) and
-    midline (n, 2, 2); frames are independent, so chunks may come in any order."""
+    midline (n, 2, 2); frames are independent, so chunks may come in any order.
+
+    Parameters
+    ----------
+    chunk : (n, H, W) array
+        Grey frames ``chunk[f, row, col]`` (uint8 or float), n ≥ 1, H and W ≥ 8.
+    roi : (H, W) bool array
+        Region of interest, e.g. from :meth:`LaserGlottisStatistics.finish`; pixels outside are never glottis.
+    threshold : float
+        Grey level (frames' units) below which a ROI pixel of the 3 × 3 median-filtered frame is glottis.
+    min_area_px : int
+        Connected components (8-connected) smaller than this many pixels are dropped from each mask.
+    executor : concurrent.futures.Executor, optional
+        Runs the frames' masks in parallel; serial when omitted.
+
+    Returns
+    -------
+    masks : (n, H, W) bool array
+        Glottis pixels per frame, ``masks[f, row, col]``.
+    area : (n,) float64 array
+        Glottis pixels per frame (px²).
+    midline : (n, 2, 2) float64 array
+        Per frame :func:`glottal_midline`: ``[[x_top, y_top], [x_bottom, y_bottom]]`` px, (column, row);
+        NaN where the glottis is closed.
+    """
     chunk = _as_video(chunk)
 
     box = roi_box(roi)
@@ -384,6 +408,25 @@ def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0, tissue_lev
     region of interest) is the reference the dark population must lie well below; when given, a sample that
     is dark throughout (only glottis pixels) counts as one dark population. Returns 0 (nothing is glottis)
     when there is no dark population clearly below the tissue, e.g. a glottis that never opens.
+
+    Parameters
+    ----------
+    darkest : array of any shape
+        Per-pixel darkest grey levels (e.g. the temporal minimum of median-filtered frames over the region
+        of interest), in the frames' units; flattened, and non-finite values are ignored.
+    noise_sigmas : float
+        Robust standard deviations (1.4826 × median absolute deviation, at least one grey level) added to
+        the dark population's median.
+    tissue_level : float, optional
+        Grey level of the tissue (frames' units). Without it the reference is the median of the values
+        above Otsu's split.
+
+    Returns
+    -------
+    float
+        The threshold (frames' units): pixels darker than it are glottis. 0.0 when fewer than two finite
+        values are given, when there is no dark population, or when the threshold would not lie below half
+        the reference (tissue) level.
     """
     values = np.asarray(darkest, dtype=np.float64).ravel()
     values = values[np.isfinite(values)]
@@ -488,12 +531,27 @@ def segment_glottis(
     Returns
     -------
     GlottisSegmentation
+        ``masks`` (F, H, W) bool, the glottal area waveform ``area_px`` (F,), the glottal ``midline_px``
+        (F, 2, 2) per frame, the ``closed_frame``, the ``roi_mask`` searched and the ``mode`` used.
 
     Raises
     ------
     ValueError
         For a malformed video, frames over the size limit (:data:`vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX`),
         a mask of the wrong shape or options out of range (refused before any work).
+
+    Examples
+    --------
+    A synthetic video whose dark glottis slit opens and closes (its true masks known):
+
+    >>> import vocalgrid as vg
+    >>> from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
+    >>> video = synthetic_laser_video(vg.load_rig("hle"), 6, rng=0)
+    >>> segmentation = vg.segment_glottis(video.frames)
+    >>> segmentation.masks.shape, segmentation.mode, segmentation.closed_frame
+    ((6, 512, 256), 'video', 0)
+    >>> bool(vg.score_segmentation(segmentation.masks, video.glottis).iou > 0.9)
+    True
     """
     if mode not in SEGMENTATION_MODES:
         raise ValueError(f"mode must be one of {', '.join(SEGMENTATION_MODES)}, got {mode!r}")

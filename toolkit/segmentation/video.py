@@ -32,7 +32,24 @@ __all__ = ["segment_glottis_video", "video_to_grey"]
 
 
 def video_to_grey(frames: np.ndarray) -> np.ndarray:
-    """``(F, H, W)`` grey or ``(F, H, W, 3)`` RGB frames as float32 grey levels on a 0–255 scale."""
+    """``(F, H, W)`` grey or ``(F, H, W, 3)`` RGB frames as float32 grey levels on a 0–255 scale.
+
+    Parameters
+    ----------
+    frames : (F, H, W), (F, H, W, 1), (F, H, W, 3) or (F, H, W, 4) array
+        ``frames[f, row, col]`` grey or ``frames[f, row, col, :]`` RGB(A); F ≥ 1, H, W ≥ 8; each frame
+        is converted by :func:`~vocalgrid.toolkit.segmentation.frame.to_grey` on its own.
+
+    Returns
+    -------
+    (F, H, W) float32 array
+        Grey levels on a 0–255 scale.
+
+    Raises
+    ------
+    ValueError
+        For other shapes, or a frame :func:`~vocalgrid.toolkit.segmentation.frame.to_grey` refuses.
+    """
     video = np.asarray(frames)
     if video.ndim not in (3, 4) or video.shape[0] < 1 or (video.ndim == 4 and video.shape[3] not in (1, 3, 4)):
         raise ValueError(f"frames must have shape (F, H, W) or (F, H, W, 3) with F >= 1, got {video.shape}")

@@ -102,7 +102,21 @@ _LABEL_COLOURS = np.array([[0, 0, 0], [40, 90, 255], [255, 170, 40], [60, 220, 1
 
 
 def label_colours(labels: np.ndarray) -> np.ndarray:
-    """RGB picture (H, W, 3) of a label map with codes 0–4; unknown codes are white."""
+    """RGB picture (H, W, 3) of a label map with codes 0–4; unknown codes are white.
+
+    Parameters
+    ----------
+    labels : (H, W) int array
+        Label map ``labels[row, col]`` with the codes of
+        :data:`vocalgrid.datasets.sequence.LABEL_CODES` (0 background black, 1 glottis blue, 2 left fold
+        orange, 3 right fold green, 4 tissue purple). Codes are cast to uint8 first, so codes outside
+        0…255 wrap (256 is drawn as 0).
+
+    Returns
+    -------
+    (H, W, 3) uint8 array
+        RGB colour of each pixel.
+    """
     labels = np.asarray(labels)
     palette = np.vstack([_LABEL_COLOURS, np.full((256 - len(_LABEL_COLOURS), 3), 255, np.uint8)])
     return palette[labels.astype(np.uint8)]
