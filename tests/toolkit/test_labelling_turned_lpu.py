@@ -63,7 +63,8 @@ def test_offsets_that_give_the_same_points_decide_as_one():
     import math
 
     from vocalgrid.toolkit.geometry import hle_rig
-    from vocalgrid.toolkit.labelling.ours import OffsetChoice, _same_shape
+    from vocalgrid.toolkit.labelling.offsets import OffsetChoice
+    from vocalgrid.toolkit.labelling.ours import _same_shape
 
     rig = hle_rig()
     depth = np.linspace(40.0, 70.0, 50)
@@ -79,7 +80,7 @@ def test_offsets_that_give_the_same_points_decide_as_one():
 def test_a_further_patch_pays_for_lying_far_from_the_frames_depth():
     from vocalgrid.toolkit.geometry import Plane, hle_rig
     from vocalgrid.toolkit.labelling._common import EpipolarGeometry
-    from vocalgrid.toolkit.labelling.ours import _PATCH_DEPTH_SPREAD, _depth_prior_cost, _patch_depths
+    from vocalgrid.toolkit.labelling.offsets import _PATCH_DEPTH_SPREAD, _depth_prior_cost, _patch_depths
 
     rig = hle_rig()
     hits = rig.beam_hits(Plane.at_depth(40.0))
@@ -158,7 +159,7 @@ def test_a_turn_that_a_shifted_grid_mimics_is_found_by_its_residual_field(rig, m
 
 
 def test_the_affine_share_of_residuals_tells_a_field_from_noise():
-    from vocalgrid.toolkit.labelling.ours import _affine_share
+    from vocalgrid.toolkit.labelling.offsets import _affine_share
 
     rng = np.random.default_rng(0)
     rays = np.column_stack([rng.uniform(-0.2, 0.2, (200, 2)), np.ones(200)])

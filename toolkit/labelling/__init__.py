@@ -6,14 +6,18 @@
 - ``"ga"``: mask sweep → global alignment by grid search (:mod:`.ga`);
 - ``"rhc"``: mask sweep → global alignment → RANSAC hill climbing of the global offset (:mod:`.rhc`), the
   seed paper's full pipeline;
-- ``"ours"``: lattice growth, robust global offset and one-to-one epipolar re-assignment (:mod:`.ours`).
+- ``"ours"``: lattice growth (:mod:`.lattice`), a robust global offset per patch (:mod:`.offsets`) and
+  one-to-one epipolar re-assignment (:mod:`.reassign`), put together by :func:`.ours.label_ours`.
 
 The baselines reimplement Henningson et al. (MICCAI 2022) with their constants, without the reference code's
 bugs (each module lists what was fixed).
 
-Where the grid offset (the absolute index) is chosen: for one frame in :func:`.ours.label_ours` (per lattice
-patch; with the LPU's roll measured first, :mod:`.roll`, and the turn a misfitting frame needs, or fixed by
-the user's anchor); for a video, the frame that decides it is picked in
+Where the grid offset (the absolute index) is chosen: for one frame in :mod:`.offsets`, per lattice patch
+(:func:`.offsets._score_offsets` where the calibration fits the frame, :func:`.offsets._label_patches`
+with the LPU turn each offset needs where it misfits; the LPU's roll is measured first, :mod:`.roll`).
+:func:`.ours.label_ours` calls them, decides between the first patch's near-tied offsets over the whole
+frame (:func:`.ours._whole_frame_choice`) and lets the user's anchor fix the offset
+(:func:`.ours._anchored`). For a video, the frame that decides it is picked in
 :func:`vocalgrid.toolkit.tracking.label_video_stream` and its labels carried to every other frame by the
 tracker, so all frames share one offset. Its calibrated confidence is :mod:`.confidence`'s.
 """
@@ -32,7 +36,8 @@ from ._common import (
 )
 from .ga import label_ga
 from .ms import label_ms
-from .ours import OffsetChoice, label_ours
+from .offsets import OffsetChoice
+from .ours import label_ours
 from .rhc import label_rhc
 
 __all__ = ["Correspondence", "OffsetChoice", "corrected_rig", "fit_lpu_correction", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM",

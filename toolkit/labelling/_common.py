@@ -58,7 +58,7 @@ class Correspondence:
         Those other offsets (the grid index may be any of them; the points are the same).
     offset_candidates : tuple of (dx, dy, share, median depth mm)
         ``ours``, where offsets were decided over the whole frame: each, as its step from the chosen one, with
-        its likelihood share and the median depth its labels triangulate to (:class:`~.ours.OffsetChoice`).
+        its likelihood share and the median depth its labels triangulate to (:class:`~.offsets.OffsetChoice`).
     lpu_correction_rad : (float, float, float)
         The small LPU rotation (rotation vector, rad, camera frame) the labeller fitted because the frame
         misfits the calibration (:func:`fit_lpu_correction`); ``xyz_mm`` and ``residual_px`` are then those of

@@ -17,7 +17,7 @@ epipolar geometry (which real calibrations get right only to a pixel or two):
    lattice position and every accepted edge is one step.
 
 The lattice axes are the beam axes (x, y) with the rig's signs; only each patch's absolute offset is left
-open (chosen by :mod:`.ours` with the rig).
+open (chosen with the rig by :mod:`.offsets`, for :mod:`.ours`).
 """
 
 from __future__ import annotations

@@ -380,7 +380,7 @@ def _pass_two_in_worker(slot: int, n: int, a: int, key_before: np.ndarray | None
     chunk = _SLOTS[slot, :n]
     last_key = None if key_before is None else detect_dots_to_follow(key_before, spacing_px=spacing_px)
     done = _pass_two(chunk, a, carried=None, last_key=last_key, keyframe_every=keyframe_every, spacing_px=spacing_px,
-                     glottis=lambda image: laser_glottis_mask(image, roi, threshold, box=box), box=box, executor=None, workers=1)
+                     glottis=_GlottisMasker(roi, threshold, box), box=box, executor=None, workers=1)
     inside = done.masks[:, box[0], box[1]]
     counts = np.array([len(d) for d in done.dots], np.intp)
     flat = [np.concatenate([getattr(d, name) for d in done.dots]) if counts.sum() else np.zeros((0, 2) if name == "uv_px" else 0)
@@ -720,6 +720,230 @@ def _track_into(sink: LabelSink, block: Callable[[int, int], Any], n_frames: int
     return labelled, residual[0], writing[0]
 
 
+def _stage_progress(progress: Callable[[str, int, int], None] | None, stage: str) -> Callable[[int, int], None] | None:
+    """``progress`` for one stage: ``(done, total)`` → ``progress(stage, done, total)``; None without one."""
+    return None if progress is None else (lambda done, total: progress(stage, done, total))
+
+
+def _read_ahead(reader: Executor, spans: list[tuple[int, int]], fetch: Callable[[int, int], np.ndarray]) -> Any:
+    """``(a, b, chunk)`` of every span, the next chunk read (``fetch``) on ``reader`` while the caller works on
+    this one (one read in flight at a time, so a sequential reader stays sequential)."""
+    pending = reader.submit(fetch, *spans[0])
+    for k, (a, b) in enumerate(spans):
+        chunk = pending.result()
+        if k + 1 < len(spans):
+            pending = reader.submit(fetch, *spans[k + 1])
+        yield a, b, chunk
+
+
+class _FrameReader:
+    """The video's frames, read a span at a time (the time spent added to ``seconds["reading"]``).
+
+    Pass 1's chunks are kept for pass 2 (:meth:`keep`) when ``keep_pass_one``, so that they are not read
+    (inflated) twice; :meth:`read_again` serves pass 2 from them, letting each go once passed.
+    """
+
+    def __init__(self, frames: Any, rig: Rig, spans: list[tuple[int, int]], seconds: dict[str, float], keep_pass_one: bool) -> None:
+        self.frames, self.rig, self.spans, self.seconds, self.keep_pass_one = frames, rig, spans, seconds, keep_pass_one
+        self.pass_one: dict[tuple[int, int], np.ndarray] = {}
+
+    def read(self, a: int, b: int) -> np.ndarray:
+        """Frames ``a … b − 1`` (n, H, W), read now."""
+        start = time.perf_counter()
+        chunk = _chunk(self.frames, a, b, self.rig)
+        self.seconds["reading"] += time.perf_counter() - start
+        return chunk
+
+    def keep(self, a: int, b: int, chunk: np.ndarray) -> None:
+        """Pass 1 read frames ``a … b − 1``: kept for pass 2 where that was decided."""
+        if self.keep_pass_one:
+            self.pass_one[(a, b)] = chunk
+
+    def read_again(self, a: int, b: int) -> np.ndarray:
+        """Frames ``a … b − 1`` for pass 2: from pass 1's kept chunks where they cover them (each let go
+        once passed), the rest read."""
+        pass_one = self.pass_one
+        pieces = sorted(span for span in pass_one if span[0] < b and span[1] > a)
+        if not pieces:
+            return self.read(a, b)
+        out = np.empty((b - a, *pass_one[pieces[0]].shape[1:]), pass_one[pieces[0]].dtype)
+        position = a
+        for c, d in pieces:
+            if c > position:
+                out[position - a : c - a] = self.read(position, c)
+            position = min(d, b)
+            out[max(c, a) - a : position - a] = pass_one[(c, d)][max(c, a) - c : position - c]
+            if d <= b:
+                del pass_one[(c, d)]
+        if position < b:
+            out[position - a :] = self.read(position, b)
+        return out
+
+    def uniform_throughout(self) -> bool:
+        """Whether every frame of the video is uniform (read in full, for the error message)."""
+        return not any(np.any(c.max(axis=(1, 2)) > c.min(axis=(1, 2))) for c in (self.read(a, b) for a, b in self.spans))
+
+
+@dataclass(frozen=True, eq=False)
+class _GlottisMasker:
+    """The glottis mask (H, W) bool of a frame: the one-frame segmentation's (``single``, a one-frame video),
+    else the laser method's with the video's region of interest and dark threshold (``box``: where the masks
+    can be non-empty)."""
+
+    roi: np.ndarray
+    threshold: float
+    box: tuple[slice, slice] | None
+    single: GlottisSegmentation | None = None
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        return self.single.masks[0] if self.single is not None else laser_glottis_mask(image, self.roi, self.threshold, box=self.box)
+
+
+def _segmentation_statistics(frames: _FrameReader, reader: Executor, executor: Executor | None, n_frames: int, chunk_frames: int,
+                             spacing_px: float, progress: Callable[[str, int, int], None] | None) -> tuple[_GlottisMasker, str]:
+    """Pass 1: the segmentation's video-wide statistics (region of interest and dark threshold) from the
+    frames :func:`_statistics_spans` names, or the single-frame method on a one-frame video. Returns the
+    masker for pass 2 and the segmentation's mode ("laser" or the single-frame method's)."""
+    statistics = LaserGlottisStatistics(frames.rig.camera.image_shape, spacing_px)
+    seg_progress = _stage_progress(progress, "segmentation")
+    sampled = _statistics_spans(n_frames, chunk_frames)
+    last = 0
+    for a, b, chunk in _read_ahead(reader, sampled, frames.read):
+        statistics.update(chunk, executor=executor, follows=a == last)
+        frames.keep(a, b, chunk)
+        last = b
+        if seg_progress is not None:
+            seg_progress(sum(min(b, d) - c for c, d in sampled if c < b), sum(d - c for c, d in sampled))
+    if not statistics.any_contrast and (n_frames <= _STATISTICS_FRAMES or frames.uniform_throughout()):
+        raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
+    roi, threshold = statistics.finish()
+    if n_frames == 1:
+        # one frame has no temporal statistics: the single-frame method (as segment_glottis' "auto")
+        from vocalgrid.toolkit.segmentation import segment_glottis
+
+        single = segment_glottis(frames.read(0, 1), spacing_px=spacing_px)
+        return _GlottisMasker(single.roi_mask, single.threshold, None, single), single.mode
+    return _GlottisMasker(roi, threshold, roi_box(roi)), "laser"
+
+
+class _PassTwoResults:
+    """What pass 2 keeps of each chunk, taken in frame order (:meth:`take`): the glottal area (F,) px and
+    midline (F, 2, 2) px, the dot count (F,) and positions (``store``) of every frame, its :class:`Dots`
+    when asked for (``kept``), and the first most-closed and the richest frame (index and image). The masks
+    go to the sink on ``writer``, one chunk in flight at a time (bounded memory, the sink's order)."""
+
+    def __init__(self, n_frames: int, sink: LabelSink, writer: Executor, seconds: dict[str, float], keep_dots: bool,
+                 progress: Callable[[int, int], None] | None) -> None:
+        self.n_frames = n_frames
+        self.area = np.empty(n_frames)
+        self.midline = np.empty((n_frames, 2, 2))
+        self.counts = np.empty(n_frames, np.intp)
+        self.store = _DotStore()
+        self.kept: list[Dots] | None = [] if keep_dots else None
+        self.closed = {"area": math.inf, "frame": None, "index": -1}
+        self.richest = {"count": -1, "frame": None, "index": -1}
+        self._sink, self._writer, self._seconds, self._progress = sink, writer, seconds, progress
+        self._written: Any = None
+
+    def _write(self, a: int, masks: np.ndarray, chunk_area: np.ndarray, chunk_midline: np.ndarray) -> None:
+        started = time.perf_counter()
+        self._sink.segmentation(a, masks, chunk_area, chunk_midline)
+        self._seconds["writing"] += time.perf_counter() - started
+
+    def take(self, a: int, b: int, chunk: np.ndarray, done: _ChunkDots) -> None:
+        """Pass 2's results ``done`` for frames ``a … b − 1`` (images ``chunk``)."""
+        chunk_area = np.count_nonzero(done.masks, axis=(1, 2)).astype(np.float64)
+        self.area[a:b] = chunk_area
+        self.midline[a:b] = done.midline
+        self.counts[a:b] = [len(d) for d in done.dots]
+        self.store.append(a, [d.uv_px for d in done.dots])
+        if self.kept is not None:
+            self.kept.extend(done.dots)
+        low = int(np.argmin(chunk_area))
+        if chunk_area[low] < self.closed["area"]:  # the first frame of the smallest area
+            self.closed.update(area=float(chunk_area[low]), frame=chunk[low].copy(), index=a + low)
+        most = int(np.argmax(self.counts[a:b]))
+        if self.counts[a + most] > self.richest["count"]:
+            self.richest.update(count=int(self.counts[a + most]), frame=chunk[most].copy(), index=a + most)
+        self.flush()  # one chunk of masks in flight at a time (bounded memory, sink order)
+        self._written = self._writer.submit(self._write, a, done.masks, chunk_area, self.midline[a:b].copy())
+        if self._progress is not None:
+            self._progress(b, self.n_frames)
+
+    def flush(self) -> None:
+        """Wait until the last chunk's masks are with the sink."""
+        if self._written is not None:
+            self._written.result()
+
+    def image_of(self, f: int, read: Callable[[int, int], np.ndarray]) -> np.ndarray:
+        """Frame ``f``'s image: kept when it is the most-closed or the richest frame, else read."""
+        kept_frames = {int(self.closed["index"]): self.closed["frame"], int(self.richest["index"]): self.richest["frame"]}
+        return kept_frames[f] if f in kept_frames else read(f, f + 1)[0]
+
+
+def _detect_in_workers(frames: _FrameReader, reader: Executor, pool: _WorkerPool, results: _PassTwoResults, glottis: _GlottisMasker, *,
+                       workers: int, keyframe_every: int, spacing_px: float) -> RayTable | None:
+    """Pass 2 as whole chunks in the worker processes (every chunk starts on a key frame; the key frame before
+    it goes along): up to one chunk per worker in flight, taken back in frame order. Returns the camera's ray
+    table when it was built meanwhile."""
+    rig, box, table = frames.rig, glottis.box, None
+    pending: list[tuple[int, int, np.ndarray, Any]] = []
+    before: np.ndarray | None = None
+    for k, (a, b, chunk) in enumerate(_read_ahead(reader, frames.spans, frames.read_again)):
+        slot = k % len(pool.slots)  # its last chunk was taken back (at most `workers` are pending)
+        pool.slots[slot, : b - a] = chunk
+        pending.append((a, b, chunk, pool.executor.submit(_pass_two_in_worker, slot, b - a, a, before, keyframe_every,
+                                                          spacing_px, glottis.roi, glottis.threshold, box)))
+        before = chunk[(b - a - 1) // keyframe_every * keyframe_every].copy()
+        while len(pending) > workers:
+            if table is None:  # the camera's ray table (the LPU correction leaves the camera), meanwhile
+                table = RayTable(rig.camera)
+            pa, pb, pchunk, future = pending.pop(0)
+            results.take(pa, pb, pchunk, _unpack_worker_result(future.result(), rig.camera.image_shape, box))
+    for pa, pb, pchunk, future in pending:
+        results.take(pa, pb, pchunk, _unpack_worker_result(future.result(), rig.camera.image_shape, box))
+    return table
+
+
+def _detect_on_threads(frames: _FrameReader, reader: Executor, executor: Executor | None, results: _PassTwoResults,
+                       glottis: _GlottisMasker, *, workers: int, keyframe_every: int, spacing_px: float) -> None:
+    """Pass 2 chunk by chunk in this process, the key frames and runs of frames on ``executor``'s threads."""
+    carried: FollowedDots | None = None  # the followed dots at the end of the last chunk
+    last_key: FollowedDots | None = None  # the last key frame's detection so far
+    for a, b, chunk in _read_ahead(reader, frames.spans, frames.read_again):
+        done = _pass_two(chunk, a, carried=carried, last_key=last_key, keyframe_every=keyframe_every, spacing_px=spacing_px,
+                         glottis=glottis, box=glottis.box, executor=executor, workers=workers)
+        carried, last_key = done.last, done.last_key
+        results.take(a, b, chunk, done)
+
+
+def _check_stream_inputs(frames: Any, rig: Rig, *, method: str, chunk_frames: int, keyframe_every: int, anchor: Anchor | None) -> int:
+    """``ValueError`` for a video, rig or setting :func:`label_video_stream` cannot work with (before a frame is
+    read); the number of frames otherwise."""
+    _check_rig(rig)
+    n_frames = len(frames)
+    if n_frames < 1 or len(np.shape(frames)) != 3:
+        raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(frames)}")
+    problem = frame_size_problem(int(np.shape(frames)[2]), int(np.shape(frames)[1]))
+    if problem is not None:  # before a frame is read
+        raise ValueError(f"frames: {problem}")
+    if tuple(np.shape(frames)[1:]) != rig.camera.image_shape:
+        shape = np.shape(frames)
+        raise ValueError(
+            f"rig/video mismatch: frames are {shape[2]}x{shape[1]} (WxH) but the rig's camera is "
+            f"{rig.camera.width_px}x{rig.camera.height_px}"
+        )
+    if chunk_frames < 1:
+        raise ValueError(f"chunk_frames must be at least 1, got {chunk_frames}")
+    if anchor is not None and anchor.frame is not None and not 0 <= anchor.frame < n_frames:
+        raise ValueError(f"the anchor's frame {anchor.frame} is not in the video (frames 0…{n_frames - 1})")
+    if anchor is not None and method != "ours":
+        raise ValueError(f"an anchor (the user's grid index) works with method 'ours', not {method!r}")
+    if keyframe_every < 1:
+        raise ValueError(f"keyframe_every must be at least 1, got {keyframe_every}")
+    return n_frames
+
+
 def label_video_stream(
     frames: Any,
     rig: Rig,
@@ -778,89 +1002,26 @@ def label_video_stream(
     """
     from vocalgrid.toolkit.labelling import corrected_rig
 
-    _check_rig(rig)
-    n_frames = len(frames)
-    if n_frames < 1 or len(np.shape(frames)) != 3:
-        raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(frames)}")
-    problem = frame_size_problem(int(np.shape(frames)[2]), int(np.shape(frames)[1]))
-    if problem is not None:  # before a frame is read
-        raise ValueError(f"frames: {problem}")
-    if tuple(np.shape(frames)[1:]) != rig.camera.image_shape:
-        shape = np.shape(frames)
-        raise ValueError(
-            f"rig/video mismatch: frames are {shape[2]}x{shape[1]} (WxH) but the rig's camera is "
-            f"{rig.camera.width_px}x{rig.camera.height_px}"
-        )
-    if chunk_frames < 1:
-        raise ValueError(f"chunk_frames must be at least 1, got {chunk_frames}")
-    if anchor is not None and anchor.frame is not None and not 0 <= anchor.frame < n_frames:
-        raise ValueError(f"the anchor's frame {anchor.frame} is not in the video (frames 0…{n_frames - 1})")
-    if anchor is not None and method != "ours":
-        raise ValueError(f"an anchor (the user's grid index) works with method 'ours', not {method!r}")
-    if keyframe_every < 1:
-        raise ValueError(f"keyframe_every must be at least 1, got {keyframe_every}")
+    n_frames = _check_stream_inputs(frames, rig, method=method, chunk_frames=chunk_frames, keyframe_every=keyframe_every, anchor=anchor)
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
-
-    def report(stage: str) -> Callable[[int, int], None] | None:
-        return None if progress is None else (lambda done, total: progress(stage, done, total))
-
     spans = [(a, min(a + chunk_frames, n_frames)) for a in range(0, n_frames, chunk_frames)]
     seconds: dict[str, float] = {"reading": 0.0, "writing": 0.0}
-
-    def read(a: int, b: int) -> np.ndarray:
-        start = time.perf_counter()
-        chunk = _chunk(frames, a, b, rig)
-        seconds["reading"] += time.perf_counter() - start
-        return chunk
-
     # pass 1's chunks, kept for pass 2 so that they are not read (inflated) twice: not for frames already in
     # memory, only while they are small, and only where they are a good part of the video (at least an
     # eighth: on a long recording they would be held to the end for a few per cent of the reading)
-    pass_one: dict[tuple[int, int], np.ndarray] = {}
     dtype = np.asarray(frames[0:1]).dtype
     check_grey_levels(dtype)  # before any work
     sampled_frames = min(n_frames, _STATISTICS_FRAMES)
     keep_pass_one = not isinstance(frames, np.ndarray) and 8 * sampled_frames >= n_frames and \
         sampled_frames * math.prod(rig.camera.image_shape) * dtype.itemsize <= _KEPT_BYTES
-
-    def read_again(a: int, b: int) -> np.ndarray:
-        """Frames ``a … b − 1`` for pass 2: from pass 1's kept chunks where they cover them (each let go
-        once passed), the rest read."""
-        pieces = sorted(span for span in pass_one if span[0] < b and span[1] > a)
-        if not pieces:
-            return read(a, b)
-        out = np.empty((b - a, *pass_one[pieces[0]].shape[1:]), pass_one[pieces[0]].dtype)
-        position = a
-        for c, d in pieces:
-            if c > position:
-                out[position - a : c - a] = read(position, c)
-            position = min(d, b)
-            out[max(c, a) - a : position - a] = pass_one[(c, d)][max(c, a) - c : position - c]
-            if d <= b:
-                del pass_one[(c, d)]
-        if position < b:
-            out[position - a :] = read(position, b)
-        return out
-
-    def chunks(reader: Executor, spans: list[tuple[int, int]] = spans, fetch: Callable[[int, int], np.ndarray] = read) -> Any:
-        """``(a, b, chunk)`` of every span, the next chunk read (``fetch``) on ``reader`` while the caller
-        works on this one (one read in flight at a time, so a sequential reader stays sequential)."""
-        pending = reader.submit(fetch, *spans[0])
-        for k, (a, b) in enumerate(spans):
-            chunk = pending.result()
-            if k + 1 < len(spans):
-                pending = reader.submit(fetch, *spans[k + 1])
-            yield a, b, chunk
-
-    def uniform_throughout() -> bool:
-        return not any(np.any(c.max(axis=(1, 2)) > c.min(axis=(1, 2))) for c in (read(a, b) for a, b in spans))
+    video = _FrameReader(frames, rig, spans, seconds, keep_pass_one)
 
     if spacing_px is None:
         spacing_px = estimate_video_spacing_px(frames, rig=rig, depth_range_mm=depth_range_mm, workers=workers)
         if not math.isfinite(spacing_px):
-            if uniform_throughout():
+            if video.uniform_throughout():
                 raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
             raise ValueError("empty frames: no laser-dot pattern found in the video")
     spacing_px = float(spacing_px)
@@ -875,102 +1036,21 @@ def label_video_stream(
     # work of the pool); results and the sink's call order are unchanged
     reader = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-read")
     writer = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-write")
-    written_chunk: Any = None
-
-    def write(a: int, masks: np.ndarray, chunk_area: np.ndarray, chunk_midline: np.ndarray) -> None:
-        started = time.perf_counter()
-        sink.segmentation(a, masks, chunk_area, chunk_midline)
-        seconds["writing"] += time.perf_counter() - started
-
+    table: RayTable | None = None
     try:
         # pass 1: the segmentation's video-wide statistics
         start = time.perf_counter()
-        statistics = LaserGlottisStatistics(rig.camera.image_shape, spacing_px)
-        seg_progress = report("segmentation")
-        sampled = _statistics_spans(n_frames, chunk_frames)
-        last = 0
-        for a, b, chunk in chunks(reader, sampled):
-            statistics.update(chunk, executor=executor, follows=a == last)
-            if keep_pass_one:
-                pass_one[(a, b)] = chunk
-            last = b
-            if seg_progress is not None:
-                seg_progress(sum(min(b, d) - c for c, d in sampled if c < b), sum(d - c for c, d in sampled))
-        if not statistics.any_contrast and (n_frames <= _STATISTICS_FRAMES or uniform_throughout()):
-            raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
-        roi, threshold = statistics.finish()
-        mode, single = "laser", None
-        if n_frames == 1:
-            # one frame has no temporal statistics: the single-frame method (as segment_glottis' "auto")
-            from vocalgrid.toolkit.segmentation import segment_glottis
-
-            single = segment_glottis(read(0, 1), spacing_px=spacing_px)
-            roi, threshold, mode = single.roi_mask, single.threshold, single.mode
-        box = roi_box(roi) if single is None else None  # where the masks can be non-empty
+        glottis, mode = _segmentation_statistics(video, reader, executor, n_frames, chunk_frames, spacing_px, progress)
         seconds["segmentation"] = time.perf_counter() - start
         # pass 2: glottis masks and dots of every frame
         start = time.perf_counter()
-        area = np.empty(n_frames)
-        midline = np.empty((n_frames, 2, 2))
-        counts = np.empty(n_frames, np.intp)
-        store = _DotStore()
-        kept: list[Dots] | None = [] if keep_dots else None
-        closed = {"area": math.inf, "frame": None, "index": -1}
-        richest = {"count": -1, "frame": None, "index": -1}
-        detect_progress = report("detection")
-        carried: FollowedDots | None = None  # the followed dots at the end of the last chunk
-        last_key: FollowedDots | None = None  # the last key frame's detection so far
-        table: RayTable | None = None
-
-        def glottis(image: np.ndarray) -> np.ndarray:
-            return single.masks[0] if single is not None else laser_glottis_mask(image, roi, threshold, box=box)
-
-        def take(a: int, b: int, chunk: np.ndarray, done: _ChunkDots) -> None:
-            nonlocal written_chunk
-            chunk_area = np.count_nonzero(done.masks, axis=(1, 2)).astype(np.float64)
-            area[a:b] = chunk_area
-            midline[a:b] = done.midline
-            counts[a:b] = [len(d) for d in done.dots]
-            store.append(a, [d.uv_px for d in done.dots])
-            if kept is not None:
-                kept.extend(done.dots)
-            low = int(np.argmin(chunk_area))
-            if chunk_area[low] < closed["area"]:  # the first frame of the smallest area
-                closed.update(area=float(chunk_area[low]), frame=chunk[low].copy(), index=a + low)
-            most = int(np.argmax(counts[a:b]))
-            if counts[a + most] > richest["count"]:
-                richest.update(count=int(counts[a + most]), frame=chunk[most].copy(), index=a + most)
-            if written_chunk is not None:
-                written_chunk.result()  # one chunk of masks in flight at a time (bounded memory, sink order)
-            written_chunk = writer.submit(write, a, done.masks, chunk_area, midline[a:b].copy())
-            if detect_progress is not None:
-                detect_progress(b, n_frames)
-
+        results = _PassTwoResults(n_frames, sink, writer, seconds, keep_dots, _stage_progress(progress, "detection"))
+        settings = dict(workers=workers, keyframe_every=keyframe_every, spacing_px=spacing_px)
         try:
             if pool is not None:
-                # whole chunks in worker processes (every chunk starts on a key frame; the key frame before
-                # it goes along): up to one chunk per worker in flight, taken back in frame order
-                pending: list[tuple[int, int, np.ndarray, Any]] = []
-                before: np.ndarray | None = None
-                for k, (a, b, chunk) in enumerate(chunks(reader, fetch=read_again)):
-                    slot = k % len(pool.slots)  # its last chunk was taken back (at most `workers` are pending)
-                    pool.slots[slot, : b - a] = chunk
-                    pending.append((a, b, chunk, pool.executor.submit(_pass_two_in_worker, slot, b - a, a, before, keyframe_every,
-                                                                      spacing_px, roi, threshold, box)))
-                    before = chunk[(b - a - 1) // keyframe_every * keyframe_every].copy()
-                    while len(pending) > workers:
-                        if table is None:  # the camera's ray table (the LPU correction leaves the camera), meanwhile
-                            table = RayTable(rig.camera)
-                        pa, pb, pchunk, future = pending.pop(0)
-                        take(pa, pb, pchunk, _unpack_worker_result(future.result(), rig.camera.image_shape, box))
-                for pa, pb, pchunk, future in pending:
-                    take(pa, pb, pchunk, _unpack_worker_result(future.result(), rig.camera.image_shape, box))
+                table = _detect_in_workers(video, reader, pool, results, glottis, **settings)
             else:
-                for a, b, chunk in chunks(reader, fetch=read_again):
-                    done = _pass_two(chunk, a, carried=carried, last_key=last_key, keyframe_every=keyframe_every, spacing_px=spacing_px,
-                                     glottis=glottis, box=box, executor=executor, workers=workers)
-                    carried, last_key = done.last, done.last_key
-                    take(a, b, chunk, done)
+                _detect_on_threads(video, reader, executor, results, glottis, **settings)
         except BrokenProcessPool as error:
             raise ChildProcessError("a worker process of the labeller stopped before its frames were done (killed, e.g. by "
                                     "the system when memory ran out); rerun, or label in one process (workers=1, "
@@ -979,8 +1059,7 @@ def label_video_stream(
             if pool is not None:
                 pool.shutdown()
                 pool = None
-        if written_chunk is not None:
-            written_chunk.result()
+        results.flush()
         seconds["detection"] = time.perf_counter() - start
     finally:
         if pool is not None:
@@ -989,38 +1068,35 @@ def label_video_stream(
         writer.shutdown()
         if executor is not None:
             executor.shutdown()
-    closed_frame = int(closed["index"])
+    counts, store = results.counts, results.store
+    closed_frame = int(results.closed["index"])
     if counts.max() < 4:
         raise ValueError("empty frames: fewer than 4 laser dots were found in every frame")
     if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
         raise ValueError(f"min_confidence must lie in [0, 1], got {min_confidence!r}")
-    kept_frames = {closed_frame: closed["frame"], int(richest["index"]): richest["frame"]}
-
-    def image_of(f: int) -> np.ndarray:
-        return kept_frames[f] if f in kept_frames else read(f, f + 1)[0]
 
     start = time.perf_counter()
     tried = [anchor.frame] if anchor is not None and anchor.frame is not None else \
-        _start_candidates(closed_frame, int(richest["index"]), counts, keyframe_every)
+        _start_candidates(closed_frame, int(results.richest["index"]), counts, keyframe_every)
     first, correspondence, start_uv = _label_start_frame(
-        tried, image_of, lambda f: store.block(f, f + 1)[0], glottis, rig, method=method, rng=rng, depth_range_mm=depth_range_mm,
-        min_confidence=min_confidence, anchor=anchor, spacing_px=spacing_px)
+        tried, lambda f: results.image_of(f, video.read), lambda f: store.block(f, f + 1)[0], glottis, rig, method=method, rng=rng,
+        depth_range_mm=depth_range_mm, min_confidence=min_confidence, anchor=anchor, spacing_px=spacing_px)
     seconds["correspondence"] = time.perf_counter() - start
     beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
     # a frame that misfits the calibration is tracked and triangulated with the labeller's correction
     track_rig = corrected_rig(rig, correspondence.lpu_correction_rad)
     start = time.perf_counter()
     labelled, residual, writing = _track_into(sink, store.block, n_frames, track_rig, first, beam_index,
-                                              table if table is not None else RayTable(track_rig.camera), report("tracking"))
+                                              table if table is not None else RayTable(track_rig.camera), _stage_progress(progress, "tracking"))
     seconds["tracking"] = time.perf_counter() - start  # wall time (the writing overlaps it)
     seconds["writing"] += writing
     logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
     return StreamedLabels(
-        n_frames=n_frames, start_frame=first, closed_frame=closed_frame, roi_mask=roi, threshold=threshold, mode=mode, area_px=area,
-        midline_px=midline, dots_per_frame=counts, labelled_per_frame=labelled, residual_px_sum=residual,
+        n_frames=n_frames, start_frame=first, closed_frame=closed_frame, roi_mask=glottis.roi, threshold=glottis.threshold, mode=mode,
+        area_px=results.area, midline_px=results.midline, dots_per_frame=counts, labelled_per_frame=labelled, residual_px_sum=residual,
         start_uv_px=start_uv, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds,
         start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
-        offset_margin=correspondence.offset_margin, dots=kept,
+        offset_margin=correspondence.offset_margin, dots=results.kept,
         lpu_correction_rad=correspondence.lpu_correction_rad, shape_confidence=correspondence.shape_confidence,
         equivalent_offsets=correspondence.equivalent_offsets, offset_candidates=correspondence.offset_candidates,
     )
