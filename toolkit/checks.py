@@ -234,3 +234,124 @@ def check_grey_levels(dtype: object) -> None:
                          "them (bright pixels above 127 wrap to negative values). Convert them first: frames.view(np.uint8) "
                          "where the bytes are uint8 grey levels, or (frames.astype(np.int16) + 128).astype(np.uint8) where "
                          "they are offset by −128")
+
+
+#: Image width and height (px): 1 … 16384 (a 16k × 16k frame is already 256 MB of uint8). Also
+#: ``vocalgrid.toolkit.geometry.IMAGE_SIDE_RANGE_PX``, the sane range of a camera's image size.
+IMAGE_SIDE_RANGE_PX = (1, 16384)
+#: Most pixels of one frame that is read or worked on: 4096 × 4096 = 16.8 Mpx (twice a 4K UHD frame; high-speed
+#: laryngoscopy frames are 0.1–1 Mpx). A larger frame, or one with a side outside :data:`IMAGE_SIDE_RANGE_PX`, is
+#: refused before any work: an image file from its header, before it is decoded (``vocalgrid.datasets.images``),
+#: an array by the functions that take frames (:func:`frame_size_problem`, :func:`as_grey_frame`).
+FRAME_PIXELS_MAX = 4096 * 4096
+
+#: What :func:`as_grey_frame` does with an (H, W, 3) or (H, W, 4) colour image.
+COLOUR_MODES = ("refuse", "convert")
+
+
+def frame_size_problem(width_px: int, height_px: int) -> str | None:
+    """Why a frame of ``width_px`` × ``height_px`` is refused before any work (``None``: it is not): a side
+    outside :data:`IMAGE_SIDE_RANGE_PX` or more than :data:`FRAME_PIXELS_MAX` pixels.
+
+    Parameters
+    ----------
+    width_px, height_px : int
+        Frame size (px).
+
+    Returns
+    -------
+    str or None
+        A sentence stating the size and the limit it breaks, or ``None`` for a sane size.
+    """
+    low, high = IMAGE_SIDE_RANGE_PX
+    if not (low <= width_px <= high and low <= height_px <= high):
+        return f"a frame of {width_px} × {height_px} px has a side outside the sane range {low} … {high} px"
+    if width_px * height_px > FRAME_PIXELS_MAX:
+        return (f"a frame of {width_px} × {height_px} px ({width_px * height_px / 1e6:.1f} Mpx) is larger than the limit of "
+                f"{FRAME_PIXELS_MAX:,} px ({FRAME_PIXELS_MAX / 1e6:.1f} Mpx, e.g. 4096 × 4096)")
+    return None
+
+
+def check_frame_size(shape: tuple[int, ...], name: str = "frame") -> None:
+    """Raise ``ValueError`` for a frame over the size limit (:func:`frame_size_problem`), before any work.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        The frame's shape ``(H, W, ...)`` (rows, columns, then any channels), px.
+    name : str
+        Name of the parameter, used in the error message (``"{name}: {problem}"``).
+
+    Raises
+    ------
+    ValueError
+        A side lies outside :data:`IMAGE_SIDE_RANGE_PX` or H × W exceeds :data:`FRAME_PIXELS_MAX`.
+    """
+    problem = frame_size_problem(int(shape[1]), int(shape[0]))
+    if problem is not None:
+        raise ValueError(f"{name}: {problem}")
+
+
+def as_grey_frame(frame: object, *, colour: str = "refuse", min_side_px: int = 1, name: str = "frame") -> np.ndarray:
+    """One frame as a float32 (H, W) array of grey levels ``image[row, col]``, or ``ValueError``.
+
+    The one check of a frame where it enters the toolkit (the dot detector, the realism statistics): a finite
+    2-D array of numbers with sides of at least ``min_side_px``, within the size limit
+    (:func:`check_frame_size`, tested before any copy) and of grey levels that do not wrap (no int8,
+    :func:`check_grey_levels`). Integer frames are finite by construction and skip the full-frame test.
+
+    Parameters
+    ----------
+    frame : (H, W) array_like, or (H, W, 3|4) with ``colour="convert"``
+        Grey levels (the frame's units, e.g. DN 0–255 for uint8), row-major: ``frame[row, col]``.
+    colour : {"refuse", "convert"}
+        Keyword-only. What an (H, W, 3) or (H, W, 4) colour image gets: ``"refuse"``, a ``ValueError``
+        asking for a grey frame; ``"convert"``, OpenCV's BGR(A) → grey (``cv2.COLOR_BGR2GRAY``; alpha
+        ignored; uint8 and uint16 images are converted in their own type, others as float32).
+    min_side_px : int
+        Keyword-only. Smallest accepted height and width (px).
+    name : str
+        Keyword-only. Name of the parameter, used in the error messages.
+
+    Returns
+    -------
+    (H, W) float32 array
+        The grey levels, in the frame's units (a new array).
+
+    Raises
+    ------
+    ValueError
+        A colour image with ``colour="refuse"``, another shape, a side under ``min_side_px``, a frame over
+        the size limit, a dtype that is not numeric (bool included) or is int8, or NaN or ±infinity.
+
+    Examples
+    --------
+    >>> as_grey_frame(np.full((4, 5), 7, np.uint8)).dtype
+    dtype('float32')
+    >>> as_grey_frame(np.zeros((4, 5, 3), np.uint8), colour="convert").shape
+    (4, 5)
+    """
+    if colour not in COLOUR_MODES:
+        raise ValueError(f"colour must be one of {', '.join(COLOUR_MODES)}, got {colour!r}")
+    image = np.asarray(frame)
+    coloured = image.ndim == 3 and image.shape[2] in (3, 4)
+    if coloured and colour == "refuse":
+        raise ValueError(f"{name} must be a monochrome (H, W) image, got shape {image.shape}; convert colour frames to grey first")
+    if not (image.ndim == 2 or coloured) or min(image.shape[:2]) < min_side_px:
+        shapes = "(H, W) or (H, W, 3|4)" if colour == "convert" else "(H, W)"
+        raise ValueError(f"{name} must have shape {shapes} with H, W >= {min_side_px}, got {image.shape}")
+    check_frame_size(image.shape, name)  # before the float copy and any filter
+    if not np.issubdtype(image.dtype, np.number) or image.dtype == np.bool_:
+        raise ValueError(f"{name} must hold numbers, got dtype {image.dtype}")
+    check_grey_levels(image.dtype)  # int8 grey levels wrap: a bright pixel would read as dark
+    if coloured:
+        import cv2  # only here: the checks above need no OpenCV
+
+        if image.dtype not in (np.uint8, np.uint16, np.float32):
+            image = image.astype(np.float32)
+        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_BGR2GRAY)
+    exact = np.issubdtype(image.dtype, np.integer)  # integer frames are finite: skip the full-frame check
+    image = image.astype(np.float32)
+    if not exact and not np.all(np.isfinite(image)):
+        raise ValueError(f"{name} must be finite (no NaN or infinity)")
+    return image

@@ -299,3 +299,21 @@ def test_a_moved_rig_video_has_one_grid_index_in_every_frame(rig):
         true = beams[nearest[close]]
         steps |= {(int(dx), int(dy)) for dx, dy in zip(valid[close] // ny - true // ny, valid[close] % ny - true % ny)}
     assert steps == {(0, 0)}
+
+
+def test_a_rolled_rig_whose_crop_moved_too_gets_its_own_index_not_one_two_beams_over():
+    # an invivo-moved render (SOURCE.md): roll −2.4°, tilt 1.9°, crop (4.8, 18.1) px. Once the LPU was rolled to
+    # the lattice, the rolled rig's lines fitted the dots two beams over as closely as the true ones, and the
+    # labeller took that at confidence 1 without fitting the turn (every dot two beams off)
+    from pathlib import Path
+
+    from vocalgrid.datasets.rig_files import read_rig_json
+    from vocalgrid.toolkit.tracking import label_video
+
+    image, truth = _render_with_truth("invivo-moved-3-029")
+    published = read_rig_json(Path(__file__).resolve().parents[1] / "data" / "renders" / "invivo-moved-3-029-rig.json")
+    result = label_video(image[None], published, workers=1)
+    distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[0].uv_px, distance_upper_bound=1.5)
+    on_truth = np.isfinite(distance) & (result.start_beam_index >= 0)
+    assert on_truth.sum() >= 150
+    assert np.array_equal(result.start_beam_index[on_truth], truth["beam"][nearest[on_truth]])

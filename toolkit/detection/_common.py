@@ -12,8 +12,7 @@ import math
 import cv2
 import numpy as np
 
-from vocalgrid.toolkit._checks import check_grey_levels
-from vocalgrid.toolkit.geometry.camera import frame_size_problem
+from vocalgrid.toolkit._checks import as_grey_frame, check_frame_size
 
 __all__ = [
     "DOT_SPACING_RANGE_PX", "ITERATIONS_MAX", "as_frame", "as_mask", "check_frame_size", "check_iterations", "check_spacing_px",
@@ -41,14 +40,6 @@ def check_spacing_px(value: object, name: str = "spacing_px") -> float:
     return spacing
 
 
-def check_frame_size(shape: tuple[int, ...], name: str = "frame") -> None:
-    """``ValueError`` for a frame (its ``(H, W)`` shape) over the size limit
-    (:func:`vocalgrid.toolkit.geometry.frame_size_problem`), before any work on it."""
-    problem = frame_size_problem(int(shape[1]), int(shape[0]))
-    if problem is not None:
-        raise ValueError(f"{name}: {problem}")
-
-
 def check_iterations(value: object, name: str) -> None:
     """``ValueError`` naming ``name`` unless ``value`` is an integer 1 … :data:`ITERATIONS_MAX`."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 1 <= value <= ITERATIONS_MAX:
@@ -57,21 +48,11 @@ def check_iterations(value: object, name: str) -> None:
 
 def as_frame(frame: np.ndarray) -> np.ndarray:
     """The detector's frame as float32, or ``ValueError``: a monochrome, finite (H, W) array of numbers, H, W ≥ 3,
-    within the size limit (:func:`check_frame_size`) and of grey levels that do not wrap (no int8)."""
-    image = np.asarray(frame)
-    if image.ndim == 3 and image.shape[2] in (3, 4):
-        raise ValueError(f"frame must be a monochrome (H, W) image, got shape {image.shape}; convert colour frames to grey first")
-    if image.ndim != 2 or min(image.shape) < 3:
-        raise ValueError(f"frame must have shape (H, W) with H, W >= 3, got {image.shape}")
-    check_frame_size(image.shape)  # before the float copy and the filters
-    if not np.issubdtype(image.dtype, np.number) or image.dtype == np.bool_:
-        raise ValueError(f"frame must hold numbers, got dtype {image.dtype}")
-    check_grey_levels(image.dtype)  # int8 grey levels wrap: a bright dot would read as dark
-    exact = np.issubdtype(image.dtype, np.integer)  # integer frames are finite: skip the full-frame check
-    image = image.astype(np.float32)
-    if not exact and not np.all(np.isfinite(image)):
-        raise ValueError("frame must be finite (no NaN or infinity)")
-    return image
+    within the size limit (:func:`check_frame_size`) and of grey levels that do not wrap (no int8).
+
+    :func:`vocalgrid.toolkit.checks.as_grey_frame` with colour refused and sides of at least 3 px.
+    """
+    return as_grey_frame(frame, colour="refuse", min_side_px=3)
 
 
 def as_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str) -> np.ndarray | None:

@@ -31,6 +31,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from vocalgrid.toolkit._checks import as_grey_frame
 from vocalgrid.toolkit._numerics import MAD_TO_SIGMA
 
 __all__ = [
@@ -69,12 +70,9 @@ STATISTICS: tuple[tuple[str, str, str], ...] = (
 
 
 def _as_frame(frame: np.ndarray) -> np.ndarray:
-    array = np.asarray(frame)
-    if array.ndim == 3 and array.shape[2] in (3, 4):  # colour (OpenCV BGR order): to grey
-        array = cv2.cvtColor(np.ascontiguousarray(array[..., :3]), cv2.COLOR_BGR2GRAY)
-    if array.ndim != 2 or array.size == 0:
-        raise ValueError(f"frame must be a 2-D image frame[row, col], got shape {array.shape}")
-    return array.astype(np.float32)
+    """The frame as float32 grey levels (H, W): colour (OpenCV BGR order) converted to grey
+    (:func:`vocalgrid.toolkit.checks.as_grey_frame`)."""
+    return as_grey_frame(frame, colour="convert")
 
 
 def _as_uv(uv_px: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .._checks import as_float_array, check_int, check_number, require_finite
+from .._checks import FRAME_PIXELS_MAX, IMAGE_SIDE_RANGE_PX, as_float_array, check_int, check_number, frame_size_problem, require_finite
 
 __all__ = [
     "Camera",
@@ -40,14 +40,9 @@ __all__ = [
 ]
 
 # Sane ranges: values outside them are finite but no real camera has them (a broken file, a typo, a wrong
-# unit); they are refused where a camera is made, with the name of the value and the range.
-#: Image width and height (px): 1 … 16384 (a 16k × 16k frame is already 256 MB of uint8).
-IMAGE_SIDE_RANGE_PX = (1, 16384)
-#: Most pixels of one frame that is read or worked on: 4096 × 4096 = 16.8 Mpx (twice a 4K UHD frame; high-speed
-#: laryngoscopy frames are 0.1–1 Mpx). A larger frame, or one with a side outside :data:`IMAGE_SIDE_RANGE_PX`, is
-#: refused before any work: an image file from its header, before it is decoded (``vocalgrid.datasets.images``),
-#: an array by the functions that take frames (:func:`frame_size_problem`).
-FRAME_PIXELS_MAX = 4096 * 4096
+# unit); they are refused where a camera is made, with the name of the value and the range. The image size's
+# (IMAGE_SIDE_RANGE_PX) and a frame's size limit (FRAME_PIXELS_MAX, frame_size_problem) live in
+# vocalgrid.toolkit.checks, which every function that takes frames uses; they are re-exported here.
 #: Focal lengths fx, fy (px): 1 … 10⁶ (10⁶ px is a field of view of about 1° across 16384 px).
 FOCAL_RANGE_PX = (1.0, 1e6)
 #: The principal point may lie at most this many image widths (heights) outside the image.
@@ -79,29 +74,6 @@ _NEWTON_ITERATIONS = 30
 _NEWTON_STEP_TOLERANCE = 1e-15
 #: A normalised point whose re-distortion misses its target by more than this is reported as NaN.
 _INVERSE_TOLERANCE = 1e-10
-
-
-def frame_size_problem(width_px: int, height_px: int) -> str | None:
-    """Why a frame of ``width_px`` × ``height_px`` is refused before any work (``None``: it is not): a side
-    outside :data:`IMAGE_SIDE_RANGE_PX` or more than :data:`FRAME_PIXELS_MAX` pixels.
-
-    Parameters
-    ----------
-    width_px, height_px : int
-        Frame size (px).
-
-    Returns
-    -------
-    str or None
-        A sentence stating the size and the limit it breaks, or ``None`` for a sane size.
-    """
-    low, high = IMAGE_SIDE_RANGE_PX
-    if not (low <= width_px <= high and low <= height_px <= high):
-        return f"a frame of {width_px} × {height_px} px has a side outside the sane range {low} … {high} px"
-    if width_px * height_px > FRAME_PIXELS_MAX:
-        return (f"a frame of {width_px} × {height_px} px ({width_px * height_px / 1e6:.1f} Mpx) is larger than the limit of "
-                f"{FRAME_PIXELS_MAX:,} px ({FRAME_PIXELS_MAX / 1e6:.1f} Mpx, e.g. 4096 × 4096)")
-    return None
 
 
 def _model_of(distortion: np.ndarray, model: str | None) -> str:

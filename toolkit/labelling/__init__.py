@@ -91,7 +91,8 @@ def label_frame(
     anchor : ((u, v), (x, y)), optional
         The user's word on the grid index (``ours`` only): the dot nearest pixel ``(u, v)`` is beam
         ``(x, y)``. It fixes the offset of that dot's lattice patch (reported with confidence 1); where the
-        calibration does not fit it, the LPU turn is fitted to it. ``ValueError`` when no dot lies within
+        frame labelled without it gives that dot another beam, the LPU turn is fitted to the anchor's
+        offset (:func:`~.ours.label_ours`). ``ValueError`` when no dot lies within
         0.4 dot spacings of ``(u, v)`` or the dot is in no lattice patch.
     **options
         Method-specific settings (see :func:`~.ms.label_ms`, :func:`~.ga.label_ga`,
@@ -152,7 +153,25 @@ def label_frame(
 
 def anchor_dot(uv_px: np.ndarray, at_px: tuple[float, float]) -> int:
     """Index of the dot nearest pixel ``at_px``; ``ValueError`` unless it lies within 0.4 of the distance from
-    that dot to its own nearest neighbour (a click about halfway to the next dot could mean either)."""
+    that dot to its own nearest neighbour (a click about halfway to the next dot could mean either).
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot centres (distorted pixels, column/row); at least two.
+    at_px : (u, v) float
+        The pixel the user pointed at (column, row).
+
+    Returns
+    -------
+    int
+        Index into ``uv_px`` of the nearest dot.
+
+    Raises
+    ------
+    ValueError
+        ``at_px`` is not two finite numbers, there are fewer than two dots, or the nearest dot is too far.
+    """
     at = np.asarray(at_px, dtype=float).reshape(-1)
     if at.shape != (2,) or not np.all(np.isfinite(at)):
         raise ValueError(f"an anchor's pixel must be two finite numbers U,V, got {at_px!r}")

@@ -303,7 +303,18 @@ CORRECTED_MAX_RESIDUAL_PX = 2.0
 
 def compose_rotations(after: tuple[float, float, float] | np.ndarray, before: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
     """The rotation vector of turning by ``before``, then by ``after`` (as :func:`corrected_rig` applies them:
-    ``corrected_rig(corrected_rig(rig, before), after) == corrected_rig(rig, compose_rotations(after, before))``)."""
+    ``corrected_rig(corrected_rig(rig, before), after) == corrected_rig(rig, compose_rotations(after, before))``).
+
+    Parameters
+    ----------
+    after, before : (3,) float
+        Rotation vectors (camera frame, rad): ``before`` is applied first.
+
+    Returns
+    -------
+    (float, float, float)
+        The rotation vector (camera frame, rad) of the composed turn ``R(after) · R(before)``.
+    """
     turn = Rotation.from_rotvec(np.asarray(after, float)) * Rotation.from_rotvec(np.asarray(before, float))
     return tuple(float(v) for v in turn.as_rotvec())  # type: ignore[return-value]
 
@@ -314,6 +325,19 @@ def corrected_rig(rig: Rig, rotation_rad: tuple[float, float, float]) -> Rig:
     A real recording can miss the published calibration's epipolar lines by a pixel to a few spacings: the
     LPU sits a little differently on the endoscope than when it was calibrated. Turning the beams by a
     small angle puts them back through their dots. A zero vector returns ``rig`` itself.
+
+    Parameters
+    ----------
+    rig : Rig
+        Camera and LPU.
+    rotation_rad : (3,) float
+        Rotation vector (camera frame, rad; its length is the angle). A parametric LPU turns about its
+        origin (``R_cam_from_lpu`` is premultiplied); a beam-line LPU about the mean of its beams' origins.
+
+    Returns
+    -------
+    Rig
+        A new rig with the turned projector and the same camera (``rig`` itself for a zero vector).
     """
     rotvec = np.asarray(rotation_rad, dtype=float).reshape(3)
     if not np.any(rotvec):
@@ -347,6 +371,24 @@ def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *,
     With ``start_rad`` (a larger turn already found, e.g. the LPU's roll from the lattice's orientation) the
     small rotation is fitted on top of it and the two are returned composed; ``start_rad`` itself where the
     fit fails.
+
+    Parameters
+    ----------
+    rig : Rig
+        Camera and LPU.
+    uv_px : (M, 2) float array
+        Dot centres (distorted pixels, column/row).
+    beam_index : (M,) int array
+        Flat beam index ``n = x·Y + y`` per dot, -1 = unlabelled (left out).
+    max_angle_rad : float
+        Largest component (rad) of the fitted rotation vector; a fit beyond it returns zeros.
+    start_rad : (3,) float, optional
+        A turn (rotation vector, camera frame, rad) already found; the fit starts from the rig turned by it.
+
+    Returns
+    -------
+    (float, float, float)
+        The rotation vector (camera frame, rad) for :func:`corrected_rig`; zeros when nothing was fitted.
     """
     from scipy.optimize import least_squares
 

@@ -28,7 +28,21 @@ _EPSILON = 1e-3
 
 
 def calibrated_index_confidence(raw: float, calibration: tuple[float, float] = INDEX_CALIBRATION) -> float:
-    """The calibrated confidence (0–1) of a grid index whose raw offset confidence is ``raw``; NaN stays NaN."""
+    """The calibrated confidence (0–1) of a grid index whose raw offset confidence is ``raw``; NaN stays NaN.
+
+    Parameters
+    ----------
+    raw : float
+        The labeller's raw offset confidence (0–1, :attr:`OffsetChoice.confidence`); clipped to
+        [0.001, 0.999] before its logit is taken. NaN or ±infinity gives NaN.
+    calibration : (a, b) float
+        Parameters of ``p = σ(a · logit(raw) + b)``; default :data:`INDEX_CALIBRATION`.
+
+    Returns
+    -------
+    float
+        The estimated probability (0–1) that the grid index is exact; NaN where ``raw`` is not finite.
+    """
     if not math.isfinite(raw):
         return math.nan
     a, b = calibration

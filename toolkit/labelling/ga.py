@@ -56,6 +56,34 @@ def label_ga(
     ``depth_mm`` is the working depth used only to find which grid step each image axis makes (default: the
     median depth of the dots' epipolar candidates). Returns the labels (M,) int64 (-1 = unlabelled) and the
     number of seeds tried.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot centres (distorted pixels, column/row).
+    rig : Rig
+        Camera and LPU (grid X × Y).
+    initial_beam_index : (M,) int array
+        The labels that anchor a seed, flat ``n = x·Y + y`` (-1 = unlabelled); seeds are drawn among the
+        labelled dots.
+    rng : numpy.random.Generator
+        Draws the order of the seeds (keyword-only, required).
+    epsilon_px : float
+        Acceptance radius (px) around the point one spacing away along an image axis.
+    n_seeds : int
+        Most seeds tried.
+    depth_mm : float, optional
+        Working depth (camera z, mm) used only to map image axes to grid steps.
+    geometry : EpipolarGeometry, optional
+        The rig's epipolar geometry, when the caller has it already (built from ``rig`` otherwise).
+
+    Returns
+    -------
+    beam_index : (M,) int64 array
+        Flat beam index per dot, -1 = unlabelled (all -1 with fewer than 5 dots, no labelled dot or no finite
+        working depth).
+    n_seeds_tried : int
+        Seeds tried (0 when nothing could be tried).
     """
     geometry = geometry or EpipolarGeometry(rig)
     m = len(uv_px)

@@ -75,6 +75,23 @@ def refine_basis(uv_px: np.ndarray, step_x: np.ndarray, step_y: np.ndarray, *, t
     Displacements between each dot and its 8 nearest neighbours that lie within ``tolerance`` spacings of
     ``±a`` (or ``±b``) are folded onto ``+a`` and their median becomes the new ``a``; a few rounds converge.
     With too few supporting displacements the start value is kept.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot centres (px, column/row); with fewer than 6 the start basis is returned.
+    step_x, step_y : (2,) float array
+        Start values of ``a`` and ``b``: the image step (px) of one grid index along beam x and beam y.
+    tolerance : float
+        Gate around ``±a`` (``±b``), in multiples of that vector's length.
+    rounds : int
+        Most refinement rounds (they stop early once no component moves by more than 0.001 px).
+
+    Returns
+    -------
+    (2, 2) float array
+        The refined steps (px): row 0 ``a`` (grid x), row 1 ``b`` (grid y). An axis with fewer than 6
+        supporting displacements keeps its previous value; a non-finite start is returned unchanged.
     """
     basis = np.array([step_x, step_y], dtype=float)
     m = len(uv_px)
@@ -117,12 +134,14 @@ def build_lattice(
 
     Parameters
     ----------
-    uv_px : (M, 2)
-        Dot centres (px).
-    step_x, step_y : (2,)
-        Predicted image step of one grid index along beam x and beam y (the rig's, at a nominal depth).
+    uv_px : (M, 2) float array
+        Dot centres (px, column/row).
+    step_x, step_y : (2,) float array
+        Predicted image step (px) of one grid index along beam x and beam y (the rig's, at a nominal depth);
+        refined from the dots first (:func:`refine_basis`).
     tolerance : float
-        Acceptance radius of a step, in spacings (a double step gets √2 times it).
+        Acceptance radius of a step, in spacings (a double step gets 1.4 times it); also the gate of
+        :func:`refine_basis`.
     min_patch : int
         Patches with fewer dots are dissolved (their dots get patch -1).
     weight : (M,) float, optional
@@ -140,6 +159,12 @@ def build_lattice(
     max_extent : (X, Y), optional
         The grid's size: a dot may not join a patch whose coordinates would then span more than X columns or
         Y rows (a patch that does has linked across a depth step to the wrong row or column somewhere).
+
+    Returns
+    -------
+    LatticePatches
+        Per dot its lattice coordinates (x, y) within its patch and its patch id (0 = the largest, -1 =
+        none), the refined basis (2, 2) px and each dot's local steps (M, 2, 2) px.
     """
     uv = np.asarray(uv_px, dtype=float)
     m = len(uv)

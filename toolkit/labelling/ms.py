@@ -66,23 +66,36 @@ def label_ms(
 
     Parameters
     ----------
+    uv_px : (M, 2) float array
+        Dot centres (distorted pixels, column/row).
+    rig : Rig
+        Camera and LPU (grid X × Y).
     depth_range_mm : (near, far), optional
-        Camera-depth (z) range to sweep; when given it replaces ``sweep_range_mm``.
+        Camera-depth (z, mm) range to sweep; when given it replaces ``sweep_range_mm``.
     sweep_range_mm : (near, far)
-        Range along each beam (mm from the LPU origin), the paper's 40–80 mm by default.
+        Range along each beam (mm from the beam's origin), the published code's 40–80 mm by default.
     step_mm, radius_px : float
-        Sweep step along the beam and mask disc radius.
+        Sweep step along the beam (mm) and mask disc radius (px); both positive.
     order : {"x-ascending", "x-descending"}
         Visiting order of the beams (:data:`ORDERS`); the code's is ``"x-ascending"``.
     pick : {"nearest", "closest"}
         Which free dot of its mask a beam takes (:data:`PICKS`); the code's is ``"nearest"``.
     beams : (N,) bool array, optional
-        Sweep only these beams (an experiment's knob: e.g. only the beams whose dots are in view).
+        Sweep only these beams (an experiment's knob: e.g. only the beams whose dots are in view); flat
+        beam order ``n = x·Y + y``.
+    geometry : EpipolarGeometry, optional
+        The rig's epipolar geometry, when the caller has it already (built from ``rig`` otherwise).
 
     Returns
     -------
     (M,) int64 array
-        Flat beam index per dot, -1 where no beam took it.
+        Flat beam index ``n = x·Y + y`` per dot, -1 where no beam took it.
+
+    Raises
+    ------
+    ValueError
+        ``step_mm`` or ``radius_px`` not positive, an unknown ``order`` or ``pick``, or ``beams`` of another
+        length than the grid's beams.
     """
     if step_mm <= 0 or radius_px <= 0:
         raise ValueError(f"step_mm and radius_px must be positive, got {step_mm!r}, {radius_px!r}")

@@ -81,11 +81,16 @@ def label_ours(
     geometry: EpipolarGeometry | None = None,
     fit_roll: bool = True,
     anchor: tuple[int, tuple[int, int]] | None = None,
+    rig_moved: bool = False,
 ) -> tuple[np.ndarray, int, OffsetChoice | None]:
     """Label the dots ``uv_px`` (M, 2) px with beams of ``rig``.
 
     Parameters
     ----------
+    uv_px : (M, 2) float array
+        Dot centres (distorted pixels, column/row), finite.
+    rig : Rig
+        Camera and LPU (grid X × Y).
     depth_range_mm : (near, far), optional
         Camera depths (z, mm) the surface may have; candidates outside are dropped. Default: no limit (the
         working depth is estimated from the dots).
@@ -110,14 +115,23 @@ def label_ours(
     frame : (H, W) array, optional
         The frame the dots came from. With it the grid's own edges count: where the lattice ends inside
         lit tissue that would show a dot, an offset that puts beams beyond that edge is penalised.
+    geometry : EpipolarGeometry, optional
+        The epipolar geometry of ``rig``, when the caller has it already (built from ``rig`` otherwise).
     fit_roll : bool
         First turn the LPU about its own axis until the rig's predicted lattice has the orientation of the
         image's lattice (:func:`.roll.lattice_roll_rad`), when they differ by more than ``ROLL_FIRST_DEG``: a rig
         whose LPU rolled in its mount since calibration. The roll is part of the returned correction.
     anchor : (dot, (x, y)), optional
         The user's word: dot ``dot`` (an index into ``uv_px``) is beam ``(x, y)``. It fixes the grid offset
-        of the dot's lattice patch (confidence 1); when the calibration does not fit that offset, the LPU
-        turn is fitted to it.
+        of the dot's lattice patch (confidence 1): when the frame labelled without the anchor already puts
+        the dot on that beam, those labels stand; otherwise the LPU turn is fitted to the anchor's offset.
+        ``min_confidence`` does not apply.
+    rig_moved : bool
+        Label as a frame that misfits its calibration (offsets scored with the LPU turn each needs,
+        :func:`.offsets._label_patches`) whatever the misfit test says. The rolled-LPU path sets it: a rig
+        whose LPU rolled has moved, and its crop and tilt may have moved with it, so a wrong offset can fit
+        the rolled rig's lines as closely as the right one (without it, one of 288 ``invivo-moved`` renders
+        was two beams off at confidence 1).
 
     Returns
     -------
@@ -127,7 +141,14 @@ def label_ours(
         Offsets scored.
     choice : OffsetChoice or None
         The largest component's global offset with its margin and confidence (None when nothing could be
-        scored).
+        scored). Its ``lpu_correction_rad`` (rotation vector, camera frame, rad) is the LPU roll and turn
+        fitted, zeros when none.
+
+    Raises
+    ------
+    ValueError
+        With ``anchor``: its beam lies outside the grid, its dot is in no lattice patch of at least
+        ``min_component`` dots, or its offset puts too little of the patch on the grid.
     """
     geometry = geometry or EpipolarGeometry(rig)
     m = len(uv_px)
@@ -171,7 +192,8 @@ def label_ours(
             labels, n_hypotheses, choice = label_ours(
                 uv_px, rolled, depth_range_mm=depth_range_mm, candidate_gate=candidate_gate, growth_gate=growth_gate,
                 along_gate=along_gate, window=window, max_iterations=max_iterations, top_offsets=top_offsets,
-                min_component=min_component, min_confidence=min_confidence, frame=frame, fit_roll=False, anchor=anchor)
+                min_component=min_component, min_confidence=min_confidence, frame=frame, fit_roll=False, anchor=anchor,
+                rig_moved=True)
             if choice is not None:
                 choice = dataclasses.replace(choice, lpu_correction_rad=compose_rotations(choice.lpu_correction_rad, roll))
             return labels, n_hypotheses, choice
@@ -189,7 +211,7 @@ def label_ours(
             along_gate=along_gate, window=window, max_iterations=max_iterations, top_offsets=top_offsets, min_component=min_component,
             frame=frame, geometry=geometry), (geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component, depth_range_mm),
             (window, gate_px, along_gate * spacing, spacing, max_iterations), usable)
-    if misfit > _MISFIT_SHARE * spacing or systematic > _SYSTEMATIC_SHARE:
+    if rig_moved or misfit > _MISFIT_SHARE * spacing or systematic > _SYSTEMATIC_SHARE:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
         # a little turned against its calibration), or by a residual that varies smoothly over the frame (a
         # turn that a shifted grid mimics): label from the image lattice with a fitted LPU turn

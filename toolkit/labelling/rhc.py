@@ -59,6 +59,41 @@ def label_rhc(
     """Shift ``initial_beam_index`` (M,) (the GA labels) by the best global offset found by RHC.
 
     Returns the shifted labels (M,) int64 (-1 = unlabelled) and the number of offsets scored.
+
+    Parameters
+    ----------
+    uv_px : (M, 2) float array
+        Dot centres (distorted pixels, column/row).
+    rig : Rig
+        Camera and LPU (grid X × Y).
+    initial_beam_index : (M,) int array
+        Starting labels, flat ``n = x·Y + y`` (-1 = unlabelled); only the labelled dots are sampled and
+        shifted.
+    rng : numpy.random.Generator
+        Draws each round's samples and random starts (keyword-only, required).
+    iterations : int
+        Rounds of sampling and climbing (≥ 1; the paper's 30).
+    samples : int
+        Labelled dots drawn per round (≥ 1; all of them when fewer are labelled).
+    random_start_probability : float
+        Probability (0–1) that a round starts at a random offset instead of (0, 0).
+    random_start_range : (low, high) int
+        Inclusive range of each component (Δx, Δy) of a random start, in grid steps.
+    geometry : EpipolarGeometry, optional
+        The rig's epipolar geometry, when the caller has it already (built from ``rig`` otherwise).
+
+    Returns
+    -------
+    beam_index : (M,) int64 array
+        ``initial_beam_index`` shifted by the best offset; -1 where unlabelled before or shifted out of the
+        grid.
+    n_scored : int
+        Offsets scored over all rounds (0 when nothing was labelled).
+
+    Raises
+    ------
+    ValueError
+        ``iterations`` or ``samples`` below 1.
     """
     if iterations < 1 or samples < 1:
         raise ValueError(f"iterations and samples must be positive, got {iterations!r}, {samples!r}")

@@ -37,7 +37,18 @@ def _lattice_angle(geometry: EpipolarGeometry, depth_mm: float, centre_uv: np.nd
 
 
 def lpu_axis(rig: Rig) -> np.ndarray:
-    """The LPU's central axis (3,), camera frame: the normalised mean beam direction (what a roll turns about)."""
+    """The LPU's central axis (3,), camera frame: the normalised mean beam direction (what a roll turns about).
+
+    Parameters
+    ----------
+    rig : Rig
+        Camera and LPU; beams with NaN directions are left out of the mean.
+
+    Returns
+    -------
+    (3,) float array
+        Unit vector (camera frame, dimensionless) along the mean beam direction.
+    """
     _, directions = rig.beams()
     axis = np.nanmean(directions, axis=0)
     return axis / np.linalg.norm(axis)
@@ -52,6 +63,26 @@ def lattice_roll_rad(geometry: EpipolarGeometry, depth_mm: float, uv_px: np.ndar
     A single frame fixes the lattice's orientation whatever the depth and the grid index: the image angle
     is measured, then the roll that gives it found from the image turn of a trial roll (the two differ by
     the perspective of the LPU's axis against the camera's).
+
+    Parameters
+    ----------
+    geometry : EpipolarGeometry
+        The rig's epipolar geometry (:class:`._common.EpipolarGeometry`); its rig is the one rolled.
+    depth_mm : float
+        Working depth (camera z, mm) at which the rig's grid steps are predicted.
+    uv_px : (M, 2) float array
+        Dots of the lattice patch (distorted pixels, column/row); their median is where the angle is
+        measured. Fewer than 6 dots give None.
+    basis : (2, 2) float array
+        The image lattice's steps (px): row 0 one grid index along x, row 1 along y
+        (:attr:`.lattice.LatticePatches.basis`). Non-finite gives None.
+
+    Returns
+    -------
+    (3,) float array or None
+        Rotation vector (camera frame, rad) along :func:`lpu_axis`, of length the roll; None when the
+        measured turn is under ``ROLL_FIRST_DEG`` or not finite, the roll does not follow from a trial
+        (its image turn per roll outside 0.3 … 3) or it exceeds ``MAX_ROLL_DEG``.
     """
     if len(uv_px) < 6 or not np.all(np.isfinite(basis)):
         return None

@@ -201,7 +201,13 @@ class LabelledVideo:
 
 
 def default_workers() -> int:
-    """Workers (processes or threads) for the per-frame work: the cores this process may use."""
+    """Workers (processes or threads) for the per-frame work: the cores this process may use.
+
+    Returns
+    -------
+    int
+        The CPUs in this process's affinity mask (``os.cpu_count()`` where there is none), at least 1.
+    """
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):  # pragma: no cover - not Linux
@@ -967,11 +973,17 @@ def label_video_stream(
     Parameters
     ----------
     frames : (F, H, W) uint8 array-like
-        Anything with ``len()`` and slicing ``frames[a:b]`` → (n, H, W) array: a numpy array, an HDF5
-        dataset, a :class:`vocalgrid.datasets.video.FrameSource`. Read twice, chunk by chunk, plus up to
-        five single frames for the spacing estimate.
+        Anything with ``len()`` and slicing ``frames[a:b]`` → (n, H, W) array of grey levels ``[frame, row,
+        col]``: a numpy array, an HDF5 dataset, a :class:`vocalgrid.datasets.video.FrameSource`. Read chunk by
+        chunk: pass 1 reads every frame of a video of up to 512 frames, else 512 in 8 runs spread over it
+        (kept for pass 2 where small), pass 2 every frame; plus up to five single frames for the spacing
+        estimate. (H, W) must be the rig camera's image shape; int8 frames are refused.
+    rig : Rig
+        Camera and LPU.
     sink : LabelSink
         Receives the glottis masks (pass 2, in frame order) and the tracks (block by block).
+    method, rng, depth_range_mm, spacing_px, progress
+        As in :func:`label_video`.
     chunk_frames : int
         Frames read and processed at a time (memory ≈ (2 × workers + 3) × chunk_frames × H × W bytes, plus
         per-worker filter images and pass 1's kept frames, at most 96 MB).
@@ -982,8 +994,8 @@ def label_video_stream(
     min_confidence : float, optional
         Least confidence (0–1) of the ``ours`` labeller's global grid offset; below it the video is refused as
         ambiguous (0: always take the best offset). Default: the frames are searched for one whose offset is
-        sure (confidence ``_SEARCH_CONFIDENCE``); where none is, the best guess is labelled and its low
-        confidence returned (``offset_confidence``; the caller says "index uncertain").
+        sure (confidence at least ``_SEARCH_CONFIDENCE``, 0.5); where none is, the best guess is labelled and
+        its low confidence returned (``offset_confidence``; the caller says "index uncertain").
     keyframe_every : int
         A full dot detection every this many frames (frames 0, K, 2K, …); the frames between follow the dots
         from there (:func:`vocalgrid.toolkit.detection.follow_dots`, a sixth of the work). 1 = a full
@@ -998,7 +1010,15 @@ def label_video_stream(
         frame, that frame is the one labelled (and the tracks start there); without, the pixel is looked up
         in the frame the labeller would choose anyway. No second opinions overrule it.
 
-    Other parameters and the errors are those of :func:`label_video`; the results equal its results.
+    The errors are those of :func:`label_video`; the results equal its results.
+
+    Returns
+    -------
+    StreamedLabels
+        What did not go to ``sink``: the glottal area (F,) px and midline (F, 2, 2) px, the segmentation's
+        region of interest and threshold, counts of dots and labels per frame, the labelled frame's dots
+        (M, 2) px, beams (M,) and points (M, 3) mm (camera frame), the spacing (px), the offset's confidence
+        and the LPU correction (rotation vector, camera frame, rad).
     """
     from vocalgrid.toolkit.labelling import corrected_rig
 
@@ -1148,13 +1168,15 @@ def label_video(
     rig : Rig
         Camera and LPU.
     method : {"ours", "rhc", "ga", "ms"}
-        Labeller of the most-closed frame (:func:`vocalgrid.toolkit.labelling.label_frame`).
+        Labeller of the frame whose labels are tracked (:func:`vocalgrid.toolkit.labelling.label_frame`): the
+        most-closed frame, else the first that labels of the frame with the most dots and the richest key
+        frames spread over the video.
     rng : Generator, int or None
         Randomness of the GA / RHC labellers.
     depth_range_mm : (near, far), optional
         Working-depth range passed to the labeller.
     spacing_px : float, optional
-        Dot spacing; estimated from up to five frames when omitted
+        Dot spacing (px); estimated from up to five frames when omitted
         (:func:`vocalgrid.toolkit.detection.estimate_dot_spacing_px`, limited to the spacings the rig's grid
         has over the working depths).
     progress : callable, optional
@@ -1169,11 +1191,20 @@ def label_video(
     Everything is held in memory (≈ 0.15 MB per frame besides the video); :func:`label_video_stream` is
     the same pipeline for videos of any length.
 
+    Returns
+    -------
+    LabelledVideo
+        The tracks (F, X, Y) of every frame (pixels px, points mm in the camera frame), the glottis
+        segmentation, every frame's dots, the labelled frame's labels and the offset's confidence.
+
     Raises
     ------
     ValueError
-        If the frame size differs from the rig's camera, the video shows no laser dots (empty frames), or
-        the labeller accepts too few dots of the labelled frame (the rig does not fit the video).
+        If the frames are not (F, H, W), their size differs from the rig's camera, the video shows no laser
+        dots (empty frames), or the labeller accepts too few dots of the labelled frame (the rig does not fit
+        the video).
+    TypeError
+        If ``rig`` is not a :class:`~vocalgrid.toolkit.geometry.Rig`.
     """
     video = frames if hasattr(frames, "__getitem__") and hasattr(frames, "__len__") and not isinstance(frames, (list, tuple)) else np.asarray(frames)
     if len(np.shape(video)) != 3 or np.shape(video)[0] < 1:

@@ -129,9 +129,10 @@ def triangulate_tracks(
     rig : Rig
         Camera and LPU.
     frame, beam : (M,) int arrays
-        Frame index (unused except for shape checks) and flat beam index ``n = x·Y + y`` of each dot.
+        Frame index (not used: the triangulation is the same in every frame) and flat beam index
+        ``n = x·Y + y`` of each dot.
     u, v : (M,) float arrays
-        Pixel position of each dot.
+        Pixel position of each dot (px, distorted: column ``u``, row ``v``).
     table : RayTable, optional
         Reuse a table built for ``rig.camera``.
 
@@ -144,7 +145,7 @@ def triangulate_tracks(
     residual_px : (M,) float array
         Reprojection error of ``xyz_mm`` (px).
     in_front : (M,) bool array
-        Both line parameters positive and the point in front of the camera.
+        Both line parameters positive, the point in front of the camera and its reprojection finite.
     """
     table = table if table is not None else RayTable(rig.camera)
     origins, directions = rig.beams()
@@ -223,7 +224,7 @@ def track_labels(
     Parameters
     ----------
     detections : sequence of F (M_f, 2) arrays or :class:`~vocalgrid.toolkit.detection.Dots`
-        Dot positions per frame (px).
+        Dot positions per frame (distorted pixels, column/row), finite and inside the camera's image.
     rig : Rig
         Camera and LPU (grid X × Y).
     start_frame : int
@@ -237,9 +238,11 @@ def track_labels(
     block_frames : int
         Frames labelled against one reference; the reference is updated between blocks. Larger blocks are
         faster; dots must stay within ``max_step_px`` of their reference over a block.
-    max_residual_px, max_gap_mm : float, optional
-        Labels whose triangulation misses by more than this are dropped (the dot is not on its beam's
-        epipolar curve: a wrong label). ``max_gap_mm = None`` applies no gap limit.
+    max_residual_px : float
+        Labels whose reprojection error exceeds this (px) are dropped (the dot is not on its beam's epipolar
+        curve: a wrong label).
+    max_gap_mm : float, optional
+        The same for the camera-ray to beam distance (mm); ``None`` applies no gap limit.
     fill_missing : bool
         Also look for beams unlabelled in ``start_frame``, at the position predicted from their labelled
         grid neighbours' depth (accepted only if they also pass the triangulation limits).
@@ -251,12 +254,14 @@ def track_labels(
     Returns
     -------
     Tracks
+        Per frame and beam (F, X, Y): the dot's pixel (px), its triangulated point (camera frame, mm), the
+        reprojection error (px), the ray–beam gap (mm) and whether the label was accepted.
 
     Raises
     ------
     ValueError
-        For a start frame outside the video, a ``beam_index`` of the wrong length or with indices outside
-        the grid, or options out of range.
+        For a start frame outside the video, detections that are not finite or lie outside the image, a
+        ``beam_index`` of the wrong length or with indices outside the grid, or options out of range.
     """
     uv_list = _as_uv_list(detections)
     n_frames = len(uv_list)
@@ -310,12 +315,19 @@ def track_labels_streamed(
         positions in frame order, and the (M,) frame index of each (in ``[a, b)``).
     n_frames : int
         Frames of the video.
+    rig : Rig
+        Camera and LPU (grid X × Y).
+    start_frame, beam_index
+        The labelled frame and the flat beam index (M_start,) of each of its detections, as in
+        :func:`track_labels`.
     sink : callable
         ``sink(a, tracks)``: :class:`Tracks` of frames ``a … a + tracks.n_frames − 1`` (their
         ``start_frame`` is the video's). Blocks come forward from the labelled frame to the end, then
         backward from it to the start, each frame exactly once.
+    max_step_px, block_frames, max_residual_px, max_gap_mm, fill_missing, table, progress
+        As in :func:`track_labels`.
 
-    The other parameters are those of :func:`track_labels`; the tracks are identical to its result.
+    The tracks are identical to :func:`track_labels`' result, and so are the errors.
     """
     n_frames = int(n_frames)
     if not 0 <= int(start_frame) < n_frames:
