@@ -62,6 +62,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                         help="fix the grid index when you know it: the dot nearest pixel (U, V) is beam (X, Y) (as calibrate laser's "
                              "--hint); with FRAME, in that frame, which is then the one labelled (default: the frame the labeller "
                              "picks; the dots move by a few pixels at most). The LPU turn is fitted to it; --method ours only")
+    parser.add_argument("--report", type=Path, default=None, metavar="DIR",
+                        help="also write a report for a person to check the labels: DIR/report.md with the labelled frame drawn "
+                             "(labels.png), the rig correction, the index confidence and its reliability diagram (reliability.png)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_label)
 
@@ -109,6 +112,7 @@ def run_label(args: argparse.Namespace) -> int:
     from vocalgrid.datasets.files import refuse_input_as_output
     from vocalgrid.datasets.hle_dataset import files_read_beside
     from vocalgrid.workflows.label import OUTPUT_SUFFIXES, input_kind, label_file
+    from vocalgrid.workflows.label_report import index_warnings
 
     given = args.rig is not None or args.camera is not None or args.laser is not None
     refuse_input_as_output(args.out, [(input_kind(args.video), args.video), *rig_input_files(args),
@@ -133,7 +137,8 @@ def run_label(args: argparse.Namespace) -> int:
     try:
         summary = label_file(args.video, args.out, rig=rig, rig_source=rig_source, method=args.method, seed=args.seed, progress=progress,
                              depth_range_mm=args.depth_range, min_confidence=args.min_confidence,
-                             keyframe_every=args.keyframe_every, workers=args.workers, fps=args.fps, anchor=args.anchor)
+                             keyframe_every=args.keyframe_every, workers=args.workers, fps=args.fps, anchor=args.anchor,
+                             report=args.report)
     except ValueError as error:
         if str(error).startswith("ambiguous grid offset"):
             raise ValueError(f"{error} (without --min-confidence, or with --min-confidence 0, the best offset is labelled, said to be "
@@ -142,7 +147,7 @@ def run_label(args: argparse.Namespace) -> int:
     finally:
         for bar in bars.values():
             bar.close()
-    for line in _index_warnings(summary, 0.5 if args.min_confidence is None else args.min_confidence):
+    for line in index_warnings(summary, 0.5 if args.min_confidence is None else args.min_confidence):
         print(line, file=sys.stderr)
     if summary.fps_overridden:
         print(summary.fps_overridden, file=sys.stderr)
@@ -171,31 +176,5 @@ def run_label(args: argparse.Namespace) -> int:
     recorded = summary.frames / summary.fps
     print(f"frame rate {summary.fps:g} fps {'assumed ' if summary.fps_source == 'default' else ''}({summary.fps_note}): "
           f"the recording lasts {recorded:.4g} s" + ("; the rate is not stored with the labels" if summary.fps_source == "default" else ""))
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out}" + (f" and the report {summary.report}" if summary.report else ""))
     return 0
-
-
-def _index_warnings(summary, min_confidence: float) -> list[str]:
-    """What to say when the grid index is not sure: below :data:`~vocalgrid.workflows.index_reliability.SURE`
-    calibrated confidence "index uncertain", with the offsets weighed and what each means in 3-D."""
-    from vocalgrid.workflows.index_reliability import SURE
-
-    if summary.anchor or not summary.index_confidence < SURE:
-        return []
-    lines = [f"warning: index uncertain: the grid index is right with confidence {summary.index_confidence:.2f} (calibrated on "
-             f"renders through moved rigs; below {SURE:g}), so the beam indices may be off by a column or row or more"]
-    if summary.equivalent_offsets and summary.shape_confidence >= min_confidence:
-        others = ", ".join(f"({x}, {y})" for x, y in summary.equivalent_offsets)
-        lines.append(f"  the grid index is uncertain but the shape is not: offsets {others} fit about as well as the chosen one and "
-                     f"give the same 3-D points (the LPU turned by a beam angle more or less; shape confidence "
-                     f"{summary.shape_confidence:.2f})")
-    elif summary.offset_confidence < 0.5:
-        lines.append("  the labels are consistent among themselves, but their absolute grid index (and so depth) may be off "
-                     "by a beam or more")
-    if summary.offset_candidates:
-        weighed = "; ".join(f"({dx:+d}, {dy:+d}) {share:.0%}, median depth {depth:.1f} mm" + (f", glottis {length:.1f} mm" if length == length else "")
-                            for dx, dy, share, depth, length in ((int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates)
-                            if share >= 0.01)
-        lines.append(f"  offsets weighed, as steps from the labels written (columns, rows): {weighed}; "
-                     "--anchor U,V:X,Y fixes the index where you know a dot's beam")
-    return lines

@@ -4,7 +4,7 @@
     python scripts/draw_real_labels.py FRAME.png --rig hle --out crop.png --scale 5 --crop 140 190 256 280
 
 Each detected dot gets a circle: coloured by its grid index (neighbouring beams get clearly different
-colours), grey when unlabelled; every ``--text-every``-th labelled dot carries its index ``x,y``. The
+colours), a grey cross when unlabelled; the dots of every ``--text-every``-th column and row carry their index ``x,y``. The
 frame is contrast-equalised (CLAHE) and upscaled ``--scale`` times (pixel centres kept: a dot at
 ``(u, v)`` is drawn at ``((u + 0.5)·s − 0.5, (v + 0.5)·s − 0.5)``). The label-free lattice measures
 (:func:`vocalgrid.toolkit.evaluation.lattice.score_lattice`) are printed. An ambiguous frame (no labels)
@@ -21,30 +21,13 @@ import cv2
 import numpy as np
 
 
-def colour_of(x: int, y: int) -> tuple[int, int, int]:
-    """A BGR colour per grid index; one step in x or y moves the hue far."""
-    hue = int((x * 47 + y * 97) % 180)
-    b, g, r = cv2.cvtColor(np.uint8([[[hue, 230, 255]]]), cv2.COLOR_HSV2BGR)[0, 0]
-    return int(b), int(g), int(r)
-
-
 def draw(image: np.ndarray, uv_px: np.ndarray, beam_xy: np.ndarray, *, scale: int = 3, text_every: int = 1,
          crop: tuple[int, int, int, int] | None = None) -> np.ndarray:
-    """The upscaled picture (BGR) of ``image`` with dots ``uv_px`` (M, 2) and their ``beam_xy`` (M, 2; -1 = none)."""
-    equalised = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(image)
-    big = cv2.cvtColor(cv2.resize(equalised, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC), cv2.COLOR_GRAY2BGR)
-    labelled = np.flatnonzero(np.all(beam_xy >= 0, axis=1))
-    text = set(labelled[::max(text_every, 1)].tolist())
-    for i, (u, v) in enumerate(uv_px):
-        centre = (int(round((u + 0.5) * scale - 0.5)), int(round((v + 0.5) * scale - 0.5)))
-        if beam_xy[i, 0] < 0:
-            cv2.circle(big, centre, scale + 1, (140, 140, 140), 1, cv2.LINE_AA)
-            continue
-        colour = colour_of(int(beam_xy[i, 0]), int(beam_xy[i, 1]))
-        cv2.circle(big, centre, scale + 2, colour, 2, cv2.LINE_AA)
-        if i in text:
-            cv2.putText(big, f"{beam_xy[i, 0]},{beam_xy[i, 1]}", (centre[0] + scale + 1, centre[1] - scale - 1),
-                        cv2.FONT_HERSHEY_PLAIN, 0.25 * scale, colour, 1, cv2.LINE_AA)
+    """The upscaled picture (BGR) of ``image`` with dots ``uv_px`` (M, 2) and their ``beam_xy`` (M, 2; -1 = none)
+    (:func:`vocalgrid.toolkit.visualization.overlays.draw_labelled_dots`, a colour per grid index)."""
+    from vocalgrid.toolkit.visualization.overlays import draw_labelled_dots
+
+    big = cv2.cvtColor(draw_labelled_dots(image, uv_px, beam_xy, scale=scale, text_every=text_every, colour_by="index"), cv2.COLOR_RGB2BGR)
     if crop is not None:
         u0, v0, u1, v1 = crop
         big = big[v0 * scale : v1 * scale, u0 * scale : u1 * scale]
@@ -57,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rig", default="hle", help="rig JSON or preset (default hle)")
     parser.add_argument("--out", type=Path, required=True, help="output picture (.png / .jpg)")
     parser.add_argument("--scale", type=int, default=3)
-    parser.add_argument("--text-every", type=int, default=1, help="write the index of every n-th labelled dot")
+    parser.add_argument("--text-every", type=int, default=1, help="write the index of the dots of every n-th grid column and row")
     parser.add_argument("--crop", type=int, nargs=4, metavar=("U0", "V0", "U1", "V1"), help="frame pixels to keep")
     args = parser.parse_args(argv)
 

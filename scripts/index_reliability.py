@@ -3,6 +3,8 @@
     python scripts/index_reliability.py score SEQ.h5 ... --out records.json   # label each, score against truth
     python scripts/index_reliability.py fit records.json ...                    # the isotonic table to ship
     python scripts/index_reliability.py summary records.json ...                # exact / refused / ECE / bins
+    python scripts/index_reliability.py summary records.json --write-diagram-data workflows/index_reliability.json \
+        --source "288 invivo-moved renders ..."   # the reliability diagram the label report draws
     python scripts/index_reliability.py heldout records.json ... --fit-k 0 1 2 5 6  # fit on those seeds, score the rest
 
 The renders: ``vocalgrid simulate invivo-moved --out D --frames 4`` (48 videos) and more seeds of the same
@@ -20,7 +22,9 @@ import numpy as np
 from tqdm import tqdm
 
 from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
-from vocalgrid.workflows.index_reliability import fit_isotonic, fit_platt, score_sequence, summarise, write_records
+from vocalgrid.datasets.files import write_json
+from vocalgrid.workflows.index_reliability import (fit_isotonic, fit_platt, reliability_diagram_data, score_sequence, summarise,
+                                                  write_records)
 
 
 def main() -> int:
@@ -29,8 +33,14 @@ def main() -> int:
     score = sub.add_parser("score")
     score.add_argument("sequences", nargs="+")
     score.add_argument("--out", required=True)
-    for name in ("fit", "summary"):
-        sub.add_parser(name).add_argument("records", nargs="+")
+    sub.add_parser("fit").add_argument("records", nargs="+")
+    summary = sub.add_parser("summary")
+    summary.add_argument("records", nargs="+")
+    summary.add_argument("--write-diagram-data", metavar="PATH", help="also write the reliability diagram of the calibrated "
+                         "confidence as JSON (the package's workflows/index_reliability.json, drawn by the label report)")
+    summary.add_argument("--source", default=None, help="the diagram's 'source': which videos, labelled by which labeller and when")
+    summary.add_argument("--command", default="python scripts/index_reliability.py score D/*.h5 --out R.json",
+                         help="the diagram's 'command': what scored the records")
     heldout = sub.add_parser("heldout")
     heldout.add_argument("records", nargs="+")
     heldout.add_argument("--fit-k", type=int, nargs="+", required=True, help="seed groups k (file names moved-K-NNN; the spec's own: 0) to fit on")
@@ -58,6 +68,10 @@ def main() -> int:
         print(f"-- {key}")
         for name, value in summarise(records, key=key).items():
             print(f"  {name:<28} {value:8.3f}")
+    if args.write_diagram_data:
+        source = args.source or f"{len(records)} scored videos from {', '.join(args.records)}"
+        write_json(args.write_diagram_data, reliability_diagram_data(records, source=source, command=args.command))
+        print(f"wrote {args.write_diagram_data}")
     return 0
 
 

@@ -6,7 +6,9 @@ labelled with their published rig, scored against the truth.
 records whether the grid index came out exact, how sure the labeller said it was, the grid error (L1) and
 the coverage. :func:`summarise` turns such records into the figures of issue 23: the share of videos with
 the exact index, refused, and confidently wrong; L1 and coverage of the labelled ones; the reliability
-diagram of the index confidence and its expected calibration error (ECE). :func:`fit_platt` fits the
+diagram of the index confidence and its expected calibration error (ECE); :func:`reliability_diagram_data`
+writes that diagram as the package's data file, :func:`shipped_reliability_diagram` reads it back (the
+label report draws it). :func:`fit_platt` fits the
 map from the labeller's raw confidence to the share of exact indices that
 :mod:`vocalgrid.toolkit.labelling.confidence` ships (:func:`fit_isotonic`, a step function, for comparison).
 """
@@ -16,13 +18,14 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 __all__ = ["score_sequence", "summarise", "reliability_bins", "expected_calibration_error", "fit_isotonic", "fit_platt", "EXACT_SHARE",
-           "SURE"]
+           "SURE", "ReliabilityDiagram", "reliability_diagram_data", "shipped_reliability_diagram"]
 
 #: A video's index is exact when at least this share of its labelled dots carry their true beam.
 EXACT_SHARE = 0.99
@@ -167,3 +170,74 @@ def write_records(records: list[dict[str, Any]], path: os.PathLike[str] | str) -
     from vocalgrid.datasets.files import write_json
 
     return write_json(path, records)
+
+
+#: The shipped reliability diagram of the calibrated index confidence (package data of ``vocalgrid.workflows``).
+RELIABILITY_DATA = "index_reliability.json"
+_RELIABILITY_FORMAT = "1.0.0"
+
+
+@dataclass(frozen=True)
+class ReliabilityDiagram:
+    """The reliability diagram of the calibrated index confidence on scored renders (:func:`summarise`).
+
+    Attributes
+    ----------
+    source : str
+        Which videos, labelled by which labeller, scored by which command.
+    videos : int
+        Scored videos (refused ones included; they have no confidence and sit in no bin).
+    bins : list of dict
+        Per confidence bin (equal width on [0, 1]): ``low``, ``high``, ``count`` (videos), ``mean_confidence``
+        and ``share_exact`` (NaN for an empty bin).
+    figures : dict
+        The other figures of :func:`summarise` (``exact_index_share``, ``expected_calibration_error``, ...).
+    calibration : (float, float)
+        The ``(a, b)`` of the calibration the confidences were computed with.
+    """
+
+    source: str
+    videos: int
+    bins: list[dict[str, float]]
+    figures: dict[str, float]
+    calibration: tuple[float, float]
+
+
+def reliability_diagram_data(records: Iterable[dict[str, Any]], *, source: str, command: str = "") -> dict[str, Any]:
+    """The JSON-ready reliability diagram of scored videos (:func:`score_sequence` records, their calibrated
+    ``confidence`` against ``exact``): what ``scripts/index_reliability.py summary --write-diagram-data``
+    writes and :func:`shipped_reliability_diagram` reads. ``source`` says which videos and labeller,
+    ``command`` what scored them."""
+    from vocalgrid.toolkit.labelling.confidence import INDEX_CALIBRATION
+
+    records = list(records)
+    labelled = [r for r in records if not r["refused"]]
+    bins = reliability_bins(np.array([r["confidence"] for r in labelled], float), np.array([r["exact"] for r in labelled], bool))
+    bins = [{**row, "low": round(row["low"], 6), "high": round(row["high"], 6), "count": int(row["count"])} for row in bins]
+    figures = {k: v for k, v in summarise(records).items() if not k.startswith("bin")}
+    return {"format": "vocalgrid-index-reliability", "format_version": _RELIABILITY_FORMAT, "source": source, "command": command,
+            "calibration": list(INDEX_CALIBRATION), "videos": len(records), "bins": bins, "figures": figures}
+
+
+def shipped_reliability_diagram() -> ReliabilityDiagram:
+    """The reliability diagram shipped with the package (:data:`RELIABILITY_DATA`), as a
+    :class:`ReliabilityDiagram`; it belongs to the calibration of
+    :func:`vocalgrid.toolkit.labelling.confidence.calibrated_index_confidence`.
+
+    Returns
+    -------
+    ReliabilityDiagram
+        Source, video count, bins (``null`` in the file becomes NaN) and the other figures.
+    """
+    import json
+    from importlib import resources
+
+    data = json.loads((resources.files("vocalgrid.workflows") / RELIABILITY_DATA).read_text(encoding="utf-8"))
+
+    def number(value: Any) -> float:
+        return math.nan if value is None else float(value)
+
+    bins = [{k: number(v) for k, v in row.items()} for row in data["bins"]]
+    return ReliabilityDiagram(source=str(data["source"]), videos=int(data["videos"]), bins=bins,
+                              figures={k: number(v) for k, v in data["figures"].items()},
+                              calibration=(float(data["calibration"][0]), float(data["calibration"][1])))

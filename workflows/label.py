@@ -89,6 +89,8 @@ class LabelSummary:
     lpu_shift_px: float = math.nan
     residual_before_px: float = math.nan
     residual_after_px: float = math.nan
+    #: the label report's ``report.md`` (:mod:`vocalgrid.workflows.label_report`), "" when none was asked for
+    report: str = ""
 
     def as_dict(self) -> dict[str, Any]:
         from dataclasses import asdict
@@ -124,6 +126,7 @@ def label_file(
     workers: int | None = None,
     fps: float | None = None,
     anchor: Anchor | None = None,
+    report: os.PathLike[str] | str | None = None,
 ) -> LabelSummary:
     """Label every laser dot of the video at ``input_path`` and write the labels to ``out_path``.
 
@@ -164,6 +167,10 @@ def label_file(
     anchor : Anchor, optional
         The user's word on the grid index: the dot nearest a pixel (of a frame) is a given beam
         (:class:`vocalgrid.toolkit.tracking.Anchor`); it fixes the index, confidence 1.
+    report : path, optional
+        A folder to write the label report to (:func:`vocalgrid.workflows.label_report.write_label_report`:
+        ``report.md``, the labelled frame with its labels drawn, the reliability diagram of the index
+        confidence); created if missing.
 
     Returns
     -------
@@ -218,6 +225,8 @@ def label_file(
     # labels written over the video, the HLE labels JSON its rate is read from or the calibration found beside it would lose it
     refuse_input_as_output(out_path, [(input_kind(input_path), input_path), *files_read_beside(input_path, rig_given=rig is not None)])
     check_output_file(out_path)  # a bad --out is refused before any work
+    if report is not None and Path(report).exists() and not Path(report).is_dir():
+        raise ValueError(f"the report folder {report} is a file")
     started = time.perf_counter()
     video = open_video(input_path, lazy=True)
     try:
@@ -262,13 +271,16 @@ def label_file(
         candidates = [[*c, glottis_px * c[3] / focal] for c in result.offset_candidates]
         correction_deg = math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))
         moved = what_moved(rig, result) if any(result.lpu_correction_rad) else {}
+        if report is not None:  # the labelled frame and its labels, for the report's picture
+            start_image = np.asarray(frames[int(start_frame)])
+            start_uv, start_beam = np.asarray(result.start_uv_px, float), np.asarray(result.start_beam_index)
     finally:
         if hasattr(video.frames, "close"):
             video.frames.close()
     elapsed = time.perf_counter() - started
     depth = start_xyz[:, 2] if start_xyz is not None else np.zeros(0)
     depth = depth[np.isfinite(depth)]
-    return LabelSummary(
+    summary = LabelSummary(
         video=str(input_path),
         out=str(out_path),
         frames=n_frames,
@@ -301,3 +313,12 @@ def label_file(
         fps_note=frame_rate.note,
         fps_overridden=overridden,
     )
+    if report is None:
+        return summary
+    from dataclasses import replace
+
+    from .label_report import write_label_report
+
+    written = write_label_report(report, summary, frame=start_image, uv_px=start_uv, beam_index=start_beam, grid_shape=rig.grid_shape,
+                                 min_confidence=0.5 if min_confidence is None else min_confidence)
+    return replace(summary, report=str(written.markdown))

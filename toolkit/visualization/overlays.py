@@ -7,7 +7,7 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Plane, Rig
 
-__all__ = ["draw_grid_overlay", "draw_dots_overlay", "label_colours"]
+__all__ = ["draw_grid_overlay", "draw_dots_overlay", "draw_labelled_dots", "label_colours"]
 
 
 def _beam_colours(grid_shape: tuple[int, int]) -> np.ndarray:
@@ -171,4 +171,86 @@ def draw_dots_overlay(
     for n in np.flatnonzero(np.all(np.isfinite(uv), axis=-1)):
         centre = tuple(int(v) for v in np.round((uv[n] + 0.5) * scale - 0.5))
         cv2.circle(image, centre, max(scale + 1, 3), tuple(int(c) for c in colours[n]), 1, cv2.LINE_AA)
+    return image
+
+
+#: RGB colours of the grid columns in :func:`draw_labelled_dots` (``colour_by="column"``), cycled: neighbouring
+#: columns get clearly different colours.
+_COLUMN_COLOURS = ((255, 80, 80), (80, 200, 255), (255, 220, 60), (120, 255, 120), (255, 120, 255), (255, 160, 60))
+
+
+def _index_colour(x: int, y: int) -> tuple[int, int, int]:
+    """An RGB colour per grid index; one step in x or y moves the hue far."""
+    hue = int((x * 47 + y * 97) % 180)
+    r, g, b = cv2.cvtColor(np.uint8([[[hue, 230, 255]]]), cv2.COLOR_HSV2RGB)[0, 0]
+    return int(r), int(g), int(b)
+
+
+def draw_labelled_dots(
+    frame: np.ndarray,
+    uv_px: np.ndarray,
+    beam_xy: np.ndarray,
+    *,
+    scale: int = 3,
+    text_every: int = 3,
+    colour_by: str = "column",
+) -> np.ndarray:
+    """One frame's detected dots with the grid index the labeller gave each, for a person to check.
+
+    The frame is contrast-equalised (CLAHE) and enlarged ``scale`` times (pixel centres kept: a dot at
+    ``(u, v)`` is drawn at ``((u + 0.5)·scale − 0.5, (v + 0.5)·scale − 0.5)``). A labelled dot gets a
+    coloured circle, an unlabelled detection a small grey cross; the dots whose ``x`` and ``y`` are both
+    multiples of ``text_every`` carry their index ``x,y`` (outlined in black, readable on any tissue).
+
+    Parameters
+    ----------
+    frame : (H, W) uint8 array
+        The grey frame.
+    uv_px : (M, 2) float array
+        The detections (pixel coordinates u, v; px).
+    beam_xy : (M, 2) int array
+        The grid index ``(x, y)`` of each detection; ``-1`` where it is unlabelled.
+    scale : int
+        Integer magnification (3 makes a 256 px wide frame readable).
+    text_every : int
+        Write the index of the dots on every ``text_every``-th column and row (1: every labelled dot).
+    colour_by : {"column", "index"}
+        ``"column"``: one colour per grid column (cycling through six), so a column reads as a line;
+        ``"index"``: a colour per beam, neighbours in x and y far apart in hue.
+
+    Returns
+    -------
+    (H·scale, W·scale, 3) uint8 array
+        RGB picture.
+    """
+    frame = np.asarray(frame)
+    if frame.ndim != 2:
+        raise ValueError(f"frame must be a (H, W) grey image, got shape {frame.shape}")
+    uv, beam_xy = np.asarray(uv_px, float).reshape(-1, 2), np.asarray(beam_xy).reshape(-1, 2).astype(int)
+    if len(uv) != len(beam_xy):
+        raise ValueError(f"uv_px and beam_xy must have as many rows, got {len(uv)} and {len(beam_xy)}")
+    if colour_by not in ("column", "index"):
+        raise ValueError(f"colour_by must be 'column' or 'index', got {colour_by!r}")
+    scale, every = max(int(scale), 1), max(int(text_every), 1)
+    grey = frame if frame.dtype == np.uint8 else cv2.normalize(frame, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    equalised = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(grey)
+    big = cv2.resize(equalised, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+    image = np.repeat(big[..., None], 3, axis=-1)
+    font_scale = 0.3 * scale
+    for (u, v), (x, y) in zip(uv, beam_xy):
+        if not (np.isfinite(u) and np.isfinite(v)):
+            continue
+        centre = (int(round((u + 0.5) * scale - 0.5)), int(round((v + 0.5) * scale - 0.5)))
+        if x < 0 or y < 0:
+            cv2.drawMarker(image, centre, (150, 150, 150), cv2.MARKER_TILTED_CROSS, 2 * scale, 1, cv2.LINE_AA)
+            continue
+        colour = _COLUMN_COLOURS[x % len(_COLUMN_COLOURS)] if colour_by == "column" else _index_colour(x, y)
+        cv2.circle(image, centre, scale + 2, colour, 2 if scale >= 3 else 1, cv2.LINE_AA)
+        if x % every == 0 and y % every == 0:
+            text = f"{x},{y}"
+            (text_width, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_PLAIN, font_scale, 1)
+            left = centre[0] + scale + 2 if centre[0] + scale + 2 + text_width < image.shape[1] else centre[0] - scale - 2 - text_width
+            corner = (left, max(centre[1] - scale - 2, 10))
+            cv2.putText(image, text, corner, cv2.FONT_HERSHEY_PLAIN, font_scale, (0, 0, 0), 3, cv2.LINE_AA)
+            cv2.putText(image, text, corner, cv2.FONT_HERSHEY_PLAIN, font_scale, colour, 1, cv2.LINE_AA)
     return image
