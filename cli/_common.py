@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +82,37 @@ def parse_size(text: str) -> tuple[int, int]:
     if width > high or height > high:
         raise argparse.ArgumentTypeError(f"image size {text!r} is outside the sane range {low} … {high} px per side")
     return width, height
+
+
+def number_in(kind: Callable[[str], Any], *, low: float | None = None, high: float | None = None,
+              expected: str) -> Callable[[str], Any]:
+    """An argparse ``type=`` that reads ``kind(text)`` (``int`` or ``float``) and keeps ``low <= value <= high``.
+
+    Parameters
+    ----------
+    kind : callable
+        ``int`` or ``float``: what the text must be.
+    low, high : float, optional
+        Inclusive bounds; None = unbounded on that side (a NaN is never within a bound).
+    expected : str
+        What the option takes, for the error: ``"expected {expected}, got '<text>'"``.
+
+    Returns
+    -------
+    callable
+        The parser; it raises :class:`argparse.ArgumentTypeError` for text that is no such number or out of bounds.
+    """
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if not ((low is None or low <= value) and (high is None or value <= high)):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    return parse
 
 
 def print_json(value: Any) -> None:

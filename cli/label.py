@@ -30,7 +30,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ._common import add_fps_option, add_rig_options, print_json, rig_from_args, rig_input_files
+from ._common import add_fps_option, add_rig_options, number_in, print_json, rig_from_args, rig_input_files
 
 _METHODS = ("ours", "rhc", "ga", "ms")
 
@@ -78,24 +78,8 @@ def _anchor(text: str):  # -> Anchor (imported when needed: the command's start 
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return value
-
-
-def _share(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
-    return value
+_positive_int = number_in(int, low=1, expected="a whole number >= 1")
+_share = number_in(float, low=0.0, high=1.0, expected="a number in [0, 1]")
 
 
 def _depth_range(text: str) -> tuple[float, float]:

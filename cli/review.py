@@ -20,7 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ._common import add_rig_options, rig_from_args
+from ._common import add_rig_options, number_in, rig_from_args
 
 EXTRA_HINT = "the review page needs its web library: pip install 'vocalgrid[review]'"
 
@@ -40,14 +40,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run_review)
 
 
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number 0-65535, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port number 0-65535, got {text!r}")
-    return value
+_port = number_in(int, low=0, high=65535, expected="a port number 0-65535")
 
 
 def run_review(args: argparse.Namespace) -> int:

@@ -38,6 +38,7 @@ __all__ = [
     "remove_stale_temporaries",
     "describe_os_error",
     "damaged_file_error",
+    "unreadable_file_error",
     "text_attr",
     "number_attr",
     "atomic_write",
@@ -589,6 +590,18 @@ class StagedFolder:
 
 
 @contextmanager
+def _staged_path(path: os.PathLike[str] | str) -> Iterator[Path]:
+    """The temporary path of a :class:`StagedFile` for ``path``: committed after the block, discarded if it raises."""
+    staged = StagedFile(path)
+    try:
+        yield staged.path
+    except BaseException:
+        staged.discard()
+        raise
+    staged.commit()
+
+
+@contextmanager
 def atomic_write(path: os.PathLike[str] | str, mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file for ``path`` (see :class:`StagedFile`); on success rename it over ``path``, on
     error remove it.
@@ -614,16 +627,10 @@ def atomic_write(path: os.PathLike[str] | str, mode: str = "w") -> Iterator[IO[A
     OutputPathError
         ``path`` cannot be written (see :func:`check_output_file`).
     """
-    staged = StagedFile(path)
-    try:
-        with open(staged.path, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as handle:
-            yield handle
-            handle.flush()
-            os.fsync(handle.fileno())
-    except BaseException:
-        staged.discard()
-        raise
-    staged.commit()
+    with _staged_path(path) as temporary, open(temporary, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as handle:
+        yield handle
+        handle.flush()
+        os.fsync(handle.fileno())
 
 
 def atomic_path(path: os.PathLike[str] | str, write: Callable[[Path], None]) -> None:
@@ -645,13 +652,8 @@ def atomic_path(path: os.PathLike[str] | str, write: Callable[[Path], None]) -> 
     OutputPathError
         ``path`` cannot be written (see :func:`check_output_file`).
     """
-    staged = StagedFile(path)
-    try:
-        write(staged.path)
-    except BaseException:
-        staged.discard()
-        raise
-    staged.commit()
+    with _staged_path(path) as temporary:
+        write(temporary)
 
 
 def describe_os_error(error: OSError) -> str:
@@ -709,6 +711,30 @@ def damaged_file_error(path: os.PathLike[str] | str, error: BaseException, field
     """
     detail = str(error).strip() or type(error).__name__
     return FileFormatError(path, field, f"cannot be read: the file is damaged or truncated ({detail}); re-create it or restore a copy")
+
+
+def unreadable_file_error(path: os.PathLike[str] | str, error: OSError, *, folder: str = "is a folder, not a file") -> FileFormatError:
+    """The :class:`FileFormatError` for an ``OSError`` raised while opening or reading ``path``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file being read.
+    error : OSError
+        What opening or reading it raised.
+    folder : str, optional
+        The message for a folder where a file was expected (e.g. ``"is a folder, not an image file"``).
+
+    Returns
+    -------
+    FileFormatError
+        ``"no such file"``, ``folder``, or ``"cannot be read (<reason>)"`` (it is returned, not raised).
+    """
+    if isinstance(error, FileNotFoundError):
+        return FileFormatError(path, None, "no such file")
+    if isinstance(error, IsADirectoryError):
+        return FileFormatError(path, None, folder)
+    return FileFormatError(path, None, f"cannot be read ({error.strerror or error})")
 
 
 def text_attr(value: Any) -> Any:
@@ -785,14 +811,10 @@ def read_json_object(path: os.PathLike[str] | str) -> dict[str, Any]:
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FileFormatError(path, None, "no such file") from None
-    except IsADirectoryError:
-        raise FileFormatError(path, None, "is a folder, not a file") from None
     except UnicodeDecodeError:
         raise FileFormatError(path, None, "not JSON (not UTF-8 text)") from None
     except OSError as error:
-        raise FileFormatError(path, None, f"cannot be read ({error.strerror})") from None
+        raise unreadable_file_error(path, error) from None
     try:
         data = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as error:

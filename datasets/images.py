@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 from vocalgrid.toolkit.geometry import frame_size_problem
 
-from .files import FileFormatError
+from .files import FileFormatError, unreadable_file_error
 
 __all__ = ["read_grey_image", "read_image_file", "write_image_file", "image_file_size", "can_write_image", "opencv_can_take", "OpenCVName", "real_sample_frame"]
 
@@ -149,12 +149,8 @@ def read_image_file(path: os.PathLike[str] | str, flags: int = cv2.IMREAD_UNCHAN
                                                   f"(over {most:,}): not an image")
             handle.seek(0)
             data = handle.read(most + 1)
-    except FileNotFoundError:
-        raise FileFormatError(path, None, "no such file") from None
-    except IsADirectoryError:
-        raise FileFormatError(path, None, "is a folder, not an image file") from None
     except OSError as error:
-        raise FileFormatError(path, None, f"cannot be read ({error.strerror or error})") from None
+        raise unreadable_file_error(path, error, folder="is a folder, not an image file") from None
     if len(data) > most:
         raise FileFormatError(path, None, f"holds more bytes than any {size[0]} × {size[1]} px image needs "
                                           f"(over {most:,}): not an image")

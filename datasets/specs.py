@@ -45,7 +45,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
-from .files import FileFormatError, parse_format_version, resolve_name_or_path
+from .files import FileFormatError, parse_format_version, resolve_name_or_path, unreadable_file_error
 
 __all__ = [
     "SPEC_FORMAT",
@@ -183,14 +183,10 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileFormatError(path, None, "no such file") from None
-    except IsADirectoryError:
-        raise FileFormatError(path, None, "is a folder, not a spec file (give a .toml file)") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise FileFormatError(path, None, f"not TOML ({error})") from None
     except OSError as error:
-        raise FileFormatError(path, None, f"cannot be read ({error.strerror or error})") from None
+        raise unreadable_file_error(path, error, folder="is a folder, not a spec file (give a .toml file)") from None
     fmt = data.pop("format", None)
     if fmt != SPEC_FORMAT:
         raise FileFormatError(path, "format", f"expected {SPEC_FORMAT!r}, got {fmt!r}")

@@ -393,13 +393,7 @@ def evaluate_labelling(
     """
     methods = list(methods)
     inputs = list(inputs)
-    for method in methods:
-        if method not in METHODS:
-            raise ValueError(f"methods: unknown method {method!r} (choose from {', '.join(METHODS)})")
-    for name in inputs:
-        if name not in LABELLING_INPUTS:
-            raise ValueError(f"inputs: unknown input {name!r} (choose from {', '.join(LABELLING_INPUTS)})")
-    _check_baselines_as(baselines_as)
+    _check_options(methods, inputs, LABELLING_INPUTS, baselines_as)
     if not (math.isfinite(lpu_error_deg) and abs(lpu_error_deg) <= 5.0):
         raise ValueError(f"lpu_error_deg must lie within ±5°, got {lpu_error_deg!r}")
     if "detected" in inputs and not detection_available():
@@ -435,7 +429,16 @@ def evaluate_labelling(
     return LabellingEvaluation(benchmark=benchmark, runs=tuple(runs), settings=settings)
 
 
-def _check_baselines_as(baselines_as: str) -> None:
+def _check_options(methods: list[str], inputs: list[str], known_inputs: Sequence[str], baselines_as: str, *,
+                   data: str = "") -> None:
+    """Refuse an unknown method, an input not in ``known_inputs`` (``data`` follows the input's name in the
+    message, e.g. ``" for HLE data"``) or an unknown ``baselines_as``."""
+    for method in methods:
+        if method not in METHODS:
+            raise ValueError(f"methods: unknown method {method!r} (choose from {', '.join(METHODS)})")
+    for name in inputs:
+        if name not in known_inputs:
+            raise ValueError(f"inputs: unknown input {name!r}{data} (choose from {', '.join(known_inputs)})")
     if baselines_as not in BASELINES_AS:
         raise ValueError(f"baselines_as must be one of {', '.join(BASELINES_AS)}, got {baselines_as!r}")
 
@@ -495,13 +498,7 @@ def evaluate_hle_labelling(
 
     methods = list(methods)
     inputs = list(dict.fromkeys(inputs))
-    for method in methods:
-        if method not in METHODS:
-            raise ValueError(f"methods: unknown method {method!r} (choose from {', '.join(METHODS)})")
-    for name in inputs:
-        if name not in HLE_LABELLING_INPUTS:
-            raise ValueError(f"inputs: unknown input {name!r} for HLE data (choose from {', '.join(HLE_LABELLING_INPUTS)})")
-    _check_baselines_as(baselines_as)
+    _check_options(methods, inputs, HLE_LABELLING_INPUTS, baselines_as, data=" for HLE data")
     if "detected" in inputs and not detection_available():
         raise ValueError("input 'detected' needs vocalgrid.toolkit.detection.detect_dots, which is not available")
     dataset = open_hle_dataset(dataset_dir, camera=camera, laser=laser)

@@ -674,33 +674,26 @@ class ReviewSession:
         ValueError
             For an output that does not end in ``.h5``.
         """
-        from vocalgrid.datasets.files import check_output_file, provenance, refuse_input_as_output
+        from vocalgrid.datasets.files import provenance
 
         out_path = Path(out_path)
         if out_path.suffix.lower() not in (".h5", ".hdf5"):
             raise ValueError(f"a labels file ends in .h5, got {out_path} (export_hle writes the HLE JSON layout)")
         with self._lock:
-            self._check_open()
-            refuse_input_as_output(out_path, [("the labels file under review", self.labels_path), ("the video", self.video_path)],
-                                   option="output path")
-            check_output_file(out_path)
+            self._check_output(out_path)
             return self._write(out_path, provenance, progress)
 
     def export_hle(self, out_path: os.PathLike[str] | str) -> Path:
         """Write the corrected labels in the HLE JSON layout (``2DPoints``, ``3DPoints``, ``GlottalSegmentation``,
         ``GlottalMidline``, ``Offset``; :func:`vocalgrid.datasets.labels.write_hle_labels_from_file`),
         atomically; returns its path. Refuses the inputs as output, as :meth:`save` does."""
-        from vocalgrid.datasets.files import check_output_file, refuse_input_as_output
         from vocalgrid.datasets.labels import write_hle_labels_from_file
 
         out_path = Path(out_path)
         if out_path.suffix.lower() != ".json":
             raise ValueError(f"the HLE layout is a .json file, got {out_path}")
         with self._lock:
-            self._check_open()
-            refuse_input_as_output(out_path, [("the labels file under review", self.labels_path), ("the video", self.video_path)],
-                                   option="output path")
-            check_output_file(out_path)
+            self._check_output(out_path)
             fingerprint = self._header.frames_fingerprint
             if self._done == 0 and not self._rig_given:
                 return write_hle_labels_from_file(out_path, self.labels_path, fps=self.fps, frames_fingerprint=fingerprint)
@@ -713,6 +706,15 @@ class ReviewSession:
     def _check_open(self) -> None:
         if self._file is None:
             raise ValueError("the review session is closed")
+
+    def _check_output(self, out_path: Path) -> None:
+        """Refuse an output while closed, or one that is the labels file, its video or cannot be written (hold the lock)."""
+        from vocalgrid.datasets.files import check_output_file, refuse_input_as_output
+
+        self._check_open()
+        refuse_input_as_output(out_path, [("the labels file under review", self.labels_path), ("the video", self.video_path)],
+                               option="output path")
+        check_output_file(out_path)
 
     def _frame_index(self, i: Any) -> int:
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)):

@@ -51,3 +51,21 @@ def numpy_ray_hits_triangles(origins, directions, vertices, faces):
         if hit.any():
             out[i] = t[hit].min()
     return out
+
+
+def centroid_errors(frame, uv, *, skip_flat=False):
+    """Distances (px) between each dot position ``uv`` (N, 2) and the intensity centroid of the 7x7 window of
+    ``frame`` around it (grey above the window's 40th percentile as weight); dots within 3 px of the border are
+    left out, and with ``skip_flat`` so are windows with no grey above that percentile."""
+    errors = []
+    for u, v in uv:
+        col, row = int(round(u)), int(round(v))
+        if not (3 <= col < frame.shape[1] - 3 and 3 <= row < frame.shape[0] - 3):
+            continue
+        window = frame[row - 3 : row + 4, col - 3 : col + 4]
+        weights = np.clip(window - np.percentile(window, 40), 0, None)
+        if skip_flat and weights.sum() == 0:
+            continue
+        rr, cc = np.mgrid[row - 3 : row + 4, col - 3 : col + 4]
+        errors.append(np.hypot((weights * cc).sum() / weights.sum() - u, (weights * rr).sum() / weights.sum() - v))
+    return np.array(errors)

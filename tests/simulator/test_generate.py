@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from sim_helpers import QUIET, numpy_ray_hits_triangles
+from sim_helpers import QUIET, centroid_errors, numpy_ray_hits_triangles
 from vocalgrid.datasets import SequenceFile, read_sequence, validate_sequence
 from vocalgrid.simulator.anatomy import Mesh, build_larynx
 from vocalgrid.simulator.generate import simulate_benchmark, simulate_sequence
@@ -92,15 +92,7 @@ def test_rendered_dot_centroids_match_the_ground_truth(tiny_spec_factory, tmp_pa
     uv = data.gt["beam_uv_px"][0].reshape(-1, 2)
     labels = data.gt["beam_label"][0].ravel()
     visible = data.gt["beam_visible"][0].ravel() & np.isin(labels, [2, 3])
-    errors = []
-    for u, v in uv[visible]:
-        col, row = int(round(u)), int(round(v))
-        if not (3 <= col < frame.shape[1] - 3 and 3 <= row < frame.shape[0] - 3):
-            continue
-        window = frame[row - 3 : row + 4, col - 3 : col + 4]
-        weights = np.clip(window - np.percentile(window, 40), 0, None)
-        rr, cc = np.mgrid[row - 3 : row + 4, col - 3 : col + 4]
-        errors.append(np.hypot((weights * cc).sum() / weights.sum() - u, (weights * rr).sum() / weights.sum() - v))
+    errors = centroid_errors(frame, uv[visible])
     assert len(errors) > 30
     assert np.median(errors) <= 0.2
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sim_helpers import QUIET
 
-from sim_helpers import cropped_hle_rig
+from sim_helpers import centroid_errors, cropped_hle_rig
 from vocalgrid.datasets import FileFormatError, SequenceFile, validate_sequence
 from vocalgrid.simulator.generate import _moved_field_of_view, sequence_fingerprint, sequence_rigs, simulate_sequence
 from vocalgrid.simulator.postprocess import FieldOfView, SensorParams
@@ -80,19 +80,6 @@ def test_the_field_of_view_moves_with_the_crop():
     assert moved.field_of_view.radius_px == 179.0 and _moved_field_of_view(sensor, None, (512, 256)) is sensor
 
 
-def _centroid_errors(frame, uv):
-    errors = []
-    for u, v in uv:
-        col, row = int(round(u)), int(round(v))
-        if not (3 <= col < frame.shape[1] - 3 and 3 <= row < frame.shape[0] - 3):
-            continue
-        window = frame[row - 3 : row + 4, col - 3 : col + 4]
-        weights = np.clip(window - np.percentile(window, 40), 0, None)
-        rr, cc = np.mgrid[row - 3 : row + 4, col - 3 : col + 4]
-        errors.append(np.hypot((weights * cc).sum() / weights.sum() - u, (weights * rr).sum() / weights.sum() - v))
-    return np.array(errors)
-
-
 @pytest.mark.slow
 def test_a_moved_rig_video_is_rendered_through_the_true_rig_and_keeps_both(tiny_spec_factory, tmp_path):
     sequence = load_benchmark(tiny_spec_factory(frames=1, extra=MOVED + QUIET, name="moved")).sequences[0]
@@ -129,7 +116,7 @@ def test_a_moved_rig_video_is_rendered_through_the_true_rig_and_keeps_both(tiny_
     np.testing.assert_allclose(shift, np.broadcast_to(change.principal_offset_px, shift.shape), atol=1e-6)
     # and the rendered dots are where the truth says (not where the published camera would put them)
     on_folds = seen & np.isin(labels, [2, 3])
-    true_errors = _centroid_errors(frame, uv[on_folds])
-    published_errors = _centroid_errors(frame, rig.camera.project(xyz[on_folds]))
+    true_errors = centroid_errors(frame, uv[on_folds])
+    published_errors = centroid_errors(frame, rig.camera.project(xyz[on_folds]))
     assert len(true_errors) > 20 and np.median(true_errors) <= 0.3 and np.mean(true_errors < 0.5) > 0.9
     assert np.mean(published_errors < 0.5) < 0.2

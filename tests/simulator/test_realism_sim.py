@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from sim_helpers import centroid_errors
 
 from vocalgrid.datasets import FileFormatError, SequenceFile, read_sequence, validate_sequence
 from vocalgrid.simulator.anatomy import LarynxParams, anatomical_tissue_height_mm, build_larynx, fold_thickness_scale
@@ -17,21 +18,6 @@ from vocalgrid.simulator.texture import TextureFrame, albedo_texture, relief_tex
 from vocalgrid.simulator.usermesh import UserMeshError, load_user_mesh
 
 ANATOMICAL = dict(model="anatomical", length_mm=12.0, wall_reach_mm=8.0, ap_spacing_mm=0.5, tissue_spacing_mm=0.6)
-
-
-def centroid_errors(frame, uv, visible):
-    errors = []
-    for u, v in uv[visible]:
-        col, row = int(round(u)), int(round(v))
-        if not (3 <= col < frame.shape[1] - 3 and 3 <= row < frame.shape[0] - 3):
-            continue
-        window = frame[row - 3 : row + 4, col - 3 : col + 4]
-        weights = np.clip(window - np.percentile(window, 40), 0, None)
-        if weights.sum() == 0:
-            continue
-        rr, cc = np.mgrid[row - 3 : row + 4, col - 3 : col + 4]
-        errors.append(np.hypot((weights * cc).sum() / weights.sum() - u, (weights * rr).sum() / weights.sum() - v))
-    return np.array(errors)
 
 
 # --- anatomy -----------------------------------------------------------------------------------------
@@ -261,7 +247,7 @@ def test_realistic_render_has_complete_consistent_ground_truth(tiny_rig_path, tm
     for f in range(3):
         labels = data.gt["beam_label"][f].ravel()
         visible = data.gt["beam_visible"][f].ravel() & np.isin(labels, [2, 3])
-        errors.append(centroid_errors(data.frames[f].astype(float), data.gt["beam_uv_px"][f].reshape(-1, 2), visible))
+        errors.append(centroid_errors(data.frames[f].astype(float), data.gt["beam_uv_px"][f].reshape(-1, 2)[visible], skip_flat=True))
     assert len(errors[0]) > 20 and np.median(errors[0]) <= 0.2
     assert np.median(np.concatenate(errors)) <= 0.3
 

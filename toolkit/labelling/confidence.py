@@ -8,7 +8,9 @@ more than half of the time. :func:`calibrated_index_confidence` maps it by a
 logistic fit on the raw confidence's logit (Platt scaling, :data:`INDEX_CALIBRATION`; two parameters, so it
 varies less between samples than a step function fitted to the same videos) made on renders of the
 ``invivo-moved`` spec, whose truth is known. ``BENCHMARKS.md`` ("The index confidence") gives the
-reliability diagram on videos held out of the fit, and the command.
+reliability diagram on videos held out of the fit, and the command. The diagram ``vocalgrid label --report``
+draws (renders of the current scene; :func:`vocalgrid.workflows.index_reliability.shipped_reliability_diagram`)
+ships with the package.
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ __all__ = ["INDEX_CALIBRATION", "calibrated_index_confidence"]
 #: (4 frames each: the spec's 48 and seeds + 1000·k, k = 1 … 8, of the same sequences), labelled by the
 #: labeller of 2026-12-25 (session 9: the grid's visible ends decide):
 #: ``python scripts/index_reliability.py fit RECORDS.json``. Fitted on either half alone and scored on the
-#: other, its expected calibration error was 0.051 and 0.040.
+#: other, its expected calibration error was 0.051 and 0.040. Those renders predate the scene of
+#: issue 25, on which the index is harder to get wrong: on 288 renders of the current scene (k = 0 … 5) the
+#: same fit has an ECE of 0.007, and a refit on them alone is degenerate (almost all exact).
 INDEX_CALIBRATION: tuple[float, float] = (0.914, 0.203)
 #: The raw confidence is clipped to [ε, 1 − ε] before its logit is taken.
 _EPSILON = 1e-3
