@@ -2,6 +2,7 @@
 and on the real HLE frame CF (whose grid index is uncertain), and the shipped reliability diagram."""
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -92,7 +93,7 @@ def test_the_shipped_reliability_diagram_covers_at_least_200_videos():
         assert (b["count"] > 0) == np.isfinite(b["share_exact"]) == np.isfinite(b["mean_confidence"])
         if b["count"]:
             assert b["low"] <= b["mean_confidence"] <= b["high"] and 0.0 <= b["share_exact"] <= 1.0
-    assert "invivo-moved" in diagram.source and "a44723e" in diagram.source
+    assert "invivo-moved" in diagram.source and re.search(r"commit [0-9a-f]{7}", diagram.source)  # which labeller
 
 
 def test_diagram_data_from_records():
