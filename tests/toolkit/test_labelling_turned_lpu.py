@@ -317,3 +317,22 @@ def test_a_rolled_rig_whose_crop_moved_too_gets_its_own_index_not_one_two_beams_
     on_truth = np.isfinite(distance) & (result.start_beam_index >= 0)
     assert on_truth.sum() >= 150
     assert np.array_equal(result.start_beam_index[on_truth], truth["beam"][nearest[on_truth]])
+
+
+def test_an_obliquely_seen_frame_through_its_own_rig_is_labelled_without_a_turn():
+    # a table1-silicone render at −15° (SOURCE.md): its elongated dots miss the true epipolar lines by 0.39 px
+    # (median), which used to count as a calibration that does not fit; the turn then fitted traded against
+    # the index, and every dot came out one beam off
+    from pathlib import Path
+
+    from vocalgrid.datasets.rig_files import read_rig_json
+    from vocalgrid.toolkit.tracking import label_video
+
+    image, truth = _render_with_truth("table1-silicone-000")
+    rig = read_rig_json(Path(__file__).resolve().parents[1] / "data" / "renders" / "table1-silicone-000-rig.json")
+    result = label_video(image[None], rig, workers=1)
+    distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[0].uv_px, distance_upper_bound=1.5)
+    on_truth = np.isfinite(distance) & (result.start_beam_index >= 0)
+    assert on_truth.sum() >= 550
+    assert np.array_equal(result.start_beam_index[on_truth], truth["beam"][nearest[on_truth]])
+    assert not any(result.lpu_correction_rad)

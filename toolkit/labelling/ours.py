@@ -48,8 +48,11 @@ __all__ = ["label_ours"]
 logger = logging.getLogger(__name__)
 
 #: Above this share of the spacing, the median epipolar miss of the best-voted offsets of the largest patch
-#: says the calibration does not fit the frame to sub-pixel precision (simulated frames: ≈ 0.01).
-_MISFIT_SHARE = 0.05
+#: says the calibration does not fit the frame to sub-pixel precision. Simulated frames through their own
+#: rig: ≈ 0.01, but up to 0.055 where the surface is seen obliquely (a table1-silicone frame at −15°, whose
+#: elongated dots bias the centroids by 0.39 px); real frames and moved rigs (an LPU turned by 0.5° or
+#: more): half a spacing and more.
+_MISFIT_SHARE = 0.1
 #: ... or when an affine function of the image position explains more than this share of the residuals'
 #: variance (of at least this many dots): a turned LPU that a shifted grid mimics (:func:`.offsets._affine_share`).
 _SYSTEMATIC_SHARE = 0.2
