@@ -186,8 +186,9 @@ def test_real_frame_targets(rig, name):
 
 
 @pytest.mark.parametrize("name", [pytest.param("CF"), pytest.param("DD", marks=pytest.mark.xfail(
-    reason="issue 23: DD labels 97 of the 135 dots of its lattice's regular part (72 %); its unlabelled detections lie "
-           "beyond the grid's ends or in small patches whose offset the labeller leaves out as ambiguous (session 9)", strict=True))])
+    reason="issue 23: DD labels 97 of the 135 dots of its lattice's regular part (72 %). Of the 38 left (session 10): 22 lie "
+           "in lattice patches whose offset stays ambiguous, 10 are labelled but then miss the turned LPU's lines by more "
+           "than 2 px, 6 lie in patches under 4 dots; labelling every patch at its best offset would reach 79 %", strict=True))])
 def test_real_frame_labels_nine_tenths_of_the_lattice(rig, name):
     # the count target: ≥ 90 % of the dots on the lattice's regular part (CF about 110 of them, DD 135)
     result, dots, labelled, _ = _real_labels(rig, name)
