@@ -1,5 +1,6 @@
-"""The old name of :mod:`vocalgrid.toolkit.checks` (the toolkit's own modules still use it): this module *is*
-that one, so ``vocalgrid.toolkit._checks.X`` and ``vocalgrid.toolkit.checks.X`` are the same object."""
+"""The old name of :mod:`vocalgrid.toolkit.checks`, kept for one release (the toolkit's own modules import
+``checks``): this module *is* that one, so ``vocalgrid.toolkit._checks.X`` and
+``vocalgrid.toolkit.checks.X`` are the same object."""
 
 import sys
 

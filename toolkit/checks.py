@@ -63,6 +63,40 @@ def require_finite(array: np.ndarray, name: str) -> None:
         raise ValueError(f"{name} must be finite, got {_short(array.tolist())}")
 
 
+def finite_points(uv_px: object, name: str = "uv_px") -> np.ndarray:
+    """Points given as any ``(..., 2)`` array, flattened to ``(N, 2)`` float with the non-finite rows left out.
+
+    Parameters
+    ----------
+    uv_px : (..., 2) array
+        Points (e.g. pixel positions; NaN rows are "no point"). An empty array gives no points.
+    name : str
+        Name of the parameter, used in the error message.
+
+    Returns
+    -------
+    (N, 2) float64 array
+        The finite rows, in their order.
+
+    Raises
+    ------
+    ValueError
+        The last axis is not of length 2.
+
+    Examples
+    --------
+    >>> finite_points([[1.0, 2.0], [float("nan"), 0.0], [3.0, 4.0]]).tolist()
+    [[1.0, 2.0], [3.0, 4.0]]
+    """
+    points = np.asarray(uv_px, dtype=float)
+    if points.size == 0:
+        return np.zeros((0, 2))
+    if points.shape[-1] != 2:
+        raise ValueError(f"{name} must have shape (..., 2), got {points.shape}")
+    points = points.reshape(-1, 2)
+    return points[np.all(np.isfinite(points), axis=1)]
+
+
 def require_rotation(matrix: np.ndarray, name: str) -> None:
     """Raise ``ValueError`` unless ``matrix`` is a proper rotation (orthonormal, det +1).
 

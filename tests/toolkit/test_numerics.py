@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vocalgrid.toolkit._checks import as_generator
+from vocalgrid.toolkit.checks import as_generator
 from vocalgrid.toolkit._numerics import OTSU_BINS, otsu_threshold
 
 

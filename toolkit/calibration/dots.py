@@ -6,6 +6,11 @@ illumination); with the board image of a pair, each dot's centroid is taken afte
 reflectance (the print's albedo multiplies the dot's light). The top-hat size, the smoothing and the
 centroid window are derived from the dots' own spacing, estimated from the image, so nothing depends on a
 particular camera or grid.
+
+It is not the video detector (:mod:`vocalgrid.toolkit.detection.dots`), on purpose: a board view is one
+still, bright image of a flat print, whose squares and markers must go and whose dots are divided by the
+print's albedo; the video detector finds dim dots on moving tissue at a given spacing, thousands of frames a
+second, and has no board to divide by.
 """
 
 from __future__ import annotations

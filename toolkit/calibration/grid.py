@@ -11,6 +11,11 @@ agrees with HLE files without a hint.
 The per-view offsets are fixed in :mod:`vocalgrid.toolkit.calibration.grid_index` by the consistency of
 the beam lines through all views, and the absolute index by the edges of the pattern (see its
 :class:`~vocalgrid.toolkit.calibration.grid_index.IndexResolution`).
+
+The labeller has its own lattice (:mod:`vocalgrid.toolkit.labelling.lattice`), on purpose: a board is a
+plane, so one homography of the whole lattice holds and checks it, and the offsets are settled over many
+views; a frame of the folds is curved tissue with depth steps, where no homography holds, the lattice must
+be cut into patches at the steps, and each patch's offset is chosen with the rig.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ import math
 import cv2
 import numpy as np
 
-from vocalgrid.toolkit._checks import as_grey_frame, check_frame_size
+from vocalgrid.toolkit.checks import as_grey_frame, check_frame_size
 
 __all__ = [
     "DOT_SPACING_RANGE_PX", "ITERATIONS_MAX", "as_frame", "as_mask", "check_frame_size", "check_iterations", "check_spacing_px",

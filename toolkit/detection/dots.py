@@ -1,5 +1,8 @@
 """Sub-pixel laser-dot detection without learned weights.
 
+(The dots of a calibration board's view have their own detector, :mod:`vocalgrid.toolkit.calibration.dots`:
+a flat print's squares and albedo, not tissue, are what must be taken off there.)
+
 A laser dot is a small bright blob whose size is tied to the grid: neighbouring dots are ``spacing_px``
 apart, so every scale below is a fraction of the spacing. This module is always given it: from the rig (e.g.
 ``rig.footprint(z).spacing_x_px``) or from the estimator :mod:`.spacing`, which itself detects dots here at

@@ -14,6 +14,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from vocalgrid.toolkit.checks import finite_points
+
 __all__ = ["DetectionScore", "match_detections", "score_detections", "score_detections_video"]
 
 
@@ -49,16 +51,6 @@ class DetectionScore:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def _points(uv: np.ndarray, name: str) -> np.ndarray:
-    array = np.asarray(uv, dtype=float)
-    if array.size == 0:
-        return np.zeros((0, 2))
-    if array.shape[-1] != 2:
-        raise ValueError(f"{name} must have shape (..., 2), got {array.shape}")
-    array = array.reshape(-1, 2)
-    return array[np.all(np.isfinite(array), axis=1)]
-
-
 def match_detections(detected_uv_px: np.ndarray, true_uv_px: np.ndarray, *, tolerance_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One-to-one matches between detections and true dots within ``tolerance_px``.
 
@@ -80,8 +72,8 @@ def match_detections(detected_uv_px: np.ndarray, true_uv_px: np.ndarray, *, tole
     """
     if not tolerance_px > 0:
         raise ValueError(f"tolerance_px must be positive, got {tolerance_px!r}")
-    det = _points(detected_uv_px, "detected_uv_px")
-    true = _points(true_uv_px, "true_uv_px")
+    det = finite_points(detected_uv_px, "detected_uv_px")
+    true = finite_points(true_uv_px, "true_uv_px")
     empty = (np.zeros(0, int), np.zeros(0, int), np.zeros(0))
     if len(det) == 0 or len(true) == 0:
         return empty
@@ -130,8 +122,8 @@ def score_detections(detected_uv_px: np.ndarray, true_uv_px: np.ndarray, *, tole
     -------
     DetectionScore
     """
-    det = _points(detected_uv_px, "detected_uv_px")
-    true = _points(true_uv_px, "true_uv_px")
+    det = finite_points(detected_uv_px, "detected_uv_px")
+    true = finite_points(true_uv_px, "true_uv_px")
     _, _, distance = match_detections(det, true, tolerance_px=tolerance_px)
     return _score(len(true), len(det), distance, tolerance_px)
 
@@ -162,7 +154,7 @@ def score_detections_video(
         n_true = n_det = 0
         distances = []
         for det, true in zip(detected_uv_px, true_uv_px):
-            det, true = _points(det, "detected_uv_px"), _points(true, "true_uv_px")
+            det, true = finite_points(det, "detected_uv_px"), finite_points(true, "true_uv_px")
             n_true += len(true)
             n_det += len(det)
             distances.append(match_detections(det, true, tolerance_px=tolerance)[2])

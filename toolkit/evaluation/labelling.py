@@ -26,7 +26,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from vocalgrid.toolkit._checks import as_generator
+from vocalgrid.toolkit.checks import as_generator
 
 if TYPE_CHECKING:
     from vocalgrid.toolkit.tracking import LabelledVideo

@@ -31,7 +31,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from vocalgrid.toolkit._checks import as_grey_frame
+from vocalgrid.toolkit.checks import as_grey_frame, finite_points
 from vocalgrid.toolkit._numerics import MAD_TO_SIGMA
 
 __all__ = [
@@ -73,16 +73,6 @@ def _as_frame(frame: np.ndarray) -> np.ndarray:
     """The frame as float32 grey levels (H, W): colour (OpenCV BGR order) converted to grey
     (:func:`vocalgrid.toolkit.checks.as_grey_frame`)."""
     return as_grey_frame(frame, colour="convert")
-
-
-def _as_uv(uv_px: np.ndarray) -> np.ndarray:
-    uv = np.asarray(uv_px, dtype=float)
-    if uv.size == 0:
-        return np.zeros((0, 2))
-    if uv.shape[-1] != 2:
-        raise ValueError(f"uv_px must have shape (..., 2), got {uv.shape}")
-    uv = uv.reshape(-1, 2)
-    return uv[np.all(np.isfinite(uv), axis=1)]
 
 
 def local_background(frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -160,7 +150,7 @@ def dot_statistics(frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np
     image = _as_frame(frame)
     bg, hp = local_background(image) if background is None else background
     noise = float(MAD_TO_SIGMA * np.median(np.abs(hp - np.median(hp))))
-    uv = _as_uv(uv_px)
+    uv = finite_points(uv_px)
     height, width = image.shape
     cols = np.rint(uv[:, 0]).astype(int)
     rows = np.rint(uv[:, 1]).astype(int)
@@ -358,7 +348,7 @@ def frame_realism(
     bg, hp = local_background(image)
     dots = dot_statistics(image, uv_px, background=(bg, hp))
     lit = bg >= lit_level_dn
-    uv = _as_uv(uv_px)
+    uv = finite_points(uv_px)
     if len(uv) >= 2:
         distance, _ = cKDTree(uv).query(uv, k=2)
         spacing = _median(distance[:, 1])

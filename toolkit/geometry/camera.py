@@ -21,7 +21,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .._checks import FRAME_PIXELS_MAX, IMAGE_SIDE_RANGE_PX, as_float_array, check_int, check_number, frame_size_problem, require_finite
+from ..checks import FRAME_PIXELS_MAX, IMAGE_SIDE_RANGE_PX, as_float_array, check_int, check_number, frame_size_problem, require_finite
 
 __all__ = [
     "Camera",

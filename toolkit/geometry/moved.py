@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import check_number
+from ..checks import check_number
 from .projector import BeamLineLaserProjector, ParametricLaserProjector
 from .rig import Rig
 

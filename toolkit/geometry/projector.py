@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-from .._checks import as_float_array, check_number, require_finite, require_rotation
+from ..checks import as_float_array, check_number, require_finite, require_rotation
 
 __all__ = ["Centring", "LaserProjector", "ParametricLaserProjector", "BeamLineLaserProjector", "CENTRINGS"]
 

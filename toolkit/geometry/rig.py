@@ -8,7 +8,7 @@ from typing import Literal
 
 import numpy as np
 
-from .._checks import as_float_array, require_finite
+from ..checks import as_float_array, require_finite
 from .camera import Camera
 from .projector import LaserProjector, ParametricLaserProjector
 from .triangulation import Triangulation, triangulate

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import as_generator
+from ..checks import as_generator
 from ..geometry import Rig
 from ._common import (
     CORRECTED_MAX_RESIDUAL_PX, MAX_LPU_CORRECTION_RAD, Correspondence, EpipolarGeometry, as_dots, check_depth_range, corrected_rig, finish,

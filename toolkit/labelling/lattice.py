@@ -17,7 +17,8 @@ epipolar geometry (which real calibrations get right only to a pixel or two):
    lattice position and every accepted edge is one step.
 
 The lattice axes are the beam axes (x, y) with the rig's signs; only each patch's absolute offset is left
-open (chosen with the rig by :mod:`.offsets`, for :mod:`.ours`).
+open (chosen with the rig by :mod:`.offsets`, for :mod:`.ours`). A calibration board's lattice is indexed
+otherwise (:mod:`vocalgrid.toolkit.calibration.grid`): on a plane one homography of the whole lattice holds.
 """
 
 from __future__ import annotations

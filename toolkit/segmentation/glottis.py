@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from vocalgrid.toolkit._checks import check_grey_levels
+from vocalgrid.toolkit.checks import check_grey_levels
 from vocalgrid.toolkit._numerics import odd_size, otsu_threshold
 
 __all__ = [

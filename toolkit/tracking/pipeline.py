@@ -41,7 +41,7 @@ import numpy as np
 from vocalgrid.toolkit.detection import (
     Dots, FollowedDots, detect_dots, detect_dots_to_follow, estimate_video_spacing_px, follow_dots_batch, with_dots_gone_since,
 )
-from vocalgrid.toolkit._checks import check_grey_levels  # (its home: detection and segmentation check frames too)
+from vocalgrid.toolkit.checks import check_grey_levels  # (its home: detection and segmentation check frames too)
 from vocalgrid.toolkit.detection.dots import DOT_SIGMA_SHARE, dots_in_mask
 from vocalgrid.toolkit.geometry import Rig, frame_size_problem
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
