@@ -102,8 +102,18 @@ _ALIASES: dict[str, str] = {
 _LAZY.update({old: _LAZY[new] for old, new in _ALIASES.items()})
 
 #: The functions defined here (their signatures are in ``__init__.pyi`` too).
-_FUNCTIONS = ("load_rig", "label_frame", "label_video", "simulate", "simulate_calibration", "calibrate_camera",
-              "calibrate_lpu", "reconstruct", "measure", "review")
+_FUNCTIONS = (
+    "load_rig",
+    "label_frame",
+    "label_video",
+    "simulate",
+    "simulate_calibration",
+    "calibrate_camera",
+    "calibrate_lpu",
+    "reconstruct",
+    "measure",
+    "review",
+)
 
 __all__ = sorted([*_LAZY, "__version__", *_FUNCTIONS])
 
@@ -113,7 +123,12 @@ if TYPE_CHECKING:  # pragma: no cover - for editors and type checkers only (``__
     from vocalgrid.toolkit.calibration import BoardSpec, CameraCalibration, LaserCalibration
     from vocalgrid.toolkit.geometry import Camera, Rig
     from vocalgrid.toolkit.labelling import Correspondence
-    from vocalgrid.toolkit.reconstruction import FitOptions, Measurements, Reconstruction, SurfaceReconstruction
+    from vocalgrid.toolkit.reconstruction import (
+        FitOptions,
+        Measurements,
+        Reconstruction,
+        SurfaceReconstruction,
+    )
     from vocalgrid.toolkit.tracking import LabelledVideo
 
 
@@ -327,18 +342,26 @@ def simulate(
 
     benchmark = load_benchmark(spec, frames=frames, seed=seed)
     if not 0 <= index < len(benchmark.sequences):
-        raise ValueError(f"spec {benchmark.name!r} has {len(benchmark.sequences)} sequences; index {index} is outside 0..{len(benchmark.sequences) - 1}")
+        raise ValueError(
+            f"spec {benchmark.name!r} has {len(benchmark.sequences)} sequences; index {index} is outside 0..{len(benchmark.sequences) - 1}"
+        )
     sequence = benchmark.sequences[index]
     if out_path is not None:
-        simulate_sequence(sequence.spec, seed=sequence.seed, out_path=out_path, name=sequence.name, progress=progress)
+        simulate_sequence(
+            sequence.spec, seed=sequence.seed, out_path=out_path, name=sequence.name, progress=progress
+        )
         return read_sequence(out_path)
     with tempfile.TemporaryDirectory(prefix="vocalgrid-") as folder:
         path = Path(folder) / f"{sequence.name}.h5"
-        simulate_sequence(sequence.spec, seed=sequence.seed, out_path=path, name=sequence.name, progress=progress)
+        simulate_sequence(
+            sequence.spec, seed=sequence.seed, out_path=path, name=sequence.name, progress=progress
+        )
         return read_sequence(path)
 
 
-def simulate_calibration(out_dir: str | Any, *, preset: str = "calib-hle", progress: Any = None, **overrides: Any) -> CalibrationSimResult:
+def simulate_calibration(
+    out_dir: str | Any, *, preset: str = "calib-hle", progress: Any = None, **overrides: Any
+) -> CalibrationSimResult:
     """Render a calibration recording with known truth into ``out_dir`` with Mitsuba: ``camera/cam-NNN.png``
     (board views for the intrinsics), ``views/view-NNN_board.png`` + ``_laser.png`` (laser views) and
     ``rig-truth.json``.
@@ -428,7 +451,9 @@ def calibrate_camera(images: Any, board: BoardSpec, **options: Any) -> CameraCal
     return calibrate_camera_from_images(list(images), board, **options)
 
 
-def calibrate_lpu(views: Any, camera: Camera, board: BoardSpec, grid: tuple[int, int], **options: Any) -> LaserCalibration:
+def calibrate_lpu(
+    views: Any, camera: Camera, board: BoardSpec, grid: tuple[int, int], **options: Any
+) -> LaserCalibration:
     """The camera–LPU geometry from board views with the laser grid on.
 
     Parameters
@@ -474,8 +499,16 @@ def calibrate_lpu(views: Any, camera: Camera, board: BoardSpec, grid: tuple[int,
     return _calibrate_lpu(list(views), camera, board, tuple(grid), **options)
 
 
-def reconstruct(labels: LabelledVideo | Any, rig: Rig | None = None, *, fps: float, options: FitOptions | None = None,
-                rig_as_given: bool = False, midline_uv_px: Any = None, glottis_mask: Any = None) -> Reconstruction:
+def reconstruct(
+    labels: LabelledVideo | Any,
+    rig: Rig | None = None,
+    *,
+    fps: float,
+    options: FitOptions | None = None,
+    rig_as_given: bool = False,
+    midline_uv_px: Any = None,
+    glottis_mask: Any = None,
+) -> Reconstruction:
     """BM5 surfaces of both folds in every frame, and their measurements, from labelled dots.
 
     The dots are triangulated with the rig the labels were made with: ``rig`` turned by the LPU correction
@@ -530,10 +563,13 @@ def reconstruct(labels: LabelledVideo | Any, rig: Rig | None = None, *, fps: flo
         if rig is None:
             raise ValueError("labels given as an array of dots need the rig they were made with")
         if midline_uv_px is None and glottis_mask is None:
-            raise ValueError("labels given as an array of dots need the glottal midline (midline_uv_px) or the "
-                             "glottis masks (glottis_mask): the fit places the folds on either side of it")
-        return reconstruct_labels(labels, rig, fps=fps, midline_uv_px=midline_uv_px, glottis_mask=glottis_mask,
-                                  options=options)
+            raise ValueError(
+                "labels given as an array of dots need the glottal midline (midline_uv_px) or the "
+                "glottis masks (glottis_mask): the fit places the folds on either side of it"
+            )
+        return reconstruct_labels(
+            labels, rig, fps=fps, midline_uv_px=midline_uv_px, glottis_mask=glottis_mask, options=options
+        )
     rig = _labels_rig(labels, rig, rig_as_given)
     segmentation = labels.segmentation
     return reconstruct_labels(tracks.uv_px, rig, fps=fps, midline_uv_px=segmentation.midline_px,
@@ -549,7 +585,9 @@ def _labels_rig(labels: Any, rig: Rig | None, rig_as_given: bool) -> Rig:
     correction = tuple(float(v) for v in getattr(labels, "lpu_correction_rad", (0.0, 0.0, 0.0)))
     own = getattr(labels, "rig", None)  # a labels file's: the rig the points were triangulated with
     if own is None and rig is None:
-        raise ValueError("labels without a rig of their own (label_video's result) need the rig they were made with")
+        raise ValueError(
+            "labels without a rig of their own (label_video's result) need the rig they were made with"
+        )
     if rig_as_given:
         return rig if rig is not None else corrected_rig(own, tuple(-v for v in correction))
     if own is None:
@@ -558,8 +596,12 @@ def _labels_rig(labels: Any, rig: Rig | None, rig_as_given: bool) -> Rig:
         from vocalgrid.workflows.reconstruct import same_rig
 
         if not same_rig(rig, corrected_rig(own, tuple(-v for v in correction))):
-            warnings.warn("the labels were made with another rig than the one given: reconstructing with the labels' rig "
-                          "(rig_as_given=True: with the given one)", UserWarning, stacklevel=3)
+            warnings.warn(
+                "the labels were made with another rig than the one given: reconstructing with the labels' rig "
+                "(rig_as_given=True: with the given one)",
+                UserWarning,
+                stacklevel=3,
+            )
     return own
 
 
@@ -601,8 +643,15 @@ def measure(surfaces: Reconstruction | SurfaceReconstruction, *, fps: float) -> 
     return _measure({n: fits.vertices_vf_mm(n) for n in SIDES}, default_points_of_interest(fits), fps)
 
 
-def review(labels: str | Any, frames: str | Any | None = None, *, rig: Rig | str | Any | None = None, port: int = 0,
-           save_dir: str | Any | None = None, open_browser: bool = False) -> Any:
+def review(
+    labels: str | Any,
+    frames: str | Any | None = None,
+    *,
+    rig: Rig | str | Any | None = None,
+    port: int = 0,
+    save_dir: str | Any | None = None,
+    open_browser: bool = False,
+) -> Any:
     """Serve the review page (as ``vocalgrid review``) over a labels file and its video, without blocking:
     from a notebook or a script, while you go on working.
 

@@ -28,7 +28,9 @@ def add_rig_options(parser: argparse.ArgumentParser) -> None:
             "a bare preset name that is also a file or folder here is refused as ambiguous"
         ),
     )
-    group.add_argument("--camera", metavar="CAM", help="camera calibration (e.g. HLE camera_calibration.json)")
+    group.add_argument(
+        "--camera", metavar="CAM", help="camera calibration (e.g. HLE camera_calibration.json)"
+    )
     group.add_argument("--laser", metavar="LASER", help="laser calibration (e.g. HLE laser_calibration.json)")
     group.add_argument(
         "--image-size",
@@ -43,14 +45,20 @@ def rig_from_args(args: argparse.Namespace) -> tuple[Rig, str]:
     if args.rig is not None and (args.camera is not None or args.laser is not None):
         raise ValueError("give either --rig, or --camera and --laser, not both")
     if args.rig is None and (args.camera is None or args.laser is None):
-        raise ValueError("a rig is needed: --rig RIG (file or preset such as 'hle'), or --camera CAM --laser LASER")
+        raise ValueError(
+            "a rig is needed: --rig RIG (file or preset such as 'hle'), or --camera CAM --laser LASER"
+        )
     if args.rig is not None:
         rig = load_rig(args.rig, image_size_px=args.image_size)
         return rig, describe_rig_argument(args.rig)
-    return load_rig(camera=args.camera, laser=args.laser, image_size_px=args.image_size), f"{args.camera} + {args.laser}"
+    return load_rig(
+        camera=args.camera, laser=args.laser, image_size_px=args.image_size
+    ), f"{args.camera} + {args.laser}"
 
 
-def rig_input_files(args: argparse.Namespace, options: tuple[str, ...] = ("rig", "camera", "laser")) -> list[tuple[str, Path]]:
+def rig_input_files(
+    args: argparse.Namespace, options: tuple[str, ...] = ("rig", "camera", "laser")
+) -> list[tuple[str, Path]]:
     """The files that rig options name (``--rig`` when it is not a preset, ``--camera``, ``--laser``), as
     ``(what, path)`` inputs for :func:`vocalgrid.datasets.files.refuse_input_as_output`."""
     found: list[tuple[str, Path]] = []
@@ -80,7 +88,9 @@ def parse_size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"image size must be positive, got {text!r}")
     low, high = IMAGE_SIDE_RANGE_PX
     if width > high or height > high:
-        raise argparse.ArgumentTypeError(f"image size {text!r} is outside the sane range {low} … {high} px per side")
+        raise argparse.ArgumentTypeError(
+            f"image size {text!r} is outside the sane range {low} … {high} px per side"
+        )
     return width, height
 
 
@@ -124,11 +134,16 @@ def add_fps_option(parser: argparse.ArgumentParser, what: str = "the results") -
     """``--fps HZ``: the recording's frame rate, for inputs that do not state it (or to override what they state)."""
     from vocalgrid.datasets.frame_rate import DEFAULT_FPS
 
-    parser.add_argument("--fps", type=_fps, default=None, metavar="HZ",
-                        help=f"the recording's frame rate in Hz, which {what} depend on (velocities, frequencies, times). "
-                             "Default: the rate the input states (a sequence's, the RecordedFrameRateHz of an HLE labels "
-                             "JSON, a video container's above 120 fps); where none does, "
-                             f"{DEFAULT_FPS:g} is assumed and said. Given, it wins over the input's (with a note)")
+    parser.add_argument(
+        "--fps",
+        type=_fps,
+        default=None,
+        metavar="HZ",
+        help=f"the recording's frame rate in Hz, which {what} depend on (velocities, frequencies, times). "
+        "Default: the rate the input states (a sequence's, the RecordedFrameRateHz of an HLE labels "
+        "JSON, a video container's above 120 fps); where none does, "
+        f"{DEFAULT_FPS:g} is assumed and said. Given, it wins over the input's (with a note)",
+    )
 
 
 def _fps(text: str) -> float:
@@ -137,4 +152,6 @@ def _fps(text: str) -> float:
     try:
         return check_fps(float(text))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive frame rate in Hz, e.g. 4000, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected a positive frame rate in Hz, e.g. 4000, got {text!r}"
+        ) from None

@@ -9,7 +9,9 @@ import numpy as np
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    parser = commands.add_parser("dataset", help="validate, preview or convert sequence files", description=__doc__)
+    parser = commands.add_parser(
+        "dataset", help="validate, preview or convert sequence files", description=__doc__
+    )
     sub = parser.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
     validate = sub.add_parser(
         "validate",
@@ -26,9 +28,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "dot positions (coloured by grid index) over the label map.",
     )
     preview.add_argument("sequence", type=Path, metavar="SEQUENCE.h5")
-    preview.add_argument("--frames", type=int, nargs="+", default=[0], metavar="F", help="frame indices (default 0)")
+    preview.add_argument(
+        "--frames", type=int, nargs="+", default=[0], metavar="F", help="frame indices (default 0)"
+    )
     preview.add_argument("--scale", type=int, default=2, help="integer magnification (default 2)")
-    preview.add_argument("--out", type=Path, required=True, metavar="PNG", help="output picture (.png, or .jpg for a smaller file)")
+    preview.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="PNG",
+        help="output picture (.png, or .jpg for a smaller file)",
+    )
     preview.set_defaults(run=run_preview)
     convert = sub.add_parser(
         "convert-hle",
@@ -40,12 +50,32 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     convert.add_argument("hle_dir", type=Path, metavar="HLE_DIR", help="the HLE dataset folder")
     convert.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder for XX.h5")
     convert.add_argument("--subjects", nargs="+", metavar="XX", help="subjects to convert (default all)")
-    convert.add_argument("--camera", type=Path, metavar="CAM", help="camera calibration (default HLE_DIR/camera_calibration.json)")
-    convert.add_argument("--laser", type=Path, metavar="LASER", help="laser calibration (default HLE_DIR/laser_calibration.json)")
-    convert.add_argument("--fps", type=float, default=4000.0, help="recording rate in Hz (AVI files store none; default 4000)")
-    convert.add_argument("--point-order", choices=("xy", "yx"), default="xy", help="coordinate order of 2DPoints: xy = (column, row) (default xy)")
-    convert.add_argument("--drop-out-of-grid", action="store_true",
-                         help="drop labelled dots whose Offset index lies outside the grid (default: refuse the file)")
+    convert.add_argument(
+        "--camera",
+        type=Path,
+        metavar="CAM",
+        help="camera calibration (default HLE_DIR/camera_calibration.json)",
+    )
+    convert.add_argument(
+        "--laser",
+        type=Path,
+        metavar="LASER",
+        help="laser calibration (default HLE_DIR/laser_calibration.json)",
+    )
+    convert.add_argument(
+        "--fps", type=float, default=4000.0, help="recording rate in Hz (AVI files store none; default 4000)"
+    )
+    convert.add_argument(
+        "--point-order",
+        choices=("xy", "yx"),
+        default="xy",
+        help="coordinate order of 2DPoints: xy = (column, row) (default xy)",
+    )
+    convert.add_argument(
+        "--drop-out-of-grid",
+        action="store_true",
+        help="drop labelled dots whose Offset index lies outside the grid (default: refuse the file)",
+    )
     convert.set_defaults(run=run_convert_hle)
 
 
@@ -83,17 +113,34 @@ def run_convert_hle(args: argparse.Namespace) -> int:
         raise ValueError(f"--fps must be a positive frame rate, got {args.fps}")
     dataset = open_hle_dataset(args.hle_dir, camera=args.camera, laser=args.laser)
     chosen = [s.name for s in dataset.select(args.subjects)]
-    inputs = [("the HLE dataset folder", dataset.root), ("the camera calibration", dataset.camera_path), ("the laser calibration", dataset.laser_path),
-              *((f"an input of subject {s.name}", path) for s in dataset.select(chosen) for path in (s.video_path, s.labels_path))]
+    inputs = [
+        ("the HLE dataset folder", dataset.root),
+        ("the camera calibration", dataset.camera_path),
+        ("the laser calibration", dataset.laser_path),
+        *(
+            (f"an input of subject {s.name}", path)
+            for s in dataset.select(chosen)
+            for path in (s.video_path, s.labels_path)
+        ),
+    ]
     refuse_input_as_output(args.out, inputs, writes=[glob.escape(f"{name}.h5") for name in chosen])
     check_output_folder(args.out)  # before any video is read
-    print(f"convert-hle {dataset.root}: subjects {' '.join(chosen)}; calibration {dataset.camera_path} + {dataset.laser_path.name}")
+    print(
+        f"convert-hle {dataset.root}: subjects {' '.join(chosen)}; calibration {dataset.camera_path} + {dataset.laser_path.name}"
+    )
 
     def progress(done: int, total: int, name: str) -> None:
         print(f"  [{done}/{total}] {name}")
 
-    written = convert_hle(dataset, args.out, subjects=chosen, point_order=args.point_order,
-                          out_of_grid="drop" if args.drop_out_of_grid else "error", fps=args.fps, progress=progress)
+    written = convert_hle(
+        dataset,
+        args.out,
+        subjects=chosen,
+        point_order=args.point_order,
+        out_of_grid="drop" if args.drop_out_of_grid else "error",
+        fps=args.fps,
+        progress=progress,
+    )
     bad = 0
     for path in written:
         problems = validate_sequence(path)

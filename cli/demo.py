@@ -21,11 +21,17 @@ from tqdm import tqdm
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser(
-        "demo", help="simulate → label → reconstruct → evaluate on the embedded default (what 'make demo' runs)",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        "demo",
+        help="simulate → label → reconstruct → evaluate on the embedded default (what 'make demo' runs)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--out", type=Path, default=Path("demo-output"), help="output folder (default demo-output)")
-    parser.add_argument("--frames", type=int, default=100, help="frames of the simulated video (default 100 = 25 ms)")
+    parser.add_argument(
+        "--out", type=Path, default=Path("demo-output"), help="output folder (default demo-output)"
+    )
+    parser.add_argument(
+        "--frames", type=int, default=100, help="frames of the simulated video (default 100 = 25 ms)"
+    )
     parser.set_defaults(run=run_demo)
 
 
@@ -40,7 +46,9 @@ def run_demo(args: argparse.Namespace) -> int:
         key = stage.split(":")[0]
         bar = bars.get(key)
         if bar is None:
-            unit, desc = ("frame", "simulate") if key == "simulate" else ("stage", "label → reconstruct → evaluate")
+            unit, desc = (
+                ("frame", "simulate") if key == "simulate" else ("stage", "label → reconstruct → evaluate")
+            )
             bar = bars[key] = tqdm(total=total, unit=unit, file=sys.stderr, desc=desc)
         bar.update(done - bar.n)
         if ":" in stage:

@@ -43,28 +43,70 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
         ),
     )
     source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--benchmark", metavar="NAME", help="benchmark name, e.g. table1-silicone or invivo-hle")
-    source.add_argument("--hle", type=Path, metavar="HLE_DIR", help="an HLE dataset folder (XX/XX.avi + XX/XX.json, shared calibration)")
+    source.add_argument(
+        "--benchmark", metavar="NAME", help="benchmark name, e.g. table1-silicone or invivo-hle"
+    )
+    source.add_argument(
+        "--hle",
+        type=Path,
+        metavar="HLE_DIR",
+        help="an HLE dataset folder (XX/XX.avi + XX/XX.json, shared calibration)",
+    )
     parser.add_argument("--subjects", nargs="+", metavar="XX", help="--hle: subjects to score (default all)")
-    parser.add_argument("--camera", type=Path, metavar="CAM", help="--hle: camera calibration (default HLE_DIR/camera_calibration.json)")
-    parser.add_argument("--laser", type=Path, metavar="LASER", help="--hle: laser calibration (default HLE_DIR/laser_calibration.json)")
+    parser.add_argument(
+        "--camera",
+        type=Path,
+        metavar="CAM",
+        help="--hle: camera calibration (default HLE_DIR/camera_calibration.json)",
+    )
+    parser.add_argument(
+        "--laser",
+        type=Path,
+        metavar="LASER",
+        help="--hle: laser calibration (default HLE_DIR/laser_calibration.json)",
+    )
     parser.add_argument("--point-order", choices=("xy", "yx"), default="xy",
                         help="--hle: coordinate order of 2DPoints, xy = (column, row) (default xy)")
-    parser.add_argument("--data", type=Path, metavar="DIR", help="folder of the benchmark's .h5 files (default data/NAME)")
-    parser.add_argument("--out", type=Path, metavar="DIR", help="output folder (default results/labelling/NAME)")
-    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS), help="labellers (default all)")
     parser.add_argument(
-        "--input", nargs="+", dest="inputs", choices=tuple(dict.fromkeys((*LABELLING_INPUTS, *HLE_LABELLING_INPUTS))), metavar="INPUT",
+        "--data", type=Path, metavar="DIR", help="folder of the benchmark's .h5 files (default data/NAME)"
+    )
+    parser.add_argument(
+        "--out", type=Path, metavar="DIR", help="output folder (default results/labelling/NAME)"
+    )
+    parser.add_argument(
+        "--methods", nargs="+", choices=METHODS, default=list(METHODS), help="labellers (default all)"
+    )
+    parser.add_argument(
+        "--input",
+        nargs="+",
+        dest="inputs",
+        choices=tuple(dict.fromkeys((*LABELLING_INPUTS, *HLE_LABELLING_INPUTS))),
+        metavar="INPUT",
         help="dot sources: gt-noisy (GT + noise, drops, spurious), detected (toolkit.detection); default both when detection "
         "exists. With --hle: manual (the manual dots, unperturbed), detected; default manual",
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    parser.add_argument("--noise-px", type=float, default=0.3, help="gt-noisy: Gaussian noise per coordinate, px (default 0.3)")
-    parser.add_argument("--drop-fraction", type=float, default=0.05, help="gt-noisy: share of dots dropped (default 0.05)")
-    parser.add_argument("--spurious-fraction", type=float, default=0.03, help="gt-noisy: spurious dots added, share of visible dots (default 0.03)")
+    parser.add_argument(
+        "--noise-px",
+        type=float,
+        default=0.3,
+        help="gt-noisy: Gaussian noise per coordinate, px (default 0.3)",
+    )
+    parser.add_argument(
+        "--drop-fraction", type=float, default=0.05, help="gt-noisy: share of dots dropped (default 0.05)"
+    )
+    parser.add_argument(
+        "--spurious-fraction",
+        type=float,
+        default=0.03,
+        help="gt-noisy: spurious dots added, share of visible dots (default 0.03)",
+    )
     parser.add_argument("--rois", type=int, default=20, help="regions of interest per video (default 20)")
     parser.add_argument(
-        "--as", dest="baselines_as", choices=BASELINES_AS, default=DEFAULT_BASELINES_AS,
+        "--as",
+        dest="baselines_as",
+        choices=BASELINES_AS,
+        default=DEFAULT_BASELINES_AS,
         help="where the seed paper's text and its published code differ, which the baselines MS, GA, RHC follow: paper = "
         "MS sweeps the text's working distance, 50-80 mm of camera depth (reproduces the paper's Table 1 for MS and GA); "
         "code = 40-80 mm along each beam, as the published code does (MS and GA then come out 3-4x the paper's L1: "
@@ -72,7 +114,10 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
         f"(default {DEFAULT_BASELINES_AS}; docs/table1.md)",
     )
     parser.add_argument(
-        "--lpu-error-deg", type=float, default=0.0, metavar="DEG",
+        "--lpu-error-deg",
+        type=float,
+        default=0.0,
+        metavar="DEG",
         help="--benchmark: give every labeller the rig with its LPU turned by DEG degrees about the camera x axis, a "
         "calibration error as real rigs have (the truth stays as rendered; default 0 = the exact rig). RHC needs about "
         "0.1 to come out as in the paper's Table 1; with the exact rig it is near 0 (docs/table1.md)",
@@ -82,12 +127,27 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
 
 
 #: What --out receives (write_labelling_results).
-_WRITES = ("labelling-*.md", "labelling-*.csv", "labelling-*.png", "labelling-runs.json", "table1-*.md", "table1-*.png")
+_WRITES = (
+    "labelling-*.md",
+    "labelling-*.csv",
+    "labelling-*.png",
+    "labelling-runs.json",
+    "table1-*.md",
+    "table1-*.png",
+)
 
 
 def _check_options(args: argparse.Namespace) -> None:
     if args.hle is None:
-        stray = [flag for flag, value in (("--subjects", args.subjects), ("--camera", args.camera), ("--laser", args.laser)) if value]
+        stray = [
+            flag
+            for flag, value in (
+                ("--subjects", args.subjects),
+                ("--camera", args.camera),
+                ("--laser", args.laser),
+            )
+            if value
+        ]
         if stray:
             raise ValueError(f"{', '.join(stray)} only apply with --hle")
         wrong = [i for i in args.inputs or () if i not in LABELLING_INPUTS]
@@ -112,33 +172,73 @@ def run_labelling(args: argparse.Namespace) -> int:
     if args.hle is not None:
         data = args.hle
         out = args.out or Path("results") / "labelling" / f"hle-{args.hle.resolve().name}"
-        refuse_input_as_output(out, [("the HLE dataset folder", data), ("the --camera file", args.camera), ("the --laser file", args.laser)],
-                               writes=_WRITES)
+        refuse_input_as_output(
+            out,
+            [
+                ("the HLE dataset folder", data),
+                ("the --camera file", args.camera),
+                ("the --laser file", args.laser),
+            ],
+            writes=_WRITES,
+        )
         inputs = args.inputs or ["manual"]
-        print(f"evaluate labelling: HLE dataset {data}, subjects {' '.join(args.subjects) if args.subjects else 'all'}, "
-              f"methods {' '.join(args.methods)}, inputs {' '.join(inputs)}", file=sys.stderr)
+        print(
+            f"evaluate labelling: HLE dataset {data}, subjects {' '.join(args.subjects) if args.subjects else 'all'}, "
+            f"methods {' '.join(args.methods)}, inputs {' '.join(inputs)}",
+            file=sys.stderr,
+        )
         evaluation = evaluate_hle_labelling(
-            data, subjects=args.subjects, camera=args.camera, laser=args.laser, methods=args.methods, inputs=inputs,
-            seed=args.seed, n_rois=args.rois, point_order=args.point_order, baselines_as=args.baselines_as, progress=progress,
+            data,
+            subjects=args.subjects,
+            camera=args.camera,
+            laser=args.laser,
+            methods=args.methods,
+            inputs=inputs,
+            seed=args.seed,
+            n_rois=args.rois,
+            point_order=args.point_order,
+            baselines_as=args.baselines_as,
+            progress=progress,
         )
     else:
         data = args.data or Path("data") / args.benchmark
         out = args.out or Path("results") / "labelling" / args.benchmark
         inputs = args.inputs or (list(LABELLING_INPUTS) if detection_available() else ["gt-noisy"])
         files = benchmark_files(data, args.benchmark)
-        refuse_input_as_output(out, [("the --data folder", data), *(("an input sequence", path) for path in files)], writes=_WRITES)
-        print(f"evaluate labelling: {len(files)} sequences from {data}, methods {' '.join(args.methods)}, inputs {' '.join(inputs)}, "
-              f"baselines as {args.baselines_as}" + (f", LPU off by {args.lpu_error_deg:g}°" if args.lpu_error_deg else ""),
-              file=sys.stderr)
+        refuse_input_as_output(
+            out,
+            [("the --data folder", data), *(("an input sequence", path) for path in files)],
+            writes=_WRITES,
+        )
+        print(
+            f"evaluate labelling: {len(files)} sequences from {data}, methods {' '.join(args.methods)}, inputs {' '.join(inputs)}, "
+            f"baselines as {args.baselines_as}"
+            + (f", LPU off by {args.lpu_error_deg:g}°" if args.lpu_error_deg else ""),
+            file=sys.stderr,
+        )
         evaluation = evaluate_labelling(
-            files, benchmark=args.benchmark, methods=args.methods, inputs=inputs, seed=args.seed, noise_px=args.noise_px,
-            drop_fraction=args.drop_fraction, spurious_fraction=args.spurious_fraction, n_rois=args.rois,
-            baselines_as=args.baselines_as, lpu_error_deg=args.lpu_error_deg, progress=progress,
+            files,
+            benchmark=args.benchmark,
+            methods=args.methods,
+            inputs=inputs,
+            seed=args.seed,
+            noise_px=args.noise_px,
+            drop_fraction=args.drop_fraction,
+            spurious_fraction=args.spurious_fraction,
+            n_rois=args.rois,
+            baselines_as=args.baselines_as,
+            lpu_error_deg=args.lpu_error_deg,
+            progress=progress,
         )
     record = provenance(seed=args.seed, extra={"settings": evaluation.settings, "data": str(data)})
     written = write_labelling_results(evaluation, out, record=record)
     if args.json:
-        print_json({**labelling_summary(evaluation, per_subject=args.hle is not None), "written": [str(p) for p in written]})
+        print_json(
+            {
+                **labelling_summary(evaluation, per_subject=args.hle is not None),
+                "written": [str(p) for p in written],
+            }
+        )
     else:
         for input_name in evaluation.inputs():
             if evaluation.benchmark in PAPER_BENCHMARKS:

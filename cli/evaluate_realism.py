@@ -23,13 +23,38 @@ from ._common import print_json
 
 
 def add_parser(subcommands: argparse._SubParsersAction) -> None:
-    parser = subcommands.add_parser("realism", help="realism statistics of real frames and simulated sequences, side by side", description=__doc__)
-    parser.add_argument("real", nargs="*", type=Path, metavar="REAL", help="real frames (images) or folders of them")
-    parser.add_argument("--sim", nargs="+", type=Path, default=[], metavar="SEQ", help="simulated sequence .h5 files or folders of them")
-    parser.add_argument("--frames-per-sequence", type=int, default=4, metavar="N", help="evenly spaced frames measured per sequence (default 4)")
-    parser.add_argument("--picture", type=Path, metavar="PNG", help="write the frames side by side to this image")
-    parser.add_argument("--scene-picture", type=Path, metavar="PNG",
-                        help="write a real and a simulated frame side by side with the scene statistics' histograms")
+    parser = subcommands.add_parser(
+        "realism",
+        help="realism statistics of real frames and simulated sequences, side by side",
+        description=__doc__,
+    )
+    parser.add_argument(
+        "real", nargs="*", type=Path, metavar="REAL", help="real frames (images) or folders of them"
+    )
+    parser.add_argument(
+        "--sim",
+        nargs="+",
+        type=Path,
+        default=[],
+        metavar="SEQ",
+        help="simulated sequence .h5 files or folders of them",
+    )
+    parser.add_argument(
+        "--frames-per-sequence",
+        type=int,
+        default=4,
+        metavar="N",
+        help="evenly spaced frames measured per sequence (default 4)",
+    )
+    parser.add_argument(
+        "--picture", type=Path, metavar="PNG", help="write the frames side by side to this image"
+    )
+    parser.add_argument(
+        "--scene-picture",
+        type=Path,
+        metavar="PNG",
+        help="write a real and a simulated frame side by side with the scene statistics' histograms",
+    )
     parser.add_argument("--json", action="store_true", help="machine-readable output (every frame's figures)")
     parser.set_defaults(run=run)
 
@@ -39,9 +64,15 @@ def run(args: argparse.Namespace) -> int:
     from vocalgrid.datasets.images import write_image_file
     from vocalgrid.workflows.realism import evaluate_realism, realism_markdown, realism_picture, scene_picture
 
-    outputs = [(option, path) for option, path in (("--picture", args.picture), ("--scene-picture", args.scene_picture)) if path is not None]
+    outputs = [
+        (option, path)
+        for option, path in (("--picture", args.picture), ("--scene-picture", args.scene_picture))
+        if path is not None
+    ]
     if outputs:
-        inputs = [("a real frame", path) for path in args.real] + [("a simulated sequence", path) for path in args.sim]
+        inputs = [("a real frame", path) for path in args.real] + [
+            ("a simulated sequence", path) for path in args.sim
+        ]
         for folder in (path for path in [*args.real, *args.sim] if path.is_dir()):
             inputs += [("an input file", path) for path in sorted(folder.iterdir()) if path.is_file()]
         for option, path in outputs:
@@ -55,7 +86,9 @@ def run(args: argparse.Namespace) -> int:
             bar.total = total
             bar.update(done - bar.n)
 
-        report = evaluate_realism(args.real, args.sim, frames_per_sequence=args.frames_per_sequence, progress=progress)
+        report = evaluate_realism(
+            args.real, args.sim, frames_per_sequence=args.frames_per_sequence, progress=progress
+        )
     for option, path in outputs:
         picture = realism_picture(report) if option == "--picture" else scene_picture(report)
 

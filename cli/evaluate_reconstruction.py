@@ -21,12 +21,33 @@ from ._common import print_json
 
 
 def add_parser(subcommands: argparse._SubParsersAction) -> None:
-    parser = subcommands.add_parser("reconstruction", help="surface error (mm) of 'vocalgrid reconstruct' output", description=__doc__)
-    parser.add_argument("--pred", required=True, metavar="DIR", help="folder written by 'vocalgrid reconstruct' (or its surfaces.h5)")
-    parser.add_argument("--gt", required=True, metavar="SEQUENCE.h5", help="the simulated sequence with true surfaces")
-    parser.add_argument("--frame-step", type=int, default=1, help="score every N-th frame's surfaces (default 1)")
-    parser.add_argument("--support-factor", type=float, default=1.0, help="compared region: within this many dot spacings of a dot (default 1)")
-    parser.add_argument("--band-px", type=float, default=3.0, help="visible surface: width of the medial-edge band next to the glottis (default 3 px)")
+    parser = subcommands.add_parser(
+        "reconstruction", help="surface error (mm) of 'vocalgrid reconstruct' output", description=__doc__
+    )
+    parser.add_argument(
+        "--pred",
+        required=True,
+        metavar="DIR",
+        help="folder written by 'vocalgrid reconstruct' (or its surfaces.h5)",
+    )
+    parser.add_argument(
+        "--gt", required=True, metavar="SEQUENCE.h5", help="the simulated sequence with true surfaces"
+    )
+    parser.add_argument(
+        "--frame-step", type=int, default=1, help="score every N-th frame's surfaces (default 1)"
+    )
+    parser.add_argument(
+        "--support-factor",
+        type=float,
+        default=1.0,
+        help="compared region: within this many dot spacings of a dot (default 1)",
+    )
+    parser.add_argument(
+        "--band-px",
+        type=float,
+        default=3.0,
+        help="visible surface: width of the medial-edge band next to the glottis (default 3 px)",
+    )
     parser.add_argument("--json", action="store_true", help="the full report as JSON")
     parser.set_defaults(run=run_evaluate)
 
@@ -34,7 +55,13 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
 def run_evaluate(args: argparse.Namespace) -> int:
     from vocalgrid.workflows.evaluate_reconstruction import evaluate_reconstruction
 
-    report = evaluate_reconstruction(args.pred, args.gt, frame_step=args.frame_step, support_factor=args.support_factor, band_px=args.band_px)
+    report = evaluate_reconstruction(
+        args.pred,
+        args.gt,
+        frame_step=args.frame_step,
+        support_factor=args.support_factor,
+        band_px=args.band_px,
+    )
     for warning in report["warnings"]:
         print(f"warning: {warning}", file=sys.stderr)
     if args.json:
@@ -67,17 +94,34 @@ def run_evaluate(args: argparse.Namespace) -> int:
         )
     print("  triangulation error by true depth (mm):")
     for row in report["triangulation_by_depth"]:
-        span = "all" if row["depth_min_mm"] == float("-inf") else f"{row['depth_min_mm']:.0f}-{row['depth_max_mm']:.0f} mm"
-        print(f"    {span:>10}  n {row['n']:6d}  mean {row['mean_mm']:.4f}  P95 {row['p95_mm']:.4f}  max {row['max_mm']:.4f}")
+        span = (
+            "all"
+            if row["depth_min_mm"] == float("-inf")
+            else f"{row['depth_min_mm']:.0f}-{row['depth_max_mm']:.0f} mm"
+        )
+        print(
+            f"    {span:>10}  n {row['n']:6d}  mean {row['mean_mm']:.4f}  P95 {row['p95_mm']:.4f}  max {row['max_mm']:.4f}"
+        )
     errors = report["measurements"].get("abs_error", {})
     for fold in ("left", "right"):
-        keys = [f"{fold}_ap50_vertical_amplitude_mm", f"{fold}_ap50_lateral_amplitude_mm", f"{fold}_ap50_peak_vertical_velocity_mm_per_s"]
-        print("  " + fold + ": " + ", ".join(f"{k.removeprefix(fold + '_')} error {errors[k]:.4f}" for k in keys if k in errors))
+        keys = [
+            f"{fold}_ap50_vertical_amplitude_mm",
+            f"{fold}_ap50_lateral_amplitude_mm",
+            f"{fold}_ap50_peak_vertical_velocity_mm_per_s",
+        ]
+        print(
+            "  "
+            + fold
+            + ": "
+            + ", ".join(f"{k.removeprefix(fold + '_')} error {errors[k]:.4f}" for k in keys if k in errors)
+        )
     for key in ("left_minus_right_lateral_phase_rad", "f0_hz"):
         if key in errors:
             print(f"  {key} error {errors[key]:.4f}")
     rate = report["frame_rate"]
-    print(f"  velocities and F0 at {rate['pred_fps']:g} fps (the reconstruction's), the truth's at {rate['gt_fps']:g} fps (the sequence's)")
+    print(
+        f"  velocities and F0 at {rate['pred_fps']:g} fps (the reconstruction's), the truth's at {rate['gt_fps']:g} fps (the sequence's)"
+    )
     if "note" in rate:
         print(f"warning: {rate['note']}", file=sys.stderr)
     return 0

@@ -36,35 +36,78 @@ _METHODS = ("ours", "rhc", "ga", "ms")
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    parser = commands.add_parser("label", help="label and triangulate the laser dots of a video", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("video", type=Path, metavar="INPUT", help="sequence .h5, .avi/.mp4, a folder of .png frames, or one image")
+    parser = commands.add_parser(
+        "label",
+        help="label and triangulate the laser dots of a video",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "video",
+        type=Path,
+        metavar="INPUT",
+        help="sequence .h5, .avi/.mp4, a folder of .png frames, or one image",
+    )
     add_rig_options(parser)
-    parser.add_argument("--out", type=Path, required=True, metavar="OUT", help="output .json (HLE layout) or .h5 (our layout)")
-    parser.add_argument("--method", choices=_METHODS, default="ours", help="labeller of the most-closed frame (default ours)")
+    parser.add_argument(
+        "--out", type=Path, required=True, metavar="OUT", help="output .json (HLE layout) or .h5 (our layout)"
+    )
+    parser.add_argument(
+        "--method", choices=_METHODS, default="ours", help="labeller of the most-closed frame (default ours)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the GA / RHC labellers (default 0)")
-    parser.add_argument("--depth-range", type=_depth_range, default=None, metavar="NEAR,FAR",
-                        help="camera depths (mm) the tissue lies at, e.g. 30,60, when known: it can decide a grid offset "
-                             "that a single frame leaves ambiguous (default: estimated from the dots)")
-    parser.add_argument("--min-confidence", type=_share, default=None, metavar="C",
-                        help="least confidence (0-1) of the global grid offset to label at all: below it the run stops "
-                             "(default: none; where no frame gives a sure offset the best one is taken, reported as 'index "
-                             "uncertain' with the offsets weighed, and its confidence recorded in the labels file)")
-    parser.add_argument("--keyframe-every", type=_positive_int, default=None, metavar="K",
-                        help="a full dot detection every K frames, the dots followed between (default 16, 4 ms at 4000 "
-                             "frames/s; 1 = every frame detected in full: about 3x slower, a dot that appears between two "
-                             "key frames is found at once)")
-    parser.add_argument("--workers", type=_positive_int, default=None, metavar="N",
-                        help="worker processes for the frames (default: one per usable core; 1 = all in this process); "
-                             "the labels do not depend on it")
+    parser.add_argument(
+        "--depth-range",
+        type=_depth_range,
+        default=None,
+        metavar="NEAR,FAR",
+        help="camera depths (mm) the tissue lies at, e.g. 30,60, when known: it can decide a grid offset "
+        "that a single frame leaves ambiguous (default: estimated from the dots)",
+    )
+    parser.add_argument(
+        "--min-confidence",
+        type=_share,
+        default=None,
+        metavar="C",
+        help="least confidence (0-1) of the global grid offset to label at all: below it the run stops "
+        "(default: none; where no frame gives a sure offset the best one is taken, reported as 'index "
+        "uncertain' with the offsets weighed, and its confidence recorded in the labels file)",
+    )
+    parser.add_argument(
+        "--keyframe-every",
+        type=_positive_int,
+        default=None,
+        metavar="K",
+        help="a full dot detection every K frames, the dots followed between (default 16, 4 ms at 4000 "
+        "frames/s; 1 = every frame detected in full: about 3x slower, a dot that appears between two "
+        "key frames is found at once)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="worker processes for the frames (default: one per usable core; 1 = all in this process); "
+        "the labels do not depend on it",
+    )
     add_fps_option(parser, "the labels' later measurements")
-    parser.add_argument("--anchor", type=_anchor, default=None, metavar="[FRAME:]U,V:X,Y",
-                        help="fix the grid index when you know it: the dot nearest pixel (U, V) is beam (X, Y) (as calibrate laser's "
-                             "--hint); with FRAME, in that frame, which is then the one labelled (default: the frame the labeller "
-                             "picks; the dots move by a few pixels at most). The LPU turn is fitted to it; --method ours only")
-    parser.add_argument("--report", type=Path, default=None, metavar="DIR",
-                        help="also write a report for a person to check the labels: DIR/report.md with the labelled frame drawn "
-                             "(labels.png), the rig correction, the index confidence and its reliability diagram (reliability.png)")
+    parser.add_argument(
+        "--anchor",
+        type=_anchor,
+        default=None,
+        metavar="[FRAME:]U,V:X,Y",
+        help="fix the grid index when you know it: the dot nearest pixel (U, V) is beam (X, Y) (as calibrate laser's "
+        "--hint); with FRAME, in that frame, which is then the one labelled (default: the frame the labeller "
+        "picks; the dots move by a few pixels at most). The LPU turn is fitted to it; --method ours only",
+    )
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also write a report for a person to check the labels: DIR/report.md with the labelled frame drawn "
+        "(labels.png), the rig correction, the index confidence and its reliability diagram (reliability.png)",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_label)
 
@@ -99,12 +142,20 @@ def run_label(args: argparse.Namespace) -> int:
     from vocalgrid.workflows.label_report import index_warnings
 
     given = args.rig is not None or args.camera is not None or args.laser is not None
-    refuse_input_as_output(args.out, [(input_kind(args.video), args.video), *rig_input_files(args),
-                                      *files_read_beside(args.video, rig_given=given)])  # (the sidecar JSON, the pair found)
+    refuse_input_as_output(
+        args.out,
+        [
+            (input_kind(args.video), args.video),
+            *rig_input_files(args),
+            *files_read_beside(args.video, rig_given=given),
+        ],
+    )  # (the sidecar JSON, the pair found)
     if args.out.suffix.lower() not in OUTPUT_SUFFIXES:
         raise ValueError(f"--out must end in .json (HLE layout) or .h5 (our layout), got {args.out}")
     if args.anchor is not None and args.method != "ours":
-        raise ValueError(f"--anchor works with --method ours (the baselines choose no grid offset to fix), not --method {args.method}")
+        raise ValueError(
+            f"--anchor works with --method ours (the baselines choose no grid offset to fix), not --method {args.method}"
+        )
     given = args.rig is not None or args.camera is not None or args.laser is not None
     rig, rig_source = rig_from_args(args) if given else (None, None)
     if not args.json:
@@ -114,19 +165,39 @@ def run_label(args: argparse.Namespace) -> int:
     def progress(stage: str, done: int, total: int) -> None:
         bar = bars.get(stage)
         if bar is None:
-            bar = bars[stage] = tqdm(total=total, desc=f"{stage:>12}", unit="frame" if stage != "tracking" else "block",
-                                     file=sys.stderr, leave=False, disable=args.json)
+            bar = bars[stage] = tqdm(
+                total=total,
+                desc=f"{stage:>12}",
+                unit="frame" if stage != "tracking" else "block",
+                file=sys.stderr,
+                leave=False,
+                disable=args.json,
+            )
         bar.update(done - bar.n)
 
     try:
-        summary = label_file(args.video, args.out, rig=rig, rig_source=rig_source, method=args.method, seed=args.seed, progress=progress,
-                             depth_range_mm=args.depth_range, min_confidence=args.min_confidence,
-                             keyframe_every=args.keyframe_every, workers=args.workers, fps=args.fps, anchor=args.anchor,
-                             report=args.report)
+        summary = label_file(
+            args.video,
+            args.out,
+            rig=rig,
+            rig_source=rig_source,
+            method=args.method,
+            seed=args.seed,
+            progress=progress,
+            depth_range_mm=args.depth_range,
+            min_confidence=args.min_confidence,
+            keyframe_every=args.keyframe_every,
+            workers=args.workers,
+            fps=args.fps,
+            anchor=args.anchor,
+            report=args.report,
+        )
     except ValueError as error:
         if str(error).startswith("ambiguous grid offset"):
-            raise ValueError(f"{error} (without --min-confidence, or with --min-confidence 0, the best offset is labelled, said to be "
-                             "uncertain and its confidence recorded; --anchor U,V:X,Y fixes the index)") from None
+            raise ValueError(
+                f"{error} (without --min-confidence, or with --min-confidence 0, the best offset is labelled, said to be "
+                "uncertain and its confidence recorded; --anchor U,V:X,Y fixes the index)"
+            ) from None
         raise
     finally:
         for bar in bars.values():
@@ -139,26 +210,39 @@ def run_label(args: argparse.Namespace) -> int:
         print_json(summary.as_dict())
         return 0
     print(f"rig: {summary.rig_source}", file=sys.stderr)
-    print(f"labelled frame {summary.labelled_frame} ({summary.method}); dots labelled per frame: mean {summary.dots_labelled_per_frame_mean:.1f}, "
-          f"min {summary.dots_labelled_per_frame_min}, max {summary.dots_labelled_per_frame_max} "
-          f"(of {summary.dots_detected_per_frame_mean:.1f} detected)")
+    print(
+        f"labelled frame {summary.labelled_frame} ({summary.method}); dots labelled per frame: mean {summary.dots_labelled_per_frame_mean:.1f}, "
+        f"min {summary.dots_labelled_per_frame_min}, max {summary.dots_labelled_per_frame_max} "
+        f"(of {summary.dots_detected_per_frame_mean:.1f} detected)"
+    )
     if summary.anchor:
-        print(f"grid index fixed by --anchor ({summary.anchor}); median depth {summary.median_depth_mm:.1f} mm")
+        print(
+            f"grid index fixed by --anchor ({summary.anchor}); median depth {summary.median_depth_mm:.1f} mm"
+        )
     elif summary.method != "ours":
-        print(f"grid index: {summary.method}'s own (the baselines give no confidence); median depth {summary.median_depth_mm:.1f} mm")
+        print(
+            f"grid index: {summary.method}'s own (the baselines give no confidence); median depth {summary.median_depth_mm:.1f} mm"
+        )
     else:
-        print(f"grid index confidence {summary.index_confidence:.2f} (calibrated; the labeller's offset confidence "
-              f"{summary.offset_confidence:.2f}, margin {summary.offset_margin:.1f} dots); median depth {summary.median_depth_mm:.1f} mm")
+        print(
+            f"grid index confidence {summary.index_confidence:.2f} (calibrated; the labeller's offset confidence "
+            f"{summary.offset_confidence:.2f}, margin {summary.offset_margin:.1f} dots); median depth {summary.median_depth_mm:.1f} mm"
+        )
     if summary.lpu_correction_deg > 0:
-        print(f"the dots miss the rig's epipolar lines: triangulated with the LPU turned by {summary.lpu_correction_deg:.2f}° "
-              f"(roll {summary.lpu_roll_deg:+.2f}°, tilt {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift, as a "
-              f"crop offset; median epipolar residual {summary.residual_before_px:.2f} px as given, {summary.residual_after_px:.2f} px "
-              "corrected; fitted to the labels, the corrected rig is stored with them: vocalgrid rig fit writes it for reuse)")
+        print(
+            f"the dots miss the rig's epipolar lines: triangulated with the LPU turned by {summary.lpu_correction_deg:.2f}° "
+            f"(roll {summary.lpu_roll_deg:+.2f}°, tilt {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift, as a "
+            f"crop offset; median epipolar residual {summary.residual_before_px:.2f} px as given, {summary.residual_after_px:.2f} px "
+            "corrected; fitted to the labels, the corrected rig is stored with them: vocalgrid rig fit writes it for reuse)"
+        )
     rate = f", {summary.frames_per_s:.0f} frames/s" if summary.frames > 1 else ""
     print(f"mean reprojection error {summary.mean_reprojection_error_px:.3f} px; {summary.frames} "
           f"frame{'s' if summary.frames != 1 else ''} in {summary.seconds['total']:.1f} s{rate}")
     recorded = summary.frames / summary.fps
-    print(f"frame rate {summary.fps:g} fps {'assumed ' if summary.fps_source == 'default' else ''}({summary.fps_note}): "
-          f"the recording lasts {recorded:.4g} s" + ("; the rate is not stored with the labels" if summary.fps_source == "default" else ""))
+    print(
+        f"frame rate {summary.fps:g} fps {'assumed ' if summary.fps_source == 'default' else ''}({summary.fps_note}): "
+        f"the recording lasts {recorded:.4g} s"
+        + ("; the rate is not stored with the labels" if summary.fps_source == "default" else "")
+    )
     print(f"wrote {args.out}" + (f" and the report {summary.report}" if summary.report else ""))
     return 0

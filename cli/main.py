@@ -18,7 +18,20 @@ from vocalgrid.datasets import FileFormatError
 from vocalgrid.datasets.files import describe_os_error
 from vocalgrid.datasets.hle_dataset import RigNotFoundError
 
-from . import bench, calibrate, dataset, demo, evaluate, export, label, reconstruct, review, rig, segment, simulate
+from . import (
+    bench,
+    calibrate,
+    dataset,
+    demo,
+    evaluate,
+    export,
+    label,
+    reconstruct,
+    review,
+    rig,
+    segment,
+    simulate,
+)
 
 __all__ = ["main", "build_parser"]
 
@@ -35,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details to stderr")
     parser.add_argument(
-        "--debug", action="store_true",
+        "--debug",
+        action="store_true",
         help="show the Python traceback of a failure instead of the one-line message (also accepted after the command)",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -55,7 +69,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: OSErrors that come from the path the user gave (exit 2); any other OSError is a runtime failure (exit 1).
-_BAD_PATH_ERRORS = (PermissionError, NotADirectoryError, IsADirectoryError, FileExistsError, FileNotFoundError)
+_BAD_PATH_ERRORS = (
+    PermissionError,
+    NotADirectoryError,
+    IsADirectoryError,
+    FileExistsError,
+    FileNotFoundError,
+)
 
 
 def _split_debug(argv: Sequence[str]) -> tuple[list[str], bool]:
@@ -88,7 +108,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.debug = debug or args.debug
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
     command = f"vocalgrid {args.command}"
 
     def fail(message: str, status: int) -> int:
@@ -111,7 +133,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(error, (FileFormatError, ValueError)):
             return fail(str(error), 2)
         if isinstance(error, _BAD_PATH_ERRORS) or (isinstance(error, OSError) and error.errno == errno.EROFS):
-            return fail(describe_os_error(error), 2)  # (a read-only file system is a path the user chose, as a folder without write permission)
+            return fail(
+                describe_os_error(error), 2
+            )  # (a read-only file system is a path the user chose, as a folder without write permission)
         if isinstance(error, OSError):
             return fail(describe_os_error(error), 1)
         if isinstance(error, MemoryError):

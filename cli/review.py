@@ -26,17 +26,30 @@ EXTRA_HINT = "the review page needs its web library: pip install 'vocalgrid[revi
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    parser = commands.add_parser("review", help="look at and correct labels in the browser", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = commands.add_parser(
+        "review",
+        help="look at and correct labels in the browser",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("labels", type=Path, metavar="LABELS", help="labels file (.h5, from vocalgrid label)")
-    parser.add_argument("--video", type=Path, default=None, metavar="VIDEO",
-                        help="the video the labels were made from (sequence .h5, .avi/.mp4, folder of frames); "
-                             "default: the one recorded in the labels file")
+    parser.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        metavar="VIDEO",
+        help="the video the labels were made from (sequence .h5, .avi/.mp4, folder of frames); "
+        "default: the one recorded in the labels file",
+    )
     add_rig_options(parser)
-    parser.add_argument("--port", type=_port, default=0, metavar="N", help="TCP port on 127.0.0.1 (default 0: any free one)")
+    parser.add_argument(
+        "--port", type=_port, default=0, metavar="N", help="TCP port on 127.0.0.1 (default 0: any free one)"
+    )
     parser.add_argument("--save-dir", type=Path, default=None, metavar="DIR",
                         help="folder the page saves into (default: the labels file's folder)")
-    parser.add_argument("--no-browser", action="store_true", help="print the address only, do not open a browser")
+    parser.add_argument(
+        "--no-browser", action="store_true", help="print the address only, do not open a browser"
+    )
     parser.set_defaults(run=run_review)
 
 
@@ -50,7 +63,10 @@ def run_review(args: argparse.Namespace) -> int:
         if getattr(args, "debug", False):
             raise
         missing = getattr(error, "name", None)
-        print(f"vocalgrid review: error: {EXTRA_HINT}" + (f" ({missing} is missing)" if missing else ""), file=sys.stderr)
+        print(
+            f"vocalgrid review: error: {EXTRA_HINT}" + (f" ({missing} is missing)" if missing else ""),
+            file=sys.stderr,
+        )
         return 2
     from vocalgrid.workflows.review import ReviewSession
 
@@ -65,7 +81,10 @@ def run_review(args: argparse.Namespace) -> int:
         server = serve(session, port=args.port, save_dir=args.save_dir)
         try:
             info = session.info()
-            print(f"vocalgrid review {args.labels}: {session.n_frames} frames of {info.get('video_path')}", file=sys.stderr)
+            print(
+                f"vocalgrid review {args.labels}: {session.n_frames} frames of {info.get('video_path')}",
+                file=sys.stderr,
+            )
             print(f"saves go into {server.save_dir}", file=sys.stderr)
             print(server.url, flush=True)
             if not args.no_browser and not server.open_browser():

@@ -16,7 +16,11 @@ from ._common import add_rig_options, print_json, rig_from_args, rig_input_files
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    parser = commands.add_parser("rig", help="inspect, project, convert rig calibrations and fit them to a recording", description=__doc__)
+    parser = commands.add_parser(
+        "rig",
+        help="inspect, project, convert rig calibrations and fit them to a recording",
+        description=__doc__,
+    )
     sub = parser.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
 
     show = sub.add_parser(
@@ -26,9 +30,25 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "lands on fronto-parallel planes (dots inside the frame, spacing). --json adds every beam.",
     )
     add_rig_options(show)
-    show.add_argument("--depth-mm", type=float, nargs="+", default=[50.0, 80.0], metavar="Z", help="plane depths to report (default 50 80)")
-    show.add_argument("--json", action="store_true", help="machine-readable output, including every beam in flat order n = x·Y + y")
-    show.add_argument("--plot", type=Path, metavar="PNG", help="also draw the epipolar segments and dots at the depths into PNG")
+    show.add_argument(
+        "--depth-mm",
+        type=float,
+        nargs="+",
+        default=[50.0, 80.0],
+        metavar="Z",
+        help="plane depths to report (default 50 80)",
+    )
+    show.add_argument(
+        "--json",
+        action="store_true",
+        help="machine-readable output, including every beam in flat order n = x·Y + y",
+    )
+    show.add_argument(
+        "--plot",
+        type=Path,
+        metavar="PNG",
+        help="also draw the epipolar segments and dots at the depths into PNG",
+    )
     show.set_defaults(run=run_show)
 
     project = sub.add_parser(
@@ -37,7 +57,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         description="Distorted pixel position of every beam's hit on the camera-frame plane z = Z (mm).",
     )
     add_rig_options(project)
-    project.add_argument("--depth-mm", type=float, required=True, metavar="Z", help="camera depth of the plane (mm)")
+    project.add_argument(
+        "--depth-mm", type=float, required=True, metavar="Z", help="camera depth of the plane (mm)"
+    )
     project.add_argument("--json", action="store_true", help="machine-readable output")
     project.set_defaults(run=run_project)
 
@@ -62,13 +84,37 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "image shift it amounts to, which a crop offset looks like) and the dots' median epipolar residual before "
         "and after. Refused, saying the range searched, when no rig within it fits.",
     )
-    fit.add_argument("recording", type=Path, metavar="RECORDING", help="sequence .h5, .avi/.mp4, a folder of .png frames, or one image")
+    fit.add_argument(
+        "recording",
+        type=Path,
+        metavar="RECORDING",
+        help="sequence .h5, .avi/.mp4, a folder of .png frames, or one image",
+    )
     add_rig_options(fit)
-    fit.add_argument("--out", type=Path, required=True, metavar="RIG.json", help="where to write the fitted rig (our rig JSON)")
-    fit.add_argument("--anchor", type=_anchor, default=None, metavar="[FRAME:]U,V:X,Y",
-                     help="the dot nearest pixel (U, V) is beam (X, Y), when the grid index is known (as vocalgrid label --anchor)")
-    fit.add_argument("--depth-range", type=_depth_range, default=None, metavar="NEAR,FAR", help="camera depths (mm) of the tissue, if known")
-    fit.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (default: the usable cores)")
+    fit.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="RIG.json",
+        help="where to write the fitted rig (our rig JSON)",
+    )
+    fit.add_argument(
+        "--anchor",
+        type=_anchor,
+        default=None,
+        metavar="[FRAME:]U,V:X,Y",
+        help="the dot nearest pixel (U, V) is beam (X, Y), when the grid index is known (as vocalgrid label --anchor)",
+    )
+    fit.add_argument(
+        "--depth-range",
+        type=_depth_range,
+        default=None,
+        metavar="NEAR,FAR",
+        help="camera depths (mm) of the tissue, if known",
+    )
+    fit.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="worker processes (default: the usable cores)"
+    )
     fit.add_argument("--json", action="store_true", help="print the fit as JSON")
     fit.set_defaults(run=run_fit)
 
@@ -89,7 +135,13 @@ def beam_records(rig: Rig) -> list[dict[str, object]]:
     origins, directions = rig.beams()
     xy = rig.projector.grid_xy()
     return [
-        {"n": n, "x": int(xy[n, 0]), "y": int(xy[n, 1]), "origin_mm": origins[n].tolist(), "direction": directions[n].tolist()}
+        {
+            "n": n,
+            "x": int(xy[n, 0]),
+            "y": int(xy[n, 1]),
+            "origin_mm": origins[n].tolist(),
+            "direction": directions[n].tolist(),
+        }
         for n in range(rig.projector.n_beams)
     ]
 
@@ -112,7 +164,9 @@ def run_show(args: argparse.Namespace) -> int:
         refuse_input_as_output(args.plot, rig_input_files(args), option="--plot")
         check_picture_path(args.plot)
     if not all(math.isfinite(depth) and depth > 0 for depth in args.depth_mm):
-        raise ValueError(f"--depth-mm must be positive depths, got {' '.join(f'{d:g}' for d in args.depth_mm)}")
+        raise ValueError(
+            f"--depth-mm must be positive depths, got {' '.join(f'{d:g}' for d in args.depth_mm)}"
+        )
     summary = rig.describe()
     footprints = [rig.footprint(depth) for depth in args.depth_mm]
     if args.plot:
@@ -130,7 +184,9 @@ def run_show(args: argparse.Namespace) -> int:
         return 0
     cam = rig.camera
     fov_h, fov_v = summary["fov_deg"]  # type: ignore[misc]
-    coefficients = ", ".join(f"{name} {value:.4g}" for name, value in zip(cam.distortion_names, cam.distortion))
+    coefficients = ", ".join(
+        f"{name} {value:.4g}" for name, value in zip(cam.distortion_names, cam.distortion)
+    )
     lines = [
         f"rig from {source}",
         f"camera      {cam.width_px} × {cam.height_px} px, fx {cam.fx_px:.2f} px, fy {cam.fy_px:.2f} px, "
@@ -149,9 +205,13 @@ def run_show(args: argparse.Namespace) -> int:
             f"{summary['central_axis_off_optical_axis_deg']:.1f}° off the optical axis",
         ]
     else:
-        lines.append(f"laser       {nx} × {ny} beams, free beam lines, mean origin {summary['baseline_mm']:.2f} mm from the camera")
+        lines.append(
+            f"laser       {nx} × {ny} beams, free beam lines, mean origin {summary['baseline_mm']:.2f} mm from the camera"
+        )
     lines.append("")
-    lines.append(f"{'depth':>8}  {'dots inside':>12}  {'u range px':>13}  {'v range px':>13}  {'spacing px (x, y)':>17}  {'spacing mm':>10}")
+    lines.append(
+        f"{'depth':>8}  {'dots inside':>12}  {'u range px':>13}  {'v range px':>13}  {'spacing px (x, y)':>17}  {'spacing mm':>10}"
+    )
     for f in footprints:
         u0, u1 = f.u_range_px
         v0, v1 = f.v_range_px
@@ -166,7 +226,11 @@ def run_show(args: argparse.Namespace) -> int:
                   f"{u.get('beam_direction_std_deg_median', float('nan')):.4f}°, max {u.get('beam_direction_std_deg_max', float('nan')):.4f}°; "
                   f"origin {u.get('beam_origin_std_mm', float('nan')):.4f} mm",
                   f"{'depth':>8}  {'expected triangulation RMS':>27}  {'after a rigid fit':>17}"]  # fmt: skip
-        for z, a, r in zip(u.get("depths_mm", []), u.get("expected_triangulation_rms_mm", []), u.get("expected_triangulation_rms_after_rigid_fit_mm", [])):
+        for z, a, r in zip(
+            u.get("depths_mm", []),
+            u.get("expected_triangulation_rms_mm", []),
+            u.get("expected_triangulation_rms_after_rigid_fit_mm", []),
+        ):
             lines.append(f"{z:>5.1f} mm  {a:>24.4f} mm  {r:>14.4f} mm")
     if args.plot:
         lines += ["", f"wrote {args.plot}"]
@@ -181,13 +245,28 @@ def run_project(args: argparse.Namespace) -> int:
     hits = rig.beam_hits(Plane.at_depth(args.depth_mm))
     xy = rig.projector.grid_xy()
     records = [
-        {"n": n, "x": int(xy[n, 0]), "y": int(xy[n, 1]), "uv_px": hits.uv_px[n].tolist(), "inside": bool(hits.inside[n])}
+        {
+            "n": n,
+            "x": int(xy[n, 0]),
+            "y": int(xy[n, 1]),
+            "uv_px": hits.uv_px[n].tolist(),
+            "inside": bool(hits.inside[n]),
+        }
         for n in range(rig.projector.n_beams)
     ]
     if args.json:
-        print_json({"source": source, "depth_mm": args.depth_mm, "grid_shape": list(rig.grid_shape), "beams": records})
+        print_json(
+            {
+                "source": source,
+                "depth_mm": args.depth_mm,
+                "grid_shape": list(rig.grid_shape),
+                "beams": records,
+            }
+        )
         return 0
-    print(f"rig from {source}; plane z = {args.depth_mm:g} mm; {int(hits.inside.sum())} of {len(records)} dots inside the image")
+    print(
+        f"rig from {source}; plane z = {args.depth_mm:g} mm; {int(hits.inside.sum())} of {len(records)} dots inside the image"
+    )
     print(f"{'x':>3} {'y':>3} {'u px':>9} {'v px':>9}  inside")
     for r in records:
         u, v = r["uv_px"]  # type: ignore[misc]
@@ -196,7 +275,11 @@ def run_project(args: argparse.Namespace) -> int:
 
 
 def run_convert(args: argparse.Namespace) -> int:
-    refuse_input_as_output(args.out, rig_input_files(args), writes=("camera_calibration.json", "laser_calibration.json") if args.to == "hle" else ())
+    refuse_input_as_output(
+        args.out,
+        rig_input_files(args),
+        writes=("camera_calibration.json", "laser_calibration.json") if args.to == "hle" else (),
+    )
     rig, source = rig_from_args(args)
     record = provenance(extra={"converted_from": source})
     if args.to == "rig":
@@ -221,15 +304,27 @@ def run_fit(args: argparse.Namespace) -> int:
     check_output_file(args.out)
     given = args.rig is not None or args.camera is not None or args.laser is not None
     rig, source = rig_from_args(args) if given else (None, None)
-    fit, source = fit_rig_file(args.recording, rig, source, anchor=args.anchor, depth_range_mm=args.depth_range, workers=args.workers)
-    record = provenance(extra={"fitted_to": str(args.recording), "published_rig": source, "fit": fit.as_dict()})
+    fit, source = fit_rig_file(
+        args.recording, rig, source, anchor=args.anchor, depth_range_mm=args.depth_range, workers=args.workers
+    )
+    record = provenance(
+        extra={"fitted_to": str(args.recording), "published_rig": source, "fit": fit.as_dict()}
+    )
     write_rig_json(fit.rig, args.out, provenance_record=record)
     if args.json:
-        print_json({"recording": str(args.recording), "published_rig": source, "out": str(args.out), **fit.as_dict()})
+        print_json(
+            {"recording": str(args.recording), "published_rig": source, "out": str(args.out), **fit.as_dict()}
+        )
         return 0
     print(f"published rig: {source}")
-    print(f"fitted on frame {fit.frame}: {fit.dots} labelled dots (grid index confidence {fit.index_confidence:.2f})")
-    print(f"LPU roll {fit.lpu_roll_deg:+.2f}°, tilt {fit.lpu_tilt_deg:.2f}° (moves the dots by {fit.lpu_shift_px:.1f} px, as a crop offset would)")
-    print(f"median epipolar residual {fit.residual_before_px:.2f} px with the published rig, {fit.residual_after_px:.2f} px fitted")
+    print(
+        f"fitted on frame {fit.frame}: {fit.dots} labelled dots (grid index confidence {fit.index_confidence:.2f})"
+    )
+    print(
+        f"LPU roll {fit.lpu_roll_deg:+.2f}°, tilt {fit.lpu_tilt_deg:.2f}° (moves the dots by {fit.lpu_shift_px:.1f} px, as a crop offset would)"
+    )
+    print(
+        f"median epipolar residual {fit.residual_before_px:.2f} px with the published rig, {fit.residual_after_px:.2f} px fitted"
+    )
     print(f"wrote {args.out}")
     return 0

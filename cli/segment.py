@@ -35,13 +35,25 @@ from ._common import print_json
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    parser = commands.add_parser("segment", help="glottis masks of images or a video (no laser needed)", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("inputs", type=Path, nargs="+", metavar="INPUT", help="image files, folders of images, or one video")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the masks (created if missing)")
-    parser.add_argument("--mode", choices=("auto", "frame", "video", "laser"), default="auto",
-                        help="auto (default): images one by one, a video's frames together; frame: every frame alone; "
-                             "video: frames together; laser: the laser-grid method of the labelling pipeline")
+    parser = commands.add_parser(
+        "segment",
+        help="glottis masks of images or a video (no laser needed)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "inputs", type=Path, nargs="+", metavar="INPUT", help="image files, folders of images, or one video"
+    )
+    parser.add_argument(
+        "--out", type=Path, required=True, metavar="DIR", help="folder for the masks (created if missing)"
+    )
+    parser.add_argument(
+        "--mode",
+        choices=("auto", "frame", "video", "laser"),
+        default="auto",
+        help="auto (default): images one by one, a video's frames together; frame: every frame alone; "
+        "video: frames together; laser: the laser-grid method of the labelling pipeline",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_segment)
 
@@ -54,7 +66,14 @@ def run_segment(args: argparse.Namespace) -> int:
     def progress(done: int, total: int) -> None:
         nonlocal bar
         if bar is None:
-            bar = tqdm(total=total, desc="segmenting", unit="frame", file=sys.stderr, leave=False, disable=total < 20 or None)
+            bar = tqdm(
+                total=total,
+                desc="segmenting",
+                unit="frame",
+                file=sys.stderr,
+                leave=False,
+                disable=total < 20 or None,
+            )
         bar.update(done - bar.n)
 
     try:
@@ -68,10 +87,23 @@ def run_segment(args: argparse.Namespace) -> int:
         return 0
     n = summary["count"]
     what = f"{n} frames of {report.video}" if report.kind == "video" else f"{n} image{'s' if n != 1 else ''}"
-    print(f"segmented {what} ({report.mode} mode): glottis found in {summary['found']}; {summary['ms_per_frame']:.0f} ms per frame")
+    print(
+        f"segmented {what} ({report.mode} mode): glottis found in {summary['found']}; {summary['ms_per_frame']:.0f} ms per frame"
+    )
     if report.kind == "video":
         area = report.glottal_area_px
-        print(f"glottal area {int(area.min())}–{int(area.max())} px (mean {area.mean():.0f}); most closed frame {int(area.argmin())}")
-    beside = report.kind == "images" and any(Path(item.mask_path).parent.resolve() == Path(item.source).parent.resolve() for item in report.items)
-    print(f"wrote {n} masks to {args.out}/" + (" (beside the images, named *_seg.png: no command reads them as images or frames)" if beside else ""))
+        print(
+            f"glottal area {int(area.min())}–{int(area.max())} px (mean {area.mean():.0f}); most closed frame {int(area.argmin())}"
+        )
+    beside = report.kind == "images" and any(
+        Path(item.mask_path).parent.resolve() == Path(item.source).parent.resolve() for item in report.items
+    )
+    print(
+        f"wrote {n} masks to {args.out}/"
+        + (
+            " (beside the images, named *_seg.png: no command reads them as images or frames)"
+            if beside
+            else ""
+        )
+    )
     return 0

@@ -173,7 +173,9 @@ def write_frame_chunks(ds: Any, start: int, n: int, frame: Callable[[int], np.nd
         per_task = _batches(n, workers)
         futures = [pool.submit(deflate, range(a, min(a + per_task, n))) for a in range(per_task, n, per_task)]
         try:
-            first = deflate(range(min(per_task, n)))  # the first batch here, while the pool works on the others
+            first = deflate(
+                range(min(per_task, n))
+            )  # the first batch here, while the pool works on the others
         finally:
             wait(futures)
         parts = [first, *(future.result() for future in futures)]  # every frame encoded before any is written

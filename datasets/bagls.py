@@ -73,17 +73,26 @@ def export_bagls(
         for sequence_path in sequence_paths:
             with SequenceFile(sequence_path) as seq:
                 total += len(range(0, seq.n_frames, every))
-        names = [f"{n}{end}" for n in range(start_index, start_index + total) for end in (".png", "_seg.png", ".meta")]
+        names = [
+            f"{n}{end}"
+            for n in range(start_index, start_index + total)
+            for end in (".png", "_seg.png", ".meta")
+        ]
         there = [name for name in names if (out / name).exists() or (out / name).is_symlink()]
         if there:
-            raise OutputPathError(out, f"holds {len(there)} of the {len(names)} files this export writes (e.g. {there[0]}, an earlier "
-                                       "export's?): rerun with --overwrite to replace them, --start N to number the new files after "
-                                       "them, or choose another --out (nothing was written)")
+            raise OutputPathError(
+                out,
+                f"holds {len(there)} of the {len(names)} files this export writes (e.g. {there[0]}, an earlier "
+                "export's?): rerun with --overwrite to replace them, --start N to number the new files after "
+                "them, or choose another --out (nothing was written)",
+            )
     index = start_index
     for sequence_path in sequence_paths:
         with SequenceFile(sequence_path) as seq:
             if not seq.has_truth:
-                raise ValueError(f"{sequence_path}: holds no ground-truth labels, so there is no glottis mask to export")
+                raise ValueError(
+                    f"{sequence_path}: holds no ground-truth labels, so there is no glottis mask to export"
+                )
             height, width = seq.rig.camera.image_shape
             for f in range(0, seq.n_frames, every):
                 frame = seq.frame(f)

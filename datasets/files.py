@@ -88,7 +88,9 @@ def vocalgrid_version() -> str:
         return "unknown"
 
 
-def provenance(*, seed: int | None = None, spec: Any = None, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def provenance(
+    *, seed: int | None = None, spec: Any = None, extra: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """What made a file: vocalgrid version, command line, UTC time, and optionally the seed and resolved spec.
 
     Parameters
@@ -108,7 +110,9 @@ def provenance(*, seed: int | None = None, spec: Any = None, extra: dict[str, An
     """
     record: dict[str, Any] = {
         "vocalgrid_version": vocalgrid_version(),
-        "command_line": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "",
+        "command_line": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
+        if sys.argv and sys.argv[0]
+        else "",
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
     if seed is not None:
@@ -158,19 +162,27 @@ def _blocking_file(path: Path) -> Path | None:
 def _make_folder(folder: Path, what: Path) -> None:
     blocker = _blocking_file(folder)
     if blocker is not None:
-        raise OutputPathError(what, f"{blocker} is a file, not a folder: choose an output path that does not lie under a file")
+        raise OutputPathError(
+            what, f"{blocker} is a file, not a folder: choose an output path that does not lie under a file"
+        )
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except PermissionError:
-        raise OutputPathError(what, f"cannot create the folder {folder} (permission denied): choose a folder you can write to") from None
+        raise OutputPathError(
+            what, f"cannot create the folder {folder} (permission denied): choose a folder you can write to"
+        ) from None
     except OSError as error:
         if error.errno == errno.EROFS:
             raise OutputPathError(what, f"cannot create the folder {folder} ({_READ_ONLY})") from None
-        raise OutputPathError(what, f"cannot create the folder {folder} ({error.strerror}): choose another output path") from None
+        raise OutputPathError(
+            what, f"cannot create the folder {folder} ({error.strerror}): choose another output path"
+        ) from None
     if not os.access(folder, os.W_OK | os.X_OK):
         if _read_only(folder):
             raise OutputPathError(what, f"the folder {folder} is not writable ({_READ_ONLY})")
-        raise OutputPathError(what, f"the folder {folder} is not writable (permission denied): choose a folder you can write to")
+        raise OutputPathError(
+            what, f"the folder {folder} is not writable (permission denied): choose a folder you can write to"
+        )
 
 
 #: What to do about a read-only file system (as about a folder without write permission).
@@ -226,7 +238,9 @@ def check_output_folder(path: os.PathLike[str] | str) -> Path:
     """
     folder = Path(path)
     if folder.exists() and not folder.is_dir():
-        raise OutputPathError(folder, "is a file, not a folder: give a folder name (the file is left as it is)")
+        raise OutputPathError(
+            folder, "is a file, not a folder: give a folder name (the file is left as it is)"
+        )
     _make_folder(folder, folder)
     return folder
 
@@ -258,7 +272,9 @@ def _within(path: Path, folder: Path) -> tuple[str, ...] | None:
 def _matches(parts: tuple[str, ...], pattern: str) -> bool:
     """A relative path (its parts) against a glob pattern, one path component against one pattern component."""
     wanted = Path(pattern).parts
-    return len(parts) == len(wanted) and all(fnmatch.fnmatchcase(part, want) for part, want in zip(parts, wanted))
+    return len(parts) == len(wanted) and all(
+        fnmatch.fnmatchcase(part, want) for part, want in zip(parts, wanted)
+    )
 
 
 def refuse_input_as_output(
@@ -311,11 +327,16 @@ def refuse_input_as_output(
             for folder in out_forms:
                 parts = _within(input_form, folder)
                 if parts and any(_matches(parts, pattern) for pattern in patterns):
-                    raise OutputPathError(given, f"is {what}, and writing {option} {out} would replace it: choose another {option} "
-                                                 "(nothing was written)")
+                    raise OutputPathError(
+                        given,
+                        f"is {what}, and writing {option} {out} would replace it: choose another {option} "
+                        "(nothing was written)",
+                    )
 
 
-def refuse_links_out_of(folder: os.PathLike[str] | str, entries: Iterable[str], *, option: str = "--out") -> None:
+def refuse_links_out_of(
+    folder: os.PathLike[str] | str, entries: Iterable[str], *, option: str = "--out"
+) -> None:
     """Refuse the sub-entries of an output folder that a writer writes into or clears (``entries``, relative
     paths such as ``"meshes"``) when a symbolic link takes them outside the folder: the files there are not
     the writer's to replace or remove. A link that stays inside the folder is fine.
@@ -343,8 +364,11 @@ def refuse_links_out_of(folder: os.PathLike[str] | str, entries: Iterable[str], 
         entry = folder / name
         lands = _real(entry)
         if _within(lands, root) is None:
-            raise OutputPathError(entry, f"is a symbolic link to {lands}, outside {option} {folder}: vocalgrid writes and removes files "
-                                         f"in it, so it is refused; remove the link or choose another {option} (nothing was written)")
+            raise OutputPathError(
+                entry,
+                f"is a symbolic link to {lands}, outside {option} {folder}: vocalgrid writes and removes files "
+                f"in it, so it is refused; remove the link or choose another {option} (nothing was written)",
+            )
 
 
 def _host_tag() -> str:
@@ -375,7 +399,12 @@ def _is_stale(folder: Path, now: float) -> bool:
     """A staging folder is stale when its writer (same host) is no longer running, or it is a day old."""
     host, _, rest = folder.name[len(TEMP_PREFIX):].partition("-")
     pid_text = rest.partition("-")[0]
-    if host == _host_tag() and pid_text.isdigit() and not _pid_alive(int(pid_text)) and int(pid_text) != os.getpid():
+    if (
+        host == _host_tag()
+        and pid_text.isdigit()
+        and not _pid_alive(int(pid_text))
+        and int(pid_text) != os.getpid()
+    ):
         return True
     try:
         return now - _newest_mtime(folder) > STALE_AFTER_S
@@ -413,7 +442,11 @@ def remove_stale_temporaries(folder: os.PathLike[str] | str) -> list[Path]:
                     shutil.rmtree(entry, ignore_errors=True)
                     if not entry.exists():
                         removed.append(entry)
-            elif _LEGACY_TEMPORARY.fullmatch(entry.name) and entry.is_file() and now - entry.stat().st_mtime > LEGACY_STALE_AFTER_S:
+            elif (
+                _LEGACY_TEMPORARY.fullmatch(entry.name)
+                and entry.is_file()
+                and now - entry.stat().st_mtime > LEGACY_STALE_AFTER_S
+            ):
                 entry.unlink()
                 removed.append(entry)
         except OSError:
@@ -443,9 +476,13 @@ class StagedFile:
             remove_stale_temporaries(parent)
             _SWEPT.add(parent)
         try:
-            self.folder = Path(tempfile.mkdtemp(dir=self.target.parent, prefix=f"{TEMP_PREFIX}{_host_tag()}-{os.getpid()}-"))
+            self.folder = Path(
+                tempfile.mkdtemp(dir=self.target.parent, prefix=f"{TEMP_PREFIX}{_host_tag()}-{os.getpid()}-")
+            )
         except OSError as error:
-            raise OutputPathError(self.target, f"cannot write in {self.target.parent} ({error.strerror})") from None
+            raise OutputPathError(
+                self.target, f"cannot write in {self.target.parent} ({error.strerror})"
+            ) from None
         self.path = self.folder / self.target.name
 
     def commit(self) -> Path:
@@ -549,13 +586,17 @@ class StagedFolder:
         self.target = check_output_folder(folder)
         remove_stale_temporaries(self.target)
         try:
-            self.path = Path(tempfile.mkdtemp(dir=self.target, prefix=f"{TEMP_PREFIX}{_host_tag()}-{os.getpid()}-"))
+            self.path = Path(
+                tempfile.mkdtemp(dir=self.target, prefix=f"{TEMP_PREFIX}{_host_tag()}-{os.getpid()}-")
+            )
         except OSError as error:
             raise OutputPathError(self.target, f"cannot write in it ({error.strerror})") from None
 
     def files(self) -> list[Path]:
         """The staged files, relative to the staging folder (sorted)."""
-        return sorted(p.relative_to(self.path) for p in self.path.rglob("*") if p.is_file() and not p.is_symlink())
+        return sorted(
+            p.relative_to(self.path) for p in self.path.rglob("*") if p.is_file() and not p.is_symlink()
+        )
 
     def check_targets(self) -> None:
         """Refuse, before anything is moved, a staged file whose name in ``folder`` is a folder, or whose
@@ -565,10 +606,16 @@ class StagedFolder:
             for depth in range(1, len(relative.parts)):  # the sub-folders below folder
                 sub = self.target.joinpath(*relative.parts[:depth])
                 if (sub.exists() or sub.is_symlink()) and not sub.is_dir():
-                    raise OutputPathError(sub, "is a file, where a folder of results is to be written: remove it or choose another "
-                                               "--out (nothing was written)")
+                    raise OutputPathError(
+                        sub,
+                        "is a file, where a folder of results is to be written: remove it or choose another "
+                        "--out (nothing was written)",
+                    )
             if final.is_dir() and not final.is_symlink():
-                raise OutputPathError(final, "is a folder, where a file is to be written: remove it or choose another --out (nothing was written)")
+                raise OutputPathError(
+                    final,
+                    "is a folder, where a file is to be written: remove it or choose another --out (nothing was written)",
+                )
 
     def commit(self) -> list[Path]:
         """Move every staged file into ``folder`` (replacing its namesake) and remove the staging folder; returns
@@ -627,7 +674,10 @@ def atomic_write(path: os.PathLike[str] | str, mode: str = "w") -> Iterator[IO[A
     OutputPathError
         ``path`` cannot be written (see :func:`check_output_file`).
     """
-    with _staged_path(path) as temporary, open(temporary, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as handle:
+    with (
+        _staged_path(path) as temporary,
+        open(temporary, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as handle,
+    ):
         yield handle
         handle.flush()
         os.fsync(handle.fileno())
@@ -691,7 +741,9 @@ def describe_os_error(error: OSError) -> str:
     return f"{where}: {reason}" if where else reason
 
 
-def damaged_file_error(path: os.PathLike[str] | str, error: BaseException, field: str | None = None) -> FileFormatError:
+def damaged_file_error(
+    path: os.PathLike[str] | str, error: BaseException, field: str | None = None
+) -> FileFormatError:
     """The :class:`FileFormatError` for a file whose bytes the HDF5 library cannot read (damaged metadata or
     data, e.g. "bad global heap collection signature"): names the file, what failed and what to do.
 
@@ -710,10 +762,16 @@ def damaged_file_error(path: os.PathLike[str] | str, error: BaseException, field
         The error to raise (it is returned, not raised).
     """
     detail = str(error).strip() or type(error).__name__
-    return FileFormatError(path, field, f"cannot be read: the file is damaged or truncated ({detail}); re-create it or restore a copy")
+    return FileFormatError(
+        path,
+        field,
+        f"cannot be read: the file is damaged or truncated ({detail}); re-create it or restore a copy",
+    )
 
 
-def unreadable_file_error(path: os.PathLike[str] | str, error: OSError, *, folder: str = "is a folder, not a file") -> FileFormatError:
+def unreadable_file_error(
+    path: os.PathLike[str] | str, error: OSError, *, folder: str = "is a folder, not a file"
+) -> FileFormatError:
     """The :class:`FileFormatError` for an ``OSError`` raised while opening or reading ``path``.
 
     Parameters
@@ -818,11 +876,15 @@ def read_json_object(path: os.PathLike[str] | str) -> dict[str, Any]:
     try:
         data = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as error:
-        raise FileFormatError(path, None, f"not JSON ({error.msg} at line {error.lineno}, column {error.colno})") from None
+        raise FileFormatError(
+            path, None, f"not JSON ({error.msg} at line {error.lineno}, column {error.colno})"
+        ) from None
     except (ValueError, RecursionError) as error:
         raise FileFormatError(path, None, f"not valid JSON ({error})") from None
     if not isinstance(data, dict):
-        raise FileFormatError(path, None, f"expected a JSON object at the top level, got {type(data).__name__}")
+        raise FileFormatError(
+            path, None, f"expected a JSON object at the top level, got {type(data).__name__}"
+        )
     return data
 
 
@@ -990,7 +1052,9 @@ def resolve_name_or_path(
     if value.startswith(prefix):
         name = value[len(prefix):]
         if name not in names:
-            raise ValueError(f"unknown {unknown} {name!r} in {value!r}; shipped {unknown.split()[-1]}s: {listing}")
+            raise ValueError(
+                f"unknown {unknown} {name!r} in {value!r}; shipped {unknown.split()[-1]}s: {listing}"
+            )
         return "name", name
     path = Path(value)
     separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
@@ -999,7 +1063,9 @@ def resolve_name_or_path(
     if value in names:
         if path.exists():
             kind = "folder" if path.is_dir() else "file"
-            raise ValueError(f"{value!r} is both {label} and a {kind} here; write {prefix}{value} for the {label.split(' ', 1)[1]} "
-                             f"or ./{value} for the {kind}")
+            raise ValueError(
+                f"{value!r} is both {label} and a {kind} here; write {prefix}{value} for the {label.split(' ', 1)[1]} "
+                f"or ./{value} for the {kind}"
+            )
         return "name", value
     return ("path" if path.exists() else "missing"), path

@@ -24,8 +24,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FINGERPRINT_SCHEME", "HLE_FINGERPRINT_KEY", "SAMPLED_FRAMES", "VideoMismatchError", "check_fingerprint",
-           "frames_fingerprint", "parse_fingerprint"]
+__all__ = [
+    "FINGERPRINT_SCHEME",
+    "HLE_FINGERPRINT_KEY",
+    "SAMPLED_FRAMES",
+    "VideoMismatchError",
+    "check_fingerprint",
+    "frames_fingerprint",
+    "parse_fingerprint",
+]
 
 #: How :func:`frames_fingerprint` makes its hash (a reader compares only fingerprints of a scheme it knows).
 FINGERPRINT_SCHEME = "vocalgrid.frames-sha256/1"
@@ -46,7 +53,9 @@ def sampled_frames(n_frames: int, samples: int = SAMPLED_FRAMES) -> list[int]:
     """The frame indices hashed: ``samples`` spread evenly over ``0 … n_frames − 1`` (both ends included)."""
     if n_frames < 1:
         return []
-    return [int(i) for i in np.unique(np.linspace(0, n_frames - 1, min(n_frames, samples)).round().astype(int))]
+    return [
+        int(i) for i in np.unique(np.linspace(0, n_frames - 1, min(n_frames, samples)).round().astype(int))
+    ]
 
 
 def frames_fingerprint(frames: Any) -> dict[str, Any]:
@@ -80,8 +89,14 @@ def frames_fingerprint(frames: Any) -> dict[str, Any]:
     if shape is None:  # no frame at all
         shape = tuple(int(n) for n in np.shape(frames)[1:])
         dtype = np.dtype(getattr(frames, "dtype", np.uint8))
-    return {"scheme": FINGERPRINT_SCHEME, "n_frames": int(n_frames), "frame_shape": list(shape), "dtype": np.dtype(dtype).name,
-            "sampled_frames": len(picks), "sha256": digest.hexdigest()}
+    return {
+        "scheme": FINGERPRINT_SCHEME,
+        "n_frames": int(n_frames),
+        "frame_shape": list(shape),
+        "dtype": np.dtype(dtype).name,
+        "sampled_frames": len(picks),
+        "sha256": digest.hexdigest(),
+    }
 
 
 def parse_fingerprint(value: Any) -> dict[str, Any] | None:
@@ -108,8 +123,14 @@ def parse_fingerprint(value: Any) -> dict[str, Any] | None:
     return value
 
 
-def check_fingerprint(stored: dict[str, Any] | None, frames: Any, *, made: os.PathLike[str] | str, video: os.PathLike[str] | str,
-                      what: str = "labels") -> str | None:
+def check_fingerprint(
+    stored: dict[str, Any] | None,
+    frames: Any,
+    *,
+    made: os.PathLike[str] | str,
+    video: os.PathLike[str] | str,
+    what: str = "labels",
+) -> str | None:
     """Check that ``made`` (a labels file, a reconstruction) was made from the video ``video`` whose frames are
     ``frames``, by the fingerprint ``stored`` in it.
 
@@ -140,8 +161,10 @@ def check_fingerprint(stored: dict[str, Any] | None, frames: Any, *, made: os.Pa
         When the fingerprints differ (frame count, size, type or the sampled frames' bytes), naming both files.
     """
     if stored is None:
-        return (f"{made} holds no fingerprint of its video's frames (an older file, or one vocalgrid label did not write): "
-                f"cannot check that it belongs to {video}")
+        return (
+            f"{made} holds no fingerprint of its video's frames (an older file, or one vocalgrid label did not write): "
+            f"cannot check that it belongs to {video}"
+        )
     if stored.get("scheme") != FINGERPRINT_SCHEME:
         return f"{made}: video fingerprint of unknown scheme {stored.get('scheme')!r}: cannot check that it belongs to {video}"
     actual = frames_fingerprint(frames)
@@ -149,9 +172,15 @@ def check_fingerprint(stored: dict[str, Any] | None, frames: Any, *, made: os.Pa
         return None
     if stored.get("n_frames") != actual["n_frames"]:
         reason = f"{stored.get('n_frames')} frames, the video {actual['n_frames']}"
-    elif list(stored.get("frame_shape", [])) != actual["frame_shape"] or stored.get("dtype") != actual["dtype"]:
-        reason = (f"frames of {'x'.join(map(str, stored.get('frame_shape', [])))} {stored.get('dtype')}, the video's "
-                  f"{'x'.join(map(str, actual['frame_shape']))} {actual['dtype']}")
+    elif (
+        list(stored.get("frame_shape", [])) != actual["frame_shape"] or stored.get("dtype") != actual["dtype"]
+    ):
+        reason = (
+            f"frames of {'x'.join(map(str, stored.get('frame_shape', [])))} {stored.get('dtype')}, the video's "
+            f"{'x'.join(map(str, actual['frame_shape']))} {actual['dtype']}"
+        )
     else:
         reason = f"same frame count and size, but the frames differ: fingerprint of {actual['sampled_frames']} sampled frames"
-    raise VideoMismatchError(f"{made} does not belong to {video}: its {what} were made from another video ({reason})")
+    raise VideoMismatchError(
+        f"{made} does not belong to {video}: its {what} were made from another video ({reason})"
+    )

@@ -95,7 +95,12 @@ class FrameRate:
 
 
 def _sane(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and 0 < value <= _MAX_FPS
+    return (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and 0 < value <= _MAX_FPS
+    )
 
 
 def check_fps(value: Any, what: str = "fps") -> float:
@@ -406,7 +411,10 @@ def container_frame_rate(path: os.PathLike[str] | str) -> tuple[float | None, st
     if not _sane(value):
         return None, f"the container of {path.name} states no frame rate"
     if value <= PLAYBACK_FPS_MAX:
-        return None, f"the container of {path.name} states {value:g} fps, a playback rate, not a high-speed recording's"
+        return (
+            None,
+            f"the container of {path.name} states {value:g} fps, a playback rate, not a high-speed recording's",
+        )
     return value, f"the container of {path.name}"
 
 
@@ -448,7 +456,9 @@ def stated_frame_rate(path: os.PathLike[str] | str, kind: str) -> tuple[float | 
     return None, f"an image file ({path.name}) states no frame rate"
 
 
-def resolve_frame_rate(stated: float | None, note: str | None, given: float | None = None) -> tuple[FrameRate, str | None]:
+def resolve_frame_rate(
+    stated: float | None, note: str | None, given: float | None = None
+) -> tuple[FrameRate, str | None]:
     """The frame rate to use: ``given`` (the user's) wins, else ``stated`` (the file's), else :data:`DEFAULT_FPS`.
 
     Parameters

@@ -120,7 +120,9 @@ class HLEDataset:
         for s in self.subjects:
             if s.name == name:
                 return s
-        raise ValueError(f"subjects: {name!r} is not in {self.root} (found: {', '.join(self.names()) or 'none'})")
+        raise ValueError(
+            f"subjects: {name!r} is not in {self.root} (found: {', '.join(self.names()) or 'none'})"
+        )
 
     def select(self, names: Iterable[str] | None) -> list[HLESubject]:
         """The named subjects in the given order (all when ``names`` is None); unknown names are errors."""
@@ -129,7 +131,9 @@ class HLEDataset:
 
 def _subject_in(folder: Path) -> HLESubject | None:
     labels = folder / f"{folder.name}.json"
-    videos = [folder / f"{folder.name}{s}" for s in _VIDEO_SUFFIXES] + [folder / f"{folder.name}{s.upper()}" for s in _VIDEO_SUFFIXES]
+    videos = [folder / f"{folder.name}{s}" for s in _VIDEO_SUFFIXES] + [
+        folder / f"{folder.name}{s.upper()}" for s in _VIDEO_SUFFIXES
+    ]
     video = next((v for v in videos if v.is_file()), None)
     if video is None or not labels.is_file():
         return None
@@ -164,15 +168,21 @@ def open_hle_dataset(
     """
     root = Path(root)
     if not root.is_dir():
-        raise FileFormatError(root, None, "no such folder (expected an HLE dataset: XX/XX.avi + XX/XX.json per subject)")
-    subjects = tuple(s for s in (_subject_in(p) for p in sorted(root.iterdir()) if p.is_dir()) if s is not None)
+        raise FileFormatError(
+            root, None, "no such folder (expected an HLE dataset: XX/XX.avi + XX/XX.json per subject)"
+        )
+    subjects = tuple(
+        s for s in (_subject_in(p) for p in sorted(root.iterdir()) if p.is_dir()) if s is not None
+    )
     if not subjects:
         raise FileFormatError(root, None, "holds no HLE subject (a sub-folder XX with XX.avi and XX.json)")
     camera_path = Path(camera) if camera is not None else root / HLE_CAMERA_FILE
     laser_path = Path(laser) if laser is not None else root / HLE_LASER_FILE
     for path in (camera_path, laser_path):
         if not path.is_file():
-            raise FileFormatError(path, None, "no such calibration file (give the camera and laser files explicitly)")
+            raise FileFormatError(
+                path, None, "no such calibration file (give the camera and laser files explicitly)"
+            )
     return HLEDataset(root=root, subjects=subjects, camera_path=camera_path, laser_path=laser_path)
 
 
@@ -207,7 +217,9 @@ def find_hle_calibration(path: os.PathLike[str] | str, *, levels: int = 3) -> tu
     return None
 
 
-def read_hle_rig(camera: os.PathLike[str] | str, laser: os.PathLike[str] | str, image_shape: tuple[int, int]) -> Rig:
+def read_hle_rig(
+    camera: os.PathLike[str] | str, laser: os.PathLike[str] | str, image_shape: tuple[int, int]
+) -> Rig:
     """The rig of an HLE calibration pair for frames of ``image_shape`` (H, W).
 
     The HLE camera file stores no image size, so the frames give it. A camera file that does state one
@@ -238,7 +250,11 @@ def read_hle_rig(camera: os.PathLike[str] | str, laser: os.PathLike[str] | str, 
     if "ImageSize" in document:
         rig = load_rig(camera=camera, laser=laser)
         if rig.camera.image_shape != (height, width):
-            raise FileFormatError(camera, "ImageSize", f"{document['ImageSize']} (W, H) differs from the video's frames ({width} × {height})")
+            raise FileFormatError(
+                camera,
+                "ImageSize",
+                f"{document['ImageSize']} (W, H) differs from the video's frames ({width} × {height})",
+            )
         return rig
     return load_rig(camera=camera, laser=laser, image_size_px=(width, height))
 
@@ -276,7 +292,9 @@ def rig_beside(source: os.PathLike[str] | str, image_shape: tuple[int, int]) -> 
             f"{source} carries no calibration and no {HLE_CAMERA_FILE} + {HLE_LASER_FILE} lies in its folder or the "
             "two above: a rig must be given"
         )
-    return read_hle_rig(*found, image_shape), f"{found[0]} + {found[1].name} (found beside {Path(source).name})"
+    return read_hle_rig(
+        *found, image_shape
+    ), f"{found[0]} + {found[1].name} (found beside {Path(source).name})"
 
 
 def files_read_beside(source: os.PathLike[str] | str, *, rig_given: bool = False) -> list[tuple[str, Path]]:
@@ -358,11 +376,21 @@ class ManualLabels:
             raise ValueError(f"beam_uv_px must have shape (F, X, Y, 2), got {uv.shape}")
         n = uv.shape[0]
         if self.beam_xyz_mm is not None and self.beam_xyz_mm.shape != (*uv.shape[:3], 3):
-            raise ValueError(f"beam_xyz_mm must have shape {(*uv.shape[:3], 3)}, got {self.beam_xyz_mm.shape}")
-        if self.glottis_masks.ndim != 3 or self.glottis_masks.shape[0] != n or self.glottis_masks.dtype != bool:
-            raise ValueError(f"glottis_masks must be (F={n}, H, W) bool, got {self.glottis_masks.dtype} {self.glottis_masks.shape}")
+            raise ValueError(
+                f"beam_xyz_mm must have shape {(*uv.shape[:3], 3)}, got {self.beam_xyz_mm.shape}"
+            )
+        if (
+            self.glottis_masks.ndim != 3
+            or self.glottis_masks.shape[0] != n
+            or self.glottis_masks.dtype != bool
+        ):
+            raise ValueError(
+                f"glottis_masks must be (F={n}, H, W) bool, got {self.glottis_masks.dtype} {self.glottis_masks.shape}"
+            )
         if len(self.glottal_outlines) != n or self.glottal_midline_px.shape != (n, 2, 2):
-            raise ValueError(f"need {n} outlines and a ({n}, 2, 2) midline, got {len(self.glottal_outlines)} and {self.glottal_midline_px.shape}")
+            raise ValueError(
+                f"need {n} outlines and a ({n}, 2, 2) midline, got {len(self.glottal_outlines)} and {self.glottal_midline_px.shape}"
+            )
 
     @property
     def n_frames(self) -> int:
@@ -387,7 +415,9 @@ def _float_array(path: Path, key: str, value: Any, what: str) -> np.ndarray:
     try:
         array = np.array(value, dtype=float)  # JSON null becomes NaN
     except (TypeError, ValueError):
-        raise FileFormatError(path, key, f"must be {what} of numbers (ragged or non-numeric entries)") from None
+        raise FileFormatError(
+            path, key, f"must be {what} of numbers (ragged or non-numeric entries)"
+        ) from None
     return array
 
 
@@ -432,26 +462,41 @@ def read_manual_labels(
         raise ValueError(f"point_order must be 'xy' or 'yx', got {point_order!r}")
     if out_of_grid not in ("error", "drop"):
         raise ValueError(f"out_of_grid must be 'error' or 'drop', got {out_of_grid!r}")
-    return _labels_from_document(path, _read_labels_json(path), grid_shape, image_shape, n_frames, point_order, out_of_grid)
+    return _labels_from_document(
+        path, _read_labels_json(path), grid_shape, image_shape, n_frames, point_order, out_of_grid
+    )
 
 
 def _labels_from_document(
-    path: Path, document: dict[str, Any], grid_shape: tuple[int, int], image_shape: tuple[int, int], n_frames: int | None,
-    point_order: str, out_of_grid: str,
+    path: Path,
+    document: dict[str, Any],
+    grid_shape: tuple[int, int],
+    image_shape: tuple[int, int],
+    n_frames: int | None,
+    point_order: str,
+    out_of_grid: str,
 ) -> ManualLabels:
     nx, ny = (int(v) for v in grid_shape)
     height, width = (int(v) for v in image_shape)
     for key in _REQUIRED_KEYS:
         if key not in document:
-            raise FileFormatError(path, key, "missing (an HLE labels file needs " + ", ".join(_REQUIRED_KEYS) + ")")
+            raise FileFormatError(
+                path, key, "missing (an HLE labels file needs " + ", ".join(_REQUIRED_KEYS) + ")"
+            )
 
     points = _float_array(path, "2DPoints", document["2DPoints"], "an F × X × Y × 2 or F × N × 2 array")
     if points.ndim == 3 and points.shape[2] == 2:
         if points.shape[1] != nx * ny:
-            raise FileFormatError(path, "2DPoints", f"flat layout F × N × 2 with N = {points.shape[1]} does not match the {nx} × {ny} grid (N = {nx * ny})")
+            raise FileFormatError(
+                path,
+                "2DPoints",
+                f"flat layout F × N × 2 with N = {points.shape[1]} does not match the {nx} × {ny} grid (N = {nx * ny})",
+            )
         points = points.reshape(points.shape[0], nx, ny, 2)
     if points.ndim != 4 or points.shape[3] != 2 or points.shape[0] < 1:
-        raise FileFormatError(path, "2DPoints", f"must be F × X × Y × 2 or F × N × 2 with F ≥ 1, got shape {points.shape}")
+        raise FileFormatError(
+            path, "2DPoints", f"must be F × X × Y × 2 or F × N × 2 with F ≥ 1, got shape {points.shape}"
+        )
     n = points.shape[0]
     if n_frames is not None and n != n_frames:
         raise FileFormatError(path, "2DPoints", f"has {n} frames but the video has {n_frames}")
@@ -459,12 +504,25 @@ def _labels_from_document(
         points = points[..., ::-1]
     stored = np.all(np.isfinite(points), axis=-1)
     points = np.where(stored[..., None], points, np.nan)
-    inside = (points[..., 0] >= -0.5) & (points[..., 0] <= width - 0.5) & (points[..., 1] >= -0.5) & (points[..., 1] <= height - 0.5)
+    inside = (
+        (points[..., 0] >= -0.5)
+        & (points[..., 0] <= width - 0.5)
+        & (points[..., 1] >= -0.5)
+        & (points[..., 1] <= height - 0.5)
+    )
     if np.any(stored & ~inside):
         f, i, j = (int(v[0]) for v in np.nonzero(stored & ~inside))
-        hint = " (is the file stored as (y, x)? read it with point order 'yx')" if point_order == "xy" else " (is the file stored as (x, y)? read it with point order 'xy')"
-        raise FileFormatError(path, "2DPoints", f"{int(np.sum(stored & ~inside))} dots lie outside the {width} × {height} image, "
-                              f"e.g. frame {f} cell ({i}, {j}) at {points[f, i, j].tolist()}{hint}")
+        hint = (
+            " (is the file stored as (y, x)? read it with point order 'yx')"
+            if point_order == "xy"
+            else " (is the file stored as (x, y)? read it with point order 'xy')"
+        )
+        raise FileFormatError(
+            path,
+            "2DPoints",
+            f"{int(np.sum(stored & ~inside))} dots lie outside the {width} × {height} image, "
+            f"e.g. frame {f} cell ({i}, {j}) at {points[f, i, j].tolist()}{hint}",
+        )
 
     offset_raw = document["Offset"]
     offset = _float_array(path, "Offset", offset_raw, "two integers")
@@ -476,8 +534,10 @@ def _labels_from_document(
     keep_x, keep_y = (beam_x >= 0) & (beam_x < nx), (beam_y >= 0) & (beam_y < ny)
     outside = stored & ~(keep_x[None, :, None] & keep_y[None, None, :])
     if np.any(outside):
-        message = (f"{int(outside.sum())} labelled dots map outside the {nx} × {ny} grid with Offset {[dx, dy]} "
-                   f"(stored grid {sx} × {sy}; stored (i, j) is beam (i + dx, j + dy))")
+        message = (
+            f"{int(outside.sum())} labelled dots map outside the {nx} × {ny} grid with Offset {[dx, dy]} "
+            f"(stored grid {sx} × {sy}; stored (i, j) is beam (i + dx, j + dy))"
+        )
         if out_of_grid == "error":
             raise FileFormatError(path, "Offset", message)
         logger.warning("%s: %s; dropped", path, message)
@@ -495,21 +555,31 @@ def _labels_from_document(
         if xyz.shape == (n, sx, sy, 3):
             xyz = xyz.reshape(n, sx * sy, 3)
         if xyz.shape != (n, sx * sy, 3):
-            raise FileFormatError(path, "3DPoints", f"must be F × N × 3 = ({n}, {sx * sy}, 3) like 2DPoints, got {xyz.shape}")
+            raise FileFormatError(
+                path, "3DPoints", f"must be F × N × 3 = ({n}, {sx * sy}, 3) like 2DPoints, got {xyz.shape}"
+            )
         xyz = np.where(np.all(np.isfinite(xyz), axis=-1, keepdims=True), xyz, np.nan)
         beam_xyz_mm = place(xyz.reshape(n, sx, sy, 3))
 
     polygons = document["GlottalSegmentation"]
     if not isinstance(polygons, list) or len(polygons) != n:
         count = len(polygons) if isinstance(polygons, list) else type(polygons).__name__
-        raise FileFormatError(path, "GlottalSegmentation", f"must be a list of one polygon per frame ({n} frames), got {count}")
+        raise FileFormatError(
+            path, "GlottalSegmentation", f"must be a list of one polygon per frame ({n} frames), got {count}"
+        )
     outlines, masks = [], np.zeros((n, height, width), bool)
     for f, polygon in enumerate(polygons):
-        outline = _float_array(path, f"GlottalSegmentation[{f}]", polygon if polygon is not None else [], "a V × 2 list")
+        outline = _float_array(
+            path, f"GlottalSegmentation[{f}]", polygon if polygon is not None else [], "a V × 2 list"
+        )
         if outline.size == 0:
             outline = outline.reshape(0, 2)
         if outline.ndim != 2 or outline.shape[1] != 2 or not np.all(np.isfinite(outline)):
-            raise FileFormatError(path, f"GlottalSegmentation[{f}]", f"must be a V × 2 polygon of finite (x, y) px, got shape {outline.shape}")
+            raise FileFormatError(
+                path,
+                f"GlottalSegmentation[{f}]",
+                f"must be a V × 2 polygon of finite (x, y) px, got shape {outline.shape}",
+            )
         outlines.append(outline)
         masks[f] = rasterise_polygon(outline, (height, width))
 
@@ -522,7 +592,9 @@ def _labels_from_document(
     if document.get(HLE_FINGERPRINT_KEY) is not None:
         fingerprint = parse_fingerprint(document[HLE_FINGERPRINT_KEY])
         if fingerprint is None:
-            raise FileFormatError(path, HLE_FINGERPRINT_KEY, "not a video fingerprint (scheme, n_frames, frame_shape, sha256)")
+            raise FileFormatError(
+                path, HLE_FINGERPRINT_KEY, "not a video fingerprint (scheme, n_frames, frame_shape, sha256)"
+            )
     return ManualLabels(
         beam_uv_px=beam_uv_px, beam_xyz_mm=beam_xyz_mm, glottis_masks=masks, glottal_outlines=tuple(outlines),
         glottal_midline_px=midline, offset=(dx, dy), frames_fingerprint=fingerprint,
@@ -564,12 +636,20 @@ def _read_labels_json(path: Path) -> dict[str, Any]:
     try:
         document = json.loads(text)
     except json.JSONDecodeError as error:
-        raise FileFormatError(path, None, f"not valid JSON: {error.msg} at line {error.lineno}, column {error.colno}") from None
+        raise FileFormatError(
+            path, None, f"not valid JSON: {error.msg} at line {error.lineno}, column {error.colno}"
+        ) from None
     except RecursionError:
-        raise FileFormatError(path, _too_deep_key(text), f"nested deeper than Python can read (an HLE labels file nests lists "
-                                                         f"{_LABELS_DEPTH} deep at most)") from None
+        raise FileFormatError(
+            path,
+            _too_deep_key(text),
+            f"nested deeper than Python can read (an HLE labels file nests lists "
+            f"{_LABELS_DEPTH} deep at most)",
+        ) from None
     if not isinstance(document, dict):
-        raise FileFormatError(path, None, f"the top level must be a JSON object, got {type(document).__name__}")
+        raise FileFormatError(
+            path, None, f"the top level must be a JSON object, got {type(document).__name__}"
+        )
     return document
 
 
@@ -633,12 +713,18 @@ def read_hle_subject(
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be positive, got {fps!r}")
     if point_order not in ("xy", "yx") or out_of_grid not in ("error", "drop"):
-        raise ValueError(f"point_order must be 'xy' or 'yx' and out_of_grid 'error' or 'drop', got {point_order!r}, {out_of_grid!r}")
+        raise ValueError(
+            f"point_order must be 'xy' or 'yx' and out_of_grid 'error' or 'drop', got {point_order!r}, {out_of_grid!r}"
+        )
     subject = dataset.subject(name)
-    document = _read_labels_json(subject.labels_path)  # a broken labels file fails before the video is decoded
+    document = _read_labels_json(
+        subject.labels_path
+    )  # a broken labels file fails before the video is decoded
     frames = open_video(subject.video_path, progress=progress).frames
     rig = read_hle_rig(dataset.camera_path, dataset.laser_path, frames.shape[1:])
-    labels = _labels_from_document(subject.labels_path, document, rig.grid_shape, frames.shape[1:], len(frames), point_order, out_of_grid)
+    labels = _labels_from_document(
+        subject.labels_path, document, rig.grid_shape, frames.shape[1:], len(frames), point_order, out_of_grid
+    )
     from .frame_rate import json_frame_rate
 
     # the one reader of the rate (label and reconstruct read it so too): the top-level key only, the last of
@@ -652,7 +738,9 @@ def read_hle_subject(
 # ------------------------------------------------------------------------------------------ conversion
 
 
-def write_manual_sequence(path: os.PathLike[str] | str, recording: HLERecording, *, provenance_record: dict[str, Any] | None = None) -> Path:
+def write_manual_sequence(
+    path: os.PathLike[str] | str, recording: HLERecording, *, provenance_record: dict[str, Any] | None = None
+) -> Path:
     """Write a subject as our sequence HDF5: frames and rig as usual, the manual labels under ``manual/``.
 
     ``manual/`` holds ``beam_uv_px`` (F, X, Y, 2), ``beam_visible`` (F, X, Y), ``beam_xyz_mm`` (F, X, Y, 3, only
@@ -679,12 +767,27 @@ def write_manual_sequence(path: os.PathLike[str] | str, recording: HLERecording,
 
     path = Path(path)
     labels = recording.labels
-    record = provenance_record if provenance_record is not None else provenance(
-        extra={"source": "HLE dataset", "subject": recording.name, "video": str(recording.video_path), "labels": str(recording.labels_path)}
+    record = (
+        provenance_record
+        if provenance_record is not None
+        else provenance(
+            extra={
+                "source": "HLE dataset",
+                "subject": recording.name,
+                "video": str(recording.video_path),
+                "labels": str(recording.labels_path),
+            }
+        )
     )
 
     def write(tmp: Path) -> None:
-        with SequenceWriter(tmp, rig=recording.rig, n_frames=len(recording.frames), fps=recording.fps, provenance_record=record) as writer:
+        with SequenceWriter(
+            tmp,
+            rig=recording.rig,
+            n_frames=len(recording.frames),
+            fps=recording.fps,
+            provenance_record=record,
+        ) as writer:
             for f, frame in enumerate(recording.frames):
                 writer.write_frame(f, frame)
         with h5py.File(tmp, "a") as f:
@@ -696,8 +799,12 @@ def write_manual_sequence(path: os.PathLike[str] | str, recording: HLERecording,
             group.create_dataset("beam_visible", data=labels.beam_visible, **options)
             if labels.beam_xyz_mm is not None:
                 group.create_dataset("beam_xyz_mm", data=labels.beam_xyz_mm, **options)
-            codes = group.create_dataset("labels", data=labels.glottis_masks.astype(np.uint8) * np.uint8(LABEL_CODES["glottis"]),
-                                         chunks=(1, *labels.glottis_masks.shape[1:]), **options)
+            codes = group.create_dataset(
+                "labels",
+                data=labels.glottis_masks.astype(np.uint8) * np.uint8(LABEL_CODES["glottis"]),
+                chunks=(1, *labels.glottis_masks.shape[1:]),
+                **options,
+            )
             for name in ("background", "glottis"):
                 codes.attrs[name] = LABEL_CODES[name]
             group.create_dataset("glottal_area_px", data=labels.glottal_area_px)
@@ -743,14 +850,24 @@ def read_manual_group(path: os.PathLike[str] | str) -> ManualLabels:
         except (OSError, RuntimeError, KeyError) as error:  # damaged metadata or data, e.g. a bad global heap
             raise damaged_file_error(path, error, MANUAL_GROUP) from None
         except (TypeError, ValueError, AttributeError) as error:  # an object of an unexpected kind
-            raise FileFormatError(path, MANUAL_GROUP, f"unexpected content ({error}); was it written by write_manual_sequence?") from None
+            raise FileFormatError(
+                path, MANUAL_GROUP, f"unexpected content ({error}); was it written by write_manual_sequence?"
+            ) from None
     masks = data["labels"] == LABEL_CODES["glottis"]
     outlines = tuple(glottis_outline(m) for m in masks)
-    return ManualLabels(beam_uv_px=data["beam_uv_px"], beam_xyz_mm=xyz, glottis_masks=masks, glottal_outlines=outlines,
-                        glottal_midline_px=data["glottal_midline_px"], offset=offset)  # type: ignore[arg-type]
+    return ManualLabels(
+        beam_uv_px=data["beam_uv_px"],
+        beam_xyz_mm=xyz,
+        glottis_masks=masks,
+        glottal_outlines=outlines,
+        glottal_midline_px=data["glottal_midline_px"],
+        offset=offset,
+    )  # type: ignore[arg-type]
 
 
-def _read_manual(path: Path, f: Any, *, n: int, height: int, width: int, nx: int, ny: int) -> tuple[dict[str, np.ndarray], np.ndarray | None, tuple[int, ...]]:
+def _read_manual(
+    path: Path, f: Any, *, n: int, height: int, width: int, nx: int, ny: int
+) -> tuple[dict[str, np.ndarray], np.ndarray | None, tuple[int, ...]]:
     """The arrays of ``manual/`` in the open file ``f``, checked against the video's shapes."""
     import h5py
 
@@ -766,13 +883,19 @@ def _read_manual(path: Path, f: Any, *, n: int, height: int, width: int, nx: int
             raise FileFormatError(path, f"{MANUAL_GROUP}/{name}", "missing")
         data[name] = np.asarray(group[name])
         if data[name].shape != shape:
-            raise FileFormatError(path, f"{MANUAL_GROUP}/{name}", f"must have shape {shape}, got {data[name].shape}")
+            raise FileFormatError(
+                path, f"{MANUAL_GROUP}/{name}", f"must have shape {shape}, got {data[name].shape}"
+            )
     xyz = np.asarray(group["beam_xyz_mm"]) if "beam_xyz_mm" in group else None
     if xyz is not None and xyz.shape != (n, nx, ny, 3):
-        raise FileFormatError(path, f"{MANUAL_GROUP}/beam_xyz_mm", f"must have shape {(n, nx, ny, 3)}, got {xyz.shape}")
+        raise FileFormatError(
+            path, f"{MANUAL_GROUP}/beam_xyz_mm", f"must have shape {(n, nx, ny, 3)}, got {xyz.shape}"
+        )
     raw_offset = np.asarray(group.attrs.get("offset", [0, 0])).ravel()
     if raw_offset.size < 2 or raw_offset.dtype.kind not in "iuf" or not np.all(np.isfinite(raw_offset[:2])):
-        raise FileFormatError(path, f"{MANUAL_GROUP}.attrs.offset", f"must be two integers, got {raw_offset.tolist()!r}")
+        raise FileFormatError(
+            path, f"{MANUAL_GROUP}.attrs.offset", f"must be two integers, got {raw_offset.tolist()!r}"
+        )
     offset = tuple(int(v) for v in raw_offset[:2])
     return data, xyz, offset
 
@@ -821,9 +944,16 @@ def convert_hle(
     chosen = dataset.select(subjects)
     written = []
     for k, subject in enumerate(chosen):
-        recording = read_hle_subject(dataset, subject.name, point_order=point_order, out_of_grid=out_of_grid, fps=fps)
+        recording = read_hle_subject(
+            dataset, subject.name, point_order=point_order, out_of_grid=out_of_grid, fps=fps
+        )
         written.append(write_manual_sequence(out / f"{subject.name}.h5", recording))
-        logger.info("converted %s: %d frames, %d labelled dots", subject.name, len(recording.frames), int(recording.labels.beam_visible.sum()))
+        logger.info(
+            "converted %s: %d frames, %d labelled dots",
+            subject.name,
+            len(recording.frames),
+            int(recording.labels.beam_visible.sum()),
+        )
         if progress is not None:
             progress(k + 1, len(chosen), subject.name)
     return written

@@ -20,11 +20,24 @@ import cv2
 import numpy as np
 from vocalgrid.toolkit.segmentation.outline import glottis_outline_and_midline
 
-from ._files import OutputPathError, StagedFolder, atomic_path, atomic_write, check_output_folder, refuse_links_out_of
+from ._files import (
+    OutputPathError,
+    StagedFolder,
+    atomic_path,
+    atomic_write,
+    check_output_folder,
+    refuse_links_out_of,
+)
 from .images import OpenCVName, write_image_file
 from .sequence import LABEL_CODES, SequenceFile
 
-__all__ = ["hle_labels_document", "sequence_hle_document", "write_hle_json", "export_hle", "check_frames_folder"]
+__all__ = [
+    "hle_labels_document",
+    "sequence_hle_document",
+    "write_hle_json",
+    "export_hle",
+    "check_frames_folder",
+]
 
 #: Frame rate written into exported AVI files (players cannot show 4000 fps; AVI cannot even store it).
 _AVI_PLAYBACK_FPS = 30.0
@@ -157,14 +170,24 @@ def check_frames_folder(out_dir: os.PathLike[str] | str, name: str) -> None:
     refuse_links_out_of(out, (name,))  # the frames go there: never through a link out of the folder
     folder = out / name
     if (folder.exists() or folder.is_symlink()) and not folder.is_dir():
-        raise OutputPathError(folder, "is a file, where the folder of the frames is to be written: remove it or choose another --out "
-                                      "(nothing was written)")
+        raise OutputPathError(
+            folder,
+            "is a file, where the folder of the frames is to be written: remove it or choose another --out "
+            "(nothing was written)",
+        )
     if folder.is_dir():
-        others = sorted(entry.name for entry in folder.iterdir() if not (_FRAME_NAME.fullmatch(entry.name) and entry.is_file()))
+        others = sorted(
+            entry.name
+            for entry in folder.iterdir()
+            if not (_FRAME_NAME.fullmatch(entry.name) and entry.is_file())
+        )
         if others:
-            raise OutputPathError(folder, f"holds {len(others)} entr{'y' if len(others) == 1 else 'ies'} that are not frames of an earlier "
-                                          f"export (e.g. {others[0]!r}), which replacing the frames folder would lose: move them or choose "
-                                          "another --out (nothing was written)")
+            raise OutputPathError(
+                folder,
+                f"holds {len(others)} entr{'y' if len(others) == 1 else 'ies'} that are not frames of an earlier "
+                f"export (e.g. {others[0]!r}), which replacing the frames folder would lose: move them or choose "
+                "another --out (nothing was written)",
+            )
 
 
 def _swap_folder(staged: Path, target: Path, scratch: Path) -> None:
@@ -249,7 +272,13 @@ def export_hle(
                 # AVI cannot time-stamp 4000 fps (FFmpeg drops frames), so the file plays at a viewing rate;
                 # the recorded rate is in the JSON (RecordedFrameRateHz).
                 with OpenCVName(tmp) as tmp_name:  # a name OpenCV can take (a link for one that is not UTF-8)
-                    writer = cv2.VideoWriter(tmp_name, cv2.VideoWriter_fourcc(*"FFV1"), _AVI_PLAYBACK_FPS, (width, height), isColor=False)
+                    writer = cv2.VideoWriter(
+                        tmp_name,
+                        cv2.VideoWriter_fourcc(*"FFV1"),
+                        _AVI_PLAYBACK_FPS,
+                        (width, height),
+                        isColor=False,
+                    )
                     if not writer.isOpened():
                         raise ValueError(f"OpenCV cannot write an FFV1 AVI to {tmp}")
                     try:
@@ -259,7 +288,9 @@ def export_hle(
                         writer.release()
                 readable = _count_frames(tmp)
                 if readable != seq.n_frames:
-                    raise ValueError(f"{tmp}: the AVI holds {readable} readable frames instead of {seq.n_frames}")
+                    raise ValueError(
+                        f"{tmp}: the AVI holds {readable} readable frames instead of {seq.n_frames}"
+                    )
 
             avi = out / f"{name}.avi"
             atomic_path(avi, write_avi)

@@ -29,7 +29,16 @@ from vocalgrid.toolkit.geometry import frame_size_problem
 
 from .files import FileFormatError, unreadable_file_error
 
-__all__ = ["read_grey_image", "read_image_file", "write_image_file", "image_file_size", "can_write_image", "opencv_can_take", "OpenCVName", "real_sample_frame"]
+__all__ = [
+    "read_grey_image",
+    "read_image_file",
+    "write_image_file",
+    "image_file_size",
+    "can_write_image",
+    "opencv_can_take",
+    "OpenCVName",
+    "real_sample_frame",
+]
 
 #: Bytes an image file may hold beyond 8 per pixel (16-bit RGBA, uncompressed): metadata, ICC profiles, EXIF.
 _SLACK_BYTES = 64 * 1024 * 1024
@@ -145,8 +154,12 @@ def read_image_file(path: os.PathLike[str] | str, flags: int = cv2.IMREAD_UNCHAN
                 raise FileFormatError(path, None, f"{problem}; refused before decoding it")
             most = size[0] * size[1] * 8 + _SLACK_BYTES
             if os.fstat(handle.fileno()).st_size > most:
-                raise FileFormatError(path, None, f"holds more bytes than any {size[0]} × {size[1]} px image needs "
-                                                  f"(over {most:,}): not an image")
+                raise FileFormatError(
+                    path,
+                    None,
+                    f"holds more bytes than any {size[0]} × {size[1]} px image needs "
+                    f"(over {most:,}): not an image",
+                )
             handle.seek(0)
             data = handle.read(most + 1)
     except OSError as error:
@@ -177,7 +190,9 @@ def can_write_image(path: os.PathLike[str] | str) -> bool:
     return suffix.isascii() and len(suffix) > 1 and cv2.haveImageWriter("image" + suffix)
 
 
-def write_image_file(path: os.PathLike[str] | str, image: np.ndarray, params: list[int] | tuple[int, ...] = ()) -> bool:
+def write_image_file(
+    path: os.PathLike[str] | str, image: np.ndarray, params: list[int] | tuple[int, ...] = ()
+) -> bool:
     """Encode ``image`` by ``path``'s suffix and write the bytes (as ``cv2.imwrite``, which it replaces: any file
     name works). Returns False where OpenCV has no encoder for the suffix or cannot encode the image; raises
     ``OSError`` where the file cannot be written (and ``cv2.error`` where OpenCV refuses the array, as
@@ -228,12 +243,18 @@ class OpenCVName:
             return
         try:
             self._folder = tempfile.mkdtemp(prefix="vocalgrid-name-")
-            link = os.path.join(self._folder, "file" + (self.path.suffix if self.path.suffix.isascii() else ""))
+            link = os.path.join(
+                self._folder, "file" + (self.path.suffix if self.path.suffix.isascii() else "")
+            )
             os.symlink(os.fsencode(self.path.absolute()), link)
         except OSError as error:
             self.close()
-            raise FileFormatError(self.path, None, f"OpenCV cannot open a file whose name is not UTF-8 text, and no link to it "
-                                                   f"could be made ({error.strerror or error}): rename it") from None
+            raise FileFormatError(
+                self.path,
+                None,
+                f"OpenCV cannot open a file whose name is not UTF-8 text, and no link to it "
+                f"could be made ({error.strerror or error}): rename it",
+            ) from None
         if not opencv_can_take(link):
             self.close()
             raise FileFormatError(self.path, None, "OpenCV cannot open a file whose name is not UTF-8 text "
@@ -332,7 +353,11 @@ def _tiff_size(handle: IO[bytes], order: str, offset: int) -> tuple[int, int] | 
         tag, kind, _n = struct.unpack(order + "HHI", entries[12 * k : 12 * k + 8])
         if tag in (256, 257):
             value = entries[12 * k + 8 : 12 * k + 12]
-            sides[tag] = struct.unpack(order + "H", value[:2])[0] if kind == 3 else struct.unpack(order + "I", value)[0]
+            sides[tag] = (
+                struct.unpack(order + "H", value[:2])[0]
+                if kind == 3
+                else struct.unpack(order + "I", value)[0]
+            )
     if 256 not in sides or 257 not in sides:
         return None
     return sides[256], sides[257]

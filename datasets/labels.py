@@ -66,8 +66,19 @@ from .hle_export import hle_labels_document, write_hle_json
 from .rig_files import rig_from_dict, rig_to_dict
 from .sequence import LABEL_CODES
 
-__all__ = ["LABELS_FORMAT", "LABELS_FORMAT_VERSION", "Labels", "LabelsHeader", "LabelsWriter", "write_labels", "read_labels", "read_labels_header", "hle_document", "write_hle_labels",
-           "write_hle_labels_from_file"]
+__all__ = [
+    "LABELS_FORMAT",
+    "LABELS_FORMAT_VERSION",
+    "Labels",
+    "LabelsHeader",
+    "LabelsWriter",
+    "write_labels",
+    "read_labels",
+    "read_labels_header",
+    "hle_document",
+    "write_hle_labels",
+    "write_hle_labels_from_file",
+]
 
 LABELS_FORMAT = "vocalgrid.labels"
 LABELS_FORMAT_VERSION = "1.1.0"
@@ -166,7 +177,9 @@ def write_labels(
     if tracks.grid_shape != rig.grid_shape:
         raise ValueError(f"tracks are for a {tracks.grid_shape} grid but the rig has {rig.grid_shape}")
     if segmentation.masks.shape[1:] != rig.camera.image_shape:
-        raise ValueError(f"segmentation masks are {segmentation.masks.shape[1:]} but the rig's image is {rig.camera.image_shape}")
+        raise ValueError(
+            f"segmentation masks are {segmentation.masks.shape[1:]} but the rig's image is {rig.camera.image_shape}"
+        )
     turned = lpu_correction_rad is not None and any(lpu_correction_rad)
     if turned:
         from vocalgrid.toolkit.labelling import corrected_rig
@@ -177,7 +190,9 @@ def write_labels(
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = LABELS_FORMAT
             f.attrs["format_version"] = LABELS_FORMAT_VERSION
-            f.attrs["provenance"] = dumps_json(provenance_record if provenance_record is not None else provenance(), indent=None)
+            f.attrs["provenance"] = dumps_json(
+                provenance_record if provenance_record is not None else provenance(), indent=None
+            )
             f.attrs["method"] = method
             f.attrs["start_frame"] = tracks.start_frame
             if fps is not None:
@@ -186,7 +201,9 @@ def write_labels(
                 f.attrs["frames_fingerprint"] = dumps_json(frames_fingerprint, indent=None)
             if turned:
                 f.attrs["lpu_correction_rad"] = np.asarray(lpu_correction_rad, float)
-            f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
+            f.create_group("rig").attrs["json"] = dumps_json(
+                rig_to_dict(rig, provenance_record={}), indent=None
+            )
             options = {"compression": "gzip", "compression_opts": 1}
             f.create_dataset("beam_uv_px", data=tracks.uv_px, **options)
             f.create_dataset("beam_xyz_mm", data=tracks.xyz_mm, **options)
@@ -211,8 +228,10 @@ def write_labels(
 
 #: The per-beam track datasets: name, :class:`Tracks` field, per-beam shape, dtype, fill value.
 _TRACK_FIELDS = (
-    ("beam_uv_px", "uv_px", (2,), np.float64, np.nan), ("beam_xyz_mm", "xyz_mm", (3,), np.float64, np.nan),
-    ("beam_visible", "valid", (), np.bool_, False), ("beam_residual_px", "residual_px", (), np.float64, np.nan),
+    ("beam_uv_px", "uv_px", (2,), np.float64, np.nan),
+    ("beam_xyz_mm", "xyz_mm", (3,), np.float64, np.nan),
+    ("beam_visible", "valid", (), np.bool_, False),
+    ("beam_residual_px", "residual_px", (), np.float64, np.nan),
     ("beam_gap_mm", "gap_mm", (), np.float64, np.nan),
 )
 
@@ -232,8 +251,14 @@ class _TrackChunks:
         self._stored: set[int] = set()
         datasets = [file[name] for name, *_ in _TRACK_FIELDS]
         # our own layout (made in LabelsWriter): the raw path applies only to exactly it
-        self._direct = all(ds.compression == "gzip" and not ds.shuffle and not ds.fletcher32 and ds.scaleoffset is None
-                           and ds.chunks == (block, *ds.shape[1:]) for ds in datasets)
+        self._direct = all(
+            ds.compression == "gzip"
+            and not ds.shuffle
+            and not ds.fletcher32
+            and ds.scaleoffset is None
+            and ds.chunks == (block, *ds.shape[1:])
+            for ds in datasets
+        )
 
     def add(self, start: int, tracks: Tracks) -> None:
         end = start + tracks.n_frames
@@ -247,7 +272,10 @@ class _TrackChunks:
                 continue
             buffers = self._buffers.get(chunk)
             if buffers is None:
-                buffers = {name: np.full((self._block, *self._grid, *tail), fill, dtype) for name, _, tail, dtype, fill in _TRACK_FIELDS}
+                buffers = {
+                    name: np.full((self._block, *self._grid, *tail), fill, dtype)
+                    for name, _, tail, dtype, fill in _TRACK_FIELDS
+                }
                 self._buffers[chunk] = buffers
                 self._filled[chunk] = np.zeros(self._block, bool)
             rows = slice(a - chunk * self._block, b - chunk * self._block)
@@ -291,8 +319,17 @@ class LabelsWriter(StagedWriter):
 
     _CHUNK_FRAMES = 64
 
-    def __init__(self, path: os.PathLike[str] | str, *, rig: Rig, n_frames: int, method: str, fps: float | None = None,
-                 provenance_record: dict[str, Any] | None = None, frames_fingerprint: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        path: os.PathLike[str] | str,
+        *,
+        rig: Rig,
+        n_frames: int,
+        method: str,
+        fps: float | None = None,
+        provenance_record: dict[str, Any] | None = None,
+        frames_fingerprint: dict[str, Any] | None = None,
+    ) -> None:
         import h5py
 
         if n_frames < 1:
@@ -310,19 +347,32 @@ class LabelsWriter(StagedWriter):
             f = self._file
             f.attrs["format"] = LABELS_FORMAT
             f.attrs["format_version"] = LABELS_FORMAT_VERSION
-            f.attrs["provenance"] = dumps_json(provenance_record if provenance_record is not None else provenance(), indent=None)
+            f.attrs["provenance"] = dumps_json(
+                provenance_record if provenance_record is not None else provenance(), indent=None
+            )
             f.attrs["method"] = method
             if fps is not None:
                 f.attrs["fps"] = float(fps)
             if frames_fingerprint is not None:
                 f.attrs["frames_fingerprint"] = dumps_json(frames_fingerprint, indent=None)
-            f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
+            f.create_group("rig").attrs["json"] = dumps_json(
+                rig_to_dict(rig, provenance_record={}), indent=None
+            )
             options = {"compression": "gzip", "compression_opts": 1}
             block = min(self._CHUNK_FRAMES, self.n_frames)
             for name, _, tail, dtype, fill in _TRACK_FIELDS:
-                f.create_dataset(name, (self.n_frames, nx, ny, *tail), dtype, chunks=(block, nx, ny, *tail), fillvalue=fill, **options)
+                f.create_dataset(
+                    name,
+                    (self.n_frames, nx, ny, *tail),
+                    dtype,
+                    chunks=(block, nx, ny, *tail),
+                    fillvalue=fill,
+                    **options,
+                )
             self._tracks = _TrackChunks(f, self.n_frames, block, (nx, ny))
-            labels = f.create_dataset("labels", (self.n_frames, height, width), np.uint8, chunks=(1, height, width), **options)
+            labels = f.create_dataset(
+                "labels", (self.n_frames, height, width), np.uint8, chunks=(1, height, width), **options
+            )
             for name in ("background", "glottis"):
                 labels.attrs[name] = LABEL_CODES[name]
             # the masks' chunks are deflated on a thread pool and stored whole (see ._chunks) when h5py made
@@ -334,14 +384,24 @@ class LabelsWriter(StagedWriter):
             self.abort()
             raise
 
-    def segmentation(self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray) -> None:
+    def segmentation(
+        self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray
+    ) -> None:
         """Glottis masks (n, H, W) bool, area (n,) and midline (n, 2, 2) of frames ``start … start + n − 1``."""
         end = start + len(masks)
         f = self._file
         glottis = np.uint8(LABEL_CODES["glottis"])
         shape = np.shape(masks)
-        if self._labels_chunks and len(shape) == 3 and shape[1:] == self.rig.camera.image_shape and 0 <= start < end <= self.n_frames:
-            def code(k: int) -> np.ndarray:  # 0 / the glottis code, as uint8 (a bool frame is viewed, not converted)
+        if (
+            self._labels_chunks
+            and len(shape) == 3
+            and shape[1:] == self.rig.camera.image_shape
+            and 0 <= start < end <= self.n_frames
+        ):
+
+            def code(
+                k: int,
+            ) -> np.ndarray:  # 0 / the glottis code, as uint8 (a bool frame is viewed, not converted)
                 mask = np.asarray(masks[k])
                 return (mask.view(np.uint8) if mask.dtype == np.bool_ else mask.astype(np.uint8)) * glottis
 
@@ -354,7 +414,9 @@ class LabelsWriter(StagedWriter):
     def tracks(self, start: int, tracks: Tracks) -> None:
         """Tracks of frames ``start … start + tracks.n_frames − 1``."""
         if tracks.grid_shape != self.rig.grid_shape:
-            raise ValueError(f"tracks are for a {tracks.grid_shape} grid but the rig has {self.rig.grid_shape}")
+            raise ValueError(
+                f"tracks are for a {tracks.grid_shape} grid but the rig has {self.rig.grid_shape}"
+            )
         self._tracks.add(int(start), tracks)
 
     def close(self, *, start_frame: int, roi_mask: np.ndarray, threshold: float, closed_frame: int,
@@ -377,14 +439,24 @@ class LabelsWriter(StagedWriter):
         try:
             f = self._file
             if corrected_rig is not None:
-                f["rig"].attrs["json"] = dumps_json(rig_to_dict(corrected_rig, provenance_record={}), indent=None)
-                f.attrs["lpu_correction_rad"] = np.asarray(lpu_correction_rad if lpu_correction_rad is not None else (0.0, 0.0, 0.0), float)
+                f["rig"].attrs["json"] = dumps_json(
+                    rig_to_dict(corrected_rig, provenance_record={}), indent=None
+                )
+                f.attrs["lpu_correction_rad"] = np.asarray(
+                    lpu_correction_rad if lpu_correction_rad is not None else (0.0, 0.0, 0.0), float
+                )
             roi = np.asarray(roi_mask, dtype=bool)
             if roi.shape != self.rig.camera.image_shape:
-                raise ValueError(f"roi_mask is {roi.shape} but the rig's image is {self.rig.camera.image_shape}")
+                raise ValueError(
+                    f"roi_mask is {roi.shape} but the rig's image is {self.rig.camera.image_shape}"
+                )
             f.attrs["start_frame"] = int(start_frame)
-            for name, value in (("offset_confidence", offset_confidence), ("offset_margin", offset_margin),
-                                ("shape_confidence", shape_confidence), ("index_confidence", index_confidence)):
+            for name, value in (
+                ("offset_confidence", offset_confidence),
+                ("offset_margin", offset_margin),
+                ("shape_confidence", shape_confidence),
+                ("index_confidence", index_confidence),
+            ):
                 if value is not None:
                     f.attrs[name] = float(value)
             f.create_dataset("roi_mask", data=roi)
@@ -403,8 +475,10 @@ class LabelsWriter(StagedWriter):
     def _close_on_exit(self) -> None:
         """A clean exit without :meth:`close`: the video-wide fields were never given, so nothing is written."""
         self.abort()
-        raise ValueError(f"{self.path}: the labels writer was left without close(start_frame=..., roi_mask=..., ...): "
-                         "nothing was written")
+        raise ValueError(
+            f"{self.path}: the labels writer was left without close(start_frame=..., roi_mask=..., ...): "
+            "nothing was written"
+        )
 
 
 def read_labels(path: os.PathLike[str] | str) -> Labels:
@@ -458,7 +532,9 @@ def read_labels(path: os.PathLike[str] | str) -> Labels:
         except (OSError, RuntimeError, KeyError) as error:  # damaged metadata, e.g. a bad global heap
             raise damaged_file_error(path, error) from None
         except (TypeError, ValueError, AttributeError) as error:  # an object of an unexpected kind
-            raise FileFormatError(path, None, f"unexpected content ({error}); is it a vocalgrid labels file?") from None
+            raise FileFormatError(
+                path, None, f"unexpected content ({error}); is it a vocalgrid labels file?"
+            ) from None
 
 
 def _json_attr(path: Path, f: Any, name: str) -> Any:
@@ -478,8 +554,17 @@ def _int_attr(path: Path, f: Any, name: str, default: int) -> int:
 
 
 #: The per-frame datasets of a labels file.
-_FRAME_DATASETS = ("beam_uv_px", "beam_xyz_mm", "beam_visible", "beam_residual_px", "beam_gap_mm", "labels", "glottal_area_px",
-                   "glottal_midline_px", "roi_mask")
+_FRAME_DATASETS = (
+    "beam_uv_px",
+    "beam_xyz_mm",
+    "beam_visible",
+    "beam_residual_px",
+    "beam_gap_mm",
+    "labels",
+    "glottal_area_px",
+    "glottal_midline_px",
+    "roi_mask",
+)
 
 
 @dataclass(frozen=True)
@@ -526,7 +611,9 @@ def read_labels_header(path: Path, f: Any) -> LabelsHeader:
 
     fmt = text_attr(f.attrs.get("format"))
     if not isinstance(fmt, str) or fmt != LABELS_FORMAT:
-        raise FileFormatError(path, "format", f"expected {LABELS_FORMAT!r}, got {fmt!r}: is it a vocalgrid labels file?")
+        raise FileFormatError(
+            path, "format", f"expected {LABELS_FORMAT!r}, got {fmt!r}: is it a vocalgrid labels file?"
+        )
     parse_format_version(path, text_attr(f.attrs.get("format_version")), supported_major=1)
     if "rig" not in f or "json" not in f["rig"].attrs:
         raise FileFormatError(path, "rig", "missing")
@@ -546,13 +633,25 @@ def read_labels_header(path: Path, f: Any) -> LabelsHeader:
         if not isinstance(f[name], h5py.Dataset):
             raise FileFormatError(path, name, "must be a dataset, got a group")
     n_frames = int(f["beam_visible"].shape[0]) if f["beam_visible"].ndim else 0
-    shapes = {"beam_uv_px": (n_frames, nx, ny, 2), "beam_xyz_mm": (n_frames, nx, ny, 3), "beam_visible": (n_frames, nx, ny),
-              "beam_residual_px": (n_frames, nx, ny), "beam_gap_mm": (n_frames, nx, ny), "labels": (n_frames, height, width),
-              "glottal_area_px": (n_frames,), "glottal_midline_px": (n_frames, 2, 2), "roi_mask": (height, width)}
+    shapes = {
+        "beam_uv_px": (n_frames, nx, ny, 2),
+        "beam_xyz_mm": (n_frames, nx, ny, 3),
+        "beam_visible": (n_frames, nx, ny),
+        "beam_residual_px": (n_frames, nx, ny),
+        "beam_gap_mm": (n_frames, nx, ny),
+        "labels": (n_frames, height, width),
+        "glottal_area_px": (n_frames,),
+        "glottal_midline_px": (n_frames, 2, 2),
+        "roi_mask": (height, width),
+    }
     for name, shape in shapes.items():
         if tuple(f[name].shape) != shape:
-            raise FileFormatError(path, name, f"shape {tuple(f[name].shape)} disagrees with the rig (grid {nx}x{ny}, image "
-                                              f"{height}x{width}) and {n_frames} frames: expected {shape}")
+            raise FileFormatError(
+                path,
+                name,
+                f"shape {tuple(f[name].shape)} disagrees with the rig (grid {nx}x{ny}, image "
+                f"{height}x{width}) and {n_frames} frames: expected {shape}",
+            )
     if n_frames < 1:
         raise FileFormatError(path, "beam_visible", "the labels file holds no frames")
     method = text_attr(f.attrs.get("method", ""))
@@ -560,19 +659,35 @@ def read_labels_header(path: Path, f: Any) -> LabelsHeader:
     if "fps" in f.attrs:
         fps = number_attr(f.attrs["fps"])
         if fps is None or not np.isfinite(fps) or fps <= 0:
-            raise FileFormatError(path, "fps", f"must be a positive frame rate (a number in Hz), got {text_attr(f.attrs['fps'])!r}")
+            raise FileFormatError(
+                path,
+                "fps",
+                f"must be a positive frame rate (a number in Hz), got {text_attr(f.attrs['fps'])!r}",
+            )
         fps = float(fps)
     record = _json_attr(path, f, "provenance") if "provenance" in f.attrs else {}
     numbers: dict[str, float] = {}
-    for name in ("glottis_threshold", "offset_confidence", "offset_margin", "shape_confidence", "index_confidence"):
+    for name in (
+        "glottis_threshold",
+        "offset_confidence",
+        "offset_margin",
+        "shape_confidence",
+        "index_confidence",
+    ):
         value = number_attr(f.attrs[name]) if name in f.attrs else float("nan")
         if value is None:
             raise FileFormatError(path, name, f"must be a number, got {text_attr(f.attrs[name])!r}")
         numbers[name] = float(value)
     return LabelsHeader(
-        rig=rig, n_frames=n_frames, fps=fps, method=method if isinstance(method, str) else str(method),
-        provenance=record if isinstance(record, dict) else {}, start_frame=_int_attr(path, f, "start_frame", 0),
-        closed_frame=_int_attr(path, f, "closed_frame", 0), **numbers, lpu_correction_rad=read_lpu_correction(path, f),
+        rig=rig,
+        n_frames=n_frames,
+        fps=fps,
+        method=method if isinstance(method, str) else str(method),
+        provenance=record if isinstance(record, dict) else {},
+        start_frame=_int_attr(path, f, "start_frame", 0),
+        closed_frame=_int_attr(path, f, "closed_frame", 0),
+        **numbers,
+        lpu_correction_rad=read_lpu_correction(path, f),
         frames_fingerprint=read_frames_fingerprint(path, f),
     )
 
@@ -586,22 +701,38 @@ def _read_labels(path: Path, f: Any) -> Labels:
             residual_px=data["beam_residual_px"], gap_mm=data["beam_gap_mm"], start_frame=header.start_frame,
         )
         segmentation = GlottisSegmentation(
-            masks=data["labels"] == LABEL_CODES["glottis"], roi_mask=data["roi_mask"], area_px=data["glottal_area_px"],
-            midline_px=data["glottal_midline_px"], closed_frame=header.closed_frame, threshold=header.glottis_threshold,
+            masks=data["labels"] == LABEL_CODES["glottis"],
+            roi_mask=data["roi_mask"],
+            area_px=data["glottal_area_px"],
+            midline_px=data["glottal_midline_px"],
+            closed_frame=header.closed_frame,
+            threshold=header.glottis_threshold,
         )
     except ValueError as error:
         raise FileFormatError(path, None, f"inconsistent contents: {error}") from None
-    return Labels(rig=header.rig, tracks=tracks, segmentation=segmentation, method=header.method, fps=header.fps,
-                  provenance=header.provenance, offset_confidence=header.offset_confidence, offset_margin=header.offset_margin,
-                  lpu_correction_rad=header.lpu_correction_rad, shape_confidence=header.shape_confidence,
-                  index_confidence=header.index_confidence, frames_fingerprint=header.frames_fingerprint)
+    return Labels(
+        rig=header.rig,
+        tracks=tracks,
+        segmentation=segmentation,
+        method=header.method,
+        fps=header.fps,
+        provenance=header.provenance,
+        offset_confidence=header.offset_confidence,
+        offset_margin=header.offset_margin,
+        lpu_correction_rad=header.lpu_correction_rad,
+        shape_confidence=header.shape_confidence,
+        index_confidence=header.index_confidence,
+        frames_fingerprint=header.frames_fingerprint,
+    )
 
 
 def read_lpu_correction(path: Path, f: Any) -> tuple[float, float, float]:
     """The ``lpu_correction_rad`` attribute of an open labels file (zeros where it has none: no correction)."""
     turn = np.asarray(f.attrs.get("lpu_correction_rad", (0.0, 0.0, 0.0)), dtype=float).reshape(-1)
     if turn.shape != (3,) or not np.all(np.isfinite(turn)):
-        raise FileFormatError(path, "lpu_correction_rad", f"must be 3 finite numbers (a rotation vector), got {turn.tolist()!r}")
+        raise FileFormatError(
+            path, "lpu_correction_rad", f"must be 3 finite numbers (a rotation vector), got {turn.tolist()!r}"
+        )
     return (float(turn[0]), float(turn[1]), float(turn[2]))
 
 
@@ -613,7 +744,9 @@ def read_frames_fingerprint(path: Path, f: Any) -> dict[str, Any] | None:
         return None
     fingerprint = parse_fingerprint(_json_attr(path, f, "frames_fingerprint"))
     if fingerprint is None:
-        raise FileFormatError(path, "frames_fingerprint", "not a video fingerprint (scheme, n_frames, frame_shape, sha256)")
+        raise FileFormatError(
+            path, "frames_fingerprint", "not a video fingerprint (scheme, n_frames, frame_shape, sha256)"
+        )
     return fingerprint
 
 
@@ -645,12 +778,24 @@ def hle_document(tracks: Tracks, segmentation: GlottisSegmentation, *, fps: floa
     """
     if segmentation.n_frames != tracks.n_frames:
         raise ValueError(f"tracks have {tracks.n_frames} frames but the segmentation {segmentation.n_frames}")
-    return hle_labels_document(tracks.uv_px, tracks.xyz_mm, segmentation.masks, fps=fps, midline_px=segmentation.midline_px,
-                               frames_fingerprint=frames_fingerprint)
+    return hle_labels_document(
+        tracks.uv_px,
+        tracks.xyz_mm,
+        segmentation.masks,
+        fps=fps,
+        midline_px=segmentation.midline_px,
+        frames_fingerprint=frames_fingerprint,
+    )
 
 
-def write_hle_labels(path: os.PathLike[str] | str, tracks: Tracks, segmentation: GlottisSegmentation, *, fps: float | None = None,
-                     frames_fingerprint: dict[str, Any] | None = None) -> Path:
+def write_hle_labels(
+    path: os.PathLike[str] | str,
+    tracks: Tracks,
+    segmentation: GlottisSegmentation,
+    *,
+    fps: float | None = None,
+    frames_fingerprint: dict[str, Any] | None = None,
+) -> Path:
     """Write the HLE JSON layout atomically (NaN written as the ``NaN`` literal, like the HLE files); with the
     video's ``frames_fingerprint`` (:mod:`vocalgrid.datasets.fingerprint`) where given, as ``vocalgrid label`` writes it.
 
@@ -672,11 +817,19 @@ def write_hle_labels(path: os.PathLike[str] | str, tracks: Tracks, segmentation:
     pathlib.Path
         ``path`` as a ``Path``.
     """
-    return write_hle_json(path, hle_document(tracks, segmentation, fps=fps, frames_fingerprint=frames_fingerprint))
+    return write_hle_json(
+        path, hle_document(tracks, segmentation, fps=fps, frames_fingerprint=frames_fingerprint)
+    )
 
 
-def write_hle_labels_from_file(path: os.PathLike[str] | str, labels_path: os.PathLike[str] | str, *, fps: float | None = None,
-                               chunk_frames: int = 256, frames_fingerprint: dict[str, Any] | None = None) -> Path:
+def write_hle_labels_from_file(
+    path: os.PathLike[str] | str,
+    labels_path: os.PathLike[str] | str,
+    *,
+    fps: float | None = None,
+    chunk_frames: int = 256,
+    frames_fingerprint: dict[str, Any] | None = None,
+) -> Path:
     """Write the HLE JSON layout of a labels file (ours, ``.h5``) a chunk of frames at a time, atomically.
 
     The same text as :func:`write_hle_labels` of the file's tracks and segmentation (``json.dump``'s
@@ -719,7 +872,9 @@ def write_hle_labels_from_file(path: os.PathLike[str] | str, labels_path: os.Pat
             for a in range(0, n_frames, chunk_frames):
                 b = min(a + chunk_frames, n_frames)
                 pieces = encode(a, b)
-                handle.write(("" if a == 0 else ", ") + ", ".join(json.dumps(item, allow_nan=True) for item in pieces))
+                handle.write(
+                    ("" if a == 0 else ", ") + ", ".join(json.dumps(item, allow_nan=True) for item in pieces)
+                )
 
         def key(name: str, encode: Any, first: bool = False) -> None:
             handle.write(("{" if first else ", ") + json.dumps(name) + ": [")
@@ -727,8 +882,14 @@ def write_hle_labels_from_file(path: os.PathLike[str] | str, labels_path: os.Pat
             handle.write("]")
 
         key("2DPoints", lambda a, b: np.asarray(f["beam_uv_px"][a:b], dtype=float).tolist(), first=True)
-        key("3DPoints", lambda a, b: np.asarray(f["beam_xyz_mm"][a:b], dtype=float).reshape(b - a, -1, 3).tolist())
-        key("GlottalSegmentation", lambda a, b: [glottis_outline_and_midline(m == glottis)[0].tolist() for m in f["labels"][a:b]])
+        key(
+            "3DPoints",
+            lambda a, b: np.asarray(f["beam_xyz_mm"][a:b], dtype=float).reshape(b - a, -1, 3).tolist(),
+        )
+        key(
+            "GlottalSegmentation",
+            lambda a, b: [glottis_outline_and_midline(m == glottis)[0].tolist() for m in f["labels"][a:b]],
+        )
         key("GlottalMidline", lambda a, b: np.asarray(f["glottal_midline_px"][a:b], dtype=float).tolist())
         handle.write(', "Offset": [0, 0]')
         if frames_fingerprint is not None:

@@ -86,7 +86,9 @@ class _Fields:
     def __init__(self, path: Path, data: Any, prefix: str = "") -> None:
         self.path, self.prefix = path, prefix
         if not isinstance(data, dict):
-            raise FileFormatError(path, prefix.rstrip(".") or None, f"expected an object, got {type(data).__name__}")
+            raise FileFormatError(
+                path, prefix.rstrip(".") or None, f"expected an object, got {type(data).__name__}"
+            )
         self.data = data
 
     def name(self, key: str) -> str:
@@ -111,7 +113,9 @@ class _Fields:
         try:
             array = np.array(value, dtype=float)
         except (TypeError, ValueError, OverflowError):
-            raise self.error(key, f"must be numbers with shape {_shape(shape)}, got {_short(value)}") from None
+            raise self.error(
+                key, f"must be numbers with shape {_shape(shape)}, got {_short(value)}"
+            ) from None
         if any(isinstance(v, bool) for v in _leaves(value)):
             raise self.error(key, "must hold numbers, not true/false")
         if array.ndim != len(shape) or any(w is not None and g != w for g, w in zip(array.shape, shape)):
@@ -148,7 +152,9 @@ class _Fields:
         try:
             return factory(**kwargs)
         except ValueError as error:
-            raise FileFormatError(self.path, self.name(key) if key else (self.prefix.rstrip(".") or None), str(error)) from None
+            raise FileFormatError(
+                self.path, self.name(key) if key else (self.prefix.rstrip(".") or None), str(error)
+            ) from None
 
 
 def _leaves(value: Any) -> list[Any]:
@@ -160,7 +166,9 @@ def _leaves(value: Any) -> list[Any]:
 def _shape(shape: tuple[int | None, ...]) -> str:
     if not shape:
         return "() (a single number)"
-    return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+    return (
+        "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+    )
 
 
 def _short(value: Any, limit: int = 60) -> str:
@@ -200,16 +208,27 @@ def _camera_from(
     for name, message in problems:
         if name in ("width_px", "height_px"):
             if size_key is None:
-                raise ValueError(f"image size {image_size_px[0]}x{image_size_px[1]}: {message} (see --image-size)")
+                raise ValueError(
+                    f"image size {image_size_px[0]}x{image_size_px[1]}: {message} (see --image-size)"
+                )
             raise fields.error(size_key, message)
         raise fields.error(distortion_key if name in DISTORTION_MODELS[distortion_model] else key, message)
-    return fields.build(key, Camera.from_matrix, K=K, distortion=distortion, image_size_px=image_size_px, distortion_model=distortion_model)
+    return fields.build(
+        key,
+        Camera.from_matrix,
+        K=K,
+        distortion=distortion,
+        image_size_px=image_size_px,
+        distortion_model=distortion_model,
+    )
 
 
 def _grid(fields: _Fields, key: str, grid: tuple[int, ...]) -> tuple[int, int]:
     low, high = GRID_SIDE_RANGE
     if any(side > high for side in grid):
-        raise fields.error(key, f"{grid[0]} × {grid[1]} beams is outside the sane range {low} … {high} beams per side")
+        raise fields.error(
+            key, f"{grid[0]} × {grid[1]} beams is outside the sane range {low} … {high} beams per side"
+        )
     return grid[0], grid[1]
 
 
@@ -394,7 +413,11 @@ def _projector_from_rig_json(fields: _Fields) -> LaserProjector:
         bad = int(np.argmax(np.abs(lengths - 1.0)))
         raise fields.error("directions", f"row {bad} is not a unit vector (length {lengths[bad]:.6g})")
     return fields.build(
-        "", BeamLineLaserProjector, grid_shape=grid, origins_mm=fields.array("origins_mm", (n, 3)), directions=directions
+        "",
+        BeamLineLaserProjector,
+        grid_shape=grid,
+        origins_mm=fields.array("origins_mm", (n, 3)),
+        directions=directions,
     )
 
 
@@ -419,7 +442,9 @@ def read_rig_json(path: os.PathLike[str] | str) -> Rig:
     return rig_from_dict(read_json_object(path), path)
 
 
-def write_rig_json(rig: Rig, path: os.PathLike[str] | str, *, provenance_record: dict[str, Any] | None = None) -> None:
+def write_rig_json(
+    rig: Rig, path: os.PathLike[str] | str, *, provenance_record: dict[str, Any] | None = None
+) -> None:
     """Write our rig JSON atomically, with provenance (``vocalgrid.write_rig``).
 
     Parameters
@@ -487,15 +512,24 @@ def _hle_camera_from(fields: _Fields, image_size_px: tuple[int, int] | None) -> 
             image_size_px = DEFAULT_IMAGE_SIZE_PX
     distortion = fields.array("DistortionCoefficients", (None,))
     if distortion.size not in (4, 5, 8, 12, 14):
-        raise fields.error("DistortionCoefficients", f"must hold 4 or 5 OpenCV coefficients, got {distortion.size}")
+        raise fields.error(
+            "DistortionCoefficients", f"must hold 4 or 5 OpenCV coefficients, got {distortion.size}"
+        )
     if distortion.size > 5:
         if np.any(distortion[5:] != 0):
-            raise fields.error("DistortionCoefficients", "only the 5-coefficient model (k1, k2, p1, p2, k3) is supported")
+            raise fields.error(
+                "DistortionCoefficients", "only the 5-coefficient model (k1, k2, p1, p2, k3) is supported"
+            )
         distortion = distortion[:5]
     distortion = np.concatenate([distortion, np.zeros(5 - distortion.size)])
     return _camera_from(
-        fields, K=fields.array("Intrinsic", (3, 3)), distortion=distortion, image_size_px=tuple(image_size_px), key="Intrinsic",
-        distortion_key="DistortionCoefficients", size_key=size_key,
+        fields,
+        K=fields.array("Intrinsic", (3, 3)),
+        distortion=distortion,
+        image_size_px=tuple(image_size_px),
+        key="Intrinsic",
+        distortion_key="DistortionCoefficients",
+        size_key=size_key,
     )
 
 
@@ -522,11 +556,23 @@ def read_hle_laser(path: os.PathLike[str] | str) -> ParametricLaserProjector:
         integers, ...).
     """
     fields = _Fields(Path(path), read_json_object(path))
-    return _hle_laser_from(fields, rotation_key="Rotation", translation_key="Translation", alpha_key="Alpha", dims_key="Dimensions")
+    return _hle_laser_from(
+        fields,
+        rotation_key="Rotation",
+        translation_key="Translation",
+        alpha_key="Alpha",
+        dims_key="Dimensions",
+    )
 
 
 def _hle_laser_from(
-    fields: _Fields, *, rotation_key: str, translation_key: str, alpha_key: str, dims_key: str, default_dims: tuple[int, int] | None = None
+    fields: _Fields,
+    *,
+    rotation_key: str,
+    translation_key: str,
+    alpha_key: str,
+    dims_key: str,
+    default_dims: tuple[int, int] | None = None,
 ) -> ParametricLaserProjector:
     rotation = fields.array(rotation_key, (3, 3))
     _check_rotation(fields, rotation_key, rotation)
@@ -568,7 +614,11 @@ def hle_laser_parameters(projector: LaserProjector) -> dict[str, Any]:
             "the HLE layout assumes the centring x − X/2; this rig uses the symmetric centring x − (X−1)/2, "
             "which the HLE formula cannot express exactly (write our rig JSON instead)"
         )
-    rotation = projector.R_cam_from_lpu if projector.mirrored else projector.R_cam_from_lpu @ np.diag([-1.0, -1.0, 1.0])
+    rotation = (
+        projector.R_cam_from_lpu
+        if projector.mirrored
+        else projector.R_cam_from_lpu @ np.diag([-1.0, -1.0, 1.0])
+    )
     return {
         "Rotation": rotation.tolist(),
         "Translation": projector.origin_mm.tolist(),
@@ -660,7 +710,9 @@ def read_matlab_calibration(path: os.PathLike[str] | str) -> dict[str, Any]:
     if structs is None:
         structs = _read_mat_v73(path)
     if not ({"cam", "lsr"} & structs.keys()):
-        raise FileFormatError(path, None, f"holds neither a 'cam' nor an 'lsr' struct (variables: {sorted(structs) or 'none'})")
+        raise FileFormatError(
+            path, None, f"holds neither a 'cam' nor an 'lsr' struct (variables: {sorted(structs) or 'none'})"
+        )
     return {name: value for name, value in structs.items() if name in ("cam", "lsr") and value is not None}
 
 
@@ -678,7 +730,9 @@ def _read_mat_v5(path: Path) -> dict[str, Any] | None:
             raise FileFormatError(path, None, f"cannot be read ({read_error.strerror})") from None
         if head[:8] == b"\x89HDF\r\n\x1a\n" or b"MATLAB 7.3" in head:
             return None
-        raise FileFormatError(path, None, f"not a MATLAB .mat file ({type(error).__name__}: {error})") from None
+        raise FileFormatError(
+            path, None, f"not a MATLAB .mat file ({type(error).__name__}: {error})"
+        ) from None
     structs: dict[str, Any] = {name: None for name in raw if not name.startswith("__")}
     for name in ("cam", "lsr"):
         if name in raw:
@@ -707,7 +761,9 @@ def _read_mat_v73(path: Path) -> dict[str, Any]:
                 group = handle[name]
                 if name in ("cam", "lsr") and isinstance(group, h5py.Group):
                     # MATLAB writes column-major arrays, so h5py sees them transposed.
-                    structs[name] = {key: np.array(group[key]).T for key in group if isinstance(group[key], h5py.Dataset)}
+                    structs[name] = {
+                        key: np.array(group[key]).T for key in group if isinstance(group[key], h5py.Dataset)
+                    }
                 else:
                     structs[name] = None
         except (OSError, RuntimeError, KeyError) as error:  # damaged metadata or data
@@ -716,10 +772,15 @@ def _read_mat_v73(path: Path) -> dict[str, Any]:
 
 
 def _matlab_camera(path: Path, cam: dict[str, Any], image_size_px: tuple[int, int] | None) -> Camera:
-    fields = _Fields(path, {k: np.asarray(v, dtype=float).tolist() if _numeric(v) else v for k, v in cam.items()}, "cam.")
+    fields = _Fields(
+        path, {k: np.asarray(v, dtype=float).tolist() if _numeric(v) else v for k, v in cam.items()}, "cam."
+    )
     if not fields.has("kc"):
         raise fields.error("kc", "missing")
-    data = {"Intrinsic": fields.get("A") if fields.has("A") else None, "DistortionCoefficients": np.ravel(fields.get("kc")).tolist()}
+    data = {
+        "Intrinsic": fields.get("A") if fields.has("A") else None,
+        "DistortionCoefficients": np.ravel(fields.get("kc")).tolist(),
+    }
     if data["Intrinsic"] is None:
         raise fields.error("A", "missing")
     return _hle_camera_from(_Fields(path, data, "cam."), image_size_px or DEFAULT_IMAGE_SIZE_PX)
@@ -728,7 +789,14 @@ def _matlab_camera(path: Path, cam: dict[str, Any], image_size_px: tuple[int, in
 def _matlab_projector(path: Path, lsr: dict[str, Any]) -> ParametricLaserProjector:
     clean = {k: np.asarray(v, dtype=float).tolist() if _numeric(v) else v for k, v in lsr.items()}
     fields = _Fields(path, clean, "lsr.")
-    return _hle_laser_from(fields, rotation_key="R", translation_key="t", alpha_key="alpha", dims_key="lsrArrayDims", default_dims=(18, 18))
+    return _hle_laser_from(
+        fields,
+        rotation_key="R",
+        translation_key="t",
+        alpha_key="alpha",
+        dims_key="lsrArrayDims",
+        default_dims=(18, 18),
+    )
 
 
 def _numeric(value: Any) -> bool:
@@ -837,7 +905,11 @@ def read_projector(path: os.PathLike[str] | str) -> LaserProjector:
     if "format" in data:
         return rig_from_dict(data, path).projector
     return _hle_laser_from(
-        _Fields(path, data), rotation_key="Rotation", translation_key="Translation", alpha_key="Alpha", dims_key="Dimensions"
+        _Fields(path, data),
+        rotation_key="Rotation",
+        translation_key="Translation",
+        alpha_key="Alpha",
+        dims_key="Dimensions",
     )
 
 
@@ -870,7 +942,9 @@ def resolve_rig_argument(value: os.PathLike[str] | str) -> tuple[str, str | Path
     ValueError
         For an unknown ``preset:`` name, an ambiguous bare name, or a bare name that is neither.
     """
-    kind, what = resolve_name_or_path(value, RIG_PRESETS, prefix=PRESET_PREFIX, label="the rig preset", unknown="rig preset")
+    kind, what = resolve_name_or_path(
+        value, RIG_PRESETS, prefix=PRESET_PREFIX, label="the rig preset", unknown="rig preset"
+    )
     if kind == "missing":
         raise ValueError(
             f"{value!r} is neither a file nor a rig preset (presets: {', '.join(sorted(RIG_PRESETS))}; a file name has a "
@@ -940,7 +1014,9 @@ def load_rig(
         kind, what = resolve_rig_argument(rig)
         if kind == "preset":
             if image_size_px is not None:
-                raise ValueError("image_size_px applies to camera files without an image size; a preset has its own")
+                raise ValueError(
+                    "image_size_px applies to camera files without an image size; a preset has its own"
+                )
             return rig_preset(str(what))
         path = Path(what)
         if path.is_dir():
@@ -949,15 +1025,22 @@ def load_rig(
             structs = read_matlab_calibration(path)
             if not {"cam", "lsr"} <= structs.keys():
                 raise FileFormatError(path, None, "a MATLAB rig file needs both a 'cam' and an 'lsr' struct")
-            return Rig(camera=_matlab_camera(path, structs["cam"], image_size_px), projector=_matlab_projector(path, structs["lsr"]))
+            return Rig(
+                camera=_matlab_camera(path, structs["cam"], image_size_px),
+                projector=_matlab_projector(path, structs["lsr"]),
+            )
         data = read_json_object(path)
         if "format" not in data:
             hle_keys = {"Intrinsic", "Rotation"} & data.keys()
-            hint = " (it looks like an HLE file: load it as a camera file and a laser file)" if hle_keys else ""
+            hint = (
+                " (it looks like an HLE file: load it as a camera file and a laser file)" if hle_keys else ""
+            )
             raise FileFormatError(path, "format", f"missing: not a vocalgrid rig file{hint}")
         loaded = rig_from_dict(data, path)
         if image_size_px is not None:
-            raise ValueError("image_size_px applies to camera files without an image size; a rig file stores its own")
+            raise ValueError(
+                "image_size_px applies to camera files without an image size; a rig file stores its own"
+            )
         return loaded
     if camera is None or laser is None:
         raise ValueError("a rig needs either a rig file / preset, or both a camera file and a laser file")

@@ -165,7 +165,9 @@ class SequenceWriter(StagedWriter):
     ) -> None:
         h5py = _h5py()
         if not 1 <= n_frames <= MAX_FRAMES:
-            raise ValueError(f"n_frames = {n_frames} is outside the sane range 1 … {MAX_FRAMES} frames of a sequence file")
+            raise ValueError(
+                f"n_frames = {n_frames} is outside the sane range 1 … {MAX_FRAMES} frames of a sequence file"
+            )
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
         self._true_rig = _check_true_rig(rig, true_rig, rig_perturbation, with_truth)
@@ -197,7 +199,9 @@ class SequenceWriter(StagedWriter):
         f = self._file
         f.attrs["format"] = SEQUENCE_FORMAT
         f.attrs["format_version"] = SEQUENCE_FORMAT_VERSION
-        f.attrs["provenance"] = dumps_json(provenance_record if provenance_record is not None else provenance(), indent=None)
+        f.attrs["provenance"] = dumps_json(
+            provenance_record if provenance_record is not None else provenance(), indent=None
+        )
         if spec is not None:
             f.attrs["spec"] = dumps_json(spec, indent=None)
         f.create_group("rig").attrs["json"] = dumps_json(rig_to_dict(rig, provenance_record={}), indent=None)
@@ -212,8 +216,16 @@ class SequenceWriter(StagedWriter):
 
             def per_frame(name: str, shape: tuple[int, ...], dtype: Any, **options: Any) -> Any:
                 # one chunk per frame: frames are written one at a time, never re-compressed
-                return gt.create_dataset(name, (n_frames, *shape), dtype, chunks=(1, *shape), compression="gzip",
-                                         compression_opts=_GZIP_LEVEL, shuffle=np.dtype(dtype).itemsize > 1, **options)
+                return gt.create_dataset(
+                    name,
+                    (n_frames, *shape),
+                    dtype,
+                    chunks=(1, *shape),
+                    compression="gzip",
+                    compression_opts=_GZIP_LEVEL,
+                    shuffle=np.dtype(dtype).itemsize > 1,
+                    **options,
+                )
 
             per_frame("beam_uv_px", (nx, ny, 2), np.float64, fillvalue=np.nan)
             per_frame("beam_xyz_mm", (nx, ny, 3), np.float64, fillvalue=np.nan)
@@ -233,7 +245,9 @@ class SequenceWriter(StagedWriter):
             self._surface_names = tuple(surface_faces or {})
             if self._true_rig is not None:
                 group = gt.create_group("rig")
-                group.attrs["json"] = dumps_json(rig_to_dict(self._true_rig, provenance_record={}), indent=None)
+                group.attrs["json"] = dumps_json(
+                    rig_to_dict(self._true_rig, provenance_record={}), indent=None
+                )
                 if self._rig_perturbation is not None:
                     group.attrs["perturbation"] = dumps_json(self._rig_perturbation.to_dict(), indent=None)
 
@@ -244,23 +258,33 @@ class SequenceWriter(StagedWriter):
             raise ValueError(f"frame index {index} outside 0..{frames.shape[0] - 1}")
         frame = np.asarray(frame)
         if frame.shape != frames.shape[1:] or frame.dtype != np.uint8:
-            raise ValueError(f"frame must be uint8 with shape {frames.shape[1:]}, got {frame.dtype} {frame.shape}")
+            raise ValueError(
+                f"frame must be uint8 with shape {frames.shape[1:]}, got {frame.dtype} {frame.shape}"
+            )
         if self._with_truth != (truth is not None):
-            raise ValueError("this file holds ground truth: give a FrameTruth" if self._with_truth else "this file holds no ground truth")
+            raise ValueError(
+                "this file holds ground truth: give a FrameTruth"
+                if self._with_truth
+                else "this file holds no ground truth"
+            )
         frames[index] = frame
         if truth is not None:
             gt = self._file["gt"]
             for name in ("beam_uv_px", "beam_xyz_mm", "beam_visible", "depth_mm", "labels"):
                 value = np.asarray(getattr(truth, name))
                 if value.shape != gt[name].shape[1:]:
-                    raise ValueError(f"FrameTruth.{name} must have shape {gt[name].shape[1:]}, got {value.shape}")
+                    raise ValueError(
+                        f"FrameTruth.{name} must have shape {gt[name].shape[1:]}, got {value.shape}"
+                    )
                 gt[name][index] = value
             if truth.beam_label is not None:
                 gt["beam_label"][index] = truth.beam_label
             gt["glottal_area_px"][index] = truth.glottal_area_px
             gt["glottal_area_mm2"][index] = truth.glottal_area_mm2
             if set(truth.surfaces_mm) != set(self._surface_names):
-                raise ValueError(f"FrameTruth.surfaces_mm must hold {sorted(self._surface_names)}, got {sorted(truth.surfaces_mm)}")
+                raise ValueError(
+                    f"FrameTruth.surfaces_mm must hold {sorted(self._surface_names)}, got {sorted(truth.surfaces_mm)}"
+                )
             for name, vertices in truth.surfaces_mm.items():
                 gt[f"surface/{name}/vertices"][index] = vertices
         self._written[index] = True
@@ -276,7 +300,9 @@ class SequenceWriter(StagedWriter):
         missing = np.flatnonzero(~self._written)
         if missing.size:
             self.abort()
-            raise ValueError(f"{self.path}: frames {missing[:5].tolist()}{'...' if missing.size > 5 else ''} were never written")
+            raise ValueError(
+                f"{self.path}: frames {missing[:5].tolist()}{'...' if missing.size > 5 else ''} were never written"
+            )
         return self._commit()
 
 
@@ -299,7 +325,9 @@ def write_sequence(path: os.PathLike[str] | str, sequence: Sequence) -> Path:
         ``path`` as a ``Path``.
     """
     gt = sequence.gt
-    faces = {name.split("/")[1]: gt[name] for name in gt if name.startswith("surface/") and name.endswith("/faces")}
+    faces = {
+        name.split("/")[1]: gt[name] for name in gt if name.startswith("surface/") and name.endswith("/faces")
+    }
     with SequenceWriter(
         path, rig=sequence.rig, n_frames=sequence.n_frames, fps=sequence.fps, with_truth=bool(gt),
         surface_faces=faces, provenance_record=sequence.provenance or None, spec=sequence.spec,
@@ -309,11 +337,15 @@ def write_sequence(path: os.PathLike[str] | str, sequence: Sequence) -> Path:
             truth = None
             if gt:
                 truth = FrameTruth(
-                    beam_uv_px=gt["beam_uv_px"][i], beam_xyz_mm=gt["beam_xyz_mm"][i], beam_visible=gt["beam_visible"][i],
-                    depth_mm=gt["depth_mm"][i], labels=gt["labels"][i],
+                    beam_uv_px=gt["beam_uv_px"][i],
+                    beam_xyz_mm=gt["beam_xyz_mm"][i],
+                    beam_visible=gt["beam_visible"][i],
+                    depth_mm=gt["depth_mm"][i],
+                    labels=gt["labels"][i],
                     beam_label=gt["beam_label"][i] if "beam_label" in gt else None,
                     surfaces_mm={name: gt[f"surface/{name}/vertices"][i] for name in faces},
-                    glottal_area_px=float(gt["glottal_area_px"][i]), glottal_area_mm2=float(gt["glottal_area_mm2"][i]),
+                    glottal_area_px=float(gt["glottal_area_px"][i]),
+                    glottal_area_mm2=float(gt["glottal_area_mm2"][i]),
                 )
             writer.write_frame(i, sequence.frames[i], truth)
     return Path(path)
@@ -346,7 +378,9 @@ class SequenceFile:
         try:
             self._file = h5py.File(self.path, "r")
         except OSError as error:
-            raise FileFormatError(self.path, None, f"not a readable HDF5 file (truncated or corrupt?): {error}") from None
+            raise FileFormatError(
+                self.path, None, f"not a readable HDF5 file (truncated or corrupt?): {error}"
+            ) from None
         try:
             self._check_header()
         except FileFormatError:
@@ -355,9 +389,15 @@ class SequenceFile:
         except (OSError, RuntimeError, KeyError) as error:  # damaged metadata, e.g. a bad global heap
             self._file.close()
             raise damaged_file_error(self.path, error) from None
-        except (TypeError, ValueError, AttributeError) as error:  # an object of an unexpected kind that a check missed
+        except (
+            TypeError,
+            ValueError,
+            AttributeError,
+        ) as error:  # an object of an unexpected kind that a check missed
             self._file.close()
-            raise FileFormatError(self.path, None, f"unexpected content ({error}); is it a vocalgrid sequence file?") from None
+            raise FileFormatError(
+                self.path, None, f"unexpected content ({error}); is it a vocalgrid sequence file?"
+            ) from None
         except BaseException:
             self._file.close()
             raise
@@ -381,7 +421,10 @@ class SequenceFile:
         raw_fps = frames.attrs.get("fps")
         fps = number_attr(raw_fps)
         if fps is None or not np.isfinite(fps) or fps <= 0:
-            raise self._error("frames.attrs.fps", f"must be a positive frame rate (a number in Hz), got {_short(text_attr(raw_fps))}")
+            raise self._error(
+                "frames.attrs.fps",
+                f"must be a positive frame rate (a number in Hz), got {_short(text_attr(raw_fps))}",
+            )
         if "rig" not in f or "json" not in f["rig"].attrs:
             raise self._error("rig", "missing (the rig JSON attribute rig.attrs['json'])")
         try:
@@ -393,7 +436,10 @@ class SequenceFile:
         except FileFormatError as error:
             raise self._error(f"rig.{error.field}" if error.field else "rig", error.reason) from None
         if self.rig.camera.image_shape != frames.shape[1:]:
-            raise self._error("frames", f"frame size {frames.shape[1:]} (H, W) differs from the rig's camera {self.rig.camera.image_shape}")
+            raise self._error(
+                "frames",
+                f"frame size {frames.shape[1:]} (H, W) differs from the rig's camera {self.rig.camera.image_shape}",
+            )
         self.true_rig, self.rig_perturbation = self._read_true_rig()
         self.fps = float(fps)
         self.n_frames = int(frames.shape[0])
@@ -419,8 +465,10 @@ class SequenceFile:
             true_rig = rig_from_dict(document, self.path)
         except FileFormatError as error:
             raise self._error(f"gt/rig.{error.field}" if error.field else "gt/rig", error.reason) from None
-        for what, mine, published in (("grid", true_rig.grid_shape, self.rig.grid_shape),
-                                      ("image size (H, W)", true_rig.camera.image_shape, self.rig.camera.image_shape)):
+        for what, mine, published in (
+            ("grid", true_rig.grid_shape, self.rig.grid_shape),
+            ("image size (H, W)", true_rig.camera.image_shape, self.rig.camera.image_shape),
+        ):
             if mine != published:
                 raise self._error("gt/rig", f"its {what} {mine} differs from the rig's {published}")
         perturbation = None
@@ -455,14 +503,26 @@ class SequenceFile:
             if name not in gt:
                 raise self._error(f"gt/{name}", "missing")
             if gt[name].shape != shape or gt[name].dtype.kind != kind:
-                raise self._error(f"gt/{name}", f"must have shape {shape} and kind {kind!r}, got {gt[name].shape} {gt[name].dtype}")
+                raise self._error(
+                    f"gt/{name}",
+                    f"must have shape {shape} and kind {kind!r}, got {gt[name].shape} {gt[name].dtype}",
+                )
         for name in self.surface_names():
             group = gt[f"surface/{name}"]
             if "faces" not in group or "vertices" not in group:
                 raise self._error(f"gt/surface/{name}", "needs 'faces' and 'vertices'")
             faces, vertices = group["faces"], group["vertices"]
-            if faces.ndim != 2 or faces.shape[1] != 3 or vertices.ndim != 3 or vertices.shape[0] != F or vertices.shape[2] != 3:
-                raise self._error(f"gt/surface/{name}", f"faces must be (T, 3) and vertices (F, V, 3), got {faces.shape}, {vertices.shape}")
+            if (
+                faces.ndim != 2
+                or faces.shape[1] != 3
+                or vertices.ndim != 3
+                or vertices.shape[0] != F
+                or vertices.shape[2] != 3
+            ):
+                raise self._error(
+                    f"gt/surface/{name}",
+                    f"faces must be (T, 3) and vertices (F, V, 3), got {faces.shape}, {vertices.shape}",
+                )
 
     # -------------------------------------------------------------- access
 
@@ -534,7 +594,11 @@ class SequenceFile:
             if step != 1 or stop <= start:
                 return None
             return read_frame_chunks(ds, start, stop, shape)
-        if isinstance(index, (int, np.integer)) and not isinstance(index, (bool, np.bool_)) and -n <= index < n:
+        if (
+            isinstance(index, (int, np.integer))
+            and not isinstance(index, (bool, np.bool_))
+            and -n <= index < n
+        ):
             return read_frame_chunks(ds, int(index) % n, int(index) % n + 1, shape)[0]
         return None
 
@@ -580,15 +644,31 @@ def read_sequence(path: os.PathLike[str] | str) -> Sequence:
     with SequenceFile(path) as seq:
         gt: dict[str, np.ndarray] = {}
         if seq.has_truth:
-            for name in ("beam_uv_px", "beam_xyz_mm", "beam_visible", "depth_mm", "labels", "glottal_area_px", "glottal_area_mm2"):
+            for name in (
+                "beam_uv_px",
+                "beam_xyz_mm",
+                "beam_visible",
+                "depth_mm",
+                "labels",
+                "glottal_area_px",
+                "glottal_area_mm2",
+            ):
                 gt[name] = seq.truth(name)
             if seq.has("beam_label"):
                 gt["beam_label"] = seq.truth("beam_label")
             for name in seq.surface_names():
                 gt[f"surface/{name}/vertices"] = seq.truth(f"surface/{name}/vertices")
                 gt[f"surface/{name}/faces"] = seq.truth(f"surface/{name}/faces")
-        return Sequence(frames=seq.frames(), fps=seq.fps, rig=seq.rig, gt=gt, provenance=seq.provenance, spec=seq.spec,
-                        true_rig=seq.true_rig, rig_perturbation=seq.rig_perturbation)
+        return Sequence(
+            frames=seq.frames(),
+            fps=seq.fps,
+            rig=seq.rig,
+            gt=gt,
+            provenance=seq.provenance,
+            spec=seq.spec,
+            true_rig=seq.true_rig,
+            rig_perturbation=seq.rig_perturbation,
+        )
 
 
 def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
@@ -625,11 +705,15 @@ def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
                 xyz = seq.truth("beam_xyz_mm")
                 finite_uv = np.all(np.isfinite(uv), axis=-1)
                 if np.any(visible & ~finite_uv):
-                    problems.append(f"{seq.path}: gt/beam_uv_px: {int(np.sum(visible & ~finite_uv))} visible beams have no pixel")
+                    problems.append(
+                        f"{seq.path}: gt/beam_uv_px: {int(np.sum(visible & ~finite_uv))} visible beams have no pixel"
+                    )
                 if np.any(visible & ~np.all(np.isfinite(xyz), axis=-1)):
                     problems.append(f"{seq.path}: gt/beam_xyz_mm: visible beams without a 3-D hit")
                 if np.any(~visible & finite_uv):
-                    problems.append(f"{seq.path}: gt/beam_uv_px: {int(np.sum(~visible & finite_uv))} beams that are not visible have a pixel (must be NaN)")
+                    problems.append(
+                        f"{seq.path}: gt/beam_uv_px: {int(np.sum(~visible & finite_uv))} beams that are not visible have a pixel (must be NaN)"
+                    )
                 inside = seq.rig.camera.contains(uv)
                 if np.any(visible & ~inside):
                     problems.append(f"{seq.path}: gt/beam_uv_px: visible beams outside the image")
@@ -642,9 +726,13 @@ def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
                     vertices = seq.truth(f"surface/{name}/vertices")
                     faces = seq.truth(f"surface/{name}/faces")
                     if not np.all(np.isfinite(vertices)):
-                        problems.append(f"{seq.path}: gt/surface/{name}/vertices: NaN vertices (frames never written?)")
+                        problems.append(
+                            f"{seq.path}: gt/surface/{name}/vertices: NaN vertices (frames never written?)"
+                        )
                     if faces.size and (faces.min() < 0 or faces.max() >= vertices.shape[1]):
-                        problems.append(f"{seq.path}: gt/surface/{name}/faces: indices outside the vertex array")
+                        problems.append(
+                            f"{seq.path}: gt/surface/{name}/faces: indices outside the vertex array"
+                        )
         except FileFormatError as error:
             problems.append(str(error))
         except (OSError, RuntimeError, KeyError) as error:  # damage the accessors did not catch
@@ -654,7 +742,9 @@ def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
     return problems
 
 
-def _check_true_rig(rig: Rig, true_rig: Rig | None, perturbation: RigPerturbation | None, with_truth: bool) -> Rig | None:
+def _check_true_rig(
+    rig: Rig, true_rig: Rig | None, perturbation: RigPerturbation | None, with_truth: bool
+) -> Rig | None:
     """The true rig a writer stores (``perturbation.apply(rig)`` by default), checked against ``rig``."""
     if perturbation is not None and not isinstance(perturbation, RigPerturbation):
         raise ValueError(f"rig_perturbation must be a RigPerturbation, got {type(perturbation).__name__}")
@@ -663,10 +753,14 @@ def _check_true_rig(rig: Rig, true_rig: Rig | None, perturbation: RigPerturbatio
     if true_rig is None:
         return None
     if not with_truth:
-        raise ValueError("a true rig is ground truth (gt/rig): write it into a file with truth (with_truth=True)")
+        raise ValueError(
+            "a true rig is ground truth (gt/rig): write it into a file with truth (with_truth=True)"
+        )
     if true_rig.grid_shape != rig.grid_shape or true_rig.camera.image_shape != rig.camera.image_shape:
-        raise ValueError(f"the true rig's grid {true_rig.grid_shape} and image {true_rig.camera.image_shape} must equal the "
-                         f"rig's {rig.grid_shape} and {rig.camera.image_shape}")
+        raise ValueError(
+            f"the true rig's grid {true_rig.grid_shape} and image {true_rig.camera.image_shape} must equal the "
+            f"rig's {rig.grid_shape} and {rig.camera.image_shape}"
+        )
     return true_rig
 
 

@@ -133,13 +133,17 @@ def find_spec(name_or_path: str | os.PathLike[str]) -> Path:
         For a path that does not exist or is a folder.
     """
     shipped = list_specs()
-    kind, what = resolve_name_or_path(name_or_path, shipped, prefix=SPEC_PREFIX, label="a shipped spec", unknown="benchmark spec")
+    kind, what = resolve_name_or_path(
+        name_or_path, shipped, prefix=SPEC_PREFIX, label="a shipped spec", unknown="benchmark spec"
+    )
     if kind == "name":
         return _shipped_spec(what)
     if kind == "path":
         return _spec_path(what)
-    raise ValueError(f"unknown benchmark spec {str(name_or_path)!r}; shipped specs: {', '.join(shipped)} (a spec file is named by "
-                     f"a path such as ./{name_or_path} or {name_or_path}.toml)")
+    raise ValueError(
+        f"unknown benchmark spec {str(name_or_path)!r}; shipped specs: {', '.join(shipped)} (a spec file is named by "
+        f"a path such as ./{name_or_path} or {name_or_path}.toml)"
+    )
 
 
 def _shipped_spec(name: str) -> Path:
@@ -186,7 +190,9 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise FileFormatError(path, None, f"not TOML ({error})") from None
     except OSError as error:
-        raise unreadable_file_error(path, error, folder="is a folder, not a spec file (give a .toml file)") from None
+        raise unreadable_file_error(
+            path, error, folder="is a folder, not a spec file (give a .toml file)"
+        ) from None
     fmt = data.pop("format", None)
     if fmt != SPEC_FORMAT:
         raise FileFormatError(path, "format", f"expected {SPEC_FORMAT!r}, got {fmt!r}")
@@ -196,7 +202,11 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
         raise FileFormatError(path, "name", f"must be a non-empty string, got {name!r}")
     problem = file_name_problem(name)
     if problem:
-        raise FileFormatError(path, "name", f"names the sequence files (NAME-000.h5, ...), so it must be a plain file name: {problem}, got {name!r}")
+        raise FileFormatError(
+            path,
+            "name",
+            f"names the sequence files (NAME-000.h5, ...), so it must be a plain file name: {problem}, got {name!r}",
+        )
     description = data.pop("description", "")
     if not isinstance(description, str):
         raise FileFormatError(path, "description", "must be a string")
@@ -213,7 +223,9 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
             raise FileFormatError(path, f"sweep.{key}", "must name 'section.key'")
     randomize = data.pop("randomize", {})
     if not isinstance(randomize, dict):
-        raise FileFormatError(path, "randomize", "must be a table of 'section.key' = [low, high] or {choice = [...]}")
+        raise FileFormatError(
+            path, "randomize", "must be a table of 'section.key' = [low, high] or {choice = [...]}"
+        )
     randomize = dict(randomize)
     count = randomize.pop("sequences", 1)
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
@@ -225,8 +237,14 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
         if isinstance(rule, dict):
             if set(rule) != {"choice"} or not isinstance(rule["choice"], list) or not rule["choice"]:
                 raise FileFormatError(path, where, "a table must be {choice = [values...]}")
-        elif not (isinstance(rule, list) and len(rule) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rule)):
-            raise FileFormatError(path, where, f"must be [low, high] (numbers) or {{choice = [...]}}, got {rule!r}")
+        elif not (
+            isinstance(rule, list)
+            and len(rule) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rule)
+        ):
+            raise FileFormatError(
+                path, where, f"must be [low, high] (numbers) or {{choice = [...]}}, got {rule!r}"
+            )
         elif not rule[0] <= rule[1]:
             raise FileFormatError(path, where, f"low must not exceed high, got {rule!r}")
     sections: dict[str, dict[str, Any]] = {}
@@ -411,7 +429,9 @@ def _coerce(kind: Any, value: Any, *, path: Path, where: str) -> Any:
             return tuple(_coerce(args[0], v, path=path, where=f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise FileFormatError(path, where, f"must be a list of {len(args)} values, got {len(value)}")
-        return tuple(_coerce(a, v, path=path, where=f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+        return tuple(
+            _coerce(a, v, path=path, where=f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value))
+        )
     if kind is bool:
         if not isinstance(value, bool):
             raise FileFormatError(path, where, f"must be true or false, got {value!r}")
@@ -430,4 +450,6 @@ def _coerce(kind: Any, value: Any, *, path: Path, where: str) -> Any:
         if not isinstance(value, str):
             raise FileFormatError(path, where, f"must be a string, got {value!r}")
         return value
-    raise TypeError(f"{where}: fields of type {kind!r} cannot be read from a spec")  # a schema bug, not user input
+    raise TypeError(
+        f"{where}: fields of type {kind!r} cannot be read from a spec"
+    )  # a schema bug, not user input

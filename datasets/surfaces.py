@@ -154,7 +154,14 @@ def write_surfaces(
                 g = f.create_group(name)
                 model = fit.model
                 n_vertices = model.eval_u * model.eval_v
-                g.create_dataset("vertices", (n_frames, n_vertices, 3), np.float32, chunks=(1, n_vertices, 3), compression="gzip", compression_opts=4)
+                g.create_dataset(
+                    "vertices",
+                    (n_frames, n_vertices, 3),
+                    np.float32,
+                    chunks=(1, n_vertices, 3),
+                    compression="gzip",
+                    compression_opts=4,
+                )
                 g["faces"] = model.faces.astype(np.int32)
                 g.create_dataset("control_net_mm", fit.control_net_vf_mm.shape, np.float64)
                 g["control_net_vf_mm"] = fit.control_net_vf_mm
@@ -163,8 +170,22 @@ def write_surfaces(
                 g["rms_residual_mm"] = fit.rms_residual_mm
                 if confidence is not None:
                     shape = (1, n_vertices)
-                    g.create_dataset("dot_distance_mm", (n_frames, n_vertices), np.float32, chunks=shape, compression="gzip", compression_opts=4)
-                    g.create_dataset("seen", (n_frames, n_vertices), bool, chunks=shape, compression="gzip", compression_opts=4)
+                    g.create_dataset(
+                        "dot_distance_mm",
+                        (n_frames, n_vertices),
+                        np.float32,
+                        chunks=shape,
+                        compression="gzip",
+                        compression_opts=4,
+                    )
+                    g.create_dataset(
+                        "seen",
+                        (n_frames, n_vertices),
+                        bool,
+                        chunks=shape,
+                        compression="gzip",
+                        compression_opts=4,
+                    )
                 g.attrs["side"] = model.side
                 g.attrs["knots_u"] = model.knots_u
                 g.attrs["knots_v"] = model.knots_v
@@ -185,14 +206,22 @@ def write_surfaces(
                     if confidence is not None:
                         f[f"{name}/dot_distance_mm"][a:b] = np.asarray(distance[name], dtype=np.float32)
                         f[f"{name}/seen"][a:b] = seen[name]
-            f.create_dataset("points/beam_xyz_mm", data=np.asarray(beam_xyz_mm, dtype=float), compression="gzip", compression_opts=4)
+            f.create_dataset(
+                "points/beam_xyz_mm",
+                data=np.asarray(beam_xyz_mm, dtype=float),
+                compression="gzip",
+                compression_opts=4,
+            )
 
     atomic_path(path, write)
     return Path(path)
 
 
 def _profile_dict(profile) -> dict[str, float]:
-    return {k: getattr(profile, k) for k in ("thickness_mm", "exit_radius_mm", "glottal_angle_rad", "depth_mm", "inferior_slope_rad")}
+    return {
+        k: getattr(profile, k)
+        for k in ("thickness_mm", "exit_radius_mm", "glottal_angle_rad", "depth_mm", "inferior_slope_rad")
+    }
 
 
 def _options_dict(options: FitOptions) -> dict[str, Any]:
@@ -229,7 +258,11 @@ class SurfacesFile:
 
     def vertices_vf_mm(self, name: str) -> np.ndarray:
         """Vertices of fold ``name`` in the vocal-fold frame, (F, V, 3)."""
-        return np.einsum("fji,fnj->fni", self.R_cam_from_vf, self.vertices_mm[name].astype(float) - self.origin_mm[:, None, :])
+        return np.einsum(
+            "fji,fnj->fni",
+            self.R_cam_from_vf,
+            self.vertices_mm[name].astype(float) - self.origin_mm[:, None, :],
+        )
 
 
 def read_surfaces(path: os.PathLike[str] | str) -> SurfacesFile:
@@ -293,14 +326,26 @@ def _read_surfaces(f, path: Path) -> SurfacesFile:
     parse_format_version(path, text_attr(f.attrs.get("format_version")), supported_major=1)
     fps = number_attr(f.attrs.get("fps"))
     if fps is None or not (np.isfinite(fps) and fps > 0):
-        raise FileFormatError(path, "fps", f"must be one positive frame rate (Hz), got {f.attrs.get('fps')!r}")
-    for name in ("frame_index", "fitted", "frame/R_cam_from_vf", "frame/origin_mm", "points/beam_xyz_mm") + tuple(f"{n}/vertices" for n in SIDES):
+        raise FileFormatError(
+            path, "fps", f"must be one positive frame rate (Hz), got {f.attrs.get('fps')!r}"
+        )
+    for name in (
+        "frame_index",
+        "fitted",
+        "frame/R_cam_from_vf",
+        "frame/origin_mm",
+        "points/beam_xyz_mm",
+    ) + tuple(f"{n}/vertices" for n in SIDES):
         if name not in f:
             raise FileFormatError(path, name, "missing")
     n_frames = len(f["frame_index"])
     for name in SIDES:
         if f[f"{name}/vertices"].shape[0] != n_frames:
-            raise FileFormatError(path, f"{name}/vertices", f"has {f[f'{name}/vertices'].shape[0]} frames, frame_index {n_frames}")
+            raise FileFormatError(
+                path,
+                f"{name}/vertices",
+                f"has {f[f'{name}/vertices'].shape[0]} frames, frame_index {n_frames}",
+            )
     profile = {}
     for n in SIDES:
         try:
@@ -340,7 +385,13 @@ def _confidence(f, path: Path, name: str, n_frames: int) -> dict[str, np.ndarray
     return out
 
 
-def write_meshes(folder: os.PathLike[str] | str, reconstruction: SurfaceReconstruction, frames: list[int], *, kind: str = "obj") -> list[Path]:
+def write_meshes(
+    folder: os.PathLike[str] | str,
+    reconstruction: SurfaceReconstruction,
+    frames: list[int],
+    *,
+    kind: str = "obj",
+) -> list[Path]:
     """Both folds of each frame in ``frames`` as one mesh file ``NNNNN.<kind>`` (camera frame, mm), via trimesh.
 
     ``kind`` is one of :data:`MESH_KINDS`. Frames that are not fitted are skipped (their number is simply
@@ -391,7 +442,9 @@ def write_meshes(folder: os.PathLike[str] | str, reconstruction: SurfaceReconstr
     return written
 
 
-def write_measurements_csv(path: os.PathLike[str] | str, measurements: Measurements, *, fps: float, fitted: np.ndarray) -> Path:
+def write_measurements_csv(
+    path: os.PathLike[str] | str, measurements: Measurements, *, fps: float, fitted: np.ndarray
+) -> Path:
     """One row per video frame: ``frame``, ``time_s``, ``fitted`` and every series (mm, mm², mm/s); NaN empty.
 
     Parameters
@@ -418,5 +471,8 @@ def write_measurements_csv(path: os.PathLike[str] | str, measurements: Measureme
         writer.writerow(["frame", "time_s", "fitted", *names])
         for f in range(n_frames):
             values = [measurements.series[n][f] for n in names]
-            writer.writerow([f, f"{f / fps:.6f}", int(bool(fitted[f]))] + ["" if not np.isfinite(x) else f"{x:.6f}" for x in values])
+            writer.writerow(
+                [f, f"{f / fps:.6f}", int(bool(fitted[f]))]
+                + ["" if not np.isfinite(x) else f"{x:.6f}" for x in values]
+            )
     return Path(path)

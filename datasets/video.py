@@ -69,9 +69,15 @@ class Video:
 
 def _frame_files(folder: Path) -> list[Path]:
     """The PNG frames of a folder, sorted by name: ``*_seg.png`` masks are not frames."""
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() == ".png" and not p.stem.endswith(MASK_STEM_SUFFIX) and p.is_file())
+    files = sorted(
+        p
+        for p in folder.iterdir()
+        if p.suffix.lower() == ".png" and not p.stem.endswith(MASK_STEM_SUFFIX) and p.is_file()
+    )
     if not files:
-        raise FileFormatError(folder, None, f"the folder holds no .png frames (*{MASK_STEM_SUFFIX}.png masks are not frames)")
+        raise FileFormatError(
+            folder, None, f"the folder holds no .png frames (*{MASK_STEM_SUFFIX}.png masks are not frames)"
+        )
     return files
 
 
@@ -106,7 +112,11 @@ def _read_png_folder(folder: Path, progress: Callable[[int, int], None] | None) 
             raise FileFormatError(path, None, "not a readable PNG image")
         image = _to_grey_uint8(image, path)
         if frames and image.shape != frames[0].shape:
-            raise FileFormatError(path, None, f"frame size {image.shape} differs from the first frame's {frames[0].shape} ({files[0].name})")
+            raise FileFormatError(
+                path,
+                None,
+                f"frame size {image.shape} differs from the first frame's {frames[0].shape} ({files[0].name})",
+            )
         frames.append(image)
         if progress is not None:
             progress(i + 1, len(files))
@@ -152,9 +162,13 @@ def _read_container(path: Path, progress: Callable[[int, int], None] | None) -> 
     return np.stack(frames)
 
 
-def _check_container_frame_size(capture: cv2.VideoCapture, path: Path, name: OpenCVName | None = None) -> None:
+def _check_container_frame_size(
+    capture: cv2.VideoCapture, path: Path, name: OpenCVName | None = None
+) -> None:
     """Refuse a container whose frames are over the size limit (:func:`frame_size_problem`) before decoding one."""
-    problem = frame_size_problem(int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    problem = frame_size_problem(
+        int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    )
     if problem is not None:
         capture.release()
         if name is not None:
@@ -175,8 +189,14 @@ class FrameSource:
     dtype = np.dtype(np.uint8)
     ndim = 3
 
-    def __init__(self, path: Path, n_frames: int, frame_shape: tuple[int, int], read: Callable[[int, int], np.ndarray],
-                 close: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        n_frames: int,
+        frame_shape: tuple[int, int],
+        read: Callable[[int, int], np.ndarray],
+        close: Callable[[], None] | None = None,
+    ) -> None:
         self.path = path
         self._n = int(n_frames)
         self._frame_shape = (int(frame_shape[0]), int(frame_shape[1]))
@@ -201,12 +221,24 @@ class FrameSource:
         if isinstance(index, slice):
             start, stop, step = index.indices(self._n)
             if step == 1:
-                return self._read(start, max(start, stop)) if stop > start else np.zeros((0, *self._frame_shape), np.uint8)
-            return np.stack([self[i] for i in range(start, stop, step)]) if len(range(start, stop, step)) else np.zeros((0, *self._frame_shape), np.uint8)
+                return (
+                    self._read(start, max(start, stop))
+                    if stop > start
+                    else np.zeros((0, *self._frame_shape), np.uint8)
+                )
+            return (
+                np.stack([self[i] for i in range(start, stop, step)])
+                if len(range(start, stop, step))
+                else np.zeros((0, *self._frame_shape), np.uint8)
+            )
         picks = np.asarray(index)
         if picks.dtype == bool:
             picks = np.flatnonzero(picks)
-        return np.stack([self[int(i)] for i in picks.ravel()]) if picks.size else np.zeros((0, *self._frame_shape), np.uint8)
+        return (
+            np.stack([self[int(i)] for i in picks.ravel()])
+            if picks.size
+            else np.zeros((0, *self._frame_shape), np.uint8)
+        )
 
     def iter_chunks(self, chunk_frames: int = 256) -> Iterator[tuple[int, np.ndarray]]:
         """``(start, frames[start : start + chunk_frames])`` over the whole video, in order."""
@@ -252,7 +284,11 @@ def _lazy_sequence(path: Path) -> tuple[FrameSource, float, Rig]:
     if problem is not None:
         seq.close()
         raise FileFormatError(path, "frames", problem)
-    return FrameSource(path, seq.n_frames, seq.rig.camera.image_shape, lambda a, b: seq.frames(a, b), seq.close), seq.fps, seq.rig
+    return (
+        FrameSource(path, seq.n_frames, seq.rig.camera.image_shape, lambda a, b: seq.frames(a, b), seq.close),
+        seq.fps,
+        seq.rig,
+    )
 
 
 def _lazy_png_folder(folder: Path) -> FrameSource:
@@ -271,7 +307,11 @@ def _lazy_png_folder(folder: Path) -> FrameSource:
         for k, path in enumerate(files[a:b]):
             image = load(path)
             if image.shape != first.shape:
-                raise FileFormatError(path, None, f"frame size {image.shape} differs from the first frame's {first.shape} ({files[0].name})")
+                raise FileFormatError(
+                    path,
+                    None,
+                    f"frame size {image.shape} differs from the first frame's {first.shape} ({files[0].name})",
+                )
             out[k] = image
         return out
 
@@ -285,7 +325,9 @@ class _ContainerReader:
         self.path = path
         self._capture: cv2.VideoCapture | None = None
         self._position = 0
-        self._name = OpenCVName(path)  # a name OpenCV can take (a link for a name that is not UTF-8), kept while open
+        self._name = OpenCVName(
+            path
+        )  # a name OpenCV can take (a link for a name that is not UTF-8), kept while open
         count, shape = 0, None
         capture = self._open()
         try:
@@ -304,7 +346,9 @@ class _ContainerReader:
     def _open(self) -> cv2.VideoCapture:
         capture = cv2.VideoCapture(self._name.name)
         if not capture.isOpened():
-            raise FileFormatError(self.path, None, "OpenCV cannot open this video (unknown codec or not a video)")
+            raise FileFormatError(
+                self.path, None, "OpenCV cannot open this video (unknown codec or not a video)"
+            )
         _check_container_frame_size(capture, self.path)
         return capture
 
@@ -314,7 +358,9 @@ class _ContainerReader:
             self._capture, self._position = self._open(), 0
         while self._position < a:
             if not self._capture.grab():
-                raise FileFormatError(self.path, None, f"frame {self._position} cannot be read (truncated video?)")
+                raise FileFormatError(
+                    self.path, None, f"frame {self._position} cannot be read (truncated video?)"
+                )
             self._position += 1
         out = np.empty((b - a, *self.frame_shape), np.uint8)
         for k in range(b - a):
@@ -331,7 +377,9 @@ class _ContainerReader:
             self._capture = None
 
 
-def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], None] | None = None, lazy: bool = False) -> Video:
+def open_video(
+    path: os.PathLike[str] | str, *, progress: Callable[[int, int], None] | None = None, lazy: bool = False
+) -> Video:
     """Read a whole video into memory, or (``lazy=True``) open it for reading frames on demand.
 
     Parameters
@@ -388,7 +436,13 @@ def open_video(path: os.PathLike[str] | str, *, progress: Callable[[int, int], N
             frames = seq.frames()
             if progress is not None:
                 progress(seq.n_frames, seq.n_frames)
-            return Video(frames=frames, fps=seq.fps, rig=seq.rig, source="sequence", fps_note=f"frames.attrs.fps of {path.name}")
+            return Video(
+                frames=frames,
+                fps=seq.fps,
+                rig=seq.rig,
+                source="sequence",
+                fps_note=f"frames.attrs.fps of {path.name}",
+            )
     if suffix in VIDEO_SUFFIXES:
         return Video(frames=_read_container(path, progress), rig=None, source="video", **_rate(path, "video"))
     if suffix in IMAGE_SUFFIXES:
@@ -402,17 +456,27 @@ def _open_lazy(path: Path) -> Video:
     suffix = path.suffix.lower()
     if suffix in (".h5", ".hdf5"):
         source, fps, rig = _lazy_sequence(path)
-        return Video(frames=source, fps=fps, rig=rig, source="sequence", fps_note=f"frames.attrs.fps of {path.name}")
+        return Video(
+            frames=source, fps=fps, rig=rig, source="sequence", fps_note=f"frames.attrs.fps of {path.name}"
+        )
     if suffix in VIDEO_SUFFIXES:
         if not path.is_file():
             raise FileFormatError(path, None, "no such file")
         reader = _ContainerReader(path)
-        return Video(frames=FrameSource(path, reader.n_frames, reader.frame_shape, reader.read, reader.close), rig=None, source="video",
-                     **_rate(path, "video"))
+        return Video(
+            frames=FrameSource(path, reader.n_frames, reader.frame_shape, reader.read, reader.close),
+            rig=None,
+            source="video",
+            **_rate(path, "video"),
+        )
     if suffix in IMAGE_SUFFIXES:
         frame = _read_image(path, None)
-        return Video(frames=FrameSource(path, 1, frame.shape[1:], lambda a, b: frame[a:b].copy()), rig=None, source="image",
-                     **_rate(path, "image"))
+        return Video(
+            frames=FrameSource(path, 1, frame.shape[1:], lambda a, b: frame[a:b].copy()),
+            rig=None,
+            source="image",
+            **_rate(path, "image"),
+        )
     _unknown_kind(path, suffix)
 
 
@@ -420,7 +484,8 @@ def _unknown_kind(path: Path, suffix: str) -> NoReturn:
     if not path.exists():
         raise FileFormatError(path, None, "no such file or folder")
     raise FileFormatError(
-        path, None,
+        path,
+        None,
         f"unknown video kind {suffix!r}: give a sequence .h5, one of {', '.join(VIDEO_SUFFIXES)}, a folder of .png frames "
         f"or one image ({', '.join(IMAGE_SUFFIXES)})",
     )

@@ -27,7 +27,10 @@ def draw(image: np.ndarray, uv_px: np.ndarray, beam_xy: np.ndarray, *, scale: in
     (:func:`vocalgrid.toolkit.visualization.overlays.draw_labelled_dots`, a colour per grid index)."""
     from vocalgrid.toolkit.visualization.overlays import draw_labelled_dots
 
-    big = cv2.cvtColor(draw_labelled_dots(image, uv_px, beam_xy, scale=scale, text_every=text_every, colour_by="index"), cv2.COLOR_RGB2BGR)
+    big = cv2.cvtColor(
+        draw_labelled_dots(image, uv_px, beam_xy, scale=scale, text_every=text_every, colour_by="index"),
+        cv2.COLOR_RGB2BGR,
+    )
     if crop is not None:
         u0, v0, u1, v1 = crop
         big = big[v0 * scale : v1 * scale, u0 * scale : u1 * scale]
@@ -35,13 +38,22 @@ def draw(image: np.ndarray, uv_px: np.ndarray, beam_xy: np.ndarray, *, scale: in
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("frame", type=Path, help="one grey (or colour) frame")
     parser.add_argument("--rig", default="hle", help="rig JSON or preset (default hle)")
     parser.add_argument("--out", type=Path, required=True, help="output picture (.png / .jpg)")
     parser.add_argument("--scale", type=int, default=3)
-    parser.add_argument("--text-every", type=int, default=1, help="write the index of the dots of every n-th grid column and row")
-    parser.add_argument("--crop", type=int, nargs=4, metavar=("U0", "V0", "U1", "V1"), help="frame pixels to keep")
+    parser.add_argument(
+        "--text-every",
+        type=int,
+        default=1,
+        help="write the index of the dots of every n-th grid column and row",
+    )
+    parser.add_argument(
+        "--crop", type=int, nargs=4, metavar=("U0", "V0", "U1", "V1"), help="frame pixels to keep"
+    )
     args = parser.parse_args(argv)
 
     from vocalgrid.datasets import load_rig
@@ -67,9 +79,11 @@ def main(argv: list[str] | None = None) -> int:
         beam = result.start_beam_index
         xy = np.where(beam[:, None] >= 0, np.stack(np.divmod(beam, rig.grid_shape[1]), axis=1), -1)
         score = score_lattice(dots, xy, result.start_xyz_mm[:, 2])
-        print(f"{args.frame.name}: {len(dots)} detected, {score.n_labelled} labelled, consistency {score.consistency:.3f}, "
-              f"smoothness {score.smoothness:.3f}, median depth {score.median_depth_mm:.1f} mm, "
-              f"offset confidence {result.offset_confidence:.2f}")
+        print(
+            f"{args.frame.name}: {len(dots)} detected, {score.n_labelled} labelled, consistency {score.consistency:.3f}, "
+            f"smoothness {score.smoothness:.3f}, median depth {score.median_depth_mm:.1f} mm, "
+            f"offset confidence {result.offset_confidence:.2f}"
+        )
         picture = draw(image, dots, xy, scale=args.scale, text_every=args.text_every, crop=args.crop)
     write_image_file(args.out, picture)
     print(f"wrote {args.out}")

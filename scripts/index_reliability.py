@@ -23,12 +23,20 @@ from tqdm import tqdm
 
 from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
 from vocalgrid.datasets.files import write_json
-from vocalgrid.workflows.index_reliability import (fit_isotonic, fit_platt, reliability_diagram_data, score_sequence, summarise,
-                                                  write_records)
+from vocalgrid.workflows.index_reliability import (
+    fit_isotonic,
+    fit_platt,
+    reliability_diagram_data,
+    score_sequence,
+    summarise,
+    write_records,
+)
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="action", required=True)
     score = sub.add_parser("score")
     score.add_argument("sequences", nargs="+")
@@ -36,14 +44,28 @@ def main() -> int:
     sub.add_parser("fit").add_argument("records", nargs="+")
     summary = sub.add_parser("summary")
     summary.add_argument("records", nargs="+")
-    summary.add_argument("--write-diagram-data", metavar="PATH", help="also write the reliability diagram of the calibrated "
-                         "confidence as JSON (the package's workflows/index_reliability.json, drawn by the label report)")
-    summary.add_argument("--source", default=None, help="the diagram's 'source': which videos, labelled by which labeller and when")
+    summary.add_argument(
+        "--write-diagram-data",
+        metavar="PATH",
+        help="also write the reliability diagram of the calibrated "
+        "confidence as JSON (the package's workflows/index_reliability.json, drawn by the label report)",
+    )
+    summary.add_argument(
+        "--source",
+        default=None,
+        help="the diagram's 'source': which videos, labelled by which labeller and when",
+    )
     summary.add_argument("--command", default="python scripts/index_reliability.py score D/*.h5 --out R.json",
                          help="the diagram's 'command': what scored the records")
     heldout = sub.add_parser("heldout")
     heldout.add_argument("records", nargs="+")
-    heldout.add_argument("--fit-k", type=int, nargs="+", required=True, help="seed groups k (file names moved-K-NNN; the spec's own: 0) to fit on")
+    heldout.add_argument(
+        "--fit-k",
+        type=int,
+        nargs="+",
+        required=True,
+        help="seed groups k (file names moved-K-NNN; the spec's own: 0) to fit on",
+    )
     args = parser.parse_args()
     if args.action == "score":
         records = [score_sequence(path) for path in tqdm(args.sequences, file=sys.stderr)]
@@ -52,12 +74,18 @@ def main() -> int:
     records = [r for path in args.records for r in json.loads(open(path, encoding="utf-8").read())]
     if args.action == "fit":
         labelled = [r for r in records if not r["refused"]]
-        raw, exact = np.array([r["raw_confidence"] for r in labelled]), np.array([r["exact"] for r in labelled])
+        raw, exact = (
+            np.array([r["raw_confidence"] for r in labelled]),
+            np.array([r["exact"] for r in labelled]),
+        )
         a, b = fit_platt(raw, exact)
         print(f"# fitted on {len(labelled)} labelled of {len(records)} videos")
         print(f"INDEX_CALIBRATION = ({a:.3f}, {b:.3f})")
         steps = fit_isotonic(raw, exact, prior=1.0, min_count=5)
-        print("# for comparison, the isotonic steps (raw from, share exact): " + ", ".join(f"({s:.3f}, {v:.3f})" for s, v, _ in steps))
+        print(
+            "# for comparison, the isotonic steps (raw from, share exact): "
+            + ", ".join(f"({s:.3f}, {v:.3f})" for s, v, _ in steps)
+        )
         return 0
     if args.action == "heldout":
         return _held_out(records, set(args.fit_k))
@@ -70,7 +98,9 @@ def main() -> int:
             print(f"  {name:<28} {value:8.3f}")
     if args.write_diagram_data:
         source = args.source or f"{len(records)} scored videos from {', '.join(args.records)}"
-        write_json(args.write_diagram_data, reliability_diagram_data(records, source=source, command=args.command))
+        write_json(
+            args.write_diagram_data, reliability_diagram_data(records, source=source, command=args.command)
+        )
         print(f"wrote {args.write_diagram_data}")
     return 0
 
@@ -90,7 +120,9 @@ def _held_out(records: list, fit_k: set) -> int:
     for r in test:
         if not r["refused"]:
             r["confidence"] = calibrated_index_confidence(r["raw_confidence"], (a, b))
-    print(f"# fitted on {len(fit)} videos (k = {sorted(fit_k)}): a = {a:.3f}, b = {b:.3f}; scored on {len(test)}")
+    print(
+        f"# fitted on {len(fit)} videos (k = {sorted(fit_k)}): a = {a:.3f}, b = {b:.3f}; scored on {len(test)}"
+    )
     for name, value in summarise(test, key="confidence").items():
         print(f"  {name:<28} {value:8.3f}")
     return 0

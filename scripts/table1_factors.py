@@ -63,7 +63,11 @@ class Setting:
     noise_px: float = 0.3
     drop_fraction: float = 0.05
     spurious_fraction: float = 0.03
-    lpu_turn_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the labellers' rig misses the true one by this turn
+    lpu_turn_deg: tuple[float, float, float] = (
+        0.0,
+        0.0,
+        0.0,
+    )  # the labellers' rig misses the true one by this turn
     sweep_range_mm: tuple[float, float] | None = (40.0, 80.0)  # along the beam (the code)
     depth_range_mm: tuple[float, float] | None = None  # camera depth (replaces the along-beam range)
     radius_px: float = 2.0
@@ -90,8 +94,18 @@ def load_videos(data: Path, benchmark: str, cache: Path | None) -> list[Video]:
             rig = seq.rig
             column = _column_of(seq)
             swept = (seq.provenance or {}).get("swept") or {}
-        videos.append(Video(name=path.stem, column=column, distance_mm=float(swept.get("camera.distance_mm", math.nan)), index=index,
-                            rig=rig, truth=truth, depth_mm=depth, detected=_detected_dots(frame, rig)))
+        videos.append(
+            Video(
+                name=path.stem,
+                column=column,
+                distance_mm=float(swept.get("camera.distance_mm", math.nan)),
+                index=index,
+                rig=rig,
+                truth=truth,
+                depth_mm=depth,
+                detected=_detected_dots(frame, rig),
+            )
+        )
         print(f"  loaded {path.name}: {len(videos[-1].detected)} dots", file=sys.stderr)
     if cache is not None:
         cache.write_bytes(pickle.dumps(videos))
@@ -107,8 +121,13 @@ def dots_of(video: Video, setting: Setting, seed: int) -> np.ndarray:
         visible = flat[np.all(np.isfinite(flat), axis=1)]
         return visible[np.random.default_rng(streams[0]).permutation(len(visible))]
     if setting.input == "true-noisy":
-        return simulate_detections(video.truth, rng=np.random.default_rng(streams[0]), noise_px=setting.noise_px,
-                                   drop_fraction=setting.drop_fraction, spurious_fraction=setting.spurious_fraction)
+        return simulate_detections(
+            video.truth,
+            rng=np.random.default_rng(streams[0]),
+            noise_px=setting.noise_px,
+            drop_fraction=setting.drop_fraction,
+            spurious_fraction=setting.spurious_fraction,
+        )
     raise ValueError(setting.input)
 
 
@@ -120,9 +139,18 @@ def run_video(video: Video, setting: Setting, seed: int) -> dict[str, dict]:
     geometry = EpipolarGeometry(rig)
     match = match_dots(uv, video.truth)
     visible_beams = np.all(np.isfinite(video.truth.reshape(-1, 2)), axis=1)
-    ms = label_ms(uv, rig, geometry=geometry, sweep_range_mm=setting.sweep_range_mm or (40.0, 80.0),
-                  depth_range_mm=setting.depth_range_mm, radius_px=setting.radius_px, step_mm=setting.step_mm,
-                  order=setting.order, pick=setting.pick, beams=visible_beams if setting.only_visible_beams else None)
+    ms = label_ms(
+        uv,
+        rig,
+        geometry=geometry,
+        sweep_range_mm=setting.sweep_range_mm or (40.0, 80.0),
+        depth_range_mm=setting.depth_range_mm,
+        radius_px=setting.radius_px,
+        step_mm=setting.step_mm,
+        order=setting.order,
+        pick=setting.pick,
+        beams=visible_beams if setting.only_visible_beams else None,
+    )
     rng = np.random.default_rng(streams[1])
     anchor = ms if setting.ga_anchor == "ms" else match.true_beam
     ga, _ = label_ga(uv, rig, anchor, rng=rng, geometry=geometry)
@@ -146,13 +174,17 @@ def evaluate(videos: list[Video], setting: Setting, seed: int) -> dict:
         per_video = [r[method]["rois"] for r in results]
         if setting.averaging == "all-dots":
             values = np.concatenate([r[method]["all"] for r in results])
-            summary[method] = (float(values.mean()), float(values.std())) if values.size else (math.nan, math.nan)
+            summary[method] = (
+                (float(values.mean()), float(values.std())) if values.size else (math.nan, math.nan)
+            )
         else:
             summary[method] = average_l1(per_video, how=setting.averaging)
         columns = {}
         for column in sorted({v.column for v in videos}, key=float):
             chosen = [r[method]["rois"] for r, v in zip(results, videos) if v.column == column]
-            columns[column] = average_l1(chosen, how="rois" if setting.averaging == "all-dots" else setting.averaging)[0]
+            columns[column] = average_l1(
+                chosen, how="rois" if setting.averaging == "all-dots" else setting.averaging
+            )[0]
         summary[method + "-columns"] = columns
     ordered = sum(1 for c in summary["ms-columns"]
                   if summary["ms-columns"][c] > summary["ga-columns"][c] > summary["rhc-columns"][c])
@@ -166,61 +198,122 @@ def evaluate(videos: list[Video], setting: Setting, seed: int) -> dict:
 def factor_groups() -> list[tuple[str, str, list[tuple[str, Setting]]]]:
     base = Setting()
     return [
-        ("reference", "the published code's MS/GA/RHC on our detector's dots, 5 × 5-spacing ROIs pooled", [("code, detected", base)]),
-        ("input", "the dots fed in", [
-            ("true dots", replace(base, input="true")),
-            ("true + 0.3 px noise, 5 % dropped, 3 % spurious", replace(base, input="true-noisy")),
-        ]),
-        ("input", "harder dots", [
-            ("true + 0.6 px noise, 15 % dropped, 10 % spurious",
-             replace(base, input="true-noisy", noise_px=0.6, drop_fraction=0.15, spurious_fraction=0.10)),
-        ]),
-        ("calibration", "the labellers' rig misses the true one (real calibrations do): LPU turned by", [
-            ("0.1° about camera x", replace(base, lpu_turn_deg=(0.1, 0.0, 0.0))),
-            ("0.25° about camera x", replace(base, lpu_turn_deg=(0.25, 0.0, 0.0))),
-            ("0.5° about camera x", replace(base, lpu_turn_deg=(0.5, 0.0, 0.0))),
-            ("0.5° about camera z (roll)", replace(base, lpu_turn_deg=(0.0, 0.0, 0.5))),
-        ]),
-        ("sweep", "MS sweep range (paper text 50–80 mm vs code 40–80 mm along the beam)", [
-            ("50–80 mm along the beam", replace(base, sweep_range_mm=(50.0, 80.0))),
-            ("50–80 mm camera depth", replace(base, depth_range_mm=(50.0, 80.0))),
-            ("40–80 mm camera depth", replace(base, depth_range_mm=(40.0, 80.0))),
-            ("45–90 mm camera depth", replace(base, depth_range_mm=(45.0, 90.0))),
-        ]),
-        ("mask", "MS mask radius and step", [
-            ("radius 1 px", replace(base, radius_px=1.0)),
-            ("radius 3 px", replace(base, radius_px=3.0)),
-            ("step 0.25 mm", replace(base, step_mm=0.25)),
-            ("step 1 mm", replace(base, step_mm=1.0)),
-        ]),
-        ("greedy", "MS loop order and which mask dot a beam takes", [
-            ("x descending", replace(base, order="x-descending")),
-            ("closest to the line", replace(base, pick="closest")),
-            ("x descending + closest", replace(base, order="x-descending", pick="closest")),
-        ]),
-        ("visibility", "beams whose dot is out of view (clipped grid): swept or not", [
-            ("sweep only beams with a visible dot", replace(base, only_visible_beams=True)),
-            ("… and 50–80 mm camera depth", replace(base, only_visible_beams=True, depth_range_mm=(50.0, 80.0))),
-        ]),
-        ("anchor", "GA's absolute index: from MS (code) or from the true label of its seed", [
-            ("GA seeded with the true label", replace(base, ga_anchor="truth")),
-        ]),
-        ("roi", "ROI size (grid spacings per side)", [
-            ("3 × 3 spacings", replace(base, roi_size=3.0)),
-            ("7 × 7 spacings", replace(base, roi_size=7.0)),
-        ]),
-        ("averaging", "how the per-label L1 is averaged", [
-            ("per video (mean of its ROIs), then over videos", replace(base, averaging="videos")),
-            ("every labelled dot in every ROI", replace(base, averaging="labels")),
-            ("every labelled dot, no ROIs", replace(base, averaging="all-dots")),
-        ]),
-        ("paper", "the paper's text (`--as paper`): 50–80 mm camera-depth sweep", [
-            ("--as paper, detected", replace(base, depth_range_mm=(50.0, 80.0))),
-            ("--as paper, true dots", replace(base, depth_range_mm=(50.0, 80.0), input="true")),
-            ("--as paper, true + noise", replace(base, depth_range_mm=(50.0, 80.0), input="true-noisy")),
-            ("--as paper, detected, LPU off by 0.1°", replace(base, depth_range_mm=(50.0, 80.0), lpu_turn_deg=(0.1, 0.0, 0.0))),
-            ("--as paper, detected, LPU off by 0.25°", replace(base, depth_range_mm=(50.0, 80.0), lpu_turn_deg=(0.25, 0.0, 0.0))),
-        ]),
+        (
+            "reference",
+            "the published code's MS/GA/RHC on our detector's dots, 5 × 5-spacing ROIs pooled",
+            [("code, detected", base)],
+        ),
+        (
+            "input",
+            "the dots fed in",
+            [
+                ("true dots", replace(base, input="true")),
+                ("true + 0.3 px noise, 5 % dropped, 3 % spurious", replace(base, input="true-noisy")),
+            ],
+        ),
+        (
+            "input",
+            "harder dots",
+            [
+                (
+                    "true + 0.6 px noise, 15 % dropped, 10 % spurious",
+                    replace(
+                        base, input="true-noisy", noise_px=0.6, drop_fraction=0.15, spurious_fraction=0.10
+                    ),
+                ),
+            ],
+        ),
+        (
+            "calibration",
+            "the labellers' rig misses the true one (real calibrations do): LPU turned by",
+            [
+                ("0.1° about camera x", replace(base, lpu_turn_deg=(0.1, 0.0, 0.0))),
+                ("0.25° about camera x", replace(base, lpu_turn_deg=(0.25, 0.0, 0.0))),
+                ("0.5° about camera x", replace(base, lpu_turn_deg=(0.5, 0.0, 0.0))),
+                ("0.5° about camera z (roll)", replace(base, lpu_turn_deg=(0.0, 0.0, 0.5))),
+            ],
+        ),
+        (
+            "sweep",
+            "MS sweep range (paper text 50–80 mm vs code 40–80 mm along the beam)",
+            [
+                ("50–80 mm along the beam", replace(base, sweep_range_mm=(50.0, 80.0))),
+                ("50–80 mm camera depth", replace(base, depth_range_mm=(50.0, 80.0))),
+                ("40–80 mm camera depth", replace(base, depth_range_mm=(40.0, 80.0))),
+                ("45–90 mm camera depth", replace(base, depth_range_mm=(45.0, 90.0))),
+            ],
+        ),
+        (
+            "mask",
+            "MS mask radius and step",
+            [
+                ("radius 1 px", replace(base, radius_px=1.0)),
+                ("radius 3 px", replace(base, radius_px=3.0)),
+                ("step 0.25 mm", replace(base, step_mm=0.25)),
+                ("step 1 mm", replace(base, step_mm=1.0)),
+            ],
+        ),
+        (
+            "greedy",
+            "MS loop order and which mask dot a beam takes",
+            [
+                ("x descending", replace(base, order="x-descending")),
+                ("closest to the line", replace(base, pick="closest")),
+                ("x descending + closest", replace(base, order="x-descending", pick="closest")),
+            ],
+        ),
+        (
+            "visibility",
+            "beams whose dot is out of view (clipped grid): swept or not",
+            [
+                ("sweep only beams with a visible dot", replace(base, only_visible_beams=True)),
+                (
+                    "… and 50–80 mm camera depth",
+                    replace(base, only_visible_beams=True, depth_range_mm=(50.0, 80.0)),
+                ),
+            ],
+        ),
+        (
+            "anchor",
+            "GA's absolute index: from MS (code) or from the true label of its seed",
+            [
+                ("GA seeded with the true label", replace(base, ga_anchor="truth")),
+            ],
+        ),
+        (
+            "roi",
+            "ROI size (grid spacings per side)",
+            [
+                ("3 × 3 spacings", replace(base, roi_size=3.0)),
+                ("7 × 7 spacings", replace(base, roi_size=7.0)),
+            ],
+        ),
+        (
+            "averaging",
+            "how the per-label L1 is averaged",
+            [
+                ("per video (mean of its ROIs), then over videos", replace(base, averaging="videos")),
+                ("every labelled dot in every ROI", replace(base, averaging="labels")),
+                ("every labelled dot, no ROIs", replace(base, averaging="all-dots")),
+            ],
+        ),
+        (
+            "paper",
+            "the paper's text (`--as paper`): 50–80 mm camera-depth sweep",
+            [
+                ("--as paper, detected", replace(base, depth_range_mm=(50.0, 80.0))),
+                ("--as paper, true dots", replace(base, depth_range_mm=(50.0, 80.0), input="true")),
+                ("--as paper, true + noise", replace(base, depth_range_mm=(50.0, 80.0), input="true-noisy")),
+                (
+                    "--as paper, detected, LPU off by 0.1°",
+                    replace(base, depth_range_mm=(50.0, 80.0), lpu_turn_deg=(0.1, 0.0, 0.0)),
+                ),
+                (
+                    "--as paper, detected, LPU off by 0.25°",
+                    replace(base, depth_range_mm=(50.0, 80.0), lpu_turn_deg=(0.25, 0.0, 0.0)),
+                ),
+            ],
+        ),
     ]
 
 
@@ -249,16 +342,20 @@ def column_line(summary: dict, method: str) -> str:
 def density_lines(videos: list[Video]) -> list[str]:
     """Per viewing angle: visible true dots, detected dots matched to one, the grid columns out of view, and the
     camera depth of the surface (the rendered silicone's dot density and visibility)."""
-    lines = ["| angle | visible true dots (of 961) | detected, matched | x-columns out of view | surface depth mm |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "| angle | visible true dots (of 961) | detected, matched | x-columns out of view | surface depth mm |",
+        "|---|---|---|---|---|",
+    ]
     for column in sorted({v.column for v in videos}, key=float):
         chosen = [v for v in videos if v.column == column]
         visible = [int(np.all(np.isfinite(v.truth), axis=-1).sum()) for v in chosen]
         matched = [int((match_dots(v.detected, v.truth).true_beam >= 0).sum()) for v in chosen]
         hidden = [int(np.sum(~np.any(np.all(np.isfinite(v.truth), axis=-1), axis=1))) for v in chosen]
         depth = np.concatenate([v.depth_mm[np.all(np.isfinite(v.truth), axis=-1)] for v in chosen])
-        lines.append(f"| {float(column):+g}° | {min(visible)}–{max(visible)} | {min(matched)}–{max(matched)} | "
-                     f"{min(hidden)}–{max(hidden)} | {np.nanmin(depth):.0f}–{np.nanmax(depth):.0f} |")
+        lines.append(
+            f"| {float(column):+g}° | {min(visible)}–{max(visible)} | {min(matched)}–{max(matched)} | "
+            f"{min(hidden)}–{max(hidden)} | {np.nanmin(depth):.0f}–{np.nanmax(depth):.0f} |"
+        )
     return lines
 
 
@@ -267,7 +364,9 @@ def distance_lines(summary: dict, videos: list[Video], label: str) -> list[str]:
     for distance in sorted({v.distance_mm for v in videos}):
         cells = []
         for method in BASELINES:
-            chosen = [r[method]["rois"] for r, v in zip(summary["results"], videos) if v.distance_mm == distance]
+            chosen = [
+                r[method]["rois"] for r, v in zip(summary["results"], videos) if v.distance_mm == distance
+            ]
             cells.append(fmt(average_l1(chosen, how="rois")))
         out.append(f"| {label} | {distance:g} mm | {' | '.join(cells)} |")
     return out
@@ -284,7 +383,9 @@ def within(method: str, cell: tuple[float, float]) -> bool:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("data", type=Path, help="folder of the rendered benchmark's .h5 files")
     parser.add_argument("--benchmark", default="silicone-real")
     parser.add_argument("--cache", type=Path, default=None,
@@ -292,16 +393,27 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--only", nargs="+", metavar="GROUP", help="factor groups to run (default all)")
     parser.add_argument("--out", type=Path, help="write the Markdown table here too")
-    parser.add_argument("--density", action="store_true", help="print the dots' density and visibility per angle, and the "
-                        "reference and paper settings per distance, then stop")
-    parser.add_argument("--details", action="store_true", help="also print per setting the per-angle figures and the global/local split")
+    parser.add_argument(
+        "--density",
+        action="store_true",
+        help="print the dots' density and visibility per angle, and the "
+        "reference and paper settings per distance, then stop",
+    )
+    parser.add_argument(
+        "--details",
+        action="store_true",
+        help="also print per setting the per-angle figures and the global/local split",
+    )
     args = parser.parse_args()
     cache = args.cache or args.data / ".table1-cache.pkl"
     videos = load_videos(args.data, args.benchmark, cache)
     if args.density:
         print("\n".join(density_lines(videos)))
         print("\n| setting | distance | MS | GA | RHC |\n|---|---|---|---|---|")
-        for label, setting in (("--as code", Setting()), ("--as paper", Setting(depth_range_mm=(50.0, 80.0)))):
+        for label, setting in (
+            ("--as code", Setting()),
+            ("--as paper", Setting(depth_range_mm=(50.0, 80.0))),
+        ):
             print("\n".join(distance_lines(evaluate(videos, setting, args.seed), videos, label)))
         return 0
     paper = PAPER_TABLE1["average"]
@@ -326,8 +438,12 @@ def main() -> int:
             if args.details:
                 split = shift_split(summary, videos, videos[0].truth.shape[1])
                 for method in BASELINES:
-                    print(f"    {method}: per angle {column_line(summary, method)}; global shift {split[method][0]:.2f}, "
-                          f"local {split[method][1]:.2f}", file=sys.stderr, flush=True)
+                    print(
+                        f"    {method}: per angle {column_line(summary, method)}; global shift {split[method][0]:.2f}, "
+                        f"local {split[method][1]:.2f}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
     if args.out:
         args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return 0

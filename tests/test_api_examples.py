@@ -37,12 +37,16 @@ def test_the_public_functions_are_found():
     assert {"load_rig", "label_video", "reconstruct", "review"} <= set(FUNCTIONS)
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in FUNCTIONS])
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in FUNCTIONS]
+)
 def test_docstring_and_examples(name, tmp_path, monkeypatch):
     function = getattr(vg, name)
     doc = function.__doc__ or ""
     found = sections(doc)
-    assert "Parameters" in found or not inspect.signature(function).parameters, f"{name}: no Parameters section"
+    assert "Parameters" in found or not inspect.signature(function).parameters, (
+        f"{name}: no Parameters section"
+    )
     assert "Returns" in found or returns_none(function), f"{name}: no Returns section"
     assert "Examples" in found, f"{name}: no Examples section"
     tests = doctest.DocTestFinder(recurse=False).find(function, name, globs={"vg": vg, "np": np})

@@ -33,7 +33,9 @@ def _public_functions() -> dict[str, object]:
                 if not inspect.isfunction(obj) or obj.__name__.startswith("_"):
                     continue
                 home = obj.__module__
-                if home.split(".")[:2] == module_name.split(".")[:2] and not any(p.startswith("_") for p in home.split(".")):
+                if home.split(".")[:2] == module_name.split(".")[:2] and not any(
+                    p.startswith("_") for p in home.split(".")
+                ):
                     found[f"{home}.{obj.__qualname__}"] = obj
     for name in vocalgrid.__all__:
         obj = getattr(vocalgrid, name)

@@ -76,8 +76,12 @@ def test_dependencies_point_one_way(layer):
 
 
 def test_only_the_command_and_the_public_api_import_the_review_page():
-    importers = {path.relative_to(ROOT).parts[0] for folder in (*LAYERS, "api") for path, module in imported_modules(ROOT / folder)
-                 if module == "vocalgrid.web" or module.startswith("vocalgrid.web.")}
+    importers = {
+        path.relative_to(ROOT).parts[0]
+        for folder in (*LAYERS, "api")
+        for path, module in imported_modules(ROOT / folder)
+        if module == "vocalgrid.web" or module.startswith("vocalgrid.web.")
+    }
     assert importers <= {"cli", "api"}, importers
 
 
@@ -146,7 +150,10 @@ def _type_checking_only(tree: ast.AST) -> set[int]:
     skipped: set[int] = set()
     for node in ast.walk(tree):
         test = getattr(node, "test", None)
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in (getattr(test, "id", None), getattr(test, "attr", None)):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in (
+            getattr(test, "id", None),
+            getattr(test, "attr", None),
+        ):
             skipped.update(id(inner) for statement in node.body for inner in ast.walk(statement))
     return skipped
 
@@ -176,7 +183,10 @@ def import_graph(root: Path, package_dir: dict[str, str]) -> dict[tuple[str, str
                     source = ".".join(base + ([node.module] if node.module else []))
                 else:
                     source = node.module or ""
-                targets = [f"{source}.{alias.name}" if f"{source}.{alias.name}" in modules else source for alias in node.names]
+                targets = [
+                    f"{source}.{alias.name}" if f"{source}.{alias.name}" in modules else source
+                    for alias in node.names
+                ]
             else:
                 continue
             for target in filter(None, map(known, targets)):
@@ -202,7 +212,9 @@ def edges_on_cycles(edges) -> set[tuple[str, str]]:
         work = [(start, iter(graph[start]))]
         index[start] = low[start] = len(index)
         stack.append(start)
-        while work:  # iterative: the graph is a few hundred modules deep at most, but recursion limits are not ours
+        while (
+            work
+        ):  # iterative: the graph is a few hundred modules deep at most, but recursion limits are not ours
             node, children = work[-1]
             child = next(children, None)
             if child is None:
@@ -249,10 +261,16 @@ def test_the_import_graph_sees_relative_function_level_and_package_imports(tmp_p
     (package / "a.py").write_text("def f():\n    from .sub import b  # function level, relative: pkg.sub.b\n")
     (package / "sub" / "__init__.py").write_text("")
     (package / "sub" / "b.py").write_text(
-        "from typing import TYPE_CHECKING\nfrom .. import a\nif TYPE_CHECKING:\n    from ..c import C  # never runs\n")
+        "from typing import TYPE_CHECKING\nfrom .. import a\nif TYPE_CHECKING:\n    from ..c import C  # never runs\n"
+    )
     (package / "c.py").write_text("import pkg.sub.b\nfrom pkg import f\n")
     edges = import_graph(tmp_path, {"pkg": "src/pkg"})
-    assert set(edges) == {("pkg", "pkg.a"), ("pkg.a", "pkg.sub.b"), ("pkg.sub.b", "pkg.a"), ("pkg.c", "pkg.sub.b"),
-                          ("pkg.c", "pkg")}
+    assert set(edges) == {
+        ("pkg", "pkg.a"),
+        ("pkg.a", "pkg.sub.b"),
+        ("pkg.sub.b", "pkg.a"),
+        ("pkg.c", "pkg.sub.b"),
+        ("pkg.c", "pkg"),
+    }
     assert edges["pkg.a", "pkg.sub.b"] == ["src/pkg/a.py:2"]
     assert edges_on_cycles(edges) == {("pkg.a", "pkg.sub.b"), ("pkg.sub.b", "pkg.a")}

@@ -33,8 +33,12 @@ def stub_all(tree: ast.Module) -> list[str]:
 
 def stub_reexports(tree: ast.Module) -> dict[str, tuple[str, str]]:
     """Name → (module, attribute) of each ``from module import attribute as name`` from a vocalgrid module."""
-    return {alias.asname or alias.name: (node.module, alias.name) for node in tree.body
-            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("vocalgrid.") for alias in node.names}
+    return {
+        alias.asname or alias.name: (node.module, alias.name)
+        for node in tree.body
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("vocalgrid.")
+        for alias in node.names
+    }
 
 
 def test_dir_is_all_plus_dunders():
@@ -52,7 +56,9 @@ def test_the_stub_lists_every_public_name():
     bound = set(stub_reexports(tree)) | {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
     bound |= {node.target.id for node in tree.body if isinstance(node, ast.AnnAssign)}
     assert set(vg.__all__) <= bound, sorted(set(vg.__all__) - bound)
-    assert not {name for name in bound - set(vg.__all__) if not name.startswith("_")}, "stub names outside __all__"
+    assert not {name for name in bound - set(vg.__all__) if not name.startswith("_")}, (
+        "stub names outside __all__"
+    )
 
 
 def test_the_stub_reexports_what_is_imported_lazily():
@@ -65,12 +71,24 @@ def test_the_stub_gives_the_functions_of_init_their_parameters():
     assert set(functions) == set(vg._FUNCTIONS)
     for name, node in functions.items():
         a = node.args
-        stub = [(p.arg, "positional") for p in a.posonlyargs + a.args] + ([("*" + a.vararg.arg, "var")] if a.vararg else [])
-        stub += [(p.arg, "keyword") for p in a.kwonlyargs] + ([("**" + a.kwarg.arg, "var")] if a.kwarg else [])
-        kinds = {inspect.Parameter.POSITIONAL_ONLY: "positional", inspect.Parameter.POSITIONAL_OR_KEYWORD: "positional",
-                 inspect.Parameter.KEYWORD_ONLY: "keyword"}
-        real = [(("*" if p.kind is p.VAR_POSITIONAL else "**" if p.kind is p.VAR_KEYWORD else "") + p.name, kinds.get(p.kind, "var"))
-                for p in inspect.signature(getattr(vg, name)).parameters.values()]
+        stub = [(p.arg, "positional") for p in a.posonlyargs + a.args] + (
+            [("*" + a.vararg.arg, "var")] if a.vararg else []
+        )
+        stub += [(p.arg, "keyword") for p in a.kwonlyargs] + (
+            [("**" + a.kwarg.arg, "var")] if a.kwarg else []
+        )
+        kinds = {
+            inspect.Parameter.POSITIONAL_ONLY: "positional",
+            inspect.Parameter.POSITIONAL_OR_KEYWORD: "positional",
+            inspect.Parameter.KEYWORD_ONLY: "keyword",
+        }
+        real = [
+            (
+                ("*" if p.kind is p.VAR_POSITIONAL else "**" if p.kind is p.VAR_KEYWORD else "") + p.name,
+                kinds.get(p.kind, "var"),
+            )
+            for p in inspect.signature(getattr(vg, name)).parameters.values()
+        ]
         assert stub == real, name
         assert node.returns is not None, f"{name}: no return type in the stub"
 
@@ -125,7 +143,9 @@ def private_imports() -> dict[tuple[str, str], list[str]]:
     found = {}
     for (importer, imported), where in import_graph(ROOT, package_dir).items():
         parts = imported.split(".")
-        private = next((i for i, part in enumerate(parts) if part.startswith("_") and not part.startswith("__")), None)
+        private = next(
+            (i for i, part in enumerate(parts) if part.startswith("_") and not part.startswith("__")), None
+        )
         if private is None:
             continue
         owner = ".".join(parts[:private])

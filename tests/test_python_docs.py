@@ -16,7 +16,15 @@ def test_the_page_has_code_for_each_task():
     blocks = python_blocks(DOC.read_text())
     code = "\n".join(blocks)
     assert len(blocks) >= 4
-    for call in ("vg.load_rig", "vg.simulate", "vg.label_video", "vg.reconstruct", "vg.calibrate_rig", "vg.calibrate_camera", "vg.calibrate_lpu"):
+    for call in (
+        "vg.load_rig",
+        "vg.simulate",
+        "vg.label_video",
+        "vg.reconstruct",
+        "vg.calibrate_rig",
+        "vg.calibrate_camera",
+        "vg.calibrate_lpu",
+    ):
         assert call in code, call
 
 

@@ -38,7 +38,9 @@ def otsu_threshold(values: np.ndarray, *, bins: int = OTSU_BINS) -> float | None
     low, high = float(values.min()), float(values.max())
     if not high > low:
         return None
-    if values.dtype.kind == "f" and (high - low) / bins <= 4 * np.finfo(values.dtype).eps * max(abs(low), abs(high)):
+    if values.dtype.kind == "f" and (high - low) / bins <= 4 * np.finfo(values.dtype).eps * max(
+        abs(low), abs(high)
+    ):
         return None  # the spread is rounding: the bins would be narrower than the dtype can tell apart
     counts, edges = np.histogram(values, bins=bins, range=(low, high))
     centres = 0.5 * (edges[:-1] + edges[1:])

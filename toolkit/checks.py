@@ -38,8 +38,12 @@ def as_float_array(value: object, shape: tuple[int | None, ...], name: str) -> n
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be numeric with shape {_shape_text(shape)}, got {_short(value)}") from error
-    if array.ndim != len(shape) or any(want is not None and got != want for got, want in zip(array.shape, shape)):
+        raise ValueError(
+            f"{name} must be numeric with shape {_shape_text(shape)}, got {_short(value)}"
+        ) from error
+    if array.ndim != len(shape) or any(
+        want is not None and got != want for got, want in zip(array.shape, shape)
+    ):
         raise ValueError(f"{name} must have shape {_shape_text(shape)}, got shape {array.shape}")
     return array
 
@@ -123,7 +127,9 @@ def require_rotation(matrix: np.ndarray, name: str) -> None:
 
 
 def _shape_text(shape: tuple[int | None, ...]) -> str:
-    return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+    return (
+        "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+    )
 
 
 def _short(value: object, limit: int = 80) -> str:
@@ -204,7 +210,13 @@ def check_int(name: str, value: object, *, low: int | None = None, high: int | N
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise ValueError(f"{name} must be an integer, got {value!r}")
     if (low is not None and value < low) or (high is not None and value > high):
-        bounds = f"in [{low}, {high}]" if low is not None and high is not None else f"≥ {low}" if low is not None else f"≤ {high}"
+        bounds = (
+            f"in [{low}, {high}]"
+            if low is not None and high is not None
+            else f"≥ {low}"
+            if low is not None
+            else f"≤ {high}"
+        )
         raise ValueError(f"{name} must be {bounds}, got {value!r}")
     return int(value)
 
@@ -244,7 +256,11 @@ def as_generator(rng: object, name: str = "rng", *, allow_none: bool = True) -> 
     if isinstance(rng, (np.random.SeedSequence, np.random.BitGenerator)) or (
             isinstance(rng, (int, np.integer)) and not isinstance(rng, (bool, np.bool_))):
         return np.random.default_rng(rng)
-    wanted = "a numpy.random.Generator, an integer seed or None" if allow_none else "a numpy.random.Generator or an integer seed"
+    wanted = (
+        "a numpy.random.Generator, an integer seed or None"
+        if allow_none
+        else "a numpy.random.Generator or an integer seed"
+    )
     raise ValueError(f"{name} must be {wanted}, got {_short(rng)}")
 
 
@@ -264,10 +280,12 @@ def check_grey_levels(dtype: object) -> None:
         ``dtype`` is int8.
     """
     if dtype is not None and np.dtype(dtype) == np.int8:
-        raise ValueError("frames are int8 (signed 8-bit): the grey levels must be unsigned, uint8 0…255; int8 cannot hold "
-                         "them (bright pixels above 127 wrap to negative values). Convert them first: frames.view(np.uint8) "
-                         "where the bytes are uint8 grey levels, or (frames.astype(np.int16) + 128).astype(np.uint8) where "
-                         "they are offset by −128")
+        raise ValueError(
+            "frames are int8 (signed 8-bit): the grey levels must be unsigned, uint8 0…255; int8 cannot hold "
+            "them (bright pixels above 127 wrap to negative values). Convert them first: frames.view(np.uint8) "
+            "where the bytes are uint8 grey levels, or (frames.astype(np.int16) + 128).astype(np.uint8) where "
+            "they are offset by −128"
+        )
 
 
 #: Image width and height (px): 1 … 16384 (a 16k × 16k frame is already 256 MB of uint8). Also
@@ -301,8 +319,10 @@ def frame_size_problem(width_px: int, height_px: int) -> str | None:
     if not (low <= width_px <= high and low <= height_px <= high):
         return f"a frame of {width_px} × {height_px} px has a side outside the sane range {low} … {high} px"
     if width_px * height_px > FRAME_PIXELS_MAX:
-        return (f"a frame of {width_px} × {height_px} px ({width_px * height_px / 1e6:.1f} Mpx) is larger than the limit of "
-                f"{FRAME_PIXELS_MAX:,} px ({FRAME_PIXELS_MAX / 1e6:.1f} Mpx, e.g. 4096 × 4096)")
+        return (
+            f"a frame of {width_px} × {height_px} px ({width_px * height_px / 1e6:.1f} Mpx) is larger than the limit of "
+            f"{FRAME_PIXELS_MAX:,} px ({FRAME_PIXELS_MAX / 1e6:.1f} Mpx, e.g. 4096 × 4096)"
+        )
     return None
 
 
@@ -326,7 +346,9 @@ def check_frame_size(shape: tuple[int, ...], name: str = "frame") -> None:
         raise ValueError(f"{name}: {problem}")
 
 
-def as_grey_frame(frame: object, *, colour: str = "refuse", min_side_px: int = 1, name: str = "frame") -> np.ndarray:
+def as_grey_frame(
+    frame: object, *, colour: str = "refuse", min_side_px: int = 1, name: str = "frame"
+) -> np.ndarray:
     """One frame as a float32 (H, W) array of grey levels ``image[row, col]``, or ``ValueError``.
 
     The one check of a frame where it enters the toolkit (the dot detector, the realism statistics): a finite
@@ -370,7 +392,9 @@ def as_grey_frame(frame: object, *, colour: str = "refuse", min_side_px: int = 1
     image = np.asarray(frame)
     coloured = image.ndim == 3 and image.shape[2] in (3, 4)
     if coloured and colour == "refuse":
-        raise ValueError(f"{name} must be a monochrome (H, W) image, got shape {image.shape}; convert colour frames to grey first")
+        raise ValueError(
+            f"{name} must be a monochrome (H, W) image, got shape {image.shape}; convert colour frames to grey first"
+        )
     if not (image.ndim == 2 or coloured) or min(image.shape[:2]) < min_side_px:
         shapes = "(H, W) or (H, W, 3|4)" if colour == "convert" else "(H, W)"
         raise ValueError(f"{name} must have shape {shapes} with H, W >= {min_side_px}, got {image.shape}")

@@ -82,7 +82,9 @@ def _json(data: Any, status: int = 200) -> Response:
         text = json.dumps(data, allow_nan=False, separators=(",", ":"))
     except (TypeError, ValueError):  # numpy values or NaN: the datasets' one JSON rule
         text = dumps_json(data, indent=None)
-    return Response(text, status_code=status, media_type="application/json", headers={"cache-control": "no-store"})
+    return Response(
+        text, status_code=status, media_type="application/json", headers={"cache-control": "no-store"}
+    )
 
 
 def _error(message: str, status: int = 400) -> Response:
@@ -117,7 +119,9 @@ def confine_output_name(name: Any, folder: Path, *, suffixes: tuple[str, ...], p
             continue
         path = Path(path)
         if target == path.resolve() or (target.exists() and path.exists() and os.path.samefile(target, path)):
-            raise ValueError(f"{name!r} is an input of this review ({path}): choose another name, the input is never overwritten")
+            raise ValueError(
+                f"{name!r} is an input of this review ({path}): choose another name, the input is never overwritten"
+            )
     if target.exists() and not overwrite:
         raise ValueError(f"{target} exists: choose another name (or allow overwriting it)")
     if target.exists() and not target.is_file():
@@ -163,7 +167,11 @@ class _Guard:
 
         async def send_with_headers(message):
             if message["type"] == "http.response.start":
-                headers = [(k, v) for k, v in message.get("headers", []) if k.decode().lower() not in _SECURITY_HEADERS]
+                headers = [
+                    (k, v)
+                    for k, v in message.get("headers", [])
+                    if k.decode().lower() not in _SECURITY_HEADERS
+                ]
                 headers += [(k.encode(), v.encode()) for k, v in _SECURITY_HEADERS.items()]
                 message = {**message, "headers": headers}
             await send(message)
@@ -224,7 +232,9 @@ def make_app(session: Any, token: str, *, save_dir: os.PathLike[str] | str | Non
     folder = output_folder(session, save_dir)
 
     async def call(function: Callable, *args: Any) -> Any:
-        return await run_in_threadpool(function, *args)  # (the session is thread-safe: it holds a lock of its own)
+        return await run_in_threadpool(
+            function, *args
+        )  # (the session is thread-safe: it holds a lock of its own)
 
     async def answer(function: Callable, *args: Any) -> Response:
         try:
@@ -386,7 +396,9 @@ class ReviewServer:
         while not self._server.started:
             if not self._thread.is_alive() or time.monotonic() > deadline:
                 self.close()
-                raise RuntimeError(f"the review server did not start{': ' + str(self._failure) if self._failure else ''}")
+                raise RuntimeError(
+                    f"the review server did not start{': ' + str(self._failure) if self._failure else ''}"
+                )
             time.sleep(0.01)
         # What the page asks first, computed while the browser starts (the first call builds the session's tables).
         threading.Thread(target=self._warm_up, name=f"vocalgrid-review-warm-{self.port}", daemon=True).start()
@@ -442,7 +454,9 @@ class ReviewServer:
         return f"ReviewServer(url={self.url!r}, running={self.running})"
 
     def _repr_html_(self) -> str:  # a link in a notebook
-        return f'<a href="{self.url}" target="_blank" rel="noopener noreferrer">vocalgrid review: {self.url}</a>'
+        return (
+            f'<a href="{self.url}" target="_blank" rel="noopener noreferrer">vocalgrid review: {self.url}</a>'
+        )
 
 
 def _bind_loopback(port: int) -> socket.socket:
@@ -457,7 +471,9 @@ def _bind_loopback(port: int) -> socket.socket:
     except OSError as error:
         sock.close()
         if port and error.errno in (98, 48, 10048):  # EADDRINUSE (Linux, macOS, Windows)
-            raise ValueError(f"port {port} on {LOOPBACK} is in use: choose another with --port, or 0 for any free one") from None
+            raise ValueError(
+                f"port {port} on {LOOPBACK} is in use: choose another with --port, or 0 for any free one"
+            ) from None
         raise
     sock.set_inheritable(False)
     return sock

@@ -112,7 +112,9 @@ def read_views(folder: str | Path) -> list[LaserView]:
         stem = path.stem
         if stem.endswith("_laser"):
             if not path.with_name(stem[:-6] + "_board" + path.suffix).exists():
-                raise ValueError(f"{path}: laser image without its board image {stem[:-6]}_board{path.suffix}")
+                raise ValueError(
+                    f"{path}: laser image without its board image {stem[:-6]}_board{path.suffix}"
+                )
             continue
         if stem.endswith("_board"):
             laser = path.with_name(stem[:-6] + "_laser" + path.suffix)
@@ -172,13 +174,27 @@ def calibrate_camera_files(
     seconds = time.perf_counter() - start
     cam = result.camera
     if cam.distortion_model == "opencv5":
-        write_json(out, {"Intrinsic": cam.K.tolist(), "DistortionCoefficients": list(cam.distortion), "ImageSize": list(cam.image_size_px)})
+        write_json(
+            out,
+            {
+                "Intrinsic": cam.K.tolist(),
+                "DistortionCoefficients": list(cam.distortion),
+                "ImageSize": list(cam.image_size_px),
+            },
+        )
     else:
         write_camera_json(cam, out, extra={"calibration": jsonable(result.summary())})
     folder = Path(report) if report is not None else default_report_dir(out)
     summary = result.summary() | {"seconds": seconds, "out": str(out), "report": str(folder / "report.md")}
     camera_report(folder, result, summary)
-    return CameraRun(result=result, summary=summary, out=out, report=folder / "report.md", seconds=seconds, warnings=result.warnings)
+    return CameraRun(
+        result=result,
+        summary=summary,
+        out=out,
+        report=folder / "report.md",
+        seconds=seconds,
+        warnings=result.warnings,
+    )
 
 
 def camera_report(folder: str | Path, result: CameraCalibration, summary: dict[str, Any]) -> None:
@@ -200,12 +216,22 @@ def _camera_report_lines(folder: Path, result: CameraCalibration, *, level: str 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
-    axes[0].imshow(result.coverage, cmap="viridis", extent=(-0.5, result.camera.width_px - 0.5, result.camera.height_px - 0.5, -0.5))
+    axes[0].imshow(
+        result.coverage,
+        cmap="viridis",
+        extent=(-0.5, result.camera.width_px - 0.5, result.camera.height_px - 0.5, -0.5),
+    )
     axes[0].set_title("corners per 16-px cell")
-    axes[1].bar(range(len(result.view_rms_px)), np.nan_to_num(result.view_rms_px), color=["C0" if k else "C3" for k in result.kept])
+    axes[1].bar(
+        range(len(result.view_rms_px)),
+        np.nan_to_num(result.view_rms_px),
+        color=["C0" if k else "C3" for k in result.kept],
+    )
     axes[1].set_title("reprojection RMS per view (px; red = rejected)")
     fig.tight_layout()
-    atomic_path(folder / "camera.png", lambda tmp: fig.savefig(tmp, dpi=100, format="png"))  # a link there is replaced, not written through
+    atomic_path(
+        folder / "camera.png", lambda tmp: fig.savefig(tmp, dpi=100, format="png")
+    )  # a link there is replaced, not written through
     plt.close(fig)
     lines = [f"{level} Camera calibration", "", "| parameter | value | std |", "|---|---|---|"]
     cam = result.camera
@@ -265,9 +291,13 @@ def _intrinsics_board_views(paths: Sequence[str | Path], board: BoardSpec, camer
     for path in image_files(paths):
         image = read_gray(path)
         if image.shape != camera.image_shape:
-            raise ValueError(f"{path}: image shape {image.shape} differs from the camera's {camera.image_shape}")
+            raise ValueError(
+                f"{path}: image shape {image.shape} differs from the camera's {camera.image_shape}"
+            )
         try:
-            detection = detect_board(image, board, name=path.name, camera=camera if complete_corners else None)
+            detection = detect_board(
+                image, board, name=path.name, camera=camera if complete_corners else None
+            )
             R, t, _ = board_pose(detection.uv_px, detection.xyz_board_mm, camera, name=path.name)
         except (BoardNotFound, CalibrationError) as error:
             skipped.append(str(error))
@@ -336,9 +366,13 @@ def calibrate_laser_files(
     warnings: list[str] = []
     board_views: list[BoardView] = []
     if joint:
-        board_views, skipped = _intrinsics_board_views(camera_views or (), board, camera, complete_corners=complete_corners)
+        board_views, skipped = _intrinsics_board_views(
+            camera_views or (), board, camera, complete_corners=complete_corners
+        )
         warnings += [f"intrinsics view left out: {s}" for s in skipped]
-    refined = refine_rig(result, camera, board_views, joint=joint, camera_refinement=camera_refinement, fix_k3=fix_k3)
+    refined = refine_rig(
+        result, camera, board_views, joint=joint, camera_refinement=camera_refinement, fix_k3=fix_k3
+    )
     warnings += list(refined.warnings)
     joint_result, uncertainty, choice = refined.joint, refined.uncertainty, refined.camera_choice
     rig, rig_lines = refined.rig, refined.rig_beam_lines
@@ -357,7 +391,10 @@ def calibrate_laser_files(
         summary["uncertainty"] = uncertainty.as_dict()
     calibration_block = {"index": summary.get("grid_index"), "joint": summary.get("joint"), "free_intrinsics": summary["free_intrinsics"],
                          "camera_choice": summary.get("camera_choice"), "warnings": warnings}  # fmt: skip
-    _write_json(out, rig_document(rig, provenance_record=record, uncertainty=uncertainty, calibration=calibration_block))
+    _write_json(
+        out,
+        rig_document(rig, provenance_record=record, uncertainty=uncertainty, calibration=calibration_block),
+    )
     _write_json(lines_path, rig_document(rig_lines, provenance_record=record, calibration=calibration_block))
     hle_error = None
     hle_dir = Path(hle) if hle is not None else None
@@ -366,7 +403,9 @@ def calibrate_laser_files(
             write_hle_pair(rig, hle_dir / "camera_calibration.json", hle_dir / "laser_calibration.json")
         except ValueError as error:  # e.g. a symmetric centring: the rest is written
             hle_error = f"HLE pair not written: {error}"
-    laser_report(folder, result, summary, joint=joint_result, uncertainty=uncertainty, warnings=warnings, choice=choice)
+    laser_report(
+        folder, result, summary, joint=joint_result, uncertainty=uncertainty, warnings=warnings, choice=choice
+    )
     return LaserRun(result=result, summary=summary, n_views=len(views), out=out, beam_lines=lines_path, report=folder / "report.md",
                     seconds=seconds, hle=hle_dir if hle_error is None else None, hle_error=hle_error, warnings=tuple(warnings),
                     joint=joint_result, uncertainty=uncertainty, camera_choice=choice)  # fmt: skip
@@ -376,7 +415,9 @@ def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str
                  uncertainty: RigUncertainty | None = None, warnings: Sequence[str] = (), choice: CameraChoice | None = None) -> None:  # fmt: skip
     """Write ``report.md``, ``laser.png`` (beam residuals, dot coverage, per-view RMS) and ``summary.json``."""
     folder = Path(folder)
-    lines = _laser_report_lines(folder, result, summary, joint=joint, uncertainty=uncertainty, warnings=warnings, choice=choice)
+    lines = _laser_report_lines(
+        folder, result, summary, joint=joint, uncertainty=uncertainty, warnings=warnings, choice=choice
+    )
     with atomic_write(folder / "report.md") as handle:
         handle.write("\n".join(lines))
     write_json(folder / "summary.json", summary)
@@ -427,7 +468,9 @@ def _laser_report_lines(folder: Path, result: LaserCalibration, summary: dict[st
         "| view | depth mm | board RMS px | dots used | grid index of lattice (0,0) |", "|---|---|---|---|---|",
     ]  # fmt: skip
     for view, index, offset in zip(result.views, result.beam_index, result.offsets):
-        lines.append(f"| {view.name} | {view.depth_mm:.2f} | {view.reprojection_rms_px:.4f} | {int((index >= 0).sum())} | {offset} |")
+        lines.append(
+            f"| {view.name} | {view.depth_mm:.2f} | {view.reprojection_rms_px:.4f} | {int((index >= 0).sum())} | {offset} |"
+        )
     if result.index is not None:
         lines += ["", f"{level}# Grid index", "", f"- {result.index.detail}"]
     if joint is not None:
@@ -455,7 +498,9 @@ def _laser_report_lines(folder: Path, result: LaserCalibration, summary: dict[st
                   f"Each candidate is fitted on the laser views without one fold of {choice.folds} and scored on the views held out "
                   f"(corners and dots in units of their noise); a group is freed only if it lowers the score by {choice.margin:.0%}.", "",
                   "| candidate | held-out score | dot RMS px | corner RMS px |", "|---|---|---|---|"]  # fmt: skip
-        for cand, score, dot, corner in zip(choice.candidates, choice.held_out, choice.held_out_dot_rms_px, choice.held_out_corner_rms_px):
+        for cand, score, dot, corner in zip(
+            choice.candidates, choice.held_out, choice.held_out_dot_rms_px, choice.held_out_corner_rms_px
+        ):
             lines.append(f"| {cand} | {score:.4f} | {dot:.4f} | {corner:.4f} |")
         lines += ["", f"Chosen: {'+'.join(choice.groups) if choice.groups else 'none'} — {choice.detail}."]
     if warnings:
@@ -531,13 +576,26 @@ def calibrate_rig_files(
                                                "seconds": seconds}})  # fmt: skip
     calibration_block = {"index": summary.get("grid_index"), "camera": summary.get("camera_calibration"), "joint": summary.get("joint"),
                          "free_intrinsics": summary["free_intrinsics"], "warnings": warnings}  # fmt: skip
-    _write_json(out, rig_document(result.rig, provenance_record=record, uncertainty=result.uncertainty, calibration=calibration_block))
-    _write_json(lines_path, rig_document(result.rig_beam_lines, provenance_record=record, calibration=calibration_block))
+    _write_json(
+        out,
+        rig_document(
+            result.rig,
+            provenance_record=record,
+            uncertainty=result.uncertainty,
+            calibration=calibration_block,
+        ),
+    )
+    _write_json(
+        lines_path,
+        rig_document(result.rig_beam_lines, provenance_record=record, calibration=calibration_block),
+    )
     hle_error = None
     hle_dir = Path(hle) if hle is not None else None
     if hle_dir is not None:
         try:
-            write_hle_pair(result.rig, hle_dir / "camera_calibration.json", hle_dir / "laser_calibration.json")
+            write_hle_pair(
+                result.rig, hle_dir / "camera_calibration.json", hle_dir / "laser_calibration.json"
+            )
         except ValueError as error:
             hle_error = f"HLE pair not written: {error}"
     rig_report(folder, result, summary)
@@ -591,10 +649,18 @@ def simulate_calibration_files(
     :func:`vocalgrid.simulator.calibration.simulate_calibration`). The spec, the overrides and ``out`` are
     checked before anything is rendered or written; ``progress(done, total)`` follows each rendered view."""
     from vocalgrid.datasets.rig_files import PRESET_PREFIX
-    from vocalgrid.simulator.calibration import load_calibration_spec, resolve_calibration_spec_argument, simulate_calibration
+    from vocalgrid.simulator.calibration import (
+        load_calibration_spec,
+        resolve_calibration_spec_argument,
+        simulate_calibration,
+    )
     from vocalgrid.simulator.spec import load_spec_rig, spec_rig_argument
 
-    overrides = {k: v for k, v in (("laser_views", laser_views), ("camera_views", camera_views), ("seed", seed)) if v is not None}
+    overrides = {
+        k: v
+        for k, v in (("laser_views", laser_views), ("camera_views", camera_views), ("seed", seed))
+        if v is not None
+    }
     resolved = load_calibration_spec(spec, **overrides)  # a Path stays a path (str() would drop a leading ./)
     kind, spec_path = resolve_calibration_spec_argument(spec)
     rig_path = spec_rig_argument(resolved.rig)
@@ -604,6 +670,10 @@ def simulate_calibration_files(
     start = time.perf_counter()
     result = simulate_calibration(resolved, out, progress=progress)
     return SimulationRun(
-        spec=resolved, files=result, board_options=tuple(resolved.board_options()), grid_shape=load_spec_rig(resolved.rig).grid_shape,
-        seconds=time.perf_counter() - start, out=Path(out),
+        spec=resolved,
+        files=result,
+        board_options=tuple(resolved.board_options()),
+        grid_shape=load_spec_rig(resolved.rig).grid_shape,
+        seconds=time.perf_counter() - start,
+        out=Path(out),
     )

@@ -69,12 +69,22 @@ def run_chain(
     tick = stage("label")
     labelled = label_video(frames, rig, method=method, rng=0)
     seconds.update({f"label/{k}": v for k, v in labelled.seconds.items()})
-    labels_path = write_labels(out / "labels.h5", rig=rig, tracks=labelled.tracks, segmentation=labelled.segmentation, method=method, fps=fps)
+    labels_path = write_labels(
+        out / "labels.h5",
+        rig=rig,
+        tracks=labelled.tracks,
+        segmentation=labelled.segmentation,
+        method=method,
+        fps=fps,
+    )
     seconds["label"] = time.perf_counter() - tick
 
     tick = stage("score labels")
     scores: dict[str, Any] = {
-        "detection": {f"{tol:g}px": s.as_dict() for tol, s in score_detections_video([d.uv_px for d in labelled.dots], gt_uv).items()},
+        "detection": {
+            f"{tol:g}px": s.as_dict()
+            for tol, s in score_detections_video([d.uv_px for d in labelled.dots], gt_uv).items()
+        },
         "segmentation": score_segmentation(labelled.segmentation.masks, gt_glottis).as_dict(),
         "labelling": score_labelling_video(labelled, gt_uv),
     }

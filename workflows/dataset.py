@@ -44,7 +44,9 @@ def _problems(path: Path) -> list[str]:
         return [f"{path}: cannot be validated ({type(error).__name__}: {error})"]
 
 
-def preview_sequence(sequence: os.PathLike[str] | str, frames: Sequence[int], out: os.PathLike[str] | str, *, scale: int = 2) -> Path:
+def preview_sequence(
+    sequence: os.PathLike[str] | str, frames: Sequence[int], out: os.PathLike[str] | str, *, scale: int = 2
+) -> Path:
     """A picture of ``frames`` side by side, each plain and (for simulated sequences) with its true dots over
     the true label map; written to ``out`` (the suffix picks PNG or JPEG)."""
     import cv2
@@ -58,9 +60,17 @@ def preview_sequence(sequence: os.PathLike[str] | str, frames: Sequence[int], ou
             if not 0 <= f < seq.n_frames:
                 raise ValueError(f"frame {f} is outside 0..{seq.n_frames - 1} of {sequence}")
             frame = seq.frame(f)
-            plain = cv2.resize(np.repeat(frame[..., None], 3, -1), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+            plain = cv2.resize(
+                np.repeat(frame[..., None], 3, -1), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST
+            )
             if seq.has_truth:
-                overlay = draw_dots_overlay(frame, seq.truth("beam_uv_px", f), grid_shape=seq.rig.grid_shape, labels=seq.truth("labels", f), scale=scale)
+                overlay = draw_dots_overlay(
+                    frame,
+                    seq.truth("beam_uv_px", f),
+                    grid_shape=seq.rig.grid_shape,
+                    labels=seq.truth("labels", f),
+                    scale=scale,
+                )
                 tiles.append(np.hstack([plain, overlay]))
             else:
                 tiles.append(plain)

@@ -50,10 +50,15 @@ def evaluate_detection(
             glottis = seq.truth("labels", slice(0, n)) == LABEL_CODES["glottis"]
         estimates = [estimate_dot_spacing_px(video[i]) for i in sorted({0, n // 2, n - 1})]
         if not np.isfinite(estimates).any():
-            raise ValueError(f"{path}: no lattice of laser dots found in frames {sorted({0, n // 2, n - 1})}; nothing to score")
+            raise ValueError(
+                f"{path}: no lattice of laser dots found in frames {sorted({0, n // 2, n - 1})}; nothing to score"
+            )
         spacing = float(np.nanmedian(estimates))
         segmentation = segment_glottis(video, spacing_px=spacing)
-        detections = [detect_dots(frame, exclude_mask=mask, spacing_px=spacing).uv_px for frame, mask in zip(video, segmentation.masks)]
+        detections = [
+            detect_dots(frame, exclude_mask=mask, spacing_px=spacing).uv_px
+            for frame, mask in zip(video, segmentation.masks)
+        ]
         runs.append(
             DetectionRun(
                 path=Path(path),

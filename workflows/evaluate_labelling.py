@@ -136,14 +136,20 @@ class LabellingEvaluation:
         known = ("gt-noisy", "manual", "detected", *LABELLING_INPUTS, *HLE_LABELLING_INPUTS)
         return [i for i in dict.fromkeys(known) if i in present] + sorted(present - set(known))
 
-    def cell(self, input_name: str, method: str, column: str | None, metric: str = "l1_roi") -> tuple[float, float, int]:
+    def cell(
+        self, input_name: str, method: str, column: str | None, metric: str = "l1_roi"
+    ) -> tuple[float, float, int]:
         """``(mean, std, n)`` of a metric over the runs of one table cell (``column=None`` = all columns).
 
         ``l1_roi`` pools the regions of interest of all videos in the cell (the paper's mean ± std); other
         metrics (``l1_mean``, ``coverage``, ``coverage_of_detected``, ``exact_rate``, ``time_ms``) pool the
         per-video values. NaN values (empty ROIs, no labels) are left out of the mean and counted out of n.
         """
-        runs = [r for r in self.runs if r.input == input_name and r.method == method and (column is None or r.column == column)]
+        runs = [
+            r
+            for r in self.runs
+            if r.input == input_name and r.method == method and (column is None or r.column == column)
+        ]
         if metric == "l1_roi":
             values = np.array([v for r in runs for v in r.l1_roi], dtype=float)
         else:
@@ -189,7 +195,9 @@ class LabellingEvaluation:
             parts += [f"### {title}", "", _markdown_table(header, rows), ""]
         return "\n".join(parts)
 
-    def ordered_columns(self, input_name: str, methods: Sequence[str] = ("ms", "ga", "rhc")) -> tuple[int, int]:
+    def ordered_columns(
+        self, input_name: str, methods: Sequence[str] = ("ms", "ga", "rhc")
+    ) -> tuple[int, int]:
         """In how many angle columns the methods' ROI L1 keeps the paper's order (first largest), of how many."""
         chosen = [m for m in methods if m in self.methods()]
         columns = self.columns()
@@ -225,7 +233,9 @@ class LabellingEvaluation:
                 rows.append([title, "paper (real silicone)", *paper_cells, f"{mean:.2f} ± {std:.2f}"])
                 ours, _, n = self.cell(input_name, method, None)
                 inside = n > 0 and abs(ours - mean) <= std
-                verdicts.append(f"{title} {ours:.2f} {'within' if inside else 'outside'} {mean - std:.2f}–{mean + std:.2f}")
+                verdicts.append(
+                    f"{title} {ours:.2f} {'within' if inside else 'outside'} {mean - std:.2f}–{mean + std:.2f}"
+                )
             ours_cells = []
             for column in [*columns, None]:
                 mean, std, n = self.cell(input_name, method, column)
@@ -234,15 +244,19 @@ class LabellingEvaluation:
         ordered, total = self.ordered_columns(input_name)
         order = " > ".join(METHOD_TITLES[m] for m in ("ms", "ga", "rhc") if m in self.methods())
         rois = self.settings.get("n_rois", 20)
-        note = ("Paper: Henningson et al., MICCAI 2022, Table 1 (average column; its per-angle cells are not in our digest of "
-                "the paper, `vocal3d.md`, and show –).")
+        note = (
+            "Paper: Henningson et al., MICCAI 2022, Table 1 (average column; its per-angle cells are not in our digest of "
+            "the paper, `vocal3d.md`, and show –)."
+        )
         if sum(m in self.methods() for m in ("ms", "ga", "rhc")) >= 2:
             note += f" {order} in {ordered} of {total} angle columns."
         if verdicts:
             note += f" Within the paper's mean ± 1 std: {'; '.join(verdicts)}."
         lines = [
-            f"## {self.benchmark}: Table 1 (L1 grid error, mean ± std over {rois} ROIs per video), input `{input_name}`", "",
-            _markdown_table(header, rows), "",
+            f"## {self.benchmark}: Table 1 (L1 grid error, mean ± std over {rois} ROIs per video), input `{input_name}`",
+            "",
+            _markdown_table(header, rows),
+            "",
             note,
         ]
         return "\n".join(lines)
@@ -256,7 +270,18 @@ class LabellingEvaluation:
             for method in self.methods():
                 for column in [*self.columns(), None]:
                     mean, std, n = self.cell(input_name, method, column, metric)
-                    writer.writerow([self.benchmark, input_name, metric, method, "average" if column is None else column, f"{mean:.6g}", f"{std:.6g}", n])
+                    writer.writerow(
+                        [
+                            self.benchmark,
+                            input_name,
+                            metric,
+                            method,
+                            "average" if column is None else column,
+                            f"{mean:.6g}",
+                            f"{std:.6g}",
+                            n,
+                        ]
+                    )
         return buffer.getvalue()
 
     def runs_as_dicts(self) -> list[dict]:
@@ -283,7 +308,9 @@ def benchmark_files(data_dir: os.PathLike[str] | str, benchmark: str) -> list[Pa
         raise ValueError(f"--data {folder}: no such folder")
     files = sorted(folder.glob(f"{benchmark}-*.h5"))
     if not files:
-        raise ValueError(f"--data {folder}: holds no sequence files named {benchmark}-*.h5 (simulate them first)")
+        raise ValueError(
+            f"--data {folder}: holds no sequence files named {benchmark}-*.h5 (simulate them first)"
+        )
     return files
 
 
@@ -299,7 +326,10 @@ def _column_of(seq: SequenceFile) -> str:
 
 def _detected_dots(frame: np.ndarray, rig) -> np.ndarray:
     """The detector's dots, at the dot spacing estimated with the rig's footprint (as ``vocalgrid label``)."""
-    from vocalgrid.toolkit.detection import detect_dots, estimate_dot_spacing_px  # the dot detector (optional input)
+    from vocalgrid.toolkit.detection import (
+        detect_dots,
+        estimate_dot_spacing_px,
+    )  # the dot detector (optional input)
 
     spacing = estimate_dot_spacing_px(frame, rig=rig)
     if not math.isfinite(spacing):
@@ -335,9 +365,13 @@ def _label_and_score(
         for method in methods:
             method_rng = np.random.default_rng(streams[1])
             start = time.perf_counter()
-            result = label_frame(dots, rig, method=method, rng=method_rng, **({} if method == "ours" else baseline_options))
+            result = label_frame(
+                dots, rig, method=method, rng=method_rng, **({} if method == "ours" else baseline_options)
+            )
             elapsed_ms = 1000.0 * (time.perf_counter() - start)
-            score = score_labelling_frame(dots, result.beam_index, truth, n_rois=n_rois, rng=np.random.default_rng(streams[2]))
+            score = score_labelling_frame(
+                dots, result.beam_index, truth, n_rois=n_rois, rng=np.random.default_rng(streams[2])
+            )
             runs.append(LabellingRun(
                 sequence=name, column=column, input=input_name, method=method, frame=frame_index,
                 l1_mean=score.l1_mean, l1_roi=tuple(float(v) for v in score.l1_roi), coverage=score.coverage,
@@ -346,7 +380,9 @@ def _label_and_score(
                 n_detected=score.n_detected, n_labelled=score.n_labelled, n_false_labels=score.n_false_labels,
                 time_ms=elapsed_ms,
             ))
-            logger.info("%s %s %s: L1 %.3f, coverage %.3f", name, input_name, method, score.l1_mean, score.coverage)
+            logger.info(
+                "%s %s %s: L1 %.3f, coverage %.3f", name, input_name, method, score.l1_mean, score.coverage
+            )
     return runs
 
 
@@ -397,7 +433,9 @@ def evaluate_labelling(
     if not (math.isfinite(lpu_error_deg) and abs(lpu_error_deg) <= 5.0):
         raise ValueError(f"lpu_error_deg must lie within ±5°, got {lpu_error_deg!r}")
     if "detected" in inputs and not detection_available():
-        raise ValueError("input 'detected' needs vocalgrid.toolkit.detection.detect_dots, which is not available")
+        raise ValueError(
+            "input 'detected' needs vocalgrid.toolkit.detection.detect_dots, which is not available"
+        )
     turn_rad = (math.radians(lpu_error_deg), 0.0, 0.0)
     runs: list[LabellingRun] = []
     for index, path in enumerate(paths):
@@ -416,16 +454,38 @@ def evaluate_labelling(
         for input_name in inputs:
             if input_name == "gt-noisy":
                 dots_by_input[input_name] = simulate_detections(
-                    truth, rng=noise_rng, noise_px=noise_px, drop_fraction=drop_fraction, spurious_fraction=spurious_fraction
+                    truth,
+                    rng=noise_rng,
+                    noise_px=noise_px,
+                    drop_fraction=drop_fraction,
+                    spurious_fraction=spurious_fraction,
                 )
             else:
                 dots_by_input[input_name] = _detected_dots(frame, rig)
         labelling_rig = corrected_rig(rig, turn_rad)
-        runs += _label_and_score(name, column, frame_index, truth, labelling_rig, dots_by_input, methods, streams, n_rois, baselines_as)
+        runs += _label_and_score(
+            name,
+            column,
+            frame_index,
+            truth,
+            labelling_rig,
+            dots_by_input,
+            methods,
+            streams,
+            n_rois,
+            baselines_as,
+        )
         if progress is not None:
             progress(index + 1, len(paths), name)
-    settings = dict(seed=seed, noise_px=noise_px, drop_fraction=drop_fraction, spurious_fraction=spurious_fraction, n_rois=n_rois,
-                    baselines_as=baselines_as, lpu_error_deg=lpu_error_deg)
+    settings = dict(
+        seed=seed,
+        noise_px=noise_px,
+        drop_fraction=drop_fraction,
+        spurious_fraction=spurious_fraction,
+        n_rois=n_rois,
+        baselines_as=baselines_as,
+        lpu_error_deg=lpu_error_deg,
+    )
     return LabellingEvaluation(benchmark=benchmark, runs=tuple(runs), settings=settings)
 
 
@@ -500,7 +560,9 @@ def evaluate_hle_labelling(
     inputs = list(dict.fromkeys(inputs))
     _check_options(methods, inputs, HLE_LABELLING_INPUTS, baselines_as, data=" for HLE data")
     if "detected" in inputs and not detection_available():
-        raise ValueError("input 'detected' needs vocalgrid.toolkit.detection.detect_dots, which is not available")
+        raise ValueError(
+            "input 'detected' needs vocalgrid.toolkit.detection.detect_dots, which is not available"
+        )
     dataset = open_hle_dataset(dataset_dir, camera=camera, laser=laser)
     chosen = dataset.select(subjects)
     runs: list[LabellingRun] = []
@@ -517,15 +579,34 @@ def evaluate_hle_labelling(
         for input_name in inputs:
             if input_name == "manual":
                 visible = truth[np.all(np.isfinite(truth), axis=-1)]
-                dots_by_input[input_name] = visible[np.random.default_rng(streams[0]).permutation(len(visible))]
+                dots_by_input[input_name] = visible[
+                    np.random.default_rng(streams[0]).permutation(len(visible))
+                ]
             else:
                 dots_by_input[input_name] = _detected_dots(recording.frames[frame_index], recording.rig)
-        runs += _label_and_score(subject.name, subject.name, frame_index, truth, recording.rig, dots_by_input, methods, streams, n_rois,
-                                 baselines_as)
+        runs += _label_and_score(
+            subject.name,
+            subject.name,
+            frame_index,
+            truth,
+            recording.rig,
+            dots_by_input,
+            methods,
+            streams,
+            n_rois,
+            baselines_as,
+        )
         if progress is not None:
             progress(index + 1, len(chosen), subject.name)
-    settings = {"seed": seed, "n_rois": n_rois, "point_order": point_order, "baselines_as": baselines_as, "dataset": str(dataset.root),
-                "camera": str(dataset.camera_path), "laser": str(dataset.laser_path)}
+    settings = {
+        "seed": seed,
+        "n_rois": n_rois,
+        "point_order": point_order,
+        "baselines_as": baselines_as,
+        "dataset": str(dataset.root),
+        "camera": str(dataset.camera_path),
+        "laser": str(dataset.laser_path),
+    }
     return LabellingEvaluation(benchmark=f"hle:{dataset.root.name}", runs=tuple(runs), settings=settings)
 
 
@@ -573,15 +654,40 @@ def plot_table1(evaluation: LabellingEvaluation, input_name: str, path: os.PathL
     for k, method in enumerate(evaluation.methods()):
         colour = colours.get(method, f"C{k}")
         title = METHOD_TITLES.get(method, method)
-        cells = np.array([evaluation.cell(input_name, method, c)[:2] for c in columns], dtype=float).reshape(-1, 2)
+        cells = np.array([evaluation.cell(input_name, method, c)[:2] for c in columns], dtype=float).reshape(
+            -1, 2
+        )
         offset = (k - 1.5) * 0.25
-        axis.errorbar(x + offset, cells[:, 0], yerr=cells[:, 1], color=colour, marker="o", ms=3, capsize=2, lw=1.2,
-                      label=f"{title} (vocalgrid)")
+        axis.errorbar(
+            x + offset,
+            cells[:, 0],
+            yerr=cells[:, 1],
+            color=colour,
+            marker="o",
+            ms=3,
+            capsize=2,
+            lw=1.2,
+            label=f"{title} (vocalgrid)",
+        )
         if method in PAPER_TABLE1["average"]:
-            known = [(xc, PAPER_TABLE1["columns"][c][method]) for xc, c in zip(x, columns) if method in PAPER_TABLE1["columns"].get(c, {})]
+            known = [
+                (xc, PAPER_TABLE1["columns"][c][method])
+                for xc, c in zip(x, columns)
+                if method in PAPER_TABLE1["columns"].get(c, {})
+            ]
             if known:
-                axis.errorbar([v[0] - offset for v in known], [v[1][0] for v in known], yerr=[v[1][1] for v in known], color=colour,
-                              ls="--", marker="s", ms=3, capsize=2, lw=1, label=f"{title} (paper)")
+                axis.errorbar(
+                    [v[0] - offset for v in known],
+                    [v[1][0] for v in known],
+                    yerr=[v[1][1] for v in known],
+                    color=colour,
+                    ls="--",
+                    marker="s",
+                    ms=3,
+                    capsize=2,
+                    lw=1,
+                    label=f"{title} (paper)",
+                )
             else:
                 mean, std = PAPER_TABLE1["average"][method]
                 axis.axhline(mean, color=colour, ls="--", lw=1, label=f"{title} (paper, average)")
@@ -589,13 +695,18 @@ def plot_table1(evaluation: LabellingEvaluation, input_name: str, path: os.PathL
     axis.set_xticks(x, [_column_title(c) for c in columns])
     axis.set_xlabel("viewing angle")
     axis.set_ylabel("L1 grid error (ROI mean)")
-    axis.set_title(f"{evaluation.benchmark} ({input_name}, {evaluation._conditions()}) vs the paper's Table 1", fontsize=9)
+    axis.set_title(
+        f"{evaluation.benchmark} ({input_name}, {evaluation._conditions()}) vs the paper's Table 1",
+        fontsize=9,
+    )
     axis.legend(fontsize=6, ncol=2)
     axis.set_ylim(bottom=0)
     return _save_png(figure, path)
 
 
-def write_labelling_results(evaluation: LabellingEvaluation, out_dir: os.PathLike[str] | str, *, record: dict[str, Any]) -> list[Path]:
+def write_labelling_results(
+    evaluation: LabellingEvaluation, out_dir: os.PathLike[str] | str, *, record: dict[str, Any]
+) -> list[Path]:
     """Write per input ``labelling-<input>.md`` / ``.csv`` / ``.png`` and ``labelling-runs.json`` (``record``: provenance);
     on the paper's benchmarks (:data:`PAPER_BENCHMARKS`) also ``table1-<input>.md`` / ``.png``, the paper's layout."""
     out = Path(out_dir)
@@ -606,13 +717,24 @@ def write_labelling_results(evaluation: LabellingEvaluation, out_dir: os.PathLik
             handle.write(evaluation.markdown(input_name) + "\n")
         with atomic_write(stem.with_suffix(".csv")) as handle:
             handle.write(evaluation.csv(input_name))
-        written += [stem.with_suffix(".md"), stem.with_suffix(".csv"), plot_labelling(evaluation, input_name, stem.with_suffix(".png"))]
+        written += [
+            stem.with_suffix(".md"),
+            stem.with_suffix(".csv"),
+            plot_labelling(evaluation, input_name, stem.with_suffix(".png")),
+        ]
         if evaluation.benchmark in PAPER_BENCHMARKS:
             table1 = out / f"table1-{input_name}"
             with atomic_write(table1.with_suffix(".md")) as handle:
                 handle.write(evaluation.table1_markdown(input_name) + "\n")
-            written += [table1.with_suffix(".md"), plot_table1(evaluation, input_name, table1.with_suffix(".png"))]
-    written.append(write_json(out / "labelling-runs.json", {"provenance": record, "runs": evaluation.runs_as_dicts()}, indent=1))
+            written += [
+                table1.with_suffix(".md"),
+                plot_table1(evaluation, input_name, table1.with_suffix(".png")),
+            ]
+    written.append(
+        write_json(
+            out / "labelling-runs.json", {"provenance": record, "runs": evaluation.runs_as_dicts()}, indent=1
+        )
+    )
     return written
 
 

@@ -79,13 +79,29 @@ def _check_mesh(path: Path, group: str, vertices: np.ndarray, faces: np.ndarray,
     (F, V, 3) and the faces (T, 3) integer indices into them (0 … V − 1)."""
     vertices, faces = np.asarray(vertices), np.asarray(faces)
     if vertices.ndim != 3 or vertices.shape[0] != n_frames or vertices.shape[2] != 3:
-        raise FileFormatError(path, f"{group}/vertices", f"must be (F, V, 3) with F = {n_frames} frames, got shape {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or not (np.issubdtype(faces.dtype, np.integer) or faces.size == 0):
-        raise FileFormatError(path, f"{group}/faces", f"must be (T, 3) integer vertex indices, got {faces.dtype} of shape {faces.shape}")
+        raise FileFormatError(
+            path,
+            f"{group}/vertices",
+            f"must be (F, V, 3) with F = {n_frames} frames, got shape {vertices.shape}",
+        )
+    if (
+        faces.ndim != 2
+        or faces.shape[1] != 3
+        or not (np.issubdtype(faces.dtype, np.integer) or faces.size == 0)
+    ):
+        raise FileFormatError(
+            path,
+            f"{group}/faces",
+            f"must be (T, 3) integer vertex indices, got {faces.dtype} of shape {faces.shape}",
+        )
     n_vertices = vertices.shape[1]
     if faces.size and (int(faces.min()) < 0 or int(faces.max()) >= n_vertices):
-        raise FileFormatError(path, f"{group}/faces", f"indexes vertices {int(faces.min())} … {int(faces.max())}, but the mesh has "
-                                                      f"{n_vertices} (indices 0 … {n_vertices - 1})")
+        raise FileFormatError(
+            path,
+            f"{group}/faces",
+            f"indexes vertices {int(faces.min())} … {int(faces.max())}, but the mesh has "
+            f"{n_vertices} (indices 0 … {n_vertices - 1})",
+        )
 
 
 def _median_dot_spacing_mm(dots: np.ndarray) -> float:
@@ -137,11 +153,15 @@ def evaluate_reconstruction(
     surfaces = read_surfaces(pred)
     pred_dir = surfaces.path.parent
     with SequenceFile(gt) as seq:
-        warnings = check_video(surfaces.path, gt)  # first: a reconstruction of another video is refused as such
+        warnings = check_video(
+            surfaces.path, gt
+        )  # first: a reconstruction of another video is refused as such
         if not seq.has_truth or not seq.surface_names():
             raise FileFormatError(gt, "gt/surface", "missing: not a simulated sequence with true surfaces")
         if seq.n_frames != surfaces.n_frames:
-            raise FileFormatError(surfaces.path, "frame_index", f"has {surfaces.n_frames} frames, the sequence {seq.n_frames}")
+            raise FileFormatError(
+                surfaces.path, "frame_index", f"has {surfaces.n_frames} frames, the sequence {seq.n_frames}"
+            )
         camera = seq.rig.camera
         beam_xyz = seq.truth("beam_xyz_mm")
         visible = seq.truth("beam_visible")
@@ -169,14 +189,26 @@ def evaluate_reconstruction(
                 if surfaces.fold_fitted[name][f]:
                     other = next(n for n in SIDES if n != name)
                     seen = visible_surface_errors(
-                        surfaces.vertices_mm[name][f].astype(float), surfaces.faces[name], depth, labels,
-                        LABEL_CODES[f"{name}_fold"], camera.unproject, glottis_code=LABEL_CODES["glottis"],
-                        other_code=LABEL_CODES[f"{other}_fold"], dots_uv_px=dots_uv, band_px=band_px, far_px=far_px,
+                        surfaces.vertices_mm[name][f].astype(float),
+                        surfaces.faces[name],
+                        depth,
+                        labels,
+                        LABEL_CODES[f"{name}_fold"],
+                        camera.unproject,
+                        glottis_code=LABEL_CODES["glottis"],
+                        other_code=LABEL_CODES[f"{other}_fold"],
+                        dots_uv_px=dots_uv,
+                        band_px=band_px,
+                        far_px=far_px,
                     )
                     seen_fold[name].append(seen)
                     summary = seen.summary()
-                    row[name] = {"mean_mm": summary["mean_mm"], "p95_mm": summary["p95_mm"], "n": summary["n"],
-                                 "medial_band_mean_mm": summary["medial_band"]["mean_mm"]}
+                    row[name] = {
+                        "mean_mm": summary["mean_mm"],
+                        "p95_mm": summary["p95_mm"],
+                        "n": summary["n"],
+                        "medial_band_mean_mm": summary["medial_band"]["mean_mm"],
+                    }
                 if not surfaces.fold_fitted[name][f] or not np.isfinite(spacing):
                     continue
                 code = LABEL_CODES[f"{name}_fold"]
@@ -191,7 +223,11 @@ def evaluate_reconstruction(
                 gt_mask = supported(gv, dots, radius) & visible_vertices(
                     gv, camera.project, depth, tolerance_mm=depth_tolerance_mm, labels=labels, label_code=code
                 )
-                per_fold[name].append(surface_errors(pv, surfaces.faces[name], gv, gt_faces[name], pred_mask=pred_mask, gt_mask=gt_mask))
+                per_fold[name].append(
+                    surface_errors(
+                        pv, surfaces.faces[name], gv, gt_faces[name], pred_mask=pred_mask, gt_mask=gt_mask
+                    )
+                )
             seen_frames.append(row)
     surface_report = {}
     pooled = []
@@ -203,18 +239,41 @@ def evaluate_reconstruction(
         )
         pooled.append(errors)
         surface_report[name] = errors.summary() | {"frames_scored": len(per_fold[name])}
-        why = _why_unscored(name, gt_vertices[name], surfaces.fold_fitted[name], errors.pred_to_gt_mm.size and errors.gt_to_pred_mm.size)
+        why = _why_unscored(
+            name,
+            gt_vertices[name],
+            surfaces.fold_fitted[name],
+            errors.pred_to_gt_mm.size and errors.gt_to_pred_mm.size,
+        )
         if why:
             unscored[name] = surface_report[name]["note"] = why
-    both = SurfaceErrors(np.concatenate([e.pred_to_gt_mm for e in pooled]), np.concatenate([e.gt_to_pred_mm for e in pooled]))
+    both = SurfaceErrors(
+        np.concatenate([e.pred_to_gt_mm for e in pooled]), np.concatenate([e.gt_to_pred_mm for e in pooled])
+    )
     # "both" pools both folds: with one of them unscored it would be the other alone under another name
-    surface_report["both"] = both.summary() if not unscored else _not_pooled(SurfaceErrors(np.zeros(0), np.zeros(0)).summary(), unscored)
-    visible_report: dict[str, Any] = {name: VisibleSurfaceErrors.pool(seen_fold[name]).summary() | {"frames_scored": len(seen_fold[name])} for name in SIDES}
-    unseen = {name: (f"the {name} fold is fitted in no frame" if not len(seen_fold[name]) else f"no pixel of the {name} fold is scored")
-              for name in SIDES if not visible_report[name]["n"]}
+    surface_report["both"] = (
+        both.summary()
+        if not unscored
+        else _not_pooled(SurfaceErrors(np.zeros(0), np.zeros(0)).summary(), unscored)
+    )
+    visible_report: dict[str, Any] = {
+        name: VisibleSurfaceErrors.pool(seen_fold[name]).summary() | {"frames_scored": len(seen_fold[name])}
+        for name in SIDES
+    }
+    unseen = {
+        name: (
+            f"the {name} fold is fitted in no frame"
+            if not len(seen_fold[name])
+            else f"no pixel of the {name} fold is scored"
+        )
+        for name in SIDES
+        if not visible_report[name]["n"]
+    }
     for name, why in unseen.items():
         visible_report[name]["note"] = why
-    visible_report["both"] = VisibleSurfaceErrors.pool([e for name in SIDES for e in seen_fold[name]]).summary()
+    visible_report["both"] = VisibleSurfaceErrors.pool(
+        [e for name in SIDES for e in seen_fold[name]]
+    ).summary()
     if unseen:
         visible_report["both"] = _not_pooled(VisibleSurfaceErrors.pool([]).summary(), unseen)
     visible_report["per_frame"] = seen_frames
@@ -229,9 +288,11 @@ def evaluate_reconstruction(
     measurement_report = _measurement_report(surfaces, gt_vertices, area_truth, pred_dir, gt_fps)
     frame_rate = {"pred_fps": surfaces.fps, "gt_fps": gt_fps}
     if not np.isclose(surfaces.fps, gt_fps, rtol=1e-9):
-        frame_rate["note"] = (f"the reconstruction was measured at {surfaces.fps:g} fps but {Path(gt).name} was recorded at "
-                              f"{gt_fps:g} fps: its velocities, F0 and times are off by the factor {surfaces.fps / gt_fps:.4g} "
-                              f"(the truth is measured at {gt_fps:g} fps)")
+        frame_rate["note"] = (
+            f"the reconstruction was measured at {surfaces.fps:g} fps but {Path(gt).name} was recorded at "
+            f"{gt_fps:g} fps: its velocities, F0 and times are off by the factor {surfaces.fps / gt_fps:.4g} "
+            f"(the truth is measured at {gt_fps:g} fps)"
+        )
     return {
         "pred": str(surfaces.path),
         "gt": str(gt),
@@ -244,7 +305,11 @@ def evaluate_reconstruction(
         "visible_region": VISIBLE_NOTE,
         "visible_surface": visible_report,
         "triangulation_by_depth": triangulation,
-        "dots": {"true_visible": int(visible.sum()), "predicted": int(detected.sum()), "predicted_and_visible": int((detected & visible).sum())},
+        "dots": {
+            "true_visible": int(visible.sum()),
+            "predicted": int(detected.sum()),
+            "predicted_and_visible": int((detected & visible).sum()),
+        },
         "measurements": measurement_report,
         "frame_rate": frame_rate,
         "warnings": warnings,
@@ -281,7 +346,11 @@ def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth
     ok = np.all(np.isfinite(R.reshape(len(R), -1)), axis=1)
 
     def to_vf(vertices: np.ndarray) -> np.ndarray:
-        out = np.einsum("fji,fnj->fni", np.where(ok[:, None, None], R, np.eye(3)), vertices.astype(float) - np.where(ok[:, None], origin, 0.0)[:, None, :])
+        out = np.einsum(
+            "fji,fnj->fni",
+            np.where(ok[:, None, None], R, np.eye(3)),
+            vertices.astype(float) - np.where(ok[:, None], origin, 0.0)[:, None, :],
+        )
         out[~ok] = np.nan
         return out
 
@@ -291,7 +360,11 @@ def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth
         truth_vf[n][~surfaces.fold_fitted[n]] = np.nan
     predicted = measure(pred_vf, poi, surfaces.fps)
     truth = measure(truth_vf, poi, surfaces.fps if gt_fps is None else gt_fps)
-    keys = [k for k in predicted.summary if k.endswith(("_amplitude_mm", "_phase_rad", "_velocity_mm_per_s")) or k == "f0_hz"]
+    keys = [
+        k
+        for k in predicted.summary
+        if k.endswith(("_amplitude_mm", "_phase_rad", "_velocity_mm_per_s")) or k == "f0_hz"
+    ]
     errors = measurement_errors({k: predicted.summary[k] for k in keys}, truth.summary)
     area_pred = predicted.series["glottal_area_mm2"]
     area_same = truth.series["glottal_area_mm2"]
@@ -311,7 +384,11 @@ def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth
         "series_mean_abs_error": series_errors,
         "glottal_area_vs_gt_file_mm2": {
             "note": "gt/glottal_area_mm2 covers the whole fold length; ours the A-P range the grid sees",
-            "mean_abs_error": float(np.mean(np.abs(area_pred[both] - area_truth[both]))) if both.any() else float("nan"),
-            "mean_abs_error_same_definition": float(np.mean(np.abs(area_pred[both] - area_same[both]))) if both.any() else float("nan"),
+            "mean_abs_error": float(np.mean(np.abs(area_pred[both] - area_truth[both])))
+            if both.any()
+            else float("nan"),
+            "mean_abs_error_same_definition": float(np.mean(np.abs(area_pred[both] - area_same[both])))
+            if both.any()
+            else float("nan"),
         },
     }

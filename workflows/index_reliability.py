@@ -24,8 +24,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["score_sequence", "summarise", "reliability_bins", "expected_calibration_error", "fit_isotonic", "fit_platt", "EXACT_SHARE",
-           "SURE", "ReliabilityDiagram", "reliability_diagram_data", "shipped_reliability_diagram"]
+__all__ = [
+    "score_sequence",
+    "summarise",
+    "reliability_bins",
+    "expected_calibration_error",
+    "fit_isotonic",
+    "fit_platt",
+    "EXACT_SHARE",
+    "SURE",
+    "ReliabilityDiagram",
+    "reliability_diagram_data",
+    "shipped_reliability_diagram",
+]
 
 #: A video's index is exact when at least this share of its labelled dots carry their true beam.
 EXACT_SHARE = 0.99
@@ -47,7 +58,10 @@ def score_sequence(path: os.PathLike[str] | str, *, workers: int | None = 1) -> 
         frames = stored.frames(0, stored.n_frames)
         rig, change = stored.rig, stored.rig_perturbation
         true_uv, visible = stored.truth("beam_uv_px"), stored.truth("beam_visible")
-    record: dict[str, Any] = {"file": str(path), "perturbation": change.to_dict() if change is not None else None}
+    record: dict[str, Any] = {
+        "file": str(path),
+        "perturbation": change.to_dict() if change is not None else None,
+    }
     try:
         result = label_video(frames, rig, workers=workers)
     except ValueError as error:
@@ -62,12 +76,18 @@ def score_sequence(path: os.PathLike[str] | str, *, workers: int | None = 1) -> 
     label, true = result.start_beam_index[matched], truth[matched]
     l1 = np.abs(label // ny - true // ny) + np.abs(label % ny - true % ny)
     exact_share = float(np.mean(label == true)) if matched.any() else 0.0
-    return {**record, "refused": False, "exact": exact_share >= EXACT_SHARE, "exact_share": exact_share,
-            "l1": float(l1.mean()) if matched.any() else math.nan,
-            "coverage": float((result.tracks.valid & visible).sum() / max(int(visible.sum()), 1)),
-            "raw_confidence": float(result.offset_confidence), "shape_confidence": float(result.shape_confidence),
-            "confidence": calibrated_index_confidence(result.offset_confidence),
-            "lpu_correction_deg": math.degrees(float(np.linalg.norm(result.lpu_correction_rad)))}
+    return {
+        **record,
+        "refused": False,
+        "exact": exact_share >= EXACT_SHARE,
+        "exact_share": exact_share,
+        "l1": float(l1.mean()) if matched.any() else math.nan,
+        "coverage": float((result.tracks.valid & visible).sum() / max(int(visible.sum()), 1)),
+        "raw_confidence": float(result.offset_confidence),
+        "shape_confidence": float(result.shape_confidence),
+        "confidence": calibrated_index_confidence(result.offset_confidence),
+        "lpu_correction_deg": math.degrees(float(np.linalg.norm(result.lpu_correction_rad))),
+    }
 
 
 def reliability_bins(confidence: np.ndarray, correct: np.ndarray, n_bins: int = 10) -> list[dict[str, float]]:
@@ -89,7 +109,11 @@ def expected_calibration_error(confidence: np.ndarray, correct: np.ndarray, n_bi
     """Σ_bins (n_b / n) · |share correct − mean confidence| over the bins of :func:`reliability_bins`."""
     bins = [b for b in reliability_bins(confidence, correct, n_bins) if b["count"]]
     total = sum(b["count"] for b in bins)
-    return float(sum(b["count"] / total * abs(b["share_exact"] - b["mean_confidence"]) for b in bins)) if total else math.nan
+    return (
+        float(sum(b["count"] / total * abs(b["share_exact"] - b["mean_confidence"]) for b in bins))
+        if total
+        else math.nan
+    )
 
 
 def summarise(records: Iterable[dict[str, Any]], *, key: str = "confidence") -> dict[str, float]:
@@ -116,7 +140,9 @@ def summarise(records: Iterable[dict[str, Any]], *, key: str = "confidence") -> 
     return figures
 
 
-def fit_isotonic(raw: np.ndarray, correct: np.ndarray, *, prior: float = 0.0, min_count: int = 1) -> list[tuple[float, float, int]]:
+def fit_isotonic(
+    raw: np.ndarray, correct: np.ndarray, *, prior: float = 0.0, min_count: int = 1
+) -> list[tuple[float, float, int]]:
     """The non-decreasing step function of ``raw`` confidence that fits ``correct`` best in least squares
     (pool-adjacent-violators), as ``(raw_from, share_correct, count)`` steps sorted by ``raw_from``; the first
     step starts at 0. A step of fewer than ``min_count`` videos joins the step before it (the first joins the
@@ -203,7 +229,9 @@ class ReliabilityDiagram:
     calibration: tuple[float, float]
 
 
-def reliability_diagram_data(records: Iterable[dict[str, Any]], *, source: str, command: str = "") -> dict[str, Any]:
+def reliability_diagram_data(
+    records: Iterable[dict[str, Any]], *, source: str, command: str = ""
+) -> dict[str, Any]:
     """The JSON-ready reliability diagram of scored videos (:func:`score_sequence` records, their calibrated
     ``confidence`` against ``exact``): what ``scripts/index_reliability.py summary --write-diagram-data``
     writes and :func:`shipped_reliability_diagram` reads. ``source`` says which videos and labeller,
@@ -212,11 +240,24 @@ def reliability_diagram_data(records: Iterable[dict[str, Any]], *, source: str, 
 
     records = list(records)
     labelled = [r for r in records if not r["refused"]]
-    bins = reliability_bins(np.array([r["confidence"] for r in labelled], float), np.array([r["exact"] for r in labelled], bool))
-    bins = [{**row, "low": round(row["low"], 6), "high": round(row["high"], 6), "count": int(row["count"])} for row in bins]
+    bins = reliability_bins(
+        np.array([r["confidence"] for r in labelled], float), np.array([r["exact"] for r in labelled], bool)
+    )
+    bins = [
+        {**row, "low": round(row["low"], 6), "high": round(row["high"], 6), "count": int(row["count"])}
+        for row in bins
+    ]
     figures = {k: v for k, v in summarise(records).items() if not k.startswith("bin")}
-    return {"format": "vocalgrid-index-reliability", "format_version": _RELIABILITY_FORMAT, "source": source, "command": command,
-            "calibration": list(INDEX_CALIBRATION), "videos": len(records), "bins": bins, "figures": figures}
+    return {
+        "format": "vocalgrid-index-reliability",
+        "format_version": _RELIABILITY_FORMAT,
+        "source": source,
+        "command": command,
+        "calibration": list(INDEX_CALIBRATION),
+        "videos": len(records),
+        "bins": bins,
+        "figures": figures,
+    }
 
 
 def shipped_reliability_diagram() -> ReliabilityDiagram:

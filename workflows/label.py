@@ -223,7 +223,10 @@ def label_file(
     from vocalgrid.datasets.hle_dataset import files_read_beside
 
     # labels written over the video, the HLE labels JSON its rate is read from or the calibration found beside it would lose it
-    refuse_input_as_output(out_path, [(input_kind(input_path), input_path), *files_read_beside(input_path, rig_given=rig is not None)])
+    refuse_input_as_output(
+        out_path,
+        [(input_kind(input_path), input_path), *files_read_beside(input_path, rig_given=rig is not None)],
+    )
     check_output_file(out_path)  # a bad --out is refused before any work
     if report is not None and Path(report).exists() and not Path(report).is_dir():
         raise ValueError(f"the report folder {report} is a file")
@@ -245,20 +248,51 @@ def label_file(
                 labels_path = folder / "labels.h5"
             else:
                 labels_path = out_path
-            writer = stack.enter_context(LabelsWriter(labels_path, rig=rig, n_frames=n_frames, method=method, fps=frame_rate.stated, provenance_record=record,
-                                                      frames_fingerprint=fingerprint))
-            result = label_video_stream(frames, rig, writer, method=method, rng=seed, progress=progress, depth_range_mm=depth_range_mm,
-                                        min_confidence=min_confidence, anchor=anchor,
-                                        workers=workers, **({} if keyframe_every is None else {"keyframe_every": int(keyframe_every)}))
+            writer = stack.enter_context(
+                LabelsWriter(
+                    labels_path,
+                    rig=rig,
+                    n_frames=n_frames,
+                    method=method,
+                    fps=frame_rate.stated,
+                    provenance_record=record,
+                    frames_fingerprint=fingerprint,
+                )
+            )
+            result = label_video_stream(
+                frames,
+                rig,
+                writer,
+                method=method,
+                rng=seed,
+                progress=progress,
+                depth_range_mm=depth_range_mm,
+                min_confidence=min_confidence,
+                anchor=anchor,
+                workers=workers,
+                **({} if keyframe_every is None else {"keyframe_every": int(keyframe_every)}),
+            )
             write_started = time.perf_counter()
-            index_confidence = 1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence)
+            index_confidence = (
+                1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence)
+            )
             correction = result.lpu_correction_rad
-            writer.close(start_frame=result.start_frame, roi_mask=result.roi_mask, threshold=result.threshold, closed_frame=result.closed_frame,
-                         corrected_rig=corrected_rig(rig, correction) if any(correction) else None, lpu_correction_rad=correction,
-                         offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
-                         shape_confidence=result.shape_confidence, index_confidence=index_confidence)
+            writer.close(
+                start_frame=result.start_frame,
+                roi_mask=result.roi_mask,
+                threshold=result.threshold,
+                closed_frame=result.closed_frame,
+                corrected_rig=corrected_rig(rig, correction) if any(correction) else None,
+                lpu_correction_rad=correction,
+                offset_confidence=result.offset_confidence,
+                offset_margin=result.offset_margin,
+                shape_confidence=result.shape_confidence,
+                index_confidence=index_confidence,
+            )
             if suffix == ".json":
-                write_hle_labels_from_file(out_path, labels_path, fps=frame_rate.stated, frames_fingerprint=fingerprint)
+                write_hle_labels_from_file(
+                    out_path, labels_path, fps=frame_rate.stated, frames_fingerprint=fingerprint
+                )
             seconds = dict(result.seconds)
             seconds["writing"] += time.perf_counter() - write_started
         per_frame, detected = result.labelled_per_frame, result.dots_per_frame
@@ -306,8 +340,10 @@ def label_file(
         seconds={**seconds, "total": elapsed},
         frames_per_s=n_frames / elapsed,
         **moved,
-        anchor="" if anchor is None else (f"frame {anchor.frame}: " if anchor.frame is not None else "") +
-               f"the dot nearest ({anchor.uv_px[0]:g}, {anchor.uv_px[1]:g}) px is beam ({anchor.beam[0]}, {anchor.beam[1]})",
+        anchor=""
+        if anchor is None
+        else (f"frame {anchor.frame}: " if anchor.frame is not None else "")
+        + f"the dot nearest ({anchor.uv_px[0]:g}, {anchor.uv_px[1]:g}) px is beam ({anchor.beam[0]}, {anchor.beam[1]})",
         fps=frame_rate.fps,
         fps_source=frame_rate.source,
         fps_note=frame_rate.note,
@@ -319,6 +355,13 @@ def label_file(
 
     from .label_report import write_label_report
 
-    written = write_label_report(report, summary, frame=start_image, uv_px=start_uv, beam_index=start_beam, grid_shape=rig.grid_shape,
-                                 min_confidence=0.5 if min_confidence is None else min_confidence)
+    written = write_label_report(
+        report,
+        summary,
+        frame=start_image,
+        uv_px=start_uv,
+        beam_index=start_beam,
+        grid_shape=rig.grid_shape,
+        min_confidence=0.5 if min_confidence is None else min_confidence,
+    )
     return replace(summary, report=str(written.markdown))

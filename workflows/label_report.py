@@ -31,8 +31,16 @@ if TYPE_CHECKING:
     from .index_reliability import ReliabilityDiagram
     from .label import LabelSummary
 
-__all__ = ["LabelReport", "write_label_report", "index_warnings", "draw_labels_picture", "draw_reliability_diagram", "LABELS_SCALE",
-           "KEY_HEIGHT_PX", "RELIABILITY_SIZE_PX"]
+__all__ = [
+    "LabelReport",
+    "write_label_report",
+    "index_warnings",
+    "draw_labels_picture",
+    "draw_reliability_diagram",
+    "LABELS_SCALE",
+    "KEY_HEIGHT_PX",
+    "RELIABILITY_SIZE_PX",
+]
 
 #: Magnification of the labelled frame in ``labels.png``.
 LABELS_SCALE = 3
@@ -77,27 +85,46 @@ def index_warnings(summary: LabelSummary, min_confidence: float = 0.5) -> list[s
 
     if summary.anchor or not summary.index_confidence < SURE:
         return []
-    lines = [f"warning: index uncertain: the grid index is right with confidence {summary.index_confidence:.2f} (calibrated on "
-             f"renders through moved rigs; below {SURE:g}), so the beam indices may be off by a column or row or more"]
+    lines = [
+        f"warning: index uncertain: the grid index is right with confidence {summary.index_confidence:.2f} (calibrated on "
+        f"renders through moved rigs; below {SURE:g}), so the beam indices may be off by a column or row or more"
+    ]
     if summary.equivalent_offsets and summary.shape_confidence >= min_confidence:
         others = ", ".join(f"({x}, {y})" for x, y in summary.equivalent_offsets)
-        lines.append(f"  the grid index is uncertain but the shape is not: offsets {others} fit about as well as the chosen one and "
-                     f"give the same 3-D points (the LPU turned by a beam angle more or less; shape confidence "
-                     f"{summary.shape_confidence:.2f})")
+        lines.append(
+            f"  the grid index is uncertain but the shape is not: offsets {others} fit about as well as the chosen one and "
+            f"give the same 3-D points (the LPU turned by a beam angle more or less; shape confidence "
+            f"{summary.shape_confidence:.2f})"
+        )
     elif summary.offset_confidence < 0.5:
-        lines.append("  the labels are consistent among themselves, but their absolute grid index (and so depth) may be off "
-                     "by a beam or more")
+        lines.append(
+            "  the labels are consistent among themselves, but their absolute grid index (and so depth) may be off "
+            "by a beam or more"
+        )
     if summary.offset_candidates:
-        weighed = "; ".join(f"({dx:+d}, {dy:+d}) {share:.0%}, median depth {depth:.1f} mm" + (f", glottis {length:.1f} mm" if length == length else "")
-                            for dx, dy, share, depth, length in ((int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates)
-                            if share >= 0.01)
+        weighed = "; ".join(
+            f"({dx:+d}, {dy:+d}) {share:.0%}, median depth {depth:.1f} mm"
+            + (f", glottis {length:.1f} mm" if length == length else "")
+            for dx, dy, share, depth, length in (
+                (int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates
+            )
+            if share >= 0.01
+        )
         lines.append(f"  offsets weighed, as steps from the labels written (columns, rows): {weighed}; "
                      "--anchor U,V:X,Y fixes the index where you know a dot's beam")
     return lines
 
 
-def draw_labels_picture(frame: np.ndarray, uv_px: np.ndarray, beam_index: np.ndarray, grid_shape: tuple[int, int], *,
-                        title: str = "", note: str = "", warn: bool = False) -> np.ndarray:
+def draw_labels_picture(
+    frame: np.ndarray,
+    uv_px: np.ndarray,
+    beam_index: np.ndarray,
+    grid_shape: tuple[int, int],
+    *,
+    title: str = "",
+    note: str = "",
+    warn: bool = False,
+) -> np.ndarray:
     """The labelled frame with its labels, enlarged :data:`LABELS_SCALE` times under a two-line key.
 
     Parameters
@@ -129,12 +156,31 @@ def draw_labels_picture(frame: np.ndarray, uv_px: np.ndarray, beam_index: np.nda
     beam_index = np.asarray(beam_index).astype(int)
     ny = int(grid_shape[1])
     beam_xy = np.where(beam_index[:, None] >= 0, np.stack(np.divmod(beam_index, ny), axis=1), -1)
-    image = draw_labelled_dots(frame, uv_px, beam_xy, scale=LABELS_SCALE, text_every=_TEXT_EVERY, colour_by="column")
+    image = draw_labelled_dots(
+        frame, uv_px, beam_xy, scale=LABELS_SCALE, text_every=_TEXT_EVERY, colour_by="column"
+    )
     key = np.full((KEY_HEIGHT_PX, image.shape[1], 3), 32, np.uint8)
     cv2.putText(key, title, (6, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.48, (235, 235, 235), 1, cv2.LINE_AA)
-    cv2.putText(key, note, (6, 36), cv2.FONT_HERSHEY_SIMPLEX, 0.48, (255, 170, 40) if warn else (235, 235, 235), 1, cv2.LINE_AA)
-    cv2.putText(key, f"circles: labelled (colour: grid column); x,y: beam (every {_TEXT_EVERY}rd column, row); grey x: unlabelled",
-                (6, 54), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (200, 200, 200), 1, cv2.LINE_AA)
+    cv2.putText(
+        key,
+        note,
+        (6, 36),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.48,
+        (255, 170, 40) if warn else (235, 235, 235),
+        1,
+        cv2.LINE_AA,
+    )
+    cv2.putText(
+        key,
+        f"circles: labelled (colour: grid column); x,y: beam (every {_TEXT_EVERY}rd column, row); grey x: unlabelled",
+        (6, 54),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.4,
+        (200, 200, 200),
+        1,
+        cv2.LINE_AA,
+    )
     return np.concatenate([key, image], axis=0)
 
 
@@ -168,24 +214,42 @@ def draw_reliability_diagram(diagram: ReliabilityDiagram, confidence: float | No
     mean = np.array([b["mean_confidence"] for b in bins])
     count = np.array([b["count"] for b in bins])
     top.plot([0, 1], [0, 1], ls="--", color="0.5", lw=1, label="perfectly calibrated")
-    top.bar(low, share, width=width, align="edge", color="#9ecae1", edgecolor="#3182bd", label="share exact per bin")
+    top.bar(
+        low,
+        share,
+        width=width,
+        align="edge",
+        color="#9ecae1",
+        edgecolor="#3182bd",
+        label="share exact per bin",
+    )
     top.plot(mean, share, "o", color="#08519c", label="(mean confidence, share exact)")
     for x, y, n in zip(low + width / 2, share, count):
         top.annotate(f"{int(n)}", (x, y), textcoords="offset points", xytext=(0, 4), ha="center", fontsize=8)
     if confidence is not None and math.isfinite(confidence):
         for axes in (top, bottom):
             axes.axvline(confidence, color="#e6550d", lw=2)
-        top.annotate(f"this recording: {confidence:.2f}", (confidence, 0.45), xytext=(-6 if confidence > 0.5 else 6, 0),
-                     textcoords="offset points", ha="right" if confidence > 0.5 else "left", color="#e6550d", fontsize=10,
-                     bbox={"boxstyle": "round", "facecolor": "white", "edgecolor": "#e6550d"})
+        top.annotate(
+            f"this recording: {confidence:.2f}",
+            (confidence, 0.45),
+            xytext=(-6 if confidence > 0.5 else 6, 0),
+            textcoords="offset points",
+            ha="right" if confidence > 0.5 else "left",
+            color="#e6550d",
+            fontsize=10,
+            bbox={"boxstyle": "round", "facecolor": "white", "edgecolor": "#e6550d"},
+        )
     top.set(xlim=(0, 1), ylim=(0, 1.08), ylabel="share with the exact grid index")
     ece = diagram.figures.get("expected_calibration_error", math.nan)
     top.set_title(f"Index confidence: {diagram.videos} moved-rig renders, ECE {ece:.3f}", fontsize=11)
     top.legend(loc="upper left", fontsize=8)
     bottom.bar(low, count, width=width, align="edge", color="0.6", edgecolor="0.3")
     bottom.set_yscale("log")
-    bottom.set(ylim=(0.5, max(2.0, count.max() * 3.0) if count.size else 2.0), xlabel="calibrated index confidence",
-               ylabel="videos")
+    bottom.set(
+        ylim=(0.5, max(2.0, count.max() * 3.0) if count.size else 2.0),
+        xlabel="calibrated index confidence",
+        ylabel="videos",
+    )
     figure.subplots_adjust(left=0.11, right=0.97, top=0.94, bottom=0.08)
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
@@ -200,57 +264,91 @@ def _confidence_lines(summary: LabelSummary) -> list[str]:
         return [f"| grid index | fixed by `--anchor` ({summary.anchor}): confidence 1 |"]
     if not math.isfinite(summary.offset_confidence):
         return [f"| grid index | the {summary.method} labeller's own (the baselines give no confidence) |"]
-    return [f"| grid index confidence, calibrated | **{summary.index_confidence:.2f}** (the share of exact indices among "
-            "moved-rig renders that got this raw confidence) |",
-            f"| labeller's raw offset confidence | {summary.offset_confidence:.2f} (margin {_number(summary.offset_margin, '.1f')} "
-            "dots of cost to the runner-up) |",
-            f"| shape confidence | {_number(summary.shape_confidence, '.2f') if math.isfinite(summary.shape_confidence) else '— (not scored)'} |"]
+    return [
+        f"| grid index confidence, calibrated | **{summary.index_confidence:.2f}** (the share of exact indices among "
+        "moved-rig renders that got this raw confidence) |",
+        f"| labeller's raw offset confidence | {summary.offset_confidence:.2f} (margin {_number(summary.offset_margin, '.1f')} "
+        "dots of cost to the runner-up) |",
+        f"| shape confidence | {_number(summary.shape_confidence, '.2f') if math.isfinite(summary.shape_confidence) else '— (not scored)'} |",
+    ]
 
 
 def _correction_lines(summary: LabelSummary) -> list[str]:
     if not summary.lpu_correction_deg > 0:
         return ["No correction: the dots lie on the rig's epipolar lines as given."]
-    return ["The dots missed the rig's epipolar lines; the labels are triangulated with the LPU turned (fitted to the labels, "
-            "stored with them; `vocalgrid rig fit` writes the corrected rig for reuse).", "",
-            "| | |", "|---|---|",
-            f"| LPU turn | {summary.lpu_correction_deg:.2f}° |",
-            f"| roll (about the LPU axis) | {summary.lpu_roll_deg:+.2f}° |",
-            f"| tilt (across it) | {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift (as a crop offset) |",
-            f"| median epipolar residual | {_number(summary.residual_before_px, '.2f', ' px')} as given → "
-            f"{_number(summary.residual_after_px, '.2f', ' px')} corrected |"]
+    return [
+        "The dots missed the rig's epipolar lines; the labels are triangulated with the LPU turned (fitted to the labels, "
+        "stored with them; `vocalgrid rig fit` writes the corrected rig for reuse).",
+        "",
+        "| | |",
+        "|---|---|",
+        f"| LPU turn | {summary.lpu_correction_deg:.2f}° |",
+        f"| roll (about the LPU axis) | {summary.lpu_roll_deg:+.2f}° |",
+        f"| tilt (across it) | {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift (as a crop offset) |",
+        f"| median epipolar residual | {_number(summary.residual_before_px, '.2f', ' px')} as given → "
+        f"{_number(summary.residual_after_px, '.2f', ' px')} corrected |",
+    ]
 
 
 def _candidate_lines(summary: LabelSummary) -> list[str]:
     if not summary.offset_candidates:
         return []
-    lines = ["Offsets weighed for the labelled frame, as steps from the labels written (grid columns, rows), best first:", "",
-             "| step (columns, rows) | likelihood share | median depth (mm) | glottis length (mm) |", "|---|---:|---:|---:|"]
-    for dx, dy, share, depth, length in ((int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates):
-        lines.append(f"| ({dx:+d}, {dy:+d}) | {share:.1%} | {_number(depth, '.1f')} | {_number(length, '.1f')} |")
+    lines = [
+        "Offsets weighed for the labelled frame, as steps from the labels written (grid columns, rows), best first:",
+        "",
+        "| step (columns, rows) | likelihood share | median depth (mm) | glottis length (mm) |",
+        "|---|---:|---:|---:|",
+    ]
+    for dx, dy, share, depth, length in (
+        (int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates
+    ):
+        lines.append(
+            f"| ({dx:+d}, {dy:+d}) | {share:.1%} | {_number(depth, '.1f')} | {_number(length, '.1f')} |"
+        )
     return lines
 
 
 def _reliability_lines(diagram: ReliabilityDiagram, confidence: float) -> list[str]:
-    lines = [f"Bars: per confidence bin, the share of renders whose grid index came out exact; dots at the bin's mean "
-             f"confidence; the number above each bar is its videos; the orange line is this recording. Source: {diagram.source}. "
-             f"Calibration (a, b) = ({diagram.calibration[0]:g}, {diagram.calibration[1]:g}) of "
-             "`vocalgrid.toolkit.labelling.confidence`."]
+    lines = [
+        f"Bars: per confidence bin, the share of renders whose grid index came out exact; dots at the bin's mean "
+        f"confidence; the number above each bar is its videos; the orange line is this recording. Source: {diagram.source}. "
+        f"Calibration (a, b) = ({diagram.calibration[0]:g}, {diagram.calibration[1]:g}) of "
+        "`vocalgrid.toolkit.labelling.confidence`."
+    ]
     if math.isfinite(confidence):
-        inside = [b for b in diagram.bins if b["low"] <= confidence < b["high"] or (confidence == 1.0 and b["high"] == 1.0)]
+        inside = [
+            b
+            for b in diagram.bins
+            if b["low"] <= confidence < b["high"] or (confidence == 1.0 and b["high"] == 1.0)
+        ]
         if inside and inside[0]["count"] > 0:
             b = inside[0]
             n = int(b["count"])
-            lines += ["", f"This recording's calibrated confidence {confidence:.2f} falls in the bin {b['low']:.1f}–{b['high']:.1f}: "
-                          f"{n} render{'s' if n != 1 else ''} there, {b['share_exact']:.0%} of {'them' if n != 1 else 'it'} with the "
-                          "exact index" + (" (too few to check the calibration there)." if n < 10 else ".")]
+            lines += [
+                "",
+                f"This recording's calibrated confidence {confidence:.2f} falls in the bin {b['low']:.1f}–{b['high']:.1f}: "
+                f"{n} render{'s' if n != 1 else ''} there, {b['share_exact']:.0%} of {'them' if n != 1 else 'it'} with the "
+                "exact index" + (" (too few to check the calibration there)." if n < 10 else "."),
+            ]
         elif inside:
-            lines += ["", f"This recording's calibrated confidence {confidence:.2f} falls in the bin {inside[0]['low']:.1f}–"
-                          f"{inside[0]['high']:.1f}, where none of the renders fell: the diagram does not check it there."]
+            lines += [
+                "",
+                f"This recording's calibrated confidence {confidence:.2f} falls in the bin {inside[0]['low']:.1f}–"
+                f"{inside[0]['high']:.1f}, where none of the renders fell: the diagram does not check it there.",
+            ]
     return lines
 
 
-def write_label_report(folder: os.PathLike[str] | str, summary: LabelSummary, *, frame: np.ndarray, uv_px: np.ndarray,
-                       beam_index: np.ndarray, grid_shape: tuple[int, int], min_confidence: float = 0.5) -> LabelReport:
+def write_label_report(
+    folder: os.PathLike[str] | str,
+    summary: LabelSummary,
+    *,
+    frame: np.ndarray,
+    uv_px: np.ndarray,
+    beam_index: np.ndarray,
+    grid_shape: tuple[int, int],
+    min_confidence: float = 0.5,
+) -> LabelReport:
     """Write the label report of one labelling into ``folder`` (created if missing; its files replaced).
 
     Parameters
@@ -294,36 +392,66 @@ def write_label_report(folder: os.PathLike[str] | str, summary: LabelSummary, *,
     elif anchored_or_baseline:
         note = f"grid index: the {summary.method} labeller's own"
     else:
-        note = f"grid index confidence {summary.index_confidence:.2f}" + (": INDEX UNCERTAIN" if warnings else "")
-    picture = draw_labels_picture(frame, uv_px, beam_index, grid_shape, title=title, note=note, warn=bool(warnings))
+        note = f"grid index confidence {summary.index_confidence:.2f}" + (
+            ": INDEX UNCERTAIN" if warnings else ""
+        )
+    picture = draw_labels_picture(
+        frame, uv_px, beam_index, grid_shape, title=title, note=note, warn=bool(warnings)
+    )
     labels_png = write_png(folder / "labels.png", picture)
     diagram = shipped_reliability_diagram()
     confidence = math.nan if anchored_or_baseline else summary.index_confidence
     reliability_png = write_png(folder / "reliability.png", draw_reliability_diagram(diagram, confidence))
 
-    lines = [f"# Label report: {Path(summary.video).name}", "",
-             f"`vocalgrid label {summary.video}` → `{summary.out}`: method {summary.method}, rig {summary.rig_source}, "
-             f"{summary.frames} frame{'s' if summary.frames != 1 else ''}, labelled frame {summary.labelled_frame}.", ""]
+    lines = [
+        f"# Label report: {Path(summary.video).name}",
+        "",
+        f"`vocalgrid label {summary.video}` → `{summary.out}`: method {summary.method}, rig {summary.rig_source}, "
+        f"{summary.frames} frame{'s' if summary.frames != 1 else ''}, labelled frame {summary.labelled_frame}.",
+        "",
+    ]
     if warnings:
         lines += ["**Index uncertain.** What `vocalgrid label` said:", "", "```", *warnings, "```", ""]
-    lines += ["## The labelled frame", "", f"![frame {summary.labelled_frame} with its labels]({labels_png.name})", "",
-              "Circles: labelled dots, coloured by grid column (six colours in turn); `x,y`: the beam, written at every third "
-              "column and row; grey crosses: detections left unlabelled. The frame is contrast-equalised and enlarged three times.",
-              "", "## Numbers", "", "| | |", "|---|---|",
-              f"| dots on the labelled frame | {detected} detected, {labelled} labelled by the labeller |",
-              f"| dots labelled per frame (tracks) | mean {summary.dots_labelled_per_frame_mean:.1f}, min "
-              f"{summary.dots_labelled_per_frame_min}, max {summary.dots_labelled_per_frame_max} (of "
-              f"{summary.dots_detected_per_frame_mean:.1f} detected) |",
-              f"| mean reprojection error | {_number(summary.mean_reprojection_error_px, '.3f', ' px')} |",
-              f"| median depth (labelled frame) | {_number(summary.median_depth_mm, '.1f', ' mm')} |",
-              *_confidence_lines(summary), "", "## Rig correction", "", *_correction_lines(summary), ""]
+    lines += [
+        "## The labelled frame",
+        "",
+        f"![frame {summary.labelled_frame} with its labels]({labels_png.name})",
+        "",
+        "Circles: labelled dots, coloured by grid column (six colours in turn); `x,y`: the beam, written at every third "
+        "column and row; grey crosses: detections left unlabelled. The frame is contrast-equalised and enlarged three times.",
+        "",
+        "## Numbers",
+        "",
+        "| | |",
+        "|---|---|",
+        f"| dots on the labelled frame | {detected} detected, {labelled} labelled by the labeller |",
+        f"| dots labelled per frame (tracks) | mean {summary.dots_labelled_per_frame_mean:.1f}, min "
+        f"{summary.dots_labelled_per_frame_min}, max {summary.dots_labelled_per_frame_max} (of "
+        f"{summary.dots_detected_per_frame_mean:.1f} detected) |",
+        f"| mean reprojection error | {_number(summary.mean_reprojection_error_px, '.3f', ' px')} |",
+        f"| median depth (labelled frame) | {_number(summary.median_depth_mm, '.1f', ' mm')} |",
+        *_confidence_lines(summary),
+        "",
+        "## Rig correction",
+        "",
+        *_correction_lines(summary),
+        "",
+    ]
     candidates = _candidate_lines(summary)
     if candidates:
         lines += ["## Grid offsets weighed", "", *candidates, "",
                   "`--anchor U,V:X,Y` fixes the index where you know a dot's beam.", ""]
-    lines += ["## Reliability of the index confidence", "", f"![reliability diagram]({reliability_png.name})", "",
-              *_reliability_lines(diagram, confidence), ""]
+    lines += [
+        "## Reliability of the index confidence",
+        "",
+        f"![reliability diagram]({reliability_png.name})",
+        "",
+        *_reliability_lines(diagram, confidence),
+        "",
+    ]
     markdown = folder / "report.md"
     with atomic_write(markdown) as handle:
         handle.write("\n".join(lines))
-    return LabelReport(folder=folder, markdown=markdown, labels_png=labels_png, reliability_png=reliability_png)
+    return LabelReport(
+        folder=folder, markdown=markdown, labels_png=labels_png, reliability_png=reliability_png
+    )

@@ -36,7 +36,9 @@ def write_png(path: os.PathLike[str] | str, rgb: np.ndarray) -> Path:
         try:
             written = write_image_file(tmp, bgr)
         except cv2.error as error:
-            raise OutputPathError(path, f"OpenCV could not write the picture ({str(error).strip().splitlines()[-1]})") from None
+            raise OutputPathError(
+                path, f"OpenCV could not write the picture ({str(error).strip().splitlines()[-1]})"
+            ) from None
         if not written:
             raise OutputPathError(path, "OpenCV could not write the picture (is the suffix .png or .jpg?)")
 
@@ -57,5 +59,10 @@ def write_gif(path: os.PathLike[str] | str, frames: Iterable[np.ndarray], *, dur
     except StopIteration:
         raise ValueError(f"{path}: a GIF needs at least one frame") from None
     rest = (Image.fromarray(frame) for frame in frames)
-    atomic_path(Path(path), lambda tmp: first.save(tmp, format="GIF", save_all=True, append_images=rest, duration=duration_ms, loop=0))
+    atomic_path(
+        Path(path),
+        lambda tmp: first.save(
+            tmp, format="GIF", save_all=True, append_images=rest, duration=duration_ms, loop=0
+        ),
+    )
     return Path(path)

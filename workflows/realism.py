@@ -176,7 +176,9 @@ def find_real_frames(paths: Sequence[os.PathLike[str] | str]) -> list[Path]:
     return found
 
 
-def _glottis_mask_beside(path: Path, shape: tuple[int, int], names: tuple[str, ...] = ("_glottis_mask", "_seg")) -> np.ndarray | None:
+def _glottis_mask_beside(
+    path: Path, shape: tuple[int, int], names: tuple[str, ...] = ("_glottis_mask", "_seg")
+) -> np.ndarray | None:
     stems = [path.stem, path.stem.replace("_gray_inpainted", "").replace("_gray", "")]
     for stem in dict.fromkeys(stems):
         for name in (f"{stem}{suffix}.png" for suffix in names):
@@ -195,7 +197,12 @@ def _read_image(path: Path) -> np.ndarray:
     if image.ndim == 3:
         image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_BGR2GRAY)
     if image.dtype != np.uint8:
-        image = np.clip(image.astype(np.float64) * (255.0 / max(1.0, float(np.iinfo(image.dtype).max) if image.dtype.kind in "ui" else 1.0)), 0, 255).astype(np.uint8)
+        image = np.clip(
+            image.astype(np.float64)
+            * (255.0 / max(1.0, float(np.iinfo(image.dtype).max) if image.dtype.kind in "ui" else 1.0)),
+            0,
+            255,
+        ).astype(np.uint8)
     return image
 
 
@@ -207,7 +214,14 @@ def _real_item(path: Path) -> RealismItem:
     # an inpainted overlay is not the recording (only inpainted frames have one beside them)
     ignore = _glottis_mask_beside(path, frame.shape, ("_overlay_mask",)) if "inpainted" in path.stem else None
     scene = scene_statistics(frame, glottis_mask=glottis, ignore_mask=ignore)
-    return RealismItem(kind="real", path=path, frames=(stats,), summary=summarize_realism([stats]), picture=frame, scene=(scene,))
+    return RealismItem(
+        kind="real",
+        path=path,
+        frames=(stats,),
+        summary=summarize_realism([stats]),
+        picture=frame,
+        scene=(scene,),
+    )
 
 
 def _sim_item(path: Path, frames_per_sequence: int) -> RealismItem:
@@ -232,7 +246,14 @@ def _sim_item(path: Path, frames_per_sequence: int) -> RealismItem:
     widest = int(np.argmax(areas))
     for table in (summary.low, summary.median, summary.high):
         table["glottis_length_over_width"] = stats[widest].glottis_length_over_width
-    return RealismItem(kind="sim", path=path, frames=tuple(stats), summary=summary, picture=pictures[widest], scene=tuple(scenes))
+    return RealismItem(
+        kind="sim",
+        path=path,
+        frames=tuple(stats),
+        summary=summary,
+        picture=pictures[widest],
+        scene=tuple(scenes),
+    )
 
 
 def evaluate_realism(
@@ -271,7 +292,13 @@ def evaluate_realism(
 def _fmt(value: float, name: str) -> str:
     if not math.isfinite(value):
         return "–"
-    return f"{value:.3g}" if name in ("contrast", "sigma_px") else f"{value:.3g}" if abs(value) < 100 else f"{value:.0f}"
+    return (
+        f"{value:.3g}"
+        if name in ("contrast", "sigma_px")
+        else f"{value:.3g}"
+        if abs(value) < 100
+        else f"{value:.0f}"
+    )
 
 
 def realism_markdown(report: RealismReport) -> str:
@@ -290,7 +317,13 @@ def realism_markdown(report: RealismReport) -> str:
             cells.append(f"{_fmt(low, name)} – {_fmt(high, name)}" if math.isfinite(low) else "–")
         cells.append({True: "yes", False: "**no**", None: "–"}[inside[name]])
         lines.append("| " + " | ".join(cells) + " |")
-    counts = ["dots measured", *[str(int(np.median([f.n_dots for f in i.frames]))) for i in items], "", "", ""]
+    counts = [
+        "dots measured",
+        *[str(int(np.median([f.n_dots for f in i.frames]))) for i in items],
+        "",
+        "",
+        "",
+    ]
     lines.append("| " + " | ".join(counts) + " |")
     return "\n".join(lines) + "\n\n" + scene_markdown(report)
 
@@ -305,7 +338,9 @@ def scene_markdown(report: RealismReport) -> str:
     for name, label, unit in SCENE_STATISTICS:
         bounds = report.scene_range(name)
         cells = [label + (f" ({unit})" if unit else "")]
-        cells.append(f"{bounds.low:.3g} – {bounds.high:.3g} ({bounds.n_frames} frames)" if bounds.n_frames else "–")
+        cells.append(
+            f"{bounds.low:.3g} – {bounds.high:.3g} ({bounds.n_frames} frames)" if bounds.n_frames else "–"
+        )
         cells.append(_fmt(bounds.median, name))
         cells += [_fmt(item.scene_median(name), name) for item in report.sim]
         cells.append({True: "yes", False: "**no**", None: "–"}[inside[name]])
@@ -319,7 +354,9 @@ def realism_picture(report: RealismReport, *, height_px: int = 512) -> np.ndarra
     for item in [*report.real, *report.sim]:
         frame = item.picture
         scale = height_px / frame.shape[0]
-        tile = cv2.resize(frame, (max(1, round(frame.shape[1] * scale)), height_px), interpolation=cv2.INTER_AREA)
+        tile = cv2.resize(
+            frame, (max(1, round(frame.shape[1] * scale)), height_px), interpolation=cv2.INTER_AREA
+        )
         tile = cv2.cvtColor(tile, cv2.COLOR_GRAY2BGR)
         label = f"{item.kind}: {item.path.stem}"[:28]
         cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
@@ -345,7 +382,9 @@ def _typical(items: Sequence[RealismItem]) -> RealismItem | None:
     return items[int(np.argmin(distance))]
 
 
-def scene_picture(report: RealismReport, *, real_index: int | None = None, sim_index: int | None = None) -> np.ndarray:
+def scene_picture(
+    report: RealismReport, *, real_index: int | None = None, sim_index: int | None = None
+) -> np.ndarray:
     """A real and a simulated frame side by side, and each scene statistic's histogram for both (uint8 BGR).
 
     The frames shown are the real frame and the simulated sequence closest to their set's medians (or

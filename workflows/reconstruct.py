@@ -34,15 +34,36 @@ from vocalgrid.datasets.rig_files import DEFAULT_IMAGE_SIZE_PX, rig_to_dict
 from vocalgrid.datasets.sequence import LABEL_CODES, SequenceFile
 from vocalgrid.datasets.surfaces import MESH_KINDS, write_measurements_csv, write_meshes, write_surfaces
 from vocalgrid.datasets.frame_rate import DEFAULT_FPS as FRAME_RATE_DEFAULT
-from vocalgrid.datasets.frame_rate import FrameRate, check_fps, json_frame_rate, resolve_frame_rate, stated_frame_rate
+from vocalgrid.datasets.frame_rate import (
+    FrameRate,
+    check_fps,
+    json_frame_rate,
+    resolve_frame_rate,
+    stated_frame_rate,
+)
 from vocalgrid.datasets.video import IMAGE_SUFFIXES, open_video
 from vocalgrid.toolkit.geometry import Rig
-from vocalgrid.toolkit.reconstruction import FitOptions, Reconstruction, StreamedConfidence, reconstruct_labels
+from vocalgrid.toolkit.reconstruction import (
+    FitOptions,
+    Reconstruction,
+    StreamedConfidence,
+    reconstruct_labels,
+)
 from vocalgrid.toolkit.reconstruction.pipeline import release_freed_memory
 from vocalgrid.toolkit.tracking import label_video
 
-__all__ = ["DEFAULT_FPS", "OUTPUT_PATTERNS", "OUTPUTS_MANIFEST", "ReconstructResult", "load_inputs", "read_previous_outputs", "reconstruct",
-           "remove_previous_outputs", "OUTPUT_FOLDERS", "check_output_targets"]
+__all__ = [
+    "DEFAULT_FPS",
+    "OUTPUT_PATTERNS",
+    "OUTPUTS_MANIFEST",
+    "ReconstructResult",
+    "load_inputs",
+    "read_previous_outputs",
+    "reconstruct",
+    "remove_previous_outputs",
+    "OUTPUT_FOLDERS",
+    "check_output_targets",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -88,7 +109,9 @@ class ReconstructResult:
         return self.result.fit_seconds
 
 
-def frame_rate_of(source: os.PathLike[str] | str, given: float | None = None, labels: str | None = None) -> tuple[FrameRate, str | None]:
+def frame_rate_of(
+    source: os.PathLike[str] | str, given: float | None = None, labels: str | None = None
+) -> tuple[FrameRate, str | None]:
     """The frame rate to reconstruct ``source`` with, and where it came from
     (:func:`vocalgrid.datasets.frame_rate.resolve_frame_rate`): ``given`` wins; else a sequence's
     ``frames.attrs.fps``, our labels file's ``fps``, an HLE JSON's ``RecordedFrameRateHz``, or what a video
@@ -106,15 +129,26 @@ def _stated_rate(source: Path) -> tuple[float | None, str]:
     kind = _labels_file_kind(source)
     if kind == "json":
         stated = json_frame_rate(source)
-        note = f"RecordedFrameRateHz of {source.name}" if stated is not None else f"{source.name} has no RecordedFrameRateHz"
+        note = (
+            f"RecordedFrameRateHz of {source.name}"
+            if stated is not None
+            else f"{source.name} has no RecordedFrameRateHz"
+        )
     elif kind == "labels":
         stated = read_labels_header(source)["fps_stated"]
-        note = f"the fps of {source.name}" if stated is not None else f"{source.name} states no frame rate (its video stated none)"
+        note = (
+            f"the fps of {source.name}"
+            if stated is not None
+            else f"{source.name} states no frame rate (its video stated none)"
+        )
     elif kind == "sequence":
         with SequenceFile(source) as seq:
             stated, note = seq.fps, f"frames.attrs.fps of {source.name}"
     else:
-        stated, note = stated_frame_rate(source, "png" if source.is_dir() else "image" if source.suffix.lower() in IMAGE_SUFFIXES else "video")
+        stated, note = stated_frame_rate(
+            source,
+            "png" if source.is_dir() else "image" if source.suffix.lower() in IMAGE_SUFFIXES else "video",
+        )
     return stated, note
 
 
@@ -127,12 +161,18 @@ def _require_midline(source: Path, labels: str | None, midline: Any) -> None:
     if not midline.size or np.isfinite(midline).any():
         return
     if labels is None and _labels_file_kind(source) not in ("json", "labels"):
-        raise ValueError(f"{source}: our labeller's glottis segmentation found the glottis open in none of its {len(midline)} frames, "
-                         "so there is no glottal midline to set the vocal-fold axes and no frame can be fitted")
+        raise ValueError(
+            f"{source}: our labeller's glottis segmentation found the glottis open in none of its {len(midline)} frames, "
+            "so there is no glottal midline to set the vocal-fold axes and no frame can be fitted"
+        )
     path = source if labels in (None, "gt") else Path(labels)
     field = "GlottalMidline" if path.suffix.lower() == ".json" else "glottal_midline_px"
-    raise FileFormatError(path, field, f"is NaN in every frame (all {len(midline)}): the glottal midline sets each frame's "
-                          "vocal-fold axes, so no frame can be fitted (a midline is needed in the frames where the glottis is open)")
+    raise FileFormatError(
+        path,
+        field,
+        f"is NaN in every frame (all {len(midline)}): the glottal midline sets each frame's "
+        "vocal-fold axes, so no frame can be fitted (a midline is needed in the frames where the glottis is open)",
+    )
 
 
 def _labels_file_kind(path: Path) -> str:
@@ -158,32 +198,57 @@ def _labels_from(path: Path, rig: Rig | None, n_frames: int | None) -> dict[str,
     """Dots, glottis masks and midlines of a labels file (HLE JSON or our labels HDF5), in ``rig``'s grid (ours
     also: their rig, LPU correction and the video's fingerprint)."""
     if _labels_file_kind(path) == "json":
-        manual = read_manual_labels(path, grid_shape=rig.grid_shape, image_shape=rig.camera.image_shape, n_frames=n_frames)
+        manual = read_manual_labels(
+            path, grid_shape=rig.grid_shape, image_shape=rig.camera.image_shape, n_frames=n_frames
+        )
         # (the fingerprint vocalgrid label stores in its JSON; None in HLE files: checked, or warned of, all the same)
-        return {"beam_uv_px": manual.beam_uv_px, "midline_uv_px": manual.glottal_midline_px, "glottis_mask": manual.glottis_masks,
-                "frames_fingerprint": manual.frames_fingerprint}
+        return {
+            "beam_uv_px": manual.beam_uv_px,
+            "midline_uv_px": manual.glottal_midline_px,
+            "glottis_mask": manual.glottis_masks,
+            "frames_fingerprint": manual.frames_fingerprint,
+        }
     stored = read_labels(path)
     rig = rig or stored.rig
     if stored.rig.grid_shape != rig.grid_shape:
-        raise FileFormatError(path, "rig", f"labels are for a {stored.rig.grid_shape} grid, the rig has {rig.grid_shape}")
+        raise FileFormatError(
+            path, "rig", f"labels are for a {stored.rig.grid_shape} grid, the rig has {rig.grid_shape}"
+        )
     if n_frames is not None and stored.tracks.uv_px.shape[0] != n_frames:
-        raise FileFormatError(path, "beam_uv_px", f"has {stored.tracks.uv_px.shape[0]} frames, the video {n_frames}")
-    return {"beam_uv_px": stored.tracks.uv_px, "midline_uv_px": stored.segmentation.midline_px, "glottis_mask": stored.segmentation.masks,
-            "labels_rig": stored.rig, "lpu_correction_rad": stored.lpu_correction_rad, "frames_fingerprint": stored.frames_fingerprint}
+        raise FileFormatError(
+            path, "beam_uv_px", f"has {stored.tracks.uv_px.shape[0]} frames, the video {n_frames}"
+        )
+    return {
+        "beam_uv_px": stored.tracks.uv_px,
+        "midline_uv_px": stored.segmentation.midline_px,
+        "glottis_mask": stored.segmentation.masks,
+        "labels_rig": stored.rig,
+        "lpu_correction_rad": stored.lpu_correction_rad,
+        "frames_fingerprint": stored.frames_fingerprint,
+    }
 
 
 def _run_labeller(frames: np.ndarray, rig: Rig) -> dict[str, Any]:
     from vocalgrid.toolkit.labelling import corrected_rig
 
     result = label_video(frames, rig)
-    return {"beam_uv_px": result.tracks.uv_px, "midline_uv_px": result.segmentation.midline_px, "glottis_mask": result.segmentation.masks,
-            "labels_rig": corrected_rig(rig, result.lpu_correction_rad), "lpu_correction_rad": result.lpu_correction_rad}
+    return {
+        "beam_uv_px": result.tracks.uv_px,
+        "midline_uv_px": result.segmentation.midline_px,
+        "glottis_mask": result.segmentation.masks,
+        "labels_rig": corrected_rig(rig, result.lpu_correction_rad),
+        "lpu_correction_rad": result.lpu_correction_rad,
+    }
 
 
 def same_rig(a: Rig, b: Rig) -> bool:
     """Whether two rigs are the same camera and LPU, to rounding (a rig read back from a file, a turn undone)."""
     ca, cb = a.camera, b.camera
-    if ca.image_shape != cb.image_shape or a.grid_shape != b.grid_shape or ca.distortion_model != cb.distortion_model:
+    if (
+        ca.image_shape != cb.image_shape
+        or a.grid_shape != b.grid_shape
+        or ca.distortion_model != cb.distortion_model
+    ):
         return False
     intrinsics = [np.array([c.fx_px, c.fy_px, c.cx_px, c.cy_px, *c.distortion]) for c in (ca, cb)]
     (oa, da), (ob, db) = a.beams(), b.beams()
@@ -191,8 +256,16 @@ def same_rig(a: Rig, b: Rig) -> bool:
             and np.allclose(da, db, rtol=0.0, atol=1e-9))
 
 
-def _settle_rig(found: dict[str, Any], *, given: Rig | None, given_source: str | None, base: Rig | None, base_source: str | None,
-                labels_name: str, rig_as_given: bool) -> dict[str, Any]:
+def _settle_rig(
+    found: dict[str, Any],
+    *,
+    given: Rig | None,
+    given_source: str | None,
+    base: Rig | None,
+    base_source: str | None,
+    labels_name: str,
+    rig_as_given: bool,
+) -> dict[str, Any]:
     """Choose the rig of a reconstruction and say which it is (``rig``, ``rig_source``, ``lpu_correction_rad``
     applied, ``warnings``), from the labels' rig where they have one (``labels_rig``: ours or the labeller's,
     the labeller's LPU correction included) unless ``rig_as_given``: then the given rig, else ``base`` (the
@@ -202,7 +275,9 @@ def _settle_rig(found: dict[str, Any], *, given: Rig | None, given_source: str |
     labels_rig = found.pop("labels_rig", None)
     correction = tuple(float(v) for v in found.pop("lpu_correction_rad", None) or (0.0, 0.0, 0.0))
     warnings = list(found.get("warnings", ()))
-    reference, reference_source = (given, given_source or "the given rig") if given is not None else (base, base_source)
+    reference, reference_source = (
+        (given, given_source or "the given rig") if given is not None else (base, base_source)
+    )
     zero = (0.0, 0.0, 0.0)
     if labels_rig is None:  # the truth or HLE JSON labels: no rig of their own
         found.update(rig_source=reference_source or "given", lpu_correction_rad=zero, warnings=warnings)
@@ -212,9 +287,15 @@ def _settle_rig(found: dict[str, Any], *, given: Rig | None, given_source: str |
     plain = corrected_rig(labels_rig, tuple(-v for v in correction)) if turned else labels_rig
     if rig_as_given:
         rig = reference if reference is not None else plain
-        source = reference_source if reference is not None else f"the rig of {labels_name} without its LPU correction"
+        source = (
+            reference_source
+            if reference is not None
+            else f"the rig of {labels_name} without its LPU correction"
+        )
         if turned:
-            source += f" (as given: the LPU correction of {degrees:.2f}° stored with {labels_name} is not applied)"
+            source += (
+                f" (as given: the LPU correction of {degrees:.2f}° stored with {labels_name} is not applied)"
+            )
         applied = zero
     else:
         rig, applied = labels_rig, correction
@@ -223,10 +304,14 @@ def _settle_rig(found: dict[str, Any], *, given: Rig | None, given_source: str |
         if turned:
             source += f", with the LPU turned by {degrees:.2f}° (the correction the labeller fitted to {labels_name})"
         if reference is not None and not matches:
-            warnings.append(f"{labels_name} were made with another rig than {reference_source}: reconstructing with the labels' rig "
-                            f"(--rig-as-given: with {reference_source})")
+            warnings.append(
+                f"{labels_name} were made with another rig than {reference_source}: reconstructing with the labels' rig "
+                f"(--rig-as-given: with {reference_source})"
+            )
     if rig.grid_shape != labels_rig.grid_shape:
-        raise ValueError(f"{labels_name} are for a {labels_rig.grid_shape} grid, the rig ({source}) has {rig.grid_shape}")
+        raise ValueError(
+            f"{labels_name} are for a {labels_rig.grid_shape} grid, the rig ({source}) has {rig.grid_shape}"
+        )
     found.update(rig=rig, rig_source=source, lpu_correction_rad=applied, warnings=warnings)
     return found
 
@@ -246,22 +331,34 @@ class _LazyMasks:
         return np.asarray(self._read(index)) == self._code
 
 
-def _lazy_labels_file(path: Path, rig: Rig | None, n_frames: int | None, stack: contextlib.ExitStack) -> dict[str, Any]:
+def _lazy_labels_file(
+    path: Path, rig: Rig | None, n_frames: int | None, stack: contextlib.ExitStack
+) -> dict[str, Any]:
     """Dots and glottis masks (read on demand), midlines (in memory: small) of our labels HDF5, kept open on ``stack``."""
     import h5py
 
     stored = read_labels_header(path)
     rig = rig or stored["rig"]
     if stored["rig"].grid_shape != rig.grid_shape:
-        raise FileFormatError(path, "rig", f"labels are for a {stored['rig'].grid_shape} grid, the rig has {rig.grid_shape}")
+        raise FileFormatError(
+            path, "rig", f"labels are for a {stored['rig'].grid_shape} grid, the rig has {rig.grid_shape}"
+        )
     handle = stack.enter_context(h5py.File(path, "r"))
     uv = handle["beam_uv_px"]  # read a block at a time by the chain (never held whole)
     if n_frames is not None and uv.shape[0] != n_frames:
         raise FileFormatError(path, "beam_uv_px", f"has {uv.shape[0]} frames, the video {n_frames}")
     dataset = handle["labels"]
     masks = _LazyMasks(lambda index: dataset[index], dataset.shape, LABEL_CODES["glottis"])
-    return {"rig": rig, "fps": stored["fps"], "beam_uv_px": uv, "midline_uv_px": np.asarray(handle["glottal_midline_px"], dtype=float), "glottis_mask": masks,
-            "labels_rig": stored["rig"], "lpu_correction_rad": stored["lpu_correction_rad"], "frames_fingerprint": stored["frames_fingerprint"]}
+    return {
+        "rig": rig,
+        "fps": stored["fps"],
+        "beam_uv_px": uv,
+        "midline_uv_px": np.asarray(handle["glottal_midline_px"], dtype=float),
+        "glottis_mask": masks,
+        "labels_rig": stored["rig"],
+        "lpu_correction_rad": stored["lpu_correction_rad"],
+        "frames_fingerprint": stored["frames_fingerprint"],
+    }
 
 
 def read_labels_header(path: Path) -> dict[str, Any]:
@@ -277,11 +374,23 @@ def read_labels_header(path: Path) -> dict[str, Any]:
         if isinstance(error, FileFormatError):
             raise
         raise FileFormatError(path, None, f"not a readable labels file: {error}") from None
-    return {"rig": header.rig, "fps": header.fps or DEFAULT_FPS, "fps_stated": header.fps, "lpu_correction_rad": header.lpu_correction_rad,
-            "frames_fingerprint": header.frames_fingerprint}
+    return {
+        "rig": header.rig,
+        "fps": header.fps or DEFAULT_FPS,
+        "fps_stated": header.fps,
+        "lpu_correction_rad": header.lpu_correction_rad,
+        "frames_fingerprint": header.frames_fingerprint,
+    }
 
-def _lazy_inputs(source: Path, *, labels: str | None, rig: Rig | None, stack: contextlib.ExitStack, rig_source: str | None = None,
-                 rig_as_given: bool = False) -> dict[str, Any] | None:
+def _lazy_inputs(
+    source: Path,
+    *,
+    labels: str | None,
+    rig: Rig | None,
+    stack: contextlib.ExitStack,
+    rig_source: str | None = None,
+    rig_as_given: bool = False,
+) -> dict[str, Any] | None:
     """:func:`load_inputs` with the video and the glottis masks read on demand (None: a case it does not cover,
     the HLE JSON labels, which are read whole)."""
     kind = _labels_file_kind(source)
@@ -293,7 +402,9 @@ def _lazy_inputs(source: Path, *, labels: str | None, rig: Rig | None, stack: co
             raise ValueError(f"{source} is itself a labels file: do not also give separate labels")
         found = _lazy_labels_file(source, rig, None, stack)
         found["video_fingerprint"] = found.pop("frames_fingerprint")
-        return _settle_rig(found, base=None, base_source=None, labels_name=f"the labels in {source}", **settle)
+        return _settle_rig(
+            found, base=None, base_source=None, labels_name=f"the labels in {source}", **settle
+        )
     if kind == "video" and labels == "gt":
         raise ValueError("labels 'gt' need a simulated sequence file (.h5) with ground truth")
     video = open_video(source, lazy=True)
@@ -304,12 +415,20 @@ def _lazy_inputs(source: Path, *, labels: str | None, rig: Rig | None, stack: co
         base, base_source = seq.rig, f"the rig stored in {source}"
         rig_used, fps = rig or seq.rig, seq.fps
     else:
-        base, base_source = _rig_beside(source, frames.shape[1:], needed=rig is None and (labels in (None, "gt") or rig_as_given))
+        base, base_source = _rig_beside(
+            source, frames.shape[1:], needed=rig is None and (labels in (None, "gt") or rig_as_given)
+        )
         rig_used, fps = rig or base, video.fps or DEFAULT_FPS
     if labels == "gt":
         if not seq.has_truth:
-            raise FileFormatError(source, "gt", "missing: labels 'gt' need a simulated sequence with ground truth")
-        masks = _LazyMasks(lambda index: seq.truth("labels", index), (seq.n_frames, *frames.shape[1:]), LABEL_CODES["glottis"])
+            raise FileFormatError(
+                source, "gt", "missing: labels 'gt' need a simulated sequence with ground truth"
+            )
+        masks = _LazyMasks(
+            lambda index: seq.truth("labels", index),
+            (seq.n_frames, *frames.shape[1:]),
+            LABEL_CODES["glottis"],
+        )
         found = {"beam_uv_px": seq.truth("beam_uv_px"), "midline_uv_px": None, "glottis_mask": masks}
         labels_name = "the true dots"
     elif labels is None:  # our labeller, streamed into a temporary labels file, then read from it on demand
@@ -341,8 +460,14 @@ def _rig_beside(source: Path, image_shape: tuple[int, int], *, needed: bool) -> 
         return None, None
 
 
-def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig | None, rig_source: str | None = None,
-                rig_as_given: bool = False) -> dict[str, Any]:
+def load_inputs(
+    source: os.PathLike[str] | str,
+    *,
+    labels: str | None,
+    rig: Rig | None,
+    rig_source: str | None = None,
+    rig_as_given: bool = False,
+) -> dict[str, Any]:
     """Rig, fps, dot labels and glottis input of a reconstruction.
 
     ``source`` is a sequence file (rig and fps from the file), a labels file (our HDF5, which holds its rig,
@@ -370,23 +495,47 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
             raise ValueError(f"{source} is itself a labels file: do not also give separate labels")
         if kind == "labels":
             stored = read_labels(source)
-            found = {"rig": rig or stored.rig, "fps": stored.fps or DEFAULT_FPS, **_labels_from(source, rig or stored.rig, None)}
+            found = {
+                "rig": rig or stored.rig,
+                "fps": stored.fps or DEFAULT_FPS,
+                **_labels_from(source, rig or stored.rig, None),
+            }
             found["video_fingerprint"] = found.pop("frames_fingerprint")
-            return _settle_rig(found, base=None, base_source=None, labels_name=f"the labels in {source}", **settle)
-        base, base_source = (None, None) if rig is not None else rig_beside(source, (DEFAULT_IMAGE_SIZE_PX[1], DEFAULT_IMAGE_SIZE_PX[0]))
+            return _settle_rig(
+                found, base=None, base_source=None, labels_name=f"the labels in {source}", **settle
+            )
+        base, base_source = (
+            (None, None)
+            if rig is not None
+            else rig_beside(source, (DEFAULT_IMAGE_SIZE_PX[1], DEFAULT_IMAGE_SIZE_PX[0]))
+        )
         rig = rig or base
         found = {"rig": rig, "fps": json_frame_rate(source) or DEFAULT_FPS, **_labels_from(source, rig, None)}
         found["video_fingerprint"] = found.pop("frames_fingerprint")
-        return _settle_rig(found, base=base, base_source=base_source, labels_name=f"the labels in {source}", **settle)
+        return _settle_rig(
+            found, base=base, base_source=base_source, labels_name=f"the labels in {source}", **settle
+        )
     ours = labels not in (None, "gt") and _labels_file_kind(Path(labels)) == "labels"
-    labels_name = "this run's labels" if labels is None else "the true dots" if labels == "gt" else f"the labels in {labels}"
+    labels_name = (
+        "this run's labels"
+        if labels is None
+        else "the true dots"
+        if labels == "gt"
+        else f"the labels in {labels}"
+    )
     if kind == "video":
         if labels == "gt":
             raise ValueError("labels 'gt' need a simulated sequence file (.h5) with ground truth")
         video = open_video(source)
-        base, base_source = _rig_beside(source, video.frames.shape[1:], needed=rig is None and (not ours or rig_as_given))
+        base, base_source = _rig_beside(
+            source, video.frames.shape[1:], needed=rig is None and (not ours or rig_as_given)
+        )
         rig = rig or base
-        found = _run_labeller(video.frames, rig) if labels is None else _labels_from(Path(labels), rig, len(video.frames))
+        found = (
+            _run_labeller(video.frames, rig)
+            if labels is None
+            else _labels_from(Path(labels), rig, len(video.frames))
+        )
         found = {"rig": rig, "fps": video.fps or DEFAULT_FPS, "frames": video.frames, **found}
         _check_labels_video(found, labels, video.frames, source)
         return _settle_rig(found, base=base, base_source=base_source, labels_name=labels_name, **settle)
@@ -395,8 +544,14 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
         out: dict[str, Any] = {"rig": rig_used, "fps": seq.fps, "frames": seq.frames()}
         if labels == "gt":
             if not seq.has_truth:
-                raise FileFormatError(source, "gt", "missing: labels 'gt' need a simulated sequence with ground truth")
-            out.update(beam_uv_px=seq.truth("beam_uv_px"), midline_uv_px=None, glottis_mask=seq.truth("labels") == LABEL_CODES["glottis"])
+                raise FileFormatError(
+                    source, "gt", "missing: labels 'gt' need a simulated sequence with ground truth"
+                )
+            out.update(
+                beam_uv_px=seq.truth("beam_uv_px"),
+                midline_uv_px=None,
+                glottis_mask=seq.truth("labels") == LABEL_CODES["glottis"],
+            )
         elif labels is None:
             out.update(_run_labeller(out["frames"], rig_used))
         else:
@@ -409,7 +564,9 @@ def load_inputs(source: os.PathLike[str] | str, *, labels: str | None, rig: Rig 
 def _check_labels_video(found: dict[str, Any], labels: str | None, frames: Any, source: Path) -> None:
     """Refuse our labels file made from another video than ``source`` (a warning where it cannot be checked);
     set ``video_fingerprint``, that of the video reconstructed."""
-    if labels not in (None, "gt") and "frames_fingerprint" in found:  # a labels file (an HLE JSON's may be None: a warning)
+    if (
+        labels not in (None, "gt") and "frames_fingerprint" in found
+    ):  # a labels file (an HLE JSON's may be None: a warning)
         warning = check_fingerprint(found["frames_fingerprint"], frames, made=labels, video=source)
         found["warnings"] = [warning] if warning else []
     found["video_fingerprint"] = found.pop("frames_fingerprint", None) or frames_fingerprint(frames)
@@ -419,8 +576,15 @@ def _check_labels_video(found: dict[str, Any], labels: str | None, frames: Any, 
 #: earlier run that it did not replace are removed, so no stale render, GIF or mesh is left beside the new
 #: results). Only files an earlier run listed in its :data:`OUTPUTS_MANIFEST` are removed: a user's file that
 #: matches these patterns (``render_for_paper.png``, ``meshes/2019_scan.ply``) is not one of them.
-OUTPUT_PATTERNS = ("surfaces.h5", "measurements.csv", "summary.json", "measurements.png", "cycle.gif", "render_*.png",
-                   *(f"meshes/[0-9]*.{kind}" for kind in MESH_KINDS))
+OUTPUT_PATTERNS = (
+    "surfaces.h5",
+    "measurements.csv",
+    "summary.json",
+    "measurements.png",
+    "cycle.gif",
+    "render_*.png",
+    *(f"meshes/[0-9]*.{kind}" for kind in MESH_KINDS),
+)
 #: The sub-folders :func:`reconstruct` writes into and clears (refused when a symbolic link leads them out of the folder).
 OUTPUT_FOLDERS = ("meshes",)
 #: The hidden file in which a run lists the files it wrote (relative paths, with their size and modification
@@ -434,7 +598,10 @@ def _write_outputs_manifest(staging: Path, files: Collection[Path]) -> None:
     for relative in files:
         status = (staging / relative).stat()
         listed[Path(relative).as_posix()] = {"size": status.st_size, "mtime_ns": status.st_mtime_ns}
-    write_json(staging / OUTPUTS_MANIFEST, {"format": "vocalgrid.reconstruction_outputs", "format_version": "1.0.0", "files": listed})
+    write_json(
+        staging / OUTPUTS_MANIFEST,
+        {"format": "vocalgrid.reconstruction_outputs", "format_version": "1.0.0", "files": listed},
+    )
 
 
 def read_previous_outputs(folder: Path) -> dict[str, dict[str, Any]]:
@@ -445,7 +612,9 @@ def read_previous_outputs(folder: Path) -> dict[str, dict[str, Any]]:
 
     path = Path(folder) / OUTPUTS_MANIFEST
     try:
-        document = json.loads(path.read_text(encoding="utf-8")) if path.is_file() and not path.is_symlink() else {}
+        document = (
+            json.loads(path.read_text(encoding="utf-8")) if path.is_file() and not path.is_symlink() else {}
+        )
     except (OSError, UnicodeDecodeError, ValueError, RecursionError):
         return {}
     files = document.get("files") if isinstance(document, dict) else None
@@ -454,15 +623,21 @@ def read_previous_outputs(folder: Path) -> dict[str, dict[str, Any]]:
     listed = {}
     for name, stamp in files.items():
         parts = PurePosixPath(name).parts if isinstance(name, str) else ()
-        ours = any(len(parts) == len(PurePosixPath(pattern).parts)
-                   and all(fnmatch.fnmatchcase(part, want) for part, want in zip(parts, PurePosixPath(pattern).parts))
-                   for pattern in OUTPUT_PATTERNS)
+        ours = any(
+            len(parts) == len(PurePosixPath(pattern).parts)
+            and all(
+                fnmatch.fnmatchcase(part, want) for part, want in zip(parts, PurePosixPath(pattern).parts)
+            )
+            for pattern in OUTPUT_PATTERNS
+        )
         if ours and isinstance(stamp, dict):
             listed[name] = stamp
     return listed
 
 
-def remove_previous_outputs(folder: Path, *, keep: Collection[Path] = (), previous: dict[str, dict[str, Any]] | None = None) -> list[Path]:
+def remove_previous_outputs(
+    folder: Path, *, keep: Collection[Path] = (), previous: dict[str, dict[str, Any]] | None = None
+) -> list[Path]:
     """Remove the files an earlier :func:`reconstruct` run wrote into ``folder``, except those in ``keep`` (this
     run's): those ``previous`` lists (default: :func:`read_previous_outputs` of the folder), and of them only
     the ones still as that run wrote them (same size and modification time: a file changed since is the user's
@@ -484,7 +659,9 @@ def remove_previous_outputs(folder: Path, *, keep: Collection[Path] = (), previo
     return removed
 
 
-def check_output_targets(out: Path, *, meshes: str | None, pictures: bool, render_frames: list[int] | None) -> None:
+def check_output_targets(
+    out: Path, *, meshes: str | None, pictures: bool, render_frames: list[int] | None
+) -> None:
     """Refuse, before any work, an output name in ``out`` that is a folder (or a ``meshes`` that is a file):
     the files whose names are known before the fit (the renders of frames not given are checked again, with
     every other file, before the first is moved into place: :meth:`StagedFolder.commit`)."""
@@ -493,10 +670,20 @@ def check_output_targets(out: Path, *, meshes: str | None, pictures: bool, rende
         names += ["measurements.png", "cycle.gif", *(f"render_{int(f):05d}.png" for f in render_frames or ())]
     for name in names:
         if (out / name).is_dir() and not (out / name).is_symlink():
-            raise OutputPathError(out / name, "is a folder, where a file is to be written: remove it or choose another --out (nothing was written)")
-    if meshes and ((out / "meshes").exists() or (out / "meshes").is_symlink()) and not (out / "meshes").is_dir():
-        raise OutputPathError(out / "meshes", "is a file, where the folder of meshes is to be written: remove it or choose another --out "
-                                              "(nothing was written)")
+            raise OutputPathError(
+                out / name,
+                "is a folder, where a file is to be written: remove it or choose another --out (nothing was written)",
+            )
+    if (
+        meshes
+        and ((out / "meshes").exists() or (out / "meshes").is_symlink())
+        and not (out / "meshes").is_dir()
+    ):
+        raise OutputPathError(
+            out / "meshes",
+            "is a file, where the folder of meshes is to be written: remove it or choose another --out "
+            "(nothing was written)",
+        )
 
 
 def reconstruct(
@@ -587,8 +774,15 @@ def reconstruct(
 
         rig_source, rig = rig_source or str(rig), as_rig(rig)
     labels_file = labels if labels not in (None, "gt") else None
-    refuse_input_as_output(out_dir, [("the input", source), ("the labels file", labels_file), *files_read_beside(source, rig_given=rig is not None)],
-                           writes=OUTPUT_PATTERNS)
+    refuse_input_as_output(
+        out_dir,
+        [
+            ("the input", source),
+            ("the labels file", labels_file),
+            *files_read_beside(source, rig_given=rig is not None),
+        ],
+        writes=OUTPUT_PATTERNS,
+    )
     out = check_output_folder(out_dir)
     refuse_links_out_of(out, OUTPUT_FOLDERS)
     check_output_targets(out, meshes=meshes, pictures=pictures, render_frames=render_frames)
@@ -602,8 +796,18 @@ def reconstruct(
         # everything is written beside the previous results, which are replaced only once the new ones are complete
         staged = StagedFolder(out)
         try:
-            done = _reconstruct(source, staged.path, inputs, labels=labels, options=options, render_frames=render_frames, meshes=meshes,
-                                pictures=pictures, progress=progress, command_line=command_line)
+            done = _reconstruct(
+                source,
+                staged.path,
+                inputs,
+                labels=labels,
+                options=options,
+                render_frames=render_frames,
+                meshes=meshes,
+                pictures=pictures,
+                progress=progress,
+                command_line=command_line,
+            )
             refuse_links_out_of(out, OUTPUT_FOLDERS)  # (again: the fit took a while)
             _write_outputs_manifest(staged.path, staged.files())
             previous = read_previous_outputs(out)  # (read before this run's manifest replaces it)
@@ -615,25 +819,67 @@ def reconstruct(
         return dataclasses.replace(done, paths=[out / path.relative_to(staged.path) for path in done.paths])
 
 
-def _reconstruct(source, out: Path, inputs: dict[str, Any], *, labels, options: FitOptions, render_frames, meshes, pictures, progress,
-                 command_line) -> ReconstructResult:
+def _reconstruct(
+    source,
+    out: Path,
+    inputs: dict[str, Any],
+    *,
+    labels,
+    options: FitOptions,
+    render_frames,
+    meshes,
+    pictures,
+    progress,
+    command_line,
+) -> ReconstructResult:
     rig_used: Rig = inputs["rig"]
     n_frames = len(inputs["beam_uv_px"])
     bad = [f for f in render_frames or () if not 0 <= f < n_frames]
     if bad:
         raise ValueError(f"frames to render {bad} lie outside the recording's frames 0 … {n_frames - 1}")
     result = reconstruct_labels(
-        inputs["beam_uv_px"], rig_used, fps=inputs["fps"], midline_uv_px=inputs["midline_uv_px"],
-        glottis_mask=inputs["glottis_mask"], frames=inputs.get("frames"), options=options, progress=progress, with_confidence=False,
+        inputs["beam_uv_px"],
+        rig_used,
+        fps=inputs["fps"],
+        midline_uv_px=inputs["midline_uv_px"],
+        glottis_mask=inputs["glottis_mask"],
+        frames=inputs.get("frames"),
+        options=options,
+        progress=progress,
+        with_confidence=False,
     )
     # the per-vertex confidence (F × V per fold) is computed a block at a time as surfaces.h5 is written
-    result = dataclasses.replace(result, confidence=StreamedConfidence(result.surfaces, result.beam_xyz_mm, rig_used.camera, fold_mask=result.fold_mask))
+    result = dataclasses.replace(
+        result,
+        confidence=StreamedConfidence(
+            result.surfaces, result.beam_xyz_mm, rig_used.camera, fold_mask=result.fold_mask
+        ),
+    )
     surfaces, measurements, poi = result.surfaces, result.measurements, result.points_of_interest
-    extra = {"source": str(source), "labels": str(labels), "rig": inputs["rig_source"],
-             "lpu_correction_rad": list(inputs["lpu_correction_rad"]), "video_fingerprint": inputs.get("video_fingerprint")}
+    extra = {
+        "source": str(source),
+        "labels": str(labels),
+        "rig": inputs["rig_source"],
+        "lpu_correction_rad": list(inputs["lpu_correction_rad"]),
+        "video_fingerprint": inputs.get("video_fingerprint"),
+    }
     record = provenance(extra={**extra, "command_line": command_line} if command_line else extra)
-    paths = [write_surfaces(out / "surfaces.h5", surfaces, beam_xyz_mm=result.beam_xyz_mm, fps=inputs["fps"], options=options, record=record, confidence=result.confidence)]
-    paths.append(write_measurements_csv(out / "measurements.csv", measurements, fps=inputs["fps"], fitted=surfaces.fitted))
+    paths = [
+        write_surfaces(
+            out / "surfaces.h5",
+            surfaces,
+            beam_xyz_mm=result.beam_xyz_mm,
+            fps=inputs["fps"],
+            options=options,
+            record=record,
+            confidence=result.confidence,
+        )
+    ]
+    paths.append(
+        write_measurements_csv(
+            out / "measurements.csv", measurements, fps=inputs["fps"], fitted=surfaces.fitted
+        )
+    )
     summary = {
         "format": "vocalgrid.reconstruction_summary",
         "format_version": "1.1.0",
@@ -661,7 +907,23 @@ def _reconstruct(source, out: Path, inputs: dict[str, Any], *, labels, options: 
 
         release_freed_memory()  # before the renderer's libraries and buffers come on top
 
-        paths.extend(write_pictures(out, surfaces, measurements, render_frames=render_frames, fps=inputs["fps"], confidence=result.confidence))
-    return ReconstructResult(result, paths, rig=rig_used, rig_source=inputs["rig_source"],
-                             lpu_correction_rad=tuple(inputs["lpu_correction_rad"]), warnings=tuple(inputs.get("warnings", ())),
-                             frame_rate=inputs.get("frame_rate"), fps_overridden=inputs.get("fps_overridden"))
+        paths.extend(
+            write_pictures(
+                out,
+                surfaces,
+                measurements,
+                render_frames=render_frames,
+                fps=inputs["fps"],
+                confidence=result.confidence,
+            )
+        )
+    return ReconstructResult(
+        result,
+        paths,
+        rig=rig_used,
+        rig_source=inputs["rig_source"],
+        lpu_correction_rad=tuple(inputs["lpu_correction_rad"]),
+        warnings=tuple(inputs.get("warnings", ())),
+        frame_rate=inputs.get("frame_rate"),
+        fps_overridden=inputs.get("fps_overridden"),
+    )

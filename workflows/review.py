@@ -176,15 +176,23 @@ class _FrameDots:
 
 def _as_int(op: dict[str, Any], name: str) -> int:
     value = op.get(name)
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(value) \
-            or value != int(value):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.integer, np.floating))
+        or not math.isfinite(value)
+        or value != int(value)
+    ):
         raise ValueError(f"{op.get('op')!r} needs an integer {name!r}, got {value!r}")
     return int(value)
 
 
 def _as_float(op: dict[str, Any], name: str) -> float:
     value = op.get(name)
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(value):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.integer, np.floating))
+        or not math.isfinite(value)
+    ):
         raise ValueError(f"{op.get('op')!r} needs a finite number {name!r} (px), got {value!r}")
     return float(value)
 
@@ -217,8 +225,18 @@ class ReviewSession:
         What could not be checked when opening (e.g. a labels file without a video fingerprint).
     """
 
-    def __init__(self, *, labels_path: Path, video_path: Path, handle: Any, frames: Any, rig: Rig, rig_given: bool,
-                 header: LabelsHeader, warnings: list[str]) -> None:
+    def __init__(
+        self,
+        *,
+        labels_path: Path,
+        video_path: Path,
+        handle: Any,
+        frames: Any,
+        rig: Rig,
+        rig_given: bool,
+        header: LabelsHeader,
+        warnings: list[str],
+    ) -> None:
         self.labels_path = labels_path
         self.video_path = video_path
         self._file = handle
@@ -303,11 +321,15 @@ class ReviewSession:
 
                 session_rig = as_rig(rig)
                 if session_rig.grid_shape != file_rig.grid_shape:
-                    raise ValueError(f"the rig has a {session_rig.grid_shape[0]}x{session_rig.grid_shape[1]} grid but {labels_path} "
-                                     f"labels a {file_rig.grid_shape[0]}x{file_rig.grid_shape[1]} grid")
+                    raise ValueError(
+                        f"the rig has a {session_rig.grid_shape[0]}x{session_rig.grid_shape[1]} grid but {labels_path} "
+                        f"labels a {file_rig.grid_shape[0]}x{file_rig.grid_shape[1]} grid"
+                    )
                 if session_rig.camera.image_shape != file_rig.camera.image_shape:
-                    raise ValueError(f"the rig's camera has {session_rig.camera.image_shape} (H, W) frames but {labels_path} "
-                                     f"labels {file_rig.camera.image_shape} frames")
+                    raise ValueError(
+                        f"the rig's camera has {session_rig.camera.image_shape} (H, W) frames but {labels_path} "
+                        f"labels {file_rig.camera.image_shape} frames"
+                    )
             else:
                 session_rig = file_rig
             warnings: list[str] = []
@@ -320,15 +342,26 @@ class ReviewSession:
             if n_video != header.n_frames or (height, width) != file_rig.camera.image_shape:
                 raise VideoMismatchError(
                     f"{labels_path} does not belong to {video_path}: the labels have {header.n_frames} frames of "
-                    f"{file_rig.camera.image_shape[1]}x{file_rig.camera.image_shape[0]} px, the video {n_video} of {width}x{height} px")
+                    f"{file_rig.camera.image_shape[1]}x{file_rig.camera.image_shape[0]} px, the video {n_video} of {width}x{height} px"
+                )
             warning = check_fingerprint(header.frames_fingerprint, frames, made=labels_path, video=video_path)
             if warning is not None:
                 warnings.append(warning)
             if rig_given and any(header.lpu_correction_rad):
-                warnings.append(f"{labels_path} was triangulated with an LPU correction the given rig does not have: the given rig is "
-                                "used as it is")
-            return cls(labels_path=labels_path, video_path=video_path, handle=handle, frames=frames, rig=session_rig,
-                       rig_given=rig_given, header=header, warnings=warnings)
+                warnings.append(
+                    f"{labels_path} was triangulated with an LPU correction the given rig does not have: the given rig is "
+                    "used as it is"
+                )
+            return cls(
+                labels_path=labels_path,
+                video_path=video_path,
+                handle=handle,
+                frames=frames,
+                rig=session_rig,
+                rig_given=rig_given,
+                header=header,
+                warnings=warnings,
+            )
         except BaseException:
             if frames is not None and hasattr(frames, "close"):
                 frames.close()
@@ -424,21 +457,39 @@ class ReviewSession:
                 from .rig_fit import describe_correction
 
                 roll, tilt, shift = describe_correction(self._base_rig, correction)
-                rig_correction = {"roll_deg": roll, "tilt_deg": tilt, "shift_px": shift,
-                                  "angle_deg": math.degrees(float(np.linalg.norm(correction))), "rotation_rad": list(correction),
-                                  "index_turn_deg": math.degrees(float(np.linalg.norm(turn))),
-                                  "labeller_rotation_rad": None if self._rig_given else list(header.lpu_correction_rad)}
+                rig_correction = {
+                    "roll_deg": roll,
+                    "tilt_deg": tilt,
+                    "shift_px": shift,
+                    "angle_deg": math.degrees(float(np.linalg.norm(correction))),
+                    "rotation_rad": list(correction),
+                    "index_turn_deg": math.degrees(float(np.linalg.norm(turn))),
+                    "labeller_rotation_rad": None if self._rig_given else list(header.lpu_correction_rad),
+                }
             info = {
-                "n_frames": self.n_frames, "grid": list(self.grid), "image_size": list(self.image_size), "fps": self.fps,
-                "method": header.method, "labels_path": str(self.labels_path), "video_path": str(self.video_path),
-                "rig_correction": rig_correction, "index_confidence": self.index_confidence(),
-                "labeller_index_confidence": header.index_confidence, "offset_confidence": header.offset_confidence,
-                "start_frame": header.start_frame, "can_undo": self._done > 0, "can_redo": self._done < len(self._ops),
-                "edits": self._done, "index_shift": list(self._state.shift),
+                "n_frames": self.n_frames,
+                "grid": list(self.grid),
+                "image_size": list(self.image_size),
+                "fps": self.fps,
+                "method": header.method,
+                "labels_path": str(self.labels_path),
+                "video_path": str(self.video_path),
+                "rig_correction": rig_correction,
+                "index_confidence": self.index_confidence(),
+                "labeller_index_confidence": header.index_confidence,
+                "offset_confidence": header.offset_confidence,
+                "start_frame": header.start_frame,
+                "can_undo": self._done > 0,
+                "can_redo": self._done < len(self._ops),
+                "edits": self._done,
+                "index_shift": list(self._state.shift),
                 "edited_frames": sum(1 for e in self._state.frames.values() if not e.empty()),
-                "off_grid_dots": self._off_grid_dots(), "consequence": self.consequence(0, 0),
+                "off_grid_dots": self._off_grid_dots(),
+                "consequence": self.consequence(0, 0),
                 "rig_source": "given" if self._rig_given else f"stored in {self.labels_path.name}",
-                "depth_range_mm": list(_depth_range_mm()), "max_residual_px": MAX_RESIDUAL_PX, "warnings": list(self.warnings),
+                "depth_range_mm": list(_depth_range_mm()),
+                "max_residual_px": MAX_RESIDUAL_PX,
+                "warnings": list(self.warnings),
             }
             return jsonable(info)
 
@@ -467,8 +518,12 @@ class ReviewSession:
             if math.isfinite(confidence):
                 conf = np.where(labelled, confidence, np.nan).tolist()
                 conf = [None if c != c else c for c in conf]
-            return {"coverage": np.round(coverage, 6).tolist(), "confidence": conf, "refused": (~labelled).tolist(),
-                    "edited": edited.tolist()}
+            return {
+                "coverage": np.round(coverage, 6).tolist(),
+                "confidence": conf,
+                "refused": (~labelled).tolist(),
+                "edited": edited.tolist(),
+            }
 
     def frame_image(self, i: int) -> np.ndarray:
         """Frame ``i`` of the video as (H, W) uint8 (read-only: the last frames asked for are kept).
@@ -521,10 +576,20 @@ class ReviewSession:
             for x, y in zip(*np.nonzero(dots.labelled)):
                 z = dots.xyz_mm[x, y, 2]
                 accepted = bool(dots.accepted[x, y])
-                out.append({"x": int(x), "y": int(y), "u": float(dots.uv_px[x, y, 0]), "v": float(dots.uv_px[x, y, 1]),
-                            "depth_mm": float(z) if accepted and math.isfinite(z) else None, "confidence": confidence,
-                            "track": int(dots.track[x, y]) if dots.track[x, y] >= 0 else None, "edited": bool(dots.added[x, y]),
-                            "residual_px": _finite_or_none(dots.residual_px[x, y]), "rejected": not accepted})
+                out.append(
+                    {
+                        "x": int(x),
+                        "y": int(y),
+                        "u": float(dots.uv_px[x, y, 0]),
+                        "v": float(dots.uv_px[x, y, 1]),
+                        "depth_mm": float(z) if accepted and math.isfinite(z) else None,
+                        "confidence": confidence,
+                        "track": int(dots.track[x, y]) if dots.track[x, y] >= 0 else None,
+                        "edited": bool(dots.added[x, y]),
+                        "residual_px": _finite_or_none(dots.residual_px[x, y]),
+                        "rejected": not accepted,
+                    }
+                )
             return out
 
     def glottis(self, i: int) -> list[list[list[float]]]:
@@ -559,8 +624,15 @@ class ReviewSession:
             points = uv[n][np.all(np.isfinite(uv[n]), axis=1)]
             if len(points) < 2:
                 continue
-            out.append({"x": int(n // ny), "y": int(n % ny), "uv0": points[0].tolist(), "uv1": points[-1].tolist(),
-                        "points": points.tolist()})
+            out.append(
+                {
+                    "x": int(n // ny),
+                    "y": int(n % ny),
+                    "uv0": points[0].tolist(),
+                    "uv1": points[-1].tolist(),
+                    "points": points.tolist(),
+                }
+            )
         return out
 
     def consequence(self, dx: int, dy: int) -> dict[str, Any]:
@@ -599,9 +671,16 @@ class ReviewSession:
             length_px = self._glottis_length_px()
             length = length_px * depth / self._focal_px if math.isfinite(depth) else math.nan
             turn = self._rig_for((self._state.shift[0] + dx, self._state.shift[1] + dy))[1]
-            return {"dx": dx, "dy": dy, "median_depth_mm": _finite_or_none(depth), "glottis_length_mm": _finite_or_none(length),
-                    "frame": int(frame), "dots": int(keep.sum()), "on_beam_share": _finite_or_none(share),
-                    "lpu_turn_deg": math.degrees(float(np.linalg.norm(turn)))}
+            return {
+                "dx": dx,
+                "dy": dy,
+                "median_depth_mm": _finite_or_none(depth),
+                "glottis_length_mm": _finite_or_none(length),
+                "frame": int(frame),
+                "dots": int(keep.sum()),
+                "on_beam_share": _finite_or_none(share),
+                "lpu_turn_deg": math.degrees(float(np.linalg.norm(turn))),
+            }
 
     # ------------------------------------------------------------------------------------------ correcting
 
@@ -678,7 +757,9 @@ class ReviewSession:
 
         out_path = Path(out_path)
         if out_path.suffix.lower() not in (".h5", ".hdf5"):
-            raise ValueError(f"a labels file ends in .h5, got {out_path} (export_hle writes the HLE JSON layout)")
+            raise ValueError(
+                f"a labels file ends in .h5, got {out_path} (export_hle writes the HLE JSON layout)"
+            )
         with self._lock:
             self._check_output(out_path)
             return self._write(out_path, provenance, progress)
@@ -696,10 +777,14 @@ class ReviewSession:
             self._check_output(out_path)
             fingerprint = self._header.frames_fingerprint
             if self._done == 0 and not self._rig_given:
-                return write_hle_labels_from_file(out_path, self.labels_path, fps=self.fps, frames_fingerprint=fingerprint)
+                return write_hle_labels_from_file(
+                    out_path, self.labels_path, fps=self.fps, frames_fingerprint=fingerprint
+                )
             with tempfile.TemporaryDirectory(prefix="vocalgrid-review-") as folder:
                 corrected = self.save(Path(folder) / "labels.h5")
-                return write_hle_labels_from_file(out_path, corrected, fps=self.fps, frames_fingerprint=fingerprint)
+                return write_hle_labels_from_file(
+                    out_path, corrected, fps=self.fps, frames_fingerprint=fingerprint
+                )
 
     # ------------------------------------------------------------------------------------------ internals
 
@@ -712,8 +797,11 @@ class ReviewSession:
         from vocalgrid.datasets.files import check_output_file, refuse_input_as_output
 
         self._check_open()
-        refuse_input_as_output(out_path, [("the labels file under review", self.labels_path), ("the video", self.video_path)],
-                               option="output path")
+        refuse_input_as_output(
+            out_path,
+            [("the labels file under review", self.labels_path), ("the video", self.video_path)],
+            option="output path",
+        )
         check_output_file(out_path)
 
     def _frame_index(self, i: Any) -> int:
@@ -754,7 +842,9 @@ class ReviewSession:
             dx, dy = _as_int(op, "dx"), _as_int(op, "dy")
             sx, sy = self._state.shift
             if abs(sx + dx) >= nx or abs(sy + dy) >= ny:
-                raise ValueError(f"a shift of the index by ({sx + dx}, {sy + dy}) beams in all would move every dot off the {nx}x{ny} grid")
+                raise ValueError(
+                    f"a shift of the index by ({sx + dx}, {sy + dy}) beams in all would move every dot off the {nx}x{ny} grid"
+                )
             if dx == 0 and dy == 0:
                 raise ValueError("a shift of (0, 0) changes nothing")
             return {"op": "shift", "dx": dx, "dy": dy}
@@ -770,20 +860,39 @@ class ReviewSession:
             k = int(np.argmin(distance))
             reach = max(3.0, 0.5 * self._spacing_px(dots))
             if distance[k] > reach:
-                raise ValueError(f"no labelled dot of frame {frame} within {reach:.1f} px of ({u:g}, {v:g}): the nearest is "
-                                 f"{distance[k]:.1f} px away")
+                raise ValueError(
+                    f"no labelled dot of frame {frame} within {reach:.1f} px of ({u:g}, {v:g}): the nearest is "
+                    f"{distance[k]:.1f} px away"
+                )
             dx, dy = x - int(xs[k]), y - int(ys[k])
             sx, sy = self._state.shift
             if abs(sx + dx) >= nx or abs(sy + dy) >= ny:
                 raise ValueError(f"anchoring that dot to beam ({x}, {y}) would move every dot off the grid")
-            return {"op": "anchor", "frame": frame, "u": u, "v": v, "x": x, "y": y, "dot_uv_px": dots.uv_px[xs[k], ys[k]].tolist(),
-                    "was": [int(xs[k]), int(ys[k])], "dx": dx, "dy": dy}
+            return {
+                "op": "anchor",
+                "frame": frame,
+                "u": u,
+                "v": v,
+                "x": x,
+                "y": y,
+                "dot_uv_px": dots.uv_px[xs[k], ys[k]].tolist(),
+                "was": [int(xs[k]), int(ys[k])],
+                "dx": dx,
+                "dy": dy,
+            }
         if kind == "delete":
             x, y = self._beam(op)
             dots = self._frame_dots(frame)
             if not dots.labelled[x, y]:
                 raise ValueError(f"frame {frame} has no dot labelled beam ({x}, {y})")
-            return {"op": "delete", "frame": frame, "x": x, "y": y, "uv_px": dots.uv_px[x, y].tolist(), "added": bool(dots.added[x, y])}
+            return {
+                "op": "delete",
+                "frame": frame,
+                "x": x,
+                "y": y,
+                "uv_px": dots.uv_px[x, y].tolist(),
+                "added": bool(dots.added[x, y]),
+            }
         if kind == "add":
             u, v = _as_float(op, "u"), _as_float(op, "v")
             x, y = self._beam(op)
@@ -793,13 +902,19 @@ class ReviewSession:
         try:
             outline = np.asarray(polygon if polygon is not None else [], dtype=float)
         except (TypeError, ValueError):
-            raise ValueError(f"'glottis' needs a 'polygon' [[u, v], ...] of numbers, got {polygon!r}") from None
+            raise ValueError(
+                f"'glottis' needs a 'polygon' [[u, v], ...] of numbers, got {polygon!r}"
+            ) from None
         if outline.size == 0:
             outline = outline.reshape(0, 2)
         if outline.ndim != 2 or outline.shape[1] != 2 or not np.all(np.isfinite(outline)):
-            raise ValueError(f"'glottis' needs a 'polygon' [[u, v], ...] of finite numbers, got shape {outline.shape}")
+            raise ValueError(
+                f"'glottis' needs a 'polygon' [[u, v], ...] of finite numbers, got shape {outline.shape}"
+            )
         if 0 < len(outline) < 3:
-            raise ValueError(f"a glottis polygon needs at least 3 vertices (or none: a closed glottis), got {len(outline)}")
+            raise ValueError(
+                f"a glottis polygon needs at least 3 vertices (or none: a closed glottis), got {len(outline)}"
+            )
         return {"op": "glottis", "frame": frame, "polygon": outline.tolist()}
 
     def _resolve_add(self, frame: int, u: float, v: float, x: int, y: int) -> dict[str, Any]:
@@ -808,7 +923,9 @@ class ReviewSession:
         dots = self._frame_dots(frame)
         if dots.labelled[x, y]:
             at = dots.uv_px[x, y]
-            raise ValueError(f"beam ({x}, {y}) already has a dot in frame {frame}, at ({at[0]:.1f}, {at[1]:.1f}) px: delete it first")
+            raise ValueError(
+                f"beam ({x}, {y}) already has a dot in frame {frame}, at ({at[0]:.1f}, {at[1]:.1f}) px: delete it first"
+            )
         spacing = self._spacing_px(dots)
         width, height = self.image_size
         if not (-0.5 <= u <= width - 0.5 and -0.5 <= v <= height - 0.5):
@@ -832,14 +949,27 @@ class ReviewSession:
             taken = np.hypot(dots.uv_px[xs, ys, 0] - centre[0], dots.uv_px[xs, ys, 1] - centre[1])
             k = int(np.argmin(taken))
             if taken[k] < 0.3 * spacing:
-                raise ValueError(f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px is already labelled beam ({xs[k]}, {ys[k]}) in frame "
-                                 f"{frame}")
+                raise ValueError(
+                    f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px is already labelled beam ({xs[k]}, {ys[k]}) in frame "
+                    f"{frame}"
+                )
         ny = self.grid[1]
         xyz, _, residual, in_front = self._triangulate(centre[None], np.array([x * ny + y]))
         if not (in_front[0] and residual[0] <= MAX_RESIDUAL_PX):
-            raise ValueError(f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px does not lie on beam ({x}, {y})'s epipolar curve "
-                             f"(reprojection error {residual[0]:.1f} px; at most {MAX_RESIDUAL_PX:g} px is accepted)")
-        return {"op": "add", "frame": frame, "u": u, "v": v, "x": x, "y": y, "uv_px": centre.tolist(), "depth_mm": float(xyz[0, 2])}
+            raise ValueError(
+                f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px does not lie on beam ({x}, {y})'s epipolar curve "
+                f"(reprojection error {residual[0]:.1f} px; at most {MAX_RESIDUAL_PX:g} px is accepted)"
+            )
+        return {
+            "op": "add",
+            "frame": frame,
+            "u": u,
+            "v": v,
+            "x": x,
+            "y": y,
+            "uv_px": centre.tolist(),
+            "depth_mm": float(xyz[0, 2]),
+        }
 
     def _replay(self, ops: list[dict[str, Any]]) -> _State:
         state = _State()
@@ -904,7 +1034,9 @@ class ReviewSession:
         # dot of the labeller's beam (x, y) → beam (x + sx, y + sy); off the grid: dropped
         src_x, dst_x = slice(max(0, -sx), nx - max(0, sx)), slice(max(0, sx), nx - max(0, -sx))
         src_y, dst_y = slice(max(0, -sy), ny - max(0, sy)), slice(max(0, sy), ny - max(0, -sy))
-        uv[:, dst_x, dst_y] = np.where(stored["beam_visible"][..., None], stored["beam_uv_px"], np.nan)[:, src_x, src_y]
+        uv[:, dst_x, dst_y] = np.where(stored["beam_visible"][..., None], stored["beam_uv_px"], np.nan)[
+            :, src_x, src_y
+        ]
         track[:, dst_x, dst_y] = track0[:, src_x, src_y]
         added = np.zeros((n, nx, ny), bool)
         touched = np.zeros(n, bool)
@@ -933,7 +1065,11 @@ class ReviewSession:
             accepted = np.zeros((n, nx, ny), bool)
             redo = labelled
         else:  # the stored triangulation, and the added dots triangulated
-            xyz, residual, gap = stored["beam_xyz_mm"].copy(), stored["beam_residual_px"].copy(), stored["beam_gap_mm"].copy()
+            xyz, residual, gap = (
+                stored["beam_xyz_mm"].copy(),
+                stored["beam_residual_px"].copy(),
+                stored["beam_gap_mm"].copy(),
+            )
             accepted = labelled & stored["beam_visible"]
             gone = stored["beam_visible"] & ~labelled  # deleted dots: no values left
             xyz[gone] = np.nan
@@ -949,16 +1085,33 @@ class ReviewSession:
             residual[k, x, y] = residual_px
             gap[k, x, y] = gap_mm
             accepted[k, x, y] = ok
-        return {"uv_px": uv, "xyz_mm": xyz, "residual_px": residual, "gap_mm": gap, "accepted": accepted, "track": track,
-                "added": added, "labelled": labelled}
+        return {
+            "uv_px": uv,
+            "xyz_mm": xyz,
+            "residual_px": residual,
+            "gap_mm": gap,
+            "accepted": accepted,
+            "track": track,
+            "added": added,
+            "labelled": labelled,
+        }
 
     def _frame_dots(self, i: int) -> _FrameDots:
         self._check_open()
         c = self._corrected(i, i + 1)
-        return _FrameDots(uv_px=c["uv_px"][0], xyz_mm=c["xyz_mm"][0], residual_px=c["residual_px"][0], gap_mm=c["gap_mm"][0],
-                          accepted=c["accepted"][0], track=c["track"][0], added=c["added"][0])
+        return _FrameDots(
+            uv_px=c["uv_px"][0],
+            xyz_mm=c["xyz_mm"][0],
+            residual_px=c["residual_px"][0],
+            gap_mm=c["gap_mm"][0],
+            accepted=c["accepted"][0],
+            track=c["track"][0],
+            added=c["added"][0],
+        )
 
-    def _triangulate(self, uv_px: np.ndarray, beam: np.ndarray, rig: Rig | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _triangulate(
+        self, uv_px: np.ndarray, beam: np.ndarray, rig: Rig | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Triangulate dots (M, 2) of flat beams (M,) with ``rig`` (default :attr:`rig`): xyz, gap, residual, in front."""
         from vocalgrid.toolkit.tracking.rays import RayTable
         from vocalgrid.toolkit.tracking.tracker import triangulate_tracks
@@ -968,7 +1121,9 @@ class ReviewSession:
             self._table = RayTable(self._base_rig.camera)
         uv_px = np.asarray(uv_px, float).reshape(-1, 2)
         beam = np.asarray(beam, np.int64).reshape(-1)
-        return triangulate_tracks(rig, np.zeros(len(beam), np.int64), beam, uv_px[:, 0], uv_px[:, 1], table=self._table)
+        return triangulate_tracks(
+            rig, np.zeros(len(beam), np.int64), beam, uv_px[:, 0], uv_px[:, 1], table=self._table
+        )
 
     def _rig_for(self, shift: tuple[int, int]) -> tuple[Rig, tuple[float, float, float]]:
         """The rig for the index shifted by ``shift`` and the LPU turn fitted for it (see :meth:`lpu_turn_rad`)."""
@@ -1075,7 +1230,10 @@ class ReviewSession:
         sx, sy = self._state.shift
         if (sx, sy) == (0, 0):
             return 0
-        return int(self._visible.sum() - self._visible[:, max(0, -sx): nx - max(0, sx), max(0, -sy): ny - max(0, sy)].sum())
+        return int(
+            self._visible.sum()
+            - self._visible[:, max(0, -sx) : nx - max(0, sx), max(0, -sy) : ny - max(0, sy)].sum()
+        )
 
     def _spacing_px(self, dots: _FrameDots) -> float:
         """The frame's dot spacing (px): median nearest-neighbour distance of its dots, else the rig's at 50 mm."""
@@ -1102,9 +1260,14 @@ class ReviewSession:
         edited_frames = sorted(i for i, e in state.frames.items() if not e.empty())
         original = header.provenance
         review = {
-            "labels": str(self.labels_path), "video": str(self.video_path), "edits": copy.deepcopy(self._ops[: self._done]),
-            "edited_frames": edited_frames, "index_shift": list(state.shift), "rig": "given" if self._rig_given else "stored",
-            "index_confidence_before": _finite_or_none(header.index_confidence), "input_provenance": original,
+            "labels": str(self.labels_path),
+            "video": str(self.video_path),
+            "edits": copy.deepcopy(self._ops[: self._done]),
+            "edited_frames": edited_frames,
+            "index_shift": list(state.shift),
+            "rig": "given" if self._rig_given else "stored",
+            "index_confidence_before": _finite_or_none(header.index_confidence),
+            "input_provenance": original,
         }
         extra = {"method": header.method, "video": str(self.video_path.resolve()), _PROVENANCE_KEY: review}
         record = provenance(extra=extra)
@@ -1124,10 +1287,21 @@ class ReviewSession:
                 if self._needs_retriangulation():
                     retriangulated += b - a
                 else:
-                    retriangulated += sum(1 for i in range(a, b) if i in state.frames and state.frames[i].added)
+                    retriangulated += sum(
+                        1 for i in range(a, b) if i in state.frames and state.frames[i].added
+                    )
                 uv = np.where(keep[..., None], c["uv_px"], np.nan)
-                writer.tracks(a, Tracks(uv_px=uv, xyz_mm=np.where(keep[..., None], c["xyz_mm"], np.nan), valid=keep,
-                                        residual_px=c["residual_px"], gap_mm=c["gap_mm"], start_frame=header.start_frame))
+                writer.tracks(
+                    a,
+                    Tracks(
+                        uv_px=uv,
+                        xyz_mm=np.where(keep[..., None], c["xyz_mm"], np.nan),
+                        valid=keep,
+                        residual_px=c["residual_px"],
+                        gap_mm=c["gap_mm"],
+                        start_frame=header.start_frame,
+                    ),
+                )
                 masks = np.asarray(self._file["labels"][a:b]) == glottis
                 area = np.asarray(self._file["glottal_area_px"][a:b], dtype=np.float64).copy()
                 midline = np.asarray(self._file["glottal_midline_px"][a:b], dtype=np.float64).copy()
@@ -1146,14 +1320,24 @@ class ReviewSession:
             review["retriangulated_frames"] = retriangulated
             writer.set_provenance(record)  # with the counts found while writing
             glottis_edited = any(e.mask is not None for e in state.frames.values())
-            closed = int(np.nanargmin(area_all)) if glottis_edited and np.isfinite(area_all).any() else header.closed_frame
+            closed = (
+                int(np.nanargmin(area_all))
+                if glottis_edited and np.isfinite(area_all).any()
+                else header.closed_frame
+            )
             correction = self.lpu_correction_rad()
             turned = any(correction)
             return writer.close(
-                start_frame=header.start_frame, roi_mask=np.asarray(self._file["roi_mask"][...], dtype=bool), threshold=header.glottis_threshold,
-                closed_frame=closed, corrected_rig=rig if turned else None, lpu_correction_rad=correction if turned else None,
-                offset_confidence=_none_if_nan(header.offset_confidence), offset_margin=_none_if_nan(header.offset_margin),
-                shape_confidence=_none_if_nan(header.shape_confidence), index_confidence=_none_if_nan(self.index_confidence()),
+                start_frame=header.start_frame,
+                roi_mask=np.asarray(self._file["roi_mask"][...], dtype=bool),
+                threshold=header.glottis_threshold,
+                closed_frame=closed,
+                corrected_rig=rig if turned else None,
+                lpu_correction_rad=correction if turned else None,
+                offset_confidence=_none_if_nan(header.offset_confidence),
+                offset_margin=_none_if_nan(header.offset_margin),
+                shape_confidence=_none_if_nan(header.shape_confidence),
+                index_confidence=_none_if_nan(self.index_confidence()),
             )
 
 
@@ -1172,10 +1356,16 @@ def _recorded_video(labels_path: Path, record: dict[str, Any]) -> Path:
     """The video a labels file's provenance names, where it exists (as given, or beside the labels file)."""
     named = record.get("video") if isinstance(record, dict) else None
     if not isinstance(named, str) or not named:
-        raise ValueError(f"{labels_path} records no video it was made from: give the video (a sequence .h5, .avi, .mp4 or a "
-                         "folder of frames) to review it")
+        raise ValueError(
+            f"{labels_path} records no video it was made from: give the video (a sequence .h5, .avi, .mp4 or a "
+            "folder of frames) to review it"
+        )
     path = Path(named)
-    for candidate in ([path] if path.is_absolute() else [path, labels_path.parent / path, labels_path.parent / path.name]):
+    for candidate in (
+        [path] if path.is_absolute() else [path, labels_path.parent / path, labels_path.parent / path.name]
+    ):
         if candidate.exists():
             return candidate
-    raise ValueError(f"{labels_path} was made from {named}, which is not there any more: give the video to review it")
+    raise ValueError(
+        f"{labels_path} was made from {named}, which is not there any more: give the video to review it"
+    )

@@ -28,11 +28,15 @@ from vocalgrid.toolkit.tracking import Anchor
 __all__ = ["RigFit", "describe_correction", "what_moved", "fit_rig", "SEARCHED"]
 
 #: What the fit searches, in words (for the messages that say it found nothing).
-SEARCHED = (f"an LPU roll up to ±{MAX_ROLL_DEG:g}° about its axis and a further turn up to ±{math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° "
-            "about any axis (a tilt, or the crop offset of a sensor read out otherwise, which looks the same)")
+SEARCHED = (
+    f"an LPU roll up to ±{MAX_ROLL_DEG:g}° about its axis and a further turn up to ±{math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° "
+    "about any axis (a tilt, or the crop offset of a sensor read out otherwise, which looks the same)"
+)
 
 
-def describe_correction(rig: Rig, rotation_rad: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
+def describe_correction(
+    rig: Rig, rotation_rad: tuple[float, float, float] | np.ndarray
+) -> tuple[float, float, float]:
     """An LPU turn (rotation vector, camera frame) in the words of what moves: ``(roll_deg, tilt_deg,
     shift_px)``. The roll is its part about the LPU's central axis (signed), the tilt the rest (its size);
     ``shift_px`` is how far the tilt moves the dots in the image (fx · tilt), the crop offset it stands for."""
@@ -137,20 +141,37 @@ def fit_rig(
 
     started = time.perf_counter()
     try:
-        result = label_video_stream(frames, rig, _Discard(), depth_range_mm=depth_range_mm, anchor=anchor, min_confidence=min_confidence,
-                                    workers=workers, progress=progress)
+        result = label_video_stream(
+            frames,
+            rig,
+            _Discard(),
+            depth_range_mm=depth_range_mm,
+            anchor=anchor,
+            min_confidence=min_confidence,
+            workers=workers,
+            progress=progress,
+        )
     except ValueError as error:
         if str(error).startswith("empty frames"):
             raise
-        raise ValueError(f"no rig within the range searched ({SEARCHED}) fits this recording: {error}") from None
+        raise ValueError(
+            f"no rig within the range searched ({SEARCHED}) fits this recording: {error}"
+        ) from None
     correction = tuple(float(v) for v in result.lpu_correction_rad)
-    return RigFit(rig=corrected_rig(rig, correction), lpu_correction_rad=correction, **what_moved(rig, result),  # type: ignore[arg-type]
-                  dots=int((result.start_beam_index >= 0).sum()), frame=int(result.start_frame),
-                  index_confidence=1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence),
-                  seconds=time.perf_counter() - started)
+    return RigFit(
+        rig=corrected_rig(rig, correction),
+        lpu_correction_rad=correction,
+        **what_moved(rig, result),  # type: ignore[arg-type]
+        dots=int((result.start_beam_index >= 0).sum()),
+        frame=int(result.start_frame),
+        index_confidence=1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence),
+        seconds=time.perf_counter() - started,
+    )
 
 
-def fit_rig_file(input_path: os.PathLike[str] | str, rig: Rig | None, rig_source: str | None = None, **options: Any) -> tuple[RigFit, str]:
+def fit_rig_file(
+    input_path: os.PathLike[str] | str, rig: Rig | None, rig_source: str | None = None, **options: Any
+) -> tuple[RigFit, str]:
     """:func:`fit_rig` on a recording file (any input ``vocalgrid label`` takes); with ``rig`` None the
     recording's own or the HLE calibration beside it. Returns the fit and where the published rig came from."""
     from vocalgrid.datasets.video import open_video

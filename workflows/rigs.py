@@ -26,8 +26,9 @@ def as_rig(rig: Rig | os.PathLike[str] | str | None) -> Rig | None:
         from vocalgrid.datasets import load_rig
 
         return load_rig(rig)
-    raise TypeError(f"rig must be a Rig, a preset name (e.g. 'hle') or the path of a rig file, got {type(rig).__name__}")
-
+    raise TypeError(
+        f"rig must be a Rig, a preset name (e.g. 'hle') or the path of a rig file, got {type(rig).__name__}"
+    )
 
 
 def resolve_rig(input_path: Path, video_rig: Rig | None, image_shape: tuple[int, int], rig: Rig | None = None,

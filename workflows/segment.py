@@ -27,7 +27,16 @@ from vocalgrid.datasets.images import read_image_file, write_image_file
 from vocalgrid.datasets.video import VIDEO_SUFFIXES, open_video
 from vocalgrid.toolkit.segmentation import SEGMENTATION_MODES, segment_glottis, segment_glottis_frame
 
-__all__ = ["IMAGE_SUFFIXES", "SegmentedItem", "SegmentReport", "find_inputs", "read_segmentation_image", "read_image", "segment_files", "summary_dict"]
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "SegmentedItem",
+    "SegmentReport",
+    "find_inputs",
+    "read_segmentation_image",
+    "read_image",
+    "segment_files",
+    "summary_dict",
+]
 
 #: Image suffixes read as single frames.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -119,12 +128,16 @@ def read_segmentation_image(path: os.PathLike[str] | str) -> np.ndarray:
             image = image[:, :, 0]
         elif image.shape[2] in (3, 4):
             image = np.ascontiguousarray(image[:, :, 2::-1])  # BGR(A) → RGB
-            if np.array_equal(image[:, :, 0], image[:, :, 1]) and np.array_equal(image[:, :, 1], image[:, :, 2]):
+            if np.array_equal(image[:, :, 0], image[:, :, 1]) and np.array_equal(
+                image[:, :, 1], image[:, :, 2]
+            ):
                 image = image[:, :, 0]
         else:
             raise FileFormatError(path, None, f"images with {image.shape[2]} channels are not supported")
     if min(image.shape[:2]) < 8:
-        raise FileFormatError(path, None, f"image of {image.shape[1]}x{image.shape[0]} px is too small (at least 8x8)")
+        raise FileFormatError(
+            path, None, f"image of {image.shape[1]}x{image.shape[0]} px is too small (at least 8x8)"
+        )
     return image
 
 
@@ -149,9 +162,17 @@ def find_inputs(inputs: Sequence[os.PathLike[str] | str]) -> tuple[str, list[Pat
     videos: list[Path] = []
     for item in map(Path, inputs):
         if item.is_dir():
-            found = sorted(p for p in item.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.stem.endswith(MASK_SUFFIX))
+            found = sorted(
+                p
+                for p in item.iterdir()
+                if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.stem.endswith(MASK_SUFFIX)
+            )
             if not found:
-                raise FileFormatError(item, None, f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}; *{MASK_SUFFIX} masks are skipped)")
+                raise FileFormatError(
+                    item,
+                    None,
+                    f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}; *{MASK_SUFFIX} masks are skipped)",
+                )
             images.extend(found)
         elif not item.exists():
             raise FileFormatError(item, None, "no such file or folder")
@@ -160,15 +181,23 @@ def find_inputs(inputs: Sequence[os.PathLike[str] | str]) -> tuple[str, list[Pat
         elif item.suffix.lower() in IMAGE_SUFFIXES:
             images.append(item)
         else:
-            raise FileFormatError(item, None, f"unknown kind of input {item.suffix!r}: give images ({', '.join(IMAGE_SUFFIXES)}), a folder of them, or a video ({', '.join(VIDEO_INPUT_SUFFIXES)})")
+            raise FileFormatError(
+                item,
+                None,
+                f"unknown kind of input {item.suffix!r}: give images ({', '.join(IMAGE_SUFFIXES)}), a folder of them, or a video ({', '.join(VIDEO_INPUT_SUFFIXES)})",
+            )
     if videos:
         if len(videos) > 1 or images:
-            raise ValueError("give one video alone, or images / folders of images (not both, not several videos)")
+            raise ValueError(
+                "give one video alone, or images / folders of images (not both, not several videos)"
+            )
         return "video", videos
     stems: dict[str, Path] = {}
     for path in images:
         if path.stem in stems and stems[path.stem] != path:
-            raise ValueError(f"two inputs would write the same mask {path.stem}{MASK_SUFFIX}.png: {stems[path.stem]} and {path}")
+            raise ValueError(
+                f"two inputs would write the same mask {path.stem}{MASK_SUFFIX}.png: {stems[path.stem]} and {path}"
+            )
         stems[path.stem] = path
     return "images", list(dict.fromkeys(images))
 
@@ -216,27 +245,49 @@ def segment_files(
     started = time.perf_counter()
     kind, paths = find_inputs(inputs)
     out = Path(out_dir)
-    names = [glob.escape(f"{path.stem}{MASK_SUFFIX}.png") for path in paths] if kind == "images" else [f"[0-9]*{MASK_SUFFIX}.png"]
-    refuse_input_as_output(out, [(f"an input {'image' if kind == 'images' else 'video'}", path) for path in paths], writes=names)
+    names = (
+        [glob.escape(f"{path.stem}{MASK_SUFFIX}.png") for path in paths]
+        if kind == "images"
+        else [f"[0-9]*{MASK_SUFFIX}.png"]
+    )
+    refuse_input_as_output(
+        out, [(f"an input {'image' if kind == 'images' else 'video'}", path) for path in paths], writes=names
+    )
     if out.exists() and not out.is_dir():
         raise FileFormatError(out, None, "--out must be a folder, and this is a file")
-    check_output_folder(out)  # a folder that cannot be made or written (permission, read-only file system) before any work
+    check_output_folder(
+        out
+    )  # a folder that cannot be made or written (permission, read-only file system) before any work
     items: list[SegmentedItem] = []
     if kind == "images":
         if mode in ("video", "laser"):
-            raise ValueError(f"mode {mode!r} needs a video; images are segmented one by one (mode 'frame' or 'auto')")
+            raise ValueError(
+                f"mode {mode!r} needs a video; images are segmented one by one (mode 'frame' or 'auto')"
+            )
         targets = [out / f"{path.stem}{MASK_SUFFIX}.png" for path in paths]
         for path, target in zip(paths, targets):
             if target.exists() and target.resolve().parent == path.resolve().parent:
-                raise ValueError(f"{target} lies beside the input {path.name} and would be overwritten: choose another --out folder")
+                raise ValueError(
+                    f"{target} lies beside the input {path.name} and would be overwritten: choose another --out folder"
+                )
         out.mkdir(parents=True, exist_ok=True)
         for i, (path, target) in enumerate(zip(paths, targets)):
             result = segment_glottis_frame(read_segmentation_image(path))
             _write_mask(target, result.mask)
-            items.append(SegmentedItem(source=str(path), mask_path=str(target), area_px=result.area_px, found=result.found))
+            items.append(
+                SegmentedItem(
+                    source=str(path), mask_path=str(target), area_px=result.area_px, found=result.found
+                )
+            )
             if progress is not None:
                 progress(i + 1, len(paths))
-        return SegmentReport(kind=kind, mode="frame", out_dir=str(out), items=tuple(items), seconds=time.perf_counter() - started)
+        return SegmentReport(
+            kind=kind,
+            mode="frame",
+            out_dir=str(out),
+            items=tuple(items),
+            seconds=time.perf_counter() - started,
+        )
     video_path = paths[0]
     frames = open_video(video_path).frames
     segmentation = segment_glottis(frames, mode=mode, progress=progress)
@@ -244,8 +295,22 @@ def segment_files(
     for f, mask in enumerate(segmentation.masks):
         target = out / f"{f:05d}{MASK_SUFFIX}.png"
         _write_mask(target, mask)
-        items.append(SegmentedItem(source=f"{video_path}#{f}", mask_path=str(target), area_px=int(mask.sum()), found=bool(mask.any())))
-    return SegmentReport(kind=kind, mode=segmentation.mode, out_dir=str(out), items=tuple(items), seconds=time.perf_counter() - started, video=str(video_path))
+        items.append(
+            SegmentedItem(
+                source=f"{video_path}#{f}",
+                mask_path=str(target),
+                area_px=int(mask.sum()),
+                found=bool(mask.any()),
+            )
+        )
+    return SegmentReport(
+        kind=kind,
+        mode=segmentation.mode,
+        out_dir=str(out),
+        items=tuple(items),
+        seconds=time.perf_counter() - started,
+        video=str(video_path),
+    )
 
 
 def summary_dict(report: SegmentReport) -> dict:
@@ -266,6 +331,7 @@ def summary_dict(report: SegmentReport) -> dict:
         summary["masks"] = [item.mask_path for item in report.items]
     else:
         summary["images"] = [
-            {"image": item.source, "mask": item.mask_path, "area_px": item.area_px, "found": item.found} for item in report.items
+            {"image": item.source, "mask": item.mask_path, "area_px": item.area_px, "found": item.found}
+            for item in report.items
         ]
     return summary

@@ -20,7 +20,15 @@ from vocalgrid.toolkit.reconstruction import Measurements, SurfaceReconstruction
 
 from .pictures import write_gif, write_png
 
-__all__ = ["FADE_LEVELS", "RENDER_SIZE_PX", "fade_strength", "plot_measurements", "render_surfaces", "vertex_colours", "write_pictures"]
+__all__ = [
+    "FADE_LEVELS",
+    "RENDER_SIZE_PX",
+    "fade_strength",
+    "plot_measurements",
+    "render_surfaces",
+    "vertex_colours",
+    "write_pictures",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -43,7 +51,9 @@ def fade_strength(confidence, name: str, f: int) -> np.ndarray:
     """Per-vertex colour strength of fold ``name`` in frame ``f`` from a :class:`VertexConfidence` (see ``FADE_LEVELS``)."""
     seen = confidence.seen[name][f]
     measured = confidence.measured(name)[f]
-    return np.where(measured, FADE_LEVELS["measured"], np.where(seen, FADE_LEVELS["seen"], FADE_LEVELS["unseen"]))
+    return np.where(
+        measured, FADE_LEVELS["measured"], np.where(seen, FADE_LEVELS["seen"], FADE_LEVELS["unseen"])
+    )
 
 
 def _render_pyvista(meshes: list[tuple], size: tuple[int, int]) -> np.ndarray:
@@ -131,10 +141,15 @@ class _FrameVertices:
         return self._rec.vertices_mm(self._name, int(f), int(f) + 1)[0]
 
 
-def _frame_meshes(reconstruction: SurfaceReconstruction, vertices: dict[str, np.ndarray], f: int, confidence=None):
+def _frame_meshes(
+    reconstruction: SurfaceReconstruction, vertices: dict[str, np.ndarray], f: int, confidence=None
+):
     if confidence is None:
         return [(name, vertices[name][f], reconstruction.folds[name].model.faces) for name in vertices]
-    return [(name, vertices[name][f], reconstruction.folds[name].model.faces, fade_strength(confidence, name, f)) for name in vertices]
+    return [
+        (name, vertices[name][f], reconstruction.folds[name].model.faces, fade_strength(confidence, name, f))
+        for name in vertices
+    ]
 
 
 def plot_measurements(path: Path, measurements: Measurements, *, fps: float, fitted: np.ndarray) -> Path:
@@ -193,7 +208,9 @@ def write_pictures(
 
     out_dir = Path(out_dir)
     written: list[Path] = []
-    vertices = {name: _FrameVertices(reconstruction, name) for name in reconstruction.folds}  # evaluated per rendered frame
+    vertices = {
+        name: _FrameVertices(reconstruction, name) for name in reconstruction.folds
+    }  # evaluated per rendered frame
     for f in render_frames:
         if not (0 <= f < reconstruction.n_frames):
             raise ValueError(f"render frame {f} is outside the video's 0 … {reconstruction.n_frames - 1}")
@@ -210,7 +227,12 @@ def write_pictures(
         count = max(2, min(period, max_cycle_frames, len(fitted)))
         chosen = fitted[:count]
         # rendered one at a time as the GIF is encoded: never the whole cycle's pictures at once
-        images = (render_surfaces(_frame_meshes(reconstruction, vertices, int(f), confidence), size=size) for f in chosen)
+        images = (
+            render_surfaces(_frame_meshes(reconstruction, vertices, int(f), confidence), size=size)
+            for f in chosen
+        )
         written.append(write_gif(out_dir / "cycle.gif", images, duration_ms=40))
-    written.append(plot_measurements(out_dir / "measurements.png", measurements, fps=fps, fitted=reconstruction.fitted))
+    written.append(
+        plot_measurements(out_dir / "measurements.png", measurements, fps=fps, fitted=reconstruction.fitted)
+    )
     return written

@@ -15,7 +15,9 @@ FLAGS = ["--board", "checkerboard", "--squares", "11x8", "--square-mm", "2"]
 @pytest.fixture(scope="module")
 def fisheye_images(tmp_path_factory):
     folder = tmp_path_factory.mktemp("fisheye")
-    views = wide_angle_checkerboard_views(12, rng=2, image_size_px=(640, 480), model="fisheye", board_fraction=(0.3, 0.5), blur_px=(0.6, 1.0))
+    views = wide_angle_checkerboard_views(
+        12, rng=2, image_size_px=(640, 480), model="fisheye", board_fraction=(0.3, 0.5), blur_px=(0.6, 1.0)
+    )
     paths = []
     for k, data in enumerate(views.jpeg):
         path = folder / f"view-{k:02d}.jpg"
@@ -55,7 +57,26 @@ def test_auto_prints_every_held_out_error_and_writes_a_fisheye_camera_file(fishe
     report = (tmp_path / "camera-report" / "report.md").read_text()
     assert "Distortion model fisheye: fisheye (held-out RMS" in report and "| k4 |" in report
     # --json carries the choice; opencv5 given explicitly still writes the HLE camera layout
-    assert main(["calibrate", "camera", *map(str, paths), *FLAGS, "--model", "opencv5", "--out", str(tmp_path / "c5.json"), "--json"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                "camera",
+                *map(str, paths),
+                *FLAGS,
+                "--model",
+                "opencv5",
+                "--out",
+                str(tmp_path / "c5.json"),
+                "--json",
+            ]
+        )
+        == 0
+    )
     summary = json.loads(capsys.readouterr().out)
     assert summary["distortion_model"] == "opencv5" and "model_choice" not in summary
-    assert set(json.loads((tmp_path / "c5.json").read_text())) == {"Intrinsic", "DistortionCoefficients", "ImageSize"}
+    assert set(json.loads((tmp_path / "c5.json").read_text())) == {
+        "Intrinsic",
+        "DistortionCoefficients",
+        "ImageSize",
+    }

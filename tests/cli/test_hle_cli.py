@@ -46,7 +46,9 @@ def test_reconstruct_runs_directly_on_the_hle_layout(hle, tmp_path, capsys):
     """No rig options: the shared calibration is found beside the video; the labeller provides the dots."""
     root, _ = hle
     out = tmp_path / "recon"
-    assert main(["reconstruct", str(root / "TT" / "TT.avi"), "--out", str(out), "--no-pictures", "--json"]) == 0
+    assert (
+        main(["reconstruct", str(root / "TT" / "TT.avi"), "--out", str(out), "--no-pictures", "--json"]) == 0
+    )
     report = json.loads(capsys.readouterr().out)
     assert report["frames"] > 0 and report["fitted"] > 0
     assert (out / "surfaces.h5").is_file() and (out / "measurements.csv").is_file()
@@ -59,13 +61,18 @@ def test_label_without_any_calibration_says_what_to_give(hle, tmp_path, capsys):
     shutil.copy(root / "TT" / "TT.avi", lonely / "TT.avi")
     assert main(["label", str(lonely / "TT.avi"), "--out", str(tmp_path / "x.json")]) == 2
     err = capsys.readouterr().err
-    assert "carries no calibration and no camera_calibration.json + laser_calibration.json" in err and "--rig" in err
+    assert (
+        "carries no calibration and no camera_calibration.json + laser_calibration.json" in err
+        and "--rig" in err
+    )
 
 
 def test_evaluate_labelling_against_manual_labels(hle, tmp_path, capsys):
     root, _ = hle
     out = tmp_path / "eval"
-    code = main(["evaluate", "labelling", "--hle", str(root), "--methods", "ours", "--out", str(out), "--json"])
+    code = main(
+        ["evaluate", "labelling", "--hle", str(root), "--methods", "ours", "--out", str(out), "--json"]
+    )
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     per_subject = report["per_subject"]["manual"]["ours"]
@@ -86,7 +93,24 @@ def test_evaluate_labelling_against_manual_labels(hle, tmp_path, capsys):
 def test_evaluate_hle_options(hle, tmp_path, capsys):
     root, _ = hle
     out = tmp_path / "eval"
-    assert main(["evaluate", "labelling", "--hle", str(root), "--subjects", "TT", "--methods", "ours", "ms", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "labelling",
+                "--hle",
+                str(root),
+                "--subjects",
+                "TT",
+                "--methods",
+                "ours",
+                "ms",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "| method | TT | average |" in printed and "| MS |" in printed
     assert main(["evaluate", "labelling", "--hle", str(root), "--subjects", "XX", "--out", str(out)]) == 2

@@ -37,7 +37,15 @@ def clip(tmp_path_factory):
         cv2.imwrite(str(png / f"{f:05d}.png"), frame)
     rig_path = folder / "rig.json"
     write_rig_json(rig, rig_path)
-    return {"rig": rig, "video": video, "h5": sequence, "avi": avi, "png": png, "rig_path": rig_path, "folder": folder}
+    return {
+        "rig": rig,
+        "video": video,
+        "h5": sequence,
+        "avi": avi,
+        "png": png,
+        "rig_path": rig_path,
+        "folder": folder,
+    }
 
 
 def test_reads_all_three_video_kinds(clip):
@@ -98,13 +106,25 @@ def test_bad_input_gets_a_clear_error(clip, tmp_path, capsys):
     from vocalgrid.toolkit.geometry import Camera
 
     cam = hle.camera
-    small = Rig(camera=Camera(fx_px=cam.fx_px, fy_px=cam.fy_px, cx_px=cam.cx_px - 10, cy_px=cam.cy_px - 10, width_px=200,
-                              height_px=400, distortion=cam.distortion), projector=hle.projector)
+    small = Rig(
+        camera=Camera(
+            fx_px=cam.fx_px,
+            fy_px=cam.fy_px,
+            cx_px=cam.cx_px - 10,
+            cy_px=cam.cy_px - 10,
+            width_px=200,
+            height_px=400,
+            distortion=cam.distortion,
+        ),
+        projector=hle.projector,
+    )
     small_path = tmp_path / "small.json"
     write_rig_json(small, small_path)
     assert main(["label", str(clip["png"]), "--rig", str(small_path), "--out", str(tmp_path / "d.json")]) == 2
     assert "mismatch" in capsys.readouterr().err
-    assert main(["label", str(tmp_path / "missing.avi"), "--rig", "hle", "--out", str(tmp_path / "e.json")]) == 2
+    assert (
+        main(["label", str(tmp_path / "missing.avi"), "--rig", "hle", "--out", str(tmp_path / "e.json")]) == 2
+    )
     assert "missing.avi" in capsys.readouterr().err
     assert main(["label", str(clip["h5"]), "--out", str(tmp_path / "f.txt")]) == 2
 
@@ -134,10 +154,18 @@ def test_a_frame_with_an_uncertain_index_is_labelled_with_a_warning_or_refused_o
     out = tmp_path / "dd.h5"
     assert main(["label", str(frame), "--rig", "hle", "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "warning: index uncertain" in err and "the grid index is uncertain but the shape is not" in err and "same 3-D points" in err
-    assert "offsets weighed" in err and "median depth" in err and "--anchor" in err  # what each candidate would mean
+    assert (
+        "warning: index uncertain" in err
+        and "the grid index is uncertain but the shape is not" in err
+        and "same 3-D points" in err
+    )
+    assert (
+        "offsets weighed" in err and "median depth" in err and "--anchor" in err
+    )  # what each candidate would mean
     labels = read_labels(out)
-    assert 0.0 <= labels.offset_confidence < 0.5 <= labels.shape_confidence <= 1.0 and np.isfinite(labels.offset_margin)
+    assert 0.0 <= labels.offset_confidence < 0.5 <= labels.shape_confidence <= 1.0 and np.isfinite(
+        labels.offset_margin
+    )
     assert 0.0 <= labels.index_confidence < 0.9  # calibrated: stored beside the raw one
     assert np.linalg.norm(labels.lpu_correction_rad) > 0  # the turned rig is stored with its turn
     assert labels.tracks.valid[labels.tracks.start_frame].sum() > 0
@@ -185,14 +213,30 @@ def test_an_anchor_fixes_the_index_of_a_rolled_rig(tmp_path, capsys):
 
     rig = hle_rig()
     ny = rig.grid_shape[1]
-    moved = moved_rig(rig, roll_rad=np.radians(6.0), tilt_rad=np.radians(0.5), principal_offset_px=(10.0, -5.0))
+    moved = moved_rig(
+        rig, roll_rad=np.radians(6.0), tilt_rad=np.radians(0.5), principal_offset_px=(10.0, -5.0)
+    )
     hits = moved.beam_hits(Plane.at_depth(55.0))
     frame = tmp_path / "rolled.png"
     cv2.imwrite(str(frame), faint_dot_frame(hits.uv_px[hits.inside], rng=3))
     u, v = hits.uv_px[9 * ny + 8]
     out = tmp_path / "labels.h5"
     for beam, expected in (("9,8", (9, 8)), ("10,8", (10, 8))):
-        assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--anchor", f"{u + 1:.1f},{v:.1f}:{beam}"]) == 0
+        assert (
+            main(
+                [
+                    "label",
+                    str(frame),
+                    "--rig",
+                    "hle",
+                    "--out",
+                    str(out),
+                    "--anchor",
+                    f"{u + 1:.1f},{v:.1f}:{beam}",
+                ]
+            )
+            == 0
+        )
         captured = capsys.readouterr()
         assert "grid index fixed by --anchor" in captured.out
         labels = read_labels(out)
@@ -200,10 +244,29 @@ def test_an_anchor_fixes_the_index_of_a_rolled_rig(tmp_path, capsys):
         assert labels.tracks.valid[start].sum() > 150 and labels.offset_confidence == 1.0
         assert np.linalg.norm(labels.tracks.uv_px[start][expected] - (u, v)) < 1.0
     out.unlink()
-    for anchor, needle in ((f"{u + 4.7:.1f},{v:.1f}:9,8", "no dot lies near"), ("5:10,10:9,8", "frame 5 is not in the video")):
+    for anchor, needle in (
+        (f"{u + 4.7:.1f},{v:.1f}:9,8", "no dot lies near"),
+        ("5:10,10:9,8", "frame 5 is not in the video"),
+    ):
         assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--anchor", anchor]) == 2
         assert needle in capsys.readouterr().err and not out.exists()
-    assert main(["label", str(frame), "--rig", "hle", "--out", str(out), "--anchor", "10,10:9,8", "--method", "ms"]) == 2
+    assert (
+        main(
+            [
+                "label",
+                str(frame),
+                "--rig",
+                "hle",
+                "--out",
+                str(out),
+                "--anchor",
+                "10,10:9,8",
+                "--method",
+                "ms",
+            ]
+        )
+        == 2
+    )
     assert "--anchor works with --method ours" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["label", str(frame), "--rig", "hle", "--out", str(out), "--anchor", "10,10"])

@@ -16,7 +16,9 @@ def _labels_file(path, n_frames=8, empty_frame=3):
     for f in range(n_frames):
         if f == empty_frame:
             continue
-        hits = rig.beam_hits(Plane(np.array([0.0, 0.0, 50.0 + 0.2 * np.sin(f)]), np.array([0.05, -0.03, -1.0])))
+        hits = rig.beam_hits(
+            Plane(np.array([0.0, 0.0, 50.0 + 0.2 * np.sin(f)]), np.array([0.05, -0.03, -1.0]))
+        )
         uv = np.where(hits.inside[:, None], hits.uv_px, np.nan)
         points[f] = uv.reshape(nx, ny, 2)
     centre = rig.camera.project(np.array([[0.0, -4.0, 50.0], [0.0, 4.0, 50.0]]))
@@ -34,7 +36,20 @@ def _labels_file(path, n_frames=8, empty_frame=3):
 def test_reconstruct_labels_json_keeps_every_frame(tmp_path, capsys):
     labels = _labels_file(tmp_path / "labels.json")
     out = tmp_path / "out"
-    status = main(["reconstruct", str(labels), "--rig", "hle", "--out", str(out), "--no-pictures", "--json", "--meshes", "obj"])
+    status = main(
+        [
+            "reconstruct",
+            str(labels),
+            "--rig",
+            "hle",
+            "--out",
+            str(out),
+            "--no-pictures",
+            "--json",
+            "--meshes",
+            "obj",
+        ]
+    )
     assert status == 0
     report = json.loads(capsys.readouterr().out)
     assert report["frames"] == 8 and report["unfitted_frames"] == [3]

@@ -52,7 +52,15 @@ def test_rig_show_json_lists_every_beam_in_flat_order(capsys, request, source):
 def test_rig_show_human_summary(capsys, hle_pair, tmp_path):
     status, out, _ = run(capsys, "rig", "show", *hle_pair, "--plot", str(tmp_path / "grid.png"))
     assert status == 0
-    for text in ("18 × 18 beams", "0.7511°", "baseline 12.01 mm", "12.1° off the optical axis", "50.0 mm", "80.0 mm", "of 324"):
+    for text in (
+        "18 × 18 beams",
+        "0.7511°",
+        "baseline 12.01 mm",
+        "12.1° off the optical axis",
+        "50.0 mm",
+        "80.0 mm",
+        "of 324",
+    ):
         assert text in out
     image = cv2.imread(str(tmp_path / "grid.png"))
     assert image.shape == (1024, 512, 3) and image.max() > 100
@@ -60,7 +68,9 @@ def test_rig_show_human_summary(capsys, hle_pair, tmp_path):
 
 @pytest.mark.parametrize("source", ["hle_pair", "rig_file"])
 def test_rig_project_json(capsys, request, source):
-    status, out, _ = run(capsys, "rig", "project", *request.getfixturevalue(source), "--depth-mm", "65", "--json")
+    status, out, _ = run(
+        capsys, "rig", "project", *request.getfixturevalue(source), "--depth-mm", "65", "--json"
+    )
     assert status == 0
     data = json.loads(out)
     hits = hle_rig().beam_hits(Plane.at_depth(65.0))
@@ -75,21 +85,37 @@ def test_rig_project_table(capsys):
 
 
 def test_rig_convert_both_ways(capsys, tmp_path, hle_pair):
-    status, out, _ = run(capsys, "rig", "convert", *hle_pair, "--to", "rig", "--out", str(tmp_path / "out" / "rig.json"))
+    status, out, _ = run(
+        capsys, "rig", "convert", *hle_pair, "--to", "rig", "--out", str(tmp_path / "out" / "rig.json")
+    )
     assert status == 0 and "rig.json" in out
     converted = load_rig(tmp_path / "out" / "rig.json")
     np.testing.assert_allclose(converted.beams()[1], hle_rig().beams()[1], atol=1e-15)
     assert "converted_from" in json.loads((tmp_path / "out" / "rig.json").read_text())["provenance"]
-    status, _, _ = run(capsys, "rig", "convert", "--rig", str(tmp_path / "out" / "rig.json"), "--to", "hle", "--out", str(tmp_path / "hle"))
+    status, _, _ = run(
+        capsys,
+        "rig",
+        "convert",
+        "--rig",
+        str(tmp_path / "out" / "rig.json"),
+        "--to",
+        "hle",
+        "--out",
+        str(tmp_path / "hle"),
+    )
     assert status == 0
-    back = load_rig(camera=tmp_path / "hle" / "camera_calibration.json", laser=tmp_path / "hle" / "laser_calibration.json")
+    back = load_rig(
+        camera=tmp_path / "hle" / "camera_calibration.json", laser=tmp_path / "hle" / "laser_calibration.json"
+    )
     np.testing.assert_allclose(back.beams()[1], hle_rig().beams()[1], atol=1e-15)
 
 
 def test_bad_input_exits_2_with_one_clear_line(capsys, tmp_path):
     broken = tmp_path / "laser.json"
     broken.write_text('{"Rotation": [[1, 0, 0], [0, 1, 0]]}')
-    status, out, err = run(capsys, "rig", "show", "--camera", str(tmp_path / "absent.json"), "--laser", str(broken))
+    status, out, err = run(
+        capsys, "rig", "show", "--camera", str(tmp_path / "absent.json"), "--laser", str(broken)
+    )
     assert status == 2 and out == ""
     assert "absent.json" in err and "no such file" in err and "Traceback" not in err
     write_hle_pair(hle_rig(), tmp_path / "c.json", tmp_path / "l.json")
@@ -105,7 +131,17 @@ def test_convert_refuses_an_hle_export_it_cannot_write_exactly(capsys, tmp_path)
     rig = hle_rig()
     lines = type(rig)(camera=rig.camera, projector=rig.projector.to_beam_lines())
     write_rig_json(lines, tmp_path / "lines.json")
-    status, _, err = run(capsys, "rig", "convert", "--rig", str(tmp_path / "lines.json"), "--to", "hle", "--out", str(tmp_path / "hle"))
+    status, _, err = run(
+        capsys,
+        "rig",
+        "convert",
+        "--rig",
+        str(tmp_path / "lines.json"),
+        "--to",
+        "hle",
+        "--out",
+        str(tmp_path / "hle"),
+    )
     assert status == 2 and "beam lines" in err and not (tmp_path / "hle" / "laser_calibration.json").exists()
 
 
@@ -114,8 +150,17 @@ def test_demo_writes_its_files(capsys, tmp_path):
     status, out, _ = run(capsys, "demo", "--out", str(tmp_path / "demo"), "--frames", "24")
     assert status == 0 and "report:" in out and "surface error mean" in out
     demo = tmp_path / "demo"
-    for name in ("rig.json", "camera_calibration.json", "grid_overlay.png", "simulated_frames.png", "labelled_frames.png",
-                 "labelled_cycle.gif", "labels.h5", "reconstruction/surfaces.h5", "reconstruction/measurements.png"):
+    for name in (
+        "rig.json",
+        "camera_calibration.json",
+        "grid_overlay.png",
+        "simulated_frames.png",
+        "labelled_frames.png",
+        "labelled_cycle.gif",
+        "labels.h5",
+        "reconstruction/surfaces.h5",
+        "reconstruction/measurements.png",
+    ):
         assert (demo / name).stat().st_size > 0, name
     page = (demo / "report.html").read_text()
     assert page.count("<img src=\"data:image/") >= 6 and "L1 grid error" in page and "surface error" in page
@@ -128,11 +173,18 @@ def test_bench_geometry_json(capsys):
     report = json.loads(out)
     figures = report["figures"]
     assert status == 0 and figures["triangulate_pairs_per_s"] > 0 and figures["peak_rss_mb"] > 0
-    assert len(report["reference_loop_s"]) == 2 and min(report["reference_loop_s"]) > 0  # the machine's speed then
+    assert (
+        len(report["reference_loop_s"]) == 2 and min(report["reference_loop_s"]) > 0
+    )  # the machine's speed then
 
 
 def test_console_script_help():
-    result = subprocess.run([sys.executable, "-m", "vocalgrid.cli", "rig", "show", "--help"], capture_output=True, text=True, check=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "vocalgrid.cli", "rig", "show", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert "--rig" in result.stdout and "--camera" in result.stdout and "--json" in result.stdout
 
 
@@ -152,7 +204,10 @@ def test_rig_fit_finds_what_moved_and_the_fitted_rig_labels_without_a_correction
     status, out, _ = run(capsys, "rig", "fit", str(frame), "--rig", "hle", "--out", str(fitted), "--json")
     assert status == 0
     fit = json.loads(out)
-    assert abs(fit["lpu_roll_deg"] - 7.0) < 1.0 and fit["residual_before_px"] > 1.0 > 5 * fit["residual_after_px"]
+    assert (
+        abs(fit["lpu_roll_deg"] - 7.0) < 1.0
+        and fit["residual_before_px"] > 1.0 > 5 * fit["residual_after_px"]
+    )
     assert fit["dots"] > 150 and fit["index_confidence"] > 0.9
     assert json.loads(fitted.read_text())["provenance"]["fitted_to"] == str(frame)
     labels = tmp_path / "labels.h5"
@@ -163,7 +218,10 @@ def test_rig_fit_finds_what_moved_and_the_fitted_rig_labels_without_a_correction
     start = stored.tracks.start_frame
     true_uv = hits.uv_px.reshape(*rig.grid_shape, 2)
     valid = stored.tracks.valid[start]
-    assert valid.sum() > 150 and np.nanmax(np.linalg.norm(stored.tracks.uv_px[start][valid] - true_uv[valid], axis=1)) < 1.0
+    assert (
+        valid.sum() > 150
+        and np.nanmax(np.linalg.norm(stored.tracks.uv_px[start][valid] - true_uv[valid], axis=1)) < 1.0
+    )
 
 
 def test_rig_fit_refuses_what_it_cannot_fit_and_says_what_it_searched(tmp_path, capsys):

@@ -19,11 +19,17 @@ from vocalgrid.toolkit.evaluation.segmentation import mask_iou  # noqa: E402
 def images(tmp_path_factory):
     folder = tmp_path_factory.mktemp("frames")
     truths = {}
-    for name, options in (("open", {}), ("colour", {"colour": True, "angle_deg": 15.0}), ("closed", {"opening_px": 0.0})):
+    for name, options in (
+        ("open", {}),
+        ("colour", {"colour": True, "angle_deg": 15.0}),
+        ("closed", {"opening_px": 0.0}),
+    ):
         image, truth = glottis_frame(7, **options)
         cv2.imwrite(str(folder / f"{name}.png"), image[:, :, ::-1] if image.ndim == 3 else image)
         truths[name] = truth
-    cv2.imwrite(str(folder / "open_seg.png"), np.where(truths["open"], 255, 0).astype(np.uint8))  # a BAGLS mask: skipped
+    cv2.imwrite(
+        str(folder / "open_seg.png"), np.where(truths["open"], 255, 0).astype(np.uint8)
+    )  # a BAGLS mask: skipped
     return folder, truths
 
 
@@ -45,9 +51,15 @@ def test_a_folder_of_images(images, tmp_path, capsys):
 
 def test_single_files_and_plain_output(images, tmp_path, capsys):
     folder, _ = images
-    assert main(["segment", str(folder / "open.png"), str(folder / "closed.png"), "--out", str(tmp_path)]) == 0
+    assert (
+        main(["segment", str(folder / "open.png"), str(folder / "closed.png"), "--out", str(tmp_path)]) == 0
+    )
     text = capsys.readouterr().out
-    assert "glottis found in 1" in text and (tmp_path / "open_seg.png").is_file() and (tmp_path / "closed_seg.png").is_file()
+    assert (
+        "glottis found in 1" in text
+        and (tmp_path / "open_seg.png").is_file()
+        and (tmp_path / "closed_seg.png").is_file()
+    )
 
 
 def test_a_video(tmp_path, capsys):
@@ -79,5 +91,7 @@ def test_bad_input_is_one_line(images, tmp_path, capsys):
         assert main(["segment", *inputs, "--out", str(tmp_path / "out")]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("vocalgrid segment: error:") and message in err and "\n" not in err
-    assert main(["segment", str(folder), "--out", str(folder)]) == 2  # would overwrite open_seg.png beside open.png
+    assert (
+        main(["segment", str(folder), "--out", str(folder)]) == 2
+    )  # would overwrite open_seg.png beside open.png
     assert "would be overwritten" in capsys.readouterr().err

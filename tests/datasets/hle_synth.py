@@ -35,8 +35,18 @@ def _stored(values: np.ndarray, shift: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def write_subject(root: Path, name: str, rig, *, frames: int = 6, offset=(0, 0), label_shift=(0, 0), flat: bool = False,
-                  point_order: str = "xy", seed: int = 0) -> np.ndarray:
+def write_subject(
+    root: Path,
+    name: str,
+    rig,
+    *,
+    frames: int = 6,
+    offset=(0, 0),
+    label_shift=(0, 0),
+    flat: bool = False,
+    point_order: str = "xy",
+    seed: int = 0,
+) -> np.ndarray:
     nx, ny = rig.grid_shape
     video = synthetic_laser_video(rig, frames, rng=seed)
     uv = video.beam_uv_px
@@ -57,7 +67,9 @@ def write_subject(root: Path, name: str, rig, *, frames: int = 6, offset=(0, 0),
     }
     scratch = root / ".scratch"
     scratch.mkdir(parents=True, exist_ok=True)
-    sequence = write_sequence(scratch / f"{name}.h5", Sequence(frames=video.frames, fps=video.fps, rig=rig, gt=gt))
+    sequence = write_sequence(
+        scratch / f"{name}.h5", Sequence(frames=video.frames, fps=video.fps, rig=rig, gt=gt)
+    )
     export_hle(sequence, root / name, video="avi")
     sequence.unlink()
     json_path = root / name / f"{name}.json"
@@ -83,7 +95,10 @@ def write_hle_dataset(root: Path, subjects: dict[str, dict], *, rig=None) -> dic
     camera = json.loads((root / "camera_calibration.json").read_text())
     camera.pop("ImageSize")  # the public files store no image size
     (root / "camera_calibration.json").write_text(json.dumps(camera))
-    truths = {name: write_subject(root, name, rig, seed=k, **options) for k, (name, options) in enumerate(subjects.items())}
+    truths = {
+        name: write_subject(root, name, rig, seed=k, **options)
+        for k, (name, options) in enumerate(subjects.items())
+    }
     scratch = root / ".scratch"
     if scratch.exists():
         scratch.rmdir()

@@ -125,7 +125,9 @@ def test_unwritten_chunks_read_as_the_fill_value(tmp_path, calls):
     frames = some_frames(12, seed=3)
     path = write_file(tmp_path / "seq.h5", frames)
     written = [0, 3, 4, 11]
-    replace_frames(path, 12, written=written, data=frames, chunks=(1, H, W), compression="gzip", compression_opts=1)
+    replace_frames(
+        path, 12, written=written, data=frames, chunks=(1, H, W), compression="gzip", compression_opts=1
+    )
     with SequenceFile(path) as seq:
         got = seq.frames()
     np.testing.assert_array_equal(got, h5py_read(path, slice(None)))
@@ -153,7 +155,16 @@ def test_unwritten_chunks_read_as_the_fill_value(tmp_path, calls):
         {"chunks": (1, H, W), "compression": "gzip", "scaleoffset": 0},
         {},  # contiguous
     ],
-    ids=["shuffle", "fletcher32", "lzf", "no-filter", "two-frame-chunks", "half-frame-chunks", "scaleoffset", "contiguous"],
+    ids=[
+        "shuffle",
+        "fletcher32",
+        "lzf",
+        "no-filter",
+        "two-frame-chunks",
+        "half-frame-chunks",
+        "scaleoffset",
+        "contiguous",
+    ],
 )
 def test_other_layouts_take_the_h5py_path(tmp_path, calls, options):
     frames = some_frames(7, seed=4)
@@ -172,7 +183,11 @@ def test_frame_chunk_shape_wants_uint8_frames(tmp_path):
     with h5py.File(tmp_path / "x.h5", "w") as f:
         ok = f.create_dataset("ok", (3, H, W), np.uint8, chunks=(1, H, W), compression="gzip")
         assert _chunks.frame_chunk_shape(ok) == (H, W)
-        for name, shape, dtype in (("u16", (3, H, W), np.uint16), ("i8", (3, H, W), np.int8), ("2d", (3, H), np.uint8)):
+        for name, shape, dtype in (
+            ("u16", (3, H, W), np.uint16),
+            ("i8", (3, H, W), np.int8),
+            ("2d", (3, H), np.uint8),
+        ):
             ds = f.create_dataset(name, shape, dtype, chunks=(1, *shape[1:]), compression="gzip")
             assert _chunks.frame_chunk_shape(ds) is None
         assert _chunks.frame_chunk_shape(f) is None  # not a dataset at all
@@ -197,7 +212,9 @@ def test_damaged_chunk_gives_the_same_clear_error_as_h5py(tmp_path, monkeypatch)
     with h5py.File(path, "r") as f:
         info = f["frames"].id.get_chunk_info_by_coord((3, 0, 0))
     data = bytearray(path.read_bytes())
-    data[info.byte_offset:info.byte_offset + info.size] = b"\x00garbage!" * (info.size // 9) + b"\x00" * (info.size % 9)
+    data[info.byte_offset : info.byte_offset + info.size] = b"\x00garbage!" * (info.size // 9) + b"\x00" * (
+        info.size % 9
+    )
     path.write_bytes(bytes(data))
     with SequenceFile(path) as seq:
         np.testing.assert_array_equal(seq.frames(0, 3), frames[:3])  # the frames before it still read
@@ -265,7 +282,9 @@ def write_masks(path, masks, spans):
     n = len(masks)
     with LabelsWriter(path, rig=rig, n_frames=n, method="ours", fps=4000.0) as writer:
         for a, b in spans:
-            writer.segmentation(a, masks[a:b], masks[a:b].sum(axis=(1, 2)).astype(float), np.full((b - a, 2, 2), np.nan))
+            writer.segmentation(
+                a, masks[a:b], masks[a:b].sum(axis=(1, 2)).astype(float), np.full((b - a, 2, 2), np.nan)
+            )
         writer.close(start_frame=0, roi_mask=np.ones((H, W), bool), threshold=0.5, closed_frame=0)
     return path
 
@@ -276,7 +295,9 @@ def test_labels_written_as_chunks_read_back_with_h5py_and_read_labels(tmp_path, 
     masks = rng.random((21, H, W)) < 0.3
     masks[4] = False
     masks[5] = True
-    path = write_masks(tmp_path / "labels.h5", masks, [(16, 21), (0, 7), (7, 8), (8, 16)])  # any order, any sizes
+    path = write_masks(
+        tmp_path / "labels.h5", masks, [(16, 21), (0, 7), (7, 8), (8, 16)]
+    )  # any order, any sizes
     assert counted["write"] == 4
     with h5py.File(path, "r") as f:
         stored = f["labels"][:]
@@ -317,15 +338,27 @@ def _tracks(rng, n_frames, grid):
     uv[hidden] = np.nan
     xyz = rng.random((n_frames, *grid, 3)) * 60
     xyz[hidden] = np.nan
-    return Tracks(uv_px=uv, xyz_mm=xyz, valid=~hidden, residual_px=rng.random((n_frames, *grid)), gap_mm=rng.random((n_frames, *grid)),
-                  start_frame=0)
+    return Tracks(
+        uv_px=uv,
+        xyz_mm=xyz,
+        valid=~hidden,
+        residual_px=rng.random((n_frames, *grid)),
+        gap_mm=rng.random((n_frames, *grid)),
+        start_frame=0,
+    )
 
 
 def _block(tracks, a, b):
     from vocalgrid.toolkit.tracking import Tracks
 
-    return Tracks(uv_px=tracks.uv_px[a:b], xyz_mm=tracks.xyz_mm[a:b], valid=tracks.valid[a:b], residual_px=tracks.residual_px[a:b],
-                  gap_mm=tracks.gap_mm[a:b], start_frame=0)
+    return Tracks(
+        uv_px=tracks.uv_px[a:b],
+        xyz_mm=tracks.xyz_mm[a:b],
+        valid=tracks.valid[a:b],
+        residual_px=tracks.residual_px[a:b],
+        gap_mm=tracks.gap_mm[a:b],
+        start_frame=0,
+    )
 
 
 @pytest.mark.parametrize("n_frames", [150, 40])
@@ -345,8 +378,15 @@ def test_tracks_gathered_into_whole_chunks_read_back_as_written(tmp_path, n_fram
         changed = _tracks(rng, n_frames, rig.grid_shape)
         again = (min(70, n_frames - 10), min(80, n_frames))
         writer.tracks(again[0], _block(changed, *again))
-        writer.close(start_frame=start, roi_mask=np.ones(rig.camera.image_shape, bool), threshold=1.0, closed_frame=start)
-    expected = {name: getattr(truth, name).copy() for name in ("uv_px", "xyz_mm", "valid", "residual_px", "gap_mm")}
+        writer.close(
+            start_frame=start,
+            roi_mask=np.ones(rig.camera.image_shape, bool),
+            threshold=1.0,
+            closed_frame=start,
+        )
+    expected = {
+        name: getattr(truth, name).copy() for name in ("uv_px", "xyz_mm", "valid", "residual_px", "gap_mm")
+    }
     for name, array in expected.items():
         array[again[0] : again[1]] = getattr(changed, name)[again[0] : again[1]]
         array[:3] = False if name == "valid" else np.nan

@@ -45,7 +45,9 @@ def reachable(shape, offset):
     """Beams that a stored X × Y grid shifted by ``offset`` can hold."""
     nx, ny = shape
     bx, by = np.arange(nx), np.arange(ny)
-    return ((bx - offset[0] >= 0) & (bx - offset[0] < nx))[:, None] & ((by - offset[1] >= 0) & (by - offset[1] < ny))[None, :]
+    return ((bx - offset[0] >= 0) & (bx - offset[0] < nx))[:, None] & (
+        (by - offset[1] >= 0) & (by - offset[1] < ny)
+    )[None, :]
 
 
 def test_discovers_subjects_and_the_shared_calibration(hle):
@@ -107,7 +109,9 @@ def test_rasterise_polygon_is_pixel_centre_exact():
 def test_yx_files_need_the_swap_option(hle):
     root, truths = hle
     dataset = open_hle_dataset(root)
-    with pytest.raises(FileFormatError, match=r"DD\.json: field '2DPoints': .*outside the 256 × 512 image.*'yx'"):
+    with pytest.raises(
+        FileFormatError, match=r"DD\.json: field '2DPoints': .*outside the 256 × 512 image.*'yx'"
+    ):
         read_hle_subject(dataset, "DD")
     labels = read_hle_subject(dataset, "DD", point_order="yx").labels
     visible = np.isfinite(truths["DD"][..., 0])
@@ -119,7 +123,12 @@ def test_converter_writes_valid_sequences_with_manual_labels(hle, tmp_path):
     root, _ = hle
     dataset = open_hle_dataset(root)
     seen = []
-    written = convert_hle(dataset, tmp_path, subjects=["BB", "AA"], progress=lambda done, total, name: seen.append((done, total, name)))
+    written = convert_hle(
+        dataset,
+        tmp_path,
+        subjects=["BB", "AA"],
+        progress=lambda done, total, name: seen.append((done, total, name)),
+    )
     assert written == [tmp_path / "BB.h5", tmp_path / "AA.h5"]
     assert seen == [(1, 2, "BB"), (2, 2, "AA")]
     for path in written:
@@ -139,18 +148,26 @@ def test_converter_writes_valid_sequences_with_manual_labels(hle, tmp_path):
     with pytest.raises(FileFormatError, match="'manual': missing"):
         from vocalgrid.datasets import Sequence, write_sequence
 
-        plain = write_sequence(tmp_path / "plain.h5", Sequence(frames=recording.frames[:1], fps=4000.0, rig=recording.rig))
+        plain = write_sequence(
+            tmp_path / "plain.h5", Sequence(frames=recording.frames[:1], fps=4000.0, rig=recording.rig)
+        )
         read_manual_group(plain)
 
 
 def test_calibration_is_found_beside_or_above_a_video(hle, tmp_path):
     root, _ = hle
     found = find_hle_calibration(root / "AA" / "AA.avi")
-    assert found == ((root / "camera_calibration.json").resolve(), (root / "laser_calibration.json").resolve())
+    assert found == (
+        (root / "camera_calibration.json").resolve(),
+        (root / "laser_calibration.json").resolve(),
+    )
     assert find_hle_calibration(tmp_path / "video.avi") is None
     # a camera file that states an image size must agree with the frames
     write_hle_pair(preset_hle_rig(), tmp_path / "cam.json", tmp_path / "laser.json")
-    assert read_hle_rig(tmp_path / "cam.json", tmp_path / "laser.json", (512, 256)).camera.image_shape == (512, 256)
+    assert read_hle_rig(tmp_path / "cam.json", tmp_path / "laser.json", (512, 256)).camera.image_shape == (
+        512,
+        256,
+    )
     with pytest.raises(FileFormatError, match="'ImageSize'.*differs"):
         read_hle_rig(tmp_path / "cam.json", tmp_path / "laser.json", (480, 240))
 
@@ -203,13 +220,17 @@ def test_wrong_shapes_are_named(subject_file):
     _, document, rewrite = subject_file
     points = np.array(document["2DPoints"], dtype=float)
     cases = {
-        "2DPoints": [(points[..., :1].tolist(), "must be F × X × Y × 2"),
-                     (points.reshape(N_FRAMES, -1, 2)[:, :300].tolist(), "N = 300 does not match the 18 × 18 grid"),
-                     ([[[1.0, 2.0], [3.0]]], "ragged or non-numeric")],
+        "2DPoints": [
+            (points[..., :1].tolist(), "must be F × X × Y × 2"),
+            (points.reshape(N_FRAMES, -1, 2)[:, :300].tolist(), "N = 300 does not match the 18 × 18 grid"),
+            ([[[1.0, 2.0], [3.0]]], "ragged or non-numeric"),
+        ],
         "Offset": [([1.5, 0], "two integers"), ([1, 2, 3], "two integers"), ("up", "two integers")],
         "GlottalMidline": [(np.zeros((N_FRAMES, 2, 3)).tolist(), r"F × 2 × 2 = \(5, 2, 2\)")],
-        "GlottalSegmentation": [(document["GlottalSegmentation"][:-1], r"one polygon per frame \(5 frames\), got 4"),
-                                ([[[1.0, 2.0, 3.0]]] * N_FRAMES, r"GlottalSegmentation\[0\]': must be a V × 2 polygon")],
+        "GlottalSegmentation": [
+            (document["GlottalSegmentation"][:-1], r"one polygon per frame \(5 frames\), got 4"),
+            ([[[1.0, 2.0, 3.0]]] * N_FRAMES, r"GlottalSegmentation\[0\]': must be a V × 2 polygon"),
+        ],
         "3DPoints": [(np.zeros((N_FRAMES, 324, 2)).tolist(), r"F × N × 3 = \(5, 324, 3\)")],
     }
     for key, variants in cases.items():
@@ -227,7 +248,10 @@ def test_frame_count_must_match_the_video(hle, tmp_path):
     document = json.loads(labels.read_text())
     document["2DPoints"] = document["2DPoints"][:-1]
     labels.write_text(json.dumps(document))
-    with pytest.raises(FileFormatError, match=rf"AA\.json: field '2DPoints': has {N_FRAMES - 1} frames but the video has {N_FRAMES}"):
+    with pytest.raises(
+        FileFormatError,
+        match=rf"AA\.json: field '2DPoints': has {N_FRAMES - 1} frames but the video has {N_FRAMES}",
+    ):
         read_hle_subject(open_hle_dataset(copy), "AA")
     with pytest.raises(FileFormatError, match="2DPoints"):
         convert_hle(open_hle_dataset(copy), tmp_path / "out", subjects=["AA"])
@@ -236,7 +260,10 @@ def test_frame_count_must_match_the_video(hle, tmp_path):
 
 def test_offsets_that_leave_the_grid(subject_file):
     _, _, rewrite = subject_file
-    with pytest.raises(FileFormatError, match=r"field 'Offset': \d+ labelled dots map outside the 18 × 18 grid with Offset \[5, 0\]"):
+    with pytest.raises(
+        FileFormatError,
+        match=r"field 'Offset': \d+ labelled dots map outside the 18 × 18 grid with Offset \[5, 0\]",
+    ):
         read(rewrite(Offset=[5, 0]))
     labels = read(rewrite(Offset=[5, 0]), out_of_grid="drop")
     assert not labels.beam_visible[:, :5].any() and labels.beam_visible[:, 5:].any()
@@ -252,5 +279,7 @@ def test_missing_dataset_parts(hle, tmp_path):
     shutil.copytree(root / "AA", copy / "AA")
     with pytest.raises(FileFormatError, match=r"camera_calibration\.json: no such calibration file"):
         open_hle_dataset(copy)
-    dataset = open_hle_dataset(copy, camera=root / "camera_calibration.json", laser=root / "laser_calibration.json")
+    dataset = open_hle_dataset(
+        copy, camera=root / "camera_calibration.json", laser=root / "laser_calibration.json"
+    )
     assert dataset.names() == ["AA"]

@@ -6,7 +6,15 @@ import json
 import numpy as np
 import pytest
 
-from vocalgrid.datasets import FileFormatError, load_rig, read_camera, read_rig_json, rig_to_dict, write_hle_pair, write_rig_json
+from vocalgrid.datasets import (
+    FileFormatError,
+    load_rig,
+    read_camera,
+    read_rig_json,
+    rig_to_dict,
+    write_hle_pair,
+    write_rig_json,
+)
 from vocalgrid.datasets.rig_files import CAMERA_FORMAT, write_camera_json
 from vocalgrid.toolkit.geometry import Camera, Plane, Rig, hle_rig, triangulate
 
@@ -30,7 +38,9 @@ def test_each_model_round_trips_through_the_rig_file_and_triangulates_to_1e9_mm(
     path = tmp_path / "rig.json"
     write_rig_json(rig, path)
     data = json.loads(path.read_text())
-    assert data["camera"]["model"] == model and len(data["camera"]["distortion"]) == len(rig.camera.distortion)
+    assert data["camera"]["model"] == model and len(data["camera"]["distortion"]) == len(
+        rig.camera.distortion
+    )
     back = read_rig_json(path)
     assert back.camera == rig.camera  # every parameter, the model included, exactly
     # synthetic dots: the beams' hits on a tilted plane, projected through the model, triangulated with the read rig

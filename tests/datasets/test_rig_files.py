@@ -41,7 +41,8 @@ def symmetric_rig() -> Rig:
 
 
 @pytest.mark.parametrize(
-    "rig", [hle_rig(), symmetric_rig(), Rig(camera=hle_rig().camera, projector=hle_rig().projector.to_beam_lines())],
+    "rig",
+    [hle_rig(), symmetric_rig(), Rig(camera=hle_rig().camera, projector=hle_rig().projector.to_beam_lines())],
     ids=["hle", "symmetric-31", "beam-lines"],
 )
 def test_rig_json_round_trip(tmp_path, rig):
@@ -49,7 +50,9 @@ def test_rig_json_round_trip(tmp_path, rig):
     write_rig_json(rig, path)
     same_beams(read_rig_json(path), rig)
     data = json.loads(path.read_text())
-    assert data["format"] == "vocalgrid.rig" and data["format_version"] == "1.1.0"  # 1.1: camera.model may name other models
+    assert (
+        data["format"] == "vocalgrid.rig" and data["format_version"] == "1.1.0"
+    )  # 1.1: camera.model may name other models
     assert data["camera"]["model"] == "opencv5"
     assert data["units"]["length"] == "mm"
     assert {"vocalgrid_version", "command_line", "created_utc"} <= data["provenance"].keys()
@@ -60,7 +63,10 @@ def test_hle_pair_round_trip_and_layout(tmp_path):
     rig = hle_rig()
     write_hle_pair(rig, tmp_path / "cam.json", tmp_path / "laser.json")
     laser = json.loads((tmp_path / "laser.json").read_text())
-    assert set(laser) == {"Rotation", "Translation", "Alpha", "Dimensions"} and laser["Dimensions"] == [18, 18]
+    assert set(laser) == {"Rotation", "Translation", "Alpha", "Dimensions"} and laser["Dimensions"] == [
+        18,
+        18,
+    ]
     assert {"Intrinsic", "DistortionCoefficients"} <= set(json.loads((tmp_path / "cam.json").read_text()))
     same_beams(load_rig(camera=tmp_path / "cam.json", laser=tmp_path / "laser.json"), rig)
 
@@ -70,7 +76,11 @@ def test_non_mirrored_rig_is_written_to_hle_exactly(tmp_path):
     rig = Rig(
         camera=hle_rig().camera,
         projector=ParametricLaserProjector(
-            grid_shape=(18, 18), origin_mm=p.origin_mm, R_cam_from_lpu=p.R_cam_from_lpu, beam_spacing_rad=0.01, mirrored=False
+            grid_shape=(18, 18),
+            origin_mm=p.origin_mm,
+            R_cam_from_lpu=p.R_cam_from_lpu,
+            beam_spacing_rad=0.01,
+            mirrored=False,
         ),
     )
     write_hle_pair(rig, tmp_path / "c.json", tmp_path / "l.json")
@@ -82,13 +92,24 @@ def test_rigs_without_an_hle_form_are_refused_before_writing(tmp_path):
     with pytest.raises(ValueError, match="symmetric"):
         write_hle_pair(symmetric_rig(), tmp_path / "c.json", tmp_path / "l.json")
     with pytest.raises(ValueError, match="beam lines"):
-        write_hle_pair(Rig(camera=hle_rig().camera, projector=hle_rig().projector.to_beam_lines()), tmp_path / "c.json", tmp_path / "l.json")
+        write_hle_pair(
+            Rig(camera=hle_rig().camera, projector=hle_rig().projector.to_beam_lines()),
+            tmp_path / "c.json",
+            tmp_path / "l.json",
+        )
     assert not list(tmp_path.iterdir())
 
 
 def test_hle_camera_without_image_size_defaults_to_256_by_512(tmp_path):
     path = tmp_path / "camera_calibration.json"
-    path.write_text(json.dumps({"Intrinsic": hle_rig().camera.K.tolist(), "DistortionCoefficients": [-0.39, 0.92, -0.009, -0.003, 0.0]}))
+    path.write_text(
+        json.dumps(
+            {
+                "Intrinsic": hle_rig().camera.K.tolist(),
+                "DistortionCoefficients": [-0.39, 0.92, -0.009, -0.003, 0.0],
+            }
+        )
+    )
     assert read_hle_camera(path).image_size_px == (256, 512)
     assert read_hle_camera(path, image_size_px=(320, 640)).image_size_px == (320, 640)
 
@@ -101,7 +122,13 @@ def test_matlab_v5_structs(tmp_path):
         path,
         {
             "cam": {"A": rig.camera.K, "kc": np.array(rig.camera.distortion)[:, None]},
-            "lsr": {"R": p.R_cam_from_lpu, "t": p.origin_mm[:, None], "alpha": p.beam_spacing_rad, "Lambda": 405.0, "lsrArrayDims": [18, 18]},
+            "lsr": {
+                "R": p.R_cam_from_lpu,
+                "t": p.origin_mm[:, None],
+                "alpha": p.beam_spacing_rad,
+                "Lambda": 405.0,
+                "lsrArrayDims": [18, 18],
+            },
         },
     )
     structs = read_matlab_calibration(path)
@@ -156,11 +183,19 @@ def test_load_rig_presets_and_misuse(tmp_path):
 
 def hle_laser_dict():
     p = hle_rig().projector
-    return {"Rotation": p.R_cam_from_lpu.tolist(), "Translation": p.origin_mm.tolist(), "Alpha": p.beam_spacing_rad, "Dimensions": [18, 18]}
+    return {
+        "Rotation": p.R_cam_from_lpu.tolist(),
+        "Translation": p.origin_mm.tolist(),
+        "Alpha": p.beam_spacing_rad,
+        "Dimensions": [18, 18],
+    }
 
 
 def hle_camera_dict():
-    return {"Intrinsic": hle_rig().camera.K.tolist(), "DistortionCoefficients": list(hle_rig().camera.distortion)}
+    return {
+        "Intrinsic": hle_rig().camera.K.tolist(),
+        "DistortionCoefficients": list(hle_rig().camera.distortion),
+    }
 
 
 @pytest.mark.parametrize(

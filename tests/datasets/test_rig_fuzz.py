@@ -6,14 +6,28 @@ import string
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vocalgrid.datasets import FileFormatError, load_rig, read_hle_camera, read_hle_laser, read_rig_json, rig_to_dict
+from vocalgrid.datasets import (
+    FileFormatError,
+    load_rig,
+    read_hle_camera,
+    read_hle_laser,
+    read_rig_json,
+    rig_to_dict,
+)
 from vocalgrid.toolkit.geometry import hle_rig
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=8),
-    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(string.ascii_letters, max_size=6), children, max_size=4),
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=8),
+    lambda children: (
+        st.lists(children, max_size=4)
+        | st.dictionaries(st.text(string.ascii_letters, max_size=6), children, max_size=4)
+    ),
     max_leaves=12,
 )
 
@@ -21,8 +35,16 @@ json_values = st.recursive(
 def valid_documents():
     p = hle_rig().projector
     return {
-        "laser": {"Rotation": p.R_cam_from_lpu.tolist(), "Translation": p.origin_mm.tolist(), "Alpha": p.beam_spacing_rad, "Dimensions": [18, 18]},
-        "camera": {"Intrinsic": hle_rig().camera.K.tolist(), "DistortionCoefficients": list(hle_rig().camera.distortion)},
+        "laser": {
+            "Rotation": p.R_cam_from_lpu.tolist(),
+            "Translation": p.origin_mm.tolist(),
+            "Alpha": p.beam_spacing_rad,
+            "Dimensions": [18, 18],
+        },
+        "camera": {
+            "Intrinsic": hle_rig().camera.K.tolist(),
+            "DistortionCoefficients": list(hle_rig().camera.distortion),
+        },
         "rig": rig_to_dict(hle_rig()),
     }
 
@@ -87,7 +109,11 @@ def test_truncated_files_give_a_clear_error(tmp_path, kind, cut):
 @given(value=json_values)
 def test_load_rig_with_a_fuzzed_rig_file(tmp_path, value):
     path = tmp_path / "rig.json"
-    path.write_text(json.dumps({"format": "vocalgrid.rig", "format_version": "1.0.0", "camera": value, "projector": value}))
+    path.write_text(
+        json.dumps(
+            {"format": "vocalgrid.rig", "format_version": "1.0.0", "camera": value, "projector": value}
+        )
+    )
     try:
         load_rig(path)
     except FileFormatError as error:

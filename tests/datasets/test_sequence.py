@@ -46,7 +46,9 @@ def small_sequence(n_frames=3, seed=0):
         "surface/left/faces": faces,
     }
     frames = rng.integers(0, 256, (n_frames, h, w)).astype(np.uint8)
-    return Sequence(frames=frames, fps=4000.0, rig=rig, gt=gt, provenance={"seed": seed}, spec={"name": "tiny"})
+    return Sequence(
+        frames=frames, fps=4000.0, rig=rig, gt=gt, provenance={"seed": seed}, spec={"name": "tiny"}
+    )
 
 
 def test_round_trip(tmp_path):
@@ -89,14 +91,19 @@ def test_a_failed_write_leaves_nothing(tmp_path):
 
 
 def test_writer_checks_shapes(tmp_path):
-    with SequenceWriter(tmp_path / "a.h5", rig=small_rig(), n_frames=1, fps=4000.0, with_truth=True) as writer:
+    with SequenceWriter(
+        tmp_path / "a.h5", rig=small_rig(), n_frames=1, fps=4000.0, with_truth=True
+    ) as writer:
         with pytest.raises(ValueError, match="uint8"):
             writer.write_frame(0, np.zeros((30, 41), np.uint8))
         with pytest.raises(ValueError, match="FrameTruth"):
             writer.write_frame(0, np.zeros((30, 40), np.uint8))
         bad = FrameTruth(
-            beam_uv_px=np.zeros((18, 17, 2)), beam_xyz_mm=np.zeros((18, 18, 3)), beam_visible=np.zeros((18, 18), bool),
-            depth_mm=np.zeros((30, 40)), labels=np.zeros((30, 40), np.uint8),
+            beam_uv_px=np.zeros((18, 17, 2)),
+            beam_xyz_mm=np.zeros((18, 18, 3)),
+            beam_visible=np.zeros((18, 18), bool),
+            depth_mm=np.zeros((30, 40)),
+            labels=np.zeros((30, 40), np.uint8),
         )
         with pytest.raises(ValueError, match="beam_uv_px"):
             writer.write_frame(0, np.zeros((30, 40), np.uint8), bad)
@@ -162,7 +169,13 @@ def moved_sequence():
     from vocalgrid.toolkit.geometry import RigPerturbation
 
     sequence = small_sequence()
-    change = RigPerturbation(roll_rad=0.05, tilt_rad=-0.02, tilt_axis_rad=0.4, principal_offset_px=(6.0, -4.0), baseline_change_mm=0.6)
+    change = RigPerturbation(
+        roll_rad=0.05,
+        tilt_rad=-0.02,
+        tilt_axis_rad=0.4,
+        principal_offset_px=(6.0, -4.0),
+        baseline_change_mm=0.6,
+    )
     sequence.rig_perturbation = change
     sequence.true_rig = change.apply(sequence.rig)
     return sequence
@@ -172,13 +185,22 @@ def test_a_moved_rig_file_keeps_the_published_rig_the_true_rig_and_the_perturbat
     original = moved_sequence()
     path = write_sequence(tmp_path / "moved.h5", original)
     with h5py.File(path) as f:
-        assert f.attrs["format_version"] == "1.2.0" and "json" in f["gt/rig"].attrs and "perturbation" in f["gt/rig"].attrs
+        assert (
+            f.attrs["format_version"] == "1.2.0"
+            and "json" in f["gt/rig"].attrs
+            and "perturbation" in f["gt/rig"].attrs
+        )
     assert validate_sequence(path) == []
     back = read_sequence(path)
     assert back.rig_perturbation == original.rig_perturbation
-    np.testing.assert_array_equal(back.rig.beams()[0], original.rig.beams()[0])  # the user-facing rig: the published one
+    np.testing.assert_array_equal(
+        back.rig.beams()[0], original.rig.beams()[0]
+    )  # the user-facing rig: the published one
     assert back.rig.camera == original.rig.camera
-    assert back.true_rig.camera == original.true_rig.camera and back.true_rig.camera.cx_px == original.rig.camera.cx_px + 6.0
+    assert (
+        back.true_rig.camera == original.true_rig.camera
+        and back.true_rig.camera.cx_px == original.rig.camera.cx_px + 6.0
+    )
     for mine, theirs in zip(back.true_rig.beams(), original.true_rig.beams()):
         np.testing.assert_array_equal(mine, theirs)
     again = write_sequence(tmp_path / "again.h5", back)  # and through an in-memory round trip
@@ -218,8 +240,19 @@ def test_a_true_rig_needs_truth_and_the_same_grid(tmp_path):
     from vocalgrid.toolkit.geometry import RigPerturbation
 
     with pytest.raises(ValueError, match="with_truth"):
-        SequenceWriter(tmp_path / "a.h5", rig=small_rig(), n_frames=1, fps=4000.0, rig_perturbation=RigPerturbation(roll_rad=0.1))
-    other = Rig(camera=Camera(fx_px=150.0, fy_px=150.0, cx_px=20.0, cy_px=15.0, width_px=41, height_px=30), projector=small_rig().projector)
+        SequenceWriter(
+            tmp_path / "a.h5",
+            rig=small_rig(),
+            n_frames=1,
+            fps=4000.0,
+            rig_perturbation=RigPerturbation(roll_rad=0.1),
+        )
+    other = Rig(
+        camera=Camera(fx_px=150.0, fy_px=150.0, cx_px=20.0, cy_px=15.0, width_px=41, height_px=30),
+        projector=small_rig().projector,
+    )
     with pytest.raises(ValueError, match="must equal"):
-        SequenceWriter(tmp_path / "b.h5", rig=small_rig(), n_frames=1, fps=4000.0, with_truth=True, true_rig=other)
+        SequenceWriter(
+            tmp_path / "b.h5", rig=small_rig(), n_frames=1, fps=4000.0, with_truth=True, true_rig=other
+        )
     assert not list(tmp_path.iterdir()) or all(p.name.startswith(".") for p in tmp_path.iterdir())

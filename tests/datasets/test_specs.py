@@ -41,11 +41,16 @@ def write(tmp_path, text):
 
 
 def test_sections_become_typed_dataclasses(tmp_path):
-    path = write(tmp_path, '[video]\nframes = 3\ngrid = [31, 31]\npreset = "silicone"\nweights = [1, 2.5]\n[video.inner]\nf0_hz = 200\nphase_lag_deg = 90\n')
+    path = write(
+        tmp_path,
+        '[video]\nframes = 3\ngrid = [31, 31]\npreset = "silicone"\nweights = [1, 2.5]\n[video.inner]\nf0_hz = 200\nphase_lag_deg = 90\n',
+    )
     spec = read_spec_file(path)
     assert spec.name == "tiny" and spec.seed == 7
     video = build_dataclass(Outer, spec.sections["video"], path=path, where="video")
-    assert video == Outer(frames=3, grid=(31, 31), preset="silicone", weights=(1.0, 2.5), inner=Inner(200.0, math.pi / 2))
+    assert video == Outer(
+        frames=3, grid=(31, 31), preset="silicone", weights=(1.0, 2.5), inner=Inner(200.0, math.pi / 2)
+    )
     assert isinstance(video.inner.f0_hz, float)
 
 
@@ -97,7 +102,10 @@ def test_not_toml(tmp_path):
 
 
 def test_sweep_expands_row_major(tmp_path):
-    path = write(tmp_path, '[video]\nframes = 3\n[sweep]\n"video.inner.f0_hz" = [100, 200]\n"video.frames" = [1, 2, 3]\n')
+    path = write(
+        tmp_path,
+        '[video]\nframes = 3\n[sweep]\n"video.inner.f0_hz" = [100, 200]\n"video.frames" = [1, 2, 3]\n',
+    )
     expanded = expand_sweep(read_spec_file(path))
     assert [swept for swept, _ in expanded] == [
         {"video.inner.f0_hz": f, "video.frames": n} for f in (100, 200) for n in (1, 2, 3)
@@ -107,7 +115,10 @@ def test_sweep_expands_row_major(tmp_path):
 
 
 def test_sweep_of_a_nested_table_gives_each_combination_its_own_value(tmp_path):
-    path = write(tmp_path, '[video]\nframes = 3\n[video.inner]\nf0_hz = 50\n[sweep]\n"video.inner.f0_hz" = [100, 200]\n')
+    path = write(
+        tmp_path,
+        '[video]\nframes = 3\n[video.inner]\nf0_hz = 50\n[sweep]\n"video.inner.f0_hz" = [100, 200]\n',
+    )
     spec = read_spec_file(path)
     expanded = expand_sweep(spec)
     built = [build_dataclass(Outer, sections["video"], path=path, where="video") for _, sections in expanded]

@@ -18,7 +18,13 @@ from vocalgrid.toolkit.reconstruction import FitOptions
 
 def test_surfaces_file_round_trip_keeps_every_frame(tmp_path, reconstruction):
     rec, points, _ = reconstruction
-    path = write_surfaces(tmp_path / "surfaces.h5", rec, beam_xyz_mm=points.reshape(16, -1, 1, 3), fps=4000.0, options=FitOptions())
+    path = write_surfaces(
+        tmp_path / "surfaces.h5",
+        rec,
+        beam_xyz_mm=points.reshape(16, -1, 1, 3),
+        fps=4000.0,
+        options=FitOptions(),
+    )
     back = read_surfaces(tmp_path)
     assert back.n_frames == 16
     np.testing.assert_array_equal(back.frame_index, np.arange(16))
@@ -82,13 +88,25 @@ def test_confidence_layer_round_trips_and_old_files_have_none(tmp_path, reconstr
     rec, points, _ = reconstruction
     camera = hle_rig().camera
     confidence = vertex_confidence(rec, points, camera)
-    write_surfaces(tmp_path / "new.h5", rec, beam_xyz_mm=points.reshape(16, -1, 1, 3), fps=4000.0, options=FitOptions(), confidence=confidence)
+    write_surfaces(
+        tmp_path / "new.h5",
+        rec,
+        beam_xyz_mm=points.reshape(16, -1, 1, 3),
+        fps=4000.0,
+        options=FitOptions(),
+        confidence=confidence,
+    )
     back = read_surfaces(tmp_path / "new.h5")
     for name in ("left", "right"):
-        assert back.seen[name].dtype == bool and back.seen[name].shape == (16, rec.folds[name].model.n_vertices)
+        assert back.seen[name].dtype == bool and back.seen[name].shape == (
+            16,
+            rec.folds[name].model.n_vertices,
+        )
         np.testing.assert_allclose(back.dot_distance_mm[name], confidence.dot_distance_mm[name], atol=1e-5)
         assert np.isnan(back.dot_distance_mm[name][4]).all() and not back.seen[name][4].any()
     assert back.dot_spacing_mm == pytest.approx(confidence.dot_spacing_mm)
-    write_surfaces(tmp_path / "old.h5", rec, beam_xyz_mm=points.reshape(16, -1, 1, 3), fps=4000.0, options=FitOptions())
+    write_surfaces(
+        tmp_path / "old.h5", rec, beam_xyz_mm=points.reshape(16, -1, 1, 3), fps=4000.0, options=FitOptions()
+    )
     old = read_surfaces(tmp_path / "old.h5")
     assert old.seen is None and old.dot_distance_mm is None

@@ -34,7 +34,13 @@ def make_recording(folder: Path, n_frames: int = N_FRAMES) -> dict:
     with ReviewSession.open(labels, clip) as session:
         session.apply({"op": "shift", "dx": 1, "dy": 0})
         session.save(wrong)
-    return {"folder": folder, "video": clip, "labels": labels, "wrong": wrong, "truth_uv_px": video.beam_uv_px}
+    return {
+        "folder": folder,
+        "video": clip,
+        "labels": labels,
+        "wrong": wrong,
+        "truth_uv_px": video.beam_uv_px,
+    }
 
 
 def l1_against_truth(uv_px: np.ndarray, truth_uv_px: np.ndarray) -> tuple[float, int]:
@@ -64,27 +70,57 @@ def make_long_recording(folder: Path, labels: Path, n_frames: int = 16_000) -> t
     short = read_labels(labels)
     rig, block = short.rig, 64
     video = synthetic_laser_video(hle_rig(), block, rng=11)
-    sequence = write_sequence(folder / "long-video.h5", Sequence(frames=video.frames[:1], fps=video.fps, rig=hle_rig(), gt={}))
-    with h5py.File(sequence, "a") as f:  # the frames dataset made long, its chunks left unwritten past the first block
+    sequence = write_sequence(
+        folder / "long-video.h5", Sequence(frames=video.frames[:1], fps=video.fps, rig=hle_rig(), gt={})
+    )
+    with h5py.File(
+        sequence, "a"
+    ) as f:  # the frames dataset made long, its chunks left unwritten past the first block
         attrs = dict(f["frames"].attrs)
         height, width = video.frames.shape[1:]
         del f["frames"]
-        frames = f.create_dataset("frames", (n_frames, height, width), np.uint8, chunks=(1, height, width), compression="gzip")
+        frames = f.create_dataset(
+            "frames", (n_frames, height, width), np.uint8, chunks=(1, height, width), compression="gzip"
+        )
         frames.attrs.update(attrs)
         frames[:block] = video.frames
         fingerprint = frames_fingerprint(frames)
     t = short.tracks
     picks = np.arange(block) % t.n_frames
-    tracks = Tracks(uv_px=t.uv_px[picks], xyz_mm=t.xyz_mm[picks], valid=t.valid[picks], residual_px=t.residual_px[picks],
-                    gap_mm=t.gap_mm[picks], start_frame=0)
+    tracks = Tracks(
+        uv_px=t.uv_px[picks],
+        xyz_mm=t.xyz_mm[picks],
+        valid=t.valid[picks],
+        residual_px=t.residual_px[picks],
+        gap_mm=t.gap_mm[picks],
+        start_frame=0,
+    )
     out = folder / "long-labels.h5"
-    with LabelsWriter(out, rig=rig, n_frames=n_frames, method="ours", fps=video.fps,
-                      provenance_record=provenance(extra={"video": str(sequence)}), frames_fingerprint=fingerprint) as writer:
+    with LabelsWriter(
+        out,
+        rig=rig,
+        n_frames=n_frames,
+        method="ours",
+        fps=video.fps,
+        provenance_record=provenance(extra={"video": str(sequence)}),
+        frames_fingerprint=fingerprint,
+    ) as writer:
         for a in range(0, n_frames, block):
             n = min(block, n_frames - a)
-            writer.tracks(a, Tracks(uv_px=tracks.uv_px[:n], xyz_mm=tracks.xyz_mm[:n], valid=tracks.valid[:n],
-                                    residual_px=tracks.residual_px[:n], gap_mm=tracks.gap_mm[:n], start_frame=0))
-        writer.close(start_frame=0, roi_mask=np.ones(rig.camera.image_shape, bool), threshold=20.0, closed_frame=0)
+            writer.tracks(
+                a,
+                Tracks(
+                    uv_px=tracks.uv_px[:n],
+                    xyz_mm=tracks.xyz_mm[:n],
+                    valid=tracks.valid[:n],
+                    residual_px=tracks.residual_px[:n],
+                    gap_mm=tracks.gap_mm[:n],
+                    start_frame=0,
+                ),
+            )
+        writer.close(
+            start_frame=0, roi_mask=np.ones(rig.camera.image_shape, bool), threshold=20.0, closed_frame=0
+        )
     with h5py.File(out, "a") as f:
         f["glottal_area_px"][:] = 0.0
     return out, sequence

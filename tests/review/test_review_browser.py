@@ -14,16 +14,22 @@ import pytest
 
 pytestmark = pytest.mark.browser
 
-playwright_api = pytest.importorskip("playwright.sync_api", reason="the browser tests need playwright (the dev extra)")
-pytest.importorskip("starlette", reason="the review page's extra is not installed: pip install 'vocalgrid[review]'")
+playwright_api = pytest.importorskip(
+    "playwright.sync_api", reason="the browser tests need playwright (the dev extra)"
+)
+pytest.importorskip(
+    "starlette", reason="the review page's extra is not installed: pip install 'vocalgrid[review]'"
+)
 
 from review_helpers import l1_against_truth  # noqa: E402
 from vocalgrid.datasets.labels import read_labels  # noqa: E402
 from vocalgrid.web.server import serve  # noqa: E402
 from vocalgrid.workflows.review import ReviewSession, read_review_provenance  # noqa: E402
 
-CHROMIUM_MISSING = ("headless Chromium not found: install Debian's package chromium (apt-get install chromium) "
-                    "to run the review page's browser tests")
+CHROMIUM_MISSING = (
+    "headless Chromium not found: install Debian's package chromium (apt-get install chromium) "
+    "to run the review page's browser tests"
+)
 
 
 def chromium_path() -> str | None:
@@ -55,8 +61,14 @@ def page(browser):
     opened.errors = []
     opened.elsewhere = []
     opened.on("pageerror", lambda error: opened.errors.append(str(error)))
-    opened.on("request", lambda request: None if request.url.startswith(("http://127.0.0.1:", "data:", "blob:"))
-              else opened.elsewhere.append(request.url))
+    opened.on(
+        "request",
+        lambda request: (
+            None
+            if request.url.startswith(("http://127.0.0.1:", "data:", "blob:"))
+            else opened.elsewhere.append(request.url)
+        ),
+    )
     yield opened
     context.close()
 
@@ -89,7 +101,10 @@ def test_step_shift_delete_add_save_in_the_browser(page, recording, tmp_path):
     truth = recording["truth_uv_px"]
     wrong_l1, _ = l1_against_truth(read_labels(recording["wrong"]).tracks.uv_px, truth)
     assert wrong_l1 == pytest.approx(1.0)  # the file under review is one beam off everywhere
-    with ReviewSession.open(recording["wrong"], recording["video"]) as session, serve(session, save_dir=tmp_path) as server:
+    with (
+        ReviewSession.open(recording["wrong"], recording["video"]) as session,
+        serve(session, save_dir=tmp_path) as server,
+    ):
         started = time.perf_counter()
         page.goto(server.url)
         wait_shown(page, 0)
@@ -119,9 +134,13 @@ def test_step_shift_delete_add_save_in_the_browser(page, recording, tmp_path):
         doomed = min(dots, key=lambda d: abs(d["x"] - 9) + abs(d["y"] - 9))  # a dot in the grid's middle
         click_image(page, doomed["u"] + 0.6, doomed["v"] - 0.4)
         wait_edits(page, 2)
-        assert (doomed["x"], doomed["y"]) not in {(d["x"], d["y"]) for d in page.evaluate("vgReview.state.overlay.dots")}
+        assert (doomed["x"], doomed["y"]) not in {
+            (d["x"], d["y"]) for d in page.evaluate("vgReview.state.overlay.dots")
+        }
 
-        page.evaluate("vgReview.goTo(5)")  # delete a dot, then add it again by clicking 1.5 px beside its centre
+        page.evaluate(
+            "vgReview.goTo(5)"
+        )  # delete a dot, then add it again by clicking 1.5 px beside its centre
         wait_shown(page, 5)
         missed = [d for d in page.evaluate("vgReview.state.overlay.dots") if (d["x"], d["y"]) == (8, 7)][0]
         click_image(page, missed["u"], missed["v"])
@@ -129,11 +148,16 @@ def test_step_shift_delete_add_save_in_the_browser(page, recording, tmp_path):
         page.check("input[name='tool'][value='add']")
         click_image(page, missed["u"] + 1.2, missed["v"] - 0.9)
         page.wait_for_selector("#beam-form:not([hidden])")
-        assert (page.input_value("#beam-x"), page.input_value("#beam-y")) == ("8", "7")  # the beam whose segment passes there
+        assert (page.input_value("#beam-x"), page.input_value("#beam-y")) == (
+            "8",
+            "7",
+        )  # the beam whose segment passes there
         page.click("#beam-ok")
         wait_edits(page, 4)
         added = [d for d in page.evaluate("vgReview.state.overlay.dots") if (d["x"], d["y"]) == (8, 7)][0]
-        assert added["edited"] and np.hypot(added["u"] - missed["u"], added["v"] - missed["v"]) < 0.3  # snapped
+        assert (
+            added["edited"] and np.hypot(added["u"] - missed["u"], added["v"] - missed["v"]) < 0.3
+        )  # snapped
 
         page.fill("#save-name", "reviewed.h5")
         page.click("#save")
@@ -147,11 +171,15 @@ def test_step_shift_delete_add_save_in_the_browser(page, recording, tmp_path):
 
     saved = tmp_path / "reviewed.h5"
     assert not (tmp_path.parent / "escaped.h5").exists()
-    with ReviewSession.open(recording["wrong"], recording["video"]) as expected:  # the same corrections in Python
+    with ReviewSession.open(
+        recording["wrong"], recording["video"]
+    ) as expected:  # the same corrections in Python
         expected.apply({"op": "shift", "dx": -1, "dy": 0})
         expected.apply({"op": "delete", "frame": 3, "x": doomed["x"], "y": doomed["y"]})
         expected.apply({"op": "delete", "frame": 5, "x": 8, "y": 7})
-        expected.apply({"op": "add", "frame": 5, "u": missed["u"] + 1.2, "v": missed["v"] - 0.9, "x": 8, "y": 7})
+        expected.apply(
+            {"op": "add", "frame": 5, "u": missed["u"] + 1.2, "v": missed["v"] - 0.9, "x": 8, "y": 7}
+        )
         reference = expected.save(tmp_path / "expected.h5")
     got, want = read_labels(saved), read_labels(reference)
     for name in ("uv_px", "xyz_mm", "valid"):
@@ -166,7 +194,10 @@ def test_step_shift_delete_add_save_in_the_browser(page, recording, tmp_path):
 
 
 def test_hover_scrub_play_anchor_glottis_and_epipolar_segments(page, recording, tmp_path):
-    with ReviewSession.open(recording["labels"], recording["video"]) as session, serve(session, save_dir=tmp_path) as server:
+    with (
+        ReviewSession.open(recording["labels"], recording["video"]) as session,
+        serve(session, save_dir=tmp_path) as server,
+    ):
         n = session.n_frames
         frame = int(np.argmax([sum(len(p) for p in session.glottis(i)) for i in range(n)]))
         before = session.glottis(frame)
@@ -178,7 +209,11 @@ def test_hover_scrub_play_anchor_glottis_and_epipolar_segments(page, recording, 
         x, y = page.evaluate("([u, v]) => vgReview.imageToClient(u, v)", [dot["u"], dot["v"]])
         page.mouse.move(x, y)
         tip = page.inner_text("#tooltip")
-        assert f"beam ({dot['x']}, {dot['y']})" in tip and f"depth {dot['depth_mm']:.2f} mm" in tip and f"track {dot['track']}" in tip
+        assert (
+            f"beam ({dot['x']}, {dot['y']})" in tip
+            and f"depth {dot['depth_mm']:.2f} mm" in tip
+            and f"track {dot['track']}" in tip
+        )
 
         box = page.locator("#timeline").bounding_box()  # scrub: a click three quarters along the timeline
         page.mouse.click(box["x"] + 0.75 * box["width"], box["y"] + box["height"] / 2)
@@ -249,7 +284,10 @@ def test_a_16000_frame_recording_opens_and_steps_fast(page, recording, tmp_path)
             steps.append(float(page.get_attribute("body", "data-latency-ms")))
         page.evaluate("vgReview.goTo(15999)")
         wait_shown(page, 15999)
-        assert page.evaluate("vgReview.state.overlay.frame") == 15999 and len(page.evaluate("vgReview.state.overlay.dots")) > 100
+        assert (
+            page.evaluate("vgReview.state.overlay.frame") == 15999
+            and len(page.evaluate("vgReview.state.overlay.dots")) > 100
+        )
         assert not page.errors
     print(f"16,000 frames: opened in {opened_s:.2f} s, steps {steps} ms")
     assert opened_s < 8.0, opened_s

@@ -22,7 +22,9 @@ from vocalgrid.toolkit.geometry import hle_rig
 
 ROOT = Path(__file__).resolve().parents[2]
 HAS_EXTRA = all(__import__("importlib").util.find_spec(name) for name in ("starlette", "uvicorn"))
-needs_extra = pytest.mark.skipif(not HAS_EXTRA, reason="the review extra is not installed: pip install 'vocalgrid[review]'")
+needs_extra = pytest.mark.skipif(
+    not HAS_EXTRA, reason="the review extra is not installed: pip install 'vocalgrid[review]'"
+)
 
 BLOCK_EXTRA = "import sys\nfor name in ('starlette', 'uvicorn'):\n    sys.modules[name] = None\n"
 
@@ -52,23 +54,52 @@ sys.exit(status)
     assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
     assert lines[0].startswith("vocalgrid review: error:") and "pip install 'vocalgrid[review]'" in lines[0]
     assert "pip install 'vocalgrid[review]'" in result.stdout  # vg.review's ImportError says it too
-    helped = subprocess.run([sys.executable, "-c", BLOCK_EXTRA + "from vocalgrid.cli.main import main\nmain(['review', '--help'])"],
-                            capture_output=True, text=True, timeout=60)
+    helped = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            BLOCK_EXTRA + "from vocalgrid.cli.main import main\nmain(['review', '--help'])",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert helped.returncode == 0 and "--no-browser" in helped.stdout and "127.0.0.1" in helped.stdout
 
 
 @needs_extra
 def test_the_command_serves_until_ctrl_c(recording):
-    process = subprocess.Popen([sys.executable, "-m", "vocalgrid.cli.main", "review", str(recording["labels"]), "--video",
-                                str(recording["video"]), "--no-browser"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               cwd=ROOT)
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "vocalgrid.cli.main",
+            "review",
+            str(recording["labels"]),
+            "--video",
+            str(recording["video"]),
+            "--no-browser",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         url = process.stdout.readline().strip()
-        assert url.startswith("http://127.0.0.1:") and url.endswith("/"), (url, process.stderr.read() if process.poll() is not None else "")
+        assert url.startswith("http://127.0.0.1:") and url.endswith("/"), (
+            url,
+            process.stderr.read() if process.poll() is not None else "",
+        )
         info = get_json(url + "api/info")
-        assert info["n_frames"] == len(recording["truth_uv_px"]) and Path(info["labels_path"]) == recording["labels"]
+        assert (
+            info["n_frames"] == len(recording["truth_uv_px"])
+            and Path(info["labels_path"]) == recording["labels"]
+        )
         with pytest.raises(urllib.error.HTTPError) as refused:
-            urllib.request.urlopen(url.rsplit("/", 2)[0] + "/api/info", timeout=10)  # the same server, no token
+            urllib.request.urlopen(
+                url.rsplit("/", 2)[0] + "/api/info", timeout=10
+            )  # the same server, no token
         assert refused.value.code == 403
         process.send_signal(signal.SIGINT)
         status = process.wait(timeout=20)
@@ -84,13 +115,17 @@ def test_the_command_serves_until_ctrl_c(recording):
 @needs_extra
 def test_labels_that_do_not_fit_the_video_are_one_clear_error(recording, tmp_path, capsys):
     rig = hle_rig()
-    other = write_sequence(tmp_path / "other.h5", Sequence(frames=np.zeros((3, 512, 256), np.uint8), fps=4000.0, rig=rig, gt={}))
+    other = write_sequence(
+        tmp_path / "other.h5", Sequence(frames=np.zeros((3, 512, 256), np.uint8), fps=4000.0, rig=rig, gt={})
+    )
     status = main(["review", str(recording["labels"]), "--video", str(other), "--no-browser"])
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.strip()]
     assert status == 2 and len(lines) == 1 and lines[0].startswith("vocalgrid review: error:"), err
     assert "does not belong" in lines[0] and "other.h5" in lines[0]
-    status = main(["review", str(recording["labels"]), "--save-dir", str(tmp_path / "missing"), "--no-browser"])
+    status = main(
+        ["review", str(recording["labels"]), "--save-dir", str(tmp_path / "missing"), "--no-browser"]
+    )
     assert status == 2 and "--save-dir" in capsys.readouterr().err
     status = main(["review", str(tmp_path / "nothing.h5"), "--no-browser"])
     assert status == 2 and "nothing.h5" in capsys.readouterr().err

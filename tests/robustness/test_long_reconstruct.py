@@ -19,7 +19,12 @@ def labelled():
 
 def test_chunks_of_16_frames_equal_the_whole_sequence(labelled):
     rig, frames, labels = labelled
-    args = dict(fps=4000.0, midline_uv_px=labels.segmentation.midline_px, glottis_mask=labels.segmentation.masks, frames=frames)
+    args = dict(
+        fps=4000.0,
+        midline_uv_px=labels.segmentation.midline_px,
+        glottis_mask=labels.segmentation.masks,
+        frames=frames,
+    )
     whole = reconstruct_labels(labels.tracks.uv_px, rig, chunk_frames=None, **args)
     chunked = reconstruct_labels(labels.tracks.uv_px, rig, chunk_frames=16, **args)
     assert whole.surfaces.fitted.sum() > 40
@@ -28,13 +33,22 @@ def test_chunks_of_16_frames_equal_the_whole_sequence(labelled):
         np.testing.assert_array_equal(a.fitted, b.fitted)
         np.testing.assert_array_equal(a.n_points, b.n_points)
         np.testing.assert_allclose(a.control_net_vf_mm, b.control_net_vf_mm, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(whole.confidence.dot_distance_mm[name], chunked.confidence.dot_distance_mm[name], atol=1e-5, equal_nan=True)
+        np.testing.assert_allclose(
+            whole.confidence.dot_distance_mm[name],
+            chunked.confidence.dot_distance_mm[name],
+            atol=1e-5,
+            equal_nan=True,
+        )
         np.testing.assert_array_equal(whole.confidence.seen[name], chunked.confidence.seen[name])
     assert whole.measurements.series.keys() == chunked.measurements.series.keys()
     for key, series in whole.measurements.series.items():
-        np.testing.assert_allclose(series, chunked.measurements.series[key], rtol=0, atol=1e-9, equal_nan=True, err_msg=key)
+        np.testing.assert_allclose(
+            series, chunked.measurements.series[key], rtol=0, atol=1e-9, equal_nan=True, err_msg=key
+        )
     for key, value in whole.measurements.summary.items():
-        np.testing.assert_allclose(value, chunked.measurements.summary[key], rtol=0, atol=1e-7, equal_nan=True, err_msg=key)
+        np.testing.assert_allclose(
+            value, chunked.measurements.summary[key], rtol=0, atol=1e-7, equal_nan=True, err_msg=key
+        )
     np.testing.assert_array_equal(np.asarray(whole.fold_mask), np.asarray(chunked.fold_mask))
 
 
@@ -48,7 +62,9 @@ def test_lazy_masks_give_the_same_fit_as_arrays(labelled):
     plain = reconstruct_labels(labels.tracks.uv_px, rig, glottis_mask=masks, **args)
     lazy = reconstruct_labels(labels.tracks.uv_px, rig, glottis_mask=packed, **args)
     for name in ("left", "right"):
-        np.testing.assert_array_equal(plain.surfaces.folds[name].control_net_vf_mm, lazy.surfaces.folds[name].control_net_vf_mm)
+        np.testing.assert_array_equal(
+            plain.surfaces.folds[name].control_net_vf_mm, lazy.surfaces.folds[name].control_net_vf_mm
+        )
 
 
 class _ReadCounter:
@@ -68,15 +84,23 @@ class _ReadCounter:
 
 def test_lazy_dots_are_read_a_block_at_a_time_with_the_same_fit(labelled):
     rig, frames, labels = labelled
-    args = dict(fps=4000.0, midline_uv_px=labels.segmentation.midline_px, glottis_mask=labels.segmentation.masks, frames=frames,
-                chunk_frames=16, with_confidence=False)
+    args = dict(
+        fps=4000.0,
+        midline_uv_px=labels.segmentation.midline_px,
+        glottis_mask=labels.segmentation.masks,
+        frames=frames,
+        chunk_frames=16,
+        with_confidence=False,
+    )
     plain = reconstruct_labels(labels.tracks.uv_px, rig, **args)
     lazy_uv = _ReadCounter(labels.tracks.uv_px)
     lazy = reconstruct_labels(lazy_uv, rig, **args)
     assert 0 < lazy_uv.largest <= 16  # never the whole sequence's dots
     np.testing.assert_array_equal(plain.beam_xyz_mm, lazy.beam_xyz_mm)
     for name in ("left", "right"):
-        np.testing.assert_array_equal(plain.surfaces.folds[name].control_net_vf_mm, lazy.surfaces.folds[name].control_net_vf_mm)
+        np.testing.assert_array_equal(
+            plain.surfaces.folds[name].control_net_vf_mm, lazy.surfaces.folds[name].control_net_vf_mm
+        )
     for key, series in plain.measurements.series.items():
         np.testing.assert_array_equal(series, lazy.measurements.series[key], err_msg=key)
 
@@ -90,7 +114,9 @@ def test_the_fundamental_scan_memory_does_not_grow_with_the_record(monkeypatch):
 
     fps = 4000.0
     t = np.arange(4000) / fps
-    signal = 1.5 * np.cos(2 * np.pi * 131.0 * t + 0.3) + 0.05 * np.random.default_rng(0).standard_normal(len(t))
+    signal = 1.5 * np.cos(2 * np.pi * 131.0 * t + 0.3) + 0.05 * np.random.default_rng(0).standard_normal(
+        len(t)
+    )
     signal[::97] = np.nan
     tracemalloc.start()
     try:

@@ -49,11 +49,17 @@ def reference(frames, rig):
 def test_lazy_source_reads_like_the_array(clip):
     rig, video, path = clip
     with open_video(path, lazy=True).frames as source:
-        assert isinstance(source, FrameSource) and len(source) == N_FRAMES and source.shape == video.frames.shape
+        assert (
+            isinstance(source, FrameSource) and len(source) == N_FRAMES and source.shape == video.frames.shape
+        )
         assert np.array_equal(source[5], video.frames[5]) and np.array_equal(source[-1], video.frames[-1])
-        assert np.array_equal(source[10:23], video.frames[10:23]) and np.array_equal(source[[3, 1]], video.frames[[3, 1]])
+        assert np.array_equal(source[10:23], video.frames[10:23]) and np.array_equal(
+            source[[3, 1]], video.frames[[3, 1]]
+        )
         chunks = list(source.iter_chunks(32))
-        assert [a for a, _ in chunks] == [0, 32, 64] and np.array_equal(np.concatenate([c for _, c in chunks]), video.frames)
+        assert [a for a, _ in chunks] == [0, 32, 64] and np.array_equal(
+            np.concatenate([c for _, c in chunks]), video.frames
+        )
         assert np.array_equal(np.asarray(source), video.frames)
     assert isinstance(open_video(path).frames, np.ndarray)  # the eager default is unchanged
 
@@ -80,9 +86,13 @@ def test_streamed_labels_equal_the_whole_video_pipeline(clip, chunk_frames, work
     with open_video(path, lazy=True).frames as source:
         result = label_video_stream(source, rig, sink, chunk_frames=chunk_frames, workers=workers)
     assert result.start_frame == tracks.start_frame and result.closed_frame == segmentation.closed_frame
-    assert np.array_equal(sink.masks, segmentation.masks) and np.array_equal(result.roi_mask, segmentation.roi_mask)
+    assert np.array_equal(sink.masks, segmentation.masks) and np.array_equal(
+        result.roi_mask, segmentation.roi_mask
+    )
     assert np.array_equal(result.area_px, segmentation.area_px)
-    assert np.array_equal(sink.uv, tracks.uv_px, equal_nan=True) and np.array_equal(sink.xyz, tracks.xyz_mm, equal_nan=True)
+    assert np.array_equal(sink.uv, tracks.uv_px, equal_nan=True) and np.array_equal(
+        sink.xyz, tracks.xyz_mm, equal_nan=True
+    )
     assert np.array_equal(result.dots_per_frame, [len(d) for d in dots])
     assert np.array_equal(result.labelled_per_frame, tracks.labelled_per_frame())
 
@@ -93,12 +103,18 @@ def test_label_file_writes_what_the_in_memory_pipeline_finds(clip, tmp_path):
     stored = read_labels(tmp_path / "labels.h5")
     memory = label_video(video.frames, rig)
     for name in ("uv_px", "xyz_mm", "valid", "residual_px", "gap_mm"):
-        assert np.array_equal(getattr(stored.tracks, name), getattr(memory.tracks, name), equal_nan=True), name
+        assert np.array_equal(getattr(stored.tracks, name), getattr(memory.tracks, name), equal_nan=True), (
+            name
+        )
     for name in ("masks", "roi_mask", "area_px", "midline_px", "closed_frame", "threshold"):
-        assert np.array_equal(getattr(stored.segmentation, name), getattr(memory.segmentation, name), equal_nan=True), name
+        assert np.array_equal(
+            getattr(stored.segmentation, name), getattr(memory.segmentation, name), equal_nan=True
+        ), name
     assert stored.tracks.start_frame == memory.tracks.start_frame == summary.labelled_frame
     assert summary.mean_reprojection_error_px == pytest.approx(memory.tracks.mean_residual_px(), rel=1e-9)
-    assert summary.frames == N_FRAMES and {"reading", "writing", "detection", "tracking"} <= set(summary.seconds)
+    assert summary.frames == N_FRAMES and {"reading", "writing", "detection", "tracking"} <= set(
+        summary.seconds
+    )
 
 
 def test_a_bad_out_is_refused_before_any_work(clip, tmp_path, monkeypatch):
@@ -131,13 +147,24 @@ def test_streamed_json_is_the_in_memory_json(clip, tmp_path):
     label_file(path, tmp_path / "streamed.json")
     memory = label_video(video.frames, rig)
     fingerprint = frames_fingerprint(video.frames)  # (label stores its video's in the JSON too)
-    write_hle_labels(tmp_path / "memory.json", memory.tracks, memory.segmentation, fps=video.fps, frames_fingerprint=fingerprint)
+    write_hle_labels(
+        tmp_path / "memory.json",
+        memory.tracks,
+        memory.segmentation,
+        fps=video.fps,
+        frames_fingerprint=fingerprint,
+    )
     assert (tmp_path / "streamed.json").read_bytes() == (tmp_path / "memory.json").read_bytes()
     from vocalgrid.datasets.labels import write_hle_labels_from_file
 
     label_file(path, tmp_path / "labels.h5")
-    write_hle_labels_from_file(tmp_path / "chunked.json", tmp_path / "labels.h5", fps=video.fps, chunk_frames=16,
-                               frames_fingerprint=fingerprint)
+    write_hle_labels_from_file(
+        tmp_path / "chunked.json",
+        tmp_path / "labels.h5",
+        fps=video.fps,
+        chunk_frames=16,
+        frames_fingerprint=fingerprint,
+    )
     assert (tmp_path / "chunked.json").read_bytes() == (tmp_path / "memory.json").read_bytes()
 
 
@@ -149,8 +176,11 @@ def test_every_frame_detected_in_full_on_request(clip, tmp_path):
     assert np.array_equal(stored.tracks.uv_px, memory.tracks.uv_px, equal_nan=True)
     # every frame's dots are then the full detector's
     f = N_FRAMES // 2 + 3
-    full = _outside_glottis(detect_dots_video(video.frames[f : f + 1], spacing_px=memory.spacing_px)[0], memory.segmentation.masks[f],
-                            memory.spacing_px)
+    full = _outside_glottis(
+        detect_dots_video(video.frames[f : f + 1], spacing_px=memory.spacing_px)[0],
+        memory.segmentation.masks[f],
+        memory.spacing_px,
+    )
     assert np.array_equal(memory.dots[f].uv_px, full.uv_px)
 
 
@@ -192,8 +222,13 @@ def test_worker_processes_and_kept_pass_one_frames_change_nothing(clip, monkeypa
     in_memory = label_video_stream(video.frames, rig, memory, workers=2, processes=True, chunk_frames=16)
     reference, reference_sink, _ = runs["one thread, one chunk"]
     for result, sink in [(r, s) for r, s, _ in runs.values()] + [(in_memory, memory)]:
-        assert np.array_equal(sink.masks, reference_sink.masks) and np.array_equal(sink.uv, reference_sink.uv, equal_nan=True)
-        assert np.array_equal(result.dots_per_frame, reference.dots_per_frame) and result.start_frame == reference.start_frame
+        assert np.array_equal(sink.masks, reference_sink.masks) and np.array_equal(
+            sink.uv, reference_sink.uv, equal_nan=True
+        )
+        assert (
+            np.array_equal(result.dots_per_frame, reference.dots_per_frame)
+            and result.start_frame == reference.start_frame
+        )
         assert np.array_equal(result.midline_px, reference.midline_px, equal_nan=True)
     # pass 1 read 32 frames, pass 2 the other 38; plus one frame for the frame type and five for the spacing
     assert runs["processes"][2] == runs["threads"][2] == N_FRAMES + 1 + 5
@@ -211,7 +246,9 @@ def test_a_killed_worker_process_is_a_clear_error(clip, monkeypatch):
     rig, video, path = clip
     monkeypatch.setattr(pipeline, "_pass_two_in_worker", _worker_dies)
     with pytest.raises(ChildProcessError, match="worker process of the labeller stopped.*--workers 1"):
-        label_video_stream(video.frames, rig, pipeline._MemorySink(N_FRAMES, rig), workers=2, processes=True, chunk_frames=16)
+        label_video_stream(
+            video.frames, rig, pipeline._MemorySink(N_FRAMES, rig), workers=2, processes=True, chunk_frames=16
+        )
 
 
 def test_label_cli_workers_option(clip, tmp_path):
@@ -219,7 +256,11 @@ def test_label_cli_workers_option(clip, tmp_path):
 
     rig, video, path = clip
     assert main(["label", str(path), "--out", str(tmp_path / "one.h5"), "--workers", "1", "--json"]) == 0
-    assert np.array_equal(read_labels(tmp_path / "one.h5").tracks.uv_px, label_video(video.frames, rig).tracks.uv_px, equal_nan=True)
+    assert np.array_equal(
+        read_labels(tmp_path / "one.h5").tracks.uv_px,
+        label_video(video.frames, rig).tracks.uv_px,
+        equal_nan=True,
+    )
     with pytest.raises(SystemExit) as refused:
         main(["label", str(path), "--out", str(tmp_path / "none.h5"), "--workers", "0"])
     assert refused.value.code == 2
@@ -239,4 +280,7 @@ def test_no_worker_processes_to_be_had_means_threads(clip, monkeypatch):
     monkeypatch.setattr(os, "fork", no_fork)
     sink = pipeline._MemorySink(N_FRAMES, rig)
     result = label_video_stream(video.frames, rig, sink, workers=2, processes=True, chunk_frames=16)
-    assert np.array_equal(result.dots_per_frame, reference.dots_per_frame) and result.start_frame == reference.start_frame
+    assert (
+        np.array_equal(result.dots_per_frame, reference.dots_per_frame)
+        and result.start_frame == reference.start_frame
+    )

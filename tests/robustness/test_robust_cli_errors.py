@@ -39,8 +39,22 @@ def test_the_installed_command_prints_no_traceback(tmp_path):
     path = tmp_path / "clip.h5"
     make_sequence(path)
     damage_global_heap(path)
-    result = subprocess.run([sys.executable, "-m", "vocalgrid.cli", "dataset", "preview", str(path), "--out", str(tmp_path / "p.png")],
-                            capture_output=True, text=True, timeout=120, check=False)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vocalgrid.cli",
+            "dataset",
+            "preview",
+            str(path),
+            "--out",
+            str(tmp_path / "p.png"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert result.returncode == 2
     one_line_error(result.stderr, str(path), "damaged")
 

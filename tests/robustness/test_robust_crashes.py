@@ -43,7 +43,12 @@ def run_command(*args: object, cwd: Path) -> subprocess.CompletedProcess:
     """``vocalgrid ARGS`` in a new process (a segmentation fault there is a return code, not a lost test run);
     stdout strict UTF-8, as under most locales, so printing an odd name must not fail either."""
     env = {**os.environ, "PYTHONIOENCODING": "utf-8"}
-    argv = [os.fsencode(sys.executable), b"-m", b"vocalgrid.cli", *(a if isinstance(a, bytes) else os.fsencode(str(a)) for a in args)]
+    argv = [
+        os.fsencode(sys.executable),
+        b"-m",
+        b"vocalgrid.cli",
+        *(a if isinstance(a, bytes) else os.fsencode(str(a)) for a in args),
+    ]
     return subprocess.run(argv, cwd=cwd, env=env, capture_output=True, timeout=300)
 
 
@@ -85,11 +90,16 @@ def test_no_module_hands_opencv_a_file_name_but_through_the_helpers():
     import vocalgrid
 
     root = Path(vocalgrid.__file__).parent
-    by_name = re.compile(r"cv2\.(imread|imwrite|imreadmulti|haveImageReader|haveImageWriter)\(|cv2\.Video(Capture|Writer)\(str\(")
+    by_name = re.compile(
+        r"cv2\.(imread|imwrite|imreadmulti|haveImageReader|haveImageWriter)\(|cv2\.Video(Capture|Writer)\(str\("
+    )
     offenders = [
-        f"{path.relative_to(root)}:{n}" for folder in ("api", "cli", "datasets", "simulator", "toolkit", "workflows", "scripts")
-        for path in sorted((root / folder).rglob("*.py")) if path.name != "images.py"
-        for n, line in enumerate(path.read_text().splitlines(), 1) if by_name.search(line.split("#")[0])
+        f"{path.relative_to(root)}:{n}"
+        for folder in ("api", "cli", "datasets", "simulator", "toolkit", "workflows", "scripts")
+        for path in sorted((root / folder).rglob("*.py"))
+        if path.name != "images.py"
+        for n, line in enumerate(path.read_text().splitlines(), 1)
+        if by_name.search(line.split("#")[0])
     ]
     assert offenders == []
 
@@ -104,7 +114,9 @@ def odd_inputs(tmp_path):
     for name in ("a.png", "b.png"):
         with open(os.path.join(folder, name.encode()), "wb") as f:
             f.write(cv2.imencode(".png", rng.integers(0, 255, (64, 96), dtype=np.uint8))[1].tobytes())
-    writer = cv2.VideoWriter(str(tmp_path / "v.avi"), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (256, 512), isColor=False)
+    writer = cv2.VideoWriter(
+        str(tmp_path / "v.avi"), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (256, 512), isColor=False
+    )
     for _ in range(3):
         writer.write(rng.integers(0, 255, (512, 256), dtype=np.uint8))
     writer.release()
@@ -114,7 +126,18 @@ def odd_inputs(tmp_path):
     return tmp_path
 
 
-@pytest.mark.parametrize("case", ["segment-in", "segment-out", "preview-out", "label-video", "export-avi", "export-png", "reconstruct-pictures"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "segment-in",
+        "segment-out",
+        "preview-out",
+        "label-video",
+        "export-avi",
+        "export-png",
+        "reconstruct-pictures",
+    ],
+)
 def test_a_folder_named_by_bytes_that_are_not_utf8_works_or_is_one_line(odd_inputs, case):
     base = odd_inputs
     args, made = {
@@ -122,10 +145,18 @@ def test_a_folder_named_by_bytes_that_are_not_utf8_works_or_is_one_line(odd_inpu
         "segment-out": (("segment", "clip.h5", "--out", odd(base, "m")), [odd(base, "m", "00000_seg.png")]),
         "preview-out": (("dataset", "preview", "clip.h5", "--out", odd(base, "p.png")), [odd(base, "p.png")]),
         "label-video": (("label", odd(base, "v.avi"), "--rig", "hle", "--out", odd(base, "l.h5")), []),
-        "export-avi": (("export", "hle", "clip.h5", "--video", "avi", "--out", odd(base, "hle")), [odd(base, "hle", "clip.avi")]),
-        "export-png": (("export", "hle", "clip.h5", "--out", odd(base, "hle")), [odd(base, "hle", "clip", "00001.png")]),
-        "reconstruct-pictures": (("reconstruct", "l.json", "--rig", "hle", "--out", odd(base, "r"), "--render", "0"),
-                                 [odd(base, "r", "render_00000.png")]),
+        "export-avi": (
+            ("export", "hle", "clip.h5", "--video", "avi", "--out", odd(base, "hle")),
+            [odd(base, "hle", "clip.avi")],
+        ),
+        "export-png": (
+            ("export", "hle", "clip.h5", "--out", odd(base, "hle")),
+            [odd(base, "hle", "clip", "00001.png")],
+        ),
+        "reconstruct-pictures": (
+            ("reconstruct", "l.json", "--rig", "hle", "--out", odd(base, "r"), "--render", "0"),
+            [odd(base, "r", "render_00000.png")],
+        ),
     }[case]
     result = run_command(*args, cwd=base)
     err = assert_no_crash(result)
@@ -162,7 +193,12 @@ def test_image_and_video_helpers_round_trip_under_any_name(tmp_path):
     """)
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120)
     assert result.returncode == 0 and result.stdout.strip() == b"ok", result.stderr.decode(errors="replace")
-    assert sorted(os.listdir(odd(tmp_path))) == [b"a.bmp", b"a.png", b"a.tif", b"v.avi"]  # no link left beside
+    assert sorted(os.listdir(odd(tmp_path))) == [
+        b"a.bmp",
+        b"a.png",
+        b"a.tif",
+        b"v.avi",
+    ]  # no link left beside
 
 
 # ------------------------------------------------------------------------- 2: frames too large to work on
@@ -180,8 +216,12 @@ def huge_png(tmp_path_factory) -> Path:
     row = bytes(side + 1)  # filter byte 0 and the pixels
     data = b"".join(packer.compress(row) for _ in range(side)) + packer.flush()
     path = tmp_path_factory.mktemp("huge") / "huge.png"
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0))
-                     + _png_chunk(b"IDAT", data) + _png_chunk(b"IEND", b""))
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n"
+        + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0))
+        + _png_chunk(b"IDAT", data)
+        + _png_chunk(b"IEND", b"")
+    )
     assert path.stat().st_size < 400_000
     return path
 
@@ -205,19 +245,32 @@ def bounded(call, *, seconds: float = 1.0, megabytes: float = 100.0):
 
 def test_the_huge_png_is_refused_from_its_header_before_decoding(huge_png):
     assert image_file_size(huge_png) == (16000, 16000)
-    for read in (lambda: read_image_file(huge_png), lambda: open_video(huge_png), lambda: open_video(huge_png, lazy=True)):
+    for read in (
+        lambda: read_image_file(huge_png),
+        lambda: open_video(huge_png),
+        lambda: open_video(huge_png, lazy=True),
+    ):
         error = bounded(read)
         assert isinstance(error, FileFormatError) and error.path == huge_png, error
-        assert "16000 × 16000 px" in str(error) and "4096 × 4096" in str(error) and "refused before decoding" in str(error)
+        assert (
+            "16000 × 16000 px" in str(error)
+            and "4096 × 4096" in str(error)
+            and "refused before decoding" in str(error)
+        )
     import vocalgrid as vg
 
     assert isinstance(bounded(lambda: vg.read_image(huge_png)), ValueError)  # calibration views
 
 
-@pytest.mark.parametrize("command", [("segment", "{png}", "--out", "{out}"), ("label", "{png}", "--rig", "hle", "--out", "{out}/l.h5")])
+@pytest.mark.parametrize(
+    "command",
+    [("segment", "{png}", "--out", "{out}"), ("label", "{png}", "--rig", "hle", "--out", "{out}/l.h5")],
+)
 def test_segment_and_label_refuse_the_huge_png_in_one_line_at_once(huge_png, tmp_path, cli, command):
     args = [part.format(png=huge_png, out=tmp_path / "out") for part in command]
-    assert cli(*[part.format(png=tmp_path / "none.png", out=tmp_path / "out") for part in command])[0] == 2  # imports done
+    assert (
+        cli(*[part.format(png=tmp_path / "none.png", out=tmp_path / "out") for part in command])[0] == 2
+    )  # imports done
     status, _out, err = bounded(lambda: cli(*args))
     assert status == 2
     error_line(err, str(huge_png), "16000 × 16000 px", f"{FRAME_PIXELS_MAX:,}")
@@ -225,12 +278,20 @@ def test_segment_and_label_refuse_the_huge_png_in_one_line_at_once(huge_png, tmp
 
 
 def _bmp(width: int, height: int) -> bytes:
-    return b"BM" + struct.pack("<IHHI", 54, 0, 0, 54) + struct.pack("<IiiHHIIiiII", 40, width, height, 1, 8, 0, 0, 0, 0, 0, 0)
+    return (
+        b"BM"
+        + struct.pack("<IHHI", 54, 0, 0, 54)
+        + struct.pack("<IiiHHIIiiII", 40, width, height, 1, 8, 0, 0, 0, 0, 0, 0)
+    )
 
 
 def _tiff(width: int, height: int) -> bytes:
     entries = [(256, 4, 1, width), (257, 4, 1, height)]
-    ifd = struct.pack("<H", len(entries)) + b"".join(struct.pack("<HHII", *e) for e in entries) + struct.pack("<I", 0)
+    ifd = (
+        struct.pack("<H", len(entries))
+        + b"".join(struct.pack("<HHII", *e) for e in entries)
+        + struct.pack("<I", 0)
+    )
     return b"II*\x00" + struct.pack("<I", 8) + ifd
 
 
@@ -282,31 +343,79 @@ HUGE_FRAME = np.broadcast_to(np.uint8(0), (16000, 16000))
 
 def _api_cases():
     import vocalgrid as vg
-    from vocalgrid.toolkit.detection import detect_dots_video, dot_snr_map, estimate_dot_spacing_px, follow_dots
+    from vocalgrid.toolkit.detection import (
+        detect_dots_video,
+        dot_snr_map,
+        estimate_dot_spacing_px,
+        follow_dots,
+    )
     from vocalgrid.toolkit.detection.dots import FollowedDots
     from vocalgrid.toolkit.segmentation import segment_glottis
     from vocalgrid.toolkit.segmentation.frame import segment_glottis_frame
     from vocalgrid.toolkit.segmentation.video import segment_glottis_video
 
-    one = FollowedDots(uv_px=np.array([[20.0, 30.0]]), noise=np.ones(1), seen=np.ones(1, bool), peak=np.ones(1), score=np.ones(1), floor=0.0)
+    one = FollowedDots(
+        uv_px=np.array([[20.0, 30.0]]),
+        noise=np.ones(1),
+        seen=np.ones(1, bool),
+        peak=np.ones(1),
+        score=np.ones(1),
+        floor=0.0,
+    )
     return {
         "spacing 1e6": (lambda: vg.detect_dots(FRAME, spacing_px=1e6), "spacing_px", "3 … 512 px"),
         "spacing 1e5": (lambda: vg.detect_dots(FRAME, spacing_px=1e5), "spacing_px", "3 … 512 px"),
         "spacing inf": (lambda: vg.detect_dots(FRAME, spacing_px=float("inf")), "spacing_px", "3 … 512 px"),
-        "centroid iterations": (lambda: vg.detect_dots(FRAME, spacing_px=10.0, centroid_iterations=10**9), "centroid_iterations", "1 … 100"),
-        "huge frame": (lambda: vg.detect_dots(HUGE_FRAME, spacing_px=10.0), "16000 × 16000 px", "4096 × 4096"),
-        "huge frame, spacing estimated": (lambda: estimate_dot_spacing_px(HUGE_FRAME), "16000 × 16000 px", "4096 × 4096"),
-        "search range": (lambda: estimate_dot_spacing_px(FRAME, spacing_range_px=(4.0, 1e6)), "spacing_range_px[1]", "3 … 512 px"),
+        "centroid iterations": (
+            lambda: vg.detect_dots(FRAME, spacing_px=10.0, centroid_iterations=10**9),
+            "centroid_iterations",
+            "1 … 100",
+        ),
+        "huge frame": (
+            lambda: vg.detect_dots(HUGE_FRAME, spacing_px=10.0),
+            "16000 × 16000 px",
+            "4096 × 4096",
+        ),
+        "huge frame, spacing estimated": (
+            lambda: estimate_dot_spacing_px(HUGE_FRAME),
+            "16000 × 16000 px",
+            "4096 × 4096",
+        ),
+        "search range": (
+            lambda: estimate_dot_spacing_px(FRAME, spacing_range_px=(4.0, 1e6)),
+            "spacing_range_px[1]",
+            "3 … 512 px",
+        ),
         "snr map": (lambda: dot_snr_map(FRAME, 1e6), "spacing_px", "3 … 512 px"),
         "follow": (lambda: follow_dots(FRAME, one, spacing_px=1e6), "spacing_px", "3 … 512 px"),
-        "follow iterations": (lambda: follow_dots(FRAME, one, spacing_px=10.0, iterations=10**9), "iterations", "1 … 100"),
+        "follow iterations": (
+            lambda: follow_dots(FRAME, one, spacing_px=10.0, iterations=10**9),
+            "iterations",
+            "1 … 100",
+        ),
         "video": (lambda: detect_dots_video(FRAME[None], spacing_px=1e6), "spacing_px", "3 … 512 px"),
-        "segment laser spacing": (lambda: segment_glottis(FRAME[None].repeat(2, 0), mode="laser", spacing_px=1e6), "spacing_px", "1024 px"),
+        "segment laser spacing": (
+            lambda: segment_glottis(FRAME[None].repeat(2, 0), mode="laser", spacing_px=1e6),
+            "spacing_px",
+            "1024 px",
+        ),
         "segment huge": (lambda: segment_glottis(HUGE_FRAME[None]), "16000 × 16000 px", "4096 × 4096"),
-        "label huge": (lambda: vg.label_video(HUGE_FRAME[None], hle_rig()), "16000 × 16000 px", "4096 × 4096"),
-        "segment frame closing": (lambda: segment_glottis_frame(FRAME, closing_px=1e6), "closing_px", "3 … 1024 px"),
+        "label huge": (
+            lambda: vg.label_video(HUGE_FRAME[None], hle_rig()),
+            "16000 × 16000 px",
+            "4096 × 4096",
+        ),
+        "segment frame closing": (
+            lambda: segment_glottis_frame(FRAME, closing_px=1e6),
+            "closing_px",
+            "3 … 1024 px",
+        ),
         "segment frame huge": (lambda: segment_glottis_frame(HUGE_FRAME), "16000 × 16000 px", "4096 × 4096"),
-        "segment video margin": (lambda: segment_glottis_video(FRAME[None].repeat(3, 0), margin_px=1e9), "margin_px", "0 … 1024 px"),
+        "segment video margin": (
+            lambda: segment_glottis_video(FRAME[None].repeat(3, 0), margin_px=1e9),
+            "margin_px",
+            "0 … 1024 px",
+        ),
     }
 
 
@@ -324,7 +433,9 @@ def test_the_ranges_hold_their_ends():
 
     rows, cols = np.mgrid[0:64, 0:64]
     frame = 255 * np.exp(-((cols - 20.3) ** 2 + (rows - 30.6) ** 2) / (2 * 1.5**2))
-    assert np.allclose(vg.detect_dots(frame, spacing_px=10.0, centroid_iterations=100).uv_px, [[20.3, 30.6]], atol=0.01)
+    assert np.allclose(
+        vg.detect_dots(frame, spacing_px=10.0, centroid_iterations=100).uv_px, [[20.3, 30.6]], atol=0.01
+    )
     assert len(vg.detect_dots(frame, spacing_px=DOT_SPACING_RANGE_PX[1])) <= 1
     with pytest.raises(ValueError, match="spacing_px = 512.5 is outside the sane range 3 … 512 px"):
         vg.detect_dots(frame, spacing_px=512.5)
@@ -338,7 +449,9 @@ def test_the_ranges_hold_their_ends():
 def test_rendering_workers_ignore_ctrl_c_and_are_started_with_it_held_back():
     from vocalgrid.simulator.runtime import ignore_interrupts, interrupts_held
 
-    with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn"), initializer=ignore_interrupts) as pool:
+    with ProcessPoolExecutor(
+        max_workers=1, mp_context=get_context("spawn"), initializer=ignore_interrupts
+    ) as pool:
         with interrupts_held():
             assert signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, ())
             handler = pool.submit(signal.getsignal, signal.SIGINT)
@@ -378,7 +491,9 @@ if __name__ == "__main__":
 def test_ctrl_c_to_the_whole_group_ends_the_workers_quietly_and_at_once(tmp_path):
     script = tmp_path / "pool.py"
     script.write_text(_POOL_SCRIPT)
-    process = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    process = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
     try:
         assert process.stdout.readline().strip() == b"ready"
         time.sleep(0.5)  # the workers are in their jobs
@@ -396,8 +511,26 @@ def test_ctrl_c_to_the_whole_group_ends_the_workers_quietly_and_at_once(tmp_path
 def test_ctrl_c_on_simulate_with_two_workers_prints_one_line(tmp_path):
     """The command itself (Mitsuba rendering: slow), interrupted while its workers render."""
     process = subprocess.Popen(
-        [sys.executable, "-m", "vocalgrid.cli", "simulate", "invivo-hle", "--frames", "400", "--workers", "2", "--only", "0", "1",
-         "--out", str(tmp_path / "sim")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "vocalgrid.cli",
+            "simulate",
+            "invivo-hle",
+            "--frames",
+            "400",
+            "--workers",
+            "2",
+            "--only",
+            "0",
+            "1",
+            "--out",
+            str(tmp_path / "sim"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     try:
         time.sleep(6.0)
         os.killpg(process.pid, signal.SIGINT)
@@ -406,7 +539,9 @@ def test_ctrl_c_on_simulate_with_two_workers_prints_one_line(tmp_path):
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
     assert process.returncode == 130, err.decode()
-    assert err.decode().strip().splitlines()[-1] == "vocalgrid: interrupted" and "Traceback" not in err.decode(), err.decode()
+    assert (
+        err.decode().strip().splitlines()[-1] == "vocalgrid: interrupted" and "Traceback" not in err.decode()
+    ), err.decode()
     assert not list((tmp_path / "sim").glob("*.h5"))
 
 
@@ -416,7 +551,12 @@ def test_ctrl_c_on_simulate_with_two_workers_prints_one_line(tmp_path):
 def test_a_labels_json_nested_too_deep_is_one_line_naming_the_file_and_field(tmp_path, cli):
     path = tmp_path / "deep.json"
     depth = 100_000
-    path.write_text('{"Offset": [0, 0], "2DPoints": ' + "[" * depth + "]" * depth + ', "GlottalMidline": [], "GlottalSegmentation": []}')
+    path.write_text(
+        '{"Offset": [0, 0], "2DPoints": '
+        + "[" * depth
+        + "]" * depth
+        + ', "GlottalMidline": [], "GlottalSegmentation": []}'
+    )
     status, _out, err = cli("reconstruct", path, "--rig", "hle", "--out", tmp_path / "r")
     assert status == 2
     error_line(err, str(path), "field '2DPoints'", "nested deeper")
@@ -426,7 +566,15 @@ def test_a_labels_json_nested_too_deep_is_one_line_naming_the_file_and_field(tmp
 @pytest.fixture
 def scored_pair(tmp_path, cli):
     """A reconstruction (from a labels JSON) and a two-frame sequence with true fold meshes to score it against."""
-    status, _out, err = cli("reconstruct", labels_json(tmp_path / "l.json"), "--rig", "hle", "--out", tmp_path / "r", "--no-pictures")
+    status, _out, err = cli(
+        "reconstruct",
+        labels_json(tmp_path / "l.json"),
+        "--rig",
+        "hle",
+        "--out",
+        tmp_path / "r",
+        "--no-pictures",
+    )
     assert status == 0, err
     sequence = make_sequence(tmp_path / "truth.h5", truth=True)
     with h5py.File(sequence, "a") as f:

@@ -104,19 +104,38 @@ def _labels(rig):
     nx, ny = rig.grid_shape
     height, width = rig.camera.image_shape
     f = 2
-    tracks = Tracks(uv_px=np.full((f, nx, ny, 2), np.nan), xyz_mm=np.full((f, nx, ny, 3), np.nan), valid=np.zeros((f, nx, ny), bool),
-                    residual_px=np.full((f, nx, ny), np.nan), gap_mm=np.full((f, nx, ny), np.nan), start_frame=0)
-    segmentation = GlottisSegmentation(masks=np.zeros((f, height, width), bool), roi_mask=np.ones((height, width), bool),
-                                       area_px=np.zeros(f), midline_px=np.full((f, 2, 2), np.nan), closed_frame=0, threshold=10.0)
+    tracks = Tracks(
+        uv_px=np.full((f, nx, ny, 2), np.nan),
+        xyz_mm=np.full((f, nx, ny, 3), np.nan),
+        valid=np.zeros((f, nx, ny), bool),
+        residual_px=np.full((f, nx, ny), np.nan),
+        gap_mm=np.full((f, nx, ny), np.nan),
+        start_frame=0,
+    )
+    segmentation = GlottisSegmentation(
+        masks=np.zeros((f, height, width), bool),
+        roi_mask=np.ones((height, width), bool),
+        area_px=np.zeros(f),
+        midline_px=np.full((f, 2, 2), np.nan),
+        closed_frame=0,
+        threshold=10.0,
+    )
     return tracks, segmentation
 
 
 def test_labels_reader_turns_damage_and_odd_attributes_into_file_format_errors(tmp_path):
     rig = hle_rig()
     tracks, segmentation = _labels(rig)
-    path = write_labels(tmp_path / "labels.h5", rig=rig, tracks=tracks, segmentation=segmentation, method="ours", fps=4000.0)
+    path = write_labels(
+        tmp_path / "labels.h5", rig=rig, tracks=tracks, segmentation=segmentation, method="ours", fps=4000.0
+    )
     assert read_labels(path).fps == 4000.0
-    for name, value in (("fps", "fast"), ("start_frame", "zero"), ("provenance", "{"), ("format", np.arange(2))):
+    for name, value in (
+        ("fps", "fast"),
+        ("start_frame", "zero"),
+        ("provenance", "{"),
+        ("format", np.arange(2)),
+    ):
         broken = tmp_path / f"{name}.h5"
         shutil.copy(path, broken)
         with h5py.File(broken, "a") as f:
@@ -136,15 +155,35 @@ def test_labels_reader_turns_damage_and_odd_attributes_into_file_format_errors(t
 
 
 ABSURD = {
-    "image 100000²": (lambda d: d["camera"].__setitem__("image_size_px", [100000, 100000]), "camera.image_size_px", "1 … 16384 px"),
-    "fx 1e308": (lambda d: d["camera"]["K"][0].__setitem__(0, 1e308), "camera.K", "fx_px = 1e+308 px is outside the sane range 1 … 1e+06 px"),
+    "image 100000²": (
+        lambda d: d["camera"].__setitem__("image_size_px", [100000, 100000]),
+        "camera.image_size_px",
+        "1 … 16384 px",
+    ),
+    "fx 1e308": (
+        lambda d: d["camera"]["K"][0].__setitem__(0, 1e308),
+        "camera.K",
+        "fx_px = 1e+308 px is outside the sane range 1 … 1e+06 px",
+    ),
     "fy 1e-3": (lambda d: d["camera"]["K"][1].__setitem__(1, 1e-3), "camera.K", "fy_px"),
     "cx 1e9": (lambda d: d["camera"]["K"][0].__setitem__(2, 1e9), "camera.K", "cx_px"),
-    "k1 1e6": (lambda d: d["camera"]["distortion"].__setitem__(0, 1e6), "camera.distortion", "k1 = 1e+06 is outside the sane range −100 … 100"),
+    "k1 1e6": (
+        lambda d: d["camera"]["distortion"].__setitem__(0, 1e6),
+        "camera.distortion",
+        "k1 = 1e+06 is outside the sane range −100 … 100",
+    ),
     "p2 5": (lambda d: d["camera"]["distortion"].__setitem__(3, 5.0), "camera.distortion", "p2"),
     "k3 1e9": (lambda d: d["camera"]["distortion"].__setitem__(4, 1e9), "camera.distortion", "k3"),
-    "grid 100000²": (lambda d: d["projector"].__setitem__("grid_shape", [100000, 100000]), "projector.grid_shape", "1 … 1000 beams"),
-    "origin 1e12 mm": (lambda d: d["projector"].__setitem__("origin_mm", [1e12, 0.0, 0.0]), "projector", "outside the sane range"),
+    "grid 100000²": (
+        lambda d: d["projector"].__setitem__("grid_shape", [100000, 100000]),
+        "projector.grid_shape",
+        "1 … 1000 beams",
+    ),
+    "origin 1e12 mm": (
+        lambda d: d["projector"].__setitem__("origin_mm", [1e12, 0.0, 0.0]),
+        "projector",
+        "outside the sane range",
+    ),
 }
 
 
@@ -198,8 +237,14 @@ def test_the_toolkit_objects_refuse_absurd_sizes_themselves():
         Camera(fx_px=600.0, fy_px=600.0, cx_px=128.0, cy_px=256.0, distortion=(1e6, 0, 0, 0, 0))
     p = hle_rig().projector
     with pytest.raises(ValueError, match="grid_shape"):
-        ParametricLaserProjector(grid_shape=(5000, 5000), origin_mm=p.origin_mm, R_cam_from_lpu=p.R_cam_from_lpu,
-                                 beam_spacing_rad=1e-4, centring="hle", mirrored=True)
+        ParametricLaserProjector(
+            grid_shape=(5000, 5000),
+            origin_mm=p.origin_mm,
+            R_cam_from_lpu=p.R_cam_from_lpu,
+            beam_spacing_rad=1e-4,
+            centring="hle",
+            mirrored=True,
+        )
 
 
 def test_a_sequence_of_an_absurd_frame_count_is_refused_before_anything_is_written(tmp_path):

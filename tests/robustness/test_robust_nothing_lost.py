@@ -63,8 +63,14 @@ def test_label_out_that_is_the_input_sequence_is_refused(tmp_path, cli, monkeypa
                    "through a link": ("link/in.h5", "io/in.h5")}[spelling]
     status, stdout, err = cli("label", source, "--out", out)
     assert status == 2 and stdout == ""
-    one_line_error(err, "vocalgrid label: error: ", out.removeprefix("./"), "is the input sequence", "choose another --out",
-                   "nothing was written")
+    one_line_error(
+        err,
+        "vocalgrid label: error: ",
+        out.removeprefix("./"),
+        "is the input sequence",
+        "choose another --out",
+        "nothing was written",
+    )
     assert sequence.read_bytes() == before
     _no_staging(tmp_path)
 
@@ -96,7 +102,17 @@ def test_calibrate_camera_out_or_report_that_is_an_input_image(tmp_path, cli):
     assert status == 2
     one_line_error(err, str(images[0]), "is an input image")
     report_image = _image(tmp_path / "report" / "camera.png")  # the report writes camera.png
-    status, _, err = cli("calibrate", "camera", *images, report_image, *BOARD, "--out", tmp_path / "cam.json", "--report", tmp_path / "report")
+    status, _, err = cli(
+        "calibrate",
+        "camera",
+        *images,
+        report_image,
+        *BOARD,
+        "--out",
+        tmp_path / "cam.json",
+        "--report",
+        tmp_path / "report",
+    )
     assert status == 2
     one_line_error(err, str(report_image), "is an input image", "--report")
     assert images[0].read_bytes() == before and report_image.is_file()
@@ -112,10 +128,14 @@ def test_calibrate_laser_outputs_that_are_inputs(tmp_path, cli):
     status, _, err = cli(*base, "--out", view)
     assert status == 2
     one_line_error(err, str(view), "is an input laser view")
-    status, _, err = cli(*base, "--out", tmp_path / "rig.json", "--hle", tmp_path / "hle")  # would replace the camera file
+    status, _, err = cli(
+        *base, "--out", tmp_path / "rig.json", "--hle", tmp_path / "hle"
+    )  # would replace the camera file
     assert status == 2
     one_line_error(err, str(camera), "is the --camera file", "--hle")
-    status, _, err = cli(*base, "--out", tmp_path / "rig.json", "--report", views)  # laser.png would become a view
+    status, _, err = cli(
+        *base, "--out", tmp_path / "rig.json", "--report", views
+    )  # laser.png would become a view
     assert status == 2
     one_line_error(err, str(views), "is the folder of input laser views")
     assert camera.read_bytes() == before and sorted(p.name for p in views.iterdir()) == ["view-000.png"]
@@ -126,17 +146,33 @@ def test_calibrate_rig_outputs_that_are_inputs(tmp_path, cli):
     views = tmp_path / "views"
     _image(views / "view-000.png")
     camera_view = _image(tmp_path / "camera" / "cam-000.png")
-    base = ("calibrate", "rig", "--camera-views", tmp_path / "camera", "--laser-views", views, *BOARD, "--grid", "18x18")
+    base = (
+        "calibrate",
+        "rig",
+        "--camera-views",
+        tmp_path / "camera",
+        "--laser-views",
+        views,
+        *BOARD,
+        "--grid",
+        "18x18",
+    )
     status, _, err = cli(*base, "--out", camera_view)
     assert status == 2
     one_line_error(err, str(camera_view), "is an input intrinsics view")
-    status, _, err = cli(*base, "--out", tmp_path / "rig.json", "--report", views)  # laser.png would become a view
+    status, _, err = cli(
+        *base, "--out", tmp_path / "rig.json", "--report", views
+    )  # laser.png would become a view
     assert status == 2
     one_line_error(err, str(views), "is the folder of input laser views")
-    status, _, err = cli(*base, "--out", tmp_path / "rig.json", "--report", tmp_path / "camera")  # camera.png would become a view
+    status, _, err = cli(
+        *base, "--out", tmp_path / "rig.json", "--report", tmp_path / "camera"
+    )  # camera.png would become a view
     assert status == 2
     one_line_error(err, str(tmp_path / "camera"), "is the folder of input intrinsics views")
-    assert sorted(p.name for p in views.iterdir()) == ["view-000.png"] and sorted(p.name for p in (tmp_path / "camera").iterdir()) == ["cam-000.png"]
+    assert sorted(p.name for p in views.iterdir()) == ["view-000.png"] and sorted(
+        p.name for p in (tmp_path / "camera").iterdir()
+    ) == ["cam-000.png"]
     assert not (tmp_path / "rig.json").exists()
 
 
@@ -148,7 +184,9 @@ def test_calibrate_simulate_out_that_holds_the_spec(tmp_path, cli):
     status, _, err = cli("calibrate", "simulate", spec, "--out", out)
     assert status == 2
     one_line_error(err, str(spec), "is the calibration spec")
-    assert spec.read_text() == 'laser_views = 1\ncamera_views = 1\n' and sorted(p.name for p in out.iterdir()) == ["truth.json"]
+    assert spec.read_text() == "laser_views = 1\ncamera_views = 1\n" and sorted(
+        p.name for p in out.iterdir()
+    ) == ["truth.json"]
 
 
 @pytest.mark.parametrize("to", ["rig", "hle"])
@@ -156,7 +194,9 @@ def test_rig_convert_out_that_is_its_input(tmp_path, cli, to):
     camera, laser = _hle_pair(tmp_path / "calib")
     before = camera.read_bytes(), laser.read_bytes()
     out = camera if to == "rig" else camera.parent
-    status, stdout, err = cli("rig", "convert", "--camera", camera, "--laser", laser, "--to", to, "--out", out)
+    status, stdout, err = cli(
+        "rig", "convert", "--camera", camera, "--laser", laser, "--to", to, "--out", out
+    )
     assert status == 2 and stdout == ""
     one_line_error(err, str(camera), "is the --camera file")
     assert (camera.read_bytes(), laser.read_bytes()) == before
@@ -254,8 +294,12 @@ def test_the_helper_compares_files_not_spellings(tmp_path):
     os.link(original, tmp_path / "hard.h5")
     with pytest.raises(OutputPathError, match=r"hard\.h5: is the input \(.*a\.h5\)"):
         refuse_input_as_output(tmp_path / "hard.h5", [("the input", original)])
-    refuse_input_as_output(tmp_path / "b.h5", [("the input", original), ("nothing", None)])  # another file: fine
-    refuse_input_as_output(tmp_path, [("the input", original)], writes=("*.json", "sub/*.h5"))  # nothing written over it
+    refuse_input_as_output(
+        tmp_path / "b.h5", [("the input", original), ("nothing", None)]
+    )  # another file: fine
+    refuse_input_as_output(
+        tmp_path, [("the input", original)], writes=("*.json", "sub/*.h5")
+    )  # nothing written over it
     with pytest.raises(OutputPathError, match="would replace it"):
         refuse_input_as_output(tmp_path, [("the input", original)], writes=("[a-c].h5",))
 
@@ -266,10 +310,19 @@ def test_the_helper_compares_files_not_spellings(tmp_path):
 def test_ctrl_c_during_a_reconstruct_rerun_keeps_every_previous_result(tmp_path, cli, monkeypatch):
     labels = _labels_json(tmp_path / "l.json")
     out = tmp_path / "rec"
-    status, _, err = cli("reconstruct", labels, "--rig", "hle", "--out", out, "--meshes", "obj", "--render", "2")
+    status, _, err = cli(
+        "reconstruct", labels, "--rig", "hle", "--out", out, "--meshes", "obj", "--render", "2"
+    )
     assert status == 0, err
     before = snapshot(out)
-    assert {"surfaces.h5", "measurements.csv", "summary.json", "render_00002.png", "cycle.gif", "measurements.png"} <= set(before)
+    assert {
+        "surfaces.h5",
+        "measurements.csv",
+        "summary.json",
+        "render_00002.png",
+        "cycle.gif",
+        "measurements.png",
+    } <= set(before)
     assert any(name.startswith("meshes/") for name in before)
 
     def interrupted(*args, **kwargs):
@@ -291,7 +344,9 @@ def test_a_failed_write_during_a_rerun_keeps_the_previous_results(tmp_path, monk
     def disk_full(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(reconstruct_workflow, "write_measurements_csv", disk_full)  # surfaces.h5 is already staged then
+    monkeypatch.setattr(
+        reconstruct_workflow, "write_measurements_csv", disk_full
+    )  # surfaces.h5 is already staged then
     with pytest.raises(OSError):
         reconstruct_workflow.reconstruct(labels, out, rig=hle_rig(), pictures=False)
     assert snapshot(out) == before
@@ -306,7 +361,9 @@ def test_staged_folder_moves_everything_in_or_nothing(tmp_path):
     (staged.path / "old.txt").write_text("newer")
     assert not (tmp_path / "sub").exists()  # nothing in place before the commit
     assert staged.commit() == [tmp_path / "old.txt", tmp_path / "sub" / "new.txt"]
-    assert (tmp_path / "old.txt").read_text() == "newer" and (tmp_path / "sub" / "new.txt").read_text() == "new"
+    assert (tmp_path / "old.txt").read_text() == "newer" and (
+        tmp_path / "sub" / "new.txt"
+    ).read_text() == "new"
     other = StagedFolder(tmp_path)
     (other.path / "old.txt").write_text("never")
     other.discard()
@@ -332,7 +389,16 @@ def test_reconstruct_refuses_a_meshes_link_out_of_its_folder(tmp_path, cli, mesh
     out = tmp_path / "rec"
     out.mkdir()
     os.symlink(elsewhere, out / "meshes")
-    status, stdout, err = cli("reconstruct", labels, "--rig", "hle", "--out", out, "--no-pictures", *(("--meshes", meshes) if meshes else ()))
+    status, stdout, err = cli(
+        "reconstruct",
+        labels,
+        "--rig",
+        "hle",
+        "--out",
+        out,
+        "--no-pictures",
+        *(("--meshes", meshes) if meshes else ()),
+    )
     assert status == 2 and stdout == ""
     one_line_error(err, str(out / "meshes"), "symbolic link", str(elsewhere), "outside --out")
     assert snapshot(elsewhere) == before  # nothing deleted, nothing new
@@ -368,7 +434,17 @@ def test_calibrate_simulate_refuses_a_views_link_out_of_its_folder(tmp_path, cli
     out = tmp_path / "sim"
     out.mkdir()
     os.symlink(elsewhere, out / "views")
-    status, _, err = cli("calibrate", "simulate", "preset:calib-hle-small", "--out", out, "--laser-views", "1", "--camera-views", "1")
+    status, _, err = cli(
+        "calibrate",
+        "simulate",
+        "preset:calib-hle-small",
+        "--out",
+        out,
+        "--laser-views",
+        "1",
+        "--camera-views",
+        "1",
+    )
     assert status == 2
     one_line_error(err, str(out / "views"), "symbolic link", "outside --out")
     assert snapshot(elsewhere) == before and sorted(p.name for p in out.iterdir()) == ["views"]
@@ -426,9 +502,15 @@ def test_label_out_over_a_file_it_reads_beside_the_video_is_refused(hle_subject,
     """`label hv/CF/CF.avi --out hv/CF/CF.json` overwrote the HLE labels its frame rate came from, and --out
     hv/camera_calibration.json the calibration it found (an explicit --camera was refused already)."""
     before = snapshot(hle_subject)
-    status, stdout, err = cli("label", hle_subject / "CF" / "CF.avi", "--out", hle_subject / target, "--workers", 1)
+    status, stdout, err = cli(
+        "label", hle_subject / "CF" / "CF.avi", "--out", hle_subject / target, "--workers", 1
+    )
     assert status == 2 and stdout == ""
-    what = "is the HLE labels file beside CF.avi" if target.endswith("CF.json") else "calibration found beside CF.avi"
+    what = (
+        "is the HLE labels file beside CF.avi"
+        if target.endswith("CF.json")
+        else "calibration found beside CF.avi"
+    )
     one_line_error(err, str(hle_subject / target), what, "choose another --out", "nothing was written")
     assert snapshot(hle_subject) == before
     with pytest.raises(OutputPathError, match="beside CF.avi"):  # the library call too
@@ -444,7 +526,11 @@ def test_label_with_a_given_rig_may_write_where_the_unused_calibration_lies(hle_
 
     video = hle_subject / "CF" / "CF.avi"
     assert [path.name for _, path in files_read_beside(video, rig_given=True)] == ["CF.json"]
-    assert [path.name for _, path in files_read_beside(video)] == ["CF.json", "camera_calibration.json", "laser_calibration.json"]
+    assert [path.name for _, path in files_read_beside(video)] == [
+        "CF.json",
+        "camera_calibration.json",
+        "laser_calibration.json",
+    ]
     assert files_read_beside(tmp_path / "x.h5") == []
 
 
@@ -455,9 +541,13 @@ def test_reconstruct_out_over_the_labels_json_beside_its_video_is_refused(hle_su
     (folder / "summary.avi").write_bytes((hle_subject / "CF" / "CF.avi").read_bytes())
     (folder / "summary.json").write_bytes((hle_subject / "CF" / "CF.json").read_bytes())
     before = snapshot(folder)
-    status, _, err = cli("reconstruct", folder / "summary.avi", "--rig", "hle", "--out", folder, "--no-pictures")
+    status, _, err = cli(
+        "reconstruct", folder / "summary.avi", "--rig", "hle", "--out", folder, "--no-pictures"
+    )
     assert status == 2
-    one_line_error(err, str(folder / "summary.json"), "is the HLE labels file beside summary.avi", "would replace it")
+    one_line_error(
+        err, str(folder / "summary.json"), "is the HLE labels file beside summary.avi", "would replace it"
+    )
     assert snapshot(folder) == before
 
 
@@ -469,20 +559,35 @@ def test_reconstruct_never_removes_a_users_files_that_match_its_names(tmp_path, 
     labels = _labels_json(tmp_path / "l.json")
     out = tmp_path / "rec"
     (out / "meshes").mkdir(parents=True)
-    users = {"render_final_for_paper.png": b"figure 3", "meshes/2019_patient_scan.ply": b"scan", "meshes/00042.obj": b"mine"}
+    users = {
+        "render_final_for_paper.png": b"figure 3",
+        "meshes/2019_patient_scan.ply": b"scan",
+        "meshes/00042.obj": b"mine",
+    }
     for name, data in users.items():
         (out / name).write_bytes(data)
-    status, _, err = cli("reconstruct", labels, "--rig", "hle", "--out", out, "--meshes", "ply", "--render", "1")
+    status, _, err = cli(
+        "reconstruct", labels, "--rig", "hle", "--out", out, "--meshes", "ply", "--render", "1"
+    )
     assert status == 0, err
-    assert all((out / name).read_bytes() == data for name, data in users.items())  # the first run: nothing removed
+    assert all(
+        (out / name).read_bytes() == data for name, data in users.items()
+    )  # the first run: nothing removed
     first = {name for name in snapshot(out) if name not in users}
-    assert {"render_00001.png", "cycle.gif", "meshes/00000.ply", reconstruct_workflow.OUTPUTS_MANIFEST} <= first
+    assert {
+        "render_00001.png",
+        "cycle.gif",
+        "meshes/00000.ply",
+        reconstruct_workflow.OUTPUTS_MANIFEST,
+    } <= first
     (out / "cycle.gif").write_bytes(b"edited since")  # changed by the user after the run: theirs now
     status, _, err = cli("reconstruct", labels, "--rig", "hle", "--out", out, "--no-pictures")
     assert status == 0, err
     assert all((out / name).read_bytes() == data for name, data in users.items())
     assert (out / "cycle.gif").read_bytes() == b"edited since"
-    assert not (out / "render_00001.png").exists() and not (out / "meshes" / "00000.ply").exists()  # the first run's own
+    assert (
+        not (out / "render_00001.png").exists() and not (out / "meshes" / "00000.ply").exists()
+    )  # the first run's own
 
 
 def test_a_manifest_names_nothing_outside_the_outputs(tmp_path):
@@ -493,8 +598,12 @@ def test_a_manifest_names_nothing_outside_the_outputs(tmp_path):
     (out / "surfaces.h5").write_bytes(b"ours")
     (out / "render_00001.png").write_bytes(b"named like ours, listed by no run")
     stamp = lambda p: {"size": p.stat().st_size, "mtime_ns": p.stat().st_mtime_ns}  # noqa: E731
-    listed = {"../outside.h5": stamp(tmp_path / "outside.h5"), "notes.txt": stamp(out / "notes.txt"), "surfaces.h5": stamp(out / "surfaces.h5"),
-              str(tmp_path / "outside.h5"): stamp(tmp_path / "outside.h5")}
+    listed = {
+        "../outside.h5": stamp(tmp_path / "outside.h5"),
+        "notes.txt": stamp(out / "notes.txt"),
+        "surfaces.h5": stamp(out / "surfaces.h5"),
+        str(tmp_path / "outside.h5"): stamp(tmp_path / "outside.h5"),
+    }
     (out / reconstruct_workflow.OUTPUTS_MANIFEST).write_text(__import__("json").dumps({"files": listed}))
     assert reconstruct_workflow.remove_previous_outputs(out) == [out / "surfaces.h5"]
     assert (tmp_path / "outside.h5").read_bytes() == b"keep" and (out / "notes.txt").read_bytes() == b"keep"
@@ -544,14 +653,20 @@ def test_export_hle_replaces_an_earlier_exports_frames_folder_as_a_whole(tmp_pat
     assert cli("export", "hle", longer, "--out", out)[0] == 0
     status, _, err = cli("export", "hle", shorter, "--out", out)
     assert status == 0, err
-    assert sorted(p.name for p in (out / "x").iterdir()) == ["00000.png", "00001.png", "00002.png"]  # no stale 00003, 00004
+    assert sorted(p.name for p in (out / "x").iterdir()) == [
+        "00000.png",
+        "00001.png",
+        "00002.png",
+    ]  # no stale 00003, 00004
     assert len(open_video(out / "x").frames) == 3
     _no_staging(out)
     (out / "x" / "notes.txt").write_text("mine")  # not a frame: replacing the folder would lose it
     before = snapshot(out)
     status, _, err = cli("export", "hle", longer, "--out", out)
     assert status == 2
-    one_line_error(err, str(out / "x"), "not frames of an earlier export", "'notes.txt'", "nothing was written")
+    one_line_error(
+        err, str(out / "x"), "not frames of an earlier export", "'notes.txt'", "nothing was written"
+    )
     assert snapshot(out) == before
 
 
@@ -573,10 +688,14 @@ def test_export_bagls_over_an_earlier_export_needs_overwrite(tmp_path, cli):
     before = snapshot(out)
     status, _, err = cli("export", "bagls", second, "--out", out)
     assert status == 2
-    one_line_error(err, str(out), "6 of the 9 files", "0.png", "--overwrite", "--start", "nothing was written")
+    one_line_error(
+        err, str(out), "6 of the 9 files", "0.png", "--overwrite", "--start", "nothing was written"
+    )
     assert snapshot(out) == before
     assert cli("export", "bagls", second, "--out", out, "--start", 2)[0] == 0  # after them: nothing replaced
     assert all(snapshot(out)[name] == data for name, data in before.items())
     status, _, err = cli("export", "bagls", second, "--out", out, "--overwrite")
     assert status == 0, err
-    assert sorted(snapshot(out)) == sorted(f"{n}{end}" for n in range(5) for end in (".png", "_seg.png", ".meta"))
+    assert sorted(snapshot(out)) == sorted(
+        f"{n}{end}" for n in range(5) for end in (".png", "_seg.png", ".meta")
+    )

@@ -75,7 +75,9 @@ def _read_only(folder: Path, monkeypatch) -> None:
     folder.chmod(0o555)
     if os.geteuid() == 0:
         real_access = os.access
-        monkeypatch.setattr(_files.os, "access", lambda p, mode: False if Path(p) == folder else real_access(p, mode))
+        monkeypatch.setattr(
+            _files.os, "access", lambda p, mode: False if Path(p) == folder else real_access(p, mode)
+        )
 
 
 def test_out_in_a_read_only_folder_is_refused_before_any_work(tmp_path, cli, monkeypatch):
@@ -90,7 +92,13 @@ def test_out_in_a_read_only_folder_is_refused_before_any_work(tmp_path, cli, mon
         assert status == 2
         one_line_error(err, str(folder), "not writable")
         with pytest.raises(OutputPathError, match="not writable"):
-            write_labels(folder / "labels.h5", rig=hle_rig(), tracks=_labels(hle_rig())[0], segmentation=_labels(hle_rig())[1], method="ours")
+            write_labels(
+                folder / "labels.h5",
+                rig=hle_rig(),
+                tracks=_labels(hle_rig())[0],
+                segmentation=_labels(hle_rig())[1],
+                method="ours",
+            )
         assert list(folder.iterdir()) == []
     finally:
         folder.chmod(0o755)
@@ -165,7 +173,9 @@ def test_a_read_only_file_system_is_a_path_problem_with_advice(tmp_path, cli, mo
     assert status == 2
     one_line_error(err, str(out), "read-only file system")
     monkeypatch.undo()
-    monkeypatch.setattr(_files.os, "access", lambda *args, **kwargs: False)  # an existing folder there: not writable
+    monkeypatch.setattr(
+        _files.os, "access", lambda *args, **kwargs: False
+    )  # an existing folder there: not writable
     monkeypatch.setattr(_files, "_read_only", lambda folder: True)
     with pytest.raises(OutputPathError, match="not writable .read-only file system"):
         check_output_folder(tmp_path / "src")
@@ -238,7 +248,10 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
         atomic_path(target, lambda tmp: None)
     assert target.read_text() == "old"
     rig = hle_rig()
-    with pytest.raises(ValueError), SequenceWriter(tmp_path / "clip.h5", rig=rig, n_frames=2, fps=4000.0) as writer:
+    with (
+        pytest.raises(ValueError),
+        SequenceWriter(tmp_path / "clip.h5", rig=rig, n_frames=2, fps=4000.0) as writer,
+    ):
         writer.write_frame(0, np.zeros(rig.camera.image_shape, np.uint8))
         raise ValueError("stop")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]

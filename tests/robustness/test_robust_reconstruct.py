@@ -29,7 +29,10 @@ def _labels_json(path, n_frames=6, *, empty=False):
 
 def test_absurd_net_is_refused_up_front(tmp_path, capsys):
     labels = _labels_json(tmp_path / "l.json")
-    assert main(["reconstruct", str(labels), "--rig", "hle", "--out", str(tmp_path / "o"), "--net", "1000x1000"]) == 2
+    assert (
+        main(["reconstruct", str(labels), "--rig", "hle", "--out", str(tmp_path / "o"), "--net", "1000x1000"])
+        == 2
+    )
     err = capsys.readouterr().err
     assert "--net 1000x1000" in err and "4 … 64" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
@@ -37,7 +40,10 @@ def test_absurd_net_is_refused_up_front(tmp_path, capsys):
 
 def test_render_frame_outside_the_video_fails_before_writing(tmp_path, capsys):
     labels = _labels_json(tmp_path / "l.json")
-    assert main(["reconstruct", str(labels), "--rig", "hle", "--out", str(tmp_path / "o"), "--render", "99"]) == 2
+    assert (
+        main(["reconstruct", str(labels), "--rig", "hle", "--out", str(tmp_path / "o"), "--render", "99"])
+        == 2
+    )
     assert "[99]" in capsys.readouterr().err
     assert not (tmp_path / "o" / "surfaces.h5").exists()
 
@@ -46,24 +52,57 @@ def test_a_rerun_removes_the_previous_runs_renders_and_meshes(tmp_path):
     labels = _labels_json(tmp_path / "l.json")
     out = tmp_path / "o"
     (out / "meshes").mkdir(parents=True)
-    users = ("render_00042.png", "cycle.gif", "meshes/00042.obj")  # named like ours, but no run of ours wrote them
+    users = (
+        "render_00042.png",
+        "cycle.gif",
+        "meshes/00042.obj",
+    )  # named like ours, but no run of ours wrote them
     for name in users:
         (out / name).write_bytes(b"mine")
     (out / "notes.txt").write_text("mine")
-    assert main(["reconstruct", str(labels), "--rig", "hle", "--out", str(out), "--meshes", "ply", "--render", "1", "--json"]) == 0
-    ours = {"render_00001.png", "measurements.png", *(str(p.relative_to(out)) for p in (out / "meshes").glob("*.ply"))}
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(labels),
+                "--rig",
+                "hle",
+                "--out",
+                str(out),
+                "--meshes",
+                "ply",
+                "--render",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    ours = {
+        "render_00001.png",
+        "measurements.png",
+        *(str(p.relative_to(out)) for p in (out / "meshes").glob("*.ply")),
+    }
     assert len(ours) > 2 and all((out / name).is_file() for name in ours)
     assert (out / "cycle.gif").read_bytes() != b"mine"  # replaced by this run's: now ours
-    assert main(["reconstruct", str(labels), "--rig", "hle", "--out", str(out), "--no-pictures", "--json"]) == 0
-    assert not any((out / name).exists() for name in ours | {"cycle.gif"})  # the earlier run's, not replaced: removed
-    assert (out / "render_00042.png").read_bytes() == b"mine" and (out / "meshes" / "00042.obj").read_bytes() == b"mine"
+    assert (
+        main(["reconstruct", str(labels), "--rig", "hle", "--out", str(out), "--no-pictures", "--json"]) == 0
+    )
+    assert not any(
+        (out / name).exists() for name in ours | {"cycle.gif"}
+    )  # the earlier run's, not replaced: removed
+    assert (out / "render_00042.png").read_bytes() == b"mine" and (
+        out / "meshes" / "00042.obj"
+    ).read_bytes() == b"mine"
     assert (out / "notes.txt").read_text() == "mine"  # not ours: left alone
     assert (out / "surfaces.h5").is_file()
 
 
 def test_nothing_fitted_exits_1_with_a_message(tmp_path, capsys):
     labels = _labels_json(tmp_path / "l.json", empty=True)
-    assert main(["reconstruct", str(labels), "--rig", "hle", "--out", str(tmp_path / "o"), "--no-pictures"]) == 1
+    assert (
+        main(["reconstruct", str(labels), "--rig", "hle", "--out", str(tmp_path / "o"), "--no-pictures"]) == 1
+    )
     assert "no frame of" in capsys.readouterr().err
 
 
@@ -71,7 +110,9 @@ def test_nothing_fitted_exits_1_with_a_message(tmp_path, capsys):
 def test_damaged_surfaces_file_is_a_file_format_error(tmp_path, damage):
     labels = _labels_json(tmp_path / "l.json")
     out = tmp_path / "o"
-    assert main(["reconstruct", str(labels), "--rig", "hle", "--out", str(out), "--no-pictures", "--json"]) == 0
+    assert (
+        main(["reconstruct", str(labels), "--rig", "hle", "--out", str(out), "--no-pictures", "--json"]) == 0
+    )
     path = out / "surfaces.h5"
     if damage == "heap":
         data = bytearray(path.read_bytes())

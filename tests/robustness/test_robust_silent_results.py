@@ -33,7 +33,9 @@ def video():
 
 
 def _avi(path, frames, fps):
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), fps, (frames.shape[2], frames.shape[1]), isColor=False)
+    writer = cv2.VideoWriter(
+        str(path), cv2.VideoWriter_fourcc(*"FFV1"), fps, (frames.shape[2], frames.shape[1]), isColor=False
+    )
     for frame in frames:
         writer.write(frame)
     writer.release()
@@ -46,7 +48,12 @@ def _hle_labels(path, *, rate=None, midline=True, n_frames=8):
     nx, ny = rig.grid_shape
     points = np.full((n_frames, nx, ny, 2), np.nan)
     for f in range(n_frames):
-        hits = rig.beam_hits(Plane(np.array([0.0, 0.0, 50.0 + 0.4 * np.sin(2 * np.pi * f / n_frames)]), np.array([0.05, -0.03, -1.0])))
+        hits = rig.beam_hits(
+            Plane(
+                np.array([0.0, 0.0, 50.0 + 0.4 * np.sin(2 * np.pi * f / n_frames)]),
+                np.array([0.05, -0.03, -1.0]),
+            )
+        )
         points[f] = np.where(hits.inside[:, None], hits.uv_px, np.nan).reshape(nx, ny, 2)
     centre = rig.camera.project(np.array([[0.0, -4.0, 50.0], [0.0, 4.0, 50.0]])).tolist()
     document = {
@@ -70,19 +77,28 @@ def test_label_takes_an_avi_containers_recording_rate_prints_and_stores_it(tmp_p
     status, out, err = cli("label", avi, "--rig", "hle", "--out", tmp_path / "labels.h5", "--workers", 1)
     assert status == 0, err
     assert "frame rate 1000 fps (the container of clip.avi)" in out
-    assert read_labels(tmp_path / "labels.h5").fps == 1000.0  # was: nothing stored, and 4000 assumed downstream
-    status, out, err = cli("label", avi, "--rig", "hle", "--out", tmp_path / "given.json", "--workers", 1, "--fps", 2000)
+    assert (
+        read_labels(tmp_path / "labels.h5").fps == 1000.0
+    )  # was: nothing stored, and 4000 assumed downstream
+    status, out, err = cli(
+        "label", avi, "--rig", "hle", "--out", tmp_path / "given.json", "--workers", 1, "--fps", 2000
+    )
     assert status == 0
     assert "note: --fps 2000 overrides the 1000 fps stated by the input (the container of clip.avi)" in err
     assert "frame rate 2000 fps (--fps)" in out
     assert json.loads((tmp_path / "given.json").read_text())["RecordedFrameRateHz"] == 2000.0
 
 
-def test_a_playback_rate_or_a_frame_folder_is_not_a_recording_rate_and_the_default_is_said(tmp_path, cli, video):
+def test_a_playback_rate_or_a_frame_folder_is_not_a_recording_rate_and_the_default_is_said(
+    tmp_path, cli, video
+):
     avi = _avi(tmp_path / "clip.avi", video.frames, 30.0)
     status, out, _ = cli("label", avi, "--rig", "hle", "--out", tmp_path / "labels.h5", "--workers", 1)
     assert status == 0
-    assert "frame rate 4000 fps assumed (default: the container of clip.avi states 30 fps, a playback rate" in out
+    assert (
+        "frame rate 4000 fps assumed (default: the container of clip.avi states 30 fps, a playback rate"
+        in out
+    )
     assert "give --fps" in out and "not stored" in out
     assert read_labels(tmp_path / "labels.h5").fps is None  # the readers assume it too, and say so
     frames = tmp_path / "frames"
@@ -90,7 +106,11 @@ def test_a_playback_rate_or_a_frame_folder_is_not_a_recording_rate_and_the_defau
     for f, frame in enumerate(video.frames):
         cv2.imwrite(str(frames / f"{f:05d}.png"), frame)
     status, out, _ = cli("label", frames, "--rig", "hle", "--out", tmp_path / "png.h5", "--workers", 1)
-    assert status == 0 and "frame rate 4000 fps assumed (default: a folder of PNG frames (frames) states no frame rate" in out
+    assert (
+        status == 0
+        and "frame rate 4000 fps assumed (default: a folder of PNG frames (frames) states no frame rate"
+        in out
+    )
     with pytest.raises(SystemExit):
         cli("label", frames, "--rig", "hle", "--out", tmp_path / "bad.h5", "--fps", "0")
 
@@ -125,12 +145,30 @@ def test_reconstruct_measures_at_the_hle_jsons_recorded_rate_and_says_so(tmp_pat
     assert "at 4000 fps assumed (default: unstated.json has no RecordedFrameRateHz; give --fps)" in out
     v_2000, rate_2000 = _peak_velocity(tmp_path / "a")
     v_4000, rate_4000 = _peak_velocity(tmp_path / "b")
-    assert rate_2000 == {"fps": 2000.0, "fps_source": "file", "fps_note": "RecordedFrameRateHz of at2000.json"}
+    assert rate_2000 == {
+        "fps": 2000.0,
+        "fps_source": "file",
+        "fps_note": "RecordedFrameRateHz of at2000.json",
+    }
     assert rate_4000["fps_source"] == "default"
     assert v_2000 == pytest.approx(v_4000 / 2, rel=1e-6)  # the same dots: half the rate, half the velocity
-    status, out, err = cli("reconstruct", at_2000, "--rig", "hle", "--out", tmp_path / "c", "--no-pictures", "--fps", 4000, "--json")
+    status, out, err = cli(
+        "reconstruct",
+        at_2000,
+        "--rig",
+        "hle",
+        "--out",
+        tmp_path / "c",
+        "--no-pictures",
+        "--fps",
+        4000,
+        "--json",
+    )
     assert status == 0
-    assert "note: --fps 4000 overrides the 2000 fps stated by the input (RecordedFrameRateHz of at2000.json)" in err
+    assert (
+        "note: --fps 4000 overrides the 2000 fps stated by the input (RecordedFrameRateHz of at2000.json)"
+        in err
+    )
     report = json.loads(out)
     assert report["fps"] == 4000.0 and report["fps_source"] == "given"
     assert _peak_velocity(tmp_path / "c")[0] == pytest.approx(v_4000, rel=1e-9)
@@ -138,7 +176,9 @@ def test_reconstruct_measures_at_the_hle_jsons_recorded_rate_and_says_so(tmp_pat
 
 def test_a_recorded_rate_that_is_not_a_number_is_refused_naming_the_field(tmp_path, cli):
     path = _hle_labels(tmp_path / "labels.json", rate="fast")
-    status, _, err = cli("reconstruct", path, "--rig", "hle", "--out", tmp_path / "out", "--no-pictures", "--json")
+    status, _, err = cli(
+        "reconstruct", path, "--rig", "hle", "--out", tmp_path / "out", "--no-pictures", "--json"
+    )
     assert status == 2
     one_line_error(err, str(path), "field 'RecordedFrameRateHz'", "positive frame rate")
 
@@ -156,14 +196,18 @@ def test_a_recorded_rate_nested_too_deep_is_one_line_naming_the_field(tmp_path, 
     """A RecordedFrameRateHz nested 100 000 lists deep gave 'internal error (RecursionError)'."""
     deep = ', "RecordedFrameRateHz": ' + "[" * 100_000 + "]" * 100_000
     path = _with_members(_hle_labels(tmp_path / "labels.json"), tail=deep)
-    status, _, err = cli("reconstruct", path, "--rig", "hle", "--out", tmp_path / "out", "--no-pictures", "--json")
+    status, _, err = cli(
+        "reconstruct", path, "--rig", "hle", "--out", tmp_path / "out", "--no-pictures", "--json"
+    )
     assert status == 2
     one_line_error(err, str(path), "field 'RecordedFrameRateHz'", "positive frame rate", "got a JSON list")
     subject = tmp_path / "CF"  # the same file beside a video, read for the video's rate
     subject.mkdir()
     avi = _avi(subject / "CF.avi", video.frames, 30.0)
     shutil.copy(path, subject / "CF.json")
-    status, _, err = cli("label", avi, "--rig", "hle", "--out", tmp_path / "labels.h5", "--workers", 1, "--json")
+    status, _, err = cli(
+        "label", avi, "--rig", "hle", "--out", tmp_path / "labels.h5", "--workers", 1, "--json"
+    )
     assert status == 2
     one_line_error(err, str(subject / "CF.json"), "field 'RecordedFrameRateHz'", "got a JSON list")
     assert not (tmp_path / "out" / "surfaces.h5").exists() and not (tmp_path / "labels.h5").exists()
@@ -178,9 +222,21 @@ def hle_dataset(tmp_path_factory):
 
 #: HLE labels JSONs that state a rate in more than one place, and the rate they state (None: none).
 _RATES = {
-    "a nested one after the top-level one": ('"RecordedFrameRateHz": 2000, ', ', "Meta": {"RecordedFrameRateHz": 1000}', 2000.0),
-    "duplicate top-level keys: the last": ('"RecordedFrameRateHz": 2000, ', ', "RecordedFrameRateHz": 5000', 5000.0),
-    "a nested one only": ('"Meta": {"RecordedFrameRateHz": 1000}, ', ', "Extra": [{"RecordedFrameRateHz": 3000}]', None),
+    "a nested one after the top-level one": (
+        '"RecordedFrameRateHz": 2000, ',
+        ', "Meta": {"RecordedFrameRateHz": 1000}',
+        2000.0,
+    ),
+    "duplicate top-level keys: the last": (
+        '"RecordedFrameRateHz": 2000, ',
+        ', "RecordedFrameRateHz": 5000',
+        5000.0,
+    ),
+    "a nested one only": (
+        '"Meta": {"RecordedFrameRateHz": 1000}, ',
+        ', "Extra": [{"RecordedFrameRateHz": 3000}]',
+        None,
+    ),
     "one in a string only": ('"Note": "\\"RecordedFrameRateHz\\": 1000}", ', "", None),
 }
 
@@ -193,9 +249,13 @@ def test_every_command_reads_the_top_level_rate_the_same(hle_dataset, tmp_path, 
     shutil.copytree(hle_dataset, root)
     head, tail, stated = _RATES[case]
     labels = _with_members(root / "CF" / "CF.json", head, tail)
-    assert json.loads(labels.read_text()).get("RecordedFrameRateHz") == stated  # what json, and HLE readers, read
+    assert (
+        json.loads(labels.read_text()).get("RecordedFrameRateHz") == stated
+    )  # what json, and HLE readers, read
     want, source = (stated, "file") if stated is not None else (4000.0, "default")
-    status, out, err = cli("label", root / "CF" / "CF.avi", "--out", tmp_path / "l.h5", "--json", "--workers", 1)
+    status, out, err = cli(
+        "label", root / "CF" / "CF.avi", "--out", tmp_path / "l.h5", "--json", "--workers", 1
+    )
     assert status == 0, err
     assert (json.loads(out)["fps"], json.loads(out)["fps_source"]) == (want, source)
     status, out, err = cli("reconstruct", labels, "--out", tmp_path / "r", "--no-pictures", "--json")
@@ -208,20 +268,34 @@ def test_every_command_reads_the_top_level_rate_the_same(hle_dataset, tmp_path, 
 
 
 @pytest.mark.parametrize("block", [1, 3, 7, 64, 1 << 20])
-def test_the_rate_read_without_parsing_is_the_parsed_documents_at_any_block_size(tmp_path, monkeypatch, block):
+def test_the_rate_read_without_parsing_is_the_parsed_documents_at_any_block_size(
+    tmp_path, monkeypatch, block
+):
     """json_frame_rate (a bounded scan: our labeller's JSONs reach hundreds of MB) against the parsed document's."""
     from vocalgrid.datasets import FileFormatError, frame_rate
 
     monkeypatch.setattr(frame_rate, "_BLOCK", block)
     key = "RecordedFrameRateHz"
     documents = [
-        {key: 2000, "2DPoints": [[[1, 2]]], "Meta": {key: 1000}}, {"a": [{key: 1}], key: 3000.5}, {"Meta": {key: 1}},
-        {"s": 'x\\"RecordedFrameRateHz": 7', "t": "[{", key: 250}, {key: None}, {key: "2000"}, {key: True}, {key: -5},
-        {key: [[1]]}, {key: {key: 5}}, {"b\\": {"c": [key, {key: 9}]}}, {},
+        {key: 2000, "2DPoints": [[[1, 2]]], "Meta": {key: 1000}},
+        {"a": [{key: 1}], key: 3000.5},
+        {"Meta": {key: 1}},
+        {"s": 'x\\"RecordedFrameRateHz": 7', "t": "[{", key: 250},
+        {key: None},
+        {key: "2000"},
+        {key: True},
+        {key: -5},
+        {key: [[1]]},
+        {key: {key: 5}},
+        {"b\\": {"c": [key, {key: 9}]}},
+        {},
     ]
     texts = [json.dumps(d, indent=indent) for d in documents for indent in (None, 1)]
-    texts += ['{"RecordedFrameRateHz": 2000, "RecordedFrameRateHz": 5000}', '{"RecordedFrameRateHz"  :\n  NaN}',
-              '{"x": [], "RecordedFrameRateHz": 1e400}']
+    texts += [
+        '{"RecordedFrameRateHz": 2000, "RecordedFrameRateHz": 5000}',
+        '{"RecordedFrameRateHz"  :\n  NaN}',
+        '{"x": [], "RecordedFrameRateHz": 1e400}',
+    ]
 
     def outcome(read):
         try:
@@ -248,7 +322,9 @@ def test_masks_segmented_into_the_frame_folder_are_not_read_as_frames(tmp_path, 
     status, out, _ = cli("segment", frames, "--out", frames)
     assert status == 0 and "beside the images, named *_seg.png" in out
     assert len(list(frames.glob("*_seg.png"))) == N_FRAMES
-    assert len(open_video(frames).frames) == N_FRAMES and len(open_video(frames, lazy=True).frames) == N_FRAMES  # was 12
+    assert (
+        len(open_video(frames).frames) == N_FRAMES and len(open_video(frames, lazy=True).frames) == N_FRAMES
+    )  # was 12
     status, out, err = cli("label", frames, "--rig", "hle", "--out", tmp_path / "labels.h5", "--workers", 1)
     assert status == 0, err
     assert f"{N_FRAMES} frames in" in out
@@ -272,7 +348,21 @@ def simulated(tmp_path_factory):
     folder = tmp_path_factory.mktemp("simulated")
     assert main(["simulate", "invivo-hle", "--only", "0", "--frames", "4", "--out", str(folder / "sim")]) == 0
     sequence = next((folder / "sim").glob("*.h5"))
-    assert main(["reconstruct", str(sequence), "--labels", "gt", "--out", str(folder / "rec"), "--no-pictures", "--json"]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(sequence),
+                "--labels",
+                "gt",
+                "--out",
+                str(folder / "rec"),
+                "--no-pictures",
+                "--json",
+            ]
+        )
+        == 0
+    )
     return sequence, folder / "rec"
 
 
@@ -290,8 +380,13 @@ def test_evaluate_reconstruction_does_not_score_both_folds_as_one(tmp_path, cli,
     assert status == 0
     surface = json.loads(out)["surface"]
     assert surface["left"]["mean_mm"] == pytest.approx(whole["left"]["mean_mm"])
-    assert surface["both"]["mean_mm"] is None and surface["both"]["n_pred"] == 0  # was: the left fold's figures
-    assert "gt/surface/right/vertices" in surface["right"]["note"] and "NaN in every frame" in surface["both"]["note"]
+    assert (
+        surface["both"]["mean_mm"] is None and surface["both"]["n_pred"] == 0
+    )  # was: the left fold's figures
+    assert (
+        "gt/surface/right/vertices" in surface["right"]["note"]
+        and "NaN in every frame" in surface["both"]["note"]
+    )
     status, out, _ = cli("evaluate", "reconstruction", "--pred", rec, "--gt", broken)
     assert "both  not scored: both folds are needed and the truth's right fold is NaN in every frame" in out
     assert "velocities and F0 at 4000 fps (the reconstruction's), the truth's at 4000 fps" in out
@@ -319,10 +414,14 @@ def test_evaluate_detection_without_true_dots_gives_no_score(tmp_path, cli, vide
     nx, ny = rig.grid_shape
     height, width = rig.camera.image_shape
     gt = {
-        "beam_uv_px": np.full((N_FRAMES, nx, ny, 2), np.nan), "beam_xyz_mm": np.full((N_FRAMES, nx, ny, 3), np.nan),
-        "beam_visible": np.zeros((N_FRAMES, nx, ny), bool), "beam_label": np.zeros((N_FRAMES, nx, ny), np.uint8),
-        "depth_mm": np.full((N_FRAMES, height, width), np.nan, np.float32), "labels": np.zeros((N_FRAMES, height, width), np.uint8),
-        "glottal_area_px": np.zeros(N_FRAMES), "glottal_area_mm2": np.zeros(N_FRAMES),
+        "beam_uv_px": np.full((N_FRAMES, nx, ny, 2), np.nan),
+        "beam_xyz_mm": np.full((N_FRAMES, nx, ny, 3), np.nan),
+        "beam_visible": np.zeros((N_FRAMES, nx, ny), bool),
+        "beam_label": np.zeros((N_FRAMES, nx, ny), np.uint8),
+        "depth_mm": np.full((N_FRAMES, height, width), np.nan, np.float32),
+        "labels": np.zeros((N_FRAMES, height, width), np.uint8),
+        "glottal_area_px": np.zeros(N_FRAMES),
+        "glottal_area_mm2": np.zeros(N_FRAMES),
     }
     path = write_sequence(tmp_path / "no-dots.h5", Sequence(frames=video.frames, fps=4000.0, rig=rig, gt=gt))
     status, out, _ = cli("evaluate", "detection", path, "--json")
@@ -341,11 +440,30 @@ def test_evaluate_detection_without_true_dots_gives_no_score(tmp_path, cli, vide
 
 def test_ga_on_our_simulated_video_says_the_method_fails_not_the_rig(tmp_path, cli, simulated):
     sequence, _ = simulated
-    status, _, err = cli("label", sequence, "--method", "ga", "--out", tmp_path / "ga.h5", "--workers", 1, "--json")
+    status, _, err = cli(
+        "label", sequence, "--method", "ga", "--out", tmp_path / "ga.h5", "--workers", 1, "--json"
+    )
     assert status == 2
-    line = one_line_error(err, "the ga labeller cannot label frame", "yet the rig fits the frame", "--depth-range", "--method rhc")
+    line = one_line_error(
+        err,
+        "the ga labeller cannot label frame",
+        "yet the rig fits the frame",
+        "--depth-range",
+        "--method rhc",
+    )
     assert "is this the video's rig" not in line and "rig/grid mismatch" not in line
-    status, _, err = cli("label", sequence, "--method", "ga", "--depth-range", "40,50", "--out", tmp_path / "ga.h5", "--workers", 1)
+    status, _, err = cli(
+        "label",
+        sequence,
+        "--method",
+        "ga",
+        "--depth-range",
+        "40,50",
+        "--out",
+        tmp_path / "ga.h5",
+        "--workers",
+        1,
+    )
     assert status == 0, err  # with the tissue's depths GA labels the video
 
 
@@ -354,7 +472,9 @@ def test_ga_on_our_simulated_video_says_the_method_fails_not_the_rig(tmp_path, c
 
 def test_a_nan_glottal_midline_is_named_not_blamed_on_min_points(tmp_path, cli):
     path = _hle_labels(tmp_path / "labels.json", midline=False)
-    status, _, err = cli("reconstruct", path, "--rig", "hle", "--out", tmp_path / "out", "--no-pictures", "--json")
+    status, _, err = cli(
+        "reconstruct", path, "--rig", "hle", "--out", tmp_path / "out", "--no-pictures", "--json"
+    )
     assert status == 2
     line = one_line_error(err, str(path), "field 'GlottalMidline'", "NaN in every frame")
     assert "--min-points" not in line
@@ -377,7 +497,9 @@ def test_the_python_api_takes_a_rig_by_name_as_the_commands_do(tmp_path, video):
         vg.label_video(video.frames, 42)
     with pytest.raises(ValueError, match="unknown rig preset|no such|not found|preset"):
         vg.label_video(video.frames, "no-such-rig")
-    summary = vg.label_file(_avi(tmp_path / "clip.avi", video.frames, 1000.0), tmp_path / "l.h5", rig="hle", workers=1)
+    summary = vg.label_file(
+        _avi(tmp_path / "clip.avi", video.frames, 1000.0), tmp_path / "l.h5", rig="hle", workers=1
+    )
     assert summary.frames == N_FRAMES and summary.fps == 1000.0 and summary.rig_source == "hle"
 
 
@@ -394,8 +516,11 @@ def test_signed_8_bit_frames_are_refused_wherever_frames_enter(video, entry):
     import vocalgrid as vg
 
     signed = video.frames.view(np.int8)
-    call = {"detect_dots": lambda: vg.detect_dots(signed[0]), "segment_glottis": lambda: vg.segment_glottis(signed),
-            "segment_glottis of a list": lambda: vg.segment_glottis(list(signed))}[entry]
+    call = {
+        "detect_dots": lambda: vg.detect_dots(signed[0]),
+        "segment_glottis": lambda: vg.segment_glottis(signed),
+        "segment_glottis of a list": lambda: vg.segment_glottis(list(signed)),
+    }[entry]
     with pytest.raises(ValueError, match=r"frames are int8 \(signed 8-bit\)"):
         call()
 
@@ -405,7 +530,9 @@ def test_label_video_without_a_rig_is_a_clear_type_error(video):
     from vocalgrid.toolkit.tracking import label_video
 
     for call in (lambda: vg.label_video(video.frames, None), lambda: label_video(video.frames, None)):
-        with pytest.raises(TypeError, match="rig must be a Rig.*got NoneType"):  # was: AttributeError, 'grid_shape'
+        with pytest.raises(
+            TypeError, match="rig must be a Rig.*got NoneType"
+        ):  # was: AttributeError, 'grid_shape'
             call()
 
 

@@ -32,7 +32,11 @@ def here(tmp_path, monkeypatch):
 
 def snapshot(folder: Path) -> dict[str, tuple[int, bytes]]:
     """Every file under ``folder`` with its mtime and bytes (to assert that nothing changed)."""
-    return {str(p.relative_to(folder)): (p.stat().st_mtime_ns, p.read_bytes()) for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): (p.stat().st_mtime_ns, p.read_bytes())
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def tiny_rig(path: Path, *, width: int = 128, height: int = 96) -> Path:
@@ -45,7 +49,9 @@ def tiny_rig(path: Path, *, width: int = 128, height: int = 96) -> Path:
     return path
 
 
-def tiny_spec(path: Path, rig: Path | str, *, frames: int = 1, spp: int = 1, extra: str = "", name: str = "tiny") -> Path:
+def tiny_spec(
+    path: Path, rig: Path | str, *, frames: int = 1, spp: int = 1, extra: str = "", name: str = "tiny"
+) -> Path:
     path.write_text(f"""
 format = "vocalgrid.benchmark"
 format_version = "1.0.0"
@@ -114,7 +120,9 @@ def test_simulate_invivo_hle_after_export_hle_out_hle(here, cli):
 
 def test_calibrate_simulate_with_a_folder_named_like_the_rig_preset(here, cli):
     (here / "hle").mkdir()
-    status, out, err = cli("calibrate", "simulate", "calib-hle", "--out", "calib", "--laser-views", 0, "--camera-views", 0)
+    status, out, err = cli(
+        "calibrate", "simulate", "calib-hle", "--out", "calib", "--laser-views", 0, "--camera-views", 0
+    )
     assert status == 0, err
     assert "grid 18x18" in out
     assert (here / "calib" / "rig-truth.json").is_file() and list((here / "hle").iterdir()) == []
@@ -127,7 +135,9 @@ def test_the_spec_rule(here):
     shipped = find_spec("invivo-hle")
     assert shipped.name == "invivo-hle.toml" and shipped.is_file()
     assert find_spec("spec:invivo-hle") == shipped
-    with pytest.raises(ValueError, match=r"unknown benchmark spec 'nope' in 'spec:nope'; shipped specs: .*invivo-hle"):
+    with pytest.raises(
+        ValueError, match=r"unknown benchmark spec 'nope' in 'spec:nope'; shipped specs: .*invivo-hle"
+    ):
         find_spec("spec:nope")
     with pytest.raises(ValueError, match=r"unknown benchmark spec 'nope'; shipped specs: .*table1-silicone"):
         find_spec("nope")
@@ -138,7 +148,9 @@ def test_the_spec_rule(here):
     (here / "specs.toml").mkdir()
     with pytest.raises(FileFormatError, match="is a folder"):
         find_spec("specs.toml")
-    mine = tiny_spec(here / "mine", "preset:hle")  # a bare name that is no shipped spec: a file without a suffix
+    mine = tiny_spec(
+        here / "mine", "preset:hle"
+    )  # a bare name that is no shipped spec: a file without a suffix
     assert find_spec("mine") == Path("mine") and load_benchmark("mine").name == "tiny"
     assert find_spec(mine) == mine
 
@@ -147,7 +159,9 @@ def test_the_spec_rule(here):
 def test_a_bare_shipped_spec_name_that_is_also_here_is_ambiguous(here, cli, kind):
     (here / "invivo-hle").mkdir() if kind == "folder" else (here / "invivo-hle").write_text("mine")
     before = snapshot(here)
-    with pytest.raises(ValueError, match=rf"both a shipped spec and a {kind} here; write spec:invivo-hle .* \./invivo-hle"):
+    with pytest.raises(
+        ValueError, match=rf"both a shipped spec and a {kind} here; write spec:invivo-hle .* \./invivo-hle"
+    ):
         find_spec("invivo-hle")
     status, out, err = cli("simulate", "invivo-hle", "--out", "sim")
     assert status == 2 and out == ""
@@ -170,7 +184,9 @@ def test_calibration_specs_follow_the_same_rule(here, cli):
     with pytest.raises(FileFormatError, match="is a folder"):
         load_calibration_spec("views.toml")
     (here / "calib-hle").write_text("laser_views = 3\n")
-    with pytest.raises(ValueError, match=r"both a calibration preset and a file here; write preset:calib-hle .* \./calib-hle"):
+    with pytest.raises(
+        ValueError, match=r"both a calibration preset and a file here; write preset:calib-hle .* \./calib-hle"
+    ):
         load_calibration_spec("calib-hle")
     assert load_calibration_spec("./calib-hle").laser_views == 3
     assert load_calibration_spec("preset:calib-hle").laser_views == 20
@@ -201,7 +217,9 @@ def test_absurd_frame_counts_and_spp_are_refused_up_front(here, cli):
     status, out, err = cli("simulate", spec, "--out", "sim")
     assert status == 2
     one_line_error(err, "huge.toml", "video", "1 … 1000000")
-    status, out, err = cli("simulate", tiny_spec(here / "spp.toml", "preset:hle", spp=100_000), "--out", "sim")
+    status, out, err = cli(
+        "simulate", tiny_spec(here / "spp.toml", "preset:hle", spp=100_000), "--out", "sim"
+    )
     assert status == 2
     one_line_error(err, "spp.toml", "spp = 100000")
     status, out, err = cli("simulate", "invivo-hle", "--workers", 100_000, "--out", "sim")
@@ -220,7 +238,9 @@ def test_absurd_image_sizes_are_refused_before_anything_is_written(here, cli):
     assert status == 2
     one_line_error(err, "900000 frames of 4000 × 4000 px", "fewer frames")
     assert not any((here / "sim").iterdir())
-    status, out, err = cli("calibrate", "simulate", "calib-hle", "--out", "calib", "--laser-views", 100_000_000)
+    status, out, err = cli(
+        "calibrate", "simulate", "calib-hle", "--out", "calib", "--laser-views", 100_000_000
+    )
     assert status == 2
     one_line_error(err, "laser_views = 100000000", "0 … 10000")
 
@@ -228,7 +248,9 @@ def test_absurd_image_sizes_are_refused_before_anything_is_written(here, cli):
 # ---------------------------------------------------------------------------- 4: output folders up front
 
 
-@pytest.mark.parametrize("command", [["simulate", "invivo-hle", "--frames", "1"], ["calibrate", "simulate", "calib-hle"]])
+@pytest.mark.parametrize(
+    "command", [["simulate", "invivo-hle", "--frames", "1"], ["calibrate", "simulate", "calib-hle"]]
+)
 def test_out_that_is_a_file_or_under_a_file_is_refused_and_left_alone(here, cli, command):
     (here / "taken").write_text("precious")
     status, out, err = cli(*command, "--out", "taken")
@@ -240,7 +262,9 @@ def test_out_that_is_a_file_or_under_a_file_is_refused_and_left_alone(here, cli,
     assert (here / "taken").read_text() == "precious"
 
 
-@pytest.mark.parametrize("command", [["simulate", "invivo-hle", "--frames", "1"], ["calibrate", "simulate", "calib-hle"]])
+@pytest.mark.parametrize(
+    "command", [["simulate", "invivo-hle", "--frames", "1"], ["calibrate", "simulate", "calib-hle"]]
+)
 def test_out_that_is_a_read_only_folder_is_refused(here, cli, monkeypatch, command):
     locked = here / "locked"
     locked.mkdir()
@@ -248,7 +272,9 @@ def test_out_that_is_a_read_only_folder_is_refused(here, cli, monkeypatch, comma
     locked.chmod(0o555)
     if os.geteuid() == 0:  # root may write anyway: make the writability check say what it says for others
         real_access = os.access
-        monkeypatch.setattr(_files.os, "access", lambda p, mode: False if Path(p) == locked else real_access(p, mode))
+        monkeypatch.setattr(
+            _files.os, "access", lambda p, mode: False if Path(p) == locked else real_access(p, mode)
+        )
     try:
         status, out, err = cli(*command, "--out", locked)
         assert status == 2 and out == ""
@@ -276,7 +302,12 @@ def test_an_unreachable_scheduler_is_one_line_naming_it_quickly(here, cli):
     status, _, err = cli("simulate", spec, "--out", "sim", "--scheduler", address, "--scheduler-timeout", 1)
     assert time.perf_counter() - start < 15
     assert status == 1
-    one_line_error(err, f"cannot reach the Dask scheduler at {address} within 1 s", "dask scheduler", "--scheduler-timeout")
+    one_line_error(
+        err,
+        f"cannot reach the Dask scheduler at {address} within 1 s",
+        "dask scheduler",
+        "--scheduler-timeout",
+    )
     assert list((here / "sim").iterdir()) == []
     status, _, err = cli("simulate", spec, "--out", "sim", "--scheduler", "localhost")
     assert status == 2
@@ -357,7 +388,9 @@ def test_files_without_a_fingerprint_or_damaged_are_refused_then_overwritten(her
     benchmark = load_benchmark(spec)
     out = here / "sim"
     out.mkdir()
-    old = fake_result(out / "tiny-000.h5", benchmark.sequences[0], fingerprint=False)  # an older vocalgrid's file
+    old = fake_result(
+        out / "tiny-000.h5", benchmark.sequences[0], fingerprint=False
+    )  # an older vocalgrid's file
     before = snapshot(out)
     status, _, err = cli("simulate", spec, "--out", out)
     assert status == 2

@@ -50,7 +50,11 @@ def tiny_spec_factory(tmp_path_factory, tiny_rig_path):
 
     def make(frames: int = 3, extra: str = "", name: str = "tiny") -> str:
         path = folder / f"{name}-{frames}-{abs(hash(extra))}.toml"
-        path.write_text(TINY_SPEC.format(frames=frames, rig=tiny_rig_path, extra=extra).replace('name = "tiny"', f'name = "{name}"'))
+        path.write_text(
+            TINY_SPEC.format(frames=frames, rig=tiny_rig_path, extra=extra).replace(
+                'name = "tiny"', f'name = "{name}"'
+            )
+        )
         return str(path)
 
     return make

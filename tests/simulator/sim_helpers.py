@@ -67,5 +67,7 @@ def centroid_errors(frame, uv, *, skip_flat=False):
         if skip_flat and weights.sum() == 0:
             continue
         rr, cc = np.mgrid[row - 3 : row + 4, col - 3 : col + 4]
-        errors.append(np.hypot((weights * cc).sum() / weights.sum() - u, (weights * rr).sum() / weights.sum() - v))
+        errors.append(
+            np.hypot((weights * cc).sum() / weights.sum() - u, (weights * rr).sum() / weights.sum() - v)
+        )
     return np.array(errors)

@@ -130,7 +130,12 @@ def test_fold_resolution(larynx):
     s_mm = fold.profile_s_mm[: fold.ring_shape[1]]
     s_mid = 0.5 * (s_mm + np.append(s_mm[1:], fold.profile.length_mm))
     starts = np.array(fold.profile.segment_start_s_mm)
-    on_arc = np.array([type(fold.profile.segments[k]).__name__ == "ArcSegment" for k in np.searchsorted(starts, s_mid, side="right") - 1])
+    on_arc = np.array(
+        [
+            type(fold.profile.segments[k]).__name__ == "ArcSegment"
+            for k in np.searchsorted(starts, s_mid, side="right") - 1
+        ]
+    )
     assert on_arc.sum() > 20 and (~on_arc).sum() > 20
     assert along_profile[:, on_arc].max() <= params.max_chord_mm + 1e-12  # ≤ 0.05 mm on arcs
     assert along_profile[:, ~on_arc].max() <= params.line_chord_mm + 1e-12

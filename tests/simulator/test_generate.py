@@ -34,7 +34,11 @@ def test_file_is_valid_and_complete(tiny_sequence):
     assert validate_sequence(path) == []
     data = read_sequence(path)
     assert data.frames.shape == (3, 128, 96) and data.frames.dtype == np.uint8
-    assert data.fps == 4000.0 and data.provenance["seed"] == sequence.seed and "exposure_scale" in data.provenance
+    assert (
+        data.fps == 4000.0
+        and data.provenance["seed"] == sequence.seed
+        and "exposure_scale" in data.provenance
+    )
     assert set(data.gt["surface/left/vertices"].shape[::2]) == {3}
     assert result.n_frames == 3 and result.seconds["render"] > 0
     visible = data.gt["beam_visible"]
@@ -69,8 +73,15 @@ def test_beam_hits_agree_with_an_independent_ray_cast(tiny_sequence):
     model = KinematicModel(spec.motion)
     pose = cam_from_larynx(rig, spec.camera, np.array([0.0, 0.5 * larynx.params.length_mm, 0.0]))
     t = spec.motion.frame_times_s(3)[1]
-    meshes = [(larynx.left_fold, True), (larynx.right_fold, True), (larynx.tissue, False), (larynx.trachea, False)]
-    vertices = np.concatenate([pose.apply(model.deform(m, t).vertices_mm if moving else m.vertices_mm) for m, moving in meshes])
+    meshes = [
+        (larynx.left_fold, True),
+        (larynx.right_fold, True),
+        (larynx.tissue, False),
+        (larynx.trachea, False),
+    ]
+    vertices = np.concatenate(
+        [pose.apply(model.deform(m, t).vertices_mm if moving else m.vertices_mm) for m, moving in meshes]
+    )
     offsets = np.cumsum([0] + [len(m.vertices_mm) for m, _ in meshes])[:-1]
     faces = np.concatenate([m.faces + o for (m, _), o in zip(meshes, offsets)])
     origins, directions = rig.beams()
@@ -104,11 +115,23 @@ def test_occluded_beams_are_not_visible(tmp_path):
     rig = cropped_hle_rig()
 
     def quad(name, kind, corners):
-        return Mesh(name=name, kind=kind, vertices_mm=np.array(corners, float), faces=np.array([[0, 1, 2], [0, 2, 3]], np.int32))
+        return Mesh(
+            name=name,
+            kind=kind,
+            vertices_mm=np.array(corners, float),
+            faces=np.array([[0, 1, 2], [0, 2, 3]], np.int32),
+        )
 
     wall = quad("larynx_wall", "tissue", [[-40, -40, 60], [-40, 40, 60], [40, 40, 60], [40, -40, 60]])
     plate = quad("left_fold", "left_fold", [[1.5, -1.5, 20], [1.5, 1.5, 20], [3.5, 1.5, 20], [3.5, -1.5, 20]])
-    scene = LarynxScene(rig, [wall, plate], appearance=AppearanceParams(), laser=LaserParams(), beam_powers=np.ones(324), spp=1)
+    scene = LarynxScene(
+        rig,
+        [wall, plate],
+        appearance=AppearanceParams(),
+        laser=LaserParams(),
+        beam_powers=np.ones(324),
+        spp=1,
+    )
     truth = scene.beam_truth()
     origins, directions = rig.beams()
     on_wall = truth.label == 4
@@ -162,16 +185,22 @@ def test_process_pool_matches_in_process_rendering(tiny_spec_factory, tmp_path):
     pooled = simulate_benchmark(benchmark, tmp_path / "pool", workers=2)
     by_name = {r.path.name: r.path for r in pooled}
     for result in serial:
-        np.testing.assert_array_equal(read_sequence(result.path).frames, read_sequence(by_name[result.path.name]).frames)
+        np.testing.assert_array_equal(
+            read_sequence(result.path).frames, read_sequence(by_name[result.path.name]).frames
+        )
 
 
 def test_dask_local_cluster_runs_the_same_tasks(tiny_spec_factory, tmp_path):
     distributed = pytest.importorskip("distributed")
     benchmark = load_benchmark(tiny_spec_factory(frames=1, name="dask"))
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
         results = simulate_benchmark(benchmark, tmp_path, scheduler=cluster.scheduler_address)
     assert len(results) == 1 and validate_sequence(results[0].path) == []
-    local = simulate_sequence(benchmark.sequences[0].spec, seed=benchmark.sequences[0].seed, out_path=tmp_path / "local.h5")
+    local = simulate_sequence(
+        benchmark.sequences[0].spec, seed=benchmark.sequences[0].seed, out_path=tmp_path / "local.h5"
+    )
     np.testing.assert_array_equal(read_sequence(results[0].path).frames, read_sequence(local.path).frames)
 
 
@@ -202,8 +231,12 @@ def test_trachea_is_glottis_only_seen_from_inside(winding, label):
 
     rig = cropped_hle_rig()
     corners = np.array([[-40, -40, 60], [-40, 40, 60], [40, 40, 60], [40, -40, 60]], float)[winding]
-    wall = Mesh(name="trachea", kind="trachea", vertices_mm=corners, faces=np.array([[0, 1, 2], [0, 2, 3]], np.int32))
-    scene = LarynxScene(rig, [wall], appearance=AppearanceParams(), laser=LaserParams(), beam_powers=np.ones(324), spp=1)
+    wall = Mesh(
+        name="trachea", kind="trachea", vertices_mm=corners, faces=np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    )
+    scene = LarynxScene(
+        rig, [wall], appearance=AppearanceParams(), laser=LaserParams(), beam_powers=np.ones(324), spp=1
+    )
     pixels = scene.pixel_truth()
     assert np.all(pixels.labels == label)
     np.testing.assert_allclose(pixels.depth_mm, 60.0, atol=1e-3)

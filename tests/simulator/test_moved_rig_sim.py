@@ -10,7 +10,12 @@ from sim_helpers import QUIET
 
 from sim_helpers import centroid_errors, cropped_hle_rig
 from vocalgrid.datasets import FileFormatError, SequenceFile, validate_sequence
-from vocalgrid.simulator.generate import _moved_field_of_view, sequence_fingerprint, sequence_rigs, simulate_sequence
+from vocalgrid.simulator.generate import (
+    _moved_field_of_view,
+    sequence_fingerprint,
+    sequence_rigs,
+    simulate_sequence,
+)
 from vocalgrid.simulator.postprocess import FieldOfView, SensorParams
 from vocalgrid.simulator.spec import MovedRigParams, load_benchmark
 
@@ -25,15 +30,25 @@ baseline_mm = 1.0
 
 def test_the_section_is_read_in_degrees_and_checked(tiny_spec_factory, tmp_path):
     spec = load_benchmark(tiny_spec_factory(frames=1, extra=MOVED)).sequences[0].spec
-    assert spec.moved_rig == MovedRigParams(roll_rad=math.radians(10.0), tilt_rad=math.radians(2.0), principal_point_px=6.0, baseline_mm=1.0)
+    assert spec.moved_rig == MovedRigParams(
+        roll_rad=math.radians(10.0), tilt_rad=math.radians(2.0), principal_point_px=6.0, baseline_mm=1.0
+    )
     assert load_benchmark(tiny_spec_factory(frames=1)).sequences[0].spec.moved_rig is None
-    for bad, match in (("roll_deg = 60.0", "roll_rad"), ("baseline_mm = -1.0", "baseline_mm"), ("yaw_deg = 1.0", "unknown key")):
+    for bad, match in (
+        ("roll_deg = 60.0", "roll_rad"),
+        ("baseline_mm = -1.0", "baseline_mm"),
+        ("yaw_deg = 1.0", "unknown key"),
+    ):
         with pytest.raises(FileFormatError, match=match):
-            load_benchmark(tiny_spec_factory(frames=1, extra=f"[moved_rig]\n{bad}\n", name=f"bad{abs(hash(bad))}"))
+            load_benchmark(
+                tiny_spec_factory(frames=1, extra=f"[moved_rig]\n{bad}\n", name=f"bad{abs(hash(bad))}")
+            )
 
 
 def test_draws_are_uniform_within_the_ranges_and_follow_the_seed():
-    params = MovedRigParams(roll_rad=math.radians(10.0), tilt_rad=math.radians(2.0), principal_point_px=30.0, baseline_mm=1.0)
+    params = MovedRigParams(
+        roll_rad=math.radians(10.0), tilt_rad=math.radians(2.0), principal_point_px=30.0, baseline_mm=1.0
+    )
     draws = [params.draw(np.random.default_rng(seed)) for seed in range(400)]
     roll = np.degrees([d.roll_rad for d in draws])
     tilt = np.degrees([d.tilt_rad for d in draws])
@@ -42,7 +57,9 @@ def test_draws_are_uniform_within_the_ranges_and_follow_the_seed():
     axis = np.degrees([d.tilt_axis_rad for d in draws])
     for values, limit in ((roll, 10.0), (tilt, 2.0), (offset, 30.0), (baseline, 1.0)):
         assert np.all(np.abs(values) <= limit) and np.max(np.abs(values)) > 0.9 * limit  # fills ± the range
-        assert abs(np.mean(values)) < 0.15 * limit and np.std(values) == pytest.approx(limit / math.sqrt(3), rel=0.15)
+        assert abs(np.mean(values)) < 0.15 * limit and np.std(values) == pytest.approx(
+            limit / math.sqrt(3), rel=0.15
+        )
     assert np.all((axis >= 0) & (axis <= 180)) and np.ptp(axis) > 170
     assert params.draw(np.random.default_rng(3)) == params.draw(np.random.default_rng(3))
     zero = MovedRigParams().draw(np.random.default_rng(3))
@@ -52,9 +69,13 @@ def test_draws_are_uniform_within_the_ranges_and_follow_the_seed():
 def test_invivo_moved_is_invivo_real_through_moved_rigs():
     moved, real = load_benchmark("invivo-moved", frames=2), load_benchmark("invivo-real", frames=2)
     assert len(moved.sequences) >= 40
-    expected = MovedRigParams(roll_rad=math.radians(10.0), tilt_rad=math.radians(2.0), principal_point_px=30.0, baseline_mm=1.0)
+    expected = MovedRigParams(
+        roll_rad=math.radians(10.0), tilt_rad=math.radians(2.0), principal_point_px=30.0, baseline_mm=1.0
+    )
     assert all(s.spec.moved_rig == expected for s in moved.sequences)
-    for mine, theirs in zip(moved.sequences, real.sequences):  # the realism settings and draws are invivo-real's
+    for mine, theirs in zip(
+        moved.sequences, real.sequences
+    ):  # the realism settings and draws are invivo-real's
         assert dataclasses.replace(mine.spec, moved_rig=None) == theirs.spec and mine.seed == theirs.seed
     ranges = {key for s in moved.sequences for key in s.randomized}
     assert ranges == {key for s in real.sequences for key in s.randomized}
@@ -72,7 +93,9 @@ def test_a_spec_without_the_section_renders_through_its_published_rig(tiny_spec_
 
 
 def test_the_field_of_view_moves_with_the_crop():
-    sensor = dataclasses.replace(SensorParams.in_vivo(), field_of_view=FieldOfView(centre_uv_px=(153.0, 265.0), radius_px=179.0))
+    sensor = dataclasses.replace(
+        SensorParams.in_vivo(), field_of_view=FieldOfView(centre_uv_px=(153.0, 265.0), radius_px=179.0)
+    )
     change = MovedRigParams(principal_point_px=30.0).draw(np.random.default_rng(1))
     moved = _moved_field_of_view(sensor, change, (512, 256))
     du, dv = change.principal_offset_px
@@ -100,7 +123,9 @@ def test_a_moved_rig_video_is_rendered_through_the_true_rig_and_keeps_both(tiny_
     assert change == sequence_rigs(sequence.spec, seed=sequence.seed)[2]
     assert abs(math.degrees(change.roll_rad)) <= 10.0 and abs(math.degrees(change.tilt_rad)) <= 2.0
     assert max(map(abs, change.principal_offset_px)) <= 6.0 and abs(change.baseline_change_mm) <= 1.0
-    assert abs(math.degrees(change.roll_rad)) > 1.0 and np.hypot(*change.principal_offset_px) > 3.0  # this seed's draw: a real move
+    assert (
+        abs(math.degrees(change.roll_rad)) > 1.0 and np.hypot(*change.principal_offset_px) > 3.0
+    )  # this seed's draw: a real move
     expected = change.apply(published)
     assert true_rig.camera == expected.camera
     np.testing.assert_allclose(true_rig.beams()[1], expected.beams()[1], atol=1e-12)

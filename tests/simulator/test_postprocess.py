@@ -455,7 +455,13 @@ def test_veiling_glare_lifts_a_dark_slit_and_keeps_the_power():
                  field_of_view=FieldOfView(radius_px=1e4, vignetting=0.0))  # fmt: skip
     look = LaserLookParams(speckle_contrast=0.0, halo_strength=0.0)
     plain = compose_frame(tissue, laser, sensor=SensorParams(**quiet), look=look, rng=0).astype(float)
-    glare = compose_frame(tissue, laser, sensor=SensorParams(**quiet, veiling_glare=0.1, veiling_glare_px=20.0), look=look, rng=0).astype(float)
+    glare = compose_frame(
+        tissue,
+        laser,
+        sensor=SensorParams(**quiet, veiling_glare=0.1, veiling_glare_px=20.0),
+        look=look,
+        rng=0,
+    ).astype(float)
     assert plain[60, 47] == 0
     ring = glare[60, 30]
     assert 0.05 * ring < glare[60, 47] < 0.15 * ring  # ≈ g × the surroundings

@@ -9,7 +9,12 @@ import pytest
 from sim_helpers import centroid_errors
 
 from vocalgrid.datasets import FileFormatError, SequenceFile, read_sequence, validate_sequence
-from vocalgrid.simulator.anatomy import LarynxParams, anatomical_tissue_height_mm, build_larynx, fold_thickness_scale
+from vocalgrid.simulator.anatomy import (
+    LarynxParams,
+    anatomical_tissue_height_mm,
+    build_larynx,
+    fold_thickness_scale,
+)
 from vocalgrid.simulator.generate import simulate_sequence
 from vocalgrid.simulator.motion import KinematicModel, MotionParams
 from vocalgrid.simulator.postprocess import apply_dot_streaks
@@ -17,7 +22,9 @@ from vocalgrid.simulator.spec import load_benchmark
 from vocalgrid.simulator.texture import TextureFrame, albedo_texture, relief_texture
 from vocalgrid.simulator.usermesh import UserMeshError, load_user_mesh
 
-ANATOMICAL = dict(model="anatomical", length_mm=12.0, wall_reach_mm=8.0, ap_spacing_mm=0.5, tissue_spacing_mm=0.6)
+ANATOMICAL = dict(
+    model="anatomical", length_mm=12.0, wall_reach_mm=8.0, ap_spacing_mm=0.5, tissue_spacing_mm=0.6
+)
 
 
 # --- anatomy -----------------------------------------------------------------------------------------
@@ -28,9 +35,13 @@ def test_anatomical_folds_are_closed_thinner_at_the_ends_and_covered_there():
     larynx = build_larynx(params)
     scale = fold_thickness_scale(params, np.array([0.0, 6.0, 12.0]))
     assert scale[0] == pytest.approx(params.end_thickness_fraction) and scale[1] == pytest.approx(1.0)
-    assert np.all(fold_thickness_scale(LarynxParams(), np.linspace(0, 15, 5)) == 1.0)  # the blocks stay as they were
+    assert np.all(
+        fold_thickness_scale(LarynxParams(), np.linspace(0, 15, 5)) == 1.0
+    )  # the blocks stay as they were
     for fold in (larynx.left_fold, larynx.right_fold):
-        edges = np.concatenate([fold.faces[:, [0, 1]], fold.faces[:, [1, 2]], fold.faces[:, [2, 0]]]).astype(np.int64)
+        edges = np.concatenate([fold.faces[:, [0, 1]], fold.faces[:, [1, 2]], fold.faces[:, [2, 0]]]).astype(
+            np.int64
+        )
         key = edges[:, 0] * len(fold.vertices_mm) + edges[:, 1]
         assert len(np.unique(key)) == len(key)
         assert np.all(np.isin(edges[:, 1] * len(fold.vertices_mm) + edges[:, 0], key))  # watertight
@@ -47,7 +58,9 @@ def test_anatomical_folds_are_closed_thinner_at_the_ends_and_covered_there():
 
 def test_epiglottis_and_arytenoids_rise_in_front_of_and_behind_the_glottis():
     params = LarynxParams(**ANATOMICAL)
-    front = anatomical_tissue_height_mm(params, np.array([0.0]), np.array([-params.epiglottis_distance_mm]))[0]
+    front = anatomical_tissue_height_mm(params, np.array([0.0]), np.array([-params.epiglottis_distance_mm]))[
+        0
+    ]
     behind = anatomical_tissue_height_mm(params, np.array([0.5 * params.arytenoid_spacing_mm]),
                                          np.array([params.length_mm + params.arytenoid_distance_mm]))[0]  # fmt: skip
     assert front > 0.8 * params.epiglottis_height_mm and behind > 0.8 * params.arytenoid_height_mm
@@ -79,10 +92,15 @@ def test_dot_streaks_keep_power_and_centroids_and_smear_along_the_motion():
         w = out * window
         assert (w * cols).sum() / w.sum() == pytest.approx(u, abs=0.02)
         assert (w * rows).sum() / w.sum() == pytest.approx(v, abs=0.02)
-        spread = lambda img, axis: math.sqrt(((img * window) * (axis - (img * window * axis).sum() / (img * window).sum()) ** 2).sum() / (img * window).sum())
+        spread = lambda img, axis: math.sqrt(
+            ((img * window) * (axis - (img * window * axis).sum() / (img * window).sum()) ** 2).sum()
+            / (img * window).sum()
+        )
         along = cols if d[0] else rows
         across = rows if d[0] else cols
-        assert spread(out, along) > 1.2 * spread(laser, along) and spread(out, across) == pytest.approx(spread(laser, across), rel=0.05)
+        assert spread(out, along) > 1.2 * spread(laser, along) and spread(out, across) == pytest.approx(
+            spread(laser, across), rel=0.05
+        )
     np.testing.assert_array_equal(out[40:50, 40:50], laser[40:50, 40:50])  # too little motion: untouched
 
 
@@ -135,7 +153,10 @@ def test_shipped_realistic_specs_load_and_the_old_ones_are_unchanged():
             assert sequence.spec.larynx.model == "blocks" and not sequence.spec.appearance.textured
             assert sequence.spec.sensor.defocus_sigma_px == 0 and sequence.spec.sensor.exposure_fraction == 0
     # the sequence seeds do not depend on the new machinery
-    assert load_benchmark("table1-silicone").sequences[3].seed == load_benchmark("table1-silicone").sequences[3].seed
+    assert (
+        load_benchmark("table1-silicone").sequences[3].seed
+        == load_benchmark("table1-silicone").sequences[3].seed
+    )
 
 
 # --- user meshes ---------------------------------------------------------------------------------------
@@ -146,8 +167,12 @@ def user_mesh_files(tmp_path_factory):
     trimesh = pytest.importorskip("trimesh")
     folder = tmp_path_factory.mktemp("meshes")
     larynx = build_larynx(LarynxParams(length_mm=12.0, ap_spacing_mm=0.5))
-    trimesh.Trimesh(larynx.left_fold.vertices_mm / 10.0, larynx.left_fold.faces, process=False).export(folder / "fold.stl")
-    trimesh.Trimesh(larynx.tissue.vertices_mm / 10.0, larynx.tissue.faces, process=False).export(folder / "tissue.ply")
+    trimesh.Trimesh(larynx.left_fold.vertices_mm / 10.0, larynx.left_fold.faces, process=False).export(
+        folder / "fold.stl"
+    )
+    trimesh.Trimesh(larynx.tissue.vertices_mm / 10.0, larynx.tissue.faces, process=False).export(
+        folder / "tissue.ply"
+    )
     open_fold = trimesh.Trimesh(larynx.left_fold.vertices_mm, larynx.left_fold.faces[:-50], process=False)
     open_fold.export(folder / "open.obj")
     return folder, larynx
@@ -162,7 +187,9 @@ def test_user_meshes_replace_the_built_in_anatomy(user_mesh_files):
     np.testing.assert_allclose(larynx.right_fold.vertices_mm[:, 0], -larynx.left_fold.vertices_mm[:, 0])
     model = KinematicModel(MotionParams())
     t_s = np.arange(0, 40, 4) / 4000.0
-    np.testing.assert_allclose(model.glottal_area_mm2(larynx, t_s), model.glottal_area_mm2(reference, t_s), rtol=0.08, atol=0.05)
+    np.testing.assert_allclose(
+        model.glottal_area_mm2(larynx, t_s), model.glottal_area_mm2(reference, t_s), rtol=0.08, atol=0.05
+    )
     with pytest.raises(UserMeshError, match="units"):
         load_user_mesh(folder / "fold.stl", units="mm", extent_mm=(3.0, 10.0))  # 1.5 mm long in mm: too small
     with pytest.raises(UserMeshError, match="watertight"):
@@ -237,7 +264,9 @@ def test_realistic_render_has_complete_consistent_ground_truth(tiny_rig_path, tm
         uv = data.gt["beam_uv_px"][f].reshape(-1, 2)
         visible = data.gt["beam_visible"][f].ravel()
         hit = np.all(np.isfinite(xyz), axis=-1)
-        np.testing.assert_allclose(np.linalg.norm(np.cross(xyz[hit] - origins[hit], directions[hit]), axis=-1), 0.0, atol=1e-9)
+        np.testing.assert_allclose(
+            np.linalg.norm(np.cross(xyz[hit] - origins[hit], directions[hit]), axis=-1), 0.0, atol=1e-9
+        )
         np.testing.assert_allclose(camera.project(xyz[visible]), uv[visible], atol=1e-9)
         assert visible.sum() > 30
     assert {2, 3, 4}.issubset(np.unique(data.gt["labels"]))
@@ -247,7 +276,11 @@ def test_realistic_render_has_complete_consistent_ground_truth(tiny_rig_path, tm
     for f in range(3):
         labels = data.gt["beam_label"][f].ravel()
         visible = data.gt["beam_visible"][f].ravel() & np.isin(labels, [2, 3])
-        errors.append(centroid_errors(data.frames[f].astype(float), data.gt["beam_uv_px"][f].reshape(-1, 2)[visible], skip_flat=True))
+        errors.append(
+            centroid_errors(
+                data.frames[f].astype(float), data.gt["beam_uv_px"][f].reshape(-1, 2)[visible], skip_flat=True
+            )
+        )
     assert len(errors[0]) > 20 and np.median(errors[0]) <= 0.2
     assert np.median(np.concatenate(errors)) <= 0.3
 

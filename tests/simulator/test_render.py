@@ -38,9 +38,14 @@ def test_one_kernel_passes_equal_the_separate_passes_bit_for_bit(tiny_spec_facto
     for f in range(3):
         scene.set_vertices(prepared.pose(f).vertices_mm)
         tissue, laser = render_passes(scene, seeds=(11, 12))
-        assert tissue.dtype == laser.dtype == np.float32 and tissue.shape == laser.shape == scene.camera_rays.shape
+        assert (
+            tissue.dtype == laser.dtype == np.float32
+            and tissue.shape == laser.shape == scene.camera_rays.shape
+        )
         assert laser.max() > 0 and tissue.max() > 0
-        np.testing.assert_array_equal(tissue, scene.render_tissue(seed=3))  # direct light only: no seed matters
+        np.testing.assert_array_equal(
+            tissue, scene.render_tissue(seed=3)
+        )  # direct light only: no seed matters
         np.testing.assert_array_equal(laser, scene.render_laser(seed=4))
 
 
@@ -103,4 +108,7 @@ def test_alternating_costs_are_relative_to_the_first_spec(tiny_spec_factory):
     rows = alternating_render_costs([plain, textured], 3)
     assert [row["spec"] for row in rows] == [plain, textured]
     assert rows[0]["alternating_frames_per_s_relative_to_first"] == 1.0
-    assert all(row["alternating_frames_per_s"] > 0 and row["alternating_frames_per_s_relative_to_first"] > 0 for row in rows)
+    assert all(
+        row["alternating_frames_per_s"] > 0 and row["alternating_frames_per_s_relative_to_first"] > 0
+        for row in rows
+    )

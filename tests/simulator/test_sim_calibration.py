@@ -9,8 +9,20 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from vocalgrid.simulator.calibration import calibration_preset, load_calibration_spec, simulate_calibration, view_poses
-from vocalgrid.toolkit.calibration import CalibrationError, LaserView, calibrate_lpu, detect_board, detect_laser_dots, observe_view
+from vocalgrid.simulator.calibration import (
+    calibration_preset,
+    load_calibration_spec,
+    simulate_calibration,
+    view_poses,
+)
+from vocalgrid.toolkit.calibration import (
+    CalibrationError,
+    LaserView,
+    calibrate_lpu,
+    detect_board,
+    detect_laser_dots,
+    observe_view,
+)
 from vocalgrid.toolkit.geometry import Plane, hle_rig
 from vocalgrid.workflows.calibrate import read_views
 
@@ -21,7 +33,11 @@ def test_spec_validation_and_toml(tmp_path):
     path = tmp_path / "small.toml"
     path.write_text("laser_views = 2\ncamera_views = 1\n")
     spec = load_calibration_spec(str(path))
-    assert spec.laser_views == 2 and spec.camera_views == 1 and spec.square_mm == calibration_preset("calib-hle").square_mm
+    assert (
+        spec.laser_views == 2
+        and spec.camera_views == 1
+        and spec.square_mm == calibration_preset("calib-hle").square_mm
+    )
     path.write_text("laser_veiws = 2\n")
     with pytest.raises(ValueError, match="laser_veiws"):
         load_calibration_spec(str(path))
@@ -29,7 +45,9 @@ def test_spec_validation_and_toml(tmp_path):
 
 @pytest.mark.slow
 def test_rendered_view_is_detected_where_the_geometry_says(tmp_path):
-    spec = dataclasses.replace(calibration_preset("calib-hle"), laser_views=1, camera_views=1, laser_depth_mm=(60.0, 60.0), spp=2)
+    spec = dataclasses.replace(
+        calibration_preset("calib-hle"), laser_views=1, camera_views=1, laser_depth_mm=(60.0, 60.0), spp=2
+    )
     result = simulate_calibration(spec, tmp_path)
     truth = json.loads(result.truth.read_text())
     view = truth["views"][0]
@@ -54,7 +72,12 @@ def test_rendered_view_is_detected_where_the_geometry_says(tmp_path):
 
 def test_small_board_preset():
     spec = calibration_preset("calib-hle-small")
-    assert spec.squares == (5, 8) and spec.margin_mm < 1 and spec.laser_depth_mm == (45.0, 85.0) and spec.camera_depth_mm == (40.0, 65.0)
+    assert (
+        spec.squares == (5, 8)
+        and spec.margin_mm < 1
+        and spec.laser_depth_mm == (45.0, 85.0)
+        and spec.camera_depth_mm == (40.0, 65.0)
+    )
     assert "--squares" in spec.board_options() and "5x8" in spec.board_options()
 
 
@@ -63,7 +86,9 @@ def _x_ends(spec):
     image, and how far (mm) outside the board (incl. its margin) the nearest in-image place of a column beyond
     the grid (x = -1 or x = X, extrapolated) lies; negative = such a place is on the board: the view shows an end."""
     rig = hle_rig()
-    pose_rng = np.random.default_rng(np.random.SeedSequence(spec.seed).spawn(4)[0])  # the simulator's pose stream
+    pose_rng = np.random.default_rng(
+        np.random.SeedSequence(spec.seed).spawn(4)[0]
+    )  # the simulator's pose stream
     poses = view_poses(spec, rig, pose_rng)["laser"]
     nx, ny = rig.grid_shape
     w, h = spec.board().size_mm
@@ -77,7 +102,9 @@ def _x_ends(spec):
         _, hits = Plane(point_mm=t, normal=R[:, 2]).intersect(o.reshape(-1, 3), d.reshape(-1, 3))
         in_image = rig.camera.contains(rig.camera.project(hits)).reshape(nx + 2, ny)
         local = ((hits - t) @ R).reshape(nx + 2, ny, 3)
-        outside = np.maximum.reduce([-m - local[..., 0], local[..., 0] - (w + m), -m - local[..., 1], local[..., 1] - (h + m)])
+        outside = np.maximum.reduce(
+            [-m - local[..., 0], local[..., 0] - (w + m), -m - local[..., 1], local[..., 1] - (h + m)]
+        )
         seen = np.flatnonzero((in_image & (outside <= 0))[1:-1].any(axis=1))
         beyond = np.concatenate([outside[0][in_image[0]], outside[-1][in_image[-1]], [np.inf]])
         out.append((int(seen.min()), int(seen.max()), float(beyond.min())))
@@ -91,7 +118,9 @@ def test_noend_preset_shows_no_end_of_the_pattern_along_x():
     assert len(ends) == spec.laser_views
     assert min(lo for lo, _, _ in ends) >= 4  # columns 0-3 never enter the image
     assert max(hi for _, hi, _ in ends) == 17  # column 17 is seen ...
-    assert min(gap for _, _, gap in ends) > 0.5  # ... but no view has the place of a column beyond the grid on its board
+    assert (
+        min(gap for _, _, gap in ends) > 0.5
+    )  # ... but no view has the place of a column beyond the grid on its board
 
 
 @pytest.mark.slow

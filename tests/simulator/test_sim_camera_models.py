@@ -46,7 +46,17 @@ def refined_centroid(image, start_uv_px, *, sigma_px=1.2, radius_px=4, iteration
 
 def test_the_pinhole_sensor_refuses_a_fisheye_camera_even_without_coefficients(mi):
     with pytest.raises(ValueError, match="fisheye"):
-        perspective_sensor_dict(Camera(fx_px=50.0, fy_px=50.0, cx_px=47.5, cy_px=47.5, width_px=96, height_px=96, distortion_model="fisheye"))
+        perspective_sensor_dict(
+            Camera(
+                fx_px=50.0,
+                fy_px=50.0,
+                cx_px=47.5,
+                cy_px=47.5,
+                width_px=96,
+                height_px=96,
+                distortion_model="fisheye",
+            )
+        )
 
 
 @pytest.mark.slow
@@ -55,7 +65,13 @@ def test_a_fisheye_frame_puts_every_dot_at_the_cameras_projection_of_its_hit(mi)
     plane = Plane.at_depth(40.0)
     truth = rig.beam_hits(plane).uv_px.reshape(-1, 2)  # what the simulator writes as gt/beam_uv_px
     assert np.all(FISHEYE.contains(truth, margin_px=4.0))
-    scene = mi.load_dict({"type": "scene", "laser": build_laser_emitter(PROJECTOR, beam_fwhm_mm=1.4), "plane": plane_shape(mi, 40.0)})
+    scene = mi.load_dict(
+        {
+            "type": "scene",
+            "laser": build_laser_emitter(PROJECTOR, beam_fwhm_mm=1.4),
+            "plane": plane_shape(mi, 40.0),
+        }
+    )
     image = np.asarray(render_laser_image(scene, RayCamera(FISHEYE, spp=16)), dtype=float)
     peaks = (image == ndimage.maximum_filter(image, size=3)) & (image > 0.2 * image.max())
     assert peaks.sum() == len(truth)  # one spot per beam, none elsewhere

@@ -44,7 +44,9 @@ def test_simulate_list_and_bad_input(capsys, tmp_path):
     status, _, err = run(capsys, "simulate", "no-such-spec", "--out", tmp_path)
     assert status == 2 and "unknown benchmark spec" in err
     bad = tmp_path / "bad.toml"
-    bad.write_text('format = "vocalgrid.benchmark"\nformat_version = "1.0.0"\nname = "x"\n[camera]\ndistance_mm = "far"\n')
+    bad.write_text(
+        'format = "vocalgrid.benchmark"\nformat_version = "1.0.0"\nname = "x"\n[camera]\ndistance_mm = "far"\n'
+    )
     status, _, err = run(capsys, "simulate", bad, "--out", tmp_path)
     assert status == 2 and "camera.distance_mm" in err and "must be a number" in err
     status, _, err = run(capsys, "simulate", "invivo-hle", "--out", tmp_path, "--frames", "0")
@@ -62,7 +64,9 @@ def test_export_hle_png_and_avi(capsys, simulated, tmp_path):
     assert np.array(document["2DPoints"], dtype=float).shape == (3, 18, 18, 2)
     np.testing.assert_array_equal(np.array(document["2DPoints"], dtype=float), data.gt["beam_uv_px"])
     assert np.array(document["3DPoints"], dtype=float).shape == (3, 324, 3)
-    assert len(document["GlottalSegmentation"]) == 3 and np.array(document["GlottalMidline"], dtype=float).shape == (3, 2, 2)
+    assert len(document["GlottalSegmentation"]) == 3 and np.array(
+        document["GlottalMidline"], dtype=float
+    ).shape == (3, 2, 2)
     assert document["Offset"] == [0, 0]
     pngs = sorted((tmp_path / "png" / "cli-000").glob("*.png"))
     assert len(pngs) == 3
@@ -90,11 +94,15 @@ def test_dataset_validate_and_preview(capsys, simulated, tmp_path):
     status, text, _ = run(capsys, "dataset", "validate", broken, damaged, out / "cli-000.h5")
     assert status == 1 and "1 of 3 file(s) valid" in text
     assert "broken.h5" in text and "visible beams have no pixel" in text
-    status, text, _ = run(capsys, "dataset", "preview", out / "cli-000.h5", "--frames", "0", "2", "--out", tmp_path / "p.png")
+    status, text, _ = run(
+        capsys, "dataset", "preview", out / "cli-000.h5", "--frames", "0", "2", "--out", tmp_path / "p.png"
+    )
     assert status == 0
     picture = cv2.imread(str(tmp_path / "p.png"))
     assert picture.shape == (256, 4 * 192, 3) and picture.std() > 5
-    status, _, err = run(capsys, "dataset", "preview", out / "cli-000.h5", "--frames", "9", "--out", tmp_path / "q.png")
+    status, _, err = run(
+        capsys, "dataset", "preview", out / "cli-000.h5", "--frames", "9", "--out", tmp_path / "q.png"
+    )
     assert status == 2 and "outside" in err
 
 
@@ -102,9 +110,16 @@ def test_export_bagls(capsys, simulated, tmp_path):
     _, out = simulated
     sequence = out / "cli-000.h5"
     data = read_sequence(sequence)
-    status, text, _ = run(capsys, "export", "bagls", sequence, sequence, "--out", tmp_path, "--every", "2", "--start", "10")
+    status, text, _ = run(
+        capsys, "export", "bagls", sequence, sequence, "--out", tmp_path, "--every", "2", "--start", "10"
+    )
     assert status == 0 and "wrote 4 frames" in text
-    assert sorted(p.name for p in tmp_path.glob("*.png") if "_seg" not in p.name) == ["10.png", "11.png", "12.png", "13.png"]
+    assert sorted(p.name for p in tmp_path.glob("*.png") if "_seg" not in p.name) == [
+        "10.png",
+        "11.png",
+        "12.png",
+        "13.png",
+    ]
     np.testing.assert_array_equal(cv2.imread(str(tmp_path / "11.png"), cv2.IMREAD_GRAYSCALE), data.frames[2])
     mask = cv2.imread(str(tmp_path / "11_seg.png"), cv2.IMREAD_GRAYSCALE)
     np.testing.assert_array_equal(mask == 255, data.gt["labels"][2] == 1)

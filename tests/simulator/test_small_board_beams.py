@@ -14,13 +14,41 @@ import pytest
 
 from vocalgrid.cli.main import main
 
-BOARD_FLAGS = ["--board", "charuco", "--squares", "5x8", "--square-mm", "3", "--marker-mm", "2.25", "--dictionary", "DICT_4X4_50"]
+BOARD_FLAGS = [
+    "--board",
+    "charuco",
+    "--squares",
+    "5x8",
+    "--square-mm",
+    "3",
+    "--marker-mm",
+    "2.25",
+    "--dictionary",
+    "DICT_4X4_50",
+]
 
 
 @pytest.mark.slow
 def test_small_board_beams_meet_the_goal(tmp_path, capsys):
     out = tmp_path / "small"
-    assert main(["calibrate", "simulate", "calib-hle-small", "--out", str(out), "--camera-views", "24", "--laser-views", "12", "--seed", "2024"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                "simulate",
+                "calib-hle-small",
+                "--out",
+                str(out),
+                "--camera-views",
+                "24",
+                "--laser-views",
+                "12",
+                "--seed",
+                "2024",
+            ]
+        )
+        == 0
+    )
     cameras = sorted(str(p) for p in (out / "camera").glob("*.png"))
     assert len(cameras) == 24
     assert main(["calibrate", "camera", *cameras, *BOARD_FLAGS, "--out", str(out / "camera.json")]) == 0
@@ -30,7 +58,23 @@ def test_small_board_beams_meet_the_goal(tmp_path, capsys):
         assert main(["calibrate", "laser", str(out / "views"), "--camera", str(out / "camera.json"), *BOARD_FLAGS, "--grid", "18x18",
                      "--camera-views", str(out / "camera"), *joint, "--out", str(rig)]) == 0  # fmt: skip
         capsys.readouterr()
-        assert main(["evaluate", "calibration", "--estimated", str(rig), "--truth", str(out / "rig-truth.json"), "--json"]) == 0
+        assert (
+            main(
+                [
+                    "evaluate",
+                    "calibration",
+                    "--estimated",
+                    str(rig),
+                    "--truth",
+                    str(out / "rig-truth.json"),
+                    "--json",
+                ]
+            )
+            == 0
+        )
         errors = json.loads(capsys.readouterr().out)
         assert errors["beam_angle_deg_median"] <= 0.05, (joint, errors)
-        assert errors["triangulation_rms_mm"] <= 0.15 and errors["triangulation_rigid_rms_mm"] <= 0.02, (joint, errors)
+        assert errors["triangulation_rms_mm"] <= 0.15 and errors["triangulation_rigid_rms_mm"] <= 0.02, (
+            joint,
+            errors,
+        )

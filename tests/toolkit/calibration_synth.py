@@ -9,7 +9,9 @@ from vocalgrid.toolkit.calibration import BoardSpec
 from vocalgrid.toolkit.geometry import Plane, Rig
 
 
-def board_pose_facing(rig: Rig, depth_mm: float, tilt_deg: tuple[float, float], board: BoardSpec, shift_mm=(0.0, 0.0)):
+def board_pose_facing(
+    rig: Rig, depth_mm: float, tilt_deg: tuple[float, float], board: BoardSpec, shift_mm=(0.0, 0.0)
+):
     """R_cam_from_board, t_cam_from_board_mm: board centred on the grid's central beam at ``depth_mm``."""
     origins, directions = rig.beams()
     centre_dir = directions.mean(axis=0)
@@ -23,7 +25,9 @@ def board_pose_facing(rig: Rig, depth_mm: float, tilt_deg: tuple[float, float], 
     return R, t
 
 
-def project_view(rig: Rig, board: BoardSpec, R, t, *, board_margin_mm: float = 0.0, rng=None, noise_px: float = 0.0):
+def project_view(
+    rig: Rig, board: BoardSpec, R, t, *, board_margin_mm: float = 0.0, rng=None, noise_px: float = 0.0
+):
     """Corners (uv, xyz_board) and dots (uv, beam index) of one view; dots inside the image and the board."""
     rng = np.random.default_rng(rng)
     cam = rig.camera
@@ -35,7 +39,12 @@ def project_view(rig: Rig, board: BoardSpec, R, t, *, board_margin_mm: float = 0
     _, hits = plane.intersect(origins, directions)
     local = (hits - t) @ R  # board frame
     w, h = board.size_mm
-    on_board = (local[:, 0] > -board_margin_mm) & (local[:, 0] < w + board_margin_mm) & (local[:, 1] > -board_margin_mm) & (local[:, 1] < h + board_margin_mm)
+    on_board = (
+        (local[:, 0] > -board_margin_mm)
+        & (local[:, 0] < w + board_margin_mm)
+        & (local[:, 1] > -board_margin_mm)
+        & (local[:, 1] < h + board_margin_mm)
+    )
     dots = cam.project(hits)
     visible = on_board & cam.contains(dots, margin_px=2.0)
     corner_uv = uv[inside] + noise_px * rng.standard_normal((int(inside.sum()), 2))

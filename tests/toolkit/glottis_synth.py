@@ -28,7 +28,11 @@ def glottis_frame(
     rng = np.random.default_rng(rng)
     height, width = shape
     rows, cols = np.mgrid[0:height, 0:width].astype(np.float64)
-    cx, cy = centre if centre is not None else (width / 2 + rng.uniform(-10, 10), height / 2 + rng.uniform(-20, 20))
+    cx, cy = (
+        centre
+        if centre is not None
+        else (width / 2 + rng.uniform(-10, 10), height / 2 + rng.uniform(-20, 20))
+    )
     # Tissue: a smooth random texture around grey level 110.
     texture = cv2.GaussianBlur(rng.normal(0, 1, shape), (0, 0), 12)
     image = 110 + 25 * texture / max(texture.std(), 1e-9)
@@ -69,14 +73,18 @@ def glottis_frame(
     return np.round(image).astype(np.uint8), mask
 
 
-def glottis_video(n_frames: int = 24, *, period: float = 8.0, opening_px: float = 12.0, rng: int = 0, **options) -> tuple[np.ndarray, np.ndarray]:
+def glottis_video(
+    n_frames: int = 24, *, period: float = 8.0, opening_px: float = 12.0, rng: int = 0, **options
+) -> tuple[np.ndarray, np.ndarray]:
     """A video of an oscillating glottis (closed for part of each cycle): frames (F, H, W[, 3]) and masks."""
     generator = np.random.default_rng(rng)
     centre = (128.0 + generator.uniform(-5, 5), 256.0 + generator.uniform(-10, 10))
     frames, masks = [], []
     for f in range(n_frames):
         opening = opening_px * max(0.0, math.sin(2 * math.pi * f / period)) ** 1.0
-        frame, mask = glottis_frame(rng + f, opening_px=opening if opening > 1.5 else 0.0, centre=centre, **options)
+        frame, mask = glottis_frame(
+            rng + f, opening_px=opening if opening > 1.5 else 0.0, centre=centre, **options
+        )
         frames.append(frame)
         masks.append(mask)
     return np.stack(frames), np.stack(masks)

@@ -44,7 +44,11 @@ def test_round_trip_recovers_K_and_distortion():
     result = calibrate_camera(_views(camera), camera.image_size_px)
     got = result.camera
     assert result.rms_px < 1e-3
-    np.testing.assert_allclose([got.fx_px, got.fy_px, got.cx_px, got.cy_px], [camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px], atol=1e-3)
+    np.testing.assert_allclose(
+        [got.fx_px, got.fy_px, got.cx_px, got.cy_px],
+        [camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px],
+        atol=1e-3,
+    )
     np.testing.assert_allclose(got.distortion, camera.distortion, atol=1e-3)
     assert result.kept.all() and np.all(result.std_intrinsics[:4] >= 0)
     assert result.coverage.sum() == sum(v.n_corners for v in _views(camera))
@@ -54,7 +58,14 @@ def test_noise_is_within_the_predicted_spread():
     camera = hle_camera()
     result = calibrate_camera(_views(camera, n=20, rng=1, noise_px=0.1), camera.image_size_px)
     got = result.camera
-    err = np.array([got.fx_px - camera.fx_px, got.fy_px - camera.fy_px, got.cx_px - camera.cx_px, got.cy_px - camera.cy_px])
+    err = np.array(
+        [
+            got.fx_px - camera.fx_px,
+            got.fy_px - camera.fy_px,
+            got.cx_px - camera.cx_px,
+            got.cy_px - camera.cy_px,
+        ]
+    )
     assert 0.12 < result.rms_px < 0.15  # 0.1 px per coordinate: √2 · 0.1 over both
     assert np.all(np.abs(err) < 4 * result.std_intrinsics[:4])
 
@@ -63,7 +74,11 @@ def test_a_bad_view_is_rejected():
     camera = hle_camera()
     views = _views(camera, n=12, rng=2, noise_px=0.05)
     bad = views[3]
-    views[3] = BoardDetection(uv_px=bad.uv_px + np.random.default_rng(0).normal(0, 3.0, bad.uv_px.shape), xyz_board_mm=bad.xyz_board_mm, ids=bad.ids)
+    views[3] = BoardDetection(
+        uv_px=bad.uv_px + np.random.default_rng(0).normal(0, 3.0, bad.uv_px.shape),
+        xyz_board_mm=bad.xyz_board_mm,
+        ids=bad.ids,
+    )
     result = calibrate_camera(views, camera.image_size_px, names=[f"v{i}" for i in range(12)])
     assert not result.kept[3] and result.kept.sum() == 11
     assert result.summary()["rejected"] == ["v3"]
@@ -78,9 +93,12 @@ def test_a_view_whose_corners_lie_on_one_line_is_left_out_not_a_crash():
     row = views[5].xyz_board_mm[:, 1] == views[5].xyz_board_mm[0, 1]
     assert row.sum() >= 2
     line = views[5]
-    views[5] = BoardDetection(uv_px=np.repeat(line.uv_px[row], 3, axis=0)[:6] + 0.01 * np.arange(6)[:, None],
-                              xyz_board_mm=np.repeat(line.xyz_board_mm[row], 3, axis=0)[:6] + np.c_[0.3 * np.arange(6), np.zeros((6, 2))],
-                              ids=np.arange(6))
+    views[5] = BoardDetection(
+        uv_px=np.repeat(line.uv_px[row], 3, axis=0)[:6] + 0.01 * np.arange(6)[:, None],
+        xyz_board_mm=np.repeat(line.xyz_board_mm[row], 3, axis=0)[:6]
+        + np.c_[0.3 * np.arange(6), np.zeros((6, 2))],
+        ids=np.arange(6),
+    )
     result = calibrate_camera(views, camera.image_size_px, names=[f"v{i}" for i in range(12)])
     assert not result.kept[5] and result.kept.sum() == 11
     assert result.rms_px < 0.1
@@ -97,14 +115,20 @@ def test_board_not_found_names_the_image():
     with pytest.raises(BoardNotFound, match="empty.png"):
         detect_board(np.full((512, 256), 128, np.uint8), BOARD, name="empty.png")
     with pytest.raises(BoardNotFound, match="flat.png: checkerboard"):
-        detect_board(np.full((512, 256), 128, np.uint8), BoardSpec(kind="checkerboard", squares=(8, 6), square_mm=2.0), name="flat.png")
+        detect_board(
+            np.full((512, 256), 128, np.uint8),
+            BoardSpec(kind="checkerboard", squares=(8, 6), square_mm=2.0),
+            name="flat.png",
+        )
 
 
 def test_rendered_board_images_are_detected_exactly():
     # a fronto-parallel pinhole view of the printed pattern: detections must match the board geometry
     for board in (BOARD, BoardSpec(kind="checkerboard", squares=(7, 5), square_mm=2.0)):
         scale = 20.0
-        image = cv2.GaussianBlur(np.pad(board.render(scale), 40, constant_values=255), (0, 0), 1.0)  # optics blur
+        image = cv2.GaussianBlur(
+            np.pad(board.render(scale), 40, constant_values=255), (0, 0), 1.0
+        )  # optics blur
         detection = detect_board(image, board)
         expected = detection.xyz_board_mm[:, :2] * scale - 0.5 + 40
         if board.kind == "charuco":
@@ -149,7 +173,9 @@ def _opencv_classic_corners(views, half_px):
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
     corners = []
     for gray in views:
-        found, uv = cv2.findChessboardCorners(gray, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        found, uv = cv2.findChessboardCorners(
+            gray, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
         assert found
         corners.append(cv2.cornerSubPix(gray, uv, (half_px, half_px), (-1, -1), criteria))
     return corners
@@ -180,7 +206,9 @@ def test_opencv_reference_is_its_least_rms_window():
     objects = [board.corner_xyz_mm().astype(np.float32)] * len(views)
     fits = {}
     for half in range(5, 10):
-        rms, K, *_ = cv2.calibrateCamera(objects, _opencv_classic_corners(views, half), (640, 480), None, None)
+        rms, K, *_ = cv2.calibrateCamera(
+            objects, _opencv_classic_corners(views, half), (640, 480), None, None
+        )
         fits[2 * half + 1] = (rms, K[0, 0])
     best_rms, best_fx = min(fits.values())
     assert best_rms < 0.19 and abs(best_fx - OPENCV_CHESSBOARD_FX_PX) < 0.1
@@ -192,7 +220,11 @@ def test_opencv_reference_is_its_least_rms_window():
     ours = []
     for gray, theirs in zip(views, _opencv_classic_corners(views, 8)):
         uv = detect_board(gray, board).uv_px.astype(np.float32)
-        ours.append(uv[::-1].copy() if np.linalg.norm(uv[0] - theirs[0, 0]) > np.linalg.norm(uv[-1] - theirs[0, 0]) else uv)
+        ours.append(
+            uv[::-1].copy()
+            if np.linalg.norm(uv[0] - theirs[0, 0]) > np.linalg.norm(uv[-1] - theirs[0, 0])
+            else uv
+        )
     rms_ours, K_ours, *_ = cv2.calibrateCamera(objects, ours, (640, 480), None, None)
     assert abs(K_ours[0, 0] / best_fx - 1) < 0.002 and rms_ours < 0.2
 
@@ -213,7 +245,9 @@ def _sampled_view(board, R, t, *, size=(256, 512), noise_dn=0.0, rng=0, ppm=80.0
     board_from_texture = np.array([[1 / ppm, 0, 0.5 / ppm], [0, 1 / ppm, 0.5 / ppm], [0, 0, 1]])
     fine_from_image = np.array([[4.0, 0, 1.5], [0, 4.0, 1.5], [0, 0, 1]])
     H = fine_from_image @ PINHOLE_K @ np.column_stack([R[:, 0], R[:, 1], t]) @ board_from_texture
-    fine = cv2.warpPerspective(texture, H, (4 * size[0], 4 * size[1]), flags=cv2.INTER_LINEAR, borderValue=5.0)
+    fine = cv2.warpPerspective(
+        texture, H, (4 * size[0], 4 * size[1]), flags=cv2.INTER_LINEAR, borderValue=5.0
+    )
     image = cv2.resize(fine, size, interpolation=cv2.INTER_AREA)
     image = image + noise_dn * np.random.default_rng(rng).standard_normal(image.shape)
     truth = camera.project(board.corner_xyz_mm() @ R.T + t)
@@ -259,7 +293,9 @@ def test_edges_locate_corners_better_than_corner_subpix():
     rng = np.random.default_rng(3)
     plain_err, edge_err = [], []
     for k in range(6):
-        R = Rotation.from_euler("xyz", [*rng.uniform(-30, 30, 2), rng.uniform(-20, 20)], degrees=True).as_matrix()
+        R = Rotation.from_euler(
+            "xyz", [*rng.uniform(-30, 30, 2), rng.uniform(-20, 20)], degrees=True
+        ).as_matrix()
         centre = np.array([*rng.uniform(-2, 2, 2), rng.uniform(45, 60)])  # of the board, camera frame (mm)
         t = centre - R @ np.array([6.0, 12.0, 0.0])
         image, camera, truth = _sampled_view(SMALL, R, t, noise_dn=3.0, rng=k)
@@ -281,9 +317,17 @@ def test_camera_calibration_adds_the_corners_at_the_image_edge():
     rng = np.random.default_rng(5)
     images, truths = [], []
     while len(images) < 14:
-        R = Rotation.from_euler("xyz", [*rng.uniform(-30, 30, 2), rng.uniform(-20, 20)], degrees=True).as_matrix()
-        centre = np.array([*rng.uniform(-0.2, 0.2, 1) * 50, *rng.uniform(-0.42, 0.42, 1) * 50, 0.0]) + [0, 0, rng.uniform(42, 60)]
-        image, camera, truth = _sampled_view(SMALL, R, centre - R @ np.array([6.0, 12.0, 0.0]), noise_dn=2.0, rng=len(images))
+        R = Rotation.from_euler(
+            "xyz", [*rng.uniform(-30, 30, 2), rng.uniform(-20, 20)], degrees=True
+        ).as_matrix()
+        centre = np.array([*rng.uniform(-0.2, 0.2, 1) * 50, *rng.uniform(-0.42, 0.42, 1) * 50, 0.0]) + [
+            0,
+            0,
+            rng.uniform(42, 60),
+        ]
+        image, camera, truth = _sampled_view(
+            SMALL, R, centre - R @ np.array([6.0, 12.0, 0.0]), noise_dn=2.0, rng=len(images)
+        )
         if np.sum(camera.contains(truth, margin_px=8.0)) >= 8:
             images.append(image)
             truths.append(truth)
@@ -293,6 +337,8 @@ def test_camera_calibration_adds_the_corners_at_the_image_edge():
     assert full.rms_px < 0.5 * plain.rms_px
     got = full.camera
     err = np.array([got.fx_px - 600.0, got.fy_px - 600.0, got.cx_px - 128.0, got.cy_px - 256.0])
-    assert np.all(np.abs(err) < np.maximum(4 * full.std_intrinsics[:4], 0.05)) and np.all(full.std_intrinsics[:4] < 0.5 * plain.std_intrinsics[:4])
+    assert np.all(np.abs(err) < np.maximum(4 * full.std_intrinsics[:4], 0.05)) and np.all(
+        full.std_intrinsics[:4] < 0.5 * plain.std_intrinsics[:4]
+    )
     d = full.detections[int(np.argmax([0 if x is None else x.n_added for x in full.detections]))]
     assert d.n_added > 0 and d.n_edge_refined > 0

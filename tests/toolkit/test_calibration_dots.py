@@ -6,7 +6,9 @@ from vocalgrid.toolkit.calibration import BoardSpec, detect_laser_dots
 from vocalgrid.toolkit.calibration.dots import subtract_background
 
 
-def _dots_image(shape=(200, 160), spacing=9.3, sigma=1.4, amplitude=180.0, offset=(12.3, 15.7), angle=0.1, rng=0):
+def _dots_image(
+    shape=(200, 160), spacing=9.3, sigma=1.4, amplitude=180.0, offset=(12.3, 15.7), angle=0.1, rng=0
+):
     rng = np.random.default_rng(rng)
     rows, cols = np.mgrid[0 : shape[0], 0 : shape[1]].astype(float)
     c, s = np.cos(angle), np.sin(angle)
@@ -42,7 +44,11 @@ def test_no_dots_in_noise():
 
 def test_board_texture_is_removed_with_the_board_image():
     image, centres, rng = _dots_image()
-    board = BoardSpec(kind="charuco", squares=(8, 10), square_mm=1.0, marker_mm=0.75).render(20.0)[:200, :160].astype(float)
+    board = (
+        BoardSpec(kind="charuco", squares=(8, 10), square_mm=1.0, marker_mm=0.75)
+        .render(20.0)[:200, :160]
+        .astype(float)
+    )
     albedo = 0.15 + 0.85 * board / 255.0
     board_image = 120.0 * albedo + rng.normal(0, 2.0, albedo.shape)
     laser_image = 0.3 * 120.0 * albedo + image * albedo + rng.normal(0, 2.0, albedo.shape)
@@ -51,7 +57,9 @@ def test_board_texture_is_removed_with_the_board_image():
     assert np.all(distance < 3.0)  # no detections on the texture
     found = detect_laser_dots(laser_image, background=board_image, flatten_background=True)
     distance = np.linalg.norm(found.uv_px[:, None] - centres[None], axis=-1).min(axis=1)
-    assert np.mean(distance < 0.5) > 0.95  # flattened: dots on the print's edges are not pulled to the white side
+    assert (
+        np.mean(distance < 0.5) > 0.95
+    )  # flattened: dots on the print's edges are not pulled to the white side
     assert len(found.uv_px) > 0.8 * len(centres)  # dots on the dark print are dimmer but found
     residual = subtract_background(0.3 * board_image, board_image)
     assert np.abs(residual).max() < 1.0
@@ -79,7 +87,9 @@ def _errors(found, centres):
 
 def test_dot_centres_are_not_pulled_towards_the_white_print():
     laser_image, board_image, centres = _dots_on_checker()
-    plain = _errors(detect_laser_dots(laser_image, background=board_image, reflectance_correction=False), centres)
+    plain = _errors(
+        detect_laser_dots(laser_image, background=board_image, reflectance_correction=False), centres
+    )
     found = detect_laser_dots(laser_image, background=board_image)
     corrected = _errors(found, centres)
     assert len(corrected) > 0.9 * len(centres)

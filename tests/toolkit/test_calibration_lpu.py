@@ -94,7 +94,10 @@ def test_symmetric_centring_and_other_orientation_are_found():
     rig = Rig(camera=hle.camera, projector=rotated)
     observations, truth = _observations(rig, standard_poses(10, rng=5))
     # with mirrored=False the +x index moves dots right and +y down: say so with axes
-    observations = [observe_points(o.name, *_corners(rig, k), o.dots_uv_px, rig.camera, axes=("+u", "+v")) for k, o in enumerate(observations)]
+    observations = [
+        observe_points(o.name, *_corners(rig, k), o.dots_uv_px, rig.camera, axes=("+u", "+v"))
+        for k, o in enumerate(observations)
+    ]
     result = calibrate_lpu_from_observations(observations, rig.camera, rig.grid_shape)
     assert result.rig.projector.centring == "symmetric"
     _, d_est = result.rig.beams()
@@ -140,11 +143,15 @@ def test_hint_fixes_the_absolute_index(noise_free):
     uv = first.dots_uv_px[5]
     beam = int(truth[0][5])
     x, y = rig.projector.grid_index(beam)
-    result = calibrate_lpu_from_observations(observations, rig.camera, rig.grid_shape, hint=IndexHint(first.name, tuple(uv), (int(x), int(y))))
+    result = calibrate_lpu_from_observations(
+        observations, rig.camera, rig.grid_shape, hint=IndexHint(first.name, tuple(uv), (int(x), int(y)))
+    )
     right, total = _labels_correct(result, observations, truth)
     assert right == total
     # a hint one beam off shifts every label by one
-    off = calibrate_lpu_from_observations(observations, rig.camera, rig.grid_shape, hint=IndexHint(first.name, tuple(uv), (int(x) - 1, int(y))))
+    off = calibrate_lpu_from_observations(
+        observations, rig.camera, rig.grid_shape, hint=IndexHint(first.name, tuple(uv), (int(x) - 1, int(y)))
+    )
     right, total = _labels_correct(off, observations, truth)
     assert right == 0
 
@@ -158,7 +165,9 @@ def test_too_few_views_is_a_clear_error(noise_free):
 def test_grid_not_found_names_the_view(noise_free):
     rig, observations, _, _ = noise_free
     first = observations[0]
-    corners_uv = rig.camera.project(BOARD.corner_xyz_mm() @ first.R_cam_from_board.T + first.t_cam_from_board_mm)
+    corners_uv = rig.camera.project(
+        BOARD.corner_xyz_mm() @ first.R_cam_from_board.T + first.t_cam_from_board_mm
+    )
     with pytest.raises(CalibrationError, match="view-x: laser grid not found"):
         observe_points("view-x", corners_uv, BOARD.corner_xyz_mm(), first.dots_uv_px[:5], rig.camera)
     scattered = np.random.default_rng(0).uniform((0, 0), (256, 512), (40, 2))

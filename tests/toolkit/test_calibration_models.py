@@ -7,7 +7,11 @@ import pytest
 from vocalgrid.toolkit.calibration import CalibrationError, calibrate_camera_from_images, refine_jointly
 from vocalgrid.toolkit.calibration.intrinsics import AUTO_MARGIN, calibrate_camera, intrinsic_names
 from vocalgrid.toolkit.calibration.rig import calibrate_rig, require_lpu_camera
-from vocalgrid.toolkit.evaluation.synthetic_boards import ENDOSCOPE_BOARD, endoscope_camera, wide_angle_checkerboard_views
+from vocalgrid.toolkit.evaluation.synthetic_boards import (
+    ENDOSCOPE_BOARD,
+    endoscope_camera,
+    wide_angle_checkerboard_views,
+)
 from vocalgrid.toolkit.geometry import Camera, hle_rig
 
 SIZE = (640, 480)
@@ -18,7 +22,9 @@ MILD = Camera(fx_px=420.0, fy_px=420.0, cx_px=322.0, cy_px=237.0, width_px=SIZE[
 
 @pytest.fixture(scope="module")
 def fisheye_views():
-    return wide_angle_checkerboard_views(12, rng=2, image_size_px=SIZE, model="fisheye", board_fraction=(0.3, 0.5), blur_px=(0.6, 1.0))
+    return wide_angle_checkerboard_views(
+        12, rng=2, image_size_px=SIZE, model="fisheye", board_fraction=(0.3, 0.5), blur_px=(0.6, 1.0)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +33,9 @@ def mild_views():
 
 
 def test_the_generator_takes_a_model_and_keeps_its_default():
-    assert endoscope_camera().distortion_model == "opencv5" and endoscope_camera().distortion[0] == pytest.approx(-0.30)
+    assert endoscope_camera().distortion_model == "opencv5" and endoscope_camera().distortion[
+        0
+    ] == pytest.approx(-0.30)
     for model in ("opencv8", "fisheye"):
         camera = endoscope_camera(SIZE, model=model)
         assert camera.distortion_model == model and any(camera.distortion)
@@ -37,16 +45,26 @@ def test_the_generator_takes_a_model_and_keeps_its_default():
 
 @pytest.mark.slow
 def test_auto_picks_fisheye_on_fisheye_views(fisheye_views):
-    result = calibrate_camera_from_images(list(fisheye_views.images), ENDOSCOPE_BOARD, model="auto", workers=2)
+    result = calibrate_camera_from_images(
+        list(fisheye_views.images), ENDOSCOPE_BOARD, model="auto", workers=2
+    )
     choice = result.model_choice
     assert choice is not None and choice.model == "fisheye" and result.camera.distortion_model == "fisheye"
     scores = choice.held_out_rms_px
     assert set(scores) == {"opencv5", "opencv8", "fisheye"}
-    assert scores["fisheye"] < (1.0 - AUTO_MARGIN) * scores["opencv5"], scores  # the polynomial cannot follow a 125° lens
+    assert scores["fisheye"] < (1.0 - AUTO_MARGIN) * scores["opencv5"], (
+        scores
+    )  # the polynomial cannot follow a 125° lens
     truth = fisheye_views.camera
-    assert abs(result.camera.fx_px / truth.fx_px - 1) < 0.005 and abs(result.camera.fy_px / truth.fy_px - 1) < 0.005
+    assert (
+        abs(result.camera.fx_px / truth.fx_px - 1) < 0.005
+        and abs(result.camera.fy_px / truth.fy_px - 1) < 0.005
+    )
     assert result.rms_px < 0.2
-    assert result.summary()["model_choice"]["model"] == "fisheye" and result.summary()["distortion_model"] == "fisheye"
+    assert (
+        result.summary()["model_choice"]["model"] == "fisheye"
+        and result.summary()["distortion_model"] == "fisheye"
+    )
     assert "held-out RMS" in choice.detail
 
 
@@ -64,10 +82,18 @@ def test_auto_keeps_opencv5_on_views_through_a_mild_opencv5_lens(mild_views):
 
 @pytest.mark.slow
 def test_each_model_calibrates_with_its_own_coefficients_and_standard_deviations(fisheye_views):
-    detections = calibrate_camera_from_images(list(fisheye_views.images), ENDOSCOPE_BOARD, workers=2).detections
+    detections = calibrate_camera_from_images(
+        list(fisheye_views.images), ENDOSCOPE_BOARD, workers=2
+    ).detections
     fisheye = calibrate_camera(detections, SIZE, model="fisheye")
-    assert fisheye.camera.distortion_model == "fisheye" and fisheye.intrinsic_names == intrinsic_names("fisheye")
-    assert fisheye.std_intrinsics.shape == (8,) and np.all(np.isfinite(fisheye.std_intrinsics)) and np.all(fisheye.std_intrinsics > 0)
+    assert fisheye.camera.distortion_model == "fisheye" and fisheye.intrinsic_names == intrinsic_names(
+        "fisheye"
+    )
+    assert (
+        fisheye.std_intrinsics.shape == (8,)
+        and np.all(np.isfinite(fisheye.std_intrinsics))
+        and np.all(fisheye.std_intrinsics > 0)
+    )
     np.testing.assert_allclose(fisheye.camera.distortion, fisheye_views.camera.distortion, atol=0.01)
     rational = calibrate_camera(detections, SIZE, model="opencv8")
     assert rational.camera.distortion_model == "opencv8" and rational.std_intrinsics.shape == (12,)

@@ -9,7 +9,11 @@ import pytest
 
 from vocalgrid.toolkit.calibration import BoardNotFound, BoardSpec, calibrate_camera_from_images, detect_board
 from vocalgrid.toolkit.calibration.boards import _reduced_levels, _refine_up
-from vocalgrid.toolkit.evaluation.synthetic_boards import ENDOSCOPE_BOARD, endoscope_camera, wide_angle_checkerboard_views
+from vocalgrid.toolkit.evaluation.synthetic_boards import (
+    ENDOSCOPE_BOARD,
+    endoscope_camera,
+    wide_angle_checkerboard_views,
+)
 
 
 def _oriented(uv, truth):
@@ -24,16 +28,24 @@ def two_views():
 
 def test_generated_views_show_the_board_where_the_truth_says(two_views):
     views = two_views
-    assert len(views.images) == 2 and views.images[0].shape == (1232, 1664) and views.images[0].dtype == np.uint8
-    np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(views.jpeg[1], np.uint8), cv2.IMREAD_GRAYSCALE), views.images[1])
+    assert (
+        len(views.images) == 2 and views.images[0].shape == (1232, 1664) and views.images[0].dtype == np.uint8
+    )
+    np.testing.assert_array_equal(
+        cv2.imdecode(np.frombuffer(views.jpeg[1], np.uint8), cv2.IMREAD_GRAYSCALE), views.images[1]
+    )
     assert views.truth_uv_px.shape == (2, ENDOSCOPE_BOARD.n_corners, 2)
     assert np.all(views.camera.contains(views.truth_uv_px.reshape(-1, 2), margin_px=20))
     assert views.camera.distortion[0] == pytest.approx(-0.30)
     # the truth is the board pose through the camera, and the corners found at full size lie on it
     R = cv2.Rodrigues(views.rvecs[0])[0]
-    np.testing.assert_allclose(views.camera.project(ENDOSCOPE_BOARD.corner_xyz_mm() @ R.T + views.tvecs[0]), views.truth_uv_px[0])
+    np.testing.assert_allclose(
+        views.camera.project(ENDOSCOPE_BOARD.corner_xyz_mm() @ R.T + views.tvecs[0]), views.truth_uv_px[0]
+    )
     for image, truth in zip(views.images, views.truth_uv_px):
-        error = np.linalg.norm(_oriented(detect_board(image, ENDOSCOPE_BOARD, reduce=False).uv_px, truth) - truth, axis=1)
+        error = np.linalg.norm(
+            _oriented(detect_board(image, ENDOSCOPE_BOARD, reduce=False).uv_px, truth) - truth, axis=1
+        )
         assert error.max() < 0.5 and np.sqrt(np.mean(error**2)) < 0.15
 
 
@@ -63,18 +75,24 @@ def test_a_reduced_detection_whose_corner_runs_out_of_its_window_is_not_used():
     image, truth = views.images[0], views.truth_uv_px[0]
     levels = _reduced_levels(image)
     assert [level.shape for level in levels] == [(1232, 1664), (616, 832), (308, 416)]
-    found, corners = cv2.findChessboardCorners(levels[2], (10, 7), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    found, corners = cv2.findChessboardCorners(
+        levels[2], (10, 7), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    )
     assert found and _refine_up(levels, 2, corners) is None
     detection = detect_board(image, ENDOSCOPE_BOARD)
     assert (detection.method, detection.scale) != ("classic", 4)
     uv = _oriented(detection.uv_px, truth)
     assert np.linalg.norm(uv - truth, axis=1).max() < 0.5
-    assert np.abs(uv - _oriented(detect_board(image, ENDOSCOPE_BOARD, reduce=False).uv_px, truth)).max() < 2e-3
+    assert (
+        np.abs(uv - _oriented(detect_board(image, ENDOSCOPE_BOARD, reduce=False).uv_px, truth)).max() < 2e-3
+    )
 
 
 def test_small_images_are_not_reduced():
     # below 800 px on the longer side (OpenCV's 640 × 480 samples) the board is found at full size, as before
-    gray = cv2.imread(str(Path(__file__).parents[1] / "data" / "opencv" / "chessboard" / "left01.jpg"), cv2.IMREAD_GRAYSCALE)
+    gray = cv2.imread(
+        str(Path(__file__).parents[1] / "data" / "opencv" / "chessboard" / "left01.jpg"), cv2.IMREAD_GRAYSCALE
+    )
     assert len(_reduced_levels(gray)) == 1
     board = BoardSpec(kind="checkerboard", squares=(10, 7), square_mm=25.0)
     a, b = detect_board(gray, board), detect_board(gray, board, reduce=False)
@@ -108,7 +126,9 @@ def test_threads_give_the_same_charuco_calibration():
     # the ChArUco path (two detection passes, corners completed from the board pose) on OpenCV's tutorial views
     paths = sorted((Path(__file__).parents[1] / "data" / "opencv" / "charuco").glob("img_*.jpg"))
     images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths]
-    board = BoardSpec(kind="charuco", squares=(5, 7), square_mm=40.0, marker_mm=20.0, dictionary="DICT_6X6_250")
+    board = BoardSpec(
+        kind="charuco", squares=(5, 7), square_mm=40.0, marker_mm=20.0, dictionary="DICT_6X6_250"
+    )
     one = calibrate_camera_from_images(images, board, workers=1)
     two = calibrate_camera_from_images(images, board, workers=2)
     assert one.camera.fx_px == two.camera.fx_px and one.camera.cy_px == two.camera.cy_px

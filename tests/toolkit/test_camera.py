@@ -4,7 +4,13 @@ import cv2
 import numpy as np
 import pytest
 
-from vocalgrid.toolkit.geometry import Camera, distort_normalized, hle_camera, max_valid_radius, undistort_normalized
+from vocalgrid.toolkit.geometry import (
+    Camera,
+    distort_normalized,
+    hle_camera,
+    max_valid_radius,
+    undistort_normalized,
+)
 
 
 def pixel_grid(camera: Camera, step: int = 8) -> np.ndarray:
@@ -40,7 +46,9 @@ def test_project_then_unproject_recovers_the_direction():
 def test_undistort_inverts_tangential_and_k3_terms():
     distortion = np.array([-0.3, 0.5, 0.004, -0.006, -0.2])
     xy = np.random.default_rng(2).uniform(-0.35, 0.35, (300, 2))
-    np.testing.assert_allclose(undistort_normalized(distort_normalized(xy, distortion), distortion), xy, atol=1e-14)
+    np.testing.assert_allclose(
+        undistort_normalized(distort_normalized(xy, distortion), distortion), xy, atol=1e-14
+    )
 
 
 def test_points_behind_the_camera_project_to_nan():

@@ -19,16 +19,22 @@ from vocalgrid.toolkit.tracking.rays import RayTable
 WIDE = dict(fx_px=300.0, fy_px=303.0, cx_px=322.4, cy_px=236.9, width_px=640, height_px=480)
 CAMERAS = {
     "opencv5": Camera(**WIDE, distortion=(-0.18, 0.03, 6e-4, -4e-4, -0.002)),
-    "opencv8": Camera(**WIDE, distortion=(0.35, -0.04, 1.1e-3, -7e-4, 0.008, 0.66, 0.07, 0.002), distortion_model="opencv8"),
+    "opencv8": Camera(
+        **WIDE, distortion=(0.35, -0.04, 1.1e-3, -7e-4, 0.008, 0.66, 0.07, 0.002), distortion_model="opencv8"
+    ),
     "fisheye": Camera(**WIDE, distortion=(0.041, -0.012, 0.0035, -0.0007), distortion_model="fisheye"),
 }
 
 
 def opencv_project(camera: Camera, xyz: np.ndarray) -> np.ndarray:
     if camera.is_fisheye:
-        uv, _ = cv2.fisheye.projectPoints(xyz.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.distortion_coefficients)
+        uv, _ = cv2.fisheye.projectPoints(
+            xyz.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.distortion_coefficients
+        )
     else:
-        uv, _ = cv2.projectPoints(xyz.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.distortion_coefficients)
+        uv, _ = cv2.projectPoints(
+            xyz.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.distortion_coefficients
+        )
     return uv.reshape(-1, 2)
 
 
@@ -63,7 +69,9 @@ def test_unprojection_is_more_precise_than_opencvs_iterative_inverse(model):
     uv = whole_image(camera, 32.0)
     ours = camera.unproject(uv)
     ours_xy = ours[:, :2] / ours[:, 2:3]
-    theirs = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.distortion_coefficients).reshape(-1, 2)
+    theirs = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.distortion_coefficients).reshape(
+        -1, 2
+    )
     theirs_px = camera.project(np.c_[theirs, np.ones(len(theirs))])
     ours_px = camera.project(np.c_[ours_xy, np.ones(len(ours_xy))])
     assert np.nanmax(np.abs(ours_px - uv)) <= 1e-9
@@ -86,11 +94,17 @@ def test_triangulation_works_unchanged_with_each_model(model):
 
 def test_the_default_and_the_coefficient_counts():
     assert Camera(fx_px=500.0, fy_px=500.0, cx_px=128.0, cy_px=256.0).distortion == (0.0,) * 5
-    assert Camera(fx_px=500.0, fy_px=500.0, cx_px=128.0, cy_px=256.0, distortion_model="fisheye").distortion == (0.0,) * 4
+    assert (
+        Camera(fx_px=500.0, fy_px=500.0, cx_px=128.0, cy_px=256.0, distortion_model="fisheye").distortion
+        == (0.0,) * 4
+    )
     for model, camera in CAMERAS.items():
         assert camera.distortion_model == model and camera.distortion_names == DISTORTION_MODELS[model]
         assert camera.distortion_coefficients.shape == (len(DISTORTION_MODELS[model]),)
-    assert Camera.from_matrix(CAMERAS["opencv8"].K, CAMERAS["opencv8"].distortion, image_size_px=(640, 480)) == CAMERAS["opencv8"]
+    assert (
+        Camera.from_matrix(CAMERAS["opencv8"].K, CAMERAS["opencv8"].distortion, image_size_px=(640, 480))
+        == CAMERAS["opencv8"]
+    )
     with pytest.raises(ValueError, match="opencv5 model has 5 coefficients.*got 8.*opencv8"):
         Camera(**WIDE, distortion=CAMERAS["opencv8"].distortion)
     with pytest.raises(ValueError, match="fisheye model has 4"):
@@ -104,7 +118,9 @@ def test_the_default_and_the_coefficient_counts():
 def test_a_pure_equidistant_fisheye_is_not_a_pinhole():
     camera = Camera(**WIDE, distortion_model="fisheye")  # zero coefficients: r = f·θ
     xyz = np.array([[1.0, 0.0, 1.0]])  # 45° off axis
-    np.testing.assert_allclose(camera.project(xyz), [[WIDE["cx_px"] + WIDE["fx_px"] * np.pi / 4, WIDE["cy_px"]]], atol=1e-12)
+    np.testing.assert_allclose(
+        camera.project(xyz), [[WIDE["cx_px"] + WIDE["fx_px"] * np.pi / 4, WIDE["cy_px"]]], atol=1e-12
+    )
     np.testing.assert_allclose(camera.unproject(camera.project(xyz)), xyz / np.sqrt(2.0), atol=1e-15)
 
 
@@ -124,7 +140,9 @@ def test_the_module_functions_take_the_model():
     xy = np.random.default_rng(2).uniform(-0.9, 0.9, (300, 2))
     for model, camera in CAMERAS.items():
         d = camera.distortion_coefficients
-        np.testing.assert_allclose(undistort_normalized(distort_normalized(xy, d, model=model), d, model=model), xy, atol=1e-13)
+        np.testing.assert_allclose(
+            undistort_normalized(distort_normalized(xy, d, model=model), d, model=model), xy, atol=1e-13
+        )
     with pytest.raises(ValueError, match="give model="):
         distort_normalized(xy, CAMERAS["fisheye"].distortion_coefficients)  # four numbers are ambiguous
 
@@ -133,10 +151,14 @@ def test_the_module_functions_take_the_model():
 def test_the_ray_table_projects_and_unprojects_through_the_model(model):
     camera = CAMERAS[model]
     table = RayTable(camera)
-    uv = np.random.default_rng(4).uniform((0.0, 0.0), (camera.width_px - 1.0, camera.height_px - 1.0), (200, 2))
+    uv = np.random.default_rng(4).uniform(
+        (0.0, 0.0), (camera.width_px - 1.0, camera.height_px - 1.0), (200, 2)
+    )
     rays = camera.unproject(uv)
     xyz = rays * 40.0
     pu, pv = table.project_xy(xyz[:, 0], xyz[:, 1], xyz[:, 2])
     np.testing.assert_allclose(np.c_[pu, pv], uv, atol=1e-9)
-    table_xy = table.normalized(uv)  # bilinear between the pixels' exact inverses: a few thousandths of a pixel on so wide a lens
+    table_xy = table.normalized(
+        uv
+    )  # bilinear between the pixels' exact inverses: a few thousandths of a pixel on so wide a lens
     assert np.abs(camera.project(np.c_[table_xy, np.ones(len(uv))]) - uv).max() <= 0.02

@@ -11,7 +11,9 @@ def grid_frame(spacing=10.0, sigma=1.5, shape=(120, 100), offset=(0.3, 0.6), noi
     rows, cols = np.mgrid[0 : shape[0], 0 : shape[1]]
     us = np.arange(15, shape[1] - 10, spacing) + offset[0]
     vs = np.arange(15, shape[0] - 10, spacing) + offset[1]
-    centres = np.array([(u + 0.37 * (j % 3), v - 0.21 * (i % 4)) for i, u in enumerate(us) for j, v in enumerate(vs)])
+    centres = np.array(
+        [(u + 0.37 * (j % 3), v - 0.21 * (i % 4)) for i, u in enumerate(us) for j, v in enumerate(vs)]
+    )
     image = np.full(shape, 40.0)
     for u, v in centres:
         image += 180 * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * sigma**2))
@@ -156,7 +158,9 @@ def test_spacing_of_a_sparse_lattice_on_texture_is_not_mistaken_for_its_diagonal
     assert right >= 5  # measured 6 of 10 (the old rule 3); the others land near the search range's low end
 
 
-@pytest.mark.parametrize("name", ["invivo-real-turned-3.png", "invivo-real-turned-10.png", "invivo-real-turned-22.png"])
+@pytest.mark.parametrize(
+    "name", ["invivo-real-turned-3.png", "invivo-real-turned-10.png", "invivo-real-turned-22.png"]
+)
 def test_spacing_without_a_rig_on_realistic_renders(name):
     # textured, noisy renders (tests/data/renders/SOURCE.md) on which the spectrum alone gave 4.2, 39 and 6.5
     # px: the lattice scan finds the band of the dots' lattice and the answer is the mean lattice step
@@ -171,7 +175,9 @@ def test_spacing_without_a_rig_on_realistic_renders(name):
     spacing = estimate_dot_spacing_px(image)
     # the mean lattice step is a little longer than the nearest-neighbour distance (measured 1.02–1.06 ×)
     assert 0.97 < spacing / truth["median_neighbour_distance_px"] < 1.1
-    assert abs(truth["spectrum_alone_px"] / truth["median_neighbour_distance_px"] - 1.0) > 0.2  # what it fixes
+    assert (
+        abs(truth["spectrum_alone_px"] / truth["median_neighbour_distance_px"] - 1.0) > 0.2
+    )  # what it fixes
 
 
 def test_video_spacing_is_the_median_of_the_frames_estimates():
@@ -203,16 +209,25 @@ def _lattice_with_faint_part(seed=0):
     a = 10.0 * np.array([np.cos(turn), np.sin(turn)])
     b = 10.0 * np.array([-np.sin(turn), np.cos(turn)])
     points = np.array([(70.3, 20.6) + i * a + j * b for i in range(-9, 10) for j in range(-2, 16)])
-    points = points[(points[:, 0] > 12) & (points[:, 0] < shape[1] - 12) & (points[:, 1] > 12) & (points[:, 1] < shape[0] - 12)]
+    points = points[
+        (points[:, 0] > 12)
+        & (points[:, 0] < shape[1] - 12)
+        & (points[:, 1] > 12)
+        & (points[:, 1] < shape[0] - 12)
+    ]
     faint = points[:, 1] > 80
     blobs = []
     while len(blobs) < faint.sum():
         p = rng.uniform((12, 82), (shape[1] - 12, shape[0] - 12))
-        if np.min(np.linalg.norm(points - p, axis=1)) > 4.0 and all(np.linalg.norm(q - p) > 5.0 for q in blobs):
+        if np.min(np.linalg.norm(points - p, axis=1)) > 4.0 and all(
+            np.linalg.norm(q - p) > 5.0 for q in blobs
+        ):
             blobs.append(p)
     blobs = np.array(blobs)
     image = np.full(shape, 40.0)
-    for (u, v), amplitude in zip(np.vstack([points, blobs]), np.r_[np.where(faint, 30.0, 150.0), np.full(len(blobs), 30.0)]):
+    for (u, v), amplitude in zip(
+        np.vstack([points, blobs]), np.r_[np.where(faint, 30.0, 150.0), np.full(len(blobs), 30.0)]
+    ):
         image += amplitude * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * 1.5**2))
     image += rng.normal(0, 2.0, shape)
     return np.clip(image, 0, 255).astype(np.uint8), points, faint, blobs, np.array([a, b])
@@ -224,7 +239,9 @@ def test_lattice_basis_recovers_the_steps_of_a_turned_lattice():
     _, points, _, _, steps = _lattice_with_faint_part()
     basis = lattice_basis(points, 10.0)
     for step in steps:  # each true step is one of the two found, up to sign
-        assert min(np.linalg.norm(basis - step, axis=1).min(), np.linalg.norm(basis + step, axis=1).min()) < 0.05
+        assert (
+            min(np.linalg.norm(basis - step, axis=1).min(), np.linalg.norm(basis + step, axis=1).min()) < 0.05
+        )
     assert lattice_basis(points[:5], 10.0) is None
 
 

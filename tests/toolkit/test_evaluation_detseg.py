@@ -27,7 +27,10 @@ def test_truth_as_detections_is_perfect():
 
 def test_known_shift_missing_and_false_dots():
     truth = truth_grid()
-    detected = truth.reshape(-1, 2)[np.isfinite(truth.reshape(-1, 2)[:, 0])] + [1.5, 0.0]  # every dot 1.5 px off
+    detected = truth.reshape(-1, 2)[np.isfinite(truth.reshape(-1, 2)[:, 0])] + [
+        1.5,
+        0.0,
+    ]  # every dot 1.5 px off
     detected = np.vstack([detected[:-4], [[200.0, 200.0], [210.0, 200.0]]])  # 4 missed, 2 false
     at1 = score_detections(detected, truth, tolerance_px=1.0)
     at2 = score_detections(detected, truth, tolerance_px=2.0)
@@ -54,7 +57,9 @@ def test_segmentation_truth_is_perfect_and_shift_is_known():
     shifted = np.roll(truth, 1, axis=2)  # one column: overlap 3 of 4 columns
     score = score_segmentation(shifted, truth)
     assert score.iou == pytest.approx(30 / 50) and score.dice == pytest.approx(60 / 80)
-    assert mask_iou(shifted[0], truth[0]) == pytest.approx(0.6) and mask_dice(shifted[0], truth[0]) == pytest.approx(0.75)
+    assert mask_iou(shifted[0], truth[0]) == pytest.approx(0.6) and mask_dice(
+        shifted[0], truth[0]
+    ) == pytest.approx(0.75)
     empty = np.zeros((2, 4, 4), bool)
     assert score_segmentation(empty, empty).iou == 1.0
     with pytest.raises(ValueError, match="same shape"):

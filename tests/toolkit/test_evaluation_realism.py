@@ -6,14 +6,25 @@ import cv2
 import numpy as np
 import pytest
 
-from vocalgrid.toolkit.evaluation.realism import dot_statistics, frame_realism, glottis_shape, highlight_density, local_background, summarize_realism
+from vocalgrid.toolkit.evaluation.realism import (
+    dot_statistics,
+    frame_realism,
+    glottis_shape,
+    highlight_density,
+    local_background,
+    summarize_realism,
+)
 
 
-def lattice_frame(*, background=60.0, amplitude=15.0, sigma_px=1.1, spacing_px=9, noise_dn=0.0, seed=0, shape=(200, 160)):
+def lattice_frame(
+    *, background=60.0, amplitude=15.0, sigma_px=1.1, spacing_px=9, noise_dn=0.0, seed=0, shape=(200, 160)
+):
     """Gaussian dots centred on whole pixels of a square lattice over a flat background (+ white noise)."""
     height, width = shape
     rows, cols = np.mgrid[0:height, 0:width]
-    centres = np.array([(u, v) for v in range(10, height - 10, spacing_px) for u in range(10, width - 10, spacing_px)], float)
+    centres = np.array(
+        [(u, v) for v in range(10, height - 10, spacing_px) for u in range(10, width - 10, spacing_px)], float
+    )
     frame = np.full(shape, background)
     for u, v in centres:
         frame += amplitude * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * sigma_px**2))
@@ -94,7 +105,12 @@ def test_summary_ranges():
 
 
 def test_workflow_on_real_like_images(tmp_path):
-    from vocalgrid.workflows.realism import evaluate_realism, find_real_frames, realism_markdown, realism_picture
+    from vocalgrid.workflows.realism import (
+        evaluate_realism,
+        find_real_frames,
+        realism_markdown,
+        realism_picture,
+    )
 
     frame, _ = lattice_frame(shape=(256, 128), amplitude=20.0, noise_dn=1.0, spacing_px=8)
     image = np.clip(np.rint(frame), 0, 255).astype(np.uint8)
@@ -158,7 +174,9 @@ def test_a_flat_disc_has_no_texture_edges_or_bright_structures_and_a_known_glott
     fov_area = field_of_view_disc(frame).sum()
     assert stats.fov_fraction == pytest.approx(fov_area / frame.size)
     # the moment ellipse's full major axis of a 60-px bar: 4 · √(60² / 12 + 1/12)
-    assert stats.glottis_length_over_fov == pytest.approx(4 * math.sqrt((60**2 + 1) / 12) / (2 * math.sqrt(fov_area / math.pi)), rel=0.01)
+    assert stats.glottis_length_over_fov == pytest.approx(
+        4 * math.sqrt((60**2 + 1) / 12) / (2 * math.sqrt(fov_area / math.pi)), rel=0.01
+    )
     # the edges see the glottis's rim only (less than a tenth of the disc): its 90th percentile stays 0
     assert stats.edges == pytest.approx(0.0, abs=1e-3)
 
@@ -188,7 +206,9 @@ def test_small_bright_ridges_count_large_highlights_do_not():
     frame, disc = disc_frame()
     ridges = frame.copy()
     ridges[60:260:8, 60:180] += 30.0  # thin bright lines (2.5 % of the disc)
-    assert scene_statistics(ridges).bright_structures == pytest.approx(30.0 / ridges[field_of_view_disc(ridges)].mean(), rel=0.05)
+    assert scene_statistics(ridges).bright_structures == pytest.approx(
+        30.0 / ridges[field_of_view_disc(ridges)].mean(), rel=0.05
+    )
     blob = frame.copy()
     blob[130:190, 90:150] += 30.0  # one large highlight, wider than the 9 × 9 top-hat
     assert scene_statistics(blob).bright_structures < 0.02
@@ -241,7 +261,10 @@ def test_scene_statistics_of_the_real_hle_frames(name):
     assert scene_statistics(veined, glottis_mask=glottis, ignore_mask=overlay).edges > 1.2 * stats.edges
     ridged = frame.copy()
     ridged[::9][fov[::9]] = 255
-    assert scene_statistics(ridged, glottis_mask=glottis, ignore_mask=overlay).bright_structures > 2 * stats.bright_structures
+    assert (
+        scene_statistics(ridged, glottis_mask=glottis, ignore_mask=overlay).bright_structures
+        > 2 * stats.bright_structures
+    )
     soft = cv2.GaussianBlur(frame, (0, 0), 3.0)
     softened = scene_statistics(soft, glottis_mask=glottis, ignore_mask=overlay)
     assert softened.edges < stats.edges and softened.bright_structures < stats.bright_structures
@@ -275,5 +298,15 @@ def test_evaluate_realism_cli_writes_the_scene_picture_and_the_scene_table(tmp_p
     image = cv2.imread(str(picture))
     assert image is not None and image.shape[0] > 300
     other = tmp_path / "same.png"
-    status = main(["evaluate", "realism", str(HLE / "CF_gray_inpainted.png"), "--picture", str(other), "--scene-picture", str(other)])
+    status = main(
+        [
+            "evaluate",
+            "realism",
+            str(HLE / "CF_gray_inpainted.png"),
+            "--picture",
+            str(other),
+            "--scene-picture",
+            str(other),
+        ]
+    )
     assert status == 2 and "must be different files" in capsys.readouterr().err and not other.exists()

@@ -6,7 +6,13 @@ import pytest
 from scipy.spatial import cKDTree
 
 from vocalgrid.toolkit.detection import (
-    FollowedDots, detect_dots, detect_dots_to_follow, detect_dots_video, estimate_dot_spacing_px, follow_dots, with_dots_gone_since,
+    FollowedDots,
+    detect_dots,
+    detect_dots_to_follow,
+    detect_dots_video,
+    estimate_dot_spacing_px,
+    follow_dots,
+    with_dots_gone_since,
 )
 from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.geometry import hle_rig
@@ -16,7 +22,13 @@ def moving_dots(n_frames=12, shape=(80, 90), spacing=10.0, sigma=1.5, step=(0.35
     """Frames of a dot grid moving by ``step`` px per frame; the true centres per frame."""
     rng = np.random.default_rng(seed)
     rows, cols = np.mgrid[0 : shape[0], 0 : shape[1]]
-    base = np.array([(u, v) for u in np.arange(15.2, shape[1] - 15, spacing) for v in np.arange(15.7, shape[0] - 15, spacing)])
+    base = np.array(
+        [
+            (u, v)
+            for u in np.arange(15.2, shape[1] - 15, spacing)
+            for v in np.arange(15.7, shape[0] - 15, spacing)
+        ]
+    )
     frames, truth = [], []
     for f in range(n_frames):
         centres = base + f * np.asarray(step)
@@ -36,7 +48,9 @@ def test_followed_dots_keep_subpixel_precision_as_they_move():
     for f in range(1, len(frames)):
         state = follow_dots(frames[f], state, spacing_px=10.0)
         distance, _ = cKDTree(state.dots.uv_px).query(truth[f])
-        assert len(state.dots) == len(truth[f]) and distance.max() < 0.15, f  # 4 px travelled by the last frame
+        assert len(state.dots) == len(truth[f]) and distance.max() < 0.15, (
+            f
+        )  # 4 px travelled by the last frame
     full = detect_dots(frames[-1], spacing_px=10.0)
     assert np.abs(np.sort(full.uv_px, axis=0) - np.sort(state.dots.uv_px, axis=0)).max() < 0.1
 
@@ -76,9 +90,12 @@ def test_two_entries_on_one_dot_become_one():
     frames, _ = moving_dots(step=(0.0, 0.0))
     state = detect_dots_to_follow(frames[0], spacing_px=10.0)
     doubled = FollowedDots(
-        uv_px=np.concatenate([state.uv_px, state.uv_px[:1] + 0.8]), noise=np.concatenate([state.noise, state.noise[:1]]),
-        seen=np.ones(len(state.uv_px) + 1, bool), peak=np.concatenate([state.peak, state.peak[:1]]),
-        score=np.concatenate([state.score, state.score[:1]]), floor=state.floor,
+        uv_px=np.concatenate([state.uv_px, state.uv_px[:1] + 0.8]),
+        noise=np.concatenate([state.noise, state.noise[:1]]),
+        seen=np.ones(len(state.uv_px) + 1, bool),
+        peak=np.concatenate([state.peak, state.peak[:1]]),
+        score=np.concatenate([state.score, state.score[:1]]),
+        floor=state.floor,
     )
     after = follow_dots(frames[1], doubled, spacing_px=10.0)
     assert len(after.dots) == len(state.uv_px)
@@ -118,13 +135,29 @@ def test_following_several_runs_at_once_gives_the_same_dots():
 
     a, _ = moving_dots(seed=1)
     b, _ = moving_dots(step=(-0.3, 0.25), seed=2)
-    states = [detect_dots_to_follow(a[0], spacing_px=10.0), detect_dots_to_follow(b[0], spacing_px=10.0), FollowedDots(
-        uv_px=np.zeros((0, 2)), noise=np.zeros(0), seen=np.zeros(0, bool), peak=np.zeros(0), score=np.zeros(0), floor=0.0)]
+    states = [
+        detect_dots_to_follow(a[0], spacing_px=10.0),
+        detect_dots_to_follow(b[0], spacing_px=10.0),
+        FollowedDots(
+            uv_px=np.zeros((0, 2)),
+            noise=np.zeros(0),
+            seen=np.zeros(0, bool),
+            peak=np.zeros(0),
+            score=np.zeros(0),
+            floor=0.0,
+        ),
+    ]
     for f in range(1, 5):
         together = follow_dots_batch([a[f], b[f], a[f]], states, spacing_px=10.0)
-        alone = [follow_dots(frame, state, spacing_px=10.0) for frame, state in zip([a[f], b[f], a[f]], states)]
+        alone = [
+            follow_dots(frame, state, spacing_px=10.0) for frame, state in zip([a[f], b[f], a[f]], states)
+        ]
         for x, y in zip(together, alone):
-            assert np.array_equal(x.uv_px, y.uv_px) and np.array_equal(x.seen, y.seen) and np.array_equal(x.score, y.score)
+            assert (
+                np.array_equal(x.uv_px, y.uv_px)
+                and np.array_equal(x.seen, y.seen)
+                and np.array_equal(x.score, y.score)
+            )
         states = together
     with pytest.raises(ValueError, match="one FollowedDots per frame"):
         follow_dots_batch([a[1]], states, spacing_px=10.0)

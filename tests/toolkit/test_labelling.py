@@ -57,7 +57,9 @@ def assert_exact(result, truth, min_coverage=1.0):
     assert np.all(np.isfinite(result.xyz_mm[labelled])) and np.all(np.isnan(result.xyz_mm[~labelled]))
 
 
-@pytest.mark.parametrize("depth_mm, normal", [(45.0, (0, 0, 1)), (60.0, (0.25, -0.1, 1.0)), (78.0, (-0.2, 0.2, 1.0))])
+@pytest.mark.parametrize(
+    "depth_mm, normal", [(45.0, (0, 0, 1)), (60.0, (0.25, -0.1, 1.0)), (78.0, (-0.2, 0.2, 1.0))]
+)
 def test_ours_labels_tilted_planes_exactly(depth_mm, normal):
     rig = hle_rig()
     uv, truth = plane_frame(rig, depth_mm, normal)
@@ -164,10 +166,28 @@ def test_bad_input_names_the_parameter():
 
 def test_correspondence_validates_its_fields():
     with pytest.raises(ValueError, match="at most once"):
-        Correspondence(beam_index=np.array([3, 3]), xyz_mm=np.zeros((2, 3)), residual_px=np.zeros(2), method="x", grid_shape=(2, 2))
+        Correspondence(
+            beam_index=np.array([3, 3]),
+            xyz_mm=np.zeros((2, 3)),
+            residual_px=np.zeros(2),
+            method="x",
+            grid_shape=(2, 2),
+        )
     with pytest.raises(ValueError, match="beam_index"):
-        Correspondence(beam_index=np.array([4]), xyz_mm=np.zeros((1, 3)), residual_px=np.zeros(1), method="x", grid_shape=(2, 2))
-    ok = Correspondence(beam_index=np.array([3, -1]), xyz_mm=np.zeros((2, 3)), residual_px=np.zeros(2), method="x", grid_shape=(2, 2))
+        Correspondence(
+            beam_index=np.array([4]),
+            xyz_mm=np.zeros((1, 3)),
+            residual_px=np.zeros(1),
+            method="x",
+            grid_shape=(2, 2),
+        )
+    ok = Correspondence(
+        beam_index=np.array([3, -1]),
+        xyz_mm=np.zeros((2, 3)),
+        residual_px=np.zeros(2),
+        method="x",
+        grid_shape=(2, 2),
+    )
     assert ok.n_labelled == 1 and ok.grid_xy.tolist() == [[1, 1], [-1, -1]]
 
 

@@ -14,9 +14,14 @@ from vocalgrid.toolkit.labelling.ms import BASELINE_MODES, PAPER_DEPTH_RANGE_MM,
 def dense_rig():
     """The 31 × 31 LPU of the paper's Table 1 setup on the HLE mounting (0.5° spacing, symmetric centring)."""
     hle = hle_rig()
-    projector = ParametricLaserProjector(grid_shape=(31, 31), origin_mm=hle.projector.origin_mm,
-                                         R_cam_from_lpu=hle.projector.R_cam_from_lpu, beam_spacing_rad=math.radians(0.5),
-                                         centring="symmetric", mirrored=True)
+    projector = ParametricLaserProjector(
+        grid_shape=(31, 31),
+        origin_mm=hle.projector.origin_mm,
+        R_cam_from_lpu=hle.projector.R_cam_from_lpu,
+        beam_spacing_rad=math.radians(0.5),
+        centring="symmetric",
+        mirrored=True,
+    )
     return Rig(camera=hle.camera, projector=projector)
 
 
@@ -31,7 +36,10 @@ def mean_l1(labels, truth):
 
 
 def test_the_two_modes_are_the_papers_text_and_its_code():
-    assert BASELINE_MODES["paper"] == {"depth_range_mm": PAPER_DEPTH_RANGE_MM} and PAPER_DEPTH_RANGE_MM == (50.0, 80.0)
+    assert BASELINE_MODES["paper"] == {"depth_range_mm": PAPER_DEPTH_RANGE_MM} and PAPER_DEPTH_RANGE_MM == (
+        50.0,
+        80.0,
+    )
     assert BASELINE_MODES["code"] == {"sweep_range_mm": SWEEP_RANGE_MM} and SWEEP_RANGE_MM == (40.0, 80.0)
     rig = dense_rig()
     uv, _ = plane_dots(rig, 65.0)
@@ -60,7 +68,9 @@ def test_visiting_order_decides_who_takes_a_shared_dot():
     uv, truth = plane_dots(rig, 65.0)
     ascending = label_ms(uv, rig)
     descending = label_ms(uv, rig, order="x-descending")
-    assert mean_l1(ascending, truth) > 10  # the code's order: beams with small x come first and take others' dots
+    assert (
+        mean_l1(ascending, truth) > 10
+    )  # the code's order: beams with small x come first and take others' dots
     assert mean_l1(descending, truth) == 0.0 and np.all(descending >= 0)
 
 

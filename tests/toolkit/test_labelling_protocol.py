@@ -5,7 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from vocalgrid.toolkit.evaluation.labelling import average_l1, grid_l1, roi_l1_values, sample_roi_centres, score_labelling
+from vocalgrid.toolkit.evaluation.labelling import (
+    average_l1,
+    grid_l1,
+    roi_l1_values,
+    sample_roi_centres,
+    score_labelling,
+)
 
 
 def hand_grid():
@@ -84,7 +90,9 @@ def test_roi_centres_are_visible_dots_drawn_reproducibly():
     centres = sample_roi_centres(truth, 200, rng=3)
     assert centres.shape == (200, 2)
     visible = {tuple(p) for p in truth.reshape(-1, 2) if np.all(np.isfinite(p))}
-    assert {tuple(c) for c in centres} == visible  # 200 draws reach all 8 visible dots and never the hidden one
+    assert {
+        tuple(c) for c in centres
+    } == visible  # 200 draws reach all 8 visible dots and never the hidden one
     np.testing.assert_array_equal(centres, sample_roi_centres(truth, 200, rng=3))
     assert sample_roi_centres(truth, 0, rng=3).shape == (0, 2)
     with pytest.raises(ValueError, match="n_rois"):

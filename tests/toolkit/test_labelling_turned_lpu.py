@@ -16,7 +16,12 @@ from vocalgrid.toolkit.geometry import Plane
 from vocalgrid.toolkit.labelling import corrected_rig, fit_lpu_correction, label_frame
 
 # (rotation vector in degrees, plane depth in mm): turns of 0.7–2.4° (1–3 beam angles) about varied axes
-CASES = [((0.35, -1.1, 0.6), 66.0), ((-1.5, 0.9, 1.4), 53.0), ((0.3, 0.5, -0.4), 44.0), ((1.2, 1.3, -1.6), 58.0)]
+CASES = [
+    ((0.35, -1.1, 0.6), 66.0),
+    ((-1.5, 0.9, 1.4), 53.0),
+    ((0.3, 0.5, -0.4), 44.0),
+    ((1.2, 1.3, -1.6), 58.0),
+]
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +61,9 @@ def test_a_turned_lpu_is_labelled_exactly_or_refused(rig):
         assert np.mean(result.beam_index[labelled] == truth[labelled]) >= 0.99, case  # never a shifted grid
         assert np.degrees(np.linalg.norm(result.lpu_correction_rad)) > 0.3, case
         assert np.nanmean(result.residual_px[labelled]) < 0.5, case
-    assert refused <= 1  # `vocalgrid bench label-turned-lpu`: 28 of 30 random turns of 0.5–2.5° exact, 2 refused
+    assert (
+        refused <= 1
+    )  # `vocalgrid bench label-turned-lpu`: 28 of 30 random turns of 0.5–2.5° exact, 2 refused
 
 
 def test_offsets_that_give_the_same_points_decide_as_one():
@@ -71,7 +78,9 @@ def test_offsets_that_give_the_same_points_decide_as_one():
     # half a pixel of disparity at ~55 mm on the HLE rig is about a third of a millimetre
     assert _same_shape(depth, depth + 0.05, rig) and not _same_shape(depth, depth + 1.6, rig)
     assert not _same_shape(depth, np.where(np.arange(50) < 45, np.nan, depth), rig)  # too few dots in common
-    unsure_index = OffsetChoice(offset=(4, 15), margin=0.5, confidence=0.36, n_hypotheses=9, shape_confidence=0.68)
+    unsure_index = OffsetChoice(
+        offset=(4, 15), margin=0.5, confidence=0.36, n_hypotheses=9, shape_confidence=0.68
+    )
     assert unsure_index.decisive_confidence == 0.68
     plain = OffsetChoice(offset=(4, 15), margin=0.5, confidence=0.36, n_hypotheses=9)
     assert math.isnan(plain.shape_confidence) and plain.decisive_confidence == 0.36
@@ -186,21 +195,35 @@ def _median_error_mm(result, truth):
     distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[result.tracks.start_frame].uv_px[labelled])
     near = distance < 1.5
     assert near.sum() >= 100
-    return float(np.median(np.linalg.norm(result.start_xyz_mm[labelled[near]] - truth["xyz_mm"][nearest[near]], axis=1)))
+    return float(
+        np.median(
+            np.linalg.norm(result.start_xyz_mm[labelled[near]] - truth["xyz_mm"][nearest[near]], axis=1)
+        )
+    )
 
 
 def _moved(rig, roll_deg, tilt_deg, principal_offset_px, baseline_change_mm=0.0):
     """``rig`` as it moves in practice (:func:`~vocalgrid.toolkit.geometry.moved_rig`), angles in degrees."""
     from vocalgrid.toolkit.geometry import moved_rig
 
-    return moved_rig(rig, roll_rad=np.radians(roll_deg), tilt_rad=np.radians(tilt_deg), principal_offset_px=principal_offset_px,
-                     baseline_change_mm=baseline_change_mm)
+    return moved_rig(
+        rig,
+        roll_rad=np.radians(roll_deg),
+        tilt_rad=np.radians(tilt_deg),
+        principal_offset_px=principal_offset_px,
+        baseline_change_mm=baseline_change_mm,
+    )
 
 
 # (roll °, tilt °, principal point offset px, baseline change mm, plane depth mm): rolls beyond what a small
 # turn of the LPU fits; at the start of issue 23 the first four were labelled one or more beams off, confidently
-MOVED = [(6.0, 0.0, (0.0, 0.0), 0.0, 55.0), (-7.5, 0.7, (6.9, -7.0), 1.0, 79.0), (8.0, 1.3, (-16.0, 18.0), 0.8, 51.0),
-         (-8.7, -0.6, (20.0, 3.7), -0.5, 50.0), (9.9, 1.8, (15.5, 0.0), 0.1, 71.0)]
+MOVED = [
+    (6.0, 0.0, (0.0, 0.0), 0.0, 55.0),
+    (-7.5, 0.7, (6.9, -7.0), 1.0, 79.0),
+    (8.0, 1.3, (-16.0, 18.0), 0.8, 51.0),
+    (-8.7, -0.6, (20.0, 3.7), -0.5, 50.0),
+    (9.9, 1.8, (15.5, 0.0), 0.1, 71.0),
+]
 
 
 @pytest.mark.parametrize("case", range(len(MOVED)))
@@ -216,7 +239,9 @@ def test_a_rolled_lpu_is_labelled_exactly_with_the_roll_in_its_correction(rig, c
     labelled = result.beam_index >= 0
     assert not result.ambiguous and labelled.sum() >= 0.9 * len(beams)
     assert np.all(result.beam_index[labelled] == truth[labelled])
-    assert abs(np.degrees(np.linalg.norm(result.lpu_correction_rad)) - abs(roll)) < 2.0  # the roll, with the tilt it takes
+    assert (
+        abs(np.degrees(np.linalg.norm(result.lpu_correction_rad)) - abs(roll)) < 2.0
+    )  # the roll, with the tilt it takes
     assert np.nanmedian(result.residual_px[labelled]) < 0.5
 
 
@@ -237,7 +262,10 @@ def test_the_lattice_roll_is_measured_from_one_frame_and_left_alone_when_small(r
             assert fitted is None
         else:
             axis = rig.projector.R_cam_from_lpu[:, 2]
-            assert abs(np.degrees(fitted @ axis) - roll) < 0.2 and np.degrees(np.linalg.norm(np.cross(fitted, axis))) < 0.2  # about the mean beam
+            assert (
+                abs(np.degrees(fitted @ axis) - roll) < 0.2
+                and np.degrees(np.linalg.norm(np.cross(fitted, axis))) < 0.2
+            )  # about the mean beam
 
 
 def _rolled_frame(rig, roll_deg=6.0, rng=3):
@@ -257,7 +285,11 @@ def test_an_anchor_fixes_the_grid_index_and_the_turn_follows_it(rig):
     for shift in (0, 1, -2):
         result = label_frame(uv, rig, frame=image, anchor=(click, (9 + shift, 8)))
         labelled = result.beam_index >= 0
-        assert result.beam_index[dot] == (9 + shift) * ny + 8 and result.offset_confidence == 1.0 and not result.ambiguous
+        assert (
+            result.beam_index[dot] == (9 + shift) * ny + 8
+            and result.offset_confidence == 1.0
+            and not result.ambiguous
+        )
         assert labelled.sum() >= 0.8 * (truth >= 0).sum()
         # every label follows the user's word: the whole grid shifted by as many columns
         assert np.all(result.beam_index[labelled] // ny - truth[labelled] // ny == shift)
@@ -297,7 +329,10 @@ def test_a_moved_rig_video_has_one_grid_index_in_every_frame(rig):
         close = distance < 1.0
         assert close.sum() >= 0.6 * len(beams)  # most of each frame's dots are labelled (and so checked)
         true = beams[nearest[close]]
-        steps |= {(int(dx), int(dy)) for dx, dy in zip(valid[close] // ny - true // ny, valid[close] % ny - true % ny)}
+        steps |= {
+            (int(dx), int(dy))
+            for dx, dy in zip(valid[close] // ny - true // ny, valid[close] % ny - true % ny)
+        }
     assert steps == {(0, 0)}
 
 
@@ -311,7 +346,9 @@ def test_a_rolled_rig_whose_crop_moved_too_gets_its_own_index_not_one_two_beams_
     from vocalgrid.toolkit.tracking import label_video
 
     image, truth = _render_with_truth("invivo-moved-3-029")
-    published = read_rig_json(Path(__file__).resolve().parents[1] / "data" / "renders" / "invivo-moved-3-029-rig.json")
+    published = read_rig_json(
+        Path(__file__).resolve().parents[1] / "data" / "renders" / "invivo-moved-3-029-rig.json"
+    )
     result = label_video(image[None], published, workers=1)
     distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[0].uv_px, distance_upper_bound=1.5)
     on_truth = np.isfinite(distance) & (result.start_beam_index >= 0)
@@ -329,7 +366,9 @@ def test_an_obliquely_seen_frame_through_its_own_rig_is_labelled_without_a_turn(
     from vocalgrid.toolkit.tracking import label_video
 
     image, truth = _render_with_truth("table1-silicone-000")
-    rig = read_rig_json(Path(__file__).resolve().parents[1] / "data" / "renders" / "table1-silicone-000-rig.json")
+    rig = read_rig_json(
+        Path(__file__).resolve().parents[1] / "data" / "renders" / "table1-silicone-000-rig.json"
+    )
     result = label_video(image[None], rig, workers=1)
     distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[0].uv_px, distance_upper_bound=1.5)
     on_truth = np.isfinite(distance) & (result.start_beam_index >= 0)

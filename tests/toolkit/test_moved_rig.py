@@ -19,8 +19,13 @@ from vocalgrid.toolkit.geometry import (
 def straight_rig(origin=(6.0, -2.0, 0.0)):
     """An ideal pinhole (fx = fy, no distortion) with an LPU looking along the optical axis."""
     camera = Camera(fx_px=600.0, fy_px=600.0, cx_px=128.0, cy_px=256.0, width_px=256, height_px=512)
-    projector = ParametricLaserProjector(grid_shape=(9, 9), origin_mm=np.array(origin), R_cam_from_lpu=np.eye(3),
-                                         beam_spacing_rad=0.01, centring="symmetric")
+    projector = ParametricLaserProjector(
+        grid_shape=(9, 9),
+        origin_mm=np.array(origin),
+        R_cam_from_lpu=np.eye(3),
+        beam_spacing_rad=0.01,
+        centring="symmetric",
+    )
     return Rig(camera=camera, projector=projector)
 
 
@@ -58,7 +63,9 @@ def test_roll_turns_the_projected_lattice_about_its_centre(roll_deg):
     np.testing.assert_allclose(after[middle], before[middle], atol=1e-9)
     np.testing.assert_allclose(centre, before[middle], atol=1e-9)
     # every dot keeps its distance from the centre: a pure turn
-    np.testing.assert_allclose(np.linalg.norm(after - centre, axis=1), np.linalg.norm(before - centre, axis=1), atol=1e-9)
+    np.testing.assert_allclose(
+        np.linalg.norm(after - centre, axis=1), np.linalg.norm(before - centre, axis=1), atol=1e-9
+    )
     np.testing.assert_allclose(central_axis(moved), central_axis(rig), atol=1e-12)
     np.testing.assert_array_equal(moved.projector.origin_mm, rig.projector.origin_mm)
 
@@ -80,7 +87,9 @@ def test_tilt_turns_the_central_axis_by_the_tilt_about_the_given_axis():
     assert math.degrees(math.acos(np.clip(before @ after, -1, 1))) == pytest.approx(2.0, abs=1e-9)
     R = rig.projector.R_cam_from_lpu
     axis = math.cos(phi) * R[:, 0] + math.sin(phi) * R[:, 1]
-    assert np.cross(before, after) / np.linalg.norm(np.cross(before, after)) @ axis == pytest.approx(1.0, abs=1e-9)
+    assert np.cross(before, after) / np.linalg.norm(np.cross(before, after)) @ axis == pytest.approx(
+        1.0, abs=1e-9
+    )
     assert np.linalg.det(moved.projector.R_cam_from_lpu) == pytest.approx(1.0, abs=1e-12)
 
 
@@ -109,7 +118,13 @@ def test_baseline_change_moves_the_lpu_along_the_baseline():
 def test_beam_line_lpus_move_like_parametric_ones():
     rig = hle_rig()
     lines = Rig(camera=rig.camera, projector=rig.projector.to_beam_lines())
-    change = RigPerturbation(roll_rad=0.1, tilt_rad=-0.03, tilt_axis_rad=1.0, principal_offset_px=(3.0, 4.0), baseline_change_mm=0.5)
+    change = RigPerturbation(
+        roll_rad=0.1,
+        tilt_rad=-0.03,
+        tilt_axis_rad=1.0,
+        principal_offset_px=(3.0, 4.0),
+        baseline_change_mm=0.5,
+    )
     # the beam-line model takes its frame from the mean beam, not from R: compare where the dots land
     plane = Plane.at_depth(60.0)
     parametric = change.apply(rig).beam_hits(plane).uv_px
@@ -121,7 +136,13 @@ def test_beam_line_lpus_move_like_parametric_ones():
 
 
 def test_perturbation_round_trips_and_refuses_bad_values():
-    change = RigPerturbation(roll_rad=0.1, tilt_rad=-0.02, tilt_axis_rad=2.0, principal_offset_px=(12.0, -3.5), baseline_change_mm=0.7)
+    change = RigPerturbation(
+        roll_rad=0.1,
+        tilt_rad=-0.02,
+        tilt_axis_rad=2.0,
+        principal_offset_px=(12.0, -3.5),
+        baseline_change_mm=0.7,
+    )
     assert RigPerturbation.from_dict(change.to_dict()) == change
     assert change.describe()["roll_deg"] == pytest.approx(math.degrees(0.1))
     assert not change.is_zero

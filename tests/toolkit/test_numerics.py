@@ -24,7 +24,9 @@ def test_otsu_takes_the_bins_it_is_given():
     values = np.array([0.0, 0.1, 0.2, 10.0])
     assert OTSU_BINS == 128
     assert otsu_threshold(values, bins=2) == pytest.approx(5.0)
-    assert otsu_threshold(values.astype(np.float32)) == otsu_threshold(values.astype(np.float32), bins=OTSU_BINS)
+    assert otsu_threshold(values.astype(np.float32)) == otsu_threshold(
+        values.astype(np.float32), bins=OTSU_BINS
+    )
 
 
 def test_as_generator_takes_generators_seeds_and_none():

@@ -58,7 +58,11 @@ def test_hle_centring_puts_beam_half_way_to_the_axis():
 def test_symmetric_centring_is_symmetric_about_the_axis():
     for n in (18, 31):
         projector = ParametricLaserProjector(
-            grid_shape=(n, n), origin_mm=np.zeros(3), R_cam_from_lpu=np.eye(3), beam_spacing_rad=0.01, centring="symmetric"
+            grid_shape=(n, n),
+            origin_mm=np.zeros(3),
+            R_cam_from_lpu=np.eye(3),
+            beam_spacing_rad=0.01,
+            centring="symmetric",
         )
         _, d = projector.beams()
         grid = d.reshape(n, n, 3)
@@ -70,7 +74,13 @@ def test_symmetric_centring_is_symmetric_about_the_axis():
 
 
 def test_the_two_centrings_differ_by_half_a_beam():
-    kwargs = dict(grid_shape=(18, 18), origin_mm=np.zeros(3), R_cam_from_lpu=np.eye(3), beam_spacing_rad=0.01, mirrored=False)
+    kwargs = dict(
+        grid_shape=(18, 18),
+        origin_mm=np.zeros(3),
+        R_cam_from_lpu=np.eye(3),
+        beam_spacing_rad=0.01,
+        mirrored=False,
+    )
     hle = ParametricLaserProjector(centring="hle", **kwargs).directions_lpu()
     sym = ParametricLaserProjector(centring="symmetric", **kwargs).directions_lpu()
     np.testing.assert_allclose(np.arctan(sym[:, :2]) - np.arctan(hle[:, :2]), 0.005, atol=1e-15)

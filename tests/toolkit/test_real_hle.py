@@ -14,7 +14,12 @@ import pytest
 from vocalgrid.datasets import load_rig
 from vocalgrid.datasets.video import open_video
 from vocalgrid.toolkit.detection import detect_dots, estimate_dot_spacing_px
-from vocalgrid.toolkit.evaluation.lattice import depth_smoothness, lattice_consistency, regular_lattice_dots, score_lattice
+from vocalgrid.toolkit.evaluation.lattice import (
+    depth_smoothness,
+    lattice_consistency,
+    regular_lattice_dots,
+    score_lattice,
+)
 from vocalgrid.toolkit.tracking import label_video
 from vocalgrid.workflows.label import label_file
 
@@ -60,7 +65,10 @@ def test_a_darker_copy_of_a_real_frame_shows_the_same_dots(rig, name):
     # detector used to take the quantisation for a quieter frame: 361 dots instead of 165 on CF
     image = frame(name)
     spacing = estimate_dot_spacing_px(image, rig=rig)
-    counts = [len(detect_dots(np.round(image * gain).astype(np.uint8), spacing_px=spacing)) for gain in (0.5, 0.7, 1.0, 1.4)]
+    counts = [
+        len(detect_dots(np.round(image * gain).astype(np.uint8), spacing_px=spacing))
+        for gain in (0.5, 0.7, 1.0, 1.4)
+    ]
     assert max(counts) <= 1.2 * min(counts), counts
 
 
@@ -89,7 +97,9 @@ def test_a_real_frame_gets_a_calibration_correction_that_puts_its_dots_on_their_
     assert 0.5 < turn_deg < 4.0
     labelled = result.start_beam_index >= 0
     assert labelled.sum() >= 105
-    assert result.tracks.valid[result.tracks.start_frame].sum() == labelled.sum()  # none lost to the 2 px gate
+    assert (
+        result.tracks.valid[result.tracks.start_frame].sum() == labelled.sum()
+    )  # none lost to the 2 px gate
     assert result.tracks.mean_residual_px() < 1.0
     # CF shows the grid's end along y but not along x: its x index trades against the LPU turn, so the
     # labeller is unsure of the index (the offsets it weighed are listed with their depths) but not of the
@@ -109,7 +119,11 @@ def test_dd_is_labelled_on_its_lattice(rig):
     depths = [depth for _, _, share, depth in result.offset_candidates if share >= 0.1]
     assert max(depths) - min(depths) < 1.5
     dots = result.dots[result.tracks.start_frame]
-    xy = np.where(result.start_beam_index[:, None] >= 0, np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1), -1)
+    xy = np.where(
+        result.start_beam_index[:, None] >= 0,
+        np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1),
+        -1,
+    )
     score = score_lattice(dots.uv_px, xy, result.start_xyz_mm[:, 2])
     assert score.n_labelled >= 100 and score.consistency >= 0.9 and 25.0 <= score.median_depth_mm <= 110.0
 
@@ -124,17 +138,28 @@ def test_cf_with_its_fold_dots_put_back_is_labelled_as_one_frame(rig):
     background = cv2.medianBlur(frame("CF"), 9).astype(float)
     rows, cols = np.mgrid[0 : image.shape[0], 0 : image.shape[1]]
     for u, v in manual("CF"):
-        image += 0.25 * background[int(round(v)), int(round(u))] * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * 1.1**2))
+        image += (
+            0.25
+            * background[int(round(v)), int(round(u))]
+            * np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * 1.1**2))
+        )
     restored = np.clip(np.round(image), 0, 255).astype(np.uint8)
     result = label_video(restored[None], rig)
     dots = result.dots[result.tracks.start_frame]
-    xy = np.where(result.start_beam_index[:, None] >= 0, np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1), -1)
+    xy = np.where(
+        result.start_beam_index[:, None] >= 0,
+        np.stack(np.divmod(result.start_beam_index, rig.grid_shape[1]), 1),
+        -1,
+    )
     score = score_lattice(dots.uv_px, xy, result.start_xyz_mm[:, 2])
     assert score.n_labelled >= 100 and score.consistency >= 0.95
     assert result.shape_confidence >= 0.5
     assert result.offset_confidence >= 0.5 or result.equivalent_offsets
     # most of the put-back fold dots are among the labelled ones
-    near = np.min(np.linalg.norm(dots.uv_px[result.start_beam_index >= 0][None] - manual("CF")[:, None], axis=-1), axis=1)
+    near = np.min(
+        np.linalg.norm(dots.uv_px[result.start_beam_index >= 0][None] - manual("CF")[:, None], axis=-1),
+        axis=1,
+    )
     assert np.mean(near < 1.5) >= 0.5
 
 
@@ -185,10 +210,21 @@ def test_real_frame_targets(rig, name):
     assert 25.0 <= score_lattice(dots, xy, depth).median_depth_mm <= 110.0
 
 
-@pytest.mark.parametrize("name", [pytest.param("CF"), pytest.param("DD", marks=pytest.mark.xfail(
-    reason="issue 23: DD labels 97 of the 135 dots of its lattice's regular part (72 %). Of the 38 left (session 10): 22 lie "
-           "in lattice patches whose offset stays ambiguous, 10 are labelled but then miss the turned LPU's lines by more "
-           "than 2 px, 6 lie in patches under 4 dots; labelling every patch at its best offset would reach 79 %", strict=True))])
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param("CF"),
+        pytest.param(
+            "DD",
+            marks=pytest.mark.xfail(
+                reason="issue 23: DD labels 97 of the 135 dots of its lattice's regular part (72 %). Of the 38 left (session 10): 22 lie "
+                "in lattice patches whose offset stays ambiguous, 10 are labelled but then miss the turned LPU's lines by more "
+                "than 2 px, 6 lie in patches under 4 dots; labelling every patch at its best offset would reach 79 %",
+                strict=True,
+            ),
+        ),
+    ],
+)
 def test_real_frame_labels_nine_tenths_of_the_lattice(rig, name):
     # the count target: ≥ 90 % of the dots on the lattice's regular part (CF about 110 of them, DD 135)
     result, dots, labelled, _ = _real_labels(rig, name)
@@ -207,7 +243,9 @@ def test_relative_smoothness_and_the_regular_part_of_a_lattice():
     uv = hits.uv_px[inside]
     xy = np.stack(np.divmod(inside, rig.grid_shape[1]), 1)
     depth = 60.0 + 1.8 * xy.sum(axis=1)
-    assert depth_smoothness(uv, xy, depth) == 0.0 and depth_smoothness(uv, xy, depth, max_step_share=0.04) == 1.0
+    assert (
+        depth_smoothness(uv, xy, depth) == 0.0 and depth_smoothness(uv, xy, depth, max_step_share=0.04) == 1.0
+    )
     spacing = float(np.median(np.linalg.norm(np.diff(uv[:2], axis=0), axis=1)))
     regular = regular_lattice_dots(uv, spacing)
     assert regular.all()  # every dot of a full grid has at least two lattice neighbours

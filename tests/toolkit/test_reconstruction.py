@@ -39,7 +39,9 @@ def model():
 def test_basis_matches_scipy_and_span_polynomials():
     knots = clamped_uniform_knots(11)
     x = np.linspace(0, 1, 203)
-    np.testing.assert_allclose(basis_matrix(x, knots), BSpline.design_matrix(x, knots, 3).toarray(), atol=1e-14)
+    np.testing.assert_allclose(
+        basis_matrix(x, knots), BSpline.design_matrix(x, knots, 3).toarray(), atol=1e-14
+    )
     fast = SpanPolynomials(knots)(x, derivative=True)
     slow = basis_compact(x, knots, derivative=True)
     for a, b in zip(fast, slow):
@@ -118,7 +120,9 @@ def test_frames_with_few_or_no_points_are_marked_not_dropped(camera):
     points[5] = np.nan  # no points at all
     points[9, 3:] = np.nan  # three points
     options = FitOptions(min_points=12)
-    reconstruction = fit_sequence(points, camera, fps=4000.0, midline_uv_px=data.midline_uv_px, options=options)
+    reconstruction = fit_sequence(
+        points, camera, fps=4000.0, midline_uv_px=data.midline_uv_px, options=options
+    )
     assert reconstruction.n_frames == 20
     assert not reconstruction.fitted[5] and not reconstruction.fitted[9]
     assert reconstruction.fitted[[0, 4, 6, 8, 10, 19]].all()
@@ -164,7 +168,9 @@ def test_measurements_of_a_translated_slab():
     left[..., 2] += 0.3 * np.sin(2 * np.pi * f0 * t)[:, None]
     right = left.copy()
     right[..., 0] *= -1
-    poi = PointsOfInterest(ap_y_mm=(0.0,), area_range_mm=(-2.0, 2.0), superior_depth_mm=0.1, inferior_depth_mm=0.2)
+    poi = PointsOfInterest(
+        ap_y_mm=(0.0,), area_range_mm=(-2.0, 2.0), superior_depth_mm=0.1, inferior_depth_mm=0.2
+    )
     result = measure({"left": left, "right": right}, poi, fps)
     s = result.summary
     assert s["f0_hz"] == pytest.approx(f0, rel=1e-3)
@@ -173,7 +179,9 @@ def test_measurements_of_a_translated_slab():
     assert abs(s["left_minus_right_lateral_phase_rad"]) < 1e-6
     area = glottal_area_mm2(left, right, (-2.0, 2.0))
     np.testing.assert_allclose(area, 4.0 * 2 * (0.5 + 0.2 * np.sin(2 * np.pi * f0 * t)), rtol=1e-9)
-    assert np.nanmax(result.series["left_ap50_vertical_velocity_mm_per_s"]) == pytest.approx(0.3 * 2 * np.pi * f0, rel=0.05)
+    assert np.nanmax(result.series["left_ap50_vertical_velocity_mm_per_s"]) == pytest.approx(
+        0.3 * 2 * np.pi * f0, rel=0.05
+    )
 
 
 def test_fundamental_phase_convention():
@@ -195,7 +203,9 @@ def test_glottal_edges_from_a_known_opening(camera):
     rows, cols = np.mgrid[0 : camera.height_px, 0 : camera.width_px]
     rays = camera.unproject(np.stack([cols.ravel(), rows.ravel()], axis=-1).astype(float))
     xyz_vf = (rays * (50.0 / rays[:, 2:3]) - origin) @ R
-    mask = ((np.abs(xyz_vf[:, 0]) <= 0.4) & (np.abs(xyz_vf[:, 1]) <= 3.0)).reshape(1, camera.height_px, camera.width_px)
+    mask = ((np.abs(xyz_vf[:, 0]) <= 0.4) & (np.abs(xyz_vf[:, 1]) <= 3.0)).reshape(
+        1, camera.height_px, camera.width_px
+    )
     bin_y, left_x, right_x = glottal_edges(mask, frames, camera, bin_mm=0.5)
     inner = np.abs(bin_y) < 2.5
     half_pixel = 0.5 * 50.0 / camera.fx_px
@@ -215,12 +225,18 @@ def test_glottal_edge_slopes_are_the_viewing_rays(camera):
     rays = camera.unproject(np.stack([cols.ravel(), rows.ravel()], axis=-1).astype(float))
     normal = R[:, 2]
     xyz_vf = (rays * ((origin @ normal) / (rays @ normal))[:, None] - origin) @ R
-    mask = ((np.abs(xyz_vf[:, 0]) <= 0.4) & (np.abs(xyz_vf[:, 1]) <= 3.0)).reshape(1, camera.height_px, camera.width_px)
-    bin_y, left_x, right_x, left_slope, right_slope = glottal_edges(mask, frames, camera, bin_mm=0.5, with_slopes=True)
+    mask = ((np.abs(xyz_vf[:, 0]) <= 0.4) & (np.abs(xyz_vf[:, 1]) <= 3.0)).reshape(
+        1, camera.height_px, camera.width_px
+    )
+    bin_y, left_x, right_x, left_slope, right_slope = glottal_edges(
+        mask, frames, camera, bin_mm=0.5, with_slopes=True
+    )
     centre_vf = (-origin) @ R  # the camera centre in the vocal-fold frame
     inner = np.abs(bin_y) < 2.5
     for x, slope in ((left_x, left_slope), (right_x, right_slope)):
-        assert np.isfinite(slope[0, inner]).all() and np.abs(slope[0, inner]).max() > 0.05  # oblique: not vertical
+        assert (
+            np.isfinite(slope[0, inner]).all() and np.abs(slope[0, inner]).max() > 0.05
+        )  # oblique: not vertical
         np.testing.assert_allclose(x[0, inner] + slope[0, inner] * centre_vf[2], centre_vf[0], atol=0.3)
 
 
@@ -249,19 +265,36 @@ def test_outline_reaches_beyond_the_dots(camera):
 
     rng = np.random.default_rng(1)
     x, y = np.meshgrid(np.linspace(0.5, 4.0, 8), np.linspace(-4.0, 4.0, 12))
-    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=-1)[None] + rng.normal(0, 0.01, (1, x.size, 3))
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=-1)[None] + rng.normal(
+        0, 0.01, (1, x.size, 3)
+    )
     plain = build_template(points, +1, FitOptions(), spacing_mm=0.7)
     # outline rays from a camera 50 mm above, through the border of a larger fold (|y| ≤ 7, x ≤ 6)
     border_y = np.linspace(-7, 7, 80)
-    border = np.concatenate([np.stack([np.full(80, 6.0), border_y], -1), np.stack([np.linspace(0.5, 6, 40), np.full(40, 7.0)], -1),
-                             np.stack([np.linspace(0.5, 6, 40), np.full(40, -7.0)], -1)])
+    border = np.concatenate(
+        [
+            np.stack([np.full(80, 6.0), border_y], -1),
+            np.stack([np.linspace(0.5, 6, 40), np.full(40, 7.0)], -1),
+            np.stack([np.linspace(0.5, 6, 40), np.full(40, -7.0)], -1),
+        ]
+    )
     targets = np.concatenate([border, np.zeros((len(border), 1))], axis=-1)
     centre = np.tile([0.0, 0.0, 50.0], (len(targets), 1))
     rays = targets - centre
-    sized = build_template(points, +1, FitOptions(), spacing_mm=0.7, outline_rays_vf=(centre, rays / np.linalg.norm(rays, axis=1, keepdims=True)))
+    sized = build_template(
+        points,
+        +1,
+        FitOptions(),
+        spacing_mm=0.7,
+        outline_rays_vf=(centre, rays / np.linalg.norm(rays, axis=1, keepdims=True)),
+    )
     assert plain.ap_range_mm[0] > -5.0 and plain.ap_range_mm[1] < 5.0
     assert sized.ap_range_mm[0] < -6.8 and sized.ap_range_mm[1] > 6.8
-    assert sized.medial_offset_mm + sized.profile.depth_mm > 5.9 > plain.medial_offset_mm + plain.profile.depth_mm
+    assert (
+        sized.medial_offset_mm + sized.profile.depth_mm
+        > 5.9
+        > plain.medial_offset_mm + plain.profile.depth_mm
+    )
 
 
 def test_vertex_confidence_marks_the_dots_and_what_the_camera_sees(camera):
@@ -281,4 +314,6 @@ def test_vertex_confidence_marks_the_dots_and_what_the_camera_sees(camera):
     # a visible region that excludes everything leaves nothing seen
     nothing = np.zeros((4,) + camera.image_shape, bool)
     nothing[:, 0, 0] = True
-    assert not any(vertex_confidence(rec, data.points_xyz_mm, camera, fold_mask=nothing).seen[n].any() for n in rec.folds)
+    assert not any(
+        vertex_confidence(rec, data.points_xyz_mm, camera, fold_mask=nothing).seen[n].any() for n in rec.folds
+    )

@@ -94,7 +94,9 @@ def test_visible_surface_errors_of_a_plane_offset_by_a_known_distance():
     depth = np.where(fold, 50.0, np.nan)
     vertices, faces = _sheet(n=40, z=50.2)
     dots = camera.project(np.array([[0.0, 0.0, 50.0], [0.5, 0.5, 50.0]]))
-    errors = visible_surface_errors(vertices, faces, depth, labels, 2, camera.unproject, glottis_code=1, dots_uv_px=dots)
+    errors = visible_surface_errors(
+        vertices, faces, depth, labels, 2, camera.unproject, glottis_code=1, dots_uv_px=dots
+    )
     assert errors.distance_mm.size == fold.sum()
     np.testing.assert_allclose(errors.distance_mm, 0.2, atol=1e-9)
     summary = errors.summary()

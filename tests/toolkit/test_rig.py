@@ -47,7 +47,9 @@ def test_dots_move_1_5_to_3_px_per_mm_of_depth():
 def test_epipolar_segments_pass_through_the_dots_at_their_depths():
     rig = hle_rig()
     segments = rig.epipolar_segments((40.0, 90.0), samples=11)
-    np.testing.assert_allclose(segments.xyz_mm[..., 2], np.broadcast_to(segments.depth_mm, (324, 11)), atol=1e-12)
+    np.testing.assert_allclose(
+        segments.xyz_mm[..., 2], np.broadcast_to(segments.depth_mm, (324, 11)), atol=1e-12
+    )
     for k in (0, 5, 10):
         hits = rig.beam_hits(Plane.at_depth(segments.depth_mm[k]))
         np.testing.assert_allclose(segments.uv_px[:, k], hits.uv_px, atol=1e-9)
@@ -61,7 +63,9 @@ def test_epipolar_segments_of_neighbouring_beams_overlap():
     segments = rig.epipolar_segments((40.0, 80.0), samples=81)
     dots = rig.beam_hits(Plane.at_depth(60.0))
     inside = np.flatnonzero(dots.inside)
-    distances = np.linalg.norm(segments.uv_px[None, :, :, :] - dots.uv_px[inside, None, None, :], axis=-1).min(axis=-1)
+    distances = np.linalg.norm(
+        segments.uv_px[None, :, :, :] - dots.uv_px[inside, None, None, :], axis=-1
+    ).min(axis=-1)
     ambiguity = (distances < 5.0).sum(axis=1) - 1
     assert 4 <= np.median(ambiguity) <= 14
 

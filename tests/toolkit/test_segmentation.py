@@ -93,7 +93,9 @@ def test_masks_filtered_in_the_roi_box_equal_the_whole_frame_masks():
         frame = rng.integers(0, 255, (60, 50)).astype(np.uint8)
         frame[rng.random((60, 50)) < 0.3] = 5  # dark specks and blobs, some at the box's edge
         centre = rng.uniform(0, [50, 60])
-        roi = ((cols - centre[0]) / rng.uniform(3, 25)) ** 2 + ((rows - centre[1]) / rng.uniform(3, 30)) ** 2 <= 1
+        roi = ((cols - centre[0]) / rng.uniform(3, 25)) ** 2 + (
+            (rows - centre[1]) / rng.uniform(3, 30)
+        ) ** 2 <= 1
         if trial == 5:
             roi[:] = False
         box = roi_box(roi)
@@ -112,7 +114,9 @@ def test_long_videos_take_their_statistics_from_runs_spread_over_them():
     assert sum(b - a for a, b in spans) == _STATISTICS_FRAMES and all(b - a <= 48 for a, b in spans)
     starts = [a for k, (a, b) in enumerate(spans) if k == 0 or a != spans[k - 1][1]]
     assert len(starts) == _STATISTICS_RUNS and starts[0] == 0 and spans[-1][1] == 16_000
-    assert all(end <= start for (_, end), (start, _) in zip(spans[:-1], spans[1:]))  # in order, never overlapping
+    assert all(
+        end <= start for (_, end), (start, _) in zip(spans[:-1], spans[1:])
+    )  # in order, never overlapping
     # the frame-to-frame change is counted within runs only
     frames = np.zeros((6, 20, 20), np.uint8)
     frames[3:] = 200

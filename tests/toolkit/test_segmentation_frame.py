@@ -5,10 +5,18 @@ import pytest
 from glottis_synth import glottis_frame, glottis_video
 
 from vocalgrid.toolkit.evaluation.segmentation import mask_iou
-from vocalgrid.toolkit.segmentation import FrameSegmentation, segment_glottis, segment_glottis_frame, segment_glottis_video, to_grey
+from vocalgrid.toolkit.segmentation import (
+    FrameSegmentation,
+    segment_glottis,
+    segment_glottis_frame,
+    segment_glottis_video,
+    to_grey,
+)
 
 
-@pytest.mark.parametrize("options", [{}, {"angle_deg": 20.0}, {"opening_px": 20.0, "angle_deg": -15.0}, {"opening_px": 4.0}])
+@pytest.mark.parametrize(
+    "options", [{}, {"angle_deg": 20.0}, {"opening_px": 20.0, "angle_deg": -15.0}, {"opening_px": 4.0}]
+)
 def test_finds_the_dark_gap_between_the_folds(options):
     for seed in (0, 1):
         image, truth = glottis_frame(seed, **options)
@@ -93,7 +101,10 @@ def test_colour_video_and_auto_mode(oscillating):
     single = segment_glottis(oscillating[0][2:3])
     assert single.mode == "frame" and mask_iou(single.masks[0], oscillating[1][2]) > 0.85
     framewise = segment_glottis(oscillating[0], mode="frame")
-    assert framewise.mode == "frame" and np.corrcoef(framewise.area_px, oscillating[1].sum(axis=(1, 2)))[0, 1] > 0.95
+    assert (
+        framewise.mode == "frame"
+        and np.corrcoef(framewise.area_px, oscillating[1].sum(axis=(1, 2)))[0, 1] > 0.95
+    )
 
 
 def test_a_video_that_never_opens_is_empty():

@@ -107,7 +107,10 @@ def test_streamed_tracking_equals_the_whole_video_at_once(rig, start):
     counts = np.array([len(d) for d in detections])
     offsets = np.concatenate([[0], np.cumsum(counts)])
     all_uv, all_frame = np.concatenate(detections), np.repeat(np.arange(len(detections)), counts)
-    got = {name: np.full(getattr(whole, name).shape, -1.0) for name in ("uv_px", "xyz_mm", "valid", "residual_px", "gap_mm")}
+    got = {
+        name: np.full(getattr(whole, name).shape, -1.0)
+        for name in ("uv_px", "xyz_mm", "valid", "residual_px", "gap_mm")
+    }
     seen = np.zeros(len(detections), int)
 
     def sink(a, block):
@@ -116,12 +119,24 @@ def test_streamed_tracking_equals_the_whole_video_at_once(rig, start):
         for name in got:
             got[name][a : a + block.n_frames] = getattr(block, name)
 
-    track_labels_streamed(lambda a, b: (all_uv[offsets[a] : offsets[b]], all_frame[offsets[a] : offsets[b]]), len(detections), rig,
-                          start_frame=start, beam_index=beam_index, sink=sink, table=table, block_frames=16)
+    track_labels_streamed(
+        lambda a, b: (all_uv[offsets[a] : offsets[b]], all_frame[offsets[a] : offsets[b]]),
+        len(detections),
+        rig,
+        start_frame=start,
+        beam_index=beam_index,
+        sink=sink,
+        table=table,
+        block_frames=16,
+    )
     assert np.all(seen == 1)
-    again = track_labels(detections, rig, start_frame=start, beam_index=beam_index, table=table, block_frames=16)
+    again = track_labels(
+        detections, rig, start_frame=start, beam_index=beam_index, table=table, block_frames=16
+    )
     for name in got:
-        assert np.array_equal(got[name].astype(getattr(again, name).dtype), getattr(again, name), equal_nan=True), name
+        assert np.array_equal(
+            got[name].astype(getattr(again, name).dtype), getattr(again, name), equal_nan=True
+        ), name
 
 
 def test_a_dot_half_under_the_glottis_edge_is_dropped_and_one_clear_of_it_kept():
@@ -163,8 +178,13 @@ def test_an_ambiguous_closed_frame_hands_the_labelling_to_another_frame_of_the_v
     assert result.tracks.labelled_per_frame()[0] >= 8
     # when every frame is ambiguous the message says how many were tried
     with pytest.raises(ValueError, match=r"ambiguous grid offset.*other frame\(s\) of the video"):
-        label_video_stream(np.stack([small, faint_dot_frame(hits.uv_px[patch], contrast=0.6, rng=3)]), rig, _NoSink(),
-                           keyframe_every=1, min_confidence=0.5)
+        label_video_stream(
+            np.stack([small, faint_dot_frame(hits.uv_px[patch], contrast=0.6, rng=3)]),
+            rig,
+            _NoSink(),
+            keyframe_every=1,
+            min_confidence=0.5,
+        )
 
 
 def test_labels_that_miss_their_beams_do_not_count_as_a_labelled_frame(rig):
@@ -178,7 +198,10 @@ def test_labels_that_miss_their_beams_do_not_count_as_a_labelled_frame(rig):
 
     hits = moved_rig(rig, roll_rad=np.radians(20.0)).beam_hits(Plane.at_depth(50.0))
     image = faint_dot_frame(hits.uv_px[hits.inside], contrast=0.5, rng=1)
-    with pytest.raises(ValueError, match=r"rig/grid mismatch: \d+ of the \d+ labels .* miss their beams by more than 2 px .*rolled by up to ±12°"):
+    with pytest.raises(
+        ValueError,
+        match=r"rig/grid mismatch: \d+ of the \d+ labels .* miss their beams by more than 2 px .*rolled by up to ±12°",
+    ):
         label_video(image[None], rig)
     hits = corrected_rig(rig, (0.0, 0.0, float(np.radians(9.0)))).beam_hits(Plane.at_depth(50.0))
     image = faint_dot_frame(hits.uv_px[hits.inside], contrast=0.5, rng=1)

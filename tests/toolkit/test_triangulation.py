@@ -37,7 +37,9 @@ def test_pixel_noise_moves_the_point_along_the_beam_and_opens_a_gap():
     offsets = on_beam.xyz_mm - origins
     np.testing.assert_allclose(np.cross(offsets, directions), 0.0, atol=1e-9)  # still on the beam
     assert np.all(on_beam.gap_mm > 0.005) and np.all(on_beam.gap_mm < 0.2)
-    np.testing.assert_allclose(np.linalg.norm(midpoint.xyz_mm - on_beam.xyz_mm, axis=-1), on_beam.gap_mm / 2, rtol=1e-9)
+    np.testing.assert_allclose(
+        np.linalg.norm(midpoint.xyz_mm - on_beam.xyz_mm, axis=-1), on_beam.gap_mm / 2, rtol=1e-9
+    )
     # one pixel is about 0.3–1.1 mm of depth at 60 mm
     depth_error = np.abs(on_beam.xyz_mm[:, 2] - 60.0)
     assert 0.2 < np.median(depth_error) < 1.2
@@ -65,7 +67,10 @@ def test_degenerate_pairs_are_invalid():
 
 def test_closest_points_of_skew_lines():
     s_a, s_b, pa, pb = closest_points_between_lines(
-        np.array([[0.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 2.0]]), np.array([[0.0, 0.0, 1.0]])
+        np.array([[0.0, 0.0, 0.0]]),
+        np.array([[1.0, 0.0, 0.0]]),
+        np.array([[0.0, 1.0, 2.0]]),
+        np.array([[0.0, 0.0, 1.0]]),
     )
     np.testing.assert_allclose(pa, [[0.0, 0.0, 0.0]])
     np.testing.assert_allclose(pb, [[0.0, 1.0, 0.0]])

@@ -34,7 +34,9 @@ def test_bench_calibrate_times_both_on_the_same_views(small_views):
     assert 0 < figures["ours_rms_px"] < 0.3 and 0 < figures["opencv_rms_px"] < 0.3
     assert figures["ratio"] == pytest.approx(figures["ours_s"] / figures["opencv_s"])
     assert figures["ratio_calibration"] == pytest.approx(figures["ours_calibration_s"] / figures["opencv_s"])
-    assert all(math.isfinite(figures[k]) and figures[k] > 0 for k in ("ours_s", "ours_calibration_s", "opencv_s"))
+    assert all(
+        math.isfinite(figures[k]) and figures[k] > 0 for k in ("ours_s", "ours_calibration_s", "opencv_s")
+    )
 
 
 def test_plain_opencv_needs_three_views(tmp_path):

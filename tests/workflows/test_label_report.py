@@ -30,14 +30,22 @@ def check_pictures(folder: Path, frame_shape: tuple[int, int]) -> np.ndarray:
     assert colour.sum() > 500 and labels[KEY_HEIGHT_PX:].std() > 10
     diagram = cv2.imread(str(folder / "reliability.png"))
     assert diagram.shape == (RELIABILITY_SIZE_PX[1], RELIABILITY_SIZE_PX[0], 3)
-    assert diagram.std() > 20 and (np.ptp(diagram.astype(int), axis=-1) > 80).sum() > 1000  # bars and the marker
+    assert (
+        diagram.std() > 20 and (np.ptp(diagram.astype(int), axis=-1) > 80).sum() > 1000
+    )  # bars and the marker
     return labels
 
 
 def check_numbers(text: str, summary: LabelSummary) -> None:
     """report.md holds the numbers of the summary, as printed."""
-    assert f"**{summary.index_confidence:.2f}**" in text and f"raw offset confidence | {summary.offset_confidence:.2f}" in text
-    assert f"{summary.median_depth_mm:.1f} mm" in text and f"mean {summary.dots_labelled_per_frame_mean:.1f}" in text
+    assert (
+        f"**{summary.index_confidence:.2f}**" in text
+        and f"raw offset confidence | {summary.offset_confidence:.2f}" in text
+    )
+    assert (
+        f"{summary.median_depth_mm:.1f} mm" in text
+        and f"mean {summary.dots_labelled_per_frame_mean:.1f}" in text
+    )
     assert f"{summary.mean_reprojection_error_px:.3f} px" in text
     assert "![reliability diagram](reliability.png)" in text and "![frame" in text
     assert "288 invivo-moved renders" in text  # the diagram's source
@@ -60,17 +68,39 @@ def test_report_of_a_synthetic_video(tmp_path):
 
 def test_report_of_the_real_frame_cf_says_the_index_is_uncertain(tmp_path, capsys):
     folder = tmp_path / "cf-report"
-    assert main(["label", str(CF), "--rig", "hle", "--out", str(tmp_path / "cf.h5"), "--report", str(folder), "--json"]) == 0
+    assert (
+        main(
+            [
+                "label",
+                str(CF),
+                "--rig",
+                "hle",
+                "--out",
+                str(tmp_path / "cf.h5"),
+                "--report",
+                str(folder),
+                "--json",
+            ]
+        )
+        == 0
+    )
     summary = LabelSummary(**json.loads(capsys.readouterr().out))
     assert summary.report == str(folder / "report.md")
     check_pictures(folder, cv2.imread(str(CF), cv2.IMREAD_GRAYSCALE).shape)
     text = (folder / "report.md").read_text(encoding="utf-8")
     check_numbers(text, summary)
     warnings = index_warnings(summary)
-    assert warnings and "**Index uncertain.**" in text and all(line in text for line in warnings)  # as the CLI prints them
+    assert (
+        warnings and "**Index uncertain.**" in text and all(line in text for line in warnings)
+    )  # as the CLI prints them
     assert summary.lpu_correction_deg > 0  # the published HLE rig misses CF's dots
-    for number in (f"{summary.lpu_correction_deg:.2f}°", f"{summary.lpu_roll_deg:+.2f}°", f"{summary.lpu_tilt_deg:.2f}°",
-                   f"{summary.lpu_shift_px:.1f} px", f"{summary.residual_before_px:.2f} px as given → {summary.residual_after_px:.2f} px"):
+    for number in (
+        f"{summary.lpu_correction_deg:.2f}°",
+        f"{summary.lpu_roll_deg:+.2f}°",
+        f"{summary.lpu_tilt_deg:.2f}°",
+        f"{summary.lpu_shift_px:.1f} px",
+        f"{summary.residual_before_px:.2f} px as given → {summary.residual_after_px:.2f} px",
+    ):
         assert number in text, number
     assert summary.offset_candidates and "| step (columns, rows) | likelihood share |" in text
     for dx, dy, share, depth, _ in summary.offset_candidates:
@@ -93,7 +123,9 @@ def test_the_shipped_reliability_diagram_covers_at_least_200_videos():
         assert (b["count"] > 0) == np.isfinite(b["share_exact"]) == np.isfinite(b["mean_confidence"])
         if b["count"]:
             assert b["low"] <= b["mean_confidence"] <= b["high"] and 0.0 <= b["share_exact"] <= 1.0
-    assert "invivo-moved" in diagram.source and re.search(r"commit [0-9a-f]{7}", diagram.source)  # which labeller
+    assert "invivo-moved" in diagram.source and re.search(
+        r"commit [0-9a-f]{7}", diagram.source
+    )  # which labeller
 
 
 def test_diagram_data_from_records():

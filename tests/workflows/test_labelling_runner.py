@@ -41,8 +41,14 @@ def write_tiny_benchmark(folder, name="tiny"):
 def test_runner_scores_every_method_on_the_most_closed_frame(tmp_path):
     paths = write_tiny_benchmark(tmp_path)
     # the code's sweep (40–80 mm along the beam) errs on these 52 mm planes; the paper's (50–80 mm depth) would not
-    evaluation = evaluate_labelling(paths, benchmark="tiny", methods=["ms", "rhc", "ours"], inputs=["gt-noisy"], seed=3,
-                                    baselines_as="code")
+    evaluation = evaluate_labelling(
+        paths,
+        benchmark="tiny",
+        methods=["ms", "rhc", "ours"],
+        inputs=["gt-noisy"],
+        seed=3,
+        baselines_as="code",
+    )
     assert evaluation.columns() == ["-5", "5"]
     assert {run.frame for run in evaluation.runs} == {1}
     assert len(evaluation.runs) == 2 * 3
@@ -55,7 +61,14 @@ def test_runner_scores_every_method_on_the_most_closed_frame(tmp_path):
     header, rows = evaluation.table_rows("gt-noisy")
     assert header == ["method", "-5°", "+5°", "average"]
     assert [r[0] for r in rows] == ["MS", "RHC", "ours"]
-    again = evaluate_labelling(paths, benchmark="tiny", methods=["ms", "rhc", "ours"], inputs=["gt-noisy"], seed=3, baselines_as="code")
+    again = evaluate_labelling(
+        paths,
+        benchmark="tiny",
+        methods=["ms", "rhc", "ours"],
+        inputs=["gt-noisy"],
+        seed=3,
+        baselines_as="code",
+    )
     assert [r.l1_roi for r in again.runs] == [r.l1_roi for r in evaluation.runs]
 
 
@@ -87,7 +100,18 @@ def test_cli_writes_the_table_csv_plot_and_runs(tmp_path, capsys):
 
 
 def test_cli_reports_a_missing_folder_in_one_line(tmp_path, capsys):
-    status = main(["evaluate", "labelling", "--benchmark", "tiny", "--data", str(tmp_path / "none"), "--input", "gt-noisy"])
+    status = main(
+        [
+            "evaluate",
+            "labelling",
+            "--benchmark",
+            "tiny",
+            "--data",
+            str(tmp_path / "none"),
+            "--input",
+            "gt-noisy",
+        ]
+    )
     assert status == 2
     assert "no such folder" in capsys.readouterr().err
 

@@ -14,13 +14,22 @@ def test_reconstruction_inputs_from_an_hle_labels_file(tmp_path):
     from vocalgrid.toolkit.geometry import ParametricLaserProjector, Rig
 
     hle = hle_rig()
-    rig = Rig(camera=hle.camera, projector=ParametricLaserProjector(
-        grid_shape=(5, 6), origin_mm=hle.projector.origin_mm, R_cam_from_lpu=hle.projector.R_cam_from_lpu, beam_spacing_rad=0.02))
+    rig = Rig(
+        camera=hle.camera,
+        projector=ParametricLaserProjector(
+            grid_shape=(5, 6),
+            origin_mm=hle.projector.origin_mm,
+            R_cam_from_lpu=hle.projector.R_cam_from_lpu,
+            beam_spacing_rad=0.02,
+        ),
+    )
     points = np.full((2, 3, 4, 2), np.nan)
     points[0, 1, 2] = [10.0, 20.0]
     document = {
-        "2DPoints": np.where(np.isnan(points), None, points).tolist(), "Offset": [2, 1],
-        "GlottalMidline": [[[100, 200], [101, 300]]] * 2, "GlottalSegmentation": [[[100, 200], [104, 250], [101, 300]]] * 2,
+        "2DPoints": np.where(np.isnan(points), None, points).tolist(),
+        "Offset": [2, 1],
+        "GlottalMidline": [[[100, 200], [101, 300]]] * 2,
+        "GlottalSegmentation": [[[100, 200], [104, 250], [101, 300]]] * 2,
     }
     path = tmp_path / "labels.json"
     path.write_text(json.dumps(document))
@@ -45,7 +54,9 @@ def test_pictures_are_non_empty_images_of_the_right_size(tmp_path, reconstructio
     from vocalgrid.workflows.surface_pictures import RENDER_SIZE_PX, write_pictures
 
     rec, _, measurements = reconstruction
-    written = write_pictures(tmp_path, rec, measurements, render_frames=[2, 4], fps=4000.0, max_cycle_frames=3)
+    written = write_pictures(
+        tmp_path, rec, measurements, render_frames=[2, 4], fps=4000.0, max_cycle_frames=3
+    )
     names = sorted(p.name for p in written)
     assert names == ["cycle.gif", "measurements.png", "render_00002.png"]  # frame 4 is not fitted
     image = cv2.imread(str(tmp_path / "render_00002.png"))

@@ -36,7 +36,9 @@ def tracks_of(rig, uv_px, *, limit=True):
     n, nx, ny, _ = uv_px.shape
     labelled = np.all(np.isfinite(uv_px), axis=-1)
     f, x, y = np.nonzero(labelled)
-    xyz, gap, residual, in_front = triangulate_tracks(rig, f, x * ny + y, uv_px[f, x, y, 0], uv_px[f, x, y, 1])
+    xyz, gap, residual, in_front = triangulate_tracks(
+        rig, f, x * ny + y, uv_px[f, x, y, 0], uv_px[f, x, y, 1]
+    )
     ok = in_front & (residual <= MAX_RESIDUAL_PX) if limit else in_front
     valid = np.zeros((n, nx, ny), bool)
     valid[f[ok], x[ok], y[ok]] = True
@@ -53,15 +55,28 @@ def tracks_of(rig, uv_px, *, limit=True):
 def segmentation_of(masks):
     area = masks.sum(axis=(1, 2)).astype(float)
     midline = np.stack([glottal_midline(m) for m in masks])
-    return GlottisSegmentation(masks=masks, roi_mask=np.ones(masks.shape[1:], bool), area_px=area, midline_px=midline,
-                               closed_frame=int(np.argmin(area)), threshold=20.0)
+    return GlottisSegmentation(
+        masks=masks,
+        roi_mask=np.ones(masks.shape[1:], bool),
+        area_px=area,
+        midline_px=midline,
+        closed_frame=int(np.argmin(area)),
+        threshold=20.0,
+    )
 
 
 def write_truth_labels(path, rig, video, sequence_path, uv_px=None, *, limit=True, index_confidence=None):
     uv_px = video.beam_uv_px if uv_px is None else uv_px
-    write_labels(path, rig=rig, tracks=tracks_of(rig, uv_px, limit=limit), segmentation=segmentation_of(video.glottis),
-                 method="truth", fps=video.fps, provenance_record=provenance(extra={"video": str(sequence_path)}),
-                 frames_fingerprint=frames_fingerprint(video.frames))
+    write_labels(
+        path,
+        rig=rig,
+        tracks=tracks_of(rig, uv_px, limit=limit),
+        segmentation=segmentation_of(video.glottis),
+        method="truth",
+        fps=video.fps,
+        provenance_record=provenance(extra={"video": str(sequence_path)}),
+        frames_fingerprint=frames_fingerprint(video.frames),
+    )
     if index_confidence is not None:
         with h5py.File(path, "a") as f:
             f.attrs["index_confidence"] = index_confidence
@@ -73,16 +88,30 @@ def data(tmp_path_factory):
     folder = tmp_path_factory.mktemp("review")
     rig = hle_rig()
     video = synthetic_laser_video(rig, N_FRAMES, rng=3)
-    sequence = write_sequence(folder / "video.h5", Sequence(frames=video.frames, fps=video.fps, rig=rig, gt={}))
+    sequence = write_sequence(
+        folder / "video.h5", Sequence(frames=video.frames, fps=video.fps, rig=rig, gt={})
+    )
     labels = write_truth_labels(folder / "labels.h5", rig, video, sequence, index_confidence=0.4)
     shifted_uv = np.full_like(video.beam_uv_px, np.nan)
     shifted_uv[:, 1:] = video.beam_uv_px[:, :-1]  # the dot of beam (x, y) labelled (x + 1, y)
     shifted = write_truth_labels(folder / "shifted.h5", rig, video, sequence, shifted_uv, limit=False)
     other = synthetic_laser_video(rig, N_FRAMES, depth_mm=55.0, rng=4)
-    other_path = write_sequence(folder / "other.h5", Sequence(frames=other.frames, fps=other.fps, rig=rig, gt={}))
-    short = write_sequence(folder / "short.h5", Sequence(frames=video.frames[:5], fps=video.fps, rig=rig, gt={}))
-    return {"folder": folder, "rig": rig, "video": video, "sequence": sequence, "labels": labels, "shifted": shifted,
-            "other": other_path, "short": short}
+    other_path = write_sequence(
+        folder / "other.h5", Sequence(frames=other.frames, fps=other.fps, rig=rig, gt={})
+    )
+    short = write_sequence(
+        folder / "short.h5", Sequence(frames=video.frames[:5], fps=video.fps, rig=rig, gt={})
+    )
+    return {
+        "folder": folder,
+        "rig": rig,
+        "video": video,
+        "sequence": sequence,
+        "labels": labels,
+        "shifted": shifted,
+        "other": other_path,
+        "short": short,
+    }
 
 
 def l1_against_truth(labels, truth_uv_px):
@@ -111,7 +140,9 @@ def test_open_info_and_timeline(data):
         assert info["consequence"]["dx"] == 0 and 48 < info["consequence"]["median_depth_mm"] < 52
         timeline = session.timeline()
         json.dumps(timeline, allow_nan=False)
-        assert {k: len(v) for k, v in timeline.items()} == {k: N_FRAMES for k in ("coverage", "confidence", "refused", "edited")}
+        assert {k: len(v) for k, v in timeline.items()} == {
+            k: N_FRAMES for k in ("coverage", "confidence", "refused", "edited")
+        }
         counts = np.isfinite(data["video"].beam_uv_px[..., 0]).sum(axis=(1, 2))
         np.testing.assert_allclose(timeline["coverage"], counts / counts.max(), atol=1e-6)
         assert max(timeline["coverage"]) == 1.0 and timeline["confidence"] == [0.4] * N_FRAMES
@@ -131,12 +162,19 @@ def test_frames_and_dots_match_the_files(data):
             x, y = dot["x"], dot["y"]
             assert (dot["u"], dot["v"]) == tuple(uv[x, y])
             assert dot["depth_mm"] == labels.tracks.xyz_mm[3, x, y, 2]
-            assert dot["track"] == x * 18 + y and dot["edited"] is False and dot["confidence"] == 0.4 and not dot["rejected"]
+            assert (
+                dot["track"] == x * 18 + y
+                and dot["edited"] is False
+                and dot["confidence"] == 0.4
+                and not dot["rejected"]
+            )
         outline = session.glottis(3)
         mask = labels.segmentation.masks[3]
         assert mask.any() and len(outline) == 1
         polygon = np.asarray(outline[0])
-        assert np.all(mask[polygon[:, 1].astype(int), polygon[:, 0].astype(int)])  # the outline runs on the mask's border pixels
+        assert np.all(
+            mask[polygon[:, 1].astype(int), polygon[:, 0].astype(int)]
+        )  # the outline runs on the mask's border pixels
         closed = int(np.argmin(labels.segmentation.area_px))
         assert labels.segmentation.area_px[closed] == 0 and session.glottis(closed) == []
         segments = session.epipolar()
@@ -153,12 +191,22 @@ def test_a_shift_and_its_reverse_round_trip(data):
     with ReviewSession.open(data["labels"], data["sequence"]) as session:
         before = session.dots(2)
         result = session.apply({"op": "shift", "dx": 1, "dy": 0})
-        assert result["ok"] and result["info"]["index_shift"] == [1, 0] and result["info"]["index_confidence"] == 1.0
+        assert (
+            result["ok"]
+            and result["info"]["index_shift"] == [1, 0]
+            and result["info"]["index_confidence"] == 1.0
+        )
         shifted = session.dots(2)
         moved = {(d["track"]): (d["x"], d["y"]) for d in shifted}
         assert all(moved[d["track"]] == (d["x"] + 1, d["y"]) for d in before if d["x"] < 17)
-        assert len(shifted) == len(before) - sum(d["x"] == 17 for d in before)  # the last column fell off the grid
-        assert result["info"]["off_grid_dots"] == int(np.isfinite(data["video"].beam_uv_px[:, 17, :, 0]).sum()) > 0
+        assert len(shifted) == len(before) - sum(
+            d["x"] == 17 for d in before
+        )  # the last column fell off the grid
+        assert (
+            result["info"]["off_grid_dots"]
+            == int(np.isfinite(data["video"].beam_uv_px[:, 17, :, 0]).sum())
+            > 0
+        )
         assert shifted[0]["depth_mm"] is None or shifted[0]["depth_mm"] != before[0]["depth_mm"]
         session.apply({"op": "shift", "dx": -1, "dy": 0})
         # corrections are replayed on the file's labels: the column that fell off comes back
@@ -180,7 +228,9 @@ def test_a_wrong_index_corrected_by_a_shift_scores_perfectly(data, tmp_path):
     corrected = read_labels(out)
     l1, coverage = l1_against_truth(corrected, truth)
     assert l1 == 0.0 and coverage > 0.9
-    np.testing.assert_allclose(corrected.tracks.xyz_mm[..., 2][corrected.tracks.valid], 50.0, atol=0.6)  # the plane's depth ± its motion
+    np.testing.assert_allclose(
+        corrected.tracks.xyz_mm[..., 2][corrected.tracks.valid], 50.0, atol=0.6
+    )  # the plane's depth ± its motion
     assert corrected.index_confidence == 1.0
     review = read_review_provenance(out)
     assert review["index_shift"] == [-1, 0] and review["edits"] == [{"op": "shift", "dx": -1, "dy": 0}]
@@ -194,12 +244,18 @@ def test_a_shift_of_a_right_index_turns_the_lpu_by_a_beam_angle(data, tmp_path):
     rig = data["rig"]
     with ReviewSession.open(data["labels"], data["sequence"]) as session:
         consequence = session.consequence(-1, 0)
-        assert consequence["lpu_turn_deg"] == pytest.approx(np.degrees(rig.projector.beam_spacing_rad), rel=0.1)
+        assert consequence["lpu_turn_deg"] == pytest.approx(
+            np.degrees(rig.projector.beam_spacing_rad), rel=0.1
+        )
         assert consequence["on_beam_share"] > 0.95
         # on a plane the turned LPU gives the same surface (the labeller's "equivalent offsets")
-        assert consequence["median_depth_mm"] == pytest.approx(session.consequence(0, 0)["median_depth_mm"], abs=0.5)
+        assert consequence["median_depth_mm"] == pytest.approx(
+            session.consequence(0, 0)["median_depth_mm"], abs=0.5
+        )
         session.apply({"op": "shift", "dx": -1, "dy": 0})
-        assert np.degrees(np.linalg.norm(session.lpu_turn_rad())) == pytest.approx(consequence["lpu_turn_deg"])
+        assert np.degrees(np.linalg.norm(session.lpu_turn_rad())) == pytest.approx(
+            consequence["lpu_turn_deg"]
+        )
         info = session.info()
         assert info["rig_correction"]["index_turn_deg"] == pytest.approx(consequence["lpu_turn_deg"])
         assert info["consequence"]["median_depth_mm"] == pytest.approx(consequence["median_depth_mm"])
@@ -221,13 +277,19 @@ def test_a_given_rig_that_misses_the_dots_rejects_them(data, tmp_path):
     with ReviewSession.open(data["labels"], data["sequence"], rig=turned) as session:
         dots = session.dots(0)
         rejected = [d for d in dots if d["rejected"]]
-        assert len(rejected) > 0.5 * len(dots) and all(d["depth_mm"] is None and d["residual_px"] > MAX_RESIDUAL_PX for d in rejected)
+        assert len(rejected) > 0.5 * len(dots) and all(
+            d["depth_mm"] is None and d["residual_px"] > MAX_RESIDUAL_PX for d in rejected
+        )
         assert session.info()["rig_source"] == "given"
         out = session.save(tmp_path / "given.h5")
     saved = read_labels(out)
     assert saved.tracks.valid[0].sum() == len(dots) - len(rejected)
-    assert read_review_provenance(out)["dropped_off_beam"] > 0 and read_review_provenance(out)["rig"] == "given"
-    with ReviewSession.open(data["labels"], data["sequence"], rig="hle") as session:  # a preset name, as --rig takes it
+    assert (
+        read_review_provenance(out)["dropped_off_beam"] > 0 and read_review_provenance(out)["rig"] == "given"
+    )
+    with ReviewSession.open(
+        data["labels"], data["sequence"], rig="hle"
+    ) as session:  # a preset name, as --rig takes it
         assert not any(d["rejected"] for d in session.dots(0))
 
 
@@ -286,20 +348,43 @@ def test_delete_and_add_snaps_to_the_dot_centre(data, tmp_path):
         snapped = np.asarray(result["op"]["uv_px"])
         assert np.hypot(*(snapped - truth[4, 7, 9])) < 0.3
         added = next(d for d in session.dots(4) if (d["x"], d["y"]) == (7, 9))
-        assert added["edited"] and added["track"] is None and added["depth_mm"] == pytest.approx(50.0, abs=0.6)
+        assert (
+            added["edited"] and added["track"] is None and added["depth_mm"] == pytest.approx(50.0, abs=0.6)
+        )
         with pytest.raises(ValueError, match="already has a dot"):
             session.apply({"op": "add", "frame": 4, "u": u, "v": v, "x": 7, "y": 9})
-        with pytest.raises(ValueError, match=r"already labelled beam \(7, 9\)"):  # the dot just added, as another beam
+        with pytest.raises(
+            ValueError, match=r"already labelled beam \(7, 9\)"
+        ):  # the dot just added, as another beam
             session.apply({"op": "delete", "frame": 4, "x": 7, "y": 10})
             session.apply({"op": "add", "frame": 4, "u": u, "v": v, "x": 7, "y": 10})
         session.undo()  # the delete of (7, 10)
         free = [tuple(b) for b in np.argwhere(~np.isfinite(truth[4, ..., 0]))]
         with pytest.raises(ValueError, match="no laser dot found"):
-            session.apply({"op": "add", "frame": 4, "u": 0.5 * (truth[4, 7, 9, 0] + truth[4, 8, 9, 0]),
-                           "v": 0.5 * (truth[4, 7, 9, 1] + truth[4, 7, 10, 1]), "x": int(free[0][0]), "y": int(free[0][1])})
-        with pytest.raises(ValueError, match="epipolar"):  # the dot of beam (8, 9) is not on a far beam's curve
+            session.apply(
+                {
+                    "op": "add",
+                    "frame": 4,
+                    "u": 0.5 * (truth[4, 7, 9, 0] + truth[4, 8, 9, 0]),
+                    "v": 0.5 * (truth[4, 7, 9, 1] + truth[4, 7, 10, 1]),
+                    "x": int(free[0][0]),
+                    "y": int(free[0][1]),
+                }
+            )
+        with pytest.raises(
+            ValueError, match="epipolar"
+        ):  # the dot of beam (8, 9) is not on a far beam's curve
             session.apply({"op": "delete", "frame": 4, "x": 8, "y": 9})
-            session.apply({"op": "add", "frame": 4, "u": truth[4, 8, 9, 0], "v": truth[4, 8, 9, 1], "x": int(free[0][0]), "y": int(free[0][1])})
+            session.apply(
+                {
+                    "op": "add",
+                    "frame": 4,
+                    "u": truth[4, 8, 9, 0],
+                    "v": truth[4, 8, 9, 1],
+                    "x": int(free[0][0]),
+                    "y": int(free[0][1]),
+                }
+            )
         session.undo()
         out = session.save(tmp_path / "edited.h5")
     saved = read_labels(out)
@@ -342,7 +427,9 @@ def test_undo_and_redo(data):
     with ReviewSession.open(data["labels"], data["sequence"]) as session:
         assert session.undo()["ok"] is False and session.redo()["ok"] is False
         first = session.dots(1)
-        a, b = [(d["x"], d["y"] + 1) for d in first if d["y"] < 16][:2]  # two dots, as beams after a shift by (0, 1)
+        a, b = [(d["x"], d["y"] + 1) for d in first if d["y"] < 16][
+            :2
+        ]  # two dots, as beams after a shift by (0, 1)
         session.apply({"op": "shift", "dx": 0, "dy": 1})
         session.apply({"op": "delete", "frame": 1, "x": a[0], "y": a[1]})
         assert len(session.dots(1)) == len(first) - sum(d["y"] == 17 for d in first) - 1
@@ -350,18 +437,35 @@ def test_undo_and_redo(data):
         assert result["ok"] and result["info"]["edits"] == 1 and result["info"]["can_redo"]
         assert any((d["x"], d["y"]) == a for d in session.dots(1))
         session.undo()
-        assert session.dots(1) == first and session.index_shift == (0, 0) and session.info()["index_confidence"] == 0.4
+        assert (
+            session.dots(1) == first
+            and session.index_shift == (0, 0)
+            and session.info()["index_confidence"] == 0.4
+        )
         session.redo()
         session.redo()
         assert not any((d["x"], d["y"]) == a for d in session.dots(1)) and session.index_shift == (0, 1)
         assert session.info()["can_redo"] is False
         session.undo()
-        session.apply({"op": "delete", "frame": 1, "x": b[0], "y": b[1]})  # a new correction drops the one undone
-        assert session.info()["can_redo"] is False and [e["op"] for e in session.edits()] == ["shift", "delete"]
+        session.apply(
+            {"op": "delete", "frame": 1, "x": b[0], "y": b[1]}
+        )  # a new correction drops the one undone
+        assert session.info()["can_redo"] is False and [e["op"] for e in session.edits()] == [
+            "shift",
+            "delete",
+        ]
         assert (session.edits()[1]["x"], session.edits()[1]["y"]) == b
-        assert any((d["x"], d["y"]) == a for d in session.dots(1)) and not any((d["x"], d["y"]) == b for d in session.dots(1))
-        for bad in ({"op": "twist"}, {"op": "shift", "dx": 0.5, "dy": 0}, {"op": "delete", "frame": 99, "x": 1, "y": 1},
-                    {"op": "delete", "frame": 1, "x": 18, "y": 1}, {"op": "shift", "dx": 0, "dy": 0}, "shift"):
+        assert any((d["x"], d["y"]) == a for d in session.dots(1)) and not any(
+            (d["x"], d["y"]) == b for d in session.dots(1)
+        )
+        for bad in (
+            {"op": "twist"},
+            {"op": "shift", "dx": 0.5, "dy": 0},
+            {"op": "delete", "frame": 99, "x": 1, "y": 1},
+            {"op": "delete", "frame": 1, "x": 18, "y": 1},
+            {"op": "shift", "dx": 0, "dy": 0},
+            "shift",
+        ):
             with pytest.raises(ValueError):
                 session.apply(bad)
         assert len(session.edits()) == 2
@@ -387,7 +491,10 @@ def test_save_refuses_its_inputs_and_export_hle(data, tmp_path):
     np.testing.assert_array_equal(points[3, 4, 5], truth[3, 5, 5])  # beam (5, 5)'s dot is beam (4, 5) now
     assert len(document["3DPoints"]) == N_FRAMES and len(document["GlottalSegmentation"]) == N_FRAMES
     assert document["vocalgrid_frames_fingerprint"] == frames_fingerprint(data["video"].frames)
-    assert np.asarray(json.loads(unchanged.read_text())["2DPoints"], float)[3, 5, 5].tolist() == truth[3, 5, 5].tolist()
+    assert (
+        np.asarray(json.loads(unchanged.read_text())["2DPoints"], float)[3, 5, 5].tolist()
+        == truth[3, 5, 5].tolist()
+    )
     assert not list(tmp_path.glob(".vocalgrid-tmp-*"))
 
 
@@ -440,14 +547,30 @@ def test_labels_made_by_the_labeller_review_and_read_back(data, tmp_path):
     again = read_labels(out)
     before = read_labels(labels)
     assert again.tracks.valid[start].sum() == before.tracks.valid[start].sum() - 1
-    assert again.lpu_correction_rad == before.lpu_correction_rad and again.frames_fingerprint == before.frames_fingerprint
+    assert (
+        again.lpu_correction_rad == before.lpu_correction_rad
+        and again.frames_fingerprint == before.frames_fingerprint
+    )
     with ReviewSession.open(out) as session:  # a reviewed file opens again, its video found as before
         assert session.video_path.resolve() == data["sequence"].resolve()
     from vocalgrid.cli.main import main
 
     # and the commands that read labels take it
-    assert main(["reconstruct", str(data["sequence"]), "--labels", str(out), "--out", str(tmp_path / "recon"), "--no-pictures",
-                 "--json"]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(data["sequence"]),
+                "--labels",
+                str(out),
+                "--out",
+                str(tmp_path / "recon"),
+                "--no-pictures",
+                "--json",
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "recon" / "surfaces.h5").is_file()
 
 
@@ -457,23 +580,43 @@ def long_recording(folder, n_frames):
     a 64-frame block of the synthetic video."""
     rig = hle_rig()
     video = synthetic_laser_video(rig, 64, rng=5)
-    sequence = write_sequence(folder / "long-video.h5", Sequence(frames=video.frames[:1], fps=4000.0, rig=rig, gt={}))
+    sequence = write_sequence(
+        folder / "long-video.h5", Sequence(frames=video.frames[:1], fps=4000.0, rig=rig, gt={})
+    )
     with h5py.File(sequence, "a") as f:
         attrs = dict(f["frames"].attrs)
         del f["frames"]
-        frames = f.create_dataset("frames", (n_frames, 512, 256), np.uint8, chunks=(1, 512, 256), compression="gzip")
+        frames = f.create_dataset(
+            "frames", (n_frames, 512, 256), np.uint8, chunks=(1, 512, 256), compression="gzip"
+        )
         for key, value in attrs.items():
             frames.attrs[key] = value
         frames[:64] = video.frames
     with h5py.File(sequence, "r") as f:
         fingerprint = frames_fingerprint(f["frames"])
     tracks = tracks_of(rig, video.beam_uv_px)
-    with LabelsWriter(folder / "long-labels.h5", rig=rig, n_frames=n_frames, method="truth", fps=4000.0,
-                      provenance_record=provenance(extra={"video": str(sequence)}), frames_fingerprint=fingerprint) as writer:
+    with LabelsWriter(
+        folder / "long-labels.h5",
+        rig=rig,
+        n_frames=n_frames,
+        method="truth",
+        fps=4000.0,
+        provenance_record=provenance(extra={"video": str(sequence)}),
+        frames_fingerprint=fingerprint,
+    ) as writer:
         for a in range(0, n_frames, 64):
             b = min(a + 64, n_frames)
-            writer.tracks(a, Tracks(uv_px=tracks.uv_px[: b - a], xyz_mm=tracks.xyz_mm[: b - a], valid=tracks.valid[: b - a],
-                                    residual_px=tracks.residual_px[: b - a], gap_mm=tracks.gap_mm[: b - a], start_frame=0))
+            writer.tracks(
+                a,
+                Tracks(
+                    uv_px=tracks.uv_px[: b - a],
+                    xyz_mm=tracks.xyz_mm[: b - a],
+                    valid=tracks.valid[: b - a],
+                    residual_px=tracks.residual_px[: b - a],
+                    gap_mm=tracks.gap_mm[: b - a],
+                    start_frame=0,
+                ),
+            )
         writer.close(start_frame=0, roi_mask=np.ones((512, 256), bool), threshold=20.0, closed_frame=0)
     with h5py.File(folder / "long-labels.h5", "a") as f:
         f["glottal_area_px"][:] = 0.0
@@ -509,5 +652,7 @@ def test_a_long_recording_opens_fast_and_saves(tmp_path):
     with h5py.File(out, "r") as f:
         visible = f["beam_visible"]
         assert visible.shape[0] == n_frames
-        assert not visible[12345, 9, 9] and visible[12344, 9, 9] == bool(np.isfinite(f["beam_uv_px"][12344, 9, 9, 0]))
+        assert not visible[12345, 9, 9] and visible[12344, 9, 9] == bool(
+            np.isfinite(f["beam_uv_px"][12344, 9, 9, 0])
+        )
         assert not visible[:, 0].any()  # beam 0's dots are beam 1's now

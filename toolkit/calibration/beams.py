@@ -184,7 +184,9 @@ def common_origin(points_mm: np.ndarray, directions: np.ndarray) -> tuple[np.nda
     return origin, distance
 
 
-def _model_directions_lpu(grid_shape: tuple[int, int], alpha: float, centring: str, mirrored: bool) -> np.ndarray:
+def _model_directions_lpu(
+    grid_shape: tuple[int, int], alpha: float, centring: str, mirrored: bool
+) -> np.ndarray:
     probe = ParametricLaserProjector(grid_shape=grid_shape, origin_mm=np.zeros(3), R_cam_from_lpu=np.eye(3),
                                      beam_spacing_rad=alpha, centring=centring, mirrored=mirrored)  # fmt: skip
     m = probe.directions_lpu()
@@ -290,7 +292,9 @@ def fit_parametric(
         index, points = beam_index, xyz
         n_outliers = 0
         for attempt in range(2):
-            solution = least_squares(residuals, x0, args=(index, points), method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12)
+            solution = least_squares(
+                residuals, x0, args=(index, points), method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12
+            )
             dist = np.linalg.norm(solution.fun.reshape(-1, 3), axis=1)
             robust = float(np.median(dist)) / 1.1774  # σ of a 2-D Gaussian from the median distance
             keep = dist <= outlier_sigma * max(robust, 1e-9)
@@ -329,7 +333,13 @@ def fit_parametric(
         beam_rms = np.where(counts > 0, np.sqrt(sums / np.maximum(counts, 1)), np.nan)
     # rotation std: body-frame perturbation → camera-frame small angles have the same magnitudes
     return ParametricFit(
-        projector=projector, rms_mm=rms, beam_rms_mm=beam_rms, std_origin_mm=std[:3],
-        std_rotation_rad=np.abs(R0 @ std[3:6]), std_beam_spacing_rad=float(alpha * std[6]),
-        cost_by_centring={k: v[0] for k, v in results.items()}, n_points=int(len(index)), n_outliers=n_outliers,
+        projector=projector,
+        rms_mm=rms,
+        beam_rms_mm=beam_rms,
+        std_origin_mm=std[:3],
+        std_rotation_rad=np.abs(R0 @ std[3:6]),
+        std_beam_spacing_rad=float(alpha * std[6]),
+        cost_by_centring={k: v[0] for k, v in results.items()},
+        n_points=int(len(index)),
+        n_outliers=n_outliers,
     )

@@ -25,8 +25,15 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Camera
 
-__all__ = ["BoardSpec", "BoardDetection", "BoardNotFound", "detect_board", "complete_charuco_corners", "refine_corners_along_edges",
-           "BOARD_KINDS"]
+__all__ = [
+    "BoardSpec",
+    "BoardDetection",
+    "BoardNotFound",
+    "detect_board",
+    "complete_charuco_corners",
+    "refine_corners_along_edges",
+    "BOARD_KINDS",
+]
 
 BoardKind = Literal["charuco", "checkerboard"]
 #: The supported board kinds.
@@ -88,18 +95,28 @@ class BoardSpec:
         try:
             sx, sy = (int(v) for v in self.squares)
         except (TypeError, ValueError):
-            raise ValueError(f"{owner}.squares must be two integers (squares x, squares y), got {self.squares!r}") from None
+            raise ValueError(
+                f"{owner}.squares must be two integers (squares x, squares y), got {self.squares!r}"
+            ) from None
         if sx < 2 or sy < 2 or (sx, sy) != tuple(self.squares):
             raise ValueError(f"{owner}.squares must be two integers ≥ 2, got {self.squares!r}")
         object.__setattr__(self, "squares", (sx, sy))
         object.__setattr__(self, "square_mm", _positive(owner, "square_mm", self.square_mm))
         if self.kind == "charuco":
-            marker = 0.75 * self.square_mm if self.marker_mm is None else _positive(owner, "marker_mm", self.marker_mm)
+            marker = (
+                0.75 * self.square_mm
+                if self.marker_mm is None
+                else _positive(owner, "marker_mm", self.marker_mm)
+            )
             if marker >= self.square_mm:
-                raise ValueError(f"{owner}.marker_mm ({marker:g}) must be smaller than square_mm ({self.square_mm:g})")
+                raise ValueError(
+                    f"{owner}.marker_mm ({marker:g}) must be smaller than square_mm ({self.square_mm:g})"
+                )
             object.__setattr__(self, "marker_mm", marker)
             if not isinstance(self.dictionary, str) or not hasattr(cv2.aruco, self.dictionary):
-                raise ValueError(f"{owner}.dictionary must name an OpenCV ArUco dictionary such as 'DICT_4X4_50', got {self.dictionary!r}")
+                raise ValueError(
+                    f"{owner}.dictionary must name an OpenCV ArUco dictionary such as 'DICT_4X4_50', got {self.dictionary!r}"
+                )
             n_markers = (sx * sy) // 2
             dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
             if dictionary.bytesList.shape[0] < n_markers:
@@ -125,7 +142,9 @@ class BoardSpec:
         the top-left, x fastest)."""
         sx, sy = self.squares
         rows, cols = np.mgrid[1:sy, 1:sx]
-        return np.stack([cols.ravel() * self.square_mm, rows.ravel() * self.square_mm, np.zeros(cols.size)], axis=-1)
+        return np.stack(
+            [cols.ravel() * self.square_mm, rows.ravel() * self.square_mm, np.zeros(cols.size)], axis=-1
+        )
 
     # ------------------------------------------------------------------ OpenCV objects
 
@@ -198,7 +217,9 @@ class BoardDetection:
 def _as_gray8(image: np.ndarray, name: str) -> np.ndarray:
     array = np.asarray(image)
     if array.ndim == 3 and array.shape[2] in (3, 4):
-        array = cv2.cvtColor(array[..., :3].astype(np.uint8) if array.dtype != np.uint8 else array[..., :3], cv2.COLOR_BGR2GRAY)
+        array = cv2.cvtColor(
+            array[..., :3].astype(np.uint8) if array.dtype != np.uint8 else array[..., :3], cv2.COLOR_BGR2GRAY
+        )
     if array.ndim != 2:
         raise ValueError(f"{name} must be a (H, W) grey image, got shape {array.shape}")
     if array.dtype != np.uint8:
@@ -287,7 +308,9 @@ def detect_board(
         n = 0 if ids is None else len(ids)
         markers = 0 if marker_ids is None else len(marker_ids)
         if n < min_corners and camera is None:
-            raise BoardNotFound(f"{name}: ChArUco board not found ({n} corners, {markers} markers; need ≥ {min_corners} corners)")
+            raise BoardNotFound(
+                f"{name}: ChArUco board not found ({n} corners, {markers} markers; need ≥ {min_corners} corners)"
+            )
         ids = np.zeros(0, np.int64) if ids is None else np.asarray(ids, dtype=np.int64).ravel()
         uv = np.zeros((0, 2)) if n == 0 else np.asarray(corners, dtype=float).reshape(-1, 2)
         half = _charuco_half_window(uv)
@@ -295,7 +318,9 @@ def detect_board(
         added = n_edges = 0
         if camera is not None:
             if complete:
-                uv, ids, added = complete_charuco_corners(gray, board, camera, uv, ids, marker_corners, marker_ids)
+                uv, ids, added = complete_charuco_corners(
+                    gray, board, camera, uv, ids, marker_corners, marker_ids
+                )
             if len(ids) < min_corners:
                 raise BoardNotFound(f"{name}: ChArUco board not found ({len(ids)} corners with {n} from OpenCV's interpolation, "
                                     f"{markers} markers; need ≥ {min_corners} corners)")  # fmt: skip
@@ -328,20 +353,39 @@ def _reduced_levels(gray: np.ndarray) -> list[np.ndarray]:
     return levels
 
 
-def _find_checkerboard(levels: Sequence[np.ndarray], pattern: tuple[int, int]) -> Iterator[tuple[int, np.ndarray, str]]:
+def _find_checkerboard(
+    levels: Sequence[np.ndarray], pattern: tuple[int, int]
+) -> Iterator[tuple[int, np.ndarray, str]]:
     """Each detection of a checkerboard's inner corners, in the order tried: the pyramid level it was found on, OpenCV's
     corners there ((N, 1, 2) float32, row by row) and the detector (``"classic"``: ``findChessboardCorners``,
     ``"sector"``: ``findChessboardCornersSB``). On the reduced copies (``levels[1:]``) the classic detector first,
     coarsest level first (a few ms there, where the sector-based detector takes 50–400 ms), then the sector-based
     one without its accurate mode (the corners are refined at full size afterwards); then at full size as before
     reduced copies were used: the sector-based detector in its accurate mode, then the classic one."""
-    classic = ("classic", lambda gray: cv2.findChessboardCorners(gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE))
-    sector = ("sector", lambda gray: cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE))
-    accurate = ("sector", lambda gray: cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY))
+    classic = (
+        "classic",
+        lambda gray: cv2.findChessboardCorners(
+            gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        ),
+    )
+    sector = (
+        "sector",
+        lambda gray: cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE),
+    )
+    accurate = (
+        "sector",
+        lambda gray: cv2.findChessboardCornersSB(
+            gray, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+        ),
+    )
     reduced = range(len(levels) - 1, 0, -1)
     # the sector-based detector gives up on some strongly tilted or blurred views that the classic (quad-based)
     # detector finds, and the other way round: try both before dropping the view
-    tries = [(level, classic) for level in reduced] + [(level, sector) for level in reduced] + [(0, accurate), (0, classic)]
+    tries = (
+        [(level, classic) for level in reduced]
+        + [(level, sector) for level in reduced]
+        + [(0, accurate), (0, classic)]
+    )
     for level, (method, find) in tries:
         found, corners = find(levels[level])
         if found and corners is not None:
@@ -356,7 +400,9 @@ def _refine_up(levels: Sequence[np.ndarray], level: int, uv: np.ndarray) -> np.n
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
     for at in range(level, -1, -1):
         if at < level:
-            uv = uv * np.float32(2.0)  # pyrDown keeps every second pixel: pixel centre i of a level is 2i on the next
+            uv = uv * np.float32(
+                2.0
+            )  # pyrDown keeps every second pixel: pixel centre i of a level is 2i on the next
         half = _checkerboard_half_window(uv)
         start = uv.copy()
         uv = cv2.cornerSubPix(levels[at], uv, (half, half), (-1, -1), criteria)
@@ -375,8 +421,16 @@ def _detect_checkerboard(gray: np.ndarray, board: BoardSpec, name: str, *, reduc
         uv = _refine_up(levels, level, corners)
         if uv is not None:
             uv = uv.reshape(-1, 2).astype(float)
-            return BoardDetection(uv_px=uv, xyz_board_mm=board.corner_xyz_mm(), ids=np.arange(len(uv)), method=method, scale=2**level)
-    raise BoardNotFound(f"{name}: checkerboard with {pattern[0]}×{pattern[1]} inner corners not found (sector-based and classic detectors)")
+            return BoardDetection(
+                uv_px=uv,
+                xyz_board_mm=board.corner_xyz_mm(),
+                ids=np.arange(len(uv)),
+                method=method,
+                scale=2**level,
+            )
+    raise BoardNotFound(
+        f"{name}: checkerboard with {pattern[0]}×{pattern[1]} inner corners not found (sector-based and classic detectors)"
+    )
 
 
 #: :func:`complete_charuco_corners`: largest distance (px) between a corner predicted from the board pose and
@@ -403,7 +457,9 @@ def _white_squares(board: BoardSpec) -> np.ndarray:
     return white
 
 
-def _pnp(obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+def _pnp(
+    obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray] | None:
     """Board pose (rvec, tvec) from planar points: refined (Levenberg–Marquardt, with the distortion) from
     ``start``, else from the better of the two IPPE solutions; None without one.
 
@@ -414,7 +470,9 @@ def _pnp(obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarr
     obj = np.asarray(obj, dtype=np.float64).reshape(-1, 1, 3)
     img = np.asarray(img, dtype=np.float64).reshape(-1, 1, 2)
     flat = obj.reshape(-1, 3)[:, :2]
-    if len(obj) < 4 or np.linalg.svd(flat - flat.mean(axis=0), compute_uv=False)[-1] < 1e-3 * _board_span(flat):
+    if len(obj) < 4 or np.linalg.svd(flat - flat.mean(axis=0), compute_uv=False)[-1] < 1e-3 * _board_span(
+        flat
+    ):
         return None
     if camera.is_fisheye:
         return _pnp_undistorted(obj, img, camera, start)
@@ -428,9 +486,15 @@ def _pnp(obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarr
         error = float(np.sum((uv.reshape(-1, 2) - img.reshape(-1, 2)) ** 2))
         # a pose that puts the board behind the camera, or its points where the distortion polynomial folds back
         # (beyond the radius it is valid to), can fit the pixels too
-        if not np.all(np.isfinite(camera.project(obj.reshape(-1, 3) @ cv2.Rodrigues(r)[0].T + t.reshape(1, 3)))):
+        if not np.all(
+            np.isfinite(camera.project(obj.reshape(-1, 3) @ cv2.Rodrigues(r)[0].T + t.reshape(1, 3)))
+        ):
             error = np.inf
-        return r, t, error if np.isfinite(error) and np.all(np.isfinite(r)) and np.all(np.isfinite(t)) else np.inf
+        return (
+            r,
+            t,
+            error if np.isfinite(error) and np.all(np.isfinite(r)) and np.all(np.isfinite(t)) else np.inf,
+        )
 
     try:
         if start is not None:
@@ -441,7 +505,9 @@ def _pnp(obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarr
             ok = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > 0)
             if ok.sum() >= 4:
                 xy = (rays[ok, :2] / rays[ok, 2:3]).reshape(-1, 1, 2)
-                n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj[ok], xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
+                n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+                    obj[ok], xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE
+                )
                 candidates = [refine(r, t) for r, t in zip(rvecs[:n], tvecs[:n])]
             # where the camera cannot be inverted (a first calibration's distortion beyond the corners it saw),
             # OpenCV's own undistortion; where no homography fits (all corners but one on a line), SQPnP
@@ -458,7 +524,9 @@ def _pnp(obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarr
     return (rvec, tvec) if np.isfinite(error) else None
 
 
-def _pnp_undistorted(obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray] | None:
+def _pnp_undistorted(
+    obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarray, np.ndarray] | None
+) -> tuple[np.ndarray, np.ndarray] | None:
     """:func:`_pnp` for a camera whose model OpenCV's pinhole functions cannot take (fisheye): IPPE and the
     Levenberg–Marquardt refinement on the points undistorted by the camera's exact inverse, judged in pixels."""
     rays = camera.unproject(img.reshape(-1, 2))
@@ -468,7 +536,11 @@ def _pnp_undistorted(obj: np.ndarray, img: np.ndarray, camera: Camera, start: tu
     o, xy = obj[ok], (rays[ok, :2] / rays[ok, 2:3]).reshape(-1, 1, 2)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-12)
     try:
-        starts = [start] if start is not None else list(zip(*cv2.solvePnPGeneric(o, xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)[1:3]))
+        starts = (
+            [start]
+            if start is not None
+            else list(zip(*cv2.solvePnPGeneric(o, xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)[1:3]))
+        )
         best, best_error = None, np.inf
         for rvec, tvec in starts:
             r, t = cv2.solvePnPRefineLM(o, xy, np.eye(3), None, np.array(rvec, dtype=np.float64).reshape(3, 1).copy(),
@@ -494,7 +566,13 @@ def _project(xyz: np.ndarray, pose: tuple[np.ndarray, np.ndarray], camera: Camer
     if camera.is_fisheye:
         R = cv2.Rodrigues(np.asarray(pose[0], dtype=np.float64).reshape(3, 1))[0]
         return camera.project(np.asarray(xyz, dtype=np.float64).reshape(-1, 3) @ R.T + np.ravel(pose[1]))
-    uv, _ = cv2.projectPoints(np.asarray(xyz, dtype=np.float64).reshape(-1, 1, 3), pose[0], pose[1], camera.K, camera.distortion_coefficients)
+    uv, _ = cv2.projectPoints(
+        np.asarray(xyz, dtype=np.float64).reshape(-1, 1, 3),
+        pose[0],
+        pose[1],
+        camera.K,
+        camera.distortion_coefficients,
+    )
     return uv.reshape(-1, 2)
 
 
@@ -513,7 +591,13 @@ def _checker_contrast(gray: np.ndarray, board: BoardSpec, white: np.ndarray, ids
     for dx, dy in ((-1, -1), (1, -1), (-1, 1), (1, 1)):
         square_white = white[row + (dy - 1) // 2, col + (dx - 1) // 2]
         uv = _project(xyz + np.array([dx * a, dy * a, 0.0]), pose, camera).astype(np.float32)
-        value = cv2.remap(gray, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        value = cv2.remap(
+            gray,
+            uv[:, 0].reshape(-1, 1),
+            uv[:, 1].reshape(-1, 1),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
         total += np.where(square_white, 0.5, -0.5) * value.ravel().astype(float)
     return total
 
@@ -592,13 +676,17 @@ def complete_charuco_corners(
     half = _charuco_half_window(uv if len(uv) >= 2 else _project(xyz_all, pose, camera))
     margin = half + 2
     white = _white_squares(board)
-    reference = float(np.median(_checker_contrast(gray, board, white, ids, pose, camera))) if len(ids) >= 3 else 0.0
+    reference = (
+        float(np.median(_checker_contrast(gray, board, white, ids, pose, camera))) if len(ids) >= 3 else 0.0
+    )
     floor = max(min_contrast * reference, 10.0)
     missing = np.setdiff1d(np.arange(len(xyz_all)), ids)
     new_ids, new_uv = np.zeros(0, np.int64), np.zeros((0, 2))
     for attempt in range(2):
         predicted = _project(xyz_all[missing], pose, camera)
-        inside = np.all((predicted >= margin) & (predicted <= np.array([width - 1 - margin, height - 1 - margin])), axis=1)
+        inside = np.all(
+            (predicted >= margin) & (predicted <= np.array([width - 1 - margin, height - 1 - margin])), axis=1
+        )
         candidates, start = missing[inside], predicted[inside]
         refined = _refine(gray, start, half)
         shift = np.linalg.norm(refined - start, axis=1)
@@ -608,7 +696,11 @@ def complete_charuco_corners(
         keep = (shift <= limit) & (contrast >= floor)
         new_ids, new_uv = candidates[keep], refined[keep]
         all_ids, all_uv = np.concatenate([ids, new_ids]), np.vstack([uv, new_uv])
-        seed_obj, seed_img = (xyz_all[all_ids], all_uv) if len(all_ids) >= 6 else (np.vstack([xyz_all[all_ids], obj_m]), np.vstack([all_uv, img_m]))
+        seed_obj, seed_img = (
+            (xyz_all[all_ids], all_uv)
+            if len(all_ids) >= 6
+            else (np.vstack([xyz_all[all_ids], obj_m]), np.vstack([all_uv, img_m]))
+        )
         refit = _pnp(seed_obj, seed_img, camera, start=pose)
         if refit is None:
             return uv, ids, 0
@@ -735,14 +827,23 @@ def refine_corners_along_edges(
                                borderMode=cv2.BORDER_REPLICATE).reshape(x.shape)  # fmt: skip
             # which side of the edge (+direction = +other axis) is a white square, per half of the line
             if axis == 0:
-                plus_white = white[row[:, None] + np.zeros(n_t, np.int64), np.where(t < 0, col[:, None] - 1, col[:, None])]
+                plus_white = white[
+                    row[:, None] + np.zeros(n_t, np.int64), np.where(t < 0, col[:, None] - 1, col[:, None])
+                ]
             else:
-                plus_white = white[np.where(t < 0, row[:, None] - 1, row[:, None]), col[:, None] + np.zeros(n_t, np.int64)]
+                plus_white = white[
+                    np.where(t < 0, row[:, None] - 1, row[:, None]), col[:, None] + np.zeros(n_t, np.int64)
+                ]
             low_end, high_end = values[..., :2].mean(axis=-1), values[..., -2:].mean(axis=-1)
             dark = np.where(plus_white, low_end, high_end)
             bright = np.where(plus_white, high_end, low_end)
             contrast = bright - dark
-            inside = (x.min(-1) >= 0.5) & (x.max(-1) <= width - 1.5) & (y.min(-1) >= 0.5) & (y.max(-1) <= height - 1.5)
+            inside = (
+                (x.min(-1) >= 0.5)
+                & (x.max(-1) <= width - 1.5)
+                & (y.min(-1) >= 0.5)
+                & (y.max(-1) <= height - 1.5)
+            )
             typical = float(np.median(contrast[inside])) if inside.any() else 0.0
             ok = inside & (contrast >= max(0.35 * typical, 10.0))
             fraction = np.clip((values - dark[..., None]) / np.maximum(contrast, 1e-6)[..., None], -0.2, 1.2)

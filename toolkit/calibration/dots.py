@@ -49,7 +49,9 @@ class DotDetection:
     noise: float
 
 
-def _candidates(response: np.ndarray, smooth_sigma: float, threshold: float, min_distance: int, mask: np.ndarray | None) -> np.ndarray:
+def _candidates(
+    response: np.ndarray, smooth_sigma: float, threshold: float, min_distance: int, mask: np.ndarray | None
+) -> np.ndarray:
     smooth = cv2.GaussianBlur(response, (0, 0), smooth_sigma) if smooth_sigma > 0 else response
     dilated = cv2.dilate(smooth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * min_distance + 1,) * 2))
     peaks = (smooth >= dilated) & (smooth > threshold)
@@ -149,7 +151,12 @@ def _patches(image: np.ndarray, uv: np.ndarray, radius: int) -> np.ndarray:
 
 
 def _centroids(
-    response: np.ndarray, uv: np.ndarray, spacing: float, *, reflectance: np.ndarray | None = None, iterations: int = 10
+    response: np.ndarray,
+    uv: np.ndarray,
+    spacing: float,
+    *,
+    reflectance: np.ndarray | None = None,
+    iterations: int = 10,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel centres: Gaussian-weighted centroids of the top-hat response, re-centred until they settle
     (a window that follows the estimate is symmetric about it, so a symmetric dot is not pulled towards the
@@ -174,11 +181,15 @@ def _centroids(
         albedo = _patches(reflectance, uv, radius)
         on_board = albedo.min(axis=(1, 2)) >= _MIN_CONTRAST * albedo.max(axis=(1, 2))
         if on_board.any():
-            shift[on_board] = _window_centroids(patch[on_board] / albedo[on_board], du, dv, width, radius, iterations)
+            shift[on_board] = _window_centroids(
+                patch[on_board] / albedo[on_board], du, dv, width, radius, iterations
+            )
     return uv + shift, peaks
 
 
-def _window_centroids(patch: np.ndarray, du: np.ndarray, dv: np.ndarray, width: float, radius: int, iterations: int) -> np.ndarray:
+def _window_centroids(
+    patch: np.ndarray, du: np.ndarray, dv: np.ndarray, width: float, radius: int, iterations: int
+) -> np.ndarray:
     """(M, 2) offsets of the re-centred Gaussian-window centroids of (M, P, P) patches from their centres."""
     signal = np.clip(patch - np.median(patch.reshape(len(patch), -1), axis=1)[:, None, None], 0.0, None)
     cu = np.zeros(len(patch))
@@ -187,7 +198,9 @@ def _window_centroids(patch: np.ndarray, du: np.ndarray, dv: np.ndarray, width: 
     for _ in range(iterations):
         if not active.any():
             break
-        weights = signal * np.exp(-((du - cu[:, None, None]) ** 2 + (dv - cv[:, None, None]) ** 2) / (2.0 * width * width))
+        weights = signal * np.exp(
+            -((du - cu[:, None, None]) ** 2 + (dv - cv[:, None, None]) ** 2) / (2.0 * width * width)
+        )
         total = weights.sum(axis=(1, 2))
         active &= total > 0
         safe = np.where(total > 0, total, 1.0)
@@ -261,7 +274,9 @@ def detect_laser_dots(
     height, width = img.shape
     first_size = max_dot_px if max_dot_px is not None else min(height, width) / 16.0
 
-    def one_pass(tophat_px: float, spacing_px: float | None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    def one_pass(
+        tophat_px: float, spacing_px: float | None
+    ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (odd_size(tophat_px),) * 2)
         response = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, kernel)
         values = response if mask is None else response[mask]

@@ -32,7 +32,12 @@ __all__ = ["LatticeIndices", "index_lattice", "AXES"]
 
 #: Image directions (in normalised camera coordinates: +u right, +v down) that the +i / +j lattice axes
 #: are chosen closest to, by name.
-AXES: dict[str, tuple[float, float]] = {"-u": (-1.0, 0.0), "+u": (1.0, 0.0), "-v": (0.0, -1.0), "+v": (0.0, 1.0)}
+AXES: dict[str, tuple[float, float]] = {
+    "-u": (-1.0, 0.0),
+    "+u": (1.0, 0.0),
+    "-v": (0.0, -1.0),
+    "+v": (0.0, 1.0),
+}
 
 
 @dataclass(frozen=True)
@@ -82,7 +87,9 @@ def _basis(xy: np.ndarray, tree: cKDTree) -> tuple[np.ndarray, np.ndarray, float
     centres = np.stack([doubled[0], -doubled[0]])
     for _ in range(20):
         label = np.argmax(doubled @ centres.T, axis=1)
-        new = np.stack([doubled[label == c].mean(axis=0) if np.any(label == c) else centres[c] for c in range(2)])
+        new = np.stack(
+            [doubled[label == c].mean(axis=0) if np.any(label == c) else centres[c] for c in range(2)]
+        )
         new /= np.maximum(np.linalg.norm(new, axis=1, keepdims=True), 1e-12)
         if np.allclose(new, centres):
             break
@@ -92,7 +99,12 @@ def _basis(xy: np.ndarray, tree: cKDTree) -> tuple[np.ndarray, np.ndarray, float
         members = vectors[label == c]
         if len(members) == 0:
             raise ValueError("the dots do not form a 2-D lattice")
-        direction = np.array([math.cos(math.atan2(centres[c, 1], centres[c, 0]) / 2), math.sin(math.atan2(centres[c, 1], centres[c, 0]) / 2)])
+        direction = np.array(
+            [
+                math.cos(math.atan2(centres[c, 1], centres[c, 0]) / 2),
+                math.sin(math.atan2(centres[c, 1], centres[c, 0]) / 2),
+            ]
+        )
         signs = np.sign(members @ direction)
         axes.append(np.median(members * signs[:, None], axis=0))
     return axes[0], axes[1], step
@@ -180,10 +192,20 @@ def _prune(xy: np.ndarray, lattice: LatticeIndices) -> LatticeIndices:
     H = lattice.homography
     for _ in range(20):
         keys = {(int(a), int(b)) for a, b in ij[assigned]}
-        count = np.array([sum((int(a) + da, int(b) + db) in keys for da, db in ((1, 0), (-1, 0), (0, 1), (0, -1))) for a, b in ij], dtype=int)
-        probe = LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=lattice.step)
+        count = np.array(
+            [
+                sum((int(a) + da, int(b) + db) in keys for da, db in ((1, 0), (-1, 0), (0, 1), (0, -1)))
+                for a, b in ij
+            ],
+            dtype=int,
+        )
+        probe = LatticeIndices(
+            ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=lattice.step
+        )
         residual = np.full(len(xy), np.inf)
-        residual[assigned] = np.linalg.norm(probe.predict(ij[assigned]) - xy[assigned], axis=-1) / _local_step(probe, ij[assigned])
+        residual[assigned] = np.linalg.norm(
+            probe.predict(ij[assigned]) - xy[assigned], axis=-1
+        ) / _local_step(probe, ij[assigned])
         # a dot of the grid fits the plane's homography to a few hundredths of a step; a stray one anywhere
         # within the adoption tolerance
         off = assigned & (residual > max(0.12, 4.0 * float(np.median(residual[assigned]))))
@@ -196,9 +218,13 @@ def _prune(xy: np.ndarray, lattice: LatticeIndices) -> LatticeIndices:
     if np.array_equal(assigned, lattice.assigned):
         return lattice
     H = _fit_homography(ij[assigned], xy[assigned])
-    pruned = LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=lattice.step)
+    pruned = LatticeIndices(
+        ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=lattice.step
+    )
     residual = np.full(len(xy), np.nan)
-    residual[assigned] = np.linalg.norm(pruned.predict(ij[assigned]) - xy[assigned], axis=-1) / _local_step(pruned, ij[assigned])
+    residual[assigned] = np.linalg.norm(pruned.predict(ij[assigned]) - xy[assigned], axis=-1) / _local_step(
+        pruned, ij[assigned]
+    )
     return LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=residual, step=lattice.step)
 
 
@@ -209,14 +235,18 @@ def _fit_homography(ij: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return H
 
 
-def _refine(xy: np.ndarray, ij: np.ndarray, assigned: np.ndarray, tree: cKDTree, step: float, tolerance: float) -> LatticeIndices:
+def _refine(
+    xy: np.ndarray, ij: np.ndarray, assigned: np.ndarray, tree: cKDTree, step: float, tolerance: float
+) -> LatticeIndices:
     """Check the grown lattice with a homography; drop outliers, then adopt every dot it predicts."""
     unassigned = np.iinfo(np.int32).min
     for _ in range(3):
         if assigned.sum() < 6:
             raise ValueError(f"only {int(assigned.sum())} dots form a lattice (need ≥ 6)")
         H = _fit_homography(ij[assigned], xy[assigned])
-        lattice = LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=step)
+        lattice = LatticeIndices(
+            ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=step
+        )
         # predicted positions of every lattice node in (and one beyond) the assigned range
         lo = ij[assigned].min(axis=0) - 2
         hi = ij[assigned].max(axis=0) + 2
@@ -237,9 +267,13 @@ def _refine(xy: np.ndarray, ij: np.ndarray, assigned: np.ndarray, tree: cKDTree,
             break
         ij, assigned = new_ij, new_assigned
     H = _fit_homography(ij[assigned], xy[assigned])
-    lattice = LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=step)
+    lattice = LatticeIndices(
+        ij=ij, assigned=assigned, homography=H, residual=np.full(len(xy), np.nan), step=step
+    )
     residual = np.full(len(xy), np.nan)
-    residual[assigned] = np.linalg.norm(lattice.predict(ij[assigned]) - xy[assigned], axis=-1) / _local_step(lattice, ij[assigned])
+    residual[assigned] = np.linalg.norm(lattice.predict(ij[assigned]) - xy[assigned], axis=-1) / _local_step(
+        lattice, ij[assigned]
+    )
     return LatticeIndices(ij=ij, assigned=assigned, homography=H, residual=residual, step=step)
 
 

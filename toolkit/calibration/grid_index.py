@@ -92,7 +92,9 @@ def _lines_from(labelled: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarr
     return np.array(out_keys), np.array(points), np.array(directions)
 
 
-def _match_view(obs: ViewObservation, keys: np.ndarray, points: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, int, int]:
+def _match_view(
+    obs: ViewObservation, keys: np.ndarray, points: np.ndarray, directions: np.ndarray
+) -> tuple[np.ndarray, int, int]:
     """Best integer offset of a view's lattice given lines: (offset (2,), inliers, matches)."""
     ij, xyz = _view_data(obs)
     if len(keys) == 0 or len(ij) == 0:
@@ -111,7 +113,9 @@ def _match_view(obs: ViewObservation, keys: np.ndarray, points: np.ndarray, dire
     return _decode(values[best]), int(counts[best]), int(close.sum())
 
 
-def align_views(observations: Sequence[ViewObservation], *, progress: Callable[[int, int], None] | None = None) -> tuple[list[np.ndarray | None], dict[str, str]]:
+def align_views(
+    observations: Sequence[ViewObservation], *, progress: Callable[[int, int], None] | None = None
+) -> tuple[list[np.ndarray | None], dict[str, str]]:
     """Integer index offsets that make every view's lattice agree with one common labelling.
 
     A dot of view ``v`` with lattice index ``ij`` gets the common label ``ij + offset_v``. The view with the
@@ -176,7 +180,9 @@ def align_views(observations: Sequence[ViewObservation], *, progress: Callable[[
             _, inliers, _ = _match_view(observations[c], *lines_for(kb))
             scored.append((inliers, overlap, dx, dy))
     if not scored:
-        raise CalibrationError(f"views {observations[ref].name} and {observations[b].name} share too few beams to be aligned")
+        raise CalibrationError(
+            f"views {observations[ref].name} and {observations[b].name} share too few beams to be aligned"
+        )
     scored.sort(reverse=True)
     best_total, best_kb = -1, None
     for inliers, _, dx, dy in scored[:12]:
@@ -190,14 +196,22 @@ def align_views(observations: Sequence[ViewObservation], *, progress: Callable[[
     offsets[c] = kc
 
     def aligned_lines(exclude: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return _lines_from([(_encode(data[i][0] + offsets[i]), data[i][1]) for i in range(n) if offsets[i] is not None and i != exclude])
+        return _lines_from(
+            [
+                (_encode(data[i][0] + offsets[i]), data[i][1])
+                for i in range(n)
+                if offsets[i] is not None and i != exclude
+            ]
+        )
 
     problems: dict[str, str] = {}
     pending = sorted((i for i in rest if i != c), key=lambda i: abs(depth[i] - depth[ref]))
     for done, i in enumerate(pending):
         k, inliers, matches = _match_view(observations[i], *aligned_lines())
         if inliers < max(6, 0.5 * len(data[i][0])):
-            problems[observations[i].name] = f"its dots do not fit the beam lines of the other views ({inliers} of {len(data[i][0])} dots)"
+            problems[observations[i].name] = (
+                f"its dots do not fit the beam lines of the other views ({inliers} of {len(data[i][0])} dots)"
+            )
             continue
         offsets[i] = k
         if progress is not None:
@@ -209,7 +223,9 @@ def align_views(observations: Sequence[ViewObservation], *, progress: Callable[[
                 continue
             k, inliers, _ = _match_view(observations[i], *aligned_lines(exclude=i))
             if inliers < max(6, 0.5 * len(data[i][0])):
-                problems[observations[i].name] = f"its dots do not fit the beam lines of the other views ({inliers} of {len(data[i][0])} dots)"
+                problems[observations[i].name] = (
+                    f"its dots do not fit the beam lines of the other views ({inliers} of {len(data[i][0])} dots)"
+                )
                 offsets[i] = None
                 changed = True
             elif not np.array_equal(k, offsets[i]):
@@ -220,7 +236,9 @@ def align_views(observations: Sequence[ViewObservation], *, progress: Callable[[
     return offsets, problems
 
 
-def _edge_evidence(obs: ViewObservation, offset: np.ndarray, camera: Camera, axis: int, end: int, label_end: int) -> bool:
+def _edge_evidence(
+    obs: ViewObservation, offset: np.ndarray, camera: Camera, axis: int, end: int, label_end: int
+) -> bool:
     """Whether a view shows the pattern end ``label_end`` (common labels) along ``axis`` on side ``end``
     (+1 high, −1 low): the next lattice row lies inside the image but holds no dot."""
     ij = obs.lattice.ij[obs.lattice.assigned]
@@ -289,7 +307,9 @@ class IndexResolution:
                 "candidates": [{"shift": list(s), "score": v} for s, v in self.candidates], "detail": self.detail}  # fmt: skip
 
 
-def _labelled_hits(observations: Sequence[ViewObservation], offsets: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _labelled_hits(
+    observations: Sequence[ViewObservation], offsets: Sequence[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
     labels, hits = [], []
     for o, k in zip(observations, offsets):
         ij, xyz = _view_data(o)
@@ -298,7 +318,9 @@ def _labelled_hits(observations: Sequence[ViewObservation], offsets: Sequence[np
     return np.concatenate(labels), np.concatenate(hits)
 
 
-def _score_nominal(labels: np.ndarray, hits: np.ndarray, candidates: list[np.ndarray], nominal: LaserProjector) -> list[float]:
+def _score_nominal(
+    labels: np.ndarray, hits: np.ndarray, candidates: list[np.ndarray], nominal: LaserProjector
+) -> list[float]:
     keys, _, directions = _lines_from([(_encode(labels), hits)])
     label_ij = _decode(keys)
     _, nominal_dirs = nominal.beams()
@@ -308,23 +330,44 @@ def _score_nominal(labels: np.ndarray, hits: np.ndarray, candidates: list[np.nda
         xy = label_ij + s
         inside = (xy[:, 0] >= 0) & (xy[:, 0] < nx) & (xy[:, 1] >= 0) & (xy[:, 1] < ny)
         d = nominal_dirs[xy[inside, 0] * ny + xy[inside, 1]]
-        angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(directions[inside], d), axis=1), np.sum(directions[inside] * d, axis=1)))
+        angle = np.degrees(
+            np.arctan2(
+                np.linalg.norm(np.cross(directions[inside], d), axis=1),
+                np.sum(directions[inside] * d, axis=1),
+            )
+        )
         scores.append(float(np.median(angle)) if angle.size else math.inf)
     return scores
 
 
-def _score_centring(labels: np.ndarray, hits: np.ndarray, candidates: list[np.ndarray], grid_shape: tuple[int, int], centring: str) -> list[float]:
+def _score_centring(
+    labels: np.ndarray,
+    hits: np.ndarray,
+    candidates: list[np.ndarray],
+    grid_shape: tuple[int, int],
+    centring: str,
+) -> list[float]:
     nx, ny = grid_shape
     rng = np.random.default_rng(0)
-    pick = rng.choice(len(labels), size=min(len(labels), 3000), replace=False) if len(labels) > 3000 else np.arange(len(labels))
+    pick = (
+        rng.choice(len(labels), size=min(len(labels), 3000), replace=False)
+        if len(labels) > 3000
+        else np.arange(len(labels))
+    )
     scores = []
     for s in candidates:
         xy = labels + s
-        index = np.where((xy[:, 0] >= 0) & (xy[:, 0] < nx) & (xy[:, 1] >= 0) & (xy[:, 1] < ny), xy[:, 0] * ny + xy[:, 1], -1)
+        index = np.where(
+            (xy[:, 0] >= 0) & (xy[:, 0] < nx) & (xy[:, 1] >= 0) & (xy[:, 1] < ny),
+            xy[:, 0] * ny + xy[:, 1],
+            -1,
+        )
         lines = fit_beam_lines([index], [hits], nx * ny)
         try:
             origin, _ = common_origin(lines.points_mm, lines.directions)
-            fit = fit_parametric(index[pick], hits[pick], grid_shape, lines=lines, origin_mm=origin, centring=centring)
+            fit = fit_parametric(
+                index[pick], hits[pick], grid_shape, lines=lines, origin_mm=origin, centring=centring
+            )
             scores.append(min(fit.cost_by_centring.values()))
         except CalibrationError:
             scores.append(math.inf)
@@ -356,10 +399,18 @@ def _absolute_offset(
                 d = np.linalg.norm(obs.dots_uv_px[ok] - np.asarray(hint.uv_px, float), axis=1)
                 label = obs.lattice.ij[ok][int(np.argmin(d))] + k
                 shift = np.asarray(hint.beam_xy, np.int64) - label
-                return IndexResolution(shift=(int(shift[0]), int(shift[1])), sources=("hint", "hint"), detail=f"from the index hint in {hint.view}")
-        raise ValueError(f"IndexHint.view {hint.view!r} is not among the views used: {', '.join(o.name for o in observations)}")
+                return IndexResolution(
+                    shift=(int(shift[0]), int(shift[1])),
+                    sources=("hint", "hint"),
+                    detail=f"from the index hint in {hint.view}",
+                )
+        raise ValueError(
+            f"IndexHint.view {hint.view!r} is not among the views used: {', '.join(o.name for o in observations)}"
+        )
     if nominal is not None and tuple(nominal.grid_shape) != tuple(grid_shape):
-        raise CalibrationError(f"the nominal rig's grid is {nominal.grid_shape[0]}×{nominal.grid_shape[1]}, the calibration's {grid_shape[0]}×{grid_shape[1]}")
+        raise CalibrationError(
+            f"the nominal rig's grid is {nominal.grid_shape[0]}×{nominal.grid_shape[1]}, the calibration's {grid_shape[0]}×{grid_shape[1]}"
+        )
     labels_all = np.concatenate([o.lattice.ij[o.lattice.assigned] + k for o, k in zip(observations, offsets)])
     # a few stray detections adopted into a lattice beyond the grid's end must not widen the pattern: rows and
     # columns with fewer than 5 % of the fullest one's dots do not count (their dots get no beam)
@@ -380,8 +431,12 @@ def _absolute_offset(
             raise CalibrationError(
                 f"the dots span {extent} beams along {name}, more than the grid's {size}: wrong grid size, or views mislabelled"
             )
-        low_edge = any(_edge_evidence(o, k, camera, axis, -1, int(lo[axis])) for o, k in zip(observations, offsets))
-        high_edge = any(_edge_evidence(o, k, camera, axis, +1, int(hi[axis])) for o, k in zip(observations, offsets))
+        low_edge = any(
+            _edge_evidence(o, k, camera, axis, -1, int(lo[axis])) for o, k in zip(observations, offsets)
+        )
+        high_edge = any(
+            _edge_evidence(o, k, camera, axis, +1, int(hi[axis])) for o, k in zip(observations, offsets)
+        )
         if extent == size:
             shift[axis], sources[axis] = -lo[axis], "extent"
         elif low_edge and not high_edge:
@@ -408,7 +463,11 @@ def _absolute_offset(
     names = " and ".join("xy"[a] for a in open_axes)
     if nominal is not None:
         scores = _score_nominal(labels, hits, candidates, nominal)
-        unit = math.degrees(nominal.beam_spacing_rad) if isinstance(nominal, ParametricLaserProjector) else _median_spacing_deg(nominal)
+        unit = (
+            math.degrees(nominal.beam_spacing_rad)
+            if isinstance(nominal, ParametricLaserProjector)
+            else _median_spacing_deg(nominal)
+        )
         source = "nominal"
     else:
         scores = _score_centring(labels, hits, candidates, (int(grid_shape[0]), int(grid_shape[1])), centring)
@@ -436,11 +495,18 @@ def _absolute_offset(
         raise CalibrationError(
             f"no view shows an end of the dot pattern along {names} (seen: {', '.join(seen[a] for a in open_axes)}), and the "
             f"{'nominal rig' if source == 'nominal' else 'centring convention'} cannot tell the offsets apart ({detail}); give an "
-            "index hint (a dot's pixel in one view and its beam)" + ("" if nominal is not None else " or a nominal rig")
+            "index hint (a dot's pixel in one view and its beam)"
+            + ("" if nominal is not None else " or a nominal rig")
         )
     for axis in open_axes:
         sources[axis] = source
-    return IndexResolution(shift=(int(best[0]), int(best[1])), sources=(sources[0], sources[1]), margin=float(margin), candidates=table, detail=detail)
+    return IndexResolution(
+        shift=(int(best[0]), int(best[1])),
+        sources=(sources[0], sources[1]),
+        margin=float(margin),
+        candidates=table,
+        detail=detail,
+    )
 
 
 def _median_spacing_deg(projector: LaserProjector) -> float:

@@ -23,8 +23,20 @@ from vocalgrid.toolkit.geometry import DISTORTION_MODELS, Camera
 
 from .boards import BoardDetection, BoardNotFound, BoardSpec, detect_board
 
-__all__ = ["CameraCalibration", "calibrate_camera", "calibrate_camera_from_images", "coverage_map", "CalibrationError", "conditioning_warnings",
-           "CAMERA_MODELS", "ModelChoice", "intrinsic_names", "choose_camera_model", "AUTO_ORDER", "AUTO_MARGIN"]
+__all__ = [
+    "CameraCalibration",
+    "calibrate_camera",
+    "calibrate_camera_from_images",
+    "coverage_map",
+    "CalibrationError",
+    "conditioning_warnings",
+    "CAMERA_MODELS",
+    "ModelChoice",
+    "intrinsic_names",
+    "choose_camera_model",
+    "AUTO_ORDER",
+    "AUTO_MARGIN",
+]
 
 #: Warn when a focal length's standard deviation exceeds this fraction of it.
 MAX_FOCAL_STD_FRACTION = 0.005
@@ -94,11 +106,18 @@ class ModelChoice:
     def detail(self) -> str:
         """One line for people: each model's held-out RMS and the choice."""
         scores = ", ".join(f"{m} {v:.4f} px" for m, v in self.held_out_rms_px.items())
-        return (f"{self.model} (held-out RMS over {self.folds} folds: {scores}; a richer model is taken when it lowers the held-out RMS "
-                f"by at least {100 * self.margin:g} %)")
+        return (
+            f"{self.model} (held-out RMS over {self.folds} folds: {scores}; a richer model is taken when it lowers the held-out RMS "
+            f"by at least {100 * self.margin:g} %)"
+        )
 
     def summary(self) -> dict[str, object]:
-        return {"model": self.model, "held_out_rms_px": dict(self.held_out_rms_px), "folds": self.folds, "margin": self.margin}
+        return {
+            "model": self.model,
+            "held_out_rms_px": dict(self.held_out_rms_px),
+            "folds": self.folds,
+            "margin": self.margin,
+        }
 
 
 class CalibrationError(ValueError):
@@ -163,7 +182,10 @@ class CameraCalibration:
         """A JSON-friendly summary (numbers only)."""
         cam = self.camera
         return {
-            "fx_px": cam.fx_px, "fy_px": cam.fy_px, "cx_px": cam.cx_px, "cy_px": cam.cy_px,
+            "fx_px": cam.fx_px,
+            "fy_px": cam.fy_px,
+            "cx_px": cam.cx_px,
+            "cy_px": cam.cy_px,
             "distortion_model": cam.distortion_model,
             "distortion": list(cam.distortion),
             "image_size_px": list(cam.image_size_px),
@@ -175,8 +197,12 @@ class CameraCalibration:
             "coverage_fraction": float(np.mean(self.coverage > 0)),
             "detectors": sorted({d.method for d in self.detections if d is not None}),
             "corners": int(self.n_corners[self.kept].sum()),
-            "corners_added": int(sum(d.n_added for d, k in zip(self.detections, self.kept) if d is not None and k)),
-            "corners_edge_refined": int(sum(d.n_edge_refined for d, k in zip(self.detections, self.kept) if d is not None and k)),
+            "corners_added": int(
+                sum(d.n_added for d, k in zip(self.detections, self.kept) if d is not None and k)
+            ),
+            "corners_edge_refined": int(
+                sum(d.n_edge_refined for d, k in zip(self.detections, self.kept) if d is not None and k)
+            ),
             "warnings": list(self.warnings),
             **({"model_choice": self.model_choice.summary()} if self.model_choice is not None else {}),
         }
@@ -214,7 +240,11 @@ def conditioning_warnings(
     std = np.asarray(std_intrinsics, dtype=float)
     rv = np.asarray(rvecs, dtype=float).reshape(-1, 3)
     n = len(rv)
-    tilts = np.degrees(np.arccos(np.clip(np.abs([cv2.Rodrigues(r)[0][2, 2] for r in rv]), 0, 1))) if n else np.zeros(0)
+    tilts = (
+        np.degrees(np.arccos(np.clip(np.abs([cv2.Rodrigues(r)[0][2, 2] for r in rv]), 0, 1)))
+        if n
+        else np.zeros(0)
+    )
     n_tilted = int(np.sum(tilts >= MIN_TILT_DEG))
     width, height = camera.image_size_px
     names = (("top", "middle", "bottom"), ("left", "centre", "right"))
@@ -224,15 +254,31 @@ def conditioning_warnings(
         c = np.clip(((uv[:, 0] + 0.5) * 3 // width).astype(int), 0, 2)
         r = np.clip(((uv[:, 1] + 0.5) * 3 // height).astype(int), 0, 2)
         seen[r, c] = True
-    empty = [f"{names[0][r]}-{names[1][c]}" if (r, c) != (1, 1) else "centre" for r in range(3) for c in range(3) if not seen[r, c]]
+    empty = [
+        f"{names[0][r]}-{names[1][c]}" if (r, c) != (1, 1) else "centre"
+        for r in range(3)
+        for c in range(3)
+        if not seen[r, c]
+    ]
     advice = []
     if n < MIN_GOOD_VIEWS:
         advice.append(f"at least {MIN_GOOD_VIEWS} views (got {n})")
     if n_tilted < MIN_TILTED_VIEWS:
-        advice.append(f"views with the board tilted by 20–40° about different axes (only {n_tilted} of {n} tilted by ≥ {MIN_TILT_DEG:g}°)")
+        advice.append(
+            f"views with the board tilted by 20–40° about different axes (only {n_tilted} of {n} tilted by ≥ {MIN_TILT_DEG:g}°)"
+        )
     if empty:
-        advice.append("views that put the board's corners into the image's " + ", ".join(empty) + " region" + ("s" if len(empty) > 1 else ""))
-    add = ("; add " + "; ".join(advice)) if advice else "; add views at other distances, tilts and image positions"
+        advice.append(
+            "views that put the board's corners into the image's "
+            + ", ".join(empty)
+            + " region"
+            + ("s" if len(empty) > 1 else "")
+        )
+    add = (
+        ("; add " + "; ".join(advice))
+        if advice
+        else "; add views at other distances, tilts and image positions"
+    )
     for name, value, s in (("fx", camera.fx_px, std[0]), ("fy", camera.fy_px, std[1])):
         if not np.isfinite(s) or s > MAX_FOCAL_STD_FRACTION * value:
             out.append(f"the views do not fix the focal length: {name} = {value:.1f} ± {s:.1f} px ({100 * s / value:.1f} %, more than "
@@ -240,14 +286,18 @@ def conditioning_warnings(
             break
     for name, value, s in (("cx", camera.cx_px, std[2]), ("cy", camera.cy_px, std[3])):
         if not np.isfinite(s) or s > MAX_PRINCIPAL_POINT_STD_PX:
-            out.append(f"the views do not fix the principal point: {name} = {value:.1f} ± {s:.1f} px (more than {MAX_PRINCIPAL_POINT_STD_PX:g} px){add}")
+            out.append(
+                f"the views do not fix the principal point: {name} = {value:.1f} ± {s:.1f} px (more than {MAX_PRINCIPAL_POINT_STD_PX:g} px){add}"
+            )
             break
     if not out and advice:
         out.append("the calibration is fixed by few or similar views; " + add[2:])
     return tuple(out)
 
 
-def coverage_map(uv_px: Sequence[np.ndarray], image_size_px: tuple[int, int], *, cell_px: int = 16) -> np.ndarray:
+def coverage_map(
+    uv_px: Sequence[np.ndarray], image_size_px: tuple[int, int], *, cell_px: int = 16
+) -> np.ndarray:
     """Count corners per image cell.
 
     Parameters
@@ -288,7 +338,9 @@ def _spans(detection: BoardDetection) -> bool:
 def _spans_the_board(detection: BoardDetection, name: str) -> bool:
     """The view's corners span the board plane (not all on one row or column)."""
     if not _spans(detection):
-        log.warning("%s: the %d board corners found lie on one line; the view is not used", name, detection.n_corners)
+        log.warning(
+            "%s: the %d board corners found lie on one line; the view is not used", name, detection.n_corners
+        )
         return False
     return True
 
@@ -309,7 +361,9 @@ def _run_opencv(detections: Sequence[BoardDetection], image_size_px: tuple[int, 
         # (OpenCV 4.14's calibrateCamera takes no first poses: it ignores CALIB_USE_EXTRINSIC_GUESS)
         K, D = initial.K.copy(), np.asarray(initial.distortion_coefficients, dtype=np.float64).copy()
         flags |= cv2.CALIB_USE_INTRINSIC_GUESS
-    return cv2.calibrateCameraExtended(objects, images, tuple(int(v) for v in image_size_px), K, D, flags=flags, criteria=criteria)
+    return cv2.calibrateCameraExtended(
+        objects, images, tuple(int(v) for v in image_size_px), K, D, flags=flags, criteria=criteria
+    )
 
 
 def _fisheye_flags(flags: int) -> int:
@@ -321,7 +375,9 @@ def _fisheye_flags(flags: int) -> int:
     return out
 
 
-def _run_fisheye(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int, initial: Camera | None) -> tuple:
+def _run_fisheye(
+    detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int, initial: Camera | None
+) -> tuple:
     """``cv2.fisheye.calibrate`` with the same outputs as :func:`_run_opencv` (per-view RMS computed here)."""
     objects = [d.xyz_board_mm.astype(np.float64).reshape(-1, 1, 3) for d in detections]
     images = [d.uv_px.astype(np.float64).reshape(-1, 1, 2) for d in detections]
@@ -329,11 +385,19 @@ def _run_fisheye(detections: Sequence[BoardDetection], image_size_px: tuple[int,
     fisheye_flags = _fisheye_flags(flags)
     K, D = np.eye(3), np.zeros((4, 1))
     if initial is not None and initial.is_fisheye:
-        K, D = initial.K.copy(), np.asarray(initial.distortion_coefficients, dtype=np.float64).reshape(4, 1).copy()
+        K, D = (
+            initial.K.copy(),
+            np.asarray(initial.distortion_coefficients, dtype=np.float64).reshape(4, 1).copy(),
+        )
         fisheye_flags |= cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
     _, K, D, rvecs, tvecs = cv2.fisheye.calibrate(objects, images, tuple(int(v) for v in image_size_px), K, D,
                                                   flags=fisheye_flags, criteria=criteria)  # fmt: skip
-    camera = Camera.from_matrix(np.asarray(K, dtype=float), np.ravel(D), image_size_px=tuple(image_size_px), distortion_model="fisheye")
+    camera = Camera.from_matrix(
+        np.asarray(K, dtype=float),
+        np.ravel(D),
+        image_size_px=tuple(image_size_px),
+        distortion_model="fisheye",
+    )
     squared, per_view = 0.0, []
     for obj, img, r, t in zip(objects, images, rvecs, tvecs):
         e2 = _squared_errors(camera, obj.reshape(-1, 3), img.reshape(-1, 2), np.ravel(r), np.ravel(t))
@@ -343,14 +407,21 @@ def _run_fisheye(detections: Sequence[BoardDetection], image_size_px: tuple[int,
     return rms, K, D, rvecs, tvecs, None, None, np.array(per_view).reshape(-1, 1)
 
 
-def _squared_errors(camera: Camera, xyz_board_mm: np.ndarray, uv_px: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+def _squared_errors(
+    camera: Camera, xyz_board_mm: np.ndarray, uv_px: np.ndarray, rvec: np.ndarray, tvec: np.ndarray
+) -> np.ndarray:
     """Squared reprojection error (px²) of each board point with the board at (rvec, tvec); inf where it does not project."""
     R = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
     e2 = np.sum((camera.project(xyz_board_mm @ R.T + np.ravel(tvec)) - uv_px) ** 2, axis=-1)
     return np.where(np.isfinite(e2), e2, np.inf)
 
 
-def _std_by_jacobian(camera: Camera, detections: Sequence[BoardDetection], rvecs: Sequence[np.ndarray], tvecs: Sequence[np.ndarray]) -> np.ndarray:
+def _std_by_jacobian(
+    camera: Camera,
+    detections: Sequence[BoardDetection],
+    rvecs: Sequence[np.ndarray],
+    tvecs: Sequence[np.ndarray],
+) -> np.ndarray:
     """Standard deviations of fx, fy, cx, cy and the distortion coefficients from the reprojection Jacobian (over
     the intrinsics and every board pose, by central differences), as OpenCV's ``calibrateCameraExtended`` gives
     them for the pinhole models: σ² (JᵀJ)⁻¹ with σ² the residual variance."""
@@ -506,12 +577,32 @@ def calibrate_camera(
     min_views = max(3, int(min_views))
     if model not in CAMERA_MODELS:
         raise ValueError(f"model must be one of {', '.join(CAMERA_MODELS)}, got {model!r}")
-    options = {"min_views": min_views, "reject_factor": reject_factor, "reject_floor_px": reject_floor_px, "fix_k3": fix_k3, "flags": flags}
+    options = {
+        "min_views": min_views,
+        "reject_factor": reject_factor,
+        "reject_floor_px": reject_floor_px,
+        "fix_k3": fix_k3,
+        "flags": flags,
+    }
     if model == "auto":
-        choice = choose_camera_model(detections, image_size_px, names=names, models=auto_models, folds=folds, initial=initial, **options)
-        chosen = calibrate_camera(detections, image_size_px, names=names, initial=initial, model=choice.model, **options)
+        choice = choose_camera_model(
+            detections,
+            image_size_px,
+            names=names,
+            models=auto_models,
+            folds=folds,
+            initial=initial,
+            **options,
+        )
+        chosen = calibrate_camera(
+            detections, image_size_px, names=names, initial=initial, model=choice.model, **options
+        )
         return dataclasses.replace(chosen, model_choice=choice)
-    usable = [i for i, d in enumerate(detections) if d is not None and d.n_corners >= 6 and _spans_the_board(d, names[i])]
+    usable = [
+        i
+        for i, d in enumerate(detections)
+        if d is not None and d.n_corners >= 6 and _spans_the_board(d, names[i])
+    ]
     if len(usable) < min_views:
         missing = [names[i] for i in range(len(detections)) if i not in usable]
         raise CalibrationError(
@@ -527,17 +618,23 @@ def calibrate_camera(
         kept_idx = list(usable)
         while True:
             try:
-                result = _calibrate_best([detections[i] for i in kept_idx], image_size_px, flags, start, model)
+                result = _calibrate_best(
+                    [detections[i] for i in kept_idx], image_size_px, flags, start, model
+                )
             except cv2.error as error:
-                raise CalibrationError(f"OpenCV could not calibrate from the {len(kept_idx)} views with a board "
-                                       f"({str(error).strip().splitlines()[-1]}); check the board options and add views") from None
+                raise CalibrationError(
+                    f"OpenCV could not calibrate from the {len(kept_idx)} views with a board "
+                    f"({str(error).strip().splitlines()[-1]}); check the board options and add views"
+                ) from None
             per_view = np.asarray(result[-1], dtype=float).ravel()
             view_rms[kept_idx] = per_view
             limit = max(reject_factor * float(np.median(per_view)), reject_floor_px)
             bad = [i for i, e in zip(kept_idx, per_view) if e > limit]
             if not bad or len(kept_idx) - len(bad) < min_views:
                 return result, kept_idx, view_rms
-            log.info("rejecting %d views with RMS > %.3g px: %s", len(bad), limit, ", ".join(names[i] for i in bad))
+            log.info(
+                "rejecting %d views with RMS > %.3g px: %s", len(bad), limit, ", ".join(names[i] for i in bad)
+            )
             kept_idx = [i for i in kept_idx if i not in bad]
 
     result, kept_idx, view_rms = with_rejection(initial)
@@ -546,7 +643,10 @@ def calibrate_camera(
         # wrong: start once more, all views back in, from the camera of the views kept
         again = with_rejection(_camera_of(result[1], result[2], image_size_px, model))
         if len(again[1]) > len(kept_idx):
-            log.info("%d rejected views fit when started from the camera of the others", len(again[1]) - len(kept_idx))
+            log.info(
+                "%d rejected views fit when started from the camera of the others",
+                len(again[1]) - len(kept_idx),
+            )
             result, kept_idx, view_rms = again
     rms, K, D, rvecs, tvecs, std_in, _std_ex, per_view = result
     kept = np.zeros(n_views, dtype=bool)
@@ -588,10 +688,14 @@ def _camera_of(K: np.ndarray, D: np.ndarray, image_size_px: tuple[int, int], mod
     distortion = np.zeros(n)
     distortion[: min(n, d.size)] = d[:n]
     try:
-        return Camera.from_matrix(np.asarray(K, dtype=float), distortion, image_size_px=tuple(image_size_px), distortion_model=model)
+        return Camera.from_matrix(
+            np.asarray(K, dtype=float), distortion, image_size_px=tuple(image_size_px), distortion_model=model
+        )
     except ValueError as error:
-        raise CalibrationError(f"the {model} calibration gave a camera outside the sane ranges ({error}); the views do not fix this "
-                               "model: add views or take a simpler model") from None
+        raise CalibrationError(
+            f"the {model} calibration gave a camera outside the sane ranges ({error}); the views do not fix this "
+            "model: add views or take a simpler model"
+        ) from None
 
 
 def _fit_pose_px(camera: Camera, xyz_board_mm: np.ndarray, uv_px: np.ndarray) -> np.ndarray:
@@ -609,7 +713,9 @@ def _fit_pose_px(camera: Camera, xyz_board_mm: np.ndarray, uv_px: np.ndarray) ->
         return failed
     xy = (rays[ok, :2] / rays[ok, 2:3]).reshape(-1, 1, 2)
     try:
-        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj[ok].reshape(-1, 1, 3), xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            obj[ok].reshape(-1, 1, 3), xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE
+        )
     except cv2.error:
         return failed
 
@@ -682,7 +788,9 @@ def choose_camera_model(
     models = tuple(models)
     unknown = [m for m in models if m not in DISTORTION_MODELS]
     if not models or unknown:
-        raise ValueError(f"models must be distortion models of {', '.join(DISTORTION_MODELS)}, got {list(models)!r}")
+        raise ValueError(
+            f"models must be distortion models of {', '.join(DISTORTION_MODELS)}, got {list(models)!r}"
+        )
     names = [f"view-{i:03d}" for i in range(len(detections))] if names is None else [str(n) for n in names]
     min_views = max(3, int(options.get("min_views", 3)))  # type: ignore[call-overload]
     usable = [i for i, d in enumerate(detections) if d is not None and d.n_corners >= 6 and _spans(d)]
@@ -699,21 +807,35 @@ def choose_camera_model(
             for fold in range(k):
                 test = [i for j, i in enumerate(usable) if j % k == fold]
                 train = [i for i in usable if i not in test]
-                fit = calibrate_camera([detections[i] for i in train], image_size_px, names=[names[i] for i in train], model=model,
-                                       initial=initial, **options)  # type: ignore[arg-type]
+                fit = calibrate_camera(
+                    [detections[i] for i in train],
+                    image_size_px,
+                    names=[names[i] for i in train],
+                    model=model,
+                    initial=initial,
+                    **options,
+                )  # type: ignore[arg-type]
                 for i in test:
                     squared.append(_fit_pose_px(fit.camera, detections[i].xyz_board_mm, detections[i].uv_px))  # type: ignore[union-attr]
         except (CalibrationError, cv2.error) as error:
-            log.info("camera model %s could not be fitted on the folds: %s", model, str(error).strip().splitlines()[-1])
+            log.info(
+                "camera model %s could not be fitted on the folds: %s",
+                model,
+                str(error).strip().splitlines()[-1],
+            )
             scores[model] = math.nan
             continue
         e2 = np.concatenate(squared)
         scores[model] = math.sqrt(float(np.mean(e2))) if np.all(np.isfinite(e2)) else math.inf
     chosen = models[0]
     for model in models[1:]:
-        if np.isfinite(scores[model]) and (not np.isfinite(scores[chosen]) or scores[model] < (1.0 - margin) * scores[chosen]):
+        if np.isfinite(scores[model]) and (
+            not np.isfinite(scores[chosen]) or scores[model] < (1.0 - margin) * scores[chosen]
+        ):
             chosen = model
-    log.info("camera model: %s (held-out RMS %s)", chosen, ", ".join(f"{m} {v:.4f} px" for m, v in scores.items()))
+    log.info(
+        "camera model: %s (held-out RMS %s)", chosen, ", ".join(f"{m} {v:.4f} px" for m, v in scores.items())
+    )
     return ModelChoice(model=chosen, held_out_rms_px=scores, folds=k, margin=float(margin))
 
 
@@ -742,7 +864,9 @@ def _detect_all(images: Sequence[np.ndarray], board: BoardSpec, names: Sequence[
     workers = max(1, min(int(workers), len(images)))
     with contextlib.ExitStack() as stack:
         if workers > 1:
-            pool = stack.enter_context(ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vocalgrid-board"))
+            pool = stack.enter_context(
+                ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vocalgrid-board")
+            )
             results: Iterator[BoardDetection | str] = pool.map(one, range(len(images)))
         else:
             results = map(one, range(len(images)))
@@ -830,7 +954,9 @@ def calibrate_camera_from_images(
     shape = np.asarray(images[0]).shape[:2]
     for image, name in zip(images, names):
         if np.asarray(image).shape[:2] != shape:
-            raise ValueError(f"{name}: image size {np.asarray(image).shape[:2]} differs from the first image's {shape}")
+            raise ValueError(
+                f"{name}: image size {np.asarray(image).shape[:2]} differs from the first image's {shape}"
+            )
     size = (int(shape[1]), int(shape[0]))
     complete = complete_corners and board.kind == "charuco"
     workers = default_workers() if workers is None else int(workers)

@@ -31,14 +31,31 @@ from vocalgrid.toolkit.geometry import BeamLineLaserProjector, Camera, Parametri
 
 from .intrinsics import INTRINSIC_NAMES, CalibrationError
 
-__all__ = ["BoardView", "DotView", "JointCalibration", "refine_jointly", "project_opencv", "LPU_NAMES", "CameraChoice",
-           "choose_free_intrinsics", "CAMERA_GROUPS"]
+__all__ = [
+    "BoardView",
+    "DotView",
+    "JointCalibration",
+    "refine_jointly",
+    "project_opencv",
+    "LPU_NAMES",
+    "CameraChoice",
+    "choose_free_intrinsics",
+    "CAMERA_GROUPS",
+]
 
 log = logging.getLogger(__name__)
 
 #: Names of the LPU parameters, in the order of :attr:`JointCalibration.lpu_covariance`: origin (mm),
 #: small rotation about the camera axes (rad), α (rad).
-LPU_NAMES = ("origin_x_mm", "origin_y_mm", "origin_z_mm", "rot_x_rad", "rot_y_rad", "rot_z_rad", "beam_spacing_rad")
+LPU_NAMES = (
+    "origin_x_mm",
+    "origin_y_mm",
+    "origin_z_mm",
+    "rot_x_rad",
+    "rot_y_rad",
+    "rot_z_rad",
+    "beam_spacing_rad",
+)
 
 
 @dataclass(frozen=True)
@@ -184,7 +201,9 @@ def project_opencv(xyz_mm: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
 def _intrinsic_indices(names: Sequence[str]) -> list[int]:
     unknown = [n for n in names if n not in INTRINSIC_NAMES]
     if unknown:
-        raise ValueError(f"free_intrinsics: {unknown} are not intrinsics (expected names of {', '.join(INTRINSIC_NAMES)})")
+        raise ValueError(
+            f"free_intrinsics: {unknown} are not intrinsics (expected names of {', '.join(INTRINSIC_NAMES)})"
+        )
     return sorted(INTRINSIC_NAMES.index(n) for n in set(names))
 
 
@@ -201,7 +220,9 @@ class _Problem:
         self.boards = list(boards)
         self.projector = projector
         if free is None:
-            self.free_intrinsics = [i for i in range(9) if not ((fix_k3 and i == 8) or (fix_distortion and i >= 4))]
+            self.free_intrinsics = [
+                i for i in range(9) if not ((fix_k3 and i == 8) or (fix_distortion and i >= 4))
+            ]
         else:
             self.free_intrinsics = sorted(set(int(i) for i in free))
         self.intrinsics0 = _camera_vector(camera)
@@ -215,7 +236,9 @@ class _Problem:
         self.c_xyz = np.concatenate([b.xyz_board_mm for b in self.boards])
         self.c_uv = np.concatenate([b.uv_px for b in self.boards])
         laser_views = {v for v, _ in dot_views}
-        self.c_group = np.concatenate([np.full(len(b.uv_px), int(v in laser_views), np.int64) for v, b in enumerate(self.boards)])
+        self.c_group = np.concatenate(
+            [np.full(len(b.uv_px), int(v in laser_views), np.int64) for v, b in enumerate(self.boards)]
+        )
         # dots, flattened
         views, beams, uvs = [], [], []
         for v, dv in dot_views:
@@ -243,7 +266,9 @@ class _Problem:
         x = np.zeros(self.n_params)
         x[: self.n_intr] = self.intrinsics0[self.free_intrinsics]
         for v, b in enumerate(self.boards):
-            x[self.pose0 + 6 * v : self.pose0 + 6 * v + 3] = Rotation.from_matrix(b.R_cam_from_board).as_rotvec()
+            x[self.pose0 + 6 * v : self.pose0 + 6 * v + 3] = Rotation.from_matrix(
+                b.R_cam_from_board
+            ).as_rotvec()
             x[self.pose0 + 6 * v + 3 : self.pose0 + 6 * v + 6] = b.t_cam_from_board_mm
         x[self.lpu0 : self.lpu0 + 3] = self.projector.origin_mm
         x[self.lpu0 + 6] = math.log(self.projector.beam_spacing_rad)
@@ -265,7 +290,14 @@ class _Problem:
         return p[:3], R, alpha
 
     def directions(self, R: np.ndarray, alpha: float) -> np.ndarray:
-        m = np.stack([self.sign * np.tan(self.i_x * alpha), self.sign * np.tan(self.i_y * alpha), np.ones_like(self.i_x)], axis=-1)
+        m = np.stack(
+            [
+                self.sign * np.tan(self.i_x * alpha),
+                self.sign * np.tan(self.i_y * alpha),
+                np.ones_like(self.i_x),
+            ],
+            axis=-1,
+        )
         d = m @ R.T
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
@@ -332,7 +364,9 @@ class _Problem:
                     cols.append(np.full(len(block), self.lpu0 + k))
         rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
         n_rows = 2 * n_c + 2 * int(self.d_keep.sum())
-        return sparse.csr_matrix((np.ones(len(rows_a), np.int8), (rows_a, cols_a)), shape=(n_rows, self.n_params))
+        return sparse.csr_matrix(
+            (np.ones(len(rows_a), np.int8), (rows_a, cols_a)), shape=(n_rows, self.n_params)
+        )
 
 
 def _solve(problem: _Problem, x0: np.ndarray, huber_sigma: float):
@@ -356,8 +390,12 @@ def _solve(problem: _Problem, x0: np.ndarray, huber_sigma: float):
         Jx = problem.jacobian(x0 + T @ z)
         JxT = Jx.T.tocsr()
         return LinearOperator(
-            (Jx.shape[0], len(x0)), matvec=lambda v: Jx @ (T @ np.ravel(v)), rmatvec=lambda u: TT @ (JxT @ np.ravel(u)),
-            matmat=lambda V: Jx @ (T @ V), rmatmat=lambda U: TT @ (JxT @ U), dtype=float,
+            (Jx.shape[0], len(x0)),
+            matvec=lambda v: Jx @ (T @ np.ravel(v)),
+            rmatvec=lambda u: TT @ (JxT @ np.ravel(u)),
+            matmat=lambda V: Jx @ (T @ V),
+            rmatmat=lambda U: TT @ (JxT @ U),
+            dtype=float,
         )
 
     # tolerances 1e-10: with the edge-refined corners (σ ≈ 0.012 px) 1e-12 took 30-40 more evaluations per round for
@@ -456,7 +494,9 @@ def refine_jointly(
         ``opencv5`` (the only one the refinement models).
     """
     if camera.distortion_model != "opencv5":
-        raise ValueError(f"the joint refinement models only the opencv5 distortion, got a camera of the {camera.distortion_model} model")
+        raise ValueError(
+            f"the joint refinement models only the opencv5 distortion, got a camera of the {camera.distortion_model} model"
+        )
     if not dot_views:
         raise CalibrationError("the joint refinement needs laser views with labelled dots")
     free = None if free_intrinsics is None else _intrinsic_indices(free_intrinsics)
@@ -465,20 +505,36 @@ def refine_jointly(
                                        dv.board.t_cam_from_board_mm), dv.dots_uv_px, dv.beam_index) for dv in dot_views]  # fmt: skip
     boards = list(board_views) + [dv.board for dv in dot_views]
     first_laser = len(board_views)
-    problem = _Problem(camera, boards, [(first_laser + k, dv) for k, dv in enumerate(dot_views)], projector, fix_k3, fix_distortion, free)
+    problem = _Problem(
+        camera,
+        boards,
+        [(first_laser + k, dv) for k, dv in enumerate(dot_views)],
+        projector,
+        fix_k3,
+        fix_distortion,
+        free,
+    )
     problem.dot_weight = float(dot_weight)
     if len(problem.d_uv) < 20:
         raise CalibrationError(f"the joint refinement needs labelled dots, got {len(problem.d_uv)}")
     x = problem.x0()
     corner_uv, dot_uv = problem.predictions(x)
-    problem.sigma_c = _group_sigma(corner_uv - problem.c_uv, problem.c_group, np.ones(len(problem.c_uv), bool), corner_groups)
+    problem.sigma_c = _group_sigma(
+        corner_uv - problem.c_uv, problem.c_group, np.ones(len(problem.c_uv), bool), corner_groups
+    )
     problem.sigma_d = _robust_sigma(dot_uv - problem.d_uv)
     solution = None
     for k in range(max(1, int(rounds))):
         last = k == max(1, int(rounds)) - 1
         solution = _solve(problem, x, huber_sigma)
         x = solution.x
-        log.info("joint least squares: cost %.6g, nfev %d, status %d (%s)", solution.cost, solution.nfev, solution.status, solution.message)
+        log.info(
+            "joint least squares: cost %.6g, nfev %d, status %d (%s)",
+            solution.cost,
+            solution.nfev,
+            solution.status,
+            solution.message,
+        )
         corner_uv, dot_uv = problem.predictions(x)
         ec = np.linalg.norm(corner_uv - problem.c_uv, axis=1)
         ed = np.linalg.norm(dot_uv - problem.d_uv, axis=1)
@@ -710,14 +766,27 @@ def choose_free_intrinsics(
     """
     views = list(dot_views)
     if len(views) < 3:
-        raise CalibrationError(f"choosing the camera parameters to refine needs at least 3 laser views, got {len(views)}")
+        raise CalibrationError(
+            f"choosing the camera parameters to refine needs at least 3 laser views, got {len(views)}"
+        )
     k = max(2, min(int(folds), len(views)))
     options = dict(options)
     options.pop("fix_distortion", None)
     options.pop("free_intrinsics", None)
     # noise levels for the scores: from a fit of all views with the camera held (the same for every candidate)
-    full = refine_jointly(camera, projector, [], views, free_intrinsics=(), rounds=rounds, outlier_sigma=outlier_sigma, **options)  # type: ignore[arg-type]
-    sigma_c = full.sigma_laser_corner_px if math.isfinite(full.sigma_laser_corner_px) else full.sigma_corner_px
+    full = refine_jointly(
+        camera,
+        projector,
+        [],
+        views,
+        free_intrinsics=(),
+        rounds=rounds,
+        outlier_sigma=outlier_sigma,
+        **options,
+    )  # type: ignore[arg-type]
+    sigma_c = (
+        full.sigma_laser_corner_px if math.isfinite(full.sigma_laser_corner_px) else full.sigma_corner_px
+    )
     sigma_d = full.sigma_dot_px
     # the folds start from that fit (its LPU and board poses): one round each is enough
     poses = {b.name: b for b in full.board_views}
@@ -745,8 +814,12 @@ def choose_free_intrinsics(
         # noisy, biased by the print underneath) would otherwise drown them
         group_means = [float(np.mean(np.minimum(e, cap))) for e in (e_c, e_d) if e.size]
         scores[cand] = float(np.mean(group_means)) if group_means else math.inf
-        dot_rms[cand] = float(np.sqrt(np.mean(e_d[e_d < cap]) * sigma_d**2)) if np.any(e_d < cap) else math.nan
-        corner_rms[cand] = float(np.sqrt(np.mean(e_c[e_c < cap]) * sigma_c**2)) if np.any(e_c < cap) else math.nan
+        dot_rms[cand] = (
+            float(np.sqrt(np.mean(e_d[e_d < cap]) * sigma_d**2)) if np.any(e_d < cap) else math.nan
+        )
+        corner_rms[cand] = (
+            float(np.sqrt(np.mean(e_c[e_c < cap]) * sigma_c**2)) if np.any(e_c < cap) else math.nan
+        )
     best = "none"
     for cand in ("focal", "centre", "focal+centre"):
         if scores[cand] < scores[best] * (1.0 - margin):

@@ -95,7 +95,9 @@ class ViewObservation:
         return float(np.median(self.hits_xyz_mm[self.lattice.assigned, 2]))
 
 
-def board_pose(uv_px: np.ndarray, xyz_board_mm: np.ndarray, camera: Camera, *, name: str = "view") -> tuple[np.ndarray, np.ndarray, float]:
+def board_pose(
+    uv_px: np.ndarray, xyz_board_mm: np.ndarray, camera: Camera, *, name: str = "view"
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Pose of a planar board from its corners: ``(R_cam_from_board, t_cam_from_board_mm, rms_px)``.
 
     Raises ``CalibrationError`` naming ``name`` when the corners cannot fix a pose (fewer than 4, or all on
@@ -141,7 +143,9 @@ def board_pose(uv_px: np.ndarray, xyz_board_mm: np.ndarray, camera: Camera, *, n
         raise CalibrationError(
             f"{name}: board pose ambiguous ({len(obj)} corners fit two tilts with {errors[order[0]]:.2f} and {errors[order[1]]:.2f} px)"
         )
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, D, rvec, tvec, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-12))
+    rvec, tvec = cv2.solvePnPRefineLM(
+        obj, img, K, D, rvec, tvec, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-12)
+    )
     projected, _ = cv2.projectPoints(obj, rvec, tvec, K, D)
     rms = float(np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - img.reshape(-1, 2)) ** 2, axis=1))))
     R, _ = cv2.Rodrigues(rvec)
@@ -205,20 +209,30 @@ def observe_view(
     """
     board_image = np.asarray(view.board_image)
     if board_image.shape[:2] != camera.image_shape:
-        raise ValueError(f"{view.name}: image shape {board_image.shape[:2]} differs from the camera's {camera.image_shape}")
+        raise ValueError(
+            f"{view.name}: image shape {board_image.shape[:2]} differs from the camera's {camera.image_shape}"
+        )
     detection = detect_board(board_image, board, name=view.name, camera=camera if complete_corners else None)
     laser_image = board_image if view.laser_image is None else np.asarray(view.laser_image)
     if laser_image.shape[:2] != camera.image_shape:
-        raise ValueError(f"{view.name}: laser image shape {laser_image.shape[:2]} differs from the camera's {camera.image_shape}")
+        raise ValueError(
+            f"{view.name}: laser image shape {laser_image.shape[:2]} differs from the camera's {camera.image_shape}"
+        )
     if laser_image.ndim == 3:
         laser_image = cv2.cvtColor(laser_image[..., :3].astype(np.uint8), cv2.COLOR_BGR2GRAY)
     background = None
     if view.laser_image is not None:
-        background = board_image if board_image.ndim == 2 else cv2.cvtColor(board_image[..., :3].astype(np.uint8), cv2.COLOR_BGR2GRAY)
+        background = (
+            board_image
+            if board_image.ndim == 2
+            else cv2.cvtColor(board_image[..., :3].astype(np.uint8), cv2.COLOR_BGR2GRAY)
+        )
     # texture left over from the print (markers) is dimmer than the dots; dots on the black print keep ≥ 0.2–0.4
     # of the median peak on the rendered and real boards we tried
     dots = detect_laser_dots(laser_image, background=background, min_relative_peak=min_relative_peak)
-    return observe_points(view.name, detection.uv_px, detection.xyz_board_mm, dots.uv_px, camera, axes=axes, min_dots=min_dots)
+    return observe_points(
+        view.name, detection.uv_px, detection.xyz_board_mm, dots.uv_px, camera, axes=axes, min_dots=min_dots
+    )
 
 
 def observe_points(
@@ -273,7 +287,9 @@ def observe_points(
     except ValueError as error:
         raise CalibrationError(f"{name}: laser grid not found ({error})") from None
     if lattice.assigned.sum() < min_dots:
-        raise CalibrationError(f"{name}: laser grid not found (only {int(lattice.assigned.sum())} dots on a lattice, need ≥ {min_dots})")
+        raise CalibrationError(
+            f"{name}: laser grid not found (only {int(lattice.assigned.sum())} dots on a lattice, need ≥ {min_dots})"
+        )
     normal = R[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (t @ normal) / (rays @ normal)
@@ -286,10 +302,20 @@ def observe_points(
     if len(corners_xyz) >= 2:
         gap, _ = cKDTree(corners_xyz[:, :2]).query(corners_xyz[:, :2], k=2)
         step = float(np.median(gap[:, 1]))
-        extent = np.concatenate([corners_xyz[:, :2].min(axis=0) - step, corners_xyz[:, :2].max(axis=0) + step])
+        extent = np.concatenate(
+            [corners_xyz[:, :2].min(axis=0) - step, corners_xyz[:, :2].max(axis=0) + step]
+        )
     return ViewObservation(
-        name=name, R_cam_from_board=R, t_cam_from_board_mm=t, reprojection_rms_px=rms,
-        n_board_corners=len(corners_uv_px), dots_uv_px=dots_uv_px, lattice=lattice, hits_xyz_mm=hits,
+        name=name,
+        R_cam_from_board=R,
+        t_cam_from_board_mm=t,
+        reprojection_rms_px=rms,
+        n_board_corners=len(corners_uv_px),
+        dots_uv_px=dots_uv_px,
+        lattice=lattice,
+        hits_xyz_mm=hits,
         spacing_mm=float(np.median(distance[:, 1])),
-        corners_uv_px=np.asarray(corners_uv_px, dtype=float).reshape(-1, 2), corners_xyz_board_mm=corners_xyz, board_extent_mm=extent,
+        corners_uv_px=np.asarray(corners_uv_px, dtype=float).reshape(-1, 2),
+        corners_xyz_board_mm=corners_xyz,
+        board_extent_mm=extent,
     )

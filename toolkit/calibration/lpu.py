@@ -199,8 +199,13 @@ def calibrate_lpu(
     failed: dict[str, str] = {}
     for k, view in enumerate(views):
         try:
-            observations.append(observe_view(view, camera, board, axes=axes, complete_corners=complete_corners))
-        except (BoardNotFound, CalibrationError) as error:  # a view without a usable board or grid is left out
+            observations.append(
+                observe_view(view, camera, board, axes=axes, complete_corners=complete_corners)
+            )
+        except (
+            BoardNotFound,
+            CalibrationError,
+        ) as error:  # a view without a usable board or grid is left out
             failed[view.name] = str(error)
             log.warning("%s", error)
         if progress is not None:
@@ -210,7 +215,9 @@ def calibrate_lpu(
             f"LPU calibration needs at least {min_views} views with a board and a laser grid, got {len(observations)} of {len(views)}: "
             + "; ".join(failed.values())
         )
-    result = calibrate_lpu_from_observations(observations, camera, grid_shape, hint=hint, nominal=nominal, centring=centring, min_views=min_views)
+    result = calibrate_lpu_from_observations(
+        observations, camera, grid_shape, hint=hint, nominal=nominal, centring=centring, min_views=min_views
+    )
     if failed:
         result = dataclasses.replace(result, rejected_views={**failed, **result.rejected_views})
     return result
@@ -252,17 +259,22 @@ def calibrate_lpu_from_observations(
     """
     min_views = max(3, int(min_views))
     if len(observations) < min_views:
-        raise CalibrationError(f"LPU calibration needs at least {min_views} views with a laser grid, got {len(observations)}")
+        raise CalibrationError(
+            f"LPU calibration needs at least {min_views} views with a laser grid, got {len(observations)}"
+        )
     nx, ny = (int(v) for v in grid_shape)
     offsets, problems = align_views(observations)
     used = [i for i, k in enumerate(offsets) if k is not None]
     if len(used) < min_views:
         raise CalibrationError(
-            f"only {len(used)} views could be aligned (need {min_views}): " + "; ".join(f"{k}: {v}" for k, v in problems.items())
+            f"only {len(used)} views could be aligned (need {min_views}): "
+            + "; ".join(f"{k}: {v}" for k, v in problems.items())
         )
     obs_used = [observations[i] for i in used]
     off_used = [offsets[i] for i in used]
-    index_resolution = _absolute_offset(obs_used, off_used, camera, (nx, ny), hint, nominal=nominal, centring=centring)
+    index_resolution = _absolute_offset(
+        obs_used, off_used, camera, (nx, ny), hint, nominal=nominal, centring=centring
+    )
     shift = np.asarray(index_resolution.shift, np.int64)
     beam_index, hits = [], []
     for obs, k in zip(obs_used, off_used):
@@ -273,7 +285,14 @@ def calibrate_lpu_from_observations(
         hits.append(obs.hits_xyz_mm)
     lines = fit_beam_lines(beam_index, hits, nx * ny)
     origin, _ = common_origin(lines.points_mm, lines.directions)
-    parametric = fit_parametric(np.concatenate(beam_index), np.concatenate(hits), (nx, ny), lines=lines, origin_mm=origin, centring=centring)
+    parametric = fit_parametric(
+        np.concatenate(beam_index),
+        np.concatenate(hits),
+        (nx, ny),
+        lines=lines,
+        origin_mm=origin,
+        centring=centring,
+    )
     # free lines: beams never fitted take the parametric line
     p_origins, p_dirs = parametric.projector.beams()
     fitted = lines.fitted

@@ -22,13 +22,34 @@ import numpy as np
 from vocalgrid.toolkit.geometry import Camera, LaserProjector, Rig
 
 from .boards import BoardSpec
-from .intrinsics import CalibrationError, CameraCalibration, calibrate_camera_from_images, conditioning_warnings
-from .joint import CAMERA_GROUPS, BoardView, CameraChoice, DotView, JointCalibration, beam_lines_from, choose_free_intrinsics, refine_jointly
+from .intrinsics import (
+    CalibrationError,
+    CameraCalibration,
+    calibrate_camera_from_images,
+    conditioning_warnings,
+)
+from .joint import (
+    CAMERA_GROUPS,
+    BoardView,
+    CameraChoice,
+    DotView,
+    JointCalibration,
+    beam_lines_from,
+    choose_free_intrinsics,
+    refine_jointly,
+)
 from .lpu import IndexHint, LaserCalibration, LaserView, calibrate_lpu
 from .uncertainty import RigUncertainty, rig_uncertainty
 
-__all__ = ["CAMERA_REFINEMENTS", "RigCalibration", "refine_rig", "calibrate_rig", "intrinsics_board_views", "LPU_CAMERA_MODELS",
-           "require_lpu_camera"]
+__all__ = [
+    "CAMERA_REFINEMENTS",
+    "RigCalibration",
+    "refine_rig",
+    "calibrate_rig",
+    "intrinsics_board_views",
+    "LPU_CAMERA_MODELS",
+    "require_lpu_camera",
+]
 
 log = logging.getLogger(__name__)
 
@@ -140,7 +161,9 @@ def intrinsics_board_views(calibration: CameraCalibration) -> list[BoardView]:
                                                  calibration.rvecs, calibration.tvecs):  # fmt: skip
         if keep and detection is not None:
             R = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))[0]
-            views.append(BoardView(name, detection.uv_px, detection.xyz_board_mm, R, np.asarray(tvec, dtype=float)))
+            views.append(
+                BoardView(name, detection.uv_px, detection.xyz_board_mm, R, np.asarray(tvec, dtype=float))
+            )
     return views
 
 
@@ -194,7 +217,9 @@ def refine_rig(
         When the joint refinement fails (see :func:`refine_jointly`, :func:`choose_free_intrinsics`).
     """
     if camera_refinement not in CAMERA_REFINEMENTS:
-        raise ValueError(f"camera_refinement must be one of {', '.join(CAMERA_REFINEMENTS)}, got {camera_refinement!r}")
+        raise ValueError(
+            f"camera_refinement must be one of {', '.join(CAMERA_REFINEMENTS)}, got {camera_refinement!r}"
+        )
     warnings: list[str] = []
     if joint and camera.distortion_model != "opencv5":
         warnings.append(f"the joint refinement models only the opencv5 distortion; with the {camera.distortion_model} camera the rig keeps "
@@ -219,16 +244,34 @@ def refine_rig(
     else:
         choice = choose_free_intrinsics(camera, projector, dot_views, fix_k3=fix_k3)
         free = choice.free_intrinsics
-    result = refine_jointly(camera, projector, board_views, dot_views, fix_k3=fix_k3, fix_distortion=not board_views, free_intrinsics=free)
+    result = refine_jointly(
+        camera,
+        projector,
+        board_views,
+        dot_views,
+        fix_k3=fix_k3,
+        fix_distortion=not board_views,
+        free_intrinsics=free,
+    )
     if result.free_intrinsics:
         rvecs = np.array([np.ravel(cv2.Rodrigues(b.R_cam_from_board)[0]) for b in result.board_views])
-        warnings += list(conditioning_warnings(result.camera, result.std_intrinsics, rvecs, [b.uv_px for b in result.board_views]))
-    if not board_views and set(result.free_intrinsics) != set(CAMERA_GROUPS["focal"] + CAMERA_GROUPS["centre"]):
-        kept = [n for n in CAMERA_GROUPS["focal"] + CAMERA_GROUPS["centre"] if n not in result.free_intrinsics]
+        warnings += list(
+            conditioning_warnings(
+                result.camera, result.std_intrinsics, rvecs, [b.uv_px for b in result.board_views]
+            )
+        )
+    if not board_views and set(result.free_intrinsics) != set(
+        CAMERA_GROUPS["focal"] + CAMERA_GROUPS["centre"]
+    ):
+        kept = [
+            n for n in CAMERA_GROUPS["focal"] + CAMERA_GROUPS["centre"] if n not in result.free_intrinsics
+        ]
         warnings.append(f"no intrinsics views were given: {', '.join(kept)} and the distortion are the given camera's, and the uncertainty "
                         "table leaves out the given camera's own; give the intrinsics views for the joint refinement")  # fmt: skip
     depths = [v.depth_mm for v in laser.views]
-    uncertainty = rig_uncertainty(result.rig, result.frame_covariance, np.linspace(min(depths), max(depths), 5))
+    uncertainty = rig_uncertainty(
+        result.rig, result.frame_covariance, np.linspace(min(depths), max(depths), 5)
+    )
     lines = Rig(camera=result.camera, projector=beam_lines_from(result, dot_views))
     return RigCalibration(rig=result.rig, rig_beam_lines=lines, laser=laser, camera_calibration=None, joint=result, camera_choice=choice,
                           uncertainty=uncertainty, warnings=tuple(warnings))  # fmt: skip

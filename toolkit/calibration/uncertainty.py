@@ -172,7 +172,9 @@ def rig_uncertainty(rig: Rig, frame_covariance: np.ndarray, depths_mm: Sequence[
             return xyz
 
         x0 = points(np.zeros(16))
-        E = np.stack([(points(np.eye(16)[k] * steps[k]) - x0).ravel() / steps[k] for k in range(16)], axis=-1)  # (3M, 16)
+        E = np.stack(
+            [(points(np.eye(16)[k] * steps[k]) - x0).ravel() / steps[k] for k in range(16)], axis=-1
+        )  # (3M, 16)
         field = E @ root
         m = len(x0)
         tri.append(float(np.sqrt(np.sum(field**2) / m)))

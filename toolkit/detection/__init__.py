@@ -12,7 +12,35 @@ The modules, each importing only those before it: ``_common`` (input checks, the
 
 from ._common import DOT_SPACING_RANGE_PX
 from .detect import detect_dots, detect_dots_video
-from .dots import Dots, FollowedDots, detect_dots_to_follow, dot_snr_map, follow_dots, follow_dots_batch, with_dots_gone_since
-from .spacing import DEFAULT_DEPTH_RANGE_MM, estimate_dot_spacing_px, estimate_video_spacing_px, rig_spacing_range_px
+from .dots import (
+    Dots,
+    FollowedDots,
+    detect_dots_to_follow,
+    dot_snr_map,
+    follow_dots,
+    follow_dots_batch,
+    with_dots_gone_since,
+)
+from .spacing import (
+    DEFAULT_DEPTH_RANGE_MM,
+    estimate_dot_spacing_px,
+    estimate_video_spacing_px,
+    rig_spacing_range_px,
+)
 
-__all__ = ["Dots", "FollowedDots", "detect_dots", "detect_dots_to_follow", "detect_dots_video", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "dot_snr_map", "estimate_dot_spacing_px", "estimate_video_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM", "DOT_SPACING_RANGE_PX"]
+__all__ = [
+    "Dots",
+    "FollowedDots",
+    "detect_dots",
+    "detect_dots_to_follow",
+    "detect_dots_video",
+    "follow_dots",
+    "follow_dots_batch",
+    "with_dots_gone_since",
+    "dot_snr_map",
+    "estimate_dot_spacing_px",
+    "estimate_video_spacing_px",
+    "rig_spacing_range_px",
+    "DEFAULT_DEPTH_RANGE_MM",
+    "DOT_SPACING_RANGE_PX",
+]

@@ -15,7 +15,13 @@ import numpy as np
 from vocalgrid.toolkit.checks import as_grey_frame, check_frame_size
 
 __all__ = [
-    "DOT_SPACING_RANGE_PX", "ITERATIONS_MAX", "as_frame", "as_mask", "check_frame_size", "check_iterations", "check_spacing_px",
+    "DOT_SPACING_RANGE_PX",
+    "ITERATIONS_MAX",
+    "as_frame",
+    "as_mask",
+    "check_frame_size",
+    "check_iterations",
+    "check_spacing_px",
     "coarse_blur",
 ]
 
@@ -34,15 +40,23 @@ def check_spacing_px(value: object, name: str = "spacing_px") -> float:
     try:
         spacing = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number of px in the sane range {low:g} … {high:g}, got {value!r}") from None
+        raise ValueError(
+            f"{name} must be a number of px in the sane range {low:g} … {high:g}, got {value!r}"
+        ) from None
     if not (math.isfinite(spacing) and low <= spacing <= high):
-        raise ValueError(f"{name} = {value!r} is outside the sane range {low:g} … {high:g} px (the distance between neighbouring laser dots)")
+        raise ValueError(
+            f"{name} = {value!r} is outside the sane range {low:g} … {high:g} px (the distance between neighbouring laser dots)"
+        )
     return spacing
 
 
 def check_iterations(value: object, name: str) -> None:
     """``ValueError`` naming ``name`` unless ``value`` is an integer 1 … :data:`ITERATIONS_MAX`."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 1 <= value <= ITERATIONS_MAX:
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not isinstance(value, (int, np.integer))
+        or not 1 <= value <= ITERATIONS_MAX
+    ):
         raise ValueError(f"{name} must be an integer in the sane range 1 … {ITERATIONS_MAX}, got {value!r}")
 
 
@@ -77,10 +91,14 @@ def coarse_blur(image: np.ndarray, sigma_px: float, factor: int) -> np.ndarray:
     small_w, small_h = -(-width // factor), -(-height // factor)
     padded = image
     if (small_h * factor, small_w * factor) != (height, width):
-        padded = cv2.copyMakeBorder(image, 0, small_h * factor - height, 0, small_w * factor - width, cv2.BORDER_REPLICATE)
+        padded = cv2.copyMakeBorder(
+            image, 0, small_h * factor - height, 0, small_w * factor - width, cv2.BORDER_REPLICATE
+        )
     small = cv2.resize(padded, (small_w, small_h), interpolation=cv2.INTER_AREA)
     # the area reduction is a box of `factor` pixels: variance factor²/12 of the wanted σ² is already there
     residual = math.sqrt(max(sigma_px**2 - factor**2 / 12.0, 0.25)) / factor
     small = cv2.GaussianBlur(small, (0, 0), residual)
     # reduced pixel k sits at full-resolution k·f + (f − 1)/2, the centre of the f pixels it averages
-    return cv2.resize(small, (small_w * factor, small_h * factor), interpolation=cv2.INTER_LINEAR)[:height, :width]
+    return cv2.resize(small, (small_w * factor, small_h * factor), interpolation=cv2.INTER_LINEAR)[
+        :height, :width
+    ]

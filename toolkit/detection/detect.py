@@ -121,9 +121,18 @@ def detect_dots(
             logger.info("no periodic dot pattern found in the frame; no dots")
             return Dots.empty()
     return detect_dots_at_spacing(
-        frame, spacing_px=spacing_px, roi_mask=roi_mask, exclude_mask=exclude_mask, dot_sigma_px=dot_sigma_px, min_snr=min_snr,
-        adaptive_threshold=adaptive_threshold, max_ring_ratio=max_ring_ratio, max_elongation=max_elongation,
-        centroid_iterations=centroid_iterations, max_brightness_ratio=max_brightness_ratio, lattice_support=lattice_support,
+        frame,
+        spacing_px=spacing_px,
+        roi_mask=roi_mask,
+        exclude_mask=exclude_mask,
+        dot_sigma_px=dot_sigma_px,
+        min_snr=min_snr,
+        adaptive_threshold=adaptive_threshold,
+        max_ring_ratio=max_ring_ratio,
+        max_elongation=max_elongation,
+        centroid_iterations=centroid_iterations,
+        max_brightness_ratio=max_brightness_ratio,
+        lattice_support=lattice_support,
     )
 
 
@@ -185,10 +194,14 @@ def detect_dots_video(
     for f in range(n_frames):
         exclude = None if exclude_masks is None else exclude_masks[f]
         if keyframe_every == 1:
-            dots = detect_dots(frames[f], roi_mask=roi_mask, exclude_mask=exclude, spacing_px=spacing_px, **options)  # type: ignore[arg-type]
+            dots = detect_dots(
+                frames[f], roi_mask=roi_mask, exclude_mask=exclude, spacing_px=spacing_px, **options
+            )  # type: ignore[arg-type]
         else:
             if f % keyframe_every == 0 or followed is None:
-                followed = key = detect_dots_to_follow(frames[f], spacing_px=spacing_px, earlier=key, **options)
+                followed = key = detect_dots_to_follow(
+                    frames[f], spacing_px=spacing_px, earlier=key, **options
+                )
             else:
                 followed = follow_dots(frames[f], followed, spacing_px=spacing_px, **follow_options)  # type: ignore[arg-type]
             dots = _inside_masks(followed.dots, roi_mask, exclude)

@@ -39,7 +39,17 @@ from vocalgrid.toolkit._numerics import MAD_TO_SIGMA, odd_size, otsu_threshold
 from ._common import as_frame, as_mask, check_iterations, check_spacing_px, coarse_blur
 from .lattice import lattice_supported
 
-__all__ = ["Dots", "FollowedDots", "detect_dots_at_spacing", "detect_dots_to_follow", "follow_dots", "follow_dots_batch", "with_dots_gone_since", "dot_snr_map", "dots_in_mask"]
+__all__ = [
+    "Dots",
+    "FollowedDots",
+    "detect_dots_at_spacing",
+    "detect_dots_to_follow",
+    "follow_dots",
+    "follow_dots_batch",
+    "with_dots_gone_since",
+    "dot_snr_map",
+    "dots_in_mask",
+]
 
 #: The band-pass's scales in dot spacings: a dot's Gaussian σ (real HLE dots: 1.05–1.15 px at 8.5–9.5 px
 #: spacing) and the background blur (about two dot σ). A background at half a spacing let the neighbouring
@@ -80,13 +90,19 @@ class Dots:
     score: np.ndarray
 
     def __post_init__(self) -> None:
-        uv = np.asarray(self.uv_px, dtype=np.float64).reshape(-1, 2) if np.size(self.uv_px) == 0 else np.asarray(self.uv_px, dtype=np.float64)
+        uv = (
+            np.asarray(self.uv_px, dtype=np.float64).reshape(-1, 2)
+            if np.size(self.uv_px) == 0
+            else np.asarray(self.uv_px, dtype=np.float64)
+        )
         if uv.ndim != 2 or uv.shape[1] != 2:
             raise ValueError(f"Dots.uv_px must have shape (M, 2), got {uv.shape}")
         peak = np.asarray(self.peak, dtype=np.float64).reshape(-1)
         score = np.asarray(self.score, dtype=np.float64).reshape(-1)
         if not (len(peak) == len(score) == len(uv)):
-            raise ValueError(f"Dots fields must have the same length, got uv_px {len(uv)}, peak {len(peak)}, score {len(score)}")
+            raise ValueError(
+                f"Dots fields must have the same length, got uv_px {len(uv)}, peak {len(peak)}, score {len(score)}"
+            )
         object.__setattr__(self, "uv_px", uv)
         object.__setattr__(self, "peak", peak)
         object.__setattr__(self, "score", score)
@@ -127,8 +143,14 @@ def _local_sd(mean_abs_residual: np.ndarray, quantisation: float) -> np.ndarray:
 
 #: The defaults of :func:`~vocalgrid.toolkit.detection.detect_dots`' options that :func:`_detect` takes.
 _DETECT_DEFAULTS: dict[str, Any] = {
-    "dot_sigma_px": None, "min_snr": 4.0, "adaptive_threshold": True, "max_ring_ratio": 0.5, "max_elongation": 2.0,
-    "centroid_iterations": 3, "max_brightness_ratio": 6.0, "lattice_support": True,
+    "dot_sigma_px": None,
+    "min_snr": 4.0,
+    "adaptive_threshold": True,
+    "max_ring_ratio": 0.5,
+    "max_elongation": 2.0,
+    "centroid_iterations": 3,
+    "max_brightness_ratio": 6.0,
+    "lattice_support": True,
 }
 
 #: What :func:`_detect` returns for a frame without dots.
@@ -173,13 +195,29 @@ def detect_dots_at_spacing(frame: np.ndarray, *, spacing_px: float, roi_mask: np
         For a frame, mask, spacing or option out of range (before any work), as
         :func:`~vocalgrid.toolkit.detection.detect_dots`.
     """
-    return _detect(frame, roi_mask=roi_mask, exclude_mask=exclude_mask, spacing_px=spacing_px, **{**_DETECT_DEFAULTS, **options})[0]
+    return _detect(
+        frame,
+        roi_mask=roi_mask,
+        exclude_mask=exclude_mask,
+        spacing_px=spacing_px,
+        **{**_DETECT_DEFAULTS, **options},
+    )[0]
 
 
 def _detect(
-    frame: np.ndarray, *, roi_mask: np.ndarray | None, exclude_mask: np.ndarray | None, spacing_px: float,
-    dot_sigma_px: float | None, min_snr: float, adaptive_threshold: bool, max_ring_ratio: float, max_elongation: float,
-    centroid_iterations: int, max_brightness_ratio: float, lattice_support: bool = True,
+    frame: np.ndarray,
+    *,
+    roi_mask: np.ndarray | None,
+    exclude_mask: np.ndarray | None,
+    spacing_px: float,
+    dot_sigma_px: float | None,
+    min_snr: float,
+    adaptive_threshold: bool,
+    max_ring_ratio: float,
+    max_elongation: float,
+    centroid_iterations: int,
+    max_brightness_ratio: float,
+    lattice_support: bool = True,
 ) -> tuple[Dots, np.ndarray, float]:
     """:func:`detect_dots_at_spacing`, also returning each dot's local noise level and the frame's strength floor
     (what :func:`follow_dots` needs to go on judging the dots in the frames after)."""
@@ -233,7 +271,12 @@ def _detect(
     local_noise = np.maximum(_local_sd(local_pixel[rows, cols], quantisation) * gain, 0.5 * noise)
     strength = response[rows, cols]
     strong_enough = strength > min_snr * local_noise
-    rows, cols, strength, local_noise = rows[strong_enough], cols[strong_enough], strength[strong_enough], local_noise[strong_enough]
+    rows, cols, strength, local_noise = (
+        rows[strong_enough],
+        cols[strong_enough],
+        strength[strong_enough],
+        local_noise[strong_enough],
+    )
     if rows.size == 0:
         return _NOTHING
     # plateaus (saturated dots) give several equal maxima: keep one per plateau, the first in scan order
@@ -252,7 +295,12 @@ def _detect(
                     floor = float(math.exp(threshold))
                     weak = ~strong
                     if not lattice_support:
-                        rows, cols, strength, local_noise = rows[strong], cols[strong], strength[strong], local_noise[strong]
+                        rows, cols, strength, local_noise = (
+                            rows[strong],
+                            cols[strong],
+                            strength[strong],
+                            local_noise[strong],
+                        )
                         weak = weak[strong]
 
     # iterated centroid on the background-subtracted, lightly smoothed frame
@@ -290,7 +338,16 @@ def _detect(
         if not changed.any():
             break
         active, iu, iv = active[changed], next_u[changed], next_v[changed]
-    centre_u, centre_v = _gaussian_centroid(image, background, centre_u, centre_v, cols, rows, sigma_px=_centroid_sigma(spacing_px, dot_sigma_px), radius=radius)
+    centre_u, centre_v = _gaussian_centroid(
+        image,
+        background,
+        centre_u,
+        centre_v,
+        cols,
+        rows,
+        sigma_px=_centroid_sigma(spacing_px, dot_sigma_px),
+        radius=radius,
+    )
     # elongation from the Hessian of the smoothed frame at the maximum: a dot curves down in every
     # direction, a bright line (a highlight along a fold edge) hardly along itself
     step = max(1, int(round(sigma)))
@@ -305,7 +362,11 @@ def _detect(
     spread = np.sqrt(0.25 * (d_uu - d_vv) ** 2 + d_uv**2)
     strongest_curvature = half_trace - spread  # most negative eigenvalue
     weakest_curvature = half_trace + spread
-    shape_ok = (total > 0) & (strongest_curvature < 0) & (-weakest_curvature * max_elongation**2 >= -strongest_curvature)
+    shape_ok = (
+        (total > 0)
+        & (strongest_curvature < 0)
+        & (-weakest_curvature * max_elongation**2 >= -strongest_curvature)
+    )
     # size: a laser dot has faded to the background a little under half a spacing from its centre; a
     # specular highlight (or a glare patch) is still bright there
     ring_radius = 0.4 * spacing_px
@@ -332,7 +393,9 @@ def _detect(
     if weak.any():
         # faint real dots fall below Otsu's split with the texture: a weak maximum is a dot where it sits on
         # the lattice of the strong ones, and is followed in the frames after like them
-        supported = lattice_supported(np.stack([centre_u, centre_v], axis=-1), shape_ok & ~weak, shape_ok & weak, spacing_px)
+        supported = lattice_supported(
+            np.stack([centre_u, centre_v], axis=-1), shape_ok & ~weak, shape_ok & weak, spacing_px
+        )
         if supported.any():
             floor = min(floor, _FOLLOW_FLOOR_MARGIN * float(strength[supported].min()))
         shape_ok &= ~weak | supported
@@ -340,15 +403,27 @@ def _detect(
     peak = smooth[rows, cols][shape_ok].astype(np.float64)
     score = (strength / local_noise)[shape_ok].astype(np.float64)
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
-    return Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside]), local_noise[shape_ok][inside].astype(np.float64), floor
+    return (
+        Dots(uv_px=uv[inside], peak=peak[inside], score=score[inside]),
+        local_noise[shape_ok][inside].astype(np.float64),
+        floor,
+    )
 
 
 #: A weak dot accepted by the lattice is followed while its response stays above this share of the weakest such.
 _FOLLOW_FLOOR_MARGIN = 0.8
 
 def _gaussian_centroid(
-    image: np.ndarray, background: np.ndarray, u: np.ndarray, v: np.ndarray, cols: np.ndarray, rows: np.ndarray, *,
-    sigma_px: float, radius: int, iterations: int = 4,
+    image: np.ndarray,
+    background: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    cols: np.ndarray,
+    rows: np.ndarray,
+    *,
+    sigma_px: float,
+    radius: int,
+    iterations: int = 4,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Final sub-pixel centre: the centroid weighted by a Gaussian of ``sigma_px`` around the current centre.
 
@@ -431,8 +506,19 @@ class FollowedDots:
 _FOLLOW_RELAX = 2.0
 
 
-def _window_centroid(window: np.ndarray, cols: np.ndarray, rows: np.ndarray, u: np.ndarray, v: np.ndarray, offsets: np.ndarray, *,
-                     sigma_px: float, radius: int, iterations: int, relax: float) -> tuple[np.ndarray, np.ndarray]:
+def _window_centroid(
+    window: np.ndarray,
+    cols: np.ndarray,
+    rows: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    offsets: np.ndarray,
+    *,
+    sigma_px: float,
+    radius: int,
+    iterations: int,
+    relax: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """The Gaussian-weighted centroid of :func:`_gaussian_centroid` in fixed windows (n, k, k) centred on
     pixels ``(cols, rows)``, started at ``(u, v)``; a centre may not move more than ``radius`` from its
     window's centre."""
@@ -454,7 +540,9 @@ def _window_centroid(window: np.ndarray, cols: np.ndarray, rows: np.ndarray, u: 
     return u, v
 
 
-def detect_dots_to_follow(frame: np.ndarray, *, spacing_px: float, earlier: FollowedDots | None = None, **options: Any) -> FollowedDots:
+def detect_dots_to_follow(
+    frame: np.ndarray, *, spacing_px: float, earlier: FollowedDots | None = None, **options: Any
+) -> FollowedDots:
     """A full :func:`~vocalgrid.toolkit.detection.detect_dots` of a key frame, in the form :func:`follow_dots` continues from.
 
     ``earlier``: the key frame before (its :func:`detect_dots_to_follow`); its dots that this frame does not
@@ -480,8 +568,17 @@ def detect_dots_to_follow(frame: np.ndarray, *, spacing_px: float, earlier: Foll
         The dots found (``seen`` True; centres ``uv_px`` in px), with their local noise levels and the frame's
         strength floor, followed by the unseen entries carried on from ``earlier``.
     """
-    dots, noise, floor = _detect(frame, roi_mask=None, exclude_mask=None, spacing_px=spacing_px, **{**_DETECT_DEFAULTS, **options})
-    key = FollowedDots(uv_px=dots.uv_px, noise=noise, seen=np.ones(len(dots), bool), peak=dots.peak, score=dots.score, floor=floor)
+    dots, noise, floor = _detect(
+        frame, roi_mask=None, exclude_mask=None, spacing_px=spacing_px, **{**_DETECT_DEFAULTS, **options}
+    )
+    key = FollowedDots(
+        uv_px=dots.uv_px,
+        noise=noise,
+        seen=np.ones(len(dots), bool),
+        peak=dots.peak,
+        score=dots.score,
+        floor=floor,
+    )
     return key if earlier is None else with_dots_gone_since(key, earlier, spacing_px=spacing_px)
 
 
@@ -518,14 +615,24 @@ def with_dots_gone_since(key: FollowedDots, earlier: FollowedDots, *, spacing_px
         return key
     pick = np.flatnonzero(earlier.seen)[gone]
     return FollowedDots(
-        uv_px=np.concatenate([key.uv_px, earlier.uv_px[pick]]), noise=np.concatenate([key.noise, earlier.noise[pick]]),
-        seen=np.concatenate([key.seen, np.zeros(pick.size, bool)]), peak=np.concatenate([key.peak, earlier.peak[pick]]),
-        score=np.concatenate([key.score, earlier.score[pick]]), floor=key.floor,
+        uv_px=np.concatenate([key.uv_px, earlier.uv_px[pick]]),
+        noise=np.concatenate([key.noise, earlier.noise[pick]]),
+        seen=np.concatenate([key.seen, np.zeros(pick.size, bool)]),
+        peak=np.concatenate([key.peak, earlier.peak[pick]]),
+        score=np.concatenate([key.score, earlier.score[pick]]),
+        floor=key.floor,
     )
 
 
-def follow_dots(frame: np.ndarray, previous: FollowedDots, *, spacing_px: float, dot_sigma_px: float | None = None,
-                min_snr: float = 4.0, iterations: int = 2) -> FollowedDots:
+def follow_dots(
+    frame: np.ndarray,
+    previous: FollowedDots,
+    *,
+    spacing_px: float,
+    dot_sigma_px: float | None = None,
+    min_snr: float = 4.0,
+    iterations: int = 2,
+) -> FollowedDots:
     """The dots of ``previous`` found again in the next ``frame`` of a video, by a local search.
 
     At 4000 frames/s a dot moves well under a pixel from one frame to the next, so each one is re-centred
@@ -564,12 +671,25 @@ def follow_dots(frame: np.ndarray, previous: FollowedDots, *, spacing_px: float,
     ValueError
         For a spacing or ``iterations`` out of range, or a frame that is not a finite monochrome 2-D array.
     """
-    return follow_dots_batch([frame], [previous], spacing_px=spacing_px, dot_sigma_px=dot_sigma_px, min_snr=min_snr,
-                             iterations=iterations)[0]
+    return follow_dots_batch(
+        [frame],
+        [previous],
+        spacing_px=spacing_px,
+        dot_sigma_px=dot_sigma_px,
+        min_snr=min_snr,
+        iterations=iterations,
+    )[0]
 
 
-def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedDots], *, spacing_px: float,
-                      dot_sigma_px: float | None = None, min_snr: float = 4.0, iterations: int = 2) -> list[FollowedDots]:
+def follow_dots_batch(
+    frames: Sequence[np.ndarray],
+    previous: Sequence[FollowedDots],
+    *,
+    spacing_px: float,
+    dot_sigma_px: float | None = None,
+    min_snr: float = 4.0,
+    iterations: int = 2,
+) -> list[FollowedDots]:
     """:func:`follow_dots` of several independent (frame, dots) pairs at once (e.g. the next frame of several
     runs of a video): the same results, with the per-dot arithmetic done once for all of them.
 
@@ -612,7 +732,10 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
     rows = _clip_index(np.round(last[:, 1]).astype(int), height)
     # one window per dot around where it was, minus the background, above its median (as the key frame's
     # centroid); the dot moves well under a pixel per frame, so the window is not moved with it
-    where = _clip_index(rows[:, None] + offsets, height)[:, :, None] * width + _clip_index(cols[:, None] + offsets, width)[:, None, :]
+    where = (
+        _clip_index(rows[:, None] + offsets, height)[:, :, None] * width
+        + _clip_index(cols[:, None] + offsets, width)[:, None, :]
+    )
     bounds = np.concatenate([[0], np.cumsum(counts)])
     raw = np.empty(where.shape, np.float32)
     behind = np.empty(where.shape, np.float32)
@@ -625,9 +748,21 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
     flat_window = window.reshape(len(window), -1)
     middle = flat_window.shape[1] // 2
     # float64 once here, not inside each of the centroid's products with its float64 weights (the same sums)
-    window = np.maximum(window - np.partition(flat_window, middle, axis=1)[:, middle, None, None], 0.0).astype(np.float64)
-    u, v = _window_centroid(window, cols, rows, last[:, 0], last[:, 1], offsets, sigma_px=_centroid_sigma(spacing_px, dot_sigma_px), radius=radius,
-                            iterations=iterations, relax=_FOLLOW_RELAX)
+    window = np.maximum(
+        window - np.partition(flat_window, middle, axis=1)[:, middle, None, None], 0.0
+    ).astype(np.float64)
+    u, v = _window_centroid(
+        window,
+        cols,
+        rows,
+        last[:, 0],
+        last[:, 1],
+        offsets,
+        sigma_px=_centroid_sigma(spacing_px, dot_sigma_px),
+        radius=radius,
+        iterations=iterations,
+        relax=_FOLLOW_RELAX,
+    )
     # the band-passed response at the dot: the frame smoothed at the dot scale (a separable Gaussian over the
     # window) minus the background there
     weight = np.exp(-(offsets.astype(float) ** 2) / (2.0 * sigma**2))
@@ -658,8 +793,16 @@ def follow_dots_batch(frames: Sequence[np.ndarray], previous: Sequence[FollowedD
     for k, p in enumerate(previous):
         part = slice(bounds[k], bounds[k + 1])
         kept = keep[part]
-        out.append(FollowedDots(uv_px=uv[part][kept], noise=p.noise[kept], seen=seen[part][kept], peak=peak[part][kept],
-                                score=score[part][kept], floor=p.floor))
+        out.append(
+            FollowedDots(
+                uv_px=uv[part][kept],
+                noise=p.noise[kept],
+                seen=seen[part][kept],
+                peak=peak[part][kept],
+                score=score[part][kept],
+                floor=p.floor,
+            )
+        )
     return out
 
 
@@ -678,7 +821,9 @@ def _saturation_level(dtype: np.dtype) -> float | None:
     return None
 
 
-def dot_snr_map(frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def dot_snr_map(
+    frame: np.ndarray, spacing_px: float, *, dot_sigma_px: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The detector's band-passed response in units of the local noise, and the smooth background.
 
     ``snr`` (H, W): what :func:`~vocalgrid.toolkit.detection.detect_dots` thresholds (a dot of this frame scores about its ``score``

@@ -40,7 +40,12 @@ from .lattice import lattice_basis, lattice_neighbour_counts
 if TYPE_CHECKING:  # pragma: no cover
     from vocalgrid.toolkit.geometry import Rig
 
-__all__ = ["estimate_dot_spacing_px", "estimate_video_spacing_px", "rig_spacing_range_px", "DEFAULT_DEPTH_RANGE_MM"]
+__all__ = [
+    "estimate_dot_spacing_px",
+    "estimate_video_spacing_px",
+    "rig_spacing_range_px",
+    "DEFAULT_DEPTH_RANGE_MM",
+]
 
 
 #: Camera depths (mm) over which a rig's grid spacing is considered when none is given: from a close
@@ -76,7 +81,11 @@ def rig_spacing_range_px(rig: Rig, depth_range_mm: tuple[float, float] | None = 
     ValueError
         When the grid lands in the image at none of the sampled depths.
     """
-    near, far = DEFAULT_DEPTH_RANGE_MM if depth_range_mm is None else (float(depth_range_mm[0]), float(depth_range_mm[1]))
+    near, far = (
+        DEFAULT_DEPTH_RANGE_MM
+        if depth_range_mm is None
+        else (float(depth_range_mm[0]), float(depth_range_mm[1]))
+    )
     values = []
     for z in np.geomspace(near, far, 7):
         footprint = rig.footprint(float(z))
@@ -139,7 +148,10 @@ def estimate_dot_spacing_px(
     if spacing_range_px is not None:
         if len(spacing_range_px) != 2:
             raise ValueError(f"spacing_range_px must be (low, high) px, got {spacing_range_px!r}")
-        spacing_range_px = (check_spacing_px(spacing_range_px[0], "spacing_range_px[0]"), check_spacing_px(spacing_range_px[1], "spacing_range_px[1]"))
+        spacing_range_px = (
+            check_spacing_px(spacing_range_px[0], "spacing_range_px[0]"),
+            check_spacing_px(spacing_range_px[1], "spacing_range_px[1]"),
+        )
     image = _as_image(frame)
     height, width = image.shape
     if spacing_range_px is None:
@@ -201,7 +213,11 @@ def estimate_video_spacing_px(
     roi = _as_roi(roi_mask, images[0].shape)
 
     def one(image: np.ndarray) -> float:
-        return _estimate(image, roi, low, high) if rig is not None else _estimate_without_rig(image, roi, low, high)
+        return (
+            _estimate(image, roi, low, high)
+            if rig is not None
+            else _estimate_without_rig(image, roi, low, high)
+        )
 
     if workers > 1 and len(images) > 1:
         with ThreadPoolExecutor(min(workers, len(images)), thread_name_prefix="vocalgrid-spacing") as pool:
@@ -212,7 +228,9 @@ def estimate_video_spacing_px(
     return float(np.median(finite)) if finite else math.nan
 
 
-def _search_range(shape: tuple[int, int], rig: Rig | None, depth_range_mm: tuple[float, float] | None) -> tuple[float, float]:
+def _search_range(
+    shape: tuple[int, int], rig: Rig | None, depth_range_mm: tuple[float, float] | None
+) -> tuple[float, float]:
     """The spacings (px) to search: the rig's over the working depths (±15 %), up to a quarter of the frame;
     without a rig 4 px to a quarter of the frame."""
     height, width = shape
@@ -222,8 +240,10 @@ def _search_range(shape: tuple[int, int], rig: Rig | None, depth_range_mm: tuple
         reach = min(height, width) / 4.0  # a period needs a few repeats inside the frame to be measured
         if low > reach:
             near, far = DEFAULT_DEPTH_RANGE_MM if depth_range_mm is None else depth_range_mm
-            raise ValueError(f"over the working depths {near:g}–{far:g} mm the rig's dots would be at least {low / 0.85:.0f} px "
-                             f"apart, too far for a {width}x{height} frame to show a dot pattern; check the depth range")
+            raise ValueError(
+                f"over the working depths {near:g}–{far:g} mm the rig's dots would be at least {low / 0.85:.0f} px "
+                f"apart, too far for a {width}x{height} frame to show a dot pattern; check the depth range"
+            )
         return low, min(high, reach)
     return 4.0, max(6.0, min(height, width) / 4.0)
 
@@ -263,7 +283,9 @@ def _lattice_dots(image: np.ndarray, roi: np.ndarray | None, spacing_px: float) 
     return int(np.count_nonzero(found >= 3)), float(lengths.mean())
 
 
-def _lattice_scale_scan(image: np.ndarray, roi: np.ndarray | None, low: float, high: float) -> tuple[float, float] | None:
+def _lattice_scale_scan(
+    image: np.ndarray, roi: np.ndarray | None, low: float, high: float
+) -> tuple[float, float] | None:
     """The band of trial spacings (px) at which the frame's dots form a lattice (see the module notes), or
     None when no trial spacing shows one."""
     trials = np.exp(np.arange(math.log(low), math.log(high) + 1e-9, math.log(_SCAN_RATIO)))
@@ -274,7 +296,9 @@ def _lattice_scale_scan(image: np.ndarray, roi: np.ndarray | None, low: float, h
     return float(band.min()), float(band.max())
 
 
-def _lattice_refined(image: np.ndarray, roi: np.ndarray | None, spacing_px: float, low: float, high: float) -> float:
+def _lattice_refined(
+    image: np.ndarray, roi: np.ndarray | None, spacing_px: float, low: float, high: float
+) -> float:
     """``spacing_px`` replaced by the mean step length of the lattice of the dots detected at it, until it
     settles (a spectral estimate can sit 10–25 % off on textured frames; the steps of the dots cannot),
     never outside the search range ``low`` … ``high``."""
@@ -324,7 +348,9 @@ def _estimate(image: np.ndarray, roi_mask: np.ndarray | None, low: float, high: 
         raise ValueError(f"the spacing search range must satisfy 2 <= low < high, got ({low}, {high})")
     # the tissue shading: far coarser than the lattice, so blurred at up to an eighth of the resolution
     shading_sigma = max(2.0, 1.5 * high)
-    coarse = coarse_blur(image, shading_sigma, 1 if min(height, width) < 64 else max(1, min(8, int(shading_sigma // 4.0))))
+    coarse = coarse_blur(
+        image, shading_sigma, 1 if min(height, width) < 64 else max(1, min(8, int(shading_sigma // 4.0)))
+    )
     detail = image - coarse
     roi = None
     if roi_mask is not None:
@@ -388,7 +414,9 @@ def _estimate(image: np.ndarray, roi_mask: np.ndarray | None, low: float, high: 
             pr, pc = py - 2 + j[0], px - 2 + j[1]
             best_score = score
             best_vector = (vy, vx)
-            best_radius = 0.5 * (_refined_radius(whitened, r, c, centre) + _refined_radius(whitened, pr, pc, centre))
+            best_radius = 0.5 * (
+                _refined_radius(whitened, r, c, centre) + _refined_radius(whitened, pr, pc, centre)
+            )
     if best_score < 3.0 or not math.isfinite(best_radius) or best_radius <= 0:
         return math.nan
     # the winner may be a diagonal harmonic (a + b); the fundamentals a, b then sit at (v ± R90·v) / 2, and

@@ -14,7 +14,13 @@ import numpy as np
 from vocalgrid.toolkit.geometry import Camera, ParametricLaserProjector, Plane, Rig
 from vocalgrid.toolkit.geometry.triangulation import closest_points_between_lines
 
-__all__ = ["CalibrationErrors", "calibration_errors", "distortion_difference_px", "lines_common_point", "rigid_fit_rms"]
+__all__ = [
+    "CalibrationErrors",
+    "calibration_errors",
+    "distortion_difference_px",
+    "lines_common_point",
+    "rigid_fit_rms",
+]
 
 
 @dataclass(frozen=True)
@@ -150,7 +156,9 @@ def rigid_fit_rms(points: np.ndarray, reference: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((moved - qc) ** 2, axis=1))))
 
 
-def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float = 65.0, held_out_tilt_deg: float = 0.0) -> CalibrationErrors:
+def calibration_errors(
+    estimated: Rig, truth: Rig, *, held_out_depth_mm: float = 65.0, held_out_tilt_deg: float = 0.0
+) -> CalibrationErrors:
     """Compare an estimated rig with the truth.
 
     Parameters
@@ -176,7 +184,9 @@ def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float =
     if estimated.grid_shape != truth.grid_shape:
         raise ValueError(f"grid shapes differ: estimated {estimated.grid_shape}, truth {truth.grid_shape}")
     if estimated.camera.image_size_px != truth.camera.image_size_px:
-        raise ValueError(f"image sizes differ: estimated {estimated.camera.image_size_px}, truth {truth.camera.image_size_px}")
+        raise ValueError(
+            f"image sizes differ: estimated {estimated.camera.image_size_px}, truth {truth.camera.image_size_px}"
+        )
     ce, ct = estimated.camera, truth.camera
     eo, ed = estimated.beams()
     to, td = truth.beams()
@@ -190,7 +200,10 @@ def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float =
         else math.nan
     )
     tilt = math.radians(held_out_tilt_deg)
-    plane = Plane(point_mm=np.array([0.0, 0.0, held_out_depth_mm]), normal=np.array([0.0, -math.sin(tilt), math.cos(tilt)]))
+    plane = Plane(
+        point_mm=np.array([0.0, 0.0, held_out_depth_mm]),
+        normal=np.array([0.0, -math.sin(tilt), math.cos(tilt)]),
+    )
     hits = truth.beam_hits(plane)
     seen = hits.inside
     n = int(seen.sum())
@@ -203,12 +216,20 @@ def calibration_errors(estimated: Rig, truth: Rig, *, held_out_depth_mm: float =
     else:
         tri_rms = tri_max = tri_rigid = math.nan
     return CalibrationErrors(
-        fx_px=ce.fx_px - ct.fx_px, fy_px=ce.fy_px - ct.fy_px, cx_px=ce.cx_px - ct.cx_px, cy_px=ce.cy_px - ct.cy_px,
+        fx_px=ce.fx_px - ct.fx_px,
+        fy_px=ce.fy_px - ct.fy_px,
+        cx_px=ce.cx_px - ct.cx_px,
+        cy_px=ce.cy_px - ct.cy_px,
         distortion_px=distortion_difference_px(ce, ct),
-        beam_angle_deg_median=float(np.median(angle)), beam_angle_deg_max=float(np.max(angle)),
-        origin_mm=float(np.linalg.norm(e_origin - t_origin)), beam_spacing_rad=float(alpha),
-        triangulation_rms_mm=tri_rms, triangulation_max_mm=tri_max,
-        held_out_depth_mm=float(held_out_depth_mm), n_beams_triangulated=n, triangulation_rigid_rms_mm=tri_rigid,
+        beam_angle_deg_median=float(np.median(angle)),
+        beam_angle_deg_max=float(np.max(angle)),
+        origin_mm=float(np.linalg.norm(e_origin - t_origin)),
+        beam_spacing_rad=float(alpha),
+        triangulation_rms_mm=tri_rms,
+        triangulation_max_mm=tri_max,
+        held_out_depth_mm=float(held_out_depth_mm),
+        n_beams_triangulated=n,
+        triangulation_rigid_rms_mm=tri_rigid,
         held_out_tilt_deg=float(held_out_tilt_deg),
     )
 

@@ -51,7 +51,9 @@ class DetectionScore:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def match_detections(detected_uv_px: np.ndarray, true_uv_px: np.ndarray, *, tolerance_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def match_detections(
+    detected_uv_px: np.ndarray, true_uv_px: np.ndarray, *, tolerance_px: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One-to-one matches between detections and true dots within ``tolerance_px``.
 
     Parameters
@@ -95,18 +97,29 @@ def _score(n_true: int, n_detected: int, distances: np.ndarray, tolerance_px: fl
     matched = len(distances)
     precision = matched / n_detected if n_detected else float("nan")
     recall = matched / n_true if n_true else float("nan")
-    f1 = 2 * precision * recall / (precision + recall) if n_detected and n_true and (precision + recall) > 0 else (0.0 if n_detected and n_true else float("nan"))
+    f1 = (
+        2 * precision * recall / (precision + recall)
+        if n_detected and n_true and (precision + recall) > 0
+        else (0.0 if n_detected and n_true else float("nan"))
+    )
     has = matched > 0
     return DetectionScore(
-        tolerance_px=float(tolerance_px), n_true=int(n_true), n_detected=int(n_detected), n_matched=int(matched),
-        precision=float(precision), recall=float(recall), f1=float(f1),
+        tolerance_px=float(tolerance_px),
+        n_true=int(n_true),
+        n_detected=int(n_detected),
+        n_matched=int(matched),
+        precision=float(precision),
+        recall=float(recall),
+        f1=float(f1),
         mean_error_px=float(distances.mean()) if has else float("nan"),
         median_error_px=float(np.median(distances)) if has else float("nan"),
         rms_error_px=float(np.sqrt(np.mean(distances**2))) if has else float("nan"),
     )
 
 
-def score_detections(detected_uv_px: np.ndarray, true_uv_px: np.ndarray, *, tolerance_px: float = 2.0) -> DetectionScore:
+def score_detections(
+    detected_uv_px: np.ndarray, true_uv_px: np.ndarray, *, tolerance_px: float = 2.0
+) -> DetectionScore:
     """Precision, recall, F1 and localisation error of one frame's detections.
 
     Parameters
@@ -129,7 +142,10 @@ def score_detections(detected_uv_px: np.ndarray, true_uv_px: np.ndarray, *, tole
 
 
 def score_detections_video(
-    detected_uv_px: Sequence[np.ndarray], true_uv_px: np.ndarray, *, tolerances_px: Sequence[float] = (1.0, 2.0)
+    detected_uv_px: Sequence[np.ndarray],
+    true_uv_px: np.ndarray,
+    *,
+    tolerances_px: Sequence[float] = (1.0, 2.0),
 ) -> dict[float, DetectionScore]:
     """Scores pooled over all frames (micro-averaged: counts and errors summed over frames).
 
@@ -148,7 +164,9 @@ def score_detections_video(
     """
     true_uv_px = np.asarray(true_uv_px, dtype=float)
     if len(detected_uv_px) != len(true_uv_px):
-        raise ValueError(f"need one detection array per frame: {len(detected_uv_px)} vs {len(true_uv_px)} frames of truth")
+        raise ValueError(
+            f"need one detection array per frame: {len(detected_uv_px)} vs {len(true_uv_px)} frames of truth"
+        )
     result = {}
     for tolerance in tolerances_px:
         n_true = n_det = 0
@@ -158,5 +176,7 @@ def score_detections_video(
             n_true += len(true)
             n_det += len(det)
             distances.append(match_detections(det, true, tolerance_px=tolerance)[2])
-        result[float(tolerance)] = _score(n_true, n_det, np.concatenate(distances) if distances else np.zeros(0), tolerance)
+        result[float(tolerance)] = _score(
+            n_true, n_det, np.concatenate(distances) if distances else np.zeros(0), tolerance
+        )
     return result

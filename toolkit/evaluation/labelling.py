@@ -31,8 +31,21 @@ from vocalgrid.toolkit.checks import as_generator
 if TYPE_CHECKING:
     from vocalgrid.toolkit.tracking import LabelledVideo
 
-__all__ = ["DotMatch", "LabellingScore", "match_dots", "grid_l1", "score_labelling_frame", "score_labelling_video", "median_spacing_px",
-           "sample_roi_centres", "roi_l1_values", "average_l1", "AVERAGINGS", "score_labelling", "labelling_scores"]
+__all__ = [
+    "DotMatch",
+    "LabellingScore",
+    "match_dots",
+    "grid_l1",
+    "score_labelling_frame",
+    "score_labelling_video",
+    "median_spacing_px",
+    "sample_roi_centres",
+    "roi_l1_values",
+    "average_l1",
+    "AVERAGINGS",
+    "score_labelling",
+    "labelling_scores",
+]
 
 
 @dataclass(frozen=True)
@@ -122,7 +135,9 @@ def median_spacing_px(gt_beam_uv_px: np.ndarray) -> float:
     return float(np.median(steps))
 
 
-def match_dots(uv_px: np.ndarray, gt_beam_uv_px: np.ndarray, *, max_distance_px: float | None = None) -> DotMatch:
+def match_dots(
+    uv_px: np.ndarray, gt_beam_uv_px: np.ndarray, *, max_distance_px: float | None = None
+) -> DotMatch:
     """Match predicted dots (M, 2) one-to-one to visible ground-truth dots (X, Y, 2; NaN = not visible).
 
     The matching minimises the total distance (Hungarian) among pairs closer than ``max_distance_px``
@@ -161,7 +176,9 @@ def match_dots(uv_px: np.ndarray, gt_beam_uv_px: np.ndarray, *, max_distance_px:
         raise ValueError(f"max_distance_px must be positive, got {max_distance_px!r}")
     if not len(uv) or not visible.size:
         return DotMatch(true_beam=true_beam, distance_px=distance_px)
-    pairs = cKDTree(uv).sparse_distance_matrix(cKDTree(truth[visible]), max_distance_px, output_type="ndarray")
+    pairs = cKDTree(uv).sparse_distance_matrix(
+        cKDTree(truth[visible]), max_distance_px, output_type="ndarray"
+    )
     if pairs.size:
         pred_ids, pred_pos = np.unique(pairs["i"], return_inverse=True)
         gt_ids, gt_pos = np.unique(pairs["j"], return_inverse=True)
@@ -199,7 +216,9 @@ def grid_l1(beam_index: np.ndarray, true_beam: np.ndarray, grid_shape: tuple[int
     est = np.asarray(beam_index, dtype=np.int64)
     true = np.asarray(true_beam, dtype=np.int64)
     if est.shape != true.shape:
-        raise ValueError(f"beam_index and true_beam must have the same shape, got {est.shape} and {true.shape}")
+        raise ValueError(
+            f"beam_index and true_beam must have the same shape, got {est.shape} and {true.shape}"
+        )
     ny = int(grid_shape[1])
     ex, ey = np.divmod(est, ny)
     tx, ty = np.divmod(true, ny)
@@ -208,7 +227,9 @@ def grid_l1(beam_index: np.ndarray, true_beam: np.ndarray, grid_shape: tuple[int
     return l1
 
 
-def sample_roi_centres(gt_beam_uv_px: np.ndarray, n_rois: int, *, rng: np.random.Generator | int | None = None) -> np.ndarray:
+def sample_roi_centres(
+    gt_beam_uv_px: np.ndarray, n_rois: int, *, rng: np.random.Generator | int | None = None
+) -> np.ndarray:
     """(R, 2) ROI centres: the true positions of ``n_rois`` visible beams drawn at random (with replacement).
 
     The paper's protocol places its ROIs inside the laser pattern; centring each on a visible dot does that.
@@ -243,7 +264,9 @@ def sample_roi_centres(gt_beam_uv_px: np.ndarray, n_rois: int, *, rng: np.random
     return truth[generator.choice(visible_ids, size=n_rois, replace=True)]
 
 
-def roi_l1_values(l1: np.ndarray, true_uv_px: np.ndarray, centres_px: np.ndarray, half_size_px: float) -> list[np.ndarray]:
+def roi_l1_values(
+    l1: np.ndarray, true_uv_px: np.ndarray, centres_px: np.ndarray, half_size_px: float
+) -> list[np.ndarray]:
     """Per ROI, the L1 of the labelled dots whose *true* position lies inside it.
 
     ``l1`` (M,) is each dot's L1 (NaN = unlabelled or unmatched, left out); ``true_uv_px`` (M, 2) the true
@@ -284,7 +307,9 @@ def roi_l1_values(l1: np.ndarray, true_uv_px: np.ndarray, centres_px: np.ndarray
 AVERAGINGS = ("rois", "videos", "labels")
 
 
-def average_l1(per_video_rois: list[list[np.ndarray]] | list[np.ndarray], *, how: str = "rois") -> tuple[float, float]:
+def average_l1(
+    per_video_rois: list[list[np.ndarray]] | list[np.ndarray], *, how: str = "rois"
+) -> tuple[float, float]:
     """``(mean, std)`` of the L1 of several videos' ROIs.
 
     ``per_video_rois`` holds per video either its ROIs' per-label L1 arrays (:func:`roi_l1_values`) or one
@@ -483,7 +508,9 @@ def simulate_detections(
     return dots[generator.permutation(len(dots))]
 
 
-def score_labelling_video(labelled: LabelledVideo, gt_beam_uv_px: np.ndarray, *, rng: int = 0) -> dict[str, float]:
+def score_labelling_video(
+    labelled: LabelledVideo, gt_beam_uv_px: np.ndarray, *, rng: int = 0
+) -> dict[str, float]:
     """L1 grid error and coverage of the tracked labels over all frames, plus the labelled frame's ROI L1
     (``vocalgrid.score_labelling_video``).
 

@@ -26,7 +26,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["LatticeScore", "nearest_neighbour_steps", "lattice_consistency", "depth_smoothness", "regular_lattice_dots", "score_lattice"]
+__all__ = [
+    "LatticeScore",
+    "nearest_neighbour_steps",
+    "lattice_consistency",
+    "depth_smoothness",
+    "regular_lattice_dots",
+    "score_lattice",
+]
 
 
 def _labelled(uv_px: np.ndarray, beam_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -38,7 +45,9 @@ def _labelled(uv_px: np.ndarray, beam_xy: np.ndarray) -> tuple[np.ndarray, np.nd
     return uv[keep], xy[keep].astype(np.int64), keep
 
 
-def nearest_neighbour_steps(uv_px: np.ndarray, beam_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def nearest_neighbour_steps(
+    uv_px: np.ndarray, beam_xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each labelled dot, its nearest labelled neighbour in the image and their grid-index step.
 
     Returns ``dots`` (K,) indices of the labelled dots (into the inputs), ``neighbours`` (K,) the index of
@@ -95,8 +104,14 @@ def lattice_consistency(uv_px: np.ndarray, beam_xy: np.ndarray) -> float:
     return float(np.mean(step == 1)) if step.size else math.nan
 
 
-def depth_smoothness(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarray, *, max_step_mm: float = 1.5,
-                     max_step_share: float | None = None) -> float:
+def depth_smoothness(
+    uv_px: np.ndarray,
+    beam_xy: np.ndarray,
+    depth_mm: np.ndarray,
+    *,
+    max_step_mm: float = 1.5,
+    max_step_share: float | None = None,
+) -> float:
     """Of the nearest-neighbour pairs one grid step apart, the share whose depths differ by < ``max_step_mm``
     (with ``max_step_share``: by less than that share of the pair's mean depth instead).
 
@@ -140,7 +155,9 @@ def depth_smoothness(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarra
     return float(np.mean(close))
 
 
-def regular_lattice_dots(uv_px: np.ndarray, spacing_px: float, *, min_neighbours: int = 2, tolerance: float = 0.3) -> np.ndarray:
+def regular_lattice_dots(
+    uv_px: np.ndarray, spacing_px: float, *, min_neighbours: int = 2, tolerance: float = 0.3
+) -> np.ndarray:
     """(M,) bool: the dots with at least ``min_neighbours`` of their four lattice neighbours (one step of the
     image lattice, :func:`vocalgrid.toolkit.detection.lattice.lattice_basis`, within ``tolerance`` spacings) among
     the dots. All False when no lattice is found.
@@ -185,7 +202,9 @@ class LatticeScore:
     median_depth_mm: float
 
 
-def score_lattice(uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarray, *, max_step_mm: float = 1.5) -> LatticeScore:
+def score_lattice(
+    uv_px: np.ndarray, beam_xy: np.ndarray, depth_mm: np.ndarray, *, max_step_mm: float = 1.5
+) -> LatticeScore:
     """All four figures at once: labelled count, lattice consistency, depth smoothness and median depth.
 
     Parameters

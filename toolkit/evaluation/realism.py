@@ -123,7 +123,9 @@ class DotStatistics:
         return self.peak_dn[lit] / self.background_dn[lit]
 
 
-def dot_statistics(frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np.ndarray, np.ndarray] | None = None) -> DotStatistics:
+def dot_statistics(
+    frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np.ndarray, np.ndarray] | None = None
+) -> DotStatistics:
     """Peak, background and σ of every dot at ``uv_px`` (M, 2) in ``frame``, and the frame's noise.
 
     Dots whose rounded centre lies within 2 px of the border are left out (the 5 × 5 window must fit).
@@ -167,7 +169,9 @@ def dot_statistics(frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_r = (weights * dr).sum(axis=(1, 2)) / total
         mean_c = (weights * dc).sum(axis=(1, 2)) / total
-        second = (weights * ((dr - mean_r[:, None, None]) ** 2 + (dc - mean_c[:, None, None]) ** 2)).sum(axis=(1, 2)) / total
+        second = (weights * ((dr - mean_r[:, None, None]) ** 2 + (dc - mean_c[:, None, None]) ** 2)).sum(
+            axis=(1, 2)
+        ) / total
     sigma = np.where(total > 0, np.sqrt(second / 2.0), np.nan)
     return DotStatistics(
         uv_px=uv,
@@ -178,7 +182,9 @@ def dot_statistics(frame: np.ndarray, uv_px: np.ndarray, *, background: tuple[np
     )
 
 
-def grey_histogram(frame: np.ndarray, *, lit: np.ndarray | None = None, bins: int = 16, max_dn: float = 256.0) -> np.ndarray:
+def grey_histogram(
+    frame: np.ndarray, *, lit: np.ndarray | None = None, bins: int = 16, max_dn: float = 256.0
+) -> np.ndarray:
     """Fraction of the (lit) pixels in each of ``bins`` equal grey-level bins over ``[0, max_dn]``; sums to 1.
 
     Pixels outside ``[0, max_dn]`` are not counted (nor in the total); the last bin includes ``max_dn``.
@@ -277,7 +283,9 @@ def glottis_shape(mask: np.ndarray, *, min_area_px: int = 20) -> GlottisShape | 
     rows, cols = np.nonzero(labels == largest)
     cov = np.cov(np.stack([cols, rows]).astype(float)) + np.eye(2) / 12.0  # + a pixel's own spread
     small, large = np.linalg.eigvalsh(cov)
-    return GlottisShape(area_px=int(len(rows)), length_px=4.0 * math.sqrt(large), width_px=4.0 * math.sqrt(max(small, 0.0)))
+    return GlottisShape(
+        area_px=int(len(rows)), length_px=4.0 * math.sqrt(large), width_px=4.0 * math.sqrt(max(small, 0.0))
+    )
 
 
 @dataclass(frozen=True)
@@ -298,7 +306,9 @@ class FrameRealism:
     histogram: tuple[float, ...] = field(default=())
 
     def as_dict(self) -> dict[str, float | int | list[float]]:
-        out: dict[str, float | int | list[float]] = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "histogram"}
+        out: dict[str, float | int | list[float]] = {
+            k: getattr(self, k) for k in self.__dataclass_fields__ if k != "histogram"
+        }
         out["histogram"] = list(self.histogram)
         return out
 
@@ -448,7 +458,9 @@ def _disk(radius_px: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
 
 
-def field_of_view_disc(frame: np.ndarray, *, lit_level_dn: float = 6.0, margin_px: int = FOV_MARGIN_PX) -> np.ndarray:
+def field_of_view_disc(
+    frame: np.ndarray, *, lit_level_dn: float = 6.0, margin_px: int = FOV_MARGIN_PX
+) -> np.ndarray:
     """The endoscope's bright disc of a frame, (H, W) bool, found from the image alone.
 
     The frame is smoothed (Gaussian, σ = 3 px); pixels reaching ``max(lit_level_dn, 0.15 × the median of the
@@ -634,7 +646,9 @@ def scene_statistics(
         inside = glottis & fov
         if np.count_nonzero(inside) >= MIN_GLOTTIS_PX:
             g8 = inside.astype(np.uint8)
-            ring = cv2.dilate(g8, _disk(RING_OUTER_PX)).astype(bool) & ~cv2.dilate(g8, _disk(RING_INNER_PX)).astype(bool)
+            ring = cv2.dilate(g8, _disk(RING_OUTER_PX)).astype(bool) & ~cv2.dilate(
+                g8, _disk(RING_INNER_PX)
+            ).astype(bool)
             ring &= fov & ~glottis
             if np.count_nonzero(ring) >= MIN_GLOTTIS_PX:
                 ring_mean = float(image[ring].mean())

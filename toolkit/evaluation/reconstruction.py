@@ -91,7 +91,9 @@ def point_triangle_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray, c:
     return np.linalg.norm(p - closest, axis=-1)
 
 
-def point_to_mesh_distance(points_mm: np.ndarray, vertices_mm: np.ndarray, faces: np.ndarray, *, candidates: int = 16) -> np.ndarray:
+def point_to_mesh_distance(
+    points_mm: np.ndarray, vertices_mm: np.ndarray, faces: np.ndarray, *, candidates: int = 16
+) -> np.ndarray:
     """Distance of each point to a triangle mesh (mm).
 
     The ``candidates`` triangles whose centres are nearest to a point are tested exactly; with meshes whose
@@ -127,7 +129,9 @@ def point_to_mesh_distance(points_mm: np.ndarray, vertices_mm: np.ndarray, faces
     _, nearest = cKDTree(corners.mean(axis=1)).query(points[finite], k=k)
     nearest = nearest.reshape(-1, k)
     tri = corners[nearest]  # (N, k, 3, 3)
-    distance = point_triangle_distance(points[finite][:, None, :], tri[..., 0, :], tri[..., 1, :], tri[..., 2, :])
+    distance = point_triangle_distance(
+        points[finite][:, None, :], tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
+    )
     out[finite] = distance.min(axis=1)
     return out
 
@@ -383,7 +387,9 @@ def measurement_errors(pred: dict[str, float], truth: dict[str, float]) -> dict[
     return out
 
 
-def visible_fold_points(depth_mm: np.ndarray, labels: np.ndarray, label_code: int, unproject) -> tuple[np.ndarray, np.ndarray]:
+def visible_fold_points(
+    depth_mm: np.ndarray, labels: np.ndarray, label_code: int, unproject
+) -> tuple[np.ndarray, np.ndarray]:
     """The 3-D points of every pixel of one fold the camera sees: its true z-depth along the pixel's ray.
 
     Parameters
@@ -448,7 +454,13 @@ class VisibleSurfaceErrors:
 
         def stats(values: np.ndarray) -> dict[str, float]:
             if not values.size:
-                return {"n": 0, "mean_mm": float("nan"), "median_mm": float("nan"), "p95_mm": float("nan"), "max_mm": float("nan")}
+                return {
+                    "n": 0,
+                    "mean_mm": float("nan"),
+                    "median_mm": float("nan"),
+                    "p95_mm": float("nan"),
+                    "max_mm": float("nan"),
+                }
             return {
                 "n": int(values.size),
                 "mean_mm": float(np.mean(values)),
@@ -460,7 +472,8 @@ class VisibleSurfaceErrors:
         n = max(self.distance_mm.size, 1)
         return stats(self.distance_mm) | {
             "medial_band": stats(self.distance_mm[self.medial_band]),
-            "far_from_dots": stats(self.distance_mm[self.far_from_dots]) | {"fraction": float(self.far_from_dots.sum() / n)},
+            "far_from_dots": stats(self.distance_mm[self.far_from_dots])
+            | {"fraction": float(self.far_from_dots.sum() / n)},
         }
 
 

@@ -94,9 +94,13 @@ class SegmentationScore:
 
     def as_dict(self) -> dict[str, float]:
         return {
-            "iou": self.iou, "dice": self.dice, "mean_frame_iou": self.mean_frame_iou,
+            "iou": self.iou,
+            "dice": self.dice,
+            "mean_frame_iou": self.mean_frame_iou,
             "mean_frame_dice": self.mean_frame_dice,
-            "mean_abs_area_error_px": float(np.mean(np.abs(self.area_error_px))) if self.area_error_px.size else float("nan"),
+            "mean_abs_area_error_px": float(np.mean(np.abs(self.area_error_px)))
+            if self.area_error_px.size
+            else float("nan"),
         }
 
 

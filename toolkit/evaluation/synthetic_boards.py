@@ -66,7 +66,13 @@ def endoscope_camera(image_size_px: tuple[int, int] = (1664, 1232), *, model: st
     width, height = (int(v) for v in image_size_px)
     fraction, distortion = _LENSES[model]
     f = fraction * width
-    K = np.array([[f, 0.0, 0.5 * (width - 1) + 0.004 * width], [0.0, f, 0.5 * (height - 1) - 0.005 * height], [0.0, 0.0, 1.0]])
+    K = np.array(
+        [
+            [f, 0.0, 0.5 * (width - 1) + 0.004 * width],
+            [0.0, f, 0.5 * (height - 1) - 0.005 * height],
+            [0.0, 0.0, 1.0],
+        ]
+    )
     return Camera.from_matrix(K, np.array(distortion), image_size_px=(width, height), distortion_model=model)
 
 
@@ -173,10 +179,16 @@ def wide_angle_checkerboard_views(
         rays = camera.unproject(node_uv)
         nodes = np.nan_to_num(rays[:, :2] / rays[:, 2:3], nan=-1e6)
     nodes = nodes.reshape(ny, nx, 2).astype(np.float32)
-    xy_n = np.ascontiguousarray(cv2.resize(nodes, (step * nx, step * ny), interpolation=cv2.INTER_LINEAR)[: fine * height, : fine * width])
+    xy_n = np.ascontiguousarray(
+        cv2.resize(nodes, (step * nx, step * ny), interpolation=cv2.INTER_LINEAR)[
+            : fine * height, : fine * width
+        ]
+    )
     border = np.concatenate([nodes[0], nodes[-1], nodes[:, 0], nodes[:, -1]]).astype(np.float64)
     # radial vignetting of the endoscope's optics (cos⁴-like: 55 % of the centre's light in the image corners)
-    r2 = ((np.arange(width) - camera.cx_px)[None, :] ** 2 + (np.arange(height) - camera.cy_px)[:, None] ** 2) / (0.5 * math.hypot(width, height)) ** 2
+    r2 = (
+        (np.arange(width) - camera.cx_px)[None, :] ** 2 + (np.arange(height) - camera.cy_px)[:, None] ** 2
+    ) / (0.5 * math.hypot(width, height)) ** 2
     vignetting = 1.0 / (1.0 + 0.35 * r2) ** 2
 
     sx, sy = board.squares
@@ -210,20 +222,41 @@ def wide_angle_checkerboard_views(
         # which bounds them: the homography's denominator is linear)
         norm_from_board = np.column_stack([R[:, 0], R[:, 1], t])
         board_from_norm = np.linalg.inv(norm_from_board)
-        if camera.distortion_model == "opencv5" and np.any(np.c_[border, np.ones(len(border))] @ board_from_norm[2] <= 0):
+        if camera.distortion_model == "opencv5" and np.any(
+            np.c_[border, np.ones(len(border))] @ board_from_norm[2] <= 0
+        ):
             continue
-        texture_from_board = np.array([[ppm, 0.0, board.square_mm * ppm - 0.5], [0.0, ppm, board.square_mm * ppm - 0.5], [0.0, 0.0, 1.0]])
+        texture_from_board = np.array(
+            [
+                [ppm, 0.0, board.square_mm * ppm - 0.5],
+                [0.0, ppm, board.square_mm * ppm - 0.5],
+                [0.0, 0.0, 1.0],
+            ]
+        )
         maps = cv2.perspectiveTransform(xy_n, texture_from_board @ board_from_norm)
-        if camera.distortion_model != "opencv5":  # a wider lens: the rays that meet the plane behind the camera see the background
-            behind = xy_n[..., 0] * board_from_norm[2, 0] + xy_n[..., 1] * board_from_norm[2, 1] + board_from_norm[2, 2] <= 0
+        if (
+            camera.distortion_model != "opencv5"
+        ):  # a wider lens: the rays that meet the plane behind the camera see the background
+            behind = (
+                xy_n[..., 0] * board_from_norm[2, 0]
+                + xy_n[..., 1] * board_from_norm[2, 1]
+                + board_from_norm[2, 2]
+                <= 0
+            )
             maps[behind] = -1e6
         map_x, map_y = maps[..., 0], maps[..., 1]
         background = float(rng.uniform(35.0, 70.0))
-        sampled = cv2.remap(texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=background)
+        sampled = cv2.remap(
+            texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=background
+        )
         image = cv2.resize(sampled, (width, height), interpolation=cv2.INTER_AREA)
         # a light gradient across the board (the endoscope's light is off-axis), then the vignetting
         gx, gy = rng.uniform(-0.15, 0.15, 2)
-        ramp = 1.0 + gx * (np.arange(width) / width - 0.5)[None, :] + gy * (np.arange(height) / height - 0.5)[:, None]
+        ramp = (
+            1.0
+            + gx * (np.arange(width) / width - 0.5)[None, :]
+            + gy * (np.arange(height) / height - 0.5)[:, None]
+        )
         image = image * ramp * vignetting
         sigma = float(rng.uniform(*blur_px))
         image = cv2.GaussianBlur(image.astype(np.float32), (0, 0), sigma)

@@ -96,7 +96,9 @@ def synthetic_laser_video(
     opening = np.maximum(phase, 0.0) * glottis_width_px  # (F,) px
     rows = np.arange(height)[:, None]
     cols = np.arange(width)[None, :]
-    span = np.clip(1.0 - ((rows - 0.5 * (top + bottom)) / (0.5 * (bottom - top) + 1e-9)) ** 2, 0.0, None)  # lens profile
+    span = np.clip(
+        1.0 - ((rows - 0.5 * (top + bottom)) / (0.5 * (bottom - top) + 1e-9)) ** 2, 0.0, None
+    )  # lens profile
     glottis = np.abs(cols[None] - centre_u) <= 0.5 * opening[:, None, None] * np.sqrt(span)[None]
     iu = np.clip(np.rint(uv[..., 0]), 0, width - 1).astype(int)
     iv = np.clip(np.rint(uv[..., 1]), 0, height - 1).astype(int)
@@ -116,12 +118,16 @@ def synthetic_laser_video(
         cu, cv = uv[f, k, 0], uv[f, k, 1]
         pu = np.rint(cu)[:, None].astype(int) + du[None]
         pv = np.rint(cv)[:, None].astype(int) + dv[None]
-        value = dot_peak * np.exp(-((pu - cu[:, None]) ** 2 + (pv - cv[:, None]) ** 2) / (2 * dot_sigma_px**2))
+        value = dot_peak * np.exp(
+            -((pu - cu[:, None]) ** 2 + (pv - cv[:, None]) ** 2) / (2 * dot_sigma_px**2)
+        )
         ok = (pu >= 0) & (pu < width) & (pv >= 0) & (pv < height)
         np.add.at(image.ravel(), (pv * width + pu)[ok], value[ok])
         image += rng.normal(0.0, noise, image.shape).astype(np.float32)
         frames[f] = np.clip(image, 0, 255).astype(np.uint8)
-    return SyntheticVideo(frames=frames, beam_uv_px=beam_uv.reshape(n_frames, nx, ny, 2), glottis=glottis, fps=float(fps))
+    return SyntheticVideo(
+        frames=frames, beam_uv_px=beam_uv.reshape(n_frames, nx, ny, 2), glottis=glottis, fps=float(fps)
+    )
 
 
 def faint_dot_frame(
@@ -173,16 +179,25 @@ def faint_dot_frame(
     reach = int(math.ceil(4 * sigma_px))
     for u, v in np.asarray(uv_px, dtype=float).reshape(-1, 2):
         r0, c0 = int(round(v)), int(round(u))
-        window = (slice(max(r0 - reach, 0), max(r0 + reach + 1, 0)), slice(max(c0 - reach, 0), max(c0 + reach + 1, 0)))
+        window = (
+            slice(max(r0 - reach, 0), max(r0 + reach + 1, 0)),
+            slice(max(c0 - reach, 0), max(c0 + reach + 1, 0)),
+        )
         peak = contrast * tissue[min(max(r0, 0), height - 1), min(max(c0, 0), width - 1)]
-        image[window] += peak * np.exp(-((cols[window] - u) ** 2 + (rows[window] - v) ** 2) / (2 * sigma_px**2))
+        image[window] += peak * np.exp(
+            -((cols[window] - u) ** 2 + (rows[window] - v) ** 2) / (2 * sigma_px**2)
+        )
     image += np.random.default_rng(rng).normal(scale=noise, size=image.shape)
     return np.clip(np.round(image), 0, 255).astype(np.uint8)
 
 
 
 def faint_frame_without_x_end(
-    rig: Rig, turn_rad: tuple[float, float, float], depth_mm: float, *, rng: np.random.Generator | int | None = None,
+    rig: Rig,
+    turn_rad: tuple[float, float, float],
+    depth_mm: float,
+    *,
+    rng: np.random.Generator | int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A :func:`faint_dot_frame` of ``rig`` with its LPU turned by ``turn_rad`` (rotation vector, camera frame)
     on a plane at ``depth_mm``, whose tissue goes dark just inside the grid's left x end. For the HLE rig the

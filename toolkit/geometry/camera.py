@@ -21,7 +21,15 @@ from functools import cached_property
 
 import numpy as np
 
-from ..checks import FRAME_PIXELS_MAX, IMAGE_SIDE_RANGE_PX, as_float_array, check_int, check_number, frame_size_problem, require_finite
+from ..checks import (
+    FRAME_PIXELS_MAX,
+    IMAGE_SIDE_RANGE_PX,
+    as_float_array,
+    check_int,
+    check_number,
+    frame_size_problem,
+    require_finite,
+)
 
 __all__ = [
     "Camera",
@@ -81,12 +89,16 @@ def _model_of(distortion: np.ndarray, model: str | None) -> str:
     if model is None:
         by_length = {5: "opencv5", 8: "opencv8"}
         if distortion.size not in by_length:
-            raise ValueError(f"distortion has {distortion.size} coefficients; give model= (one of {', '.join(DISTORTION_MODELS)})")
+            raise ValueError(
+                f"distortion has {distortion.size} coefficients; give model= (one of {', '.join(DISTORTION_MODELS)})"
+            )
         return by_length[distortion.size]
     if model not in DISTORTION_MODELS:
         raise ValueError(f"distortion model must be one of {', '.join(DISTORTION_MODELS)}, got {model!r}")
     if distortion.size != len(DISTORTION_MODELS[model]):
-        raise ValueError(f"the {model} model has {len(DISTORTION_MODELS[model])} coefficients, got {distortion.size}")
+        raise ValueError(
+            f"the {model} model has {len(DISTORTION_MODELS[model])} coefficients, got {distortion.size}"
+        )
     return model
 
 
@@ -162,7 +174,9 @@ def _distortion_jacobian(xy: np.ndarray, distortion: np.ndarray) -> np.ndarray:
     return jac
 
 
-def max_valid_radius(distortion: np.ndarray, *, search_radius: float = 4.0, model: str | None = None) -> float:
+def max_valid_radius(
+    distortion: np.ndarray, *, search_radius: float = 4.0, model: str | None = None
+) -> float:
     """Largest normalised radius ``r = √((X/Z)² + (Y/Z)²)`` up to which the radial distortion map keeps
     increasing (``inf`` if it does over the whole search).
 
@@ -211,7 +225,9 @@ def max_valid_radius(distortion: np.ndarray, *, search_radius: float = 4.0, mode
     return float(r[folds[0] - 1]) if folds.size else math.inf
 
 
-def undistort_normalized(xy_distorted: np.ndarray, distortion: np.ndarray, *, model: str | None = None) -> np.ndarray:
+def undistort_normalized(
+    xy_distorted: np.ndarray, distortion: np.ndarray, *, model: str | None = None
+) -> np.ndarray:
     """Invert :func:`distort_normalized` by Newton's method (exact to float precision).
 
     The pinhole models are inverted by a 2-D Newton iteration on the forward model; the fisheye model (radially
@@ -236,7 +252,9 @@ def undistort_normalized(xy_distorted: np.ndarray, distortion: np.ndarray, *, mo
     c = np.asarray(distortion, dtype=float).ravel()
     model = _model_of(c, model)
     target = np.asarray(xy_distorted, dtype=float)
-    if model != "fisheye" and not np.any(c):  # an ideal pinhole (a fisheye without coefficients is still r = f·θ)
+    if model != "fisheye" and not np.any(
+        c
+    ):  # an ideal pinhole (a fisheye without coefficients is still r = f·θ)
         return target.copy()
     r_max = max_valid_radius(c, model=model)
     if model == "fisheye":
@@ -283,7 +301,14 @@ def _undistort_fisheye(target: np.ndarray, c: np.ndarray, r_max: float) -> np.nd
 
 
 def camera_range_problems(
-    *, fx_px: float, fy_px: float, cx_px: float, cy_px: float, width_px: int, height_px: int, distortion: object,
+    *,
+    fx_px: float,
+    fy_px: float,
+    cx_px: float,
+    cy_px: float,
+    width_px: int,
+    height_px: int,
+    distortion: object,
     distortion_model: str = "opencv5",
 ) -> list[tuple[str, str]]:
     """``(value name, message)`` for every camera value outside its sane range (empty: all sane).
@@ -321,17 +346,26 @@ def camera_range_problems(
     low_f, high_f = FOCAL_RANGE_PX
     for name, value in (("fx_px", fx_px), ("fy_px", fy_px)):
         if not low_f <= value <= high_f:
-            problems.append((name, f"{name} = {value:g} px is outside the sane range {low_f:g} … {high_f:g} px"))
+            problems.append(
+                (name, f"{name} = {value:g} px is outside the sane range {low_f:g} … {high_f:g} px")
+            )
     for name, value, side in (("cx_px", cx_px, width_px), ("cy_px", cy_px, height_px)):
         low_c, high_c = -PRINCIPAL_POINT_REACH * side, (1 + PRINCIPAL_POINT_REACH) * side
         if not low_c <= value <= high_c:
-            problems.append((name, f"{name} = {value:g} px is outside the sane range {low_c:g} … {high_c:g} px "
-                                   f"(at most {PRINCIPAL_POINT_REACH:g} image sizes outside the image)"))
+            problems.append(
+                (
+                    name,
+                    f"{name} = {value:g} px is outside the sane range {low_c:g} … {high_c:g} px "
+                    f"(at most {PRINCIPAL_POINT_REACH:g} image sizes outside the image)",
+                )
+            )
     coefficients = np.ravel(np.asarray(distortion, dtype=float))
     limits = MODEL_DISTORTION_LIMITS.get(distortion_model, DISTORTION_LIMITS)
     for (name, limit), value in zip(limits.items(), coefficients):
         if not abs(value) <= limit:
-            problems.append((name, f"distortion {name} = {value:g} is outside the sane range −{limit:g} … {limit:g}"))
+            problems.append(
+                (name, f"distortion {name} = {value:g} is outside the sane range −{limit:g} … {limit:g}")
+            )
     return problems
 
 
@@ -373,7 +407,9 @@ class Camera:
             object.__setattr__(self, name, check_int(f"Camera.{name}", getattr(self, name), low=1))
         model = self.distortion_model
         if not isinstance(model, str) or model not in DISTORTION_MODELS:
-            raise ValueError(f"Camera.distortion_model must be one of {', '.join(DISTORTION_MODELS)}, got {model!r}")
+            raise ValueError(
+                f"Camera.distortion_model must be one of {', '.join(DISTORTION_MODELS)}, got {model!r}"
+            )
         n = len(DISTORTION_MODELS[model])
         coeffs = as_float_array(self.distortion, (None,), "Camera.distortion")
         if coeffs.size == 0:
@@ -381,8 +417,10 @@ class Camera:
         if coeffs.size != n:
             others = [m for m, names in DISTORTION_MODELS.items() if len(names) == coeffs.size]
             hint = f" (give distortion_model={others[0]!r})" if others else ""
-            raise ValueError(f"Camera.distortion: the {model} model has {n} coefficients ({', '.join(DISTORTION_MODELS[model])}), "
-                             f"got {coeffs.size}{hint}")
+            raise ValueError(
+                f"Camera.distortion: the {model} model has {n} coefficients ({', '.join(DISTORTION_MODELS[model])}), "
+                f"got {coeffs.size}{hint}"
+            )
         require_finite(coeffs, "Camera.distortion")
         object.__setattr__(self, "distortion", tuple(float(c) for c in coeffs))
         problems = camera_range_problems(
@@ -413,7 +451,9 @@ class Camera:
             raise ValueError(f"K[0][1] (skew) must be 0, got {K[0, 1]!r}")
         if np.any(np.abs(K[2] - (0.0, 0.0, 1.0)) > 1e-12) or abs(K[1, 0]) > 1e-12:
             raise ValueError(f"K must have the form [[fx,0,cx],[0,fy,cy],[0,0,1]], got {K.tolist()!r}")
-        dist = np.zeros(0) if distortion is None else np.ravel(as_float_array(distortion, (None,), "distortion"))
+        dist = (
+            np.zeros(0) if distortion is None else np.ravel(as_float_array(distortion, (None,), "distortion"))
+        )
         if distortion_model is None:
             distortion_model = "opencv8" if dist.size == 8 else "opencv5"
         return cls(
@@ -508,11 +548,15 @@ class Camera:
 
     def distort(self, xy: np.ndarray) -> np.ndarray:
         """Apply this camera's distortion model to ideal normalised coordinates (..., 2) (:func:`distort_normalized`)."""
-        return distort_normalized(np.asarray(xy, dtype=float), self.distortion_coefficients, model=self.distortion_model)
+        return distort_normalized(
+            np.asarray(xy, dtype=float), self.distortion_coefficients, model=self.distortion_model
+        )
 
     def undistort(self, xy_distorted: np.ndarray) -> np.ndarray:
         """Invert :meth:`distort` exactly (:func:`undistort_normalized`; NaN where there is no inverse)."""
-        return undistort_normalized(np.asarray(xy_distorted, dtype=float), self.distortion_coefficients, model=self.distortion_model)
+        return undistort_normalized(
+            np.asarray(xy_distorted, dtype=float), self.distortion_coefficients, model=self.distortion_model
+        )
 
     @cached_property
     def _max_valid_radius(self) -> float:
@@ -544,7 +588,9 @@ class Camera:
 
     def pixels_to_normalized(self, uv_px: np.ndarray) -> np.ndarray:
         """Map pixels to (still distorted) normalised coordinates with K⁻¹."""
-        return np.stack([(uv_px[..., 0] - self.cx_px) / self.fx_px, (uv_px[..., 1] - self.cy_px) / self.fy_px], axis=-1)
+        return np.stack(
+            [(uv_px[..., 0] - self.cx_px) / self.fx_px, (uv_px[..., 1] - self.cy_px) / self.fy_px], axis=-1
+        )
 
     def contains(self, uv_px: np.ndarray, *, margin_px: float = 0.0) -> np.ndarray:
         """Whether pixel positions lie inside the image (pixel edges at -0.5 and W-0.5), shrunk by ``margin_px``."""

@@ -102,20 +102,32 @@ class RigPerturbation:
         try:
             offset = tuple(float(v) for v in self.principal_offset_px)
         except (TypeError, ValueError) as error:
-            raise ValueError(f"RigPerturbation.principal_offset_px must be (du, dv) in px, got {self.principal_offset_px!r}") from error
+            raise ValueError(
+                f"RigPerturbation.principal_offset_px must be (du, dv) in px, got {self.principal_offset_px!r}"
+            ) from error
         if len(offset) != 2 or not all(math.isfinite(v) for v in offset):
-            raise ValueError(f"RigPerturbation.principal_offset_px must be two finite numbers (du, dv), got {self.principal_offset_px!r}")
+            raise ValueError(
+                f"RigPerturbation.principal_offset_px must be two finite numbers (du, dv), got {self.principal_offset_px!r}"
+            )
         object.__setattr__(self, "principal_offset_px", offset)
 
     @property
     def is_zero(self) -> bool:
         """Whether this is no change at all."""
-        return not (self.roll_rad or self.tilt_rad or any(self.principal_offset_px) or self.baseline_change_mm)
+        return not (
+            self.roll_rad or self.tilt_rad or any(self.principal_offset_px) or self.baseline_change_mm
+        )
 
     def apply(self, rig: Rig) -> Rig:
         """The rig moved by this perturbation (:func:`moved_rig`)."""
-        return moved_rig(rig, roll_rad=self.roll_rad, tilt_rad=self.tilt_rad, tilt_axis_rad=self.tilt_axis_rad,
-                         principal_offset_px=self.principal_offset_px, baseline_change_mm=self.baseline_change_mm)
+        return moved_rig(
+            rig,
+            roll_rad=self.roll_rad,
+            tilt_rad=self.tilt_rad,
+            tilt_axis_rad=self.tilt_axis_rad,
+            principal_offset_px=self.principal_offset_px,
+            baseline_change_mm=self.baseline_change_mm,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (radians, px, mm; the keys are the field names)."""
@@ -137,16 +149,22 @@ class RigPerturbation:
             For an unknown key or a value that is not a finite number (pair).
         """
         if not isinstance(document, Mapping):
-            raise ValueError(f"a rig perturbation must be a mapping of its parts, got {type(document).__name__}")
+            raise ValueError(
+                f"a rig perturbation must be a mapping of its parts, got {type(document).__name__}"
+            )
         known = [f.name for f in dataclasses.fields(cls)]
         unknown = sorted(set(document) - set(known))
         if unknown:
-            raise ValueError(f"unknown rig perturbation key(s) {', '.join(map(repr, unknown))}; known keys: {', '.join(known)}")
+            raise ValueError(
+                f"unknown rig perturbation key(s) {', '.join(map(repr, unknown))}; known keys: {', '.join(known)}"
+            )
         values = dict(document)
         for name, value in values.items():
             items = value if name == "principal_offset_px" and isinstance(value, (list, tuple)) else [value]
             if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in items):
-                raise ValueError(f"rig perturbation {name} must be a number{' pair' if name == 'principal_offset_px' else ''}, got {value!r}")
+                raise ValueError(
+                    f"rig perturbation {name} must be a number{' pair' if name == 'principal_offset_px' else ''}, got {value!r}"
+                )
         return cls(**values)
 
     def describe(self) -> dict[str, object]:
@@ -202,8 +220,13 @@ def moved_rig(
     >>> round(moved.camera.cx_px - rig.camera.cx_px, 6), round(moved.baseline_mm() - rig.baseline_mm(), 6)
     (20.0, 1.0)
     """
-    perturbation = RigPerturbation(roll_rad=roll_rad, tilt_rad=tilt_rad, tilt_axis_rad=tilt_axis_rad,
-                                   principal_offset_px=principal_offset_px, baseline_change_mm=baseline_change_mm)
+    perturbation = RigPerturbation(
+        roll_rad=roll_rad,
+        tilt_rad=tilt_rad,
+        tilt_axis_rad=tilt_axis_rad,
+        principal_offset_px=principal_offset_px,
+        baseline_change_mm=baseline_change_mm,
+    )
     if perturbation.is_zero:
         return rig
     camera = rig.camera
@@ -219,7 +242,9 @@ def moved_rig(
     if perturbation.baseline_change_mm:
         length = float(np.linalg.norm(origin))
         if length < _MIN_BASELINE_MM:
-            raise ValueError("the LPU origin is the camera centre: there is no baseline to change the length of")
+            raise ValueError(
+                "the LPU origin is the camera centre: there is no baseline to change the length of"
+            )
         shift = perturbation.baseline_change_mm * origin / length
     projector = rig.projector
     turned = bool(perturbation.roll_rad or perturbation.tilt_rad)
@@ -231,8 +256,11 @@ def moved_rig(
     else:
         origins, directions = projector.beams()
         directions = directions @ turn.T
-        moved = BeamLineLaserProjector(grid_shape=projector.grid_shape, origins_mm=origin + (origins - origin) @ turn.T + shift,
-                                       directions=directions / np.linalg.norm(directions, axis=1, keepdims=True))
+        moved = BeamLineLaserProjector(
+            grid_shape=projector.grid_shape,
+            origins_mm=origin + (origins - origin) @ turn.T + shift,
+            directions=directions / np.linalg.norm(directions, axis=1, keepdims=True),
+        )
     return Rig(camera=camera, projector=moved)
 
 

@@ -42,7 +42,9 @@ def hle_camera() -> Camera:
         ``opencv5`` camera with fx ≈ 613.3 px, fy ≈ 614.1 px, principal point ≈ (160.3, 286.7) px and an
         image of 256 × 512 px (width × height).
     """
-    return Camera.from_matrix(np.array(_HLE_INTRINSIC), np.array(_HLE_DISTORTION), image_size_px=_HLE_IMAGE_SIZE_PX)
+    return Camera.from_matrix(
+        np.array(_HLE_INTRINSIC), np.array(_HLE_DISTORTION), image_size_px=_HLE_IMAGE_SIZE_PX
+    )
 
 
 def hle_projector() -> ParametricLaserProjector:
@@ -100,4 +102,6 @@ def rig_preset(name: str) -> Rig:
     try:
         return RIG_PRESETS[name]()
     except KeyError:
-        raise ValueError(f"unknown rig preset {name!r}; known presets: {', '.join(sorted(RIG_PRESETS))}") from None
+        raise ValueError(
+            f"unknown rig preset {name!r}; known presets: {', '.join(sorted(RIG_PRESETS))}"
+        ) from None

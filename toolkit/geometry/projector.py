@@ -42,7 +42,9 @@ ORIGIN_REACH_MM = 1e4
 def _check_origins(origins: np.ndarray, name: str) -> None:
     reach = float(np.max(np.linalg.norm(np.atleast_2d(origins), axis=-1))) if origins.size else 0.0
     if reach > ORIGIN_REACH_MM:
-        raise ValueError(f"{name} lies {reach:g} mm from the camera, outside the sane range 0 … {ORIGIN_REACH_MM:g} mm")
+        raise ValueError(
+            f"{name} lies {reach:g} mm from the camera, outside the sane range 0 … {ORIGIN_REACH_MM:g} mm"
+        )
 
 
 def _check_grid_shape(grid_shape: object, owner: str) -> tuple[int, int]:
@@ -50,12 +52,16 @@ def _check_grid_shape(grid_shape: object, owner: str) -> tuple[int, int]:
         nx, ny = (int(v) for v in grid_shape)  # type: ignore[union-attr]
         exact = all(int(v) == v and not isinstance(v, bool) for v in grid_shape)  # type: ignore[union-attr]
     except (TypeError, ValueError) as error:
-        raise ValueError(f"{owner}.grid_shape must be two positive integers (X, Y), got {grid_shape!r}") from error
+        raise ValueError(
+            f"{owner}.grid_shape must be two positive integers (X, Y), got {grid_shape!r}"
+        ) from error
     if not exact or nx < 1 or ny < 1:
         raise ValueError(f"{owner}.grid_shape must be two positive integers (X, Y), got {grid_shape!r}")
     low, high = GRID_SIDE_RANGE
     if nx > high or ny > high:
-        raise ValueError(f"{owner}.grid_shape {nx} × {ny} is outside the sane range {low} … {high} beams per side")
+        raise ValueError(
+            f"{owner}.grid_shape {nx} × {ny} is outside the sane range {low} … {high} beams per side"
+        )
     return nx, ny
 
 
@@ -100,7 +106,9 @@ class LaserProjector:
     def to_beam_lines(self) -> BeamLineLaserProjector:
         """The same beams as a per-beam-line model."""
         origins_mm, directions = self.beams()
-        return BeamLineLaserProjector(grid_shape=self.grid_shape, origins_mm=origins_mm, directions=directions)
+        return BeamLineLaserProjector(
+            grid_shape=self.grid_shape, origins_mm=origins_mm, directions=directions
+        )
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -166,7 +174,9 @@ class ParametricLaserProjector(LaserProjector):
         i_x, i_y = self.centred_indices()
         sign = -1.0 if self.mirrored else 1.0
         alpha = self.beam_spacing_rad
-        return np.stack([sign * np.tan(i_x * alpha), sign * np.tan(i_y * alpha), np.ones(self.n_beams)], axis=-1)
+        return np.stack(
+            [sign * np.tan(i_x * alpha), sign * np.tan(i_y * alpha), np.ones(self.n_beams)], axis=-1
+        )
 
     def beams(self) -> tuple[np.ndarray, np.ndarray]:
         directions = self.directions_lpu() @ self.R_cam_from_lpu.T

@@ -194,7 +194,9 @@ class Rig:
 
         inside_uv = hits.uv_px[hits.inside]
         ranges = [
-            (float(inside_uv[:, k].min()), float(inside_uv[:, k].max())) if len(inside_uv) else (math.nan, math.nan)
+            (float(inside_uv[:, k].min()), float(inside_uv[:, k].max()))
+            if len(inside_uv)
+            else (math.nan, math.nan)
             for k in range(2)
         ]
         spacing_mm = float(np.nanmedian(np.concatenate([
@@ -228,9 +230,13 @@ class Rig:
         """
         index = np.asarray(beam_index)
         if index.ndim != 1 or not np.issubdtype(index.dtype, np.integer):
-            raise ValueError(f"beam_index must be a 1-D integer array, got dtype {index.dtype} shape {index.shape}")
+            raise ValueError(
+                f"beam_index must be a 1-D integer array, got dtype {index.dtype} shape {index.shape}"
+            )
         if index.size and (index.min() < 0 or index.max() >= self.projector.n_beams):
-            raise ValueError(f"beam_index must lie in [0, {self.projector.n_beams}), got {index.min()}..{index.max()}")
+            raise ValueError(
+                f"beam_index must lie in [0, {self.projector.n_beams}), got {index.min()}..{index.max()}"
+            )
         origins, directions = self.beams()
         return triangulate(
             self.camera,
@@ -251,7 +257,9 @@ class Rig:
             "grid_shape": list(self.grid_shape),
             "n_beams": self.projector.n_beams,
             "baseline_mm": self.baseline_mm(),
-            "projector_model": "parametric" if isinstance(self.projector, ParametricLaserProjector) else "beam_lines",
+            "projector_model": "parametric"
+            if isinstance(self.projector, ParametricLaserProjector)
+            else "beam_lines",
         }
         if isinstance(self.projector, ParametricLaserProjector):
             axis = self.projector.central_axis

@@ -122,7 +122,9 @@ def triangulate(
     if point not in ("beam", "midpoint"):
         raise ValueError(f"point must be 'beam' or 'midpoint', got {point!r}")
     rays = camera.unproject(uv)
-    s_camera, s_beam, on_ray, on_beam = closest_points_between_lines(np.zeros_like(rays), rays, origins, directions)
+    s_camera, s_beam, on_ray, on_beam = closest_points_between_lines(
+        np.zeros_like(rays), rays, origins, directions
+    )
     gap_mm = np.linalg.norm(on_beam - on_ray, axis=-1)
     xyz_mm = on_beam if point == "beam" else 0.5 * (on_ray + on_beam)
     residual_px = np.linalg.norm(camera.project(xyz_mm) - uv, axis=-1)

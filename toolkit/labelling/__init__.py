@@ -31,7 +31,14 @@ import numpy as np
 from ..checks import as_generator
 from ..geometry import Rig
 from ._common import (
-    CORRECTED_MAX_RESIDUAL_PX, MAX_LPU_CORRECTION_RAD, Correspondence, EpipolarGeometry, as_dots, check_depth_range, corrected_rig, finish,
+    CORRECTED_MAX_RESIDUAL_PX,
+    MAX_LPU_CORRECTION_RAD,
+    Correspondence,
+    EpipolarGeometry,
+    as_dots,
+    check_depth_range,
+    corrected_rig,
+    finish,
     fit_lpu_correction,
 )
 from .ga import label_ga
@@ -40,8 +47,17 @@ from .offsets import OffsetChoice
 from .ours import label_ours
 from .rhc import label_rhc
 
-__all__ = ["Correspondence", "OffsetChoice", "corrected_rig", "fit_lpu_correction", "label_frame", "METHODS", "BASELINE_MAX_GAP_MM",
-           "MAX_LPU_CORRECTION_RAD", "CORRECTED_MAX_RESIDUAL_PX"]
+__all__ = [
+    "Correspondence",
+    "OffsetChoice",
+    "corrected_rig",
+    "fit_lpu_correction",
+    "label_frame",
+    "METHODS",
+    "BASELINE_MAX_GAP_MM",
+    "MAX_LPU_CORRECTION_RAD",
+    "CORRECTED_MAX_RESIDUAL_PX",
+]
 
 #: The labellers :func:`label_frame` offers, baselines first.
 METHODS: tuple[str, ...] = ("ms", "ga", "rhc", "ours")
@@ -52,9 +68,27 @@ BASELINE_MAX_GAP_MM = 5.0
 _OPTIONS = {
     "ms": {"sweep_range_mm", "step_mm", "radius_px"},
     "ga": {"sweep_range_mm", "step_mm", "radius_px", "epsilon_px", "n_seeds"},
-    "rhc": {"sweep_range_mm", "step_mm", "radius_px", "epsilon_px", "n_seeds", "iterations", "samples",
-            "random_start_probability", "random_start_range"},
-    "ours": {"candidate_gate", "growth_gate", "along_gate", "window", "max_iterations", "top_offsets", "min_component", "min_confidence"},
+    "rhc": {
+        "sweep_range_mm",
+        "step_mm",
+        "radius_px",
+        "epsilon_px",
+        "n_seeds",
+        "iterations",
+        "samples",
+        "random_start_probability",
+        "random_start_range",
+    },
+    "ours": {
+        "candidate_gate",
+        "growth_gate",
+        "along_gate",
+        "window",
+        "max_iterations",
+        "top_offsets",
+        "min_component",
+        "min_confidence",
+    },
 }
 
 
@@ -130,14 +164,26 @@ def label_frame(
         raise ValueError(f"an anchor (the user's grid index) works with method 'ours', not {method!r}")
     if method == "ours":
         anchored = (anchor_dot(uv, anchor[0]), _beam_xy(anchor[1])) if anchor is not None else None
-        labels, hypotheses, choice = label_ours(uv, rig, depth_range_mm=depth_range, geometry=geometry, frame=frame, anchor=anchored, **options)
+        labels, hypotheses, choice = label_ours(
+            uv, rig, depth_range_mm=depth_range, geometry=geometry, frame=frame, anchor=anchored, **options
+        )
         if choice is None:
             return finish(rig, uv, labels, method, n_hypotheses=hypotheses)
         return finish(
-            rig, uv, labels, method, n_hypotheses=hypotheses, offset=choice.offset, offset_margin=choice.margin,
-            offset_confidence=choice.confidence, ambiguous=choice.decisive_confidence < options.get("min_confidence", 0.5),
-            correct_lpu=any(choice.lpu_correction_rad), lpu_start_rad=choice.lpu_correction_rad, shape_confidence=choice.shape_confidence,
-            equivalent_offsets=choice.equivalent_offsets, offset_candidates=choice.candidates,
+            rig,
+            uv,
+            labels,
+            method,
+            n_hypotheses=hypotheses,
+            offset=choice.offset,
+            offset_margin=choice.margin,
+            offset_confidence=choice.confidence,
+            ambiguous=choice.decisive_confidence < options.get("min_confidence", 0.5),
+            correct_lpu=any(choice.lpu_correction_rad),
+            lpu_start_rad=choice.lpu_correction_rad,
+            shape_confidence=choice.shape_confidence,
+            equivalent_offsets=choice.equivalent_offsets,
+            offset_candidates=choice.candidates,
         )
     ms_options = {k: options[k] for k in ("sweep_range_mm", "step_mm", "radius_px") if k in options}
     labels = label_ms(uv, rig, depth_range_mm=depth_range, geometry=geometry, **ms_options)
@@ -181,13 +227,17 @@ def anchor_dot(uv_px: np.ndarray, at_px: tuple[float, float]) -> int:
     dot = int(np.argmin(distance))
     neighbour = float(np.partition(np.linalg.norm(uv_px - uv_px[dot], axis=1), 1)[1])
     if distance[dot] >= 0.4 * neighbour:
-        raise ValueError(f"no dot lies near the anchor's pixel ({at[0]:g}, {at[1]:g}): the nearest is at ({uv_px[dot, 0]:.1f}, "
-                         f"{uv_px[dot, 1]:.1f}), {distance[dot]:.1f} px away (dots here are {neighbour:.1f} px apart)")
+        raise ValueError(
+            f"no dot lies near the anchor's pixel ({at[0]:g}, {at[1]:g}): the nearest is at ({uv_px[dot, 0]:.1f}, "
+            f"{uv_px[dot, 1]:.1f}), {distance[dot]:.1f} px away (dots here are {neighbour:.1f} px apart)"
+        )
     return dot
 
 
 def _beam_xy(beam: tuple[int, int]) -> tuple[int, int]:
     values = tuple(beam)
-    if len(values) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in values):
+    if len(values) != 2 or not all(
+        isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in values
+    ):
         raise ValueError(f"an anchor's beam must be two whole numbers X,Y, got {beam!r}")
     return int(values[0]), int(values[1])

@@ -19,8 +19,15 @@ from ..geometry import Plane, Rig
 from ..geometry.projector import BeamLineLaserProjector, ParametricLaserProjector
 from ..geometry.triangulation import closest_points_between_lines
 
-__all__ = ["Correspondence", "EpipolarGeometry", "MAX_LPU_CORRECTION_RAD", "as_dots", "corrected_rig", "finish",
-           "fit_lpu_correction"]
+__all__ = [
+    "Correspondence",
+    "EpipolarGeometry",
+    "MAX_LPU_CORRECTION_RAD",
+    "as_dots",
+    "corrected_rig",
+    "finish",
+    "fit_lpu_correction",
+]
 
 
 @dataclass(frozen=True)
@@ -89,15 +96,21 @@ class Correspondence:
     def __post_init__(self) -> None:
         index = np.asarray(self.beam_index)
         if index.ndim != 1 or not np.issubdtype(index.dtype, np.integer):
-            raise ValueError(f"Correspondence.beam_index must be a 1-D integer array, got {index.dtype} {index.shape}")
+            raise ValueError(
+                f"Correspondence.beam_index must be a 1-D integer array, got {index.dtype} {index.shape}"
+            )
         m = len(index)
         if np.shape(self.xyz_mm) != (m, 3):
             raise ValueError(f"Correspondence.xyz_mm must have shape ({m}, 3), got {np.shape(self.xyz_mm)}")
         if np.shape(self.residual_px) != (m,):
-            raise ValueError(f"Correspondence.residual_px must have shape ({m},), got {np.shape(self.residual_px)}")
+            raise ValueError(
+                f"Correspondence.residual_px must have shape ({m},), got {np.shape(self.residual_px)}"
+            )
         n_beams = self.grid_shape[0] * self.grid_shape[1]
         if m and (index.min() < -1 or index.max() >= n_beams):
-            raise ValueError(f"Correspondence.beam_index must lie in [-1, {n_beams}), got {index.min()}..{index.max()}")
+            raise ValueError(
+                f"Correspondence.beam_index must lie in [-1, {n_beams}), got {index.min()}..{index.max()}"
+            )
         labelled = index[index >= 0]
         if len(np.unique(labelled)) != len(labelled):
             raise ValueError("Correspondence.beam_index must label each beam at most once")
@@ -195,7 +208,9 @@ class EpipolarGeometry:
             rays = self.rays(np.asarray(uv_px, float)[labelled])
             with np.errstate(invalid="ignore", divide="ignore"):
                 normalised = rays / rays[:, 2:3]
-                result[labelled] = np.abs(np.sum(normalised * self.plane_normals[index[labelled]], axis=1)) * self.focal_px
+                result[labelled] = (
+                    np.abs(np.sum(normalised * self.plane_normals[index[labelled]], axis=1)) * self.focal_px
+                )
         return result
 
     def residual_matrix_px(self, rays: np.ndarray) -> np.ndarray:
@@ -253,7 +268,9 @@ class EpipolarGeometry:
             raise ValueError(f"the rig's grid does not project into the camera at depth {depth_mm} mm")
         return float(np.median(lengths))
 
-    def candidate_pairs(self, rays: np.ndarray, max_residual_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def candidate_pairs(
+        self, rays: np.ndarray, max_residual_px: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """All (dot, beam) pairs within ``max_residual_px`` of the beam's line and in front of camera and LPU.
 
         Returns ``dots, beams`` (K,) int, ``residual_px`` (K,) and ``depth_mm`` (K,).
@@ -301,7 +318,9 @@ def _grid_gradient(uv: np.ndarray, axis: int) -> np.ndarray:
 CORRECTED_MAX_RESIDUAL_PX = 2.0
 
 
-def compose_rotations(after: tuple[float, float, float] | np.ndarray, before: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
+def compose_rotations(
+    after: tuple[float, float, float] | np.ndarray, before: tuple[float, float, float] | np.ndarray
+) -> tuple[float, float, float]:
     """The rotation vector of turning by ``before``, then by ``after`` (as :func:`corrected_rig` applies them:
     ``corrected_rig(corrected_rig(rig, before), after) == corrected_rig(rig, compose_rotations(after, before))``).
 
@@ -349,8 +368,11 @@ def corrected_rig(rig: Rig, rotation_rad: tuple[float, float, float]) -> Rig:
     else:
         origins, directions = projector.beams()
         centre = origins.mean(axis=0)
-        turned = BeamLineLaserProjector(grid_shape=projector.grid_shape, origins_mm=centre + (origins - centre) @ turn.T,
-                                        directions=directions @ turn.T)
+        turned = BeamLineLaserProjector(
+            grid_shape=projector.grid_shape,
+            origins_mm=centre + (origins - centre) @ turn.T,
+            directions=directions @ turn.T,
+        )
     return dataclasses.replace(rig, projector=turned)
 
 
@@ -393,7 +415,9 @@ def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *,
     from scipy.optimize import least_squares
 
     if start_rad is not None and any(start_rad):
-        extra = fit_lpu_correction(corrected_rig(rig, start_rad), uv_px, beam_index, max_angle_rad=max_angle_rad)
+        extra = fit_lpu_correction(
+            corrected_rig(rig, start_rad), uv_px, beam_index, max_angle_rad=max_angle_rad
+        )
         return compose_rotations(extra, start_rad) if any(extra) else tuple(float(v) for v in start_rad)  # type: ignore[return-value]
     labelled = np.flatnonzero(np.asarray(beam_index) >= 0)
     if labelled.size < 6:
@@ -452,7 +476,11 @@ def finish(
     small LPU rotation is first fitted to the labels (:func:`fit_lpu_correction`) and the points are
     triangulated with :func:`corrected_rig` (fitted on top of ``lpu_start_rad`` when given).
     """
-    correction = fit_lpu_correction(rig, uv_px, beam_index, start_rad=lpu_start_rad) if correct_lpu else (0.0, 0.0, 0.0)
+    correction = (
+        fit_lpu_correction(rig, uv_px, beam_index, start_rad=lpu_start_rad)
+        if correct_lpu
+        else (0.0, 0.0, 0.0)
+    )
     rig = corrected_rig(rig, correction)
     if any(correction) and max_residual_px is None:
         # a fitted correction explains the labels to a fraction of a pixel: one it leaves off is doubtful
@@ -471,10 +499,19 @@ def finish(
         xyz[labelled[good]] = result.xyz_mm[good]
         residual[labelled[good]] = result.residual_px[good]
     return Correspondence(
-        beam_index=index, xyz_mm=xyz, residual_px=residual, method=method, grid_shape=rig.grid_shape,
-        n_hypotheses=n_hypotheses, offset=offset, offset_margin=offset_margin,
-        offset_confidence=offset_confidence, ambiguous=ambiguous,
-        lpu_correction_rad=correction, shape_confidence=shape_confidence, equivalent_offsets=tuple(equivalent_offsets),
+        beam_index=index,
+        xyz_mm=xyz,
+        residual_px=residual,
+        method=method,
+        grid_shape=rig.grid_shape,
+        n_hypotheses=n_hypotheses,
+        offset=offset,
+        offset_margin=offset_margin,
+        offset_confidence=offset_confidence,
+        ambiguous=ambiguous,
+        lpu_correction_rad=correction,
+        shape_confidence=shape_confidence,
+        equivalent_offsets=tuple(equivalent_offsets),
         offset_candidates=tuple(offset_candidates),
     )
 

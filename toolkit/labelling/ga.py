@@ -35,7 +35,9 @@ def image_axis_steps(geometry: EpipolarGeometry, depth_mm: float) -> np.ndarray:
     options = {(1, 0): ex, (-1, 0): -ex, (0, 1): ey, (0, -1): -ey}
     result = []
     for axis in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):
-        best = max(options, key=lambda k: float(np.dot(options[k], axis)) / (np.linalg.norm(options[k]) + 1e-12))
+        best = max(
+            options, key=lambda k: float(np.dot(options[k], axis)) / (np.linalg.norm(options[k]) + 1e-12)
+        )
         result.append(best)
     return np.array(result, dtype=np.int64)
 

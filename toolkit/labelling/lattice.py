@@ -70,7 +70,9 @@ class LatticePatches:
         return float(0.5 * (np.linalg.norm(self.basis[0]) + np.linalg.norm(self.basis[1])))
 
 
-def refine_basis(uv_px: np.ndarray, step_x: np.ndarray, step_y: np.ndarray, *, tolerance: float = 0.3, rounds: int = 3) -> np.ndarray:
+def refine_basis(
+    uv_px: np.ndarray, step_x: np.ndarray, step_y: np.ndarray, *, tolerance: float = 0.3, rounds: int = 3
+) -> np.ndarray:
     """The lattice's two step vectors (2, 2) from the dots' neighbour displacements, starting at the rig's.
 
     Displacements between each dot and its 8 nearest neighbours that lie within ``tolerance`` spacings of
@@ -220,7 +222,9 @@ def build_lattice(
             key = (int(position[0]), int(position[1]))
             if key in occupied:
                 continue
-            if max_extent is not None and np.any(np.maximum(high, position) - np.minimum(low, position) >= max_extent):
+            if max_extent is not None and np.any(
+                np.maximum(high, position) - np.minimum(low, position) >= max_extent
+            ):
                 continue
             # the patch's dots around j must agree with the position
             agree, disagree = 0, 0
@@ -286,8 +290,17 @@ def _target(uv, tree, steps, i, d, multiple, gate, along, across_gate) -> int:
     return j
 
 
-def _push(heap: list, uv: np.ndarray, tree: cKDTree, steps: np.ndarray, patch: np.ndarray, i: int, gate: float,
-          along: np.ndarray | None, across_gate: float) -> None:
+def _push(
+    heap: list,
+    uv: np.ndarray,
+    tree: cKDTree,
+    steps: np.ndarray,
+    patch: np.ndarray,
+    i: int,
+    gate: float,
+    along: np.ndarray | None,
+    across_gate: float,
+) -> None:
     """Queue dot i's four single steps (cost = miss in gates) and, where no dot is near, double steps."""
     for d in range(4):
         step = _SIGN[d] * steps[i, _AXIS[d]]

@@ -24,7 +24,16 @@ from scipy.spatial import cKDTree
 from ..geometry import Rig
 from ._common import EpipolarGeometry
 
-__all__ = ["label_ms", "BASELINE_MODES", "SWEEP_RANGE_MM", "PAPER_DEPTH_RANGE_MM", "SWEEP_STEP_MM", "MASK_RADIUS_PX", "ORDERS", "PICKS"]
+__all__ = [
+    "label_ms",
+    "BASELINE_MODES",
+    "SWEEP_RANGE_MM",
+    "PAPER_DEPTH_RANGE_MM",
+    "SWEEP_STEP_MM",
+    "MASK_RADIUS_PX",
+    "ORDERS",
+    "PICKS",
+]
 
 #: The published code's sweep: 40…80 mm along each beam, in 0.5 mm steps, discs of radius 2 px.
 SWEEP_RANGE_MM = (40.0, 80.0)
@@ -136,7 +145,9 @@ def label_ms(
     dot = pairs["j"]
     # per beam, its mask dots in the order the beam prefers them: nearest-first along the beam, or
     # closest to the beam's line first
-    ranking = np.lexsort((pairs["v"], step, beam)) if pick == "nearest" else np.lexsort((step, pairs["v"], beam))
+    ranking = (
+        np.lexsort((pairs["v"], step, beam)) if pick == "nearest" else np.lexsort((step, pairs["v"], beam))
+    )
     beam, dot = beam[ranking], dot[ranking]
     starts = np.searchsorted(beam, np.arange(n_beams + 1))
     nx, ny = geometry.grid_shape

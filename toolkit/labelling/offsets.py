@@ -102,8 +102,12 @@ def _score_offsets(
     high = np.array([nx - 1, ny - 1]) - lattice.max(axis=0)
     span_lo = np.minimum(low, high) - (np.array([nx, ny]) // 2)
     span_hi = np.maximum(low, high) + (np.array([nx, ny]) // 2)
-    ox, oy = np.meshgrid(np.arange(span_lo[0], span_hi[0] + 1), np.arange(span_lo[1], span_hi[1] + 1), indexing="ij")
-    offsets = np.unique(np.concatenate([np.stack([ox.ravel(), oy.ravel()], axis=1), voted.reshape(-1, 2)]), axis=0)
+    ox, oy = np.meshgrid(
+        np.arange(span_lo[0], span_hi[0] + 1), np.arange(span_lo[1], span_hi[1] + 1), indexing="ij"
+    )
+    offsets = np.unique(
+        np.concatenate([np.stack([ox.ravel(), oy.ravel()], axis=1), voted.reshape(-1, 2)]), axis=0
+    )
     xy = lattice[None, :, :] + offsets[:, None, :]  # (O, K, 2)
     inside = np.all((xy >= 0) & (xy < (nx, ny)), axis=2)
     enough = inside.mean(axis=1) >= 1.0 / 3.0
@@ -180,7 +184,11 @@ class _EmptinessEvidence:
         height, width = self.snr.shape
         u, v = points[:, 0], points[:, 1]
         inside = (u >= 2) & (u <= width - 3) & (v >= 2) & (v <= height - 3)
-        return inside, np.clip(np.round(u).astype(int), 1, width - 2), np.clip(np.round(v).astype(int), 1, height - 2)
+        return (
+            inside,
+            np.clip(np.round(u).astype(int), 1, width - 2),
+            np.clip(np.round(v).astype(int), 1, height - 2),
+        )
 
     def seen_at(self, points: np.ndarray, threshold: float = 4.0) -> np.ndarray:
         """Where a dot would be seen (inside the frame, on tissue bright enough), empty or not."""
@@ -192,9 +200,15 @@ class _EmptinessEvidence:
         _, iu, iv = self._pixels(points)
         local = np.max([self.snr[iv + dv, iu + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=0)
         distance, _ = self.tree.query(points, k=1)
-        return self.seen_at(points, threshold) & (local < _EMPTY_LOCAL * threshold) & (distance > 0.4 * self.spacing)
+        return (
+            self.seen_at(points, threshold)
+            & (local < _EMPTY_LOCAL * threshold)
+            & (distance > 0.4 * self.spacing)
+        )
 
-    def beyond_edges(self, members: np.ndarray, lattice: np.ndarray, uv_px: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    def beyond_edges(
+        self, members: np.ndarray, lattice: np.ndarray, uv_px: np.ndarray, steps: np.ndarray
+    ) -> np.ndarray:
         """Lattice coordinates (E, 2) just beyond the component's edges that are empty: where the next two places
         are, or, on a side where the grid ends (``_END_SHARE``), where the next one is."""
         coords = {tuple(c) for c in lattice[members]}
@@ -238,7 +252,9 @@ _ROTATION_CANDIDATES = 16
 _ROTATION_PRIOR = 0.25
 
 
-def _signed_residual(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _signed_residual(
+    geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Signed epipolar residual (px) of ``dots`` for grid positions ``xy`` (..., K, 2); NaN off the grid."""
     nx, ny = geometry.grid_shape
     inside = np.all((xy >= 0) & (xy < (nx, ny)), axis=-1)
@@ -377,8 +393,19 @@ def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evid
         elif shift is None:
             # a constant shift only approximates a turned LPU (its misfit varies across a wide patch): the
             # offsets that fit best get the LPU rotation that fits them, and are scored with it
-            cost, rotations = _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px,
-                                               depth_range_mm=depth_range_mm)
+            cost, rotations = _rotation_scores(
+                geometry,
+                uv_px,
+                rays,
+                members,
+                offsets,
+                xy,
+                inside,
+                cost,
+                cost_of_empties,
+                gate_px,
+                depth_range_mm=depth_range_mm,
+            )
             candidates = (offsets.copy(), cost.copy(), dict(rotations))
         n_hypotheses += len(offsets)
         ranking = np.argsort(cost, kind="stable")
@@ -387,18 +414,31 @@ def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evid
         confidence = float(1.0 / np.sum(np.exp(-delta)))
         second = int(ranking[1]) if len(ranking) > 1 else best
         scored = OffsetChoice(
-            offset=(int(offsets[best, 0]), int(offsets[best, 1])), margin=float(delta[second]) if second != best else float("inf"),
-            confidence=confidence, n_hypotheses=len(offsets), runner_up=(int(offsets[second, 0]), int(offsets[second, 1])),
+            offset=(int(offsets[best, 0]), int(offsets[best, 1])),
+            margin=float(delta[second]) if second != best else float("inf"),
+            confidence=confidence,
+            n_hypotheses=len(offsets),
+            runner_up=(int(offsets[second, 0]), int(offsets[second, 1])),
         )
         if choice is None:
             shift = float(correction[best])
             rotation = rotations.get(best, (0.0, 0.0, 0.0))
             scored = dataclasses.replace(scored, lpu_correction_rad=rotation)
             choice = scored
-            logger.debug("lattice labelling: offset %s, calibration shift %.2f px, confidence %.2f", scored.offset, shift, confidence)
+            logger.debug(
+                "lattice labelling: offset %s, calibration shift %.2f px, confidence %.2f",
+                scored.offset,
+                shift,
+                confidence,
+            )
         elif confidence < 0.5:
-            logger.debug("lattice labelling: patch of %d dots left unlabelled (offset %s or %s, confidence %.2f)",
-                         members.size, scored.offset, scored.runner_up, confidence)
+            logger.debug(
+                "lattice labelling: patch of %d dots left unlabelled (offset %s or %s, confidence %.2f)",
+                members.size,
+                scored.offset,
+                scored.runner_up,
+                confidence,
+            )
             continue
         good = inside[best] & (miss[best] < gate_px) & ~used[flat[best]]
         if first:
@@ -424,7 +464,9 @@ def _affine_cost(uv: np.ndarray, xy: np.ndarray, inside: np.ndarray, rays: np.nd
     """Per offset: the truncated residual cost after the best affine field ``a + b·u + c·v`` is taken off the
     dots' signed epipolar residuals (least squares over the dots on the grid), plus one per dot off it."""
     r, _ = _signed_residual(geometry, rays, members, xy)
-    design = np.stack([np.ones(len(uv)), (uv[:, 0] - uv[:, 0].mean()) / 100.0, (uv[:, 1] - uv[:, 1].mean()) / 100.0], axis=1)
+    design = np.stack(
+        [np.ones(len(uv)), (uv[:, 0] - uv[:, 0].mean()) / 100.0, (uv[:, 1] - uv[:, 1].mean()) / 100.0], axis=1
+    )
     usable = inside & np.isfinite(r)
     weights = usable.astype(float)
     normal = np.einsum("ok,ki,kj->oij", weights, design, design) + 1e-9 * np.eye(3)
@@ -434,8 +476,20 @@ def _affine_cost(uv: np.ndarray, xy: np.ndarray, inside: np.ndarray, rays: np.nd
     return np.where(usable, np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum(axis=1)
 
 
-def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, cost_of_empties, gate_px, top: int = _ROTATION_CANDIDATES,
-                     depth_range_mm: tuple[float, float] | None = None):
+def _rotation_scores(
+    geometry,
+    uv_px,
+    rays,
+    members,
+    offsets,
+    xy,
+    inside,
+    cost,
+    cost_of_empties,
+    gate_px,
+    top: int = _ROTATION_CANDIDATES,
+    depth_range_mm: tuple[float, float] | None = None,
+):
     """Re-score the ``top`` cheapest offsets of a patch with the LPU rotation fitted to each.
 
     Each gets: its dots' residuals against the turned LPU (truncated quadratic in gates), one per dot off
@@ -452,7 +506,10 @@ def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, 
     cost = cost.copy()
     rotations: dict[int, tuple[float, float, float]] = {}
     # pre-rank with an affine correction of the residual field (what a small turn gives, to first order)
-    candidates = np.argsort(np.minimum(cost, _affine_cost(uv_px[members], xy, inside, rays, members, geometry, gate_px)), kind="stable")[:top]
+    candidates = np.argsort(
+        np.minimum(cost, _affine_cost(uv_px[members], xy, inside, rays, members, geometry, gate_px)),
+        kind="stable",
+    )[:top]
     refined = np.zeros(len(cost), dtype=bool)
     for o in candidates:
         trial = np.full(m, -1, dtype=np.int64)
@@ -475,12 +532,19 @@ def _rotation_scores(geometry, uv_px, rays, members, offsets, xy, inside, cost, 
     cost[~refined] = np.inf
     if logger.isEnabledFor(logging.DEBUG):
         for o in np.argsort(cost, kind="stable")[:5]:
-            logger.debug("  offset %s: cost %.2f (turn %.2f beam angles, empties %.1f)", tuple(int(v) for v in offsets[o]), cost[o],
-                         float(np.linalg.norm(rotations[int(o)])) / step_rad, cost_of_empties[o])
+            logger.debug(
+                "  offset %s: cost %.2f (turn %.2f beam angles, empties %.1f)",
+                tuple(int(v) for v in offsets[o]),
+                cost[o],
+                float(np.linalg.norm(rotations[int(o)])) / step_rad,
+                cost_of_empties[o],
+            )
     return cost, rotations
 
 
-def _patch_depths(geometry: EpipolarGeometry, rays: np.ndarray, members: np.ndarray, xy: np.ndarray, inside: np.ndarray) -> np.ndarray:
+def _patch_depths(
+    geometry: EpipolarGeometry, rays: np.ndarray, members: np.ndarray, xy: np.ndarray, inside: np.ndarray
+) -> np.ndarray:
     """(O, N) camera depth (mm) of each of a patch's N ``members`` on its beam under each of O offsets (grid
     coordinates ``xy`` (O, N, 2)); NaN where the beam is off the grid (``inside`` False) or behind."""
     ny = geometry.grid_shape[1]
@@ -504,11 +568,15 @@ def _depth_prior_cost(z: np.ndarray, depth_mm: float) -> np.ndarray:
     if seen.any():
         median = np.nanmedian(z[seen], axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            cost[seen] = np.where(median > 0, 0.5 * (np.log(median / depth_mm) / _PATCH_DEPTH_SPREAD) ** 2, 0.0)
+            cost[seen] = np.where(
+                median > 0, 0.5 * (np.log(median / depth_mm) / _PATCH_DEPTH_SPREAD) ** 2, 0.0
+            )
     return cost
 
 
-def _depth_jump_cost(z: np.ndarray, uv_px, members, inside, depth, spacing, jump_mm: float = 3.0) -> np.ndarray:
+def _depth_jump_cost(
+    z: np.ndarray, uv_px, members, inside, depth, spacing, jump_mm: float = 3.0
+) -> np.ndarray:
     """Per offset: half a dot for each member whose depth (``z`` of :func:`_patch_depths`) differs by more
     than ``jump_mm`` from the nearest labelled dot within two spacings (linearly less for smaller
     differences; a member behind the camera or beam counts as one ``jump_mm``)."""

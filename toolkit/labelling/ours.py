@@ -40,7 +40,14 @@ from ..geometry import Rig
 from ._common import EpipolarGeometry, corrected_rig
 from .lattice import LatticePatches, build_lattice
 from .offsets import OffsetChoice, _calibration_misfit, _EmptinessEvidence, _label_patches, _score_offsets
-from .reassign import _beyond_grid, _reassign_rounds, _residual_for, _residual_of_labels, _supported, _unique_labels
+from .reassign import (
+    _beyond_grid,
+    _reassign_rounds,
+    _residual_for,
+    _residual_of_labels,
+    _supported,
+    _unique_labels,
+)
 from .roll import compose_rotations, lattice_roll_rad
 
 __all__ = ["label_ours"]
@@ -190,15 +197,32 @@ def label_ours(
         roll = lattice_roll_rad(geometry, depth_ref, uv_px[component == 0], patches.basis)
         if roll is not None:
             # the LPU rolled in its mount: label against the rolled rig, whose residual turn is small
-            logger.debug("lattice turned by %.2f° against the rig's: labelling with the LPU rolled by as much", math.degrees(np.linalg.norm(roll)))
+            logger.debug(
+                "lattice turned by %.2f° against the rig's: labelling with the LPU rolled by as much",
+                math.degrees(np.linalg.norm(roll)),
+            )
             rolled = corrected_rig(rig, tuple(roll))
             labels, n_hypotheses, choice = label_ours(
-                uv_px, rolled, depth_range_mm=depth_range_mm, candidate_gate=candidate_gate, growth_gate=growth_gate,
-                along_gate=along_gate, window=window, max_iterations=max_iterations, top_offsets=top_offsets,
-                min_component=min_component, min_confidence=min_confidence, frame=frame, fit_roll=False, anchor=anchor,
-                rig_moved=True)
+                uv_px,
+                rolled,
+                depth_range_mm=depth_range_mm,
+                candidate_gate=candidate_gate,
+                growth_gate=growth_gate,
+                along_gate=along_gate,
+                window=window,
+                max_iterations=max_iterations,
+                top_offsets=top_offsets,
+                min_component=min_component,
+                min_confidence=min_confidence,
+                frame=frame,
+                fit_roll=False,
+                anchor=anchor,
+                rig_moved=True,
+            )
             if choice is not None:
-                choice = dataclasses.replace(choice, lpu_correction_rad=compose_rotations(choice.lpu_correction_rad, roll))
+                choice = dataclasses.replace(
+                    choice, lpu_correction_rad=compose_rotations(choice.lpu_correction_rad, roll)
+                )
             return labels, n_hypotheses, choice
 
     # ---- 3. a robust global offset per component, largest first; the largest sets the frame's confidence
@@ -207,18 +231,59 @@ def label_ours(
     evidence = _EmptinessEvidence.from_frame(frame, uv_px, spacing) if frame is not None else None
     sizes = np.bincount(component[component >= 0]) if (component >= 0).any() else np.zeros(0, dtype=int)
     order = np.argsort(-sizes, kind="stable")
-    misfit, systematic = _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px) if sizes.size else (0.0, 0.0)
+    misfit, systematic = (
+        _calibration_misfit(geometry, rays, component, lattice, dots, beams, order[0], gate_px)
+        if sizes.size
+        else (0.0, 0.0)
+    )
     if anchor is not None:
-        return _anchored(anchor, dict(
-            uv_px=uv_px, rig=rig, depth_range_mm=depth_range_mm, candidate_gate=candidate_gate, growth_gate=growth_gate,
-            along_gate=along_gate, window=window, max_iterations=max_iterations, top_offsets=top_offsets, min_component=min_component,
-            frame=frame, geometry=geometry), (geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component, depth_range_mm),
-            (window, gate_px, along_gate * spacing, spacing, max_iterations), usable)
+        return _anchored(
+            anchor,
+            dict(
+                uv_px=uv_px,
+                rig=rig,
+                depth_range_mm=depth_range_mm,
+                candidate_gate=candidate_gate,
+                growth_gate=growth_gate,
+                along_gate=along_gate,
+                window=window,
+                max_iterations=max_iterations,
+                top_offsets=top_offsets,
+                min_component=min_component,
+                frame=frame,
+                geometry=geometry,
+            ),
+            (
+                geometry,
+                uv_px,
+                rays,
+                patches,
+                order,
+                gate_px,
+                spacing,
+                evidence,
+                min_component,
+                depth_range_mm,
+            ),
+            (window, gate_px, along_gate * spacing, spacing, max_iterations),
+            usable,
+        )
     if rig_moved or misfit > _MISFIT_SHARE * spacing or systematic > _SYSTEMATIC_SHARE:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
         # a little turned against its calibration), or by a residual that varies smoothly over the frame (a
         # turn that a shifted grid mimics): label from the image lattice with a fitted LPU turn
-        args = (geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component, depth_range_mm)
+        args = (
+            geometry,
+            uv_px,
+            rays,
+            patches,
+            order,
+            gate_px,
+            spacing,
+            evidence,
+            min_component,
+            depth_range_mm,
+        )
         settings = (window, gate_px, along_gate * spacing, spacing, max_iterations)
         labels, n_hypotheses, choice, corrected, candidates = _label_patches(*args)
         labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
@@ -234,8 +299,14 @@ def label_ours(
         if choice is not None and choice.decisive_confidence < min_confidence:
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
         if choice is not None and choice.confidence < min_confidence:
-            logger.info("grid index uncertain (confidence %.2f; offsets %s give the same 3-D points): labelled with offset %s, "
-                        "shape confidence %.2f", choice.confidence, list(choice.equivalent_offsets), choice.offset, choice.shape_confidence)
+            logger.info(
+                "grid index uncertain (confidence %.2f; offsets %s give the same 3-D points): labelled with offset %s, "
+                "shape confidence %.2f",
+                choice.confidence,
+                list(choice.equivalent_offsets),
+                choice.offset,
+                choice.shape_confidence,
+            )
         return labels, n_hypotheses, choice
     choice: OffsetChoice | None = None
     for c in order:
@@ -246,13 +317,21 @@ def label_ours(
         if not in_c.any():  # e.g. a cluster of spurious dots far from every epipolar line
             continue
         offsets = grid_xy[beams[in_c]] - lattice[dots[in_c]]
-        empties = evidence.beyond_edges(members, lattice, uv_px, knn_steps) if evidence is not None else np.zeros((0, 2), np.int64)
+        empties = (
+            evidence.beyond_edges(members, lattice, uv_px, knn_steps)
+            if evidence is not None
+            else np.zeros((0, 2), np.int64)
+        )
         scored = _score_offsets(geometry, rays, members, lattice[members], offsets, gate_px, empties)
         n_hypotheses += scored.n_hypotheses
         if choice is None:
             choice = scored
             if scored.confidence < min_confidence:
-                logger.info("global grid offset ambiguous (confidence %.2f, margin %.2f dots): nothing labelled", scored.confidence, scored.margin)
+                logger.info(
+                    "global grid offset ambiguous (confidence %.2f, margin %.2f dots): nothing labelled",
+                    scored.confidence,
+                    scored.margin,
+                )
                 return labels, n_hypotheses, scored
         elif scored.confidence < min_confidence:
             continue  # a small patch whose offset is not clear: left to the re-assignment below
@@ -263,7 +342,9 @@ def label_ours(
     labels = _unique_labels(labels, _residual_of_labels(geometry, rays, labels))
 
     # ---- 4. re-assignment from smoothed depths
-    labels = _reassign_rounds(geometry, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations)
+    labels = _reassign_rounds(
+        geometry, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations
+    )
     labels[~usable] = -1
     return labels, n_hypotheses, choice
 
@@ -283,57 +364,97 @@ def _anchored(anchor: tuple[int, tuple[int, int]], options: dict, args: tuple, s
     min_component = args[8]
     nx, ny = geometry.grid_shape
     if not (0 <= x < nx and 0 <= y < ny):
-        raise ValueError(f"the anchor's beam ({x}, {y}) is not in the {nx}×{ny} grid (beams 0…{nx - 1}, 0…{ny - 1})")
+        raise ValueError(
+            f"the anchor's beam ({x}, {y}) is not in the {nx}×{ny} grid (beams 0…{nx - 1}, 0…{ny - 1})"
+        )
     patch = int(patches.patch[dot])
     if patch < 0 or patches.members(patch).size < min_component:
-        raise ValueError(f"the anchor's dot at ({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}) px is in no lattice patch of at least {min_component} dots: "
-                         "choose a dot inside the regular part of the grid")
+        raise ValueError(
+            f"the anchor's dot at ({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}) px is in no lattice patch of at least {min_component} dots: "
+            "choose a dot inside the regular part of the grid"
+        )
     labels, n_hypotheses, choice = label_ours(**options, min_confidence=0.0, fit_roll=False)
-    sure = dict(confidence=1.0, margin=math.inf, shape_confidence=math.nan, equivalent_offsets=(), candidates=())
+    sure = dict(
+        confidence=1.0, margin=math.inf, shape_confidence=math.nan, equivalent_offsets=(), candidates=()
+    )
     if choice is not None and labels[dot] == x * ny + y:
         return labels, n_hypotheses, dataclasses.replace(choice, **sure)
     order = np.concatenate([[patch], [c for c in order if c != patch]])
     wanted = np.array([x, y]) - patches.coords[dot]
-    labels, n, choice, corrected, _ = _label_patches(*args[:4], order, *args[5:], anchor_offset=tuple(int(v) for v in wanted))
+    labels, n, choice, corrected, _ = _label_patches(
+        *args[:4], order, *args[5:], anchor_offset=tuple(int(v) for v in wanted)
+    )
     if choice is None:
-        raise ValueError(f"the anchor puts too little of its patch on the grid (offset {tuple(int(v) for v in wanted)}): check its beam ({x}, {y})")
+        raise ValueError(
+            f"the anchor puts too little of its patch on the grid (offset {tuple(int(v) for v in wanted)}): check its beam ({x}, {y})"
+        )
     labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
     return labels, n_hypotheses + n, dataclasses.replace(choice, **sure)
 
 
 def _image_lattice(
-    uv_px: np.ndarray, geometry: EpipolarGeometry, depth_ref: float, step_x: np.ndarray, step_y: np.ndarray, tolerance: float
+    uv_px: np.ndarray,
+    geometry: EpipolarGeometry,
+    depth_ref: float,
+    step_x: np.ndarray,
+    step_y: np.ndarray,
+    tolerance: float,
 ) -> LatticePatches:
     """The image's own lattice (:func:`.lattice.build_lattice`), started from the rig's steps at ``depth_ref``
     and gated tightly across each dot's epipolar line (the direction of its nearest beam there)."""
     predicted_uv, _, _ = geometry.grid_steps_px(depth_ref)
-    finite = np.flatnonzero(np.all(np.isfinite(predicted_uv), axis=1) & np.all(np.isfinite(step_x), axis=1) & np.all(np.isfinite(step_y), axis=1))
+    finite = np.flatnonzero(
+        np.all(np.isfinite(predicted_uv), axis=1)
+        & np.all(np.isfinite(step_x), axis=1)
+        & np.all(np.isfinite(step_y), axis=1)
+    )
     _, nearest = cKDTree(predicted_uv[finite]).query(uv_px)
     beams = finite[nearest]
     # the rig's steps near the dots' centre start the basis; the dots refine it
     centre = finite[cKDTree(predicted_uv[finite]).query(np.median(uv_px, axis=0))[1]]
     along = geometry.epipolar_direction(np.full(len(beams), depth_ref), beams)
     along = np.where(np.all(np.isfinite(along), axis=1)[:, None], along, np.nan)
-    return build_lattice(uv_px, step_x[centre], step_y[centre], tolerance=tolerance, along=None if np.isnan(along).any() else along,
-                         max_extent=geometry.grid_shape)
+    return build_lattice(
+        uv_px,
+        step_x[centre],
+        step_y[centre],
+        tolerance=tolerance,
+        along=None if np.isnan(along).any() else along,
+        max_extent=geometry.grid_shape,
+    )
 
 
-def _extended(labels: np.ndarray, corrected: EpipolarGeometry | None, geometry: EpipolarGeometry, uv_px: np.ndarray, rays: np.ndarray,
-              usable: np.ndarray, settings: tuple) -> np.ndarray:
+def _extended(
+    labels: np.ndarray,
+    corrected: EpipolarGeometry | None,
+    geometry: EpipolarGeometry,
+    uv_px: np.ndarray,
+    rays: np.ndarray,
+    usable: np.ndarray,
+    settings: tuple,
+) -> np.ndarray:
     """With the LPU turned to fit, the epipolar re-assignment extends the labels to dots the lattice missed
     (isolated dots, small patches next to labelled ones) as on well-calibrated frames; lone labels are then
     dropped (:func:`.reassign._supported`)."""
     window, gate_px, along_gate_px, spacing, max_iterations = settings
     labels = labels.copy()
     if corrected is not None:
-        labels = _reassign_rounds(corrected, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations)
+        labels = _reassign_rounds(
+            corrected, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations
+        )
         labels = _supported(labels, uv_px, geometry.grid_shape, spacing)
     labels[~usable] = -1
     return labels
 
 
-def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels: np.ndarray, choice: OffsetChoice,
-                        usable: np.ndarray) -> tuple[np.ndarray, OffsetChoice]:
+def _whole_frame_choice(
+    args: tuple,
+    settings: tuple,
+    candidates: tuple,
+    labels: np.ndarray,
+    choice: OffsetChoice,
+    usable: np.ndarray,
+) -> tuple[np.ndarray, OffsetChoice]:
     """Decide between the first patch's offsets that it cannot tell apart over the whole frame.
 
     Each of the cheapest offsets (within ``_TIE_COST`` dot equivalents of the best, at most
@@ -344,7 +465,11 @@ def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels:
     """
     geometry, uv_px, rays = args[0], args[1], args[2]
     offsets, costs, turns = candidates
-    ranked = [int(o) for o in np.argsort(costs, kind="stable")[:_TIE_CANDIDATES] if costs[o] - costs.min() < _TIE_COST and int(o) in turns]
+    ranked = [
+        int(o)
+        for o in np.argsort(costs, kind="stable")[:_TIE_CANDIDATES]
+        if costs[o] - costs.min() < _TIE_COST and int(o) in turns
+    ]
     if len(ranked) < 2:
         return labels, choice
     totals: dict[int, float] = {}
@@ -361,7 +486,12 @@ def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels:
         depths[o] = np.full(len(labels_o), np.nan)
         kept = np.flatnonzero(labels_o >= 0)
         depths[o][kept] = (corrected_o or geometry).beam_depth_mm(rays, kept, labels_o[kept])
-        logger.debug("  offset %s: %d dots beyond the grid, total %.2f", tuple(int(v) for v in offsets[o]), beyond[o], totals[o])
+        logger.debug(
+            "  offset %s: %d dots beyond the grid, total %.2f",
+            tuple(int(v) for v in offsets[o]),
+            beyond[o],
+            totals[o],
+        )
     if not totals:
         return labels, choice
     best = min(totals, key=totals.get)
@@ -375,16 +505,31 @@ def _whole_frame_choice(args: tuple, settings: tuple, candidates: tuple, labels:
     # the offsets that give the winner's surface: their likelihoods add up to the shape's confidence (the
     # offsets not labelled in full count as different)
     same = [o for o in totals if _same_shape(depths[best], depths[o], geometry.rig)]
-    shape_confidence = float(np.sum(np.exp(-(np.array([totals[o] for o in same]) - totals[best]))) * confidence)
+    shape_confidence = float(
+        np.sum(np.exp(-(np.array([totals[o] for o in same]) - totals[best]))) * confidence
+    )
     best_labels, best_choice = runs[best]
     equivalent = tuple(sorted(tuple(int(v) for v in offsets[o]) for o in same if o != best))
     shares = {o: float(np.exp(-(totals[o] - totals[best]))) * confidence for o in totals}
-    candidates = tuple((int(offsets[o][0] - offsets[best][0]), int(offsets[o][1] - offsets[best][1]), shares[o],
-                        float(np.nanmedian(depths[o])) if np.isfinite(depths[o]).any() else math.nan)
-                       for o in sorted(totals, key=lambda o: -shares[o]))
-    return best_labels, dataclasses.replace(best_choice, confidence=confidence, margin=margin,
-                                            runner_up=tuple(int(v) for v in offsets[runner]), n_hypotheses=choice.n_hypotheses,
-                                            shape_confidence=shape_confidence, equivalent_offsets=equivalent, candidates=candidates)
+    candidates = tuple(
+        (
+            int(offsets[o][0] - offsets[best][0]),
+            int(offsets[o][1] - offsets[best][1]),
+            shares[o],
+            float(np.nanmedian(depths[o])) if np.isfinite(depths[o]).any() else math.nan,
+        )
+        for o in sorted(totals, key=lambda o: -shares[o])
+    )
+    return best_labels, dataclasses.replace(
+        best_choice,
+        confidence=confidence,
+        margin=margin,
+        runner_up=tuple(int(v) for v in offsets[runner]),
+        n_hypotheses=choice.n_hypotheses,
+        shape_confidence=shape_confidence,
+        equivalent_offsets=equivalent,
+        candidates=candidates,
+    )
 
 
 def _same_shape(depth_a: np.ndarray, depth_b: np.ndarray, rig: Rig, *, min_common: int = 10) -> bool:

@@ -28,7 +28,9 @@ __all__: list[str] = []
 logger = logging.getLogger(__name__)
 
 
-def _reassign_rounds(geometry, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations) -> np.ndarray:
+def _reassign_rounds(
+    geometry, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations
+) -> np.ndarray:
     """Rounds of :func:`_reassign` until the labels stop changing; the across-line tolerance adapts to the
     measured residuals (4 σ, between a tenth of a spacing and ``gate_px``)."""
     tolerance = gate_px
@@ -41,7 +43,13 @@ def _reassign_rounds(geometry, uv_px, rays, labels, window, gate_px, along_gate_
             tolerance = float(np.clip(4.0 * sigma, 0.1 * spacing, gate_px))
         changed = int(np.sum(new_labels != labels))
         labels = new_labels
-        logger.debug("re-assignment %d: %d labelled, %d changed, tolerance %.2f px", iteration, assigned.sum(), changed, tolerance)
+        logger.debug(
+            "re-assignment %d: %d labelled, %d changed, tolerance %.2f px",
+            iteration,
+            assigned.sum(),
+            changed,
+            tolerance,
+        )
         if changed == 0:
             break
     return labels
@@ -97,7 +105,9 @@ def _reassign(
     _, block = connected_components(graph, directed=False)
     pair_block = block[pair_beam]
     order = np.argsort(pair_block, kind="stable")
-    pair_beam, pair_dot, cost, across, pair_block = (a[order] for a in (pair_beam, pair_dot, cost, across, pair_block))
+    pair_beam, pair_dot, cost, across, pair_block = (
+        a[order] for a in (pair_beam, pair_dot, cost, across, pair_block)
+    )
     bounds = np.flatnonzero(np.diff(pair_block)) + 1
     for start, stop in zip(np.r_[0, bounds], np.r_[bounds, len(pair_block)]):
         if stop - start == 1:
@@ -146,7 +156,9 @@ def _unique_labels(labels: np.ndarray, cost: np.ndarray) -> np.ndarray:
     return labels
 
 
-def _residual_for(geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
+def _residual_for(
+    geometry: EpipolarGeometry, rays: np.ndarray, dots: np.ndarray, xy: np.ndarray, fill: float
+) -> np.ndarray:
     """Epipolar residual (px) of dots for grid positions ``xy`` (K, 2); ``fill`` outside the grid."""
     nx, ny = geometry.grid_shape
     inside = np.all((xy >= 0) & (xy < (nx, ny)), axis=1)
@@ -166,7 +178,9 @@ def _residual_of_labels(geometry: EpipolarGeometry, rays: np.ndarray, labels: np
     return result
 
 
-def _supported(labels: np.ndarray, uv_px: np.ndarray, grid_shape: tuple[int, int], spacing: float, reach: float = 1.5) -> np.ndarray:
+def _supported(
+    labels: np.ndarray, uv_px: np.ndarray, grid_shape: tuple[int, int], spacing: float, reach: float = 1.5
+) -> np.ndarray:
     """Labels kept only where a grid neighbour (x ± 1 or y ± 1) is labelled too, within ``reach`` spacings
     in the image; repeated until every kept label has such a neighbour. A lone label in a sparse, noisy
     region has no lattice to support it."""
@@ -200,7 +214,9 @@ def _extended_geometry(geometry: EpipolarGeometry) -> EpipolarGeometry | None:
     return EpipolarGeometry(dataclasses.replace(geometry.rig, projector=ring))
 
 
-def _beyond_grid(geometry: EpipolarGeometry, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations) -> int:
+def _beyond_grid(
+    geometry: EpipolarGeometry, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations
+) -> int:
     """How many dots the re-assignment, run on a grid one beam larger all round, puts on the beams that do not
     exist (next to a labelled real beam): dots that the offset leaves outside the grid."""
     ring = _extended_geometry(geometry)
@@ -210,7 +226,9 @@ def _beyond_grid(geometry: EpipolarGeometry, uv_px, rays, labels, window, gate_p
     labelled = labels >= 0
     x, y = np.divmod(np.where(labelled, labels, 0), ny)
     extended = np.where(labelled, (x + 1) * (ny + 2) + (y + 1), -1)
-    extended = _reassign_rounds(ring, uv_px, rays, extended, window, gate_px, along_gate_px, spacing, max_iterations)
+    extended = _reassign_rounds(
+        ring, uv_px, rays, extended, window, gate_px, along_gate_px, spacing, max_iterations
+    )
     extended = _supported(extended, uv_px, ring.grid_shape, spacing)
     ex, ey = np.divmod(extended[extended >= 0], ny + 2)
     return int(np.sum((ex == 0) | (ex == nx + 1) | (ey == 0) | (ey == ny + 1)))

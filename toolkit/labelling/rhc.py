@@ -109,7 +109,9 @@ def label_rhc(
     for _ in range(iterations):
         chosen = rng.choice(labelled, size=min(samples, labelled.size), replace=False)
         if rng.random() < random_start_probability:
-            start = tuple(int(v) for v in rng.integers(random_start_range[0], random_start_range[1] + 1, size=2))
+            start = tuple(
+                int(v) for v in rng.integers(random_start_range[0], random_start_range[1] + 1, size=2)
+            )
         else:
             start = (0, 0)
         visited: set[tuple[int, int]] = set()

@@ -25,14 +25,23 @@ ROLL_FIRST_DEG = 1.5
 MAX_ROLL_DEG = 12.0
 
 
-def _lattice_angle(geometry: EpipolarGeometry, depth_mm: float, centre_uv: np.ndarray, basis: np.ndarray) -> float:
+def _lattice_angle(
+    geometry: EpipolarGeometry, depth_mm: float, centre_uv: np.ndarray, basis: np.ndarray
+) -> float:
     """Signed image angle (rad) from the rig's predicted grid steps near ``centre_uv`` to the image lattice's."""
     predicted, step_x, step_y = geometry.grid_steps_px(depth_mm)
-    finite = np.flatnonzero(np.all(np.isfinite(predicted), axis=1) & np.all(np.isfinite(step_x), axis=1) & np.all(np.isfinite(step_y), axis=1))
+    finite = np.flatnonzero(
+        np.all(np.isfinite(predicted), axis=1)
+        & np.all(np.isfinite(step_x), axis=1)
+        & np.all(np.isfinite(step_y), axis=1)
+    )
     if not finite.size:
         return math.nan
     centre = finite[cKDTree(predicted[finite]).query(centre_uv)[1]]
-    angles = [math.atan2(a[0] * b[1] - a[1] * b[0], float(a @ b)) for a, b in ((step_x[centre], basis[0]), (step_y[centre], basis[1]))]
+    angles = [
+        math.atan2(a[0] * b[1] - a[1] * b[0], float(a @ b))
+        for a, b in ((step_x[centre], basis[0]), (step_y[centre], basis[1]))
+    ]
     return float(np.mean(angles))
 
 
@@ -54,7 +63,9 @@ def lpu_axis(rig: Rig) -> np.ndarray:
     return axis / np.linalg.norm(axis)
 
 
-def lattice_roll_rad(geometry: EpipolarGeometry, depth_mm: float, uv_px: np.ndarray, basis: np.ndarray) -> np.ndarray | None:
+def lattice_roll_rad(
+    geometry: EpipolarGeometry, depth_mm: float, uv_px: np.ndarray, basis: np.ndarray
+) -> np.ndarray | None:
     """The roll of the LPU about its own axis (rotation vector, rad, camera frame) that turns the rig's
     predicted lattice onto the image lattice ``basis`` (the image steps of one grid index along x and y,
     :class:`.lattice.LatticePatches`) at the dots ``uv_px``; None when they agree within ``ROLL_FIRST_DEG``

@@ -58,7 +58,9 @@ class FoldFrames:
 
     def to_vf(self, xyz_cam_mm: np.ndarray) -> np.ndarray:
         """Camera-frame points ``(F, N, 3)`` → vocal-fold frame ``(F, N, 3)`` (mm)."""
-        return np.einsum("fji,fnj->fni", self.R_cam_from_vf, np.asarray(xyz_cam_mm) - self.origin_mm[:, None, :])
+        return np.einsum(
+            "fji,fnj->fni", self.R_cam_from_vf, np.asarray(xyz_cam_mm) - self.origin_mm[:, None, :]
+        )
 
     def to_cam(self, xyz_vf_mm: np.ndarray) -> np.ndarray:
         """Vocal-fold-frame points ``(F, ..., 3)`` → camera frame, same shape (mm)."""
@@ -186,7 +188,9 @@ def align_sequence(
     # Midline end points back-projected onto the (smoothed) plane of their frame.
     direction = np.full((n_frames, 3), np.nan)
     anchor = np.full((n_frames, 3), np.nan)
-    usable = np.all(np.isfinite(midline.reshape(n_frames, 4)), axis=1) & np.all(np.isfinite(normal_mean), axis=1)
+    usable = np.all(np.isfinite(midline.reshape(n_frames, 4)), axis=1) & np.all(
+        np.isfinite(normal_mean), axis=1
+    )
     usable &= np.isfinite(weight_m) & (weight_m > 0)
     if np.any(usable):
         idx = np.flatnonzero(usable)

@@ -144,7 +144,9 @@ class BM5Model:
             raise ValueError(f"BM5Model.side must be +1 or -1, got {self.side!r}")
         y0, y1 = (float(v) for v in self.ap_range_mm)
         if not (math.isfinite(y0) and math.isfinite(y1) and y1 > y0):
-            raise ValueError(f"BM5Model.ap_range_mm must be finite (y0, y1) with y1 > y0, got {self.ap_range_mm!r}")
+            raise ValueError(
+                f"BM5Model.ap_range_mm must be finite (y0, y1) with y1 > y0, got {self.ap_range_mm!r}"
+            )
         object.__setattr__(self, "ap_range_mm", (y0, y1))
         for name, low in (("n_u", 8), ("n_v", 4), ("eval_u", 8), ("eval_v", 2)):
             value = getattr(self, name)
@@ -182,7 +184,9 @@ class BM5Model:
         # The unseen lateral corners cannot be followed by a smooth spline: weight them down so that the
         # superior and medial surfaces (what a camera sees) are reproduced closely.
         names = [seg.name for seg in profile.segments]
-        sample_segment = np.clip(np.searchsorted(profile.segment_start_s_mm, samples_s, side="right") - 1, 0, 5)
+        sample_segment = np.clip(
+            np.searchsorted(profile.segment_start_s_mm, samples_s, side="right") - 1, 0, 5
+        )
         seen = ~np.isin(np.array(names)[sample_segment], CONSTRAINED_SEGMENTS)
         sqrt_w = np.where(seen, 1.0, _UNSEEN_FIT_WEIGHT)[:, None]
         profile_cp, *_ = np.linalg.lstsq(sqrt_w * design, sqrt_w * samples_xz, rcond=None)
@@ -206,7 +210,9 @@ class BM5Model:
 
         greville_u = greville_abscissae(knots_u)
         greville_s = np.interp(greville_u, u_dense, s_dense)
-        segment_index = np.clip(np.searchsorted(profile.segment_start_s_mm, greville_s, side="right") - 1, 0, 5)
+        segment_index = np.clip(
+            np.searchsorted(profile.segment_start_s_mm, greville_s, side="right") - 1, 0, 5
+        )
         constrained_u = np.isin(np.array(names)[segment_index], CONSTRAINED_SEGMENTS)
         constrained = np.broadcast_to(constrained_u, (self.n_v, self.n_u)).copy()
         constrained.flags.writeable = False
@@ -228,7 +234,9 @@ class BM5Model:
         object.__setattr__(self, "profile_error_mm", error)
         object.__setattr__(self, "_poly_u", SpanPolynomials(knots_u))
         object.__setattr__(self, "_poly_v", SpanPolynomials(knots_v))
-        object.__setattr__(self, "_offsets", (np.arange(4)[:, None] * self.n_u + np.arange(4)[None, :]).reshape(16))
+        object.__setattr__(
+            self, "_offsets", (np.arange(4)[:, None] * self.n_u + np.arange(4)[None, :]).reshape(16)
+        )
         object.__setattr__(
             self,
             "landmark_u",
@@ -275,7 +283,9 @@ class BM5Model:
         """
         net = np.asarray(control_net_mm, dtype=float)
         if net.shape[-3:] != (self.n_v, self.n_u, 3):
-            raise ValueError(f"control_net_mm must have shape (..., {self.n_v}, {self.n_u}, 3), got {net.shape}")
+            raise ValueError(
+                f"control_net_mm must have shape (..., {self.n_v}, {self.n_u}, 3), got {net.shape}"
+            )
         rows = np.einsum("va,...abk->...vbk", self.basis_v, net)
         grid = np.einsum("ub,...vbk->...vuk", self.basis_u, rows)
         return grid.reshape(net.shape[:-3] + (self.n_vertices, 3))

@@ -80,7 +80,9 @@ def basis_compact(x: np.ndarray, knots: np.ndarray, degree: int = 3, *, derivati
                 new[:, j] += term * values[:, j - 1]
             if j < k:
                 right_den = knots[i + k + 1] - knots[i + 1]
-                term = np.divide(knots[i + k + 1] - flat, right_den, out=np.zeros_like(flat), where=right_den > 0)
+                term = np.divide(
+                    knots[i + k + 1] - flat, right_den, out=np.zeros_like(flat), where=right_den > 0
+                )
                 new[:, j] += term * values[:, j]
         values = new
     first = (s - degree).reshape(x.shape)
@@ -94,7 +96,9 @@ def basis_compact(x: np.ndarray, knots: np.ndarray, degree: int = 3, *, derivati
         i = s - degree + j
         if j > 0:
             den = knots[i + degree] - knots[i]
-            derivs[:, j] += np.divide(degree * lower_order[:, j - 1], den, out=np.zeros_like(flat), where=den > 0)
+            derivs[:, j] += np.divide(
+                degree * lower_order[:, j - 1], den, out=np.zeros_like(flat), where=den > 0
+            )
         if j < degree:
             den = knots[i + degree + 1] - knots[i + 1]
             derivs[:, j] -= np.divide(degree * lower_order[:, j], den, out=np.zeros_like(flat), where=den > 0)

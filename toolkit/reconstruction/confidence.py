@@ -25,7 +25,13 @@ from vocalgrid.toolkit.geometry import Camera
 
 from .fitting import SIDES, SurfaceReconstruction
 
-__all__ = ["StreamedConfidence", "VertexConfidence", "confidence_block", "dot_spacing_mm", "vertex_confidence"]
+__all__ = [
+    "StreamedConfidence",
+    "VertexConfidence",
+    "confidence_block",
+    "dot_spacing_mm",
+    "vertex_confidence",
+]
 
 #: Slack (mm) of the depth test: a vertex no deeper than the front surface plus this is seen.
 _DEPTH_SLACK_MM = 0.2
@@ -119,12 +125,17 @@ def vertex_confidence(
     if points.shape[0] != n_frames or points.shape[-1] != 3:
         raise ValueError(f"points_xyz_mm must have shape ({n_frames}, N, 3), got {points.shape}")
     points = points.reshape(n_frames, -1, 3)
-    n_vertices = {name: reconstruction.folds[name].model.eval_u * reconstruction.folds[name].model.eval_v for name in SIDES}
+    n_vertices = {
+        name: reconstruction.folds[name].model.eval_u * reconstruction.folds[name].model.eval_v
+        for name in SIDES
+    }
     distance = {name: np.full((n_frames, n_vertices[name]), np.nan, np.float32) for name in SIDES}
     seen = {name: np.zeros((n_frames, n_vertices[name]), bool) for name in SIDES}
     for a in range(0, n_frames, chunk_frames):
         b = min(a + chunk_frames, n_frames)
-        part = confidence_block(reconstruction, points[a:b], camera, a, None if fold_mask is None else fold_mask[a:b])
+        part = confidence_block(
+            reconstruction, points[a:b], camera, a, None if fold_mask is None else fold_mask[a:b]
+        )
         for name in SIDES:
             distance[name][a:b] = part[1][name]
             seen[name][a:b] = part[2][name]
@@ -189,10 +200,20 @@ def confidence_block(
             if len(mine):
                 distance[name][f], _ = cKDTree(mine).query(vertices[name][f])
         # Depth buffer of both fitted folds: vertices and triangle centres splatted, then a 3 × 3 minimum.
-        samples = np.concatenate([np.concatenate([vertices[n][f], vertices[n][f][faces[n]].mean(axis=1)]) for n in fitted])
+        samples = np.concatenate(
+            [np.concatenate([vertices[n][f], vertices[n][f][faces[n]].mean(axis=1)]) for n in fitted]
+        )
         uv = camera.project(samples)
         col, row = np.rint(uv[:, 0]), np.rint(uv[:, 1])
-        inside = np.isfinite(col) & np.isfinite(row) & (col >= 0) & (col < width) & (row >= 0) & (row < height) & (samples[:, 2] > 0)
+        inside = (
+            np.isfinite(col)
+            & np.isfinite(row)
+            & (col >= 0)
+            & (col < width)
+            & (row >= 0)
+            & (row < height)
+            & (samples[:, 2] > 0)
+        )
         buffer = np.full((height, width), np.inf)
         np.minimum.at(buffer, (row[inside].astype(int), col[inside].astype(int)), samples[inside, 2])
         buffer = minimum_filter(buffer, size=3)
@@ -232,7 +253,14 @@ class StreamedConfidence:
     writer needs); ``seen[name][f]``, ``dot_distance_mm[name][f]`` and ``measured(name)[f]`` work frame by
     frame (the last frame is cached), as the renders use them."""
 
-    def __init__(self, reconstruction: SurfaceReconstruction, points_xyz_mm: np.ndarray, camera: Camera, *, fold_mask=None) -> None:
+    def __init__(
+        self,
+        reconstruction: SurfaceReconstruction,
+        points_xyz_mm: np.ndarray,
+        camera: Camera,
+        *,
+        fold_mask=None,
+    ) -> None:
         self._rec = reconstruction
         self._points = np.asarray(points_xyz_mm).reshape(reconstruction.n_frames, -1, 3)
         self._camera = camera
@@ -243,7 +271,9 @@ class StreamedConfidence:
         self.dot_distance_mm = {name: _FrameView(lambda f: self._frame(f)[0], name) for name in SIDES}
 
     def block(self, a: int, b: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        _, distance, seen = confidence_block(self._rec, self._points[a:b], self._camera, a, None if self._mask is None else self._mask[a:b])
+        _, distance, seen = confidence_block(
+            self._rec, self._points[a:b], self._camera, a, None if self._mask is None else self._mask[a:b]
+        )
         return distance, seen
 
     def _frame(self, f: int) -> tuple[dict, dict]:

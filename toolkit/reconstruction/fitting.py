@@ -48,7 +48,16 @@ from .alignment import FoldFrames, align_sequence, midlines_from_masks
 from .bm5 import BM5Model
 from .bspline import basis_matrix
 
-__all__ = ["SIDES", "FitOptions", "FoldFit", "SurfaceReconstruction", "build_template", "fit_fold", "fit_sequence", "glottal_edges"]
+__all__ = [
+    "SIDES",
+    "FitOptions",
+    "FoldFit",
+    "SurfaceReconstruction",
+    "build_template",
+    "fit_fold",
+    "fit_sequence",
+    "glottal_edges",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -144,7 +153,9 @@ class FitOptions:
             if not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"FitOptions.{name} must be an integer ≥ {low}, got {value!r}")
         if self.profile is not None and not isinstance(self.profile, M5Profile):
-            raise ValueError(f"FitOptions.profile must be an M5Profile or None, got {type(self.profile).__name__}")
+            raise ValueError(
+                f"FitOptions.profile must be an M5Profile or None, got {type(self.profile).__name__}"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -269,7 +280,9 @@ def build_template(
     return _template_from(pts, per_frame_min, side, options, spacing_mm=spacing_mm, outline_hits=hits)
 
 
-def _outline_hits(centre: np.ndarray, ray: np.ndarray, height: float, side: int, offset: float) -> tuple[np.ndarray, np.ndarray]:
+def _outline_hits(
+    centre: np.ndarray, ray: np.ndarray, height: float, side: int, offset: float
+) -> tuple[np.ndarray, np.ndarray]:
     """A–P position and lateral distance of the outline rays' hits on the plane ``z = height`` beyond ``offset``."""
     with np.errstate(invalid="ignore", divide="ignore"):
         hit = centre + ((height - centre[:, 2]) / ray[:, 2])[:, None] * ray
@@ -393,7 +406,9 @@ def _surface_and_jacobian(nets: np.ndarray, basis_u: np.ndarray, basis_v: np.nda
     n_frames, n_v, n_u, _ = nets.shape
     flat = nets.reshape(n_frames, n_v, n_u * 3)
     n_points = basis_v.shape[1]
-    rows = np.matmul(basis_v.reshape(n_frames, n_points * 2, n_v), flat).reshape(n_frames, n_points, 2, n_u, 3)  # A–P contraction
+    rows = np.matmul(basis_v.reshape(n_frames, n_points * 2, n_v), flat).reshape(
+        n_frames, n_points, 2, n_u, 3
+    )  # A–P contraction
     both = np.matmul(basis_u, rows[:, :, 0])  # (F, N, 2, 3): the point and ∂/∂u
     d_v = np.matmul(basis_u[..., :1, :], rows[:, :, 1])[..., 0, :]
     return both[..., 0, :], both[..., 1, :], d_v
@@ -402,7 +417,9 @@ def _surface_and_jacobian(nets: np.ndarray, basis_u: np.ndarray, basis_v: np.nda
 def _template_surface(template: np.ndarray, basis_u: np.ndarray, basis_v: np.ndarray) -> np.ndarray:
     """Points (F, N, 3) of the one template net (n_v, n_u, 3) at points with dense bases."""
     n_v, n_u, _ = template.shape
-    rows = (basis_v[..., 0, :].reshape(-1, n_v) @ template.reshape(n_v, n_u * 3)).reshape(basis_u.shape[:2] + (n_u, 3))
+    rows = (basis_v[..., 0, :].reshape(-1, n_v) @ template.reshape(n_v, n_u * 3)).reshape(
+        basis_u.shape[:2] + (n_u, 3)
+    )
     return np.matmul(basis_u[..., :1, :], rows)[..., 0, :]
 
 
@@ -420,8 +437,12 @@ def _gauss_newton_step(points, surface, d_u, d_v, u, v):
     det = a * c - b * b
     ok = det > 1e-12
     safe = np.where(ok, det, 1.0)
-    new_u = np.clip(u + np.clip(np.where(ok, (c * gu - b * gv) / safe, 0.0), -_MAX_STEP_U, _MAX_STEP_U), 0.0, 1.0)
-    new_v = np.clip(v + np.clip(np.where(ok, (a * gv - b * gu) / safe, 0.0), -_MAX_STEP_V, _MAX_STEP_V), 0.0, 1.0)
+    new_u = np.clip(
+        u + np.clip(np.where(ok, (c * gu - b * gv) / safe, 0.0), -_MAX_STEP_U, _MAX_STEP_U), 0.0, 1.0
+    )
+    new_v = np.clip(
+        v + np.clip(np.where(ok, (a * gv - b * gu) / safe, 0.0), -_MAX_STEP_V, _MAX_STEP_V), 0.0, 1.0
+    )
     predicted = residual - (new_u - u)[..., None] * d_u - (new_v - v)[..., None] * d_v
     return new_u, new_v, np.linalg.norm(predicted, axis=-1)
 
@@ -647,19 +668,27 @@ def fit_fold(
         u, v = np.clip(uv[..., 0], 0.0, 1.0), np.clip(uv[..., 1], 0.0, 1.0)
     else:
         v = np.clip(model.v_from_y(points[..., 1]), 0.0, 1.0)
-        u = _closest_template_u(model, model.side * points[..., 0] - model.medial_offset_mm, points[..., 2] - model.superior_height_mm)
+        u = _closest_template_u(
+            model,
+            model.side * points[..., 0] - model.medial_offset_mm,
+            points[..., 2] - model.superior_height_mm,
+        )
     weight = present.astype(float)
     template = np.asarray(model.control_net_mm)
     free_u = _free_profile_columns(model)
     n_free = model.n_v * len(free_u)
-    regulariser = _regulariser(model, options, (np.arange(model.n_v)[:, None] * model.n_u + free_u[None, :]).reshape(-1))
+    regulariser = _regulariser(
+        model, options, (np.arange(model.n_v)[:, None] * model.n_u + free_u[None, :]).reshape(-1)
+    )
     displacement = np.zeros((n_frames, n_free, 3))
     neighbours = np.zeros(n_frames)
     neighbours[1:] += 1
     neighbours[:-1] += 1
     template_nets = np.broadcast_to(template, (n_frames,) + template.shape)
     nets = np.array(template_nets)
-    use_edges = edge_y_mm is not None and edge_x_mm is not None and options.edge_weight > 0 and np.size(edge_y_mm) > 0
+    use_edges = (
+        edge_y_mm is not None and edge_x_mm is not None and options.edge_weight > 0 and np.size(edge_y_mm) > 0
+    )
     if use_edges:
         edge_y = np.asarray(edge_y_mm, dtype=float)
         edge_target = np.asarray(edge_x_mm, dtype=float)
@@ -669,14 +698,18 @@ def fit_fold(
         use_edges = bool(edge_present.any())
         edge_v = np.broadcast_to(np.clip(edge_vv, 0.0, 1.0), edge_target.shape)
         _, eb_v = model.dense_bases(np.zeros(edge_v.shape), edge_v)
-        medial_u_grid = np.linspace(model.landmark_u["superior_medial"], model.landmark_u["entrance_tangent"], _MEDIAL_SAMPLES)
+        medial_u_grid = np.linspace(
+            model.landmark_u["superior_medial"], model.landmark_u["entrance_tangent"], _MEDIAL_SAMPLES
+        )
         medial_basis_u = basis_matrix(medial_u_grid, model.knots_u)
         edge_basis_v = np.ascontiguousarray(eb_v[..., 0, :])
         slope = None if edge_slope is None else np.nan_to_num(np.asarray(edge_slope, dtype=float))
     for round_index in range(options.iterations):
         basis_u, basis_v = model.dense_bases(u, v)
         target = points - _template_surface(template, basis_u, basis_v)
-        rows = (basis_v[..., 0, :, None] * basis_u[..., 0, :][..., None, free_u]).reshape(points.shape[:2] + (n_free,))
+        rows = (basis_v[..., 0, :, None] * basis_u[..., 0, :][..., None, free_u]).reshape(
+            points.shape[:2] + (n_free,)
+        )
         weighted = rows * weight[..., None]
         normal = np.einsum("fni,fnj->fij", weighted, rows, optimize=True)  # (F, n_free, n_free)
         rhs = np.einsum("fni,fnc->fic", weighted, target, optimize=True)  # (F, n_free, 3)
@@ -691,7 +724,9 @@ def fit_fold(
             # The edge constrains x only: the x system gets its own rows.
             edge_u = _medial_u(model, nets, edge_basis_v, medial_u_grid, medial_basis_u, slope)
             eb_u, _ = model.dense_bases(edge_u, edge_v)
-            erows = (eb_v[..., 0, :, None] * eb_u[..., 0, :][..., None, free_u]).reshape(edge_u.shape + (n_free,))
+            erows = (eb_v[..., 0, :, None] * eb_u[..., 0, :][..., None, free_u]).reshape(
+                edge_u.shape + (n_free,)
+            )
             template_x = _template_surface(template, eb_u, eb_v)[..., 0]
             goal = edge_target
             if slope is not None:  # the silhouette point's current height fixes where on the ray it must be
@@ -699,7 +734,9 @@ def fit_fold(
                 goal = edge_target + slope * height
             ew = options.edge_weight * edge_present
             matrix_x = matrix + np.einsum("fki,fkj->fij", erows * ew[..., None], erows, optimize=True)
-            rhs_x = rhs[..., 0] + np.einsum("fki,fk->fi", erows * ew[..., None], np.nan_to_num(goal - template_x))
+            rhs_x = rhs[..., 0] + np.einsum(
+                "fki,fk->fi", erows * ew[..., None], np.nan_to_num(goal - template_x)
+            )
             solved = np.linalg.solve(matrix, rhs[..., 1:])
             solved_x = np.linalg.solve(matrix_x, rhs_x[..., None])
             displacement = np.concatenate([solved_x, solved], axis=-1)
@@ -716,7 +753,11 @@ def fit_fold(
         inlier = present & (distance <= options.outlier_distance_mm)
         weight = np.where(inlier, np.minimum(1.0, options.huber_mm / np.maximum(distance, 1e-12)), 0.0)
         if logger.isEnabledFor(logging.DEBUG):
-            logger.debug("round %d: median residual %.4f mm", round_index, float(np.median(distance[inlier])) if inlier.any() else float("nan"))
+            logger.debug(
+                "round %d: median residual %.4f mm",
+                round_index,
+                float(np.median(distance[inlier])) if inlier.any() else float("nan"),
+            )
     # Exact distances at the final parameters (the rounds used the linearised ones).
     basis_u, basis_v = model.dense_bases(u, v)
     surface, _, _ = _surface_and_jacobian(nets, basis_u, basis_v)
@@ -850,20 +891,31 @@ def fit_sequence(
             raise ValueError("give midline_uv_px or glottis_mask: the glottal midline defines the fold frame")
         if len(glottis_mask) != n_frames:
             raise ValueError(f"glottis_mask has {len(glottis_mask)} frames, points_xyz_mm {n_frames}")
-        parts = [midlines_from_masks(np.asarray(glottis_mask[a : a + chunk], dtype=bool)) for a in range(0, n_frames, chunk)]
+        parts = [
+            midlines_from_masks(np.asarray(glottis_mask[a : a + chunk], dtype=bool))
+            for a in range(0, n_frames, chunk)
+        ]
         midline_uv_px = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 2, 2))
         if midline_weight is None:
             midline_weight = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0)
     window = max(1, int(round(options.frame_window_s * fps)) | 1)
-    frames = align_sequence(points, midline_uv_px, camera, window_frames=window, midline_weight=midline_weight)
+    frames = align_sequence(
+        points, midline_uv_px, camera, window_frames=window, midline_weight=midline_weight
+    )
     if progress:
         progress("align", 1.0)
     picks = np.linspace(0, n_frames - 1, min(5, n_frames)).astype(int)
-    spacing = _median_spacing_mm(np.concatenate([_to_vf(points, frames, int(f), int(f) + 1) for f in picks])) if n_frames else 0.5
+    spacing = (
+        _median_spacing_mm(np.concatenate([_to_vf(points, frames, int(f), int(f) + 1) for f in picks]))
+        if n_frames
+        else 0.5
+    )
 
     edges = None
     if glottis_mask is not None and options.edge_weight > 0:
-        edges = glottal_edges(glottis_mask, frames, camera, bin_mm=0.5 * spacing, with_slopes=True, chunk_frames=chunk)
+        edges = glottal_edges(
+            glottis_mask, frames, camera, bin_mm=0.5 * spacing, with_slopes=True, chunk_frames=chunk
+        )
     pixels = None if fold_mask is None else _outline_pixels(fold_mask, frames, chunk)
 
     # The templates need only summaries of the whole sequence: each fold's finite points and per-frame minima.
@@ -882,7 +934,10 @@ def fit_sequence(
             return None
 
         def hits(height: float, offset: float) -> tuple[np.ndarray, np.ndarray]:
-            found = [_outline_hits(*_pixel_rays(pixels[p : p + 2**20], frames, camera), height, side, offset) for p in range(0, len(pixels), 2**20)]
+            found = [
+                _outline_hits(*_pixel_rays(pixels[p : p + 2**20], frames, camera), height, side, offset)
+                for p in range(0, len(pixels), 2**20)
+            ]
             return np.concatenate([h[0] for h in found]), np.concatenate([h[1] for h in found])
 
         return hits
@@ -892,17 +947,31 @@ def fit_sequence(
         pts, minima = gathered.pop(name)
         pts = np.concatenate(pts) if pts else np.zeros((0, 3))
         minima = np.concatenate(minima) if minima else np.zeros(0)
-        models[name] = _template_from(pts, minima, side, options, spacing_mm=spacing, outline_hits=hits_of(side))
+        models[name] = _template_from(
+            pts, minima, side, options, spacing_mm=spacing, outline_hits=hits_of(side)
+        )
         del pts, minima
 
     folds: dict[str, FoldFit] = {}
     for name, side in SIDES.items():
         if models[name] is None:
-            logger.warning("fold %s: fewer than %d points in the whole sequence; not fitted", name, options.min_points)
-            model = BM5Model(options.profile or M5Profile(), side=side, ap_range_mm=(0.0, 1.0), n_u=options.n_u,
-                             n_v=options.n_v, eval_u=options.eval_u, eval_v=options.eval_v, medial_density=options.medial_density)
+            logger.warning(
+                "fold %s: fewer than %d points in the whole sequence; not fitted", name, options.min_points
+            )
+            model = BM5Model(
+                options.profile or M5Profile(),
+                side=side,
+                ap_range_mm=(0.0, 1.0),
+                n_u=options.n_u,
+                n_v=options.n_v,
+                eval_u=options.eval_u,
+                eval_v=options.eval_v,
+                medial_density=options.medial_density,
+            )
             nan_nets = np.full((n_frames, model.n_v, model.n_u, 3), np.nan)
-            folds[name] = FoldFit(model, nan_nets, np.zeros(n_frames, bool), np.zeros(n_frames, int), np.full(n_frames, np.nan))
+            folds[name] = FoldFit(
+                model, nan_nets, np.zeros(n_frames, bool), np.zeros(n_frames, int), np.full(n_frames, np.nan)
+            )
     todo = {name: side for name, side in SIDES.items() if name not in folds}
     halo = _halo_frames(options)
     nets = {name: np.full((n_frames, options.n_v, options.n_u, 3), np.nan) for name in todo}
@@ -917,8 +986,15 @@ def fit_sequence(
             return fit_fold(model, mine, frames.valid[a0:b0], options)
         bin_y, left_x, right_x, left_slope, right_slope = edges
         slope = (left_slope if side > 0 else right_slope) if options.edge_silhouette else None
-        return fit_fold(model, mine, frames.valid[a0:b0], options, edge_y_mm=bin_y, edge_x_mm=(left_x if side > 0 else right_x)[a0:b0],
-                        edge_slope=None if slope is None else slope[a0:b0])
+        return fit_fold(
+            model,
+            mine,
+            frames.valid[a0:b0],
+            options,
+            edge_y_mm=bin_y,
+            edge_x_mm=(left_x if side > 0 else right_x)[a0:b0],
+            edge_slope=None if slope is None else slope[a0:b0],
+        )
 
     def store(name: str, fit: FoldFit, a: int, b: int, a0: int) -> None:
         keep = slice(a - a0, b - a0)
@@ -934,12 +1010,16 @@ def fit_sequence(
         pool = None
         if threads > 1:  # the folds are independent; numpy releases the GIL in the heavy parts
             stack.enter_context(threadpool_limits(limits=1, user_api="blas"))
-            pool = stack.enter_context(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="vocalgrid-fit"))
+            pool = stack.enter_context(
+                ThreadPoolExecutor(max_workers=threads, thread_name_prefix="vocalgrid-fit")
+            )
         for a, b in blocks:
             a0, b0 = max(0, a - halo), min(n_frames, b + halo)
             points_vf = _to_vf(points, frames, a0, b0)
             if pool is not None:
-                futures = {name: pool.submit(one_block, name, side, a0, b0, points_vf) for name, side in todo.items()}
+                futures = {
+                    name: pool.submit(one_block, name, side, a0, b0, points_vf) for name, side in todo.items()
+                }
                 results = {name: future.result() for name, future in futures.items()}
             else:
                 results = {name: one_block(name, side, a0, b0, points_vf) for name, side in todo.items()}

@@ -77,7 +77,9 @@ class PointsOfInterest:
             raise ValueError(f"PointsOfInterest.ap_y_mm must be finite positions, got {self.ap_y_mm!r}")
         y0, y1 = self.area_range_mm
         if not (math.isfinite(y0) and math.isfinite(y1) and y1 > y0):
-            raise ValueError(f"PointsOfInterest.area_range_mm must be (y0, y1) with y1 > y0, got {self.area_range_mm!r}")
+            raise ValueError(
+                f"PointsOfInterest.area_range_mm must be (y0, y1) with y1 > y0, got {self.area_range_mm!r}"
+            )
         for name in ("slab_mm", "band_mm", "superior_depth_mm", "inferior_depth_mm"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"PointsOfInterest.{name} must be > 0, got {getattr(self, name)!r}")
@@ -106,7 +108,9 @@ def _masked_extreme(values: np.ndarray, mask: np.ndarray, kind: str) -> np.ndarr
     return out
 
 
-def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInterest, *, rest_top_mm: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def fold_measurements(
+    vertices_vf_mm: np.ndarray, side: int, points: PointsOfInterest, *, rest_top_mm: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """Section measurements of one fold at each point of interest.
 
     Parameters
@@ -136,10 +140,15 @@ def fold_measurements(vertices_vf_mm: np.ndarray, side: int, points: PointsOfInt
     top = _masked_extreme(z[:, None, :], slab, "max")
     rest_top = _nanmedian_columns(top) if rest_top_mm is None else np.asarray(rest_top_mm, dtype=float)
     with np.errstate(invalid="ignore"):
-        upper = slab & (z[:, None, :] >= (rest_top - points.inferior_depth_mm - points.band_mm)[None, :, None])
+        upper = slab & (
+            z[:, None, :] >= (rest_top - points.inferior_depth_mm - points.band_mm)[None, :, None]
+        )
     medial = _masked_extreme(lateral[:, None, :], upper, "min")
     out = {"vertical_mm": top, "lateral_mm": medial}
-    for name, depth in (("superior_margin_mm", points.superior_depth_mm), ("inferior_margin_mm", points.inferior_depth_mm)):
+    for name, depth in (
+        ("superior_margin_mm", points.superior_depth_mm),
+        ("inferior_margin_mm", points.inferior_depth_mm),
+    ):
         with np.errstate(invalid="ignore"):
             band = slab & (np.abs(z[:, None, :] - (rest_top - depth)[None, :, None]) <= points.band_mm)
         out[name] = _masked_extreme(lateral[:, None, :], band, "min")
@@ -169,9 +178,13 @@ def section_tops(vertices_vf_mm: np.ndarray, points: PointsOfInterest) -> np.nda
     return _masked_extreme(v[..., 2][:, None, :], slab, "max")
 
 
-def _area_points(area_range_mm: tuple[float, float], samples: int, slab_mm: float, inferior_depth_mm: float) -> PointsOfInterest:
+def _area_points(
+    area_range_mm: tuple[float, float], samples: int, slab_mm: float, inferior_depth_mm: float
+) -> PointsOfInterest:
     ys = np.linspace(area_range_mm[0], area_range_mm[1], samples)
-    return PointsOfInterest(ap_y_mm=tuple(ys), area_range_mm=area_range_mm, slab_mm=slab_mm, inferior_depth_mm=inferior_depth_mm)
+    return PointsOfInterest(
+        ap_y_mm=tuple(ys), area_range_mm=area_range_mm, slab_mm=slab_mm, inferior_depth_mm=inferior_depth_mm
+    )
 
 
 def _area_from_edges(left: np.ndarray, right: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -335,7 +348,13 @@ def measure(folds_vf_mm: dict[str, np.ndarray], points: PointsOfInterest, fps: f
     Measurements
     """
     n_frames = len(folds_vf_mm["left"])
-    return measure_blocks(lambda a, b: {fold: v[a:b] for fold, v in folds_vf_mm.items()}, n_frames, points, fps, chunk_frames=max(n_frames, 1))
+    return measure_blocks(
+        lambda a, b: {fold: v[a:b] for fold, v in folds_vf_mm.items()},
+        n_frames,
+        points,
+        fps,
+        chunk_frames=max(n_frames, 1),
+    )
 
 
 def measure_blocks(
@@ -382,26 +401,47 @@ def measure_blocks(
         for fold in sides:
             tops[fold].append(section_tops(part[fold], points))
             area_tops[fold].append(section_tops(part[fold], area_poi))
-    rest = {fold: _nanmedian_columns(np.concatenate(tops[fold]) if blocks else np.zeros((0, len(points.ap_y_mm)))) for fold in sides}
-    area_rest = {fold: _nanmedian_columns(np.concatenate(area_tops[fold]) if blocks else np.zeros((0, len(area_poi.ap_y_mm)))) for fold in sides}
+    rest = {
+        fold: _nanmedian_columns(np.concatenate(tops[fold]) if blocks else np.zeros((0, len(points.ap_y_mm))))
+        for fold in sides
+    }
+    area_rest = {
+        fold: _nanmedian_columns(
+            np.concatenate(area_tops[fold]) if blocks else np.zeros((0, len(area_poi.ap_y_mm)))
+        )
+        for fold in sides
+    }
     values: dict[str, dict[str, list]] = {fold: {} for fold in sides}
     edges: dict[str, list] = {fold: [] for fold in sides}
     for a, b in blocks:
         part = folds_vf_mm(a, b)
         for fold, side in sides.items():
-            for quantity, value in fold_measurements(part[fold], side, points, rest_top_mm=rest[fold]).items():
+            for quantity, value in fold_measurements(
+                part[fold], side, points, rest_top_mm=rest[fold]
+            ).items():
                 values[fold].setdefault(quantity, []).append(value)
-            edges[fold].append(fold_measurements(part[fold], side, area_poi, rest_top_mm=area_rest[fold])["lateral_mm"])
+            edges[fold].append(
+                fold_measurements(part[fold], side, area_poi, rest_top_mm=area_rest[fold])["lateral_mm"]
+            )
     joined = {fold: {q: np.concatenate(v) for q, v in values[fold].items()} for fold in sides}
     if not blocks:
         empty = np.zeros((0, len(points.ap_y_mm)))
-        joined = {fold: {q: empty for q in ("vertical_mm", "lateral_mm", "superior_margin_mm", "inferior_margin_mm")} for fold in sides}
+        joined = {
+            fold: {
+                q: empty for q in ("vertical_mm", "lateral_mm", "superior_margin_mm", "inferior_margin_mm")
+            }
+            for fold in sides
+        }
         edges = {fold: [np.zeros((0, len(area_poi.ap_y_mm)))] for fold in sides}
-    area = _area_from_edges(np.concatenate(edges["left"]), np.concatenate(edges["right"]), np.asarray(area_poi.ap_y_mm))
+    area = _area_from_edges(
+        np.concatenate(edges["left"]), np.concatenate(edges["right"]), np.asarray(area_poi.ap_y_mm)
+    )
     return _summarise(joined, area, points, fps)
 
 
-def _summarise(per_fold: dict[str, dict[str, np.ndarray]], area: np.ndarray, points: PointsOfInterest, fps: float) -> Measurements:
+def _summarise(
+    per_fold: dict[str, dict[str, np.ndarray]], area: np.ndarray, points: PointsOfInterest, fps: float
+) -> Measurements:
     series: dict[str, np.ndarray] = {}
     summary: dict[str, float] = {}
     series["glottal_area_mm2"] = area
@@ -423,12 +463,24 @@ def _summarise(per_fold: dict[str, dict[str, np.ndarray]], area: np.ndarray, poi
                 _, _, phase = fundamental(column, fps, f0_hz=f0) if np.isfinite(f0) else (0, 0, float("nan"))
                 phases[f"{fold}_{poi}_{base}"] = phase
                 summary[f"{fold}_{poi}_{base}_phase_rad"] = phase
-            velocity = np.gradient(values["vertical_mm"][:, k]) * fps if len(values["vertical_mm"]) > 1 else np.full(len(values["vertical_mm"]), np.nan)
+            velocity = (
+                np.gradient(values["vertical_mm"][:, k]) * fps
+                if len(values["vertical_mm"]) > 1
+                else np.full(len(values["vertical_mm"]), np.nan)
+            )
             series[f"{fold}_{poi}_vertical_velocity_mm_per_s"] = velocity
-            summary[f"{fold}_{poi}_peak_vertical_velocity_mm_per_s"] = float(np.nanmax(np.abs(velocity))) if np.isfinite(velocity).any() else float("nan")
-        summary[f"{fold}_superior_minus_inferior_phase_rad"] = _wrap(phases[f"{fold}_{mid}_superior_margin"] - phases[f"{fold}_{mid}_inferior_margin"])
-    summary["left_minus_right_lateral_phase_rad"] = _wrap(phases[f"left_{mid}_lateral"] - phases[f"right_{mid}_lateral"])
-    summary["left_minus_right_vertical_phase_rad"] = _wrap(phases[f"left_{mid}_vertical"] - phases[f"right_{mid}_vertical"])
+            summary[f"{fold}_{poi}_peak_vertical_velocity_mm_per_s"] = (
+                float(np.nanmax(np.abs(velocity))) if np.isfinite(velocity).any() else float("nan")
+            )
+        summary[f"{fold}_superior_minus_inferior_phase_rad"] = _wrap(
+            phases[f"{fold}_{mid}_superior_margin"] - phases[f"{fold}_{mid}_inferior_margin"]
+        )
+    summary["left_minus_right_lateral_phase_rad"] = _wrap(
+        phases[f"left_{mid}_lateral"] - phases[f"right_{mid}_lateral"]
+    )
+    summary["left_minus_right_vertical_phase_rad"] = _wrap(
+        phases[f"left_{mid}_vertical"] - phases[f"right_{mid}_vertical"]
+    )
     return Measurements(series=series, summary=summary)
 
 

@@ -76,11 +76,15 @@ def fold_regions(frames: np.ndarray, dots_uv_px: np.ndarray) -> np.ndarray:
         inside = np.zeros((height, width), np.uint8)
         cv2.fillConvexPoly(inside, hull, 1)
         ring_px = int(round(_RING_SPACINGS * spacing)) | 1
-        grown = cv2.dilate(inside, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1)))
+        grown = cv2.dilate(
+            inside, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+        )
         ring = (grown > 0) & (inside == 0)
         if not ring.any():
             continue
-        fold_level = float(np.percentile(base[np.rint(uv[:, 1]).astype(int), np.rint(uv[:, 0]).astype(int)], 10))
+        fold_level = float(
+            np.percentile(base[np.rint(uv[:, 1]).astype(int), np.rint(uv[:, 0]).astype(int)], 10)
+        )
         wall_level = float(np.percentile(base[ring], 10))
         if fold_level - wall_level < _MIN_CONTRAST:
             continue

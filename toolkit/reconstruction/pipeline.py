@@ -21,7 +21,13 @@ from .fitting import DEFAULT_CHUNK_FRAMES, SIDES, FitOptions, SurfaceReconstruct
 from .measurements import Measurements, PointsOfInterest, default_points_of_interest, measure_blocks
 from .outline import fold_regions
 
-__all__ = ["PackedMasks", "Reconstruction", "reconstruct_labels", "release_freed_memory", "triangulate_labels"]
+__all__ = [
+    "PackedMasks",
+    "Reconstruction",
+    "reconstruct_labels",
+    "release_freed_memory",
+    "triangulate_labels",
+]
 
 #: Frames per block of the vertex measurements (their section masks are frames × sections × vertices: ~17 MB
 #: a frame with the glottal area's 48 sections; the results do not depend on it, the speed hardly).
@@ -58,7 +64,11 @@ class PackedMasks:
             return self._one(int(index) % self.shape[0])
         if isinstance(index, slice):
             picks = range(*index.indices(self.shape[0]))
-            return np.stack([self._one(f) for f in picks]) if len(picks) else np.zeros((0,) + self.shape[1:], bool)
+            return (
+                np.stack([self._one(f) for f in picks])
+                if len(picks)
+                else np.zeros((0,) + self.shape[1:], bool)
+            )
         raise TypeError(f"PackedMasks takes a frame or a slice, got {index!r}")
 
     def __array__(self, dtype: object = None, copy: object = None) -> np.ndarray:
@@ -211,11 +221,17 @@ def reconstruct_labels(
         When ``beam_uv_px`` is not (F, X, Y, 2) for the rig's grid, or ``frames`` has another number of
         frames; the fit's own input checks (:func:`~vocalgrid.toolkit.reconstruction.fit_sequence`) apply too.
     """
-    lazy = hasattr(beam_uv_px, "shape") and hasattr(beam_uv_px, "__getitem__") and not isinstance(beam_uv_px, np.ndarray)
+    lazy = (
+        hasattr(beam_uv_px, "shape")
+        and hasattr(beam_uv_px, "__getitem__")
+        and not isinstance(beam_uv_px, np.ndarray)
+    )
     uv = beam_uv_px if lazy else np.asarray(beam_uv_px, dtype=float)
     shape = tuple(int(n) for n in uv.shape)
     if len(shape) != 4 or shape[1:3] != rig.grid_shape or shape[-1] != 2:
-        raise ValueError(f"beam_uv_px must have shape (F, {rig.grid_shape[0]}, {rig.grid_shape[1]}, 2) for this rig, got {shape}")
+        raise ValueError(
+            f"beam_uv_px must have shape (F, {rig.grid_shape[0]}, {rig.grid_shape[1]}, 2) for this rig, got {shape}"
+        )
     n_frames = shape[0]
     chunk = max(1, int(chunk_frames or n_frames or 1))
 
@@ -254,7 +270,16 @@ def reconstruct_labels(
     fit_seconds = time.perf_counter() - start
     release_freed_memory()  # the fit's blocks, freed in its worker threads' arenas
     poi = default_points_of_interest(surfaces)
-    measurements = measure_blocks(lambda a, b: {n: surfaces.vertices_vf_mm(n, a, b) for n in SIDES}, n_frames, poi, fps,
-                                  chunk_frames=min(chunk, _MEASURE_CHUNK_FRAMES))
-    confidence = vertex_confidence(surfaces, xyz.reshape(n_frames, -1, 3), rig.camera, fold_mask=fold_mask) if with_confidence else None
+    measurements = measure_blocks(
+        lambda a, b: {n: surfaces.vertices_vf_mm(n, a, b) for n in SIDES},
+        n_frames,
+        poi,
+        fps,
+        chunk_frames=min(chunk, _MEASURE_CHUNK_FRAMES),
+    )
+    confidence = (
+        vertex_confidence(surfaces, xyz.reshape(n_frames, -1, 3), rig.camera, fold_mask=fold_mask)
+        if with_confidence
+        else None
+    )
     return Reconstruction(surfaces, measurements, poi, xyz, fit_seconds, confidence, fold_mask)

@@ -3,7 +3,14 @@ and laser-grid videos; region of interest, per-frame glottis masks, glottal area
 most-closed frame."""
 
 from .frame import FrameSegmentation, field_of_view, segment_glottis_frame, to_grey
-from .glottis import SEGMENTATION_MODES, GlottisSegmentation, dark_threshold, glottal_midline, glottis_roi, segment_glottis
+from .glottis import (
+    SEGMENTATION_MODES,
+    GlottisSegmentation,
+    dark_threshold,
+    glottal_midline,
+    glottis_roi,
+    segment_glottis,
+)
 from .video import segment_glottis_video
 
 __all__ = [

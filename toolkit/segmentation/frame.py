@@ -54,7 +54,9 @@ def check_size_px(name: str, value: object, low: float, *, low_open: bool = Fals
         number = float(value)  # type: ignore[arg-type]
         ok = math.isfinite(number) and (number > low if low_open else number >= low) and number <= DISC_PX_MAX
     if not ok:
-        raise ValueError(f"{name} = {value!r} is outside the sane range {'above ' if low_open else ''}{low:g} … {DISC_PX_MAX:g} px")
+        raise ValueError(
+            f"{name} = {value!r} is outside the sane range {'above ' if low_open else ''}{low:g} … {DISC_PX_MAX:g} px"
+        )
     return number
 
 
@@ -146,9 +148,15 @@ def to_grey(image: np.ndarray) -> np.ndarray:
             array = array[:, :, 0]
         else:
             weights = np.array([0.299, 0.587, 0.114])
-            array = array[:, :, :3].astype(np.float64) @ weights if array.dtype != np.uint8 else cv2.cvtColor(np.ascontiguousarray(array[:, :, :3]), cv2.COLOR_RGB2GRAY)
+            array = (
+                array[:, :, :3].astype(np.float64) @ weights
+                if array.dtype != np.uint8
+                else cv2.cvtColor(np.ascontiguousarray(array[:, :, :3]), cv2.COLOR_RGB2GRAY)
+            )
     if array.ndim != 2 or min(array.shape) < 8:
-        raise ValueError(f"image must be (H, W) grey or (H, W, 3) RGB with H, W >= 8, got shape {np.shape(image)}")
+        raise ValueError(
+            f"image must be (H, W) grey or (H, W, 3) RGB with H, W >= 8, got shape {np.shape(image)}"
+        )
     dtype = np.asarray(image).dtype
     if dtype == np.bool_ or not np.issubdtype(dtype, np.number):
         raise ValueError(f"image must hold numbers, got dtype {dtype}")
@@ -191,7 +199,9 @@ def field_of_view(grey: np.ndarray, *, erode_px: int = 15) -> np.ndarray:
     if count <= 1:
         return np.ones(grey.shape, bool)
     largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    contours, _ = cv2.findContours((labels == largest).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    contours, _ = cv2.findContours(
+        (labels == largest).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+    )
     hull = cv2.convexHull(max(contours, key=cv2.contourArea))
     fov = np.zeros(grey.shape, np.uint8)
     cv2.fillPoly(fov, [hull], 1)
@@ -273,7 +283,12 @@ def segment_glottis_frame(
     closing_px = check_size_px("closing_px", closing_px, 3.0)
     grey = to_grey(image)
     height, width = grey.shape
-    if not (closing_px >= 3 and 0 < candidate_level <= seed_level < 1 and 0 < boundary_fraction < 1 and min_area_px >= 1):
+    if not (
+        closing_px >= 3
+        and 0 < candidate_level <= seed_level < 1
+        and 0 < boundary_fraction < 1
+        and min_area_px >= 1
+    ):
         raise ValueError(
             "need closing_px >= 3, 0 < candidate_level <= seed_level < 1, 0 < boundary_fraction < 1 and min_area_px >= 1, got "
             f"{closing_px}, {candidate_level}, {seed_level}, {boundary_fraction}, {min_area_px}"
@@ -286,12 +301,21 @@ def segment_glottis_frame(
         search = fov & roi
     else:
         search = fov
-    empty = FrameSegmentation(mask=np.zeros(grey.shape, bool), found=False, area_px=0, darkness=0.0, threshold=math.nan, field_of_view=fov)
+    empty = FrameSegmentation(
+        mask=np.zeros(grey.shape, bool),
+        found=False,
+        area_px=0,
+        darkness=0.0,
+        threshold=math.nan,
+        field_of_view=fov,
+    )
     if not search.any():
         return empty
     clean, rel = relative_darkness(grey, closing_px=closing_px)
     rel = np.where(search, rel, 0.0).astype(np.float32)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats((rel > candidate_level).astype(np.uint8), connectivity=8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+        (rel > candidate_level).astype(np.uint8), connectivity=8
+    )
     rows_fov, cols_fov = np.nonzero(fov)
     centre_x, centre_y = cols_fov.mean(), rows_fov.mean()
     radius = math.sqrt(rows_fov.size / math.pi)
@@ -348,5 +372,14 @@ def segment_glottis_frame(
     keep = np.unique(below_labels[chosen & below])
     mask = np.isin(below_labels, keep[keep > 0])
     if not mask.any():
-        return FrameSegmentation(mask=mask, found=False, area_px=0, darkness=best_darkness, threshold=threshold, field_of_view=fov)
-    return FrameSegmentation(mask=mask, found=True, area_px=int(mask.sum()), darkness=best_darkness, threshold=threshold, field_of_view=fov)
+        return FrameSegmentation(
+            mask=mask, found=False, area_px=0, darkness=best_darkness, threshold=threshold, field_of_view=fov
+        )
+    return FrameSegmentation(
+        mask=mask,
+        found=True,
+        area_px=int(mask.sum()),
+        darkness=best_darkness,
+        threshold=threshold,
+        field_of_view=fov,
+    )

@@ -49,8 +49,14 @@ from vocalgrid.toolkit.checks import check_grey_levels
 from vocalgrid.toolkit._numerics import odd_size, otsu_threshold
 
 __all__ = [
-    "GlottisSegmentation", "segment_glottis", "glottis_roi", "glottal_midline", "dark_threshold", "SEGMENTATION_MODES",
-    "LaserGlottisStatistics", "laser_glottis_masks",
+    "GlottisSegmentation",
+    "segment_glottis",
+    "glottis_roi",
+    "glottal_midline",
+    "dark_threshold",
+    "SEGMENTATION_MODES",
+    "LaserGlottisStatistics",
+    "laser_glottis_masks",
 ]
 
 #: Values of ``segment_glottis(mode=...)``.
@@ -100,11 +106,15 @@ class GlottisSegmentation:
         n_frames, height, width = masks.shape
         roi = np.asarray(self.roi_mask, dtype=bool)
         if roi.shape != (height, width):
-            raise ValueError(f"GlottisSegmentation.roi_mask must have shape {(height, width)}, got {roi.shape}")
+            raise ValueError(
+                f"GlottisSegmentation.roi_mask must have shape {(height, width)}, got {roi.shape}"
+            )
         area = np.asarray(self.area_px, dtype=np.float64)
         midline = np.asarray(self.midline_px, dtype=np.float64)
         if area.shape != (n_frames,) or midline.shape != (n_frames, 2, 2):
-            raise ValueError(f"area_px must be ({n_frames},) and midline_px ({n_frames}, 2, 2), got {area.shape}, {midline.shape}")
+            raise ValueError(
+                f"area_px must be ({n_frames},) and midline_px ({n_frames}, 2, 2), got {area.shape}, {midline.shape}"
+            )
         if not 0 <= int(self.closed_frame) < max(n_frames, 1):
             raise ValueError(f"closed_frame must index a frame, got {self.closed_frame}")
         for name, value in (("masks", masks), ("roi_mask", roi), ("area_px", area), ("midline_px", midline)):
@@ -112,7 +122,9 @@ class GlottisSegmentation:
         object.__setattr__(self, "closed_frame", int(self.closed_frame))
         object.__setattr__(self, "threshold", float(self.threshold))
         if self.mode not in SEGMENTATION_MODES[1:]:
-            raise ValueError(f"GlottisSegmentation.mode must be one of {SEGMENTATION_MODES[1:]}, got {self.mode!r}")
+            raise ValueError(
+                f"GlottisSegmentation.mode must be one of {SEGMENTATION_MODES[1:]}, got {self.mode!r}"
+            )
 
     @property
     def n_frames(self) -> int:
@@ -262,7 +274,9 @@ class LaserGlottisStatistics:
         """Mean absolute frame-to-frame change of the opened frames (H, W)."""
         return self._variation / self._differences if self._differences else self._variation.copy()
 
-    def finish(self, *, roi_mask: np.ndarray | None = None, threshold: float | None = None) -> tuple[np.ndarray, float]:
+    def finish(
+        self, *, roi_mask: np.ndarray | None = None, threshold: float | None = None
+    ) -> tuple[np.ndarray, float]:
         """Region of interest (H, W) bool and the dark threshold (``roi_mask`` / ``threshold`` override)."""
         if self.n_frames == 0 or self._darkest is None:
             raise ValueError("no frames were given")
@@ -278,14 +292,18 @@ class LaserGlottisStatistics:
             # Estimate the glottis grey level where the video varies most: pixels that open and close. Static
             # dark tissue inside the region of interest would otherwise pull the threshold up (silicone rigs).
             split = otsu_threshold(variation[roi]) if roi.any() else None
-            varying = roi & (variation >= split) if split is not None else roi  # constant variation: all of it
+            varying = (
+                roi & (variation >= split) if split is not None else roi
+            )  # constant variation: all of it
             darkest = self._darkest
             if varying.sum() >= 50:
                 threshold = dark_threshold(darkest[varying], tissue_level=float(np.median(darkest[roi])))
             else:
                 threshold = dark_threshold(darkest[roi])
             if threshold == 0.0:
-                logger.info("no dark glottis population found in the region of interest; the glottis is closed throughout")
+                logger.info(
+                    "no dark glottis population found in the region of interest; the glottis is closed throughout"
+                )
         return roi, float(threshold)
 
 
@@ -320,7 +338,12 @@ def laser_glottis_mask(frame: np.ndarray, roi: np.ndarray, threshold: float, *, 
 
 
 def laser_glottis_masks(
-    chunk: np.ndarray, roi: np.ndarray, threshold: float, *, min_area_px: int = 4, executor: Executor | None = None,
+    chunk: np.ndarray,
+    roi: np.ndarray,
+    threshold: float,
+    *,
+    min_area_px: int = 4,
+    executor: Executor | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pass 2 of the laser method for a chunk of frames (n, H, W): masks (n, H, W) bool, area (n,) and
     midline (n, 2, 2); frames are independent, so chunks may come in any order.
@@ -395,11 +418,16 @@ def glottis_roi(variation: np.ndarray, *, spacing_px: float, margin_fraction: fl
     grow_v = margin_fraction * (bottom - top + 1) + spacing_px
     grow_u = margin_fraction * (right - left + 1) + spacing_px
     roi = np.zeros((height, width), bool)
-    roi[max(0, int(top - grow_v)) : min(height, int(bottom + grow_v) + 1), max(0, int(left - grow_u)) : min(width, int(right + grow_u) + 1)] = True
+    roi[
+        max(0, int(top - grow_v)) : min(height, int(bottom + grow_v) + 1),
+        max(0, int(left - grow_u)) : min(width, int(right + grow_u) + 1),
+    ] = True
     return roi
 
 
-def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0, tissue_level: float | None = None) -> float:
+def dark_threshold(
+    darkest: np.ndarray, *, noise_sigmas: float = 3.0, tissue_level: float | None = None
+) -> float:
     """Grey level separating the glottis (sensor black level) from tissue, from pixels' darkest values.
 
     Otsu's threshold on ``log(1 + value)`` isolates the dark population (log compresses the several bright
@@ -435,7 +463,9 @@ def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0, tissue_lev
     shift = min(0.0, float(values.min()))
     logs = np.log1p(values - shift)
     log_split = otsu_threshold(logs)
-    split = float(np.expm1(logs.max() if log_split is None else log_split)) + shift  # a constant sample: its value
+    split = (
+        float(np.expm1(logs.max() if log_split is None else log_split)) + shift
+    )  # a constant sample: its value
     dark, bright = values[values < split], values[values >= split]
     reference = float(np.median(bright)) if bright.size else -np.inf
     if tissue_level is not None:
@@ -452,7 +482,9 @@ def dark_threshold(darkest: np.ndarray, *, noise_sigmas: float = 3.0, tissue_lev
     return threshold
 
 
-def glottal_midline(mask: np.ndarray, *, min_pixels: int = 2, box: tuple[slice, slice] | None = None) -> np.ndarray:
+def glottal_midline(
+    mask: np.ndarray, *, min_pixels: int = 2, box: tuple[slice, slice] | None = None
+) -> np.ndarray:
     """Least-squares midline ``x = m·y + c`` of a glottis mask, between its smallest and largest row.
 
     Parameters
@@ -491,7 +523,15 @@ def glottal_midline(mask: np.ndarray, *, min_pixels: int = 2, box: tuple[slice, 
 def _from_masks(masks: np.ndarray, roi: np.ndarray, threshold: float, mode: str) -> GlottisSegmentation:
     area = masks.sum(axis=(1, 2)).astype(np.float64)
     midline = np.stack([glottal_midline(m) for m in masks])
-    return GlottisSegmentation(masks=masks, roi_mask=roi, area_px=area, midline_px=midline, closed_frame=int(np.argmin(area)), threshold=threshold, mode=mode)
+    return GlottisSegmentation(
+        masks=masks,
+        roi_mask=roi,
+        area_px=area,
+        midline_px=midline,
+        closed_frame=int(np.argmin(area)),
+        threshold=threshold,
+        mode=mode,
+    )
 
 
 def segment_glottis(
@@ -559,11 +599,15 @@ def segment_glottis(
 
     if len(np.shape(frames)) in (3, 4):
         check_frame_size(np.shape(frames)[1], np.shape(frames)[2], "frames")  # before any work on them
-    check_grey_levels(frames.dtype if hasattr(frames, "dtype") else np.asarray(frames).dtype)  # int8 grey levels wrap
+    check_grey_levels(
+        frames.dtype if hasattr(frames, "dtype") else np.asarray(frames).dtype
+    )  # int8 grey levels wrap
     if spacing_px is not None:
         spacing_px = float(spacing_px)
         if not (math.isfinite(spacing_px) and 0 < spacing_px <= DISC_PX_MAX):
-            raise ValueError(f"spacing_px = {spacing_px!r} is outside the sane range above 0 … {DISC_PX_MAX:g} px")
+            raise ValueError(
+                f"spacing_px = {spacing_px!r} is outside the sane range above 0 … {DISC_PX_MAX:g} px"
+            )
     if mode == "auto":
         shape = np.shape(frames)
         if len(shape) >= 3 and shape[0] == 1:
@@ -587,7 +631,11 @@ def segment_glottis(
                 progress(f + 1, len(grey))
         masks = np.stack([r.mask for r in results])
         found = [r.threshold for r in results if r.found]
-        roi = np.any([r.field_of_view for r in results], axis=0) if roi_mask is None else np.asarray(roi_mask, bool)
+        roi = (
+            np.any([r.field_of_view for r in results], axis=0)
+            if roi_mask is None
+            else np.asarray(roi_mask, bool)
+        )
         return _from_masks(masks, roi, float(np.median(found)) if found else math.nan, "frame")
     video = _as_video(frames)
     n_frames, height, width = video.shape
@@ -611,4 +659,6 @@ def segment_glottis(
     roi, threshold = statistics.finish(roi_mask=roi_mask, threshold=threshold)
     masks, area, midline = laser_glottis_masks(video, roi, threshold, min_area_px=min_area_px)
     closed = int(np.argmin(area))
-    return GlottisSegmentation(masks=masks, roi_mask=roi, area_px=area, midline_px=midline, closed_frame=closed, threshold=threshold)
+    return GlottisSegmentation(
+        masks=masks, roi_mask=roi, area_px=area, midline_px=midline, closed_frame=closed, threshold=threshold
+    )

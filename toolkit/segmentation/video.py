@@ -51,7 +51,11 @@ def video_to_grey(frames: np.ndarray) -> np.ndarray:
         For other shapes, or a frame :func:`~vocalgrid.toolkit.segmentation.frame.to_grey` refuses.
     """
     video = np.asarray(frames)
-    if video.ndim not in (3, 4) or video.shape[0] < 1 or (video.ndim == 4 and video.shape[3] not in (1, 3, 4)):
+    if (
+        video.ndim not in (3, 4)
+        or video.shape[0] < 1
+        or (video.ndim == 4 and video.shape[3] not in (1, 3, 4))
+    ):
         raise ValueError(f"frames must have shape (F, H, W) or (F, H, W, 3) with F >= 1, got {video.shape}")
     return np.stack([to_grey(frame) for frame in video])
 

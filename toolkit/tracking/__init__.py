@@ -5,4 +5,16 @@ from .pipeline import Anchor, LabelledVideo, LabelSink, StreamedLabels, label_vi
 from .rays import RayTable
 from .tracker import Tracks, track_labels, track_labels_streamed, triangulate_tracks
 
-__all__ = ["Anchor", "RayTable", "Tracks", "track_labels", "triangulate_tracks", "LabelledVideo", "label_video", "track_labels_streamed", "label_video_stream", "LabelSink", "StreamedLabels"]
+__all__ = [
+    "Anchor",
+    "RayTable",
+    "Tracks",
+    "track_labels",
+    "triangulate_tracks",
+    "LabelledVideo",
+    "label_video",
+    "track_labels_streamed",
+    "label_video_stream",
+    "LabelSink",
+    "StreamedLabels",
+]

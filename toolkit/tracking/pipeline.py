@@ -39,18 +39,39 @@ import cv2
 import numpy as np
 
 from vocalgrid.toolkit.detection import (
-    Dots, FollowedDots, detect_dots, detect_dots_to_follow, estimate_video_spacing_px, follow_dots_batch, with_dots_gone_since,
+    Dots,
+    FollowedDots,
+    detect_dots,
+    detect_dots_to_follow,
+    estimate_video_spacing_px,
+    follow_dots_batch,
+    with_dots_gone_since,
 )
-from vocalgrid.toolkit.checks import check_grey_levels  # (its home: detection and segmentation check frames too)
+from vocalgrid.toolkit.checks import (
+    check_grey_levels,
+)  # (its home: detection and segmentation check frames too)
 from vocalgrid.toolkit.detection.dots import DOT_SIGMA_SHARE, dots_in_mask
 from vocalgrid.toolkit.geometry import Rig, frame_size_problem
 from vocalgrid.toolkit.segmentation import GlottisSegmentation
-from vocalgrid.toolkit.segmentation.glottis import LaserGlottisStatistics, glottal_midline, laser_glottis_mask, roi_box
+from vocalgrid.toolkit.segmentation.glottis import (
+    LaserGlottisStatistics,
+    glottal_midline,
+    laser_glottis_mask,
+    roi_box,
+)
 
 from .rays import RayTable
 from .tracker import Tracks, track_labels_streamed
 
-__all__ = ["Anchor", "LabelledVideo", "label_video", "label_video_stream", "LabelSink", "StreamedLabels", "default_workers"]
+__all__ = [
+    "Anchor",
+    "LabelledVideo",
+    "label_video",
+    "label_video_stream",
+    "LabelSink",
+    "StreamedLabels",
+    "default_workers",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -140,7 +161,9 @@ class Anchor:
             u, v = (float(p) for p in parts[-2].split(","))
             x, y = (int(p) for p in parts[-1].split(","))
         except ValueError:
-            raise ValueError(f"expected [FRAME:]U,V:X,Y (e.g. 120.5,260:9,8: the dot nearest pixel (120.5, 260) is beam (9, 8)), got {text!r}") from None
+            raise ValueError(
+                f"expected [FRAME:]U,V:X,Y (e.g. 120.5,260:9,8: the dot nearest pixel (120.5, 260) is beam (9, 8)), got {text!r}"
+            ) from None
         if not (math.isfinite(u) and math.isfinite(v)) or (frame is not None and frame < 0):
             raise ValueError(f"expected a finite pixel U,V and a frame >= 0, got {text!r}")
         return cls(uv_px=(u, v), beam=(x, y), frame=frame)
@@ -217,7 +240,9 @@ def default_workers() -> int:
 class LabelSink(Protocol):
     """Where :func:`label_video_stream` puts its results as they are known."""
 
-    def segmentation(self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray) -> None:
+    def segmentation(
+        self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray
+    ) -> None:
         """Glottis masks (n, H, W), area (n,) and midline (n, 2, 2) of frames ``start … start + n − 1`` (in order)."""
 
     def tracks(self, start: int, tracks: Tracks) -> None:
@@ -294,8 +319,16 @@ class _DotStore:
         return (uvs[0], frames[0]) if len(uvs) == 1 else (np.concatenate(uvs), np.concatenate(frames))
 
 
-def _follow_runs(group: list[tuple[int, int]], chunk: np.ndarray, a: int, carried: FollowedDots | None, starts: dict[int, FollowedDots],
-                 spacing_px: float, glottis: Callable[[np.ndarray], np.ndarray], box: tuple[slice, slice] | None) -> dict[int, tuple[Any, ...]]:
+def _follow_runs(
+    group: list[tuple[int, int]],
+    chunk: np.ndarray,
+    a: int,
+    carried: FollowedDots | None,
+    starts: dict[int, FollowedDots],
+    spacing_px: float,
+    glottis: Callable[[np.ndarray], np.ndarray],
+    box: tuple[slice, slice] | None,
+) -> dict[int, tuple[Any, ...]]:
     """Pass 2 for runs of frames ``(c, d)`` of a chunk that starts at frame ``a``: each run starts from its key
     frame's dots (``starts[c]``) or, the chunk's first run, continues ``carried``; the runs are stepped side by
     side, a frame of each at a time (one batched local search). Returns ``{frame: (glottis mask, dots outside
@@ -316,7 +349,12 @@ def _follow_runs(group: list[tuple[int, int]], chunk: np.ndarray, a: int, carrie
         for i in active:
             f = group[i][0] + step
             mask = glottis(chunk[f - a])
-            out[f] = (mask, _outside_glottis(states[i].dots, mask, spacing_px), glottal_midline(mask, box=box), states[i])
+            out[f] = (
+                mask,
+                _outside_glottis(states[i].dots, mask, spacing_px),
+                glottal_midline(mask, box=box),
+                states[i],
+            )
     return out
 
 
@@ -334,9 +372,19 @@ class _ChunkDots:
     last_key: FollowedDots | None
 
 
-def _pass_two(chunk: np.ndarray, a: int, *, carried: FollowedDots | None, last_key: FollowedDots | None, keyframe_every: int,
-              spacing_px: float, glottis: Callable[[np.ndarray], np.ndarray], box: tuple[slice, slice] | None,
-              executor: Executor | None, workers: int) -> _ChunkDots:
+def _pass_two(
+    chunk: np.ndarray,
+    a: int,
+    *,
+    carried: FollowedDots | None,
+    last_key: FollowedDots | None,
+    keyframe_every: int,
+    spacing_px: float,
+    glottis: Callable[[np.ndarray], np.ndarray],
+    box: tuple[slice, slice] | None,
+    executor: Executor | None,
+    workers: int,
+) -> _ChunkDots:
     """Glottis masks and dots of the frames ``a … a + len(chunk) − 1``: key frames (a full detection each, in
     parallel on ``executor``), then the runs of frames from one key frame to the next (the first may continue
     ``carried``, the last chunk's run): sequential within a run, the runs split into ``workers`` groups."""
@@ -360,8 +408,13 @@ def _pass_two(chunk: np.ndarray, a: int, *, carried: FollowedDots | None, last_k
     per_group = [work(group) for group in groups] if executor is None else list(executor.map(work, groups))
     merged = {f: r for group_results in per_group for f, r in group_results.items()}
     results = [merged[f] for f in range(a, b)]
-    return _ChunkDots(masks=np.stack([r[0] for r in results]), midline=np.array([r[2] for r in results], float).reshape(-1, 2, 2),
-                      dots=[r[1] for r in results], last=results[-1][3], last_key=last_key)
+    return _ChunkDots(
+        masks=np.stack([r[0] for r in results]),
+        midline=np.array([r[2] for r in results], float).reshape(-1, 2, 2),
+        dots=[r[1] for r in results],
+        last=results[-1][3],
+        last_key=last_key,
+    )
 
 
 #: In a worker process: the chunk slots it shares with the parent (set when it starts).
@@ -376,8 +429,17 @@ def _start_worker(slots: np.ndarray) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _pass_two_in_worker(slot: int, n: int, a: int, key_before: np.ndarray | None, keyframe_every: int, spacing_px: float,
-                        roi: np.ndarray, threshold: float, box: tuple[slice, slice]) -> tuple[Any, ...]:
+def _pass_two_in_worker(
+    slot: int,
+    n: int,
+    a: int,
+    key_before: np.ndarray | None,
+    keyframe_every: int,
+    spacing_px: float,
+    roi: np.ndarray,
+    threshold: float,
+    box: tuple[slice, slice],
+) -> tuple[Any, ...]:
     """:func:`_pass_two` of a chunk that starts on a key frame, in a worker process: the chunk's ``n``
     frames are in shared slot ``slot``; ``key_before`` is the key frame before the chunk (detected again
     here, for the dots gone since). The results travel back small (the masks as bits of the region of
@@ -385,16 +447,32 @@ def _pass_two_in_worker(slot: int, n: int, a: int, key_before: np.ndarray | None
     assert _SLOTS is not None
     chunk = _SLOTS[slot, :n]
     last_key = None if key_before is None else detect_dots_to_follow(key_before, spacing_px=spacing_px)
-    done = _pass_two(chunk, a, carried=None, last_key=last_key, keyframe_every=keyframe_every, spacing_px=spacing_px,
-                     glottis=_GlottisMasker(roi, threshold, box), box=box, executor=None, workers=1)
+    done = _pass_two(
+        chunk,
+        a,
+        carried=None,
+        last_key=last_key,
+        keyframe_every=keyframe_every,
+        spacing_px=spacing_px,
+        glottis=_GlottisMasker(roi, threshold, box),
+        box=box,
+        executor=None,
+        workers=1,
+    )
     inside = done.masks[:, box[0], box[1]]
     counts = np.array([len(d) for d in done.dots], np.intp)
-    flat = [np.concatenate([getattr(d, name) for d in done.dots]) if counts.sum() else np.zeros((0, 2) if name == "uv_px" else 0)
-            for name in ("uv_px", "peak", "score")]
+    flat = [
+        np.concatenate([getattr(d, name) for d in done.dots])
+        if counts.sum()
+        else np.zeros((0, 2) if name == "uv_px" else 0)
+        for name in ("uv_px", "peak", "score")
+    ]
     return np.packbits(inside, axis=-1), inside.shape, done.midline, counts, *flat
 
 
-def _unpack_worker_result(result: tuple[Any, ...], frame_shape: tuple[int, int], box: tuple[slice, slice]) -> _ChunkDots:
+def _unpack_worker_result(
+    result: tuple[Any, ...], frame_shape: tuple[int, int], box: tuple[slice, slice]
+) -> _ChunkDots:
     packed, shape, midline, counts, uv, peak, score = result
     masks = np.zeros((shape[0], *frame_shape), bool)
     masks[:, box[0], box[1]] = np.unpackbits(packed, axis=-1, count=shape[2]).view(bool)
@@ -409,8 +487,12 @@ class _WorkerPool:
 
     def __init__(self, workers: int, slots: np.ndarray) -> None:
         self.slots = slots
-        self.executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=_start_worker,
-                                            initargs=(slots,))
+        self.executor = ProcessPoolExecutor(
+            workers,
+            mp_context=multiprocessing.get_context("fork"),
+            initializer=_start_worker,
+            initargs=(slots,),
+        )
 
     def shutdown(self) -> None:
         self.executor.shutdown(cancel_futures=True)
@@ -425,8 +507,12 @@ def _worker_pool(workers: int, chunk_shape: tuple[int, int, int], dtype: np.dtyp
     if not sys.platform.startswith("linux") or multiprocessing.current_process().daemon:
         return None  # fork is Linux's to rely on (not macOS's), and a daemonic process may not have children
     count = workers + 1
-    shared = mmap.mmap(-1, max(1, count * int(np.prod(chunk_shape)) * np.dtype(dtype).itemsize))  # anonymous, shared with the children
-    slots = np.frombuffer(shared, dtype=dtype, count=count * int(np.prod(chunk_shape))).reshape(count, *chunk_shape)
+    shared = mmap.mmap(
+        -1, max(1, count * int(np.prod(chunk_shape)) * np.dtype(dtype).itemsize)
+    )  # anonymous, shared with the children
+    slots = np.frombuffer(shared, dtype=dtype, count=count * int(np.prod(chunk_shape))).reshape(
+        count, *chunk_shape
+    )
     pool = _WorkerPool(workers, slots)
     # each child works on one chunk at a time with OpenCV single-threaded (its own thread pool would only
     # crowd the cores the workers share; and a forked child must not resize the pool it inherits)
@@ -542,16 +628,26 @@ def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) 
     kept = np.flatnonzero(beam_index >= 0)
     if kept.size:
         turned = corrected_rig(rig, source.lpu_correction_rad)
-        result = turned.triangulate(uv[kept], beam_index[kept],
-                                    max_residual_px=CORRECTED_MAX_RESIDUAL_PX if any(source.lpu_correction_rad) else None)
+        result = turned.triangulate(
+            uv[kept],
+            beam_index[kept],
+            max_residual_px=CORRECTED_MAX_RESIDUAL_PX if any(source.lpu_correction_rad) else None,
+        )
         beam_index[kept[~result.valid]] = -1
         xyz[kept[result.valid]] = result.xyz_mm[result.valid]
         residual[kept[result.valid]] = result.residual_px[result.valid]
     return dataclasses.replace(source, beam_index=beam_index, xyz_mm=xyz, residual_px=residual)
 
 
-def _with_second_opinions(uv: np.ndarray, first: Any, image: np.ndarray, mask: np.ndarray, spacing_px: float, rig: Rig,
-                          label: Callable[[np.ndarray], Any]) -> Any:
+def _with_second_opinions(
+    uv: np.ndarray,
+    first: Any,
+    image: np.ndarray,
+    mask: np.ndarray,
+    spacing_px: float,
+    rig: Rig,
+    label: Callable[[np.ndarray], Any],
+) -> Any:
     """The start frame's labelling, overruled where two second opinions agree on another surface.
 
     The frame's dots are detected again at :data:`_SECOND_OPINION_SCALES` times the spacing and labelled
@@ -573,16 +669,23 @@ def _with_second_opinions(uv: np.ndarray, first: Any, image: np.ndarray, mask: n
     if _labels_frame(first) and (_same_surface(uv, first, uv_a, a) or _same_surface(uv, first, uv_b, b)):
         return first
     source_uv, source = max(opinions, key=lambda o: o[1].offset_confidence)
-    logger.info("the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of its dots "
-                "detected at %s times the spacing (confidence %.2f and %.2f)", first.offset_confidence,
-                " and ".join(f"{s:g}" for s in _SECOND_OPINION_SCALES), a.offset_confidence, b.offset_confidence)
+    logger.info(
+        "the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of its dots "
+        "detected at %s times the spacing (confidence %.2f and %.2f)",
+        first.offset_confidence,
+        " and ".join(f"{s:g}" for s in _SECOND_OPINION_SCALES),
+        a.offset_confidence,
+        b.offset_confidence,
+    )
     return _carried_over(uv, source_uv, source, rig)
 
 
 def _check_rig(rig: Any) -> None:
     if not isinstance(rig, Rig):
-        raise TypeError(f"rig must be a Rig (vocalgrid.load_rig makes one of a preset name such as 'hle' or of a rig file), "
-                        f"got {type(rig).__name__}")
+        raise TypeError(
+            f"rig must be a Rig (vocalgrid.load_rig makes one of a preset name such as 'hle' or of a rig file), "
+            f"got {type(rig).__name__}"
+        )
 
 
 #: The baselines without a search of the global grid offset of their own (RHC adds the paper's search).
@@ -593,16 +696,24 @@ _BASELINES_WITHOUT_OFFSET_SEARCH = ("ms", "ga")
 _SEARCH_CONFIDENCE = 0.5
 
 
-def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tuple[float, float] | None, method: str = "ours",
-                   rig_fits_share: float | None = None) -> str:
+def _start_failure(
+    correspondence: Any,
+    frame: int,
+    rig: Rig,
+    depth_range_mm: tuple[float, float] | None,
+    method: str = "ours",
+    rig_fits_share: float | None = None,
+) -> str:
     """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises).
 
     ``rig_fits_share``: the share of the frame's dots that our labeller puts on the rig's beams, where it labels
     the frame (None: not tried, or it does not): then the rig fits and a baseline's failure is its own."""
     if correspondence.ambiguous:
-        return (f"ambiguous grid offset: the labeller found no clear global offset for frame {frame} (confidence "
-                f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
-                "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them")
+        return (
+            f"ambiguous grid offset: the labeller found no clear global offset for frame {frame} (confidence "
+            f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
+            "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them"
+        )
     from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD
     from vocalgrid.toolkit.labelling.roll import MAX_ROLL_DEG
 
@@ -612,20 +723,26 @@ def _start_failure(correspondence: Any, frame: int, rig: Rig, depth_range_mm: tu
     given = int(np.count_nonzero(correspondence.beam_index >= 0))
     misses = given - int(np.count_nonzero(_on_beams(correspondence)))
     if misses > 0:  # labels given that miss their beams by more than the tracker accepts
-        placed = (f"{misses} of the {given} labels the labeller gave frame {frame} miss their beams by more than "
-                  f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU rolled by up to ±{MAX_ROLL_DEG:g}° "
-                  f"and turned by up to {math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° more), so only {share:.0%} of its {n_dots} dots lie on the rig's")
+        placed = (
+            f"{misses} of the {given} labels the labeller gave frame {frame} miss their beams by more than "
+            f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU rolled by up to ±{MAX_ROLL_DEG:g}° "
+            f"and turned by up to {math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° more), so only {share:.0%} of its {n_dots} dots lie on the rig's"
+        )
     if depth_range_mm is not None:
         return (f"{placed} beams at the given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; "
                 "is the depth range right (and the rig the video's)?")
     if method in _BASELINES_WITHOUT_OFFSET_SEARCH and rig_fits_share is not None:
         stage = "mask sweep" if method == "ms" else "grid search anchored at the mask sweep's labels"
-        return (f"the {method} labeller cannot label frame {frame}: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams, yet the "
-                f"rig fits the frame (our labeller puts {rig_fits_share:.0%} of its dots on the beams). {method.upper()} is the seed "
-                f"paper's {stage}, which takes its global grid offset from the paper's fixed 40–80 mm depth sweep without "
-                f"a search of its own, and that offset is wrong here. Give --depth-range NEAR,FAR (the tissue's camera depths, "
-                f"mm), or use --method rhc (the paper's offset search after GA) or ours")
-    return f"rig/grid mismatch: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
+        return (
+            f"the {method} labeller cannot label frame {frame}: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams, yet the "
+            f"rig fits the frame (our labeller puts {rig_fits_share:.0%} of its dots on the beams). {method.upper()} is the seed "
+            f"paper's {stage}, which takes its global grid offset from the paper's fixed 40–80 mm depth sweep without "
+            f"a search of its own, and that offset is wrong here. Give --depth-range NEAR,FAR (the tissue's camera depths, "
+            f"mm), or use --method rhc (the paper's offset search after GA) or ours"
+        )
+    return (
+        f"rig/grid mismatch: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
+    )
 
 
 def _label_start_frame(
@@ -653,7 +770,11 @@ def _label_start_frame(
 
     # without a stated least confidence the frames are searched for a sure one, and the best guess is taken
     # (its low confidence reported) when none is
-    options = {"min_confidence": _SEARCH_CONFIDENCE if min_confidence is None else float(min_confidence)} if method == "ours" else {}
+    options = (
+        {"min_confidence": _SEARCH_CONFIDENCE if min_confidence is None else float(min_confidence)}
+        if method == "ours"
+        else {}
+    )
     unsure: list[tuple[float, int]] = []  # (decisive confidence, frame) of the frames refused as ambiguous
     failures: list[tuple[int, str]] = []
     for candidate in tried:
@@ -665,16 +786,30 @@ def _label_start_frame(
                                anchor=(anchor.uv_px, anchor.beam) if anchor is not None else None, **options)
 
         trial = label(candidate_uv)
-        if anchor is None and method == "ours" and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW):
+        if (
+            anchor is None
+            and method == "ours"
+            and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW)
+        ):
             trial = _with_second_opinions(candidate_uv, trial, image, glottis(image), spacing_px, rig, label)
         if _labels_frame(trial):
             if failures:
-                logger.info("frame %d could not be labelled (%s); labelled frame %d instead", failures[0][0], failures[0][1], candidate)
+                logger.info(
+                    "frame %d could not be labelled (%s); labelled frame %d instead",
+                    failures[0][0],
+                    failures[0][1],
+                    candidate,
+                )
             return candidate, trial, candidate_uv
         if trial.ambiguous:
             unsure.append((trial.decisive_confidence, candidate))
         fits = None
-        if method in _BASELINES_WITHOUT_OFFSET_SEARCH and depth_range_mm is None and not trial.ambiguous and not failures:
+        if (
+            method in _BASELINES_WITHOUT_OFFSET_SEARCH
+            and depth_range_mm is None
+            and not trial.ambiguous
+            and not failures
+        ):
             # is it the rig or the method? our labeller (offset search, working depth from the dots) on the same dots
             ours = label_frame(candidate_uv, rig, method="ours", frame=image)
             fits = _on_beams_share(ours) if _labels_frame(ours) else None
@@ -683,9 +818,21 @@ def _label_start_frame(
         # nothing sure anywhere: the best guess, labelled and reported with its (low) confidence
         best = max(unsure)[1]
         candidate_uv = dots_of(best)
-        trial = label_frame(candidate_uv, rig, method=method, rng=rng, depth_range_mm=depth_range_mm, frame=image_of(best), min_confidence=0.0)
+        trial = label_frame(
+            candidate_uv,
+            rig,
+            method=method,
+            rng=rng,
+            depth_range_mm=depth_range_mm,
+            frame=image_of(best),
+            min_confidence=0.0,
+        )
         if _labels_frame(trial):
-            logger.info("no frame gives a sure grid offset: labelled frame %d with its best one (confidence %.2f)", best, trial.offset_confidence)
+            logger.info(
+                "no frame gives a sure grid offset: labelled frame %d with its best one (confidence %.2f)",
+                best,
+                trial.offset_confidence,
+            )
             return best, trial, candidate_uv
     # the most-closed frame's reason (the first tried), and how many other frames were tried
     reason = failures[0][1]
@@ -694,8 +841,16 @@ def _label_start_frame(
     raise ValueError(reason)
 
 
-def _track_into(sink: LabelSink, block: Callable[[int, int], Any], n_frames: int, rig: Rig, start_frame: int, beam_index: np.ndarray,
-                table: RayTable, progress: Callable[[int, int], None] | None) -> tuple[np.ndarray, float, float]:
+def _track_into(
+    sink: LabelSink,
+    block: Callable[[int, int], Any],
+    n_frames: int,
+    rig: Rig,
+    start_frame: int,
+    beam_index: np.ndarray,
+    table: RayTable,
+    progress: Callable[[int, int], None] | None,
+) -> tuple[np.ndarray, float, float]:
     """Track the start frame's labels through the video (:func:`~.tracker.track_labels_streamed`), handing the
     blocks to ``sink`` on a thread of their own (in order, at most a few waiting) while the next ones are
     tracked. Returns the labelled dots per frame, the summed residual (px) and the seconds spent writing."""
@@ -726,12 +881,16 @@ def _track_into(sink: LabelSink, block: Callable[[int, int], Any], n_frames: int
     return labelled, residual[0], writing[0]
 
 
-def _stage_progress(progress: Callable[[str, int, int], None] | None, stage: str) -> Callable[[int, int], None] | None:
+def _stage_progress(
+    progress: Callable[[str, int, int], None] | None, stage: str
+) -> Callable[[int, int], None] | None:
     """``progress`` for one stage: ``(done, total)`` → ``progress(stage, done, total)``; None without one."""
     return None if progress is None else (lambda done, total: progress(stage, done, total))
 
 
-def _read_ahead(reader: Executor, spans: list[tuple[int, int]], fetch: Callable[[int, int], np.ndarray]) -> Any:
+def _read_ahead(
+    reader: Executor, spans: list[tuple[int, int]], fetch: Callable[[int, int], np.ndarray]
+) -> Any:
     """``(a, b, chunk)`` of every span, the next chunk read (``fetch``) on ``reader`` while the caller works on
     this one (one read in flight at a time, so a sequential reader stays sequential)."""
     pending = reader.submit(fetch, *spans[0])
@@ -749,8 +908,21 @@ class _FrameReader:
     (inflated) twice; :meth:`read_again` serves pass 2 from them, letting each go once passed.
     """
 
-    def __init__(self, frames: Any, rig: Rig, spans: list[tuple[int, int]], seconds: dict[str, float], keep_pass_one: bool) -> None:
-        self.frames, self.rig, self.spans, self.seconds, self.keep_pass_one = frames, rig, spans, seconds, keep_pass_one
+    def __init__(
+        self,
+        frames: Any,
+        rig: Rig,
+        spans: list[tuple[int, int]],
+        seconds: dict[str, float],
+        keep_pass_one: bool,
+    ) -> None:
+        self.frames, self.rig, self.spans, self.seconds, self.keep_pass_one = (
+            frames,
+            rig,
+            spans,
+            seconds,
+            keep_pass_one,
+        )
         self.pass_one: dict[tuple[int, int], np.ndarray] = {}
 
     def read(self, a: int, b: int) -> np.ndarray:
@@ -787,7 +959,9 @@ class _FrameReader:
 
     def uniform_throughout(self) -> bool:
         """Whether every frame of the video is uniform (read in full, for the error message)."""
-        return not any(np.any(c.max(axis=(1, 2)) > c.min(axis=(1, 2))) for c in (self.read(a, b) for a, b in self.spans))
+        return not any(
+            np.any(c.max(axis=(1, 2)) > c.min(axis=(1, 2))) for c in (self.read(a, b) for a, b in self.spans)
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -802,11 +976,22 @@ class _GlottisMasker:
     single: GlottisSegmentation | None = None
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
-        return self.single.masks[0] if self.single is not None else laser_glottis_mask(image, self.roi, self.threshold, box=self.box)
+        return (
+            self.single.masks[0]
+            if self.single is not None
+            else laser_glottis_mask(image, self.roi, self.threshold, box=self.box)
+        )
 
 
-def _segmentation_statistics(frames: _FrameReader, reader: Executor, executor: Executor | None, n_frames: int, chunk_frames: int,
-                             spacing_px: float, progress: Callable[[str, int, int], None] | None) -> tuple[_GlottisMasker, str]:
+def _segmentation_statistics(
+    frames: _FrameReader,
+    reader: Executor,
+    executor: Executor | None,
+    n_frames: int,
+    chunk_frames: int,
+    spacing_px: float,
+    progress: Callable[[str, int, int], None] | None,
+) -> tuple[_GlottisMasker, str]:
     """Pass 1: the segmentation's video-wide statistics (region of interest and dark threshold) from the
     frames :func:`_statistics_spans` names, or the single-frame method on a one-frame video. Returns the
     masker for pass 2 and the segmentation's mode ("laser" or the single-frame method's)."""
@@ -838,8 +1023,15 @@ class _PassTwoResults:
     when asked for (``kept``), and the first most-closed and the richest frame (index and image). The masks
     go to the sink on ``writer``, one chunk in flight at a time (bounded memory, the sink's order)."""
 
-    def __init__(self, n_frames: int, sink: LabelSink, writer: Executor, seconds: dict[str, float], keep_dots: bool,
-                 progress: Callable[[int, int], None] | None) -> None:
+    def __init__(
+        self,
+        n_frames: int,
+        sink: LabelSink,
+        writer: Executor,
+        seconds: dict[str, float],
+        keep_dots: bool,
+        progress: Callable[[int, int], None] | None,
+    ) -> None:
         self.n_frames = n_frames
         self.area = np.empty(n_frames)
         self.midline = np.empty((n_frames, 2, 2))
@@ -883,12 +1075,24 @@ class _PassTwoResults:
 
     def image_of(self, f: int, read: Callable[[int, int], np.ndarray]) -> np.ndarray:
         """Frame ``f``'s image: kept when it is the most-closed or the richest frame, else read."""
-        kept_frames = {int(self.closed["index"]): self.closed["frame"], int(self.richest["index"]): self.richest["frame"]}
+        kept_frames = {
+            int(self.closed["index"]): self.closed["frame"],
+            int(self.richest["index"]): self.richest["frame"],
+        }
         return kept_frames[f] if f in kept_frames else read(f, f + 1)[0]
 
 
-def _detect_in_workers(frames: _FrameReader, reader: Executor, pool: _WorkerPool, results: _PassTwoResults, glottis: _GlottisMasker, *,
-                       workers: int, keyframe_every: int, spacing_px: float) -> RayTable | None:
+def _detect_in_workers(
+    frames: _FrameReader,
+    reader: Executor,
+    pool: _WorkerPool,
+    results: _PassTwoResults,
+    glottis: _GlottisMasker,
+    *,
+    workers: int,
+    keyframe_every: int,
+    spacing_px: float,
+) -> RayTable | None:
     """Pass 2 as whole chunks in the worker processes (every chunk starts on a key frame; the key frame before
     it goes along): up to one chunk per worker in flight, taken back in frame order. Returns the camera's ray
     table when it was built meanwhile."""
@@ -898,8 +1102,25 @@ def _detect_in_workers(frames: _FrameReader, reader: Executor, pool: _WorkerPool
     for k, (a, b, chunk) in enumerate(_read_ahead(reader, frames.spans, frames.read_again)):
         slot = k % len(pool.slots)  # its last chunk was taken back (at most `workers` are pending)
         pool.slots[slot, : b - a] = chunk
-        pending.append((a, b, chunk, pool.executor.submit(_pass_two_in_worker, slot, b - a, a, before, keyframe_every,
-                                                          spacing_px, glottis.roi, glottis.threshold, box)))
+        pending.append(
+            (
+                a,
+                b,
+                chunk,
+                pool.executor.submit(
+                    _pass_two_in_worker,
+                    slot,
+                    b - a,
+                    a,
+                    before,
+                    keyframe_every,
+                    spacing_px,
+                    glottis.roi,
+                    glottis.threshold,
+                    box,
+                ),
+            )
+        )
         before = chunk[(b - a - 1) // keyframe_every * keyframe_every].copy()
         while len(pending) > workers:
             if table is None:  # the camera's ray table (the LPU correction leaves the camera), meanwhile
@@ -911,19 +1132,40 @@ def _detect_in_workers(frames: _FrameReader, reader: Executor, pool: _WorkerPool
     return table
 
 
-def _detect_on_threads(frames: _FrameReader, reader: Executor, executor: Executor | None, results: _PassTwoResults,
-                       glottis: _GlottisMasker, *, workers: int, keyframe_every: int, spacing_px: float) -> None:
+def _detect_on_threads(
+    frames: _FrameReader,
+    reader: Executor,
+    executor: Executor | None,
+    results: _PassTwoResults,
+    glottis: _GlottisMasker,
+    *,
+    workers: int,
+    keyframe_every: int,
+    spacing_px: float,
+) -> None:
     """Pass 2 chunk by chunk in this process, the key frames and runs of frames on ``executor``'s threads."""
     carried: FollowedDots | None = None  # the followed dots at the end of the last chunk
     last_key: FollowedDots | None = None  # the last key frame's detection so far
     for a, b, chunk in _read_ahead(reader, frames.spans, frames.read_again):
-        done = _pass_two(chunk, a, carried=carried, last_key=last_key, keyframe_every=keyframe_every, spacing_px=spacing_px,
-                         glottis=glottis, box=glottis.box, executor=executor, workers=workers)
+        done = _pass_two(
+            chunk,
+            a,
+            carried=carried,
+            last_key=last_key,
+            keyframe_every=keyframe_every,
+            spacing_px=spacing_px,
+            glottis=glottis,
+            box=glottis.box,
+            executor=executor,
+            workers=workers,
+        )
         carried, last_key = done.last, done.last_key
         results.take(a, b, chunk, done)
 
 
-def _check_stream_inputs(frames: Any, rig: Rig, *, method: str, chunk_frames: int, keyframe_every: int, anchor: Anchor | None) -> int:
+def _check_stream_inputs(
+    frames: Any, rig: Rig, *, method: str, chunk_frames: int, keyframe_every: int, anchor: Anchor | None
+) -> int:
     """``ValueError`` for a video, rig or setting :func:`label_video_stream` cannot work with (before a frame is
     read); the number of frames otherwise."""
     _check_rig(rig)
@@ -1022,7 +1264,9 @@ def label_video_stream(
     """
     from vocalgrid.toolkit.labelling import corrected_rig
 
-    n_frames = _check_stream_inputs(frames, rig, method=method, chunk_frames=chunk_frames, keyframe_every=keyframe_every, anchor=anchor)
+    n_frames = _check_stream_inputs(
+        frames, rig, method=method, chunk_frames=chunk_frames, keyframe_every=keyframe_every, anchor=anchor
+    )
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
@@ -1039,7 +1283,9 @@ def label_video_stream(
     video = _FrameReader(frames, rig, spans, seconds, keep_pass_one)
 
     if spacing_px is None:
-        spacing_px = estimate_video_spacing_px(frames, rig=rig, depth_range_mm=depth_range_mm, workers=workers)
+        spacing_px = estimate_video_spacing_px(
+            frames, rig=rig, depth_range_mm=depth_range_mm, workers=workers
+        )
         if not math.isfinite(spacing_px):
             if video.uniform_throughout():
                 raise ValueError("empty frames: every frame is uniform (no image content, no laser dots)")
@@ -1051,7 +1297,9 @@ def label_video_stream(
     pool = None
     if use_processes and workers > 1 and n_frames > 1 and chunk_frames % keyframe_every == 0:
         pool = _worker_pool(workers, (min(chunk_frames, n_frames), *rig.camera.image_shape), dtype)
-    executor: Executor | None = ThreadPoolExecutor(workers, thread_name_prefix="vocalgrid-label") if workers > 1 else None
+    executor: Executor | None = (
+        ThreadPoolExecutor(workers, thread_name_prefix="vocalgrid-label") if workers > 1 else None
+    )
     # reading the next chunk and writing the last one overlap the filters of this one (the GIL-free OpenCV
     # work of the pool); results and the sink's call order are unchanged
     reader = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-read")
@@ -1060,11 +1308,15 @@ def label_video_stream(
     try:
         # pass 1: the segmentation's video-wide statistics
         start = time.perf_counter()
-        glottis, mode = _segmentation_statistics(video, reader, executor, n_frames, chunk_frames, spacing_px, progress)
+        glottis, mode = _segmentation_statistics(
+            video, reader, executor, n_frames, chunk_frames, spacing_px, progress
+        )
         seconds["segmentation"] = time.perf_counter() - start
         # pass 2: glottis masks and dots of every frame
         start = time.perf_counter()
-        results = _PassTwoResults(n_frames, sink, writer, seconds, keep_dots, _stage_progress(progress, "detection"))
+        results = _PassTwoResults(
+            n_frames, sink, writer, seconds, keep_dots, _stage_progress(progress, "detection")
+        )
         settings = dict(workers=workers, keyframe_every=keyframe_every, spacing_px=spacing_px)
         try:
             if pool is not None:
@@ -1072,9 +1324,11 @@ def label_video_stream(
             else:
                 _detect_on_threads(video, reader, executor, results, glottis, **settings)
         except BrokenProcessPool as error:
-            raise ChildProcessError("a worker process of the labeller stopped before its frames were done (killed, e.g. by "
-                                    "the system when memory ran out); rerun, or label in one process (workers=1, "
-                                    "vocalgrid label --workers 1)") from error
+            raise ChildProcessError(
+                "a worker process of the labeller stopped before its frames were done (killed, e.g. by "
+                "the system when memory ran out); rerun, or label in one process (workers=1, "
+                "vocalgrid label --workers 1)"
+            ) from error
         finally:
             if pool is not None:
                 pool.shutdown()
@@ -1099,26 +1353,66 @@ def label_video_stream(
     tried = [anchor.frame] if anchor is not None and anchor.frame is not None else \
         _start_candidates(closed_frame, int(results.richest["index"]), counts, keyframe_every)
     first, correspondence, start_uv = _label_start_frame(
-        tried, lambda f: results.image_of(f, video.read), lambda f: store.block(f, f + 1)[0], glottis, rig, method=method, rng=rng,
-        depth_range_mm=depth_range_mm, min_confidence=min_confidence, anchor=anchor, spacing_px=spacing_px)
+        tried,
+        lambda f: results.image_of(f, video.read),
+        lambda f: store.block(f, f + 1)[0],
+        glottis,
+        rig,
+        method=method,
+        rng=rng,
+        depth_range_mm=depth_range_mm,
+        min_confidence=min_confidence,
+        anchor=anchor,
+        spacing_px=spacing_px,
+    )
     seconds["correspondence"] = time.perf_counter() - start
     beam_index = np.asarray(correspondence.beam_index, dtype=np.int64)
     # a frame that misfits the calibration is tracked and triangulated with the labeller's correction
     track_rig = corrected_rig(rig, correspondence.lpu_correction_rad)
     start = time.perf_counter()
-    labelled, residual, writing = _track_into(sink, store.block, n_frames, track_rig, first, beam_index,
-                                              table if table is not None else RayTable(track_rig.camera), _stage_progress(progress, "tracking"))
+    labelled, residual, writing = _track_into(
+        sink,
+        store.block,
+        n_frames,
+        track_rig,
+        first,
+        beam_index,
+        table if table is not None else RayTable(track_rig.camera),
+        _stage_progress(progress, "tracking"),
+    )
     seconds["tracking"] = time.perf_counter() - start  # wall time (the writing overlaps it)
     seconds["writing"] += writing
-    logger.info("labelled frame %d with %s: %d of %d dots", first, method, int((beam_index >= 0).sum()), len(beam_index))
+    logger.info(
+        "labelled frame %d with %s: %d of %d dots",
+        first,
+        method,
+        int((beam_index >= 0).sum()),
+        len(beam_index),
+    )
     return StreamedLabels(
-        n_frames=n_frames, start_frame=first, closed_frame=closed_frame, roi_mask=glottis.roi, threshold=glottis.threshold, mode=mode,
-        area_px=results.area, midline_px=results.midline, dots_per_frame=counts, labelled_per_frame=labelled, residual_px_sum=residual,
-        start_uv_px=start_uv, start_beam_index=beam_index, spacing_px=spacing_px, seconds=seconds,
-        start_xyz_mm=correspondence.xyz_mm, offset_confidence=correspondence.offset_confidence,
-        offset_margin=correspondence.offset_margin, dots=results.kept,
-        lpu_correction_rad=correspondence.lpu_correction_rad, shape_confidence=correspondence.shape_confidence,
-        equivalent_offsets=correspondence.equivalent_offsets, offset_candidates=correspondence.offset_candidates,
+        n_frames=n_frames,
+        start_frame=first,
+        closed_frame=closed_frame,
+        roi_mask=glottis.roi,
+        threshold=glottis.threshold,
+        mode=mode,
+        area_px=results.area,
+        midline_px=results.midline,
+        dots_per_frame=counts,
+        labelled_per_frame=labelled,
+        residual_px_sum=residual,
+        start_uv_px=start_uv,
+        start_beam_index=beam_index,
+        spacing_px=spacing_px,
+        seconds=seconds,
+        start_xyz_mm=correspondence.xyz_mm,
+        offset_confidence=correspondence.offset_confidence,
+        offset_margin=correspondence.offset_margin,
+        dots=results.kept,
+        lpu_correction_rad=correspondence.lpu_correction_rad,
+        shape_confidence=correspondence.shape_confidence,
+        equivalent_offsets=correspondence.equivalent_offsets,
+        offset_candidates=correspondence.offset_candidates,
     )
 
 
@@ -1134,7 +1428,9 @@ class _MemorySink:
         self.residual = np.full((n_frames, nx, ny), np.nan)
         self.gap = np.full((n_frames, nx, ny), np.nan)
 
-    def segmentation(self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray) -> None:
+    def segmentation(
+        self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray
+    ) -> None:
         self.masks[start : start + len(masks)] = masks
 
     def tracks(self, start: int, tracks: Tracks) -> None:
@@ -1206,21 +1502,65 @@ def label_video(
     TypeError
         If ``rig`` is not a :class:`~vocalgrid.toolkit.geometry.Rig`.
     """
-    video = frames if hasattr(frames, "__getitem__") and hasattr(frames, "__len__") and not isinstance(frames, (list, tuple)) else np.asarray(frames)
+    video = (
+        frames
+        if hasattr(frames, "__getitem__")
+        and hasattr(frames, "__len__")
+        and not isinstance(frames, (list, tuple))
+        else np.asarray(frames)
+    )
     if len(np.shape(video)) != 3 or np.shape(video)[0] < 1:
         raise ValueError(f"frames must have shape (F, H, W) with at least one frame, got {np.shape(video)}")
     _check_rig(rig)  # (before the sink, which reads its grid)
     sink = _MemorySink(len(video), rig)
-    result = label_video_stream(video, rig, sink, method=method, rng=rng, depth_range_mm=depth_range_mm, spacing_px=spacing_px,
-                                progress=progress, workers=workers, keep_dots=True, keyframe_every=keyframe_every, anchor=anchor)
-    tracks = Tracks(uv_px=sink.uv, xyz_mm=sink.xyz, valid=sink.valid, residual_px=sink.residual, gap_mm=sink.gap, start_frame=result.start_frame)
-    segmentation = GlottisSegmentation(masks=sink.masks, roi_mask=result.roi_mask, area_px=result.area_px, midline_px=result.midline_px,
-                                       closed_frame=result.closed_frame, threshold=result.threshold, mode=result.mode)
-    seconds = {k: v for k, v in result.seconds.items() if k in ("segmentation", "detection", "correspondence", "tracking")}
+    result = label_video_stream(
+        video,
+        rig,
+        sink,
+        method=method,
+        rng=rng,
+        depth_range_mm=depth_range_mm,
+        spacing_px=spacing_px,
+        progress=progress,
+        workers=workers,
+        keep_dots=True,
+        keyframe_every=keyframe_every,
+        anchor=anchor,
+    )
+    tracks = Tracks(
+        uv_px=sink.uv,
+        xyz_mm=sink.xyz,
+        valid=sink.valid,
+        residual_px=sink.residual,
+        gap_mm=sink.gap,
+        start_frame=result.start_frame,
+    )
+    segmentation = GlottisSegmentation(
+        masks=sink.masks,
+        roi_mask=result.roi_mask,
+        area_px=result.area_px,
+        midline_px=result.midline_px,
+        closed_frame=result.closed_frame,
+        threshold=result.threshold,
+        mode=result.mode,
+    )
+    seconds = {
+        k: v
+        for k, v in result.seconds.items()
+        if k in ("segmentation", "detection", "correspondence", "tracking")
+    }
     return LabelledVideo(
-        tracks=tracks, segmentation=segmentation, dots=result.dots or [], start_beam_index=result.start_beam_index,
-        spacing_px=result.spacing_px, seconds=seconds, start_xyz_mm=result.start_xyz_mm,
-        offset_confidence=result.offset_confidence, offset_margin=result.offset_margin,
-        lpu_correction_rad=result.lpu_correction_rad, shape_confidence=result.shape_confidence,
-        equivalent_offsets=result.equivalent_offsets, offset_candidates=result.offset_candidates,
+        tracks=tracks,
+        segmentation=segmentation,
+        dots=result.dots or [],
+        start_beam_index=result.start_beam_index,
+        spacing_px=result.spacing_px,
+        seconds=seconds,
+        start_xyz_mm=result.start_xyz_mm,
+        offset_confidence=result.offset_confidence,
+        offset_margin=result.offset_margin,
+        lpu_correction_rad=result.lpu_correction_rad,
+        shape_confidence=result.shape_confidence,
+        equivalent_offsets=result.equivalent_offsets,
+        offset_candidates=result.offset_candidates,
     )

@@ -56,7 +56,9 @@ class RayTable:
         x, y = self.normalized_xy(uv[..., 0].ravel(), uv[..., 1].ravel())
         return np.stack([x, y], axis=-1).reshape(uv.shape)
 
-    def normalized_xy(self, u: np.ndarray, v: np.ndarray, *, checked: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def normalized_xy(
+        self, u: np.ndarray, v: np.ndarray, *, checked: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`normalized` for flat coordinate arrays ``u``, ``v`` (M,); returns ``x``, ``y`` (M,).
 
         ``checked=False`` skips the range test (faster); the caller then guarantees finite ``u ∈ [−1, W)``,
@@ -125,7 +127,9 @@ class RayTable:
         return xd, yd
 
 
-def _bilinear(table: np.ndarray, index: np.ndarray, below: np.ndarray, fu: np.ndarray, fv: np.ndarray) -> np.ndarray:
+def _bilinear(
+    table: np.ndarray, index: np.ndarray, below: np.ndarray, fu: np.ndarray, fv: np.ndarray
+) -> np.ndarray:
     """Bilinear interpolation in a flattened table: corners ``index``, ``index + 1`` (top row) and ``below``,
     ``below + 1`` (bottom row), fractions ``fu`` across and ``fv`` down (in place, few temporaries)."""
     a, b = table[index], table[index + 1]

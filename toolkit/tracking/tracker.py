@@ -73,7 +73,12 @@ class Tracks:
         if uv.ndim != 4 or uv.shape[-1] != 2:
             raise ValueError(f"Tracks.uv_px must have shape (F, X, Y, 2), got {uv.shape}")
         shape = uv.shape[:3]
-        checks = {"xyz_mm": (shape + (3,), np.float64), "valid": (shape, bool), "residual_px": (shape, np.float64), "gap_mm": (shape, np.float64)}
+        checks = {
+            "xyz_mm": (shape + (3,), np.float64),
+            "valid": (shape, bool),
+            "residual_px": (shape, np.float64),
+            "gap_mm": (shape, np.float64),
+        }
         for name, (expected, dtype) in checks.items():
             value = np.asarray(getattr(self, name), dtype=dtype)
             if value.shape != expected:
@@ -181,7 +186,9 @@ def _predict_missing(rig: Rig, ref_uv: np.ndarray, table: RayTable) -> np.ndarra
     if known.sum() < 2:
         return out
     beams = np.flatnonzero(known)
-    xyz, _, _, ok = triangulate_tracks(rig, np.zeros(len(beams), int), beams, ref_uv[beams, 0], ref_uv[beams, 1], table=table)
+    xyz, _, _, ok = triangulate_tracks(
+        rig, np.zeros(len(beams), int), beams, ref_uv[beams, 0], ref_uv[beams, 1], table=table
+    )
     depth = np.full(nx * ny, np.nan)
     depth[beams[ok]] = xyz[ok, 2]
     grid = depth.reshape(nx, ny)
@@ -276,7 +283,18 @@ def track_labels(
     _check_detections(all_uv, width, height)
     table = table if table is not None else RayTable(rig.camera)
     label = np.full(len(all_uv), -1, np.int64)
-    state = _start_state(rig, uv_list[start_frame], start_frame, beam_index, max_step_px, block_frames, max_residual_px, max_gap_mm, fill_missing, table)
+    state = _start_state(
+        rig,
+        uv_list[start_frame],
+        start_frame,
+        beam_index,
+        max_step_px,
+        block_frames,
+        max_residual_px,
+        max_gap_mm,
+        fill_missing,
+        table,
+    )
     label[offsets[start_frame] + state.labelled] = state.labels0[state.labelled]
 
     def block_uv(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
@@ -338,10 +356,34 @@ def track_labels_streamed(
     start_uv, _ = block_uv(start_frame, start_frame + 1)
     start_uv = np.asarray(start_uv, dtype=np.float64).reshape(-1, 2)
     _check_detections(start_uv, width, height)
-    state = _start_state(rig, start_uv, start_frame, beam_index, max_step_px, block_frames, max_residual_px, max_gap_mm, fill_missing, table)
+    state = _start_state(
+        rig,
+        start_uv,
+        start_frame,
+        beam_index,
+        max_step_px,
+        block_frames,
+        max_residual_px,
+        max_gap_mm,
+        fill_missing,
+        table,
+    )
     label0 = np.full(len(start_uv), -1, np.int64)
     label0[state.labelled] = state.labels0[state.labelled]
-    sink(start_frame, _assemble(rig, table, start_uv, np.zeros(len(start_uv), np.intp), label0, 1, start_frame, max_residual_px, max_gap_mm))
+    sink(
+        start_frame,
+        _assemble(
+            rig,
+            table,
+            start_uv,
+            np.zeros(len(start_uv), np.intp),
+            label0,
+            1,
+            start_frame,
+            max_residual_px,
+            max_gap_mm,
+        ),
+    )
 
     def checked_uv(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
         uv, frames = block_uv(a, b)
@@ -371,23 +413,41 @@ class _StartState:
     max_step_px: float
 
 
-def _start_state(rig: Rig, start_uv: np.ndarray, start_frame: int, beam_index: np.ndarray, max_step_px: float | None,
-                 block_frames: int, max_residual_px: float, max_gap_mm: float | None, fill_missing: bool, table: RayTable) -> _StartState:
+def _start_state(
+    rig: Rig,
+    start_uv: np.ndarray,
+    start_frame: int,
+    beam_index: np.ndarray,
+    max_step_px: float | None,
+    block_frames: int,
+    max_residual_px: float,
+    max_gap_mm: float | None,
+    fill_missing: bool,
+    table: RayTable,
+) -> _StartState:
     """Validate the options and the labelled frame's labels; the reference positions tracking starts from."""
     nx, ny = rig.grid_shape
     n_beams = nx * ny
     labels0 = np.asarray(beam_index)
-    if labels0.ndim != 1 or len(labels0) != len(start_uv) or (labels0.size and not np.issubdtype(labels0.dtype, np.integer)):
+    if (
+        labels0.ndim != 1
+        or len(labels0) != len(start_uv)
+        or (labels0.size and not np.issubdtype(labels0.dtype, np.integer))
+    ):
         raise ValueError(
             f"beam_index must be a 1-D integer array with one entry per detection of frame {start_frame} "
             f"({len(start_uv)}), got shape {labels0.shape} dtype {labels0.dtype}"
         )
     if labels0.size and (labels0.max() >= n_beams or labels0.min() < -1):
-        raise ValueError(f"beam_index must lie in [-1, {n_beams}) for a {nx}×{ny} grid, got {labels0.min()}..{labels0.max()}")
+        raise ValueError(
+            f"beam_index must lie in [-1, {n_beams}) for a {nx}×{ny} grid, got {labels0.min()}..{labels0.max()}"
+        )
     if block_frames < 1:
         raise ValueError(f"block_frames must be at least 1, got {block_frames!r}")
     if not max_residual_px > 0 or (max_gap_mm is not None and not max_gap_mm > 0):
-        raise ValueError(f"max_residual_px and max_gap_mm must be positive, got {max_residual_px!r}, {max_gap_mm!r}")
+        raise ValueError(
+            f"max_residual_px and max_gap_mm must be positive, got {max_residual_px!r}, {max_gap_mm!r}"
+        )
     # reference positions from the labelled frame (first of duplicate labels wins)
     ref = np.full((n_beams, 2), np.nan)
     labelled = np.flatnonzero(labels0 >= 0)
@@ -403,8 +463,12 @@ def _start_state(rig: Rig, start_uv: np.ndarray, start_frame: int, beam_index: n
         predicted = _predict_missing(rig, ref, table)
         fill = np.all(np.isfinite(predicted), axis=1)
         ref[fill] = predicted[fill]
-        logger.debug("predicted %d beams unlabelled in frame %d from their neighbours", int(fill.sum()), start_frame)
-    return _StartState(labels0=labels0.astype(np.int64, copy=False), labelled=labelled, ref=ref, max_step_px=max_step_px)
+        logger.debug(
+            "predicted %d beams unlabelled in frame %d from their neighbours", int(fill.sum()), start_frame
+        )
+    return _StartState(
+        labels0=labels0.astype(np.int64, copy=False), labelled=labelled, ref=ref, max_step_px=max_step_px
+    )
 
 
 def _propagate(state: _StartState, rig: Rig, n_frames: int, start_frame: int, block_frames: int,
@@ -456,7 +520,9 @@ def _propagate(state: _StartState, rig: Rig, n_frames: int, start_frame: int, bl
 def _default_step(ref: np.ndarray) -> float:
     points = ref[np.all(np.isfinite(ref), axis=1)]
     if len(points) < 2:
-        raise ValueError("max_step_px cannot be derived from fewer than two labelled dots; pass it explicitly")
+        raise ValueError(
+            "max_step_px cannot be derived from fewer than two labelled dots; pass it explicitly"
+        )
     from scipy.spatial import cKDTree
 
     distance, _ = cKDTree(points).query(points, k=2)
@@ -501,7 +567,9 @@ class _Painter:
         return np.where(found == _BIG_KEY, -1, found & self._mask)
 
 
-def _assemble(rig, table, all_uv, all_frame, label, n_frames, start_frame, max_residual_px, max_gap_mm, chunk_frames=32) -> Tracks:
+def _assemble(
+    rig, table, all_uv, all_frame, label, n_frames, start_frame, max_residual_px, max_gap_mm, chunk_frames=32
+) -> Tracks:
     """Scatter the labelled detections into (F, N) grids and triangulate them densely, a few frames at a
     time (small chunks stay in the CPU cache; beam constants broadcast over frames, no gathers)."""
     nx, ny = rig.grid_shape
@@ -524,7 +592,14 @@ def _assemble(rig, table, all_uv, all_frame, label, n_frames, start_frame, max_r
     beams = _BeamConstants(rig)
     for a in range(0, n_frames, chunk_frames):
         b = min(a + chunk_frames, n_frames)
-        ok = beams.triangulate(table, grid_u[a:b], grid_v[a:b], xyz_out=xyz_out[a:b], gap_out=gap_out[a:b], residual_out=residual_out[a:b])
+        ok = beams.triangulate(
+            table,
+            grid_u[a:b],
+            grid_v[a:b],
+            xyz_out=xyz_out[a:b],
+            gap_out=gap_out[a:b],
+            residual_out=residual_out[a:b],
+        )
         ok &= labelled[a:b]
         with np.errstate(invalid="ignore"):
             ok &= residual_out[a:b] <= max_residual_px
@@ -558,7 +633,16 @@ class _BeamConstants:
         self.dx, self.dy, self.dz = (np.ascontiguousarray(directions[:, k]) for k in range(3))
         self.do = self.dx * self.ox + self.dy * self.oy + self.dz * self.oz
 
-    def triangulate(self, table: RayTable, u: np.ndarray, v: np.ndarray, *, xyz_out: np.ndarray, gap_out: np.ndarray, residual_out: np.ndarray) -> np.ndarray:
+    def triangulate(
+        self,
+        table: RayTable,
+        u: np.ndarray,
+        v: np.ndarray,
+        *,
+        xyz_out: np.ndarray,
+        gap_out: np.ndarray,
+        residual_out: np.ndarray,
+    ) -> np.ndarray:
         """Triangulate (..., N) pixel arrays against the N beams (same maths as :func:`triangulate_tracks`),
         writing ``xyz_out (..., N, 3)``, ``gap_out (..., N)`` and ``residual_out (..., N)``; returns
         ``in_front (..., N)``."""

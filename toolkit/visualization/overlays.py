@@ -15,7 +15,11 @@ def _beam_colours(grid_shape: tuple[int, int]) -> np.ndarray:
     nx, ny = grid_shape
     x, y = np.divmod(np.arange(nx * ny), ny)
     hsv = np.stack(
-        [(x * 170 // max(nx - 1, 1)).astype(np.uint8), np.full(x.shape, 230, np.uint8), (150 + 105 * y // max(ny - 1, 1)).astype(np.uint8)],
+        [
+            (x * 170 // max(nx - 1, 1)).astype(np.uint8),
+            np.full(x.shape, 230, np.uint8),
+            (150 + 105 * y // max(ny - 1, 1)).astype(np.uint8),
+        ],
         axis=-1,
     )
     return cv2.cvtColor(hsv[None], cv2.COLOR_HSV2RGB)[0].astype(int)
@@ -58,7 +62,9 @@ def draw_grid_overlay(
     else:
         frame = np.asarray(frame)
         if frame.shape[:2] != (height, width):
-            raise ValueError(f"frame must have shape {(height, width)} (H, W) for this camera, got {frame.shape}")
+            raise ValueError(
+                f"frame must have shape {(height, width)} (H, W) for this camera, got {frame.shape}"
+            )
         canvas = frame if frame.ndim == 3 else np.repeat(frame[..., None], 3, axis=-1)
         canvas = canvas.astype(np.uint8)
     image = cv2.resize(canvas, (width * scale, height * scale), interpolation=cv2.INTER_NEAREST)
@@ -93,12 +99,23 @@ def draw_grid_overlay(
             "square: beam (0, 0); hue: x index",
         ]
         for row, line in enumerate(text):
-            cv2.putText(image, line, (6, 16 + 16 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (220, 220, 220), 1, cv2.LINE_AA)
+            cv2.putText(
+                image,
+                line,
+                (6, 16 + 16 * row),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.4,
+                (220, 220, 220),
+                1,
+                cv2.LINE_AA,
+            )
     return image
 
 
 #: RGB colour of each label code in overlays (background, glottis, left fold, right fold, tissue).
-_LABEL_COLOURS = np.array([[0, 0, 0], [40, 90, 255], [255, 170, 40], [60, 220, 120], [170, 80, 170]], np.uint8)
+_LABEL_COLOURS = np.array(
+    [[0, 0, 0], [40, 90, 255], [255, 170, 40], [60, 220, 120], [170, 80, 170]], np.uint8
+)
 
 
 def label_colours(labels: np.ndarray) -> np.ndarray:
@@ -163,10 +180,16 @@ def draw_dots_overlay(
         mask = (np.asarray(labels) > 0)[..., None]
         rgb = np.where(mask, (1 - label_alpha) * rgb + label_alpha * tint, rgb)
     height, width = frame.shape
-    image = cv2.resize(np.clip(rgb, 0, 255).astype(np.uint8), (width * scale, height * scale), interpolation=cv2.INTER_NEAREST)
+    image = cv2.resize(
+        np.clip(rgb, 0, 255).astype(np.uint8),
+        (width * scale, height * scale),
+        interpolation=cv2.INTER_NEAREST,
+    )
     uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
     if len(uv) != grid_shape[0] * grid_shape[1]:
-        raise ValueError(f"uv_px must hold {grid_shape[0] * grid_shape[1]} beams for grid {grid_shape}, got {len(uv)}")
+        raise ValueError(
+            f"uv_px must hold {grid_shape[0] * grid_shape[1]} beams for grid {grid_shape}, got {len(uv)}"
+        )
     colours = _beam_colours(grid_shape)
     for n in np.flatnonzero(np.all(np.isfinite(uv), axis=-1)):
         centre = tuple(int(v) for v in np.round((uv[n] + 0.5) * scale - 0.5))
@@ -176,7 +199,14 @@ def draw_dots_overlay(
 
 #: RGB colours of the grid columns in :func:`draw_labelled_dots` (``colour_by="column"``), cycled: neighbouring
 #: columns get clearly different colours.
-_COLUMN_COLOURS = ((255, 80, 80), (80, 200, 255), (255, 220, 60), (120, 255, 120), (255, 120, 255), (255, 160, 60))
+_COLUMN_COLOURS = (
+    (255, 80, 80),
+    (80, 200, 255),
+    (255, 220, 60),
+    (120, 255, 120),
+    (255, 120, 255),
+    (255, 160, 60),
+)
 
 
 def _index_colour(x: int, y: int) -> tuple[int, int, int]:
@@ -232,7 +262,11 @@ def draw_labelled_dots(
     if colour_by not in ("column", "index"):
         raise ValueError(f"colour_by must be 'column' or 'index', got {colour_by!r}")
     scale, every = max(int(scale), 1), max(int(text_every), 1)
-    grey = frame if frame.dtype == np.uint8 else cv2.normalize(frame, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    grey = (
+        frame
+        if frame.dtype == np.uint8
+        else cv2.normalize(frame, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    )
     equalised = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(grey)
     big = cv2.resize(equalised, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
     image = np.repeat(big[..., None], 3, axis=-1)
@@ -249,7 +283,11 @@ def draw_labelled_dots(
         if x % every == 0 and y % every == 0:
             text = f"{x},{y}"
             (text_width, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_PLAIN, font_scale, 1)
-            left = centre[0] + scale + 2 if centre[0] + scale + 2 + text_width < image.shape[1] else centre[0] - scale - 2 - text_width
+            left = (
+                centre[0] + scale + 2
+                if centre[0] + scale + 2 + text_width < image.shape[1]
+                else centre[0] - scale - 2 - text_width
+            )
             corner = (left, max(centre[1] - scale - 2, 10))
             cv2.putText(image, text, corner, cv2.FONT_HERSHEY_PLAIN, font_scale, (0, 0, 0), 3, cv2.LINE_AA)
             cv2.putText(image, text, corner, cv2.FONT_HERSHEY_PLAIN, font_scale, colour, 1, cv2.LINE_AA)

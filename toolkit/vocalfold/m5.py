@@ -421,7 +421,9 @@ class M5Profile:
         breaks[-1] = self.length_mm
         pieces = []
         for start, stop in itertools.pairwise(breaks):
-            segment = self.segments[int(np.searchsorted(self._starts, 0.5 * (start + stop), side="right")) - 1]
+            segment = self.segments[
+                int(np.searchsorted(self._starts, 0.5 * (start + stop), side="right")) - 1
+            ]
             step = max_chord_mm if isinstance(segment, ArcSegment) else line_step
             count = max(1, math.ceil((stop - start) / step - 1e-9))
             pieces.append(start + (stop - start) * np.arange(count) / count)
