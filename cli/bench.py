@@ -14,7 +14,8 @@ refused and confidently-wrong shares and the index confidence's calibration
 ``calibrateCamera``) on the same twenty generated 1664 × 1232 px checkerboard views in the same run, with both
 focal lengths (``vocalgrid bench calibrate --repeats 3``); ``simulate`` renders ``invivo-hle`` and then
 renders it again frame by frame, each frame alternated with a plain Mitsuba Cornell-box frame of the same size
-and spp, and prints the ratio (``vocalgrid bench simulate --frames 40``).
+and spp, and prints the ratio, then renders ``invivo-real`` and ``invivo-hle`` frame by frame in turn and
+prints the realistic spec's rate over the boxy one's (``vocalgrid bench simulate --frames 40``).
 """
 
 from __future__ import annotations
@@ -51,6 +52,9 @@ def run_bench(args: argparse.Namespace) -> int:
             print(f"  a full-ground-truth frame takes {figures['full_gt_frame_over_cornell_box']:.2f} × a plain Mitsuba Cornell-box frame "
                   f"of the same size and spp ({figures['full_gt_frame_over_depth_matched_cornell_box']:.2f} × one of the tissue pass's "
                   f"path depth {figures['depth_matched_cornell_box_max_depth']:.0f}), alternating in this run")
+        if "invivo_real_over_invivo_hle_frames_per_s" in figures:
+            print(f"  the realistic invivo-real renders at {figures['invivo_real_over_invivo_hle_frames_per_s']:.2f} × the frame rate "
+                  f"of invivo-hle (all ground truth), alternating frame by frame in this run")
         before, after = report["reference_loop_s"]
         print(f"  (this machine's reference loop: {before:.3f} s before, {after:.3f} s after; slower means a busy spell)")
     return 0

@@ -544,14 +544,32 @@ def anatomical_tissue_height_mm(params: LarynxParams, x_mm: np.ndarray, y_mm: np
     return height + np.maximum(raised, 0.0)
 
 
-def _axis(low: float, high: float, levels: list[tuple[float, float]], coarse: float) -> np.ndarray:
-    """Samples over ``[low, high]``: spacing ``s`` inside each ``(half_width, s)`` band around the centre
-    of the levels list (finest first, all centred on 0 unless given as absolute ranges)."""
-    points = [np.linspace(low, high, max(2, math.ceil((high - low) / coarse) + 1))]
-    for (a, b), step in levels:
+def _axis(low: float, high: float, levels: list[tuple[tuple[float, float], float]], coarse: float) -> np.ndarray:
+    """Samples over ``[low, high]``: spacing at most ``s`` inside each ``((a, b), s)`` band of ``levels``
+    (finest first), at most ``coarse`` elsewhere.
+
+    Each band is sampled on its own part of the axis only (where no finer band lies), so that the grids of
+    different spacings do not interleave: no sliver rows a fraction of a step apart, and no more samples
+    than the finest spacing asks for anywhere.
+    """
+    taken: list[tuple[float, float]] = []  # parts of the axis already sampled (by finer bands)
+    points = []
+    for (a, b), step in [*levels, ((low, high), coarse)]:
         a, b = max(a, low), min(b, high)
-        if b > a:
-            points.append(np.linspace(a, b, max(2, math.ceil((b - a) / step) + 1)))
+        if not b > a:
+            continue
+        free, start = [], a
+        for c, d in sorted(taken):
+            if d <= start or c >= b:
+                continue
+            if c > start:
+                free.append((start, c))
+            start = max(start, d)
+        if start < b:
+            free.append((start, b))
+        for c, d in free:
+            points.append(np.linspace(c, d, max(2, math.ceil((d - c) / step) + 1)))
+        taken.append((a, b))
     values = np.unique(np.round(np.concatenate(points), 6))
     keep = np.concatenate([[True], np.diff(values) > 0.35 * min(step for _, step in levels)])
     return values[keep]
@@ -563,9 +581,9 @@ def _anatomical_tissue(params: LarynxParams) -> Mesh:
     depth, length, reach, s = params.profile.depth_mm, params.length_mm, params.wall_reach_mm, params.tissue_spacing_mm
     half_x = depth + reach
     x = _axis(-half_x, half_x, [((-3.0, 3.0), 0.5 * s), ((-depth - 7.0, depth + 7.0), s)], 2.5 * s)
-    y = _axis(-reach, length + reach, [((-params.epiglottis_distance_mm - 5.0, length + params.arytenoid_distance_mm + 5.0), s)], 2.5 * s)
     # the slit needs the fine spacing along y too where it is narrow (near the ends)
-    y = np.unique(np.concatenate([y, np.linspace(0.0, length, max(2, math.ceil(length / (0.5 * s)) + 1))]))
+    y = _axis(-reach, length + reach, [((0.0, length), 0.5 * s),
+                                       ((-params.epiglottis_distance_mm - 5.0, length + params.arytenoid_distance_mm + 5.0), s)], 2.5 * s)  # fmt: skip
     yy, xx = np.meshgrid(y, x, indexing="ij")
     zz = anatomical_tissue_height_mm(params, xx, yy)
     vertices = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3)

@@ -281,6 +281,7 @@ def prepare_sequence(spec: SimulationSpec, *, seed: int, name: str = "sequence")
         beam_powers=powers,
         spp=spec.video.spp,
         texture_rng=streams["texture"],
+        instanced=(larynx.left_fold.name, larynx.right_fold.name),  # their BVHs apart from the tissue's
     )
     speckle_bank = SpeckleBank(shape, grain_px=spec.look.speckle_grain_px, rng=streams["speckle"]) if spec.look.speckle_contrast > 0 else None
     options = RenderOptions(sensor=sensor, look=spec.look, speckle_bank=speckle_bank)

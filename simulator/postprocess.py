@@ -555,12 +555,14 @@ def soften_tissue(tissue: np.ndarray, *, strength: float, radius_px: float, glot
     glottis = np.asarray(glottis, dtype=bool)
     if glottis.shape != tissue.shape:
         raise ValueError(f"glottis has shape {glottis.shape}, the tissue image {tissue.shape}")
-    blurred = np.empty_like(tissue)
-    for region in (glottis, ~glottis):
-        weight = region.astype(np.float32)
-        num = cv2.GaussianBlur(tissue * weight, (0, 0), sigmaX=float(radius_px), borderType=cv2.BORDER_REPLICATE)
-        den = cv2.GaussianBlur(weight, (0, 0), sigmaX=float(radius_px), borderType=cv2.BORDER_REPLICATE)
-        blurred[region] = num[region] / np.maximum(den[region], 1e-6)
+    def blur(image: np.ndarray) -> np.ndarray:
+        return _smooth_blur(image, radius_px, border=cv2.BORDER_REPLICATE)
+
+    # three blurs for both sides: the blur is linear and keeps a constant (replicated border), so the
+    # outside's weighted sum and weight are the whole image's less the glottis's
+    weight = glottis.astype(np.float32)
+    num_in, den_in, num_all = blur(tissue * weight), blur(weight), blur(tissue)
+    blurred = np.where(glottis, num_in / np.maximum(den_in, 1e-6), (num_all - num_in) / np.maximum(1.0 - den_in, 1e-6))
     return (1.0 - strength) * tissue + strength * blurred
 
 
@@ -601,6 +603,35 @@ def apply_halo(
     halo *= np.float32(strength)
     halo += direct * np.float32(1.0 - strength)
     return halo
+
+
+#: Smallest σ (px) that :func:`_smooth_blur` blurs on a coarser grid, and the grid's block size (px) by σ.
+_SMOOTH_BLUR_BLOCKS = ((16.0, 4), (6.0, 2))
+
+
+def _smooth_blur(image: np.ndarray, sigma_px: float, *, border: int) -> np.ndarray:
+    """Gaussian blur of standard deviation ``sigma_px`` (``border``: ``cv2.BORDER_CONSTANT``, zeros, or
+    ``cv2.BORDER_REPLICATE``), made cheap for wide kernels, whose result is smooth on the scale of σ.
+
+    From σ = 6 px on (4 × 4 blocks from σ = 16 px), the image, padded by two blocks all round as the border
+    mode pads it, is averaged over 2 × 2 blocks, blurred there and interpolated back (bilinear), with the
+    blur narrowed by the variance the averaging and the interpolation add, ``(b² − 1) / 4`` px² for blocks
+    of ``b`` px. This is linear and keeps a constant image constant (as the full-resolution blur); it
+    differs from the full-resolution blur by about 1e-3 of its peak. Narrower kernels are blurred at full
+    resolution. (H, W) float32.
+    """
+    sigma_px = float(sigma_px)
+    b = next((size for low, size in _SMOOTH_BLUR_BLOCKS if sigma_px >= low), 1)
+    if b == 1:
+        return cv2.GaussianBlur(image, (0, 0), sigmaX=sigma_px, sigmaY=sigma_px, borderType=border)
+    h, w = image.shape
+    m = 2 * b  # padded as the border mode pads, on the coarse grid too: the border is interpolated, not clamped
+    hp, wp = -(-(h + 2 * m) // b) * b, -(-(w + 2 * m) // b) * b
+    padded = cv2.copyMakeBorder(image, m, hp - h - m, m, wp - w - m, border, value=0.0)
+    small = cv2.resize(padded, (wp // b, hp // b), interpolation=cv2.INTER_AREA)
+    sigma_small = math.sqrt(sigma_px**2 - (b * b - 1) / 4.0) / b
+    small = cv2.GaussianBlur(small, (0, 0), sigmaX=sigma_small, sigmaY=sigma_small, borderType=border)
+    return np.ascontiguousarray(cv2.resize(small, (wp, hp), interpolation=cv2.INTER_LINEAR)[m:m + h, m:m + w])
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1062,7 +1093,10 @@ def compose_frame(
                                highlight_level=look.tissue_highlight_level)  # fmt: skip
     laser_look += tissue
     if sensor.veiling_glare > 0:
-        laser_look = apply_halo(laser_look, strength=sensor.veiling_glare, radius_px=sensor.veiling_glare_px)
+        glare = _smooth_blur(laser_look, sensor.veiling_glare_px, border=cv2.BORDER_CONSTANT)
+        glare *= np.float32(sensor.veiling_glare)
+        glare += laser_look * np.float32(1.0 - sensor.veiling_glare)
+        laser_look = glare
     if sensor.defocus_sigma_px > 0:
         laser_look = cv2.GaussianBlur(laser_look, (0, 0), sigmaX=float(sensor.defocus_sigma_px), borderType=cv2.BORDER_REPLICATE)
 

@@ -4,7 +4,7 @@ A frame is made from the sequence's :class:`~vocalgrid.simulator.scene.LarynxSce
 frame's :class:`FramePose` (where the meshes are, the true fold surfaces, the previous frame's dots for
 motion blur), with the sequence's :class:`RenderOptions` (sensor, look, speckle bank, locked exposure):
 
-1. **geometry** — move the meshes (one BVH rebuild for the whole scene);
+1. **geometry** — move the meshes (one BVH rebuild for the whole scene, the folds' apart);
 2. **ground truth** — the beams' first hits and whether the camera sees them, and the per-pixel z-depth
    and labels, from the same scene state as the image;
 3. **render** — the tissue pass (endoscope light) and the laser pass (laser grid), kept apart so that

@@ -1,7 +1,8 @@
 """The Mitsuba scene of one sequence: larynx meshes, materials, the endoscope light and the laser grid.
 
 One :class:`LarynxScene` per sequence. Per frame the caller moves the meshes (:meth:`LarynxScene.set_vertices`,
-one BVH rebuild), then reads the ground truth from the same scene state (:meth:`beam_truth`,
+one BVH rebuild; the deforming folds can sit in Mitsuba instances of their own, so that their BVHs are built
+apart from the tissue's), then reads the ground truth from the same scene state (:meth:`beam_truth`,
 :meth:`pixel_truth`) and renders the two passes (:meth:`render_tissue`, :meth:`render_laser`). Rendering is
 linear, so the two passes add up exactly; they are kept apart so that speckle and halo touch only the laser
 light.
@@ -12,7 +13,7 @@ World = the camera frame (OpenCV, mm); the camera and the LPU stay fixed, the la
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -241,6 +242,14 @@ class LarynxScene:
         Power of each beam (see :meth:`LaserParams.beam_powers`).
     spp : int
         Samples per pixel of both passes.
+    texture_rng : numpy.random.Generator, optional
+        The sequence's texture stream (needed when the appearance is textured).
+    instanced : collection of str
+        Meshes, by name, that get a BVH of their own (each in a Mitsuba shape group placed by an instance of
+        the mesh's name, at the identity): the deforming folds. Embree then builds their BVHs apart from the
+        one over the tissue they are tucked into, which per frame costs less than one BVH over both where they
+        interleave (20–30 % less for the anatomical larynx, at a few per cent more tracing); the hits, labels
+        and ground truth are the same.
     """
 
     def __init__(
@@ -253,17 +262,29 @@ class LarynxScene:
         beam_powers: np.ndarray,
         spp: int = 4,
         texture_rng: np.random.Generator | None = None,
+        instanced: Collection[str] = (),
     ) -> None:
         mi = import_mitsuba()
         self.rig = rig
         self.mesh_names = [m.name for m in meshes]
+        self._instanced = frozenset(instanced)
+        unknown = sorted(self._instanced - set(self.mesh_names))
+        if unknown:
+            raise ValueError(f"instanced names no mesh of the scene: {unknown} (meshes: {self.mesh_names})")
         # current vertices (camera frame) and faces of the trachea, whose outer side must be told apart
         tracheas = [m for m in meshes if m.kind == "trachea"]
         if len(tracheas) > 1:
             raise ValueError(f"LarynxScene takes at most one trachea mesh, got {len(tracheas)}")
         self._trachea = {m.name: (np.asarray(m.vertices_mm, float), np.asarray(m.faces)) for m in tracheas}
         textures = _build_textures(meshes, appearance, texture_rng) if appearance.textured else {}
-        shapes = {mesh.name: self._mitsuba_mesh(mi, mesh, appearance, textures.get(mesh.kind)) for mesh in meshes}
+        shapes: dict[str, Any] = {}
+        for mesh in meshes:
+            shape = self._mitsuba_mesh(mi, mesh, appearance, textures.get(mesh.kind))
+            if mesh.name in self._instanced:  # its own shape group (and BVH), placed by an instance of its name
+                shapes[f"{mesh.name}__group"] = {"type": "shapegroup", mesh.name: shape}
+                shapes[mesh.name] = {"type": "instance", "shapegroup": {"type": "ref", "id": f"{mesh.name}__group"}}
+            else:
+                shapes[mesh.name] = shape
         light_origin = np.asarray(appearance.light_offset_mm, dtype=float)
         scene_dict: dict[str, Any] = {
             "type": "scene",
@@ -353,7 +374,8 @@ class LarynxScene:
         """Move meshes (camera frame, mm) by name; one BVH rebuild for all of them."""
         mi = import_mitsuba()
         for name, vertices in vertices_mm.items():
-            self.params[f"{name}.vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, dtype=np.float32).ravel())
+            key = f"{name}__group.{name}.vertex_positions" if name in self._instanced else f"{name}.vertex_positions"
+            self.params[key] = mi.Float(np.ascontiguousarray(vertices, dtype=np.float32).ravel())
             if name in self._trachea:
                 self._trachea[name] = (np.asarray(vertices, float), self._trachea[name][1])
         self.params.update()
@@ -371,7 +393,9 @@ class LarynxScene:
             d = np.ascontiguousarray(directions, dtype=np.float32)
             ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, k]) for k in range(3))), mi.Vector3f(*(mi.Float(d[:, k]) for k in range(3))))
         si = self.scene.ray_intersect_preliminary(ray)  # distance and shape only: no shading frame needed
-        hit, shape_ids = si.is_valid(), dr.reinterpret_array(mi.UInt32, si.shape)
+        hit = si.is_valid()
+        # a hit on an instanced mesh names its instance (and no shape); the instance has the mesh's name
+        shape_ids = dr.reinterpret_array(mi.UInt32, si.shape) | dr.reinterpret_array(mi.UInt32, si.instance)
         dr.eval(hit, si.t, shape_ids, si.prim_index)  # one trace for all four (read one by one, each would trace again)
         valid = np.asarray(hit, dtype=bool)
         t = np.where(valid, np.asarray(si.t, dtype=np.float64), np.inf)

@@ -22,10 +22,11 @@ __all__ = ["STAGES", "run_bench"]
 
 
 def bench_simulate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
-    """One invivo-hle sequence (18×18, 4 spp, all ground truth): frames/s, ms per frame per stage, and the
-    cost of a full-ground-truth frame against a plain Mitsuba Cornell box in the same run.
+    """One invivo-hle sequence (18×18, 4 spp, all ground truth): frames/s, ms per frame per stage, the
+    cost of a full-ground-truth frame against a plain Mitsuba Cornell box in the same run, and the realistic
+    spec's rate against the boxy one's.
 
-    Two parts, both in this process:
+    Three parts, all in this process:
 
     1. ``simulate_sequence`` writes the sequence (``frames_per_s``, ``{stage}_ms_per_frame``, the file size);
     2. the same sequence frame by frame (:func:`~vocalgrid.simulator.generate.prepare_sequence` →
@@ -34,7 +35,12 @@ def bench_simulate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
        256 × 512 and the same spp; rendered with ``mi.render``) and of the same box with the tissue pass's
        depth: ``full_gt_frame_over_cornell_box`` is the median over frames of our frame's time (pose,
        geometry, ground truth, both passes, post-processing) ÷ the Cornell-box frame before it, so that a
-       busy spell of a shared machine slows both; ``median_{stage}_ms`` the per-stage medians.
+       busy spell of a shared machine slows both; ``median_{stage}_ms`` the per-stage medians;
+    3. the first sequences of ``invivo-real`` (anatomical, textured, realistic look) and ``invivo-hle``
+       rendered frame by frame in turn (:func:`~vocalgrid.simulator.costs.alternating_render_costs`, all
+       ground truth, not written): ``invivo_real_over_invivo_hle_frames_per_s`` is the median over rounds
+       of the ``invivo-hle`` frame's time ÷ the ``invivo-real`` frame's, with each spec's frames/s and
+       per-stage medians (``invivo_real_{stage}_ms``, ``invivo_hle_{stage}_ms``).
     """
     import tempfile
     from pathlib import Path
@@ -53,7 +59,21 @@ def bench_simulate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     figures["frames_per_s_including_setup"] = result.n_frames / result.seconds["total"]
     figures["file_mb_per_frame"] = file_mb / result.n_frames
     figures.update(_against_cornell_box(sequence, frames))
+    figures.update(_realistic_against_boxy(frames))
     return figures
+
+
+def _realistic_against_boxy(frames: int) -> dict[str, float]:
+    """``invivo-real`` against ``invivo-hle``, one frame of each in turn (see :func:`bench_simulate`)."""
+    from vocalgrid.simulator.costs import alternating_render_costs
+    from vocalgrid.simulator.render import FRAME_STAGES
+
+    boxy, real = alternating_render_costs(["invivo-hle", "invivo-real"], frames)
+    out = {"invivo_real_over_invivo_hle_frames_per_s": float(real["alternating_frames_per_s_relative_to_first"])}
+    for name, row in (("invivo_hle", boxy), ("invivo_real", real)):
+        out[f"{name}_frames_per_s"] = float(row["alternating_frames_per_s"])
+        out.update({f"{name}_{stage}_ms": float(row[f"alternating_{stage}_ms"]) for stage in FRAME_STAGES})
+    return out
 
 
 def _against_cornell_box(sequence: Any, frames: int) -> dict[str, float]:
