@@ -109,12 +109,13 @@ class LarynxParams:
         towards both ends (``end_thickness_fraction``), the tissue covers their ends so that the visible
         folds form a spindle that converges at the anterior commissure and at the vocal processes, and
         the surrounding tissue is one smooth surface with the ventricular folds, the epiglottis in front,
-        the arytenoids behind and the aryepiglottic folds between them (see :func:`anatomical_tissue_height_mm`).
-        ``ventricular_inset_mm`` and ``wall_*`` keep their meaning only for the blocks; the anatomical
-        model uses ``wall_reach_mm`` as the tissue's extent beyond the folds and ``wall_height_mm`` as
-        the height the surrounding walls rise to.
+        the arytenoids behind and the aryepiglottic folds between them (see
+        :func:`anatomical_tissue_height_mm`). ``ventricular_inset_mm`` and ``wall_*`` keep their meaning only
+        for the blocks; the anatomical model uses ``wall_reach_mm`` as the tissue's extent beyond the folds
+        and ``wall_height_mm`` as the height the surrounding walls rise to.
     end_thickness_fraction : float
-        Anatomical model: thickness of the folds' cross-section at their ends relative to mid-length, in (0, 1].
+        Anatomical model: thickness of the folds' cross-section at their ends relative to mid-length,
+        in (0, 1].
     visible_width_mm : float
         Anatomical model: how far lateral of the medial tip the fold's superior surface is seen at
         mid-length (the ventricular fold covers the rest); the seen width falls to 0 at both ends.
@@ -169,13 +170,20 @@ class LarynxParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"LarynxParams.{name} must be > 0, got {value!r}")
-        for name in ("epiglottis_height_mm", "epiglottis_distance_mm", "arytenoid_height_mm", "arytenoid_distance_mm",
-                     "aryepiglottic_height_mm"):  # fmt: skip
+        for name in (
+            "epiglottis_height_mm",
+            "epiglottis_distance_mm",
+            "arytenoid_height_mm",
+            "arytenoid_distance_mm",
+            "aryepiglottic_height_mm",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"LarynxParams.{name} must be ≥ 0, got {value!r}")
         if not 0 < self.end_thickness_fraction <= 1:
-            raise ValueError(f"LarynxParams.end_thickness_fraction must lie in (0, 1], got {self.end_thickness_fraction!r}")
+            raise ValueError(
+                f"LarynxParams.end_thickness_fraction must lie in (0, 1], got {self.end_thickness_fraction!r}"
+            )
         if not isinstance(self.profile, M5Profile):
             raise ValueError(f"LarynxParams.profile must be an M5Profile, got {type(self.profile).__name__}")
         positive = (
@@ -213,7 +221,8 @@ class LarynxParams:
             )
         if self.wall_reach_mm <= self.ventricular_inset_mm + 1.0:
             raise ValueError(
-                f"LarynxParams.wall_reach_mm must exceed ventricular_inset_mm + 1 mm, got {self.wall_reach_mm!r}"
+                "LarynxParams.wall_reach_mm must exceed ventricular_inset_mm + 1 mm, "
+                f"got {self.wall_reach_mm!r}"
             )
 
     def half_gap_mm(self, y_mm: np.ndarray | float) -> np.ndarray:
@@ -269,16 +278,28 @@ def build_larynx(params: LarynxParams | None = None) -> Larynx:
     params = LarynxParams() if params is None else params
     if params.fold_mesh is not None or params.tissue_mesh is not None:
         if params.fold_mesh is not None:
-            folds = user_fold_pair(params.fold_mesh, units=params.mesh_units, profile=params.profile, ap_spacing_mm=params.ap_spacing_mm,
-                                   anterior_half_gap_mm=params.anterior_half_gap_mm, posterior_half_gap_mm=params.posterior_half_gap_mm)  # fmt: skip
+            folds = user_fold_pair(
+                params.fold_mesh,
+                units=params.mesh_units,
+                profile=params.profile,
+                ap_spacing_mm=params.ap_spacing_mm,
+                anterior_half_gap_mm=params.anterior_half_gap_mm,
+                posterior_half_gap_mm=params.posterior_half_gap_mm,
+            )
         else:
             folds = (_extrude_fold(params, 1), _extrude_fold(params, -1))
-        tissue = user_tissue(params.tissue_mesh, units=params.mesh_units) if params.tissue_mesh is not None else None
+        tissue = (
+            user_tissue(params.tissue_mesh, units=params.mesh_units)
+            if params.tissue_mesh is not None
+            else None
+        )
     else:
         folds, tissue = (_extrude_fold(params, side=1), _extrude_fold(params, side=-1)), None
     if tissue is None:
         tissue = _anatomical_tissue(params) if params.model == "anatomical" else _larynx_wall(params)
-    return Larynx(params=params, left_fold=folds[0], right_fold=folds[1], tissue=tissue, trachea=_trachea(params))
+    return Larynx(
+        params=params, left_fold=folds[0], right_fold=folds[1], tissue=tissue, trachea=_trachea(params)
+    )
 
 
 # --- folds ---------------------------------------------------------------------------------------------
@@ -426,7 +447,9 @@ def _larynx_wall(params: LarynxParams) -> Mesh:
     # Rows step outward (b ≈ normal), columns counter-clockwise (a): b × a points up (+z).
     faces = _grid_faces(len(d), len(edge), wrap_cols=True)
     vertices = vertices.reshape(-1, 3)
-    return Mesh(name="larynx_wall", kind="tissue", vertices_mm=vertices, faces=faces, texcoords_mm=vertices[:, :2])
+    return Mesh(
+        name="larynx_wall", kind="tissue", vertices_mm=vertices, faces=faces, texcoords_mm=vertices[:, :2]
+    )
 
 
 def _trachea(params: LarynxParams) -> Mesh:
@@ -526,10 +549,14 @@ def anatomical_tissue_height_mm(params: LarynxParams, x_mm: np.ndarray, y_mm: np
     r_e = params.epiglottis_radius_mm
     centre_y = -params.epiglottis_distance_mm + r_e
     rim = np.hypot(x, y - centre_y) - r_e
-    features.append(params.epiglottis_height_mm * np.exp(-0.5 * (rim / 2.5) ** 2) * _smoothstep((centre_y - y) / 4.0))
+    features.append(
+        params.epiglottis_height_mm * np.exp(-0.5 * (rim / 2.5) ** 2) * _smoothstep((centre_y - y) / 4.0)
+    )
     ary_x, ary_y = 0.5 * params.arytenoid_spacing_mm, length + params.arytenoid_distance_mm
     for side in (-1.0, 1.0):
-        features.append(params.arytenoid_height_mm * np.exp(-0.5 * ((x - side * ary_x) ** 2 + (y - ary_y) ** 2) / 2.6**2))
+        features.append(
+            params.arytenoid_height_mm * np.exp(-0.5 * ((x - side * ary_x) ** 2 + (y - ary_y) ** 2) / 2.6**2)
+        )
         # the aryepiglottic fold: distance to the segment arytenoid → lateral end of the epiglottis
         a = np.array([side * ary_x, ary_y])
         b = np.array([side * 0.92 * r_e, centre_y])
@@ -540,11 +567,15 @@ def anatomical_tissue_height_mm(params: LarynxParams, x_mm: np.ndarray, y_mm: np
     feature = np.maximum.reduce(features) * cover
     # soft maximum of the walls and the features (smooth where they meet)
     k = 1.5
-    raised = k * np.logaddexp(walls / k, feature / k) - k * math.log(2.0) * np.exp(-np.abs(walls - feature) / k)
+    raised = k * np.logaddexp(walls / k, feature / k) - k * math.log(2.0) * np.exp(
+        -np.abs(walls - feature) / k
+    )
     return height + np.maximum(raised, 0.0)
 
 
-def _axis(low: float, high: float, levels: list[tuple[tuple[float, float], float]], coarse: float) -> np.ndarray:
+def _axis(
+    low: float, high: float, levels: list[tuple[tuple[float, float], float]], coarse: float
+) -> np.ndarray:
     """Samples over ``[low, high]``: spacing at most ``s`` inside each ``((a, b), s)`` band of ``levels``
     (finest first), at most ``coarse`` elsewhere.
 
@@ -578,12 +609,24 @@ def _axis(low: float, high: float, levels: list[tuple[tuple[float, float], float
 def _anatomical_tissue(params: LarynxParams) -> Mesh:
     """The anatomical model's tissue: a height field (:func:`anatomical_tissue_height_mm`) over a grid,
     finer near the glottis, with the glottal slit cut out (it is seen through into the trachea)."""
-    depth, length, reach, s = params.profile.depth_mm, params.length_mm, params.wall_reach_mm, params.tissue_spacing_mm
+    depth, length, reach, s = (
+        params.profile.depth_mm,
+        params.length_mm,
+        params.wall_reach_mm,
+        params.tissue_spacing_mm,
+    )
     half_x = depth + reach
     x = _axis(-half_x, half_x, [((-3.0, 3.0), 0.5 * s), ((-depth - 7.0, depth + 7.0), s)], 2.5 * s)
     # the slit needs the fine spacing along y too where it is narrow (near the ends)
-    y = _axis(-reach, length + reach, [((0.0, length), 0.5 * s),
-                                       ((-params.epiglottis_distance_mm - 5.0, length + params.arytenoid_distance_mm + 5.0), s)], 2.5 * s)  # fmt: skip
+    y = _axis(
+        -reach,
+        length + reach,
+        [
+            ((0.0, length), 0.5 * s),
+            ((-params.epiglottis_distance_mm - 5.0, length + params.arytenoid_distance_mm + 5.0), s),
+        ],
+        2.5 * s,
+    )
     yy, xx = np.meshgrid(y, x, indexing="ij")
     zz = anatomical_tissue_height_mm(params, xx, yy)
     vertices = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3)
@@ -594,12 +637,22 @@ def _anatomical_tissue(params: LarynxParams) -> Mesh:
     # the slit: over the glottis where the tissue lies tucked under the seen folds (never where it rises
     # over them, so no cliff shows); wide enough at mid-length for the folds' lateral excursion
     margin = 0.3 + 2.5 * np.sin(np.pi * np.clip((vy - y0) / (y1 - y0), 0.0, 1.0))
-    tucked = zz.reshape(-1) < -params.tuck_depth_mm + 0.02 * (params.tuck_depth_mm + params.ventricular_height_mm)
-    in_slit = (np.abs(vx) < params.half_gap_mm(np.clip(vy, 0.0, length)) + margin) & (vy > y0) & (vy < y1) & tucked
+    tucked = zz.reshape(-1) < -params.tuck_depth_mm + 0.02 * (
+        params.tuck_depth_mm + params.ventricular_height_mm
+    )
+    in_slit = (
+        (np.abs(vx) < params.half_gap_mm(np.clip(vy, 0.0, length)) + margin) & (vy > y0) & (vy < y1) & tucked
+    )
     faces = faces[~in_slit[faces].all(axis=1)]
     used = np.unique(faces)
     remap = np.full(len(vertices), -1, np.int64)
     remap[used] = np.arange(len(used))
     vertices = vertices[used]
-    return Mesh(name="larynx_wall", kind="tissue", vertices_mm=vertices, faces=remap[faces], texcoords_mm=vertices[:, :2],
-                smooth_normals=True)  # fmt: skip
+    return Mesh(
+        name="larynx_wall",
+        kind="tissue",
+        vertices_mm=vertices,
+        faces=remap[faces],
+        texcoords_mm=vertices[:, :2],
+        smooth_normals=True,
+    )

@@ -27,7 +27,13 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 from vocalgrid.datasets import atomic_path, provenance, write_rig_json
-from vocalgrid.datasets.files import check_output_folder, refuse_links_out_of, resolve_name_or_path, write_json
+from vocalgrid.datasets.files import (
+    check_output_folder,
+    refuse_links_out_of,
+    resolve_name_or_path,
+    unreadable_file_error,
+    write_json,
+)
 from vocalgrid.datasets.images import write_image_file
 from vocalgrid.datasets.rig_files import PRESET_PREFIX
 from vocalgrid.datasets.specs import build_dataclass
@@ -115,8 +121,12 @@ class CalibrationSimSpec:
     spp: int = 4
     light_intensity: float = 1.0
     exposure_target: float = 0.8
-    laser: LaserParams = field(default_factory=lambda: LaserParams(beam_fwhm_mm=0.3, power=1.2, power_jitter=0.15))
-    sensor: SensorParams = field(default_factory=lambda: dataclasses.replace(SensorParams.in_vivo(), field_of_view=None))
+    laser: LaserParams = field(
+        default_factory=lambda: LaserParams(beam_fwhm_mm=0.3, power=1.2, power_jitter=0.15)
+    )
+    sensor: SensorParams = field(
+        default_factory=lambda: dataclasses.replace(SensorParams.in_vivo(), field_of_view=None)
+    )
     look: LaserLookParams = field(default_factory=LaserLookParams.in_vivo)
     seed: int = 2023
 
@@ -125,24 +135,40 @@ class CalibrationSimSpec:
         spec_rig_argument(self.rig)  # a bare rig name must be a preset (no file is read here)
         for name in ("laser_views", "camera_views"):
             if not 0 <= getattr(self, name) <= MAX_VIEWS:
-                raise ValueError(f"CalibrationSimSpec.{name} = {getattr(self, name)!r} is outside the sane range 0 … {MAX_VIEWS}")
+                raise ValueError(
+                    f"CalibrationSimSpec.{name} = {getattr(self, name)!r} is outside the sane range "
+                    f"0 … {MAX_VIEWS}"
+                )
         low, high = SPP_RANGE
         if not low <= self.spp <= high:
-            raise ValueError(f"CalibrationSimSpec.spp = {self.spp!r} is outside the sane range {low} … {high}")
+            raise ValueError(
+                f"CalibrationSimSpec.spp = {self.spp!r} is outside the sane range {low} … {high}"
+            )
         for name in ("laser_depth_mm", "camera_depth_mm"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
-                raise ValueError(f"CalibrationSimSpec.{name} must be 0 < near ≤ far, got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"CalibrationSimSpec.{name} must be 0 < near ≤ far, got {getattr(self, name)!r}"
+                )
         if not 0 <= self.max_tilt_deg < 80:
-            raise ValueError(f"CalibrationSimSpec.max_tilt_deg must lie in [0, 80), got {self.max_tilt_deg!r}")
+            raise ValueError(
+                f"CalibrationSimSpec.max_tilt_deg must lie in [0, 80), got {self.max_tilt_deg!r}"
+            )
         if not 0 <= self.ambient_in_laser <= 1:
-            raise ValueError(f"CalibrationSimSpec.ambient_in_laser must lie in [0, 1], got {self.ambient_in_laser!r}")
+            raise ValueError(
+                f"CalibrationSimSpec.ambient_in_laser must lie in [0, 1], got {self.ambient_in_laser!r}"
+            )
         if not 0 <= self.black_reflectance < self.white_reflectance <= 1:
             raise ValueError("CalibrationSimSpec needs 0 ≤ black_reflectance < white_reflectance ≤ 1")
 
     def board(self) -> BoardSpec:
-        return BoardSpec(kind=self.board_kind, squares=tuple(self.squares), square_mm=self.square_mm,  # type: ignore[arg-type]
-                         marker_mm=self.marker_mm if self.board_kind == "charuco" else None, dictionary=self.dictionary)
+        return BoardSpec(
+            kind=self.board_kind,
+            squares=tuple(self.squares),
+            square_mm=self.square_mm,  # type: ignore[arg-type]
+            marker_mm=self.marker_mm if self.board_kind == "charuco" else None,
+            dictionary=self.dictionary,
+        )
 
     def board_options(self) -> list[str]:
         """The ``vocalgrid calibrate`` board flags that describe this board."""
@@ -164,12 +190,24 @@ class CalibrationSimSpec:
 CALIBRATION_PRESETS: dict[str, CalibrationSimSpec] = {
     "calib-hle": CalibrationSimSpec(name="calib-hle"),
     "calib-hle-small": CalibrationSimSpec(
-        name="calib-hle-small", squares=(5, 8), square_mm=3.0, marker_mm=2.25, margin_mm=0.5, laser_depth_mm=(45.0, 85.0),
-        camera_depth_mm=(40.0, 65.0), seed=2024,
+        name="calib-hle-small",
+        squares=(5, 8),
+        square_mm=3.0,
+        marker_mm=2.25,
+        margin_mm=0.5,
+        laser_depth_mm=(45.0, 85.0),
+        camera_depth_mm=(40.0, 65.0),
+        seed=2024,
     ),
     "calib-hle-noend": CalibrationSimSpec(
-        name="calib-hle-noend", squares=(4, 8), square_mm=3.0, marker_mm=2.25, margin_mm=0.5, laser_depth_mm=(55.0, 75.0),
-        camera_depth_mm=(40.0, 65.0), seed=2024,
+        name="calib-hle-noend",
+        squares=(4, 8),
+        square_mm=3.0,
+        marker_mm=2.25,
+        margin_mm=0.5,
+        laser_depth_mm=(55.0, 75.0),
+        camera_depth_mm=(40.0, 65.0),
+        seed=2024,
     ),
 }
 
@@ -180,7 +218,9 @@ def calibration_preset(name: str) -> CalibrationSimSpec:
     try:
         return CALIBRATION_PRESETS[bare]
     except KeyError:
-        raise ValueError(f"unknown calibration preset {bare!r}; presets: {', '.join(sorted(CALIBRATION_PRESETS))}") from None
+        raise ValueError(
+            f"unknown calibration preset {bare!r}; presets: {', '.join(sorted(CALIBRATION_PRESETS))}"
+        ) from None
 
 
 def resolve_calibration_spec_argument(value: str | os.PathLike[str]) -> tuple[str, str | Path]:
@@ -193,10 +233,18 @@ def resolve_calibration_spec_argument(value: str | os.PathLike[str]) -> tuple[st
       current folder: then it is ambiguous and refused, saying how to choose;
     - any other bare name is a path, refused if there is no such file.
     """
-    kind, what = resolve_name_or_path(value, CALIBRATION_PRESETS, prefix=PRESET_PREFIX, label="a calibration preset", unknown="calibration preset")
+    kind, what = resolve_name_or_path(
+        value,
+        CALIBRATION_PRESETS,
+        prefix=PRESET_PREFIX,
+        label="a calibration preset",
+        unknown="calibration preset",
+    )
     if kind == "missing":
-        raise ValueError(f"{value!r} is neither a calibration preset ({', '.join(sorted(CALIBRATION_PRESETS))}) nor a file (a spec "
-                         f"file is named by a path such as ./{value} or {value}.toml)")
+        raise ValueError(
+            f"{value!r} is neither a calibration preset ({', '.join(sorted(CALIBRATION_PRESETS))}) nor a "
+            f"file (a spec file is named by a path such as ./{value} or {value}.toml)"
+        )
     return ("preset", what) if kind == "name" else ("file", what)
 
 
@@ -216,17 +264,18 @@ def load_calibration_spec(name_or_path: str | os.PathLike[str], **overrides: Any
         path = Path(what)
         try:
             table = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise FileFormatError(path, None, "no such file") from None
-        except IsADirectoryError:
-            raise FileFormatError(path, None, "is a folder, not a calibration spec file (give a .toml file)") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
             raise FileFormatError(path, None, f"not TOML ({error})") from None
         except OSError as error:
-            raise FileFormatError(path, None, f"cannot be read ({error.strerror or error})") from None
+            folder = "is a folder, not a calibration spec file (give a .toml file)"
+            raise unreadable_file_error(path, error, folder=folder) from None
         base_name = table.pop("base", "calib-hle")
         if not isinstance(base_name, str):
-            raise FileFormatError(path, "base", f"must be a preset name ({', '.join(sorted(CALIBRATION_PRESETS))}), got {base_name!r}")
+            raise FileFormatError(
+                path,
+                "base",
+                f"must be a preset name ({', '.join(sorted(CALIBRATION_PRESETS))}), got {base_name!r}",
+            )
         try:
             base = calibration_preset(base_name)
         except ValueError as error:
@@ -249,7 +298,9 @@ def _grid_centre(rig: Rig, depth_mm: float) -> np.ndarray:
     return o + (depth_mm - o[2]) / axis[2] * axis
 
 
-def view_poses(spec: CalibrationSimSpec, rig: Rig, rng: np.random.Generator) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+def view_poses(
+    spec: CalibrationSimSpec, rig: Rig, rng: np.random.Generator
+) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
     """``R_cam_from_board``, ``t_cam_from_board_mm`` of every view: ``{"camera": [...], "laser": [...]}``.
 
     Laser views centre the board's pattern on the grid's centre; intrinsics views put it at random
@@ -257,7 +308,11 @@ def view_poses(spec: CalibrationSimSpec, rig: Rig, rng: np.random.Generator) -> 
     board = spec.board()
     w, h = board.size_mm
     poses: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {"camera": [], "laser": []}
-    depths = np.linspace(*spec.laser_depth_mm, spec.laser_views) if spec.laser_views > 1 else np.array([np.mean(spec.laser_depth_mm)] * spec.laser_views)
+    depths = (
+        np.linspace(*spec.laser_depth_mm, spec.laser_views)
+        if spec.laser_views > 1
+        else np.array([np.mean(spec.laser_depth_mm)] * spec.laser_views)
+    )
     cam = rig.camera
     for depth in depths:
         tilt = rng.uniform(-spec.max_tilt_deg, spec.max_tilt_deg, 2)
@@ -303,35 +358,60 @@ class BoardScene:
         w, h = texture.shape[1] / scale, texture.shape[0] / scale
         x0 = y0 = -self.margin_mm
         # quad corners in the board frame and their texture coordinates (u right, v down the image rows)
-        self._corners_board = np.array([[x0, y0, 0.0], [x0 + w, y0, 0.0], [x0 + w, y0 + h, 0.0], [x0, y0 + h, 0.0]])
+        self._corners_board = np.array(
+            [[x0, y0, 0.0], [x0 + w, y0, 0.0], [x0 + w, y0 + h, 0.0], [x0, y0 + h, 0.0]]
+        )
         texcoords = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=np.float32)
-        bsdf = mi.load_dict({
-            "type": "diffuse",
-            "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(albedo[:, :, None])), "raw": True, "filter_type": "bilinear", "wrap_mode": "clamp"},
-        })
+        bsdf = mi.load_dict(
+            {
+                "type": "diffuse",
+                "reflectance": {
+                    "type": "bitmap",
+                    "bitmap": mi.Bitmap(np.ascontiguousarray(albedo[:, :, None])),
+                    "raw": True,
+                    "filter_type": "bilinear",
+                    "wrap_mode": "clamp",
+                },
+            }
+        )
         props = mi.Properties()
         props["bsdf"] = bsdf
         mesh = mi.Mesh("board", 4, 2, props=props, has_vertex_normals=False, has_vertex_texcoords=True)
         params = mi.traverse(mesh)
         params["vertex_positions"] = mi.Float(self._corners_board.astype(np.float32).ravel())
-        params["faces"] = mi.UInt32(np.array([0, 2, 1, 0, 3, 2], dtype=np.uint32))  # normal towards the camera (−z of the board)
+        params["faces"] = mi.UInt32(
+            np.array([0, 2, 1, 0, 3, 2], dtype=np.uint32)
+        )  # normal towards the camera (−z of the board)
         params["vertex_texcoords"] = mi.Float(texcoords.ravel())
         params.update()
         appearance = AppearanceParams(light_intensity=spec.light_intensity)
         light_origin = np.asarray(appearance.light_offset_mm, dtype=float)
-        self.scene = mi.load_dict({
-            "type": "scene",
-            "board": mesh,
-            "endoscope_light": {
-                "type": "spot",
-                "intensity": {"type": "uniform", "value": float(appearance.light_intensity) * _LIGHT_UNIT},
-                "cutoff_angle": math.degrees(appearance.light_cutoff_rad),
-                "beam_width": 0.7 * math.degrees(appearance.light_cutoff_rad),
-                "to_world": mi.ScalarTransform4f().look_at(origin=light_origin.tolist(), target=(light_origin + [0.0, 0.0, 1.0]).tolist(), up=[0.0, -1.0, 0.0]),
-            },
-            "laser": build_laser_emitter(rig.projector, beam_fwhm_mm=spec.laser.beam_fwhm_mm, beam_powers=beam_powers,
-                                         beam_divergence_rad=spec.laser.beam_divergence_rad),  # fmt: skip
-        })
+        self.scene = mi.load_dict(
+            {
+                "type": "scene",
+                "board": mesh,
+                "endoscope_light": {
+                    "type": "spot",
+                    "intensity": {
+                        "type": "uniform",
+                        "value": float(appearance.light_intensity) * _LIGHT_UNIT,
+                    },
+                    "cutoff_angle": math.degrees(appearance.light_cutoff_rad),
+                    "beam_width": 0.7 * math.degrees(appearance.light_cutoff_rad),
+                    "to_world": mi.ScalarTransform4f().look_at(
+                        origin=light_origin.tolist(),
+                        target=(light_origin + [0.0, 0.0, 1.0]).tolist(),
+                        up=[0.0, -1.0, 0.0],
+                    ),
+                },
+                "laser": build_laser_emitter(
+                    rig.projector,
+                    beam_fwhm_mm=spec.laser.beam_fwhm_mm,
+                    beam_powers=beam_powers,
+                    beam_divergence_rad=spec.laser.beam_divergence_rad,
+                ),  # fmt: skip
+            }
+        )
         self.params = mi.traverse(self.scene)
         self.rays = RayCamera(rig.camera, spp=spec.spp)
         self._tissue = mi.load_dict({"type": "path", "max_depth": 2})
@@ -392,7 +472,9 @@ def simulate_calibration(
     All randomness comes from ``spec.seed`` (poses, beam powers, render seeds, noise): same spec, same bytes.
     """
     rig = load_spec_rig(spec.rig)
-    problems = render_size_problems(max(1, spec.laser_views * (2 if spec.paired else 1) + spec.camera_views), rig.camera.image_shape)
+    problems = render_size_problems(
+        max(1, spec.laser_views * (2 if spec.paired else 1) + spec.camera_views), rig.camera.image_shape
+    )
     if problems:
         raise ValueError(f"calibration spec {spec.name}: {problems[0]}")
     out = check_output_folder(out_dir)  # refuses a file, a path under a file, a folder that cannot be written
@@ -422,7 +504,12 @@ def simulate_calibration(
             radiance = scene.render_board(seed=int(seeds[0]))
             exposure = expose(radiance)  # auto exposure per view, as the camera would
             radiance *= exposure
-            record: dict[str, Any] = {"kind": kind, "exposure_scale": exposure, "R_cam_from_board": R.tolist(), "t_cam_from_board_mm": t.tolist()}
+            record: dict[str, Any] = {
+                "kind": kind,
+                "exposure_scale": exposure,
+                "R_cam_from_board": R.tolist(),
+                "t_cam_from_board_mm": t.tolist(),
+            }
             uv = cam.project(corners @ R.T + t)
             record["corners_in_image"] = int(cam.contains(uv).sum())
             if kind == "camera":
@@ -439,8 +526,16 @@ def simulate_calibration(
                 record["dots_uv_px"] = np.where(np.isfinite(dots), dots, -1.0).round(4).tolist()
                 record["dots_in_image"] = int(cam.contains(dots).sum())
                 if spec.paired:
-                    board_frame = compose_frame(radiance, no_laser, sensor=spec.sensor, look=spec.look, rng=noise_rng)
-                    laser_frame = compose_frame(radiance * np.float32(spec.ambient_in_laser), laser, sensor=spec.sensor, look=spec.look, rng=noise_rng)
+                    board_frame = compose_frame(
+                        radiance, no_laser, sensor=spec.sensor, look=spec.look, rng=noise_rng
+                    )
+                    laser_frame = compose_frame(
+                        radiance * np.float32(spec.ambient_in_laser),
+                        laser,
+                        sensor=spec.sensor,
+                        look=spec.look,
+                        rng=noise_rng,
+                    )
                     _write_png(out / "views" / f"{name}_board.png", board_frame)
                     _write_png(out / "views" / f"{name}_laser.png", laser_frame)
                     view_paths.append(out / "views" / f"{name}_laser.png")
@@ -454,7 +549,9 @@ def simulate_calibration(
             if progress is not None:
                 progress(done, total)
     truth_rig = out / "rig-truth.json"
-    write_rig_json(rig, truth_rig, provenance_record=provenance(seed=spec.seed, extra={"calibration_spec": spec.name}))
+    write_rig_json(
+        rig, truth_rig, provenance_record=provenance(seed=spec.seed, extra={"calibration_spec": spec.name})
+    )
     truth_path = out / "truth.json"
     document = {
         "format": "vocalgrid.calibration-truth",
@@ -466,6 +563,10 @@ def simulate_calibration(
         "provenance": provenance(seed=spec.seed),
     }
     write_json(truth_path, document, indent=1)
-    return CalibrationSimResult(out_dir=out, camera_images=tuple(camera_paths), laser_views=tuple(view_paths), truth_rig=truth_rig, truth=truth_path)
-
-
+    return CalibrationSimResult(
+        out_dir=out,
+        camera_images=tuple(camera_paths),
+        laser_views=tuple(view_paths),
+        truth_rig=truth_rig,
+        truth=truth_path,
+    )

@@ -114,8 +114,9 @@ def perspective_sensor_dict(
         )
     if (any(camera.distortion) or camera.is_fisheye) and not ignore_distortion:
         raise ValueError(
-            f"camera has the {camera.distortion_model} distortion {camera.distortion!r}, which the perspective sensor cannot "
-            "model; use RayCamera for exact distorted rays, or pass ignore_distortion=True to render the pinhole part"
+            f"camera has the {camera.distortion_model} distortion {camera.distortion!r}, which the "
+            "perspective sensor cannot model; use RayCamera for exact distorted rays, or pass "
+            "ignore_distortion=True to render the pinhole part"
         )
     if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
         raise ValueError(f"spp must be a positive integer, got {spp!r}")

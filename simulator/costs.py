@@ -30,7 +30,9 @@ import numpy as np
 __all__ = ["render_cost", "compare_render_costs", "alternating_render_costs", "cornell_box"]
 
 
-def cornell_box(width_px: int, height_px: int, *, spp: int, max_depth: int | None = None) -> Callable[[int], np.ndarray]:
+def cornell_box(
+    width_px: int, height_px: int, *, spp: int, max_depth: int | None = None
+) -> Callable[[int], np.ndarray]:
     """Mitsuba's own Cornell box as a reference frame for render costs: ``render(seed) -> (H, W) image``.
 
     The scene is ``mi.cornell_box()`` as shipped (its ``path`` integrator of depth 8) with the film made
@@ -63,8 +65,15 @@ def render_cost(spec: str, frames: int, sequence: int = 0) -> dict[str, float | 
 
     chosen = load_benchmark(spec, frames=frames).sequences[sequence]
     with tempfile.TemporaryDirectory() as folder:
-        result = simulate_sequence(chosen.spec, seed=chosen.seed, out_path=Path(folder) / "cost.h5", name=chosen.name)
-    figures: dict[str, float | str] = {"spec": spec, "sequence": chosen.name, "frames": float(frames), "spp": float(chosen.spec.video.spp)}
+        result = simulate_sequence(
+            chosen.spec, seed=chosen.seed, out_path=Path(folder) / "cost.h5", name=chosen.name
+        )
+    figures: dict[str, float | str] = {
+        "spec": spec,
+        "sequence": chosen.name,
+        "frames": float(frames),
+        "spp": float(chosen.spec.video.spp),
+    }
     figures["frames_per_s"] = result.frames_per_s
     figures["setup_s"] = result.seconds["setup"]
     figures.update({f"{stage}_ms_per_frame": 1e3 * result.seconds[stage] / frames for stage in STAGES})
@@ -72,7 +81,9 @@ def render_cost(spec: str, frames: int, sequence: int = 0) -> dict[str, float | 
     return figures
 
 
-def alternating_render_costs(specs: list[str], frames: int, sequence: int = 0) -> list[dict[str, float | str]]:
+def alternating_render_costs(
+    specs: list[str], frames: int, sequence: int = 0
+) -> list[dict[str, float | str]]:
     """Render sequence ``sequence`` of every spec in this process, one frame of each in turn; per spec the
     median frame time and stages (the first frame, which compiles the kernels, left out) and the median over
     rounds of the first spec's frame time ÷ this spec's."""
@@ -100,10 +111,17 @@ def alternating_render_costs(specs: list[str], frames: int, sequence: int = 0) -
     rows: list[dict[str, float | str]] = []
     for spec, c, spent in zip(specs, chosen, times):
         frame_s = np.asarray(spent["frame"][kept])
-        row: dict[str, float | str] = {"spec": spec, "sequence": c.name, "frames": float(frames), "spp": float(c.spec.video.spp)}
+        row: dict[str, float | str] = {
+            "spec": spec,
+            "sequence": c.name,
+            "frames": float(frames),
+            "spp": float(c.spec.video.spp),
+        }
         row["alternating_frames_per_s"] = 1.0 / float(np.median(frame_s))
         row["alternating_frames_per_s_relative_to_first"] = float(np.median(first / frame_s))
-        row.update({f"alternating_{stage}_ms": 1e3 * float(np.median(spent[stage][kept])) for stage in FRAME_STAGES})
+        row.update(
+            {f"alternating_{stage}_ms": 1e3 * float(np.median(spent[stage][kept])) for stage in FRAME_STAGES}
+        )
         rows.append(row)
     return rows
 
@@ -132,10 +150,16 @@ def _alternating_child(specs: list[str], frames: int, sequence: int, queue: mult
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m vocalgrid.simulator.costs", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    parser.add_argument("specs", nargs="+", help="shipped spec names or TOML files; the first is the reference")
+    parser.add_argument(
+        "specs", nargs="+", help="shipped spec names or TOML files; the first is the reference"
+    )
     parser.add_argument("--frames", type=int, default=40, help="frames per spec (default 40)")
     parser.add_argument("--sequence", type=int, default=0, help="which sequence of each spec (default 0)")
-    parser.add_argument("--no-separate", action="store_true", help="only the alternating run (no per-spec processes, no peak RSS)")
+    parser.add_argument(
+        "--no-separate",
+        action="store_true",
+        help="only the alternating run (no per-spec processes, no peak RSS)",
+    )
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error(f"--frames must be at least 1, got {args.frames}")

@@ -48,7 +48,14 @@ from .motion import KinematicModel
 from .pose import cam_from_larynx, pose_track
 from .postprocess import SpeckleBank
 from .render import FramePose, RenderedFrame, RenderOptions, render_frame
-from .runtime import ignore_interrupts, interrupts_held, runtime_info, set_thread_count, stop_workers, threads_per_worker
+from .runtime import (
+    ignore_interrupts,
+    interrupts_held,
+    runtime_info,
+    set_thread_count,
+    stop_workers,
+    threads_per_worker,
+)
 from .scene import LarynxScene
 from .spec import BenchmarkSpec, SequenceSpec, SimulationSpec, render_size_problems, spec_to_dict
 
@@ -101,9 +108,13 @@ def sequence_fingerprint(spec: SimulationSpec, *, seed: int, rig: Rig | None = N
     with each part kept beside it (so a mismatch can say what differs)."""
     rig = spec.rig.build() if rig is None else rig
     resolved = spec_to_dict(spec)
-    resolved["video"] = {k: v for k, v in resolved["video"].items() if k != "frames"}  # frames is its own part
+    resolved["video"] = {
+        k: v for k, v in resolved["video"].items() if k != "frames"
+    }  # frames is its own part
     if resolved.get("moved_rig") is None:
-        resolved.pop("moved_rig", None)  # a spec without the optional section keeps the digest it had before it
+        resolved.pop(
+            "moved_rig", None
+        )  # a spec without the optional section keeps the digest it had before it
     parts: dict[str, Any] = {
         "frames": int(spec.video.frames),
         "seed": int(seed),
@@ -126,7 +137,7 @@ _PART_NAMES = {
 
 
 def fingerprint_differences(stored: dict[str, Any], wanted: dict[str, Any]) -> list[str]:
-    """What differs between two fingerprints, in words (``["frames 3 → 4", "seed"]``); empty when they match."""
+    """What differs between two fingerprints, in words (``["frames 3 → 4", "seed"]``); empty if they match."""
     if stored.get("sha256") == wanted.get("sha256"):
         return []
     differences = []
@@ -173,12 +184,23 @@ def ground_truth_larynx_params(params: LarynxParams) -> LarynxParams:
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
-    names = ("motion", "laser", "shake", "speckle", "noise", "render", "texture", "rig")  # append only: keeps the others
+    names = (
+        "motion",
+        "laser",
+        "shake",
+        "speckle",
+        "noise",
+        "render",
+        "texture",
+        "rig",
+    )  # append only: keeps the others
     children = np.random.SeedSequence(seed).spawn(len(names))
     return {name: np.random.default_rng(child) for name, child in zip(names, children)}
 
 
-def sequence_rigs(spec: SimulationSpec, *, seed: int, published: Rig | None = None) -> tuple[Rig, Rig, RigPerturbation | None]:
+def sequence_rigs(
+    spec: SimulationSpec, *, seed: int, published: Rig | None = None
+) -> tuple[Rig, Rig, RigPerturbation | None]:
     """``(published, true, perturbation)``: the rig a sequence's file gives its user, the rig its video is
     rendered through, and the change between them, drawn from the seed's own ``rig`` stream
     (``spec.moved_rig``; without it the two rigs are one and the change is ``None``)."""
@@ -196,7 +218,9 @@ def _moved_field_of_view(sensor: Any, perturbation: RigPerturbation | None, shap
         return sensor
     u0, v0, _ = fov.resolve(shape)
     du, dv = perturbation.principal_offset_px
-    return dataclasses.replace(sensor, field_of_view=dataclasses.replace(fov, centre_uv_px=(u0 + du, v0 + dv)))
+    return dataclasses.replace(
+        sensor, field_of_view=dataclasses.replace(fov, centre_uv_px=(u0 + du, v0 + dv))
+    )
 
 
 def _glottis_centre(larynx: Larynx) -> np.ndarray:
@@ -241,7 +265,10 @@ class PreparedSequence:
         vertices = {m.name: pose.apply(self._model.deform(m, t).vertices_mm) for m in self._folds}
         if not self.spec.camera_motion.is_static:  # the camera moved: so did the static tissue, in its frame
             vertices.update({m.name: pose.apply(m.vertices_mm) for m in self._static_meshes})
-        surfaces = {side: pose.apply(self._model.deform(m, t).vertices_mm).astype(np.float32) for side, m in self._truth_folds.items()}
+        surfaces = {
+            side: pose.apply(self._model.deform(m, t).vertices_mm).astype(np.float32)
+            for side, m in self._truth_folds.items()
+        }
         return FramePose(
             vertices_mm=vertices,
             surfaces_mm=surfaces,
@@ -256,7 +283,9 @@ def prepare_sequence(spec: SimulationSpec, *, seed: int, name: str = "sequence")
     the sensor options; every random stream drawn from ``seed`` as :func:`simulate_sequence` draws them."""
     start = time.perf_counter()
     streams = _streams(seed)
-    published, rig, perturbation = sequence_rigs(spec, seed=seed)  # the scene is rendered through the true rig
+    published, rig, perturbation = sequence_rigs(
+        spec, seed=seed
+    )  # the scene is rendered through the true rig
     n_frames = spec.video.frames
     shape = rig.camera.image_shape
     problems = render_size_problems(n_frames, shape)
@@ -283,19 +312,37 @@ def prepare_sequence(spec: SimulationSpec, *, seed: int, name: str = "sequence")
         texture_rng=streams["texture"],
         instanced=(larynx.left_fold.name, larynx.right_fold.name),  # their BVHs apart from the tissue's
     )
-    speckle_bank = SpeckleBank(shape, grain_px=spec.look.speckle_grain_px, rng=streams["speckle"]) if spec.look.speckle_contrast > 0 else None
+    speckle_bank = (
+        SpeckleBank(shape, grain_px=spec.look.speckle_grain_px, rng=streams["speckle"])
+        if spec.look.speckle_contrast > 0
+        else None
+    )
     options = RenderOptions(sensor=sensor, look=spec.look, speckle_bank=speckle_bank)
     options.field_of_view_pixels(shape)  # made here, counted in the set-up
     areas_mm2 = model.glottal_area_mm2(larynx, t_s)
     render_seeds = streams["render"].integers(0, 2**32, (n_frames, 2))
     truth_folds = {"left": truth_larynx.left_fold, "right": truth_larynx.right_fold}
     return PreparedSequence(
-        spec=spec, seed=seed, published=published, rig=rig, perturbation=perturbation, scene=scene, options=options,
-        noise_rng=streams["noise"], n_frames=n_frames, setup_s=time.perf_counter() - start,
-        truth_faces={side: mesh.faces for side, mesh in truth_folds.items()}, _model=model, _t_s=t_s, _poses=list(poses),
-        _folds=(larynx.left_fold, larynx.right_fold), _static_meshes=[larynx.tissue, larynx.trachea], _truth_folds=truth_folds,
-        _areas_mm2=areas_mm2, _render_seeds=render_seeds,
-    )  # fmt: skip
+        spec=spec,
+        seed=seed,
+        published=published,
+        rig=rig,
+        perturbation=perturbation,
+        scene=scene,
+        options=options,
+        noise_rng=streams["noise"],
+        n_frames=n_frames,
+        setup_s=time.perf_counter() - start,
+        truth_faces={side: mesh.faces for side, mesh in truth_folds.items()},
+        _model=model,
+        _t_s=t_s,
+        _poses=list(poses),
+        _folds=(larynx.left_fold, larynx.right_fold),
+        _static_meshes=[larynx.tissue, larynx.trachea],
+        _truth_folds=truth_folds,
+        _areas_mm2=areas_mm2,
+        _render_seeds=render_seeds,
+    )
 
 
 class SequenceFrames:
@@ -386,8 +433,15 @@ def simulate_sequence(
     n_frames = prepared.n_frames
     seconds["setup"] = time.perf_counter() - start
 
-    record = provenance(seed=seed, extra={"sequence": name, "renderer": spec_to_dict(runtime_info()), **(extra_provenance or {}),
-                                          FINGERPRINT_KEY: fingerprint})  # fmt: skip
+    record = provenance(
+        seed=seed,
+        extra={
+            "sequence": name,
+            "renderer": spec_to_dict(runtime_info()),
+            **(extra_provenance or {}),
+            FINGERPRINT_KEY: fingerprint,
+        },
+    )
     background = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vocalgrid-writer")
     pending: Future[None] = background.submit(lambda: None)
     with SequenceWriter(
@@ -408,7 +462,9 @@ def simulate_sequence(
                 seconds[stage] += value
             tock = time.perf_counter()
             if f == 0:  # the first frame metered the exposure: locked from now on
-                pending = background.submit(writer.set_provenance, record | {"exposure_scale": rendered.exposure_scale})
+                pending = background.submit(
+                    writer.set_provenance, record | {"exposure_scale": rendered.exposure_scale}
+                )
             pending.result()  # one frame in flight: compression overlaps the next frame's rendering
             pending = background.submit(writer.write_frame, f, rendered.frame, rendered.truth)
             seconds["write"] += time.perf_counter() - tock
@@ -429,7 +485,9 @@ def _job(sequence: SequenceSpec, out_path: str, threads: int, extra: dict[str, A
     """One pure task for a worker process (local pool or Dask): render and write one sequence."""
     if threads > 0:
         set_thread_count(threads)
-    return simulate_sequence(sequence.spec, seed=sequence.seed, out_path=out_path, name=sequence.name, extra_provenance=extra)
+    return simulate_sequence(
+        sequence.spec, seed=sequence.seed, out_path=out_path, name=sequence.name, extra_provenance=extra
+    )
 
 
 def simulate_benchmark(
@@ -455,14 +513,19 @@ def simulate_benchmark(
     ``workers == 1`` without a scheduler renders in this process (``on_frame`` then reports frames);
     ``workers > 1`` uses a process pool with ``cores // workers`` Dr.Jit threads each; ``scheduler`` (a Dask
     address such as ``tcp://host:8786``) submits the same pure tasks to a Dask distributed cluster instead,
-    giving up with a :class:`SchedulerUnreachableError` when it does not answer within ``scheduler_timeout_s``.
+    giving up with a :class:`SchedulerUnreachableError` when it does not answer within
+    ``scheduler_timeout_s``.
     """
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     if not (math.isfinite(scheduler_timeout_s) and scheduler_timeout_s > 0):
-        raise ValueError(f"the scheduler timeout must be a positive number of seconds, got {scheduler_timeout_s!r}")
+        raise ValueError(
+            f"the scheduler timeout must be a positive number of seconds, got {scheduler_timeout_s!r}"
+        )
     wanted = set(only) if only is not None else None
-    selected = [s for s in benchmark.sequences if wanted is None or s.name in wanted or str(s.index) in wanted]
+    selected = [
+        s for s in benchmark.sequences if wanted is None or s.name in wanted or str(s.index) in wanted
+    ]
     if wanted is not None and not selected:
         raise ValueError(f"no sequence of {benchmark.name} matches {sorted(wanted)}")
     fingerprints = {}
@@ -501,8 +564,8 @@ def simulate_benchmark(
         path, problem = conflicts[0]
         more = f" (and {len(conflicts) - 1} more file(s) in {out})" if len(conflicts) > 1 else ""
         raise ResumeConflictError(
-            f"{path}: {problem}{more}; nothing was rendered: rerun with --overwrite to redo it (the old file is "
-            f"replaced only once the new one is complete), or choose another --out"
+            f"{path}: {problem}{more}; nothing was rendered: rerun with --overwrite to redo it (the old file "
+            "is replaced only once the new one is complete), or choose another --out"
         )
     results: list[SequenceResult] = []
 
@@ -519,7 +582,15 @@ def simulate_benchmark(
             finish(result)
         if client is not None:
             futures = [
-                client.submit(_job, sequence, str(path), 0, extra | _sequence_extra(sequence), pure=False, key=f"simulate-{sequence.name}")
+                client.submit(
+                    _job,
+                    sequence,
+                    str(path),
+                    0,
+                    extra | _sequence_extra(sequence),
+                    pure=False,
+                    key=f"simulate-{sequence.name}",
+                )
                 for sequence, path in todo
             ]
             for future in _as_completed_dask(futures):
@@ -530,7 +601,11 @@ def simulate_benchmark(
             for sequence, path in todo:
                 finish(
                     simulate_sequence(
-                        sequence.spec, seed=sequence.seed, out_path=path, name=sequence.name, progress=on_frame,
+                        sequence.spec,
+                        seed=sequence.seed,
+                        out_path=path,
+                        name=sequence.name,
+                        progress=on_frame,
                         extra_provenance=extra | _sequence_extra(sequence),
                     )
                 )
@@ -539,10 +614,17 @@ def simulate_benchmark(
             # Ctrl-C is the parent's alone: the workers ignore it (started with it held back, so none takes it
             # while starting) and are ended here, so the one message is the command's "interrupted"
             futures: list[Future] = []
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"), initializer=ignore_interrupts) as pool:
+            with ProcessPoolExecutor(
+                max_workers=min(workers, len(todo)),
+                mp_context=get_context("spawn"),
+                initializer=ignore_interrupts,
+            ) as pool:
                 try:
                     with interrupts_held():
-                        futures = [pool.submit(_job, sequence, str(path), threads, extra | _sequence_extra(sequence)) for sequence, path in todo]
+                        futures = [
+                            pool.submit(_job, sequence, str(path), threads, extra | _sequence_extra(sequence))
+                            for sequence, path in todo
+                        ]
                     for future in as_completed(futures):
                         finish(future.result())
                 except BaseException as error:
@@ -561,13 +643,18 @@ def _resume_problem(path: Path, wanted: dict[str, Any]) -> str | None:
     """Why the existing ``path`` cannot be kept as this run's result (``None``: it can)."""
     try:
         with SequenceFile(path) as existing:
-            stored = existing.provenance.get(FINGERPRINT_KEY) if isinstance(existing.provenance, dict) else None
+            stored = (
+                existing.provenance.get(FINGERPRINT_KEY) if isinstance(existing.provenance, dict) else None
+            )
     except FileFormatError as error:
         return f"exists but cannot be checked ({error.reason})"
     except OSError as error:
         return f"exists but cannot be read ({error.strerror or error})"
     if not isinstance(stored, dict):
-        return "exists without a resume fingerprint (made by an older vocalgrid or another tool), so it cannot be checked against this run"
+        return (
+            "exists without a resume fingerprint (made by an older vocalgrid or another tool), so it cannot "
+            "be checked against this run"
+        )
     differences = fingerprint_differences(stored, wanted)
     if differences:
         return f"exists but was made with other settings: {', '.join(differences)}"
@@ -579,18 +666,29 @@ def _connect_scheduler(address: str, timeout_s: float) -> Any:
     try:
         from distributed import Client  # optional: only needed for clusters
     except ImportError:
-        raise ValueError("--scheduler needs the 'distributed' package (pip install distributed), or run without it") from None
-    hint = "start the scheduler (dask scheduler) and its workers, check the address and port, or run without --scheduler"
+        raise ValueError(
+            "--scheduler needs the 'distributed' package (pip install distributed), or run without it"
+        ) from None
+    hint = (
+        "start the scheduler (dask scheduler) and its workers, check the address and port, or run without "
+        "--scheduler"
+    )
     try:
         return Client(address, timeout=timeout_s)
     except ValueError as error:  # no port, unknown scheme, ...
-        raise ValueError(f"--scheduler {address!r} is not a Dask address ({error}); give one such as tcp://host:8786") from None
+        raise ValueError(
+            f"--scheduler {address!r} is not a Dask address ({error}); give one such as tcp://host:8786"
+        ) from None
     except (OSError, TimeoutError) as error:
-        raise SchedulerUnreachableError(f"cannot reach the Dask scheduler at {address} within {timeout_s:g} s: {hint} "
-                                        f"(or allow longer with --scheduler-timeout)") from error
+        raise SchedulerUnreachableError(
+            f"cannot reach the Dask scheduler at {address} within {timeout_s:g} s: {hint} "
+            f"(or allow longer with --scheduler-timeout)"
+        ) from error
     except Exception as error:
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise SchedulerUnreachableError(f"no Dask scheduler answered at {address} ({type(error).__name__}: {reason}): {hint}") from error
+        raise SchedulerUnreachableError(
+            f"no Dask scheduler answered at {address} ({type(error).__name__}: {reason}): {hint}"
+        ) from error
 
 
 def _sequence_extra(sequence: SequenceSpec) -> dict[str, Any]:

@@ -190,7 +190,9 @@ def _define_emitter_class(mi: Any, dr: Any) -> type:
                 centring=str(props.get("centring", "hle")),
                 mirrored=bool(props.get("mirrored", True)),
             )
-            fwhm = check_number("beam_fwhm_mm", props.get("beam_fwhm_mm", DEFAULT_BEAM_FWHM_MM), low=0.0, low_open=True)
+            fwhm = check_number(
+                "beam_fwhm_mm", props.get("beam_fwhm_mm", DEFAULT_BEAM_FWHM_MM), low=0.0, low_open=True
+            )
             divergence = check_number("beam_divergence_rad", props.get("beam_divergence_rad", 0.0), low=0.0)
             neighbourhood = check_int("neighbourhood", props.get("neighbourhood", 1), low=0)
             power = check_number("power", props.get("power", 1.0), low=0.0)

@@ -66,14 +66,17 @@ class Mesh:
             raise ValueError(f"Mesh.faces must be an integer (F, 3) array, got {faces.dtype} {faces.shape}")
         if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
             raise ValueError(
-                f"Mesh.faces must index the {len(vertices)} vertices, got range [{faces.min()}, {faces.max()}]"
+                f"Mesh.faces must index the {len(vertices)} vertices, "
+                f"got range [{faces.min()}, {faces.max()}]"
             )
         object.__setattr__(self, "vertices_mm", _frozen(vertices, np.float64))
         object.__setattr__(self, "faces", _frozen(faces, np.int32))
         if self.texcoords_mm is not None:
             uv = np.asarray(self.texcoords_mm, dtype=float)
             if uv.shape != (len(vertices), 2) or not np.all(np.isfinite(uv)):
-                raise ValueError(f"Mesh.texcoords_mm must be a finite ({len(vertices)}, 2) array, got shape {uv.shape}")
+                raise ValueError(
+                    f"Mesh.texcoords_mm must be a finite ({len(vertices)}, 2) array, got shape {uv.shape}"
+                )
             object.__setattr__(self, "texcoords_mm", _frozen(uv, np.float64))
 
     def face_normals(self, vertices_mm: np.ndarray | None = None) -> np.ndarray:

@@ -127,7 +127,9 @@ class MotionParams:
                 raise ValueError(
                     f"MotionParams.{name} must be a FoldMotion, got {type(getattr(self, name)).__name__}"
                 )
-        check_number("MotionParams.mucosal_phase_lag_rad", self.mucosal_phase_lag_rad, low=0.0, high=2 * math.pi)
+        check_number(
+            "MotionParams.mucosal_phase_lag_rad", self.mucosal_phase_lag_rad, low=0.0, high=2 * math.pi
+        )
         check_number("MotionParams.vertical_phase_lag_rad", self.vertical_phase_lag_rad)
         check_number("MotionParams.superior_taper_mm", self.superior_taper_mm, low=0.0, low_open=True)
         check_number("MotionParams.inferior_taper_mm", self.inferior_taper_mm, low=0.0, low_open=True)
@@ -145,7 +147,7 @@ class MotionParams:
 
     @classmethod
     def symmetric(cls, fold: FoldMotion | None = None, **options: float) -> MotionParams:
-        """Both folds with the same :class:`FoldMotion` (default one when omitted); other fields by keyword."""
+        """Both folds with the same :class:`FoldMotion` (default one if omitted); other fields by keyword."""
         fold = FoldMotion() if fold is None else fold
         return cls(left=fold, right=fold, **options)
 
@@ -230,7 +232,8 @@ def _realise_drives(params: MotionParams, duration_s: float | None, rng: np.rand
         return tuple(FoldDrive(params.fold(kind), params.onset_s) for kind in ("left_fold", "right_fold"))
     if not isinstance(rng, np.random.Generator):
         raise ValueError(
-            f"rng must be a numpy.random.Generator when jitter_fraction or shimmer_fraction > 0, got {type(rng).__name__}"
+            "rng must be a numpy.random.Generator when jitter_fraction or shimmer_fraction > 0, "
+            f"got {type(rng).__name__}"
         )
     if duration_s is None or not (math.isfinite(duration_s) and duration_s > 0):
         raise ValueError(
@@ -381,7 +384,8 @@ class KinematicModel:
         return times
 
     def _component_mm(self, fold: FoldMesh, times: np.ndarray, which: str) -> np.ndarray:
-        """One displacement component, shape (T, V): ``amplitude · a(t) · weight · sin(θ(t) − φ − offset)``."""
+        """One displacement component, shape (T, V):
+        ``amplitude · a(t) · weight · sin(θ(t) − φ − offset)``."""
         drive = self.drive(fold.kind)
         weight, phase = self.wave_weight_and_phase(fold)
         if which == "vertical":

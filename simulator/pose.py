@@ -147,7 +147,11 @@ def aim_point_mm(rig: Rig, pose: CameraPose) -> np.ndarray:
     if pose.aim == "between":
         on_axis = np.array([0.0, 0.0, depth])
         on_grid = aim_point_mm(rig, CameraPose(distance_mm=depth, aim="grid"))
-        return on_axis + pose.aim_fraction * (on_grid - on_axis) + np.array([pose.aim_shift_mm[0], pose.aim_shift_mm[1], 0.0])
+        return (
+            on_axis
+            + pose.aim_fraction * (on_grid - on_axis)
+            + np.array([pose.aim_shift_mm[0], pose.aim_shift_mm[1], 0.0])
+        )
     if pose.aim == "grid":
         projector = rig.projector
         if isinstance(projector, ParametricLaserProjector):

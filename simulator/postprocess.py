@@ -353,9 +353,13 @@ class LaserLookParams:
     def __post_init__(self) -> None:
         owner = "LaserLookParams"
         check_number(f"{owner}.tissue_softening", self.tissue_softening, low=0.0, high=1.0)
-        check_number(f"{owner}.tissue_softening_px", self.tissue_softening_px, low=0.0, low_open=True, high=1e3)
+        check_number(
+            f"{owner}.tissue_softening_px", self.tissue_softening_px, low=0.0, low_open=True, high=1e3
+        )
         if not (isinstance(self.tissue_highlight_level, (int, float)) and self.tissue_highlight_level > 0):
-            raise ValueError(f"{owner}.tissue_highlight_level must be > 0 (inf: none), got {self.tissue_highlight_level!r}")
+            raise ValueError(
+                f"{owner}.tissue_highlight_level must be > 0 (inf: none), got {self.tissue_highlight_level!r}"
+            )
         check_number(f"{owner}.speckle_contrast", self.speckle_contrast, low=0.0, high=1.0)
         check_number(f"{owner}.speckle_grain_px", self.speckle_grain_px, low=_MIN_GRAIN_PX, high=1e4)
         check_number(f"{owner}.halo_strength", self.halo_strength, low=0.0, high=1.0)
@@ -549,7 +553,9 @@ def soften_tissue(tissue: np.ndarray, *, strength: float, radius_px: float, glot
     if math.isfinite(highlight_level):
         level = np.float32(highlight_level)
         excess = np.maximum(tissue - level, 0.0)
-        return soften_tissue(tissue - excess, strength=strength, radius_px=radius_px, glottis=glottis) + excess
+        return (
+            soften_tissue(tissue - excess, strength=strength, radius_px=radius_px, glottis=glottis) + excess
+        )
     if glottis is None or not np.any(glottis):
         return apply_halo(tissue, strength=strength, radius_px=radius_px)
     glottis = np.asarray(glottis, dtype=bool)
@@ -562,7 +568,9 @@ def soften_tissue(tissue: np.ndarray, *, strength: float, radius_px: float, glot
     # outside's weighted sum and weight are the whole image's less the glottis's
     weight = glottis.astype(np.float32)
     num_in, den_in, num_all = blur(tissue * weight), blur(weight), blur(tissue)
-    blurred = np.where(glottis, num_in / np.maximum(den_in, 1e-6), (num_all - num_in) / np.maximum(1.0 - den_in, 1e-6))
+    blurred = np.where(
+        glottis, num_in / np.maximum(den_in, 1e-6), (num_all - num_in) / np.maximum(1.0 - den_in, 1e-6)
+    )
     return (1.0 - strength) * tissue + strength * blurred
 
 
@@ -616,16 +624,22 @@ def _smooth_blur(image: np.ndarray, sigma_px: float, *, border: int) -> np.ndarr
     From σ = 6 px on (4 × 4 blocks from σ = 16 px), the image, padded by two blocks all round as the border
     mode pads it, is averaged over 2 × 2 blocks, blurred there and interpolated back (bilinear), with the
     blur narrowed by the variance the averaging and the interpolation add, ``(b² − 1) / 4`` px² for blocks
-    of ``b`` px. This is linear and keeps a constant image constant (as the full-resolution blur); it
-    differs from the full-resolution blur by about 1e-3 of its peak. Narrower kernels are blurred at full
-    resolution. (H, W) float32.
+    of ``b`` px. This is linear, keeps the power and keeps a constant image constant (as the full-resolution
+    blur). It is not shift-invariant: each pixel's light is blurred about its block's centre, up to
+    ``(b − 1) / 2`` px away, so a lone bright pixel's blur is off by up to about ``(b − 1) / (2σ)`` of its
+    peak (7 % at σ = 6 px); on images of many sources the offsets average out: within about 1e-3 of the
+    peak for the rendered glare (7.6e-4), 6e-3 for a grid of dots, 1.2e-2 for white noise
+    (``tests/simulator/test_postprocess.py``). Narrower kernels are blurred at full resolution.
+    (H, W) float32.
     """
     sigma_px = float(sigma_px)
     b = next((size for low, size in _SMOOTH_BLUR_BLOCKS if sigma_px >= low), 1)
     if b == 1:
         return cv2.GaussianBlur(image, (0, 0), sigmaX=sigma_px, sigmaY=sigma_px, borderType=border)
     h, w = image.shape
-    m = 2 * b  # padded as the border mode pads, on the coarse grid too: the border is interpolated, not clamped
+    m = (
+        2 * b
+    )  # padded as the border mode pads, on the coarse grid too: the border is interpolated, not clamped
     hp, wp = -(-(h + 2 * m) // b) * b, -(-(w + 2 * m) // b) * b
     padded = cv2.copyMakeBorder(image, m, hp - h - m, m, wp - w - m, border, value=0.0)
     small = cv2.resize(padded, (wp // b, hp // b), interpolation=cv2.INTER_AREA)
@@ -1089,8 +1103,13 @@ def compose_frame(
     else:
         laser_look = direct if direct is not laser else laser.copy()
     if look.tissue_softening > 0:
-        tissue = soften_tissue(tissue, strength=look.tissue_softening, radius_px=look.tissue_softening_px, glottis=glottis,
-                               highlight_level=look.tissue_highlight_level)  # fmt: skip
+        tissue = soften_tissue(
+            tissue,
+            strength=look.tissue_softening,
+            radius_px=look.tissue_softening_px,
+            glottis=glottis,
+            highlight_level=look.tissue_highlight_level,
+        )
     laser_look += tissue
     if sensor.veiling_glare > 0:
         glare = _smooth_blur(laser_look, sensor.veiling_glare_px, border=cv2.BORDER_CONSTANT)
@@ -1098,7 +1117,9 @@ def compose_frame(
         glare += laser_look * np.float32(1.0 - sensor.veiling_glare)
         laser_look = glare
     if sensor.defocus_sigma_px > 0:
-        laser_look = cv2.GaussianBlur(laser_look, (0, 0), sigmaX=float(sensor.defocus_sigma_px), borderType=cv2.BORDER_REPLICATE)
+        laser_look = cv2.GaussianBlur(
+            laser_look, (0, 0), sigmaX=float(sensor.defocus_sigma_px), borderType=cv2.BORDER_REPLICATE
+        )
 
     electrons = expose(laser_look, sensor=sensor)
     if sensor.blooming_radius_px > 0:

@@ -26,11 +26,27 @@ import numpy as np
 
 from vocalgrid.datasets import FrameTruth
 
-from .postprocess import LaserLookParams, SensorParams, SpeckleBank, compose_frame, field_of_view_mask, inside_field_of_view
+from .postprocess import (
+    LaserLookParams,
+    SensorParams,
+    SpeckleBank,
+    compose_frame,
+    field_of_view_mask,
+    inside_field_of_view,
+)
 from .runtime import import_drjit, import_mitsuba
 from .scene import LarynxScene
 
-__all__ = ["FRAME_STAGES", "FramePose", "RenderOptions", "RenderedFrame", "render_frame", "render_passes", "passes_share_rays", "auto_exposure"]
+__all__ = [
+    "FRAME_STAGES",
+    "FramePose",
+    "RenderOptions",
+    "RenderedFrame",
+    "render_frame",
+    "render_passes",
+    "passes_share_rays",
+    "auto_exposure",
+]
 
 #: Timed stages of :func:`render_frame`, in order (``RenderedFrame.seconds`` has one entry each).
 FRAME_STAGES = ("geometry", "ground_truth", "render", "post")
@@ -84,14 +100,18 @@ class RenderOptions:
     look: LaserLookParams
     speckle_bank: SpeckleBank | None = None
     exposure_scale: float | None = None
-    _fov_pixels: dict[tuple[int, int], np.ndarray] = field(default_factory=dict, init=False, repr=False, compare=False)
+    _fov_pixels: dict[tuple[int, int], np.ndarray] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def field_of_view_pixels(self, shape: tuple[int, int]) -> np.ndarray:
         """(H, W) bool: the pixels inside the sensor's circular field of view (all without one)."""
         shape = (int(shape[0]), int(shape[1]))
         if shape not in self._fov_pixels:
             fov = self.sensor.field_of_view
-            self._fov_pixels[shape] = field_of_view_mask(shape, fov) if fov is not None else np.ones(shape, bool)
+            self._fov_pixels[shape] = (
+                field_of_view_mask(shape, fov) if fov is not None else np.ones(shape, bool)
+            )
         return self._fov_pixels[shape]
 
 
@@ -110,7 +130,7 @@ class RenderedFrame:
 
 
 def auto_exposure(tissue: np.ndarray, labels: np.ndarray, target: float | None) -> float:
-    """The locked exposure factor: the folds' median tissue radiance → ``target`` (1 when off or unmetered)."""
+    """The locked exposure factor: the folds' median tissue radiance → ``target`` (1 if off or unmetered)."""
     if target is None:
         return 1.0
     metered = tissue[(labels == 2) | (labels == 3)]
@@ -122,11 +142,14 @@ def auto_exposure(tissue: np.ndarray, labels: np.ndarray, target: float | None) 
 
 def passes_share_rays(scene: LarynxScene) -> bool:
     """Whether :func:`render_passes` renders both passes of ``scene`` in one kernel: direct light only
-    (``appearance.indirect_bounces == 0``), the two lights of a :class:`LarynxScene` and no emitting surface."""
+    (``appearance.indirect_bounces == 0``), the two lights of a :class:`LarynxScene` and no emitting
+    surface."""
     if int(getattr(scene, "indirect_bounces", -1)) != 0:
         return False
     names = sorted(emitter.id() for emitter in scene.scene.emitters())
-    return names == ["endoscope_light", "laser"] and all(shape.emitter() is None for shape in scene.scene.shapes())
+    return names == ["endoscope_light", "laser"] and all(
+        shape.emitter() is None for shape in scene.scene.shapes()
+    )
 
 
 def render_passes(scene: LarynxScene, *, seeds: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, np.ndarray]:
@@ -182,7 +205,9 @@ def _direct_passes(scene: LarynxScene) -> tuple[np.ndarray, np.ndarray]:
     return tissue, laser
 
 
-def render_frame(scene: LarynxScene, pose: FramePose, options: RenderOptions, *, rng: np.random.Generator) -> RenderedFrame:
+def render_frame(
+    scene: LarynxScene, pose: FramePose, options: RenderOptions, *, rng: np.random.Generator
+) -> RenderedFrame:
     """Render one frame of ``scene`` in ``pose`` and read its ground truth from the same scene state.
 
     Parameters
@@ -238,8 +263,16 @@ def render_frame(scene: LarynxScene, pose: FramePose, options: RenderOptions, *,
     if options.sensor.exposure_fraction > 0 and pose.previous_beam_uv_px is not None:
         previous = np.asarray(pose.previous_beam_uv_px, dtype=float).reshape(-1, 2)
         dot_motion = (uv, uv - previous)  # NaN where a dot is not seen in both frames: left sharp
-    frame = compose_frame(tissue, laser, sensor=options.sensor, look=options.look, rng=rng, speckle_bank=options.speckle_bank,
-                          dot_motion=dot_motion, glottis=labels == 1)  # fmt: skip
+    frame = compose_frame(
+        tissue,
+        laser,
+        sensor=options.sensor,
+        look=options.look,
+        rng=rng,
+        speckle_bank=options.speckle_bank,
+        dot_motion=dot_motion,
+        glottis=labels == 1,
+    )
     truth = FrameTruth(
         beam_uv_px=uv.reshape(nx, ny, 2),
         beam_xyz_mm=beams.xyz_mm.reshape(nx, ny, 3),

@@ -1,11 +1,11 @@
 """The Mitsuba scene of one sequence: larynx meshes, materials, the endoscope light and the laser grid.
 
-One :class:`LarynxScene` per sequence. Per frame the caller moves the meshes (:meth:`LarynxScene.set_vertices`,
-one BVH rebuild; the deforming folds can sit in Mitsuba instances of their own, so that their BVHs are built
-apart from the tissue's), then reads the ground truth from the same scene state (:meth:`beam_truth`,
-:meth:`pixel_truth`) and renders the two passes (:meth:`render_tissue`, :meth:`render_laser`). Rendering is
-linear, so the two passes add up exactly; they are kept apart so that speckle and halo touch only the laser
-light.
+One :class:`LarynxScene` per sequence. Per frame the caller moves the meshes
+(:meth:`LarynxScene.set_vertices`, one BVH rebuild; the deforming folds can sit in Mitsuba instances of their
+own, so that their BVHs are built apart from the tissue's), then reads the ground truth from the same scene
+state (:meth:`beam_truth`, :meth:`pixel_truth`) and renders the two passes (:meth:`render_tissue`,
+:meth:`render_laser`). Rendering is linear, so the two passes add up exactly; they are kept apart so that
+speckle and halo touch only the laser light.
 
 World = the camera frame (OpenCV, mm); the camera and the LPU stay fixed, the larynx moves.
 """
@@ -26,7 +26,15 @@ from .camera import RayCamera
 from .laser import build_laser_emitter, laser_integrator
 from .runtime import import_drjit, import_mitsuba
 
-__all__ = ["AppearanceParams", "APPEARANCE_PRESETS", "LaserParams", "LarynxScene", "BeamTruth", "PixelTruth", "MESH_LABELS"]
+__all__ = [
+    "AppearanceParams",
+    "APPEARANCE_PRESETS",
+    "LaserParams",
+    "LarynxScene",
+    "BeamTruth",
+    "PixelTruth",
+    "MESH_LABELS",
+]
 
 #: Radiant intensity of ``light_intensity = 1``: the folds' median tissue radiance is then ≈ 0.35 at 65 mm.
 _LIGHT_UNIT = 6.2e3
@@ -101,23 +109,31 @@ class AppearanceParams:
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"AppearanceParams.{name} must be ≥ 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.vessel_contrast <= 1.0:
-            raise ValueError(f"AppearanceParams.vessel_contrast must lie in [0, 1], got {self.vessel_contrast!r}")
+            raise ValueError(
+                f"AppearanceParams.vessel_contrast must lie in [0, 1], got {self.vessel_contrast!r}"
+            )
         if not (math.isfinite(self.relief_grain_mm) and self.relief_grain_mm > 0):
             raise ValueError(f"AppearanceParams.relief_grain_mm must be > 0, got {self.relief_grain_mm!r}")
         if not 0 <= self.indirect_bounces <= 8:
-            raise ValueError(f"AppearanceParams.indirect_bounces must lie in 0..8, got {self.indirect_bounces!r}")
+            raise ValueError(
+                f"AppearanceParams.indirect_bounces must lie in 0..8, got {self.indirect_bounces!r}"
+            )
         for name in ("fold_reflectance", "tissue_reflectance", "trachea_reflectance"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"AppearanceParams.{name} must lie in [0, 1], got {getattr(self, name)!r}")
         for name in ("fold_roughness", "tissue_roughness"):
             if not 0.01 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"AppearanceParams.{name} must lie in [0.01, 1], got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"AppearanceParams.{name} must lie in [0.01, 1], got {getattr(self, name)!r}"
+                )
         if not 1.0 < self.specular_ior < 3.0:
             raise ValueError(f"AppearanceParams.specular_ior must lie in (1, 3), got {self.specular_ior!r}")
         if not (math.isfinite(self.light_intensity) and self.light_intensity >= 0):
             raise ValueError(f"AppearanceParams.light_intensity must be ≥ 0, got {self.light_intensity!r}")
         if not 0 < self.light_cutoff_rad < math.pi / 2:
-            raise ValueError(f"AppearanceParams.light_cutoff_rad must lie in (0, 90°), got {self.light_cutoff_rad!r}")
+            raise ValueError(
+                f"AppearanceParams.light_cutoff_rad must lie in (0, 90°), got {self.light_cutoff_rad!r}"
+            )
 
 
 #: Named appearances: moist in-vivo tissue, and silicone folds in a dark test rig (glottis pitch black).
@@ -172,7 +188,7 @@ class LaserParams:
 
 @dataclass(frozen=True)
 class BeamTruth:
-    """Per-beam ground truth of one frame (flat beam order): first hit, its label, whether the camera sees it."""
+    """Per-beam ground truth of one frame (flat beam order): first hit, its label, if the camera sees it."""
 
     xyz_mm: np.ndarray  # (N, 3), NaN on a miss
     label: np.ndarray  # (N,) uint8 label code of the surface hit (0 on a miss)
@@ -195,7 +211,9 @@ class _KindTexture:
     relief_scale: float
 
 
-def _build_textures(meshes: Any, appearance: AppearanceParams, rng: np.random.Generator | None) -> dict[str, _KindTexture]:
+def _build_textures(
+    meshes: Any, appearance: AppearanceParams, rng: np.random.Generator | None
+) -> dict[str, _KindTexture]:
     """One albedo (and relief) texture for the folds (shared by both) and one for the tissue."""
     from .texture import TextureFrame, albedo_texture, relief_texture
 
@@ -208,7 +226,11 @@ def _build_textures(meshes: Any, appearance: AppearanceParams, rng: np.random.Ge
             continue
         xy = np.concatenate(coords)
         low, high = xy.min(axis=0), xy.max(axis=0)
-        frame = TextureFrame(centre_mm=tuple(0.5 * (low + high)), half_extent_mm=float(0.5 * (high - low).max()) + 0.5, size_px=size)
+        frame = TextureFrame(
+            centre_mm=tuple(0.5 * (low + high)),
+            half_extent_mm=float(0.5 * (high - low).max()) + 0.5,
+            size_px=size,
+        )
         fold = group == "folds"
         albedo = None
         if appearance.mottling_contrast > 0 or appearance.vessel_contrast > 0:
@@ -218,7 +240,11 @@ def _build_textures(meshes: Any, appearance: AppearanceParams, rng: np.random.Ge
                 vessel_contrast=appearance.vessel_contrast * (0.5 if fold else 1.0),
                 vessels_per_cm2=appearance.vessels_per_cm2 * (0.25 if fold else 1.0), along_y=fold,
             )  # fmt: skip
-        relief = relief_texture(rng, frame, grain_mm=appearance.relief_grain_mm) if appearance.relief_mm > 0 else None
+        relief = (
+            relief_texture(rng, frame, grain_mm=appearance.relief_grain_mm)
+            if appearance.relief_mm > 0
+            else None
+        )
         # the bump map's heights are in texture units: 1 unit of uv spans 2·half_extent mm
         scale = appearance.relief_mm / (2.0 * frame.half_extent_mm)
         for kind in kinds:
@@ -280,9 +306,14 @@ class LarynxScene:
         shapes: dict[str, Any] = {}
         for mesh in meshes:
             shape = self._mitsuba_mesh(mi, mesh, appearance, textures.get(mesh.kind))
-            if mesh.name in self._instanced:  # its own shape group (and BVH), placed by an instance of its name
+            if (
+                mesh.name in self._instanced
+            ):  # its own shape group (and BVH), placed by an instance of its name
                 shapes[f"{mesh.name}__group"] = {"type": "shapegroup", mesh.name: shape}
-                shapes[mesh.name] = {"type": "instance", "shapegroup": {"type": "ref", "id": f"{mesh.name}__group"}}
+                shapes[mesh.name] = {
+                    "type": "instance",
+                    "shapegroup": {"type": "ref", "id": f"{mesh.name}__group"},
+                }
             else:
                 shapes[mesh.name] = shape
         light_origin = np.asarray(appearance.light_offset_mm, dtype=float)
@@ -295,7 +326,9 @@ class LarynxScene:
                 "cutoff_angle": math.degrees(appearance.light_cutoff_rad),
                 "beam_width": 0.7 * math.degrees(appearance.light_cutoff_rad),
                 "to_world": mi.ScalarTransform4f().look_at(
-                    origin=light_origin.tolist(), target=(light_origin + [0.0, 0.0, 1.0]).tolist(), up=[0.0, -1.0, 0.0]
+                    origin=light_origin.tolist(),
+                    target=(light_origin + [0.0, 0.0, 1.0]).tolist(),
+                    up=[0.0, -1.0, 0.0],
                 ),
             },
             "laser": build_laser_emitter(
@@ -310,7 +343,9 @@ class LarynxScene:
         self._labels_by_id = self._label_table(mi, meshes)
         self.camera_rays = RayCamera(rig.camera, spp=spp)
         self.pixel_rays = RayCamera(rig.camera, spp=1)
-        self.indirect_bounces = int(appearance.indirect_bounces)  # 0: both passes in one kernel (render.render_passes)
+        self.indirect_bounces = int(
+            appearance.indirect_bounces
+        )  # 0: both passes in one kernel (render.render_passes)
         self._tissue_integrator = mi.load_dict({"type": "path", "max_depth": 2 + appearance.indirect_bounces})
         self._laser_integrator = laser_integrator()
         origins, directions = rig.beams()
@@ -320,35 +355,65 @@ class LarynxScene:
     # ------------------------------------------------------------------ construction
 
     @staticmethod
-    def _mitsuba_mesh(mi: Any, mesh: Mesh, appearance: AppearanceParams, texture: _KindTexture | None = None) -> Any:
+    def _mitsuba_mesh(
+        mi: Any, mesh: Mesh, appearance: AppearanceParams, texture: _KindTexture | None = None
+    ) -> Any:
         textured = texture is not None and mesh.texcoords_mm is not None
 
         def albedo(value: float) -> dict[str, Any]:
             if textured and texture.albedo is not None:
-                return {"type": "bitmap", "bitmap": mi.Bitmap(texture.albedo[..., None]), "raw": True, "filter_type": "bilinear", "wrap_mode": "clamp"}
+                return {
+                    "type": "bitmap",
+                    "bitmap": mi.Bitmap(texture.albedo[..., None]),
+                    "raw": True,
+                    "filter_type": "bilinear",
+                    "wrap_mode": "clamp",
+                }
             return {"type": "uniform", "value": value}
 
         if mesh.kind in ("left_fold", "right_fold", "tissue"):
             fold = mesh.kind != "tissue"
             bsdf: dict[str, Any] = {
                 "type": "roughplastic",
-                "diffuse_reflectance": albedo(appearance.fold_reflectance if fold else appearance.tissue_reflectance),
+                "diffuse_reflectance": albedo(
+                    appearance.fold_reflectance if fold else appearance.tissue_reflectance
+                ),
                 "alpha": appearance.fold_roughness if fold else appearance.tissue_roughness,
                 "int_ior": appearance.specular_ior,
             }
             if appearance.specular_reflectance != 1.0:
                 bsdf["specular_reflectance"] = {"type": "uniform", "value": appearance.specular_reflectance}
             if textured and texture.relief is not None:
-                bsdf = {"type": "bumpmap", "bsdf": bsdf, "scale": texture.relief_scale,
-                        "arbitrary": {"type": "bitmap", "bitmap": mi.Bitmap(texture.relief[..., None]), "raw": True, "wrap_mode": "clamp"}}  # fmt: skip
+                bsdf = {
+                    "type": "bumpmap",
+                    "bsdf": bsdf,
+                    "scale": texture.relief_scale,
+                    "arbitrary": {
+                        "type": "bitmap",
+                        "bitmap": mi.Bitmap(texture.relief[..., None]),
+                        "raw": True,
+                        "wrap_mode": "clamp",
+                    },
+                }
         else:
-            bsdf = {"type": "diffuse", "reflectance": {"type": "uniform", "value": appearance.trachea_reflectance}}
+            bsdf = {
+                "type": "diffuse",
+                "reflectance": {"type": "uniform", "value": appearance.trachea_reflectance},
+            }
         props = mi.Properties()
         props["bsdf"] = mi.load_dict(bsdf)
-        shape = mi.Mesh(mesh.name, len(mesh.vertices_mm), len(mesh.faces), props=props, has_vertex_normals=bool(mesh.smooth_normals),
-                        has_vertex_texcoords=textured)  # fmt: skip
+        shape = mi.Mesh(
+            mesh.name,
+            len(mesh.vertices_mm),
+            len(mesh.faces),
+            props=props,
+            has_vertex_normals=bool(mesh.smooth_normals),
+            has_vertex_texcoords=textured,
+        )
         params = mi.traverse(shape)
-        params["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.vertices_mm, dtype=np.float32).ravel())
+        params["vertex_positions"] = mi.Float(
+            np.ascontiguousarray(mesh.vertices_mm, dtype=np.float32).ravel()
+        )
         params["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, dtype=np.uint32).ravel())
         if textured:
             uv = texture.frame.uv(mesh.texcoords_mm)
@@ -374,13 +439,19 @@ class LarynxScene:
         """Move meshes (camera frame, mm) by name; one BVH rebuild for all of them."""
         mi = import_mitsuba()
         for name, vertices in vertices_mm.items():
-            key = f"{name}__group.{name}.vertex_positions" if name in self._instanced else f"{name}.vertex_positions"
+            key = (
+                f"{name}__group.{name}.vertex_positions"
+                if name in self._instanced
+                else f"{name}.vertex_positions"
+            )
             self.params[key] = mi.Float(np.ascontiguousarray(vertices, dtype=np.float32).ravel())
             if name in self._trachea:
                 self._trachea[name] = (np.asarray(vertices, float), self._trachea[name][1])
         self.params.update()
 
-    def _intersect(self, origins: np.ndarray | None, directions: np.ndarray, ray: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    def _intersect(
+        self, origins: np.ndarray | None, directions: np.ndarray, ray: Any = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Distance along each ray to the first hit (inf on a miss) and the hit's label code.
 
         Give numpy ``origins`` and unit ``directions`` (M, 3), or a ready Mitsuba ``ray`` with its numpy
@@ -391,16 +462,23 @@ class LarynxScene:
         if ray is None:
             o = np.ascontiguousarray(origins, dtype=np.float32)
             d = np.ascontiguousarray(directions, dtype=np.float32)
-            ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, k]) for k in range(3))), mi.Vector3f(*(mi.Float(d[:, k]) for k in range(3))))
+            ray = mi.Ray3f(
+                mi.Point3f(*(mi.Float(o[:, k]) for k in range(3))),
+                mi.Vector3f(*(mi.Float(d[:, k]) for k in range(3))),
+            )
         si = self.scene.ray_intersect_preliminary(ray)  # distance and shape only: no shading frame needed
         hit = si.is_valid()
         # a hit on an instanced mesh names its instance (and no shape); the instance has the mesh's name
         shape_ids = dr.reinterpret_array(mi.UInt32, si.shape) | dr.reinterpret_array(mi.UInt32, si.instance)
-        dr.eval(hit, si.t, shape_ids, si.prim_index)  # one trace for all four (read one by one, each would trace again)
+        dr.eval(
+            hit, si.t, shape_ids, si.prim_index
+        )  # one trace for all four (read one by one, each would trace again)
         valid = np.asarray(hit, dtype=bool)
         t = np.where(valid, np.asarray(si.t, dtype=np.float64), np.inf)
         ids = np.asarray(shape_ids, dtype=np.int64)
-        labels = np.where(valid, self._labels_by_id[np.clip(ids, 0, len(self._labels_by_id) - 1)], 0).astype(np.uint8)
+        labels = np.where(valid, self._labels_by_id[np.clip(ids, 0, len(self._labels_by_id) - 1)], 0).astype(
+            np.uint8
+        )
         trachea = labels == MESH_LABELS["trachea"]
         if trachea.any() and self._trachea:
             # The trachea counts as glottis only seen from inside (through the glottis); its outer side, seen

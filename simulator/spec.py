@@ -12,7 +12,7 @@ section               dataclass
 ``rig``               :class:`RigParams` (a preset or rig file, with optional LPU overrides)
 ``moved_rig``         :class:`MovedRigParams`, optional: render through a moved rig (the file keeps both)
 ``larynx``            :class:`~vocalgrid.simulator.anatomy.LarynxParams` (``[larynx.profile]``: M5)
-``motion``            :class:`~vocalgrid.simulator.motion.MotionParams` (``[motion.left]``, ``[motion.right]``)
+``motion``            :class:`~vocalgrid.simulator.motion.MotionParams` (``[motion.left]``/``[motion.right]``)
 ``camera``            :class:`~vocalgrid.simulator.pose.CameraPose`
 ``camera_motion``     :class:`~vocalgrid.simulator.pose.CameraMotion`
 ``appearance``        :class:`~vocalgrid.simulator.scene.AppearanceParams`
@@ -38,7 +38,14 @@ import numpy as np
 from vocalgrid.datasets import FileFormatError, load_rig
 from vocalgrid.datasets.rig_files import PRESET_PREFIX
 from vocalgrid.datasets.sequence import MAX_FRAMES
-from vocalgrid.datasets.specs import build_dataclass, draw_randomized, expand_sweep, find_spec, read_spec_file, set_section_value
+from vocalgrid.datasets.specs import (
+    build_dataclass,
+    draw_randomized,
+    expand_sweep,
+    find_spec,
+    read_spec_file,
+    set_section_value,
+)
 from vocalgrid.toolkit.geometry import RIG_PRESETS, ParametricLaserProjector, Rig, RigPerturbation
 
 from .anatomy import LarynxParams
@@ -97,8 +104,8 @@ def spec_rig_argument(name: str | os.PathLike[str]) -> str | os.PathLike[str]:
         return name
     if name not in RIG_PRESETS:
         raise ValueError(
-            f"unknown rig preset {name!r} (presets: {', '.join(sorted(RIG_PRESETS))}); in a spec a rig file is "
-            f"named by a path with a suffix or a folder, e.g. ./{name}.json or ./{name}"
+            f"unknown rig preset {name!r} (presets: {', '.join(sorted(RIG_PRESETS))}); in a spec a rig file "
+            f"is named by a path with a suffix or a folder, e.g. ./{name}.json or ./{name}"
         )
     return PRESET_PREFIX + name
 
@@ -109,18 +116,21 @@ def load_spec_rig(name: str | os.PathLike[str]) -> Rig:
 
 
 def render_size_problems(frames: int, image_shape: tuple[int, int]) -> list[str]:
-    """Why a video of ``frames`` frames of ``image_shape`` (H, W) pixels is too large to render (empty: fine)."""
+    """Why a video of ``frames`` frames of ``image_shape`` (H, W) px is too large to render (empty: fine)."""
     problems = []
     height, width = (int(v) for v in image_shape)
     low, high = RENDER_SIDE_RANGE_PX
     for name, value in (("width", width), ("height", height)):
         if not low <= value <= high:
-            problems.append(f"image {name} {value} px is outside the sane range {low} … {high} px of a rendered frame")
+            problems.append(
+                f"image {name} {value} px is outside the sane range {low} … {high} px of a rendered frame"
+            )
     volume = int(frames) * height * width
     if not problems and volume > MAX_RENDER_VOLUME_PX:
         problems.append(
-            f"{frames} frames of {width} × {height} px are {volume:.3g} pixels, more than the sane {MAX_RENDER_VOLUME_PX:.3g} "
-            f"of one video ({MAX_FRAMES} frames of 256 × 512): use fewer frames or a smaller image"
+            f"{frames} frames of {width} × {height} px are {volume:.3g} pixels, more than the sane "
+            f"{MAX_RENDER_VOLUME_PX:.3g} of one video ({MAX_FRAMES} frames of 256 × 512): use fewer frames "
+            "or a smaller image"
         )
     return problems
 
@@ -145,7 +155,9 @@ class VideoParams:
 
     def __post_init__(self) -> None:
         if not 1 <= self.frames <= MAX_FRAMES:
-            raise ValueError(f"VideoParams.frames = {self.frames!r} is outside the sane range 1 … {MAX_FRAMES}")
+            raise ValueError(
+                f"VideoParams.frames = {self.frames!r} is outside the sane range 1 … {MAX_FRAMES}"
+            )
         if not (math.isfinite(self.fps) and 0 < self.fps <= 1e7):
             raise ValueError(f"VideoParams.fps must be a positive frame rate up to 1e7 Hz, got {self.fps!r}")
         low, high = SPP_RANGE
@@ -161,7 +173,8 @@ class RigParams:
     ----------
     preset : str
         Name of an embedded rig (``"hle"``, ``"preset:hle"``) or a path to a rig JSON file (with a suffix or
-        a separator: ``rigs/a.json``, ``./my-rig``); a bare name is always a preset (see :func:`spec_rig_argument`).
+        a separator: ``rigs/a.json``, ``./my-rig``); a bare name is always a preset (see
+        :func:`spec_rig_argument`).
     grid_shape : (int, int), optional
         Replace the LPU grid dimensions (X, Y), e.g. (31, 31).
     beam_spacing_rad : float, optional
@@ -180,7 +193,11 @@ class RigParams:
         rig = load_spec_rig(self.preset)
         overrides = {
             key: value
-            for key, value in (("grid_shape", self.grid_shape), ("beam_spacing_rad", self.beam_spacing_rad), ("centring", self.centring))
+            for key, value in (
+                ("grid_shape", self.grid_shape),
+                ("beam_spacing_rad", self.beam_spacing_rad),
+                ("centring", self.centring),
+            )
             if value is not None
         }
         if not overrides:
@@ -192,7 +209,12 @@ class RigParams:
 
 #: Largest accepted range of each part of :class:`MovedRigParams` (beyond it a rig has not "moved", it is
 #: another rig): roll 45°, tilt 10°, principal point 200 px, baseline 10 mm.
-MOVED_RIG_LIMITS = {"roll_rad": math.radians(45.0), "tilt_rad": math.radians(10.0), "principal_point_px": 200.0, "baseline_mm": 10.0}
+MOVED_RIG_LIMITS = {
+    "roll_rad": math.radians(45.0),
+    "tilt_rad": math.radians(10.0),
+    "principal_point_px": 200.0,
+    "baseline_mm": 10.0,
+}
 
 
 @dataclass(frozen=True)
@@ -231,9 +253,15 @@ class MovedRigParams:
         for name, limit in MOVED_RIG_LIMITS.items():
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 <= value <= limit):
-                shown = f"{math.degrees(value):g}°" if name.endswith("_rad") and math.isfinite(value) else f"{value!r}"
+                shown = (
+                    f"{math.degrees(value):g}°"
+                    if name.endswith("_rad") and math.isfinite(value)
+                    else f"{value!r}"
+                )
                 top = f"{math.degrees(limit):g}°" if name.endswith("_rad") else f"{limit:g}"
-                raise ValueError(f"MovedRigParams.{name} = {shown} is outside the sane range 0 … {top} (a ± range)")
+                raise ValueError(
+                    f"MovedRigParams.{name} = {shown} is outside the sane range 0 … {top} (a ± range)"
+                )
 
     def draw(self, rng: np.random.Generator) -> RigPerturbation:
         """One change, drawn from ``rng`` (always six numbers in the same order, whatever the ranges)."""
@@ -294,8 +322,16 @@ class BenchmarkSpec:
 #: Presets per section (``preset = "..."`` in the section's table).
 _PRESETS: dict[str, dict[str, Any]] = {
     "appearance": dict(APPEARANCE_PRESETS),
-    "sensor": {"in_vivo": SensorParams.in_vivo(), "tissue": SensorParams.in_vivo(), "silicone": SensorParams.silicone()},
-    "look": {"in_vivo": LaserLookParams.in_vivo(), "tissue": LaserLookParams.in_vivo(), "silicone": LaserLookParams.silicone()},
+    "sensor": {
+        "in_vivo": SensorParams.in_vivo(),
+        "tissue": SensorParams.in_vivo(),
+        "silicone": SensorParams.silicone(),
+    },
+    "look": {
+        "in_vivo": LaserLookParams.in_vivo(),
+        "tissue": LaserLookParams.in_vivo(),
+        "silicone": LaserLookParams.silicone(),
+    },
 }
 
 def _build_spec(sections: dict[str, dict[str, Any]], path: Path) -> SimulationSpec:
@@ -309,7 +345,9 @@ def _build_spec(sections: dict[str, dict[str, Any]], path: Path) -> SimulationSp
         if "preset" in table and name in _PRESETS:
             preset = table.pop("preset")
             if preset not in _PRESETS[name]:
-                raise FileFormatError(path, f"{name}.preset", f"must be one of {sorted(_PRESETS[name])}, got {preset!r}")
+                raise FileFormatError(
+                    path, f"{name}.preset", f"must be one of {sorted(_PRESETS[name])}, got {preset!r}"
+                )
             base = _PRESETS[name][preset]
         kind = types[name]
         if name == "moved_rig":  # an optional section: MovedRigParams | None
@@ -359,11 +397,15 @@ def load_benchmark(
     base_seed = spec_file.seed if seed is None else int(seed)
     sequences = []
     combinations = [
-        (swept, sections, draw) for swept, sections in expand_sweep(spec_file) for draw in range(spec_file.randomize_count)
+        (swept, sections, draw)
+        for swept, sections in expand_sweep(spec_file)
+        for draw in range(spec_file.randomize_count)
     ]
     for index, (swept, sections, _) in enumerate(combinations):
         sections = copy.deepcopy(sections)
-        randomized = draw_randomized(spec_file, [base_seed, index, _RANDOMIZE_STREAM]) if spec_file.randomize else {}
+        randomized = (
+            draw_randomized(spec_file, [base_seed, index, _RANDOMIZE_STREAM]) if spec_file.randomize else {}
+        )
         for key, value in randomized.items():
             set_section_value(sections, key, value, path=path, where=f"randomize.{key}")
         if frames is not None:
@@ -372,10 +414,21 @@ def load_benchmark(
         suffix = "_".join(f"{key.split('.')[-1]}{_short_value(value)}" for key, value in swept.items())
         name = f"{spec_file.name}-{index:03d}" + (f"-{suffix}" if suffix else "")
         sequences.append(
-            SequenceSpec(name=name, index=index, swept=swept, spec=spec, seed=_sequence_seed(base_seed, index), randomized=randomized)
+            SequenceSpec(
+                name=name,
+                index=index,
+                swept=swept,
+                spec=spec,
+                seed=_sequence_seed(base_seed, index),
+                randomized=randomized,
+            )
         )
     return BenchmarkSpec(
-        name=spec_file.name, description=spec_file.description, path=path, seed=base_seed, sequences=tuple(sequences)
+        name=spec_file.name,
+        description=spec_file.description,
+        path=path,
+        seed=base_seed,
+        sequences=tuple(sequences),
     )
 
 

@@ -55,7 +55,10 @@ def _blurred_noise(rng: np.random.Generator, size: int, sigma_px: float) -> np.n
 def mottling(rng: np.random.Generator, frame: TextureFrame) -> np.ndarray:
     """Unit-variance smooth noise at 0.3, 1 and 3 mm, (size, size) float32."""
     texel = frame.mm_per_texel
-    parts = [w * _blurred_noise(rng, frame.size_px, scale / texel) for scale, w in ((0.3, 0.5), (1.0, 0.7), (3.0, 0.5))]
+    parts = [
+        w * _blurred_noise(rng, frame.size_px, scale / texel)
+        for scale, w in ((0.3, 0.5), (1.0, 0.7), (3.0, 0.5))
+    ]
     total = np.sum(parts, axis=0)
     return (total / total.std()).astype(np.float32)
 
@@ -68,8 +71,16 @@ def vessel_map(rng: np.random.Generator, frame: TextureFrame, *, per_cm2: float,
     count = int(rng.poisson(per_cm2 * area_cm2))
     shift = 4  # sub-texel precision of cv2's drawing (1/16 texel)
     canvas = np.zeros((size, size), np.uint8)
-    todo = [(rng.uniform(0, size, 2), (math.pi / 2 + rng.normal(0, 0.35)) if along_y else rng.uniform(0, 2 * math.pi),
-             rng.uniform(0.025, 0.08), rng.uniform(3.0, 12.0), 0) for _ in range(count)]  # fmt: skip
+    todo = [
+        (
+            rng.uniform(0, size, 2),
+            (math.pi / 2 + rng.normal(0, 0.35)) if along_y else rng.uniform(0, 2 * math.pi),
+            rng.uniform(0.025, 0.08),
+            rng.uniform(3.0, 12.0),
+            0,
+        )
+        for _ in range(count)
+    ]
     while todo:
         start, heading, radius_mm, length_mm, depth = todo.pop()
         step_px = 0.25 / texel
@@ -79,10 +90,26 @@ def vessel_map(rng: np.random.Generator, frame: TextureFrame, *, per_cm2: float,
             headings = math.pi / 2 + 0.35 * np.tanh((headings - math.pi / 2) / 0.35)
         points = start + np.cumsum(step_px * np.stack([np.cos(headings), np.sin(headings)], axis=-1), axis=0)
         thickness = max(1, int(round(2 * radius_mm / texel)))
-        cv2.polylines(canvas, [np.rint(points * (1 << shift)).astype(np.int32)], False, 255, thickness, cv2.LINE_AA, shift)
+        cv2.polylines(
+            canvas,
+            [np.rint(points * (1 << shift)).astype(np.int32)],
+            False,
+            255,
+            thickness,
+            cv2.LINE_AA,
+            shift,
+        )
         if depth < 2 and rng.random() < 0.5:  # a branch from a random point, thinner
             k = int(rng.integers(0, n))
-            todo.append((points[k], headings[k] + rng.choice([-1, 1]) * rng.uniform(0.4, 1.0), 0.7 * radius_mm, 0.6 * length_mm, depth + 1))
+            todo.append(
+                (
+                    points[k],
+                    headings[k] + rng.choice([-1, 1]) * rng.uniform(0.4, 1.0),
+                    0.7 * radius_mm,
+                    0.6 * length_mm,
+                    depth + 1,
+                )
+            )
     vessels = cv2.GaussianBlur(canvas.astype(np.float32) / 255.0, (0, 0), sigmaX=0.7)
     return np.clip(vessels, 0.0, 1.0)
 

@@ -6,7 +6,8 @@ files a ``LarynxParams`` names.
 
 Both files are in the **larynx frame** (see :mod:`vocalgrid.simulator.anatomy`: +x the patient's left,
 +y posterior, +z superior; the glottal midline is ``x = 0``, the folds' superior surface at ``z ≈ 0``,
-the anterior commissure at ``y ≈ 0``), in the given units (``LarynxParams.mesh_units``; scaled to mm on reading).
+the anterior commissure at ``y ≈ 0``), in the given units (``LarynxParams.mesh_units``; scaled to mm on
+reading).
 
 - **Tissue mesh** (``LarynxParams.tissue_mesh``): any triangle surface (need not be closed) of 5–300 mm
   extent; it is labelled *other tissue*. Its faces must face the camera above (+z): the winding is
@@ -40,7 +41,7 @@ class UserMeshError(ValueError):
 
 
 def load_user_mesh(path: str | Path, *, units: str = "mm", watertight: bool = False,
-                   extent_mm: tuple[float, float] = (5.0, 300.0)) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                   extent_mm: tuple[float, float] = (5.0, 300.0)) -> tuple[np.ndarray, np.ndarray]:
     """Read and check a mesh file with trimesh: ``(vertices_mm (V, 3) float64, faces (F, 3) int32)``.
 
     A file holding a scene of several meshes is merged into one. Raises :class:`UserMeshError` when the
@@ -85,8 +86,14 @@ def user_tissue(path: str | Path, *, units: str = "mm") -> Mesh:
     a, b, c = (vertices[faces[:, k]] for k in range(3))
     if np.cross(b - a, c - a)[:, 2].sum() < 0:
         faces = faces[:, [0, 2, 1]]
-    return Mesh(name="larynx_wall", kind="tissue", vertices_mm=vertices, faces=faces, texcoords_mm=vertices[:, :2],
-                smooth_normals=True)  # fmt: skip
+    return Mesh(
+        name="larynx_wall",
+        kind="tissue",
+        vertices_mm=vertices,
+        faces=faces,
+        texcoords_mm=vertices[:, :2],
+        smooth_normals=True,
+    )
 
 
 def user_fold_pair(
@@ -126,7 +133,9 @@ def user_fold_pair(
     s_samples = profile.sample_s_mm(0.05)
     xz_samples = profile.point_at(s_samples)
     y = np.clip(vertices[:, 1], 0.0, length)
-    half_gap = anterior_half_gap_mm + (posterior_half_gap_mm - anterior_half_gap_mm) * (y / length)  # as LarynxParams.half_gap_mm
+    half_gap = anterior_half_gap_mm + (posterior_half_gap_mm - anterior_half_gap_mm) * (
+        y / length
+    )  # as LarynxParams.half_gap_mm
     local = np.stack([vertices[:, 0] - half_gap, vertices[:, 2]], axis=-1)
     nearest = np.argmin(((local[:, None, :] - xz_samples[None, :, :]) ** 2).sum(axis=-1), axis=1)
     s_mm = s_samples[nearest]
@@ -140,10 +149,18 @@ def user_fold_pair(
         v = vertices * np.array([side, 1.0, 1.0])
         folds.append(
             FoldMesh(
-                name="left_fold" if side > 0 else "right_fold", kind="left_fold" if side > 0 else "right_fold",
-                vertices_mm=v, faces=faces if side > 0 else faces[:, [0, 2, 1]], profile=profile,
-                profile_s_mm=s_mm, ap_y_mm=y, ring_shape=(n_rows, 0), length_mm=length, texcoords_mm=v[:, :2],
-                row_index=row, row_y_mm=row_y,
+                name="left_fold" if side > 0 else "right_fold",
+                kind="left_fold" if side > 0 else "right_fold",
+                vertices_mm=v,
+                faces=faces if side > 0 else faces[:, [0, 2, 1]],
+                profile=profile,
+                profile_s_mm=s_mm,
+                ap_y_mm=y,
+                ring_shape=(n_rows, 0),
+                length_mm=length,
+                texcoords_mm=v[:, :2],
+                row_index=row,
+                row_y_mm=row_y,
             )  # fmt: skip
         )
     return folds[0], folds[1]

@@ -53,8 +53,14 @@ def bench_simulate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as folder:
         result = simulate_sequence(sequence.spec, seed=sequence.seed, out_path=Path(folder) / "bench.h5")
         file_mb = (Path(folder) / "bench.h5").stat().st_size / 1e6
-    figures = {"frames": float(result.n_frames), "spp": float(sequence.spec.video.spp), "frames_per_s": result.frames_per_s}
-    figures.update({f"{stage}_ms_per_frame": 1e3 * result.seconds[stage] / result.n_frames for stage in SIM_STAGES})
+    figures = {
+        "frames": float(result.n_frames),
+        "spp": float(sequence.spec.video.spp),
+        "frames_per_s": result.frames_per_s,
+    }
+    figures.update(
+        {f"{stage}_ms_per_frame": 1e3 * result.seconds[stage] / result.n_frames for stage in SIM_STAGES}
+    )
     figures["setup_s"] = result.seconds["setup"]
     figures["frames_per_s_including_setup"] = result.n_frames / result.seconds["total"]
     figures["file_mb_per_frame"] = file_mb / result.n_frames
@@ -69,7 +75,9 @@ def _realistic_against_boxy(frames: int) -> dict[str, float]:
     from vocalgrid.simulator.render import FRAME_STAGES
 
     boxy, real = alternating_render_costs(["invivo-hle", "invivo-real"], frames)
-    out = {"invivo_real_over_invivo_hle_frames_per_s": float(real["alternating_frames_per_s_relative_to_first"])}
+    out = {
+        "invivo_real_over_invivo_hle_frames_per_s": float(real["alternating_frames_per_s_relative_to_first"])
+    }
     for name, row in (("invivo_hle", boxy), ("invivo_real", real)):
         out[f"{name}_frames_per_s"] = float(row["alternating_frames_per_s"])
         out.update({f"{name}_{stage}_ms": float(row[f"alternating_{stage}_ms"]) for stage in FRAME_STAGES})
@@ -88,7 +96,10 @@ def _against_cornell_box(sequence: Any, frames: int) -> dict[str, float]:
     height, width = prepared.rig.camera.image_shape
     spp = spec.video.spp
     depth = 2 + spec.appearance.indirect_bounces  # the tissue pass's path depth
-    boxes = {"cornell_box": cornell_box(width, height, spp=spp), "depth_matched_cornell_box": cornell_box(width, height, spp=spp, max_depth=depth)}
+    boxes = {
+        "cornell_box": cornell_box(width, height, spp=spp),
+        "depth_matched_cornell_box": cornell_box(width, height, spp=spp, max_depth=depth),
+    }
     times: dict[str, list[float]] = {name: [] for name in (*boxes, "full_gt_frame", *FRAME_STAGES)}
     with SequenceFrames(prepared) as frames:
         for f in range(prepared.n_frames):
@@ -153,10 +164,10 @@ def bench_geometry(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
 def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     """A synthetic 1000-frame HLE-rig video (numpy-rendered, oscillating surface, opening glottis, drift):
     initial correspondence (``ours``) ms, tracking + triangulation frames/s (one core), detection (full, and
-    followed from key frames as the pipeline does) and segmentation ms per frame (one core), and the whole ``vocalgrid label`` path (:func:`label_file` on a
-    sequence file: reading, both passes on the worker pool, tracking, writing; the best of up to three runs)
-    in frames/s with its stage breakdown (``label_pipeline_<stage>_ms_per_frame``: wall time per frame of each
-    stage)."""
+    followed from key frames as the pipeline does) and segmentation ms per frame (one core), and the whole
+    ``vocalgrid label`` path (:func:`label_file` on a sequence file: reading, both passes on the worker pool,
+    tracking, writing; the best of up to three runs) in frames/s with its stage breakdown
+    (``label_pipeline_<stage>_ms_per_frame``: wall time per frame of each stage)."""
     import tempfile
     from pathlib import Path
 
@@ -194,16 +205,43 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     correspondence_s = _best_seconds(lambda: label_frame(dots[first].uv_px, rig, method="ours"), repeats)
     table = RayTable(rig.camera)
     beam_index = result.start_beam_index
-    tracking_s = _best_seconds(lambda: track_labels(dots, rig, start_frame=first, beam_index=beam_index, table=table), repeats)
+    tracking_s = _best_seconds(
+        lambda: track_labels(dots, rig, start_frame=first, beam_index=beam_index, table=table), repeats
+    )
     segmentation = result.segmentation
-    detect_s = _best_seconds(lambda: [detect_dots(video.frames[f], exclude_mask=segmentation.masks[f], spacing_px=result.spacing_px) for f in range(50)], 1) / 50
-    # the pipeline's video detection: a full detection every DEFAULT_KEYFRAME_EVERY frames, the dots followed between
-    followed_s = _best_seconds(lambda: detect_dots_video(video.frames[:64], spacing_px=result.spacing_px, keyframe_every=DEFAULT_KEYFRAME_EVERY), 1) / 64
-    # both against the true dot centres of the first 192 frames: share of visible dots found within 1.5 px, and
-    # the median distance of those found
-    found = {name: _dot_recall_and_error(detect_dots_video(video.frames[:192], spacing_px=result.spacing_px, keyframe_every=k),
-                                         video.beam_uv_px[:192]) for name, k in (("full", 1), ("followed", DEFAULT_KEYFRAME_EVERY))}
-    segment_s = _best_seconds(lambda: segment_glottis(video.frames[:200], spacing_px=result.spacing_px), 1) / 200
+    detect_s = (
+        _best_seconds(
+            lambda: [
+                detect_dots(video.frames[f], exclude_mask=segmentation.masks[f], spacing_px=result.spacing_px)
+                for f in range(50)
+            ],
+            1,
+        )
+        / 50
+    )
+    # the pipeline's video detection: a full detection every DEFAULT_KEYFRAME_EVERY frames, the dots
+    # followed between
+    followed_s = (
+        _best_seconds(
+            lambda: detect_dots_video(
+                video.frames[:64], spacing_px=result.spacing_px, keyframe_every=DEFAULT_KEYFRAME_EVERY
+            ),
+            1,
+        )
+        / 64
+    )
+    # both against the true dot centres of the first 192 frames: share of visible dots found within 1.5 px,
+    # and the median distance of those found
+    found = {
+        name: _dot_recall_and_error(
+            detect_dots_video(video.frames[:192], spacing_px=result.spacing_px, keyframe_every=k),
+            video.beam_uv_px[:192],
+        )
+        for name, k in (("full", 1), ("followed", DEFAULT_KEYFRAME_EVERY))
+    }
+    segment_s = (
+        _best_seconds(lambda: segment_glottis(video.frames[:200], spacing_px=result.spacing_px), 1) / 200
+    )
     truth = video.beam_uv_px.reshape(n_frames, -1, 2)
     got = result.tracks.uv_px.reshape(n_frames, -1, 2)
     labelled = np.isfinite(got[..., 0])
@@ -219,9 +257,14 @@ def bench_label(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
         **{f"detection_{name}_median_error_px": error for name, (_, error) in found.items()},
         "segmentation_ms_per_frame": 1e3 * segment_s,
         "label_pipeline_frames_per_s": n_frames / whole_s,
-        **{f"label_pipeline_{stage}_ms_per_frame": 1e3 * seconds / n_frames for stage, seconds in summary.seconds.items()},
+        **{
+            f"label_pipeline_{stage}_ms_per_frame": 1e3 * seconds / n_frames
+            for stage, seconds in summary.seconds.items()
+        },
         "coverage_of_visible_dots": float((labelled & visible).sum() / max(visible.sum(), 1)),
-        "wrong_beam_labels": float(np.sum(labelled & (np.linalg.norm(got - truth, axis=-1) > 1.0) | (labelled & ~visible))),
+        "wrong_beam_labels": float(
+            np.sum(labelled & (np.linalg.norm(got - truth, axis=-1) > 1.0) | (labelled & ~visible))
+        ),
     }
 
 
@@ -234,11 +277,17 @@ def _dot_recall_and_error(per_frame: list, beam_uv_px: np.ndarray) -> tuple[floa
         visible = truth[np.isfinite(truth[:, 0])]
         if not len(visible):
             continue
-        distance = cKDTree(dots.uv_px).query(visible, distance_upper_bound=1.5)[0] if len(dots) else np.full(len(visible), np.inf)
+        distance = (
+            cKDTree(dots.uv_px).query(visible, distance_upper_bound=1.5)[0]
+            if len(dots)
+            else np.full(len(visible), np.inf)
+        )
         found.append(np.isfinite(distance))
         distances.append(distance[np.isfinite(distance)])
     hits = np.concatenate(found) if found else np.zeros(0, bool)
-    return float(hits.mean()) if hits.size else float("nan"), float(np.median(np.concatenate(distances))) if hits.any() else float("nan")
+    return float(hits.mean()) if hits.size else float("nan"), float(
+        np.median(np.concatenate(distances))
+    ) if hits.any() else float("nan")
 
 
 @contextmanager
@@ -275,14 +324,32 @@ def bench_label_memory(*, repeats: int = 1, frames: int = 40) -> dict[str, float
     import sys
 
     with _long_video(frames) as (video, folder):
-        command = [sys.executable, "-m", "vocalgrid.cli", "label", str(video), "--out", str(folder / "labels.h5"), "--json"]
+        command = [
+            sys.executable,
+            "-m",
+            "vocalgrid.cli",
+            "label",
+            str(video),
+            "--out",
+            str(folder / "labels.h5"),
+            "--json",
+        ]
         start = time.perf_counter()
         run = subprocess.run(command, capture_output=True, text=True, check=True)
         wall = time.perf_counter() - start
     summary = json.loads(run.stdout)
-    figures = {"frames": float(frames), "label_peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0,
-               "label_frames_per_s": float(summary["frames_per_s"]), "label_wall_s_with_start_up": wall}
-    figures.update({f"label_{stage}_ms_per_frame": 1e3 * seconds / frames for stage, seconds in summary["seconds"].items()})
+    figures = {
+        "frames": float(frames),
+        "label_peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0,
+        "label_frames_per_s": float(summary["frames_per_s"]),
+        "label_wall_s_with_start_up": wall,
+    }
+    figures.update(
+        {
+            f"label_{stage}_ms_per_frame": 1e3 * seconds / frames
+            for stage, seconds in summary["seconds"].items()
+        }
+    )
     return figures
 
 
@@ -314,7 +381,16 @@ def bench_reconstruct_memory(*, repeats: int = 1, frames: int = 40) -> dict[str,
 
     with _long_video(frames) as (video, folder):
         out = folder / "rec"
-        command = [sys.executable, "-m", "vocalgrid.cli", "reconstruct", str(video), "--out", str(out), "--json"]
+        command = [
+            sys.executable,
+            "-m",
+            "vocalgrid.cli",
+            "reconstruct",
+            str(video),
+            "--out",
+            str(out),
+            "--json",
+        ]
         start = time.perf_counter()
         run = subprocess.run(command, capture_output=True, text=True, check=True)
         wall = time.perf_counter() - start
@@ -354,7 +430,12 @@ def _label_faint_frame(rig: Any, hits: Any, image_seed: int) -> tuple[Any, float
     distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
     truth = np.where(distance < 1.5, beams[nearest], -1)
     labelled = result.beam_index >= 0
-    return result, float(np.mean(result.beam_index[labelled] == truth[labelled])), float(labelled.sum() / len(beams)), seconds
+    return (
+        result,
+        float(np.mean(result.beam_index[labelled] == truth[labelled])),
+        float(labelled.sum() / len(beams)),
+        seconds,
+    )
 
 
 def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, float]:
@@ -388,11 +469,17 @@ def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, f
                 baseline = rig.projector.beams()[0].mean(axis=0)
                 baseline /= np.linalg.norm(baseline)
                 error = np.asarray(result.lpu_correction_rad) - turn
-                turn_error_deg.append(float(np.degrees(np.linalg.norm(error - baseline * (error @ baseline)))))
+                turn_error_deg.append(
+                    float(np.degrees(np.linalg.norm(error - baseline * (error @ baseline))))
+                )
     return {
         "frames": float(repeats * frames),
-        "exact": float(counts["exact"]), "refused_as_ambiguous": float(counts["refused"]), "wrong_shifted_grid": float(counts["wrong"]),
-        "labelled_share_of_visible_beams_median": float(np.median(labelled_share)) if labelled_share else float("nan"),
+        "exact": float(counts["exact"]),
+        "refused_as_ambiguous": float(counts["refused"]),
+        "wrong_shifted_grid": float(counts["wrong"]),
+        "labelled_share_of_visible_beams_median": float(np.median(labelled_share))
+        if labelled_share
+        else float("nan"),
         "turn_error_deg_median": float(np.median(turn_error_deg)) if turn_error_deg else float("nan"),
         "correspondence_ms_median": 1e3 * float(np.median(seconds)),
     }
@@ -401,11 +488,11 @@ def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, f
 def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, float]:
     """Labelling single synthetic frames through rigs that moved as real ones do (issue 23: "frames made by
     other means"): ``repeats`` × ``frames`` frames of faint dots
-    (:func:`~vocalgrid.toolkit.evaluation.synthetic_video.faint_dot_frame`) on a plane at 40–80 mm, through the
-    HLE rig moved (:func:`~vocalgrid.toolkit.geometry.moved_rig`) by an LPU roll of ±8°, a tilt of ±2° about a
-    random axis, a crop offset of ±20 px per axis and a baseline change of ±1 mm (uniform), labelled with the
-    published rig. Counts frames labelled exactly (≥ 99 % of labels right), refused, and wrong, the wrong ones
-    with an index confidence ≥ 0.9, and the fitted roll against the true one."""
+    (:func:`~vocalgrid.toolkit.evaluation.synthetic_video.faint_dot_frame`) on a plane at 40–80 mm, through
+    the HLE rig moved (:func:`~vocalgrid.toolkit.geometry.moved_rig`) by an LPU roll of ±8°, a tilt of ±2°
+    about a random axis, a crop offset of ±20 px per axis and a baseline change of ±1 mm (uniform), labelled
+    with the published rig. Counts frames labelled exactly (≥ 99 % of labels right), refused, and wrong, the
+    wrong ones with an index confidence ≥ 0.9, and the fitted roll against the true one."""
     from vocalgrid.toolkit.geometry import moved_rig
     from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
     from vocalgrid.workflows.rig_fit import describe_correction
@@ -417,10 +504,17 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
         rng = np.random.default_rng(10_000 + seed)
         for trial in range(frames):
             roll = rng.uniform(-8.0, 8.0)
-            moved = moved_rig(rig, roll_rad=np.radians(roll), tilt_rad=np.radians(rng.uniform(-2.0, 2.0)),
-                              tilt_axis_rad=rng.uniform(0.0, np.pi), principal_offset_px=tuple(rng.uniform(-20.0, 20.0, 2)),
-                              baseline_change_mm=rng.uniform(-1.0, 1.0))
-            result, right, share, took = _label_faint_frame(rig, moved.beam_hits(Plane.at_depth(rng.uniform(40.0, 80.0))), 1000 * seed + trial)
+            moved = moved_rig(
+                rig,
+                roll_rad=np.radians(roll),
+                tilt_rad=np.radians(rng.uniform(-2.0, 2.0)),
+                tilt_axis_rad=rng.uniform(0.0, np.pi),
+                principal_offset_px=tuple(rng.uniform(-20.0, 20.0, 2)),
+                baseline_change_mm=rng.uniform(-1.0, 1.0),
+            )
+            result, right, share, took = _label_faint_frame(
+                rig, moved.beam_hits(Plane.at_depth(rng.uniform(40.0, 80.0))), 1000 * seed + trial
+            )
             seconds.append(took)
             if result is None:
                 counts["refused"] += 1
@@ -431,8 +525,11 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
             labelled_share.append(share)
             roll_error_deg.append(abs(describe_correction(rig, result.lpu_correction_rad)[0] - roll))
     return {
-        "frames": float(repeats * frames), **{key: float(value) for key, value in counts.items()},
-        "labelled_share_of_visible_beams_median": float(np.median(labelled_share)) if labelled_share else float("nan"),
+        "frames": float(repeats * frames),
+        **{key: float(value) for key, value in counts.items()},
+        "labelled_share_of_visible_beams_median": float(np.median(labelled_share))
+        if labelled_share
+        else float("nan"),
         "roll_error_deg_median": float(np.median(roll_error_deg)) if roll_error_deg else float("nan"),
         "correspondence_ms_median": 1e3 * float(np.median(seconds)),
     }
@@ -462,8 +559,18 @@ def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str
     rig = hle_rig()
     rng = np.random.default_rng(0)
     benchmark = load_benchmark("invivo-real", frames=frames)
-    counts = {"refused": 0, "by_offset": 0, "by_shape": 0, "within_1mm": 0, "1_to_2mm": 0, "beyond_2mm": 0, "exact_index": 0,
-              "visible_dots": 0, "dots_labelled": 0, "dots_within_1mm": 0}
+    counts = {
+        "refused": 0,
+        "by_offset": 0,
+        "by_shape": 0,
+        "within_1mm": 0,
+        "1_to_2mm": 0,
+        "beyond_2mm": 0,
+        "exact_index": 0,
+        "visible_dots": 0,
+        "dots_labelled": 0,
+        "dots_within_1mm": 0,
+    }
     errors = []
     with tempfile.TemporaryDirectory(prefix="vocalgrid-bench-") as folder:
         for k in range(repeats):
@@ -472,9 +579,16 @@ def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str
             rig_path = Path(folder) / f"rig-{k}.json"
             write_rig_json(corrected_rig(rig, tuple(turn)), rig_path)
             sequence = benchmark.sequences[k % len(benchmark.sequences)]
-            spec = dataclasses.replace(sequence.spec, rig=dataclasses.replace(sequence.spec.rig, preset=str(rig_path)))
+            spec = dataclasses.replace(
+                sequence.spec, rig=dataclasses.replace(sequence.spec.rig, preset=str(rig_path))
+            )
             path = Path(folder) / f"turned-{k}.h5"
-            simulate_sequence(spec, seed=sequence.seed + 1000 * (k // len(benchmark.sequences)), out_path=path, name=f"turned-{k}")
+            simulate_sequence(
+                spec,
+                seed=sequence.seed + 1000 * (k // len(benchmark.sequences)),
+                out_path=path,
+                name=f"turned-{k}",
+            )
             with SequenceFile(path) as stored:
                 frame = stored.frames(0, 1)
                 true_uv = stored.truth("beam_uv_px")[0].reshape(-1, 2)
@@ -511,10 +625,10 @@ def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str
 
 
 def bench_label_moved_renders(*, repeats: int = 48, frames: int = 4) -> dict[str, float]:
-    """Issue 23's benchmark: ``repeats`` videos of the ``invivo-moved`` spec (realistic frames rendered through
-    a rig that moved against the one the file gives: LPU roll ±10°, tilt ±2°, crop offset ±30 px, baseline
-    ±1 mm; Mitsuba on the CPU, ``frames`` frames each; past the spec's 48 videos further seeds of the same
-    sequences), each labelled with its published rig and scored against the truth
+    """Issue 23's benchmark: ``repeats`` videos of the ``invivo-moved`` spec (realistic frames rendered
+    through a rig that moved against the one the file gives: LPU roll ±10°, tilt ±2°, crop offset ±30 px,
+    baseline ±1 mm; Mitsuba on the CPU, ``frames`` frames each; past the spec's 48 videos further seeds of the
+    same sequences), each labelled with its published rig and scored against the truth
     (:func:`vocalgrid.workflows.index_reliability.score_sequence`): exact index, refused and confidently
     wrong shares, L1 and coverage of the labelled ones, and the index confidence's reliability diagram and
     expected calibration error (:func:`~vocalgrid.workflows.index_reliability.summarise`)."""
@@ -530,16 +644,23 @@ def bench_label_moved_renders(*, repeats: int = 48, frames: int = 4) -> dict[str
         for k in range(repeats):
             sequence = benchmark.sequences[k % len(benchmark.sequences)]
             path = Path(folder) / f"moved-{k}.h5"
-            simulate_sequence(sequence.spec, seed=sequence.seed + 1000 * (k // len(benchmark.sequences)), out_path=path, name=f"moved-{k}")
+            simulate_sequence(
+                sequence.spec,
+                seed=sequence.seed + 1000 * (k // len(benchmark.sequences)),
+                out_path=path,
+                name=f"moved-{k}",
+            )
             records.append(score_sequence(path))
             path.unlink()
     return summarise(records)
 
 
-def opencv_checkerboard_calibration(paths: list[Path], pattern: tuple[int, int], square_mm: float) -> tuple[int, float, np.ndarray]:
-    """Plain OpenCV, as its calibration sample does it: ``findChessboardCorners`` (adaptive threshold, normalised
-    image), ``cornerSubPix`` (11 × 11 px window, 30 iterations) and ``calibrateCamera`` (default model) on the image
-    files; returns the views found, the RMS (px) and K."""
+def opencv_checkerboard_calibration(
+    paths: list[Path], pattern: tuple[int, int], square_mm: float
+) -> tuple[int, float, np.ndarray]:
+    """Plain OpenCV, as its calibration sample does it: ``findChessboardCorners`` (adaptive threshold,
+    normalised image), ``cornerSubPix`` (11 × 11 px window, 30 iterations) and ``calibrateCamera`` (default
+    model) on the image files; returns the views found, the RMS (px) and K."""
     import cv2
 
     objects, corners, size = [], [], None
@@ -549,7 +670,9 @@ def opencv_checkerboard_calibration(paths: list[Path], pattern: tuple[int, int],
     for path in paths:
         gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         size = gray.shape[::-1]
-        found, uv = cv2.findChessboardCorners(gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        found, uv = cv2.findChessboardCorners(
+            gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
         if found:
             corners.append(cv2.cornerSubPix(gray, uv, (11, 11), (-1, -1), criteria))
             objects.append(xyz)
@@ -560,15 +683,15 @@ def opencv_checkerboard_calibration(paths: list[Path], pattern: tuple[int, int],
 
 
 def bench_calibrate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
-    """Issue 24's benchmark: ``vocalgrid calibrate camera`` on twenty 1664 × 1232 px checkerboard views against
-    plain OpenCV (:func:`opencv_checkerboard_calibration`) on the same JPEG files, in the same run. The views are
-    rendered through a wide-angle camera (fx 899 px, k1 −0.30; vignetting, blur, noise, JPEG:
-    :func:`~vocalgrid.toolkit.evaluation.synthetic_boards.wide_angle_checkerboard_views`, seed 0). Times are the
-    best of up to three runs each (``repeats``), after one warm-up run of each: ``ours_s`` the whole command's
-    work (:func:`~vocalgrid.workflows.calibrate.calibrate_camera_files`: reading, detection, calibration, the
-    report), ``ours_calibration_s`` without the report (reading the files and
-    :func:`~vocalgrid.toolkit.calibration.calibrate_camera_from_images`), ``opencv_s``; and both results' fx, fy,
-    RMS and views used, with the true fx. ``frames`` is not used."""
+    """Issue 24's benchmark: ``vocalgrid calibrate camera`` on twenty 1664 × 1232 px checkerboard views
+    against plain OpenCV (:func:`opencv_checkerboard_calibration`) on the same JPEG files, in the same run.
+    The views are rendered through a wide-angle camera (fx 899 px, k1 −0.30; vignetting, blur, noise, JPEG:
+    :func:`~vocalgrid.toolkit.evaluation.synthetic_boards.wide_angle_checkerboard_views`, seed 0). Times are
+    the best of up to three runs each (``repeats``), after one warm-up run of each: ``ours_s`` the whole
+    command's work (:func:`~vocalgrid.workflows.calibrate.calibrate_camera_files`: reading, detection,
+    calibration, the report), ``ours_calibration_s`` without the report (reading the files and
+    :func:`~vocalgrid.toolkit.calibration.calibrate_camera_from_images`), ``opencv_s``; and both results' fx,
+    fy, RMS and views used, with the true fx. ``frames`` is not used."""
     import tempfile
 
     from vocalgrid.toolkit.calibration import calibrate_camera_from_images
@@ -591,7 +714,9 @@ def bench_calibrate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
             return calibrate_camera_files(paths, board, out=out).result
 
         def ours_calibration() -> Any:
-            return calibrate_camera_from_images([read_gray(p) for p in paths], board, names=[p.name for p in paths])
+            return calibrate_camera_from_images(
+                [read_gray(p) for p in paths], board, names=[p.name for p in paths]
+            )
 
         def opencv() -> Any:
             return opencv_checkerboard_calibration(paths, pattern, board.square_mm)
@@ -607,21 +732,38 @@ def bench_calibrate(*, repeats: int = 5, frames: int = 40) -> dict[str, float]:
     mine, (n_opencv, rms_opencv, K_opencv) = results["ours"], results["opencv"]
     truth = views.camera
     return {
-        "views": float(len(paths)), "width_px": float(truth.width_px), "height_px": float(truth.height_px),
-        "ours_s": best["ours"], "ours_calibration_s": best["ours_calibration"], "opencv_s": best["opencv"],
-        "ratio": best["ours"] / best["opencv"], "ratio_calibration": best["ours_calibration"] / best["opencv"],
+        "views": float(len(paths)),
+        "width_px": float(truth.width_px),
+        "height_px": float(truth.height_px),
+        "ours_s": best["ours"],
+        "ours_calibration_s": best["ours_calibration"],
+        "opencv_s": best["opencv"],
+        "ratio": best["ours"] / best["opencv"],
+        "ratio_calibration": best["ours_calibration"] / best["opencv"],
         "true_fx_px": truth.fx_px,
-        "ours_fx_px": mine.camera.fx_px, "ours_fy_px": mine.camera.fy_px, "ours_rms_px": mine.rms_px, "ours_views_used": float(mine.kept.sum()),
-        "opencv_fx_px": float(K_opencv[0, 0]), "opencv_fy_px": float(K_opencv[1, 1]), "opencv_rms_px": rms_opencv,
+        "ours_fx_px": mine.camera.fx_px,
+        "ours_fy_px": mine.camera.fy_px,
+        "ours_rms_px": mine.rms_px,
+        "ours_views_used": float(mine.kept.sum()),
+        "opencv_fx_px": float(K_opencv[0, 0]),
+        "opencv_fy_px": float(K_opencv[1, 1]),
+        "opencv_rms_px": rms_opencv,
         "opencv_views_used": float(n_opencv),
     }
 
 
 STAGES: dict[str, Callable[..., dict[str, float]]] = {
-    "geometry": bench_geometry, "simulate": bench_simulate, "label": bench_label, "label-memory": bench_label_memory,
-    "reconstruct": bench_reconstruct, "reconstruct-memory": bench_reconstruct_memory, "label-turned-lpu": bench_label_turned_lpu,
-    "label-turned-renders": bench_label_turned_renders, "label-moved-lpu": bench_label_moved_lpu,
-    "label-moved-renders": bench_label_moved_renders, "calibrate": bench_calibrate,
+    "geometry": bench_geometry,
+    "simulate": bench_simulate,
+    "label": bench_label,
+    "label-memory": bench_label_memory,
+    "reconstruct": bench_reconstruct,
+    "reconstruct-memory": bench_reconstruct_memory,
+    "label-turned-lpu": bench_label_turned_lpu,
+    "label-turned-renders": bench_label_turned_renders,
+    "label-moved-lpu": bench_label_moved_lpu,
+    "label-moved-renders": bench_label_moved_renders,
+    "calibrate": bench_calibrate,
 }
 
 
@@ -646,9 +788,9 @@ def reference_loop_s() -> float:
 
 
 def run_bench(stage: str, *, repeats: int = 5, frames: int = 40) -> dict[str, Any]:
-    """Measure ``stage`` (one of :data:`STAGES`); returns ``{"stage", "machine", "reference_loop_s", "figures"}``
-    with ``peak_rss_mb`` among the figures; ``reference_loop_s`` is :func:`reference_loop_s` before and after
-    the stage."""
+    """Measure ``stage`` (one of :data:`STAGES`); returns
+    ``{"stage", "machine", "reference_loop_s", "figures"}`` with ``peak_rss_mb`` among the figures;
+    ``reference_loop_s`` is :func:`reference_loop_s` before and after the stage."""
     if stage not in STAGES:
         raise ValueError(f"unknown bench stage {stage!r} (choose from {', '.join(sorted(STAGES))})")
     if repeats < 1:

@@ -55,8 +55,8 @@ def numpy_ray_hits_triangles(origins, directions, vertices, faces):
 
 def centroid_errors(frame, uv, *, skip_flat=False):
     """Distances (px) between each dot position ``uv`` (N, 2) and the intensity centroid of the 7x7 window of
-    ``frame`` around it (grey above the window's 40th percentile as weight); dots within 3 px of the border are
-    left out, and with ``skip_flat`` so are windows with no grey above that percentile."""
+    ``frame`` around it (grey above the window's 40th percentile as weight); dots within 3 px of the border
+    are left out, and with ``skip_flat`` so are windows with no grey above that percentile."""
     errors = []
     for u, v in uv:
         col, row = int(round(u)), int(round(v))

@@ -1,4 +1,4 @@
-"""Larynx meshes: closed, outward-oriented folds that follow the profile; mirrored folds; tissue around them."""
+"""Larynx meshes: closed, outward-oriented folds following the profile; mirrored folds; tissue around them."""
 
 import math
 
@@ -31,7 +31,7 @@ def directed_edges(faces: np.ndarray) -> np.ndarray:
 
 
 def assert_closed_and_consistent(mesh: Mesh) -> None:
-    """Every directed edge appears exactly once and its reverse exactly once: watertight, consistent winding."""
+    """Every directed edge and its reverse appear exactly once each: watertight, consistent winding."""
     edges = directed_edges(mesh.faces).astype(np.int64)
     key = edges[:, 0] * len(mesh.vertices_mm) + edges[:, 1]
     reverse = edges[:, 1] * len(mesh.vertices_mm) + edges[:, 0]
@@ -157,7 +157,8 @@ def test_larynx_wall_hides_the_void_around_the_folds(larynx):
     normals = wall.face_normals()
     assert normals[:, 2].min() > 0  # a height field facing the camera above
     # Its inner edge (the first ring) is tucked below the superior fold surface, inside the folds' footprint
-    # at the sides and past the fold ends in A–P, so every vertical line outside the glottis meets tissue or fold.
+    # at the sides and past the fold ends in A–P, so every vertical line outside the glottis meets tissue or
+    # fold.
     first_ring = wall.vertices_mm[np.isclose(wall.vertices_mm[:, 2], -params.tuck_depth_mm)]
     assert len(first_ring) > 100
     outer_x = params.anterior_half_gap_mm + params.profile.depth_mm
@@ -231,3 +232,44 @@ def test_fold_mesh_validates_its_parametrisation(larynx):
         )
     with pytest.raises(ValueError, match="kind"):
         Mesh(name="m", kind="bone", vertices_mm=np.zeros((3, 3)), faces=np.array([[0, 1, 2]]))
+
+
+def test_axis_bands_keep_their_spacing_without_slivers():
+    from vocalgrid.simulator.anatomy import _axis
+
+    x = _axis(-10.0, 10.0, [((-3.0, 3.0), 0.2), ((-6.0, 6.0), 0.4)], 1.0)
+    assert x[0] == -10.0 and x[-1] == 10.0 and np.all(np.diff(x) > 0)
+    gaps, mid = np.diff(x), 0.5 * (x[1:] + x[:-1])
+    for (a, b), step in [((-3.0, 3.0), 0.2), ((-6.0, 6.0), 0.4), ((-10.0, 10.0), 1.0)]:
+        assert gaps[(mid > a) & (mid < b)].max() <= step + 1e-9, (a, b)
+    # each band sampled only where no finer band lies: no rows a fraction of a step apart
+    assert gaps.min() >= 0.2 - 1e-9
+    assert np.isin([-6.0, -3.0, 3.0, 6.0], np.round(x, 6)).all()
+
+
+def test_anatomical_wall_has_no_slivers_and_keeps_the_spec_spacing():
+    """The invivo-real wall (one sampling per band): no degenerate or sliver triangles (its earlier,
+    interleaved grids had edges 1e-6 of the median long), and the spec's tissue spacing still holds."""
+    from vocalgrid.simulator.spec import load_benchmark
+
+    params = load_benchmark("invivo-real", frames=2).sequences[0].spec.larynx
+    assert params.model == "anatomical"
+    wall = build_larynx(params).tissue
+    corners = wall.vertices_mm[wall.faces]  # (F, 3, 3)
+    edges = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1)  # (F, 3) mm
+    areas = wall.face_areas_mm2()
+    assert edges.min() >= 0.3 * np.median(edges)
+    assert areas.min() >= 0.15 * np.median(areas)
+    assert (edges.max(axis=1) / edges.min(axis=1)).max() <= 8.0
+    s = params.tissue_spacing_mm
+    depth, length = params.profile.depth_mm, params.length_mm
+    y_band = (-params.epiglottis_distance_mm - 5.0, length + params.arytenoid_distance_mm + 5.0)
+    for values, bands in [
+        (wall.vertices_mm[:, 0], [((-3.0, 3.0), 0.5 * s), ((-depth - 7.0, depth + 7.0), s)]),
+        (wall.vertices_mm[:, 1], [((0.0, length), 0.5 * s), (y_band, s)]),
+    ]:
+        grid = np.unique(np.round(values, 6))
+        gaps, mid = np.diff(grid), 0.5 * (grid[1:] + grid[:-1])
+        for (a, b), step in [*bands, ((-np.inf, np.inf), 2.5 * s)]:
+            assert gaps[(mid > a) & (mid < b)].max() <= step * (1 + 1e-6), (a, b, step)
+        assert gaps.min() >= 0.35 * 0.5 * s

@@ -468,3 +468,69 @@ def test_veiling_glare_lifts_a_dark_slit_and_keeps_the_power():
     assert glare[20:108, 20:76].sum() == pytest.approx(plain[20:108, 20:76].sum(), rel=0.02)
     with pytest.raises(ValueError, match="veiling_glare"):
         SensorParams(veiling_glare=1.0)
+
+
+def _dot_grid(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """A laser-pass-like image: jittered dots of σ 1.1 px, 8.7 px apart, of random power; (H, W) float32."""
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    image = np.zeros(shape, np.float32)
+    for cy in np.arange(6.0, shape[0] - 4, 8.7):
+        for cx in np.arange(6.0, shape[1] - 4, 8.7):
+            y0, x0 = cy + rng.uniform(-2, 2), cx + rng.uniform(-2, 2)
+            image += rng.uniform(0.5, 1.5) * np.exp(-((yy - y0) ** 2 + (xx - x0) ** 2) / (2 * 1.1**2)).astype(
+                np.float32
+            )
+    return image
+
+
+@pytest.mark.parametrize("border", ["constant", "replicate"])
+def test_smooth_blur_matches_the_full_resolution_gaussian(border):
+    """_smooth_blur (block-average, blur, bilinear back, for σ ≥ 6 px) against cv2.GaussianBlur: exact below
+    6 px; within 1.2e-2 of the peak on noise, 6e-3 on a dot grid (2.5e-3 at the glare's σ ≥ 25 px; on the
+    rendered invivo-real glare 7.6e-4); a constant stays constant."""
+    import cv2
+
+    from vocalgrid.simulator.postprocess import _smooth_blur
+
+    mode = {"constant": cv2.BORDER_CONSTANT, "replicate": cv2.BORDER_REPLICATE}[border]
+    rng = np.random.default_rng(0)
+    noise = rng.random((96, 128), dtype=np.float32)
+    dots = _dot_grid((96, 128), rng)
+    for sigma in (2.0, 5.9, 6.0, 9.5, 16.0, 25.0, 40.0):
+        for name, image, bound in (("noise", noise, 1.2e-2), ("dots", dots, 2.5e-3 if sigma >= 25 else 6e-3)):
+            exact = cv2.GaussianBlur(image, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=mode)
+            fast = _smooth_blur(image, sigma, border=mode)
+            assert fast.shape == image.shape and fast.dtype == np.float32
+            if sigma < 6.0:
+                np.testing.assert_array_equal(fast, exact)
+            else:
+                assert np.abs(fast - exact).max() <= bound * exact.max(), (name, sigma)
+                assert fast.sum() == pytest.approx(exact.sum(), rel=2e-3), (name, sigma)
+    if mode == cv2.BORDER_REPLICATE:
+        for sigma in (6.0, 16.0, 40.0):
+            np.testing.assert_allclose(
+                _smooth_blur(np.full((50, 70), 3.0, np.float32), sigma, border=mode), 3.0, rtol=1e-6
+            )
+
+
+def test_smooth_blur_of_a_lone_point_moves_it_at_most_to_its_block_centre():
+    """What block averaging costs on a peaked image: a single bright pixel is blurred about its b × b
+    block's centre (at most (b − 1) / 2 px off: 0.5 px from σ = 6 px, 1.5 px from 16 px), so the error there
+    is up to about (b − 1) / (2σ) of the blurred peak; its power is kept."""
+    import cv2
+
+    from vocalgrid.simulator.postprocess import _smooth_blur
+
+    yy = np.mgrid[:200, :200][0]
+    for sigma, b in ((6.0, 2), (16.0, 4)):
+        for row in (100, 101, 102, 103):
+            image = np.zeros((200, 200), np.float32)
+            image[row, 97] = 1.0
+            exact = cv2.GaussianBlur(
+                image, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT
+            )
+            fast = _smooth_blur(image, sigma, border=cv2.BORDER_CONSTANT)
+            assert fast.sum() == pytest.approx(1.0, rel=1e-4)
+            shift = (fast * yy).sum() / fast.sum() - row
+            assert abs(shift) <= (b - 1) / 2 + 1e-3, (sigma, row, shift)
+            assert np.abs(fast - exact).max() <= 0.1 * exact.max(), (sigma, row)

@@ -62,7 +62,7 @@ def test_epiglottis_and_arytenoids_rise_in_front_of_and_behind_the_glottis():
         0
     ]
     behind = anatomical_tissue_height_mm(params, np.array([0.5 * params.arytenoid_spacing_mm]),
-                                         np.array([params.length_mm + params.arytenoid_distance_mm]))[0]  # fmt: skip
+                                         np.array([params.length_mm + params.arytenoid_distance_mm]))[0]
     assert front > 0.8 * params.epiglottis_height_mm and behind > 0.8 * params.arytenoid_height_mm
 
 
@@ -134,8 +134,16 @@ def test_randomized_specs_draw_within_their_ranges_reproducibly(tmp_path):
     assert [s.randomized for s in first.sequences] == [s.randomized for s in again.sequences]
     assert first.sequences[0].randomized["camera.distance_mm"] == first.sequences[0].spec.camera.distance_mm
     for bad in ('"camera.distance_mm" = [60.0, 40.0]', '"camera.distance_mm" = "far"', 'sequences = 0'):
-        path.write_text(RANDOM_SPEC.format(extra="").replace('sequences = 5', bad if bad.startswith("sequences") else "sequences = 5")
-                        + ("" if bad.startswith("sequences") else bad.replace('"camera.distance_mm"', '"camera.elevation_deg"') + "\n"))  # fmt: skip
+        path.write_text(
+            RANDOM_SPEC.format(extra="").replace(
+                "sequences = 5", bad if bad.startswith("sequences") else "sequences = 5"
+            )
+            + (
+                ""
+                if bad.startswith("sequences")
+                else bad.replace('"camera.distance_mm"', '"camera.elevation_deg"') + "\n"
+            )
+        )
         with pytest.raises(FileFormatError):
             load_benchmark(path)
 
@@ -180,8 +188,13 @@ def user_mesh_files(tmp_path_factory):
 
 def test_user_meshes_replace_the_built_in_anatomy(user_mesh_files):
     folder, reference = user_mesh_files
-    params = LarynxParams(length_mm=12.0, ap_spacing_mm=0.5, mesh_units="cm", fold_mesh=str(folder / "fold.stl"),
-                          tissue_mesh=str(folder / "tissue.ply"))  # fmt: skip
+    params = LarynxParams(
+        length_mm=12.0,
+        ap_spacing_mm=0.5,
+        mesh_units="cm",
+        fold_mesh=str(folder / "fold.stl"),
+        tissue_mesh=str(folder / "tissue.ply"),
+    )
     larynx = build_larynx(params)
     assert larynx.left_fold.length_mm == pytest.approx(12.0, abs=1e-4)
     np.testing.assert_allclose(larynx.right_fold.vertices_mm[:, 0], -larynx.left_fold.vertices_mm[:, 0])

@@ -96,8 +96,13 @@ def test_cornell_box_bench_on_a_tiny_sequence(tiny_spec_factory):
 
     sequence = load_benchmark(tiny_spec_factory(frames=3)).sequences[0]
     figures = _against_cornell_box(sequence, 3)
-    for key in ("full_gt_frame_ms", "cornell_box_frame_ms", "full_gt_frame_over_cornell_box",
-                "depth_matched_cornell_box_frame_ms", "full_gt_frame_over_depth_matched_cornell_box"):  # fmt: skip
+    for key in (
+        "full_gt_frame_ms",
+        "cornell_box_frame_ms",
+        "full_gt_frame_over_cornell_box",
+        "depth_matched_cornell_box_frame_ms",
+        "full_gt_frame_over_depth_matched_cornell_box",
+    ):
         assert math.isfinite(figures[key]) and figures[key] > 0, key
     assert figures["cornell_box_max_depth"] == 8 and figures["depth_matched_cornell_box_max_depth"] == 2
     assert set(f"median_{stage}_ms" for stage in FRAME_STAGES) <= set(figures)

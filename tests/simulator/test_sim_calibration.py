@@ -82,9 +82,10 @@ def test_small_board_preset():
 
 
 def _x_ends(spec):
-    """Per laser view of ``spec``: the lowest and highest grid column x whose dots land on the board inside the
-    image, and how far (mm) outside the board (incl. its margin) the nearest in-image place of a column beyond
-    the grid (x = -1 or x = X, extrapolated) lies; negative = such a place is on the board: the view shows an end."""
+    """Per laser view of ``spec``: the lowest and highest grid column x whose dots land on the board inside
+    the image, and how far (mm) outside the board (incl. its margin) the nearest in-image place of a column
+    beyond the grid (x = -1 or x = X, extrapolated) lies; negative = such a place is on the board: the view
+    shows an end."""
     rig = hle_rig()
     pose_rng = np.random.default_rng(
         np.random.SeedSequence(spec.seed).spawn(4)[0]

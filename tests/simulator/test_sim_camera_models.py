@@ -1,5 +1,5 @@
-"""The simulator renders through every camera distortion model: a tiny laser frame through a fisheye camera puts
-each dot where ``Camera.project`` of the beam's hit says (the ground truth the simulator writes)."""
+"""The simulator renders through every camera distortion model: a tiny laser frame through a fisheye camera
+puts each dot where ``Camera.project`` of the beam's hit says (the ground truth the simulator writes)."""
 
 from __future__ import annotations
 
@@ -15,10 +15,15 @@ from vocalgrid.toolkit.geometry import Camera, ParametricLaserProjector, Plane, 
 #: A tiny, wide fisheye camera (about 110° across 96 px): far from any pinhole.
 FISHEYE = Camera(fx_px=50.0, fy_px=50.0, cx_px=47.3, cy_px=48.6, width_px=96, height_px=96,
                  distortion=(0.05, -0.02, 0.004, -0.001), distortion_model="fisheye")  # fmt: skip
-#: A 5 × 5 grid, 13° between beams, from beside the lens: dots ≈ 10 px apart reaching 30° off axis (wide beams,
-#: ≈ 1.7 px across, so that a centroid finds the centre of each to a few hundredths of a pixel).
-PROJECTOR = ParametricLaserProjector(grid_shape=(5, 5), origin_mm=np.array([4.0, -3.0, 0.0]), R_cam_from_lpu=np.eye(3),
-                                     beam_spacing_rad=np.radians(13.0), centring="symmetric")  # fmt: skip
+#: A 5 × 5 grid, 13° between beams, from beside the lens: dots ≈ 10 px apart reaching 30° off axis (wide
+#: beams, ≈ 1.7 px across, so that a centroid finds the centre of each to a few hundredths of a pixel).
+PROJECTOR = ParametricLaserProjector(
+    grid_shape=(5, 5),
+    origin_mm=np.array([4.0, -3.0, 0.0]),
+    R_cam_from_lpu=np.eye(3),
+    beam_spacing_rad=np.radians(13.0),
+    centring="symmetric",
+)
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +34,14 @@ def mi():
 def plane_shape(mi, depth_mm, half_size_mm=200.0):
     matrix = np.diag([half_size_mm, half_size_mm, 1.0, 1.0])
     matrix[2, 3] = depth_mm
-    return {"type": "rectangle", "to_world": mi.ScalarTransform4f(matrix.tolist()),
-            "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": 0.5}}}}  # fmt: skip
+    return {
+        "type": "rectangle",
+        "to_world": mi.ScalarTransform4f(matrix.tolist()),
+        "bsdf": {
+            "type": "twosided",
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": 0.5}},
+        },
+    }
 
 
 def refined_centroid(image, start_uv_px, *, sigma_px=1.2, radius_px=4, iterations=30):
@@ -79,7 +90,8 @@ def test_a_fisheye_frame_puts_every_dot_at_the_cameras_projection_of_its_hit(mi)
     found = np.array([refined_centroid(image, uv) for uv in start])
     distance = np.linalg.norm(truth[:, None] - found[None], axis=-1).min(axis=1)
     assert distance.max() < 0.08, distance.max()
-    # the same dots through the pinhole part of the camera would lie pixels away off axis: the test sees the model
+    # the same dots through the pinhole part of the camera would lie pixels away off axis: the test sees the
+    # model
     pinhole = Camera(fx_px=50.0, fy_px=50.0, cx_px=47.3, cy_px=48.6, width_px=96, height_px=96)
     off = np.linalg.norm(pinhole.project(rig.beam_hits(plane).xyz_mm.reshape(-1, 3)) - truth, axis=-1)
     assert off.max() > 3.0

@@ -45,7 +45,8 @@ def test_simulate_list_and_bad_input(capsys, tmp_path):
     assert status == 2 and "unknown benchmark spec" in err
     bad = tmp_path / "bad.toml"
     bad.write_text(
-        'format = "vocalgrid.benchmark"\nformat_version = "1.0.0"\nname = "x"\n[camera]\ndistance_mm = "far"\n'
+        'format = "vocalgrid.benchmark"\nformat_version = "1.0.0"\nname = "x"\n'
+        '[camera]\ndistance_mm = "far"\n'
     )
     status, _, err = run(capsys, "simulate", bad, "--out", tmp_path)
     assert status == 2 and "camera.distance_mm" in err and "must be a number" in err
