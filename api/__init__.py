@@ -35,8 +35,8 @@ try:
 except _metadata.PackageNotFoundError:  # pragma: no cover - a source tree that was never installed
     __version__ = "0.0.0+unknown"
 
-#: Public name → (module, attribute) it is imported from on first use. ``__init__.pyi`` beside this file states
-#: each one's type for editors and type checkers (a test keeps the two the same).
+#: Public name → (module, attribute) it is imported from on first use. ``__init__.pyi`` beside this file
+#: states each one's type for editors and type checkers (a test keeps the two the same).
 _LAZY: dict[str, tuple[str, str]] = {
     # rigs and geometry
     "Rig": ("vocalgrid.toolkit.geometry", "Rig"),
@@ -343,7 +343,8 @@ def simulate(
     benchmark = load_benchmark(spec, frames=frames, seed=seed)
     if not 0 <= index < len(benchmark.sequences):
         raise ValueError(
-            f"spec {benchmark.name!r} has {len(benchmark.sequences)} sequences; index {index} is outside 0..{len(benchmark.sequences) - 1}"
+            f"spec {benchmark.name!r} has {len(benchmark.sequences)} sequences; index {index} is outside "
+            f"0..{len(benchmark.sequences) - 1}"
         )
     sequence = benchmark.sequences[index]
     if out_path is not None:
@@ -438,7 +439,8 @@ def calibrate_camera(images: Any, board: BoardSpec, **options: Any) -> CameraCal
     --------
     Four checkerboard views through a known wide-angle camera, rendered with OpenCV:
 
-    >>> from vocalgrid.toolkit.evaluation.synthetic_boards import ENDOSCOPE_BOARD, wide_angle_checkerboard_views
+    >>> from vocalgrid.toolkit.evaluation.synthetic_boards import (
+    ...     ENDOSCOPE_BOARD, wide_angle_checkerboard_views)
     >>> views = wide_angle_checkerboard_views(4, image_size_px=(400, 300), rng=1)
     >>> result = vg.calibrate_camera(views.images, ENDOSCOPE_BOARD, workers=1)
     >>> result.n_corners.tolist()  # the 10 x 7 inner corners in every view
@@ -597,8 +599,8 @@ def _labels_rig(labels: Any, rig: Rig | None, rig_as_given: bool) -> Rig:
 
         if not same_rig(rig, corrected_rig(own, tuple(-v for v in correction))):
             warnings.warn(
-                "the labels were made with another rig than the one given: reconstructing with the labels' rig "
-                "(rig_as_given=True: with the given one)",
+                "the labels were made with another rig than the one given: reconstructing with the labels' "
+                "rig (rig_as_given=True: with the given one)",
                 UserWarning,
                 stacklevel=3,
             )

@@ -62,15 +62,16 @@ from vocalgrid.workflows.reconstruct import reconstruct as reconstruct_file
 __version__: str
 
 __all__ = [
-    "BoardSpec", "CalibrationSimResult", "Camera", "CameraCalibration", "Correspondence", "Dots", "FileFormatError",
-    "FitOptions", "GlottisSegmentation", "LabelSummary", "LabelledVideo", "LabellingScore", "Labels", "LaserCalibration",
-    "LaserView", "Measurements", "Plane", "RIG_PRESETS", "ReconstructResult", "Reconstruction", "Rig", "RigCalibration",
-    "SegmentationScore", "Sequence", "SurfaceReconstruction", "SurfacesFile", "Video", "__version__", "calibrate_camera",
-    "calibrate_lpu", "calibrate_rig", "detect_dots", "label_file", "label_frame", "label_video", "labelling_scores",
-    "load_rig", "measure", "open_video", "read_grey_image", "read_image", "read_labels", "read_sequence", "read_surfaces",
+    "BoardSpec", "CalibrationSimResult", "Camera", "CameraCalibration", "Correspondence", "Dots",
+    "FileFormatError", "FitOptions", "GlottisSegmentation", "LabelSummary", "LabelledVideo", "LabellingScore",
+    "Labels", "LaserCalibration", "LaserView", "Measurements", "Plane", "RIG_PRESETS", "ReconstructResult",
+    "Reconstruction", "Rig", "RigCalibration", "SegmentationScore", "Sequence", "SurfaceReconstruction",
+    "SurfacesFile", "Video", "__version__", "calibrate_camera", "calibrate_lpu", "calibrate_rig",
+    "detect_dots", "label_file", "label_frame", "label_video", "labelling_scores", "load_rig", "measure",
+    "open_video", "read_grey_image", "read_image", "read_labels", "read_sequence", "read_surfaces",
     "read_views", "reconstruct", "reconstruct_file", "review", "score_labelling", "score_labelling_frame",
-    "score_labelling_video", "score_segmentation", "segment_glottis", "simulate", "simulate_calibration", "write_labels",
-    "write_rig",
+    "score_labelling_video", "score_segmentation", "segment_glottis", "simulate", "simulate_calibration",
+    "write_labels", "write_rig",
 ]
 
 _Path = str | os.PathLike[str]
@@ -94,7 +95,8 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
 ) -> Sequence: ...
 def simulate_calibration(
-    out_dir: _Path, *, preset: str = "calib-hle", progress: Callable[[int, int], None] | None = None, **overrides: Any
+    out_dir: _Path, *, preset: str = "calib-hle", progress: Callable[[int, int], None] | None = None,
+    **overrides: Any
 ) -> CalibrationSimResult: ...
 def calibrate_camera(images: Iterable[np.ndarray], board: BoardSpec, **options: Any) -> CameraCalibration: ...
 def calibrate_lpu(

@@ -23,9 +23,10 @@ def add_rig_options(parser: argparse.ArgumentParser) -> None:
         "--rig",
         metavar="RIG",
         help=(
-            f"our rig JSON file (or a .mat with cam + lsr), or an embedded preset: {', '.join(sorted(RIG_PRESETS))}. "
-            "preset:NAME is always the preset; a value with a '/' or a suffix (./hle, rig.json) is always a file; "
-            "a bare preset name that is also a file or folder here is refused as ambiguous"
+            "our rig JSON file (or a .mat with cam + lsr), or an embedded preset: "
+            f"{', '.join(sorted(RIG_PRESETS))}. preset:NAME is always the preset; a value with a '/' or a "
+            "suffix (./hle, rig.json) is always a file; a bare preset name that is also a file or folder "
+            "here is refused as ambiguous"
         ),
     )
     group.add_argument(
@@ -96,7 +97,8 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def number_in(kind: Callable[[str], Any], *, low: float | None = None, high: float | None = None,
               expected: str) -> Callable[[str], Any]:
-    """An argparse ``type=`` that reads ``kind(text)`` (``int`` or ``float``) and keeps ``low <= value <= high``.
+    """An argparse ``type=`` that reads ``kind(text)`` (``int`` or ``float``) and keeps ``low <= value <=
+    high``.
 
     Parameters
     ----------
@@ -110,7 +112,8 @@ def number_in(kind: Callable[[str], Any], *, low: float | None = None, high: flo
     Returns
     -------
     callable
-        The parser; it raises :class:`argparse.ArgumentTypeError` for text that is no such number or out of bounds.
+        The parser; it raises :class:`argparse.ArgumentTypeError` for text that is no such number or out of
+        bounds.
     """
 
     def parse(text: str) -> Any:
@@ -131,7 +134,8 @@ def print_json(value: Any) -> None:
 
 
 def add_fps_option(parser: argparse.ArgumentParser, what: str = "the results") -> None:
-    """``--fps HZ``: the recording's frame rate, for inputs that do not state it (or to override what they state)."""
+    """``--fps HZ``: the recording's frame rate, for inputs that do not state it (or to override what they
+    state)."""
     from vocalgrid.datasets.frame_rate import DEFAULT_FPS
 
     parser.add_argument(

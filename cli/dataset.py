@@ -1,4 +1,5 @@
-"""``vocalgrid dataset validate | preview | convert-hle``: check sequence files, look at them, convert the HLE dataset."""
+"""``vocalgrid dataset validate | preview | convert-hle``: check sequence files, look at them, convert the HLE
+dataset."""
 
 from __future__ import annotations
 
@@ -16,16 +17,16 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     validate = sub.add_parser(
         "validate",
         help="check sequence files (schema, shapes, NaN rules, format version); exit 1 on any problem",
-        description="Check a sequence file or every .h5 in a folder: schema, shapes, NaN rules, format version. "
-        "Lists every problem; the exit status is 1 if any file has one.",
+        description="Check a sequence file or every .h5 in a folder: schema, shapes, NaN rules, format "
+        "version. Lists every problem; the exit status is 1 if any file has one.",
     )
     validate.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="sequence .h5 files or folders")
     validate.set_defaults(run=run_validate)
     preview = sub.add_parser(
         "preview",
         help="draw frames with their ground-truth dots and labels into a PNG",
-        description="Draw chosen frames of a sequence side by side: the frame, and the frame with the ground-truth "
-        "dot positions (coloured by grid index) over the label map.",
+        description="Draw chosen frames of a sequence side by side: the frame, and the frame with the "
+        "ground-truth dot positions (coloured by grid index) over the label map.",
     )
     preview.add_argument("sequence", type=Path, metavar="SEQUENCE.h5")
     preview.add_argument(
@@ -43,9 +44,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     convert = sub.add_parser(
         "convert-hle",
         help="convert an HLE dataset (XX/XX.avi + XX/XX.json) into sequence .h5 files with its manual labels",
-        description="Read the subjects of an HLE dataset folder (XX/XX.avi + XX/XX.json, shared camera_calibration.json "
-        "and laser_calibration.json) and write OUT/XX.h5 per subject: frames and rig as every sequence file, the manual "
-        "labels (2DPoints with Offset applied, rasterised GlottalSegmentation, GlottalMidline, 3DPoints) under manual/.",
+        description="Read the subjects of an HLE dataset folder (XX/XX.avi + XX/XX.json, shared "
+        "camera_calibration.json and laser_calibration.json) and write OUT/XX.h5 per subject: frames and rig "
+        "as every sequence file, the manual labels (2DPoints with Offset applied, rasterised "
+        "GlottalSegmentation, GlottalMidline, 3DPoints) under manual/.",
     )
     convert.add_argument("hle_dir", type=Path, metavar="HLE_DIR", help="the HLE dataset folder")
     convert.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder for XX.h5")
@@ -126,7 +128,8 @@ def run_convert_hle(args: argparse.Namespace) -> int:
     refuse_input_as_output(args.out, inputs, writes=[glob.escape(f"{name}.h5") for name in chosen])
     check_output_folder(args.out)  # before any video is read
     print(
-        f"convert-hle {dataset.root}: subjects {' '.join(chosen)}; calibration {dataset.camera_path} + {dataset.laser_path.name}"
+        f"convert-hle {dataset.root}: subjects {' '.join(chosen)}; calibration {dataset.camera_path} + "
+        f"{dataset.laser_path.name}"
     )
 
     def progress(done: int, total: int, name: str) -> None:

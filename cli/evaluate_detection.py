@@ -65,8 +65,9 @@ def run(args: argparse.Namespace) -> int:
         if r.detection[2.0].n_true == 0:  # nothing to match: no score, not "P 0, R nan"
             row.update({key: float("nan") for key in detection_keys})
             row["note"] = (
-                f"no true dots: gt/beam_uv_px shows no dot in the {r.n_frames} frame(s) scored, so P, R and F1 are "
-                f"undefined ({r.detection[2.0].n_detected} detections, nothing to match them with); left out of the means"
+                f"no true dots: gt/beam_uv_px shows no dot in the {r.n_frames} frame(s) scored, so P, R and "
+                f"F1 are undefined ({r.detection[2.0].n_detected} detections, nothing to match them with); "
+                "left out of the means"
             )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a mean over no scored sequence is NaN (printed n/a)
@@ -78,13 +79,15 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json({"sequences": rows, "mean": mean})
         return 0
-    header = f"{'sequence':<48} {'P@1':>5} {'R@1':>5} {'F1@1':>5} {'P@2':>5} {'R@2':>5} {'F1@2':>5} {'err px':>6} {'IoU':>5} {'Dice':>5}"
+    header = (f"{'sequence':<48} {'P@1':>5} {'R@1':>5} {'F1@1':>5} {'P@2':>5} {'R@2':>5} {'F1@2':>5} "
+              f"{'err px':>6} {'IoU':>5} {'Dice':>5}")
     print(header)
     for row in [*rows, {"sequence": "mean", **mean}]:
         print(
-            f"{row['sequence'][:48]:<48} {_cell(row['precision_1px'])} {_cell(row['recall_1px'])} {_cell(row['f1_1px'])} "
-            f"{_cell(row['precision_2px'])} {_cell(row['recall_2px'])} {_cell(row['f1_2px'])} {_cell(row['error_px'], 6, '.2f')} "
-            f"{_cell(row['iou'])} {_cell(row['dice'])}"
+            f"{row['sequence'][:48]:<48} {_cell(row['precision_1px'])} {_cell(row['recall_1px'])} "
+            f"{_cell(row['f1_1px'])} {_cell(row['precision_2px'])} {_cell(row['recall_2px'])} "
+            f"{_cell(row['f1_2px'])} {_cell(row['error_px'], 6, '.2f')} {_cell(row['iou'])} "
+            f"{_cell(row['dice'])}"
         )
     for row in rows:
         if "note" in row:

@@ -35,11 +35,12 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
             "Label the most-closed frame of every sequence of a benchmark with each method and score it "
             "with the L1 grid error (20 random ROIs per video) and coverage. Writes Markdown, CSV, a plot "
             "and the per-video runs (JSON) to --out, and prints the tables. With --hle HLE_DIR instead of "
-            "--benchmark, the truth is the HLE manual labels (2DPoints with Offset added to the grid indices), the "
-            "labelled frame each subject's most-closed annotated frame, and the tables have one column per subject. "
-            "On the paper's own setup (silicone-real, table1-silicone) it also writes table1-INPUT.md / .png: the table "
-            "in the paper's layout with the paper's figures beside ours, and both per viewing angle. The baselines "
-            "follow the paper's text by default (--as paper), which reproduces its Table 1 for MS and GA (docs/table1.md)."
+            "--benchmark, the truth is the HLE manual labels (2DPoints with Offset added to the grid "
+            "indices), the labelled frame each subject's most-closed annotated frame, and the tables have "
+            "one column per subject. On the paper's own setup (silicone-real, table1-silicone) it also "
+            "writes table1-INPUT.md / .png: the table in the paper's layout with the paper's figures beside "
+            "ours, and both per viewing angle. The baselines follow the paper's text by default (--as "
+            "paper), which reproduces its Table 1 for MS and GA (docs/table1.md)."
         ),
     )
     source = parser.add_mutually_exclusive_group(required=True)
@@ -82,8 +83,9 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
         dest="inputs",
         choices=tuple(dict.fromkeys((*LABELLING_INPUTS, *HLE_LABELLING_INPUTS))),
         metavar="INPUT",
-        help="dot sources: gt-noisy (GT + noise, drops, spurious), detected (toolkit.detection); default both when detection "
-        "exists. With --hle: manual (the manual dots, unperturbed), detected; default manual",
+        help="dot sources: gt-noisy (GT + noise, drops, spurious), detected (toolkit.detection); default "
+        "both when detection exists. With --hle: manual (the manual dots, unperturbed), detected; default "
+        "manual",
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument(
@@ -107,20 +109,22 @@ def add_parser(subcommands: argparse._SubParsersAction) -> None:
         dest="baselines_as",
         choices=BASELINES_AS,
         default=DEFAULT_BASELINES_AS,
-        help="where the seed paper's text and its published code differ, which the baselines MS, GA, RHC follow: paper = "
-        "MS sweeps the text's working distance, 50-80 mm of camera depth (reproduces the paper's Table 1 for MS and GA); "
-        "code = 40-80 mm along each beam, as the published code does (MS and GA then come out 3-4x the paper's L1: "
-        "the sweep starts far in front of the surface, where beams visited early take other beams' dots). ours is the same either way "
-        f"(default {DEFAULT_BASELINES_AS}; docs/table1.md)",
+        help="where the seed paper's text and its published code differ, which the baselines MS, GA, RHC "
+        "follow: paper = MS sweeps the text's working distance, 50-80 mm of camera depth (reproduces the "
+        "paper's Table 1 for MS and GA); code = 40-80 mm along each beam, as the published code does (MS and "
+        "GA then come out 3-4x the paper's L1: the sweep starts far in front of the surface, where beams "
+        "visited early take other beams' dots). ours is the same either way (default "
+        f"{DEFAULT_BASELINES_AS}; docs/table1.md)",
     )
     parser.add_argument(
         "--lpu-error-deg",
         type=float,
         default=0.0,
         metavar="DEG",
-        help="--benchmark: give every labeller the rig with its LPU turned by DEG degrees about the camera x axis, a "
-        "calibration error as real rigs have (the truth stays as rendered; default 0 = the exact rig). RHC needs about "
-        "0.1 to come out as in the paper's Table 1; with the exact rig it is near 0 (docs/table1.md)",
+        help="--benchmark: give every labeller the rig with its LPU turned by DEG degrees about the camera x "
+        "axis, a calibration error as real rigs have (the truth stays as rendered; default 0 = the exact "
+        "rig). RHC needs about 0.1 to come out as in the paper's Table 1; with the exact rig it is near 0 "
+        "(docs/table1.md)",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON instead of tables")
     parser.set_defaults(run=run_labelling)
@@ -183,8 +187,9 @@ def run_labelling(args: argparse.Namespace) -> int:
         )
         inputs = args.inputs or ["manual"]
         print(
-            f"evaluate labelling: HLE dataset {data}, subjects {' '.join(args.subjects) if args.subjects else 'all'}, "
-            f"methods {' '.join(args.methods)}, inputs {' '.join(inputs)}",
+            f"evaluate labelling: HLE dataset {data}, subjects "
+            f"{' '.join(args.subjects) if args.subjects else 'all'}, methods {' '.join(args.methods)}, "
+            f"inputs {' '.join(inputs)}",
             file=sys.stderr,
         )
         evaluation = evaluate_hle_labelling(
@@ -211,8 +216,8 @@ def run_labelling(args: argparse.Namespace) -> int:
             writes=_WRITES,
         )
         print(
-            f"evaluate labelling: {len(files)} sequences from {data}, methods {' '.join(args.methods)}, inputs {' '.join(inputs)}, "
-            f"baselines as {args.baselines_as}"
+            f"evaluate labelling: {len(files)} sequences from {data}, methods {' '.join(args.methods)}, "
+            f"inputs {' '.join(inputs)}, baselines as {args.baselines_as}"
             + (f", LPU off by {args.lpu_error_deg:g}°" if args.lpu_error_deg else ""),
             file=sys.stderr,
         )

@@ -76,8 +76,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
             print(f"  {fold:5s} {s['note']}")
             continue
         print(
-            f"  {fold:5s} mean {s['mean_mm']:.4f}  median {s['median_mm']:.4f}  P95 {s['p95_mm']:.4f}  Hausdorff {s['hausdorff_mm']:.3f}  "
-            f"Chamfer {s['chamfer_mm']:.4f} (pred->gt {s['pred_to_gt_mean_mm']:.4f} + gt->pred {s['gt_to_pred_mean_mm']:.4f}) mm"
+            f"  {fold:5s} mean {s['mean_mm']:.4f}  median {s['median_mm']:.4f}  P95 {s['p95_mm']:.4f}  "
+            f"Hausdorff {s['hausdorff_mm']:.3f}  Chamfer {s['chamfer_mm']:.4f} (pred->gt "
+            f"{s['pred_to_gt_mean_mm']:.4f} + gt->pred {s['gt_to_pred_mean_mm']:.4f}) mm"
         )
     print(f"  {report['visible_region']}")
     seen = report["visible_surface"]
@@ -88,9 +89,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
             continue
         band, far = s["medial_band"], s["far_from_dots"]
         print(
-            f"  visible {fold:5s} mean {s['mean_mm']:.4f}  median {s['median_mm']:.4f}  P95 {s['p95_mm']:.4f}  max {s['max_mm']:.3f} mm"
-            f" ({s['n']} px); medial band ({seen['band_px']:g} px) mean {band['mean_mm']:.4f} P95 {band['p95_mm']:.4f};"
-            f" > {seen['far_px']:g} px from dots {100 * far['fraction']:.1f} %: mean {far['mean_mm']:.4f} P95 {far['p95_mm']:.4f}"
+            f"  visible {fold:5s} mean {s['mean_mm']:.4f}  median {s['median_mm']:.4f}  P95 "
+            f"{s['p95_mm']:.4f}  max {s['max_mm']:.3f} mm ({s['n']} px); medial band ({seen['band_px']:g} "
+            f"px) mean {band['mean_mm']:.4f} P95 {band['p95_mm']:.4f}; > {seen['far_px']:g} px from dots "
+            f"{100 * far['fraction']:.1f} %: mean {far['mean_mm']:.4f} P95 {far['p95_mm']:.4f}"
         )
     print("  triangulation error by true depth (mm):")
     for row in report["triangulation_by_depth"]:
@@ -100,7 +102,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
             else f"{row['depth_min_mm']:.0f}-{row['depth_max_mm']:.0f} mm"
         )
         print(
-            f"    {span:>10}  n {row['n']:6d}  mean {row['mean_mm']:.4f}  P95 {row['p95_mm']:.4f}  max {row['max_mm']:.4f}"
+            f"    {span:>10}  n {row['n']:6d}  mean {row['mean_mm']:.4f}  P95 {row['p95_mm']:.4f}  max "
+            f"{row['max_mm']:.4f}"
         )
     errors = report["measurements"].get("abs_error", {})
     for fold in ("left", "right"):
@@ -120,7 +123,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
             print(f"  {key} error {errors[key]:.4f}")
     rate = report["frame_rate"]
     print(
-        f"  velocities and F0 at {rate['pred_fps']:g} fps (the reconstruction's), the truth's at {rate['gt_fps']:g} fps (the sequence's)"
+        f"  velocities and F0 at {rate['pred_fps']:g} fps (the reconstruction's), the truth's at "
+        f"{rate['gt_fps']:g} fps (the sequence's)"
     )
     if "note" in rate:
         print(f"warning: {rate['note']}", file=sys.stderr)

@@ -13,9 +13,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     sub = parser.add_subparsers(dest="export_format", metavar="FORMAT", required=True)
     hle = sub.add_parser(
         "hle",
-        help="frames (PNG folder or lossless AVI) + HLE-layout JSON (2DPoints, 3DPoints, GlottalSegmentation, ...)",
-        description="Write DIR/NAME.json (2DPoints F×X×Y×2 with NaN where unseen, 3DPoints, GlottalSegmentation, "
-        "GlottalMidline, Offset = [0, 0]) and the frames as DIR/NAME/NNNNN.png or DIR/NAME.avi (FFV1, lossless).",
+        help="frames (PNG folder or lossless AVI) + HLE-layout JSON (2DPoints, 3DPoints, "
+             "GlottalSegmentation, ...)",
+        description="Write DIR/NAME.json (2DPoints F×X×Y×2 with NaN where unseen, 3DPoints, "
+        "GlottalSegmentation, GlottalMidline, Offset = [0, 0]) and the frames as DIR/NAME/NNNNN.png or "
+        "DIR/NAME.avi (FFV1, lossless).",
     )
     hle.add_argument(
         "sequences", nargs="+", type=Path, metavar="SEQUENCE.h5", help="simulated sequence file(s)"
@@ -28,8 +30,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     bagls = sub.add_parser(
         "bagls",
         help="frames + glottis masks in the BAGLS layout (N.png, N_seg.png, N.meta) for training segmenters",
-        description="Write every --every-th frame of the sequences as DIR/N.png (frame), DIR/N_seg.png (glottis "
-        "mask, 0/255) and DIR/N.meta (JSON), numbering frames from --start.",
+        description="Write every --every-th frame of the sequences as DIR/N.png (frame), DIR/N_seg.png "
+        "(glottis mask, 0/255) and DIR/N.meta (JSON), numbering frames from --start.",
     )
     bagls.add_argument(
         "sequences", nargs="+", type=Path, metavar="SEQUENCE.h5", help="simulated sequence file(s)"
@@ -53,13 +55,14 @@ def _sequences(args: argparse.Namespace) -> list[tuple[str, Path]]:
 
 
 def _refuse_same_names(sequences: list[Path], what: str) -> None:
-    """Refuse, before anything is written, two inputs whose outputs have the same name (the first would be lost)."""
+    """Refuse, before anything is written, two inputs whose outputs have the same name (the first would be
+    lost)."""
     seen: dict[str, Path] = {}
     for path in sequences:
         if path.stem in seen:
             raise ValueError(
-                f"two inputs would write the same {what.format(stem=path.stem)}: {seen[path.stem]} and {path} "
-                "(rename one, or export them into different --out folders; nothing was written)"
+                f"two inputs would write the same {what.format(stem=path.stem)}: {seen[path.stem]} and "
+                f"{path} (rename one, or export them into different --out folders; nothing was written)"
             )
         seen[path.stem] = path
 
@@ -104,6 +107,7 @@ def run_export_bagls(args: argparse.Namespace) -> int:
         args.sequences, args.out, every=args.every, start_index=args.start, overwrite=args.overwrite
     )
     print(
-        f"wrote {count} frames ({args.start}.png … {args.start + count - 1}.png with _seg.png and .meta) to {args.out}"
+        f"wrote {count} frames ({args.start}.png … {args.start + count - 1}.png with _seg.png and .meta) to "
+        f"{args.out}"
     )
     return 0

@@ -96,17 +96,19 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         type=_anchor,
         default=None,
         metavar="[FRAME:]U,V:X,Y",
-        help="fix the grid index when you know it: the dot nearest pixel (U, V) is beam (X, Y) (as calibrate laser's "
-        "--hint); with FRAME, in that frame, which is then the one labelled (default: the frame the labeller "
-        "picks; the dots move by a few pixels at most). The LPU turn is fitted to it; --method ours only",
+        help="fix the grid index when you know it: the dot nearest pixel (U, V) is beam (X, Y) (as calibrate "
+        "laser's --hint); with FRAME, in that frame, which is then the one labelled (default: the frame the "
+        "labeller picks; the dots move by a few pixels at most). The LPU turn is fitted to it; --method ours "
+        "only",
     )
     parser.add_argument(
         "--report",
         type=Path,
         default=None,
         metavar="DIR",
-        help="also write a report for a person to check the labels: DIR/report.md with the labelled frame drawn "
-        "(labels.png), the rig correction, the index confidence and its reliability diagram (reliability.png)",
+        help="also write a report for a person to check the labels: DIR/report.md with the labelled frame "
+        "drawn (labels.png), the rig correction, the index confidence and its reliability diagram "
+        "(reliability.png)",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(run=run_label)
@@ -154,7 +156,8 @@ def run_label(args: argparse.Namespace) -> int:
         raise ValueError(f"--out must end in .json (HLE layout) or .h5 (our layout), got {args.out}")
     if args.anchor is not None and args.method != "ours":
         raise ValueError(
-            f"--anchor works with --method ours (the baselines choose no grid offset to fix), not --method {args.method}"
+            "--anchor works with --method ours (the baselines choose no grid offset to fix), not --method "
+            f"{args.method}"
         )
     given = args.rig is not None or args.camera is not None or args.laser is not None
     rig, rig_source = rig_from_args(args) if given else (None, None)
@@ -195,8 +198,9 @@ def run_label(args: argparse.Namespace) -> int:
     except ValueError as error:
         if str(error).startswith("ambiguous grid offset"):
             raise ValueError(
-                f"{error} (without --min-confidence, or with --min-confidence 0, the best offset is labelled, said to be "
-                "uncertain and its confidence recorded; --anchor U,V:X,Y fixes the index)"
+                f"{error} (without --min-confidence, or with --min-confidence 0, the best offset is "
+                "labelled, said to be uncertain and its confidence recorded; --anchor U,V:X,Y fixes the "
+                "index)"
             ) from None
         raise
     finally:
@@ -211,9 +215,9 @@ def run_label(args: argparse.Namespace) -> int:
         return 0
     print(f"rig: {summary.rig_source}", file=sys.stderr)
     print(
-        f"labelled frame {summary.labelled_frame} ({summary.method}); dots labelled per frame: mean {summary.dots_labelled_per_frame_mean:.1f}, "
-        f"min {summary.dots_labelled_per_frame_min}, max {summary.dots_labelled_per_frame_max} "
-        f"(of {summary.dots_detected_per_frame_mean:.1f} detected)"
+        f"labelled frame {summary.labelled_frame} ({summary.method}); dots labelled per frame: mean "
+        f"{summary.dots_labelled_per_frame_mean:.1f}, min {summary.dots_labelled_per_frame_min}, max "
+        f"{summary.dots_labelled_per_frame_max} (of {summary.dots_detected_per_frame_mean:.1f} detected)"
     )
     if summary.anchor:
         print(
@@ -221,27 +225,32 @@ def run_label(args: argparse.Namespace) -> int:
         )
     elif summary.method != "ours":
         print(
-            f"grid index: {summary.method}'s own (the baselines give no confidence); median depth {summary.median_depth_mm:.1f} mm"
+            f"grid index: {summary.method}'s own (the baselines give no confidence); median depth "
+            f"{summary.median_depth_mm:.1f} mm"
         )
     else:
         print(
-            f"grid index confidence {summary.index_confidence:.2f} (calibrated; the labeller's offset confidence "
-            f"{summary.offset_confidence:.2f}, margin {summary.offset_margin:.1f} dots); median depth {summary.median_depth_mm:.1f} mm"
+            f"grid index confidence {summary.index_confidence:.2f} (calibrated; the labeller's offset "
+            f"confidence {summary.offset_confidence:.2f}, margin {summary.offset_margin:.1f} dots); median "
+            f"depth {summary.median_depth_mm:.1f} mm"
         )
     if summary.lpu_correction_deg > 0:
         print(
-            f"the dots miss the rig's epipolar lines: triangulated with the LPU turned by {summary.lpu_correction_deg:.2f}° "
-            f"(roll {summary.lpu_roll_deg:+.2f}°, tilt {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift, as a "
-            f"crop offset; median epipolar residual {summary.residual_before_px:.2f} px as given, {summary.residual_after_px:.2f} px "
-            "corrected; fitted to the labels, the corrected rig is stored with them: vocalgrid rig fit writes it for reuse)"
+            "the dots miss the rig's epipolar lines: triangulated with the LPU turned by "
+            f"{summary.lpu_correction_deg:.2f}° (roll {summary.lpu_roll_deg:+.2f}°, tilt "
+            f"{summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift, as a crop offset; "
+            f"median epipolar residual {summary.residual_before_px:.2f} px as given, "
+            f"{summary.residual_after_px:.2f} px corrected; fitted to the labels, the corrected rig is "
+            "stored with them: vocalgrid rig fit writes it for reuse)"
         )
     rate = f", {summary.frames_per_s:.0f} frames/s" if summary.frames > 1 else ""
     print(f"mean reprojection error {summary.mean_reprojection_error_px:.3f} px; {summary.frames} "
           f"frame{'s' if summary.frames != 1 else ''} in {summary.seconds['total']:.1f} s{rate}")
     recorded = summary.frames / summary.fps
     print(
-        f"frame rate {summary.fps:g} fps {'assumed ' if summary.fps_source == 'default' else ''}({summary.fps_note}): "
-        f"the recording lasts {recorded:.4g} s"
+        f"frame rate {summary.fps:g} fps "
+        f"{'assumed ' if summary.fps_source == 'default' else ''}({summary.fps_note}): the recording lasts "
+        f"{recorded:.4g} s"
         + ("; the rate is not stored with the labels" if summary.fps_source == "default" else "")
     )
     print(f"wrote {args.out}" + (f" and the report {summary.report}" if summary.report else ""))

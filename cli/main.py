@@ -44,13 +44,15 @@ def build_parser() -> argparse.ArgumentParser:
             "structured-light laryngoscopy. Lengths are in mm; see docs/conventions.md."
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="Run 'vocalgrid COMMAND --help' for the options of a command. Try: vocalgrid rig show --rig hle",
+        epilog="Run 'vocalgrid COMMAND --help' for the options of a command. Try: vocalgrid rig show --rig "
+               "hle",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details to stderr")
     parser.add_argument(
         "--debug",
         action="store_true",
-        help="show the Python traceback of a failure instead of the one-line message (also accepted after the command)",
+        help="show the Python traceback of a failure instead of the one-line message (also accepted after "
+             "the command)",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     rig.add_parser(commands)
@@ -92,7 +94,8 @@ def _split_debug(argv: Sequence[str]) -> tuple[list[str], bool]:
 def _print_any_file_name() -> None:
     """Let stdout print file names that are not text in its encoding (a folder made from other bytes, which
     Python holds with surrogate escapes): as the bytes of the name (``surrogateescape``), instead of failing
-    with ``UnicodeEncodeError`` after the work is done. (stderr already escapes them: ``backslashreplace``.)"""
+    with ``UnicodeEncodeError`` after the work is done. (stderr already escapes them:
+    ``backslashreplace``.)"""
     stream = sys.stdout
     if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
         try:

@@ -4,8 +4,9 @@ For our sequence files the rig and the frame rate come from the file. Without ``
 runs on the video (detection, glottis segmentation, correspondence, tracking); ``--labels gt`` uses a
 simulated sequence's true dots, ``--labels FILE`` a labels file (``vocalgrid label`` output, or the HLE JSON
 layout with ``2DPoints`` + ``Offset``). VIDEO_OR_LABELS may also be an ``.avi`` / ``.mp4`` / PNG folder or a
-labels file itself (then give ``--rig`` where the file holds no calibration). Writes ``surfaces.h5``, ``measurements.csv``, ``summary.json``,
-renders (``render_NNNNN.png``, ``cycle.gif``), ``measurements.png`` and optionally per-frame meshes.
+labels file itself (then give ``--rig`` where the file holds no calibration). Writes ``surfaces.h5``,
+``measurements.csv``, ``summary.json``, renders (``render_NNNNN.png``, ``cycle.gif``), ``measurements.png``
+and optionally per-frame meshes.
 
 Velocities, F0 and times depend on the recording's frame rate: the one the input states (a sequence's, our
 labels file's, an HLE JSON's RecordedFrameRateHz, a video's; see ``vocalgrid label --help``) or --fps. It is
@@ -48,15 +49,16 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--labels",
         metavar="gt|FILE",
-        help="dot labels: 'gt' (true dots of a simulated sequence) or a labels file (.h5 / HLE .json); default: run our labeller",
+        help="dot labels: 'gt' (true dots of a simulated sequence) or a labels file (.h5 / HLE .json); "
+             "default: run our labeller",
     )
     add_rig_options(parser)
     parser.add_argument(
         "--rig-as-given",
         action="store_true",
-        help="triangulate with the rig as given (--rig, else the sequence's stored rig or the calibration beside "
-        "the video) even where the labels were made with another; by default the rig the labels were made "
-        "with is used, the LPU correction the labeller fitted and stored with them included",
+        help="triangulate with the rig as given (--rig, else the sequence's stored rig or the calibration "
+        "beside the video) even where the labels were made with another; by default the rig the labels were "
+        "made with is used, the LPU correction the labeller fitted and stored with them included",
     )
     parser.add_argument(
         "--net",
@@ -117,7 +119,8 @@ def _net(text: str) -> tuple[int, int]:
 
 
 def _labels_said(args: argparse.Namespace) -> str:
-    """Where the dots come from, for the header line: --labels, the input itself when it is a labels file, or our labeller."""
+    """Where the dots come from, for the header line: --labels, the input itself when it is a labels file, or
+    our labeller."""
     from vocalgrid.workflows.reconstruct import _labels_file_kind
 
     if args.labels:
@@ -170,7 +173,8 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     )
     if not args.json:
         print(
-            f"vocalgrid reconstruct {args.source} -> {args.out}  (labels: {_labels_said(args)}, net {n_v}x{n_u}, smoothness {options.smoothness})",
+            f"vocalgrid reconstruct {args.source} -> {args.out}  (labels: {_labels_said(args)}, net "
+            f"{n_v}x{n_u}, smoothness {options.smoothness})",
             file=sys.stderr,
         )
     start = time.perf_counter()
@@ -213,8 +217,9 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     status = 0 if report["fitted"] else 1
     if not report["fitted"]:
         print(
-            f"vocalgrid reconstruct: error: no frame of {args.source} could be fitted (fewer than --min-points "
-            f"{options.min_points} dots per fold in every frame); the files written mark every frame unfitted",
+            f"vocalgrid reconstruct: error: no frame of {args.source} could be fitted (fewer than "
+            f"--min-points {options.min_points} dots per fold in every frame); the files written mark every "
+            "frame unfitted",
             file=sys.stderr,
         )
     if args.json:
@@ -222,21 +227,25 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         return status
     print(f"rig: {result.rig_source}", file=sys.stderr)
     print(
-        f"fitted {report['fitted']} / {report['frames']} frames in {result.fit_seconds:.2f} s ({report['fit_frames_per_s']:.0f} frames/s)"
+        f"fitted {report['fitted']} / {report['frames']} frames in {result.fit_seconds:.2f} s "
+        f"({report['fit_frames_per_s']:.0f} frames/s)"
     )
     if report["unfitted_frames"]:
         print(
-            f"not fitted (marked, kept in place): {report['unfitted_frames'][:20]}{' ...' if len(report['unfitted_frames']) > 20 else ''}"
+            "not fitted (marked, kept in place): "
+            f"{report['unfitted_frames'][:20]}{' ...' if len(report['unfitted_frames']) > 20 else ''}"
         )
     summary = result.measurements.summary
     for fold in ("left", "right"):
         print(
-            f"  {fold:5s}  vertical amplitude {summary.get(f'{fold}_ap50_vertical_amplitude_mm', float('nan')):.3f} mm, "
-            f"lateral amplitude {summary.get(f'{fold}_ap50_lateral_amplitude_mm', float('nan')):.3f} mm, "
-            f"peak velocity {summary.get(f'{fold}_ap50_peak_vertical_velocity_mm_per_s', float('nan')):.0f} mm/s"
+            f"  {fold:5s}  vertical amplitude "
+            f"{summary.get(f'{fold}_ap50_vertical_amplitude_mm', float('nan')):.3f} mm, lateral amplitude "
+            f"{summary.get(f'{fold}_ap50_lateral_amplitude_mm', float('nan')):.3f} mm, peak velocity "
+            f"{summary.get(f'{fold}_ap50_peak_vertical_velocity_mm_per_s', float('nan')):.0f} mm/s"
         )
     print(
-        f"  F0 {summary.get('f0_hz', float('nan')):.1f} Hz, left-right lateral phase {summary.get('left_minus_right_lateral_phase_rad', float('nan')):.3f} rad"
+        f"  F0 {summary.get('f0_hz', float('nan')):.1f} Hz, left-right lateral phase "
+        f"{summary.get('left_minus_right_lateral_phase_rad', float('nan')):.3f} rad"
     )
     if result.frame_rate is not None:
         print(f"  velocities, F0 and times at {result.frame_rate.describe()}")

@@ -1,10 +1,10 @@
-"""``vocalgrid review LABELS [--video VIDEO]``: look at a labels file over its frames in the browser, correct it,
-save the corrections as a new file.
+"""``vocalgrid review LABELS [--video VIDEO]``: look at a labels file over its frames in the browser, correct
+it, save the corrections as a new file.
 
 The page is served on 127.0.0.1 only, at an address with a random token (printed; opened in the default
-browser unless --no-browser); it works offline. It shows each frame with its dots coloured by beam (hover: beam,
-depth, confidence, track), the glottis outline and, on demand, the rig's epipolar segments; play, step and
-scrub; a timeline of coverage, confidence, refused and edited frames. Corrections: shift the whole
+browser unless --no-browser); it works offline. It shows each frame with its dots coloured by beam (hover:
+beam, depth, confidence, track), the glottis outline and, on demand, the rig's epipolar segments; play, step
+and scrub; a timeline of coverage, confidence, refused and edited frames. Corrections: shift the whole
 recording's grid index by a beam (with the median depth and glottis length it gives), anchor a dot to a beam,
 delete a dot, add a missed one (snapped to its centre), move the glottis outline; undo and redo. Saving writes
 a new labels file (the corrections re-triangulated and recorded in its provenance) or the HLE layout, into

@@ -1,4 +1,5 @@
-"""``vocalgrid rig show | project | convert | fit``: inspect and convert camera + laser calibrations, and fit one to a recording."""
+"""``vocalgrid rig show | project | convert | fit``: inspect and convert camera + laser calibrations, and fit
+one to a recording."""
 
 from __future__ import annotations
 
@@ -26,8 +27,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     show = sub.add_parser(
         "show",
         help="summarise a rig: field of view, grid, α, baseline, where the grid lands",
-        description="Summarise a rig: camera field of view, grid, beam spacing α, baseline, and where the grid "
-        "lands on fronto-parallel planes (dots inside the frame, spacing). --json adds every beam.",
+        description="Summarise a rig: camera field of view, grid, beam spacing α, baseline, and where the "
+        "grid lands on fronto-parallel planes (dots inside the frame, spacing). --json adds every beam.",
     )
     add_rig_options(show)
     show.add_argument(
@@ -66,8 +67,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     convert = sub.add_parser(
         "convert",
         help="convert between our rig JSON and the HLE camera/laser JSON pair",
-        description="Convert a rig (any readable form) to our rig JSON (--to rig --out RIG.json) or to the HLE "
-        "pair (--to hle --out DIR, writing DIR/camera_calibration.json and DIR/laser_calibration.json).",
+        description="Convert a rig (any readable form) to our rig JSON (--to rig --out RIG.json) or to the "
+        "HLE pair (--to hle --out DIR, writing DIR/camera_calibration.json and DIR/laser_calibration.json).",
     )
     add_rig_options(convert)
     convert.add_argument("--to", choices=("rig", "hle"), required=True, help="output layout")
@@ -77,12 +78,13 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     fit = sub.add_parser(
         "fit",
         help="fit the rig to a recording whose rig moved since calibration (LPU roll, tilt, crop offset)",
-        description="Fit the rig to a recording: label it (as vocalgrid label does) and take the turn of the LPU its "
-        "dots need, then write the fitted rig as our rig JSON. Real rigs move between calibration and recording: "
-        "the LPU rolls and tilts in its mount, the sensor is read out with another crop; the lattice's orientation "
-        "in one frame gives the roll, the dots' epipolar residuals the rest. Prints the roll, the tilt (and the "
-        "image shift it amounts to, which a crop offset looks like) and the dots' median epipolar residual before "
-        "and after. Refused, saying the range searched, when no rig within it fits.",
+        description="Fit the rig to a recording: label it (as vocalgrid label does) and take the turn of the "
+        "LPU its dots need, then write the fitted rig as our rig JSON. Real rigs move between calibration "
+        "and recording: the LPU rolls and tilts in its mount, the sensor is read out with another crop; the "
+        "lattice's orientation in one frame gives the roll, the dots' epipolar residuals the rest. Prints "
+        "the roll, the tilt (and the image shift it amounts to, which a crop offset looks like) and the "
+        "dots' median epipolar residual before and after. Refused, saying the range searched, when no rig "
+        "within it fits.",
     )
     fit.add_argument(
         "recording",
@@ -103,7 +105,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         type=_anchor,
         default=None,
         metavar="[FRAME:]U,V:X,Y",
-        help="the dot nearest pixel (U, V) is beam (X, Y), when the grid index is known (as vocalgrid label --anchor)",
+        help="the dot nearest pixel (U, V) is beam (X, Y), when the grid index is known (as vocalgrid label "
+             "--anchor)",
     )
     fit.add_argument(
         "--depth-range",
@@ -147,7 +150,8 @@ def beam_records(rig: Rig) -> list[dict[str, object]]:
 
 
 def _uncertainty(args: argparse.Namespace) -> dict | None:
-    """The additive ``uncertainty`` block of our rig JSON (written by ``vocalgrid calibrate laser``), if any."""
+    """The additive ``uncertainty`` block of our rig JSON (written by ``vocalgrid calibrate laser``), if
+    any."""
     if args.rig is None or not str(args.rig).lower().endswith(".json") or not Path(args.rig).is_file():
         return None
     try:
@@ -191,7 +195,8 @@ def run_show(args: argparse.Namespace) -> int:
         f"rig from {source}",
         f"camera      {cam.width_px} × {cam.height_px} px, fx {cam.fx_px:.2f} px, fy {cam.fy_px:.2f} px, "
         f"principal point ({cam.cx_px:.2f}, {cam.cy_px:.2f}) px",
-        f"            field of view {fov_h:.1f}° × {fov_v:.1f}° (H × V); distortion {cam.distortion_model}: {coefficients}",
+        f"            field of view {fov_h:.1f}° × {fov_v:.1f}° (H × V); distortion {cam.distortion_model}: "
+        f"{coefficients}",
     ]
     nx, ny = rig.grid_shape
     if isinstance(rig.projector, ParametricLaserProjector):
@@ -199,18 +204,20 @@ def run_show(args: argparse.Namespace) -> int:
         centring = "x − X/2 (HLE)" if p.centring == "hle" else "x − (X−1)/2 (symmetric)"
         origin = ", ".join(f"{v:.3f}" for v in p.origin_mm)
         lines += [
-            f"laser       {nx} × {ny} beams, parametric, α = {math.degrees(p.beam_spacing_rad):.4f}° between beams, "
-            f"centring {centring}{', mirrored' if p.mirrored else ''}",
+            f"laser       {nx} × {ny} beams, parametric, α = {math.degrees(p.beam_spacing_rad):.4f}° between "
+            f"beams, centring {centring}{', mirrored' if p.mirrored else ''}",
             f"            origin ({origin}) mm, baseline {summary['baseline_mm']:.2f} mm, central axis "
             f"{summary['central_axis_off_optical_axis_deg']:.1f}° off the optical axis",
         ]
     else:
         lines.append(
-            f"laser       {nx} × {ny} beams, free beam lines, mean origin {summary['baseline_mm']:.2f} mm from the camera"
+            f"laser       {nx} × {ny} beams, free beam lines, mean origin {summary['baseline_mm']:.2f} mm "
+            "from the camera"
         )
     lines.append("")
     lines.append(
-        f"{'depth':>8}  {'dots inside':>12}  {'u range px':>13}  {'v range px':>13}  {'spacing px (x, y)':>17}  {'spacing mm':>10}"
+        f"{'depth':>8}  {'dots inside':>12}  {'u range px':>13}  {'v range px':>13}  "
+        f"{'spacing px (x, y)':>17}  {'spacing mm':>10}"
     )
     for f in footprints:
         u0, u1 = f.u_range_px
@@ -221,10 +228,12 @@ def run_show(args: argparse.Namespace) -> int:
         )
     if uncertainty is not None:
         u = uncertainty
-        lines += ["", f"uncertainty (1 σ, from the calibration): fx ± {u.get('std_fx_px', float('nan')):.3f}, fy ± {u.get('std_fy_px', float('nan')):.3f}, "
-                  f"cx ± {u.get('std_cx_px', float('nan')):.3f}, cy ± {u.get('std_cy_px', float('nan')):.3f} px; beam direction median "
-                  f"{u.get('beam_direction_std_deg_median', float('nan')):.4f}°, max {u.get('beam_direction_std_deg_max', float('nan')):.4f}°; "
-                  f"origin {u.get('beam_origin_std_mm', float('nan')):.4f} mm",
+        lines += ["", "uncertainty (1 σ, from the calibration): fx ± "
+                  f"{u.get('std_fx_px', float('nan')):.3f}, fy ± {u.get('std_fy_px', float('nan')):.3f}, cx "
+                  f"± {u.get('std_cx_px', float('nan')):.3f}, cy ± {u.get('std_cy_px', float('nan')):.3f} "
+                  f"px; beam direction median {u.get('beam_direction_std_deg_median', float('nan')):.4f}°, "
+                  f"max {u.get('beam_direction_std_deg_max', float('nan')):.4f}°; origin "
+                  f"{u.get('beam_origin_std_mm', float('nan')):.4f} mm",
                   f"{'depth':>8}  {'expected triangulation RMS':>27}  {'after a rigid fit':>17}"]  # fmt: skip
         for z, a, r in zip(
             u.get("depths_mm", []),
@@ -265,7 +274,8 @@ def run_project(args: argparse.Namespace) -> int:
         )
         return 0
     print(
-        f"rig from {source}; plane z = {args.depth_mm:g} mm; {int(hits.inside.sum())} of {len(records)} dots inside the image"
+        f"rig from {source}; plane z = {args.depth_mm:g} mm; {int(hits.inside.sum())} of {len(records)} dots "
+        "inside the image"
     )
     print(f"{'x':>3} {'y':>3} {'u px':>9} {'v px':>9}  inside")
     for r in records:
@@ -318,13 +328,16 @@ def run_fit(args: argparse.Namespace) -> int:
         return 0
     print(f"published rig: {source}")
     print(
-        f"fitted on frame {fit.frame}: {fit.dots} labelled dots (grid index confidence {fit.index_confidence:.2f})"
+        f"fitted on frame {fit.frame}: {fit.dots} labelled dots (grid index confidence "
+        f"{fit.index_confidence:.2f})"
     )
     print(
-        f"LPU roll {fit.lpu_roll_deg:+.2f}°, tilt {fit.lpu_tilt_deg:.2f}° (moves the dots by {fit.lpu_shift_px:.1f} px, as a crop offset would)"
+        f"LPU roll {fit.lpu_roll_deg:+.2f}°, tilt {fit.lpu_tilt_deg:.2f}° (moves the dots by "
+        f"{fit.lpu_shift_px:.1f} px, as a crop offset would)"
     )
     print(
-        f"median epipolar residual {fit.residual_before_px:.2f} px with the published rig, {fit.residual_after_px:.2f} px fitted"
+        f"median epipolar residual {fit.residual_before_px:.2f} px with the published rig, "
+        f"{fit.residual_after_px:.2f} px fitted"
     )
     print(f"wrote {args.out}")
     return 0

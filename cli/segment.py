@@ -1,4 +1,5 @@
-"""``vocalgrid segment INPUT... --out DIR``: find the glottis in real or simulated endoscopy images or a video.
+"""``vocalgrid segment INPUT... --out DIR``: find the glottis in real or simulated endoscopy images or a
+video.
 
 INPUT is one or more image files (PNG, JPEG, BMP, TIFF; grey or colour, 8 or 16 bit), folders of images
 (sorted by name; BAGLS masks named *_seg.png are skipped), or one video (.avi, .mp4, .mkv, .mov, or a
@@ -88,12 +89,14 @@ def run_segment(args: argparse.Namespace) -> int:
     n = summary["count"]
     what = f"{n} frames of {report.video}" if report.kind == "video" else f"{n} image{'s' if n != 1 else ''}"
     print(
-        f"segmented {what} ({report.mode} mode): glottis found in {summary['found']}; {summary['ms_per_frame']:.0f} ms per frame"
+        f"segmented {what} ({report.mode} mode): glottis found in {summary['found']}; "
+        f"{summary['ms_per_frame']:.0f} ms per frame"
     )
     if report.kind == "video":
         area = report.glottal_area_px
         print(
-            f"glottal area {int(area.min())}–{int(area.max())} px (mean {area.mean():.0f}); most closed frame {int(area.argmin())}"
+            f"glottal area {int(area.min())}–{int(area.max())} px (mean {area.mean():.0f}); most closed "
+            f"frame {int(area.argmin())}"
         )
     beside = report.kind == "images" and any(
         Path(item.mask_path).parent.resolve() == Path(item.source).parent.resolve() for item in report.items

@@ -44,8 +44,8 @@ _pool_lock = threading.Lock()
 
 
 def chunk_pool() -> tuple[ThreadPoolExecutor | None, int]:
-    """The module-wide pool of one thread per usable core for (de)compression and its thread count; ``(None, 1)``
-    on one core (the work is then done inline)."""
+    """The module-wide pool of one thread per usable core for (de)compression and its thread count; ``(None,
+    1)`` on one core (the work is then done inline)."""
     global _pool, _pool_workers
     if _pool is None:
         with _pool_lock:

@@ -82,9 +82,9 @@ def export_bagls(
         if there:
             raise OutputPathError(
                 out,
-                f"holds {len(there)} of the {len(names)} files this export writes (e.g. {there[0]}, an earlier "
-                "export's?): rerun with --overwrite to replace them, --start N to number the new files after "
-                "them, or choose another --out (nothing was written)",
+                f"holds {len(there)} of the {len(names)} files this export writes (e.g. {there[0]}, an "
+                "earlier export's?): rerun with --overwrite to replace them, --start N to number the new "
+                "files after them, or choose another --out (nothing was written)",
             )
     index = start_index
     for sequence_path in sequence_paths:

@@ -144,7 +144,8 @@ class OutputPathError(ValueError):
 TEMP_PREFIX = ".vocalgrid-tmp-"
 #: A staging folder untouched this long is stale whoever made it (seconds).
 STALE_AFTER_S = 24 * 3600.0
-#: Temporaries of older vocalgrid versions (``.NAME.<random>.part[.ext]``) untouched this long are removed (seconds).
+#: Temporaries of older vocalgrid versions (``.NAME.<random>.part[.ext]``) untouched this long are removed
+#: (seconds).
 LEGACY_STALE_AFTER_S = 3600.0
 _LEGACY_TEMPORARY = re.compile(r"\..+\.part(\.[A-Za-z0-9]+)?")
 
@@ -270,7 +271,8 @@ def _within(path: Path, folder: Path) -> tuple[str, ...] | None:
 
 
 def _matches(parts: tuple[str, ...], pattern: str) -> bool:
-    """A relative path (its parts) against a glob pattern, one path component against one pattern component."""
+    """A relative path (its parts) against a glob pattern, one path component against one pattern
+    component."""
     wanted = Path(pattern).parts
     return len(parts) == len(wanted) and all(
         fnmatch.fnmatchcase(part, want) for part, want in zip(parts, wanted)
@@ -366,8 +368,9 @@ def refuse_links_out_of(
         if _within(lands, root) is None:
             raise OutputPathError(
                 entry,
-                f"is a symbolic link to {lands}, outside {option} {folder}: vocalgrid writes and removes files "
-                f"in it, so it is refused; remove the link or choose another {option} (nothing was written)",
+                f"is a symbolic link to {lands}, outside {option} {folder}: vocalgrid writes and removes "
+                f"files in it, so it is refused; remove the link or choose another {option} (nothing was "
+                "written)",
             )
 
 
@@ -510,8 +513,8 @@ class StagedWriter:
     final name.
 
     - :meth:`abort` closes and drops the temporary (idempotent; a committed file stays).
-    - :meth:`_commit` (the writer's ``close`` calls it once all is written) closes the file and renames it into
-      place; a failure there aborts and raises.
+    - :meth:`_commit` (the writer's ``close`` calls it once all is written) closes the file and renames it
+      into place; a failure there aborts and raises.
     - ``close()`` after a commit returns the path again; after an abort it raises :class:`OutputPathError`
       (nothing was written: a path would say otherwise).
     - As a context manager: an exception in the block aborts (and goes on); a clean exit of a writer still
@@ -554,7 +557,8 @@ class StagedWriter:
         return path
 
     def _finished_path(self) -> Path:
-        """What ``close()`` of a finished writer returns: the path once committed; ``OutputPathError`` once aborted."""
+        """What ``close()`` of a finished writer returns: the path once committed; ``OutputPathError`` once
+        aborted."""
         if self._state == "aborted":
             raise OutputPathError(self._staged.target, "the writer was aborted: nothing was written")
         return self.path  # type: ignore[attr-defined]
@@ -614,13 +618,15 @@ class StagedFolder:
             if final.is_dir() and not final.is_symlink():
                 raise OutputPathError(
                     final,
-                    "is a folder, where a file is to be written: remove it or choose another --out (nothing was written)",
+                    "is a folder, where a file is to be written: remove it or choose another --out (nothing "
+                    "was written)",
                 )
 
     def commit(self) -> list[Path]:
-        """Move every staged file into ``folder`` (replacing its namesake) and remove the staging folder; returns
-        the final paths. Every target is checked first (:meth:`check_targets`): a staged file whose name is
-        already a folder there (or whose sub-folder is a file) is an :class:`OutputPathError`, and nothing is moved."""
+        """Move every staged file into ``folder`` (replacing its namesake) and remove the staging folder;
+        returns the final paths. Every target is checked first (:meth:`check_targets`): a staged file whose
+        name is already a folder there (or whose sub-folder is a file) is an :class:`OutputPathError`, and
+        nothing is moved."""
         self.check_targets()
         moved = []
         for relative in self.files():
@@ -638,7 +644,8 @@ class StagedFolder:
 
 @contextmanager
 def _staged_path(path: os.PathLike[str] | str) -> Iterator[Path]:
-    """The temporary path of a :class:`StagedFile` for ``path``: committed after the block, discarded if it raises."""
+    """The temporary path of a :class:`StagedFile` for ``path``: committed after the block, discarded if it
+    raises."""
     staged = StagedFile(path)
     try:
         yield staged.path
@@ -796,7 +803,8 @@ def unreadable_file_error(
 
 
 def text_attr(value: Any) -> Any:
-    """An HDF5 string attribute as ``str`` (h5py returns ``bytes`` for fixed-length strings); other values as they are.
+    """An HDF5 string attribute as ``str`` (h5py returns ``bytes`` for fixed-length strings); other values as
+    they are.
 
     Parameters
     ----------
@@ -820,7 +828,8 @@ def text_attr(value: Any) -> Any:
 
 
 def number_attr(value: Any) -> float | None:
-    """A scalar numeric HDF5 attribute as ``float``; ``None`` if it is not one number (a string, an array, ...).
+    """A scalar numeric HDF5 attribute as ``float``; ``None`` if it is not one number (a string, an
+    array, ...).
 
     Parameters
     ----------
@@ -848,7 +857,8 @@ def _reject_constant(name: str) -> float:
 def read_json_object(path: os.PathLike[str] | str) -> dict[str, Any]:
     """Read a JSON file whose top level is an object; every failure is a :class:`FileFormatError`.
 
-    ``NaN`` and ``Infinity`` (which Python's json would accept) are rejected: calibration values must be finite.
+    ``NaN`` and ``Infinity`` (which Python's json would accept) are rejected: calibration values must be
+    finite.
 
     Parameters
     ----------
@@ -1012,8 +1022,8 @@ def resolve_name_or_path(
     """What a "shipped name or a path" argument (a rig preset, a benchmark spec, a calibration preset) names,
     by the one rule all of them follow:
 
-    - ``PREFIX:NAME`` (e.g. ``preset:hle``, ``spec:invivo-hle``) is always the shipped NAME (an unknown name is
-      an error listing the shipped ones);
+    - ``PREFIX:NAME`` (e.g. ``preset:hle``, ``spec:invivo-hle``) is always the shipped NAME (an unknown name
+      is an error listing the shipped ones);
     - a path object, or text with a path separator or a suffix (``./hle``, ``rig.json``), is a path;
     - a bare shipped name is the shipped one, unless a file or folder of that name exists in the current
       folder: then it is ambiguous and refused, saying how to choose;
@@ -1064,8 +1074,8 @@ def resolve_name_or_path(
         if path.exists():
             kind = "folder" if path.is_dir() else "file"
             raise ValueError(
-                f"{value!r} is both {label} and a {kind} here; write {prefix}{value} for the {label.split(' ', 1)[1]} "
-                f"or ./{value} for the {kind}"
+                f"{value!r} is both {label} and a {kind} here; write {prefix}{value} for the "
+                f"{label.split(' ', 1)[1]} or ./{value} for the {kind}"
             )
         return "name", value
     return ("path" if path.exists() else "missing"), path

@@ -46,7 +46,8 @@ SAMPLED_FRAMES = 16
 
 
 class VideoMismatchError(ValueError):
-    """Files that do not belong together: a labels file (or a reconstruction) and a video it was not made from."""
+    """Files that do not belong together: a labels file (or a reconstruction) and a video it was not made
+    from."""
 
 
 def sampled_frames(n_frames: int, samples: int = SAMPLED_FRAMES) -> list[int]:
@@ -59,8 +60,8 @@ def sampled_frames(n_frames: int, samples: int = SAMPLED_FRAMES) -> list[int]:
 
 
 def frames_fingerprint(frames: Any) -> dict[str, Any]:
-    """The fingerprint of a video: ``frames`` is an (F, H, W[, C]) array or array-like that gives one frame per
-    integer index (a :class:`~vocalgrid.datasets.video.FrameSource`, an HDF5 dataset, a numpy array).
+    """The fingerprint of a video: ``frames`` is an (F, H, W[, C]) array or array-like that gives one frame
+    per integer index (a :class:`~vocalgrid.datasets.video.FrameSource`, an HDF5 dataset, a numpy array).
 
     Parameters
     ----------
@@ -131,8 +132,8 @@ def check_fingerprint(
     video: os.PathLike[str] | str,
     what: str = "labels",
 ) -> str | None:
-    """Check that ``made`` (a labels file, a reconstruction) was made from the video ``video`` whose frames are
-    ``frames``, by the fingerprint ``stored`` in it.
+    """Check that ``made`` (a labels file, a reconstruction) was made from the video ``video`` whose frames
+    are ``frames``, by the fingerprint ``stored`` in it.
 
     Returns None when they belong together, and a one-line warning when ``stored`` is None or of an unknown
     scheme (an older file: the pair cannot be checked).
@@ -158,15 +159,17 @@ def check_fingerprint(
     Raises
     ------
     VideoMismatchError
-        When the fingerprints differ (frame count, size, type or the sampled frames' bytes), naming both files.
+        When the fingerprints differ (frame count, size, type or the sampled frames' bytes), naming both
+        files.
     """
     if stored is None:
         return (
-            f"{made} holds no fingerprint of its video's frames (an older file, or one vocalgrid label did not write): "
-            f"cannot check that it belongs to {video}"
+            f"{made} holds no fingerprint of its video's frames (an older file, or one vocalgrid label did "
+            f"not write): cannot check that it belongs to {video}"
         )
     if stored.get("scheme") != FINGERPRINT_SCHEME:
-        return f"{made}: video fingerprint of unknown scheme {stored.get('scheme')!r}: cannot check that it belongs to {video}"
+        return (f"{made}: video fingerprint of unknown scheme {stored.get('scheme')!r}: cannot check that it "
+                f"belongs to {video}")
     actual = frames_fingerprint(frames)
     if stored == actual:
         return None
@@ -176,11 +179,12 @@ def check_fingerprint(
         list(stored.get("frame_shape", [])) != actual["frame_shape"] or stored.get("dtype") != actual["dtype"]
     ):
         reason = (
-            f"frames of {'x'.join(map(str, stored.get('frame_shape', [])))} {stored.get('dtype')}, the video's "
-            f"{'x'.join(map(str, actual['frame_shape']))} {actual['dtype']}"
+            f"frames of {'x'.join(map(str, stored.get('frame_shape', [])))} {stored.get('dtype')}, the "
+            f"video's {'x'.join(map(str, actual['frame_shape']))} {actual['dtype']}"
         )
     else:
-        reason = f"same frame count and size, but the frames differ: fingerprint of {actual['sampled_frames']} sampled frames"
+        reason = ("same frame count and size, but the frames differ: fingerprint of "
+                  f"{actual['sampled_frames']} sampled frames")
     raise VideoMismatchError(
         f"{made} does not belong to {video}: its {what} were made from another video ({reason})"
     )

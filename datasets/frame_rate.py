@@ -1,7 +1,8 @@
 """The recording's frame rate: what a file states, what the user gives, and the default where neither says.
 
-Every velocity, frequency and duration depends on it, so it is never taken in silence: :func:`resolve_frame_rate`
-returns a :class:`FrameRate` that says where its number came from, and the commands print it with their results.
+Every velocity, frequency and duration depends on it, so it is never taken in
+silence: :func:`resolve_frame_rate` returns a :class:`FrameRate` that says where its number came from, and the
+commands print it with their results.
 
 Where a file states it:
 
@@ -48,7 +49,8 @@ __all__ = [
 
 #: Frame rate assumed where no file states one and none is given (the HLE high-speed camera's, Hz).
 DEFAULT_FPS = 4000.0
-#: Container rates at or below this (Hz) are playback rates (25, 30, 60, 120 fps), not a high-speed recording's.
+#: Container rates at or below this (Hz) are playback rates (25, 30, 60, 120 fps), not a high-speed
+#: recording's.
 PLAYBACK_FPS_MAX = 120.0
 #: Largest frame rate taken from a file or ``--fps`` (Hz): beyond any high-speed camera.
 _MAX_FPS = 1e7
@@ -104,7 +106,8 @@ def _sane(value: Any) -> bool:
 
 
 def check_fps(value: Any, what: str = "fps") -> float:
-    """``value`` as a frame rate (Hz), or ``ValueError`` naming ``what`` unless it is one positive finite number.
+    """``value`` as a frame rate (Hz), or ``ValueError`` naming ``what`` unless it is one positive finite
+    number.
 
     Parameters
     ----------
@@ -129,7 +132,8 @@ def check_fps(value: Any, what: str = "fps") -> float:
 
 
 def _shown(value: Any) -> str:
-    """A short account of a value that is not a frame rate (never the whole of a long or deeply nested value)."""
+    """A short account of a value that is not a frame rate (never the whole of a long or deeply nested
+    value)."""
     if isinstance(value, dict):
         return "a JSON object"
     if isinstance(value, list):
@@ -170,8 +174,9 @@ def recorded_frame_rate(path: os.PathLike[str] | str, document: dict[str, Any]) 
 
 #: The last member of the top-level object, when it is ``RecordedFrameRateHz`` with a number (or literal) as
 #: value, as our writers put it: ``…, "RecordedFrameRateHz": 4000.0}`` at the very end of the file. In valid
-#: JSON a key whose quote follows ``{`` or ``,`` is no string's content, and the ``}`` that ends the file closes
-#: the top-level object, so this is its top-level key (and, of duplicates, the last, which json.loads keeps).
+#: JSON a key whose quote follows ``{`` or ``,`` is no string's content, and the ``}`` that ends the file
+#: closes the top-level object, so this is its top-level key (and, of duplicates, the last, which json.loads
+#: keeps).
 _TAIL_PATTERN = re.compile(rb'[{,]\s*"' + RATE_KEY.encode() + rb'"\s*:\s*([-+.0-9A-Za-z]+)\s*}\s*\Z')
 _KEY = b'"' + RATE_KEY.encode() + b'"'
 _SPACE = re.compile(rb"[ \t\r\n]*")
@@ -222,8 +227,8 @@ def _number(path: Path, token: bytes) -> float | None:
 
 
 def _scan_recorded_rate(path: Path) -> float | None:
-    """``RecordedFrameRateHz`` at the top level of a (possibly very large) HLE labels JSON, without parsing it:
-    the nesting depth is followed through the file (brackets counted outside strings), and a member of the
+    """``RecordedFrameRateHz`` at the top level of a (possibly very large) HLE labels JSON, without parsing
+    it: the nesting depth is followed through the file (brackets counted outside strings), and a member of the
     top-level object of that name is taken, the last where there are several. A value that is not a number is
     an error (a list or an object is said to be one, never parsed: it may nest deeper than Python reads)."""
     try:
@@ -249,7 +254,8 @@ def _scan_recorded_rate(path: Path) -> float | None:
 def _scan_top_level(handle: Any) -> tuple[str, bytes] | None:
     """The last value of a top-level ``RecordedFrameRateHz`` in the JSON read from ``handle``:
     ``("scalar", token)`` (a number, a literal, a short string) or ``("container", opening character)``; None
-    where there is none. Reads :data:`_BLOCK` bytes at a time, keeping no more than a few KB between blocks."""
+    where there is none. Reads :data:`_BLOCK` bytes at a time, keeping no more than a few KB between
+    blocks."""
     depth = 0
     state = "outside"  # or "string" (in a string), "key" (after the rate's key), "colon" (after its colon)
     found: tuple[str, bytes] | None = None
@@ -413,15 +419,16 @@ def container_frame_rate(path: os.PathLike[str] | str) -> tuple[float | None, st
     if value <= PLAYBACK_FPS_MAX:
         return (
             None,
-            f"the container of {path.name} states {value:g} fps, a playback rate, not a high-speed recording's",
+            f"the container of {path.name} states {value:g} fps, a playback rate, not a high-speed "
+            "recording's",
         )
     return value, f"the container of {path.name}"
 
 
 def stated_frame_rate(path: os.PathLike[str] | str, kind: str) -> tuple[float | None, str]:
     """What a video input states of its frame rate: ``(fps or None, note)``. ``kind`` is
-    :class:`~vocalgrid.datasets.video.Video`'s ``source`` (``"video"``, ``"png"``, ``"image"``); sequence files
-    state theirs in ``frames.attrs.fps``.
+    :class:`~vocalgrid.datasets.video.Video`'s ``source`` (``"video"``, ``"png"``, ``"image"``); sequence
+    files state theirs in ``frames.attrs.fps``.
 
     Parameters
     ----------
@@ -459,7 +466,8 @@ def stated_frame_rate(path: os.PathLike[str] | str, kind: str) -> tuple[float | 
 def resolve_frame_rate(
     stated: float | None, note: str | None, given: float | None = None
 ) -> tuple[FrameRate, str | None]:
-    """The frame rate to use: ``given`` (the user's) wins, else ``stated`` (the file's), else :data:`DEFAULT_FPS`.
+    """The frame rate to use: ``given`` (the user's) wins, else ``stated`` (the file's),
+    else :data:`DEFAULT_FPS`.
 
     Parameters
     ----------
@@ -481,7 +489,8 @@ def resolve_frame_rate(
         given = check_fps(given)
         overridden = None
         if stated is not None and not math.isclose(stated, given, rel_tol=1e-9):
-            overridden = f"note: --fps {given:g} overrides the {stated:g} fps stated by the input ({note}); the results use {given:g} fps"
+            overridden = (f"note: --fps {given:g} overrides the {stated:g} fps stated by the input ({note}); "
+                          f"the results use {given:g} fps")
         return FrameRate(given, "given", "--fps"), overridden
     if stated is not None:
         return FrameRate(float(stated), "file", note or "stated by the input"), None

@@ -289,8 +289,8 @@ def rig_beside(source: os.PathLike[str] | str, image_shape: tuple[int, int]) -> 
     found = find_hle_calibration(source)
     if found is None:
         raise RigNotFoundError(
-            f"{source} carries no calibration and no {HLE_CAMERA_FILE} + {HLE_LASER_FILE} lies in its folder or the "
-            "two above: a rig must be given"
+            f"{source} carries no calibration and no {HLE_CAMERA_FILE} + {HLE_LASER_FILE} lies in its folder "
+            "or the two above: a rig must be given"
         )
     return read_hle_rig(
         *found, image_shape
@@ -302,9 +302,11 @@ def files_read_beside(source: os.PathLike[str] | str, *, rig_given: bool = False
     inputs for :func:`vocalgrid.datasets.files.refuse_input_as_output` (an output over one would lose it):
 
     - beside a video or a folder of frames, the HLE labels JSON whose ``RecordedFrameRateHz`` gives the frame
-      rate (``XX/XX.avi`` → ``XX/XX.json``, ``XX/`` → ``XX.json``; :func:`vocalgrid.datasets.frame_rate.sidecar_path`);
+      rate (``XX/XX.avi`` → ``XX/XX.json``, ``XX/`` →
+      ``XX.json``; :func:`vocalgrid.datasets.frame_rate.sidecar_path`);
     - unless ``rig_given``, the HLE calibration pair found beside a video, frame folder, image or HLE labels
-      JSON (:func:`find_hle_calibration`): the rig. A sequence or labels ``.h5`` stores its own, and has neither.
+      JSON (:func:`find_hle_calibration`): the rig. A sequence or labels ``.h5`` stores its own, and has
+      neither.
 
     Parameters
     ----------
@@ -385,11 +387,13 @@ class ManualLabels:
             or self.glottis_masks.dtype != bool
         ):
             raise ValueError(
-                f"glottis_masks must be (F={n}, H, W) bool, got {self.glottis_masks.dtype} {self.glottis_masks.shape}"
+                f"glottis_masks must be (F={n}, H, W) bool, got {self.glottis_masks.dtype} "
+                f"{self.glottis_masks.shape}"
             )
         if len(self.glottal_outlines) != n or self.glottal_midline_px.shape != (n, 2, 2):
             raise ValueError(
-                f"need {n} outlines and a ({n}, 2, 2) midline, got {len(self.glottal_outlines)} and {self.glottal_midline_px.shape}"
+                f"need {n} outlines and a ({n}, 2, 2) midline, got {len(self.glottal_outlines)} and "
+                f"{self.glottal_midline_px.shape}"
             )
 
     @property
@@ -490,7 +494,8 @@ def _labels_from_document(
             raise FileFormatError(
                 path,
                 "2DPoints",
-                f"flat layout F × N × 2 with N = {points.shape[1]} does not match the {nx} × {ny} grid (N = {nx * ny})",
+                f"flat layout F × N × 2 with N = {points.shape[1]} does not match the {nx} × {ny} grid (N = "
+                f"{nx * ny})",
             )
         points = points.reshape(points.shape[0], nx, ny, 2)
     if points.ndim != 4 or points.shape[3] != 2 or points.shape[0] < 1:
@@ -714,7 +719,8 @@ def read_hle_subject(
         raise ValueError(f"fps must be positive, got {fps!r}")
     if point_order not in ("xy", "yx") or out_of_grid not in ("error", "drop"):
         raise ValueError(
-            f"point_order must be 'xy' or 'yx' and out_of_grid 'error' or 'drop', got {point_order!r}, {out_of_grid!r}"
+            f"point_order must be 'xy' or 'yx' and out_of_grid 'error' or 'drop', got {point_order!r}, "
+            f"{out_of_grid!r}"
         )
     subject = dataset.subject(name)
     document = _read_labels_json(
@@ -743,10 +749,10 @@ def write_manual_sequence(
 ) -> Path:
     """Write a subject as our sequence HDF5: frames and rig as usual, the manual labels under ``manual/``.
 
-    ``manual/`` holds ``beam_uv_px`` (F, X, Y, 2), ``beam_visible`` (F, X, Y), ``beam_xyz_mm`` (F, X, Y, 3, only
-    if the file had 3DPoints), ``labels`` (F, H, W) uint8 (glottis = 1, else 0), ``glottal_area_px`` (F,),
-    ``glottal_midline_px`` (F, 2, 2); attributes ``source``, ``offset``. Written atomically; the file stays
-    a valid sequence (``validate_sequence``) without ground truth.
+    ``manual/`` holds ``beam_uv_px`` (F, X, Y, 2), ``beam_visible`` (F, X, Y), ``beam_xyz_mm`` (F, X, Y, 3,
+    only if the file had 3DPoints), ``labels`` (F, H, W) uint8 (glottis = 1, else 0), ``glottal_area_px``
+    (F,), ``glottal_midline_px`` (F, 2, 2); attributes ``source``, ``offset``. Written atomically; the file
+    stays a valid sequence (``validate_sequence``) without ground truth.
 
     Parameters
     ----------

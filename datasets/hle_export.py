@@ -4,8 +4,8 @@ The HLE layout is a video (``.avi``) or a folder of frames (``NNNNN.png``) plus 
 ``2DPoints`` (F × X × Y × 2, (x, y) px, NaN where a dot is not seen), ``3DPoints`` (F × N × 3, mm, camera
 frame, N = X·Y in flat order, NaN where missing), ``GlottalSegmentation`` (per frame a polygon of (x, y)
 points, ragged), ``GlottalMidline`` (F × 2 × 2, the two (x, y) endpoints) and ``Offset`` ([0, 0]: our grid
-indices are the true beam indices); we add ``RecordedFrameRateHz``, which HLE readers ignore. JSON has no NaN; like the HLE files we write the ``NaN`` literal that
-Python's ``json`` module reads.
+indices are the true beam indices); we add ``RecordedFrameRateHz``, which HLE readers ignore. JSON has no NaN;
+like the HLE files we write the ``NaN`` literal that Python's ``json`` module reads.
 """
 
 from __future__ import annotations
@@ -184,9 +184,9 @@ def check_frames_folder(out_dir: os.PathLike[str] | str, name: str) -> None:
         if others:
             raise OutputPathError(
                 folder,
-                f"holds {len(others)} entr{'y' if len(others) == 1 else 'ies'} that are not frames of an earlier "
-                f"export (e.g. {others[0]!r}), which replacing the frames folder would lose: move them or choose "
-                "another --out (nothing was written)",
+                f"holds {len(others)} entr{'y' if len(others) == 1 else 'ies'} that are not frames of an "
+                f"earlier export (e.g. {others[0]!r}), which replacing the frames folder would lose: move "
+                "them or choose another --out (nothing was written)",
             )
 
 
@@ -213,10 +213,10 @@ def export_hle(
 ) -> list[Path]:
     """Write ``out_dir/<name>.json`` plus frames (``<name>/NNNNN.png`` or ``<name>.avi``); returns the paths.
 
-    AVI frames are FFV1-coded (lossless; read by OpenCV, FFmpeg and common players). The PNG frames are written
-    into a staging folder that then takes the place of ``<name>/`` as a whole: an earlier export's frames are
-    never mixed with the new (a longer video's would be read as frames of this one); a ``<name>/`` that holds
-    anything else is refused (:func:`check_frames_folder`).
+    AVI frames are FFV1-coded (lossless; read by OpenCV, FFmpeg and common players). The PNG frames are
+    written into a staging folder that then takes the place of ``<name>/`` as a whole: an earlier export's
+    frames are never mixed with the new (a longer video's would be read as frames of this one); a ``<name>/``
+    that holds anything else is refused (:func:`check_frames_folder`).
 
     Parameters
     ----------

@@ -2,10 +2,10 @@
 and encodes them, and a frame too large to work on is refused from the file's header, before it is decoded.
 
 Why not ``cv2.imread`` / ``cv2.imwrite``: OpenCV's Python binding takes file names as UTF-8 text, and a name
-that is not (a folder made from other bytes, ``fr\\xe9mes``, which Python holds with surrogate escapes) crashes
-it with a segmentation fault instead of an error. Reading the bytes with Python takes every name the system
-does. Video containers are opened by name (FFmpeg reads them), so :class:`OpenCVName` gives OpenCV a name it
-can take: the path itself, or a symbolic link with an ASCII name in a temporary folder.
+that is not (a folder made from other bytes, ``fr\\xe9mes``, which Python holds with surrogate escapes)
+crashes it with a segmentation fault instead of an error. Reading the bytes with Python takes every name the
+system does. Video containers are opened by name (FFmpeg reads them), so :class:`OpenCVName` gives OpenCV a
+name it can take: the path itself, or a symbolic link with an ASCII name in a temporary folder.
 
 The size limit (:data:`vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX`, 4096 × 4096 px, and a side of at most
 :data:`~vocalgrid.toolkit.geometry.IMAGE_SIDE_RANGE_PX` 16384 px) is read from the header of a PNG, JPEG, TIFF
@@ -101,8 +101,8 @@ def read_grey_image(path: os.PathLike[str] | str) -> np.ndarray:
     Raises
     ------
     FileFormatError
-        (a ``ValueError``) naming the file, for a file that cannot be read or decoded, or whose header states a
-        frame over the size limit (see :func:`read_image_file`).
+        (a ``ValueError``) naming the file, for a file that cannot be read or decoded, or whose header states
+        a frame over the size limit (see :func:`read_image_file`).
 
     Examples
     --------
@@ -174,7 +174,8 @@ def read_image_file(path: os.PathLike[str] | str, flags: int = cv2.IMREAD_UNCHAN
 
 
 def can_write_image(path: os.PathLike[str] | str) -> bool:
-    """Whether OpenCV has an encoder for ``path``'s suffix (``.png``, ``.jpg``, ...; as ``cv2.haveImageWriter``).
+    """Whether OpenCV has an encoder for ``path``'s suffix (``.png``, ``.jpg``, ...; as
+    ``cv2.haveImageWriter``).
 
     Parameters
     ----------
@@ -193,9 +194,9 @@ def can_write_image(path: os.PathLike[str] | str) -> bool:
 def write_image_file(
     path: os.PathLike[str] | str, image: np.ndarray, params: list[int] | tuple[int, ...] = ()
 ) -> bool:
-    """Encode ``image`` by ``path``'s suffix and write the bytes (as ``cv2.imwrite``, which it replaces: any file
-    name works). Returns False where OpenCV has no encoder for the suffix or cannot encode the image; raises
-    ``OSError`` where the file cannot be written (and ``cv2.error`` where OpenCV refuses the array, as
+    """Encode ``image`` by ``path``'s suffix and write the bytes (as ``cv2.imwrite``, which it replaces: any
+    file name works). Returns False where OpenCV has no encoder for the suffix or cannot encode the image;
+    raises ``OSError`` where the file cannot be written (and ``cv2.error`` where OpenCV refuses the array, as
     ``cv2.imwrite`` does).
 
     Parameters
@@ -225,8 +226,8 @@ def write_image_file(
 
 
 class OpenCVName:
-    """A name by which OpenCV (``cv2.VideoCapture``, ``cv2.VideoWriter``) can open ``path``: ``str(path)`` itself
-    where OpenCV can take it, else a symbolic link with an ASCII name in a temporary folder (removed by
+    """A name by which OpenCV (``cv2.VideoCapture``, ``cv2.VideoWriter``) can open ``path``: ``str(path)``
+    itself where OpenCV can take it, else a symbolic link with an ASCII name in a temporary folder (removed by
     :meth:`close`, or on leaving a ``with`` block). The link may point to a file not written yet.
 
     Raises

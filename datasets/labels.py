@@ -5,7 +5,8 @@ Two layouts:
 - **Our HDF5** (``vocalgrid.labels``, version 1.1.0): the names of the sequence format's ground truth
   without the ``gt/`` prefix, so tools read truth and estimates alike::
 
-      /                    attrs: format, format_version, provenance (JSON), method, start_frame, closed_frame,
+      /                    attrs: format, format_version, provenance (JSON), method, start_frame,
+      closed_frame,
                            glottis_threshold, fps (optional), frames_fingerprint (JSON, from 1.1),
                            lpu_correction_rad (optional), offset_confidence, offset_margin, shape_confidence,
                            index_confidence (optional: how sure the grid index is, see below)
@@ -101,7 +102,8 @@ class Labels:
     #: The grid index's calibrated confidence (:mod:`vocalgrid.toolkit.labelling.confidence`; 1 when the
     #: user's anchor fixed it; NaN in files written before it was stored).
     index_confidence: float = float("nan")
-    #: The video's :func:`~vocalgrid.datasets.fingerprint.frames_fingerprint` (None: a 1.0 file, cannot be checked).
+    #: The video's :func:`~vocalgrid.datasets.fingerprint.frames_fingerprint` (None: a 1.0 file, cannot be
+    #: checked).
     frames_fingerprint: dict[str, Any] | None = None
 
 
@@ -178,7 +180,8 @@ def write_labels(
         raise ValueError(f"tracks are for a {tracks.grid_shape} grid but the rig has {rig.grid_shape}")
     if segmentation.masks.shape[1:] != rig.camera.image_shape:
         raise ValueError(
-            f"segmentation masks are {segmentation.masks.shape[1:]} but the rig's image is {rig.camera.image_shape}"
+            f"segmentation masks are {segmentation.masks.shape[1:]} but the rig's image is "
+            f"{rig.camera.image_shape}"
         )
     turned = lpu_correction_rad is not None and any(lpu_correction_rad)
     if turned:
@@ -341,8 +344,8 @@ class LabelsWriter(StagedWriter):
         height, width = rig.camera.image_shape
         nx, ny = rig.grid_shape
         try:
-            # a chunk cache of a few chunks per dataset (tracks arrive in blocks that need not align with them; a
-            # larger cache would keep every chunk of a long file)
+            # a chunk cache of a few chunks per dataset (tracks arrive in blocks that need not align with
+            # them; a larger cache would keep every chunk of a long file)
             self._file = h5py.File(self._staged.path, "w", rdcc_nbytes=4 * 2**20, rdcc_nslots=1009)
             f = self._file
             f.attrs["format"] = LABELS_FORMAT
@@ -387,7 +390,8 @@ class LabelsWriter(StagedWriter):
     def segmentation(
         self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray
     ) -> None:
-        """Glottis masks (n, H, W) bool, area (n,) and midline (n, 2, 2) of frames ``start … start + n − 1``."""
+        """Glottis masks (n, H, W) bool, area (n,) and midline (n, 2, 2) of frames ``start … start + n −
+        1``."""
         end = start + len(masks)
         f = self._file
         glottis = np.uint8(LABEL_CODES["glottis"])
@@ -428,7 +432,8 @@ class LabelsWriter(StagedWriter):
         ``offset_confidence`` / ``offset_margin`` / ``shape_confidence``: how sure the labeller was of the
         global grid offset, and of the 3-D points when offsets that give the same points could not be told
         apart (see :class:`vocalgrid.toolkit.labelling.Correspondence`), stored as root attributes when given;
-        ``index_confidence`` the calibrated confidence of the grid index (:mod:`vocalgrid.toolkit.labelling.confidence`).
+        ``index_confidence`` the calibrated confidence of the grid index
+        (:mod:`vocalgrid.toolkit.labelling.confidence`).
 
         ``corrected_rig``: the rig the points were triangulated with when the labeller corrected the given
         one (it replaces ``rig``; the correction, an LPU rotation vector in rad, goes to the attribute
@@ -473,7 +478,8 @@ class LabelsWriter(StagedWriter):
         self._file.attrs["provenance"] = dumps_json(record, indent=None)
 
     def _close_on_exit(self) -> None:
-        """A clean exit without :meth:`close`: the video-wide fields were never given, so nothing is written."""
+        """A clean exit without :meth:`close`: the video-wide fields were never given, so nothing is
+        written."""
         self.abort()
         raise ValueError(
             f"{self.path}: the labels writer was left without close(start_frame=..., roi_mask=..., ...): "
@@ -589,8 +595,9 @@ class LabelsHeader:
 
 
 def read_labels_header(path: Path, f: Any) -> LabelsHeader:
-    """The header of an open labels file ``f`` (an ``h5py.File``): format, version, rig, every dataset there with the
-    shape the rig and the frame count give, and the root attributes. Raises :class:`FileFormatError` naming the field.
+    """The header of an open labels file ``f`` (an ``h5py.File``): format, version, rig, every dataset there
+    with the shape the rig and the frame count give, and the root attributes. Raises :class:`FileFormatError`
+    naming the field.
 
     Parameters
     ----------
@@ -727,7 +734,8 @@ def _read_labels(path: Path, f: Any) -> Labels:
 
 
 def read_lpu_correction(path: Path, f: Any) -> tuple[float, float, float]:
-    """The ``lpu_correction_rad`` attribute of an open labels file (zeros where it has none: no correction)."""
+    """The ``lpu_correction_rad`` attribute of an open labels file (zeros where it has none: no
+    correction)."""
     turn = np.asarray(f.attrs.get("lpu_correction_rad", (0.0, 0.0, 0.0)), dtype=float).reshape(-1)
     if turn.shape != (3,) or not np.all(np.isfinite(turn)):
         raise FileFormatError(
@@ -797,7 +805,8 @@ def write_hle_labels(
     frames_fingerprint: dict[str, Any] | None = None,
 ) -> Path:
     """Write the HLE JSON layout atomically (NaN written as the ``NaN`` literal, like the HLE files); with the
-    video's ``frames_fingerprint`` (:mod:`vocalgrid.datasets.fingerprint`) where given, as ``vocalgrid label`` writes it.
+    video's ``frames_fingerprint`` (:mod:`vocalgrid.datasets.fingerprint`) where given, as ``vocalgrid label``
+    writes it.
 
     Parameters
     ----------

@@ -73,7 +73,8 @@ _CONVENTIONS = {
     "camera_frame": "OpenCV: x right, y down, z forward",
     "pixel_origin": "(0, 0) is the centre of the top-left pixel; uv = (column, row)",
     "beam_index": "beam (x, y), flat index n = x*Y + y",
-    "projector_parametric": "direction ∝ R_cam_from_lpu · [s·tan(i_x·α), s·tan(i_y·α), 1], s = -1 if mirrored",
+    "projector_parametric": "direction ∝ R_cam_from_lpu · [s·tan(i_x·α), s·tan(i_y·α), 1], s = -1 if "
+                            "mirrored",
 }
 
 
@@ -203,7 +204,8 @@ def _camera_from(
         raise fields.error(key, f"focal lengths must be positive, got fx = {K[0, 0]:g}, fy = {K[1, 1]:g}")
     problems = camera_range_problems(
         fx_px=K[0, 0], fy_px=K[1, 1], cx_px=K[0, 2], cy_px=K[1, 2],
-        width_px=image_size_px[0], height_px=image_size_px[1], distortion=distortion, distortion_model=distortion_model,
+        width_px=image_size_px[0], height_px=image_size_px[1], distortion=distortion,
+        distortion_model=distortion_model,
     )  # fmt: skip
     for name, message in problems:
         if name in ("width_px", "height_px"):
@@ -273,10 +275,12 @@ def _camera_from_block(fields: _Fields) -> Camera:
     )
 
 
-def write_camera_json(camera: Camera, path: os.PathLike[str] | str, *, provenance_record: dict[str, Any] | None = None,
+def write_camera_json(camera: Camera, path: os.PathLike[str] | str, *,
+                      provenance_record: dict[str, Any] | None = None,
                       extra: dict[str, Any] | None = None) -> None:  # fmt: skip
-    """Write a camera alone (``format = "vocalgrid.camera"``: the rig JSON's ``camera`` block, units, provenance)
-    atomically; :func:`read_camera` and every ``--camera`` read it. ``extra`` keys are added at the top level.
+    """Write a camera alone (``format = "vocalgrid.camera"``: the rig JSON's ``camera`` block, units,
+    provenance) atomically; :func:`read_camera` and every ``--camera`` read it. ``extra`` keys are added at
+    the top level.
 
     Parameters
     ----------
@@ -292,7 +296,8 @@ def write_camera_json(camera: Camera, path: os.PathLike[str] | str, *, provenanc
     """
     write_json(path, {"format": CAMERA_FORMAT, "format_version": CAMERA_FORMAT_VERSION, "units": dict(_UNITS),
                       "camera": camera_to_dict(camera), **(extra or {}),
-                      "provenance": provenance_record if provenance_record is not None else provenance()})  # fmt: skip
+                      "provenance": (provenance_record if provenance_record is not None
+                                     else provenance())})  # fmt: skip
 
 
 def rig_to_dict(rig: Rig, *, provenance_record: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -602,7 +607,8 @@ def _hle_laser_from(
 
 
 def hle_laser_parameters(projector: LaserProjector) -> dict[str, Any]:
-    """The HLE ``laser_calibration.json`` content of a projector, exactly, or ``ValueError`` if it has no HLE form.
+    """The HLE ``laser_calibration.json`` content of a projector, exactly, or ``ValueError`` if it has no HLE
+    form.
 
     A non-mirrored grid is written as the HLE mirrored grid turned by 180° about the central axis (identical
     beams); a symmetric centring or free beam lines cannot be written in the HLE layout.
@@ -631,8 +637,8 @@ def write_hle_pair(rig: Rig, camera_path: os.PathLike[str] | str, laser_path: os
     """Write ``camera_calibration.json`` and ``laser_calibration.json`` in the HLE layout.
 
     The camera file gets an extra ``ImageSize`` [W, H] key (HLE readers ignore it; ours read it back). A rig
-    the HLE layout cannot hold (free beam lines, the symmetric centring, a camera whose distortion model is not
-    ``opencv5``) raises ``ValueError`` before anything is written.
+    the HLE layout cannot hold (free beam lines, the symmetric centring, a camera whose distortion model is
+    not ``opencv5``) raises ``ValueError`` before anything is written.
 
     Parameters
     ----------
@@ -666,9 +672,9 @@ def hle_camera_parameters(camera: Camera) -> dict[str, Any]:
     """
     if camera.distortion_model != "opencv5":
         raise ValueError(
-            f"the HLE camera file holds only OpenCV's 5-coefficient distortion model (k1, k2, p1, p2, k3); this camera has the "
-            f"{camera.distortion_model} model ({', '.join(camera.distortion_names)}), which HLE tools would misread "
-            "(write our rig JSON instead)"
+            "the HLE camera file holds only OpenCV's 5-coefficient distortion model (k1, k2, p1, p2, k3); "
+            f"this camera has the {camera.distortion_model} model ({', '.join(camera.distortion_names)}), "
+            "which HLE tools would misread (write our rig JSON instead)"
         )
     return {
         "Intrinsic": camera.K.tolist(),
@@ -921,9 +927,11 @@ def resolve_rig_argument(value: os.PathLike[str] | str) -> tuple[str, str | Path
     """What a rig argument names: ``("preset", name)`` or ``("file", path)``, by one explicit rule.
 
     - ``preset:NAME`` is always the embedded preset NAME (an unknown name is an error);
-    - a path object, or text with a path separator or a suffix (``./hle``, ``rigs/a``, ``rig.json``), is a path;
+    - a path object, or text with a path separator or a suffix (``./hle``, ``rigs/a``, ``rig.json``), is a
+      path;
     - a bare known preset name (``hle``) is the preset, unless a file or folder of that name exists in the
-      current folder: then the value is ambiguous and refused, saying how to choose (``preset:hle`` or ``./hle``);
+      current folder: then the value is ambiguous and refused, saying how to choose (``preset:hle`` or
+      ``./hle``);
     - any other bare name is a path (a file without a suffix), refused if there is no such file.
 
     Parameters
@@ -947,14 +955,15 @@ def resolve_rig_argument(value: os.PathLike[str] | str) -> tuple[str, str | Path
     )
     if kind == "missing":
         raise ValueError(
-            f"{value!r} is neither a file nor a rig preset (presets: {', '.join(sorted(RIG_PRESETS))}; a file name has a "
-            f"suffix such as .json, or a path such as ./{value})"
+            f"{value!r} is neither a file nor a rig preset (presets: {', '.join(sorted(RIG_PRESETS))}; a "
+            f"file name has a suffix such as .json, or a path such as ./{value})"
         )
     return ("preset", what) if kind == "name" else ("file", what)
 
 
 def describe_rig_argument(value: os.PathLike[str] | str) -> str:
-    """``"preset 'hle'"`` or the path, for messages such as ``rig from …`` (same rule as :func:`resolve_rig_argument`).
+    """``"preset 'hle'"`` or the path, for messages such as ``rig from …`` (same rule
+    as :func:`resolve_rig_argument`).
 
     Parameters
     ----------

@@ -13,7 +13,8 @@ Layout (``docs/format.md`` has the table)::
     gt/labels              (F, H, W) uint8; attrs: one per code name (LABEL_CODES)
     gt/surface/<name>/vertices  (F, V, 3) float32 mm, camera frame; <name>/faces (T, 3) int32
     gt/glottal_area_px     (F,) float64;  gt/glottal_area_mm2  (F,) float64
-    gt/rig                 optional (1.2): attrs json (the TRUE rig, when the video was made through a rig that
+    gt/rig                 optional (1.2): attrs json (the TRUE rig, when the video was made through a rig
+    that
                            differs from the published ``rig``), perturbation (JSON, how it differs)
 
 Files are written into a hidden staging folder beside the target (``.vocalgrid-tmp-*``, see
@@ -145,8 +146,8 @@ class SequenceWriter(StagedWriter):
         How ``true_rig`` differs from ``rig`` (stored beside it); ``true_rig`` defaults to
         ``rig_perturbation.apply(rig)``.
 
-    Use as a context manager (:class:`~vocalgrid.datasets.files.StagedWriter`): leaving it by an exception removes the
-    temporary file and writes nothing; leaving it cleanly closes it (:meth:`close`).
+    Use as a context manager (:class:`~vocalgrid.datasets.files.StagedWriter`): leaving it by an exception
+    removes the temporary file and writes nothing; leaving it cleanly closes it (:meth:`close`).
     """
 
     def __init__(
@@ -283,7 +284,8 @@ class SequenceWriter(StagedWriter):
             gt["glottal_area_mm2"][index] = truth.glottal_area_mm2
             if set(truth.surfaces_mm) != set(self._surface_names):
                 raise ValueError(
-                    f"FrameTruth.surfaces_mm must hold {sorted(self._surface_names)}, got {sorted(truth.surfaces_mm)}"
+                    f"FrameTruth.surfaces_mm must hold {sorted(self._surface_names)}, got "
+                    f"{sorted(truth.surfaces_mm)}"
                 )
             for name, vertices in truth.surfaces_mm.items():
                 gt[f"surface/{name}/vertices"][index] = vertices
@@ -301,7 +303,8 @@ class SequenceWriter(StagedWriter):
         if missing.size:
             self.abort()
             raise ValueError(
-                f"{self.path}: frames {missing[:5].tolist()}{'...' if missing.size > 5 else ''} were never written"
+                f"{self.path}: frames {missing[:5].tolist()}{'...' if missing.size > 5 else ''} were never "
+                "written"
             )
         return self._commit()
 
@@ -438,7 +441,8 @@ class SequenceFile:
         if self.rig.camera.image_shape != frames.shape[1:]:
             raise self._error(
                 "frames",
-                f"frame size {frames.shape[1:]} (H, W) differs from the rig's camera {self.rig.camera.image_shape}",
+                f"frame size {frames.shape[1:]} (H, W) differs from the rig's camera "
+                f"{self.rig.camera.image_shape}",
             )
         self.true_rig, self.rig_perturbation = self._read_true_rig()
         self.fps = float(fps)
@@ -706,13 +710,15 @@ def validate_sequence(path: os.PathLike[str] | str) -> list[str]:
                 finite_uv = np.all(np.isfinite(uv), axis=-1)
                 if np.any(visible & ~finite_uv):
                     problems.append(
-                        f"{seq.path}: gt/beam_uv_px: {int(np.sum(visible & ~finite_uv))} visible beams have no pixel"
+                        f"{seq.path}: gt/beam_uv_px: {int(np.sum(visible & ~finite_uv))} visible beams have "
+                        "no pixel"
                     )
                 if np.any(visible & ~np.all(np.isfinite(xyz), axis=-1)):
                     problems.append(f"{seq.path}: gt/beam_xyz_mm: visible beams without a 3-D hit")
                 if np.any(~visible & finite_uv):
                     problems.append(
-                        f"{seq.path}: gt/beam_uv_px: {int(np.sum(~visible & finite_uv))} beams that are not visible have a pixel (must be NaN)"
+                        f"{seq.path}: gt/beam_uv_px: {int(np.sum(~visible & finite_uv))} beams that are not "
+                        "visible have a pixel (must be NaN)"
                     )
                 inside = seq.rig.camera.contains(uv)
                 if np.any(visible & ~inside):
@@ -758,13 +764,14 @@ def _check_true_rig(
         )
     if true_rig.grid_shape != rig.grid_shape or true_rig.camera.image_shape != rig.camera.image_shape:
         raise ValueError(
-            f"the true rig's grid {true_rig.grid_shape} and image {true_rig.camera.image_shape} must equal the "
-            f"rig's {rig.grid_shape} and {rig.camera.image_shape}"
+            f"the true rig's grid {true_rig.grid_shape} and image {true_rig.camera.image_shape} must equal "
+            f"the rig's {rig.grid_shape} and {rig.camera.image_shape}"
         )
     return true_rig
 
 
-#: How far (mm, and unit-vector components) a stored true rig may lie from its perturbation applied to the rig.
+#: How far (mm, and unit-vector components) a stored true rig may lie from its perturbation applied to the
+#: rig.
 _TRUE_RIG_TOLERANCE = 1e-6
 
 

@@ -141,8 +141,8 @@ def find_spec(name_or_path: str | os.PathLike[str]) -> Path:
     if kind == "path":
         return _spec_path(what)
     raise ValueError(
-        f"unknown benchmark spec {str(name_or_path)!r}; shipped specs: {', '.join(shipped)} (a spec file is named by "
-        f"a path such as ./{name_or_path} or {name_or_path}.toml)"
+        f"unknown benchmark spec {str(name_or_path)!r}; shipped specs: {', '.join(shipped)} (a spec file is "
+        f"named by a path such as ./{name_or_path} or {name_or_path}.toml)"
     )
 
 
@@ -205,7 +205,8 @@ def read_spec_file(path: os.PathLike[str] | str) -> SpecFile:
         raise FileFormatError(
             path,
             "name",
-            f"names the sequence files (NAME-000.h5, ...), so it must be a plain file name: {problem}, got {name!r}",
+            f"names the sequence files (NAME-000.h5, ...), so it must be a plain file name: {problem}, got "
+            f"{name!r}",
         )
     description = data.pop("description", "")
     if not isinstance(description, str):

@@ -392,7 +392,8 @@ def write_meshes(
     *,
     kind: str = "obj",
 ) -> list[Path]:
-    """Both folds of each frame in ``frames`` as one mesh file ``NNNNN.<kind>`` (camera frame, mm), via trimesh.
+    """Both folds of each frame in ``frames`` as one mesh file ``NNNNN.<kind>`` (camera frame, mm), via
+    trimesh.
 
     ``kind`` is one of :data:`MESH_KINDS`. Frames that are not fitted are skipped (their number is simply
     absent), so a file name is always its video frame number.

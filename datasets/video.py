@@ -115,7 +115,8 @@ def _read_png_folder(folder: Path, progress: Callable[[int, int], None] | None) 
             raise FileFormatError(
                 path,
                 None,
-                f"frame size {image.shape} differs from the first frame's {frames[0].shape} ({files[0].name})",
+                f"frame size {image.shape} differs from the first frame's {frames[0].shape} "
+                f"({files[0].name})",
             )
         frames.append(image)
         if progress is not None:
@@ -165,7 +166,8 @@ def _read_container(path: Path, progress: Callable[[int, int], None] | None) -> 
 def _check_container_frame_size(
     capture: cv2.VideoCapture, path: Path, name: OpenCVName | None = None
 ) -> None:
-    """Refuse a container whose frames are over the size limit (:func:`frame_size_problem`) before decoding one."""
+    """Refuse a container whose frames are over the size limit (:func:`frame_size_problem`) before decoding
+    one."""
     problem = frame_size_problem(
         int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
     )
@@ -310,7 +312,8 @@ def _lazy_png_folder(folder: Path) -> FrameSource:
                 raise FileFormatError(
                     path,
                     None,
-                    f"frame size {image.shape} differs from the first frame's {first.shape} ({files[0].name})",
+                    f"frame size {image.shape} differs from the first frame's {first.shape} "
+                    f"({files[0].name})",
                 )
             out[k] = image
         return out
@@ -486,8 +489,8 @@ def _unknown_kind(path: Path, suffix: str) -> NoReturn:
     raise FileFormatError(
         path,
         None,
-        f"unknown video kind {suffix!r}: give a sequence .h5, one of {', '.join(VIDEO_SUFFIXES)}, a folder of .png frames "
-        f"or one image ({', '.join(IMAGE_SUFFIXES)})",
+        f"unknown video kind {suffix!r}: give a sequence .h5, one of {', '.join(VIDEO_SUFFIXES)}, a folder "
+        f"of .png frames or one image ({', '.join(IMAGE_SUFFIXES)})",
     )
 
 

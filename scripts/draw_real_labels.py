@@ -4,8 +4,8 @@
     python scripts/draw_real_labels.py FRAME.png --rig hle --out crop.png --scale 5 --crop 140 190 256 280
 
 Each detected dot gets a circle: coloured by its grid index (neighbouring beams get clearly different
-colours), a grey cross when unlabelled; the dots of every ``--text-every``-th column and row carry their index ``x,y``. The
-frame is contrast-equalised (CLAHE) and upscaled ``--scale`` times (pixel centres kept: a dot at
+colours), a grey cross when unlabelled; the dots of every ``--text-every``-th column and row carry their index
+``x,y``. The frame is contrast-equalised (CLAHE) and upscaled ``--scale`` times (pixel centres kept: a dot at
 ``(u, v)`` is drawn at ``((u + 0.5)·s − 0.5, (v + 0.5)·s − 0.5)``). The label-free lattice measures
 (:func:`vocalgrid.toolkit.evaluation.lattice.score_lattice`) are printed. An ambiguous frame (no labels)
 is drawn with its detections only.
@@ -23,8 +23,8 @@ import numpy as np
 
 def draw(image: np.ndarray, uv_px: np.ndarray, beam_xy: np.ndarray, *, scale: int = 3, text_every: int = 1,
          crop: tuple[int, int, int, int] | None = None) -> np.ndarray:
-    """The upscaled picture (BGR) of ``image`` with dots ``uv_px`` (M, 2) and their ``beam_xy`` (M, 2; -1 = none)
-    (:func:`vocalgrid.toolkit.visualization.overlays.draw_labelled_dots`, a colour per grid index)."""
+    """The upscaled picture (BGR) of ``image`` with dots ``uv_px`` (M, 2) and their ``beam_xy`` (M, 2; -1 =
+    none) (:func:`vocalgrid.toolkit.visualization.overlays.draw_labelled_dots`, a colour per grid index)."""
     from vocalgrid.toolkit.visualization.overlays import draw_labelled_dots
 
     big = cv2.cvtColor(
@@ -80,9 +80,9 @@ def main(argv: list[str] | None = None) -> int:
         xy = np.where(beam[:, None] >= 0, np.stack(np.divmod(beam, rig.grid_shape[1]), axis=1), -1)
         score = score_lattice(dots, xy, result.start_xyz_mm[:, 2])
         print(
-            f"{args.frame.name}: {len(dots)} detected, {score.n_labelled} labelled, consistency {score.consistency:.3f}, "
-            f"smoothness {score.smoothness:.3f}, median depth {score.median_depth_mm:.1f} mm, "
-            f"offset confidence {result.offset_confidence:.2f}"
+            f"{args.frame.name}: {len(dots)} detected, {score.n_labelled} labelled, consistency "
+            f"{score.consistency:.3f}, smoothness {score.smoothness:.3f}, median depth "
+            f"{score.median_depth_mm:.1f} mm, offset confidence {result.offset_confidence:.2f}"
         )
         picture = draw(image, dots, xy, scale=args.scale, text_every=args.text_every, crop=args.crop)
     write_image_file(args.out, picture)

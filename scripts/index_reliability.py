@@ -1,11 +1,13 @@
 """Score moved-rig renders and fit / check the index confidence's calibration (issue 23).
 
-    python scripts/index_reliability.py score SEQ.h5 ... --out records.json   # label each, score against truth
-    python scripts/index_reliability.py fit records.json ...                    # the isotonic table to ship
-    python scripts/index_reliability.py summary records.json ...                # exact / refused / ECE / bins
-    python scripts/index_reliability.py summary records.json --write-diagram-data workflows/index_reliability.json \
+    python scripts/index_reliability.py score SEQ.h5 ... --out records.json   # label each, score against
+    truth python scripts/index_reliability.py fit records.json ...                    # the isotonic table to
+    ship python scripts/index_reliability.py summary records.json ...                # exact / refused / ECE /
+    bins python scripts/index_reliability.py summary records.json --write-diagram-data
+    workflows/index_reliability.json \
         --source "288 invivo-moved renders ..."   # the reliability diagram the label report draws
-    python scripts/index_reliability.py heldout records.json ... --fit-k 0 1 2 5 6  # fit on those seeds, score the rest
+    python scripts/index_reliability.py heldout records.json ... --fit-k 0 1 2 5 6  # fit on those seeds,
+    score the rest
 
 The renders: ``vocalgrid simulate invivo-moved --out D --frames 4`` (48 videos) and more seeds of the same
 spec (``vocalgrid bench label-moved-renders`` renders them itself).
@@ -121,7 +123,8 @@ def _held_out(records: list, fit_k: set) -> int:
         if not r["refused"]:
             r["confidence"] = calibrated_index_confidence(r["raw_confidence"], (a, b))
     print(
-        f"# fitted on {len(fit)} videos (k = {sorted(fit_k)}): a = {a:.3f}, b = {b:.3f}; scored on {len(test)}"
+        f"# fitted on {len(fit)} videos (k = {sorted(fit_k)}): a = {a:.3f}, b = {b:.3f}; scored on "
+        f"{len(test)}"
     )
     for name, value in summarise(test, key="confidence").items():
         print(f"  {name:<28} {value:8.3f}")

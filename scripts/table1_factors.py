@@ -4,12 +4,12 @@
     python scripts/table1_factors.py DIR --out docs-table.md           # every factor, as a Markdown table
     python scripts/table1_factors.py DIR --only sweep input            # some factor groups only
 
-Every run labels the same most-closed frame of every video (as ``vocalgrid evaluate labelling`` does), with the
-same dots, the same random streams and the same regions of interest, and changes one setting of the baselines
-(MS → GA → RHC) or of the scoring protocol against the reference setting (the published code's sweep, dots
-from our detector, 20 ROIs of 5 × 5 spacings per video, ROIs pooled). The dots of each video (detected once)
-are cached in ``--cache`` so that a rerun skips the detector (delete the cache after changing the detector or
-the renders).
+Every run labels the same most-closed frame of every video (as ``vocalgrid evaluate labelling`` does), with
+the same dots, the same random streams and the same regions of interest, and changes one setting of the
+baselines (MS → GA → RHC) or of the scoring protocol against the reference setting (the published code's
+sweep, dots from our detector, 20 ROIs of 5 × 5 spacings per video, ROIs pooled). The dots of each video
+(detected once) are cached in ``--cache`` so that a rerun skips the detector (delete the cache after changing
+the detector or the renders).
 """
 
 from __future__ import annotations
@@ -318,7 +318,8 @@ def factor_groups() -> list[tuple[str, str, list[tuple[str, Setting]]]]:
 
 
 def shift_split(summary: dict, videos: list[Video], grid_ny: int) -> dict[str, tuple[float, float]]:
-    """Per method: mean over videos of the L1 of its median (global) index shift, and of what is left after it."""
+    """Per method: mean over videos of the L1 of its median (global) index shift, and of what is left after
+    it."""
     split = {}
     for method in BASELINES:
         shifts, local = [], []
@@ -340,10 +341,11 @@ def column_line(summary: dict, method: str) -> str:
 
 
 def density_lines(videos: list[Video]) -> list[str]:
-    """Per viewing angle: visible true dots, detected dots matched to one, the grid columns out of view, and the
-    camera depth of the surface (the rendered silicone's dot density and visibility)."""
+    """Per viewing angle: visible true dots, detected dots matched to one, the grid columns out of view, and
+    the camera depth of the surface (the rendered silicone's dot density and visibility)."""
     lines = [
-        "| angle | visible true dots (of 961) | detected, matched | x-columns out of view | surface depth mm |",
+        "| angle | visible true dots (of 961) | detected, matched | x-columns out of view | surface depth mm "
+        "|",
         "|---|---|---|---|---|",
     ]
     for column in sorted({v.column for v in videos}, key=float):
@@ -420,7 +422,8 @@ def main() -> int:
     lines = [
         "| factor | setting | MS | GA | RHC | MS > GA > RHC in columns |",
         "|---|---|---|---|---|---|",
-        f"| paper | real silicone, manual labels | {fmt(paper['ms'])} | {fmt(paper['ga'])} | {fmt(paper['rhc'])} | |",
+        f"| paper | real silicone, manual labels | {fmt(paper['ms'])} | {fmt(paper['ga'])} | "
+        f"{fmt(paper['rhc'])} | |",
     ]
     print(lines[0] + "\n" + lines[1] + "\n" + lines[2], flush=True)
     for group, _what, settings in factor_groups():
@@ -432,15 +435,16 @@ def main() -> int:
             for method in BASELINES:
                 text = fmt(summary[method])
                 cells.append(f"**{text}**" if within(method, summary[method]) else text)
-            line = f"| {group} | {label} | {' | '.join(cells)} | {summary['ordered_columns']} of {summary['n_columns']} |"
+            line = (f"| {group} | {label} | {' | '.join(cells)} | {summary['ordered_columns']} of "
+                    f"{summary['n_columns']} |")
             lines.append(line)
             print(line, flush=True)
             if args.details:
                 split = shift_split(summary, videos, videos[0].truth.shape[1])
                 for method in BASELINES:
                     print(
-                        f"    {method}: per angle {column_line(summary, method)}; global shift {split[method][0]:.2f}, "
-                        f"local {split[method][1]:.2f}",
+                        f"    {method}: per angle {column_line(summary, method)}; global shift "
+                        f"{split[method][0]:.2f}, local {split[method][1]:.2f}",
                         file=sys.stderr,
                         flush=True,
                     )

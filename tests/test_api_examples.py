@@ -1,5 +1,5 @@
-"""Every public function of ``vocalgrid`` (the functions in ``vocalgrid.__all__``) has a numpydoc docstring with
-``Parameters``, ``Returns`` (unless it returns None) and ``Examples``, and its examples run as doctests.
+"""Every public function of ``vocalgrid`` (the functions in ``vocalgrid.__all__``) has a numpydoc docstring
+with ``Parameters``, ``Returns`` (unless it returns None) and ``Examples``, and its examples run as doctests.
 
 The examples are run with ``vg`` (``vocalgrid``) and ``np`` (``numpy``) defined, in a fresh empty folder
 (they may write files there). Examples marked ``# doctest: +SKIP`` are shown but not run; every function

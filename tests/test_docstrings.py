@@ -1,8 +1,9 @@
-"""Every public function of ``vocalgrid`` (the API), ``vocalgrid.datasets`` and ``vocalgrid.toolkit`` has a numpydoc
-``Parameters`` section (when it takes any) and a ``Returns`` (or ``Yields``) section (unless it returns None).
+"""Every public function of ``vocalgrid`` (the API), ``vocalgrid.datasets`` and ``vocalgrid.toolkit`` has a
+numpydoc ``Parameters`` section (when it takes any) and a ``Returns`` (or ``Yields``) section (unless it
+returns None).
 
-Public: listed in a public module's ``__all__`` (or, without one, not named with a leading underscore), defined
-in a public module of those packages (no ``_private`` part in its module path).
+Public: listed in a public module's ``__all__`` (or, without one, not named with a leading underscore),
+defined in a public module of those packages (no ``_private`` part in its module path).
 """
 
 import importlib

@@ -1,6 +1,6 @@
-"""The layers point one way — cli → workflows → simulator → datasets → toolkit, with the review page (review) a
-front end beside cli — toolkit imports without Mitsuba, Dr.Jit or h5py, ``import vocalgrid`` loads none of them,
-only the simulator uses Mitsuba, and only the review page uses the web library."""
+"""The layers point one way — cli → workflows → simulator → datasets → toolkit, with the review page (review)
+a front end beside cli — toolkit imports without Mitsuba, Dr.Jit or h5py, ``import vocalgrid`` loads none of
+them, only the simulator uses Mitsuba, and only the review page uses the web library."""
 
 import ast
 import subprocess
@@ -41,8 +41,8 @@ def imported_modules(folder: Path):
 
 #: The layers from the bottom up; each may import only the ones before it.
 LAYERS = ("toolkit", "datasets", "simulator", "workflows", "cli")
-#: Front ends beside cli: they may import the layers below cli (not cli, not each other); only cli and the public
-#: API (``api/``) import them.
+#: Front ends beside cli: they may import the layers below cli (not cli, not each other); only cli and the
+#: public API (``api/``) import them.
 FRONT_ENDS = ("web",)
 RENDERER = ("mitsuba", "drjit")
 PICTURES = ("matplotlib", "pyvista")
@@ -91,14 +91,16 @@ import sys
 import vocalgrid as vg
 assert vg.__version__ and "load_rig" in dir(vg)
 heavy = sorted(m for m in sys.modules
-               if m.split(".")[0] in ("mitsuba", "drjit", "h5py", "matplotlib", "pyvista", "cv2", "starlette", "uvicorn"))
+               if m.split(".")[0] in ("mitsuba", "drjit", "h5py", "matplotlib", "pyvista", "cv2", \
+"starlette", "uvicorn"))
 loaded = sorted(m for m in sys.modules if m.startswith("vocalgrid."))
 print(heavy, loaded)
 assert not heavy and not loaded, (heavy, loaded)
 rig = vg.load_rig("hle")
 assert rig.grid_shape == (18, 18) and "h5py" not in sys.modules
 """
-    # an empty folder: whatever lies beside the clone (a folder called "hle", say) must not decide what "hle" means
+    # an empty folder: whatever lies beside the clone (a folder called "hle", say) must not decide what "hle"
+    # means
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert result.returncode == 0, result.stderr + result.stdout
 
@@ -124,9 +126,9 @@ def test_every_package_folder_is_listed_in_pyproject():
     assert found == listed, f"add to / remove from pyproject packages: {sorted(found ^ listed)}"
 
 
-# --- import cycles -------------------------------------------------------------------------------------------
-# The module graph of the whole project (api/, toolkit/, datasets/, simulator/, workflows/, cli/, web/, named by
-# pyproject's package-dir), read with ``ast``: every import statement counts, at module level or inside a
+# --- import cycles ------------------------------------------------------------------------------------------
+# The module graph of the whole project (api/, toolkit/, datasets/, simulator/, workflows/, cli/, web/, named
+# by pyproject's package-dir), read with ``ast``: every import statement counts, at module level or inside a
 # function (a function-level import is still a cycle, only a hidden one), with relative imports resolved
 # against the importing module's package. Imports under ``if TYPE_CHECKING:`` never run and are left out.
 # ``from package import name`` points at ``package.name`` where that is a module, else at the package's
@@ -134,7 +136,8 @@ def test_every_package_folder_is_listed_in_pyproject():
 
 
 def project_modules(root: Path, package_dir: dict[str, str]) -> dict[str, tuple[Path, bool]]:
-    """Dotted module name → (file, whether it is a package's ``__init__``) for every ``.py`` under the mapped folders."""
+    """Dotted module name → (file, whether it is a package's ``__init__``) for every ``.py`` under the mapped
+    folders."""
     modules = {}
     for package, folder in package_dir.items():
         for path in sorted((root / folder).rglob("*.py")):
@@ -197,7 +200,8 @@ def import_graph(root: Path, package_dir: dict[str, str]) -> dict[tuple[str, str
 
 
 def edges_on_cycles(edges) -> set[tuple[str, str]]:
-    """The edges that lie on an import cycle: those inside a strongly connected component (Tarjan's algorithm)."""
+    """The edges that lie on an import cycle: those inside a strongly connected component (Tarjan's
+    algorithm)."""
     graph: dict[str, list[str]] = {}
     for a, b in sorted(edges):
         graph.setdefault(a, []).append(b)
@@ -236,8 +240,9 @@ def edges_on_cycles(edges) -> set[tuple[str, str]]:
     return {(a, b) for a, b in edges if component[a] == component[b]}
 
 
-#: The import cycles that remain, as the edges on them, each with the issue that removes it. The test fails on any
-#: edge that closes a new cycle (or joins an old one), and on an entry here that no longer is on a cycle (remove it).
+#: The import cycles that remain, as the edges on them, each with the issue that removes it. The test fails on
+#: any edge that closes a new cycle (or joins an old one), and on an entry here that no longer is on a cycle
+#: (remove it).
 KNOWN_CYCLES: dict[tuple[str, str], str] = {}
 
 
@@ -261,7 +266,8 @@ def test_the_import_graph_sees_relative_function_level_and_package_imports(tmp_p
     (package / "a.py").write_text("def f():\n    from .sub import b  # function level, relative: pkg.sub.b\n")
     (package / "sub" / "__init__.py").write_text("")
     (package / "sub" / "b.py").write_text(
-        "from typing import TYPE_CHECKING\nfrom .. import a\nif TYPE_CHECKING:\n    from ..c import C  # never runs\n"
+        "from typing import TYPE_CHECKING\nfrom .. import a\nif TYPE_CHECKING:\n"
+        "    from ..c import C  # never runs\n"
     )
     (package / "c.py").write_text("import pkg.sub.b\nfrom pkg import f\n")
     edges = import_graph(tmp_path, {"pkg": "src/pkg"})

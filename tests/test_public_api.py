@@ -1,5 +1,5 @@
-"""``import vocalgrid``: its names are ``__all__``, ``__init__.pyi`` types every one of them (the lazily imported
-ones as re-exports of where ``_LAZY`` imports them from, the functions of ``__init__.py`` with their
+"""``import vocalgrid``: its names are ``__all__``, ``__init__.pyi`` types every one of them (the lazily
+imported ones as re-exports of where ``_LAZY`` imports them from, the functions of ``__init__.py`` with their
 parameters), the old names are aliases of the new ones, the stub is package data, and no module imports a
 private module of another package."""
 
@@ -131,14 +131,15 @@ def test_the_stub_and_the_marker_are_package_data():
     assert (ROOT / "api" / "py.typed").is_file()
 
 
-# --- private modules ------------------------------------------------------------------------------------------
+# --- private modules ----------------------------------------------------------------------------------------
 #: Imports of another package's private module that remain, each with where it is removed. The test fails on
 #: any new one; an entry that is gone may be removed from here.
 KNOWN_PRIVATE_IMPORTS: dict[tuple[str, str], str] = {}
 
 
 def private_imports() -> dict[tuple[str, str], list[str]]:
-    """(importer, private module) for each import of a ``_private`` module from outside the package that owns it."""
+    """(importer, private module) for each import of a ``_private`` module from outside the package that owns
+    it."""
     package_dir = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
     found = {}
     for (importer, imported), where in import_graph(ROOT, package_dir).items():

@@ -9,17 +9,18 @@ __all__ = ["MAD_TO_SIGMA", "OTSU_BINS", "odd_size", "otsu_threshold"]
 #: The median absolute deviation of a normal sample times this is its standard deviation.
 MAD_TO_SIGMA = 1.4826
 
-#: Histogram bins of :func:`otsu_threshold`: 128 for every caller. The detector (log dot strengths) and the glottis
-#: segmentation (grey levels, their logs, the temporal variation) had their own copies with 128 and 256 bins. With
-#: 128 the detector's dots are as they were and the segmentation's masks are too (2 real HLE frames; 4 synthetic
-#: glottis videos and 24-frame renders of invivo-hle, invivo-real and invivo-moved, in the auto, frame and video
-#: modes: every mask the same). 256 moved the detector's dots on the real frames (DD at half brightness: 203 dots
-#: instead of 205). The detection and segmentation tests pass with either.
+#: Histogram bins of :func:`otsu_threshold`: 128 for every caller. The detector (log dot strengths) and the
+#: glottis segmentation (grey levels, their logs, the temporal variation) had their own copies with 128 and
+#: 256 bins. With 128 the detector's dots are as they were and the segmentation's masks are too (2 real HLE
+#: frames; 4 synthetic glottis videos and 24-frame renders of invivo-hle, invivo-real and invivo-moved, in the
+#: auto, frame and video modes: every mask the same). 256 moved the detector's dots on the real frames (DD at
+#: half brightness: 203 dots instead of 205). The detection and segmentation tests pass with either.
 OTSU_BINS = 128
 
 
 def odd_size(value: float) -> int:
-    """``value`` rounded to an odd window size of at least 3 px (OpenCV's kernels and median filters want one)."""
+    """``value`` rounded to an odd window size of at least 3 px (OpenCV's kernels and median filters want
+    one)."""
     size = max(3, int(round(value)))
     return size if size % 2 else size + 1
 

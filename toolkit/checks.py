@@ -68,7 +68,8 @@ def require_finite(array: np.ndarray, name: str) -> None:
 
 
 def finite_points(uv_px: object, name: str = "uv_px") -> np.ndarray:
-    """Points given as any ``(..., 2)`` array, flattened to ``(N, 2)`` float with the non-finite rows left out.
+    """Points given as any ``(..., 2)`` array, flattened to ``(N, 2)`` float with the non-finite rows left
+    out.
 
     Parameters
     ----------
@@ -282,19 +283,20 @@ def check_grey_levels(dtype: object) -> None:
     if dtype is not None and np.dtype(dtype) == np.int8:
         raise ValueError(
             "frames are int8 (signed 8-bit): the grey levels must be unsigned, uint8 0…255; int8 cannot hold "
-            "them (bright pixels above 127 wrap to negative values). Convert them first: frames.view(np.uint8) "
-            "where the bytes are uint8 grey levels, or (frames.astype(np.int16) + 128).astype(np.uint8) where "
-            "they are offset by −128"
+            "them (bright pixels above 127 wrap to negative values). Convert them first: "
+            "frames.view(np.uint8) where the bytes are uint8 grey levels, or (frames.astype(np.int16) + "
+            "128).astype(np.uint8) where they are offset by −128"
         )
 
 
 #: Image width and height (px): 1 … 16384 (a 16k × 16k frame is already 256 MB of uint8). Also
 #: ``vocalgrid.toolkit.geometry.IMAGE_SIDE_RANGE_PX``, the sane range of a camera's image size.
 IMAGE_SIDE_RANGE_PX = (1, 16384)
-#: Most pixels of one frame that is read or worked on: 4096 × 4096 = 16.8 Mpx (twice a 4K UHD frame; high-speed
-#: laryngoscopy frames are 0.1–1 Mpx). A larger frame, or one with a side outside :data:`IMAGE_SIDE_RANGE_PX`, is
-#: refused before any work: an image file from its header, before it is decoded (``vocalgrid.datasets.images``),
-#: an array by the functions that take frames (:func:`frame_size_problem`, :func:`as_grey_frame`).
+#: Most pixels of one frame that is read or worked on: 4096 × 4096 = 16.8 Mpx (twice a 4K UHD frame;
+#: high-speed laryngoscopy frames are 0.1–1 Mpx). A larger frame, or one with a side
+#: outside :data:`IMAGE_SIDE_RANGE_PX`, is refused before any work: an image file from its header, before it
+#: is decoded (``vocalgrid.datasets.images``), an array by the functions that take frames
+#: (:func:`frame_size_problem`, :func:`as_grey_frame`).
 FRAME_PIXELS_MAX = 4096 * 4096
 
 #: What :func:`as_grey_frame` does with an (H, W, 3) or (H, W, 4) colour image.
@@ -320,8 +322,8 @@ def frame_size_problem(width_px: int, height_px: int) -> str | None:
         return f"a frame of {width_px} × {height_px} px has a side outside the sane range {low} … {high} px"
     if width_px * height_px > FRAME_PIXELS_MAX:
         return (
-            f"a frame of {width_px} × {height_px} px ({width_px * height_px / 1e6:.1f} Mpx) is larger than the limit of "
-            f"{FRAME_PIXELS_MAX:,} px ({FRAME_PIXELS_MAX / 1e6:.1f} Mpx, e.g. 4096 × 4096)"
+            f"a frame of {width_px} × {height_px} px ({width_px * height_px / 1e6:.1f} Mpx) is larger than "
+            f"the limit of {FRAME_PIXELS_MAX:,} px ({FRAME_PIXELS_MAX / 1e6:.1f} Mpx, e.g. 4096 × 4096)"
         )
     return None
 
@@ -393,7 +395,8 @@ def as_grey_frame(
     coloured = image.ndim == 3 and image.shape[2] in (3, 4)
     if coloured and colour == "refuse":
         raise ValueError(
-            f"{name} must be a monochrome (H, W) image, got shape {image.shape}; convert colour frames to grey first"
+            f"{name} must be a monochrome (H, W) image, got shape {image.shape}; convert colour frames to "
+            "grey first"
         )
     if not (image.ndim == 2 or coloured) or min(image.shape[:2]) < min_side_px:
         shapes = "(H, W) or (H, W, 3|4)" if colour == "convert" else "(H, W)"

@@ -120,7 +120,8 @@ def confine_output_name(name: Any, folder: Path, *, suffixes: tuple[str, ...], p
         path = Path(path)
         if target == path.resolve() or (target.exists() and path.exists() and os.path.samefile(target, path)):
             raise ValueError(
-                f"{name!r} is an input of this review ({path}): choose another name, the input is never overwritten"
+                f"{name!r} is an input of this review ({path}): choose another name, the input is never "
+                "overwritten"
             )
     if target.exists() and not overwrite:
         raise ValueError(f"{target} exists: choose another name (or allow overwriting it)")
@@ -219,8 +220,8 @@ def _token_matches(raw_path: bytes, prefix: bytes) -> bool:
 def make_app(session: Any, token: str, *, save_dir: os.PathLike[str] | str | None = None,
              static_dir: os.PathLike[str] | str | None = None) -> Callable:
     """The review app (an ASGI app: the Starlette routes behind the guard that checks host, token, path and
-    origin) over ``session`` (a :class:`~vocalgrid.workflows.review.ReviewSession`, which is safe to call from the
-    server's worker threads), answering under ``/TOKEN/`` only.
+    origin) over ``session`` (a :class:`~vocalgrid.workflows.review.ReviewSession`, which is safe to call from
+    the server's worker threads), answering under ``/TOKEN/`` only.
 
     Outputs are written into ``save_dir`` (default: the folder of the session's labels file), under a plain
     file name, never over the session's inputs.
@@ -400,7 +401,8 @@ class ReviewServer:
                     f"the review server did not start{': ' + str(self._failure) if self._failure else ''}"
                 )
             time.sleep(0.01)
-        # What the page asks first, computed while the browser starts (the first call builds the session's tables).
+        # What the page asks first, computed while the browser starts (the first call builds the session's
+        # tables).
         threading.Thread(target=self._warm_up, name=f"vocalgrid-review-warm-{self.port}", daemon=True).start()
 
     def _warm_up(self) -> None:

@@ -162,15 +162,15 @@ def calibrate_camera_files(
     ``"fisheye"`` or ``"auto"``: chosen by held-out reprojection error): see
     :func:`~vocalgrid.toolkit.calibration.calibrate_camera_from_images`.
 
-    The camera file is the HLE camera layout (``Intrinsic``, ``DistortionCoefficients``, ``ImageSize``) for the
-    ``opencv5`` model, which is all that layout holds; a camera of another model is written as our
+    The camera file is the HLE camera layout (``Intrinsic``, ``DistortionCoefficients``, ``ImageSize``) for
+    the ``opencv5`` model, which is all that layout holds; a camera of another model is written as our
     ``vocalgrid.camera`` document (the rig JSON's ``camera`` block), which every camera reader takes too."""
     paths = [Path(p) for p in images]
     out = Path(out)
     start = time.perf_counter()
     grey = [read_gray(p) for p in paths]
-    result = calibrate_camera_from_images(grey, board, names=[p.name for p in paths], fix_k3=fix_k3, complete_corners=complete_corners,
-                                          model=model)  # fmt: skip
+    result = calibrate_camera_from_images(grey, board, names=[p.name for p in paths], fix_k3=fix_k3,
+                                          complete_corners=complete_corners, model=model)  # fmt: skip
     seconds = time.perf_counter() - start
     cam = result.camera
     if cam.distortion_model == "opencv5":
@@ -238,8 +238,11 @@ def _camera_report_lines(folder: Path, result: CameraCalibration, *, level: str 
     values = [cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, *cam.distortion]
     for name, value, std in zip(result.intrinsic_names, values, result.std_intrinsics):
         lines.append(f"| {name} | {value:.6g} | {std:.3g} |")
-    lines += ["", f"Distortion model {cam.distortion_model}" + (f": {result.model_choice.detail}" if result.model_choice is not None else "") + ".",
-              "", f"Reprojection RMS {result.rms_px:.4f} px; views kept {int(result.kept.sum())} of {len(result.kept)}.", "",
+    lines += ["",
+              f"Distortion model {cam.distortion_model}"
+              + (f": {result.model_choice.detail}" if result.model_choice is not None else "") + ".", "",
+              f"Reprojection RMS {result.rms_px:.4f} px; views kept {int(result.kept.sum())} of "
+              f"{len(result.kept)}.", "",
               "| view | corners | RMS px | kept |", "|---|---|---|---|"]  # fmt: skip
     for name, n, rms, kept in zip(result.view_names, result.n_corners, result.view_rms_px, result.kept):
         lines.append(f"| {name} | {n} | {rms:.4f} | {'yes' if kept else 'no'} |")
@@ -344,8 +347,8 @@ def calibrate_laser_files(
     camera_refinement: str = "auto",
 ) -> LaserRun:
     """Calibrate the LPU from a folder of laser views (:func:`read_views`); write our rig JSON (parametric,
-    with an ``uncertainty`` block), ``OUT-beam-lines.json`` (free lines), optionally the HLE pair into ``hle``,
-    and a report folder.
+    with an ``uncertainty`` block), ``OUT-beam-lines.json`` (free lines), optionally the HLE pair into
+    ``hle``, and a report folder.
 
     With ``joint`` (default) the camera, every board pose and the LPU are then refined together
     (:func:`~vocalgrid.toolkit.calibration.refine_jointly`) over the laser views' boards and dots and the
@@ -361,8 +364,8 @@ def calibrate_laser_files(
     require_lpu_camera(camera)
     views = read_views(views_dir)
     start = time.perf_counter()
-    result = calibrate_lpu(views, camera, board, grid_shape, axes=axes, hint=hint, nominal=nominal, centring=centring,
-                           complete_corners=complete_corners)  # fmt: skip
+    result = calibrate_lpu(views, camera, board, grid_shape, axes=axes, hint=hint, nominal=nominal,
+                           centring=centring, complete_corners=complete_corners)  # fmt: skip
     warnings: list[str] = []
     board_views: list[BoardView] = []
     if joint:
@@ -380,8 +383,8 @@ def calibrate_laser_files(
     record = provenance(extra={"calibration": {"views": [v.name for v in result.views], "seconds": seconds}})
     folder = Path(report) if report is not None else default_report_dir(out)
     lines_path = out.with_name(out.stem + "-beam-lines.json")
-    summary = result.summary() | {"seconds": seconds, "out": str(out), "beam_lines": str(lines_path), "report": str(folder / "report.md"),
-                                  "warnings": warnings}  # fmt: skip
+    summary = result.summary() | {"seconds": seconds, "out": str(out), "beam_lines": str(lines_path),
+                                  "report": str(folder / "report.md"), "warnings": warnings}  # fmt: skip
     if joint_result is not None:
         summary["joint"] = joint_result.summary()
     summary["free_intrinsics"] = list(refined.free_intrinsics)
@@ -389,7 +392,8 @@ def calibrate_laser_files(
         summary["camera_choice"] = choice.summary()
     if uncertainty is not None:
         summary["uncertainty"] = uncertainty.as_dict()
-    calibration_block = {"index": summary.get("grid_index"), "joint": summary.get("joint"), "free_intrinsics": summary["free_intrinsics"],
+    calibration_block = {"index": summary.get("grid_index"), "joint": summary.get("joint"),
+                         "free_intrinsics": summary["free_intrinsics"],
                          "camera_choice": summary.get("camera_choice"), "warnings": warnings}  # fmt: skip
     _write_json(
         out,
@@ -406,14 +410,17 @@ def calibrate_laser_files(
     laser_report(
         folder, result, summary, joint=joint_result, uncertainty=uncertainty, warnings=warnings, choice=choice
     )
-    return LaserRun(result=result, summary=summary, n_views=len(views), out=out, beam_lines=lines_path, report=folder / "report.md",
-                    seconds=seconds, hle=hle_dir if hle_error is None else None, hle_error=hle_error, warnings=tuple(warnings),
-                    joint=joint_result, uncertainty=uncertainty, camera_choice=choice)  # fmt: skip
+    return LaserRun(result=result, summary=summary, n_views=len(views), out=out, beam_lines=lines_path,
+                    report=folder / "report.md", seconds=seconds, hle=hle_dir if hle_error is None else None,
+                    hle_error=hle_error, warnings=tuple(warnings), joint=joint_result,
+                    uncertainty=uncertainty, camera_choice=choice)  # fmt: skip
 
 
-def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str, Any], *, joint: JointCalibration | None = None,
-                 uncertainty: RigUncertainty | None = None, warnings: Sequence[str] = (), choice: CameraChoice | None = None) -> None:  # fmt: skip
-    """Write ``report.md``, ``laser.png`` (beam residuals, dot coverage, per-view RMS) and ``summary.json``."""
+def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str, Any], *,
+                 joint: JointCalibration | None = None, uncertainty: RigUncertainty | None = None,
+                 warnings: Sequence[str] = (), choice: CameraChoice | None = None) -> None:  # fmt: skip
+    """Write ``report.md``, ``laser.png`` (beam residuals, dot coverage, per-view RMS) and
+    ``summary.json``."""
     folder = Path(folder)
     lines = _laser_report_lines(
         folder, result, summary, joint=joint, uncertainty=uncertainty, warnings=warnings, choice=choice
@@ -423,8 +430,9 @@ def laser_report(folder: str | Path, result: LaserCalibration, summary: dict[str
     write_json(folder / "summary.json", summary)
 
 
-def _laser_report_lines(folder: Path, result: LaserCalibration, summary: dict[str, Any], *, joint: JointCalibration | None,
-                        uncertainty: RigUncertainty | None, warnings: Sequence[str], choice: CameraChoice | None,
+def _laser_report_lines(folder: Path, result: LaserCalibration, summary: dict[str, Any], *,
+                        joint: JointCalibration | None, uncertainty: RigUncertainty | None,
+                        warnings: Sequence[str], choice: CameraChoice | None,
                         level: str = "#") -> list[str]:  # fmt: skip
     """Draw ``laser.png`` into ``folder``; the report's Markdown lines (headings at ``level``)."""
     import matplotlib
@@ -458,18 +466,22 @@ def _laser_report_lines(folder: Path, result: LaserCalibration, summary: dict[st
     lines = [
         f"{level} Camera–LPU calibration", "",
         f"- views used: {len(result.views)}; rejected: {result.rejected_views or 'none'}",
-        f"- origin: {np.round(p.projector.origin_mm, 5).tolist()} mm (std {np.round(p.std_origin_mm, 5).tolist()})",
-        f"- α: {p.projector.beam_spacing_rad:.8f} rad (std {p.std_beam_spacing_rad:.2e}); centring {p.projector.centring}; mirrored {p.projector.mirrored}",
+        f"- origin: {np.round(p.projector.origin_mm, 5).tolist()} mm (std "
+        f"{np.round(p.std_origin_mm, 5).tolist()})",
+        f"- α: {p.projector.beam_spacing_rad:.8f} rad (std {p.std_beam_spacing_rad:.2e}); centring "
+        f"{p.projector.centring}; mirrored {p.projector.mirrored}",
         f"- rotation std (rad, about camera x, y, z): {np.round(p.std_rotation_rad, 8).tolist()}",
-        f"- point-to-ray RMS {p.rms_mm:.5f} mm over {p.n_points} hits ({p.n_outliers} outliers dropped); per beam median "
-        f"{summary['beam_rms_mm_median']:.5f}, max {summary['beam_rms_mm_max']:.5f} mm",
-        f"- free lines: {summary['beams_fitted']} of {summary['beams']} beams fitted; origin spread RMS {summary['origin_spread_mm_rms']:.4f} mm, "
-        f"max {summary['origin_spread_mm_max']:.4f} mm", "",
-        "| view | depth mm | board RMS px | dots used | grid index of lattice (0,0) |", "|---|---|---|---|---|",
+        f"- point-to-ray RMS {p.rms_mm:.5f} mm over {p.n_points} hits ({p.n_outliers} outliers dropped); per "
+        f"beam median {summary['beam_rms_mm_median']:.5f}, max {summary['beam_rms_mm_max']:.5f} mm",
+        f"- free lines: {summary['beams_fitted']} of {summary['beams']} beams fitted; origin spread RMS "
+        f"{summary['origin_spread_mm_rms']:.4f} mm, max {summary['origin_spread_mm_max']:.4f} mm", "",
+        "| view | depth mm | board RMS px | dots used | grid index of lattice (0,0) |",
+        "|---|---|---|---|---|",
     ]  # fmt: skip
     for view, index, offset in zip(result.views, result.beam_index, result.offsets):
         lines.append(
-            f"| {view.name} | {view.depth_mm:.2f} | {view.reprojection_rms_px:.4f} | {int((index >= 0).sum())} | {offset} |"
+            f"| {view.name} | {view.depth_mm:.2f} | {view.reprojection_rms_px:.4f} | "
+            f"{int((index >= 0).sum())} | {offset} |"
         )
     if result.index is not None:
         lines += ["", f"{level}# Grid index", "", f"- {result.index.detail}"]
@@ -478,26 +490,36 @@ def _laser_report_lines(folder: Path, result: LaserCalibration, summary: dict[st
         q = joint.projector
         moved = ", ".join(joint.free_intrinsics) if joint.free_intrinsics else "none (the camera as given)"
         lines += ["", f"{level}# Joint refinement (camera, every board pose, LPU, dots)", "",
-                  f"- camera parameters refined: {moved}" + (f"; {choice.detail}" if choice is not None else ""),
-                  f"- {len(joint.board_views)} board views, {joint.n_corners} corners ({joint.n_corner_outliers} outliers), {joint.n_dots} dots "
-                  f"({joint.n_dot_outliers} outliers); noise σ corner {joint.sigma_corner_px:.3f} px (intrinsics views) / {joint.sigma_laser_corner_px:.3f} px (laser views), σ dot {joint.sigma_dot_px:.3f} px",
-                  f"- fx {c.fx_px:.3f} ± {s[0]:.3f}, fy {c.fy_px:.3f} ± {s[1]:.3f}, cx {c.cx_px:.3f} ± {s[2]:.3f}, cy {c.cy_px:.3f} ± {s[3]:.3f} px",
+                  f"- camera parameters refined: {moved}"
+                  + (f"; {choice.detail}" if choice is not None else ""),
+                  f"- {len(joint.board_views)} board views, {joint.n_corners} corners "
+                  f"({joint.n_corner_outliers} outliers), {joint.n_dots} dots ({joint.n_dot_outliers} "
+                  f"outliers); noise σ corner {joint.sigma_corner_px:.3f} px (intrinsics views) / "
+                  f"{joint.sigma_laser_corner_px:.3f} px (laser views), σ dot {joint.sigma_dot_px:.3f} px",
+                  f"- fx {c.fx_px:.3f} ± {s[0]:.3f}, fy {c.fy_px:.3f} ± {s[1]:.3f}, cx {c.cx_px:.3f} ± "
+                  f"{s[2]:.3f}, cy {c.cy_px:.3f} ± {s[3]:.3f} px",
                   f"- distortion {np.round(c.distortion, 5).tolist()} ± {np.round(s[4:], 5).tolist()}",
-                  f"- origin {np.round(q.origin_mm, 4).tolist()} mm ± {np.round(joint.std_lpu[:3], 4).tolist()}; α {q.beam_spacing_rad:.7f} ± {joint.std_lpu[6]:.1e} rad"]  # fmt: skip
+                  f"- origin {np.round(q.origin_mm, 4).tolist()} mm ± "
+                  f"{np.round(joint.std_lpu[:3], 4).tolist()}; α {q.beam_spacing_rad:.7f} ± "
+                  f"{joint.std_lpu[6]:.1e} rad"]  # fmt: skip
     if uncertainty is not None:
         u = uncertainty
         lines += ["", f"{level}# Uncertainty (1 σ, from the joint covariance)", "",
-                  f"- frame: fx ± {u.std_fx_px:.3f}, fy ± {u.std_fy_px:.3f}, cx ± {u.std_cx_px:.3f}, cy ± {u.std_cy_px:.3f} px",
-                  f"- beam direction std: median {np.nanmedian(u.beam_direction_std_deg):.4f}°, max {np.nanmax(u.beam_direction_std_deg):.4f}°; "
-                  f"origin std {u.beam_origin_std_mm:.4f} mm", "",
-                  "| depth mm | dots | expected triangulation RMS mm | after a rigid fit mm |", "|---|---|---|---|"]  # fmt: skip
+                  f"- frame: fx ± {u.std_fx_px:.3f}, fy ± {u.std_fy_px:.3f}, cx ± {u.std_cx_px:.3f}, cy ± "
+                  f"{u.std_cy_px:.3f} px",
+                  f"- beam direction std: median {np.nanmedian(u.beam_direction_std_deg):.4f}°, max "
+                  f"{np.nanmax(u.beam_direction_std_deg):.4f}°; origin std {u.beam_origin_std_mm:.4f} mm", "",
+                  "| depth mm | dots | expected triangulation RMS mm | after a rigid fit mm |",
+                  "|---|---|---|---|"]  # fmt: skip
         for z, n, a, r in zip(u.depths_mm, u.n_beams, u.triangulation_mm, u.triangulation_rigid_mm):
             lines.append(f"| {z:.1f} | {n} | {a:.4f} | {r:.4f} |")
     if choice is not None:
         lines += ["", f"{level}# Camera parameters from the laser views (no intrinsics views)", "",
-                  f"Each candidate is fitted on the laser views without one fold of {choice.folds} and scored on the views held out "
-                  f"(corners and dots in units of their noise); a group is freed only if it lowers the score by {choice.margin:.0%}.", "",
-                  "| candidate | held-out score | dot RMS px | corner RMS px |", "|---|---|---|---|"]  # fmt: skip
+                  f"Each candidate is fitted on the laser views without one fold of {choice.folds} and "
+                  "scored on the views held out (corners and dots in units of their noise); a group is "
+                  f"freed only if it lowers the score by {choice.margin:.0%}.", "",
+                  "| candidate | held-out score | dot RMS px | corner RMS px |",
+                  "|---|---|---|---|"]  # fmt: skip
         for cand, score, dot, corner in zip(
             choice.candidates, choice.held_out, choice.held_out_dot_rms_px, choice.held_out_corner_rms_px
         ):
@@ -563,19 +585,23 @@ def calibrate_rig_files(
     start = time.perf_counter()
     images = [read_gray(p) for p in paths]
     views = read_views(laser_views_dir)
-    result = calibrate_rig(images, views, board, grid_shape, camera_names=[p.name for p in paths], axes=axes, hint=hint, nominal=nominal,
-                           centring=centring, fix_k3=fix_k3, complete_corners=complete_corners, joint=joint, progress=progress,
+    result = calibrate_rig(images, views, board, grid_shape, camera_names=[p.name for p in paths], axes=axes,
+                           hint=hint, nominal=nominal, centring=centring, fix_k3=fix_k3,
+                           complete_corners=complete_corners, joint=joint, progress=progress,
                            model=model)  # fmt: skip
     seconds = time.perf_counter() - start
     warnings = list(result.warnings)
     folder = Path(report) if report is not None else default_report_dir(out)
     lines_path = out.with_name(out.stem + "-beam-lines.json")
-    summary = result.summary() | {"seconds": seconds, "out": str(out), "beam_lines": str(lines_path), "report": str(folder / "report.md"),
-                                  "camera_views": len(paths), "laser_views": len(views), "warnings": warnings}  # fmt: skip
-    record = provenance(extra={"calibration": {"camera_views": [p.name for p in paths], "views": [v.name for v in result.laser.views],
+    summary = result.summary() | {"seconds": seconds, "out": str(out), "beam_lines": str(lines_path),
+                                  "report": str(folder / "report.md"), "camera_views": len(paths),
+                                  "laser_views": len(views), "warnings": warnings}  # fmt: skip
+    record = provenance(extra={"calibration": {"camera_views": [p.name for p in paths],
+                                               "views": [v.name for v in result.laser.views],
                                                "seconds": seconds}})  # fmt: skip
-    calibration_block = {"index": summary.get("grid_index"), "camera": summary.get("camera_calibration"), "joint": summary.get("joint"),
-                         "free_intrinsics": summary["free_intrinsics"], "warnings": warnings}  # fmt: skip
+    calibration_block = {"index": summary.get("grid_index"), "camera": summary.get("camera_calibration"),
+                         "joint": summary.get("joint"), "free_intrinsics": summary["free_intrinsics"],
+                         "warnings": warnings}  # fmt: skip
     _write_json(
         out,
         rig_document(
@@ -599,8 +625,9 @@ def calibrate_rig_files(
         except ValueError as error:
             hle_error = f"HLE pair not written: {error}"
     rig_report(folder, result, summary)
-    return RigRun(result=result, summary=summary, n_camera_views=len(paths), n_laser_views=len(views), out=out, beam_lines=lines_path,
-                  report=folder / "report.md", seconds=seconds, hle=hle_dir if hle_error is None else None, hle_error=hle_error,
+    return RigRun(result=result, summary=summary, n_camera_views=len(paths), n_laser_views=len(views),
+                  out=out, beam_lines=lines_path, report=folder / "report.md", seconds=seconds,
+                  hle=hle_dir if hle_error is None else None, hle_error=hle_error,
                   warnings=tuple(warnings))  # fmt: skip
 
 
@@ -609,12 +636,16 @@ def rig_report(folder: str | Path, result: RigCalibration, summary: dict[str, An
     ``camera.png``, ``laser.png`` and ``summary.json``."""
     folder = Path(folder)
     lines = ["# Rig calibration", "",
-             f"- rig: camera from {int(result.camera_calibration.kept.sum()) if result.camera_calibration is not None else 0} intrinsics views, "
-             f"LPU from {len(result.laser.views)} laser views; camera parameters refined jointly: {', '.join(result.free_intrinsics) or 'none'}", ""]  # fmt: skip
+             "- rig: camera from "
+             f"{int(result.camera_calibration.kept.sum()) if result.camera_calibration is not None else 0} "
+             f"intrinsics views, LPU from {len(result.laser.views)} laser views; camera parameters refined "
+             f"jointly: {', '.join(result.free_intrinsics) or 'none'}", ""]  # fmt: skip
     if result.camera_calibration is not None:
         lines += _camera_report_lines(folder, result.camera_calibration, level="##")
-    lines += _laser_report_lines(folder, result.laser, summary, joint=result.joint, uncertainty=result.uncertainty,
-                                 warnings=[w for w in result.warnings if result.camera_calibration is None or w not in result.camera_calibration.warnings],
+    lines += _laser_report_lines(folder, result.laser, summary, joint=result.joint,
+                                 uncertainty=result.uncertainty,
+                                 warnings=[w for w in result.warnings if result.camera_calibration is None
+                                           or w not in result.camera_calibration.warnings],
                                  choice=result.camera_choice, level="##")  # fmt: skip
     with atomic_write(folder / "report.md") as handle:
         handle.write("\n".join(lines))

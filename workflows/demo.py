@@ -49,7 +49,8 @@ def _overlay(
 
 @dataclass(frozen=True)
 class DemoResult:
-    """What :func:`run_demo` wrote and measured: ``rows`` are (stage, result, seconds) of the summary table."""
+    """What :func:`run_demo` wrote and measured: ``rows`` are (stage, result, seconds) of the summary
+    table."""
 
     report: Path
     rows: list[tuple[str, str, float | str]]
@@ -63,7 +64,8 @@ def run_demo(
     frames: int = 100,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> DemoResult:
-    """Simulate ``frames`` frames of :data:`DEMO_SPEC` with the HLE rig, label, reconstruct and score them; write ``out/report.html``.
+    """Simulate ``frames`` frames of :data:`DEMO_SPEC` with the HLE rig, label, reconstruct and score them;
+    write ``out/report.html``.
 
     ``progress(stage, done, total)`` reports the simulation (stage ``"simulate"``, per frame) and the chain
     (stage ``"chain: <step>"``, per step).
@@ -170,33 +172,36 @@ def run_demo(
         ],
         [
             "label (segment, detect, correspond, track, triangulate)",
-            f"L1 {lab['l1_mean']:.3f}, coverage {100 * lab['coverage']:.1f} %, wrong labels {100 * lab['wrong_label_rate']:.2f} %",
+            f"L1 {lab['l1_mean']:.3f}, coverage {100 * lab['coverage']:.1f} %, wrong labels "
+            f"{100 * lab['wrong_label_rate']:.2f} %",
             seconds["label"],
         ],
         [
             "  dot detection",
-            f"P / R / F1 at 2 px {det['2px']['precision']:.3f} / {det['2px']['recall']:.3f} / {det['2px']['f1']:.3f}, "
-            f"error {det['2px']['mean_error_px']:.2f} px",
+            f"P / R / F1 at 2 px {det['2px']['precision']:.3f} / {det['2px']['recall']:.3f} / "
+            f"{det['2px']['f1']:.3f}, error {det['2px']['mean_error_px']:.2f} px",
             "",
         ],
         ["  glottis segmentation", f"IoU {seg['iou']:.3f}, Dice {seg['dice']:.3f}", ""],
         [
             "  triangulation",
-            f"{scores['triangulation']['triangulated_per_frame']:.0f} points/frame, reprojection {scores['triangulation']['mean_residual_px']:.2f} px",
+            f"{scores['triangulation']['triangulated_per_frame']:.0f} points/frame, reprojection "
+            f"{scores['triangulation']['mean_residual_px']:.2f} px",
             "",
         ],
         [
             "reconstruct (BM5 fit, measurements, pictures)",
-            f"surface error mean {surface['mean_mm']:.3f} mm, P95 {surface['p95_mm']:.3f} mm; fit {chain.seconds['reconstruct/fit']:.2f} s",
+            f"surface error mean {surface['mean_mm']:.3f} mm, P95 {surface['p95_mm']:.3f} mm; fit "
+            f"{chain.seconds['reconstruct/fit']:.2f} s",
             seconds["reconstruct"],
         ],
         ["score surfaces", "point-to-surface both ways against the true meshes", seconds["score surfaces"]],
     ]
     blocks = [
         Paragraph(
-            f"Sequence {sequence.name} of the realistic in-vivo spec {DEMO_SPEC}: the HLE rig (18 × 18 beams), "
-            f"{frames} frames at 4000 fps, seed {sequence.seed}; labels by our labeller ('ours'), surfaces by the "
-            "BM5 fit. Every number below is measured against the simulator's ground truth."
+            f"Sequence {sequence.name} of the realistic in-vivo spec {DEMO_SPEC}: the HLE rig (18 × 18 "
+            f"beams), {frames} frames at 4000 fps, seed {sequence.seed}; labels by our labeller ('ours'), "
+            "surfaces by the BM5 fit. Every number below is measured against the simulator's ground truth."
         ),
         Picture(
             pictures["beside_real"],
@@ -207,7 +212,8 @@ def run_demo(
         Heading("The simulated video and its ground truth"),
         Picture(
             pictures["truth"],
-            f"frames {closed} (most closed) and {opened} (most open): the true dot positions over the true label map",
+            f"frames {closed} (most closed) and {opened} (most open): the true dot positions over the true "
+            "label map",
         ),
         Picture(
             out / "grid_overlay.png",
@@ -217,7 +223,8 @@ def run_demo(
         Heading("Labelling"),
         Picture(
             pictures["labelled"],
-            f"our labels (colour = grid index) and segmented glottis (blue outline) in frames {closed} and {opened}",
+            f"our labels (colour = grid index) and segmented glottis (blue outline) in frames {closed} and "
+            f"{opened}",
         ),
         Picture(pictures["animation"], "a vibration cycle with our labels"),
         Table(
@@ -270,9 +277,9 @@ def run_demo(
             [[k, v] for k, v in {**seconds, **{k: v for k, v in chain.seconds.items() if "/" in k}}.items()],
         ),
         Paragraph(
-            f"Reproduce: vocalgrid demo --out DIR; or step by step: vocalgrid simulate {DEMO_SPEC} --frames N --only 0, "
-            "vocalgrid label SEQ.h5 --out labels.h5, vocalgrid reconstruct SEQ.h5 --labels labels.h5 --out recon, "
-            "vocalgrid evaluate reconstruction --pred recon --gt SEQ.h5."
+            f"Reproduce: vocalgrid demo --out DIR; or step by step: vocalgrid simulate {DEMO_SPEC} --frames "
+            "N --only 0, vocalgrid label SEQ.h5 --out labels.h5, vocalgrid reconstruct SEQ.h5 --labels "
+            "labels.h5 --out recon, vocalgrid evaluate reconstruction --pred recon --gt SEQ.h5."
         ),
     ]
     html = write_html_report(

@@ -51,7 +51,8 @@ def evaluate_detection(
         estimates = [estimate_dot_spacing_px(video[i]) for i in sorted({0, n // 2, n - 1})]
         if not np.isfinite(estimates).any():
             raise ValueError(
-                f"{path}: no lattice of laser dots found in frames {sorted({0, n // 2, n - 1})}; nothing to score"
+                f"{path}: no lattice of laser dots found in frames {sorted({0, n // 2, n - 1})}; nothing to "
+                "score"
             )
         spacing = float(np.nanmedian(estimates))
         segmentation = segment_glottis(video, spacing_px=spacing)

@@ -10,11 +10,11 @@ Labelling: :func:`evaluate_labelling` labels the most-closed frame of every sequ
   spacing estimated with the rig's footprint (as ``vocalgrid label`` does).
 
 Every method sees the same dots and the same regions of interest per sequence. Results are grouped into the
-columns of the paper's Table 1 by the swept viewing angle. The baselines follow the paper's text or its published
-code where the two differ (``baselines_as``, :data:`vocalgrid.toolkit.labelling.ms.BASELINE_MODES`; the paper's
-by default, which reproduces its Table 1: ``docs/table1.md``). On the benchmarks of the paper's setup
-(:data:`PAPER_BENCHMARKS`) :func:`write_labelling_results` also writes the table in the paper's layout with the
-paper's figures beside ours, and a plot of both per viewing angle.
+columns of the paper's Table 1 by the swept viewing angle. The baselines follow the paper's text or its
+published code where the two differ (``baselines_as``, :data:`vocalgrid.toolkit.labelling.ms.BASELINE_MODES`;
+the paper's by default, which reproduces its Table 1: ``docs/table1.md``). On the benchmarks of the paper's
+setup (:data:`PAPER_BENCHMARKS`) :func:`write_labelling_results` also writes the table in the paper's layout
+with the paper's figures beside ours, and a plot of both per viewing angle.
 """
 
 from __future__ import annotations
@@ -66,10 +66,11 @@ HLE_LABELLING_INPUTS: tuple[str, ...] = ("manual", "detected")
 #: The methods' names in tables (the paper's row labels).
 METHOD_TITLES = {"ms": "MS", "ga": "GA", "rhc": "RHC", "ours": "ours"}
 
-#: The seed paper's Table 1 (Henningson et al., MICCAI 2022; real silicone M5 videos, 31 × 31 grid, manual labels
-#: in 20 ROIs per video): L1 grid error, mean ± std. ``"average"`` is the paper's own average column as the
-#: project's issue 29 quotes it; the per-angle cells (``"columns"``, viewing angle in degrees → method →
-#: (mean, std)) are not in our digest of the paper (``vocal3d.md``) and stay empty until someone types them in.
+#: The seed paper's Table 1 (Henningson et al., MICCAI 2022; real silicone M5 videos, 31 × 31 grid, manual
+#: labels in 20 ROIs per video): L1 grid error, mean ± std. ``"average"`` is the paper's own average column as
+#: the project's issue 29 quotes it; the per-angle cells (``"columns"``, viewing angle in degrees → method →
+#: (mean, std)) are not in our digest of the paper (``vocal3d.md``) and stay empty until someone types them
+#: in.
 PAPER_TABLE1: dict = {
     "average": {"ms": (3.26, 1.60), "ga": (2.57, 1.51), "rhc": (1.51, 1.10)},
     "columns": {},
@@ -198,7 +199,8 @@ class LabellingEvaluation:
     def ordered_columns(
         self, input_name: str, methods: Sequence[str] = ("ms", "ga", "rhc")
     ) -> tuple[int, int]:
-        """In how many angle columns the methods' ROI L1 keeps the paper's order (first largest), of how many."""
+        """In how many angle columns the methods' ROI L1 keeps the paper's order (first largest), of how
+        many."""
         chosen = [m for m in methods if m in self.methods()]
         columns = self.columns()
         ordered = 0
@@ -214,9 +216,9 @@ class LabellingEvaluation:
         return text + (f", LPU off by {error:g}°" if error else "")
 
     def table1_markdown(self, input_name: str) -> str:
-        """The ROI L1 table in the paper's Table 1 layout (methods × viewing angles + average), the paper's figures
-        (:data:`PAPER_TABLE1`) in the row above ours, then the per-column ordering and whether each baseline's
-        mean lies within the paper's mean ± 1 std."""
+        """The ROI L1 table in the paper's Table 1 layout (methods × viewing angles + average), the paper's
+        figures (:data:`PAPER_TABLE1`) in the row above ours, then the per-column ordering and whether each
+        baseline's mean lies within the paper's mean ± 1 std."""
         columns = self.columns()
         header = ["method", "source"] + [_column_title(c) for c in columns] + ["average"]
         source = f"vocalgrid: {self.benchmark}, {input_name}, {self._conditions()}"
@@ -234,7 +236,8 @@ class LabellingEvaluation:
                 ours, _, n = self.cell(input_name, method, None)
                 inside = n > 0 and abs(ours - mean) <= std
                 verdicts.append(
-                    f"{title} {ours:.2f} {'within' if inside else 'outside'} {mean - std:.2f}–{mean + std:.2f}"
+                    f"{title} {ours:.2f} {'within' if inside else 'outside'} "
+                    f"{mean - std:.2f}–{mean + std:.2f}"
                 )
             ours_cells = []
             for column in [*columns, None]:
@@ -245,15 +248,16 @@ class LabellingEvaluation:
         order = " > ".join(METHOD_TITLES[m] for m in ("ms", "ga", "rhc") if m in self.methods())
         rois = self.settings.get("n_rois", 20)
         note = (
-            "Paper: Henningson et al., MICCAI 2022, Table 1 (average column; its per-angle cells are not in our digest of "
-            "the paper, `vocal3d.md`, and show –)."
+            "Paper: Henningson et al., MICCAI 2022, Table 1 (average column; its per-angle cells are not in "
+            "our digest of the paper, `vocal3d.md`, and show –)."
         )
         if sum(m in self.methods() for m in ("ms", "ga", "rhc")) >= 2:
             note += f" {order} in {ordered} of {total} angle columns."
         if verdicts:
             note += f" Within the paper's mean ± 1 std: {'; '.join(verdicts)}."
         lines = [
-            f"## {self.benchmark}: Table 1 (L1 grid error, mean ± std over {rois} ROIs per video), input `{input_name}`",
+            f"## {self.benchmark}: Table 1 (L1 grid error, mean ± std over {rois} ROIs per video), input "
+            f"`{input_name}`",
             "",
             _markdown_table(header, rows),
             "",
@@ -421,9 +425,9 @@ def evaluate_labelling(
         Where the paper's text and its published code differ, which the baselines (ms, ga, rhc) follow
         (:data:`BASELINES_AS`); ``ours`` is the same either way.
     lpu_error_deg : float
-        A calibration error, as a real rig's: every method labels with the sequence's rig whose LPU is turned by
-        this angle (degrees) about the camera's x axis; the truth stays the rendered one. 0 = the exact rig.
-        (About 0.1° brings RHC to the paper's real-silicone figures: ``docs/table1.md``.)
+        A calibration error, as a real rig's: every method labels with the sequence's rig whose LPU is turned
+        by this angle (degrees) about the camera's x axis; the truth stays the rendered one. 0 = the exact
+        rig. (About 0.1° brings RHC to the paper's real-silicone figures: ``docs/table1.md``.)
     progress : callable, optional
         Called as ``progress(done, total, sequence_name)`` after each sequence.
     """
@@ -707,8 +711,9 @@ def plot_table1(evaluation: LabellingEvaluation, input_name: str, path: os.PathL
 def write_labelling_results(
     evaluation: LabellingEvaluation, out_dir: os.PathLike[str] | str, *, record: dict[str, Any]
 ) -> list[Path]:
-    """Write per input ``labelling-<input>.md`` / ``.csv`` / ``.png`` and ``labelling-runs.json`` (``record``: provenance);
-    on the paper's benchmarks (:data:`PAPER_BENCHMARKS`) also ``table1-<input>.md`` / ``.png``, the paper's layout."""
+    """Write per input ``labelling-<input>.md`` / ``.csv`` / ``.png`` and ``labelling-runs.json`` (``record``:
+    provenance); on the paper's benchmarks (:data:`PAPER_BENCHMARKS`) also ``table1-<input>.md`` / ``.png``,
+    the paper's layout."""
     out = Path(out_dir)
     written: list[Path] = []
     for input_name in evaluation.inputs():
@@ -739,7 +744,8 @@ def write_labelling_results(
 
 
 def labelling_summary(evaluation: LabellingEvaluation, *, per_subject: bool = False) -> dict[str, Any]:
-    """Mean (and spread) of each metric per input and method; with ``per_subject`` also every column's values."""
+    """Mean (and spread) of each metric per input and method; with ``per_subject`` also every column's
+    values."""
     summary: dict[str, Any] = {
         "benchmark": evaluation.benchmark,
         "summary": {

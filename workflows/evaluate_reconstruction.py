@@ -44,8 +44,8 @@ __all__ = ["REGION_NOTE", "evaluate_reconstruction"]
 REGION_NOTE = (
     "compared: true vertices seen by the camera (depth test vs gt/depth_mm, on the fold's label) within "
     "support_factor x median dot spacing of that fold's true dots, and fitted vertices within the same "
-    "distance of those dots; distances are point-to-surface to the whole other mesh. Chamfer = mean(pred->gt) "
-    "+ mean(gt->pred), unsquared point-to-surface."
+    "distance of those dots; distances are point-to-surface to the whole other mesh. Chamfer = "
+    "mean(pred->gt) + mean(gt->pred), unsquared point-to-surface."
 )
 VISIBLE_NOTE = (
     "visible surface: every fold pixel of gt/labels, its gt/depth_mm back-projected, distance to the whole "
@@ -144,8 +144,8 @@ def evaluate_reconstruction(
     -------
     dict
         ``surface`` (per fold and ``both``: mean, median, P95, Hausdorff, Chamfer and the one-sided terms),
-        ``visible_surface`` (per fold and ``both``: mean, median, P95, max, ``medial_band``, ``far_from_dots``;
-        ``per_frame``: the same per frame and fold),
+        ``visible_surface`` (per fold and ``both``: mean, median, P95, max, ``medial_band``,
+        ``far_from_dots``; ``per_frame``: the same per frame and fold),
         ``triangulation_by_depth``, ``measurements`` (pred, truth, abs error), frame counts, the region note.
     """
     if frame_step < 1:
@@ -321,21 +321,23 @@ def _why_unscored(name: str, truth: np.ndarray, fitted: np.ndarray, scored: bool
     if scored:
         return None
     if not np.isfinite(truth).any():
-        return f"the truth's {name} fold is NaN in every frame (gt/surface/{name}/vertices): there is nothing to score it against"
+        return (f"the truth's {name} fold is NaN in every frame (gt/surface/{name}/vertices): there is "
+                "nothing to score it against")
     if not np.any(fitted):
         return f"the {name} fold is fitted in no frame"
     return f"no vertex of the {name} fold lies in the compared region in any scored frame"
 
 
 def _not_pooled(empty: dict[str, Any], unscored: dict[str, str]) -> dict[str, Any]:
-    """The ``both`` entry where a fold has no score: undefined (NaN), with the reason, not the other fold's alone."""
+    """The ``both`` entry where a fold has no score: undefined (NaN), with the reason, not the other fold's
+    alone."""
     return empty | {"note": "not scored: both folds are needed and " + "; ".join(unscored.values())}
 
 
 def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth: np.ndarray, pred_dir: Path,
                         gt_fps: float | None = None) -> dict[str, Any]:
-    """Measurements of the fit (at its frame rate) and of the true surfaces (at the sequence's: ``gt_fps``), in
-    the fit's vocal-fold frame at the same points."""
+    """Measurements of the fit (at its frame rate) and of the true surfaces (at the sequence's: ``gt_fps``),
+    in the fit's vocal-fold frame at the same points."""
     summary_path = pred_dir / "summary.json"
     if not summary_path.is_file():
         return {"note": f"{summary_path} missing: no measurement comparison"}
@@ -376,7 +378,8 @@ def _measurement_report(surfaces, gt_vertices: dict[str, np.ndarray], area_truth
         if m.any() and key.endswith(("_displacement_mm", "area_mm2")):
             series_errors[key] = float(np.mean(np.abs(a[m] - b[m])))
     return {
-        "definition": "same geometric measurement on the true mesh, in the fit's vocal-fold frame, same points of interest",
+        "definition": "same geometric measurement on the true mesh, in the fit's vocal-fold frame, same "
+                      "points of interest",
         "points_of_interest": summary["points_of_interest"],
         "pred": {k: predicted.summary[k] for k in keys},
         "truth": {k: truth.summary[k] for k in keys},

@@ -146,8 +146,8 @@ def fit_isotonic(
     """The non-decreasing step function of ``raw`` confidence that fits ``correct`` best in least squares
     (pool-adjacent-violators), as ``(raw_from, share_correct, count)`` steps sorted by ``raw_from``; the first
     step starts at 0. A step of fewer than ``min_count`` videos joins the step before it (the first joins the
-    next). With ``prior`` > 0 each step's share is ``(right + prior) / (count + 2·prior)``, which keeps a step of
-    few videos off 0 and 1 (kept non-decreasing)."""
+    next). With ``prior`` > 0 each step's share is ``(right + prior) / (count + 2·prior)``, which keeps a step
+    of few videos off 0 and 1 (kept non-decreasing)."""
     order = np.argsort(np.asarray(raw, float), kind="stable")
     x, y = np.asarray(raw, float)[order], np.asarray(correct, float)[order]
     blocks: list[list[float]] = []  # [sum, count, first x]
@@ -176,7 +176,8 @@ def fit_isotonic(
 
 
 def fit_platt(raw: np.ndarray, correct: np.ndarray) -> tuple[float, float]:
-    """``(a, b)`` of the logistic ``p = σ(a · logit(raw) + b)`` that fits ``correct`` best (maximum likelihood;
+    """``(a, b)`` of the logistic ``p = σ(a · logit(raw) + b)`` that fits ``correct`` best (maximum
+    likelihood;
     :func:`vocalgrid.toolkit.labelling.confidence.calibrated_index_confidence` applies it)."""
     from scipy.optimize import minimize
 
@@ -198,7 +199,8 @@ def write_records(records: list[dict[str, Any]], path: os.PathLike[str] | str) -
     return write_json(path, records)
 
 
-#: The shipped reliability diagram of the calibrated index confidence (package data of ``vocalgrid.workflows``).
+#: The shipped reliability diagram of the calibrated index confidence (package data of
+#: ``vocalgrid.workflows``).
 RELIABILITY_DATA = "index_reliability.json"
 _RELIABILITY_FORMAT = "1.0.0"
 

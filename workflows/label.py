@@ -69,7 +69,8 @@ class LabelSummary:
     median_depth_mm: float
     seconds: dict[str, float] = field(default_factory=dict)
     frames_per_s: float = math.nan
-    #: the recording's frame rate (Hz), and where it came from (:class:`vocalgrid.datasets.frame_rate.FrameRate`)
+    #: the recording's frame rate (Hz), and where it came from
+    #: (:class:`vocalgrid.datasets.frame_rate.FrameRate`)
     fps: float = math.nan
     fps_source: str = ""
     fps_note: str = ""
@@ -77,13 +78,14 @@ class LabelSummary:
     fps_overridden: str | None = None
     #: the user's anchor that fixed the grid index ("" when the labeller chose it)
     anchor: str = ""
-    #: the offsets weighed for the labelled frame: [dx, dy, likelihood share, median depth mm, glottis length mm],
-    #: dx, dy the step from the chosen offset (grid columns, rows), best first; empty when there was no contest.
-    #: The glottis length is the midline of the most open frame seen at that depth (px · depth / focal length;
-    #: NaN where no midline was found)
+    #: the offsets weighed for the labelled frame: [dx, dy, likelihood share, median depth mm, glottis length
+    #: mm], dx, dy the step from the chosen offset (grid columns, rows), best first; empty when there was no
+    #: contest. The glottis length is the midline of the most open frame seen at that depth (px · depth /
+    #: focal length; NaN where no midline was found)
     offset_candidates: list[list[float]] = field(default_factory=list)
-    #: the LPU correction in the words of what moves, and the labelled frame's median epipolar residual with the
-    #: rig as given and as corrected (px) (:func:`vocalgrid.workflows.rig_fit.what_moved`); NaN without one
+    #: the LPU correction in the words of what moves, and the labelled frame's median epipolar residual with
+    #: the rig as given and as corrected (px) (:func:`vocalgrid.workflows.rig_fit.what_moved`); NaN without
+    #: one
     lpu_roll_deg: float = math.nan
     lpu_tilt_deg: float = math.nan
     lpu_shift_px: float = math.nan
@@ -107,7 +109,8 @@ def _glottis_length_px(area_px: np.ndarray, midline_px: np.ndarray) -> float:
 
 
 def input_kind(input_path: os.PathLike[str] | str) -> str:
-    """What ``vocalgrid label``'s input is called in messages: "the input sequence" (``.h5``) or "the input video"."""
+    """What ``vocalgrid label``'s input is called in messages: "the input sequence" (``.h5``) or "the input
+    video"."""
     return "the input sequence" if Path(input_path).suffix.lower() in (".h5", ".hdf5") else "the input video"
 
 
@@ -222,7 +225,8 @@ def label_file(
         raise ValueError(f"the output must end in .json (HLE layout) or .h5 (our layout), got {out_path}")
     from vocalgrid.datasets.hle_dataset import files_read_beside
 
-    # labels written over the video, the HLE labels JSON its rate is read from or the calibration found beside it would lose it
+    # labels written over the video, the HLE labels JSON its rate is read from or the calibration found beside
+    # it would lose it
     refuse_input_as_output(
         out_path,
         [(input_kind(input_path), input_path), *files_read_beside(input_path, rig_given=rig is not None)],
@@ -243,7 +247,8 @@ def label_file(
         fingerprint = frames_fingerprint(frames)  # which video the labels belong to (16 frames read)
         with contextlib.ExitStack() as stack:
             if suffix == ".json":
-                # the labels go to a temporary labels file first; the JSON is then written from it chunk by chunk
+                # the labels go to a temporary labels file first; the JSON is then written from it chunk by
+                # chunk
                 folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="vocalgrid-label-")))
                 labels_path = folder / "labels.h5"
             else:
@@ -343,7 +348,8 @@ def label_file(
         anchor=""
         if anchor is None
         else (f"frame {anchor.frame}: " if anchor.frame is not None else "")
-        + f"the dot nearest ({anchor.uv_px[0]:g}, {anchor.uv_px[1]:g}) px is beam ({anchor.beam[0]}, {anchor.beam[1]})",
+        + f"the dot nearest ({anchor.uv_px[0]:g}, {anchor.uv_px[1]:g}) px is beam ({anchor.beam[0]}, "
+          f"{anchor.beam[1]})",
         fps=frame_rate.fps,
         fps_source=frame_rate.source,
         fps_note=frame_rate.note,

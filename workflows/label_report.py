@@ -86,20 +86,21 @@ def index_warnings(summary: LabelSummary, min_confidence: float = 0.5) -> list[s
     if summary.anchor or not summary.index_confidence < SURE:
         return []
     lines = [
-        f"warning: index uncertain: the grid index is right with confidence {summary.index_confidence:.2f} (calibrated on "
-        f"renders through moved rigs; below {SURE:g}), so the beam indices may be off by a column or row or more"
+        f"warning: index uncertain: the grid index is right with confidence {summary.index_confidence:.2f} "
+        f"(calibrated on renders through moved rigs; below {SURE:g}), so the beam indices may be off by a "
+        "column or row or more"
     ]
     if summary.equivalent_offsets and summary.shape_confidence >= min_confidence:
         others = ", ".join(f"({x}, {y})" for x, y in summary.equivalent_offsets)
         lines.append(
-            f"  the grid index is uncertain but the shape is not: offsets {others} fit about as well as the chosen one and "
-            f"give the same 3-D points (the LPU turned by a beam angle more or less; shape confidence "
-            f"{summary.shape_confidence:.2f})"
+            f"  the grid index is uncertain but the shape is not: offsets {others} fit about as well as the "
+            "chosen one and give the same 3-D points (the LPU turned by a beam angle more or less; shape "
+            f"confidence {summary.shape_confidence:.2f})"
         )
     elif summary.offset_confidence < 0.5:
         lines.append(
-            "  the labels are consistent among themselves, but their absolute grid index (and so depth) may be off "
-            "by a beam or more"
+            "  the labels are consistent among themselves, but their absolute grid index (and so depth) may "
+            "be off by a beam or more"
         )
     if summary.offset_candidates:
         weighed = "; ".join(
@@ -173,7 +174,8 @@ def draw_labels_picture(
     )
     cv2.putText(
         key,
-        f"circles: labelled (colour: grid column); x,y: beam (every {_TEXT_EVERY}rd column, row); grey x: unlabelled",
+        f"circles: labelled (colour: grid column); x,y: beam (every {_TEXT_EVERY}rd column, row); grey x: "
+        "unlabelled",
         (6, 54),
         cv2.FONT_HERSHEY_SIMPLEX,
         0.4,
@@ -265,11 +267,14 @@ def _confidence_lines(summary: LabelSummary) -> list[str]:
     if not math.isfinite(summary.offset_confidence):
         return [f"| grid index | the {summary.method} labeller's own (the baselines give no confidence) |"]
     return [
-        f"| grid index confidence, calibrated | **{summary.index_confidence:.2f}** (the share of exact indices among "
-        "moved-rig renders that got this raw confidence) |",
-        f"| labeller's raw offset confidence | {summary.offset_confidence:.2f} (margin {_number(summary.offset_margin, '.1f')} "
-        "dots of cost to the runner-up) |",
-        f"| shape confidence | {_number(summary.shape_confidence, '.2f') if math.isfinite(summary.shape_confidence) else '— (not scored)'} |",
+        f"| grid index confidence, calibrated | **{summary.index_confidence:.2f}** (the share of exact "
+        "indices among moved-rig renders that got this raw confidence) |",
+        f"| labeller's raw offset confidence | {summary.offset_confidence:.2f} (margin "
+        f"{_number(summary.offset_margin, '.1f')} dots of cost to the runner-up) |",
+        "| shape confidence | "
+        + (_number(summary.shape_confidence, ".2f") if math.isfinite(summary.shape_confidence)
+           else "— (not scored)")
+        + " |",
     ]
 
 
@@ -277,14 +282,15 @@ def _correction_lines(summary: LabelSummary) -> list[str]:
     if not summary.lpu_correction_deg > 0:
         return ["No correction: the dots lie on the rig's epipolar lines as given."]
     return [
-        "The dots missed the rig's epipolar lines; the labels are triangulated with the LPU turned (fitted to the labels, "
-        "stored with them; `vocalgrid rig fit` writes the corrected rig for reuse).",
+        "The dots missed the rig's epipolar lines; the labels are triangulated with the LPU turned (fitted "
+        "to the labels, stored with them; `vocalgrid rig fit` writes the corrected rig for reuse).",
         "",
         "| | |",
         "|---|---|",
         f"| LPU turn | {summary.lpu_correction_deg:.2f}° |",
         f"| roll (about the LPU axis) | {summary.lpu_roll_deg:+.2f}° |",
-        f"| tilt (across it) | {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift (as a crop offset) |",
+        f"| tilt (across it) | {summary.lpu_tilt_deg:.2f}° = {summary.lpu_shift_px:.1f} px of image shift "
+        "(as a crop offset) |",
         f"| median epipolar residual | {_number(summary.residual_before_px, '.2f', ' px')} as given → "
         f"{_number(summary.residual_after_px, '.2f', ' px')} corrected |",
     ]
@@ -294,7 +300,8 @@ def _candidate_lines(summary: LabelSummary) -> list[str]:
     if not summary.offset_candidates:
         return []
     lines = [
-        "Offsets weighed for the labelled frame, as steps from the labels written (grid columns, rows), best first:",
+        "Offsets weighed for the labelled frame, as steps from the labels written (grid columns, rows), best "
+        "first:",
         "",
         "| step (columns, rows) | likelihood share | median depth (mm) | glottis length (mm) |",
         "|---|---:|---:|---:|",
@@ -310,10 +317,10 @@ def _candidate_lines(summary: LabelSummary) -> list[str]:
 
 def _reliability_lines(diagram: ReliabilityDiagram, confidence: float) -> list[str]:
     lines = [
-        f"Bars: per confidence bin, the share of renders whose grid index came out exact; dots at the bin's mean "
-        f"confidence; the number above each bar is its videos; the orange line is this recording. Source: {diagram.source}. "
-        f"Calibration (a, b) = ({diagram.calibration[0]:g}, {diagram.calibration[1]:g}) of "
-        "`vocalgrid.toolkit.labelling.confidence`."
+        "Bars: per confidence bin, the share of renders whose grid index came out exact; dots at the bin's "
+        "mean confidence; the number above each bar is its videos; the orange line is this recording. "
+        f"Source: {diagram.source}. Calibration (a, b) = ({diagram.calibration[0]:g}, "
+        f"{diagram.calibration[1]:g}) of `vocalgrid.toolkit.labelling.confidence`."
     ]
     if math.isfinite(confidence):
         inside = [
@@ -326,15 +333,17 @@ def _reliability_lines(diagram: ReliabilityDiagram, confidence: float) -> list[s
             n = int(b["count"])
             lines += [
                 "",
-                f"This recording's calibrated confidence {confidence:.2f} falls in the bin {b['low']:.1f}–{b['high']:.1f}: "
-                f"{n} render{'s' if n != 1 else ''} there, {b['share_exact']:.0%} of {'them' if n != 1 else 'it'} with the "
-                "exact index" + (" (too few to check the calibration there)." if n < 10 else "."),
+                f"This recording's calibrated confidence {confidence:.2f} falls in the bin "
+                f"{b['low']:.1f}–{b['high']:.1f}: {n} render{'s' if n != 1 else ''} there, "
+                f"{b['share_exact']:.0%} of {'them' if n != 1 else 'it'} with the exact index"
+                + (" (too few to check the calibration there)." if n < 10 else "."),
             ]
         elif inside:
             lines += [
                 "",
-                f"This recording's calibrated confidence {confidence:.2f} falls in the bin {inside[0]['low']:.1f}–"
-                f"{inside[0]['high']:.1f}, where none of the renders fell: the diagram does not check it there.",
+                f"This recording's calibrated confidence {confidence:.2f} falls in the bin "
+                f"{inside[0]['low']:.1f}–{inside[0]['high']:.1f}, where none of the renders fell: the "
+                "diagram does not check it there.",
             ]
     return lines
 
@@ -386,7 +395,8 @@ def write_label_report(
     detected, labelled = len(beam_index), int(np.sum(beam_index >= 0))
     warnings = index_warnings(summary, min_confidence)
     anchored_or_baseline = summary.anchor or not math.isfinite(summary.offset_confidence)
-    title = f"frame {summary.labelled_frame} of {Path(summary.video).name}: {labelled} of {detected} dots labelled"
+    title = (f"frame {summary.labelled_frame} of {Path(summary.video).name}: {labelled} of {detected} dots "
+             "labelled")
     if summary.anchor:
         note = "grid index fixed by --anchor"
     elif anchored_or_baseline:
@@ -406,8 +416,9 @@ def write_label_report(
     lines = [
         f"# Label report: {Path(summary.video).name}",
         "",
-        f"`vocalgrid label {summary.video}` → `{summary.out}`: method {summary.method}, rig {summary.rig_source}, "
-        f"{summary.frames} frame{'s' if summary.frames != 1 else ''}, labelled frame {summary.labelled_frame}.",
+        f"`vocalgrid label {summary.video}` → `{summary.out}`: method {summary.method}, rig "
+        f"{summary.rig_source}, {summary.frames} frame{'s' if summary.frames != 1 else ''}, labelled frame "
+        f"{summary.labelled_frame}.",
         "",
     ]
     if warnings:
@@ -417,8 +428,9 @@ def write_label_report(
         "",
         f"![frame {summary.labelled_frame} with its labels]({labels_png.name})",
         "",
-        "Circles: labelled dots, coloured by grid column (six colours in turn); `x,y`: the beam, written at every third "
-        "column and row; grey crosses: detections left unlabelled. The frame is contrast-equalised and enlarged three times.",
+        "Circles: labelled dots, coloured by grid column (six colours in turn); `x,y`: the beam, written at "
+        "every third column and row; grey crosses: detections left unlabelled. The frame is "
+        "contrast-equalised and enlarged three times.",
         "",
         "## Numbers",
         "",

@@ -14,8 +14,9 @@ __all__ = ["check_picture_path", "write_gif", "write_png"]
 
 
 def check_picture_path(path: os.PathLike[str] | str) -> Path:
-    """Check, before any drawing, that ``path`` names a picture OpenCV can write (``.png``, ``.jpg``, ...) in a
-    writable place; creates its folder. Raises :class:`OutputPathError` (a ``ValueError``) naming the path."""
+    """Check, before any drawing, that ``path`` names a picture OpenCV can write (``.png``, ``.jpg``, ...) in
+    a writable place; creates its folder. Raises :class:`OutputPathError` (a ``ValueError``) naming the
+    path."""
     path = Path(path)
     if not path.suffix:
         raise OutputPathError(path, "a picture needs a suffix that names its format, such as .png or .jpg")

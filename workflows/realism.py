@@ -125,7 +125,8 @@ class RealismReport:
         return SceneRange(float(low), float(np.median(values)), float(high), int(values.size))
 
     def scene_inside_real_range(self) -> dict[str, bool | None]:
-        """Per scene statistic: does *every* simulated sequence's median lie within the real 5th–95th range?"""
+        """Per scene statistic: does *every* simulated sequence's median lie within the real 5th–95th
+        range?"""
         out: dict[str, bool | None] = {}
         for name, _, _ in SCENE_STATISTICS:
             bounds = self.scene_range(name)
@@ -331,7 +332,8 @@ def realism_markdown(report: RealismReport) -> str:
 def scene_markdown(report: RealismReport) -> str:
     """The scene-level statistics as Markdown: the real frames' 5th–95th percentile range and median,
     each simulated sequence's median, and whether every sequence lies inside the real range."""
-    header = ["scene statistic (in the field of view)", f"real p{SCENE_PERCENTILES[0]:g}–p{SCENE_PERCENTILES[1]:g}", "real median",
+    header = ["scene statistic (in the field of view)", "real "
+              f"p{SCENE_PERCENTILES[0]:g}–p{SCENE_PERCENTILES[1]:g}", "real median",
               *[f"sim: {i.path.stem}" for i in report.sim], "sim inside real"]  # fmt: skip
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     inside = report.scene_inside_real_range()

@@ -74,9 +74,10 @@ DEFAULT_FPS = FRAME_RATE_DEFAULT
 
 @dataclass(frozen=True, eq=False)
 class ReconstructResult:
-    """What :func:`reconstruct` did: the reconstruction (surfaces, measurements, points) and the files written;
-    ``rig`` the rig it triangulated with, ``rig_source`` which that is (in words), ``lpu_correction_rad`` the
-    labeller's LPU correction it includes (zeros: none), ``warnings`` for the user (one line each)."""
+    """What :func:`reconstruct` did: the reconstruction (surfaces, measurements, points) and the files
+    written; ``rig`` the rig it triangulated with, ``rig_source`` which that is (in words),
+    ``lpu_correction_rad`` the labeller's LPU correction it includes (zeros: none), ``warnings`` for the user
+    (one line each)."""
 
     result: Reconstruction
     paths: list[Path]
@@ -84,7 +85,8 @@ class ReconstructResult:
     rig_source: str = ""
     lpu_correction_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     warnings: tuple[str, ...] = ()
-    #: the frame rate the measurements use, and where it came from; the note where ``fps`` overrode the input's
+    #: the frame rate the measurements use, and where it came from; the note where ``fps`` overrode the
+    #: input's
     frame_rate: FrameRate | None = None
     fps_overridden: str | None = None
 
@@ -162,8 +164,9 @@ def _require_midline(source: Path, labels: str | None, midline: Any) -> None:
         return
     if labels is None and _labels_file_kind(source) not in ("json", "labels"):
         raise ValueError(
-            f"{source}: our labeller's glottis segmentation found the glottis open in none of its {len(midline)} frames, "
-            "so there is no glottal midline to set the vocal-fold axes and no frame can be fitted"
+            f"{source}: our labeller's glottis segmentation found the glottis open in none of its "
+            f"{len(midline)} frames, so there is no glottal midline to set the vocal-fold axes and no frame "
+            "can be fitted"
         )
     path = source if labels in (None, "gt") else Path(labels)
     field = "GlottalMidline" if path.suffix.lower() == ".json" else "glottal_midline_px"
@@ -171,7 +174,8 @@ def _require_midline(source: Path, labels: str | None, midline: Any) -> None:
         path,
         field,
         f"is NaN in every frame (all {len(midline)}): the glottal midline sets each frame's "
-        "vocal-fold axes, so no frame can be fitted (a midline is needed in the frames where the glottis is open)",
+        "vocal-fold axes, so no frame can be fitted (a midline is needed in the frames where the glottis is "
+        "open)",
     )
 
 
@@ -195,13 +199,14 @@ def _labels_file_kind(path: Path) -> str:
 
 
 def _labels_from(path: Path, rig: Rig | None, n_frames: int | None) -> dict[str, Any]:
-    """Dots, glottis masks and midlines of a labels file (HLE JSON or our labels HDF5), in ``rig``'s grid (ours
-    also: their rig, LPU correction and the video's fingerprint)."""
+    """Dots, glottis masks and midlines of a labels file (HLE JSON or our labels HDF5), in ``rig``'s grid
+    (ours also: their rig, LPU correction and the video's fingerprint)."""
     if _labels_file_kind(path) == "json":
         manual = read_manual_labels(
             path, grid_shape=rig.grid_shape, image_shape=rig.camera.image_shape, n_frames=n_frames
         )
-        # (the fingerprint vocalgrid label stores in its JSON; None in HLE files: checked, or warned of, all the same)
+        # (the fingerprint vocalgrid label stores in its JSON; None in HLE files: checked, or warned of, all
+        # the same)
         return {
             "beam_uv_px": manual.beam_uv_px,
             "midline_uv_px": manual.glottal_midline_px,
@@ -242,7 +247,8 @@ def _run_labeller(frames: np.ndarray, rig: Rig) -> dict[str, Any]:
 
 
 def same_rig(a: Rig, b: Rig) -> bool:
-    """Whether two rigs are the same camera and LPU, to rounding (a rig read back from a file, a turn undone)."""
+    """Whether two rigs are the same camera and LPU, to rounding (a rig read back from a file, a turn
+    undone)."""
     ca, cb = a.camera, b.camera
     if (
         ca.image_shape != cb.image_shape
@@ -302,11 +308,12 @@ def _settle_rig(
         matches = reference is not None and same_rig(reference, plain)
         source = reference_source if matches else f"the rig of {labels_name}"
         if turned:
-            source += f", with the LPU turned by {degrees:.2f}° (the correction the labeller fitted to {labels_name})"
+            source += (f", with the LPU turned by {degrees:.2f}° (the correction the labeller fitted to "
+                       f"{labels_name})")
         if reference is not None and not matches:
             warnings.append(
-                f"{labels_name} were made with another rig than {reference_source}: reconstructing with the labels' rig "
-                f"(--rig-as-given: with {reference_source})"
+                f"{labels_name} were made with another rig than {reference_source}: reconstructing with the "
+                f"labels' rig (--rig-as-given: with {reference_source})"
             )
     if rig.grid_shape != labels_rig.grid_shape:
         raise ValueError(
@@ -317,7 +324,8 @@ def _settle_rig(
 
 
 class _LazyMasks:
-    """Glottis masks ``(F, H, W)`` bool read on demand from a uint8 label dataset (``m[a:b]``, ``len``, ``shape``)."""
+    """Glottis masks ``(F, H, W)`` bool read on demand from a uint8 label dataset (``m[a:b]``, ``len``,
+    ``shape``)."""
 
     def __init__(self, read: Callable[[slice], np.ndarray], shape: tuple[int, int, int], code: int) -> None:
         self._read, self.shape, self._code = read, tuple(int(n) for n in shape), int(code)
@@ -334,7 +342,8 @@ class _LazyMasks:
 def _lazy_labels_file(
     path: Path, rig: Rig | None, n_frames: int | None, stack: contextlib.ExitStack
 ) -> dict[str, Any]:
-    """Dots and glottis masks (read on demand), midlines (in memory: small) of our labels HDF5, kept open on ``stack``."""
+    """Dots and glottis masks (read on demand), midlines (in memory: small) of our labels HDF5, kept open on
+    ``stack``."""
     import h5py
 
     stored = read_labels_header(path)
@@ -391,8 +400,8 @@ def _lazy_inputs(
     rig_source: str | None = None,
     rig_as_given: bool = False,
 ) -> dict[str, Any] | None:
-    """:func:`load_inputs` with the video and the glottis masks read on demand (None: a case it does not cover,
-    the HLE JSON labels, which are read whole)."""
+    """:func:`load_inputs` with the video and the glottis masks read on demand (None: a case it does not
+    cover, the HLE JSON labels, which are read whole)."""
     kind = _labels_file_kind(source)
     if kind == "json" or (labels is not None and labels != "gt" and Path(labels).suffix.lower() == ".json"):
         return None
@@ -436,7 +445,8 @@ def _lazy_inputs(
 
         folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="vocalgrid-reconstruct-")))
         label_file(source, folder / "labels.h5", rig=rig_used)
-        release_freed_memory()  # the labeller's buffers (many in its worker threads) are freed: give them back
+        # the labeller's buffers (many in its worker threads) are freed: give them back
+        release_freed_memory()
         found = _lazy_labels_file(folder / "labels.h5", rig_used, len(frames), stack)
         labels_name = "this run's labels"
     else:
@@ -585,7 +595,8 @@ OUTPUT_PATTERNS = (
     "render_*.png",
     *(f"meshes/[0-9]*.{kind}" for kind in MESH_KINDS),
 )
-#: The sub-folders :func:`reconstruct` writes into and clears (refused when a symbolic link leads them out of the folder).
+#: The sub-folders :func:`reconstruct` writes into and clears (refused when a symbolic link leads them out of
+#: the folder).
 OUTPUT_FOLDERS = ("meshes",)
 #: The hidden file in which a run lists the files it wrote (relative paths, with their size and modification
 #: time): the next run into the folder removes those of them it does not replace, and nothing else.
@@ -638,10 +649,10 @@ def read_previous_outputs(folder: Path) -> dict[str, dict[str, Any]]:
 def remove_previous_outputs(
     folder: Path, *, keep: Collection[Path] = (), previous: dict[str, dict[str, Any]] | None = None
 ) -> list[Path]:
-    """Remove the files an earlier :func:`reconstruct` run wrote into ``folder``, except those in ``keep`` (this
-    run's): those ``previous`` lists (default: :func:`read_previous_outputs` of the folder), and of them only
-    the ones still as that run wrote them (same size and modification time: a file changed since is the user's
-    now). A file no run listed is never removed, whatever its name; nor is anything removed through a
+    """Remove the files an earlier :func:`reconstruct` run wrote into ``folder``, except those in ``keep``
+    (this run's): those ``previous`` lists (default: :func:`read_previous_outputs` of the folder), and of them
+    only the ones still as that run wrote them (same size and modification time: a file changed since is the
+    user's now). A file no run listed is never removed, whatever its name; nor is anything removed through a
     sub-folder that is a link leading out of ``folder``."""
     refuse_links_out_of(folder, OUTPUT_FOLDERS)
     previous = read_previous_outputs(folder) if previous is None else previous
@@ -672,7 +683,8 @@ def check_output_targets(
         if (out / name).is_dir() and not (out / name).is_symlink():
             raise OutputPathError(
                 out / name,
-                "is a folder, where a file is to be written: remove it or choose another --out (nothing was written)",
+                "is a folder, where a file is to be written: remove it or choose another --out (nothing was "
+                "written)",
             )
     if (
         meshes
@@ -702,7 +714,8 @@ def reconstruct(
     rig_as_given: bool = False,
     fps: float | None = None,
 ) -> ReconstructResult:
-    """Reconstruct a recording and write ``surfaces.h5``, ``measurements.csv``, ``summary.json``, meshes, pictures.
+    """Reconstruct a recording and write ``surfaces.h5``, ``measurements.csv``, ``summary.json``, meshes,
+    pictures.
 
     The rig used, in words, and the labeller's correction applied are in the result, in ``summary.json``
     (``rig``) and in both files' provenance; so is the video's fingerprint (``video_fingerprint``), which
@@ -793,7 +806,8 @@ def reconstruct(
         inputs["frame_rate"], inputs["fps_overridden"] = frame_rate_of(Path(source), fps, labels)
         inputs["fps"] = inputs["frame_rate"].fps
         _require_midline(Path(source), labels, inputs["midline_uv_px"])
-        # everything is written beside the previous results, which are replaced only once the new ones are complete
+        # everything is written beside the previous results, which are replaced only once the new ones are
+        # complete
         staged = StagedFolder(out)
         try:
             done = _reconstruct(

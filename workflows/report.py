@@ -43,7 +43,8 @@ class Picture:
 _MIME = {".png": "image/png", ".gif": "image/gif", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 
 _STYLE = """
-body { font-family: system-ui, sans-serif; max-width: 72rem; margin: 2rem auto; padding: 0 1rem; color: #222; }
+body { font-family: system-ui, sans-serif; max-width: 72rem; margin: 2rem auto; padding: 0 1rem; \
+color: #222; }
 h1 { font-size: 1.6rem; } h2 { font-size: 1.25rem; margin-top: 2rem; border-bottom: 1px solid #ddd; }
 table { border-collapse: collapse; margin: 0.5rem 0 1rem; } caption { text-align: left; color: #555; }
 td, th { border: 1px solid #ccc; padding: 0.25rem 0.6rem; text-align: right; } th { background: #f3f3f3; }
@@ -77,12 +78,14 @@ def _block(block: object) -> str:
         data = base64.b64encode(path.read_bytes()).decode("ascii")
         width = f' width="{block.width_px}"' if block.width_px else ""
         caption = f"<figcaption>{html.escape(block.caption)}</figcaption>" if block.caption else ""
-        return f'<figure><img src="data:{mime};base64,{data}" alt="{html.escape(block.caption or path.name)}"{width}>{caption}</figure>'
+        return (f'<figure><img src="data:{mime};base64,{data}" '
+                f'alt="{html.escape(block.caption or path.name)}"{width}>{caption}</figure>')
     raise TypeError(f"unknown report block {type(block).__name__}")
 
 
 def write_html_report(path: os.PathLike[str] | str, title: str, blocks: Sequence[object]) -> Path:
-    """Write an HTML page of ``blocks`` (:class:`Heading`, :class:`Paragraph`, :class:`Table`, :class:`Picture`)."""
+    """Write an HTML page of ``blocks``
+    (:class:`Heading`, :class:`Paragraph`, :class:`Table`, :class:`Picture`)."""
     body = "\n".join(_block(b) for b in blocks)
     page = (
         f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'

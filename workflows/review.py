@@ -52,13 +52,14 @@ Saving (:meth:`ReviewSession.save`) streams the recording a chunk of frames at a
 :class:`~vocalgrid.datasets.labels.LabelsWriter` (atomic; never over the input labels or the video): the
 changed frames' dots are re-triangulated with the session's rig (every frame after a shift or with another
 rig; after a shift, the rig with the LPU turn fitted for the new index, stored as the file's rig and
-``lpu_correction_rad``), a dot whose triangulation misses its beam by more than :data:`MAX_RESIDUAL_PX` is dropped (as the
-labeller drops it; counted in the provenance), and the provenance records the input file and every correction
-(:func:`read_review_provenance`). A person's index decision (a shift or an anchor) sets the stored
-``index_confidence`` to 1, as the labeller's own anchor does; the labeller's value is kept in the provenance.
+``lpu_correction_rad``), a dot whose triangulation misses its beam by more than :data:`MAX_RESIDUAL_PX` is
+dropped (as the labeller drops it; counted in the provenance), and the provenance records the input file and
+every correction (:func:`read_review_provenance`). A person's index decision (a shift or an anchor) sets the
+stored ``index_confidence`` to 1, as the labeller's own anchor does; the labeller's value is kept in the
+provenance.
 
-The labels format stores no per-dot or per-frame confidence: a dot's ``confidence`` (and the timeline's) is the
-recording's calibrated index confidence (:mod:`vocalgrid.toolkit.labelling.confidence`), the probability
+The labels format stores no per-dot or per-frame confidence: a dot's ``confidence`` (and the timeline's) is
+the recording's calibrated index confidence (:mod:`vocalgrid.toolkit.labelling.confidence`), the probability
 that the grid index, hence every dot's beam, is right; ``None`` where the file has none.
 """
 
@@ -103,9 +104,9 @@ def read_review_provenance(path: os.PathLike[str] | str) -> dict[str, Any] | Non
     """The review record of a labels file written by :meth:`ReviewSession.save`, or None for any other file.
 
     The record holds ``labels`` (the input labels file), ``video``, ``edits`` (the corrections, as applied,
-    in order: op dicts with their frames and beams, an anchor with the shift it resolved to and an add with the
-    dot's snapped centre), ``edited_frames`` (the frames a person changed), ``index_shift`` ([dx, dy] of the
-    whole recording), ``dropped_off_grid`` / ``dropped_off_beam`` (dots the corrections dropped),
+    in order: op dicts with their frames and beams, an anchor with the shift it resolved to and an add with
+    the dot's snapped centre), ``edited_frames`` (the frames a person changed), ``index_shift`` ([dx, dy] of
+    the whole recording), ``dropped_off_grid`` / ``dropped_off_beam`` (dots the corrections dropped),
     ``retriangulated_frames`` and ``index_confidence_before`` (the labeller's).
 
     Raises
@@ -254,7 +255,8 @@ class ReviewSession:
         self._ops: list[dict[str, Any]] = []
         self._done = 0
         self._state = _State()
-        # read once: (F, X, Y) bool (1 byte per beam and frame) and the (F,) glottal area; nothing else is held
+        # read once: (F, X, Y) bool (1 byte per beam and frame) and the (F,) glottal area; nothing else is
+        # held
         self._visible = np.asarray(handle["beam_visible"][...], dtype=bool)
         self._area_px = np.asarray(handle["glottal_area_px"][...], dtype=np.float64)
         self._focal_px = 0.5 * (rig.camera.fx_px + rig.camera.fy_px)
@@ -275,8 +277,8 @@ class ReviewSession:
             The labels file (``vocalgrid label … --out labels.h5``, or one this class saved).
         video_path : path, optional
             The video the labels were made from (anything :func:`vocalgrid.datasets.video.open_video` reads).
-            Default: the video recorded in the labels file's provenance, where that file still exists (relative
-            paths are tried from the current folder and from the labels file's folder).
+            Default: the video recorded in the labels file's provenance, where that file still exists
+            (relative paths are tried from the current folder and from the labels file's folder).
         rig : Rig, rig file path or preset name, optional
             Triangulate with this rig instead of the labels file's (its grid must match); every frame is then
             re-triangulated when saving. Default: the rig stored in the labels file (the labeller's LPU
@@ -303,8 +305,8 @@ class ReviewSession:
         if not labels_path.is_file():
             raise FileFormatError(labels_path, None, "no such file")
         try:
-            # a chunk cache (per dataset) of a few chunks: one 64-frame chunk of the (F, X, Y, 3) points of a 31 × 31
-            # grid is 1.5 MB; a larger one would hold much of a long file while saving
+            # a chunk cache (per dataset) of a few chunks: one 64-frame chunk of the (F, X, Y, 3) points of a
+            # 31 × 31 grid is 1.5 MB; a larger one would hold much of a long file while saving
             handle = h5py.File(labels_path, "r", rdcc_nbytes=4 * 2**20, rdcc_nslots=1009)
         except OSError as error:
             raise FileFormatError(labels_path, None, f"not a readable HDF5 file: {error}") from None
@@ -322,13 +324,13 @@ class ReviewSession:
                 session_rig = as_rig(rig)
                 if session_rig.grid_shape != file_rig.grid_shape:
                     raise ValueError(
-                        f"the rig has a {session_rig.grid_shape[0]}x{session_rig.grid_shape[1]} grid but {labels_path} "
-                        f"labels a {file_rig.grid_shape[0]}x{file_rig.grid_shape[1]} grid"
+                        f"the rig has a {session_rig.grid_shape[0]}x{session_rig.grid_shape[1]} grid but "
+                        f"{labels_path} labels a {file_rig.grid_shape[0]}x{file_rig.grid_shape[1]} grid"
                     )
                 if session_rig.camera.image_shape != file_rig.camera.image_shape:
                     raise ValueError(
-                        f"the rig's camera has {session_rig.camera.image_shape} (H, W) frames but {labels_path} "
-                        f"labels {file_rig.camera.image_shape} frames"
+                        f"the rig's camera has {session_rig.camera.image_shape} (H, W) frames but "
+                        f"{labels_path} labels {file_rig.camera.image_shape} frames"
                     )
             else:
                 session_rig = file_rig
@@ -341,16 +343,17 @@ class ReviewSession:
             n_video, height, width = frames.shape
             if n_video != header.n_frames or (height, width) != file_rig.camera.image_shape:
                 raise VideoMismatchError(
-                    f"{labels_path} does not belong to {video_path}: the labels have {header.n_frames} frames of "
-                    f"{file_rig.camera.image_shape[1]}x{file_rig.camera.image_shape[0]} px, the video {n_video} of {width}x{height} px"
+                    f"{labels_path} does not belong to {video_path}: the labels have {header.n_frames} "
+                    f"frames of {file_rig.camera.image_shape[1]}x{file_rig.camera.image_shape[0]} px, the "
+                    f"video {n_video} of {width}x{height} px"
                 )
             warning = check_fingerprint(header.frames_fingerprint, frames, made=labels_path, video=video_path)
             if warning is not None:
                 warnings.append(warning)
             if rig_given and any(header.lpu_correction_rad):
                 warnings.append(
-                    f"{labels_path} was triangulated with an LPU correction the given rig does not have: the given rig is "
-                    "used as it is"
+                    f"{labels_path} was triangulated with an LPU correction the given rig does not have: the "
+                    "given rig is used as it is"
                 )
             return cls(
                 labels_path=labels_path,
@@ -390,18 +393,19 @@ class ReviewSession:
 
     @property
     def rig(self) -> Rig:
-        """The rig the dots are triangulated with: the labels file's (or the one given to :meth:`open`), its LPU
-        turned again to fit the index after a shift (:meth:`lpu_turn_rad`)."""
+        """The rig the dots are triangulated with: the labels file's (or the one given to :meth:`open`), its
+        LPU turned again to fit the index after a shift (:meth:`lpu_turn_rad`)."""
         return self._rig_for(self._state.shift)[0]
 
     def lpu_turn_rad(self) -> tuple[float, float, float]:
-        """The LPU turn (rotation vector, rad, camera frame) fitted on top of the session's starting rig for the
-        index as shifted now; zeros when none was needed.
+        """The LPU turn (rotation vector, rad, camera frame) fitted on top of the session's starting rig for
+        the index as shifted now; zeros when none was needed.
 
         A step of the grid index trades against a turn of the LPU by about one beam angle (the labeller's
         ``equivalent_offsets``): after a shift, the dots of the labelled frame usually miss their new beams'
-        epipolar curves with the rig as it was. When fewer than 90 % of them lie within :data:`MAX_RESIDUAL_PX`,
-        the turn that puts them back (:func:`vocalgrid.toolkit.labelling.fit_lpu_correction`, at most
+        epipolar curves with the rig as it was. When fewer than 90 % of them lie
+        within :data:`MAX_RESIDUAL_PX`, the turn that puts them back
+        (:func:`vocalgrid.toolkit.labelling.fit_lpu_correction`, at most
         :data:`~vocalgrid.toolkit.labelling.MAX_LPU_CORRECTION_RAD`) is fitted, and kept where it fits more of
         them. It is part of the saved rig and its ``lpu_correction_rad``.
         """
@@ -409,8 +413,8 @@ class ReviewSession:
             return self._rig_for(self._state.shift)[1]
 
     def lpu_correction_rad(self) -> tuple[float, float, float]:
-        """The whole LPU correction of the rig the dots are triangulated with: the labeller's (unless a rig was
-        given) composed with :meth:`lpu_turn_rad`."""
+        """The whole LPU correction of the rig the dots are triangulated with: the labeller's (unless a rig
+        was given) composed with :meth:`lpu_turn_rad`."""
         from vocalgrid.toolkit.labelling.roll import compose_rotations
 
         turn = self.lpu_turn_rad()
@@ -430,7 +434,8 @@ class ReviewSession:
         return self._state.shift
 
     def index_confidence(self) -> float:
-        """The grid index's confidence now: 1 after a person's shift or anchor, else the labeller's (NaN: none)."""
+        """The grid index's confidence now: 1 after a person's shift or anchor, else the labeller's (NaN:
+        none)."""
         return 1.0 if self._state.index_decided else float(self._header.index_confidence)
 
     def info(self) -> dict[str, Any]:
@@ -438,8 +443,8 @@ class ReviewSession:
 
         Keys: ``n_frames``, ``grid`` [X, Y], ``image_size`` [W, H] px, ``fps`` (Hz or None), ``method``,
         ``labels_path``, ``video_path``, ``rig_correction`` (the LPU correction of :attr:`rig`: ``roll_deg``,
-        ``tilt_deg``, ``shift_px``, ``angle_deg``, ``rotation_rad``, ``index_turn_deg`` (the part fitted after a
-        shift, :meth:`lpu_turn_rad`), ``labeller_rotation_rad``; None without one),
+        ``tilt_deg``, ``shift_px``, ``angle_deg``, ``rotation_rad``, ``index_turn_deg`` (the part fitted after
+        a shift, :meth:`lpu_turn_rad`), ``labeller_rotation_rad``; None without one),
         ``index_confidence`` (now), ``labeller_index_confidence``, ``offset_confidence``, ``start_frame``,
         ``can_undo``, ``can_redo``, ``edits`` (corrections in effect), ``index_shift`` [dx, dy],
         ``edited_frames`` (how many frames a person changed), ``off_grid_dots`` (dots the shift drops),
@@ -494,14 +499,15 @@ class ReviewSession:
             return jsonable(info)
 
     def timeline(self) -> dict[str, list[Any]]:
-        """Per-frame arrays for the timeline, each of ``n_frames`` entries (from ``beam_visible``, no frame read).
+        """Per-frame arrays for the timeline, each of ``n_frames`` entries (from ``beam_visible``, no frame
+        read).
 
         Returns
         -------
         dict
             ``coverage``: labelled dots of the frame (corrections included) divided by those of the frame with
-            the most (0–1); ``confidence``: the index confidence (:meth:`index_confidence`) for frames with dots,
-            None for frames without (or where the file stores none); ``refused``: frames where no dot is
+            the most (0–1); ``confidence``: the index confidence (:meth:`index_confidence`) for frames with
+            dots, None for frames without (or where the file stores none); ``refused``: frames where no dot is
             labelled (the labeller labelled nothing there, or everything was deleted); ``edited``: frames a
             person changed (dots or glottis; a shift changes every frame and is not marked).
         """
@@ -606,8 +612,8 @@ class ReviewSession:
     def epipolar(self, i: int | None = None) -> list[dict[str, Any]]:
         """Each beam's epipolar segment over the depth range (``depth_range_mm`` of :meth:`info`).
 
-        Returns ``[{"x", "y", "uv0": [u, v], "uv1": [u, v], "points": [[u, v], …]}]`` (px): the image of the beam
-        from the near to the far depth, ``points`` along the (distorted) curve; only beams whose segment
+        Returns ``[{"x", "y", "uv0": [u, v], "uv1": [u, v], "points": [[u, v], …]}]`` (px): the image of the
+        beam from the near to the far depth, ``points`` along the (distorted) curve; only beams whose segment
         touches the image. ``i`` is accepted for symmetry with the per-frame methods: the rig is one for the
         whole recording.
         """
@@ -645,9 +651,10 @@ class ReviewSession:
             ``dx``, ``dy``; ``median_depth_mm`` (camera z of the frame's dots triangulated with the shifted
             index; None without dots); ``glottis_length_mm`` (the most open frame's glottal midline at that
             depth: px · depth / focal length, as ``vocalgrid label`` weighs an unsure index; None without a
-            midline); ``frame``; ``dots`` (dots that stay on the grid); ``on_beam_share`` (share of them within
-            :data:`MAX_RESIDUAL_PX` of their new beam's epipolar curve: low for an index the rig does not fit);
-            ``lpu_turn_deg`` (the LPU turn fitted for that index, :meth:`lpu_turn_rad`). The points are
+            midline); ``frame``; ``dots`` (dots that stay on the grid); ``on_beam_share`` (share of them
+            within
+            :data:`MAX_RESIDUAL_PX` of their new beam's epipolar curve: low for an index the rig does not
+            fit); ``lpu_turn_deg`` (the LPU turn fitted for that index, :meth:`lpu_turn_rad`). The points are
             triangulated with the rig that index would get.
         """
         dx, dy = int(dx), int(dy)
@@ -734,10 +741,10 @@ class ReviewSession:
         """Write the corrected labels as a new labels file (our ``.h5`` layout), atomically; returns its path.
 
         The recording is streamed a chunk of frames at a time (memory stays bounded for any length). Frames a
-        person changed are re-triangulated with the session's rig, :attr:`rig` (every frame after an index shift
-        or with a given rig); dots that then miss their beam by more than :data:`MAX_RESIDUAL_PX` are dropped. Glottal
-        area and midline are recomputed for edited masks, and the most closed frame is found again. The
-        provenance holds the review record (:func:`read_review_provenance`).
+        person changed are re-triangulated with the session's rig, :attr:`rig` (every frame after an index
+        shift or with a given rig); dots that then miss their beam by more than :data:`MAX_RESIDUAL_PX` are
+        dropped. Glottal area and midline are recomputed for edited masks, and the most closed frame is found
+        again. The provenance holds the review record (:func:`read_review_provenance`).
 
         Parameters
         ----------
@@ -765,9 +772,10 @@ class ReviewSession:
             return self._write(out_path, provenance, progress)
 
     def export_hle(self, out_path: os.PathLike[str] | str) -> Path:
-        """Write the corrected labels in the HLE JSON layout (``2DPoints``, ``3DPoints``, ``GlottalSegmentation``,
-        ``GlottalMidline``, ``Offset``; :func:`vocalgrid.datasets.labels.write_hle_labels_from_file`),
-        atomically; returns its path. Refuses the inputs as output, as :meth:`save` does."""
+        """Write the corrected labels in the HLE JSON layout (``2DPoints``, ``3DPoints``,
+        ``GlottalSegmentation``, ``GlottalMidline``,
+        ``Offset``; :func:`vocalgrid.datasets.labels.write_hle_labels_from_file`), atomically; returns its
+        path. Refuses the inputs as output, as :meth:`save` does."""
         from vocalgrid.datasets.labels import write_hle_labels_from_file
 
         out_path = Path(out_path)
@@ -793,7 +801,8 @@ class ReviewSession:
             raise ValueError("the review session is closed")
 
     def _check_output(self, out_path: Path) -> None:
-        """Refuse an output while closed, or one that is the labels file, its video or cannot be written (hold the lock)."""
+        """Refuse an output while closed, or one that is the labels file, its video or cannot be written (hold
+        the lock)."""
         from vocalgrid.datasets.files import check_output_file, refuse_input_as_output
 
         self._check_open()
@@ -843,7 +852,8 @@ class ReviewSession:
             sx, sy = self._state.shift
             if abs(sx + dx) >= nx or abs(sy + dy) >= ny:
                 raise ValueError(
-                    f"a shift of the index by ({sx + dx}, {sy + dy}) beams in all would move every dot off the {nx}x{ny} grid"
+                    f"a shift of the index by ({sx + dx}, {sy + dy}) beams in all would move every dot off "
+                    f"the {nx}x{ny} grid"
                 )
             if dx == 0 and dy == 0:
                 raise ValueError("a shift of (0, 0) changes nothing")
@@ -861,8 +871,8 @@ class ReviewSession:
             reach = max(3.0, 0.5 * self._spacing_px(dots))
             if distance[k] > reach:
                 raise ValueError(
-                    f"no labelled dot of frame {frame} within {reach:.1f} px of ({u:g}, {v:g}): the nearest is "
-                    f"{distance[k]:.1f} px away"
+                    f"no labelled dot of frame {frame} within {reach:.1f} px of ({u:g}, {v:g}): the nearest "
+                    f"is {distance[k]:.1f} px away"
                 )
             dx, dy = x - int(xs[k]), y - int(ys[k])
             sx, sy = self._state.shift
@@ -924,7 +934,8 @@ class ReviewSession:
         if dots.labelled[x, y]:
             at = dots.uv_px[x, y]
             raise ValueError(
-                f"beam ({x}, {y}) already has a dot in frame {frame}, at ({at[0]:.1f}, {at[1]:.1f}) px: delete it first"
+                f"beam ({x}, {y}) already has a dot in frame {frame}, at ({at[0]:.1f}, {at[1]:.1f}) px: "
+                "delete it first"
             )
         spacing = self._spacing_px(dots)
         width, height = self.image_size
@@ -950,15 +961,16 @@ class ReviewSession:
             k = int(np.argmin(taken))
             if taken[k] < 0.3 * spacing:
                 raise ValueError(
-                    f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px is already labelled beam ({xs[k]}, {ys[k]}) in frame "
-                    f"{frame}"
+                    f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px is already labelled beam ({xs[k]}, "
+                    f"{ys[k]}) in frame {frame}"
                 )
         ny = self.grid[1]
         xyz, _, residual, in_front = self._triangulate(centre[None], np.array([x * ny + y]))
         if not (in_front[0] and residual[0] <= MAX_RESIDUAL_PX):
             raise ValueError(
-                f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px does not lie on beam ({x}, {y})'s epipolar curve "
-                f"(reprojection error {residual[0]:.1f} px; at most {MAX_RESIDUAL_PX:g} px is accepted)"
+                f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px does not lie on beam ({x}, {y})'s "
+                f"epipolar curve (reprojection error {residual[0]:.1f} px; at most {MAX_RESIDUAL_PX:g} px is "
+                "accepted)"
             )
         return {
             "op": "add",
@@ -1023,7 +1035,8 @@ class ReviewSession:
 
     def _corrected(self, a: int, b: int) -> dict[str, np.ndarray]:
         """Frames ``a … b − 1`` as corrected: the stored arrays shifted, per-frame edits applied, and
-        re-triangulated where needed (``accepted``: the dots kept; ``added``, ``track`` as in :class:`_FrameDots`)."""
+        re-triangulated where needed (``accepted``: the dots kept; ``added``, ``track`` as
+        in :class:`_FrameDots`)."""
         stored = self._stored(a, b)
         n = b - a
         nx, ny = self.grid
@@ -1112,7 +1125,8 @@ class ReviewSession:
     def _triangulate(
         self, uv_px: np.ndarray, beam: np.ndarray, rig: Rig | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Triangulate dots (M, 2) of flat beams (M,) with ``rig`` (default :attr:`rig`): xyz, gap, residual, in front."""
+        """Triangulate dots (M, 2) of flat beams (M,) with ``rig`` (default :attr:`rig`): xyz, gap, residual,
+        in front."""
         from vocalgrid.toolkit.tracking.rays import RayTable
         from vocalgrid.toolkit.tracking.tracker import triangulate_tracks
 
@@ -1126,7 +1140,8 @@ class ReviewSession:
         )
 
     def _rig_for(self, shift: tuple[int, int]) -> tuple[Rig, tuple[float, float, float]]:
-        """The rig for the index shifted by ``shift`` and the LPU turn fitted for it (see :meth:`lpu_turn_rad`)."""
+        """The rig for the index shifted by ``shift`` and the LPU turn fitted for it
+        (see :meth:`lpu_turn_rad`)."""
         shift = (int(shift[0]), int(shift[1]))
         cached = self._rigs.get(shift)
         if cached is not None:
@@ -1149,7 +1164,8 @@ class ReviewSession:
         return result
 
     def _reference_dots(self, shift: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """The labelled frame's stored dots (M, 2) and their flat beams (M,) with the index shifted by ``shift``."""
+        """The labelled frame's stored dots (M, 2) and their flat beams (M,) with the index shifted by
+        ``shift``."""
         nx, ny = self.grid
         frame = int(self._header.start_frame)
         counts = self._visible.sum(axis=(1, 2))
@@ -1207,7 +1223,8 @@ class ReviewSession:
         return int(np.argmax(counts)) if counts.size else 0
 
     def _dot_counts(self) -> np.ndarray:
-        """(F,) labelled dots per frame as corrected (before the triangulation limits), from ``beam_visible``."""
+        """(F,) labelled dots per frame as corrected (before the triangulation limits), from
+        ``beam_visible``."""
         nx, ny = self.grid
         sx, sy = self._state.shift
         kept = self._visible[:, max(0, -sx): nx - max(0, sx), max(0, -sy): ny - max(0, sy)]
@@ -1236,7 +1253,8 @@ class ReviewSession:
         )
 
     def _spacing_px(self, dots: _FrameDots) -> float:
-        """The frame's dot spacing (px): median nearest-neighbour distance of its dots, else the rig's at 50 mm."""
+        """The frame's dot spacing (px): median nearest-neighbour distance of its dots, else the rig's at
+        50 mm."""
         from scipy.spatial import cKDTree
 
         uv = dots.uv_px[dots.labelled]
@@ -1357,8 +1375,8 @@ def _recorded_video(labels_path: Path, record: dict[str, Any]) -> Path:
     named = record.get("video") if isinstance(record, dict) else None
     if not isinstance(named, str) or not named:
         raise ValueError(
-            f"{labels_path} records no video it was made from: give the video (a sequence .h5, .avi, .mp4 or a "
-            "folder of frames) to review it"
+            f"{labels_path} records no video it was made from: give the video (a sequence .h5, .avi, .mp4 or "
+            "a folder of frames) to review it"
         )
     path = Path(named)
     for candidate in (

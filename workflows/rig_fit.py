@@ -29,8 +29,9 @@ __all__ = ["RigFit", "describe_correction", "what_moved", "fit_rig", "SEARCHED"]
 
 #: What the fit searches, in words (for the messages that say it found nothing).
 SEARCHED = (
-    f"an LPU roll up to ±{MAX_ROLL_DEG:g}° about its axis and a further turn up to ±{math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° "
-    "about any axis (a tilt, or the crop offset of a sensor read out otherwise, which looks the same)"
+    f"an LPU roll up to ±{MAX_ROLL_DEG:g}° about its axis and a further turn up to "
+    f"±{math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° about any axis (a tilt, or the crop offset of a sensor "
+    "read out otherwise, which looks the same)"
 )
 
 
@@ -39,7 +40,8 @@ def describe_correction(
 ) -> tuple[float, float, float]:
     """An LPU turn (rotation vector, camera frame) in the words of what moves: ``(roll_deg, tilt_deg,
     shift_px)``. The roll is its part about the LPU's central axis (signed), the tilt the rest (its size);
-    ``shift_px`` is how far the tilt moves the dots in the image (fx · tilt), the crop offset it stands for."""
+    ``shift_px`` is how far the tilt moves the dots in the image (fx · tilt), the crop offset it stands
+    for."""
     turn = np.asarray(rotation_rad, dtype=float).reshape(3)
     axis = lpu_axis(rig)
     roll = float(turn @ axis)
@@ -48,9 +50,10 @@ def describe_correction(
 
 
 def what_moved(rig: Rig, labelled: Any) -> dict[str, float]:
-    """A labelling's LPU correction in the words of what moves: ``lpu_roll_deg``, ``lpu_tilt_deg``, ``lpu_shift_px``
-    (:func:`describe_correction`), and the labelled frame's median epipolar residual with ``rig`` as given and
-    as corrected (``residual_before_px``, ``residual_after_px``; NaN without labels). ``labelled`` is a
+    """A labelling's LPU correction in the words of what moves: ``lpu_roll_deg``, ``lpu_tilt_deg``,
+    ``lpu_shift_px`` (:func:`describe_correction`), and the labelled frame's median epipolar residual with
+    ``rig`` as given and as corrected (``residual_before_px``, ``residual_after_px``; NaN without labels).
+    ``labelled`` is a
     :class:`~vocalgrid.toolkit.tracking.StreamedLabels` (or anything with its ``lpu_correction_rad``,
     ``start_uv_px`` and ``start_beam_index``)."""
     correction = labelled.lpu_correction_rad
@@ -84,8 +87,8 @@ class RigFit:
     frame : int
         That frame.
     index_confidence : float
-        Calibrated confidence of the grid index the fit rests on (:mod:`vocalgrid.toolkit.labelling.confidence`;
-        1 when an anchor fixed it).
+        Calibrated confidence of the grid index the fit rests on
+        (:mod:`vocalgrid.toolkit.labelling.confidence`; 1 when an anchor fixed it).
     seconds : float
         Wall time of the fit.
     """
@@ -130,8 +133,8 @@ def fit_rig(
     workers: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> RigFit:
-    """Fit ``rig`` to the video ``frames`` (F, H, W): label it as :func:`vocalgrid.toolkit.tracking.label_video_stream`
-    does and take the LPU turn its labels need.
+    """Fit ``rig`` to the video ``frames`` (F, H, W): label it
+    as :func:`vocalgrid.toolkit.tracking.label_video_stream` does and take the LPU turn its labels need.
 
     Raises ``ValueError`` when no rig within :data:`SEARCHED` fits (the message says so) or the video shows
     no laser pattern.
@@ -173,7 +176,8 @@ def fit_rig_file(
     input_path: os.PathLike[str] | str, rig: Rig | None, rig_source: str | None = None, **options: Any
 ) -> tuple[RigFit, str]:
     """:func:`fit_rig` on a recording file (any input ``vocalgrid label`` takes); with ``rig`` None the
-    recording's own or the HLE calibration beside it. Returns the fit and where the published rig came from."""
+    recording's own or the HLE calibration beside it. Returns the fit and where the published rig came
+    from."""
     from vocalgrid.datasets.video import open_video
     from vocalgrid.workflows.rigs import resolve_rig
 

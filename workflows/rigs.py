@@ -1,5 +1,5 @@
-"""Which rig a file is labelled with: a rig named by the user (a Rig, a preset name, a rig file), the rig stored
-with the video, or the HLE calibration pair found beside it. Shared by ``label`` and ``rig fit``."""
+"""Which rig a file is labelled with: a rig named by the user (a Rig, a preset name, a rig file), the rig
+stored with the video, or the HLE calibration pair found beside it. Shared by ``label`` and ``rig fit``."""
 
 from __future__ import annotations
 
@@ -42,8 +42,9 @@ def resolve_rig(input_path: Path, video_rig: Rig | None, image_shape: tuple[int,
     if rig is not None:
         if video_rig is not None and video_rig.grid_shape != rig.grid_shape:
             raise ValueError(
-                f"rig/grid mismatch: {input_path} was recorded with a {video_rig.grid_shape[0]}x{video_rig.grid_shape[1]} "
-                f"grid but the given rig has {rig.grid_shape[0]}x{rig.grid_shape[1]}"
+                f"rig/grid mismatch: {input_path} was recorded with a "
+                f"{video_rig.grid_shape[0]}x{video_rig.grid_shape[1]} grid but the given rig has "
+                f"{rig.grid_shape[0]}x{rig.grid_shape[1]}"
             )
         return rig, rig_source or "given"
     if video_rig is not None:

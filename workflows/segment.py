@@ -171,7 +171,8 @@ def find_inputs(inputs: Sequence[os.PathLike[str] | str]) -> tuple[str, list[Pat
                 raise FileFormatError(
                     item,
                     None,
-                    f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}; *{MASK_SUFFIX} masks are skipped)",
+                    f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}; *{MASK_SUFFIX} masks are "
+                    "skipped)",
                 )
             images.extend(found)
         elif not item.exists():
@@ -184,7 +185,8 @@ def find_inputs(inputs: Sequence[os.PathLike[str] | str]) -> tuple[str, list[Pat
             raise FileFormatError(
                 item,
                 None,
-                f"unknown kind of input {item.suffix!r}: give images ({', '.join(IMAGE_SUFFIXES)}), a folder of them, or a video ({', '.join(VIDEO_INPUT_SUFFIXES)})",
+                f"unknown kind of input {item.suffix!r}: give images ({', '.join(IMAGE_SUFFIXES)}), a folder "
+                f"of them, or a video ({', '.join(VIDEO_INPUT_SUFFIXES)})",
             )
     if videos:
         if len(videos) > 1 or images:
@@ -196,7 +198,8 @@ def find_inputs(inputs: Sequence[os.PathLike[str] | str]) -> tuple[str, list[Pat
     for path in images:
         if path.stem in stems and stems[path.stem] != path:
             raise ValueError(
-                f"two inputs would write the same mask {path.stem}{MASK_SUFFIX}.png: {stems[path.stem]} and {path}"
+                f"two inputs would write the same mask {path.stem}{MASK_SUFFIX}.png: {stems[path.stem]} and "
+                f"{path}"
             )
         stems[path.stem] = path
     return "images", list(dict.fromkeys(images))
@@ -268,7 +271,8 @@ def segment_files(
         for path, target in zip(paths, targets):
             if target.exists() and target.resolve().parent == path.resolve().parent:
                 raise ValueError(
-                    f"{target} lies beside the input {path.name} and would be overwritten: choose another --out folder"
+                    f"{target} lies beside the input {path.name} and would be overwritten: choose another "
+                    "--out folder"
                 )
         out.mkdir(parents=True, exist_ok=True)
         for i, (path, target) in enumerate(zip(paths, targets)):
@@ -314,7 +318,8 @@ def segment_files(
 
 
 def summary_dict(report: SegmentReport) -> dict:
-    """The JSON summary: counts, timing, per image (area, found) and, for a video, the glottal area waveform."""
+    """The JSON summary: counts, timing, per image (area, found) and, for a video, the glottal area
+    waveform."""
     n = len(report.items)
     summary: dict = {
         "kind": report.kind,

@@ -41,14 +41,16 @@ FADE_LEVELS = {"measured": 1.0, "seen": 0.5, "unseen": 0.15}
 
 
 def vertex_colours(name: str, n_vertices: int, strength: np.ndarray | None = None) -> np.ndarray:
-    """(V, 3) RGB in [0, 1]: the fold's colour, faded towards light grey where ``strength`` (V,) is below 1."""
+    """(V, 3) RGB in [0, 1]: the fold's colour, faded towards light grey where ``strength`` (V,) is below
+    1."""
     base = np.asarray(_COLOURS.get(name, (0.7, 0.7, 0.7)), dtype=float)
     keep = np.ones(n_vertices) if strength is None else np.clip(np.asarray(strength, dtype=float), 0.0, 1.0)
     return keep[:, None] * base + (1.0 - keep[:, None]) * _FADE_TO
 
 
 def fade_strength(confidence, name: str, f: int) -> np.ndarray:
-    """Per-vertex colour strength of fold ``name`` in frame ``f`` from a :class:`VertexConfidence` (see ``FADE_LEVELS``)."""
+    """Per-vertex colour strength of fold ``name`` in frame ``f`` from a :class:`VertexConfidence` (see
+    ``FADE_LEVELS``)."""
     seen = confidence.seen[name][f]
     measured = confidence.measured(name)[f]
     return np.where(
@@ -110,9 +112,11 @@ def _render_matplotlib(meshes: list[tuple], size: tuple[int, int]) -> np.ndarray
 
 
 def render_surfaces(meshes: list[tuple], *, size: tuple[int, int] = RENDER_SIZE_PX) -> np.ndarray:
-    """Render fold meshes ``[(name, vertices_mm (V, 3) camera frame, faces (T, 3)[, strength (V,)])]`` as seen by the camera.
+    """Render fold meshes ``[(name, vertices_mm (V, 3) camera frame, faces (T, 3)[, strength (V,)])]`` as seen
+    by the camera.
 
-    ``strength`` (optional, 0–1 per vertex) fades the fold's colour towards light grey (see :func:`fade_strength`).
+    ``strength`` (optional, 0–1 per vertex) fades the fold's colour towards light grey
+    (see :func:`fade_strength`).
 
     Returns
     -------
@@ -153,7 +157,8 @@ def _frame_meshes(
 
 
 def plot_measurements(path: Path, measurements: Measurements, *, fps: float, fitted: np.ndarray) -> Path:
-    """Plot vertical and lateral displacements (mid point of interest), velocity and glottal area over time."""
+    """Plot vertical and lateral displacements (mid point of interest), velocity and glottal area over
+    time."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -201,7 +206,8 @@ def write_pictures(
     max_cycle_frames: int = 48,
     confidence=None,
 ) -> list[Path]:
-    """``render_NNNNN.png`` per frame in ``render_frames`` (fitted ones), ``cycle.gif`` and ``measurements.png``.
+    """``render_NNNNN.png`` per frame in ``render_frames`` (fitted ones), ``cycle.gif`` and
+    ``measurements.png``.
 
     With ``confidence`` (a :class:`vocalgrid.toolkit.reconstruction.VertexConfidence`) the renders are
     faded where the surface is extrapolated (see the module docstring)."""

@@ -157,7 +157,7 @@ def test_evaluate_calibration_reports_the_rigid_fit(capsys):
     assert errors["triangulation_rigid_rms_mm"] < 1e-9 and errors["held_out_tilt_deg"] == 20
 
 
-# ---------------------------------------------------------------------------------------------- issue 24: calibrate rig
+# ------------------------------------------------------------------------------------ issue 24: calibrate rig
 
 import dataclasses  # noqa: E402
 
@@ -198,8 +198,8 @@ def _errors(capsys, rig, truth):
 @pytest.mark.slow
 def test_calibrate_rig_writes_one_rig_file_and_one_report(rendered, tmp_path, capsys):
     out = tmp_path / "rig.json"
-    code = main(["calibrate", "rig", "--camera-views", str(rendered / "camera"), "--laser-views", str(rendered / "views"), *CALIB_FLAGS,
-                 "--grid", "18x18", "--out", str(out)])  # fmt: skip
+    code = main(["calibrate", "rig", "--camera-views", str(rendered / "camera"), "--laser-views",
+                 str(rendered / "views"), *CALIB_FLAGS, "--grid", "18x18", "--out", str(out)])  # fmt: skip
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "camera: 14 of 14 intrinsics views" in captured.out and "uncertainty (1 σ)" in captured.out
@@ -286,8 +286,9 @@ def test_calibrate_rig_with_the_rational_model_keeps_it_and_refuses_only_the_hle
     rendered, tmp_path, capsys
 ):
     out = tmp_path / "rig.json"
-    code = main(["calibrate", "rig", "--camera-views", str(rendered / "camera"), "--laser-views", str(rendered / "views"), *CALIB_FLAGS,
-                 "--grid", "18x18", "--out", str(out), "--model", "opencv8", "--hle", str(tmp_path / "hle")])  # fmt: skip
+    code = main(["calibrate", "rig", "--camera-views", str(rendered / "camera"), "--laser-views",
+                 str(rendered / "views"), *CALIB_FLAGS, "--grid", "18x18", "--out", str(out), "--model",
+                 "opencv8", "--hle", str(tmp_path / "hle")])  # fmt: skip
     captured = capsys.readouterr()
     assert code == 2  # the rig is written; the HLE pair cannot hold the model
     assert (

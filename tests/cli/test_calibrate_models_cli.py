@@ -1,5 +1,5 @@
-"""``vocalgrid calibrate camera --model`` and ``calibrate rig --model``: the distortion model given or chosen by
-held-out error, printed, and written where it can be held."""
+"""``vocalgrid calibrate camera --model`` and ``calibrate rig --model``: the distortion model given or chosen
+by held-out error, printed, and written where it can be held."""
 
 import json
 
@@ -36,8 +36,8 @@ def test_help_says_what_auto_does(capsys):
 
 def test_calibrate_rig_refuses_a_fisheye_model_by_its_choices(capsys, tmp_path):
     with pytest.raises(SystemExit):
-        main(["calibrate", "rig", "--camera-views", str(tmp_path), "--laser-views", str(tmp_path), *FLAGS, "--grid", "18x18",
-              "--out", str(tmp_path / "rig.json"), "--model", "fisheye"])  # fmt: skip
+        main(["calibrate", "rig", "--camera-views", str(tmp_path), "--laser-views", str(tmp_path), *FLAGS,
+              "--grid", "18x18", "--out", str(tmp_path / "rig.json"), "--model", "fisheye"])  # fmt: skip
     assert "invalid choice: 'fisheye'" in capsys.readouterr().err
 
 

@@ -21,7 +21,8 @@ N_FRAMES = 8
 @pytest.fixture(scope="module")
 def hle(tmp_path_factory):
     root = tmp_path_factory.mktemp("hle")
-    # TT: manual labels = the truth (with a non-zero Offset, flattened); SH: Offset shifted by one column of beams
+    # TT: manual labels = the truth (with a non-zero Offset, flattened); SH: Offset shifted by one column of
+    # beams
     truths = write_hle_dataset(root, {
         "TT": {"frames": N_FRAMES, "offset": (1, -2), "flat": True},
         "SH": {"frames": N_FRAMES, "label_shift": (1, 0)},

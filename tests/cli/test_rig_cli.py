@@ -189,8 +189,9 @@ def test_console_script_help():
 
 
 def test_rig_fit_finds_what_moved_and_the_fitted_rig_labels_without_a_correction(tmp_path, capsys):
-    # a recording through a rig whose LPU rolled by 7° and whose sensor is read out 12 px off: rig fit measures
-    # the roll, writes a rig that puts the dots on their epipolar lines, and label with it needs no turn
+    # a recording through a rig whose LPU rolled by 7° and whose sensor is read out 12 px off: rig fit
+    # measures the roll, writes a rig that puts the dots on their epipolar lines, and label with it needs no
+    # turn
     from vocalgrid.datasets.labels import read_labels
     from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
     from vocalgrid.toolkit.geometry import moved_rig

@@ -21,10 +21,11 @@ from vocalgrid.toolkit.geometry import Camera, Plane, Rig, hle_rig, triangulate
 #: One camera per model, every coefficient non-zero (a dropped or reordered coefficient changes the numbers).
 CAMERAS = {
     "opencv5": hle_rig().camera,
-    "opencv8": Camera(fx_px=610.0, fy_px=604.5, cx_px=131.2, cy_px=262.7, distortion=(0.31, -0.07, 1.3e-3, -8e-4, 0.012, 0.72, 0.05, 0.004),
+    "opencv8": Camera(fx_px=610.0, fy_px=604.5, cx_px=131.2, cy_px=262.7,
+                      distortion=(0.31, -0.07, 1.3e-3, -8e-4, 0.012, 0.72, 0.05, 0.004),
                       distortion_model="opencv8"),
-    "fisheye": Camera(fx_px=420.0, fy_px=421.5, cx_px=127.9, cy_px=254.4, distortion=(0.041, -0.012, 0.0035, -0.0007),
-                      distortion_model="fisheye"),
+    "fisheye": Camera(fx_px=420.0, fy_px=421.5, cx_px=127.9, cy_px=254.4,
+                      distortion=(0.041, -0.012, 0.0035, -0.0007), distortion_model="fisheye"),
 }  # fmt: skip
 
 
@@ -43,7 +44,8 @@ def test_each_model_round_trips_through_the_rig_file_and_triangulates_to_1e9_mm(
     )
     back = read_rig_json(path)
     assert back.camera == rig.camera  # every parameter, the model included, exactly
-    # synthetic dots: the beams' hits on a tilted plane, projected through the model, triangulated with the read rig
+    # synthetic dots: the beams' hits on a tilted plane, projected through the model, triangulated with the
+    # read rig
     plane = Plane(point_mm=np.array([0.0, 0.0, 60.0]), normal=np.array([0.3, -0.2, 1.0]))
     hits = rig.beam_hits(plane)
     xyz = hits.xyz_mm.reshape(-1, 3)

@@ -43,7 +43,8 @@ def write(tmp_path, text):
 def test_sections_become_typed_dataclasses(tmp_path):
     path = write(
         tmp_path,
-        '[video]\nframes = 3\ngrid = [31, 31]\npreset = "silicone"\nweights = [1, 2.5]\n[video.inner]\nf0_hz = 200\nphase_lag_deg = 90\n',
+        '[video]\nframes = 3\ngrid = [31, 31]\npreset = "silicone"\nweights = [1, 2.5]\n[video.inner]\nf0_hz '
+        '= 200\nphase_lag_deg = 90\n',
     )
     spec = read_spec_file(path)
     assert spec.name == "tiny" and spec.seed == 7

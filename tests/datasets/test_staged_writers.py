@@ -1,5 +1,5 @@
-"""The chunk-by-chunk writers end one way (``vocalgrid.datasets.files.StagedWriter``): nothing half-written ever
-appears under the final name, whichever way the writer is left."""
+"""The chunk-by-chunk writers end one way (``vocalgrid.datasets.files.StagedWriter``): nothing half-written
+ever appears under the final name, whichever way the writer is left."""
 
 import numpy as np
 import pytest

@@ -1,8 +1,8 @@
 """Helpers of the review page's tests (a module of its own: several test folders have a conftest).
 
-The recording is the numpy synthetic video of the HLE grid (:func:`synthetic_laser_video`: every dot's beam and
-centre known), labelled as ``vocalgrid label`` labels it; ``wrong.h5`` is the same labels with every dot's beam
-moved by one column (the labeller's index one beam off), written through the review session itself.
+The recording is the numpy synthetic video of the HLE grid (:func:`synthetic_laser_video`: every dot's beam
+and centre known), labelled as ``vocalgrid label`` labels it; ``wrong.h5`` is the same labels with every dot's
+beam moved by one column (the labeller's index one beam off), written through the review session itself.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """The review page in a real browser (issue 26): headless Chromium (Debian's package ``chromium``, driven by
-Playwright) opens a recording whose grid index is one beam off, steps through it, shifts the index back, deletes
-a dot and adds one by clicking, and saves. The saved file holds exactly those corrections (the same ops applied
-through the session in Python give the same file), and scored against the simulator's truth the index is right
-again (L1 0)."""
+Playwright) opens a recording whose grid index is one beam off, steps through it, shifts the index back,
+deletes a dot and adds one by clicking, and saves. The saved file holds exactly those corrections (the same
+ops applied through the session in Python give the same file), and scored against the simulator's truth the
+index is right again (L1 0)."""
 
 from __future__ import annotations
 
@@ -255,7 +255,8 @@ def test_hover_scrub_play_anchor_glottis_and_epipolar_segments(page, recording, 
         page.keyboard.up("Shift")
         wait_edits(page, 1)
         after = session.glottis(frame)
-        centre = lambda polygons: np.mean(np.concatenate([np.asarray(p) for p in polygons]), axis=0)  # noqa: E731
+        centre = lambda polygons: np.mean(np.concatenate([np.asarray(p) for p in polygons]),
+                                          axis=0)  # noqa: E731
         assert np.allclose(centre(after) - centre(before), [4, 2], atol=1.0)
         assert session.timeline()["edited"][frame] and not page.errors
 

@@ -1,7 +1,7 @@
-"""``vocalgrid review`` and ``vg.review`` (issue 26): the command serves, prints its address and stops on Ctrl-C;
-the Python entry does not block; a labels file that does not fit the video is one clear error; without the
-optional extra, ``import vocalgrid`` and ``vocalgrid --help`` still work and ``vocalgrid review`` says what to
-install."""
+"""``vocalgrid review`` and ``vg.review`` (issue 26): the command serves, prints its address and stops on
+Ctrl-C; the Python entry does not block; a labels file that does not fit the video is one clear error; without
+the optional extra, ``import vocalgrid`` and ``vocalgrid --help`` still work and ``vocalgrid review`` says
+what to install."""
 
 from __future__ import annotations
 
@@ -152,7 +152,8 @@ def test_python_review_does_not_block_and_closes(recording):
 
 @needs_extra
 def test_vg_review_stays_the_function_once_the_page_package_is_imported(recording):
-    """The page's package is ``vocalgrid.web``, so importing it (as the command does) leaves ``vg.review`` alone."""
+    """The page's package is ``vocalgrid.web``, so importing it (as the command does) leaves ``vg.review``
+    alone."""
     import importlib
 
     import vocalgrid as vg

@@ -307,7 +307,7 @@ def test_nothing_is_loaded_from_elsewhere():
         assert "@import" not in text and "cdn" not in text.lower(), name
 
 
-# ------------------------------------------------------------------------------------------------ the real server
+# -------------------------------------------------------------------------------------------- the real server
 
 
 def raw_get(port: int, path: str, host: str | None = None) -> tuple[int, bytes]:

@@ -1,4 +1,5 @@
-"""Shared pieces of the robustness tests: tiny sequence files, damaged copies, rig files, the one-line-error check.
+"""Shared pieces of the robustness tests: tiny sequence files, damaged copies, rig files, the one-line-error
+check.
 
 (A module of its own, not conftest.py: several test folders have a conftest, and ``from conftest import``
 would pick whichever was imported first.)"""
@@ -42,8 +43,8 @@ def make_sequence(path: Path, *, truth: bool = False, n_frames: int = N_FRAMES) 
 
 
 def damage_global_heap(path: Path) -> Path:
-    """Overwrite the signature of the HDF5 global heap (where variable-length string attributes live): the file
-    still opens, but reading its metadata fails with "bad global heap collection signature"."""
+    """Overwrite the signature of the HDF5 global heap (where variable-length string attributes live): the
+    file still opens, but reading its metadata fails with "bad global heap collection signature"."""
     data = bytearray(path.read_bytes())
     at = data.find(b"GCOL")
     assert at >= 0, "the test file has no global heap"
@@ -62,7 +63,8 @@ def write_rig(path: Path, change=None) -> Path:
 
 
 def one_line_error(err: str, *needles: str) -> str:
-    """Assert that stderr is one ``vocalgrid …: error: …`` line holding every needle (no traceback); return it."""
+    """Assert that stderr is one ``vocalgrid …: error: …`` line holding every needle (no traceback); return
+    it."""
     lines = [line for line in err.splitlines() if line.strip()]
     assert "Traceback" not in err, err
     assert len(lines) == 1, err

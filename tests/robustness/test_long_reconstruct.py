@@ -1,4 +1,5 @@
-"""Chunked reconstruction (issue 15): working a block of frames at a time gives today's whole-sequence results."""
+"""Chunked reconstruction (issue 15): working a block of frames at a time gives today's whole-sequence
+results."""
 
 import numpy as np
 import pytest
@@ -68,7 +69,8 @@ def test_lazy_masks_give_the_same_fit_as_arrays(labelled):
 
 
 class _ReadCounter:
-    """A lazy ``(F, X, Y, 2)`` array (like an HDF5 dataset): ``shape`` and slices, recording the largest read."""
+    """A lazy ``(F, X, Y, 2)`` array (like an HDF5 dataset): ``shape`` and slices, recording the largest
+    read."""
 
     def __init__(self, array: np.ndarray) -> None:
         self._array, self.shape, self.largest = array, array.shape, 0
@@ -106,8 +108,9 @@ def test_lazy_dots_are_read_a_block_at_a_time_with_the_same_fit(labelled):
 
 
 def test_the_fundamental_scan_memory_does_not_grow_with_the_record(monkeypatch):
-    """The 2000-frequency periodogram of the glottal area held (frequencies × frames × 3) design matrices: ~1.8 GB
-    on a 16,000-frame recording (the peak of issue 15). In blocks of frequencies it stays bounded, same result."""
+    """The 2000-frequency periodogram of the glottal area held (frequencies × frames × 3) design matrices:
+    ~1.8 GB on a 16,000-frame recording (the peak of issue 15). In blocks of frequencies it stays bounded,
+    same result."""
     import tracemalloc
 
     from vocalgrid.toolkit.reconstruction import fundamental, measurements
@@ -131,8 +134,8 @@ def test_the_fundamental_scan_memory_does_not_grow_with_the_record(monkeypatch):
 
 
 def test_the_cycle_gif_is_encoded_from_frames_rendered_one_at_a_time(tmp_path, monkeypatch):
-    """``write_gif`` takes a generator and keeps neither the RGB renders it has encoded nor their RGB images (a
-    cycle is up to 48 renders of 640 × 480); the file is byte for byte the one written from a list."""
+    """``write_gif`` takes a generator and keeps neither the RGB renders it has encoded nor their RGB images
+    (a cycle is up to 48 renders of 640 × 480); the file is byte for byte the one written from a list."""
     import gc
     import weakref
 

@@ -106,8 +106,8 @@ def test_no_module_hands_opencv_a_file_name_but_through_the_helpers():
 
 @pytest.fixture
 def odd_inputs(tmp_path):
-    """A folder named by non-UTF-8 bytes holding two PNG frames and a 3-frame FFV1 AVI; a sequence and a labels
-    JSON beside it."""
+    """A folder named by non-UTF-8 bytes holding two PNG frames and a 3-frame FFV1 AVI; a sequence and a
+    labels JSON beside it."""
     folder = odd(tmp_path)
     os.mkdir(folder)
     rng = np.random.default_rng(0)
@@ -470,7 +470,8 @@ from vocalgrid.simulator.runtime import ignore_interrupts, interrupts_held, stop
 
 if __name__ == "__main__":
     try:
-        with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn"), initializer=ignore_interrupts) as pool:
+        with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn"),
+                                 initializer=ignore_interrupts) as pool:
             try:
                 with interrupts_held():
                     futures = [pool.submit(time.sleep, 60) for _ in range(2)]
@@ -565,7 +566,8 @@ def test_a_labels_json_nested_too_deep_is_one_line_naming_the_file_and_field(tmp
 
 @pytest.fixture
 def scored_pair(tmp_path, cli):
-    """A reconstruction (from a labels JSON) and a two-frame sequence with true fold meshes to score it against."""
+    """A reconstruction (from a labels JSON) and a two-frame sequence with true fold meshes to score it
+    against."""
     status, _out, err = cli(
         "reconstruct",
         labels_json(tmp_path / "l.json"),

@@ -151,7 +151,7 @@ def test_labels_reader_turns_damage_and_odd_attributes_into_file_format_errors(t
     assert caught.value.path == damaged
 
 
-# ----------------------------------------------------------------------------------- 6 and 11: absurd rig values
+# -------------------------------------------------------------------------------- 6 and 11: absurd rig values
 
 
 ABSURD = {

@@ -198,7 +198,8 @@ def test_an_older_labels_file_without_a_fingerprint_is_used_with_a_warning(turne
 def test_an_hle_json_of_another_video_is_refused_and_one_without_a_fingerprint_warned_of(
     turned, cli, tmp_path
 ):
-    """`reconstruct seq.h5 --labels LB.json`, LB.json the HLE-layout labels of another video, was taken in silence."""
+    """`reconstruct seq.h5 --labels LB.json`, LB.json the HLE-layout labels of another video, was taken in
+    silence."""
     from vocalgrid.datasets.fingerprint import HLE_FINGERPRINT_KEY
 
     labels = tmp_path / "labels.json"

@@ -50,7 +50,7 @@ def _no_staging(*folders: Path) -> None:
         assert not list(folder.rglob(f"{TEMP_PREFIX}*")), folder
 
 
-# ----------------------------------------------------------------------------------- an output that is an input
+# --------------------------------------------------------------------------------- an output that is an input
 
 
 @pytest.mark.parametrize("spelling", ["same", "dotted", "through a link"])
@@ -304,7 +304,7 @@ def test_the_helper_compares_files_not_spellings(tmp_path):
         refuse_input_as_output(tmp_path, [("the input", original)], writes=("[a-c].h5",))
 
 
-# ----------------------------------------------------------------------------------- a rerun keeps the old results until the new are complete
+# --------------------------------------------------- a rerun keeps the old results until the new are complete
 
 
 def test_ctrl_c_during_a_reconstruct_rerun_keeps_every_previous_result(tmp_path, cli, monkeypatch):
@@ -371,7 +371,7 @@ def test_staged_folder_moves_everything_in_or_nothing(tmp_path):
     _no_staging(tmp_path)
 
 
-# ----------------------------------------------------------------------------------- nothing written or removed outside --out
+# ------------------------------------------------------------------- nothing written or removed outside --out
 
 
 def _user_meshes(tmp_path: Path) -> tuple[Path, dict]:
@@ -486,12 +486,13 @@ def test_a_spec_name_that_would_leave_out_is_refused(tmp_path, cli, name):
     assert not Path("/tmp/vocalgrid-escape-000.h5").exists()
 
 
-# ----------------------------------------------------------------------------------- files read beside the input (QA of issue 28)
+# --------------------------------------------------------------- files read beside the input (QA of issue 28)
 
 
 @pytest.fixture
 def hle_subject(tmp_path):
-    """An HLE-layout dataset: root/CF/CF.avi + CF.json (the labels its frame rate is read from), root's calibration pair."""
+    """An HLE-layout dataset: root/CF/CF.avi + CF.json (the labels its frame rate is read from), root's
+    calibration pair."""
     root = tmp_path / "hv"
     write_hle_dataset(root, {"CF": {"frames": 2}})
     return root
@@ -551,7 +552,7 @@ def test_reconstruct_out_over_the_labels_json_beside_its_video_is_refused(hle_su
     assert snapshot(folder) == before
 
 
-# ----------------------------------------------------------------------------------- only an earlier run's outputs are removed
+# ------------------------------------------------------------------ only an earlier run's outputs are removed
 
 
 def test_reconstruct_never_removes_a_users_files_that_match_its_names(tmp_path, cli):
@@ -612,7 +613,7 @@ def test_a_manifest_names_nothing_outside_the_outputs(tmp_path):
     assert (out / "render_00001.png").is_file()
 
 
-# ----------------------------------------------------------------------------------- every target checked before anything is written
+# ------------------------------------------------------------ every target checked before anything is written
 
 
 def test_reconstruct_with_a_folder_where_a_result_goes_writes_nothing(tmp_path, cli):
@@ -641,7 +642,7 @@ def test_staged_folder_checks_every_target_before_moving_the_first(tmp_path):
     _no_staging(tmp_path)
 
 
-# ----------------------------------------------------------------------------------- exports: replaced whole, never mixed, never twice
+# ---------------------------------------------------------- exports: replaced whole, never mixed, never twice
 
 
 def test_export_hle_replaces_an_earlier_exports_frames_folder_as_a_whole(tmp_path, cli):

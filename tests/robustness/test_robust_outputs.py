@@ -26,7 +26,7 @@ from vocalgrid.datasets.labels import write_labels
 from vocalgrid.toolkit.geometry import hle_rig
 from vocalgrid.workflows.pictures import write_png
 
-# ----------------------------------------------------------------------------------- 3: --out that cannot be written
+# ---------------------------------------------------------------------------- 3: --out that cannot be written
 
 
 @pytest.fixture
@@ -121,7 +121,8 @@ def test_label_outputs_that_cannot_be_written_are_refused_and_nothing_is_lost(tm
 
 
 def test_os_errors_during_a_write_are_one_line_with_the_path(tmp_path, cli, monkeypatch):
-    """A failure while writing: a path problem exits 2, a runtime one (disk full) exits 1; the old file stays."""
+    """A failure while writing: a path problem exits 2, a runtime one (disk full) exits 1; the old file
+    stays."""
     out = tmp_path / "rig.json"
     out.write_text("old")
 
@@ -188,7 +189,7 @@ def test_output_checks_accept_what_is_fine(tmp_path, a_file):
     assert check_output_folder(tmp_path / "made").is_dir()
 
 
-# ----------------------------------------------------------------------------------- 4: pictures without a format
+# ------------------------------------------------------------------------------- 4: pictures without a format
 
 
 @pytest.mark.parametrize("name", ["preview", "preview.xyz"])

@@ -1,5 +1,5 @@
-"""vocalgrid reconstruct on hostile input: bad --net, bad --render, a stale folder, nothing fittable, a damaged
-surfaces file — one line, the right exit status, nothing stale left."""
+"""vocalgrid reconstruct on hostile input: bad --net, bad --render, a stale folder, nothing fittable, a
+damaged surfaces file — one line, the right exit status, nothing stale left."""
 
 import json
 

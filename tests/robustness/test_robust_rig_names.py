@@ -1,5 +1,6 @@
 """The rule that tells a rig preset from a file: ``preset:NAME`` is the preset, a value with a separator or a
-suffix is a path, a bare preset name is the preset unless a file or folder of that name is here (ambiguous)."""
+suffix is a path, a bare preset name is the preset unless a file or folder of that name is here
+(ambiguous)."""
 
 from __future__ import annotations
 

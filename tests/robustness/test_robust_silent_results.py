@@ -1,6 +1,7 @@
-"""Nothing assumed in silence: the frame rate comes from the file where it says it (or --fps), and is printed with
-the results; our own masks are never read as frames; scores that cannot be computed say so; a baseline that
-cannot label a frame says why; a NaN field, a rig given by name and signed 8-bit frames are met with clear words."""
+"""Nothing assumed in silence: the frame rate comes from the file where it says it (or --fps), and is printed
+with the results; our own masks are never read as frames; scores that cannot be computed say so; a baseline
+that cannot label a frame says why; a NaN field, a rig given by name and signed 8-bit frames are met with
+clear words."""
 
 from __future__ import annotations
 
@@ -43,7 +44,8 @@ def _avi(path, frames, fps):
 
 
 def _hle_labels(path, *, rate=None, midline=True, n_frames=8):
-    """An HLE labels JSON of the HLE rig's dots on a gently moving plane (as tests/cli/test_reconstruct_cli.py)."""
+    """An HLE labels JSON of the HLE rig's dots on a gently moving plane (as
+    tests/cli/test_reconstruct_cli.py)."""
     rig = hle_rig()
     nx, ny = rig.grid_shape
     points = np.full((n_frames, nx, ny, 2), np.nan)
@@ -184,7 +186,8 @@ def test_a_recorded_rate_that_is_not_a_number_is_refused_naming_the_field(tmp_pa
 
 
 def _with_members(path, head="", tail=""):
-    """Rewrite the JSON object at ``path`` with members ``head`` put first and ``tail`` last (raw JSON text)."""
+    """Rewrite the JSON object at ``path`` with members ``head`` put first and ``tail`` last (raw JSON
+    text)."""
     document = json.loads(path.read_text())
     document.pop("RecordedFrameRateHz", None)
     text = json.dumps(document)
@@ -243,8 +246,8 @@ _RATES = {
 
 @pytest.mark.parametrize("case", list(_RATES))
 def test_every_command_reads_the_top_level_rate_the_same(hle_dataset, tmp_path, cli, case):
-    """label and reconstruct scanned for the key anywhere (the last 4 KB first), convert-hle parsed the JSON: a
-    nested "Meta" rate after the top-level one gave 1000 fps in the first two and 2000 in convert-hle."""
+    """label and reconstruct scanned for the key anywhere (the last 4 KB first), convert-hle parsed the JSON:
+    a nested "Meta" rate after the top-level one gave 1000 fps in the first two and 2000 in convert-hle."""
     root = tmp_path / "hv"
     shutil.copytree(hle_dataset, root)
     head, tail, stated = _RATES[case]
@@ -271,7 +274,8 @@ def test_every_command_reads_the_top_level_rate_the_same(hle_dataset, tmp_path, 
 def test_the_rate_read_without_parsing_is_the_parsed_documents_at_any_block_size(
     tmp_path, monkeypatch, block
 ):
-    """json_frame_rate (a bounded scan: our labeller's JSONs reach hundreds of MB) against the parsed document's."""
+    """json_frame_rate (a bounded scan: our labeller's JSONs reach hundreds of MB) against the parsed
+    document's."""
     from vocalgrid.datasets import FileFormatError, frame_rate
 
     monkeypatch.setattr(frame_rate, "_BLOCK", block)
@@ -337,7 +341,7 @@ def test_masks_segmented_into_the_frame_folder_are_not_read_as_frames(tmp_path, 
     one_line_error(err, str(only_masks), "no .png frames", "_seg.png masks are not frames")
 
 
-# ----------------------------------------------------------------------------------- scores that cannot be computed
+# ----------------------------------------------------------------------------- scores that cannot be computed
 
 
 @pytest.fixture(scope="module")
@@ -467,7 +471,7 @@ def test_ga_on_our_simulated_video_says_the_method_fails_not_the_rig(tmp_path, c
     assert status == 0, err  # with the tissue's depths GA labels the video
 
 
-# ----------------------------------------------------------------------------------- NaN fields, rig names, int8
+# -------------------------------------------------------------------------------- NaN fields, rig names, int8
 
 
 def test_a_nan_glottal_midline_is_named_not_blamed_on_min_points(tmp_path, cli):

@@ -104,7 +104,8 @@ def test_spec_rig_names_are_presets_whatever_lies_here(here, kind):
 
 
 def test_simulate_invivo_hle_after_export_hle_out_hle(here, cli):
-    """The reported case: a folder `hle` here (from `export hle --out hle`) must not stop `simulate invivo-hle`."""
+    """The reported case: a folder `hle` here (from `export hle --out hle`) must not stop `simulate
+    invivo-hle`."""
     (here / "hle").mkdir()
     (here / "hle" / "keep.txt").write_text("exported")
     sequence = load_benchmark("invivo-hle", frames=1).sequences[0]

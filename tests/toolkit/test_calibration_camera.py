@@ -162,10 +162,11 @@ def _opencv_chessboard_views():
 
 
 #: The reference focal length of OpenCV's chessboard samples (px): OpenCV's own ``findChessboardCorners`` +
-#: ``cornerSubPix`` + ``calibrateCamera`` with the ``cornerSubPix`` window of least RMS (the maintainers' reference,
-#: issue 24). Windows of 11 × 11 … 19 × 19 px give 532.8 … 533.2 px at RMS 0.18 … 0.20 px, least at 17 × 17 (533.0 px,
-#: 0.180 px; see test_opencv_reference_is_its_least_rms_window). The 535.916 px of OpenCV's file (left_intrinsics.yml)
-#: comes from its sample's 23 × 23 px window, which reaches the neighbouring corners in the tilted views (RMS 0.41 px).
+#: ``cornerSubPix`` + ``calibrateCamera`` with the ``cornerSubPix`` window of least RMS (the maintainers'
+#: reference, issue 24). Windows of 11 × 11 … 19 × 19 px give 532.8 … 533.2 px at RMS 0.18 … 0.20 px, least at
+#: 17 × 17 (533.0 px, 0.180 px; see test_opencv_reference_is_its_least_rms_window). The 535.916 px of OpenCV's
+#: file (left_intrinsics.yml) comes from its sample's 23 × 23 px window, which reaches the neighbouring
+#: corners in the tilted views (RMS 0.41 px).
 OPENCV_CHESSBOARD_FX_PX = 533.0
 
 
@@ -182,8 +183,8 @@ def _opencv_classic_corners(views, half_px):
 
 
 def test_opencv_chessboard_samples_use_all_views_without_pulled_corners():
-    # OpenCV's 13 sample views (9 × 6 inner corners, 25 mm): every view below 0.3 px and fx within 0.2 % of the
-    # reference (OPENCV_CHESSBOARD_FX_PX), as the corners re-located in a distortion- and perspective-free
+    # OpenCV's 13 sample views (9 × 6 inner corners, 25 mm): every view below 0.3 px and fx within 0.2 % of
+    # the reference (OPENCV_CHESSBOARD_FX_PX), as the corners re-located in a distortion- and perspective-free
     # (fronto-parallel) resampling of each view also give (533.0 px, BENCHMARKS.md)
     from vocalgrid.toolkit.calibration import calibrate_camera_from_images
 
@@ -197,10 +198,11 @@ def test_opencv_chessboard_samples_use_all_views_without_pulled_corners():
 
 
 def test_opencv_reference_is_its_least_rms_window():
-    # where the reference comes from: OpenCV's own procedure (classic detector, cornerSubPix, calibrateCamera with
-    # its default model) with each cornerSubPix window from 11 × 11 to 19 × 19 px; the window of least RMS gives
-    # the reference, and all of them agree to 0.1 %. OpenCV's sample window (23 × 23 px, FIX_ASPECT_RATIO) gives its
-    # file's 535.916 px at twice the RMS: that window pulls corners of the tilted views by up to 6 px
+    # where the reference comes from: OpenCV's own procedure (classic detector, cornerSubPix, calibrateCamera
+    # with its default model) with each cornerSubPix window from 11 × 11 to 19 × 19 px; the window of least
+    # RMS gives the reference, and all of them agree to 0.1 %. OpenCV's sample window (23 × 23 px,
+    # FIX_ASPECT_RATIO) gives its file's 535.916 px at twice the RMS: that window pulls corners of the tilted
+    # views by up to 6 px
     views = _opencv_chessboard_views()
     board = BoardSpec(kind="checkerboard", squares=(10, 7), square_mm=25.0)
     objects = [board.corner_xyz_mm().astype(np.float32)] * len(views)
@@ -213,7 +215,8 @@ def test_opencv_reference_is_its_least_rms_window():
     best_rms, best_fx = min(fits.values())
     assert best_rms < 0.19 and abs(best_fx - OPENCV_CHESSBOARD_FX_PX) < 0.1
     assert all(abs(fx / OPENCV_CHESSBOARD_FX_PX - 1) < 0.001 and rms < 0.21 for rms, fx in fits.values())
-    rms_theirs, K_theirs, *_ = cv2.calibrateCamera(objects, _opencv_classic_corners(views, 11), (640, 480), np.eye(3), None,
+    rms_theirs, K_theirs, *_ = cv2.calibrateCamera(objects, _opencv_classic_corners(views, 11), (640, 480),
+                                                   np.eye(3), None,
                                                    flags=cv2.CALIB_FIX_ASPECT_RATIO)  # fmt: skip
     assert abs(K_theirs[0, 0] - 535.916) < 1.0 and rms_theirs > 2 * best_rms
     # our own corners on the same classic detections (the spacing-scaled window) agree with the reference
@@ -229,7 +232,7 @@ def test_opencv_reference_is_its_least_rms_window():
     assert abs(K_ours[0, 0] / best_fx - 1) < 0.002 and rms_ours < 0.2
 
 
-# ------------------------------------------------------------------ ChArUco corners from the board pose, along the edges
+# ------------------------------------------------------- ChArUco corners from the board pose, along the edges
 
 SMALL = BoardSpec(kind="charuco", squares=(4, 8), square_mm=3.0, marker_mm=2.25)
 PINHOLE_K = np.array([[600.0, 0.0, 128.0], [0.0, 600.0, 256.0], [0.0, 0.0, 1.0]])

@@ -1,5 +1,6 @@
 """Issue 13: grid index without a visible end (nominal rig), joint refinement and its covariance, the
-uncertainty report, detector fallback and conditioning warnings (numpy-projected views and OpenCV's samples)."""
+uncertainty report, detector fallback and conditioning warnings (numpy-projected views and OpenCV's
+samples)."""
 
 import dataclasses
 import sys
@@ -124,7 +125,8 @@ def _joint_inputs(rig, noise_px, seed=0):
         )
         for i, d in enumerate(dets)
     ]
-    dots = [DotView(BoardView(v.name, v.corners_uv_px, v.corners_xyz_board_mm, v.R_cam_from_board, v.t_cam_from_board_mm), v.dots_uv_px, b)
+    dots = [DotView(BoardView(v.name, v.corners_uv_px, v.corners_xyz_board_mm, v.R_cam_from_board,
+                              v.t_cam_from_board_mm), v.dots_uv_px, b)
             for v, b in zip(lpu.views, lpu.beam_index)]  # fmt: skip
     return camera_fit, lpu, boards, dots
 
@@ -168,7 +170,9 @@ def test_joint_weights_each_corner_group_by_its_own_noise():
     rig = hle_rig()
     camera_fit, lpu, boards, dots = _joint_inputs(rig, 0.05, seed=5)
     rng = np.random.default_rng(7)
-    noisy = [DotView(dataclasses.replace(d.board, uv_px=d.board.uv_px + 0.2 * rng.standard_normal(d.board.uv_px.shape)), d.dots_uv_px, d.beam_index)
+    noisy = [DotView(dataclasses.replace(d.board, uv_px=d.board.uv_px
+                                         + 0.2 * rng.standard_normal(d.board.uv_px.shape)),
+                     d.dots_uv_px, d.beam_index)
              for d in dots]  # fmt: skip
     joint = refine_jointly(camera_fit.camera, lpu.rig.projector, boards, noisy)
     assert 0.04 < joint.sigma_corner_px < 0.065 and 0.17 < joint.sigma_laser_corner_px < 0.24
@@ -199,7 +203,8 @@ def test_opencv_chessboard_samples_use_every_view():
     }  # left05: the sector-based detector fails
     result = calibrate_camera(detections, (640, 480), flags=cv2.CALIB_FIX_ASPECT_RATIO)
     assert result.kept.all() and result.rms_px < 0.25
-    # OpenCV's 535.916 comes from a 23 × 23 px refinement window that moves 16 corners of left02/09/13 by 1–5 px
+    # OpenCV's 535.916 comes from a 23 × 23 px refinement window that moves 16 corners of left02/09/13 by
+    # 1–5 px
     assert abs(result.camera.fx_px / 535.916 - 1) < 0.007
     assert not result.warnings
 

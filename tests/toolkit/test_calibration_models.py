@@ -1,5 +1,6 @@
-"""Camera calibration with each distortion model, and ``model="auto"``'s held-out choice between them, on generated
-checkerboard views through a fisheye lens and through a mild opencv5 lens (toolkit/evaluation/synthetic_boards)."""
+"""Camera calibration with each distortion model, and ``model="auto"``'s held-out choice between them, on
+generated checkerboard views through a fisheye lens and through a mild opencv5 lens
+(toolkit/evaluation/synthetic_boards)."""
 
 import numpy as np
 import pytest

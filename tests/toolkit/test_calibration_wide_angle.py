@@ -1,5 +1,5 @@
-"""Checkerboards in large wide-angle views (issue 24): found on a reduced copy of the image, refined at full size,
-detected on several threads; and the generated endoscope views the benchmark uses."""
+"""Checkerboards in large wide-angle views (issue 24): found on a reduced copy of the image, refined at full
+size, detected on several threads; and the generated endoscope views the benchmark uses."""
 
 from pathlib import Path
 
@@ -59,8 +59,8 @@ def test_generated_views_follow_the_rng():
 
 
 def test_reduced_detection_ends_where_the_full_size_detection_does(two_views):
-    # found on the 416 × 308 px copy, refined level by level: the corners end where OpenCV's sector-based detector at
-    # full size and the same cornerSubPix put them (the refinement converges to the same points)
+    # found on the 416 × 308 px copy, refined level by level: the corners end where OpenCV's sector-based
+    # detector at full size and the same cornerSubPix put them (the refinement converges to the same points)
     for image, truth in zip(two_views.images, two_views.truth_uv_px):
         reduced = detect_board(image, ENDOSCOPE_BOARD)
         full = detect_board(image, ENDOSCOPE_BOARD, reduce=False)
@@ -69,8 +69,9 @@ def test_reduced_detection_ends_where_the_full_size_detection_does(two_views):
 
 
 def test_a_reduced_detection_whose_corner_runs_out_of_its_window_is_not_used():
-    # in this view one of the classic detector's corners on the quarter-size copy is a fifth of a square off, so its
-    # cornerSubPix runs out of the window and returns the start: that detection is dropped and the next one used
+    # in this view one of the classic detector's corners on the quarter-size copy is a fifth of a square off,
+    # so its cornerSubPix runs out of the window and returns the start: that detection is dropped and the next
+    # one used
     views = wide_angle_checkerboard_views(1, rng=12)
     image, truth = views.images[0], views.truth_uv_px[0]
     levels = _reduced_levels(image)
@@ -123,7 +124,8 @@ def test_threads_give_the_same_calibration():
 
 
 def test_threads_give_the_same_charuco_calibration():
-    # the ChArUco path (two detection passes, corners completed from the board pose) on OpenCV's tutorial views
+    # the ChArUco path (two detection passes, corners completed from the board pose) on OpenCV's tutorial
+    # views
     paths = sorted((Path(__file__).parents[1] / "data" / "opencv" / "charuco").glob("img_*.jpg"))
     images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths]
     board = BoardSpec(

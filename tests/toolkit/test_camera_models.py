@@ -1,5 +1,6 @@
-"""The camera's distortion models (opencv5, opencv8, fisheye): projection against OpenCV's own functions, an exact
-inverse, validation, and the code that uses the camera (triangulation, the ray table) working with each."""
+"""The camera's distortion models (opencv5, opencv8, fisheye): projection against OpenCV's own functions, an
+exact inverse, validation, and the code that uses the camera (triangulation, the ray table) working with
+each."""
 
 import cv2
 import numpy as np
@@ -64,7 +65,8 @@ def test_unprojection_inverts_projection_to_1e9_px_over_the_whole_image(model):
 
 @pytest.mark.parametrize("model", ["opencv5", "opencv8"])
 def test_unprojection_is_more_precise_than_opencvs_iterative_inverse(model):
-    """OpenCV's undistortPoints (its default iterations) is visibly off at the edge of these wide lenses; ours is not."""
+    """OpenCV's undistortPoints (its default iterations) is visibly off at the edge of these wide lenses; ours
+    is not."""
     camera = CAMERAS[model]
     uv = whole_image(camera, 32.0)
     ours = camera.unproject(uv)

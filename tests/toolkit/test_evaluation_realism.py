@@ -249,7 +249,8 @@ def test_scene_statistics_of_the_real_hle_frames(name):
         assert getattr(stats, key) == pytest.approx(value, rel=0.03), key
     assert math.isnan(stats.glottis_over_ring)  # its glottis was painted over: not the recording
     assert 0.5 < stats.fov_fraction < 0.6  # the round field, cut by the frame's sides
-    # what set the simulator apart: cloudy mottling, dark vessel lines, thin bright ridges; each raises its figure
+    # what set the simulator apart: cloudy mottling, dark vessel lines, thin bright ridges; each raises its
+    # figure
     rng = np.random.default_rng(1)
     fov = field_of_view_disc(frame)
     cloud = cv2.GaussianBlur(rng.standard_normal(frame.shape).astype(np.float32), (0, 0), 6.0)
@@ -290,8 +291,8 @@ def test_evaluate_realism_cli_writes_the_scene_picture_and_the_scene_table(tmp_p
     from vocalgrid.cli.main import main
 
     picture = tmp_path / "scene.png"
-    status = main(["evaluate", "realism", str(HLE / "CF_gray_inpainted.png"), str(HLE / "DD_gray_inpainted.png"),
-                   "--scene-picture", str(picture)])  # fmt: skip
+    status = main(["evaluate", "realism", str(HLE / "CF_gray_inpainted.png"),
+                   str(HLE / "DD_gray_inpainted.png"), "--scene-picture", str(picture)])  # fmt: skip
     out = capsys.readouterr().out
     assert status == 0
     assert "small bright structures" in out and "scene-picture:" in out

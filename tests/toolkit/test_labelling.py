@@ -1,4 +1,5 @@
-"""Labellers on small noise-free synthetic frames (beam hits on planes and curved surfaces), and input checks."""
+"""Labellers on small noise-free synthetic frames (beam hits on planes and curved surfaces), and input
+checks."""
 
 import math
 

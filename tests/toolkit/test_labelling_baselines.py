@@ -1,4 +1,5 @@
-"""The baselines' knobs where the seed paper's text and its code differ (issue 29), on noise-free 31 × 31 planes."""
+"""The baselines' knobs where the seed paper's text and its code differ (issue 29), on noise-free 31 × 31
+planes."""
 
 import math
 
@@ -49,9 +50,9 @@ def test_the_two_modes_are_the_papers_text_and_its_code():
 
 
 def test_the_papers_sweep_is_exact_at_its_near_end_and_errs_as_the_surface_moves_away():
-    """A sweep that starts in front of the surface lets the beams visited first (x from 0) take other beams' dots;
-    the text's 50–80 mm camera-depth range starts at the nearest silicone distance, the code's 40 mm along the beam
-    (≈ 32 mm of depth) well in front of every one."""
+    """A sweep that starts in front of the surface lets the beams visited first (x from 0) take other beams'
+    dots; the text's 50–80 mm camera-depth range starts at the nearest silicone distance, the code's 40 mm
+    along the beam (≈ 32 mm of depth) well in front of every one."""
     rig = dense_rig()
     paper, code = {}, {}
     for depth in (50.0, 65.0, 80.0):

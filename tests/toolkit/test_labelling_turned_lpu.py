@@ -216,7 +216,8 @@ def _moved(rig, roll_deg, tilt_deg, principal_offset_px, baseline_change_mm=0.0)
 
 
 # (roll °, tilt °, principal point offset px, baseline change mm, plane depth mm): rolls beyond what a small
-# turn of the LPU fits; at the start of issue 23 the first four were labelled one or more beams off, confidently
+# turn of the LPU fits; at the start of issue 23 the first four were labelled one or more beams off,
+# confidently
 MOVED = [
     (6.0, 0.0, (0.0, 0.0), 0.0, 55.0),
     (-7.5, 0.7, (6.9, -7.0), 1.0, 79.0),
@@ -337,9 +338,9 @@ def test_a_moved_rig_video_has_one_grid_index_in_every_frame(rig):
 
 
 def test_a_rolled_rig_whose_crop_moved_too_gets_its_own_index_not_one_two_beams_over():
-    # an invivo-moved render (SOURCE.md): roll −2.4°, tilt 1.9°, crop (4.8, 18.1) px. Once the LPU was rolled to
-    # the lattice, the rolled rig's lines fitted the dots two beams over as closely as the true ones, and the
-    # labeller took that at confidence 1 without fitting the turn (every dot two beams off)
+    # an invivo-moved render (SOURCE.md): roll −2.4°, tilt 1.9°, crop (4.8, 18.1) px. Once the LPU was rolled
+    # to the lattice, the rolled rig's lines fitted the dots two beams over as closely as the true ones, and
+    # the labeller took that at confidence 1 without fitting the turn (every dot two beams off)
     from pathlib import Path
 
     from vocalgrid.datasets.rig_files import read_rig_json

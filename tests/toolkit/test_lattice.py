@@ -1,4 +1,5 @@
-"""The image lattice (``toolkit.labelling.lattice.build_lattice``): relative grid coordinates from dots alone."""
+"""The image lattice (``toolkit.labelling.lattice.build_lattice``): relative grid coordinates from dots
+alone."""
 
 import numpy as np
 

@@ -30,7 +30,8 @@ def straight_rig(origin=(6.0, -2.0, 0.0)):
 
 
 def fitted_turn(before, after):
-    """Angle (rad, from u towards v) and centre of the 2-D rotation that best maps ``before`` onto ``after``."""
+    """Angle (rad, from u towards v) and centre of the 2-D rotation that best maps ``before`` onto
+    ``after``."""
     ok = np.all(np.isfinite(before), axis=1) & np.all(np.isfinite(after), axis=1)
     a, b = before[ok], after[ok]
     ca, cb = a.mean(axis=0), b.mean(axis=0)

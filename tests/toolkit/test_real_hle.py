@@ -217,9 +217,10 @@ def test_real_frame_targets(rig, name):
         pytest.param(
             "DD",
             marks=pytest.mark.xfail(
-                reason="issue 23: DD labels 97 of the 135 dots of its lattice's regular part (72 %). Of the 38 left (session 10): 22 lie "
-                "in lattice patches whose offset stays ambiguous, 10 are labelled but then miss the turned LPU's lines by more "
-                "than 2 px, 6 lie in patches under 4 dots; labelling every patch at its best offset would reach 79 %",
+                reason="issue 23: DD labels 97 of the 135 dots of its lattice's regular part (72 %). Of the "
+                "38 left (session 10): 22 lie in lattice patches whose offset stays ambiguous, 10 are "
+                "labelled but then miss the turned LPU's lines by more than 2 px, 6 lie in patches under 4 "
+                "dots; labelling every patch at its best offset would reach 79 %",
                 strict=True,
             ),
         ),
@@ -234,7 +235,8 @@ def test_real_frame_labels_nine_tenths_of_the_lattice(rig, name):
 
 
 def test_relative_smoothness_and_the_regular_part_of_a_lattice():
-    # depths that step by 1.8 mm from beam to beam, from 60 mm on: not smooth at 1.5 mm, smooth at 4 % (2.4 mm and more)
+    # depths that step by 1.8 mm from beam to beam, from 60 mm on: not smooth at 1.5 mm, smooth at 4 % (2.4 mm
+    # and more)
     from vocalgrid.toolkit.geometry import Plane, hle_rig
 
     rig = hle_rig()

@@ -190,7 +190,8 @@ def test_an_ambiguous_closed_frame_hands_the_labelling_to_another_frame_of_the_v
 def test_labels_that_miss_their_beams_do_not_count_as_a_labelled_frame(rig):
     # the LPU rolled by 20°, beyond the roll the labeller fits (12°, and 5.7° more of any turn): most of the
     # labels it gives miss their beams by more than the tracker's 2 px, which used to leave a labels file with
-    # a few dozen dubious labels and no error. A 9° roll (refused before issue 23) is inside the range and fits.
+    # a few dozen dubious labels and no error. A 9° roll (refused before issue 23) is inside the range and
+    # fits.
     from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
     from vocalgrid.toolkit.geometry import moved_rig
     from vocalgrid.toolkit.labelling import corrected_rig
@@ -200,7 +201,8 @@ def test_labels_that_miss_their_beams_do_not_count_as_a_labelled_frame(rig):
     image = faint_dot_frame(hits.uv_px[hits.inside], contrast=0.5, rng=1)
     with pytest.raises(
         ValueError,
-        match=r"rig/grid mismatch: \d+ of the \d+ labels .* miss their beams by more than 2 px .*rolled by up to ±12°",
+        match=r"rig/grid mismatch: \d+ of the \d+ labels .* miss their beams by more than 2 px .*rolled by "
+              r"up to ±12°",
     ):
         label_video(image[None], rig)
     hits = corrected_rig(rig, (0.0, 0.0, float(np.radians(9.0)))).beam_hits(Plane.at_depth(50.0))

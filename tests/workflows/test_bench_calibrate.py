@@ -1,4 +1,5 @@
-"""``vocalgrid bench calibrate``: our ``calibrate camera`` path and plain OpenCV timed on the same generated views."""
+"""``vocalgrid bench calibrate``: our ``calibrate camera`` path and plain OpenCV timed on the same generated
+views."""
 
 import math
 
@@ -10,7 +11,8 @@ from vocalgrid.workflows.bench import STAGES, bench_calibrate, opencv_checkerboa
 
 @pytest.fixture
 def small_views(monkeypatch):
-    # the bench's twenty 1664 × 1232 px views take ~10 s to render: six 832 × 616 px ones exercise the same path
+    # the bench's twenty 1664 × 1232 px views take ~10 s to render: six 832 × 616 px ones exercise the same
+    # path
     made = []
     real = synthetic_boards.wide_angle_checkerboard_views
 

@@ -1,4 +1,5 @@
-"""The index confidence's calibration: the isotonic fit, the reliability diagram, the ECE, the shipped table."""
+"""The index confidence's calibration: the isotonic fit, the reliability diagram, the ECE, the shipped
+table."""
 
 import math
 

@@ -1,5 +1,5 @@
-"""The label report (``vocalgrid label ... --report DIR``): its files, pictures and numbers, on a synthetic video
-and on the real HLE frame CF (whose grid index is uncertain), and the shipped reliability diagram."""
+"""The label report (``vocalgrid label ... --report DIR``): its files, pictures and numbers, on a synthetic
+video and on the real HLE frame CF (whose grid index is uncertain), and the shipped reliability diagram."""
 
 import json
 import re

@@ -40,7 +40,8 @@ def write_tiny_benchmark(folder, name="tiny"):
 
 def test_runner_scores_every_method_on_the_most_closed_frame(tmp_path):
     paths = write_tiny_benchmark(tmp_path)
-    # the code's sweep (40–80 mm along the beam) errs on these 52 mm planes; the paper's (50–80 mm depth) would not
+    # the code's sweep (40–80 mm along the beam) errs on these 52 mm planes; the paper's (50–80 mm depth)
+    # would not
     evaluation = evaluate_labelling(
         paths,
         benchmark="tiny",

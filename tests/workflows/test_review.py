@@ -576,8 +576,8 @@ def test_labels_made_by_the_labeller_review_and_read_back(data, tmp_path):
 
 def long_recording(folder, n_frames):
     """A labels file and a sequence of ``n_frames`` frames, written cheaply: the video's frame chunks are
-    left unwritten except those the fingerprint samples (HDF5 reads unwritten chunks as zeros); the dots repeat
-    a 64-frame block of the synthetic video."""
+    left unwritten except those the fingerprint samples (HDF5 reads unwritten chunks as zeros); the dots
+    repeat a 64-frame block of the synthetic video."""
     rig = hle_rig()
     video = synthetic_laser_video(rig, 64, rng=5)
     sequence = write_sequence(

@@ -1,4 +1,5 @@
-"""``vocalgrid evaluate labelling`` on a benchmark of the paper's setup: ``--as paper|code`` and the Table-1 layout."""
+"""``vocalgrid evaluate labelling`` on a benchmark of the paper's setup: ``--as paper|code`` and the Table-1
+layout."""
 
 import json
 

@@ -188,7 +188,8 @@ def _model_directions_lpu(
     grid_shape: tuple[int, int], alpha: float, centring: str, mirrored: bool
 ) -> np.ndarray:
     probe = ParametricLaserProjector(grid_shape=grid_shape, origin_mm=np.zeros(3), R_cam_from_lpu=np.eye(3),
-                                     beam_spacing_rad=alpha, centring=centring, mirrored=mirrored)  # fmt: skip
+                                     beam_spacing_rad=alpha, centring=centring,
+                                     mirrored=mirrored)  # fmt: skip
     m = probe.directions_lpu()
     return m / np.linalg.norm(m, axis=1, keepdims=True)
 
@@ -272,8 +273,9 @@ def fit_parametric(
     for cent in centrings:
         model0 = _model_directions_lpu(grid_shape, alpha0, cent, mirrored)
         R0 = _kabsch(model0[fitted], lines.directions[fitted])
-        i_x, i_y = ParametricLaserProjector(grid_shape=grid_shape, origin_mm=np.zeros(3), R_cam_from_lpu=np.eye(3),
-                                            beam_spacing_rad=alpha0, centring=cent).centred_indices()  # fmt: skip
+        i_x, i_y = ParametricLaserProjector(grid_shape=grid_shape, origin_mm=np.zeros(3),
+                                            R_cam_from_lpu=np.eye(3), beam_spacing_rad=alpha0,
+                                            centring=cent).centred_indices()  # fmt: skip
         sign = -1.0 if mirrored else 1.0
 
         def directions(params: np.ndarray) -> np.ndarray:
@@ -317,7 +319,8 @@ def fit_parametric(
     R = R0 @ Rotation.from_rotvec(params[3:6]).as_matrix()
     alpha = math.exp(params[6])
     projector = ParametricLaserProjector(grid_shape=grid_shape, origin_mm=params[:3], R_cam_from_lpu=R,
-                                         beam_spacing_rad=alpha, centring=best, mirrored=mirrored)  # fmt: skip
+                                         beam_spacing_rad=alpha, centring=best,
+                                         mirrored=mirrored)  # fmt: skip
     J = solution.jac
     dof = max(1, J.shape[0] - J.shape[1])
     sigma2 = float(np.sum(solution.fun**2)) / dof

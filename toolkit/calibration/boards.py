@@ -6,10 +6,10 @@ down), z = 0 on the printed surface, z into the board (right-handed). Lengths in
 ``uv_px`` in OpenCV pixel centres (``docs/conventions.md``).
 
 Only the OpenCV ≥ 4.7 ChArUco API is used (``cv2.aruco.CharucoBoard``, ``CharucoDetector.detectBoard``);
-checkerboards use ``cv2.findChessboardCorners`` and ``cv2.findChessboardCornersSB``, on a reduced copy of a large
-image first, and ``cv2.cornerSubPix`` at full size. Given a camera (a first calibration), a ChArUco view also gets the corners that
-OpenCV's interpolation leaves out (:func:`complete_charuco_corners`) and every corner is refined along the two
-board lines through it (:func:`refine_corners_along_edges`).
+checkerboards use ``cv2.findChessboardCorners`` and ``cv2.findChessboardCornersSB``, on a reduced copy of a
+large image first, and ``cv2.cornerSubPix`` at full size. Given a camera (a first calibration), a ChArUco view
+also gets the corners that OpenCV's interpolation leaves out (:func:`complete_charuco_corners`) and every
+corner is refined along the two board lines through it (:func:`refine_corners_along_edges`).
 """
 
 from __future__ import annotations
@@ -40,11 +40,11 @@ BoardKind = Literal["charuco", "checkerboard"]
 BOARD_KINDS = ("charuco", "checkerboard")
 
 
-#: Half-window of the checkerboard corners' ``cornerSubPix``, as a fraction of the smallest corner spacing in the
-#: image (see :func:`detect_board`).
+#: Half-window of the checkerboard corners' ``cornerSubPix``, as a fraction of the smallest corner spacing in
+#: the image (see :func:`detect_board`).
 CHECKERBOARD_WINDOW_FRACTION = 0.35
-#: Checkerboards are first looked for on the image halved (``cv2.pyrDown``) while its longer side stays at least
-#: this (px); see :func:`detect_board`.
+#: Checkerboards are first looked for on the image halved (``cv2.pyrDown``) while its longer side stays at
+#: least this (px); see :func:`detect_board`.
 REDUCED_SIDE_PX = 400
 
 
@@ -115,7 +115,8 @@ class BoardSpec:
             object.__setattr__(self, "marker_mm", marker)
             if not isinstance(self.dictionary, str) or not hasattr(cv2.aruco, self.dictionary):
                 raise ValueError(
-                    f"{owner}.dictionary must name an OpenCV ArUco dictionary such as 'DICT_4X4_50', got {self.dictionary!r}"
+                    f"{owner}.dictionary must name an OpenCV ArUco dictionary such as 'DICT_4X4_50', got "
+                    f"{self.dictionary!r}"
                 )
             n_markers = (sx * sy) // 2
             dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
@@ -234,8 +235,8 @@ def _charuco_half_window(uv: np.ndarray) -> int:
 
     OpenCV refines ChArUco corners with a window that reaches the markers (biased by up to ~0.3 px on ideal
     images); 1/10 keeps the window inside the white frame around the markers (RMS error against the truth on
-    the rendered recordings, fractions 0.06 / 0.08 / 0.1 / 0.12 / 0.14: 0.090 / 0.083 / 0.077 / 0.079 / 0.093 px
-    on ``calib-hle-noend``)."""
+    the rendered recordings, fractions 0.06 / 0.08 / 0.1 / 0.12 / 0.14: 0.090 / 0.083 / 0.077 / 0.079 /
+    0.093 px on ``calib-hle-noend``)."""
     uv = np.asarray(uv, dtype=float).reshape(-1, 2)
     if len(uv) < 2:
         return 2
@@ -287,10 +288,10 @@ def detect_board(
     reduce : bool
         Checkerboards in images whose longer side is at least 2 · :data:`REDUCED_SIDE_PX`: find the board on
         a reduced copy of the image (halved while its longer side stays at least that, e.g. 416 × 308 px for a
-        1664 × 1232 px image: a few ms per view instead of the 1–2 s of the sector-based detector at full size)
-        and refine its corners level by level up to full size. The corners end within 0.001 px of where the
-        full-size detection puts them (on generated 1664 × 1232 px endoscope views, 0.0002 px at most). Where
-        no reduced copy gives corners that all refine, the board is looked for at full size.
+        1664 × 1232 px image: a few ms per view instead of the 1–2 s of the sector-based detector at full
+        size) and refine its corners level by level up to full size. The corners end within 0.001 px of where
+        the full-size detection puts them (on generated 1664 × 1232 px endoscope views, 0.0002 px at most).
+        Where no reduced copy gives corners that all refine, the board is looked for at full size.
 
     Returns
     -------
@@ -309,7 +310,8 @@ def detect_board(
         markers = 0 if marker_ids is None else len(marker_ids)
         if n < min_corners and camera is None:
             raise BoardNotFound(
-                f"{name}: ChArUco board not found ({n} corners, {markers} markers; need ≥ {min_corners} corners)"
+                f"{name}: ChArUco board not found ({n} corners, {markers} markers; need ≥ {min_corners} "
+                "corners)"
             )
         ids = np.zeros(0, np.int64) if ids is None else np.asarray(ids, dtype=np.int64).ravel()
         uv = np.zeros((0, 2)) if n == 0 else np.asarray(corners, dtype=float).reshape(-1, 2)
@@ -322,8 +324,9 @@ def detect_board(
                     gray, board, camera, uv, ids, marker_corners, marker_ids
                 )
             if len(ids) < min_corners:
-                raise BoardNotFound(f"{name}: ChArUco board not found ({len(ids)} corners with {n} from OpenCV's interpolation, "
-                                    f"{markers} markers; need ≥ {min_corners} corners)")  # fmt: skip
+                raise BoardNotFound(f"{name}: ChArUco board not found ({len(ids)} corners with {n} from "
+                                    f"OpenCV's interpolation, {markers} markers; need ≥ {min_corners} "
+                                    "corners)")  # fmt: skip
             if edges:
                 uv, refined = refine_corners_along_edges(gray, board, camera, uv, ids)
                 n_edges = int(refined.sum())
@@ -333,7 +336,8 @@ def detect_board(
 
 
 def _checkerboard_half_window(uv: np.ndarray) -> int:
-    """Half-window of the checkerboard corners' ``cornerSubPix``: 0.35 of the smallest corner spacing in the image.
+    """Half-window of the checkerboard corners' ``cornerSubPix``: 0.35 of the smallest corner spacing in the
+    image.
 
     Larger windows average out more noise (RMS corner error against the truth on simulated checkerboard views,
     ±30° / ±55° tilts: 0.087 / 0.104 px at 0.25, 0.073 / 0.097 px at 0.35, 0.069 / 0.092 px at 0.4) but reach
@@ -346,7 +350,8 @@ def _checkerboard_half_window(uv: np.ndarray) -> int:
 
 
 def _reduced_levels(gray: np.ndarray) -> list[np.ndarray]:
-    """``[gray, pyrDown(gray), …]`` down to the last level whose longer side is at least :data:`REDUCED_SIDE_PX`."""
+    """``[gray, pyrDown(gray), …]`` down to the last level whose longer side is at
+    least :data:`REDUCED_SIDE_PX`."""
     levels = [gray]
     while max(levels[-1].shape) // 2 >= REDUCED_SIDE_PX:
         levels.append(cv2.pyrDown(levels[-1]))
@@ -356,12 +361,13 @@ def _reduced_levels(gray: np.ndarray) -> list[np.ndarray]:
 def _find_checkerboard(
     levels: Sequence[np.ndarray], pattern: tuple[int, int]
 ) -> Iterator[tuple[int, np.ndarray, str]]:
-    """Each detection of a checkerboard's inner corners, in the order tried: the pyramid level it was found on, OpenCV's
-    corners there ((N, 1, 2) float32, row by row) and the detector (``"classic"``: ``findChessboardCorners``,
-    ``"sector"``: ``findChessboardCornersSB``). On the reduced copies (``levels[1:]``) the classic detector first,
-    coarsest level first (a few ms there, where the sector-based detector takes 50–400 ms), then the sector-based
-    one without its accurate mode (the corners are refined at full size afterwards); then at full size as before
-    reduced copies were used: the sector-based detector in its accurate mode, then the classic one."""
+    """Each detection of a checkerboard's inner corners, in the order tried: the pyramid level it was found
+    on, OpenCV's corners there ((N, 1, 2) float32, row by row) and the detector (``"classic"``:
+    ``findChessboardCorners``, ``"sector"``: ``findChessboardCornersSB``). On the reduced copies
+    (``levels[1:]``) the classic detector first, coarsest level first (a few ms there, where the sector-based
+    detector takes 50–400 ms), then the sector-based one without its accurate mode (the corners are refined at
+    full size afterwards); then at full size as before reduced copies were used: the sector-based detector in
+    its accurate mode, then the classic one."""
     classic = (
         "classic",
         lambda gray: cv2.findChessboardCorners(
@@ -379,8 +385,8 @@ def _find_checkerboard(
         ),
     )
     reduced = range(len(levels) - 1, 0, -1)
-    # the sector-based detector gives up on some strongly tilted or blurred views that the classic (quad-based)
-    # detector finds, and the other way round: try both before dropping the view
+    # the sector-based detector gives up on some strongly tilted or blurred views that the classic
+    # (quad-based) detector finds, and the other way round: try both before dropping the view
     tries = (
         [(level, classic) for level in reduced]
         + [(level, sector) for level in reduced]
@@ -393,10 +399,11 @@ def _find_checkerboard(
 
 
 def _refine_up(levels: Sequence[np.ndarray], level: int, uv: np.ndarray) -> np.ndarray | None:
-    """Corners found on ``levels[level]`` refined (``cornerSubPix``) there and on every finer level down to full
-    size, in full-size pixels ((N, 1, 2) float32); None when a corner's refinement runs out of its window on a
-    level (``cornerSubPix`` then returns its start unchanged): its start was too far off (the classic detector's
-    corners on a reduced copy are off by up to a fifth of a square), so the detection is not used."""
+    """Corners found on ``levels[level]`` refined (``cornerSubPix``) there and on every finer level down to
+    full size, in full-size pixels ((N, 1, 2) float32); None when a corner's refinement runs out of its window
+    on a level (``cornerSubPix`` then returns its start unchanged): its start was too far off (the classic
+    detector's corners on a reduced copy are off by up to a fifth of a square), so the detection is not
+    used."""
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
     for at in range(level, -1, -1):
         if at < level:
@@ -412,9 +419,10 @@ def _refine_up(levels: Sequence[np.ndarray], level: int, uv: np.ndarray) -> np.n
 
 
 def _detect_checkerboard(gray: np.ndarray, board: BoardSpec, name: str, *, reduce: bool) -> BoardDetection:
-    """A checkerboard's inner corners, found on the most reduced level of the image's pyramid (:func:`_reduced_levels`)
-    that shows it and refined level by level up to full size (:func:`_refine_up`); ``reduce=False``: found at full
-    size. Where no reduced level gives corners that all refine, the board is looked for at full size."""
+    """A checkerboard's inner corners, found on the most reduced level of the image's pyramid
+    (:func:`_reduced_levels`) that shows it and refined level by level up to full size (:func:`_refine_up`);
+    ``reduce=False``: found at full size. Where no reduced level gives corners that all refine, the board is
+    looked for at full size."""
     pattern = (board.squares[0] - 1, board.squares[1] - 1)
     levels = _reduced_levels(gray) if reduce else [gray]
     for level, corners, method in _find_checkerboard(levels, pattern):
@@ -429,7 +437,8 @@ def _detect_checkerboard(gray: np.ndarray, board: BoardSpec, name: str, *, reduc
                 scale=2**level,
             )
     raise BoardNotFound(
-        f"{name}: checkerboard with {pattern[0]}×{pattern[1]} inner corners not found (sector-based and classic detectors)"
+        f"{name}: checkerboard with {pattern[0]}×{pattern[1]} inner corners not found (sector-based and "
+        "classic detectors)"
     )
 
 
@@ -481,11 +490,12 @@ def _pnp(
 
     def refine(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         r, t = cv2.solvePnPRefineLM(obj, img, K, D, np.array(rvec, dtype=np.float64).reshape(3, 1).copy(),
-                                    np.array(tvec, dtype=np.float64).reshape(3, 1).copy(), criteria)  # fmt: skip
+                                    np.array(tvec, dtype=np.float64).reshape(3, 1).copy(),
+                                    criteria)  # fmt: skip
         uv, _ = cv2.projectPoints(obj, r, t, K, D)
         error = float(np.sum((uv.reshape(-1, 2) - img.reshape(-1, 2)) ** 2))
-        # a pose that puts the board behind the camera, or its points where the distortion polynomial folds back
-        # (beyond the radius it is valid to), can fit the pixels too
+        # a pose that puts the board behind the camera, or its points where the distortion polynomial folds
+        # back (beyond the radius it is valid to), can fit the pixels too
         if not np.all(
             np.isfinite(camera.project(obj.reshape(-1, 3) @ cv2.Rodrigues(r)[0].T + t.reshape(1, 3)))
         ):
@@ -509,8 +519,8 @@ def _pnp(
                     obj[ok], xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE
                 )
                 candidates = [refine(r, t) for r, t in zip(rvecs[:n], tvecs[:n])]
-            # where the camera cannot be inverted (a first calibration's distortion beyond the corners it saw),
-            # OpenCV's own undistortion; where no homography fits (all corners but one on a line), SQPnP
+            # where the camera cannot be inverted (a first calibration's distortion beyond the corners it
+            # saw), OpenCV's own undistortion; where no homography fits (all corners but one on a line), SQPnP
             for method in (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
                 if candidates and min(c[2] for c in candidates) < 1.0 * len(obj):
                     break
@@ -528,7 +538,8 @@ def _pnp_undistorted(
     obj: np.ndarray, img: np.ndarray, camera: Camera, start: tuple[np.ndarray, np.ndarray] | None
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """:func:`_pnp` for a camera whose model OpenCV's pinhole functions cannot take (fisheye): IPPE and the
-    Levenberg–Marquardt refinement on the points undistorted by the camera's exact inverse, judged in pixels."""
+    Levenberg–Marquardt refinement on the points undistorted by the camera's exact inverse, judged in
+    pixels."""
     rays = camera.unproject(img.reshape(-1, 2))
     ok = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > 0)
     if ok.sum() < 4:
@@ -543,8 +554,10 @@ def _pnp_undistorted(
         )
         best, best_error = None, np.inf
         for rvec, tvec in starts:
-            r, t = cv2.solvePnPRefineLM(o, xy, np.eye(3), None, np.array(rvec, dtype=np.float64).reshape(3, 1).copy(),
-                                        np.array(tvec, dtype=np.float64).reshape(3, 1).copy(), criteria)  # fmt: skip
+            r, t = cv2.solvePnPRefineLM(o, xy, np.eye(3), None,
+                                        np.array(rvec, dtype=np.float64).reshape(3, 1).copy(),
+                                        np.array(tvec, dtype=np.float64).reshape(3, 1).copy(),
+                                        criteria)  # fmt: skip
             uv = camera.project(obj.reshape(-1, 3) @ cv2.Rodrigues(r)[0].T + t.reshape(1, 3))
             error = float(np.sum((uv - img.reshape(-1, 2)) ** 2))
             if np.isfinite(error) and error < best_error:
@@ -576,8 +589,8 @@ def _project(xyz: np.ndarray, pose: tuple[np.ndarray, np.ndarray], camera: Camer
     return uv.reshape(-1, 2)
 
 
-def _checker_contrast(gray: np.ndarray, board: BoardSpec, white: np.ndarray, ids: np.ndarray, pose: tuple[np.ndarray, np.ndarray],
-                      camera: Camera) -> np.ndarray:  # fmt: skip
+def _checker_contrast(gray: np.ndarray, board: BoardSpec, white: np.ndarray, ids: np.ndarray,
+                      pose: tuple[np.ndarray, np.ndarray], camera: Camera) -> np.ndarray:  # fmt: skip
     """Mean grey of the two white squares minus that of the two black squares next to each corner, sampled
     :data:`_CONTRAST_OFFSET` of a square from the corner (bilinear)."""
     ids = np.asarray(ids, dtype=np.int64)
@@ -662,12 +675,15 @@ def complete_charuco_corners(
         opencv_board = board.opencv_board()
         where = {int(k): j for j, k in enumerate(np.asarray(opencv_board.getIds()).ravel())}
         points = opencv_board.getObjPoints()
-        pairs = [(np.asarray(points[where[int(k)]], dtype=float).reshape(4, 3), np.asarray(c, dtype=float).reshape(4, 2))
-                 for k, c in zip(np.asarray(marker_ids).ravel(), marker_corners) if int(k) in where]  # fmt: skip
+        pairs = [(np.asarray(points[where[int(k)]], dtype=float).reshape(4, 3),
+                  np.asarray(c, dtype=float).reshape(4, 2))
+                 for k, c in zip(np.asarray(marker_ids).ravel(), marker_corners)
+                 if int(k) in where]  # fmt: skip
         if pairs:
             obj_m, img_m = np.vstack([o for o, _ in pairs]), np.vstack([c for _, c in pairs])
-    # the markers' corners (OpenCV's contour corners, ~0.3 px) only seed the pose, and with ≥ 6 corners kept they
-    # are left out of the refit; a pose needs corners and markers worth 6 corners (a marker counts as two)
+    # the markers' corners (OpenCV's contour corners, ~0.3 px) only seed the pose, and with ≥ 6 corners kept
+    # they are left out of the refit; a pose needs corners and markers worth 6 corners (a marker counts as
+    # two)
     enough = len(ids) + 2 * (len(obj_m) // 4) >= 6
     pose = _pnp(np.vstack([xyz_all[ids], obj_m]), np.vstack([uv, img_m]), camera) if enough else None
     if pose is None:
@@ -749,11 +765,11 @@ def refine_corners_along_edges(
     fewer than three usable profiles (low contrast, the image edge) on both sides, or when the refinement
     moves it by more than :data:`EDGE_MAX_MOVE_PX`.
 
-    On the rendered recording ``calib-hle-noend`` (seed 13, 40 intrinsics views) the corners' RMS error against
-    the truth falls from 0.069 px (``cornerSubPix``) to 0.016 px, and stays at 0.014 / 0.022 px with a 0.7 /
-    1.2 px defocus blur, 0.011 px at 16 samples per pixel and 0.021 px after a 1/2.2 gamma (``cornerSubPix``
-    0.069 / 0.083 / 0.053 / 0.081 px): each corner rests on some 40 pixels of edge per line instead of a
-    7 × 7 window, and the sampling pattern of the pixels averages out along the edges.
+    On the rendered recording ``calib-hle-noend`` (seed 13, 40 intrinsics views) the corners' RMS error
+    against the truth falls from 0.069 px (``cornerSubPix``) to 0.016 px, and stays at 0.014 / 0.022 px with a
+    0.7 / 1.2 px defocus blur, 0.011 px at 16 samples per pixel and 0.021 px after a 1/2.2 gamma
+    (``cornerSubPix`` 0.069 / 0.083 / 0.053 / 0.081 px): each corner rests on some 40 pixels of edge per line
+    instead of a 7 × 7 window, and the sampling pattern of the pixels averages out along the edges.
 
     Parameters
     ----------
@@ -823,7 +839,8 @@ def refine_corners_along_edges(
             s = reach[..., None] * u  # (m, t, k) px along +direction
             x = on_line[..., 0, None] + s * direction[..., 0, None]
             y = on_line[..., 1, None] + s * direction[..., 1, None]
-            values = cv2.remap(gray, x.reshape(-1, 1).astype(np.float32), y.reshape(-1, 1).astype(np.float32), cv2.INTER_LINEAR,
+            values = cv2.remap(gray, x.reshape(-1, 1).astype(np.float32), y.reshape(-1, 1).astype(np.float32),
+                               cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REPLICATE).reshape(x.shape)  # fmt: skip
             # which side of the edge (+direction = +other axis) is a white square, per half of the line
             if axis == 0:

@@ -71,7 +71,8 @@ def _spacing(uv: np.ndarray) -> float:
 def subtract_background(image: np.ndarray, background: np.ndarray, *, flatten: bool = False) -> np.ndarray:
     """``image − a·background`` with the scale ``a`` fitted robustly (the median ratio over the white
     paper: pixels at least half as bright as the brightest 1 % of the background): removes the board's
-    pattern from a laser image taken with (some of) the same light, and does nothing harmful when the laser image was taken in the dark (``a ≈ 0``).
+    pattern from a laser image taken with (some of) the same light, and does nothing harmful when the laser
+    image was taken in the dark (``a ≈ 0``).
 
     With ``flatten`` the difference is also divided by the background (relative to its 90th percentile,
     floored at 5 % of it): the printed pattern's albedo multiplies each dot's light, and a dot that straddles

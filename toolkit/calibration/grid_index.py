@@ -224,7 +224,8 @@ def align_views(
             k, inliers, _ = _match_view(observations[i], *aligned_lines(exclude=i))
             if inliers < max(6, 0.5 * len(data[i][0])):
                 problems[observations[i].name] = (
-                    f"its dots do not fit the beam lines of the other views ({inliers} of {len(data[i][0])} dots)"
+                    f"its dots do not fit the beam lines of the other views ({inliers} of {len(data[i][0])} "
+                    "dots)"
                 )
                 offsets[i] = None
                 changed = True
@@ -303,8 +304,10 @@ class IndexResolution:
     detail: str = ""
 
     def as_dict(self) -> dict[str, object]:
-        return {"shift": list(self.shift), "sources": {"x": self.sources[0], "y": self.sources[1]}, "margin": self.margin,
-                "candidates": [{"shift": list(s), "score": v} for s, v in self.candidates], "detail": self.detail}  # fmt: skip
+        return {"shift": list(self.shift), "sources": {"x": self.sources[0], "y": self.sources[1]},
+                "margin": self.margin, "candidates": [{"shift": list(s), "score": v} for s,
+                                                      v in self.candidates],
+                "detail": self.detail}  # fmt: skip
 
 
 def _labelled_hits(
@@ -388,9 +391,9 @@ def _absolute_offset(
 
     Per axis, in this order: a hint; every beam seen; a view that shows an end of the pattern (the next
     lattice row lies on the board, inside the image, and holds no dot). Axes still open are resolved together:
-    by the nominal rig if one is given (the offset whose fitted beam lines are nearest the nominal beams), else
-    by the parametric model's centring convention (the offset whose point-to-ray RMS is lowest). The decision
-    is refused only when the best and second-best offsets are too close to tell apart.
+    by the nominal rig if one is given (the offset whose fitted beam lines are nearest the nominal beams),
+    else by the parametric model's centring convention (the offset whose point-to-ray RMS is lowest). The
+    decision is refused only when the best and second-best offsets are too close to tell apart.
     """
     if hint is not None:
         for obs, k in zip(observations, offsets):
@@ -405,11 +408,13 @@ def _absolute_offset(
                     detail=f"from the index hint in {hint.view}",
                 )
         raise ValueError(
-            f"IndexHint.view {hint.view!r} is not among the views used: {', '.join(o.name for o in observations)}"
+            f"IndexHint.view {hint.view!r} is not among the views used: "
+            f"{', '.join(o.name for o in observations)}"
         )
     if nominal is not None and tuple(nominal.grid_shape) != tuple(grid_shape):
         raise CalibrationError(
-            f"the nominal rig's grid is {nominal.grid_shape[0]}×{nominal.grid_shape[1]}, the calibration's {grid_shape[0]}×{grid_shape[1]}"
+            f"the nominal rig's grid is {nominal.grid_shape[0]}×{nominal.grid_shape[1]}, the calibration's "
+            f"{grid_shape[0]}×{grid_shape[1]}"
         )
     labels_all = np.concatenate([o.lattice.ij[o.lattice.assigned] + k for o, k in zip(observations, offsets)])
     # a few stray detections adopted into a lattice beyond the grid's end must not widen the pattern: rows and
@@ -429,7 +434,8 @@ def _absolute_offset(
         seen.append(f"{extent} of {size} beams along {name}")
         if extent > size:
             raise CalibrationError(
-                f"the dots span {extent} beams along {name}, more than the grid's {size}: wrong grid size, or views mislabelled"
+                f"the dots span {extent} beams along {name}, more than the grid's {size}: wrong grid size, "
+                "or views mislabelled"
             )
         low_edge = any(
             _edge_evidence(o, k, camera, axis, -1, int(lo[axis])) for o, k in zip(observations, offsets)
@@ -445,7 +451,8 @@ def _absolute_offset(
             shift[axis], sources[axis] = size - 1 - hi[axis], "edge"
         elif low_edge and high_edge:
             raise CalibrationError(
-                f"the pattern's both ends along {name} are seen, {extent} beams apart, but the grid has {size}: wrong grid size?"
+                f"the pattern's both ends along {name} are seen, {extent} beams apart, but the grid has "
+                f"{size}: wrong grid size?"
             )
         else:
             open_axes.append(axis)
@@ -484,18 +491,23 @@ def _absolute_offset(
     threshold = NOMINAL_MARGIN_BEAMS if source == "nominal" else CENTRING_MARGIN
     second = candidates[int(order[1])] if len(candidates) > 1 else best
     if source == "nominal":
-        detail = (f"{names} from the nominal rig: offset {tuple(int(v) for v in best)} puts the beams {scores[int(order[0])]:.3f}° (median) from the "
-                  f"nominal ones, the next best {tuple(int(v) for v in second)} {scores[int(order[1])] if len(candidates) > 1 else math.nan:.3f}°; "
-                  f"margin {margin:.2f} beam spacings (needs ≥ {threshold:g})")  # fmt: skip
+        detail = (f"{names} from the nominal rig: offset {tuple(int(v) for v in best)} puts the beams "
+                  f"{scores[int(order[0])]:.3f}° (median) from the nominal ones, the next best "
+                  f"{tuple(int(v) for v in second)} "
+                  f"{scores[int(order[1])] if len(candidates) > 1 else math.nan:.3f}°; margin {margin:.2f} "
+                  f"beam spacings (needs ≥ {threshold:g})")  # fmt: skip
     else:
-        detail = (f"{names} from the centring convention: offset {tuple(int(v) for v in best)} fits the parametric model with point-to-ray RMS "
-                  f"{scores[int(order[0])]:.4f} mm, the next best {tuple(int(v) for v in second)} "
-                  f"{scores[int(order[1])] if len(candidates) > 1 else math.nan:.4f} mm; margin {100 * margin:.1f} % (needs ≥ {100 * threshold:g} %)")  # fmt: skip
+        detail = (f"{names} from the centring convention: offset {tuple(int(v) for v in best)} fits the "
+                  f"parametric model with point-to-ray RMS {scores[int(order[0])]:.4f} mm, the next best "
+                  f"{tuple(int(v) for v in second)} "
+                  f"{scores[int(order[1])] if len(candidates) > 1 else math.nan:.4f} mm; margin "
+                  f"{100 * margin:.1f} % (needs ≥ {100 * threshold:g} %)")  # fmt: skip
     if not margin >= threshold:
         raise CalibrationError(
-            f"no view shows an end of the dot pattern along {names} (seen: {', '.join(seen[a] for a in open_axes)}), and the "
-            f"{'nominal rig' if source == 'nominal' else 'centring convention'} cannot tell the offsets apart ({detail}); give an "
-            "index hint (a dot's pixel in one view and its beam)"
+            f"no view shows an end of the dot pattern along {names} (seen: "
+            f"{', '.join(seen[a] for a in open_axes)}), and the "
+            f"{'nominal rig' if source == 'nominal' else 'centring convention'} cannot tell the offsets "
+            f"apart ({detail}); give an index hint (a dot's pixel in one view and its beam)"
             + ("" if nominal is not None else " or a nominal rig")
         )
     for axis in open_axes:

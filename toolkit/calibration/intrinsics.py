@@ -49,7 +49,8 @@ MIN_TILT_DEG = 15.0
 
 log = logging.getLogger(__name__)
 
-#: Names of the intrinsic parameters of the ``opencv5`` model, in the order of :attr:`CameraCalibration.std_intrinsics`.
+#: Names of the intrinsic parameters of the ``opencv5`` model, in the order
+#: of :attr:`CameraCalibration.std_intrinsics`.
 INTRINSIC_NAMES = ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3")
 #: What ``model=`` of :func:`calibrate_camera` takes: a distortion model of :class:`Camera`, or ``"auto"``.
 CAMERA_MODELS = (*DISTORTION_MODELS, "auto")
@@ -89,8 +90,8 @@ class ModelChoice:
     model : str
         The model taken.
     held_out_rms_px : dict of str to float
-        Each candidate's reprojection RMS over views it was not fitted to (px; each view's board pose fitted to
-        the view itself, the camera to the other folds); NaN where the model could not be fitted.
+        Each candidate's reprojection RMS over views it was not fitted to (px; each view's board pose fitted
+        to the view itself, the camera to the other folds); NaN where the model could not be fitted.
     folds : int
         Number of folds.
     margin : float
@@ -107,8 +108,8 @@ class ModelChoice:
         """One line for people: each model's held-out RMS and the choice."""
         scores = ", ".join(f"{m} {v:.4f} px" for m, v in self.held_out_rms_px.items())
         return (
-            f"{self.model} (held-out RMS over {self.folds} folds: {scores}; a richer model is taken when it lowers the held-out RMS "
-            f"by at least {100 * self.margin:g} %)"
+            f"{self.model} (held-out RMS over {self.folds} folds: {scores}; a richer model is taken when it "
+            f"lowers the held-out RMS by at least {100 * self.margin:g} %)"
         )
 
     def summary(self) -> dict[str, object]:
@@ -232,9 +233,9 @@ def conditioning_warnings(
     -------
     tuple of str
         One sentence per problem (empty when the views are fine): focal-length std above
-        :data:`MAX_FOCAL_STD_FRACTION` of f, principal-point std above :data:`MAX_PRINCIPAL_POINT_STD_PX`, fewer
-        than :data:`MIN_GOOD_VIEWS` views or :data:`MIN_TILTED_VIEWS` views tilted by ≥ :data:`MIN_TILT_DEG`°,
-        image regions (thirds of the image) without corners.
+        :data:`MAX_FOCAL_STD_FRACTION` of f, principal-point std above :data:`MAX_PRINCIPAL_POINT_STD_PX`,
+        fewer than :data:`MIN_GOOD_VIEWS` views or :data:`MIN_TILTED_VIEWS` views tilted by
+        ≥ :data:`MIN_TILT_DEG`°, image regions (thirds of the image) without corners.
     """
     out: list[str] = []
     std = np.asarray(std_intrinsics, dtype=float)
@@ -265,7 +266,8 @@ def conditioning_warnings(
         advice.append(f"at least {MIN_GOOD_VIEWS} views (got {n})")
     if n_tilted < MIN_TILTED_VIEWS:
         advice.append(
-            f"views with the board tilted by 20–40° about different axes (only {n_tilted} of {n} tilted by ≥ {MIN_TILT_DEG:g}°)"
+            f"views with the board tilted by 20–40° about different axes (only {n_tilted} of {n} tilted by ≥ "
+            f"{MIN_TILT_DEG:g}°)"
         )
     if empty:
         advice.append(
@@ -281,13 +283,15 @@ def conditioning_warnings(
     )
     for name, value, s in (("fx", camera.fx_px, std[0]), ("fy", camera.fy_px, std[1])):
         if not np.isfinite(s) or s > MAX_FOCAL_STD_FRACTION * value:
-            out.append(f"the views do not fix the focal length: {name} = {value:.1f} ± {s:.1f} px ({100 * s / value:.1f} %, more than "
-                       f"{100 * MAX_FOCAL_STD_FRACTION:g} %){add}")  # fmt: skip
+            out.append(f"the views do not fix the focal length: {name} = {value:.1f} ± {s:.1f} px "
+                       f"({100 * s / value:.1f} %, more than {100 * MAX_FOCAL_STD_FRACTION:g} "
+                       f"%){add}")  # fmt: skip
             break
     for name, value, s in (("cx", camera.cx_px, std[2]), ("cy", camera.cy_px, std[3])):
         if not np.isfinite(s) or s > MAX_PRINCIPAL_POINT_STD_PX:
             out.append(
-                f"the views do not fix the principal point: {name} = {value:.1f} ± {s:.1f} px (more than {MAX_PRINCIPAL_POINT_STD_PX:g} px){add}"
+                f"the views do not fix the principal point: {name} = {value:.1f} ± {s:.1f} px (more than "
+                f"{MAX_PRINCIPAL_POINT_STD_PX:g} px){add}"
             )
             break
     if not out and advice:
@@ -345,8 +349,8 @@ def _spans_the_board(detection: BoardDetection, name: str) -> bool:
     return True
 
 
-def _run_opencv(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int, initial: Camera | None = None,
-                model: str = "opencv5") -> tuple:  # fmt: skip
+def _run_opencv(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int,
+                initial: Camera | None = None, model: str = "opencv5") -> tuple:  # fmt: skip
     """One OpenCV calibration: ``(rms, K, D, rvecs, tvecs, std_intrinsics, std_extrinsics, per_view_rms)``
     (``std_intrinsics`` None for the fisheye model, whose OpenCV calibration gives none)."""
     if model == "fisheye":
@@ -410,7 +414,8 @@ def _run_fisheye(
 def _squared_errors(
     camera: Camera, xyz_board_mm: np.ndarray, uv_px: np.ndarray, rvec: np.ndarray, tvec: np.ndarray
 ) -> np.ndarray:
-    """Squared reprojection error (px²) of each board point with the board at (rvec, tvec); inf where it does not project."""
+    """Squared reprojection error (px²) of each board point with the board at (rvec, tvec); inf where it does
+    not project."""
     R = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
     e2 = np.sum((camera.project(xyz_board_mm @ R.T + np.ravel(tvec)) - uv_px) ** 2, axis=-1)
     return np.where(np.isfinite(e2), e2, np.inf)
@@ -422,9 +427,10 @@ def _std_by_jacobian(
     rvecs: Sequence[np.ndarray],
     tvecs: Sequence[np.ndarray],
 ) -> np.ndarray:
-    """Standard deviations of fx, fy, cx, cy and the distortion coefficients from the reprojection Jacobian (over
-    the intrinsics and every board pose, by central differences), as OpenCV's ``calibrateCameraExtended`` gives
-    them for the pinhole models: σ² (JᵀJ)⁻¹ with σ² the residual variance."""
+    """Standard deviations of fx, fy, cx, cy and the distortion coefficients from the reprojection Jacobian
+    (over the intrinsics and every board pose, by central differences), as OpenCV's
+    ``calibrateCameraExtended`` gives them for the pinhole models: σ² (JᵀJ)⁻¹ with σ² the residual
+    variance."""
     n_int = 4 + len(camera.distortion)
     base = np.array([camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, *camera.distortion])
     poses = np.concatenate([np.r_[np.ravel(r), np.ravel(t)] for r, t in zip(rvecs, tvecs)])
@@ -435,8 +441,9 @@ def _std_by_jacobian(
     view = np.repeat(np.arange(len(detections)), [len(d.uv_px) for d in detections])
 
     def residuals(theta: np.ndarray) -> np.ndarray:
-        cam = Camera(fx_px=theta[0], fy_px=theta[1], cx_px=theta[2], cy_px=theta[3], width_px=camera.width_px, height_px=camera.height_px,
-                     distortion=tuple(theta[4:n_int]), distortion_model=camera.distortion_model)  # fmt: skip
+        cam = Camera(fx_px=theta[0], fy_px=theta[1], cx_px=theta[2], cy_px=theta[3], width_px=camera.width_px,
+                     height_px=camera.height_px, distortion=tuple(theta[4:n_int]),
+                     distortion_model=camera.distortion_model)  # fmt: skip
         pose = theta[n_int:].reshape(-1, 6)
         R = np.stack([cv2.Rodrigues(p[:3].reshape(3, 1))[0] for p in pose])
         xyz = np.einsum("nij,nj->ni", R[view], obj) + pose[view, 3:]
@@ -476,13 +483,14 @@ def _one_opencv_thread() -> Iterator[None]:
         cv2.setNumThreads(threads)
 
 
-def _calibrate_best(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int, initial: Camera | None,
-                    model: str = "opencv5") -> tuple:  # fmt: skip
+def _calibrate_best(detections: Sequence[BoardDetection], image_size_px: tuple[int, int], flags: int,
+                    initial: Camera | None, model: str = "opencv5") -> tuple:  # fmt: skip
     """OpenCV's calibration from its own start and, with ``initial``, from that camera: the lower RMS. With
     strong distortion (the HLE camera: k1 ≈ −0.39, k2 ≈ 0.92) and corners near the image corners either start
     can stop in a false minimum that misfits views by pixels, which the view rejection would then drop. On the
-    rendered ``calib-hle-noend`` each fails where the other does not: seed 11, 40 views, OpenCV's start 0.019 px
-    RMS, the first calibration's camera 4.7 px; seed 2024 with one view left out, 0.28 against 0.020 px."""
+    rendered ``calib-hle-noend`` each fails where the other does not: seed 11, 40 views, OpenCV's start
+    0.019 px RMS, the first calibration's camera 4.7 px; seed 2024 with one view left out, 0.28 against
+    0.020 px."""
     best, failure = None, None
     for start in [None] + ([initial] if initial is not None and initial.distortion_model == model else []):
         try:
@@ -542,16 +550,18 @@ def calibrate_camera(
         from the camera of the views kept, and taken if it keeps more views. Used only where its model is
         the one fitted.
     model : {"opencv5", "opencv8", "fisheye", "auto"}
-        The distortion model (:data:`~vocalgrid.toolkit.geometry.camera.DISTORTION_MODELS`; ``fisheye`` through
-        ``cv2.fisheye.calibrate``, with ``fix_k3`` holding its k4). ``"auto"`` fits each of ``auto_models`` on
-        ``folds − 1`` folds of the views, scores it by the reprojection RMS of the views left out (each one's
-        board pose fitted to it, the camera held), and takes the first model of ``auto_models`` unless a later
-        one lowers the held-out RMS of the one chosen so far by :data:`AUTO_MARGIN` (5 %); the result's
-        ``model_choice`` holds every score. Then the chosen model is calibrated from all views.
+        The distortion model (:data:`~vocalgrid.toolkit.geometry.camera.DISTORTION_MODELS`; ``fisheye``
+        through ``cv2.fisheye.calibrate``, with ``fix_k3`` holding its k4). ``"auto"`` fits each of
+        ``auto_models`` on ``folds − 1`` folds of the views, scores it by the reprojection RMS of the views
+        left out (each one's board pose fitted to it, the camera held), and takes the first model of
+        ``auto_models`` unless a later one lowers the held-out RMS of the one chosen so far
+        by :data:`AUTO_MARGIN` (5 %); the result's ``model_choice`` holds every score. Then the chosen model
+        is calibrated from all views.
     auto_models : sequence of str
         The candidates of ``model="auto"``, simplest first (default :data:`AUTO_ORDER`).
     folds : int
-        Folds of ``model="auto"`` (fewer where there are too few views: every training set keeps ``min_views``).
+        Folds of ``model="auto"`` (fewer where there are too few views: every training set keeps
+        ``min_views``).
 
     Returns
     -------
@@ -639,8 +649,8 @@ def calibrate_camera(
 
     result, kept_idx, view_rms = with_rejection(initial)
     if len(kept_idx) < len(usable):
-        # a view can be misfitted because the optimisation stopped in a false minimum, not because its corners are
-        # wrong: start once more, all views back in, from the camera of the views kept
+        # a view can be misfitted because the optimisation stopped in a false minimum, not because its corners
+        # are wrong: start once more, all views back in, from the camera of the views kept
         again = with_rejection(_camera_of(result[1], result[2], image_size_px, model))
         if len(again[1]) > len(kept_idx):
             log.info(
@@ -693,15 +703,15 @@ def _camera_of(K: np.ndarray, D: np.ndarray, image_size_px: tuple[int, int], mod
         )
     except ValueError as error:
         raise CalibrationError(
-            f"the {model} calibration gave a camera outside the sane ranges ({error}); the views do not fix this "
-            "model: add views or take a simpler model"
+            f"the {model} calibration gave a camera outside the sane ranges ({error}); the views do not fix "
+            "this model: add views or take a simpler model"
         ) from None
 
 
 def _fit_pose_px(camera: Camera, xyz_board_mm: np.ndarray, uv_px: np.ndarray) -> np.ndarray:
-    """Squared reprojection errors (px²) of a board view with its pose fitted to it (the camera held): IPPE on the
-    points undistorted by the camera's exact inverse, then least squares in pixels through :meth:`Camera.project`
-    (the same for every model). inf where no pose fits."""
+    """Squared reprojection errors (px²) of a board view with its pose fitted to it (the camera held): IPPE on
+    the points undistorted by the camera's exact inverse, then least squares in pixels
+    through :meth:`Camera.project` (the same for every model). inf where no pose fits."""
     from scipy.optimize import least_squares
 
     obj = np.asarray(xyz_board_mm, dtype=np.float64).reshape(-1, 3)
@@ -745,10 +755,10 @@ def choose_camera_model(
     initial: Camera | None = None,
     **options: object,
 ) -> ModelChoice:
-    """Which distortion model the views support: each of ``models`` fitted on ``folds − 1`` folds of the usable
-    views (view i in fold i mod folds) and scored by the reprojection RMS of the views left out, each with its
-    board pose fitted to it. The first model is taken unless a later one lowers the held-out RMS of the one
-    chosen so far by ``margin`` (relative). ``options`` go to :func:`calibrate_camera`.
+    """Which distortion model the views support: each of ``models`` fitted on ``folds − 1`` folds of the
+    usable views (view i in fold i mod folds) and scored by the reprojection RMS of the views left out, each
+    with its board pose fitted to it. The first model is taken unless a later one lowers the held-out RMS of
+    the one chosen so far by ``margin`` (relative). ``options`` go to :func:`calibrate_camera`.
 
     Parameters
     ----------
@@ -795,8 +805,8 @@ def choose_camera_model(
     min_views = max(3, int(options.get("min_views", 3)))  # type: ignore[call-overload]
     usable = [i for i, d in enumerate(detections) if d is not None and d.n_corners >= 6 and _spans(d)]
     if len(usable) < min_views + 1:
-        raise CalibrationError(f"choosing the camera model needs at least {min_views + 1} views with a board (one to leave out), "
-                               f"got {len(usable)}")  # fmt: skip
+        raise CalibrationError(f"choosing the camera model needs at least {min_views + 1} views with a board "
+                               f"(one to leave out), got {len(usable)}")  # fmt: skip
     k = max(2, min(int(folds), len(usable)))
     while k > 2 and len(usable) - math.ceil(len(usable) / k) < min_views:
         k -= 1
@@ -816,7 +826,8 @@ def choose_camera_model(
                     **options,
                 )  # type: ignore[arg-type]
                 for i in test:
-                    squared.append(_fit_pose_px(fit.camera, detections[i].xyz_board_mm, detections[i].uv_px))  # type: ignore[union-attr]
+                    squared.append(_fit_pose_px(fit.camera, detections[i].xyz_board_mm,
+                                                detections[i].uv_px))  # type: ignore[union-attr]
         except (CalibrationError, cv2.error) as error:
             log.info(
                 "camera model %s could not be fitted on the folds: %s",
@@ -848,10 +859,11 @@ def default_workers() -> int:
 
 
 def _detect_all(images: Sequence[np.ndarray], board: BoardSpec, names: Sequence[str], camera: Camera | None,
-                progress: Callable[[int, int], None] | None, workers: int) -> tuple[list[BoardDetection | None], list[str]]:  # fmt: skip
-    """Detections per image (None without a board) and the messages of the images without one, in input order. The
-    views are detected on ``workers`` threads (OpenCV and numpy release the GIL in the heavy parts; each view's
-    detection is independent of the others, so the result does not depend on ``workers``)."""
+                progress: Callable[[int, int], None] | None,
+                workers: int) -> tuple[list[BoardDetection | None], list[str]]:  # fmt: skip
+    """Detections per image (None without a board) and the messages of the images without one, in input order.
+    The views are detected on ``workers`` threads (OpenCV and numpy release the GIL in the heavy parts; each
+    view's detection is independent of the others, so the result does not depend on ``workers``)."""
 
     def one(i: int) -> BoardDetection | str:
         try:
@@ -893,28 +905,29 @@ def calibrate_camera_from_images(
 ) -> CameraCalibration:
     """Detect the board in every image, then :func:`calibrate_camera`.
 
-    With ``complete_corners`` (ChArUco boards), the board is detected again with the first calibration's camera
-    (``detect_board(..., camera=...)``): the corners next to markers cut by the image edge, which OpenCV's
-    interpolation leaves out, are added from each view's board pose, views with too few corners for the first
-    pass can join, and every corner is refined along the board's edges (see
-    :func:`~vocalgrid.toolkit.calibration.boards.detect_board`); then the camera is calibrated again from these
-    detections, started both from OpenCV's start and from the first camera (see :func:`calibrate_camera`). The
-    added corners lie near the image edges, where they fix the principal point and the distortion. On the
-    rendered ``calib-hle-noend`` (seed 2024) this uses 39 views with 638 corners instead of 29 with 410, with
-    an RMS corner error against the truth of 0.016 instead of 0.069 px, and the principal point comes within
-    0.05 px instead of 0.7 / 1.1 px (cx / cy).
+    With ``complete_corners`` (ChArUco boards), the board is detected again with the first calibration's
+    camera (``detect_board(..., camera=...)``): the corners next to markers cut by the image edge, which
+    OpenCV's interpolation leaves out, are added from each view's board pose, views with too few corners for
+    the first pass can join, and every corner is refined along the board's edges (see
+    :func:`~vocalgrid.toolkit.calibration.boards.detect_board`); then the camera is calibrated again from
+    these detections, started both from OpenCV's start and from the first camera
+    (see :func:`calibrate_camera`). The added corners lie near the image edges, where they fix the principal
+    point and the distortion. On the rendered ``calib-hle-noend`` (seed 2024) this uses 39 views with 638
+    corners instead of 29 with 410, with an RMS corner error against the truth of 0.016 instead of 0.069 px,
+    and the principal point comes within 0.05 px instead of 0.7 / 1.1 px (cx / cy).
 
     The views are detected on ``workers`` threads (default: one per core the process may use; the result is
-    the same for any number). Checkerboards in large images are found on a reduced copy and refined at full size
-    (see :func:`~vocalgrid.toolkit.calibration.boards.detect_board`): twenty 1664 × 1232 px views take about as
-    long as OpenCV's classic detector, ``cornerSubPix`` and ``calibrateCamera`` (``vocalgrid bench calibrate``).
+    the same for any number). Checkerboards in large images are found on a reduced copy and refined at full
+    size (see :func:`~vocalgrid.toolkit.calibration.boards.detect_board`): twenty 1664 × 1232 px views take
+    about as long as OpenCV's classic detector, ``cornerSubPix`` and ``calibrateCamera`` (``vocalgrid bench
+    calibrate``).
 
     Views without a board are reported in the result (``n_corners == 0``) and logged; all images must have
     the same size. ``options`` go to :func:`calibrate_camera`, among them ``model`` (``"opencv5"`` by default,
     ``"opencv8"``, ``"fisheye"``, or ``"auto"``: each model fitted on all folds of the views but one and the
     simplest taken unless a richer one lowers the held-out reprojection RMS by 5 %; the result's
-    ``model_choice`` holds every score). With ``complete_corners`` and ``"auto"`` the first calibration chooses
-    too, on the first detections, and the final one chooses again on the completed corners.
+    ``model_choice`` holds every score). With ``complete_corners`` and ``"auto"`` the first calibration
+    chooses too, on the first detections, and the final one chooses again on the completed corners.
 
     Parameters
     ----------

@@ -160,13 +160,14 @@ class JointCalibration:
     def summary(self) -> dict[str, object]:
         cam, p = self.camera, self.projector
         return {
-            "fx_px": cam.fx_px, "fy_px": cam.fy_px, "cx_px": cam.cx_px, "cy_px": cam.cy_px, "distortion": list(cam.distortion),
-            "std": dict(zip(INTRINSIC_NAMES, self.std_intrinsics.tolist())),
-            "origin_mm": p.origin_mm.tolist(), "beam_spacing_rad": p.beam_spacing_rad, "central_axis": p.central_axis.tolist(),
-            "std_lpu": dict(zip(LPU_NAMES, self.std_lpu.tolist())),
-            "sigma_corner_px": self.sigma_corner_px, "sigma_laser_corner_px": self.sigma_laser_corner_px, "sigma_dot_px": self.sigma_dot_px,
-            "corner_rms_px": self.corner_rms_px, "dot_rms_px": self.dot_rms_px,
-            "corners": self.n_corners, "dots": self.n_dots,
+            "fx_px": cam.fx_px, "fy_px": cam.fy_px, "cx_px": cam.cx_px, "cy_px": cam.cy_px,
+            "distortion": list(cam.distortion), "std": dict(zip(INTRINSIC_NAMES,
+                                                                self.std_intrinsics.tolist())),
+            "origin_mm": p.origin_mm.tolist(), "beam_spacing_rad": p.beam_spacing_rad,
+            "central_axis": p.central_axis.tolist(), "std_lpu": dict(zip(LPU_NAMES, self.std_lpu.tolist())),
+            "sigma_corner_px": self.sigma_corner_px, "sigma_laser_corner_px": self.sigma_laser_corner_px,
+            "sigma_dot_px": self.sigma_dot_px, "corner_rms_px": self.corner_rms_px,
+            "dot_rms_px": self.dot_rms_px, "corners": self.n_corners, "dots": self.n_dots,
             "corner_outliers": self.n_corner_outliers, "dot_outliers": self.n_dot_outliers,
             "board_views": len(self.board_views), "free_intrinsics": list(self.free_intrinsics),
         }  # fmt: skip
@@ -215,7 +216,8 @@ class _Problem:
     """Parameter layout and residuals: [intrinsics (9, k3 maybe held), poses (6 per board view), LPU (7)]."""
 
     def __init__(self, camera: Camera, boards: Sequence[BoardView], dot_views: Sequence[tuple[int, DotView]],
-                 projector: ParametricLaserProjector, fix_k3: bool, fix_distortion: bool, free: Sequence[int] | None = None) -> None:  # fmt: skip
+                 projector: ParametricLaserProjector, fix_k3: bool, fix_distortion: bool,
+                 free: Sequence[int] | None = None) -> None:  # fmt: skip
         self.camera = camera
         self.boards = list(boards)
         self.projector = projector
@@ -250,8 +252,10 @@ class _Problem:
         self.d_beam = np.concatenate(beams) if beams else np.zeros(0, np.int64)
         self.d_uv = np.concatenate(uvs) if uvs else np.zeros((0, 2))
         self.R0 = projector.R_cam_from_lpu.copy()
-        probe = ParametricLaserProjector(grid_shape=projector.grid_shape, origin_mm=np.zeros(3), R_cam_from_lpu=np.eye(3),
-                                         beam_spacing_rad=projector.beam_spacing_rad, centring=projector.centring)  # fmt: skip
+        probe = ParametricLaserProjector(grid_shape=projector.grid_shape, origin_mm=np.zeros(3),
+                                         R_cam_from_lpu=np.eye(3),
+                                         beam_spacing_rad=projector.beam_spacing_rad,
+                                         centring=projector.centring)  # fmt: skip
         self.i_x, self.i_y = probe.centred_indices()
         self.sign = -1.0 if projector.mirrored else 1.0
         self.c_keep = np.ones(len(self.c_uv), bool)
@@ -348,7 +352,8 @@ class _Problem:
         views_c = self.c_view[self.c_keep]
         r = np.arange(2 * n_c)
         for block, views, offset, with_lpu in ((r, views_c, 0, False),
-                                               (np.arange(2 * int(self.d_keep.sum())), self.d_view[self.d_keep], 2 * n_c, True)):  # fmt: skip
+                                               (np.arange(2 * int(self.d_keep.sum())),
+                                                self.d_view[self.d_keep], 2 * n_c, True)):  # fmt: skip
             if not len(block):
                 continue
             point = block // 2
@@ -371,9 +376,9 @@ class _Problem:
 
 def _solve(problem: _Problem, x0: np.ndarray, huber_sigma: float):
     """``least_squares`` (trust region, Huber loss) in preconditioned coordinates ``x = x0 + T·z``, where
-    ``T = L⁻ᵀ`` and ``L Lᵀ = JᵀJ`` at ``x0``: the Jacobian in ``z`` is the sparse ``J`` times ``T``, handed over as
-    a linear operator, so the trust-region subproblems (LSMR) see a well-conditioned problem. Without the
-    preconditioner the focal length, the distortion and the board depths are correlated so strongly that
+    ``T = L⁻ᵀ`` and ``L Lᵀ = JᵀJ`` at ``x0``: the Jacobian in ``z`` is the sparse ``J`` times ``T``, handed
+    over as a linear operator, so the trust-region subproblems (LSMR) see a well-conditioned problem. Without
+    the preconditioner the focal length, the distortion and the board depths are correlated so strongly that
     LSMR's inexact steps stall."""
     J0 = problem.jacobian(x0)
     JTJ = (J0.T @ J0).toarray()
@@ -398,8 +403,8 @@ def _solve(problem: _Problem, x0: np.ndarray, huber_sigma: float):
             dtype=float,
         )
 
-    # tolerances 1e-10: with the edge-refined corners (σ ≈ 0.012 px) 1e-12 took 30-40 more evaluations per round for
-    # changes below 1e-4 px in cx, cy and 1e-5 mm in the triangulation (calib-hle, -small, -noend)
+    # tolerances 1e-10: with the edge-refined corners (σ ≈ 0.012 px) 1e-12 took 30-40 more evaluations per
+    # round for changes below 1e-4 px in cx, cy and 1e-5 mm in the triangulation (calib-hle, -small, -noend)
     solution = least_squares(fun, np.zeros(len(x0)), jac=jac, method="trf", loss="huber", f_scale=huber_sigma,
                              xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=60, tr_solver="lsmr")  # fmt: skip
     solution.x = x0 + T @ solution.x
@@ -495,14 +500,16 @@ def refine_jointly(
     """
     if camera.distortion_model != "opencv5":
         raise ValueError(
-            f"the joint refinement models only the opencv5 distortion, got a camera of the {camera.distortion_model} model"
+            "the joint refinement models only the opencv5 distortion, got a camera of the "
+            f"{camera.distortion_model} model"
         )
     if not dot_views:
         raise CalibrationError("the joint refinement needs laser views with labelled dots")
     free = None if free_intrinsics is None else _intrinsic_indices(free_intrinsics)
     if not laser_boards:  # diagnostics: the laser views' corners do not count
-        dot_views = [DotView(BoardView(dv.board.name, dv.board.uv_px[:0], dv.board.xyz_board_mm[:0], dv.board.R_cam_from_board,
-                                       dv.board.t_cam_from_board_mm), dv.dots_uv_px, dv.beam_index) for dv in dot_views]  # fmt: skip
+        dot_views = [DotView(BoardView(dv.board.name, dv.board.uv_px[:0], dv.board.xyz_board_mm[:0],
+                                       dv.board.R_cam_from_board, dv.board.t_cam_from_board_mm),
+                             dv.dots_uv_px, dv.beam_index) for dv in dot_views]  # fmt: skip
     boards = list(board_views) + [dv.board for dv in dot_views]
     first_laser = len(board_views)
     problem = _Problem(
@@ -546,7 +553,8 @@ def refine_jointly(
         # a 2-D Gaussian's distance exceeds t·σ with probability exp(−t²/2)
         problem.c_keep = ec <= outlier_sigma * problem.sigma_c[problem.c_group]
         problem.d_keep = ed <= outlier_sigma * problem.sigma_d
-        log.info("joint round %d: σ corner %.3f / %.3f px (intrinsics / laser views), σ dot %.3f px, outliers %d corners, %d dots", k + 1,
+        log.info("joint round %d: σ corner %.3f / %.3f px (intrinsics / laser views), σ dot %.3f px, "
+                 "outliers %d corners, %d dots", k + 1,
                  problem.sigma_c[0], problem.sigma_c[1],
                  problem.sigma_d, int((~problem.c_keep).sum()), int((~problem.d_keep).sum()))  # fmt: skip
     assert solution is not None
@@ -563,11 +571,12 @@ def refine_jointly(
     except np.linalg.LinAlgError:
         cov = np.full(JTJ.shape, np.nan)
     intr = problem.intrinsics(x)
-    cam = Camera(fx_px=intr[0], fy_px=intr[1], cx_px=intr[2], cy_px=intr[3], width_px=camera.width_px, height_px=camera.height_px,
-                 distortion=tuple(intr[4:]))  # fmt: skip
+    cam = Camera(fx_px=intr[0], fy_px=intr[1], cx_px=intr[2], cy_px=intr[3], width_px=camera.width_px,
+                 height_px=camera.height_px, distortion=tuple(intr[4:]))  # fmt: skip
     origin, R, alpha = problem.lpu(x)
-    lpu = ParametricLaserProjector(grid_shape=projector.grid_shape, origin_mm=origin, R_cam_from_lpu=R, beam_spacing_rad=alpha,
-                                   centring=projector.centring, mirrored=projector.mirrored)  # fmt: skip
+    lpu = ParametricLaserProjector(grid_shape=projector.grid_shape, origin_mm=origin, R_cam_from_lpu=R,
+                                   beam_spacing_rad=alpha, centring=projector.centring,
+                                   mirrored=projector.mirrored)  # fmt: skip
     # covariance blocks: intrinsics (9, fixed ones zero) and LPU (α in rad, not log α)
     index = np.full(9, -1)
     index[problem.free_intrinsics] = np.arange(problem.n_intr)
@@ -591,12 +600,14 @@ def refine_jointly(
         sel = (problem.d_view == first_laser + k) & problem.d_keep
         dot_rms[dv.board.name] = float(np.sqrt(np.mean(ed[sel] ** 2))) if sel.any() else math.nan
     return JointCalibration(
-        rig=Rig(camera=cam, projector=lpu), camera=cam, projector=lpu, std_intrinsics=std[:9], std_lpu=std[9:], frame_covariance=frame,
-        sigma_corner_px=float(sigma_c[0]), sigma_laser_corner_px=float(sigma_c[1]), sigma_dot_px=sigma_d,
-        corner_rms_px=float(np.sqrt(np.mean(ec[problem.c_keep] ** 2))), dot_rms_px=float(np.sqrt(np.mean(ed[problem.d_keep] ** 2))),
-        n_corners=int(problem.c_keep.sum()), n_dots=int(problem.d_keep.sum()),
-        n_corner_outliers=int((~problem.c_keep).sum()), n_dot_outliers=int((~problem.d_keep).sum()),
-        board_views=refined, view_rms_px=view_rms, dot_view_rms_px=dot_rms, iterations=int(solution.nfev),
+        rig=Rig(camera=cam, projector=lpu), camera=cam, projector=lpu, std_intrinsics=std[:9],
+        std_lpu=std[9:], frame_covariance=frame, sigma_corner_px=float(sigma_c[0]),
+        sigma_laser_corner_px=float(sigma_c[1]), sigma_dot_px=sigma_d,
+        corner_rms_px=float(np.sqrt(np.mean(ec[problem.c_keep] ** 2))),
+        dot_rms_px=float(np.sqrt(np.mean(ed[problem.d_keep] ** 2))), n_corners=int(problem.c_keep.sum()),
+        n_dots=int(problem.d_keep.sum()), n_corner_outliers=int((~problem.c_keep).sum()),
+        n_dot_outliers=int((~problem.d_keep).sum()), board_views=refined, view_rms_px=view_rms,
+        dot_view_rms_px=dot_rms, iterations=int(solution.nfev),
         free_intrinsics=tuple(INTRINSIC_NAMES[i] for i in problem.free_intrinsics),
     )  # fmt: skip
 
@@ -626,7 +637,7 @@ def beam_lines_from(joint: JointCalibration, dot_views: Sequence[DotView]) -> Be
     return BeamLineLaserProjector(grid_shape=joint.projector.grid_shape, origins_mm=origins, directions=dirs)
 
 
-# ------------------------------------------------------------------------------------------------ camera refinement from laser views
+# ------------------------------------------------------------------------- camera refinement from laser views
 
 #: The camera parameter groups the laser views may refine when no intrinsics views are given, in the order
 #: they are tried: the focal lengths, the principal point, both.
@@ -673,9 +684,10 @@ class CameraChoice:
 
     def summary(self) -> dict[str, object]:
         return {
-            "free_intrinsics": list(self.free_intrinsics), "groups": list(self.groups), "folds": self.folds, "margin": self.margin,
-            "held_out": {c: {"score": s, "dot_rms_px": d, "corner_rms_px": k}
-                         for c, s, d, k in zip(self.candidates, self.held_out, self.held_out_dot_rms_px, self.held_out_corner_rms_px)},
+            "free_intrinsics": list(self.free_intrinsics), "groups": list(self.groups), "folds": self.folds,
+            "margin": self.margin, "held_out": {c: {"score": s, "dot_rms_px": d, "corner_rms_px": k}
+                         for c, s, d, k in zip(self.candidates, self.held_out, self.held_out_dot_rms_px,
+                                               self.held_out_corner_rms_px)},
             "detail": self.detail,
         }  # fmt: skip
 
@@ -801,7 +813,8 @@ def choose_free_intrinsics(
             train = [v for i, v in enumerate(views) if i % k != f]
             test = [v for i, v in enumerate(views) if i % k == f]
             try:
-                fit = refine_jointly(camera, full.projector, [], train, free_intrinsics=free, rounds=1, outlier_sigma=outlier_sigma,
+                fit = refine_jointly(camera, full.projector, [], train, free_intrinsics=free, rounds=1,
+                                     outlier_sigma=outlier_sigma,
                                      **options)  # type: ignore[arg-type]  # fmt: skip
             except CalibrationError:
                 continue
@@ -810,8 +823,8 @@ def choose_free_intrinsics(
             ed.append(np.sum(rd**2, axis=1) / sigma_d**2)
         e_c = np.concatenate(ec) if ec else np.zeros(0)
         e_d = np.concatenate(ed) if ed else np.zeros(0)
-        # the two groups count alike: the corners (few, precise) are what shows a wrong camera, the dots (many,
-        # noisy, biased by the print underneath) would otherwise drown them
+        # the two groups count alike: the corners (few, precise) are what shows a wrong camera, the dots
+        # (many, noisy, biased by the print underneath) would otherwise drown them
         group_means = [float(np.mean(np.minimum(e, cap))) for e in (e_c, e_d) if e.size]
         scores[cand] = float(np.mean(group_means)) if group_means else math.inf
         dot_rms[cand] = (
@@ -827,12 +840,14 @@ def choose_free_intrinsics(
     groups = () if best == "none" else tuple(best.split("+"))
     listing = ", ".join(f"{c} {scores[c]:.4f}" for c in names)
     if best == "none":
-        detail = (f"camera kept as given: freeing fx, fy or cx, cy did not lower the held-out error of the laser views by {margin:.0%} "
-                  f"({k} folds; score, none / focal / centre / both: {listing})")  # fmt: skip
+        detail = ("camera kept as given: freeing fx, fy or cx, cy did not lower the held-out error of the "
+                  f"laser views by {margin:.0%} ({k} folds; score, none / focal / centre / both: "
+                  f"{listing})")  # fmt: skip
     else:
-        detail = (f"refined {', '.join(names[best])} from the laser views: it lowered their held-out error by "
-                  f"{1 - scores[best] / scores['none']:.1%} ({k} folds; score: {listing})")  # fmt: skip
+        detail = (f"refined {', '.join(names[best])} from the laser views: it lowered their held-out error "
+                  f"by {1 - scores[best] / scores['none']:.1%} ({k} folds; score: {listing})")  # fmt: skip
     log.info("camera refinement from the laser views: %s", detail)
-    return CameraChoice(free_intrinsics=tuple(names[best]), groups=groups, candidates=tuple(names), held_out=tuple(scores.values()),
-                        held_out_dot_rms_px=tuple(dot_rms.values()), held_out_corner_rms_px=tuple(corner_rms.values()),
-                        folds=k, margin=float(margin), detail=detail)  # fmt: skip
+    return CameraChoice(free_intrinsics=tuple(names[best]), groups=groups, candidates=tuple(names),
+                        held_out=tuple(scores.values()), held_out_dot_rms_px=tuple(dot_rms.values()),
+                        held_out_corner_rms_px=tuple(corner_rms.values()), folds=k, margin=float(margin),
+                        detail=detail)  # fmt: skip

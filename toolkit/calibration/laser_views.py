@@ -141,7 +141,8 @@ def board_pose(
         # a small or nearly fronto-parallel board seen from afar: two poses (mirrored tilts) fit the corners
         # about as well; a wrong plane would mislabel the dots, so the view is not used
         raise CalibrationError(
-            f"{name}: board pose ambiguous ({len(obj)} corners fit two tilts with {errors[order[0]]:.2f} and {errors[order[1]]:.2f} px)"
+            f"{name}: board pose ambiguous ({len(obj)} corners fit two tilts with {errors[order[0]]:.2f} and "
+            f"{errors[order[1]]:.2f} px)"
         )
     rvec, tvec = cv2.solvePnPRefineLM(
         obj, img, K, D, rvec, tvec, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-12)
@@ -216,7 +217,8 @@ def observe_view(
     laser_image = board_image if view.laser_image is None else np.asarray(view.laser_image)
     if laser_image.shape[:2] != camera.image_shape:
         raise ValueError(
-            f"{view.name}: laser image shape {laser_image.shape[:2]} differs from the camera's {camera.image_shape}"
+            f"{view.name}: laser image shape {laser_image.shape[:2]} differs from the camera's "
+            f"{camera.image_shape}"
         )
     if laser_image.ndim == 3:
         laser_image = cv2.cvtColor(laser_image[..., :3].astype(np.uint8), cv2.COLOR_BGR2GRAY)
@@ -227,8 +229,8 @@ def observe_view(
             if board_image.ndim == 2
             else cv2.cvtColor(board_image[..., :3].astype(np.uint8), cv2.COLOR_BGR2GRAY)
         )
-    # texture left over from the print (markers) is dimmer than the dots; dots on the black print keep ≥ 0.2–0.4
-    # of the median peak on the rendered and real boards we tried
+    # texture left over from the print (markers) is dimmer than the dots; dots on the black print keep ≥
+    # 0.2–0.4 of the median peak on the rendered and real boards we tried
     dots = detect_laser_dots(laser_image, background=background, min_relative_peak=min_relative_peak)
     return observe_points(
         view.name, detection.uv_px, detection.xyz_board_mm, dots.uv_px, camera, axes=axes, min_dots=min_dots
@@ -288,7 +290,8 @@ def observe_points(
         raise CalibrationError(f"{name}: laser grid not found ({error})") from None
     if lattice.assigned.sum() < min_dots:
         raise CalibrationError(
-            f"{name}: laser grid not found (only {int(lattice.assigned.sum())} dots on a lattice, need ≥ {min_dots})"
+            f"{name}: laser grid not found (only {int(lattice.assigned.sum())} dots on a lattice, need ≥ "
+            f"{min_dots})"
         )
     normal = R[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):

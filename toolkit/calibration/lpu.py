@@ -212,7 +212,8 @@ def calibrate_lpu(
             progress("views", k + 1, len(views))
     if len(observations) < min_views:
         raise CalibrationError(
-            f"LPU calibration needs at least {min_views} views with a board and a laser grid, got {len(observations)} of {len(views)}: "
+            f"LPU calibration needs at least {min_views} views with a board and a laser grid, got "
+            f"{len(observations)} of {len(views)}: "
             + "; ".join(failed.values())
         )
     result = calibrate_lpu_from_observations(
@@ -233,7 +234,8 @@ def calibrate_lpu_from_observations(
     centring: str = "auto",
     min_views: int = 3,
 ) -> LaserCalibration:
-    """The multi-view part of :func:`calibrate_lpu`, from :func:`observe_view` / :func:`observe_points` results.
+    """The multi-view part of :func:`calibrate_lpu`, from :func:`observe_view` / :func:`observe_points`
+    results.
 
     Parameters
     ----------

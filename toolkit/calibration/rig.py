@@ -55,15 +55,17 @@ log = logging.getLogger(__name__)
 
 #: What :func:`refine_rig` does with the camera when no intrinsics views are given: ``"auto"`` frees only the
 #: groups (focal lengths, principal point) that lower the held-out error of the laser views; ``"keep"`` holds
-#: the camera as given; ``"all"`` frees fx, fy, cx, cy (the distortion is always held without intrinsics views).
+#: the camera as given; ``"all"`` frees fx, fy, cx, cy (the distortion is always held without intrinsics
+#: views).
 CAMERA_REFINEMENTS = ("auto", "keep", "all")
-#: The camera distortion models the LPU calibration takes (its board poses use OpenCV's pinhole functions, which
-#: cannot take the fisheye model's coefficients); the joint refinement models ``opencv5`` only.
+#: The camera distortion models the LPU calibration takes (its board poses use OpenCV's pinhole functions,
+#: which cannot take the fisheye model's coefficients); the joint refinement models ``opencv5`` only.
 LPU_CAMERA_MODELS = ("opencv5", "opencv8")
 
 
 def require_lpu_camera(camera: Camera) -> None:
-    """Raise :class:`CalibrationError` unless the LPU calibration can use ``camera`` (:data:`LPU_CAMERA_MODELS`).
+    """Raise :class:`CalibrationError` unless the LPU calibration can use ``camera``
+    (:data:`LPU_CAMERA_MODELS`).
 
     Parameters
     ----------
@@ -81,8 +83,9 @@ def require_lpu_camera(camera: Camera) -> None:
 def _require_lpu_model(model: str) -> None:
     if model not in LPU_CAMERA_MODELS:
         raise CalibrationError(
-            f"the LPU calibration takes cameras of the {' or '.join(LPU_CAMERA_MODELS)} distortion model, not {model} (its board "
-            "poses use OpenCV's pinhole functions): calibrate the camera with opencv5 or opencv8 for the laser views"
+            f"the LPU calibration takes cameras of the {' or '.join(LPU_CAMERA_MODELS)} distortion model, "
+            f"not {model} (its board poses use OpenCV's pinhole functions): calibrate the camera with "
+            "opencv5 or opencv8 for the laser views"
         )
 
 
@@ -157,8 +160,9 @@ def intrinsics_board_views(calibration: CameraCalibration) -> list[BoardView]:
         calibration holds no detections.
     """
     views = []
-    for name, keep, detection, rvec, tvec in zip(calibration.view_names, calibration.kept, calibration.detections or (),
-                                                 calibration.rvecs, calibration.tvecs):  # fmt: skip
+    for name, keep, detection, rvec, tvec in zip(calibration.view_names, calibration.kept,
+                                                 calibration.detections or (), calibration.rvecs,
+                                                 calibration.tvecs):  # fmt: skip
         if keep and detection is not None:
             R = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))[0]
             views.append(
@@ -222,13 +226,16 @@ def refine_rig(
         )
     warnings: list[str] = []
     if joint and camera.distortion_model != "opencv5":
-        warnings.append(f"the joint refinement models only the opencv5 distortion; with the {camera.distortion_model} camera the rig keeps "
-                        "the camera as calibrated and the LPU of the sequential calibration (no uncertainty table)")  # fmt: skip
+        warnings.append("the joint refinement models only the opencv5 distortion; with the "
+                        f"{camera.distortion_model} camera the rig keeps the camera as calibrated and the "
+                        "LPU of the sequential calibration (no uncertainty table)")  # fmt: skip
         joint = False
     if not joint:
-        return RigCalibration(rig=laser.rig, rig_beam_lines=laser.rig_beam_lines, laser=laser, camera_calibration=None, joint=None,
-                              camera_choice=None, uncertainty=None, warnings=tuple(warnings))  # fmt: skip
-    dot_views = [DotView(BoardView(v.name, v.corners_uv_px, v.corners_xyz_board_mm, v.R_cam_from_board, v.t_cam_from_board_mm), v.dots_uv_px, b)
+        return RigCalibration(rig=laser.rig, rig_beam_lines=laser.rig_beam_lines, laser=laser,
+                              camera_calibration=None, joint=None, camera_choice=None, uncertainty=None,
+                              warnings=tuple(warnings))  # fmt: skip
+    dot_views = [DotView(BoardView(v.name, v.corners_uv_px, v.corners_xyz_board_mm, v.R_cam_from_board,
+                                   v.t_cam_from_board_mm), v.dots_uv_px, b)
                  for v, b in zip(laser.views, laser.beam_index)]  # fmt: skip
     board_views = list(board_views)
     choice = None
@@ -239,8 +246,9 @@ def refine_rig(
         free = ()
     elif camera_refinement == "all":
         free = CAMERA_GROUPS["focal"] + CAMERA_GROUPS["centre"]
-        warnings.append("no intrinsics views were given: fx, fy, cx, cy were refined from the laser views' boards alone (camera refinement "
-                        "'all'); the distortion stays the camera's")  # fmt: skip
+        warnings.append("no intrinsics views were given: fx, fy, cx, cy were refined from the laser views' "
+                        "boards alone (camera refinement 'all'); the distortion stays the "
+                        "camera's")  # fmt: skip
     else:
         choice = choose_free_intrinsics(camera, projector, dot_views, fix_k3=fix_k3)
         free = choice.free_intrinsics
@@ -266,15 +274,17 @@ def refine_rig(
         kept = [
             n for n in CAMERA_GROUPS["focal"] + CAMERA_GROUPS["centre"] if n not in result.free_intrinsics
         ]
-        warnings.append(f"no intrinsics views were given: {', '.join(kept)} and the distortion are the given camera's, and the uncertainty "
-                        "table leaves out the given camera's own; give the intrinsics views for the joint refinement")  # fmt: skip
+        warnings.append(f"no intrinsics views were given: {', '.join(kept)} and the distortion are the given "
+                        "camera's, and the uncertainty table leaves out the given camera's own; give the "
+                        "intrinsics views for the joint refinement")  # fmt: skip
     depths = [v.depth_mm for v in laser.views]
     uncertainty = rig_uncertainty(
         result.rig, result.frame_covariance, np.linspace(min(depths), max(depths), 5)
     )
     lines = Rig(camera=result.camera, projector=beam_lines_from(result, dot_views))
-    return RigCalibration(rig=result.rig, rig_beam_lines=lines, laser=laser, camera_calibration=None, joint=result, camera_choice=choice,
-                          uncertainty=uncertainty, warnings=tuple(warnings))  # fmt: skip
+    return RigCalibration(rig=result.rig, rig_beam_lines=lines, laser=laser, camera_calibration=None,
+                          joint=result, camera_choice=choice, uncertainty=uncertainty,
+                          warnings=tuple(warnings))  # fmt: skip
 
 
 def calibrate_rig(
@@ -315,7 +325,8 @@ def calibrate_rig(
     fix_k3 : bool
         Hold the camera's k3 distortion coefficient at 0.
     complete_corners : bool
-        ChArUco boards: add the corners OpenCV's interpolation leaves out (:func:`calibrate_camera_from_images`).
+        ChArUco boards: add the corners OpenCV's interpolation leaves out
+        (:func:`calibrate_camera_from_images`).
     joint : bool
         Refine camera and LPU jointly over all board poses (False: the sequential result).
     progress : callable, optional
@@ -360,13 +371,14 @@ def calibrate_rig(
     if model != "auto":
         _require_lpu_model(model)  # refused before any work
     camera_fit = calibrate_camera_from_images(list(camera_images), board, names=camera_names, fix_k3=fix_k3,
-                                              complete_corners=complete_corners, progress=progress, model=model,
-                                              auto_models=LPU_CAMERA_MODELS)  # fmt: skip
+                                              complete_corners=complete_corners, progress=progress,
+                                              model=model, auto_models=LPU_CAMERA_MODELS)  # fmt: skip
     camera = camera_fit.camera
     require_lpu_camera(camera)
-    laser = calibrate_lpu(list(laser_views), camera, board, tuple(grid_shape), axes=axes, hint=hint, nominal=nominal, centring=centring,
-                          complete_corners=complete_corners)  # fmt: skip
+    laser = calibrate_lpu(list(laser_views), camera, board, tuple(grid_shape), axes=axes, hint=hint,
+                          nominal=nominal, centring=centring, complete_corners=complete_corners)  # fmt: skip
     refined = refine_rig(laser, camera, intrinsics_board_views(camera_fit), joint=joint, fix_k3=fix_k3)
-    return RigCalibration(rig=refined.rig, rig_beam_lines=refined.rig_beam_lines, laser=laser, camera_calibration=camera_fit,
-                          joint=refined.joint, camera_choice=None, uncertainty=refined.uncertainty,
+    return RigCalibration(rig=refined.rig, rig_beam_lines=refined.rig_beam_lines, laser=laser,
+                          camera_calibration=camera_fit, joint=refined.joint, camera_choice=None,
+                          uncertainty=refined.uncertainty,
                           warnings=tuple(camera_fit.warnings) + refined.warnings)  # fmt: skip

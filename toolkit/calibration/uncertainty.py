@@ -5,9 +5,9 @@ over the working depth range, absolute and after the best rigid motion.
 The parameters are the 9 intrinsics and the 7 parametric-LPU parameters of
 :class:`~vocalgrid.toolkit.calibration.JointCalibration` (``frame_covariance``). The expected error of a
 triangulated point is first-order propagation: the pixel of a dot is what the camera really saw, the rig
-that turns it into a point is uncertain, ``δX = (∂X/∂θ) δθ`` with ``δθ ~ N(0, Σ)``. "After a rigid fit" removes,
-per plane, the part of the error field that a rotation + translation of the whole point set explains (a
-frame that is turned or shifted as a whole, which is what principal-point and focal-length errors do): what
+that turns it into a point is uncertain, ``δX = (∂X/∂θ) δθ`` with ``δθ ~ N(0, Σ)``. "After a rigid fit"
+removes, per plane, the part of the error field that a rotation + translation of the whole point set explains
+(a frame that is turned or shifted as a whole, which is what principal-point and focal-length errors do): what
 is left distorts the shape. Dot-localisation noise at measurement time comes on top of both.
 """
 
@@ -64,8 +64,8 @@ class RigUncertainty:
     def as_dict(self) -> dict[str, object]:
         """JSON-friendly (the rig file's ``uncertainty`` block)."""
         return {
-            "std_fx_px": self.std_fx_px, "std_fy_px": self.std_fy_px, "std_cx_px": self.std_cx_px, "std_cy_px": self.std_cy_px,
-            "std_origin_mm": self.std_origin_mm.tolist(),
+            "std_fx_px": self.std_fx_px, "std_fy_px": self.std_fy_px, "std_cx_px": self.std_cx_px,
+            "std_cy_px": self.std_cy_px, "std_origin_mm": self.std_origin_mm.tolist(),
             "beam_direction_std_deg": self.beam_direction_std_deg.tolist(),
             "beam_direction_std_deg_median": float(np.nanmedian(self.beam_direction_std_deg)),
             "beam_direction_std_deg_max": float(np.nanmax(self.beam_direction_std_deg)),
@@ -73,23 +73,27 @@ class RigUncertainty:
             "depths_mm": self.depths_mm.tolist(),
             "expected_triangulation_rms_mm": self.triangulation_mm.tolist(),
             "expected_triangulation_rms_after_rigid_fit_mm": self.triangulation_rigid_mm.tolist(),
-            "note": "1 sigma from the calibration's covariance; dot-localisation noise at measurement time comes on top",
+            "note": "1 sigma from the calibration's covariance; dot-localisation noise at measurement time "
+                    "comes on top",
         }  # fmt: skip
 
 
 def _perturbed(rig: Rig, theta: np.ndarray) -> tuple[Camera, ParametricLaserProjector]:
     cam, p = rig.camera, rig.projector
     assert isinstance(p, ParametricLaserProjector)
-    camera = Camera(fx_px=cam.fx_px + theta[0], fy_px=cam.fy_px + theta[1], cx_px=cam.cx_px + theta[2], cy_px=cam.cy_px + theta[3],
-                    width_px=cam.width_px, height_px=cam.height_px, distortion=tuple(np.asarray(cam.distortion) + theta[4:9]))  # fmt: skip
+    camera = Camera(fx_px=cam.fx_px + theta[0], fy_px=cam.fy_px + theta[1], cx_px=cam.cx_px + theta[2],
+                    cy_px=cam.cy_px + theta[3], width_px=cam.width_px, height_px=cam.height_px,
+                    distortion=tuple(np.asarray(cam.distortion) + theta[4:9]))  # fmt: skip
     R = Rotation.from_rotvec(theta[12:15]).as_matrix() @ p.R_cam_from_lpu
-    projector = ParametricLaserProjector(grid_shape=p.grid_shape, origin_mm=p.origin_mm + theta[9:12], R_cam_from_lpu=R,
-                                         beam_spacing_rad=p.beam_spacing_rad + theta[15], centring=p.centring, mirrored=p.mirrored)  # fmt: skip
+    projector = ParametricLaserProjector(grid_shape=p.grid_shape, origin_mm=p.origin_mm + theta[9:12],
+                                         R_cam_from_lpu=R, beam_spacing_rad=p.beam_spacing_rad + theta[15],
+                                         centring=p.centring, mirrored=p.mirrored)  # fmt: skip
     return camera, projector
 
 
 def _rigid_residual(points: np.ndarray, field: np.ndarray) -> np.ndarray:
-    """``field`` (M·3, K) with its least-squares rigid part (rotation about the centroid + translation) removed."""
+    """``field`` (M·3, K) with its least-squares rigid part (rotation about the centroid + translation)
+    removed."""
     m = len(points)
     centred = points - points.mean(axis=0)
     basis = np.zeros((m, 3, 6))
@@ -181,7 +185,8 @@ def rig_uncertainty(rig: Rig, frame_covariance: np.ndarray, depths_mm: Sequence[
         tri_rigid.append(float(np.sqrt(np.sum(_rigid_residual(x0, field) ** 2) / m)))
     std = np.sqrt(np.clip(np.diag(cov), 0, None))
     return RigUncertainty(
-        std_fx_px=float(std[0]), std_fy_px=float(std[1]), std_cx_px=float(std[2]), std_cy_px=float(std[3]), std_origin_mm=std[9:12],
-        beam_direction_std_deg=np.degrees(np.sqrt(np.clip(dir_var, 0, None))), beam_origin_std_mm=float(np.sqrt(np.sum(std[9:12] ** 2))),
-        depths_mm=depths, triangulation_mm=np.array(tri), triangulation_rigid_mm=np.array(tri_rigid), n_beams=np.array(counts),
+        std_fx_px=float(std[0]), std_fy_px=float(std[1]), std_cx_px=float(std[2]), std_cy_px=float(std[3]),
+        std_origin_mm=std[9:12], beam_direction_std_deg=np.degrees(np.sqrt(np.clip(dir_var, 0, None))),
+        beam_origin_std_mm=float(np.sqrt(np.sum(std[9:12] ** 2))), depths_mm=depths,
+        triangulation_mm=np.array(tri), triangulation_rigid_mm=np.array(tri_rigid), n_beams=np.array(counts),
     )  # fmt: skip

@@ -26,8 +26,9 @@ __all__ = [
 ]
 
 #: Sane distances between neighbouring laser dots (px), where one is given (``spacing_px``, the ends of
-#: ``spacing_range_px``): 3 … 512 px (the HLE rig's are 6–12 px in 256 × 512 frames). A value outside is refused
-#: before any work: the filters and windows grow with the spacing (10⁵ px would ask for a 27 GiB array).
+#: ``spacing_range_px``): 3 … 512 px (the HLE rig's are 6–12 px in 256 × 512 frames). A value outside is
+#: refused before any work: the filters and windows grow with the spacing (10⁵ px would ask for a 27 GiB
+#: array).
 DOT_SPACING_RANGE_PX = (3.0, 512.0)
 
 #: Most iterations of a centroid (``centroid_iterations``, ``iterations``): they converge in a handful.
@@ -35,7 +36,8 @@ ITERATIONS_MAX = 100
 
 
 def check_spacing_px(value: object, name: str = "spacing_px") -> float:
-    """``value`` as a float, or ``ValueError`` naming ``name`` unless it lies in :data:`DOT_SPACING_RANGE_PX`."""
+    """``value`` as a float, or ``ValueError`` naming ``name`` unless it lies
+    in :data:`DOT_SPACING_RANGE_PX`."""
     low, high = DOT_SPACING_RANGE_PX
     try:
         spacing = float(value)  # type: ignore[arg-type]
@@ -45,7 +47,8 @@ def check_spacing_px(value: object, name: str = "spacing_px") -> float:
         ) from None
     if not (math.isfinite(spacing) and low <= spacing <= high):
         raise ValueError(
-            f"{name} = {value!r} is outside the sane range {low:g} … {high:g} px (the distance between neighbouring laser dots)"
+            f"{name} = {value!r} is outside the sane range {low:g} … {high:g} px (the distance between "
+            "neighbouring laser dots)"
         )
     return spacing
 
@@ -61,8 +64,8 @@ def check_iterations(value: object, name: str) -> None:
 
 
 def as_frame(frame: np.ndarray) -> np.ndarray:
-    """The detector's frame as float32, or ``ValueError``: a monochrome, finite (H, W) array of numbers, H, W ≥ 3,
-    within the size limit (:func:`check_frame_size`) and of grey levels that do not wrap (no int8).
+    """The detector's frame as float32, or ``ValueError``: a monochrome, finite (H, W) array of numbers, H, W
+    ≥ 3, within the size limit (:func:`check_frame_size`) and of grey levels that do not wrap (no int8).
 
     :func:`vocalgrid.toolkit.checks.as_grey_frame` with colour refused and sides of at least 3 px.
     """
@@ -70,7 +73,8 @@ def as_frame(frame: np.ndarray) -> np.ndarray:
 
 
 def as_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str) -> np.ndarray | None:
-    """``mask`` as a bool array of the frame's ``shape`` (None stays None), or ``ValueError`` naming ``name``."""
+    """``mask`` as a bool array of the frame's ``shape`` (None stays None), or ``ValueError`` naming
+    ``name``."""
     if mask is None:
         return None
     array = np.asarray(mask)

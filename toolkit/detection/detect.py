@@ -87,8 +87,8 @@ def detect_dots(
     ------
     ValueError
         If the frame is not a finite 2-D array or is larger than
-        :data:`~vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX` (4096 × 4096 px), a mask has the wrong shape or an
-        option is out of range (refused before any work, naming the option and its range).
+        :data:`~vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX` (4096 × 4096 px), a mask has the wrong shape or
+        an option is out of range (refused before any work, naming the option and its range).
 
     Examples
     --------
@@ -203,7 +203,8 @@ def detect_dots_video(
                     frames[f], spacing_px=spacing_px, earlier=key, **options
                 )
             else:
-                followed = follow_dots(frames[f], followed, spacing_px=spacing_px, **follow_options)  # type: ignore[arg-type]
+                followed = follow_dots(frames[f], followed, spacing_px=spacing_px,
+                                       **follow_options)  # type: ignore[arg-type]
             dots = _inside_masks(followed.dots, roi_mask, exclude)
         result.append(dots)
         if progress is not None:
@@ -212,7 +213,8 @@ def detect_dots_video(
 
 
 def _inside_masks(dots: Dots, roi_mask: np.ndarray | None, exclude_mask: np.ndarray | None) -> Dots:
-    """The dots whose rounded centre lies inside ``roi_mask`` and outside ``exclude_mask`` (either optional)."""
+    """The dots whose rounded centre lies inside ``roi_mask`` and outside ``exclude_mask`` (either
+    optional)."""
     if not len(dots) or (roi_mask is None and exclude_mask is None):
         return dots
     keep = np.ones(len(dots), bool)

@@ -101,7 +101,8 @@ class Dots:
         score = np.asarray(self.score, dtype=np.float64).reshape(-1)
         if not (len(peak) == len(score) == len(uv)):
             raise ValueError(
-                f"Dots fields must have the same length, got uv_px {len(uv)}, peak {len(peak)}, score {len(score)}"
+                f"Dots fields must have the same length, got uv_px {len(uv)}, peak {len(peak)}, score "
+                f"{len(score)}"
             )
         object.__setattr__(self, "uv_px", uv)
         object.__setattr__(self, "peak", peak)
@@ -165,9 +166,9 @@ def _clip_index(index: np.ndarray, size: int) -> np.ndarray:
 def detect_dots_at_spacing(frame: np.ndarray, *, spacing_px: float, roi_mask: np.ndarray | None = None,
                            exclude_mask: np.ndarray | None = None, **options: Any) -> Dots:
     """The detector at a given dot spacing (px): :func:`vocalgrid.toolkit.detection.detect_dots` with
-    ``spacing_px`` required, which never estimates it (the spacing estimator detects dots with this at its trial
-    spacings). ``options`` are :func:`~vocalgrid.toolkit.detection.detect_dots`' (``dot_sigma_px``, ``min_snr``,
-    …, the same defaults); the masks as there.
+    ``spacing_px`` required, which never estimates it (the spacing estimator detects dots with this at its
+    trial spacings). ``options`` are :func:`~vocalgrid.toolkit.detection.detect_dots`' (``dot_sigma_px``,
+    ``min_snr``, …, the same defaults); the masks as there.
 
     Parameters
     ----------
@@ -219,8 +220,8 @@ def _detect(
     max_brightness_ratio: float,
     lattice_support: bool = True,
 ) -> tuple[Dots, np.ndarray, float]:
-    """:func:`detect_dots_at_spacing`, also returning each dot's local noise level and the frame's strength floor
-    (what :func:`follow_dots` needs to go on judging the dots in the frames after)."""
+    """:func:`detect_dots_at_spacing`, also returning each dot's local noise level and the frame's strength
+    floor (what :func:`follow_dots` needs to go on judging the dots in the frames after)."""
     spacing_px = check_spacing_px(spacing_px)  # before any work on the frame
     check_iterations(centroid_iterations, "centroid_iterations")
     image = as_frame(frame)
@@ -231,8 +232,8 @@ def _detect(
         raise ValueError(f"dot_sigma_px must lie in [0.3, spacing_px], got {dot_sigma_px!r}")
     if min_snr <= 0 or not 0 < max_ring_ratio <= 1 or max_elongation < 1 or centroid_iterations < 1:
         raise ValueError(
-            "need min_snr > 0, 0 < max_ring_ratio <= 1, max_elongation >= 1 and centroid_iterations >= 1, got "
-            f"{min_snr!r}, {max_ring_ratio!r}, {max_elongation!r}, {centroid_iterations!r}"
+            "need min_snr > 0, 0 < max_ring_ratio <= 1, max_elongation >= 1 and centroid_iterations >= 1, "
+            f"got {min_snr!r}, {max_ring_ratio!r}, {max_elongation!r}, {centroid_iterations!r}"
         )
     height, width = image.shape
     smooth = cv2.GaussianBlur(image, (0, 0), sigma)
@@ -410,7 +411,8 @@ def _detect(
     )
 
 
-#: A weak dot accepted by the lattice is followed while its response stays above this share of the weakest such.
+#: A weak dot accepted by the lattice is followed while its response stays above this share of the weakest
+#: such.
 _FOLLOW_FLOOR_MARGIN = 0.8
 
 def _gaussian_centroid(
@@ -543,7 +545,8 @@ def _window_centroid(
 def detect_dots_to_follow(
     frame: np.ndarray, *, spacing_px: float, earlier: FollowedDots | None = None, **options: Any
 ) -> FollowedDots:
-    """A full :func:`~vocalgrid.toolkit.detection.detect_dots` of a key frame, in the form :func:`follow_dots` continues from.
+    """A full :func:`~vocalgrid.toolkit.detection.detect_dots` of a key frame, in the form :func:`follow_dots`
+    continues from.
 
     ``earlier``: the key frame before (its :func:`detect_dots_to_follow`); its dots that this frame does not
     show (more than half a spacing from every dot found here: gone into the open glottis, say) are kept as
@@ -636,13 +639,14 @@ def follow_dots(
     """The dots of ``previous`` found again in the next ``frame`` of a video, by a local search.
 
     At 4000 frames/s a dot moves well under a pixel from one frame to the next, so each one is re-centred
-    where it was last seen: the same Gaussian-weighted centroid as :func:`~vocalgrid.toolkit.detection.detect_dots` (on the frame minus
-    its smooth background, above the window's median), started from there and kept within a third of a
-    spacing of it. A dot is seen while its band-passed response stays above ``min_snr`` times its noise
-    level and above the video's strength floor; one that is not keeps its last place and is looked for there
-    in the next frames (a dot that went into the opening glottis comes back where it left); of two dots that
-    run into each other the weaker is dropped. New dots are not searched for: a full detection of a later key
-    frame finds them. About a sixth of the work of a full detection (less in :func:`follow_dots_batch`).
+    where it was last seen: the same Gaussian-weighted centroid
+    as :func:`~vocalgrid.toolkit.detection.detect_dots` (on the frame minus its smooth background, above the
+    window's median), started from there and kept within a third of a spacing of it. A dot is seen while its
+    band-passed response stays above ``min_snr`` times its noise level and above the video's strength floor;
+    one that is not keeps its last place and is looked for there in the next frames (a dot that went into the
+    opening glottis comes back where it left); of two dots that run into each other the weaker is dropped. New
+    dots are not searched for: a full detection of a later key frame finds them. About a sixth of the work of
+    a full detection (less in :func:`follow_dots_batch`).
 
     Parameters
     ----------
@@ -826,9 +830,10 @@ def dot_snr_map(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The detector's band-passed response in units of the local noise, and the smooth background.
 
-    ``snr`` (H, W): what :func:`~vocalgrid.toolkit.detection.detect_dots` thresholds (a dot of this frame scores about its ``score``
-    there); ``background`` (H, W): the frame blurred at the detector's background scale (a quarter of a
-    spacing: the tissue brightness a dot sits on). Used to ask whether a dot *would* have been seen at a place where none was found.
+    ``snr`` (H, W): what :func:`~vocalgrid.toolkit.detection.detect_dots` thresholds (a dot of this frame
+    scores about its ``score`` there); ``background`` (H, W): the frame blurred at the detector's background
+    scale (a quarter of a spacing: the tissue brightness a dot sits on). Used to ask whether a dot *would*
+    have been seen at a place where none was found.
 
     Parameters
     ----------
@@ -867,7 +872,8 @@ def dot_snr_map(
 
 
 def _suppress_close(rows: np.ndarray, cols: np.ndarray, strength: np.ndarray, *, radius: float) -> np.ndarray:
-    """Indices of maxima kept after dropping any maximum within ``radius`` of a stronger (or equal, earlier) one."""
+    """Indices of maxima kept after dropping any maximum within ``radius`` of a stronger (or equal, earlier)
+    one."""
     if rows.size < 2:
         return np.arange(rows.size)
     points = np.stack([cols, rows], axis=-1).astype(float)

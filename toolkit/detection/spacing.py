@@ -15,10 +15,11 @@ Without a rig any period from 4 px up to a quarter of the frame is possible, and
 spectrum alone is often wrong there: tissue texture, noise and highlights put peaks at 4 px or at several
 spacings. So the frame's dots decide first (:func:`_lattice_scale_scan`): dots are detected at a ladder of
 trial spacings (by the detector at a given spacing, :mod:`.dots`), and at each the dots with three of their
-four lattice neighbours (:mod:`.lattice`) where the lattice's two steps put them are counted. A laser grid gives the most such dots over a band of trial spacings around its
-own. The spectrum is searched inside that band, and its answer is refined to the mean length of the two
-lattice steps of the dots detected at it (:func:`_lattice_refined`). Measured on 24 realistic renders
-(``BENCHMARKS.md``): right on all 24, where the spectrum alone was right on 8.
+four lattice neighbours (:mod:`.lattice`) where the lattice's two steps put them are counted. A laser grid
+gives the most such dots over a band of trial spacings around its own. The spectrum is searched inside that
+band, and its answer is refined to the mean length of the two lattice steps of the dots detected at it
+(:func:`_lattice_refined`). Measured on 24 realistic renders (``BENCHMARKS.md``): right on all 24, where the
+spectrum alone was right on 8.
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ __all__ = [
 #: endoscope (20 mm) to a far one (150 mm); wide on purpose, the frame picks the spacing inside it.
 DEFAULT_DEPTH_RANGE_MM = (20.0, 150.0)
 
-#: Least power (share of the winning peak's) at both fundamentals before the winner counts as a diagonal harmonic.
+#: Least power (share of the winning peak's) at both fundamentals before the winner counts as a diagonal
+#: harmonic.
 _FUNDAMENTAL_SHARE = 0.5
 
 
@@ -129,8 +131,8 @@ def estimate_dot_spacing_px(
     depth_range_mm : (near, far), optional
         Working depth range for ``rig`` (default :data:`DEFAULT_DEPTH_RANGE_MM`).
     spacing_range_px : (low, high), optional
-        Explicit search range (px), inside :data:`~vocalgrid.toolkit.detection.DOT_SPACING_RANGE_PX`; overrides
-        the rig's.
+        Explicit search range (px), inside :data:`~vocalgrid.toolkit.detection.DOT_SPACING_RANGE_PX`;
+        overrides the rig's.
 
     Returns
     -------
@@ -241,8 +243,9 @@ def _search_range(
         if low > reach:
             near, far = DEFAULT_DEPTH_RANGE_MM if depth_range_mm is None else depth_range_mm
             raise ValueError(
-                f"over the working depths {near:g}–{far:g} mm the rig's dots would be at least {low / 0.85:.0f} px "
-                f"apart, too far for a {width}x{height} frame to show a dot pattern; check the depth range"
+                f"over the working depths {near:g}–{far:g} mm the rig's dots would be at least "
+                f"{low / 0.85:.0f} px apart, too far for a {width}x{height} frame to show a dot pattern; "
+                "check the depth range"
             )
         return low, min(high, reach)
     return 4.0, max(6.0, min(height, width) / 4.0)

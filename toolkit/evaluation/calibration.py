@@ -46,8 +46,8 @@ class CalibrationErrors:
     held_out_depth_mm : float
     n_beams_triangulated : int
     triangulation_rigid_rms_mm : float
-        RMS after the best rigid motion (rotation + translation) of the triangulated points onto the true ones:
-        what is left when a frame that is turned or shifted as a whole is forgiven (shape error).
+        RMS after the best rigid motion (rotation + translation) of the triangulated points onto the true
+        ones: what is left when a frame that is turned or shifted as a whole is forgiven (shape error).
     held_out_tilt_deg : float
         Tilt of the held-out plane about the camera x axis.
     """
@@ -166,7 +166,8 @@ def calibration_errors(
     estimated, truth : Rig
         Same image size and grid shape.
     held_out_depth_mm : float
-        Depth (on the optical axis) of the plane on which the true dots are triangulated with the estimated rig.
+        Depth (on the optical axis) of the plane on which the true dots are triangulated with the estimated
+        rig.
     held_out_tilt_deg : float
         Tilt of that plane about the camera x axis (degrees; 0: fronto-parallel).
 
@@ -185,7 +186,8 @@ def calibration_errors(
         raise ValueError(f"grid shapes differ: estimated {estimated.grid_shape}, truth {truth.grid_shape}")
     if estimated.camera.image_size_px != truth.camera.image_size_px:
         raise ValueError(
-            f"image sizes differ: estimated {estimated.camera.image_size_px}, truth {truth.camera.image_size_px}"
+            f"image sizes differ: estimated {estimated.camera.image_size_px}, truth "
+            f"{truth.camera.image_size_px}"
         )
     ce, ct = estimated.camera, truth.camera
     eo, ed = estimated.beams()

@@ -159,8 +159,8 @@ def regular_lattice_dots(
     uv_px: np.ndarray, spacing_px: float, *, min_neighbours: int = 2, tolerance: float = 0.3
 ) -> np.ndarray:
     """(M,) bool: the dots with at least ``min_neighbours`` of their four lattice neighbours (one step of the
-    image lattice, :func:`vocalgrid.toolkit.detection.lattice.lattice_basis`, within ``tolerance`` spacings) among
-    the dots. All False when no lattice is found.
+    image lattice, :func:`vocalgrid.toolkit.detection.lattice.lattice_basis`, within ``tolerance`` spacings)
+    among the dots. All False when no lattice is found.
 
     Parameters
     ----------

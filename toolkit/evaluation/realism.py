@@ -448,7 +448,8 @@ TOPHAT_SIZE_PX = 9
 RING_INNER_PX = 3
 #: ... to this far.
 RING_OUTER_PX = 12
-#: The field of view is eroded by this margin (px) before anything is measured in it (its soft edge is no tissue edge).
+#: The field of view is eroded by this margin (px) before anything is measured in it (its soft edge is no
+#: tissue edge).
 FOV_MARGIN_PX = 8
 #: Fewest glottis pixels (inside the field of view) for the glottis ÷ ring figure.
 MIN_GLOTTIS_PX = 30
@@ -503,7 +504,8 @@ def field_of_view_disc(
 
 
 def _masked_blur(image: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
-    """Gaussian blur of ``image`` over ``mask`` only (normalised convolution): no light leaks in from outside."""
+    """Gaussian blur of ``image`` over ``mask`` only (normalised convolution): no light leaks in from
+    outside."""
     weight = mask.astype(np.float32)
     num = cv2.GaussianBlur(image * weight, (0, 0), sigmaX=sigma_px, borderType=cv2.BORDER_CONSTANT)
     den = cv2.GaussianBlur(weight, (0, 0), sigmaX=sigma_px, borderType=cv2.BORDER_CONSTANT)

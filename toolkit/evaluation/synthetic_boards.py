@@ -26,8 +26,8 @@ __all__ = ["SyntheticBoardViews", "ENDOSCOPE_BOARD", "endoscope_camera", "wide_a
 ENDOSCOPE_BOARD = BoardSpec(kind="checkerboard", squares=(11, 8), square_mm=2.0)
 
 
-#: The lens of :func:`endoscope_camera` per distortion model: focal length as a fraction of the image width and
-#: the distortion coefficients.
+#: The lens of :func:`endoscope_camera` per distortion model: focal length as a fraction of the image width
+#: and the distortion coefficients.
 _LENSES = {
     "opencv5": (0.54, (-0.30, 0.09, 4e-4, -3e-4, 0.0)),
     "opencv8": (0.54, (0.40, 0.05, 4e-4, -3e-4, 0.0, 0.75, 0.12, 0.0)),
@@ -104,7 +104,8 @@ class SyntheticBoardViews:
 
 
 def _rotation(rng: np.random.Generator, max_tilt_deg: float) -> np.ndarray:
-    """A board turned by up to ``max_tilt_deg`` about the camera's x and y axes and by any angle about its normal."""
+    """A board turned by up to ``max_tilt_deg`` about the camera's x and y axes and by any angle about its
+    normal."""
     roll = rng.uniform(-math.pi, math.pi)
     tilt_x, tilt_y = np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg, 2))
     Rz = cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
@@ -163,9 +164,9 @@ def wide_angle_checkerboard_views(
     rng = np.random.default_rng(rng)
     camera = endoscope_camera(image_size_px, model=model) if camera is None else camera
     width, height = camera.image_size_px
-    # every output pixel's 2 × 2 samples as normalised (undistorted) image coordinates, once for all views: exact on
-    # every 4th sample along both axes (nodes placed so that cv2.resize's ×4 puts them where they belong), bilinear
-    # between (the map is smooth: at most 0.0015 px off in the image, median 0.0003 px)
+    # every output pixel's 2 × 2 samples as normalised (undistorted) image coordinates, once for all views:
+    # exact on every 4th sample along both axes (nodes placed so that cv2.resize's ×4 puts them where they
+    # belong), bilinear between (the map is smooth: at most 0.0015 px off in the image, median 0.0003 px)
     fine, step = 2, 4
     nx, ny = -(-fine * width // step), -(-fine * height // step)
     nodes_u = (step * np.arange(nx) + 0.5 * (step - 1) + 0.5) / fine - 0.5
@@ -174,7 +175,9 @@ def wide_angle_checkerboard_views(
     node_uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
     if camera.distortion_model == "opencv5":  # (as the first version: the same views, byte for byte)
         nodes = cv2.undistortPointsIter(node_uv.reshape(-1, 1, 2), camera.K, camera.distortion_coefficients,
-                                        None, None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12))  # fmt: skip
+                                        None, None,
+                                        (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40,
+                                         1e-12))  # fmt: skip
     else:  # any other model through the camera's exact inverse; pixels without one see the background
         rays = camera.unproject(node_uv)
         nodes = np.nan_to_num(rays[:, :2] / rays[:, 2:3], nan=-1e6)
@@ -198,8 +201,10 @@ def wide_angle_checkerboard_views(
     texture = cv2.copyMakeBorder(pattern, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255.0)
     texture = 30.0 + texture * (160.0 / 255.0)  # black 30, white 190 grey levels before vignetting
     width_mm, height_mm = board.size_mm
-    edge_mm = np.stack([np.r_[np.linspace(-1, sx + 1, 40), np.full(40, sx + 1), np.linspace(sx + 1, -1, 40), np.full(40, -1)],
-                        np.r_[np.full(40, -1), np.linspace(-1, sy + 1, 40), np.full(40, sy + 1), np.linspace(sy + 1, -1, 40)],
+    edge_mm = np.stack([np.r_[np.linspace(-1, sx + 1, 40), np.full(40, sx + 1), np.linspace(sx + 1, -1, 40),
+                              np.full(40, -1)],
+                        np.r_[np.full(40, -1), np.linspace(-1, sy + 1, 40), np.full(40, sy + 1),
+                              np.linspace(sy + 1, -1, 40)],
                         np.zeros(160)], axis=-1) * board.square_mm  # fmt: skip
     corners = board.corner_xyz_mm()
     images, jpegs, truths, rvecs, tvecs = [], [], [], [], []
@@ -271,5 +276,6 @@ def wide_angle_checkerboard_views(
         truths.append(camera.project(corners @ R.T + t))
         rvecs.append(cv2.Rodrigues(R)[0].ravel())
         tvecs.append(t)
-    return SyntheticBoardViews(images=tuple(images), jpeg=tuple(jpegs), truth_uv_px=np.asarray(truths), rvecs=np.asarray(rvecs),
-                               tvecs=np.asarray(tvecs), camera=camera, board=board)  # fmt: skip
+    return SyntheticBoardViews(images=tuple(images), jpeg=tuple(jpegs), truth_uv_px=np.asarray(truths),
+                               rvecs=np.asarray(rvecs), tvecs=np.asarray(tvecs), camera=camera,
+                               board=board)  # fmt: skip

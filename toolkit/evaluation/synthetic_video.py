@@ -199,9 +199,10 @@ def faint_frame_without_x_end(
     *,
     rng: np.random.Generator | int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A :func:`faint_dot_frame` of ``rig`` with its LPU turned by ``turn_rad`` (rotation vector, camera frame)
-    on a plane at ``depth_mm``, whose tissue goes dark just inside the grid's left x end. For the HLE rig the
-    right x end lies beyond the image, so the frame shows no x end of the grid, as the real HLE frame DD.
+    """A :func:`faint_dot_frame` of ``rig`` with its LPU turned by ``turn_rad`` (rotation vector, camera
+    frame) on a plane at ``depth_mm``, whose tissue goes dark just inside the grid's left x end. For the HLE
+    rig the right x end lies beyond the image, so the frame shows no x end of the grid, as the real HLE frame
+    DD.
 
     Returns the frame and the true pixels (N, 2) and 3-D hits (N, 3) of the dots drawn.
 

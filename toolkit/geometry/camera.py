@@ -58,9 +58,9 @@ PRINCIPAL_POINT_REACH = 10.0
 #: The distortion models a :class:`Camera` may have, with the names of their coefficients in OpenCV's order:
 #: ``opencv5`` — OpenCV's classic model (``cv2.projectPoints`` with 5 coefficients; the default, and what the
 #: HLE files and every rig file without a model hold); ``opencv8`` — OpenCV's rational model
-#: (``CALIB_RATIONAL_MODEL``: the radial factor ``(1 + k1 r² + k2 r⁴ + k3 r⁶) / (1 + k4 r² + k5 r⁴ + k6 r⁶)``);
-#: ``fisheye`` — OpenCV's ``cv2.fisheye`` equidistant model (``θd = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)``,
-#: θ the angle off the optical axis).
+#: (``CALIB_RATIONAL_MODEL``: the radial factor ``(1 + k1 r² + k2 r⁴ + k3 r⁶) / (1 + k4 r² + k5 r⁴ + k6
+#: r⁶)``); ``fisheye`` — OpenCV's ``cv2.fisheye`` equidistant model (``θd = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4
+#: θ⁸)``, θ the angle off the optical axis).
 DISTORTION_MODELS: dict[str, tuple[str, ...]] = {
     "opencv5": ("k1", "k2", "p1", "p2", "k3"),
     "opencv8": ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
@@ -90,7 +90,8 @@ def _model_of(distortion: np.ndarray, model: str | None) -> str:
         by_length = {5: "opencv5", 8: "opencv8"}
         if distortion.size not in by_length:
             raise ValueError(
-                f"distortion has {distortion.size} coefficients; give model= (one of {', '.join(DISTORTION_MODELS)})"
+                f"distortion has {distortion.size} coefficients; give model= (one of "
+                f"{', '.join(DISTORTION_MODELS)})"
             )
         return by_length[distortion.size]
     if model not in DISTORTION_MODELS:
@@ -103,7 +104,8 @@ def _model_of(distortion: np.ndarray, model: str | None) -> str:
 
 
 def _rational(r2: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Radial factor of the pinhole models at ``r2 = r²`` and its derivative by ``r2`` (c: 5 or 8 coefficients)."""
+    """Radial factor of the pinhole models at ``r2 = r²`` and its derivative by ``r2`` (c: 5 or 8
+    coefficients)."""
     k1, k2, k3 = c[0], c[1], c[4]
     num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     d_num = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)
@@ -160,7 +162,8 @@ def distort_normalized(xy: np.ndarray, distortion: np.ndarray, *, model: str | N
 
 
 def _distortion_jacobian(xy: np.ndarray, distortion: np.ndarray) -> np.ndarray:
-    """Jacobian ``d distorted / d ideal`` of :func:`distort_normalized` for the pinhole models, shape (..., 2, 2)."""
+    """Jacobian ``d distorted / d ideal`` of :func:`distort_normalized` for the pinhole models, shape (..., 2,
+    2)."""
     c = np.asarray(distortion, dtype=float)
     p1, p2 = c[2], c[3]
     x, y = xy[..., 0], xy[..., 1]
@@ -230,10 +233,10 @@ def undistort_normalized(
 ) -> np.ndarray:
     """Invert :func:`distort_normalized` by Newton's method (exact to float precision).
 
-    The pinhole models are inverted by a 2-D Newton iteration on the forward model; the fisheye model (radially
-    symmetric) by a 1-D Newton iteration on ``θd(θ)``. Points where the iteration does not converge, or converges
-    to a point beyond :func:`max_valid_radius` (a second branch of the map), come back as NaN rather than as a
-    silently wrong value.
+    The pinhole models are inverted by a 2-D Newton iteration on the forward model; the fisheye model
+    (radially symmetric) by a 1-D Newton iteration on ``θd(θ)``. Points where the iteration does not converge,
+    or converges to a point beyond :func:`max_valid_radius` (a second branch of the map), come back as NaN
+    rather than as a silently wrong value.
 
     Parameters
     ----------
@@ -281,7 +284,8 @@ def undistort_normalized(
 
 
 def _undistort_fisheye(target: np.ndarray, c: np.ndarray, r_max: float) -> np.ndarray:
-    """The fisheye inverse: θ from ``θd = |target|`` by Newton's method, then ``r = tan θ`` along the same direction."""
+    """The fisheye inverse: θ from ``θd = |target|`` by Newton's method, then ``r = tan θ`` along the same
+    direction."""
     theta_max = math.atan(r_max) if math.isfinite(r_max) else 0.5 * math.pi
     rd = np.linalg.norm(target, axis=-1)
     theta = np.minimum(rd, theta_max)
@@ -313,9 +317,10 @@ def camera_range_problems(
 ) -> list[tuple[str, str]]:
     """``(value name, message)`` for every camera value outside its sane range (empty: all sane).
 
-    Names are ``width_px``, ``height_px``, ``fx_px``, ``fy_px``, ``cx_px``, ``cy_px`` and the coefficient names
-    of ``distortion_model`` (:data:`DISTORTION_MODELS`, limits :data:`MODEL_DISTORTION_LIMITS`); the message
-    states the value and the range, e.g. ``"fx_px = 1e+308 px is outside the sane range 1 … 1e+06 px"``.
+    Names are ``width_px``, ``height_px``, ``fx_px``, ``fy_px``, ``cx_px``, ``cy_px`` and the coefficient
+    names of ``distortion_model`` (:data:`DISTORTION_MODELS`, limits :data:`MODEL_DISTORTION_LIMITS`); the
+    message states the value and the range, e.g. ``"fx_px = 1e+308 px is outside the sane range 1 …
+    1e+06 px"``.
 
     Parameters
     ----------
@@ -418,8 +423,8 @@ class Camera:
             others = [m for m, names in DISTORTION_MODELS.items() if len(names) == coeffs.size]
             hint = f" (give distortion_model={others[0]!r})" if others else ""
             raise ValueError(
-                f"Camera.distortion: the {model} model has {n} coefficients ({', '.join(DISTORTION_MODELS[model])}), "
-                f"got {coeffs.size}{hint}"
+                f"Camera.distortion: the {model} model has {n} coefficients "
+                f"({', '.join(DISTORTION_MODELS[model])}), got {coeffs.size}{hint}"
             )
         require_finite(coeffs, "Camera.distortion")
         object.__setattr__(self, "distortion", tuple(float(c) for c in coeffs))
@@ -482,12 +487,14 @@ class Camera:
 
     @property
     def distortion_names(self) -> tuple[str, ...]:
-        """Names of the coefficients of :attr:`distortion` (``("k1", "k2", "p1", "p2", "k3")`` for ``opencv5``)."""
+        """Names of the coefficients of :attr:`distortion` (``("k1", "k2", "p1", "p2", "k3")`` for
+        ``opencv5``)."""
         return DISTORTION_MODELS[self.distortion_model]
 
     @property
     def is_fisheye(self) -> bool:
-        """Whether the model is ``cv2.fisheye``'s (OpenCV's pinhole functions cannot take its coefficients)."""
+        """Whether the model is ``cv2.fisheye``'s (OpenCV's pinhole functions cannot take its
+        coefficients)."""
         return self.distortion_model == "fisheye"
 
     @property
@@ -547,7 +554,8 @@ class Camera:
         return self.normalized_to_pixels(self.distort(xy))
 
     def distort(self, xy: np.ndarray) -> np.ndarray:
-        """Apply this camera's distortion model to ideal normalised coordinates (..., 2) (:func:`distort_normalized`)."""
+        """Apply this camera's distortion model to ideal normalised coordinates (..., 2)
+        (:func:`distort_normalized`)."""
         return distort_normalized(
             np.asarray(xy, dtype=float), self.distortion_coefficients, model=self.distortion_model
         )
@@ -563,7 +571,8 @@ class Camera:
         return max_valid_radius(self.distortion_coefficients, model=self.distortion_model)
 
     def unproject(self, uv_px: np.ndarray) -> np.ndarray:
-        """Unit viewing rays (camera frame) of distorted pixel positions: the exact inverse of :meth:`project`.
+        """Unit viewing rays (camera frame) of distorted pixel positions: the exact inverse
+        of :meth:`project`.
 
         Parameters
         ----------
@@ -593,7 +602,8 @@ class Camera:
         )
 
     def contains(self, uv_px: np.ndarray, *, margin_px: float = 0.0) -> np.ndarray:
-        """Whether pixel positions lie inside the image (pixel edges at -0.5 and W-0.5), shrunk by ``margin_px``."""
+        """Whether pixel positions lie inside the image (pixel edges at -0.5 and W-0.5), shrunk by
+        ``margin_px``."""
         uv = np.asarray(uv_px, dtype=float)
         with np.errstate(invalid="ignore"):
             return (

@@ -103,11 +103,13 @@ class RigPerturbation:
             offset = tuple(float(v) for v in self.principal_offset_px)
         except (TypeError, ValueError) as error:
             raise ValueError(
-                f"RigPerturbation.principal_offset_px must be (du, dv) in px, got {self.principal_offset_px!r}"
+                "RigPerturbation.principal_offset_px must be (du, dv) in px, got "
+                f"{self.principal_offset_px!r}"
             ) from error
         if len(offset) != 2 or not all(math.isfinite(v) for v in offset):
             raise ValueError(
-                f"RigPerturbation.principal_offset_px must be two finite numbers (du, dv), got {self.principal_offset_px!r}"
+                "RigPerturbation.principal_offset_px must be two finite numbers (du, dv), got "
+                f"{self.principal_offset_px!r}"
             )
         object.__setattr__(self, "principal_offset_px", offset)
 
@@ -156,14 +158,16 @@ class RigPerturbation:
         unknown = sorted(set(document) - set(known))
         if unknown:
             raise ValueError(
-                f"unknown rig perturbation key(s) {', '.join(map(repr, unknown))}; known keys: {', '.join(known)}"
+                f"unknown rig perturbation key(s) {', '.join(map(repr, unknown))}; known keys: "
+                f"{', '.join(known)}"
             )
         values = dict(document)
         for name, value in values.items():
             items = value if name == "principal_offset_px" and isinstance(value, (list, tuple)) else [value]
             if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in items):
                 raise ValueError(
-                    f"rig perturbation {name} must be a number{' pair' if name == 'principal_offset_px' else ''}, got {value!r}"
+                    f"rig perturbation {name} must be a "
+                    f"number{' pair' if name == 'principal_offset_px' else ''}, got {value!r}"
                 )
         return cls(**values)
 

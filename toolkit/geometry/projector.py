@@ -26,14 +26,16 @@ from ..checks import as_float_array, check_number, require_finite, require_rotat
 __all__ = ["Centring", "LaserProjector", "ParametricLaserProjector", "BeamLineLaserProjector", "CENTRINGS"]
 
 Centring = Literal["hle", "symmetric"]
-#: The accepted values of ``centring`` and the grid-centre offset each subtracts from an index along an axis of n beams.
+#: The accepted values of ``centring`` and the grid-centre offset each subtracts from an index along an axis
+#: of n beams.
 CENTRINGS: dict[str, object] = {"hle": lambda n: n / 2.0, "symmetric": lambda n: (n - 1) / 2.0}
 
 #: Largest accepted deviation of a per-beam direction from unit length.
 _UNIT_TOLERANCE = 1e-6
 
 
-#: Sane range of each grid dimension X, Y (beams): 1 … 1000 (a 10⁶-beam grid; real LPUs have 18 × 18 or 31 × 31).
+#: Sane range of each grid dimension X, Y (beams): 1 … 1000 (a 10⁶-beam grid; real LPUs have 18 × 18 or 31 ×
+#: 31).
 GRID_SIDE_RANGE = (1, 1000)
 #: Largest distance of a beam origin from the camera centre (mm) that a rig may have: 10 m.
 ORIGIN_REACH_MM = 1e4

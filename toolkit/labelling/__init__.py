@@ -228,8 +228,9 @@ def anchor_dot(uv_px: np.ndarray, at_px: tuple[float, float]) -> int:
     neighbour = float(np.partition(np.linalg.norm(uv_px - uv_px[dot], axis=1), 1)[1])
     if distance[dot] >= 0.4 * neighbour:
         raise ValueError(
-            f"no dot lies near the anchor's pixel ({at[0]:g}, {at[1]:g}): the nearest is at ({uv_px[dot, 0]:.1f}, "
-            f"{uv_px[dot, 1]:.1f}), {distance[dot]:.1f} px away (dots here are {neighbour:.1f} px apart)"
+            f"no dot lies near the anchor's pixel ({at[0]:g}, {at[1]:g}): the nearest is at "
+            f"({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}), {distance[dot]:.1f} px away (dots here are "
+            f"{neighbour:.1f} px apart)"
         )
     return dot
 

@@ -200,7 +200,8 @@ class EpipolarGeometry:
         return self.rig.camera.unproject(uv_px)
 
     def label_residual_px(self, uv_px: np.ndarray, beam_index: np.ndarray) -> np.ndarray:
-        """(M,) distance (undistorted px) of each labelled dot from its beam's epipolar line; NaN unlabelled."""
+        """(M,) distance (undistorted px) of each labelled dot from its beam's epipolar line; NaN
+        unlabelled."""
         index = np.asarray(beam_index, dtype=np.int64)
         result = np.full(len(index), np.nan)
         labelled = np.flatnonzero(index >= 0)
@@ -322,7 +323,8 @@ def compose_rotations(
     after: tuple[float, float, float] | np.ndarray, before: tuple[float, float, float] | np.ndarray
 ) -> tuple[float, float, float]:
     """The rotation vector of turning by ``before``, then by ``after`` (as :func:`corrected_rig` applies them:
-    ``corrected_rig(corrected_rig(rig, before), after) == corrected_rig(rig, compose_rotations(after, before))``).
+    ``corrected_rig(corrected_rig(rig, before), after) == corrected_rig(rig, compose_rotations(after,
+    before))``).
 
     Parameters
     ----------
@@ -339,7 +341,8 @@ def compose_rotations(
 
 
 def corrected_rig(rig: Rig, rotation_rad: tuple[float, float, float]) -> Rig:
-    """``rig`` with its LPU turned about its own origin by the rotation vector ``rotation_rad`` (camera frame).
+    """``rig`` with its LPU turned about its own origin by the rotation vector ``rotation_rad`` (camera
+    frame).
 
     A real recording can miss the published calibration's epipolar lines by a pixel to a few spacings: the
     LPU sits a little differently on the endoscope than when it was calibrated. Turning the beams by a
@@ -418,7 +421,8 @@ def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *,
         extra = fit_lpu_correction(
             corrected_rig(rig, start_rad), uv_px, beam_index, max_angle_rad=max_angle_rad
         )
-        return compose_rotations(extra, start_rad) if any(extra) else tuple(float(v) for v in start_rad)  # type: ignore[return-value]
+        return compose_rotations(extra,
+                                 start_rad) if any(extra) else tuple(float(v) for v in start_rad)  # type: ignore[return-value]
     labelled = np.flatnonzero(np.asarray(beam_index) >= 0)
     if labelled.size < 6:
         return (0.0, 0.0, 0.0)

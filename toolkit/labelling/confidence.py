@@ -9,8 +9,8 @@ logistic fit on the raw confidence's logit (Platt scaling, :data:`INDEX_CALIBRAT
 varies less between samples than a step function fitted to the same videos) made on renders of the
 ``invivo-moved`` spec, whose truth is known. ``BENCHMARKS.md`` ("The index confidence") gives the
 reliability diagram on videos held out of the fit, and the command. The diagram ``vocalgrid label --report``
-draws (renders of the current scene; :func:`vocalgrid.workflows.index_reliability.shipped_reliability_diagram`)
-ships with the package.
+draws (renders of the current
+scene; :func:`vocalgrid.workflows.index_reliability.shipped_reliability_diagram`) ships with the package.
 """
 
 from __future__ import annotations

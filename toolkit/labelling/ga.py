@@ -1,10 +1,10 @@
 """GA: the seed paper's global alignment by grid search from a random seed (digest §5.2), as a baseline.
 
-The dots' mean spacing ``s`` is the mean distance to their 4 nearest neighbours. From a seed dot, a depth-first
-search steps ``±s`` along the four *image* axes, accepting the nearest free dot within ``epsilon_px``; each
-step changes the grid index by one. The lattice is anchored at the seed's mask-sweep label and shifted back
-into the grid. Up to ``n_seeds`` seeds are tried; the first that labels more than half of the dots wins
-(otherwise the one that labelled most).
+The dots' mean spacing ``s`` is the mean distance to their 4 nearest neighbours. From a seed dot, a
+depth-first search steps ``±s`` along the four *image* axes, accepting the nearest free dot within
+``epsilon_px``; each step changes the grid index by one. The lattice is anchored at the seed's mask-sweep
+label and shifted back into the grid. Up to ``n_seeds`` seeds are tried; the first that labels more than half
+of the dots wins (otherwise the one that labelled most).
 
 Bugs of the reference fixed here: the image-axis → grid-step mapping comes from the rig (the reference hard-
 codes the HLE orientation), labels below zero are shifted back like those beyond the grid, two dots that

@@ -264,7 +264,8 @@ def build_lattice(
 
 def _miss(uv: np.ndarray, i: int, candidates: np.ndarray, prediction: np.ndarray, along: np.ndarray | None,
           gate: float, across_gate: float) -> tuple[int, float]:
-    """The candidate nearest the prediction within the (anisotropic) gate and its cost in gates; (-1, inf) if none."""
+    """The candidate nearest the prediction within the (anisotropic) gate and its cost in gates; (-1, inf) if
+    none."""
     best, best_cost = -1, np.inf
     for j in candidates:
         delta = uv[j] - prediction

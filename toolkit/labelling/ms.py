@@ -9,11 +9,12 @@ beam (the reference skipped it), the sweep uses the rig's distorted projection i
 frame, and "nearest along the beam" replaces "largest image row", which is the same rule for the HLE rig
 but also holds for rigs mounted differently.
 
-The sweep range is where the paper's text and its code differ (:data:`BASELINE_MODES`): the code sweeps 40–80 mm
-*along each beam* (camera depth ≈ 32–71 mm with the HLE mounting), the text gives the working distance as
-50–80 mm. A range that starts far in front of the surface lets the beams visited first take the dots of beams
-visited later, and the whole grid comes out shifted by several steps; ``docs/table1.md`` measures this and the
-other knobs (``order``, ``pick``, ``beams``: experiments, the code's choices by default).
+The sweep range is where the paper's text and its code differ (:data:`BASELINE_MODES`): the code sweeps
+40–80 mm *along each beam* (camera depth ≈ 32–71 mm with the HLE mounting), the text gives the working
+distance as 50–80 mm. A range that starts far in front of the surface lets the beams visited first take the
+dots of beams visited later, and the whole grid comes out shifted by several steps; ``docs/table1.md``
+measures this and the other knobs (``order``, ``pick``, ``beams``: experiments, the code's choices by
+default).
 """
 
 from __future__ import annotations

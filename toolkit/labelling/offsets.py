@@ -3,9 +3,9 @@
 The image lattice (:mod:`.lattice`) fixes every dot's grid index up to one integer offset per patch; this
 module chooses it. :func:`label_ours <.ours.label_ours>` calls it in one of two ways:
 
-- **The calibration fits the frame** (:func:`_calibration_misfit` says so): :func:`_score_offsets` scores every
-  offset of a patch over all its dots by a truncated quadratic of the epipolar residual, plus the empty lit
-  places beyond the patch's edges where the offset would put a beam (:class:`_EmptinessEvidence`). The
+- **The calibration fits the frame** (:func:`_calibration_misfit` says so): :func:`_score_offsets` scores
+  every offset of a patch over all its dots by a truncated quadratic of the epipolar residual, plus the empty
+  lit places beyond the patch's edges where the offset would put a beam (:class:`_EmptinessEvidence`). The
   result is an :class:`OffsetChoice` with its margin and confidence.
 - **The dots miss the calibration's epipolar lines** (a real recording whose LPU sits a little turned):
   :func:`_label_patches` scores each offset together with a correction of the calibration: first a constant
@@ -209,8 +209,8 @@ class _EmptinessEvidence:
     def beyond_edges(
         self, members: np.ndarray, lattice: np.ndarray, uv_px: np.ndarray, steps: np.ndarray
     ) -> np.ndarray:
-        """Lattice coordinates (E, 2) just beyond the component's edges that are empty: where the next two places
-        are, or, on a side where the grid ends (``_END_SHARE``), where the next one is."""
+        """Lattice coordinates (E, 2) just beyond the component's edges that are empty: where the next two
+        places are, or, on a side where the grid ends (``_END_SHARE``), where the next one is."""
         coords = {tuple(c) for c in lattice[members]}
         found = []
         for axis in (0, 1):
@@ -246,8 +246,9 @@ _PATCH_DEPTH_SPREAD = 0.2
 _INSIDE_SHARE = 0.97
 #: Offsets of the largest patch re-scored with a fitted LPU rotation, and the prior on that rotation: dots per
 #: squared angle between neighbouring beams (the HLE frames need turns of 2–4 beam angles). Capped at 1.5 dots
-#: (so that among large turns the grid's ends decide) it made 3 more of 48 + 96 moved-rig renders exact but put
-#: a calibrated invivo-real frame 5 beams off; weaker (0.05) it put 2 of 21 silicone-real videos one beam off.
+#: (so that among large turns the grid's ends decide) it made 3 more of 48 + 96 moved-rig renders exact but
+#: put a calibrated invivo-real frame 5 beams off; weaker (0.05) it put 2 of 21 silicone-real videos one beam
+#: off.
 _ROTATION_CANDIDATES = 16
 _ROTATION_PRIOR = 0.25
 
@@ -289,11 +290,11 @@ def _calibration_misfit(geometry, rays, component, lattice, dots, beams, c, gate
 
 
 def _affine_share(residual: np.ndarray, rays: np.ndarray) -> float:
-    """R² of an affine fit of the signed residuals (K,) to the image position of their dots (rays (K, 3)); 0 with
-    fewer than :data:`_SYSTEMATIC_MIN_DOTS` finite residuals. A well-calibrated frame's residuals are noise
-    (simulated: R² ≤ 0.05); an LPU turned by a few beam angles whose grid, shifted by as many beams, fits the
-    calibration to a twentieth of a spacing still leaves a residual that varies smoothly over the frame
-    (R² ≈ 0.35 on such a render)."""
+    """R² of an affine fit of the signed residuals (K,) to the image position of their dots (rays (K, 3)); 0
+    with fewer than :data:`_SYSTEMATIC_MIN_DOTS` finite residuals. A well-calibrated frame's residuals are
+    noise (simulated: R² ≤ 0.05); an LPU turned by a few beam angles whose grid, shifted by as many beams,
+    fits the calibration to a twentieth of a spacing still leaves a residual that varies smoothly over the
+    frame (R² ≈ 0.35 on such a render)."""
     finite = np.isfinite(residual)
     if finite.sum() < _SYSTEMATIC_MIN_DOTS:
         return 0.0

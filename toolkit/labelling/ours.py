@@ -1,4 +1,5 @@
-"""Our labeller: the image's own lattice, an outlier-robust global offset per patch, then epipolar re-assignment.
+"""Our labeller: the image's own lattice, an outlier-robust global offset per patch, then epipolar
+re-assignment.
 
 :func:`label_ours` runs the steps below; this module holds the orchestration, the steps live where named.
 
@@ -61,7 +62,8 @@ logger = logging.getLogger(__name__)
 #: more): half a spacing and more.
 _MISFIT_SHARE = 0.1
 #: ... or when an affine function of the image position explains more than this share of the residuals'
-#: variance (of at least this many dots): a turned LPU that a shifted grid mimics (:func:`.offsets._affine_share`).
+#: variance (of at least this many dots): a turned LPU that a shifted grid mimics
+#: (:func:`.offsets._affine_share`).
 _SYSTEMATIC_SHARE = 0.2
 #: Offsets of the first patch within this many dot equivalents of the best are decided over the whole frame
 #: (at most this many): labelled in full, each pays for the dots it leaves on beams beyond the grid.
@@ -129,8 +131,8 @@ def label_ours(
         The epipolar geometry of ``rig``, when the caller has it already (built from ``rig`` otherwise).
     fit_roll : bool
         First turn the LPU about its own axis until the rig's predicted lattice has the orientation of the
-        image's lattice (:func:`.roll.lattice_roll_rad`), when they differ by more than ``ROLL_FIRST_DEG``: a rig
-        whose LPU rolled in its mount since calibration. The roll is part of the returned correction.
+        image's lattice (:func:`.roll.lattice_roll_rad`), when they differ by more than ``ROLL_FIRST_DEG``: a
+        rig whose LPU rolled in its mount since calibration. The roll is part of the returned correction.
     anchor : (dot, (x, y)), optional
         The user's word: dot ``dot`` (an index into ``uv_px``) is beam ``(x, y)``. It fixes the grid offset
         of the dot's lattice patch (confidence 1): when the frame labelled without the anchor already puts
@@ -300,8 +302,8 @@ def label_ours(
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
         if choice is not None and choice.confidence < min_confidence:
             logger.info(
-                "grid index uncertain (confidence %.2f; offsets %s give the same 3-D points): labelled with offset %s, "
-                "shape confidence %.2f",
+                "grid index uncertain (confidence %.2f; offsets %s give the same 3-D points): labelled with "
+                "offset %s, shape confidence %.2f",
                 choice.confidence,
                 list(choice.equivalent_offsets),
                 choice.offset,
@@ -370,8 +372,8 @@ def _anchored(anchor: tuple[int, tuple[int, int]], options: dict, args: tuple, s
     patch = int(patches.patch[dot])
     if patch < 0 or patches.members(patch).size < min_component:
         raise ValueError(
-            f"the anchor's dot at ({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}) px is in no lattice patch of at least {min_component} dots: "
-            "choose a dot inside the regular part of the grid"
+            f"the anchor's dot at ({uv_px[dot, 0]:.1f}, {uv_px[dot, 1]:.1f}) px is in no lattice patch of at "
+            f"least {min_component} dots: choose a dot inside the regular part of the grid"
         )
     labels, n_hypotheses, choice = label_ours(**options, min_confidence=0.0, fit_roll=False)
     sure = dict(
@@ -386,7 +388,8 @@ def _anchored(anchor: tuple[int, tuple[int, int]], options: dict, args: tuple, s
     )
     if choice is None:
         raise ValueError(
-            f"the anchor puts too little of its patch on the grid (offset {tuple(int(v) for v in wanted)}): check its beam ({x}, {y})"
+            f"the anchor puts too little of its patch on the grid (offset {tuple(int(v) for v in wanted)}): "
+            f"check its beam ({x}, {y})"
         )
     labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
     return labels, n_hypotheses + n, dataclasses.replace(choice, **sure)
@@ -459,8 +462,8 @@ def _whole_frame_choice(
 
     Each of the cheapest offsets (within ``_TIE_COST`` dot equivalents of the best, at most
     ``_TIE_CANDIDATES``) labels every patch with its turn and is extended; it then pays for the dots the
-    re-assignment puts on beams one step beyond the grid (:func:`.reassign._beyond_grid`): the grid's extent seen
-    through every patch, not only the first. Returns the labels and the choice (with its new confidence)
+    re-assignment puts on beams one step beyond the grid (:func:`.reassign._beyond_grid`): the grid's extent
+    seen through every patch, not only the first. Returns the labels and the choice (with its new confidence)
     of the cheapest in total; ``labels`` and ``choice`` unchanged when there is nothing to decide.
     """
     geometry, uv_px, rays = args[0], args[1], args[2]

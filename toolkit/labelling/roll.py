@@ -28,7 +28,8 @@ MAX_ROLL_DEG = 12.0
 def _lattice_angle(
     geometry: EpipolarGeometry, depth_mm: float, centre_uv: np.ndarray, basis: np.ndarray
 ) -> float:
-    """Signed image angle (rad) from the rig's predicted grid steps near ``centre_uv`` to the image lattice's."""
+    """Signed image angle (rad) from the rig's predicted grid steps near ``centre_uv`` to the image
+    lattice's."""
     predicted, step_x, step_y = geometry.grid_steps_px(depth_mm)
     finite = np.flatnonzero(
         np.all(np.isfinite(predicted), axis=1)
@@ -46,7 +47,8 @@ def _lattice_angle(
 
 
 def lpu_axis(rig: Rig) -> np.ndarray:
-    """The LPU's central axis (3,), camera frame: the normalised mean beam direction (what a roll turns about).
+    """The LPU's central axis (3,), camera frame: the normalised mean beam direction (what a roll turns
+    about).
 
     Parameters
     ----------

@@ -72,9 +72,9 @@ class FoldFrames:
 
 
 def midlines_from_masks(masks: np.ndarray, *, min_pixels: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    """The glottal midline (:func:`vocalgrid.toolkit.segmentation.glottal_midline`) of every frame of ``masks``
-    ``(F, H, W)``, and each frame's glottis pixel count (a confidence weight): ``(F, 2, 2)`` and ``(F,)``.
-    Frames with fewer than ``min_pixels`` glottis pixels have no midline (NaN).
+    """The glottal midline (:func:`vocalgrid.toolkit.segmentation.glottal_midline`) of every frame of
+    ``masks`` ``(F, H, W)``, and each frame's glottis pixel count (a confidence weight): ``(F, 2, 2)`` and
+    ``(F,)``. Frames with fewer than ``min_pixels`` glottis pixels have no midline (NaN).
 
     Parameters
     ----------

@@ -18,7 +18,8 @@ knots per mm. ``v ∈ [0, 1]`` runs along the A–P range ``ap_range_mm`` of ``y
 uniform cubic B-splines; the control net has shape ``(n_v, n_u, 3)`` (A–P slice major). The profile's
 control points are the least-squares B-spline fit of the densely sampled profile, so the template surface
 deviates from the exact M5 on its superior and medial surfaces by :attr:`BM5Model.profile_error_mm` at
-most (the inferior and lateral segments, which no camera sees, weigh less, and their corners are rounded). Evaluation at fixed parameters is a matrix product with precomputed bases.
+most (the inferior and lateral segments, which no camera sees, weigh less, and their corners are rounded).
+Evaluation at fixed parameters is a matrix product with precomputed bases.
 """
 
 from __future__ import annotations
@@ -162,8 +163,8 @@ class BM5Model:
 
         profile = self.profile
         marks = profile.landmarks()
-        # Arclength warp: u is the normalised integral of a density that is `medial_density` in the medial band.
-        # (raised-cosine ramps of _DENSITY_RAMP_MM keep the parametrisation smooth).
+        # Arclength warp: u is the normalised integral of a density that is `medial_density` in the medial
+        # band. (raised-cosine ramps of _DENSITY_RAMP_MM keep the parametrisation smooth).
         band = (marks.superior_medial.s_mm - 1.0, marks.inferior_medial.s_mm + 1.0)
         s_dense = np.linspace(0.0, profile.length_mm, 4001)
         rise = np.clip((s_dense - band[0] + _DENSITY_RAMP_MM) / _DENSITY_RAMP_MM, 0.0, 1.0)
@@ -335,7 +336,8 @@ class BM5Model:
         return out[0], out[1]
 
     def point_at(self, control_net_mm: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Surface points at ``(u, v)`` (shape ``(...)``) of one control net ``(n_v, n_u, 3)``; shape ``(..., 3)``."""
+        """Surface points at ``(u, v)`` (shape ``(...)``) of one control net ``(n_v, n_u, 3)``; shape ``(...,
+        3)``."""
         index, weight = self.basis_at(u, v)
         flat = np.asarray(control_net_mm, dtype=float).reshape(-1, 3)
         return np.einsum("...k,...kc->...c", weight, flat[index])

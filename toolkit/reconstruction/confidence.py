@@ -62,7 +62,8 @@ class VertexConfidence:
 
 
 def dot_spacing_mm(points: np.ndarray) -> float:
-    """Median distance (mm) between neighbouring dots of ``points`` (F, N, 3), over five frames spread over them.
+    """Median distance (mm) between neighbouring dots of ``points`` (F, N, 3), over five frames spread over
+    them.
 
     Parameters
     ----------
@@ -104,8 +105,8 @@ def vertex_confidence(
     camera : Camera
         The camera that took the frames (projection and image size for the visibility test).
     fold_mask : ndarray of bool, shape (F, H, W), optional
-        The folds' visible region (:func:`.outline.fold_regions`); a frame that is all False does not restrict.
-        Any array-like that slices will do.
+        The folds' visible region (:func:`.outline.fold_regions`); a frame that is all False does not
+        restrict. Any array-like that slices will do.
     chunk_frames : int
         Vertices evaluated this many frames at a time (:func:`confidence_block`).
 

@@ -17,9 +17,9 @@ Method (per fold, all frames at once; vocal-fold frame, see :mod:`.alignment`)
    with ``L`` the second differences of the net along ``u`` and ``v`` (a smooth, as-rigid-as-possible-like
    deformation), ``λ_r`` a weak pull to the template and ``λ_t`` the temporal coherence. The control
    points of the unseen inferior and lateral segments (and the seam column where the profile's ends meet)
-   are held at the template ("inferior part constrained"), so only the others are unknowns; solved by Jacobi sweeps that reuse the
-   neighbouring frames' previous estimate. ``w_i`` are robust (Huber) weights; points farther than
-   ``outlier_distance_mm`` from the current surface get weight 0.
+   are held at the template ("inferior part constrained"), so only the others are unknowns; solved by Jacobi
+   sweeps that reuse the neighbouring frames' previous estimate. ``w_i`` are robust (Huber) weights; points
+   farther than ``outlier_distance_mm`` from the current surface get weight 0.
 4. **Frames.** A fold is *fitted* in a frame when its frame is valid and at least ``min_points`` of its
    points take part; other frames keep their place in every output (NaN surfaces, ``fitted = False``).
 
@@ -94,7 +94,8 @@ class FitOptions:
     medial_density : float
         Relative knot density in the medial region.
     profile : M5Profile or None
-        Template cross-section (its ``depth_mm`` is replaced by the data's lateral extent); None: Scherer's M5.
+        Template cross-section (its ``depth_mm`` is replaced by the data's lateral extent); None: Scherer's
+        M5.
     smoothness : float
         ``λ_s``, weight of the second differences of the displacement.
     template_weight : float
@@ -213,8 +214,8 @@ class SurfaceReconstruction:
         return fit.model.evaluate(fit.control_net_vf_mm[start:stop])
 
     def vertices_mm(self, name: str, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """Mesh vertices of fold ``name``, camera frame, shape (F, V, 3) (mm); NaN where not fitted (``start``,
-        ``stop`` as in :meth:`vertices_vf_mm`)."""
+        """Mesh vertices of fold ``name``, camera frame, shape (F, V, 3) (mm); NaN where not fitted
+        (``start``, ``stop`` as in :meth:`vertices_vf_mm`)."""
         stop = self.n_frames if stop is None else stop
         return self.frames.part(start, stop).to_cam(self.vertices_vf_mm(name, start, stop))
 
@@ -283,7 +284,8 @@ def build_template(
 def _outline_hits(
     centre: np.ndarray, ray: np.ndarray, height: float, side: int, offset: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A–P position and lateral distance of the outline rays' hits on the plane ``z = height`` beyond ``offset``."""
+    """A–P position and lateral distance of the outline rays' hits on the plane ``z = height`` beyond
+    ``offset``."""
     with np.errstate(invalid="ignore", divide="ignore"):
         hit = centre + ((height - centre[:, 2]) / ray[:, 2])[:, None] * ray
     hit = hit[np.all(np.isfinite(hit), axis=1) & (side * hit[:, 0] > offset)]
@@ -299,9 +301,9 @@ def _template_from(
     spacing_mm: float,
     outline_hits: Callable[[float, float], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> BM5Model | None:
-    """:func:`build_template` from its summaries of the sequence: the fold's finite points (P, 3), each frame's
-    (with ≥ 3 points) smallest lateral distance, and ``outline_hits(height, offset)`` → (A–P, lateral) of the
-    outline's hits (see :func:`_outline_hits`), gathered however the caller keeps the outline."""
+    """:func:`build_template` from its summaries of the sequence: the fold's finite points (P, 3), each
+    frame's (with ≥ 3 points) smallest lateral distance, and ``outline_hits(height, offset)`` → (A–P, lateral)
+    of the outline's hits (see :func:`_outline_hits`), gathered however the caller keeps the outline."""
     if len(pts) < options.min_points:
         return None
     lateral = side * pts[:, 0]
@@ -383,7 +385,8 @@ def _regulariser(model: BM5Model, options: FitOptions, free: np.ndarray) -> np.n
 
 
 def _closest_template_u(model: BM5Model, lateral: np.ndarray, height: np.ndarray) -> np.ndarray:
-    """Initial ``u`` of points (profile coordinates relative to the template): closest template profile point."""
+    """Initial ``u`` of points (profile coordinates relative to the template): closest template profile
+    point."""
     samples_u = np.linspace(0.0, 1.0, 2048, endpoint=False)
     row = model.control_net_mm[0]
     curve = basis_matrix(samples_u, model.knots_u) @ np.stack([model.side * row[:, 0], row[:, 2]], axis=-1)
@@ -392,7 +395,8 @@ def _closest_template_u(model: BM5Model, lateral: np.ndarray, height: np.ndarray
 
 
 def _pack(points_vf_mm: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Move each frame's present points to the front; returns (F, N', 3) points, (F, N') presence and order."""
+    """Move each frame's present points to the front; returns (F, N', 3) points, (F, N') presence and
+    order."""
     counts = present.sum(axis=1)
     width = max(int(counts.max()) if counts.size else 0, 1)
     order = np.argsort(~present, axis=1, kind="stable")[:, :width]
@@ -402,7 +406,8 @@ def _pack(points_vf_mm: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np
 
 
 def _surface_and_jacobian(nets: np.ndarray, basis_u: np.ndarray, basis_v: np.ndarray):
-    """Points and ∂/∂u, ∂/∂v of surfaces (F, n_v, n_u, 3) at points with dense bases (F, N, 2, n_u), (F, N, 2, n_v)."""
+    """Points and ∂/∂u, ∂/∂v of surfaces (F, n_v, n_u, 3) at points with dense bases (F, N, 2, n_u), (F, N, 2,
+    n_v)."""
     n_frames, n_v, n_u, _ = nets.shape
     flat = nets.reshape(n_frames, n_v, n_u * 3)
     n_points = basis_v.shape[1]
@@ -458,8 +463,8 @@ def glottal_edges(
 ) -> tuple[np.ndarray, ...]:
     """Lateral positions of both folds' medial edges from the glottis outline, per A–P bin and frame.
 
-    Each outline pixel centre of the glottis is back-projected onto the frame's glottal plane (``z = 0`` of the
-    vocal-fold frame); in every A–P bin of width ``bin_mm`` that holds glottis pixels, the left fold's
+    Each outline pixel centre of the glottis is back-projected onto the frame's glottal plane (``z = 0`` of
+    the vocal-fold frame); in every A–P bin of width ``bin_mm`` that holds glottis pixels, the left fold's
     edge is at the largest ``x`` (plus half a pixel's footprint) and the right fold's at the smallest (minus
     half a pixel's footprint).
     ``glottis_mask`` (F, H, W) may be any array-like that slices (``mask[a:b]``: an HDF5 dataset, a lazy
@@ -532,9 +537,9 @@ def glottal_edges(
 
 
 def _edge_bins(masks: np.ndarray, frames: FoldFrames, start: int, camera: Camera, bin_mm: float):
-    """:func:`glottal_edges` of the frames ``start … start + len(masks) − 1``: None without outline pixels, else
-    the grid indices (of multiples of ``bin_mm``) of the first and last bin edge and the (n, B) left / right
-    edges and slopes of its bins."""
+    """:func:`glottal_edges` of the frames ``start … start + len(masks) − 1``: None without outline pixels,
+    else the grid indices (of multiples of ``bin_mm``) of the first and last bin edge and the (n, B) left /
+    right edges and slopes of its bins."""
     n_frames = masks.shape[0]
     valid = frames.valid[start : start + n_frames]
     kernel = np.ones((3, 3), np.uint8)
@@ -604,7 +609,8 @@ def _medial_u(
 
 
 def _edge_height(nets: np.ndarray, basis_u: np.ndarray, basis_v: np.ndarray) -> np.ndarray:
-    """``z`` (F, K) of the surfaces (F, n_v, n_u, 3) at the edges' dense bases (F, K, 2, n_u), (F, K, 2, n_v)."""
+    """``z`` (F, K) of the surfaces (F, n_v, n_u, 3) at the edges' dense bases (F, K, 2, n_u), (F, K, 2,
+    n_v)."""
     rows = np.matmul(basis_v[..., 0, :], nets[..., 2])  # (F, K, n_u)
     return np.einsum("fku,fku->fk", rows, basis_u[..., 0, :])
 
@@ -773,9 +779,9 @@ def fit_fold(
     return FoldFit(model=model, control_net_vf_mm=nets, fitted=fitted, n_points=n_used, rms_residual_mm=rms)
 
 
-#: Frames fitted at a time by :func:`fit_sequence` (with a halo of neighbours, see :func:`_halo_frames`); also the
-#: block of :func:`.pipeline.reconstruct_labels`' other stages. Both folds' fits of a block (two threads) held
-#: about twice as much at 256 frames (traced peak 240 vs 130 MB on 600 synthetic frames), no faster.
+#: Frames fitted at a time by :func:`fit_sequence` (with a halo of neighbours, see :func:`_halo_frames`); also
+#: the block of :func:`.pipeline.reconstruct_labels`' other stages. Both folds' fits of a block (two threads)
+#: held about twice as much at 256 frames (traced peak 240 vs 130 MB on 600 synthetic frames), no faster.
 DEFAULT_CHUNK_FRAMES = 128
 
 
@@ -783,13 +789,15 @@ def _halo_frames(options: FitOptions) -> int:
     """Neighbours on each side a block of frames needs for a fit identical to the whole sequence's.
 
     The temporal coupling is a Jacobi sweep: round ``r`` of frame ``f`` uses round ``r − 1`` of ``f ± 1``, so
-    after ``iterations`` rounds a frame depends on frames at most ``iterations − 1`` away (one more for safety).
+    after ``iterations`` rounds a frame depends on frames at most ``iterations − 1`` away (one more for
+    safety).
     """
     return options.iterations + 1 if options.temporal_weight > 0 else 0
 
 
 def _outline_pixels(fold_mask, frames: FoldFrames, chunk_frames: int) -> np.ndarray:
-    """(P, 3) int32 ``(frame, row, col)`` of the outline pixels of ``fold_mask`` (F, H, W), read chunk-wise."""
+    """(P, 3) int32 ``(frame, row, col)`` of the outline pixels of ``fold_mask`` (F, H, W), read
+    chunk-wise."""
     shape = getattr(fold_mask, "shape", None) or np.shape(fold_mask)
     if len(shape) != 3 or shape[0] != frames.n_frames:
         raise ValueError(f"fold_mask must have shape ({frames.n_frames}, H, W), got {tuple(shape)}")
@@ -820,7 +828,8 @@ def _pixel_rays(pixels: np.ndarray, frames: FoldFrames, camera: Camera) -> tuple
 
 
 def _to_vf(points: np.ndarray, frames: FoldFrames, a: int, b: int) -> np.ndarray:
-    """Camera-frame points of frames ``a … b − 1`` in their vocal-fold frames (NaN where a frame is not valid)."""
+    """Camera-frame points of frames ``a … b − 1`` in their vocal-fold frames (NaN where a frame is not
+    valid)."""
     valid = frames.valid[a:b]
     safe = np.where(valid[:, None, None], points[a:b], np.nan)
     R = np.where(valid[:, None, None], frames.R_cam_from_vf[a:b], np.eye(3))

@@ -17,9 +17,9 @@ and a true dense mesh (that is how the evaluation compares them):
     derivative of ``vertical_mm``.
 - ``glottal_area_mm2`` — the gap between the folds' medial edges integrated along A–P over the given range
   (on the glottal plane).
-- Summary per fold: amplitudes (half the peak-to-peak range over the fitted frames), peak vertical velocity, the fundamental
-  frequency (from the glottal area) and the phase of the fundamental of each signal; phase differences
-  left − right and superior − inferior margin (rad, wrapped to (−π, π]).
+- Summary per fold: amplitudes (half the peak-to-peak range over the fitted frames), peak vertical velocity,
+  the fundamental frequency (from the glottal area) and the phase of the fundamental of each signal; phase
+  differences left − right and superior − inferior margin (rad, wrapped to (−π, π]).
 """
 
 from __future__ import annotations
@@ -291,7 +291,8 @@ _ENERGY_BLOCK_ELEMENTS = 2**20
 
 
 def _sinusoid_energy(x: np.ndarray, t: np.ndarray, frequencies_hz: np.ndarray) -> np.ndarray:
-    """Explained energy of the least-squares fit ``c + a·cos + b·sin`` at each frequency (exact for short records).
+    """Explained energy of the least-squares fit ``c + a·cos + b·sin`` at each frequency (exact for short
+    records).
 
     Each frequency's energy depends on that frequency alone, so the frequencies are taken in blocks of at most
     :data:`_ENERGY_BLOCK_ELEMENTS` ``// len(t)`` (the same arithmetic per frequency as all at once)."""
@@ -368,8 +369,8 @@ def measure_blocks(
     """:func:`measure` with the surfaces given a block of frames at a time: ``folds_vf_mm(a, b)`` → the
     ``"left"`` / ``"right"`` vertices (b − a, V, 3) of frames ``a … b − 1`` (evaluated from the control nets).
 
-    Two passes: the folds' tops at every section (whose medians over the sequence are the rest tops the margins
-    are measured from), then the margins and the glottal area; each block's memory is
+    Two passes: the folds' tops at every section (whose medians over the sequence are the rest tops the
+    margins are measured from), then the margins and the glottal area; each block's memory is
     ``chunk_frames × sections × V``, never the whole sequence's vertices. Same results as :func:`measure`.
 
     Parameters

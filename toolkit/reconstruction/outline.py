@@ -4,9 +4,10 @@ The folds are the bright plateau the laser dots land on, framed by the darker la
 folds' lateral walls and their ends) and split by the dark glottis. Per frame: the laser dots are removed by
 a grey-level opening (a disc wider than a dot), the image is smoothed, a threshold between the fold and
 its surroundings is chosen (half-way between the folds' level at the dots and the median of a ring just
-outside the dots' hull, its 10th percentile: the ring may lie partly on the folds), and the bright connected regions
-that hold triangulated dots are the folds' visible region. A frame where this fails (too little contrast,
-the region leaks far past the dots) has no region (all False), so the fit falls back to the dots alone.
+outside the dots' hull, its 10th percentile: the ring may lie partly on the folds), and the bright connected
+regions that hold triangulated dots are the folds' visible region. A frame where this fails (too little
+contrast, the region leaks far past the dots) has no region (all False), so the fit falls back to the dots
+alone.
 
 The outline only says *where* the fold is seen, not how deep: the fit uses it to size the surface (its
 A–P ends and lateral border reach as far as the fold is seen) and to mark which vertices the camera sees.
@@ -23,7 +24,8 @@ __all__ = ["fold_regions"]
 
 #: Opening disc (px): wider than a laser dot, narrower than a fold.
 _OPENING_PX = 9
-#: Width of the ring outside the dots' hull whose dark end (10th percentile) is the surroundings' level (dot spacings).
+#: Width of the ring outside the dots' hull whose dark end (10th percentile) is the surroundings' level (dot
+#: spacings).
 _RING_SPACINGS = 3.0
 #: Least difference (grey levels, 0–255) between the folds (dots' 10th percentile) and the surroundings.
 _MIN_CONTRAST = 8.0

@@ -86,7 +86,8 @@ def _malloc_trim():
 
 
 def release_freed_memory() -> None:
-    """Hand the memory that earlier steps freed back to the system (glibc's ``malloc_trim``; a no-op elsewhere).
+    """Hand the memory that earlier steps freed back to the system (glibc's ``malloc_trim``; a no-op
+    elsewhere).
 
     glibc keeps freed heap memory for reuse by the thread that freed it, notably in the arenas of the fit's
     (and the labeller's) worker threads, which the next steps on the main thread do not reuse: without this a
@@ -230,7 +231,8 @@ def reconstruct_labels(
     shape = tuple(int(n) for n in uv.shape)
     if len(shape) != 4 or shape[1:3] != rig.grid_shape or shape[-1] != 2:
         raise ValueError(
-            f"beam_uv_px must have shape (F, {rig.grid_shape[0]}, {rig.grid_shape[1]}, 2) for this rig, got {shape}"
+            f"beam_uv_px must have shape (F, {rig.grid_shape[0]}, {rig.grid_shape[1]}, 2) for this rig, got "
+            f"{shape}"
         )
     n_frames = shape[0]
     chunk = max(1, int(chunk_frames or n_frames or 1))

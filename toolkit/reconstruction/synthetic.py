@@ -1,4 +1,5 @@
-"""Synthetic vibrating BM5 folds sampled at known parameters: data with a known answer for tests and benchmarks.
+"""Synthetic vibrating BM5 folds sampled at known parameters: data with a known answer for tests and
+benchmarks.
 
 Not a simulator (that is :mod:`vocalgrid.simulator`): the truth here *is* a BM5, so a fit can recover it
 exactly, which is what the tests of the fitting need; the benchmarks use it for the timing only.
@@ -19,7 +20,8 @@ __all__ = ["SyntheticFolds", "camera_from_vf_looking_down", "synthetic_folds"]
 
 
 def camera_from_vf_looking_down(distance_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """``R_cam_from_vf`` (3, 3) and origin (3,) of a fold frame ``distance_mm`` in front of the camera, seen from above.
+    """``R_cam_from_vf`` (3, 3) and origin (3,) of a fold frame ``distance_mm`` in front of the camera, seen
+    from above.
 
     The fold frame's ``z`` (superior) points at the camera (camera −z), its ``y`` along the image's down
     direction (camera +y), ``x = y × z`` to the image's left.

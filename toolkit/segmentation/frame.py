@@ -12,10 +12,11 @@ the method relies on what the gap looks like:
    narrow dark structures and so estimates the fold level around every pixel; ``rel = (fold − I) / fold`` is
    0 on tissue and near 1 in the black trachea seen through an open glottis, independent of exposure.
 5. **Candidates and shape prior.** Connected regions of ``rel > candidate_level`` whose 90th-percentile
-   ``rel`` reaches ``seed_level`` and that are at least twice as long as wide are scored by ``darkness³ · √area · elongation`` (elongation capped at 8)
-   times Gaussian priors on the distance from the field-of-view centre and on the angle of the long axis to
-   the expected direction (vertical in the usual portrait frames). The best one is the glottis; smaller
-   candidates lying on its long axis (the folds touching between two openings) join it.
+   ``rel`` reaches ``seed_level`` and that are at least twice as long as wide are scored by ``darkness³ ·
+   √area · elongation`` (elongation capped at 8) times Gaussian priors on the distance from the field-of-view
+   centre and on the angle of the long axis to the expected direction (vertical in the usual portrait frames).
+   The best one is the glottis; smaller candidates lying on its long axis (the folds touching between two
+   openings) join it.
 6. **Adaptive boundary.** Per image, the gap's dark level (10th percentile inside) and the fold level
    around it (median of a ring) set the threshold ``dark + boundary_fraction · (fold − dark)``; the mask is
    the pixels below it near the candidate and connected to it.
@@ -48,14 +49,16 @@ DISC_PX_MAX = 1024.0
 
 
 def check_size_px(name: str, value: object, low: float, *, low_open: bool = False) -> float:
-    """``value`` as a float, or ``ValueError`` naming ``name`` and the sane range ``low`` … :data:`DISC_PX_MAX` px."""
+    """``value`` as a float, or ``ValueError`` naming ``name`` and the sane range ``low``
+    … :data:`DISC_PX_MAX` px."""
     ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
     if ok:
         number = float(value)  # type: ignore[arg-type]
         ok = math.isfinite(number) and (number > low if low_open else number >= low) and number <= DISC_PX_MAX
     if not ok:
         raise ValueError(
-            f"{name} = {value!r} is outside the sane range {'above ' if low_open else ''}{low:g} … {DISC_PX_MAX:g} px"
+            f"{name} = {value!r} is outside the sane range {'above ' if low_open else ''}{low:g} … "
+            f"{DISC_PX_MAX:g} px"
         )
     return number
 
@@ -290,8 +293,9 @@ def segment_glottis_frame(
         and min_area_px >= 1
     ):
         raise ValueError(
-            "need closing_px >= 3, 0 < candidate_level <= seed_level < 1, 0 < boundary_fraction < 1 and min_area_px >= 1, got "
-            f"{closing_px}, {candidate_level}, {seed_level}, {boundary_fraction}, {min_area_px}"
+            "need closing_px >= 3, 0 < candidate_level <= seed_level < 1, 0 < boundary_fraction < 1 and "
+            f"min_area_px >= 1, got {closing_px}, {candidate_level}, {seed_level}, {boundary_fraction}, "
+            f"{min_area_px}"
         )
     fov = field_of_view(grey)
     if roi_mask is not None:

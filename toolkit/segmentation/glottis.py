@@ -113,7 +113,8 @@ class GlottisSegmentation:
         midline = np.asarray(self.midline_px, dtype=np.float64)
         if area.shape != (n_frames,) or midline.shape != (n_frames, 2, 2):
             raise ValueError(
-                f"area_px must be ({n_frames},) and midline_px ({n_frames}, 2, 2), got {area.shape}, {midline.shape}"
+                f"area_px must be ({n_frames},) and midline_px ({n_frames}, 2, 2), got {area.shape}, "
+                f"{midline.shape}"
             )
         if not 0 <= int(self.closed_frame) < max(n_frames, 1):
             raise ValueError(f"closed_frame must index a frame, got {self.closed_frame}")
@@ -302,7 +303,8 @@ class LaserGlottisStatistics:
                 threshold = dark_threshold(darkest[roi])
             if threshold == 0.0:
                 logger.info(
-                    "no dark glottis population found in the region of interest; the glottis is closed throughout"
+                    "no dark glottis population found in the region of interest; the glottis is closed "
+                    "throughout"
                 )
         return roi, float(threshold)
 
@@ -577,8 +579,9 @@ def segment_glottis(
     Raises
     ------
     ValueError
-        For a malformed video, frames over the size limit (:data:`vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX`),
-        a mask of the wrong shape or options out of range (refused before any work).
+        For a malformed video, frames over the size limit
+        (:data:`vocalgrid.toolkit.geometry.FRAME_PIXELS_MAX`), a mask of the wrong shape or options out of
+        range (refused before any work).
 
     Examples
     --------

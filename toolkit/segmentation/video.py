@@ -76,7 +76,8 @@ def segment_glottis_video(
     frames : (F, H, W) or (F, H, W, 3) array
         Grey or RGB frames (see :func:`~vocalgrid.toolkit.segmentation.frame.to_grey`).
     margin_px : float
-        The region of interest is the voted glottis region dilated by this (px; 0 … :data:`~.frame.DISC_PX_MAX`).
+        The region of interest is the voted glottis region dilated by this (px; 0
+        … :data:`~.frame.DISC_PX_MAX`).
     tissue_percentile : float
         Per-pixel temporal percentile taken as the tissue level (the folds closed over the pixel).
     min_area_px : int

@@ -162,7 +162,8 @@ class Anchor:
             x, y = (int(p) for p in parts[-1].split(","))
         except ValueError:
             raise ValueError(
-                f"expected [FRAME:]U,V:X,Y (e.g. 120.5,260:9,8: the dot nearest pixel (120.5, 260) is beam (9, 8)), got {text!r}"
+                "expected [FRAME:]U,V:X,Y (e.g. 120.5,260:9,8: the dot nearest pixel (120.5, 260) is beam "
+                f"(9, 8)), got {text!r}"
             ) from None
         if not (math.isfinite(u) and math.isfinite(v)) or (frame is not None and frame < 0):
             raise ValueError(f"expected a finite pixel U,V and a frame >= 0, got {text!r}")
@@ -196,7 +197,8 @@ class LabelledVideo:
         Runner-up offset's cost minus the winner's, in dot equivalents (NaN for the baselines).
     lpu_correction_rad : (float, float, float)
         The small LPU rotation (rotation vector, rad) the labeller fitted because the frame misfits its
-        calibration (a real recording); the tracks are triangulated with the rig so corrected. Zeros when none.
+        calibration (a real recording); the tracks are triangulated with the rig so corrected. Zeros when
+        none.
     shape_confidence : float
         On such a frame, the confidence of the 3-D points when the grid index itself is uncertain (offsets
         whose index steps trade against LPU turns give the same points; see
@@ -205,7 +207,8 @@ class LabelledVideo:
         The other offsets that give the same points (the grid index may be any of them).
     offset_candidates : tuple of (dx, dy, share, median depth mm)
         The offsets weighed for the labelled frame, as steps from the chosen one, with their likelihood shares
-        and median depths (:class:`vocalgrid.toolkit.labelling.Correspondence`); empty when there was no contest.
+        and median depths (:class:`vocalgrid.toolkit.labelling.Correspondence`); empty when there was no
+        contest.
     """
 
     tracks: Tracks
@@ -243,7 +246,8 @@ class LabelSink(Protocol):
     def segmentation(
         self, start: int, masks: np.ndarray, area_px: np.ndarray, midline_px: np.ndarray
     ) -> None:
-        """Glottis masks (n, H, W), area (n,) and midline (n, 2, 2) of frames ``start … start + n − 1`` (in order)."""
+        """Glottis masks (n, H, W), area (n,) and midline (n, 2, 2) of frames ``start … start + n − 1`` (in
+        order)."""
 
     def tracks(self, start: int, tracks: Tracks) -> None:
         """Tracks of frames ``start … start + tracks.n_frames − 1`` (blocks forward from the labelled frame,
@@ -255,10 +259,11 @@ class StreamedLabels:
     """What :func:`label_video_stream` returns besides what went to the sink.
 
     ``roi_mask``, ``threshold``, ``mode``, ``area_px`` (F,), ``midline_px`` (F, 2, 2), ``closed_frame``: the
-    glottis segmentation without its masks (``mode`` "frame" for a one-frame video, else "laser"); ``dots_per_frame`` (F,) detections per frame, ``labelled_per_frame``
-    (F,) accepted labels, ``residual_px_sum`` the sum of their reprojection errors; ``start_uv_px``: the
-    labelled frame's detections; ``dots``: every frame's :class:`Dots` when asked for (``keep_dots``), else
-    None. The other fields are those of :class:`LabelledVideo`.
+    glottis segmentation without its masks (``mode`` "frame" for a one-frame video, else "laser");
+    ``dots_per_frame`` (F,) detections per frame, ``labelled_per_frame`` (F,) accepted labels,
+    ``residual_px_sum`` the sum of their reprojection errors; ``start_uv_px``: the labelled frame's
+    detections; ``dots``: every frame's :class:`Dots` when asked for (``keep_dots``), else None. The other
+    fields are those of :class:`LabelledVideo`.
     """
 
     n_frames: int
@@ -329,10 +334,10 @@ def _follow_runs(
     glottis: Callable[[np.ndarray], np.ndarray],
     box: tuple[slice, slice] | None,
 ) -> dict[int, tuple[Any, ...]]:
-    """Pass 2 for runs of frames ``(c, d)`` of a chunk that starts at frame ``a``: each run starts from its key
-    frame's dots (``starts[c]``) or, the chunk's first run, continues ``carried``; the runs are stepped side by
-    side, a frame of each at a time (one batched local search). Returns ``{frame: (glottis mask, dots outside
-    it, glottal midline, followed dots)}``."""
+    """Pass 2 for runs of frames ``(c, d)`` of a chunk that starts at frame ``a``: each run starts from its
+    key frame's dots (``starts[c]``) or, the chunk's first run, continues ``carried``; the runs are stepped
+    side by side, a frame of each at a time (one batched local search). Returns ``{frame: (glottis mask, dots
+    outside it, glottal midline, followed dots)}``."""
     out: dict[int, tuple[Any, ...]] = {}
     states: list[Any] = [None] * len(group)
     for step in range(max(d - c for c, d in group)):
@@ -551,8 +556,8 @@ def _chunk(frames: Any, a: int, b: int, rig: Rig) -> np.ndarray:
     chunk = np.asarray(frames[a:b])
     if chunk.ndim != 3 or chunk.shape[1:] != rig.camera.image_shape:
         raise ValueError(
-            f"rig/video mismatch: frames are {chunk.shape[-1]}x{chunk.shape[-2]} (WxH) but the rig's camera is "
-            f"{rig.camera.width_px}x{rig.camera.height_px}"
+            f"rig/video mismatch: frames are {chunk.shape[-1]}x{chunk.shape[-2]} (WxH) but the rig's camera "
+            f"is {rig.camera.width_px}x{rig.camera.height_px}"
         )
     return chunk
 
@@ -590,7 +595,8 @@ _SAME_SURFACE_MIN_DOTS = 10
 
 
 def _same_surface(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
-    """Whether correspondences ``a`` (of dots ``uv_a``) and ``b`` (of ``uv_b``) put the shared dots at the same depths."""
+    """Whether correspondences ``a`` (of dots ``uv_a``) and ``b`` (of ``uv_b``) put the shared dots at the
+    same depths."""
     from scipy.spatial import cKDTree
 
     la, lb = np.flatnonzero(a.beam_index >= 0), np.flatnonzero(b.beam_index >= 0)
@@ -605,8 +611,8 @@ def _same_surface(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
 
 
 def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) -> Any:
-    """``source``'s labels put on the dots ``uv`` (each takes the label of the source dot within 1 px of it, the
-    nearest if two claim one), triangulated with ``source``'s LPU correction."""
+    """``source``'s labels put on the dots ``uv`` (each takes the label of the source dot within 1 px of it,
+    the nearest if two claim one), triangulated with ``source``'s LPU correction."""
     import dataclasses
 
     from scipy.spatial import cKDTree
@@ -670,8 +676,8 @@ def _with_second_opinions(
         return first
     source_uv, source = max(opinions, key=lambda o: o[1].offset_confidence)
     logger.info(
-        "the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of its dots "
-        "detected at %s times the spacing (confidence %.2f and %.2f)",
+        "the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of its "
+        "dots detected at %s times the spacing (confidence %.2f and %.2f)",
         first.offset_confidence,
         " and ".join(f"{s:g}" for s in _SECOND_OPINION_SCALES),
         a.offset_confidence,
@@ -683,8 +689,8 @@ def _with_second_opinions(
 def _check_rig(rig: Any) -> None:
     if not isinstance(rig, Rig):
         raise TypeError(
-            f"rig must be a Rig (vocalgrid.load_rig makes one of a preset name such as 'hle' or of a rig file), "
-            f"got {type(rig).__name__}"
+            "rig must be a Rig (vocalgrid.load_rig makes one of a preset name such as 'hle' or of a rig "
+            f"file), got {type(rig).__name__}"
         )
 
 
@@ -706,13 +712,15 @@ def _start_failure(
 ) -> str:
     """Why frame ``frame``'s labelling cannot start the video's tracks (the messages ``label_video`` raises).
 
-    ``rig_fits_share``: the share of the frame's dots that our labeller puts on the rig's beams, where it labels
-    the frame (None: not tried, or it does not): then the rig fits and a baseline's failure is its own."""
+    ``rig_fits_share``: the share of the frame's dots that our labeller puts on the rig's beams, where it
+    labels the frame (None: not tried, or it does not): then the rig fits and a baseline's failure is its
+    own."""
     if correspondence.ambiguous:
         return (
             f"ambiguous grid offset: the labeller found no clear global offset for frame {frame} (confidence "
-            f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and labelled nothing "
-            "rather than guess: its dots fit several offsets about equally and no visible end of the grid decides between them"
+            f"{correspondence.offset_confidence:.2f}, margin {correspondence.offset_margin:.2f} dots) and "
+            "labelled nothing rather than guess: its dots fit several offsets about equally and no visible "
+            "end of the grid decides between them"
         )
     from vocalgrid.toolkit.labelling import MAX_LPU_CORRECTION_RAD
     from vocalgrid.toolkit.labelling.roll import MAX_ROLL_DEG
@@ -725,8 +733,9 @@ def _start_failure(
     if misses > 0:  # labels given that miss their beams by more than the tracker accepts
         placed = (
             f"{misses} of the {given} labels the labeller gave frame {frame} miss their beams by more than "
-            f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU rolled by up to ±{MAX_ROLL_DEG:g}° "
-            f"and turned by up to {math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° more), so only {share:.0%} of its {n_dots} dots lie on the rig's"
+            f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU rolled by up to "
+            f"±{MAX_ROLL_DEG:g}° and turned by up to {math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° more), so "
+            f"only {share:.0%} of its {n_dots} dots lie on the rig's"
         )
     if depth_range_mm is not None:
         return (f"{placed} beams at the given working depths {depth_range_mm[0]:g}–{depth_range_mm[1]:g} mm; "
@@ -734,11 +743,12 @@ def _start_failure(
     if method in _BASELINES_WITHOUT_OFFSET_SEARCH and rig_fits_share is not None:
         stage = "mask sweep" if method == "ms" else "grid search anchored at the mask sweep's labels"
         return (
-            f"the {method} labeller cannot label frame {frame}: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams, yet the "
-            f"rig fits the frame (our labeller puts {rig_fits_share:.0%} of its dots on the beams). {method.upper()} is the seed "
-            f"paper's {stage}, which takes its global grid offset from the paper's fixed 40–80 mm depth sweep without "
-            f"a search of its own, and that offset is wrong here. Give --depth-range NEAR,FAR (the tissue's camera depths, "
-            f"mm), or use --method rhc (the paper's offset search after GA) or ours"
+            f"the {method} labeller cannot label frame {frame}: {placed} "
+            f"{rig.grid_shape[0]}x{rig.grid_shape[1]} beams, yet the rig fits the frame (our labeller puts "
+            f"{rig_fits_share:.0%} of its dots on the beams). {method.upper()} is the seed paper's {stage}, "
+            "which takes its global grid offset from the paper's fixed 40–80 mm depth sweep without a search "
+            "of its own, and that offset is wrong here. Give --depth-range NEAR,FAR (the tissue's camera "
+            "depths, mm), or use --method rhc (the paper's offset search after GA) or ours"
         )
     return (
         f"rig/grid mismatch: {placed} {rig.grid_shape[0]}x{rig.grid_shape[1]} beams; is this the video's rig?"
@@ -761,8 +771,8 @@ def _label_start_frame(
 ) -> tuple[int, Any, np.ndarray]:
     """The frame whose labelling starts the video's tracks: the first of ``tried`` that labels (with second
     opinions where its offset is unsure), else, without a stated ``min_confidence``, the best guess among the
-    ambiguous ones. Returns ``(frame, correspondence, its dots)``; raises ``ValueError`` with the first frame's
-    reason (and how many others failed) when none can.
+    ambiguous ones. Returns ``(frame, correspondence, its dots)``; raises ``ValueError`` with the first
+    frame's reason (and how many others failed) when none can.
 
     ``image_of(f)`` and ``dots_of(f)`` give frame ``f`` and its detected dots; ``glottis(image)`` its mask.
     """
@@ -810,7 +820,8 @@ def _label_start_frame(
             and not trial.ambiguous
             and not failures
         ):
-            # is it the rig or the method? our labeller (offset search, working depth from the dots) on the same dots
+            # is it the rig or the method? our labeller (offset search, working depth from the dots) on the
+            # same dots
             ours = label_frame(candidate_uv, rig, method="ours", frame=image)
             fits = _on_beams_share(ours) if _labels_frame(ours) else None
         failures.append((candidate, _start_failure(trial, candidate, rig, depth_range_mm, method, fits)))
@@ -837,7 +848,8 @@ def _label_start_frame(
     # the most-closed frame's reason (the first tried), and how many other frames were tried
     reason = failures[0][1]
     if len(failures) > 1:
-        reason += f" (and {len(failures) - 1} other frame(s) of the video, frames {', '.join(str(f) for f, _ in failures[1:])}, failed too)"
+        reason += (f" (and {len(failures) - 1} other frame(s) of the video, frames "
+                   f"{', '.join(str(f) for f, _ in failures[1:])}, failed too)")
     raise ValueError(reason)
 
 
@@ -891,8 +903,8 @@ def _stage_progress(
 def _read_ahead(
     reader: Executor, spans: list[tuple[int, int]], fetch: Callable[[int, int], np.ndarray]
 ) -> Any:
-    """``(a, b, chunk)`` of every span, the next chunk read (``fetch``) on ``reader`` while the caller works on
-    this one (one read in flight at a time, so a sequential reader stays sequential)."""
+    """``(a, b, chunk)`` of every span, the next chunk read (``fetch``) on ``reader`` while the caller works
+    on this one (one read in flight at a time, so a sequential reader stays sequential)."""
     pending = reader.submit(fetch, *spans[0])
     for k, (a, b) in enumerate(spans):
         chunk = pending.result()
@@ -1166,8 +1178,8 @@ def _detect_on_threads(
 def _check_stream_inputs(
     frames: Any, rig: Rig, *, method: str, chunk_frames: int, keyframe_every: int, anchor: Anchor | None
 ) -> int:
-    """``ValueError`` for a video, rig or setting :func:`label_video_stream` cannot work with (before a frame is
-    read); the number of frames otherwise."""
+    """``ValueError`` for a video, rig or setting :func:`label_video_stream` cannot work with (before a frame
+    is read); the number of frames otherwise."""
     _check_rig(rig)
     n_frames = len(frames)
     if n_frames < 1 or len(np.shape(frames)) != 3:

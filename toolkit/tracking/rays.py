@@ -29,7 +29,8 @@ class RayTable:
     >>> from vocalgrid.toolkit.geometry import hle_camera
     >>> table = RayTable(hle_camera())
     >>> uv = np.array([[100.25, 300.5]])
-    >>> bool(np.allclose(table.normalized(uv), table.camera.unproject(uv)[:, :2] / table.camera.unproject(uv)[:, 2:], atol=1e-7))
+    >>> rays = table.camera.unproject(uv)
+    >>> bool(np.allclose(table.normalized(uv), rays[:, :2] / rays[:, 2:], atol=1e-7))
     True
     """
 

@@ -440,7 +440,8 @@ def _start_state(
         )
     if labels0.size and (labels0.max() >= n_beams or labels0.min() < -1):
         raise ValueError(
-            f"beam_index must lie in [-1, {n_beams}) for a {nx}×{ny} grid, got {labels0.min()}..{labels0.max()}"
+            f"beam_index must lie in [-1, {n_beams}) for a {nx}×{ny} grid, got "
+            f"{labels0.min()}..{labels0.max()}"
         )
     if block_frames < 1:
         raise ValueError(f"block_frames must be at least 1, got {block_frames!r}")

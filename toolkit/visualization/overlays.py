@@ -197,8 +197,8 @@ def draw_dots_overlay(
     return image
 
 
-#: RGB colours of the grid columns in :func:`draw_labelled_dots` (``colour_by="column"``), cycled: neighbouring
-#: columns get clearly different colours.
+#: RGB colours of the grid columns in :func:`draw_labelled_dots` (``colour_by="column"``), cycled:
+#: neighbouring columns get clearly different colours.
 _COLUMN_COLOURS = (
     (255, 80, 80),
     (80, 200, 255),

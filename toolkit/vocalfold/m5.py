@@ -329,7 +329,8 @@ class M5Profile:
 
     @property
     def area_mm2(self) -> float:
-        """Exact area of the cross-section (mm²): the polygon of the joins plus the arcs' circular segments."""
+        """Exact area of the cross-section (mm²): the polygon of the joins plus the arcs' circular
+        segments."""
         corners = np.array([seg.start_xz_mm for seg in self.segments])
         x, z = corners[:, 0], corners[:, 1]
         polygon = 0.5 * float(np.sum(x * np.roll(z, -1) - np.roll(x, -1) * z))
@@ -458,7 +459,8 @@ class M5Profile:
 
 
 def _build_segments(profile: M5Profile) -> tuple[tuple[Segment, ...], float]:
-    """Construct the six segments and the medial tip's arclength; raise ``ValueError`` on a degenerate shape."""
+    """Construct the six segments and the medial tip's arclength; raise ``ValueError`` on a degenerate
+    shape."""
     thickness = profile.thickness_mm
     psi = profile.glottal_angle_rad
     beta = profile.inferior_slope_rad
