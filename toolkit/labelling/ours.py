@@ -238,6 +238,9 @@ def label_ours(
         if sizes.size
         else (0.0, 0.0)
     )
+    # what the fitted-turn path (:func:`.offsets._label_patches`) and the re-assignment after it take
+    args = (geometry, uv_px, rays, patches, order, gate_px, spacing, evidence, min_component, depth_range_mm)
+    settings = (window, gate_px, along_gate * spacing, spacing, max_iterations)
     if anchor is not None:
         return _anchored(
             anchor,
@@ -255,38 +258,14 @@ def label_ours(
                 frame=frame,
                 geometry=geometry,
             ),
-            (
-                geometry,
-                uv_px,
-                rays,
-                patches,
-                order,
-                gate_px,
-                spacing,
-                evidence,
-                min_component,
-                depth_range_mm,
-            ),
-            (window, gate_px, along_gate * spacing, spacing, max_iterations),
+            args,
+            settings,
             usable,
         )
     if rig_moved or misfit > _MISFIT_SHARE * spacing or systematic > _SYSTEMATIC_SHARE:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
         # a little turned against its calibration), or by a residual that varies smoothly over the frame (a
         # turn that a shifted grid mimics): label from the image lattice with a fitted LPU turn
-        args = (
-            geometry,
-            uv_px,
-            rays,
-            patches,
-            order,
-            gate_px,
-            spacing,
-            evidence,
-            min_component,
-            depth_range_mm,
-        )
-        settings = (window, gate_px, along_gate * spacing, spacing, max_iterations)
         labels, n_hypotheses, choice, corrected, candidates = _label_patches(*args)
         labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
         if choice is not None and candidates is not None:
