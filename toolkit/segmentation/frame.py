@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from vocalgrid.toolkit.geometry.camera import frame_size_problem
+from vocalgrid.toolkit.checks import check_frame_size
 
 __all__ = ["FrameSegmentation", "segment_glottis_frame", "to_grey", "field_of_view"]
 
@@ -61,14 +61,6 @@ def check_size_px(name: str, value: object, low: float, *, low_open: bool = Fals
             f"{DISC_PX_MAX:g} px"
         )
     return number
-
-
-def check_frame_size(height: int, width: int, name: str) -> None:
-    """``ValueError`` for frames of ``height`` × ``width`` px over the frame size limit
-    (:func:`vocalgrid.toolkit.geometry.frame_size_problem`), before any work on them."""
-    problem = frame_size_problem(int(width), int(height))
-    if problem is not None:
-        raise ValueError(f"{name}: {problem}")
 
 
 @dataclass(frozen=True)
@@ -145,7 +137,7 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     """
     array = np.asarray(image)
     if array.ndim in (2, 3):
-        check_frame_size(array.shape[0], array.shape[1], "image")  # before any conversion
+        check_frame_size(array.shape, "image")  # before any conversion
     if array.ndim == 3 and array.shape[2] in (1, 3, 4):
         if array.shape[2] == 1:
             array = array[:, :, 0]

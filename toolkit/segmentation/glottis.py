@@ -601,7 +601,7 @@ def segment_glottis(
     from .frame import DISC_PX_MAX, check_frame_size
 
     if len(np.shape(frames)) in (3, 4):
-        check_frame_size(np.shape(frames)[1], np.shape(frames)[2], "frames")  # before any work on them
+        check_frame_size(np.shape(frames)[1:], "frames")  # before any work on them
     check_grey_levels(
         frames.dtype if hasattr(frames, "dtype") else np.asarray(frames).dtype
     )  # int8 grey levels wrap
