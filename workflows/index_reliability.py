@@ -27,6 +27,7 @@ import numpy as np
 __all__ = [
     "score_sequence",
     "summarise",
+    "confidence_bin",
     "reliability_bins",
     "expected_calibration_error",
     "fit_isotonic",
@@ -90,12 +91,19 @@ def score_sequence(path: os.PathLike[str] | str, *, workers: int | None = 1) -> 
     }
 
 
+def confidence_bin(confidence: np.ndarray | float, n_bins: int = 10) -> np.ndarray:
+    """The bin (0 … ``n_bins`` − 1, equal width on [0, 1]) of each confidence: ``low ≤ c < high``, and 1.0 in
+    the last bin."""
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    return np.clip(np.digitize(confidence, edges[1:-1]), 0, n_bins - 1)
+
+
 def reliability_bins(confidence: np.ndarray, correct: np.ndarray, n_bins: int = 10) -> list[dict[str, float]]:
-    """The reliability diagram: per confidence bin (equal width on [0, 1]) its count, mean confidence and
+    """The reliability diagram: per confidence bin (:func:`confidence_bin`) its count, mean confidence and
     share correct (NaN for an empty bin)."""
     confidence, correct = np.asarray(confidence, float), np.asarray(correct, bool)
     edges = np.linspace(0.0, 1.0, n_bins + 1)
-    which = np.clip(np.digitize(confidence, edges[1:-1]), 0, n_bins - 1)
+    which = confidence_bin(confidence, n_bins)
     bins = []
     for b in range(n_bins):
         inside = which == b

@@ -232,8 +232,10 @@ def label_file(
         [(input_kind(input_path), input_path), *files_read_beside(input_path, rig_given=rig is not None)],
     )
     check_output_file(out_path)  # a bad --out is refused before any work
-    if report is not None and Path(report).exists() and not Path(report).is_dir():
-        raise ValueError(f"the report folder {report} is a file")
+    if report is not None:
+        from .label_report import check_report_folder
+
+        check_report_folder(report)  # before any work
     started = time.perf_counter()
     video = open_video(input_path, lazy=True)
     try:

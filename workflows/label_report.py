@@ -33,6 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "LabelReport",
+    "check_report_folder",
     "write_label_report",
     "index_warnings",
     "draw_labels_picture",
@@ -60,6 +61,25 @@ class LabelReport:
     markdown: Path
     labels_png: Path
     reliability_png: Path
+
+
+def check_report_folder(folder: os.PathLike[str] | str) -> Path:
+    """``folder`` as a path, or ``ValueError`` when it names a file (a report is a folder).
+
+    Parameters
+    ----------
+    folder : path
+        The report's folder; it need not exist yet.
+
+    Returns
+    -------
+    Path
+        ``folder``.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"the report folder {folder} is a file")
+    return folder
 
 
 def index_warnings(summary: LabelSummary, min_confidence: float = 0.5) -> list[str]:
@@ -323,13 +343,10 @@ def _reliability_lines(diagram: ReliabilityDiagram, confidence: float) -> list[s
         f"{diagram.calibration[1]:g}) of `vocalgrid.toolkit.labelling.confidence`."
     ]
     if math.isfinite(confidence):
-        inside = [
-            b
-            for b in diagram.bins
-            if b["low"] <= confidence < b["high"] or (confidence == 1.0 and b["high"] == 1.0)
-        ]
-        if inside and inside[0]["count"] > 0:
-            b = inside[0]
+        from .index_reliability import confidence_bin
+
+        b = diagram.bins[int(confidence_bin(confidence, len(diagram.bins)))]
+        if b["count"] > 0:
             n = int(b["count"])
             lines += [
                 "",
@@ -338,11 +355,11 @@ def _reliability_lines(diagram: ReliabilityDiagram, confidence: float) -> list[s
                 f"{b['share_exact']:.0%} of {'them' if n != 1 else 'it'} with the exact index"
                 + (" (too few to check the calibration there)." if n < 10 else "."),
             ]
-        elif inside:
+        else:
             lines += [
                 "",
                 f"This recording's calibrated confidence {confidence:.2f} falls in the bin "
-                f"{inside[0]['low']:.1f}–{inside[0]['high']:.1f}, where none of the renders fell: the "
+                f"{b['low']:.1f}–{b['high']:.1f}, where none of the renders fell: the "
                 "diagram does not check it there.",
             ]
     return lines
@@ -387,9 +404,7 @@ def write_label_report(
     from .index_reliability import shipped_reliability_diagram
     from .pictures import write_png
 
-    folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise ValueError(f"report: {folder} is a file, not a folder")
+    folder = check_report_folder(folder)
     folder.mkdir(parents=True, exist_ok=True)
     beam_index = np.asarray(beam_index).astype(int)
     detected, labelled = len(beam_index), int(np.sum(beam_index >= 0))
