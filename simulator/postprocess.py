@@ -582,7 +582,8 @@ def apply_halo(
     ``out = (1 − strength) · direct + strength · GaussianBlur(laser, σ = radius_px)``, where ``direct``
     (default ``laser``) is the image of the unscattered light, e.g. the speckled laser image. The blur is
     symmetric and normalised, so the halo keeps each isolated dot's power and intensity centroid; light
-    blurred past the image border is lost (zero padding).
+    blurred past the image border is lost (zero padding). Halos of σ ≥ 6 px (the veiling glare) are blurred
+    on a coarser grid (:func:`_smooth_blur`); narrower ones (the dots' own) exactly.
 
     Parameters
     ----------
@@ -606,8 +607,7 @@ def apply_halo(
     direct = laser if direct is None else _as_image(direct, "direct")
     if direct.shape != laser.shape:
         raise ValueError(f"direct has shape {direct.shape}, the laser image {laser.shape}")
-    halo = cv2.GaussianBlur(laser, (0, 0), sigmaX=float(radius_px), sigmaY=float(radius_px),
-                            borderType=cv2.BORDER_CONSTANT)  # fmt: skip
+    halo = _smooth_blur(laser, radius_px, border=cv2.BORDER_CONSTANT)
     halo *= np.float32(strength)
     halo += direct * np.float32(1.0 - strength)
     return halo
@@ -637,9 +637,8 @@ def _smooth_blur(image: np.ndarray, sigma_px: float, *, border: int) -> np.ndarr
     if b == 1:
         return cv2.GaussianBlur(image, (0, 0), sigmaX=sigma_px, sigmaY=sigma_px, borderType=border)
     h, w = image.shape
-    m = (
-        2 * b
-    )  # padded as the border mode pads, on the coarse grid too: the border is interpolated, not clamped
+    # padded as the border mode pads, on the coarse grid too: the border is interpolated, not clamped
+    m = 2 * b
     hp, wp = -(-(h + 2 * m) // b) * b, -(-(w + 2 * m) // b) * b
     padded = cv2.copyMakeBorder(image, m, hp - h - m, m, wp - w - m, border, value=0.0)
     small = cv2.resize(padded, (wp // b, hp // b), interpolation=cv2.INTER_AREA)
@@ -1112,10 +1111,7 @@ def compose_frame(
         )
     laser_look += tissue
     if sensor.veiling_glare > 0:
-        glare = _smooth_blur(laser_look, sensor.veiling_glare_px, border=cv2.BORDER_CONSTANT)
-        glare *= np.float32(sensor.veiling_glare)
-        glare += laser_look * np.float32(1.0 - sensor.veiling_glare)
-        laser_look = glare
+        laser_look = apply_halo(laser_look, strength=sensor.veiling_glare, radius_px=sensor.veiling_glare_px)
     if sensor.defocus_sigma_px > 0:
         laser_look = cv2.GaussianBlur(
             laser_look, (0, 0), sigmaX=float(sensor.defocus_sigma_px), borderType=cv2.BORDER_REPLICATE
