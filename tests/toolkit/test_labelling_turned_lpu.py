@@ -337,42 +337,37 @@ def test_a_moved_rig_video_has_one_grid_index_in_every_frame(rig):
     assert steps == {(0, 0)}
 
 
-def test_a_rolled_rig_whose_crop_moved_too_gets_its_own_index_not_one_two_beams_over():
-    # an invivo-moved render (SOURCE.md): roll −2.4°, tilt 1.9°, crop (4.8, 18.1) px. Once the LPU was rolled
-    # to the lattice, the rolled rig's lines fitted the dots two beams over as closely as the true ones, and
-    # the labeller took that at confidence 1 without fitting the turn (every dot two beams off)
+def _label_render_with_its_rig(name):
+    """A committed render labelled alone with its committed rig (``NAME-rig.json``): the result, and per
+    detection whether it is labelled and within 1.5 px of a true dot, and that dot's beam."""
     from pathlib import Path
 
     from vocalgrid.datasets.rig_files import read_rig_json
     from vocalgrid.toolkit.tracking import label_video
 
-    image, truth = _render_with_truth("invivo-moved-3-029")
-    published = read_rig_json(
-        Path(__file__).resolve().parents[1] / "data" / "renders" / "invivo-moved-3-029-rig.json"
-    )
-    result = label_video(image[None], published, workers=1)
+    image, truth = _render_with_truth(name)
+    rig = read_rig_json(Path(__file__).resolve().parents[1] / "data" / "renders" / f"{name}-rig.json")
+    result = label_video(image[None], rig, workers=1)
     distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[0].uv_px, distance_upper_bound=1.5)
     on_truth = np.isfinite(distance) & (result.start_beam_index >= 0)
+    true_beam = np.where(on_truth, truth["beam"][np.minimum(nearest, len(truth["beam"]) - 1)], -1)
+    return result, on_truth, true_beam
+
+
+def test_a_rolled_rig_whose_crop_moved_too_gets_its_own_index_not_one_two_beams_over():
+    # an invivo-moved render (SOURCE.md): roll −2.4°, tilt 1.9°, crop (4.8, 18.1) px, labelled with the rig it
+    # publishes. Once the LPU was rolled to the lattice, the rolled rig's lines fitted the dots two beams over
+    # as closely as the true ones, and the labeller took that at confidence 1 without fitting the turn
+    result, on_truth, true_beam = _label_render_with_its_rig("invivo-moved-3-029")
     assert on_truth.sum() >= 150
-    assert np.array_equal(result.start_beam_index[on_truth], truth["beam"][nearest[on_truth]])
+    assert np.array_equal(result.start_beam_index[on_truth], true_beam[on_truth])
 
 
 def test_an_obliquely_seen_frame_through_its_own_rig_is_labelled_without_a_turn():
     # a table1-silicone render at −15° (SOURCE.md): its elongated dots miss the true epipolar lines by 0.39 px
     # (median), which used to count as a calibration that does not fit; the turn then fitted traded against
     # the index, and every dot came out one beam off
-    from pathlib import Path
-
-    from vocalgrid.datasets.rig_files import read_rig_json
-    from vocalgrid.toolkit.tracking import label_video
-
-    image, truth = _render_with_truth("table1-silicone-000")
-    rig = read_rig_json(
-        Path(__file__).resolve().parents[1] / "data" / "renders" / "table1-silicone-000-rig.json"
-    )
-    result = label_video(image[None], rig, workers=1)
-    distance, nearest = cKDTree(truth["uv_px"]).query(result.dots[0].uv_px, distance_upper_bound=1.5)
-    on_truth = np.isfinite(distance) & (result.start_beam_index >= 0)
+    result, on_truth, true_beam = _label_render_with_its_rig("table1-silicone-000")
     assert on_truth.sum() >= 550
-    assert np.array_equal(result.start_beam_index[on_truth], truth["beam"][nearest[on_truth]])
+    assert np.array_equal(result.start_beam_index[on_truth], true_beam[on_truth])
     assert not any(result.lpu_correction_rad)
