@@ -371,3 +371,47 @@ def test_an_obliquely_seen_frame_through_its_own_rig_is_labelled_without_a_turn(
     assert on_truth.sum() >= 550
     assert np.array_equal(result.start_beam_index[on_truth], true_beam[on_truth])
     assert not any(result.lpu_correction_rad)
+
+
+def _turned_plane_dots(rig, turn_deg, depth, noise_px, seed):
+    true_rig = corrected_rig(rig, tuple(np.radians(turn_deg)))
+    hits = true_rig.beam_hits(Plane.at_depth(depth))
+    beams = np.flatnonzero(hits.inside)
+    uv = hits.uv_px[beams] + np.random.default_rng(seed).normal(0.0, noise_px, (len(beams), 2))
+    return uv, beams, fit_lpu_correction(rig, uv, beams)
+
+
+def test_the_corrected_residual_gate_follows_the_spread_of_the_dots_centres(rig):
+    from vocalgrid.toolkit.labelling import CORRECTED_MAX_RESIDUAL_PX, corrected_residual_gate
+    from vocalgrid.toolkit.labelling._common import CORRECTED_GATE_SHARE, EpipolarGeometry
+
+    gates = []
+    for noise in (0.05, 0.5, 1.0):
+        uv, beams, turn = _turned_plane_dots(rig, (0.4, -0.8, 1.5), 55.0, noise, seed=3)
+        gates.append(corrected_residual_gate(corrected_rig(rig, turn), uv, beams))
+    spacing = EpipolarGeometry(rig).nominal_spacing_px(55.0)
+    # sharp centres (renders): the least gate; centres spread by a pixel (real frames): the spacing's share
+    assert gates[0] == CORRECTED_MAX_RESIDUAL_PX
+    assert CORRECTED_MAX_RESIDUAL_PX <= gates[1] <= gates[2]
+    assert gates[2] == pytest.approx(CORRECTED_GATE_SHARE * spacing, rel=0.05)
+    # too few labels to measure a spread: the least gate
+    assert corrected_residual_gate(rig, uv[:5], beams[:5]) == CORRECTED_MAX_RESIDUAL_PX
+
+
+def test_labels_of_spread_centres_under_a_fitted_turn_are_kept_within_the_measured_gate(rig):
+    from vocalgrid.toolkit.labelling._common import finish
+
+    uv, beams, turn = _turned_plane_dots(rig, (0.4, -0.8, 1.5), 55.0, 1.0, seed=4)
+    result = finish(rig, uv, beams, "ours", correct_lpu=True, lpu_start_rad=turn)
+    assert result.residual_gate_px > 2.5
+    kept = result.beam_index >= 0
+    # a fixed 2 px gate would drop the dots whose centres spread furthest; the measured one keeps them
+    assert np.sum(result.residual_px[kept] > 2.0) > 0
+    assert kept.mean() > 0.97
+    assert np.all(result.residual_px[kept] <= result.residual_gate_px)
+    # and a label on a beam whose line passes far from its dot still goes
+    far = np.setdiff1d(np.arange(rig.grid_shape[0] * rig.grid_shape[1]), beams)
+    assert far.size
+    wrong = beams.copy()
+    wrong[0] = far[0]
+    assert finish(rig, uv, wrong, "ours", correct_lpu=True, lpu_start_rad=turn).beam_index[0] == -1

@@ -217,10 +217,9 @@ def test_real_frame_targets(rig, name):
         pytest.param(
             "DD",
             marks=pytest.mark.xfail(
-                reason="issue 23: DD labels 97 of the 135 dots of its lattice's regular part (72 %). Of the "
-                "38 left (session 10): 22 lie in lattice patches whose offset stays ambiguous, 10 are "
-                "labelled but then miss the turned LPU's lines by more than 2 px, 6 lie in patches under 4 "
-                "dots; labelling every patch at its best offset would reach 79 %",
+                reason="issue 23: DD labels 106 of the 135 dots of its lattice's regular part (79 %; 72 % "
+                "with the fixed 2 px gate of session 10). Most of the 29 left lie in lattice patches whose "
+                "offset stays ambiguous (at depth steps of the fold's edge and the far-left wall)",
                 strict=True,
             ),
         ),

@@ -37,6 +37,7 @@ from ._common import (
     EpipolarGeometry,
     as_dots,
     check_depth_range,
+    corrected_residual_gate,
     corrected_rig,
     finish,
     fit_lpu_correction,
@@ -50,6 +51,7 @@ from .rhc import label_rhc
 __all__ = [
     "Correspondence",
     "OffsetChoice",
+    "corrected_residual_gate",
     "corrected_rig",
     "fit_lpu_correction",
     "label_frame",

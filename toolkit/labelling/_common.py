@@ -70,6 +70,10 @@ class Correspondence:
         The small LPU rotation (rotation vector, rad, camera frame) the labeller fitted because the frame
         misfits the calibration (:func:`fit_lpu_correction`); ``xyz_mm`` and ``residual_px`` are then those of
         :func:`corrected_rig`. Zeros when none was needed.
+    residual_gate_px : float
+        The reprojection limit (px) the labels were kept within (:func:`corrected_residual_gate` where an LPU
+        correction was fitted); NaN when none was applied. Whoever carries the labels on (the tracker) keeps
+        them within it too.
     """
 
     beam_index: np.ndarray
@@ -86,6 +90,7 @@ class Correspondence:
     shape_confidence: float = math.nan
     equivalent_offsets: tuple[tuple[int, int], ...] = ()
     offset_candidates: tuple[tuple[int, int, float, float], ...] = ()
+    residual_gate_px: float = math.nan
 
     @property
     def decisive_confidence(self) -> float:
@@ -315,8 +320,52 @@ def _grid_gradient(uv: np.ndarray, axis: int) -> np.ndarray:
     return np.gradient(uv, axis=axis)
 
 
-#: Reprojection limit (px) for labels triangulated with a fitted LPU correction (the tracker's default gate).
+#: Least reprojection limit (px) for labels triangulated with a fitted LPU correction (the tracker's
+#: default gate). Where the corrected rig leaves larger residuals on most dots (a real frame: its dots at
+#: the edge of a dark fold or crack are biased by a pixel or two), the limit follows them
+#: (:func:`corrected_residual_gate`).
 CORRECTED_MAX_RESIDUAL_PX = 2.0
+#: ... and the most, as a share of the dot spacing: the labeller's own candidate gate (``candidate_gate`` of
+#: :func:`.ours.label_ours`). The nearest other beam's epipolar line lies about 0.45 spacings away.
+CORRECTED_GATE_SHARE = 0.3
+
+
+def corrected_residual_gate(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray) -> float:
+    """The reprojection limit (px) for the labels ``beam_index`` of the dots ``uv_px`` under a rig whose LPU
+    correction was fitted to them.
+
+    Four robust standard deviations of their residuals (σ = median / 0.6745, the re-assignment's rule
+    for its across-line tolerance), at least :data:`CORRECTED_MAX_RESIDUAL_PX` and at most
+    :data:`CORRECTED_GATE_SHARE` of the dot spacing at their median depth. On renders the residuals are
+    about a tenth of a pixel, so the limit is the least one. On the real HLE frames their median is
+    0.35–0.9 px and the limit 2.1–2.9 px: on DD it keeps 12–13 labels that a 2 px limit dropped, each on
+    the lattice of its neighbours.
+
+    Parameters
+    ----------
+    rig : Rig
+        The corrected rig.
+    uv_px : (M, 2) float array
+        Dot centres (distorted pixels).
+    beam_index : (M,) int array
+        Flat beam index per dot, -1 = unlabelled.
+
+    Returns
+    -------
+    float
+        The limit (px); :data:`CORRECTED_MAX_RESIDUAL_PX` with fewer than 10 labels.
+    """
+    labelled = np.flatnonzero(np.asarray(beam_index) >= 0)
+    if labelled.size < 10:
+        return CORRECTED_MAX_RESIDUAL_PX
+    result = rig.triangulate(uv_px[labelled], np.asarray(beam_index)[labelled])
+    valid = result.valid & np.isfinite(result.residual_px)
+    if valid.sum() < 10:
+        return CORRECTED_MAX_RESIDUAL_PX
+    sigma = float(np.median(result.residual_px[valid])) / 0.6745
+    spacing = EpipolarGeometry(rig).nominal_spacing_px(float(np.median(result.xyz_mm[valid, 2])))
+    ceiling = max(CORRECTED_MAX_RESIDUAL_PX, CORRECTED_GATE_SHARE * spacing)
+    return float(np.clip(4.0 * sigma, CORRECTED_MAX_RESIDUAL_PX, ceiling))
 
 
 def compose_rotations(
@@ -487,8 +536,9 @@ def finish(
     )
     rig = corrected_rig(rig, correction)
     if any(correction) and max_residual_px is None:
-        # a fitted correction explains the labels to a fraction of a pixel: one it leaves off is doubtful
-        max_residual_px = CORRECTED_MAX_RESIDUAL_PX
+        # a fitted correction explains the labels as well as the dots' centres allow: one it leaves off by
+        # more than their spread is doubtful
+        max_residual_px = corrected_residual_gate(rig, uv_px, np.asarray(beam_index))
     index = np.asarray(beam_index, dtype=np.int64).copy()
     m = len(uv_px)
     xyz = np.full((m, 3), np.nan)
@@ -517,6 +567,7 @@ def finish(
         shape_confidence=shape_confidence,
         equivalent_offsets=tuple(equivalent_offsets),
         offset_candidates=tuple(offset_candidates),
+        residual_gate_px=math.nan if max_residual_px is None else float(max_residual_px),
     )
 
 

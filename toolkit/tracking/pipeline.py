@@ -98,10 +98,18 @@ _MIN_LABELLED_SHARE = 0.2
 _TRACK_MAX_RESIDUAL_PX = 2.0
 
 
+def _residual_gate(correspondence: Any) -> float:
+    """The reprojection gate (px) for a labelling's dots in the tracks: the tracker's, or the wider one the
+    labeller kept its labels within under a fitted LPU correction (``residual_gate_px``)."""
+    gate = getattr(correspondence, "residual_gate_px", math.nan)
+    return max(_TRACK_MAX_RESIDUAL_PX, float(gate)) if math.isfinite(gate) else _TRACK_MAX_RESIDUAL_PX
+
+
 def _on_beams(correspondence: Any) -> np.ndarray:
     """Which of a frame's dots are labelled within the tracker's reprojection gate (what the tracks keep)."""
     with np.errstate(invalid="ignore"):
-        return (correspondence.beam_index >= 0) & (correspondence.residual_px <= _TRACK_MAX_RESIDUAL_PX)
+        gate = _residual_gate(correspondence)
+        return (correspondence.beam_index >= 0) & (correspondence.residual_px <= gate)
 
 
 def _on_beams_share(correspondence: Any) -> float:
@@ -617,7 +625,7 @@ def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) 
 
     from scipy.spatial import cKDTree
 
-    from vocalgrid.toolkit.labelling import CORRECTED_MAX_RESIDUAL_PX, corrected_rig
+    from vocalgrid.toolkit.labelling import corrected_rig
 
     beam_index = np.full(len(uv), -1, np.int64)
     labelled = np.flatnonzero(source.beam_index >= 0)
@@ -637,7 +645,7 @@ def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) 
         result = turned.triangulate(
             uv[kept],
             beam_index[kept],
-            max_residual_px=CORRECTED_MAX_RESIDUAL_PX if any(source.lpu_correction_rad) else None,
+            max_residual_px=_residual_gate(source) if any(source.lpu_correction_rad) else None,
         )
         beam_index[kept[~result.valid]] = -1
         xyz[kept[result.valid]] = result.xyz_mm[result.valid]
@@ -731,9 +739,10 @@ def _start_failure(
     given = int(np.count_nonzero(correspondence.beam_index >= 0))
     misses = given - int(np.count_nonzero(_on_beams(correspondence)))
     if misses > 0:  # labels given that miss their beams by more than the tracker accepts
+        gate = _residual_gate(correspondence)
         placed = (
             f"{misses} of the {given} labels the labeller gave frame {frame} miss their beams by more than "
-            f"{_TRACK_MAX_RESIDUAL_PX:g} px (the rig does not fit them even with its LPU rolled by up to "
+            f"{gate:.2g} px (the rig does not fit them even with its LPU rolled by up to "
             f"±{MAX_ROLL_DEG:g}° and turned by up to {math.degrees(MAX_LPU_CORRECTION_RAD):.1f}° more), so "
             f"only {share:.0%} of its {n_dots} dots lie on the rig's"
         )
@@ -862,10 +871,12 @@ def _track_into(
     beam_index: np.ndarray,
     table: RayTable,
     progress: Callable[[int, int], None] | None,
+    max_residual_px: float = _TRACK_MAX_RESIDUAL_PX,
 ) -> tuple[np.ndarray, float, float]:
-    """Track the start frame's labels through the video (:func:`~.tracker.track_labels_streamed`), handing the
-    blocks to ``sink`` on a thread of their own (in order, at most a few waiting) while the next ones are
-    tracked. Returns the labelled dots per frame, the summed residual (px) and the seconds spent writing."""
+    """Track the start frame's labels through the video (:func:`~.tracker.track_labels_streamed`, points
+    kept within ``max_residual_px``), handing the blocks to ``sink`` on a thread of their own (in order, at
+    most a few waiting) while the next ones are tracked. Returns the labelled dots per frame, the summed
+    residual (px) and the seconds spent writing."""
     labelled = np.zeros(n_frames, np.intp)
     residual, writing = [0.0], [0.0]
     track_writer = ThreadPoolExecutor(1, thread_name_prefix="vocalgrid-write-tracks")
@@ -885,7 +896,7 @@ def _track_into(
 
     try:
         track_labels_streamed(block, n_frames, rig, start_frame=start_frame, beam_index=beam_index, sink=take,
-                              max_residual_px=_TRACK_MAX_RESIDUAL_PX, table=table, progress=progress)
+                              max_residual_px=max_residual_px, table=table, progress=progress)
         for future in written:
             future.result()
     finally:
@@ -1391,6 +1402,7 @@ def label_video_stream(
         beam_index,
         table if table is not None else RayTable(track_rig.camera),
         _stage_progress(progress, "tracking"),
+        _residual_gate(correspondence),
     )
     seconds["tracking"] = time.perf_counter() - start  # wall time (the writing overlaps it)
     seconds["writing"] += writing
