@@ -124,9 +124,9 @@ def index_warnings(summary: LabelSummary, min_confidence: float = 0.5) -> list[s
         )
     if summary.offset_candidates:
         weighed = "; ".join(
-            f"({dx:+d}, {dy:+d}) {share:.0%}, median depth {depth:.1f} mm"
-            + (f", glottis {length:.1f} mm" if length == length else "")
-            for dx, dy, share, depth, length in (
+            f"({dx:+d}, {dy:+d}{', another LPU turn' if k and dx == dy == 0 else ''}) {share:.0%}, median "
+            f"depth {depth:.1f} mm" + (f", glottis {length:.1f} mm" if length == length else "")
+            for k, (dx, dy, share, depth, length) in enumerate(
                 (int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates
             )
             if share >= 0.01

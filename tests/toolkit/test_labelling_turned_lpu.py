@@ -149,6 +149,7 @@ def test_two_agreeing_second_opinions_overrule_a_labelling_that_flipped(rig, mon
     image = cv2.GaussianBlur(image, (0, 0), 0.5)
     assert _median_error_mm(label_video(image[None], rig), truth) < 1.0
     monkeypatch.setattr(pipeline, "_SECOND_OPINION_BELOW", 0.0)  # no second opinions: the flipped offset
+    monkeypatch.setattr(pipeline, "_SECOND_OPINION_ON_CORRECTION", False)
     assert _median_error_mm(label_video(image[None], rig), truth) > 5.0
 
 
@@ -415,3 +416,40 @@ def test_labels_of_spread_centres_under_a_fitted_turn_are_kept_within_the_measur
     wrong = beams.copy()
     wrong[0] = far[0]
     assert finish(rig, uv, wrong, "ours", correct_lpu=True, lpu_start_rad=turn).beam_index[0] == -1
+
+
+def test_a_second_opinion_on_another_surface_lowers_the_confidence_and_joins_the_candidates(rig, monkeypatch):
+    # a real frame's index can flip with the detection (DD.png: labelled from its dots detected at 0.93 times
+    # the spacing it lies 1.3 mm deeper): the labels stand, their confidence falls by the share of the
+    # labellings that see another surface, and that surface is among the candidates the output reports
+    import dataclasses
+
+    from vocalgrid.toolkit.detection import Dots
+    from vocalgrid.toolkit.tracking import pipeline
+
+    hits = rig.beam_hits(Plane.at_depth(50.0))
+    beams = np.flatnonzero(hits.inside)
+    uv = hits.uv_px[beams]
+    first = dataclasses.replace(label_frame(uv, rig), offset_confidence=0.96)
+    assert first.n_labelled == len(beams)
+    ny = rig.grid_shape[1]
+    x, y = np.divmod(first.beam_index, ny)
+    shifted = np.where(x + 1 < rig.grid_shape[0], (x + 1) * ny + y, -1)  # one column over ...
+    deeper = first.xyz_mm + np.array([0.0, 0.0, 4.0])  # ... and 4 mm deeper
+    deeper = np.where((shifted >= 0)[:, None], deeper, np.nan)
+    other = dataclasses.replace(first, beam_index=shifted, xyz_mm=deeper)
+    opinions = iter([first, other])
+    dots = Dots(uv_px=uv, peak=np.ones(len(uv)), score=np.ones(len(uv)))
+    monkeypatch.setattr(pipeline, "detect_dots", lambda image, spacing_px: dots)
+    monkeypatch.setattr(pipeline, "_outside_glottis", lambda dots, mask, spacing_px: dots)
+    result = pipeline._with_second_opinions(uv, first, None, None, 9.5, rig, lambda _uv: next(opinions))
+    assert np.array_equal(result.beam_index, first.beam_index)  # the labels stand
+    assert result.offset_confidence == pytest.approx(0.96 * 2 / 3)
+    (dx0, dy0, share0, depth0), (dx1, dy1, share1, depth1) = result.offset_candidates
+    assert (dx0, dy0, dx1, dy1) == (0, 0, 1, 0)
+    assert share0 == pytest.approx(2 / 3) and share1 == pytest.approx(1 / 3)
+    assert depth1 - depth0 == pytest.approx(4.0, abs=0.1)
+    # both second opinions on the first's surface: nothing changes
+    opinions = iter([first, first])
+    unchanged = pipeline._with_second_opinions(uv, first, None, None, 9.5, rig, lambda _uv: next(opinions))
+    assert unchanged is first

@@ -32,6 +32,7 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -592,9 +593,11 @@ def _start_candidates(closed: int, richest: int, counts: np.ndarray, keyframe_ev
     return seen
 
 
-#: A start frame labelled by ``ours`` whose grid index is less sure than this (or refused) gets two second
+#: A start frame labelled by ``ours`` whose grid index is less sure than this (or refused, or labelled with
+#: a fitted LPU correction: a real recording, where the index can flip with the detection) gets two second
 #: opinions: its dots detected again at these multiples of the video's spacing, each labelled.
 _SECOND_OPINION_BELOW = 0.9
+_SECOND_OPINION_ON_CORRECTION = True
 _SECOND_OPINION_SCALES = (0.93, 1.07)
 #: Two labellings describe the same surface when the depths of the dots they share differ by less than this
 #: (mm, median over at least ``_SAME_SURFACE_MIN_DOTS`` dots within 1 px of each other, labelled in both).
@@ -621,8 +624,6 @@ def _same_surface(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
 def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) -> Any:
     """``source``'s labels put on the dots ``uv`` (each takes the label of the source dot within 1 px of it,
     the nearest if two claim one), triangulated with ``source``'s LPU correction."""
-    import dataclasses
-
     from scipy.spatial import cKDTree
 
     from vocalgrid.toolkit.labelling import corrected_rig
@@ -662,36 +663,80 @@ def _with_second_opinions(
     rig: Rig,
     label: Callable[[np.ndarray], Any],
 ) -> Any:
-    """The start frame's labelling, overruled where two second opinions agree on another surface.
+    """The start frame's labelling, overruled where two second opinions agree on another surface, and
+    doubted where one of them sees another surface.
 
     The frame's dots are detected again at :data:`_SECOND_OPINION_SCALES` times the spacing and labelled
     (``label``). A labeller whose offset decision rests on a dot or two of cost can flip with the detection;
     so when both second opinions label the frame (:func:`_labels_frame`), agree with each other and neither
     agrees with ``first`` (or ``first`` does not label it), the more confident of them is carried over to the
-    frame's own dots (:func:`_carried_over`). Otherwise ``first`` stands.
+    frame's own dots (:func:`_carried_over`). Otherwise ``first`` stands; where a second opinion that labels
+    the frame puts it on another surface, ``first`` keeps its labels with its confidence lowered and that
+    opinion among its candidates (:func:`_doubted`).
     """
     opinions = []
     for scale in _SECOND_OPINION_SCALES:
         dots = _outside_glottis(detect_dots(image, spacing_px=scale * spacing_px), mask, spacing_px)
-        opinion = label(dots.uv_px)
-        if not _labels_frame(opinion):
-            return first
-        opinions.append((dots.uv_px, opinion))
-    (uv_a, a), (uv_b, b) = opinions
-    if not _same_surface(uv_a, a, uv_b, b):
+        opinions.append((dots.uv_px, label(dots.uv_px)))
+    labelling = [(opinion_uv, opinion) for opinion_uv, opinion in opinions if _labels_frame(opinion)]
+    agreeing = len(labelling) == 2 and _same_surface(*labelling[0], *labelling[1])
+    first_labels = _labels_frame(first)
+    if agreeing and not (first_labels and any(_same_surface(uv, first, *o) for o in labelling)):
+        source_uv, source = max(labelling, key=lambda o: o[1].offset_confidence)
+        logger.info(
+            "the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of "
+            "its dots detected at %s times the spacing (confidence %.2f and %.2f)",
+            first.offset_confidence,
+            " and ".join(f"{s:g}" for s in _SECOND_OPINION_SCALES),
+            labelling[0][1].offset_confidence,
+            labelling[1][1].offset_confidence,
+        )
+        return _carried_over(uv, source_uv, source, rig)
+    if not first_labels:
         return first
-    if _labels_frame(first) and (_same_surface(uv, first, uv_a, a) or _same_surface(uv, first, uv_b, b)):
-        return first
-    source_uv, source = max(opinions, key=lambda o: o[1].offset_confidence)
+    others = [o for o in labelling if not _same_surface(uv, first, *o)]
+    return _doubted(uv, first, others, len(labelling)) if others else first
+
+
+def _doubted(uv: np.ndarray, first: Any, others: list[tuple[np.ndarray, Any]], n_opinions: int) -> Any:
+    """``first`` with its confidence lowered by second opinions that put the frame on other surfaces:
+    the offset (and shape) confidence times ``(1 + agreeing) / (1 + n_opinions)``, the share of the
+    labellings (``first`` and the ``n_opinions`` second opinions that label the frame) that see its
+    surface. Each of ``others`` (dots, labelling) joins the candidates as its grid step from ``first``
+    (the commonest over the dots both label, within 1 px), its share and its median depth."""
+    from scipy.spatial import cKDTree
+
+    share = (1 + n_opinions - len(others)) / (1 + n_opinions)
+    ny = first.grid_shape[1]
+    mine = np.flatnonzero(first.beam_index >= 0)
+    candidates = list(first.offset_candidates) or [(0, 0, 1.0, float(np.nanmedian(first.xyz_mm[mine, 2])))]
+    candidates = [(dx, dy, p * share, depth) for dx, dy, p, depth in candidates]
+    for other_uv, other in others:
+        theirs = np.flatnonzero(other.beam_index >= 0)
+        distance, nearest = cKDTree(other_uv[theirs]).query(uv[mine], distance_upper_bound=1.0)
+        close = np.isfinite(distance)
+        if not close.any():
+            continue
+        a, b = first.beam_index[mine[close]], other.beam_index[theirs[nearest[close]]]
+        step = np.stack([b // ny - a // ny, b % ny - a % ny], axis=1)
+        steps, counts = np.unique(step, axis=0, return_counts=True)
+        dx, dy = (int(v) for v in steps[int(np.argmax(counts))])
+        depth = float(np.nanmedian(other.xyz_mm[theirs, 2]))
+        candidates.append((dx, dy, (1.0 - share) / len(others), depth))
     logger.info(
-        "the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of its "
-        "dots detected at %s times the spacing (confidence %.2f and %.2f)",
+        "%d of %d second opinions put the start frame on another surface: its index confidence is lowered "
+        "from %.2f to %.2f",
+        len(others),
+        n_opinions,
         first.offset_confidence,
-        " and ".join(f"{s:g}" for s in _SECOND_OPINION_SCALES),
-        a.offset_confidence,
-        b.offset_confidence,
+        first.offset_confidence * share,
     )
-    return _carried_over(uv, source_uv, source, rig)
+    return dataclasses.replace(
+        first,
+        offset_confidence=first.offset_confidence * share,
+        shape_confidence=first.shape_confidence * share,
+        offset_candidates=tuple(candidates),
+    )
 
 
 def _check_rig(rig: Any) -> None:
@@ -808,7 +853,11 @@ def _label_start_frame(
         if (
             anchor is None
             and method == "ours"
-            and (not _labels_frame(trial) or trial.offset_confidence < _SECOND_OPINION_BELOW)
+            and (
+                not _labels_frame(trial)
+                or trial.offset_confidence < _SECOND_OPINION_BELOW
+                or (_SECOND_OPINION_ON_CORRECTION and any(trial.lpu_correction_rad))
+            )
         ):
             trial = _with_second_opinions(candidate_uv, trial, image, glottis(image), spacing_px, rig, label)
         if _labels_frame(trial):
