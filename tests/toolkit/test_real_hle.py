@@ -252,3 +252,24 @@ def test_relative_smoothness_and_the_regular_part_of_a_lattice():
     assert regular.all()  # every dot of a full grid has at least two lattice neighbours
     lone = np.vstack([uv, uv.min(axis=0) - 5 * spacing])  # a spurious dot far off the lattice
     assert not regular_lattice_dots(lone, spacing)[-1]
+
+
+@pytest.mark.parametrize("name, angle_deg", [("CF", -6.0), ("CF", 5.0), ("DD", 5.0), ("DD", -6.0)])
+def test_a_real_frame_turned_further_is_still_labelled_on_its_lattice(rig, name, angle_deg):
+    # a rig whose LPU rolled by 5–6° more than the frame's own (the lattice then stands 1–10° off the
+    # calibration's): turned in the image about its centre, dark where it turns in from outside. DD at +5°
+    # once gave 58 labels: its best offsets needed turns beyond the fit's box, and an offset whose turn fit
+    # failed was scored against the lines without any turn or its prior, and won
+    image = frame(name)
+    height, width = image.shape
+    turn = cv2.getRotationMatrix2D((width / 2, height / 2), angle_deg, 1.0)
+    image = cv2.warpAffine(image, turn, (width, height), borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    result = label_video(image[None], rig)
+    dots = result.dots[result.tracks.start_frame].uv_px
+    labelled = result.start_beam_index >= 0
+    xy = np.stack(np.divmod(result.start_beam_index[labelled], rig.grid_shape[1]), 1)
+    assert (labelled & regular_lattice_dots(dots, result.spacing_px)).sum() >= 90
+    assert lattice_consistency(dots[labelled], xy) >= 0.95
+    depth = result.start_xyz_mm[labelled, 2]
+    assert depth_smoothness(dots[labelled], xy, depth, max_step_share=0.04) >= 0.9
+    assert 25.0 <= float(np.median(depth)) <= 110.0

@@ -517,7 +517,13 @@ def _rotation_scores(
         ok = inside[o]
         trial[members[ok]] = xy[o, ok, 0] * ny + xy[o, ok, 1]
         rotation = fit_lpu_correction(geometry.rig, uv_px, trial)
-        turned = EpipolarGeometry(corrected_rig(geometry.rig, rotation)) if any(rotation) else geometry
+        rotations[int(o)] = rotation
+        refined[o] = True
+        if not any(rotation):
+            # no turn within the box fits it: it keeps its constant-shift cost (scored against the lines
+            # without the shift and without a turn prior, it could beat offsets whose larger turns fit)
+            continue
+        turned = EpipolarGeometry(corrected_rig(geometry.rig, rotation))
         r, _ = _signed_residual(turned, rays, members, xy[o][None])
         miss = np.abs(r[0])
         fit = np.where(ok & np.isfinite(miss), np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum()
@@ -527,8 +533,6 @@ def _rotation_scores(
             z = turned.beam_depth_mm(rays, members[ok], trial[members[ok]])
             with np.errstate(invalid="ignore"):
                 cost[o] += float(np.sum(~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))))
-        rotations[int(o)] = rotation
-        refined[o] = True
     # the offsets left out fit worst even with a constant shift: they are not in the running
     cost[~refined] = np.inf
     if logger.isEnabledFor(logging.DEBUG):
