@@ -188,7 +188,7 @@ def test_an_ambiguous_closed_frame_hands_the_labelling_to_another_frame_of_the_v
 
 
 def test_labels_that_miss_their_beams_do_not_count_as_a_labelled_frame(rig):
-    # the LPU rolled by 20°, beyond the roll the labeller fits (12°, and 5.7° more of any turn): most of the
+    # the LPU rolled by 20°, beyond the roll the labeller fits (12°, and 8.6° more of any turn): most of the
     # labels it gives miss their beams by more than the tracker's 2 px, which used to leave a labels file with
     # a few dozen dubious labels and no error. A 9° roll (refused before issue 23) is inside the range and
     # fits.

@@ -428,8 +428,10 @@ def corrected_rig(rig: Rig, rotation_rad: tuple[float, float, float]) -> Rig:
     return dataclasses.replace(rig, projector=turned)
 
 
-#: The largest LPU turn (rad) :func:`fit_lpu_correction` fits by default (5.7°; the HLE frames need 1.5–4.5°).
-MAX_LPU_CORRECTION_RAD = 0.1
+#: The largest LPU turn (rad) :func:`fit_lpu_correction` fits by default (8.6°, about each axis). The HLE
+#: frames need 1.5–4.5° on top of the roll measured from the lattice; a crop moved by 20 px more needs about
+#: 7° (DD shifted so: 70 labels with a 5.7° box, 95 with this one; the moved-rig renders are unchanged).
+MAX_LPU_CORRECTION_RAD = 0.15
 
 
 def fit_lpu_correction(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray, *,
