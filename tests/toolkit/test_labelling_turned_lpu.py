@@ -453,3 +453,33 @@ def test_a_second_opinion_on_another_surface_lowers_the_confidence_and_joins_the
     opinions = iter([first, first])
     unchanged = pipeline._with_second_opinions(uv, first, None, None, 9.5, rig, lambda _uv: next(opinions))
     assert unchanged is first
+
+
+def test_two_surer_second_opinions_on_another_index_of_the_same_surface_overrule(rig, monkeypatch):
+    # an index step traded against an LPU turn gives the same points, so a labelling can take the wrong one
+    # at a low confidence (a silicone-real render, one of 21, labelled 7 rows off at 0.47 with a turn its own
+    # rig does not need): two second opinions that agree on another index, each surer, take over
+    import dataclasses
+
+    from vocalgrid.toolkit.detection import Dots
+    from vocalgrid.toolkit.tracking import pipeline
+
+    hits = rig.beam_hits(Plane.at_depth(50.0))
+    beams = np.flatnonzero(hits.inside)
+    uv = hits.uv_px[beams]
+    right = dataclasses.replace(label_frame(uv, rig), offset_confidence=0.99)
+    ny = rig.grid_shape[1]
+    x, y = np.divmod(right.beam_index, ny)
+    one_row_over = np.where(y + 1 < ny, x * ny + y + 1, -1)
+    wrong = dataclasses.replace(right, beam_index=one_row_over, offset_confidence=0.47)
+    dots = Dots(uv_px=uv, peak=np.ones(len(uv)), score=np.ones(len(uv)))
+    monkeypatch.setattr(pipeline, "detect_dots", lambda image, spacing_px: dots)
+    monkeypatch.setattr(pipeline, "_outside_glottis", lambda dots, mask, spacing_px: dots)
+    opinions = iter([right, right])
+    result = pipeline._with_second_opinions(uv, wrong, None, None, 9.5, rig, lambda _uv: next(opinions))
+    assert np.array_equal(result.beam_index, right.beam_index) and result.offset_confidence == 0.99
+    # less sure than the first: the first stands
+    unsure = dataclasses.replace(right, offset_confidence=0.4)
+    opinions = iter([unsure, unsure])
+    result = pipeline._with_second_opinions(uv, wrong, None, None, 9.5, rig, lambda _uv: next(opinions))
+    assert np.array_equal(result.beam_index, wrong.beam_index)

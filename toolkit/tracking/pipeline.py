@@ -621,6 +621,21 @@ def _same_surface(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
     return bool(np.nanmedian(step) < _SAME_SURFACE_MM)
 
 
+def _same_labels(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
+    """Whether two labellings of one frame give the same beams: of the dots within 1 px of each other and
+    labelled in both (at least ``_SAME_SURFACE_MIN_DOTS``), nine in ten have the same label."""
+    from scipy.spatial import cKDTree
+
+    la, lb = np.flatnonzero(a.beam_index >= 0), np.flatnonzero(b.beam_index >= 0)
+    if min(la.size, lb.size) < _SAME_SURFACE_MIN_DOTS:
+        return False
+    distance, nearest = cKDTree(uv_b[lb]).query(uv_a[la], distance_upper_bound=1.0)
+    close = np.isfinite(distance)
+    if close.sum() < _SAME_SURFACE_MIN_DOTS:
+        return False
+    return bool(np.mean(a.beam_index[la[close]] == b.beam_index[lb[nearest[close]]]) >= 0.9)
+
+
 def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) -> Any:
     """``source``'s labels put on the dots ``uv`` (each takes the label of the source dot within 1 px of it,
     the nearest if two claim one), triangulated with ``source``'s LPU correction."""
@@ -663,14 +678,17 @@ def _with_second_opinions(
     rig: Rig,
     label: Callable[[np.ndarray], Any],
 ) -> Any:
-    """The start frame's labelling, overruled where two second opinions agree on another surface, and
-    doubted where one of them sees another surface.
+    """The start frame's labelling, overruled where two second opinions agree on another surface (or on
+    another grid index that both are surer of), and doubted where one of them sees another surface.
 
     The frame's dots are detected again at :data:`_SECOND_OPINION_SCALES` times the spacing and labelled
     (``label``). A labeller whose offset decision rests on a dot or two of cost can flip with the detection;
     so when both second opinions label the frame (:func:`_labels_frame`), agree with each other and neither
     agrees with ``first`` (or ``first`` does not label it), the more confident of them is carried over to the
-    frame's own dots (:func:`_carried_over`). Otherwise ``first`` stands; where a second opinion that labels
+    frame's own dots (:func:`_carried_over`). So it is when they give ``first``'s surface but both give
+    another grid index (:func:`_same_labels`), each with a higher offset confidence than ``first``'s: an
+    index step traded against an LPU turn gives the same points, and the detection can tip which one a
+    labelling takes. Otherwise ``first`` stands; where a second opinion that labels
     the frame puts it on another surface, ``first`` keeps its labels with its confidence lowered and that
     opinion among its candidates (:func:`_doubted`).
     """
@@ -681,7 +699,17 @@ def _with_second_opinions(
     labelling = [(opinion_uv, opinion) for opinion_uv, opinion in opinions if _labels_frame(opinion)]
     agreeing = len(labelling) == 2 and _same_surface(*labelling[0], *labelling[1])
     first_labels = _labels_frame(first)
-    if agreeing and not (first_labels and any(_same_surface(uv, first, *o) for o in labelling)):
+    another_surface = not (first_labels and any(_same_surface(uv, first, *o) for o in labelling))
+    # the same surface, but a grid index both second opinions share and are surer of (an index step traded
+    # against an LPU turn gives the same points)
+    another_index = (
+        agreeing
+        and first_labels
+        and _same_labels(*labelling[0], *labelling[1])
+        and not any(_same_labels(uv, first, *o) for o in labelling)
+        and min(o.offset_confidence for _, o in labelling) > first.offset_confidence
+    )
+    if agreeing and (another_surface or another_index):
         source_uv, source = max(labelling, key=lambda o: o[1].offset_confidence)
         logger.info(
             "the start frame's labelling (offset confidence %.2f) is overruled by two agreeing labellings of "
