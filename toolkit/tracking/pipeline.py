@@ -605,35 +605,39 @@ _SAME_SURFACE_MM = 1.0
 _SAME_SURFACE_MIN_DOTS = 10
 
 
-def _same_surface(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
-    """Whether correspondences ``a`` (of dots ``uv_a``) and ``b`` (of ``uv_b``) put the shared dots at the
-    same depths."""
+def _shared_dots(
+    uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any, min_dots: int = _SAME_SURFACE_MIN_DOTS
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The dots two labellings of one frame share: indices into ``a`` (of dots ``uv_a``) and ``b`` (of
+    ``uv_b``) of the dots labelled in both and within 1 px of each other; None with fewer than
+    ``min_dots``."""
     from scipy.spatial import cKDTree
 
     la, lb = np.flatnonzero(a.beam_index >= 0), np.flatnonzero(b.beam_index >= 0)
-    if min(la.size, lb.size) < _SAME_SURFACE_MIN_DOTS:
-        return False
+    if min(la.size, lb.size) < max(min_dots, 1):
+        return None
     distance, nearest = cKDTree(uv_b[lb]).query(uv_a[la], distance_upper_bound=1.0)
     close = np.isfinite(distance)
-    if close.sum() < _SAME_SURFACE_MIN_DOTS:
+    if close.sum() < max(min_dots, 1):
+        return None
+    return la[close], lb[nearest[close]]
+
+
+def _same_surface(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
+    """Whether correspondences ``a`` (of dots ``uv_a``) and ``b`` (of ``uv_b``) put the shared dots at the
+    same depths."""
+    shared = _shared_dots(uv_a, a, uv_b, b)
+    if shared is None:
         return False
-    step = np.abs(a.xyz_mm[la[close], 2] - b.xyz_mm[lb[nearest[close]], 2])
+    step = np.abs(a.xyz_mm[shared[0], 2] - b.xyz_mm[shared[1], 2])
     return bool(np.nanmedian(step) < _SAME_SURFACE_MM)
 
 
 def _same_labels(uv_a: np.ndarray, a: Any, uv_b: np.ndarray, b: Any) -> bool:
-    """Whether two labellings of one frame give the same beams: of the dots within 1 px of each other and
-    labelled in both (at least ``_SAME_SURFACE_MIN_DOTS``), nine in ten have the same label."""
-    from scipy.spatial import cKDTree
-
-    la, lb = np.flatnonzero(a.beam_index >= 0), np.flatnonzero(b.beam_index >= 0)
-    if min(la.size, lb.size) < _SAME_SURFACE_MIN_DOTS:
-        return False
-    distance, nearest = cKDTree(uv_b[lb]).query(uv_a[la], distance_upper_bound=1.0)
-    close = np.isfinite(distance)
-    if close.sum() < _SAME_SURFACE_MIN_DOTS:
-        return False
-    return bool(np.mean(a.beam_index[la[close]] == b.beam_index[lb[nearest[close]]]) >= 0.9)
+    """Whether two labellings of one frame give the same beams: nine in ten of the dots they share
+    (:func:`_shared_dots`) have the same label."""
+    shared = _shared_dots(uv_a, a, uv_b, b)
+    return shared is not None and bool(np.mean(a.beam_index[shared[0]] == b.beam_index[shared[1]]) >= 0.9)
 
 
 def _carried_over(uv: np.ndarray, source_uv: np.ndarray, source: Any, rig: Rig) -> Any:
@@ -732,20 +736,17 @@ def _doubted(uv: np.ndarray, first: Any, others: list[tuple[np.ndarray, Any]], n
     labellings (``first`` and the ``n_opinions`` second opinions that label the frame) that see its
     surface. Each of ``others`` (dots, labelling) joins the candidates as its grid step from ``first``
     (the commonest over the dots both label, within 1 px), its share and its median depth."""
-    from scipy.spatial import cKDTree
-
     share = (1 + n_opinions - len(others)) / (1 + n_opinions)
     ny = first.grid_shape[1]
     mine = np.flatnonzero(first.beam_index >= 0)
     candidates = list(first.offset_candidates) or [(0, 0, 1.0, float(np.nanmedian(first.xyz_mm[mine, 2])))]
     candidates = [(dx, dy, p * share, depth) for dx, dy, p, depth in candidates]
     for other_uv, other in others:
-        theirs = np.flatnonzero(other.beam_index >= 0)
-        distance, nearest = cKDTree(other_uv[theirs]).query(uv[mine], distance_upper_bound=1.0)
-        close = np.isfinite(distance)
-        if not close.any():
+        shared = _shared_dots(uv, first, other_uv, other, min_dots=1)
+        if shared is None:
             continue
-        a, b = first.beam_index[mine[close]], other.beam_index[theirs[nearest[close]]]
+        theirs = np.flatnonzero(other.beam_index >= 0)
+        a, b = first.beam_index[shared[0]], other.beam_index[shared[1]]
         step = np.stack([b // ny - a // ny, b % ny - a % ny], axis=1)
         steps, counts = np.unique(step, axis=0, return_counts=True)
         dx, dy = (int(v) for v in steps[int(np.argmax(counts))])
