@@ -124,8 +124,8 @@ def index_warnings(summary: LabelSummary, min_confidence: float = 0.5) -> list[s
         )
     if summary.offset_candidates:
         weighed = "; ".join(
-            f"({dx:+d}, {dy:+d}{', another LPU turn' if k and dx == dy == 0 else ''}) {share:.0%}, median "
-            f"depth {depth:.1f} mm" + (f", glottis {length:.1f} mm" if length == length else "")
+            f"{_step_text(k, dx, dy)} {share:.0%}, median depth {depth:.1f} mm"
+            + (f", glottis {length:.1f} mm" if length == length else "")
             for k, (dx, dy, share, depth, length) in enumerate(
                 (int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates
             )
@@ -326,13 +326,19 @@ def _candidate_lines(summary: LabelSummary) -> list[str]:
         "| step (columns, rows) | likelihood share | median depth (mm) | glottis length (mm) |",
         "|---|---:|---:|---:|",
     ]
-    for dx, dy, share, depth, length in (
+    for k, (dx, dy, share, depth, length) in enumerate(
         (int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates
     ):
         lines.append(
-            f"| ({dx:+d}, {dy:+d}) | {share:.1%} | {_number(depth, '.1f')} | {_number(length, '.1f')} |"
+            f"| {_step_text(k, dx, dy)} | {share:.1%} | {_number(depth, '.1f')} | {_number(length, '.1f')} |"
         )
     return lines
+
+
+def _step_text(k: int, dx: int, dy: int) -> str:
+    """Candidate ``k``'s grid step, ``(+dx, +dy)``; a later candidate with no step differs from the labels
+    written only by the LPU turn (a second opinion on another surface)."""
+    return f"({dx:+d}, {dy:+d}{', another LPU turn' if k and dx == dy == 0 else ''})"
 
 
 def _reliability_lines(diagram: ReliabilityDiagram, confidence: float) -> list[str]:

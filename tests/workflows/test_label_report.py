@@ -135,3 +135,12 @@ def test_diagram_data_from_records():
     counts = {b["low"]: b["count"] for b in data["bins"] if b["count"]}
     assert counts == {0.3: 2, 0.9: 2} and data["videos"] == 5 and data["source"] == "four videos"
     assert [b["share_exact"] for b in data["bins"] if b["count"]] == [0.5, 0.5]
+
+
+def test_a_candidate_with_the_same_index_says_it_differs_by_the_lpu_turn():
+    # a second opinion on another surface can keep the grid index and differ only in the LPU turn (DD.png)
+    from vocalgrid.workflows.label_report import _step_text
+
+    assert _step_text(0, 0, 0) == "(+0, +0)"
+    assert _step_text(1, 0, 0) == "(+0, +0, another LPU turn)"
+    assert _step_text(1, -2, 1) == "(-2, +1)"
