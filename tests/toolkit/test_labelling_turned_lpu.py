@@ -483,3 +483,24 @@ def test_two_surer_second_opinions_on_another_index_of_the_same_surface_overrule
     opinions = iter([unsure, unsure])
     result = pipeline._with_second_opinions(uv, wrong, None, None, 9.5, rig, lambda _uv: next(opinions))
     assert np.array_equal(result.beam_index, wrong.beam_index)
+
+
+def test_a_frame_sent_to_the_turned_path_by_its_residual_field_alone_keeps_a_surer_plain_labelling():
+    # a silicone-real render at −5° (SOURCE.md) through its own rig: its dots' residuals vary over the frame
+    # as a turned LPU's would (affine R² 0.27), so it went to the fitted-turn path, where it came out one
+    # column off at confidence 0.49. The calibration as it stands labels it exactly at 1.00, 0.47 mm from the
+    # turned labelling's points, and is taken
+    from pathlib import Path
+
+    from vocalgrid.datasets.rig_files import read_rig_json
+
+    image, truth = _render_with_truth("silicone-real-006")
+    folder = Path(__file__).resolve().parents[1] / "data" / "renders"
+    rig = read_rig_json(folder / "silicone-real-006-rig.json")
+    dots = detect_dots(image, spacing_px=6.3)
+    result = label_frame(dots.uv_px, rig, frame=image)
+    distance, nearest = cKDTree(truth["uv_px"]).query(dots.uv_px, distance_upper_bound=1.5)
+    on_truth = np.isfinite(distance) & (result.beam_index >= 0)
+    assert on_truth.sum() >= 400
+    assert np.array_equal(result.beam_index[on_truth], truth["beam"][nearest[on_truth]])
+    assert not any(result.lpu_correction_rad) and result.offset_confidence >= 0.9

@@ -38,7 +38,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import Rig
-from ._common import EpipolarGeometry, corrected_rig
+from ._common import EpipolarGeometry, corrected_rig, fit_lpu_correction
 from .lattice import LatticePatches, build_lattice
 from .offsets import OffsetChoice, _calibration_misfit, _EmptinessEvidence, _label_patches, _score_offsets
 from .reassign import (
@@ -74,6 +74,14 @@ _TIE_CANDIDATES = 6
 #: where half a pixel is about 0.2 and 0.55 mm): 0.02–0.3 mm for steps of the index traded against LPU turns,
 #: 1.5–1.8 mm for offsets that differ otherwise.
 _SAME_SHAPE_PX = 0.5
+#: A frame sent to the fitted-turn path by its residual field alone whose index there is less sure than this
+#: is labelled with the calibration as it stands when that labels it at least this surely (a silicone-real
+#: render seen at −5° through its own rig: residual field R² 0.27, labelled one column off at 0.49 with a
+#: turn; exact at 1.00 without).
+_CALIBRATED_SURE = 0.9
+#: ... and puts the dots within this many pixels of disparity (median) of the turned labelling's points (that
+#: render: 1.4 px, 0.47 mm at 50 mm, for an index one column over).
+_CALIBRATED_NEAR_PX = 3.0
 
 
 def label_ours(
@@ -194,7 +202,7 @@ def label_ours(
 
     # ---- 2. lattice growth
     patches = _image_lattice(uv_px, geometry, depth_ref, step_x, step_y, growth_gate)
-    lattice, component, knn_steps = patches.coords, patches.patch, patches.steps
+    lattice, component = patches.coords, patches.patch
     if fit_roll and patches.n_patches:
         roll = lattice_roll_rad(geometry, depth_ref, uv_px[component == 0], patches.basis)
         if roll is not None:
@@ -228,8 +236,6 @@ def label_ours(
             return labels, n_hypotheses, choice
 
     # ---- 3. a robust global offset per component, largest first; the largest sets the frame's confidence
-    n_hypotheses = 0
-    grid_xy = geometry.grid_xy
     evidence = _EmptinessEvidence.from_frame(frame, uv_px, spacing) if frame is not None else None
     sizes = np.bincount(component[component >= 0]) if (component >= 0).any() else np.zeros(0, dtype=int)
     order = np.argsort(-sizes, kind="stable")
@@ -262,6 +268,8 @@ def label_ours(
             settings,
             usable,
         )
+    calibrated_args = (geometry, uv_px, rays, patches, order, dots, beams, gate_px, evidence, min_component,
+                       min_confidence, settings, usable)
     if rig_moved or misfit > _MISFIT_SHARE * spacing or systematic > _SYSTEMATIC_SHARE:
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
         # a little turned against its calibration), or by a residual that varies smoothly over the frame (a
@@ -277,6 +285,32 @@ def label_ours(
             z = turned.beam_depth_mm(rays, kept, labels[kept])
             with np.errstate(invalid="ignore"):
                 labels[kept[~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))]] = -1
+        if (
+            not rig_moved
+            and misfit <= _MISFIT_SHARE * spacing
+            and choice is not None
+            and choice.confidence < _CALIBRATED_SURE
+        ):
+            # sent here by the residual field alone, and unsure of the index: where the calibration as it
+            # stands labels the frame surely and puts the dots within a few pixels of disparity of the turned
+            # labelling's points, it needs no turn and is taken
+            plain = _label_calibrated(*calibrated_args)
+            # the turn as the labels will be triangulated with (refitted to all of them, as ``finish`` does)
+            turn = fit_lpu_correction(geometry.rig, uv_px, labels, start_rad=choice.lpu_correction_rad)
+            turned = EpipolarGeometry(corrected_rig(geometry.rig, turn))
+            if plain[2] is not None and plain[2].confidence >= _CALIBRATED_SURE and _same_shape(
+                _label_depths(geometry, rays, plain[0]),
+                _label_depths(turned, rays, labels),
+                geometry.rig,
+                tolerance_px=_CALIBRATED_NEAR_PX,
+            ):
+                logger.debug(
+                    "the turned labelling (confidence %.2f) is near the calibration's own (%.2f): taking "
+                    "the calibration's",
+                    choice.confidence,
+                    plain[2].confidence,
+                )
+                return plain[0], n_hypotheses + plain[1], plain[2]
         if choice is not None and choice.decisive_confidence < min_confidence:
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
         if choice is not None and choice.confidence < min_confidence:
@@ -289,6 +323,21 @@ def label_ours(
                 choice.shape_confidence,
             )
         return labels, n_hypotheses, choice
+    return _label_calibrated(*calibrated_args)
+
+
+def _label_calibrated(geometry, uv_px, rays, patches, order, dots, beams, gate_px, evidence, min_component,
+                      min_confidence, settings, usable) -> tuple[np.ndarray, int, OffsetChoice | None]:
+    """Labels where the calibration fits the frame: a robust global offset per lattice patch, largest first
+    (:func:`.offsets._score_offsets`; the largest sets the frame's confidence, and below ``min_confidence``
+    nothing is labelled), then the epipolar re-assignment. ``dots``, ``beams``: the candidate pairs; the
+    rest as :func:`label_ours` has them."""
+    window, _, along_gate_px, spacing, max_iterations = settings
+    ny = geometry.grid_shape[1]
+    lattice, component, knn_steps = patches.coords, patches.patch, patches.steps
+    grid_xy = geometry.grid_xy
+    labels = np.full(len(uv_px), -1, dtype=np.int64)
+    n_hypotheses = 0
     choice: OffsetChoice | None = None
     for c in order:
         members = np.flatnonzero(component == c)
@@ -324,7 +373,7 @@ def label_ours(
 
     # ---- 4. re-assignment from smoothed depths
     labels = _reassign_rounds(
-        geometry, uv_px, rays, labels, window, gate_px, along_gate * spacing, spacing, max_iterations
+        geometry, uv_px, rays, labels, window, gate_px, along_gate_px, spacing, max_iterations
     )
     labels[~usable] = -1
     return labels, n_hypotheses, choice
@@ -514,12 +563,22 @@ def _whole_frame_choice(
     )
 
 
-def _same_shape(depth_a: np.ndarray, depth_b: np.ndarray, rig: Rig, *, min_common: int = 10) -> bool:
+def _label_depths(geometry: EpipolarGeometry, rays: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(M,) camera depth (mm) of each dot on its labelled beam; NaN where unlabelled."""
+    depth = np.full(len(labels), np.nan)
+    kept = np.flatnonzero(labels >= 0)
+    if kept.size:
+        depth[kept] = geometry.beam_depth_mm(rays, kept, labels[kept])
+    return depth
+
+
+def _same_shape(depth_a: np.ndarray, depth_b: np.ndarray, rig: Rig, *, min_common: int = 10,
+                tolerance_px: float = _SAME_SHAPE_PX) -> bool:
     """Whether two labellings triangulate the dots they share to the same depths: the median difference is
-    under ``_SAME_SHAPE_PX`` pixels of disparity (depth per pixel ≈ z² / (f · baseline))."""
+    under ``tolerance_px`` pixels of disparity (depth per pixel ≈ z² / (f · baseline))."""
     both = np.isfinite(depth_a) & np.isfinite(depth_b)
     if both.sum() < min_common:
         return False
     z = float(np.median(depth_a[both]))
     per_px = z**2 / (float(rig.camera.K[0, 0]) * max(rig.baseline_mm(), 1e-6))
-    return float(np.median(np.abs(depth_a[both] - depth_b[both]))) < _SAME_SHAPE_PX * per_px
+    return float(np.median(np.abs(depth_a[both] - depth_b[both]))) < tolerance_px * per_px
