@@ -1,13 +1,15 @@
 """Score moved-rig renders and fit / check the index confidence's calibration (issue 23).
 
-    python scripts/index_reliability.py score SEQ.h5 ... --out records.json   # label each, score against
-    truth python scripts/index_reliability.py fit records.json ...                    # the isotonic table to
-    ship python scripts/index_reliability.py summary records.json ...                # exact / refused / ECE /
-    bins python scripts/index_reliability.py summary records.json --write-diagram-data
-    workflows/index_reliability.json \
-        --source "288 invivo-moved renders ..."   # the reliability diagram the label report draws
-    python scripts/index_reliability.py heldout records.json ... --fit-k 0 1 2 5 6  # fit on those seeds,
-    score the rest
+    # label each render and score it against its truth
+    python scripts/index_reliability.py score SEQ.h5 ... --out records.json
+    # the calibration to ship
+    python scripts/index_reliability.py fit records.json ...
+    # exact / refused / ECE / bins
+    python scripts/index_reliability.py summary records.json ...
+    # the reliability diagram the label report draws (--source: what the renders were)
+    python scripts/index_reliability.py summary records.json --write-diagram-data DIAGRAM.json --source "..."
+    # fit on those seeds, score the rest
+    python scripts/index_reliability.py heldout records.json ... --fit-k 0 1 2 5 6
 
 The renders: ``vocalgrid simulate invivo-moved --out D --frames 4`` (48 videos) and more seeds of the same
 spec (``vocalgrid bench label-moved-renders`` renders them itself).

@@ -504,3 +504,33 @@ def test_a_frame_sent_to_the_turned_path_by_its_residual_field_alone_keeps_a_sur
     assert on_truth.sum() >= 400
     assert np.array_equal(result.beam_index[on_truth], truth["beam"][nearest[on_truth]])
     assert not any(result.lpu_correction_rad) and result.offset_confidence >= 0.9
+
+
+def test_second_opinions_that_lower_the_confidence_below_the_least_asked_refuse_the_frame(rig, monkeypatch):
+    # a labelling sure enough alone (0.95), doubted by its second opinions to 0.6: asked for at least 0.7 the
+    # frame is refused as ambiguous, not labelled below what was asked; asked for nothing it is labelled, with
+    # the lowered confidence
+    import dataclasses
+
+    import vocalgrid.toolkit.labelling as labelling
+    from vocalgrid.toolkit.tracking import pipeline
+
+    hits = rig.beam_hits(Plane.at_depth(50.0))
+    uv = hits.uv_px[np.flatnonzero(hits.inside)]
+    turn = (0.01, 0.0, 0.0)
+    sure = dataclasses.replace(label_frame(uv, rig), offset_confidence=0.95, lpu_correction_rad=turn)
+    monkeypatch.setattr(labelling, "label_frame", lambda *args, **options: sure)
+    monkeypatch.setattr(
+        pipeline, "_with_second_opinions", lambda *args: dataclasses.replace(args[1], offset_confidence=0.6)
+    )
+    image = np.zeros(rig.camera.image_shape, np.uint8)
+
+    def start(min_confidence):
+        return pipeline._label_start_frame(
+            [0], lambda f: image, lambda f: uv, lambda im: None, rig, method="ours", rng=None,
+            depth_range_mm=None, min_confidence=min_confidence, anchor=None, spacing_px=9.5,
+        )
+
+    with pytest.raises(ValueError, match="ambiguous grid offset"):
+        start(0.7)
+    assert start(None)[1].offset_confidence == 0.6

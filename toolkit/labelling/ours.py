@@ -17,8 +17,10 @@ re-assignment.
    grid). Where the dots miss the calibration's epipolar lines (a real recording; the test is
    :func:`.offsets._calibration_misfit` against ``_MISFIT_SHARE`` and ``_SYSTEMATIC_SHARE``), the offsets
    are scored together with the LPU turn each needs (:func:`.offsets._label_patches`), and those the first
-   patch cannot tell apart are decided over the whole frame (:func:`_whole_frame_choice`, here). The user's
-   anchor fixes the offset instead (:func:`_anchored`, here).
+   patch cannot tell apart are decided over the whole frame (:func:`_whole_frame_choice`, here). A frame sent
+   there by its residual field alone that comes out unsure of its index keeps the calibration's own labels
+   where those are sure and near the same points (:func:`_label_calibrated`, here, labels a frame the
+   calibration fits). The user's anchor fixes the offset instead (:func:`_anchored`, here).
 4. **Re-assignment** (:mod:`.reassign`). The depths of the labelled dots, smoothed over grid neighbours
    (leave-one-out median in a ``(2·window + 1)²`` window), predict where every beam's dot should be. Dots
    and beams are matched one-to-one (Hungarian on each connected block of the gated pairs) with a cost that

@@ -889,6 +889,19 @@ def _label_start_frame(
             )
         ):
             trial = _with_second_opinions(candidate_uv, trial, image, glottis(image), spacing_px, rig, label)
+            if (
+                min_confidence is not None
+                and _labels_frame(trial)
+                and trial.decisive_confidence < float(min_confidence)
+            ):
+                # the second opinions lowered it below the least confidence asked for: refused as ambiguous
+                trial = dataclasses.replace(
+                    trial,
+                    beam_index=np.full_like(trial.beam_index, -1),
+                    xyz_mm=np.full_like(trial.xyz_mm, np.nan),
+                    residual_px=np.full_like(trial.residual_px, np.nan),
+                    ambiguous=True,
+                )
         if _labels_frame(trial):
             if failures:
                 logger.info(
