@@ -40,7 +40,8 @@ undone. Their meaning:
     A dot the labeller missed: the dot found near (u, v) in frame i (the project's detector on a small window,
     :func:`vocalgrid.toolkit.detection.detect_dots`: its sub-pixel centre) is beam (x, y). Refused when no dot
     is found there, when that dot is already labelled, when the beam already has a dot in the frame, or when
-    the dot does not lie on the beam's epipolar curve (reprojection error over :data:`MAX_RESIDUAL_PX`).
+    the dot does not lie on the beam's epipolar curve (reprojection error over
+    :attr:`ReviewSession.max_residual_px`).
 ``{"op": "glottis", "frame": i, "polygon": [[u, v], ...]}``
     Frame i's glottis mask becomes the pixels inside the polygon (``[]``: closed); the glottal area and
     midline of the frame are recomputed from it.
@@ -52,11 +53,11 @@ Saving (:meth:`ReviewSession.save`) streams the recording a chunk of frames at a
 :class:`~vocalgrid.datasets.labels.LabelsWriter` (atomic; never over the input labels or the video): the
 changed frames' dots are re-triangulated with the session's rig (every frame after a shift or with another
 rig; after a shift, the rig with the LPU turn fitted for the new index, stored as the file's rig and
-``lpu_correction_rad``), a dot whose triangulation misses its beam by more than :data:`MAX_RESIDUAL_PX` is
-dropped (as the labeller drops it; counted in the provenance), and the provenance records the input file and
-every correction (:func:`read_review_provenance`). A person's index decision (a shift or an anchor) sets the
-stored ``index_confidence`` to 1, as the labeller's own anchor does; the labeller's value is kept in the
-provenance.
+``lpu_correction_rad``), a dot whose triangulation misses its beam by more than
+:attr:`ReviewSession.max_residual_px` is dropped (as the labeller drops it; counted in the provenance), and
+the provenance records the input file and every correction (:func:`read_review_provenance`). A person's
+index decision (a shift or an anchor) sets the stored ``index_confidence`` to 1, as the labeller's own anchor
+does; the labeller's value is kept in the provenance.
 
 The labels format stores no per-dot or per-frame confidence: a dot's ``confidence`` (and the timeline's) is
 the recording's calibrated index confidence (:mod:`vocalgrid.toolkit.labelling.confidence`), the probability
@@ -258,6 +259,7 @@ class ReviewSession:
         # read once: (F, X, Y) bool (1 byte per beam and frame) and the (F,) glottal area; nothing else is
         # held
         self._visible = np.asarray(handle["beam_visible"][...], dtype=bool)
+        self._max_residual: float | None = None
         self._area_px = np.asarray(handle["glottal_area_px"][...], dtype=np.float64)
         self._focal_px = 0.5 * (rig.camera.fx_px + rig.camera.fy_px)
         self._table = None
@@ -404,7 +406,7 @@ class ReviewSession:
         A step of the grid index trades against a turn of the LPU by about one beam angle (the labeller's
         ``equivalent_offsets``): after a shift, the dots of the labelled frame usually miss their new beams'
         epipolar curves with the rig as it was. When fewer than 90 % of them lie
-        within :data:`MAX_RESIDUAL_PX`, the turn that puts them back
+        within :attr:`max_residual_px`, the turn that puts them back
         (:func:`vocalgrid.toolkit.labelling.fit_lpu_correction`, at most
         :data:`~vocalgrid.toolkit.labelling.MAX_LPU_CORRECTION_RAD`) is fitted, and kept where it fits more of
         them. It is part of the saved rig and its ``lpu_correction_rad``.
@@ -493,7 +495,7 @@ class ReviewSession:
                 "consequence": self.consequence(0, 0),
                 "rig_source": "given" if self._rig_given else f"stored in {self.labels_path.name}",
                 "depth_range_mm": list(_depth_range_mm()),
-                "max_residual_px": MAX_RESIDUAL_PX,
+                "max_residual_px": self.max_residual_px,
                 "warnings": list(self.warnings),
             }
             return jsonable(info)
@@ -571,7 +573,7 @@ class ReviewSession:
         where it does not triangulate), ``confidence`` (the index confidence, None without one), ``track``
         (flat index ``x·Y + y`` of the beam the labeller tracked the dot as: it stays with the dot through
         shifts; None for a dot a person added), ``edited`` (added by a person), ``residual_px`` (reprojection
-        error on its beam) and ``rejected`` (the residual exceeds :data:`MAX_RESIDUAL_PX`: the dot would be
+        error on its beam) and ``rejected`` (the residual exceeds :attr:`max_residual_px`: the dot would be
         dropped when saving).
         """
         i = self._frame_index(i)
@@ -653,7 +655,7 @@ class ReviewSession:
             depth: px · depth / focal length, as ``vocalgrid label`` weighs an unsure index; None without a
             midline); ``frame``; ``dots`` (dots that stay on the grid); ``on_beam_share`` (share of them
             within
-            :data:`MAX_RESIDUAL_PX` of their new beam's epipolar curve: low for an index the rig does not
+            :attr:`max_residual_px` of their new beam's epipolar curve: low for an index the rig does not
             fit); ``lpu_turn_deg`` (the LPU turn fitted for that index, :meth:`lpu_turn_rad`). The points are
             triangulated with the rig that index would get.
         """
@@ -674,7 +676,7 @@ class ReviewSession:
                 z = xyz[in_front, 2]
                 depth = float(np.median(z)) if z.size else math.nan
                 with np.errstate(invalid="ignore"):
-                    share = float(np.mean(in_front & (residual <= MAX_RESIDUAL_PX)))
+                    share = float(np.mean(in_front & (residual <= self.max_residual_px)))
             length_px = self._glottis_length_px()
             length = length_px * depth / self._focal_px if math.isfinite(depth) else math.nan
             turn = self._rig_for((self._state.shift[0] + dx, self._state.shift[1] + dy))[1]
@@ -742,7 +744,7 @@ class ReviewSession:
 
         The recording is streamed a chunk of frames at a time (memory stays bounded for any length). Frames a
         person changed are re-triangulated with the session's rig, :attr:`rig` (every frame after an index
-        shift or with a given rig); dots that then miss their beam by more than :data:`MAX_RESIDUAL_PX` are
+        shift or with a given rig); dots that then miss their beam by more than :attr:`max_residual_px` are
         dropped. Glottal area and midline are recomputed for edited masks, and the most closed frame is found
         again. The provenance holds the review record (:func:`read_review_provenance`).
 
@@ -966,11 +968,11 @@ class ReviewSession:
                 )
         ny = self.grid[1]
         xyz, _, residual, in_front = self._triangulate(centre[None], np.array([x * ny + y]))
-        if not (in_front[0] and residual[0] <= MAX_RESIDUAL_PX):
+        if not (in_front[0] and residual[0] <= self.max_residual_px):
             raise ValueError(
                 f"the dot at ({centre[0]:.1f}, {centre[1]:.1f}) px does not lie on beam ({x}, {y})'s "
-                f"epipolar curve (reprojection error {residual[0]:.1f} px; at most {MAX_RESIDUAL_PX:g} px is "
-                "accepted)"
+                f"epipolar curve (reprojection error {residual[0]:.1f} px; at most "
+                f"{self.max_residual_px:.2g} px is accepted)"
             )
         return {
             "op": "add",
@@ -1093,7 +1095,7 @@ class ReviewSession:
         if k.size:
             point, gap_mm, residual_px, in_front = self._triangulate(uv[k, x, y], x * ny + y)
             with np.errstate(invalid="ignore"):
-                ok = in_front & (residual_px <= MAX_RESIDUAL_PX)
+                ok = in_front & (residual_px <= self.max_residual_px)
             xyz[k, x, y] = np.where(ok[:, None], point, np.nan)
             residual[k, x, y] = residual_px
             gap[k, x, y] = gap_mm
@@ -1163,6 +1165,22 @@ class ReviewSession:
         self._rigs[shift] = result
         return result
 
+    @property
+    def max_residual_px(self) -> float:
+        """The reprojection error (px) a dot may have on its beam to be kept: :data:`MAX_RESIDUAL_PX`, or,
+        for labels the labeller triangulated with an LPU correction it fitted, the wider limit it kept them
+        within (:func:`vocalgrid.toolkit.labelling.corrected_residual_gate` of the labelled frame's stored
+        dots on the stored rig: 2.1–2.9 px on the real HLE frames)."""
+        if self._max_residual is None:
+            limit = MAX_RESIDUAL_PX
+            if not self._rig_given and any(self._header.lpu_correction_rad):
+                from vocalgrid.toolkit.labelling import corrected_residual_gate
+
+                uv, beams = self._reference_dots((0, 0))
+                limit = max(limit, corrected_residual_gate(self._base_rig, uv, beams))
+            self._max_residual = float(limit)
+        return self._max_residual
+
     def _reference_dots(self, shift: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         """The labelled frame's stored dots (M, 2) and their flat beams (M,) with the index shifted by
         ``shift``."""
@@ -1181,7 +1199,7 @@ class ReviewSession:
     def _on_beam_share(self, uv: np.ndarray, beams: np.ndarray, rig: Rig) -> float:
         _, _, residual, in_front = self._triangulate(uv, beams, rig)
         with np.errstate(invalid="ignore"):
-            return float(np.mean(in_front & (residual <= MAX_RESIDUAL_PX))) if len(beams) else 0.0
+            return float(np.mean(in_front & (residual <= self.max_residual_px))) if len(beams) else 0.0
 
     def _mask(self, i: int) -> np.ndarray:
         from vocalgrid.datasets.sequence import LABEL_CODES

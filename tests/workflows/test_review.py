@@ -656,3 +656,25 @@ def test_a_long_recording_opens_fast_and_saves(tmp_path):
             np.isfinite(f["beam_uv_px"][12344, 9, 9, 0])
         )
         assert not visible[:, 0].any()  # beam 0's dots are beam 1's now
+
+
+def test_a_real_frames_labels_kept_within_the_labellers_wider_gate_are_not_dropped_on_review(tmp_path):
+    # DD (tests/data/hle): under its fitted LPU correction the labeller keeps its labels within 2.8 px (the
+    # spread of real dots' centres, toolkit.labelling.corrected_residual_gate), not the tracker's least 2 px;
+    # the review shows them on their beams, and a saved review keeps them
+    from pathlib import Path
+
+    from vocalgrid.datasets import load_rig
+    from vocalgrid.workflows.label import label_file
+
+    frame = Path(__file__).resolve().parents[1] / "data" / "hle" / "DD_gray_inpainted.png"
+    labels = tmp_path / "dd.h5"
+    label_file(frame, labels, rig=load_rig("hle"), rig_source="preset 'hle'", workers=1)
+    before = read_labels(labels)
+    with ReviewSession.open(labels, frame) as session:
+        assert session.max_residual_px > 2.5
+        dots = session.dots(session.info()["start_frame"])
+        wide = [d for d in dots if d["residual_px"] is not None and d["residual_px"] > MAX_RESIDUAL_PX]
+        assert wide and not any(d["rejected"] for d in dots)
+        out = session.save(tmp_path / "reviewed.h5")
+    assert read_labels(out).tracks.valid.sum() == before.tracks.valid.sum()
