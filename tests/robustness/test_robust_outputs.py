@@ -320,3 +320,19 @@ def test_a_folder_is_swept_once_per_process_not_before_every_write(tmp_path, mon
     for i in range(5):
         _files.write_json(tmp_path / f"{i}.json", {"i": i})
     assert calls == [tmp_path.resolve()]
+
+
+def test_pictures_are_written_compressed_and_read_back_the_same(tmp_path):
+    # a textured picture (as a report's CLAHE-equalised frame) is written at zlib level 3, smaller than
+    # OpenCV's default encoding, and loses nothing; a JPEG is written as before
+    import cv2
+
+    frame = cv2.imread(str(Path(__file__).resolve().parents[1] / "data" / "hle" / "CF_gray_inpainted.png"), 0)
+    equalised = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(frame)
+    enlarged = cv2.resize(equalised, None, fx=3, fy=3, interpolation=cv2.INTER_CUBIC)
+    picture = cv2.cvtColor(enlarged, cv2.COLOR_GRAY2RGB)
+    path = write_png(tmp_path / "p.png", picture)
+    default = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))[1]
+    assert path.stat().st_size < len(default)
+    assert np.array_equal(cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB), picture)
+    assert write_png(tmp_path / "p.jpg", picture).stat().st_size > 0
