@@ -534,3 +534,14 @@ def test_second_opinions_that_lower_the_confidence_below_the_least_asked_refuse_
     with pytest.raises(ValueError, match="ambiguous grid offset"):
         start(0.7)
     assert start(None)[1].offset_confidence == 0.6
+
+
+def test_the_frame_without_an_x_end_has_its_rigs_image_size(rig):
+    import dataclasses
+
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_frame_without_x_end
+
+    wider = dataclasses.replace(rig, camera=dataclasses.replace(rig.camera, width_px=320))
+    image, uv, _ = faint_frame_without_x_end(wider, (0.0, 0.0, 0.0), 44.0, rng=0)
+    assert image.shape == (512, 320)
+    assert len(uv) and np.all((uv[:, 0] >= 0) & (uv[:, 0] < 320))

@@ -209,7 +209,7 @@ def faint_frame_without_x_end(
     Parameters
     ----------
     rig : Rig
-        Camera and LPU (e.g. the HLE rig, whose 256 × 512 px image the frame's size matches).
+        Camera and LPU (e.g. the HLE rig); the frame has its camera's image size.
     turn_rad : (3,) float
         Rotation vector (rad, camera frame) by which the LPU is turned against ``rig``.
     depth_mm : float
@@ -219,9 +219,9 @@ def faint_frame_without_x_end(
 
     Returns
     -------
-    frame : (512, 256) uint8 array
-        :func:`faint_dot_frame` of the drawn dots, at that function's default size (H, W) = (512, 256) px
-        whatever the rig's image size; dark left of 20 px right of the 2nd percentile of the dots' u.
+    frame : (H, W) uint8 array
+        :func:`faint_dot_frame` of the drawn dots, the size of the rig's images; dark left of 20 px right of
+        the 2nd percentile of the dots' u.
     uv_px : (N, 2) float array
         True positions ``(u, v)`` px of the drawn dots: those of the turned rig's in-image hits lying more
         than 3 px right of the dark edge.
@@ -235,4 +235,5 @@ def faint_frame_without_x_end(
     uv, xyz = hits.uv_px[beams], hits.xyz_mm[beams]
     edge = float(np.percentile(uv[:, 0], 2) + 20.0)
     shown = uv[:, 0] > edge + 3.0
-    return faint_dot_frame(uv[shown], rng=rng, dark_left_of_u=edge), uv[shown], xyz[shown]
+    frame = faint_dot_frame(uv[shown], rig.camera.image_shape, rng=rng, dark_left_of_u=edge)
+    return frame, uv[shown], xyz[shown]
