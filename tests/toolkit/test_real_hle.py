@@ -218,8 +218,10 @@ def test_real_frame_targets(rig, name):
             "DD",
             marks=pytest.mark.xfail(
                 reason="issue 23: DD labels 106 of the 135 dots of its lattice's regular part (79 %; 72 % "
-                "with the fixed 2 px gate of session 10). Most of the 29 left lie in lattice patches whose "
-                "offset stays ambiguous (at depth steps of the fold's edge and the far-left wall)",
+                "with session 10's fixed 2 px gate). Of the 29 left (session 11): 11 sit where their patch's "
+                "lattice puts them but 2.9-4.6 px off that beam's line or on a beam already taken, 6 in "
+                "patches that would put them beyond the grid, 6 in no patch, 4 in a patch with no labelled "
+                "dot (the far-left wall), 2 in a patch whose offset stays ambiguous",
                 strict=True,
             ),
         ),
