@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from ..geometry import Plane, Rig
 from ..geometry.projector import BeamLineLaserProjector, ParametricLaserProjector
-from ..geometry.triangulation import closest_points_between_lines
+from ..geometry.triangulation import Triangulation, closest_points_between_lines
 
 __all__ = [
     "Correspondence",
@@ -358,7 +358,11 @@ def corrected_residual_gate(rig: Rig, uv_px: np.ndarray, beam_index: np.ndarray)
     labelled = np.flatnonzero(np.asarray(beam_index) >= 0)
     if labelled.size < 10:
         return CORRECTED_MAX_RESIDUAL_PX
-    result = rig.triangulate(uv_px[labelled], np.asarray(beam_index)[labelled])
+    return _residual_gate_of(rig, rig.triangulate(uv_px[labelled], np.asarray(beam_index)[labelled]))
+
+
+def _residual_gate_of(rig: Rig, result: Triangulation) -> float:
+    """:func:`corrected_residual_gate` of labels triangulated already (``result``, with no residual limit)."""
     valid = result.valid & np.isfinite(result.residual_px)
     if valid.sum() < 10:
         return CORRECTED_MAX_RESIDUAL_PX
@@ -537,19 +541,27 @@ def finish(
         else (0.0, 0.0, 0.0)
     )
     rig = corrected_rig(rig, correction)
-    if any(correction) and max_residual_px is None:
-        # a fitted correction explains the labels as well as the dots' centres allow: one it leaves off by
-        # more than their spread is doubtful
-        max_residual_px = corrected_residual_gate(rig, uv_px, np.asarray(beam_index))
+    # a fitted correction explains the labels as well as the dots' centres allow: one it leaves off by more
+    # than their spread is doubtful (the limit is measured on the same triangulation)
+    gate_measured = any(correction) and max_residual_px is None
     index = np.asarray(beam_index, dtype=np.int64).copy()
     m = len(uv_px)
     xyz = np.full((m, 3), np.nan)
     residual = np.full(m, np.nan)
     labelled = np.flatnonzero(index >= 0)
+    if gate_measured:
+        max_residual_px = CORRECTED_MAX_RESIDUAL_PX
     if labelled.size:
         result = rig.triangulate(
-            uv_px[labelled], index[labelled], max_gap_mm=max_gap_mm, max_residual_px=max_residual_px
+            uv_px[labelled], index[labelled], max_gap_mm=max_gap_mm,
+            max_residual_px=None if gate_measured else max_residual_px,
         )
+        if gate_measured:
+            if labelled.size >= 10:
+                max_residual_px = _residual_gate_of(rig, result)
+            with np.errstate(invalid="ignore"):
+                kept = result.valid & (result.residual_px <= max_residual_px)
+                result = dataclasses.replace(result, valid=kept)
         good = result.valid
         index[labelled[~good]] = -1
         xyz[labelled[good]] = result.xyz_mm[good]

@@ -102,8 +102,8 @@ _TRACK_MAX_RESIDUAL_PX = 2.0
 def _residual_gate(correspondence: Any) -> float:
     """The reprojection gate (px) for a labelling's dots in the tracks: the tracker's, or the wider one the
     labeller kept its labels within under a fitted LPU correction (``residual_gate_px``)."""
-    gate = getattr(correspondence, "residual_gate_px", math.nan)
-    return max(_TRACK_MAX_RESIDUAL_PX, float(gate)) if math.isfinite(gate) else _TRACK_MAX_RESIDUAL_PX
+    gate = float(correspondence.residual_gate_px)
+    return max(_TRACK_MAX_RESIDUAL_PX, gate) if math.isfinite(gate) else _TRACK_MAX_RESIDUAL_PX
 
 
 def _on_beams(correspondence: Any) -> np.ndarray:
