@@ -141,7 +141,7 @@ def run_label(args: argparse.Namespace) -> int:
     from vocalgrid.datasets.files import refuse_input_as_output
     from vocalgrid.datasets.hle_dataset import files_read_beside
     from vocalgrid.workflows.label import OUTPUT_SUFFIXES, input_kind, label_file
-    from vocalgrid.workflows.label_report import index_warnings
+    from vocalgrid.workflows.label_report import depth_warnings, index_warnings
 
     given = args.rig is not None or args.camera is not None or args.laser is not None
     refuse_input_as_output(
@@ -207,6 +207,8 @@ def run_label(args: argparse.Namespace) -> int:
         for bar in bars.values():
             bar.close()
     for line in index_warnings(summary, 0.5 if args.min_confidence is None else args.min_confidence):
+        print(line, file=sys.stderr)
+    for line in depth_warnings(summary):
         print(line, file=sys.stderr)
     if summary.fps_overridden:
         print(summary.fps_overridden, file=sys.stderr)

@@ -36,6 +36,8 @@ __all__ = [
     "check_report_folder",
     "write_label_report",
     "index_warnings",
+    "depth_warnings",
+    "WORKING_DEPTH_MM",
     "draw_labels_picture",
     "draw_reliability_diagram",
     "LABELS_SCALE",
@@ -51,6 +53,10 @@ KEY_HEIGHT_PX = 62
 RELIABILITY_SIZE_PX = (720, 780)
 #: The index of the dots of every this many grid columns and rows is written in ``labels.png``.
 _TEXT_EVERY = 3
+#: Camera depths (mm) at which laryngoscopic tissue is filmed: a median depth of the labels outside them says
+#: that the rig's camera is not the video's (its focal length or image scale), or that the index is wrong.
+#: Real HLE frames lie at 50–66 mm, the simulator's scenes at 38–90 mm (the moved-rig issue asks 25–110 mm).
+WORKING_DEPTH_MM = (25.0, 110.0)
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,35 @@ def check_report_folder(folder: os.PathLike[str] | str) -> Path:
     if folder.exists() and not folder.is_dir():
         raise ValueError(f"the report folder {folder} is a file")
     return folder
+
+
+def depth_warnings(summary: LabelSummary) -> list[str]:
+    """What to say when the labels triangulate to depths no laryngoscope films at (outside
+    :data:`WORKING_DEPTH_MM`): a rig whose camera is not the video's (the HLE frames shrunk by 10 % lie at
+    145–570 mm) or a grid index off by several beams. ``vocalgrid label`` prints it and the label
+    report writes it; empty when the depth is inside the range, unknown or fixed by ``--anchor``.
+
+    Parameters
+    ----------
+    summary : LabelSummary
+        What :func:`vocalgrid.workflows.label.label_file` returned.
+
+    Returns
+    -------
+    list of str
+        One line starting "warning: the labels lie at", or none.
+    """
+    depth = summary.median_depth_mm
+    near, far = WORKING_DEPTH_MM
+    if summary.anchor or not math.isfinite(depth) or near <= depth <= far:
+        return []
+    side = "beyond" if depth > far else "nearer than"
+    hint = " (the offsets weighed say where other grid indices put them)" if summary.offset_candidates else ""
+    return [
+        f"warning: the labels lie at a median depth of {depth:.1f} mm, {side} the {near:g}–{far:g} mm at "
+        "which laryngoscopes film: is the rig the video's? A camera of another focal length or a resized "
+        f"video gives such depths{hint}"
+    ]
 
 
 def index_warnings(summary: LabelSummary, min_confidence: float = 0.5) -> list[str]:
@@ -123,11 +158,12 @@ def index_warnings(summary: LabelSummary, min_confidence: float = 0.5) -> list[s
             "be off by a beam or more"
         )
     if summary.offset_candidates:
+        steps = _step_texts([(int(c[0]), int(c[1])) for c in summary.offset_candidates])
         weighed = "; ".join(
-            f"{_step_text(k, dx, dy)} {share:.0%}, median depth {depth:.1f} mm"
+            f"{step} {share:.0%}, median depth {depth:.1f} mm"
             + (f", glottis {length:.1f} mm" if length == length else "")
-            for k, (dx, dy, share, depth, length) in enumerate(
-                (int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates
+            for step, (share, depth, length) in zip(
+                steps, ((c[2], c[3], c[4]) for c in summary.offset_candidates)
             )
             if share >= 0.01
         )
@@ -320,25 +356,28 @@ def _candidate_lines(summary: LabelSummary) -> list[str]:
     if not summary.offset_candidates:
         return []
     lines = [
-        "Offsets weighed for the labelled frame, as steps from the labels written (grid columns, rows), best "
-        "first:",
+        "Offsets weighed for the labelled frame, as steps from the labels written (grid columns, rows): the "
+        "labels written first, then the frame's other offsets, best first, then any the second opinions saw:",
         "",
         "| step (columns, rows) | likelihood share | median depth (mm) | glottis length (mm) |",
         "|---|---:|---:|---:|",
     ]
-    for k, (dx, dy, share, depth, length) in enumerate(
-        (int(c[0]), int(c[1]), c[2], c[3], c[4]) for c in summary.offset_candidates
-    ):
-        lines.append(
-            f"| {_step_text(k, dx, dy)} | {share:.1%} | {_number(depth, '.1f')} | {_number(length, '.1f')} |"
-        )
+    steps = _step_texts([(int(c[0]), int(c[1])) for c in summary.offset_candidates])
+    for step, (share, depth, length) in zip(steps, ((c[2], c[3], c[4]) for c in summary.offset_candidates)):
+        lines.append(f"| {step} | {share:.1%} | {_number(depth, '.1f')} | {_number(length, '.1f')} |")
     return lines
 
 
-def _step_text(k: int, dx: int, dy: int) -> str:
-    """Candidate ``k``'s grid step, ``(+dx, +dy)``; a later candidate with no step differs from the labels
-    written only by the LPU turn (a second opinion on another surface)."""
-    return f"({dx:+d}, {dy:+d}{', another LPU turn' if k and dx == dy == 0 else ''})"
+def _step_texts(steps: list[tuple[int, int]]) -> list[str]:
+    """Each candidate's grid step from the labels written, ``(+dx, +dy)``. The labels written are the step
+    (0, 0); a later candidate with a step already listed differs from that one only by its LPU turn (a
+    second opinion that saw another surface), and says so."""
+    texts, seen = [], {(0, 0)}
+    for k, (dx, dy) in enumerate(steps):
+        again = k > 0 and (dx, dy) in seen
+        seen.add((dx, dy))
+        texts.append(f"({dx:+d}, {dy:+d}{', another LPU turn' if again else ''})")
+    return texts
 
 
 def _reliability_lines(diagram: ReliabilityDiagram, confidence: float) -> list[str]:
@@ -415,6 +454,7 @@ def write_label_report(
     beam_index = np.asarray(beam_index).astype(int)
     detected, labelled = len(beam_index), int(np.sum(beam_index >= 0))
     warnings = index_warnings(summary, min_confidence)
+    depth_lines = depth_warnings(summary)
     anchored_or_baseline = summary.anchor or not math.isfinite(summary.offset_confidence)
     title = (f"frame {summary.labelled_frame} of {Path(summary.video).name}: {labelled} of {detected} dots "
              "labelled")
@@ -444,6 +484,8 @@ def write_label_report(
     ]
     if warnings:
         lines += ["**Index uncertain.** What `vocalgrid label` said:", "", "```", *warnings, "```", ""]
+    if depth_lines:
+        lines += ["**Depth out of range.**", "", "```", *depth_lines, "```", ""]
     lines += [
         "## The labelled frame",
         "",

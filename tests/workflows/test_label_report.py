@@ -16,7 +16,14 @@ from vocalgrid.toolkit.evaluation.synthetic_video import synthetic_laser_video
 from vocalgrid.toolkit.geometry import hle_rig
 from vocalgrid.workflows.index_reliability import reliability_diagram_data, shipped_reliability_diagram
 from vocalgrid.workflows.label import LabelSummary, label_file
-from vocalgrid.workflows.label_report import KEY_HEIGHT_PX, LABELS_SCALE, RELIABILITY_SIZE_PX, index_warnings
+from vocalgrid.workflows.label_report import (
+    KEY_HEIGHT_PX,
+    LABELS_SCALE,
+    RELIABILITY_SIZE_PX,
+    _step_texts,
+    depth_warnings,
+    index_warnings,
+)
 
 CF = Path(__file__).resolve().parents[1] / "data" / "hle" / "CF_gray_inpainted.png"
 
@@ -103,8 +110,32 @@ def test_report_of_the_real_frame_cf_says_the_index_is_uncertain(tmp_path, capsy
     ):
         assert number in text, number
     assert summary.offset_candidates and "| step (columns, rows) | likelihood share |" in text
-    for dx, dy, share, depth, _ in summary.offset_candidates:
-        assert f"| ({int(dx):+d}, {int(dy):+d}) | {share:.1%} | {depth:.1f} |" in text
+    steps = _step_texts([(int(c[0]), int(c[1])) for c in summary.offset_candidates])
+    for step, (_, _, share, depth, _) in zip(steps, summary.offset_candidates):
+        assert f"| {step} | {share:.1%} | {depth:.1f} |" in text
+    assert not depth_warnings(summary) and "Depth out of range" not in text  # CF lies at about 65 mm
+
+
+def test_a_frame_resized_by_a_tenth_is_labelled_far_beyond_laryngoscopic_depths_and_said_so(tmp_path, capsys):
+    # another camera's focal length (or a resized video) under the HLE rig: the labels triangulate to
+    # 145-570 mm, and the user is told to check the rig
+    frame = cv2.imread(str(CF), cv2.IMREAD_GRAYSCALE)
+    height, width = frame.shape
+    turn = cv2.getRotationMatrix2D((width / 2, height / 2), 0.0, 0.9)
+    path = tmp_path / "cf-resized.png"
+    cv2.imwrite(str(path), cv2.warpAffine(frame, turn, (width, height), borderMode=cv2.BORDER_REFLECT))
+    folder = tmp_path / "report"
+    arguments = ["label", str(path), "--rig", "hle", "--out", str(tmp_path / "l.h5"), "--report", str(folder)]
+    assert main(arguments) == 0
+    printed = capsys.readouterr().err
+    summary = label_file(path, tmp_path / "again.h5", rig="hle", workers=1)
+    assert summary.median_depth_mm > 110.0
+    (line,) = depth_warnings(summary)
+    assert line.startswith("warning: the labels lie at a median depth of")
+    assert "is the rig the video's?" in line
+    assert line in printed
+    text = (folder / "report.md").read_text(encoding="utf-8")
+    assert "**Depth out of range.**" in text and line.split(" mm,")[0] in text
 
 
 def test_a_report_path_that_is_a_file_is_refused_before_any_work(tmp_path):
@@ -139,8 +170,9 @@ def test_diagram_data_from_records():
 
 def test_a_candidate_with_the_same_index_says_it_differs_by_the_lpu_turn():
     # a second opinion on another surface can keep the grid index and differ only in the LPU turn (DD.png)
-    from vocalgrid.workflows.label_report import _step_text
+    # and so can one that agrees on another index than the labels written, but not on the turn (DD scaled)
+    from vocalgrid.workflows.label_report import _step_texts
 
-    assert _step_text(0, 0, 0) == "(+0, +0)"
-    assert _step_text(1, 0, 0) == "(+0, +0, another LPU turn)"
-    assert _step_text(1, -2, 1) == "(-2, +1)"
+    assert _step_texts([(0, 0), (0, 0), (-2, 1), (0, -2), (-2, 1)]) == [
+        "(+0, +0)", "(+0, +0, another LPU turn)", "(-2, +1)", "(+0, -2)", "(-2, +1, another LPU turn)"
+    ]
