@@ -407,6 +407,12 @@ def evaluate_labelling(
 ) -> LabellingEvaluation:
     """Label the most-closed frame of each sequence with every method and score it.
 
+    Every method labels the same dots (:func:`~vocalgrid.toolkit.labelling.label_frame`, as the seed paper's
+    labellers see them), so the table compares labellers, not detectors. ``vocalgrid label`` does more on a
+    frame whose rig needed a correction: it detects the dots again at other spacings and weighs those second
+    opinions (:mod:`vocalgrid.toolkit.tracking.pipeline`); what it gives on moved rigs is scored by
+    ``scripts/index_reliability.py`` and ``vocalgrid bench label-moved-renders``.
+
     Parameters
     ----------
     paths : sequence of paths
