@@ -108,8 +108,11 @@ def depth_warnings(summary: LabelSummary) -> list[str]:
     near, far = WORKING_DEPTH_MM
     if summary.anchor or not math.isfinite(depth) or near <= depth <= far:
         return []
+    from .index_reliability import SURE
+
     side = "beyond" if depth > far else "nearer than"
-    hint = " (the offsets weighed say where other grid indices put them)" if summary.offset_candidates else ""
+    listed = summary.offset_candidates and summary.index_confidence < SURE  # as "index uncertain" lists them
+    hint = " (the offsets weighed say where other grid indices put them)" if listed else ""
     return [
         f"warning: the labels lie at a median depth of {depth:.1f} mm, {side} the {near:g}–{far:g} mm at "
         "which laryngoscopes film: is the rig the video's? A camera of another focal length or a resized "
