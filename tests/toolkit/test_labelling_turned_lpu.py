@@ -545,3 +545,70 @@ def test_the_frame_without_an_x_end_has_its_rigs_image_size(rig):
     image, uv, _ = faint_frame_without_x_end(wider, (0.0, 0.0, 0.0), 44.0, rng=0)
     assert image.shape == (512, 320)
     assert len(uv) and np.all((uv[:, 0] >= 0) & (uv[:, 0] < 320))
+
+
+def _split_folds_frame(true_rig, depth_mm: float, gap_x_mm: float, seed: int):
+    """A faint-dot frame of two fold-like bulges either side of a dark glottis (2.4 mm wide, at camera x =
+    ``gap_x_mm``) through ``true_rig``; returns the frame and the visible beams' pixels and indices."""
+    import cv2
+
+    def surface(x, y):
+        return depth_mm - 5.0 * np.exp(-((np.abs(x - gap_x_mm) - 5.0) / 3.5) ** 2) + 0.05 * y + 0.004 * y**2
+
+    origins, directions = true_rig.projector.beams()
+    s = depth_mm / directions[:, 2]
+    for _ in range(60):  # the beam meets the surface (a fixed point along the beam)
+        p = origins + s[:, None] * directions
+        s -= 0.5 * (p[:, 2] - surface(p[:, 0], p[:, 1])) / directions[:, 2]
+    p = origins + s[:, None] * directions
+    uv = true_rig.camera.project(p)
+    seen = true_rig.camera.contains(uv, margin_px=2)
+    in_gap = np.abs(p[:, 0] - gap_x_mm) <= 1.2
+    beams = np.flatnonzero(seen & ~in_gap)
+    image = faint_dot_frame(uv[beams], true_rig.camera.image_shape, rng=seed)
+    dark = np.zeros(image.shape, np.uint8)
+    for u, v in uv[seen & in_gap]:
+        cv2.circle(dark, (int(round(u)), int(round(v))), 7, 255, -1)
+    dark = cv2.GaussianBlur(dark, (0, 0), 2.0) / 255.0
+    return np.clip(image * (1.0 - 0.85 * dark), 0, 255).astype(np.uint8), uv[beams], beams
+
+
+@pytest.mark.parametrize(
+    "roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm",
+    [
+        (-4.78, 1.64, 2.501, (3.7, -14.3), 0.20, 48.6, 1.06),  # was 2 columns off
+        (2.70, -1.81, 1.780, (-7.2, 12.9), -0.31, 59.9, 2.74),  # was 2 columns off at confidence 0.85
+        (-0.93, -1.09, 1.675, (1.5, 6.3), -0.11, 46.6, -0.61),  # was 2 columns off
+    ],
+)
+def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside_either_fold(
+    rig, roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm
+):
+    # the larger fold's patch reaches the frame's edge and the dark glottis: it shows no end of the grid, so
+    # its offset is a guess; the grid's end beside the other fold, and the depth jump an offset that closes
+    # the gap gives the beams either side of it, decide over the whole frame
+    from vocalgrid.toolkit.geometry import moved_rig
+    from vocalgrid.toolkit.tracking import label_video
+
+    true_rig = moved_rig(rig, roll_rad=np.radians(roll_deg), tilt_rad=np.radians(tilt_deg),
+                         tilt_axis_rad=tilt_axis, principal_offset_px=crop_px, baseline_change_mm=baseline_mm)
+    image, uv, beams = _split_folds_frame(true_rig, depth_mm, gap_x_mm, seed=3)
+    result = label_video(image[None], rig, workers=1)
+    dots, labels = result.dots[0].uv_px, result.start_beam_index
+    distance, nearest = cKDTree(uv).query(dots)
+    truth = np.where(distance < 1.5, beams[nearest], -1)
+    labelled = labels >= 0
+    assert labelled.sum() >= 0.8 * len(beams)
+    assert np.mean(labels[labelled] == truth[labelled]) >= 0.99
+
+
+def test_depth_jumps_count_the_grid_neighbours_an_offset_tears_apart():
+    from vocalgrid.toolkit.labelling.ours import _depth_jumps
+
+    # a 4 × 3 grid of labels at 50 mm, with the last column at 60 mm (20 % deeper): three torn pairs
+    labels = np.arange(12)
+    depth = np.where(labels // 3 == 3, 60.0, 50.0)
+    assert _depth_jumps(labels, depth, (4, 3)) == 3
+    assert _depth_jumps(labels, np.full(12, 50.0), (4, 3)) == 0
+    depth[labels // 3 == 3] = 53.0  # 6 %: a slope, not a jump
+    assert _depth_jumps(labels, depth, (4, 3)) == 0

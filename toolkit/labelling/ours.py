@@ -17,7 +17,8 @@ re-assignment.
    grid). Where the dots miss the calibration's epipolar lines (a real recording; the test is
    :func:`.offsets._calibration_misfit` against ``_MISFIT_SHARE`` and ``_SYSTEMATIC_SHARE``), the offsets
    are scored together with the LPU turn each needs (:func:`.offsets._label_patches`), and those the first
-   patch cannot tell apart are decided over the whole frame (:func:`_whole_frame_choice`, here). A frame sent
+   patch cannot tell apart are decided over the whole frame (:func:`_whole_frame_choice`, here: the grid's
+   ends seen beside every patch, and the depth jumps an offset gives grid neighbours). A frame sent
    there by its residual field alone that comes out unsure of its index keeps the calibration's own labels
    where those are sure and near the same points (:func:`_label_calibrated`, here, labels a frame the
    calibration fits). The user's anchor fixes the offset instead (:func:`_anchored`, here).
@@ -68,9 +69,19 @@ _MISFIT_SHARE = 0.1
 #: (:func:`.offsets._affine_share`).
 _SYSTEMATIC_SHARE = 0.2
 #: Offsets of the first patch within this many dot equivalents of the best are decided over the whole frame
-#: (at most this many): labelled in full, each pays for the dots it leaves on beams beyond the grid.
+#: (at most this many): labelled in full, each pays for the dots it leaves on beams beyond the grid, for the
+#: other patches' empty places where it puts beams...
 _TIE_COST = 3.0
-_TIE_CANDIDATES = 6
+_TIE_CANDIDATES = 10
+#: ... and pays half a dot for each pair of one-step grid neighbours whose depths differ by more than this
+#: share of the depth. Where the glottis splits the lattice and the grid's end beside the larger patch lies
+#: beyond the frame, an offset that closes the dark gap (the beams in it given to the dots beyond it) gives
+#: such pairs all along the gap; on 20 such frames (moved HLE rigs, fold-like surfaces) it took the exact
+#: index from 12 to 19 together with the other patches' empty places below and 10 candidates (6 before).
+_JUMP_SHARE = 0.08
+_JUMP_PAIR_COST = 0.5
+
+
 #: Offsets whose triangulated points differ from the winner's by less than this many pixels of disparity
 #: (median over the dots both label) give the same surface. On the two real HLE frames (at 40 and 68 mm,
 #: where half a pixel is about 0.2 and 0.55 mm): 0.02–0.3 mm for steps of the index traded against LPU turns,
@@ -480,6 +491,58 @@ def _extended(
     return labels
 
 
+def _depth_jumps(labels: np.ndarray, depth: np.ndarray, grid_shape: tuple[int, int]) -> int:
+    """The pairs of one-step grid neighbours, both labelled, whose depths (mm, per dot) differ by more than
+    ``_JUMP_SHARE`` of the nearer one's."""
+    nx, ny = grid_shape
+    grid = np.full((nx, ny), np.nan)
+    kept = np.flatnonzero((labels >= 0) & np.isfinite(depth))
+    x, y = np.divmod(labels[kept], ny)
+    grid[x, y] = depth[kept]
+    count = 0
+    for a, b in ((grid[1:, :], grid[:-1, :]), (grid[:, 1:], grid[:, :-1])):
+        with np.errstate(invalid="ignore"):
+            count += int(np.sum(np.abs(a - b) > _JUMP_SHARE * np.fmin(a, b)))
+    return count
+
+
+def _other_patches_empties(
+    labels: np.ndarray,
+    patches: LatticePatches,
+    order: np.ndarray,
+    evidence: _EmptinessEvidence | None,
+    uv_px: np.ndarray,
+    grid_shape: tuple[int, int],
+    min_component: int,
+    cache: dict[int, np.ndarray],
+) -> float:
+    """The empty lit places beyond the edges of every patch but the first where its labels put a beam, half
+    a dot each (as the first patch's own are counted in its offset's cost): the grid's end beside a smaller
+    patch speaks for the whole frame. A patch counts with at least half its dots labelled, most of them at
+    one offset. ``cache`` keeps each patch's empty places (they do not depend on the offset)."""
+    if evidence is None:
+        return 0.0
+    nx, ny = grid_shape
+    total = 0.0
+    for c in (int(v) for v in order[1:]):
+        members = patches.members(c)
+        if members.size < min_component:
+            continue
+        done = members[labels[members] >= 0]
+        if done.size < max(2, members.size // 2):
+            continue
+        votes = np.stack(np.divmod(labels[done], ny), axis=1) - patches.coords[done]
+        values, counts = np.unique(votes, axis=0, return_counts=True)
+        if counts.max() < 0.5 * done.size:
+            continue
+        if c not in cache:
+            cache[c] = evidence.beyond_edges(members, patches.coords, uv_px, patches.steps)
+        if len(cache[c]):
+            beyond = cache[c] + values[np.argmax(counts)]
+            total += 0.5 * float(np.sum(np.all((beyond >= 0) & (beyond < (nx, ny)), axis=1)))
+    return total
+
+
 def _whole_frame_choice(
     args: tuple,
     settings: tuple,
@@ -491,12 +554,17 @@ def _whole_frame_choice(
     """Decide between the first patch's offsets that it cannot tell apart over the whole frame.
 
     Each of the cheapest offsets (within ``_TIE_COST`` dot equivalents of the best, at most
-    ``_TIE_CANDIDATES``) labels every patch with its turn and is extended; it then pays for the dots the
-    re-assignment puts on beams one step beyond the grid (:func:`.reassign._beyond_grid`): the grid's extent
-    seen through every patch, not only the first. Returns the labels and the choice (with its new confidence)
-    of the cheapest in total; ``labels`` and ``choice`` unchanged when there is nothing to decide.
+    ``_TIE_CANDIDATES``) labels every patch with its turn and is extended. It then pays for what the whole
+    frame says against it, not only the first patch: the dots the re-assignment puts on beams one step beyond
+    the grid (:func:`.reassign._beyond_grid`), the empty lit places beyond the other patches' edges where it
+    puts beams (:func:`_other_patches_empties`) and the grid neighbours it gives a depth jump
+    (:func:`_depth_jumps`, ``_JUMP_PAIR_COST`` each). Returns the labels and the choice (with its new
+    confidence) of the cheapest in total; ``labels`` and ``choice`` unchanged when there is nothing to
+    decide.
     """
     geometry, uv_px, rays = args[0], args[1], args[2]
+    patches, order, evidence, min_component = args[3], args[4], args[7], args[8]
+    empties_cache: dict[int, np.ndarray] = {}
     offsets, costs, turns = candidates
     ranked = [
         int(o)
@@ -509,27 +577,35 @@ def _whole_frame_choice(
     runs: dict[int, tuple[np.ndarray, OffsetChoice]] = {}
     depths: dict[int, np.ndarray] = {}
     beyond: dict[int, int] = {}
+    extra: dict[int, float] = {}
     for o in ranked:
         labels_o, _, choice_o, corrected_o, _ = _label_patches(*args, forced=(tuple(offsets[o]), turns[o]))
         if choice_o is None:
             continue
         labels_o = _extended(labels_o, corrected_o, geometry, uv_px, rays, usable, settings)
         beyond[o] = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, *settings)
-        totals[o], runs[o] = float(costs[o]) + beyond[o], (labels_o, choice_o)
         depths[o] = np.full(len(labels_o), np.nan)
         kept = np.flatnonzero(labels_o >= 0)
         depths[o][kept] = (corrected_o or geometry).beam_depth_mm(rays, kept, labels_o[kept])
+        jumps = _depth_jumps(labels_o, depths[o], geometry.grid_shape)
+        others = _other_patches_empties(labels_o, patches, order, evidence, uv_px, geometry.grid_shape,
+                                        min_component, empties_cache)
+        extra[o] = beyond[o] + _JUMP_PAIR_COST * jumps + others
+        totals[o] = float(costs[o]) + extra[o]
+        runs[o] = (labels_o, choice_o)
         logger.debug(
-            "  offset %s: %d dots beyond the grid, total %.2f",
+            "  offset %s: %d dots beyond the grid, %d depth jumps, other patches' empties %.1f, total %.2f",
             tuple(int(v) for v in offsets[o]),
             beyond[o],
+            jumps,
+            others,
             totals[o],
         )
     if not totals:
         return labels, choice
     best = min(totals, key=totals.get)
-    # the offsets not labelled in full pay at least the fewest dots beyond the grid of those that were
-    rest = np.delete(costs, list(totals)) + min(beyond.values())
+    # the offsets not labelled in full pay at least the least that those labelled in full paid on top
+    rest = np.delete(costs, list(totals)) + min(extra.values())
     pool = np.concatenate([np.array(list(totals.values())), rest[np.isfinite(rest)]])
     confidence = float(1.0 / np.sum(np.exp(-(pool - totals[best]))))
     others = {k: v for k, v in totals.items() if k != best}
