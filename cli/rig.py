@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from vocalgrid.datasets import provenance, read_json_object, write_hle_pair, write_rig_json
@@ -306,6 +307,7 @@ def run_convert(args: argparse.Namespace) -> int:
 
 def run_fit(args: argparse.Namespace) -> int:
     from vocalgrid.workflows.label import input_kind
+    from vocalgrid.workflows.label_report import working_depth_warning
     from vocalgrid.workflows.rig_fit import fit_rig_file
 
     if args.out.suffix.lower() != ".json":
@@ -337,7 +339,10 @@ def run_fit(args: argparse.Namespace) -> int:
     )
     print(
         f"median epipolar residual {fit.residual_before_px:.2f} px with the published rig, "
-        f"{fit.residual_after_px:.2f} px fitted"
+        f"{fit.residual_after_px:.2f} px fitted; median depth {fit.median_depth_mm:.1f} mm"
     )
+    warning = working_depth_warning(fit.median_depth_mm)
+    if warning:
+        print(warning, file=sys.stderr)
     print(f"wrote {args.out}")
     return 0

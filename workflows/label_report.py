@@ -37,6 +37,7 @@ __all__ = [
     "write_label_report",
     "index_warnings",
     "depth_warnings",
+    "working_depth_warning",
     "WORKING_DEPTH_MM",
     "draw_labels_picture",
     "draw_reliability_diagram",
@@ -104,20 +105,29 @@ def depth_warnings(summary: LabelSummary) -> list[str]:
     list of str
         One line starting "warning: the labels lie at", or none.
     """
-    depth = summary.median_depth_mm
-    near, far = WORKING_DEPTH_MM
-    if summary.anchor or not math.isfinite(depth) or near <= depth <= far:
-        return []
     from .index_reliability import SURE
 
-    side = "beyond" if depth > far else "nearer than"
+    if summary.anchor:
+        return []
     listed = summary.offset_candidates and summary.index_confidence < SURE  # as "index uncertain" lists them
     hint = " (the offsets weighed say where other grid indices put them)" if listed else ""
-    return [
-        f"warning: the labels lie at a median depth of {depth:.1f} mm, {side} the {near:g}–{far:g} mm at "
+    line = working_depth_warning(summary.median_depth_mm, hint)
+    return [line] if line else []
+
+
+def working_depth_warning(depth_mm: float, hint: str = "") -> str:
+    """The line "warning: the labels lie at a median depth of …" for a median depth outside
+    :data:`WORKING_DEPTH_MM` (``hint`` ends it); "" inside it or when unknown (NaN). :func:`depth_warnings`
+    and ``vocalgrid rig fit`` say it."""
+    near, far = WORKING_DEPTH_MM
+    if not math.isfinite(depth_mm) or near <= depth_mm <= far:
+        return ""
+    side = "beyond" if depth_mm > far else "nearer than"
+    return (
+        f"warning: the labels lie at a median depth of {depth_mm:.1f} mm, {side} the {near:g}–{far:g} mm at "
         "which laryngoscopes film: is the rig the video's? A camera of another focal length or a resized "
         f"video gives such depths{hint}"
-    ]
+    )
 
 
 def index_warnings(summary: LabelSummary, min_confidence: float = 0.5) -> list[str]:

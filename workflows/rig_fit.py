@@ -89,6 +89,10 @@ class RigFit:
     index_confidence : float
         Calibrated confidence of the grid index the fit rests on
         (:mod:`vocalgrid.toolkit.labelling.confidence`; 1 when an anchor fixed it).
+    median_depth_mm : float
+        Median camera depth of those dots with the fitted rig (NaN when none): outside the depths at which
+        laryngoscopes film (:data:`vocalgrid.workflows.label_report.WORKING_DEPTH_MM`) the rig is likely not
+        the video's.
     seconds : float
         Wall time of the fit.
     """
@@ -103,6 +107,7 @@ class RigFit:
     dots: int
     frame: int
     index_confidence: float
+    median_depth_mm: float
     seconds: float
 
     def as_dict(self) -> dict[str, Any]:
@@ -161,6 +166,12 @@ def fit_rig(
             f"no rig within the range searched ({SEARCHED}) fits this recording: {error}"
         ) from None
     correction = tuple(float(v) for v in result.lpu_correction_rad)
+    depth = (
+        np.asarray(result.start_xyz_mm, float)[np.asarray(result.start_beam_index) >= 0, 2]
+        if result.start_xyz_mm is not None
+        else np.zeros(0)
+    )
+    depth = depth[np.isfinite(depth)]
     return RigFit(
         rig=corrected_rig(rig, correction),
         lpu_correction_rad=correction,
@@ -168,6 +179,7 @@ def fit_rig(
         dots=int((result.start_beam_index >= 0).sum()),
         frame=int(result.start_frame),
         index_confidence=1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence),
+        median_depth_mm=float(np.median(depth)) if depth.size else math.nan,
         seconds=time.perf_counter() - started,
     )
 

@@ -210,6 +210,7 @@ def test_rig_fit_finds_what_moved_and_the_fitted_rig_labels_without_a_correction
         and fit["residual_before_px"] > 1.0 > 5 * fit["residual_after_px"]
     )
     assert fit["dots"] > 150 and fit["index_confidence"] > 0.9
+    assert abs(fit["median_depth_mm"] - 60.0) < 1.0  # the plane's depth, through the fitted rig
     assert json.loads(fitted.read_text())["provenance"]["fitted_to"] == str(frame)
     labels = tmp_path / "labels.h5"
     status, out, _ = run(capsys, "label", str(frame), "--rig", str(fitted), "--out", str(labels))
@@ -243,3 +244,22 @@ def test_rig_fit_refuses_what_it_cannot_fit_and_says_what_it_searched(tmp_path, 
     before = published.read_bytes()
     status, _, err = run(capsys, "rig", "fit", str(frame), "--rig", str(published), "--out", str(published))
     assert status == 2 and "is the --rig file" in err and published.read_bytes() == before
+
+
+def test_rig_fit_warns_when_the_fitted_rig_puts_the_dots_beyond_laryngoscopic_depths(tmp_path, capsys):
+    # a frame of the plane at 60 mm shrunk by a tenth (a camera whose focal length is 10 % off): a turned
+    # LPU fits its dots, but only far beyond the depths at which laryngoscopes film
+    from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
+
+    hits = hle_rig().beam_hits(Plane.at_depth(60.0))
+    image = faint_dot_frame(hits.uv_px[hits.inside], rng=2)
+    height, width = image.shape
+    shrink = cv2.getRotationMatrix2D((width / 2, height / 2), 0.0, 0.9)
+    frame = tmp_path / "shrunk.png"
+    cv2.imwrite(str(frame), cv2.warpAffine(image, shrink, (width, height), borderMode=cv2.BORDER_REFLECT))
+    fitted = tmp_path / "fitted.json"
+    status, out, err = run(capsys, "rig", "fit", str(frame), "--rig", "hle", "--out", str(fitted))
+    assert status == 0
+    depth = float(out.split("median depth ")[1].split(" mm")[0])
+    assert depth > 110.0
+    assert f"warning: the labels lie at a median depth of {depth:.1f} mm" in err and "the video's?" in err
