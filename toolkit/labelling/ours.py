@@ -588,9 +588,9 @@ def _whole_frame_choice(
         kept = np.flatnonzero(labels_o >= 0)
         depths[o][kept] = (corrected_o or geometry).beam_depth_mm(rays, kept, labels_o[kept])
         jumps = _depth_jumps(labels_o, depths[o], geometry.grid_shape)
-        others = _other_patches_empties(labels_o, patches, order, evidence, uv_px, geometry.grid_shape,
-                                        min_component, empties_cache)
-        extra[o] = beyond[o] + _JUMP_PAIR_COST * jumps + others
+        empties = _other_patches_empties(labels_o, patches, order, evidence, uv_px, geometry.grid_shape,
+                                         min_component, empties_cache)
+        extra[o] = beyond[o] + _JUMP_PAIR_COST * jumps + empties
         totals[o] = float(costs[o]) + extra[o]
         runs[o] = (labels_o, choice_o)
         logger.debug(
@@ -598,7 +598,7 @@ def _whole_frame_choice(
             tuple(int(v) for v in offsets[o]),
             beyond[o],
             jumps,
-            others,
+            empties,
             totals[o],
         )
     if not totals:
