@@ -535,6 +535,67 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
     }
 
 
+def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10) -> dict[str, float]:
+    """Labelling frames whose lattice the glottis splits, through rigs that moved as real ones do:
+    ``repeats`` × ``frames`` frames of faint dots on two fold-like bulges either side of a dark 2.4 mm glottis
+    near the grid's middle (:func:`~vocalgrid.toolkit.evaluation.synthetic_video.split_folds_frame`, base at
+    45–75 mm), through the HLE rig moved as in ``label-moved-lpu`` (roll ±8°, tilt ±2°, crop ±20 px,
+    baseline ±1 mm), each labelled alone with the published rig as ``vocalgrid label`` does
+    (:func:`~vocalgrid.toolkit.tracking.label_video`). Counts frames labelled exactly (≥ 99 % of labels on
+    their true beams), refused and wrong, the wrong ones with a calibrated index confidence ≥ 0.9."""
+    from scipy.spatial import cKDTree
+
+    from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
+    from vocalgrid.toolkit.geometry import moved_rig
+    from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
+    from vocalgrid.toolkit.tracking import label_video
+
+    rig = hle_rig()
+    counts = {"exact": 0, "refused": 0, "wrong": 0, "confidently_wrong": 0}
+    labelled_share, seconds = [], []
+    for seed in range(repeats):
+        for trial in range(frames):
+            rng = np.random.default_rng(20_000 + 1000 * seed + trial)
+            moved = moved_rig(
+                rig,
+                roll_rad=np.radians(rng.uniform(-8.0, 8.0)),
+                tilt_rad=np.radians(rng.uniform(-2.0, 2.0)),
+                tilt_axis_rad=rng.uniform(0.0, np.pi),
+                principal_offset_px=tuple(rng.uniform(-20.0, 20.0, 2)),
+                baseline_change_mm=rng.uniform(-1.0, 1.0),
+            )
+            depth = rng.uniform(45.0, 75.0)
+            hits = moved.beam_hits(Plane.at_depth(depth))
+            middle = float(np.median(hits.xyz_mm[hits.inside, 0]))  # the glottis near the grid's middle
+            image, uv, beams = split_folds_frame(moved, depth, middle + rng.uniform(-1.5, 1.5),
+                                                 rng=1000 * seed + trial)
+            start = time.perf_counter()
+            try:
+                result = label_video(image[None], rig, workers=1)
+            except ValueError:
+                counts["refused"] += 1
+                continue
+            finally:
+                seconds.append(time.perf_counter() - start)
+            dots, labels = result.dots[0].uv_px, result.start_beam_index
+            distance, nearest = cKDTree(uv).query(dots)
+            truth = np.where(distance < 1.5, beams[nearest], -1)
+            labelled = labels >= 0
+            right = float(np.mean(labels[labelled] == truth[labelled])) if labelled.any() else 0.0
+            counts["exact" if right >= 0.99 else "wrong"] += 1
+            if right < 0.99 and calibrated_index_confidence(result.offset_confidence) >= 0.9:
+                counts["confidently_wrong"] += 1
+            labelled_share.append(float(labelled.sum() / max(len(beams), 1)))
+    return {
+        "frames": float(repeats * frames),
+        **{key: float(value) for key, value in counts.items()},
+        "labelled_share_of_visible_beams_median": float(np.median(labelled_share))
+        if labelled_share
+        else float("nan"),
+        "label_s_median": float(np.median(seconds)),
+    }
+
+
 def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str, float]:
     """The realistic version of ``label-turned-lpu``: ``repeats`` sequences of the ``invivo-real`` spec
     (Mitsuba on the CPU, ``frames`` frames each) rendered with the HLE rig's LPU turned by 2° about a random
@@ -762,6 +823,7 @@ STAGES: dict[str, Callable[..., dict[str, float]]] = {
     "label-turned-lpu": bench_label_turned_lpu,
     "label-turned-renders": bench_label_turned_renders,
     "label-moved-lpu": bench_label_moved_lpu,
+    "label-split-lattice": bench_label_split_lattice,
     "label-moved-renders": bench_label_moved_renders,
     "calibrate": bench_calibrate,
 }

@@ -547,32 +547,6 @@ def test_the_frame_without_an_x_end_has_its_rigs_image_size(rig):
     assert len(uv) and np.all((uv[:, 0] >= 0) & (uv[:, 0] < 320))
 
 
-def _split_folds_frame(true_rig, depth_mm: float, gap_x_mm: float, seed: int):
-    """A faint-dot frame of two fold-like bulges either side of a dark glottis (2.4 mm wide, at camera x =
-    ``gap_x_mm``) through ``true_rig``; returns the frame and the visible beams' pixels and indices."""
-    import cv2
-
-    def surface(x, y):
-        return depth_mm - 5.0 * np.exp(-((np.abs(x - gap_x_mm) - 5.0) / 3.5) ** 2) + 0.05 * y + 0.004 * y**2
-
-    origins, directions = true_rig.projector.beams()
-    s = depth_mm / directions[:, 2]
-    for _ in range(60):  # the beam meets the surface (a fixed point along the beam)
-        p = origins + s[:, None] * directions
-        s -= 0.5 * (p[:, 2] - surface(p[:, 0], p[:, 1])) / directions[:, 2]
-    p = origins + s[:, None] * directions
-    uv = true_rig.camera.project(p)
-    seen = true_rig.camera.contains(uv, margin_px=2)
-    in_gap = np.abs(p[:, 0] - gap_x_mm) <= 1.2
-    beams = np.flatnonzero(seen & ~in_gap)
-    image = faint_dot_frame(uv[beams], true_rig.camera.image_shape, rng=seed)
-    dark = np.zeros(image.shape, np.uint8)
-    for u, v in uv[seen & in_gap]:
-        cv2.circle(dark, (int(round(u)), int(round(v))), 7, 255, -1)
-    dark = cv2.GaussianBlur(dark, (0, 0), 2.0) / 255.0
-    return np.clip(image * (1.0 - 0.85 * dark), 0, 255).astype(np.uint8), uv[beams], beams
-
-
 @pytest.mark.parametrize(
     "roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm",
     [
@@ -587,12 +561,13 @@ def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside
     # the larger fold's patch reaches the frame's edge and the dark glottis: it shows no end of the grid, so
     # its offset is a guess; the grid's end beside the other fold, and the depth jump an offset that closes
     # the gap gives the beams either side of it, decide over the whole frame
+    from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
     from vocalgrid.toolkit.geometry import moved_rig
     from vocalgrid.toolkit.tracking import label_video
 
     true_rig = moved_rig(rig, roll_rad=np.radians(roll_deg), tilt_rad=np.radians(tilt_deg),
                          tilt_axis_rad=tilt_axis, principal_offset_px=crop_px, baseline_change_mm=baseline_mm)
-    image, uv, beams = _split_folds_frame(true_rig, depth_mm, gap_x_mm, seed=3)
+    image, uv, beams = split_folds_frame(true_rig, depth_mm, gap_x_mm, rng=3)
     result = label_video(image[None], rig, workers=1)
     dots, labels = result.dots[0].uv_px, result.start_beam_index
     distance, nearest = cKDTree(uv).query(dots)

@@ -14,7 +14,13 @@ import numpy as np
 
 from vocalgrid.toolkit.geometry import Plane, Rig
 
-__all__ = ["SyntheticVideo", "synthetic_laser_video", "faint_dot_frame", "faint_frame_without_x_end"]
+__all__ = [
+    "SyntheticVideo",
+    "synthetic_laser_video",
+    "faint_dot_frame",
+    "faint_frame_without_x_end",
+    "split_folds_frame",
+]
 
 
 @dataclass(frozen=True)
@@ -237,3 +243,65 @@ def faint_frame_without_x_end(
     shown = uv[:, 0] > edge + 3.0
     frame = faint_dot_frame(uv[shown], rig.camera.image_shape, rng=rng, dark_left_of_u=edge)
     return frame, uv[shown], xyz[shown]
+
+
+def split_folds_frame(
+    rig: Rig,
+    depth_mm: float,
+    gap_x_mm: float,
+    *,
+    gap_width_mm: float = 2.4,
+    bulge_mm: float = 5.0,
+    rng: np.random.Generator | int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A :func:`faint_dot_frame` of ``rig``'s beams on two fold-like bulges either side of a dark glottis: the
+    lattice split in two patches, as on real laryngoscopy frames.
+
+    The surface is ``z = depth − bulge·exp(−((|x − gap_x| − 5) / 3.5)²) + 0.05·y + 0.004·y²`` (camera frame,
+    mm); the beams that meet it within ``gap_width_mm / 2`` of ``x = gap_x_mm`` fall into the glottis and
+    show no dot, and the frame is dark (×0.15) around where they would be.
+
+    Parameters
+    ----------
+    rig : Rig
+        Camera and LPU the frame is made through (e.g. a moved rig); the frame has its camera's image size.
+    depth_mm : float
+        Depth (mm, camera z) of the folds' base.
+    gap_x_mm : float
+        Camera x (mm) of the glottis' middle.
+    gap_width_mm, bulge_mm : float
+        Width of the glottis and height of each fold's bulge towards the camera (mm).
+    rng : Generator, int or None
+        Randomness of the noise.
+
+    Returns
+    -------
+    frame : (H, W) uint8 array
+        The frame.
+    uv_px : (N, 2) float array
+        True positions ``(u, v)`` px of the dots drawn.
+    beams : (N,) int array
+        Their flat beam indices.
+    """
+    import cv2
+
+    def surface(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        fold = bulge_mm * np.exp(-(((np.abs(x - gap_x_mm) - 5.0) / 3.5) ** 2))
+        return depth_mm - fold + 0.05 * y + 0.004 * y**2
+
+    origins, directions = rig.projector.beams()
+    s = depth_mm / directions[:, 2]
+    for _ in range(60):  # where each beam meets the surface: a fixed point along the beam
+        p = origins + s[:, None] * directions
+        s -= 0.5 * (p[:, 2] - surface(p[:, 0], p[:, 1])) / directions[:, 2]
+    p = origins + s[:, None] * directions
+    uv = rig.camera.project(p)
+    seen = rig.camera.contains(uv, margin_px=2)
+    in_gap = np.abs(p[:, 0] - gap_x_mm) <= 0.5 * gap_width_mm
+    beams = np.flatnonzero(seen & ~in_gap)
+    frame = faint_dot_frame(uv[beams], rig.camera.image_shape, rng=rng)
+    dark = np.zeros(frame.shape, np.uint8)
+    for u, v in uv[seen & in_gap]:
+        cv2.circle(dark, (int(round(u)), int(round(v))), 7, 255, -1)
+    shade = 1.0 - 0.85 * cv2.GaussianBlur(dark, (0, 0), 2.0) / 255.0
+    return np.clip(frame * shade, 0, 255).astype(np.uint8), uv[beams], beams
