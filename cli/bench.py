@@ -10,8 +10,8 @@ sequence); ``label-moved-lpu`` is the same through rigs moved as real ones move 
 ±20 px, baseline ±1 mm); ``label-split-lattice`` labels frames of two folds either side of a dark glottis
 through such rigs, each as ``vocalgrid label`` does a single image (``vocalgrid bench label-split-lattice
 --repeats 2 --frames 10``: about 1.5 s per frame); ``label-moved-renders`` labels ``--repeats`` rendered
-``invivo-moved`` videos (rigs moved as real ones do) with their published rig and reports the exact-index, refused and confidently-wrong
-shares and the index confidence's calibration
+``invivo-moved`` videos (rigs moved as real ones do) with their published rig and reports the exact-index,
+refused and confidently-wrong shares and the index confidence's calibration
 (``vocalgrid bench label-moved-renders --repeats 240 --frames 4``: about 10 s per video); ``calibrate`` times
 ``vocalgrid calibrate camera`` against plain OpenCV (``findChessboardCorners`` + ``cornerSubPix`` +
 ``calibrateCamera``) on the same twenty generated 1664 × 1232 px checkerboard views in the same run, with both
