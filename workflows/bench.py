@@ -413,8 +413,6 @@ def _label_faint_frame(rig: Any, hits: Any, image_seed: int) -> tuple[Any, float
     at the visible beam hits ``hits``, its dots detected and labelled with ``rig``. Returns the labelling
     (None when refused), the share of its labels on their true beams, the labelled share of the visible
     beams, and the labelling's seconds."""
-    from scipy.spatial import cKDTree
-
     from vocalgrid.toolkit.detection import detect_dots
     from vocalgrid.toolkit.evaluation.synthetic_video import faint_dot_frame
     from vocalgrid.toolkit.labelling import label_frame
@@ -427,15 +425,23 @@ def _label_faint_frame(rig: Any, hits: Any, image_seed: int) -> tuple[Any, float
     seconds = time.perf_counter() - start
     if result.ambiguous or result.n_labelled == 0:
         return None, math.nan, math.nan, seconds
-    distance, nearest = cKDTree(hits.uv_px[beams]).query(dots.uv_px)
-    truth = np.where(distance < 1.5, beams[nearest], -1)
-    labelled = result.beam_index >= 0
-    return (
-        result,
-        float(np.mean(result.beam_index[labelled] == truth[labelled])),
-        float(labelled.sum() / len(beams)),
-        seconds,
-    )
+    right, share = _labels_right(dots.uv_px, result.beam_index, hits.uv_px[beams], beams)
+    return result, right, share, seconds
+
+
+def _labels_right(
+    uv_px: np.ndarray, labels: np.ndarray, true_uv_px: np.ndarray, true_beams: np.ndarray
+) -> tuple[float, float]:
+    """The share of the labels ``labels`` of dots ``uv_px`` on their true beams (each dot is the true dot
+    within 1.5 px of it, if any, of those at ``true_uv_px`` with beams ``true_beams``; 0 without labels), and
+    the labelled share of the true dots."""
+    from scipy.spatial import cKDTree
+
+    distance, nearest = cKDTree(true_uv_px).query(uv_px)
+    truth = np.where(distance < 1.5, true_beams[nearest], -1)
+    labelled = labels >= 0
+    right = float(np.mean(labels[labelled] == truth[labelled])) if labelled.any() else 0.0
+    return right, float(labelled.sum() / max(len(true_beams), 1))
 
 
 def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, float]:
@@ -543,8 +549,6 @@ def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10) -> dict[str
     baseline ±1 mm), each labelled alone with the published rig as ``vocalgrid label`` does
     (:func:`~vocalgrid.toolkit.tracking.label_video`). Counts frames labelled exactly (≥ 99 % of labels on
     their true beams), refused and wrong, the wrong ones with a calibrated index confidence ≥ 0.9."""
-    from scipy.spatial import cKDTree
-
     from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
     from vocalgrid.toolkit.geometry import moved_rig
     from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
@@ -577,15 +581,11 @@ def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10) -> dict[str
                 continue
             finally:
                 seconds.append(time.perf_counter() - start)
-            dots, labels = result.dots[0].uv_px, result.start_beam_index
-            distance, nearest = cKDTree(uv).query(dots)
-            truth = np.where(distance < 1.5, beams[nearest], -1)
-            labelled = labels >= 0
-            right = float(np.mean(labels[labelled] == truth[labelled])) if labelled.any() else 0.0
+            right, share = _labels_right(result.dots[0].uv_px, result.start_beam_index, uv, beams)
             counts["exact" if right >= 0.99 else "wrong"] += 1
             if right < 0.99 and calibrated_index_confidence(result.offset_confidence) >= 0.9:
                 counts["confidently_wrong"] += 1
-            labelled_share.append(float(labelled.sum() / max(len(beams), 1)))
+            labelled_share.append(share)
     return {
         "frames": float(repeats * frames),
         **{key: float(value) for key, value in counts.items()},

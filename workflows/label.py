@@ -305,7 +305,8 @@ def label_file(
         per_frame, detected = result.labelled_per_frame, result.dots_per_frame
         start_frame, mean_residual = result.start_frame, result.mean_residual_px()
         area_max, spacing = result.area_px.max(), result.spacing_px
-        start_xyz, confidence, margin = result.start_xyz_mm, result.offset_confidence, result.offset_margin
+        median_depth, confidence = result.median_depth_mm(), result.offset_confidence
+        margin = result.offset_margin
         shape_confidence, equivalent = result.shape_confidence, result.equivalent_offsets
         glottis_px = _glottis_length_px(result.area_px, result.midline_px)
         focal = 0.5 * (rig.camera.fx_px + rig.camera.fy_px)
@@ -319,8 +320,6 @@ def label_file(
         if hasattr(video.frames, "close"):
             video.frames.close()
     elapsed = time.perf_counter() - started
-    depth = start_xyz[:, 2] if start_xyz is not None else np.zeros(0)
-    depth = depth[np.isfinite(depth)]
     summary = LabelSummary(
         video=str(input_path),
         out=str(out_path),
@@ -343,7 +342,7 @@ def label_file(
         offset_candidates=candidates,
         offset_margin=float(margin),
         lpu_correction_deg=correction_deg,
-        median_depth_mm=float(np.median(depth)) if depth.size else math.nan,
+        median_depth_mm=median_depth,
         seconds={**seconds, "total": elapsed},
         frames_per_s=n_frames / elapsed,
         **moved,

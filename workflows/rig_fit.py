@@ -166,12 +166,6 @@ def fit_rig(
             f"no rig within the range searched ({SEARCHED}) fits this recording: {error}"
         ) from None
     correction = tuple(float(v) for v in result.lpu_correction_rad)
-    depth = (
-        np.asarray(result.start_xyz_mm, float)[np.asarray(result.start_beam_index) >= 0, 2]
-        if result.start_xyz_mm is not None
-        else np.zeros(0)
-    )
-    depth = depth[np.isfinite(depth)]
     return RigFit(
         rig=corrected_rig(rig, correction),
         lpu_correction_rad=correction,
@@ -179,7 +173,7 @@ def fit_rig(
         dots=int((result.start_beam_index >= 0).sum()),
         frame=int(result.start_frame),
         index_confidence=1.0 if anchor is not None else calibrated_index_confidence(result.offset_confidence),
-        median_depth_mm=float(np.median(depth)) if depth.size else math.nan,
+        median_depth_mm=result.median_depth_mm(),
         seconds=time.perf_counter() - started,
     )
 

@@ -576,27 +576,26 @@ def _whole_frame_choice(
     totals: dict[int, float] = {}
     runs: dict[int, tuple[np.ndarray, OffsetChoice]] = {}
     depths: dict[int, np.ndarray] = {}
-    beyond: dict[int, int] = {}
-    extra: dict[int, float] = {}
+    extra: dict[int, float] = {}  # what each offset labelled in full pays on top of its first patch's cost
     for o in ranked:
         labels_o, _, choice_o, corrected_o, _ = _label_patches(*args, forced=(tuple(offsets[o]), turns[o]))
         if choice_o is None:
             continue
         labels_o = _extended(labels_o, corrected_o, geometry, uv_px, rays, usable, settings)
-        beyond[o] = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, *settings)
+        beyond = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, *settings)
         depths[o] = np.full(len(labels_o), np.nan)
         kept = np.flatnonzero(labels_o >= 0)
         depths[o][kept] = (corrected_o or geometry).beam_depth_mm(rays, kept, labels_o[kept])
         jumps = _depth_jumps(labels_o, depths[o], geometry.grid_shape)
         empties = _other_patches_empties(labels_o, patches, order, evidence, uv_px, geometry.grid_shape,
                                          min_component, empties_cache)
-        extra[o] = beyond[o] + _JUMP_PAIR_COST * jumps + empties
+        extra[o] = beyond + _JUMP_PAIR_COST * jumps + empties
         totals[o] = float(costs[o]) + extra[o]
         runs[o] = (labels_o, choice_o)
         logger.debug(
             "  offset %s: %d dots beyond the grid, %d depth jumps, other patches' empties %.1f, total %.2f",
             tuple(int(v) for v in offsets[o]),
-            beyond[o],
+            beyond,
             jumps,
             empties,
             totals[o],

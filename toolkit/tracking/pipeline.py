@@ -303,6 +303,14 @@ class StreamedLabels:
         total = int(self.labelled_per_frame.sum())
         return self.residual_px_sum / total if total else math.nan
 
+    def median_depth_mm(self) -> float:
+        """Median camera depth (mm) of the labelled frame's triangulated dots; NaN when there is none."""
+        if self.start_xyz_mm is None:
+            return math.nan
+        depth = np.asarray(self.start_xyz_mm, float)[:, 2]
+        depth = depth[np.isfinite(depth)]
+        return float(np.median(depth)) if depth.size else math.nan
+
 
 class _DotStore:
     """Dot positions of every frame, appended chunk by chunk; ``block(a, b)`` gives frames a … b − 1."""
