@@ -9,7 +9,8 @@ LPU is turned against the rig (``vocalgrid bench label-turned-lpu --repeats 3 --
 sequence); ``label-moved-lpu`` is the same through rigs moved as real ones move (LPU roll ±8°, tilt ±2°, crop
 ±20 px, baseline ±1 mm); ``label-split-lattice`` labels frames of two folds either side of a dark glottis
 through such rigs, each as ``vocalgrid label`` does a single image (``vocalgrid bench label-split-lattice
---repeats 2 --frames 10``: about 1.5 s per frame); ``label-moved-renders`` labels ``--repeats`` rendered
+--repeats 2 --frames 10``: about 1.5 s per frame), ``label-split-tilted`` the same with the folds seen at
+about 22° across the glottis; ``label-moved-renders`` labels ``--repeats`` rendered
 ``invivo-moved`` videos (rigs moved as real ones do) with their published rig and reports the exact-index,
 refused and confidently-wrong shares and the index confidence's calibration
 (``vocalgrid bench label-moved-renders --repeats 240 --frames 4``: about 10 s per video); ``calibrate`` times

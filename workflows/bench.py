@@ -541,14 +541,15 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
     }
 
 
-def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10) -> dict[str, float]:
+def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10, slope: float = 0.0) -> dict[str, float]:
     """Labelling frames whose lattice the glottis splits, through rigs that moved as real ones do:
     ``repeats`` × ``frames`` frames of faint dots on two fold-like bulges either side of a dark 2.4 mm glottis
     near the grid's middle (:func:`~vocalgrid.toolkit.evaluation.synthetic_video.split_folds_frame`, base at
     45–75 mm), through the HLE rig moved as in ``label-moved-lpu`` (roll ±8°, tilt ±2°, crop ±20 px,
     baseline ±1 mm), each labelled alone with the published rig as ``vocalgrid label`` does
     (:func:`~vocalgrid.toolkit.tracking.label_video`). Counts frames labelled exactly (≥ 99 % of labels on
-    their true beams), refused and wrong, the wrong ones with a calibrated index confidence ≥ 0.9."""
+    their true beams), refused and wrong, the wrong ones with a calibrated index confidence ≥ 0.9. ``slope``
+    tilts the folds across the glottis (depth change per mm of camera x; 0.4 is about 22°)."""
     from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
     from vocalgrid.toolkit.geometry import moved_rig
     from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
@@ -571,7 +572,7 @@ def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10) -> dict[str
             depth = rng.uniform(45.0, 75.0)
             hits = moved.beam_hits(Plane.at_depth(depth))
             middle = float(np.median(hits.xyz_mm[hits.inside, 0]))  # the glottis near the grid's middle
-            image, uv, beams = split_folds_frame(moved, depth, middle + rng.uniform(-1.5, 1.5),
+            image, uv, beams = split_folds_frame(moved, depth, middle + rng.uniform(-1.5, 1.5), slope=slope,
                                                  rng=1000 * seed + trial)
             start = time.perf_counter()
             try:
@@ -594,6 +595,12 @@ def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10) -> dict[str
         else float("nan"),
         "label_s_median": float(np.median(seconds)),
     }
+
+
+def bench_label_split_tilted(*, repeats: int = 2, frames: int = 10) -> dict[str, float]:
+    """``label-split-lattice`` with the folds seen at an angle across the glottis (``slope`` 0.4: the depth
+    grows by 0.4 mm per mm of camera x, about 22°; the grid's two sides lie several millimetres apart)."""
+    return bench_label_split_lattice(repeats=repeats, frames=frames, slope=0.4)
 
 
 def bench_label_turned_renders(*, repeats: int = 8, frames: int = 2) -> dict[str, float]:
@@ -824,6 +831,7 @@ STAGES: dict[str, Callable[..., dict[str, float]]] = {
     "label-turned-renders": bench_label_turned_renders,
     "label-moved-lpu": bench_label_moved_lpu,
     "label-split-lattice": bench_label_split_lattice,
+    "label-split-tilted": bench_label_split_tilted,
     "label-moved-renders": bench_label_moved_renders,
     "calibrate": bench_calibrate,
 }

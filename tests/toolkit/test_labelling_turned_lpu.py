@@ -548,26 +548,30 @@ def test_the_frame_without_an_x_end_has_its_rigs_image_size(rig):
 
 
 @pytest.mark.parametrize(
-    "roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm",
+    "roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm, slope",
     [
-        (-4.78, 1.64, 2.501, (3.7, -14.3), 0.20, 48.6, 1.06),  # was 2 columns off
-        (2.70, -1.81, 1.780, (-7.2, 12.9), -0.31, 59.9, 2.74),  # was 2 columns off at confidence 0.85
-        (-0.93, -1.09, 1.675, (1.5, 6.3), -0.11, 46.6, -0.61),  # was 2 columns off
+        (-4.78, 1.64, 2.501, (3.7, -14.3), 0.20, 48.6, 1.06, 0.0),  # was 2 columns off
+        (2.70, -1.81, 1.780, (-7.2, 12.9), -0.31, 59.9, 2.74, 0.0),  # was 2 columns off at confidence 0.85
+        (-0.93, -1.09, 1.675, (1.5, 6.3), -0.11, 46.6, -0.61, 0.0),  # was 2 columns off
+        # the folds seen at about 22°: each was labelled with the other fold's patch stranded beyond the grid
+        (-2.22, 1.43, 1.587, (5.4, 15.2), -0.46, 49.2, 1.67, 0.4),  # at confidence 0.86
+        (-4.61, -0.40, 0.003, (-17.6, 6.9), 0.03, 65.1, 4.53, 0.4),
     ],
 )
 def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside_either_fold(
-    rig, roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm
+    rig, roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm, slope
 ):
     # the larger fold's patch reaches the frame's edge and the dark glottis: it shows no end of the grid, so
-    # its offset is a guess; the grid's end beside the other fold, and the depth jump an offset that closes
-    # the gap gives the beams either side of it, decide over the whole frame
+    # its offset is a guess; the grid's end beside the other fold, the depth jump an offset that closes the
+    # gap gives the beams either side of it and the other fold's dots an offset leaves with no beam decide over
+    # the whole frame
     from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
     from vocalgrid.toolkit.geometry import moved_rig
     from vocalgrid.toolkit.tracking import label_video
 
     true_rig = moved_rig(rig, roll_rad=np.radians(roll_deg), tilt_rad=np.radians(tilt_deg),
                          tilt_axis_rad=tilt_axis, principal_offset_px=crop_px, baseline_change_mm=baseline_mm)
-    image, uv, beams = split_folds_frame(true_rig, depth_mm, gap_x_mm, rng=3)
+    image, uv, beams = split_folds_frame(true_rig, depth_mm, gap_x_mm, slope=slope, rng=3)
     result = label_video(image[None], rig, workers=1)
     dots, labels = result.dots[0].uv_px, result.start_beam_index
     distance, nearest = cKDTree(uv).query(dots)
@@ -575,6 +579,21 @@ def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside
     labelled = labels >= 0
     assert labelled.sum() >= 0.8 * len(beams)
     assert np.mean(labels[labelled] == truth[labelled]) >= 0.99
+
+
+def test_stranded_dots_are_the_further_patches_dots_left_unlabelled():
+    from vocalgrid.toolkit.labelling.lattice import LatticePatches
+    from vocalgrid.toolkit.labelling.ours import _stranded_dots
+
+    # patch 0 (the first, 4 dots), patch 1 (5 dots, 2 unlabelled), patch 2 (2 dots: too small to count), and
+    # a dot in no patch
+    patch = np.array([0, 0, 0, 0, 1, 1, 1, 1, 1, 2, 2, -1])
+    patches = LatticePatches(coords=np.zeros((12, 2), dtype=np.int64), patch=patch,
+                             steps=np.zeros((12, 2, 2)), basis=np.eye(2))
+    labels = np.array([0, 1, -1, 3, 10, -1, 12, -1, 14, -1, -1, -1])
+    assert _stranded_dots(labels, patches, np.array([0, 1, 2]), min_component=4) == 2
+    assert _stranded_dots(labels, patches, np.array([1, 0, 2]), min_component=4) == 1  # patch 0 counts now
+    assert _stranded_dots(labels, patches, np.array([0, 1, 2]), min_component=2) == 4
 
 
 def test_depth_jumps_count_the_grid_neighbours_an_offset_tears_apart():

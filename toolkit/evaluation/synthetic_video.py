@@ -252,13 +252,14 @@ def split_folds_frame(
     *,
     gap_width_mm: float = 2.4,
     bulge_mm: float = 5.0,
+    slope: float = 0.0,
     rng: np.random.Generator | int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A :func:`faint_dot_frame` of ``rig``'s beams on two fold-like bulges either side of a dark glottis: the
     lattice split in two patches, as on real laryngoscopy frames.
 
-    The surface is ``z = depth − bulge·exp(−((|x − gap_x| − 5) / 3.5)²) + 0.05·y + 0.004·y²`` (camera frame,
-    mm); the beams that meet it within ``gap_width_mm / 2`` of ``x = gap_x_mm`` fall into the glottis and
+    The surface is ``z = depth − bulge·exp(−((|x − gap_x| − 5) / 3.5)²) + 0.05·y + 0.004·y² + slope·x``
+    (camera frame, mm); the beams that meet it within ``gap_width_mm / 2`` of ``x = gap_x_mm`` fall into the glottis and
     show no dot, and the frame is dark (×0.15) around where they would be.
 
     Parameters
@@ -271,6 +272,8 @@ def split_folds_frame(
         Camera x (mm) of the glottis' middle.
     gap_width_mm, bulge_mm : float
         Width of the glottis and height of each fold's bulge towards the camera (mm).
+    slope : float
+        Depth change per mm of camera x: the folds seen at an angle across them (0.4: about 22°).
     rng : Generator, int or None
         Randomness of the noise.
 
@@ -287,7 +290,7 @@ def split_folds_frame(
 
     def surface(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         fold = bulge_mm * np.exp(-(((np.abs(x - gap_x_mm) - 5.0) / 3.5) ** 2))
-        return depth_mm - fold + 0.05 * y + 0.004 * y**2
+        return depth_mm - fold + 0.05 * y + 0.004 * y**2 + slope * x
 
     origins, directions = rig.projector.beams()
     s = depth_mm / directions[:, 2]

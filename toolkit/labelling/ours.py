@@ -80,6 +80,11 @@ _TIE_CANDIDATES = 10
 #: index from 12 to 19 together with the other patches' empty places below and 10 candidates (6 before).
 _JUMP_SHARE = 0.08
 _JUMP_PAIR_COST = 0.5
+#: ... and half a dot for each dot of the other patches that it leaves unlabelled: the right offset gives
+#: every patch its beams, while a wrong one that the first patch cannot tell from it pushes another patch
+#: beyond the grid or onto taken beams. On 20 split-lattice frames of folds seen at about 22° (moved HLE rigs)
+#: it took the exact index from 14 to 18; with level folds, from 19 to 20.
+_STRANDED_COST = 0.5
 
 
 #: Offsets whose triangulated points differ from the winner's by less than this many pixels of disparity
@@ -506,6 +511,16 @@ def _depth_jumps(labels: np.ndarray, depth: np.ndarray, grid_shape: tuple[int, i
     return count
 
 
+def _stranded_dots(labels: np.ndarray, patches: LatticePatches, order: np.ndarray, min_component: int) -> int:
+    """The dots of the lattice patches but the first (of at least ``min_component`` dots) left unlabelled."""
+    count = 0
+    for c in (int(v) for v in order[1:]):
+        members = patches.members(c)
+        if members.size >= min_component:
+            count += int(np.sum(labels[members] < 0))
+    return count
+
+
 def _other_patches_empties(
     labels: np.ndarray,
     patches: LatticePatches,
@@ -557,8 +572,9 @@ def _whole_frame_choice(
     ``_TIE_CANDIDATES``) labels every patch with its turn and is extended. It then pays for what the whole
     frame says against it, not only the first patch: the dots the re-assignment puts on beams one step beyond
     the grid (:func:`.reassign._beyond_grid`), the empty lit places beyond the other patches' edges where it
-    puts beams (:func:`_other_patches_empties`) and the grid neighbours it gives a depth jump
-    (:func:`_depth_jumps`, ``_JUMP_PAIR_COST`` each). Returns the labels and the choice (with its new
+    puts beams (:func:`_other_patches_empties`), the grid neighbours it gives a depth jump
+    (:func:`_depth_jumps`, ``_JUMP_PAIR_COST`` each) and the other patches' dots it leaves unlabelled
+    (:func:`_stranded_dots`, ``_STRANDED_COST`` each). Returns the labels and the choice (with its new
     confidence) of the cheapest in total; ``labels`` and ``choice`` unchanged when there is nothing to
     decide.
     """
@@ -589,15 +605,18 @@ def _whole_frame_choice(
         jumps = _depth_jumps(labels_o, depths[o], geometry.grid_shape)
         empties = _other_patches_empties(labels_o, patches, order, evidence, uv_px, geometry.grid_shape,
                                          min_component, empties_cache)
-        extra[o] = beyond + _JUMP_PAIR_COST * jumps + empties
+        stranded = _stranded_dots(labels_o, patches, order, min_component)
+        extra[o] = beyond + _JUMP_PAIR_COST * jumps + empties + _STRANDED_COST * stranded
         totals[o] = float(costs[o]) + extra[o]
         runs[o] = (labels_o, choice_o)
         logger.debug(
-            "  offset %s: %d dots beyond the grid, %d depth jumps, other patches' empties %.1f, total %.2f",
+            "  offset %s: %d dots beyond the grid, %d depth jumps, other patches' empties %.1f, %d of their dots "
+            "unlabelled, total %.2f",
             tuple(int(v) for v in offsets[o]),
             beyond,
             jumps,
             empties,
+            stranded,
             totals[o],
         )
     if not totals:
