@@ -563,8 +563,8 @@ def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside
 ):
     # the larger fold's patch reaches the frame's edge and the dark glottis: it shows no end of the grid, so
     # its offset is a guess; the grid's end beside the other fold, the depth jump an offset that closes the
-    # gap gives the beams either side of it and the other fold's dots an offset leaves with no beam decide over
-    # the whole frame
+    # gap gives the beams either side of it and the other fold's dots an offset leaves with no beam decide
+    # over the whole frame
     from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
     from vocalgrid.toolkit.geometry import moved_rig
     from vocalgrid.toolkit.tracking import label_video

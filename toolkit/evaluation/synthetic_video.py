@@ -259,8 +259,8 @@ def split_folds_frame(
     lattice split in two patches, as on real laryngoscopy frames.
 
     The surface is ``z = depth − bulge·exp(−((|x − gap_x| − 5) / 3.5)²) + 0.05·y + 0.004·y² + slope·x``
-    (camera frame, mm); the beams that meet it within ``gap_width_mm / 2`` of ``x = gap_x_mm`` fall into the glottis and
-    show no dot, and the frame is dark (×0.15) around where they would be.
+    (camera frame, mm); the beams that meet it within ``gap_width_mm / 2`` of ``x = gap_x_mm`` fall into the
+    glottis and show no dot, and the frame is dark (×0.15) around where they would be.
 
     Parameters
     ----------

@@ -610,8 +610,8 @@ def _whole_frame_choice(
         totals[o] = float(costs[o]) + extra[o]
         runs[o] = (labels_o, choice_o)
         logger.debug(
-            "  offset %s: %d dots beyond the grid, %d depth jumps, other patches' empties %.1f, %d of their dots "
-            "unlabelled, total %.2f",
+            "  offset %s: %d dots beyond the grid, %d depth jumps, other patches' empties %.1f, %d of their "
+            "dots unlabelled, total %.2f",
             tuple(int(v) for v in offsets[o]),
             beyond,
             jumps,
