@@ -143,13 +143,13 @@ def test_two_agreeing_second_opinions_overrule_a_labelling_that_flipped(rig, mon
     # its dots detected again at 0.93 and 1.07 times the spacing both label it right, and win
     import cv2
 
-    from vocalgrid.toolkit.tracking import label_video, pipeline
+    from vocalgrid.toolkit.tracking import label_video, start_frame
 
     image, truth = _render_with_truth("invivo-real-turned-20")
     image = cv2.GaussianBlur(image, (0, 0), 0.5)
     assert _median_error_mm(label_video(image[None], rig), truth) < 1.0
-    monkeypatch.setattr(pipeline, "_SECOND_OPINION_BELOW", 0.0)  # no second opinions: the flipped offset
-    monkeypatch.setattr(pipeline, "_SECOND_OPINION_ON_CORRECTION", False)
+    monkeypatch.setattr(start_frame, "_SECOND_OPINION_BELOW", 0.0)  # no second opinions: the flipped offset
+    monkeypatch.setattr(start_frame, "_SECOND_OPINION_ON_CORRECTION", False)
     assert _median_error_mm(label_video(image[None], rig), truth) > 5.0
 
 
@@ -425,7 +425,7 @@ def test_a_second_opinion_on_another_surface_lowers_the_confidence_and_joins_the
     import dataclasses
 
     from vocalgrid.toolkit.detection import Dots
-    from vocalgrid.toolkit.tracking import pipeline
+    from vocalgrid.toolkit.tracking import start_frame
 
     hits = rig.beam_hits(Plane.at_depth(50.0))
     beams = np.flatnonzero(hits.inside)
@@ -440,9 +440,9 @@ def test_a_second_opinion_on_another_surface_lowers_the_confidence_and_joins_the
     other = dataclasses.replace(first, beam_index=shifted, xyz_mm=deeper)
     opinions = iter([first, other])
     dots = Dots(uv_px=uv, peak=np.ones(len(uv)), score=np.ones(len(uv)))
-    monkeypatch.setattr(pipeline, "detect_dots", lambda image, spacing_px: dots)
-    monkeypatch.setattr(pipeline, "_outside_glottis", lambda dots, mask, spacing_px: dots)
-    result = pipeline._with_second_opinions(uv, first, None, None, 9.5, rig, lambda _uv: next(opinions))
+    monkeypatch.setattr(start_frame, "detect_dots", lambda image, spacing_px: dots)
+    monkeypatch.setattr(start_frame, "_outside_glottis", lambda dots, mask, spacing_px: dots)
+    result = start_frame._with_second_opinions(uv, first, None, None, 9.5, rig, lambda _uv: next(opinions))
     assert np.array_equal(result.beam_index, first.beam_index)  # the labels stand
     assert result.offset_confidence == pytest.approx(0.96 * 2 / 3)
     (dx0, dy0, share0, depth0), (dx1, dy1, share1, depth1) = result.offset_candidates
@@ -451,7 +451,7 @@ def test_a_second_opinion_on_another_surface_lowers_the_confidence_and_joins_the
     assert depth1 - depth0 == pytest.approx(4.0, abs=0.1)
     # both second opinions on the first's surface: nothing changes
     opinions = iter([first, first])
-    unchanged = pipeline._with_second_opinions(uv, first, None, None, 9.5, rig, lambda _uv: next(opinions))
+    unchanged = start_frame._with_second_opinions(uv, first, None, None, 9.5, rig, lambda _uv: next(opinions))
     assert unchanged is first
 
 
@@ -462,7 +462,7 @@ def test_two_surer_second_opinions_on_another_index_of_the_same_surface_overrule
     import dataclasses
 
     from vocalgrid.toolkit.detection import Dots
-    from vocalgrid.toolkit.tracking import pipeline
+    from vocalgrid.toolkit.tracking import start_frame
 
     hits = rig.beam_hits(Plane.at_depth(50.0))
     beams = np.flatnonzero(hits.inside)
@@ -473,15 +473,15 @@ def test_two_surer_second_opinions_on_another_index_of_the_same_surface_overrule
     one_row_over = np.where(y + 1 < ny, x * ny + y + 1, -1)
     wrong = dataclasses.replace(right, beam_index=one_row_over, offset_confidence=0.47)
     dots = Dots(uv_px=uv, peak=np.ones(len(uv)), score=np.ones(len(uv)))
-    monkeypatch.setattr(pipeline, "detect_dots", lambda image, spacing_px: dots)
-    monkeypatch.setattr(pipeline, "_outside_glottis", lambda dots, mask, spacing_px: dots)
+    monkeypatch.setattr(start_frame, "detect_dots", lambda image, spacing_px: dots)
+    monkeypatch.setattr(start_frame, "_outside_glottis", lambda dots, mask, spacing_px: dots)
     opinions = iter([right, right])
-    result = pipeline._with_second_opinions(uv, wrong, None, None, 9.5, rig, lambda _uv: next(opinions))
+    result = start_frame._with_second_opinions(uv, wrong, None, None, 9.5, rig, lambda _uv: next(opinions))
     assert np.array_equal(result.beam_index, right.beam_index) and result.offset_confidence == 0.99
     # less sure than the first: the first stands
     unsure = dataclasses.replace(right, offset_confidence=0.4)
     opinions = iter([unsure, unsure])
-    result = pipeline._with_second_opinions(uv, wrong, None, None, 9.5, rig, lambda _uv: next(opinions))
+    result = start_frame._with_second_opinions(uv, wrong, None, None, 9.5, rig, lambda _uv: next(opinions))
     assert np.array_equal(result.beam_index, wrong.beam_index)
 
 
@@ -513,7 +513,7 @@ def test_second_opinions_that_lower_the_confidence_below_the_least_asked_refuse_
     import dataclasses
 
     import vocalgrid.toolkit.labelling as labelling
-    from vocalgrid.toolkit.tracking import pipeline
+    from vocalgrid.toolkit.tracking import start_frame
 
     hits = rig.beam_hits(Plane.at_depth(50.0))
     uv = hits.uv_px[np.flatnonzero(hits.inside)]
@@ -521,12 +521,13 @@ def test_second_opinions_that_lower_the_confidence_below_the_least_asked_refuse_
     sure = dataclasses.replace(label_frame(uv, rig), offset_confidence=0.95, lpu_correction_rad=turn)
     monkeypatch.setattr(labelling, "label_frame", lambda *args, **options: sure)
     monkeypatch.setattr(
-        pipeline, "_with_second_opinions", lambda *args: dataclasses.replace(args[1], offset_confidence=0.6)
+        start_frame, "_with_second_opinions",
+        lambda *args: dataclasses.replace(args[1], offset_confidence=0.6),
     )
     image = np.zeros(rig.camera.image_shape, np.uint8)
 
     def start(min_confidence):
-        return pipeline._label_start_frame(
+        return start_frame._label_start_frame(
             [0], lambda f: image, lambda f: uv, lambda im: None, rig, method="ours", rng=None,
             depth_range_mm=None, min_confidence=min_confidence, anchor=None, spacing_px=9.5,
         )

@@ -18,7 +18,8 @@ with the LPU turn each offset needs where it misfits; the LPU's roll is measured
 :func:`.ours.label_ours` calls them, decides between the first patch's near-tied offsets over the whole
 frame (:func:`.ours._whole_frame_choice`) and lets the user's anchor fix the offset
 (:func:`.ours._anchored`). For a video, the frame that decides it is picked in
-:func:`vocalgrid.toolkit.tracking.label_video_stream` and its labels carried to every other frame by the
+:mod:`vocalgrid.toolkit.tracking.start_frame` (for :func:`vocalgrid.toolkit.tracking.label_video_stream`)
+and its labels carried to every other frame by the
 tracker, so all frames share one offset. Its calibrated confidence is :mod:`.confidence`'s.
 """
 
