@@ -217,11 +217,10 @@ def test_real_frame_targets(rig, name):
         pytest.param(
             "DD",
             marks=pytest.mark.xfail(
-                reason="issue 23: DD labels 104 of the 135 dots of its lattice's regular part (77 %; 72 % "
-                "with session 10's fixed 2 px gate). Of the 31 left (session 12): 13 sit where their patch's "
-                "lattice puts them but off that beam's line (1.7-6.2 px; 2 on a beam already taken), 8 in "
-                "patches that would put them beyond the grid, 6 in no patch, 4 in a patch with no labelled "
-                "dot (the far-left wall)",
+                reason="issue 23: DD labels 106 of the 135 dots of its lattice's regular part (78.5 %, "
+                "session 13). Of the 29 left: 19 in lattice patches that are labelled, off their beam's line "
+                "or on a beam already taken; 4 in a patch left unlabelled (offsets many beams apart fit it "
+                "about as well); 6 in no patch",
                 strict=True,
             ),
         ),
