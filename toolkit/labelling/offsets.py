@@ -248,10 +248,11 @@ _INSIDE_SHARE = 0.97
 #: squared angle between neighbouring beams (the HLE frames need turns of 2–4 beam angles). Capped at 1.5 dots
 #: (so that among large turns the grid's ends decide) it made 3 more of 48 + 96 moved-rig renders exact but
 #: put a calibrated invivo-real frame 5 beams off; weaker (0.05) it put 2 of 21 silicone-real videos one beam
-#: off. 16 offsets left the right one out on a split lattice of a 31 × 31 LPU rolled by 7.4° (labelled a
-#: column off at confidence 0.98); 24 take it in (8 of 10 such frames exact, 7 with 16), for a quarter more
-#: time per frame whose rig moved; the 288 invivo-moved renders and the HLE split-lattice frames are the same.
-_ROTATION_CANDIDATES = 24
+#: off. 24 offsets instead of 16 took in the right one that 16 leave out on a split lattice of a 31 × 31 LPU
+#: rolled by 7.4° (labelled a column off at confidence 0.98), but a silicone-real render seen at −5° then
+#: kept a fitted turn over its own calibration, and DD's candidates and its copy turned by 5° got worse
+#: (session 13; not taken).
+_ROTATION_CANDIDATES = 16
 _ROTATION_PRIOR = 0.25
 
 
