@@ -491,6 +491,34 @@ def bench_label_turned_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, f
     }
 
 
+def _moved_as_real_rigs_move(rig: Any, rng: np.random.Generator) -> tuple[Any, float]:
+    """``rig`` moved as real rigs move (issue 23), drawn from ``rng`` in this order: an LPU roll of ±8°, a
+    tilt of ±2° about a random axis, a crop offset of ±20 px per axis and a baseline change of ±1 mm
+    (uniform). Returns the moved rig and its roll (degrees)."""
+    from vocalgrid.toolkit.geometry import moved_rig
+
+    roll = rng.uniform(-8.0, 8.0)
+    moved = moved_rig(
+        rig,
+        roll_rad=np.radians(roll),
+        tilt_rad=np.radians(rng.uniform(-2.0, 2.0)),
+        tilt_axis_rad=rng.uniform(0.0, np.pi),
+        principal_offset_px=tuple(rng.uniform(-20.0, 20.0, 2)),
+        baseline_change_mm=rng.uniform(-1.0, 1.0),
+    )
+    return moved, float(roll)
+
+
+def _count_outcome(counts: dict[str, int], right: float, offset_confidence: float) -> None:
+    """Count a labelled frame as exact (≥ 99 % of its labels on their true beams) or wrong, and a wrong one
+    as confidently wrong when its calibrated index confidence is ≥ 0.9."""
+    from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
+
+    counts["exact" if right >= 0.99 else "wrong"] += 1
+    if right < 0.99 and calibrated_index_confidence(offset_confidence) >= 0.9:
+        counts["confidently_wrong"] += 1
+
+
 def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, float]:
     """Labelling single synthetic frames through rigs that moved as real ones do (issue 23: "frames made by
     other means"): ``repeats`` × ``frames`` frames of faint dots
@@ -499,8 +527,6 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
     about a random axis, a crop offset of ±20 px per axis and a baseline change of ±1 mm (uniform), labelled
     with the published rig. Counts frames labelled exactly (≥ 99 % of labels right), refused, and wrong, the
     wrong ones with an index confidence ≥ 0.9, and the fitted roll against the true one."""
-    from vocalgrid.toolkit.geometry import moved_rig
-    from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
     from vocalgrid.workflows.rig_fit import describe_correction
 
     rig = hle_rig()
@@ -509,15 +535,7 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
     for seed in range(repeats):
         rng = np.random.default_rng(10_000 + seed)
         for trial in range(frames):
-            roll = rng.uniform(-8.0, 8.0)
-            moved = moved_rig(
-                rig,
-                roll_rad=np.radians(roll),
-                tilt_rad=np.radians(rng.uniform(-2.0, 2.0)),
-                tilt_axis_rad=rng.uniform(0.0, np.pi),
-                principal_offset_px=tuple(rng.uniform(-20.0, 20.0, 2)),
-                baseline_change_mm=rng.uniform(-1.0, 1.0),
-            )
+            moved, roll = _moved_as_real_rigs_move(rig, rng)
             result, right, share, took = _label_faint_frame(
                 rig, moved.beam_hits(Plane.at_depth(rng.uniform(40.0, 80.0))), 1000 * seed + trial
             )
@@ -525,9 +543,7 @@ def bench_label_moved_lpu(*, repeats: int = 3, frames: int = 10) -> dict[str, fl
             if result is None:
                 counts["refused"] += 1
                 continue
-            counts["exact" if right >= 0.99 else "wrong"] += 1
-            if right < 0.99 and calibrated_index_confidence(result.offset_confidence) >= 0.9:
-                counts["confidently_wrong"] += 1
+            _count_outcome(counts, right, result.offset_confidence)
             labelled_share.append(share)
             roll_error_deg.append(abs(describe_correction(rig, result.lpu_correction_rad)[0] - roll))
     return {
@@ -551,8 +567,6 @@ def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10, slope: floa
     their true beams), refused and wrong, the wrong ones with a calibrated index confidence ≥ 0.9. ``slope``
     tilts the folds across the glottis (depth change per mm of camera x; 0.4 is about 22°)."""
     from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
-    from vocalgrid.toolkit.geometry import moved_rig
-    from vocalgrid.toolkit.labelling.confidence import calibrated_index_confidence
     from vocalgrid.toolkit.tracking import label_video
 
     rig = hle_rig()
@@ -561,14 +575,7 @@ def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10, slope: floa
     for seed in range(repeats):
         for trial in range(frames):
             rng = np.random.default_rng(20_000 + 1000 * seed + trial)
-            moved = moved_rig(
-                rig,
-                roll_rad=np.radians(rng.uniform(-8.0, 8.0)),
-                tilt_rad=np.radians(rng.uniform(-2.0, 2.0)),
-                tilt_axis_rad=rng.uniform(0.0, np.pi),
-                principal_offset_px=tuple(rng.uniform(-20.0, 20.0, 2)),
-                baseline_change_mm=rng.uniform(-1.0, 1.0),
-            )
+            moved, _ = _moved_as_real_rigs_move(rig, rng)
             depth = rng.uniform(45.0, 75.0)
             hits = moved.beam_hits(Plane.at_depth(depth))
             middle = float(np.median(hits.xyz_mm[hits.inside, 0]))  # the glottis near the grid's middle
@@ -583,9 +590,7 @@ def bench_label_split_lattice(*, repeats: int = 2, frames: int = 10, slope: floa
             finally:
                 seconds.append(time.perf_counter() - start)
             right, share = _labels_right(result.dots[0].uv_px, result.start_beam_index, uv, beams)
-            counts["exact" if right >= 0.99 else "wrong"] += 1
-            if right < 0.99 and calibrated_index_confidence(result.offset_confidence) >= 0.9:
-                counts["confidently_wrong"] += 1
+            _count_outcome(counts, right, result.offset_confidence)
             labelled_share.append(share)
     return {
         "frames": float(repeats * frames),

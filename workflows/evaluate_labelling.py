@@ -410,7 +410,7 @@ def evaluate_labelling(
     Every method labels the same dots (:func:`~vocalgrid.toolkit.labelling.label_frame`, as the seed paper's
     labellers see them), so the table compares labellers, not detectors. ``vocalgrid label`` does more on a
     frame whose rig needed a correction: it detects the dots again at other spacings and weighs those second
-    opinions (:mod:`vocalgrid.toolkit.tracking.pipeline`); what it gives on moved rigs is scored by
+    opinions (:mod:`vocalgrid.toolkit.tracking.start_frame`); what it gives on moved rigs is scored by
     ``scripts/index_reliability.py`` and ``vocalgrid bench label-moved-renders``.
 
     Parameters

@@ -511,14 +511,18 @@ def _depth_jumps(labels: np.ndarray, depth: np.ndarray, grid_shape: tuple[int, i
     return count
 
 
-def _stranded_dots(labels: np.ndarray, patches: LatticePatches, order: np.ndarray, min_component: int) -> int:
-    """The dots of the lattice patches but the first (of at least ``min_component`` dots) left unlabelled."""
-    count = 0
+def _further_patches(patches: LatticePatches, order: np.ndarray, min_component: int):
+    """Each lattice patch but the first (in ``order``) of at least ``min_component`` dots: (id, members)."""
     for c in (int(v) for v in order[1:]):
         members = patches.members(c)
         if members.size >= min_component:
-            count += int(np.sum(labels[members] < 0))
-    return count
+            yield c, members
+
+
+def _stranded_dots(labels: np.ndarray, patches: LatticePatches, order: np.ndarray, min_component: int) -> int:
+    """The dots of the lattice patches but the first (of at least ``min_component`` dots) left unlabelled."""
+    further = _further_patches(patches, order, min_component)
+    return sum(int(np.sum(labels[members] < 0)) for _, members in further)
 
 
 def _other_patches_empties(
@@ -539,10 +543,7 @@ def _other_patches_empties(
         return 0.0
     nx, ny = grid_shape
     total = 0.0
-    for c in (int(v) for v in order[1:]):
-        members = patches.members(c)
-        if members.size < min_component:
-            continue
+    for c, members in _further_patches(patches, order, min_component):
         done = members[labels[members] >= 0]
         if done.size < max(2, members.size // 2):
             continue
