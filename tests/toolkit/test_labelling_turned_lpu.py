@@ -582,6 +582,38 @@ def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside
     assert np.mean(labels[labelled] == truth[labelled]) >= 0.99
 
 
+@pytest.mark.parametrize("noise_seed", [3, 5])
+def test_a_split_lattice_of_a_31_by_31_lpu_rolled_by_7_degrees_is_labelled_on_its_own_beams(noise_seed):
+    # another rig (31 × 31 beams 0.43° apart, a centred camera of f 560 px): the larger fold's patch shows no
+    # grid end, and its offsets along a row cost the same under an affine correction of the residuals. The
+    # right one, which needs the smallest turn, was 17th of them and not re-scored with a fitted turn: the
+    # frame was labelled a column off at confidence 0.93–0.98. The pre-rank's prior on the turn puts it back.
+    from scipy.spatial.transform import Rotation
+
+    from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
+    from vocalgrid.toolkit.geometry import Camera, ParametricLaserProjector, Rig, moved_rig
+    from vocalgrid.toolkit.tracking import label_video
+
+    camera = Camera(fx_px=560.0, fy_px=560.0, cx_px=128.0, cy_px=256.0, width_px=256, height_px=512,
+                    distortion=(-0.2, 0.1, 0.0, 0.0, 0.0))
+    projector = ParametricLaserProjector(
+        grid_shape=(31, 31), origin_mm=np.array([6.0, -3.0, -5.0]),
+        R_cam_from_lpu=Rotation.from_rotvec([0.05, -0.12, 0.02]).as_matrix(), beam_spacing_rad=0.0075,
+        centring="symmetric", mirrored=False,
+    )
+    rig = Rig(camera=camera, projector=projector)
+    true_rig = moved_rig(rig, roll_rad=np.radians(7.36), tilt_rad=np.radians(0.99), tilt_axis_rad=0.787,
+                         principal_offset_px=(-19.2, -4.1), baseline_change_mm=-0.75)
+    image, uv, beams = split_folds_frame(true_rig, 49.8, 0.43, rng=noise_seed)
+    result = label_video(image[None], rig, workers=1)
+    dots, labels = result.dots[0].uv_px, result.start_beam_index
+    distance, nearest = cKDTree(uv).query(dots)
+    truth = np.where(distance < 1.5, beams[nearest], -1)
+    labelled = labels >= 0
+    assert labelled.sum() >= 0.6 * len(beams)
+    assert np.mean(labels[labelled] == truth[labelled]) >= 0.99
+
+
 def test_stranded_dots_are_the_further_patches_dots_left_unlabelled():
     from vocalgrid.toolkit.labelling.lattice import LatticePatches
     from vocalgrid.toolkit.labelling.ours import _stranded_dots

@@ -254,6 +254,13 @@ _INSIDE_SHARE = 0.97
 #: (session 13; not taken).
 _ROTATION_CANDIDATES = 16
 _ROTATION_PRIOR = 0.25
+#: The pre-rank's prior on the turn an offset needs (dots per squared beam angle, the turn measured as the
+#: affine field's rms shift over the patch in beam spreads): it breaks the near-ties of the affine costs,
+#: which are flat along a row of offsets that a turn trades against and, without it, slightly favour far
+#: offsets. That put the right one 17th on the 31 × 31 LPU's split lattice above; with a fifth of the
+#: re-score's prior it is among the 16 (0.01 does as well). As strong as the re-score's (0.25), it changed
+#: DD's weighed candidates (their depths 1.3 → 1.9 mm apart); the 288 moved-rig renders stay the same at both.
+_PRE_RANK_PRIOR = 0.05
 
 
 def _signed_residual(
@@ -466,7 +473,9 @@ def _label_patches(geometry, uv_px, rays, patches, order, gate_px, spacing, evid
 def _affine_cost(uv: np.ndarray, xy: np.ndarray, inside: np.ndarray, rays: np.ndarray, members: np.ndarray,
                  geometry: EpipolarGeometry, gate_px: float) -> np.ndarray:
     """Per offset: the truncated residual cost after the best affine field ``a + b·u + c·v`` is taken off the
-    dots' signed epipolar residuals (least squares over the dots on the grid), plus one per dot off it."""
+    dots' signed epipolar residuals (least squares over the dots on the grid), plus one per dot off it, plus
+    :data:`_PRE_RANK_PRIOR` per squared beam spread of the field's rms over those dots (the turn it stands
+    for)."""
     r, _ = _signed_residual(geometry, rays, members, xy)
     design = np.stack(
         [np.ones(len(uv)), (uv[:, 0] - uv[:, 0].mean()) / 100.0, (uv[:, 1] - uv[:, 1].mean()) / 100.0], axis=1
@@ -476,8 +485,11 @@ def _affine_cost(uv: np.ndarray, xy: np.ndarray, inside: np.ndarray, rays: np.nd
     normal = np.einsum("ok,ki,kj->oij", weights, design, design) + 1e-9 * np.eye(3)
     rhs = np.einsum("ok,ki,ok->oi", weights, design, np.where(usable, r, 0.0))
     params = np.linalg.solve(normal, rhs[..., None])[..., 0]
-    miss = np.abs(r - params @ design.T)
-    return np.where(usable, np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum(axis=1)
+    field = params @ design.T
+    miss = np.abs(r - field)
+    fit = np.where(usable, np.minimum(miss / gate_px, 1.0) ** 2, 1.0).sum(axis=1)
+    rms = np.sqrt(np.sum(weights * field**2, axis=1) / np.maximum(weights.sum(axis=1), 1.0))
+    return fit + _PRE_RANK_PRIOR * (rms / geometry._beam_spread_px()) ** 2
 
 
 def _rotation_scores(
@@ -509,7 +521,8 @@ def _rotation_scores(
     step_rad = geometry._beam_spread_px() / geometry.focal_px
     cost = cost.copy()
     rotations: dict[int, tuple[float, float, float]] = {}
-    # pre-rank with an affine correction of the residual field (what a small turn gives, to first order)
+    # pre-rank with an affine correction of the residual field (what a small turn gives, to first order) and
+    # a weak prior on the turn it stands for
     candidates = np.argsort(
         np.minimum(cost, _affine_cost(uv_px[members], xy, inside, rays, members, geometry, gate_px)),
         kind="stable",

@@ -92,14 +92,17 @@ _STRANDED_COST = 0.5
 #: where half a pixel is about 0.2 and 0.55 mm): 0.02–0.3 mm for steps of the index traded against LPU turns,
 #: 1.5–1.8 mm for offsets that differ otherwise.
 _SAME_SHAPE_PX = 0.5
-#: A frame sent to the fitted-turn path by its residual field alone whose index there is less sure than this
-#: is labelled with the calibration as it stands when that labels it at least this surely (a silicone-real
-#: render seen at −5° through its own rig: residual field R² 0.27, labelled one column off at 0.49 with a
-#: turn; exact at 1.00 without).
+#: A frame sent to the fitted-turn path by its residual field alone is labelled with the calibration as it
+#: stands when that labels it at least this surely (a silicone-real render seen at −5° through its own rig:
+#: residual field R² 0.27, labelled one column off at 0.49 with a turn, exact at 1.00 without; since the
+#: pre-rank's turn prior, exact at 1.00 with a turn of 0.11° that the calibration does not need).
 _CALIBRATED_SURE = 0.9
 #: ... and puts the dots within this many pixels of disparity (median) of the turned labelling's points (that
 #: render: 1.4 px, 0.47 mm at 50 mm, for an index one column over).
 _CALIBRATED_NEAR_PX = 3.0
+#: ... or, when the turned labelling is sure too, gives this share of the dots both label the same beams (that
+#: render: 524 of 525).
+_SAME_BEAMS_SHARE = 0.99
 
 
 def label_ours(
@@ -303,20 +306,20 @@ def label_ours(
             z = turned.beam_depth_mm(rays, kept, labels[kept])
             with np.errstate(invalid="ignore"):
                 labels[kept[~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))]] = -1
-        if (
-            not rig_moved
-            and misfit <= _MISFIT_SHARE * spacing
-            and choice is not None
-            and choice.confidence < _CALIBRATED_SURE
-        ):
-            # sent here by the residual field alone, and unsure of the index: where the calibration as it
-            # stands labels the frame surely and puts the dots within a few pixels of disparity of the turned
-            # labelling's points, it needs no turn and is taken
+        if not rig_moved and misfit <= _MISFIT_SHARE * spacing and choice is not None:
+            # sent here by the residual field alone: where the calibration as it stands labels the frame
+            # surely and puts the dots within a few pixels of disparity of the turned labelling's points, it
+            # needs no turn and is taken, when the turned labelling is unsure or gives the same beams (a sure
+            # turned labelling that differs stands)
             plain = _label_calibrated(*calibrated_args)
             # the turn as the labels will be triangulated with (refitted to all of them, as ``finish`` does)
             turn = fit_lpu_correction(geometry.rig, uv_px, labels, start_rad=choice.lpu_correction_rad)
             turned = EpipolarGeometry(corrected_rig(geometry.rig, turn))
-            if plain[2] is not None and plain[2].confidence >= _CALIBRATED_SURE and _same_shape(
+            both = (plain[0] >= 0) & (labels >= 0)
+            agree = both.any() and float(np.mean(plain[0][both] == labels[both])) >= _SAME_BEAMS_SHARE
+            if plain[2] is not None and plain[2].confidence >= _CALIBRATED_SURE and (
+                choice.confidence < _CALIBRATED_SURE or agree
+            ) and _same_shape(
                 _label_depths(geometry, rays, plain[0]),
                 _label_depths(turned, rays, labels),
                 geometry.rig,
