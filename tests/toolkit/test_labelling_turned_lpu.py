@@ -582,12 +582,24 @@ def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside
     assert np.mean(labels[labelled] == truth[labelled]) >= 0.99
 
 
-@pytest.mark.parametrize("noise_seed", [3, 5])
-def test_a_split_lattice_of_a_31_by_31_lpu_rolled_by_7_degrees_is_labelled_on_its_own_beams(noise_seed):
-    # another rig (31 × 31 beams 0.43° apart, a centred camera of f 560 px): the larger fold's patch shows no
-    # grid end, and its offsets along a row cost the same under an affine correction of the residuals. The
-    # right one, which needs the smallest turn, was 17th of them and not re-scored with a fitted turn: the
-    # frame was labelled a column off at confidence 0.93–0.98. The pre-rank's prior on the turn puts it back.
+@pytest.mark.parametrize(
+    "roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm, noise_seed",
+    [
+        # the larger fold's offsets along a row cost the same under an affine correction of the residuals; the
+        # right one, which needs the smallest turn, was 17th of them and not re-scored with a fitted turn, and
+        # the frame was labelled a column off at confidence 0.93–0.98 (the pre-rank's prior on the turn)
+        (7.36, 0.99, 0.787, (-19.2, -4.1), -0.75, 49.8, 0.43, 3),
+        (7.36, 0.99, 0.787, (-19.2, -4.1), -0.75, 49.8, 0.43, 5),
+        # the whole grid in view: the offsets within the tie cost all left 29–136 of the other fold's dots
+        # unlabelled, fewer towards one end of them, and the right one lay one step beyond (the walk on)
+        (-7.91, -1.82, 2.851, (-13.5, 10.6), 0.0, 69.2, -3.86, 0),
+    ],
+)
+def test_a_split_lattice_of_a_31_by_31_lpu_rolled_by_7_to_8_degrees_is_labelled_on_its_own_beams(
+    roll_deg, tilt_deg, tilt_axis, crop_px, baseline_mm, depth_mm, gap_x_mm, noise_seed
+):
+    # another rig (31 × 31 beams 0.43° apart, a centred camera of f 560 px); the larger fold's patch shows no
+    # grid end
     from scipy.spatial.transform import Rotation
 
     from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
@@ -602,9 +614,9 @@ def test_a_split_lattice_of_a_31_by_31_lpu_rolled_by_7_degrees_is_labelled_on_it
         centring="symmetric", mirrored=False,
     )
     rig = Rig(camera=camera, projector=projector)
-    true_rig = moved_rig(rig, roll_rad=np.radians(7.36), tilt_rad=np.radians(0.99), tilt_axis_rad=0.787,
-                         principal_offset_px=(-19.2, -4.1), baseline_change_mm=-0.75)
-    image, uv, beams = split_folds_frame(true_rig, 49.8, 0.43, rng=noise_seed)
+    true_rig = moved_rig(rig, roll_rad=np.radians(roll_deg), tilt_rad=np.radians(tilt_deg),
+                         tilt_axis_rad=tilt_axis, principal_offset_px=crop_px, baseline_change_mm=baseline_mm)
+    image, uv, beams = split_folds_frame(true_rig, depth_mm, gap_x_mm, rng=noise_seed)
     result = label_video(image[None], rig, workers=1)
     dots, labels = result.dots[0].uv_px, result.start_beam_index
     distance, nearest = cKDTree(uv).query(dots)

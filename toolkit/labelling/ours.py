@@ -85,6 +85,11 @@ _JUMP_PAIR_COST = 0.5
 #: beyond the grid or onto taken beams. On 20 split-lattice frames of folds seen at about 22° (moved HLE rigs)
 #: it took the exact index from 14 to 18; with level folds, from 19 to 20.
 _STRANDED_COST = 0.5
+#: Where the cheapest offset in total is at the edge of those labelled in full, the re-scored offsets one grid
+#: step on are labelled in full too, for at most this many steps (a 31 × 31 LPU's split lattice with its
+#: whole grid in view: the offsets within the tie cost all stranded 29–136 of the other fold's dots, fewer
+#: towards one edge, and the frame was labelled a column off at 0.74).
+_WALK_STEPS = 4
 
 
 #: Offsets whose triangulated points differ from the winner's by less than this many pixels of disparity
@@ -597,10 +602,13 @@ def _whole_frame_choice(
     runs: dict[int, tuple[np.ndarray, OffsetChoice]] = {}
     depths: dict[int, np.ndarray] = {}
     extra: dict[int, float] = {}  # what each offset labelled in full pays on top of its first patch's cost
-    for o in ranked:
+    tried: set[int] = set()
+
+    def label_in_full(o: int) -> None:
+        tried.add(o)
         labels_o, _, choice_o, corrected_o, _ = _label_patches(*args, forced=(tuple(offsets[o]), turns[o]))
         if choice_o is None:
-            continue
+            return
         labels_o = _extended(labels_o, corrected_o, geometry, uv_px, rays, usable, settings)
         beyond = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, *settings)
         depths[o] = np.full(len(labels_o), np.nan)
@@ -623,6 +631,23 @@ def _whole_frame_choice(
             stranded,
             totals[o],
         )
+
+    for o in ranked:
+        label_in_full(o)
+    # the cheapest in total may lie at the edge of those labelled in full, with the frame's cost still falling
+    # beyond it: the re-scored offsets one grid step from it are labelled in full too, while they lower it
+    for _ in range(_WALK_STEPS):
+        if not totals:
+            break
+        best = min(totals, key=totals.get)
+        beside = np.flatnonzero(np.abs(offsets - offsets[best]).sum(axis=1) == 1)
+        further = [int(o) for o in beside if int(o) in turns and int(o) not in tried]
+        if not further:
+            break
+        for o in further:
+            label_in_full(o)
+        if min(totals, key=totals.get) == best:
+            break
     if not totals:
         return labels, choice
     best = min(totals, key=totals.get)
