@@ -300,42 +300,11 @@ def label_ours(
         # the epipolar lines miss the dots by a good part of a pixel or more (a real recording whose LPU sits
         # a little turned against its calibration), or by a residual that varies smoothly over the frame (a
         # turn that a shifted grid mimics): label from the image lattice with a fitted LPU turn
-        labels, n_hypotheses, choice, corrected, candidates = _label_patches(*args)
-        labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
-        if choice is not None and candidates is not None:
-            labels, choice = _whole_frame_choice(args, settings, candidates, labels, choice, usable)
-        if depth_range_mm is not None and choice is not None and (labels >= 0).any():
-            # the working depths are a constraint: a label the turned LPU triangulates outside them goes
-            turned = EpipolarGeometry(corrected_rig(geometry.rig, choice.lpu_correction_rad))
-            kept = np.flatnonzero(labels >= 0)
-            z = turned.beam_depth_mm(rays, kept, labels[kept])
-            with np.errstate(invalid="ignore"):
-                labels[kept[~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))]] = -1
+        labels, n_hypotheses, choice = _turned_labelling(args, settings, usable, depth_range_mm)
         if not rig_moved and misfit <= _MISFIT_SHARE * spacing and choice is not None:
-            # sent here by the residual field alone: where the calibration as it stands labels the frame
-            # surely and puts the dots within a few pixels of disparity of the turned labelling's points, it
-            # needs no turn and is taken, when the turned labelling is unsure or gives the same beams (a sure
-            # turned labelling that differs stands)
-            plain = _label_calibrated(*calibrated_args)
-            # the turn as the labels will be triangulated with (refitted to all of them, as ``finish`` does)
-            turn = fit_lpu_correction(geometry.rig, uv_px, labels, start_rad=choice.lpu_correction_rad)
-            turned = EpipolarGeometry(corrected_rig(geometry.rig, turn))
-            both = (plain[0] >= 0) & (labels >= 0)
-            agree = both.any() and float(np.mean(plain[0][both] == labels[both])) >= _SAME_BEAMS_SHARE
-            if plain[2] is not None and plain[2].confidence >= _CALIBRATED_SURE and (
-                choice.confidence < _CALIBRATED_SURE or agree
-            ) and _same_shape(
-                _label_depths(geometry, rays, plain[0]),
-                _label_depths(turned, rays, labels),
-                geometry.rig,
-                tolerance_px=_CALIBRATED_NEAR_PX,
-            ):
-                logger.debug(
-                    "the turned labelling (confidence %.2f) is near the calibration's own (%.2f): taking "
-                    "the calibration's",
-                    choice.confidence,
-                    plain[2].confidence,
-                )
+            # sent here by the residual field alone: the calibration as it stands may do as well
+            plain = _calibration_as_good(labels, choice, calibrated_args)
+            if plain is not None:
                 return plain[0], n_hypotheses + plain[1], plain[2]
         if choice is not None and choice.decisive_confidence < min_confidence:
             return np.full(m, -1, dtype=np.int64), n_hypotheses, choice
@@ -350,6 +319,63 @@ def label_ours(
             )
         return labels, n_hypotheses, choice
     return _label_calibrated(*calibrated_args)
+
+
+def _turned_labelling(
+    args: tuple, settings: tuple, usable: np.ndarray, depth_range_mm: tuple[float, float] | None
+) -> tuple[np.ndarray, int, OffsetChoice | None]:
+    """Labels from the image lattice with a fitted LPU turn (:func:`.offsets._label_patches`), extended by the
+    re-assignment, with the first patch's ties decided over the whole frame (:func:`_whole_frame_choice`) and,
+    with ``depth_range_mm``, the labels that the turned LPU triangulates outside those depths dropped."""
+    geometry, uv_px, rays = args[0], args[1], args[2]
+    labels, n_hypotheses, choice, corrected, candidates = _label_patches(*args)
+    labels = _extended(labels, corrected, geometry, uv_px, rays, usable, settings)
+    if choice is not None and candidates is not None:
+        labels, choice = _whole_frame_choice(args, settings, candidates, labels, choice, usable)
+    if depth_range_mm is not None and choice is not None and (labels >= 0).any():
+        # the working depths are a constraint: a label the turned LPU triangulates outside them goes
+        turned = EpipolarGeometry(corrected_rig(geometry.rig, choice.lpu_correction_rad))
+        kept = np.flatnonzero(labels >= 0)
+        z = turned.beam_depth_mm(rays, kept, labels[kept])
+        with np.errstate(invalid="ignore"):
+            labels[kept[~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))]] = -1
+    return labels, n_hypotheses, choice
+
+
+def _calibration_as_good(
+    labels: np.ndarray, choice: OffsetChoice, calibrated_args: tuple
+) -> tuple[np.ndarray, int, OffsetChoice | None] | None:
+    """The calibration's own labelling (:func:`_label_calibrated`) of a frame that the residual field alone
+    sent to the fitted-turn path, where it needs no turn: it labels the frame surely (``_CALIBRATED_SURE``),
+    puts the dots within ``_CALIBRATED_NEAR_PX`` of disparity of the turned labelling's points, and the turned
+    labelling (``labels``, ``choice``) is unsure or gives the same beams (a sure turned labelling that differs
+    stands). None where the turned labelling stands."""
+    geometry, uv_px, rays = calibrated_args[0], calibrated_args[1], calibrated_args[2]
+    plain = _label_calibrated(*calibrated_args)
+    if plain[2] is None or plain[2].confidence < _CALIBRATED_SURE:
+        return None
+    both = (plain[0] >= 0) & (labels >= 0)
+    agree = both.any() and float(np.mean(plain[0][both] == labels[both])) >= _SAME_BEAMS_SHARE
+    if choice.confidence >= _CALIBRATED_SURE and not agree:
+        return None
+    # the turn as the labels will be triangulated with (refitted to all of them, as ``finish`` does)
+    turn = fit_lpu_correction(geometry.rig, uv_px, labels, start_rad=choice.lpu_correction_rad)
+    turned = EpipolarGeometry(corrected_rig(geometry.rig, turn))
+    near = _same_shape(
+        _label_depths(geometry, rays, plain[0]),
+        _label_depths(turned, rays, labels),
+        geometry.rig,
+        tolerance_px=_CALIBRATED_NEAR_PX,
+    )
+    if not near:
+        return None
+    logger.debug(
+        "the turned labelling (confidence %.2f) is near the calibration's own (%.2f): taking the "
+        "calibration's",
+        choice.confidence,
+        plain[2].confidence,
+    )
+    return plain
 
 
 def _label_calibrated(geometry, uv_px, rays, patches, order, dots, beams, gate_px, evidence, min_component,

@@ -931,8 +931,8 @@ def label_video_stream(
     min_confidence : float, optional
         Least confidence (0–1) of the ``ours`` labeller's global grid offset; below it the video is refused as
         ambiguous (0: always take the best offset). Default: the frames are searched for one whose offset is
-        sure (confidence at least ``_SEARCH_CONFIDENCE``, 0.5); where none is, the best guess is labelled and
-        its low confidence returned (``offset_confidence``; the caller says "index uncertain").
+        sure (confidence at least ``start_frame._SEARCH_CONFIDENCE``, 0.5); where none is, the best guess is
+        labelled and its low confidence returned (``offset_confidence``; the caller says "index uncertain").
     keyframe_every : int
         A full dot detection every this many frames (frames 0, K, 2K, …); the frames between follow the dots
         from there (:func:`vocalgrid.toolkit.detection.follow_dots`, a sixth of the work). 1 = a full
