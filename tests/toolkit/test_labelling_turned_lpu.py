@@ -557,6 +557,9 @@ def test_the_frame_without_an_x_end_has_its_rigs_image_size(rig):
         # the folds seen at about 22°: each was labelled with the other fold's patch stranded beyond the grid
         (-2.22, 1.43, 1.587, (5.4, 15.2), -0.46, 49.2, 1.67, 0.4),  # at confidence 0.86
         (-4.61, -0.40, 0.003, (-17.6, 6.9), 0.03, 65.1, 4.53, 0.4),
+        # the smaller fold's columns each a patch of its own: the places predicted between them with the
+        # frame's step counted as empty against the right offset (a column off at 0.75)
+        (0.43, 1.61, 0.074, (7.5, 7.4), -0.69, 46.6, 0.37, 0.4),
     ],
 )
 def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside_either_fold(

@@ -148,6 +148,13 @@ _EMPTY_LOCAL = 1.0
 #: renders (4 frames each) this took the exact index from 31 to 40 and from 73 to 86 videos.
 _END_SHARE = 0.5
 _END_MIN = 3
+#: A place counts as empty with no detected dot within this many spacings of it; beyond a patch's edge across
+#: an axis it does not span (one column wide: its step there is the frame's), within this many. On 20
+#: split-lattice frames of folds seen at about 22° (``label-split-tilted``) the smaller fold's columns were
+#: each a patch of their own, and the places predicted between them counted as empty against the right
+#: offset (a frame a column off at 0.75; 17 → 18 of 20 exact). 0.6 and 0.75 do the same there.
+_EMPTY_CLEAR = 0.4
+_UNMEASURED_CLEAR = 0.6
 
 
 @dataclass(frozen=True, eq=False)
@@ -195,25 +202,32 @@ class _EmptinessEvidence:
         inside, iu, iv = self._pixels(points)
         return inside & (self.expected_snr[iv, iu] >= 2.0 * threshold)
 
-    def empty_at(self, points: np.ndarray, threshold: float = 4.0) -> np.ndarray:
-        """Where a dot would be seen but none is."""
+    def empty_at(self, points: np.ndarray, threshold: float = 4.0, clear: float = _EMPTY_CLEAR) -> np.ndarray:
+        """Where a dot would be seen but none is (none detected within ``clear`` spacings)."""
         _, iu, iv = self._pixels(points)
         local = np.max([self.snr[iv + dv, iu + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=0)
         distance, _ = self.tree.query(points, k=1)
         return (
             self.seen_at(points, threshold)
             & (local < _EMPTY_LOCAL * threshold)
-            & (distance > 0.4 * self.spacing)
+            & (distance > clear * self.spacing)
         )
 
     def beyond_edges(
         self, members: np.ndarray, lattice: np.ndarray, uv_px: np.ndarray, steps: np.ndarray
     ) -> np.ndarray:
         """Lattice coordinates (E, 2) just beyond the component's edges that are empty: where the next two
-        places are, or, on a side where the grid ends (``_END_SHARE``), where the next one is."""
+        places are, or, on a side where the grid ends (``_END_SHARE``), where the next one is.
+
+        Across an axis the component does not span (a patch one column wide) its step was never measured:
+        the frame's basis stands in for it, and on folds seen at an angle that falls between the columns,
+        where the next column's dots lie half a step away. There a place counts as empty only with no dot
+        within ``_UNMEASURED_CLEAR`` spacings."""
         coords = {tuple(c) for c in lattice[members]}
         found = []
+        spans = np.ptp(lattice[members], axis=0) > 0 if len(members) else np.ones(2, dtype=bool)
         for axis in (0, 1):
+            clear = _EMPTY_CLEAR if spans[axis] else _UNMEASURED_CLEAR
             for sign in (1, -1):
                 step = np.zeros(2, dtype=np.int64)
                 step[axis] = sign
@@ -222,8 +236,8 @@ class _EmptinessEvidence:
                     continue
                 dots = members[edge]
                 vector = sign * steps[dots, axis]
-                first = self.empty_at(uv_px[dots] + vector)
-                second = self.empty_at(uv_px[dots] + 2.0 * vector)
+                first = self.empty_at(uv_px[dots] + vector, clear=clear)
+                second = self.empty_at(uv_px[dots] + 2.0 * vector, clear=clear)
                 empty = first & second
                 if first.sum() >= max(_END_MIN, _END_SHARE * self.seen_at(uv_px[dots] + vector).sum()):
                     empty = first  # the grid ends here: every empty place beyond it counts
