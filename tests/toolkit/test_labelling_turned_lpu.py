@@ -569,20 +569,27 @@ def test_a_lattice_split_by_the_glottis_takes_its_index_from_the_grid_end_beside
     # its offset is a guess; the grid's end beside the other fold, the depth jump an offset that closes the
     # gap gives the beams either side of it and the other fold's dots an offset leaves with no beam decide
     # over the whole frame
-    from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
     from vocalgrid.toolkit.geometry import moved_rig
-    from vocalgrid.toolkit.tracking import label_video
 
     true_rig = moved_rig(rig, roll_rad=np.radians(roll_deg), tilt_rad=np.radians(tilt_deg),
                          tilt_axis_rad=tilt_axis, principal_offset_px=crop_px, baseline_change_mm=baseline_mm)
-    image, uv, beams = split_folds_frame(true_rig, depth_mm, gap_x_mm, slope=slope, rng=3)
-    result = label_video(image[None], rig, workers=1)
-    dots, labels = result.dots[0].uv_px, result.start_beam_index
-    distance, nearest = cKDTree(uv).query(dots)
-    truth = np.where(distance < 1.5, beams[nearest], -1)
+    labels, truth, visible = _split_lattice_labels(rig, true_rig, depth_mm, gap_x_mm, slope, noise_seed=3)
     labelled = labels >= 0
-    assert labelled.sum() >= 0.8 * len(beams)
+    assert labelled.sum() >= 0.8 * visible
     assert np.mean(labels[labelled] == truth[labelled]) >= 0.99
+
+
+def _split_lattice_labels(rig, true_rig, depth_mm, gap_x_mm, slope, noise_seed):
+    """A split-lattice frame made through ``true_rig``, labelled as ``vocalgrid label`` does a single image
+    with ``rig``: the labels, the true beam of each detected dot (-1 = none within 1.5 px) and the number of
+    dots drawn."""
+    from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
+    from vocalgrid.toolkit.tracking import label_video
+
+    image, uv, beams = split_folds_frame(true_rig, depth_mm, gap_x_mm, slope=slope, rng=noise_seed)
+    result = label_video(image[None], rig, workers=1)
+    distance, nearest = cKDTree(uv).query(result.dots[0].uv_px)
+    return result.start_beam_index, np.where(distance < 1.5, beams[nearest], -1), len(beams)
 
 
 @pytest.mark.parametrize(
@@ -605,9 +612,7 @@ def test_a_split_lattice_of_a_31_by_31_lpu_rolled_by_7_to_8_degrees_is_labelled_
     # grid end
     from scipy.spatial.transform import Rotation
 
-    from vocalgrid.toolkit.evaluation.synthetic_video import split_folds_frame
     from vocalgrid.toolkit.geometry import Camera, ParametricLaserProjector, Rig, moved_rig
-    from vocalgrid.toolkit.tracking import label_video
 
     camera = Camera(fx_px=560.0, fy_px=560.0, cx_px=128.0, cy_px=256.0, width_px=256, height_px=512,
                     distortion=(-0.2, 0.1, 0.0, 0.0, 0.0))
@@ -619,13 +624,9 @@ def test_a_split_lattice_of_a_31_by_31_lpu_rolled_by_7_to_8_degrees_is_labelled_
     rig = Rig(camera=camera, projector=projector)
     true_rig = moved_rig(rig, roll_rad=np.radians(roll_deg), tilt_rad=np.radians(tilt_deg),
                          tilt_axis_rad=tilt_axis, principal_offset_px=crop_px, baseline_change_mm=baseline_mm)
-    image, uv, beams = split_folds_frame(true_rig, depth_mm, gap_x_mm, rng=noise_seed)
-    result = label_video(image[None], rig, workers=1)
-    dots, labels = result.dots[0].uv_px, result.start_beam_index
-    distance, nearest = cKDTree(uv).query(dots)
-    truth = np.where(distance < 1.5, beams[nearest], -1)
+    labels, truth, visible = _split_lattice_labels(rig, true_rig, depth_mm, gap_x_mm, 0.0, noise_seed)
     labelled = labels >= 0
-    assert labelled.sum() >= 0.6 * len(beams)
+    assert labelled.sum() >= 0.6 * visible
     assert np.mean(labels[labelled] == truth[labelled]) >= 0.99
 
 
