@@ -609,9 +609,10 @@ def _whole_frame_choice(
     the grid (:func:`.reassign._beyond_grid`), the empty lit places beyond the other patches' edges where it
     puts beams (:func:`_other_patches_empties`), the grid neighbours it gives a depth jump
     (:func:`_depth_jumps`, ``_JUMP_PAIR_COST`` each) and the other patches' dots it leaves unlabelled
-    (:func:`_stranded_dots`, ``_STRANDED_COST`` each). Returns the labels and the choice (with its new
-    confidence) of the cheapest in total; ``labels`` and ``choice`` unchanged when there is nothing to
-    decide.
+    (:func:`_stranded_dots`, ``_STRANDED_COST`` each). Where the cheapest in total lies at the edge of those
+    labelled in full, the re-scored offsets one grid step on are labelled in full too, for up to
+    ``_WALK_STEPS`` steps while the total falls. Returns the labels and the choice (with its new confidence)
+    of the cheapest in total; ``labels`` and ``choice`` unchanged when there is nothing to decide.
     """
     geometry, uv_px, rays = args[0], args[1], args[2]
     patches, order, evidence, min_component = args[3], args[4], args[7], args[8]
