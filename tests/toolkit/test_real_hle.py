@@ -218,10 +218,10 @@ def test_real_frame_targets(rig, name):
             "DD",
             marks=pytest.mark.xfail(
                 reason="issue 23: DD labels 106 of the 135 dots of its lattice's regular part (78.5 %, "
-                "sessions 13 and 14). Of the 29 left: 19 in lattice patches that are labelled, off their beam's "
-                "line or on a beam already taken (some are inpainting's blends of two removed dots, 3-4 px "
-                "from either); 4 in a patch left unlabelled (offsets many beams apart fit it about as well); "
-                "6 in no patch",
+                "sessions 13 and 14). Of the 29 left: 19 in lattice patches that are labelled, off their "
+                "beam's line or on a beam already taken (some are inpainting's blends of two removed dots, "
+                "3-4 px from either); 4 in a patch left unlabelled (offsets many beams apart fit it about as "
+                "well); 6 in no patch",
                 strict=True,
             ),
         ),
