@@ -335,10 +335,9 @@ def _turned_labelling(
     if depth_range_mm is not None and choice is not None and (labels >= 0).any():
         # the working depths are a constraint: a label the turned LPU triangulates outside them goes
         turned = EpipolarGeometry(corrected_rig(geometry.rig, choice.lpu_correction_rad))
-        kept = np.flatnonzero(labels >= 0)
-        z = turned.beam_depth_mm(rays, kept, labels[kept])
+        z = _label_depths(turned, rays, labels)
         with np.errstate(invalid="ignore"):
-            labels[kept[~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))]] = -1
+            labels[(labels >= 0) & ~((z >= depth_range_mm[0]) & (z <= depth_range_mm[1]))] = -1
     return labels, n_hypotheses, choice
 
 
@@ -638,9 +637,7 @@ def _whole_frame_choice(
             return
         labels_o = _extended(labels_o, corrected_o, geometry, uv_px, rays, usable, settings)
         beyond = _beyond_grid(corrected_o or geometry, uv_px, rays, labels_o, *settings)
-        depths[o] = np.full(len(labels_o), np.nan)
-        kept = np.flatnonzero(labels_o >= 0)
-        depths[o][kept] = (corrected_o or geometry).beam_depth_mm(rays, kept, labels_o[kept])
+        depths[o] = _label_depths(corrected_o or geometry, rays, labels_o)
         jumps = _depth_jumps(labels_o, depths[o], geometry.grid_shape)
         empties = _other_patches_empties(labels_o, patches, order, evidence, uv_px, geometry.grid_shape,
                                          min_component, empties_cache)
